@@ -1,0 +1,797 @@
+//! Typed configuration, validated once at load with errors that name the field and the
+//! allowed range.
+//!
+//! One TOML document, a *scenario*, configures a whole run: the plant and its devices,
+//! the controller, timing and real-time settings. The bench writes the resolved scenario
+//! into the run folder and hands the same file to both processes, so they can never
+//! disagree. Every table and field has a default (MODEL.md §2–§4), so a file need only
+//! name what it changes; unknown fields are refused.
+
+use crate::constants::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// A configuration error: which field, what was wrong, what is allowed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// A field has a value outside its allowed range.
+    #[error("invalid value for `{field}`: {value}; allowed: {allowed}")]
+    Invalid {
+        /// Dotted path of the field, e.g. `plant.ks`.
+        field: String,
+        /// The value found.
+        value: String,
+        /// The allowed range or set.
+        allowed: String,
+    },
+    /// The TOML does not parse or does not match the schema.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// File name or "<scenario>".
+        origin: String,
+        /// The parser's message, which names the line and key.
+        message: String,
+    },
+    /// The file cannot be read.
+    #[error("cannot read {path}: {message}")]
+    Io {
+        /// Path.
+        path: String,
+        /// OS error.
+        message: String,
+    },
+    /// No built-in scenario of that name.
+    #[error("unknown scenario {name:?}; built-in scenarios: {known}; or give a path to a .toml file")]
+    UnknownScenario {
+        /// Name asked for.
+        name: String,
+        /// Names that exist.
+        known: String,
+    },
+}
+
+fn invalid(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
+    ConfigError::Invalid { field: field.to_string(), value: value.to_string(), allowed: allowed.to_string() }
+}
+
+/// Checks that `v` is finite and within `[lo, hi]`.
+pub fn check_range(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(invalid(field, v, &format!("a finite number in [{lo}, {hi}]")))
+    }
+}
+
+/// Checks that `v` is finite and within `(lo, hi]`.
+pub fn check_pos(field: &str, v: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 && v <= hi {
+        Ok(())
+    } else {
+        Err(invalid(field, v, &format!("a finite number in (0, {hi}]")))
+    }
+}
+
+/// How plant time relates to wall-clock time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum TimeMode {
+    /// The plant follows the wall clock; the controller runs on its own timer.
+    #[default]
+    Realtime,
+    /// The plant advances exactly one control period per command; deterministic.
+    Lockstep,
+}
+
+impl TimeMode {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Realtime => "realtime",
+            Self::Lockstep => "lockstep",
+        }
+    }
+}
+
+impl std::str::FromStr for TimeMode {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "realtime" => Ok(Self::Realtime),
+            "lockstep" => Ok(Self::Lockstep),
+            other => Err(invalid("mode", format!("{other:?}"), "\"realtime\" or \"lockstep\"")),
+        }
+    }
+}
+
+/// Timing shared by both processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TimingConfig {
+    /// Control period T, s (0.5 ms = 2 kHz).
+    pub control_period_s: f64,
+    /// Plant RK4 substep h, s (50 µs). The control period must be a whole multiple of it.
+    pub substep_s: f64,
+    /// Realtime only: the plant's wake-up and publish period, s.
+    pub plant_period_s: f64,
+}
+
+impl Default for TimingConfig {
+    fn default() -> Self {
+        Self { control_period_s: DEFAULT_CONTROL_PERIOD_S, substep_s: DEFAULT_SUBSTEP_S, plant_period_s: 0.25e-3 }
+    }
+}
+
+impl TimingConfig {
+    /// Plant substeps per control period.
+    pub fn substeps_per_period(&self) -> u32 {
+        (self.control_period_s / self.substep_s).round() as u32
+    }
+    /// Control rate, Hz.
+    pub fn control_rate_hz(&self) -> f64 {
+        1.0 / self.control_period_s
+    }
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_range("timing.control_period_s", self.control_period_s, 50e-6, 0.1)?;
+        check_range("timing.substep_s", self.substep_s, 1e-6, 1e-3)?;
+        check_range("timing.plant_period_s", self.plant_period_s, 50e-6, 0.1)?;
+        let n = self.control_period_s / self.substep_s;
+        if n < 0.999 || (n - n.round()).abs() > 1e-6 {
+            return Err(invalid(
+                "timing.substep_s",
+                self.substep_s,
+                &format!("a divisor of timing.control_period_s = {} s (a whole number of substeps per period)", self.control_period_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The physical plant (MODEL.md §1, §4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// Link 1 length, m.
+    pub l1: f64,
+    /// Link 2 length, m.
+    pub l2: f64,
+    /// Link 1 mass, kg.
+    pub m1: f64,
+    /// Elbow motor mass, kg.
+    pub ms: f64,
+    /// Link 2 mass, kg.
+    pub m2: f64,
+    /// Mass of the mass–spring system, kg.
+    pub m: f64,
+    /// Spring stiffness, N/m.
+    pub ks: f64,
+    /// Contact stiffness KI, N/m.
+    pub ki: f64,
+    /// Spring rest position, m.
+    pub x0: f64,
+    /// Contact damping cI, N·s/m (not in the paper).
+    pub contact_damping: f64,
+    /// Mass damping cs, N·s/m (not in the paper).
+    pub mass_damping: f64,
+    /// Joint viscous friction fv, N·m·s/rad.
+    pub joint_friction: [f64; 2],
+    /// The paper's exact loss-free model: ignore all three dissipation terms.
+    pub lossless: bool,
+    /// Initial tip position, m (inverse kinematics with q2 < 0 gives q(0)).
+    pub xr0: [f64; 2],
+    /// Initial mass position, m.
+    pub xm0: f64,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            l1: L1_M,
+            l2: L2_M,
+            m1: M1_KG,
+            ms: MS_KG,
+            m2: M2_KG,
+            m: M_KG,
+            ks: KS_N_PER_M,
+            ki: KI_N_PER_M,
+            x0: X0_M,
+            contact_damping: CI_BENCH,
+            mass_damping: CS_BENCH,
+            joint_friction: [0.0, 0.0],
+            lossless: false,
+            xr0: XR0_M,
+            xm0: X0_M,
+        }
+    }
+}
+
+impl PlantConfig {
+    /// Contact damping in force (0 when `lossless`).
+    pub fn effective_contact_damping(&self) -> f64 {
+        if self.lossless { 0.0 } else { self.contact_damping }
+    }
+    /// Mass damping in force (0 when `lossless`).
+    pub fn effective_mass_damping(&self) -> f64 {
+        if self.lossless { 0.0 } else { self.mass_damping }
+    }
+    /// Joint friction in force (0 when `lossless`).
+    pub fn effective_joint_friction(&self) -> [f64; 2] {
+        if self.lossless { [0.0, 0.0] } else { self.joint_friction }
+    }
+    /// The true θr of this plant, in the column order of MODEL.md §2.8.
+    pub fn theta_r_true(&self) -> [f64; 10] {
+        let (ki, ks, m) = (self.ki, self.ks, self.m);
+        [
+            ki * self.m1 / m,
+            ks * self.m1 / m,
+            self.m1,
+            ki * self.ms / m,
+            ks * self.ms / m,
+            self.ms,
+            ki * self.m2 / m,
+            ks * self.m2 / m,
+            self.m2,
+            ki,
+        ]
+    }
+    /// The true θdk = ks/KI of this plant.
+    pub fn theta_dk_true(&self) -> f64 {
+        self.ks / self.ki
+    }
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_range("plant.l1", self.l1, 0.05, 2.0)?;
+        check_range("plant.l2", self.l2, 0.05, 2.0)?;
+        check_pos("plant.m1", self.m1, 1000.0)?;
+        check_range("plant.ms", self.ms, 0.0, 1000.0)?;
+        check_pos("plant.m2", self.m2, 1000.0)?;
+        check_pos("plant.m", self.m, 1000.0)?;
+        check_range("plant.ks", self.ks, 0.0, 1e7)?;
+        check_pos("plant.ki", self.ki, 1e8)?;
+        check_range("plant.x0", self.x0, -2.0, 2.0)?;
+        check_range("plant.contact_damping", self.contact_damping, 0.0, 1e5)?;
+        check_range("plant.mass_damping", self.mass_damping, 0.0, 1e5)?;
+        check_range("plant.joint_friction[0]", self.joint_friction[0], 0.0, 1e3)?;
+        check_range("plant.joint_friction[1]", self.joint_friction[1], 0.0, 1e3)?;
+        check_range("plant.xr0[0]", self.xr0[0], -2.0, 2.0)?;
+        check_range("plant.xr0[1]", self.xr0[1], -2.0, 2.0)?;
+        let r = (self.xr0[0].powi(2) + self.xr0[1].powi(2)).sqrt();
+        let (lo, hi) = ((self.l1 - self.l2).abs(), self.l1 + self.l2);
+        if !(r > lo + 1e-3 && r < hi - 1e-3) {
+            return Err(invalid("plant.xr0", format!("{:?} (|xr0| = {r:.4} m)", self.xr0), &format!("a point the arm reaches without being singular: {lo:.3} m < |xr0| < {hi:.3} m")));
+        }
+        check_range("plant.xm0", self.xm0, self.x0 - 0.05, self.x0 + 0.1)?;
+        if self.xm0 < self.xr0[0] {
+            return Err(invalid("plant.xm0", self.xm0, &format!("≥ plant.xr0[0] = {} (the tip must start on the robot's side of the mass)", self.xr0[0])));
+        }
+        Ok(())
+    }
+}
+
+/// The emulated devices (amplifiers, LVDT, watchdog).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeviceConfig {
+    /// Amplifier torque limits (base, elbow), N·m.
+    pub torque_limit_nm: [f64; 2],
+    /// First-order torque bandwidth of the amplifiers, Hz; 0 = ideal (instant) torque.
+    pub amp_bandwidth_hz: f64,
+    /// LVDT noise standard deviation, m; 0 = none.
+    pub lvdt_noise_m: f64,
+    /// Seed of the sensor-noise generator.
+    pub noise_seed: u64,
+    /// Command watchdog: disable and latch the amplifiers when no fresh command has
+    /// arrived for this long, s. Default 0.25 s (see [`DEFAULT_WATCHDOG_TIMEOUT_S`]).
+    pub watchdog_timeout_s: f64,
+}
+
+impl Default for DeviceConfig {
+    fn default() -> Self {
+        Self {
+            torque_limit_nm: MOTOR_TORQUE_LIMIT_NM,
+            amp_bandwidth_hz: 0.0,
+            lvdt_noise_m: 0.0,
+            noise_seed: 1,
+            watchdog_timeout_s: DEFAULT_WATCHDOG_TIMEOUT_S,
+        }
+    }
+}
+
+impl DeviceConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        check_pos("devices.torque_limit_nm[0]", self.torque_limit_nm[0], 1000.0)?;
+        check_pos("devices.torque_limit_nm[1]", self.torque_limit_nm[1], 1000.0)?;
+        check_range("devices.amp_bandwidth_hz", self.amp_bandwidth_hz, 0.0, 1e5)?;
+        check_range("devices.lvdt_noise_m", self.lvdt_noise_m, 0.0, 0.01)?;
+        check_range("devices.watchdog_timeout_s", self.watchdog_timeout_s, 1e-3, 60.0)?;
+        Ok(())
+    }
+}
+
+/// Which control law the controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LawKind {
+    /// The paper's adaptive Lyapunov-based law (MODEL.md §2).
+    #[default]
+    Adaptive,
+    /// Task-space PD set-point baseline F = Kp(xd − xr) − Kd ẋr, Kp = k3·α, Kd = k3.
+    Pd,
+}
+
+impl LawKind {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Adaptive => "adaptive",
+            Self::Pd => "pd",
+        }
+    }
+}
+
+/// The paper's gains (35) and adaptation gains (36).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Gains {
+    /// k1.
+    pub k1: f64,
+    /// k2.
+    pub k2: f64,
+    /// k3 = diag(k3[0], k3[1]).
+    pub k3: [f64; 2],
+    /// α1.
+    pub alpha1: f64,
+    /// α2.
+    pub alpha2: f64,
+    /// α3.
+    pub alpha3: f64,
+    /// α = diag(α[0], α[1]).
+    pub alpha: [f64; 2],
+    /// Γ.
+    pub gamma: f64,
+    /// Γr = diag(...), 10 entries.
+    pub gamma_r: [f64; 10],
+}
+
+impl Default for Gains {
+    fn default() -> Self {
+        Self {
+            k1: 0.18,
+            k2: 0.9,
+            k3: [185.0, 170.0],
+            alpha1: 45.0,
+            alpha2: 8.0,
+            alpha3: 0.01,
+            alpha: [60.0, 90.0],
+            gamma: 90.0,
+            gamma_r: [4.01e12, 1.2e7, 0.2, 3.3e12, 6e6, 0.1, 2.4e11, 7e5, 0.1, 2.35e11],
+        }
+    }
+}
+
+impl Gains {
+    /// Validates every gain (also used for live tuning).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range("controller.gains.k1", self.k1, 0.0, 100.0)?;
+        check_range("controller.gains.k2", self.k2, 0.0, 100.0)?;
+        for i in 0..2 {
+            check_range(&format!("controller.gains.k3[{i}]"), self.k3[i], 0.0, 1e5)?;
+            check_range(&format!("controller.gains.alpha[{i}]"), self.alpha[i], 0.0, 1e4)?;
+        }
+        check_range("controller.gains.alpha1", self.alpha1, 0.0, 1e4)?;
+        check_range("controller.gains.alpha2", self.alpha2, 0.0, 1e4)?;
+        check_range("controller.gains.alpha3", self.alpha3, 0.0, 1e4)?;
+        check_range("controller.gains.gamma", self.gamma, 0.0, 1e6)?;
+        for (i, g) in self.gamma_r.iter().enumerate() {
+            check_range(&format!("controller.gains.gamma_r[{i}]"), *g, 0.0, 1e15)?;
+        }
+        Ok(())
+    }
+}
+
+/// What the controller does when deadlines are overrun.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum OverrunPolicy {
+    /// Count overruns and keep running.
+    #[default]
+    Count,
+    /// Safe stop once `max_overruns` is exceeded.
+    SafeStop,
+}
+
+/// Input sanity checks and stop conditions of the controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Safe stop after this many consecutive cycles without a new sensor frame (realtime).
+    pub stale_cycles: u32,
+    /// Lockstep: safe stop when no frame arrives for this long (wall clock), s.
+    pub lockstep_timeout_s: f64,
+    /// Largest believable joint speed, rad/s (a larger backward difference is a glitch).
+    pub max_joint_speed_rad_s: f64,
+    /// Largest believable mass speed, m/s.
+    pub max_mass_speed_m_s: f64,
+    /// Smallest |sin q2| accepted (distance from the elbow singularity).
+    pub min_abs_sin_q2: f64,
+    /// Overrun handling.
+    pub overrun_policy: OverrunPolicy,
+    /// With `safe-stop`, the number of overruns tolerated.
+    pub max_overruns: u64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            stale_cycles: 100,
+            lockstep_timeout_s: 2.0,
+            max_joint_speed_rad_s: 20.0,
+            max_mass_speed_m_s: 5.0,
+            min_abs_sin_q2: 0.05,
+            overrun_policy: OverrunPolicy::Count,
+            max_overruns: 100,
+        }
+    }
+}
+
+impl SafetyConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if !(1..=1_000_000).contains(&self.stale_cycles) {
+            return Err(invalid("controller.safety.stale_cycles", self.stale_cycles, "an integer in [1, 1000000]"));
+        }
+        check_range("controller.safety.lockstep_timeout_s", self.lockstep_timeout_s, 0.01, 600.0)?;
+        check_pos("controller.safety.max_joint_speed_rad_s", self.max_joint_speed_rad_s, 1e4)?;
+        check_pos("controller.safety.max_mass_speed_m_s", self.max_mass_speed_m_s, 1e4)?;
+        check_range("controller.safety.min_abs_sin_q2", self.min_abs_sin_q2, 0.0, 0.9)?;
+        Ok(())
+    }
+}
+
+/// The controller: law, gains, set points, estimates, limits, safety.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// Which law.
+    pub law: LawKind,
+    /// Gains.
+    pub gains: Gains,
+    /// Mass set point xmd, m.
+    pub xmd: f64,
+    /// Tip set point along X2, m.
+    pub xrd2: f64,
+    /// Known spring rest position, m.
+    pub x0: f64,
+    /// Known link lengths, m.
+    pub l1: f64,
+    /// Known link 2 length, m.
+    pub l2: f64,
+    /// Initial θ̂dk.
+    pub theta_dk0: f64,
+    /// Projection bounds of θ̂dk.
+    pub theta_dk_bounds: [f64; 2],
+    /// Boundary-layer width of the smooth projection (R7).
+    pub theta_dk_layer: f64,
+    /// Initial θ̂r (default: 0.5 × the true θr of MODEL.md §4).
+    pub theta_r0: [f64; 10],
+    /// Lower box bounds of θ̂r.
+    pub theta_r_lo: [f64; 10],
+    /// Upper box bounds of θ̂r (default: 20 × the true θr).
+    pub theta_r_hi: [f64; 10],
+    /// Initial filter state ef(0).
+    pub ef0: f64,
+    /// Include ∂proj/∂θ̂dk in (38).
+    pub use_projection_derivative: bool,
+    /// Run the adaptive updates (false freezes the estimates).
+    pub adapt: bool,
+    /// Motor torque limits, N·m.
+    pub torque_limit_nm: [f64; 2],
+    /// Tighter artificial limit, N·m, or none.
+    pub artificial_limit_nm: Option<[f64; 2]>,
+    /// Input checks and stop conditions.
+    pub safety: SafetyConfig,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        let thr = THETA_R_TRUE;
+        Self {
+            law: LawKind::Adaptive,
+            gains: Gains::default(),
+            xmd: XMD_M,
+            xrd2: XRD2_M,
+            x0: X0_M,
+            l1: L1_M,
+            l2: L2_M,
+            theta_dk0: 0.5 * THETA_DK_TRUE,
+            theta_dk_bounds: [0.0, 0.05],
+            theta_dk_layer: 0.001,
+            theta_r0: thr.map(|t| 0.5 * t),
+            theta_r_lo: [0.0; 10],
+            theta_r_hi: thr.map(|t| 20.0 * t),
+            ef0: 0.0,
+            use_projection_derivative: true,
+            adapt: true,
+            torque_limit_nm: MOTOR_TORQUE_LIMIT_NM,
+            artificial_limit_nm: Some(ARTIFICIAL_TORQUE_LIMIT_NM),
+            safety: SafetyConfig::default(),
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// The saturation level per joint: min(motor limit, artificial limit).
+    pub fn saturation_nm(&self) -> [f64; 2] {
+        match self.artificial_limit_nm {
+            Some(a) => [self.torque_limit_nm[0].min(a[0]), self.torque_limit_nm[1].min(a[1])],
+            None => self.torque_limit_nm,
+        }
+    }
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.gains.validate()?;
+        check_range("controller.xmd", self.xmd, -2.0, 2.0)?;
+        check_range("controller.xrd2", self.xrd2, -2.0, 2.0)?;
+        check_range("controller.x0", self.x0, -2.0, 2.0)?;
+        check_range("controller.l1", self.l1, 0.05, 2.0)?;
+        check_range("controller.l2", self.l2, 0.05, 2.0)?;
+        let [lo, hi] = self.theta_dk_bounds;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(invalid("controller.theta_dk_bounds", format!("{:?}", self.theta_dk_bounds), "[lo, hi] with lo < hi, finite"));
+        }
+        check_range("controller.theta_dk_layer", self.theta_dk_layer, 0.0, (hi - lo) / 2.0)?;
+        check_range("controller.theta_dk0", self.theta_dk0, lo, hi)?;
+        for i in 0..10 {
+            let (l, h) = (self.theta_r_lo[i], self.theta_r_hi[i]);
+            if !(l.is_finite() && h.is_finite() && l <= h) {
+                return Err(invalid(&format!("controller.theta_r_lo[{i}] / theta_r_hi[{i}]"), format!("[{l}, {h}]"), "finite bounds with lo ≤ hi"));
+            }
+            check_range(&format!("controller.theta_r0[{i}]"), self.theta_r0[i], l, h)?;
+        }
+        check_range("controller.ef0", self.ef0, -10.0, 10.0)?;
+        for i in 0..2 {
+            check_pos(&format!("controller.torque_limit_nm[{i}]"), self.torque_limit_nm[i], MOTOR_TORQUE_LIMIT_NM[i])?;
+            if let Some(a) = self.artificial_limit_nm {
+                check_pos(&format!("controller.artificial_limit_nm[{i}]"), a[i], MOTOR_TORQUE_LIMIT_NM[i])?;
+            }
+        }
+        self.safety.validate()
+    }
+}
+
+/// Real-time settings of one process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtConfig {
+    /// SCHED_FIFO priority 1–99; 0 keeps SCHED_OTHER. Realtime mode only: lockstep waits
+    /// by spinning and always runs SCHED_OTHER so it cannot starve the recorder.
+    pub priority: u8,
+    /// CPU to pin to, or none.
+    pub cpu: Option<usize>,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE).
+    pub lock_memory: bool,
+    /// Hold /dev/cpu_dma_latency at 0 µs while running.
+    pub dma_latency: bool,
+}
+
+impl RtConfig {
+    fn validate(&self, field: &str) -> Result<(), ConfigError> {
+        if self.priority > 99 {
+            return Err(invalid(&format!("{field}.priority"), self.priority, "0 (SCHED_OTHER) or 1..=99 (SCHED_FIFO)"));
+        }
+        if let Some(c) = self.cpu
+            && c >= 1024
+        {
+            return Err(invalid(&format!("{field}.cpu"), c, "a CPU index below 1024"));
+        }
+        Ok(())
+    }
+}
+
+/// Real-time settings of both processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtSettings {
+    /// The plant daemon.
+    pub plant: RtConfig,
+    /// The controller.
+    pub controller: RtConfig,
+}
+
+impl Default for RtSettings {
+    fn default() -> Self {
+        Self {
+            plant: RtConfig { priority: 70, cpu: Some(0), lock_memory: true, dma_latency: true },
+            controller: RtConfig { priority: 80, cpu: Some(1), lock_memory: true, dma_latency: true },
+        }
+    }
+}
+
+/// A whole run's configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scenario {
+    /// Short name.
+    pub name: String,
+    /// One line shown by `msr-hil scenarios`.
+    pub description: String,
+    /// Time mode.
+    pub mode: TimeMode,
+    /// Run length, s.
+    pub duration_s: f64,
+    /// Timing.
+    pub timing: TimingConfig,
+    /// Plant.
+    pub plant: PlantConfig,
+    /// Devices.
+    pub devices: DeviceConfig,
+    /// Controller.
+    pub controller: ControllerConfig,
+    /// Real-time settings.
+    pub rt: RtSettings,
+    /// Scripted faults (see the bench's fault-injection docs); kept as raw TOML here and
+    /// validated by the fault layer.
+    pub faults: Vec<toml::Table>,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            name: "paper".into(),
+            description: "The paper's experiment: MODEL.md §4 plant with bench dissipation, paper gains, adaptive law, limit (60, 15) N·m".into(),
+            mode: TimeMode::Realtime,
+            duration_s: 10.0,
+            timing: TimingConfig::default(),
+            plant: PlantConfig::default(),
+            devices: DeviceConfig::default(),
+            controller: ControllerConfig::default(),
+            rt: RtSettings::default(),
+            faults: Vec::new(),
+        }
+    }
+}
+
+/// Names of the built-in scenarios, in display order.
+pub const BUILTIN_SCENARIOS: [&str; 3] = ["paper", "paper-lossless", "pd-baseline"];
+
+impl Scenario {
+    /// A built-in scenario by name.
+    pub fn builtin(name: &str) -> Result<Self, ConfigError> {
+        let mut s = Scenario::default();
+        match name {
+            "paper" => {}
+            "paper-lossless" => {
+                s.name = name.into();
+                s.description = "The paper's exact loss-free model (no contact or mass damping): the mass is allowed to bounce".into();
+                s.plant.lossless = true;
+            }
+            "pd-baseline" => {
+                s.name = name.into();
+                s.description = "Task-space PD set-point law (Kp = k3·α, Kd = k3) on the paper plant: leaves a spring-load bias".into();
+                s.controller.law = LawKind::Pd;
+            }
+            other => {
+                return Err(ConfigError::UnknownScenario { name: other.into(), known: BUILTIN_SCENARIOS.join(", ") });
+            }
+        }
+        Ok(s)
+    }
+
+    /// Parses and validates a scenario from TOML text. Fields not given take their
+    /// defaults (those of the `paper` scenario).
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let s: Scenario =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { origin: origin.into(), message: e.to_string().trim_end().to_string() })?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Loads a built-in scenario by name, or a TOML file when `name_or_path` ends in
+    /// `.toml` or names an existing file.
+    pub fn resolve(name_or_path: &str) -> Result<Self, ConfigError> {
+        if name_or_path.ends_with(".toml") || Path::new(name_or_path).is_file() {
+            Self::load(Path::new(name_or_path))
+        } else {
+            Self::builtin(name_or_path)
+        }
+    }
+
+    /// Loads a scenario file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { path: path.display().to_string(), message: e.to_string() })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Applies a partial TOML document of overrides on top of this scenario (tables merge
+    /// recursively, values replace) and validates the result.
+    pub fn with_overrides(&self, text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let parse_err = |e: String| ConfigError::Parse { origin: origin.into(), message: e };
+        let mut base = toml::Table::try_from(self).map_err(|e| parse_err(e.to_string()))?;
+        let over: toml::Table = toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
+        merge(&mut base, over);
+        let s: Scenario = base.try_into().map_err(|e: toml::de::Error| parse_err(e.to_string().trim_end().to_string()))?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// The scenario as TOML (round-trips through [`Scenario::from_toml_str`]).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# cannot serialise scenario: {e}\n"))
+    }
+
+    /// Validates every field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.name.is_empty() || self.name.len() > 64 || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
+            return Err(invalid("name", format!("{:?}", self.name), "1 to 64 characters from [A-Za-z0-9._-]"));
+        }
+        check_range("duration_s", self.duration_s, 0.001, 86_400.0)?;
+        self.timing.validate()?;
+        self.plant.validate()?;
+        self.devices.validate()?;
+        self.controller.validate()?;
+        self.rt.plant.validate("rt.plant")?;
+        self.rt.controller.validate("rt.controller")?;
+        Ok(())
+    }
+
+    /// Number of control cycles in the run.
+    pub fn cycles(&self) -> u64 {
+        (self.duration_s / self.timing.control_period_s).round() as u64
+    }
+}
+
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_validate_and_round_trip() {
+        for name in BUILTIN_SCENARIOS {
+            let s = Scenario::builtin(name).unwrap();
+            s.validate().unwrap();
+            let back = Scenario::from_toml_str(&s.to_toml(), "test").unwrap();
+            assert_eq!(back, s, "{name}");
+        }
+        assert!(Scenario::builtin("paper-lossless").unwrap().plant.effective_contact_damping() == 0.0);
+        assert_eq!(Scenario::builtin("pd-baseline").unwrap().controller.law, LawKind::Pd);
+    }
+
+    #[test]
+    fn defaults_match_model() {
+        let s = Scenario::default();
+        assert_eq!(s.plant.theta_r_true(), THETA_R_TRUE);
+        assert_eq!(s.timing.substeps_per_period(), 10);
+        assert_eq!(s.controller.saturation_nm(), [60.0, 15.0]);
+        assert_eq!(s.cycles(), 20_000);
+    }
+
+    #[test]
+    fn errors_name_the_field_and_range() {
+        let e = Scenario::from_toml_str("[plant]\nks = -5.0\n", "x.toml").unwrap_err().to_string();
+        assert!(e.contains("plant.ks") && e.contains("[0, 10000000]"), "{e}");
+        let e = Scenario::from_toml_str("[plant]\nkss = 5.0\n", "x.toml").unwrap_err().to_string();
+        assert!(e.contains("kss") && e.contains("x.toml"), "{e}");
+        let e = Scenario::from_toml_str("[timing]\nsubstep_s = 0.00007\n", "x.toml").unwrap_err().to_string();
+        assert!(e.contains("timing.substep_s"), "{e}");
+        let e = Scenario::from_toml_str("mode = \"fast\"\n", "x.toml").unwrap_err().to_string();
+        assert!(e.contains("mode"), "{e}");
+        let e = Scenario::builtin("nope").unwrap_err().to_string();
+        assert!(e.contains("paper-lossless"), "{e}");
+    }
+
+    #[test]
+    fn overrides_merge() {
+        let s = Scenario::default().with_overrides("[controller.gains]\nk2 = 0.8\n", "o.toml").unwrap();
+        assert_eq!(s.controller.gains.k2, 0.8);
+        assert_eq!(s.controller.gains.k1, 0.18);
+        assert!(Scenario::default().with_overrides("[controller.gains]\nk2 = -1.0\n", "o.toml").is_err());
+    }
+}

@@ -1,0 +1,101 @@
+//! Sensor encodings of the emulated I/O board (MODEL.md §3), used by both sides.
+//!
+//! Resolvers are single-turn absolute: a count in `0..614_400` with zero at q = 0 and
+//! wrap-around at one revolution. The LVDT is a signed 16-bit ADC over ±50.8 mm around
+//! `x_c = 0.227 m`.
+
+use crate::constants::*;
+use core::f64::consts::{PI, TAU};
+
+/// One resolver count in radians, Δq = 2π/614 400.
+pub const RESOLVER_RAD_PER_COUNT: f64 = TAU / RESOLVER_COUNTS_PER_REV as f64;
+/// One LVDT LSB in metres, 0.1016/65 536.
+pub const LVDT_M_PER_LSB: f64 = LVDT_SPAN_M / 65_536.0;
+
+/// Encodes a joint angle as the resolver's raw count: `round(q/Δq)` wrapped into
+/// `0..614_400`. Non-finite angles give count 0 (a real resolver always reads something).
+pub fn angle_to_counts(q: f64) -> u32 {
+    if !q.is_finite() {
+        return 0;
+    }
+    let n = (q / RESOLVER_RAD_PER_COUNT + 0.5).floor();
+    let r = n.rem_euclid(RESOLVER_COUNTS_PER_REV as f64);
+    (r as u32) % RESOLVER_COUNTS_PER_REV
+}
+
+/// Decodes a raw resolver count to an angle in `(-π, π]`. Counts outside the resolver's
+/// range are reduced modulo one revolution.
+pub fn counts_to_angle(counts: u32) -> f64 {
+    let c = counts % RESOLVER_COUNTS_PER_REV;
+    let a = c as f64 * RESOLVER_RAD_PER_COUNT;
+    if a > PI { a - TAU } else { a }
+}
+
+/// Unwraps a decoded angle so it lies within ±π of `reference` (the previous sample), so
+/// that a joint crossing ±π does not look like a jump of one revolution.
+pub fn unwrap_near(angle: f64, reference: f64) -> f64 {
+    let d = (angle - reference + PI).rem_euclid(TAU) - PI;
+    reference + d
+}
+
+/// The quantised angle a resolver reports for true angle `q`: `Δq·floor(q/Δq + 0.5)`.
+pub fn quantize_angle(q: f64) -> f64 {
+    RESOLVER_RAD_PER_COUNT * (q / RESOLVER_RAD_PER_COUNT + 0.5).floor()
+}
+
+/// Encodes a mass position (plus optional noise already added) as the LVDT ADC code,
+/// clipped at the rails. Non-finite input reads as the upper rail.
+pub fn position_to_lvdt(xm: f64) -> i16 {
+    if !xm.is_finite() {
+        return LVDT_CODE_MAX as i16;
+    }
+    let code = ((xm - LVDT_CENTRE_M) / LVDT_M_PER_LSB + 0.5).floor();
+    code.clamp(LVDT_CODE_MIN as f64, LVDT_CODE_MAX as f64) as i16
+}
+
+/// Decodes an LVDT ADC code to metres: `x_c + code·LSB`.
+pub fn lvdt_to_position(code: i16) -> f64 {
+    LVDT_CENTRE_M + code as f64 * LVDT_M_PER_LSB
+}
+
+/// True when the code sits on either rail (open circuit or out of range).
+pub fn lvdt_at_rail(code: i16) -> bool {
+    code as i32 == LVDT_CODE_MIN || code as i32 == LVDT_CODE_MAX
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resolver_round_trip_within_half_count() {
+        for &q in &[0.0, 0.1, -0.1, 2.367282823716339, -1.626232880406169, 3.1, -3.1] {
+            let back = counts_to_angle(angle_to_counts(q));
+            assert!((back - q).abs() <= 0.5 * RESOLVER_RAD_PER_COUNT + 1e-15, "{q} -> {back}");
+            assert!((back - quantize_angle(q)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn resolver_wraps_at_one_revolution() {
+        assert_eq!(angle_to_counts(TAU), 0);
+        assert_eq!(angle_to_counts(-RESOLVER_RAD_PER_COUNT), RESOLVER_COUNTS_PER_REV - 1);
+        let a = counts_to_angle(RESOLVER_COUNTS_PER_REV - 1);
+        assert!((a + RESOLVER_RAD_PER_COUNT).abs() < 1e-12);
+        // Unwrapping across ±π keeps continuity.
+        let prev = PI - 1e-3;
+        let next = counts_to_angle(angle_to_counts(PI + 1e-3));
+        assert!((unwrap_near(next, prev) - (PI + 1e-3)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn lvdt_codes_and_rails() {
+        assert_eq!(position_to_lvdt(LVDT_CENTRE_M), 0);
+        let x = 0.232;
+        assert!((lvdt_to_position(position_to_lvdt(x)) - x).abs() <= 0.5 * LVDT_M_PER_LSB + 1e-15);
+        assert_eq!(position_to_lvdt(1.0), i16::MAX);
+        assert_eq!(position_to_lvdt(-1.0), i16::MIN);
+        assert!(lvdt_at_rail(position_to_lvdt(1.0)));
+        assert!(!lvdt_at_rail(position_to_lvdt(0.202)));
+    }
+}

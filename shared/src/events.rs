@@ -1,0 +1,18 @@
+//! Low-rate JSON events (start, RT settings, safe stops, faults, tuning) published on the
+//! events service and recorded by the bench. Built outside the real-time path only.
+
+use crate::clock::monotonic_ns;
+use crate::wire::EventRecord;
+use serde_json::{Map, Value, json};
+
+/// Builds an event record: `{"source":…, "kind":…, "t_ns":…, …fields}`.
+pub fn event(source: &str, kind: &str, fields: Value) -> EventRecord {
+    let mut obj = Map::new();
+    obj.insert("source".into(), json!(source));
+    obj.insert("kind".into(), json!(kind));
+    obj.insert("t_ns".into(), json!(monotonic_ns()));
+    if let Value::Object(f) = fields {
+        obj.extend(f);
+    }
+    EventRecord::new(&Value::Object(obj).to_string())
+}

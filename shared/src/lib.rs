@@ -1,0 +1,18 @@
+//! What every msr-hil process must agree on: the wire types that cross iceoryx2, the
+//! service names, the sensor encodings of the emulated I/O board, the configuration types
+//! and the physical constants of MODEL.md §4. Everything here is defined once; the plant
+//! daemon, the controller and the bench all use it.
+
+pub mod clock;
+pub mod config;
+pub mod constants;
+pub mod encoding;
+pub mod events;
+pub mod histogram;
+pub mod kinematics;
+pub mod rng;
+pub mod rt;
+pub mod services;
+pub mod wire;
+
+pub use config::{ConfigError, Scenario};

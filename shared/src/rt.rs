@@ -1,0 +1,170 @@
+//! Real-time setup that reports what it got: SCHED_FIFO, mlockall, CPU affinity and
+//! /dev/cpu_dma_latency, each tried and reported on its own, and whether the kernel is
+//! PREEMPT_RT. Nothing here fails the process: a bench on a non-RT box still runs, it
+//! just says plainly that it is degraded.
+
+use crate::config::RtConfig;
+use serde::Serialize;
+use std::fs::File;
+use std::io::Write;
+
+/// What the process actually got.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RtReport {
+    /// SCHED_FIFO priority obtained, or None (SCHED_OTHER).
+    pub fifo_priority: Option<u8>,
+    /// Why SCHED_FIFO was not obtained, if asked for.
+    pub fifo_error: Option<String>,
+    /// mlockall succeeded.
+    pub memory_locked: bool,
+    /// Why mlockall failed, if asked for.
+    pub mlock_error: Option<String>,
+    /// CPU pinned to.
+    pub cpu: Option<usize>,
+    /// Why pinning failed, if asked for.
+    pub cpu_error: Option<String>,
+    /// /dev/cpu_dma_latency held at 0.
+    pub dma_latency_held: bool,
+    /// Kernel release.
+    pub kernel: String,
+    /// The kernel is PREEMPT_RT.
+    pub preempt_rt: bool,
+}
+
+impl RtReport {
+    /// One line for the start-up message.
+    pub fn line(&self) -> String {
+        let sched = match (self.fifo_priority, &self.fifo_error) {
+            (Some(p), _) => format!("SCHED_FIFO {p}"),
+            (None, Some(e)) => format!("SCHED_OTHER (SCHED_FIFO refused: {e})"),
+            (None, None) => "SCHED_OTHER".to_string(),
+        };
+        let mem = match (self.memory_locked, &self.mlock_error) {
+            (true, _) => "memory locked".to_string(),
+            (false, Some(e)) => format!("memory NOT locked ({e})"),
+            (false, None) => "memory not locked".to_string(),
+        };
+        let cpu = match (self.cpu, &self.cpu_error) {
+            (Some(c), _) => format!("pinned to CPU {c}"),
+            (None, Some(e)) => format!("not pinned ({e})"),
+            (None, None) => "not pinned".to_string(),
+        };
+        let dma = if self.dma_latency_held { "cpu_dma_latency 0" } else { "cpu_dma_latency not held" };
+        let kernel = if self.preempt_rt {
+            format!("kernel {} PREEMPT_RT", self.kernel)
+        } else {
+            format!("kernel {} is NOT PREEMPT_RT: timing is degraded (expect ms-scale wake-up outliers)", self.kernel)
+        };
+        format!("{sched}, {mem}, {cpu}, {dma}; {kernel}")
+    }
+
+    /// The report as a JSON object.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+    }
+}
+
+/// Keeps /dev/cpu_dma_latency open (the request lasts while the file is open).
+#[derive(Debug)]
+pub struct RtGuard {
+    _dma: Option<File>,
+}
+
+/// The kernel release and whether it is PREEMPT_RT.
+pub fn kernel_info() -> (String, bool) {
+    let release = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim().to_string();
+    let version = std::fs::read_to_string("/proc/sys/kernel/version").unwrap_or_default();
+    let rt_flag = std::fs::read_to_string("/sys/kernel/realtime").map(|s| s.trim() == "1").unwrap_or(false);
+    let rt = rt_flag || version.contains("PREEMPT_RT") || version.contains("PREEMPT RT");
+    (release, rt)
+}
+
+fn errno() -> String {
+    std::io::Error::last_os_error().to_string()
+}
+
+/// Applies `cfg` to the calling thread/process. `allow_fifo` false forces SCHED_OTHER
+/// (lockstep). Never fails; the report says what was obtained.
+pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
+    let (kernel, preempt_rt) = kernel_info();
+    let mut r = RtReport {
+        fifo_priority: None,
+        fifo_error: None,
+        memory_locked: false,
+        mlock_error: None,
+        cpu: None,
+        cpu_error: None,
+        dma_latency_held: false,
+        kernel,
+        preempt_rt,
+    };
+    if cfg.lock_memory {
+        // SAFETY: plain syscall with constant flags.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+            r.memory_locked = true;
+        } else {
+            r.mlock_error = Some(errno());
+        }
+    }
+    if let Some(cpu) = cfg.cpu {
+        let ncpu = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        if cpu >= ncpu {
+            r.cpu_error = Some(format!("CPU {cpu} does not exist (this box has {ncpu})"));
+        } else {
+            // SAFETY: `set` is a valid, zeroed cpu_set_t; pid 0 is the calling thread.
+            let ok = unsafe {
+                let mut set: libc::cpu_set_t = core::mem::zeroed();
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+            };
+            if ok { r.cpu = Some(cpu) } else { r.cpu_error = Some(errno()) }
+        }
+    }
+    if cfg.priority > 0 {
+        if allow_fifo {
+            let p = libc::sched_param { sched_priority: cfg.priority as i32 };
+            // SAFETY: valid sched_param; pid 0 is the calling thread.
+            if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0 {
+                r.fifo_priority = Some(cfg.priority);
+            } else {
+                r.fifo_error = Some(errno());
+            }
+        } else {
+            r.fifo_error = Some("not used in lockstep (spin-waits must not starve the recorder)".into());
+        }
+    }
+    let mut dma = None;
+    if cfg.dma_latency {
+        if let Ok(mut f) = File::options().write(true).open("/dev/cpu_dma_latency")
+            && f.write_all(&0i32.to_ne_bytes()).is_ok()
+        {
+            r.dma_latency_held = true;
+            dma = Some(f);
+        }
+    }
+    (r, RtGuard { _dma: dma })
+}
+
+/// Pre-faults `bytes` of stack so that the real-time loop never takes a page fault on
+/// its stack after mlockall.
+#[inline(never)]
+pub fn prefault_stack<const N: usize>() {
+    let mut buf = [0u8; N];
+    // Keep the writes.
+    std::hint::black_box(&mut buf);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn report_says_what_it_got() {
+        let cfg = RtConfig { priority: 0, cpu: Some(9999), lock_memory: false, dma_latency: false };
+        let (r, _g) = apply(&cfg, true);
+        assert_eq!(r.fifo_priority, None);
+        assert!(r.cpu_error.as_deref().unwrap().contains("does not exist"));
+        let line = r.line();
+        assert!(line.contains("SCHED_OTHER") && line.contains("kernel"), "{line}");
+    }
+}

@@ -1,0 +1,260 @@
+//! Service names and quality of service, defined once for every participant.
+//!
+//! Every name carries the bench *instance* (`msr-hil/<instance>/sensor`, ...), so two
+//! benches on one box, or tests running in parallel, never collide. Every participant
+//! opens a service through the functions here, so the QoS always matches.
+
+use crate::config::TimeMode;
+use crate::wire::{Command, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame};
+use core::time::Duration;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+/// The iceoryx2 service flavour used everywhere: inter-process, shared memory.
+pub type Ipc = ipc::Service;
+
+/// A publish-subscribe port factory for payload `T`.
+pub type PubSub<T> = PortFactory<Ipc, T, ()>;
+
+/// Errors while creating a node or opening a service.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The instance name is not usable in a service name.
+    #[error("invalid bench instance name {0:?}: use 1 to 64 characters from [A-Za-z0-9_-]")]
+    BadInstance(String),
+    /// iceoryx2 refused to create the node.
+    #[error("cannot create the iceoryx2 node {name:?}: {reason}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// iceoryx2 refused to open or create a service.
+    #[error("cannot open iceoryx2 service {service:?}: {reason}")]
+    Service {
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// iceoryx2 refused to create a port.
+    #[error("cannot create a {port} on {service:?}: {reason}")]
+    Port {
+        /// Port kind.
+        port: &'static str,
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+}
+
+/// Largest subscriber buffer a service allows, in samples. The recorder asks for this
+/// much: at 10 kHz it is 1.6 s of data, far more than the recorder ever lags.
+pub const RECORDER_BUFFER: usize = 16_384;
+/// Buffer of a hot-path subscriber (controller ← sensor, plant ← command).
+pub const HOT_BUFFER: usize = 64;
+/// Subscribers per service: the hot-path peer, the recorder, and two tools.
+pub const MAX_SUBSCRIBERS: usize = 4;
+/// Publishers per service (one owner, plus a spare for fault injection and restarts).
+pub const MAX_PUBLISHERS: usize = 2;
+/// Nodes that may open one service.
+pub const MAX_NODES: usize = 8;
+/// In lockstep, how long a publisher waits for a full subscriber before it gives up on
+/// that subscriber for this sample (a dead subscriber must not hang the plant).
+pub const LOCKSTEP_BACKPRESSURE_GIVE_UP: Duration = Duration::from_millis(200);
+
+/// Checks a bench instance name.
+pub fn validate_instance(instance: &str) -> Result<(), ServiceError> {
+    let ok = !instance.is_empty()
+        && instance.len() <= 64
+        && instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if ok { Ok(()) } else { Err(ServiceError::BadInstance(instance.to_string())) }
+}
+
+/// The names of one bench instance's services.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    instance: String,
+}
+
+impl ServiceNames {
+    /// Names for `instance`, validated.
+    pub fn new(instance: &str) -> Result<Self, ServiceError> {
+        validate_instance(instance)?;
+        Ok(Self { instance: instance.to_string() })
+    }
+    /// The instance name.
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+    fn name(&self, leaf: &str) -> String {
+        format!("msr-hil/{}/{}", self.instance, leaf)
+    }
+    /// Sensor frames, plant → controller.
+    pub fn sensor(&self) -> String {
+        self.name("sensor")
+    }
+    /// Commands, controller → plant.
+    pub fn command(&self) -> String {
+        self.name("command")
+    }
+    /// Controller telemetry.
+    pub fn controller_telemetry(&self) -> String {
+        self.name("controller-telemetry")
+    }
+    /// Plant truth.
+    pub fn plant_truth(&self) -> String {
+        self.name("plant-truth")
+    }
+    /// Low-rate JSON events from every process.
+    pub fn events(&self) -> String {
+        self.name("events")
+    }
+    /// Live tuning requests (controller is the server).
+    pub fn tuning(&self) -> String {
+        self.name("tuning")
+    }
+}
+
+/// Creates an iceoryx2 node named `name` with iceoryx2's own signal handling off (the
+/// processes handle SIGINT/SIGTERM themselves), after cleaning up resources that dead
+/// nodes (e.g. killed with SIGKILL) left behind.
+pub fn create_node(name: &str) -> Result<Node<Ipc>, ServiceError> {
+    let err = |reason: String| ServiceError::Node { name: name.to_string(), reason };
+    let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| err(format!("{e:?}")))?;
+    let _ = node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+fn open<T>(node: &Node<Ipc>, name: &str, mode: TimeMode, history: usize) -> Result<PubSub<T>, ServiceError>
+where
+    T: core::fmt::Debug + ZeroCopySend + 'static,
+{
+    let err = |reason: String| ServiceError::Service { service: name.to_string(), reason };
+    let sname = ServiceName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    node.service_builder(&sname)
+        .publish_subscribe::<T>()
+        // Realtime: a slow reader loses its oldest samples (counted as sequence gaps) and
+        // the real-time writer never blocks. Lockstep: nothing is ever dropped; writers
+        // wait for slow readers (see `publisher`).
+        .enable_safe_overflow(mode == TimeMode::Realtime)
+        .subscriber_max_buffer_size(RECORDER_BUFFER)
+        .subscriber_max_borrowed_samples(4)
+        .history_size(history)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_publishers(MAX_PUBLISHERS)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .map_err(|e| err(format!("{e:?}")))
+}
+
+/// The bench's services, opened with the QoS of `mode`.
+pub struct BenchServices {
+    /// Names.
+    pub names: ServiceNames,
+    /// Time mode the services were opened for.
+    pub mode: TimeMode,
+    /// Sensor frames.
+    pub sensor: PubSub<SensorFrame>,
+    /// Commands.
+    pub command: PubSub<Command>,
+    /// Controller telemetry.
+    pub controller_telemetry: PubSub<ControllerTelemetry>,
+    /// Plant truth.
+    pub plant_truth: PubSub<PlantTruth>,
+    /// Events.
+    pub events: PubSub<EventRecord>,
+}
+
+impl core::fmt::Debug for BenchServices {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("BenchServices").field("names", &self.names).field("mode", &self.mode).finish()
+    }
+}
+
+impl BenchServices {
+    /// Opens (or creates) all five publish-subscribe services of an instance.
+    pub fn open(node: &Node<Ipc>, names: &ServiceNames, mode: TimeMode) -> Result<Self, ServiceError> {
+        Ok(Self {
+            names: names.clone(),
+            mode,
+            sensor: open(node, &names.sensor(), mode, 1)?,
+            command: open(node, &names.command(), mode, 0)?,
+            controller_telemetry: open(node, &names.controller_telemetry(), mode, 0)?,
+            plant_truth: open(node, &names.plant_truth(), mode, 0)?,
+            events: open(node, &names.events(), mode, 0)?,
+        })
+    }
+}
+
+/// Creates a publisher on `service` with the backpressure behaviour of `mode`: in
+/// realtime the sample goes to whoever has room (safe overflow); in lockstep the
+/// publisher waits for a full subscriber, but gives up on it after
+/// [`LOCKSTEP_BACKPRESSURE_GIVE_UP`] so a dead reader cannot hang the writer.
+pub fn publisher<T>(
+    service: &PubSub<T>,
+    mode: TimeMode,
+    name: &str,
+) -> Result<iceoryx2::port::publisher::Publisher<Ipc, T, ()>, ServiceError>
+where
+    T: core::fmt::Debug + ZeroCopySend + 'static,
+{
+    let b = service.publisher_builder().max_loaned_samples(2);
+    let b = match mode {
+        TimeMode::Realtime => b.backpressure_strategy(BackpressureStrategy::DiscardData),
+        TimeMode::Lockstep => b
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(|info: &BackpressureInfo| {
+                if info.elapsed_time >= LOCKSTEP_BACKPRESSURE_GIVE_UP {
+                    BackpressureAction::DiscardData
+                } else {
+                    if info.retries > 64 {
+                        std::thread::yield_now();
+                    }
+                    BackpressureAction::Retry
+                }
+            }),
+    };
+    b.create().map_err(|e| ServiceError::Port { port: "publisher", service: name.to_string(), reason: format!("{e:?}") })
+}
+
+/// Creates a subscriber on `service` with a buffer of `buffer` samples.
+pub fn subscriber<T>(
+    service: &PubSub<T>,
+    buffer: usize,
+    name: &str,
+) -> Result<iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>, ServiceError>
+where
+    T: core::fmt::Debug + ZeroCopySend + 'static,
+{
+    service
+        .subscriber_builder()
+        .buffer_size(buffer.min(RECORDER_BUFFER))
+        .create()
+        .map_err(|e| ServiceError::Port { port: "subscriber", service: name.to_string(), reason: format!("{e:?}") })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn instance_names_are_checked() {
+        assert!(ServiceNames::new("bench-1_a").is_ok());
+        for bad in ["", "a/b", "a b", &"x".repeat(65)] {
+            let e = ServiceNames::new(bad).unwrap_err().to_string();
+            assert!(e.contains("[A-Za-z0-9_-]"), "{e}");
+        }
+        let n = ServiceNames::new("t1").unwrap();
+        assert_eq!(n.sensor(), "msr-hil/t1/sensor");
+        assert_ne!(n.sensor(), ServiceNames::new("t2").unwrap().sensor());
+    }
+}

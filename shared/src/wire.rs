@@ -1,0 +1,385 @@
+//! The payloads that cross iceoryx2. All are `#[repr(C)]`, `Copy`, fixed size and carry an
+//! explicit `type_name`, so any process (or language) with the same layout can read them.
+//! Every payload starts with a [`Header`]: a per-publisher sequence number and the
+//! CLOCK_MONOTONIC time of publication, which is system-wide, so every latency can be
+//! computed from the data itself.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Common header: sequence number (starts at 0 and increases by one per sample of this
+/// publisher) and the CLOCK_MONOTONIC stamp at which the sample was sent, in ns.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("msr::Header")]
+pub struct Header {
+    /// Sequence number of this publisher's samples.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC at send, ns.
+    pub stamp_ns: u64,
+}
+
+/// Amplifier status bits ([`SensorFrame::amp_status`], [`PlantTruth::amp_status`]).
+pub mod amp {
+    /// The amplifier is enabled and drives torque.
+    pub const ENABLED: u32 = 1 << 0;
+    /// The fault latch is set; the amplifier outputs zero until cleared.
+    pub const FAULT: u32 = 1 << 1;
+    /// The commanded torque exceeded the amplifier limit and was clipped.
+    pub const LIMITING: u32 = 1 << 2;
+    /// The fault was latched by the command watchdog.
+    pub const WATCHDOG: u32 = 1 << 3;
+    /// The fault was latched by a trip (over-current, injected trip).
+    pub const TRIP: u32 = 1 << 4;
+    /// The fault was latched because a command was not finite.
+    pub const BAD_COMMAND: u32 = 1 << 5;
+}
+
+/// Flags of the I/O board in [`SensorFrame::board_flags`].
+pub mod board {
+    /// This is the last frame of the run: the controller should stop cleanly.
+    pub const END_OF_RUN: u32 = 1 << 0;
+    /// The command watchdog has tripped (amplifiers latched in fault).
+    pub const WATCHDOG_TRIPPED: u32 = 1 << 1;
+    /// The plant runs in lockstep: it waits for the command of this frame.
+    pub const LOCKSTEP: u32 = 1 << 2;
+}
+
+/// What the real I/O board gives the controller, once per plant tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("msr::SensorFrame")]
+pub struct SensorFrame {
+    /// Header; `seq` is the frame number.
+    pub header: Header,
+    /// CLOCK_MONOTONIC at which the registers were latched, ns.
+    pub sample_ns: u64,
+    /// Simulated plant time of the sample, ns.
+    pub plant_time_ns: u64,
+    /// Raw resolver counts (0..614 400), joint 1 then joint 2.
+    pub resolver_counts: [u32; 2],
+    /// Amplifier status bits, see [`amp`].
+    pub amp_status: [u32; 2],
+    /// Board flags, see [`board`].
+    pub board_flags: u32,
+    /// LVDT ADC code (signed 16-bit, −32768..=32767).
+    pub lvdt_code: i16,
+    /// Padding, zero.
+    pub reserved: u16,
+}
+
+/// Flags of a [`Command`].
+pub mod cmd {
+    /// Ask the amplifiers to clear a latched fault (honoured only with `enable == 0`).
+    pub const CLEAR_FAULT: u32 = 1 << 0;
+    /// The controller has stopped (safe stop or end of run); this is its last command.
+    pub const FINAL: u32 = 1 << 1;
+}
+
+/// The controller's command to the amplifiers.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("msr::Command")]
+pub struct Command {
+    /// Header; `seq` is the controller's command number.
+    pub header: Header,
+    /// `seq` of the sensor frame this command was computed from.
+    pub sensor_seq: u64,
+    /// `sample_ns` of that frame.
+    pub sensor_sample_ns: u64,
+    /// CLOCK_MONOTONIC at which the controller read the frame, ns.
+    pub read_ns: u64,
+    /// Torque command after saturation, N·m.
+    pub torque: [f64; 2],
+    /// 1 to enable the amplifiers, 0 to disable.
+    pub enable: u32,
+    /// Flags, see [`cmd`].
+    pub flags: u32,
+}
+
+/// Controller status codes ([`ControllerTelemetry::status`]); also the safe-stop reasons.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerStatus {
+    /// Waiting for the first sensor frame.
+    Starting = 0,
+    /// Running normally.
+    Running = 1,
+    /// Stopped cleanly at the end of the run.
+    Finished = 2,
+    /// Safe stop: no new sensor frame for too many cycles.
+    StaleSensor = 3,
+    /// Safe stop: a sensor reading failed its sanity check.
+    InvalidInput = 4,
+    /// Safe stop: the computed torque was not finite.
+    InvalidOutput = 5,
+    /// Safe stop: the plant process vanished.
+    PlantGone = 6,
+    /// Safe stop: too many deadline overruns.
+    Overruns = 7,
+    /// Safe stop: Ctrl-C or SIGTERM.
+    Interrupted = 8,
+    /// Safe stop: the amplifiers reported a latched fault.
+    AmplifierFault = 9,
+}
+
+impl ControllerStatus {
+    /// Every status, in code order.
+    pub const ALL: [ControllerStatus; 10] = [
+        Self::Starting,
+        Self::Running,
+        Self::Finished,
+        Self::StaleSensor,
+        Self::InvalidInput,
+        Self::InvalidOutput,
+        Self::PlantGone,
+        Self::Overruns,
+        Self::Interrupted,
+        Self::AmplifierFault,
+    ];
+
+    /// The status for a code, if known.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
+
+    /// Short machine-readable name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Starting => "starting",
+            Self::Running => "running",
+            Self::Finished => "finished",
+            Self::StaleSensor => "stale-sensor",
+            Self::InvalidInput => "invalid-input",
+            Self::InvalidOutput => "invalid-output",
+            Self::PlantGone => "plant-gone",
+            Self::Overruns => "overruns",
+            Self::Interrupted => "interrupted",
+            Self::AmplifierFault => "amplifier-fault",
+        }
+    }
+
+    /// True for the statuses that end the loop with a safe stop.
+    pub fn is_safe_stop(self) -> bool {
+        !matches!(self, Self::Starting | Self::Running | Self::Finished)
+    }
+
+    /// Process exit code for this final status (documented in `controller --help`).
+    pub fn exit_code(self) -> i32 {
+        match self {
+            Self::Starting | Self::Running | Self::Finished => 0,
+            other => 10 + other as i32,
+        }
+    }
+}
+
+/// Control law selector in telemetry.
+pub mod law {
+    /// The paper's adaptive Lyapunov-based law.
+    pub const ADAPTIVE: u32 = 0;
+    /// The task-space PD set-point baseline.
+    pub const PD: u32 = 1;
+}
+
+/// Controller internals for one cycle. Only the recorder and the tools read these.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("msr::ControllerTelemetry")]
+pub struct ControllerTelemetry {
+    /// Header; `seq` is the cycle number.
+    pub header: Header,
+    /// `seq` of the sensor frame used this cycle.
+    pub sensor_seq: u64,
+    /// `sample_ns` of that frame.
+    pub sensor_sample_ns: u64,
+    /// CLOCK_MONOTONIC when the cycle started reading, ns.
+    pub read_ns: u64,
+    /// Deadline of this cycle (realtime) or 0 (lockstep), ns.
+    pub deadline_ns: u64,
+    /// Wake lateness: actual wake − deadline, ns (0 in lockstep).
+    pub wake_lateness_ns: i64,
+    /// Compute time from read to command sent, ns.
+    pub compute_ns: u64,
+    /// Sample age at read: read − sample, ns.
+    pub sample_age_ns: i64,
+    /// Overruns counted so far.
+    pub overruns: u64,
+    /// [`ControllerStatus`] code.
+    pub status: u32,
+    /// [`law`] code.
+    pub law: u32,
+    /// Measured joint angles, rad.
+    pub q: [f64; 2],
+    /// Backward-difference joint velocities, rad/s.
+    pub qdot: [f64; 2],
+    /// Measured mass position, m.
+    pub xm: f64,
+    /// Backward-difference mass velocity, m/s.
+    pub xmdot: f64,
+    /// Mass error em = xmd − xm, m.
+    pub em: f64,
+    /// Filter state ef.
+    pub ef: f64,
+    /// Filter derivative ėf.
+    pub ef_dot: f64,
+    /// Filtered mass error ηm.
+    pub eta_m: f64,
+    /// Desired tip trajectory xrd1, m.
+    pub xrd1: f64,
+    /// Its derivative ẋrd1, m/s.
+    pub xrd1_dot: f64,
+    /// Measured tip position xr, m.
+    pub xr: [f64; 2],
+    /// Tip error er = xrd − xr, m.
+    pub er: [f64; 2],
+    /// Filtered tip error rr.
+    pub rr: [f64; 2],
+    /// θ̂dk before this cycle's update.
+    pub theta_dk: f64,
+    /// θ̂r before this cycle's update.
+    pub theta_r: [f64; 10],
+    /// Measured contact flag Λ (0 or 1).
+    pub contact: f64,
+    /// Task-space force F, N.
+    pub force: [f64; 2],
+    /// Torque computed by the law, before saturation, N·m.
+    pub tau_computed: [f64; 2],
+    /// Torque sent after saturation, N·m.
+    pub tau_applied: [f64; 2],
+}
+
+/// Bits of [`PlantTruth::active_faults`] are owned by the fault-injection layer; this is
+/// the number of distinct fault slots.
+pub const MAX_FAULT_SLOTS: usize = 64;
+
+/// The plant's true state for one published tick. Only the recorder and tools read it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("msr::PlantTruth")]
+pub struct PlantTruth {
+    /// Header; `seq` matches the sensor frame published at the same tick.
+    pub header: Header,
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// Substeps integrated so far.
+    pub substeps: u64,
+    /// True joint angles, rad.
+    pub q: [f64; 2],
+    /// True joint velocities, rad/s.
+    pub qdot: [f64; 2],
+    /// True mass position, m.
+    pub xm: f64,
+    /// True mass velocity, m/s.
+    pub xmdot: f64,
+    /// True tip position, m.
+    pub xr: [f64; 2],
+    /// Contact force Fm on the mass, N.
+    pub contact_force: f64,
+    /// Penetration δ = xr1 − xm, m (negative: no contact).
+    pub penetration: f64,
+    /// Total mechanical energy (kinetic + spring + contact), J.
+    pub energy: f64,
+    /// Torque the amplifiers were commanded (last command received), N·m.
+    pub tau_commanded: [f64; 2],
+    /// Torque the amplifiers actually deliver, N·m.
+    pub tau_applied: [f64; 2],
+    /// Amplifier status bits, see [`amp`].
+    pub amp_status: [u32; 2],
+    /// Board flags, see [`board`].
+    pub board_flags: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Active fault slots, one bit per fault of the scenario.
+    pub active_faults: u64,
+    /// `seq` of the command in force (u64::MAX before the first).
+    pub command_seq: u64,
+    /// `sensor_sample_ns` of the command in force, ns.
+    pub command_sample_ns: u64,
+    /// CLOCK_MONOTONIC at which the plant first applied the command in force, ns.
+    pub command_applied_ns: u64,
+    /// CLOCK_MONOTONIC at which the plant received the command in force, ns.
+    pub command_received_ns: u64,
+    /// `header.stamp_ns` of the command in force (its send time), ns.
+    pub command_sent_ns: u64,
+    /// Commands received so far.
+    pub commands_received: u64,
+}
+
+/// Size of the text in an [`EventRecord`].
+pub const EVENT_TEXT_LEN: usize = 480;
+
+/// A low-rate event (start, RT settings obtained, safe stop, fault activation) as a
+/// fixed-size JSON text. Published outside the real-time path only.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("msr::EventRecord")]
+pub struct EventRecord {
+    /// Header.
+    pub header: Header,
+    /// Length of the valid bytes in `text`.
+    pub len: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// UTF-8 JSON object, truncated to fit.
+    pub text: [u8; EVENT_TEXT_LEN],
+}
+
+impl Default for EventRecord {
+    fn default() -> Self {
+        Self { header: Header::default(), len: 0, reserved: 0, text: [0; EVENT_TEXT_LEN] }
+    }
+}
+
+impl EventRecord {
+    /// An event holding `text`, truncated at a character boundary to fit.
+    pub fn new(text: &str) -> Self {
+        let mut e = Self::default();
+        let mut n = text.len().min(EVENT_TEXT_LEN);
+        while !text.is_char_boundary(n) {
+            n -= 1;
+        }
+        e.text[..n].copy_from_slice(&text.as_bytes()[..n]);
+        e.len = n as u32;
+        e
+    }
+
+    /// The event text.
+    pub fn text(&self) -> &str {
+        let n = (self.len as usize).min(EVENT_TEXT_LEN);
+        core::str::from_utf8(&self.text[..n]).unwrap_or("<invalid utf-8>")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn payload_sizes_are_fixed_and_aligned() {
+        assert_eq!(core::mem::size_of::<Header>(), 16);
+        assert_eq!(core::mem::size_of::<SensorFrame>() % 8, 0);
+        assert_eq!(core::mem::size_of::<Command>() % 8, 0);
+        assert_eq!(core::mem::size_of::<ControllerTelemetry>() % 8, 0);
+        assert_eq!(core::mem::size_of::<PlantTruth>() % 8, 0);
+        assert_eq!(unsafe { <SensorFrame as ZeroCopySend>::type_name() }, "msr::SensorFrame");
+    }
+
+    #[test]
+    fn status_codes_round_trip_and_exit_codes_are_distinct() {
+        let mut codes = std::collections::HashSet::new();
+        for s in ControllerStatus::ALL {
+            assert_eq!(ControllerStatus::from_code(s as u32), Some(s));
+            if s.is_safe_stop() {
+                assert!(codes.insert(s.exit_code()));
+                assert!(s.exit_code() > 10);
+            }
+        }
+    }
+
+    #[test]
+    fn event_text_truncates_on_char_boundary() {
+        let long = "é".repeat(400);
+        let e = EventRecord::new(&long);
+        assert!(e.text().len() <= EVENT_TEXT_LEN);
+        assert!(e.text().chars().all(|c| c == 'é'));
+    }
+}
