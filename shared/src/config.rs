@@ -41,7 +41,9 @@ pub enum ConfigError {
         message: String,
     },
     /// No built-in scenario of that name.
-    #[error("unknown scenario {name:?}; built-in scenarios: {known}; or give a path to a .toml file")]
+    #[error(
+        "unknown scenario {name:?}; built-in scenarios: {known}; or give a path to a .toml file"
+    )]
     UnknownScenario {
         /// Name asked for.
         name: String,
@@ -51,7 +53,11 @@ pub enum ConfigError {
 }
 
 fn invalid(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
-    ConfigError::Invalid { field: field.to_string(), value: value.to_string(), allowed: allowed.to_string() }
+    ConfigError::Invalid {
+        field: field.to_string(),
+        value: value.to_string(),
+        allowed: allowed.to_string(),
+    }
 }
 
 /// Checks that `v` is finite and within `[lo, hi]`.
@@ -59,7 +65,11 @@ pub fn check_range(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigEr
     if v.is_finite() && v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(invalid(field, v, &format!("a finite number in [{lo}, {hi}]")))
+        Err(invalid(
+            field,
+            v,
+            &format!("a finite number in [{lo}, {hi}]"),
+        ))
     }
 }
 
@@ -99,7 +109,11 @@ impl std::str::FromStr for TimeMode {
         match s {
             "realtime" => Ok(Self::Realtime),
             "lockstep" => Ok(Self::Lockstep),
-            other => Err(invalid("mode", format!("{other:?}"), "\"realtime\" or \"lockstep\"")),
+            other => Err(invalid(
+                "mode",
+                format!("{other:?}"),
+                "\"realtime\" or \"lockstep\"",
+            )),
         }
     }
 }
@@ -118,7 +132,11 @@ pub struct TimingConfig {
 
 impl Default for TimingConfig {
     fn default() -> Self {
-        Self { control_period_s: DEFAULT_CONTROL_PERIOD_S, substep_s: DEFAULT_SUBSTEP_S, plant_period_s: 0.25e-3 }
+        Self {
+            control_period_s: DEFAULT_CONTROL_PERIOD_S,
+            substep_s: DEFAULT_SUBSTEP_S,
+            plant_period_s: 0.25e-3,
+        }
     }
 }
 
@@ -140,7 +158,10 @@ impl TimingConfig {
             return Err(invalid(
                 "timing.substep_s",
                 self.substep_s,
-                &format!("a divisor of timing.control_period_s = {} s (a whole number of substeps per period)", self.control_period_s),
+                &format!(
+                    "a divisor of timing.control_period_s = {} s (a whole number of substeps per period)",
+                    self.control_period_s
+                ),
             ));
         }
         Ok(())
@@ -208,15 +229,27 @@ impl Default for PlantConfig {
 impl PlantConfig {
     /// Contact damping in force (0 when `lossless`).
     pub fn effective_contact_damping(&self) -> f64 {
-        if self.lossless { 0.0 } else { self.contact_damping }
+        if self.lossless {
+            0.0
+        } else {
+            self.contact_damping
+        }
     }
     /// Mass damping in force (0 when `lossless`).
     pub fn effective_mass_damping(&self) -> f64 {
-        if self.lossless { 0.0 } else { self.mass_damping }
+        if self.lossless {
+            0.0
+        } else {
+            self.mass_damping
+        }
     }
     /// Joint friction in force (0 when `lossless`).
     pub fn effective_joint_friction(&self) -> [f64; 2] {
-        if self.lossless { [0.0, 0.0] } else { self.joint_friction }
+        if self.lossless {
+            [0.0, 0.0]
+        } else {
+            self.joint_friction
+        }
     }
     /// The true θr of this plant, in the column order of MODEL.md §2.8.
     pub fn theta_r_true(&self) -> [f64; 10] {
@@ -257,11 +290,24 @@ impl PlantConfig {
         let r = (self.xr0[0].powi(2) + self.xr0[1].powi(2)).sqrt();
         let (lo, hi) = ((self.l1 - self.l2).abs(), self.l1 + self.l2);
         if !(r > lo + 1e-3 && r < hi - 1e-3) {
-            return Err(invalid("plant.xr0", format!("{:?} (|xr0| = {r:.4} m)", self.xr0), &format!("a point the arm reaches without being singular: {lo:.3} m < |xr0| < {hi:.3} m")));
+            return Err(invalid(
+                "plant.xr0",
+                format!("{:?} (|xr0| = {r:.4} m)", self.xr0),
+                &format!(
+                    "a point the arm reaches without being singular: {lo:.3} m < |xr0| < {hi:.3} m"
+                ),
+            ));
         }
         check_range("plant.xm0", self.xm0, self.x0 - 0.05, self.x0 + 0.1)?;
         if self.xm0 < self.xr0[0] {
-            return Err(invalid("plant.xm0", self.xm0, &format!("≥ plant.xr0[0] = {} (the tip must start on the robot's side of the mass)", self.xr0[0])));
+            return Err(invalid(
+                "plant.xm0",
+                self.xm0,
+                &format!(
+                    "≥ plant.xr0[0] = {} (the tip must start on the robot's side of the mass)",
+                    self.xr0[0]
+                ),
+            ));
         }
         Ok(())
     }
@@ -298,11 +344,24 @@ impl Default for DeviceConfig {
 
 impl DeviceConfig {
     fn validate(&self) -> Result<(), ConfigError> {
-        check_pos("devices.torque_limit_nm[0]", self.torque_limit_nm[0], 1000.0)?;
-        check_pos("devices.torque_limit_nm[1]", self.torque_limit_nm[1], 1000.0)?;
+        check_pos(
+            "devices.torque_limit_nm[0]",
+            self.torque_limit_nm[0],
+            1000.0,
+        )?;
+        check_pos(
+            "devices.torque_limit_nm[1]",
+            self.torque_limit_nm[1],
+            1000.0,
+        )?;
         check_range("devices.amp_bandwidth_hz", self.amp_bandwidth_hz, 0.0, 1e5)?;
         check_range("devices.lvdt_noise_m", self.lvdt_noise_m, 0.0, 0.01)?;
-        check_range("devices.watchdog_timeout_s", self.watchdog_timeout_s, 1e-3, 60.0)?;
+        check_range(
+            "devices.watchdog_timeout_s",
+            self.watchdog_timeout_s,
+            1e-3,
+            60.0,
+        )?;
         Ok(())
     }
 }
@@ -363,7 +422,9 @@ impl Default for Gains {
             alpha3: 0.01,
             alpha: [60.0, 90.0],
             gamma: 90.0,
-            gamma_r: [4.01e12, 1.2e7, 0.2, 3.3e12, 6e6, 0.1, 2.4e11, 7e5, 0.1, 2.35e11],
+            gamma_r: [
+                4.01e12, 1.2e7, 0.2, 3.3e12, 6e6, 0.1, 2.4e11, 7e5, 0.1, 2.35e11,
+            ],
         }
     }
 }
@@ -375,7 +436,12 @@ impl Gains {
         check_range("controller.gains.k2", self.k2, 0.0, 100.0)?;
         for i in 0..2 {
             check_range(&format!("controller.gains.k3[{i}]"), self.k3[i], 0.0, 1e5)?;
-            check_range(&format!("controller.gains.alpha[{i}]"), self.alpha[i], 0.0, 1e4)?;
+            check_range(
+                &format!("controller.gains.alpha[{i}]"),
+                self.alpha[i],
+                0.0,
+                1e4,
+            )?;
         }
         check_range("controller.gains.alpha1", self.alpha1, 0.0, 1e4)?;
         check_range("controller.gains.alpha2", self.alpha2, 0.0, 1e4)?;
@@ -436,12 +502,34 @@ impl Default for SafetyConfig {
 impl SafetyConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         if !(1..=1_000_000).contains(&self.stale_cycles) {
-            return Err(invalid("controller.safety.stale_cycles", self.stale_cycles, "an integer in [1, 1000000]"));
+            return Err(invalid(
+                "controller.safety.stale_cycles",
+                self.stale_cycles,
+                "an integer in [1, 1000000]",
+            ));
         }
-        check_range("controller.safety.lockstep_timeout_s", self.lockstep_timeout_s, 0.01, 600.0)?;
-        check_pos("controller.safety.max_joint_speed_rad_s", self.max_joint_speed_rad_s, 1e4)?;
-        check_pos("controller.safety.max_mass_speed_m_s", self.max_mass_speed_m_s, 1e4)?;
-        check_range("controller.safety.min_abs_sin_q2", self.min_abs_sin_q2, 0.0, 0.9)?;
+        check_range(
+            "controller.safety.lockstep_timeout_s",
+            self.lockstep_timeout_s,
+            0.01,
+            600.0,
+        )?;
+        check_pos(
+            "controller.safety.max_joint_speed_rad_s",
+            self.max_joint_speed_rad_s,
+            1e4,
+        )?;
+        check_pos(
+            "controller.safety.max_mass_speed_m_s",
+            self.max_mass_speed_m_s,
+            1e4,
+        )?;
+        check_range(
+            "controller.safety.min_abs_sin_q2",
+            self.min_abs_sin_q2,
+            0.0,
+            0.9,
+        )?;
         Ok(())
     }
 }
@@ -521,7 +609,10 @@ impl ControllerConfig {
     /// The saturation level per joint: min(motor limit, artificial limit).
     pub fn saturation_nm(&self) -> [f64; 2] {
         match self.artificial_limit_nm {
-            Some(a) => [self.torque_limit_nm[0].min(a[0]), self.torque_limit_nm[1].min(a[1])],
+            Some(a) => [
+                self.torque_limit_nm[0].min(a[0]),
+                self.torque_limit_nm[1].min(a[1]),
+            ],
             None => self.torque_limit_nm,
         }
     }
@@ -534,22 +625,43 @@ impl ControllerConfig {
         check_range("controller.l2", self.l2, 0.05, 2.0)?;
         let [lo, hi] = self.theta_dk_bounds;
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-            return Err(invalid("controller.theta_dk_bounds", format!("{:?}", self.theta_dk_bounds), "[lo, hi] with lo < hi, finite"));
+            return Err(invalid(
+                "controller.theta_dk_bounds",
+                format!("{:?}", self.theta_dk_bounds),
+                "[lo, hi] with lo < hi, finite",
+            ));
         }
-        check_range("controller.theta_dk_layer", self.theta_dk_layer, 0.0, (hi - lo) / 2.0)?;
+        check_range(
+            "controller.theta_dk_layer",
+            self.theta_dk_layer,
+            0.0,
+            (hi - lo) / 2.0,
+        )?;
         check_range("controller.theta_dk0", self.theta_dk0, lo, hi)?;
         for i in 0..10 {
             let (l, h) = (self.theta_r_lo[i], self.theta_r_hi[i]);
             if !(l.is_finite() && h.is_finite() && l <= h) {
-                return Err(invalid(&format!("controller.theta_r_lo[{i}] / theta_r_hi[{i}]"), format!("[{l}, {h}]"), "finite bounds with lo ≤ hi"));
+                return Err(invalid(
+                    &format!("controller.theta_r_lo[{i}] / theta_r_hi[{i}]"),
+                    format!("[{l}, {h}]"),
+                    "finite bounds with lo ≤ hi",
+                ));
             }
             check_range(&format!("controller.theta_r0[{i}]"), self.theta_r0[i], l, h)?;
         }
         check_range("controller.ef0", self.ef0, -10.0, 10.0)?;
         for i in 0..2 {
-            check_pos(&format!("controller.torque_limit_nm[{i}]"), self.torque_limit_nm[i], MOTOR_TORQUE_LIMIT_NM[i])?;
+            check_pos(
+                &format!("controller.torque_limit_nm[{i}]"),
+                self.torque_limit_nm[i],
+                MOTOR_TORQUE_LIMIT_NM[i],
+            )?;
             if let Some(a) = self.artificial_limit_nm {
-                check_pos(&format!("controller.artificial_limit_nm[{i}]"), a[i], MOTOR_TORQUE_LIMIT_NM[i])?;
+                check_pos(
+                    &format!("controller.artificial_limit_nm[{i}]"),
+                    a[i],
+                    MOTOR_TORQUE_LIMIT_NM[i],
+                )?;
             }
         }
         self.safety.validate()
@@ -574,12 +686,20 @@ pub struct RtConfig {
 impl RtConfig {
     fn validate(&self, field: &str) -> Result<(), ConfigError> {
         if self.priority > 99 {
-            return Err(invalid(&format!("{field}.priority"), self.priority, "0 (SCHED_OTHER) or 1..=99 (SCHED_FIFO)"));
+            return Err(invalid(
+                &format!("{field}.priority"),
+                self.priority,
+                "0 (SCHED_OTHER) or 1..=99 (SCHED_FIFO)",
+            ));
         }
         if let Some(c) = self.cpu
             && c >= 1024
         {
-            return Err(invalid(&format!("{field}.cpu"), c, "a CPU index below 1024"));
+            return Err(invalid(
+                &format!("{field}.cpu"),
+                c,
+                "a CPU index below 1024",
+            ));
         }
         Ok(())
     }
@@ -598,8 +718,18 @@ pub struct RtSettings {
 impl Default for RtSettings {
     fn default() -> Self {
         Self {
-            plant: RtConfig { priority: 70, cpu: Some(0), lock_memory: true, dma_latency: true },
-            controller: RtConfig { priority: 80, cpu: Some(1), lock_memory: true, dma_latency: true },
+            plant: RtConfig {
+                priority: 70,
+                cpu: Some(0),
+                lock_memory: true,
+                dma_latency: true,
+            },
+            controller: RtConfig {
+                priority: 80,
+                cpu: Some(1),
+                lock_memory: true,
+                dma_latency: true,
+            },
         }
     }
 }
@@ -668,7 +798,10 @@ impl Scenario {
                 s.controller.law = LawKind::Pd;
             }
             other => {
-                return Err(ConfigError::UnknownScenario { name: other.into(), known: BUILTIN_SCENARIOS.join(", ") });
+                return Err(ConfigError::UnknownScenario {
+                    name: other.into(),
+                    known: BUILTIN_SCENARIOS.join(", "),
+                });
             }
         }
         Ok(s)
@@ -677,8 +810,10 @@ impl Scenario {
     /// Parses and validates a scenario from TOML text. Fields not given take their
     /// defaults (those of the `paper` scenario).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let s: Scenario =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { origin: origin.into(), message: e.to_string().trim_end().to_string() })?;
+        let s: Scenario = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.into(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
         s.validate()?;
         Ok(s)
     }
@@ -695,18 +830,27 @@ impl Scenario {
 
     /// Loads a scenario file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { path: path.display().to_string(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
     /// Applies a partial TOML document of overrides on top of this scenario (tables merge
     /// recursively, values replace) and validates the result.
     pub fn with_overrides(&self, text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let parse_err = |e: String| ConfigError::Parse { origin: origin.into(), message: e };
+        let parse_err = |e: String| ConfigError::Parse {
+            origin: origin.into(),
+            message: e,
+        };
         let mut base = toml::Table::try_from(self).map_err(|e| parse_err(e.to_string()))?;
-        let over: toml::Table = toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
+        let over: toml::Table =
+            toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
         merge(&mut base, over);
-        let s: Scenario = base.try_into().map_err(|e: toml::de::Error| parse_err(e.to_string().trim_end().to_string()))?;
+        let s: Scenario = base
+            .try_into()
+            .map_err(|e: toml::de::Error| parse_err(e.to_string().trim_end().to_string()))?;
         s.validate()?;
         Ok(s)
     }
@@ -718,8 +862,18 @@ impl Scenario {
 
     /// Validates every field.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if self.name.is_empty() || self.name.len() > 64 || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
-            return Err(invalid("name", format!("{:?}", self.name), "1 to 64 characters from [A-Za-z0-9._-]"));
+        if self.name.is_empty()
+            || self.name.len() > 64
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        {
+            return Err(invalid(
+                "name",
+                format!("{:?}", self.name),
+                "1 to 64 characters from [A-Za-z0-9._-]",
+            ));
         }
         check_range("duration_s", self.duration_s, 0.001, 86_400.0)?;
         self.timing.validate()?;
@@ -760,8 +914,17 @@ mod tests {
             let back = Scenario::from_toml_str(&s.to_toml(), "test").unwrap();
             assert_eq!(back, s, "{name}");
         }
-        assert!(Scenario::builtin("paper-lossless").unwrap().plant.effective_contact_damping() == 0.0);
-        assert_eq!(Scenario::builtin("pd-baseline").unwrap().controller.law, LawKind::Pd);
+        assert!(
+            Scenario::builtin("paper-lossless")
+                .unwrap()
+                .plant
+                .effective_contact_damping()
+                == 0.0
+        );
+        assert_eq!(
+            Scenario::builtin("pd-baseline").unwrap().controller.law,
+            LawKind::Pd
+        );
     }
 
     #[test]
@@ -775,13 +938,21 @@ mod tests {
 
     #[test]
     fn errors_name_the_field_and_range() {
-        let e = Scenario::from_toml_str("[plant]\nks = -5.0\n", "x.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml_str("[plant]\nks = -5.0\n", "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("plant.ks") && e.contains("[0, 10000000]"), "{e}");
-        let e = Scenario::from_toml_str("[plant]\nkss = 5.0\n", "x.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml_str("[plant]\nkss = 5.0\n", "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("kss") && e.contains("x.toml"), "{e}");
-        let e = Scenario::from_toml_str("[timing]\nsubstep_s = 0.00007\n", "x.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml_str("[timing]\nsubstep_s = 0.00007\n", "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("timing.substep_s"), "{e}");
-        let e = Scenario::from_toml_str("mode = \"fast\"\n", "x.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml_str("mode = \"fast\"\n", "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("mode"), "{e}");
         let e = Scenario::builtin("nope").unwrap_err().to_string();
         assert!(e.contains("paper-lossless"), "{e}");
@@ -789,9 +960,15 @@ mod tests {
 
     #[test]
     fn overrides_merge() {
-        let s = Scenario::default().with_overrides("[controller.gains]\nk2 = 0.8\n", "o.toml").unwrap();
+        let s = Scenario::default()
+            .with_overrides("[controller.gains]\nk2 = 0.8\n", "o.toml")
+            .unwrap();
         assert_eq!(s.controller.gains.k2, 0.8);
         assert_eq!(s.controller.gains.k1, 0.18);
-        assert!(Scenario::default().with_overrides("[controller.gains]\nk2 = -1.0\n", "o.toml").is_err());
+        assert!(
+            Scenario::default()
+                .with_overrides("[controller.gains]\nk2 = -1.0\n", "o.toml")
+                .is_err()
+        );
     }
 }

@@ -69,9 +69,20 @@ mod tests {
 
     #[test]
     fn resolver_round_trip_within_half_count() {
-        for &q in &[0.0, 0.1, -0.1, 2.367282823716339, -1.626232880406169, 3.1, -3.1] {
+        for &q in &[
+            0.0,
+            0.1,
+            -0.1,
+            2.367282823716339,
+            -1.626232880406169,
+            3.1,
+            -3.1,
+        ] {
             let back = counts_to_angle(angle_to_counts(q));
-            assert!((back - q).abs() <= 0.5 * RESOLVER_RAD_PER_COUNT + 1e-15, "{q} -> {back}");
+            assert!(
+                (back - q).abs() <= 0.5 * RESOLVER_RAD_PER_COUNT + 1e-15,
+                "{q} -> {back}"
+            );
             assert!((back - quantize_angle(q)).abs() < 1e-12);
         }
     }
@@ -79,7 +90,10 @@ mod tests {
     #[test]
     fn resolver_wraps_at_one_revolution() {
         assert_eq!(angle_to_counts(TAU), 0);
-        assert_eq!(angle_to_counts(-RESOLVER_RAD_PER_COUNT), RESOLVER_COUNTS_PER_REV - 1);
+        assert_eq!(
+            angle_to_counts(-RESOLVER_RAD_PER_COUNT),
+            RESOLVER_COUNTS_PER_REV - 1
+        );
         let a = counts_to_angle(RESOLVER_COUNTS_PER_REV - 1);
         assert!((a + RESOLVER_RAD_PER_COUNT).abs() < 1e-12);
         // Unwrapping across ±π keeps continuity.

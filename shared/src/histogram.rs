@@ -75,7 +75,13 @@ fn bucket_low(i: usize) -> u64 {
 impl Histogram {
     /// An empty histogram.
     pub fn new() -> Self {
-        Self { counts: vec![0u64; BUCKETS].into_boxed_slice(), count: 0, min: u64::MAX, max: 0, sum: 0 }
+        Self {
+            counts: vec![0u64; BUCKETS].into_boxed_slice(),
+            count: 0,
+            min: u64::MAX,
+            max: 0,
+            sum: 0,
+        }
     }
 
     /// Records one value; never allocates.
@@ -116,7 +122,11 @@ impl Histogram {
             seen += c;
             if seen >= rank {
                 let lo = bucket_low(i);
-                let hi = if i + 1 < BUCKETS { bucket_low(i + 1) } else { u64::MAX };
+                let hi = if i + 1 < BUCKETS {
+                    bucket_low(i + 1)
+                } else {
+                    u64::MAX
+                };
                 let mid = lo + (hi - lo) / 2;
                 return mid.clamp(self.min, self.max);
             }
@@ -142,7 +152,12 @@ impl Histogram {
 
     /// Non-empty buckets as (lower bound ns, count), for plotting.
     pub fn buckets(&self) -> Vec<(u64, u64)> {
-        self.counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(i, c)| (bucket_low(i), *c)).collect()
+        self.counts
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c > 0)
+            .map(|(i, c)| (bucket_low(i), *c))
+            .collect()
     }
 
     /// Adds another histogram's counts to this one.
@@ -163,7 +178,19 @@ mod tests {
 
     #[test]
     fn index_and_bounds_are_consistent() {
-        for v in [0u64, 1, 127, 128, 129, 255, 256, 1000, 25_000, 1 << 40, u64::MAX] {
+        for v in [
+            0u64,
+            1,
+            127,
+            128,
+            129,
+            255,
+            256,
+            1000,
+            25_000,
+            1 << 40,
+            u64::MAX,
+        ] {
             let i = index(v);
             assert!(bucket_low(i) <= v, "{v}");
             if i + 1 < BUCKETS {

@@ -14,14 +14,20 @@ pub fn tip_position(q: [f64; 2], l1: f64, l2: f64) -> [f64; 2] {
 pub fn jacobian(q: [f64; 2], l1: f64, l2: f64) -> [[f64; 2]; 2] {
     let (s1, c1) = q[0].sin_cos();
     let (s12, c12) = (q[0] + q[1]).sin_cos();
-    [[-l1 * s1 - l2 * s12, -l2 * s12], [l1 * c1 + l2 * c12, l2 * c12]]
+    [
+        [-l1 * s1 - l2 * s12, -l2 * s12],
+        [l1 * c1 + l2 * c12, l2 * c12],
+    ]
 }
 
 /// Tip velocity ẋr = J(q) q̇.
 #[inline]
 pub fn tip_velocity(q: [f64; 2], qd: [f64; 2], l1: f64, l2: f64) -> [f64; 2] {
     let j = jacobian(q, l1, l2);
-    [j[0][0] * qd[0] + j[0][1] * qd[1], j[1][0] * qd[0] + j[1][1] * qd[1]]
+    [
+        j[0][0] * qd[0] + j[0][1] * qd[1],
+        j[1][0] * qd[0] + j[1][1] * qd[1],
+    ]
 }
 
 /// Inverse kinematics with the elbow on the q2 < 0 side (MODEL.md §1.1–1.2). Returns

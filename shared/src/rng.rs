@@ -20,7 +20,10 @@ impl Rng {
             x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             x ^ (x >> 31)
         };
-        Self { s: [next(), next(), next(), next()], spare: None }
+        Self {
+            s: [next(), next(), next(), next()],
+            spare: None,
+        }
     }
 
     /// Next 64 random bits.

@@ -49,11 +49,18 @@ impl RtReport {
             (None, Some(e)) => format!("not pinned ({e})"),
             (None, None) => "not pinned".to_string(),
         };
-        let dma = if self.dma_latency_held { "cpu_dma_latency 0" } else { "cpu_dma_latency not held" };
+        let dma = if self.dma_latency_held {
+            "cpu_dma_latency 0"
+        } else {
+            "cpu_dma_latency not held"
+        };
         let kernel = if self.preempt_rt {
             format!("kernel {} PREEMPT_RT", self.kernel)
         } else {
-            format!("kernel {} is NOT PREEMPT_RT: timing is degraded (expect ms-scale wake-up outliers)", self.kernel)
+            format!(
+                "kernel {} is NOT PREEMPT_RT: timing is degraded (expect ms-scale wake-up outliers)",
+                self.kernel
+            )
         };
         format!("{sched}, {mem}, {cpu}, {dma}; {kernel}")
     }
@@ -72,9 +79,14 @@ pub struct RtGuard {
 
 /// The kernel release and whether it is PREEMPT_RT.
 pub fn kernel_info() -> (String, bool) {
-    let release = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim().to_string();
+    let release = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .unwrap_or_default()
+        .trim()
+        .to_string();
     let version = std::fs::read_to_string("/proc/sys/kernel/version").unwrap_or_default();
-    let rt_flag = std::fs::read_to_string("/sys/kernel/realtime").map(|s| s.trim() == "1").unwrap_or(false);
+    let rt_flag = std::fs::read_to_string("/sys/kernel/realtime")
+        .map(|s| s.trim() == "1")
+        .unwrap_or(false);
     let rt = rt_flag || version.contains("PREEMPT_RT") || version.contains("PREEMPT RT");
     (release, rt)
 }
@@ -107,7 +119,9 @@ pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
         }
     }
     if let Some(cpu) = cfg.cpu {
-        let ncpu = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        let ncpu = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1);
         if cpu >= ncpu {
             r.cpu_error = Some(format!("CPU {cpu} does not exist (this box has {ncpu})"));
         } else {
@@ -117,12 +131,18 @@ pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
                 libc::CPU_SET(cpu, &mut set);
                 libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) == 0
             };
-            if ok { r.cpu = Some(cpu) } else { r.cpu_error = Some(errno()) }
+            if ok {
+                r.cpu = Some(cpu)
+            } else {
+                r.cpu_error = Some(errno())
+            }
         }
     }
     if cfg.priority > 0 {
         if allow_fifo {
-            let p = libc::sched_param { sched_priority: cfg.priority as i32 };
+            let p = libc::sched_param {
+                sched_priority: cfg.priority as i32,
+            };
             // SAFETY: valid sched_param; pid 0 is the calling thread.
             if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0 {
                 r.fifo_priority = Some(cfg.priority);
@@ -130,7 +150,8 @@ pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
                 r.fifo_error = Some(errno());
             }
         } else {
-            r.fifo_error = Some("not used in lockstep (spin-waits must not starve the recorder)".into());
+            r.fifo_error =
+                Some("not used in lockstep (spin-waits must not starve the recorder)".into());
         }
     }
     let mut dma = None;
@@ -160,11 +181,19 @@ mod tests {
 
     #[test]
     fn report_says_what_it_got() {
-        let cfg = RtConfig { priority: 0, cpu: Some(9999), lock_memory: false, dma_latency: false };
+        let cfg = RtConfig {
+            priority: 0,
+            cpu: Some(9999),
+            lock_memory: false,
+            dma_latency: false,
+        };
         let (r, _g) = apply(&cfg, true);
         assert_eq!(r.fifo_priority, None);
         assert!(r.cpu_error.as_deref().unwrap().contains("does not exist"));
         let line = r.line();
-        assert!(line.contains("SCHED_OTHER") && line.contains("kernel"), "{line}");
+        assert!(
+            line.contains("SCHED_OTHER") && line.contains("kernel"),
+            "{line}"
+        );
     }
 }

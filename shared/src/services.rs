@@ -70,8 +70,14 @@ pub const LOCKSTEP_BACKPRESSURE_GIVE_UP: Duration = Duration::from_millis(200);
 pub fn validate_instance(instance: &str) -> Result<(), ServiceError> {
     let ok = !instance.is_empty()
         && instance.len() <= 64
-        && instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
-    if ok { Ok(()) } else { Err(ServiceError::BadInstance(instance.to_string())) }
+        && instance
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if ok {
+        Ok(())
+    } else {
+        Err(ServiceError::BadInstance(instance.to_string()))
+    }
 }
 
 /// The names of one bench instance's services.
@@ -84,7 +90,9 @@ impl ServiceNames {
     /// Names for `instance`, validated.
     pub fn new(instance: &str) -> Result<Self, ServiceError> {
         validate_instance(instance)?;
-        Ok(Self { instance: instance.to_string() })
+        Ok(Self {
+            instance: instance.to_string(),
+        })
     }
     /// The instance name.
     pub fn instance(&self) -> &str {
@@ -123,7 +131,10 @@ impl ServiceNames {
 /// processes handle SIGINT/SIGTERM themselves), after cleaning up resources that dead
 /// nodes (e.g. killed with SIGKILL) left behind.
 pub fn create_node(name: &str) -> Result<Node<Ipc>, ServiceError> {
-    let err = |reason: String| ServiceError::Node { name: name.to_string(), reason };
+    let err = |reason: String| ServiceError::Node {
+        name: name.to_string(),
+        reason,
+    };
     let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
     let node = NodeBuilder::new()
         .name(&node_name)
@@ -134,11 +145,19 @@ pub fn create_node(name: &str) -> Result<Node<Ipc>, ServiceError> {
     Ok(node)
 }
 
-fn open<T>(node: &Node<Ipc>, name: &str, mode: TimeMode, history: usize) -> Result<PubSub<T>, ServiceError>
+fn open<T>(
+    node: &Node<Ipc>,
+    name: &str,
+    mode: TimeMode,
+    history: usize,
+) -> Result<PubSub<T>, ServiceError>
 where
     T: core::fmt::Debug + ZeroCopySend + 'static,
 {
-    let err = |reason: String| ServiceError::Service { service: name.to_string(), reason };
+    let err = |reason: String| ServiceError::Service {
+        service: name.to_string(),
+        reason,
+    };
     let sname = ServiceName::new(name).map_err(|e| err(format!("{e:?}")))?;
     node.service_builder(&sname)
         .publish_subscribe::<T>()
@@ -176,13 +195,20 @@ pub struct BenchServices {
 
 impl core::fmt::Debug for BenchServices {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("BenchServices").field("names", &self.names).field("mode", &self.mode).finish()
+        f.debug_struct("BenchServices")
+            .field("names", &self.names)
+            .field("mode", &self.mode)
+            .finish()
     }
 }
 
 impl BenchServices {
     /// Opens (or creates) all five publish-subscribe services of an instance.
-    pub fn open(node: &Node<Ipc>, names: &ServiceNames, mode: TimeMode) -> Result<Self, ServiceError> {
+    pub fn open(
+        node: &Node<Ipc>,
+        names: &ServiceNames,
+        mode: TimeMode,
+    ) -> Result<Self, ServiceError> {
         Ok(Self {
             names: names.clone(),
             mode,
@@ -223,7 +249,11 @@ where
                 }
             }),
     };
-    b.create().map_err(|e| ServiceError::Port { port: "publisher", service: name.to_string(), reason: format!("{e:?}") })
+    b.create().map_err(|e| ServiceError::Port {
+        port: "publisher",
+        service: name.to_string(),
+        reason: format!("{e:?}"),
+    })
 }
 
 /// Creates a subscriber on `service` with a buffer of `buffer` samples.
@@ -239,7 +269,11 @@ where
         .subscriber_builder()
         .buffer_size(buffer.min(RECORDER_BUFFER))
         .create()
-        .map_err(|e| ServiceError::Port { port: "subscriber", service: name.to_string(), reason: format!("{e:?}") })
+        .map_err(|e| ServiceError::Port {
+            port: "subscriber",
+            service: name.to_string(),
+            reason: format!("{e:?}"),
+        })
 }
 
 #[cfg(test)]

@@ -325,7 +325,12 @@ pub struct EventRecord {
 
 impl Default for EventRecord {
     fn default() -> Self {
-        Self { header: Header::default(), len: 0, reserved: 0, text: [0; EVENT_TEXT_LEN] }
+        Self {
+            header: Header::default(),
+            len: 0,
+            reserved: 0,
+            text: [0; EVENT_TEXT_LEN],
+        }
     }
 }
 
@@ -360,7 +365,10 @@ mod tests {
         assert_eq!(core::mem::size_of::<Command>() % 8, 0);
         assert_eq!(core::mem::size_of::<ControllerTelemetry>() % 8, 0);
         assert_eq!(core::mem::size_of::<PlantTruth>() % 8, 0);
-        assert_eq!(unsafe { <SensorFrame as ZeroCopySend>::type_name() }, "msr::SensorFrame");
+        assert_eq!(
+            unsafe { <SensorFrame as ZeroCopySend>::type_name() },
+            "msr::SensorFrame"
+        );
     }
 
     #[test]
