@@ -1,1 +1,7 @@
-//! placeholder
+//! The controller: the paper's adaptive Lyapunov-based impact controller (and a PD
+//! baseline) as pure structs, the measurement path of the I/O board, and the
+//! hard-real-time loop that runs them as a separate process.
+
+pub mod law;
+pub mod measurement;
+pub mod saturation;

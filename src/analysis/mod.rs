@@ -1,0 +1,1 @@
+//! Run analysis: summary, report and figures computed from recorded data.

@@ -1,0 +1,1 @@
+//! The bench command: launching, supervising and stopping the processes.

@@ -1,0 +1,9 @@
+//! msr-hil, the bench: launches the plant daemon and the controller, records every
+//! service to MCAP, computes the run summary and draws the paper's figures, and hosts the
+//! tools (recover, report, ...).
+
+pub mod analysis;
+pub mod bench;
+pub mod mcap_io;
+pub mod recorder;
+pub mod run_data;

@@ -1,0 +1,1 @@
+//! Reading and writing MCAP files: ros2msg schemas, CDR encoding, recovery.

@@ -1,0 +1,1 @@
+//! A decoded run: every recorded message, in order.
