@@ -1,4 +1,10 @@
 //! The plant daemon: a pure model of the robot, mass–spring and impact (MODEL.md §1), the
 //! emulated devices of the test bed, and the process loop that serves them over iceoryx2.
+//!
+//! * [`model`]: the equations of motion and RK4, pure functions.
+//! * [`devices`]: amplifiers, resolvers, LVDT, watchdog, and the fault-injection seam.
+//! * [`plant`]: model + state + board as one pure struct the loops drive.
 
+pub mod devices;
 pub mod model;
+pub mod plant;
