@@ -1,0 +1,197 @@
+//! The pure control laws: the paper's adaptive Lyapunov-based law (MODEL.md §2, §3 steps
+//! 3–7) and the task-space PD baseline, behind one [`ControlLaw`] the real-time loop and
+//! the bench's replay both call.
+//!
+//! A step takes a [`Measurement`] (measured q, backward-difference q̇, measured xm, ẋm),
+//! computes the torque before saturation and advances the law's states by forward Euler.
+//! No allocation, IO, lock or clock.
+
+pub mod adaptive;
+pub mod pd;
+pub mod projection;
+pub mod task_space;
+
+pub use adaptive::{AdaptiveIntermediates, AdaptiveLaw};
+pub use pd::PdLaw;
+
+use msr_shared::config::{ControllerConfig, Gains, LawKind};
+
+/// What the controller knows at one sample: measured joint angles and mass position and
+/// their backward-difference velocities.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measurement {
+    /// Joint angles q, rad.
+    pub q: [f64; 2],
+    /// Joint velocities q̇, rad/s.
+    pub qdot: [f64; 2],
+    /// Mass position xm, m.
+    pub xm: f64,
+    /// Mass velocity ẋm, m/s.
+    pub xmdot: f64,
+}
+
+/// The signals of one control step, for telemetry and the command. Estimates are the
+/// values *before* this step's update; `tau` is before saturation.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LawOutput {
+    /// Mass error em = xmd − xm, m.
+    pub em: f64,
+    /// Filter state ef (before the update).
+    pub ef: f64,
+    /// Filter derivative ėf.
+    pub ef_dot: f64,
+    /// Filtered mass error ηm.
+    pub eta_m: f64,
+    /// Desired tip trajectory xrd1, m.
+    pub xrd1: f64,
+    /// Its derivative ẋrd1, m/s.
+    pub xrd1_dot: f64,
+    /// Measured tip position xr, m.
+    pub xr: [f64; 2],
+    /// Tip error er = xrd − xr, m.
+    pub er: [f64; 2],
+    /// Filtered tip error rr = ėr + α er, m/s.
+    pub rr: [f64; 2],
+    /// θ̂dk before the update.
+    pub theta_dk: f64,
+    /// θ̂r before the update.
+    pub theta_r: [f64; 10],
+    /// Measured contact flag Λ (0 or 1).
+    pub contact: f64,
+    /// Task-space force F, N.
+    pub force: [f64; 2],
+    /// Joint torque τ = JᵀF before saturation, N·m.
+    pub tau: [f64; 2],
+}
+
+/// A control law selected by the configuration.
+///
+/// Both variants are held inline (no `Box`): the law is built once at start-up and
+/// stepped in place in the real-time loop.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControlLaw {
+    /// The paper's adaptive law.
+    Adaptive(AdaptiveLaw),
+    /// The PD baseline.
+    Pd(PdLaw),
+}
+
+impl ControlLaw {
+    /// The law `cfg.law` with the configuration's gains, set points, geometry, bounds and
+    /// initial states; `period_s` is the forward-Euler period T.
+    pub fn new(cfg: &ControllerConfig, period_s: f64) -> Self {
+        match cfg.law {
+            LawKind::Adaptive => Self::Adaptive(AdaptiveLaw::new(cfg, period_s)),
+            LawKind::Pd => Self::Pd(PdLaw::new(cfg)),
+        }
+    }
+
+    /// One control step (MODEL.md §3 steps 3–5 and 7): compute from `m` and the current
+    /// states, then update the states. No allocation, IO or clock.
+    #[inline]
+    pub fn step(&mut self, m: &Measurement) -> LawOutput {
+        match self {
+            Self::Adaptive(law) => {
+                let (ef, theta_dk, theta_r) = (law.ef(), law.theta_dk(), law.theta_r());
+                let it = law.step(m);
+                LawOutput {
+                    em: it.em,
+                    ef,
+                    ef_dot: it.ef_d,
+                    eta_m: it.eta_m,
+                    xrd1: it.xrd1,
+                    xrd1_dot: it.xrd1_d,
+                    xr: it.xr,
+                    er: it.er,
+                    rr: it.rr,
+                    theta_dk,
+                    theta_r,
+                    contact: it.lambda,
+                    force: it.f,
+                    tau: it.tau,
+                }
+            }
+            Self::Pd(law) => law.step(m),
+        }
+    }
+
+    /// Which law this is.
+    pub fn kind(&self) -> LawKind {
+        match self {
+            Self::Adaptive(_) => LawKind::Adaptive,
+            Self::Pd(_) => LawKind::Pd,
+        }
+    }
+
+    /// The gains in use.
+    pub fn gains(&self) -> Gains {
+        match self {
+            Self::Adaptive(law) => law.gains(),
+            Self::Pd(law) => law.gains(),
+        }
+    }
+
+    /// Replaces the gains for live tuning; takes effect at the next step. The caller
+    /// validates them ([`Gains::validate`]).
+    pub fn set_gains(&mut self, g: &Gains) {
+        match self {
+            Self::Adaptive(law) => law.set_gains(g),
+            Self::Pd(law) => law.set_gains(g),
+        }
+    }
+
+    /// Returns the law's states to their configured initial values.
+    pub fn reset(&mut self) {
+        if let Self::Adaptive(law) = self {
+            law.reset();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn output_reports_estimates_before_update_and_gains_take_effect_next_step() {
+        let cfg = ControllerConfig::default();
+        let mut law = ControlLaw::new(&cfg, 0.5e-3);
+        assert_eq!(law.kind(), LawKind::Adaptive);
+        let q = msr_shared::kinematics::inverse_elbow_negative([0.2324, 0.37], 0.35, 0.35)
+            .expect("reachable");
+        let m = Measurement {
+            q,
+            qdot: [0.02, -0.01],
+            xm: 0.2322,
+            xmdot: 0.004,
+        };
+        let a = law.step(&m);
+        assert_eq!(a.theta_r, cfg.theta_r0);
+        assert_eq!(a.theta_dk, cfg.theta_dk0);
+        assert_eq!(a.ef, cfg.ef0);
+        assert_eq!(a.contact, 1.0);
+        let b = law.step(&m);
+        assert_ne!(b.theta_r, a.theta_r);
+        assert_eq!(b.ef, a.ef + 0.5e-3 * a.ef_dot);
+
+        let mut g = law.gains();
+        g.k3 = [2.0 * g.k3[0], g.k3[1]];
+        law.set_gains(&g);
+        assert_eq!(law.gains(), g);
+        let mut reference = law.clone();
+        reference.set_gains(&cfg.gains);
+        let (c, c0) = (law.step(&m), reference.step(&m));
+        assert_ne!(c.force[0], c0.force[0]);
+        assert_eq!(c.force[1], c0.force[1]);
+
+        let pd = ControlLaw::new(
+            &ControllerConfig {
+                law: LawKind::Pd,
+                ..cfg
+            },
+            0.5e-3,
+        );
+        assert_eq!(pd.kind(), LawKind::Pd);
+    }
+}

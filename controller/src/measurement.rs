@@ -1,0 +1,367 @@
+//! The measurement path of the I/O board (MODEL.md §3): resolver counts to unwrapped joint
+//! angles, LVDT code to mass position, backward-difference velocities (zero at the first
+//! sample), and the sanity checks that turn a glitch into a typed [`InputFault`].
+//!
+//! No allocation, no IO. A sample that fails a check is discarded: the path keeps the
+//! last good sample as its reference, so the caller can decide (normally a safe stop).
+
+use crate::law::Measurement;
+use msr_shared::config::SafetyConfig;
+use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
+use msr_shared::encoding::{counts_to_angle, lvdt_at_rail, lvdt_to_position, unwrap_near};
+use msr_shared::wire::SensorFrame;
+
+/// Why a sensor frame was refused. Joints are numbered 1 and 2.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum InputFault {
+    /// A resolver register holds a count outside one revolution.
+    #[error(
+        "resolver {joint} reads {counts} counts, outside 0..{max} (register glitch)",
+        max = RESOLVER_COUNTS_PER_REV
+    )]
+    ResolverOutOfRange {
+        /// Joint, 1 or 2.
+        joint: u8,
+        /// The raw count.
+        counts: u32,
+    },
+    /// The LVDT code sits on an ADC rail: open circuit or mass out of range.
+    #[error(
+        "LVDT code {code} is at the ADC rail (−32768/32767): sensor open or mass outside ±50.8 mm"
+    )]
+    LvdtAtRail {
+        /// The raw code.
+        code: i16,
+    },
+    /// A joint moved further in one period than its speed limit allows.
+    #[error(
+        "joint {joint} moved {step_rad:.6} rad in one period; limit {limit_rad:.6} rad (controller.safety.max_joint_speed_rad_s)"
+    )]
+    JointJump {
+        /// Joint, 1 or 2.
+        joint: u8,
+        /// The step q_k − q_{k−1}, rad.
+        step_rad: f64,
+        /// The largest step accepted, rad.
+        limit_rad: f64,
+    },
+    /// The mass moved further in one period than its speed limit allows.
+    #[error(
+        "mass moved {step_m:.6} m in one period; limit {limit_m:.6} m (controller.safety.max_mass_speed_m_s)"
+    )]
+    MassJump {
+        /// The step xm_k − xm_{k−1}, m.
+        step_m: f64,
+        /// The largest step accepted, m.
+        limit_m: f64,
+    },
+    /// The elbow is too close to the singularity (|sin q2| too small for J⁻¹).
+    #[error(
+        "elbow near singular: q2 = {q2:.6} rad, |sin q2| = {abs_sin_q2:.4} < {limit} (controller.safety.min_abs_sin_q2)"
+    )]
+    NearSingular {
+        /// Measured q2, rad.
+        q2: f64,
+        /// |sin q2|.
+        abs_sin_q2: f64,
+        /// The smallest |sin q2| accepted.
+        limit: f64,
+    },
+    /// A decoded value or velocity is not finite.
+    #[error("a decoded measurement is not finite")]
+    NonFinite,
+}
+
+/// Decodes sensor frames into [`Measurement`]s with backward-difference velocities.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MeasurementPath {
+    period_s: f64,
+    max_joint_step_rad: f64,
+    max_mass_step_m: f64,
+    min_abs_sin_q2: f64,
+    last: Option<Measurement>,
+}
+
+impl MeasurementPath {
+    /// A path for control period `period_s` with the speed and singularity limits of
+    /// `safety` (a backward difference above a speed limit is treated as a glitch).
+    pub fn new(safety: &SafetyConfig, period_s: f64) -> Self {
+        Self {
+            period_s,
+            max_joint_step_rad: safety.max_joint_speed_rad_s * period_s,
+            max_mass_step_m: safety.max_mass_speed_m_s * period_s,
+            min_abs_sin_q2: safety.min_abs_sin_q2,
+            last: None,
+        }
+    }
+
+    /// Decodes `frame`: q from the resolver counts, unwrapped to within ±π of the previous
+    /// sample; xm from the LVDT code; q̇ and ẋm as backward differences over the control
+    /// period (zero at the first sample). On a fault the frame is discarded and the
+    /// previous good sample stays the reference.
+    #[inline]
+    pub fn update(&mut self, frame: &SensorFrame) -> Result<Measurement, InputFault> {
+        for (i, &c) in frame.resolver_counts.iter().enumerate() {
+            if c >= RESOLVER_COUNTS_PER_REV {
+                return Err(InputFault::ResolverOutOfRange {
+                    joint: i as u8 + 1,
+                    counts: c,
+                });
+            }
+        }
+        if lvdt_at_rail(frame.lvdt_code) {
+            return Err(InputFault::LvdtAtRail {
+                code: frame.lvdt_code,
+            });
+        }
+        let raw = frame.resolver_counts.map(counts_to_angle);
+        let xm = lvdt_to_position(frame.lvdt_code);
+        let m = match self.last {
+            None => Measurement {
+                q: raw,
+                qdot: [0.0; 2],
+                xm,
+                xmdot: 0.0,
+            },
+            Some(prev) => {
+                let q = [
+                    unwrap_near(raw[0], prev.q[0]),
+                    unwrap_near(raw[1], prev.q[1]),
+                ];
+                for (i, (qi, pi)) in q.iter().zip(prev.q).enumerate() {
+                    let step = qi - pi;
+                    if step.abs() > self.max_joint_step_rad {
+                        return Err(InputFault::JointJump {
+                            joint: i as u8 + 1,
+                            step_rad: step,
+                            limit_rad: self.max_joint_step_rad,
+                        });
+                    }
+                }
+                let step = xm - prev.xm;
+                if step.abs() > self.max_mass_step_m {
+                    return Err(InputFault::MassJump {
+                        step_m: step,
+                        limit_m: self.max_mass_step_m,
+                    });
+                }
+                let inv_t = 1.0 / self.period_s;
+                Measurement {
+                    q,
+                    qdot: [(q[0] - prev.q[0]) * inv_t, (q[1] - prev.q[1]) * inv_t],
+                    xm,
+                    xmdot: (xm - prev.xm) * inv_t,
+                }
+            }
+        };
+        let abs_sin_q2 = m.q[1].sin().abs();
+        if abs_sin_q2 < self.min_abs_sin_q2 {
+            return Err(InputFault::NearSingular {
+                q2: m.q[1],
+                abs_sin_q2,
+                limit: self.min_abs_sin_q2,
+            });
+        }
+        if !(m.q[0].is_finite()
+            && m.q[1].is_finite()
+            && m.qdot[0].is_finite()
+            && m.qdot[1].is_finite()
+            && m.xm.is_finite()
+            && m.xmdot.is_finite())
+        {
+            return Err(InputFault::NonFinite);
+        }
+        self.last = Some(m);
+        Ok(m)
+    }
+
+    /// Forgets the previous sample: the next frame is a first sample again (zero
+    /// velocities, no jump check).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+
+    /// The last accepted measurement, if any.
+    pub fn last(&self) -> Option<Measurement> {
+        self.last
+    }
+
+    /// The control period used by the backward differences, s.
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)] // index-based math reads like the equations
+mod tests {
+    use super::*;
+    use core::f64::consts::PI;
+    use msr_shared::encoding::{
+        LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, angle_to_counts, position_to_lvdt, quantize_angle,
+    };
+
+    const T: f64 = 0.5e-3;
+
+    fn frame(q: [f64; 2], xm: f64) -> SensorFrame {
+        SensorFrame {
+            resolver_counts: q.map(angle_to_counts),
+            lvdt_code: position_to_lvdt(xm),
+            ..SensorFrame::default()
+        }
+    }
+
+    fn path() -> MeasurementPath {
+        MeasurementPath::new(&SafetyConfig::default(), T)
+    }
+
+    #[test]
+    fn first_sample_is_quantised_with_zero_velocity() {
+        let mut p = path();
+        let q = [2.3672822837163388, -1.626232880406169];
+        let m = p.update(&frame(q, 0.202)).expect("valid");
+        for i in 0..2 {
+            assert!((m.q[i] - quantize_angle(q[i])).abs() < 1e-12);
+            assert!((m.q[i] - q[i]).abs() <= 0.5 * RESOLVER_RAD_PER_COUNT + 1e-15);
+        }
+        let xq = 0.227 + LVDT_M_PER_LSB * ((0.202 - 0.227) / LVDT_M_PER_LSB + 0.5).floor();
+        assert!((m.xm - xq).abs() < 1e-15);
+        assert_eq!((m.qdot, m.xmdot), ([0.0; 2], 0.0));
+        assert_eq!(p.last(), Some(m));
+    }
+
+    #[test]
+    fn backward_differences_are_count_steps_over_t() {
+        let mut p = path();
+        let q0 = [2.0, -1.7];
+        p.update(&frame(q0, 0.21)).expect("valid");
+        // Move by exactly 7 and −3 counts and 11 LSB.
+        let q1 = [
+            q0[0] + 7.0 * RESOLVER_RAD_PER_COUNT,
+            q0[1] - 3.0 * RESOLVER_RAD_PER_COUNT,
+        ];
+        let m = p
+            .update(&frame(q1, 0.21 + 11.0 * LVDT_M_PER_LSB))
+            .expect("valid");
+        assert!((m.qdot[0] - 7.0 * RESOLVER_RAD_PER_COUNT / T).abs() < 1e-9);
+        assert!((m.qdot[1] + 3.0 * RESOLVER_RAD_PER_COUNT / T).abs() < 1e-9);
+        assert!((m.xmdot - 11.0 * LVDT_M_PER_LSB / T).abs() < 1e-9);
+        // One count per period is the velocity resolution, 0.02 rad/s.
+        assert!((RESOLVER_RAD_PER_COUNT / T - 0.02045).abs() < 1e-4);
+        // A sub-count motion reads as no motion.
+        let q2 = [q1[0] + 0.2 * RESOLVER_RAD_PER_COUNT, q1[1]];
+        let m2 = p
+            .update(&frame(q2, 0.21 + 11.0 * LVDT_M_PER_LSB))
+            .expect("valid");
+        assert_eq!(m2.qdot[0], 0.0);
+        assert_eq!(m2.xmdot, 0.0);
+    }
+
+    #[test]
+    fn wrap_around_at_pi_and_at_zero_counts_is_continuous() {
+        // Joint 1 crosses +π (counts wrap from ~307 200 past the half revolution, decoded
+        // angle jumps from +π to −π); joint 2 crosses 0 (counts wrap 0 → 614 399).
+        let mut p = path();
+        let q0 = [PI - 2.0 * RESOLVER_RAD_PER_COUNT, -PI / 2.0];
+        let m0 = p.update(&frame(q0, 0.21)).expect("valid");
+        let q1 = [PI + 3.0 * RESOLVER_RAD_PER_COUNT, -PI / 2.0];
+        let f1 = frame(q1, 0.21);
+        assert!(
+            counts_to_angle(f1.resolver_counts[0]) < 0.0,
+            "decoded angle wrapped"
+        );
+        let m1 = p.update(&f1).expect("valid");
+        assert!(
+            (m1.q[0] - quantize_angle(q1[0])).abs() < 1e-9,
+            "{} vs {}",
+            m1.q[0],
+            q1[0]
+        );
+        assert!((m1.qdot[0] - 5.0 * RESOLVER_RAD_PER_COUNT / T).abs() < 1e-6);
+        assert!(m1.q[0] > m0.q[0]);
+        // And back down across the wrap.
+        let m2 = p.update(&frame(q0, 0.21)).expect("valid");
+        assert!((m2.qdot[0] + 5.0 * RESOLVER_RAD_PER_COUNT / T).abs() < 1e-6);
+        // Counts wrapping past zero: the raw register goes 1 → 614 399.
+        let mut p = path();
+        let a = [RESOLVER_RAD_PER_COUNT, -1.7];
+        p.update(&frame(a, 0.21)).expect("valid");
+        let b = [-RESOLVER_RAD_PER_COUNT, -1.7];
+        assert_eq!(
+            frame(b, 0.21).resolver_counts[0],
+            RESOLVER_COUNTS_PER_REV - 1
+        );
+        let m = p.update(&frame(b, 0.21)).expect("valid");
+        assert!((m.qdot[0] + 2.0 * RESOLVER_RAD_PER_COUNT / T).abs() < 1e-6);
+    }
+
+    #[test]
+    fn lvdt_at_either_rail_is_a_fault() {
+        let mut p = path();
+        for x in [0.227 + 0.06, 0.227 - 0.06] {
+            let f = frame([2.0, -1.7], x);
+            let e = p.update(&f).unwrap_err();
+            assert_eq!(e, InputFault::LvdtAtRail { code: f.lvdt_code });
+            assert!(e.to_string().contains(&f.lvdt_code.to_string()), "{e}");
+        }
+        assert_eq!(p.last(), None);
+        // One LSB inside the rail is fine.
+        let mut f = frame([2.0, -1.7], 0.21);
+        f.lvdt_code = 32_766;
+        assert!(p.update(&f).is_ok());
+    }
+
+    #[test]
+    fn joint_and_mass_jumps_are_faults_and_are_discarded() {
+        let mut p = path();
+        let q0 = [2.0, -1.7];
+        let good = p.update(&frame(q0, 0.21)).expect("valid");
+        // Limit: 20 rad/s × 0.5 ms = 0.01 rad per period.
+        let e = p.update(&frame([2.0, -1.7 + 0.0102], 0.21)).unwrap_err();
+        match e {
+            InputFault::JointJump {
+                joint,
+                step_rad,
+                limit_rad,
+            } => {
+                assert_eq!(joint, 2);
+                assert!((step_rad - 0.0102).abs() < 2.0 * RESOLVER_RAD_PER_COUNT);
+                assert!((limit_rad - 0.01).abs() < 1e-15);
+            }
+            other => panic!("{other:?}"),
+        }
+        let msg = e.to_string();
+        assert!(msg.contains("joint 2") && msg.contains("0.010000"), "{msg}");
+        assert_eq!(p.last(), Some(good), "fault must not move the reference");
+        // Just under the limit is accepted.
+        assert!(p.update(&frame([2.0 + 0.0099, -1.7], 0.21)).is_ok());
+        // Mass: 5 m/s × 0.5 ms = 2.5 mm per period.
+        let e = p.update(&frame([2.0 + 0.0099, -1.7], 0.2126)).unwrap_err();
+        assert!(matches!(e, InputFault::MassJump { .. }), "{e}");
+        assert!(e.to_string().contains("0.002500"), "{e}");
+        // After reset the same jump is a first sample.
+        p.reset();
+        let m = p
+            .update(&frame([2.0 + 0.0099, -1.7], 0.2126))
+            .expect("valid");
+        assert_eq!((m.qdot, m.xmdot), ([0.0; 2], 0.0));
+    }
+
+    #[test]
+    fn resolver_out_of_range_and_near_singular_are_faults() {
+        let mut p = path();
+        let mut f = frame([2.0, -1.7], 0.21);
+        f.resolver_counts[1] = RESOLVER_COUNTS_PER_REV;
+        assert_eq!(
+            p.update(&f).unwrap_err(),
+            InputFault::ResolverOutOfRange {
+                joint: 2,
+                counts: RESOLVER_COUNTS_PER_REV
+            }
+        );
+        let e = p.update(&frame([2.0, -0.04], 0.21)).unwrap_err();
+        assert!(matches!(e, InputFault::NearSingular { .. }), "{e}");
+        assert!(e.to_string().contains("0.05"), "{e}");
+        assert!(p.update(&frame([2.0, -0.06], 0.21)).is_ok());
+    }
+}
