@@ -4,7 +4,15 @@
 //! * [`model`]: the equations of motion and RK4, pure functions.
 //! * [`devices`]: amplifiers, resolvers, LVDT, watchdog, and the fault-injection seam.
 //! * [`plant`]: model + state + board as one pure struct the loops drive.
+//! * [`daemon`]: the process (set-up, events, stop), with the loops in [`realtime`] and
+//!   [`lockstep`] and the iceoryx2 ports in [`ports`].
+//! * [`cli`]: the command line.
 
+pub mod cli;
+pub mod daemon;
 pub mod devices;
+pub mod lockstep;
 pub mod model;
 pub mod plant;
+pub mod ports;
+pub mod realtime;

@@ -1,0 +1,225 @@
+//! The command line of `plant-daemon` and its resolution into [`RunOptions`].
+
+use crate::daemon::{DaemonError, RunOptions};
+use clap::{Parser, ValueEnum};
+use msr_shared::config::{ConfigError, Scenario, TimeMode};
+use std::path::PathBuf;
+
+/// Longest `--startup-timeout` accepted, s.
+pub const MAX_STARTUP_TIMEOUT_S: f64 = 3600.0;
+
+const EXIT_CODES: &str = "\
+Exit codes:
+  0  the run ended (scenario duration reached), or SIGINT/SIGTERM stopped it cleanly
+     (amplifiers disabled, a last END_OF_RUN frame and truth sample published)
+  2  bad configuration or command line: the message names the field and the allowed range
+  3  iceoryx2 failure: a node, service or port could not be created
+  4  lockstep only: no controller published on the command service within --startup-timeout";
+
+/// Time mode on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ModeArg {
+    /// Plant time follows the wall clock; the controller runs on its own timer.
+    Realtime,
+    /// The plant advances one control period per command; deterministic.
+    Lockstep,
+}
+
+impl From<ModeArg> for TimeMode {
+    fn from(m: ModeArg) -> Self {
+        match m {
+            ModeArg::Realtime => TimeMode::Realtime,
+            ModeArg::Lockstep => TimeMode::Lockstep,
+        }
+    }
+}
+
+/// Emulates the MSR test bed (two-link direct-drive robot, mass–spring, impact,
+/// amplifiers, resolvers, LVDT, command watchdog) and serves it over iceoryx2.
+#[derive(Debug, Clone, PartialEq, Parser)]
+#[command(name = "plant-daemon", version, after_help = EXIT_CODES)]
+pub struct Cli {
+    /// Built-in scenario name (paper, paper-lossless, pd-baseline) or a scenario TOML file.
+    #[arg(long, value_name = "NAME|FILE.toml", default_value = "paper")]
+    pub scenario: String,
+
+    /// A partial TOML document of overrides merged on top of the scenario (tables merge,
+    /// values replace), e.g. a file holding `[devices]` and `watchdog_timeout_s = 0.1`.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+
+    /// Bench instance: part of every service name (msr-hil/<instance>/...), so benches and
+    /// tests on one box do not collide. 1 to 64 characters from [A-Za-z0-9_-].
+    #[arg(long, value_name = "NAME", default_value = "default")]
+    pub instance: String,
+
+    /// Time mode; overrides the scenario's `mode`.
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
+
+    /// Run length in seconds of plant time; overrides the scenario's `duration_s`.
+    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+
+    /// Skip the real-time set-up (SCHED_FIFO, mlockall, CPU affinity, cpu_dma_latency).
+    #[arg(long)]
+    pub no_rt: bool,
+
+    /// Lockstep: how long to wait for the controller's command publisher before giving up
+    /// with exit code 4, in seconds of wall time.
+    #[arg(
+        long,
+        value_name = "SECONDS",
+        default_value_t = 30.0,
+        allow_negative_numbers = true
+    )]
+    pub startup_timeout: f64,
+}
+
+impl Cli {
+    /// Loads the scenario, applies `--config`, `--mode` and `--duration`, and validates
+    /// everything once.
+    pub fn resolve(&self) -> Result<RunOptions, DaemonError> {
+        let mut scenario = Scenario::resolve(&self.scenario)?;
+        if let Some(path) = &self.config {
+            let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+            scenario = scenario.with_overrides(&text, &path.display().to_string())?;
+        }
+        if let Some(m) = self.mode {
+            scenario.mode = m.into();
+        }
+        if let Some(d) = self.duration {
+            scenario.duration_s = d;
+        }
+        scenario.validate()?;
+        msr_shared::services::validate_instance(&self.instance)?;
+        let t = self.startup_timeout;
+        if !(t.is_finite() && t > 0.0 && t <= MAX_STARTUP_TIMEOUT_S) {
+            return Err(DaemonError::Cli {
+                flag: "--startup-timeout",
+                value: t.to_string(),
+                allowed: format!("a finite number of seconds in (0, {MAX_STARTUP_TIMEOUT_S}]"),
+            });
+        }
+        Ok(RunOptions {
+            scenario,
+            instance: self.instance.clone(),
+            rt: !self.no_rt,
+            startup_timeout_s: t,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::EXIT_CONFIG;
+
+    fn parse(args: &[&str]) -> Cli {
+        Cli::try_parse_from(std::iter::once("plant-daemon").chain(args.iter().copied())).unwrap()
+    }
+
+    #[test]
+    fn defaults_are_the_paper_scenario() {
+        let o = parse(&[]).resolve().unwrap();
+        assert_eq!(o.scenario, Scenario::default());
+        assert_eq!(o.instance, "default");
+        assert!(o.rt);
+        assert_eq!(o.startup_timeout_s, 30.0);
+    }
+
+    #[test]
+    fn flags_override_the_scenario() {
+        let o = parse(&[
+            "--scenario",
+            "paper-lossless",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.25",
+            "--no-rt",
+            "--instance",
+            "t-1",
+            "--startup-timeout",
+            "2",
+        ])
+        .resolve()
+        .unwrap();
+        assert!(o.scenario.plant.lossless);
+        assert_eq!(o.scenario.mode, TimeMode::Lockstep);
+        assert_eq!(o.scenario.duration_s, 0.25);
+        assert_eq!(o.scenario.cycles(), 500);
+        assert!(!o.rt);
+        assert_eq!(o.instance, "t-1");
+        assert_eq!(o.startup_timeout_s, 2.0);
+    }
+
+    #[test]
+    fn overrides_file_is_merged_and_validated() {
+        let dir = std::env::temp_dir().join(format!("plant-cli-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.toml");
+        std::fs::write(&good, "[devices]\nwatchdog_timeout_s = 0.1\n").unwrap();
+        let o = parse(&["--config", good.to_str().unwrap()])
+            .resolve()
+            .unwrap();
+        assert_eq!(o.scenario.devices.watchdog_timeout_s, 0.1);
+        assert_eq!(o.scenario.plant, Scenario::default().plant);
+
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[devices]\nwatchdog_timeout_s = 100.0\n").unwrap();
+        let e = parse(&["--config", bad.to_str().unwrap()])
+            .resolve()
+            .unwrap_err();
+        assert_eq!(e.exit_code(), EXIT_CONFIG);
+        let msg = e.to_string();
+        assert!(
+            msg.contains("devices.watchdog_timeout_s") && msg.contains("[0.001, 60]"),
+            "{msg}"
+        );
+
+        let e = parse(&["--config", dir.join("missing.toml").to_str().unwrap()])
+            .resolve()
+            .unwrap_err();
+        assert_eq!(e.exit_code(), EXIT_CONFIG);
+        assert!(e.to_string().contains("missing.toml"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        let e = parse(&["--duration", "-1"]).resolve().unwrap_err();
+        assert_eq!(e.exit_code(), EXIT_CONFIG);
+        assert!(e.to_string().contains("duration_s"), "{e}");
+        let e = parse(&["--startup-timeout", "0"]).resolve().unwrap_err();
+        assert!(e.to_string().contains("--startup-timeout"), "{e}");
+        let e = parse(&["--instance", "a/b"]).resolve().unwrap_err();
+        assert_eq!(e.exit_code(), EXIT_CONFIG);
+        let e = parse(&["--scenario", "nope"]).resolve().unwrap_err();
+        assert!(e.to_string().contains("paper-lossless"), "{e}");
+        assert!(Cli::try_parse_from(["plant-daemon", "--mode", "fast"]).is_err());
+    }
+
+    #[test]
+    fn help_documents_every_option_and_exit_code() {
+        use clap::CommandFactory;
+        let help = Cli::command().render_long_help().to_string();
+        for needle in [
+            "--scenario",
+            "--config",
+            "--instance",
+            "--mode",
+            "--duration",
+            "--no-rt",
+            "--startup-timeout",
+            "Exit codes",
+            "  3  iceoryx2",
+            "  4  lockstep",
+        ] {
+            assert!(help.contains(needle), "help lacks {needle:?}:\n{help}");
+        }
+    }
+}

@@ -1,0 +1,387 @@
+//! The plant-daemon process: fallible, allocating set-up (node, services, ports, RT
+//! settings, start event), then one of the two loops — [`crate::realtime`] or
+//! [`crate::lockstep`] — and a clean stop.
+//!
+//! After set-up the loops neither allocate (beyond iceoryx2's one `Rc` per loan, see
+//! [`crate::ports`]), lock, log nor touch a file. Events are published only at start, at a
+//! watchdog trip and at stop.
+
+use crate::model::ModelError;
+use crate::plant::Plant;
+use crate::ports::Ports;
+use iceoryx2::prelude::{LogLevel, Node, set_log_level_from_env_or};
+use msr_shared::clock::monotonic_ns;
+use msr_shared::config::{ConfigError, RtConfig, Scenario, TimeMode};
+use msr_shared::events::event;
+use msr_shared::services::{Ipc, ServiceError, ServiceNames, create_node};
+use msr_shared::wire::{EVENT_TEXT_LEN, board, cmd};
+use serde_json::json;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// The `source` of this process's events and the name of its iceoryx2 node.
+pub const SOURCE: &str = "plant-daemon";
+
+/// How long the daemon waits for the controller's [`cmd::FINAL`] command after the
+/// END_OF_RUN frame, s.
+pub const FINAL_WAIT_S: f64 = 0.5;
+
+/// Exit code: normal end, or stopped by SIGINT/SIGTERM.
+pub const EXIT_OK: u8 = 0;
+/// Exit code: bad configuration or command line.
+pub const EXIT_CONFIG: u8 = 2;
+/// Exit code: iceoryx2 failure.
+pub const EXIT_IPC: u8 = 3;
+/// Exit code: lockstep peer (controller) never appeared.
+pub const EXIT_NO_PEER: u8 = 4;
+
+/// Why the daemon could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    /// The scenario or an override is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A command-line value is invalid.
+    #[error("invalid value for `{flag}`: {value}; allowed: {allowed}")]
+    Cli {
+        /// The flag, e.g. `--startup-timeout`.
+        flag: &'static str,
+        /// The value given.
+        value: String,
+        /// What is allowed.
+        allowed: String,
+    },
+    /// The plant cannot be set up from the scenario.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// iceoryx2 refused a node, service or port (or the instance name is bad).
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// Lockstep: no controller published commands in time.
+    #[error(
+        "no controller appeared on {service:?} within {timeout_s} s (lockstep waits for a command publisher; start the controller, or raise --startup-timeout)"
+    )]
+    NoPeer {
+        /// The command service.
+        service: String,
+        /// The wait, s.
+        timeout_s: f64,
+    },
+}
+
+impl DaemonError {
+    /// The process exit code for this error (see `plant-daemon --help`).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Config(_) | Self::Cli { .. } | Self::Model(_) => EXIT_CONFIG,
+            Self::Service(ServiceError::BadInstance(_)) => EXIT_CONFIG,
+            Self::Service(_) => EXIT_IPC,
+            Self::NoPeer { .. } => EXIT_NO_PEER,
+        }
+    }
+}
+
+/// Everything a run needs, resolved and validated (see [`crate::cli::Cli::resolve`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOptions {
+    /// The scenario, with CLI overrides applied and validated.
+    pub scenario: Scenario,
+    /// Bench instance name (part of every service name).
+    pub instance: String,
+    /// Apply the scenario's RT settings (false: `--no-rt`).
+    pub rt: bool,
+    /// Lockstep: how long to wait for the controller's command publisher, s.
+    pub startup_timeout_s: f64,
+}
+
+/// How a run ended and what it did, for the stop event and the exit line.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RunSummary {
+    /// Stopped by SIGINT/SIGTERM.
+    pub interrupted: bool,
+    /// Sensor frames published.
+    pub frames: u64,
+    /// Substeps integrated.
+    pub substeps: u64,
+    /// Plant time reached, s.
+    pub plant_time_s: f64,
+    /// Commands received.
+    pub commands: u64,
+    /// The controller's FINAL command arrived.
+    pub final_received: bool,
+    /// The watchdog tripped.
+    pub watchdog_tripped: bool,
+    /// Realtime: wakes later than one plant period.
+    pub overruns: u64,
+    /// Realtime: worst wake lateness, ns.
+    pub max_lateness_ns: u64,
+    /// Lockstep: stale commands ignored (computed from an older frame).
+    pub stale_commands: u64,
+    /// Samples that could not be published.
+    pub send_errors: u64,
+    /// Failed receives.
+    pub receive_errors: u64,
+}
+
+impl RunSummary {
+    /// One line for the exit message.
+    pub fn line(&self) -> String {
+        format!(
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} send / {} receive errors",
+            if self.interrupted {
+                "interrupted"
+            } else {
+                "finished"
+            },
+            self.frames,
+            self.substeps,
+            self.plant_time_s,
+            self.commands,
+            if self.final_received {
+                "received"
+            } else {
+                "not received"
+            },
+            if self.watchdog_tripped {
+                "TRIPPED"
+            } else {
+                "quiet"
+            },
+            self.overruns,
+            self.max_lateness_ns as f64 / 1e3,
+            self.stale_commands,
+            self.send_errors,
+            self.receive_errors,
+        )
+    }
+}
+
+/// The state of a running daemon, shared by the two loops.
+pub struct Session<'a> {
+    /// The run's options.
+    pub opts: &'a RunOptions,
+    /// The iceoryx2 node.
+    pub node: Node<Ipc>,
+    /// The ports.
+    pub ports: Ports,
+    /// The emulated plant.
+    pub plant: Plant,
+    /// Set by SIGINT/SIGTERM.
+    pub stop: &'a AtomicBool,
+    /// Sequence number of the next frame (and truth sample).
+    pub seq: u64,
+    /// Counters.
+    pub summary: RunSummary,
+}
+
+impl core::fmt::Debug for Session<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Session")
+            .field("seq", &self.seq)
+            .field("summary", &self.summary)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Session<'_> {
+    /// True once SIGINT/SIGTERM arrived.
+    #[inline]
+    pub fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    /// Latches and publishes frame `self.seq` and its truth sample, then advances `seq`.
+    /// `sample_ns` is the instant the sample represents; `flags` the daemon's board flags.
+    #[inline]
+    pub fn publish_tick(&mut self, sample_ns: u64, flags: u32) {
+        let frame = self.plant.sensor_frame(self.seq, sample_ns, flags);
+        if !self.ports.publish_frame(frame) {
+            self.summary.send_errors += 1;
+        }
+        let truth = self.plant.truth(self.seq);
+        if !self.ports.publish_truth(truth) {
+            self.summary.send_errors += 1;
+        }
+        self.seq += 1;
+        self.summary.frames += 1;
+    }
+
+    /// Publishes a watchdog-trip event (rare; allocates).
+    pub fn watchdog_event(&mut self, silent_s: f64) {
+        self.summary.watchdog_tripped = true;
+        let e = event(
+            SOURCE,
+            "watchdog",
+            json!({
+                "frame": self.seq,
+                "plant_time_s": self.plant.time_s(),
+                "silent_s": silent_s,
+                "timeout_s": self.opts.scenario.devices.watchdog_timeout_s,
+                "mode": self.opts.scenario.mode.name(),
+            }),
+        );
+        if !self.ports.publish_event(e) {
+            self.summary.send_errors += 1;
+        }
+    }
+
+    /// Waits up to [`FINAL_WAIT_S`] for the controller's FINAL command (after the
+    /// END_OF_RUN frame). Commands that arrive meanwhile are applied.
+    pub fn wait_final(&mut self) {
+        if self.ports.command_publishers() == 0 {
+            // Nobody is there to say goodbye.
+            return;
+        }
+        let deadline = monotonic_ns() + msr_shared::clock::secs_to_ns(FINAL_WAIT_S);
+        while !self.summary.final_received && !self.stopping() && monotonic_ns() < deadline {
+            if !self.drain_commands() {
+                std::thread::sleep(Duration::from_micros(500));
+            }
+        }
+    }
+
+    /// Applies every queued command in arrival order; true if there was any.
+    pub fn drain_commands(&mut self) -> bool {
+        let mut any = false;
+        loop {
+            match self.ports.next_command() {
+                Ok(Some(c)) => {
+                    any = true;
+                    self.take_command(&c, monotonic_ns());
+                }
+                Ok(None) => return any,
+                Err(_) => {
+                    self.summary.receive_errors += 1;
+                    return any;
+                }
+            }
+        }
+    }
+
+    /// Hands one command to the plant and notes a FINAL one.
+    #[inline]
+    pub fn take_command(&mut self, c: &msr_shared::wire::Command, received_ns: u64) {
+        self.plant.receive(c, received_ns);
+        if c.flags & cmd::FINAL != 0 {
+            self.summary.final_received = true;
+        }
+    }
+
+    /// Ctrl-C/SIGTERM: disable the amplifiers and publish a last frame (END_OF_RUN, so a
+    /// controller stops cleanly) and truth sample.
+    pub fn shut_down(&mut self, extra_flags: u32) {
+        self.summary.interrupted = true;
+        self.plant.disable_amplifiers();
+        self.publish_tick(monotonic_ns(), extra_flags | board::END_OF_RUN);
+    }
+}
+
+/// Applies the RT settings (unless `--no-rt`) and returns the report and the guard that
+/// keeps /dev/cpu_dma_latency held.
+fn apply_rt(opts: &RunOptions) -> (msr_shared::rt::RtReport, msr_shared::rt::RtGuard) {
+    let realtime = opts.scenario.mode == TimeMode::Realtime;
+    let (report, guard) = if opts.rt {
+        msr_shared::rt::apply(&opts.scenario.rt.plant, realtime)
+    } else {
+        msr_shared::rt::apply(&RtConfig::default(), false)
+    };
+    msr_shared::rt::prefault_stack::<{ 256 * 1024 }>();
+    (report, guard)
+}
+
+/// Runs the daemon to the end of the scenario (or until `stop` is set by a signal).
+/// Prints the RT report line at start-up; returns what the run did.
+pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<RunSummary, DaemonError> {
+    // iceoryx2 logs to stderr; keep it to errors unless IOX2_LOG_LEVEL asks for more.
+    set_log_level_from_env_or(LogLevel::Error);
+    let names = ServiceNames::new(&opts.instance)?;
+    let plant = Plant::new(&opts.scenario)?;
+    let node = create_node(SOURCE)?;
+    let ports = Ports::open(&node, &names, opts.scenario.mode)?;
+    let (report, _rt_guard) = apply_rt(opts);
+    println!(
+        "plant-daemon: instance {:?}, scenario {:?}, {} mode, {} s; RT: {}",
+        opts.instance,
+        opts.scenario.name,
+        opts.scenario.mode.name(),
+        opts.scenario.duration_s,
+        report.line()
+    );
+
+    let mut s = Session {
+        opts,
+        node,
+        ports,
+        plant,
+        stop,
+        seq: 0,
+        summary: RunSummary::default(),
+    };
+    publish_start(&mut s, &report);
+
+    match opts.scenario.mode {
+        TimeMode::Realtime => crate::realtime::run(&mut s),
+        TimeMode::Lockstep => crate::lockstep::run(&mut s)?,
+    }
+
+    s.summary.substeps = s.plant.substeps();
+    s.summary.plant_time_s = s.plant.time_s();
+    s.summary.commands = s.plant.commands_received();
+    publish_stop(&mut s);
+    Ok(s.summary)
+}
+
+fn publish_start(s: &mut Session<'_>, report: &msr_shared::rt::RtReport) {
+    let sc = &s.opts.scenario;
+    let fields = json!({
+        "mode": sc.mode.name(),
+        "instance": s.opts.instance,
+        "scenario": sc.name,
+        "duration_s": sc.duration_s,
+        "cycles": sc.cycles(),
+        "rt": report.to_json(),
+    });
+    let e = event(SOURCE, "start", fields);
+    // The record holds 480 bytes; should the RT report not fit, send it on its own.
+    let events = if (e.len as usize) < EVENT_TEXT_LEN {
+        vec![e]
+    } else {
+        vec![
+            event(
+                SOURCE,
+                "start",
+                json!({"mode": sc.mode.name(), "instance": s.opts.instance, "scenario": sc.name,
+                       "duration_s": sc.duration_s, "cycles": sc.cycles()}),
+            ),
+            event(SOURCE, "rt", report.to_json()),
+        ]
+    };
+    for e in events {
+        if !s.ports.publish_event(e) {
+            s.summary.send_errors += 1;
+        }
+    }
+}
+
+fn publish_stop(s: &mut Session<'_>) {
+    let m = &s.summary;
+    let e = event(
+        SOURCE,
+        "stop",
+        json!({
+            "reason": if m.interrupted { "signal" } else { "end" },
+            "frames": m.frames,
+            "plant_time_s": s.plant.time_s(),
+            "commands": s.plant.commands_received(),
+            "final_received": m.final_received,
+            "watchdog_tripped": m.watchdog_tripped,
+            "overruns": m.overruns,
+            "max_lateness_ns": m.max_lateness_ns,
+            "stale_commands": m.stale_commands,
+            "send_errors": m.send_errors,
+            "receive_errors": m.receive_errors,
+        }),
+    );
+    // Best effort: the process is leaving.
+    let _ = s.ports.publish_event(e);
+}

@@ -1,0 +1,149 @@
+//! The lockstep loop: the plant advances exactly one control period per command, so a
+//! run is deterministic and reproduces MODEL.md §3 step for step.
+//!
+//! It first waits (wall clock, up to `--startup-timeout`) for the command service to have
+//! a publisher: the controller creates its sensor subscriber before its command
+//! publisher, so frame 0 then reaches it. Then for `k = 0..=cycles`:
+//!
+//! 1. latch the registers from the state at `t_k` and publish frame `k` (board flag
+//!    LOCKSTEP; END_OF_RUN when `k == cycles`) and truth sample `k`;
+//! 2. wait for the command with `sensor_seq == k` (stale ones are ignored): a short spin,
+//!    then `yield_now`, then 50 µs sleeps;
+//! 3. apply it and integrate `substeps_per_period` substeps over `[t_k, t_k + T)`.
+//!
+//! If the command does not come within `devices.watchdog_timeout_s` of wall time, the
+//! watchdog trips (amplifiers latched, event published, dead nodes cleaned up so a dead
+//! controller's subscriber cannot stall the publishers) and the plant runs on with zero
+//! torque without waiting, still taking any command that arrives (a latched amplifier
+//! ignores it, a CLEAR_FAULT clears it), so the run and its recording complete. The same
+//! free run follows the controller's FINAL command. After END_OF_RUN the loop waits
+//! briefly for FINAL. In lockstep the wait itself is the watchdog: it is on from frame 0,
+//! whether or not the amplifiers were ever enabled.
+
+use crate::daemon::{DaemonError, Session};
+use msr_shared::clock::{monotonic_ns, secs_to_ns};
+use msr_shared::wire::{board, cmd};
+use std::time::Duration;
+
+/// Busy polls before the wait starts yielding.
+const SPIN_POLLS: u32 = 200;
+/// How long the wait yields before it sleeps between polls, ns.
+const YIELD_NS: u64 = 2_000_000;
+/// Sleep between polls once yielding is over.
+const POLL_SLEEP: Duration = Duration::from_micros(50);
+
+/// What waiting for the command of frame `k` gave.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wait {
+    /// The command came and was applied.
+    Got,
+    /// No command within the timeout.
+    Timeout,
+    /// A signal arrived.
+    Stop,
+}
+
+/// Waits until the command service has a publisher, or the startup timeout passes.
+/// False if a signal arrived first.
+fn wait_for_peer(s: &mut Session<'_>) -> Result<bool, DaemonError> {
+    let deadline = monotonic_ns() + secs_to_ns(s.opts.startup_timeout_s);
+    while s.ports.command_publishers() == 0 {
+        if s.stopping() {
+            return Ok(false);
+        }
+        if monotonic_ns() >= deadline {
+            return Err(DaemonError::NoPeer {
+                service: s.ports.services.names.command(),
+                timeout_s: s.opts.startup_timeout_s,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(true)
+}
+
+/// Waits for the command computed from frame `k` and applies it.
+fn wait_command(s: &mut Session<'_>, k: u64, timeout_ns: u64) -> Wait {
+    let t0 = monotonic_ns();
+    let mut polls = 0u32;
+    loop {
+        loop {
+            match s.ports.next_command() {
+                Ok(Some(c)) if c.sensor_seq == k || c.flags & cmd::FINAL != 0 => {
+                    s.take_command(&c, monotonic_ns());
+                    return Wait::Got;
+                }
+                Ok(Some(_)) => s.summary.stale_commands += 1,
+                Ok(None) => break,
+                Err(_) => {
+                    s.summary.receive_errors += 1;
+                    break;
+                }
+            }
+        }
+        if s.stopping() {
+            return Wait::Stop;
+        }
+        let waited = monotonic_ns().saturating_sub(t0);
+        if waited > timeout_ns {
+            return Wait::Timeout;
+        }
+        polls = polls.saturating_add(1);
+        if polls < SPIN_POLLS {
+            core::hint::spin_loop();
+        } else if waited < YIELD_NS {
+            std::thread::yield_now();
+        } else {
+            std::thread::sleep(POLL_SLEEP);
+        }
+    }
+}
+
+/// Runs the lockstep loop: to the end of the scenario or a signal. Fails only when the
+/// controller never appears.
+pub fn run(s: &mut Session<'_>) -> Result<(), DaemonError> {
+    if !wait_for_peer(s)? {
+        s.shut_down(board::LOCKSTEP);
+        return Ok(());
+    }
+    let sc = &s.opts.scenario;
+    let cycles = sc.cycles();
+    let per_period = u64::from(sc.timing.substeps_per_period());
+    let timeout_ns = secs_to_ns(sc.devices.watchdog_timeout_s);
+    let mut free_run = false;
+
+    for k in 0..=cycles {
+        if s.stopping() {
+            s.shut_down(board::LOCKSTEP);
+            return Ok(());
+        }
+        let flags = board::LOCKSTEP | if k == cycles { board::END_OF_RUN } else { 0 };
+        s.publish_tick(monotonic_ns(), flags);
+        if k == cycles {
+            break;
+        }
+        if free_run {
+            s.drain_commands();
+        } else {
+            match wait_command(s, k, timeout_ns) {
+                Wait::Got => free_run = s.summary.final_received,
+                Wait::Timeout => {
+                    if s.plant.trip_watchdog() {
+                        s.watchdog_event(timeout_ns as f64 * 1e-9);
+                    }
+                    // A dead controller's subscriber must not make every later send wait
+                    // for the backpressure give-up.
+                    let _ = s.node.try_cleanup_dead_nodes();
+                    free_run = true;
+                }
+                Wait::Stop => {
+                    s.shut_down(board::LOCKSTEP);
+                    return Ok(());
+                }
+            }
+        }
+        s.plant.advance(per_period, monotonic_ns());
+    }
+    s.wait_final();
+    Ok(())
+}

@@ -1,0 +1,134 @@
+//! The daemon's iceoryx2 ports, opened through `msr_shared::services` so that the QoS
+//! matches every other participant: publishers of sensor frames, plant truth and events,
+//! and the subscriber of commands.
+//!
+//! Publishing stamps `header.stamp_ns` with CLOCK_MONOTONIC just before the send. In
+//! iceoryx2 0.10 every loan allocates one small internal `Rc` (see DESIGN.md); `send` and
+//! `receive` do not allocate. That one allocation per sample is the only heap use in the
+//! loops and is iceoryx2's, not ours.
+
+use iceoryx2::port::ReceiveError;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use msr_shared::clock::monotonic_ns;
+use msr_shared::config::TimeMode;
+use msr_shared::services::{
+    BenchServices, HOT_BUFFER, Ipc, ServiceError, ServiceNames, publisher, subscriber,
+};
+use msr_shared::wire::{Command, EventRecord, Header, PlantTruth, SensorFrame};
+
+/// A payload with a [`Header`] the publisher stamps at send.
+pub trait Stamped {
+    /// The header.
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+impl Stamped for SensorFrame {
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+}
+
+impl Stamped for PlantTruth {
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+}
+
+impl Stamped for EventRecord {
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+}
+
+/// Loans a sample, stamps `header.stamp_ns` now and sends `value`. False on any failure
+/// (the loops count failures; they never stop on one).
+#[inline]
+pub fn send<T>(publisher: &Publisher<Ipc, T, ()>, mut value: T) -> bool
+where
+    T: Stamped + core::fmt::Debug + ZeroCopySend + 'static,
+{
+    match publisher.loan_uninit() {
+        Ok(sample) => {
+            value.header_mut().stamp_ns = monotonic_ns();
+            sample.write_payload(value).send().is_ok()
+        }
+        Err(_) => false,
+    }
+}
+
+/// The ports of one daemon.
+pub struct Ports {
+    /// The services (kept open for the ports' lifetime).
+    pub services: BenchServices,
+    /// Sensor frames, plant → controller.
+    pub sensor: Publisher<Ipc, SensorFrame, ()>,
+    /// Plant truth, plant → recorder.
+    pub truth: Publisher<Ipc, PlantTruth, ()>,
+    /// Events.
+    pub events: Publisher<Ipc, EventRecord, ()>,
+    /// Commands, controller → plant ([`HOT_BUFFER`] deep).
+    pub commands: Subscriber<Ipc, Command, ()>,
+}
+
+impl core::fmt::Debug for Ports {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Ports")
+            .field("services", &self.services)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Ports {
+    /// Opens the services of `names` for `mode` and creates the daemon's ports.
+    pub fn open(
+        node: &Node<Ipc>,
+        names: &ServiceNames,
+        mode: TimeMode,
+    ) -> Result<Self, ServiceError> {
+        let services = BenchServices::open(node, names, mode)?;
+        let sensor = publisher(&services.sensor, mode, &names.sensor())?;
+        let truth = publisher(&services.plant_truth, mode, &names.plant_truth())?;
+        let events = publisher(&services.events, mode, &names.events())?;
+        let commands = subscriber(&services.command, HOT_BUFFER, &names.command())?;
+        Ok(Self {
+            services,
+            sensor,
+            truth,
+            events,
+            commands,
+        })
+    }
+
+    /// Publishes a sensor frame; false on failure.
+    #[inline]
+    pub fn publish_frame(&self, frame: SensorFrame) -> bool {
+        send(&self.sensor, frame)
+    }
+
+    /// Publishes a truth sample; false on failure.
+    #[inline]
+    pub fn publish_truth(&self, truth: PlantTruth) -> bool {
+        send(&self.truth, truth)
+    }
+
+    /// Publishes an event; false on failure.
+    pub fn publish_event(&self, event: EventRecord) -> bool {
+        send(&self.events, event)
+    }
+
+    /// The next command in arrival order, copied out of shared memory.
+    #[inline]
+    pub fn next_command(&self) -> Result<Option<Command>, ReceiveError> {
+        Ok(self.commands.receive()?.map(|sample| *sample.payload()))
+    }
+
+    /// How many publishers the command service has (lockstep waits for the controller's).
+    pub fn command_publishers(&self) -> usize {
+        self.services
+            .command
+            .dynamic_config()
+            .number_of_publishers()
+    }
+}
