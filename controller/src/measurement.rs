@@ -79,6 +79,7 @@ pub struct MeasurementPath {
     max_joint_step_rad: f64,
     max_mass_step_m: f64,
     min_abs_sin_q2: f64,
+    lvdt_rail_fault: bool,
     last: Option<Measurement>,
 }
 
@@ -91,8 +92,17 @@ impl MeasurementPath {
             max_joint_step_rad: safety.max_joint_speed_rad_s * period_s,
             max_mass_step_m: safety.max_mass_speed_m_s * period_s,
             min_abs_sin_q2: safety.min_abs_sin_q2,
+            lvdt_rail_fault: true,
             last: None,
         }
+    }
+
+    /// Whether an LVDT code on a rail is an [`InputFault::LvdtAtRail`] (the default) or is
+    /// decoded as the rail position, like any other code. Turn it off only for a law that
+    /// does not use xm for control (the PD baseline): its approach transient pushes the
+    /// mass beyond the LVDT's ±50.8 mm for a while.
+    pub fn set_lvdt_rail_fault(&mut self, on: bool) {
+        self.lvdt_rail_fault = on;
     }
 
     /// Decodes `frame`: q from the resolver counts, unwrapped to within ±π of the previous
@@ -109,7 +119,7 @@ impl MeasurementPath {
                 });
             }
         }
-        if lvdt_at_rail(frame.lvdt_code) {
+        if self.lvdt_rail_fault && lvdt_at_rail(frame.lvdt_code) {
             return Err(InputFault::LvdtAtRail {
                 code: frame.lvdt_code,
             });
@@ -309,6 +319,12 @@ mod tests {
         let mut f = frame([2.0, -1.7], 0.21);
         f.lvdt_code = 32_766;
         assert!(p.update(&f).is_ok());
+        // With the rail check off, the rail decodes as its position.
+        p.set_lvdt_rail_fault(false);
+        f.lvdt_code = 32_767;
+        let m = p.update(&f).expect("rail accepted");
+        assert!((m.xm - (0.227 + 32_767.0 * LVDT_M_PER_LSB)).abs() < 1e-15);
+        assert!((m.xmdot - LVDT_M_PER_LSB / T).abs() < 1e-9);
     }
 
     #[test]

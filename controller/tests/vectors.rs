@@ -329,3 +329,88 @@ fn a_wrong_state_is_detected() {
     check_case(&mut ck, &cfg, &case);
     assert!(!ck.failures.is_empty());
 }
+
+/// Cost of one adaptive step (compute + update) and of one measurement decode, in
+/// release: `cargo test --release -p controller --test vectors -- --ignored --nocapture`.
+/// Reported, not asserted (the machine is shared).
+#[test]
+#[ignore]
+fn timing_adaptive_step() {
+    use controller::law::ControlLaw;
+    use controller::measurement::MeasurementPath;
+    use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
+    use msr_shared::wire::SensorFrame;
+    use std::hint::black_box;
+    use std::time::Instant;
+
+    let v = load();
+    let cfg = config(&v["meta"]);
+    let inputs: Vec<Measurement> = v["cases"]
+        .as_array()
+        .expect("cases")
+        .iter()
+        .map(|c| {
+            let i = &c["inputs"];
+            Measurement {
+                q: arr(&i["q"]),
+                qdot: arr(&i["qdot"]),
+                xm: num(&i["xm"]),
+                xmdot: num(&i["xmdot"]),
+            }
+        })
+        .collect();
+    let n = 2_000_000usize;
+    for round in 0..3 {
+        let mut law = AdaptiveLaw::new(&cfg, 0.5e-3);
+        let t0 = Instant::now();
+        let mut acc = 0.0;
+        for k in 0..n {
+            let it = law.step(black_box(&inputs[k % inputs.len()]));
+            acc += it.tau[0];
+            if k % 1024 == 0 {
+                // Keep the states bounded: this is a cost test, not a simulation.
+                law.reset();
+            }
+        }
+        let step_ns = t0.elapsed().as_nanos() as f64 / n as f64;
+        black_box(acc);
+
+        let mut law = ControlLaw::new(&cfg, 0.5e-3);
+        let t0 = Instant::now();
+        for k in 0..n {
+            let out = law.step(black_box(&inputs[k % inputs.len()]));
+            acc += out.tau[1];
+            if k % 1024 == 0 {
+                law.reset();
+            }
+        }
+        let law_ns = t0.elapsed().as_nanos() as f64 / n as f64;
+        black_box(acc);
+
+        let mut path = MeasurementPath::new(&cfg.safety, 0.5e-3);
+        let frames: Vec<SensorFrame> = (0..1000)
+            .map(|k| SensorFrame {
+                resolver_counts: [
+                    angle_to_counts(2.0 + 1e-5 * k as f64),
+                    angle_to_counts(-1.7 - 1e-5 * k as f64),
+                ],
+                lvdt_code: position_to_lvdt(0.21 + 1e-7 * k as f64),
+                ..SensorFrame::default()
+            })
+            .collect();
+        let t0 = Instant::now();
+        for k in 0..n {
+            if k % 1000 == 0 {
+                path.reset();
+            }
+            let m = path.update(black_box(&frames[k % 1000])).expect("valid");
+            acc += m.qdot[0];
+        }
+        let meas_ns = t0.elapsed().as_nanos() as f64 / n as f64;
+        black_box(acc);
+        eprintln!(
+            "round {round}: AdaptiveLaw::step {step_ns:.1} ns, ControlLaw::step {law_ns:.1} ns, \
+             MeasurementPath::update {meas_ns:.1} ns"
+        );
+    }
+}
