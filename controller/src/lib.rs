@@ -5,3 +5,7 @@
 pub mod law;
 pub mod measurement;
 pub mod saturation;
+
+pub mod cycle;
+pub mod ports;
+pub mod runner;

@@ -479,6 +479,11 @@ pub struct SafetyConfig {
     pub max_mass_speed_m_s: f64,
     /// Smallest |sin q2| accepted (distance from the elbow singularity).
     pub min_abs_sin_q2: f64,
+    /// Consecutive cycles an LVDT reading may sit on a rail (the mass beyond the sensor's
+    /// ±50.8 mm range) before the adaptive law safe-stops. A jump onto a rail (open
+    /// circuit) is caught at once by the mass-speed check. The PD law does not use xm and
+    /// ignores the rail.
+    pub lvdt_rail_max_cycles: u32,
     /// Overrun handling.
     pub overrun_policy: OverrunPolicy,
     /// With `safe-stop`, the number of overruns tolerated.
@@ -493,6 +498,7 @@ impl Default for SafetyConfig {
             max_joint_speed_rad_s: 20.0,
             max_mass_speed_m_s: 5.0,
             min_abs_sin_q2: 0.05,
+            lvdt_rail_max_cycles: 100,
             overrun_policy: OverrunPolicy::Count,
             max_overruns: 100,
         }
@@ -530,6 +536,13 @@ impl SafetyConfig {
             0.0,
             0.9,
         )?;
+        if self.lvdt_rail_max_cycles > 10_000_000 {
+            return Err(invalid(
+                "controller.safety.lvdt_rail_max_cycles",
+                self.lvdt_rail_max_cycles,
+                "an integer in [0, 10000000]",
+            ));
+        }
         Ok(())
     }
 }

@@ -155,13 +155,12 @@ pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
         }
     }
     let mut dma = None;
-    if cfg.dma_latency {
-        if let Ok(mut f) = File::options().write(true).open("/dev/cpu_dma_latency")
-            && f.write_all(&0i32.to_ne_bytes()).is_ok()
-        {
-            r.dma_latency_held = true;
-            dma = Some(f);
-        }
+    if cfg.dma_latency
+        && let Ok(mut f) = File::options().write(true).open("/dev/cpu_dma_latency")
+        && f.write_all(&0i32.to_ne_bytes()).is_ok()
+    {
+        r.dma_latency_held = true;
+        dma = Some(f);
     }
     (r, RtGuard { _dma: dma })
 }

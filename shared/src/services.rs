@@ -131,6 +131,9 @@ impl ServiceNames {
 /// processes handle SIGINT/SIGTERM themselves), after cleaning up resources that dead
 /// nodes (e.g. killed with SIGKILL) left behind.
 pub fn create_node(name: &str) -> Result<Node<Ipc>, ServiceError> {
+    // iceoryx2 warns on every start that no config file exists (the defaults are what we
+    // want); keep its log to real errors so the processes' own start-up lines stay readable.
+    set_log_level(LogLevel::Error);
     let err = |reason: String| ServiceError::Node {
         name: name.to_string(),
         reason,

@@ -1,0 +1,278 @@
+//! One control cycle, without IO or clock: sensor frame in, command and telemetry out.
+//!
+//! The engine owns the measurement path and the control law, applies the safety rules
+//! (stale frames, invalid inputs, non-finite torque, amplifier faults, end of run) and
+//! fills preallocated `Command` and `ControllerTelemetry` values in place. It never
+//! allocates, locks, logs or touches a file, so the process loop around it stays
+//! real-time; the loop adds only the clock and the iceoryx2 ports.
+
+use crate::law::{ControlLaw, LawOutput, Measurement};
+use crate::measurement::{InputFault, MeasurementPath};
+use crate::saturation::saturate;
+use msr_shared::config::{ControllerConfig, LawKind, OverrunPolicy, SafetyConfig};
+use msr_shared::encoding::lvdt_at_rail;
+use msr_shared::wire::{
+    Command, ControllerStatus, ControllerTelemetry, SensorFrame, amp, board, cmd, law,
+};
+
+/// What the loop should do after a cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Keep running.
+    Continue,
+    /// Stop with this final status; the command already holds the safe stop.
+    Stop(ControllerStatus),
+}
+
+/// Why the last cycle stopped, with detail for the exit message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StopDetail {
+    /// No detail.
+    None,
+    /// The input fault that failed the sanity check.
+    Input(InputFault),
+    /// The torque that was not finite.
+    Output([f64; 2]),
+    /// Amplifier status words at the time.
+    Amplifier([u32; 2]),
+    /// Cycles without a new frame.
+    Stale(u32),
+    /// Overruns counted.
+    Overruns(u64),
+}
+
+/// The per-cycle engine.
+#[derive(Debug)]
+pub struct CycleEngine {
+    meas: MeasurementPath,
+    law: ControlLaw,
+    safety: SafetyConfig,
+    saturation: [f64; 2],
+    max_saturation: [f64; 2],
+    last_seq: Option<u64>,
+    stale: u32,
+    rail_cycles: u32,
+    rail_limit: Option<u32>,
+    cycle: u64,
+    overruns: u64,
+    commands: u64,
+    last_output: LawOutput,
+    last_applied: [f64; 2],
+    last_meas: Measurement,
+    detail: StopDetail,
+}
+
+impl CycleEngine {
+    /// An engine for `cfg` at control period `period_s`. Allocates nothing afterwards.
+    pub fn new(cfg: &ControllerConfig, period_s: f64) -> Self {
+        let mut meas = MeasurementPath::new(&cfg.safety, period_s);
+        // The rail rule lives here (consecutive cycles), not in the per-sample path.
+        meas.set_lvdt_rail_fault(false);
+        let rail_limit = match cfg.law {
+            LawKind::Adaptive => Some(cfg.safety.lvdt_rail_max_cycles),
+            LawKind::Pd => None,
+        };
+        Self {
+            meas,
+            law: ControlLaw::new(cfg, period_s),
+            safety: cfg.safety.clone(),
+            saturation: cfg.saturation_nm(),
+            max_saturation: cfg.saturation_nm(),
+            last_seq: None,
+            stale: 0,
+            rail_cycles: 0,
+            rail_limit,
+            cycle: 0,
+            overruns: 0,
+            commands: 0,
+            last_output: LawOutput::default(),
+            last_applied: [0.0; 2],
+            last_meas: Measurement::default(),
+            detail: StopDetail::None,
+        }
+    }
+
+    /// The control law (for tuning and replay).
+    pub fn law(&self) -> &ControlLaw {
+        &self.law
+    }
+
+    /// Mutable access to the control law (tuning applies gains at a cycle boundary).
+    pub fn law_mut(&mut self) -> &mut ControlLaw {
+        &mut self.law
+    }
+
+    /// The saturation level in force, N·m.
+    pub fn saturation(&self) -> [f64; 2] {
+        self.saturation
+    }
+
+    /// Lowers (or restores up to the configured maximum) the saturation level. Returns
+    /// false, changing nothing, if any entry is not finite, not positive, or above the
+    /// configured maximum.
+    pub fn set_saturation(&mut self, limit: [f64; 2]) -> bool {
+        let ok = (0..2)
+            .all(|i| limit[i].is_finite() && limit[i] > 0.0 && limit[i] <= self.max_saturation[i]);
+        if ok {
+            self.saturation = limit;
+        }
+        ok
+    }
+
+    /// Cycles run so far.
+    pub fn cycles(&self) -> u64 {
+        self.cycle
+    }
+
+    /// Overruns counted so far.
+    pub fn overruns(&self) -> u64 {
+        self.overruns
+    }
+
+    /// Detail of the stop, if the last verdict was a stop.
+    pub fn stop_detail(&self) -> StopDetail {
+        self.detail
+    }
+
+    /// Counts one deadline overrun; returns a stop verdict if the policy says so.
+    pub fn note_overrun(&mut self) -> Verdict {
+        self.overruns += 1;
+        if self.safety.overrun_policy == OverrunPolicy::SafeStop
+            && self.overruns > self.safety.max_overruns
+        {
+            self.detail = StopDetail::Overruns(self.overruns);
+            Verdict::Stop(ControllerStatus::Overruns)
+        } else {
+            Verdict::Continue
+        }
+    }
+
+    /// Runs one cycle on `frame` (the newest frame available, possibly the same as last
+    /// cycle's). Fills `command` and `tel` completely except the timing fields
+    /// (`header.stamp_ns`, `read_ns`, `deadline_ns`, `wake_lateness_ns`, `compute_ns`,
+    /// `sample_age_ns`), which belong to the loop.
+    pub fn run(
+        &mut self,
+        frame: &SensorFrame,
+        command: &mut Command,
+        tel: &mut ControllerTelemetry,
+    ) -> Verdict {
+        let fresh = self.last_seq != Some(frame.header.seq);
+        let verdict = if fresh {
+            self.last_seq = Some(frame.header.seq);
+            self.stale = 0;
+            self.fresh_cycle(frame)
+        } else {
+            self.stale += 1;
+            if self.stale >= self.safety.stale_cycles {
+                self.detail = StopDetail::Stale(self.stale);
+                Verdict::Stop(ControllerStatus::StaleSensor)
+            } else {
+                // Hold: no new sample, so no new information; keep the last command.
+                Verdict::Continue
+            }
+        };
+        self.fill(frame, verdict, command, tel);
+        self.cycle += 1;
+        verdict
+    }
+
+    fn fresh_cycle(&mut self, frame: &SensorFrame) -> Verdict {
+        if frame.board_flags & board::END_OF_RUN != 0 {
+            return Verdict::Stop(ControllerStatus::Finished);
+        }
+        // A latched amplifier fault after we have been driving means the hardware has
+        // stopped us: stop too, and say so.
+        let fault = frame.amp_status.iter().any(|s| s & amp::FAULT != 0);
+        if fault && self.commands > 0 {
+            self.detail = StopDetail::Amplifier(frame.amp_status);
+            return Verdict::Stop(ControllerStatus::AmplifierFault);
+        }
+        let m = match self.meas.update(frame) {
+            Ok(m) => m,
+            Err(e) => {
+                self.detail = StopDetail::Input(e);
+                return Verdict::Stop(ControllerStatus::InvalidInput);
+            }
+        };
+        if let Some(limit) = self.rail_limit {
+            if lvdt_at_rail(frame.lvdt_code) {
+                self.rail_cycles += 1;
+                if self.rail_cycles > limit {
+                    self.detail = StopDetail::Input(InputFault::LvdtAtRail {
+                        code: frame.lvdt_code,
+                    });
+                    return Verdict::Stop(ControllerStatus::InvalidInput);
+                }
+            } else {
+                self.rail_cycles = 0;
+            }
+        }
+        let out = self.law.step(&m);
+        if !(out.tau[0].is_finite() && out.tau[1].is_finite()) {
+            self.detail = StopDetail::Output(out.tau);
+            self.last_output = out;
+            return Verdict::Stop(ControllerStatus::InvalidOutput);
+        }
+        let (applied, _limited) = saturate(out.tau, self.saturation);
+        self.last_output = out;
+        self.last_applied = applied;
+        self.last_meas = m;
+        Verdict::Continue
+    }
+
+    fn fill(
+        &mut self,
+        frame: &SensorFrame,
+        verdict: Verdict,
+        c: &mut Command,
+        t: &mut ControllerTelemetry,
+    ) {
+        let status = match verdict {
+            Verdict::Continue => ControllerStatus::Running,
+            Verdict::Stop(s) => s,
+        };
+        let stopping = matches!(verdict, Verdict::Stop(_));
+        if stopping {
+            self.last_applied = [0.0; 2];
+        }
+        c.header.seq = self.commands;
+        c.sensor_seq = frame.header.seq;
+        c.sensor_sample_ns = frame.sample_ns;
+        c.torque = self.last_applied;
+        c.enable = u32::from(!stopping);
+        c.flags = if stopping { cmd::FINAL } else { 0 };
+        self.commands += 1;
+
+        let o = &self.last_output;
+        let m = &self.last_meas;
+        t.header.seq = self.cycle;
+        t.sensor_seq = frame.header.seq;
+        t.sensor_sample_ns = frame.sample_ns;
+        t.overruns = self.overruns;
+        t.status = status as u32;
+        t.law = match self.law.kind() {
+            LawKind::Adaptive => law::ADAPTIVE,
+            LawKind::Pd => law::PD,
+        };
+        t.q = m.q;
+        t.qdot = m.qdot;
+        t.xm = m.xm;
+        t.xmdot = m.xmdot;
+        t.em = o.em;
+        t.ef = o.ef;
+        t.ef_dot = o.ef_dot;
+        t.eta_m = o.eta_m;
+        t.xrd1 = o.xrd1;
+        t.xrd1_dot = o.xrd1_dot;
+        t.xr = o.xr;
+        t.er = o.er;
+        t.rr = o.rr;
+        t.theta_dk = o.theta_dk;
+        t.theta_r = o.theta_r;
+        t.contact = o.contact;
+        t.force = o.force;
+        t.tau_computed = o.tau;
+        t.tau_applied = self.last_applied;
+    }
+}

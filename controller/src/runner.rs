@@ -1,0 +1,338 @@
+//! The controller process loop: real-time on an absolute-deadline timer, or lockstep,
+//! driven by the plant's frames. Start-up (ports, RT settings, first frame) may allocate;
+//! the loop itself only reads the clock, receives, runs the [`CycleEngine`] and sends.
+
+use crate::cycle::{CycleEngine, StopDetail, Verdict};
+use crate::ports::Ports;
+use msr_shared::Scenario;
+use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
+use msr_shared::config::TimeMode;
+use msr_shared::histogram::{Histogram, Percentiles};
+use msr_shared::rt::{self, RtReport};
+use msr_shared::services::{ServiceError, ServiceNames};
+use msr_shared::wire::{Command, ControllerStatus, ControllerTelemetry, SensorFrame};
+use serde_json::json;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The resolved scenario (mode, timing, controller, RT settings).
+    pub scenario: Scenario,
+    /// Bench instance name.
+    pub instance: String,
+    /// Apply the scenario's RT settings (SCHED_FIFO, mlockall, affinity, DMA latency).
+    pub realtime_settings: bool,
+    /// How long to wait for the plant's first frame.
+    pub startup_timeout: Duration,
+}
+
+/// Errors that end the process before or outside the control loop.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The bench instance or an iceoryx2 service could not be opened.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// No sensor frame arrived in time.
+    #[error(
+        "no sensor frame from the plant on instance {instance:?} within {timeout_s} s: is plant-daemon running with the same --instance and --mode?"
+    )]
+    PlantNeverAppeared {
+        /// Instance.
+        instance: String,
+        /// Timeout, s.
+        timeout_s: f64,
+    },
+}
+
+/// What the run ended with.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// Final status.
+    pub status: ControllerStatus,
+    /// Detail of a safe stop.
+    pub detail: StopDetail,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Deadline overruns.
+    pub overruns: u64,
+    /// What the process got.
+    pub rt: RtReport,
+    /// Wake lateness, ns.
+    pub wake_lateness: Percentiles,
+    /// Compute time (read → command sent), ns.
+    pub compute: Percentiles,
+    /// Sample age at read, ns.
+    pub sample_age: Percentiles,
+}
+
+/// Runs the controller until the end of the run, a safe stop, or `stop` is set.
+pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
+    let sc = &opts.scenario;
+    let mode = sc.mode;
+    let names = ServiceNames::new(&opts.instance)?;
+    let ports = Ports::open(&names, mode)?;
+    let (report, _guard) = if opts.realtime_settings {
+        rt::apply(&sc.rt.controller, mode == TimeMode::Realtime)
+    } else {
+        rt::apply(&Default::default(), false)
+    };
+    rt::prefault_stack::<{ 256 * 1024 }>();
+    let period_ns = secs_to_ns(sc.timing.control_period_s);
+    ports.event(
+        "start",
+        json!({"mode": mode.name(), "law": sc.controller.law.name(), "rate_hz": sc.timing.control_rate_hz(),
+               "instance": opts.instance, "rt": report.to_json(), "rt_line": report.line()}),
+    );
+
+    let mut engine = CycleEngine::new(&sc.controller, sc.timing.control_period_s);
+    let mut frame = SensorFrame::default();
+    let mut hist = Hists {
+        wake: Histogram::new(),
+        compute: Histogram::new(),
+        age: Histogram::new(),
+    };
+
+    // Start-up: wait for the first frame (allocation-free from here on).
+    let t0 = monotonic_ns();
+    let limit = t0 + opts.startup_timeout.as_nanos() as u64;
+    loop {
+        if ports.newest_frame(&mut frame) > 0 {
+            break;
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Ok(finish(
+                &ports,
+                &engine,
+                ControllerStatus::Interrupted,
+                &frame,
+                report,
+                &hist,
+            ));
+        }
+        if monotonic_ns() > limit {
+            return Err(RunError::PlantNeverAppeared {
+                instance: opts.instance.clone(),
+                timeout_s: opts.startup_timeout.as_secs_f64(),
+            });
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+
+    let status = match mode {
+        TimeMode::Realtime => {
+            realtime_loop(&ports, &mut engine, &mut frame, period_ns, stop, &mut hist)
+        }
+        TimeMode::Lockstep => {
+            let timeout_ns = secs_to_ns(sc.controller.safety.lockstep_timeout_s);
+            lockstep_loop(&ports, &mut engine, &mut frame, timeout_ns, stop, &mut hist)
+        }
+    };
+    Ok(finish(&ports, &engine, status, &frame, report, &hist))
+}
+
+struct Hists {
+    wake: Histogram,
+    compute: Histogram,
+    age: Histogram,
+}
+
+/// One cycle's work once the frame is in `frame`: engine, command, telemetry, stamps.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn cycle(
+    ports: &Ports,
+    engine: &mut CycleEngine,
+    frame: &SensorFrame,
+    c: &mut Command,
+    t: &mut ControllerTelemetry,
+    read_ns: u64,
+    deadline_ns: u64,
+    lateness_ns: i64,
+    hist: &mut Hists,
+) -> Verdict {
+    let verdict = engine.run(frame, c, t);
+    c.read_ns = read_ns;
+    c.header.stamp_ns = monotonic_ns();
+    ports.send_command(c);
+    let done = monotonic_ns();
+    let age = read_ns as i64 - frame.sample_ns as i64;
+    t.read_ns = read_ns;
+    t.deadline_ns = deadline_ns;
+    t.wake_lateness_ns = lateness_ns;
+    t.compute_ns = done - read_ns;
+    t.sample_age_ns = age;
+    t.header.stamp_ns = done;
+    ports.send_telemetry(t);
+    hist.wake.record_signed(lateness_ns);
+    hist.compute.record(done - read_ns);
+    hist.age.record_signed(age);
+    verdict
+}
+
+fn realtime_loop(
+    ports: &Ports,
+    engine: &mut CycleEngine,
+    frame: &mut SensorFrame,
+    period_ns: u64,
+    stop: &AtomicBool,
+    hist: &mut Hists,
+) -> ControllerStatus {
+    let mut c = Command::default();
+    let mut t = ControllerTelemetry::default();
+    let mut deadline = monotonic_ns() + period_ns;
+    loop {
+        sleep_until_ns(deadline);
+        let wake = monotonic_ns();
+        if stop.load(Ordering::Relaxed) {
+            return ControllerStatus::Interrupted;
+        }
+        ports.newest_frame(frame);
+        let lateness = wake as i64 - deadline as i64;
+        let mut verdict = cycle(
+            ports, engine, frame, &mut c, &mut t, wake, deadline, lateness, hist,
+        );
+        let end = monotonic_ns();
+        deadline += period_ns;
+        if end > deadline {
+            // Overran into the next period: count it, skip the deadlines already missed.
+            if verdict == Verdict::Continue {
+                verdict = engine.note_overrun();
+            }
+            while deadline <= end {
+                deadline += period_ns;
+            }
+        }
+        if let Verdict::Stop(s) = verdict {
+            return refine_stale(ports, s);
+        }
+    }
+}
+
+fn lockstep_loop(
+    ports: &Ports,
+    engine: &mut CycleEngine,
+    frame: &mut SensorFrame,
+    timeout_ns: u64,
+    stop: &AtomicBool,
+    hist: &mut Hists,
+) -> ControllerStatus {
+    let mut c = Command::default();
+    let mut t = ControllerTelemetry::default();
+    // The first frame is already in `frame`.
+    loop {
+        let read = monotonic_ns();
+        if let Verdict::Stop(s) = cycle(ports, engine, frame, &mut c, &mut t, read, 0, 0, hist) {
+            return s;
+        }
+        // Wait for the next frame: spin briefly (the plant answers in microseconds), then
+        // yield, then sleep, so a slow peer does not burn a core.
+        let last = frame.header.seq;
+        let start = monotonic_ns();
+        let mut spins = 0u32;
+        loop {
+            if ports.newest_frame(frame) > 0 && frame.header.seq != last {
+                break;
+            }
+            if stop.load(Ordering::Relaxed) {
+                return ControllerStatus::Interrupted;
+            }
+            spins = spins.saturating_add(1);
+            if spins < 256 {
+                core::hint::spin_loop();
+            } else if spins < 4096 {
+                std::thread::yield_now();
+            } else {
+                std::thread::sleep(Duration::from_micros(50));
+            }
+            if spins.is_multiple_of(64) && monotonic_ns() - start > timeout_ns {
+                return refine_stale(ports, ControllerStatus::StaleSensor);
+            }
+        }
+    }
+}
+
+/// A stale sensor whose publisher has gone is a vanished plant.
+fn refine_stale(ports: &Ports, s: ControllerStatus) -> ControllerStatus {
+    if s == ControllerStatus::StaleSensor {
+        ports.cleanup_dead_nodes();
+        if ports.sensor_publishers() == 0 {
+            return ControllerStatus::PlantGone;
+        }
+    }
+    s
+}
+
+/// Sends the safe-stop command (zero torque, disabled, FINAL) and the last telemetry,
+/// publishes the stop event and returns the outcome.
+fn finish(
+    ports: &Ports,
+    engine: &CycleEngine,
+    status: ControllerStatus,
+    frame: &SensorFrame,
+    rt: RtReport,
+    hist: &Hists,
+) -> Outcome {
+    let now = monotonic_ns();
+    let c = Command {
+        header: msr_shared::wire::Header {
+            seq: u64::MAX,
+            stamp_ns: now,
+        },
+        sensor_seq: frame.header.seq,
+        sensor_sample_ns: frame.sample_ns,
+        read_ns: now,
+        torque: [0.0; 2],
+        enable: 0,
+        flags: msr_shared::wire::cmd::FINAL,
+    };
+    // The engine already sent a FINAL command for stops it decided; this one covers
+    // interrupts and timeouts. Sending twice is harmless (same zero torque).
+    ports.send_command(&Command {
+        header: msr_shared::wire::Header {
+            seq: engine.cycles() + 1,
+            ..c.header
+        },
+        ..c
+    });
+    let detail = engine.stop_detail();
+    ports.event(
+        "stop",
+        json!({"status": status.name(), "safe_stop": status.is_safe_stop(), "detail": detail_text(status, detail),
+               "cycles": engine.cycles(), "overruns": engine.overruns()}),
+    );
+    Outcome {
+        status,
+        detail,
+        cycles: engine.cycles(),
+        overruns: engine.overruns(),
+        rt,
+        wake_lateness: hist.wake.percentiles(),
+        compute: hist.compute.percentiles(),
+        sample_age: hist.age.percentiles(),
+    }
+}
+
+/// A human-readable reason for a final status.
+pub fn detail_text(status: ControllerStatus, detail: StopDetail) -> String {
+    let what = match status {
+        ControllerStatus::Finished => "end of run".to_string(),
+        ControllerStatus::StaleSensor => "no new sensor frame".to_string(),
+        ControllerStatus::InvalidInput => "a sensor reading failed its sanity check".to_string(),
+        ControllerStatus::InvalidOutput => "the computed torque was not finite".to_string(),
+        ControllerStatus::PlantGone => "the plant vanished (no sensor publisher)".to_string(),
+        ControllerStatus::Overruns => "too many deadline overruns".to_string(),
+        ControllerStatus::Interrupted => "interrupted by SIGINT/SIGTERM".to_string(),
+        ControllerStatus::AmplifierFault => "the amplifiers latched a fault".to_string(),
+        s => s.name().to_string(),
+    };
+    match detail {
+        StopDetail::None => what,
+        StopDetail::Input(e) => format!("{what}: {e}"),
+        StopDetail::Output(t) => format!("{what}: tau = [{}, {}]", t[0], t[1]),
+        StopDetail::Amplifier(s) => format!("{what}: status words {:#x}, {:#x}", s[0], s[1]),
+        StopDetail::Stale(n) => format!("{what} for {n} cycles"),
+        StopDetail::Overruns(n) => format!("{what}: {n}"),
+    }
+}

@@ -1,0 +1,148 @@
+//! Proof that the controller's cycle does not allocate after start-up.
+//!
+//! A counting global allocator counts allocations made on this thread while a flag is
+//! set. The test closes the loop in-process (the pure plant model produces the sensor
+//! registers, published over a real iceoryx2 service), and counts, over thousands of
+//! cycles after warm-up, the allocations made by (a) receiving the frame and running the
+//! cycle engine (measurement path, control law, saturation, safety checks) — must be
+//! zero — and (b) iceoryx2's `loan_uninit` + `send` of the command and the telemetry,
+//! which is measured and bounded (iceoryx2 0.10 allocates a small shared-state block per
+//! loan).
+
+use controller::cycle::{CycleEngine, Verdict};
+use controller::ports::Ports;
+use msr_shared::Scenario;
+use msr_shared::config::TimeMode;
+use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
+use msr_shared::services::{BenchServices, ServiceNames, create_node, publisher, subscriber};
+use msr_shared::wire::{Command, ControllerTelemetry, SensorFrame};
+use plant_daemon::model::PlantModel;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = COUNTING.try_with(|c| {
+            if c.get() {
+                COUNT.with(|n| n.set(n.get() + 1));
+            }
+        });
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = COUNTING.try_with(|c| {
+            if c.get() {
+                COUNT.with(|n| n.set(n.get() + 1));
+            }
+        });
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    COUNT.with(|n| n.set(0));
+    COUNTING.with(|c| c.set(true));
+    let r = f();
+    COUNTING.with(|c| c.set(false));
+    (r, COUNT.with(|n| n.get()))
+}
+
+#[test]
+fn cycle_does_not_allocate_after_warm_up() {
+    let sc = Scenario::builtin("paper").expect("builtin");
+    let instance = format!("noalloc{}", std::process::id());
+    let names = ServiceNames::new(&instance).expect("instance");
+    let mode = TimeMode::Lockstep;
+    // The test plays the plant: its own node, sensor publisher, command subscriber.
+    let node = create_node(&format!("noalloc-plant-{}", std::process::id())).expect("node");
+    let services = BenchServices::open(&node, &names, mode).expect("services");
+    let sensor_pub = publisher(&services.sensor, mode, "sensor").expect("publisher");
+    let command_sub = subscriber(&services.command, 64, "command").expect("subscriber");
+    let ports = Ports::open(&names, mode).expect("controller ports");
+
+    let model = PlantModel::from_config(&sc.plant);
+    let mut state = model.initial_state().expect("initial state");
+    let period = sc.timing.control_period_s;
+    let n_sub = sc.timing.substeps_per_period();
+    let h = sc.timing.substep_s;
+    let mut engine = CycleEngine::new(&sc.controller, period);
+    let mut frame_in = SensorFrame::default();
+    let mut cmd = Command::default();
+    let mut tel = ControllerTelemetry::default();
+    let mut torque = [0.0; 2];
+
+    let cycles = 6000u64; // 3 s of the paper's run: approach, impact, contact
+    let warm_up = 200u64;
+    let mut engine_allocs = 0u64;
+    let mut send_allocs = 0u64;
+    let mut counted_cycles = 0u64;
+    for k in 0..cycles {
+        let frame = SensorFrame {
+            header: msr_shared::wire::Header {
+                seq: k,
+                stamp_ns: k,
+            },
+            sample_ns: k,
+            plant_time_ns: k,
+            resolver_counts: [angle_to_counts(state[0]), angle_to_counts(state[1])],
+            amp_status: [msr_shared::wire::amp::ENABLED; 2],
+            board_flags: msr_shared::wire::board::LOCKSTEP,
+            lvdt_code: position_to_lvdt(state[4]),
+            reserved: 0,
+        };
+        sensor_pub.send_copy(frame).expect("send frame");
+
+        let ((got, verdict), a) = counted(|| {
+            let got = ports.newest_frame(&mut frame_in);
+            let v = engine.run(&frame_in, &mut cmd, &mut tel);
+            (got, v)
+        });
+        let (_, b) = counted(|| {
+            ports.send_command(&cmd);
+            ports.send_telemetry(&tel);
+        });
+        assert_eq!(got, 1, "cycle {k}: the frame did not arrive");
+        assert_eq!(verdict, Verdict::Continue, "cycle {k}: unexpected stop");
+        if k >= warm_up {
+            engine_allocs += a;
+            send_allocs += b;
+            counted_cycles += 1;
+        }
+        while let Ok(Some(s)) = command_sub.receive() {
+            torque = s.payload().torque;
+        }
+        for _ in 0..n_sub {
+            state = model.rk4_step(&state, torque, h);
+        }
+    }
+    assert!(
+        tel.contact > 0.5,
+        "the run never reached contact, so the test did not cover it"
+    );
+    assert_eq!(
+        engine_allocs, 0,
+        "receive + cycle engine allocated {engine_allocs} times in {counted_cycles} cycles"
+    );
+    let per_send = send_allocs as f64 / (2 * counted_cycles) as f64;
+    println!(
+        "iceoryx2 loan+send: {send_allocs} allocations over {} sends ({per_send:.2} per send)",
+        2 * counted_cycles
+    );
+    assert!(
+        per_send <= 1.0,
+        "iceoryx2 loan+send allocated {per_send} times per send (documented bound: 1)"
+    );
+}
