@@ -1,0 +1,915 @@
+//! PNG figures of a run, after Figs. 4–12 of Dupree et al. (2008), plus a latency
+//! histogram. Drawn with plotters' bitmap backend and an embedded font (no system font).
+//!
+//! Long series are decimated to the minimum and maximum of each of [`BUCKETS`] time
+//! buckets (about two per horizontal pixel), so the drawn envelope is exact and a
+//! 200 000-sample run draws as fast as a short one.
+
+use super::AnalysisError;
+use super::series::RunSeries;
+use super::summary::{Latencies, Summary};
+use crate::run_data::RunData;
+use msr_shared::histogram::Histogram;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// Font family name the figures use (registered from the embedded Ubuntu Light face).
+const FONT: &str = "sans-serif";
+/// Time buckets per series after decimation (two points each).
+pub const BUCKETS: usize = 1200;
+/// Size of a figure with one or two panels, px.
+const SIZE_2: (u32, u32) = (1300, 800);
+/// Size of a figure with three panels, px.
+const SIZE_3: (u32, u32) = (1300, 1000);
+
+const BLUE: RGBColor = RGBColor(31, 119, 180);
+const ORANGE: RGBColor = RGBColor(255, 127, 14);
+const GREEN: RGBColor = RGBColor(44, 160, 44);
+const RED: RGBColor = RGBColor(214, 39, 40);
+const PURPLE: RGBColor = RGBColor(148, 103, 189);
+const GREY: RGBColor = RGBColor(90, 90, 90);
+const PALETTE: [RGBColor; 4] = [BLUE, ORANGE, GREEN, PURPLE];
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Errors,
+    ErrorsFirst2s,
+    ErrorsLast2s,
+    TorquesComputed,
+    TorquesApplied,
+    Xrd1Force,
+    ThetaDk,
+    ThetaR,
+    Latency,
+}
+
+/// One figure: its file name inside `figures/` and a one-line caption.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FigureInfo {
+    /// File name, e.g. `fig04_errors.png`.
+    pub file: &'static str,
+    /// What it shows (used in `report.md`).
+    pub caption: &'static str,
+    kind: Kind,
+}
+
+/// Every figure [`write_figures`] draws, in order.
+pub const FIGURES: [FigureInfo; 9] = [
+    FigureInfo {
+        file: "fig04_errors.png",
+        caption: "Fig. 4: tip errors er1, er2 and mass error em over the whole run (true states)",
+        kind: Kind::Errors,
+    },
+    FigureInfo {
+        file: "fig05_errors_first2s.png",
+        caption: "Fig. 5: the same errors during the first 2 s",
+        kind: Kind::ErrorsFirst2s,
+    },
+    FigureInfo {
+        file: "fig04b_errors_last2s.png",
+        caption: "The same errors over the last 2 s (the steady-state window of the summary)",
+        kind: Kind::ErrorsLast2s,
+    },
+    FigureInfo {
+        file: "fig06_torques_computed.png",
+        caption: "Fig. 6: computed torques τ = Jᵀ(q)F, base and second-link motor",
+        kind: Kind::TorquesComputed,
+    },
+    FigureInfo {
+        file: "fig07_torques_applied_vs_computed.png",
+        caption: "Fig. 7: applied (saturated) versus computed torques per joint",
+        kind: Kind::TorquesApplied,
+    },
+    FigureInfo {
+        file: "fig08_xrd1_xr1_xm_force.png",
+        caption: "Fig. 8: desired trajectory xrd1 with the true xr1 and xm, and the contact force",
+        kind: Kind::Xrd1Force,
+    },
+    FigureInfo {
+        file: "fig09_theta_dk.png",
+        caption: "Fig. 9: estimate of θdk = ks/KI with its true value",
+        kind: Kind::ThetaDk,
+    },
+    FigureInfo {
+        file: "fig10_12_theta_r.png",
+        caption: "Figs. 10–12: the ten θr estimates normalised by their true values",
+        kind: Kind::ThetaR,
+    },
+    FigureInfo {
+        file: "latency_histogram.png",
+        caption: "Latency histograms: wake lateness, compute time, sensor to command, sample age",
+        kind: Kind::Latency,
+    },
+];
+
+fn register_font() -> Result<(), AnalysisError> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED.get_or_init(|| {
+        plotters::style::register_font(FONT, FontStyle::Normal, epaint_default_fonts::UBUNTU_LIGHT)
+            .is_ok()
+    });
+    if ok { Ok(()) } else { Err(AnalysisError::Font) }
+}
+
+/// A line of a panel.
+struct Line {
+    label: String,
+    color: RGBColor,
+    width: u32,
+    dashed: bool,
+    points: Vec<(f64, f64)>,
+}
+
+impl Line {
+    fn solid(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Self {
+        Line {
+            label: label.into(),
+            color,
+            width: 2,
+            dashed: false,
+            points,
+        }
+    }
+    fn dashed(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Self {
+        Line {
+            dashed: true,
+            ..Line::solid(label, color, points)
+        }
+    }
+    fn width(mut self, w: u32) -> Self {
+        self.width = w;
+        self
+    }
+}
+
+/// A horizontal reference line across the whole panel.
+fn hline(label: impl Into<String>, color: RGBColor, y: f64, x: (f64, f64)) -> Line {
+    Line::dashed(label, color, vec![(x.0, y), (x.1, y)])
+}
+
+/// One panel of a time plot.
+struct Panel {
+    title: String,
+    y_label: String,
+    lines: Vec<Line>,
+}
+
+/// Min/max decimation: keeps the samples with `x` in `[x0, x1]` and finite `y`; when
+/// more than `2·buckets` remain, emits each time bucket's minimum and maximum in time
+/// order. The envelope of the result equals that of the input.
+pub(crate) fn decimate(
+    pts: impl IntoIterator<Item = (f64, f64)>,
+    x0: f64,
+    x1: f64,
+    buckets: usize,
+) -> Vec<(f64, f64)> {
+    let kept: Vec<(f64, f64)> = pts
+        .into_iter()
+        .filter(|(x, y)| *x >= x0 && *x <= x1 && x.is_finite() && y.is_finite())
+        .collect();
+    if kept.len() <= 2 * buckets || x1 <= x0 || buckets == 0 {
+        return kept;
+    }
+    let mut out = Vec::with_capacity(2 * buckets + 2);
+    let width = (x1 - x0) / buckets as f64;
+    let bucket_of = |x: f64| (((x - x0) / width) as usize).min(buckets - 1);
+    let mut cur = bucket_of(kept[0].0);
+    let (mut lo, mut hi) = (kept[0], kept[0]);
+    let flush = |out: &mut Vec<(f64, f64)>, lo: (f64, f64), hi: (f64, f64)| {
+        if lo == hi {
+            out.push(lo);
+        } else if lo.0 <= hi.0 {
+            out.extend([lo, hi]);
+        } else {
+            out.extend([hi, lo]);
+        }
+    };
+    for &p in &kept[1..] {
+        let b = bucket_of(p.0);
+        if b != cur {
+            flush(&mut out, lo, hi);
+            cur = b;
+            lo = p;
+            hi = p;
+        } else {
+            if p.1 < lo.1 {
+                lo = p;
+            }
+            if p.1 > hi.1 {
+                hi = p;
+            }
+        }
+    }
+    flush(&mut out, lo, hi);
+    out
+}
+
+/// Tick labels with as many decimals as the axis span needs.
+fn tick_decimals(span: f64) -> usize {
+    if !(span.is_finite() && span > 0.0) {
+        return 2;
+    }
+    let step = span / 6.0;
+    (-step.log10().floor()).clamp(0.0, 9.0) as usize
+}
+
+fn y_range(lines: &[Line]) -> (f64, f64) {
+    let mut lo = f64::INFINITY;
+    let mut hi = f64::NEG_INFINITY;
+    for l in lines {
+        for &(_, y) in &l.points {
+            lo = lo.min(y);
+            hi = hi.max(y);
+        }
+    }
+    if !(lo.is_finite() && hi.is_finite()) {
+        return (-1.0, 1.0);
+    }
+    let span = hi - lo;
+    let pad = if span > 0.0 {
+        0.06 * span
+    } else {
+        (0.05 * lo.abs()).max(1e-9)
+    };
+    (lo - pad, hi + pad)
+}
+
+type DrawResult = Result<(), String>;
+
+fn err<E: std::fmt::Display>(e: E) -> String {
+    e.to_string()
+}
+
+/// Width of the legend column right of each panel, px.
+const LEGEND_W: u32 = 250;
+
+/// Pixel offsets of the copies that make a `width`-pixel line out of 1-pixel lines.
+/// (plotters strokes wide polylines as polygons with unbounded miter joins, which throws
+/// long spikes at the sharp turns of min/max-decimated data.)
+fn brush(width: u32) -> Vec<(f64, f64)> {
+    let w = width.max(1) as i32;
+    let c = (w - 1) as f64 / 2.0;
+    (0..w)
+        .flat_map(|i| (0..w).map(move |j| (i as f64 - c, j as f64 - c)))
+        .collect()
+}
+
+/// Draws a legend column: one line sample and label per entry.
+fn draw_side_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    lines: &[Line],
+    top: i32,
+) -> DrawResult {
+    let mut y = top;
+    for l in lines.iter().filter(|l| !l.label.is_empty()) {
+        let style = l.color.stroke_width(l.width.clamp(2, 4));
+        // plotters puts the baseline of ab_glyph text at y + size/2: centre the
+        // sample on the lower-case letters.
+        let mid = y + 4;
+        if l.dashed {
+            for x in [6, 22] {
+                area.draw(&PathElement::new(vec![(x, mid), (x + 11, mid)], style))
+                    .map_err(err)?;
+            }
+        } else {
+            area.draw(&PathElement::new(vec![(6, mid), (40, mid)], style))
+                .map_err(err)?;
+        }
+        area.draw(&Text::new(l.label.clone(), (48, y), (FONT, 18).into_font()))
+            .map_err(err)?;
+        y += 28;
+    }
+    Ok(())
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    x: (f64, f64),
+    x_label: &str,
+    p: &Panel,
+) -> DrawResult {
+    let (w, _) = area.dim_in_pixel();
+    let (plot_area, legend_area) = area.split_horizontally(w.saturating_sub(LEGEND_W));
+    let (y0, y1) = y_range(&p.lines);
+    let mut chart = ChartBuilder::on(&plot_area)
+        .caption(&p.title, (FONT, 22))
+        .margin(10)
+        .margin_right(16)
+        .x_label_area_size(48)
+        .y_label_area_size(100)
+        .build_cartesian_2d(x.0..x.1, y0..y1)
+        .map_err(err)?;
+    let xd = tick_decimals(x.1 - x.0);
+    let yd = tick_decimals(y1 - y0);
+    let xf = move |v: &f64| format!("{v:.xd$}");
+    let yf = move |v: &f64| format!("{v:.yd$}");
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(&p.y_label)
+        .label_style((FONT, 16))
+        .axis_desc_style((FONT, 19))
+        .x_labels(12)
+        .y_labels(7)
+        .x_label_formatter(&xf)
+        .y_label_formatter(&yf)
+        .bold_line_style(RGBColor(215, 215, 215))
+        .light_line_style(RGBColor(242, 242, 242))
+        .draw()
+        .map_err(err)?;
+    let (pw, ph) = chart.plotting_area().dim_in_pixel();
+    let (dx, dy) = ((x.1 - x.0) / pw.max(1) as f64, (y1 - y0) / ph.max(1) as f64);
+    for l in &p.lines {
+        if l.dashed {
+            let style = l.color.stroke_width(l.width);
+            chart
+                .draw_series(DashedLineSeries::new(
+                    l.points.iter().copied(),
+                    12,
+                    7,
+                    style,
+                ))
+                .map_err(err)?;
+        } else {
+            for (ox, oy) in brush(l.width) {
+                let pts = l.points.iter().map(|&(a, b)| (a + ox * dx, b + oy * dy));
+                chart
+                    .draw_series(LineSeries::new(pts, l.color.stroke_width(1)))
+                    .map_err(err)?;
+            }
+        }
+    }
+    // Line samples line up with the top of the plotting area (below the caption).
+    let top = chart.plotting_area().get_base_pixel().1 - plot_area.get_base_pixel().1;
+    draw_side_legend(&legend_area, &p.lines, top + 4)
+}
+
+fn draw_stack<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    x: (f64, f64),
+    x_label: &str,
+    panels: &[Panel],
+) -> DrawResult {
+    root.fill(&WHITE).map_err(err)?;
+    let body = root.titled(title, (FONT, 28)).map_err(err)?;
+    for (area, p) in body.split_evenly((panels.len(), 1)).iter().zip(panels) {
+        draw_panel(area, x, x_label, p)?;
+    }
+    Ok(())
+}
+
+/// Metres to the unit that reads best for the largest |value|: (scale, unit name).
+fn length_unit(points: &[(f64, f64)]) -> (f64, &'static str) {
+    let peak = points.iter().map(|p| p.1.abs()).fold(0.0, f64::max);
+    if peak >= 1e-3 {
+        (1e3, "mm")
+    } else {
+        (1e6, "µm")
+    }
+}
+
+fn scaled(points: &[(f64, f64)], k: f64) -> Vec<(f64, f64)> {
+    points.iter().map(|&(t, v)| (t, v * k)).collect()
+}
+
+/// What the figures draw, extracted from a run once.
+struct PlotData {
+    t0: f64,
+    t1: f64,
+    steady_start: f64,
+    em: Vec<(f64, f64)>,
+    er1: Vec<(f64, f64)>,
+    er2: Vec<(f64, f64)>,
+    tau_c: [Vec<(f64, f64)>; 2],
+    tau_a: [Vec<(f64, f64)>; 2],
+    saturation: Option<[f64; 2]>,
+    xrd1: Vec<(f64, f64)>,
+    xr1: Vec<(f64, f64)>,
+    xm: Vec<(f64, f64)>,
+    force: Vec<(f64, f64)>,
+    theta_dk: Vec<(f64, f64)>,
+    theta_dk_true: f64,
+    theta_r: Vec<Vec<(f64, f64)>>,
+    theta_r_true: [f64; 10],
+    latencies: Latencies,
+    lockstep: bool,
+    pd: bool,
+    scenario: String,
+}
+
+impl PlotData {
+    fn new(run: &RunData, summary: &Summary) -> Self {
+        let (xmd, xrd2, saturation) = match &run.scenario {
+            Some(sc) => (
+                sc.controller.xmd,
+                sc.controller.xrd2,
+                Some(sc.controller.saturation_nm()),
+            ),
+            None => (
+                msr_shared::constants::XMD_M,
+                msr_shared::constants::XRD2_M,
+                None,
+            ),
+        };
+        let s = RunSeries::new(run, xmd, xrd2);
+        let t0 = s.t_plant.first().copied().unwrap_or(0.0);
+        let t1 = s.t_plant.last().copied().unwrap_or(1.0).max(t0 + 1e-3);
+        let zip = |t: &[f64], v: &[f64]| -> Vec<(f64, f64)> {
+            t.iter().copied().zip(v.iter().copied()).collect()
+        };
+        let ctrl = |f: &dyn Fn(&msr_shared::wire::ControllerTelemetry) -> f64| -> Vec<(f64, f64)> {
+            s.ctrl(run, f).collect()
+        };
+        PlotData {
+            t0,
+            t1,
+            steady_start: summary.steady_window_start_s,
+            em: zip(&s.t_plant, &s.em),
+            er1: zip(&s.t_er, &s.er1),
+            er2: zip(&s.t_er, &s.er2),
+            tau_c: [0, 1].map(|j| ctrl(&|c| c.tau_computed[j])),
+            tau_a: [0, 1].map(|j| ctrl(&|c| c.tau_applied[j])),
+            saturation,
+            xrd1: ctrl(&|c| c.xrd1),
+            xr1: s.plant(run, |p| p.xr[0]).collect(),
+            xm: s.plant(run, |p| p.xm).collect(),
+            force: s.plant(run, |p| p.contact_force).collect(),
+            theta_dk: ctrl(&|c| c.theta_dk),
+            theta_dk_true: summary.theta_dk_true,
+            theta_r: (0..10).map(|i| ctrl(&|c| c.theta_r[i])).collect(),
+            theta_r_true: summary.theta_r_true,
+            latencies: Latencies::from_run(run),
+            lockstep: summary.mode == "lockstep",
+            pd: summary.controller == "pd",
+            scenario: summary.scenario.clone(),
+        }
+    }
+
+    fn dec(&self, pts: &[(f64, f64)], x: (f64, f64)) -> Vec<(f64, f64)> {
+        decimate(pts.iter().copied(), x.0, x.1, BUCKETS)
+    }
+}
+
+const TIME_LABEL: &str = "plant time (s)";
+
+fn error_panels(d: &PlotData, x: (f64, f64)) -> Vec<Panel> {
+    [
+        (
+            "er1",
+            "(a) er1 = xrd1 − xr1: robot tip error along X1",
+            &d.er1,
+            BLUE,
+        ),
+        (
+            "er2",
+            "(b) er2 = xrd2 − xr2: robot tip error along X2",
+            &d.er2,
+            ORANGE,
+        ),
+        (
+            "em",
+            "(c) em = xmd − xm: mass–spring position error",
+            &d.em,
+            GREEN,
+        ),
+    ]
+    .into_iter()
+    .map(|(name, title, pts, color)| {
+        let pts = d.dec(pts, x);
+        let (k, unit) = length_unit(&pts);
+        Panel {
+            title: title.to_string(),
+            y_label: format!("{name} ({unit})"),
+            lines: vec![
+                hline("", GREY, 0.0, x).width(1),
+                Line::solid(name, color, scaled(&pts, k)),
+            ],
+        }
+    })
+    .collect()
+}
+
+fn torque_panels(d: &PlotData, x: (f64, f64), applied: bool) -> Vec<Panel> {
+    let names = ["(a) base motor τ1", "(b) second-link motor τ2"];
+    (0..2)
+        .map(|j| {
+            let mut lines = Vec::new();
+            if applied {
+                lines.push(
+                    Line::solid("computed", RGBColor(240, 150, 150), d.dec(&d.tau_c[j], x))
+                        .width(4),
+                );
+                lines.push(Line::solid("applied", BLUE, d.dec(&d.tau_a[j], x)));
+                if let Some(sat) = d.saturation {
+                    lines.push(hline(format!("limit ±{} N·m", sat[j]), GREY, sat[j], x));
+                    lines.push(hline("", GREY, -sat[j], x));
+                }
+            } else {
+                lines.push(Line::solid(
+                    format!("τ{} computed", j + 1),
+                    RED,
+                    d.dec(&d.tau_c[j], x),
+                ));
+            }
+            Panel {
+                title: names[j].to_string(),
+                y_label: format!("τ{} (N·m)", j + 1),
+                lines,
+            }
+        })
+        .collect()
+}
+
+fn render_time<DB: DrawingBackend>(
+    kind: Kind,
+    root: &DrawingArea<DB, Shift>,
+    d: &PlotData,
+) -> DrawResult {
+    let full = (d.t0, d.t1);
+    let sc = &d.scenario;
+    match kind {
+        Kind::Errors => draw_stack(
+            root,
+            &format!("Mass–spring and robot errors (true states) — {sc}"),
+            full,
+            TIME_LABEL,
+            &error_panels(d, full),
+        ),
+        Kind::ErrorsFirst2s => {
+            let x = (d.t0, (d.t0 + 2.0).min(d.t1));
+            draw_stack(
+                root,
+                &format!("Errors during the first 2 s — {sc}"),
+                x,
+                TIME_LABEL,
+                &error_panels(d, x),
+            )
+        }
+        Kind::ErrorsLast2s => {
+            let x = (d.steady_start.min(d.t1 - 1e-3), d.t1);
+            draw_stack(
+                root,
+                &format!("Errors over the last 2 s (steady state) — {sc}"),
+                x,
+                TIME_LABEL,
+                &error_panels(d, x),
+            )
+        }
+        Kind::TorquesComputed => draw_stack(
+            root,
+            &format!("Computed control torques τ = J(q)^T F — {sc}"),
+            full,
+            TIME_LABEL,
+            &torque_panels(d, full, false),
+        ),
+        Kind::TorquesApplied => draw_stack(
+            root,
+            &format!("Applied (saturated) vs computed torques — {sc}"),
+            full,
+            TIME_LABEL,
+            &torque_panels(d, full, true),
+        ),
+        Kind::Xrd1Force => {
+            let mm = |p: &[(f64, f64)]| scaled(&d.dec(p, full), 1e3);
+            let panels = [
+                Panel {
+                    title: "(a) desired trajectory xrd1, true tip xr1 and mass xm".into(),
+                    y_label: "position along X1 (mm)".into(),
+                    lines: vec![
+                        Line::solid("xrd1 (desired)", RED, mm(&d.xrd1)),
+                        Line::solid("xr1 (tip, true)", BLUE, mm(&d.xr1)),
+                        Line::solid("xm (mass, true)", GREEN, mm(&d.xm)),
+                    ],
+                },
+                Panel {
+                    title: "(b) contact force on the mass".into(),
+                    y_label: "Fm (N)".into(),
+                    lines: vec![Line::solid("Fm", PURPLE, d.dec(&d.force, full))],
+                },
+            ];
+            draw_stack(
+                root,
+                &format!("Desired trajectory xrd1, tip, mass and contact force — {sc}"),
+                full,
+                TIME_LABEL,
+                &panels,
+            )
+        }
+        Kind::ThetaDk => {
+            let mut lines = vec![Line::solid("θdk estimate", BLUE, d.dec(&d.theta_dk, full))];
+            if d.theta_dk_true.is_finite() {
+                lines.push(hline(
+                    format!("true ks/KI = {}", d.theta_dk_true),
+                    RED,
+                    d.theta_dk_true,
+                    full,
+                ));
+            }
+            let note = if d.pd { " (PD law: not adapted)" } else { "" };
+            draw_stack(
+                root,
+                &format!("Unitless parameter estimate θdk of (22){note} — {sc}"),
+                full,
+                TIME_LABEL,
+                &[Panel {
+                    title: "θdk estimate (dimensionless)".into(),
+                    y_label: "θdk (–)".into(),
+                    lines,
+                }],
+            )
+        }
+        Kind::ThetaR => {
+            let groups: [(&str, &[(usize, &str)]); 3] = [
+                (
+                    "Fig. 10: KI-type parameters",
+                    &[
+                        (10, "θr10 = KI"),
+                        (4, "θr4 = KI·ms/m"),
+                        (1, "θr1 = KI·m1/m"),
+                        (7, "θr7 = KI·m2/m"),
+                    ],
+                ),
+                (
+                    "Fig. 11: ks-type parameters",
+                    &[
+                        (5, "θr5 = ks·ms/m"),
+                        (2, "θr2 = ks·m1/m"),
+                        (8, "θr8 = ks·m2/m"),
+                    ],
+                ),
+                (
+                    "Fig. 12: masses",
+                    &[(6, "θr6 = ms"), (3, "θr3 = m1"), (9, "θr9 = m2")],
+                ),
+            ];
+            let panels: Vec<Panel> = groups
+                .iter()
+                .map(|(title, members)| {
+                    let mut lines = vec![hline("true value", GREY, 1.0, full).width(1)];
+                    for (c, (i, name)) in members.iter().enumerate() {
+                        let truth = d.theta_r_true[i - 1];
+                        let k = if truth != 0.0 && truth.is_finite() {
+                            1.0 / truth
+                        } else {
+                            1.0
+                        };
+                        lines.push(Line::solid(
+                            *name,
+                            PALETTE[c % PALETTE.len()],
+                            scaled(&d.dec(&d.theta_r[i - 1], full), k),
+                        ));
+                    }
+                    Panel {
+                        title: (*title).to_string(),
+                        y_label: "estimate / true value (–)".into(),
+                        lines,
+                    }
+                })
+                .collect();
+            let note = if d.pd { " (PD law: not adapted)" } else { "" };
+            draw_stack(
+                root,
+                &format!("θr estimates, each normalised by its true value{note} — {sc}"),
+                full,
+                TIME_LABEL,
+                &panels,
+            )
+        }
+        Kind::Latency => draw_latency(root, d),
+    }
+}
+
+/// Display bins of the latency histogram: this many per decade from 0.1 µs.
+const BINS_PER_DECADE: f64 = 20.0;
+const LAT_MIN_US: f64 = 0.1;
+
+fn bin_edge(i: usize) -> f64 {
+    LAT_MIN_US * 10f64.powf(i as f64 / BINS_PER_DECADE)
+}
+
+/// Re-bins a histogram into log-spaced µs bins: `(bin index, count)`, values below
+/// 0.1 µs (zeros included) in bin 0.
+fn rebin(h: &Histogram) -> Vec<(usize, u64)> {
+    let mut bins: std::collections::BTreeMap<usize, u64> = std::collections::BTreeMap::new();
+    for (lo_ns, c) in h.buckets() {
+        let us = lo_ns as f64 / 1e3;
+        let i = if us <= LAT_MIN_US {
+            0
+        } else {
+            ((us / LAT_MIN_US).log10() * BINS_PER_DECADE).floor() as usize
+        };
+        *bins.entry(i).or_insert(0) += c;
+    }
+    bins.into_iter().collect()
+}
+
+/// Step outlines of a re-binned histogram, one polyline per run of adjacent bins, on a
+/// log count axis whose floor is `floor`.
+fn outlines(bins: &[(usize, u64)], floor: f64) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut last: Option<usize> = None;
+    for &(i, c) in bins {
+        let (lo, hi) = (bin_edge(i), bin_edge(i + 1));
+        let contiguous = last.is_some_and(|l| l + 1 == i);
+        if !contiguous {
+            if let Some(prev) = out.last_mut()
+                && let Some(&(x, _)) = prev.last()
+            {
+                prev.push((x, floor));
+            }
+            out.push(vec![(lo, floor)]);
+        }
+        if let Some(cur) = out.last_mut() {
+            cur.extend([(lo, c as f64), (hi, c as f64)]);
+        }
+        last = Some(i);
+    }
+    if let Some(prev) = out.last_mut()
+        && let Some(&(x, _)) = prev.last()
+    {
+        prev.push((x, floor));
+    }
+    out
+}
+
+fn us(ns: u64) -> String {
+    let v = ns as f64 / 1e3;
+    if v >= 100.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.1}")
+    }
+}
+
+fn draw_latency<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, d: &PlotData) -> DrawResult {
+    root.fill(&WHITE).map_err(err)?;
+    let body = root
+        .titled(&format!("Latency histograms — {}", d.scenario), (FONT, 28))
+        .map_err(err)?;
+    let l = &d.latencies;
+    let wake_label = if d.lockstep {
+        "wake lateness (lockstep: 0)"
+    } else {
+        "wake lateness"
+    };
+    let series: [(&str, &Histogram, RGBColor); 4] = [
+        (wake_label, &l.wake_lateness, BLUE),
+        ("compute", &l.compute, ORANGE),
+        ("sensor to command applied", &l.sensor_to_command, GREEN),
+        ("sample age at read", &l.sample_age, RED),
+    ];
+    let floor = 0.6;
+    let mut max_us: f64 = 10.0;
+    let mut max_count: f64 = 10.0;
+    let mut drawn = Vec::new();
+    for (name, h, color) in series {
+        if h.count() == 0 {
+            continue;
+        }
+        let bins = rebin(h);
+        max_us = max_us.max(bin_edge(bins.last().map(|b| b.0 + 1).unwrap_or(1)));
+        max_count = max_count.max(bins.iter().map(|b| b.1).max().unwrap_or(1) as f64);
+        let p = h.percentiles();
+        drawn.push((
+            format!(
+                "{name}: p50 {} µs, p99 {} µs, p99.9 {} µs, max {} µs (n = {})",
+                us(p.p50),
+                us(p.p99),
+                us(p.p999),
+                us(p.max),
+                p.count
+            ),
+            color,
+            bins,
+        ));
+    }
+    let legend_h = 20 + 28 * drawn.len().max(1) as u32;
+    let (legend_area, plot_area) = body.split_vertically(legend_h);
+    let legend_lines: Vec<Line> = if drawn.is_empty() {
+        vec![Line::solid(
+            "no latency samples in this run",
+            GREY,
+            Vec::new(),
+        )]
+    } else {
+        drawn
+            .iter()
+            .map(|(label, color, _)| Line::solid(label.clone(), *color, Vec::new()).width(3))
+            .collect()
+    };
+    draw_side_legend(&legend_area.margin(6, 0, 110, 0), &legend_lines, 6)?;
+
+    let mut chart = ChartBuilder::on(&plot_area)
+        .margin(14)
+        .margin_right(32)
+        .x_label_area_size(55)
+        .y_label_area_size(100)
+        .build_cartesian_2d(
+            (LAT_MIN_US..max_us * 1.5).log_scale(),
+            (floor..max_count * 3.0).log_scale(),
+        )
+        .map_err(err)?;
+    let xf = |v: &f64| {
+        if *v >= 1.0 {
+            format!("{v:.0}")
+        } else {
+            format!("{v:.1}")
+        }
+    };
+    let yf = |v: &f64| format!("{v:.0}");
+    chart
+        .configure_mesh()
+        .x_desc("latency (µs, log scale; values below 0.1 µs in the first bin)")
+        .y_desc("count per bin (log scale, 20 bins per decade)")
+        .label_style((FONT, 16))
+        .axis_desc_style((FONT, 19))
+        .x_label_formatter(&xf)
+        .y_label_formatter(&yf)
+        .bold_line_style(RGBColor(215, 215, 215))
+        .light_line_style(RGBColor(242, 242, 242))
+        .draw()
+        .map_err(err)?;
+    for (_, color, bins) in &drawn {
+        chart
+            .draw_series(bins.iter().map(|&(i, c)| {
+                Rectangle::new(
+                    [(bin_edge(i), floor), (bin_edge(i + 1), c as f64)],
+                    color.mix(0.22).filled(),
+                )
+            }))
+            .map_err(err)?;
+        for pts in outlines(bins, floor) {
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                .map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+fn figure_size(kind: Kind) -> (u32, u32) {
+    match kind {
+        Kind::Errors | Kind::ErrorsFirst2s | Kind::ErrorsLast2s | Kind::ThetaR => SIZE_3,
+        _ => SIZE_2,
+    }
+}
+
+/// Draws every figure of [`FIGURES`] into `dir` (created if missing) and returns the
+/// paths written. Runs without adaptation (PD) still get flat estimate plots.
+pub fn write_figures(
+    run: &RunData,
+    summary: &Summary,
+    dir: &Path,
+) -> Result<Vec<PathBuf>, AnalysisError> {
+    register_font()?;
+    std::fs::create_dir_all(dir).map_err(|source| AnalysisError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let data = PlotData::new(run, summary);
+    let mut written = Vec::with_capacity(FIGURES.len());
+    for fig in FIGURES {
+        let path = dir.join(fig.file);
+        let plot_err = |message: String| AnalysisError::Plot {
+            figure: fig.file.to_string(),
+            message,
+        };
+        {
+            let root = BitMapBackend::new(&path, figure_size(fig.kind)).into_drawing_area();
+            render_time(fig.kind, &root, &data).map_err(plot_err)?;
+            root.present().map_err(|e| plot_err(e.to_string()))?;
+        }
+        written.push(path);
+    }
+    Ok(written)
+}
+
+/// Renders one figure into an RGB buffer (tests inspect the pixels).
+#[cfg(test)]
+pub(crate) fn render_to_buffer(
+    run: &RunData,
+    summary: &Summary,
+    index: usize,
+) -> Result<(Vec<u8>, (u32, u32)), AnalysisError> {
+    register_font()?;
+    let fig = FIGURES[index];
+    let data = PlotData::new(run, summary);
+    let (w, h) = figure_size(fig.kind);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        render_time(fig.kind, &root, &data).map_err(|message| AnalysisError::Plot {
+            figure: fig.file.to_string(),
+            message,
+        })?;
+        root.present().map_err(|e| AnalysisError::Plot {
+            figure: fig.file.to_string(),
+            message: e.to_string(),
+        })?;
+    }
+    Ok((buf, (w, h)))
+}

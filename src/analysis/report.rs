@@ -1,0 +1,286 @@
+//! `report.md`: the summary as Markdown tables, the steady-state errors side by side with
+//! the paper's, the latency table and the figure list.
+
+use super::figures::FIGURES;
+use super::summary::{LatencyStats, Summary};
+use msr_shared::constants::{PAPER_EM_M, PAPER_ER1_M, PAPER_ER2_M};
+use std::fmt::Write;
+
+/// A length in the unit that reads best: µm below 1 mm, mm otherwise.
+fn length(m: f64) -> String {
+    if !m.is_finite() {
+        return format!("{m}");
+    }
+    if m.abs() >= 1e-3 {
+        format!("{:.3} mm", m * 1e3)
+    } else {
+        format!("{:.2} µm", m * 1e6)
+    }
+}
+
+fn opt_length(m: Option<f64>) -> String {
+    m.map(length).unwrap_or_else(|| "–".into())
+}
+
+/// A length in a fixed unit (for a row compared with the paper).
+fn in_unit(m: Option<f64>, unit: Unit) -> String {
+    match m {
+        Some(v) => match unit {
+            Unit::Mm => format!("{:.3} mm", v * 1e3),
+            Unit::Um => format!("{:.2} µm", v * 1e6),
+        },
+        None => "–".into(),
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Unit {
+    Mm,
+    Um,
+}
+
+fn opt_s(v: Option<f64>) -> String {
+    v.map(|v| format!("{v:.4} s"))
+        .unwrap_or_else(|| "none".into())
+}
+
+fn pair(v: [f64; 2], unit: &str) -> String {
+    format!("{:.2}, {:.2} {unit}", v[0], v[1])
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1e3)
+}
+
+fn latency_row(out: &mut String, name: &str, l: &LatencyStats) {
+    let _ = writeln!(
+        out,
+        "| {name} | {} | {} | {} | {} | {} | {} |",
+        l.count,
+        us(l.p50),
+        us(l.p99),
+        us(l.p999),
+        us(l.max),
+        format_args!("{:.1}", l.mean / 1e3),
+    );
+}
+
+/// Renders the summary as Markdown: a key/value table, the steady-state errors against
+/// the paper's reported values (Dupree et al. 2008: |er1| 0.212 mm, |er2| 5.77 µm,
+/// |em| 2.72 µm), the latency table in µs and relative links to `figures/*.png`.
+pub fn report_markdown(s: &Summary) -> String {
+    let mut o = String::new();
+    let _ = writeln!(o, "# Run report: `{}`\n", s.scenario);
+    let _ = writeln!(
+        o,
+        "{} law, {} mode, {:.3} s of plant time, {} control cycles.\n",
+        s.controller, s.mode, s.duration_s, s.cycles
+    );
+
+    let _ = writeln!(o, "## Summary\n");
+    let _ = writeln!(o, "| key | value |");
+    let _ = writeln!(o, "|---|---|");
+    let mut row = |k: &str, v: String| {
+        let _ = writeln!(o, "| {k} | {v} |");
+    };
+    row("scenario", format!("`{}`", s.scenario));
+    row("mode", s.mode.clone());
+    row("controller", s.controller.clone());
+    row(
+        "duration (recorded / planned)",
+        format!("{:.4} s / {} s", s.duration_s, s.planned_duration_s),
+    );
+    row(
+        "control rate (planned / achieved)",
+        format!(
+            "{} Hz / {}",
+            s.control_rate_hz,
+            s.achieved_control_rate_hz
+                .map(|r| format!("{r:.1} Hz"))
+                .unwrap_or_else(|| "–".into())
+        ),
+    );
+    row("cycles", s.cycles.to_string());
+    row("first contact", opt_s(s.first_contact_s));
+    row(
+        "contact fraction, last 2 s",
+        format!("{:.1} %", 100.0 * s.contact_fraction_last_2s),
+    );
+    row("peak |em|, last 2 s", opt_length(s.em_peak_m));
+    row("peak |er1|, last 2 s", opt_length(s.er1_peak_m));
+    row("peak |er2|, last 2 s", opt_length(s.er2_peak_m));
+    row(
+        "final em / er1 / er2",
+        format!(
+            "{} / {} / {}",
+            opt_length(s.em_final_m),
+            opt_length(s.er1_final_m),
+            opt_length(s.er2_final_m)
+        ),
+    );
+    row(
+        "final θ̂dk (true ks/KI)",
+        format!("{:.6} ({:.6})", s.theta_dk_final, s.theta_dk_true),
+    );
+    row(
+        "final θ̂r / true θr",
+        s.theta_r_final
+            .iter()
+            .zip(&s.theta_r_true)
+            .map(|(e, t)| {
+                if *t != 0.0 {
+                    format!("{:.3}", e / t)
+                } else {
+                    format!("{e:.3e}")
+                }
+            })
+            .collect::<Vec<_>>()
+            .join(", "),
+    );
+    row(
+        "peak impact force",
+        format!("{:.1} N", s.impact_force_peak_n),
+    );
+    row(
+        "peak |τ| computed (base, elbow)",
+        pair(s.torque_computed_peak_nm, "N·m"),
+    );
+    row(
+        "peak |τ| applied (base, elbow)",
+        pair(s.torque_applied_peak_nm, "N·m"),
+    );
+    row(
+        "peak |τ| delivered by the amplifiers",
+        pair(s.amp_torque_peak_nm, "N·m"),
+    );
+    row(
+        "cycles saturated",
+        format!("{:.1} %", 100.0 * s.saturated_fraction),
+    );
+    row("deadline misses", s.deadline_misses.to_string());
+    row("final controller status", s.final_status.clone());
+    row(
+        "safe stop",
+        s.safe_stop.clone().unwrap_or_else(|| "none".into()),
+    );
+    row(
+        "amplifier fault",
+        match (&s.amp_fault, s.amp_fault_s) {
+            (Some(f), Some(t)) => format!("{f} at {t:.4} s"),
+            _ => "none".into(),
+        },
+    );
+    row(
+        "messages recorded / dropped",
+        format!("{} / {}", s.recorded_messages, s.dropped_messages),
+    );
+
+    let _ = writeln!(o, "\n## Steady-state errors versus the paper\n");
+    let _ = writeln!(
+        o,
+        "This run: peak and RMS over the last 2 s of plant time (from {:.3} s), true \
+         states. Paper: the steady-state values reported by Dupree et al. (2008).\n",
+        s.steady_window_start_s
+    );
+    let _ = writeln!(o, "| error | this run, peak | this run, RMS | paper |");
+    let _ = writeln!(o, "|---|---|---|---|");
+    for (name, peak, rms, paper, unit) in [
+        (
+            "\\|er1\\|",
+            s.er1_peak_m,
+            s.er1_rms_m,
+            PAPER_ER1_M,
+            Unit::Mm,
+        ),
+        (
+            "\\|er2\\|",
+            s.er2_peak_m,
+            s.er2_rms_m,
+            PAPER_ER2_M,
+            Unit::Um,
+        ),
+        ("\\|em\\|", s.em_peak_m, s.em_rms_m, PAPER_EM_M, Unit::Um),
+    ] {
+        let _ = writeln!(
+            o,
+            "| {name} | {} | {} | {} |",
+            in_unit(peak, unit),
+            in_unit(rms, unit),
+            in_unit(Some(paper), unit)
+        );
+    }
+
+    let _ = writeln!(o, "\n## Latency (µs)\n");
+    let _ = writeln!(o, "| latency | count | p50 | p99 | p99.9 | max | mean |");
+    let _ = writeln!(o, "|---|---|---|---|---|---|---|");
+    let l = &s.latency_ns;
+    latency_row(&mut o, "wake lateness", &l.wake_lateness);
+    latency_row(&mut o, "compute", &l.compute);
+    latency_row(&mut o, "sensor to command applied", &l.sensor_to_command);
+    latency_row(&mut o, "sample age at read", &l.sample_age);
+    latency_row(&mut o, "command transport", &l.command_transport);
+    if s.mode == "lockstep" {
+        let _ = writeln!(
+            o,
+            "\nLockstep: the controller does not sleep to a deadline, so wake lateness is 0."
+        );
+    }
+
+    let _ = writeln!(o, "\n## Figures\n");
+    for f in FIGURES {
+        let _ = writeln!(o, "- [{}](figures/{}): {}", f.file, f.file, f.caption);
+    }
+    o
+}
+
+impl Summary {
+    /// A few lines for the console after a run: what ran, the steady-state errors next
+    /// to the paper's, contact, peak force and torques, timing and the stop reason.
+    pub fn brief(&self) -> String {
+        let mut o = String::new();
+        let _ = writeln!(
+            o,
+            "{} ({} law, {}): {:.3} s of plant time, {} cycles",
+            self.scenario, self.controller, self.mode, self.duration_s, self.cycles
+        );
+        let _ = writeln!(
+            o,
+            "steady state (peak, last 2 s): |er1| {} (paper {}), |er2| {} (paper {}), |em| {} (paper {})",
+            in_unit(self.er1_peak_m, Unit::Mm),
+            in_unit(Some(PAPER_ER1_M), Unit::Mm),
+            in_unit(self.er2_peak_m, Unit::Um),
+            in_unit(Some(PAPER_ER2_M), Unit::Um),
+            in_unit(self.em_peak_m, Unit::Um),
+            in_unit(Some(PAPER_EM_M), Unit::Um),
+        );
+        let _ = writeln!(
+            o,
+            "first contact {}, in contact {:.0} % of the last 2 s, peak force {:.1} N, θ̂dk {:.5} (true {:.5})",
+            opt_s(self.first_contact_s),
+            100.0 * self.contact_fraction_last_2s,
+            self.impact_force_peak_n,
+            self.theta_dk_final,
+            self.theta_dk_true
+        );
+        let _ = writeln!(
+            o,
+            "peak |τ| computed {}, applied {}",
+            pair(self.torque_computed_peak_nm, "N·m"),
+            pair(self.torque_applied_peak_nm, "N·m")
+        );
+        let l = &self.latency_ns;
+        let _ = write!(
+            o,
+            "p99 latency: wake {} µs, compute {} µs, sensor to command {} µs; {} deadline misses; \
+             {} messages, {} dropped; safe stop: {}",
+            us(l.wake_lateness.p99),
+            us(l.compute.p99),
+            us(l.sensor_to_command.p99),
+            self.deadline_misses,
+            self.recorded_messages,
+            self.dropped_messages,
+            self.safe_stop.as_deref().unwrap_or("none")
+        );
+        o
+    }
+}

@@ -1,0 +1,394 @@
+//! The run summary (`summary.json`): a deterministic function of the recorded data.
+//!
+//! Errors use the plant **truth** (em = xmd − xm, er = xrd − xr with the true xm, xr);
+//! estimates, torques and timing come from the controller telemetry. All values are SI
+//! (m, s, N, N·m); latencies are integer nanoseconds.
+
+use super::AnalysisError;
+use super::series::{RunSeries, peak_abs, peak_abs_since, rms_since};
+use crate::run_data::RunData;
+use msr_shared::histogram::Histogram;
+use msr_shared::wire::{ControllerStatus, amp, law};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Length of the steady-state window at the end of the run, s.
+pub const STEADY_WINDOW_S: f64 = 2.0;
+
+/// Percentiles of one latency, ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatencyStats {
+    /// Samples counted.
+    pub count: u64,
+    /// Median, ns.
+    pub p50: u64,
+    /// 99th percentile, ns.
+    pub p99: u64,
+    /// 99.9th percentile, ns.
+    pub p999: u64,
+    /// Largest value, ns.
+    pub max: u64,
+    /// Mean, ns.
+    pub mean: f64,
+}
+
+impl LatencyStats {
+    fn of(h: &Histogram) -> Self {
+        let p = h.percentiles();
+        Self {
+            count: p.count,
+            p50: p.p50,
+            p99: p.p99,
+            p999: p.p999,
+            max: p.max,
+            mean: p.mean,
+        }
+    }
+}
+
+/// The latencies of the run, ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatencySummary {
+    /// Controller wake lateness: actual wake − deadline (negative clamped to 0; 0 in
+    /// lockstep).
+    pub wake_lateness: LatencyStats,
+    /// Controller compute time, read to command sent.
+    pub compute: LatencyStats,
+    /// Sensor sample to torque applied by the plant (`command_applied_ns −
+    /// command_sample_ns`), once per distinct command.
+    pub sensor_to_command: LatencyStats,
+    /// Age of the sensor frame when the controller read it.
+    pub sample_age: LatencyStats,
+    /// Command transport: received by the plant − sent by the controller, once per
+    /// distinct command.
+    pub command_transport: LatencyStats,
+}
+
+/// Message accounting of one topic.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TopicCounts {
+    /// Messages present.
+    pub messages: u64,
+    /// Messages missing (sequence gaps).
+    pub gaps: u64,
+}
+
+/// The summary of one run (`summary.json`). Keys are stable; units are in the names.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Time mode: "realtime" or "lockstep".
+    pub mode: String,
+    /// Control law that ran: "adaptive" or "pd" (from the telemetry).
+    pub controller: String,
+    /// Plant time covered by the recorded plant truth (last − first), s.
+    pub duration_s: f64,
+    /// Run length the scenario asked for, s.
+    pub planned_duration_s: f64,
+    /// Control rate the scenario asked for, Hz.
+    pub control_rate_hz: f64,
+    /// Control cycles per second of plant time, from the telemetry (null with fewer than
+    /// two timed cycles).
+    pub achieved_control_rate_hz: Option<f64>,
+    /// Control cycles run: telemetry records plus telemetry sequence gaps.
+    pub cycles: u64,
+    /// Plant time of the first plant truth with contact force > 0, s (null: no contact).
+    pub first_contact_s: Option<f64>,
+    /// Fraction of the plant truths of the last 2 s with contact force > 0.
+    pub contact_fraction_last_2s: f64,
+    /// Start of the steady-state window (last plant time − 2 s, or the first plant time
+    /// for a shorter run), s.
+    pub steady_window_start_s: f64,
+    /// Peak |em| over the last 2 s (true em = xmd − xm), m.
+    pub em_peak_m: Option<f64>,
+    /// Peak |er1| over the last 2 s (xrd1 from telemetry − true xr1), m.
+    pub er1_peak_m: Option<f64>,
+    /// Peak |er2| over the last 2 s (xrd2 − true xr2), m.
+    pub er2_peak_m: Option<f64>,
+    /// RMS of em over the last 2 s, m.
+    pub em_rms_m: Option<f64>,
+    /// RMS of er1 over the last 2 s, m.
+    pub er1_rms_m: Option<f64>,
+    /// RMS of er2 over the last 2 s, m.
+    pub er2_rms_m: Option<f64>,
+    /// em at the last plant truth (signed), m.
+    pub em_final_m: Option<f64>,
+    /// er1 at the last matched sample (signed), m.
+    pub er1_final_m: Option<f64>,
+    /// er2 at the last matched sample (signed), m.
+    pub er2_final_m: Option<f64>,
+    /// θ̂dk of the last telemetry record.
+    pub theta_dk_final: f64,
+    /// True θdk = ks/KI of the scenario's plant.
+    pub theta_dk_true: f64,
+    /// θ̂r of the last telemetry record (column order of MODEL.md §2.8).
+    pub theta_r_final: [f64; 10],
+    /// True θr of the scenario's plant.
+    pub theta_r_true: [f64; 10],
+    /// Peak contact force on the mass, N.
+    pub impact_force_peak_n: f64,
+    /// Peak |τ| computed by the law, before saturation, per joint, N·m.
+    pub torque_computed_peak_nm: [f64; 2],
+    /// Peak |τ| sent after saturation, per joint, N·m.
+    pub torque_applied_peak_nm: [f64; 2],
+    /// Peak |τ| the amplifiers delivered (plant truth), per joint, N·m.
+    pub amp_torque_peak_nm: [f64; 2],
+    /// Fraction of cycles whose applied torque differs from the computed one (any joint).
+    pub saturated_fraction: f64,
+    /// Deadline overruns counted by the controller at the end of the run.
+    pub deadline_misses: u64,
+    /// The controller status of the last telemetry record.
+    pub final_status: String,
+    /// Safe-stop reason: the controller status name, or a reason from the events; null
+    /// when the run ended without a safe stop.
+    pub safe_stop: Option<String>,
+    /// Plant time at which an amplifier first reported a latched fault, s.
+    pub amp_fault_s: Option<f64>,
+    /// What latched the first amplifier fault ("watchdog", "trip", "bad-command" or
+    /// "fault").
+    pub amp_fault: Option<String>,
+    /// Messages recorded, all topics.
+    pub recorded_messages: u64,
+    /// Messages missing from sequence gaps, all topics.
+    pub dropped_messages: u64,
+    /// Per-topic accounting.
+    pub topics: BTreeMap<String, TopicCounts>,
+    /// Latencies, ns.
+    pub latency_ns: LatencySummary,
+}
+
+/// The latency histograms of a run (shared with the latency figure).
+pub(crate) struct Latencies {
+    pub wake_lateness: Histogram,
+    pub compute: Histogram,
+    pub sensor_to_command: Histogram,
+    pub sample_age: Histogram,
+    pub command_transport: Histogram,
+    /// Wake-lateness samples that were negative (early) and clamped to 0.
+    pub early_wakes: u64,
+}
+
+impl Latencies {
+    pub fn from_run(run: &RunData) -> Self {
+        let mut l = Latencies {
+            wake_lateness: Histogram::new(),
+            compute: Histogram::new(),
+            sensor_to_command: Histogram::new(),
+            sample_age: Histogram::new(),
+            command_transport: Histogram::new(),
+            early_wakes: 0,
+        };
+        for c in &run.controller {
+            if c.wake_lateness_ns < 0 {
+                l.early_wakes += 1;
+            }
+            l.wake_lateness.record_signed(c.wake_lateness_ns);
+            l.compute.record(c.compute_ns);
+            l.sample_age.record_signed(c.sample_age_ns);
+        }
+        let mut seen = BTreeSet::new();
+        for p in &run.plant {
+            if p.command_seq == u64::MAX || p.command_applied_ns == 0 {
+                continue;
+            }
+            if seen.insert(p.command_seq) {
+                l.sensor_to_command
+                    .record(p.command_applied_ns.saturating_sub(p.command_sample_ns));
+                if p.command_received_ns != 0 && p.command_sent_ns != 0 {
+                    l.command_transport
+                        .record(p.command_received_ns.saturating_sub(p.command_sent_ns));
+                }
+            }
+        }
+        l
+    }
+}
+
+fn law_name(code: u32) -> Option<&'static str> {
+    match code {
+        law::ADAPTIVE => Some("adaptive"),
+        law::PD => Some("pd"),
+        _ => None,
+    }
+}
+
+fn status_name(code: u32) -> String {
+    ControllerStatus::from_code(code)
+        .map(|s| s.name().to_string())
+        .unwrap_or_else(|| format!("unknown-{code}"))
+}
+
+/// A safe-stop reason from the events: an event whose `kind` is `safe_stop`/`safe-stop`
+/// (any case), taking its `reason` (or `status`) string, else the kind itself.
+fn safe_stop_from_events(events: &[serde_json::Value]) -> Option<String> {
+    events.iter().find_map(|e| {
+        let kind = e.get("kind")?.as_str()?;
+        let k = kind.to_ascii_lowercase().replace('-', "_");
+        if k != "safe_stop" && k != "safestop" {
+            return None;
+        }
+        let reason = ["reason", "status"]
+            .iter()
+            .find_map(|f| e.get(*f).and_then(|v| v.as_str()));
+        Some(reason.unwrap_or(kind).to_string())
+    })
+}
+
+fn amp_fault_name(bits: u32) -> &'static str {
+    if bits & amp::WATCHDOG != 0 {
+        "watchdog"
+    } else if bits & amp::TRIP != 0 {
+        "trip"
+    } else if bits & amp::BAD_COMMAND != 0 {
+        "bad-command"
+    } else {
+        "fault"
+    }
+}
+
+impl Summary {
+    /// Computes the summary of a run. Fails when the run has no scenario, no plant truth
+    /// or no controller telemetry, naming what is missing.
+    pub fn from_run(run: &RunData) -> Result<Summary, AnalysisError> {
+        let sc = run
+            .scenario
+            .as_ref()
+            .ok_or(AnalysisError::MissingScenario)?;
+        let (Some(first_p), Some(last_p)) = (run.plant.first(), run.plant.last()) else {
+            return Err(AnalysisError::MissingData {
+                what: "plant truth (/msr/plant)",
+            });
+        };
+        let (Some(first_c), Some(last_c)) = (run.controller.first(), run.controller.last()) else {
+            return Err(AnalysisError::MissingData {
+                what: "controller telemetry (/msr/controller)",
+            });
+        };
+        let s = RunSeries::new(run, sc.controller.xmd, sc.controller.xrd2);
+
+        let t_end = last_p.time_s;
+        let window_start = (t_end - STEADY_WINDOW_S).max(first_p.time_s);
+
+        let in_window: Vec<_> = run
+            .plant
+            .iter()
+            .filter(|p| p.time_s >= window_start)
+            .collect();
+        let contact_fraction_last_2s = if in_window.is_empty() {
+            0.0
+        } else {
+            in_window.iter().filter(|p| p.contact_force > 0.0).count() as f64
+                / in_window.len() as f64
+        };
+
+        let achieved_control_rate_hz = match (s.t_ctrl.first(), s.t_ctrl.last()) {
+            (Some(a), Some(b)) if s.t_ctrl.len() >= 2 && b > a => {
+                Some((s.t_ctrl.len() - 1) as f64 / (b - a))
+            }
+            _ => None,
+        };
+
+        let torque_peak = |f: fn(&msr_shared::wire::ControllerTelemetry) -> [f64; 2]| {
+            [0, 1].map(|j| peak_abs(run.controller.iter().map(|c| f(c)[j])))
+        };
+        let saturated = run
+            .controller
+            .iter()
+            .filter(|c| c.tau_applied != c.tau_computed)
+            .count();
+
+        let safe_stop = run
+            .controller
+            .iter()
+            .rev()
+            .find_map(|c| {
+                ControllerStatus::from_code(c.status)
+                    .filter(|st| st.is_safe_stop())
+                    .map(|st| st.name().to_string())
+            })
+            .or_else(|| safe_stop_from_events(&run.events));
+
+        let amp_fault = run.plant.iter().find_map(|p| {
+            let bits = p.amp_status[0] | p.amp_status[1];
+            (bits & amp::FAULT != 0).then(|| (p.time_s, amp_fault_name(bits).to_string()))
+        });
+
+        let lat = Latencies::from_run(run);
+        let topics = run
+            .stats()
+            .into_iter()
+            .map(|(k, v)| {
+                (
+                    k.to_string(),
+                    TopicCounts {
+                        messages: v.messages,
+                        gaps: v.gaps,
+                    },
+                )
+            })
+            .collect();
+
+        let controller = law_name(first_c.law)
+            .unwrap_or(sc.controller.law.name())
+            .to_string();
+
+        Ok(Summary {
+            scenario: sc.name.clone(),
+            mode: sc.mode.name().to_string(),
+            controller,
+            duration_s: t_end - first_p.time_s,
+            planned_duration_s: sc.duration_s,
+            control_rate_hz: sc.timing.control_rate_hz(),
+            achieved_control_rate_hz,
+            cycles: run.controller.len() as u64
+                + crate::run_data::sequence_gaps(run.controller.iter().map(|c| c.header.seq)),
+            first_contact_s: run
+                .plant
+                .iter()
+                .find(|p| p.contact_force > 0.0)
+                .map(|p| p.time_s),
+            contact_fraction_last_2s,
+            steady_window_start_s: window_start,
+            em_peak_m: peak_abs_since(&s.t_plant, &s.em, window_start),
+            er1_peak_m: peak_abs_since(&s.t_er, &s.er1, window_start),
+            er2_peak_m: peak_abs_since(&s.t_er, &s.er2, window_start),
+            em_rms_m: rms_since(&s.t_plant, &s.em, window_start),
+            er1_rms_m: rms_since(&s.t_er, &s.er1, window_start),
+            er2_rms_m: rms_since(&s.t_er, &s.er2, window_start),
+            em_final_m: s.em.last().copied(),
+            er1_final_m: s.er1.last().copied(),
+            er2_final_m: s.er2.last().copied(),
+            theta_dk_final: last_c.theta_dk,
+            theta_dk_true: sc.plant.theta_dk_true(),
+            theta_r_final: last_c.theta_r,
+            theta_r_true: sc.plant.theta_r_true(),
+            impact_force_peak_n: peak_abs(run.plant.iter().map(|p| p.contact_force)),
+            torque_computed_peak_nm: torque_peak(|c| c.tau_computed),
+            torque_applied_peak_nm: torque_peak(|c| c.tau_applied),
+            amp_torque_peak_nm: [0, 1]
+                .map(|j| peak_abs(run.plant.iter().map(|p| p.tau_applied[j]))),
+            saturated_fraction: saturated as f64 / run.controller.len() as f64,
+            deadline_misses: last_c.overruns,
+            final_status: status_name(last_c.status),
+            safe_stop,
+            amp_fault_s: amp_fault.as_ref().map(|a| a.0),
+            amp_fault: amp_fault.map(|a| a.1),
+            recorded_messages: run.recorded_messages(),
+            dropped_messages: run.dropped_messages(),
+            topics,
+            latency_ns: LatencySummary {
+                wake_lateness: LatencyStats::of(&lat.wake_lateness),
+                compute: LatencyStats::of(&lat.compute),
+                sensor_to_command: LatencyStats::of(&lat.sensor_to_command),
+                sample_age: LatencyStats::of(&lat.sample_age),
+                command_transport: LatencyStats::of(&lat.command_transport),
+            },
+        })
+    }
+
+    /// The summary as pretty-printed JSON (the content of `summary.json`).
+    pub fn to_json_pretty(&self) -> Result<String, AnalysisError> {
+        Ok(serde_json::to_string_pretty(self)?)
+    }
+}

@@ -1,0 +1,384 @@
+//! Tests of the summary, report and figures against a synthetic run with known answers.
+
+use super::testdata::{self as td, N, synthetic_run, t};
+use super::*;
+use msr_shared::wire::{ControllerStatus, law};
+use std::path::PathBuf;
+
+fn summary() -> Summary {
+    Summary::from_run(&synthetic_run(ControllerStatus::AmplifierFault)).unwrap()
+}
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol
+}
+
+/// A fresh scratch folder under the system temp dir, removed by the caller.
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("msr-analysis-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn summary_values_match_the_synthetic_run() {
+    let s = summary();
+    assert_eq!(s.scenario, "synthetic");
+    assert_eq!(s.mode, "realtime");
+    assert_eq!(s.controller, "adaptive");
+    assert_eq!(s.duration_s, t(N - 1));
+    assert_eq!(s.planned_duration_s, 5.0);
+    assert_eq!(s.control_rate_hz, 2000.0);
+    let timed = (N - 5) as f64;
+    assert!(close(
+        s.achieved_control_rate_hz.unwrap(),
+        (timed - 1.0) / t(N - 1),
+        1e-9
+    ));
+    assert_eq!(s.cycles, N, "records plus the 5 dropped cycles");
+    assert_eq!(s.first_contact_s, Some(0.75));
+    assert_eq!(s.steady_window_start_s, 6143.0 / 2048.0);
+    assert_eq!(s.contact_fraction_last_2s, 3073.0 / 4097.0);
+    // Peaks over the last 2 s: the spikes, not the larger early one.
+    assert!(
+        close(s.em_peak_m.unwrap(), td::EM_SPIKE, 1e-15),
+        "{:?}",
+        s.em_peak_m
+    );
+    assert!(close(s.er1_peak_m.unwrap(), td::ER1_SPIKE, 1e-15));
+    assert!(close(s.er2_peak_m.unwrap(), -td::ER2_SPIKE, 1e-15));
+    // RMS is below the peak and above the sinusoid's floor.
+    let em_rms = s.em_rms_m.unwrap();
+    assert!(em_rms < td::EM_SPIKE && em_rms > 2.0e-6, "{em_rms}");
+    assert!(s.em_final_m.unwrap().abs() <= 3.0e-6 + 1e-12);
+    assert!(s.er1_final_m.unwrap().abs() <= 4.0e-6 + 1e-12);
+    assert_eq!(s.theta_dk_final, td::THETA_DK_FINAL);
+    assert_eq!(s.theta_dk_true, 0.005);
+    assert_eq!(s.theta_r_final[9], 0.5 * 3.0e5 * (1.0 + t(N - 1) / 5.0));
+    assert_eq!(s.theta_r_final[0], 0.5 * 7.5e5);
+    assert_eq!(s.theta_r_true, msr_shared::constants::THETA_R_TRUE);
+    assert_eq!(s.impact_force_peak_n, td::FORCE_PEAK);
+    assert_eq!(s.torque_computed_peak_nm, [td::TAU1_PEAK, 30.25]);
+    assert_eq!(s.torque_applied_peak_nm, [60.0, 15.0]);
+    assert_eq!(s.amp_torque_peak_nm, [60.0, 15.0]);
+    assert!(s.saturated_fraction > 0.1 && s.saturated_fraction < 0.9);
+    assert_eq!(s.deadline_misses, (N - 1) / 4000);
+    assert_eq!(s.final_status, "amplifier-fault");
+    assert_eq!(s.safe_stop.as_deref(), Some("amplifier-fault"));
+    assert_eq!(s.amp_fault.as_deref(), Some("trip"));
+    assert_eq!(s.amp_fault_s, Some(t(td::K_FAULT)));
+    assert_eq!(s.dropped_messages, 5 + 2);
+    assert_eq!(s.recorded_messages, N + N + (N - 5) + (N - 2) + 1);
+    assert_eq!(s.topics["/msr/controller"].gaps, 5);
+    assert_eq!(s.topics["/msr/plant"].gaps, 2);
+}
+
+#[test]
+fn latency_percentiles_are_ordered_and_counted_once_per_command() {
+    let l = summary().latency_ns;
+    for (name, p) in [
+        ("wake", l.wake_lateness),
+        ("compute", l.compute),
+        ("s2c", l.sensor_to_command),
+        ("age", l.sample_age),
+        ("transport", l.command_transport),
+    ] {
+        assert!(
+            p.count > 0 && p.p50 <= p.p99 && p.p99 <= p.p999 && p.p999 <= p.max,
+            "{name}: {p:?}"
+        );
+    }
+    assert_eq!(l.wake_lateness.count, N - 5);
+    assert_eq!(l.wake_lateness.max, td::WAKE_MAX as u64);
+    // Uniform over 20.0..29.9 µs: the median is 24.95 µs (histogram error < 0.8 %).
+    assert!(close(l.wake_lateness.p50 as f64, 24_950.0, 0.01 * 24_950.0));
+    assert_eq!(l.compute.max, 5_490);
+    // Plant truths k = 1..N carry commands (k−1)/2: 5120 distinct ones, each counted once.
+    assert_eq!(l.sensor_to_command.count, N / 2);
+    assert_eq!(l.sensor_to_command.max, td::S2C_MAX);
+    assert!(l.sensor_to_command.p50 >= 40_000 && l.sensor_to_command.p50 <= 41_000);
+    assert_eq!(l.command_transport.count, N / 2);
+    assert_eq!(l.command_transport.p50, 1_500);
+    assert_eq!(l.sample_age.max, 1_600);
+}
+
+#[test]
+fn safe_stop_comes_from_events_when_the_status_is_clean() {
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    assert_eq!(Summary::from_run(&run).unwrap().safe_stop, None);
+    run.events.push(serde_json::json!({
+        "source": "controller", "kind": "safe-stop", "reason": "plant-gone", "t_ns": 7
+    }));
+    let s = Summary::from_run(&run).unwrap();
+    assert_eq!(s.final_status, "finished");
+    assert_eq!(s.safe_stop.as_deref(), Some("plant-gone"));
+}
+
+#[test]
+fn missing_scenario_or_data_is_named() {
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    run.scenario = None;
+    let e = Summary::from_run(&run).unwrap_err();
+    assert!(matches!(e, AnalysisError::MissingScenario));
+    assert!(e.to_string().contains("scenario"));
+
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    run.plant.clear();
+    let e = Summary::from_run(&run).unwrap_err().to_string();
+    assert!(e.contains("plant truth"), "{e}");
+
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    run.controller.clear();
+    let e = Summary::from_run(&run).unwrap_err().to_string();
+    assert!(e.contains("controller telemetry"), "{e}");
+}
+
+#[test]
+fn summary_json_is_deterministic_and_has_every_key() {
+    let a = summary().to_json_pretty().unwrap();
+    let b = summary().to_json_pretty().unwrap();
+    assert_eq!(a, b);
+    let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+    for key in [
+        "scenario",
+        "mode",
+        "controller",
+        "duration_s",
+        "control_rate_hz",
+        "cycles",
+        "first_contact_s",
+        "contact_fraction_last_2s",
+        "em_peak_m",
+        "er1_peak_m",
+        "er2_peak_m",
+        "theta_dk_final",
+        "impact_force_peak_n",
+        "torque_computed_peak_nm",
+        "torque_applied_peak_nm",
+        "deadline_misses",
+        "safe_stop",
+        "recorded_messages",
+        "dropped_messages",
+        "latency_ns",
+    ] {
+        assert!(v.get(key).is_some(), "missing key {key}");
+    }
+    for lat in ["wake_lateness", "compute", "sensor_to_command"] {
+        for p in ["p50", "p99", "p999", "max"] {
+            assert!(v["latency_ns"][lat][p].is_u64(), "latency_ns.{lat}.{p}");
+        }
+    }
+    assert_eq!(v["torque_computed_peak_nm"].as_array().unwrap().len(), 2);
+    // It reads back.
+    let back: Summary = serde_json::from_str(&a).unwrap();
+    assert_eq!(back.cycles, N);
+    assert_eq!(back.safe_stop.as_deref(), Some("amplifier-fault"));
+    assert_eq!(back.latency_ns, summary().latency_ns);
+}
+
+#[test]
+fn no_contact_gives_null_first_contact() {
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    for p in &mut run.plant {
+        p.contact_force = 0.0;
+    }
+    let s = Summary::from_run(&run).unwrap();
+    assert_eq!(s.first_contact_s, None);
+    assert_eq!(s.contact_fraction_last_2s, 0.0);
+    let v: serde_json::Value = serde_json::from_str(&s.to_json_pretty().unwrap()).unwrap();
+    assert!(v["first_contact_s"].is_null());
+}
+
+#[test]
+fn report_has_the_paper_values_latency_and_figure_links() {
+    let r = report_markdown(&summary());
+    for needle in [
+        "0.212 mm",
+        "5.77 µm",
+        "2.72 µm",
+        // This run's peaks in the same units as the paper's row.
+        "0.008 mm",
+        "7.00 µm",
+        "5.00 µm",
+        "| compute |",
+        "| sensor to command applied |",
+        "amplifier-fault",
+        "(figures/fig04_errors.png)",
+        "(figures/fig10_12_theta_r.png)",
+        "(figures/latency_histogram.png)",
+    ] {
+        assert!(r.contains(needle), "report lacks {needle:?}:\n{r}");
+    }
+    assert_eq!(r, report_markdown(&summary()));
+    let b = summary().brief();
+    for needle in [
+        "|er1| 0.008 mm (paper 0.212 mm)",
+        "|er2| 7.00 µm (paper 5.77 µm)",
+        "|em| 5.00 µm (paper 2.72 µm)",
+        "safe stop: amplifier-fault",
+        "7 dropped",
+    ] {
+        assert!(b.contains(needle), "brief lacks {needle:?}:\n{b}");
+    }
+}
+
+#[test]
+fn decimation_keeps_the_envelope_and_bounds_the_size() {
+    let n = 200_000;
+    let pts: Vec<(f64, f64)> = (0..n)
+        .map(|i| {
+            let x = i as f64 * 1e-4;
+            (x, (x * 37.0).sin() + if i == 123_457 { 5.0 } else { 0.0 })
+        })
+        .collect();
+    let d = figures_decimate(&pts, 0.0, 20.0);
+    assert!(d.len() <= 2 * figures::BUCKETS + 2, "{}", d.len());
+    assert!(d.len() > figures::BUCKETS);
+    assert!(d.windows(2).all(|w| w[0].0 <= w[1].0), "time order");
+    let max = d.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+    let min = d.iter().map(|p| p.1).fold(f64::MAX, f64::min);
+    assert_eq!(max, pts.iter().map(|p| p.1).fold(f64::MIN, f64::max));
+    assert_eq!(min, pts.iter().map(|p| p.1).fold(f64::MAX, f64::min));
+    // Short series and windows pass through unchanged (filtered to the window).
+    assert_eq!(
+        figures_decimate(&pts[..100], 0.0, 20.0),
+        pts[..100].to_vec()
+    );
+    assert_eq!(figures_decimate(&pts, 0.99995, 1.00505).len(), 51);
+}
+
+fn figures_decimate(p: &[(f64, f64)], x0: f64, x1: f64) -> Vec<(f64, f64)> {
+    figures::decimate(p.iter().copied(), x0, x1, figures::BUCKETS)
+}
+
+/// Walks the PNG chunks, checking each CRC; returns (width, height, IDAT bytes).
+fn check_png(bytes: &[u8]) -> (u32, u32, usize) {
+    fn crc32(data: &[u8]) -> u32 {
+        let mut c = 0xFFFF_FFFFu32;
+        for &b in data {
+            c ^= b as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+    let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "PNG signature");
+    let (mut i, mut w, mut h, mut idat, mut end) = (8, 0, 0, 0, false);
+    while i + 12 <= bytes.len() {
+        let len = be(&bytes[i..]) as usize;
+        let kind = &bytes[i + 4..i + 8];
+        let data = &bytes[i + 8..i + 8 + len];
+        let crc = be(&bytes[i + 8 + len..]);
+        assert_eq!(crc, crc32(&bytes[i + 4..i + 8 + len]), "CRC of {kind:?}");
+        match kind {
+            b"IHDR" => {
+                w = be(data);
+                h = be(&data[4..]);
+            }
+            b"IDAT" => idat += len,
+            b"IEND" => end = true,
+            _ => {}
+        }
+        i += 12 + len;
+    }
+    assert!(end, "IEND present");
+    (w, h, idat)
+}
+
+/// Pixels with a clearly coloured (not grey) RGB value: only data lines are coloured;
+/// text, axes and grid are grey or black.
+fn coloured_pixels(buf: &[u8]) -> usize {
+    buf.chunks_exact(3)
+        .filter(|p| {
+            let mx = p.iter().max().copied().unwrap_or(0) as i32;
+            let mn = p.iter().min().copied().unwrap_or(0) as i32;
+            mx - mn > 60
+        })
+        .count()
+}
+
+#[test]
+fn figures_are_valid_non_blank_pngs() {
+    let run = synthetic_run(ControllerStatus::AmplifierFault);
+    let s = Summary::from_run(&run).unwrap();
+    // MSR_ANALYSIS_FIG_DIR keeps the figures for a look.
+    let keep = std::env::var_os("MSR_ANALYSIS_FIG_DIR").map(PathBuf::from);
+    let dir = keep.clone().unwrap_or_else(|| scratch("figs"));
+    let started = std::time::Instant::now();
+    let paths = write_figures(&run, &s, &dir).unwrap();
+    eprintln!(
+        "{} figures of a {N}-sample run in {:?}",
+        paths.len(),
+        started.elapsed()
+    );
+    assert_eq!(paths.len(), FIGURES.len());
+    for (p, f) in paths.iter().zip(FIGURES) {
+        assert_eq!(p.file_name().unwrap().to_str().unwrap(), f.file);
+        let bytes = std::fs::read(p).unwrap();
+        let (w, h, idat) = check_png(&bytes);
+        assert!(w >= 1200 && h >= 800, "{}: {w}×{h}", f.file);
+        // A blank 1200×800 RGB image deflates to well under 10 kB.
+        assert!(idat > 20_000, "{}: only {idat} bytes of image data", f.file);
+    }
+    if keep.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    for (i, f) in FIGURES.iter().enumerate() {
+        let (buf, (w, h)) = figures::render_to_buffer(&run, &s, i).unwrap();
+        let total = (w * h) as usize;
+        let non_white = buf
+            .chunks_exact(3)
+            .filter(|p| p.iter().any(|&c| c < 240))
+            .count();
+        assert!(
+            non_white * 100 > total * 2,
+            "{}: only {non_white} of {total} pixels drawn",
+            f.file
+        );
+        let coloured = coloured_pixels(&buf);
+        assert!(
+            coloured > 2_000,
+            "{}: only {coloured} coloured (data) pixels",
+            f.file
+        );
+    }
+}
+
+#[test]
+fn write_outputs_is_reproducible_and_handles_pd_runs() {
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    // A PD run: the law code says so and the estimates never move.
+    for c in &mut run.controller {
+        c.law = law::PD;
+        c.theta_dk = 0.0025;
+        c.theta_r = [0.0; 10];
+    }
+    let (a, b) = (scratch("out-a"), scratch("out-b"));
+    let sa = write_outputs(&run, &a).unwrap();
+    let sb = write_outputs(&run, &b).unwrap();
+    assert_eq!(sa, sb);
+    assert_eq!(sa.controller, "pd");
+    for f in [SUMMARY_FILE, REPORT_FILE] {
+        let (x, y) = (
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+        );
+        assert!(!x.is_empty());
+        assert_eq!(x, y, "{f} differs between two writes");
+    }
+    for f in FIGURES {
+        assert!(a.join(FIGURES_DIR).join(f.file).is_file(), "{}", f.file);
+    }
+    let json = std::fs::read_to_string(a.join(SUMMARY_FILE)).unwrap();
+    let back: Summary = serde_json::from_str(&json).unwrap();
+    assert_eq!(back.controller, "pd");
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
