@@ -1,0 +1,253 @@
+//! [`read_run`]: decodes a finished `run.mcap` back into [`RunData`].
+//!
+//! The file is read into memory and walked once, record by record (chunks decompressed and
+//! CRC-checked on the way); messages are decoded straight from the record buffer, without a
+//! copy per message.
+
+use super::schemas::{CDR, CdrMessage, EVENT_SCHEMA_NAME, JSON, ROS2MSG, RecordedMessage};
+use super::{McapReadError, SCENARIO_METADATA, SCENARIO_TOML_KEY};
+use crate::run_data::{RunData, topics};
+use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use msr_shared::Scenario;
+use msr_shared::wire::{Command, ControllerTelemetry, PlantTruth, SensorFrame};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Largest record the reader accepts (a corrupt length must not allocate without bound).
+pub const RECORD_LIMIT: usize = 256 << 20;
+/// Bytes handed to the MCAP reader at a time.
+const FEED: usize = 1 << 20;
+/// Size of a message record's header: channel id, sequence, log time, publish time.
+const MESSAGE_HEADER_LEN: usize = 2 + 4 + 8 + 8;
+
+/// What a channel carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Sensor,
+    Command,
+    Controller,
+    Plant,
+    Events,
+    /// A topic this bench does not know: skipped.
+    Other,
+}
+
+/// Reads and decodes every message of a finished run file.
+///
+/// A file without footer (the writer was killed) is reported as
+/// [`McapReadError::Truncated`], suggesting `msr-hil recover`.
+pub fn read_run(path: &Path) -> Result<RunData, McapReadError> {
+    let data = std::fs::read(path).map_err(|source| McapReadError::Open {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    decode_run(&data, path)
+}
+
+/// Decodes a whole run file held in memory; `path` names it in errors.
+pub fn decode_run(data: &[u8], path: &Path) -> Result<RunData, McapReadError> {
+    check_complete(data, path)?;
+    let mut dec = RunDecoder::new(path);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(RECORD_LIMIT),
+    );
+    let mut pos = 0usize;
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|source| dec.corrupt(source))? {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = need.max(FEED).min(data.len() - pos);
+                reader.insert(n).copy_from_slice(&data[pos..pos + n]);
+                reader.notify_read(n);
+                pos += n;
+            }
+            LinearReadEvent::Record { opcode, data } => dec.record(opcode, data)?,
+        }
+    }
+    dec.finish()
+}
+
+/// Checks the start magic and that the file ends with a footer and the end magic.
+fn check_complete(data: &[u8], path: &Path) -> Result<(), McapReadError> {
+    if !data.starts_with(mcap::MAGIC) {
+        return Err(McapReadError::NotMcap {
+            path: path.to_path_buf(),
+        });
+    }
+    let truncated = |detail: &str| McapReadError::Truncated {
+        path: path.to_path_buf(),
+        detail: detail.to_string(),
+    };
+    if !data.ends_with(mcap::MAGIC) || data.len() < 2 * mcap::MAGIC.len() {
+        return Err(truncated("no end magic"));
+    }
+    mcap::read::footer(data).map_err(|_| truncated("no footer before the end magic"))?;
+    Ok(())
+}
+
+struct RunDecoder {
+    path: PathBuf,
+    run: RunData,
+    /// Schema id → (name, encoding).
+    schemas: HashMap<u16, (String, String)>,
+    channels: HashMap<u16, Kind>,
+}
+
+fn expected(kind: Kind) -> Option<(&'static str, &'static str, &'static str)> {
+    // (topic, schema name, message encoding)
+    match kind {
+        Kind::Sensor => Some((SensorFrame::TOPIC, SensorFrame::SCHEMA_NAME, CDR)),
+        Kind::Command => Some((Command::TOPIC, Command::SCHEMA_NAME, CDR)),
+        Kind::Controller => Some((
+            ControllerTelemetry::TOPIC,
+            ControllerTelemetry::SCHEMA_NAME,
+            CDR,
+        )),
+        Kind::Plant => Some((PlantTruth::TOPIC, PlantTruth::SCHEMA_NAME, CDR)),
+        Kind::Events => Some((topics::EVENTS, EVENT_SCHEMA_NAME, JSON)),
+        Kind::Other => None,
+    }
+}
+
+impl RunDecoder {
+    fn new(path: &Path) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            run: RunData::default(),
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+        }
+    }
+
+    fn corrupt(&self, source: mcap::McapError) -> McapReadError {
+        McapReadError::Corrupt {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    fn record(&mut self, opcode: u8, body: &[u8]) -> Result<(), McapReadError> {
+        match opcode {
+            op::MESSAGE => self.message(body),
+            op::SCHEMA | op::CHANNEL | op::METADATA => {
+                match mcap::parse_record(opcode, body).map_err(|e| self.corrupt(e))? {
+                    Record::Schema { header, .. } => {
+                        self.schemas
+                            .insert(header.id, (header.name, header.encoding));
+                    }
+                    Record::Channel(ch) => self.channel(ch)?,
+                    Record::Metadata(m) => {
+                        self.run.metadata.insert(m.name, m.metadata);
+                    }
+                    _ => {}
+                }
+                Ok(())
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn channel(&mut self, ch: mcap::records::Channel) -> Result<(), McapReadError> {
+        let kind = match ch.topic.as_str() {
+            topics::SENSOR => Kind::Sensor,
+            topics::COMMAND => Kind::Command,
+            topics::CONTROLLER => Kind::Controller,
+            topics::PLANT => Kind::Plant,
+            topics::EVENTS => Kind::Events,
+            _ => Kind::Other,
+        };
+        if let Some((_, schema, encoding)) = expected(kind) {
+            let (found, found_enc) = self.schemas.get(&ch.schema_id).cloned().unwrap_or_default();
+            let ok = if kind == Kind::Events {
+                ch.message_encoding == JSON
+            } else {
+                ch.message_encoding == encoding && found == schema && found_enc == ROS2MSG
+            };
+            if !ok {
+                let schema_enc = if kind == Kind::Events { "any" } else { ROS2MSG };
+                return Err(McapReadError::WrongSchema {
+                    path: self.path.clone(),
+                    found: format!(
+                        "schema {found:?} ({}) with {} messages",
+                        if found_enc.is_empty() {
+                            "none"
+                        } else {
+                            &found_enc
+                        },
+                        ch.message_encoding
+                    ),
+                    expected: format!("schema {schema:?} ({schema_enc}) with {encoding} messages"),
+                    topic: ch.topic,
+                });
+            }
+        }
+        self.channels.insert(ch.id, kind);
+        Ok(())
+    }
+
+    fn message(&mut self, body: &[u8]) -> Result<(), McapReadError> {
+        if body.len() < MESSAGE_HEADER_LEN {
+            return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
+        }
+        let channel_id = u16::from_le_bytes([body[0], body[1]]);
+        let payload = &body[MESSAGE_HEADER_LEN..];
+        let Some(&kind) = self.channels.get(&channel_id) else {
+            let seq = u32::from_le_bytes([body[2], body[3], body[4], body[5]]);
+            return Err(self.corrupt(mcap::McapError::UnknownChannel(seq, channel_id)));
+        };
+        let path = &self.path;
+        fn push<T: RecordedMessage>(
+            v: &mut Vec<T>,
+            payload: &[u8],
+            path: &Path,
+        ) -> Result<(), McapReadError> {
+            let m = T::decode(payload).map_err(|source| McapReadError::Decode {
+                path: path.to_path_buf(),
+                topic: T::TOPIC,
+                index: v.len(),
+                source,
+            })?;
+            v.push(m);
+            Ok(())
+        }
+        match kind {
+            Kind::Sensor => push(&mut self.run.sensor, payload, path),
+            Kind::Command => push(&mut self.run.command, payload, path),
+            Kind::Controller => push(&mut self.run.controller, payload, path),
+            Kind::Plant => push(&mut self.run.plant, payload, path),
+            Kind::Events => {
+                self.run.events.push(parse_event(payload));
+                Ok(())
+            }
+            Kind::Other => Ok(()),
+        }
+    }
+
+    fn finish(mut self) -> Result<RunData, McapReadError> {
+        if let Some(text) = self
+            .run
+            .metadata
+            .get(SCENARIO_METADATA)
+            .and_then(|m| m.get(SCENARIO_TOML_KEY))
+        {
+            let origin = format!("{} (metadata {SCENARIO_METADATA:?})", self.path.display());
+            let s = Scenario::from_toml_str(text, &origin).map_err(|source| {
+                McapReadError::Scenario {
+                    path: self.path.clone(),
+                    source,
+                }
+            })?;
+            self.run.scenario = Some(s);
+        }
+        Ok(self.run)
+    }
+}
+
+/// An event payload as JSON; a payload that is not JSON (e.g. truncated to fit an event
+/// record) is kept as a JSON string holding its text.
+pub fn parse_event(payload: &[u8]) -> serde_json::Value {
+    serde_json::from_slice(payload)
+        .unwrap_or_else(|_| serde_json::Value::String(String::from_utf8_lossy(payload).into()))
+}
