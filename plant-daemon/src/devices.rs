@@ -265,6 +265,11 @@ impl Watchdog {
         false
     }
 
+    /// The instant it will trip unless fed: `Some` while armed and not tripped.
+    pub fn deadline_ns(&self) -> Option<u64> {
+        (self.armed && !self.tripped).then(|| self.last_ns.saturating_add(self.timeout_ns))
+    }
+
     /// Trips now (lockstep: the command of the frame did not come); true if it was not
     /// tripped before.
     pub fn trip(&mut self) -> bool {
@@ -508,8 +513,10 @@ mod tests {
             enable: true,
             flags: 0,
         };
+        assert_eq!(b.watchdog().deadline_ns(), None);
         b.write_command(&on, 10_000 * ms);
         assert!(b.watchdog().is_armed());
+        assert_eq!(b.watchdog().deadline_ns(), Some(10_250 * ms));
         assert!(
             !b.poll_watchdog(10_250 * ms),
             "tripped at exactly the timeout"
@@ -521,6 +528,7 @@ mod tests {
         );
         assert!(b.poll_watchdog(10_451 * ms));
         assert!(!b.poll_watchdog(10_452 * ms), "tripped twice");
+        assert_eq!(b.watchdog().deadline_ns(), None);
         for a in b.amplifiers() {
             assert_eq!(a.status(), amp::FAULT | amp::WATCHDOG);
         }

@@ -120,14 +120,25 @@ impl<H: RegisterHook> Plant<H> {
         }
     }
 
-    /// Checks the watchdog at `now_ns`; true when it trips (once).
+    /// Checks the watchdog at `now_ns`; true when it trips (once). From then on the
+    /// amplifiers deliver 0.
     pub fn poll_watchdog(&mut self, now_ns: u64) -> bool {
-        self.board.poll_watchdog(now_ns)
+        let tripped = self.board.poll_watchdog(now_ns);
+        if tripped {
+            self.tau_applied = [0.0; 2];
+        }
+        tripped
+    }
+
+    /// The CLOCK_MONOTONIC instant the watchdog trips unless a command comes first.
+    pub fn watchdog_deadline_ns(&self) -> Option<u64> {
+        self.board.watchdog().deadline_ns()
     }
 
     /// Trips the watchdog now (lockstep: the frame's command never came); true if it was
-    /// not tripped before.
+    /// not tripped before. From then on the amplifiers deliver 0.
     pub fn trip_watchdog(&mut self) -> bool {
+        self.tau_applied = [0.0; 2];
         self.board.trip_watchdog()
     }
 
@@ -331,7 +342,13 @@ mod tests {
         p.receive(&command(0, [10.0, 2.0], true), 0);
         p.advance(10, 0);
         assert!(!p.poll_watchdog(200_000_000));
+        assert_eq!(p.watchdog_deadline_ns(), Some(250_000_000));
         assert!(p.poll_watchdog(260_000_000));
+        assert_eq!(
+            p.truth(1).tau_applied,
+            [0.0, 0.0],
+            "truth still shows torque"
+        );
         p.advance(10, 0);
         let t = p.truth(1);
         assert_eq!(t.tau_applied, [0.0, 0.0]);

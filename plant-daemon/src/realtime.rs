@@ -11,10 +11,14 @@
 //!    substeps already integrated takes effect at the next one.) `command_applied_ns` is
 //!    that substep's start instant on the plant's clock, `command_received_ns` the wake
 //!    that drained it;
-//! 2. integrates the remaining substeps up to the wall clock (`floor((now − t0)/h)`);
-//! 3. checks the watchdog;
+//! 2. if the watchdog's deadline (last command + timeout) has passed, integrates up to
+//!    the substep that starts at it, trips it there (amplifiers latched, event), so the
+//!    torque stops at the emulated instant of the trip rather than at the wake;
+//! 3. integrates the remaining substeps up to the wall clock (`floor((now − t0)/h)`);
 //! 4. latches the registers and publishes the frame and its truth sample; the frame's
 //!    `sample_ns` is the instant the latched state belongs to, `t0 + plant time`.
+//!
+//! Frame 0, the initial state, is published at `t0` itself.
 //!
 //! After `duration_s` of plant time it publishes the last frame with END_OF_RUN, waits
 //! up to [`crate::daemon::FINAL_WAIT_S`] for the controller's FINAL command and returns.
@@ -57,8 +61,9 @@ pub fn run(s: &mut Session<'_>) {
         t0_ns: monotonic_ns(),
         h_ns: sc.timing.substep_s * 1e9,
     };
-    let mut deadline = grid.t0_ns;
     let mut last_command_ns = grid.t0_ns;
+    s.publish_tick(grid.t0_ns, 0);
+    let mut deadline = grid.t0_ns + period_ns;
 
     loop {
         if s.stopping() {
@@ -93,13 +98,20 @@ pub fn run(s: &mut Session<'_>) {
                 }
             }
         }
-        // 2. Up to the wall clock.
+        // 2. Watchdog, at the substep where its deadline falls.
+        if let Some(trip_ns) = s.plant.watchdog_deadline_ns()
+            && now > trip_ns
+        {
+            let at = grid.first_after(trip_ns).clamp(s.plant.substeps(), target);
+            let n = at - s.plant.substeps();
+            s.plant.advance(n, grid.instant(s.plant.substeps()));
+            if s.plant.poll_watchdog(now) {
+                s.watchdog_event(now.saturating_sub(last_command_ns) as f64 * 1e-9);
+            }
+        }
+        // 3. Up to the wall clock.
         let n = target - s.plant.substeps();
         s.plant.advance(n, grid.instant(s.plant.substeps()));
-        // 3. Watchdog.
-        if s.plant.poll_watchdog(now) {
-            s.watchdog_event(now.saturating_sub(last_command_ns) as f64 * 1e-9);
-        }
         // 4. Latch and publish.
         let done = s.plant.substeps() >= end;
         let flags = if done { board::END_OF_RUN } else { 0 };
