@@ -196,9 +196,8 @@ fn collect_realtime(
     loop {
         let seen = frames.len();
         peer.drain(&mut frames, &mut truths);
-        for i in seen..frames.len() {
-            let f = frames[i];
-            on_frame(peer, &f);
+        for f in &frames[seen..] {
+            on_frame(peer, f);
         }
         if child.try_wait().unwrap().is_some() {
             break;
@@ -405,6 +404,30 @@ fn realtime_watchdog_trips_when_commands_stop() {
         });
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(frames.len(), truths.len());
+    // Commands act from the first substep at or after their send: never before it.
+    let commanded: Vec<_> = truths
+        .iter()
+        .filter(|t| t.command_seq != u64::MAX)
+        .collect();
+    assert!(commanded.len() > 10, "few frames saw a command");
+    // (`command_applied_ns` is 0 while the newest command has not driven a substep yet.)
+    let mut applied = 0;
+    for t in &commanded {
+        assert!(t.command_received_ns >= t.command_sent_ns, "{t:?}");
+        if t.command_applied_ns != 0 {
+            applied += 1;
+            assert!(
+                t.command_applied_ns >= t.command_sent_ns,
+                "acts before sent: {t:?}"
+            );
+            assert!(t.header.stamp_ns >= t.command_applied_ns, "{t:?}");
+        }
+    }
+    assert!(
+        applied * 2 > commanded.len(),
+        "{applied} of {} applied",
+        commanded.len()
+    );
     let trip = frames
         .iter()
         .position(|f| f.board_flags & board::WATCHDOG_TRIPPED != 0)

@@ -170,7 +170,9 @@ impl<H: RegisterHook> Plant<H> {
 
     /// The true state for the recorder, with `seq` of the frame latched at the same tick
     /// (`header.stamp_ns` left 0). Status and flags are the true amplifier status and the
-    /// flags of the last latched frame.
+    /// flags of the last latched frame. `tau_applied` is the torque delivered over the last
+    /// substep (0 once the amplifiers are off); `command_applied_ns` is 0 while the command
+    /// in force has not driven a substep yet.
     pub fn truth(&self, seq: u64) -> PlantTruth {
         let s = &self.state;
         let c = self.model.contact(s);

@@ -5,15 +5,18 @@
 //! `timing.plant_period_s` and at each wake:
 //!
 //! 1. drains the command queue in arrival order. Each command takes effect at the first
-//!    substep that starts after its send stamp (`header.stamp_ns`), as on the real board
-//!    where the amplifier sees a command as soon as it is written: the substeps before it
-//!    are integrated with the torque in force so far. (A command stamped before the
-//!    substeps already integrated takes effect at the next one.) `command_applied_ns` is
-//!    that substep's start instant on the plant's clock, `command_received_ns` the wake
-//!    that drained it;
-//! 2. if the watchdog's deadline (last command + timeout) has passed, integrates up to
-//!    the substep that starts at it, trips it there (amplifiers latched, event), so the
-//!    torque stops at the emulated instant of the trip rather than at the wake;
+//!    substep that starts at or after its send stamp (`header.stamp_ns`), as on the real
+//!    board where the amplifier sees a command as soon as it is written: the substeps
+//!    before it are integrated with the torque in force so far. A command stamped before
+//!    the substeps already integrated takes effect at the next one; a command whose
+//!    substep is not yet due (sent during the last, unfinished substep) is held, with the
+//!    queue behind it, until the next wake. So a command never acts before it was sent.
+//!    `command_applied_ns` is that substep's start instant on the plant's clock,
+//!    `command_received_ns` the wake that took it from the queue;
+//! 2. if the watchdog's deadline (last command + timeout) has passed and no command is
+//!    held, integrates up to the substep that starts at the deadline and trips it there
+//!    (amplifiers latched, event), so the torque stops at the emulated instant of the trip
+//!    rather than at the wake;
 //! 3. integrates the remaining substeps up to the wall clock (`floor((now − t0)/h)`);
 //! 4. latches the registers and publishes the frame and its truth sample; the frame's
 //!    `sample_ns` is the instant the latched state belongs to, `t0 + plant time`.
@@ -62,6 +65,8 @@ pub fn run(s: &mut Session<'_>) {
         h_ns: sc.timing.substep_s * 1e9,
     };
     let mut last_command_ns = grid.t0_ns;
+    // A command taken from the queue whose substep is not due yet, and when it was taken.
+    let mut held: Option<(msr_shared::wire::Command, u64)> = None;
     s.publish_tick(grid.t0_ns, 0);
     let mut deadline = grid.t0_ns + period_ns;
 
@@ -81,26 +86,33 @@ pub fn run(s: &mut Session<'_>) {
 
         // 1. Commands, each from the substep after it was sent.
         loop {
-            match s.ports.next_command() {
-                Ok(Some(c)) => {
-                    let at = grid
-                        .first_after(c.header.stamp_ns)
-                        .clamp(s.plant.substeps(), target);
-                    let n = at - s.plant.substeps();
-                    s.plant.advance(n, grid.instant(s.plant.substeps()));
-                    s.take_command(&c, now);
-                    last_command_ns = now;
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    s.summary.receive_errors += 1;
-                    break;
-                }
+            let (c, received_ns) = match held.take() {
+                Some(h) => h,
+                None => match s.ports.next_command() {
+                    Ok(Some(c)) => (c, now),
+                    Ok(None) => break,
+                    Err(_) => {
+                        s.summary.receive_errors += 1;
+                        break;
+                    }
+                },
+            };
+            // A stamp from the future (another clock) counts as sent now.
+            let sent = c.header.stamp_ns.min(now);
+            let at = grid.first_after(sent).max(s.plant.substeps());
+            if at > target {
+                held = Some((c, received_ns));
+                break;
             }
+            let n = at - s.plant.substeps();
+            s.plant.advance(n, grid.instant(s.plant.substeps()));
+            s.take_command(&c, received_ns);
+            last_command_ns = received_ns;
         }
         // 2. Watchdog, at the substep where its deadline falls.
         if let Some(trip_ns) = s.plant.watchdog_deadline_ns()
             && now > trip_ns
+            && held.is_none()
         {
             let at = grid.first_after(trip_ns).clamp(s.plant.substeps(), target);
             let n = at - s.plant.substeps();
@@ -127,6 +139,10 @@ pub fn run(s: &mut Session<'_>) {
             // Missed wakes are skipped, not replayed: the next wake integrates them anyway.
             deadline += (now - deadline) / period_ns * period_ns + period_ns;
         }
+    }
+    if let Some((c, received_ns)) = held {
+        // Too late to act on the plant, but it may be the controller's FINAL.
+        s.take_command(&c, received_ns);
     }
     s.wait_final();
 }
