@@ -6,6 +6,7 @@
 //! [`crate::ports`]), lock, log nor touch a file. Events are published only at start, at a
 //! watchdog trip and at stop.
 
+use crate::devices::{NoFaults, RegisterHook};
 use crate::model::ModelError;
 use crate::plant::Plant;
 use crate::ports::Ports;
@@ -156,8 +157,8 @@ impl RunSummary {
     }
 }
 
-/// The state of a running daemon, shared by the two loops.
-pub struct Session<'a> {
+/// The state of a running daemon, shared by the two loops; `H` is the register hook.
+pub struct Session<'a, H: RegisterHook = NoFaults> {
     /// The run's options.
     pub opts: &'a RunOptions,
     /// The iceoryx2 node.
@@ -165,7 +166,7 @@ pub struct Session<'a> {
     /// The ports.
     pub ports: Ports,
     /// The emulated plant.
-    pub plant: Plant,
+    pub plant: Plant<H>,
     /// Set by SIGINT/SIGTERM.
     pub stop: &'a AtomicBool,
     /// Sequence number of the next frame (and truth sample).
@@ -174,7 +175,7 @@ pub struct Session<'a> {
     pub summary: RunSummary,
 }
 
-impl core::fmt::Debug for Session<'_> {
+impl<H: RegisterHook> core::fmt::Debug for Session<'_, H> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Session")
             .field("seq", &self.seq)
@@ -183,7 +184,7 @@ impl core::fmt::Debug for Session<'_> {
     }
 }
 
-impl Session<'_> {
+impl<H: RegisterHook> Session<'_, H> {
     /// True once SIGINT/SIGTERM arrived.
     #[inline]
     pub fn stopping(&self) -> bool {
@@ -292,10 +293,20 @@ fn apply_rt(opts: &RunOptions) -> (msr_shared::rt::RtReport, msr_shared::rt::RtG
 /// Runs the daemon to the end of the scenario (or until `stop` is set by a signal).
 /// Prints the RT report line at start-up; returns what the run did.
 pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<RunSummary, DaemonError> {
+    run_with_hook(opts, stop, NoFaults)
+}
+
+/// [`run`] with a register hook between the model and the registers (the seam where
+/// fault injection plugs in, see [`crate::devices`]).
+pub fn run_with_hook<H: RegisterHook>(
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    hook: H,
+) -> Result<RunSummary, DaemonError> {
     // iceoryx2 logs to stderr; keep it to errors unless IOX2_LOG_LEVEL asks for more.
     set_log_level_from_env_or(LogLevel::Error);
     let names = ServiceNames::new(&opts.instance)?;
-    let plant = Plant::new(&opts.scenario)?;
+    let plant = Plant::with_hook(&opts.scenario, hook)?;
     let node = create_node(SOURCE)?;
     let ports = Ports::open(&node, &names, opts.scenario.mode)?;
     let (report, _rt_guard) = apply_rt(opts);
@@ -331,7 +342,7 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<RunSummary, DaemonErr
     Ok(s.summary)
 }
 
-fn publish_start(s: &mut Session<'_>, report: &msr_shared::rt::RtReport) {
+fn publish_start<H: RegisterHook>(s: &mut Session<'_, H>, report: &msr_shared::rt::RtReport) {
     let sc = &s.opts.scenario;
     let fields = json!({
         "mode": sc.mode.name(),
@@ -363,7 +374,7 @@ fn publish_start(s: &mut Session<'_>, report: &msr_shared::rt::RtReport) {
     }
 }
 
-fn publish_stop(s: &mut Session<'_>) {
+fn publish_stop<H: RegisterHook>(s: &mut Session<'_, H>) {
     let m = &s.summary;
     let e = event(
         SOURCE,

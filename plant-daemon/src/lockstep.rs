@@ -21,6 +21,7 @@
 //! whether or not the amplifiers were ever enabled.
 
 use crate::daemon::{DaemonError, Session};
+use crate::devices::RegisterHook;
 use msr_shared::clock::{monotonic_ns, secs_to_ns};
 use msr_shared::wire::{board, cmd};
 use std::time::Duration;
@@ -45,7 +46,7 @@ enum Wait {
 
 /// Waits until the command service has a publisher, or the startup timeout passes.
 /// False if a signal arrived first.
-fn wait_for_peer(s: &mut Session<'_>) -> Result<bool, DaemonError> {
+fn wait_for_peer<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<bool, DaemonError> {
     let deadline = monotonic_ns() + secs_to_ns(s.opts.startup_timeout_s);
     while s.ports.command_publishers() == 0 {
         if s.stopping() {
@@ -63,7 +64,7 @@ fn wait_for_peer(s: &mut Session<'_>) -> Result<bool, DaemonError> {
 }
 
 /// Waits for the command computed from frame `k` and applies it.
-fn wait_command(s: &mut Session<'_>, k: u64, timeout_ns: u64) -> Wait {
+fn wait_command<H: RegisterHook>(s: &mut Session<'_, H>, k: u64, timeout_ns: u64) -> Wait {
     let t0 = monotonic_ns();
     let mut polls = 0u32;
     loop {
@@ -101,7 +102,7 @@ fn wait_command(s: &mut Session<'_>, k: u64, timeout_ns: u64) -> Wait {
 
 /// Runs the lockstep loop: to the end of the scenario or a signal. Fails only when the
 /// controller never appears.
-pub fn run(s: &mut Session<'_>) -> Result<(), DaemonError> {
+pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), DaemonError> {
     if !wait_for_peer(s)? {
         s.shut_down(board::LOCKSTEP);
         return Ok(());

@@ -27,6 +27,7 @@
 //! up to [`crate::daemon::FINAL_WAIT_S`] for the controller's FINAL command and returns.
 
 use crate::daemon::Session;
+use crate::devices::RegisterHook;
 use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
 use msr_shared::wire::board;
 
@@ -56,7 +57,7 @@ impl Grid {
 }
 
 /// Runs the realtime loop to the end of the scenario or a signal.
-pub fn run(s: &mut Session<'_>) {
+pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
     let sc = &s.opts.scenario;
     let period_ns = secs_to_ns(sc.timing.plant_period_s).max(1);
     let end = (sc.duration_s / sc.timing.substep_s).round() as u64;
