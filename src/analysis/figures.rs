@@ -24,6 +24,8 @@ pub const BUCKETS: usize = 1200;
 const SIZE_2: (u32, u32) = (1300, 800);
 /// Size of a figure with three panels, px.
 const SIZE_3: (u32, u32) = (1300, 1000);
+/// Size of the four-panel latency figure, px.
+const SIZE_4: (u32, u32) = (1300, 1100);
 
 const BLUE: RGBColor = RGBColor(31, 119, 180);
 const ORANGE: RGBColor = RGBColor(255, 127, 14);
@@ -260,7 +262,7 @@ fn brush(width: u32) -> Vec<(f64, f64)> {
 /// Draws a legend column: one line sample and label per entry.
 fn draw_side_legend<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    lines: &[Line],
+    lines: &[&Line],
     top: i32,
 ) -> DrawResult {
     let mut y = top;
@@ -285,11 +287,18 @@ fn draw_side_legend<DB: DrawingBackend>(
     Ok(())
 }
 
+/// A vertical marker across every panel of a time figure (the safe stop).
+struct Marker {
+    t: f64,
+    label: String,
+}
+
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     x: (f64, f64),
     x_label: &str,
     p: &Panel,
+    marker: Option<&Marker>,
 ) -> DrawResult {
     let (w, _) = area.dim_in_pixel();
     let (plot_area, legend_area) = area.split_horizontally(w.saturating_sub(LEGEND_W));
@@ -322,7 +331,11 @@ fn draw_panel<DB: DrawingBackend>(
         .map_err(err)?;
     let (pw, ph) = chart.plotting_area().dim_in_pixel();
     let (dx, dy) = ((x.1 - x.0) / pw.max(1) as f64, (y1 - y0) / ph.max(1) as f64);
-    for l in &p.lines {
+    let marker_line = marker
+        .filter(|m| m.t >= x.0 && m.t <= x.1)
+        .map(|m| Line::dashed(m.label.clone(), RED, vec![(m.t, y0), (m.t, y1)]).width(1));
+    let lines: Vec<&Line> = p.lines.iter().chain(marker_line.as_ref()).collect();
+    for l in lines.iter().copied() {
         if l.dashed {
             let style = l.color.stroke_width(l.width);
             chart
@@ -344,11 +357,12 @@ fn draw_panel<DB: DrawingBackend>(
     }
     // Line samples line up with the top of the plotting area (below the caption).
     let top = chart.plotting_area().get_base_pixel().1 - plot_area.get_base_pixel().1;
-    draw_side_legend(&legend_area, &p.lines, top + 4)
+    draw_side_legend(&legend_area, &lines, top + 4)
 }
 
 fn draw_stack<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
+    stop: Option<&Marker>,
     title: &str,
     x: (f64, f64),
     x_label: &str,
@@ -357,7 +371,7 @@ fn draw_stack<DB: DrawingBackend>(
     root.fill(&WHITE).map_err(err)?;
     let body = root.titled(title, (FONT, 28)).map_err(err)?;
     for (area, p) in body.split_evenly((panels.len(), 1)).iter().zip(panels) {
-        draw_panel(area, x, x_label, p)?;
+        draw_panel(area, x, x_label, p, stop)?;
     }
     Ok(())
 }
@@ -393,12 +407,15 @@ struct PlotData {
     force: Vec<(f64, f64)>,
     theta_dk: Vec<(f64, f64)>,
     theta_dk_true: f64,
+    theta_dk_bounds: Option<[f64; 2]>,
     theta_r: Vec<Vec<(f64, f64)>>,
     theta_r_true: [f64; 10],
     latencies: Latencies,
     lockstep: bool,
     pd: bool,
     scenario: String,
+    /// The safe stop: plant time of the last timed telemetry record and the reason.
+    stop: Option<Marker>,
 }
 
 impl PlotData {
@@ -440,12 +457,22 @@ impl PlotData {
             force: s.plant(run, |p| p.contact_force).collect(),
             theta_dk: ctrl(&|c| c.theta_dk),
             theta_dk_true: summary.theta_dk_true,
+            theta_dk_bounds: run
+                .scenario
+                .as_ref()
+                .map(|sc| sc.controller.theta_dk_bounds),
             theta_r: (0..10).map(|i| ctrl(&|c| c.theta_r[i])).collect(),
             theta_r_true: summary.theta_r_true,
             latencies: Latencies::from_run(run),
             lockstep: summary.mode == "lockstep",
             pd: summary.controller == "pd",
             scenario: summary.scenario.clone(),
+            stop: summary.safe_stop.as_ref().and_then(|reason| {
+                s.t_ctrl.last().map(|&t| Marker {
+                    t,
+                    label: format!("safe stop: {reason}"),
+                })
+            }),
         }
     }
 
@@ -499,11 +526,32 @@ fn torque_panels(d: &PlotData, x: (f64, f64), applied: bool) -> Vec<Panel> {
         .map(|j| {
             let mut lines = Vec::new();
             if applied {
-                lines.push(
-                    Line::solid("computed", RGBColor(240, 150, 150), d.dec(&d.tau_c[j], x))
-                        .width(4),
-                );
-                lines.push(Line::solid("applied", BLUE, d.dec(&d.tau_a[j], x)));
+                // Zoom on the saturation band: the computed torque can be 20× the limit
+                // (Fig. 6 shows its full range), so clip it at 2.5× the band.
+                let applied = d.dec(&d.tau_a[j], x);
+                let band = d
+                    .saturation
+                    .map(|s| s[j])
+                    .unwrap_or(0.0)
+                    .max(applied.iter().map(|p| p.1.abs()).fold(0.0, f64::max));
+                let clip = 2.5 * band;
+                let computed = d.dec(&d.tau_c[j], x);
+                let clipped = clip > 0.0 && computed.iter().any(|p| p.1.abs() > clip);
+                let computed = if clipped {
+                    computed
+                        .into_iter()
+                        .map(|(t, v)| (t, v.clamp(-clip, clip)))
+                        .collect()
+                } else {
+                    computed
+                };
+                let label = if clipped {
+                    format!("computed (off scale past ±{clip:.0})")
+                } else {
+                    "computed".to_string()
+                };
+                lines.push(Line::solid(label, RGBColor(240, 150, 150), computed).width(4));
+                lines.push(Line::solid("applied", BLUE, applied));
                 if let Some(sat) = d.saturation {
                     lines.push(hline(format!("limit ±{} N·m", sat[j]), GREY, sat[j], x));
                     lines.push(hline("", GREY, -sat[j], x));
@@ -534,6 +582,7 @@ fn render_time<DB: DrawingBackend>(
     match kind {
         Kind::Errors => draw_stack(
             root,
+            d.stop.as_ref(),
             &format!("Mass–spring and robot errors (true states) — {sc}"),
             full,
             TIME_LABEL,
@@ -543,6 +592,7 @@ fn render_time<DB: DrawingBackend>(
             let x = (d.t0, (d.t0 + 2.0).min(d.t1));
             draw_stack(
                 root,
+                d.stop.as_ref(),
                 &format!("Errors during the first 2 s — {sc}"),
                 x,
                 TIME_LABEL,
@@ -553,6 +603,7 @@ fn render_time<DB: DrawingBackend>(
             let x = (d.steady_start.min(d.t1 - 1e-3), d.t1);
             draw_stack(
                 root,
+                d.stop.as_ref(),
                 &format!("Errors over the last 2 s (steady state) — {sc}"),
                 x,
                 TIME_LABEL,
@@ -561,6 +612,7 @@ fn render_time<DB: DrawingBackend>(
         }
         Kind::TorquesComputed => draw_stack(
             root,
+            d.stop.as_ref(),
             &format!("Computed control torques τ = J(q)^T F — {sc}"),
             full,
             TIME_LABEL,
@@ -568,6 +620,7 @@ fn render_time<DB: DrawingBackend>(
         ),
         Kind::TorquesApplied => draw_stack(
             root,
+            d.stop.as_ref(),
             &format!("Applied (saturated) vs computed torques — {sc}"),
             full,
             TIME_LABEL,
@@ -580,9 +633,11 @@ fn render_time<DB: DrawingBackend>(
                     title: "(a) desired trajectory xrd1, true tip xr1 and mass xm".into(),
                     y_label: "position along X1 (mm)".into(),
                     lines: vec![
+                        // In contact the three agree to 0.2 mm: drawn widest first so
+                        // that all three stay visible, xrd1 on top.
+                        Line::solid("xm (mass, true)", GREEN, mm(&d.xm)).width(5),
+                        Line::solid("xr1 (tip, true)", BLUE, mm(&d.xr1)).width(3),
                         Line::solid("xrd1 (desired)", RED, mm(&d.xrd1)),
-                        Line::solid("xr1 (tip, true)", BLUE, mm(&d.xr1)),
-                        Line::solid("xm (mass, true)", GREEN, mm(&d.xm)),
                     ],
                 },
                 Panel {
@@ -593,6 +648,7 @@ fn render_time<DB: DrawingBackend>(
             ];
             draw_stack(
                 root,
+                d.stop.as_ref(),
                 &format!("Desired trajectory xrd1, tip, mass and contact force — {sc}"),
                 full,
                 TIME_LABEL,
@@ -600,7 +656,7 @@ fn render_time<DB: DrawingBackend>(
             )
         }
         Kind::ThetaDk => {
-            let mut lines = vec![Line::solid("θdk estimate", BLUE, d.dec(&d.theta_dk, full))];
+            let mut lines = Vec::new();
             if d.theta_dk_true.is_finite() {
                 lines.push(hline(
                     format!("true ks/KI = {}", d.theta_dk_true),
@@ -609,9 +665,15 @@ fn render_time<DB: DrawingBackend>(
                     full,
                 ));
             }
+            if let Some([lo, hi]) = d.theta_dk_bounds {
+                lines.push(hline(format!("projection bounds {lo}, {hi}"), GREY, lo, full).width(1));
+                lines.push(hline("", GREY, hi, full).width(1));
+            }
+            lines.push(Line::solid("θdk estimate", BLUE, d.dec(&d.theta_dk, full)));
             let note = if d.pd { " (PD law: not adapted)" } else { "" };
             draw_stack(
                 root,
+                d.stop.as_ref(),
                 &format!("Unitless parameter estimate θdk of (22){note} — {sc}"),
                 full,
                 TIME_LABEL,
@@ -673,6 +735,7 @@ fn render_time<DB: DrawingBackend>(
             let note = if d.pd { " (PD law: not adapted)" } else { "" };
             draw_stack(
                 root,
+                d.stop.as_ref(),
                 &format!("θr estimates, each normalised by its true value{note} — {sc}"),
                 full,
                 TIME_LABEL,
@@ -752,67 +815,35 @@ fn draw_latency<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, d: &PlotData)
         .map_err(err)?;
     let l = &d.latencies;
     let wake_label = if d.lockstep {
-        "wake lateness (lockstep: 0)"
+        "wake lateness (lockstep: no deadline, always 0)"
     } else {
-        "wake lateness"
+        "wake lateness (actual wake − deadline)"
     };
     let series: [(&str, &Histogram, RGBColor); 4] = [
         (wake_label, &l.wake_lateness, BLUE),
-        ("compute", &l.compute, ORANGE),
-        ("sensor to command applied", &l.sensor_to_command, GREEN),
+        ("compute (read to command sent)", &l.compute, ORANGE),
+        (
+            "sensor to command (sample to torque applied)",
+            &l.sensor_to_command,
+            GREEN,
+        ),
         ("sample age at read", &l.sample_age, RED),
     ];
     let floor = 0.6;
+    // One shared x range so the panels compare at a glance.
     let mut max_us: f64 = 10.0;
     let mut max_count: f64 = 10.0;
-    let mut drawn = Vec::new();
+    let mut binned = Vec::new();
     for (name, h, color) in series {
-        if h.count() == 0 {
-            continue;
-        }
         let bins = rebin(h);
-        max_us = max_us.max(bin_edge(bins.last().map(|b| b.0 + 1).unwrap_or(1)));
+        if let Some(b) = bins.last() {
+            max_us = max_us.max(bin_edge(b.0 + 1));
+        }
         max_count = max_count.max(bins.iter().map(|b| b.1).max().unwrap_or(1) as f64);
-        let p = h.percentiles();
-        drawn.push((
-            format!(
-                "{name}: p50 {} µs, p99 {} µs, p99.9 {} µs, max {} µs (n = {})",
-                us(p.p50),
-                us(p.p99),
-                us(p.p999),
-                us(p.max),
-                p.count
-            ),
-            color,
-            bins,
-        ));
+        binned.push((name, h, color, bins));
     }
-    let legend_h = 20 + 28 * drawn.len().max(1) as u32;
-    let (legend_area, plot_area) = body.split_vertically(legend_h);
-    let legend_lines: Vec<Line> = if drawn.is_empty() {
-        vec![Line::solid(
-            "no latency samples in this run",
-            GREY,
-            Vec::new(),
-        )]
-    } else {
-        drawn
-            .iter()
-            .map(|(label, color, _)| Line::solid(label.clone(), *color, Vec::new()).width(3))
-            .collect()
-    };
-    draw_side_legend(&legend_area.margin(6, 0, 110, 0), &legend_lines, 6)?;
-
-    let mut chart = ChartBuilder::on(&plot_area)
-        .margin(14)
-        .margin_right(32)
-        .x_label_area_size(55)
-        .y_label_area_size(100)
-        .build_cartesian_2d(
-            (LAT_MIN_US..max_us * 1.5).log_scale(),
-            (floor..max_count * 3.0).log_scale(),
-        )
-        .map_err(err)?;
+    let x_range = (LAT_MIN_US..max_us * 1.5).log_scale();
+    let y_range = (floor..max_count * 3.0).log_scale();
     let xf = |v: &f64| {
         if *v >= 1.0 {
             format!("{v:.0}")
@@ -821,30 +852,67 @@ fn draw_latency<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, d: &PlotData)
         }
     };
     let yf = |v: &f64| format!("{v:.0}");
-    chart
-        .configure_mesh()
-        .x_desc("latency (µs, log scale; values below 0.1 µs in the first bin)")
-        .y_desc("count per bin (log scale, 20 bins per decade)")
-        .label_style((FONT, 16))
-        .axis_desc_style((FONT, 19))
-        .x_label_formatter(&xf)
-        .y_label_formatter(&yf)
-        .bold_line_style(RGBColor(215, 215, 215))
-        .light_line_style(RGBColor(242, 242, 242))
-        .draw()
-        .map_err(err)?;
-    for (_, color, bins) in &drawn {
+    let rows = body.split_evenly((binned.len(), 1));
+    for (i, (area, (name, h, color, bins))) in rows.iter().zip(&binned).enumerate() {
+        let p = h.percentiles();
+        let title = if p.count == 0 {
+            format!("{name}: no samples")
+        } else {
+            format!(
+                "{name}: p50 {} µs, p99 {} µs, p99.9 {} µs, max {} µs (n = {})",
+                us(p.p50),
+                us(p.p99),
+                us(p.p999),
+                us(p.max),
+                p.count
+            )
+        };
+        let last = i + 1 == binned.len();
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, (FONT, 19))
+            .margin(8)
+            .margin_right(32)
+            .x_label_area_size(if last { 52 } else { 28 })
+            .y_label_area_size(90)
+            .build_cartesian_2d(x_range.clone(), y_range.clone())
+            .map_err(err)?;
+        let mut mesh = chart.configure_mesh();
+        mesh.y_desc("count")
+            .label_style((FONT, 15))
+            .axis_desc_style((FONT, 18))
+            .x_label_formatter(&xf)
+            .y_label_formatter(&yf)
+            .bold_line_style(RGBColor(215, 215, 215))
+            .light_line_style(RGBColor(242, 242, 242));
+        if last {
+            mesh.x_desc(
+                "latency (µs, log scale, 20 bins per decade; values below 0.1 µs in the first bin)",
+            );
+        }
+        mesh.draw().map_err(err)?;
         chart
             .draw_series(bins.iter().map(|&(i, c)| {
                 Rectangle::new(
                     [(bin_edge(i), floor), (bin_edge(i + 1), c as f64)],
-                    color.mix(0.22).filled(),
+                    color.mix(0.3).filled(),
                 )
             }))
             .map_err(err)?;
         for pts in outlines(bins, floor) {
             chart
                 .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                .map_err(err)?;
+        }
+        if p.count > 0 {
+            // The p99 as a dashed vertical line.
+            let x99 = (p.p99 as f64 / 1e3).max(LAT_MIN_US);
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(x99, floor), (x99, max_count * 3.0)],
+                    8,
+                    6,
+                    BLACK.mix(0.6).stroke_width(1),
+                ))
                 .map_err(err)?;
         }
     }
@@ -854,6 +922,7 @@ fn draw_latency<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, d: &PlotData)
 fn figure_size(kind: Kind) -> (u32, u32) {
     match kind {
         Kind::Errors | Kind::ErrorsFirst2s | Kind::ErrorsLast2s | Kind::ThetaR => SIZE_3,
+        Kind::Latency => SIZE_4,
         _ => SIZE_2,
     }
 }

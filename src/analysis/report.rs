@@ -26,7 +26,10 @@ fn opt_length(m: Option<f64>) -> String {
 fn in_unit(m: Option<f64>, unit: Unit) -> String {
     match m {
         Some(v) => match unit {
+            Unit::Mm if v.abs() < 1e-4 => format!("{:.3} mm ({:.2} µm)", v * 1e3, v * 1e6),
             Unit::Mm => format!("{:.3} mm", v * 1e3),
+            // A value far off the paper's (a run that did not settle) reads better in mm.
+            Unit::Um if v.abs() >= 1e-3 => format!("{:.3} mm", v * 1e3),
             Unit::Um => format!("{:.2} µm", v * 1e6),
         },
         None => "–".into(),
@@ -81,7 +84,13 @@ pub fn report_markdown(s: &Summary) -> String {
     let _ = writeln!(o, "| key | value |");
     let _ = writeln!(o, "|---|---|");
     let mut row = |k: &str, v: String| {
-        let _ = writeln!(o, "| {k} | {v} |");
+        // A bare `|` would end the table cell.
+        let _ = writeln!(
+            o,
+            "| {} | {} |",
+            k.replace('|', "\\|"),
+            v.replace('|', "\\|")
+        );
     };
     row("scenario", format!("`{}`", s.scenario));
     row("mode", s.mode.clone());
@@ -123,7 +132,7 @@ pub fn report_markdown(s: &Summary) -> String {
         format!("{:.6} ({:.6})", s.theta_dk_final, s.theta_dk_true),
     );
     row(
-        "final θ̂r / true θr",
+        "final θ̂r / true θr (θr1 … θr10)",
         s.theta_r_final
             .iter()
             .zip(&s.theta_r_true)
@@ -218,7 +227,11 @@ pub fn report_markdown(s: &Summary) -> String {
     latency_row(&mut o, "compute", &l.compute);
     latency_row(&mut o, "sensor to command applied", &l.sensor_to_command);
     latency_row(&mut o, "sample age at read", &l.sample_age);
-    latency_row(&mut o, "command transport", &l.command_transport);
+    latency_row(
+        &mut o,
+        "command pickup (plant wake − send)",
+        &l.command_transport,
+    );
     if s.mode == "lockstep" {
         let _ = writeln!(
             o,
@@ -245,7 +258,7 @@ impl Summary {
         );
         let _ = writeln!(
             o,
-            "steady state (peak, last 2 s): |er1| {} (paper {}), |er2| {} (paper {}), |em| {} (paper {})",
+            "steady state (peak, last 2 s): |er1| {} vs paper {}, |er2| {} vs paper {}, |em| {} vs paper {}",
             in_unit(self.er1_peak_m, Unit::Mm),
             in_unit(Some(PAPER_ER1_M), Unit::Mm),
             in_unit(self.er2_peak_m, Unit::Um),

@@ -59,8 +59,10 @@ pub struct LatencySummary {
     pub sensor_to_command: LatencyStats,
     /// Age of the sensor frame when the controller read it.
     pub sample_age: LatencyStats,
-    /// Command transport: received by the plant − sent by the controller, once per
-    /// distinct command.
+    /// Command pickup: the plant wake that took the command from the queue
+    /// (`command_received_ns`) − its send stamp, once per distinct command. In realtime
+    /// this includes the wait for the plant's next wake, so it can exceed
+    /// `sensor_to_command`, whose end is the emulated substep that applied it.
     pub command_transport: LatencyStats,
 }
 

@@ -210,11 +210,26 @@ fn report_has_the_paper_values_latency_and_figure_links() {
         assert!(r.contains(needle), "report lacks {needle:?}:\n{r}");
     }
     assert_eq!(r, report_markdown(&summary()));
+    // Every row of a table has as many cells as its header (a bare `|` inside a cell
+    // would split it).
+    let cells = |line: &str| line.replace("\\|", "").matches('|').count();
+    let mut header: Option<usize> = None;
+    for line in r.lines() {
+        if line.starts_with('|') {
+            let n = cells(line);
+            match header {
+                None => header = Some(n),
+                Some(h) => assert_eq!(n, h, "malformed table row: {line}"),
+            }
+        } else {
+            header = None;
+        }
+    }
     let b = summary().brief();
     for needle in [
-        "|er1| 0.008 mm (paper 0.212 mm)",
-        "|er2| 7.00 µm (paper 5.77 µm)",
-        "|em| 5.00 µm (paper 2.72 µm)",
+        "|er1| 0.008 mm (8.00 µm) vs paper 0.212 mm",
+        "|er2| 7.00 µm vs paper 5.77 µm",
+        "|em| 5.00 µm vs paper 2.72 µm",
         "safe stop: amplifier-fault",
         "7 dropped",
     ] {
