@@ -15,6 +15,28 @@ use std::collections::{BTreeMap, BTreeSet};
 /// Length of the steady-state window at the end of the run, s.
 pub const STEADY_WINDOW_S: f64 = 2.0;
 
+/// serde_json writes a non-finite `f64` as `null`; these read such a `null` back as NaN,
+/// so a summary of a run whose law blew up (NaN estimates) still round-trips.
+mod lenient {
+    use serde::de::Error;
+    use serde::{Deserialize, Deserializer};
+
+    pub fn f64<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+
+    pub fn array<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
+        let v = Vec::<Option<f64>>::deserialize(d)?;
+        if v.len() != N {
+            return Err(D::Error::invalid_length(
+                v.len(),
+                &"an array of the fixed length",
+            ));
+        }
+        Ok(std::array::from_fn(|i| v[i].unwrap_or(f64::NAN)))
+    }
+}
+
 /// Percentiles of one latency, ns.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct LatencyStats {
@@ -85,10 +107,13 @@ pub struct Summary {
     /// Control law that ran: "adaptive" or "pd" (from the telemetry).
     pub controller: String,
     /// Plant time covered by the recorded plant truth (last − first), s.
+    #[serde(deserialize_with = "lenient::f64")]
     pub duration_s: f64,
     /// Run length the scenario asked for, s.
+    #[serde(deserialize_with = "lenient::f64")]
     pub planned_duration_s: f64,
     /// Control rate the scenario asked for, Hz.
+    #[serde(deserialize_with = "lenient::f64")]
     pub control_rate_hz: f64,
     /// Control cycles per second of plant time, from the telemetry (null with fewer than
     /// two timed cycles).
@@ -98,9 +123,11 @@ pub struct Summary {
     /// Plant time of the first plant truth with contact force > 0, s (null: no contact).
     pub first_contact_s: Option<f64>,
     /// Fraction of the plant truths of the last 2 s with contact force > 0.
+    #[serde(deserialize_with = "lenient::f64")]
     pub contact_fraction_last_2s: f64,
     /// Start of the steady-state window (last plant time − 2 s, or the first plant time
     /// for a shorter run), s.
+    #[serde(deserialize_with = "lenient::f64")]
     pub steady_window_start_s: f64,
     /// Peak |em| over the last 2 s (true em = xmd − xm), m.
     pub em_peak_m: Option<f64>,
@@ -121,22 +148,31 @@ pub struct Summary {
     /// er2 at the last matched sample (signed), m.
     pub er2_final_m: Option<f64>,
     /// θ̂dk of the last telemetry record.
+    #[serde(deserialize_with = "lenient::f64")]
     pub theta_dk_final: f64,
     /// True θdk = ks/KI of the scenario's plant.
+    #[serde(deserialize_with = "lenient::f64")]
     pub theta_dk_true: f64,
     /// θ̂r of the last telemetry record (column order of MODEL.md §2.8).
+    #[serde(deserialize_with = "lenient::array")]
     pub theta_r_final: [f64; 10],
     /// True θr of the scenario's plant.
+    #[serde(deserialize_with = "lenient::array")]
     pub theta_r_true: [f64; 10],
     /// Peak contact force on the mass, N.
+    #[serde(deserialize_with = "lenient::f64")]
     pub impact_force_peak_n: f64,
     /// Peak |τ| computed by the law, before saturation, per joint, N·m.
+    #[serde(deserialize_with = "lenient::array")]
     pub torque_computed_peak_nm: [f64; 2],
     /// Peak |τ| sent after saturation, per joint, N·m.
+    #[serde(deserialize_with = "lenient::array")]
     pub torque_applied_peak_nm: [f64; 2],
     /// Peak |τ| the amplifiers delivered (plant truth), per joint, N·m.
+    #[serde(deserialize_with = "lenient::array")]
     pub amp_torque_peak_nm: [f64; 2],
     /// Fraction of cycles whose applied torque differs from the computed one (any joint).
+    #[serde(deserialize_with = "lenient::f64")]
     pub saturated_fraction: f64,
     /// Deadline overruns counted by the controller at the end of the run.
     pub deadline_misses: u64,

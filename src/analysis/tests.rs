@@ -397,3 +397,27 @@ fn write_outputs_is_reproducible_and_handles_pd_runs() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+#[test]
+fn non_finite_values_round_trip_through_json() {
+    let mut run = synthetic_run(ControllerStatus::InvalidOutput);
+    if let Some(c) = run.controller.last_mut() {
+        c.theta_dk = f64::NAN;
+        c.theta_r[3] = f64::INFINITY;
+        c.tau_computed = [f64::NAN, f64::NAN];
+    }
+    let s = Summary::from_run(&run).unwrap();
+    // Non-finite torques do not count as peaks.
+    assert_eq!(s.torque_computed_peak_nm, [td::TAU1_PEAK, 30.25]);
+    assert_eq!(s.safe_stop.as_deref(), Some("invalid-output"));
+    let json = s.to_json_pretty().unwrap();
+    assert!(json.contains("\"theta_dk_final\": null"), "{json}");
+    let back: Summary = serde_json::from_str(&json).unwrap();
+    assert!(back.theta_dk_final.is_nan());
+    assert!(back.theta_r_final[3].is_nan());
+    assert_eq!(back.theta_r_final[0], s.theta_r_final[0]);
+    // And the figures still draw.
+    let dir = scratch("nan");
+    assert_eq!(write_figures(&run, &s, &dir).unwrap().len(), FIGURES.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
