@@ -34,7 +34,8 @@ pub struct TopicStats {
 pub struct RunData {
     /// The resolved scenario the run used (from the MCAP metadata), if present.
     pub scenario: Option<Scenario>,
-    /// Other metadata records: name → key → value.
+    /// Every metadata record: name → key → value (including the raw `scenario` TOML, key
+    /// `toml`, and the `run` record with mode, instance and start time).
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     /// Sensor frames.
     pub sensor: Vec<SensorFrame>,

@@ -321,6 +321,12 @@ fn a_killed_writer_loses_at_most_the_unflushed_tail() {
     std::thread::sleep(Duration::from_millis(250));
     assert!(w.flush_if_due().unwrap());
     let flushed = 4 * first;
+    // Killed right now, nothing would be lost: every message is in a closed chunk on disk.
+    let at_flush = d.join("at-flush.mcap");
+    std::fs::write(&at_flush, std::fs::read(&path).unwrap()).unwrap();
+    let r = recover(&at_flush, &d.join("at-flush-fixed.mcap")).unwrap();
+    assert_eq!(r.total_messages() as usize, flushed, "{r}");
+    assert!(!r.tail_lost && r.partial_chunk_messages == 0, "{r}");
     // Then 8000 more cycles stream into an open chunk (about 7 MB uncompressed: at least
     // one chunk closes by size, and the open one is partly on disk).
     let rest = RunData {
