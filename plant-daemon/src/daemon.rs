@@ -161,10 +161,10 @@ impl RunSummary {
 pub struct Session<'a, H: RegisterHook = NoFaults> {
     /// The run's options.
     pub opts: &'a RunOptions,
+    /// The ports (declared before the node, so they are dropped first).
+    pub ports: Ports,
     /// The iceoryx2 node.
     pub node: Node<Ipc>,
-    /// The ports.
-    pub ports: Ports,
     /// The emulated plant.
     pub plant: Plant<H>,
     /// Set by SIGINT/SIGTERM.
@@ -321,8 +321,8 @@ pub fn run_with_hook<H: RegisterHook>(
 
     let mut s = Session {
         opts,
-        node,
         ports,
+        node,
         plant,
         stop,
         seq: 0,
