@@ -424,8 +424,12 @@ impl Loop {
             if gap > 0 {
                 self.shared.gaps.fetch_add(gap, Relaxed);
             }
+            let log_time = match e.header.stamp_ns {
+                0 => event_time(&serde_json::from_str(e.text()).unwrap_or_default()),
+                t => t,
+            };
             self.sink.put(&self.shared, |w| {
-                w.write_event(e.header.stamp_ns, e.header.seq as u32, e.text())
+                w.write_event(log_time, e.header.seq as u32, e.text())
             });
         }
         if n > 0 {
@@ -433,6 +437,16 @@ impl Loop {
         }
         n
     }
+}
+
+/// Log time of an event without a header stamp: its `t_ns` field (CLOCK_MONOTONIC, as
+/// [`msr_shared::events::event`] sets it), else now.
+fn event_time(event: &serde_json::Value) -> u64 {
+    event
+        .get("t_ns")
+        .and_then(serde_json::Value::as_u64)
+        .filter(|&t| t != 0)
+        .unwrap_or_else(monotonic_ns)
 }
 
 fn record(
@@ -502,8 +516,9 @@ fn record(
             bench_seq = bench_seq.wrapping_add(1);
             lp.tallies[TOPIC_COUNT - 1].messages += 1;
             lp.shared.messages.fetch_add(1, Relaxed);
+            let log_time = event_time(&ev);
             lp.sink
-                .put(&lp.shared, |w| w.write_event(monotonic_ns(), seq, &text));
+                .put(&lp.shared, |w| w.write_event(log_time, seq, &text));
             n += 1;
         }
         if n == 0 {

@@ -132,7 +132,10 @@ fn everything_published_after_start_is_recorded() {
         pubs.cycle(seq);
     }
     for i in 0..3 {
-        let e = msr_shared::events::event("test", "tick", serde_json::json!({"i": i}));
+        let mut e = msr_shared::events::event("test", "tick", serde_json::json!({"i": i}));
+        e.header.seq = i;
+        // The first has a header stamp; the others only their JSON `t_ns`.
+        e.header.stamp_ns = if i == 0 { 42 } else { 0 };
         pubs.events.send_copy(e).unwrap();
     }
     rec.log_event(serde_json::json!({"source": "bench", "kind": "child-exited", "code": 0}));
@@ -185,6 +188,22 @@ fn everything_published_after_start_is_recorded() {
     );
     assert_eq!(run.scenario, Some(Scenario::default()));
     assert_eq!(run.metadata["run"]["instance"], names.instance());
+    // Event log times: the header stamp, else the event's own t_ns, never 0.
+    let bytes = std::fs::read(&path).unwrap();
+    let times: Vec<(u64, serde_json::Value)> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|m| m.channel.topic == topics::EVENTS)
+        .map(|m| (m.log_time, serde_json::from_slice(&m.data).unwrap()))
+        .collect();
+    assert_eq!(times.len(), 4);
+    for (t, e) in &times {
+        match e["i"].as_u64() {
+            Some(0) => assert_eq!(*t, 42),
+            Some(_) => assert_eq!(Some(*t), e["t_ns"].as_u64()),
+            None => assert!(*t > 0, "{e}"),
+        }
+    }
     drop(pubs);
     let _ = std::fs::remove_dir_all(&dir);
 }
