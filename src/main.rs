@@ -1,1 +1,163 @@
-fn main() {}
+//! `msr-hil`: the bench's command line. See `msr-hil --help`.
+
+use clap::{Parser, Subcommand};
+use msr_hil::bench::run::{RunArgs, print_outcome, run};
+use msr_shared::config::{BUILTIN_SCENARIOS, TimeMode};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+const EXIT_HELP: &str = "\
+Exit codes: 0 success; 1 the run ended badly (a child died or exited early, a safe stop,
+missing data) — the files are still finalised; 2 bad command line, scenario or input file.";
+
+/// Hardware-in-the-loop bench for the Dupree et al. (2008) robot / mass–spring impact
+/// experiment: an emulated plant and a hard-real-time controller over iceoryx2, recorded
+/// to MCAP and shown as the paper's figures.
+#[derive(Debug, Parser)]
+#[command(version, about, after_help = EXIT_HELP)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Launch plant-daemon and controller, record everything, write summary and figures.
+    Run(RunCli),
+    /// List the built-in scenarios.
+    Scenarios,
+    /// Regenerate summary.json, report.md and figures/ from a run.mcap alone.
+    Report {
+        /// The run.mcap file.
+        mcap: PathBuf,
+        /// Output folder (default: the folder of the MCAP file).
+        #[arg(long, short)]
+        out: Option<PathBuf>,
+    },
+    /// Rescue what a killed writer left in an MCAP file into a valid one.
+    Recover {
+        /// The broken MCAP file.
+        broken: PathBuf,
+        /// Where to write the repaired file.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct RunCli {
+    /// Built-in scenario (see `msr-hil scenarios`) or a scenario .toml file.
+    #[arg(long, default_value = "paper")]
+    scenario: String,
+    /// realtime: both processes on their own clocks; lockstep: deterministic, faster than real time.
+    #[arg(long, default_value = "realtime")]
+    mode: TimeMode,
+    /// Run length in seconds (default: the scenario's, 10 s for the built-ins).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Output folder (default: runs/<UTC timestamp>-<scenario>/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// A TOML file of overrides applied on top of the scenario.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Bench instance name for the iceoryx2 services (default: unique per run).
+    #[arg(long)]
+    instance: Option<String>,
+    /// Do not ask for SCHED_FIFO, mlockall, CPU affinity or cpu_dma_latency.
+    #[arg(long)]
+    no_rt: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+        }
+    };
+    match cli.command {
+        Cmd::Scenarios => {
+            for name in BUILTIN_SCENARIOS {
+                if let Ok(s) = msr_shared::Scenario::builtin(name) {
+                    println!("{name:<16} {}", s.description);
+                }
+            }
+            ExitCode::SUCCESS
+        }
+        Cmd::Run(r) => {
+            let interrupt = Arc::new(AtomicBool::new(false));
+            {
+                let i = interrupt.clone();
+                let _ = ctrlc::set_handler(move || i.store(true, Ordering::SeqCst));
+            }
+            let args = RunArgs {
+                scenario: r.scenario,
+                config: r.config,
+                mode: Some(r.mode),
+                duration: r.duration,
+                out: r.out,
+                instance: r.instance,
+                no_rt: r.no_rt,
+                progress: !r.quiet,
+                ..Default::default()
+            };
+            match run(&args, &interrupt) {
+                Ok(o) => {
+                    print_outcome(&o);
+                    if o.failures.is_empty() {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::from(1)
+                    }
+                }
+                Err(e) => {
+                    eprintln!("msr-hil: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::Report { mcap, out } => {
+            let out = out.unwrap_or_else(|| {
+                mcap.parent()
+                    .map(|p| p.to_path_buf())
+                    .unwrap_or_else(|| PathBuf::from("."))
+            });
+            match msr_hil::mcap_io::reader::read_run(&mcap)
+                .map_err(anyhow::Error::from)
+                .and_then(|run| {
+                    msr_hil::analysis::write_outputs(&run, &out).map_err(anyhow::Error::from)
+                }) {
+                Ok(_) => {
+                    println!(
+                        "wrote {}/summary.json, report.md and figures/",
+                        out.display()
+                    );
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("msr-hil report: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::Recover { broken, output } => {
+            match msr_hil::mcap_io::recover::recover(&broken, &output) {
+                Ok(r) => {
+                    println!("{r}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("msr-hil recover: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+    }
+}

@@ -124,6 +124,11 @@ impl CycleEngine {
         self.cycle
     }
 
+    /// Sequence number the next command will carry.
+    pub fn next_command_seq(&self) -> u64 {
+        self.commands
+    }
+
     /// Overruns counted so far.
     pub fn overruns(&self) -> u64 {
         self.overruns

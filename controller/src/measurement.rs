@@ -76,11 +76,13 @@ pub enum InputFault {
 #[derive(Debug, Clone, PartialEq)]
 pub struct MeasurementPath {
     period_s: f64,
-    max_joint_step_rad: f64,
-    max_mass_step_m: f64,
+    period_ns: u64,
+    max_joint_speed: f64,
+    max_mass_speed: f64,
     min_abs_sin_q2: f64,
     lvdt_rail_fault: bool,
     last: Option<Measurement>,
+    last_time_ns: u64,
 }
 
 impl MeasurementPath {
@@ -89,11 +91,13 @@ impl MeasurementPath {
     pub fn new(safety: &SafetyConfig, period_s: f64) -> Self {
         Self {
             period_s,
-            max_joint_step_rad: safety.max_joint_speed_rad_s * period_s,
-            max_mass_step_m: safety.max_mass_speed_m_s * period_s,
+            period_ns: (period_s * 1e9).round() as u64,
+            max_joint_speed: safety.max_joint_speed_rad_s,
+            max_mass_speed: safety.max_mass_speed_m_s,
             min_abs_sin_q2: safety.min_abs_sin_q2,
             lvdt_rail_fault: true,
             last: None,
+            last_time_ns: 0,
         }
     }
 
@@ -106,9 +110,14 @@ impl MeasurementPath {
     }
 
     /// Decodes `frame`: q from the resolver counts, unwrapped to within ±π of the previous
-    /// sample; xm from the LVDT code; q̇ and ẋm as backward differences over the control
-    /// period (zero at the first sample). On a fault the frame is discarded and the
-    /// previous good sample stays the reference.
+    /// sample; xm from the LVDT code; q̇ and ẋm as backward differences (zero at the first
+    /// sample). The difference is taken over the control period T when the frames are one
+    /// period apart in plant time (always, in lockstep: MODEL.md §3 exactly); in realtime,
+    /// where the plant's and the controller's clocks are not locked, frames can be
+    /// closer or further apart, and the difference is taken over the frames' actual
+    /// sample interval (`plant_time_ns`), so neither the velocity nor the jump check is
+    /// fooled by timing jitter. On a fault the frame is discarded and the previous good
+    /// sample stays the reference.
     #[inline]
     pub fn update(&mut self, frame: &SensorFrame) -> Result<Measurement, InputFault> {
         for (i, &c) in frame.resolver_counts.iter().enumerate() {
@@ -134,28 +143,36 @@ impl MeasurementPath {
                 xmdot: 0.0,
             },
             Some(prev) => {
+                let dt_ns = frame.plant_time_ns.wrapping_sub(self.last_time_ns);
+                let dt = if dt_ns == self.period_ns || dt_ns == 0 || dt_ns > 1_000_000_000 {
+                    self.period_s
+                } else {
+                    dt_ns as f64 * 1e-9
+                };
+                let max_joint_step_rad = self.max_joint_speed * dt;
+                let max_mass_step_m = self.max_mass_speed * dt;
                 let q = [
                     unwrap_near(raw[0], prev.q[0]),
                     unwrap_near(raw[1], prev.q[1]),
                 ];
                 for (i, (qi, pi)) in q.iter().zip(prev.q).enumerate() {
                     let step = qi - pi;
-                    if step.abs() > self.max_joint_step_rad {
+                    if step.abs() > max_joint_step_rad {
                         return Err(InputFault::JointJump {
                             joint: i as u8 + 1,
                             step_rad: step,
-                            limit_rad: self.max_joint_step_rad,
+                            limit_rad: max_joint_step_rad,
                         });
                     }
                 }
                 let step = xm - prev.xm;
-                if step.abs() > self.max_mass_step_m {
+                if step.abs() > max_mass_step_m {
                     return Err(InputFault::MassJump {
                         step_m: step,
-                        limit_m: self.max_mass_step_m,
+                        limit_m: max_mass_step_m,
                     });
                 }
-                let inv_t = 1.0 / self.period_s;
+                let inv_t = 1.0 / dt;
                 Measurement {
                     q,
                     qdot: [(q[0] - prev.q[0]) * inv_t, (q[1] - prev.q[1]) * inv_t],
@@ -182,6 +199,7 @@ impl MeasurementPath {
             return Err(InputFault::NonFinite);
         }
         self.last = Some(m);
+        self.last_time_ns = frame.plant_time_ns;
         Ok(m)
     }
 
@@ -265,6 +283,39 @@ mod tests {
             .expect("valid");
         assert_eq!(m2.qdot[0], 0.0);
         assert_eq!(m2.xmdot, 0.0);
+    }
+
+    #[test]
+    fn realtime_frames_are_differenced_over_their_actual_interval() {
+        // Realtime: the plant's and the controller's clocks are not locked, so two
+        // consecutive frames may be two periods apart in plant time. A motion that would
+        // be a glitch in one period is a plausible speed over two.
+        let limit = SafetyConfig::default().max_joint_speed_rad_s * T;
+        let q0 = [2.0, -1.7];
+        let q1 = [q0[0] + 1.5 * limit, q0[1]];
+        let at = |q, t_ns| SensorFrame {
+            plant_time_ns: t_ns,
+            ..frame(q, 0.21)
+        };
+        let t = (T * 1e9) as u64;
+        let mut p = path();
+        p.update(&at(q0, 10 * t)).expect("valid");
+        let m = p
+            .update(&at(q1, 12 * t))
+            .expect("plausible over two periods");
+        let step = m.q[0] - p.last().map(|_| quantize_angle(q0[0])).unwrap_or(0.0);
+        assert!(
+            (m.qdot[0] - step / (2.0 * T)).abs() < 1e-9,
+            "{} vs {}",
+            m.qdot[0],
+            step / (2.0 * T)
+        );
+        let mut p = path();
+        p.update(&at(q0, 10 * t)).expect("valid");
+        assert!(matches!(
+            p.update(&at(q1, 11 * t)),
+            Err(InputFault::JointJump { joint: 1, .. })
+        ));
     }
 
     #[test]

@@ -274,10 +274,12 @@ fn finish(
     rt: RtReport,
     hist: &Hists,
 ) -> Outcome {
+    // The engine already sent a FINAL command for the stops it decided; this one covers
+    // interrupts and timeouts, and repeats the safe stop (same zero torque) otherwise.
     let now = monotonic_ns();
     let c = Command {
         header: msr_shared::wire::Header {
-            seq: u64::MAX,
+            seq: engine.next_command_seq(),
             stamp_ns: now,
         },
         sensor_seq: frame.header.seq,
@@ -287,15 +289,7 @@ fn finish(
         enable: 0,
         flags: msr_shared::wire::cmd::FINAL,
     };
-    // The engine already sent a FINAL command for stops it decided; this one covers
-    // interrupts and timeouts. Sending twice is harmless (same zero torque).
-    ports.send_command(&Command {
-        header: msr_shared::wire::Header {
-            seq: engine.cycles() + 1,
-            ..c.header
-        },
-        ..c
-    });
+    ports.send_command(&c);
     let detail = engine.stop_detail();
     ports.event(
         "stop",

@@ -76,6 +76,7 @@ fn cycle_does_not_allocate_after_warm_up() {
     let model = PlantModel::from_config(&sc.plant);
     let mut state = model.initial_state().expect("initial state");
     let period = sc.timing.control_period_s;
+    let period_ns = msr_shared::clock::secs_to_ns(period);
     let n_sub = sc.timing.substeps_per_period();
     let h = sc.timing.substep_s;
     let mut engine = CycleEngine::new(&sc.controller, period);
@@ -96,7 +97,7 @@ fn cycle_does_not_allocate_after_warm_up() {
                 stamp_ns: k,
             },
             sample_ns: k,
-            plant_time_ns: k,
+            plant_time_ns: k * period_ns,
             resolver_counts: [angle_to_counts(state[0]), angle_to_counts(state[1])],
             amp_status: [msr_shared::wire::amp::ENABLED; 2],
             board_flags: msr_shared::wire::board::LOCKSTEP,

@@ -1,0 +1,172 @@
+//! Finding, starting, watching and stopping the child processes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// Errors while launching a child.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// The binary is not beside msr-hil.
+    #[error(
+        "cannot find `{name}` beside msr-hil (looked for {path}); build the workspace with `cargo build --release` so all three binaries sit in the same folder"
+    )]
+    Missing {
+        /// Binary name.
+        name: String,
+        /// Where it was expected.
+        path: String,
+    },
+    /// The OS refused to start it.
+    #[error("cannot start {name} ({path}): {source}")]
+    Spawn {
+        /// Binary name.
+        name: String,
+        /// Path.
+        path: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+}
+
+/// The folder holding the running executable (where plant-daemon and controller live).
+pub fn bin_dir() -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+/// Path of a sibling binary, checked to exist. `MSR_HIL_BIN_DIR` overrides the folder.
+pub fn sibling(name: &str) -> Result<PathBuf, LaunchError> {
+    let dir = std::env::var_os("MSR_HIL_BIN_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(bin_dir);
+    let mut p = dir.join(name);
+    if !p.is_file() {
+        // Test binaries live in target/<profile>/deps; the real ones one level up.
+        if let Some(up) = dir.parent().map(|d| d.join(name))
+            && up.is_file()
+        {
+            p = up;
+        } else {
+            return Err(LaunchError::Missing {
+                name: name.into(),
+                path: p.display().to_string(),
+            });
+        }
+    }
+    Ok(p)
+}
+
+/// A running child process with a display name.
+#[derive(Debug)]
+pub struct ChildProc {
+    /// Display name ("plant-daemon", "controller").
+    pub name: &'static str,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+impl ChildProc {
+    /// Starts `path` with `args`, stdout/stderr to the given files.
+    pub fn spawn(
+        name: &'static str,
+        path: &Path,
+        args: &[String],
+        log: &Path,
+    ) -> Result<Self, LaunchError> {
+        let err = |source| LaunchError::Spawn {
+            name: name.into(),
+            path: path.display().to_string(),
+            source,
+        };
+        let out = std::fs::File::create(log).map_err(err)?;
+        let errf = out.try_clone().map_err(err)?;
+        let child = Command::new(path)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(out))
+            .stderr(Stdio::from(errf))
+            .spawn()
+            .map_err(err)?;
+        Ok(Self {
+            name,
+            child,
+            status: None,
+        })
+    }
+
+    /// The OS process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// The exit status if the child has ended (non-blocking).
+    pub fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none()
+            && let Ok(Some(s)) = self.child.try_wait()
+        {
+            self.status = Some(s);
+        }
+        self.status
+    }
+
+    /// Sends a signal (SIGTERM, SIGKILL, SIGSTOP, SIGCONT) if the child still runs.
+    pub fn signal(&mut self, sig: i32) {
+        if self.poll().is_none() {
+            // SAFETY: kill(2) on our own child's pid; it has not been reaped (poll is None).
+            unsafe { libc::kill(self.child.id() as i32, sig) };
+        }
+    }
+
+    /// Waits up to `timeout` for the child to end.
+    pub fn wait_for(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.poll() {
+                return Some(s);
+            }
+            if Instant::now() >= end {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Stops the child: SIGTERM, then SIGKILL after `grace`. Returns its exit status.
+    pub fn stop(&mut self, grace: Duration) -> Option<ExitStatus> {
+        if let Some(s) = self.poll() {
+            return Some(s);
+        }
+        self.signal(libc::SIGTERM);
+        if let Some(s) = self.wait_for(grace) {
+            return Some(s);
+        }
+        self.signal(libc::SIGKILL);
+        self.wait_for(Duration::from_secs(5))
+    }
+}
+
+/// "exit code 16" / "killed by signal 9 (SIGKILL)".
+pub fn describe(status: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!("killed by signal {s} ({})", signal_name(s)),
+        _ => "ended in an unknown way".into(),
+    }
+}
+
+fn signal_name(s: i32) -> &'static str {
+    match s {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGFPE => "SIGFPE",
+        _ => "other",
+    }
+}

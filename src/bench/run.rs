@@ -1,0 +1,315 @@
+//! `msr-hil run`: one run of the bench, end to end.
+//!
+//! Order matters: the recorder subscribes before any child starts (so nothing is missed),
+//! then the plant, then the controller. The run ends when the plant has published its
+//! end-of-run frame and both children have exited, or early when a child dies, the user
+//! presses Ctrl-C, or the wall-clock limit passes. Every path finalises `run.mcap`, then
+//! the summary, report and figures are computed from the file alone.
+
+use crate::analysis::{self, summary::Summary};
+use crate::bench::launch::{ChildProc, describe, sibling};
+use crate::bench::timestamp::now_stamp;
+use crate::mcap_io::reader::read_run;
+use crate::recorder::Recorder;
+use anyhow::{Context, bail};
+use msr_shared::Scenario;
+use msr_shared::config::TimeMode;
+use msr_shared::services::ServiceNames;
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Options of one run.
+#[derive(Debug, Clone, Default)]
+pub struct RunArgs {
+    /// Built-in scenario name or scenario file.
+    pub scenario: String,
+    /// Overrides file.
+    pub config: Option<PathBuf>,
+    /// Time mode override.
+    pub mode: Option<TimeMode>,
+    /// Duration override, s.
+    pub duration: Option<f64>,
+    /// Output folder (default `runs/<timestamp>-<scenario>`).
+    pub out: Option<PathBuf>,
+    /// Bench instance name (default: unique per run).
+    pub instance: Option<String>,
+    /// Skip SCHED_FIFO / mlockall / affinity in the children.
+    pub no_rt: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Extra arguments for the plant daemon.
+    pub plant_args: Vec<String>,
+    /// Extra arguments for the controller.
+    pub controller_args: Vec<String>,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub struct RunOutcome {
+    /// The run folder.
+    pub out_dir: PathBuf,
+    /// The summary (also in summary.json).
+    pub summary: Option<Summary>,
+    /// What went wrong, if anything (the run still finalised its files).
+    pub failures: Vec<String>,
+}
+
+/// Resolves the scenario of a run from its arguments.
+pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
+    let mut sc = Scenario::resolve(&args.scenario)?;
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read --config {}", path.display()))?;
+        sc = sc.with_overrides(&text, &path.display().to_string())?;
+    }
+    if let Some(m) = args.mode {
+        sc.mode = m;
+    }
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+            bail!(
+                "invalid value for `--duration`: {d}; allowed: a number of seconds in (0, 86400]"
+            );
+        }
+        sc.duration_s = d;
+    }
+    sc.validate()?;
+    Ok(sc)
+}
+
+fn default_instance() -> String {
+    let ns = msr_shared::clock::monotonic_ns();
+    format!("run{}-{}", std::process::id(), ns % 1_000_000_000)
+}
+
+/// Runs the bench. `interrupt` is set by the Ctrl-C handler.
+pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
+    let sc = resolve_scenario(args)?;
+    let plant_bin = sibling("plant-daemon")?;
+    let ctrl_bin = sibling("controller")?;
+    let out_dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", now_stamp(), sc.name)));
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("cannot create the run folder {}", out_dir.display()))?;
+    let scenario_path = out_dir.join("scenario.toml");
+    std::fs::write(&scenario_path, sc.to_toml())
+        .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+    let instance = args.instance.clone().unwrap_or_else(default_instance);
+    let names = ServiceNames::new(&instance)?;
+
+    let mut meta = BTreeMap::new();
+    meta.insert("instance".to_string(), instance.clone());
+    meta.insert("mode".to_string(), sc.mode.name().to_string());
+    meta.insert("scenario".to_string(), sc.name.clone());
+    meta.insert("started_utc".to_string(), now_stamp());
+    let mcap_path = out_dir.join("run.mcap");
+    let recorder = Recorder::start(&names, sc.mode, &mcap_path, &sc, meta)
+        .with_context(|| format!("cannot start the recorder on {}", mcap_path.display()))?;
+    recorder.log_event(
+        json!({"source": "bench", "kind": "start", "scenario": sc.name, "mode": sc.mode.name(),
+        "duration_s": sc.duration_s, "instance": instance, "out": out_dir.display().to_string()}),
+    );
+
+    let mut common = vec![
+        "--scenario".to_string(),
+        scenario_path.display().to_string(),
+        "--instance".into(),
+        instance.clone(),
+    ];
+    if args.no_rt {
+        common.push("--no-rt".into());
+    }
+    let mut pargs = common.clone();
+    pargs.extend(args.plant_args.iter().cloned());
+    let mut cargs = common;
+    cargs.extend(args.controller_args.iter().cloned());
+
+    let mut failures = Vec::new();
+    let mut children: Vec<ChildProc> = Vec::new();
+    match ChildProc::spawn(
+        "plant-daemon",
+        &plant_bin,
+        &pargs,
+        &out_dir.join("plant-daemon.log"),
+    ) {
+        Ok(c) => children.push(c),
+        Err(e) => failures.push(e.to_string()),
+    }
+    if failures.is_empty() {
+        match ChildProc::spawn(
+            "controller",
+            &ctrl_bin,
+            &cargs,
+            &out_dir.join("controller.log"),
+        ) {
+            Ok(c) => children.push(c),
+            Err(e) => failures.push(e.to_string()),
+        }
+    }
+    for c in &children {
+        recorder.log_event(
+            json!({"source": "bench", "kind": "child-started", "process": c.name, "pid": c.pid()}),
+        );
+    }
+
+    if failures.is_empty() {
+        supervise(
+            &sc,
+            &mut children,
+            &recorder,
+            interrupt,
+            args.progress,
+            &mut failures,
+        );
+    }
+    for c in &mut children {
+        if c.poll().is_none() {
+            c.stop(Duration::from_secs(3));
+        }
+    }
+    let stats = recorder
+        .stop()
+        .context("the recorder failed to finalise run.mcap")?;
+    if stats.dropped() > 0 {
+        failures.push(format!(
+            "the recorder counted {} missing messages (sequence gaps)",
+            stats.dropped()
+        ));
+    }
+
+    let run = read_run(&mcap_path)
+        .with_context(|| format!("cannot read back {}", mcap_path.display()))?;
+    let summary = match analysis::write_outputs(&run, &out_dir) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            failures.push(format!("cannot compute the summary: {e}"));
+            None
+        }
+    };
+    if let Some(s) = &summary
+        && let Some(reason) = &s.safe_stop
+    {
+        let msg = format!("the controller made a safe stop: {reason}");
+        if !failures.contains(&msg) {
+            failures.push(msg);
+        }
+    }
+    Ok(RunOutcome {
+        out_dir,
+        summary,
+        failures,
+    })
+}
+
+fn wall_limit(sc: &Scenario) -> Duration {
+    match sc.mode {
+        TimeMode::Realtime => Duration::from_secs_f64(sc.duration_s + 15.0),
+        // Lockstep normally runs far faster than real time; allow real time plus slack.
+        TimeMode::Lockstep => Duration::from_secs_f64(sc.duration_s * 2.0 + 60.0),
+    }
+}
+
+fn supervise(
+    sc: &Scenario,
+    children: &mut [ChildProc],
+    recorder: &crate::recorder::RecorderHandle,
+    interrupt: &AtomicBool,
+    progress: bool,
+    failures: &mut Vec<String>,
+) {
+    let bar = progress.then(|| super::progress::Progress::new(sc));
+    let start = Instant::now();
+    let limit = wall_limit(sc);
+    let mut reported = vec![false; children.len()];
+    let mut stopping_since: Option<Instant> = None;
+    loop {
+        if let Some(b) = &bar {
+            b.update(&recorder.live());
+        }
+        let mut all_done = true;
+        for (i, c) in children.iter_mut().enumerate() {
+            match c.poll() {
+                None => all_done = false,
+                Some(st) if !reported[i] => {
+                    reported[i] = true;
+                    let ok = st.success();
+                    recorder.log_event(
+                        json!({"source": "bench", "kind": "child-exited", "process": c.name,
+                        "status": describe(&st), "success": ok}),
+                    );
+                    if !ok {
+                        failures.push(format!("{} ended early: {}", c.name, describe(&st)));
+                    }
+                    if stopping_since.is_none() {
+                        stopping_since = Some(Instant::now());
+                    }
+                }
+                Some(_) => {}
+            }
+        }
+        if all_done {
+            break;
+        }
+        if interrupt.load(Ordering::Relaxed) && stopping_since.is_none() {
+            failures.push("interrupted by Ctrl-C".into());
+            recorder.log_event(json!({"source": "bench", "kind": "interrupt"}));
+            for c in children.iter_mut() {
+                c.signal(libc::SIGTERM);
+            }
+            stopping_since = Some(Instant::now());
+        }
+        if start.elapsed() > limit && stopping_since.is_none() {
+            failures.push(format!(
+                "the run did not end within {:.0} s of wall-clock time",
+                limit.as_secs_f64()
+            ));
+            for c in children.iter_mut() {
+                c.signal(libc::SIGTERM);
+            }
+            stopping_since = Some(Instant::now());
+        }
+        // One child has ended: give the other a moment to end by itself (the plant's
+        // end-of-run frame stops the controller; a controller safe stop makes the plant's
+        // watchdog trip), then stop it.
+        if let Some(t) = stopping_since
+            && t.elapsed() > Duration::from_secs(2)
+        {
+            for c in children.iter_mut() {
+                if c.poll().is_none() {
+                    recorder.log_event(
+                        json!({"source": "bench", "kind": "stopping-child", "process": c.name}),
+                    );
+                    c.stop(Duration::from_secs(3));
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    if let Some(b) = bar {
+        b.finish(&recorder.live());
+    }
+}
+
+/// Prints the run's outcome for a person.
+pub fn print_outcome(o: &RunOutcome) {
+    println!("run folder: {}", o.out_dir.display());
+    if let Some(s) = &o.summary {
+        println!("{}", s.brief());
+    }
+    for f in &o.failures {
+        eprintln!("msr-hil: {f}");
+    }
+    let p = |f: &str| o.out_dir.join(f);
+    println!(
+        "files: {} {} {} {}",
+        p("run.mcap").display(),
+        p("summary.json").display(),
+        p("report.md").display(),
+        Path::new(&p("figures")).display()
+    );
+}

@@ -1,0 +1,317 @@
+//! `msr-hil run` end to end: the built-in scenarios in lockstep, the recorded file, the
+//! report regenerated from it, a child killed mid-run, and a bad scenario file.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use std::time::Duration;
+
+fn summary(dir: &Path) -> serde_json::Value {
+    let p = dir.join("summary.json");
+    let text =
+        std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()));
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+fn f(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("summary key {key} missing or not a number: {v}"))
+}
+
+fn run_lockstep(test: &str, scenario: &str) -> (std::path::PathBuf, std::process::Output) {
+    let dir = temp_dir(test);
+    let out = dir.join("run");
+    let o = run(
+        "msr-hil",
+        &[
+            "run",
+            "--scenario",
+            scenario,
+            "--mode",
+            "lockstep",
+            "--no-rt",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    (out, o)
+}
+
+const KEYS: &[&str] = &[
+    "scenario",
+    "mode",
+    "controller",
+    "duration_s",
+    "control_rate_hz",
+    "cycles",
+    "first_contact_s",
+    "contact_fraction_last_2s",
+    "em_peak_m",
+    "er1_peak_m",
+    "er2_peak_m",
+    "theta_dk_final",
+    "impact_force_peak_n",
+    "torque_computed_peak_nm",
+    "torque_applied_peak_nm",
+    "deadline_misses",
+    "safe_stop",
+    "recorded_messages",
+    "dropped_messages",
+    "latency_ns",
+];
+
+#[test]
+fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
+    let (out, o) = run_lockstep("bench-paper", "paper");
+    assert!(o.status.success(), "msr-hil run failed:\n{}", text(&o));
+    let s = summary(&out);
+    for k in KEYS {
+        assert!(s.get(*k).is_some(), "summary.json lacks `{k}`: {s}");
+    }
+    for k in ["wake_lateness", "compute", "sensor_to_command"] {
+        for p in ["p50", "p99", "p999", "max"] {
+            assert!(
+                s["latency_ns"][k][p].is_number(),
+                "latency_ns.{k}.{p} missing: {s}"
+            );
+        }
+    }
+    assert_eq!(s["scenario"], "paper");
+    assert_eq!(s["mode"], "lockstep");
+    assert_eq!(s["controller"], "adaptive");
+    assert_eq!(
+        s["cycles"].as_u64(),
+        Some(20_001),
+        "frames k = 0..=20000, the last one being the end-of-run frame"
+    );
+    assert!(s["safe_stop"].is_null(), "{s}");
+    assert_eq!(s["dropped_messages"].as_u64(), Some(0), "{s}");
+    assert!(s["first_contact_s"].is_number());
+    assert_eq!(f(&s, "contact_fraction_last_2s"), 1.0);
+    assert!(f(&s, "em_peak_m") < 20e-6, "{s}");
+    assert!(f(&s, "er1_peak_m") < 20e-6, "{s}");
+    assert!(f(&s, "er2_peak_m") < 50e-6, "{s}");
+    assert!(
+        (f(&s, "theta_dk_final") - 0.005).abs() / 0.005 < 0.05,
+        "{s}"
+    );
+    let applied = s["torque_applied_peak_nm"].as_array().unwrap();
+    assert!(
+        applied[0].as_f64().unwrap() <= 60.0 + 1e-9 && applied[1].as_f64().unwrap() <= 15.0 + 1e-9,
+        "{s}"
+    );
+
+    // Every cycle is in the file.
+    let rec =
+        msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap reads back");
+    assert_eq!(rec.controller.len(), 20_001);
+    assert_eq!(rec.plant.len(), 20_001);
+    assert_eq!(rec.sensor.len(), 20_001);
+    assert!(rec.command.len() >= 20_001);
+    assert_eq!(rec.dropped_messages(), 0);
+    assert!(rec.scenario.is_some());
+    assert!(
+        rec.events.iter().any(|e| e["kind"] == "start"),
+        "start events recorded"
+    );
+
+    // Figures exist.
+    for fig in [
+        "fig04_errors.png",
+        "fig08_xrd1_xr1_xm_force.png",
+        "fig09_theta_dk.png",
+        "latency_histogram.png",
+    ] {
+        let p = out.join("figures").join(fig);
+        let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(
+            bytes.starts_with(b"\x89PNG") && bytes.len() > 5_000,
+            "{} is not a real PNG",
+            p.display()
+        );
+    }
+    assert!(
+        std::fs::read_to_string(out.join("report.md"))
+            .unwrap()
+            .contains("0.212")
+    );
+
+    // `msr-hil report` on the MCAP alone reproduces the summary.
+    let again = out.parent().unwrap().join("again");
+    let o = run(
+        "msr-hil",
+        &[
+            "report",
+            out.join("run.mcap").to_str().unwrap(),
+            "--out",
+            again.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        summary(&again),
+        s,
+        "report from run.mcap differs from the run's summary"
+    );
+}
+
+#[test]
+fn pd_baseline_leaves_a_millimetre_bias() {
+    let (out, o) = run_lockstep("bench-pd", "pd-baseline");
+    assert!(o.status.success(), "{}", text(&o));
+    let s = summary(&out);
+    assert_eq!(s["controller"], "pd");
+    assert!(f(&s, "em_peak_m") > 0.5e-3, "{s}");
+}
+
+#[test]
+fn bad_scenario_file_is_refused_with_the_field_named() {
+    let dir = temp_dir("bench-bad");
+    let p = dir.join("bad.toml");
+    std::fs::write(&p, "[controller.gains]\nk2 = -3.0\n").unwrap();
+    let o = run(
+        "msr-hil",
+        &[
+            "run",
+            "--scenario",
+            p.to_str().unwrap(),
+            "--mode",
+            "lockstep",
+            "--quiet",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let t = text(&o);
+    assert!(
+        t.contains("controller.gains.k2") && t.contains("allowed"),
+        "{t}"
+    );
+    assert!(!t.contains("panicked"), "{t}");
+    std::fs::write(&p, "[plant]\nspring = 3.0\n").unwrap();
+    let o = run(
+        "msr-hil",
+        &["run", "--scenario", p.to_str().unwrap(), "--quiet"],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("spring"), "{}", text(&o));
+    let o = run(
+        "msr-hil",
+        &["run", "--scenario", "no-such-scenario", "--quiet"],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("paper-lossless"), "{}", text(&o));
+}
+
+fn pid_of(process: &str, instance: &str) -> Option<i32> {
+    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmd
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if args.first().is_some_and(|a| a.ends_with(process)) && args.iter().any(|a| a == instance)
+        {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[test]
+fn killed_controller_gives_a_clear_error_and_a_readable_file() {
+    let dir = temp_dir("bench-kill");
+    let out = dir.join("run");
+    let inst = instance("kill");
+    let child = spawn(
+        "msr-hil",
+        &[
+            "run",
+            "--duration",
+            "6",
+            "--no-rt",
+            "--quiet",
+            "--instance",
+            &inst,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let mut pid = None;
+    for _ in 0..200 {
+        pid = pid_of("controller", &inst);
+        if pid.is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    let pid = pid.expect("the controller never started");
+    std::thread::sleep(Duration::from_millis(1500));
+    // SAFETY: kill(2) on a pid we just found.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let o = wait_timeout(child, Duration::from_secs(60));
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(
+        t.contains("controller ended early: killed by signal 9 (SIGKILL)"),
+        "{t}"
+    );
+    let rec =
+        msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap is readable");
+    assert!(
+        rec.controller.len() > 1000,
+        "the cycles before the kill were recorded"
+    );
+    // The plant kept running after the kill and its watchdog disabled the amplifiers.
+    let tripped = rec
+        .plant
+        .iter()
+        .any(|p| p.board_flags & msr_shared::wire::board::WATCHDOG_TRIPPED != 0);
+    assert!(
+        tripped,
+        "the plant watchdog should have tripped after the controller died"
+    );
+    assert!(out.join("summary.json").is_file());
+}
+
+/// The paper's exact loss-free model with the paper's gains does not settle: out of
+/// contact the robot tip is a stiff position source near xmd and every collision is
+/// almost perfectly elastic, so the mass keeps bouncing on the tip (MODEL.md §5: in
+/// contact the fast pair decays at σ = 0.014 s⁻¹, a 70 s time constant). What the bench
+/// finds, and this test pins: the run completes without a safe stop, the mass is still
+/// bouncing in the last 2 s (many separate impacts, contact a minority of the time), and
+/// the mass error stays millimetre-scale.
+#[test]
+fn paper_lossless_keeps_bouncing() {
+    let (out, o) = run_lockstep("bench-lossless", "paper-lossless");
+    assert!(o.status.success(), "{}", text(&o));
+    let s = summary(&out);
+    assert!(s["safe_stop"].is_null(), "{s}");
+    let frac = f(&s, "contact_fraction_last_2s");
+    assert!(
+        frac > 0.0 && frac < 0.5,
+        "contact fraction over the last 2 s: {frac}"
+    );
+    assert!(f(&s, "em_peak_m") > 1e-3, "{s}");
+    let rec = msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap");
+    let t_end = rec.plant.last().unwrap().time_s;
+    let last2: Vec<bool> = rec
+        .plant
+        .iter()
+        .filter(|p| p.time_s >= t_end - 2.0)
+        .map(|p| p.contact_force > 0.0)
+        .collect();
+    let impacts = last2.windows(2).filter(|w| !w[0] && w[1]).count();
+    println!("paper-lossless: {impacts} impacts in the last 2 s, contact fraction {frac:.3}");
+    assert!(
+        impacts >= 10,
+        "only {impacts} impacts in the last 2 s: the mass has stopped bouncing"
+    );
+}
