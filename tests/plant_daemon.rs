@@ -370,13 +370,29 @@ fn lockstep_matches_the_pure_model() {
     );
 }
 
-/// Writes an overrides file for `test` and returns its path.
-fn overrides(test: &str, toml: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("plant-daemon-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(format!("{test}.toml"));
+/// A TOML file in the temp folder, removed when dropped.
+struct TempToml(PathBuf);
+
+impl TempToml {
+    fn path(&self) -> &str {
+        self.0.to_str().unwrap()
+    }
+}
+
+impl Drop for TempToml {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Writes `toml` to `<temp>/plant-daemon-test-<pid>-<name>.toml`.
+fn overrides(name: &str, toml: &str) -> TempToml {
+    let p = std::env::temp_dir().join(format!(
+        "plant-daemon-test-{}-{name}.toml",
+        std::process::id()
+    ));
     std::fs::write(&p, toml).unwrap();
-    p
+    TempToml(p)
 }
 
 #[test]
@@ -393,7 +409,7 @@ fn realtime_watchdog_trips_when_commands_stop() {
         "--duration",
         "0.6",
         "--config",
-        cfg.to_str().unwrap(),
+        cfg.path(),
     ]);
     // Answer every frame until 0.2 s of plant time, then fall silent.
     let (frames, truths, out) =
@@ -478,7 +494,7 @@ fn lockstep_watchdog_trips_and_the_run_completes() {
         "--duration",
         "0.05",
         "--config",
-        cfg.to_str().unwrap(),
+        cfg.path(),
     ]);
     let sc = Scenario::default();
     let model = PlantModel::from_config(&sc.plant);
@@ -615,19 +631,18 @@ fn bad_configuration_is_refused_with_the_field_named() {
         }
     };
     let malformed = overrides("malformed", "[plant\nks = 1\n");
-    let malformed = malformed.to_str().unwrap();
     check(
-        &["--no-rt", "--scenario", malformed],
+        &["--no-rt", "--scenario", malformed.path()],
         &["malformed.toml", "TOML parse error", "line 1"],
     );
     let ks = overrides("ks", "[plant]\nks = -5.0\n");
     check(
-        &["--no-rt", "--scenario", ks.to_str().unwrap()],
+        &["--no-rt", "--scenario", ks.path()],
         &["plant.ks", "[0, 10000000]"],
     );
     let torque = overrides("torque", "[devices]\ntorque_limit_nm = [0.0, 20.0]\n");
     check(
-        &["--no-rt", "--config", torque.to_str().unwrap()],
+        &["--no-rt", "--config", torque.path()],
         &["devices.torque_limit_nm[0]", "(0, 1000]"],
     );
     check(
