@@ -10,9 +10,12 @@ pub fn event(source: &str, kind: &str, fields: Value) -> EventRecord {
     let mut obj = Map::new();
     obj.insert("source".into(), json!(source));
     obj.insert("kind".into(), json!(kind));
-    obj.insert("t_ns".into(), json!(monotonic_ns()));
+    let now = monotonic_ns();
+    obj.insert("t_ns".into(), json!(now));
     if let Value::Object(f) = fields {
         obj.extend(f);
     }
-    EventRecord::new(&Value::Object(obj).to_string())
+    let mut e = EventRecord::new(&Value::Object(obj).to_string());
+    e.header.stamp_ns = now;
+    e
 }
