@@ -8,11 +8,13 @@ pub mod config;
 pub mod constants;
 pub mod encoding;
 pub mod events;
+pub mod faults;
 pub mod histogram;
 pub mod kinematics;
 pub mod rng;
 pub mod rt;
 pub mod services;
+pub mod tuning;
 pub mod wire;
 
 pub use config::{ConfigError, Scenario};

@@ -58,8 +58,9 @@ pub const RECORDER_BUFFER: usize = 16_384;
 pub const HOT_BUFFER: usize = 64;
 /// Subscribers per service: the hot-path peer, the recorder, and two tools.
 pub const MAX_SUBSCRIBERS: usize = 4;
-/// Publishers per service (one owner, plus a spare for fault injection and restarts).
-pub const MAX_PUBLISHERS: usize = 2;
+/// Publishers per service (one owner, plus spares for fault injection, restarts and the
+/// controller's tuning thread, which publishes its events on the events service).
+pub const MAX_PUBLISHERS: usize = 4;
 /// Nodes that may open one service.
 pub const MAX_NODES: usize = 8;
 /// In lockstep, how long a publisher waits for a full subscriber before it gives up on
