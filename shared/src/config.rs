@@ -895,6 +895,7 @@ impl Scenario {
         self.controller.validate()?;
         self.rt.plant.validate("rt.plant")?;
         self.rt.controller.validate("rt.controller")?;
+        crate::faults::parse_faults(&self.faults)?;
         Ok(())
     }
 
