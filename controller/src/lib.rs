@@ -9,3 +9,4 @@ pub mod saturation;
 pub mod cycle;
 pub mod ports;
 pub mod runner;
+pub mod tuning;

@@ -12,6 +12,7 @@ use msr_shared::services::{
     BenchServices, HOT_BUFFER, Ipc, ServiceError, ServiceNames, create_node, publisher, subscriber,
 };
 use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, SensorFrame};
+use std::sync::Arc;
 
 /// Every port the controller uses.
 pub struct Ports {
@@ -23,6 +24,9 @@ pub struct Ports {
     command: Publisher<Ipc, Command, ()>,
     telemetry: Publisher<Ipc, ControllerTelemetry, ()>,
     events: Publisher<Ipc, EventRecord, ()>,
+    /// The live-tuning mailbox the loop checks at every cycle boundary (see
+    /// [`crate::tuning`]); the tuning thread holds the other end.
+    pub tuning: Arc<crate::tuning::TuningMailbox>,
 }
 
 impl core::fmt::Debug for Ports {
@@ -53,6 +57,7 @@ impl Ports {
             command,
             telemetry,
             events,
+            tuning: Arc::new(crate::tuning::TuningMailbox::new()),
         })
     }
 

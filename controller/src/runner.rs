@@ -73,6 +73,9 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     let mode = sc.mode;
     let names = ServiceNames::new(&opts.instance)?;
     let ports = Ports::open(&names, mode)?;
+    // Live tuning: a non-RT thread (started before the RT settings, so it keeps
+    // SCHED_OTHER and every CPU) serves requests and hands changes over the mailbox.
+    let _tuning = start_tuning(&names, mode, &sc.controller, ports.tuning.clone());
     let (report, _guard) = if opts.realtime_settings {
         rt::apply(&sc.rt.controller, mode == TimeMode::Realtime)
     } else {
@@ -152,6 +155,7 @@ fn cycle(
     lateness_ns: i64,
     hist: &mut Hists,
 ) -> Verdict {
+    ports.tuning.apply_pending(engine);
     let verdict = engine.run(frame, c, t);
     c.read_ns = read_ns;
     c.header.stamp_ns = monotonic_ns();
@@ -249,6 +253,27 @@ fn lockstep_loop(
             if spins.is_multiple_of(64) && monotonic_ns() - start > timeout_ns {
                 return refine_stale(ports, ControllerStatus::StaleSensor);
             }
+        }
+    }
+}
+
+/// Starts the live-tuning thread (see [`crate::tuning`]); without it the loop still runs.
+fn start_tuning(
+    names: &ServiceNames,
+    mode: TimeMode,
+    cfg: &msr_shared::config::ControllerConfig,
+    mailbox: std::sync::Arc<crate::tuning::TuningMailbox>,
+) -> Option<crate::tuning::TuningServer> {
+    let initial = msr_shared::tuning::TuningState {
+        gains: cfg.gains,
+        limit: cfg.saturation_nm(),
+    };
+    let max = cfg.saturation_nm();
+    match crate::tuning::TuningServer::spawn(names, mode, initial, max, mailbox) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            eprintln!("controller: live tuning unavailable: cannot start its thread: {e}");
+            None
         }
     }
 }

@@ -3,7 +3,8 @@
 //! A counting global allocator counts allocations made on this thread while a flag is
 //! set. The test closes the loop in-process (the pure plant model produces the sensor
 //! registers, published over a real iceoryx2 service), and counts, over thousands of
-//! cycles after warm-up, the allocations made by (a) receiving the frame and running the
+//! cycles after warm-up, the allocations made by (a) receiving the frame, checking the
+//! live-tuning mailbox (including one cycle that applies a posted change) and running the
 //! cycle engine (measurement path, control law, saturation, safety checks) — must be
 //! zero — and (b) iceoryx2's `loan_uninit` + `send` of the command and the telemetry,
 //! which is measured and bounded (iceoryx2 0.10 allocates a small shared-state block per
@@ -90,6 +91,13 @@ fn cycle_does_not_allocate_after_warm_up() {
     let mut engine_allocs = 0u64;
     let mut send_allocs = 0u64;
     let mut counted_cycles = 0u64;
+    let tune_at = 3000u64;
+    let mut tuned = msr_shared::tuning::TuningState {
+        gains: sc.controller.gains,
+        limit: sc.controller.saturation_nm(),
+    };
+    tuned.gains.k2 *= 0.9;
+    tuned.limit[0] *= 0.9;
     for k in 0..cycles {
         let frame = SensorFrame {
             header: msr_shared::wire::Header {
@@ -106,11 +114,23 @@ fn cycle_does_not_allocate_after_warm_up() {
         };
         sensor_pub.send_copy(frame).expect("send frame");
 
-        let ((got, verdict), a) = counted(|| {
+        // Live tuning: the test plays the tuning thread too and posts a change (outside
+        // the counted region) that the cycle path below applies (inside it).
+        if k == tune_at {
+            assert!(ports.tuning.post(&tuned), "mailbox busy");
+        }
+        let ((got, applied, verdict), a) = counted(|| {
             let got = ports.newest_frame(&mut frame_in);
+            let applied = ports.tuning.apply_pending(&mut engine);
             let v = engine.run(&frame_in, &mut cmd, &mut tel);
-            (got, v)
+            (got, applied, v)
         });
+        assert_eq!(applied, k == tune_at, "cycle {k}: mailbox check");
+        if applied {
+            assert_eq!(ports.tuning.take_ack(), Some(k), "effective cycle");
+            assert_eq!(engine.law().gains(), tuned.gains);
+            assert_eq!(engine.saturation(), tuned.limit);
+        }
         let (_, b) = counted(|| {
             ports.send_command(&cmd);
             ports.send_telemetry(&tel);
@@ -135,7 +155,7 @@ fn cycle_does_not_allocate_after_warm_up() {
     );
     assert_eq!(
         engine_allocs, 0,
-        "receive + cycle engine allocated {engine_allocs} times in {counted_cycles} cycles"
+        "receive + mailbox + cycle engine allocated {engine_allocs} times in {counted_cycles} cycles"
     );
     let per_send = send_allocs as f64 / (2 * counted_cycles) as f64;
     println!(

@@ -100,7 +100,11 @@ impl TuningItem {
 
     /// The name (up to the first zero byte).
     pub fn name(&self) -> &str {
-        let end = self.name.iter().position(|&c| c == 0).unwrap_or(PARAM_NAME_LEN);
+        let end = self
+            .name
+            .iter()
+            .position(|&c| c == 0)
+            .unwrap_or(PARAM_NAME_LEN);
         core::str::from_utf8(&self.name[..end]).unwrap_or("<invalid utf-8>")
     }
 }
@@ -297,13 +301,12 @@ pub fn apply_changes(
     }
     let next = TuningState::from_values(&v);
     next.gains.validate()?;
-    for j in 0..2 {
-        let l = next.limit[j];
-        if !(l.is_finite() && l > 0.0 && l <= max_limit[j]) {
+    for (j, (&l, &max)) in next.limit.iter().zip(&max_limit).enumerate() {
+        if !(l.is_finite() && l > 0.0 && l <= max) {
             return Err(TuningError::Limit {
                 joint: j,
                 value: l,
-                max: max_limit[j],
+                max,
             });
         }
     }
@@ -415,9 +418,15 @@ mod tests {
 
     #[test]
     fn assignments_parse() {
-        assert_eq!(parse_assignment("k2=0.8").unwrap(), vec![("k2".into(), 0.8)]);
+        assert_eq!(
+            parse_assignment("k2=0.8").unwrap(),
+            vec![("k2".into(), 0.8)]
+        );
         let l = parse_assignment("limit=40,10").unwrap();
-        assert_eq!(l, vec![("limit[0]".into(), 40.0), ("limit[1]".into(), 10.0)]);
+        assert_eq!(
+            l,
+            vec![("limit[0]".into(), 40.0), ("limit[1]".into(), 10.0)]
+        );
         assert!(parse_assignment("limit=40").is_err());
         assert!(parse_assignment("k2").is_err());
         assert!(parse_assignment("k2=abc").is_err());
