@@ -196,12 +196,24 @@ impl<H: RegisterHook> Session<'_, H> {
     #[inline]
     pub fn publish_tick(&mut self, sample_ns: u64, flags: u32) {
         let frame = self.plant.sensor_frame(self.seq, sample_ns, flags);
-        if !self.ports.publish_frame(frame) {
-            self.summary.send_errors += 1;
-        }
+        let ports = &self.ports;
+        let mut errors = 0;
+        self.plant.hook_mut().link_frame(frame, &mut |f| {
+            if !ports.publish_frame(f) {
+                errors += 1;
+            }
+        });
+        self.summary.send_errors += errors;
         let truth = self.plant.truth(self.seq);
         if !self.ports.publish_truth(truth) {
             self.summary.send_errors += 1;
+        }
+        // Fault triggers see the truth just published; transitions become events.
+        self.plant.hook_mut().tick(&truth);
+        while let Some(e) = self.plant.hook_mut().next_event() {
+            if !self.ports.publish_event(e) {
+                self.summary.send_errors += 1;
+            }
         }
         self.seq += 1;
         self.summary.frames += 1;
@@ -262,9 +274,20 @@ impl<H: RegisterHook> Session<'_, H> {
     /// Hands one command to the plant and notes a FINAL one.
     #[inline]
     pub fn take_command(&mut self, c: &msr_shared::wire::Command, received_ns: u64) {
-        self.plant.receive(c, received_ns);
-        if c.flags & cmd::FINAL != 0 {
-            self.summary.final_received = true;
+        // The link in (fault injection may drop, delay, duplicate or reorder it).
+        let mut out = [msr_shared::wire::Command::default(); 4];
+        let mut n = 0;
+        self.plant.hook_mut().link_command(c, &mut |x| {
+            if n < out.len() {
+                out[n] = x;
+                n += 1;
+            }
+        });
+        for x in &out[..n] {
+            self.plant.receive(x, received_ns);
+            if x.flags & cmd::FINAL != 0 {
+                self.summary.final_received = true;
+            }
         }
     }
 

@@ -24,7 +24,7 @@ use msr_shared::clock::secs_to_ns;
 use msr_shared::config::DeviceConfig;
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
 use msr_shared::rng::Rng;
-use msr_shared::wire::{amp, board, cmd};
+use msr_shared::wire::{Command, EventRecord, PlantTruth, SensorFrame, amp, board, cmd};
 
 /// The command registers as written by the controller (one [`msr_shared::wire::Command`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -72,6 +72,22 @@ pub trait RegisterHook {
     /// The active fault slots, one bit each, for `PlantTruth::active_faults`.
     fn active_faults(&self) -> u64 {
         0
+    }
+    /// Sees the truth just published, once per tick (fault triggers are evaluated here).
+    fn tick(&mut self, truth: &PlantTruth) {
+        let _ = truth;
+    }
+    /// An event to publish (fault activations and clearings), drained after each tick.
+    fn next_event(&mut self) -> Option<EventRecord> {
+        None
+    }
+    /// The link out: `emit` publishes; the default sends `frame` as it is.
+    fn link_frame(&mut self, frame: SensorFrame, emit: &mut dyn FnMut(SensorFrame)) {
+        emit(frame);
+    }
+    /// The link in: `emit` hands a command to the board; the default passes `c` on.
+    fn link_command(&mut self, c: &Command, emit: &mut dyn FnMut(Command)) {
+        emit(*c);
     }
 }
 

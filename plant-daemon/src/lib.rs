@@ -3,6 +3,8 @@
 //!
 //! * [`model`]: the equations of motion and RK4, pure functions.
 //! * [`devices`]: amplifiers, resolvers, LVDT, watchdog, and the fault-injection seam.
+//! * [`faults`]: the fault injector (the hook of [`devices`]) for `[[faults]]` and live
+//!   requests.
 //! * [`plant`]: model + state + board as one pure struct the loops drive.
 //! * [`daemon`]: the process (set-up, events, stop), with the loops in [`realtime`] and
 //!   [`lockstep`] and the iceoryx2 ports in [`ports`].
@@ -11,6 +13,7 @@
 pub mod cli;
 pub mod daemon;
 pub mod devices;
+pub mod faults;
 pub mod lockstep;
 pub mod model;
 pub mod plant;

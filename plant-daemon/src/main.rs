@@ -23,7 +23,14 @@ fn main() -> ExitCode {
             "plant-daemon: warning: no SIGINT/SIGTERM handler ({e}); a signal will kill the process uncleanly"
         );
     }
-    match daemon::run(&opts, &stop) {
+    let hook = match plant_daemon::faults::injector_for(&opts) {
+        Ok(h) => h,
+        Err(e) => {
+            eprintln!("plant-daemon: {e}");
+            return ExitCode::from(e.exit_code());
+        }
+    };
+    match daemon::run_with_hook(&opts, &stop, hook) {
         Ok(summary) => {
             println!("plant-daemon: {}", summary.line());
             ExitCode::from(EXIT_OK)

@@ -224,6 +224,11 @@ impl<H: RegisterHook> Plant<H> {
         &self.hook
     }
 
+    /// The hook, mutably (the daemon drives its tick, events and link).
+    pub fn hook_mut(&mut self) -> &mut H {
+        &mut self.hook
+    }
+
     /// Substeps integrated so far.
     pub fn substeps(&self) -> u64 {
         self.substeps
