@@ -15,6 +15,39 @@ use msr_shared::wire::{
     Command, ControllerStatus, ControllerTelemetry, SensorFrame, amp, board, cmd, law,
 };
 
+/// Frozen-sensor rule: a register (resolver 1, resolver 2, LVDT) that has not changed for
+/// this many consecutive fresh frames while a channel coupled to it moved more than
+/// [`FROZEN_MOTION_COUNTS`] is a stuck or dropped-out sensor. The two resolvers are always
+/// coupled (the tip moves along X1 at a fixed X2, which turns both joints); resolvers and
+/// LVDT are coupled only while the law measures contact (out of contact the mass and the
+/// arm move independently). A sensor frozen while everything is at rest is harmless and
+/// not detected until motion resumes. The response is a safe stop
+/// ([`ControllerStatus::InvalidInput`]), not a hold: the law would integrate a lie, and
+/// holding the last torque in contact pushes blind. 40 cycles = 20 ms at 2 kHz.
+pub const FROZEN_CYCLES: u32 = 40;
+/// See [`FROZEN_CYCLES`]: resolver counts (1e-5 rad) or LVDT LSB (1.55 µm).
+pub const FROZEN_MOTION_COUNTS: u32 = 50;
+
+/// Per-channel freeze tracking for the frozen-sensor rule.
+#[derive(Debug, Clone, Copy, Default)]
+struct Freeze {
+    last: i64,
+    cycles: u32,
+    /// All three registers when this one last changed.
+    snap: [i64; 3],
+}
+
+fn channel_distance(ch: usize, a: i64, b: i64) -> u32 {
+    let d = if ch < 2 {
+        let n = i64::from(msr_shared::constants::RESOLVER_COUNTS_PER_REV);
+        let d = (a - b).rem_euclid(n);
+        d.min(n - d)
+    } else {
+        (a - b).abs()
+    };
+    d.min(i64::from(u32::MAX)) as u32
+}
+
 /// What the loop should do after a cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
@@ -53,6 +86,8 @@ pub struct CycleEngine {
     stale: u32,
     rail_cycles: u32,
     rail_limit: Option<u32>,
+    freeze: [Freeze; 3],
+    freeze_started: bool,
     cycle: u64,
     overruns: u64,
     commands: u64,
@@ -82,6 +117,8 @@ impl CycleEngine {
             stale: 0,
             rail_cycles: 0,
             rail_limit,
+            freeze: [Freeze::default(); 3],
+            freeze_started: false,
             cycle: 0,
             overruns: 0,
             commands: 0,
@@ -213,6 +250,10 @@ impl CycleEngine {
                 self.rail_cycles = 0;
             }
         }
+        if let Some(e) = self.check_frozen(frame) {
+            self.detail = StopDetail::Input(e);
+            return Verdict::Stop(ControllerStatus::InvalidInput);
+        }
         let out = self.law.step(&m);
         if !(out.tau[0].is_finite() && out.tau[1].is_finite()) {
             self.detail = StopDetail::Output(out.tau);
@@ -224,6 +265,60 @@ impl CycleEngine {
         self.last_applied = applied;
         self.last_meas = m;
         Verdict::Continue
+    }
+
+    /// The frozen-sensor rule, see [`FROZEN_CYCLES`].
+    fn check_frozen(&mut self, frame: &SensorFrame) -> Option<InputFault> {
+        let raw = [
+            i64::from(frame.resolver_counts[0]),
+            i64::from(frame.resolver_counts[1]),
+            i64::from(frame.lvdt_code),
+        ];
+        if !self.freeze_started {
+            self.freeze_started = true;
+            self.freeze = [Freeze {
+                last: 0,
+                cycles: 0,
+                snap: raw,
+            }; 3];
+            for (f, r) in self.freeze.iter_mut().zip(raw) {
+                f.last = r;
+            }
+            return None;
+        }
+        let contact = self.last_output.contact > 0.5;
+        let uses_xm = self.rail_limit.is_some();
+        for ch in 0..3 {
+            let f = &mut self.freeze[ch];
+            if raw[ch] != f.last {
+                *f = Freeze {
+                    last: raw[ch],
+                    cycles: 0,
+                    snap: raw,
+                };
+                continue;
+            }
+            f.cycles = f.cycles.saturating_add(1);
+            if f.cycles < FROZEN_CYCLES || self.commands == 0 {
+                continue;
+            }
+            let snap = f.snap;
+            let moved = |o: usize| channel_distance(o, raw[o], snap[o]);
+            let m = match ch {
+                0 | 1 if !(contact && uses_xm) => moved(1 - ch),
+                0 | 1 => moved(1 - ch).max(moved(2)),
+                _ if contact && uses_xm => moved(0).max(moved(1)),
+                _ => 0,
+            };
+            if m > FROZEN_MOTION_COUNTS {
+                return Some(InputFault::Frozen {
+                    channel: ch as u8 + 1,
+                    cycles: f.cycles,
+                    moved: m,
+                });
+            }
+        }
+        None
     }
 
     fn fill(

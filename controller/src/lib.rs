@@ -7,6 +7,7 @@ pub mod measurement;
 pub mod saturation;
 
 pub mod cycle;
+pub mod overrun;
 pub mod ports;
 pub mod runner;
 pub mod tuning;

@@ -117,6 +117,8 @@ fn main() -> ExitCode {
         opts.scenario.timing.control_rate_hz(),
         opts.scenario.name
     );
+    // Injected compute overruns (fault `compute-overrun`): a non-RT listener thread.
+    controller::overrun::listen(&opts.instance);
     match runner::run(&opts, &stop) {
         Ok(o) => {
             println!("controller: RT: {}", o.rt.line());

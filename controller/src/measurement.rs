@@ -70,6 +70,20 @@ pub enum InputFault {
     /// A decoded value or velocity is not finite.
     #[error("a decoded measurement is not finite")]
     NonFinite,
+    /// A register stopped changing while a channel coupled to it moved: a stuck or
+    /// dropped-out sensor (see `crate::cycle` for the rule).
+    #[error(
+        "{} register frozen for {cycles} cycles while a coupled channel moved {moved} counts (stuck or dropped-out sensor)",
+        match channel { 1 => "resolver 1", 2 => "resolver 2", _ => "LVDT" }
+    )]
+    Frozen {
+        /// 1, 2: resolver of that joint; 3: LVDT.
+        channel: u8,
+        /// Consecutive fresh frames with the same value.
+        cycles: u32,
+        /// How far the coupled channel moved meanwhile, counts (resolver) or LSB (LVDT).
+        moved: u32,
+    },
 }
 
 /// Decodes sensor frames into [`Measurement`]s with backward-difference velocities.

@@ -156,6 +156,7 @@ fn cycle(
     hist: &mut Hists,
 ) -> Verdict {
     ports.tuning.apply_pending(engine);
+    crate::overrun::inject();
     let verdict = engine.run(frame, c, t);
     c.read_ns = read_ns;
     c.header.stamp_ns = monotonic_ns();
