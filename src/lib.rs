@@ -4,6 +4,9 @@
 
 pub mod analysis;
 pub mod bench;
+pub mod live;
 pub mod mcap_io;
 pub mod recorder;
+pub mod replay;
 pub mod run_data;
+pub mod tuning;

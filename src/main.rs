@@ -36,6 +36,14 @@ enum Cmd {
         #[arg(long, short)]
         out: Option<PathBuf>,
     },
+    /// Live tuning of a running controller: `tune --instance NAME set k2=0.8 limit=40,10`, `tune --instance NAME get`.
+    Tune(msr_hil::tuning::TuneCli),
+    /// Replay a run.mcap offline (open loop) through the controller and compare bit for bit.
+    Replay(msr_hil::replay::ReplayCli),
+    /// Terminal dashboard of a running bench (rates, overruns, contact, errors, torques, faults).
+    Watch(msr_hil::live::watch::WatchCli),
+    /// Foxglove WebSocket live stream of a running bench on a loopback port.
+    Live(msr_hil::live::foxglove::LiveCli),
     /// Rescue what a killed writer left in an MCAP file into a valid one.
     Recover {
         /// The broken MCAP file.
@@ -72,6 +80,17 @@ struct RunCli {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Also serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
+    #[arg(long, value_name = "PORT")]
+    live: Option<u16>,
+}
+
+/// A flag set by Ctrl-C / SIGTERM.
+fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
+    flag
 }
 
 fn main() -> ExitCode {
@@ -106,6 +125,7 @@ fn main() -> ExitCode {
                 instance: r.instance,
                 no_rt: r.no_rt,
                 progress: !r.quiet,
+                live_port: r.live,
                 ..Default::default()
             };
             match run(&args, &interrupt) {
@@ -147,6 +167,10 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Cmd::Tune(t) => ExitCode::from(msr_hil::tuning::main(&t)),
+        Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
+        Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
+        Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
         Cmd::Recover { broken, output } => {
             match msr_hil::mcap_io::recover::recover(&broken, &output) {
                 Ok(r) => {

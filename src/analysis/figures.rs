@@ -21,18 +21,18 @@ const FONT: &str = "sans-serif";
 /// Time buckets per series after decimation (two points each).
 pub const BUCKETS: usize = 1200;
 /// Size of a figure with one or two panels, px.
-const SIZE_2: (u32, u32) = (1300, 800);
+pub(crate) const SIZE_2: (u32, u32) = (1300, 800);
 /// Size of a figure with three panels, px.
-const SIZE_3: (u32, u32) = (1300, 1000);
+pub(crate) const SIZE_3: (u32, u32) = (1300, 1000);
 /// Size of the four-panel latency figure, px.
 const SIZE_4: (u32, u32) = (1300, 1100);
 
-const BLUE: RGBColor = RGBColor(31, 119, 180);
-const ORANGE: RGBColor = RGBColor(255, 127, 14);
-const GREEN: RGBColor = RGBColor(44, 160, 44);
-const RED: RGBColor = RGBColor(214, 39, 40);
-const PURPLE: RGBColor = RGBColor(148, 103, 189);
-const GREY: RGBColor = RGBColor(90, 90, 90);
+pub(crate) const BLUE: RGBColor = RGBColor(31, 119, 180);
+pub(crate) const ORANGE: RGBColor = RGBColor(255, 127, 14);
+pub(crate) const GREEN: RGBColor = RGBColor(44, 160, 44);
+pub(crate) const RED: RGBColor = RGBColor(214, 39, 40);
+pub(crate) const PURPLE: RGBColor = RGBColor(148, 103, 189);
+pub(crate) const GREY: RGBColor = RGBColor(90, 90, 90);
 const PALETTE: [RGBColor; 4] = [BLUE, ORANGE, GREEN, PURPLE];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -107,7 +107,7 @@ pub const FIGURES: [FigureInfo; 9] = [
     },
 ];
 
-fn register_font() -> Result<(), AnalysisError> {
+pub(crate) fn register_font() -> Result<(), AnalysisError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED.get_or_init(|| {
         plotters::style::register_font(FONT, FontStyle::Normal, epaint_default_fonts::UBUNTU_LIGHT)
@@ -117,7 +117,7 @@ fn register_font() -> Result<(), AnalysisError> {
 }
 
 /// A line of a panel.
-struct Line {
+pub(crate) struct Line {
     label: String,
     color: RGBColor,
     width: u32,
@@ -126,7 +126,7 @@ struct Line {
 }
 
 impl Line {
-    fn solid(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Self {
+    pub(crate) fn solid(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Self {
         Line {
             label: label.into(),
             color,
@@ -141,22 +141,22 @@ impl Line {
             ..Line::solid(label, color, points)
         }
     }
-    fn width(mut self, w: u32) -> Self {
+    pub(crate) fn width(mut self, w: u32) -> Self {
         self.width = w;
         self
     }
 }
 
 /// A horizontal reference line across the whole panel.
-fn hline(label: impl Into<String>, color: RGBColor, y: f64, x: (f64, f64)) -> Line {
+pub(crate) fn hline(label: impl Into<String>, color: RGBColor, y: f64, x: (f64, f64)) -> Line {
     Line::dashed(label, color, vec![(x.0, y), (x.1, y)])
 }
 
 /// One panel of a time plot.
-struct Panel {
-    title: String,
-    y_label: String,
-    lines: Vec<Line>,
+pub(crate) struct Panel {
+    pub(crate) title: String,
+    pub(crate) y_label: String,
+    pub(crate) lines: Vec<Line>,
 }
 
 /// Min/max decimation: keeps the samples with `x` in `[x0, x1]` and finite `y`; when
@@ -288,7 +288,7 @@ fn draw_side_legend<DB: DrawingBackend>(
 }
 
 /// A vertical marker across every panel of a time figure (the safe stop).
-struct Marker {
+pub(crate) struct Marker {
     t: f64,
     label: String,
 }
@@ -360,7 +360,7 @@ fn draw_panel<DB: DrawingBackend>(
     draw_side_legend(&legend_area, &lines, top + 4)
 }
 
-fn draw_stack<DB: DrawingBackend>(
+pub(crate) fn draw_stack<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     stop: Option<&Marker>,
     title: &str,
@@ -377,7 +377,7 @@ fn draw_stack<DB: DrawingBackend>(
 }
 
 /// Metres to the unit that reads best for the largest |value|: (scale, unit name).
-fn length_unit(points: &[(f64, f64)]) -> (f64, &'static str) {
+pub(crate) fn length_unit(points: &[(f64, f64)]) -> (f64, &'static str) {
     let peak = points.iter().map(|p| p.1.abs()).fold(0.0, f64::max);
     if peak >= 1e-3 {
         (1e3, "mm")
@@ -386,7 +386,7 @@ fn length_unit(points: &[(f64, f64)]) -> (f64, &'static str) {
     }
 }
 
-fn scaled(points: &[(f64, f64)], k: f64) -> Vec<(f64, f64)> {
+pub(crate) fn scaled(points: &[(f64, f64)], k: f64) -> Vec<(f64, f64)> {
     points.iter().map(|&(t, v)| (t, v * k)).collect()
 }
 

@@ -8,6 +8,7 @@
 //!   paper's reported steady-state errors, the latency table and the figure list;
 //! * [`write_figures`] (`figures/*.png`): the paper's Figs. 4–12 and a latency histogram.
 
+pub mod compare;
 pub mod figures;
 pub mod report;
 mod series;

@@ -44,6 +44,8 @@ pub struct RunArgs {
     pub plant_args: Vec<String>,
     /// Extra arguments for the controller.
     pub controller_args: Vec<String>,
+    /// Serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
+    pub live_port: Option<u16>,
 }
 
 /// How a run ended.
@@ -115,6 +117,17 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         "duration_s": sc.duration_s, "instance": instance, "out": out_dir.display().to_string()}),
     );
 
+    // The live stream subscribes like the recorder, before the children start.
+    let live = match args.live_port {
+        Some(port) => {
+            let l = crate::live::foxglove::LiveServer::spawn(&instance, port)?;
+            recorder
+                .log_event(json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}));
+            println!("live: Foxglove WebSocket on ws://{}", l.addr);
+            Some(l)
+        }
+        None => None,
+    };
     let mut common = vec![
         "--scenario".to_string(),
         scenario_path.display().to_string(),
@@ -171,6 +184,11 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         if c.poll().is_none() {
             c.stop(Duration::from_secs(3));
         }
+    }
+    if let Some(l) = live
+        && let Err(e) = l.stop()
+    {
+        failures.push(format!("the live server failed: {e:#}"));
     }
     let stats = recorder
         .stop()

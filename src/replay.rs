@@ -1,0 +1,440 @@
+//! `msr-hil replay`: deterministic, open-loop replay of a recorded run.
+//!
+//! The recorded sensor frames are fed, in the order the controller used them (telemetry
+//! `sensor_seq`, so a realtime run's held frames are held again), through a fresh
+//! [`controller::cycle::CycleEngine`] built from the recorded scenario (plus optional
+//! overrides), and every command and telemetry record it produces is compared field by
+//! field, bit for bit, with the recorded one (wall-clock `*_ns` fields excepted). Recorded
+//! live-tuning events are applied at the cycle they took effect (unless told not to), and
+//! recorded overruns are re-counted, so a lockstep run, tuned or not, replays exactly.
+//!
+//! The replay is open loop: the frames are the recorded ones and do not react to other
+//! torques, so with other gains (`--config`) it shows what the controller would have
+//! commanded on the same measurements, not how the plant would have moved.
+
+use crate::mcap_io::cdr::{CdrScalar, CdrWriter, RosType};
+use crate::mcap_io::schemas::{CdrMessage, FieldVisitor};
+use crate::run_data::RunData;
+use anyhow::{Context, bail};
+use controller::cycle::CycleEngine;
+use msr_shared::Scenario;
+use msr_shared::tuning::{TuningState, apply_changes};
+use msr_shared::wire::{Command, ControllerTelemetry, SensorFrame};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+/// One scalar of a flattened message.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldValue {
+    /// Field name with index, e.g. `tau_applied[0]`.
+    pub name: String,
+    /// The raw bits (little-endian bytes, zero-extended), compared for bit equality.
+    pub bits: u64,
+    /// The value as a number (for reporting).
+    pub value: f64,
+}
+
+struct Flatten {
+    out: Vec<FieldValue>,
+    w: CdrWriter,
+}
+
+impl Flatten {
+    fn push<T: CdrScalar>(&mut self, name: String, v: T) {
+        self.w.begin();
+        v.write(&mut self.w);
+        let b = &self.w.bytes()[4..];
+        let mut raw = [0u8; 8];
+        raw[..b.len().min(8)].copy_from_slice(&b[..b.len().min(8)]);
+        let bits = u64::from_le_bytes(raw);
+        let value = match T::ROS {
+            RosType::Float64 => f64::from_bits(bits),
+            RosType::Uint64 => bits as f64,
+            RosType::Int64 => bits as i64 as f64,
+            RosType::Uint32 => bits as u32 as f64,
+            RosType::Int16 => bits as u16 as i16 as f64,
+            RosType::Uint16 => bits as u16 as f64,
+        };
+        self.out.push(FieldValue { name, bits, value });
+    }
+}
+
+impl FieldVisitor for Flatten {
+    fn scalar<T: CdrScalar>(&mut self, name: &'static str, v: &mut T) {
+        self.push(name.to_string(), *v);
+    }
+    fn array<T: CdrScalar, const N: usize>(&mut self, name: &'static str, v: &mut [T; N]) {
+        for (i, x) in v.iter().enumerate() {
+            self.push(format!("{name}[{i}]"), *x);
+        }
+    }
+}
+
+/// Every scalar of a message, in schema order (header `seq` and `stamp_ns` first).
+pub fn flatten<T: CdrMessage>(m: &T) -> Vec<FieldValue> {
+    let mut f = Flatten {
+        out: Vec::new(),
+        w: CdrWriter::with_capacity(16),
+    };
+    let mut m = *m;
+    m.visit_fields(&mut f);
+    f.out
+}
+
+/// True for the fields that hold wall-clock (CLOCK_MONOTONIC) stamps or durations, which
+/// differ between two runs of the same scenario: every field whose name ends in `_ns`.
+pub fn is_wall_clock(name: &str) -> bool {
+    name.split('[').next().is_some_and(|n| n.ends_with("_ns"))
+}
+
+/// A field that differs between a recorded and a replayed (or a second) message.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldDiff {
+    /// Field name.
+    pub field: String,
+    /// Value in the first message.
+    pub a: f64,
+    /// Value in the second message.
+    pub b: f64,
+}
+
+/// The first field (schema order, wall-clock fields skipped) whose bits differ.
+pub fn first_difference<T: CdrMessage>(a: &T, b: &T) -> Option<FieldDiff> {
+    flatten(a)
+        .into_iter()
+        .zip(flatten(b))
+        .find(|(x, y)| !is_wall_clock(&x.name) && x.bits != y.bits)
+        .map(|(x, y)| FieldDiff {
+            field: x.name,
+            a: x.value,
+            b: y.value,
+        })
+}
+
+/// Where a replay first departs from the recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Divergence {
+    /// Controller cycle (telemetry `seq`).
+    pub cycle: u64,
+    /// Plant time of that cycle's frame, s.
+    pub plant_time_s: f64,
+    /// Topic of the differing message (`/msr/command` or `/msr/controller`).
+    pub topic: &'static str,
+    /// The field, recorded and replayed values.
+    pub diff: FieldDiff,
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "cycle {} (plant time {:.4} s): {}.{} recorded {:e}, replayed {:e} (difference {:e})",
+            self.cycle,
+            self.plant_time_s,
+            self.topic,
+            self.diff.field,
+            self.diff.a,
+            self.diff.b,
+            self.diff.b - self.diff.a
+        )
+    }
+}
+
+/// What a replay found.
+#[derive(Debug, Clone)]
+pub struct ReplayOutcome {
+    /// Cycles replayed.
+    pub cycles: u64,
+    /// Cycles whose command or telemetry differ from the recording.
+    pub differing_cycles: u64,
+    /// The first difference, if any.
+    pub first: Option<Divergence>,
+    /// Recorded tuning changes applied.
+    pub tuning_applied: usize,
+    /// The replayed run: the recorded sensor frames, the replayed commands and telemetry
+    /// (with the recorded wall-clock stamps), and the scenario used.
+    pub replayed: RunData,
+}
+
+/// Recorded live-tuning changes: effective cycle → `(name, value)` list.
+pub fn tuning_events(run: &RunData) -> BTreeMap<u64, Vec<(String, f64)>> {
+    let mut m: BTreeMap<u64, Vec<(String, f64)>> = BTreeMap::new();
+    for e in &run.events {
+        if e["source"] == "controller" && e["kind"] == "tuning" {
+            let (Some(cycle), Some(changes)) = (e["cycle"].as_u64(), e["changes"].as_object())
+            else {
+                continue;
+            };
+            let list = m.entry(cycle).or_default();
+            for (k, v) in changes {
+                if let Some(x) = v.as_f64() {
+                    list.push((k.clone(), x));
+                }
+            }
+        }
+    }
+    m
+}
+
+/// Replays `run` through a controller configured by `scenario`. With `apply_tuning`,
+/// recorded tuning events are applied at their effective cycles.
+pub fn replay(
+    run: &RunData,
+    scenario: &Scenario,
+    apply_tuning: bool,
+) -> anyhow::Result<ReplayOutcome> {
+    if run.controller.is_empty() {
+        bail!("the run has no controller telemetry (/msr/controller): nothing to replay");
+    }
+    let mut frames: HashMap<u64, &SensorFrame> = HashMap::with_capacity(run.sensor.len());
+    for f in &run.sensor {
+        frames.entry(f.header.seq).or_insert(f);
+    }
+    let mut commands: HashMap<u64, &Command> = HashMap::with_capacity(run.command.len());
+    for c in &run.command {
+        commands.entry(c.header.seq).or_insert(c);
+    }
+    let tuning = if apply_tuning {
+        tuning_events(run)
+    } else {
+        BTreeMap::new()
+    };
+    let max_limit = scenario.controller.saturation_nm();
+    let mut engine = CycleEngine::new(&scenario.controller, scenario.timing.control_period_s);
+    let mut out = RunData {
+        scenario: Some(scenario.clone()),
+        metadata: BTreeMap::new(),
+        sensor: run.sensor.clone(),
+        ..Default::default()
+    };
+    let mut first: Option<Divergence> = None;
+    let mut differing = 0u64;
+    let mut tuning_applied = 0;
+    for (i, rec) in run.controller.iter().enumerate() {
+        if rec.header.seq != i as u64 {
+            bail!(
+                "telemetry record {i} has cycle {} (records are missing): an exact replay \
+                 needs every cycle",
+                rec.header.seq
+            );
+        }
+        let Some(frame) = frames.get(&rec.sensor_seq) else {
+            bail!(
+                "cycle {i} used sensor frame {} which is not in the recording",
+                rec.sensor_seq
+            );
+        };
+        if let Some(changes) = tuning.get(&engine.cycles()) {
+            let state = TuningState {
+                gains: engine.law().gains(),
+                limit: engine.saturation(),
+            };
+            let list: Vec<(&str, f64)> = changes.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+            let next = apply_changes(&state, max_limit, &list)
+                .with_context(|| format!("the recorded tuning at cycle {i} does not apply"))?;
+            engine.law_mut().set_gains(&next.gains);
+            engine.set_saturation(next.limit);
+            tuning_applied += 1;
+        }
+        while engine.overruns() < rec.overruns {
+            let _ = engine.note_overrun();
+        }
+        let mut c = Command::default();
+        let mut t = ControllerTelemetry::default();
+        engine.run(frame, &mut c, &mut t);
+        // Wall-clock fields belong to the loop: take the recorded ones.
+        t.header.stamp_ns = rec.header.stamp_ns;
+        t.read_ns = rec.read_ns;
+        t.deadline_ns = rec.deadline_ns;
+        t.wake_lateness_ns = rec.wake_lateness_ns;
+        t.compute_ns = rec.compute_ns;
+        t.sample_age_ns = rec.sample_age_ns;
+        let rec_cmd = commands.get(&c.header.seq).copied();
+        if let Some(rc) = rec_cmd {
+            c.header.stamp_ns = rc.header.stamp_ns;
+            c.read_ns = rc.read_ns;
+        }
+        let plant_time_s = frame.plant_time_ns as f64 * 1e-9;
+        let d_cmd = match rec_cmd {
+            Some(rc) => first_difference(rc, &c),
+            None => Some(FieldDiff {
+                field: "(command missing from the recording)".into(),
+                a: f64::NAN,
+                b: c.header.seq as f64,
+            }),
+        };
+        let d = d_cmd
+            .map(|d| ("/msr/command", d))
+            .or_else(|| first_difference(rec, &t).map(|d| ("/msr/controller", d)));
+        if let Some((topic, diff)) = d {
+            differing += 1;
+            if first.is_none() {
+                first = Some(Divergence {
+                    cycle: i as u64,
+                    plant_time_s,
+                    topic,
+                    diff,
+                });
+            }
+        }
+        out.command.push(c);
+        out.controller.push(t);
+    }
+    Ok(ReplayOutcome {
+        cycles: run.controller.len() as u64,
+        differing_cycles: differing,
+        first,
+        tuning_applied,
+        replayed: out,
+    })
+}
+
+/// Compares two recordings of the same scenario message by message on every topic but
+/// the events, skipping wall-clock fields. Returns the first difference found, as
+/// `(topic, index, diff)`, or a length mismatch.
+pub fn compare_runs(a: &RunData, b: &RunData) -> Option<(String, usize, FieldDiff)> {
+    fn cmp<T: CdrMessage>(topic: &str, x: &[T], y: &[T]) -> Option<(String, usize, FieldDiff)> {
+        for (i, (p, q)) in x.iter().zip(y).enumerate() {
+            if let Some(d) = first_difference(p, q) {
+                return Some((topic.to_string(), i, d));
+            }
+        }
+        (x.len() != y.len()).then(|| {
+            (
+                topic.to_string(),
+                x.len().min(y.len()),
+                FieldDiff {
+                    field: "(message count)".into(),
+                    a: x.len() as f64,
+                    b: y.len() as f64,
+                },
+            )
+        })
+    }
+    use crate::run_data::topics;
+    cmp(topics::SENSOR, &a.sensor, &b.sensor)
+        .or_else(|| cmp(topics::COMMAND, &a.command, &b.command))
+        .or_else(|| cmp(topics::CONTROLLER, &a.controller, &b.controller))
+        .or_else(|| cmp(topics::PLANT, &a.plant, &b.plant))
+}
+
+/// Command line of `msr-hil replay`.
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = "Replay a recorded run offline through the controller's cycle engine and \
+compare it with the recording, bit for bit (wall-clock stamps excepted). A lockstep run must \
+match exactly; the command says so or names the first cycle that differs and by how much.\n\n\
+With --config (what-if gains), writes the replayed torques and errors as replay.mcap and \
+figures of original vs replayed side by side.\n\n\
+The replay is OPEN LOOP: the recorded sensor frames do not react to the replayed torques, so \
+a what-if shows what the controller would have commanded on the same measurements, not how \
+the robot would have moved."
+)]
+pub struct ReplayCli {
+    /// The run.mcap to replay.
+    pub mcap: PathBuf,
+    /// A TOML file of overrides on top of the recorded scenario (what-if gains).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output folder for replay.mcap and figures (default: `<run folder>/replay`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Do not apply the recorded live-tuning changes.
+    #[arg(long)]
+    pub ignore_tuning: bool,
+}
+
+/// Writes the replayed run as an MCAP: recorded frames, replayed commands and telemetry.
+pub fn write_replay_mcap(path: &Path, o: &ReplayOutcome, source: &Path) -> anyhow::Result<()> {
+    let mut w = crate::mcap_io::RunWriter::create(path)?;
+    if let Some(sc) = &o.replayed.scenario {
+        w.write_scenario(sc)?;
+    }
+    let meta = BTreeMap::from([
+        ("replay_of".to_string(), source.display().to_string()),
+        ("mode".to_string(), "replay (open loop)".to_string()),
+    ]);
+    w.write_metadata(crate::mcap_io::RUN_METADATA, &meta)?;
+    for f in &o.replayed.sensor {
+        w.write(f)?;
+    }
+    for (c, t) in o.replayed.command.iter().zip(&o.replayed.controller) {
+        w.write(c)?;
+        w.write(t)?;
+    }
+    w.finish()?;
+    Ok(())
+}
+
+/// Runs `msr-hil replay`; returns the exit code (0 match or what-if written, 1 the replay
+/// differs from the recording without --config, 2 error).
+pub fn main(cli: &ReplayCli) -> u8 {
+    match run_cli(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("msr-hil replay: {e:#}");
+            2
+        }
+    }
+}
+
+fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
+    let run = crate::mcap_io::reader::read_run(&cli.mcap)?;
+    let mut sc = run
+        .scenario
+        .clone()
+        .context("the recording has no scenario metadata: cannot rebuild the controller")?;
+    if let Some(p) = &cli.config {
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("cannot read --config {}", p.display()))?;
+        sc = sc.with_overrides(&text, &p.display().to_string())?;
+        sc.validate()?;
+    }
+    let mode = run
+        .metadata
+        .get(crate::mcap_io::RUN_METADATA)
+        .and_then(|m| m.get("mode"))
+        .cloned()
+        .unwrap_or_else(|| sc.mode.name().to_string());
+    let o = replay(&run, &sc, !cli.ignore_tuning)?;
+    println!(
+        "replay (open loop) of {} ({mode} run): {} cycles, {} recorded tuning change(s) applied",
+        cli.mcap.display(),
+        o.cycles,
+        o.tuning_applied
+    );
+    match &o.first {
+        None => println!(
+            "commands and telemetry match the recording bit for bit ({} cycles; wall-clock stamps excepted)",
+            o.cycles
+        ),
+        Some(d) => println!(
+            "DIFFERS in {} of {} cycles; first at {d}",
+            o.differing_cycles, o.cycles
+        ),
+    }
+    if cli.config.is_none() {
+        return Ok(if o.first.is_some() { 1 } else { 0 });
+    }
+    let out = cli.out.clone().unwrap_or_else(|| {
+        cli.mcap
+            .parent()
+            .map(|p| p.join("replay"))
+            .unwrap_or_else(|| PathBuf::from("replay"))
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mcap = out.join("replay.mcap");
+    write_replay_mcap(&mcap, &o, &cli.mcap)?;
+    let figs = crate::analysis::compare::write_comparison(
+        &run,
+        &o.replayed,
+        ["recorded", "replayed"],
+        &format!("{} (open-loop replay)", sc.name),
+        &out.join(crate::analysis::FIGURES_DIR),
+    )?;
+    println!("wrote {}", mcap.display());
+    for f in figs {
+        println!("wrote {}", f.display());
+    }
+    Ok(0)
+}
