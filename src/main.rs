@@ -52,6 +52,38 @@ enum Cmd {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Measure the bench's latencies side by side with cyclictest and a raw iceoryx2
+    /// ping-pong; writes latency.json and latency.png.
+    Latency(LatencyCli),
+    /// The peer of the raw ping-pong of `msr-hil latency` (internal).
+    #[command(hide = true)]
+    PingPongPeer {
+        /// Instance of the ping-pong services.
+        #[arg(long)]
+        instance: String,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct LatencyCli {
+    /// Seconds of each bench run and of cyclictest (default 10; 60 per rate with --sweep).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Control rate, Hz (default: the scenario's, 2000).
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Run the bench at 1, 2, 5, 10 and 20 kHz and report the highest rate without overruns.
+    #[arg(long)]
+    sweep: bool,
+    /// Output folder (default: runs/<UTC timestamp>-latency/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Built-in scenario or scenario .toml file.
+    #[arg(long, default_value = "paper")]
+    scenario: String,
+    /// Round trips of the raw ping-pong.
+    #[arg(long, default_value_t = msr_hil::latency::PINGS)]
+    pings: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -171,6 +203,36 @@ fn main() -> ExitCode {
         Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
+        Cmd::Latency(l) => {
+            let interrupt = interrupt_flag();
+            let args = msr_hil::latency::LatencyArgs {
+                scenario: l.scenario,
+                duration_s: l.duration.unwrap_or(if l.sweep { 60.0 } else { 10.0 }),
+                rate_hz: l.rate,
+                sweep: l.sweep,
+                out: l.out.unwrap_or_else(|| {
+                    PathBuf::from("runs").join(format!(
+                        "{}-latency",
+                        msr_hil::bench::timestamp::now_stamp()
+                    ))
+                }),
+                pings: l.pings.max(1),
+            };
+            match msr_hil::latency::run_latency(&args, &interrupt) {
+                Ok(_) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("msr-hil latency: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::PingPongPeer { instance } => match msr_hil::latency::pingpong::run_peer(&instance) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("msr-hil ping-pong-peer: {e:#}");
+                ExitCode::from(1)
+            }
+        },
         Cmd::Recover { broken, output } => {
             match msr_hil::mcap_io::recover::recover(&broken, &output) {
                 Ok(r) => {

@@ -2,7 +2,9 @@
 //!
 //! Plant time 0 is the loop's start instant `t0`; substep `i` covers
 //! `[t0 + i h, t0 + (i+1) h)`. The loop sleeps to absolute deadlines every
-//! `timing.plant_period_s` and at each wake:
+//! `timing.plant_period_s`
+//! (`min(timing.plant_period_s, timing.control_period_s)`: at least once per control
+//! period) and at each wake:
 //!
 //! 1. drains the command queue in arrival order. Each command takes effect at the first
 //!    substep that starts at or after its send stamp (`header.stamp_ns`), as on the real
@@ -59,7 +61,9 @@ impl Grid {
 /// Runs the realtime loop to the end of the scenario or a signal.
 pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
     let sc = &s.opts.scenario;
-    let period_ns = secs_to_ns(sc.timing.plant_period_s).max(1);
+    // Never wake less often than the controller: a slower plant would hand it the same
+    // frame twice (zero backward-difference velocity, then a jump) at high control rates.
+    let period_ns = secs_to_ns(sc.timing.plant_period_s.min(sc.timing.control_period_s)).max(1);
     let end = (sc.duration_s / sc.timing.substep_s).round() as u64;
     let grid = Grid {
         t0_ns: monotonic_ns(),

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// Font family name the figures use (registered from the embedded Ubuntu Light face).
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 /// Time buckets per series after decimation (two points each).
 pub const BUCKETS: usize = 1200;
 /// Size of a figure with one or two panels, px.
@@ -126,7 +126,11 @@ pub(crate) struct Line {
 }
 
 impl Line {
-    pub(crate) fn solid(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Self {
+    pub(crate) fn solid(
+        label: impl Into<String>,
+        color: RGBColor,
+        points: Vec<(f64, f64)>,
+    ) -> Self {
         Line {
             label: label.into(),
             color,
@@ -239,7 +243,7 @@ fn y_range(lines: &[Line]) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-type DrawResult = Result<(), String>;
+pub(crate) type DrawResult = Result<(), String>;
 
 fn err<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
@@ -829,12 +833,21 @@ fn draw_latency<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, d: &PlotData)
         ),
         ("sample age at read", &l.sample_age, RED),
     ];
+    draw_histogram_stack(&body, &series)
+}
+
+/// Draws one log-log histogram panel per series, stacked, on a shared latency axis, each
+/// titled with its p50/p99/p99.9/max and marked at its p99 (also used by `msr-hil latency`).
+pub(crate) fn draw_histogram_stack<DB: DrawingBackend>(
+    body: &DrawingArea<DB, Shift>,
+    series: &[(&str, &Histogram, RGBColor)],
+) -> DrawResult {
     let floor = 0.6;
     // One shared x range so the panels compare at a glance.
     let mut max_us: f64 = 10.0;
     let mut max_count: f64 = 10.0;
     let mut binned = Vec::new();
-    for (name, h, color) in series {
+    for &(name, h, color) in series {
         let bins = rebin(h);
         if let Some(b) = bins.last() {
             max_us = max_us.max(bin_edge(b.0 + 1));

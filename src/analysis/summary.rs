@@ -86,6 +86,16 @@ pub struct LatencySummary {
     /// this includes the wait for the plant's next wake, so it can exceed
     /// `sensor_to_command`, whose end is the emulated substep that applied it.
     pub command_transport: LatencyStats,
+    /// Sensor pickup: the controller's read (`read_ns`) − the frame's send stamp
+    /// (`header.stamp_ns`), for the first cycle that used each frame. In realtime this
+    /// includes the wait for the controller's next wake; the raw ping-pong of
+    /// `msr-hil latency` gives the pure transport.
+    #[serde(default)]
+    pub sensor_transport: LatencyStats,
+    /// Period jitter: |read − previous read − control period| over consecutive realtime
+    /// cycles (empty in lockstep, which has no period).
+    #[serde(default)]
+    pub period_jitter: LatencyStats,
 }
 
 /// Message accounting of one topic.
@@ -203,6 +213,8 @@ pub(crate) struct Latencies {
     pub sensor_to_command: Histogram,
     pub sample_age: Histogram,
     pub command_transport: Histogram,
+    pub sensor_transport: Histogram,
+    pub period_jitter: Histogram,
     /// Wake-lateness samples that were negative (early) and clamped to 0.
     pub early_wakes: u64,
 }
@@ -215,8 +227,21 @@ impl Latencies {
             sensor_to_command: Histogram::new(),
             sample_age: Histogram::new(),
             command_transport: Histogram::new(),
+            sensor_transport: Histogram::new(),
+            period_jitter: Histogram::new(),
             early_wakes: 0,
         };
+        let period_ns = run
+            .scenario
+            .as_ref()
+            .map(|sc| msr_shared::clock::secs_to_ns(sc.timing.control_period_s) as i64);
+        let frame_sent: std::collections::HashMap<u64, u64> = run
+            .sensor
+            .iter()
+            .map(|f| (f.header.seq, f.header.stamp_ns))
+            .collect();
+        let mut frames_used = BTreeSet::new();
+        let mut prev: Option<&msr_shared::wire::ControllerTelemetry> = None;
         for c in &run.controller {
             if c.wake_lateness_ns < 0 {
                 l.early_wakes += 1;
@@ -224,6 +249,22 @@ impl Latencies {
             l.wake_lateness.record_signed(c.wake_lateness_ns);
             l.compute.record(c.compute_ns);
             l.sample_age.record_signed(c.sample_age_ns);
+            if frames_used.insert(c.sensor_seq)
+                && let Some(&sent) = frame_sent.get(&c.sensor_seq)
+                && sent != 0
+            {
+                l.sensor_transport.record(c.read_ns.saturating_sub(sent));
+            }
+            // Consecutive realtime cycles (deadline set) give one period each.
+            if let (Some(p), Some(t)) = (prev, period_ns)
+                && c.deadline_ns != 0
+                && p.deadline_ns != 0
+                && c.header.seq == p.header.seq + 1
+            {
+                let actual = c.read_ns as i64 - p.read_ns as i64;
+                l.period_jitter.record((actual - t).unsigned_abs());
+            }
+            prev = Some(c);
         }
         let mut seen = BTreeSet::new();
         for p in &run.plant {
@@ -421,6 +462,8 @@ impl Summary {
                 sensor_to_command: LatencyStats::of(&lat.sensor_to_command),
                 sample_age: LatencyStats::of(&lat.sample_age),
                 command_transport: LatencyStats::of(&lat.command_transport),
+                sensor_transport: LatencyStats::of(&lat.sensor_transport),
+                period_jitter: LatencyStats::of(&lat.period_jitter),
             },
         })
     }

@@ -1,0 +1,324 @@
+//! `msr-hil latency`: the bench measures its own timing, side by side with the OS floor
+//! (cyclictest) and the raw IPC floor (an iceoryx2 ping-pong with the bench's types).
+//!
+//! One invocation runs, one after the other so they do not disturb each other:
+//!
+//! 1. the bench in realtime (`bench::run::run`) at `--rate` for `--duration`, with the
+//!    scenario's priorities and affinity; every latency is computed from the stamps in
+//!    the recorded `run.mcap` (see [`crate::analysis::LatencySummary`]);
+//! 2. cyclictest on the controller's interval, priority and core ([`cyclictest`]);
+//! 3. the ping-pong ([`pingpong`]).
+//!
+//! It prints one table, writes `latency.json` and `latency.png` (log-scale histograms).
+//! The one-way bench IPC figures (sensor: frame sent → controller read; command: command
+//! sent → plant pickup) include, in realtime, the wait for the reader's next wake; the
+//! ping-pong gives the pure transport. `--sweep` runs the bench at 1, 2, 5, 10 and 20 kHz
+//! and reports the highest rate without a deadline overrun.
+
+pub mod cyclictest;
+pub mod pingpong;
+pub mod report;
+
+use crate::analysis::summary::{Latencies, Summary};
+use crate::bench::run::{RunArgs, run};
+use crate::mcap_io::reader::read_run;
+use anyhow::{Context, bail};
+use msr_shared::Scenario;
+use msr_shared::config::TimeMode;
+use msr_shared::histogram::Histogram;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+/// Rates of `--sweep`, Hz.
+pub const SWEEP_RATES_HZ: [f64; 5] = [1_000.0, 2_000.0, 5_000.0, 10_000.0, 20_000.0];
+/// Largest realtime plant wake-up period, s: the plant publishes at least this often, and
+/// at least once per control period.
+pub const MAX_PLANT_PERIOD_S: f64 = 0.25e-3;
+/// Round trips of the ping-pong.
+pub const PINGS: u64 = 20_000;
+
+/// Options of `msr-hil latency`.
+#[derive(Debug, Clone)]
+pub struct LatencyArgs {
+    /// Scenario (built-in name or file).
+    pub scenario: String,
+    /// Seconds per bench run (and of cyclictest).
+    pub duration_s: f64,
+    /// Control rate, Hz (None: the scenario's).
+    pub rate_hz: Option<f64>,
+    /// Run the rate sweep instead of the single comparison.
+    pub sweep: bool,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Ping-pong round trips.
+    pub pings: u64,
+}
+
+/// The latencies of one bench run.
+#[derive(Debug, Clone)]
+pub struct BenchLatency {
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// The run summary.
+    pub summary: Summary,
+    /// Histograms from the recorded stamps.
+    pub wake_lateness: Histogram,
+    /// Compute time.
+    pub compute: Histogram,
+    /// Sample age at read.
+    pub sample_age: Histogram,
+    /// Sensor sample → command applied by the plant.
+    pub sensor_to_actuation: Histogram,
+    /// Frame sent → controller read.
+    pub sensor_ipc: Histogram,
+    /// Command sent → plant pickup.
+    pub command_ipc: Histogram,
+    /// |period − nominal|.
+    pub period_jitter: Histogram,
+    /// The controller's and the plant's RT reports (the `rt` objects of their start
+    /// events), Null when absent.
+    pub rt_controller: Value,
+    /// See `rt_controller`.
+    pub rt_plant: Value,
+    /// What went wrong in the run (it still finalised its files).
+    pub failures: Vec<String>,
+}
+
+/// The period and plant wake-up period of a control rate, s.
+pub fn periods_for_rate(rate_hz: f64) -> (f64, f64) {
+    let t = 1.0 / rate_hz;
+    (t, t.min(MAX_PLANT_PERIOD_S))
+}
+
+/// The `rt` report a process put in its events (`start` with an `rt` object, or `rt`).
+/// The controller's start event can exceed the 480-byte event record and arrive
+/// truncated (recorded as a string); its `rt` object, which comes before the cut, is then
+/// taken from the text (the controller's is the start event with a `law`).
+fn rt_of(events: &[Value], source: &str) -> Value {
+    let whole = events
+        .iter()
+        .filter(|e| e.get("source").and_then(Value::as_str) == Some(source))
+        .find_map(|e| match e.get("kind").and_then(Value::as_str) {
+            Some("start") => e.get("rt").filter(|r| r.is_object()).cloned(),
+            Some("rt") => Some(e.clone()),
+            _ => None,
+        });
+    if let Some(v) = whole {
+        return v;
+    }
+    if source != "controller" {
+        return Value::Null;
+    }
+    events
+        .iter()
+        .filter_map(Value::as_str)
+        .filter(|t| t.contains("\"kind\":\"start\"") && t.contains("\"law\":"))
+        .find_map(rt_from_truncated)
+        .unwrap_or(Value::Null)
+}
+
+/// The `"rt":{...}` object inside a truncated JSON text, if it is complete.
+fn rt_from_truncated(text: &str) -> Option<Value> {
+    let start = text.find("\"rt\":{")? + 5;
+    let mut depth = 0usize;
+    for (i, ch) in text[start..].char_indices() {
+        match ch {
+            '{' => depth += 1,
+            '}' => {
+                depth -= 1;
+                if depth == 0 {
+                    return serde_json::from_str(&text[start..=start + i]).ok();
+                }
+            }
+            _ => {}
+        }
+    }
+    None
+}
+
+/// Runs the bench once in realtime at `rate_hz` for `duration_s` into `dir`.
+pub fn bench_run(
+    scenario: &str,
+    rate_hz: f64,
+    duration_s: f64,
+    dir: &Path,
+    interrupt: &AtomicBool,
+) -> anyhow::Result<BenchLatency> {
+    if !(rate_hz.is_finite() && (10.0..=20_000.0).contains(&rate_hz)) {
+        bail!("invalid value for `--rate`: {rate_hz}; allowed: 10 to 20000 Hz");
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let (period, plant_period) = periods_for_rate(rate_hz);
+    let overrides = dir.join("rate.toml");
+    std::fs::write(
+        &overrides,
+        format!("[timing]\ncontrol_period_s = {period:e}\nplant_period_s = {plant_period:e}\n"),
+    )
+    .with_context(|| format!("cannot write {}", overrides.display()))?;
+    let args = RunArgs {
+        scenario: scenario.to_string(),
+        config: Some(overrides),
+        mode: Some(TimeMode::Realtime),
+        duration: Some(duration_s),
+        out: Some(dir.to_path_buf()),
+        ..Default::default()
+    };
+    let outcome = run(&args, interrupt)?;
+    let mcap = dir.join("run.mcap");
+    let data = read_run(&mcap).with_context(|| format!("cannot read {}", mcap.display()))?;
+    let summary = match outcome.summary {
+        Some(s) => s,
+        None => Summary::from_run(&data).with_context(|| {
+            format!(
+                "the run in {} gave no summary: {:?}",
+                dir.display(),
+                outcome.failures
+            )
+        })?,
+    };
+    let l = Latencies::from_run(&data);
+    Ok(BenchLatency {
+        run_dir: dir.to_path_buf(),
+        rate_hz,
+        summary,
+        wake_lateness: l.wake_lateness,
+        compute: l.compute,
+        sample_age: l.sample_age,
+        sensor_to_actuation: l.sensor_to_command,
+        sensor_ipc: l.sensor_transport,
+        command_ipc: l.command_transport,
+        period_jitter: l.period_jitter,
+        rt_controller: rt_of(&data.events, "controller"),
+        rt_plant: rt_of(&data.events, "plant-daemon"),
+        failures: outcome.failures,
+    })
+}
+
+/// Plain warnings about the timing conditions: non-PREEMPT_RT kernel, no SCHED_FIFO.
+pub fn rt_warnings(b: &BenchLatency) -> Vec<String> {
+    let mut w = Vec::new();
+    let (kernel, preempt_rt) = msr_shared::rt::kernel_info();
+    if !preempt_rt {
+        w.push(format!(
+            "the kernel {kernel} is NOT PREEMPT_RT: wake-up latency has ms-scale outliers"
+        ));
+    }
+    for (name, rt) in [
+        ("controller", &b.rt_controller),
+        ("plant-daemon", &b.rt_plant),
+    ] {
+        if rt.is_null() {
+            w.push(format!("{name}: no RT report in run.mcap"));
+            continue;
+        }
+        match rt.get("fifo_priority").and_then(Value::as_u64) {
+            Some(p) => {
+                if rt.get("cpu").is_none_or(Value::is_null) {
+                    w.push(format!("{name}: SCHED_FIFO {p} but not pinned to a CPU"));
+                }
+            }
+            None => {
+                let why = rt
+                    .get("fifo_error")
+                    .and_then(Value::as_str)
+                    .unwrap_or("not asked for");
+                w.push(format!("{name} did NOT get SCHED_FIFO ({why})"));
+            }
+        }
+    }
+    for f in &b.failures {
+        w.push(format!("bench run: {f}"));
+    }
+    w
+}
+
+/// Runs `msr-hil latency` (the comparison, or the sweep) and writes its outputs.
+pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result<Value> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    if !(args.duration_s.is_finite() && args.duration_s > 0.0 && args.duration_s <= 3600.0) {
+        bail!(
+            "invalid value for `--duration`: {}; allowed: (0, 3600] s",
+            args.duration_s
+        );
+    }
+    let sc = Scenario::resolve(&args.scenario)?;
+    if args.sweep {
+        return sweep(args, interrupt);
+    }
+    let rate = args.rate_hz.unwrap_or(sc.timing.control_rate_hz());
+    println!(
+        "latency: bench in realtime at {rate} Hz for {} s ...",
+        args.duration_s
+    );
+    let bench = bench_run(
+        &args.scenario,
+        rate,
+        args.duration_s,
+        &args.out.join("bench"),
+        interrupt,
+    )?;
+    let interval_us = (1e6 / rate).round() as u64;
+    let cfg = &sc.rt.controller;
+    let cargs = cyclictest::args(args.duration_s, interval_us, cfg.priority, cfg.cpu);
+    println!("latency: cyclictest {} ...", cargs.join(" "));
+    let cyc = cyclictest::run(&cargs);
+    println!(
+        "latency: iceoryx2 ping-pong, {} round trips ...",
+        args.pings
+    );
+    let pp = pingpong::measure(args.pings, &args.out.join("ping-pong-peer.log"))
+        .context("the raw iceoryx2 ping-pong failed");
+    let rep = report::Report::new(args, rate, &bench, &cyc, &pp);
+    rep.print();
+    rep.write(&args.out)
+}
+
+fn sweep(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result<Value> {
+    let mut rows = Vec::new();
+    for rate in SWEEP_RATES_HZ {
+        if interrupt.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        println!("latency sweep: {rate} Hz for {} s ...", args.duration_s);
+        let dir = args.out.join(format!("sweep-{}hz", rate as u64));
+        let row = match bench_run(&args.scenario, rate, args.duration_s, &dir, interrupt) {
+            Ok(b) => report::SweepRow::of(&b, rt_warnings(&b)),
+            Err(e) => report::SweepRow::failed(rate, format!("{e:#}")),
+        };
+        rows.push(row);
+    }
+    let rep = report::SweepReport::new(args, rows);
+    rep.print();
+    rep.write(&args.out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn rt_reports_are_found_whole_or_truncated() {
+        let events = vec![
+            json!({"source": "plant-daemon", "kind": "start", "rt": {"fifo_priority": 70}}),
+            Value::String(
+                r#"{"instance":"x","kind":"start","law":"adaptive","rt":{"cpu":1,"fifo_priority":80,"kernel":"k"},"rt_line":"SCHED_FI"#
+                    .into(),
+            ),
+        ];
+        assert_eq!(rt_of(&events, "plant-daemon")["fifo_priority"], 70);
+        assert_eq!(rt_of(&events, "controller")["fifo_priority"], 80);
+        assert!(rt_of(&events[..1], "controller").is_null());
+    }
+
+    #[test]
+    fn plant_period_never_exceeds_the_control_period() {
+        assert_eq!(periods_for_rate(2_000.0), (0.5e-3, 0.25e-3));
+        let (t, p) = periods_for_rate(10_000.0);
+        assert!((t - 1e-4).abs() < 1e-15 && p == t);
+    }
+}

@@ -1,0 +1,433 @@
+//! The outputs of `msr-hil latency`: the side-by-side table (console), `latency.json` and
+//! `latency.png` (log-scale histograms drawn with the analysis figures' helpers).
+
+use super::cyclictest::{Cyclictest, CyclictestError};
+use super::pingpong::PingPong;
+use super::{BenchLatency, LatencyArgs, rt_warnings};
+use crate::analysis::figures::{
+    BLUE, DrawResult, FONT, GREEN, ORANGE, PURPLE, RED, draw_histogram_stack, register_font,
+};
+use anyhow::Context;
+use msr_shared::histogram::{Histogram, Percentiles};
+use plotters::prelude::*;
+use serde_json::{Value, json};
+use std::path::Path;
+
+/// File names in the output folder.
+pub const JSON_FILE: &str = "latency.json";
+/// See [`JSON_FILE`].
+pub const PNG_FILE: &str = "latency.png";
+
+/// The machine the figures come from.
+pub fn machine() -> Value {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into());
+    let (kernel, preempt_rt) = msr_shared::rt::kernel_info();
+    json!({
+        "nproc": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
+        "cpu_model": cpu,
+        "kernel": kernel,
+        "preempt_rt": preempt_rt,
+    })
+}
+
+fn ratio(a: u64, b: u64) -> Option<f64> {
+    (b > 0).then(|| a as f64 / b as f64)
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1e3)
+}
+
+/// One row of the comparison: a bench figure and its floor.
+struct Row {
+    key: &'static str,
+    label: &'static str,
+    bench: Percentiles,
+    reference_key: &'static str,
+    reference: Option<Percentiles>,
+}
+
+/// The comparison of one `msr-hil latency` invocation.
+pub struct Report {
+    json: Value,
+    rows: Vec<Row>,
+    bench_only: Vec<(&'static str, &'static str, Percentiles)>,
+    warnings: Vec<String>,
+    plots: Vec<(&'static str, Histogram)>,
+}
+
+impl Report {
+    /// Puts the three measurements together.
+    pub fn new(
+        args: &LatencyArgs,
+        rate_hz: f64,
+        b: &BenchLatency,
+        cyc: &Result<Cyclictest, CyclictestError>,
+        pp: &anyhow::Result<PingPong>,
+    ) -> Self {
+        let mut warnings = rt_warnings(b);
+        let cyc_ok = cyc.as_ref().ok();
+        let pp_ok = pp.as_ref().ok();
+        if let Err(e) = cyc {
+            warnings.push(format!("OS reference: {e}"));
+        }
+        if let Err(e) = pp {
+            warnings.push(format!("IPC reference: {e:#}"));
+        }
+        let rows = vec![
+            Row {
+                key: "wake_lateness",
+                label: "wake lateness",
+                bench: b.wake_lateness.percentiles(),
+                reference_key: "cyclictest",
+                reference: cyc_ok.map(|c| c.hist.percentiles()),
+            },
+            Row {
+                key: "sensor_to_actuation",
+                label: "sensor to actuation",
+                bench: b.sensor_to_actuation.percentiles(),
+                reference_key: "ping_pong_round_trip",
+                reference: pp_ok.map(|p| p.round_trip.percentiles()),
+            },
+            Row {
+                key: "sensor_ipc",
+                label: "sensor IPC (sent→read)",
+                bench: b.sensor_ipc.percentiles(),
+                reference_key: "ping_pong_sensor_one_way",
+                reference: pp_ok.map(|p| p.sensor_one_way.percentiles()),
+            },
+            Row {
+                key: "command_ipc",
+                label: "command IPC (sent→pickup)",
+                bench: b.command_ipc.percentiles(),
+                reference_key: "ping_pong_command_one_way",
+                reference: pp_ok.map(|p| p.command_one_way.percentiles()),
+            },
+        ];
+        let bench_only = vec![
+            ("compute", "compute", b.compute.percentiles()),
+            (
+                "sample_age",
+                "sample age at read",
+                b.sample_age.percentiles(),
+            ),
+            (
+                "period_jitter",
+                "period jitter",
+                b.period_jitter.percentiles(),
+            ),
+        ];
+        let mut plots: Vec<(&'static str, Histogram)> = vec![(
+            "bench wake lateness (actual wake − deadline)",
+            b.wake_lateness.clone(),
+        )];
+        if let Some(c) = cyc_ok {
+            plots.push((
+                "cyclictest wake latency (same interval, priority, core)",
+                c.hist.clone(),
+            ));
+        }
+        plots.push((
+            "bench sensor to actuation (sample to torque applied by the plant)",
+            b.sensor_to_actuation.clone(),
+        ));
+        if let Some(p) = pp_ok {
+            plots.push(("raw iceoryx2 ping-pong round trip", p.round_trip.clone()));
+        }
+        plots.push((
+            "bench sensor IPC (frame sent to controller read)",
+            b.sensor_ipc.clone(),
+        ));
+        plots.push((
+            "bench command IPC (command sent to plant pickup)",
+            b.command_ipc.clone(),
+        ));
+
+        let comparison: Vec<Value> = rows
+            .iter()
+            .map(|r| {
+                json!({
+                    "metric": r.key,
+                    "bench": r.bench,
+                    "reference": r.reference_key,
+                    "reference_ns": r.reference,
+                    "ratio_p50": r.reference.and_then(|x| ratio(r.bench.p50, x.p50)),
+                    "ratio_p99": r.reference.and_then(|x| ratio(r.bench.p99, x.p99)),
+                    "ratio_max": r.reference.and_then(|x| ratio(r.bench.max, x.max)),
+                })
+            })
+            .collect();
+        let s = &b.summary;
+        let json = json!({
+            "machine": machine(),
+            "rate_hz": rate_hz,
+            "duration_s": args.duration_s,
+            "run_dir": b.run_dir.display().to_string(),
+            "warnings": warnings,
+            "rt": {"controller": b.rt_controller, "plant": b.rt_plant},
+            "bench": {
+                "cycles": s.cycles,
+                "overruns": s.deadline_misses,
+                "safe_stop": s.safe_stop,
+                "dropped_messages": s.dropped_messages,
+                "wake_lateness": b.wake_lateness.percentiles(),
+                "compute": b.compute.percentiles(),
+                "sample_age": b.sample_age.percentiles(),
+                "sensor_to_actuation": b.sensor_to_actuation.percentiles(),
+                "sensor_ipc": b.sensor_ipc.percentiles(),
+                "command_ipc": b.command_ipc.percentiles(),
+                "period_jitter": b.period_jitter.percentiles(),
+            },
+            "cyclictest": match cyc {
+                Ok(c) => json!({"available": true, "command": c.command, "total": c.total,
+                    "min_us": c.min_us, "avg_us": c.avg_us, "max_us": c.max_us,
+                    "overflows": c.overflows, "latency": c.hist.percentiles()}),
+                Err(e) => json!({"available": false, "error": e.to_string()}),
+            },
+            "ping_pong": match pp {
+                Ok(p) => json!({"available": true, "count": p.count,
+                    "round_trip": p.round_trip.percentiles(),
+                    "sensor_one_way": p.sensor_one_way.percentiles(),
+                    "command_one_way": p.command_one_way.percentiles()}),
+                Err(e) => json!({"available": false, "error": format!("{e:#}")}),
+            },
+            "comparison": comparison,
+            "units": "ns (percentile objects); ratios are bench / reference",
+        });
+        Report {
+            json,
+            rows,
+            bench_only,
+            warnings,
+            plots,
+        }
+    }
+
+    /// The table as text.
+    pub fn table(&self) -> String {
+        let mut t = String::new();
+        t.push_str(&format!(
+            "{:<27} {:>9} {:>9} {:>9} {:>9} | {:<26} {:>8} {:>8} {:>8} | {:>7} {:>7}\n",
+            "bench (µs)",
+            "p50",
+            "p99",
+            "p99.9",
+            "max",
+            "reference (µs)",
+            "p50",
+            "p99",
+            "max",
+            "×p50",
+            "×p99"
+        ));
+        for r in &self.rows {
+            let b = &r.bench;
+            t.push_str(&format!(
+                "{:<27} {:>9} {:>9} {:>9} {:>9} | ",
+                r.label,
+                us(b.p50),
+                us(b.p99),
+                us(b.p999),
+                us(b.max)
+            ));
+            match r.reference {
+                Some(x) => t.push_str(&format!(
+                    "{:<26} {:>8} {:>8} {:>8} | {:>7} {:>7}\n",
+                    r.reference_key,
+                    us(x.p50),
+                    us(x.p99),
+                    us(x.max),
+                    ratio(b.p50, x.p50).map_or("-".into(), |v| format!("{v:.1}")),
+                    ratio(b.p99, x.p99).map_or("-".into(), |v| format!("{v:.1}")),
+                )),
+                None => t.push_str(&format!("{:<26} (not measured)\n", r.reference_key)),
+            }
+        }
+        for (_, label, b) in &self.bench_only {
+            t.push_str(&format!(
+                "{:<27} {:>9} {:>9} {:>9} {:>9} |\n",
+                label,
+                us(b.p50),
+                us(b.p99),
+                us(b.p999),
+                us(b.max)
+            ));
+        }
+        let bench = &self.json["bench"];
+        t.push_str(&format!(
+            "cycles {}, deadline overruns {}",
+            bench["cycles"], bench["overruns"]
+        ));
+        t
+    }
+
+    /// Prints warnings and the table.
+    pub fn print(&self) {
+        for w in &self.warnings {
+            println!("WARNING: {w}");
+        }
+        println!("{}", self.table());
+    }
+
+    /// Writes `latency.json` and `latency.png` into `out`; returns the JSON.
+    pub fn write(&self, out: &Path) -> anyhow::Result<Value> {
+        let path = out.join(JSON_FILE);
+        let mut text = serde_json::to_string_pretty(&self.json)?;
+        text.push('\n');
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        let png = out.join(PNG_FILE);
+        draw_png(&png, &self.plots)?;
+        println!("wrote {} and {}", path.display(), png.display());
+        Ok(self.json.clone())
+    }
+}
+
+/// Draws the histograms stacked, log-log, into `path`.
+pub fn draw_png(path: &Path, plots: &[(&str, Histogram)]) -> anyhow::Result<()> {
+    register_font()?;
+    let colors = [BLUE, PURPLE, GREEN, ORANGE, RED, BLUE];
+    let series: Vec<(&str, &Histogram, RGBColor)> = plots
+        .iter()
+        .zip(colors.iter().cycle())
+        .map(|((n, h), c)| (*n, h, *c))
+        .collect();
+    let height = 220 * series.len().max(1) as u32 + 80;
+    let draw = || -> DrawResult {
+        let root = BitMapBackend::new(path, (1300, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let body = root
+            .titled("msr-hil latency: bench vs OS and IPC floors", (FONT, 28))
+            .map_err(|e| e.to_string())?;
+        draw_histogram_stack(&body, &series)?;
+        root.present().map_err(|e| e.to_string())
+    };
+    draw().map_err(|m| anyhow::anyhow!("cannot draw {}: {m}", path.display()))
+}
+
+/// One rate of the sweep.
+pub struct SweepRow {
+    rate_hz: f64,
+    json: Value,
+    sustained: bool,
+}
+
+impl SweepRow {
+    /// The row of a completed bench run: sustained when it ran every cycle without an
+    /// overrun, a safe stop or a failure.
+    pub fn of(b: &BenchLatency, warnings: Vec<String>) -> Self {
+        let s = &b.summary;
+        let expected = (s.planned_duration_s * b.rate_hz).round() as u64;
+        let sustained = s.deadline_misses == 0
+            && s.safe_stop.is_none()
+            && b.failures.is_empty()
+            && s.cycles + 1 >= expected;
+        SweepRow {
+            rate_hz: b.rate_hz,
+            sustained,
+            json: json!({
+                "rate_hz": b.rate_hz,
+                "cycles": s.cycles,
+                "expected_cycles": expected,
+                "overruns": s.deadline_misses,
+                "safe_stop": s.safe_stop,
+                "failures": b.failures,
+                "sustained": sustained,
+                "wake_lateness": b.wake_lateness.percentiles(),
+                "compute": b.compute.percentiles(),
+                "sensor_to_actuation": b.sensor_to_actuation.percentiles(),
+                "period_jitter": b.period_jitter.percentiles(),
+                "warnings": warnings,
+                "run_dir": b.run_dir.display().to_string(),
+            }),
+        }
+    }
+
+    /// The row of a rate whose run could not be made.
+    pub fn failed(rate_hz: f64, error: String) -> Self {
+        SweepRow {
+            rate_hz,
+            sustained: false,
+            json: json!({"rate_hz": rate_hz, "sustained": false, "error": error}),
+        }
+    }
+}
+
+/// The sweep's outputs.
+pub struct SweepReport {
+    json: Value,
+    rows: Vec<SweepRow>,
+}
+
+impl SweepReport {
+    /// Puts the rows together.
+    pub fn new(args: &LatencyArgs, rows: Vec<SweepRow>) -> Self {
+        // The highest rate such that it and every lower rate ran clean.
+        let mut best = None;
+        for r in &rows {
+            if r.sustained {
+                best = Some(r.rate_hz);
+            } else {
+                break;
+            }
+        }
+        let json = json!({
+            "machine": machine(),
+            "duration_s": args.duration_s,
+            "sweep": rows.iter().map(|r| r.json.clone()).collect::<Vec<_>>(),
+            "highest_rate_without_overruns_hz": best,
+            "units": "ns (percentile objects)",
+        });
+        SweepReport { json, rows }
+    }
+
+    /// Prints the sweep table.
+    pub fn print(&self) {
+        println!(
+            "{:>8} {:>9} {:>9} {:>10} {:>10} {:>10}  verdict",
+            "rate Hz", "cycles", "overruns", "wake p99", "wake max", "s→a p99"
+        );
+        for r in &self.rows {
+            let j = &r.json;
+            let p = |k: &str, q: &str| j[k][q].as_u64().map_or("-".into(), us);
+            println!(
+                "{:>8} {:>9} {:>9} {:>10} {:>10} {:>10}  {}",
+                r.rate_hz,
+                j["cycles"],
+                j["overruns"],
+                p("wake_lateness", "p99"),
+                p("wake_lateness", "max"),
+                p("sensor_to_actuation", "p99"),
+                if r.sustained {
+                    "sustained".to_string()
+                } else {
+                    j["error"]
+                        .as_str()
+                        .map(|e| format!("FAILED: {e}"))
+                        .unwrap_or_else(|| "not sustained".into())
+                }
+            );
+        }
+        match self.json["highest_rate_without_overruns_hz"].as_f64() {
+            Some(r) => println!("highest rate without overruns: {r} Hz"),
+            None => println!("no rate ran without overruns"),
+        }
+    }
+
+    /// Writes `latency.json`; returns it.
+    pub fn write(&self, out: &Path) -> anyhow::Result<Value> {
+        let path = out.join(JSON_FILE);
+        let mut text = serde_json::to_string_pretty(&self.json)?;
+        text.push('\n');
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+        Ok(self.json.clone())
+    }
+}
