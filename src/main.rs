@@ -44,6 +44,10 @@ enum Cmd {
     Watch(msr_hil::live::watch::WatchCli),
     /// Foxglove WebSocket live stream of a running bench on a loopback port.
     Live(msr_hil::live::foxglove::LiveCli),
+    /// Inject a fault into a running bench: `fault --instance NAME lvdt-open --duration 1`.
+    Fault(msr_hil::faults::live::FaultCli),
+    /// Run the fault catalogue, one short run each, and write the table (faults.md/json).
+    Faults(msr_hil::faults::campaign::CampaignCli),
     /// Rescue what a killed writer left in an MCAP file into a valid one.
     Recover {
         /// The broken MCAP file.
@@ -134,6 +138,31 @@ fn main() -> ExitCode {
         }
     };
     match cli.command {
+        Cmd::Fault(f) => match msr_hil::faults::live::send(&f) {
+            Ok(line) => {
+                println!("{line}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("msr-hil fault: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Cmd::Faults(c) => {
+            let interrupt = Arc::new(AtomicBool::new(false));
+            {
+                let i = interrupt.clone();
+                let _ = ctrlc::set_handler(move || i.store(true, Ordering::SeqCst));
+            }
+            match msr_hil::faults::campaign::run_campaign(&c, &interrupt) {
+                Ok(rows) if rows.iter().all(|r| r.data_complete) => ExitCode::SUCCESS,
+                Ok(_) => ExitCode::from(1),
+                Err(e) => {
+                    eprintln!("msr-hil faults: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         Cmd::Scenarios => {
             for name in BUILTIN_SCENARIOS {
                 if let Ok(s) = msr_shared::Scenario::builtin(name) {
@@ -199,10 +228,6 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Cmd::Tune(t) => ExitCode::from(msr_hil::tuning::main(&t)),
-        Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
-        Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
-        Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
         Cmd::Latency(l) => {
             let interrupt = interrupt_flag();
             let args = msr_hil::latency::LatencyArgs {
@@ -233,6 +258,10 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
+        Cmd::Tune(t) => ExitCode::from(msr_hil::tuning::main(&t)),
+        Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
+        Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
+        Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
         Cmd::Recover { broken, output } => {
             match msr_hil::mcap_io::recover::recover(&broken, &output) {
                 Ok(r) => {

@@ -19,8 +19,8 @@ use msr_shared::wire::{
 /// this many consecutive fresh frames while a channel coupled to it moved more than
 /// [`FROZEN_MOTION_COUNTS`] is a stuck or dropped-out sensor. The two resolvers are always
 /// coupled (the tip moves along X1 at a fixed X2, which turns both joints); resolvers and
-/// LVDT are coupled only while the law measures contact (out of contact the mass and the
-/// arm move independently). A sensor frozen while everything is at rest is harmless and
+/// LVDT are coupled only while the law has measured contact in every cycle of the window
+/// (out of contact the mass and the arm move independently; a bounce breaks the window). A sensor frozen while everything is at rest is harmless and
 /// not detected until motion resumes. The response is a safe stop
 /// ([`ControllerStatus::InvalidInput`]), not a hold: the law would integrate a lie, and
 /// holding the last torque in contact pushes blind. 40 cycles = 20 ms at 2 kHz.
@@ -35,6 +35,8 @@ struct Freeze {
     cycles: u32,
     /// All three registers when this one last changed.
     snap: [i64; 3],
+    /// The law measured contact in every cycle since then.
+    contact: bool,
 }
 
 fn channel_distance(ch: usize, a: i64, b: i64) -> u32 {
@@ -280,6 +282,7 @@ impl CycleEngine {
                 last: 0,
                 cycles: 0,
                 snap: raw,
+                contact: false,
             }; 3];
             for (f, r) in self.freeze.iter_mut().zip(raw) {
                 f.last = r;
@@ -295,10 +298,13 @@ impl CycleEngine {
                     last: raw[ch],
                     cycles: 0,
                     snap: raw,
+                    contact,
                 };
                 continue;
             }
             f.cycles = f.cycles.saturating_add(1);
+            f.contact &= contact;
+            let contact = f.contact;
             if f.cycles < FROZEN_CYCLES || self.commands == 0 {
                 continue;
             }

@@ -48,6 +48,8 @@ use serde_json::json;
 
 const RING: usize = MAX_DELAY_CYCLES as usize + 1;
 const EVENT_QUEUE: usize = 32;
+/// `FaultRequest::reserved` of a request the injector forwarded to the controller.
+const FORWARDED: u64 = 1;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum State {
@@ -232,6 +234,7 @@ impl FaultInjector {
         if let Some(l) = &self.live {
             let mut r = FaultRequest::activate(spec);
             r.activate = u32::from(activate);
+            r.reserved = FORWARDED;
             r.header.stamp_ns = msr_shared::clock::monotonic_ns();
             if let Ok(s) = l.forward.loan_uninit() {
                 let _ = s.write_payload(r).send();
@@ -259,7 +262,8 @@ impl FaultInjector {
             }
             _ => {}
         }
-        if s.spec.kind.target() == FaultTarget::Controller {
+        // A live controller fault went to the controller directly; a declared one is sent.
+        if s.spec.kind.target() == FaultTarget::Controller && !s.live {
             let spec = s.spec.clone();
             self.forward(&spec, true);
         }
@@ -276,7 +280,7 @@ impl FaultInjector {
         if self.command_delay_slot == Some(i) {
             self.command_delay_slot = None;
         }
-        if s.spec.kind.target() == FaultTarget::Controller {
+        if s.spec.kind.target() == FaultTarget::Controller && !s.live {
             let spec = s.spec.clone();
             self.forward(&spec, false);
         }
@@ -285,7 +289,6 @@ impl FaultInjector {
 
     fn poll_live(&mut self) {
         let Some(l) = &self.live else { return };
-        // Requests the injector forwarded itself come back here: skip controller kinds.
         let mut reqs = [FaultRequest::default(); 4];
         let mut n = 0;
         while n < reqs.len() {
@@ -301,7 +304,8 @@ impl FaultInjector {
             let Some(kind) = FaultKind::from_code(r.kind) else {
                 continue;
             };
-            if kind.target() != FaultTarget::Plant {
+            // Bench faults are not ours; our own forwarded requests come back here.
+            if kind.target() == FaultTarget::Bench || r.reserved == FORWARDED {
                 continue;
             }
             if r.activate == 0 {

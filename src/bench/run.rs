@@ -44,6 +44,9 @@ pub struct RunArgs {
     pub plant_args: Vec<String>,
     /// Extra arguments for the controller.
     pub controller_args: Vec<String>,
+    /// Process and timing faults for the supervisor to execute, besides the scenario's
+    /// (see [`crate::faults`]).
+    pub faults: Vec<msr_shared::faults::FaultSpec>,
     /// Serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
     pub live_port: Option<u16>,
 }
@@ -141,6 +144,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     pargs.extend(args.plant_args.iter().cloned());
     let mut cargs = common;
     cargs.extend(args.controller_args.iter().cloned());
+    let bench_faults = crate::faults::bench_specs(&sc, &args.faults)?;
 
     let mut failures = Vec::new();
     let mut children: Vec<ChildProc> = Vec::new();
@@ -171,6 +175,13 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     }
 
     if failures.is_empty() {
+        let respawn = crate::faults::Respawn {
+            bin: ctrl_bin.clone(),
+            args: cargs.clone(),
+            log: out_dir.join("controller-restarted.log"),
+        };
+        let cpu = sc.rt.controller.cpu.unwrap_or(1);
+        let mut faults = crate::faults::BenchFaults::new(bench_faults, Some(respawn), cpu);
         supervise(
             &sc,
             &mut children,
@@ -178,7 +189,9 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             interrupt,
             args.progress,
             &mut failures,
+            &mut faults,
         );
+        faults.finish(&mut children);
     }
     for c in &mut children {
         if c.poll().is_none() {
@@ -239,6 +252,7 @@ fn supervise(
     interrupt: &AtomicBool,
     progress: bool,
     failures: &mut Vec<String>,
+    faults: &mut crate::faults::BenchFaults,
 ) {
     let bar = progress.then(|| super::progress::Progress::new(sc));
     let start = Instant::now();
@@ -248,6 +262,9 @@ fn supervise(
     loop {
         if let Some(b) = &bar {
             b.update(&recorder.live());
+        }
+        if let Some(i) = faults.poll(children, recorder) {
+            reported[i] = false;
         }
         let mut all_done = true;
         for (i, c) in children.iter_mut().enumerate() {
@@ -260,6 +277,15 @@ fn supervise(
                         json!({"source": "bench", "kind": "child-exited", "process": c.name,
                         "status": describe(&st), "success": ok}),
                     );
+                    if faults.killed(i) {
+                        // Killed on purpose (fault injection): the other one runs on.
+                        failures.push(format!(
+                            "{} was killed by an injected fault: {}",
+                            c.name,
+                            describe(&st)
+                        ));
+                        continue;
+                    }
                     if !ok {
                         failures.push(format!("{} ended early: {}", c.name, describe(&st)));
                     }

@@ -1,0 +1,448 @@
+//! `msr-hil faults [--only NAME] [--out DIR]`: the whole fault catalogue, one short run
+//! each, and a table of what the system did (`faults.md`, `faults.json`).
+//!
+//! Sensor and amplifier faults run in lockstep (deterministic); link, process and timing
+//! faults in realtime (they are about time). Plant-side faults start 50 ms after first
+//! contact, bench-side ones 0.35 s after the controller started (first contact is at
+//! ≈ 0.30 s); each lasts 1 s (stalls 0.5 s, restart 0.1 s) in a 2.5 s run.
+//!
+//! Per run, from run.mcap alone: the activation (the first fault event), the detection
+//! (the first safe-stop telemetry, plant watchdog trip or counted overrun at or after the
+//! activation) and its latency, the response, the peak contact force from the activation
+//! on, peak |em| (true em = xmd − xm) during the fault and after it, the safe-stop reason,
+//! and whether the data are complete: run.mcap readable (after `recover` at worst) and
+//! sequence gaps only where the fault makes them (dropped sensor frames; any topic under
+//! a CPU hog, which can starve the recorder).
+
+use crate::bench::run::{RunArgs, run};
+use crate::run_data::RunData;
+use anyhow::Context;
+use msr_shared::config::TimeMode;
+use msr_shared::faults::{FaultKind, FaultTarget};
+use msr_shared::wire::ControllerStatus;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+/// Arguments of `msr-hil faults`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CampaignCli {
+    /// Run only this entry (a fault kind name, e.g. lvdt-open).
+    #[arg(long)]
+    pub only: Option<String>,
+    /// Output folder (default runs/<UTC timestamp>-faults/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Apply the scenario's RT settings in the children (default: --no-rt).
+    #[arg(long)]
+    pub rt: bool,
+    /// Run length of each entry, s.
+    #[arg(long, default_value_t = 2.5)]
+    pub duration: f64,
+}
+
+/// One entry of the campaign.
+#[derive(Debug, Clone)]
+pub struct Entry {
+    /// The fault.
+    pub kind: FaultKind,
+    /// The mode it runs in.
+    pub mode: TimeMode,
+    /// Extra `key = value` lines of its `[[faults]]` table.
+    pub params: &'static str,
+}
+
+/// The catalogue as a campaign.
+pub fn entries() -> Vec<Entry> {
+    use FaultKind::*;
+    let l = TimeMode::Lockstep;
+    let r = TimeMode::Realtime;
+    let e = |kind, mode, params| Entry { kind, mode, params };
+    vec![
+        e(ResolverStuck, l, "joint = 1"),
+        e(ResolverGlitch, l, "joint = 1"),
+        e(ResolverDropout, l, "joint = 2"),
+        e(ResolverNoise, l, "joint = 1\nsigma = 20"),
+        e(ResolverReversed, l, "joint = 1"),
+        e(LvdtStuck, l, ""),
+        e(LvdtBias, l, "bias_m = 0.001\ndrift_m_s = 0.002"),
+        e(LvdtNoise, l, "sigma = 1e-4"),
+        e(LvdtOpen, l, ""),
+        e(LvdtOutOfRange, l, ""),
+        e(AmpTrip, l, ""),
+        e(AmpDerate, l, "limit_nm = 5"),
+        e(AmpGain, l, "gain = 0.7\noffset_nm = 0.5"),
+        e(AmpDelay, l, "cycles = 8"),
+        e(SensorDrop, r, ""),
+        e(SensorDelay, r, "cycles = 8"),
+        e(SensorDuplicate, r, ""),
+        e(SensorReorder, r, ""),
+        e(CommandDrop, r, "probability = 0.5"),
+        e(CommandDelay, r, "cycles = 8"),
+        e(CommandDuplicate, r, ""),
+        e(CommandReorder, r, ""),
+        e(ControllerKill, r, ""),
+        e(PlantKill, r, ""),
+        e(ControllerStall, r, ""),
+        e(PlantStall, r, ""),
+        e(ControllerRestart, r, ""),
+        e(CpuHog, r, ""),
+        e(ComputeOverrun, r, "us = 700"),
+    ]
+}
+
+/// The scenario overrides of an entry: its `[[faults]]` table.
+pub fn overrides(e: &Entry) -> String {
+    let (start, duration) = match e.kind {
+        FaultKind::ControllerStall | FaultKind::PlantStall => ("0.35", Some(0.5)),
+        FaultKind::ControllerRestart => ("0.35", Some(0.1)),
+        FaultKind::ControllerKill | FaultKind::PlantKill => ("0.35", None),
+        k if k.target() == FaultTarget::Bench => ("0.35", Some(1.0)),
+        _ => ("\"first-contact\"\ndelay_s = 0.05", Some(1.0)),
+    };
+    let mut s = format!(
+        "[[faults]]\nkind = \"{}\"\nstart = {start}\n",
+        e.kind.name()
+    );
+    if let Some(d) = duration {
+        s.push_str(&format!("duration_s = {d}\n"));
+    }
+    if !e.params.is_empty() {
+        s.push_str(e.params);
+        s.push('\n');
+    }
+    s
+}
+
+/// One row of the table.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    /// Fault kind.
+    pub fault: String,
+    /// Mode of the run.
+    pub mode: String,
+    /// Plant time of the activation, s.
+    pub active_s: Option<f64>,
+    /// The fault was detected (safe stop, watchdog trip or counted overruns).
+    pub detected: bool,
+    /// Detection latency, control cycles.
+    pub latency_cycles: Option<f64>,
+    /// Detection latency, ms.
+    pub latency_ms: Option<f64>,
+    /// What the system did.
+    pub response: String,
+    /// Peak contact force from the activation on, N.
+    pub peak_force_n: Option<f64>,
+    /// Peak |em| during the fault, m.
+    pub em_peak_during_m: Option<f64>,
+    /// Peak |em| after the fault cleared (to the end of the run), m.
+    pub em_peak_after_m: Option<f64>,
+    /// Mass position at the end of the run, m (x0 = 0.202: unforced rest).
+    pub xm_end_m: Option<f64>,
+    /// Safe-stop reason.
+    pub safe_stop: Option<String>,
+    /// run.mcap readable (after recover at worst) and gaps only where the fault makes them.
+    pub data_complete: bool,
+    /// Notes on the data (recovered, gaps per topic).
+    pub data: String,
+    /// The run folder.
+    pub out: String,
+}
+
+/// Plant time of a CLOCK_MONOTONIC stamp, from the plant truth stamps.
+fn plant_time_of(run: &RunData, t_ns: u64) -> Option<f64> {
+    let i = run.plant.partition_point(|p| p.header.stamp_ns < t_ns);
+    run.plant.get(i).or(run.plant.last()).map(|p| p.time_s)
+}
+
+fn event_time(run: &RunData, e: &serde_json::Value) -> Option<f64> {
+    e.get("plant_time_s").and_then(|v| v.as_f64()).or_else(|| {
+        e.get("t_ns")
+            .and_then(|v| v.as_u64())
+            .and_then(|t| plant_time_of(run, t))
+    })
+}
+
+/// Evaluates one finished run.
+pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
+    let mcap = dir.join("run.mcap");
+    let mut data = String::new();
+    let run = match crate::mcap_io::reader::read_run(&mcap) {
+        Ok(r) => Some(r),
+        Err(_) => {
+            let fixed = dir.join("run-recovered.mcap");
+            data.push_str("recovered; ");
+            crate::mcap_io::recover::recover(&mcap, &fixed)
+                .ok()
+                .and_then(|_| crate::mcap_io::reader::read_run(&fixed).ok())
+        }
+    };
+    let mut row = Row {
+        fault: kind.name().into(),
+        mode: mode.name().into(),
+        active_s: None,
+        detected: false,
+        latency_cycles: None,
+        latency_ms: None,
+        response: String::new(),
+        peak_force_n: None,
+        em_peak_during_m: None,
+        em_peak_after_m: None,
+        xm_end_m: None,
+        safe_stop: None,
+        data_complete: false,
+        data,
+        out: dir.display().to_string(),
+    };
+    let Some(run) = run else {
+        row.data.push_str("run.mcap unreadable");
+        row.response = "no data".into();
+        return row;
+    };
+    let sc = run.scenario.clone().unwrap_or_default();
+    let period = sc.timing.control_period_s;
+    let is_fault = |e: &serde_json::Value, state: &str| e["kind"] == "fault" && e["state"] == state;
+    let t_a = run
+        .events
+        .iter()
+        .find(|e| is_fault(e, "active"))
+        .and_then(|e| event_time(&run, e));
+    let t_c = run
+        .events
+        .iter()
+        .find(|e| is_fault(e, "cleared"))
+        .and_then(|e| event_time(&run, e));
+    row.active_s = t_a;
+    let end = run.plant.last().map_or(0.0, |p| p.time_s);
+    // Detection candidates as (plant time, CLOCK_MONOTONIC ns, what). Latencies are in
+    // plant time in lockstep (it runs faster than the wall clock) and in monotonic time in
+    // realtime (a dead plant has no plant time).
+    let mono_a = run
+        .events
+        .iter()
+        .find(|e| is_fault(e, "active"))
+        .and_then(|e| e["t_ns"].as_u64());
+    let mut det: Vec<(f64, u64, String)> = Vec::new();
+    if let Some(t) = run
+        .controller
+        .iter()
+        .find(|c| ControllerStatus::from_code(c.status).is_some_and(|s| s.is_safe_stop()))
+    {
+        // The stop event carries the refined status (e.g. plant-gone after stale-sensor).
+        let name = run
+            .events
+            .iter()
+            .find(|e| e["source"] == "controller" && e["kind"] == "stop")
+            .and_then(|e| e["status"].as_str().map(str::to_string))
+            .unwrap_or_else(|| {
+                ControllerStatus::from_code(t.status)
+                    .map_or("?", |s| s.name())
+                    .to_string()
+            });
+        if let Some(pt) = plant_time_of(&run, t.header.stamp_ns) {
+            det.push((
+                pt,
+                t.header.stamp_ns,
+                format!("controller safe stop ({name})"),
+            ));
+        }
+    }
+    if let Some(e) = run
+        .events
+        .iter()
+        .find(|e| e["kind"] == "watchdog" && e["source"] == "plant-daemon")
+        && let Some(t) = event_time(&run, e)
+    {
+        let mono = e["t_ns"].as_u64().unwrap_or(0);
+        det.push((t, mono, "plant watchdog disabled the amplifiers".into()));
+    }
+    let timing = matches!(kind, FaultKind::CpuHog | FaultKind::ComputeOverrun);
+    if timing && let Some(t0) = mono_a {
+        let before = run
+            .controller
+            .iter()
+            .take_while(|c| c.header.stamp_ns < t0)
+            .last()
+            .map_or(0, |c| c.overruns);
+        if let Some(c) = run.controller.iter().find(|c| c.overruns > before) {
+            let n = run.controller.last().map_or(0, |l| l.overruns) - before;
+            if let Some(t) = plant_time_of(&run, c.header.stamp_ns) {
+                det.push((
+                    t,
+                    c.header.stamp_ns,
+                    format!("{n} deadline overruns counted"),
+                ));
+            }
+        }
+    }
+    let lockstep = mode == TimeMode::Lockstep;
+    let after = |d: &(f64, u64, String)| match (lockstep, t_a, mono_a) {
+        (true, Some(a), _) => d.0 >= a - period,
+        (false, _, Some(m)) => d.1 >= m,
+        _ => false,
+    };
+    det.retain(after);
+    let latency = |d: &(f64, u64, String)| match (lockstep, t_a, mono_a) {
+        (true, Some(a), _) => (d.0 - a).max(0.0),
+        (false, _, Some(m)) => d.1.saturating_sub(m) as f64 * 1e-9,
+        _ => 0.0,
+    };
+    det.sort_by(|a, b| latency(a).total_cmp(&latency(b)));
+    if let Some(d) = det.first() {
+        row.detected = true;
+        let lat = latency(d);
+        row.latency_ms = Some(lat * 1e3);
+        row.latency_cycles = Some((lat / period).round());
+    }
+    row.response = if det.is_empty() {
+        "rode through (degradation measured)".into()
+    } else {
+        det.iter()
+            .map(|(_, _, r)| r.as_str())
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    if let Some(a) = t_a {
+        let xmd = sc.controller.xmd;
+        let during_end = t_c.unwrap_or(end);
+        let peak = |lo: f64, hi: f64| {
+            run.plant
+                .iter()
+                .filter(|p| p.time_s >= lo && p.time_s <= hi)
+                .map(|p| (xmd - p.xm).abs())
+                .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+        };
+        row.em_peak_during_m = peak(a, during_end);
+        row.em_peak_after_m = t_c.and_then(|c| peak(c, end));
+        row.peak_force_n = run
+            .plant
+            .iter()
+            .filter(|p| p.time_s >= a)
+            .map(|p| p.contact_force)
+            .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
+    }
+    row.xm_end_m = run.plant.last().map(|p| p.xm);
+    row.safe_stop = run
+        .events
+        .iter()
+        .find(|e| e["source"] == "controller" && e["kind"] == "stop" && e["safe_stop"] == true)
+        .and_then(|e| e["detail"].as_str().map(str::to_string))
+        .or_else(|| {
+            std::fs::read_to_string(dir.join("summary.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .and_then(|s| s["safe_stop"].as_str().map(str::to_string))
+        });
+    let stats = run.stats();
+    let gaps: Vec<String> = stats
+        .iter()
+        .filter(|(_, s)| s.gaps > 0)
+        .map(|(t, s)| format!("{t}: {} gaps", s.gaps))
+        .collect();
+    let expected = |topic: &str| match kind {
+        FaultKind::SensorDrop | FaultKind::SensorDelay | FaultKind::SensorReorder => {
+            topic == crate::run_data::topics::SENSOR
+        }
+        FaultKind::CpuHog | FaultKind::PlantStall | FaultKind::ControllerStall => true,
+        _ => false,
+    };
+    let unexpected = stats.iter().any(|(t, s)| s.gaps > 0 && !expected(t));
+    row.data_complete = !run.plant.is_empty() && !unexpected;
+    if gaps.is_empty() {
+        row.data.push_str("no gaps");
+    } else {
+        row.data.push_str(&gaps.join(", "));
+    }
+    row
+}
+
+fn opt(v: Option<f64>, scale: f64, digits: usize) -> String {
+    v.map_or("–".into(), |x| format!("{:.*}", digits, x * scale))
+}
+
+/// The table as Markdown.
+pub fn markdown(rows: &[Row]) -> String {
+    let mut s = String::from(
+        "| fault | mode | detected | latency (cycles) | latency (ms) | response | peak force (N) | peak \\|em\\| during (mm) | peak \\|em\\| after (mm) | xm end (mm) | safe stop | data complete |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+    );
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({}) |\n",
+            r.fault,
+            r.mode,
+            if r.detected { "yes" } else { "no" },
+            opt(r.latency_cycles, 1.0, 0),
+            opt(r.latency_ms, 1.0, 1),
+            r.response.replace('|', "\\|"),
+            opt(r.peak_force_n, 1.0, 0),
+            opt(r.em_peak_during_m, 1e3, 3),
+            opt(r.em_peak_after_m, 1e3, 3),
+            opt(r.xm_end_m, 1e3, 1),
+            r.safe_stop.as_deref().unwrap_or("none").replace('|', "\\|"),
+            if r.data_complete { "yes" } else { "NO" },
+            r.data
+        ));
+    }
+    s
+}
+
+/// Runs the campaign; returns the rows (also written to `faults.md` and `faults.json`).
+pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result<Vec<Row>> {
+    let list: Vec<Entry> = entries()
+        .into_iter()
+        .filter(|e| cli.only.as_deref().is_none_or(|o| o == e.kind.name()))
+        .collect();
+    if list.is_empty() {
+        anyhow::bail!(
+            "unknown fault {:?}; the campaign has: {}",
+            cli.only.as_deref().unwrap_or(""),
+            entries()
+                .iter()
+                .map(|e| e.kind.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let out = cli.out.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!("{}-faults", crate::bench::timestamp::now_stamp()))
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut rows = Vec::new();
+    for e in &list {
+        if interrupt.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        let dir = out.join(e.kind.name());
+        let cfg = out.join(format!("{}.toml", e.kind.name()));
+        std::fs::write(&cfg, overrides(e))
+            .with_context(|| format!("cannot write {}", cfg.display()))?;
+        let args = RunArgs {
+            scenario: "paper".into(),
+            config: Some(cfg),
+            mode: Some(e.mode),
+            duration: Some(cli.duration),
+            out: Some(dir.clone()),
+            no_rt: !cli.rt,
+            ..Default::default()
+        };
+        eprintln!("faults: {} ({})", e.kind.name(), e.mode.name());
+        let row = match run(&args, interrupt) {
+            Ok(_) => evaluate(e.kind, e.mode, &dir),
+            Err(err) => {
+                let mut r = evaluate(e.kind, e.mode, &dir);
+                r.response = format!("the run failed: {err:#}");
+                r
+            }
+        };
+        rows.push(row);
+    }
+    let md = markdown(&rows);
+    std::fs::write(out.join("faults.md"), &md)?;
+    std::fs::write(
+        out.join("faults.json"),
+        serde_json::to_string_pretty(&rows)?,
+    )?;
+    println!("{md}");
+    println!("wrote {}/faults.md and faults.json", out.display());
+    Ok(rows)
+}
