@@ -23,7 +23,9 @@ use msr_shared::wire::{
 /// (out of contact the mass and the arm move independently; a bounce breaks the window). A sensor frozen while everything is at rest is harmless and
 /// not detected until motion resumes. The response is a safe stop
 /// ([`ControllerStatus::InvalidInput`]), not a hold: the law would integrate a lie, and
-/// holding the last torque in contact pushes blind. 40 cycles = 20 ms at 2 kHz.
+/// holding the last torque in contact pushes blind. 40 cycles = 20 ms at 2 kHz. An LVDT
+/// code on a rail is clipped, not frozen: the rail rule
+/// (`controller.safety.lvdt_rail_max_cycles`) owns it.
 pub const FROZEN_CYCLES: u32 = 40;
 /// See [`FROZEN_CYCLES`]: resolver counts (1e-5 rad) or LVDT LSB (1.55 µm).
 pub const FROZEN_MOTION_COUNTS: u32 = 50;
@@ -291,9 +293,11 @@ impl CycleEngine {
         }
         let contact = self.last_output.contact > 0.5;
         let uses_xm = self.rail_limit.is_some();
+        // A code on a rail is not frozen but clipped: the rail rule owns it.
+        let at_rail = lvdt_at_rail(frame.lvdt_code);
         for ch in 0..3 {
             let f = &mut self.freeze[ch];
-            if raw[ch] != f.last {
+            if raw[ch] != f.last || (ch == 2 && at_rail) {
                 *f = Freeze {
                     last: raw[ch],
                     cycles: 0,
@@ -311,7 +315,7 @@ impl CycleEngine {
             let snap = f.snap;
             let moved = |o: usize| channel_distance(o, raw[o], snap[o]);
             let m = match ch {
-                0 | 1 if !(contact && uses_xm) => moved(1 - ch),
+                0 | 1 if !(contact && uses_xm) || at_rail => moved(1 - ch),
                 0 | 1 => moved(1 - ch).max(moved(2)),
                 _ if contact && uses_xm => moved(0).max(moved(1)),
                 _ => 0,
