@@ -1,0 +1,319 @@
+//! Fault injection with the real processes, one test per class (sensor, amplifier, link,
+//! process, timing): each declares `[[faults]]` in a scenario override, runs `msr-hil run`,
+//! and checks from run.mcap that the fault was activated and recorded, detected, and
+//! answered as documented (README "Fault injection"). Bounds are in control cycles, or
+//! generous wall-clock bounds where the response is a timeout.
+
+mod common;
+
+use common::*;
+use msr_hil::run_data::RunData;
+use msr_shared::wire::{ControllerStatus, amp};
+use std::path::{Path, PathBuf};
+
+/// Runs the paper scenario with `faults` (TOML) in `mode` for `duration` s.
+fn run_with(
+    test: &str,
+    mode: &str,
+    duration: &str,
+    faults: &str,
+) -> (PathBuf, std::process::Output) {
+    let dir = temp_dir(test);
+    let cfg = dir.join("faults.toml");
+    std::fs::write(&cfg, faults).unwrap();
+    let out = dir.join("run");
+    let o = run(
+        "msr-hil",
+        &[
+            "run",
+            "--scenario",
+            "paper",
+            "--mode",
+            mode,
+            "--duration",
+            duration,
+            "--no-rt",
+            "--quiet",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    (out, o)
+}
+
+fn read(out: &Path) -> RunData {
+    msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap reads back")
+}
+
+fn summary(out: &Path) -> serde_json::Value {
+    let t = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&t).unwrap()
+}
+
+/// Plant time of the first fault event in `state`, and the event.
+fn fault_event(run: &RunData, state: &str) -> Option<serde_json::Value> {
+    run.events
+        .iter()
+        .find(|e| e["kind"] == "fault" && e["state"] == state)
+        .cloned()
+}
+
+/// The first controller cycle (telemetry seq) with a safe-stop status, and the status.
+fn safe_stop(run: &RunData) -> Option<(u64, ControllerStatus)> {
+    run.controller.iter().find_map(|c| {
+        let s = ControllerStatus::from_code(c.status)?;
+        s.is_safe_stop().then_some((c.header.seq, s))
+    })
+}
+
+const LOCKSTEP_AT_CONTACT: &str = "start = \"first-contact\"\ndelay_s = 0.05\nduration_s = 0.5\n";
+
+#[test]
+fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
+    // Stuck resolver: the frozen-sensor rule (40 cycles) while the other joint moves.
+    let (out, o) = run_with(
+        "fault-resolver-stuck",
+        "lockstep",
+        "1.5",
+        &format!("[[faults]]\nkind = \"resolver-stuck\"\njoint = 1\n{LOCKSTEP_AT_CONTACT}"),
+    );
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "a safe stop is a failed run:\n{}",
+        text(&o)
+    );
+    let run = read(&out);
+    let on = fault_event(&run, "active").expect("activation event recorded");
+    assert_eq!(on["fault"], "resolver-stuck");
+    assert_eq!(on["source"], "plant-daemon");
+    let t_on = on["plant_time_s"].as_f64().unwrap();
+    let k_on = (t_on / 0.5e-3).round() as u64;
+    let (k_stop, status) = safe_stop(&run).expect("the controller safe-stopped");
+    assert_eq!(status, ControllerStatus::InvalidInput);
+    assert!(
+        k_stop > k_on && k_stop <= k_on + 45,
+        "stuck resolver detected at cycle {k_stop}, fault active from {k_on}"
+    );
+    // The active bit is in the plant truth while the fault is on, and the fault clears.
+    assert!(run.plant.iter().any(|p| p.active_faults == 1));
+    assert!(run.plant.first().unwrap().active_faults == 0);
+    assert!(fault_event(&run, "cleared").is_some(), "clearing recorded");
+    let s = summary(&out);
+    assert!(s["safe_stop"].is_string(), "{s}");
+    let log = std::fs::read_to_string(out.join("controller.log")).unwrap();
+    assert!(log.contains("resolver 1 register frozen"), "{log}");
+
+    // Open-circuit LVDT: caught by the mass-speed check on the very next frame.
+    let (out, _) = run_with(
+        "fault-lvdt-open",
+        "lockstep",
+        "1.5",
+        &format!("[[faults]]\nkind = \"lvdt-open\"\n{LOCKSTEP_AT_CONTACT}"),
+    );
+    let run = read(&out);
+    let t_on = fault_event(&run, "active").unwrap()["plant_time_s"]
+        .as_f64()
+        .unwrap();
+    let k_on = (t_on / 0.5e-3).round() as u64;
+    let (k_stop, status) = safe_stop(&run).unwrap();
+    assert_eq!(status, ControllerStatus::InvalidInput);
+    assert!(k_stop > k_on && k_stop <= k_on + 3, "{k_stop} vs {k_on}");
+    // The controller saw the rail: the frame it stopped on holds it.
+    let f = run
+        .sensor
+        .iter()
+        .find(|f| f.header.seq == run.controller[k_stop as usize].sensor_seq);
+    assert_eq!(f.map(|f| f.lvdt_code), Some(i16::MAX));
+}
+
+#[test]
+fn an_amplifier_trip_is_seen_in_the_status_bits_and_stops_the_controller() {
+    let (out, o) = run_with(
+        "fault-amp-trip",
+        "lockstep",
+        "1.5",
+        "[[faults]]\nkind = \"amp-trip\"\njoint = 2\nstart = \"contact-force\"\nforce_n = 50\n",
+    );
+    assert_eq!(o.status.code(), Some(1));
+    let run = read(&out);
+    let on = fault_event(&run, "active").expect("activation");
+    let k_on = (on["plant_time_s"].as_f64().unwrap() / 0.5e-3).round() as u64;
+    // The first frame with the trip bits, on joint 2 only.
+    let f = run
+        .sensor
+        .iter()
+        .find(|f| f.amp_status[1] & amp::TRIP != 0)
+        .expect("TRIP bit reported");
+    assert!(f.amp_status[1] & amp::FAULT != 0);
+    assert_eq!(f.amp_status[0] & amp::FAULT, 0, "joint 1 not tripped");
+    let (k_stop, status) = safe_stop(&run).unwrap();
+    assert_eq!(status, ControllerStatus::AmplifierFault);
+    assert!(k_stop <= k_on + 2, "{k_stop} vs {k_on}");
+    // The tripped amplifier delivers nothing from then on.
+    assert!(
+        run.plant
+            .iter()
+            .filter(|p| p.header.seq > f.header.seq)
+            .all(|p| p.tau_applied[1] == 0.0)
+    );
+    let peak_force = run
+        .plant
+        .iter()
+        .map(|p| p.contact_force)
+        .fold(0.0, f64::max);
+    assert!(peak_force > 50.0, "started on contact force > 50 N");
+}
+
+#[test]
+fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
+    // All frames lost for 1 s: the controller's stale rule (100 cycles), not plant-gone.
+    let (out, o) = run_with(
+        "fault-sensor-drop",
+        "realtime",
+        "2.0",
+        "[[faults]]\nkind = \"sensor-drop\"\nstart = 0.5\nduration_s = 1.0\n",
+    );
+    assert_eq!(o.status.code(), Some(1));
+    let run = read(&out);
+    let (_, status) = safe_stop(&run).expect("safe stop");
+    assert_eq!(status, ControllerStatus::StaleSensor);
+    let stop = run
+        .events
+        .iter()
+        .find(|e| e["source"] == "controller" && e["kind"] == "stop")
+        .unwrap();
+    assert_eq!(stop["status"], "stale-sensor", "the plant is alive: {stop}");
+    let gaps = run.stats()[msr_hil::run_data::topics::SENSOR].gaps;
+    assert!(gaps > 1000, "the lost frames show as sensor gaps: {gaps}");
+    assert_eq!(run.stats()[msr_hil::run_data::topics::PLANT].gaps, 0);
+    assert!(summary(&out)["safe_stop"].is_string());
+
+    // Every frame twice: the controller sees each sequence number once as fresh and the
+    // repeat as not new; the loop keeps running to the end.
+    let (out, o) = run_with(
+        "fault-sensor-dup",
+        "realtime",
+        "1.5",
+        "[[faults]]\nkind = \"sensor-duplicate\"\nstart = \"first-contact\"\nduration_s = 0.5\n",
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let run = read(&out);
+    assert!(fault_event(&run, "active").is_some());
+    assert!(safe_stop(&run).is_none());
+    let seqs: Vec<u64> = run.sensor.iter().map(|f| f.header.seq).collect();
+    assert!(seqs.windows(2).any(|w| w[0] == w[1]), "duplicates recorded");
+}
+
+#[test]
+fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_controller() {
+    let (out, o) = run_with(
+        "fault-ctrl-kill",
+        "realtime",
+        "2.5",
+        "[[faults]]\nkind = \"controller-kill\"\nstart = 0.6\n",
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o).contains("killed by an injected fault"),
+        "{}",
+        text(&o)
+    );
+    let run = read(&out);
+    let kill = fault_event(&run, "active").expect("kill event");
+    assert_eq!(kill["source"], "bench");
+    let wd = run
+        .events
+        .iter()
+        .find(|e| e["kind"] == "watchdog")
+        .expect("the plant's watchdog tripped");
+    let silent = wd["silent_s"].as_f64().unwrap();
+    assert!(
+        silent >= 0.25 && silent < 0.6,
+        "tripped after {silent} s of silence (timeout 0.25 s)"
+    );
+    // The plant ran on to the end with the amplifiers latched and no torque.
+    let t_trip = wd["plant_time_s"].as_f64().unwrap();
+    let last = run.plant.last().unwrap();
+    assert!(last.time_s > 2.4, "the plant kept running: {}", last.time_s);
+    let after: Vec<_> = run
+        .plant
+        .iter()
+        .filter(|p| p.time_s > t_trip + 0.01)
+        .collect();
+    assert!(after.len() > 1000);
+    assert!(after.iter().all(|p| p.tau_applied == [0.0, 0.0]));
+    assert!(after.iter().all(|p| p.amp_status[0] & amp::WATCHDOG != 0));
+    // Unforced, the mass heads back toward x0: its spring force points there and it
+    // ends closer to x0 than its farthest excursion after the trip.
+    let x0 = 0.202;
+    let far = after.iter().map(|p| (p.xm - x0).abs()).fold(0.0, f64::max);
+    assert!(
+        (last.xm - x0).abs() < far,
+        "xm end {} vs farthest {far}",
+        last.xm
+    );
+    assert!(summary(&out)["amp_fault"] == "watchdog");
+
+    // Killed plant: the controller safe-stops (stale frames refined to plant-gone, exit 16)
+    // and the bench still writes a readable run.mcap and the summary.
+    let (out, o) = run_with(
+        "fault-plant-kill",
+        "realtime",
+        "2.0",
+        "[[faults]]\nkind = \"plant-kill\"\nstart = 0.6\n",
+    );
+    assert_eq!(o.status.code(), Some(1));
+    let all = text(&o);
+    assert!(
+        all.contains("plant-daemon was killed by an injected fault"),
+        "{all}"
+    );
+    let log = std::fs::read_to_string(out.join("controller.log")).unwrap();
+    assert!(
+        log.contains("SAFE STOP") && log.contains("the plant vanished"),
+        "{log}"
+    );
+    let run = read(&out);
+    let stop = run
+        .events
+        .iter()
+        .find(|e| e["source"] == "controller" && e["kind"] == "stop")
+        .expect("controller stop event");
+    assert_eq!(stop["status"], "plant-gone");
+    assert!(
+        run.events.iter().any(|e| e["kind"] == "child-exited"
+            && e["process"] == "controller"
+            && e["status"] == "exit code 16"),
+        "controller exit code 16 recorded"
+    );
+    assert!(out.join("summary.json").is_file());
+}
+
+#[test]
+fn timing_faults_overruns_are_counted_and_the_loop_keeps_running() {
+    let (out, o) = run_with(
+        "fault-overrun",
+        "realtime",
+        "2.0",
+        "[[faults]]\nkind = \"compute-overrun\"\nus = 700\nstart = 0.5\nduration_s = 0.5\n",
+    );
+    let run = read(&out);
+    let on = fault_event(&run, "active").expect("activation");
+    assert_eq!(on["fault"], "compute-overrun");
+    assert!(fault_event(&run, "cleared").is_some());
+    let slow = run
+        .controller
+        .iter()
+        .filter(|c| c.compute_ns >= 700_000)
+        .count();
+    assert!(slow > 100, "{slow} cycles took the injected 700 µs");
+    let overruns = run.controller.last().unwrap().overruns;
+    assert!(overruns > 100, "overruns counted: {overruns}");
+    // With the default policy (count) the loop rides it out to the end of the run.
+    assert!(safe_stop(&run).is_none(), "{}", text(&o));
+    assert!(run.plant.last().unwrap().time_s > 1.9);
+    assert_eq!(summary(&out)["deadline_misses"].as_u64(), Some(overruns));
+}
