@@ -1,0 +1,383 @@
+//! Live tuning, the live views and replay against real processes (lockstep runs).
+
+mod common;
+
+use common::{instance, run, spawn, temp_dir, wait_timeout};
+use msr_hil::mcap_io::reader::read_run;
+use msr_hil::mcap_io::schemas::CdrMessage;
+use msr_shared::wire::ControllerTelemetry;
+use std::io::Read;
+use std::net::TcpListener;
+use std::process::Output;
+use std::time::{Duration, Instant};
+use tungstenite::Message;
+use tungstenite::client::IntoClientRequest;
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn tune(inst: &str, args: &[&str]) -> (i32, String, String) {
+    let mut a = vec!["tune", "--instance", inst];
+    a.extend_from_slice(args);
+    let o = run("msr-hil", &a);
+    let (out, err) = text(&o);
+    (o.status.code().unwrap_or(-1), out, err)
+}
+
+fn value_of(get_out: &str, name: &str) -> f64 {
+    get_out
+        .lines()
+        .find_map(|l| {
+            let (n, v) = l.split_once('=')?;
+            (n.trim() == name).then(|| v.trim().parse::<f64>().ok())?
+        })
+        .unwrap_or_else(|| panic!("no {name} in:\n{get_out}"))
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port()
+}
+
+type Ws = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>;
+
+fn connect_foxglove(port: u16) -> Ws {
+    let start = Instant::now();
+    loop {
+        let mut req = format!("ws://127.0.0.1:{port}")
+            .into_client_request()
+            .expect("request");
+        req.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            "foxglove.websocket.v1".parse().expect("header"),
+        );
+        match tungstenite::connect(req) {
+            Ok((ws, resp)) => {
+                assert_eq!(
+                    resp.headers()
+                        .get("Sec-WebSocket-Protocol")
+                        .and_then(|v| v.to_str().ok()),
+                    Some("foxglove.websocket.v1"),
+                    "the server must accept the Foxglove subprotocol"
+                );
+                if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_ref() {
+                    s.set_read_timeout(Some(Duration::from_secs(10)))
+                        .expect("timeout");
+                }
+                return ws;
+            }
+            Err(e) => {
+                assert!(
+                    start.elapsed() < Duration::from_secs(20),
+                    "cannot connect to the live server: {e}"
+                );
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+}
+
+fn read_json(ws: &mut Ws) -> serde_json::Value {
+    loop {
+        match ws.read().expect("read") {
+            Message::Text(t) => return serde_json::from_str(t.as_str()).expect("json"),
+            Message::Binary(_) => continue,
+            _ => continue,
+        }
+    }
+}
+
+/// The Foxglove handshake: serverInfo, advertise with the MCAP's schemas, then binary
+/// message frames for a subscription. Returns a decoded telemetry record.
+fn foxglove_session(port: u16) -> ControllerTelemetry {
+    let mut ws = connect_foxglove(port);
+    let info = read_json(&mut ws);
+    assert_eq!(info["op"], "serverInfo", "{info}");
+    let adv = read_json(&mut ws);
+    assert_eq!(adv["op"], "advertise", "{adv}");
+    let channels = adv["channels"].as_array().expect("channels");
+    let ctrl = channels
+        .iter()
+        .find(|c| c["topic"] == "/msr/controller")
+        .expect("controller channel");
+    assert_eq!(ctrl["encoding"], "cdr");
+    assert_eq!(ctrl["schemaEncoding"], "ros2msg");
+    assert_eq!(ctrl["schemaName"], "msr_hil/msg/ControllerTelemetry");
+    assert!(
+        ctrl["schema"]
+            .as_str()
+            .unwrap_or("")
+            .contains("float64[2] tau_applied"),
+        "{ctrl}"
+    );
+    assert!(channels.iter().any(|c| c["topic"] == "/msr/plant"));
+    let channel = ctrl["id"].as_u64().expect("id");
+    let sub = serde_json::json!({"op": "subscribe",
+        "subscriptions": [{"id": 7, "channelId": channel}]});
+    ws.send(Message::text(sub.to_string())).expect("subscribe");
+    let start = Instant::now();
+    let t = loop {
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "no message frame"
+        );
+        if let Message::Binary(b) = ws.read().expect("read frame") {
+            assert_eq!(b[0], 0x01, "opcode");
+            assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
+            let stamp = u64::from_le_bytes(b[5..13].try_into().unwrap());
+            let t = ControllerTelemetry::decode(&b[13..]).expect("CDR telemetry");
+            assert_eq!(stamp, t.header.stamp_ns, "frame timestamp = header stamp");
+            break t;
+        }
+    };
+    let unsub = serde_json::json!({"op": "unsubscribe", "subscriptionIds": [7]});
+    ws.send(Message::text(unsub.to_string()))
+        .expect("unsubscribe");
+    let _ = ws.close(None);
+    t
+}
+
+#[test]
+fn live_tuning_views_and_replay_against_a_lockstep_run() {
+    let inst = instance("tune");
+    let dir = temp_dir("tune");
+    let out = dir.join("run");
+    let port = free_port();
+    let (out_s, port_s) = (out.display().to_string(), port.to_string());
+    // A long lockstep run, stopped with Ctrl-C once the checks are done.
+    let bench = spawn(
+        "msr-hil",
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--no-rt",
+            "--quiet",
+            "--duration",
+            "600",
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+            "--live",
+            &port_s,
+        ],
+    );
+    let watch = spawn(
+        "msr-hil",
+        &["watch", "--instance", &inst, "--interval", "0.1"],
+    );
+
+    let (code, got, err) = tune(&inst, &["get"]);
+    assert_eq!(code, 0, "{got}{err}");
+    assert_eq!(value_of(&got, "k2"), 0.9);
+    assert_eq!(value_of(&got, "limit[0]"), 60.0);
+
+    // A live Foxglove client while the run is going.
+    let t = foxglove_session(port);
+    assert!(t.header.seq > 0 && t.tau_applied[0].is_finite());
+
+    let (code, got, err) = tune(&inst, &["set", "k3=300,170"]);
+    assert_eq!(code, 0, "{got}{err}");
+    let cycle: u64 = got
+        .lines()
+        .find_map(|l| l.strip_prefix("applied at cycle "))
+        .and_then(|c| c.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no ack cycle in {got}"));
+    assert!(cycle > 0);
+    assert_eq!(value_of(&got, "k3[0]"), 300.0);
+
+    // Refusals change nothing.
+    for (args, why) in [
+        (vec!["set", "k9=1"], "unknown parameter \"k9\""),
+        (vec!["set", "k2=NaN"], "controller.gains.k2"),
+        (vec!["set", "k2=1e9"], "controller.gains.k2"),
+        (
+            vec!["set", "limit=70,15"],
+            "not raised above the configured maximum",
+        ),
+        (vec!["set", "k2=0.5", "limit[1]=16"], "limit[1]"),
+    ] {
+        let (code, got, err) = tune(&inst, &args);
+        assert_eq!(code, 1, "{args:?} must be refused: {got}{err}");
+        assert!(err.contains(why), "{args:?}: {err}");
+        assert!(err.contains("nothing changed"), "{err}");
+    }
+    let (code, got, err) = tune(&inst, &["get"]);
+    assert_eq!(code, 0, "{got}{err}");
+    assert_eq!(value_of(&got, "k2"), 0.9, "a refused change changed k2");
+    assert_eq!(value_of(&got, "k3[0]"), 300.0);
+    assert_eq!(
+        value_of(&got, "limit[1]"),
+        15.0,
+        "a refused change changed limit[1]"
+    );
+
+    // Lowering the torque limits live is accepted.
+    let (code, got, err) = tune(&inst, &["set", "limit=40,10"]);
+    assert_eq!(code, 0, "{got}{err}");
+    assert_eq!(value_of(&got, "limit[0]"), 40.0);
+
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(bench.id() as i32, libc::SIGINT) };
+    let bench_out = wait_timeout(bench, Duration::from_secs(60));
+    let (bout, berr) = text(&bench_out);
+    assert_eq!(bench_out.status.code(), Some(1), "{bout}\n{berr}");
+    assert!(berr.contains("msr-hil: interrupted by Ctrl-C"), "{berr}");
+    assert!(
+        !berr.contains("missing messages") && !berr.contains("live server"),
+        "the viewers must not cost the recorder a message: {berr}"
+    );
+    assert!(bout.contains(&format!("ws://127.0.0.1:{port}")), "{bout}");
+    // The live server has let go of its port.
+    assert!(
+        TcpListener::bind(("127.0.0.1", port)).is_ok(),
+        "port still held"
+    );
+    // The dashboard ends by itself with the run.
+    let w = wait_timeout(watch, Duration::from_secs(20));
+    let (wout, werr) = text(&w);
+    assert!(w.status.success(), "{wout}\n{werr}");
+    assert!(wout.contains("watch: the run has ended"), "{wout}");
+    let dash = wout
+        .lines()
+        .filter(|l| l.starts_with("rates: controller"))
+        .count();
+    assert!(dash >= 3, "the dashboard printed {dash} lines:\n{wout}");
+    assert!(
+        wout.contains("active faults 0x0") && wout.contains("contact yes"),
+        "{wout}"
+    );
+
+    // Both changes are events in run.mcap, at the acknowledged cycle.
+    let mcap = out.join("run.mcap");
+    let data = read_run(&mcap).expect("run.mcap");
+    let tunings: Vec<&serde_json::Value> = data
+        .events
+        .iter()
+        .filter(|e| e["kind"] == "tuning")
+        .collect();
+    assert_eq!(tunings.len(), 2, "{tunings:?}");
+    assert_eq!(tunings[0]["cycle"].as_u64(), Some(cycle));
+    assert_eq!(tunings[0]["changes"]["k3[0]"].as_f64(), Some(300.0));
+    assert_eq!(tunings[1]["changes"]["limit[0]"].as_f64(), Some(40.0));
+    // From that cycle on, the law ran with the new gain: the applied torque stayed in the
+    // lowered limits after the second change.
+    let c2 = tunings[1]["cycle"].as_u64().expect("cycle");
+    assert!(
+        data.controller[c2 as usize..]
+            .iter()
+            .all(|t| t.tau_applied[0].abs() <= 40.0 && t.tau_applied[1].abs() <= 10.0)
+    );
+
+    // Replay with the recorded tuning matches bit for bit ...
+    let mcap_s = mcap.display().to_string();
+    let r = run("msr-hil", &["replay", &mcap_s]);
+    let (rout, rerr) = text(&r);
+    assert!(r.status.success(), "{rout}\n{rerr}");
+    assert!(rout.contains("match the recording bit for bit"), "{rout}");
+    assert!(
+        rout.contains("2 recorded tuning change(s) applied"),
+        "{rout}"
+    );
+    // ... and without it the first difference is exactly the tuned cycle.
+    let r = run("msr-hil", &["replay", &mcap_s, "--ignore-tuning"]);
+    let (rout, rerr) = text(&r);
+    assert_eq!(r.status.code(), Some(1), "{rout}\n{rerr}");
+    assert!(
+        rout.contains(&format!("first at cycle {cycle} ")),
+        "expected the first difference at cycle {cycle}:\n{rout}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn lockstep_run(inst: &str, out: &std::path::Path) {
+    let o = run(
+        "msr-hil",
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--no-rt",
+            "--quiet",
+            "--duration",
+            "3",
+            "--instance",
+            inst,
+            "--out",
+            &out.display().to_string(),
+        ],
+    );
+    let (a, b) = text(&o);
+    assert!(o.status.success(), "{a}\n{b}");
+}
+
+#[test]
+fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
+    let dir = temp_dir("replay");
+    let (a_dir, b_dir) = (dir.join("a"), dir.join("b"));
+    lockstep_run(&instance("rep-a"), &a_dir);
+    lockstep_run(&instance("rep-b"), &b_dir);
+    let a = read_run(&a_dir.join("run.mcap")).expect("a");
+    let b = read_run(&b_dir.join("run.mcap")).expect("b");
+    assert_eq!(a.controller.len(), 6001);
+    // Every numeric field of every message on every numeric topic, except the *_ns stamps.
+    assert_eq!(msr_hil::replay::compare_runs(&a, &b), None);
+    // The comparison does see a one-bit change in a non-stamp field.
+    let mut c = b.clone();
+    c.plant[4000].xm = f64::from_bits(c.plant[4000].xm.to_bits() ^ 1);
+    let d = msr_hil::replay::compare_runs(&a, &c).expect("difference");
+    assert_eq!(
+        (d.0.as_str(), d.1, d.2.field.as_str()),
+        ("/msr/plant", 4000, "xm")
+    );
+    // But the wall-clock stamps do differ between the runs.
+    assert_ne!(a.controller[10].read_ns, b.controller[10].read_ns);
+
+    // In-process replay matches bit for bit.
+    let sc = a.scenario.clone().expect("scenario");
+    let o = msr_hil::replay::replay(&a, &sc, true).expect("replay");
+    assert_eq!((o.cycles, o.differing_cycles, o.first), (6001, 0, None));
+
+    // A what-if with k3[0] doubled differs from the first cycle (k3 multiplies rr in F),
+    // and writes the replayed MCAP and the comparison figures.
+    let over = dir.join("whatif.toml");
+    std::fs::write(&over, "[controller.gains]\nk3 = [370.0, 170.0]\n").expect("toml");
+    let wdir = dir.join("whatif");
+    let r = run(
+        "msr-hil",
+        &[
+            "replay",
+            &a_dir.join("run.mcap").display().to_string(),
+            "--config",
+            &over.display().to_string(),
+            "--out",
+            &wdir.display().to_string(),
+        ],
+    );
+    let (rout, rerr) = text(&r);
+    assert!(r.status.success(), "{rout}\n{rerr}");
+    assert!(rout.contains("first at cycle 0 "), "{rout}");
+    assert!(rout.contains("/msr/controller.force[0]"), "{rout}");
+    let w = read_run(&wdir.join("replay.mcap")).expect("replay.mcap");
+    assert_eq!(w.controller.len(), 6001);
+    assert_eq!(
+        w.scenario.expect("scenario").controller.gains.k3,
+        [370.0, 170.0]
+    );
+    assert_ne!(w.controller[0].force[0], a.controller[0].force[0]);
+    for f in msr_hil::analysis::compare::COMPARISON_FIGURES {
+        let mut png = [0u8; 8];
+        std::fs::File::open(wdir.join("figures").join(f))
+            .and_then(|mut h| h.read_exact(&mut png))
+            .expect("figure");
+        assert_eq!(&png[1..4], b"PNG", "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
