@@ -203,7 +203,6 @@ fn lockstep_closed_loop_at_5_khz() {
 }
 
 #[test]
-#[ignore = "controller frozen-sensor rule (FROZEN_CYCLES, 8e317b8) trips at 10 kHz before contact: LVDT still while the arm approaches; owned by the fault work"]
 fn lockstep_closed_loop_at_10_khz() {
     lockstep_at(10_000);
 }

@@ -1,0 +1,149 @@
+//! Benchmarks (divan): `cargo build --release --workspace && cargo bench --bench hil`.
+//!
+//! * `law_step`: one step of the adaptive law on measurements taken in contact from a
+//!   closed-loop run of the pure model (real time per step: the control period, 500 µs);
+//! * `plant_substep`: one RK4 substep of the plant model in contact (real time: 50 µs);
+//! * `lockstep_processes`: the real plant-daemon and controller binaries in lockstep over
+//!   iceoryx2, without the recorder, for 1 s and 10 s of plant time (2 001 and 20 001
+//!   cycles); the difference of the two divided by 18 000 is one full cycle through both
+//!   processes without start-up;
+//! * `lockstep_experiment_10s`: `msr-hil run --mode lockstep --no-rt --quiet` of the
+//!   paper's 10 s experiment end to end (recorder, run.mcap, summary, report, figures).
+//!
+//! The process benchmarks need the release binaries next to the bench executable
+//! (`cargo build --release --workspace`); without them they say so and measure nothing.
+
+use controller::law::{ControlLaw, Measurement};
+use msr_shared::Scenario;
+use plant_daemon::model::{PlantModel, State};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+
+fn main() {
+    divan::main();
+}
+
+/// A closed loop of the pure law and model (MODEL.md §3 scheme, no sensors), run for
+/// `t_s` of plant time; returns the law, the model, the state and its measurement.
+fn closed_loop(t_s: f64) -> (ControlLaw, PlantModel, State, Measurement) {
+    let sc = Scenario::resolve("paper").expect("paper scenario");
+    let period = sc.timing.control_period_s;
+    let h = sc.timing.substep_s;
+    let n = sc.timing.substeps_per_period();
+    let model = PlantModel::from_config(&sc.plant);
+    let mut law = ControlLaw::new(&sc.controller, period);
+    let mut s = model.initial_state().expect("initial state");
+    let mut prev = s;
+    let mut m = Measurement::default();
+    for _ in 0..(t_s / period).round() as u64 {
+        m = Measurement {
+            q: [s[0], s[1]],
+            qdot: [(s[0] - prev[0]) / period, (s[1] - prev[1]) / period],
+            xm: s[4],
+            xmdot: (s[4] - prev[4]) / period,
+        };
+        let out = law.step(&m);
+        let lim = sc.devices.torque_limit_nm;
+        let tau = [
+            out.tau[0].clamp(-lim[0], lim[0]),
+            out.tau[1].clamp(-lim[1], lim[1]),
+        ];
+        prev = s;
+        for _ in 0..n {
+            s = model.rk4_step(&s, tau, h);
+        }
+    }
+    (law, model, s, m)
+}
+
+#[divan::bench]
+fn law_step(bencher: divan::Bencher) {
+    let (law, model, s, m) = closed_loop(1.0);
+    assert!(
+        model.contact_force(&s) > 0.0,
+        "the bench state must be in contact"
+    );
+    bencher
+        .with_inputs(|| law.clone())
+        .bench_local_refs(|law| law.step(divan::black_box(&m)));
+}
+
+#[divan::bench]
+fn plant_substep(bencher: divan::Bencher) {
+    let (law, model, s, m) = closed_loop(1.0);
+    let mut law = law;
+    let tau = law.step(&m).tau;
+    let h = Scenario::resolve("paper")
+        .map(|sc| sc.timing.substep_s)
+        .unwrap_or(50e-6);
+    bencher.bench(|| model.rk4_step(divan::black_box(&s), divan::black_box(tau), h));
+}
+
+fn bin(name: &str) -> Option<PathBuf> {
+    let exe = std::env::current_exe().ok()?;
+    let p = exe.parent()?.parent()?.join(name);
+    if p.is_file() {
+        Some(p)
+    } else {
+        eprintln!(
+            "{} is missing: run `cargo build --release --workspace` first",
+            p.display()
+        );
+        None
+    }
+}
+
+fn run_quiet(cmd: &mut Command) {
+    let st = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status();
+    assert!(matches!(st, Ok(s) if s.success()), "{cmd:?} failed: {st:?}");
+}
+
+#[divan::bench(args = [1, 10], sample_count = 5, sample_size = 1)]
+fn lockstep_processes(bencher: divan::Bencher, seconds: u32) {
+    let (Some(plant), Some(ctrl)) = (bin("plant-daemon"), bin("controller")) else {
+        return;
+    };
+    let mut run = 0u32;
+    bencher
+        .counter(divan::counter::ItemsCount::new(seconds as usize * 2000 + 1))
+        .bench_local(|| {
+            run += 1;
+            let instance = format!("bench{}-{seconds}-{run}", std::process::id());
+            let common = ["--mode", "lockstep", "--no-rt", "--instance", &instance];
+            let mut p = Command::new(&plant)
+                .args(common)
+                .args(["--duration", &seconds.to_string()])
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("spawn plant-daemon");
+            run_quiet(Command::new(&ctrl).args(common));
+            let st = p.wait().expect("plant-daemon");
+            assert!(st.success(), "plant-daemon: {st}");
+        });
+}
+
+#[divan::bench(sample_count = 5, sample_size = 1)]
+fn lockstep_experiment_10s(bencher: divan::Bencher) {
+    let Some(hil) = bin("msr-hil") else {
+        return;
+    };
+    let out = std::env::temp_dir().join(format!("msr-hil-bench-{}", std::process::id()));
+    bencher.bench_local(|| {
+        run_quiet(Command::new(&hil).args([
+            "run",
+            "--mode",
+            "lockstep",
+            "--no-rt",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap_or("/tmp/msr-hil-bench"),
+        ]));
+    });
+    let _ = std::fs::remove_dir_all(&out);
+}
