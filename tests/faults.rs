@@ -290,6 +290,23 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
         "controller exit code 16 recorded"
     );
     assert!(out.join("summary.json").is_file());
+
+    // Stalled controller (SIGSTOP 0.5 s): the watchdog trips during the stall; after
+    // SIGCONT the controller sees the latched amplifiers and safe-stops (exit 19).
+    let (out, _) = run_with(
+        "fault-ctrl-stall",
+        "realtime",
+        "2.0",
+        "[[faults]]\nkind = \"controller-stall\"\nstart = 0.6\nduration_s = 0.5\n",
+    );
+    let run = read(&out);
+    assert!(fault_event(&run, "cleared").is_some(), "SIGCONT recorded");
+    assert!(run.events.iter().any(|e| e["kind"] == "watchdog"));
+    let (_, status) = safe_stop(&run).expect("safe stop after the stall");
+    assert_eq!(status, ControllerStatus::AmplifierFault);
+    assert!(run.events.iter().any(|e| e["kind"] == "child-exited"
+        && e["process"] == "controller"
+        && e["status"] == "exit code 19"));
 }
 
 #[test]
@@ -316,4 +333,76 @@ fn timing_faults_overruns_are_counted_and_the_loop_keeps_running() {
     assert!(safe_stop(&run).is_none(), "{}", text(&o));
     assert!(run.plant.last().unwrap().time_s > 1.9);
     assert_eq!(summary(&out)["deadline_misses"].as_u64(), Some(overruns));
+}
+
+#[test]
+fn live_injection_into_a_running_bench_is_applied_and_recorded() {
+    let dir = temp_dir("fault-live");
+    let out = dir.join("run");
+    let inst = instance("live");
+    let mut bench = spawn(
+        "msr-hil",
+        &[
+            "run",
+            "--scenario",
+            "paper",
+            "--mode",
+            "realtime",
+            "--duration",
+            "2.5",
+            "--no-rt",
+            "--quiet",
+            "--instance",
+            &inst,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    // Retry until the plant listens (the CLI fails while nobody subscribes).
+    let t0 = std::time::Instant::now();
+    let sent = loop {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let o = run(
+            "msr-hil",
+            &[
+                "fault",
+                "--instance",
+                &inst,
+                "lvdt-open",
+                "rail=low",
+                "--duration",
+                "0.2",
+            ],
+        );
+        if o.status.success() {
+            break true;
+        }
+        if t0.elapsed() > std::time::Duration::from_secs(2) {
+            break false;
+        }
+    };
+    let st = bench.wait().unwrap();
+    assert!(sent, "msr-hil fault never reached the bench");
+    assert_eq!(st.code(), Some(1), "the safe stop makes the run fail");
+    let data = read(&out);
+    let on = fault_event(&data, "active").expect("live activation recorded");
+    assert_eq!(on["live"], true);
+    assert_eq!(on["fault"], "lvdt-open");
+    assert!(
+        data.plant.iter().any(|p| p.active_faults != 0),
+        "slot bit in the truth"
+    );
+    assert!(
+        data.sensor.iter().any(|f| f.lvdt_code == i16::MIN),
+        "low rail latched"
+    );
+    let (_, status) = safe_stop(&data).expect("safe stop");
+    assert_eq!(status, ControllerStatus::InvalidInput);
+    // A bad live request is refused with the field named.
+    let o = run(
+        "msr-hil",
+        &["fault", "--instance", &inst, "lvdt-open", "rail=middle"],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("rail"), "{}", text(&o));
 }
