@@ -438,3 +438,41 @@ fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
     }
     Ok(0)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flatten_names_every_scalar_and_skips_only_stamps() {
+        let t = ControllerTelemetry {
+            tau_applied: [1.5, -2.0],
+            status: 7,
+            ..Default::default()
+        };
+        let f = flatten(&t);
+        let tau = f
+            .iter()
+            .find(|x| x.name == "tau_applied[1]")
+            .expect("field");
+        assert_eq!((tau.value, tau.bits), (-2.0, (-2.0f64).to_bits()));
+        assert_eq!(
+            f.iter().find(|x| x.name == "status").map(|x| x.value),
+            Some(7.0)
+        );
+        assert!(is_wall_clock("stamp_ns") && is_wall_clock("sensor_sample_ns"));
+        assert!(!is_wall_clock("seq") && !is_wall_clock("tau_applied[0]"));
+        let mut u = t;
+        u.read_ns = 99;
+        assert_eq!(first_difference(&t, &u), None, "stamps are not compared");
+        u.tau_applied[1] = f64::from_bits((-2.0f64).to_bits() + 1);
+        let d = first_difference(&t, &u).expect("one-ulp difference");
+        assert_eq!(d.field, "tau_applied[1]");
+        // -0.0 and 0.0 compare equal as numbers but not as bits.
+        let z = ControllerTelemetry {
+            em: -0.0,
+            ..Default::default()
+        };
+        assert!(first_difference(&ControllerTelemetry::default(), &z).is_some());
+    }
+}

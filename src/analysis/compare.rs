@@ -19,6 +19,8 @@ pub const COMPARISON_FIGURES: [&str; 2] = ["replay_errors.png", "replay_torques.
 type Pick = fn(&ControllerTelemetry) -> f64;
 /// One panel: name, title, the telemetry field, and whether it is a length (else N·m).
 type PanelSpec<'a> = (&'a str, &'a str, Pick, bool);
+/// One figure: file, panels, size, heading.
+type FigureSpec<'a> = (&'a str, &'a [PanelSpec<'a>], (u32, u32), &'a str);
 
 fn series(run: &RunData, f: Pick) -> (Vec<(f64, f64)>, (f64, f64)) {
     let (xmd, xrd2) = run
@@ -119,7 +121,7 @@ pub fn write_comparison(
             false,
         ),
     ];
-    let figs: [(&str, &[PanelSpec], (u32, u32), &str); 2] = [
+    let figs: [FigureSpec; 2] = [
         (COMPARISON_FIGURES[0], &errors, SIZE_3, "Errors"),
         (COMPARISON_FIGURES[1], &torques, SIZE_2, "Applied torques"),
     ];

@@ -402,3 +402,27 @@ pub fn main(cli: &LiveCli, stop: Arc<AtomicBool>) -> u8 {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_and_advertise_follow_the_protocol() {
+        let f = message_frame(5, 0x0102_0304_0506_0708, &[9, 9]);
+        assert_eq!(f[0], OP_MESSAGE_DATA);
+        assert_eq!(&f[1..5], &5u32.to_le_bytes());
+        assert_eq!(&f[5..13], &0x0102_0304_0506_0708u64.to_le_bytes());
+        assert_eq!(&f[13..], &[9, 9]);
+        let a = advertise();
+        let ch = a["channels"].as_array().expect("channels");
+        assert_eq!(ch.len(), CHANNELS.len());
+        for (c, (id, topic)) in ch.iter().zip(CHANNELS) {
+            assert_eq!(
+                (c["id"].as_u64(), c["topic"].as_str()),
+                (Some(id as u64), Some(topic))
+            );
+        }
+        assert_eq!(ch[1]["schema"], PlantTruth::schema());
+    }
+}
