@@ -244,6 +244,11 @@ fn main() -> ExitCode {
                 pings: l.pings.max(1),
             };
             match msr_hil::latency::run_latency(&args, &interrupt) {
+                // The bench run went wrong (a safe stop, a child died): the figures are
+                // written, but they do not describe a whole run.
+                Ok(v) if v["failures"].as_array().is_some_and(|f| !f.is_empty()) => {
+                    ExitCode::from(1)
+                }
                 Ok(_) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("msr-hil latency: {e:#}");

@@ -38,6 +38,10 @@ fn latency_command_measures_bench_os_and_ipc() {
         "msr-hil",
         &[
             "latency",
+            // Timing does not depend on the law; the PD baseline keeps this test about
+            // the measurements (the adaptive law's safety rules are tested elsewhere).
+            "--scenario",
+            "pd-baseline",
             "--duration",
             "2",
             "--pings",
@@ -67,6 +71,7 @@ fn latency_command_measures_bench_os_and_ipc() {
         "cyclictest",
         "ping_pong",
         "comparison",
+        "failures",
     ] {
         assert!(!j[k].is_null(), "latency.json lacks {k}: {j}");
     }

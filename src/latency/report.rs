@@ -172,6 +172,7 @@ impl Report {
             "duration_s": args.duration_s,
             "run_dir": b.run_dir.display().to_string(),
             "warnings": warnings,
+            "failures": b.failures,
             "rt": {"controller": b.rt_controller, "plant": b.rt_plant},
             "bench": {
                 "cycles": s.cycles,
