@@ -12,6 +12,14 @@
 //! torques, so with other gains (`--config`) it shows what the controller would have
 //! commanded on the same measurements, not how the plant would have moved.
 
+/// Prints a line to stdout, ignoring a closed pipe (`| head`) instead of panicking.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
 use crate::mcap_io::cdr::{CdrScalar, CdrWriter, RosType};
 use crate::mcap_io::schemas::{CdrMessage, FieldVisitor};
 use crate::run_data::RunData;
@@ -397,20 +405,21 @@ fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
         .cloned()
         .unwrap_or_else(|| sc.mode.name().to_string());
     let o = replay(&run, &sc, !cli.ignore_tuning)?;
-    println!(
+    say!(
         "replay (open loop) of {} ({mode} run): {} cycles, {} recorded tuning change(s) applied",
         cli.mcap.display(),
         o.cycles,
         o.tuning_applied
     );
     match &o.first {
-        None => println!(
+        None => say!(
             "commands and telemetry match the recording bit for bit ({} cycles; wall-clock stamps excepted)",
             o.cycles
         ),
-        Some(d) => println!(
+        Some(d) => say!(
             "DIFFERS in {} of {} cycles; first at {d}",
-            o.differing_cycles, o.cycles
+            o.differing_cycles,
+            o.cycles
         ),
     }
     if cli.config.is_none() {
@@ -432,9 +441,9 @@ fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
         &format!("{} (open-loop replay)", sc.name),
         &out.join(crate::analysis::FIGURES_DIR),
     )?;
-    println!("wrote {}", mcap.display());
+    say!("wrote {}", mcap.display());
     for f in figs {
-        println!("wrote {}", f.display());
+        say!("wrote {}", f.display());
     }
     Ok(0)
 }

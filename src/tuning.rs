@@ -4,6 +4,14 @@
 //! controller validates them together (a refusal changes nothing), applies them at one
 //! cycle boundary and answers with that cycle. `tune get` prints the values in force.
 
+/// Prints a line to stdout, ignoring a closed pipe (`| head`) instead of panicking.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
 use anyhow::{Context, bail};
 use iceoryx2::prelude::PortFactory;
 use msr_shared::services::{ServiceNames, create_node};
@@ -156,13 +164,13 @@ fn run(cli: &TuneCli) -> anyhow::Result<u8> {
     let r = request(&cli.instance, &req, timeout).context("live tuning")?;
     match (&cli.action, r.status) {
         (TuneAction::Get, status::OK) => {
-            println!("cycle {}", r.effective_cycle);
-            print!("{}", format_values(&r));
+            say!("cycle {}", r.effective_cycle);
+            say!("{}", format_values(&r).trim_end());
             Ok(0)
         }
         (TuneAction::Set { .. }, status::OK) => {
-            println!("applied at cycle {}", r.effective_cycle);
-            print!("{}", format_values(&r));
+            say!("applied at cycle {}", r.effective_cycle);
+            say!("{}", format_values(&r).trim_end());
             Ok(0)
         }
         (_, status::REJECTED) => {

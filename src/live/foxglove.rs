@@ -9,6 +9,14 @@
 //! One thread serves every client with non-blocking sockets; a client that cannot keep up
 //! loses messages (its write buffer is bounded), the bench never waits for it.
 
+/// Prints a line to stdout, ignoring a closed pipe (`| head`) instead of panicking.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
 use super::{TapSink, Taps, is_final};
 use crate::mcap_io::cdr::CdrWriter;
 use crate::mcap_io::schemas::{
@@ -375,7 +383,7 @@ impl Drop for LiveServer {
 /// `msr-hil live` entry point. Returns the exit code.
 pub fn main(cli: &LiveCli, stop: Arc<AtomicBool>) -> u8 {
     let r = bind(cli.port).and_then(|l| {
-        println!(
+        say!(
             "live: Foxglove WebSocket on ws://{} (instance {})",
             l.local_addr()?,
             cli.instance
@@ -390,9 +398,11 @@ pub fn main(cli: &LiveCli, stop: Arc<AtomicBool>) -> u8 {
     });
     match r {
         Ok(s) => {
-            println!(
+            say!(
                 "live: stopped; {} client(s), {} messages sent, {} dropped",
-                s.clients, s.sent, s.dropped
+                s.clients,
+                s.sent,
+                s.dropped
             );
             0
         }

@@ -2,6 +2,14 @@
 //! second with plain ANSI escapes on a terminal, or printed as one plain line per refresh
 //! when the output is not a terminal. Ends on Ctrl-C or when the run ends.
 
+/// Prints a line to stdout, ignoring a closed pipe (`| head`) instead of panicking.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
 use super::{TapSink, Taps, is_final};
 use msr_shared::wire::EventRecord;
 use msr_shared::wire::{ControllerStatus, ControllerTelemetry, PlantTruth};
@@ -195,11 +203,11 @@ pub fn run(cli: &WatchCli, stop: &AtomicBool) -> anyhow::Result<u8> {
             }
         }
         if finishing {
-            println!("watch: the run has ended");
+            say!("watch: the run has ended");
             return Ok(0);
         }
         if quit {
-            println!("watch: interrupted");
+            say!("watch: interrupted");
             return Ok(0);
         }
         std::thread::sleep(Duration::from_millis(10));
