@@ -381,3 +381,63 @@ fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
+    let inst = instance("tune-rt");
+    let dir = temp_dir("tune-rt");
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let bench = spawn(
+        "msr-hil",
+        &[
+            "run",
+            "--mode",
+            "realtime",
+            "--no-rt",
+            "--quiet",
+            "--duration",
+            "4",
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+    );
+    let (code, got, err) = tune(&inst, &["set", "k2=0.7", "limit=50,12"]);
+    assert_eq!(code, 0, "{got}{err}");
+    let cycle: u64 = got
+        .lines()
+        .find_map(|l| l.strip_prefix("applied at cycle "))
+        .and_then(|c| c.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no ack cycle in {got}"));
+    let (code, got, err) = tune(&inst, &["set", "limit=50,21"]);
+    assert_eq!(
+        code, 1,
+        "raising above the configured 15 N·m must be refused: {got}{err}"
+    );
+    let b = wait_timeout(bench, Duration::from_secs(60));
+    let (bout, berr) = text(&b);
+    assert!(bout.contains("run folder"), "{bout}\n{berr}");
+    let mcap = out.join("run.mcap");
+    let data = read_run(&mcap).expect("run.mcap");
+    let ev: Vec<&serde_json::Value> = data
+        .events
+        .iter()
+        .filter(|e| e["kind"] == "tuning")
+        .collect();
+    assert_eq!(ev.len(), 1, "{ev:?}");
+    assert_eq!(ev[0]["cycle"].as_u64(), Some(cycle));
+    assert_eq!(ev[0]["changes"]["k2"].as_f64(), Some(0.7));
+    // The saturation in force from that cycle on is the lowered one.
+    assert!(
+        data.controller[cycle as usize..]
+            .iter()
+            .all(|t| t.tau_applied[0].abs() <= 50.0 && t.tau_applied[1].abs() <= 12.0)
+    );
+    // A realtime run replays exactly too (held frames and overruns are reproduced).
+    let sc = data.scenario.clone().expect("scenario");
+    let o = msr_hil::replay::replay(&data, &sc, true).expect("replay");
+    assert_eq!((o.tuning_applied, o.first), (1, None));
+    let _ = std::fs::remove_dir_all(&dir);
+}
