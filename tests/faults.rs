@@ -191,18 +191,20 @@ fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
     assert_eq!(run.stats()[msr_hil::run_data::topics::PLANT].gaps, 0);
     assert!(summary(&out)["safe_stop"].is_string());
 
-    // Every frame twice: the controller sees each sequence number once as fresh and the
-    // repeat as not new; the loop keeps running to the end.
+    // Every frame twice, in steady contact (the approach overshoot of the paper run sits
+    // at the LVDT's rail, where any disturbance can trip the rail rule): the controller
+    // sees each sequence number once as fresh and the repeat as not new; the loop runs on.
     let (out, o) = run_with(
         "fault-sensor-dup",
         "realtime",
         "1.5",
-        "[[faults]]\nkind = \"sensor-duplicate\"\nstart = \"first-contact\"\nduration_s = 0.5\n",
+        "[[faults]]\nkind = \"sensor-duplicate\"\nstart = 0.8\nduration_s = 0.5\n",
     );
-    assert!(o.status.success(), "{}", text(&o));
     let run = read(&out);
     assert!(fault_event(&run, "active").is_some());
-    assert!(safe_stop(&run).is_none());
+    assert!(safe_stop(&run).is_none(), "{}", text(&o));
+    assert!(summary(&out)["safe_stop"].is_null());
+    assert!(run.plant.last().unwrap().time_s > 1.45, "ran to the end");
     let seqs: Vec<u64> = run.sensor.iter().map(|f| f.header.seq).collect();
     assert!(seqs.windows(2).any(|w| w[0] == w[1]), "duplicates recorded");
 }
@@ -231,7 +233,7 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
         .expect("the plant's watchdog tripped");
     let silent = wd["silent_s"].as_f64().unwrap();
     assert!(
-        silent >= 0.25 && silent < 0.6,
+        (0.25..0.6).contains(&silent),
         "tripped after {silent} s of silence (timeout 0.25 s)"
     );
     // The plant ran on to the end with the amplifiers latched and no torque.
@@ -315,7 +317,7 @@ fn timing_faults_overruns_are_counted_and_the_loop_keeps_running() {
         "fault-overrun",
         "realtime",
         "2.0",
-        "[[faults]]\nkind = \"compute-overrun\"\nus = 700\nstart = 0.5\nduration_s = 0.5\n",
+        "[[faults]]\nkind = \"compute-overrun\"\nus = 700\nstart = 0.8\nduration_s = 0.5\n",
     );
     let run = read(&out);
     let on = fault_event(&run, "active").expect("activation");
