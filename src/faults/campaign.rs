@@ -2,9 +2,10 @@
 //! each, and a table of what the system did (`faults.md`, `faults.json`).
 //!
 //! Sensor and amplifier faults run in lockstep (deterministic); link, process and timing
-//! faults in realtime (they are about time). Plant-side faults start 50 ms after first
-//! contact, bench-side ones 0.35 s after the controller started (first contact is at
-//! ≈ 0.30 s); each lasts 1 s (stalls 0.5 s, restart 0.1 s) in a 2.5 s run.
+//! faults in realtime (they are about time). Faults that break a channel start 50 ms
+//! after first contact (≈ 0.30 s), degradations ([`degradation`]) in steady contact at
+//! 1.0 s, bench-side ones 0.35 s after the controller started; each lasts 1 s (stalls
+//! 0.5 s, restart 0.1 s) in a 2.5 s run.
 //!
 //! Per run, from run.mcap alone: the activation (the first fault event), the detection
 //! (the first safe-stop telemetry, plant watchdog trip or counted overrun at or after the
@@ -91,6 +92,32 @@ pub fn entries() -> Vec<Entry> {
     ]
 }
 
+/// Faults that degrade rather than break (noise, bias, delays, gain): the campaign starts
+/// them in steady contact (1.0 s), because the paper run's approach overshoot takes the
+/// mass to the LVDT's rail (peak |em| ≈ 46 mm, the rail is 45.8 mm beyond xmd), where any
+/// disturbance can prolong the rail period past `lvdt_rail_max_cycles` and the rail rule,
+/// not the fault, would end the run.
+pub fn degradation(kind: FaultKind) -> bool {
+    use FaultKind::*;
+    matches!(
+        kind,
+        ResolverNoise
+            | LvdtBias
+            | LvdtNoise
+            | AmpDerate
+            | AmpGain
+            | AmpDelay
+            | SensorDelay
+            | SensorDuplicate
+            | SensorReorder
+            | CommandDrop
+            | CommandDelay
+            | CommandDuplicate
+            | CommandReorder
+            | ComputeOverrun
+    )
+}
+
 /// The scenario overrides of an entry: its `[[faults]]` table.
 pub fn overrides(e: &Entry) -> String {
     let (start, duration) = match e.kind {
@@ -98,6 +125,7 @@ pub fn overrides(e: &Entry) -> String {
         FaultKind::ControllerRestart => ("0.35", Some(0.1)),
         FaultKind::ControllerKill | FaultKind::PlantKill => ("0.35", None),
         k if k.target() == FaultTarget::Bench => ("0.35", Some(1.0)),
+        k if degradation(k) => ("1.0", Some(1.0)),
         _ => ("\"first-contact\"\ndelay_s = 0.05", Some(1.0)),
     };
     let mut s = format!(
