@@ -266,6 +266,21 @@ fn handle(
             return (r, None);
         }
     };
+    // The change is recorded as one event: refuse a change whose event would not fit.
+    let changed = changed_values(&s.state, &next);
+    let probe = event(
+        "controller",
+        "tuning",
+        json!({"cycle": u64::MAX, "changes": Value::Object(changed.clone())}),
+    );
+    if probe.len as usize >= msr_shared::wire::EVENT_TEXT_LEN {
+        let why = format!(
+            "{} changes do not fit in one recorded event; split them into several sets",
+            changed.len()
+        );
+        refuse(&mut r, status::REJECTED, why, s);
+        return (r, None);
+    }
     if !s.mailbox.post(&next) {
         refuse(
             &mut r,
@@ -294,16 +309,8 @@ fn handle(
         );
         return (r, None);
     };
-    let before = s.state.to_values();
     s.state = next;
-    let after = next.to_values();
-    let mut changed = Map::new();
-    for i in 0..PARAM_COUNT {
-        if before[i].to_bits() != after[i].to_bits() {
-            changed.insert(PARAMS[i].to_string(), json!(after[i]));
-        }
-    }
-    r.values = after;
+    r.values = next.to_values();
     r.effective_cycle = cycle;
     r.set_message(&format!("applied at cycle {cycle}"));
     let ev = event(
@@ -312,4 +319,16 @@ fn handle(
         json!({"cycle": cycle, "changes": Value::Object(changed)}),
     );
     (r, Some(ev))
+}
+
+/// The parameters whose bits differ between two states, with their new values.
+fn changed_values(before: &TuningState, after: &TuningState) -> Map<String, Value> {
+    let (b, a) = (before.to_values(), after.to_values());
+    let mut changed = Map::new();
+    for i in 0..PARAM_COUNT {
+        if b[i].to_bits() != a[i].to_bits() {
+            changed.insert(PARAMS[i].to_string(), json!(a[i]));
+        }
+    }
+    changed
 }
