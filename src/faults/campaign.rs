@@ -309,6 +309,11 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
         (false, _, Some(m)) => d.1 >= m,
         _ => false,
     };
+    // A safe stop before the activation belongs to the run, not to the fault.
+    let early = det
+        .iter()
+        .find(|d| d.2.starts_with("controller safe stop") && !after(d))
+        .map(|d| d.2.clone());
     det.retain(after);
     let latency = |d: &(f64, u64, String)| match (lockstep, t_a, mono_a) {
         (true, Some(a), _) => (d.0 - a).max(0.0),
@@ -322,7 +327,9 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
         row.latency_ms = Some(lat * 1e3);
         row.latency_cycles = Some((lat / period).round());
     }
-    row.response = if det.is_empty() {
+    row.response = if let Some(e) = early {
+        format!("{e} BEFORE the fault (the run, not the fault)")
+    } else if det.is_empty() {
         "rode through (degradation measured)".into()
     } else {
         det.iter()
