@@ -482,7 +482,9 @@ pub struct SafetyConfig {
     /// Consecutive cycles an LVDT reading may sit on a rail (the mass beyond the sensor's
     /// ±50.8 mm range) before the adaptive law safe-stops. A jump onto a rail (open
     /// circuit) is caught at once by the mass-speed check. The PD law does not use xm and
-    /// ignores the rail.
+    /// ignores the rail. Default 400 (0.2 s at 2 kHz): the paper run's impact overshoot
+    /// reaches the top rail (about 46 mm past xmd against 45.8 mm of range) for tens of
+    /// milliseconds in realtime runs, and that must not stop the experiment.
     pub lvdt_rail_max_cycles: u32,
     /// Overrun handling.
     pub overrun_policy: OverrunPolicy,
@@ -498,7 +500,7 @@ impl Default for SafetyConfig {
             max_joint_speed_rad_s: 20.0,
             max_mass_speed_m_s: 5.0,
             min_abs_sin_q2: 0.05,
-            lvdt_rail_max_cycles: 100,
+            lvdt_rail_max_cycles: 400,
             overrun_policy: OverrunPolicy::Count,
             max_overruns: 100,
         }
