@@ -39,6 +39,17 @@ enum Cmd {
     /// Live tuning of a running controller: `tune --instance NAME set k2=0.8 limit=40,10`, `tune --instance NAME get`.
     Tune(msr_hil::tuning::TuneCli),
     /// Replay a run.mcap offline (open loop) through the controller and compare bit for bit.
+    ///
+    /// Feeds the recorded sensor frames, in the order the controller used them, through the
+    /// controller's cycle engine and compares every command and telemetry field with the
+    /// recording, bit for bit (wall-clock `*_ns` stamps excepted). A lockstep run must match
+    /// exactly; otherwise it names the first cycle that differs and by how much (exit 1).
+    /// With --config (what-if gains) it writes replay.mcap and figures of recorded vs
+    /// replayed errors and torques.
+    ///
+    /// The replay is OPEN LOOP: the recorded frames do not react to the replayed torques,
+    /// so a what-if shows what the controller would have commanded on the same
+    /// measurements, not how the robot would have moved.
     Replay(msr_hil::replay::ReplayCli),
     /// Terminal dashboard of a running bench (rates, overruns, contact, errors, torques, faults).
     Watch(msr_hil::live::watch::WatchCli),

@@ -328,16 +328,6 @@ pub fn compare_runs(a: &RunData, b: &RunData) -> Option<(String, usize, FieldDif
 
 /// Command line of `msr-hil replay`.
 #[derive(Debug, clap::Args)]
-#[command(
-    long_about = "Replay a recorded run offline through the controller's cycle engine and \
-compare it with the recording, bit for bit (wall-clock stamps excepted). A lockstep run must \
-match exactly; the command says so or names the first cycle that differs and by how much.\n\n\
-With --config (what-if gains), writes the replayed torques and errors as replay.mcap and \
-figures of original vs replayed side by side.\n\n\
-The replay is OPEN LOOP: the recorded sensor frames do not react to the replayed torques, so \
-a what-if shows what the controller would have commanded on the same measurements, not how \
-the robot would have moved."
-)]
 pub struct ReplayCli {
     /// The run.mcap to replay.
     pub mcap: PathBuf,
