@@ -76,6 +76,12 @@ enum Cmd {
         /// Instance of the ping-pong services.
         #[arg(long)]
         instance: String,
+        /// SCHED_FIFO priority (0: SCHED_OTHER).
+        #[arg(long, default_value_t = 0)]
+        priority: u8,
+        /// CPU to pin to.
+        #[arg(long)]
+        cpu: Option<usize>,
     },
 }
 
@@ -267,7 +273,19 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Cmd::PingPongPeer { instance } => match msr_hil::latency::pingpong::run_peer(&instance) {
+        Cmd::PingPongPeer {
+            instance,
+            priority,
+            cpu,
+        } => match msr_hil::latency::pingpong::run_peer(
+            &instance,
+            &msr_shared::config::RtConfig {
+                priority,
+                cpu,
+                lock_memory: true,
+                dma_latency: false,
+            },
+        ) {
             Ok(_) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("msr-hil ping-pong-peer: {e:#}");

@@ -146,9 +146,10 @@ fn latency_command_measures_bench_os_and_ipc() {
     }
     for p in &run.plant {
         if p.command_seq != u64::MAX && p.command_applied_ns != 0 {
-            // A command never acts before it was computed from its sample, nor before sent.
+            // A command never acts before its sample, nor before it was sent. (Its pickup
+            // stamp is the plant wake that drained it, which may precede the send.)
             assert!(p.command_applied_ns >= p.command_sample_ns);
-            assert!(p.command_received_ns >= p.command_sent_ns);
+            assert!(p.command_applied_ns >= p.command_sent_ns);
         }
     }
     let png = std::fs::read(out.join("latency.png")).expect("latency.png");

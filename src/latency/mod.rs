@@ -270,8 +270,13 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
         "latency: iceoryx2 ping-pong, {} round trips ...",
         args.pings
     );
-    let pp = pingpong::measure(args.pings, &args.out.join("ping-pong-peer.log"))
-        .context("the raw iceoryx2 ping-pong failed");
+    let pp = pingpong::measure(
+        args.pings,
+        &args.out.join("ping-pong-peer.log"),
+        &sc.rt.plant,
+        &sc.rt.controller,
+    )
+    .context("the raw iceoryx2 ping-pong failed");
     let rep = report::Report::new(args, rate, &bench, &cyc, &pp);
     rep.print();
     rep.write(&args.out)

@@ -3,7 +3,8 @@
 //! peer (`msr-hil ping-pong-peer`, a hidden subcommand) answers each frame with a
 //! [`Command`] echoing its `seq`. Both wait by busy-polling briefly, then yielding, so the
 //! figures are the pure transport (no timer, no wake-up) and neither side burns a core for
-//! longer than the burst of pings (a few tens of milliseconds).
+//! longer than the burst of pings (a few tens of milliseconds). The peer runs with the
+//! controller's priority and core, the pinger with the plant's, as the bench does.
 //!
 //! Per ping, from CLOCK_MONOTONIC stamps (system-wide, so they compare across processes):
 //! round trip = reply received − frame sent; sensor one-way = peer read − frame sent;
@@ -13,7 +14,7 @@ use crate::bench::launch::{ChildProc, sibling};
 use anyhow::bail;
 use iceoryx2::prelude::PortFactory;
 use msr_shared::clock::monotonic_ns;
-use msr_shared::config::TimeMode;
+use msr_shared::config::{RtConfig, TimeMode};
 use msr_shared::histogram::Histogram;
 use msr_shared::services::{
     BenchServices, HOT_BUFFER, ServiceNames, create_node, publisher, subscriber,
@@ -70,8 +71,11 @@ fn wait_for<T>(timeout_ns: u64, mut poll: impl FnMut() -> Option<T>) -> Option<T
 }
 
 /// The peer: answers every frame of `instance` with a command until an END_OF_RUN frame
-/// or [`PEER_IDLE_TIMEOUT_NS`] without a frame.
-pub fn run_peer(instance: &str) -> anyhow::Result<u64> {
+/// or [`PEER_IDLE_TIMEOUT_NS`] without a frame, with the real-time settings `rt` (as the
+/// controller's).
+pub fn run_peer(instance: &str, rt: &RtConfig) -> anyhow::Result<u64> {
+    let (report, _guard) = msr_shared::rt::apply(rt, true);
+    eprintln!("ping-pong-peer: {}", report.line());
     let names = ServiceNames::new(instance)?;
     let node = create_node(&format!("ping-pong-peer-{instance}"))?;
     let services = BenchServices::open(&node, &names, TimeMode::Realtime)?;
@@ -115,9 +119,41 @@ pub fn run_peer(instance: &str) -> anyhow::Result<u64> {
     }
 }
 
-/// Runs `pings` round trips against a freshly spawned peer on a private instance. The
-/// peer's output goes to `log`.
-pub fn measure(pings: u64, log: &Path) -> anyhow::Result<PingPong> {
+/// The peer's command-line arguments for `rt`.
+fn rt_args(rt: &RtConfig) -> Vec<String> {
+    let mut a = vec!["--priority".to_string(), rt.priority.to_string()];
+    if let Some(c) = rt.cpu {
+        a.extend(["--cpu".to_string(), c.to_string()]);
+    }
+    a
+}
+
+/// Runs `pings` round trips against a freshly spawned peer on a private instance: the
+/// peer with the controller's real-time settings `peer_rt`, the pinger (a thread of its
+/// own) with the plant's, `ping_rt`, so both legs run as the bench's do. The peer's output
+/// goes to `log`.
+pub fn measure(
+    pings: u64,
+    log: &Path,
+    ping_rt: &RtConfig,
+    peer_rt: &RtConfig,
+) -> anyhow::Result<PingPong> {
+    let ping_rt = ping_rt.clone();
+    let peer_rt = peer_rt.clone();
+    let log = log.to_path_buf();
+    std::thread::Builder::new()
+        .name("ping-pong".into())
+        .spawn(move || measure_here(pings, &log, &ping_rt, &peer_rt))?
+        .join()
+        .map_err(|_| anyhow::anyhow!("the ping-pong thread panicked"))?
+}
+
+fn measure_here(
+    pings: u64,
+    log: &Path,
+    ping_rt: &RtConfig,
+    peer_rt: &RtConfig,
+) -> anyhow::Result<PingPong> {
     let instance = format!(
         "pp{}-{}",
         std::process::id(),
@@ -129,12 +165,15 @@ pub fn measure(pings: u64, log: &Path) -> anyhow::Result<PingPong> {
     let frames = publisher(&services.sensor, TimeMode::Realtime, &names.sensor())?;
     let replies = subscriber(&services.command, HOT_BUFFER, &names.command())?;
     let exe = sibling("msr-hil")?;
-    let args = vec![
+    let mut args = vec![
         "ping-pong-peer".to_string(),
         "--instance".into(),
         instance.clone(),
     ];
+    args.extend(rt_args(peer_rt));
     let mut peer = ChildProc::spawn("ping-pong-peer", &exe, &args, log)?;
+    // Only now: the peer must not inherit this thread's CPU pinning.
+    let (_report, _guard) = msr_shared::rt::apply(ping_rt, true);
     let result = pinger(pings, &services, &frames, &replies, &mut peer);
     // Tell the peer to stop, whatever happened.
     let end = SensorFrame {
