@@ -14,7 +14,7 @@
 //!    substep is not yet due (sent during the last, unfinished substep) is held, with the
 //!    queue behind it, until the next wake. So a command never acts before it was sent.
 //!    `command_applied_ns` is that substep's start instant on the plant's clock,
-//!    `command_received_ns` the wake that took it from the queue;
+//!    `command_received_ns` the instant this wake took it from the queue;
 //! 2. if the watchdog's deadline (last command + timeout) has passed and no command is
 //!    held, integrates up to the substep that starts at the deadline and trips it there
 //!    (amplifiers latched, event), so the torque stops at the emulated instant of the trip
@@ -94,7 +94,9 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
             let (c, received_ns) = match held.take() {
                 Some(h) => h,
                 None => match s.ports.next_command() {
-                    Ok(Some(c)) => (c, now),
+                    // Stamped as it leaves the queue: a command sent during this wake,
+                    // after `now`, must not look received before it was sent.
+                    Ok(Some(c)) => (c, monotonic_ns()),
                     Ok(None) => break,
                     Err(_) => {
                         s.summary.receive_errors += 1;
