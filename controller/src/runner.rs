@@ -83,11 +83,8 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     };
     rt::prefault_stack::<{ 256 * 1024 }>();
     let period_ns = secs_to_ns(sc.timing.control_period_s);
-    ports.event(
-        "start",
-        json!({"mode": mode.name(), "law": sc.controller.law.name(), "rate_hz": sc.timing.control_rate_hz(),
-               "instance": opts.instance, "rt": report.to_json(), "rt_line": report.line()}),
-    );
+    ports.event("start", start_fields(sc, &opts.instance));
+    ports.event("rt", report.to_json());
 
     let mut engine = CycleEngine::new(&sc.controller, sc.timing.control_period_s);
     let mut frame = SensorFrame::default();
@@ -334,6 +331,13 @@ fn finish(
     }
 }
 
+/// The fields of the controller's start event. The RT settings obtained go in an event
+/// of their own (`rt`), so that each fits its 480-byte record whatever the strings.
+fn start_fields(sc: &Scenario, instance: &str) -> serde_json::Value {
+    json!({"mode": sc.mode.name(), "law": sc.controller.law.name(), "rate_hz": sc.timing.control_rate_hz(),
+           "instance": instance})
+}
+
 /// A human-readable reason for a final status.
 pub fn detail_text(status: ControllerStatus, detail: StopDetail) -> String {
     let what = match status {
@@ -354,5 +358,37 @@ pub fn detail_text(status: ControllerStatus, detail: StopDetail) -> String {
         StopDetail::Amplifier(s) => format!("{what}: status words {:#x}, {:#x}", s[0], s[1]),
         StopDetail::Stale(n) => format!("{what} for {n} cycles"),
         StopDetail::Overruns(n) => format!("{what}: {n}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use msr_shared::events::event;
+
+    #[test]
+    fn start_event_fits_its_record_in_the_worst_case() {
+        let sc = Scenario::builtin("paper").unwrap();
+        let report = RtReport {
+            fifo_priority: None,
+            fifo_error: Some(
+                "not used in lockstep (spin-waits must not starve the recorder)".into(),
+            ),
+            memory_locked: false,
+            mlock_error: Some("Cannot allocate memory (os error 12)".into()),
+            cpu: None,
+            cpu_error: Some("CPU 1023 does not exist (this box has 2)".into()),
+            dma_latency_held: false,
+            kernel: "6.18.44-fc-v1607-a-rather-long-vendor-suffix".into(),
+            preempt_rt: false,
+        };
+        let e = event("controller", "start", start_fields(&sc, &"x".repeat(64)));
+        let v: serde_json::Value =
+            serde_json::from_str(e.text()).expect("the start event is whole JSON");
+        assert_eq!(v["law"], "adaptive");
+        let e = event("controller", "rt", report.to_json());
+        let v: serde_json::Value =
+            serde_json::from_str(e.text()).expect("the rt event is whole JSON");
+        assert_eq!(v["cpu_error"], "CPU 1023 does not exist (this box has 2)");
     }
 }
