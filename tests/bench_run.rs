@@ -40,35 +40,12 @@ fn run_lockstep(test: &str, scenario: &str) -> (std::path::PathBuf, std::process
     (out, o)
 }
 
-const KEYS: &[&str] = &[
-    "scenario",
-    "mode",
-    "controller",
-    "duration_s",
-    "control_rate_hz",
-    "cycles",
-    "first_contact_s",
-    "contact_fraction_last_2s",
-    "em_peak_m",
-    "er1_peak_m",
-    "er2_peak_m",
-    "theta_dk_final",
-    "impact_force_peak_n",
-    "torque_computed_peak_nm",
-    "torque_applied_peak_nm",
-    "deadline_misses",
-    "safe_stop",
-    "recorded_messages",
-    "dropped_messages",
-    "latency_ns",
-];
-
 #[test]
 fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
     let (out, o) = run_lockstep("bench-paper", "paper");
     assert!(o.status.success(), "msr-hil run failed:\n{}", text(&o));
     let s = summary(&out);
-    for k in KEYS {
+    for k in msr_hil::analysis::summary::REQUIRED_KEYS {
         assert!(s.get(*k).is_some(), "summary.json lacks `{k}`: {s}");
     }
     for k in ["wake_lateness", "compute", "sensor_to_command"] {

@@ -15,6 +15,30 @@ use std::collections::{BTreeMap, BTreeSet};
 /// Length of the steady-state window at the end of the run, s.
 pub const STEADY_WINDOW_S: f64 = 2.0;
 
+/// The keys issue #4 requires in every `summary.json` (the summary has more).
+pub const REQUIRED_KEYS: [&str; 20] = [
+    "scenario",
+    "mode",
+    "controller",
+    "duration_s",
+    "control_rate_hz",
+    "cycles",
+    "first_contact_s",
+    "contact_fraction_last_2s",
+    "em_peak_m",
+    "er1_peak_m",
+    "er2_peak_m",
+    "theta_dk_final",
+    "impact_force_peak_n",
+    "torque_computed_peak_nm",
+    "torque_applied_peak_nm",
+    "deadline_misses",
+    "safe_stop",
+    "recorded_messages",
+    "dropped_messages",
+    "latency_ns",
+];
+
 /// serde_json writes a non-finite `f64` as `null`; these read such a `null` back as NaN,
 /// so a summary of a run whose law blew up (NaN estimates) still round-trips.
 mod lenient {

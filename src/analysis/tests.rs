@@ -139,28 +139,7 @@ fn summary_json_is_deterministic_and_has_every_key() {
     let b = summary().to_json_pretty().unwrap();
     assert_eq!(a, b);
     let v: serde_json::Value = serde_json::from_str(&a).unwrap();
-    for key in [
-        "scenario",
-        "mode",
-        "controller",
-        "duration_s",
-        "control_rate_hz",
-        "cycles",
-        "first_contact_s",
-        "contact_fraction_last_2s",
-        "em_peak_m",
-        "er1_peak_m",
-        "er2_peak_m",
-        "theta_dk_final",
-        "impact_force_peak_n",
-        "torque_computed_peak_nm",
-        "torque_applied_peak_nm",
-        "deadline_misses",
-        "safe_stop",
-        "recorded_messages",
-        "dropped_messages",
-        "latency_ns",
-    ] {
+    for key in super::summary::REQUIRED_KEYS {
         assert!(v.get(key).is_some(), "missing key {key}");
     }
     for lat in ["wake_lateness", "compute", "sensor_to_command"] {
