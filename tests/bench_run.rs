@@ -46,7 +46,7 @@ fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
     assert!(o.status.success(), "msr-hil run failed:\n{}", text(&o));
     let s = summary(&out);
     for k in msr_hil::analysis::summary::REQUIRED_KEYS {
-        assert!(s.get(*k).is_some(), "summary.json lacks `{k}`: {s}");
+        assert!(s.get(k).is_some(), "summary.json lacks `{k}`: {s}");
     }
     for k in ["wake_lateness", "compute", "sensor_to_command"] {
         for p in ["p50", "p99", "p999", "max"] {
