@@ -181,7 +181,14 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
 
     // A live Foxglove client while the run is going.
     let t = foxglove_session(port);
-    assert!(t.header.seq > 0 && t.tau_applied[0].is_finite());
+    // A real telemetry sample of the running controller (seq 0 is a valid first cycle, so
+    // check the decoded status and torque instead).
+    assert_eq!(
+        msr_shared::wire::ControllerStatus::from_code(t.status),
+        Some(msr_shared::wire::ControllerStatus::Running),
+        "{t:?}"
+    );
+    assert!(t.tau_applied[0].is_finite() && t.tau_applied[1].is_finite());
 
     let (code, got, err) = tune(&inst, &["set", "k3=300,170"]);
     assert_eq!(code, 0, "{got}{err}");
