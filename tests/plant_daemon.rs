@@ -3,8 +3,13 @@
 //! agreement with the pure model, the command watchdog, restart after SIGKILL, SIGTERM,
 //! and refusal of bad configuration.
 //!
-//! The daemon is not a binary of this package, so `cargo test` does not build it: run
-//! `cargo build -p plant-daemon` (same profile) first. Each test uses its own instance.
+//! The daemon is not a binary of this package; `cargo test --workspace` builds it for
+//! plant-daemon's own tests (`plant-daemon/tests/binary.rs`). Each test uses its own
+//! instance.
+
+mod common;
+
+use common::{instance, text, wait_timeout as wait_exit};
 
 use msr_shared::config::{Scenario, TimeMode};
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
@@ -16,74 +21,18 @@ use msr_shared::wire::{
 };
 use plant_daemon::model::{PlantModel, State};
 use std::path::PathBuf;
-use std::process::{Child, Command as Process, Output, Stdio};
+use std::process::{Child, Output};
 use std::time::{Duration, Instant};
 
 type Sub<T> = iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>;
 type Pub<T> = iceoryx2::port::publisher::Publisher<Ipc, T, ()>;
 
-fn plant_bin() -> PathBuf {
-    // target/<profile>/deps/plant_daemon-<hash> → target/<profile>/plant-daemon
-    let exe = std::env::current_exe().expect("current_exe");
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .expect("target dir")
-        .to_path_buf();
-    let bin = dir.join("plant-daemon");
-    assert!(
-        bin.is_file(),
-        "{} is missing: build it first with `cargo build -p plant-daemon` (same --release \
-         flag as this test) or run `cargo test --workspace`, which builds it for \
-         plant-daemon's own tests",
-        bin.display()
-    );
-    bin
-}
-
-fn instance(test: &str) -> String {
-    format!("pd-{test}-{}", std::process::id())
-}
-
 fn spawn(args: &[&str]) -> Child {
-    Process::new(plant_bin())
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("cannot start plant-daemon")
+    common::spawn("plant-daemon", args)
 }
 
 fn run_to_end(args: &[&str]) -> Output {
     wait_exit(spawn(args), Duration::from_secs(20))
-}
-
-/// Waits for `child` to exit; kills it and fails the test if it overstays.
-fn wait_exit(mut child: Child, timeout: Duration) -> Output {
-    let start = Instant::now();
-    while child.try_wait().expect("try_wait").is_none() {
-        if start.elapsed() > timeout {
-            let _ = child.kill();
-            let out = child.wait_with_output().expect("wait");
-            panic!(
-                "plant-daemon did not exit within {timeout:?}\nstdout: {}\nstderr: {}",
-                String::from_utf8_lossy(&out.stdout),
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    child.wait_with_output().expect("wait")
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "status {:?}\nstdout: {}\nstderr: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
 }
 
 /// The test's side of the bench: controller and recorder ports. The sensor subscriber is

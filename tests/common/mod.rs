@@ -80,10 +80,11 @@ pub fn wait_timeout(child: Child, timeout: Duration) -> Output {
     }
 }
 
-/// Text of an output (stdout + stderr) for assertions and messages.
+/// Text of an output (exit status, stdout, stderr) for assertions and messages.
 pub fn text(o: &Output) -> String {
     format!(
-        "{}{}",
+        "status {:?}\nstdout: {}\nstderr: {}",
+        o.status,
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     )
