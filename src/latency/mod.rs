@@ -93,50 +93,19 @@ pub fn periods_for_rate(rate_hz: f64) -> (f64, f64) {
     (t, t.min(MAX_PLANT_PERIOD_S))
 }
 
-/// The `rt` report a process put in its events (`start` with an `rt` object, or `rt`).
-/// The controller's start event can exceed the 480-byte event record and arrive
-/// truncated (recorded as a string); its `rt` object, which comes before the cut, is then
-/// taken from the text (the controller's is the start event with a `law`).
+/// The `rt` report a process put in its events: a `start` event with an `rt` object, or
+/// an `rt` event of its own (the controller always sends one; the plant daemon when the
+/// report does not fit its start event).
 fn rt_of(events: &[Value], source: &str) -> Value {
-    let whole = events
+    events
         .iter()
         .filter(|e| e.get("source").and_then(Value::as_str) == Some(source))
         .find_map(|e| match e.get("kind").and_then(Value::as_str) {
             Some("start") => e.get("rt").filter(|r| r.is_object()).cloned(),
             Some("rt") => Some(e.clone()),
             _ => None,
-        });
-    if let Some(v) = whole {
-        return v;
-    }
-    if source != "controller" {
-        return Value::Null;
-    }
-    events
-        .iter()
-        .filter_map(Value::as_str)
-        .filter(|t| t.contains("\"kind\":\"start\"") && t.contains("\"law\":"))
-        .find_map(rt_from_truncated)
+        })
         .unwrap_or(Value::Null)
-}
-
-/// The `"rt":{...}` object inside a truncated JSON text, if it is complete.
-fn rt_from_truncated(text: &str) -> Option<Value> {
-    let start = text.find("\"rt\":{")? + 5;
-    let mut depth = 0usize;
-    for (i, ch) in text[start..].char_indices() {
-        match ch {
-            '{' => depth += 1,
-            '}' => {
-                depth -= 1;
-                if depth == 0 {
-                    return serde_json::from_str(&text[start..=start + i]).ok();
-                }
-            }
-            _ => {}
-        }
-    }
-    None
 }
 
 /// Runs the bench once in realtime at `rate_hz` for `duration_s` into `dir`.
@@ -307,17 +276,15 @@ mod tests {
     use serde_json::json;
 
     #[test]
-    fn rt_reports_are_found_whole_or_truncated() {
+    fn rt_reports_are_found_in_start_or_rt_events() {
         let events = vec![
             json!({"source": "plant-daemon", "kind": "start", "rt": {"fifo_priority": 70}}),
-            Value::String(
-                r#"{"instance":"x","kind":"start","law":"adaptive","rt":{"cpu":1,"fifo_priority":80,"kernel":"k"},"rt_line":"SCHED_FI"#
-                    .into(),
-            ),
+            json!({"source": "controller", "kind": "start", "law": "adaptive"}),
+            json!({"source": "controller", "kind": "rt", "cpu": 1, "fifo_priority": 80}),
         ];
         assert_eq!(rt_of(&events, "plant-daemon")["fifo_priority"], 70);
         assert_eq!(rt_of(&events, "controller")["fifo_priority"], 80);
-        assert!(rt_of(&events[..1], "controller").is_null());
+        assert!(rt_of(&events[..2], "controller").is_null());
     }
 
     #[test]
