@@ -13,7 +13,7 @@
 //! state. One RK4 substep is four [`PlantModel::derivative`] evaluations.
 
 use msr_shared::config::PlantConfig;
-use msr_shared::kinematics::{inverse_elbow_negative, jacobian, tip_position};
+use msr_shared::kinematics::{Trig, inverse_elbow_negative, jacobian, tip_position};
 
 /// Plant state `[q1, q2, q̇1, q̇2, xm, ẋm]` in rad, rad/s, m, m/s.
 pub type State = [f64; 6];
@@ -153,8 +153,9 @@ impl PlantModel {
         let (qd1, qd2) = (s[2], s[3]);
         let (xm, xmd) = (s[4], s[5]);
 
-        let xr = tip_position(q, l1, l2);
-        let j = jacobian(q, l1, l2);
+        let trig = Trig::new(q);
+        let xr = trig.tip_position(l1, l2);
+        let j = trig.jacobian(l1, l2);
         let delta = xr[0] - xm;
         let delta_d = j[0][0] * qd1 + j[0][1] * qd2 - xmd;
         let fm = contact_law(self.ki, self.ci, delta, delta_d);
@@ -163,7 +164,11 @@ impl PlantModel {
         let taud = [-j[0][0] * fm, -j[0][1] * fm];
 
         // C(q,q̇) q̇ with C = m2 (l1 l2 / 2) s2 [−q̇2, −(q̇1+q̇2); q̇1, 0] (R4).
-        let (s2, c2) = s[1].sin_cos();
+        // sin q2 and cos q2 from the terms already at hand (angle difference): one libm
+        // sin_cos less per evaluation, a quarter of the substep; equal to q2.sin_cos() to
+        // a few ulp.
+        let s2 = trig.s12 * trig.c1 - trig.c12 * trig.s1;
+        let c2 = trig.c12 * trig.c1 + trig.s12 * trig.s1;
         let k = self.m2 * 0.5 * l1 * l2 * s2;
         let cqd = [k * (-qd2 * qd1 - (qd1 + qd2) * qd2), k * qd1 * qd1];
 

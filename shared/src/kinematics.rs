@@ -1,23 +1,55 @@
 //! Planar two-link kinematics of MODEL.md §1.2, in plain arrays so both the plant and the
 //! controller (and the bench's analysis) evaluate exactly the same expressions.
 
+/// The sines and cosines of q1 and q1 + q2, computed once for the position and the
+/// Jacobian (the plant evaluates both four times per RK4 substep).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trig {
+    /// sin q1.
+    pub s1: f64,
+    /// cos q1.
+    pub c1: f64,
+    /// sin(q1 + q2).
+    pub s12: f64,
+    /// cos(q1 + q2).
+    pub c12: f64,
+}
+
+impl Trig {
+    /// The terms of `q`.
+    #[inline]
+    pub fn new(q: [f64; 2]) -> Self {
+        let (s1, c1) = q[0].sin_cos();
+        let (s12, c12) = (q[0] + q[1]).sin_cos();
+        Self { s1, c1, s12, c12 }
+    }
+
+    /// Tip position (R1), as [`tip_position`].
+    #[inline]
+    pub fn tip_position(&self, l1: f64, l2: f64) -> [f64; 2] {
+        [l1 * self.c1 + l2 * self.c12, l1 * self.s1 + l2 * self.s12]
+    }
+
+    /// Jacobian, as [`jacobian`].
+    #[inline]
+    pub fn jacobian(&self, l1: f64, l2: f64) -> [[f64; 2]; 2] {
+        [
+            [-l1 * self.s1 - l2 * self.s12, -l2 * self.s12],
+            [l1 * self.c1 + l2 * self.c12, l2 * self.c12],
+        ]
+    }
+}
+
 /// Tip position xr(q) = [l1 c1 + l2 c12, l1 s1 + l2 s12] (R1).
 #[inline]
 pub fn tip_position(q: [f64; 2], l1: f64, l2: f64) -> [f64; 2] {
-    let (s1, c1) = q[0].sin_cos();
-    let (s12, c12) = (q[0] + q[1]).sin_cos();
-    [l1 * c1 + l2 * c12, l1 * s1 + l2 * s12]
+    Trig::new(q).tip_position(l1, l2)
 }
 
 /// Jacobian J(q), row-major, so that ẋr = J q̇ (2).
 #[inline]
 pub fn jacobian(q: [f64; 2], l1: f64, l2: f64) -> [[f64; 2]; 2] {
-    let (s1, c1) = q[0].sin_cos();
-    let (s12, c12) = (q[0] + q[1]).sin_cos();
-    [
-        [-l1 * s1 - l2 * s12, -l2 * s12],
-        [l1 * c1 + l2 * c12, l2 * c12],
-    ]
+    Trig::new(q).jacobian(l1, l2)
 }
 
 /// Tip velocity ẋr = J(q) q̇.
