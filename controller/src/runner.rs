@@ -371,9 +371,7 @@ mod tests {
         let sc = Scenario::builtin("paper").unwrap();
         let report = RtReport {
             fifo_priority: None,
-            fifo_error: Some(
-                "not used in lockstep (spin-waits must not starve the recorder)".into(),
-            ),
+            fifo_error: Some(rt::LOCKSTEP_FIFO.into()),
             memory_locked: false,
             mlock_error: Some("Cannot allocate memory (os error 12)".into()),
             cpu: None,

@@ -95,9 +95,18 @@ fn errno() -> String {
     std::io::Error::last_os_error().to_string()
 }
 
-/// Applies `cfg` to the calling thread/process. `allow_fifo` false forces SCHED_OTHER
-/// (lockstep). Never fails; the report says what was obtained.
-pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
+/// Why lockstep leaves the scheduler and the CPU alone, in the report.
+pub const LOCKSTEP_FIFO: &str = "not used in lockstep (spin-waits must not starve the recorder)";
+/// Why lockstep does not lock memory, in the report.
+pub const LOCKSTEP_MLOCK: &str = "not locked in lockstep (no deadlines to protect; measured: mlockall(MCL_FUTURE) of both processes and their shared memory costs ~80 ms per run)";
+/// Why lockstep does not pin, in the report.
+pub const LOCKSTEP_CPU: &str = "not pinned in lockstep (measured: two pinned spinning processes leave the recorder no core of its own and run ~40 % slower)";
+
+/// Applies `cfg` to the calling thread/process. `realtime` false (lockstep) applies
+/// nothing and says why in the report: lockstep has no deadlines, both peers spin while
+/// they wait, so the scheduler must be free to place the recorder, and locking memory only
+/// costs start-up time. Never fails; the report says what was obtained.
+pub fn apply(cfg: &RtConfig, realtime: bool) -> (RtReport, RtGuard) {
     let (kernel, preempt_rt) = kernel_info();
     let mut r = RtReport {
         fifo_priority: None,
@@ -110,7 +119,9 @@ pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
         kernel,
         preempt_rt,
     };
-    if cfg.lock_memory {
+    if cfg.lock_memory && !realtime {
+        r.mlock_error = Some(LOCKSTEP_MLOCK.into());
+    } else if cfg.lock_memory {
         // SAFETY: plain syscall with constant flags.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
             r.memory_locked = true;
@@ -118,7 +129,9 @@ pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
             r.mlock_error = Some(errno());
         }
     }
-    if let Some(cpu) = cfg.cpu {
+    if cfg.cpu.is_some() && !realtime {
+        r.cpu_error = Some(LOCKSTEP_CPU.into());
+    } else if let Some(cpu) = cfg.cpu {
         let ncpu = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1);
@@ -139,7 +152,7 @@ pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
         }
     }
     if cfg.priority > 0 {
-        if allow_fifo {
+        if realtime {
             let p = libc::sched_param {
                 sched_priority: cfg.priority as i32,
             };
@@ -150,12 +163,12 @@ pub fn apply(cfg: &RtConfig, allow_fifo: bool) -> (RtReport, RtGuard) {
                 r.fifo_error = Some(errno());
             }
         } else {
-            r.fifo_error =
-                Some("not used in lockstep (spin-waits must not starve the recorder)".into());
+            r.fifo_error = Some(LOCKSTEP_FIFO.into());
         }
     }
     let mut dma = None;
     if cfg.dma_latency
+        && realtime
         && let Ok(mut f) = File::options().write(true).open("/dev/cpu_dma_latency")
         && f.write_all(&0i32.to_ne_bytes()).is_ok()
     {
