@@ -128,6 +128,48 @@ impl ServiceNames {
     }
 }
 
+/// Environment variable that moves the bench's iceoryx2 files (node and service records)
+/// to another folder: an absolute path ending in `/`.
+pub const IOX2_ROOT_ENV: &str = "MSR_HIL_IOX2_ROOT";
+/// Where the bench keeps iceoryx2's node and service records by default: on tmpfs.
+/// iceoryx2's own default, `/tmp/iceoryx2/`, is on the root disk here, and every node,
+/// service and port it creates is a file it fsyncs: measured, that costs a lockstep run
+/// ~30–50 ms of its ~250 ms. The shared memory itself is in `/dev/shm` either way.
+pub const DEFAULT_IOX2_ROOT: &str = "/dev/shm/msr-hil/";
+
+/// The iceoryx2 configuration every process of the bench uses (they must agree, or they
+/// do not see each other's services): iceoryx2's own (its config file, if any) with the
+/// root folder set to [`IOX2_ROOT_ENV`], else [`DEFAULT_IOX2_ROOT`] where `/dev/shm` exists.
+/// An invalid [`IOX2_ROOT_ENV`] is an error naming the variable and what it allows.
+pub fn iceoryx2_config() -> Result<&'static Config, &'static String> {
+    static CONFIG: std::sync::OnceLock<Result<Config, String>> = std::sync::OnceLock::new();
+    CONFIG
+        .get_or_init(|| {
+            let mut config = Config::global_config().clone();
+            let root = match std::env::var(IOX2_ROOT_ENV) {
+                Ok(v) => {
+                    if !(v.starts_with('/') && v.ends_with('/') && v.len() > 2) {
+                        return Err(format!(
+                            "invalid {IOX2_ROOT_ENV}={v:?}: allowed: an absolute folder path that ends in '/', e.g. {DEFAULT_IOX2_ROOT}"
+                        ));
+                    }
+                    Some(v)
+                }
+                Err(_) if std::path::Path::new("/dev/shm").is_dir() => {
+                    Some(DEFAULT_IOX2_ROOT.to_string())
+                }
+                Err(_) => None,
+            };
+            if let Some(root) = root {
+                let path = Path::new(root.as_bytes())
+                    .map_err(|e| format!("invalid {IOX2_ROOT_ENV}={root:?}: {e:?}"))?;
+                config.global.set_root_path(&path);
+            }
+            Ok(config)
+        })
+        .as_ref()
+}
+
 /// Creates an iceoryx2 node named `name` with iceoryx2's own signal handling off (the
 /// processes handle SIGINT/SIGTERM themselves), after cleaning up resources that dead
 /// nodes (e.g. killed with SIGKILL) left behind.
@@ -140,8 +182,10 @@ pub fn create_node(name: &str) -> Result<Node<Ipc>, ServiceError> {
         reason,
     };
     let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    let config = iceoryx2_config().map_err(|e| err(e.clone()))?;
     let node = NodeBuilder::new()
         .name(&node_name)
+        .config(config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(|e| err(format!("{e:?}")))?;
