@@ -3,7 +3,7 @@
 
 use crate::run_data::RunData;
 use msr_shared::wire::ControllerTelemetry;
-use std::collections::BTreeMap;
+use std::collections::HashMap;
 
 /// Plant-truth series (one entry per plant truth) and the matched error series.
 pub(crate) struct RunSeries {
@@ -29,20 +29,9 @@ impl RunSeries {
     pub fn new(run: &RunData, xmd: f64, xrd2: f64) -> Self {
         // First occurrence wins in both maps (a stale frame reused by several cycles is
         // attributed to the first cycle that read it).
-        let mut plant_by_seq: BTreeMap<u64, usize> = BTreeMap::new();
-        for (i, p) in run.plant.iter().enumerate() {
-            plant_by_seq.entry(p.header.seq).or_insert(i);
-        }
-        let mut sensor_time: BTreeMap<u64, f64> = BTreeMap::new();
-        for s in &run.sensor {
-            sensor_time
-                .entry(s.header.seq)
-                .or_insert(s.plant_time_ns as f64 * 1e-9);
-        }
-        let mut ctrl_by_sensor: BTreeMap<u64, usize> = BTreeMap::new();
-        for (i, c) in run.controller.iter().enumerate() {
-            ctrl_by_sensor.entry(c.sensor_seq).or_insert(i);
-        }
+        let plant_by_seq = SeqIndex::new(run.plant.iter().map(|p| p.header.seq));
+        let sensor_by_seq = SeqIndex::new(run.sensor.iter().map(|s| s.header.seq));
+        let ctrl_by_sensor = SeqIndex::new(run.controller.iter().map(|c| c.sensor_seq));
 
         let n = run.plant.len();
         let mut s = RunSeries {
@@ -57,7 +46,7 @@ impl RunSeries {
         for p in &run.plant {
             s.t_plant.push(p.time_s);
             s.em.push(xmd - p.xm);
-            if let Some(&ci) = ctrl_by_sensor.get(&p.header.seq) {
+            if let Some(ci) = ctrl_by_sensor.get(p.header.seq) {
                 s.t_er.push(p.time_s);
                 s.er1.push(run.controller[ci].xrd1 - p.xr[0]);
                 s.er2.push(xrd2 - p.xr[1]);
@@ -65,9 +54,13 @@ impl RunSeries {
         }
         for (i, c) in run.controller.iter().enumerate() {
             let t = plant_by_seq
-                .get(&c.sensor_seq)
-                .map(|&pi| run.plant[pi].time_s)
-                .or_else(|| sensor_time.get(&c.sensor_seq).copied());
+                .get(c.sensor_seq)
+                .map(|pi| run.plant[pi].time_s)
+                .or_else(|| {
+                    sensor_by_seq
+                        .get(c.sensor_seq)
+                        .map(|si| run.sensor[si].plant_time_ns as f64 * 1e-9)
+                });
             if let Some(t) = t {
                 s.t_ctrl.push(t);
                 s.ctrl_idx.push(i);
@@ -101,6 +94,73 @@ impl RunSeries {
     }
 }
 
+/// First index of each sequence number in a list of them. A run's sequence numbers are
+/// nearly contiguous, so the index is a dense table over their range; a sparse or huge
+/// range (a restarted publisher, a corrupt value) falls back to a hash map. Both give the
+/// same answers.
+pub(crate) enum SeqIndex {
+    /// `slots[seq - base]` is the first index, or `u32::MAX`.
+    Dense { base: u64, slots: Vec<u32> },
+    /// seq → first index.
+    Sparse(HashMap<u64, usize>),
+}
+
+impl SeqIndex {
+    /// Indexes `seqs`; the first occurrence of a value wins.
+    pub fn new(seqs: impl Iterator<Item = u64> + Clone) -> Self {
+        Self::build(seqs, false)
+    }
+
+    /// Indexes `seqs`; the last occurrence of a value wins.
+    pub fn new_last_wins(seqs: impl Iterator<Item = u64> + Clone) -> Self {
+        Self::build(seqs, true)
+    }
+
+    fn build(seqs: impl Iterator<Item = u64> + Clone, last_wins: bool) -> Self {
+        let (mut lo, mut hi, mut n) = (u64::MAX, 0u64, 0usize);
+        for s in seqs.clone() {
+            lo = lo.min(s);
+            hi = hi.max(s);
+            n += 1;
+        }
+        let span = hi.wrapping_sub(lo).saturating_add(1);
+        let dense = n > 0 && n < u32::MAX as usize && span <= 4 * n as u64 + 64;
+        if dense {
+            let mut slots = vec![u32::MAX; span as usize];
+            for (i, s) in seqs.enumerate() {
+                let slot = &mut slots[(s - lo) as usize];
+                if last_wins || *slot == u32::MAX {
+                    *slot = i as u32;
+                }
+            }
+            SeqIndex::Dense { base: lo, slots }
+        } else {
+            let mut m = HashMap::with_capacity(n);
+            for (i, s) in seqs.enumerate() {
+                if last_wins {
+                    m.insert(s, i);
+                } else {
+                    m.entry(s).or_insert(i);
+                }
+            }
+            SeqIndex::Sparse(m)
+        }
+    }
+
+    /// The first index holding `seq`.
+    #[inline]
+    pub fn get(&self, seq: u64) -> Option<usize> {
+        match self {
+            SeqIndex::Dense { base, slots } => {
+                let i = seq.checked_sub(*base)?;
+                let v = *slots.get(usize::try_from(i).ok()?)?;
+                (v != u32::MAX).then_some(v as usize)
+            }
+            SeqIndex::Sparse(m) => m.get(&seq).copied(),
+        }
+    }
+}
+
 /// Largest |v| over the samples with `t >= from`, ignoring non-finite values.
 pub(crate) fn peak_abs_since(t: &[f64], v: &[f64], from: f64) -> Option<f64> {
     t.iter()
@@ -130,4 +190,31 @@ pub(crate) fn peak_abs(values: impl Iterator<Item = f64>) -> f64 {
         .filter(|v| v.is_finite())
         .map(f64::abs)
         .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SeqIndex;
+
+    #[test]
+    fn seq_index_dense_and_sparse_agree_and_keep_the_first() {
+        let dense = [5u64, 6, 6, 8, 7, 9];
+        let sparse = [5u64, 6, 6, 8, 7, 9, 1 << 40];
+        let d = SeqIndex::new(dense.iter().copied());
+        let s = SeqIndex::new(sparse.iter().copied());
+        assert!(matches!(d, SeqIndex::Dense { .. }));
+        assert!(matches!(s, SeqIndex::Sparse(_)));
+        for q in [0u64, 4, 5, 6, 7, 8, 9, 10, 1 << 40, u64::MAX] {
+            let first = dense.iter().position(|&x| x == q);
+            assert_eq!(d.get(q), first, "dense {q}");
+            let first = sparse.iter().position(|&x| x == q);
+            assert_eq!(s.get(q), first, "sparse {q}");
+        }
+        assert_eq!(SeqIndex::new(std::iter::empty()).get(0), None);
+        let d = SeqIndex::new_last_wins(dense.iter().copied());
+        let s = SeqIndex::new_last_wins(sparse.iter().copied());
+        assert_eq!(d.get(6), Some(2));
+        assert_eq!(s.get(6), Some(2));
+        assert_eq!(s.get(1 << 40), Some(6));
+    }
 }

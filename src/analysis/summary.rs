@@ -5,12 +5,12 @@
 //! (m, s, N, N·m); latencies are integer nanoseconds.
 
 use super::AnalysisError;
-use super::series::{RunSeries, peak_abs, peak_abs_since, rms_since};
+use super::series::{RunSeries, SeqIndex, peak_abs, peak_abs_since, rms_since};
 use crate::run_data::RunData;
 use msr_shared::histogram::Histogram;
 use msr_shared::wire::{ControllerStatus, amp, law};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 
 /// Length of the steady-state window at the end of the run, s.
 pub const STEADY_WINDOW_S: f64 = 2.0;
@@ -259,22 +259,22 @@ impl Latencies {
             .scenario
             .as_ref()
             .map(|sc| msr_shared::clock::secs_to_ns(sc.timing.control_period_s) as i64);
-        let frame_sent: std::collections::HashMap<u64, u64> = run
-            .sensor
-            .iter()
-            .map(|f| (f.header.seq, f.header.stamp_ns))
-            .collect();
-        let mut frames_used = BTreeSet::new();
+        // The last frame sent with a sequence number gives its send time (a duplicated
+        // frame is sent again later); each frame is counted once, at its first reader.
+        let frame_sent = SeqIndex::new_last_wins(run.sensor.iter().map(|f| f.header.seq));
+        let first_reader = SeqIndex::new(run.controller.iter().map(|c| c.sensor_seq));
         let mut prev: Option<&msr_shared::wire::ControllerTelemetry> = None;
-        for c in &run.controller {
+        for (i, c) in run.controller.iter().enumerate() {
             if c.wake_lateness_ns < 0 {
                 l.early_wakes += 1;
             }
             l.wake_lateness.record_signed(c.wake_lateness_ns);
             l.compute.record(c.compute_ns);
             l.sample_age.record_signed(c.sample_age_ns);
-            if frames_used.insert(c.sensor_seq)
-                && let Some(&sent) = frame_sent.get(&c.sensor_seq)
+            if first_reader.get(c.sensor_seq) == Some(i)
+                && let Some(sent) = frame_sent
+                    .get(c.sensor_seq)
+                    .map(|f| run.sensor[f].header.stamp_ns)
                 && sent != 0
             {
                 l.sensor_transport.record(c.read_ns.saturating_sub(sent));
@@ -290,12 +290,12 @@ impl Latencies {
             }
             prev = Some(c);
         }
-        let mut seen = BTreeSet::new();
-        for p in &run.plant {
+        let first_apply = SeqIndex::new(run.plant.iter().map(|p| p.command_seq));
+        for (i, p) in run.plant.iter().enumerate() {
             if p.command_seq == u64::MAX || p.command_applied_ns == 0 {
                 continue;
             }
-            if seen.insert(p.command_seq) {
+            if first_apply.get(p.command_seq) == Some(i) {
                 l.sensor_to_command
                     .record(p.command_applied_ns.saturating_sub(p.command_sample_ns));
                 if p.command_received_ns != 0 && p.command_sent_ns != 0 {
