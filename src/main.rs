@@ -136,6 +136,10 @@ struct RunCli {
     /// Also serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
     #[arg(long, value_name = "PORT")]
     live: Option<u16>,
+    /// Chunk compression of run.mcap [default: zstd in realtime, none in lockstep, where
+    /// the recorder's CPU is the run's wall time].
+    #[arg(long, value_enum)]
+    compression: Option<msr_hil::mcap_io::Compression>,
 }
 
 /// A flag set by Ctrl-C / SIGTERM.
@@ -204,6 +208,7 @@ fn main() -> ExitCode {
                 no_rt: r.no_rt,
                 progress: !r.quiet,
                 live_port: r.live,
+                compression: r.compression,
                 ..Default::default()
             };
             match run(&args, &interrupt) {
@@ -230,7 +235,8 @@ fn main() -> ExitCode {
             match msr_hil::mcap_io::reader::read_run(&mcap)
                 .map_err(anyhow::Error::from)
                 .and_then(|run| {
-                    msr_hil::analysis::write_outputs(&run, &out).map_err(anyhow::Error::from)
+                    msr_hil::analysis::write_outputs(&run, &out, &mut |_| {})
+                        .map_err(anyhow::Error::from)
                 }) {
                 Ok(_) => {
                     println!(

@@ -9,11 +9,12 @@
 //! lock-free snapshot for the progress bar. [`RecorderHandle::stop`] drains what remains
 //! and finishes the file.
 
-use crate::mcap_io::writer::{RunWriter, TOPICS, WriterOptions};
+use crate::mcap_io::reader::{parse_event, scenario_from_metadata};
+use crate::mcap_io::writer::{Compression, RunWriter, TOPICS, WriterOptions};
 use crate::mcap_io::{
     McapWriteError, MetadataMap, RUN_METADATA, RecordedMessage, TOPIC_COUNT, scenario_metadata,
 };
-use crate::run_data::TopicStats;
+use crate::run_data::{Captured, RunData, TopicStats};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ZeroCopySend;
 use msr_shared::Scenario;
@@ -43,6 +44,9 @@ pub enum RecorderError {
     /// The recorder thread could not be spawned.
     #[error("cannot spawn the recorder thread: {0}")]
     Spawn(std::io::Error),
+    /// The scenario metadata handed to the recorder does not read back.
+    #[error("recorder: {0}")]
+    Metadata(#[from] crate::mcap_io::McapReadError),
     /// The recorder thread panicked (a bug).
     #[error("the recorder thread panicked")]
     Panicked,
@@ -57,6 +61,11 @@ pub struct RecorderOptions {
     pub idle_sleep: Duration,
     /// Most samples taken from one subscriber per pass (keeps the topics interleaved).
     pub batch: usize,
+    /// Also keep every recorded message in memory as a [`RunData`], returned by
+    /// [`RecorderHandle::stop_with_run`], so the bench can analyse the run without decoding
+    /// the file again. It holds exactly what was written (the tests compare it with
+    /// [`crate::mcap_io::reader::read_run`] of the file).
+    pub capture: bool,
 }
 
 impl Default for RecorderOptions {
@@ -65,6 +74,7 @@ impl Default for RecorderOptions {
             writer: WriterOptions::default(),
             idle_sleep: Duration::from_millis(1),
             batch: 1024,
+            capture: true,
         }
     }
 }
@@ -190,7 +200,8 @@ pub struct Recorder;
 
 impl Recorder {
     /// Starts recording instance `names` (services opened with the QoS of `mode`) into
-    /// `path`, with metadata records `scenario` (its TOML) and `run` (`run`'s entries).
+    /// `path`, with metadata records `scenario` (its TOML) and `run` (`run`'s entries),
+    /// chunks compressed with `compression` (`None`: [`Compression::for_mode`]).
     /// Returns once the subscribers exist and the file is created.
     pub fn start(
         names: &ServiceNames,
@@ -198,12 +209,15 @@ impl Recorder {
         path: &Path,
         scenario: &Scenario,
         run: BTreeMap<String, String>,
+        compression: Option<Compression>,
     ) -> Result<RecorderHandle, RecorderError> {
         let mut metadata = MetadataMap::new();
         let (name, entries) = scenario_metadata(scenario);
         metadata.insert(name, entries);
         metadata.insert(RUN_METADATA.to_string(), run);
-        Self::start_with(names, mode, path, metadata, RecorderOptions::default())
+        let mut options = RecorderOptions::default();
+        options.writer.compression = compression.unwrap_or(Compression::for_mode(mode));
+        Self::start_with(names, mode, path, metadata, options)
     }
 
     /// Like [`Recorder::start`], with any metadata records and explicit options.
@@ -221,12 +235,23 @@ impl Recorder {
         });
         let (ready_tx, ready_rx) = mpsc::sync_channel(1);
         let (event_tx, event_rx) = mpsc::channel();
+        // The in-memory copy starts as the file does: its metadata, and the scenario read
+        // back from it exactly as the reader will.
+        let capture = match options.capture {
+            true => Some(RunData {
+                scenario: scenario_from_metadata(&metadata, path)?,
+                metadata: metadata.clone(),
+                ..RunData::default()
+            }),
+            false => None,
+        };
         let setup = Setup {
             names: names.clone(),
             mode,
             path: path.to_path_buf(),
             metadata,
             options,
+            capture,
         };
         let thread_shared = shared.clone();
         let thread = std::thread::Builder::new()
@@ -257,8 +282,11 @@ impl Recorder {
 pub struct RecorderHandle {
     shared: Arc<Shared>,
     events: Option<mpsc::Sender<serde_json::Value>>,
-    thread: Option<JoinHandle<Result<RecorderStats, RecorderError>>>,
+    thread: Option<JoinHandle<Result<Finished, RecorderError>>>,
 }
+
+/// What the recorder thread hands back.
+type Finished = (RecorderStats, Option<RunData>);
 
 impl std::fmt::Debug for Shared {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -283,10 +311,16 @@ impl RecorderHandle {
     /// Drains what the children published, finishes the file and returns the counts.
     /// Call it after the children have ended.
     pub fn stop(mut self) -> Result<RecorderStats, RecorderError> {
+        self.stop_inner().map(|(stats, _)| stats)
+    }
+
+    /// Like [`RecorderHandle::stop`], and also returns the run as recorded (`None` unless
+    /// [`RecorderOptions::capture`] was on).
+    pub fn stop_with_run(mut self) -> Result<Finished, RecorderError> {
         self.stop_inner()
     }
 
-    fn stop_inner(&mut self) -> Result<RecorderStats, RecorderError> {
+    fn stop_inner(&mut self) -> Result<Finished, RecorderError> {
         self.shared
             .stop
             .store(true, std::sync::atomic::Ordering::Release);
@@ -312,6 +346,7 @@ struct Setup {
     path: PathBuf,
     metadata: MetadataMap,
     options: RecorderOptions,
+    capture: Option<RunData>,
 }
 
 /// Per-topic accounting: messages, and gaps per publisher (a new publisher, or a `seq`
@@ -369,6 +404,7 @@ impl Sink {
 struct Loop {
     shared: Arc<Shared>,
     sink: Sink,
+    capture: Option<RunData>,
     tallies: [Tally; TOPIC_COUNT],
     receive_errors: u64,
     batch: usize,
@@ -378,7 +414,7 @@ impl Loop {
     /// Takes up to `batch` samples from `sub`; returns how many.
     fn drain<T>(&mut self, sub: &Subscriber<Ipc, T, ()>, on_sample: impl Fn(&Shared, &T)) -> usize
     where
-        T: RecordedMessage + core::fmt::Debug + ZeroCopySend,
+        T: RecordedMessage + Captured + core::fmt::Debug + ZeroCopySend,
     {
         let mut n = 0;
         while n < self.batch {
@@ -399,6 +435,9 @@ impl Loop {
             }
             on_sample(&self.shared, msg);
             self.sink.put(&self.shared, |w| w.write(msg));
+            if let Some(run) = self.capture.as_mut() {
+                run.push(msg);
+            }
         }
         if n > 0 {
             self.shared.messages.fetch_add(n as u64, Relaxed);
@@ -431,6 +470,9 @@ impl Loop {
             self.sink.put(&self.shared, |w| {
                 w.write_event(log_time, e.header.seq as u32, e.text())
             });
+            if let Some(run) = self.capture.as_mut() {
+                run.events.push(parse_event(e.text().as_bytes()));
+            }
         }
         if n > 0 {
             self.shared.messages.fetch_add(n as u64, Relaxed);
@@ -454,7 +496,7 @@ fn record(
     shared: Arc<Shared>,
     ready: mpsc::SyncSender<Result<(), RecorderError>>,
     bench_events: mpsc::Receiver<serde_json::Value>,
-) -> Result<RecorderStats, RecorderError> {
+) -> Result<Finished, RecorderError> {
     let started = Instant::now();
     let opened = (|| -> Result<_, RecorderError> {
         let names = &setup.names;
@@ -488,12 +530,14 @@ fn record(
             return Err(RecorderError::Panicked);
         }
     };
+    let capture = setup.capture;
     let mut lp = Loop {
         shared: shared.clone(),
         sink: Sink {
             writer: Some(writer),
             error: None,
         },
+        capture,
         tallies: Default::default(),
         receive_errors: 0,
         batch: setup.options.batch.max(1),
@@ -519,6 +563,9 @@ fn record(
             let log_time = event_time(&ev);
             lp.sink
                 .put(&lp.shared, |w| w.write_event(log_time, seq, &text));
+            if let Some(run) = lp.capture.as_mut() {
+                run.events.push(parse_event(text.as_bytes()));
+            }
             n += 1;
         }
         if n == 0 {
@@ -536,7 +583,7 @@ fn record(
         return Err(RecorderError::Panicked);
     };
     let summary = writer.finish()?;
-    Ok(RecorderStats {
+    let stats = RecorderStats {
         topics: TOPICS
             .iter()
             .copied()
@@ -551,5 +598,6 @@ fn record(
         bytes: summary.bytes,
         chunks: summary.chunks,
         elapsed: started.elapsed(),
-    })
+    };
+    Ok((stats, lp.capture))
 }

@@ -30,7 +30,7 @@ pub struct TopicStats {
 }
 
 /// Everything a run recorded.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct RunData {
     /// The resolved scenario the run used (from the MCAP metadata), if present.
     pub scenario: Option<Scenario>,
@@ -65,7 +65,34 @@ pub fn sequence_gaps(seqs: impl IntoIterator<Item = u64>) -> u64 {
     gaps
 }
 
+/// A numeric wire type that has its own list in [`RunData`].
+pub trait Captured: Copy {
+    /// The list of this type in `run`.
+    fn list(run: &mut RunData) -> &mut Vec<Self>;
+}
+
+macro_rules! captured {
+    ($t:ty, $field:ident) => {
+        impl Captured for $t {
+            #[inline]
+            fn list(run: &mut RunData) -> &mut Vec<Self> {
+                &mut run.$field
+            }
+        }
+    };
+}
+captured!(SensorFrame, sensor);
+captured!(Command, command);
+captured!(ControllerTelemetry, controller);
+captured!(PlantTruth, plant);
+
 impl RunData {
+    /// Appends a numeric message to its list.
+    #[inline]
+    pub fn push<T: Captured>(&mut self, m: &T) {
+        T::list(self).push(*m);
+    }
+
     /// Accounting for every numeric topic.
     pub fn stats(&self) -> BTreeMap<&'static str, TopicStats> {
         let mut m = BTreeMap::new();

@@ -110,7 +110,7 @@ fn start(names: &ServiceNames, mode: TimeMode, path: &std::path::Path) -> Record
         ("mode".to_string(), mode.name().to_string()),
         ("instance".to_string(), names.instance().to_string()),
     ]);
-    Recorder::start(names, mode, path, &Scenario::default(), run).unwrap()
+    Recorder::start(names, mode, path, &Scenario::default(), run, None).unwrap()
 }
 
 fn wait_for(rec: &RecorderHandle, cycles: u64) {
@@ -151,7 +151,7 @@ fn everything_published_after_start_is_recorded() {
     assert_eq!(live.gaps, 0);
     assert!(!live.write_failed);
 
-    let stats = rec.stop().unwrap();
+    let (stats, captured) = rec.stop_with_run().unwrap();
     for t in [
         topics::SENSOR,
         topics::COMMAND,
@@ -167,6 +167,14 @@ fn everything_published_after_start_is_recorded() {
     assert_eq!(stats.receive_errors, 0);
 
     let run: RunData = read_run(&path).unwrap();
+    // The copy the recorder kept (what the bench analyses) is exactly the file's content:
+    // every message, in order, bit for bit, events and metadata included.
+    let captured = captured.expect("capture is on by default");
+    assert_eq!(captured.sensor.len() as u64, n);
+    assert!(
+        captured == run,
+        "the recorder's in-memory run differs from the file"
+    );
     assert_eq!(run.sensor.len() as u64, n);
     assert_eq!(run.command.len() as u64, n);
     assert_eq!(run.controller.len() as u64, n);
@@ -232,7 +240,7 @@ fn sequence_gaps_are_counted_live_and_in_the_file() {
         std::thread::sleep(Duration::from_millis(2));
     }
     assert_eq!(rec.live().gaps, 5);
-    let stats = rec.stop().unwrap();
+    let (stats, captured) = rec.stop_with_run().unwrap();
     assert_eq!(stats.topics[topics::SENSOR].messages, 15);
     assert_eq!(stats.topics[topics::SENSOR].gaps, 5);
     assert_eq!(stats.topics[topics::COMMAND].gaps, 0);
@@ -240,6 +248,10 @@ fn sequence_gaps_are_counted_live_and_in_the_file() {
     let run = read_run(&path).unwrap();
     assert_eq!(run.stats()[topics::SENSOR].gaps, 5);
     assert_eq!(run.dropped_messages(), 5);
+    assert!(
+        captured.as_ref() == Some(&run),
+        "the recorder's copy differs from the file"
+    );
     drop(pubs);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -288,6 +300,7 @@ fn a_bad_output_path_fails_at_start() {
         std::path::Path::new("/nonexistent-dir/run.mcap"),
         &Scenario::default(),
         BTreeMap::new(),
+        None,
     )
     .unwrap_err();
     assert!(e.to_string().contains("/nonexistent-dir/run.mcap"), "{e}");

@@ -76,8 +76,13 @@ fn write_file(path: &Path, bytes: &[u8]) -> Result<(), AnalysisError> {
 
 /// Computes the summary of `run` and writes `summary.json` (pretty-printed), `report.md`
 /// and `figures/*.png` into `out_dir` (created if missing). Returns the summary.
-pub fn write_outputs(run: &RunData, out_dir: &Path) -> Result<Summary, AnalysisError> {
+pub fn write_outputs(
+    run: &RunData,
+    out_dir: &Path,
+    on_phase: &mut dyn FnMut(&'static str),
+) -> Result<Summary, AnalysisError> {
     let summary = Summary::from_run(run)?;
+    on_phase("summary");
     std::fs::create_dir_all(out_dir).map_err(|source| AnalysisError::Io {
         path: out_dir.to_path_buf(),
         source,
@@ -89,7 +94,9 @@ pub fn write_outputs(run: &RunData, out_dir: &Path) -> Result<Summary, AnalysisE
         &out_dir.join(REPORT_FILE),
         report_markdown(&summary).as_bytes(),
     )?;
+    on_phase("summary and report files");
     write_figures(run, &summary, &out_dir.join(FIGURES_DIR))?;
+    on_phase("figures");
     Ok(summary)
 }
 

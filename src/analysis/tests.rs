@@ -355,8 +355,8 @@ fn write_outputs_is_reproducible_and_handles_pd_runs() {
         c.theta_r = [0.0; 10];
     }
     let (a, b) = (scratch("out-a"), scratch("out-b"));
-    let sa = write_outputs(&run, &a).unwrap();
-    let sb = write_outputs(&run, &b).unwrap();
+    let sa = write_outputs(&run, &a, &mut |_| {}).unwrap();
+    let sb = write_outputs(&run, &b, &mut |_| {}).unwrap();
     assert_eq!(sa, sb);
     assert_eq!(sa.controller, "pd");
     for f in [SUMMARY_FILE, REPORT_FILE] {

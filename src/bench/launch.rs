@@ -1,5 +1,6 @@
 //! Finding, starting, watching and stopping the child processes.
 
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -66,6 +67,45 @@ pub struct ChildProc {
     pub name: &'static str,
     child: Child,
     status: Option<ExitStatus>,
+    /// A pidfd (Linux 5.3+) that becomes readable when the child ends, so the supervisor
+    /// wakes at once instead of at its next poll; `None` where the kernel has none.
+    pidfd: Option<OwnedFd>,
+}
+
+fn pidfd_open(pid: u32) -> Option<OwnedFd> {
+    // SAFETY: pidfd_open(2) takes a pid and flags and returns a new fd or -1.
+    let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid as libc::pid_t, 0) };
+    if fd < 0 {
+        return None;
+    }
+    // SAFETY: the kernel just returned this fd to us; nothing else owns it.
+    Some(unsafe { OwnedFd::from_raw_fd(fd as RawFd) })
+}
+
+/// Sleeps until one of the still-running `children` ends, or `timeout` passes, whichever
+/// comes first (without pidfds: sleeps `timeout`). Reaping is left to [`ChildProc::poll`].
+pub fn wait_any(children: &[ChildProc], timeout: Duration) {
+    let mut fds: Vec<libc::pollfd> = children
+        .iter()
+        .filter(|c| c.status.is_none())
+        .filter_map(|c| c.pidfd.as_ref())
+        .map(|fd| libc::pollfd {
+            fd: fd.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
+    if fds.is_empty() {
+        std::thread::sleep(timeout);
+        return;
+    }
+    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+    // SAFETY: `fds` is a valid array of `fds.len()` pollfd structs for the whole call.
+    let r = unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, ms) };
+    if r < 0 {
+        // EINTR (Ctrl-C) or worse: fall back to a short sleep so the loop cannot spin.
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 impl ChildProc {
@@ -90,10 +130,12 @@ impl ChildProc {
             .stderr(Stdio::from(errf))
             .spawn()
             .map_err(err)?;
+        let pidfd = pidfd_open(child.id());
         Ok(Self {
             name,
             child,
             status: None,
+            pidfd,
         })
     }
 

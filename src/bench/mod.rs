@@ -1,6 +1,7 @@
 //! The bench command: launching, supervising and stopping the processes.
 
 pub mod launch;
+pub mod phases;
 pub mod progress;
 pub mod run;
 pub mod timestamp;

@@ -4,12 +4,15 @@
 //! then the plant, then the controller. The run ends when the plant has published its
 //! end-of-run frame and both children have exited, or early when a child dies, the user
 //! presses Ctrl-C, or the wall-clock limit passes. Every path finalises `run.mcap`, then
-//! the summary, report and figures are computed from the file alone.
+//! the summary, report and figures are computed from the messages the recorder wrote to
+//! it (its in-memory copy, after checking the finished file counts the same messages;
+//! `msr-hil report run.mcap` computes the same files from the file alone).
 
 use crate::analysis::{self, summary::Summary};
-use crate::bench::launch::{ChildProc, describe, sibling};
+use crate::bench::launch::{ChildProc, describe, sibling, wait_any};
+use crate::bench::phases::{Phases, Timings};
 use crate::bench::timestamp::now_stamp;
-use crate::mcap_io::reader::read_run;
+use crate::mcap_io::reader::{read_run, verify_counts};
 use crate::recorder::Recorder;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
@@ -49,6 +52,8 @@ pub struct RunArgs {
     pub faults: Vec<msr_shared::faults::FaultSpec>,
     /// Serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
     pub live_port: Option<u16>,
+    /// Chunk compression of run.mcap (`None`: zstd in realtime, none in lockstep).
+    pub compression: Option<crate::mcap_io::Compression>,
 }
 
 /// How a run ended.
@@ -60,6 +65,8 @@ pub struct RunOutcome {
     pub summary: Option<Summary>,
     /// What went wrong, if anything (the run still finalised its files).
     pub failures: Vec<String>,
+    /// Where the wall-clock time went.
+    pub timings: Timings,
 }
 
 /// Resolves the scenario of a run from its arguments.
@@ -85,6 +92,9 @@ pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
     Ok(sc)
 }
 
+/// The file in the run folder with the wall-clock phases of the run.
+pub const TIMINGS_FILE: &str = "timings.json";
+
 fn default_instance() -> String {
     let ns = msr_shared::clock::monotonic_ns();
     format!("run{}-{}", std::process::id(), ns % 1_000_000_000)
@@ -92,6 +102,7 @@ fn default_instance() -> String {
 
 /// Runs the bench. `interrupt` is set by the Ctrl-C handler.
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
+    let mut phases = Phases::new();
     let sc = resolve_scenario(args)?;
     let plant_bin = sibling("plant-daemon")?;
     let ctrl_bin = sibling("controller")?;
@@ -112,8 +123,13 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     meta.insert("mode".to_string(), sc.mode.name().to_string());
     meta.insert("scenario".to_string(), sc.name.clone());
     meta.insert("started_utc".to_string(), now_stamp());
+    let compression = args
+        .compression
+        .unwrap_or(crate::mcap_io::Compression::for_mode(sc.mode));
+    meta.insert("compression".to_string(), compression.name().to_string());
     let mcap_path = out_dir.join("run.mcap");
-    let recorder = Recorder::start(&names, sc.mode, &mcap_path, &sc, meta)
+    phases.mark("setup");
+    let recorder = Recorder::start(&names, sc.mode, &mcap_path, &sc, meta, Some(compression))
         .with_context(|| format!("cannot start the recorder on {}", mcap_path.display()))?;
     recorder.log_event(
         json!({"source": "bench", "kind": "start", "scenario": sc.name, "mode": sc.mode.name(),
@@ -146,6 +162,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     cargs.extend(args.controller_args.iter().cloned());
     let bench_faults = crate::faults::bench_specs(&sc, &args.faults)?;
 
+    phases.mark("recorder start");
     let mut failures = Vec::new();
     let mut children: Vec<ChildProc> = Vec::new();
     match ChildProc::spawn(
@@ -174,6 +191,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         );
     }
 
+    phases.mark("process spawn");
     if failures.is_empty() {
         let respawn = crate::faults::Respawn {
             bin: ctrl_bin.clone(),
@@ -198,13 +216,14 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             c.stop(Duration::from_secs(3));
         }
     }
+    phases.mark("processes run");
     if let Some(l) = live
         && let Err(e) = l.stop()
     {
         failures.push(format!("the live server failed: {e:#}"));
     }
-    let stats = recorder
-        .stop()
+    let (stats, captured) = recorder
+        .stop_with_run()
         .context("the recorder failed to finalise run.mcap")?;
     if stats.dropped() > 0 {
         failures.push(format!(
@@ -212,10 +231,29 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             stats.dropped()
         ));
     }
-
-    let run = read_run(&mcap_path)
-        .with_context(|| format!("cannot read back {}", mcap_path.display()))?;
-    let summary = match analysis::write_outputs(&run, &out_dir) {
+    phases.mark("recorder stop");
+    // The recorder kept what it wrote; check the finished file counts the same messages
+    // (cheap: its summary section), and decode the file only if there is no copy.
+    let run = match captured {
+        Some(run) => {
+            let expected = run
+                .stats()
+                .into_iter()
+                .map(|(t, s)| (t, s.messages))
+                .collect();
+            verify_counts(&mcap_path, &expected)
+                .with_context(|| format!("cannot check {}", mcap_path.display()))?;
+            phases.mark("check file");
+            run
+        }
+        None => {
+            let run = read_run(&mcap_path)
+                .with_context(|| format!("cannot read back {}", mcap_path.display()))?;
+            phases.mark("read back");
+            run
+        }
+    };
+    let summary = match analysis::write_outputs(&run, &out_dir, &mut |name| phases.mark(name)) {
         Ok(s) => Some(s),
         Err(e) => {
             failures.push(format!("cannot compute the summary: {e}"));
@@ -230,10 +268,17 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             failures.push(msg);
         }
     }
+    let timings = phases.timings(summary.as_ref().map_or(0.0, |s| s.duration_s));
+    let timings_path = out_dir.join(TIMINGS_FILE);
+    let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
+    if let Err(e) = std::fs::write(&timings_path, text) {
+        failures.push(format!("cannot write {}: {e}", timings_path.display()));
+    }
     Ok(RunOutcome {
         out_dir,
         summary,
         failures,
+        timings,
     })
 }
 
@@ -332,7 +377,7 @@ fn supervise(
                 }
             }
         }
-        std::thread::sleep(Duration::from_millis(20));
+        wait_any(children, Duration::from_millis(20));
     }
     if let Some(b) = bar {
         b.finish(&recorder.live());
@@ -345,6 +390,7 @@ pub fn print_outcome(o: &RunOutcome) {
     if let Some(s) = &o.summary {
         println!("{}", s.brief());
     }
+    println!("{}", o.timings.line());
     for f in &o.failures {
         eprintln!("msr-hil: {f}");
     }

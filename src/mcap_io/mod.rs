@@ -15,10 +15,10 @@ pub mod writer;
 #[cfg(test)]
 mod tests;
 
-pub use reader::read_run;
+pub use reader::{read_run, verify_counts};
 pub use recover::{RecoverReport, recover};
 pub use schemas::{CdrMessage, RecordedMessage};
-pub use writer::{RunWriter, WriteSummary, WriterOptions};
+pub use writer::{Compression, RunWriter, WriteSummary, WriterOptions};
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -126,6 +126,14 @@ pub enum McapReadError {
         index: usize,
         /// The CDR error.
         source: cdr::CdrError,
+    },
+    /// The file's statistics do not count the messages the recorder wrote.
+    #[error("{}: {detail}; the file does not hold what was recorded", path.display())]
+    Mismatch {
+        /// The file.
+        path: PathBuf,
+        /// Which count differs.
+        detail: String,
     },
     /// The recorded scenario does not parse.
     #[error("{}: the recorded scenario is invalid: {source}", path.display())]

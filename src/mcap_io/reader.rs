@@ -11,7 +11,7 @@ use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use msr_shared::Scenario;
 use msr_shared::wire::{Command, ControllerTelemetry, PlantTruth, SensorFrame};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 /// Largest record the reader accepts (a corrupt length must not allocate without bound).
@@ -43,6 +43,104 @@ pub fn read_run(path: &Path) -> Result<RunData, McapReadError> {
         source,
     })?;
     decode_run(&data, path)
+}
+
+/// Checks a finished run file against what the recorder wrote, without decoding it: the
+/// file is complete (magic, footer), its summary section parses, and its statistics count
+/// exactly `expected` messages on each topic of [`crate::run_data::topics`] (keyed by topic
+/// name). Far cheaper than [`read_run`]; the bench uses it when it already holds the run
+/// in memory.
+pub fn verify_counts(
+    path: &Path,
+    expected: &BTreeMap<&'static str, u64>,
+) -> Result<(), McapReadError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let open_err = |source| McapReadError::Open {
+        path: path.to_path_buf(),
+        source,
+    };
+    let corrupt = |source| McapReadError::Corrupt {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mismatch = |detail: &str| McapReadError::Mismatch {
+        path: path.to_path_buf(),
+        detail: detail.to_string(),
+    };
+    let truncated = |detail: &str| McapReadError::Truncated {
+        path: path.to_path_buf(),
+        detail: detail.to_string(),
+    };
+    let mut file = std::fs::File::open(path).map_err(open_err)?;
+    let len = file.metadata().map_err(open_err)?.len();
+    let mut head = [0u8; 8];
+    file.read_exact(&mut head).map_err(open_err)?;
+    if head != *mcap::MAGIC {
+        return Err(McapReadError::NotMcap {
+            path: path.to_path_buf(),
+        });
+    }
+    // Footer record (opcode, length, summary start, summary offset start, CRC), then magic.
+    const FOOTER: u64 = 1 + 8 + 8 + 8 + 4;
+    let tail_len = FOOTER + mcap::MAGIC.len() as u64;
+    if len < 8 + tail_len {
+        return Err(truncated("no footer before the end magic"));
+    }
+    let mut tail = vec![0u8; tail_len as usize];
+    file.seek(SeekFrom::Start(len - tail_len))
+        .map_err(open_err)?;
+    file.read_exact(&mut tail).map_err(open_err)?;
+    if tail[FOOTER as usize..] != *mcap::MAGIC {
+        return Err(truncated("no end magic"));
+    }
+    if tail[0] != op::FOOTER {
+        return Err(truncated("no footer before the end magic"));
+    }
+    let summary_start = u64::from_le_bytes(tail[9..17].try_into().unwrap_or_default());
+    if summary_start == 0 || summary_start >= len - tail_len {
+        return Err(mismatch("it has no summary section"));
+    }
+    let mut summary = vec![0u8; (len - tail_len - summary_start) as usize];
+    file.seek(SeekFrom::Start(summary_start))
+        .map_err(open_err)?;
+    file.read_exact(&mut summary).map_err(open_err)?;
+    let mut channels: HashMap<u16, String> = HashMap::new();
+    let mut counts: Option<BTreeMap<u16, u64>> = None;
+    let mut rest = &summary[..];
+    while !rest.is_empty() {
+        let (Some(&opcode), Some(n)) = (rest.first(), rest.get(1..9)) else {
+            return Err(corrupt(mcap::McapError::UnexpectedEoc));
+        };
+        let n = usize::try_from(u64::from_le_bytes(n.try_into().unwrap_or_default()))
+            .unwrap_or(usize::MAX);
+        let Some(body) = rest.get(9..9usize.saturating_add(n)) else {
+            return Err(corrupt(mcap::McapError::UnexpectedEoc));
+        };
+        if opcode == op::CHANNEL || opcode == op::STATISTICS {
+            match mcap::parse_record(opcode, body).map_err(corrupt)? {
+                Record::Channel(ch) => {
+                    channels.insert(ch.id, ch.topic);
+                }
+                Record::Statistics(st) => counts = Some(st.channel_message_counts),
+                _ => {}
+            }
+        }
+        rest = &rest[9 + n..];
+    }
+    let counts = counts.ok_or_else(|| mismatch("it has no statistics record"))?;
+    for (&topic, &want) in expected {
+        let got: u64 = channels
+            .iter()
+            .filter(|(_, t)| t.as_str() == topic)
+            .map(|(id, _)| counts.get(id).copied().unwrap_or(0))
+            .sum();
+        if got != want {
+            return Err(mismatch(&format!(
+                "{topic} has {got} messages, the recorder wrote {want}"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Decodes a whole run file held in memory; `path` names it in errors.
@@ -226,23 +324,30 @@ impl RunDecoder {
     }
 
     fn finish(mut self) -> Result<RunData, McapReadError> {
-        if let Some(text) = self
-            .run
-            .metadata
-            .get(SCENARIO_METADATA)
-            .and_then(|m| m.get(SCENARIO_TOML_KEY))
-        {
-            let origin = format!("{} (metadata {SCENARIO_METADATA:?})", self.path.display());
-            let s = Scenario::from_toml_str(text, &origin).map_err(|source| {
-                McapReadError::Scenario {
-                    path: self.path.clone(),
-                    source,
-                }
-            })?;
-            self.run.scenario = Some(s);
-        }
+        self.run.scenario = scenario_from_metadata(&self.run.metadata, &self.path)?;
         Ok(self.run)
     }
+}
+
+/// The scenario recorded in metadata record [`SCENARIO_METADATA`] of the file at `path`
+/// (`None` if the record is absent).
+pub fn scenario_from_metadata(
+    metadata: &BTreeMap<String, BTreeMap<String, String>>,
+    path: &Path,
+) -> Result<Option<Scenario>, McapReadError> {
+    let Some(text) = metadata
+        .get(SCENARIO_METADATA)
+        .and_then(|m| m.get(SCENARIO_TOML_KEY))
+    else {
+        return Ok(None);
+    };
+    let origin = format!("{} (metadata {SCENARIO_METADATA:?})", path.display());
+    Scenario::from_toml_str(text, &origin)
+        .map(Some)
+        .map_err(|source| McapReadError::Scenario {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// An event payload as JSON; a payload that is not JSON (e.g. truncated to fit an event

@@ -111,20 +111,33 @@ fn write_file(path: &Path, run: &RunData, opts: WriterOptions) -> WriteSummary {
     w.finish().unwrap()
 }
 
-fn small_chunks() -> WriterOptions {
+fn small_chunks(compression: Compression) -> WriterOptions {
     WriterOptions {
         flush_interval: Duration::from_secs(3600),
         chunk_bytes: 64 << 10,
-        zstd_level: 1,
+        compression,
+        ..WriterOptions::default()
     }
 }
 
+const ALL_COMPRESSIONS: [Compression; 3] = [Compression::Zstd, Compression::Lz4, Compression::None];
+
 #[test]
 fn a_written_run_reads_back_bit_exact_with_metadata() {
-    let d = test_dir("roundtrip");
+    for c in ALL_COMPRESSIONS {
+        roundtrip(c);
+    }
+}
+
+fn roundtrip(compression: Compression) {
+    let d = test_dir(&format!("roundtrip-{}", compression.name()));
     let path = d.join("run.mcap");
     let want = sample_run(3000);
-    let summary = write_file(&path, &want, WriterOptions::default());
+    let opts = WriterOptions {
+        compression,
+        ..WriterOptions::default()
+    };
+    let summary = write_file(&path, &want, opts);
     assert_eq!(summary.messages[topics::SENSOR], 3000);
     assert_eq!(summary.messages[topics::EVENTS], 30);
     assert!(summary.bytes > 0);
@@ -143,6 +156,28 @@ fn a_written_run_reads_back_bit_exact_with_metadata() {
     // The file indexes and counts through the standard summary, as Foxglove reads it.
     let bytes = std::fs::read(&path).unwrap();
     let s = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let want_name = match compression {
+        Compression::None => "",
+        c => c.name(),
+    };
+    assert!(
+        s.chunk_indexes.iter().all(|c| c.compression == want_name),
+        "{compression:?}"
+    );
+    // The cheap check the bench runs on its own files agrees, and sees a wrong count.
+    let counts = got
+        .stats()
+        .into_iter()
+        .map(|(t, s)| (t, s.messages))
+        .collect();
+    verify_counts(&path, &counts).unwrap();
+    let mut wrong = counts.clone();
+    *wrong.get_mut(topics::PLANT).unwrap() += 1;
+    let e = verify_counts(&path, &wrong).unwrap_err().to_string();
+    assert!(
+        e.contains("/msr/plant has 3000 messages, the recorder wrote 3001"),
+        "{e}"
+    );
     let stats = s.stats.unwrap();
     assert_eq!(stats.message_count, 4 * 3000 + 30);
     assert_eq!(stats.metadata_count, 2);
@@ -180,7 +215,7 @@ fn a_written_run_reads_back_bit_exact_with_metadata() {
 fn unfinished_and_foreign_files_give_clear_errors() {
     let d = test_dir("errors");
     let path = d.join("run.mcap");
-    write_file(&path, &sample_run(500), small_chunks());
+    write_file(&path, &sample_run(500), small_chunks(Compression::Zstd));
     let bytes = std::fs::read(&path).unwrap();
     let cut = d.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
@@ -234,10 +269,16 @@ fn chunk_message_counts(bytes: &[u8], s: &mcap::Summary) -> Vec<usize> {
 
 #[test]
 fn recover_keeps_every_complete_chunk_at_any_cut() {
-    let d = test_dir("cuts");
+    for c in ALL_COMPRESSIONS {
+        recover_cuts(c);
+    }
+}
+
+fn recover_cuts(compression: Compression) {
+    let d = test_dir(&format!("cuts-{}", compression.name()));
     let path = d.join("run.mcap");
     let want = sample_run(4000);
-    write_file(&path, &want, small_chunks());
+    write_file(&path, &want, small_chunks(compression));
     let bytes = std::fs::read(&path).unwrap();
     let s = mcap::Summary::read(&bytes).unwrap().unwrap();
     let counts = chunk_message_counts(&bytes, &s);

@@ -16,6 +16,43 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+/// How the chunks of a run file are compressed. Every MCAP reader (Foxglove, the `mcap`
+/// CLI, Python's `mcap`) reads all three.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    /// zstd at [`WriterOptions::zstd_level`]: the smallest files (~9 MB for the 10 s paper
+    /// run), ~6 µs of recorder CPU per control cycle.
+    #[default]
+    Zstd,
+    /// LZ4: ~1.3x the size, about half the CPU.
+    Lz4,
+    /// Uncompressed (~18 MB for the 10 s paper run): the least CPU. In lockstep the
+    /// recorder shares the two cores with the loop, so its CPU is the run's wall time.
+    None,
+}
+
+impl Compression {
+    /// The default for a time mode: zstd in realtime (the recorder has ~500 µs of idle
+    /// core per cycle), none in lockstep (measured on the 10 s paper run: zstd makes the
+    /// loop ~100 ms slower, lz4 ~40 ms).
+    pub fn for_mode(mode: msr_shared::config::TimeMode) -> Self {
+        match mode {
+            msr_shared::config::TimeMode::Realtime => Compression::Zstd,
+            msr_shared::config::TimeMode::Lockstep => Compression::None,
+        }
+    }
+
+    /// The name used on the command line and in the MCAP chunk records' `compression`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Compression::Zstd => "zstd",
+            Compression::Lz4 => "lz4",
+            Compression::None => "none",
+        }
+    }
+}
+
 /// Tuning of a [`RunWriter`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WriterOptions {
@@ -24,6 +61,8 @@ pub struct WriterOptions {
     pub flush_interval: Duration,
     /// A chunk is also closed once it holds this many uncompressed bytes.
     pub chunk_bytes: u64,
+    /// Chunk compression.
+    pub compression: Compression,
     /// zstd level (1 = fastest; 3 is zstd's default).
     pub zstd_level: u32,
 }
@@ -33,6 +72,7 @@ impl Default for WriterOptions {
         Self {
             flush_interval: Duration::from_secs(1),
             chunk_bytes: 4 << 20,
+            compression: Compression::Zstd,
             zstd_level: 1,
         }
     }
@@ -101,8 +141,16 @@ impl RunWriter {
             source,
         };
         let options = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(opts.zstd_level)
+            .compression(match opts.compression {
+                Compression::Zstd => Some(mcap::Compression::Zstd),
+                Compression::Lz4 => Some(mcap::Compression::Lz4),
+                Compression::None => None,
+            })
+            .compression_level(match opts.compression {
+                Compression::Zstd => opts.zstd_level,
+                // lz4's fastest; none ignores it.
+                _ => 0,
+            })
             // Compress on the recorder thread: no zstd worker threads on a 2-core box.
             .compression_threads(0)
             .chunk_size(Some(opts.chunk_bytes))

@@ -1,0 +1,125 @@
+//! Where the wall-clock time of a run went: named phases, measured with `Instant`,
+//! written to `timings.json` in the run folder and summed up in one line.
+//!
+//! Wall-clock figures are kept out of `summary.json` on purpose: the summary is computed
+//! from `run.mcap` alone and `msr-hil report` reproduces it exactly; these do not repeat.
+
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+/// One measured phase.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Phase {
+    /// What the bench was doing.
+    pub name: &'static str,
+    /// How long it took, s.
+    pub seconds: f64,
+}
+
+/// A stopwatch that splits a run into consecutive phases.
+#[derive(Debug, Clone)]
+pub struct Phases {
+    start: Instant,
+    last: Instant,
+    phases: Vec<Phase>,
+}
+
+/// The phases of a run as written to `timings.json`.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Timings {
+    /// Plant time simulated, s.
+    pub plant_time_s: f64,
+    /// Wall-clock time of the whole run, s.
+    pub wall_s: f64,
+    /// Plant time over wall time (the "× real time" figure).
+    pub speed_vs_real_time: f64,
+    /// The phases, in order; they add up to `wall_s`.
+    pub phases: Vec<Phase>,
+}
+
+impl Default for Phases {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Phases {
+    /// Starts the stopwatch now.
+    pub fn new() -> Self {
+        let now = Instant::now();
+        Self {
+            start: now,
+            last: now,
+            phases: Vec::new(),
+        }
+    }
+
+    /// Ends the current phase, naming it.
+    pub fn mark(&mut self, name: &'static str) {
+        let now = Instant::now();
+        self.phases.push(Phase {
+            name,
+            seconds: (now - self.last).as_secs_f64(),
+        });
+        self.last = now;
+    }
+
+    /// Time since the start.
+    pub fn elapsed(&self) -> Duration {
+        self.start.elapsed()
+    }
+
+    /// The phases so far, for `plant_time_s` of simulated time.
+    pub fn timings(&self, plant_time_s: f64) -> Timings {
+        let wall_s = (self.last - self.start).as_secs_f64();
+        Timings {
+            plant_time_s,
+            wall_s,
+            speed_vs_real_time: if wall_s > 0.0 {
+                plant_time_s / wall_s
+            } else {
+                0.0
+            },
+            phases: self.phases.clone(),
+        }
+    }
+}
+
+impl Timings {
+    /// One line for a person: total, speed and the phases in milliseconds.
+    pub fn line(&self) -> String {
+        let parts: Vec<String> = self
+            .phases
+            .iter()
+            .map(|p| format!("{} {:.0} ms", p.name, p.seconds * 1e3))
+            .collect();
+        format!(
+            "wall time {:.3} s for {:.1} s of plant time ({:.1}x real time): {}",
+            self.wall_s,
+            self.plant_time_s,
+            self.speed_vs_real_time,
+            parts.join(", ")
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn phases_add_up_to_the_wall_time() {
+        let mut p = Phases::new();
+        std::thread::sleep(Duration::from_millis(2));
+        p.mark("a");
+        p.mark("b");
+        let t = p.timings(10.0);
+        assert_eq!(t.phases.len(), 2);
+        assert_eq!(t.phases[0].name, "a");
+        assert!(t.phases[0].seconds >= 0.002);
+        let sum: f64 = t.phases.iter().map(|p| p.seconds).sum();
+        assert!((sum - t.wall_s).abs() < 1e-9, "{sum} vs {}", t.wall_s);
+        assert!(t.speed_vs_real_time > 0.0);
+        assert!(t.line().contains("a "), "{}", t.line());
+    }
+}
