@@ -1,13 +1,28 @@
-//! The recorder: a thread of `msr-hil` that subscribes to every service of a bench instance
-//! and writes `run.mcap`, off the real-time path.
+//! The recorder: two threads of `msr-hil` that subscribe to every service of a bench
+//! instance and write `run.mcap`, off the real-time path.
 //!
 //! [`Recorder::start`] creates the iceoryx2 node, the five subscribers (with
 //! [`RECORDER_BUFFER`]-sample buffers) and the file before it returns, so they exist before
-//! any child publishes. The thread then drains all subscribers in turn, encodes and writes,
-//! and sleeps about a millisecond whenever a pass finds nothing (it never spins). Messages
+//! any child publishes. The receiving thread then drains all subscribers in turn and
+//! sleeps about a millisecond whenever a pass finds nothing (it never spins). Messages
 //! and sequence gaps are counted per topic as they arrive; [`RecorderHandle::live`] gives a
-//! lock-free snapshot for the progress bar. [`RecorderHandle::stop`] drains what remains
-//! and finishes the file.
+//! lock-free snapshot for the progress bar. It keeps every message as a [`RunData`] (the
+//! capture, [`RecorderOptions::capture`]) and hands them to the writer thread, which
+//! encodes, compresses and writes them, merged by log time.
+//!
+//! * Realtime: the writer is handed every pass and flushes at least once a second, so a
+//!   killed bench loses at most the last second (`msr-hil recover`).
+//! * Lockstep: the loop's two processes spin on both cores while they wait for each
+//!   other, so any work beside them is wall time of the run (measured on the 10 s paper
+//!   run: writing alongside cost the loop ~40 ms, ~30 %, even at nice 19). The writer, at
+//!   nice 19, is handed the messages only at the end, or whenever
+//!   [`RecorderOptions::lockstep_hold_bytes`] (256 MB, ~2.5 min of the paper scenario's
+//!   plant time) have queued; until then the file holds only its header. Lockstep runs
+//!   are deterministic: a run whose bench was killed can be run again.
+//!
+//! [`RecorderHandle::stop_receiving`] drains what remains and returns the capture while
+//! the writer finishes the file, so the bench analyses the run meanwhile;
+//! [`RecorderHandle::stop`] waits for both.
 
 use crate::mcap_io::reader::{parse_event, scenario_from_metadata};
 use crate::mcap_io::writer::{Compression, RunWriter, TOPICS, WriterOptions};
@@ -23,7 +38,9 @@ use msr_shared::config::TimeMode;
 use msr_shared::services::{
     BenchServices, Ipc, RECORDER_BUFFER, ServiceError, ServiceNames, create_node, subscriber,
 };
-use msr_shared::wire::{ControllerStatus, ControllerTelemetry, EventRecord, PlantTruth};
+use msr_shared::wire::{
+    Command, ControllerStatus, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame,
+};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -52,6 +69,10 @@ pub enum RecorderError {
     Panicked,
 }
 
+/// Lockstep: the writer holds up to this much before writing (~2.5 min of the paper
+/// scenario's plant time at 2 kHz).
+pub const LOCKSTEP_HOLD_BYTES: usize = 256 << 20;
+
 /// Tuning of the recorder.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RecorderOptions {
@@ -61,6 +82,8 @@ pub struct RecorderOptions {
     pub idle_sleep: Duration,
     /// Most samples taken from one subscriber per pass (keeps the topics interleaved).
     pub batch: usize,
+    /// Lockstep: how much the writer holds before it writes (see the module docs).
+    pub lockstep_hold_bytes: usize,
     /// Also keep every recorded message in memory as a [`RunData`], returned by
     /// [`RecorderHandle::stop_with_run`], so the bench can analyse the run without decoding
     /// the file again. It holds exactly what was written (the tests compare it with
@@ -74,6 +97,7 @@ impl Default for RecorderOptions {
             writer: WriterOptions::default(),
             idle_sleep: Duration::from_millis(1),
             batch: 1024,
+            lockstep_hold_bytes: LOCKSTEP_HOLD_BYTES,
             capture: true,
         }
     }
@@ -124,6 +148,11 @@ pub struct RecorderStats {
     pub chunks: u32,
     /// Time from start to stop.
     pub elapsed: Duration,
+    /// CPU time the recorder's receiving thread used (in lockstep it shares the cores
+    /// with the loop).
+    pub cpu: Duration,
+    /// CPU time the recorder's writer thread used (encoding, compression, file writes).
+    pub write_cpu: Duration,
 }
 
 impl RecorderStats {
@@ -282,11 +311,67 @@ impl Recorder {
 pub struct RecorderHandle {
     shared: Arc<Shared>,
     events: Option<mpsc::Sender<serde_json::Value>>,
-    thread: Option<JoinHandle<Result<Finished, RecorderError>>>,
+    thread: Option<JoinHandle<Result<Drained, RecorderError>>>,
 }
 
 /// What the recorder thread hands back.
 type Finished = (RecorderStats, Option<RunData>);
+
+/// What the receiving thread hands back when it has drained everything: its counts, its
+/// copy of the run (shared with the writer thread, which may still be writing from it),
+/// and the writer thread still finishing the file.
+struct Drained {
+    partial: RecorderStats,
+    capture: Option<Arc<RunData>>,
+    writer: JoinHandle<Result<Written, McapWriteError>>,
+}
+
+/// What the writer thread hands back.
+struct Written {
+    summary: crate::mcap_io::WriteSummary,
+    cpu: Duration,
+}
+
+/// A recorder whose subscribers are drained and closed while its writer thread finishes
+/// `run.mcap` (summary section, footer, fsync). [`FileFinishing::finish`] waits for it.
+#[derive(Debug)]
+pub struct FileFinishing {
+    partial: RecorderStats,
+    writer: Option<JoinHandle<Result<Written, McapWriteError>>>,
+}
+
+impl std::fmt::Debug for Drained {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.partial.fmt(f)
+    }
+}
+
+impl FileFinishing {
+    /// Waits until the file is finished and returns the recorder's counts.
+    pub fn finish(mut self) -> Result<RecorderStats, RecorderError> {
+        self.finish_inner()
+    }
+
+    fn finish_inner(&mut self) -> Result<RecorderStats, RecorderError> {
+        let Some(w) = self.writer.take() else {
+            return Err(RecorderError::Panicked);
+        };
+        let written = w.join().map_err(|_| RecorderError::Panicked)??;
+        let mut stats = self.partial.clone();
+        stats.bytes = written.summary.bytes;
+        stats.chunks = written.summary.chunks;
+        stats.write_cpu = written.cpu;
+        Ok(stats)
+    }
+}
+
+impl Drop for FileFinishing {
+    fn drop(&mut self) {
+        if self.writer.is_some() {
+            let _ = self.finish_inner();
+        }
+    }
+}
 
 impl std::fmt::Debug for Shared {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -310,17 +395,38 @@ impl RecorderHandle {
 
     /// Drains what the children published, finishes the file and returns the counts.
     /// Call it after the children have ended.
-    pub fn stop(mut self) -> Result<RecorderStats, RecorderError> {
-        self.stop_inner().map(|(stats, _)| stats)
+    pub fn stop(self) -> Result<RecorderStats, RecorderError> {
+        self.stop_with_run().map(|(stats, _)| stats)
     }
 
     /// Like [`RecorderHandle::stop`], and also returns the run as recorded (`None` unless
     /// [`RecorderOptions::capture`] was on).
-    pub fn stop_with_run(mut self) -> Result<Finished, RecorderError> {
-        self.stop_inner()
+    pub fn stop_with_run(self) -> Result<Finished, RecorderError> {
+        let (finishing, capture) = self.stop_receiving()?;
+        let stats = finishing.finish()?;
+        // The writer has finished, so this is the only reference left.
+        let run = capture.map(|a| Arc::try_unwrap(a).unwrap_or_else(|a| (*a).clone()));
+        Ok((stats, run))
     }
 
-    fn stop_inner(&mut self) -> Result<Finished, RecorderError> {
+    /// Drains what the children published and closes the subscribers; returns the run as
+    /// recorded and the file still being finished by the writer thread, so the caller can
+    /// analyse the run meanwhile. The file is complete once [`FileFinishing::finish`]
+    /// returns.
+    pub fn stop_receiving(
+        mut self,
+    ) -> Result<(FileFinishing, Option<Arc<RunData>>), RecorderError> {
+        let d = self.stop_inner()?;
+        Ok((
+            FileFinishing {
+                partial: d.partial,
+                writer: Some(d.writer),
+            },
+            d.capture,
+        ))
+    }
+
+    fn stop_inner(&mut self) -> Result<Drained, RecorderError> {
         self.shared
             .stop
             .store(true, std::sync::atomic::Ordering::Release);
@@ -334,8 +440,10 @@ impl RecorderHandle {
 
 impl Drop for RecorderHandle {
     fn drop(&mut self) {
-        if self.thread.is_some() {
-            let _ = self.stop_inner();
+        if self.thread.is_some()
+            && let Ok(d) = self.stop_inner()
+        {
+            let _ = d.writer.join();
         }
     }
 }
@@ -378,7 +486,7 @@ impl Tally {
     }
 }
 
-/// The file side: writes until the first error, then only counts.
+/// The file side, on the writer thread: writes until the first error, then only drains.
 struct Sink {
     writer: Option<RunWriter>,
     error: Option<McapWriteError>,
@@ -399,25 +507,196 @@ impl Sink {
             shared.write_failed.store(true, Relaxed);
         }
     }
+
+    /// Writes `lists[from..]` merged by log time, so every chunk covers one stretch of
+    /// the run (each topic keeps its own order).
+    fn write_merged(&mut self, shared: &Shared, lists: &RunData, events: &[EventOut], from: Sent) {
+        let mut i = from;
+        loop {
+            // The topic whose next message is earliest (ties: topic order).
+            let heads = [
+                lists.sensor.get(i[0]).map(|m| m.header.stamp_ns),
+                lists.command.get(i[1]).map(|m| m.header.stamp_ns),
+                lists.controller.get(i[2]).map(|m| m.header.stamp_ns),
+                lists.plant.get(i[3]).map(|m| m.header.stamp_ns),
+                events.get(i[4]).map(|e| e.0),
+            ];
+            let Some((k, _)) = heads
+                .iter()
+                .enumerate()
+                .filter_map(|(k, t)| t.map(|t| (k, t)))
+                .min_by_key(|&(k, t)| (t, k))
+            else {
+                return;
+            };
+            match k {
+                0 => self.put(shared, |w| w.write(&lists.sensor[i[0]])),
+                1 => self.put(shared, |w| w.write(&lists.command[i[1]])),
+                2 => self.put(shared, |w| w.write(&lists.controller[i[2]])),
+                3 => self.put(shared, |w| w.write(&lists.plant[i[3]])),
+                _ => {
+                    let (log_time, seq, text) = &events[i[4]];
+                    self.put(shared, |w| w.write_event(*log_time, *seq, text));
+                }
+            }
+            i[k] += 1;
+        }
+    }
+}
+
+/// An event as it is written: log time, sequence, JSON text.
+type EventOut = (u64, u32, String);
+
+/// How far into each list (sensor, command, controller, plant, events) the writer has
+/// been handed the messages.
+type Sent = [usize; TOPIC_COUNT];
+
+/// What the receiving thread hands the writer thread.
+enum ToWriter {
+    /// New messages: per topic in arrival order (`data.events` unused).
+    Batch {
+        data: Box<RunData>,
+        events: Vec<EventOut>,
+    },
+    /// The end: the rest of the capture, from `from` on.
+    Tail {
+        run: Arc<RunData>,
+        events: Vec<EventOut>,
+        from: Sent,
+    },
+}
+
+/// The writer thread: writes what it is handed, flushes at least every
+/// [`WriterOptions::flush_interval`], and finishes the file once the receiving thread has
+/// gone. In lockstep (`background`) it runs at nice 19 and is handed everything at the
+/// end, or once [`RecorderOptions::lockstep_hold_bytes`] have queued (see the module
+/// docs).
+fn write_loop(
+    writer: RunWriter,
+    rx: mpsc::Receiver<ToWriter>,
+    shared: Arc<Shared>,
+    background: bool,
+) -> Result<Written, McapWriteError> {
+    if background {
+        // SAFETY: setpriority on this thread's own tid; failure only leaves nice 0.
+        unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, 19) };
+    }
+    let mut sink = Sink {
+        writer: Some(writer),
+        error: None,
+    };
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(ToWriter::Batch { data, events }) => {
+                sink.write_merged(&shared, &data, &events, [0; TOPIC_COUNT])
+            }
+            Ok(ToWriter::Tail { run, events, from }) => {
+                sink.write_merged(&shared, &run, &events, from)
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        sink.put(&shared, |w| w.flush_if_due().map(|_| ()));
+    }
+    if let Some(e) = sink.error.take() {
+        return Err(e);
+    }
+    let Some(writer) = sink.writer.take() else {
+        unreachable!("the writer is only taken on an error")
+    };
+    let summary = writer.finish()?;
+    Ok(Written {
+        summary,
+        cpu: Duration::from_nanos(msr_shared::clock::thread_cpu_ns()),
+    })
+}
+
+/// What the receiving thread holds: with the capture on, everything received (the
+/// capture is these lists; the writer is handed copies of their new part, or at the end
+/// the lists themselves, shared); with it off, what the writer has not been handed yet.
+struct Store {
+    run: RunData,
+    events: Vec<EventOut>,
+    sent: Sent,
+    capture: bool,
+}
+
+impl Store {
+    /// Bytes received and not yet handed to the writer, roughly.
+    fn unsent_bytes(&self) -> usize {
+        use core::mem::size_of;
+        let s = &self.sent;
+        (self.run.sensor.len() - s[0]) * size_of::<SensorFrame>()
+            + (self.run.command.len() - s[1]) * size_of::<Command>()
+            + (self.run.controller.len() - s[2]) * size_of::<ControllerTelemetry>()
+            + (self.run.plant.len() - s[3]) * size_of::<PlantTruth>()
+            + self.events[s[4]..]
+                .iter()
+                .map(|e| e.2.len() + 16)
+                .sum::<usize>()
+    }
+
+    fn has_unsent(&self) -> bool {
+        let s = &self.sent;
+        self.run.sensor.len() > s[0]
+            || self.run.command.len() > s[1]
+            || self.run.controller.len() > s[2]
+            || self.run.plant.len() > s[3]
+            || self.events.len() > s[4]
+    }
+
+    /// The unsent part as a batch: copied when the capture keeps it, moved otherwise.
+    fn batch(&mut self) -> ToWriter {
+        if !self.capture {
+            return ToWriter::Batch {
+                data: Box::new(RunData {
+                    sensor: std::mem::take(&mut self.run.sensor),
+                    command: std::mem::take(&mut self.run.command),
+                    controller: std::mem::take(&mut self.run.controller),
+                    plant: std::mem::take(&mut self.run.plant),
+                    ..RunData::default()
+                }),
+                events: std::mem::take(&mut self.events),
+            };
+        }
+        let s = self.sent;
+        let msg = ToWriter::Batch {
+            data: Box::new(RunData {
+                sensor: self.run.sensor[s[0]..].to_vec(),
+                command: self.run.command[s[1]..].to_vec(),
+                controller: self.run.controller[s[2]..].to_vec(),
+                plant: self.run.plant[s[3]..].to_vec(),
+                ..RunData::default()
+            }),
+            events: self.events[s[4]..].to_vec(),
+        };
+        self.sent = [
+            self.run.sensor.len(),
+            self.run.command.len(),
+            self.run.controller.len(),
+            self.run.plant.len(),
+            self.events.len(),
+        ];
+        msg
+    }
 }
 
 struct Loop {
     shared: Arc<Shared>,
-    sink: Sink,
-    capture: Option<RunData>,
+    store: Store,
     tallies: [Tally; TOPIC_COUNT],
     receive_errors: u64,
-    batch: usize,
+    max_batch: usize,
 }
 
 impl Loop {
-    /// Takes up to `batch` samples from `sub`; returns how many.
+    /// Takes up to `max_batch` samples from `sub`; returns how many.
     fn drain<T>(&mut self, sub: &Subscriber<Ipc, T, ()>, on_sample: impl Fn(&Shared, &T)) -> usize
     where
         T: RecordedMessage + Captured + core::fmt::Debug + ZeroCopySend,
     {
         let mut n = 0;
-        while n < self.batch {
+        while n < self.max_batch {
             let sample = match sub.receive() {
                 Ok(Some(s)) => s,
                 Ok(None) => break,
@@ -434,10 +713,7 @@ impl Loop {
                 self.shared.gaps.fetch_add(gap, Relaxed);
             }
             on_sample(&self.shared, msg);
-            self.sink.put(&self.shared, |w| w.write(msg));
-            if let Some(run) = self.capture.as_mut() {
-                run.push(msg);
-            }
+            self.store.run.push(msg);
         }
         if n > 0 {
             self.shared.messages.fetch_add(n as u64, Relaxed);
@@ -445,9 +721,16 @@ impl Loop {
         n
     }
 
+    fn event(&mut self, log_time: u64, seq: u32, text: String) {
+        if self.store.capture {
+            self.store.run.events.push(parse_event(text.as_bytes()));
+        }
+        self.store.events.push((log_time, seq, text));
+    }
+
     fn drain_events(&mut self, sub: &Subscriber<Ipc, EventRecord, ()>) -> usize {
         let mut n = 0;
-        while n < self.batch {
+        while n < self.max_batch {
             let sample = match sub.receive() {
                 Ok(Some(s)) => s,
                 Ok(None) => break,
@@ -467,12 +750,7 @@ impl Loop {
                 0 => event_time(&serde_json::from_str(e.text()).unwrap_or_default()),
                 t => t,
             };
-            self.sink.put(&self.shared, |w| {
-                w.write_event(log_time, e.header.seq as u32, e.text())
-            });
-            if let Some(run) = self.capture.as_mut() {
-                run.events.push(parse_event(e.text().as_bytes()));
-            }
+            self.event(log_time, e.header.seq as u32, e.text().to_string());
         }
         if n > 0 {
             self.shared.messages.fetch_add(n as u64, Relaxed);
@@ -496,7 +774,7 @@ fn record(
     shared: Arc<Shared>,
     ready: mpsc::SyncSender<Result<(), RecorderError>>,
     bench_events: mpsc::Receiver<serde_json::Value>,
-) -> Result<Finished, RecorderError> {
+) -> Result<Drained, RecorderError> {
     let started = Instant::now();
     let opened = (|| -> Result<_, RecorderError> {
         let names = &setup.names;
@@ -521,27 +799,40 @@ fn record(
         Ok((node, s, subs, writer))
     })();
     let (_node, _services, (sensor, command, controller, plant, events), writer) = match opened {
-        Ok(x) => {
-            let _ = ready.send(Ok(()));
-            x
-        }
+        Ok(x) => x,
         Err(e) => {
             let _ = ready.send(Err(e));
             return Err(RecorderError::Panicked);
         }
     };
-    let capture = setup.capture;
+    let (tx, rx) = mpsc::channel::<ToWriter>();
+    let writer_shared = shared.clone();
+    let lockstep = setup.mode == TimeMode::Lockstep;
+    let writer = match std::thread::Builder::new()
+        .name("msr-writer".into())
+        .spawn(move || write_loop(writer, rx, writer_shared, lockstep))
+    {
+        Ok(h) => h,
+        Err(e) => {
+            let _ = ready.send(Err(RecorderError::Spawn(e)));
+            return Err(RecorderError::Panicked);
+        }
+    };
+    let _ = ready.send(Ok(()));
+    let capture = setup.capture.is_some();
     let mut lp = Loop {
         shared: shared.clone(),
-        sink: Sink {
-            writer: Some(writer),
-            error: None,
+        store: Store {
+            run: setup.capture.unwrap_or_default(),
+            events: Vec::new(),
+            sent: [0; TOPIC_COUNT],
+            capture,
         },
-        capture,
         tallies: Default::default(),
         receive_errors: 0,
-        batch: setup.options.batch.max(1),
+        max_batch: setup.options.batch.max(1),
     };
+    let hold_bytes = setup.options.lockstep_hold_bytes;
     let mut bench_seq: u32 = 0;
     loop {
         let stopping = shared.stop.load(std::sync::atomic::Ordering::Acquire);
@@ -560,30 +851,39 @@ fn record(
             bench_seq = bench_seq.wrapping_add(1);
             lp.tallies[TOPIC_COUNT - 1].messages += 1;
             lp.shared.messages.fetch_add(1, Relaxed);
-            let log_time = event_time(&ev);
-            lp.sink
-                .put(&lp.shared, |w| w.write_event(log_time, seq, &text));
-            if let Some(run) = lp.capture.as_mut() {
-                run.events.push(parse_event(text.as_bytes()));
-            }
+            lp.event(event_time(&ev), seq, text);
             n += 1;
+        }
+        // Realtime: hand the writer every pass. Lockstep: only past the hold limit (the
+        // rest goes at the end).
+        if n > 0 && (!lockstep || lp.store.unsent_bytes() >= hold_bytes) {
+            // The writer only goes away after this thread (or on a panic, which its join
+            // reports); a failed send cannot lose anything else.
+            let _ = tx.send(lp.store.batch());
         }
         if n == 0 {
             if stopping {
                 break;
             }
-            lp.sink.put(&lp.shared, |w| w.flush_if_due().map(|_| ()));
             std::thread::sleep(setup.options.idle_sleep);
         }
     }
-    if let Some(e) = lp.sink.error.take() {
-        return Err(e.into());
-    }
-    let Some(writer) = lp.sink.writer.take() else {
-        return Err(RecorderError::Panicked);
+    let capture = if lp.store.capture {
+        let run = Arc::new(std::mem::take(&mut lp.store.run));
+        let _ = tx.send(ToWriter::Tail {
+            run: run.clone(),
+            events: std::mem::take(&mut lp.store.events),
+            from: lp.store.sent,
+        });
+        Some(run)
+    } else {
+        if lp.store.has_unsent() {
+            let _ = tx.send(lp.store.batch());
+        }
+        None
     };
-    let summary = writer.finish()?;
-    let stats = RecorderStats {
+    drop(tx);
+    let partial = RecorderStats {
         topics: TOPICS
             .iter()
             .copied()
@@ -595,9 +895,15 @@ fn record(
         bench_events: u64::from(bench_seq),
         receive_errors: lp.receive_errors,
         path: setup.path,
-        bytes: summary.bytes,
-        chunks: summary.chunks,
+        bytes: 0,
+        chunks: 0,
         elapsed: started.elapsed(),
+        cpu: Duration::from_nanos(msr_shared::clock::thread_cpu_ns()),
+        write_cpu: Duration::ZERO,
     };
-    Ok((stats, lp.capture))
+    Ok(Drained {
+        partial,
+        capture,
+        writer,
+    })
 }

@@ -216,6 +216,59 @@ fn everything_published_after_start_is_recorded() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The two other paths through the recorder: in lockstep past the hold limit (the writer
+/// is handed copies of the capture's new part, then the rest at the end), and with the
+/// capture off (the writer is handed the messages themselves). The file is complete and
+/// in order either way.
+#[test]
+fn lockstep_past_the_hold_limit_and_without_capture_record_everything() {
+    for (tag, capture) in [("hold", true), ("nocap", false)] {
+        let names = names(tag);
+        let dir = out_dir(tag);
+        let path = dir.join("run.mcap");
+        let options = msr_hil::recorder::RecorderOptions {
+            lockstep_hold_bytes: 64 << 10,
+            capture,
+            ..Default::default()
+        };
+        let rec = Recorder::start_with(
+            &names,
+            TimeMode::Lockstep,
+            &path,
+            msr_hil::mcap_io::MetadataMap::new(),
+            options,
+        )
+        .unwrap();
+        let pubs = Pubs::new(&names, TimeMode::Lockstep);
+        let n = 3000;
+        for seq in 0..n {
+            pubs.cycle(seq);
+            if seq % 500 == 0 {
+                // Let the recorder take several passes, some past the limit.
+                wait_for(&rec, seq + 1);
+            }
+        }
+        wait_for(&rec, n);
+        let (stats, captured) = rec.stop_with_run().unwrap();
+        assert_eq!(stats.topics[topics::PLANT].messages, n, "{tag}");
+        let run = read_run(&path).unwrap();
+        assert_eq!(run.controller.len() as u64, n, "{tag}");
+        assert!(
+            run.plant
+                .iter()
+                .enumerate()
+                .all(|(i, p)| p.header.seq == i as u64),
+            "{tag}: plant truth out of order"
+        );
+        match captured {
+            Some(c) => assert!(c == run, "{tag}: the capture differs from the file"),
+            None => assert!(!capture, "{tag}: a capture came back with capture off"),
+        }
+        drop(pubs);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
 #[test]
 fn sequence_gaps_are_counted_live_and_in_the_file() {
     let names = names("gaps");

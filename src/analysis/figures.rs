@@ -167,23 +167,19 @@ pub(crate) struct Panel {
 /// more than `2·buckets` remain, emits each time bucket's minimum and maximum in time
 /// order. The envelope of the result equals that of the input.
 pub(crate) fn decimate(
-    pts: impl IntoIterator<Item = (f64, f64)>,
+    pts: impl IntoIterator<Item = (f64, f64)> + Clone,
     x0: f64,
     x1: f64,
     buckets: usize,
 ) -> Vec<(f64, f64)> {
-    let kept: Vec<(f64, f64)> = pts
-        .into_iter()
-        .filter(|(x, y)| *x >= x0 && *x <= x1 && x.is_finite() && y.is_finite())
-        .collect();
-    if kept.len() <= 2 * buckets || x1 <= x0 || buckets == 0 {
-        return kept;
+    let keep = move |&(x, y): &(f64, f64)| x >= x0 && x <= x1 && x.is_finite() && y.is_finite();
+    let kept = pts.clone().into_iter().filter(keep).count();
+    if kept <= 2 * buckets || x1 <= x0 || buckets == 0 {
+        return pts.into_iter().filter(keep).collect();
     }
     let mut out = Vec::with_capacity(2 * buckets + 2);
     let width = (x1 - x0) / buckets as f64;
     let bucket_of = |x: f64| (((x - x0) / width) as usize).min(buckets - 1);
-    let mut cur = bucket_of(kept[0].0);
-    let (mut lo, mut hi) = (kept[0], kept[0]);
     let flush = |out: &mut Vec<(f64, f64)>, lo: (f64, f64), hi: (f64, f64)| {
         if lo == hi {
             out.push(lo);
@@ -193,7 +189,13 @@ pub(crate) fn decimate(
             out.extend([hi, lo]);
         }
     };
-    for &p in &kept[1..] {
+    let mut it = pts.into_iter().filter(keep);
+    let Some(first) = it.next() else {
+        return out;
+    };
+    let mut cur = bucket_of(first.0);
+    let (mut lo, mut hi) = (first, first);
+    for p in it {
         let b = bucket_of(p.0);
         if b != cur {
             flush(&mut out, lo, hi);
@@ -442,8 +444,13 @@ impl PlotData {
         let zip = |t: &[f64], v: &[f64]| -> Vec<(f64, f64)> {
             t.iter().copied().zip(v.iter().copied()).collect()
         };
+        // Series drawn only over the whole run are decimated here, straight from the
+        // run (no full-length copy); the error series are also zoomed, so they stay whole.
         let ctrl = |f: &dyn Fn(&msr_shared::wire::ControllerTelemetry) -> f64| -> Vec<(f64, f64)> {
-            s.ctrl(run, f).collect()
+            decimate(s.ctrl(run, f), t0, t1, BUCKETS)
+        };
+        let plant = |f: &dyn Fn(&msr_shared::wire::PlantTruth) -> f64| -> Vec<(f64, f64)> {
+            decimate(s.plant(run, f), t0, t1, BUCKETS)
         };
         PlotData {
             t0,
@@ -456,9 +463,9 @@ impl PlotData {
             tau_a: [0, 1].map(|j| ctrl(&|c| c.tau_applied[j])),
             saturation,
             xrd1: ctrl(&|c| c.xrd1),
-            xr1: s.plant(run, |p| p.xr[0]).collect(),
-            xm: s.plant(run, |p| p.xm).collect(),
-            force: s.plant(run, |p| p.contact_force).collect(),
+            xr1: plant(&|p| p.xr[0]),
+            xm: plant(&|p| p.xm),
+            force: plant(&|p| p.contact_force),
             theta_dk: ctrl(&|c| c.theta_dk),
             theta_dk_true: summary.theta_dk_true,
             theta_dk_bounds: run
@@ -550,7 +557,7 @@ fn torque_panels(d: &PlotData, x: (f64, f64), applied: bool) -> Vec<Panel> {
                     computed
                 };
                 let label = if clipped {
-                    format!("computed (off scale past ±{clip:.0})")
+                    format!("computed, clipped ±{clip:.0}")
                 } else {
                     "computed".to_string()
                 };

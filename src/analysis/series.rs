@@ -73,8 +73,8 @@ impl RunSeries {
     pub fn ctrl<'a>(
         &'a self,
         run: &'a RunData,
-        f: impl Fn(&ControllerTelemetry) -> f64 + 'a,
-    ) -> impl Iterator<Item = (f64, f64)> + 'a {
+        f: impl Fn(&ControllerTelemetry) -> f64 + Clone + 'a,
+    ) -> impl Iterator<Item = (f64, f64)> + Clone + 'a {
         self.t_ctrl
             .iter()
             .zip(&self.ctrl_idx)
@@ -85,8 +85,8 @@ impl RunSeries {
     pub fn plant<'a>(
         &'a self,
         run: &'a RunData,
-        f: impl Fn(&msr_shared::wire::PlantTruth) -> f64 + 'a,
-    ) -> impl Iterator<Item = (f64, f64)> + 'a {
+        f: impl Fn(&msr_shared::wire::PlantTruth) -> f64 + Clone + 'a,
+    ) -> impl Iterator<Item = (f64, f64)> + Clone + 'a {
         self.t_plant
             .iter()
             .zip(&run.plant)

@@ -35,6 +35,10 @@ pub struct Timings {
     pub speed_vs_real_time: f64,
     /// The phases, in order; they add up to `wall_s`.
     pub phases: Vec<Phase>,
+    /// CPU time of the recorder's receiving thread, s (0 if unknown).
+    pub recorder_cpu_s: f64,
+    /// CPU time of the recorder's writer thread, s (0 if unknown).
+    pub writer_cpu_s: f64,
 }
 
 impl Default for Phases {
@@ -70,7 +74,7 @@ impl Phases {
     }
 
     /// The phases so far, for `plant_time_s` of simulated time.
-    pub fn timings(&self, plant_time_s: f64) -> Timings {
+    pub fn timings(&self, plant_time_s: f64, recorder_cpu_s: f64, writer_cpu_s: f64) -> Timings {
         let wall_s = (self.last - self.start).as_secs_f64();
         Timings {
             plant_time_s,
@@ -81,6 +85,8 @@ impl Phases {
                 0.0
             },
             phases: self.phases.clone(),
+            recorder_cpu_s,
+            writer_cpu_s,
         }
     }
 }
@@ -94,11 +100,13 @@ impl Timings {
             .map(|p| format!("{} {:.0} ms", p.name, p.seconds * 1e3))
             .collect();
         format!(
-            "wall time {:.3} s for {:.1} s of plant time ({:.1}x real time): {}",
+            "wall time {:.3} s for {:.1} s of plant time ({:.1}x real time): {}; recorder CPU {:.0} ms receiving, {:.0} ms writing",
             self.wall_s,
             self.plant_time_s,
             self.speed_vs_real_time,
-            parts.join(", ")
+            parts.join(", "),
+            self.recorder_cpu_s * 1e3,
+            self.writer_cpu_s * 1e3
         )
     }
 }
@@ -113,7 +121,7 @@ mod tests {
         std::thread::sleep(Duration::from_millis(2));
         p.mark("a");
         p.mark("b");
-        let t = p.timings(10.0);
+        let t = p.timings(10.0, 0.5, 0.25);
         assert_eq!(t.phases.len(), 2);
         assert_eq!(t.phases[0].name, "a");
         assert!(t.phases[0].seconds >= 0.002);

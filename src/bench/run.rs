@@ -222,35 +222,24 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     {
         failures.push(format!("the live server failed: {e:#}"));
     }
-    let (stats, captured) = recorder
-        .stop_with_run()
+    let (finishing, captured) = recorder
+        .stop_receiving()
         .context("the recorder failed to finalise run.mcap")?;
-    if stats.dropped() > 0 {
-        failures.push(format!(
-            "the recorder counted {} missing messages (sequence gaps)",
-            stats.dropped()
-        ));
-    }
-    phases.mark("recorder stop");
-    // The recorder kept what it wrote; check the finished file counts the same messages
-    // (cheap: its summary section), and decode the file only if there is no copy.
-    let run = match captured {
-        Some(run) => {
-            let expected = run
-                .stats()
-                .into_iter()
-                .map(|(t, s)| (t, s.messages))
-                .collect();
-            verify_counts(&mcap_path, &expected)
-                .with_context(|| format!("cannot check {}", mcap_path.display()))?;
-            phases.mark("check file");
-            run
-        }
+    phases.mark("recorder drain");
+    // The recorder kept what it wrote: the summary and figures are computed from that
+    // copy while its writer thread finishes run.mcap; then the finished file's statistics
+    // must count the same messages per topic (a cheap read of its summary section).
+    // Without a copy, the file is finished first and decoded.
+    let (run, finishing) = match captured {
+        Some(run) => (run, Some(finishing)),
         None => {
+            finishing
+                .finish()
+                .context("the recorder failed to finalise run.mcap")?;
             let run = read_run(&mcap_path)
                 .with_context(|| format!("cannot read back {}", mcap_path.display()))?;
             phases.mark("read back");
-            run
+            (std::sync::Arc::new(run), None)
         }
     };
     let summary = match analysis::write_outputs(&run, &out_dir, &mut |name| phases.mark(name)) {
@@ -260,6 +249,32 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             None
         }
     };
+    let stats = match finishing {
+        Some(f) => {
+            let stats = f
+                .finish()
+                .context("the recorder failed to finalise run.mcap")?;
+            phases.mark("file finish");
+            let expected = run
+                .stats()
+                .into_iter()
+                .map(|(t, s)| (t, s.messages))
+                .collect();
+            verify_counts(&mcap_path, &expected)
+                .with_context(|| format!("cannot check {}", mcap_path.display()))?;
+            phases.mark("check file");
+            Some(stats)
+        }
+        None => None,
+    };
+    let dropped = stats
+        .as_ref()
+        .map_or_else(|| run.dropped_messages(), |s| s.dropped());
+    if dropped > 0 {
+        failures.push(format!(
+            "the recorder counted {dropped} missing messages (sequence gaps)"
+        ));
+    }
     if let Some(s) = &summary
         && let Some(reason) = &s.safe_stop
     {
@@ -268,7 +283,11 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             failures.push(msg);
         }
     }
-    let timings = phases.timings(summary.as_ref().map_or(0.0, |s| s.duration_s));
+    let timings = phases.timings(
+        summary.as_ref().map_or(0.0, |s| s.duration_s),
+        stats.as_ref().map_or(0.0, |s| s.cpu.as_secs_f64()),
+        stats.as_ref().map_or(0.0, |s| s.write_cpu.as_secs_f64()),
+    );
     let timings_path = out_dir.join(TIMINGS_FILE);
     let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
     if let Err(e) = std::fs::write(&timings_path, text) {
