@@ -8,7 +8,8 @@
 //!   cycles); the difference of the two divided by 18 000 is one full cycle through both
 //!   processes without start-up;
 //! * `lockstep_experiment_10s`: `msr-hil run --mode lockstep --no-rt --quiet` of the
-//!   paper's 10 s experiment end to end (recorder, run.mcap, summary, report, figures).
+//!   paper's 10 s experiment end to end (recorder, run.mcap, summary, report, figures);
+//!   each run's `timings.json` says where its time went.
 //!
 //! The process benchmarks need the release binaries next to the bench executable
 //! (`cargo build --release --workspace`); without them they say so and measure nothing.
@@ -102,7 +103,7 @@ fn run_quiet(cmd: &mut Command) {
     assert!(matches!(st, Ok(s) if s.success()), "{cmd:?} failed: {st:?}");
 }
 
-#[divan::bench(args = [1, 10], sample_count = 5, sample_size = 1)]
+#[divan::bench(args = [1, 10], sample_count = 10, sample_size = 1)]
 fn lockstep_processes(bencher: divan::Bencher, seconds: u32) {
     let (Some(plant), Some(ctrl)) = (bin("plant-daemon"), bin("controller")) else {
         return;
@@ -128,7 +129,7 @@ fn lockstep_processes(bencher: divan::Bencher, seconds: u32) {
         });
 }
 
-#[divan::bench(sample_count = 5, sample_size = 1)]
+#[divan::bench(sample_count = 15, sample_size = 1)]
 fn lockstep_experiment_10s(bencher: divan::Bencher) {
     let Some(hil) = bin("msr-hil") else {
         return;

@@ -73,6 +73,10 @@ pub enum RecorderError {
 /// scenario's plant time at 2 kHz).
 pub const LOCKSTEP_HOLD_BYTES: usize = 256 << 20;
 
+/// Most messages per topic the capture reserves room for up front (~1.3 GB of address
+/// space for the four topics; pages are only touched as messages arrive).
+pub const CAPTURE_RESERVE_MAX: usize = 1 << 21;
+
 /// Tuning of the recorder.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RecorderOptions {
@@ -84,6 +88,10 @@ pub struct RecorderOptions {
     pub batch: usize,
     /// Lockstep: how much the writer holds before it writes (see the module docs).
     pub lockstep_hold_bytes: usize,
+    /// Messages per numeric topic the run is expected to have (the capture reserves
+    /// room for them up to [`CAPTURE_RESERVE_MAX`], so it never copies itself to grow
+    /// while the loop runs); 0 if unknown.
+    pub expected_messages: usize,
     /// Also keep every recorded message in memory as a [`RunData`], returned by
     /// [`RecorderHandle::stop_with_run`], so the bench can analyse the run without decoding
     /// the file again. It holds exactly what was written (the tests compare it with
@@ -98,6 +106,7 @@ impl Default for RecorderOptions {
             idle_sleep: Duration::from_millis(1),
             batch: 1024,
             lockstep_hold_bytes: LOCKSTEP_HOLD_BYTES,
+            expected_messages: 0,
             capture: true,
         }
     }
@@ -244,7 +253,11 @@ impl Recorder {
         let (name, entries) = scenario_metadata(scenario);
         metadata.insert(name, entries);
         metadata.insert(RUN_METADATA.to_string(), run);
-        let mut options = RecorderOptions::default();
+        let mut options = RecorderOptions {
+            // One message per topic per control cycle, k = 0..=N, and a little slack.
+            expected_messages: usize::try_from(scenario.cycles()).unwrap_or(0) + 16,
+            ..RecorderOptions::default()
+        };
         options.writer.compression = compression.unwrap_or(Compression::for_mode(mode));
         Self::start_with(names, mode, path, metadata, options)
     }
@@ -267,11 +280,18 @@ impl Recorder {
         // The in-memory copy starts as the file does: its metadata, and the scenario read
         // back from it exactly as the reader will.
         let capture = match options.capture {
-            true => Some(RunData {
-                scenario: scenario_from_metadata(&metadata, path)?,
-                metadata: metadata.clone(),
-                ..RunData::default()
-            }),
+            true => {
+                let n = options.expected_messages.min(CAPTURE_RESERVE_MAX);
+                Some(RunData {
+                    scenario: scenario_from_metadata(&metadata, path)?,
+                    metadata: metadata.clone(),
+                    sensor: Vec::with_capacity(n),
+                    command: Vec::with_capacity(n),
+                    controller: Vec::with_capacity(n),
+                    plant: Vec::with_capacity(n),
+                    events: Vec::new(),
+                })
+            }
             false => None,
         };
         let setup = Setup {

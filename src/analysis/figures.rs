@@ -397,7 +397,7 @@ pub(crate) fn scaled(points: &[(f64, f64)], k: f64) -> Vec<(f64, f64)> {
 }
 
 /// What the figures draw, extracted from a run once.
-struct PlotData {
+pub(crate) struct PlotData {
     t0: f64,
     t1: f64,
     steady_start: f64,
@@ -420,12 +420,20 @@ struct PlotData {
     lockstep: bool,
     pd: bool,
     scenario: String,
+    /// Plant time of the last timed telemetry record.
+    last_ctrl_t: Option<f64>,
     /// The safe stop: plant time of the last timed telemetry record and the reason.
     stop: Option<Marker>,
 }
 
 impl PlotData {
     fn new(run: &RunData, summary: &Summary) -> Self {
+        Self::from_run(run).with_summary(summary)
+    }
+
+    /// Everything but what comes from the summary, which [`PlotData::with_summary`] adds
+    /// (so the two can be computed at the same time).
+    pub(crate) fn from_run(run: &RunData) -> Self {
         let (xmd, xrd2, saturation) = match &run.scenario {
             Some(sc) => (
                 sc.controller.xmd,
@@ -455,7 +463,7 @@ impl PlotData {
         PlotData {
             t0,
             t1,
-            steady_start: summary.steady_window_start_s,
+            steady_start: t0,
             em: zip(&s.t_plant, &s.em),
             er1: zip(&s.t_er, &s.er1),
             er2: zip(&s.t_er, &s.er2),
@@ -467,24 +475,37 @@ impl PlotData {
             xm: plant(&|p| p.xm),
             force: plant(&|p| p.contact_force),
             theta_dk: ctrl(&|c| c.theta_dk),
-            theta_dk_true: summary.theta_dk_true,
+            theta_dk_true: f64::NAN,
             theta_dk_bounds: run
                 .scenario
                 .as_ref()
                 .map(|sc| sc.controller.theta_dk_bounds),
             theta_r: (0..10).map(|i| ctrl(&|c| c.theta_r[i])).collect(),
-            theta_r_true: summary.theta_r_true,
+            theta_r_true: [f64::NAN; 10],
             latencies: Latencies::from_run(run),
-            lockstep: summary.mode == "lockstep",
-            pd: summary.controller == "pd",
-            scenario: summary.scenario.clone(),
-            stop: summary.safe_stop.as_ref().and_then(|reason| {
-                s.t_ctrl.last().map(|&t| Marker {
-                    t,
-                    label: format!("safe stop: {reason}"),
-                })
-            }),
+            lockstep: false,
+            pd: false,
+            scenario: String::new(),
+            last_ctrl_t: s.t_ctrl.last().copied(),
+            stop: None,
         }
+    }
+
+    /// Adds the summary's part.
+    pub(crate) fn with_summary(mut self, summary: &Summary) -> Self {
+        self.steady_start = summary.steady_window_start_s;
+        self.theta_dk_true = summary.theta_dk_true;
+        self.theta_r_true = summary.theta_r_true;
+        self.lockstep = summary.mode == "lockstep";
+        self.pd = summary.controller == "pd";
+        self.scenario = summary.scenario.clone();
+        self.stop = summary.safe_stop.as_ref().and_then(|reason| {
+            self.last_ctrl_t.map(|t| Marker {
+                t,
+                label: format!("safe stop: {reason}"),
+            })
+        });
+        self
     }
 
     fn dec(&self, pts: &[(f64, f64)], x: (f64, f64)) -> Vec<(f64, f64)> {
@@ -958,12 +979,16 @@ pub fn write_figures(
     summary: &Summary,
     dir: &Path,
 ) -> Result<Vec<PathBuf>, AnalysisError> {
+    write_figures_of(PlotData::new(run, summary), dir)
+}
+
+/// [`write_figures`] from prepared plot data.
+pub(crate) fn write_figures_of(data: PlotData, dir: &Path) -> Result<Vec<PathBuf>, AnalysisError> {
     register_font()?;
     std::fs::create_dir_all(dir).map_err(|source| AnalysisError::Io {
         path: dir.to_path_buf(),
         source,
     })?;
-    let data = PlotData::new(run, summary);
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .clamp(1, FIGURE_THREADS);
@@ -972,11 +997,15 @@ pub fn write_figures(
             .map(|w| {
                 let data = &data;
                 scope.spawn(move || {
+                    // One pixel buffer per thread, reused: a fresh 4 MB buffer per figure
+                    // is fresh pages from the kernel, and their faults cost more than
+                    // drawing some figures.
+                    let mut buf = Vec::new();
                     FIGURES
                         .iter()
                         .skip(w)
                         .step_by(threads)
-                        .map(|fig| write_one(fig, data, dir))
+                        .map(|fig| write_one(fig, data, dir, &mut buf))
                         .collect::<Vec<_>>()
                 })
             })
@@ -1002,20 +1031,27 @@ pub fn write_figures(
 /// Most threads that draw figures at once.
 pub const FIGURE_THREADS: usize = 4;
 
-fn write_one(fig: &FigureInfo, data: &PlotData, dir: &Path) -> Result<(), AnalysisError> {
+/// Draws one figure into `buf` (resized; every figure starts by filling its whole area,
+/// so what a previous figure left there is painted over) and writes it as PNG.
+fn write_one(
+    fig: &FigureInfo,
+    data: &PlotData,
+    dir: &Path,
+    buf: &mut Vec<u8>,
+) -> Result<(), AnalysisError> {
     let path = dir.join(fig.file);
     let plot_err = |message: String| AnalysisError::Plot {
         figure: fig.file.to_string(),
         message,
     };
     let (w, h) = figure_size(fig.kind);
-    let mut buf = vec![0u8; (w as usize) * (h as usize) * 3];
+    buf.resize((w as usize) * (h as usize) * 3, 0);
     {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let root = BitMapBackend::with_buffer(buf, (w, h)).into_drawing_area();
         render_time(fig.kind, &root, data).map_err(plot_err)?;
         root.present().map_err(|e| plot_err(e.to_string()))?;
     }
-    encode_png(&path, &buf, (w, h)).map_err(|e| plot_err(e.to_string()))
+    encode_png(&path, buf, (w, h)).map_err(|e| plot_err(e.to_string()))
 }
 
 /// Writes an 8-bit RGB buffer as a PNG file, favouring speed over size.

@@ -81,7 +81,19 @@ pub fn write_outputs(
     out_dir: &Path,
     on_phase: &mut dyn FnMut(&'static str),
 ) -> Result<Summary, AnalysisError> {
-    let summary = Summary::from_run(run)?;
+    // The summary and the figures' series are independent: computed at the same time.
+    let (summary, plot) = std::thread::scope(|scope| {
+        let plot = scope.spawn(|| figures::PlotData::from_run(run));
+        let summary = Summary::from_run(run);
+        (summary, plot.join())
+    });
+    let summary = summary?;
+    let plot = plot
+        .map_err(|_| AnalysisError::Plot {
+            figure: "(the plot data thread)".into(),
+            message: "panicked".into(),
+        })?
+        .with_summary(&summary);
     on_phase("summary");
     std::fs::create_dir_all(out_dir).map_err(|source| AnalysisError::Io {
         path: out_dir.to_path_buf(),
@@ -95,7 +107,7 @@ pub fn write_outputs(
         report_markdown(&summary).as_bytes(),
     )?;
     on_phase("summary and report files");
-    write_figures(run, &summary, &out_dir.join(FIGURES_DIR))?;
+    figures::write_figures_of(plot, &out_dir.join(FIGURES_DIR))?;
     on_phase("figures");
     Ok(summary)
 }
