@@ -134,17 +134,26 @@ fn lockstep_experiment_10s(bencher: divan::Bencher) {
     let Some(hil) = bin("msr-hil") else {
         return;
     };
-    let out = std::env::temp_dir().join(format!("msr-hil-bench-{}", std::process::id()));
-    bencher.bench_local(|| {
-        run_quiet(Command::new(&hil).args([
-            "run",
-            "--mode",
-            "lockstep",
-            "--no-rt",
-            "--quiet",
-            "--out",
-            out.to_str().unwrap_or("/tmp/msr-hil-bench"),
-        ]));
-    });
-    let _ = std::fs::remove_dir_all(&out);
+    let root = std::env::temp_dir().join(format!("msr-hil-bench-{}", std::process::id()));
+    let mut run = 0u32;
+    bencher
+        .with_inputs(|| {
+            // A new run folder each time, as for a user; the previous one is removed
+            // outside the timed part.
+            let _ = std::fs::remove_dir_all(&root);
+            run += 1;
+            root.join(format!("run{run}"))
+        })
+        .bench_local_values(|out| {
+            run_quiet(Command::new(&hil).args([
+                "run",
+                "--mode",
+                "lockstep",
+                "--no-rt",
+                "--quiet",
+                "--out",
+                out.to_str().unwrap_or("/tmp/msr-hil-bench"),
+            ]));
+        });
+    let _ = std::fs::remove_dir_all(&root);
 }
