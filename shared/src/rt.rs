@@ -36,16 +36,19 @@ impl RtReport {
     pub fn line(&self) -> String {
         let sched = match (self.fifo_priority, &self.fifo_error) {
             (Some(p), _) => format!("SCHED_FIFO {p}"),
+            (None, Some(e)) if e == NOT_IN_LOCKSTEP => "SCHED_OTHER (lockstep)".to_string(),
             (None, Some(e)) => format!("SCHED_OTHER (SCHED_FIFO refused: {e})"),
             (None, None) => "SCHED_OTHER".to_string(),
         };
         let mem = match (self.memory_locked, &self.mlock_error) {
             (true, _) => "memory locked".to_string(),
+            (false, Some(e)) if e == NOT_IN_LOCKSTEP => "memory not locked (lockstep)".to_string(),
             (false, Some(e)) => format!("memory NOT locked ({e})"),
             (false, None) => "memory not locked".to_string(),
         };
         let cpu = match (self.cpu, &self.cpu_error) {
             (Some(c), _) => format!("pinned to CPU {c}"),
+            (None, Some(e)) if e == NOT_IN_LOCKSTEP => "not pinned (lockstep)".to_string(),
             (None, Some(e)) => format!("not pinned ({e})"),
             (None, None) => "not pinned".to_string(),
         };
@@ -95,12 +98,18 @@ fn errno() -> String {
     std::io::Error::last_os_error().to_string()
 }
 
-/// Why lockstep leaves the scheduler and the CPU alone, in the report.
-pub const LOCKSTEP_FIFO: &str = "not used in lockstep (spin-waits must not starve the recorder)";
-/// Why lockstep does not lock memory, in the report.
-pub const LOCKSTEP_MLOCK: &str = "not locked in lockstep (no deadlines to protect; measured: mlockall(MCL_FUTURE) of both processes and their shared memory costs ~80 ms per run)";
-/// Why lockstep does not pin, in the report.
-pub const LOCKSTEP_CPU: &str = "not pinned in lockstep (measured: two pinned spinning processes leave the recorder no core of its own and run ~40 % slower)";
+/// What the report says of each setting lockstep leaves alone. Lockstep has no deadlines;
+/// both peers spin while they wait for each other, so the scheduler must be free to place
+/// the recorder (measured on the 10 s paper run: pinned to cores 0 and 1 the loop was
+/// ~40 % slower), and mlockall(MCL_FUTURE) of both processes and their shared memory cost
+/// ~80 ms of start-up.
+pub const NOT_IN_LOCKSTEP: &str = "not used in lockstep";
+/// [`NOT_IN_LOCKSTEP`], for SCHED_FIFO.
+pub const LOCKSTEP_FIFO: &str = NOT_IN_LOCKSTEP;
+/// [`NOT_IN_LOCKSTEP`], for mlockall.
+pub const LOCKSTEP_MLOCK: &str = NOT_IN_LOCKSTEP;
+/// [`NOT_IN_LOCKSTEP`], for the CPU affinity.
+pub const LOCKSTEP_CPU: &str = NOT_IN_LOCKSTEP;
 
 /// Applies `cfg` to the calling thread/process. `realtime` false (lockstep) applies
 /// nothing and says why in the report: lockstep has no deadlines, both peers spin while
@@ -205,6 +214,34 @@ mod tests {
         let line = r.line();
         assert!(
             line.contains("SCHED_OTHER") && line.contains("kernel"),
+            "{line}"
+        );
+    }
+
+    #[test]
+    fn lockstep_applies_nothing_and_says_so() {
+        let cfg = RtConfig {
+            priority: 80,
+            cpu: Some(0),
+            lock_memory: true,
+            dma_latency: true,
+        };
+        // SAFETY: sched_getscheduler(0) only reads the calling thread's policy.
+        let before = unsafe { libc::sched_getscheduler(0) };
+        let (r, _g) = apply(&cfg, false);
+        // SAFETY: as above.
+        let after = unsafe { libc::sched_getscheduler(0) };
+        assert_eq!(after, before);
+        assert_eq!(r.fifo_priority, None);
+        assert!(!r.memory_locked && !r.dma_latency_held && r.cpu.is_none());
+        assert_eq!(r.fifo_error.as_deref(), Some(NOT_IN_LOCKSTEP));
+        assert_eq!(r.mlock_error.as_deref(), Some(NOT_IN_LOCKSTEP));
+        assert_eq!(r.cpu_error.as_deref(), Some(NOT_IN_LOCKSTEP));
+        let line = r.line();
+        assert!(
+            line.starts_with(
+                "SCHED_OTHER (lockstep), memory not locked (lockstep), not pinned (lockstep)"
+            ),
             "{line}"
         );
     }
