@@ -436,12 +436,23 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
     assert_eq!(ev.len(), 1, "{ev:?}");
     assert_eq!(ev[0]["cycle"].as_u64(), Some(cycle));
     assert_eq!(ev[0]["changes"]["k2"].as_f64(), Some(0.7));
-    // The saturation in force from that cycle on is the lowered one.
-    assert!(
-        data.controller[cycle as usize..]
-            .iter()
-            .all(|t| t.tau_applied[0].abs() <= 50.0 && t.tau_applied[1].abs() <= 12.0)
-    );
+    // The saturation in force from that cycle on is the lowered one, also on cycles that
+    // held the last command for want of a fresh frame.
+    let after: Vec<_> = data
+        .controller
+        .iter()
+        .filter(|t| t.header.seq >= cycle)
+        .collect();
+    assert!(!after.is_empty(), "no telemetry after cycle {cycle}");
+    if let Some(t) = after
+        .iter()
+        .find(|t| t.tau_applied[0].abs() > 50.0 || t.tau_applied[1].abs() > 12.0)
+    {
+        panic!(
+            "cycle {} (tuned at {cycle}) applied {:?} above (50, 12), status {}",
+            t.header.seq, t.tau_applied, t.status
+        );
+    }
     // A realtime run replays exactly too (held frames and overruns are reproduced).
     let sc = data.scenario.clone().expect("scenario");
     let o = msr_hil::replay::replay(&data, &sc, true).expect("replay");

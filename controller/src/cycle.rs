@@ -156,6 +156,11 @@ impl CycleEngine {
             .all(|i| limit[i].is_finite() && limit[i] > 0.0 && limit[i] <= self.max_saturation[i]);
         if ok {
             self.saturation = limit;
+            // A cycle without a fresh frame holds the last torque: it must not hold one
+            // above the limit now in force.
+            for (t, l) in self.last_applied.iter_mut().zip(limit) {
+                *t = t.clamp(-l, l);
+            }
         }
         ok
     }
@@ -384,5 +389,69 @@ impl CycleEngine {
         t.force = o.force;
         t.tau_computed = o.tau;
         t.tau_applied = self.last_applied;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use msr_shared::Scenario;
+    use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
+    use msr_shared::wire::{amp, board};
+
+    fn frame(seq: u64, q: [f64; 2], xm: f64, period_ns: u64) -> SensorFrame {
+        SensorFrame {
+            header: msr_shared::wire::Header { seq, stamp_ns: seq },
+            sample_ns: seq,
+            plant_time_ns: seq * period_ns,
+            resolver_counts: [angle_to_counts(q[0]), angle_to_counts(q[1])],
+            amp_status: [amp::ENABLED; 2],
+            board_flags: board::LOCKSTEP,
+            lvdt_code: position_to_lvdt(xm),
+            reserved: 0,
+        }
+    }
+
+    /// Lowering the torque limit takes effect at once, also on a cycle that holds the last
+    /// command because no fresh frame came (seen in a loaded realtime run: the held torque
+    /// still had the old limit).
+    #[test]
+    fn a_lowered_limit_also_caps_a_held_command() {
+        let sc = Scenario::builtin("paper").unwrap();
+        let period = sc.timing.control_period_s;
+        let period_ns = msr_shared::clock::secs_to_ns(period);
+        let mut e = CycleEngine::new(&sc.controller, period);
+        let (mut c, mut t) = (Command::default(), ControllerTelemetry::default());
+        // The paper's start: far from the set point, so the law saturates at once.
+        let q0 = [2.3672822837163388, -1.9];
+        for k in 0..3 {
+            let q = [q0[0] + 1e-4 * k as f64, q0[1]];
+            assert_eq!(
+                e.run(&frame(k, q, 0.2, period_ns), &mut c, &mut t),
+                Verdict::Continue
+            );
+        }
+        let limit = sc.controller.saturation_nm();
+        assert!(
+            c.torque[0].abs() > 0.5 * limit[0],
+            "saturated start: {:?}",
+            c.torque
+        );
+        let lower = [0.25 * limit[0], 0.25 * limit[1]];
+        assert!(e.set_saturation(lower));
+        // The same frame again: a held cycle.
+        let q = [q0[0] + 2e-4, q0[1]];
+        assert_eq!(
+            e.run(&frame(2, q, 0.2, period_ns), &mut c, &mut t),
+            Verdict::Continue
+        );
+        for i in 0..2 {
+            assert!(
+                c.torque[i].abs() <= lower[i],
+                "held {:?} above {lower:?}",
+                c.torque
+            );
+            assert_eq!(t.tau_applied[i], c.torque[i]);
+        }
     }
 }
