@@ -165,7 +165,10 @@ fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
             Err(e) => {
-                eprintln!("msr-hil fault: {e:#}");
+                eprintln!(
+                    "msr-hil fault: {}",
+                    msr_shared::errors::chain_text(e.as_ref())
+                );
                 ExitCode::from(2)
             }
         },
@@ -179,7 +182,10 @@ fn main() -> ExitCode {
                 Ok(rows) if rows.iter().all(|r| r.data_complete) => ExitCode::SUCCESS,
                 Ok(_) => ExitCode::from(1),
                 Err(e) => {
-                    eprintln!("msr-hil faults: {e:#}");
+                    eprintln!(
+                        "msr-hil faults: {}",
+                        msr_shared::errors::chain_text(e.as_ref())
+                    );
                     ExitCode::from(2)
                 }
             }
@@ -221,7 +227,7 @@ fn main() -> ExitCode {
                     }
                 }
                 Err(e) => {
-                    eprintln!("msr-hil: {e:#}");
+                    eprintln!("msr-hil: {}", msr_shared::errors::chain_text(e.as_ref()));
                     ExitCode::from(2)
                 }
             }
@@ -246,7 +252,10 @@ fn main() -> ExitCode {
                     ExitCode::SUCCESS
                 }
                 Err(e) => {
-                    eprintln!("msr-hil report: {e:#}");
+                    eprintln!(
+                        "msr-hil report: {}",
+                        msr_shared::errors::chain_text(e.as_ref())
+                    );
                     ExitCode::from(2)
                 }
             }
@@ -274,7 +283,10 @@ fn main() -> ExitCode {
                 }
                 Ok(_) => ExitCode::SUCCESS,
                 Err(e) => {
-                    eprintln!("msr-hil latency: {e:#}");
+                    eprintln!(
+                        "msr-hil latency: {}",
+                        msr_shared::errors::chain_text(e.as_ref())
+                    );
                     ExitCode::from(2)
                 }
             }
@@ -294,7 +306,10 @@ fn main() -> ExitCode {
         ) {
             Ok(_) => ExitCode::SUCCESS,
             Err(e) => {
-                eprintln!("msr-hil ping-pong-peer: {e:#}");
+                eprintln!(
+                    "msr-hil ping-pong-peer: {}",
+                    msr_shared::errors::chain_text(e.as_ref())
+                );
                 ExitCode::from(1)
             }
         },
@@ -309,7 +324,7 @@ fn main() -> ExitCode {
                     ExitCode::SUCCESS
                 }
                 Err(e) => {
-                    eprintln!("msr-hil recover: {e:#}");
+                    eprintln!("msr-hil recover: {}", msr_shared::errors::chain_text(&e));
                     ExitCode::from(2)
                 }
             }

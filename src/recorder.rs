@@ -49,24 +49,43 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// Why the recorder could not start or finish.
+/// Why the recorder could not start or finish. Each message already includes its
+/// cause's, so the cause is not chained again (`{:#}` would print it twice).
 #[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
     /// The iceoryx2 node, services or subscribers could not be created.
     #[error("recorder setup failed: {0}")]
-    Setup(#[from] ServiceError),
+    Setup(ServiceError),
     /// The MCAP file could not be created or written.
     #[error("recorder: {0}")]
-    File(#[from] McapWriteError),
+    File(McapWriteError),
     /// The recorder thread could not be spawned.
     #[error("cannot spawn the recorder thread: {0}")]
     Spawn(std::io::Error),
     /// The scenario metadata handed to the recorder does not read back.
     #[error("recorder: {0}")]
-    Metadata(#[from] crate::mcap_io::McapReadError),
+    Metadata(crate::mcap_io::McapReadError),
     /// The recorder thread panicked (a bug).
     #[error("the recorder thread panicked")]
     Panicked,
+}
+
+impl From<ServiceError> for RecorderError {
+    fn from(e: ServiceError) -> Self {
+        Self::Setup(e)
+    }
+}
+
+impl From<McapWriteError> for RecorderError {
+    fn from(e: McapWriteError) -> Self {
+        Self::File(e)
+    }
+}
+
+impl From<crate::mcap_io::McapReadError> for RecorderError {
+    fn from(e: crate::mcap_io::McapReadError) -> Self {
+        Self::Metadata(e)
+    }
 }
 
 /// Lockstep: the writer holds up to this much before writing (~2.5 min of the paper

@@ -91,7 +91,7 @@ fn main() -> ExitCode {
     let scenario = match load(&cli) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("controller: {e:#}");
+            eprintln!("controller: {}", msr_shared::errors::chain_text(e.as_ref()));
             return ExitCode::from(2);
         }
     };

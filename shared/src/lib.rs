@@ -7,6 +7,7 @@ pub mod clock;
 pub mod config;
 pub mod constants;
 pub mod encoding;
+pub mod errors;
 pub mod events;
 pub mod faults;
 pub mod histogram;

@@ -220,7 +220,10 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     if let Some(l) = live
         && let Err(e) = l.stop()
     {
-        failures.push(format!("the live server failed: {e:#}"));
+        failures.push(format!(
+            "the live server failed: {}",
+            msr_shared::errors::chain_text(e.as_ref())
+        ));
     }
     let (finishing, captured) = recorder
         .stop_receiving()

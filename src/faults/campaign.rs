@@ -465,7 +465,10 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
             Ok(_) => evaluate(e.kind, e.mode, &dir),
             Err(err) => {
                 let mut r = evaluate(e.kind, e.mode, &dir);
-                r.response = format!("the run failed: {err:#}");
+                r.response = format!(
+                    "the run failed: {}",
+                    msr_shared::errors::chain_text(err.as_ref())
+                );
                 r
             }
         };

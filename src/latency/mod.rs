@@ -261,7 +261,7 @@ fn sweep(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result<Value> {
         let dir = args.out.join(format!("sweep-{}hz", rate as u64));
         let row = match bench_run(&args.scenario, rate, args.duration_s, &dir, interrupt) {
             Ok(b) => report::SweepRow::of(&b, rt_warnings(&b)),
-            Err(e) => report::SweepRow::failed(rate, format!("{e:#}")),
+            Err(e) => report::SweepRow::failed(rate, msr_shared::errors::chain_text(e.as_ref())),
         };
         rows.push(row);
     }

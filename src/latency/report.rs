@@ -80,7 +80,10 @@ impl Report {
             warnings.push(format!("OS reference: {e}"));
         }
         if let Err(e) = pp {
-            warnings.push(format!("IPC reference: {e:#}"));
+            warnings.push(format!(
+                "IPC reference: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            ));
         }
         let rows = vec![
             Row {
@@ -198,7 +201,7 @@ impl Report {
                     "round_trip": p.round_trip.percentiles(),
                     "sensor_one_way": p.sensor_one_way.percentiles(),
                     "command_one_way": p.command_one_way.percentiles()}),
-                Err(e) => json!({"available": false, "error": format!("{e:#}")}),
+                Err(e) => json!({"available": false, "error": msr_shared::errors::chain_text(e.as_ref())}),
             },
             "comparison": comparison,
             "units": "ns (percentile objects); ratios are bench / reference",

@@ -289,7 +289,10 @@ pub fn serve(
                         stats.clients += 1;
                         clients.push(c);
                     }
-                    Err(e) => eprintln!("msr-hil live: {e:#}"),
+                    Err(e) => eprintln!(
+                        "msr-hil live: {}",
+                        msr_shared::errors::chain_text(e.as_ref())
+                    ),
                 },
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
                 Err(e) => {
@@ -407,7 +410,10 @@ pub fn main(cli: &LiveCli, stop: Arc<AtomicBool>) -> u8 {
             0
         }
         Err(e) => {
-            eprintln!("msr-hil live: {e:#}");
+            eprintln!(
+                "msr-hil live: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            );
             2
         }
     }

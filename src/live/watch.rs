@@ -220,7 +220,10 @@ pub fn main(cli: &WatchCli, stop: Arc<AtomicBool>) -> u8 {
     match run(cli, &stop) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("msr-hil watch: {e:#}");
+            eprintln!(
+                "msr-hil watch: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            );
             2
         }
     }
