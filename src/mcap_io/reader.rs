@@ -8,7 +8,10 @@ use super::schemas::{CDR, CdrMessage, EVENT_SCHEMA_NAME, JSON, ROS2MSG, Recorded
 use super::{McapReadError, SCENARIO_METADATA, SCENARIO_TOML_KEY};
 use crate::run_data::{RunData, topics};
 use mcap::records::{Record, op};
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::sans_io::{
+    LinearReadEvent, LinearReader, LinearReaderOptions, SummaryReadEvent, SummaryReader,
+    SummaryReaderOptions,
+};
 use msr_shared::Scenario;
 use msr_shared::wire::{Command, ControllerTelemetry, PlantTruth, SensorFrame};
 use std::collections::{BTreeMap, HashMap};
@@ -59,83 +62,58 @@ pub fn verify_counts(
         path: path.to_path_buf(),
         source,
     };
+    let mismatch = |detail: String| McapReadError::Mismatch {
+        path: path.to_path_buf(),
+        detail,
+    };
+    let mut file = std::fs::File::open(path).map_err(open_err)?;
+    let len = file.metadata().map_err(open_err)?.len();
+    // The first magic and the last footer-and-magic are all `check_complete` looks at.
+    const FOOTER_AND_MAGIC: u64 = 1 + 8 + 8 + 8 + 4 + 8;
+    let mut ends = vec![0u8; 8];
+    file.read_exact(&mut ends).map_err(open_err)?;
+    if len >= 8 + FOOTER_AND_MAGIC {
+        let mut tail = vec![0u8; FOOTER_AND_MAGIC as usize];
+        file.seek(SeekFrom::Start(len - FOOTER_AND_MAGIC))
+            .map_err(open_err)?;
+        file.read_exact(&mut tail).map_err(open_err)?;
+        ends.extend_from_slice(&tail);
+    }
+    check_complete(&ends, path)?;
+    // The summary section, read where the footer points, by mcap's own summary reader.
+    let mut reader =
+        SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(len));
     let corrupt = |source| McapReadError::Corrupt {
         path: path.to_path_buf(),
         source,
     };
-    let mismatch = |detail: &str| McapReadError::Mismatch {
-        path: path.to_path_buf(),
-        detail: detail.to_string(),
-    };
-    let truncated = |detail: &str| McapReadError::Truncated {
-        path: path.to_path_buf(),
-        detail: detail.to_string(),
-    };
-    let mut file = std::fs::File::open(path).map_err(open_err)?;
-    let len = file.metadata().map_err(open_err)?.len();
-    let mut head = [0u8; 8];
-    file.read_exact(&mut head).map_err(open_err)?;
-    if head != *mcap::MAGIC {
-        return Err(McapReadError::NotMcap {
-            path: path.to_path_buf(),
-        });
-    }
-    // Footer record (opcode, length, summary start, summary offset start, CRC), then magic.
-    const FOOTER: u64 = 1 + 8 + 8 + 8 + 4;
-    let tail_len = FOOTER + mcap::MAGIC.len() as u64;
-    if len < 8 + tail_len {
-        return Err(truncated("no footer before the end magic"));
-    }
-    let mut tail = vec![0u8; tail_len as usize];
-    file.seek(SeekFrom::Start(len - tail_len))
-        .map_err(open_err)?;
-    file.read_exact(&mut tail).map_err(open_err)?;
-    if tail[FOOTER as usize..] != *mcap::MAGIC {
-        return Err(truncated("no end magic"));
-    }
-    if tail[0] != op::FOOTER {
-        return Err(truncated("no footer before the end magic"));
-    }
-    let summary_start = u64::from_le_bytes(tail[9..17].try_into().unwrap_or_default());
-    if summary_start == 0 || summary_start >= len - tail_len {
-        return Err(mismatch("it has no summary section"));
-    }
-    let mut summary = vec![0u8; (len - tail_len - summary_start) as usize];
-    file.seek(SeekFrom::Start(summary_start))
-        .map_err(open_err)?;
-    file.read_exact(&mut summary).map_err(open_err)?;
-    let mut channels: HashMap<u16, String> = HashMap::new();
-    let mut counts: Option<BTreeMap<u16, u64>> = None;
-    let mut rest = &summary[..];
-    while !rest.is_empty() {
-        let (Some(&opcode), Some(n)) = (rest.first(), rest.get(1..9)) else {
-            return Err(corrupt(mcap::McapError::UnexpectedEoc));
-        };
-        let n = usize::try_from(u64::from_le_bytes(n.try_into().unwrap_or_default()))
-            .unwrap_or(usize::MAX);
-        let Some(body) = rest.get(9..9usize.saturating_add(n)) else {
-            return Err(corrupt(mcap::McapError::UnexpectedEoc));
-        };
-        if opcode == op::CHANNEL || opcode == op::STATISTICS {
-            match mcap::parse_record(opcode, body).map_err(corrupt)? {
-                Record::Channel(ch) => {
-                    channels.insert(ch.id, ch.topic);
-                }
-                Record::Statistics(st) => counts = Some(st.channel_message_counts),
-                _ => {}
+    while let Some(event) = reader.next_event() {
+        match event.map_err(corrupt)? {
+            SummaryReadEvent::ReadRequest(n) => {
+                let got = file.read(reader.insert(n)).map_err(open_err)?;
+                reader.notify_read(got);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let pos = file.seek(to).map_err(open_err)?;
+                reader.notify_seeked(pos);
             }
         }
-        rest = &rest[9 + n..];
     }
-    let counts = counts.ok_or_else(|| mismatch("it has no statistics record"))?;
+    let summary = reader
+        .finish()
+        .ok_or_else(|| mismatch("it has no summary section".into()))?;
+    let stats = summary
+        .stats
+        .ok_or_else(|| mismatch("it has no statistics record".into()))?;
     for (&topic, &want) in expected {
-        let got: u64 = channels
+        let got: u64 = summary
+            .channels
             .iter()
-            .filter(|(_, t)| t.as_str() == topic)
-            .map(|(id, _)| counts.get(id).copied().unwrap_or(0))
+            .filter(|(_, ch)| ch.topic == topic)
+            .map(|(id, _)| stats.channel_message_counts.get(id).copied().unwrap_or(0))
             .sum();
         if got != want {
-            return Err(mismatch(&format!(
+            return Err(mismatch(format!(
                 "{topic} has {got} messages, the recorder wrote {want}"
             )));
         }

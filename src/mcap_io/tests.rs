@@ -227,10 +227,16 @@ fn unfinished_and_foreign_files_give_clear_errors() {
         "{msg}"
     );
     assert!(msg.contains("cut.mcap"), "{msg}");
+    // The bench's cheap check of its own files says the same.
+    let none = std::collections::BTreeMap::new();
+    let e = verify_counts(&cut, &none).unwrap_err();
+    assert!(matches!(e, McapReadError::Truncated { .. }), "{e}");
 
     let junk = d.join("junk.mcap");
     std::fs::write(&junk, b"not an mcap file at all").unwrap();
     let e = read_run(&junk).unwrap_err();
+    assert!(matches!(e, McapReadError::NotMcap { .. }), "{e}");
+    let e = verify_counts(&junk, &none).unwrap_err();
     assert!(matches!(e, McapReadError::NotMcap { .. }), "{e}");
     let e = recover(&junk, &d.join("out.mcap")).unwrap_err();
     assert!(e.to_string().contains("is not an MCAP file"), "{e}");
