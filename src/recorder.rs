@@ -661,9 +661,19 @@ struct Store {
 }
 
 impl Store {
+    /// How long each list is (sensor, command, controller, plant, events).
+    fn lens(&self) -> Sent {
+        [
+            self.run.sensor.len(),
+            self.run.command.len(),
+            self.run.controller.len(),
+            self.run.plant.len(),
+            self.events.len(),
+        ]
+    }
+
     /// Bytes received and not yet handed to the writer, roughly.
     fn unsent_bytes(&self) -> usize {
-        use core::mem::size_of;
         let s = &self.sent;
         (self.run.sensor.len() - s[0]) * size_of::<SensorFrame>()
             + (self.run.command.len() - s[1]) * size_of::<Command>()
@@ -676,12 +686,7 @@ impl Store {
     }
 
     fn has_unsent(&self) -> bool {
-        let s = &self.sent;
-        self.run.sensor.len() > s[0]
-            || self.run.command.len() > s[1]
-            || self.run.controller.len() > s[2]
-            || self.run.plant.len() > s[3]
-            || self.events.len() > s[4]
+        self.lens() != self.sent
     }
 
     /// The unsent part as a batch: copied when the capture keeps it, moved otherwise.
@@ -709,13 +714,7 @@ impl Store {
             }),
             events: self.events[s[4]..].to_vec(),
         };
-        self.sent = [
-            self.run.sensor.len(),
-            self.run.command.len(),
-            self.run.controller.len(),
-            self.run.plant.len(),
-            self.events.len(),
-        ];
+        self.sent = self.lens();
         msg
     }
 }
@@ -729,10 +728,17 @@ struct Loop {
 }
 
 impl Loop {
-    /// Takes up to `max_batch` samples from `sub`; returns how many.
-    fn drain<T>(&mut self, sub: &Subscriber<Ipc, T, ()>, on_sample: impl Fn(&Shared, &T)) -> usize
+    /// Takes up to `max_batch` samples from `sub`, counts them and their sequence gaps
+    /// (topic `slot`, sequence number `seq`) and hands each to `each`; returns how many.
+    fn receive_each<T>(
+        &mut self,
+        sub: &Subscriber<Ipc, T, ()>,
+        slot: usize,
+        seq: impl Fn(&T) -> u64,
+        mut each: impl FnMut(&mut Self, &T),
+    ) -> usize
     where
-        T: RecordedMessage + Captured + core::fmt::Debug + ZeroCopySend,
+        T: core::fmt::Debug + ZeroCopySend,
     {
         let mut n = 0;
         while n < self.max_batch {
@@ -746,18 +752,32 @@ impl Loop {
             };
             n += 1;
             let msg = sample.payload();
-            let gap = self.tallies[T::SLOT]
-                .note(sample.header().publisher_id().value(), msg.header().seq);
+            let gap = self.tallies[slot].note(sample.header().publisher_id().value(), seq(msg));
             if gap > 0 {
                 self.shared.gaps.fetch_add(gap, Relaxed);
             }
-            on_sample(&self.shared, msg);
-            self.store.run.push(msg);
+            each(self, msg);
         }
         if n > 0 {
             self.shared.messages.fetch_add(n as u64, Relaxed);
         }
         n
+    }
+
+    /// Takes the waiting samples of a numeric topic into the store.
+    fn drain<T>(&mut self, sub: &Subscriber<Ipc, T, ()>, on_sample: impl Fn(&Shared, &T)) -> usize
+    where
+        T: RecordedMessage + Captured + core::fmt::Debug + ZeroCopySend,
+    {
+        self.receive_each(
+            sub,
+            T::SLOT,
+            |m| m.header().seq,
+            |lp, msg| {
+                on_sample(&lp.shared, msg);
+                lp.store.run.push(msg);
+            },
+        )
     }
 
     fn event(&mut self, log_time: u64, seq: u32, text: String) {
@@ -767,34 +787,20 @@ impl Loop {
         self.store.events.push((log_time, seq, text));
     }
 
+    /// Takes the waiting events into the store.
     fn drain_events(&mut self, sub: &Subscriber<Ipc, EventRecord, ()>) -> usize {
-        let mut n = 0;
-        while n < self.max_batch {
-            let sample = match sub.receive() {
-                Ok(Some(s)) => s,
-                Ok(None) => break,
-                Err(_) => {
-                    self.receive_errors += 1;
-                    break;
-                }
-            };
-            n += 1;
-            let e = sample.payload();
-            let gap = self.tallies[TOPIC_COUNT - 1]
-                .note(sample.header().publisher_id().value(), e.header.seq);
-            if gap > 0 {
-                self.shared.gaps.fetch_add(gap, Relaxed);
-            }
-            let log_time = match e.header.stamp_ns {
-                0 => event_time(&serde_json::from_str(e.text()).unwrap_or_default()),
-                t => t,
-            };
-            self.event(log_time, e.header.seq as u32, e.text().to_string());
-        }
-        if n > 0 {
-            self.shared.messages.fetch_add(n as u64, Relaxed);
-        }
-        n
+        self.receive_each(
+            sub,
+            TOPIC_COUNT - 1,
+            |e| e.header.seq,
+            |lp, e| {
+                let log_time = match e.header.stamp_ns {
+                    0 => event_time(&serde_json::from_str(e.text()).unwrap_or_default()),
+                    t => t,
+                };
+                lp.event(log_time, e.header.seq as u32, e.text().to_string());
+            },
+        )
     }
 }
 
