@@ -12,7 +12,7 @@ use crate::analysis::{self, summary::Summary};
 use crate::bench::launch::{ChildProc, describe, sibling, wait_any};
 use crate::bench::phases::{Phases, Timings};
 use crate::bench::timestamp::now_stamp;
-use crate::mcap_io::reader::{read_run, verify_counts};
+use crate::mcap_io::reader::verify_counts;
 use crate::recorder::Recorder;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
@@ -229,22 +229,11 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         .stop_receiving()
         .context("the recorder failed to finalise run.mcap")?;
     phases.mark("recorder drain");
-    // The recorder kept what it wrote: the summary and figures are computed from that
-    // copy while its writer thread finishes run.mcap; then the finished file's statistics
-    // must count the same messages per topic (a cheap read of its summary section).
-    // Without a copy, the file is finished first and decoded.
-    let (run, finishing) = match captured {
-        Some(run) => (run, Some(finishing)),
-        None => {
-            finishing
-                .finish()
-                .context("the recorder failed to finalise run.mcap")?;
-            let run = read_run(&mcap_path)
-                .with_context(|| format!("cannot read back {}", mcap_path.display()))?;
-            phases.mark("read back");
-            (std::sync::Arc::new(run), None)
-        }
-    };
+    // The recorder kept what it wrote (Recorder::start always keeps it): the summary and
+    // figures are computed from that copy while its writer thread finishes run.mcap; then
+    // the finished file's statistics must count the same messages per topic (a cheap
+    // read of its summary section).
+    let run = captured.context("the recorder kept no copy of the run")?;
     let summary = match analysis::write_outputs(&run, &out_dir, &mut |name| phases.mark(name)) {
         Ok(s) => Some(s),
         Err(e) => {
@@ -252,30 +241,22 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             None
         }
     };
-    let stats = match finishing {
-        Some(f) => {
-            let stats = f
-                .finish()
-                .context("the recorder failed to finalise run.mcap")?;
-            phases.mark("file finish");
-            let expected = run
-                .stats()
-                .into_iter()
-                .map(|(t, s)| (t, s.messages))
-                .collect();
-            verify_counts(&mcap_path, &expected)
-                .with_context(|| format!("cannot check {}", mcap_path.display()))?;
-            phases.mark("check file");
-            Some(stats)
-        }
-        None => None,
-    };
-    let dropped = stats
-        .as_ref()
-        .map_or_else(|| run.dropped_messages(), |s| s.dropped());
-    if dropped > 0 {
+    let stats = finishing
+        .finish()
+        .context("the recorder failed to finalise run.mcap")?;
+    phases.mark("file finish");
+    let expected = run
+        .stats()
+        .into_iter()
+        .map(|(t, s)| (t, s.messages))
+        .collect();
+    verify_counts(&mcap_path, &expected)
+        .with_context(|| format!("cannot check {}", mcap_path.display()))?;
+    phases.mark("check file");
+    if stats.dropped() > 0 {
         failures.push(format!(
-            "the recorder counted {dropped} missing messages (sequence gaps)"
+            "the recorder counted {} missing messages (sequence gaps)",
+            stats.dropped()
         ));
     }
     if let Some(s) = &summary
@@ -288,8 +269,8 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     }
     let timings = phases.timings(
         summary.as_ref().map_or(0.0, |s| s.duration_s),
-        stats.as_ref().map_or(0.0, |s| s.cpu.as_secs_f64()),
-        stats.as_ref().map_or(0.0, |s| s.write_cpu.as_secs_f64()),
+        stats.cpu.as_secs_f64(),
+        stats.write_cpu.as_secs_f64(),
     );
     let timings_path = out_dir.join(TIMINGS_FILE);
     let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
