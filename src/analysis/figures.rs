@@ -434,19 +434,24 @@ impl PlotData {
     /// Everything but what comes from the summary, which [`PlotData::with_summary`] adds
     /// (so the two can be computed at the same time).
     pub(crate) fn from_run(run: &RunData) -> Self {
-        let (xmd, xrd2, saturation) = match &run.scenario {
-            Some(sc) => (
-                sc.controller.xmd,
-                sc.controller.xrd2,
-                Some(sc.controller.saturation_nm()),
-            ),
-            None => (
-                msr_shared::constants::XMD_M,
-                msr_shared::constants::XRD2_M,
-                None,
-            ),
+        let (xmd, xrd2) = match &run.scenario {
+            Some(sc) => (sc.controller.xmd, sc.controller.xrd2),
+            None => (msr_shared::constants::XMD_M, msr_shared::constants::XRD2_M),
         };
-        let s = RunSeries::new(run, xmd, xrd2);
+        Self::from_parts(
+            run,
+            &RunSeries::new(run, xmd, xrd2),
+            Latencies::from_run(run),
+        )
+    }
+
+    /// [`PlotData::from_run`] with the run's series and latency histograms given (shared
+    /// with the summary).
+    pub(crate) fn from_parts(run: &RunData, s: &RunSeries, latencies: Latencies) -> Self {
+        let saturation = run
+            .scenario
+            .as_ref()
+            .map(|sc| sc.controller.saturation_nm());
         let t0 = s.t_plant.first().copied().unwrap_or(0.0);
         let t1 = s.t_plant.last().copied().unwrap_or(1.0).max(t0 + 1e-3);
         let zip = |t: &[f64], v: &[f64]| -> Vec<(f64, f64)> {
@@ -482,7 +487,7 @@ impl PlotData {
                 .map(|sc| sc.controller.theta_dk_bounds),
             theta_r: (0..10).map(|i| ctrl(&|c| c.theta_r[i])).collect(),
             theta_r_true: [f64::NAN; 10],
-            latencies: Latencies::from_run(run),
+            latencies,
             lockstep: false,
             pd: false,
             scenario: String::new(),

@@ -81,10 +81,17 @@ pub fn write_outputs(
     out_dir: &Path,
     on_phase: &mut dyn FnMut(&'static str),
 ) -> Result<Summary, AnalysisError> {
-    // The summary and the figures' series are independent: computed at the same time.
+    // The series and latency histograms serve both; then the summary and the figures'
+    // data are independent, computed at the same time.
+    let sc = run
+        .scenario
+        .as_ref()
+        .ok_or(AnalysisError::MissingScenario)?;
+    let series = series::RunSeries::new(run, sc.controller.xmd, sc.controller.xrd2);
+    let latencies = summary::Latencies::from_run(run);
     let (summary, plot) = std::thread::scope(|scope| {
-        let plot = scope.spawn(|| figures::PlotData::from_run(run));
-        let summary = Summary::from_run(run);
+        let plot = scope.spawn(|| figures::PlotData::from_parts(run, &series, latencies.clone()));
+        let summary = Summary::from_parts(run, &series, &latencies);
         (summary, plot.join())
     });
     let summary = summary?;

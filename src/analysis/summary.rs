@@ -231,6 +231,7 @@ pub struct Summary {
 }
 
 /// The latency histograms of a run (shared with the latency figure).
+#[derive(Clone)]
 pub(crate) struct Latencies {
     pub wake_lateness: Histogram,
     pub compute: Histogram,
@@ -358,6 +359,21 @@ impl Summary {
             .scenario
             .as_ref()
             .ok_or(AnalysisError::MissingScenario)?;
+        let s = RunSeries::new(run, sc.controller.xmd, sc.controller.xrd2);
+        Self::from_parts(run, &s, &Latencies::from_run(run))
+    }
+
+    /// [`Summary::from_run`] with the run's series (made with the scenario's set points)
+    /// and latency histograms given, so the figures can share them.
+    pub(crate) fn from_parts(
+        run: &RunData,
+        s: &RunSeries,
+        lat: &Latencies,
+    ) -> Result<Summary, AnalysisError> {
+        let sc = run
+            .scenario
+            .as_ref()
+            .ok_or(AnalysisError::MissingScenario)?;
         let (Some(first_p), Some(last_p)) = (run.plant.first(), run.plant.last()) else {
             return Err(AnalysisError::MissingData {
                 what: "plant truth (/msr/plant)",
@@ -368,8 +384,6 @@ impl Summary {
                 what: "controller telemetry (/msr/controller)",
             });
         };
-        let s = RunSeries::new(run, sc.controller.xmd, sc.controller.xrd2);
-
         let t_end = last_p.time_s;
         let window_start = (t_end - STEADY_WINDOW_S).max(first_p.time_s);
 
@@ -417,7 +431,6 @@ impl Summary {
             (bits & amp::FAULT != 0).then(|| (p.time_s, amp_fault_name(bits).to_string()))
         });
 
-        let lat = Latencies::from_run(run);
         let topics = run
             .stats()
             .into_iter()
