@@ -143,6 +143,33 @@ fn foxglove_session(port: u16) -> ControllerTelemetry {
     t
 }
 
+/// The tuning events of a run, in order.
+fn tuning_events(data: &msr_hil::run_data::RunData) -> Vec<&serde_json::Value> {
+    data.events
+        .iter()
+        .filter(|e| e["kind"] == "tuning")
+        .collect()
+}
+
+/// Every cycle from `cycle` on (by cycle number) applied torques within `limit`.
+fn assert_torque_within_from(data: &msr_hil::run_data::RunData, cycle: u64, limit: [f64; 2]) {
+    let after: Vec<_> = data
+        .controller
+        .iter()
+        .filter(|t| t.header.seq >= cycle)
+        .collect();
+    assert!(!after.is_empty(), "no telemetry after cycle {cycle}");
+    if let Some(t) = after
+        .iter()
+        .find(|t| t.tau_applied[0].abs() > limit[0] || t.tau_applied[1].abs() > limit[1])
+    {
+        panic!(
+            "cycle {} (tuned at {cycle}) applied {:?} above {limit:?}, status {}",
+            t.header.seq, t.tau_applied, t.status
+        );
+    }
+}
+
 #[test]
 fn live_tuning_views_and_replay_against_a_lockstep_run() {
     let inst = instance("tune");
@@ -265,11 +292,7 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     // Both changes are events in run.mcap, at the acknowledged cycle.
     let mcap = out.join("run.mcap");
     let data = read_run(&mcap).expect("run.mcap");
-    let tunings: Vec<&serde_json::Value> = data
-        .events
-        .iter()
-        .filter(|e| e["kind"] == "tuning")
-        .collect();
+    let tunings = tuning_events(&data);
     assert_eq!(tunings.len(), 2, "{tunings:?}");
     assert_eq!(tunings[0]["cycle"].as_u64(), Some(cycle));
     assert_eq!(tunings[0]["changes"]["k3[0]"].as_f64(), Some(300.0));
@@ -277,11 +300,7 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     // From that cycle on, the law ran with the new gain: the applied torque stayed in the
     // lowered limits after the second change.
     let c2 = tunings[1]["cycle"].as_u64().expect("cycle");
-    assert!(
-        data.controller[c2 as usize..]
-            .iter()
-            .all(|t| t.tau_applied[0].abs() <= 40.0 && t.tau_applied[1].abs() <= 10.0)
-    );
+    assert_torque_within_from(&data, c2, [40.0, 10.0]);
 
     // Replay with the recorded tuning matches bit for bit ...
     let mcap_s = mcap.display().to_string();
@@ -428,31 +447,13 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
     assert!(bout.contains("run folder"), "{bout}\n{berr}");
     let mcap = out.join("run.mcap");
     let data = read_run(&mcap).expect("run.mcap");
-    let ev: Vec<&serde_json::Value> = data
-        .events
-        .iter()
-        .filter(|e| e["kind"] == "tuning")
-        .collect();
+    let ev = tuning_events(&data);
     assert_eq!(ev.len(), 1, "{ev:?}");
     assert_eq!(ev[0]["cycle"].as_u64(), Some(cycle));
     assert_eq!(ev[0]["changes"]["k2"].as_f64(), Some(0.7));
     // The saturation in force from that cycle on is the lowered one, also on cycles that
     // held the last command for want of a fresh frame.
-    let after: Vec<_> = data
-        .controller
-        .iter()
-        .filter(|t| t.header.seq >= cycle)
-        .collect();
-    assert!(!after.is_empty(), "no telemetry after cycle {cycle}");
-    if let Some(t) = after
-        .iter()
-        .find(|t| t.tau_applied[0].abs() > 50.0 || t.tau_applied[1].abs() > 12.0)
-    {
-        panic!(
-            "cycle {} (tuned at {cycle}) applied {:?} above (50, 12), status {}",
-            t.header.seq, t.tau_applied, t.status
-        );
-    }
+    assert_torque_within_from(&data, cycle, [50.0, 12.0]);
     // A realtime run replays exactly too (held frames and overruns are reproduced).
     let sc = data.scenario.clone().expect("scenario");
     let o = msr_hil::replay::replay(&data, &sc, true).expect("replay");
