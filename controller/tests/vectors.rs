@@ -1,5 +1,5 @@
 //! The controller against the 15 single-step vectors of MODEL.md §7
-//! (`shared/vectors/controller_vectors.json`, or `$MSR_VECTORS_DIR`): every intermediate
+//! (`shared/vectors/controller_vectors.json` in this repository, or `$MSR_VECTORS_DIR`): every intermediate
 //! of one step and the states after the update.
 //!
 //! Tolerance, 1e-9 relative, with an honest scale per quantity:
@@ -28,7 +28,7 @@ const RTOL: f64 = 1e-9;
 fn vectors_path() -> PathBuf {
     let dir = std::env::var_os("MSR_VECTORS_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/vectors"));
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/vectors"));
     dir.join("controller_vectors.json")
 }
 

@@ -256,7 +256,7 @@ mod tests {
     fn vectors_dir() -> PathBuf {
         match std::env::var_os("MSR_VECTORS_DIR") {
             Some(d) => PathBuf::from(d),
-            None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/vectors"),
+            None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/vectors"),
         }
     }
 
