@@ -151,6 +151,15 @@ fn interrupt_flag() -> Arc<AtomicBool> {
 }
 
 fn main() -> ExitCode {
+    // Started under the name `plant-daemon` or `controller` (the bench's launcher does
+    // that), msr-hil is that program, in this process of its own.
+    if let Some(arg0) = std::env::args_os().next() {
+        match msr_hil::bench::launch::multicall_name(&arg0) {
+            Some("plant-daemon") => return plant_daemon::cli::main_from(std::env::args_os()),
+            Some("controller") => return controller::cli::main_from(std::env::args_os()),
+            _ => {}
+        }
+    }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {

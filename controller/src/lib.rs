@@ -6,6 +6,7 @@ pub mod law;
 pub mod measurement;
 pub mod saturation;
 
+pub mod cli;
 pub mod cycle;
 pub mod overrun;
 pub mod ports;

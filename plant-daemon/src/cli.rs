@@ -1,9 +1,12 @@
 //! The command line of `plant-daemon` and its resolution into [`RunOptions`].
 
-use crate::daemon::{DaemonError, RunOptions};
+use crate::daemon::{self, DaemonError, EXIT_CONFIG, EXIT_OK, RunOptions};
 use clap::{Parser, ValueEnum};
 use msr_shared::config::{ConfigError, Scenario, TimeMode};
 use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Longest `--startup-timeout` accepted, s.
 pub const MAX_STARTUP_TIMEOUT_S: f64 = 3600.0;
@@ -110,6 +113,54 @@ impl Cli {
             rt: !self.no_rt,
             startup_timeout_s: t,
         })
+    }
+}
+
+/// Runs the plant daemon with the command line `args` (the first item is the program
+/// name) and returns its exit code (see `plant-daemon --help`). The `plant-daemon` binary
+/// and `msr-hil` (started under that name by its launcher) both call this.
+pub fn main_from<I, T>(args: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { EXIT_CONFIG } else { EXIT_OK });
+        }
+    };
+    let opts = match cli.resolve() {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("plant-daemon: {e}");
+            return ExitCode::from(e.exit_code());
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
+        eprintln!(
+            "plant-daemon: warning: no SIGINT/SIGTERM handler ({e}); a signal will kill the process uncleanly"
+        );
+    }
+    let hook = match crate::faults::injector_for(&opts) {
+        Ok(h) => h,
+        Err(e) => {
+            eprintln!("plant-daemon: {e}");
+            return ExitCode::from(e.exit_code());
+        }
+    };
+    match daemon::run_with_hook(&opts, &stop, hook) {
+        Ok(summary) => {
+            println!("plant-daemon: {}", summary.line());
+            ExitCode::from(EXIT_OK)
+        }
+        Err(e) => {
+            eprintln!("plant-daemon: {e}");
+            ExitCode::from(e.exit_code())
+        }
     }
 }
 

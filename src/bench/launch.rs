@@ -60,6 +60,49 @@ pub fn sibling(name: &str) -> Result<PathBuf, LaunchError> {
     Ok(p)
 }
 
+/// How to start one of the bench's own programs (`plant-daemon`, `controller`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Program {
+    /// The executable.
+    pub path: PathBuf,
+    /// The name it is started under (`argv[0]`); `msr-hil` runs as that program when
+    /// started under the name `plant-daemon` or `controller`.
+    pub arg0: Option<&'static str>,
+}
+
+/// The program `name` as the bench starts it: by default this very `msr-hil` executable,
+/// started under the name `name` (it then runs exactly as the `plant-daemon` or
+/// `controller` binary would, in a process of its own), so `cargo run --release -- run`
+/// needs nothing but `msr-hil` built and the three can never be of different builds.
+/// `MSR_HIL_BIN_DIR=DIR` starts `DIR/name` instead (for example a controller build of
+/// your own).
+pub fn program(name: &'static str) -> Result<Program, LaunchError> {
+    if std::env::var_os("MSR_HIL_BIN_DIR").is_some() {
+        return Ok(Program {
+            path: sibling(name)?,
+            arg0: None,
+        });
+    }
+    let path = std::env::current_exe().map_err(|source| LaunchError::Spawn {
+        name: name.into(),
+        path: "/proc/self/exe".into(),
+        source,
+    })?;
+    Ok(Program {
+        path,
+        arg0: Some(name),
+    })
+}
+
+/// The program `argv[0]` names, if it is one `msr-hil` can run as: `plant-daemon` or
+/// `controller` (see [`program`]).
+pub fn multicall_name(arg0: &std::ffi::OsStr) -> Option<&'static str> {
+    let base = Path::new(arg0).file_name()?;
+    ["plant-daemon", "controller"]
+        .into_iter()
+        .find(|n| base == std::ffi::OsStr::new(n))
+}
+
 /// A running child process with a display name.
 #[derive(Debug)]
 pub struct ChildProc {
@@ -116,6 +159,25 @@ impl ChildProc {
         args: &[String],
         log: &Path,
     ) -> Result<Self, LaunchError> {
+        Self::spawn_program(
+            name,
+            &Program {
+                path: path.to_path_buf(),
+                arg0: None,
+            },
+            args,
+            log,
+        )
+    }
+
+    /// Starts `program` with `args`, stdout/stderr to `log`.
+    pub fn spawn_program(
+        name: &'static str,
+        program: &Program,
+        args: &[String],
+        log: &Path,
+    ) -> Result<Self, LaunchError> {
+        let path = program.path.as_path();
         let err = |source| LaunchError::Spawn {
             name: name.into(),
             path: path.display().to_string(),
@@ -123,7 +185,12 @@ impl ChildProc {
         };
         let out = std::fs::File::create(log).map_err(err)?;
         let errf = out.try_clone().map_err(err)?;
-        let child = Command::new(path)
+        let mut cmd = Command::new(path);
+        if let Some(a0) = program.arg0 {
+            use std::os::unix::process::CommandExt;
+            cmd.arg0(a0);
+        }
+        let child = cmd
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))

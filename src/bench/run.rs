@@ -9,7 +9,7 @@
 //! `msr-hil report run.mcap` computes the same files from the file alone).
 
 use crate::analysis::{self, summary::Summary};
-use crate::bench::launch::{ChildProc, describe, sibling, wait_any};
+use crate::bench::launch::{ChildProc, describe, program, wait_any};
 use crate::bench::phases::{Phases, Timings};
 use crate::bench::timestamp::now_stamp;
 use crate::mcap_io::reader::verify_counts;
@@ -104,8 +104,8 @@ fn default_instance() -> String {
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
     let mut phases = Phases::new();
     let sc = resolve_scenario(args)?;
-    let plant_bin = sibling("plant-daemon")?;
-    let ctrl_bin = sibling("controller")?;
+    let plant_bin = program("plant-daemon")?;
+    let ctrl_bin = program("controller")?;
     let out_dir = args
         .out
         .clone()
@@ -165,7 +165,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     phases.mark("recorder start");
     let mut failures = Vec::new();
     let mut children: Vec<ChildProc> = Vec::new();
-    match ChildProc::spawn(
+    match ChildProc::spawn_program(
         "plant-daemon",
         &plant_bin,
         &pargs,
@@ -175,7 +175,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         Err(e) => failures.push(e.to_string()),
     }
     if failures.is_empty() {
-        match ChildProc::spawn(
+        match ChildProc::spawn_program(
             "controller",
             &ctrl_bin,
             &cargs,

@@ -51,8 +51,8 @@ struct Pending {
 /// How to start a fresh controller (for `controller-restart`).
 #[derive(Debug, Clone)]
 pub struct Respawn {
-    /// The controller binary.
-    pub bin: PathBuf,
+    /// The controller program.
+    pub bin: crate::bench::launch::Program,
     /// Its arguments.
     pub args: Vec<String>,
     /// Log file of the restarted controller.
@@ -183,7 +183,7 @@ impl BenchFaults {
                         if let Some(r) = &self.respawn {
                             // Reap the killed one first.
                             let _ = children[CONTROLLER].wait_for(Duration::from_secs(2));
-                            match ChildProc::spawn("controller", &r.bin, &r.args, &r.log) {
+                            match ChildProc::spawn_program("controller", &r.bin, &r.args, &r.log) {
                                 Ok(c) => {
                                     detail = json!(c.pid());
                                     children[CONTROLLER] = c;

@@ -10,7 +10,7 @@
 //! round trip = reply received − frame sent; sensor one-way = peer read − frame sent;
 //! command one-way = reply received − reply sent.
 
-use crate::bench::launch::{ChildProc, sibling};
+use crate::bench::launch::ChildProc;
 use anyhow::bail;
 use iceoryx2::prelude::PortFactory;
 use msr_shared::clock::monotonic_ns;
@@ -164,7 +164,7 @@ fn measure_here(
     let services = BenchServices::open(&node, &names, TimeMode::Realtime)?;
     let frames = publisher(&services.sensor, TimeMode::Realtime, &names.sensor())?;
     let replies = subscriber(&services.command, HOT_BUFFER, &names.command())?;
-    let exe = sibling("msr-hil")?;
+    let exe = std::env::current_exe()?;
     let mut args = vec![
         "ping-pong-peer".to_string(),
         "--instance".into(),
