@@ -24,7 +24,7 @@ fn main() {
     divan::main();
 }
 
-/// A closed loop of the pure law and model (MODEL.md §3 scheme, no sensors), run for
+/// A closed loop of the pure law and model (docs/model.md §3 scheme, no sensors), run for
 /// `t_s` of plant time; returns the law, the model, the state and its measurement.
 fn closed_loop(t_s: f64) -> (ControlLaw, PlantModel, State, Measurement) {
     let sc = Scenario::resolve("paper").expect("paper scenario");

@@ -260,7 +260,7 @@ fn killed_controller_gives_a_clear_error_and_a_readable_file() {
 
 /// The paper's exact loss-free model with the paper's gains does not settle: out of
 /// contact the robot tip is a stiff position source near xmd and every collision is
-/// almost perfectly elastic, so the mass keeps bouncing on the tip (MODEL.md §5: in
+/// almost perfectly elastic, so the mass keeps bouncing on the tip (docs/model.md §5: in
 /// contact the fast pair decays at σ = 0.014 s⁻¹, a 70 s time constant). What the bench
 /// finds, and this test pins: the run completes without a safe stop, the mass is still
 /// bouncing in the last 2 s (many separate impacts, contact a minority of the time), and

@@ -1,4 +1,4 @@
-//! The pure control laws: the paper's adaptive Lyapunov-based law (MODEL.md §2, §3 steps
+//! The pure control laws: the paper's adaptive Lyapunov-based law (docs/model.md §2, §3 steps
 //! 3–7) and the task-space PD baseline, behind one [`ControlLaw`] the real-time loop and
 //! the bench's replay both call.
 //!
@@ -87,7 +87,7 @@ impl ControlLaw {
         }
     }
 
-    /// One control step (MODEL.md §3 steps 3–5 and 7): compute from `m` and the current
+    /// One control step (docs/model.md §3 steps 3–5 and 7): compute from `m` and the current
     /// states, then update the states. No allocation, IO or clock.
     #[inline]
     pub fn step(&mut self, m: &Measurement) -> LawOutput {

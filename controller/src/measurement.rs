@@ -1,4 +1,4 @@
-//! The measurement path of the I/O board (MODEL.md §3): resolver counts to unwrapped joint
+//! The measurement path of the I/O board (docs/model.md §3): resolver counts to unwrapped joint
 //! angles, LVDT code to mass position, backward-difference velocities (zero at the first
 //! sample), and the sanity checks that turn a glitch into a typed [`InputFault`].
 //!
@@ -126,7 +126,7 @@ impl MeasurementPath {
     /// Decodes `frame`: q from the resolver counts, unwrapped to within ±π of the previous
     /// sample; xm from the LVDT code; q̇ and ẋm as backward differences (zero at the first
     /// sample). The difference is taken over the control period T when the frames are one
-    /// period apart in plant time (always, in lockstep: MODEL.md §3 exactly); in realtime,
+    /// period apart in plant time (always, in lockstep: docs/model.md §3 exactly); in realtime,
     /// where the plant's and the controller's clocks are not locked, frames can be
     /// closer or further apart, and the difference is taken over the frames' actual
     /// sample interval (`plant_time_ns`), so neither the velocity nor the jump check is

@@ -1,4 +1,4 @@
-//! Torque saturation, MODEL.md §3 step 6: `τ_app = clip(τ, ±limit)` per joint.
+//! Torque saturation, docs/model.md §3 step 6: `τ_app = clip(τ, ±limit)` per joint.
 
 /// Clips each joint torque to `±limit[i]` and reports whether any joint was limited.
 ///

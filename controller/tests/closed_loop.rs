@@ -1,5 +1,5 @@
 //! The control law and the pure plant model in one thread, no IPC, with the discrete scheme
-//! of MODEL.md §3: 2 kHz control, RK4 with h = 50 µs ×10 per period, zero-order-hold
+//! of docs/model.md §3: 2 kHz control, RK4 with h = 50 µs ×10 per period, zero-order-hold
 //! torque, resolvers and LVDT quantised through the `SensorFrame` encodings and decoded by
 //! the [`MeasurementPath`] (backward-difference velocities), saturation at
 //! `ControllerConfig::saturation_nm()`, no computational delay. Errors are evaluated on
@@ -297,7 +297,7 @@ fn pd_baseline_leaves_a_millimetre_mass_error() {
     );
 }
 
-/// The paper's loss-free plant (MODEL.md §5), reported. With the real measurement path
+/// The paper's loss-free plant (docs/model.md §5), reported. With the real measurement path
 /// the first rebound rails the LVDT and the run stops; with the rail check off, the run
 /// is reported with only sanity assertions (finite, mass in the working range).
 #[test]

@@ -1,4 +1,4 @@
-//! The controller against the 15 single-step vectors of MODEL.md §7
+//! The controller against the 15 single-step vectors of docs/model.md §7
 //! (`shared/vectors/controller_vectors.json` in this repository, or `$MSR_VECTORS_DIR`): every intermediate
 //! of one step and the states after the update.
 //!
@@ -290,7 +290,7 @@ fn all_controller_vectors_match() {
     let v = load();
     let cfg = config(&v["meta"]);
     let cases = v["cases"].as_array().expect("cases");
-    assert_eq!(cases.len(), 15, "MODEL.md §7 promises 15 cases");
+    assert_eq!(cases.len(), 15, "docs/model.md §7 promises 15 cases");
     let mut ck = Checker::default();
     let mut in_layer = 0;
     let mut contact = 0;

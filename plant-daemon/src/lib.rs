@@ -1,4 +1,4 @@
-//! The plant daemon: a pure model of the robot, mass–spring and impact (MODEL.md §1), the
+//! The plant daemon: a pure model of the robot, mass–spring and impact (docs/model.md §1), the
 //! emulated devices of the test bed, and the process loop that serves them over iceoryx2.
 //!
 //! * [`model`]: the equations of motion and RK4, pure functions.

@@ -1,5 +1,5 @@
 //! The lockstep loop: the plant advances exactly one control period per command, so a
-//! run is deterministic and reproduces MODEL.md §3 step for step.
+//! run is deterministic and reproduces docs/model.md §3 step for step.
 //!
 //! It first waits (wall clock, up to `--startup-timeout`) for the command service to have
 //! a publisher: the controller creates its sensor subscriber before its command

@@ -1,5 +1,5 @@
-//! The pure plant model of MODEL.md §1: a planar two-link direct-drive robot whose tip
-//! collides with a mass–spring system, integrated by classical RK4 (MODEL.md §3).
+//! The pure plant model of docs/model.md §1: a planar two-link direct-drive robot whose tip
+//! collides with a mass–spring system, integrated by classical RK4 (docs/model.md §3).
 //!
 //! State `s = [q1, q2, q̇1, q̇2, xm, ẋm]`. The joint-space dynamics are
 //! `M(q) q̈ + C(q,q̇) q̇ + diag(fv) q̇ − τd = τ` with `M = m1 A1 + ms As + m2 A2(q)` (R3),

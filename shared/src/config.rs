@@ -4,7 +4,7 @@
 //! One TOML document, a *scenario*, configures a whole run: the plant and its devices,
 //! the controller, timing and real-time settings. The bench writes the resolved scenario
 //! into the run folder and hands the same file to both processes, so they can never
-//! disagree. Every table and field has a default (MODEL.md §2–§4), so a file need only
+//! disagree. Every table and field has a default (docs/model.md §2–§4), so a file need only
 //! name what it changes; unknown fields are refused.
 
 use crate::constants::*;
@@ -168,7 +168,7 @@ impl TimingConfig {
     }
 }
 
-/// The physical plant (MODEL.md §1, §4).
+/// The physical plant (docs/model.md §1, §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantConfig {
@@ -251,7 +251,7 @@ impl PlantConfig {
             self.joint_friction
         }
     }
-    /// The true θr of this plant, in the column order of MODEL.md §2.8.
+    /// The true θr of this plant, in the column order of docs/model.md §2.8.
     pub fn theta_r_true(&self) -> [f64; 10] {
         let (ki, ks, m) = (self.ki, self.ks, self.m);
         [
@@ -370,7 +370,7 @@ impl DeviceConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum LawKind {
-    /// The paper's adaptive Lyapunov-based law (MODEL.md §2).
+    /// The paper's adaptive Lyapunov-based law (docs/model.md §2).
     #[default]
     Adaptive,
     /// Task-space PD set-point baseline F = Kp(xd − xr) − Kd ẋr, Kp = k3·α, Kd = k3.
@@ -573,7 +573,7 @@ pub struct ControllerConfig {
     pub theta_dk_bounds: [f64; 2],
     /// Boundary-layer width of the smooth projection (R7).
     pub theta_dk_layer: f64,
-    /// Initial θ̂r (default: 0.5 × the true θr of MODEL.md §4).
+    /// Initial θ̂r (default: 0.5 × the true θr of docs/model.md §4).
     pub theta_r0: [f64; 10],
     /// Lower box bounds of θ̂r.
     pub theta_r_lo: [f64; 10],
@@ -780,7 +780,7 @@ impl Default for Scenario {
     fn default() -> Self {
         Self {
             name: "paper".into(),
-            description: "The paper's experiment: MODEL.md §4 plant with bench dissipation, paper gains, adaptive law, limit (60, 15) N·m".into(),
+            description: "The paper's experiment: docs/model.md §4 plant with bench dissipation, paper gains, adaptive law, limit (60, 15) N·m".into(),
             mode: TimeMode::Realtime,
             duration_s: 10.0,
             timing: TimingConfig::default(),

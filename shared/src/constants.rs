@@ -1,4 +1,4 @@
-//! Physical constants and defaults of MODEL.md §2–§4, defined once.
+//! Physical constants and defaults of docs/model.md §2–§4, defined once.
 
 /// Resolver resolution: counts per revolution (single-turn absolute).
 pub const RESOLVER_COUNTS_PER_REV: u32 = 614_400;
@@ -15,7 +15,7 @@ pub const LVDT_CODE_MAX: i32 = 32_767;
 
 /// Motor torque limits of the real test bed (base, elbow), N·m.
 pub const MOTOR_TORQUE_LIMIT_NM: [f64; 2] = [240.0, 20.0];
-/// Artificial torque limit the experiment used to protect its probe, N·m (MODEL.md §3).
+/// Artificial torque limit the experiment used to protect its probe, N·m (docs/model.md §3).
 pub const ARTIFICIAL_TORQUE_LIMIT_NM: [f64; 2] = [60.0, 15.0];
 
 /// Link lengths l1, l2 in metres.
@@ -47,7 +47,7 @@ pub const XMD_M: f64 = 0.232;
 /// Tip set point along X2, xrd2 = ε, m.
 pub const XRD2_M: f64 = 0.370;
 
-/// True θr of MODEL.md §4, in the column order of §2.8.
+/// True θr of docs/model.md §4, in the column order of §2.8.
 pub const THETA_R_TRUE: [f64; 10] = [
     KI_N_PER_M * M1_KG / M_KG,
     KS_N_PER_M * M1_KG / M_KG,

@@ -1,4 +1,4 @@
-//! Sensor encodings of the emulated I/O board (MODEL.md §3), used by both sides.
+//! Sensor encodings of the emulated I/O board (docs/model.md §3), used by both sides.
 //!
 //! Resolvers are single-turn absolute: a count in `0..614_400` with zero at q = 0 and
 //! wrap-around at one revolution. The LVDT is a signed 16-bit ADC over ±50.8 mm around

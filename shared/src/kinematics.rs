@@ -1,4 +1,4 @@
-//! Planar two-link kinematics of MODEL.md §1.2, in plain arrays so both the plant and the
+//! Planar two-link kinematics of docs/model.md §1.2, in plain arrays so both the plant and the
 //! controller (and the bench's analysis) evaluate exactly the same expressions.
 
 /// The sines and cosines of q1 and q1 + q2, computed once for the position and the
@@ -62,7 +62,7 @@ pub fn tip_velocity(q: [f64; 2], qd: [f64; 2], l1: f64, l2: f64) -> [f64; 2] {
     ]
 }
 
-/// Inverse kinematics with the elbow on the q2 < 0 side (MODEL.md §1.1–1.2). Returns
+/// Inverse kinematics with the elbow on the q2 < 0 side (docs/model.md §1.1–1.2). Returns
 /// `None` when the point is out of reach.
 pub fn inverse_elbow_negative(x: [f64; 2], l1: f64, l2: f64) -> Option<[f64; 2]> {
     let c2 = (x[0] * x[0] + x[1] * x[1] - l1 * l1 - l2 * l2) / (2.0 * l1 * l2);
@@ -81,7 +81,7 @@ mod tests {
     #[test]
     fn initial_pose_matches_model() {
         let q = inverse_elbow_negative([0.008, 0.481], 0.35, 0.35).unwrap();
-        // MODEL.md §1.2 prints q1 = 2.367282823716339 (two digits transposed); the
+        // docs/model.md §1.2 prints q1 = 2.367282823716339 (two digits transposed); the
         // controller vectors' initial case and this formula agree on 2.3672822837163388.
         assert!((q[0] - 2.3672822837163388).abs() < 1e-12);
         assert!((q[1] + 1.626232880406169).abs() < 1e-12);

@@ -1,6 +1,6 @@
 //! What every msr-hil process must agree on: the wire types that cross iceoryx2, the
 //! service names, the sensor encodings of the emulated I/O board, the configuration types
-//! and the physical constants of MODEL.md §4. Everything here is defined once; the plant
+//! and the physical constants of docs/model.md §4. Everything here is defined once; the plant
 //! daemon, the controller and the bench all use it.
 
 pub mod clock;

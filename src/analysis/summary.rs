@@ -187,7 +187,7 @@ pub struct Summary {
     /// True θdk = ks/KI of the scenario's plant.
     #[serde(deserialize_with = "lenient::f64")]
     pub theta_dk_true: f64,
-    /// θ̂r of the last telemetry record (column order of MODEL.md §2.8).
+    /// θ̂r of the last telemetry record (column order of docs/model.md §2.8).
     #[serde(deserialize_with = "lenient::array")]
     pub theta_r_final: [f64; 10],
     /// True θr of the scenario's plant.

@@ -1,4 +1,4 @@
-//! The paper's adaptive Lyapunov-based law, MODEL.md §2 and §3 steps 3–7.
+//! The paper's adaptive Lyapunov-based law, docs/model.md §2 and §3 steps 3–7.
 //!
 //! [`AdaptiveLaw::compute`] evaluates one control step from a measurement and the current
 //! states (ef, θ̂dk, θ̂r) and returns every intermediate; [`AdaptiveLaw::update`] then
@@ -11,7 +11,7 @@ use super::projection::SmoothProjection;
 use super::task_space::{Mat2, TaskSpace, mul_tr_vec};
 use msr_shared::config::{ControllerConfig, Gains};
 
-/// Every intermediate of one adaptive control step (MODEL.md §2.1–§2.9, §7 names in
+/// Every intermediate of one adaptive control step (docs/model.md §2.1–§2.9, §7 names in
 /// brackets), computed from the measurement and the states *before* the update.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct AdaptiveIntermediates {
@@ -154,7 +154,7 @@ impl AdaptiveLaw {
         self.theta_dk
     }
 
-    /// Estimates θ̂r, column order of MODEL.md §2.8.
+    /// Estimates θ̂r, column order of docs/model.md §2.8.
     pub fn theta_r(&self) -> [f64; 10] {
         self.theta_r
     }
@@ -189,7 +189,7 @@ impl AdaptiveLaw {
         }
     }
 
-    /// MODEL.md §3 steps 3–5: every intermediate of one step, from `m` and the current
+    /// docs/model.md §3 steps 3–5: every intermediate of one step, from `m` and the current
     /// states. Does not change the law.
     #[inline]
     pub fn compute(&self, m: &Measurement) -> AdaptiveIntermediates {
@@ -321,7 +321,7 @@ impl AdaptiveLaw {
         }
     }
 
-    /// MODEL.md §3 step 7 with this step's quantities: `θ̂r ← clip(θ̂r + T Γr Yrᵀ rr)`,
+    /// docs/model.md §3 step 7 with this step's quantities: `θ̂r ← clip(θ̂r + T Γr Yrᵀ rr)`,
     /// `θ̂dk ← clip(θ̂dk + T P)` and `ef ← ef + T ėf`. `it` must come from
     /// [`compute`](Self::compute) on the current states.
     #[inline]

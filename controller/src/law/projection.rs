@@ -1,7 +1,7 @@
 //! The smooth boundary-layer projection (R7) of the θ̂dk update (24), with the partial
 //! derivatives that (38)/(R10) need.
 
-/// The smooth projection of MODEL.md (R7) on `[lo, hi]` with a boundary layer of width
+/// The smooth projection of docs/model.md (R7) on `[lo, hi]` with a boundary layer of width
 /// `width` inside each bound.
 ///
 /// With `width == 0` it degenerates to the hard (discontinuous) projection: the update is

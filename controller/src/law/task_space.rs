@@ -1,4 +1,4 @@
-//! Task-space robot quantities of MODEL.md §1.2, §1.3 and §1.6 per mass basis: the
+//! Task-space robot quantities of docs/model.md §1.2, §1.3 and §1.6 per mass basis: the
 //! kinematics, J⁻¹, J̇, and M̄ᵢ = J⁻ᵀAᵢJ⁻¹, C̄ᵢ = J⁻ᵀ(Cᵢ − AᵢJ⁻¹J̇)J⁻¹ for i ∈ {1, s, 2}.
 //!
 //! Everything is fixed-size `[[f64; 2]; 2]` arithmetic (row-major), no allocation.
