@@ -85,7 +85,7 @@ pub enum McapReadError {
     /// The file has no footer: the writer did not finish it.
     #[error(
         "{} is truncated ({detail}): the recorder was probably killed before it finished the \
-         file; salvage it with `msr-hil recover {} <fixed.mcap>`",
+         file; salvage it with `msr-hil recover {} -o <fixed.mcap>`",
         path.display(),
         path.display()
     )]
@@ -96,7 +96,7 @@ pub enum McapReadError {
         detail: String,
     },
     /// The file is damaged (bad CRC, bad record, failed decompression).
-    #[error("{} is damaged: {source}; try `msr-hil recover {} <fixed.mcap>`", path.display(), path.display())]
+    #[error("{} is damaged: {source}; try `msr-hil recover {} -o <fixed.mcap>`", path.display(), path.display())]
     Corrupt {
         /// The file.
         path: PathBuf,
@@ -164,6 +164,18 @@ pub enum RecoverError {
     NotMcap {
         /// The file.
         path: PathBuf,
+    },
+    /// Nothing in the input could be recovered: no message survived (or there never was
+    /// one). No output is left behind.
+    #[error(
+        "{} holds no message that can be recovered ({detail}); nothing written",
+        path.display()
+    )]
+    NoMessages {
+        /// The input.
+        path: PathBuf,
+        /// What the input did hold.
+        detail: String,
     },
     /// Output and input are the same file.
     #[error("refusing to overwrite the input {}: give another output path", path.display())]

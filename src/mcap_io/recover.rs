@@ -29,6 +29,12 @@ pub struct RecoverReport {
     pub chunks: u64,
     /// Complete chunks skipped because their CRC or decompression failed.
     pub damaged_chunks: u64,
+    /// Messages the damaged chunks held, when the input says for every one of them (the
+    /// message index records written after each chunk, or the chunk indexes of the
+    /// summary section); `None` when at least one damaged chunk's count is unknown.
+    pub damaged_chunk_messages: Option<u64>,
+    /// Messages the input's own statistics record counts (a complete input only).
+    pub expected_messages: Option<u64>,
     /// Messages salvaged from the torn last chunk (included in [`Self::messages`]).
     pub partial_chunk_messages: u64,
     /// Metadata records recovered.
@@ -54,6 +60,29 @@ impl RecoverReport {
     pub fn total_messages(&self) -> u64 {
         self.messages.values().sum()
     }
+
+    /// Messages of the records present that could not be recovered (damaged chunks,
+    /// messages without their channel), when that is known: from the input's statistics
+    /// if it is complete, else from the damaged chunks' message counts. What a killed
+    /// writer never wrote (the torn tail's rest) is not counted: nothing says how much.
+    pub fn lost_messages(&self) -> Option<u64> {
+        match self.expected_messages {
+            Some(n) => Some(n.saturating_sub(self.total_messages())),
+            None => self
+                .damaged_chunk_messages
+                .map(|n| n + self.orphan_messages),
+        }
+    }
+
+    /// Of [`Self::lost_messages`], those in the damaged chunks.
+    fn lost_in_damaged_chunks(&self) -> Option<u64> {
+        match self.expected_messages {
+            Some(_) => self
+                .lost_messages()
+                .map(|n| n.saturating_sub(self.orphan_messages)),
+            None => self.damaged_chunk_messages,
+        }
+    }
 }
 
 impl fmt::Display for RecoverReport {
@@ -68,8 +97,16 @@ impl fmt::Display for RecoverReport {
         for (topic, n) in &self.messages {
             writeln!(f, "  {topic:<24} {n}")?;
         }
-        if self.was_complete {
+        let intact = self.damaged_chunks == 0
+            && self.orphan_messages + self.skipped_records == 0
+            && self.lost_messages().unwrap_or(0) == 0;
+        if self.was_complete && intact {
             writeln!(f, "the input was complete: nothing was lost")?;
+        } else if self.was_complete {
+            writeln!(
+                f,
+                "the input was complete (summary and footer), but damaged:"
+            )?;
         } else if self.tail_lost {
             writeln!(
                 f,
@@ -78,10 +115,35 @@ impl fmt::Display for RecoverReport {
                 self.torn_bytes, self.partial_chunk_messages
             )?;
         } else {
-            writeln!(f, "the input ended after a complete record: no data lost")?;
+            writeln!(
+                f,
+                "the input ends after a complete record (no summary or footer): its last \
+                 record is whole"
+            )?;
         }
         if self.damaged_chunks > 0 {
-            writeln!(f, "{} damaged chunks skipped", self.damaged_chunks)?;
+            let chunks = plural(self.damaged_chunks, "damaged chunk");
+            match self.lost_in_damaged_chunks() {
+                Some(n) => writeln!(
+                    f,
+                    "{n} messages lost in {chunks} (CRC or decompression failed), skipped"
+                )?,
+                None => writeln!(
+                    f,
+                    "an unknown number of messages lost in {chunks} (CRC or decompression \
+                     failed; no index counts their messages), skipped"
+                )?,
+            }
+        }
+        if self.damaged_chunks == 0
+            && let Some(n) = self.lost_messages()
+            && n > self.orphan_messages
+        {
+            writeln!(
+                f,
+                "{} messages its statistics count are not in its chunks",
+                n - self.orphan_messages
+            )?;
         }
         if self.orphan_messages + self.skipped_records > 0 {
             writeln!(
@@ -118,6 +180,9 @@ pub fn recover(broken: &Path, fixed: &Path) -> Result<RecoverReport, RecoverErro
     let mut out = Salvage::create(fixed, &profile)?;
     out.report.input_bytes = data.len() as u64;
     let mut pos = mcap::MAGIC.len();
+    let mut damaged: Vec<DamagedChunk> = Vec::new();
+    // The damaged chunk whose message index records are being read.
+    let mut counting: Option<usize> = None;
     while pos < data.len() {
         let rest = &data[pos..];
         let Some((&opcode, len)) = rest.split_first().filter(|_| rest.len() >= OPCODE_LEN) else {
@@ -135,8 +200,27 @@ pub fn recover(broken: &Path, fixed: &Path) -> Result<RecoverReport, RecoverErro
         }
         let end = OPCODE_LEN + len as usize;
         let body = &rest[OPCODE_LEN..end];
+        if opcode != op::MESSAGE_INDEX {
+            // Message index records follow their chunk: any other record ends that run.
+            counting = None;
+        }
         match opcode {
-            op::CHUNK => out.chunk(&rest[..end])?,
+            // A damaged chunk (not kept): its message indexes, next, may count its messages.
+            op::CHUNK if !out.chunk(&rest[..end])? => {
+                damaged.push(DamagedChunk {
+                    offset: pos as u64,
+                    indexed: None,
+                });
+                counting = Some(damaged.len() - 1);
+            }
+            op::CHUNK => {}
+            op::MESSAGE_INDEX => {
+                if let Some(i) = counting
+                    && let Ok(Record::MessageIndex(m)) = mcap::parse_record(opcode, body)
+                {
+                    *damaged[i].indexed.get_or_insert(0) += m.records.len() as u64;
+                }
+            }
             op::DATA_END | op::FOOTER => {
                 out.report.was_complete = true;
                 pos += end;
@@ -156,7 +240,74 @@ pub fn recover(broken: &Path, fixed: &Path) -> Result<RecoverReport, RecoverErro
     if out.report.tail_lost {
         out.report.torn_bytes = (data.len() - pos.min(data.len())) as u64;
     }
-    out.finish()
+    // A complete input has its summary section: its statistics count every message, and
+    // its chunk indexes say which damaged chunks had no message at all.
+    let summary = if out.report.was_complete {
+        mcap::Summary::read(&data).ok().flatten()
+    } else {
+        None
+    };
+    if let Some(s) = &summary {
+        out.report.expected_messages = s.stats.as_ref().map(|st| st.message_count);
+        for d in damaged.iter_mut().filter(|d| d.indexed.is_none()) {
+            if s.chunk_indexes
+                .iter()
+                .any(|ci| ci.chunk_start_offset == d.offset && ci.message_index_offsets.is_empty())
+            {
+                d.indexed = Some(0);
+            }
+        }
+    }
+    out.report.damaged_chunk_messages = damaged.iter().map(|d| d.indexed).sum();
+    let report = out.finish()?;
+    if report.total_messages() == 0 {
+        // An empty output would only look like a rescue.
+        let _ = std::fs::remove_file(fixed);
+        return Err(RecoverError::NoMessages {
+            path: broken.to_path_buf(),
+            detail: no_message_detail(&report),
+        });
+    }
+    Ok(report)
+}
+
+/// A damaged chunk: where it starts and the messages its message index records count.
+struct DamagedChunk {
+    offset: u64,
+    indexed: Option<u64>,
+}
+
+/// "1 damaged chunk", "2 damaged chunks".
+fn plural(n: u64, what: &str) -> String {
+    if n == 1 {
+        format!("1 {what}")
+    } else {
+        format!("{n} {what}s")
+    }
+}
+
+/// What an input without a recoverable message held, for the error.
+fn no_message_detail(r: &RecoverReport) -> String {
+    let mut parts = vec![format!("{} bytes", r.input_bytes)];
+    if r.chunks > 0 {
+        parts.push(format!(
+            "{} without messages",
+            plural(r.chunks, "complete chunk")
+        ));
+    }
+    if r.damaged_chunks > 0 {
+        parts.push(plural(r.damaged_chunks, "damaged chunk"));
+    }
+    if r.metadata > 0 {
+        parts.push(plural(r.metadata, "metadata record"));
+    }
+    if r.orphan_messages > 0 {
+        parts.push(format!("{} messages without channel", r.orphan_messages));
+    }
+    if r.tail_lost {
+        parts.push(format!("a torn last record of {} bytes", r.torn_bytes));
+    }
+    parts.join(", ")
 }
 
 fn header_profile(data: &[u8]) -> Option<String> {
@@ -256,17 +407,18 @@ impl Salvage {
     }
 
     /// A complete chunk record: kept only if it decompresses and its CRC matches.
-    fn chunk(&mut self, bytes: &[u8]) -> Result<(), RecoverError> {
+    /// Returns whether it was kept (false: damaged, skipped and counted).
+    fn chunk(&mut self, bytes: &[u8]) -> Result<bool, RecoverError> {
         let (records, err) = chunk_records(bytes);
         if err.is_some() {
             self.report.damaged_chunks += 1;
-            return Ok(());
+            return Ok(false);
         }
         self.report.chunks += 1;
         for r in records {
             self.commit(r, false)?;
         }
-        Ok(())
+        Ok(true)
     }
 
     /// The torn last chunk: `body` is what remains of the record after opcode and length.

@@ -223,8 +223,8 @@ fn unfinished_and_foreign_files_give_clear_errors() {
     assert!(matches!(e, McapReadError::Truncated { .. }), "{e}");
     let msg = e.to_string();
     assert!(
-        msg.contains("truncated") && msg.contains("msr-hil recover"),
-        "{msg}"
+        msg.contains("truncated") && msg.contains("msr-hil recover") && msg.contains(" -o "),
+        "the hint shows the real syntax: {msg}"
     );
     assert!(msg.contains("cut.mcap"), "{msg}");
     // The bench's cheap check of its own files says the same.
@@ -253,10 +253,108 @@ fn unfinished_and_foreign_files_give_clear_errors() {
     std::fs::write(&badp, &bad).unwrap();
     let e = read_run(&badp).unwrap_err();
     assert!(matches!(e, McapReadError::Corrupt { .. }), "{e}");
-    // recover skips the damaged chunk and keeps the others.
+    assert!(e.to_string().contains(" -o <fixed.mcap>"), "{e}");
+    // recover skips the damaged chunk and keeps the others, and says what that cost: the
+    // input is complete, so its statistics count what is missing.
+    let counts = chunk_message_counts(&bytes, &s);
+    assert!(counts[1] > 0);
     let r = recover(&badp, &d.join("fixed-bad.mcap")).unwrap();
     assert_eq!(r.damaged_chunks, 1, "{r}");
     assert_eq!(r.chunks as usize, s.chunk_indexes.len() - 1, "{r}");
+    assert_eq!(r.lost_messages(), Some(counts[1] as u64), "{r}");
+    assert_eq!(r.damaged_chunk_messages, Some(counts[1] as u64), "{r}");
+    let text = r.to_string();
+    assert!(!text.contains("nothing was lost"), "{text}");
+    assert!(
+        text.contains(&format!("{} messages lost in 1 damaged chunk", counts[1])),
+        "{text}"
+    );
+    // Cut after chunk 2 (no summary): chunk 1's message indexes count its messages.
+    let ci = &s.chunk_indexes[1];
+    let chunk_end = (ci.chunk_start_offset + ci.chunk_length) as usize;
+    let two = &s.chunk_indexes[2];
+    let two_end = (two.chunk_start_offset + two.chunk_length + two.message_index_length) as usize;
+    let cut = d.join("bad-cut.mcap");
+    std::fs::write(&cut, &bad[..two_end]).unwrap();
+    let r = recover(&cut, &d.join("fixed-bad-cut.mcap")).unwrap();
+    assert_eq!(r.expected_messages, None, "{r}");
+    assert_eq!(r.total_messages(), counts[2] as u64, "{r}");
+    assert_eq!(r.lost_messages(), Some(counts[1] as u64), "{r}");
+    assert!(
+        r.to_string()
+            .contains(&format!("{} messages lost in 1 damaged chunk", counts[1])),
+        "{r}"
+    );
+    // Cut right after it: chunk 0 holds no message and chunk 1 is damaged, so nothing
+    // can be recovered, and that is an error.
+    std::fs::write(&cut, &bad[..chunk_end]).unwrap();
+    let e = recover(&cut, &d.join("fixed-bad-cut.mcap")).unwrap_err();
+    assert!(matches!(e, RecoverError::NoMessages { .. }), "{e}");
+    assert!(e.to_string().contains("1 damaged chunk"), "{e}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A damaged chunk nothing counts (cut before its message indexes) is reported as an
+/// unknown number of lost messages, never as "nothing was lost".
+#[test]
+fn recover_says_when_the_loss_cannot_be_counted() {
+    let d = test_dir("uncounted");
+    let path = d.join("run.mcap");
+    write_file(&path, &sample_run(2000), small_chunks(Compression::Zstd));
+    let bytes = std::fs::read(&path).unwrap();
+    let s = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let counts = chunk_message_counts(&bytes, &s);
+    // Chunk 1 whole, chunk 2 damaged and the file cut right after it.
+    let two = &s.chunk_indexes[2];
+    let mut bad = bytes.clone();
+    bad[(two.chunk_start_offset + two.chunk_length / 2) as usize] ^= 0x40;
+    let cut = d.join("cut.mcap");
+    std::fs::write(
+        &cut,
+        &bad[..(two.chunk_start_offset + two.chunk_length) as usize],
+    )
+    .unwrap();
+    let r = recover(&cut, &d.join("fixed.mcap")).unwrap();
+    assert_eq!(r.total_messages(), counts[1] as u64, "{r}");
+    assert_eq!(r.damaged_chunks, 1, "{r}");
+    assert_eq!(r.lost_messages(), None, "{r}");
+    let text = r.to_string();
+    assert!(
+        text.contains("an unknown number of messages lost in 1 damaged chunk"),
+        "{text}"
+    );
+    assert!(
+        !text.contains("nothing was lost") && !text.contains("no data lost"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A file without any message (a writer killed before its first chunk, or only chunk 0
+/// of schemas and channels) is an error, and no empty output is left.
+#[test]
+fn recover_of_a_file_without_messages_fails() {
+    let d = test_dir("empty");
+    let path = d.join("run.mcap");
+    write_file(&path, &sample_run(500), small_chunks(Compression::Zstd));
+    let bytes = std::fs::read(&path).unwrap();
+    let s = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let c0 = &s.chunk_indexes[0];
+    let header_only = c0.chunk_start_offset as usize;
+    let chunk0 = (c0.chunk_start_offset + c0.chunk_length + c0.message_index_length) as usize;
+    for (tag, cut) in [("header", header_only), ("chunk0", chunk0)] {
+        let broken = d.join(format!("{tag}.mcap"));
+        std::fs::write(&broken, &bytes[..cut]).unwrap();
+        let fixed = d.join(format!("{tag}-fixed.mcap"));
+        let e = recover(&broken, &fixed).unwrap_err();
+        assert!(matches!(e, RecoverError::NoMessages { .. }), "{tag}: {e}");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("no message") && msg.contains(&format!("{tag}.mcap")),
+            "{tag}: {msg}"
+        );
+        assert!(!fixed.exists(), "{tag}: no empty output is left behind");
+    }
     let _ = std::fs::remove_dir_all(&d);
 }
 
@@ -309,7 +407,15 @@ fn recover_cuts(compression: Compression) {
         let broken = d.join("broken.mcap");
         let fixed = d.join("fixed.mcap");
         std::fs::write(&broken, &bytes[..cut]).unwrap();
-        let r = recover(&broken, &fixed).unwrap();
+        let r = match recover(&broken, &fixed) {
+            Err(RecoverError::NoMessages { .. }) if complete <= 1 => {
+                // Cut within or right after chunk 0 (schemas and channels only), and
+                // nothing of the torn chunk 1 decompressed: an error, no output.
+                assert!(!fixed.exists(), "cut {cut}");
+                continue;
+            }
+            r => r.unwrap_or_else(|e| panic!("cut {cut}: {e}")),
+        };
         let got = read_run(&fixed).unwrap_or_else(|e| panic!("cut {cut}: {e}"));
         let at_least: usize = counts[..complete].iter().sum();
         let total = got.recorded_messages() as usize;
@@ -335,6 +441,8 @@ fn recover_cuts(compression: Compression) {
     let fixed = d.join("whole.mcap");
     let r = recover(&path, &fixed).unwrap();
     assert!(r.was_complete && !r.tail_lost, "{r}");
+    assert_eq!(r.lost_messages(), Some(0), "{r}");
+    assert!(r.to_string().contains("nothing was lost"), "{r}");
     assert_eq!(r.total_messages(), 4 * 4000 + 40);
     assert_eq!(r.messages[topics::SENSOR], 4000);
     assert_prefix(&read_run(&fixed).unwrap(), &want);
