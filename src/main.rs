@@ -112,9 +112,10 @@ struct RunCli {
     /// Built-in scenario (see `msr-hil scenarios`) or a scenario .toml file.
     #[arg(long, default_value = "paper")]
     scenario: String,
-    /// realtime: both processes on their own clocks; lockstep: deterministic, faster than real time.
-    #[arg(long, default_value = "realtime")]
-    mode: TimeMode,
+    /// realtime: both processes on their own clocks; lockstep: deterministic, faster than
+    /// real time [default: the scenario's `mode`, realtime for the built-ins].
+    #[arg(long)]
+    mode: Option<TimeMode>,
     /// Run length in seconds (default: the scenario's, 10 s for the built-ins).
     #[arg(long)]
     duration: Option<f64>,
@@ -216,7 +217,7 @@ fn main() -> ExitCode {
             let args = RunArgs {
                 scenario: r.scenario,
                 config: r.config,
-                mode: Some(r.mode),
+                mode: r.mode,
                 duration: r.duration,
                 out: r.out,
                 instance: r.instance,

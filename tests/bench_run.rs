@@ -292,3 +292,58 @@ fn paper_lossless_keeps_bouncing() {
         "only {impacts} impacts in the last 2 s: the mass has stopped bouncing"
     );
 }
+
+/// A scenario file's `mode` and `duration_s` hold unless `--mode` / `--duration` are
+/// given: `run` has no default of its own that shadows them.
+#[test]
+fn scenario_file_mode_and_duration_hold_unless_overridden() {
+    let dir = temp_dir("bench-scenario-mode");
+    let p = dir.join("ls.toml");
+    std::fs::write(
+        &p,
+        "name = \"ls\"\ndescription = \"lockstep by file\"\nmode = \"lockstep\"\nduration_s = 2.0\n",
+    )
+    .unwrap();
+    let go = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            "--scenario",
+            p.to_str().unwrap(),
+            "--no-rt",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = run("msr-hil", &args);
+        assert!(o.status.success(), "{}", text(&o));
+        o
+    };
+    let out = dir.join("plain");
+    let o = go(&out, &[]);
+    let s = summary(&out);
+    assert_eq!(s["mode"], "lockstep", "{s}");
+    assert_eq!(f(&s, "planned_duration_s"), 2.0, "{s}");
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("lockstep"),
+        "{}",
+        text(&o)
+    );
+    let rec = msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap");
+    assert_eq!(
+        rec.scenario.as_ref().map(|s| s.mode),
+        Some(msr_shared::config::TimeMode::Lockstep)
+    );
+    let start = rec
+        .events
+        .iter()
+        .find(|e| e["source"] == "bench" && e["kind"] == "start")
+        .expect("the bench's start event");
+    assert_eq!(start["mode"], "lockstep", "{start}");
+    // An option given overrides the file, and only that field.
+    let out = dir.join("shorter");
+    go(&out, &["--duration", "1"]);
+    let s = summary(&out);
+    assert_eq!(s["mode"], "lockstep", "{s}");
+    assert_eq!(f(&s, "planned_duration_s"), 1.0, "{s}");
+}
