@@ -119,9 +119,14 @@ struct RunCli {
     /// Run length in seconds (default: the scenario's, 10 s for the built-ins).
     #[arg(long)]
     duration: Option<f64>,
-    /// Output folder (default: runs/<UTC timestamp>-<scenario>/).
+    /// Output folder [default: a new runs/<UTC timestamp>-<scenario>/ in the current
+    /// directory, with -2, -3, ... appended if that name is taken]. An existing folder that
+    /// holds files is refused unless --force.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Write into an --out folder that already holds files (replacing the run in it).
+    #[arg(long)]
+    force: bool,
     /// A TOML file of overrides applied on top of the scenario.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -220,6 +225,7 @@ fn main() -> ExitCode {
                 mode: r.mode,
                 duration: r.duration,
                 out: r.out,
+                force: r.force,
                 instance: r.instance,
                 no_rt: r.no_rt,
                 progress: !r.quiet,

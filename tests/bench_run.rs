@@ -347,3 +347,120 @@ fn scenario_file_mode_and_duration_hold_unless_overridden() {
     assert_eq!(s["mode"], "lockstep", "{s}");
     assert_eq!(f(&s, "planned_duration_s"), 1.0, "{s}");
 }
+
+/// `--out` on a folder that holds files is refused (exit 2, naming the folder and
+/// `--force`) and the folder is left as it was; `--force` writes into it.
+#[test]
+fn out_on_a_folder_with_files_is_refused_without_force() {
+    let dir = temp_dir("bench-out-exists");
+    let out = dir.join("run");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let args = |force: bool| {
+        let mut a = vec![
+            "run",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.5",
+            "--no-rt",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if force {
+            a.push("--force");
+        }
+        a
+    };
+    let o = run("msr-hil", &args(false));
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(out.to_str().unwrap()) && err.contains("--force") && err.contains("notes.txt"),
+        "{t}"
+    );
+    assert!(!out.join("run.mcap").exists(), "nothing was written: {t}");
+    assert!(
+        !out.join("scenario.toml").exists(),
+        "nothing was written: {t}"
+    );
+    // --force writes into it; then it holds a run, and that is refused in turn.
+    let o = run("msr-hil", &args(true));
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(out.join("run.mcap").is_file());
+    assert_eq!(
+        std::fs::read_to_string(out.join("notes.txt")).unwrap(),
+        "mine"
+    );
+    let o = run("msr-hil", &args(false));
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("run.mcap"), "{}", text(&o));
+}
+
+/// Automatic run folders are named to the second; a name that is taken gets `-2`, `-3`,
+/// ... and the earlier folder is left alone. The taken names are made beforehand for
+/// every second the test can take, so the outcome does not depend on timing.
+#[test]
+fn automatic_run_folders_never_overwrite_an_earlier_run() {
+    let dir = temp_dir("bench-auto-names");
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs();
+    let runs = dir.join("runs");
+    for s in now.saturating_sub(2)..now + 300 {
+        let d = runs.join(format!("{}-paper", msr_hil::bench::timestamp::utc_stamp(s)));
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("marker"), "earlier run").unwrap();
+    }
+    let mut folders = Vec::new();
+    for _ in 0..2 {
+        let o = std::process::Command::new(bin("msr-hil"))
+            .args([
+                "run",
+                "--mode",
+                "lockstep",
+                "--duration",
+                "0.3",
+                "--no-rt",
+                "--quiet",
+            ])
+            .current_dir(&dir)
+            .stdin(std::process::Stdio::null())
+            .output()
+            .expect("msr-hil runs");
+        assert!(o.status.success(), "{}", text(&o));
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        let folder = stdout
+            .lines()
+            .find_map(|l| l.strip_prefix("run folder: "))
+            .unwrap_or_else(|| panic!("no run folder line: {stdout}"))
+            .to_string();
+        assert!(folder.starts_with("runs/"), "{folder}");
+        let suffix = folder.rsplit('-').next().unwrap();
+        assert!(
+            suffix.parse::<u32>().is_ok_and(|n| n >= 2),
+            "a taken name gets a -N suffix: {folder}"
+        );
+        assert!(dir.join(&folder).join("run.mcap").is_file(), "{folder}");
+        assert!(!dir.join(&folder).join("marker").exists(), "{folder}");
+        folders.push(folder);
+    }
+    assert_ne!(folders[0], folders[1]);
+    for e in std::fs::read_dir(&runs).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.ends_with("-paper") {
+            assert_eq!(
+                std::fs::read_to_string(e.path().join("marker")).unwrap(),
+                "earlier run",
+                "{name}"
+            );
+            assert!(
+                !e.path().join("run.mcap").exists(),
+                "{name} was overwritten"
+            );
+        }
+    }
+}

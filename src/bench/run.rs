@@ -35,8 +35,11 @@ pub struct RunArgs {
     pub mode: Option<TimeMode>,
     /// Duration override, s.
     pub duration: Option<f64>,
-    /// Output folder (default `runs/<timestamp>-<scenario>`).
+    /// Output folder (default: a new `runs/<timestamp>-<scenario>[-N]` in the current
+    /// directory). Refused if it already holds files, unless [`Self::force`].
     pub out: Option<PathBuf>,
+    /// Write into `out` even when it already holds files (an earlier run's are replaced).
+    pub force: bool,
     /// Bench instance name (default: unique per run).
     pub instance: Option<String>,
     /// Skip SCHED_FIFO / mlockall / affinity in the children.
@@ -92,6 +95,78 @@ pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
     Ok(sc)
 }
 
+/// Where automatic run folders go: `runs/` in the current directory.
+pub const RUNS_DIR: &str = "runs";
+
+/// Creates a new, empty folder `parent/name`, or `parent/name-2`, `-3`, ... if that is
+/// taken: several runs started in the same second (their names are to the second) each
+/// get their own. `create_dir` is atomic, so concurrent benches never share one.
+pub fn new_run_folder(parent: &Path, name: &str) -> anyhow::Result<PathBuf> {
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("cannot create {}", parent.display()))?;
+    for n in 1..=10_000u32 {
+        let dir = if n == 1 {
+            parent.join(name)
+        } else {
+            parent.join(format!("{name}-{n}"))
+        };
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => {
+                return Err(e)
+                    .with_context(|| format!("cannot create the run folder {}", dir.display()));
+            }
+        }
+    }
+    bail!(
+        "cannot find a free run folder name for {} in {}",
+        name,
+        parent.display()
+    )
+}
+
+/// Refuses an `--out` folder that already holds files (a run never replaces another
+/// unless `force`). `own` is a file of this run's own inputs that may already be there
+/// (its `--config`, which `msr-hil latency` writes into the run folder it then passes).
+pub fn check_out_dir(dir: &Path, own: Option<&Path>, force: bool) -> anyhow::Result<()> {
+    if force {
+        return Ok(());
+    }
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+            bail!("--out {} is a file, not a folder", dir.display())
+        }
+        Err(e) => return Err(e).with_context(|| format!("cannot read {}", dir.display())),
+    };
+    let own = own.and_then(|p| p.canonicalize().ok());
+    let mut found: Vec<String> = entries
+        .flatten()
+        .filter(|e| own.is_none() || e.path().canonicalize().ok() != own)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    if found.is_empty() {
+        return Ok(());
+    }
+    // An earlier run's recording first: that is what would be lost.
+    found.sort_by_key(|n| (n != "run.mcap", n.clone()));
+    let more = found.len().saturating_sub(4);
+    found.truncate(4);
+    bail!(
+        "the run folder {} already holds files ({}{}): a new run never replaces an earlier \
+         one; choose another --out, or pass --force to write over it",
+        dir.display(),
+        found.join(", "),
+        if more > 0 {
+            format!(", and {more} more")
+        } else {
+            String::new()
+        }
+    )
+}
+
 /// The file in the run folder with the wall-clock phases of the run.
 pub const TIMINGS_FILE: &str = "timings.json";
 
@@ -106,12 +181,15 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     let sc = resolve_scenario(args)?;
     let plant_bin = program("plant-daemon")?;
     let ctrl_bin = program("controller")?;
-    let out_dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", now_stamp(), sc.name)));
-    std::fs::create_dir_all(&out_dir)
-        .with_context(|| format!("cannot create the run folder {}", out_dir.display()))?;
+    let out_dir = match &args.out {
+        Some(dir) => {
+            check_out_dir(dir, args.config.as_deref(), args.force)?;
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create the run folder {}", dir.display()))?;
+            dir.clone()
+        }
+        None => new_run_folder(Path::new(RUNS_DIR), &format!("{}-{}", now_stamp(), sc.name))?,
+    };
     let scenario_path = out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, sc.to_toml())
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
@@ -405,4 +483,52 @@ pub fn print_outcome(o: &RunOutcome) {
         p("report.md").display(),
         Path::new(&p("figures")).display()
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("msr-hil-run-{}-{tag}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn run_folders_of_the_same_second_get_a_suffix() {
+        let d = temp("names");
+        let a = new_run_folder(&d, "20261213-120000-paper").unwrap();
+        let b = new_run_folder(&d, "20261213-120000-paper").unwrap();
+        let c = new_run_folder(&d, "20261213-120000-paper").unwrap();
+        assert_eq!(a, d.join("20261213-120000-paper"));
+        assert_eq!(b, d.join("20261213-120000-paper-2"));
+        assert_eq!(c, d.join("20261213-120000-paper-3"));
+        assert!(a.is_dir() && b.is_dir() && c.is_dir());
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn an_out_folder_with_files_is_refused_unless_forced() {
+        let d = temp("out");
+        // Missing or empty: fine.
+        check_out_dir(&d, None, false).unwrap();
+        std::fs::create_dir_all(&d).unwrap();
+        check_out_dir(&d, None, false).unwrap();
+        // Only the run's own --config file in it: fine.
+        let cfg = d.join("rate.toml");
+        std::fs::write(&cfg, "").unwrap();
+        check_out_dir(&d, Some(&cfg), false).unwrap();
+        // Anything else: refused, naming the folder, the files and --force.
+        std::fs::write(d.join("run.mcap"), "").unwrap();
+        let e = check_out_dir(&d, Some(&cfg), false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&d.display().to_string()) && e.contains("run.mcap") && e.contains("--force"),
+            "{e}"
+        );
+        check_out_dir(&d, None, true).unwrap();
+        let _ = std::fs::remove_dir_all(&d);
+    }
 }

@@ -31,9 +31,14 @@ pub struct CampaignCli {
     /// Run only this entry (a fault kind name, e.g. lvdt-open).
     #[arg(long)]
     pub only: Option<String>,
-    /// Output folder (default runs/<UTC timestamp>-faults/).
+    /// Output folder [default: a new runs/<UTC timestamp>-faults/ in the current directory,
+    /// with -2, -3, ... appended if taken]. An existing folder that holds files is refused
+    /// unless --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write into an --out folder that already holds files (replacing the runs in it).
+    #[arg(long)]
+    pub force: bool,
     /// Apply the scenario's RT settings in the children (default: --no-rt).
     #[arg(long)]
     pub rt: bool,
@@ -438,10 +443,18 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
                 .join(", ")
         );
     }
-    let out = cli.out.clone().unwrap_or_else(|| {
-        PathBuf::from("runs").join(format!("{}-faults", crate::bench::timestamp::now_stamp()))
-    });
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let out = match &cli.out {
+        Some(out) => {
+            crate::bench::run::check_out_dir(out, None, cli.force)?;
+            std::fs::create_dir_all(out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            out.clone()
+        }
+        None => crate::bench::run::new_run_folder(
+            Path::new(crate::bench::run::RUNS_DIR),
+            &format!("{}-faults", crate::bench::timestamp::now_stamp()),
+        )?,
+    };
     let mut rows = Vec::new();
     for e in &list {
         if interrupt.load(std::sync::atomic::Ordering::Relaxed) {
@@ -458,6 +471,7 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
             duration: Some(cli.duration),
             out: Some(dir.clone()),
             no_rt: !cli.rt,
+            force: cli.force,
             ..Default::default()
         };
         eprintln!("faults: {} ({})", e.kind.name(), e.mode.name());
