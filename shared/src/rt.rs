@@ -57,8 +57,14 @@ impl RtReport {
         } else {
             "cpu_dma_latency not held"
         };
+        let lockstep = [&self.fifo_error, &self.mlock_error, &self.cpu_error]
+            .iter()
+            .any(|e| e.as_deref() == Some(NOT_IN_LOCKSTEP));
         let kernel = if self.preempt_rt {
             format!("kernel {} PREEMPT_RT", self.kernel)
+        } else if lockstep {
+            // Lockstep has no deadlines: there is no timing to degrade.
+            format!("kernel {}", self.kernel)
         } else {
             format!(
                 "kernel {} is NOT PREEMPT_RT: timing is degraded (expect ms-scale wake-up outliers)",
@@ -244,5 +250,21 @@ mod tests {
             ),
             "{line}"
         );
+        // Lockstep has no timing to degrade, PREEMPT_RT or not.
+        let r = RtReport {
+            preempt_rt: false,
+            ..r
+        };
+        let line = r.line();
+        assert!(!line.contains("degraded"), "{line}");
+        assert!(line.ends_with(&format!("; kernel {}", r.kernel)), "{line}");
+        // A realtime run without PREEMPT_RT is degraded, and says so.
+        let rt = RtReport {
+            fifo_error: None,
+            mlock_error: None,
+            cpu_error: None,
+            ..r
+        };
+        assert!(rt.line().contains("timing is degraded"), "{}", rt.line());
     }
 }
