@@ -110,10 +110,11 @@ fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
             p.display()
         );
     }
+    // The paper's |er1| beside this run's, in the row's one unit.
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
-        std::fs::read_to_string(out.join("report.md"))
-            .unwrap()
-            .contains("0.212")
+        report.contains("212.00 µm") || report.contains("0.212 mm"),
+        "{report}"
     );
 
     // `msr-hil report` on the MCAP alone reproduces the summary.

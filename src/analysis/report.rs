@@ -6,34 +6,36 @@ use super::summary::{LatencyStats, Summary};
 use msr_shared::constants::{PAPER_EM_M, PAPER_ER1_M, PAPER_ER2_M};
 use std::fmt::Write;
 
-/// A length in the unit that reads best: µm below 1 mm, mm otherwise.
-fn length(m: f64) -> String {
-    if !m.is_finite() {
-        return format!("{m}");
-    }
-    if m.abs() >= 1e-3 {
-        format!("{:.3} mm", m * 1e3)
-    } else {
-        format!("{:.2} µm", m * 1e6)
-    }
+/// The unit for a line of lengths: the one that reads best for the largest of them (µm
+/// below 1 mm, mm otherwise), so one line never switches units.
+fn unit_for(values: &[Option<f64>]) -> Unit {
+    let largest = values
+        .iter()
+        .flatten()
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    if largest >= 1e-3 { Unit::Mm } else { Unit::Um }
 }
 
-fn opt_length(m: Option<f64>) -> String {
-    m.map(length).unwrap_or_else(|| "–".into())
-}
-
-/// A length in a fixed unit (for a row compared with the paper).
+/// A length in `unit`, with at least three significant digits (a small value on a line
+/// in mm keeps its digits: 5.77 µm is 0.00577 mm).
 fn in_unit(m: Option<f64>, unit: Unit) -> String {
-    match m {
-        Some(v) => match unit {
-            Unit::Mm if v.abs() < 1e-4 => format!("{:.3} mm ({:.2} µm)", v * 1e3, v * 1e6),
-            Unit::Mm => format!("{:.3} mm", v * 1e3),
-            // A value far off the paper's (a run that did not settle) reads better in mm.
-            Unit::Um if v.abs() >= 1e-3 => format!("{:.3} mm", v * 1e3),
-            Unit::Um => format!("{:.2} µm", v * 1e6),
-        },
-        None => "–".into(),
+    let Some(v) = m else {
+        return "–".into();
+    };
+    if !v.is_finite() {
+        return format!("{v}");
     }
+    let (x, name, min_decimals) = match unit {
+        Unit::Mm => (v * 1e3, "mm", 3usize),
+        Unit::Um => (v * 1e6, "µm", 2usize),
+    };
+    let decimals = if x == 0.0 {
+        min_decimals
+    } else {
+        (2 - x.abs().log10().floor() as i32).clamp(min_decimals as i32, 6) as usize
+    };
+    format!("{x:.decimals$} {name}")
 }
 
 #[derive(Clone, Copy)]
@@ -115,17 +117,15 @@ pub fn report_markdown(s: &Summary) -> String {
         "contact fraction, last 2 s",
         format!("{:.1} %", 100.0 * s.contact_fraction_last_2s),
     );
-    row("peak |em|, last 2 s", opt_length(s.em_peak_m));
-    row("peak |er1|, last 2 s", opt_length(s.er1_peak_m));
-    row("peak |er2|, last 2 s", opt_length(s.er2_peak_m));
+    let one = |v: Option<f64>| in_unit(v, unit_for(&[v]));
+    row("peak |em|, last 2 s", one(s.em_peak_m));
+    row("peak |er1|, last 2 s", one(s.er1_peak_m));
+    row("peak |er2|, last 2 s", one(s.er2_peak_m));
+    let finals = [s.em_final_m, s.er1_final_m, s.er2_final_m];
+    let unit = unit_for(&finals);
     row(
         "final em / er1 / er2",
-        format!(
-            "{} / {} / {}",
-            opt_length(s.em_final_m),
-            opt_length(s.er1_final_m),
-            opt_length(s.er2_final_m)
-        ),
+        finals.map(|v| in_unit(v, unit)).join(" / "),
     );
     row(
         "final θ̂dk (true ks/KI)",
@@ -193,23 +193,12 @@ pub fn report_markdown(s: &Summary) -> String {
     );
     let _ = writeln!(o, "| error | this run, peak | this run, RMS | paper |");
     let _ = writeln!(o, "|---|---|---|---|");
-    for (name, peak, rms, paper, unit) in [
-        (
-            "\\|er1\\|",
-            s.er1_peak_m,
-            s.er1_rms_m,
-            PAPER_ER1_M,
-            Unit::Mm,
-        ),
-        (
-            "\\|er2\\|",
-            s.er2_peak_m,
-            s.er2_rms_m,
-            PAPER_ER2_M,
-            Unit::Um,
-        ),
-        ("\\|em\\|", s.em_peak_m, s.em_rms_m, PAPER_EM_M, Unit::Um),
+    for (name, peak, rms, paper) in [
+        ("\\|er1\\|", s.er1_peak_m, s.er1_rms_m, PAPER_ER1_M),
+        ("\\|er2\\|", s.er2_peak_m, s.er2_rms_m, PAPER_ER2_M),
+        ("\\|em\\|", s.em_peak_m, s.em_rms_m, PAPER_EM_M),
     ] {
+        let unit = unit_for(&[peak, rms, Some(paper)]);
         let _ = writeln!(
             o,
             "| {name} | {} | {} | {} |",
@@ -256,15 +245,23 @@ impl Summary {
             "{} ({} law, {}): {:.3} s of plant time, {} cycles",
             self.scenario, self.controller, self.mode, self.duration_s, self.cycles
         );
+        let unit = unit_for(&[
+            self.er1_peak_m,
+            Some(PAPER_ER1_M),
+            self.er2_peak_m,
+            Some(PAPER_ER2_M),
+            self.em_peak_m,
+            Some(PAPER_EM_M),
+        ]);
         let _ = writeln!(
             o,
             "steady state (peak, last 2 s): |er1| {} vs paper {}, |er2| {} vs paper {}, |em| {} vs paper {}",
-            in_unit(self.er1_peak_m, Unit::Mm),
-            in_unit(Some(PAPER_ER1_M), Unit::Mm),
-            in_unit(self.er2_peak_m, Unit::Um),
-            in_unit(Some(PAPER_ER2_M), Unit::Um),
-            in_unit(self.em_peak_m, Unit::Um),
-            in_unit(Some(PAPER_EM_M), Unit::Um),
+            in_unit(self.er1_peak_m, unit),
+            in_unit(Some(PAPER_ER1_M), unit),
+            in_unit(self.er2_peak_m, unit),
+            in_unit(Some(PAPER_ER2_M), unit),
+            in_unit(self.em_peak_m, unit),
+            in_unit(Some(PAPER_EM_M), unit),
         );
         let _ = writeln!(
             o,

@@ -210,9 +210,11 @@ pub struct Summary {
     pub saturated_fraction: f64,
     /// Deadline overruns counted by the controller at the end of the run.
     pub deadline_misses: u64,
-    /// The controller status of the last telemetry record.
+    /// How the controller ended: the status of its last stop event, else of the last
+    /// telemetry record.
     pub final_status: String,
-    /// Safe-stop reason: the controller status name, or a reason from the events; null
+    /// Safe-stop reason: the status name of the controller's stop event if it was a safe
+    /// stop, else a safe-stop status in the telemetry, or a reason from the events; null
     /// when the run ended without a safe stop.
     pub safe_stop: Option<String>,
     /// Plant time at which an amplifier first reported a latched fault, s.
@@ -323,6 +325,22 @@ fn status_name(code: u32) -> String {
         .unwrap_or_else(|| format!("unknown-{code}"))
 }
 
+/// The last stop event of the controller (`{"source": "controller", "kind": "stop",
+/// "status": ..., "safe_stop": ...}`): its status name and whether it was a safe stop.
+fn controller_stop_event(events: &[serde_json::Value]) -> Option<(&str, bool)> {
+    events.iter().rev().find_map(|e| {
+        if e.get("source")?.as_str()? != "controller" || e.get("kind")?.as_str()? != "stop" {
+            return None;
+        }
+        let status = e.get("status")?.as_str()?;
+        let safe = e
+            .get("safe_stop")
+            .and_then(serde_json::Value::as_bool)
+            .unwrap_or(false);
+        Some((status, safe))
+    })
+}
+
 /// A safe-stop reason from the events: an event whose `kind` is `safe_stop`/`safe-stop`
 /// (any case), taking its `reason` (or `status`) string, else the kind itself.
 fn safe_stop_from_events(events: &[serde_json::Value]) -> Option<String> {
@@ -415,16 +433,26 @@ impl Summary {
             .filter(|c| c.tau_applied != c.tau_computed)
             .count();
 
-        let safe_stop = run
-            .controller
-            .iter()
-            .rev()
-            .find_map(|c| {
-                ControllerStatus::from_code(c.status)
-                    .filter(|st| st.is_safe_stop())
-                    .map(|st| st.name().to_string())
-            })
-            .or_else(|| safe_stop_from_events(&run.events));
+        // The controller's stop event says how it ended: its last telemetry record was
+        // published before an interrupt (SIGINT/SIGTERM) or a refinement (stale sensor →
+        // plant gone) was decided, and would still say "running" or the earlier status.
+        let stop = controller_stop_event(&run.events);
+        let final_status = stop
+            .map(|(status, _)| status.to_string())
+            .unwrap_or_else(|| status_name(last_c.status));
+        let safe_stop = match stop {
+            Some((status, true)) => Some(status.to_string()),
+            _ => run
+                .controller
+                .iter()
+                .rev()
+                .find_map(|c| {
+                    ControllerStatus::from_code(c.status)
+                        .filter(|st| st.is_safe_stop())
+                        .map(|st| st.name().to_string())
+                })
+                .or_else(|| safe_stop_from_events(&run.events)),
+        };
 
         let amp_fault = run.plant.iter().find_map(|p| {
             let bits = p.amp_status[0] | p.amp_status[1];
@@ -486,7 +514,7 @@ impl Summary {
                 .map(|j| peak_abs(run.plant.iter().map(|p| p.tau_applied[j]))),
             saturated_fraction: saturated as f64 / run.controller.len() as f64,
             deadline_misses: last_c.overruns,
-            final_status: status_name(last_c.status),
+            final_status,
             safe_stop,
             amp_fault_s: amp_fault.as_ref().map(|a| a.0),
             amp_fault: amp_fault.map(|a| a.1),

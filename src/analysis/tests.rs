@@ -172,11 +172,11 @@ fn no_contact_gives_null_first_contact() {
 fn report_has_the_paper_values_latency_and_figure_links() {
     let r = report_markdown(&summary());
     for needle in [
-        "0.212 mm",
+        // One unit per row, from its largest value: here the paper's 0.212 mm.
+        "| 8.00 µm |",
+        "| 212.00 µm |",
         "5.77 µm",
         "2.72 µm",
-        // This run's peaks in the same units as the paper's row.
-        "0.008 mm",
         "7.00 µm",
         "5.00 µm",
         "| compute |",
@@ -206,7 +206,7 @@ fn report_has_the_paper_values_latency_and_figure_links() {
     }
     let b = summary().brief();
     for needle in [
-        "|er1| 0.008 mm (8.00 µm) vs paper 0.212 mm",
+        "|er1| 8.00 µm vs paper 212.00 µm",
         "|er2| 7.00 µm vs paper 5.77 µm",
         "|em| 5.00 µm vs paper 2.72 µm",
         "safe stop: amplifier-fault",
@@ -399,4 +399,79 @@ fn non_finite_values_round_trip_through_json() {
     let dir = scratch("nan");
     assert_eq!(write_figures(&run, &s, &dir).unwrap().len(), FIGURES.len());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One console line, one unit: chosen from the largest value on the line.
+#[test]
+fn a_line_of_lengths_keeps_one_unit() {
+    let mut s = summary();
+    s.er1_peak_m = Some(3.165e-3);
+    s.er2_peak_m = Some(709.15e-6);
+    s.em_peak_m = Some(46.575e-3);
+    let b = s.brief();
+    let line = b
+        .lines()
+        .find(|l| l.starts_with("steady state"))
+        .expect("steady-state line");
+    assert!(!line.contains("µm"), "{line}");
+    for needle in [
+        "|er1| 3.165 mm vs paper 0.212 mm",
+        "|er2| 0.709 mm vs paper 0.00577 mm",
+        "|em| 46.575 mm vs paper 0.00272 mm",
+    ] {
+        assert!(line.contains(needle), "{needle:?} in {line}");
+    }
+    // Below 1 mm everything is in µm.
+    s.er1_peak_m = Some(13.1e-6);
+    s.er2_peak_m = Some(22.99e-6);
+    s.em_peak_m = Some(13.1e-6);
+    let b = s.brief();
+    let line = b.lines().find(|l| l.starts_with("steady state")).unwrap();
+    assert!(!line.contains("mm"), "{line}");
+    assert!(line.contains("|er1| 13.10 µm vs paper 212.00 µm"), "{line}");
+    // The report's rows follow the same rule, each on its own.
+    s.er1_final_m = Some(-2.5e-3);
+    s.er2_final_m = Some(4.0e-6);
+    let r = report_markdown(&s);
+    let row = r
+        .lines()
+        .find(|l| l.starts_with("| final em / er1 / er2"))
+        .unwrap();
+    assert!(!row.contains("µm") && row.contains("-2.500 mm"), "{row}");
+}
+
+/// After SIGINT/SIGTERM the controller's last telemetry still says "running"; its stop
+/// event says how it ended, and the summary, report and console say that.
+#[test]
+fn the_controller_stop_event_decides_the_final_status() {
+    let mut run = synthetic_run(ControllerStatus::Running);
+    let s = Summary::from_run(&run).unwrap();
+    assert_eq!(s.final_status, "running");
+    assert_eq!(s.safe_stop, None);
+    run.events.push(serde_json::json!({
+        "source": "controller", "kind": "stop", "status": "interrupted", "safe_stop": true,
+        "detail": "interrupted by SIGINT/SIGTERM", "cycles": 100, "overruns": 0, "t_ns": 9
+    }));
+    let s = Summary::from_run(&run).unwrap();
+    assert_eq!(s.final_status, "interrupted");
+    assert_eq!(s.safe_stop.as_deref(), Some("interrupted"));
+    assert!(
+        s.brief().contains("safe stop: interrupted"),
+        "{}",
+        s.brief()
+    );
+    let r = report_markdown(&s);
+    assert!(
+        r.contains("| final controller status | interrupted |"),
+        "{r}"
+    );
+    assert!(r.contains("| safe stop | interrupted |"), "{r}");
+    // A normal end: the stop event says finished, no safe stop.
+    let mut run = synthetic_run(ControllerStatus::Running);
+    run.events.push(serde_json::json!({
+        "source": "controller", "kind": "stop", "status": "finished", "safe_stop": false
+    }));
+    let s = Summary::from_run(&run).unwrap();
+    assert_eq!(s.final_status, "finished");
+    assert_eq!(s.safe_stop, None);
 }
