@@ -1,6 +1,7 @@
 //! Finding, starting, watching and stopping the child processes.
 
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -153,6 +154,14 @@ pub fn wait_any(children: &[ChildProc], timeout: Duration) {
 
 impl ChildProc {
     /// Starts `path` with `args`, stdout/stderr to the given files.
+    ///
+    /// The child gets SIGTERM when the bench dies (PR_SET_PDEATHSIG), even by SIGKILL:
+    /// the controller then safe-stops (zero torque, amplifiers disabled, exit 18) and the
+    /// plant daemon ends, instead of both running on to the end of the scenario. The
+    /// kernel sends that signal when the *thread* that forked the child ends, so call this
+    /// from a thread that lives as long as the run: the bench calls it from its main
+    /// thread (`run` → `ChildProc::spawn`, and the controller-restart fault from the
+    /// supervisor loop, also on the main thread).
     pub fn spawn(
         name: &'static str,
         path: &Path,
@@ -190,13 +199,38 @@ impl ChildProc {
             use std::os::unix::process::CommandExt;
             cmd.arg0(a0);
         }
-        let child = cmd
-            .args(args)
+        cmd.args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))
-            .stderr(Stdio::from(errf))
-            .spawn()
-            .map_err(err)?;
+            .stderr(Stdio::from(errf));
+        // The bench's pid, taken before the fork: the child compares its parent with it.
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: the closure runs in the forked child before exec and only makes
+        // async-signal-safe calls (prctl, signal, getppid, raise); it allocates nothing
+        // and touches no lock.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(
+                    libc::PR_SET_PDEATHSIG,
+                    libc::SIGTERM as libc::c_ulong,
+                    0 as libc::c_ulong,
+                    0 as libc::c_ulong,
+                    0 as libc::c_ulong,
+                ) != 0
+                {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The bench died between the fork and the prctl: nothing will send the
+                // signal, so take it now. The bench's own SIGTERM handler (ctrlc) is still
+                // installed in this not-yet-exec'd child: restore the default first.
+                if libc::getppid() != parent {
+                    libc::signal(libc::SIGTERM, libc::SIG_DFL);
+                    libc::raise(libc::SIGTERM);
+                }
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().map_err(err)?;
         let pidfd = pidfd_open(child.id());
         Ok(Self {
             name,
