@@ -161,8 +161,14 @@ fn main() -> ExitCode {
     // that), msr-hil is that program, in this process of its own.
     if let Some(arg0) = std::env::args_os().next() {
         match msr_hil::bench::launch::multicall_name(&arg0) {
-            Some("plant-daemon") => return plant_daemon::cli::main_from(std::env::args_os()),
-            Some("controller") => return controller::cli::main_from(std::env::args_os()),
+            Some("plant-daemon") => {
+                msr_hil::bench::launch::set_process_name(c"plant-daemon");
+                return plant_daemon::cli::main_from(std::env::args_os());
+            }
+            Some("controller") => {
+                msr_hil::bench::launch::set_process_name(c"controller");
+                return controller::cli::main_from(std::env::args_os());
+            }
             _ => {}
         }
     }

@@ -104,6 +104,16 @@ pub fn multicall_name(arg0: &std::ffi::OsStr) -> Option<&'static str> {
         .find(|n| base == std::ffi::OsStr::new(n))
 }
 
+/// Names this process `name` for `ps`, `top` and `/proc/<pid>/comm` (at most 15 bytes),
+/// so the plant daemon and the controller that `msr-hil` runs as show under their names.
+pub fn set_process_name(name: &'static std::ffi::CStr) {
+    // SAFETY: PR_SET_NAME reads a NUL-terminated string from the pointer, which `name`
+    // (a 'static CStr) provides; the other arguments are unused.
+    unsafe {
+        libc::prctl(libc::PR_SET_NAME, name.as_ptr() as libc::c_ulong, 0, 0, 0);
+    }
+}
+
 /// A running child process with a display name.
 #[derive(Debug)]
 pub struct ChildProc {
