@@ -172,12 +172,9 @@ fn main() -> ExitCode {
             _ => {}
         }
     }
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match msr_shared::errors::parse_args(std::env::args_os(), 2) {
         Ok(c) => c,
-        Err(e) => {
-            let _ = e.print();
-            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
-        }
+        Err(code) => return code,
     };
     match cli.command {
         Cmd::Fault(f) => match msr_hil::faults::live::send(&f) {

@@ -32,12 +32,11 @@ fn msr_hil_alone_runs_plant_and_controller_as_separate_processes() {
         .current_dir(&dir)
         .output()
         .expect("run msr-hil");
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
+    assert!(
+        o.status.success(),
+        "msr-hil run failed: {}",
+        common::text(&o)
     );
-    assert!(o.status.success(), "msr-hil run failed: {text}");
 
     // Both programs ran to their normal end, each in its own process.
     let plant = std::fs::read_to_string(out.join("plant-daemon.log")).expect("plant log");

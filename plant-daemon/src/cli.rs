@@ -124,12 +124,9 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    let cli = match Cli::try_parse_from(args) {
+    let cli: Cli = match msr_shared::errors::parse_args(args, EXIT_CONFIG) {
         Ok(c) => c,
-        Err(e) => {
-            let _ = e.print();
-            return ExitCode::from(if e.use_stderr() { EXIT_CONFIG } else { EXIT_OK });
-        }
+        Err(code) => return code,
     };
     let opts = match cli.resolve() {
         Ok(o) => o,

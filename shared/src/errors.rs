@@ -7,6 +7,22 @@
 
 use std::error::Error;
 
+/// Parses the command line `args` (the first item is the program name) as `C`. On
+/// `--help` or `--version` clap prints them and this returns the exit code 0; on a bad
+/// command line clap prints the error with the usage and this returns `bad_input`. Every
+/// binary of the bench (and the programs `msr-hil` runs as) starts with it.
+pub fn parse_args<C, I, T>(args: I, bad_input: u8) -> Result<C, std::process::ExitCode>
+where
+    C: clap::Parser,
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    C::try_parse_from(args).map_err(|e| {
+        let _ = e.print();
+        std::process::ExitCode::from(if e.use_stderr() { bad_input } else { 0 })
+    })
+}
+
 /// The error's message followed by each cause not already part of it, joined by ": ".
 pub fn chain_text(e: &(dyn Error + 'static)) -> String {
     let mut out = e.to_string();
