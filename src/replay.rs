@@ -218,6 +218,10 @@ pub fn replay(
     let mut first: Option<Divergence> = None;
     let mut differing = 0u64;
     let mut tuning_applied = 0;
+    // Realtime: the controller's own ticks, from its deadlines (backward differences are
+    // over ticks × T).
+    let period_ns = msr_shared::clock::secs_to_ns(scenario.timing.control_period_s).max(1);
+    let first_deadline = run.controller[0].deadline_ns;
     for (i, rec) in run.controller.iter().enumerate() {
         if rec.header.seq != i as u64 {
             bail!(
@@ -249,13 +253,26 @@ pub fn replay(
         }
         let mut c = Command::default();
         let mut t = ControllerTelemetry::default();
-        engine.run(frame, &mut c, &mut t);
+        if rec.deadline_ns != 0 && first_deadline != 0 {
+            engine.set_tick(
+                rec.deadline_ns.saturating_sub(first_deadline) / period_ns,
+                rec.read_ns,
+            );
+        }
+        // The read flags are the controller's own view of its read (a held read of a
+        // window read before carries its flag, the recorded frame the first read's).
+        let frame = SensorFrame {
+            read_flags: rec.read_flags as u16,
+            ..**frame
+        };
+        engine.run(&frame, &mut c, &mut t);
         // Wall-clock fields belong to the loop: take the recorded ones.
         t.header.stamp_ns = rec.header.stamp_ns;
         t.read_ns = rec.read_ns;
         t.deadline_ns = rec.deadline_ns;
         t.wake_lateness_ns = rec.wake_lateness_ns;
         t.compute_ns = rec.compute_ns;
+        t.command_sent_ns = rec.command_sent_ns;
         t.sample_age_ns = rec.sample_age_ns;
         let rec_cmd = commands.get(&c.header.seq).copied();
         if let Some(rc) = rec_cmd {

@@ -88,7 +88,6 @@ fn latency_command_measures_bench_os_and_ipc() {
         "compute",
         "sample_age",
         "sensor_to_actuation",
-        "sensor_ipc",
         "command_ipc",
         "period_jitter",
     ] {
@@ -115,6 +114,31 @@ fn latency_command_measures_bench_os_and_ipc() {
         assert!(t.contains("cyclictest is not installed"), "{t}");
     }
     assert_eq!(j["comparison"].as_array().map(Vec::len), Some(4));
+    // Sample age and sensor to actuation are compared with their floors, and the counts
+    // behind them are given: every command sent, how many the plant shows acting.
+    let metrics: Vec<&str> = j["comparison"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["metric"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        metrics,
+        [
+            "wake_lateness",
+            "sample_age",
+            "sensor_to_actuation",
+            "command_ipc"
+        ]
+    );
+    let tc = &b["timing"];
+    let (sent, applied) = (
+        tc["commands_sent"].as_u64().unwrap(),
+        tc["commands_applied"].as_u64().unwrap(),
+    );
+    assert!(applied > 0 && applied <= sent, "{tc}");
+    assert_eq!(b["sensor_to_actuation"]["count"].as_u64(), Some(applied));
+    assert!(t.contains("sensor to actuation from"), "{t}");
 
     // The histograms count every recorded cycle, and the stamps are monotonic.
     let run = read_run(&out.join("bench").join("run.mcap")).expect("run.mcap");

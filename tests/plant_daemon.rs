@@ -416,8 +416,10 @@ fn realtime_watchdog_trips_when_commands_stop() {
     }
     // It tripped after the timeout since the last command, not before, and not much later
     // (a wake or two on this loaded box).
+    // The frame's sample instant: realtime frames are the plant's record of its windows,
+    // published after the fact.
     let last_rx = truths[trip].command_received_ns;
-    let silent = (frames[trip].header.stamp_ns - last_rx) as f64 * 1e-9;
+    let silent = (frames[trip].sample_ns - last_rx) as f64 * 1e-9;
     assert!(
         (0.1..0.2).contains(&silent),
         "tripped after {silent} s of silence"
@@ -425,7 +427,7 @@ fn realtime_watchdog_trips_when_commands_stop() {
     let events = peer.events();
     let wd: Vec<_> = events.iter().filter(|e| e["kind"] == "watchdog").collect();
     assert_eq!(wd.len(), 1, "{events:?}");
-    assert!(wd[0]["silent_s"].as_f64().unwrap() > 0.1);
+    assert!(wd[0]["silent_s"].as_f64().unwrap() >= 0.1);
 }
 
 #[test]

@@ -68,7 +68,7 @@ impl Pubs {
             amp_status: [1, 1],
             board_flags: 4,
             lvdt_code: (seq % 30_000) as i16 - 15_000,
-            reserved: 0,
+            read_flags: 0,
         };
         let c = Command {
             header: h,

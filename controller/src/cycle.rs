@@ -93,6 +93,9 @@ pub struct CycleEngine {
     freeze: [Freeze; 3],
     freeze_started: bool,
     cycle: u64,
+    /// The controller tick and read instant of this cycle, when the loop keeps ticks
+    /// ([`Self::set_tick`]).
+    tick: Option<(u64, u64)>,
     overruns: u64,
     commands: u64,
     last_output: LawOutput,
@@ -124,6 +127,7 @@ impl CycleEngine {
             freeze: [Freeze::default(); 3],
             freeze_started: false,
             cycle: 0,
+            tick: None,
             overruns: 0,
             commands: 0,
             last_output: LawOutput::default(),
@@ -163,6 +167,16 @@ impl CycleEngine {
             }
         }
         ok
+    }
+
+    /// The controller tick of the next cycle (the number of control periods since the
+    /// loop's first deadline) and its read instant (realtime). Backward differences are
+    /// taken over the ticks between two samples times T, the jump checks over at least the
+    /// time between the two reads (docs/model.md §3.4); without it every cycle is one tick
+    /// after the last.
+    #[inline]
+    pub fn set_tick(&mut self, tick: u64, read_ns: u64) {
+        self.tick = Some((tick, read_ns));
     }
 
     /// Cycles run so far.
@@ -239,7 +253,11 @@ impl CycleEngine {
             self.detail = StopDetail::Amplifier(frame.amp_status);
             return Verdict::Stop(ControllerStatus::AmplifierFault);
         }
-        let m = match self.meas.update(frame) {
+        let m = match self.tick {
+            Some((t, read_ns)) => self.meas.update_at(frame, t, read_ns),
+            None => self.meas.update(frame),
+        };
+        let m = match m {
             Ok(m) => m,
             Err(e) => {
                 self.detail = StopDetail::Input(e);
@@ -364,6 +382,7 @@ impl CycleEngine {
         t.header.seq = self.cycle;
         t.sensor_seq = frame.header.seq;
         t.sensor_sample_ns = frame.sample_ns;
+        t.read_flags = u32::from(frame.read_flags);
         t.overruns = self.overruns;
         t.status = status as u32;
         t.law = match self.law.kind() {
@@ -408,7 +427,7 @@ mod tests {
             amp_status: [amp::ENABLED; 2],
             board_flags: board::LOCKSTEP,
             lvdt_code: position_to_lvdt(xm),
-            reserved: 0,
+            read_flags: 0,
         }
     }
 

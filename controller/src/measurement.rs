@@ -90,13 +90,15 @@ pub enum InputFault {
 #[derive(Debug, Clone, PartialEq)]
 pub struct MeasurementPath {
     period_s: f64,
-    period_ns: u64,
     max_joint_speed: f64,
     max_mass_speed: f64,
     min_abs_sin_q2: f64,
     lvdt_rail_fault: bool,
     last: Option<Measurement>,
-    last_time_ns: u64,
+    /// The controller tick of `last`.
+    last_tick: u64,
+    /// The controller's read instant of `last`, ns (0: not known).
+    last_read_ns: u64,
 }
 
 impl MeasurementPath {
@@ -105,13 +107,13 @@ impl MeasurementPath {
     pub fn new(safety: &SafetyConfig, period_s: f64) -> Self {
         Self {
             period_s,
-            period_ns: (period_s * 1e9).round() as u64,
             max_joint_speed: safety.max_joint_speed_rad_s,
             max_mass_speed: safety.max_mass_speed_m_s,
             min_abs_sin_q2: safety.min_abs_sin_q2,
             lvdt_rail_fault: true,
             last: None,
-            last_time_ns: 0,
+            last_tick: 0,
+            last_read_ns: 0,
         }
     }
 
@@ -123,17 +125,28 @@ impl MeasurementPath {
         self.lvdt_rail_fault = on;
     }
 
-    /// Decodes `frame`: q from the resolver counts, unwrapped to within ±π of the previous
-    /// sample; xm from the LVDT code; q̇ and ẋm as backward differences (zero at the first
-    /// sample). The difference is taken over the control period T when the frames are one
-    /// period apart in plant time (always, in lockstep: docs/model.md §3 exactly); in realtime,
-    /// where the plant's and the controller's clocks are not locked, frames can be
-    /// closer or further apart, and the difference is taken over the frames' actual
-    /// sample interval (`plant_time_ns`), so neither the velocity nor the jump check is
-    /// fooled by timing jitter. On a fault the frame is discarded and the previous good
-    /// sample stays the reference.
+    /// Decodes `frame`, read at controller tick `tick`: q from the resolver counts,
+    /// unwrapped to within ±π of the previous sample; xm from the LVDT code; q̇ and ẋm as
+    /// backward differences (zero at the first sample) over `n·T`, where `n` is the number
+    /// of the controller's own ticks since the previous sample (1 unless a cycle was
+    /// skipped or held) and T the nominal control period: the real controller had no
+    /// other clock, so the jitter of the read instants shows up as velocity error, as it
+    /// did on the bed (docs/model.md §3.4). The sample's own time stamps are not used.
+    /// On a fault the frame is discarded and the previous good sample stays the
+    /// reference.
+    ///
+    /// The joint- and mass-jump checks are a plausibility test of the motion between two
+    /// reads, so they allow for the time that really passed on the controller's own clock:
+    /// their interval is the larger of `n·T` and the interval between the two read stamps
+    /// `read_ns` (0: not known, `n·T` alone). A read that comes late therefore cannot
+    /// make a healthy motion look like a glitch; its velocity is still over `n·T`.
     #[inline]
-    pub fn update(&mut self, frame: &SensorFrame) -> Result<Measurement, InputFault> {
+    pub fn update_at(
+        &mut self,
+        frame: &SensorFrame,
+        tick: u64,
+        read_ns: u64,
+    ) -> Result<Measurement, InputFault> {
         for (i, &c) in frame.resolver_counts.iter().enumerate() {
             if c >= RESOLVER_COUNTS_PER_REV {
                 return Err(InputFault::ResolverOutOfRange {
@@ -157,14 +170,20 @@ impl MeasurementPath {
                 xmdot: 0.0,
             },
             Some(prev) => {
-                let dt_ns = frame.plant_time_ns.wrapping_sub(self.last_time_ns);
-                let dt = if dt_ns == self.period_ns || dt_ns == 0 || dt_ns > 1_000_000_000 {
+                let n = tick.saturating_sub(self.last_tick).max(1);
+                let dt = if n == 1 {
                     self.period_s
                 } else {
-                    dt_ns as f64 * 1e-9
+                    n as f64 * self.period_s
                 };
-                let max_joint_step_rad = self.max_joint_speed * dt;
-                let max_mass_step_m = self.max_mass_speed * dt;
+                let read_dt = if read_ns != 0 && self.last_read_ns != 0 {
+                    read_ns.saturating_sub(self.last_read_ns) as f64 * 1e-9
+                } else {
+                    0.0
+                };
+                let check_dt = dt.max(read_dt);
+                let max_joint_step_rad = self.max_joint_speed * check_dt;
+                let max_mass_step_m = self.max_mass_speed * check_dt;
                 let q = [
                     unwrap_near(raw[0], prev.q[0]),
                     unwrap_near(raw[1], prev.q[1]),
@@ -213,8 +232,17 @@ impl MeasurementPath {
             return Err(InputFault::NonFinite);
         }
         self.last = Some(m);
-        self.last_time_ns = frame.plant_time_ns;
+        self.last_tick = tick;
+        self.last_read_ns = read_ns;
         Ok(m)
+    }
+
+    /// [`MeasurementPath::update_at`] one tick after the previous sample (lockstep, and
+    /// every cycle that follows the one before).
+    #[inline]
+    pub fn update(&mut self, frame: &SensorFrame) -> Result<Measurement, InputFault> {
+        let tick = self.last_tick + 1;
+        self.update_at(frame, tick, 0)
     }
 
     /// Forgets the previous sample: the next frame is a first sample again (zero
@@ -300,36 +328,51 @@ mod tests {
     }
 
     #[test]
-    fn realtime_frames_are_differenced_over_their_actual_interval() {
-        // Realtime: the plant's and the controller's clocks are not locked, so two
-        // consecutive frames may be two periods apart in plant time. A motion that would
-        // be a glitch in one period is a plausible speed over two.
-        let limit = SafetyConfig::default().max_joint_speed_rad_s * T;
+    fn differences_are_over_the_controllers_own_ticks_not_the_sample_stamps() {
+        // The sample stamps say 1.3 periods apart (read-time jitter): the controller does
+        // not know that, it divides by T.
         let q0 = [2.0, -1.7];
-        let q1 = [q0[0] + 1.5 * limit, q0[1]];
+        let q1 = [q0[0] + 50.0 * RESOLVER_RAD_PER_COUNT, q0[1]];
         let at = |q, t_ns| SensorFrame {
             plant_time_ns: t_ns,
             ..frame(q, 0.21)
         };
         let t = (T * 1e9) as u64;
         let mut p = path();
-        p.update(&at(q0, 10 * t)).expect("valid");
+        p.update_at(&at(q0, 10 * t), 10, 0).expect("valid");
         let m = p
-            .update(&at(q1, 12 * t))
-            .expect("plausible over two periods");
-        let step = m.q[0] - p.last().map(|_| quantize_angle(q0[0])).unwrap_or(0.0);
+            .update_at(&at(q1, 10 * t + 13 * t / 10), 11, 0)
+            .expect("valid");
+        let step = quantize_angle(q1[0]) - quantize_angle(q0[0]);
         assert!(
-            (m.qdot[0] - step / (2.0 * T)).abs() < 1e-9,
+            (m.qdot[0] - step / T).abs() < 1e-6,
             "{} vs {}",
             m.qdot[0],
-            step / (2.0 * T)
+            step / T
         );
-        let mut p = path();
-        p.update(&at(q0, 10 * t)).expect("valid");
+        // Two ticks apart (a skipped cycle): over 2T, and the jump limit is twice as wide.
+        let limit = SafetyConfig::default().max_joint_speed_rad_s * T;
+        let q2 = [q1[0] + 1.5 * limit, q1[1]];
+        let m = p
+            .update_at(&at(q2, 0), 13, 0)
+            .expect("plausible over two ticks");
+        let step = quantize_angle(q2[0]) - quantize_angle(q1[0]);
+        assert!((m.qdot[0] - step / (2.0 * T)).abs() < 1e-6);
+        let q3 = [q2[0] + 1.5 * limit, q2[1]];
         assert!(matches!(
-            p.update(&at(q1, 11 * t)),
+            p.update_at(&at(q3, 0), 14, 0),
             Err(InputFault::JointJump { joint: 1, .. })
         ));
+        // The same step one tick later but read 1.6 periods after the last good read (a
+        // late wake): plausible on the controller's own clock, and still differenced over T.
+        let mut p = path();
+        p.update_at(&at(q1, 0), 20, 1_000_000).expect("valid");
+        let read = 1_000_000 + 16 * t / 10;
+        let m = p
+            .update_at(&at(q2, 0), 21, read)
+            .expect("plausible on the read clock");
+        let step = quantize_angle(q2[0]) - quantize_angle(q1[0]);
+        assert!((m.qdot[0] - step / T).abs() < 1e-6);
     }
 
     #[test]

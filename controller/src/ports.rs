@@ -6,12 +6,16 @@ use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::PortFactory;
+use iceoryx2::sample::Sample;
 use msr_shared::config::TimeMode;
 use msr_shared::events::event;
 use msr_shared::services::{
-    BenchServices, HOT_BUFFER, Ipc, ServiceError, ServiceNames, create_node, publisher, subscriber,
+    BenchServices, HOT_BUFFER, Ipc, ServiceError, ServiceNames, WINDOW_BUFFER, create_node,
+    publisher, subscriber,
 };
-use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, SensorFrame};
+use msr_shared::wire::{
+    Command, ControllerTelemetry, EventRecord, SensorFrame, SensorWindow, read,
+};
 use std::sync::Arc;
 
 /// Every port the controller uses.
@@ -20,7 +24,10 @@ pub struct Ports {
     pub node: Node<Ipc>,
     /// The services.
     pub services: BenchServices,
-    sensor: Subscriber<Ipc, SensorFrame, ()>,
+    /// Lockstep: the plant's frames.
+    sensor: Option<Subscriber<Ipc, SensorFrame, ()>>,
+    /// Realtime: the plant's register windows.
+    window: Option<Subscriber<Ipc, SensorWindow, ()>>,
     command: Publisher<Ipc, Command, ()>,
     telemetry: Publisher<Ipc, ControllerTelemetry, ()>,
     events: Publisher<Ipc, EventRecord, ()>,
@@ -42,7 +49,22 @@ impl Ports {
     pub fn open(names: &ServiceNames, mode: TimeMode) -> Result<Self, ServiceError> {
         let node = create_node(&format!("controller-{}", names.instance()))?;
         let services = BenchServices::open(&node, names, mode)?;
-        let sensor = subscriber(&services.sensor, HOT_BUFFER, &names.sensor())?;
+        // Realtime reads registers from the plant's windows; the frames on the sensor
+        // service are then the plant's record of those reads, for the recorder only.
+        let (sensor, window) = match mode {
+            TimeMode::Lockstep => (
+                Some(subscriber(&services.sensor, HOT_BUFFER, &names.sensor())?),
+                None,
+            ),
+            TimeMode::Realtime => (
+                None,
+                Some(subscriber(
+                    &services.window,
+                    WINDOW_BUFFER,
+                    &names.sensor_window(),
+                )?),
+            ),
+        };
         let telemetry = publisher(
             &services.controller_telemetry,
             mode,
@@ -54,6 +76,7 @@ impl Ports {
             node,
             services,
             sensor,
+            window,
             command,
             telemetry,
             events,
@@ -65,12 +88,26 @@ impl Ports {
     /// Returns how many frames were waiting (0: `into` is unchanged). Never allocates.
     #[inline]
     pub fn newest_frame(&self, into: &mut SensorFrame) -> usize {
+        let Some(sensor) = &self.sensor else {
+            return 0;
+        };
         let mut n = 0;
-        while let Ok(Some(sample)) = self.sensor.receive() {
+        while let Ok(Some(sample)) = sensor.receive() {
             *into = *sample.payload();
             n += 1;
         }
         n
+    }
+
+    /// Realtime: takes the newest register window waiting into `reader` (held in shared
+    /// memory, not copied). Never allocates.
+    #[inline]
+    pub fn newest_window(&self, reader: &mut WindowReader) {
+        if let Some(window) = &self.window {
+            while let Ok(Some(sample)) = window.receive() {
+                reader.newest = Some(sample);
+            }
+        }
     }
 
     /// Sends a command. Returns false if iceoryx2 refused.
@@ -107,5 +144,58 @@ impl Ports {
     /// Removes resources of dead nodes (a SIGKILLed plant) so the publisher count is true.
     pub fn cleanup_dead_nodes(&self) {
         let _ = self.node.try_cleanup_dead_nodes();
+    }
+}
+
+/// The controller's side of the realtime register window: holds the newest window (in
+/// shared memory) and reads the entry of a read instant from it, as a board register read
+/// would return the value of that instant.
+#[derive(Default)]
+pub struct WindowReader {
+    newest: Option<Sample<Ipc, SensorWindow, ()>>,
+    last_seq: Option<u64>,
+}
+
+impl core::fmt::Debug for WindowReader {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("WindowReader")
+            .field("has_window", &self.newest.is_some())
+            .field("last_seq", &self.last_seq)
+            .finish()
+    }
+}
+
+impl WindowReader {
+    /// A reader with no window yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Reads the registers of the present instant from the newest window into `into` (see
+    /// [`SensorWindow::pick`]) and returns that read instant (CLOCK_MONOTONIC, taken once
+    /// the newest window is in hand, as a board's register read returns the value of the
+    /// moment it is read). When the bench cannot give a sample of this instant, the read is
+    /// no new sample: `into` keeps the previous frame (so the cycle holds, as on a stale
+    /// frame, and the next backward difference spans the ticks since) with the read flag
+    /// that says why: [`read::OLD_WINDOW`] for a window read before (the plant has not
+    /// prepared the next one yet), [`read::LATE`] for a read past the window's end. `None`,
+    /// `into` unchanged, while no window has come.
+    #[inline]
+    pub fn read(&mut self, ports: &Ports, into: &mut SensorFrame) -> Option<u64> {
+        ports.newest_window(self);
+        let read_ns = msr_shared::clock::monotonic_ns();
+        let frame = self
+            .newest
+            .as_ref()
+            .and_then(|w| w.payload().pick(read_ns))?;
+        let again = self.last_seq == Some(frame.header.seq);
+        let off = frame.read_flags & (read::LATE | read::EARLY) != 0;
+        if self.last_seq.is_some() && (again || off) {
+            into.read_flags = frame.read_flags | if again { read::OLD_WINDOW } else { 0 };
+            return Some(read_ns);
+        }
+        self.last_seq = Some(frame.header.seq);
+        *into = frame;
+        Some(read_ns)
     }
 }

@@ -3,14 +3,14 @@
 //! the loop itself only reads the clock, receives, runs the [`CycleEngine`] and sends.
 
 use crate::cycle::{CycleEngine, StopDetail, Verdict};
-use crate::ports::Ports;
+use crate::ports::{Ports, WindowReader};
 use msr_shared::Scenario;
 use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
 use msr_shared::config::TimeMode;
 use msr_shared::histogram::{Histogram, Percentiles};
 use msr_shared::rt::{self, RtReport};
 use msr_shared::services::{ServiceError, ServiceNames};
-use msr_shared::wire::{Command, ControllerStatus, ControllerTelemetry, SensorFrame};
+use msr_shared::wire::{Command, ControllerStatus, ControllerTelemetry, SensorFrame, read};
 use serde_json::json;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -65,6 +65,11 @@ pub struct Outcome {
     pub compute: Percentiles,
     /// Sample age at read, ns.
     pub sample_age: Percentiles,
+    /// Realtime reads past the end of the plant's window (an old sample).
+    pub late_reads: u64,
+    /// Realtime reads of a window read before (the plant had not prepared the next one:
+    /// held as a stale frame).
+    pub old_window_reads: u64,
 }
 
 /// Runs the controller until the end of the run, a safe stop, or `stop` is set.
@@ -92,13 +97,20 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
         wake: Histogram::new(),
         compute: Histogram::new(),
         age: Histogram::new(),
+        late_reads: 0,
+        old_window_reads: 0,
     };
+    let mut reader = WindowReader::new();
 
     // Start-up: wait for the first frame (allocation-free from here on).
     let t0 = monotonic_ns();
     let limit = t0 + opts.startup_timeout.as_nanos() as u64;
     loop {
-        if ports.newest_frame(&mut frame) > 0 {
+        let got = match mode {
+            TimeMode::Lockstep => ports.newest_frame(&mut frame) > 0,
+            TimeMode::Realtime => reader.read(&ports, &mut frame).is_some(),
+        };
+        if got {
             break;
         }
         if stop.load(Ordering::Relaxed) {
@@ -121,9 +133,15 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     }
 
     let status = match mode {
-        TimeMode::Realtime => {
-            realtime_loop(&ports, &mut engine, &mut frame, period_ns, stop, &mut hist)
-        }
+        TimeMode::Realtime => realtime_loop(
+            &ports,
+            &mut engine,
+            &mut reader,
+            &mut frame,
+            period_ns,
+            stop,
+            &mut hist,
+        ),
         TimeMode::Lockstep => {
             let timeout_ns = secs_to_ns(sc.controller.safety.lockstep_timeout_s);
             lockstep_loop(&ports, &mut engine, &mut frame, timeout_ns, stop, &mut hist)
@@ -136,6 +154,8 @@ struct Hists {
     wake: Histogram,
     compute: Histogram,
     age: Histogram,
+    late_reads: u64,
+    old_window_reads: u64,
 }
 
 /// One cycle's work once the frame is in `frame`: engine, command, telemetry, stamps.
@@ -159,6 +179,7 @@ fn cycle(
     c.header.stamp_ns = monotonic_ns();
     ports.send_command(c);
     let done = monotonic_ns();
+    t.command_sent_ns = c.header.stamp_ns;
     let age = read_ns as i64 - frame.sample_ns as i64;
     t.read_ns = read_ns;
     t.deadline_ns = deadline_ns;
@@ -173,9 +194,12 @@ fn cycle(
     verdict
 }
 
+/// The realtime loop: at each deadline, read the registers of the wake instant from the
+/// plant's window (as a board register read would), run the cycle, send.
 fn realtime_loop(
     ports: &Ports,
     engine: &mut CycleEngine,
+    reader: &mut WindowReader,
     frame: &mut SensorFrame,
     period_ns: u64,
     stop: &AtomicBool,
@@ -183,17 +207,26 @@ fn realtime_loop(
 ) -> ControllerStatus {
     let mut c = Command::default();
     let mut t = ControllerTelemetry::default();
-    let mut deadline = monotonic_ns() + period_ns;
+    let first = monotonic_ns() + period_ns;
+    let mut deadline = first;
     loop {
         sleep_until_ns(deadline);
         let wake = monotonic_ns();
         if stop.load(Ordering::Relaxed) {
             return ControllerStatus::Interrupted;
         }
-        ports.newest_frame(frame);
+        let read_ns = reader.read(ports, frame).unwrap_or(wake);
+        if frame.read_flags & (read::LATE | read::EARLY) != 0 {
+            hist.late_reads += 1;
+        }
+        if frame.read_flags & read::OLD_WINDOW != 0 {
+            hist.old_window_reads += 1;
+        }
+        // The controller's own tick: backward differences are over ticks × T.
+        engine.set_tick((deadline - first) / period_ns, read_ns);
         let lateness = wake as i64 - deadline as i64;
         let mut verdict = cycle(
-            ports, engine, frame, &mut c, &mut t, wake, deadline, lateness, hist,
+            ports, engine, frame, &mut c, &mut t, read_ns, deadline, lateness, hist,
         );
         let end = monotonic_ns();
         deadline += period_ns;
@@ -317,7 +350,8 @@ fn finish(
     ports.event(
         "stop",
         json!({"status": status.name(), "safe_stop": status.is_safe_stop(), "detail": detail_text(status, detail),
-               "cycles": engine.cycles(), "overruns": engine.overruns()}),
+               "cycles": engine.cycles(), "overruns": engine.overruns(),
+               "late_reads": hist.late_reads, "old_window_reads": hist.old_window_reads}),
     );
     Outcome {
         status,
@@ -328,6 +362,8 @@ fn finish(
         wake_lateness: hist.wake.percentiles(),
         compute: hist.compute.percentiles(),
         sample_age: hist.age.percentiles(),
+        late_reads: hist.late_reads,
+        old_window_reads: hist.old_window_reads,
     }
 }
 

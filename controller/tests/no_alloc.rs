@@ -110,7 +110,7 @@ fn cycle_does_not_allocate_after_warm_up() {
             amp_status: [msr_shared::wire::amp::ENABLED; 2],
             board_flags: msr_shared::wire::board::LOCKSTEP,
             lvdt_code: position_to_lvdt(state[4]),
-            reserved: 0,
+            read_flags: 0,
         };
         sensor_pub.send_copy(frame).expect("send frame");
 

@@ -118,6 +118,17 @@ pub struct RunSummary {
     pub max_lateness_ns: u64,
     /// Lockstep: stale commands ignored (computed from an older frame).
     pub stale_commands: u64,
+    /// Commands that came after the plant had integrated past their send instant (acted
+    /// at the plant's present instant instead; see [`crate::plant::Plant::receive_at`]).
+    pub late_commands: u64,
+    /// Realtime: register windows published.
+    pub windows: u64,
+    /// Realtime: windows no controller read (superseded before a read).
+    pub unread_windows: u64,
+    /// Realtime: reads the plant could not serve with a sample of their instant: a
+    /// window read again because the plant had not taken the last command yet (it woke
+    /// too late to prepare the next window), or a read past the window's end.
+    pub late_windows: u64,
     /// Samples that could not be published.
     pub send_errors: u64,
     /// Failed receives.
@@ -128,7 +139,7 @@ impl RunSummary {
     /// One line for the exit message.
     pub fn line(&self) -> String {
         format!(
-            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} send / {} receive errors",
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors",
             if self.interrupted {
                 "interrupted"
             } else {
@@ -143,6 +154,7 @@ impl RunSummary {
             } else {
                 "not received"
             },
+            self.late_commands,
             if self.watchdog_tripped {
                 "TRIPPED"
             } else {
@@ -151,6 +163,9 @@ impl RunSummary {
             self.overruns,
             self.max_lateness_ns as f64 / 1e3,
             self.stale_commands,
+            self.windows,
+            self.unread_windows,
+            self.late_windows,
             self.send_errors,
             self.receive_errors,
         )
@@ -208,15 +223,22 @@ impl<H: RegisterHook> Session<'_, H> {
         if !self.ports.publish_truth(truth) {
             self.summary.send_errors += 1;
         }
-        // Fault triggers see the truth just published; transitions become events.
-        self.plant.hook_mut().tick(&truth);
+        self.after_truth(&truth);
+        self.seq += 1;
+        self.summary.frames += 1;
+    }
+
+    /// After a truth sample is published: fault triggers see it, the hook looks at the
+    /// amplifiers, transitions become events.
+    #[inline]
+    pub fn after_truth(&mut self, truth: &msr_shared::wire::PlantTruth) {
+        self.plant.hook_mut().tick(truth);
+        self.plant.hook_amplifiers();
         while let Some(e) = self.plant.hook_mut().next_event() {
             if !self.ports.publish_event(e) {
                 self.summary.send_errors += 1;
             }
         }
-        self.seq += 1;
-        self.summary.frames += 1;
     }
 
     /// Publishes a watchdog-trip event (rare; allocates).
@@ -239,7 +261,7 @@ impl<H: RegisterHook> Session<'_, H> {
     }
 
     /// Waits up to [`FINAL_WAIT_S`] for the controller's FINAL command (after the
-    /// END_OF_RUN frame). Commands that arrive meanwhile are applied.
+    /// END_OF_RUN frame). Commands that arrive meanwhile act at the present instant.
     pub fn wait_final(&mut self) {
         if self.ports.command_publishers() == 0 {
             // Nobody is there to say goodbye.
@@ -253,14 +275,16 @@ impl<H: RegisterHook> Session<'_, H> {
         }
     }
 
-    /// Applies every queued command in arrival order; true if there was any.
+    /// Applies every queued command in arrival order, each at the present instant; true
+    /// if there was any.
     pub fn drain_commands(&mut self) -> bool {
         let mut any = false;
         loop {
             match self.ports.next_command() {
                 Ok(Some(c)) => {
                     any = true;
-                    self.take_command(&c, monotonic_ns());
+                    let now = self.plant.time_ns();
+                    self.take_command(&c, monotonic_ns(), |_| now);
                 }
                 Ok(None) => return any,
                 Err(_) => {
@@ -271,9 +295,15 @@ impl<H: RegisterHook> Session<'_, H> {
         }
     }
 
-    /// Hands one command to the plant and notes a FINAL one.
+    /// Hands one command to the plant and notes a FINAL one. `send_ns` gives the plant
+    /// time each command (after the link, which may delay it) was written at.
     #[inline]
-    pub fn take_command(&mut self, c: &msr_shared::wire::Command, received_ns: u64) {
+    pub fn take_command(
+        &mut self,
+        c: &msr_shared::wire::Command,
+        received_ns: u64,
+        send_ns: impl Fn(&msr_shared::wire::Command) -> u64,
+    ) {
         // The link in (fault injection may drop, delay, duplicate or reorder it).
         let mut out = [msr_shared::wire::Command::default(); 4];
         let mut n = 0;
@@ -284,7 +314,7 @@ impl<H: RegisterHook> Session<'_, H> {
             }
         });
         for x in &out[..n] {
-            self.plant.receive(x, received_ns);
+            self.plant.receive_at(x, send_ns(x), received_ns);
             if x.flags & cmd::FINAL != 0 {
                 self.summary.final_received = true;
             }
@@ -359,6 +389,7 @@ pub fn run_with_hook<H: RegisterHook>(
     }
 
     s.summary.substeps = s.plant.substeps();
+    s.summary.late_commands = s.plant.late_commands();
     s.summary.plant_time_s = s.plant.time_s();
     s.summary.commands = s.plant.commands_received();
     publish_stop(&mut s);
@@ -412,6 +443,10 @@ fn publish_stop<H: RegisterHook>(s: &mut Session<'_, H>) {
             "overruns": m.overruns,
             "max_lateness_ns": m.max_lateness_ns,
             "stale_commands": m.stale_commands,
+            "late_commands": m.late_commands,
+            "windows": m.windows,
+            "unread_windows": m.unread_windows,
+            "late_windows": m.late_windows,
             "send_errors": m.send_errors,
             "receive_errors": m.receive_errors,
         }),

@@ -57,15 +57,26 @@ pub trait RegisterHook {
     fn command(&mut self, now_ns: u64, regs: &mut CommandRegisters) {
         let _ = (now_ns, regs);
     }
-    /// Sees (and may change) the amplifiers once per substep, before they deliver torque.
+    /// Sees (and may change) the amplifiers once per published tick, right after
+    /// [`RegisterHook::tick`] (an injected trip latches here), on the board's committed
+    /// state.
     fn amplifiers(&mut self, plant_time_s: f64, amps: &mut [Amplifier; 2]) {
         let _ = (plant_time_s, amps);
     }
-    /// Sees (and may change) the torque the model integrates over the next substep.
-    fn torque(&mut self, plant_time_s: f64, tau: &mut [f64; 2]) {
-        let _ = (plant_time_s, tau);
+    /// Sees (and may change) the torque the model integrates over the next piece of a
+    /// substep; `enabled` says which amplifiers drive torque. Called while the plant
+    /// integrates ahead as well as when it commits, so it must depend only on the hook's
+    /// state as of the last tick, not change it.
+    fn torque(&mut self, plant_time_s: f64, enabled: [bool; 2], tau: &mut [f64; 2]) {
+        let _ = (plant_time_s, enabled, tau);
     }
-    /// Sees (and may change) the sensor registers before they are published.
+    /// A new sensor sample begins: once per lockstep frame and once per realtime register
+    /// window, before its registers go through [`RegisterHook::sensors`]. Per-sample state
+    /// (a noise draw, a dropout's refresh count, a one-off glitch) advances here, so every
+    /// entry of one window is one sample's worth.
+    fn begin_sample(&mut self) {}
+    /// Sees (and may change) the sensor registers before they are published: once per
+    /// lockstep frame, once per entry of a realtime window (in time order).
     fn sensors(&mut self, plant_time_s: f64, regs: &mut SensorRegisters) {
         let _ = (plant_time_s, regs);
     }
@@ -115,6 +126,7 @@ const CAUSE_BITS: u32 = amp::WATCHDOG | amp::TRIP | amp::BAD_COMMAND;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Amplifier {
     limit: f64,
+    bandwidth_hz: f64,
     gain: f64,
     enabled: bool,
     latch: u32,
@@ -135,6 +147,7 @@ impl Amplifier {
         };
         Self {
             limit: limit_nm,
+            bandwidth_hz,
             gain,
             enabled: false,
             latch: 0,
@@ -186,6 +199,23 @@ impl Amplifier {
     pub fn substep(&mut self) -> f64 {
         if self.enabled {
             self.output += self.gain * (self.target - self.output);
+        } else {
+            self.output = 0.0;
+        }
+        self.output
+    }
+
+    /// Advances the amplifier by a piece of `dt_s` (a substep split at a command or a
+    /// watchdog trip; `dt_s` = the substep gives [`Amplifier::substep`] exactly) and
+    /// returns the torque it delivers over it.
+    #[inline]
+    pub fn step(&mut self, dt_s: f64, full_substep: bool) -> f64 {
+        if full_substep || self.bandwidth_hz <= 0.0 {
+            return self.substep();
+        }
+        if self.enabled {
+            let gain = 1.0 - (-core::f64::consts::TAU * self.bandwidth_hz * dt_s).exp();
+            self.output += gain * (self.target - self.output);
         } else {
             self.output = 0.0;
         }
@@ -323,6 +353,8 @@ pub struct IoBoard {
     watchdog: Watchdog,
     lvdt_noise_m: f64,
     rng: Rng,
+    /// The LVDT noise of the current sample, m.
+    noise_m: f64,
 }
 
 impl IoBoard {
@@ -340,6 +372,7 @@ impl IoBoard {
             watchdog: Watchdog::new(devices.watchdog_timeout_s),
             lvdt_noise_m: devices.lvdt_noise_m,
             rng: Rng::new(devices.noise_seed),
+            noise_m: 0.0,
         }
     }
 
@@ -419,6 +452,21 @@ impl IoBoard {
         [self.amps[0].substep(), self.amps[1].substep()]
     }
 
+    /// Advances both amplifiers by a piece of `dt_s` (see [`Amplifier::step`]).
+    #[inline]
+    pub fn torque_piece(&mut self, dt_s: f64, full_substep: bool) -> [f64; 2] {
+        [
+            self.amps[0].step(dt_s, full_substep),
+            self.amps[1].step(dt_s, full_substep),
+        ]
+    }
+
+    /// Which amplifiers drive torque.
+    #[inline]
+    pub fn enabled(&self) -> [bool; 2] {
+        [self.amps[0].is_enabled(), self.amps[1].is_enabled()]
+    }
+
     /// Board flags that come from the board itself ([`board::WATCHDOG_TRIPPED`]).
     pub fn board_flags(&self) -> u32 {
         if self.watchdog.is_tripped() {
@@ -428,18 +476,30 @@ impl IoBoard {
         }
     }
 
-    /// Latches the true sensor registers for `state`; `extra_flags` are the daemon's board
-    /// flags ([`board::LOCKSTEP`], [`board::END_OF_RUN`]). Draws one LVDT noise sample
-    /// when noise is configured.
-    pub fn latch(&mut self, state: &State, extra_flags: u32) -> SensorRegisters {
-        let noise = if self.lvdt_noise_m > 0.0 {
+    /// A new sensor sample begins: draws its LVDT noise when noise is configured (one
+    /// draw per lockstep frame, one per realtime window).
+    pub fn begin_sample(&mut self) {
+        self.noise_m = if self.lvdt_noise_m > 0.0 {
             self.lvdt_noise_m * self.rng.normal()
         } else {
             0.0
         };
+    }
+
+    /// Latches the true sensor registers of the current sample (see
+    /// [`IoBoard::begin_sample`]) for `state`; `extra_flags` are the daemon's board flags
+    /// ([`board::LOCKSTEP`], [`board::END_OF_RUN`]).
+    #[inline]
+    pub fn latch(&self, state: &State, extra_flags: u32) -> SensorRegisters {
+        self.latch_positions([state[0], state[1]], state[4], extra_flags)
+    }
+
+    /// [`IoBoard::latch`] from the joint angles `q` and the mass position `xm` alone.
+    #[inline]
+    pub fn latch_positions(&self, q: [f64; 2], xm: f64, extra_flags: u32) -> SensorRegisters {
         SensorRegisters {
-            resolver_counts: [angle_to_counts(state[0]), angle_to_counts(state[1])],
-            lvdt_code: position_to_lvdt(state[4] + noise),
+            resolver_counts: [angle_to_counts(q[0]), angle_to_counts(q[1])],
+            lvdt_code: position_to_lvdt(xm + self.noise_m),
             amp_status: [self.amps[0].status(), self.amps[1].status()],
             board_flags: self.board_flags() | extra_flags,
         }
@@ -596,7 +656,7 @@ mod tests {
 
     #[test]
     fn sensors_encode_the_state() {
-        let mut b = IoBoard::new(&DeviceConfig::default(), H);
+        let b = IoBoard::new(&DeviceConfig::default(), H);
         let s = [2.3672822837163388, -1.626232880406169, 0.0, 0.0, 0.232, 0.0];
         let r = b.latch(&s, board::LOCKSTEP);
         assert_eq!(r.resolver_counts[0], angle_to_counts(s[0]));
@@ -622,6 +682,8 @@ mod tests {
         let n = 5_000;
         let (mut sum, mut sq) = (0.0, 0.0);
         for _ in 0..n {
+            a.begin_sample();
+            b.begin_sample();
             let ra = a.latch(&s, 0);
             assert_eq!(ra, b.latch(&s, 0), "same seed, different noise");
             let e = lvdt_to_position(ra.lvdt_code) - 0.232;
@@ -635,6 +697,12 @@ mod tests {
         // No noise configured: the code is exact every time.
         let mut quiet = IoBoard::new(&DeviceConfig::default(), H);
         let c0 = quiet.latch(&s, 0).lvdt_code;
-        assert!((0..100).all(|_| quiet.latch(&s, 0).lvdt_code == c0));
+        assert!((0..100).all(|_| {
+            quiet.begin_sample();
+            quiet.latch(&s, 0).lvdt_code == c0
+        }));
+        // One sample, one draw: latching again without a new sample gives the same code.
+        a.begin_sample();
+        assert_eq!(a.latch(&s, 0), a.latch(&s, 0));
     }
 }

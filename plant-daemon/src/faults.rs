@@ -71,6 +71,12 @@ struct Slot {
     samples: u32,
     /// One-shot action done (glitch, trip).
     done_once: bool,
+    /// This sample's noise draw (noise faults), in standard deviations.
+    noise: f64,
+    /// This sample carries the one-off glitch.
+    glitch_now: bool,
+    /// The dropout refreshes its held value at this sample's first register.
+    refresh: bool,
 }
 
 /// A small ring of the last `RING` values.
@@ -118,7 +124,6 @@ pub struct FaultInjector {
     first_contact_s: Option<f64>,
     time_s: f64,
     rng: Rng,
-    amp_enabled: [bool; 2],
     torques: Ring<[f64; 2]>,
     frames: Ring<SensorFrame>,
     commands: Ring<Command>,
@@ -161,6 +166,9 @@ impl FaultInjector {
                 hold: None,
                 samples: 0,
                 done_once: false,
+                noise: 0.0,
+                glitch_now: false,
+                refresh: false,
             });
         }
         Self {
@@ -170,7 +178,6 @@ impl FaultInjector {
             first_contact_s: None,
             time_s: 0.0,
             rng: Rng::new(seed ^ 0xfa17_5eed),
-            amp_enabled: [false; 2],
             torques: Ring::new(),
             frames: Ring::new(),
             commands: Ring::new(),
@@ -331,6 +338,9 @@ impl FaultInjector {
                     hold: None,
                     samples: 0,
                     done_once: false,
+                    noise: 0.0,
+                    glitch_now: false,
+                    refresh: false,
                 });
                 self.slots.len() - 1
             } else if let Some(i) =
@@ -480,10 +490,9 @@ impl RegisterHook for FaultInjector {
                 }
             }
         }
-        self.amp_enabled = [amps[0].is_enabled(), amps[1].is_enabled()];
     }
 
-    fn torque(&mut self, _plant_time_s: f64, tau: &mut [f64; 2]) {
+    fn torque(&mut self, _plant_time_s: f64, enabled: [bool; 2], tau: &mut [f64; 2]) {
         if self.active == 0 {
             return;
         }
@@ -500,13 +509,38 @@ impl RegisterHook for FaultInjector {
                 }
                 FaultKind::AmpGain => {
                     for j in joints(p.joint) {
-                        if self.amp_enabled[j] {
+                        if enabled[j] {
                             tau[j] = p.gain * tau[j] + p.offset_nm;
                         }
                     }
                 }
                 _ => {}
             }
+        }
+    }
+
+    fn begin_sample(&mut self) {
+        if self.active == 0 {
+            return;
+        }
+        for i in 0..self.slots.len() {
+            if !self.is_active(i) {
+                continue;
+            }
+            let kind = self.slots[i].spec.kind;
+            let every = self.slots[i].spec.params.every;
+            let noise = match kind {
+                FaultKind::ResolverNoise | FaultKind::LvdtNoise => self.rng.normal(),
+                _ => 0.0,
+            };
+            let s = &mut self.slots[i];
+            s.samples = s.samples.wrapping_add(1);
+            s.noise = noise;
+            s.glitch_now = kind == FaultKind::ResolverGlitch && !s.done_once;
+            if s.glitch_now {
+                s.done_once = true;
+            }
+            s.refresh = s.hold.is_none() || (every > 0 && s.samples.is_multiple_of(every));
         }
     }
 
@@ -523,26 +557,24 @@ impl RegisterHook for FaultInjector {
             let j = usize::from(p.joint.clamp(1, 2) - 1);
             let dt = plant_time_s - self.slots[i].started_s;
             let s = &mut self.slots[i];
-            s.samples = s.samples.wrapping_add(1);
             match kind {
                 FaultKind::ResolverStuck => {
                     let h = *s.hold.get_or_insert(i64::from(regs.resolver_counts[j]));
                     regs.resolver_counts[j] = h as u32;
                 }
-                FaultKind::ResolverGlitch if !s.done_once => {
-                    s.done_once = true;
+                FaultKind::ResolverGlitch if s.glitch_now => {
                     regs.resolver_counts[j] =
                         wrap_counts(i64::from(regs.resolver_counts[j]) + p.counts as i64);
                 }
                 FaultKind::ResolverDropout => {
-                    let refresh = p.every > 0 && s.samples.is_multiple_of(p.every);
-                    if s.hold.is_none() || refresh {
+                    if s.refresh {
+                        s.refresh = false;
                         s.hold = Some(i64::from(regs.resolver_counts[j]));
                     }
                     regs.resolver_counts[j] = s.hold.unwrap_or_default() as u32;
                 }
                 FaultKind::ResolverNoise => {
-                    let n = (p.sigma * self.rng.normal()).round() as i64;
+                    let n = (p.sigma * s.noise).round() as i64;
                     regs.resolver_counts[j] = wrap_counts(i64::from(regs.resolver_counts[j]) + n);
                 }
                 FaultKind::ResolverReversed => {
@@ -562,7 +594,7 @@ impl RegisterHook for FaultInjector {
                     regs.lvdt_code = position_to_lvdt(x);
                 }
                 FaultKind::LvdtNoise => {
-                    let x = lvdt_to_position(regs.lvdt_code) + p.sigma * self.rng.normal();
+                    let x = lvdt_to_position(regs.lvdt_code) + p.sigma * s.noise;
                     regs.lvdt_code = position_to_lvdt(x);
                 }
                 FaultKind::LvdtOpen => {
@@ -759,24 +791,30 @@ mod tests {
     fn sensor_faults_change_the_registers() {
         let mut f = active(FaultKind::ResolverStuck, |_| {});
         let mut r = regs(100, 0);
+        f.begin_sample();
         f.sensors(0.0, &mut r);
         let mut r = regs(150, 0);
+        f.begin_sample();
         f.sensors(0.001, &mut r);
         assert_eq!(r.resolver_counts, [100, 5000]);
 
         let mut f = active(FaultKind::ResolverGlitch, |p| p.counts = -200.0);
         let mut r = regs(100, 0);
+        f.begin_sample();
         f.sensors(0.0, &mut r);
         assert_eq!(r.resolver_counts[0], 614_300, "wraps");
         let mut r = regs(101, 0);
+        f.begin_sample();
         f.sensors(0.0, &mut r);
         assert_eq!(r.resolver_counts[0], 101, "one sample only");
 
         let mut f = active(FaultKind::ResolverReversed, |p| p.joint = 2);
         let mut r = regs(0, 0);
+        f.begin_sample();
         f.sensors(0.0, &mut r);
         let mut r = regs(0, 0);
         r.resolver_counts[1] = 5010;
+        f.begin_sample();
         f.sensors(0.0, &mut r);
         assert_eq!(r.resolver_counts[1], 4990);
 
@@ -784,6 +822,7 @@ mod tests {
         let seen: Vec<u32> = (0..7)
             .map(|k| {
                 let mut r = regs(k, 0);
+                f.begin_sample();
                 f.sensors(0.0, &mut r);
                 r.resolver_counts[0]
             })
@@ -792,6 +831,7 @@ mod tests {
 
         let mut f = active(FaultKind::LvdtOpen, |p| p.rail_high = false);
         let mut r = regs(0, 123);
+        f.begin_sample();
         f.sensors(0.0, &mut r);
         assert_eq!(r.lvdt_code, i16::MIN);
 
@@ -800,14 +840,37 @@ mod tests {
             p.drift_m_s = 0.01
         });
         let mut r = regs(0, 0);
+        f.begin_sample();
         f.sensors(1.0, &mut r);
         let x = lvdt_to_position(r.lvdt_code) - lvdt_to_position(0);
         assert!((x - 0.011).abs() < 2e-6, "{x}");
 
         let mut f = active(FaultKind::LvdtOutOfRange, |_| {});
         let mut r = regs(0, 0);
+        f.begin_sample();
         f.sensors(1.0, &mut r);
         assert_eq!(r.lvdt_code, i16::MAX);
+
+        // One sample is one window's worth of registers: every register of the glitched
+        // sample is glitched, the next sample is not; a dropout holds its first register.
+        let mut f = active(FaultKind::ResolverGlitch, |p| p.counts = 7.0);
+        f.begin_sample();
+        for c in [100, 103, 109] {
+            let mut r = regs(c, 0);
+            f.sensors(0.0, &mut r);
+            assert_eq!(r.resolver_counts[0], c + 7);
+        }
+        f.begin_sample();
+        let mut r = regs(120, 0);
+        f.sensors(0.0, &mut r);
+        assert_eq!(r.resolver_counts[0], 120);
+        let mut f = active(FaultKind::ResolverDropout, |p| p.every = 0);
+        f.begin_sample();
+        for c in [40, 41, 42] {
+            let mut r = regs(c, 0);
+            f.sensors(0.0, &mut r);
+            assert_eq!(r.resolver_counts[0], 40);
+        }
     }
 
     #[test]
@@ -844,12 +907,12 @@ mod tests {
         });
         f.amplifiers(0.0, &mut amps);
         let mut tau = [10.0, 4.0];
-        f.torque(0.0, &mut tau);
+        f.torque(0.0, [amps[0].is_enabled(), amps[1].is_enabled()], &mut tau);
         assert_eq!(tau, [6.0, 4.0], "a disabled amplifier delivers no offset");
 
         let mut f = active(FaultKind::AmpDerate, |p| p.limit_nm = 3.0);
         let mut tau = [10.0, -4.0];
-        f.torque(0.0, &mut tau);
+        f.torque(0.0, [true; 2], &mut tau);
         assert_eq!(tau, [3.0, -3.0]);
     }
 

@@ -5,11 +5,18 @@
 //! a publisher: the controller creates its sensor subscriber before its command
 //! publisher, so frame 0 then reaches it. Then for `k = 0..=cycles`:
 //!
-//! 1. latch the registers from the state at `t_k` and publish frame `k` (board flag
-//!    LOCKSTEP; END_OF_RUN when `k == cycles`) and truth sample `k`;
+//! 1. latch the registers from the state at the read instant `t_k + d_r` and publish
+//!    frame `k` (board flag LOCKSTEP; END_OF_RUN when `k == cycles`) and truth sample `k`
+//!    of that instant;
 //! 2. wait for the command with `sensor_seq == k` (stale ones are ignored): a short spin,
 //!    then `yield_now`, then 50 µs sleeps;
-//! 3. apply it and integrate `substeps_per_period` substeps over `[t_k, t_k + T)`.
+//! 3. the command acts at `t_k + d_r + d_c` (plus `devices.amp_delay_s`): integrate to
+//!    `t_{k+1}`, the substep where it acts split at that instant.
+//!
+//! `d_r = timing.read_delay_s` and `d_c = timing.compute_delay_s` are the timing model:
+//! both 0 (the default) is ideal timing, read and act at the tick, exactly docs/model.md
+//! §3's substeps; otherwise a campaign runs faster than real time with the read delay
+//! and compute time of a real box.
 //!
 //! If the command does not come within `devices.watchdog_timeout_s` of wall time, the
 //! watchdog trips (amplifiers latched, event published, dead nodes cleaned up so a dead
@@ -64,14 +71,23 @@ fn wait_for_peer<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<bool, Daemon
 }
 
 /// Waits for the command computed from frame `k` and applies it.
-fn wait_command<H: RegisterHook>(s: &mut Session<'_, H>, k: u64, timeout_ns: u64) -> Wait {
+fn wait_command<H: RegisterHook>(
+    s: &mut Session<'_, H>,
+    k: u64,
+    timeout_ns: u64,
+    act_ns: u64,
+) -> Wait {
     let t0 = monotonic_ns();
     let mut polls = 0u32;
     loop {
         loop {
             match s.ports.next_command() {
                 Ok(Some(c)) if c.sensor_seq == k || c.flags & cmd::FINAL != 0 => {
-                    s.take_command(&c, monotonic_ns());
+                    let now = monotonic_ns();
+                    // The applied stamp is on the wall clock: plant time 0 maps to now.
+                    let origin = now.saturating_sub(s.plant.time_ns());
+                    s.plant.set_clock_origin(origin);
+                    s.take_command(&c, now, |_| act_ns);
                     return Wait::Got;
                 }
                 Ok(Some(_)) => s.summary.stale_commands += 1,
@@ -109,7 +125,9 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), DaemonError> {
     }
     let sc = &s.opts.scenario;
     let cycles = sc.cycles();
-    let per_period = u64::from(sc.timing.substeps_per_period());
+    let period_ns = u64::from(sc.timing.substeps_per_period()) * s.plant.substep_ns();
+    let read_delay_ns = secs_to_ns(sc.timing.read_delay_s);
+    let compute_ns = secs_to_ns(sc.timing.compute_delay_s);
     let timeout_ns = secs_to_ns(sc.devices.watchdog_timeout_s);
     let mut free_run = false;
 
@@ -118,6 +136,8 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), DaemonError> {
             s.shut_down(board::LOCKSTEP);
             return Ok(());
         }
+        let tick = k * period_ns;
+        s.plant.advance_to(tick + read_delay_ns);
         let flags = board::LOCKSTEP | if k == cycles { board::END_OF_RUN } else { 0 };
         s.publish_tick(monotonic_ns(), flags);
         if k == cycles {
@@ -126,7 +146,7 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), DaemonError> {
         if free_run {
             s.drain_commands();
         } else {
-            match wait_command(s, k, timeout_ns) {
+            match wait_command(s, k, timeout_ns, tick + read_delay_ns + compute_ns) {
                 Wait::Got => free_run = s.summary.final_received,
                 Wait::Timeout => {
                     if s.plant.trip_watchdog() {
@@ -143,7 +163,10 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), DaemonError> {
                 }
             }
         }
-        s.plant.advance(per_period, monotonic_ns());
+        s.plant.advance_to(tick + period_ns);
+        if s.plant.take_watchdog_trip().is_some() {
+            s.watchdog_event(timeout_ns as f64 * 1e-9);
+        }
     }
     s.wait_final();
     Ok(())

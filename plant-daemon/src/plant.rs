@@ -1,13 +1,36 @@
 //! The emulated test bed as one pure struct: the model, its state, the I/O board and the
 //! fault-injection hook. It has no clock and no IO; the daemon's loops feed it commands
-//! and wall-clock stamps and publish what it latches, so a whole closed loop also runs in
-//! a unit test.
+//! and instants and publish what it latches, so a whole closed loop also runs in a unit
+//! test.
+//!
+//! # Time
+//!
+//! Plant time is kept in whole nanoseconds. The RK4 substeps lie on a fixed grid (`i·h`),
+//! and the torque is held between two commands, so the state at any instant after the
+//! last command is fixed: the plant can integrate ahead of the wall clock without
+//! guessing. A command acts at an instant of its own (its send instant plus the
+//! configured amplifier delay, [`Plant::receive_at`]), and the substep it falls in is
+//! split there: integrated with the old torque up to that instant and with the new one
+//! from it. A watchdog trip splits the substep at its deadline the same way. With every
+//! command acting on a grid instant (lockstep, ideal timing), nothing is split and the
+//! plant integrates exactly docs/model.md §3's substeps.
+//!
+//! [`Plant::fill_window`] integrates a copy of the plant ahead and writes the registers a
+//! real board would latch at each read instant of a window (cubic Hermite interpolation
+//! of the positions between pieces, from the exact states and velocities at their ends),
+//! so the controller can read the sample of the instant it reads.
 
 use crate::devices::{CommandRegisters, IoBoard, NoFaults, RegisterHook, SensorRegisters};
 use crate::model::{ModelError, PlantModel, State};
+use msr_shared::clock::secs_to_ns;
 use msr_shared::config::Scenario;
 use msr_shared::kinematics::tip_position;
-use msr_shared::wire::{Command, Header, PlantTruth, SensorFrame};
+use msr_shared::wire::{Command, Header, PlantTruth, RegisterEntry, SensorFrame};
+
+/// Commands written but not yet acting (an amplifier delay longer than a control period
+/// keeps several in flight). One more is applied at once, counted in
+/// [`Plant::late_commands`].
+pub const MAX_PENDING: usize = 128;
 
 /// The command in force and its stamps, for [`PlantTruth`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -17,8 +40,6 @@ struct CommandStamps {
     sent_ns: u64,
     received_ns: u64,
     applied_ns: u64,
-    /// Received but not yet integrated with.
-    pending: bool,
 }
 
 impl Default for CommandStamps {
@@ -29,7 +50,123 @@ impl Default for CommandStamps {
             sent_ns: 0,
             received_ns: 0,
             applied_ns: 0,
-            pending: false,
+        }
+    }
+}
+
+/// A command through the hook, waiting for its instant.
+#[derive(Debug, Clone, Copy, Default)]
+struct Pending {
+    regs: CommandRegisters,
+    /// Plant time it acts, ns.
+    act_ns: u64,
+    stamps: CommandStamps,
+}
+
+/// What can change as plant time passes: the state and the board, the commands in
+/// flight and the stamps of the one in force. The plant integrates a copy of it to look
+/// ahead; it holds no heap memory, so the copy is cheap and allocation-free.
+#[derive(Debug, Clone)]
+struct Sim {
+    x: State,
+    t_ns: u64,
+    pieces: u64,
+    board: IoBoard,
+    pending: [Pending; MAX_PENDING],
+    n_pending: usize,
+    tau_applied: [f64; 2],
+    cmd: CommandStamps,
+    /// Plant time of a watchdog trip not yet reported, ns.
+    trip_ns: Option<u64>,
+}
+
+/// Integration constants.
+#[derive(Debug, Clone, Copy)]
+struct Steps {
+    h_ns: u64,
+    h: f64,
+    /// CLOCK_MONOTONIC of plant time 0, ns (for the stamps in [`PlantTruth`]).
+    t0_mono: u64,
+}
+
+impl Sim {
+    /// Applies what is due at the current instant: commands whose instant has come, and a
+    /// watchdog whose deadline has come.
+    #[inline]
+    fn events(&mut self, st: &Steps) {
+        while self.n_pending > 0 && self.pending[0].act_ns <= self.t_ns {
+            let p = self.pending[0];
+            self.pending.copy_within(1..self.n_pending, 0);
+            self.n_pending -= 1;
+            self.board.write_command(&p.regs, p.act_ns);
+            self.cmd = p.stamps;
+            self.cmd.applied_ns = st.t0_mono + p.act_ns;
+        }
+        if let Some(d) = self.board.watchdog().deadline_ns()
+            && d <= self.t_ns
+        {
+            self.board.trip_watchdog();
+            self.trip_ns = Some(d);
+            self.tau_applied = [0.0; 2];
+        }
+    }
+
+    /// The next instant something changes after `t_ns`: a command or a watchdog trip.
+    #[inline]
+    fn next_event_ns(&self) -> u64 {
+        let mut t = u64::MAX;
+        if self.n_pending > 0 {
+            t = self.pending[0].act_ns;
+        }
+        if let Some(d) = self.board.watchdog().deadline_ns() {
+            t = t.min(d);
+        }
+        t
+    }
+
+    /// Integrates one piece: to the next grid instant, event or `target_ns`, whichever is
+    /// first. Returns the torque held over it.
+    #[inline]
+    fn piece<H: RegisterHook>(
+        &mut self,
+        model: &PlantModel,
+        st: &Steps,
+        hook: &mut H,
+        target_ns: u64,
+    ) -> [f64; 2] {
+        let grid_next = (self.t_ns / st.h_ns + 1) * st.h_ns;
+        let next = grid_next
+            .min(target_ns)
+            .min(self.next_event_ns().max(self.t_ns + 1));
+        let full = next - self.t_ns == st.h_ns;
+        let dt = if full {
+            st.h
+        } else {
+            (next - self.t_ns) as f64 * 1e-9
+        };
+        let mut tau = self.board.torque_piece(dt, full);
+        hook.torque(self.t_ns as f64 * 1e-9, self.board.enabled(), &mut tau);
+        self.tau_applied = tau;
+        self.x = model.rk4_step(&self.x, tau, dt);
+        self.t_ns = next;
+        self.pieces += 1;
+        tau
+    }
+
+    /// Integrates to `target_ns` (no-op if it is not ahead), applying the events due on
+    /// the way, and those due at `target_ns` itself.
+    #[inline]
+    fn run_to<H: RegisterHook>(
+        &mut self,
+        model: &PlantModel,
+        st: &Steps,
+        hook: &mut H,
+        target_ns: u64,
+    ) {
+        self.events(st);
+        while self.t_ns < target_ns {
+            self.piece(model, st, hook, target_ns);
+            self.events(st);
         }
     }
 }
@@ -38,14 +175,12 @@ impl Default for CommandStamps {
 #[derive(Debug, Clone)]
 pub struct Plant<H: RegisterHook = NoFaults> {
     model: PlantModel,
-    state: State,
-    h: f64,
-    substeps: u64,
-    board: IoBoard,
+    st: Steps,
+    sim: Sim,
     hook: H,
-    tau_applied: [f64; 2],
-    cmd: CommandStamps,
+    amp_delay_ns: u64,
     commands_received: u64,
+    late_commands: u64,
     last_regs: SensorRegisters,
 }
 
@@ -60,92 +195,149 @@ impl<H: RegisterHook> Plant<H> {
     /// The plant of `scenario` at its initial state, with register hook `hook`.
     pub fn with_hook(scenario: &Scenario, hook: H) -> Result<Self, ModelError> {
         let model = PlantModel::from_config(&scenario.plant);
-        let state = model.initial_state()?;
-        let h = scenario.timing.substep_s;
+        let x = model.initial_state()?;
+        let h_ns = secs_to_ns(scenario.timing.substep_s).max(1);
         Ok(Self {
             model,
-            state,
-            h,
-            substeps: 0,
-            board: IoBoard::new(&scenario.devices, h),
+            st: Steps {
+                h_ns,
+                h: scenario.timing.substep_s,
+                t0_mono: 0,
+            },
+            sim: Sim {
+                x,
+                t_ns: 0,
+                pieces: 0,
+                board: IoBoard::new(&scenario.devices, scenario.timing.substep_s),
+                pending: [Pending::default(); MAX_PENDING],
+                n_pending: 0,
+                tau_applied: [0.0; 2],
+                cmd: CommandStamps::default(),
+                trip_ns: None,
+            },
             hook,
-            tau_applied: [0.0; 2],
-            cmd: CommandStamps::default(),
+            amp_delay_ns: secs_to_ns(scenario.devices.amp_delay_s),
             commands_received: 0,
+            late_commands: 0,
             last_regs: SensorRegisters::default(),
         })
     }
 
-    /// Takes one command received at `received_ns` (CLOCK_MONOTONIC). It goes through the
-    /// hook to the amplifiers at once and drives every later substep.
-    pub fn receive(&mut self, command: &Command, received_ns: u64) {
+    /// Sets the CLOCK_MONOTONIC instant of plant time 0 (realtime: the loop's start), so
+    /// that `command_applied_ns` in [`PlantTruth`] is on the system clock.
+    pub fn set_clock_origin(&mut self, t0_mono_ns: u64) {
+        self.st.t0_mono = t0_mono_ns;
+    }
+
+    /// The CLOCK_MONOTONIC instant of plant time 0, ns.
+    pub fn clock_origin(&self) -> u64 {
+        self.st.t0_mono
+    }
+
+    /// Takes one command written at plant time `send_ns` and received at
+    /// `received_mono_ns` (CLOCK_MONOTONIC). It goes through the hook at once and acts at
+    /// `send_ns` + the amplifier delay. A command written before the instant the plant has
+    /// already integrated to (it came too late: a controller overrun, or a stall of the
+    /// plant) cannot change the past: it acts at the plant's present instant instead, plus
+    /// the delay, and is counted in [`Plant::late_commands`]. Returns whether it was late.
+    /// So a command never acts before it was sent.
+    pub fn receive_at(&mut self, command: &Command, send_ns: u64, received_mono_ns: u64) -> bool {
         let mut regs = CommandRegisters {
             torque: command.torque,
             enable: command.enable != 0,
             flags: command.flags,
         };
-        self.hook.command(received_ns, &mut regs);
-        self.board.write_command(&regs, received_ns);
+        self.hook.command(received_mono_ns, &mut regs);
         self.commands_received += 1;
-        self.cmd = CommandStamps {
-            seq: command.header.seq,
-            sample_ns: command.sensor_sample_ns,
-            sent_ns: command.header.stamp_ns,
-            received_ns,
-            applied_ns: 0,
-            pending: true,
+        let late = send_ns < self.sim.t_ns;
+        if late {
+            self.late_commands += 1;
+        }
+        let mut act_ns = send_ns.max(self.sim.t_ns) + self.amp_delay_ns;
+        // Commands act in the order they were written.
+        if self.sim.n_pending > 0 {
+            act_ns = act_ns.max(self.sim.pending[self.sim.n_pending - 1].act_ns);
+        }
+        let p = Pending {
+            regs,
+            act_ns,
+            stamps: CommandStamps {
+                seq: command.header.seq,
+                sample_ns: command.sensor_sample_ns,
+                sent_ns: command.header.stamp_ns,
+                received_ns: received_mono_ns,
+                applied_ns: 0,
+            },
         };
+        if self.sim.n_pending == MAX_PENDING {
+            // Full (a delay of more than MAX_PENDING periods): the oldest acts now.
+            let now = self.sim.t_ns;
+            self.sim.pending[0].act_ns = now;
+            self.late_commands += 1;
+            let (st, model) = (self.st, self.model);
+            self.sim.run_to(&model, &st, &mut self.hook, now);
+        }
+        self.sim.pending[self.sim.n_pending] = p;
+        self.sim.n_pending += 1;
+        // A command that acts now takes effect at once (it is visible in the next truth).
+        let (st, model) = (self.st, self.model);
+        self.sim.events(&st);
+        let _ = model;
+        late
     }
 
-    /// Integrates `n` substeps with the amplifiers' torque (held over each substep).
-    /// `first_use_ns` is the CLOCK_MONOTONIC stamp recorded as `command_applied_ns` when
-    /// these are the first substeps integrated with the command in force.
+    /// Takes one command received at `received_mono_ns`, acting at the present plant
+    /// instant (lockstep with ideal timing: the command of tick k acts at tick k).
+    pub fn receive(&mut self, command: &Command, received_mono_ns: u64) {
+        let now = self.sim.t_ns;
+        self.receive_at(command, now, received_mono_ns);
+    }
+
+    /// Integrates to plant time `target_ns` (whole substeps, split where a command or a
+    /// watchdog trip falls). Nothing happens if the plant is there already.
     #[inline]
-    pub fn advance(&mut self, n: u64, first_use_ns: u64) {
-        if n == 0 {
-            return;
-        }
-        if self.cmd.pending {
-            self.cmd.pending = false;
-            self.cmd.applied_ns = first_use_ns;
-        }
-        for _ in 0..n {
-            let t = self.time_s();
-            self.hook.amplifiers(t, self.board.amplifiers_mut());
-            let mut tau = self.board.torque_substep();
-            self.hook.torque(t, &mut tau);
-            self.tau_applied = tau;
-            self.state = self.model.rk4_step(&self.state, tau, self.h);
-            self.substeps += 1;
-        }
+    pub fn advance_to(&mut self, target_ns: u64) {
+        let (st, model) = (self.st, self.model);
+        self.sim.run_to(&model, &st, &mut self.hook, target_ns);
     }
 
-    /// Checks the watchdog at `now_ns`; true when it trips (once). From then on the
-    /// amplifiers deliver 0.
-    pub fn poll_watchdog(&mut self, now_ns: u64) -> bool {
-        let tripped = self.board.poll_watchdog(now_ns);
-        if tripped {
-            self.tau_applied = [0.0; 2];
-        }
-        tripped
+    /// Integrates `n` whole substeps from the present instant.
+    #[inline]
+    pub fn advance(&mut self, n: u64) {
+        let target = self.sim.t_ns + n * self.st.h_ns;
+        self.advance_to(target);
     }
 
-    /// The CLOCK_MONOTONIC instant the watchdog trips unless a command comes first.
+    /// The plant time of a watchdog trip the plant integrated through since the last
+    /// call, ns (the daemon reports it as an event).
+    pub fn take_watchdog_trip(&mut self) -> Option<u64> {
+        self.sim.trip_ns.take()
+    }
+
+    /// The plant-time instant the watchdog trips unless a command comes first.
     pub fn watchdog_deadline_ns(&self) -> Option<u64> {
-        self.board.watchdog().deadline_ns()
+        self.sim.board.watchdog().deadline_ns()
     }
 
     /// Trips the watchdog now (lockstep: the frame's command never came); true if it was
     /// not tripped before. From then on the amplifiers deliver 0.
     pub fn trip_watchdog(&mut self) -> bool {
-        self.tau_applied = [0.0; 2];
-        self.board.trip_watchdog()
+        self.sim.tau_applied = [0.0; 2];
+        self.sim.board.trip_watchdog()
     }
 
-    /// Disables both amplifiers (shutdown); the torque drops to 0 at once.
+    /// Disables both amplifiers (shutdown); the torque drops to 0 at once, and commands
+    /// still in flight are dropped.
     pub fn disable_amplifiers(&mut self) {
-        self.board.disable_amplifiers();
-        self.tau_applied = [0.0; 2];
+        self.sim.board.disable_amplifiers();
+        self.sim.n_pending = 0;
+        self.sim.tau_applied = [0.0; 2];
+    }
+
+    /// The hook's once-per-tick look at the amplifiers (after [`RegisterHook::tick`]).
+    pub fn hook_amplifiers(&mut self) {
+        let t = self.time_s();
+        self.hook.amplifiers(t, self.sim.board.amplifiers_mut());
     }
 
     /// Latches the sensor registers from the current state, through the hook, and returns
@@ -153,7 +345,9 @@ impl<H: RegisterHook> Plant<H> {
     /// `extra_flags` are the daemon's board flags (LOCKSTEP, END_OF_RUN).
     pub fn sensor_frame(&mut self, seq: u64, sample_ns: u64, extra_flags: u32) -> SensorFrame {
         let t = self.time_s();
-        let mut regs = self.board.latch(&self.state, extra_flags);
+        self.sim.board.begin_sample();
+        self.hook.begin_sample();
+        let mut regs = self.sim.board.latch(&self.sim.x, extra_flags);
         self.hook.sensors(t, &mut regs);
         self.last_regs = regs;
         SensorFrame {
@@ -164,23 +358,125 @@ impl<H: RegisterHook> Plant<H> {
             amp_status: regs.amp_status,
             board_flags: regs.board_flags,
             lvdt_code: regs.lvdt_code,
-            reserved: 0,
+            read_flags: 0,
         }
+    }
+
+    /// A new sensor sample for [`Plant::fill_window`] (one per window): draws the LVDT
+    /// noise and advances the hook's per-sample state.
+    pub fn begin_sample(&mut self) {
+        self.sim.board.begin_sample();
+        self.hook.begin_sample();
+    }
+
+    /// Writes the registers a board would latch at plant instants `start_ns + i·step_ns`
+    /// into `out[i]`, integrating a copy of the plant ahead with the commands already
+    /// received (the committed plant does not move). `extra_flags` are the daemon's board
+    /// flags. Returns the true state at `start_ns` as a truth sample with `seq`.
+    /// `start_ns` must not be before the present instant (it is clamped to it).
+    pub fn fill_window(
+        &mut self,
+        start_ns: u64,
+        step_ns: u64,
+        out: &mut [RegisterEntry],
+        extra_flags: u32,
+        seq: u64,
+    ) -> PlantTruth {
+        let (st, model) = (self.st, self.model);
+        let step_ns = step_ns.max(1);
+        let start_ns = start_ns.max(self.sim.t_ns);
+        let mut sim = self.sim.clone();
+        sim.run_to(&model, &st, &mut self.hook, start_ns);
+        let start_truth = self.truth_of(&sim, seq);
+        let mut i = 0;
+        let n = out.len();
+        while i < n {
+            // The piece from the current instant; every entry inside it is interpolated.
+            let (t_a, x_a) = (sim.t_ns, sim.x);
+            let amps_board = sim.board.clone();
+            let end = start_ns + n as u64 * step_ns;
+            let entry_ns = start_ns + i as u64 * step_ns;
+            if entry_ns == t_a {
+                out[i] = self.entry(&amps_board, [x_a[0], x_a[1]], x_a[4], t_a, extra_flags);
+                i += 1;
+                continue;
+            }
+            sim.piece(&model, &st, &mut self.hook, end);
+            let (t_b, x_b) = (sim.t_ns, sim.x);
+            let span = (t_b - t_a) as f64 * 1e-9;
+            while i < n {
+                let e = start_ns + i as u64 * step_ns;
+                if e >= t_b {
+                    break;
+                }
+                let s = (e - t_a) as f64 * 1e-9 / span;
+                let q = [
+                    hermite(x_a[0], x_a[2], x_b[0], x_b[2], s, span),
+                    hermite(x_a[1], x_a[3], x_b[1], x_b[3], s, span),
+                ];
+                let xm = hermite(x_a[4], x_a[5], x_b[4], x_b[5], s, span);
+                out[i] = self.entry(&amps_board, q, xm, e, extra_flags);
+                i += 1;
+            }
+            sim.events(&st);
+        }
+        start_truth
+    }
+
+    #[inline]
+    fn entry(
+        &mut self,
+        board: &IoBoard,
+        q: [f64; 2],
+        xm: f64,
+        t_ns: u64,
+        extra_flags: u32,
+    ) -> RegisterEntry {
+        let mut regs = board.latch_positions(q, xm, extra_flags);
+        self.hook.sensors(t_ns as f64 * 1e-9, &mut regs);
+        RegisterEntry {
+            resolver_counts: regs.resolver_counts,
+            lvdt_code: regs.lvdt_code,
+            amp_status: [regs.amp_status[0] as u8, regs.amp_status[1] as u8],
+            board_flags: regs.board_flags,
+        }
+    }
+
+    /// The true state at plant instant `t_ns` (not before the present one: clamped) as a
+    /// truth sample with `seq`, from a copy of the plant integrated ahead exactly (RK4
+    /// pieces, not interpolated). The committed plant does not move.
+    pub fn truth_at(&mut self, t_ns: u64, seq: u64) -> PlantTruth {
+        let (st, model) = (self.st, self.model);
+        if t_ns <= self.sim.t_ns {
+            return self.truth(seq);
+        }
+        let mut sim = self.sim.clone();
+        sim.run_to(&model, &st, &mut self.hook, t_ns);
+        self.truth_of(&sim, seq)
     }
 
     /// The true state for the recorder, with `seq` of the frame latched at the same tick
     /// (`header.stamp_ns` left 0). Status and flags are the true amplifier status and the
     /// flags of the last latched frame. `tau_applied` is the torque delivered over the last
-    /// substep (0 once the amplifiers are off); `command_applied_ns` is 0 while the command
-    /// in force has not driven a substep yet.
+    /// piece (0 once the amplifiers are off); `command_applied_ns` is 0 while the command
+    /// in force has not acted yet.
     pub fn truth(&self, seq: u64) -> PlantTruth {
-        let s = &self.state;
+        self.truth_of(&self.sim, seq)
+    }
+
+    fn truth_of(&self, sim: &Sim, seq: u64) -> PlantTruth {
+        let s = &sim.x;
         let c = self.model.contact(s);
-        let amps = self.board.amplifiers();
+        let amps = sim.board.amplifiers();
+        let enabled = sim.board.enabled();
+        let tau_applied = [
+            if enabled[0] { sim.tau_applied[0] } else { 0.0 },
+            if enabled[1] { sim.tau_applied[1] } else { 0.0 },
+        ];
         PlantTruth {
             header: Header { seq, stamp_ns: 0 },
-            time_s: self.time_s(),
-            substeps: self.substeps,
+            time_s: sim.t_ns as f64 * 1e-9,
+            substeps: sim.pieces,
             q: [s[0], s[1]],
             qdot: [s[2], s[3]],
             xm: s[4],
@@ -190,16 +486,16 @@ impl<H: RegisterHook> Plant<H> {
             penetration: c.penetration,
             energy: self.model.energy(s),
             tau_commanded: [amps[0].commanded_nm(), amps[1].commanded_nm()],
-            tau_applied: self.tau_applied,
+            tau_applied,
             amp_status: [amps[0].status(), amps[1].status()],
-            board_flags: self.last_regs.board_flags,
+            board_flags: self.last_regs.board_flags | sim.board.board_flags(),
             reserved: 0,
             active_faults: self.hook.active_faults(),
-            command_seq: self.cmd.seq,
-            command_sample_ns: self.cmd.sample_ns,
-            command_applied_ns: self.cmd.applied_ns,
-            command_received_ns: self.cmd.received_ns,
-            command_sent_ns: self.cmd.sent_ns,
+            command_seq: sim.cmd.seq,
+            command_sample_ns: sim.cmd.sample_ns,
+            command_applied_ns: sim.cmd.applied_ns,
+            command_received_ns: sim.cmd.received_ns,
+            command_sent_ns: sim.cmd.sent_ns,
             commands_received: self.commands_received,
         }
     }
@@ -211,12 +507,12 @@ impl<H: RegisterHook> Plant<H> {
 
     /// The current state.
     pub fn state(&self) -> &State {
-        &self.state
+        &self.sim.x
     }
 
     /// The I/O board.
     pub fn board(&self) -> &IoBoard {
-        &self.board
+        &self.sim.board
     }
 
     /// The hook.
@@ -229,189 +525,60 @@ impl<H: RegisterHook> Plant<H> {
         &mut self.hook
     }
 
-    /// Substeps integrated so far.
+    /// Integration pieces so far: whole substeps, plus one more for each split.
     pub fn substeps(&self) -> u64 {
-        self.substeps
+        self.sim.pieces
     }
 
     /// The substep length h, s.
     pub fn substep_s(&self) -> f64 {
-        self.h
+        self.st.h
+    }
+
+    /// The substep length h, ns.
+    pub fn substep_ns(&self) -> u64 {
+        self.st.h_ns
     }
 
     /// Plant time, s.
     pub fn time_s(&self) -> f64 {
-        self.substeps as f64 * self.h
+        self.sim.t_ns as f64 * 1e-9
     }
 
-    /// Plant time, whole ns.
+    /// Plant time, ns.
     pub fn time_ns(&self) -> u64 {
-        (self.substeps as f64 * self.h * 1e9).round() as u64
+        self.sim.t_ns
     }
 
     /// Commands received so far.
     pub fn commands_received(&self) -> u64 {
         self.commands_received
     }
+
+    /// Commands that came after the plant had integrated past their send instant (they
+    /// acted at the plant's present instant instead).
+    pub fn late_commands(&self) -> u64 {
+        self.late_commands
+    }
+
+    /// Commands received but not acting yet (amplifier delay).
+    pub fn pending_commands(&self) -> usize {
+        self.sim.n_pending
+    }
+}
+
+/// Cubic Hermite interpolation at fraction `s` of a piece of length `span` (s) between
+/// positions `p0`, `p1` with velocities `v0`, `v1`.
+#[inline]
+fn hermite(p0: f64, v0: f64, p1: f64, v1: f64, s: f64, span: f64) -> f64 {
+    let s2 = s * s;
+    let s3 = s2 * s;
+    let h00 = 2.0 * s3 - 3.0 * s2 + 1.0;
+    let h10 = s3 - 2.0 * s2 + s;
+    let h01 = -2.0 * s3 + 3.0 * s2;
+    let h11 = s3 - s2;
+    h00 * p0 + h10 * span * v0 + h01 * p1 + h11 * span * v1
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use msr_shared::wire::{amp, board, cmd};
-
-    fn command(seq: u64, torque: [f64; 2], enable: bool) -> Command {
-        Command {
-            header: Header {
-                seq,
-                stamp_ns: 1000 + seq,
-            },
-            sensor_seq: seq,
-            sensor_sample_ns: 500 + seq,
-            read_ns: 700 + seq,
-            torque,
-            enable: enable as u32,
-            flags: 0,
-        }
-    }
-
-    #[test]
-    fn zoh_torque_matches_the_model() {
-        let sc = Scenario::default();
-        let mut p = Plant::new(&sc).unwrap();
-        let m = *p.model();
-        let mut s = m.initial_state().unwrap();
-        let n = sc.timing.substeps_per_period() as u64;
-        for k in 0..20u64 {
-            let tau = [5.0 * (k as f64 * 0.3).sin(), -2.0 + 0.1 * k as f64];
-            p.receive(&command(k, tau, true), 10_000 + k);
-            p.advance(n, 20_000 + k);
-            for _ in 0..n {
-                s = m.rk4_step(&s, tau, sc.timing.substep_s);
-            }
-            assert_eq!(p.state(), &s, "step {k}");
-            let t = p.truth(k);
-            assert_eq!(t.tau_applied, tau);
-            assert_eq!(t.command_seq, k);
-            assert_eq!(t.command_applied_ns, 20_000 + k);
-            assert_eq!(t.command_received_ns, 10_000 + k);
-            assert_eq!(t.command_sent_ns, 1000 + k);
-            assert_eq!(t.command_sample_ns, 500 + k);
-        }
-        assert_eq!(p.substeps(), 200);
-        assert_eq!(p.time_ns(), 10_000_000);
-        assert_eq!(p.commands_received(), 20);
-    }
-
-    #[test]
-    fn applied_stamp_is_the_first_integration_only() {
-        let mut p = Plant::new(&Scenario::default()).unwrap();
-        assert_eq!(p.truth(0).command_seq, u64::MAX);
-        p.receive(&command(0, [1.0, 0.0], true), 5);
-        p.advance(0, 6);
-        assert_eq!(
-            p.truth(0).command_applied_ns,
-            0,
-            "stamped without integrating"
-        );
-        p.advance(3, 7);
-        p.advance(3, 8);
-        assert_eq!(p.truth(0).command_applied_ns, 7);
-    }
-
-    #[test]
-    fn frame_and_truth_agree() {
-        let mut p = Plant::new(&Scenario::default()).unwrap();
-        p.receive(&command(0, [300.0, 1.0], true), 5);
-        p.advance(10, 6);
-        let f = p.sensor_frame(7, 123, board::LOCKSTEP | board::END_OF_RUN);
-        let t = p.truth(7);
-        assert_eq!(f.header.seq, 7);
-        assert_eq!(t.header.seq, 7);
-        assert_eq!(f.sample_ns, 123);
-        assert_eq!(f.plant_time_ns, 500_000);
-        assert_eq!(f.amp_status, t.amp_status);
-        assert_eq!(f.board_flags, t.board_flags);
-        assert_eq!(f.amp_status[0], amp::ENABLED | amp::LIMITING);
-        assert_eq!(t.tau_applied, [240.0, 1.0]);
-        assert_eq!(t.tau_commanded, [300.0, 1.0]);
-        assert_eq!(
-            f.resolver_counts[0],
-            msr_shared::encoding::angle_to_counts(t.q[0])
-        );
-        let e = p.model().energy(p.state());
-        assert_eq!(t.energy, e);
-    }
-
-    #[test]
-    fn watchdog_trip_stops_the_torque() {
-        let mut p = Plant::new(&Scenario::default()).unwrap();
-        p.receive(&command(0, [10.0, 2.0], true), 0);
-        p.advance(10, 0);
-        assert!(!p.poll_watchdog(200_000_000));
-        assert_eq!(p.watchdog_deadline_ns(), Some(250_000_000));
-        assert!(p.poll_watchdog(260_000_000));
-        assert_eq!(
-            p.truth(1).tau_applied,
-            [0.0, 0.0],
-            "truth still shows torque"
-        );
-        p.advance(10, 0);
-        let t = p.truth(1);
-        assert_eq!(t.tau_applied, [0.0, 0.0]);
-        assert_eq!(t.amp_status, [amp::FAULT | amp::WATCHDOG; 2]);
-        let f = p.sensor_frame(1, 0, 0);
-        assert_eq!(f.board_flags, board::WATCHDOG_TRIPPED);
-        // A latched amplifier ignores further commands.
-        p.receive(&command(2, [10.0, 2.0], true), 270_000_000);
-        p.advance(1, 0);
-        assert_eq!(p.truth(2).tau_applied, [0.0, 0.0]);
-        let mut clear = command(3, [0.0; 2], false);
-        clear.flags = cmd::CLEAR_FAULT;
-        p.receive(&clear, 280_000_000);
-        assert_eq!(p.sensor_frame(3, 0, 0).board_flags, 0);
-    }
-
-    /// A hook that exercises every tap of the seam.
-    #[derive(Default)]
-    struct Probe {
-        commands: u32,
-        substeps: u32,
-    }
-
-    impl RegisterHook for Probe {
-        fn command(&mut self, _now_ns: u64, regs: &mut CommandRegisters) {
-            self.commands += 1;
-            regs.torque[1] = 0.0;
-        }
-        fn amplifiers(&mut self, t: f64, amps: &mut [crate::devices::Amplifier; 2]) {
-            if t >= 0.25e-3 {
-                amps[0].latch_fault(amp::TRIP);
-            }
-        }
-        fn torque(&mut self, _t: f64, _tau: &mut [f64; 2]) {
-            self.substeps += 1;
-        }
-        fn sensors(&mut self, _t: f64, regs: &mut SensorRegisters) {
-            regs.lvdt_code = i16::MAX;
-        }
-        fn active_faults(&self) -> u64 {
-            0b101
-        }
-    }
-
-    #[test]
-    fn the_hook_sits_between_model_and_registers() {
-        let mut p = Plant::with_hook(&Scenario::default(), Probe::default()).unwrap();
-        p.receive(&command(0, [10.0, 2.0], true), 0);
-        p.advance(5, 0);
-        assert_eq!(p.truth(0).tau_applied, [10.0, 0.0]);
-        p.advance(5, 0);
-        let t = p.truth(0);
-        assert_eq!(t.tau_applied, [0.0, 0.0]);
-        assert_eq!(t.amp_status[0], amp::FAULT | amp::TRIP);
-        assert_eq!(t.active_faults, 0b101);
-        assert_eq!(p.sensor_frame(0, 0, 0).lvdt_code, i16::MAX);
-        assert_eq!((p.hook().commands, p.hook().substeps), (1, 10));
-    }
-}
+mod tests;

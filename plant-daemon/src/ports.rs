@@ -16,7 +16,7 @@ use msr_shared::config::TimeMode;
 use msr_shared::services::{
     BenchServices, HOT_BUFFER, Ipc, ServiceError, ServiceNames, publisher, subscriber,
 };
-use msr_shared::wire::{Command, EventRecord, Header, PlantTruth, SensorFrame};
+use msr_shared::wire::{Command, EventRecord, Header, PlantTruth, SensorFrame, SensorWindow};
 
 /// A payload with a [`Header`] the publisher stamps at send.
 pub trait Stamped {
@@ -62,8 +62,10 @@ where
 pub struct Ports {
     /// The services (kept open for the ports' lifetime).
     pub services: BenchServices,
-    /// Sensor frames, plant → controller.
+    /// Sensor frames, plant → controller (lockstep) and recorder (both modes).
     pub sensor: Publisher<Ipc, SensorFrame, ()>,
+    /// Register windows, plant → controller (realtime).
+    pub window: Publisher<Ipc, SensorWindow, ()>,
     /// Plant truth, plant → recorder.
     pub truth: Publisher<Ipc, PlantTruth, ()>,
     /// Events.
@@ -89,12 +91,14 @@ impl Ports {
     ) -> Result<Self, ServiceError> {
         let services = BenchServices::open(node, names, mode)?;
         let sensor = publisher(&services.sensor, mode, &names.sensor())?;
+        let window = publisher(&services.window, TimeMode::Realtime, &names.sensor_window())?;
         let truth = publisher(&services.plant_truth, mode, &names.plant_truth())?;
         let events = publisher(&services.events, mode, &names.events())?;
         let commands = subscriber(&services.command, HOT_BUFFER, &names.command())?;
         Ok(Self {
             services,
             sensor,
+            window,
             truth,
             events,
             commands,
@@ -105,6 +109,27 @@ impl Ports {
     #[inline]
     pub fn publish_frame(&self, frame: SensorFrame) -> bool {
         send(&self.sensor, frame)
+    }
+
+    /// Publishes a register window, stamping `header.stamp_ns` now: copied once, straight
+    /// into the loaned shared-memory sample (16 KiB, never on the stack). False on failure.
+    #[inline]
+    pub fn publish_window(&self, window: &SensorWindow) -> bool {
+        match self.window.loan_uninit() {
+            Ok(mut sample) => {
+                let dst = sample.payload_mut().as_mut_ptr();
+                // SAFETY: `dst` points to one properly aligned, writable SensorWindow in
+                // the loaned sample; `window` is a valid one and the two do not overlap.
+                // After the copy every byte is initialised.
+                let sample = unsafe {
+                    core::ptr::copy_nonoverlapping(window as *const SensorWindow, dst, 1);
+                    (*dst).header.stamp_ns = monotonic_ns();
+                    sample.assume_init()
+                };
+                sample.send().is_ok()
+            }
+            Err(_) => false,
+        }
     }
 
     /// Publishes a truth sample; false on failure.

@@ -1,157 +1,396 @@
-//! The realtime loop: plant time follows CLOCK_MONOTONIC.
+//! The realtime loop: the board a real controller would read, on CLOCK_MONOTONIC.
 //!
-//! Plant time 0 is the loop's start instant `t0`; substep `i` covers
-//! `[t0 + i h, t0 + (i+1) h)`. The loop sleeps to absolute deadlines every
-//! `timing.plant_period_s`
-//! (`min(timing.plant_period_s, timing.control_period_s)`: at least once per control
-//! period) and at each wake:
+//! Plant time 0 is the loop's start instant `t0`. The loop never integrates on a grid of
+//! its own wakes; it keeps the plant *committed* up to the last instant that is certain
+//! and serves every read from a look-ahead (docs/model.md §3.1):
 //!
-//! 1. drains the command queue in arrival order. Each command takes effect at the first
-//!    substep that starts at or after its send stamp (`header.stamp_ns`), as on the real
-//!    board where the amplifier sees a command as soon as it is written: the substeps
-//!    before it are integrated with the torque in force so far. A command stamped before
-//!    the substeps already integrated takes effect at the next one; a command whose
-//!    substep is not yet due (sent during the last, unfinished substep) is held, with the
-//!    queue behind it, until the next wake. So a command never acts before it was sent.
-//!    `command_applied_ns` is that substep's start instant on the plant's clock,
-//!    `command_received_ns` the instant this wake took it from the queue;
-//! 2. if the watchdog's deadline (last command + timeout) has passed and no command is
-//!    held, integrates up to the substep that starts at the deadline and trips it there
-//!    (amplifiers latched, event), so the torque stops at the emulated instant of the trip
-//!    rather than at the wake;
-//! 3. integrates the remaining substeps up to the wall clock (`floor((now − t0)/h)`);
-//! 4. latches the registers and publishes the frame and its truth sample; the frame's
-//!    `sample_ns` is the instant the latched state belongs to, `t0 + plant time`.
+//! 1. **Commands act at their send instant.** Each command taken from the queue acts at
+//!    its send stamp (`header.stamp_ns − t0`) plus `devices.amp_delay_s`: the plant
+//!    integrates to that instant with the torque in force and splits the substep there
+//!    ([`crate::plant::Plant::receive_at`]). A command sent before the instant the plant
+//!    is already committed to (it came more than [`COMMIT_LAG_NS`] late) acts at the
+//!    committed instant instead and is counted (`late_commands`): never before it was
+//!    sent, never rewriting the past.
+//! 2. **Registers at the read instant.** After each command (and whenever the window in
+//!    force would run out within half a control period) the plant integrates a copy of itself
+//!    ahead with the torque now held and publishes a [`SensorWindow`]: the registers a
+//!    board would latch at every read instant over two control periods from now, at
+//!    1 µs spacing (coarser only when two periods exceed [`WINDOW_ENTRIES`] µs). The
+//!    controller's read picks the entry of its own read stamp. Since the controller
+//!    reads before it sends again, the window is exact for its next read.
+//! 3. **Recorded as read.** Each command names the window it was computed from and its
+//!    read instant; the plant then publishes that read as a [`SensorFrame`] (the entry the
+//!    controller got, read flags included) and a [`PlantTruth`] of the same instant, both
+//!    with the window's `seq`. A window nobody read is recorded at its first entry
+//!    ([`read::UNREAD`]), so truth stays one per window, in order, without gaps; the frame
+//!    is recorded as often as the sensor link delivered the window (a dropped window is
+//!    a gap on the sensor topic, a duplicated one is there twice).
+//! 4. **Honest when it cannot.** A window read twice (the plant had not taken the last
+//!    command yet when the controller read again: it woke too late to prepare the next
+//!    window) or read past its end is a late read (`late_windows`); the controller sees
+//!    the first as a stale frame, the second as an old sample ([`read::LATE`]).
+//! 5. When no command came for [`COMMIT_LAG_NS`], the plant commits to the grid instant
+//!    that long ago (the controller is gone or stalled; a watchdog trip in that span
+//!    happens at its deadline).
 //!
-//! Frame 0, the initial state, is published at `t0` itself.
-//!
-//! After `duration_s` of plant time it publishes the last frame with END_OF_RUN, waits
-//! up to [`crate::daemon::FINAL_WAIT_S`] for the controller's FINAL command and returns.
+//! The loop wakes every `min(timing.plant_period_s, T/4)` on absolute deadlines. After
+//! `duration_s` of plant time it publishes a window with END_OF_RUN, waits up to
+//! [`crate::daemon::FINAL_WAIT_S`] for the controller's FINAL command and returns.
 
-use crate::daemon::Session;
+use crate::daemon::{FINAL_WAIT_S, Session};
 use crate::devices::RegisterHook;
 use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
-use msr_shared::wire::board;
+use msr_shared::faults::MAX_DELAY_CYCLES;
+use msr_shared::wire::{
+    Command, PlantTruth, SensorFrame, SensorWindow, WINDOW_ENTRIES, board, cmd, read,
+};
 
-/// Maps plant substeps to CLOCK_MONOTONIC.
-#[derive(Debug, Clone, Copy)]
-struct Grid {
-    t0_ns: u64,
-    h_ns: f64,
+/// A command picked up more than this long after it was sent, once the plant committed
+/// past it, is late (see the module documentation), ns.
+pub const COMMIT_LAG_NS: u64 = 10_000_000;
+
+/// Windows kept for the record and for the link faults (a sensor delay of up to
+/// `MAX_DELAY_CYCLES` windows).
+pub const RING: usize = MAX_DELAY_CYCLES as usize + 2;
+
+/// The entry spacing and count of a window covering two control periods of `period_ns`:
+/// 1 µs while that fits [`WINDOW_ENTRIES`], else the next whole µs that does.
+pub fn window_geometry(period_ns: u64) -> (u64, u32) {
+    let span = 2 * period_ns.max(1);
+    let step = span.div_ceil(WINDOW_ENTRIES as u64).div_ceil(1_000).max(1) * 1_000;
+    let len = span.div_ceil(step).min(WINDOW_ENTRIES as u64) as u32;
+    (step, len.max(1))
 }
 
-impl Grid {
-    /// The start instant of substep `i`.
-    #[inline]
-    fn instant(&self, i: u64) -> u64 {
-        self.t0_ns + (i as f64 * self.h_ns).round() as u64
+/// One window as published, and what became of it.
+struct Slot {
+    window: SensorWindow,
+    /// The true state at its first entry.
+    start_truth: PlantTruth,
+    /// The `seq` of the last command the plant had taken when it prepared the window.
+    last_command: u64,
+    /// How often the sensor link delivered it (0: dropped, 2: duplicated); its record
+    /// frame is published as often, so link faults show in the recording as they acted.
+    sent: u8,
+}
+
+/// The record of windows, oldest unrecorded first.
+struct Windows {
+    slots: Box<[Slot]>,
+    /// seq of the next window to publish.
+    next: u64,
+    /// seq of the oldest window not yet recorded (frame + truth).
+    next_record: u64,
+    step_ns: u64,
+    len: u32,
+}
+
+impl Windows {
+    fn new(period_ns: u64) -> Self {
+        let (step_ns, len) = window_geometry(period_ns);
+        let slots = (0..RING)
+            .map(|_| Slot {
+                window: SensorWindow::default(),
+                start_truth: PlantTruth::default(),
+                last_command: u64::MAX,
+                sent: 0,
+            })
+            .collect();
+        Self {
+            slots,
+            next: 0,
+            next_record: 0,
+            step_ns,
+            len,
+        }
     }
-    /// The number of whole substeps that end at or before `t_ns`.
-    #[inline]
-    fn completed_by(&self, t_ns: u64) -> u64 {
-        (t_ns.saturating_sub(self.t0_ns) as f64 / self.h_ns).floor() as u64
+
+    /// Window `seq`, while it is in the ring: published, and its slot not yet reused
+    /// (while window `next` is being prepared, its slot still holds `next − RING`).
+    fn slot(&self, seq: u64) -> Option<&Slot> {
+        (seq < self.next && seq + RING as u64 >= self.next)
+            .then(|| &self.slots[(seq % RING as u64) as usize])
     }
-    /// The first substep that starts at or after `t_ns`.
-    #[inline]
-    fn first_after(&self, t_ns: u64) -> u64 {
-        (t_ns.saturating_sub(self.t0_ns) as f64 / self.h_ns).ceil() as u64
+}
+
+/// What the loop keeps between wakes.
+struct Rt {
+    t0: u64,
+    w: Windows,
+    /// seq of the last command taken (u64::MAX: none yet).
+    last_command: u64,
+    /// The send instant of the last command, plant ns.
+    last_command_plant_ns: u64,
+    /// The plant instant and truth of the last record.
+    last_record: Option<(u64, PlantTruth)>,
+}
+
+impl Rt {
+    fn plant_ns(&self, mono: u64) -> u64 {
+        mono.saturating_sub(self.t0)
+    }
+}
+
+/// Prepares and publishes the next window from plant instant `from_ns` (rounded down to
+/// the entry spacing, and not before the committed instant), through the sensor link.
+fn publish_window<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, from_ns: u64, flags: u32) {
+    let seq = rt.w.next;
+    let step = rt.w.step_ns;
+    let start = (from_ns / step * step).max(s.plant.time_ns().div_ceil(step) * step);
+    // Evict (record as unread) the window this one replaces in the ring.
+    if seq >= RING as u64 - 1 {
+        record_up_to(s, rt, seq + 1 - RING as u64, None, false);
+    }
+    let len = rt.w.len as usize;
+    let i = (seq % RING as u64) as usize;
+    s.plant.begin_sample();
+    let slot = &mut rt.w.slots[i];
+    let truth = s
+        .plant
+        .fill_window(start, step, &mut slot.window.entries[..len], flags, seq);
+    slot.window.header.seq = seq;
+    slot.window.header.stamp_ns = 0;
+    slot.window.start_ns = rt.t0 + start;
+    slot.window.start_plant_ns = start;
+    slot.window.step_ns = step;
+    slot.window.len = len as u32;
+    slot.start_truth = truth;
+    slot.last_command = rt.last_command;
+    slot.sent = 0;
+    rt.w.next += 1;
+    s.summary.windows += 1;
+
+    // The sensor link (fault injection may drop, delay, duplicate or reorder windows):
+    // it sees a frame that stands for the window and names the window to send.
+    let stand_in = SensorFrame {
+        header: slot.window.header,
+        board_flags: flags,
+        ..SensorFrame::default()
+    };
+    let mut out = [u64::MAX; 4];
+    let mut n = 0;
+    s.plant.hook_mut().link_frame(stand_in, &mut |f| {
+        if n < out.len() {
+            out[n] = f.header.seq;
+            n += 1;
+        }
+    });
+    for &q in &out[..n] {
+        let ok =
+            rt.w.slot(q)
+                .is_some_and(|sl| s.ports.publish_window(&sl.window));
+        if ok {
+            let i = (q % RING as u64) as usize;
+            rt.w.slots[i].sent = rt.w.slots[i].sent.saturating_add(1);
+        } else {
+            s.summary.send_errors += 1;
+        }
+    }
+}
+
+/// Records (frame + truth, in order) every window before `upto`, unread, and then window
+/// `upto` itself if `read` says the controller read it at that CLOCK_MONOTONIC instant
+/// (`again_ok`: a second command from the same read, the controller's goodbye, is not a
+/// late read).
+fn record_up_to<H: RegisterHook>(
+    s: &mut Session<'_, H>,
+    rt: &mut Rt,
+    upto: u64,
+    read: Option<u64>,
+    again_ok: bool,
+) {
+    while rt.w.next_record < upto.min(rt.w.next) {
+        let seq = rt.w.next_record;
+        record(s, rt, seq, None);
+    }
+    if let Some(read_ns) = read {
+        if upto == rt.w.next_record && upto < rt.w.next {
+            record(s, rt, upto, Some(read_ns));
+        } else if upto < rt.w.next_record && !again_ok {
+            // Read again (or after it was recorded): the controller got an old window.
+            s.summary.late_windows += 1;
+        }
+    }
+}
+
+/// Records window `seq`: read at `read` (CLOCK_MONOTONIC) or unread.
+fn record<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, seq: u64, read: Option<u64>) {
+    rt.w.next_record = seq + 1;
+    let Some(slot) = rt.w.slot(seq) else {
+        return;
+    };
+    let (frame, truth) = match read.and_then(|r| slot.window.pick(r).map(|f| (f, r))) {
+        Some((mut frame, r)) => {
+            if frame.read_flags & read::LATE != 0 {
+                s.summary.late_windows += 1;
+            }
+            // Prepared before the plant took the command sent just before this read: the
+            // plant woke too late, the read saw the torque before that command.
+            if slot.last_command != rt.last_command {
+                s.summary.late_windows += 1;
+                frame.read_flags |= read::OLD_WINDOW;
+            }
+            let truth = s.plant.truth_at(rt.plant_ns(r), seq);
+            (frame, truth)
+        }
+        None => {
+            s.summary.unread_windows += 1;
+            // At its first entry; but a window prepared while the controller was still
+            // reading the one before (the read came after this window's first entry) is
+            // recorded at that read's instant, so the record's time never goes back.
+            let (at, mut truth) = match rt.last_record {
+                Some((t, tr)) if t > slot.window.start_plant_ns => (t, tr),
+                _ => (slot.window.start_plant_ns, slot.start_truth),
+            };
+            truth.header.seq = seq;
+            let mut frame = slot.window.pick(rt.t0 + at).unwrap_or_default();
+            frame.read_flags = read::UNREAD;
+            (frame, truth)
+        }
+    };
+    rt.last_record = Some((frame.plant_time_ns.max(truth_ns(&truth)), truth));
+    for _ in 0..slot.sent {
+        if !s.ports.publish_frame(frame) {
+            s.summary.send_errors += 1;
+        }
+    }
+    if !s.ports.publish_truth(truth) {
+        s.summary.send_errors += 1;
+    }
+    s.summary.frames += 1;
+    s.after_truth(&truth);
+}
+
+/// Takes every queued command: records the read it was computed from, then lets it act
+/// at its send instant. True if there was any.
+fn take_commands<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) -> bool {
+    let mut any = false;
+    loop {
+        let c: Command = match s.ports.next_command() {
+            Ok(Some(c)) => c,
+            Ok(None) => return any,
+            Err(_) => {
+                s.summary.receive_errors += 1;
+                return any;
+            }
+        };
+        // Stamped as it leaves the queue.
+        let received = monotonic_ns();
+        any = true;
+        let goodbye = c.flags & cmd::FINAL != 0;
+        record_up_to(s, rt, c.sensor_seq, Some(c.read_ns), goodbye);
+        let t0 = rt.t0;
+        // A stamp from the future (another clock) counts as sent now.
+        s.take_command(&c, received, |x| {
+            x.header.stamp_ns.min(received).saturating_sub(t0)
+        });
+        // Commit to the send instant: nothing before it can change any more.
+        let send = c.header.stamp_ns.min(received).saturating_sub(t0);
+        s.plant.advance_to(send);
+        rt.last_command = c.header.seq;
+        rt.last_command_plant_ns = send;
+        report_trip(s, rt);
+    }
+}
+
+/// The plant instant of a truth sample, ns.
+fn truth_ns(t: &PlantTruth) -> u64 {
+    (t.time_s * 1e9).round() as u64
+}
+
+fn report_trip<H: RegisterHook>(s: &mut Session<'_, H>, rt: &Rt) {
+    if let Some(trip) = s.plant.take_watchdog_trip() {
+        let silent = trip.saturating_sub(rt.last_command_plant_ns.min(trip));
+        s.watchdog_event(silent as f64 * 1e-9);
     }
 }
 
 /// Runs the realtime loop to the end of the scenario or a signal.
 pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
     let sc = &s.opts.scenario;
-    // Never wake less often than the controller: a slower plant would hand it the same
-    // frame twice (zero backward-difference velocity, then a jump) at high control rates.
-    let period_ns = secs_to_ns(sc.timing.plant_period_s.min(sc.timing.control_period_s)).max(1);
-    let end = (sc.duration_s / sc.timing.substep_s).round() as u64;
-    let grid = Grid {
-        t0_ns: monotonic_ns(),
-        h_ns: sc.timing.substep_s * 1e9,
+    let period_ns = secs_to_ns(sc.timing.control_period_s).max(1);
+    let wake_ns = secs_to_ns(sc.timing.plant_period_s)
+        .min(period_ns / 4)
+        .max(1);
+    let end_ns = secs_to_ns(sc.duration_s);
+    let h_ns = s.plant.substep_ns();
+    let t0 = monotonic_ns();
+    s.plant.set_clock_origin(t0);
+    let mut rt = Rt {
+        t0,
+        w: Windows::new(period_ns),
+        last_command: u64::MAX,
+        last_command_plant_ns: 0,
+        last_record: None,
     };
-    let mut last_command_ns = grid.t0_ns;
-    // A command taken from the queue whose substep is not due yet, and when it was taken.
-    let mut held: Option<(msr_shared::wire::Command, u64)> = None;
-    s.publish_tick(grid.t0_ns, 0);
-    let mut deadline = grid.t0_ns + period_ns;
+    publish_window(s, &mut rt, 0, 0);
+    let mut deadline = t0 + wake_ns;
 
     loop {
         if s.stopping() {
-            s.shut_down(0);
+            s.summary.interrupted = true;
+            s.plant.disable_amplifiers();
+            finish(s, &mut rt);
             return;
         }
         sleep_until_ns(deadline);
         let now = monotonic_ns();
         let lateness = now.saturating_sub(deadline);
         s.summary.max_lateness_ns = s.summary.max_lateness_ns.max(lateness);
-        if lateness > period_ns {
+        if lateness > wake_ns {
             s.summary.overruns += 1;
         }
-        let target = grid.completed_by(now).min(end);
-
-        // 1. Commands, each from the substep after it was sent.
-        loop {
-            let (c, received_ns) = match held.take() {
-                Some(h) => h,
-                None => match s.ports.next_command() {
-                    // Stamped as it leaves the queue: a command sent during this wake,
-                    // after `now`, must not look received before it was sent.
-                    Ok(Some(c)) => (c, monotonic_ns()),
-                    Ok(None) => break,
-                    Err(_) => {
-                        s.summary.receive_errors += 1;
-                        break;
-                    }
-                },
-            };
-            // A stamp from the future (another clock) counts as sent now.
-            let sent = c.header.stamp_ns.min(now);
-            let at = grid.first_after(sent).max(s.plant.substeps());
-            if at > target {
-                held = Some((c, received_ns));
-                break;
-            }
-            let n = at - s.plant.substeps();
-            s.plant.advance(n, grid.instant(s.plant.substeps()));
-            s.take_command(&c, received_ns);
-            last_command_ns = received_ns;
+        let took = take_commands(s, &mut rt);
+        let now_plant = rt.plant_ns(monotonic_ns());
+        // No command for a while: commit up to the grid instant COMMIT_LAG ago.
+        if now_plant > s.plant.time_ns() + COMMIT_LAG_NS {
+            let to = (now_plant - COMMIT_LAG_NS) / h_ns * h_ns;
+            s.plant.advance_to(to.min(end_ns));
+            report_trip(s, &rt);
         }
-        // 2. Watchdog, at the substep where its deadline falls.
-        if let Some(trip_ns) = s.plant.watchdog_deadline_ns()
-            && now > trip_ns
-            && held.is_none()
-        {
-            let at = grid.first_after(trip_ns).clamp(s.plant.substeps(), target);
-            let n = at - s.plant.substeps();
-            s.plant.advance(n, grid.instant(s.plant.substeps()));
-            if s.plant.poll_watchdog(now) {
-                s.watchdog_event(now.saturating_sub(last_command_ns) as f64 * 1e-9);
-            }
-        }
-        // 3. Up to the wall clock.
-        let n = target - s.plant.substeps();
-        s.plant.advance(n, grid.instant(s.plant.substeps()));
-        // 4. Latch and publish.
-        let done = s.plant.substeps() >= end;
-        let flags = if done { board::END_OF_RUN } else { 0 };
-        let sample_ns = grid.instant(s.plant.substeps());
-        s.publish_tick(sample_ns, flags);
-        if done {
+        if now_plant >= end_ns {
+            // Every command sent before the end has acted; the run ends at its plant time.
+            s.plant.advance_to(end_ns);
+            report_trip(s, &rt);
             break;
         }
+        let newest_end =
+            rt.w.slot(rt.w.next - 1)
+                .map_or(0, |sl| sl.window.end_ns().saturating_sub(t0));
+        if took || newest_end < now_plant + period_ns / 2 + wake_ns {
+            publish_window(s, &mut rt, now_plant, 0);
+        }
 
-        deadline += period_ns;
+        deadline += wake_ns;
         let now = monotonic_ns();
         if deadline <= now {
-            // Missed wakes are skipped, not replayed: the next wake integrates them anyway.
-            deadline += (now - deadline) / period_ns * period_ns + period_ns;
+            // Missed wakes are skipped, not replayed.
+            deadline += (now - deadline) / wake_ns * wake_ns + wake_ns;
         }
     }
-    if let Some((c, received_ns)) = held {
-        // Too late to act on the plant, but it may be the controller's FINAL.
-        s.take_command(&c, received_ns);
+    finish(s, &mut rt);
+}
+
+/// The end (of the run, or a signal): a window with END_OF_RUN from the present plant
+/// instant, the wait for the controller's FINAL command, and the record of every window
+/// left.
+fn finish<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) {
+    let at = if s.summary.interrupted {
+        rt.plant_ns(monotonic_ns())
+    } else {
+        s.plant.time_ns()
+    };
+    publish_window(s, rt, at, board::END_OF_RUN);
+    if !s.summary.interrupted && s.ports.command_publishers() > 0 {
+        let deadline = monotonic_ns() + secs_to_ns(FINAL_WAIT_S);
+        while !s.summary.final_received && !s.stopping() && monotonic_ns() < deadline {
+            if !take_commands(s, rt) {
+                std::thread::sleep(std::time::Duration::from_micros(200));
+            }
+        }
     }
-    s.wait_final();
+    let end = rt.w.next;
+    record_up_to(s, rt, end, None, false);
 }
 
 #[cfg(test)]
@@ -159,18 +398,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn grid_maps_substeps_to_the_clock() {
-        let g = Grid {
-            t0_ns: 1_000_000,
-            h_ns: 50_000.0,
-        };
-        assert_eq!(g.instant(0), 1_000_000);
-        assert_eq!(g.instant(3), 1_150_000);
-        assert_eq!(g.completed_by(1_149_999), 2);
-        assert_eq!(g.completed_by(1_150_000), 3);
-        assert_eq!(g.completed_by(0), 0);
-        assert_eq!(g.first_after(1_100_001), 3);
-        assert_eq!(g.first_after(1_100_000), 2);
-        assert_eq!(g.first_after(5), 0);
+    fn windows_cover_two_periods_at_one_microsecond_while_they_fit() {
+        assert_eq!(window_geometry(500_000), (1_000, 1_000));
+        assert_eq!(window_geometry(100_000), (1_000, 200));
+        assert_eq!(window_geometry(1_000_000), (2_000, 1_000));
+        assert_eq!(window_geometry(100_000_000), (196_000, 1_021));
+        let (step, len) = window_geometry(512_000);
+        assert_eq!((step, len), (1_000, 1_024));
     }
 }

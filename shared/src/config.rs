@@ -126,8 +126,16 @@ pub struct TimingConfig {
     pub control_period_s: f64,
     /// Plant RK4 substep h, s (50 µs). The control period must be a whole multiple of it.
     pub substep_s: f64,
-    /// Realtime only: the plant's wake-up and publish period, s.
+    /// Realtime only: the plant's longest sleep between wakes, s (it also wakes at least
+    /// four times per control period; see docs/model.md §3.1).
     pub plant_period_s: f64,
+    /// Lockstep timing model: the controller reads this long after each tick, s (0:
+    /// ideal timing, the read is at the tick). Must leave room for `compute_delay_s`
+    /// within the period.
+    pub read_delay_s: f64,
+    /// Lockstep timing model: the command acts this long after the read, s (the
+    /// controller's compute and send time; 0: ideal timing).
+    pub compute_delay_s: f64,
 }
 
 impl Default for TimingConfig {
@@ -136,6 +144,8 @@ impl Default for TimingConfig {
             control_period_s: DEFAULT_CONTROL_PERIOD_S,
             substep_s: DEFAULT_SUBSTEP_S,
             plant_period_s: 0.25e-3,
+            read_delay_s: 0.0,
+            compute_delay_s: 0.0,
         }
     }
 }
@@ -153,6 +163,28 @@ impl TimingConfig {
         check_range("timing.control_period_s", self.control_period_s, 50e-6, 0.1)?;
         check_range("timing.substep_s", self.substep_s, 1e-6, 1e-3)?;
         check_range("timing.plant_period_s", self.plant_period_s, 50e-6, 0.1)?;
+        check_range(
+            "timing.read_delay_s",
+            self.read_delay_s,
+            0.0,
+            self.control_period_s,
+        )?;
+        check_range(
+            "timing.compute_delay_s",
+            self.compute_delay_s,
+            0.0,
+            self.control_period_s,
+        )?;
+        if self.read_delay_s + self.compute_delay_s >= self.control_period_s {
+            return Err(invalid(
+                "timing.compute_delay_s",
+                self.compute_delay_s,
+                &format!(
+                    "< timing.control_period_s − timing.read_delay_s = {} s (the command must act within its period)",
+                    self.control_period_s - self.read_delay_s
+                ),
+            ));
+        }
         let n = self.control_period_s / self.substep_s;
         if n < 0.999 || (n - n.round()).abs() > 1e-6 {
             return Err(invalid(
@@ -328,6 +360,9 @@ pub struct DeviceConfig {
     /// Command watchdog: disable and latch the amplifiers when no fresh command has
     /// arrived for this long, s. Default 0.25 s (see [`DEFAULT_WATCHDOG_TIMEOUT_S`]).
     pub watchdog_timeout_s: f64,
+    /// Amplifier/DAC delay, s: a command acts this long after its send instant
+    /// (0..=0.01; default 0, the command acts at the instant it is written).
+    pub amp_delay_s: f64,
 }
 
 impl Default for DeviceConfig {
@@ -338,6 +373,7 @@ impl Default for DeviceConfig {
             lvdt_noise_m: 0.0,
             noise_seed: 1,
             watchdog_timeout_s: DEFAULT_WATCHDOG_TIMEOUT_S,
+            amp_delay_s: 0.0,
         }
     }
 }
@@ -356,6 +392,7 @@ impl DeviceConfig {
         )?;
         check_range("devices.amp_bandwidth_hz", self.amp_bandwidth_hz, 0.0, 1e5)?;
         check_range("devices.lvdt_noise_m", self.lvdt_noise_m, 0.0, 0.01)?;
+        check_range("devices.amp_delay_s", self.amp_delay_s, 0.0, 0.01)?;
         check_range(
             "devices.watchdog_timeout_s",
             self.watchdog_timeout_s,

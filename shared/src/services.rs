@@ -5,7 +5,9 @@
 //! opens a service through the functions here, so the QoS always matches.
 
 use crate::config::TimeMode;
-use crate::wire::{Command, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame};
+use crate::wire::{
+    Command, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame, SensorWindow,
+};
 use core::time::Duration;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
@@ -105,6 +107,10 @@ impl ServiceNames {
     /// Sensor frames, plant → controller.
     pub fn sensor(&self) -> String {
         self.name("sensor")
+    }
+    /// `msr-hil/<instance>/sensor-window`: realtime register windows, plant → controller.
+    pub fn sensor_window(&self) -> String {
+        self.name("sensor-window")
     }
     /// Commands, controller → plant.
     pub fn command(&self) -> String {
@@ -223,6 +229,31 @@ where
         .map_err(|e| err(format!("{e:?}")))
 }
 
+/// Windows kept per subscriber: the reader only wants the newest.
+pub const WINDOW_BUFFER: usize = 4;
+
+/// Opens the register-window service: a 16 KiB payload, so a small buffer (the
+/// controller reads the newest window only), safe overflow (the plant never blocks), and
+/// a history of 1 so a late subscriber gets the window in force.
+pub fn open_window(node: &Node<Ipc>, name: &str) -> Result<PubSub<SensorWindow>, ServiceError> {
+    let err = |reason: String| ServiceError::Service {
+        service: name.to_string(),
+        reason,
+    };
+    let sname = ServiceName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    node.service_builder(&sname)
+        .publish_subscribe::<SensorWindow>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(WINDOW_BUFFER)
+        .subscriber_max_borrowed_samples(2)
+        .history_size(1)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_publishers(MAX_PUBLISHERS)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .map_err(|e| err(format!("{e:?}")))
+}
+
 /// The bench's services, opened with the QoS of `mode`.
 pub struct BenchServices {
     /// Names.
@@ -231,6 +262,8 @@ pub struct BenchServices {
     pub mode: TimeMode,
     /// Sensor frames.
     pub sensor: PubSub<SensorFrame>,
+    /// Realtime register windows ([`open_window`]).
+    pub window: PubSub<SensorWindow>,
     /// Commands.
     pub command: PubSub<Command>,
     /// Controller telemetry.
@@ -261,6 +294,7 @@ impl BenchServices {
             names: names.clone(),
             mode,
             sensor: open(node, &names.sensor(), mode, 1)?,
+            window: open_window(node, &names.sensor_window())?,
             command: open(node, &names.command(), mode, 0)?,
             controller_telemetry: open(node, &names.controller_telemetry(), mode, 0)?,
             plant_truth: open(node, &names.plant_truth(), mode, 0)?,

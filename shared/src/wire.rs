@@ -63,8 +63,139 @@ pub struct SensorFrame {
     pub board_flags: u32,
     /// LVDT ADC code (signed 16-bit, −32768..=32767).
     pub lvdt_code: i16,
-    /// Padding, zero.
-    pub reserved: u16,
+    /// How the read went, see [`read`] (0 in lockstep and for a read inside the window).
+    pub read_flags: u16,
+}
+
+/// Flags of a read from a [`SensorWindow`] ([`SensorFrame::read_flags`],
+/// [`ControllerTelemetry::read_flags`]).
+pub mod read {
+    /// The read instant was after the window's last entry: the last entry was returned
+    /// (the plant could not prepare far enough ahead; counted as a late read).
+    pub const LATE: u16 = 1 << 0;
+    /// The read instant was before the window's first entry: the first entry was returned.
+    pub const EARLY: u16 = 1 << 1;
+    /// The same window was read again: no new window came since the last read (the plant
+    /// has not taken the last command yet); the controller treats it as a stale frame.
+    pub const OLD_WINDOW: u16 = 1 << 2;
+    /// Recorded frames only: no controller read this window; the frame holds its first
+    /// entry.
+    pub const UNREAD: u16 = 1 << 3;
+}
+
+/// Entries of a [`SensorWindow`].
+pub const WINDOW_ENTRIES: usize = 1024;
+
+/// The registers of one read instant in a [`SensorWindow`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("msr::RegisterEntry")]
+pub struct RegisterEntry {
+    /// Raw resolver counts, joint 1 then joint 2.
+    pub resolver_counts: [u32; 2],
+    /// LVDT ADC code.
+    pub lvdt_code: i16,
+    /// Amplifier status bits ([`amp`]), joint 1 then joint 2 (every bit fits a byte).
+    pub amp_status: [u8; 2],
+    /// Board flags, see [`board`].
+    pub board_flags: u32,
+}
+
+/// The registers as a real board would give them at any read instant of a span ahead:
+/// realtime mode's sensor path (docs/model.md §3.1). After each command the plant
+/// integrates ahead with the torque now in force and publishes, for read instants
+/// `start_ns + i·step_ns` (`i < len`), the registers the board would latch at that
+/// instant, quantisation and sensor faults applied. The controller's read picks the
+/// entry of its own CLOCK_MONOTONIC read stamp ([`SensorWindow::pick`]). The window is
+/// exact as long as no later command acts before the read, which holds for the
+/// controller's next read by construction (it reads before it sends again).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("msr::SensorWindow")]
+pub struct SensorWindow {
+    /// Header; `seq` numbers the windows and is the `SensorFrame::header.seq` of a read
+    /// from this window.
+    pub header: Header,
+    /// CLOCK_MONOTONIC of entry 0, ns.
+    pub start_ns: u64,
+    /// Plant time of entry 0, ns.
+    pub start_plant_ns: u64,
+    /// Spacing of the entries, ns (≥ 1).
+    pub step_ns: u64,
+    /// Valid entries (1..=[`WINDOW_ENTRIES`]).
+    pub len: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// The registers per read instant.
+    pub entries: [RegisterEntry; WINDOW_ENTRIES],
+}
+
+impl Default for SensorWindow {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            start_ns: 0,
+            start_plant_ns: 0,
+            step_ns: 1,
+            len: 0,
+            reserved: 0,
+            entries: [RegisterEntry::default(); WINDOW_ENTRIES],
+        }
+    }
+}
+
+impl SensorWindow {
+    /// The index of the entry for read instant `read_ns` and the [`read`] flags: the
+    /// entry at or before `read_ns`, clamped to the window (flag [`read::LATE`] past its
+    /// end, [`read::EARLY`] before its start). `None` for an empty window.
+    #[inline]
+    pub fn index(&self, read_ns: u64) -> Option<(usize, u16)> {
+        let len = (self.len as usize).min(WINDOW_ENTRIES);
+        if len == 0 {
+            return None;
+        }
+        if read_ns < self.start_ns {
+            return Some((0, read::EARLY));
+        }
+        let i = ((read_ns - self.start_ns) / self.step_ns.max(1)) as usize;
+        if i >= len {
+            Some((len - 1, read::LATE))
+        } else {
+            Some((i, 0))
+        }
+    }
+
+    /// The instant of entry `i`, ns (CLOCK_MONOTONIC).
+    #[inline]
+    pub fn instant_ns(&self, i: usize) -> u64 {
+        self.start_ns + i as u64 * self.step_ns
+    }
+
+    /// The CLOCK_MONOTONIC instant just after the last entry's span, ns.
+    #[inline]
+    pub fn end_ns(&self) -> u64 {
+        self.start_ns + u64::from(self.len) * self.step_ns
+    }
+
+    /// The frame a read at `read_ns` gets: the registers of [`Self::index`]'s entry, with
+    /// `header.seq` = this window's seq, `header.stamp_ns` = its publication stamp,
+    /// `sample_ns` and `plant_time_ns` of the entry. `None` for an empty window.
+    #[inline]
+    pub fn pick(&self, read_ns: u64) -> Option<SensorFrame> {
+        let (i, flags) = self.index(read_ns)?;
+        let e = &self.entries[i];
+        let offset = i as u64 * self.step_ns;
+        Some(SensorFrame {
+            header: self.header,
+            sample_ns: self.start_ns + offset,
+            plant_time_ns: self.start_plant_ns + offset,
+            resolver_counts: e.resolver_counts,
+            amp_status: [u32::from(e.amp_status[0]), u32::from(e.amp_status[1])],
+            board_flags: e.board_flags,
+            lvdt_code: e.lvdt_code,
+            read_flags: flags,
+        })
+    }
 }
 
 /// Flags of a [`Command`].
@@ -199,6 +330,12 @@ pub struct ControllerTelemetry {
     pub wake_lateness_ns: i64,
     /// Compute time from read to command sent, ns.
     pub compute_ns: u64,
+    /// `header.stamp_ns` of the command sent this cycle (its send instant), ns.
+    pub command_sent_ns: u64,
+    /// How the read went, see [`read`].
+    pub read_flags: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
     /// Sample age at read: read − sample, ns.
     pub sample_age_ns: i64,
     /// Overruns counted so far.
@@ -369,6 +506,47 @@ mod tests {
             unsafe { <SensorFrame as ZeroCopySend>::type_name() },
             "msr::SensorFrame"
         );
+        assert_eq!(core::mem::size_of::<RegisterEntry>(), 16);
+        assert_eq!(core::mem::size_of::<SensorWindow>() % 8, 0);
+    }
+
+    #[test]
+    fn a_read_picks_the_entry_of_its_instant() {
+        let mut w = SensorWindow {
+            header: Header {
+                seq: 9,
+                stamp_ns: 5,
+            },
+            start_ns: 1_000,
+            start_plant_ns: 400,
+            step_ns: 10,
+            len: 3,
+            ..SensorWindow::default()
+        };
+        for (i, e) in w.entries.iter_mut().enumerate().take(3) {
+            e.resolver_counts = [i as u32, 7];
+            e.amp_status = [amp::ENABLED as u8, 0];
+        }
+        let f = w.pick(1_015).unwrap();
+        assert_eq!(
+            (f.resolver_counts[0], f.sample_ns, f.plant_time_ns),
+            (1, 1_010, 410)
+        );
+        assert_eq!(
+            (f.header.seq, f.read_flags, f.amp_status[0]),
+            (9, 0, amp::ENABLED)
+        );
+        assert_eq!(w.pick(1_000).unwrap().resolver_counts[0], 0);
+        let late = w.pick(1_030).unwrap();
+        assert_eq!((late.resolver_counts[0], late.read_flags), (2, read::LATE));
+        let early = w.pick(999).unwrap();
+        assert_eq!(
+            (early.resolver_counts[0], early.read_flags),
+            (0, read::EARLY)
+        );
+        assert_eq!(w.end_ns(), 1_030);
+        w.len = 0;
+        assert!(w.pick(1_000).is_none());
     }
 
     #[test]

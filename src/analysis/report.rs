@@ -167,6 +167,25 @@ pub fn report_markdown(s: &Summary) -> String {
         format!("{:.1} %", 100.0 * s.saturated_fraction),
     );
     row("deadline misses", s.deadline_misses.to_string());
+    let t = &s.timing;
+    row(
+        "commands sent / acted (sensor to command measured on)",
+        format!("{} / {}", t.commands_sent, t.commands_applied),
+    );
+    row(
+        "late commands (acted at the plant's present, not their send instant)",
+        t.late_commands.map_or("n/a".into(), |n| n.to_string()),
+    );
+    if let Some(w) = t.windows {
+        row(
+            "register windows published / unread",
+            format!("{w} / {}", t.unread_windows.unwrap_or(0)),
+        );
+    }
+    row(
+        "late reads (past the window) / old-window reads (held)",
+        format!("{} / {}", t.late_reads, t.old_window_reads),
+    );
     row("final controller status", s.final_status.clone());
     row(
         "safe stop",
@@ -281,11 +300,18 @@ impl Summary {
         let l = &self.latency_ns;
         let _ = write!(
             o,
-            "p99 latency: wake {} µs, compute {} µs, sensor to command {} µs; {} deadline misses; \
-             {} messages, {} dropped; safe stop: {}",
+            "p99 latency: wake {} µs, compute {} µs, sample age {} µs, sensor to command {} µs \
+             ({} of {} commands); {} late commands, {} late / {} old-window reads; \
+             {} deadline misses; {} messages, {} dropped; safe stop: {}",
             us(l.wake_lateness.p99),
             us(l.compute.p99),
+            us(l.sample_age.p99),
             us(l.sensor_to_command.p99),
+            self.timing.commands_applied,
+            self.timing.commands_sent,
+            self.timing.late_commands.unwrap_or(0),
+            self.timing.late_reads,
+            self.timing.old_window_reads,
             self.deadline_misses,
             self.recorded_messages,
             self.dropped_messages,

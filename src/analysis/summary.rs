@@ -7,8 +7,9 @@
 use super::AnalysisError;
 use super::series::{RunSeries, SeqIndex, peak_abs, peak_abs_since, rms_since};
 use crate::run_data::RunData;
+use msr_shared::config::TimeMode;
 use msr_shared::histogram::Histogram;
-use msr_shared::wire::{ControllerStatus, amp, law};
+use msr_shared::wire::{ControllerStatus, amp, law, read};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -230,6 +231,68 @@ pub struct Summary {
     pub topics: BTreeMap<String, TopicCounts>,
     /// Latencies, ns.
     pub latency_ns: LatencySummary,
+    /// How the sensor and command timing went: every command and read counted.
+    #[serde(default)]
+    pub timing: TimingCounts,
+}
+
+/// The counts behind the timing figures (docs/model.md §3.1): what was measured out of
+/// what, and every read or command the bench could not serve at its own instant.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TimingCounts {
+    /// Commands the controller sent (command topic, plus its sequence gaps).
+    pub commands_sent: u64,
+    /// Distinct commands the plant truth shows acting: the count behind
+    /// `latency_ns.sensor_to_command`.
+    pub commands_applied: u64,
+    /// Commands that came after the plant had integrated past their send instant and
+    /// acted at the plant's present instant instead (plant stop event; null if absent).
+    pub late_commands: Option<u64>,
+    /// Realtime: register windows the plant published (plant stop event).
+    pub windows: Option<u64>,
+    /// Realtime: windows no controller read.
+    pub unread_windows: Option<u64>,
+    /// Reads outside the plant's window (past its end, or before its start): no new
+    /// sample, the cycle held (telemetry read flags).
+    pub late_reads: u64,
+    /// Reads of a window read before: the plant had not prepared the next one yet, the
+    /// cycle held as on a stale frame (telemetry read flags).
+    pub old_window_reads: u64,
+}
+
+impl TimingCounts {
+    fn from_run(run: &RunData, commands_applied: u64) -> Self {
+        let plant_stop = run.events.iter().rev().find(|e| {
+            e.get("source").and_then(|v| v.as_str()) == Some("plant-daemon")
+                && e.get("kind").and_then(|v| v.as_str()) == Some("stop")
+        });
+        let field = |name: &str| {
+            plant_stop
+                .and_then(|e| e.get(name))
+                .and_then(|v| v.as_u64())
+        };
+        let realtime = run
+            .scenario
+            .as_ref()
+            .is_some_and(|s| s.mode == TimeMode::Realtime);
+        let rt_field = |name: &str| field(name).filter(|_| realtime);
+        let flags = |bit: u16| {
+            run.controller
+                .iter()
+                .filter(|c| c.read_flags & u32::from(bit) != 0)
+                .count() as u64
+        };
+        TimingCounts {
+            commands_sent: run.command.len() as u64
+                + crate::run_data::sequence_gaps(run.command.iter().map(|c| c.header.seq)),
+            commands_applied,
+            late_commands: field("late_commands"),
+            windows: rt_field("windows"),
+            unread_windows: rt_field("unread_windows"),
+            late_reads: flags(read::LATE | read::EARLY),
+            old_window_reads: flags(read::OLD_WINDOW),
+        }
+    }
 }
 
 /// The latency histograms of a run (shared with the latency figure).
@@ -274,11 +337,14 @@ impl Latencies {
             l.wake_lateness.record_signed(c.wake_lateness_ns);
             l.compute.record(c.compute_ns);
             l.sample_age.record_signed(c.sample_age_ns);
+            // A frame sent after the read is the plant's record of a realtime read from its
+            // window, not a transport: only frames sent before the read count.
             if first_reader.get(c.sensor_seq) == Some(i)
                 && let Some(sent) = frame_sent
                     .get(c.sensor_seq)
                     .map(|f| run.sensor[f].header.stamp_ns)
                 && sent != 0
+                && sent <= c.read_ns
             {
                 l.sensor_transport.record(c.read_ns.saturating_sub(sent));
             }
@@ -530,6 +596,7 @@ impl Summary {
                 sensor_transport: LatencyStats::of(&lat.sensor_transport),
                 period_jitter: LatencyStats::of(&lat.period_jitter),
             },
+            timing: TimingCounts::from_run(run, lat.sensor_to_command.count()),
         })
     }
 

@@ -42,6 +42,38 @@ fn ratio(a: u64, b: u64) -> Option<f64> {
     (b > 0).then(|| a as f64 / b as f64)
 }
 
+/// The floor of the sample age: a read gets the entry at or before its instant, so on an
+/// entry spacing `d` the age is uniform over `[0, d)` (realtime; the spacing of
+/// `plant_daemon::realtime::window_geometry` at this rate).
+fn spacing_floor(rate_hz: f64) -> Percentiles {
+    let period_ns = (1e9 / rate_hz).round() as u64;
+    let (step, _) = plant_daemon::realtime::window_geometry(period_ns);
+    let at = |q: f64| (q * step as f64) as u64;
+    Percentiles {
+        count: 0,
+        min: 0,
+        p50: at(0.5),
+        p99: at(0.99),
+        p999: at(0.999),
+        max: step,
+        mean: step as f64 / 2.0,
+    }
+}
+
+/// The floor of sensor to actuation: what the controller itself spends (its compute) plus
+/// what any transport costs (the raw round trip), added percentile by percentile.
+fn sum_floor(a: &Percentiles, b: &Percentiles) -> Percentiles {
+    Percentiles {
+        count: a.count.min(b.count),
+        min: a.min + b.min,
+        p50: a.p50 + b.p50,
+        p99: a.p99 + b.p99,
+        p999: a.p999 + b.p999,
+        max: a.max + b.max,
+        mean: a.mean + b.mean,
+    }
+}
+
 fn us(ns: u64) -> String {
     format!("{:.1}", ns as f64 / 1e3)
 }
@@ -94,18 +126,19 @@ impl Report {
                 reference: cyc_ok.map(|c| c.hist.percentiles()),
             },
             Row {
+                key: "sample_age",
+                label: "sample age at read",
+                bench: b.sample_age.percentiles(),
+                reference_key: "window_entry_spacing",
+                reference: Some(spacing_floor(rate_hz)),
+            },
+            Row {
                 key: "sensor_to_actuation",
                 label: "sensor to actuation",
                 bench: b.sensor_to_actuation.percentiles(),
-                reference_key: "ping_pong_round_trip",
-                reference: pp_ok.map(|p| p.round_trip.percentiles()),
-            },
-            Row {
-                key: "sensor_ipc",
-                label: "sensor IPC (sent→read)",
-                bench: b.sensor_ipc.percentiles(),
-                reference_key: "ping_pong_sensor_one_way",
-                reference: pp_ok.map(|p| p.sensor_one_way.percentiles()),
+                reference_key: "compute+ping_pong_round_trip",
+                reference: pp_ok
+                    .map(|p| sum_floor(&b.compute.percentiles(), &p.round_trip.percentiles())),
             },
             Row {
                 key: "command_ipc",
@@ -117,11 +150,6 @@ impl Report {
         ];
         let bench_only = vec![
             ("compute", "compute", b.compute.percentiles()),
-            (
-                "sample_age",
-                "sample age at read",
-                b.sample_age.percentiles(),
-            ),
             (
                 "period_jitter",
                 "period jitter",
@@ -146,8 +174,8 @@ impl Report {
             plots.push(("raw iceoryx2 ping-pong round trip", p.round_trip.clone()));
         }
         plots.push((
-            "bench sensor IPC (frame sent to controller read)",
-            b.sensor_ipc.clone(),
+            "bench sample age at read (read instant − sample instant)",
+            b.sample_age.clone(),
         ));
         plots.push((
             "bench command IPC (command sent to plant pickup)",
@@ -180,6 +208,7 @@ impl Report {
             "bench": {
                 "cycles": s.cycles,
                 "overruns": s.deadline_misses,
+                "timing": s.timing,
                 "safe_stop": s.safe_stop,
                 "dropped_messages": s.dropped_messages,
                 "wake_lateness": b.wake_lateness.percentiles(),
@@ -266,9 +295,17 @@ impl Report {
             ));
         }
         let bench = &self.json["bench"];
+        let tc = &bench["timing"];
         t.push_str(&format!(
-            "cycles {}, deadline overruns {}",
-            bench["cycles"], bench["overruns"]
+            "cycles {}, deadline overruns {}; sensor to actuation from {} of {} commands; \
+             {} late commands, {} late reads, {} old-window reads",
+            bench["cycles"],
+            bench["overruns"],
+            tc["commands_applied"],
+            tc["commands_sent"],
+            tc["late_commands"],
+            tc["late_reads"],
+            tc["old_window_reads"]
         ));
         t
     }
@@ -341,6 +378,7 @@ impl SweepRow {
                 "cycles": s.cycles,
                 "expected_cycles": expected,
                 "overruns": s.deadline_misses,
+                "timing": s.timing,
                 "safe_stop": s.safe_stop,
                 "failures": b.failures,
                 "sustained": sustained,

@@ -236,7 +236,7 @@ cdr_message!(SensorFrame, topics::SENSOR, 0, {
     amp_status,
     board_flags,
     lvdt_code,
-    reserved,
+    read_flags,
 });
 
 cdr_message!(Command, topics::COMMAND, 1, {
@@ -255,6 +255,9 @@ cdr_message!(ControllerTelemetry, topics::CONTROLLER, 2, {
     deadline_ns,
     wake_lateness_ns,
     compute_ns,
+    command_sent_ns,
+    read_flags,
+    reserved,
     sample_age_ns,
     overruns,
     status,
@@ -399,7 +402,7 @@ pub(crate) mod tests {
         // Header (2) + listed fields.
         round_trip::<SensorFrame>(2 + 7);
         round_trip::<Command>(2 + 6);
-        round_trip::<ControllerTelemetry>(2 + 29);
+        round_trip::<ControllerTelemetry>(2 + 32);
         round_trip::<PlantTruth>(2 + 22);
     }
 
@@ -432,7 +435,7 @@ pub(crate) mod tests {
                 "uint32[2] amp_status",
                 "uint32 board_flags",
                 "int16 lvdt_code",
-                "uint16 reserved",
+                "uint16 read_flags",
             ]
         );
         assert_eq!(SensorFrame::SCHEMA_NAME, "msr_hil/msg/SensorFrame");
