@@ -10,7 +10,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 const EXIT_HELP: &str = "\
 Exit codes: 0 success; 1 the run ended badly (a child died or exited early, a safe stop,
-missing data) — the files are still finalised; 2 bad command line, scenario or input file.";
+missing data) — the files are still finalised; 2 bad command line, scenario or input file,
+or an --out folder that already holds files (without --force).";
 
 /// Hardware-in-the-loop bench for the Dupree et al. (2008) robot / mass–spring impact
 /// experiment: an emulated plant and a hard-real-time controller over iceoryx2, recorded
@@ -96,9 +97,15 @@ struct LatencyCli {
     /// Run the bench at 1, 2, 5, 10 and 20 kHz and report the highest rate without overruns.
     #[arg(long)]
     sweep: bool,
-    /// Output folder (default: runs/<UTC timestamp>-latency/).
+    /// Output folder [default: a new runs/<UTC timestamp>-latency/ in the current
+    /// directory, with -2, -3, ... appended if that name is taken]. An existing folder that
+    /// holds files is refused unless --force.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Write into an --out folder that already holds files (replacing the measurement in
+    /// it).
+    #[arg(long)]
+    force: bool,
     /// Built-in scenario or scenario .toml file.
     #[arg(long, default_value = "paper")]
     scenario: String,
@@ -286,12 +293,8 @@ fn main() -> ExitCode {
                 duration_s: l.duration.unwrap_or(if l.sweep { 60.0 } else { 10.0 }),
                 rate_hz: l.rate,
                 sweep: l.sweep,
-                out: l.out.unwrap_or_else(|| {
-                    PathBuf::from("runs").join(format!(
-                        "{}-latency",
-                        msr_hil::bench::timestamp::now_stamp()
-                    ))
-                }),
+                out: l.out,
+                force: l.force,
                 pings: l.pings.max(1),
             };
             match msr_hil::latency::run_latency(&args, &interrupt) {

@@ -212,3 +212,151 @@ fn lockstep_closed_loop_at_5_khz() {
 fn lockstep_closed_loop_at_10_khz() {
     lockstep_at(10_000);
 }
+
+/// The long options `msr-hil <cmd> --help` defines (its option lines, not its prose).
+fn defined_flags(cmd: &str) -> Vec<String> {
+    let o = run("msr-hil", &[cmd, "--help"]);
+    assert!(o.status.success(), "{}", text(&o));
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(str::trim_start)
+        .filter(|l| l.starts_with('-'))
+        .flat_map(|l| {
+            l.split_whitespace()
+                .take_while(|w| w.starts_with('-'))
+                .map(|w| w.trim_end_matches(',').to_string())
+                .collect::<Vec<_>>()
+        })
+        .filter(|w| w.starts_with("--"))
+        .collect()
+}
+
+/// The `--flags` a message names.
+fn named_flags(message: &str) -> Vec<String> {
+    message
+        .split(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
+        .filter(|w| w.starts_with("--") && w.len() > 2)
+        .map(str::to_string)
+        .collect()
+}
+
+/// `msr-hil latency` on its automatic folder, twice, in a second whose name is taken:
+/// like `msr-hil run`, each gets its own `-N` folder and the earlier ones are left alone.
+/// The taken names are made beforehand for every second the test can take.
+#[test]
+fn latency_folders_of_the_same_second_get_their_own_names() {
+    let dir = temp_dir("latency-auto-names");
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs();
+    let runs = dir.join("runs");
+    for s in now.saturating_sub(2)..now + 300 {
+        let d = runs.join(format!(
+            "{}-latency",
+            msr_hil::bench::timestamp::utc_stamp(s)
+        ));
+        std::fs::create_dir_all(d.join("bench")).unwrap();
+        std::fs::write(d.join("bench").join("run.mcap"), "earlier run").unwrap();
+    }
+    let mut folders = Vec::new();
+    for _ in 0..2 {
+        let o = std::process::Command::new(bin("msr-hil"))
+            .args(["latency", "--scenario", "pd-baseline", "--duration", "0.3"])
+            .args(["--pings", "200"])
+            .current_dir(&dir)
+            .stdin(std::process::Stdio::null())
+            .output()
+            .expect("msr-hil runs");
+        let t = text(&o);
+        // 1: the bench run went wrong on this noisy box, its files still written; 2
+        // (refused, e.g. a taken folder) is what this test is about.
+        assert!(matches!(o.status.code(), Some(0 | 1)), "{t}");
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        let folder = stdout
+            .lines()
+            .find_map(|l| l.strip_prefix("latency: output folder "))
+            .unwrap_or_else(|| panic!("no output folder line: {t}"))
+            .to_string();
+        assert!(folder.starts_with("runs/"), "{folder}");
+        let suffix = folder.rsplit('-').next().unwrap();
+        assert!(
+            suffix.parse::<u32>().is_ok_and(|n| n >= 2),
+            "a taken name gets a -N suffix: {folder}"
+        );
+        assert!(dir.join(&folder).join("latency.json").is_file(), "{t}");
+        folders.push(folder);
+    }
+    assert_ne!(folders[0], folders[1]);
+    for e in std::fs::read_dir(&runs).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.ends_with("-latency") {
+            assert_eq!(
+                std::fs::read_to_string(e.path().join("bench").join("run.mcap")).unwrap(),
+                "earlier run",
+                "{name} was overwritten"
+            );
+            assert!(!e.path().join("latency.json").exists(), "{name}");
+        }
+    }
+}
+
+/// `--out` on a folder that holds an earlier measurement is refused (exit 2), naming the
+/// folder and only flags `msr-hil latency` has, and nothing is written; `--force` writes
+/// over it.
+#[test]
+fn latency_out_on_a_folder_with_files_is_refused_naming_real_flags() {
+    let dir = temp_dir("latency-out-exists");
+    let out = dir.join("lat");
+    std::fs::create_dir_all(out.join("bench")).unwrap();
+    std::fs::write(out.join("bench").join("run.mcap"), "earlier run").unwrap();
+    std::fs::write(out.join("latency.json"), "{}").unwrap();
+    let args = |force: bool| {
+        let mut a = vec![
+            "latency",
+            "--scenario",
+            "pd-baseline",
+            "--duration",
+            "0.3",
+            "--pings",
+            "200",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if force {
+            a.push("--force");
+        }
+        a
+    };
+    let o = run("msr-hil", &args(false));
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(out.to_str().unwrap()), "{t}");
+    let defined = defined_flags("latency");
+    let named = named_flags(&err);
+    assert!(named.iter().any(|f| f == "--force"), "{t}");
+    for f in &named {
+        assert!(
+            defined.contains(f),
+            "the message names {f}, which `msr-hil latency` does not have ({defined:?}): {t}"
+        );
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("latency.json")).unwrap(),
+        "{}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("bench").join("run.mcap")).unwrap(),
+        "earlier run"
+    );
+    assert!(
+        !out.join("ping-pong-peer.log").exists(),
+        "nothing was written"
+    );
+    // --force writes over it.
+    let o = run("msr-hil", &args(true));
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", text(&o));
+    assert!(json(&out.join("latency.json"))["rate_hz"].is_number());
+    assert!(read_run(&out.join("bench").join("run.mcap")).is_ok());
+}

@@ -167,6 +167,28 @@ pub fn check_out_dir(dir: &Path, own: Option<&Path>, force: bool) -> anyhow::Res
     )
 }
 
+/// The output folder of a command that writes a run folder (`msr-hil run`, `faults`,
+/// `latency`), created: `out` when given, refused while it holds files (see
+/// [`check_out_dir`], whose `own` and `force` these are); else a new
+/// `runs/<UTC timestamp>-<name>` in the current directory, with `-2`, `-3`, ... appended
+/// when that name is taken ([`new_run_folder`]).
+pub fn out_folder(
+    out: Option<&Path>,
+    name: &str,
+    own: Option<&Path>,
+    force: bool,
+) -> anyhow::Result<PathBuf> {
+    match out {
+        Some(dir) => {
+            check_out_dir(dir, own, force)?;
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create the run folder {}", dir.display()))?;
+            Ok(dir.to_path_buf())
+        }
+        None => new_run_folder(Path::new(RUNS_DIR), &format!("{}-{name}", now_stamp())),
+    }
+}
+
 /// The file in the run folder with the wall-clock phases of the run.
 pub const TIMINGS_FILE: &str = "timings.json";
 
@@ -181,15 +203,12 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     let sc = resolve_scenario(args)?;
     let plant_bin = program("plant-daemon")?;
     let ctrl_bin = program("controller")?;
-    let out_dir = match &args.out {
-        Some(dir) => {
-            check_out_dir(dir, args.config.as_deref(), args.force)?;
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create the run folder {}", dir.display()))?;
-            dir.clone()
-        }
-        None => new_run_folder(Path::new(RUNS_DIR), &format!("{}-{}", now_stamp(), sc.name))?,
-    };
+    let out_dir = out_folder(
+        args.out.as_deref(),
+        &sc.name,
+        args.config.as_deref(),
+        args.force,
+    )?;
     let scenario_path = out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, sc.to_toml())
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;

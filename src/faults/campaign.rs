@@ -443,18 +443,7 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
                 .join(", ")
         );
     }
-    let out = match &cli.out {
-        Some(out) => {
-            crate::bench::run::check_out_dir(out, None, cli.force)?;
-            std::fs::create_dir_all(out)
-                .with_context(|| format!("cannot create {}", out.display()))?;
-            out.clone()
-        }
-        None => crate::bench::run::new_run_folder(
-            Path::new(crate::bench::run::RUNS_DIR),
-            &format!("{}-faults", crate::bench::timestamp::now_stamp()),
-        )?,
-    };
+    let out = crate::bench::run::out_folder(cli.out.as_deref(), "faults", None, cli.force)?;
     let mut rows = Vec::new();
     for e in &list {
         if interrupt.load(std::sync::atomic::Ordering::Relaxed) {

@@ -20,7 +20,7 @@ pub mod pingpong;
 pub mod report;
 
 use crate::analysis::summary::{Latencies, Summary};
-use crate::bench::run::{RunArgs, run};
+use crate::bench::run::{RunArgs, out_folder, run};
 use crate::mcap_io::reader::read_run;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
@@ -49,8 +49,13 @@ pub struct LatencyArgs {
     pub rate_hz: Option<f64>,
     /// Run the rate sweep instead of the single comparison.
     pub sweep: bool,
-    /// Output folder.
-    pub out: PathBuf,
+    /// Output folder (`None`: a new `runs/<UTC timestamp>-latency[-N]`, see
+    /// [`crate::bench::run::out_folder`]). Refused if it already holds files, unless
+    /// [`Self::force`].
+    pub out: Option<PathBuf>,
+    /// Write into `out` even when it already holds files (an earlier measurement's are
+    /// replaced).
+    pub force: bool,
     /// Ping-pong round trips.
     pub pings: u64,
 }
@@ -108,17 +113,25 @@ fn rt_of(events: &[Value], source: &str) -> Value {
         .unwrap_or(Value::Null)
 }
 
-/// Runs the bench once in realtime at `rate_hz` for `duration_s` into `dir`.
+/// Refuses a control rate the bench cannot be asked for.
+fn check_rate(rate_hz: f64) -> anyhow::Result<()> {
+    if !(rate_hz.is_finite() && (10.0..=20_000.0).contains(&rate_hz)) {
+        bail!("invalid value for `--rate`: {rate_hz}; allowed: 10 to 20000 Hz");
+    }
+    Ok(())
+}
+
+/// Runs the bench once in realtime at `rate_hz` for `duration_s` into `dir` (which may
+/// hold an earlier run only with `force`).
 pub fn bench_run(
     scenario: &str,
     rate_hz: f64,
     duration_s: f64,
     dir: &Path,
+    force: bool,
     interrupt: &AtomicBool,
 ) -> anyhow::Result<BenchLatency> {
-    if !(rate_hz.is_finite() && (10.0..=20_000.0).contains(&rate_hz)) {
-        bail!("invalid value for `--rate`: {rate_hz}; allowed: 10 to 20000 Hz");
-    }
+    check_rate(rate_hz)?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let (period, plant_period) = periods_for_rate(rate_hz);
     let overrides = dir.join("rate.toml");
@@ -133,6 +146,7 @@ pub fn bench_run(
         mode: Some(TimeMode::Realtime),
         duration: Some(duration_s),
         out: Some(dir.to_path_buf()),
+        force,
         ..Default::default()
     };
     let outcome = run(&args, interrupt)?;
@@ -204,10 +218,9 @@ pub fn rt_warnings(b: &BenchLatency) -> Vec<String> {
     w
 }
 
-/// Runs `msr-hil latency` (the comparison, or the sweep) and writes its outputs.
+/// Runs `msr-hil latency` (the comparison, or the sweep) and writes its outputs into the
+/// folder that [`crate::bench::run::out_folder`] chooses, as `msr-hil run` does.
 pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result<Value> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
     if !(args.duration_s.is_finite() && args.duration_s > 0.0 && args.duration_s <= 3600.0) {
         bail!(
             "invalid value for `--duration`: {}; allowed: (0, 3600] s",
@@ -215,10 +228,16 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
         );
     }
     let sc = Scenario::resolve(&args.scenario)?;
-    if args.sweep {
-        return sweep(args, interrupt);
-    }
     let rate = args.rate_hz.unwrap_or(sc.timing.control_rate_hz());
+    if !args.sweep {
+        check_rate(rate)?;
+    }
+    // Only now that the command line is known to be good, so a refused one leaves nothing.
+    let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
+    println!("latency: output folder {}", out.display());
+    if args.sweep {
+        return sweep(args, &out, interrupt);
+    }
     println!(
         "latency: bench in realtime at {rate} Hz for {} s ...",
         args.duration_s
@@ -227,7 +246,8 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
         &args.scenario,
         rate,
         args.duration_s,
-        &args.out.join("bench"),
+        &out.join("bench"),
+        args.force,
         interrupt,
     )?;
     let interval_us = (1e6 / rate).round() as u64;
@@ -241,25 +261,32 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     );
     let pp = pingpong::measure(
         args.pings,
-        &args.out.join("ping-pong-peer.log"),
+        &out.join("ping-pong-peer.log"),
         &sc.rt.plant,
         &sc.rt.controller,
     )
     .context("the raw iceoryx2 ping-pong failed");
     let rep = report::Report::new(args, rate, &bench, &cyc, &pp);
     rep.print();
-    rep.write(&args.out)
+    rep.write(&out)
 }
 
-fn sweep(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result<Value> {
+fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Result<Value> {
     let mut rows = Vec::new();
     for rate in SWEEP_RATES_HZ {
         if interrupt.load(std::sync::atomic::Ordering::Relaxed) {
             break;
         }
         println!("latency sweep: {rate} Hz for {} s ...", args.duration_s);
-        let dir = args.out.join(format!("sweep-{}hz", rate as u64));
-        let row = match bench_run(&args.scenario, rate, args.duration_s, &dir, interrupt) {
+        let dir = out.join(format!("sweep-{}hz", rate as u64));
+        let row = match bench_run(
+            &args.scenario,
+            rate,
+            args.duration_s,
+            &dir,
+            args.force,
+            interrupt,
+        ) {
             Ok(b) => report::SweepRow::of(&b, rt_warnings(&b)),
             Err(e) => report::SweepRow::failed(rate, msr_shared::errors::chain_text(e.as_ref())),
         };
@@ -267,7 +294,7 @@ fn sweep(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result<Value> {
     }
     let rep = report::SweepReport::new(args, rows);
     rep.print();
-    rep.write(&args.out)
+    rep.write(out)
 }
 
 #[cfg(test)]
