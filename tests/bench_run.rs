@@ -7,13 +7,6 @@ use common::*;
 use std::path::Path;
 use std::time::Duration;
 
-fn summary(dir: &Path) -> serde_json::Value {
-    let p = dir.join("summary.json");
-    let text =
-        std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()));
-    serde_json::from_str(&text).expect("summary.json is JSON")
-}
-
 fn f(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
         .as_f64()
@@ -23,20 +16,7 @@ fn f(v: &serde_json::Value, key: &str) -> f64 {
 fn run_lockstep(test: &str, scenario: &str) -> (std::path::PathBuf, std::process::Output) {
     let dir = temp_dir(test);
     let out = dir.join("run");
-    let o = run(
-        "msr-hil",
-        &[
-            "run",
-            "--scenario",
-            scenario,
-            "--mode",
-            "lockstep",
-            "--no-rt",
-            "--quiet",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let o = run_bench(&out, &["--scenario", scenario, "--mode", "lockstep"]);
     (out, o)
 }
 
@@ -82,8 +62,7 @@ fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
     );
 
     // Every cycle is in the file.
-    let rec =
-        msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap reads back");
+    let rec = recording(&out);
     assert_eq!(rec.controller.len(), 20_001);
     assert_eq!(rec.plant.len(), 20_001);
     assert_eq!(rec.sensor.len(), 20_001);
@@ -183,54 +162,16 @@ fn bad_scenario_file_is_refused_with_the_field_named() {
     assert!(text(&o).contains("paper-lossless"), "{}", text(&o));
 }
 
-fn pid_of(process: &str, instance: &str) -> Option<i32> {
-    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmd
-            .split(|b| *b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        if args.first().is_some_and(|a| a.ends_with(process)) && args.iter().any(|a| a == instance)
-        {
-            return Some(pid);
-        }
-    }
-    None
-}
-
 #[test]
 fn killed_controller_gives_a_clear_error_and_a_readable_file() {
     let dir = temp_dir("bench-kill");
     let out = dir.join("run");
     let inst = instance("kill");
-    let child = spawn(
-        "msr-hil",
-        &[
-            "run",
-            "--duration",
-            "6",
-            "--no-rt",
-            "--quiet",
-            "--instance",
-            &inst,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    let mut pid = None;
-    for _ in 0..200 {
-        pid = pid_of("controller", &inst);
-        if pid.is_some() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(25));
-    }
-    let pid = pid.expect("the controller never started");
+    let child = spawn_bench(&out, &["--duration", "6", "--instance", &inst]);
+    let pid = poll(Duration::from_secs(5), Duration::from_millis(25), || {
+        child_named(child.id(), "controller")
+    })
+    .expect("the controller never started");
     std::thread::sleep(Duration::from_millis(1500));
     // SAFETY: kill(2) on a pid we just found.
     unsafe { libc::kill(pid, libc::SIGKILL) };
@@ -241,8 +182,7 @@ fn killed_controller_gives_a_clear_error_and_a_readable_file() {
         t.contains("controller ended early: killed by signal 9 (SIGKILL)"),
         "{t}"
     );
-    let rec =
-        msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap is readable");
+    let rec = recording(&out);
     assert!(
         rec.controller.len() > 1000,
         "the cycles before the kill were recorded"
@@ -278,7 +218,7 @@ fn paper_lossless_keeps_bouncing() {
         "contact fraction over the last 2 s: {frac}"
     );
     assert!(f(&s, "em_peak_m") > 1e-3, "{s}");
-    let rec = msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap");
+    let rec = recording(&out);
     let t_end = rec.plant.last().unwrap().time_s;
     let last2: Vec<bool> = rec
         .plant
@@ -306,17 +246,9 @@ fn scenario_file_mode_and_duration_hold_unless_overridden() {
     )
     .unwrap();
     let go = |out: &Path, extra: &[&str]| {
-        let mut args = vec![
-            "run",
-            "--scenario",
-            p.to_str().unwrap(),
-            "--no-rt",
-            "--quiet",
-            "--out",
-            out.to_str().unwrap(),
-        ];
+        let mut args = vec!["--scenario", p.to_str().unwrap()];
         args.extend_from_slice(extra);
-        let o = run("msr-hil", &args);
+        let o = run_bench(out, &args);
         assert!(o.status.success(), "{}", text(&o));
         o
     };
@@ -330,7 +262,7 @@ fn scenario_file_mode_and_duration_hold_unless_overridden() {
         "{}",
         text(&o)
     );
-    let rec = msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap");
+    let rec = recording(&out);
     assert_eq!(
         rec.scenario.as_ref().map(|s| s.mode),
         Some(msr_shared::config::TimeMode::Lockstep)
@@ -358,23 +290,13 @@ fn out_on_a_folder_with_files_is_refused_without_force() {
     std::fs::create_dir_all(&out).unwrap();
     std::fs::write(out.join("notes.txt"), "mine").unwrap();
     let args = |force: bool| {
-        let mut a = vec![
-            "run",
-            "--mode",
-            "lockstep",
-            "--duration",
-            "0.5",
-            "--no-rt",
-            "--quiet",
-            "--out",
-            out.to_str().unwrap(),
-        ];
+        let mut a = vec!["--mode", "lockstep", "--duration", "0.5"];
         if force {
             a.push("--force");
         }
         a
     };
-    let o = run("msr-hil", &args(false));
+    let o = run_bench(&out, &args(false));
     let t = text(&o);
     assert_eq!(o.status.code(), Some(2), "{t}");
     let err = String::from_utf8_lossy(&o.stderr);
@@ -388,14 +310,14 @@ fn out_on_a_folder_with_files_is_refused_without_force() {
         "nothing was written: {t}"
     );
     // --force writes into it; then it holds a run, and that is refused in turn.
-    let o = run("msr-hil", &args(true));
+    let o = run_bench(&out, &args(true));
     assert!(o.status.success(), "{}", text(&o));
     assert!(out.join("run.mcap").is_file());
     assert_eq!(
         std::fs::read_to_string(out.join("notes.txt")).unwrap(),
         "mine"
     );
-    let o = run("msr-hil", &args(false));
+    let o = run_bench(&out, &args(false));
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("run.mcap"), "{}", text(&o));
 }
@@ -406,20 +328,14 @@ fn out_on_a_folder_with_files_is_refused_without_force() {
 #[test]
 fn automatic_run_folders_never_overwrite_an_earlier_run() {
     let dir = temp_dir("bench-auto-names");
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_secs();
     let runs = dir.join("runs");
-    for s in now.saturating_sub(2)..now + 300 {
-        let d = runs.join(format!("{}-paper", msr_hil::bench::timestamp::utc_stamp(s)));
-        std::fs::create_dir_all(&d).unwrap();
-        std::fs::write(d.join("marker"), "earlier run").unwrap();
-    }
+    take_folder_names(&runs, "paper", "marker", "earlier run");
     let mut folders = Vec::new();
     for _ in 0..2 {
-        let o = std::process::Command::new(bin("msr-hil"))
-            .args([
+        let o = run_in(
+            &dir,
+            "msr-hil",
+            &[
                 "run",
                 "--mode",
                 "lockstep",
@@ -427,41 +343,14 @@ fn automatic_run_folders_never_overwrite_an_earlier_run() {
                 "0.3",
                 "--no-rt",
                 "--quiet",
-            ])
-            .current_dir(&dir)
-            .stdin(std::process::Stdio::null())
-            .output()
-            .expect("msr-hil runs");
-        assert!(o.status.success(), "{}", text(&o));
-        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
-        let folder = stdout
-            .lines()
-            .find_map(|l| l.strip_prefix("run folder: "))
-            .unwrap_or_else(|| panic!("no run folder line: {stdout}"))
-            .to_string();
-        assert!(folder.starts_with("runs/"), "{folder}");
-        let suffix = folder.rsplit('-').next().unwrap();
-        assert!(
-            suffix.parse::<u32>().is_ok_and(|n| n >= 2),
-            "a taken name gets a -N suffix: {folder}"
+            ],
         );
+        assert!(o.status.success(), "{}", text(&o));
+        let folder = suffixed_folder(&o, "run folder: ");
         assert!(dir.join(&folder).join("run.mcap").is_file(), "{folder}");
         assert!(!dir.join(&folder).join("marker").exists(), "{folder}");
         folders.push(folder);
     }
     assert_ne!(folders[0], folders[1]);
-    for e in std::fs::read_dir(&runs).unwrap().flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if name.ends_with("-paper") {
-            assert_eq!(
-                std::fs::read_to_string(e.path().join("marker")).unwrap(),
-                "earlier run",
-                "{name}"
-            );
-            assert!(
-                !e.path().join("run.mcap").exists(),
-                "{name} was overwritten"
-            );
-        }
-    }
+    assert_taken_folders_kept(&runs, "paper", "marker", "earlier run", "run.mcap");
 }

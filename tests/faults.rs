@@ -9,7 +9,8 @@ mod common;
 use common::*;
 use msr_hil::run_data::RunData;
 use msr_shared::wire::{ControllerStatus, amp};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
+use std::time::Duration;
 
 /// Runs the paper scenario with `faults` (TOML) in `mode` for `duration` s.
 fn run_with(
@@ -22,34 +23,20 @@ fn run_with(
     let cfg = dir.join("faults.toml");
     std::fs::write(&cfg, faults).unwrap();
     let out = dir.join("run");
-    let o = run(
-        "msr-hil",
+    let o = run_bench(
+        &out,
         &[
-            "run",
             "--scenario",
             "paper",
             "--mode",
             mode,
             "--duration",
             duration,
-            "--no-rt",
-            "--quiet",
             "--config",
             cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
         ],
     );
     (out, o)
-}
-
-fn read(out: &Path) -> RunData {
-    msr_hil::mcap_io::reader::read_run(&out.join("run.mcap")).expect("run.mcap reads back")
-}
-
-fn summary(out: &Path) -> serde_json::Value {
-    let t = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
-    serde_json::from_str(&t).unwrap()
 }
 
 /// Plant time of the first fault event in `state`, and the event.
@@ -85,7 +72,7 @@ fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
         "a safe stop is a failed run:\n{}",
         text(&o)
     );
-    let run = read(&out);
+    let run = recording(&out);
     let on = fault_event(&run, "active").expect("activation event recorded");
     assert_eq!(on["fault"], "resolver-stuck");
     assert_eq!(on["source"], "plant-daemon");
@@ -113,7 +100,7 @@ fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
         "1.5",
         &format!("[[faults]]\nkind = \"lvdt-open\"\n{LOCKSTEP_AT_CONTACT}"),
     );
-    let run = read(&out);
+    let run = recording(&out);
     let t_on = fault_event(&run, "active").unwrap()["plant_time_s"]
         .as_f64()
         .unwrap();
@@ -138,7 +125,7 @@ fn an_amplifier_trip_is_seen_in_the_status_bits_and_stops_the_controller() {
         "[[faults]]\nkind = \"amp-trip\"\njoint = 2\nstart = \"contact-force\"\nforce_n = 50\n",
     );
     assert_eq!(o.status.code(), Some(1));
-    let run = read(&out);
+    let run = recording(&out);
     let on = fault_event(&run, "active").expect("activation");
     let k_on = (on["plant_time_s"].as_f64().unwrap() / 0.5e-3).round() as u64;
     // The first frame with the trip bits, on joint 2 only.
@@ -177,7 +164,7 @@ fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
         "[[faults]]\nkind = \"sensor-drop\"\nstart = 0.5\nduration_s = 1.0\n",
     );
     assert_eq!(o.status.code(), Some(1));
-    let run = read(&out);
+    let run = recording(&out);
     let (_, status) = safe_stop(&run).expect("safe stop");
     assert_eq!(status, ControllerStatus::StaleSensor);
     let stop = run
@@ -200,7 +187,7 @@ fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
         "1.5",
         "[[faults]]\nkind = \"sensor-duplicate\"\nstart = 0.8\nduration_s = 0.5\n",
     );
-    let run = read(&out);
+    let run = recording(&out);
     assert!(fault_event(&run, "active").is_some());
     assert!(safe_stop(&run).is_none(), "{}", text(&o));
     assert!(summary(&out)["safe_stop"].is_null());
@@ -223,7 +210,7 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
         "{}",
         text(&o)
     );
-    let run = read(&out);
+    let run = recording(&out);
     let kill = fault_event(&run, "active").expect("kill event");
     assert_eq!(kill["source"], "bench");
     let wd = run
@@ -278,7 +265,7 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
         log.contains("SAFE STOP") && log.contains("the plant vanished"),
         "{log}"
     );
-    let run = read(&out);
+    let run = recording(&out);
     let stop = run
         .events
         .iter()
@@ -301,7 +288,7 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
         "2.0",
         "[[faults]]\nkind = \"controller-stall\"\nstart = 0.6\nduration_s = 0.5\n",
     );
-    let run = read(&out);
+    let run = recording(&out);
     assert!(fault_event(&run, "cleared").is_some(), "SIGCONT recorded");
     assert!(run.events.iter().any(|e| e["kind"] == "watchdog"));
     let (_, status) = safe_stop(&run).expect("safe stop after the stall");
@@ -319,7 +306,7 @@ fn timing_faults_overruns_are_counted_and_the_loop_keeps_running() {
         "2.0",
         "[[faults]]\nkind = \"compute-overrun\"\nus = 700\nstart = 0.8\nduration_s = 0.5\n",
     );
-    let run = read(&out);
+    let run = recording(&out);
     let on = fault_event(&run, "active").expect("activation");
     assert_eq!(on["fault"], "compute-overrun");
     assert!(fault_event(&run, "cleared").is_some());
@@ -342,28 +329,22 @@ fn live_injection_into_a_running_bench_is_applied_and_recorded() {
     let dir = temp_dir("fault-live");
     let out = dir.join("run");
     let inst = instance("live");
-    let mut bench = spawn(
-        "msr-hil",
+    let mut bench = spawn_bench(
+        &out,
         &[
-            "run",
             "--scenario",
             "paper",
             "--mode",
             "realtime",
             "--duration",
             "2.5",
-            "--no-rt",
-            "--quiet",
             "--instance",
             &inst,
-            "--out",
-            out.to_str().unwrap(),
         ],
     );
     // Retry until the plant listens (the CLI fails while nobody subscribes).
-    let t0 = std::time::Instant::now();
-    let sent = loop {
-        std::thread::sleep(std::time::Duration::from_millis(200));
+    let sent = poll(Duration::from_secs(2), Duration::ZERO, || {
+        std::thread::sleep(Duration::from_millis(200));
         let o = run(
             "msr-hil",
             &[
@@ -376,17 +357,12 @@ fn live_injection_into_a_running_bench_is_applied_and_recorded() {
                 "0.2",
             ],
         );
-        if o.status.success() {
-            break true;
-        }
-        if t0.elapsed() > std::time::Duration::from_secs(2) {
-            break false;
-        }
-    };
+        o.status.success().then_some(())
+    });
     let st = bench.wait().unwrap();
-    assert!(sent, "msr-hil fault never reached the bench");
+    assert!(sent.is_some(), "msr-hil fault never reached the bench");
     assert_eq!(st.code(), Some(1), "the safe stop makes the run fail");
-    let data = read(&out);
+    let data = recording(&out);
     let on = fault_event(&data, "active").expect("live activation recorded");
     assert_eq!(on["live"], true);
     assert_eq!(on["fault"], "lvdt-open");

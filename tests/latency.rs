@@ -5,15 +5,7 @@
 mod common;
 
 use common::*;
-use msr_hil::mcap_io::reader::read_run;
 use serde_json::Value;
-use std::path::Path;
-
-fn json(path: &Path) -> Value {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
-    serde_json::from_str(&text).expect("valid JSON")
-}
 
 fn ordered(p: &Value, what: &str) {
     let g = |k: &str| {
@@ -60,7 +52,7 @@ fn latency_command_measures_bench_os_and_ipc() {
     ] {
         assert!(t.contains(row), "table lacks {row:?}:\n{t}");
     }
-    let j = json(&out.join("latency.json"));
+    let j = json_file(&out.join("latency.json"));
     for k in [
         "machine",
         "rate_hz",
@@ -117,7 +109,7 @@ fn latency_command_measures_bench_os_and_ipc() {
     assert_eq!(j["comparison"].as_array().map(Vec::len), Some(4));
 
     // The histograms count every recorded cycle, and the stamps are monotonic.
-    let run = read_run(&out.join("bench").join("run.mcap")).expect("run.mcap");
+    let run = recording(&out.join("bench"));
     assert_eq!(
         b["wake_lateness"]["count"].as_u64(),
         Some(run.controller.len() as u64)
@@ -169,24 +161,19 @@ fn lockstep_at(rate_hz: u32) {
     )
     .unwrap();
     let out = dir.join("run");
-    let o = run(
-        "msr-hil",
+    let o = run_bench(
+        &out,
         &[
-            "run",
             "--mode",
             "lockstep",
-            "--no-rt",
-            "--quiet",
             "--duration",
             "1",
             "--config",
             cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
         ],
     );
     assert!(o.status.success(), "{rate_hz} Hz: {}", text(&o));
-    let s = json(&out.join("summary.json"));
+    let s = summary(&out);
     assert_eq!(s["control_rate_hz"].as_f64(), Some(rate_hz as f64));
     assert_eq!(s["safe_stop"], Value::Null, "{s}");
     assert_eq!(s["dropped_messages"], 0);
@@ -240,65 +227,44 @@ fn named_flags(message: &str) -> Vec<String> {
         .collect()
 }
 
+/// A short `msr-hil latency` (about 3 s, cyclictest's second included).
+const SHORT_LATENCY: [&str; 7] = [
+    "latency",
+    "--scenario",
+    "pd-baseline",
+    "--duration",
+    "0.3",
+    "--pings",
+    "200",
+];
+
 /// `msr-hil latency` on its automatic folder, twice, in a second whose name is taken:
 /// like `msr-hil run`, each gets its own `-N` folder and the earlier ones are left alone.
 /// The taken names are made beforehand for every second the test can take.
 #[test]
 fn latency_folders_of_the_same_second_get_their_own_names() {
     let dir = temp_dir("latency-auto-names");
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_secs();
     let runs = dir.join("runs");
-    for s in now.saturating_sub(2)..now + 300 {
-        let d = runs.join(format!(
-            "{}-latency",
-            msr_hil::bench::timestamp::utc_stamp(s)
-        ));
-        std::fs::create_dir_all(d.join("bench")).unwrap();
-        std::fs::write(d.join("bench").join("run.mcap"), "earlier run").unwrap();
-    }
+    take_folder_names(&runs, "latency", "bench/run.mcap", "earlier run");
     let mut folders = Vec::new();
     for _ in 0..2 {
-        let o = std::process::Command::new(bin("msr-hil"))
-            .args(["latency", "--scenario", "pd-baseline", "--duration", "0.3"])
-            .args(["--pings", "200"])
-            .current_dir(&dir)
-            .stdin(std::process::Stdio::null())
-            .output()
-            .expect("msr-hil runs");
+        let o = run_in(&dir, "msr-hil", &SHORT_LATENCY);
         let t = text(&o);
         // 1: the bench run went wrong on this noisy box, its files still written; 2
         // (refused, e.g. a taken folder) is what this test is about.
         assert!(matches!(o.status.code(), Some(0 | 1)), "{t}");
-        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
-        let folder = stdout
-            .lines()
-            .find_map(|l| l.strip_prefix("latency: output folder "))
-            .unwrap_or_else(|| panic!("no output folder line: {t}"))
-            .to_string();
-        assert!(folder.starts_with("runs/"), "{folder}");
-        let suffix = folder.rsplit('-').next().unwrap();
-        assert!(
-            suffix.parse::<u32>().is_ok_and(|n| n >= 2),
-            "a taken name gets a -N suffix: {folder}"
-        );
+        let folder = suffixed_folder(&o, "latency: output folder ");
         assert!(dir.join(&folder).join("latency.json").is_file(), "{t}");
         folders.push(folder);
     }
     assert_ne!(folders[0], folders[1]);
-    for e in std::fs::read_dir(&runs).unwrap().flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if name.ends_with("-latency") {
-            assert_eq!(
-                std::fs::read_to_string(e.path().join("bench").join("run.mcap")).unwrap(),
-                "earlier run",
-                "{name} was overwritten"
-            );
-            assert!(!e.path().join("latency.json").exists(), "{name}");
-        }
-    }
+    assert_taken_folders_kept(
+        &runs,
+        "latency",
+        "bench/run.mcap",
+        "earlier run",
+        "latency.json",
+    );
 }
 
 /// `--out` on a folder that holds an earlier measurement is refused (exit 2), naming the
@@ -312,17 +278,8 @@ fn latency_out_on_a_folder_with_files_is_refused_naming_real_flags() {
     std::fs::write(out.join("bench").join("run.mcap"), "earlier run").unwrap();
     std::fs::write(out.join("latency.json"), "{}").unwrap();
     let args = |force: bool| {
-        let mut a = vec![
-            "latency",
-            "--scenario",
-            "pd-baseline",
-            "--duration",
-            "0.3",
-            "--pings",
-            "200",
-            "--out",
-            out.to_str().unwrap(),
-        ];
+        let mut a = SHORT_LATENCY.to_vec();
+        a.extend(["--out", out.to_str().unwrap()]);
         if force {
             a.push("--force");
         }
@@ -357,6 +314,6 @@ fn latency_out_on_a_folder_with_files_is_refused_naming_real_flags() {
     // --force writes over it.
     let o = run("msr-hil", &args(true));
     assert!(matches!(o.status.code(), Some(0 | 1)), "{}", text(&o));
-    assert!(json(&out.join("latency.json"))["rate_hz"].is_number());
-    assert!(read_run(&out.join("bench").join("run.mcap")).is_ok());
+    assert!(json_file(&out.join("latency.json"))["rate_hz"].is_number());
+    assert!(!recording(&out.join("bench")).controller.is_empty());
 }

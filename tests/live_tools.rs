@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{instance, run, spawn, temp_dir, wait_timeout};
+use common::{instance, recording, run, run_bench, spawn, spawn_bench, temp_dir, wait_timeout};
 use msr_hil::mcap_io::reader::read_run;
 use msr_hil::mcap_io::schemas::CdrMessage;
 use msr_shared::wire::ControllerTelemetry;
@@ -26,6 +26,15 @@ fn tune(inst: &str, args: &[&str]) -> (i32, String, String) {
     let o = run("msr-hil", &a);
     let (out, err) = text(&o);
     (o.status.code().unwrap_or(-1), out, err)
+}
+
+/// The cycle of a `tune set` answer's `applied at cycle N`.
+fn applied_cycle(set_out: &str) -> u64 {
+    set_out
+        .lines()
+        .find_map(|l| l.strip_prefix("applied at cycle "))
+        .and_then(|c| c.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no ack cycle in {set_out}"))
 }
 
 fn value_of(get_out: &str, name: &str) -> f64 {
@@ -176,22 +185,17 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     let dir = temp_dir("tune");
     let out = dir.join("run");
     let port = free_port();
-    let (out_s, port_s) = (out.display().to_string(), port.to_string());
+    let port_s = port.to_string();
     // A long lockstep run, stopped with Ctrl-C once the checks are done.
-    let bench = spawn(
-        "msr-hil",
+    let bench = spawn_bench(
+        &out,
         &[
-            "run",
             "--mode",
             "lockstep",
-            "--no-rt",
-            "--quiet",
             "--duration",
             "600",
             "--instance",
             &inst,
-            "--out",
-            &out_s,
             "--live",
             &port_s,
         ],
@@ -219,11 +223,7 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
 
     let (code, got, err) = tune(&inst, &["set", "k3=300,170"]);
     assert_eq!(code, 0, "{got}{err}");
-    let cycle: u64 = got
-        .lines()
-        .find_map(|l| l.strip_prefix("applied at cycle "))
-        .and_then(|c| c.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no ack cycle in {got}"));
+    let cycle = applied_cycle(&got);
     assert!(cycle > 0);
     assert_eq!(value_of(&got, "k3[0]"), 300.0);
 
@@ -291,7 +291,7 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
 
     // Both changes are events in run.mcap, at the acknowledged cycle.
     let mcap = out.join("run.mcap");
-    let data = read_run(&mcap).expect("run.mcap");
+    let data = recording(&out);
     let tunings = tuning_events(&data);
     assert_eq!(tunings.len(), 2, "{tunings:?}");
     assert_eq!(tunings[0]["cycle"].as_u64(), Some(cycle));
@@ -324,21 +324,9 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
 }
 
 fn lockstep_run(inst: &str, out: &std::path::Path) {
-    let o = run(
-        "msr-hil",
-        &[
-            "run",
-            "--mode",
-            "lockstep",
-            "--no-rt",
-            "--quiet",
-            "--duration",
-            "3",
-            "--instance",
-            inst,
-            "--out",
-            &out.display().to_string(),
-        ],
+    let o = run_bench(
+        out,
+        &["--mode", "lockstep", "--duration", "3", "--instance", inst],
     );
     let (a, b) = text(&o);
     assert!(o.status.success(), "{a}\n{b}");
@@ -350,8 +338,8 @@ fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
     let (a_dir, b_dir) = (dir.join("a"), dir.join("b"));
     lockstep_run(&instance("rep-a"), &a_dir);
     lockstep_run(&instance("rep-b"), &b_dir);
-    let a = read_run(&a_dir.join("run.mcap")).expect("a");
-    let b = read_run(&b_dir.join("run.mcap")).expect("b");
+    let a = recording(&a_dir);
+    let b = recording(&b_dir);
     assert_eq!(a.controller.len(), 6001);
     // Every numeric field of every message on every numeric topic, except the *_ns stamps.
     assert_eq!(msr_hil::replay::compare_runs(&a, &b), None);
@@ -413,30 +401,13 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
     let inst = instance("tune-rt");
     let dir = temp_dir("tune-rt");
     let out = dir.join("run");
-    let out_s = out.display().to_string();
-    let bench = spawn(
-        "msr-hil",
-        &[
-            "run",
-            "--mode",
-            "realtime",
-            "--no-rt",
-            "--quiet",
-            "--duration",
-            "4",
-            "--instance",
-            &inst,
-            "--out",
-            &out_s,
-        ],
+    let bench = spawn_bench(
+        &out,
+        &["--mode", "realtime", "--duration", "4", "--instance", &inst],
     );
     let (code, got, err) = tune(&inst, &["set", "k2=0.7", "limit=50,12"]);
     assert_eq!(code, 0, "{got}{err}");
-    let cycle: u64 = got
-        .lines()
-        .find_map(|l| l.strip_prefix("applied at cycle "))
-        .and_then(|c| c.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no ack cycle in {got}"));
+    let cycle = applied_cycle(&got);
     let (code, got, err) = tune(&inst, &["set", "limit=50,21"]);
     assert_eq!(
         code, 1,
@@ -445,8 +416,7 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
     let b = wait_timeout(bench, Duration::from_secs(60));
     let (bout, berr) = text(&b);
     assert!(bout.contains("run folder"), "{bout}\n{berr}");
-    let mcap = out.join("run.mcap");
-    let data = read_run(&mcap).expect("run.mcap");
+    let data = recording(&out);
     let ev = tuning_events(&data);
     assert_eq!(ev.len(), 1, "{ev:?}");
     assert_eq!(ev[0]["cycle"].as_u64(), Some(cycle));

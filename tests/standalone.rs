@@ -16,22 +16,22 @@ fn msr_hil_alone_runs_plant_and_controller_as_separate_processes() {
     assert!(!dir.join("plant-daemon").exists() && !dir.join("controller").exists());
     let out = dir.join("run");
     let inst = common::instance("standalone");
-    let o = Command::new(&exe)
-        .args([
-            "run",
+    let o = common::bench_command(
+        &exe,
+        &out,
+        &[
             "--mode",
             "lockstep",
-            "--no-rt",
-            "--quiet",
             "--duration",
             "0.5",
-        ])
-        .args(["--instance", &inst, "--out"])
-        .arg(&out)
-        .env_remove("MSR_HIL_BIN_DIR")
-        .current_dir(&dir)
-        .output()
-        .expect("run msr-hil");
+            "--instance",
+            &inst,
+        ],
+    )
+    .env_remove("MSR_HIL_BIN_DIR")
+    .current_dir(&dir)
+    .output()
+    .expect("run msr-hil");
     assert!(
         o.status.success(),
         "msr-hil run failed: {}",
@@ -49,7 +49,7 @@ fn msr_hil_alone_runs_plant_and_controller_as_separate_processes() {
         ctrl.contains("stopped after 1001 cycles (end of run)"),
         "{ctrl}"
     );
-    let run = msr_hil::mcap_io::read_run(&out.join("run.mcap")).expect("read run.mcap");
+    let run = common::recording(&out);
     let pids: Vec<u64> = run
         .events
         .iter()

@@ -1,7 +1,7 @@
 //! Helpers shared by the cross-process integration tests.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -52,11 +52,45 @@ pub fn spawn(name: &str, args: &[&str]) -> Child {
 
 /// Runs a binary to completion.
 pub fn run(name: &str, args: &[&str]) -> Output {
+    run_in(Path::new("."), name, args)
+}
+
+/// Runs a binary to completion in the folder `dir` (its current directory).
+pub fn run_in(dir: &Path, name: &str, args: &[&str]) -> Output {
     Command::new(bin(name))
         .args(args)
+        .current_dir(dir)
         .stdin(Stdio::null())
         .output()
         .unwrap_or_else(|e| panic!("cannot run {name}: {e}"))
+}
+
+/// `exe run --no-rt --quiet --out OUT` and the `extra` options (`--mode`, `--duration`,
+/// `--instance`, ...): the tests' bench, without real-time settings or progress bar.
+/// `exe` is the msr-hil binary ([`bin`]) unless a test runs a copy of its own.
+pub fn bench_command(exe: &Path, out: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(exe);
+    c.args(["run", "--no-rt", "--quiet", "--out"])
+        .arg(out)
+        .args(extra)
+        .stdin(Stdio::null());
+    c
+}
+
+/// Runs the tests' bench ([`bench_command`]) into `out` to completion.
+pub fn run_bench(out: &Path, extra: &[&str]) -> Output {
+    bench_command(&bin("msr-hil"), out, extra)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run msr-hil: {e}"))
+}
+
+/// Starts the tests' bench ([`bench_command`]) into `out`, its output captured.
+pub fn spawn_bench(out: &Path, extra: &[&str]) -> Child {
+    bench_command(&bin("msr-hil"), out, extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start msr-hil: {e}"))
 }
 
 /// Waits for a child with a timeout, killing it if it overstays.
@@ -78,6 +112,143 @@ pub fn wait_timeout(child: Child, timeout: Duration) -> Output {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Calls `f` until it gives a value, sleeping `every` between calls; `None` once `timeout`
+/// has passed without one.
+pub fn poll<T>(timeout: Duration, every: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if start.elapsed() > timeout {
+            return None;
+        }
+        std::thread::sleep(every);
+    }
+}
+
+/// The child pids of `pid` (its main thread's children: the bench spawns from there).
+pub fn children_of(pid: u32) -> Vec<i32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+/// The executable name of `pid` (`/proc/<pid>/comm`), if it still runs.
+pub fn comm(pid: i32) -> Option<String> {
+    std::fs::read_to_string(format!("/proc/{pid}/comm"))
+        .ok()
+        .map(|s| s.trim().to_string())
+}
+
+/// The child of `pid` named `name` (`plant-daemon`, `controller`: the bench's children
+/// name their processes), if it runs.
+pub fn child_named(pid: u32, name: &str) -> Option<i32> {
+    children_of(pid)
+        .into_iter()
+        .find(|&p| comm(p).as_deref() == Some(name))
+}
+
+/// Whether `pid` is gone (or a zombie: it has exited and waits for its reaper).
+pub fn exited(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        // "pid (comm) S ...": the state follows the last ')'.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|state| state == "Z" || state == "X"),
+    }
+}
+
+/// Kills the processes left behind if a test fails half-way.
+pub struct Reap(pub Vec<i32>);
+
+impl Drop for Reap {
+    fn drop(&mut self) {
+        for &pid in &self.0 {
+            if !exited(pid) {
+                // SAFETY: kill(2) on a pid the test found among its bench's children.
+                unsafe { libc::kill(pid, libc::SIGKILL) };
+            }
+        }
+    }
+}
+
+/// A JSON file, parsed.
+pub fn json_file(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{} is not JSON: {e}", path.display()))
+}
+
+/// The `summary.json` of the run folder `dir`.
+pub fn summary(dir: &Path) -> serde_json::Value {
+    json_file(&dir.join("summary.json"))
+}
+
+/// The `run.mcap` of the run folder `dir`, read back.
+pub fn recording(dir: &Path) -> msr_hil::run_data::RunData {
+    let p = dir.join("run.mcap");
+    msr_hil::mcap_io::reader::read_run(&p)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()))
+}
+
+/// Takes the automatic folder names `runs/<UTC timestamp>-<name>` for every second from
+/// 2 s ago to 5 min ahead, each holding `file` with `marker` in it: a command started in
+/// any of those seconds finds its name taken, whatever the test's timing.
+pub fn take_folder_names(runs: &Path, name: &str, file: &str, marker: &str) {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs();
+    for s in now.saturating_sub(2)..now + 300 {
+        let d = runs.join(format!(
+            "{}-{name}",
+            msr_hil::bench::timestamp::utc_stamp(s)
+        ));
+        let f = d.join(file);
+        std::fs::create_dir_all(f.parent().unwrap()).unwrap();
+        std::fs::write(f, marker).unwrap();
+    }
+}
+
+/// Checks that every name [`take_folder_names`] took still holds `file` with `marker` and
+/// got no `output` (the file the command under test writes): nothing was overwritten.
+pub fn assert_taken_folders_kept(runs: &Path, name: &str, file: &str, marker: &str, output: &str) {
+    for e in std::fs::read_dir(runs).unwrap().flatten() {
+        let folder = e.file_name().to_string_lossy().into_owned();
+        if folder.ends_with(&format!("-{name}")) {
+            assert_eq!(
+                std::fs::read_to_string(e.path().join(file)).unwrap(),
+                marker,
+                "{folder} was overwritten"
+            );
+            assert!(!e.path().join(output).exists(), "{folder} was overwritten");
+        }
+    }
+}
+
+/// The folder a command printed after `prefix` (`run folder: `), checked to be an
+/// automatic one under `runs/` whose taken name got a `-N` suffix (N ≥ 2).
+pub fn suffixed_folder(o: &Output, prefix: &str) -> String {
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let folder = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix(prefix))
+        .unwrap_or_else(|| panic!("no {prefix:?} line: {}", text(o)))
+        .to_string();
+    assert!(folder.starts_with("runs/"), "{folder}");
+    let suffix = folder.rsplit('-').next().unwrap();
+    assert!(
+        suffix.parse::<u32>().is_ok_and(|n| n >= 2),
+        "a taken name gets a -N suffix: {folder}"
+    );
+    folder
 }
 
 /// Text of an output (exit status, stdout, stderr) for assertions and messages.
