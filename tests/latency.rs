@@ -5,15 +5,7 @@
 mod common;
 
 use common::*;
-use msr_hil::mcap_io::reader::read_run;
 use serde_json::Value;
-use std::path::Path;
-
-fn json(path: &Path) -> Value {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
-    serde_json::from_str(&text).expect("valid JSON")
-}
 
 fn ordered(p: &Value, what: &str) {
     let g = |k: &str| {
@@ -60,7 +52,7 @@ fn latency_command_measures_bench_os_and_ipc() {
     ] {
         assert!(t.contains(row), "table lacks {row:?}:\n{t}");
     }
-    let j = json(&out.join("latency.json"));
+    let j = json_file(&out.join("latency.json"));
     for k in [
         "machine",
         "rate_hz",
@@ -141,7 +133,7 @@ fn latency_command_measures_bench_os_and_ipc() {
     assert!(t.contains("sensor to actuation from"), "{t}");
 
     // The histograms count every recorded cycle, and the stamps are monotonic.
-    let run = read_run(&out.join("bench").join("run.mcap")).expect("run.mcap");
+    let run = recording(&out.join("bench"));
     assert_eq!(
         b["wake_lateness"]["count"].as_u64(),
         Some(run.controller.len() as u64)
@@ -193,24 +185,19 @@ fn lockstep_at(rate_hz: u32) {
     )
     .unwrap();
     let out = dir.join("run");
-    let o = run(
-        "msr-hil",
+    let o = run_bench(
+        &out,
         &[
-            "run",
             "--mode",
             "lockstep",
-            "--no-rt",
-            "--quiet",
             "--duration",
             "1",
             "--config",
             cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
         ],
     );
     assert!(o.status.success(), "{rate_hz} Hz: {}", text(&o));
-    let s = json(&out.join("summary.json"));
+    let s = summary(&out);
     assert_eq!(s["control_rate_hz"].as_f64(), Some(rate_hz as f64));
     assert_eq!(s["safe_stop"], Value::Null, "{s}");
     assert_eq!(s["dropped_messages"], 0);
@@ -235,4 +222,122 @@ fn lockstep_closed_loop_at_5_khz() {
 #[test]
 fn lockstep_closed_loop_at_10_khz() {
     lockstep_at(10_000);
+}
+
+/// The long options `msr-hil <cmd> --help` defines (its option lines, not its prose).
+fn defined_flags(cmd: &str) -> Vec<String> {
+    let o = run("msr-hil", &[cmd, "--help"]);
+    assert!(o.status.success(), "{}", text(&o));
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(str::trim_start)
+        .filter(|l| l.starts_with('-'))
+        .flat_map(|l| {
+            l.split_whitespace()
+                .take_while(|w| w.starts_with('-'))
+                .map(|w| w.trim_end_matches(',').to_string())
+                .collect::<Vec<_>>()
+        })
+        .filter(|w| w.starts_with("--"))
+        .collect()
+}
+
+/// The `--flags` a message names.
+fn named_flags(message: &str) -> Vec<String> {
+    message
+        .split(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
+        .filter(|w| w.starts_with("--") && w.len() > 2)
+        .map(str::to_string)
+        .collect()
+}
+
+/// A short `msr-hil latency` (about 3 s, cyclictest's second included).
+const SHORT_LATENCY: [&str; 7] = [
+    "latency",
+    "--scenario",
+    "pd-baseline",
+    "--duration",
+    "0.3",
+    "--pings",
+    "200",
+];
+
+/// `msr-hil latency` on its automatic folder, twice, in a second whose name is taken:
+/// like `msr-hil run`, each gets its own `-N` folder and the earlier ones are left alone.
+/// The taken names are made beforehand for every second the test can take.
+#[test]
+fn latency_folders_of_the_same_second_get_their_own_names() {
+    let dir = temp_dir("latency-auto-names");
+    let runs = dir.join("runs");
+    take_folder_names(&runs, "latency", "bench/run.mcap", "earlier run");
+    let mut folders = Vec::new();
+    for _ in 0..2 {
+        let o = run_in(&dir, "msr-hil", &SHORT_LATENCY);
+        let t = text(&o);
+        // 1: the bench run went wrong on this noisy box, its files still written; 2
+        // (refused, e.g. a taken folder) is what this test is about.
+        assert!(matches!(o.status.code(), Some(0 | 1)), "{t}");
+        let folder = suffixed_folder(&o, "latency: output folder ");
+        assert!(dir.join(&folder).join("latency.json").is_file(), "{t}");
+        folders.push(folder);
+    }
+    assert_ne!(folders[0], folders[1]);
+    assert_taken_folders_kept(
+        &runs,
+        "latency",
+        "bench/run.mcap",
+        "earlier run",
+        "latency.json",
+    );
+}
+
+/// `--out` on a folder that holds an earlier measurement is refused (exit 2), naming the
+/// folder and only flags `msr-hil latency` has, and nothing is written; `--force` writes
+/// over it.
+#[test]
+fn latency_out_on_a_folder_with_files_is_refused_naming_real_flags() {
+    let dir = temp_dir("latency-out-exists");
+    let out = dir.join("lat");
+    std::fs::create_dir_all(out.join("bench")).unwrap();
+    std::fs::write(out.join("bench").join("run.mcap"), "earlier run").unwrap();
+    std::fs::write(out.join("latency.json"), "{}").unwrap();
+    let args = |force: bool| {
+        let mut a = SHORT_LATENCY.to_vec();
+        a.extend(["--out", out.to_str().unwrap()]);
+        if force {
+            a.push("--force");
+        }
+        a
+    };
+    let o = run("msr-hil", &args(false));
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(out.to_str().unwrap()), "{t}");
+    let defined = defined_flags("latency");
+    let named = named_flags(&err);
+    assert!(named.iter().any(|f| f == "--force"), "{t}");
+    for f in &named {
+        assert!(
+            defined.contains(f),
+            "the message names {f}, which `msr-hil latency` does not have ({defined:?}): {t}"
+        );
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("latency.json")).unwrap(),
+        "{}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("bench").join("run.mcap")).unwrap(),
+        "earlier run"
+    );
+    assert!(
+        !out.join("ping-pong-peer.log").exists(),
+        "nothing was written"
+    );
+    // --force writes over it.
+    let o = run("msr-hil", &args(true));
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", text(&o));
+    assert!(json_file(&out.join("latency.json"))["rate_hz"].is_number());
+    assert!(!recording(&out.join("bench")).controller.is_empty());
 }
