@@ -3,6 +3,10 @@
 //! * `law_step`: one step of the adaptive law on measurements taken in contact from a
 //!   closed-loop run of the pure model (real time per step: the control period, 500 µs);
 //! * `plant_substep`: one RK4 substep of the plant model in contact (real time: 50 µs);
+//! * `register_window`: the realtime plant's look-ahead for one command at 2, 5 and
+//!   10 kHz: a copy of the plant in contact integrated two control periods ahead and the
+//!   registers of every 1 µs read instant in them (1000, 400, 200 entries); one window is
+//!   prepared per control period;
 //! * `lockstep_processes`: the real plant-daemon and controller binaries in lockstep over
 //!   iceoryx2, without the recorder, for 1 s and 10 s of plant time (2 001 and 20 001
 //!   cycles); the difference of the two divided by 18 000 is one full cycle through both
@@ -78,6 +82,32 @@ fn plant_substep(bencher: divan::Bencher) {
         .map(|sc| sc.timing.substep_s)
         .unwrap_or(50e-6);
     bencher.bench(|| model.rk4_step(divan::black_box(&s), divan::black_box(tau), h));
+}
+
+#[divan::bench(args = [2_000, 5_000, 10_000])]
+fn register_window(bencher: divan::Bencher, rate_hz: u32) {
+    use msr_shared::wire::{Command, Header, RegisterEntry, WINDOW_ENTRIES};
+    let mut sc = Scenario::resolve("paper").expect("paper scenario");
+    sc.timing.control_period_s = 1.0 / f64::from(rate_hz);
+    let period_ns = msr_shared::clock::secs_to_ns(sc.timing.control_period_s);
+    let (step, len) = plant_daemon::realtime::window_geometry(period_ns);
+    let mut plant = plant_daemon::plant::Plant::new(&sc).expect("plant");
+    // Into contact: the paper's saturated push for 0.5 s.
+    let push = Command {
+        header: Header::default(),
+        torque: [60.0, -15.0],
+        enable: 1,
+        ..Command::default()
+    };
+    plant.receive(&push, 0);
+    plant.advance_to(500_000_000 + 17_300);
+    let mut out = vec![RegisterEntry::default(); WINDOW_ENTRIES];
+    bencher.bench_local(|| {
+        plant.begin_sample();
+        let start = plant.time_ns() + 40_000;
+        let t = plant.fill_window(start, step, &mut out[..len as usize], 0, 0);
+        divan::black_box((t.q, out[len as usize - 1]));
+    });
 }
 
 fn bin(name: &str) -> Option<PathBuf> {

@@ -416,10 +416,11 @@ fn realtime_watchdog_trips_when_commands_stop() {
     }
     // It tripped after the timeout since the last command, not before, and not much later
     // (a wake or two on this loaded box).
-    // The frame's sample instant: realtime frames are the plant's record of its windows,
-    // published after the fact.
-    let last_rx = truths[trip].command_received_ns;
-    let silent = (frames[trip].sample_ns - last_rx) as f64 * 1e-9;
+    // From the last command's send instant (the board's watchdog is fed when a command is
+    // written) to the first frame that shows the trip, by its sample instant: realtime
+    // frames are the plant's record of its windows, published after the fact.
+    let last_tx = truths[trip].command_sent_ns;
+    let silent = (frames[trip].sample_ns - last_tx) as f64 * 1e-9;
     assert!(
         (0.1..0.2).contains(&silent),
         "tripped after {silent} s of silence"
