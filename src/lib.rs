@@ -10,5 +10,6 @@ pub mod live;
 pub mod mcap_io;
 pub mod recorder;
 pub mod replay;
+pub mod resim;
 pub mod run_data;
 pub mod tuning;

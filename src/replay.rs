@@ -357,6 +357,11 @@ pub struct ReplayCli {
     /// Do not apply the recorded live-tuning changes.
     #[arg(long)]
     pub ignore_tuning: bool,
+    /// Re-simulate a realtime run closed loop: the plant model and the controller in one
+    /// process, at the recorded read and send instants; with --config a closed-loop
+    /// what-if (the robot reacts to the other commands).
+    #[arg(long)]
+    pub closed_loop: bool,
 }
 
 /// Writes the replayed run as an MCAP: recorded frames, replayed commands and telemetry.
@@ -370,14 +375,23 @@ pub fn write_replay_mcap(path: &Path, o: &ReplayOutcome, source: &Path) -> anyho
         ("mode".to_string(), "replay (open loop)".to_string()),
     ]);
     w.write_metadata(crate::mcap_io::RUN_METADATA, &meta)?;
-    for f in &o.replayed.sensor {
+    write_run_messages(&mut w, &o.replayed)?;
+    w.finish()?;
+    Ok(())
+}
+
+/// Writes the sensor frames, commands, telemetry and plant truth of `r`.
+fn write_run_messages(w: &mut crate::mcap_io::RunWriter, r: &RunData) -> anyhow::Result<()> {
+    for f in &r.sensor {
         w.write(f)?;
     }
-    for (c, t) in o.replayed.command.iter().zip(&o.replayed.controller) {
+    for (c, t) in r.command.iter().zip(&r.controller) {
         w.write(c)?;
         w.write(t)?;
     }
-    w.finish()?;
+    for p in &r.plant {
+        w.write(p)?;
+    }
     Ok(())
 }
 
@@ -411,6 +425,9 @@ fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
         .and_then(|m| m.get("mode"))
         .cloned()
         .unwrap_or_else(|| sc.mode.name().to_string());
+    if cli.closed_loop {
+        return closed_loop_cli(cli, &run, &sc);
+    }
     let o = replay(&run, &sc, !cli.ignore_tuning)?;
     say!(
         "replay (open loop) of {} ({mode} run): {} cycles, {} recorded tuning change(s) applied",
@@ -453,6 +470,67 @@ fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
         say!("wrote {}", f.display());
     }
     Ok(0)
+}
+
+/// `msr-hil replay --closed-loop`.
+fn closed_loop_cli(cli: &ReplayCli, run: &RunData, sc: &Scenario) -> anyhow::Result<u8> {
+    let o = crate::resim::resimulate(run, sc, !cli.ignore_tuning)?;
+    say!(
+        "closed-loop re-simulation of {}: {} cycles at the recorded read and send instants, \
+         {} plant truth records compared, {} recorded tuning change(s) applied",
+        cli.mcap.display(),
+        o.cycles,
+        o.truths_compared,
+        o.tuning_applied
+    );
+    match &o.first {
+        None => say!(
+            "registers, plant truth, commands and telemetry match the recording bit for bit \
+             ({} cycles; wall-clock stamps excepted)",
+            o.cycles
+        ),
+        Some(d) => say!(
+            "DIFFERS in {} of {} cycles; first at {d}",
+            o.differing_cycles,
+            o.cycles
+        ),
+    }
+    if cli.config.is_none() && cli.out.is_none() {
+        return Ok(if o.first.is_some() { 1 } else { 0 });
+    }
+    let out = cli.out.clone().unwrap_or_else(|| {
+        cli.mcap
+            .parent()
+            .map(|p| p.join("resim"))
+            .unwrap_or_else(|| PathBuf::from("resim"))
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mcap = out.join("resim.mcap");
+    let mut w = crate::mcap_io::RunWriter::create(&mcap)?;
+    w.write_scenario(sc)?;
+    let meta = BTreeMap::from([
+        ("replay_of".to_string(), cli.mcap.display().to_string()),
+        ("mode".to_string(), "closed-loop re-simulation".to_string()),
+    ]);
+    w.write_metadata(crate::mcap_io::RUN_METADATA, &meta)?;
+    write_run_messages(&mut w, &o.replayed)?;
+    w.finish()?;
+    let figs = crate::analysis::compare::write_comparison(
+        run,
+        &o.replayed,
+        ["recorded", "re-simulated"],
+        &format!("{} (closed-loop re-simulation)", sc.name),
+        &out.join(crate::analysis::FIGURES_DIR),
+    )?;
+    say!("wrote {}", mcap.display());
+    for f in figs {
+        say!("wrote {}", f.display());
+    }
+    Ok(if cli.config.is_none() && o.first.is_some() {
+        1
+    } else {
+        0
+    })
 }
 
 #[cfg(test)]

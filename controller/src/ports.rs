@@ -171,6 +171,12 @@ impl WindowReader {
         Self::default()
     }
 
+    /// Forgets which window was read last (the start-up wait only looks for a window; the
+    /// first cycle's read is then a first read, even of the same window).
+    pub fn forget_last_read(&mut self) {
+        self.last_seq = None;
+    }
+
     /// Reads the registers of the present instant from the newest window into `into` (see
     /// [`SensorWindow::pick`]) and returns that read instant (CLOCK_MONOTONIC, taken once
     /// the newest window is in hand, as a board's register read returns the value of the

@@ -111,6 +111,7 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
             TimeMode::Realtime => reader.read(&ports, &mut frame).is_some(),
         };
         if got {
+            reader.forget_last_read();
             break;
         }
         if stop.load(Ordering::Relaxed) {

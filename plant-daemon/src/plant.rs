@@ -374,6 +374,11 @@ impl<H: RegisterHook> Plant<H> {
     /// received (the committed plant does not move). `extra_flags` are the daemon's board
     /// flags. Returns the true state at `start_ns` as a truth sample with `seq`.
     /// `start_ns` must not be before the present instant (it is clamped to it).
+    ///
+    /// The look-ahead runs on the substep grid from the present instant, whatever
+    /// `start_ns` is, so the registers of an instant depend only on the committed plant and
+    /// that instant: a window of one entry at instant t (a re-simulation) gives the same
+    /// registers as any window that holds t.
     pub fn fill_window(
         &mut self,
         start_ns: u64,
@@ -385,19 +390,19 @@ impl<H: RegisterHook> Plant<H> {
         let (st, model) = (self.st, self.model);
         let step_ns = step_ns.max(1);
         let start_ns = start_ns.max(self.sim.t_ns);
+        let start_truth = self.truth_at(start_ns, seq);
         let mut sim = self.sim.clone();
-        sim.run_to(&model, &st, &mut self.hook, start_ns);
-        let start_truth = self.truth_of(&sim, seq);
-        let mut i = 0;
+        // To the last grid instant at or before the start (or stay at the present one).
+        sim.run_to(&model, &st, &mut self.hook, start_ns / st.h_ns * st.h_ns);
         let n = out.len();
+        let end = start_ns + n as u64 * step_ns;
+        let mut i = 0;
         while i < n {
             // The piece from the current instant; every entry inside it is interpolated.
             let (t_a, x_a) = (sim.t_ns, sim.x);
-            let amps_board = sim.board.clone();
-            let end = start_ns + n as u64 * step_ns;
-            let entry_ns = start_ns + i as u64 * step_ns;
-            if entry_ns == t_a {
-                out[i] = self.entry(&amps_board, [x_a[0], x_a[1]], x_a[4], t_a, extra_flags);
+            let board = sim.board.clone();
+            if start_ns + i as u64 * step_ns == t_a {
+                out[i] = self.entry(&board, [x_a[0], x_a[1]], x_a[4], t_a, extra_flags);
                 i += 1;
                 continue;
             }
@@ -415,7 +420,7 @@ impl<H: RegisterHook> Plant<H> {
                     hermite(x_a[1], x_a[3], x_b[1], x_b[3], s, span),
                 ];
                 let xm = hermite(x_a[4], x_a[5], x_b[4], x_b[5], s, span);
-                out[i] = self.entry(&amps_board, q, xm, e, extra_flags);
+                out[i] = self.entry(&board, q, xm, e, extra_flags);
                 i += 1;
             }
             sim.events(&st);

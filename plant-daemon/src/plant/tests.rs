@@ -175,6 +175,13 @@ fn a_read_at_an_instant_returns_the_encoded_state_at_it() {
         assert!(e.amp_status[0] & amp::ENABLED as u8 != 0);
     }
     assert_eq!(p.state(), &before);
+    // A window of one entry at any of those instants (a re-simulation) gives the same
+    // registers, bit for bit.
+    for i in [0usize, 1, 37, 500, 999] {
+        let mut one = [RegisterEntry::default(); 1];
+        p.fill_window(start + i as u64 * 1_000, 1_000, &mut one, 0, 0);
+        assert_eq!(one[0], out[i], "entry {i}");
+    }
     // The committed plant reaches the same state later.
     let end = start + 700_000;
     let ahead = p.truth_at(end, 0);

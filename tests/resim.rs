@@ -1,0 +1,162 @@
+//! Realtime I/O end to end: a recorded realtime run re-simulates closed loop bit for bit
+//! (`msr-hil replay --closed-loop`), a what-if with other gains reacts, and lockstep with
+//! a timing model acts at the modelled instants. Behaviour only: no wall-clock bounds.
+
+mod common;
+
+use common::{recording, run, run_bench, temp_dir, text};
+use msr_shared::wire::read;
+
+#[test]
+fn a_realtime_run_re_simulates_closed_loop_bit_for_bit() {
+    let dir = temp_dir("resim");
+    let out = dir.join("run");
+    let o = run_bench(&out, &["--mode", "realtime", "--duration", "1.0"]);
+    assert!(o.status.code().is_some_and(|c| c <= 1), "{}", text(&o));
+    let mcap = out.join("run.mcap");
+    let mcap_s = mcap.to_str().unwrap();
+
+    // What the controller read is in the recording: its read instant, the window entry
+    // it got (sample age under the entry spacing for reads inside a window), and the
+    // instant it sent.
+    let rec = recording(&out);
+    assert!(
+        rec.controller.len() > 1000,
+        "{} cycles",
+        rec.controller.len()
+    );
+    for t in rec.controller.iter().skip(1) {
+        assert!(t.command_sent_ns >= t.read_ns, "sent before read: {t:?}");
+        if t.read_flags == 0 {
+            assert!((0..1_000).contains(&t.sample_age_ns), "{}", t.sample_age_ns);
+        }
+    }
+    let fresh = rec.controller.iter().filter(|t| t.read_flags == 0).count();
+    assert!(fresh * 10 > rec.controller.len() * 9, "{fresh} fresh reads");
+    // Every command acted at its send instant or later, never before.
+    for p in &rec.plant {
+        if p.command_seq != u64::MAX && p.command_applied_ns != 0 {
+            assert!(p.command_applied_ns >= p.command_sent_ns, "{p:?}");
+        }
+    }
+    let reads = rec
+        .sensor
+        .iter()
+        .filter(|f| f.read_flags & read::UNREAD == 0)
+        .count();
+    assert!(
+        reads * 10 > rec.controller.len() * 9,
+        "{reads} recorded reads"
+    );
+
+    let r = run("msr-hil", &["replay", "--closed-loop", mcap_s]);
+    let t = text(&r);
+    assert_eq!(r.status.code(), Some(0), "{t}");
+    assert!(t.contains("match the recording bit for bit"), "{t}");
+
+    // The same timing, other gains: the robot reacts, the run differs, the what-if is
+    // written with its figures.
+    let cfg = dir.join("whatif.toml");
+    std::fs::write(&cfg, "[controller.gains]\nk2 = 0.2\n").unwrap();
+    let whatif = dir.join("whatif");
+    let r = run(
+        "msr-hil",
+        &[
+            "replay",
+            "--closed-loop",
+            mcap_s,
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            whatif.to_str().unwrap(),
+        ],
+    );
+    let t = text(&r);
+    assert_eq!(r.status.code(), Some(0), "{t}");
+    assert!(t.contains("DIFFERS in"), "{t}");
+    let w = msr_hil::mcap_io::reader::read_run(&whatif.join("resim.mcap")).expect("resim.mcap");
+    assert_eq!(w.controller.len(), rec.controller.len());
+    assert!(!w.plant.is_empty());
+    let moved = w.plant.iter().zip(&rec.plant).any(|(a, b)| a.q != b.q);
+    assert!(
+        moved,
+        "the re-simulated robot did not react to the other gains"
+    );
+    assert!(whatif.join("figures").read_dir().unwrap().count() > 0);
+
+    // A lockstep run is refused with the reason and what to do instead.
+    let ls = dir.join("ls");
+    let o = run_bench(&ls, &["--mode", "lockstep", "--duration", "0.2"]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let r = run(
+        "msr-hil",
+        &[
+            "replay",
+            "--closed-loop",
+            ls.join("run.mcap").to_str().unwrap(),
+        ],
+    );
+    assert_eq!(r.status.code(), Some(2));
+    assert!(text(&r).contains("for realtime runs"), "{}", text(&r));
+}
+
+#[test]
+fn lockstep_with_a_timing_model_reads_and_acts_at_the_modelled_instants() {
+    let dir = temp_dir("timing-model");
+    let cfg = dir.join("delays.toml");
+    std::fs::write(
+        &cfg,
+        "[timing]\nread_delay_s = 30e-6\ncompute_delay_s = 45e-6\n",
+    )
+    .unwrap();
+    let out = dir.join("run");
+    let o = run_bench(
+        &out,
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.3",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let rec = recording(&out);
+    // Frame k is latched 30 µs after tick k.
+    for f in &rec.sensor {
+        assert_eq!(f.plant_time_ns, f.header.seq * 500_000 + 30_000, "{f:?}");
+    }
+    // Truth k is of the read instant too; between two reads the plant integrated ten
+    // substeps, two of them split: at the read instant (30 µs, the plant commits there)
+    // and where the command acts (75 µs).
+    for w in rec.plant.windows(2).skip(2) {
+        let k = w[1].header.seq;
+        assert!((w[1].time_s * 1e9 - (k * 500_000 + 30_000) as f64).abs() < 1.0);
+        assert_eq!(w[1].substeps - w[0].substeps, 12, "truth {k}");
+        assert_eq!(w[1].command_seq, k - 1, "truth {k}");
+    }
+    // And it differs from ideal timing, deterministically.
+    let ideal = dir.join("ideal");
+    let o = run_bench(&ideal, &["--mode", "lockstep", "--duration", "0.3"]);
+    assert_eq!(o.status.code(), Some(0));
+    let a = recording(&ideal);
+    assert!(msr_hil::replay::compare_runs(&a, &rec).is_some());
+    let again = dir.join("again");
+    let o = run_bench(
+        &again,
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.3",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(0));
+    assert_eq!(
+        msr_hil::replay::compare_runs(&rec, &recording(&again)),
+        None
+    );
+}
