@@ -1,0 +1,130 @@
+//! Proof that the realtime plant's per-command work does not allocate.
+//!
+//! A counting global allocator counts allocations made on this thread while a flag is
+//! set. Over a second of a closed loop (2 kHz) of the plant alone — each command taken
+//! at a send instant inside a substep, the committed plant advanced to it, a register
+//! window of 1000 entries prepared ahead and the truth of a read instant computed, as
+//! `plant-daemon/src/realtime.rs` does per command — it counts the allocations, which
+//! must be zero: without faults, and with the fault injector's sensor and amplifier
+//! faults active (noise, dropout, reversed, bias, gain, derate: every per-entry and
+//! per-piece tap of the hook). The iceoryx2 ports around this work are measured in the
+//! controller's test (one small allocation per loan, iceoryx2's own); fault activation
+//! events (JSON, rare) are outside the loop counted here.
+
+use msr_shared::Scenario;
+use msr_shared::wire::{Command, Header, PlantTruth, RegisterEntry, WINDOW_ENTRIES};
+use plant_daemon::devices::RegisterHook;
+use plant_daemon::faults::FaultInjector;
+use plant_daemon::plant::Plant;
+use plant_daemon::realtime::window_geometry;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = COUNTING.try_with(|c| {
+            if c.get() {
+                COUNT.with(|n| n.set(n.get() + 1));
+            }
+        });
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = COUNTING.try_with(|c| {
+            if c.get() {
+                COUNT.with(|n| n.set(n.get() + 1));
+            }
+        });
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    COUNT.with(|n| n.set(0));
+    COUNTING.with(|c| c.set(true));
+    let r = f();
+    COUNTING.with(|c| c.set(false));
+    (r, COUNT.with(|n| n.get()))
+}
+
+/// One second of the realtime plant's per-command work; returns the last truth.
+fn loop_1s<H: RegisterHook>(
+    plant: &mut Plant<H>,
+    out: &mut [RegisterEntry],
+    step: u64,
+) -> PlantTruth {
+    let mut truth = PlantTruth::default();
+    for k in 0..2_000u64 {
+        // The read of window k happened 17 µs after tick k; the command from it is sent
+        // 2.3 µs later, mid-substep.
+        let read = k * 500_000 + 17_000;
+        truth = plant.truth_at(read, k);
+        plant.hook_mut().tick(&truth);
+        plant.hook_amplifiers();
+        let c = Command {
+            header: Header {
+                seq: k,
+                stamp_ns: read + 2_300,
+            },
+            sensor_seq: k,
+            torque: [40.0 * ((k as f64) * 0.01).sin(), -10.0],
+            enable: 1,
+            ..Command::default()
+        };
+        plant.receive_at(&c, read + 2_300, read + 60_000);
+        plant.advance_to(read + 2_300);
+        plant.begin_sample();
+        plant.fill_window(read + 60_000, step, out, 0, k + 1);
+    }
+    truth
+}
+
+#[test]
+fn the_realtime_plant_does_not_allocate_per_command() {
+    let sc = Scenario::resolve("paper").unwrap();
+    let (step, len) = window_geometry(500_000);
+    let mut out = vec![RegisterEntry::default(); WINDOW_ENTRIES];
+    let out = &mut out[..len as usize];
+
+    let mut plant = Plant::new(&sc).unwrap();
+    loop_1s(&mut plant, out, step); // warm-up
+    let (t, n) = counted(|| loop_1s(&mut plant, out, step));
+    assert_eq!(n, 0, "{n} allocations in 2000 commands without faults");
+    assert!(t.contact_force > 0.0 || t.q[0].is_finite());
+
+    let mut faulty = sc.clone();
+    faulty.faults = [
+        "kind = \"resolver-noise\"\nstart = 0.0\nsigma = 3.0",
+        "kind = \"resolver-dropout\"\nstart = 0.0\njoint = 2\nevery = 3",
+        "kind = \"lvdt-bias\"\nstart = 0.0\nbias_m = 1e-4\ndrift_m_s = 1e-4",
+        "kind = \"lvdt-noise\"\nstart = 0.0\nsigma = 1e-5",
+        "kind = \"amp-gain\"\nstart = 0.0\ngain = 0.9\noffset_nm = 0.5",
+        "kind = \"amp-derate\"\nstart = 0.0\nlimit_nm = 50.0",
+    ]
+    .iter()
+    .map(|t| t.parse::<toml::Table>().unwrap())
+    .collect();
+    let specs = msr_shared::faults::parse_faults(&faulty.faults).unwrap();
+    let mut plant = Plant::with_hook(&faulty, FaultInjector::new(&specs, 7)).unwrap();
+    loop_1s(&mut plant, out, step); // warm-up: the faults activate (their events allocate)
+    while plant.hook_mut().next_event().is_some() {}
+    assert_eq!(plant.hook().active_faults().count_ones(), 6);
+    let (_, n) = counted(|| loop_1s(&mut plant, out, step));
+    assert_eq!(
+        n, 0,
+        "{n} allocations in 2000 commands with six faults active"
+    );
+}
