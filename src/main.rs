@@ -137,6 +137,10 @@ struct RunCli {
     /// A TOML file of overrides applied on top of the scenario.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Lockstep with the timing of a real box: per-cycle read and compute delays drawn
+    /// (seeded by devices.noise_seed) from the latency.json `msr-hil latency` wrote.
+    #[arg(long, value_name = "LATENCY_JSON")]
+    timing_from: Option<PathBuf>,
     /// Bench instance name for the iceoryx2 services (default: unique per run).
     #[arg(long)]
     instance: Option<String>,
@@ -232,6 +236,7 @@ fn main() -> ExitCode {
             let args = RunArgs {
                 scenario: r.scenario,
                 config: r.config,
+                timing_from: r.timing_from,
                 mode: r.mode,
                 duration: r.duration,
                 out: r.out,

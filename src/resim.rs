@@ -143,7 +143,7 @@ pub fn resimulate(
     for (i, rec) in run.controller.iter().enumerate() {
         let plant_time_s = rec.sensor_sample_ns.saturating_sub(t0) as f64 * 1e-9;
         let mut diffs: Vec<(&'static str, crate::replay::FieldDiff)> = Vec::new();
-        let held = rec.read_flags as u16 & (read::OLD_WINDOW | read::LATE | read::EARLY) != 0;
+        let held = rec.read_flags as u16 & read::HELD != 0;
         if !held {
             let seq = rec.sensor_seq;
             let recorded = frames.get(&seq).copied();

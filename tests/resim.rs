@@ -160,3 +160,76 @@ fn lockstep_with_a_timing_model_reads_and_acts_at_the_modelled_instants() {
         None
     );
 }
+
+#[test]
+fn lockstep_draws_per_cycle_delays_from_a_measured_latency_json() {
+    let dir = temp_dir("timing-from");
+    // The shape `msr-hil latency` writes (ns), with a wide read-delay tail.
+    let lat = dir.join("latency.json");
+    let q = |min: u64, p50: u64, p99: u64, p999: u64, max: u64| {
+        serde_json::json!({"count": 20000, "min": min, "p50": p50, "p99": p99, "p999": p999,
+                           "max": max, "mean": p50 as f64})
+    };
+    let j = serde_json::json!({"bench": {
+        "wake_lateness": q(5_000, 18_000, 40_000, 200_000, 900_000),
+        "sample_age": q(0, 500, 990, 999, 1_000),
+        "sensor_to_actuation": q(1_500, 2_500, 5_000, 9_000, 60_000),
+    }});
+    std::fs::write(&lat, serde_json::to_string(&j).unwrap()).unwrap();
+    let lat_s = lat.to_str().unwrap();
+    let go = |name: &str| {
+        let out = dir.join(name);
+        let o = run_bench(
+            &out,
+            &[
+                "--mode",
+                "lockstep",
+                "--duration",
+                "0.5",
+                "--timing-from",
+                lat_s,
+            ],
+        );
+        assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+        out
+    };
+    let a = go("a");
+    let rec = recording(&a);
+    let delays: Vec<u64> = rec
+        .sensor
+        .iter()
+        .map(|f| f.plant_time_ns - f.header.seq * 500_000)
+        .collect();
+    assert!(
+        delays.iter().all(|&d| (5_000..=499_998).contains(&d)),
+        "{delays:?}"
+    );
+    let distinct: std::collections::HashSet<_> = delays.iter().collect();
+    assert!(distinct.len() > 900, "delays are not drawn per cycle");
+    let mut sorted = delays.clone();
+    sorted.sort_unstable();
+    let median = sorted[sorted.len() / 2];
+    assert!(
+        (12_000..26_000).contains(&median),
+        "median read delay {median} ns"
+    );
+    // The resolved model is in the run's scenario.toml, and the run is reproducible.
+    let toml = std::fs::read_to_string(a.join("scenario.toml")).unwrap();
+    assert!(toml.contains("[timing.delay_model]"), "{toml}");
+    let b = go("b");
+    assert_eq!(msr_hil::replay::compare_runs(&rec, &recording(&b)), None);
+    // Realtime has its own timing: refused, saying what to do.
+    let o = run_bench(
+        &dir.join("rt"),
+        &[
+            "--mode",
+            "realtime",
+            "--duration",
+            "0.5",
+            "--timing-from",
+            lat_s,
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("--mode lockstep"), "{}", text(&o));
+}

@@ -197,7 +197,8 @@ impl WindowReader {
         let again = self.last_seq == Some(frame.header.seq);
         let off = frame.read_flags & (read::LATE | read::EARLY) != 0;
         if self.last_seq.is_some() && (again || off) {
-            into.read_flags = frame.read_flags | if again { read::OLD_WINDOW } else { 0 };
+            into.read_flags =
+                frame.read_flags | read::HELD | if again { read::OLD_WINDOW } else { 0 };
             return Some(read_ns);
         }
         self.last_seq = Some(frame.header.seq);

@@ -51,6 +51,40 @@ enum Wait {
     Stop,
 }
 
+/// The timing model's delays, cycle by cycle: the fixed ones, or draws from
+/// `timing.delay_model` (seeded), cut so that the command acts within its period.
+struct Delays {
+    fixed: (u64, u64),
+    model: Option<(msr_shared::config::DelayModel, msr_shared::rng::Rng)>,
+    period_ns: u64,
+}
+
+impl Delays {
+    fn new(t: &msr_shared::config::TimingConfig, period_ns: u64) -> Self {
+        Self {
+            fixed: (secs_to_ns(t.read_delay_s), secs_to_ns(t.compute_delay_s)),
+            model: t
+                .delay_model
+                .clone()
+                .map(|m| (m.clone(), msr_shared::rng::Rng::new(m.seed))),
+            period_ns,
+        }
+    }
+
+    /// The read delay and the compute delay of the next cycle, ns.
+    fn next(&mut self) -> (u64, u64) {
+        let Some((m, rng)) = &mut self.model else {
+            return self.fixed;
+        };
+        use msr_shared::config::DelayModel;
+        let read = secs_to_ns(DelayModel::at(&m.read_delay_s, rng.uniform()));
+        let compute = secs_to_ns(DelayModel::at(&m.compute_delay_s, rng.uniform()));
+        let read = read.min(self.period_ns.saturating_sub(2));
+        let compute = compute.min(self.period_ns - read - 1);
+        (read, compute)
+    }
+}
+
 /// Waits until the command service has a publisher, or the startup timeout passes.
 /// False if a signal arrived first.
 fn wait_for_peer<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<bool, DaemonError> {
@@ -126,8 +160,7 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), DaemonError> {
     let sc = &s.opts.scenario;
     let cycles = sc.cycles();
     let period_ns = u64::from(sc.timing.substeps_per_period()) * s.plant.substep_ns();
-    let read_delay_ns = secs_to_ns(sc.timing.read_delay_s);
-    let compute_ns = secs_to_ns(sc.timing.compute_delay_s);
+    let mut delays = Delays::new(&sc.timing, period_ns);
     let timeout_ns = secs_to_ns(sc.devices.watchdog_timeout_s);
     let mut free_run = false;
 
@@ -137,6 +170,7 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), DaemonError> {
             return Ok(());
         }
         let tick = k * period_ns;
+        let (read_delay_ns, compute_ns) = delays.next();
         s.plant.advance_to(tick + read_delay_ns);
         let flags = board::LOCKSTEP | if k == cycles { board::END_OF_RUN } else { 0 };
         s.publish_tick(monotonic_ns(), flags);

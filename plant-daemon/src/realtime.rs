@@ -27,8 +27,8 @@
 //!    a gap on the sensor topic, a duplicated one is there twice).
 //! 4. **Honest when it cannot.** A window read twice (the plant had not taken the last
 //!    command yet when the controller read again: it woke too late to prepare the next
-//!    window) or read past its end is a late read (`late_windows`); the controller sees
-//!    the first as a stale frame, the second as an old sample ([`read::LATE`]).
+//!    window) or read past its end is a late read (`late_windows`); the controller takes
+//!    either as no new sample and holds, as on a stale frame ([`read::HELD`]).
 //! 5. When no command came for [`COMMIT_LAG_NS`], the plant commits to the grid instant
 //!    that long ago (the controller is gone or stalled; a watchdog trip in that span
 //!    happens at its deadline).

@@ -136,6 +136,97 @@ pub struct TimingConfig {
     /// Lockstep timing model: the command acts this long after the read, s (the
     /// controller's compute and send time; 0: ideal timing).
     pub compute_delay_s: f64,
+    /// Lockstep timing model with per-cycle delays drawn (seeded) from measured
+    /// distributions instead of the fixed `read_delay_s` and `compute_delay_s`
+    /// (`msr-hil run --timing-from latency.json` fills it from a measurement).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay_model: Option<DelayModel>,
+}
+
+/// Per-cycle delays of the lockstep timing model: each cycle's read delay and compute
+/// delay are drawn from distributions given by their quantiles (min, p50, p99, p99.9,
+/// max), linear between them, with a seeded generator, so a run is reproducible. A draw
+/// that would not leave the command acting within its period is cut to fit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DelayModel {
+    /// Seed of the draws.
+    #[serde(default = "one")]
+    pub seed: u64,
+    /// Read delay after the tick, s: [min, p50, p99, p99.9, max].
+    pub read_delay_s: [f64; 5],
+    /// Action after the read, s: [min, p50, p99, p99.9, max].
+    pub compute_delay_s: [f64; 5],
+}
+
+fn one() -> u64 {
+    1
+}
+
+/// The cumulative probabilities of [`DelayModel`]'s quantiles.
+pub const DELAY_QUANTILES: [f64; 5] = [0.0, 0.5, 0.99, 0.999, 1.0];
+
+impl DelayModel {
+    /// The delay at probability `u` in [0, 1] of quantiles `q` (linear between them), s.
+    pub fn at(q: &[f64; 5], u: f64) -> f64 {
+        let u = u.clamp(0.0, 1.0);
+        for i in 1..5 {
+            if u <= DELAY_QUANTILES[i] {
+                let (p0, p1) = (DELAY_QUANTILES[i - 1], DELAY_QUANTILES[i]);
+                return q[i - 1] + (q[i] - q[i - 1]) * (u - p0) / (p1 - p0);
+            }
+        }
+        q[4]
+    }
+
+    /// The model of a `latency.json` written by `msr-hil latency`: the read delay is the
+    /// bench's wake lateness plus its sample age at read, the compute delay its sensor to
+    /// actuation (read to action), both at their measured quantiles.
+    pub fn from_latency_json(j: &serde_json::Value, seed: u64) -> Result<Self, String> {
+        let q = |key: &str| -> Result<[f64; 5], String> {
+            let o = &j["bench"][key];
+            let mut out = [0.0; 5];
+            for (slot, name) in out.iter_mut().zip(["min", "p50", "p99", "p999", "max"]) {
+                *slot = o[name]
+                    .as_f64()
+                    .ok_or_else(|| format!("bench.{key}.{name} is missing or not a number"))?
+                    * 1e-9;
+            }
+            Ok(out)
+        };
+        let wake = q("wake_lateness")?;
+        let age = q("sample_age")?;
+        let mut read = [0.0; 5];
+        for i in 0..5 {
+            read[i] = wake[i] + age[i];
+        }
+        let m = Self {
+            seed,
+            read_delay_s: read,
+            compute_delay_s: q("sensor_to_actuation")?,
+        };
+        m.validate().map_err(|e| e.to_string())?;
+        Ok(m)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        for (name, q) in [
+            ("timing.delay_model.read_delay_s", &self.read_delay_s),
+            ("timing.delay_model.compute_delay_s", &self.compute_delay_s),
+        ] {
+            for (i, &v) in q.iter().enumerate() {
+                check_range(name, v, 0.0, 1.0)?;
+                if i > 0 && v < q[i - 1] {
+                    return Err(invalid(
+                        name,
+                        format!("{q:?}"),
+                        "quantiles [min, p50, p99, p99.9, max] in s, each at least the one before",
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for TimingConfig {
@@ -146,6 +237,7 @@ impl Default for TimingConfig {
             plant_period_s: 0.25e-3,
             read_delay_s: 0.0,
             compute_delay_s: 0.0,
+            delay_model: None,
         }
     }
 }
@@ -175,6 +267,16 @@ impl TimingConfig {
             0.0,
             self.control_period_s,
         )?;
+        if let Some(m) = &self.delay_model {
+            m.validate()?;
+            if self.read_delay_s != 0.0 || self.compute_delay_s != 0.0 {
+                return Err(invalid(
+                    "timing.delay_model",
+                    "set",
+                    "either timing.delay_model or the fixed timing.read_delay_s / timing.compute_delay_s, not both",
+                ));
+            }
+        }
         if self.read_delay_s + self.compute_delay_s >= self.control_period_s {
             return Err(invalid(
                 "timing.compute_delay_s",

@@ -81,6 +81,9 @@ pub mod read {
     /// Recorded frames only: no controller read this window; the frame holds its first
     /// entry.
     pub const UNREAD: u16 = 1 << 3;
+    /// The read gave no new sample (a window read before, or a read outside the window
+    /// after a first read): the controller kept its previous frame and held.
+    pub const HELD: u16 = 1 << 4;
 }
 
 /// Entries of a [`SensorWindow`].

@@ -31,6 +31,8 @@ pub struct RunArgs {
     pub scenario: String,
     /// Overrides file.
     pub config: Option<PathBuf>,
+    /// A latency.json whose measured delays become the lockstep timing model.
+    pub timing_from: Option<PathBuf>,
     /// Time mode override.
     pub mode: Option<TimeMode>,
     /// Duration override, s.
@@ -90,6 +92,32 @@ pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
             );
         }
         sc.duration_s = d;
+    }
+    if let Some(path) = &args.timing_from {
+        if sc.mode != TimeMode::Lockstep {
+            bail!(
+                "--timing-from gives lockstep the timing of a real box; this run is {}: add --mode lockstep",
+                sc.mode.name()
+            );
+        }
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read --timing-from {}", path.display()))?;
+        let j: serde_json::Value = serde_json::from_str(&text).with_context(|| {
+            format!(
+                "--timing-from {}: not JSON (a latency.json of `msr-hil latency` is)",
+                path.display()
+            )
+        })?;
+        let m = msr_shared::config::DelayModel::from_latency_json(&j, sc.devices.noise_seed)
+            .map_err(|e| {
+                anyhow::anyhow!(
+                    "--timing-from {}: {e} (expected the latency.json `msr-hil latency` writes)",
+                    path.display()
+                )
+            })?;
+        sc.timing.read_delay_s = 0.0;
+        sc.timing.compute_delay_s = 0.0;
+        sc.timing.delay_model = Some(m);
     }
     sc.validate()?;
     Ok(sc)
