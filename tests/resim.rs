@@ -233,3 +233,57 @@ fn lockstep_draws_per_cycle_delays_from_a_measured_latency_json() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o).contains("--mode lockstep"), "{}", text(&o));
 }
+
+#[test]
+fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
+    // SIGSTOP of the plant for 40 ms (80 control periods, under the 100-cycle stale
+    // rule): the controller's reads run past the plant's last window; each is no new
+    // sample, held, flagged and counted, and the run goes on.
+    let dir = temp_dir("stall-reads");
+    let cfg = dir.join("stall.toml");
+    std::fs::write(
+        &cfg,
+        "[[faults]]\nkind = \"plant-stall\"\nstart = 0.6\nduration_s = 0.04\n",
+    )
+    .unwrap();
+    let out = dir.join("run");
+    let o = run_bench(
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--duration",
+            "1.2",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    let s = common::summary(&out);
+    assert!(s["safe_stop"].is_null(), "{}", text(&o));
+    let t = &s["timing"];
+    let held = t["late_reads"].as_u64().unwrap() + t["old_window_reads"].as_u64().unwrap();
+    assert!(held >= 20, "a 40 ms stall gave {held} held reads: {t}");
+    let rec = recording(&out);
+    let flagged = rec
+        .controller
+        .iter()
+        .filter(|c| c.read_flags as u16 & read::HELD != 0)
+        .count() as u64;
+    // Every held read is counted once (a first read past a window's end is counted as
+    // late without being held: it gets that window's last entry, an old sample).
+    assert!(
+        flagged > 0 && flagged <= held,
+        "{flagged} held, {held} counted: {t}"
+    );
+    // A held read is no new sample: the command computed after it names the frame read
+    // before, so the sample age grows through the stall.
+    let max_age = rec
+        .controller
+        .iter()
+        .map(|c| c.sample_age_ns)
+        .max()
+        .unwrap();
+    assert!(max_age > 20_000_000, "max sample age {max_age} ns");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("late reads"), "{report}");
+}

@@ -217,11 +217,10 @@ fn realtime_loop(
             return ControllerStatus::Interrupted;
         }
         let read_ns = reader.read(ports, frame).unwrap_or(wake);
-        if frame.read_flags & (read::LATE | read::EARLY) != 0 {
-            hist.late_reads += 1;
-        }
         if frame.read_flags & read::OLD_WINDOW != 0 {
             hist.old_window_reads += 1;
+        } else if frame.read_flags & (read::LATE | read::EARLY) != 0 {
+            hist.late_reads += 1;
         }
         // The controller's own tick: backward differences are over ticks × T.
         engine.set_tick((deadline - first) / period_ns, read_ns);

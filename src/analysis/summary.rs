@@ -252,8 +252,9 @@ pub struct TimingCounts {
     pub windows: Option<u64>,
     /// Realtime: windows no controller read.
     pub unread_windows: Option<u64>,
-    /// Reads outside the plant's window (past its end, or before its start): no new
-    /// sample, the cycle held (telemetry read flags).
+    /// Reads outside the plant's window (past its end, or before its start) of a window
+    /// not read before (telemetry read flags). With `old_window_reads` they are every
+    /// read that gave no new sample (or, for a first read past the end, an old one).
     pub late_reads: u64,
     /// Reads of a window read before: the plant had not prepared the next one yet, the
     /// cycle held as on a stale frame (telemetry read flags).
@@ -276,10 +277,12 @@ impl TimingCounts {
             .as_ref()
             .is_some_and(|s| s.mode == TimeMode::Realtime);
         let rt_field = |name: &str| field(name).filter(|_| realtime);
-        let flags = |bit: u16| {
+        let flags = |bit: u16, not: u16| {
             run.controller
                 .iter()
-                .filter(|c| c.read_flags & u32::from(bit) != 0)
+                .filter(|c| {
+                    c.read_flags & u32::from(bit) != 0 && c.read_flags & u32::from(not) == 0
+                })
                 .count() as u64
         };
         TimingCounts {
@@ -289,8 +292,8 @@ impl TimingCounts {
             late_commands: field("late_commands"),
             windows: rt_field("windows"),
             unread_windows: rt_field("unread_windows"),
-            late_reads: flags(read::LATE | read::EARLY),
-            old_window_reads: flags(read::OLD_WINDOW),
+            late_reads: flags(read::LATE | read::EARLY, read::OLD_WINDOW),
+            old_window_reads: flags(read::OLD_WINDOW, 0),
         }
     }
 }
