@@ -13,3 +13,4 @@ pub mod replay;
 pub mod resim;
 pub mod run_data;
 pub mod tuning;
+pub mod window_log;

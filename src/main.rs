@@ -153,6 +153,10 @@ struct RunCli {
     /// Also serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
     #[arg(long, value_name = "PORT")]
     live: Option<u16>,
+    /// Debug (realtime): also record every register window the plant prepared, in
+    /// windows.mcap (16 KiB per window; run.mcap keeps the entries the controller read).
+    #[arg(long)]
+    record_windows: bool,
     /// Chunk compression of run.mcap [default: zstd in realtime, none in lockstep, where
     /// the recorder's CPU is the run's wall time].
     #[arg(long, value_enum)]
@@ -245,6 +249,7 @@ fn main() -> ExitCode {
                 no_rt: r.no_rt,
                 progress: !r.quiet,
                 live_port: r.live,
+                record_windows: r.record_windows,
                 compression: r.compression,
                 ..Default::default()
             };

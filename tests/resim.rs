@@ -287,3 +287,93 @@ fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("late reads"), "{report}");
 }
+
+#[test]
+fn record_windows_keeps_every_window_and_each_read_is_its_entry() {
+    let dir = temp_dir("record-windows");
+    let out = dir.join("run");
+    let o = run_bench(
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--duration",
+            "0.6",
+            "--record-windows",
+        ],
+    );
+    let t = text(&o);
+    assert!(o.status.code().is_some_and(|c| c <= 1), "{t}");
+    assert!(t.contains("register windows in"), "{t}");
+    let bytes = std::fs::read(out.join("windows.mcap")).expect("windows.mcap");
+    // Decode /msr/sensor_window (CDR, the schema of msr_hil::window_log::SCHEMA).
+    let mut windows = std::collections::HashMap::new();
+    for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let m = m.expect("a whole message");
+        assert_eq!(m.channel.topic, msr_hil::window_log::TOPIC);
+        let b = &m.data[4..];
+        let mut pos = 0usize;
+        let mut take = |n: usize| {
+            pos = pos.div_ceil(n) * n;
+            let s = &b[pos..pos + n];
+            pos += n;
+            s.to_vec()
+        };
+        let u64v = |v: Vec<u8>| u64::from_le_bytes(v.try_into().unwrap());
+        let u32v = |v: Vec<u8>| u32::from_le_bytes(v.try_into().unwrap());
+        let seq = u64v(take(8));
+        let _stamp = u64v(take(8));
+        let start = u64v(take(8));
+        let _start_plant = u64v(take(8));
+        let step = u64v(take(8));
+        let len = u32v(take(4)) as usize;
+        let mut r1 = Vec::new();
+        assert_eq!(u32v(take(4)) as usize, len);
+        for _ in 0..len {
+            r1.push(u32v(take(4)));
+        }
+        let mut r2 = Vec::new();
+        assert_eq!(u32v(take(4)) as usize, len);
+        for _ in 0..len {
+            r2.push(u32v(take(4)));
+        }
+        let mut lvdt = Vec::new();
+        assert_eq!(u32v(take(4)) as usize, len);
+        for _ in 0..len {
+            lvdt.push(i16::from_le_bytes(take(2).try_into().unwrap()));
+        }
+        windows.insert(seq, (start, step, r1, r2, lvdt));
+    }
+    let rec = recording(&out);
+    assert!(
+        windows.len() as u64 >= rec.sensor.last().unwrap().header.seq,
+        "windows missing"
+    );
+    // Every read the plant recorded is the entry of its instant in the window it read.
+    let mut checked = 0;
+    for f in rec
+        .sensor
+        .iter()
+        .filter(|f| f.read_flags & read::UNREAD == 0)
+    {
+        let (start, step, r1, r2, lvdt) = &windows[&f.header.seq];
+        let i = ((f.sample_ns - start) / step) as usize;
+        assert_eq!([r1[i], r2[i]], f.resolver_counts, "window {}", f.header.seq);
+        assert_eq!(lvdt[i], f.lvdt_code);
+        checked += 1;
+    }
+    assert!(checked > 500, "{checked} reads checked");
+    // Lockstep has no windows: refused, saying why.
+    let o = run_bench(
+        &dir.join("ls"),
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.2",
+            "--record-windows",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("lockstep run has none"), "{}", text(&o));
+}

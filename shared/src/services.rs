@@ -229,8 +229,11 @@ where
         .map_err(|e| err(format!("{e:?}")))
 }
 
-/// Windows kept per subscriber: the reader only wants the newest.
+/// Windows kept per subscriber of the controller: it only wants the newest.
 pub const WINDOW_BUFFER: usize = 4;
+/// Windows kept for the debug window log (`msr-hil run --record-windows`), which wants
+/// every one: 32 ms at 2 kHz.
+pub const WINDOW_LOG_BUFFER: usize = 64;
 
 /// Opens the register-window service: a 16 KiB payload, so a small buffer (the
 /// controller reads the newest window only), safe overflow (the plant never blocks), and
@@ -244,7 +247,7 @@ pub fn open_window(node: &Node<Ipc>, name: &str) -> Result<PubSub<SensorWindow>,
     node.service_builder(&sname)
         .publish_subscribe::<SensorWindow>()
         .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(WINDOW_BUFFER)
+        .subscriber_max_buffer_size(WINDOW_LOG_BUFFER)
         .subscriber_max_borrowed_samples(2)
         .history_size(1)
         .max_subscribers(MAX_SUBSCRIBERS)

@@ -57,6 +57,9 @@ pub struct RunArgs {
     pub faults: Vec<msr_shared::faults::FaultSpec>,
     /// Serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
     pub live_port: Option<u16>,
+    /// Debug: record every register window the realtime plant prepared in
+    /// `windows.mcap` (see [`crate::window_log`]).
+    pub record_windows: bool,
     /// Chunk compression of run.mcap (`None`: zstd in realtime, none in lockstep).
     pub compression: Option<crate::mcap_io::Compression>,
 }
@@ -261,6 +264,20 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         "duration_s": sc.duration_s, "instance": instance, "out": out_dir.display().to_string()}),
     );
 
+    // The window log, too, subscribes before the children start.
+    let window_log = if args.record_windows {
+        if sc.mode != TimeMode::Realtime {
+            bail!(
+                "--record-windows records the realtime plant's register windows; a lockstep run has none (its frames are all in run.mcap)"
+            );
+        }
+        Some(crate::window_log::WindowLog::start(
+            &names,
+            &out_dir.join(crate::window_log::FILE),
+        )?)
+    } else {
+        None
+    };
     // The live stream subscribes like the recorder, before the children start.
     let live = match args.live_port {
         Some(port) => {
@@ -342,6 +359,17 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         }
     }
     phases.mark("processes run");
+    if let Some(w) = window_log {
+        match w.stop() {
+            Ok(st) => println!(
+                "windows: {} register windows in {} ({} missing: the log did not keep up)",
+                st.windows,
+                out_dir.join(crate::window_log::FILE).display(),
+                st.gaps
+            ),
+            Err(e) => failures.push(format!("the window log failed: {e:#}")),
+        }
+    }
     if let Some(l) = live
         && let Err(e) = l.stop()
     {
