@@ -70,6 +70,8 @@ pub struct Outcome {
     /// Realtime reads of a window read before (the plant had not prepared the next one:
     /// held as a stale frame).
     pub old_window_reads: u64,
+    /// Commands and telemetry records iceoryx2 refused to send.
+    pub send_errors: u64,
 }
 
 /// Runs the controller until the end of the run, a safe stop, or `stop` is set.
@@ -99,6 +101,7 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
         age: Histogram::new(),
         late_reads: 0,
         old_window_reads: 0,
+        send_errors: 0,
     };
     let mut reader = WindowReader::new();
 
@@ -157,6 +160,8 @@ struct Hists {
     age: Histogram,
     late_reads: u64,
     old_window_reads: u64,
+    /// Commands and telemetry iceoryx2 refused to send.
+    send_errors: u64,
 }
 
 /// One cycle's work once the frame is in `frame`: engine, command, telemetry, stamps.
@@ -178,7 +183,9 @@ fn cycle(
     let verdict = engine.run(frame, c, t);
     c.read_ns = read_ns;
     c.header.stamp_ns = monotonic_ns();
-    ports.send_command(c);
+    if !ports.send_command(c) {
+        hist.send_errors += 1;
+    }
     let done = monotonic_ns();
     t.command_sent_ns = c.header.stamp_ns;
     let age = read_ns as i64 - frame.sample_ns as i64;
@@ -188,7 +195,9 @@ fn cycle(
     t.compute_ns = done - read_ns;
     t.sample_age_ns = age;
     t.header.stamp_ns = done;
-    ports.send_telemetry(t);
+    if !ports.send_telemetry(t) {
+        hist.send_errors += 1;
+    }
     hist.wake.record_signed(lateness_ns);
     hist.compute.record(done - read_ns);
     hist.age.record_signed(age);
@@ -351,7 +360,8 @@ fn finish(
         "stop",
         json!({"status": status.name(), "safe_stop": status.is_safe_stop(), "detail": detail_text(status, detail),
                "cycles": engine.cycles(), "overruns": engine.overruns(),
-               "late_reads": hist.late_reads, "old_window_reads": hist.old_window_reads}),
+               "late_reads": hist.late_reads, "old_window_reads": hist.old_window_reads,
+               "send_errors": hist.send_errors}),
     );
     Outcome {
         status,
@@ -364,6 +374,7 @@ fn finish(
         sample_age: hist.age.percentiles(),
         late_reads: hist.late_reads,
         old_window_reads: hist.old_window_reads,
+        send_errors: hist.send_errors,
     }
 }
 

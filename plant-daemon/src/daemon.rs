@@ -241,20 +241,16 @@ impl<H: RegisterHook> Session<'_, H> {
         }
     }
 
-    /// Publishes a watchdog-trip event (rare; allocates).
+    /// Publishes a watchdog-trip event (formatted into the fixed record: no allocation).
     pub fn watchdog_event(&mut self, silent_s: f64) {
         self.summary.watchdog_tripped = true;
-        let e = event(
-            SOURCE,
-            "watchdog",
-            json!({
-                "frame": self.seq,
-                "plant_time_s": self.plant.time_s(),
-                "silent_s": silent_s,
-                "timeout_s": self.opts.scenario.devices.watchdog_timeout_s,
-                "mode": self.opts.scenario.mode.name(),
-            }),
-        );
+        let mut w = msr_shared::events::EventWriter::new(SOURCE, "watchdog");
+        w.u64("frame", self.seq)
+            .f64("plant_time_s", self.plant.time_s())
+            .f64("silent_s", silent_s)
+            .f64("timeout_s", self.opts.scenario.devices.watchdog_timeout_s)
+            .str("mode", self.opts.scenario.mode.name());
+        let e = w.finish();
         if !self.ports.publish_event(e) {
             self.summary.send_errors += 1;
         }

@@ -34,7 +34,6 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
 use msr_shared::encoding::{lvdt_to_position, position_to_lvdt};
-use msr_shared::events::event;
 use msr_shared::faults::{
     FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_SLOTS, MAX_DELAY_CYCLES,
     open_fault_service,
@@ -44,7 +43,6 @@ use msr_shared::services::{Ipc, ServiceError, create_node};
 use msr_shared::wire::{
     Command, EventRecord, MAX_FAULT_SLOTS, PlantTruth, SensorFrame, amp, board, cmd,
 };
-use serde_json::json;
 
 const RING: usize = MAX_DELAY_CYCLES as usize + 1;
 const EVENT_QUEUE: usize = 32;
@@ -379,6 +377,15 @@ pub fn injector_for(
     )
 }
 
+/// The event's name of a fault target.
+fn target_name(t: FaultTarget) -> &'static str {
+    match t {
+        FaultTarget::Plant => "plant",
+        FaultTarget::Controller => "controller",
+        FaultTarget::Bench => "bench",
+    }
+}
+
 fn joints(j: u8) -> core::ops::Range<usize> {
     match j {
         1 => 0..1,
@@ -450,20 +457,17 @@ impl RegisterHook for FaultInjector {
         self.events.copy_within(1..self.n_events, 0);
         self.n_events -= 1;
         let s = &self.slots[slot as usize];
-        Some(event(
-            crate::daemon::SOURCE,
-            "fault",
-            json!({
-                "state": if active { "active" } else { "cleared" },
-                "name": s.spec.name,
-                "fault": s.spec.kind.name(),
-                "slot": slot,
-                "live": s.live,
-                "plant_time_s": t,
-                "duration_s": s.spec.duration_s,
-                "target": format!("{:?}", s.spec.kind.target()).to_lowercase(),
-            }),
-        ))
+        // Formatted into the fixed record: this runs inside the plant's loop.
+        let mut w = msr_shared::events::EventWriter::new(crate::daemon::SOURCE, "fault");
+        w.str("state", if active { "active" } else { "cleared" })
+            .str("name", &s.spec.name)
+            .str("fault", s.spec.kind.name())
+            .u64("slot", u64::from(slot))
+            .bool("live", s.live)
+            .f64("plant_time_s", t)
+            .opt_f64("duration_s", s.spec.duration_s)
+            .str("target", target_name(s.spec.kind.target()));
+        Some(w.finish())
     }
 
     fn command(&mut self, _now_ns: u64, regs: &mut CommandRegisters) {

@@ -60,20 +60,26 @@ fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
     (r, COUNT.with(|n| n.get()))
 }
 
-/// One second of the realtime plant's per-command work; returns the last truth.
+/// One second of the realtime plant's per-command work, from the next period on;
+/// returns the last truth and the number of events raised (fault transitions).
 fn loop_1s<H: RegisterHook>(
     plant: &mut Plant<H>,
     out: &mut [RegisterEntry],
     step: u64,
-) -> PlantTruth {
+) -> (PlantTruth, u32) {
     let mut truth = PlantTruth::default();
+    let mut events = 0;
+    let base = plant.time_ns().div_ceil(500_000) * 500_000;
     for k in 0..2_000u64 {
         // The read of window k happened 17 µs after tick k; the command from it is sent
         // 2.3 µs later, mid-substep.
-        let read = k * 500_000 + 17_000;
+        let read = base + k * 500_000 + 17_000;
         truth = plant.truth_at(read, k);
         plant.hook_mut().tick(&truth);
         plant.hook_amplifiers();
+        while plant.hook_mut().next_event().is_some() {
+            events += 1;
+        }
         let c = Command {
             header: Header {
                 seq: k,
@@ -89,7 +95,8 @@ fn loop_1s<H: RegisterHook>(
         plant.begin_sample();
         plant.fill_window(read + 60_000, step, out, 0, k + 1);
     }
-    truth
+    assert_eq!(plant.late_commands(), 0);
+    (truth, events)
 }
 
 #[test]
@@ -101,7 +108,7 @@ fn the_realtime_plant_does_not_allocate_per_command() {
 
     let mut plant = Plant::new(&sc).unwrap();
     loop_1s(&mut plant, out, step); // warm-up
-    let (t, n) = counted(|| loop_1s(&mut plant, out, step));
+    let ((t, _), n) = counted(|| loop_1s(&mut plant, out, step));
     assert_eq!(n, 0, "{n} allocations in 2000 commands without faults");
     assert!(t.contact_force > 0.0 || t.q[0].is_finite());
 
@@ -113,6 +120,8 @@ fn the_realtime_plant_does_not_allocate_per_command() {
         "kind = \"lvdt-noise\"\nstart = 0.0\nsigma = 1e-5",
         "kind = \"amp-gain\"\nstart = 0.0\ngain = 0.9\noffset_nm = 0.5",
         "kind = \"amp-derate\"\nstart = 0.0\nlimit_nm = 50.0",
+        // Activated and cleared inside the counted second: its events are fixed records.
+        "kind = \"lvdt-stuck\"\nstart = 1.3\nduration_s = 0.2\nname = \"a \\\"quoted\\\" name\"",
     ]
     .iter()
     .map(|t| t.parse::<toml::Table>().unwrap())
