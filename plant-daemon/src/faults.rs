@@ -8,12 +8,13 @@
 //! (plant time, first contact, contact force above a value, plus `delay_s`) is activated
 //! there and acts from the next tick on; one with a duration is cleared when plant time
 //! reaches its end. Each activation and clearing queues an event (`kind = "fault"`,
-//! `state = "active" | "cleared"`), published by the daemon on the events service (the
-//! only allocation, at a transition, like the watchdog event). Bit `slot` of
+//! `state = "active" | "cleared"`), written into its fixed record without allocating
+//! (`msr_shared::events::EventWriter`) and published by the daemon. Bit `slot` of
 //! `PlantTruth::active_faults` is set while a fault is active.
 //!
 //! Live requests ([`FaultRequest`] on `msr-hil/<instance>/faults`) are polled in `tick`
-//! (an iceoryx2 receive: no allocation) and take the last [`LIVE_SLOTS`] slots.
+//! (an iceoryx2 receive: no allocation) and take the slots after the declared faults, up
+//! to [`LIVE_SLOTS`] of them.
 //! Controller faults (`compute-overrun`) are forwarded on the same service to the
 //! controller; bench faults (process, CPU hog) are left to the bench.
 //!
