@@ -136,6 +136,39 @@ fn lockstep_with_a_timing_model_reads_and_acts_at_the_modelled_instants() {
         assert_eq!(w[1].substeps - w[0].substeps, 12, "truth {k}");
         assert_eq!(w[1].command_seq, k - 1, "truth {k}");
     }
+    // Each period checked against the plant model integrated by hand: from truth k (the
+    // state at the read, t_k + 30 µs, the previous command's torque in force) to the
+    // grid (20 µs), on to the action at t_k + 75 µs (25 µs), then the new torque: 25 µs,
+    // eight whole substeps, and 30 µs to the next read. Bit for bit.
+    let sc = rec.scenario.clone().unwrap();
+    let m = plant_daemon::model::PlantModel::from_config(&sc.plant);
+    let state =
+        |p: &msr_shared::wire::PlantTruth| [p.q[0], p.q[1], p.qdot[0], p.qdot[1], p.xm, p.xmdot];
+    let mut hand_checked = 0;
+    // Only periods where the torque changes test the split.
+    for w in rec
+        .plant
+        .windows(2)
+        .skip(5)
+        .filter(|w| w[0].tau_applied != w[1].tau_applied)
+        .take(200)
+    {
+        let (old, new) = (w[0].tau_applied, w[1].tau_applied);
+        let mut x = state(&w[0]);
+        x = m.rk4_step(&x, old, 20e-6);
+        x = m.rk4_step(&x, old, 25e-6);
+        x = m.rk4_step(&x, new, 25e-6);
+        for _ in 0..8 {
+            x = m.rk4_step(&x, new, 50e-6);
+        }
+        x = m.rk4_step(&x, new, 30e-6);
+        assert_eq!(x, state(&w[1]), "period {}", w[0].header.seq);
+        hand_checked += 1;
+    }
+    assert!(
+        hand_checked >= 100,
+        "{hand_checked} periods with a torque change"
+    );
     // And it differs from ideal timing, deterministically.
     let ideal = dir.join("ideal");
     let o = run_bench(&ideal, &["--mode", "lockstep", "--duration", "0.3"]);
