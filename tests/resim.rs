@@ -410,3 +410,32 @@ fn record_windows_keeps_every_window_and_each_read_is_its_entry() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o).contains("lockstep run has none"), "{}", text(&o));
 }
+
+#[test]
+fn a_plant_that_wakes_late_at_the_end_still_ends_the_run() {
+    // The plant stalls across its end (40 ms from 0.98 s of a 1 s run): when it wakes,
+    // its last window starts at the end instant, which the controller's reads are past.
+    // The end of the run must still reach the controller: it finishes, no safe stop.
+    let dir = temp_dir("late-end");
+    let cfg = dir.join("stall.toml");
+    std::fs::write(
+        &cfg,
+        "[[faults]]\nkind = \"plant-stall\"\nstart = 0.98\nduration_s = 0.04\n",
+    )
+    .unwrap();
+    let out = dir.join("run");
+    let o = run_bench(
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--duration",
+            "1.0",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    let s = common::summary(&out);
+    assert_eq!(s["final_status"], "finished", "{}", text(&o));
+    assert!(s["safe_stop"].is_null(), "{}", text(&o));
+}

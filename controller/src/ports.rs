@@ -184,8 +184,9 @@ impl WindowReader {
     /// no new sample: `into` keeps the previous frame (so the cycle holds, as on a stale
     /// frame, and the next backward difference spans the ticks since) with the read flag
     /// that says why: [`read::OLD_WINDOW`] for a window read before (the plant has not
-    /// prepared the next one yet), [`read::LATE`] for a read past the window's end. `None`,
-    /// `into` unchanged, while no window has come.
+    /// prepared the next one yet), [`read::LATE`] for a read past the window's end. A
+    /// window that says END_OF_RUN is always taken, late or not. `None`, `into`
+    /// unchanged, while no window has come.
     #[inline]
     pub fn read(&mut self, ports: &Ports, into: &mut SensorFrame) -> Option<u64> {
         ports.newest_window(self);
@@ -196,7 +197,10 @@ impl WindowReader {
             .and_then(|w| w.payload().pick(read_ns))?;
         let again = self.last_seq == Some(frame.header.seq);
         let off = frame.read_flags & (read::LATE | read::EARLY) != 0;
-        if self.last_seq.is_some() && (again || off) {
+        // The end of the run is news whenever it is read: a plant that woke late at its
+        // end publishes the last window from the end instant, which a read may be past.
+        let end = frame.board_flags & msr_shared::wire::board::END_OF_RUN != 0 && !again;
+        if self.last_seq.is_some() && (again || off) && !end {
             into.read_flags =
                 frame.read_flags | read::HELD | if again { read::OLD_WINDOW } else { 0 };
             return Some(read_ns);

@@ -375,10 +375,14 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
 /// instant, the wait for the controller's FINAL command, and the record of every window
 /// left.
 fn finish<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) {
+    let now = rt.plant_ns(monotonic_ns());
     let at = if s.summary.interrupted {
-        rt.plant_ns(monotonic_ns())
+        now
     } else {
-        s.plant.time_ns()
+        // From the end instant, unless the plant woke so late that reads are already
+        // past it: then from half a period ago, so the controller's next read is inside.
+        let half = secs_to_ns(s.opts.scenario.timing.control_period_s) / 2;
+        s.plant.time_ns().max(now.saturating_sub(half))
     };
     publish_window(s, rt, at, board::END_OF_RUN);
     if !s.summary.interrupted && s.ports.command_publishers() > 0 {
