@@ -95,14 +95,7 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
 
     let mut engine = CycleEngine::new(&sc.controller, sc.timing.control_period_s);
     let mut frame = SensorFrame::default();
-    let mut hist = Hists {
-        wake: Histogram::new(),
-        compute: Histogram::new(),
-        age: Histogram::new(),
-        late_reads: 0,
-        old_window_reads: 0,
-        send_errors: 0,
-    };
+    let mut hist = Hists::new();
     let mut reader = WindowReader::new();
 
     // Start-up: wait for the first frame (allocation-free from here on).
@@ -154,7 +147,10 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     Ok(finish(&ports, &engine, status, &frame, report, &hist))
 }
 
-struct Hists {
+/// What the loop measures over the run, filled by [`cycle`] (preallocated histograms:
+/// recording never allocates).
+#[derive(Debug)]
+pub struct Hists {
     wake: Histogram,
     compute: Histogram,
     age: Histogram,
@@ -164,10 +160,37 @@ struct Hists {
     send_errors: u64,
 }
 
-/// One cycle's work once the frame is in `frame`: engine, command, telemetry, stamps.
+impl Hists {
+    /// Empty histograms and counters.
+    pub fn new() -> Self {
+        Self {
+            wake: Histogram::new(),
+            compute: Histogram::new(),
+            age: Histogram::new(),
+            late_reads: 0,
+            old_window_reads: 0,
+            send_errors: 0,
+        }
+    }
+
+    /// Commands and telemetry iceoryx2 refused to send so far.
+    pub fn send_errors(&self) -> u64 {
+        self.send_errors
+    }
+}
+
+impl Default for Hists {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// One cycle's work once the frame is in `frame`: the live-tuning mailbox, the engine,
+/// the command and telemetry sent, their stamps and the histograms. Both loops run it;
+/// `controller/tests/no_alloc.rs` counts its allocations.
 #[inline]
 #[allow(clippy::too_many_arguments)]
-fn cycle(
+pub fn cycle(
     ports: &Ports,
     engine: &mut CycleEngine,
     frame: &SensorFrame,

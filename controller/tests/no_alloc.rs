@@ -8,7 +8,9 @@
 //! cycle engine (measurement path, control law, saturation, safety checks) — must be
 //! zero — and (b) iceoryx2's `loan_uninit` + `send` of the command and the telemetry,
 //! which is measured and bounded (iceoryx2 0.10 allocates a small shared-state block per
-//! loan).
+//! loan). Every other cycle runs the loop's own cycle function (`runner::cycle`: mailbox,
+//! engine, stamps, histograms and both sends), which must allocate no more than its two
+//! sends do.
 
 use controller::cycle::{CycleEngine, Verdict};
 use controller::ports::Ports;
@@ -91,6 +93,9 @@ fn cycle_does_not_allocate_after_warm_up() {
     let mut engine_allocs = 0u64;
     let mut send_allocs = 0u64;
     let mut counted_cycles = 0u64;
+    let mut real_allocs = 0u64;
+    let mut real_cycles = 0u64;
+    let mut hist = controller::runner::Hists::new();
     let tune_at = 3000u64;
     let mut tuned = msr_shared::tuning::TuningState {
         gains: sc.controller.gains,
@@ -119,8 +124,26 @@ fn cycle_does_not_allocate_after_warm_up() {
         if k == tune_at {
             assert!(ports.tuning.post(&tuned), "mailbox busy");
         }
+        // Alternate: the engine's part alone (must be zero), and the loop's real cycle
+        // function, sends included (iceoryx2's loans, bounded).
+        let real = k % 2 == 1 && k != tune_at;
         let ((got, applied, verdict), a) = counted(|| {
             let got = ports.newest_frame(&mut frame_in);
+            if real {
+                let read = msr_shared::clock::monotonic_ns();
+                let v = controller::runner::cycle(
+                    &ports,
+                    &mut engine,
+                    &frame_in,
+                    &mut cmd,
+                    &mut tel,
+                    read,
+                    0,
+                    0,
+                    &mut hist,
+                );
+                return (got, false, v);
+            }
             let applied = ports.tuning.apply_pending(&mut engine);
             let v = engine.run(&frame_in, &mut cmd, &mut tel);
             (got, applied, v)
@@ -131,16 +154,26 @@ fn cycle_does_not_allocate_after_warm_up() {
             assert_eq!(engine.law().gains(), tuned.gains);
             assert_eq!(engine.saturation(), tuned.limit);
         }
-        let (_, b) = counted(|| {
-            ports.send_command(&cmd);
-            ports.send_telemetry(&tel);
-        });
+        let b = if real {
+            0
+        } else {
+            counted(|| {
+                ports.send_command(&cmd);
+                ports.send_telemetry(&tel);
+            })
+            .1
+        };
         assert_eq!(got, 1, "cycle {k}: the frame did not arrive");
         assert_eq!(verdict, Verdict::Continue, "cycle {k}: unexpected stop");
         if k >= warm_up {
-            engine_allocs += a;
-            send_allocs += b;
-            counted_cycles += 1;
+            if real {
+                real_allocs += a;
+                real_cycles += 1;
+            } else {
+                engine_allocs += a;
+                send_allocs += b;
+                counted_cycles += 1;
+            }
         }
         while let Ok(Some(s)) = command_sub.receive() {
             torque = s.payload().torque;
@@ -166,4 +199,15 @@ fn cycle_does_not_allocate_after_warm_up() {
         per_send <= 1.0,
         "iceoryx2 loan+send allocated {per_send} times per send (documented bound: 1)"
     );
+    // The loop's own cycle function: the receive, the mailbox, the engine, the stamps,
+    // the histograms and the two sends allocate no more than the two sends do.
+    let per_cycle = real_allocs as f64 / real_cycles as f64;
+    println!("the real cycle function: {real_allocs} allocations over {real_cycles} cycles");
+    assert!(real_cycles > 2000);
+    assert!(
+        per_cycle <= 2.0 * per_send.max(f64::MIN_POSITIVE) + 1e-9 && per_cycle <= 2.0,
+        "the cycle function allocated {per_cycle} times per cycle (its two sends: {})",
+        2.0 * per_send
+    );
+    assert_eq!(hist.send_errors(), 0);
 }
