@@ -184,6 +184,92 @@ pub fn tuning_events(run: &RunData) -> BTreeMap<u64, Vec<(String, f64)>> {
     m
 }
 
+/// Re-runs recorded controller cycles through a cycle engine: before each, the live
+/// tuning that took effect at it, its overruns and its tick (realtime: from its deadline);
+/// after it, the loop's wall-clock fields taken from the record. Shared by the open-loop
+/// replay and the closed-loop re-simulation ([`crate::resim`]).
+pub(crate) struct CycleReplayer {
+    /// The controller under replay.
+    pub engine: CycleEngine,
+    tuning: BTreeMap<u64, Vec<(String, f64)>>,
+    max_limit: [f64; 2],
+    first_deadline: u64,
+    period_ns: u64,
+    /// Recorded tuning changes applied so far.
+    pub tuning_applied: usize,
+}
+
+impl CycleReplayer {
+    /// A fresh engine for `scenario`, replaying `run`'s cycles (its tuning too, unless not
+    /// `apply_tuning`). `run.controller` must not be empty.
+    pub fn new(run: &RunData, scenario: &Scenario, apply_tuning: bool) -> Self {
+        Self {
+            engine: CycleEngine::new(&scenario.controller, scenario.timing.control_period_s),
+            tuning: if apply_tuning {
+                tuning_events(run)
+            } else {
+                BTreeMap::new()
+            },
+            max_limit: scenario.controller.saturation_nm(),
+            first_deadline: run.controller.first().map_or(0, |c| c.deadline_ns),
+            period_ns: msr_shared::clock::secs_to_ns(scenario.timing.control_period_s).max(1),
+            tuning_applied: 0,
+        }
+    }
+
+    /// Runs cycle `i` (recorded as `rec`) on `frame`, whose read flags are set to the
+    /// record's (the controller's own view of its read: a held read carries its flag, the
+    /// recorded frame the first read's). Returns the command (its stamps left to the
+    /// caller) and the telemetry.
+    pub fn cycle(
+        &mut self,
+        i: usize,
+        rec: &ControllerTelemetry,
+        frame: &SensorFrame,
+    ) -> anyhow::Result<(Command, ControllerTelemetry)> {
+        let engine = &mut self.engine;
+        if let Some(changes) = self.tuning.get(&engine.cycles()) {
+            let state = TuningState {
+                gains: engine.law().gains(),
+                limit: engine.saturation(),
+            };
+            let list: Vec<(&str, f64)> = changes.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+            let next = apply_changes(&state, self.max_limit, &list)
+                .with_context(|| format!("the recorded tuning at cycle {i} does not apply"))?;
+            engine.law_mut().set_gains(&next.gains);
+            engine.set_saturation(next.limit);
+            self.tuning_applied += 1;
+        }
+        while engine.overruns() < rec.overruns {
+            let _ = engine.note_overrun();
+        }
+        // Realtime: the controller's own ticks, from its deadlines (backward differences
+        // are over ticks × T).
+        if rec.deadline_ns != 0 && self.first_deadline != 0 {
+            engine.set_tick(
+                rec.deadline_ns.saturating_sub(self.first_deadline) / self.period_ns,
+                rec.read_ns,
+            );
+        }
+        let frame = SensorFrame {
+            read_flags: rec.read_flags as u16,
+            ..*frame
+        };
+        let mut c = Command::default();
+        let mut t = ControllerTelemetry::default();
+        engine.run(&frame, &mut c, &mut t);
+        // Wall-clock fields belong to the loop: take the recorded ones.
+        t.header.stamp_ns = rec.header.stamp_ns;
+        t.read_ns = rec.read_ns;
+        t.deadline_ns = rec.deadline_ns;
+        t.wake_lateness_ns = rec.wake_lateness_ns;
+        t.compute_ns = rec.compute_ns;
+        t.command_sent_ns = rec.command_sent_ns;
+        t.sample_age_ns = rec.sample_age_ns;
+        Ok((c, t))
+    }
+}
+
 /// Replays `run` through a controller configured by `scenario`. With `apply_tuning`,
 /// recorded tuning events are applied at their effective cycles.
 pub fn replay(
@@ -202,13 +288,7 @@ pub fn replay(
     for c in &run.command {
         commands.entry(c.header.seq).or_insert(c);
     }
-    let tuning = if apply_tuning {
-        tuning_events(run)
-    } else {
-        BTreeMap::new()
-    };
-    let max_limit = scenario.controller.saturation_nm();
-    let mut engine = CycleEngine::new(&scenario.controller, scenario.timing.control_period_s);
+    let mut cycles = CycleReplayer::new(run, scenario, apply_tuning);
     let mut out = RunData {
         scenario: Some(scenario.clone()),
         metadata: BTreeMap::new(),
@@ -217,11 +297,6 @@ pub fn replay(
     };
     let mut first: Option<Divergence> = None;
     let mut differing = 0u64;
-    let mut tuning_applied = 0;
-    // Realtime: the controller's own ticks, from its deadlines (backward differences are
-    // over ticks × T).
-    let period_ns = msr_shared::clock::secs_to_ns(scenario.timing.control_period_s).max(1);
-    let first_deadline = run.controller[0].deadline_ns;
     for (i, rec) in run.controller.iter().enumerate() {
         if rec.header.seq != i as u64 {
             bail!(
@@ -236,44 +311,7 @@ pub fn replay(
                 rec.sensor_seq
             );
         };
-        if let Some(changes) = tuning.get(&engine.cycles()) {
-            let state = TuningState {
-                gains: engine.law().gains(),
-                limit: engine.saturation(),
-            };
-            let list: Vec<(&str, f64)> = changes.iter().map(|(k, v)| (k.as_str(), *v)).collect();
-            let next = apply_changes(&state, max_limit, &list)
-                .with_context(|| format!("the recorded tuning at cycle {i} does not apply"))?;
-            engine.law_mut().set_gains(&next.gains);
-            engine.set_saturation(next.limit);
-            tuning_applied += 1;
-        }
-        while engine.overruns() < rec.overruns {
-            let _ = engine.note_overrun();
-        }
-        let mut c = Command::default();
-        let mut t = ControllerTelemetry::default();
-        if rec.deadline_ns != 0 && first_deadline != 0 {
-            engine.set_tick(
-                rec.deadline_ns.saturating_sub(first_deadline) / period_ns,
-                rec.read_ns,
-            );
-        }
-        // The read flags are the controller's own view of its read (a held read of a
-        // window read before carries its flag, the recorded frame the first read's).
-        let frame = SensorFrame {
-            read_flags: rec.read_flags as u16,
-            ..**frame
-        };
-        engine.run(&frame, &mut c, &mut t);
-        // Wall-clock fields belong to the loop: take the recorded ones.
-        t.header.stamp_ns = rec.header.stamp_ns;
-        t.read_ns = rec.read_ns;
-        t.deadline_ns = rec.deadline_ns;
-        t.wake_lateness_ns = rec.wake_lateness_ns;
-        t.compute_ns = rec.compute_ns;
-        t.command_sent_ns = rec.command_sent_ns;
-        t.sample_age_ns = rec.sample_age_ns;
+        let (mut c, t) = cycles.cycle(i, rec, frame)?;
         let rec_cmd = commands.get(&c.header.seq).copied();
         if let Some(rc) = rec_cmd {
             c.header.stamp_ns = rc.header.stamp_ns;
@@ -309,7 +347,7 @@ pub fn replay(
         cycles: run.controller.len() as u64,
         differing_cycles: differing,
         first,
-        tuning_applied,
+        tuning_applied: cycles.tuning_applied,
         replayed: out,
     })
 }

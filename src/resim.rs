@@ -14,17 +14,13 @@
 //! With other gains (`--config`) it is a closed-loop what-if: the same controller timing,
 //! and the robot reacts to the other commands.
 
-use crate::replay::{Divergence, first_difference, tuning_events};
+use crate::replay::{CycleReplayer, Divergence, first_difference};
 use crate::run_data::{RunData, topics};
 use anyhow::{Context, bail};
-use controller::cycle::CycleEngine;
 use msr_shared::Scenario;
 use msr_shared::clock::secs_to_ns;
 use msr_shared::config::TimeMode;
-use msr_shared::tuning::{TuningState, apply_changes};
-use msr_shared::wire::{
-    Command, ControllerTelemetry, PlantTruth, RegisterEntry, SensorFrame, board, read,
-};
+use msr_shared::wire::{Command, PlantTruth, RegisterEntry, SensorFrame, board, read};
 use plant_daemon::plant::Plant;
 use plant_daemon::realtime::window_geometry;
 use std::collections::{BTreeMap, HashMap};
@@ -114,20 +110,13 @@ pub fn resimulate(
     for c in &run.command {
         commands.entry(c.header.seq).or_insert(c);
     }
-    let tuning = if apply_tuning {
-        tuning_events(run)
-    } else {
-        BTreeMap::new()
-    };
 
     let mut plant = Plant::new(scenario)?;
     plant.set_clock_origin(t0);
     // The plant before it took the last command: a read the plant prepared too late was
     // served from it.
     let mut before_last = plant.clone();
-    let mut engine = CycleEngine::new(&scenario.controller, scenario.timing.control_period_s);
-    let max_limit = scenario.controller.saturation_nm();
-    let first_deadline = run.controller[0].deadline_ns;
+    let mut cycles = CycleReplayer::new(run, scenario, apply_tuning);
     let mut windows_begun = 0u64;
     let mut frame = SensorFrame::default();
     let mut out = RunData {
@@ -138,7 +127,6 @@ pub fn resimulate(
     let mut first: Option<Divergence> = None;
     let mut differing = 0u64;
     let mut truths_compared = 0u64;
-    let mut tuning_applied = 0;
 
     for (i, rec) in run.controller.iter().enumerate() {
         let plant_time_s = rec.sensor_sample_ns.saturating_sub(t0) as f64 * 1e-9;
@@ -197,41 +185,10 @@ pub fn resimulate(
             out.sensor.push(frame);
             out.plant.push(truth);
         }
-        frame.read_flags = rec.read_flags as u16;
 
-        if let Some(changes) = tuning.get(&engine.cycles()) {
-            let state = TuningState {
-                gains: engine.law().gains(),
-                limit: engine.saturation(),
-            };
-            let list: Vec<(&str, f64)> = changes.iter().map(|(k, v)| (k.as_str(), *v)).collect();
-            let next = apply_changes(&state, max_limit, &list)
-                .with_context(|| format!("the recorded tuning at cycle {i} does not apply"))?;
-            engine.law_mut().set_gains(&next.gains);
-            engine.set_saturation(next.limit);
-            tuning_applied += 1;
-        }
-        while engine.overruns() < rec.overruns {
-            let _ = engine.note_overrun();
-        }
-        if rec.deadline_ns != 0 && first_deadline != 0 {
-            engine.set_tick(
-                rec.deadline_ns.saturating_sub(first_deadline) / period_ns,
-                rec.read_ns,
-            );
-        }
-        let mut c = Command::default();
-        let mut t = ControllerTelemetry::default();
-        engine.run(&frame, &mut c, &mut t);
+        let (mut c, t) = cycles.cycle(i, rec, &frame)?;
         c.read_ns = rec.read_ns;
         c.header.stamp_ns = rec.command_sent_ns;
-        t.header.stamp_ns = rec.header.stamp_ns;
-        t.read_ns = rec.read_ns;
-        t.deadline_ns = rec.deadline_ns;
-        t.wake_lateness_ns = rec.wake_lateness_ns;
-        t.compute_ns = rec.compute_ns;
-        t.command_sent_ns = rec.command_sent_ns;
-        t.sample_age_ns = rec.sample_age_ns;
         if let Some(rc) = commands.get(&c.header.seq)
             && let Some(d) = first_difference(*rc, &c)
         {
@@ -271,7 +228,7 @@ pub fn resimulate(
         differing_cycles: differing,
         truths_compared,
         first,
-        tuning_applied,
+        tuning_applied: cycles.tuning_applied,
         replayed: out,
     })
 }

@@ -229,11 +229,6 @@ impl<H: RegisterHook> Plant<H> {
         self.st.t0_mono = t0_mono_ns;
     }
 
-    /// The CLOCK_MONOTONIC instant of plant time 0, ns.
-    pub fn clock_origin(&self) -> u64 {
-        self.st.t0_mono
-    }
-
     /// Takes one command written at plant time `send_ns` and received at
     /// `received_mono_ns` (CLOCK_MONOTONIC). It goes through the hook at once and acts at
     /// `send_ns` + the amplifier delay. A command written before the instant the plant has

@@ -168,12 +168,6 @@ impl SensorWindow {
         }
     }
 
-    /// The instant of entry `i`, ns (CLOCK_MONOTONIC).
-    #[inline]
-    pub fn instant_ns(&self, i: usize) -> u64 {
-        self.start_ns + i as u64 * self.step_ns
-    }
-
     /// The CLOCK_MONOTONIC instant just after the last entry's span, ns.
     #[inline]
     pub fn end_ns(&self) -> u64 {
