@@ -208,6 +208,33 @@ fn open<T>(
 where
     T: core::fmt::Debug + ZeroCopySend + 'static,
 {
+    // Realtime: a slow reader loses its oldest samples (counted as sequence gaps) and
+    // the real-time writer never blocks. Lockstep: nothing is ever dropped; writers
+    // wait for slow readers (see `publisher`).
+    build(
+        node,
+        name,
+        mode == TimeMode::Realtime,
+        RECORDER_BUFFER,
+        4,
+        history,
+    )
+}
+
+/// Opens (or creates) publish-subscribe service `name` with the bench's limits and the
+/// given overflow, buffer, borrow and history settings: the one place every service's
+/// QoS is set.
+fn build<T>(
+    node: &Node<Ipc>,
+    name: &str,
+    safe_overflow: bool,
+    max_buffer: usize,
+    max_borrowed: usize,
+    history: usize,
+) -> Result<PubSub<T>, ServiceError>
+where
+    T: core::fmt::Debug + ZeroCopySend + 'static,
+{
     let err = |reason: String| ServiceError::Service {
         service: name.to_string(),
         reason,
@@ -215,12 +242,9 @@ where
     let sname = ServiceName::new(name).map_err(|e| err(format!("{e:?}")))?;
     node.service_builder(&sname)
         .publish_subscribe::<T>()
-        // Realtime: a slow reader loses its oldest samples (counted as sequence gaps) and
-        // the real-time writer never blocks. Lockstep: nothing is ever dropped; writers
-        // wait for slow readers (see `publisher`).
-        .enable_safe_overflow(mode == TimeMode::Realtime)
-        .subscriber_max_buffer_size(RECORDER_BUFFER)
-        .subscriber_max_borrowed_samples(4)
+        .enable_safe_overflow(safe_overflow)
+        .subscriber_max_buffer_size(max_buffer)
+        .subscriber_max_borrowed_samples(max_borrowed)
         .history_size(history)
         .max_subscribers(MAX_SUBSCRIBERS)
         .max_publishers(MAX_PUBLISHERS)
@@ -235,26 +259,12 @@ pub const WINDOW_BUFFER: usize = 4;
 /// every one: 32 ms at 2 kHz.
 pub const WINDOW_LOG_BUFFER: usize = 64;
 
-/// Opens the register-window service: a 16 KiB payload, so a small buffer (the
-/// controller reads the newest window only), safe overflow (the plant never blocks), and
-/// a history of 1 so a late subscriber gets the window in force.
+/// Opens the register-window service: a 16 KiB payload, so subscriber buffers of at most
+/// [`WINDOW_LOG_BUFFER`] (the controller asks for [`WINDOW_BUFFER`]: it reads the newest
+/// window only), safe overflow (the plant never blocks), and a history of 1 so a late
+/// subscriber gets the window in force.
 pub fn open_window(node: &Node<Ipc>, name: &str) -> Result<PubSub<SensorWindow>, ServiceError> {
-    let err = |reason: String| ServiceError::Service {
-        service: name.to_string(),
-        reason,
-    };
-    let sname = ServiceName::new(name).map_err(|e| err(format!("{e:?}")))?;
-    node.service_builder(&sname)
-        .publish_subscribe::<SensorWindow>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(WINDOW_LOG_BUFFER)
-        .subscriber_max_borrowed_samples(2)
-        .history_size(1)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_publishers(MAX_PUBLISHERS)
-        .max_nodes(MAX_NODES)
-        .open_or_create()
-        .map_err(|e| err(format!("{e:?}")))
+    build(node, name, true, WINDOW_LOG_BUFFER, 2, 1)
 }
 
 /// The bench's services, opened with the QoS of `mode`.
