@@ -3,6 +3,7 @@
 //! and the physical constants of docs/model.md §4. Everything here is defined once; the plant
 //! daemon, the controller and the bench all use it.
 
+pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod constants;
