@@ -9,35 +9,7 @@ mod common;
 use common::*;
 use msr_hil::run_data::RunData;
 use msr_shared::wire::{ControllerStatus, amp};
-use std::path::PathBuf;
 use std::time::Duration;
-
-/// Runs the paper scenario with `faults` (TOML) in `mode` for `duration` s.
-fn run_with(
-    test: &str,
-    mode: &str,
-    duration: &str,
-    faults: &str,
-) -> (PathBuf, std::process::Output) {
-    let dir = temp_dir(test);
-    let cfg = dir.join("faults.toml");
-    std::fs::write(&cfg, faults).unwrap();
-    let out = dir.join("run");
-    let o = run_bench(
-        &out,
-        &[
-            "--scenario",
-            "paper",
-            "--mode",
-            mode,
-            "--duration",
-            duration,
-            "--config",
-            cfg.to_str().unwrap(),
-        ],
-    );
-    (out, o)
-}
 
 /// Plant time of the first fault event in `state`, and the event.
 fn fault_event(run: &RunData, state: &str) -> Option<serde_json::Value> {

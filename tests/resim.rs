@@ -272,24 +272,11 @@ fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
     // SIGSTOP of the plant for 40 ms (80 control periods, under the 100-cycle stale
     // rule): the controller's reads run past the plant's last window; each is no new
     // sample, held, flagged and counted, and the run goes on.
-    let dir = temp_dir("stall-reads");
-    let cfg = dir.join("stall.toml");
-    std::fs::write(
-        &cfg,
+    let (out, o) = common::run_with(
+        "stall-reads",
+        "realtime",
+        "1.2",
         "[[faults]]\nkind = \"plant-stall\"\nstart = 0.6\nduration_s = 0.04\n",
-    )
-    .unwrap();
-    let out = dir.join("run");
-    let o = run_bench(
-        &out,
-        &[
-            "--mode",
-            "realtime",
-            "--duration",
-            "1.2",
-            "--config",
-            cfg.to_str().unwrap(),
-        ],
     );
     let s = common::summary(&out);
     assert!(s["safe_stop"].is_null(), "{}", text(&o));
@@ -416,24 +403,11 @@ fn a_plant_that_wakes_late_at_the_end_still_ends_the_run() {
     // The plant stalls across its end (40 ms from 0.98 s of a 1 s run): when it wakes,
     // its last window starts at the end instant, which the controller's reads are past.
     // The end of the run must still reach the controller: it finishes, no safe stop.
-    let dir = temp_dir("late-end");
-    let cfg = dir.join("stall.toml");
-    std::fs::write(
-        &cfg,
+    let (out, o) = common::run_with(
+        "late-end",
+        "realtime",
+        "1.0",
         "[[faults]]\nkind = \"plant-stall\"\nstart = 0.98\nduration_s = 0.04\n",
-    )
-    .unwrap();
-    let out = dir.join("run");
-    let o = run_bench(
-        &out,
-        &[
-            "--mode",
-            "realtime",
-            "--duration",
-            "1.0",
-            "--config",
-            cfg.to_str().unwrap(),
-        ],
     );
     let s = common::summary(&out);
     assert_eq!(s["final_status"], "finished", "{}", text(&o));

@@ -84,6 +84,30 @@ pub fn run_bench(out: &Path, extra: &[&str]) -> Output {
         .unwrap_or_else(|e| panic!("cannot run msr-hil: {e}"))
 }
 
+/// Runs the paper scenario with the overrides `config` (TOML, e.g. `[[faults]]`) in
+/// `mode` for `duration` s into a new `<temp_dir(test)>/run`; returns that folder and the
+/// output.
+pub fn run_with(test: &str, mode: &str, duration: &str, config: &str) -> (PathBuf, Output) {
+    let dir = temp_dir(test);
+    let cfg = dir.join("config.toml");
+    std::fs::write(&cfg, config).unwrap();
+    let out = dir.join("run");
+    let o = run_bench(
+        &out,
+        &[
+            "--scenario",
+            "paper",
+            "--mode",
+            mode,
+            "--duration",
+            duration,
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    (out, o)
+}
+
 /// Starts the tests' bench ([`bench_command`]) into `out`, its output captured.
 pub fn spawn_bench(out: &Path, extra: &[&str]) -> Child {
     bench_command(&bin("msr-hil"), out, extra)
