@@ -31,7 +31,8 @@ const LOCKSTEP_AT_CONTACT: &str = "start = \"first-contact\"\ndelay_s = 0.05\ndu
 
 #[test]
 fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
-    // Stuck resolver: the frozen-sensor rule (40 cycles) while the other joint moves.
+    // Stuck resolver while the arm pushes the mass: the measured tip leaves the mass the
+    // LVDT shows still pushed, and the cross-check stops within a few cycles.
     let (out, o) = run_with(
         "fault-resolver-stuck",
         "lockstep",
@@ -51,9 +52,9 @@ fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
     let t_on = on["plant_time_s"].as_f64().unwrap();
     let k_on = (t_on / 0.5e-3).round() as u64;
     let (k_stop, status) = safe_stop(&run).expect("the controller safe-stopped");
-    assert_eq!(status, ControllerStatus::InvalidInput);
+    assert_eq!(status, ControllerStatus::SensorMismatch);
     assert!(
-        k_stop > k_on && k_stop <= k_on + 45,
+        k_stop > k_on && k_stop <= k_on + 20,
         "stuck resolver detected at cycle {k_stop}, fault active from {k_on}"
     );
     // The active bit is in the plant truth while the fault is on, and the fault clears.
@@ -61,9 +62,29 @@ fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
     assert!(run.plant.first().unwrap().active_faults == 0);
     assert!(fault_event(&run, "cleared").is_some(), "clearing recorded");
     let s = summary(&out);
-    assert!(s["safe_stop"].is_string(), "{s}");
+    assert_eq!(s["safe_stop"], "sensor-mismatch", "{s}");
     let log = std::fs::read_to_string(out.join("controller.log")).unwrap();
-    assert!(log.contains("resolver 1 register frozen"), "{log}");
+    assert!(log.contains("resolvers and LVDT disagree"), "{log}");
+
+    // A dropped-out elbow resolver barely moves the tip along X1, so the cross-check is
+    // slow there; the frozen rule catches it through the base joint and the mass.
+    let (out, _) = run_with(
+        "fault-resolver-dropout",
+        "lockstep",
+        "1.5",
+        &format!("[[faults]]\nkind = \"resolver-dropout\"\njoint = 2\n{LOCKSTEP_AT_CONTACT}"),
+    );
+    let run = recording(&out);
+    let k_on = (fault_event(&run, "active").unwrap()["plant_time_s"]
+        .as_f64()
+        .unwrap()
+        / 0.5e-3)
+        .round() as u64;
+    let (k_stop, status) = safe_stop(&run).unwrap();
+    assert_eq!(status, ControllerStatus::InvalidInput);
+    assert!(k_stop > k_on && k_stop <= k_on + 45, "{k_stop} vs {k_on}");
+    let log = std::fs::read_to_string(out.join("controller.log")).unwrap();
+    assert!(log.contains("resolver 2 register frozen"), "{log}");
 
     // Open-circuit LVDT: caught by the mass-speed check on the very next frame.
     let (out, _) = run_with(
@@ -86,6 +107,37 @@ fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
         .iter()
         .find(|f| f.header.seq == run.controller[k_stop as usize].sensor_seq);
     assert_eq!(f.map(|f| f.lvdt_code), Some(i16::MAX));
+}
+
+/// Issue 12's target: a reversed resolver (the measured tip retreats while the arm
+/// advances) is caught by the cross-check within 20 cycles, before the contact force
+/// reaches 1000 N (it reached 5772 N when only the singularity check caught it, after
+/// 1222 cycles).
+#[test]
+fn a_reversed_resolver_is_caught_by_the_cross_check_before_the_force_builds() {
+    let (out, o) = run_with(
+        "fault-resolver-reversed",
+        "lockstep",
+        "1.5",
+        &format!("[[faults]]\nkind = \"resolver-reversed\"\njoint = 1\n{LOCKSTEP_AT_CONTACT}"),
+    );
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    let run = recording(&out);
+    let t_on = fault_event(&run, "active").unwrap()["plant_time_s"]
+        .as_f64()
+        .unwrap();
+    let k_on = (t_on / 0.5e-3).round() as u64;
+    let (k_stop, status) = safe_stop(&run).unwrap();
+    assert_eq!(status, ControllerStatus::SensorMismatch);
+    assert!(k_stop > k_on && k_stop <= k_on + 20, "{k_stop} vs {k_on}");
+    let t_stop = t_on + (k_stop - k_on) as f64 * 0.5e-3;
+    let peak = run
+        .plant
+        .iter()
+        .filter(|p| p.time_s >= t_on && p.time_s <= t_stop + 0.01)
+        .map(|p| p.contact_force)
+        .fold(0.0, f64::max);
+    assert!(peak < 1000.0, "peak contact force {peak} N up to the stop");
 }
 
 #[test]

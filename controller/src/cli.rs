@@ -29,6 +29,7 @@ Exit codes:
   17  safe stop: too many deadline overruns (overrun_policy = \"safe-stop\")
   18  safe stop: SIGINT or SIGTERM
   19  safe stop: the amplifiers latched a fault (e.g. the plant's watchdog tripped)
+  20  safe stop: the resolvers and the LVDT disagree (controller.safety.cross_check)
 Every safe stop sends zero torque with the amplifiers disabled before exiting.";
 
 /// The MSR controller: reads the I/O board's registers from the plant daemon over

@@ -8,49 +8,12 @@
 
 use crate::law::{ControlLaw, LawOutput, Measurement};
 use crate::measurement::{InputFault, MeasurementPath};
+use crate::sanity::Sanity;
 use crate::saturation::saturate;
 use msr_shared::config::{ControllerConfig, LawKind, OverrunPolicy, SafetyConfig};
-use msr_shared::encoding::lvdt_at_rail;
 use msr_shared::wire::{
     Command, ControllerStatus, ControllerTelemetry, SensorFrame, amp, board, cmd, law,
 };
-
-/// Frozen-sensor rule: a register (resolver 1, resolver 2, LVDT) that has not changed for
-/// this many consecutive fresh frames while a channel coupled to it moved more than
-/// [`FROZEN_MOTION_COUNTS`] is a stuck or dropped-out sensor. The two resolvers are always
-/// coupled (the tip moves along X1 at a fixed X2, which turns both joints); resolvers and
-/// LVDT are coupled only while the law has measured contact in every cycle of the window
-/// (out of contact the mass and the arm move independently; a bounce breaks the window). A sensor frozen while everything is at rest is harmless and
-/// not detected until motion resumes. The response is a safe stop
-/// ([`ControllerStatus::InvalidInput`]), not a hold: the law would integrate a lie, and
-/// holding the last torque in contact pushes blind. 40 cycles = 20 ms at 2 kHz. An LVDT
-/// code on a rail is clipped, not frozen: the rail rule
-/// (`controller.safety.lvdt_rail_max_cycles`) owns it.
-pub const FROZEN_CYCLES: u32 = 40;
-/// See [`FROZEN_CYCLES`]: resolver counts (1e-5 rad) or LVDT LSB (1.55 µm).
-pub const FROZEN_MOTION_COUNTS: u32 = 50;
-
-/// Per-channel freeze tracking for the frozen-sensor rule.
-#[derive(Debug, Clone, Copy, Default)]
-struct Freeze {
-    last: i64,
-    cycles: u32,
-    /// All three registers when this one last changed.
-    snap: [i64; 3],
-    /// The law measured contact in every cycle since then.
-    contact: bool,
-}
-
-fn channel_distance(ch: usize, a: i64, b: i64) -> u32 {
-    let d = if ch < 2 {
-        let n = i64::from(msr_shared::constants::RESOLVER_COUNTS_PER_REV);
-        let d = (a - b).rem_euclid(n);
-        d.min(n - d)
-    } else {
-        (a - b).abs()
-    };
-    d.min(i64::from(u32::MAX)) as u32
-}
 
 /// What the loop should do after a cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -88,10 +51,7 @@ pub struct CycleEngine {
     max_saturation: [f64; 2],
     last_seq: Option<u64>,
     stale: u32,
-    rail_cycles: u32,
-    rail_limit: Option<u32>,
-    freeze: [Freeze; 3],
-    freeze_started: bool,
+    sanity: Sanity,
     cycle: u64,
     /// The controller tick and read instant of this cycle, when the loop keeps ticks
     /// ([`Self::set_tick`]).
@@ -108,12 +68,9 @@ impl CycleEngine {
     /// An engine for `cfg` at control period `period_s`. Allocates nothing afterwards.
     pub fn new(cfg: &ControllerConfig, period_s: f64) -> Self {
         let mut meas = MeasurementPath::new(&cfg.safety, period_s);
-        // The rail rule lives here (consecutive cycles), not in the per-sample path.
+        // The rail rule lives in the sanity rules (consecutive cycles), not in the
+        // per-sample path.
         meas.set_lvdt_rail_fault(false);
-        let rail_limit = match cfg.law {
-            LawKind::Adaptive => Some(cfg.safety.lvdt_rail_max_cycles),
-            LawKind::Pd => None,
-        };
         Self {
             meas,
             law: ControlLaw::new(cfg, period_s),
@@ -122,10 +79,7 @@ impl CycleEngine {
             max_saturation: cfg.saturation_nm(),
             last_seq: None,
             stale: 0,
-            rail_cycles: 0,
-            rail_limit,
-            freeze: [Freeze::default(); 3],
-            freeze_started: false,
+            sanity: Sanity::new(cfg),
             cycle: 0,
             tick: None,
             overruns: 0,
@@ -264,22 +218,15 @@ impl CycleEngine {
                 return Verdict::Stop(ControllerStatus::InvalidInput);
             }
         };
-        if let Some(limit) = self.rail_limit {
-            if lvdt_at_rail(frame.lvdt_code) {
-                self.rail_cycles += 1;
-                if self.rail_cycles > limit {
-                    self.detail = StopDetail::Input(InputFault::LvdtAtRail {
-                        code: frame.lvdt_code,
-                    });
-                    return Verdict::Stop(ControllerStatus::InvalidInput);
-                }
-            } else {
-                self.rail_cycles = 0;
-            }
-        }
-        if let Some(e) = self.check_frozen(frame) {
+        let tick = self.tick.map_or(self.cycle, |(t, _)| t);
+        let t_s = tick as f64 * self.meas.period_s();
+        if let Err(e) = self.sanity.check(frame, &m, t_s, self.commands > 0) {
             self.detail = StopDetail::Input(e);
-            return Verdict::Stop(ControllerStatus::InvalidInput);
+            let status = match e {
+                InputFault::SensorMismatch { .. } => ControllerStatus::SensorMismatch,
+                _ => ControllerStatus::InvalidInput,
+            };
+            return Verdict::Stop(status);
         }
         let out = self.law.step(&m);
         if !(out.tau[0].is_finite() && out.tau[1].is_finite()) {
@@ -292,66 +239,6 @@ impl CycleEngine {
         self.last_applied = applied;
         self.last_meas = m;
         Verdict::Continue
-    }
-
-    /// The frozen-sensor rule, see [`FROZEN_CYCLES`].
-    fn check_frozen(&mut self, frame: &SensorFrame) -> Option<InputFault> {
-        let raw = [
-            i64::from(frame.resolver_counts[0]),
-            i64::from(frame.resolver_counts[1]),
-            i64::from(frame.lvdt_code),
-        ];
-        if !self.freeze_started {
-            self.freeze_started = true;
-            self.freeze = [Freeze {
-                last: 0,
-                cycles: 0,
-                snap: raw,
-                contact: false,
-            }; 3];
-            for (f, r) in self.freeze.iter_mut().zip(raw) {
-                f.last = r;
-            }
-            return None;
-        }
-        let contact = self.last_output.contact > 0.5;
-        let uses_xm = self.rail_limit.is_some();
-        // A code on a rail is not frozen but clipped: the rail rule owns it.
-        let at_rail = lvdt_at_rail(frame.lvdt_code);
-        for ch in 0..3 {
-            let f = &mut self.freeze[ch];
-            if raw[ch] != f.last || (ch == 2 && at_rail) {
-                *f = Freeze {
-                    last: raw[ch],
-                    cycles: 0,
-                    snap: raw,
-                    contact,
-                };
-                continue;
-            }
-            f.cycles = f.cycles.saturating_add(1);
-            f.contact &= contact;
-            let contact = f.contact;
-            if f.cycles < FROZEN_CYCLES || self.commands == 0 {
-                continue;
-            }
-            let snap = f.snap;
-            let moved = |o: usize| channel_distance(o, raw[o], snap[o]);
-            let m = match ch {
-                0 | 1 if !(contact && uses_xm) || at_rail => moved(1 - ch),
-                0 | 1 => moved(1 - ch).max(moved(2)),
-                _ if contact && uses_xm => moved(0).max(moved(1)),
-                _ => 0,
-            };
-            if m > FROZEN_MOTION_COUNTS {
-                return Some(InputFault::Frozen {
-                    channel: ch as u8 + 1,
-                    cycles: f.cycles,
-                    moved: m,
-                });
-            }
-        }
-        None
     }
 
     fn fill(

@@ -4,6 +4,7 @@
 
 pub mod law;
 pub mod measurement;
+pub mod sanity;
 pub mod saturation;
 
 pub mod cli;

@@ -70,10 +70,10 @@ pub enum InputFault {
     /// A decoded value or velocity is not finite.
     #[error("a decoded measurement is not finite")]
     NonFinite,
-    /// A register stopped changing while a channel coupled to it moved: a stuck or
-    /// dropped-out sensor (see `crate::cycle` for the rule).
+    /// A register stopped changing while the channels coupled to it say it should have
+    /// moved: a stuck or dropped-out sensor (see `crate::sanity` for the rule).
     #[error(
-        "{} register frozen for {cycles} cycles while a coupled channel moved {moved} counts (stuck or dropped-out sensor)",
+        "{} register frozen for {cycles} cycles while the coupled channels imply it moved {moved} counts (stuck or dropped-out sensor)",
         match channel { 1 => "resolver 1", 2 => "resolver 2", _ => "LVDT" }
     )]
     Frozen {
@@ -81,8 +81,23 @@ pub enum InputFault {
         channel: u8,
         /// Consecutive fresh frames with the same value.
         cycles: u32,
-        /// How far the coupled channel moved meanwhile, counts (resolver) or LSB (LVDT).
+        /// How far the coupled channels imply it moved meanwhile, counts (resolver) or
+        /// LSB (LVDT).
         moved: u32,
+    },
+    /// The tip from the resolvers and the mass from the LVDT disagree: the mass is pushed
+    /// with no tip at it, or the tip is deep inside the mass (see `crate::sanity`).
+    #[error(
+        "resolvers and LVDT disagree for {cycles} cycles: the tip is {:.3} mm {} the mass while the mass's motion implies {force_n:.0} N of contact force (controller.safety.cross_check)",
+        delta_m.abs() * 1e3, if *delta_m < 0.0 { "behind" } else { "inside" }
+    )]
+    SensorMismatch {
+        /// Measured penetration xr1 − xm, m (negative: the tip behind the mass).
+        delta_m: f64,
+        /// Contact force the LVDT's motion implies, N.
+        force_n: f64,
+        /// Consecutive fresh frames of disagreement.
+        cycles: u32,
     },
 }
 

@@ -419,6 +419,7 @@ pub fn detail_text(status: ControllerStatus, detail: StopDetail) -> String {
         ControllerStatus::Overruns => "too many deadline overruns".to_string(),
         ControllerStatus::Interrupted => "interrupted by SIGINT/SIGTERM".to_string(),
         ControllerStatus::AmplifierFault => "the amplifiers latched a fault".to_string(),
+        ControllerStatus::SensorMismatch => "the sensors disagree".to_string(),
         s => s.name().to_string(),
     };
     match detail {

@@ -629,6 +629,69 @@ pub struct SafetyConfig {
     pub overrun_policy: OverrunPolicy,
     /// With `safe-stop`, the number of overruns tolerated.
     pub max_overruns: u64,
+    /// The cross-check of the resolvers against the LVDT (adaptive law only).
+    pub cross_check: CrossCheckConfig,
+}
+
+/// The cross-check of the tip position from the resolvers against the mass position from
+/// the LVDT (docs/model.md §9). The contact force the mass's own motion implies, from a
+/// nominal model of the mass and spring, says whether something is pushing it; when it is,
+/// the measured tip must be at the mass, within `max_gap_m` behind it; it may never be
+/// more than `max_penetration_m` inside it. A disagreement for `cycles` consecutive fresh
+/// frames is a safe stop (`sensor-mismatch`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CrossCheckConfig {
+    /// Run the cross-check.
+    pub enabled: bool,
+    /// Nominal mass of the test article, kg (default 2.0, the bench's mass).
+    pub mass_kg: f64,
+    /// Nominal spring stiffness, N/m (default 1500).
+    pub spring_n_per_m: f64,
+    /// Implied force above which the mass counts as pushed, N (default 20; the spring
+    /// holds 45 N at the set point).
+    pub push_force_n: f64,
+    /// Largest gap between the measured tip and the mass while the mass is pushed, m
+    /// (default 1 mm).
+    pub max_gap_m: f64,
+    /// Largest measured penetration of the tip into the mass, m (default 5 mm, about
+    /// 1500 N of contact force at the bench's stiffness).
+    pub max_penetration_m: f64,
+    /// Consecutive fresh frames of disagreement before the safe stop (default 4).
+    pub cycles: u32,
+}
+
+impl Default for CrossCheckConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            mass_kg: M_KG,
+            spring_n_per_m: KS_N_PER_M,
+            push_force_n: 20.0,
+            max_gap_m: 1e-3,
+            max_penetration_m: 5e-3,
+            cycles: 4,
+        }
+    }
+}
+
+impl CrossCheckConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let f = |n: &str| format!("controller.safety.cross_check.{n}");
+        check_range(&f("mass_kg"), self.mass_kg, 1e-3, 1e3)?;
+        check_range(&f("spring_n_per_m"), self.spring_n_per_m, 0.0, 1e7)?;
+        check_range(&f("push_force_n"), self.push_force_n, 0.1, 1e5)?;
+        check_range(&f("max_gap_m"), self.max_gap_m, 1e-6, 1.0)?;
+        check_range(&f("max_penetration_m"), self.max_penetration_m, 1e-6, 1.0)?;
+        if !(1..=100_000).contains(&self.cycles) {
+            return Err(invalid(
+                &f("cycles"),
+                self.cycles,
+                "an integer in [1, 100000]",
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for SafetyConfig {
@@ -642,6 +705,7 @@ impl Default for SafetyConfig {
             lvdt_rail_max_cycles: 400,
             overrun_policy: OverrunPolicy::Count,
             max_overruns: 100,
+            cross_check: CrossCheckConfig::default(),
         }
     }
 }
@@ -684,7 +748,7 @@ impl SafetyConfig {
                 "an integer in [0, 10000000]",
             ));
         }
-        Ok(())
+        self.cross_check.validate()
     }
 }
 

@@ -248,11 +248,13 @@ pub enum ControllerStatus {
     Interrupted = 8,
     /// Safe stop: the amplifiers reported a latched fault.
     AmplifierFault = 9,
+    /// Safe stop: the resolvers and the LVDT disagree (the cross-check).
+    SensorMismatch = 10,
 }
 
 impl ControllerStatus {
     /// Every status, in code order.
-    pub const ALL: [ControllerStatus; 10] = [
+    pub const ALL: [ControllerStatus; 11] = [
         Self::Starting,
         Self::Running,
         Self::Finished,
@@ -263,6 +265,7 @@ impl ControllerStatus {
         Self::Overruns,
         Self::Interrupted,
         Self::AmplifierFault,
+        Self::SensorMismatch,
     ];
 
     /// The status for a code, if known.
@@ -283,6 +286,7 @@ impl ControllerStatus {
             Self::Overruns => "overruns",
             Self::Interrupted => "interrupted",
             Self::AmplifierFault => "amplifier-fault",
+            Self::SensorMismatch => "sensor-mismatch",
         }
     }
 

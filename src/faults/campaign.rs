@@ -164,8 +164,12 @@ pub struct Row {
     pub latency_ms: Option<f64>,
     /// What the system did.
     pub response: String,
-    /// Peak contact force from the activation on, N.
+    /// Peak contact force from the activation on, N (after a safe stop this includes the
+    /// mass rebounding onto the unpowered arm).
     pub peak_force_n: Option<f64>,
+    /// Peak contact force from the activation to the detection, N: what the fault did
+    /// while the controller drove blind.
+    pub peak_force_to_detection_n: Option<f64>,
     /// Peak |em| during the fault, m.
     pub em_peak_during_m: Option<f64>,
     /// Peak |em| after the fault cleared (to the end of the run), m.
@@ -219,6 +223,7 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
         latency_ms: None,
         response: String::new(),
         peak_force_n: None,
+        peak_force_to_detection_n: None,
         em_peak_during_m: None,
         em_peak_after_m: None,
         xm_end_m: None,
@@ -360,6 +365,14 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
             .filter(|p| p.time_s >= a)
             .map(|p| p.contact_force)
             .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
+        if let Some(d) = det.first() {
+            row.peak_force_to_detection_n = run
+                .plant
+                .iter()
+                .filter(|p| p.time_s >= a && p.time_s <= d.0)
+                .map(|p| p.contact_force)
+                .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
+        }
     }
     row.xm_end_m = run.plant.last().map(|p| p.xm);
     row.safe_stop = run
@@ -403,11 +416,11 @@ fn opt(v: Option<f64>, scale: f64, digits: usize) -> String {
 /// The table as Markdown.
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| fault | mode | detected | latency (cycles) | latency (ms) | response | peak force (N) | peak \\|em\\| during (mm) | peak \\|em\\| after (mm) | xm end (mm) | safe stop | data complete |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+        "| fault | mode | detected | latency (cycles) | latency (ms) | response | peak force (N) | to detection (N) | peak \\|em\\| during (mm) | peak \\|em\\| after (mm) | xm end (mm) | safe stop | data complete |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({}) |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({}) |\n",
             r.fault,
             r.mode,
             if r.detected { "yes" } else { "no" },
@@ -415,6 +428,7 @@ pub fn markdown(rows: &[Row]) -> String {
             opt(r.latency_ms, 1.0, 1),
             r.response.replace('|', "\\|"),
             opt(r.peak_force_n, 1.0, 0),
+            opt(r.peak_force_to_detection_n, 1.0, 0),
             opt(r.em_peak_during_m, 1e3, 3),
             opt(r.em_peak_after_m, 1e3, 3),
             opt(r.xm_end_m, 1e3, 1),
@@ -486,4 +500,30 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
     println!("{md}");
     println!("wrote {}/faults.md and faults.json", out.display());
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use msr_shared::faults::ALL_KINDS;
+
+    /// Every fault kind of the catalogue has exactly one campaign entry: a kind added to
+    /// the catalogue and forgotten here fails this test.
+    #[test]
+    fn the_campaign_runs_every_fault_kind_once() {
+        let list = entries();
+        for k in ALL_KINDS {
+            let n = list.iter().filter(|e| e.kind == k).count();
+            assert_eq!(n, 1, "{} has {n} campaign entries", k.name());
+        }
+        assert_eq!(list.len(), ALL_KINDS.len());
+        // Every entry's [[faults]] table parses as the scenario's fault list.
+        for e in &list {
+            let text = overrides(e);
+            let t: toml::Table = toml::from_str(&text).unwrap_or_else(|err| {
+                panic!("{}: {err}\n{text}", e.kind.name());
+            });
+            assert!(t.contains_key("faults"), "{text}");
+        }
+    }
 }

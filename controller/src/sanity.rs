@@ -1,0 +1,383 @@
+//! The rules on the inputs that need more than one sample: the LVDT rail, the frozen
+//! register and the cross-check of the resolvers against the LVDT (docs/model.md §9).
+//! The per-sample rules (range, speed, singularity, finiteness) live in the measurement
+//! path.
+//!
+//! Two of them reason about the mass the way the physics does. A mass on a spring that
+//! nothing touches obeys `m ẍ + ks (x − x0) = 0`; the contact force the LVDT's own motion
+//! implies, `F̂ = m ẍ + ks (x − x0)`, taken over a short window as an impulse
+//! ([`MassObserver`]), says whether the tip is pushing it, without trusting the resolvers.
+//! When it is:
+//! * the tip computed from the resolvers must be at the mass ([`CrossCheck`]): a reversed
+//!   or stuck resolver makes the measured tip leave a mass that is still being pushed, and
+//!   a stuck LVDT makes a pushing tip seem to leave the mass;
+//! * the tip's X1 is the mass's X1, so the LVDT and one resolver imply how far the other
+//!   resolver must have turned (the X1 row of the Jacobian), and the tip implies how far
+//!   the LVDT must have moved ([`FrozenRule`]).
+//!
+//! Out of contact the arm's two joints are independent degrees of freedom; they are
+//! coupled only by the law's approach, which turns both, so there a register that stays
+//! still while the other joint turns is taken as frozen. Everything here is fixed-size
+//! and allocates nothing.
+
+use crate::law::Measurement;
+use crate::measurement::InputFault;
+use msr_shared::config::{ControllerConfig, CrossCheckConfig, LawKind};
+use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
+use msr_shared::encoding::{LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, lvdt_at_rail};
+use msr_shared::kinematics::{jacobian, tip_position};
+use msr_shared::wire::SensorFrame;
+
+/// Frozen-sensor rule: a register (resolver 1, resolver 2, LVDT) that has not changed for
+/// this many consecutive fresh frames while the coupled channels imply it should have
+/// moved more than [`FROZEN_MOTION_COUNTS`] is a stuck or dropped-out sensor. The response
+/// is a safe stop ([`msr_shared::wire::ControllerStatus::InvalidInput`]), not a hold: the
+/// law would integrate a lie, and holding the last torque in contact pushes blind. 40
+/// cycles = 20 ms at 2 kHz. An LVDT code on a rail is clipped, not frozen: the rail rule
+/// (`controller.safety.lvdt_rail_max_cycles`) owns it.
+pub const FROZEN_CYCLES: u32 = 40;
+/// See [`FROZEN_CYCLES`]: resolver counts (1e-5 rad) or LVDT LSB (1.55 µm).
+pub const FROZEN_MOTION_COUNTS: u32 = 50;
+/// Fresh frames the implied force is taken over (3 ms at 2 kHz): long enough that the
+/// LVDT's quantisation makes at most ±4 N of it, short enough that it follows an impact.
+pub const FORCE_WINDOW: usize = 6;
+/// Smallest |∂xr1/∂q| (m/rad) for which the X1 row says how far that joint turned; below
+/// it the joint barely moves the tip along X1 and the rule falls back to the other joint.
+const MIN_X1_LEVER_M: f64 = 0.02;
+
+/// The contact force the LVDT's motion implies, from the last [`FORCE_WINDOW`] + 1 fresh
+/// samples: the impulse `m Δẋ + ∫ ks (x − x0) dt` over the window divided by its length.
+/// Irregular sample times (held reads, a stall) are allowed: the impulse stays an impulse.
+#[derive(Debug, Clone, Copy)]
+pub struct MassObserver {
+    t: [f64; FORCE_WINDOW + 2],
+    x: [f64; FORCE_WINDOW + 2],
+    n: usize,
+    head: usize,
+    mass_kg: f64,
+    spring: f64,
+    x0: f64,
+}
+
+impl MassObserver {
+    /// An observer of a mass `mass_kg` on a spring `spring` N/m with rest position `x0`.
+    pub fn new(mass_kg: f64, spring: f64, x0: f64) -> Self {
+        Self {
+            t: [0.0; FORCE_WINDOW + 2],
+            x: [0.0; FORCE_WINDOW + 2],
+            n: 0,
+            head: 0,
+            mass_kg,
+            spring,
+            x0,
+        }
+    }
+
+    /// Forgets every sample (the LVDT left the rail, or the run restarted).
+    pub fn reset(&mut self) {
+        self.n = 0;
+    }
+
+    /// Adds the sample `x` (m) taken at `t` (s).
+    pub fn push(&mut self, t: f64, x: f64) {
+        self.head = (self.head + 1) % self.t.len();
+        self.t[self.head] = t;
+        self.x[self.head] = x;
+        self.n = (self.n + 1).min(self.t.len());
+    }
+
+    /// Sample `i` back from the newest (0 = newest).
+    fn at(&self, i: usize) -> (f64, f64) {
+        let k = (self.head + self.t.len() - i) % self.t.len();
+        (self.t[k], self.x[k])
+    }
+
+    /// The implied force, N, once the window is full.
+    pub fn force(&self) -> Option<f64> {
+        if self.n < self.t.len() {
+            return None;
+        }
+        let w = FORCE_WINDOW + 1;
+        let v = |i: usize| {
+            let (t1, x1) = self.at(i);
+            let (t0, x0) = self.at(i + 1);
+            (x1 - x0) / (t1 - t0)
+        };
+        // Velocities at the window's two ends, each the backward difference over its
+        // own interval, placed at that interval's middle.
+        let mid = |i: usize| 0.5 * (self.at(i).0 + self.at(i + 1).0);
+        let span_v = mid(0) - mid(w - 1);
+        let (t_end, t_start) = (self.at(0).0, self.at(w - 1).0);
+        if !(span_v > 0.0 && t_end > t_start) {
+            return None;
+        }
+        let mut spring = 0.0;
+        for i in 0..w - 1 {
+            let ((t1, x1), (t0, x0)) = (self.at(i), self.at(i + 1));
+            spring += 0.5 * (x1 + x0 - 2.0 * self.x0) * (t1 - t0);
+        }
+        Some(self.mass_kg * (v(0) - v(w - 1)) / span_v + self.spring * spring / (t_end - t_start))
+    }
+}
+
+/// The cross-check: while the mass is pushed (implied force above `push_force_n`), the
+/// measured tip must be within `max_gap_m` of the mass; it may never be more than
+/// `max_penetration_m` inside it. `cycles` consecutive disagreeing frames stop the run.
+#[derive(Debug, Clone)]
+pub struct CrossCheck {
+    cfg: CrossCheckConfig,
+    run: u32,
+}
+
+impl CrossCheck {
+    /// A cross-check with these limits.
+    pub fn new(cfg: &CrossCheckConfig) -> Self {
+        Self {
+            cfg: cfg.clone(),
+            run: 0,
+        }
+    }
+
+    /// Checks one fresh frame: the measured penetration `delta` (xr1 − xm, m) and the
+    /// implied force, if known.
+    pub fn check(&mut self, delta: f64, force: Option<f64>) -> Result<(), InputFault> {
+        let pushed = force.is_some_and(|f| f > self.cfg.push_force_n);
+        let disagree =
+            (pushed && delta < -self.cfg.max_gap_m) || delta > self.cfg.max_penetration_m;
+        if !disagree {
+            self.run = 0;
+            return Ok(());
+        }
+        self.run += 1;
+        if self.run >= self.cfg.cycles {
+            return Err(InputFault::SensorMismatch {
+                delta_m: delta,
+                force_n: force.unwrap_or(f64::NAN),
+                cycles: self.run,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Signed difference a − b of two registers, counts: resolvers the short way round the
+/// revolution, the LVDT plainly.
+fn register_step(ch: usize, a: i64, b: i64) -> i64 {
+    if ch < 2 {
+        let n = i64::from(RESOLVER_COUNTS_PER_REV);
+        (a - b + n / 2).rem_euclid(n) - n / 2
+    } else {
+        a - b
+    }
+}
+
+/// Per-channel freeze tracking for the frozen-sensor rule.
+#[derive(Debug, Clone, Copy, Default)]
+struct Freeze {
+    last: i64,
+    cycles: u32,
+    /// All three registers when this one last changed or contact last came or went.
+    snap: [i64; 3],
+    /// The mass was pushed at that point (and in every cycle since).
+    contact: bool,
+}
+
+/// The frozen-register rule, see [`FROZEN_CYCLES`] and the module documentation.
+#[derive(Debug, Clone)]
+pub struct FrozenRule {
+    freeze: [Freeze; 3],
+    started: bool,
+    uses_xm: bool,
+    l: [f64; 2],
+}
+
+impl FrozenRule {
+    /// The rule for a law that uses the LVDT (`uses_xm`) on links `l` (m).
+    pub fn new(uses_xm: bool, l: [f64; 2]) -> Self {
+        Self {
+            freeze: [Freeze::default(); 3],
+            started: false,
+            uses_xm,
+            l,
+        }
+    }
+
+    /// Checks one fresh frame: `q` the measured joint angles, `pushed` whether the mass is
+    /// pushed now (from the implied force), `armed` whether the controller has commanded
+    /// yet (nothing moves before).
+    pub fn check(
+        &mut self,
+        frame: &SensorFrame,
+        q: [f64; 2],
+        pushed: bool,
+        armed: bool,
+    ) -> Result<(), InputFault> {
+        let raw = [
+            i64::from(frame.resolver_counts[0]),
+            i64::from(frame.resolver_counts[1]),
+            i64::from(frame.lvdt_code),
+        ];
+        if !self.started {
+            self.started = true;
+            self.freeze = [0, 1, 2].map(|ch| Freeze {
+                last: raw[ch],
+                cycles: 0,
+                snap: raw,
+                contact: false,
+            });
+            return Ok(());
+        }
+        let contact = pushed && self.uses_xm;
+        // A code on a rail is not frozen but clipped: the rail rule owns it.
+        let at_rail = lvdt_at_rail(frame.lvdt_code);
+        let j = jacobian(q, self.l[0], self.l[1]);
+        for ch in 0..3 {
+            let f = &mut self.freeze[ch];
+            if raw[ch] != f.last || (ch == 2 && at_rail) {
+                *f = Freeze {
+                    last: raw[ch],
+                    cycles: 0,
+                    snap: raw,
+                    contact,
+                };
+                continue;
+            }
+            f.cycles = f.cycles.saturating_add(1);
+            if f.contact != contact {
+                // Contact came or went: the coupling changed, so the motion the other
+                // channels imply is counted afresh from here.
+                f.snap = raw;
+                f.contact = contact;
+            }
+            if f.cycles < FROZEN_CYCLES || !armed {
+                continue;
+            }
+            let step = |o: usize| register_step(o, raw[o], f.snap[o]);
+            let implied = match ch {
+                0 | 1 if f.contact && !at_rail => {
+                    // The tip's X1 followed the mass: Δxm = J1i Δqi + J1j Δqj.
+                    let (i, jj) = (1 - ch, ch);
+                    let dxm = step(2) as f64 * LVDT_M_PER_LSB;
+                    let dqi = step(i) as f64 * RESOLVER_RAD_PER_COUNT;
+                    if j[0][jj].abs() >= MIN_X1_LEVER_M {
+                        ((dxm - j[0][i] * dqi) / j[0][jj] / RESOLVER_RAD_PER_COUNT).abs()
+                    } else {
+                        step(i).unsigned_abs() as f64
+                    }
+                }
+                0 | 1 => step(1 - ch).unsigned_abs() as f64,
+                _ if f.contact => {
+                    // The mass followed the tip's X1.
+                    let dx1 = j[0][0] * step(0) as f64 * RESOLVER_RAD_PER_COUNT
+                        + j[0][1] * step(1) as f64 * RESOLVER_RAD_PER_COUNT;
+                    (dx1 / LVDT_M_PER_LSB).abs()
+                }
+                _ => 0.0,
+            };
+            if implied > f64::from(FROZEN_MOTION_COUNTS) {
+                return Err(InputFault::Frozen {
+                    channel: ch as u8 + 1,
+                    cycles: f.cycles,
+                    moved: implied.min(f64::from(u32::MAX)) as u32,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The LVDT rail rule: a code on a rail for more than `limit` consecutive fresh frames.
+#[derive(Debug, Clone, Copy)]
+pub struct RailRule {
+    limit: u32,
+    cycles: u32,
+}
+
+impl RailRule {
+    /// Safe stop after more than `limit` consecutive railed frames.
+    pub fn new(limit: u32) -> Self {
+        Self { limit, cycles: 0 }
+    }
+
+    /// Checks one fresh frame.
+    pub fn check(&mut self, code: i16) -> Result<(), InputFault> {
+        if !lvdt_at_rail(code) {
+            self.cycles = 0;
+            return Ok(());
+        }
+        self.cycles += 1;
+        if self.cycles > self.limit {
+            return Err(InputFault::LvdtAtRail { code });
+        }
+        Ok(())
+    }
+}
+
+/// Every multi-sample rule on the inputs, in the order they run.
+#[derive(Debug, Clone)]
+pub struct Sanity {
+    /// The rail rule (laws that use the LVDT only).
+    rail: Option<RailRule>,
+    observer: MassObserver,
+    cross: Option<CrossCheck>,
+    frozen: FrozenRule,
+    l: [f64; 2],
+    push_force_n: f64,
+    /// Fresh frames since the LVDT last sat on a rail (the observer's window is clipped).
+    off_rail: usize,
+}
+
+impl Sanity {
+    /// The rules for `cfg`.
+    pub fn new(cfg: &ControllerConfig) -> Self {
+        let uses_xm = cfg.law == LawKind::Adaptive;
+        let cc = &cfg.safety.cross_check;
+        Self {
+            rail: uses_xm.then(|| RailRule::new(cfg.safety.lvdt_rail_max_cycles)),
+            observer: MassObserver::new(cc.mass_kg, cc.spring_n_per_m, cfg.x0),
+            cross: (uses_xm && cc.enabled).then(|| CrossCheck::new(cc)),
+            frozen: FrozenRule::new(uses_xm, [cfg.l1, cfg.l2]),
+            l: [cfg.l1, cfg.l2],
+            push_force_n: cc.push_force_n,
+            off_rail: 0,
+        }
+    }
+
+    /// Checks one fresh frame, decoded as `m`, sampled at `t_s` (the controller's tick
+    /// times the period); `armed` once the controller has commanded.
+    pub fn check(
+        &mut self,
+        frame: &SensorFrame,
+        m: &Measurement,
+        t_s: f64,
+        armed: bool,
+    ) -> Result<(), InputFault> {
+        if let Some(r) = &mut self.rail {
+            r.check(frame.lvdt_code)?;
+        }
+        if lvdt_at_rail(frame.lvdt_code) {
+            self.off_rail = 0;
+            self.observer.reset();
+        } else {
+            self.off_rail = self.off_rail.saturating_add(1);
+            self.observer.push(t_s, m.xm);
+        }
+        let force = self.observer.force();
+        let pushed = force.is_some_and(|f| f > self.push_force_n);
+        if let Some(c) = &mut self.cross
+            && self.off_rail > 0
+        {
+            let delta = tip_position(m.q, self.l[0], self.l[1])[0] - m.xm;
+            c.check(delta, force)?;
+        }
+        self.frozen.check(frame, m.q, pushed, armed)
+    }
+
+    /// The contact force the LVDT implies, N, when the observer's window is full.
+    pub fn implied_force(&self) -> Option<f64> {
+        self.observer.force()
+    }
+}
+
+#[cfg(test)]
+mod tests;
