@@ -1173,6 +1173,20 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("mode"), "{e}");
+        let e = Scenario::from_toml_str("[controller.safety.cross_check]\ncycles = 0\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("controller.safety.cross_check.cycles") && e.contains("[1, 100000]"),
+            "{e}"
+        );
+        let s = Scenario::from_toml_str(
+            "[controller.safety.cross_check]\nenabled = false\nmax_gap_m = 0.002\n",
+            "x.toml",
+        )
+        .unwrap();
+        assert!(!s.controller.safety.cross_check.enabled);
+        assert_eq!(s.controller.safety.cross_check.max_gap_m, 0.002);
         let e = Scenario::builtin("nope").unwrap_err().to_string();
         assert!(e.contains("paper-lossless"), "{e}");
     }
