@@ -79,7 +79,7 @@ impl CycleEngine {
             max_saturation: cfg.saturation_nm(),
             last_seq: None,
             stale: 0,
-            sanity: Sanity::new(cfg),
+            sanity: Sanity::new(cfg, period_s),
             cycle: 0,
             tick: None,
             overruns: 0,

@@ -52,6 +52,7 @@ const MIN_X1_LEVER_M: f64 = 0.02;
 pub struct MassObserver {
     t: [f64; FORCE_WINDOW + 2],
     x: [f64; FORCE_WINDOW + 2],
+    delta: [f64; FORCE_WINDOW + 2],
     n: usize,
     head: usize,
     mass_kg: f64,
@@ -65,6 +66,7 @@ impl MassObserver {
         Self {
             t: [0.0; FORCE_WINDOW + 2],
             x: [0.0; FORCE_WINDOW + 2],
+            delta: [0.0; FORCE_WINDOW + 2],
             n: 0,
             head: 0,
             mass_kg,
@@ -78,12 +80,29 @@ impl MassObserver {
         self.n = 0;
     }
 
-    /// Adds the sample `x` (m) taken at `t` (s).
-    pub fn push(&mut self, t: f64, x: f64) {
+    /// Adds the sample `x` (m) taken at `t` (s), with the measured penetration `delta`
+    /// (xr1 − xm from the resolvers and this LVDT sample, m).
+    pub fn push(&mut self, t: f64, x: f64, delta: f64) {
         self.head = (self.head + 1) % self.t.len();
         self.t[self.head] = t;
         self.x[self.head] = x;
+        self.delta[self.head] = delta;
         self.n = (self.n + 1).min(self.t.len());
+    }
+
+    /// The largest measured penetration over the samples the force is taken from (the tip
+    /// came closest to the mass), once the window is full.
+    pub fn max_delta(&self) -> Option<f64> {
+        (self.n == self.t.len()).then(|| self.delta.iter().copied().fold(f64::MIN, f64::max))
+    }
+
+    /// The longest interval between two samples of the window, s, once it is full.
+    pub fn max_interval(&self) -> Option<f64> {
+        (self.n == self.t.len()).then(|| {
+            (0..self.t.len() - 1)
+                .map(|i| self.at(i).0 - self.at(i + 1).0)
+                .fold(0.0, f64::max)
+        })
     }
 
     /// Sample `i` back from the newest (0 = newest).
@@ -120,30 +139,52 @@ impl MassObserver {
     }
 }
 
-/// The cross-check: while the mass is pushed (implied force above `push_force_n`), the
-/// measured tip must be within `max_gap_m` of the mass; it may never be more than
-/// `max_penetration_m` inside it. `cycles` consecutive disagreeing frames stop the run.
+/// Longest interval between two fresh frames of the window, in control periods, for the
+/// window to establish that the tip never touched the mass: a bounce lasts about 7 ms, so
+/// between sparse frames (a loaded box, held reads) a whole contact could go unseen.
+pub const MAX_WINDOW_INTERVAL_PERIODS: f64 = 4.0;
+
+/// The cross-check: while the mass is pushed (implied force above `push_force_n`) the tip
+/// must have been at the mass in the same window (within `max_gap_m` behind it at one of
+/// its samples at least); it may never be more than `max_penetration_m` inside it.
+/// `cycles` consecutive disagreeing frames stop the run.
 #[derive(Debug, Clone)]
 pub struct CrossCheck {
     cfg: CrossCheckConfig,
+    max_interval_s: f64,
     run: u32,
 }
 
+/// What the window of fresh frames says, for the cross-check.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowView {
+    /// Implied contact force on the mass, N.
+    pub force: f64,
+    /// Largest measured penetration xr1 − xm over the window, m.
+    pub max_delta: f64,
+    /// Longest interval between two of its frames, s.
+    pub max_interval_s: f64,
+}
+
 impl CrossCheck {
-    /// A cross-check with these limits.
-    pub fn new(cfg: &CrossCheckConfig) -> Self {
+    /// A cross-check with these limits at control period `period_s`.
+    pub fn new(cfg: &CrossCheckConfig, period_s: f64) -> Self {
         Self {
             cfg: cfg.clone(),
+            max_interval_s: MAX_WINDOW_INTERVAL_PERIODS * period_s * (1.0 + 1e-9),
             run: 0,
         }
     }
 
-    /// Checks one fresh frame: the measured penetration `delta` (xr1 − xm, m) and the
-    /// implied force, if known.
-    pub fn check(&mut self, delta: f64, force: Option<f64>) -> Result<(), InputFault> {
-        let pushed = force.is_some_and(|f| f > self.cfg.push_force_n);
-        let disagree =
-            (pushed && delta < -self.cfg.max_gap_m) || delta > self.cfg.max_penetration_m;
+    /// Checks one fresh frame: the measured penetration `delta` (xr1 − xm, m) of this
+    /// frame and the window, once it is full.
+    pub fn check(&mut self, delta: f64, window: Option<WindowView>) -> Result<(), InputFault> {
+        let unpushed_gap = window.is_some_and(|w| {
+            w.force > self.cfg.push_force_n
+                && w.max_interval_s <= self.max_interval_s
+                && w.max_delta < -self.cfg.max_gap_m
+        });
+        let disagree = unpushed_gap || delta > self.cfg.max_penetration_m;
         if !disagree {
             self.run = 0;
             return Ok(());
@@ -152,7 +193,7 @@ impl CrossCheck {
         if self.run >= self.cfg.cycles {
             return Err(InputFault::SensorMismatch {
                 delta_m: delta,
-                force_n: force.unwrap_or(f64::NAN),
+                force_n: window.map_or(f64::NAN, |w| w.force),
                 cycles: self.run,
             });
         }
@@ -328,14 +369,14 @@ pub struct Sanity {
 }
 
 impl Sanity {
-    /// The rules for `cfg`.
-    pub fn new(cfg: &ControllerConfig) -> Self {
+    /// The rules for `cfg` at control period `period_s`.
+    pub fn new(cfg: &ControllerConfig, period_s: f64) -> Self {
         let uses_xm = cfg.law == LawKind::Adaptive;
         let cc = &cfg.safety.cross_check;
         Self {
             rail: uses_xm.then(|| RailRule::new(cfg.safety.lvdt_rail_max_cycles)),
             observer: MassObserver::new(cc.mass_kg, cc.spring_n_per_m, cfg.x0),
-            cross: (uses_xm && cc.enabled).then(|| CrossCheck::new(cc)),
+            cross: (uses_xm && cc.enabled).then(|| CrossCheck::new(cc, period_s)),
             frozen: FrozenRule::new(uses_xm, [cfg.l1, cfg.l2]),
             l: [cfg.l1, cfg.l2],
             push_force_n: cc.push_force_n,
@@ -355,20 +396,32 @@ impl Sanity {
         if let Some(r) = &mut self.rail {
             r.check(frame.lvdt_code)?;
         }
+        let delta = tip_position(m.q, self.l[0], self.l[1])[0] - m.xm;
         if lvdt_at_rail(frame.lvdt_code) {
             self.off_rail = 0;
             self.observer.reset();
         } else {
             self.off_rail = self.off_rail.saturating_add(1);
-            self.observer.push(t_s, m.xm);
+            self.observer.push(t_s, m.xm, delta);
         }
         let force = self.observer.force();
         let pushed = force.is_some_and(|f| f > self.push_force_n);
         if let Some(c) = &mut self.cross
             && self.off_rail > 0
         {
-            let delta = tip_position(m.q, self.l[0], self.l[1])[0] - m.xm;
-            c.check(delta, force)?;
+            let window = match (
+                force,
+                self.observer.max_delta(),
+                self.observer.max_interval(),
+            ) {
+                (Some(force), Some(max_delta), Some(max_interval_s)) => Some(WindowView {
+                    force,
+                    max_delta,
+                    max_interval_s,
+                }),
+                _ => None,
+            };
+            c.check(delta, window)?;
         }
         self.frozen.check(frame, m.q, pushed, armed)
     }

@@ -26,7 +26,7 @@ fn a_free_mass_implies_no_force_and_a_held_one_its_spring_force() {
     let mut worst: f64 = 0.0;
     for k in 0..400 {
         let t = k as f64 * T;
-        free.push(t, lvdt(X0_M + 0.02 * (w * t).cos()));
+        free.push(t, lvdt(X0_M + 0.02 * (w * t).cos()), -0.01);
         if let Some(f) = free.force() {
             worst = worst.max(f.abs());
         }
@@ -41,7 +41,7 @@ fn a_free_mass_implies_no_force_and_a_held_one_its_spring_force() {
     // Held at the set point: the spring's 45 N, also across a 20 ms gap in the samples.
     let mut held = observer();
     for k in (0..40).chain(80..90) {
-        held.push(k as f64 * T, lvdt(XMD_M));
+        held.push(k as f64 * T, lvdt(XMD_M), 0.0);
         if k > 10 {
             let f = held.force().expect("the window is full");
             assert!(
@@ -52,33 +52,59 @@ fn a_free_mass_implies_no_force_and_a_held_one_its_spring_force() {
     }
 }
 
+fn view(force: f64, max_delta: f64) -> Option<WindowView> {
+    Some(WindowView {
+        force,
+        max_delta,
+        max_interval_s: T,
+    })
+}
+
 #[test]
 fn the_cross_check_stops_only_on_a_pushed_mass_without_its_tip_or_a_deep_tip() {
     let cfg = CrossCheckConfig::default();
     let n = cfg.cycles;
     // The tip 2 mm behind a free mass: a bounce, fine for ever.
-    let mut c = CrossCheck::new(&cfg);
+    let mut c = CrossCheck::new(&cfg, T);
     for _ in 0..100 {
-        c.check(-2e-3, Some(1.0)).unwrap();
+        c.check(-2e-3, view(1.0, -2e-3)).unwrap();
     }
-    // The tip 2 mm behind a mass pushed with 45 N: a stop after `cycles` frames.
+    // Pushed, and the tip touched the mass inside the window (it just left): fine.
+    for _ in 0..100 {
+        c.check(-2e-3, view(300.0, 0.1e-3)).unwrap();
+    }
+    // The tip 2 mm behind a mass pushed with 45 N through the whole window: a stop after
+    // `cycles` frames.
     for k in 1..n {
-        assert!(c.check(-2e-3, Some(45.0)).is_ok(), "stopped after {k}");
+        assert!(
+            c.check(-2e-3, view(45.0, -2e-3)).is_ok(),
+            "stopped after {k}"
+        );
     }
-    match c.check(-2e-3, Some(45.0)) {
+    match c.check(-2e-3, view(45.0, -2e-3)) {
         Err(InputFault::SensorMismatch { cycles, .. }) => assert_eq!(cycles, n),
         other => panic!("expected a mismatch, got {other:?}"),
     }
     // A good frame in between starts the count again.
-    let mut c = CrossCheck::new(&cfg);
+    let mut c = CrossCheck::new(&cfg, T);
     for _ in 0..10 {
         for _ in 1..n {
-            c.check(-2e-3, Some(45.0)).unwrap();
+            c.check(-2e-3, view(45.0, -2e-3)).unwrap();
         }
-        c.check(0.1e-3, Some(45.0)).unwrap();
+        c.check(0.1e-3, view(45.0, 0.1e-3)).unwrap();
+    }
+    // Frames 5 periods apart (a loaded box): a whole bounce could hide between two of
+    // them, so the window cannot say the tip never touched; no stop.
+    let sparse = Some(WindowView {
+        force: 45.0,
+        max_delta: -2e-3,
+        max_interval_s: 5.0 * T,
+    });
+    for _ in 0..100 {
+        c.check(-2e-3, sparse).unwrap();
     }
     // The tip 6 mm inside the mass: a stop whatever the force (or none known yet).
-    let mut c = CrossCheck::new(&cfg);
+    let mut c = CrossCheck::new(&cfg, T);
     for _ in 1..n {
         c.check(6e-3, None).unwrap();
     }
