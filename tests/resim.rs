@@ -306,6 +306,18 @@ fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
     assert!(max_age > 20_000_000, "max sample age {max_age} ns");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("late reads"), "{report}");
+    // The plant's own figures include the stall (it reported 5.5 ms for a 100 ms one).
+    let stop = rec
+        .events
+        .iter()
+        .find(|e| e["source"] == "plant-daemon" && e["kind"] == "stop")
+        .expect("the plant's stop event");
+    let late = stop["max_lateness_ns"].as_u64().unwrap();
+    assert!(
+        late >= 35_000_000,
+        "a 40 ms stall, worst plant lateness {late} ns: {stop}"
+    );
+    assert!(stop["overruns"].as_u64().unwrap() >= 1, "{stop}");
 }
 
 #[test]

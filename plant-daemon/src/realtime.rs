@@ -325,6 +325,7 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
     };
     publish_window(s, &mut rt, 0, 0);
     let mut deadline = t0 + wake_ns;
+    let mut last_wake = t0;
 
     loop {
         if s.stopping() {
@@ -335,7 +336,13 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
         }
         sleep_until_ns(deadline);
         let now = monotonic_ns();
-        let lateness = now.saturating_sub(deadline);
+        // Late against this wake's deadline, or against the previous wake: a stall inside
+        // the last iteration (SIGSTOP, a preempted publish) pushes the deadline past the
+        // skipped wakes and would otherwise hide; it delayed every frame all the same.
+        let lateness = now
+            .saturating_sub(deadline)
+            .max(now.saturating_sub(last_wake).saturating_sub(wake_ns));
+        last_wake = now;
         s.summary.max_lateness_ns = s.summary.max_lateness_ns.max(lateness);
         if lateness > wake_ns {
             s.summary.overruns += 1;
