@@ -83,7 +83,7 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     // Live tuning: a non-RT thread (started before the RT settings, so it keeps
     // SCHED_OTHER and every CPU) serves requests and hands changes over the mailbox.
     let _tuning = start_tuning(&names, mode, &sc.controller, ports.tuning.clone());
-    let (report, _guard) = if opts.realtime_settings {
+    let (report, mut rt_guard) = if opts.realtime_settings {
         rt::apply(&sc.rt.controller, mode == TimeMode::Realtime)
     } else {
         rt::apply(&Default::default(), false)
@@ -144,6 +144,8 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
             lockstep_loop(&ports, &mut engine, &mut frame, timeout_ns, stop, &mut hist)
         }
     };
+    // Off the real-time settings before the exit work and the teardown (see RtGuard).
+    rt_guard.leave();
     Ok(finish(&ports, &engine, status, &frame, report, &hist))
 }
 

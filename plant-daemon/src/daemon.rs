@@ -358,7 +358,7 @@ pub fn run_with_hook<H: RegisterHook>(
     let plant = Plant::with_hook(&opts.scenario, hook)?;
     let node = create_node(SOURCE)?;
     let ports = Ports::open(&node, &names, opts.scenario.mode)?;
-    let (report, _rt_guard) = apply_rt(opts);
+    let (report, mut rt_guard) = apply_rt(opts);
     println!(
         "plant-daemon: instance {:?}, scenario {:?}, {} mode, {} s; RT: {}",
         opts.instance,
@@ -379,10 +379,16 @@ pub fn run_with_hook<H: RegisterHook>(
     };
     publish_start(&mut s, &report);
 
-    match opts.scenario.mode {
-        TimeMode::Realtime => crate::realtime::run(&mut s),
-        TimeMode::Lockstep => crate::lockstep::run(&mut s)?,
-    }
+    let ran = match opts.scenario.mode {
+        TimeMode::Realtime => {
+            crate::realtime::run(&mut s);
+            Ok(())
+        }
+        TimeMode::Lockstep => crate::lockstep::run(&mut s),
+    };
+    // Off the real-time settings before anything is torn down (see RtGuard).
+    rt_guard.leave();
+    ran?;
 
     s.summary.substeps = s.plant.substeps();
     s.summary.late_commands = s.plant.late_commands();

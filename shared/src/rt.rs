@@ -80,10 +80,40 @@ impl RtReport {
     }
 }
 
-/// Keeps /dev/cpu_dma_latency open (the request lasts while the file is open).
+/// Keeps /dev/cpu_dma_latency open (the request lasts while the file is open) and
+/// undoes the RT settings when the process leaves its loop ([`RtGuard::leave`], also on
+/// drop): SCHED_OTHER again and memory unlocked, so that the exit-time teardown of the
+/// process's (locked, shared) memory does not run at SCHED_FIFO priority on a pinned core
+/// that another bench's plant may share.
 #[derive(Debug)]
 pub struct RtGuard {
-    _dma: Option<File>,
+    dma: Option<File>,
+    fifo: bool,
+    locked: bool,
+}
+
+impl RtGuard {
+    /// Back to SCHED_OTHER, memory unlocked, /dev/cpu_dma_latency released. Idempotent.
+    pub fn leave(&mut self) {
+        if self.fifo {
+            self.fifo = false;
+            let p = libc::sched_param { sched_priority: 0 };
+            // SAFETY: valid sched_param; pid 0 is the calling thread.
+            unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) };
+        }
+        if self.locked {
+            self.locked = false;
+            // SAFETY: plain syscall without arguments.
+            unsafe { libc::munlockall() };
+        }
+        self.dma = None;
+    }
+}
+
+impl Drop for RtGuard {
+    fn drop(&mut self) {
+        self.leave();
+    }
 }
 
 /// The kernel release and whether it is PREEMPT_RT.
@@ -190,7 +220,12 @@ pub fn apply(cfg: &RtConfig, realtime: bool) -> (RtReport, RtGuard) {
         r.dma_latency_held = true;
         dma = Some(f);
     }
-    (r, RtGuard { _dma: dma })
+    let guard = RtGuard {
+        dma,
+        fifo: r.fifo_priority.is_some(),
+        locked: r.memory_locked,
+    };
+    (r, guard)
 }
 
 /// Pre-faults `bytes` of stack so that the real-time loop never takes a page fault on
@@ -205,6 +240,35 @@ pub fn prefault_stack<const N: usize>() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The guard puts the thread back on SCHED_OTHER when the loop ends (where SCHED_FIFO
+    /// was granted at all: root or CAP_SYS_NICE).
+    #[test]
+    fn leaving_drops_fifo_priority() {
+        let cfg = RtConfig {
+            priority: 10,
+            cpu: None,
+            lock_memory: false,
+            dma_latency: false,
+        };
+        // On a thread of its own: the policy is per thread.
+        std::thread::spawn(move || {
+            let (r, mut guard) = apply(&cfg, true);
+            // SAFETY: plain syscall on the calling thread.
+            let policy = || unsafe { libc::sched_getscheduler(0) };
+            if r.fifo_priority.is_none() {
+                eprintln!("SCHED_FIFO not granted here ({:?}): skipped", r.fifo_error);
+                return;
+            }
+            assert_eq!(policy(), libc::SCHED_FIFO);
+            guard.leave();
+            assert_eq!(policy(), libc::SCHED_OTHER);
+            guard.leave();
+            assert_eq!(policy(), libc::SCHED_OTHER);
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn report_says_what_it_got() {
