@@ -2,6 +2,8 @@
 //! baseline) as pure structs, the measurement path of the I/O board, and the
 //! hard-real-time loop that runs them as a separate process.
 
+#![forbid(unsafe_code)]
+
 pub mod law;
 pub mod measurement;
 pub mod sanity;

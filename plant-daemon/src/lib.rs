@@ -10,6 +10,10 @@
 //!   [`lockstep`] and the iceoryx2 ports in [`ports`].
 //! * [`cli`]: the command line.
 
+// One unsafe block only: the register window's copy into its loaned sample
+// (`ports::Ports::publish_window`), allowed there.
+#![deny(unsafe_code)]
+
 pub mod cli;
 pub mod daemon;
 pub mod devices;

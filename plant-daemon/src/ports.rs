@@ -114,6 +114,7 @@ impl Ports {
     /// Publishes a register window, stamping `header.stamp_ns` now: copied once, straight
     /// into the loaned shared-memory sample (16 KiB, never on the stack). False on failure.
     #[inline]
+    #[allow(unsafe_code)]
     pub fn publish_window(&self, window: &SensorWindow) -> bool {
         match self.window.loan_uninit() {
             Ok(mut sample) => {

@@ -504,6 +504,7 @@ mod tests {
         assert_eq!(core::mem::size_of::<ControllerTelemetry>() % 8, 0);
         assert_eq!(core::mem::size_of::<PlantTruth>() % 8, 0);
         assert_eq!(
+            // SAFETY: type_name only returns the derive's constant string.
             unsafe { <SensorFrame as ZeroCopySend>::type_name() },
             "msr::SensorFrame"
         );
