@@ -4,8 +4,8 @@
 //!
 //! Publishing stamps `header.stamp_ns` with CLOCK_MONOTONIC just before the send. In
 //! iceoryx2 0.10 every loan allocates one small internal `Rc` (see DESIGN.md); `send` and
-//! `receive` do not allocate. That one allocation per sample is the only heap use in the
-//! loops and is iceoryx2's, not ours.
+//! `receive` do not allocate. That one allocation per loaned sample is iceoryx2's; the
+//! plant's own per-command work allocates nothing (`plant-daemon/tests/no_alloc.rs`).
 
 use iceoryx2::port::ReceiveError;
 use iceoryx2::port::publisher::Publisher;

@@ -446,7 +446,8 @@ pub struct PlantTruth {
 pub const EVENT_TEXT_LEN: usize = 480;
 
 /// A low-rate event (start, RT settings obtained, safe stop, fault activation) as a
-/// fixed-size JSON text. Published outside the real-time path only.
+/// fixed-size JSON text. The loops write theirs with `events::EventWriter`, which does not
+/// allocate.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("msr::EventRecord")]
