@@ -132,7 +132,7 @@ where
         Ok(o) => {
             println!("controller: RT: {}", o.rt.line());
             println!(
-                "controller: {} after {} cycles ({}), {} overruns; wake lateness p50 {:.1} µs p99 {:.1} µs max {:.1} µs; compute p50 {:.1} µs max {:.1} µs; sample age p50 {:.1} µs; {} late / {} old-window reads; {} send errors",
+                "controller: {} after {} cycles ({}), {} overruns; wake lateness p50 {:.1} µs p99 {:.1} µs max {:.1} µs; compute p50 {:.1} µs max {:.1} µs; telemetry send p99 {:.1} µs p99.9 {:.1} µs max {:.1} µs; sample age p50 {:.1} µs; {} late / {} old-window reads; {} send errors",
                 if o.status.is_safe_stop() {
                     "SAFE STOP"
                 } else {
@@ -146,6 +146,9 @@ where
                 o.wake_lateness.max as f64 / 1e3,
                 o.compute.p50 as f64 / 1e3,
                 o.compute.max as f64 / 1e3,
+                o.telemetry_send.p99 as f64 / 1e3,
+                o.telemetry_send.p999 as f64 / 1e3,
+                o.telemetry_send.max as f64 / 1e3,
                 o.sample_age.p50 as f64 / 1e3,
                 o.late_reads,
                 o.old_window_reads,

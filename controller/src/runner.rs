@@ -65,6 +65,9 @@ pub struct Outcome {
     pub compute: Percentiles,
     /// Sample age at read, ns.
     pub sample_age: Percentiles,
+    /// The telemetry send after the command (outside `compute`), ns: where iceoryx2
+    /// connects a viewer's new subscriber.
+    pub telemetry_send: Percentiles,
     /// Realtime reads past the end of the plant's window (an old sample).
     pub late_reads: u64,
     /// Realtime reads of a window read before (the plant had not prepared the next one:
@@ -154,6 +157,7 @@ pub struct Hists {
     wake: Histogram,
     compute: Histogram,
     age: Histogram,
+    telemetry_send: Histogram,
     late_reads: u64,
     old_window_reads: u64,
     /// Commands and telemetry iceoryx2 refused to send.
@@ -167,6 +171,7 @@ impl Hists {
             wake: Histogram::new(),
             compute: Histogram::new(),
             age: Histogram::new(),
+            telemetry_send: Histogram::new(),
             late_reads: 0,
             old_window_reads: 0,
             send_errors: 0,
@@ -221,6 +226,7 @@ pub fn cycle(
     if !ports.send_telemetry(t) {
         hist.send_errors += 1;
     }
+    hist.telemetry_send.record(monotonic_ns() - done);
     hist.wake.record_signed(lateness_ns);
     hist.compute.record(done - read_ns);
     hist.age.record_signed(age);
@@ -384,7 +390,9 @@ fn finish(
         json!({"status": status.name(), "safe_stop": status.is_safe_stop(), "detail": detail_text(status, detail),
                "cycles": engine.cycles(), "overruns": engine.overruns(),
                "late_reads": hist.late_reads, "old_window_reads": hist.old_window_reads,
-               "send_errors": hist.send_errors}),
+               "send_errors": hist.send_errors,
+               "telemetry_send_p999_ns": hist.telemetry_send.percentiles().p999,
+               "telemetry_send_max_ns": hist.telemetry_send.percentiles().max}),
     );
     Outcome {
         status,
@@ -395,6 +403,7 @@ fn finish(
         wake_lateness: hist.wake.percentiles(),
         compute: hist.compute.percentiles(),
         sample_age: hist.age.percentiles(),
+        telemetry_send: hist.telemetry_send.percentiles(),
         late_reads: hist.late_reads,
         old_window_reads: hist.old_window_reads,
         send_errors: hist.send_errors,

@@ -1,0 +1,179 @@
+//! Viewers joining and leaving a realtime run, measured (issue 12).
+//!
+//! iceoryx2 connects a new subscriber inside the publisher's next `send` (and a leaving
+//! one is dropped there too), so a viewer (`msr-hil watch`, `msr-hil live`) that
+//! subscribed to a service the real-time loops publish would make them map or unmap
+//! shared memory inside a cycle. This measures the controller's cycle with and without 20
+//! viewers attaching and detaching during a 10 s realtime run, three times each,
+//! alternating, with the real-time settings of the scenario (SCHED_FIFO, mlockall,
+//! pinning: run it as root):
+//!
+//! ```text
+//! cargo test --release -p msr-hil --test subscriber_churn -- --ignored --nocapture
+//! ```
+//!
+//! It prints, per run: the load average before it; the compute time (the telemetry's
+//! `compute_ns`: read to command sent); read to command stamp (`command_sent_ns - read_ns`); the telemetry send after the command, which
+//! `compute_ns` does not cover and where a viewer's subscriber is connected when it
+//! subscribes to the loop's own port (p99.9 and max, from the controller's stop event);
+//! the worst wake lateness, overruns and old-window reads (the plant's loop late with its
+//! window). The first cycle is start-up and left out of the figures (its compute time is
+//! printed on its own). Timing is only printed, never asserted (a shared VM is noisy); the test
+//! asserts behaviour: every run completes and every viewer received telemetry.
+
+mod common;
+
+use common::{bin, instance, recording, temp_dir, text};
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+/// Viewers attached and detached per churn run.
+const VIEWERS: usize = 20;
+/// Run length, s.
+const DURATION_S: f64 = 10.0;
+
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .unwrap_or_default()
+        .split_whitespace()
+        .take(3)
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// The realtime bench with the scenario's real-time settings (no `--no-rt`).
+fn start_bench(out: &Path, inst: &str) -> Child {
+    Command::new(bin("msr-hil"))
+        .args([
+            "run",
+            "--quiet",
+            "--scenario",
+            "paper",
+            "--mode",
+            "realtime",
+        ])
+        .args(["--duration", &DURATION_S.to_string(), "--instance", inst])
+        .arg("--out")
+        .arg(out)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("cannot start msr-hil run")
+}
+
+/// One viewer: `msr-hil watch`, kept until it has shown telemetry (at most `patience`),
+/// then interrupted. True if it showed telemetry.
+fn one_viewer(inst: &str, patience: Duration) -> bool {
+    let mut child = Command::new(bin("msr-hil"))
+        .args(["watch", "--instance", inst, "--plain", "--interval", "0.05"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("cannot start msr-hil watch");
+    let (tx, rx) = mpsc::channel();
+    let stdout = child.stdout.take().expect("stdout");
+    let reader = std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line.contains("controller: cycle ") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    let got = rx.recv_timeout(patience).is_ok();
+    // SAFETY: kill(2) on the test's own child, not yet reaped.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let _ = child.wait();
+    let _ = reader.join();
+    got
+}
+
+/// Percentile `q` (0..=1) of `v`, sorted in place.
+fn pct(v: &mut [u64], q: f64) -> u64 {
+    v.sort_unstable();
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Runs the bench once, with `viewers` viewers churning; prints its figures. Returns how
+/// many viewers received telemetry.
+fn measure(tag: &str, viewers: usize) -> usize {
+    let dir = temp_dir(tag);
+    let out = dir.join("run");
+    let inst = instance(tag);
+    let load = loadavg();
+    let bench = start_bench(&out, &inst);
+    let start = Instant::now();
+    let mut received = 0;
+    // Spread the viewers over 1..8 s of the 10 s run.
+    for i in 0..viewers {
+        let at = Duration::from_secs_f64(1.0 + 7.0 * i as f64 / viewers as f64);
+        if let Some(wait) = at.checked_sub(start.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        if one_viewer(&inst, Duration::from_secs(3)) {
+            received += 1;
+        }
+    }
+    let o = common::wait_timeout(bench, Duration::from_secs(120));
+    assert!(o.status.success(), "the run failed: {}", text(&o));
+
+    let run = recording(&out);
+    // The first cycle is start-up, not the loop: its first sends take up to tens of ms
+    // (printed on its own).
+    let first = run
+        .controller
+        .iter()
+        .find(|t| t.header.seq == 0)
+        .map_or(0, |t| t.compute_ns);
+    let tel: Vec<_> = run
+        .controller
+        .iter()
+        .filter(|t| t.read_ns > 0 && t.header.seq > 0)
+        .collect();
+    assert!(tel.len() > 1000, "{} telemetry records", tel.len());
+    let mut compute: Vec<u64> = tel.iter().map(|t| t.compute_ns).collect();
+    let mut to_cmd: Vec<u64> = tel
+        .iter()
+        .map(|t| t.command_sent_ns.saturating_sub(t.read_ns))
+        .collect();
+    let wake_max = tel.iter().map(|t| t.wake_lateness_ns).max().unwrap_or(0);
+    let stop = run
+        .events
+        .iter()
+        .find(|e| e["source"] == "controller" && e["kind"] == "stop")
+        .cloned()
+        .unwrap_or_default();
+    let us = |ns: u64| ns as f64 / 1e3;
+    println!(
+        "{tag:>8}: load {load}; {} cycles, {} overruns, {} old-window reads; compute p99 {:.1} max {:.1} µs; \
+         read→command p99 {:.1} max {:.1} µs; telemetry send p99.9 {:.1} max {:.1} µs; wake lateness max {:.1} µs; \
+         first cycle's compute {:.1} µs; viewers with data {received}/{viewers}",
+        stop["cycles"],
+        stop["overruns"],
+        stop["old_window_reads"],
+        us(pct(&mut compute, 0.99)),
+        us(pct(&mut compute, 1.0)),
+        us(pct(&mut to_cmd, 0.99)),
+        us(pct(&mut to_cmd, 1.0)),
+        us(stop["telemetry_send_p999_ns"].as_u64().unwrap_or(0)),
+        us(stop["telemetry_send_max_ns"].as_u64().unwrap_or(0)),
+        wake_max as f64 / 1e3,
+        us(first),
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    received
+}
+
+#[test]
+#[ignore = "a 2-minute measurement: run with --ignored --nocapture (see the module documentation)"]
+fn viewers_joining_do_not_disturb_the_loop() {
+    for rep in 1..=3 {
+        measure(&format!("quiet{rep}"), 0);
+        let got = measure(&format!("churn{rep}"), VIEWERS);
+        assert_eq!(got, VIEWERS, "every viewer must receive telemetry");
+    }
+}
