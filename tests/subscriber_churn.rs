@@ -18,12 +18,18 @@
 //! subscribes to the loop's own port (p99.9 and max, from the controller's stop event);
 //! the worst wake lateness, overruns and old-window reads (the plant's loop late with its
 //! window). The first cycle is start-up and left out of the figures (its compute time is
-//! printed on its own). Timing is only printed, never asserted (a shared VM is noisy); the test
+//! printed on its own).
+//!
+//! Since viewers of a realtime run read the bench's relay (`msr-hil`'s `live::relay`),
+//! the last test checks that they never subscribe to the loops' ports. Timing is only printed, never asserted (a shared VM is noisy); the test
 //! asserts behaviour: every run completes and every viewer received telemetry.
 
 mod common;
 
 use common::{bin, instance, recording, temp_dir, text};
+use iceoryx2::prelude::*;
+use msr_shared::services::{Ipc, ServiceNames, create_node};
+use msr_shared::wire::{ControllerTelemetry, EventRecord, PlantTruth};
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -65,31 +71,59 @@ fn start_bench(out: &Path, inst: &str) -> Child {
         .expect("cannot start msr-hil run")
 }
 
-/// One viewer: `msr-hil watch`, kept until it has shown telemetry (at most `patience`),
-/// then interrupted. True if it showed telemetry.
-fn one_viewer(inst: &str, patience: Duration) -> bool {
-    let mut child = Command::new(bin("msr-hil"))
-        .args(["watch", "--instance", inst, "--plain", "--interval", "0.05"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("cannot start msr-hil watch");
-    let (tx, rx) = mpsc::channel();
-    let stdout = child.stdout.take().expect("stdout");
-    let reader = std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if line.contains("controller: cycle ") {
-                let _ = tx.send(());
+/// A running `msr-hil watch` whose output lines are watched for telemetry.
+struct Viewer {
+    child: Child,
+    data: mpsc::Receiver<()>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Viewer {
+    fn start(inst: &str) -> Self {
+        let mut child = Command::new(bin("msr-hil"))
+            .args(["watch", "--instance", inst, "--plain", "--interval", "0.05"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("cannot start msr-hil watch");
+        let (tx, data) = mpsc::channel();
+        let stdout = child.stdout.take().expect("stdout");
+        let reader = std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if line.contains("controller: cycle ") {
+                    let _ = tx.send(());
+                }
             }
+        });
+        Self {
+            child,
+            data,
+            reader: Some(reader),
         }
-    });
-    let got = rx.recv_timeout(patience).is_ok();
-    // SAFETY: kill(2) on the test's own child, not yet reaped.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let _ = child.wait();
-    let _ = reader.join();
-    got
+    }
+
+    /// Whether it shows telemetry within `patience`.
+    fn shows_data(&self, patience: Duration) -> bool {
+        self.data.recv_timeout(patience).is_ok()
+    }
+}
+
+impl Drop for Viewer {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on the test's own child, not yet reaped.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
+        let _ = self.child.wait();
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+    }
+}
+
+/// One viewer, kept until it has shown telemetry (at most `patience`), then interrupted.
+/// True if it showed telemetry.
+fn one_viewer(inst: &str, patience: Duration) -> bool {
+    Viewer::start(inst).shows_data(patience)
 }
 
 /// Percentile `q` (0..=1) of `v`, sorted in place.
@@ -176,4 +210,79 @@ fn viewers_joining_do_not_disturb_the_loop() {
         let got = measure(&format!("churn{rep}"), VIEWERS);
         assert_eq!(got, VIEWERS, "every viewer must receive telemetry");
     }
+}
+
+/// Subscribers of the three services a viewer reads, under `names`.
+fn subscribers(node: &Node<Ipc>, names: [String; 3]) -> Option<[usize; 3]> {
+    fn count<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        node: &Node<Ipc>,
+        name: &str,
+    ) -> Option<usize> {
+        let s = node
+            .service_builder(&ServiceName::new(name).ok()?)
+            .publish_subscribe::<T>()
+            .open()
+            .ok()?;
+        Some(s.dynamic_config().number_of_subscribers())
+    }
+    Some([
+        count::<ControllerTelemetry>(node, &names[0])?,
+        count::<PlantTruth>(node, &names[1])?,
+        count::<EventRecord>(node, &names[2])?,
+    ])
+}
+
+/// A viewer of a realtime run subscribes to the bench's relay, never to the telemetry,
+/// truth or events ports the real-time loops publish on: while it watches, those keep the
+/// subscribers they had before it came (the recorder and the relay), and the view services
+/// have one more.
+#[test]
+fn a_realtime_viewer_reads_the_relay_not_the_loops_ports() {
+    let dir = temp_dir("relay");
+    let out = dir.join("run");
+    let inst = instance("relay");
+    let bench = common::spawn_bench(
+        &out,
+        &["--mode", "realtime", "--duration", "8", "--instance", &inst],
+    );
+    let n = ServiceNames::new(&inst).unwrap();
+    let own = [n.controller_telemetry(), n.plant_truth(), n.events()];
+    let view = [
+        n.view_controller_telemetry(),
+        n.view_plant_truth(),
+        n.view_events(),
+    ];
+    let node = create_node(&format!("churn-test-{}", std::process::id())).unwrap();
+    // The controller is running once its telemetry service has a publisher.
+    let up = common::poll(Duration::from_secs(20), Duration::from_millis(20), || {
+        let s = node
+            .service_builder(&ServiceName::new(&own[0]).ok()?)
+            .publish_subscribe::<ControllerTelemetry>()
+            .open()
+            .ok()?;
+        (s.dynamic_config().number_of_publishers() > 0).then_some(())
+    });
+    assert!(up.is_some(), "the controller did not start");
+    let own_before = subscribers(&node, own.clone()).expect("the bench's services");
+    let view_before = subscribers(&node, view.clone()).expect("the relay's view services");
+    let viewer = Viewer::start(&inst);
+    assert!(
+        viewer.shows_data(Duration::from_secs(5)),
+        "the viewer received no telemetry"
+    );
+    let own_during = subscribers(&node, own).expect("the bench's services");
+    let view_during = subscribers(&node, view).expect("the relay's view services");
+    drop(viewer);
+    assert_eq!(
+        own_during, own_before,
+        "a viewer subscribed to a port a real-time loop publishes on"
+    );
+    assert_eq!(
+        view_during,
+        view_before.map(|n| n + 1),
+        "the viewer is not on the view services"
+    );
+    let o = common::wait_timeout(bench, Duration::from_secs(60));
+    assert!(o.status.success(), "the run failed: {}", text(&o));
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -58,7 +58,8 @@ pub enum ServiceError {
 pub const RECORDER_BUFFER: usize = 16_384;
 /// Buffer of a hot-path subscriber (controller ← sensor, plant ← command).
 pub const HOT_BUFFER: usize = 64;
-/// Subscribers per service: the hot-path peer, the recorder, and two tools.
+/// Subscribers per bench service: the hot-path peer, the recorder, and two more (the
+/// viewers' relay in realtime, the viewers themselves in lockstep).
 pub const MAX_SUBSCRIBERS: usize = 4;
 /// Publishers per service (one owner, plus spares for fault injection, restarts and the
 /// controller's tuning thread, which publishes its events on the events service).
@@ -132,6 +133,20 @@ impl ServiceNames {
     pub fn tuning(&self) -> String {
         self.name("tuning")
     }
+    /// `msr-hil/<instance>/view/controller-telemetry`: the bench's copy of the controller
+    /// telemetry for viewers (realtime runs, see `msr-hil`'s `live::relay`).
+    pub fn view_controller_telemetry(&self) -> String {
+        self.name("view/controller-telemetry")
+    }
+    /// `msr-hil/<instance>/view/plant-truth`: the bench's copy of the plant truth for
+    /// viewers.
+    pub fn view_plant_truth(&self) -> String {
+        self.name("view/plant-truth")
+    }
+    /// `msr-hil/<instance>/view/events`: the bench's copy of the events for viewers.
+    pub fn view_events(&self) -> String {
+        self.name("view/events")
+    }
 }
 
 /// Environment variable that moves the bench's iceoryx2 files (node and service records)
@@ -199,7 +214,9 @@ pub fn create_node(name: &str) -> Result<Node<Ipc>, ServiceError> {
     Ok(node)
 }
 
-fn open<T>(
+/// Opens (or creates) the bench service `name` with the QoS of `mode` and a history of
+/// `history` samples (what [`BenchServices::open`] does for each of its services).
+pub fn open<T>(
     node: &Node<Ipc>,
     name: &str,
     mode: TimeMode,
@@ -218,12 +235,14 @@ where
         RECORDER_BUFFER,
         4,
         history,
+        MAX_SUBSCRIBERS,
     )
 }
 
 /// Opens (or creates) publish-subscribe service `name` with the bench's limits and the
-/// given overflow, buffer, borrow and history settings: the one place every service's
-/// QoS is set.
+/// given overflow, buffer, borrow, history and subscriber settings: the one place every
+/// service's QoS is set. A service allows `subscribers + MAX_PUBLISHERS` nodes, at least
+/// [`MAX_NODES`].
 fn build<T>(
     node: &Node<Ipc>,
     name: &str,
@@ -231,6 +250,7 @@ fn build<T>(
     max_buffer: usize,
     max_borrowed: usize,
     history: usize,
+    subscribers: usize,
 ) -> Result<PubSub<T>, ServiceError>
 where
     T: core::fmt::Debug + ZeroCopySend + 'static,
@@ -246,9 +266,9 @@ where
         .subscriber_max_buffer_size(max_buffer)
         .subscriber_max_borrowed_samples(max_borrowed)
         .history_size(history)
-        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_subscribers(subscribers)
         .max_publishers(MAX_PUBLISHERS)
-        .max_nodes(MAX_NODES)
+        .max_nodes(MAX_NODES.max(subscribers + MAX_PUBLISHERS))
         .open_or_create()
         .map_err(|e| err(format!("{e:?}")))
 }
@@ -264,7 +284,22 @@ pub const WINDOW_LOG_BUFFER: usize = 64;
 /// window only), safe overflow (the plant never blocks), and a history of 1 so a late
 /// subscriber gets the window in force.
 pub fn open_window(node: &Node<Ipc>, name: &str) -> Result<PubSub<SensorWindow>, ServiceError> {
-    build(node, name, true, WINDOW_LOG_BUFFER, 2, 1)
+    build(node, name, true, WINDOW_LOG_BUFFER, 2, 1, MAX_SUBSCRIBERS)
+}
+
+/// Viewers one realtime run's view services take at once (`msr-hil watch`, `msr-hil
+/// live`, the bench's own `--live`).
+pub const VIEW_SUBSCRIBERS: usize = 8;
+
+/// Opens (or creates) a view service (`ServiceNames::view_*`): the bench's copy of a
+/// service for viewers, so a viewer joining or leaving never connects to a port a
+/// real-time loop owns. Safe overflow (a slow viewer loses its own oldest samples, the
+/// relay never waits), buffers up to [`RECORDER_BUFFER`], [`VIEW_SUBSCRIBERS`] viewers.
+pub fn open_view<T>(node: &Node<Ipc>, name: &str) -> Result<PubSub<T>, ServiceError>
+where
+    T: core::fmt::Debug + ZeroCopySend + 'static,
+{
+    build(node, name, true, RECORDER_BUFFER, 4, 0, VIEW_SUBSCRIBERS)
 }
 
 /// The bench's services, opened with the QoS of `mode`.

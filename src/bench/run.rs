@@ -1,7 +1,8 @@
 //! `msr-hil run`: one run of the bench, end to end.
 //!
-//! Order matters: the recorder subscribes before any child starts (so nothing is missed),
-//! then the plant, then the controller. The run ends when the plant has published its
+//! Order matters: in realtime the viewers' relay creates its view services first (see
+//! [`crate::live::relay`]); the recorder subscribes before any child starts (so nothing is
+//! missed), then the plant, then the controller. The run ends when the plant has published its
 //! end-of-run frame and both children have exited, or early when a child dies, the user
 //! presses Ctrl-C, or the wall-clock limit passes. Every path finalises `run.mcap`, then
 //! the summary, report and figures are computed from the messages the recorder wrote to
@@ -257,6 +258,13 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     meta.insert("compression".to_string(), compression.name().to_string());
     let mcap_path = out_dir.join("run.mcap");
     phases.mark("setup");
+    // Realtime: the viewers' relay first, so that its view services exist before the
+    // bench's services do (how a viewer knows to read them, see crate::live::relay).
+    let relay = if sc.mode == TimeMode::Realtime {
+        Some(crate::live::relay::Relay::start(&names)?)
+    } else {
+        None
+    };
     let recorder = Recorder::start(&names, sc.mode, &mcap_path, &sc, meta, Some(compression))
         .with_context(|| format!("cannot start the recorder on {}", mcap_path.display()))?;
     recorder.log_event(
@@ -375,6 +383,14 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     {
         failures.push(format!(
             "the live server failed: {}",
+            msr_shared::errors::chain_text(e.as_ref())
+        ));
+    }
+    if let Some(r) = relay
+        && let Err(e) = r.stop()
+    {
+        failures.push(format!(
+            "the viewers' relay failed: {}",
             msr_shared::errors::chain_text(e.as_ref())
         ));
     }

@@ -1,13 +1,17 @@
 //! Live views of a running bench: the terminal dashboard ([`watch`]) and the Foxglove
-//! WebSocket server ([`foxglove`]).
+//! WebSocket server ([`foxglove`]), and the bench's [`relay`] they read in realtime.
 //!
 //! Both read only the controller telemetry, the plant truth and the events, through
 //! their own subscribers ([`Taps`]), never the sensor or command services of the hot
-//! path. In realtime the services overflow safely, so a slow viewer only loses its own
-//! samples; in lockstep nothing is dropped, so the viewers drain their (large) buffers
+//! path. In a realtime bench run they subscribe to the relay's view services, never to a
+//! port a real-time loop owns (a subscriber joining or leaving costs its publisher a
+//! shared-memory mapping inside its next send); the views overflow safely, so a slow
+//! viewer only loses its own samples. In lockstep (no relay) they subscribe to the
+//! bench's services, where nothing is dropped, so the viewers drain their (large) buffers
 //! continuously and never hold the writers.
 
 pub mod foxglove;
+pub mod relay;
 pub mod watch;
 
 use anyhow::{Context, bail};
@@ -29,6 +33,7 @@ pub struct Taps {
     /// Events.
     pub events: Subscriber<Ipc, EventRecord, ()>,
     seen_data: bool,
+    relayed: bool,
 }
 
 impl std::fmt::Debug for Taps {
@@ -60,9 +65,30 @@ fn sub<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .map_err(|e| anyhow::anyhow!("cannot subscribe to {name}: {e:?}"))
 }
 
+/// The three services a viewer reads, found open.
+type Services = (
+    PubSub<ControllerTelemetry>,
+    PubSub<PlantTruth>,
+    PubSub<EventRecord>,
+);
+
+fn open_all(node: &Node<Ipc>, names: [&str; 3]) -> Option<Services> {
+    Some((
+        open_existing(node, names[0])?,
+        open_existing(node, names[1])?,
+        open_existing(node, names[2])?,
+    ))
+}
+
 impl Taps {
     /// Subscribes to the services of `instance`, waiting up to `timeout` for the bench to
     /// create them (or until `stop` is set). `who` names the viewer's node.
+    ///
+    /// A realtime bench run's relay ([`relay`]) creates its view services before the
+    /// bench's own services exist: when they are there the viewer subscribes to them;
+    /// when the bench's services are there and, looked for again after, the view services
+    /// are not, there is no relay (lockstep, or processes started by hand), and the
+    /// viewer subscribes to the bench's services.
     pub fn open(
         instance: &str,
         who: &str,
@@ -71,15 +97,31 @@ impl Taps {
     ) -> anyhow::Result<Self> {
         let names = ServiceNames::new(instance)?;
         let node = create_node(&format!("{who}-{}-{instance}", std::process::id()))?;
+        let view = [
+            names.view_controller_telemetry(),
+            names.view_plant_truth(),
+            names.view_events(),
+        ];
+        let view = [view[0].as_str(), view[1].as_str(), view[2].as_str()];
+        let bench = [
+            names.controller_telemetry(),
+            names.plant_truth(),
+            names.events(),
+        ];
+        let bench = [bench[0].as_str(), bench[1].as_str(), bench[2].as_str()];
         let start = Instant::now();
         loop {
-            let c = open_existing::<ControllerTelemetry>(&node, &names.controller_telemetry());
-            let p = open_existing::<PlantTruth>(&node, &names.plant_truth());
-            let e = open_existing::<EventRecord>(&node, &names.events());
-            if let (Some(c), Some(p), Some(e)) = (c, p, e) {
-                let controller = sub(&c, &names.controller_telemetry())?;
-                let plant = sub(&p, &names.plant_truth())?;
-                let events = sub(&e, &names.events())?;
+            let found = match open_all(&node, view) {
+                Some(s) => Some((s, view)),
+                None => open_all(&node, bench).map(|s| match open_all(&node, view) {
+                    Some(v) => (v, view),
+                    None => (s, bench),
+                }),
+            };
+            if let Some(((c, p, e), n)) = found {
+                let controller = sub(&c, n[0])?;
+                let plant = sub(&p, n[1])?;
+                let events = sub(&e, n[2])?;
                 return Ok(Self {
                     _node: node,
                     controller_service: c,
@@ -87,6 +129,7 @@ impl Taps {
                     plant,
                     events,
                     seen_data: false,
+                    relayed: n == view,
                 });
             }
             if stop.load(Ordering::Relaxed) {
@@ -101,6 +144,12 @@ impl Taps {
             }
             std::thread::sleep(Duration::from_millis(50));
         }
+    }
+
+    /// True when the viewer reads the relay's view services (a realtime bench run), false
+    /// when it reads the bench's own services.
+    pub fn relayed(&self) -> bool {
+        self.relayed
     }
 
     /// Drains every waiting sample into `sink`, in arrival order per service. Returns how
@@ -125,7 +174,8 @@ impl Taps {
         Ok(n)
     }
 
-    /// True once data has flowed and the controller's telemetry publisher has gone.
+    /// True once data has flowed and the controller's telemetry publisher has gone (the
+    /// relay drops its publisher when the controller's has gone).
     pub fn controller_gone(&self) -> bool {
         self.seen_data
             && self
