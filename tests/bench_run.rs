@@ -354,3 +354,35 @@ fn automatic_run_folders_never_overwrite_an_earlier_run() {
     assert_ne!(folders[0], folders[1]);
     assert_taken_folders_kept(&runs, "paper", "marker", "earlier run", "run.mcap");
 }
+
+/// The children's RT lines under `--no-rt` say what it means for the mode: lockstep's
+/// results do not depend on RT scheduling (only its speed does); realtime's timing is
+/// degraded. The plant prints its line at start-up, the controller with its exit line.
+#[test]
+fn no_rt_lines_say_what_it_means_for_the_mode() {
+    let dir = temp_dir("bench-no-rt-lines");
+    for mode in ["lockstep", "realtime"] {
+        let out = dir.join(mode);
+        let o = run_bench(&out, &["--mode", mode, "--duration", "0.3"]);
+        assert!(o.status.success(), "{}", text(&o));
+        for log in ["plant-daemon.log", "controller.log"] {
+            let p = out.join(log);
+            let t = std::fs::read_to_string(&p)
+                .unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()));
+            let line = t
+                .lines()
+                .find(|l| l.contains("RT settings off (--no-rt)"))
+                .unwrap_or_else(|| panic!("no --no-rt line in {}:\n{t}", p.display()));
+            if mode == "lockstep" {
+                assert!(
+                    line.contains("only its speed, never its results")
+                        && !line.contains("degraded"),
+                    "{line}"
+                );
+            } else {
+                assert!(line.contains("timing is degraded"), "{line}");
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -89,7 +89,7 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     let (report, _guard) = if opts.realtime_settings {
         rt::apply(&sc.rt.controller, mode == TimeMode::Realtime)
     } else {
-        rt::apply(&Default::default(), false)
+        rt::skip(mode == TimeMode::Realtime)
     };
     rt::prefault_stack::<{ 256 * 1024 }>();
     let period_ns = secs_to_ns(sc.timing.control_period_s);
@@ -458,6 +458,8 @@ mod tests {
             dma_latency_held: false,
             kernel: "6.18.44-fc-v1607-a-rather-long-vendor-suffix".into(),
             preempt_rt: false,
+            realtime: false,
+            no_rt: false,
         };
         let e = event("controller", "start", start_fields(&sc, &"x".repeat(64)));
         let v: serde_json::Value =

@@ -12,7 +12,7 @@ use crate::plant::Plant;
 use crate::ports::Ports;
 use iceoryx2::prelude::{LogLevel, Node, set_log_level_from_env_or};
 use msr_shared::clock::monotonic_ns;
-use msr_shared::config::{ConfigError, RtConfig, Scenario, TimeMode};
+use msr_shared::config::{ConfigError, Scenario, TimeMode};
 use msr_shared::events::event;
 use msr_shared::services::{Ipc, ServiceError, ServiceNames, create_node};
 use msr_shared::wire::{EVENT_TEXT_LEN, board, cmd};
@@ -333,7 +333,7 @@ fn apply_rt(opts: &RunOptions) -> (msr_shared::rt::RtReport, msr_shared::rt::RtG
     let (report, guard) = if opts.rt {
         msr_shared::rt::apply(&opts.scenario.rt.plant, realtime)
     } else {
-        msr_shared::rt::apply(&RtConfig::default(), false)
+        msr_shared::rt::skip(realtime)
     };
     msr_shared::rt::prefault_stack::<{ 256 * 1024 }>();
     (report, guard)

@@ -29,11 +29,39 @@ pub struct RtReport {
     pub kernel: String,
     /// The kernel is PREEMPT_RT.
     pub preempt_rt: bool,
+    /// The run is realtime, its timing the box's (false: lockstep, whose results never
+    /// depend on timing).
+    pub realtime: bool,
+    /// No RT setting was asked for (`--no-rt`, see [`skip`]).
+    pub no_rt: bool,
 }
 
 impl RtReport {
-    /// One line for the start-up message.
+    /// One line for the start-up message. Under `--no-rt` it says what that means for
+    /// this mode: in realtime the timing is degraded (SCHED_OTHER, whatever the kernel);
+    /// in lockstep RT scheduling would change only the speed, never the results.
     pub fn line(&self) -> String {
+        let rt_kernel = if self.preempt_rt {
+            "PREEMPT_RT"
+        } else {
+            "not PREEMPT_RT"
+        };
+        if self.no_rt {
+            return if self.realtime {
+                format!(
+                    "RT settings off (--no-rt): SCHED_OTHER, memory not locked, not pinned, \
+                     cpu_dma_latency not held; kernel {} {rt_kernel}: timing is degraded \
+                     (expect ms-scale wake-up outliers)",
+                    self.kernel
+                )
+            } else {
+                format!(
+                    "RT settings off (--no-rt); lockstep: RT scheduling changes only its speed, \
+                     never its results; kernel {} {rt_kernel}",
+                    self.kernel
+                )
+            };
+        }
         let sched = match (self.fifo_priority, &self.fifo_error) {
             (Some(p), _) => format!("SCHED_FIFO {p}"),
             (None, Some(e)) if e == NOT_IN_LOCKSTEP => "SCHED_OTHER (lockstep)".to_string(),
@@ -57,12 +85,9 @@ impl RtReport {
         } else {
             "cpu_dma_latency not held"
         };
-        let lockstep = [&self.fifo_error, &self.mlock_error, &self.cpu_error]
-            .iter()
-            .any(|e| e.as_deref() == Some(NOT_IN_LOCKSTEP));
         let kernel = if self.preempt_rt {
             format!("kernel {} PREEMPT_RT", self.kernel)
-        } else if lockstep {
+        } else if !self.realtime {
             // Lockstep has no deadlines: there is no timing to degrade.
             format!("kernel {}", self.kernel)
         } else {
@@ -122,18 +147,7 @@ pub const LOCKSTEP_CPU: &str = NOT_IN_LOCKSTEP;
 /// they wait, so the scheduler must be free to place the recorder, and locking memory only
 /// costs start-up time. Never fails; the report says what was obtained.
 pub fn apply(cfg: &RtConfig, realtime: bool) -> (RtReport, RtGuard) {
-    let (kernel, preempt_rt) = kernel_info();
-    let mut r = RtReport {
-        fifo_priority: None,
-        fifo_error: None,
-        memory_locked: false,
-        mlock_error: None,
-        cpu: None,
-        cpu_error: None,
-        dma_latency_held: false,
-        kernel,
-        preempt_rt,
-    };
+    let mut r = nothing(realtime);
     if cfg.lock_memory && !realtime {
         r.mlock_error = Some(LOCKSTEP_MLOCK.into());
     } else if cfg.lock_memory {
@@ -191,6 +205,34 @@ pub fn apply(cfg: &RtConfig, realtime: bool) -> (RtReport, RtGuard) {
         dma = Some(f);
     }
     (r, RtGuard { _dma: dma })
+}
+
+/// A report of nothing obtained, for a run that is `realtime` or not.
+fn nothing(realtime: bool) -> RtReport {
+    let (kernel, preempt_rt) = kernel_info();
+    RtReport {
+        fifo_priority: None,
+        fifo_error: None,
+        memory_locked: false,
+        mlock_error: None,
+        cpu: None,
+        cpu_error: None,
+        dma_latency_held: false,
+        kernel,
+        preempt_rt,
+        realtime,
+        no_rt: false,
+    }
+}
+
+/// What `--no-rt` gives: nothing asked for, nothing applied, and a report that says so
+/// and what it means for a run that is `realtime` or lockstep (see [`RtReport::line`]).
+pub fn skip(realtime: bool) -> (RtReport, RtGuard) {
+    let r = RtReport {
+        no_rt: true,
+        ..nothing(realtime)
+    };
+    (r, RtGuard { _dma: None })
 }
 
 /// Pre-faults `bytes` of stack so that the real-time loop never takes a page fault on
@@ -263,8 +305,39 @@ mod tests {
             fifo_error: None,
             mlock_error: None,
             cpu_error: None,
+            realtime: true,
             ..r
         };
         assert!(rt.line().contains("timing is degraded"), "{}", rt.line());
+    }
+
+    #[test]
+    fn no_rt_says_what_it_means_for_the_mode() {
+        // SAFETY: sched_getscheduler(0) only reads the calling thread's policy.
+        let before = unsafe { libc::sched_getscheduler(0) };
+        for preempt_rt in [false, true] {
+            let (r, _g) = skip(false);
+            let lockstep = RtReport { preempt_rt, ..r };
+            let line = lockstep.line();
+            assert!(
+                line.starts_with("RT settings off (--no-rt); lockstep:")
+                    && line.contains("only its speed, never its results")
+                    && !line.contains("degraded"),
+                "{line}"
+            );
+            let (r, _g) = skip(true);
+            let realtime = RtReport { preempt_rt, ..r };
+            let line = realtime.line();
+            // SCHED_OTHER degrades realtime timing on any kernel.
+            assert!(
+                line.starts_with("RT settings off (--no-rt): SCHED_OTHER")
+                    && line.contains("timing is degraded"),
+                "{line}"
+            );
+            assert!(realtime.no_rt && realtime.realtime && !lockstep.realtime);
+            assert_eq!(realtime.to_json()["no_rt"], true);
+        }
+        // SAFETY: as above.
+        assert_eq!(unsafe { libc::sched_getscheduler(0) }, before);
     }
 }
