@@ -91,10 +91,11 @@ struct LatencyCli {
     /// Seconds of each bench run and of cyclictest (default 10; 60 per rate with --sweep).
     #[arg(long)]
     duration: Option<f64>,
-    /// Control rate, Hz (default: the scenario's, 2000).
+    /// Control rate, Hz (default: the scenario's, 2000). Not with --sweep.
     #[arg(long)]
     rate: Option<f64>,
-    /// Run the bench at 1, 2, 5, 10 and 20 kHz and report the highest rate without overruns.
+    /// Run the bench at 1, 2, 5, 10 and 20 kHz and report the highest rate without overruns
+    /// (refuses --rate: the sweep's rates are its own).
     #[arg(long)]
     sweep: bool,
     /// Output folder [default: a new runs/<UTC timestamp>-latency/ in the current

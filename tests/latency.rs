@@ -341,3 +341,36 @@ fn latency_out_on_a_folder_with_files_is_refused_naming_real_flags() {
     assert!(json_file(&out.join("latency.json"))["rate_hz"].is_number());
     assert!(!recording(&out.join("bench")).controller.is_empty());
 }
+
+/// `--sweep` with `--rate` is refused (exit 2) before anything runs, naming both flags
+/// and what is allowed, instead of sweeping its own rates and ignoring `--rate`.
+#[test]
+fn latency_sweep_refuses_a_rate() {
+    let dir = temp_dir("latency-sweep-rate");
+    let out = dir.join("lat");
+    let o = run(
+        "msr-hil",
+        &[
+            "latency",
+            "--sweep",
+            "--rate",
+            "5000",
+            "--duration",
+            "0.3",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--sweep") && err.contains("--rate") && err.contains("5000"),
+        "{t}"
+    );
+    let defined = defined_flags("latency");
+    for f in named_flags(&err) {
+        assert!(defined.contains(&f), "the message names {f}: {t}");
+    }
+    assert!(!out.exists(), "a refused command leaves no folder: {t}");
+}

@@ -227,6 +227,12 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
             args.duration_s
         );
     }
+    if let (true, Some(r)) = (args.sweep, args.rate_hz) {
+        bail!(
+            "`--sweep` runs its own rates (1, 2, 5, 10 and 20 kHz) and takes no `--rate` (got \
+             {r}); allowed: `--sweep` alone, or `--rate HZ` without `--sweep` for one rate"
+        );
+    }
     let sc = Scenario::resolve(&args.scenario)?;
     let rate = args.rate_hz.unwrap_or(sc.timing.control_rate_hz());
     if !args.sweep {
