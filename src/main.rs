@@ -194,9 +194,13 @@ fn main() -> ExitCode {
     };
     match cli.command {
         Cmd::Fault(f) => match msr_hil::faults::live::send(&f) {
-            Ok(line) => {
+            Ok(msr_hil::faults::live::Answer::Taken(line)) => {
                 println!("{line}");
                 ExitCode::SUCCESS
+            }
+            Ok(msr_hil::faults::live::Answer::NotTaken(why)) => {
+                eprintln!("msr-hil fault: {why}");
+                ExitCode::from(1)
             }
             Err(e) => {
                 eprintln!(

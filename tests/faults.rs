@@ -356,3 +356,90 @@ fn live_injection_into_a_running_bench_is_applied_and_recorded() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o).contains("rail"), "{}", text(&o));
 }
+
+/// A live fault while all 8 live slots hold active faults is not taken, and `msr-hil
+/// fault` says so (exit 1, naming the reason and `--clear`) instead of "injected"; the
+/// plant records the refusal. Cleared, the slots take faults again; a clear with nothing
+/// to clear says so too.
+#[test]
+fn a_ninth_live_fault_is_refused_and_the_user_told() {
+    let dir = temp_dir("fault-live-full");
+    let out = dir.join("run");
+    let inst = instance("livefull");
+    let mut bench = spawn_bench(
+        &out,
+        &[
+            "--scenario",
+            "paper",
+            "--mode",
+            "realtime",
+            "--duration",
+            "5",
+            "--instance",
+            &inst,
+        ],
+    );
+    // A fault that changes nothing: unity gain, no offset.
+    let fault = |extra: &[&str]| {
+        let mut a = vec!["fault", "--instance", &inst, "amp-gain", "gain=1"];
+        a.extend_from_slice(extra);
+        run("msr-hil", &a)
+    };
+    // Retry until the plant listens (the CLI fails while nobody subscribes).
+    let first = poll(Duration::from_secs(5), Duration::from_millis(100), || {
+        let o = fault(&[]);
+        o.status.success().then_some(o)
+    })
+    .expect("msr-hil fault never reached the bench");
+    assert!(
+        String::from_utf8_lossy(&first.stdout).contains("injected amp-gain"),
+        "{}",
+        text(&first)
+    );
+    for _ in 1..8 {
+        let o = fault(&[]);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let o = fault(&[]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(!t.contains("injected"), "{t}");
+    assert!(
+        t.contains("refused") && t.contains("slots") && t.contains("--clear"),
+        "{t}"
+    );
+    let o = fault(&["--clear"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("cleared amp-gain"),
+        "{}",
+        text(&o)
+    );
+    let o = fault(&[]);
+    assert!(
+        o.status.success(),
+        "a cleared slot is free again: {}",
+        text(&o)
+    );
+    let o = fault(&["--clear"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = fault(&["--clear"]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("nothing cleared"), "{}", text(&o));
+    let st = bench.wait().unwrap();
+    assert!(st.success(), "harmless faults leave the run whole");
+    let data = recording(&out);
+    let refused: Vec<_> = data
+        .events
+        .iter()
+        .filter(|e| e["kind"] == "fault" && e["state"] == "refused")
+        .collect();
+    assert_eq!(
+        refused.len(),
+        2,
+        "the ninth and the empty clear: {refused:?}"
+    );
+    assert_eq!(refused[0]["fault"], "amp-gain");
+    assert!(refused[0]["request_ns"].is_u64());
+    let _ = std::fs::remove_dir_all(&dir);
+}

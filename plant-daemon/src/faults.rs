@@ -14,7 +14,11 @@
 //!
 //! Live requests ([`FaultRequest`] on `msr-hil/<instance>/faults`) are polled in `tick`
 //! (an iceoryx2 receive: no allocation) and take the slots after the declared faults, up
-//! to [`LIVE_SLOTS`] of them.
+//! to [`LIVE_SLOTS`] of them; once that many exist a finished one is reused. Every live
+//! request is answered by an event that echoes its `header.stamp_ns` as `request_ns`
+//! (`msr-hil fault` waits for it): `active` or `cleared`, or `state = "refused"` with a
+//! `reason` when it was not taken (all [`LIVE_SLOTS`] live slots hold active faults, or a
+//! clear found no active fault of that kind).
 //! Controller faults (`compute-overrun`) are forwarded on the same service to the
 //! controller; bench faults (process, CPU hog) are left to the bench.
 //!
@@ -46,6 +50,52 @@ use msr_shared::wire::{
 };
 
 const RING: usize = MAX_DELAY_CYCLES as usize + 1;
+
+/// Why a live request was not taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Refusal {
+    /// Every live slot holds an active fault.
+    SlotsFull,
+    /// A clear request, and no fault of its kind is active.
+    NothingToClear,
+}
+
+impl Refusal {
+    fn reason(self) -> &'static str {
+        match self {
+            Refusal::SlotsFull => "all live fault slots hold active faults: clear one first",
+            Refusal::NothingToClear => "no active fault of this kind to clear",
+        }
+    }
+}
+
+/// What a queued event says.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Note {
+    /// The slot became active.
+    Active(u8),
+    /// The slot was cleared.
+    Cleared(u8),
+    /// A live request of this kind was not taken.
+    Refused(FaultKind, Refusal),
+}
+
+/// An event waiting to be published: what, at which plant time, and the stamp of the live
+/// request it answers (0: none).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Queued {
+    note: Note,
+    time_s: f64,
+    request_ns: u64,
+}
+
+impl Queued {
+    const EMPTY: Self = Self {
+        note: Note::Active(0),
+        time_s: 0.0,
+        request_ns: 0,
+    };
+}
 const EVENT_QUEUE: usize = 32;
 /// `FaultRequest::reserved` of a request the injector forwarded to the controller.
 const FORWARDED: u64 = 1;
@@ -130,7 +180,7 @@ pub struct FaultInjector {
     command_delay_slot: Option<usize>,
     held_frame: Option<SensorFrame>,
     held_command: Option<Command>,
-    events: [(u8, bool, f64); EVENT_QUEUE],
+    events: [Queued; EVENT_QUEUE],
     n_events: usize,
     events_lost: u64,
     live: Option<Live>,
@@ -184,7 +234,7 @@ impl FaultInjector {
             command_delay_slot: None,
             held_frame: None,
             held_command: None,
-            events: [(0, false, 0.0); EVENT_QUEUE],
+            events: [Queued::EMPTY; EVENT_QUEUE],
             n_events: 0,
             events_lost: 0,
             live: None,
@@ -227,9 +277,13 @@ impl FaultInjector {
         self.slots.get(slot).map(|s| &s.spec)
     }
 
-    fn queue(&mut self, slot: usize, active: bool) {
+    fn queue(&mut self, note: Note, request_ns: u64) {
         if self.n_events < EVENT_QUEUE {
-            self.events[self.n_events] = (slot as u8, active, self.time_s);
+            self.events[self.n_events] = Queued {
+                note,
+                time_s: self.time_s,
+                request_ns,
+            };
             self.n_events += 1;
         } else {
             self.events_lost += 1;
@@ -248,7 +302,8 @@ impl FaultInjector {
         }
     }
 
-    fn activate(&mut self, i: usize) {
+    /// Activates slot `i`; `request_ns`: the live request it answers (0: none).
+    fn activate(&mut self, i: usize, request_ns: u64) {
         let t = self.time_s;
         let s = &mut self.slots[i];
         s.state = State::Active;
@@ -273,10 +328,11 @@ impl FaultInjector {
             let spec = s.spec.clone();
             self.forward(&spec, true);
         }
-        self.queue(i, true);
+        self.queue(Note::Active(i as u8), request_ns);
     }
 
-    fn clear(&mut self, i: usize) {
+    /// Clears slot `i`; `request_ns`: the live request it answers (0: none).
+    fn clear(&mut self, i: usize, request_ns: u64) {
         let s = &mut self.slots[i];
         s.state = State::Done;
         self.active &= !(1u64 << i);
@@ -290,7 +346,7 @@ impl FaultInjector {
             let spec = s.spec.clone();
             self.forward(&spec, false);
         }
-        self.queue(i, false);
+        self.queue(Note::Cleared(i as u8), request_ns);
     }
 
     fn poll_live(&mut self) {
@@ -307,52 +363,64 @@ impl FaultInjector {
             }
         }
         for r in &reqs[..n] {
-            let Some(kind) = FaultKind::from_code(r.kind) else {
-                continue;
-            };
-            // Bench faults are not ours; our own forwarded requests come back here.
-            if kind.target() == FaultTarget::Bench || r.reserved == FORWARDED {
-                continue;
-            }
-            if r.activate == 0 {
-                for i in 0..self.slots.len() {
-                    if self.slots[i].spec.kind == kind && self.slots[i].state == State::Active {
-                        self.clear(i);
-                    }
-                }
-                continue;
-            }
-            let Some(spec) = r.spec() else { continue };
-            // A free live slot: a new one while there is room, else a finished one.
-            let idx = if self.slots.len() < self.declared + LIVE_SLOTS
-                && self.slots.len() < self.slots.capacity()
-            {
-                // Within the capacity reserved at set-up: no reallocation.
-                self.slots.push(Slot {
-                    spec,
-                    live: true,
-                    state: State::Waiting,
-                    armed_s: None,
-                    started_s: 0.0,
-                    hold: None,
-                    samples: 0,
-                    done_once: false,
-                    noise: 0.0,
-                    glitch_now: false,
-                    refresh: false,
-                });
-                self.slots.len() - 1
-            } else if let Some(i) =
-                (self.declared..self.slots.len()).find(|&i| self.slots[i].state == State::Done)
-            {
-                self.slots[i].spec = spec;
-                i
-            } else {
-                self.events_lost += 1;
-                continue;
-            };
-            self.activate(idx);
+            self.take_request(r);
         }
+    }
+
+    /// Takes one live request: activates it in a free live slot, or clears the active
+    /// faults of its kind; answers with events (see the module documentation).
+    fn take_request(&mut self, r: &FaultRequest) {
+        let Some(kind) = FaultKind::from_code(r.kind) else {
+            return;
+        };
+        // Bench faults are not ours; our own forwarded requests come back here.
+        if kind.target() == FaultTarget::Bench || r.reserved == FORWARDED {
+            return;
+        }
+        let request_ns = r.header.stamp_ns;
+        if r.activate == 0 {
+            let mut cleared = false;
+            for i in 0..self.slots.len() {
+                if self.slots[i].spec.kind == kind && self.slots[i].state == State::Active {
+                    self.clear(i, request_ns);
+                    cleared = true;
+                }
+            }
+            if !cleared {
+                self.queue(Note::Refused(kind, Refusal::NothingToClear), request_ns);
+            }
+            return;
+        }
+        let Some(spec) = r.spec() else { return };
+        // A free live slot: a new one while there is room, else a finished one.
+        let idx = if self.slots.len() < self.declared + LIVE_SLOTS
+            && self.slots.len() < self.slots.capacity()
+        {
+            // Within the capacity reserved at set-up: no reallocation.
+            self.slots.push(Slot {
+                spec,
+                live: true,
+                state: State::Waiting,
+                armed_s: None,
+                started_s: 0.0,
+                hold: None,
+                samples: 0,
+                done_once: false,
+                noise: 0.0,
+                glitch_now: false,
+                refresh: false,
+            });
+            self.slots.len() - 1
+        } else if let Some(i) =
+            (self.declared..self.slots.len()).find(|&i| self.slots[i].state == State::Done)
+        {
+            self.slots[i].spec = spec;
+            i
+        } else {
+            self.queue(Note::Refused(kind, Refusal::SlotsFull), request_ns);
+            return;
+        };
+        self.activate(idx, request_ns);
     }
 
     fn is_active(&self, i: usize) -> bool {
@@ -434,14 +502,14 @@ impl RegisterHook for FaultInjector {
                     if let Some(a) = s.armed_s
                         && truth.time_s >= a + s.spec.delay_s
                     {
-                        self.activate(i);
+                        self.activate(i, 0);
                     }
                 }
                 State::Active => {
                     if let Some(d) = s.spec.duration_s
                         && truth.time_s >= s.started_s + d
                     {
-                        self.clear(i);
+                        self.clear(i, 0);
                     }
                 }
                 State::Done => {}
@@ -454,20 +522,41 @@ impl RegisterHook for FaultInjector {
         if self.n_events == 0 {
             return None;
         }
-        let (slot, active, t) = self.events[0];
+        let q = self.events[0];
         self.events.copy_within(1..self.n_events, 0);
         self.n_events -= 1;
-        let s = &self.slots[slot as usize];
         // Formatted into the fixed record: this runs inside the plant's loop.
         let mut w = msr_shared::events::EventWriter::new(crate::daemon::SOURCE, "fault");
-        w.str("state", if active { "active" } else { "cleared" })
-            .str("name", &s.spec.name)
-            .str("fault", s.spec.kind.name())
-            .u64("slot", u64::from(slot))
-            .bool("live", s.live)
-            .f64("plant_time_s", t)
-            .opt_f64("duration_s", s.spec.duration_s)
-            .str("target", target_name(s.spec.kind.target()));
+        match q.note {
+            Note::Active(slot) | Note::Cleared(slot) => {
+                let s = &self.slots[slot as usize];
+                let state = if matches!(q.note, Note::Active(_)) {
+                    "active"
+                } else {
+                    "cleared"
+                };
+                w.str("state", state)
+                    .str("name", &s.spec.name)
+                    .str("fault", s.spec.kind.name())
+                    .u64("slot", u64::from(slot))
+                    .bool("live", s.live)
+                    .f64("plant_time_s", q.time_s)
+                    .opt_f64("duration_s", s.spec.duration_s)
+                    .str("target", target_name(s.spec.kind.target()));
+            }
+            Note::Refused(kind, why) => {
+                w.str("state", "refused")
+                    .str("fault", kind.name())
+                    .bool("live", true)
+                    .f64("plant_time_s", q.time_s)
+                    .str("reason", why.reason())
+                    .u64("live_slots", LIVE_SLOTS as u64)
+                    .str("target", target_name(kind.target()));
+            }
+        }
+        if q.request_ns != 0 {
+            w.u64("request_ns", q.request_ns);
+        }
         Some(w.finish())
     }
 
@@ -708,6 +797,69 @@ mod tests {
             contact_force: force,
             ..Default::default()
         }
+    }
+
+    fn events_of(f: &mut FaultInjector) -> Vec<serde_json::Value> {
+        std::iter::from_fn(|| f.next_event())
+            .map(|e| serde_json::from_str(e.text()).expect("whole JSON"))
+            .collect()
+    }
+
+    /// Live requests take the slots after the declared faults; one while all
+    /// [`LIVE_SLOTS`] hold active faults is refused with an event, and so is a clear with
+    /// nothing to clear; every answer echoes its request's stamp.
+    #[test]
+    fn a_live_request_without_a_free_slot_is_refused_with_an_event() {
+        let declared = [spec(FaultKind::LvdtStuck, FaultStart::At(100.0), None)];
+        let mut f = FaultInjector::new(&declared, 1);
+        let request = |kind: FaultKind, stamp: u64, activate: bool| {
+            let mut r = FaultRequest::activate(&spec(kind, FaultStart::At(0.0), None));
+            r.header.stamp_ns = stamp;
+            r.activate = u32::from(activate);
+            r
+        };
+        for k in 0..LIVE_SLOTS as u64 {
+            f.take_request(&request(FaultKind::AmpGain, 100 + k, true));
+        }
+        let ev = events_of(&mut f);
+        assert_eq!(ev.len(), LIVE_SLOTS);
+        for (k, e) in ev.iter().enumerate() {
+            assert_eq!(e["state"], "active", "{e}");
+            assert_eq!(e["slot"], 1 + k as u64, "after the one declared fault: {e}");
+            assert_eq!(e["request_ns"], 100 + k as u64, "{e}");
+        }
+        assert_eq!(f.active_faults(), 0b1_1111_1110);
+        // The ninth: not taken, and said so.
+        f.take_request(&request(FaultKind::ResolverStuck, 200, true));
+        assert_eq!(f.active_faults(), 0b1_1111_1110, "nothing more active");
+        let ev = events_of(&mut f);
+        assert_eq!(ev.len(), 1, "{ev:?}");
+        assert_eq!(ev[0]["state"], "refused");
+        assert_eq!(ev[0]["fault"], "resolver-stuck");
+        assert_eq!(ev[0]["request_ns"], 200);
+        assert!(
+            ev[0]["reason"].as_str().unwrap().contains("slots"),
+            "{}",
+            ev[0]
+        );
+        // Cleared, the slots are free again; a clear with nothing to clear is refused.
+        f.take_request(&request(FaultKind::AmpGain, 300, false));
+        let ev = events_of(&mut f);
+        assert_eq!(ev.len(), LIVE_SLOTS);
+        assert!(
+            ev.iter()
+                .all(|e| e["state"] == "cleared" && e["request_ns"] == 300)
+        );
+        f.take_request(&request(FaultKind::AmpGain, 400, false));
+        let ev = events_of(&mut f);
+        assert_eq!((ev.len(), &ev[0]["state"]), (1, &"refused".into()));
+        assert_eq!(ev[0]["request_ns"], 400);
+        f.take_request(&request(FaultKind::ResolverStuck, 500, true));
+        let ev = events_of(&mut f);
+        assert_eq!(
+            (&ev[0]["state"], &ev[0]["slot"]),
+            (&"active".into(), &1.into())
+        );
     }
 
     #[test]

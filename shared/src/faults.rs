@@ -589,7 +589,10 @@ pub fn parse_faults(tables: &[toml::Table]) -> Result<Vec<FaultSpec>, ConfigErro
         .collect()
 }
 
-/// Slots reserved for live faults (the last ones of `PlantTruth::active_faults`).
+/// Slots for live faults (`msr-hil fault`): they take the slots right after the declared
+/// faults (bits `declared..declared + LIVE_SLOTS` of `PlantTruth::active_faults`), not the
+/// last ones. A request while all of them hold active faults is refused (the plant says so
+/// in an event, `state = "refused"`).
 pub const LIVE_SLOTS: usize = 8;
 
 /// A live fault request (`msr-hil fault`, or the plant forwarding a controller fault).

@@ -4,12 +4,54 @@
 //! link faults at its next tick (and records the activation as an event), the controller
 //! applies `compute-overrun` at its next cycle. Process and CPU faults are the bench
 //! supervisor's and are declared in the scenario instead.
+//!
+//! The plant answers every request with a `fault` event that echoes the request's stamp
+//! (`request_ns`): `active` (or `cleared`), or `refused` with its reason, e.g. when all its
+//! live slots hold active faults. The command waits for that answer, read like a viewer
+//! reads the events ([`crate::live::Taps`]: the relay in realtime), and says what it was:
+//! only a fault the plant took is reported as injected.
 
+use crate::live::{TapSink, Taps};
 use anyhow::{Context, bail};
 use iceoryx2::prelude::PortFactory;
 use msr_shared::faults::{FaultRequest, FaultSpec, FaultTarget, open_fault_service};
 use msr_shared::services::{ServiceNames, create_node};
-use std::time::Duration;
+use msr_shared::wire::{ControllerTelemetry, EventRecord, PlantTruth};
+use serde_json::Value;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+/// How long `msr-hil fault` waits for the plant's answer.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// What became of a request.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Answer {
+    /// The plant took it (activated, or cleared): the line for the user.
+    Taken(String),
+    /// The plant refused it, or did not answer: why, for the user.
+    NotTaken(String),
+}
+
+/// Collects the plant's answers to one request.
+struct Answers {
+    request_ns: u64,
+    got: Vec<Value>,
+}
+
+impl TapSink for Answers {
+    fn controller(&mut self, _: &ControllerTelemetry) {}
+    fn plant(&mut self, _: &PlantTruth) {}
+    fn event(&mut self, e: &EventRecord) {
+        if let Ok(v) = serde_json::from_str::<Value>(e.text())
+            && v["source"] == "plant-daemon"
+            && v["kind"] == "fault"
+            && v["request_ns"].as_u64() == Some(self.request_ns)
+        {
+            self.got.push(v);
+        }
+    }
+}
 
 /// Arguments of `msr-hil fault`.
 #[derive(Debug, Clone, clap::Args)]
@@ -66,8 +108,9 @@ pub fn spec_of(cli: &FaultCli) -> anyhow::Result<FaultSpec> {
     Ok(spec)
 }
 
-/// Sends the request; returns a line for the user.
-pub fn send(cli: &FaultCli) -> anyhow::Result<String> {
+/// Sends the request and waits for the plant's answer (up to [`ANSWER_TIMEOUT`]).
+/// Errors: bad input, no bench listening, iceoryx2 failures.
+pub fn send(cli: &FaultCli) -> anyhow::Result<Answer> {
     let spec = spec_of(cli)?;
     let names = ServiceNames::new(&cli.instance)?;
     let node = create_node(&format!("fault-cli-{}", std::process::id()))?;
@@ -76,12 +119,24 @@ pub fn send(cli: &FaultCli) -> anyhow::Result<String> {
         .publisher_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("cannot create a publisher on the fault service: {e:?}"))?;
+    if service.dynamic_config().number_of_subscribers() == 0 {
+        bail!(
+            "no plant daemon or controller listens on instance {:?} (is the bench running?)",
+            cli.instance
+        );
+    }
+    // Subscribed before the request goes out, so the answer cannot be missed.
+    let taps = Taps::open(
+        &cli.instance,
+        "fault",
+        ANSWER_TIMEOUT,
+        &AtomicBool::new(false),
+    );
     let mut r = FaultRequest::activate(&spec);
     if cli.clear {
         r.activate = 0;
     }
     r.header.stamp_ns = msr_shared::clock::monotonic_ns();
-    let listeners = service.dynamic_config().number_of_subscribers();
     publisher
         .loan_uninit()
         .map_err(|e| anyhow::anyhow!("cannot loan a sample: {e:?}"))?
@@ -89,24 +144,69 @@ pub fn send(cli: &FaultCli) -> anyhow::Result<String> {
         .send()
         .map_err(|e| anyhow::anyhow!("cannot send: {e:?}"))
         .context("sending the fault request")?;
-    // Give the subscribers' next poll a moment before the publisher goes away.
-    std::thread::sleep(Duration::from_millis(20));
-    if listeners == 0 {
-        bail!(
-            "no plant daemon or controller listens on instance {:?} (is the bench running?)",
-            cli.instance
-        );
+    let what = format!("{} on instance {:?}", spec.kind.name(), cli.instance);
+    let mut taps = match taps {
+        Ok(t) => t,
+        Err(e) => {
+            return Ok(Answer::NotTaken(format!(
+                "sent {what}, but cannot read the plant's answer ({}): it may not have taken it",
+                msr_shared::errors::chain_text(e.as_ref())
+            )));
+        }
+    };
+    let mut answers = Answers {
+        request_ns: r.header.stamp_ns,
+        got: Vec::new(),
+    };
+    let start = Instant::now();
+    while answers.got.is_empty() && start.elapsed() < ANSWER_TIMEOUT {
+        std::thread::sleep(Duration::from_millis(1));
+        taps.drain(&mut answers)?;
     }
-    Ok(format!(
-        "{} {} on instance {:?}{}",
-        if cli.clear { "cleared" } else { "injected" },
-        spec.kind.name(),
-        cli.instance,
-        spec.duration_s
-            .filter(|_| !cli.clear)
-            .map(|d| format!(" for {d} s"))
-            .unwrap_or_default()
-    ))
+    // A clear answers once per fault cleared: take the ones that follow at once.
+    std::thread::sleep(Duration::from_millis(20));
+    taps.drain(&mut answers)?;
+    Ok(answer(cli, &spec, &what, &answers.got))
+}
+
+/// The user's line for the plant's `answers` to a request for `spec`.
+fn answer(cli: &FaultCli, spec: &FaultSpec, what: &str, answers: &[Value]) -> Answer {
+    let Some(first) = answers.first() else {
+        return Answer::NotTaken(format!(
+            "sent {what}, but the plant did not answer within {} s: it may not have taken it",
+            ANSWER_TIMEOUT.as_secs_f64()
+        ));
+    };
+    let state = first["state"].as_str().unwrap_or("");
+    match state {
+        "active" => Answer::Taken(format!(
+            "injected {what}{} (slot {}, plant time {:.3} s)",
+            spec.duration_s
+                .map(|d| format!(" for {d} s"))
+                .unwrap_or_default(),
+            first["slot"],
+            first["plant_time_s"].as_f64().unwrap_or(f64::NAN)
+        )),
+        "cleared" => {
+            let n = answers.iter().filter(|a| a["state"] == "cleared").count();
+            Answer::Taken(format!(
+                "cleared {what} ({n} fault{})",
+                if n == 1 { "" } else { "s" }
+            ))
+        }
+        _ => {
+            let reason = first["reason"].as_str().unwrap_or("no reason given");
+            Answer::NotTaken(if cli.clear {
+                format!("nothing cleared: {reason} ({what})")
+            } else {
+                format!(
+                    "the plant refused {what}: {reason} (it has {} live slots; `msr-hil fault \
+                     --instance {} KIND --clear` clears every active fault of a kind)",
+                    first["live_slots"], cli.instance
+                )
+            })
+        }
+    }
 }
 
 /// The kinds `msr-hil fault` accepts.
