@@ -14,6 +14,7 @@ macro_rules! say {
 
 use anyhow::{Context, bail};
 use iceoryx2::prelude::PortFactory;
+use msr_shared::clock::secs_text;
 use msr_shared::services::{ServiceNames, create_node};
 use msr_shared::tuning::{
     MAX_TUNING_ITEMS, PARAMS, TuningItem, TuningRequest, TuningResponse, op, open_tuning_service,
@@ -64,9 +65,9 @@ pub fn request(
     while service.dynamic_config().number_of_servers() == 0 {
         if start.elapsed() > timeout {
             bail!(
-                "no controller serves live tuning on instance {instance:?} (waited {:.0} s): \
+                "no controller serves live tuning on instance {instance:?} (waited {} s): \
                  is `msr-hil run --instance {instance}` running?",
-                timeout.as_secs_f64()
+                secs_text(timeout.as_secs_f64())
             );
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -86,8 +87,8 @@ pub fn request(
         }
         if start.elapsed() > timeout + crate::tuning::ANSWER_SLACK {
             bail!(
-                "the controller did not answer within {:.0} s",
-                timeout.as_secs_f64()
+                "the controller did not answer within {} s",
+                secs_text(timeout.as_secs_f64())
             );
         }
         std::thread::sleep(Duration::from_millis(1));

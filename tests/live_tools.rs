@@ -430,3 +430,17 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
     assert_eq!((o.tuning_applied, o.first), (1, None));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A sub-second timeout is printed as given, not rounded to "0 s" (`tune --timeout`,
+/// `watch --wait`).
+#[test]
+fn sub_second_timeouts_print_as_given() {
+    let inst = instance("nobody-home");
+    let (code, _, err) = tune(&inst, &["--timeout", "0.25", "get"]);
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("waited 0.25 s"), "{err}");
+    let o = run("msr-hil", &["watch", "--instance", &inst, "--wait", "0.3"]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("within 0.3 s"), "{err}");
+}

@@ -36,7 +36,7 @@ pub enum RunError {
     Service(#[from] ServiceError),
     /// No sensor frame arrived in time.
     #[error(
-        "no sensor frame from the plant on instance {instance:?} within {timeout_s} s: is plant-daemon running with the same --instance and --mode?"
+        "no sensor frame from the plant on instance {instance:?} within {} s: is plant-daemon running with the same --instance and --mode?", msr_shared::clock::secs_text(*.timeout_s)
     )]
     PlantNeverAppeared {
         /// Instance.

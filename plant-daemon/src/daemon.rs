@@ -60,7 +60,7 @@ pub enum DaemonError {
     Service(#[from] ServiceError),
     /// Lockstep: no controller published commands in time.
     #[error(
-        "no controller appeared on {service:?} within {timeout_s} s (lockstep waits for a command publisher; start the controller, or raise --startup-timeout)"
+        "no controller appeared on {service:?} within {} s (lockstep waits for a command publisher; start the controller, or raise --startup-timeout)", msr_shared::clock::secs_text(*.timeout_s)
     )]
     NoPeer {
         /// The command service.

@@ -7,6 +7,17 @@ pub fn monotonic_ns() -> u64 {
     clock_ns(libc::CLOCK_MONOTONIC)
 }
 
+/// A duration in seconds for a message, as precise as it was given, to the microsecond:
+/// `0.25` → "0.25", `2.0` → "2", `0.1 + 0.2` → "0.3" (never "0" for a sub-second timeout).
+pub fn secs_text(s: f64) -> String {
+    let us = (s * 1e6).round() / 1e6;
+    if us == 0.0 && s != 0.0 {
+        // Below a microsecond: say so rather than "0".
+        return format!("{s:e}");
+    }
+    format!("{us}")
+}
+
 /// CPU time the calling thread has used, ns (CLOCK_THREAD_CPUTIME_ID).
 pub fn thread_cpu_ns() -> u64 {
     clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
@@ -56,6 +67,16 @@ pub fn secs_to_ns(s: f64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seconds_keep_their_precision() {
+        assert_eq!(secs_text(0.25), "0.25");
+        assert_eq!(secs_text(2.0), "2");
+        assert_eq!(secs_text(30.0), "30");
+        assert_eq!(secs_text(0.1 + 0.2), "0.3");
+        assert_eq!(secs_text(0.0005), "0.0005");
+        assert_eq!(secs_text(1e-9), "1e-9");
+    }
 
     #[test]
     fn monotonic_and_sleep_reaches_deadline() {

@@ -526,8 +526,8 @@ fn supervise(
         }
         if start.elapsed() > limit && stopping_since.is_none() {
             failures.push(format!(
-                "the run did not end within {:.0} s of wall-clock time",
-                limit.as_secs_f64()
+                "the run did not end within {} s of wall-clock time",
+                msr_shared::clock::secs_text(limit.as_secs_f64())
             ));
             for c in children.iter_mut() {
                 c.signal(libc::SIGTERM);

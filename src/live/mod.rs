@@ -137,9 +137,9 @@ impl Taps {
             }
             if start.elapsed() > timeout {
                 bail!(
-                    "no bench instance {instance:?} found within {:.0} s: start `msr-hil run \
+                    "no bench instance {instance:?} found within {} s: start `msr-hil run \
                      --instance {instance}` first",
-                    timeout.as_secs_f64()
+                    msr_shared::clock::secs_text(timeout.as_secs_f64())
                 );
             }
             std::thread::sleep(Duration::from_millis(50));
