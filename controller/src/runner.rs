@@ -36,7 +36,7 @@ pub enum RunError {
     Service(#[from] ServiceError),
     /// No sensor frame arrived in time.
     #[error(
-        "no sensor frame from the plant on instance {instance:?} within {timeout_s} s: is plant-daemon running with the same --instance and --mode?"
+        "no sensor frame from the plant on instance {instance:?} within {} s: is plant-daemon running with the same --instance and --mode?", msr_shared::clock::secs_text(*.timeout_s)
     )]
     PlantNeverAppeared {
         /// Instance.
@@ -65,6 +65,9 @@ pub struct Outcome {
     pub compute: Percentiles,
     /// Sample age at read, ns.
     pub sample_age: Percentiles,
+    /// The telemetry send after the command (outside `compute`), ns: where iceoryx2
+    /// connects a viewer's new subscriber.
+    pub telemetry_send: Percentiles,
     /// Realtime reads past the end of the plant's window (an old sample).
     pub late_reads: u64,
     /// Realtime reads of a window read before (the plant had not prepared the next one:
@@ -86,7 +89,7 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     let (report, mut rt_guard) = if opts.realtime_settings {
         rt::apply(&sc.rt.controller, mode == TimeMode::Realtime)
     } else {
-        rt::apply(&Default::default(), false)
+        rt::skip(mode == TimeMode::Realtime)
     };
     rt::prefault_stack::<{ 256 * 1024 }>();
     let period_ns = secs_to_ns(sc.timing.control_period_s);
@@ -156,6 +159,7 @@ pub struct Hists {
     wake: Histogram,
     compute: Histogram,
     age: Histogram,
+    telemetry_send: Histogram,
     late_reads: u64,
     old_window_reads: u64,
     /// Commands and telemetry iceoryx2 refused to send.
@@ -169,6 +173,7 @@ impl Hists {
             wake: Histogram::new(),
             compute: Histogram::new(),
             age: Histogram::new(),
+            telemetry_send: Histogram::new(),
             late_reads: 0,
             old_window_reads: 0,
             send_errors: 0,
@@ -223,6 +228,7 @@ pub fn cycle(
     if !ports.send_telemetry(t) {
         hist.send_errors += 1;
     }
+    hist.telemetry_send.record(monotonic_ns() - done);
     hist.wake.record_signed(lateness_ns);
     hist.compute.record(done - read_ns);
     hist.age.record_signed(age);
@@ -386,7 +392,9 @@ fn finish(
         json!({"status": status.name(), "safe_stop": status.is_safe_stop(), "detail": detail_text(status, detail),
                "cycles": engine.cycles(), "overruns": engine.overruns(),
                "late_reads": hist.late_reads, "old_window_reads": hist.old_window_reads,
-               "send_errors": hist.send_errors}),
+               "send_errors": hist.send_errors,
+               "telemetry_send_p999_ns": hist.telemetry_send.percentiles().p999,
+               "telemetry_send_max_ns": hist.telemetry_send.percentiles().max}),
     );
     Outcome {
         status,
@@ -397,6 +405,7 @@ fn finish(
         wake_lateness: hist.wake.percentiles(),
         compute: hist.compute.percentiles(),
         sample_age: hist.age.percentiles(),
+        telemetry_send: hist.telemetry_send.percentiles(),
         late_reads: hist.late_reads,
         old_window_reads: hist.old_window_reads,
         send_errors: hist.send_errors,
@@ -452,6 +461,8 @@ mod tests {
             dma_latency_held: false,
             kernel: "6.18.44-fc-v1607-a-rather-long-vendor-suffix".into(),
             preempt_rt: false,
+            realtime: false,
+            no_rt: false,
         };
         let e = event("controller", "start", start_fields(&sc, &"x".repeat(64)));
         let v: serde_json::Value =
