@@ -267,7 +267,12 @@ pub fn skip(realtime: bool) -> (RtReport, RtGuard) {
         no_rt: true,
         ..nothing(realtime)
     };
-    (r, RtGuard { _dma: None })
+    let guard = RtGuard {
+        dma: None,
+        fifo: false,
+        locked: false,
+    };
+    (r, guard)
 }
 
 /// Pre-faults `bytes` of stack so that the real-time loop never takes a page fault on
