@@ -40,8 +40,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
 use msr_shared::encoding::{lvdt_to_position, position_to_lvdt};
 use msr_shared::faults::{
-    FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_SLOTS, MAX_DELAY_CYCLES,
-    open_fault_service,
+    FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_NAME_CAPACITY, LIVE_SLOTS,
+    MAX_DELAY_CYCLES, open_fault_service,
 };
 use msr_shared::rng::Rng;
 use msr_shared::services::{Ipc, ServiceError, create_node};
@@ -169,6 +169,8 @@ struct Live {
 pub struct FaultInjector {
     slots: Vec<Slot>,
     declared: usize,
+    /// Name buffers for live slots not yet made (reserved at set-up, see take_request).
+    names: Vec<String>,
     active: u64,
     first_contact_s: Option<f64>,
     time_s: f64,
@@ -223,6 +225,9 @@ impl FaultInjector {
         Self {
             declared: slots.len(),
             slots,
+            names: (0..LIVE_SLOTS)
+                .map(|_| String::with_capacity(LIVE_NAME_CAPACITY))
+                .collect(),
             active: 0,
             first_contact_s: None,
             time_s: 0.0,
@@ -368,8 +373,9 @@ impl FaultInjector {
     }
 
     /// Takes one live request: activates it in a free live slot, or clears the active
-    /// faults of its kind; answers with events (see the module documentation).
-    fn take_request(&mut self, r: &FaultRequest) {
+    /// faults of its kind; answers with events (see the module documentation). Allocates
+    /// nothing (`plant-daemon/tests/no_alloc.rs`).
+    pub fn take_request(&mut self, r: &FaultRequest) {
         let Some(kind) = FaultKind::from_code(r.kind) else {
             return;
         };
@@ -391,11 +397,27 @@ impl FaultInjector {
             }
             return;
         }
-        let Some(spec) = r.spec() else { return };
-        // A free live slot: a new one while there is room, else a finished one.
-        let idx = if self.slots.len() < self.declared + LIVE_SLOTS
-            && self.slots.len() < self.slots.capacity()
-        {
+        // A free live slot: a new one while there is room, else a finished one. The spec's
+        // name goes into a buffer reserved at set-up (or the reused slot's): no allocation.
+        let fresh = self.slots.len() < self.declared + LIVE_SLOTS
+            && self.slots.len() < self.slots.capacity();
+        let reuse = if fresh {
+            None
+        } else {
+            (self.declared..self.slots.len()).find(|&i| self.slots[i].state == State::Done)
+        };
+        if !fresh && reuse.is_none() {
+            self.queue(Note::Refused(kind, Refusal::SlotsFull), request_ns);
+            return;
+        }
+        let name = match reuse {
+            Some(i) => std::mem::take(&mut self.slots[i].spec.name),
+            None => self.names.pop().unwrap_or_default(),
+        };
+        let Some(spec) = r.spec_named(name) else {
+            return;
+        };
+        let idx = if fresh {
             // Within the capacity reserved at set-up: no reallocation.
             self.slots.push(Slot {
                 spec,
@@ -411,14 +433,10 @@ impl FaultInjector {
                 refresh: false,
             });
             self.slots.len() - 1
-        } else if let Some(i) =
-            (self.declared..self.slots.len()).find(|&i| self.slots[i].state == State::Done)
-        {
+        } else {
+            let i = reuse.unwrap_or(self.declared);
             self.slots[i].spec = spec;
             i
-        } else {
-            self.queue(Note::Refused(kind, Refusal::SlotsFull), request_ns);
-            return;
         };
         self.activate(idx, request_ns);
     }

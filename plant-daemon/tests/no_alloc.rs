@@ -99,3 +99,44 @@ fn the_realtime_plant_does_not_allocate_per_command() {
         "{n} allocations in 2000 commands with six faults active"
     );
 }
+
+/// A live fault request reaching the plant's loop (activation into a fresh slot, its
+/// clearing, a reuse of the finished slot, and a refusal) allocates nothing: the name of
+/// a live slot goes into a buffer reserved at set-up (it was a `format!`).
+#[test]
+fn live_fault_requests_do_not_allocate() {
+    use msr_shared::faults::{FaultKind, FaultRequest, FaultSpec, FaultStart, LIVE_SLOTS};
+    let mut f = FaultInjector::new(&[], 3);
+    let request = |kind: FaultKind, activate: bool| {
+        let mut r = FaultRequest::activate(&FaultSpec::new(kind, FaultStart::At(0.0), None));
+        r.activate = u32::from(activate);
+        r
+    };
+    let gain = request(FaultKind::AmpGain, true);
+    let clear = request(FaultKind::AmpGain, false);
+    let drain = |f: &mut FaultInjector| {
+        let mut n = 0;
+        while f.next_event().is_some() {
+            n += 1;
+        }
+        n
+    };
+    let (events, allocs) = counted(|| {
+        let mut n = 0;
+        for _ in 0..LIVE_SLOTS + 1 {
+            f.take_request(&gain);
+        }
+        n += drain(&mut f);
+        f.take_request(&clear);
+        n += drain(&mut f);
+        for _ in 0..3 {
+            f.take_request(&gain);
+            f.take_request(&clear);
+            n += drain(&mut f);
+        }
+        n
+    });
+    // LIVE_SLOTS activations, one refusal, LIVE_SLOTS clearings, 3 × (reuse + clear).
+    assert_eq!(events, 2 * LIVE_SLOTS + 1 + 6);
+    assert_eq!(allocs, 0, "live requests allocated {allocs} times");
+}

@@ -629,9 +629,18 @@ impl FaultRequest {
 
     /// The spec this request describes (named `live:<kind>`), if the kind is known.
     pub fn spec(&self) -> Option<FaultSpec> {
+        self.spec_named(String::new())
+    }
+
+    /// [`Self::spec`], its name written into `name` (cleared first): with a buffer of
+    /// capacity [`LIVE_NAME_CAPACITY`] this does not allocate, for the plant's loop.
+    pub fn spec_named(&self, mut name: String) -> Option<FaultSpec> {
         let kind = FaultKind::from_code(self.kind)?;
+        name.clear();
+        name.push_str("live:");
+        name.push_str(kind.name());
         Some(FaultSpec {
-            name: format!("live:{}", kind.name()),
+            name,
             kind,
             params: FaultParams::from_array(&self.params),
             start: FaultStart::At(0.0),
@@ -640,6 +649,9 @@ impl FaultRequest {
         })
     }
 }
+
+/// Capacity of a live fault's name buffer: `live:` and the longest kind name fit.
+pub const LIVE_NAME_CAPACITY: usize = 48;
 
 /// The name of an instance's fault service: `msr-hil/<instance>/faults`.
 pub fn fault_service_name(instance: &str) -> String {
