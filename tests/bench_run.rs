@@ -13,16 +13,16 @@ fn f(v: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("summary key {key} missing or not a number: {v}"))
 }
 
-fn run_lockstep(test: &str, scenario: &str) -> (std::path::PathBuf, std::process::Output) {
+fn run_lockstep(test: &str, scenario: &str) -> (TempDir, std::path::PathBuf, std::process::Output) {
     let dir = temp_dir(test);
     let out = dir.join("run");
     let o = run_bench(&out, &["--scenario", scenario, "--mode", "lockstep"]);
-    (out, o)
+    (dir, out, o)
 }
 
 #[test]
 fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
-    let (out, o) = run_lockstep("bench-paper", "paper");
+    let (_dir, out, o) = run_lockstep("bench-paper", "paper");
     assert!(o.status.success(), "msr-hil run failed:\n{}", text(&o));
     let s = summary(&out);
     for k in msr_hil::analysis::summary::REQUIRED_KEYS {
@@ -117,7 +117,7 @@ fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
 
 #[test]
 fn pd_baseline_leaves_a_millimetre_bias() {
-    let (out, o) = run_lockstep("bench-pd", "pd-baseline");
+    let (_dir, out, o) = run_lockstep("bench-pd", "pd-baseline");
     assert!(o.status.success(), "{}", text(&o));
     let s = summary(&out);
     assert_eq!(s["controller"], "pd");
@@ -208,7 +208,7 @@ fn killed_controller_gives_a_clear_error_and_a_readable_file() {
 /// the mass error stays millimetre-scale.
 #[test]
 fn paper_lossless_keeps_bouncing() {
-    let (out, o) = run_lockstep("bench-lossless", "paper-lossless");
+    let (_dir, out, o) = run_lockstep("bench-lossless", "paper-lossless");
     assert!(o.status.success(), "{}", text(&o));
     let s = summary(&out);
     assert!(s["safe_stop"].is_null(), "{s}");

@@ -32,7 +32,7 @@ const LOCKSTEP_AT_CONTACT: &str = "start = \"first-contact\"\ndelay_s = 0.05\ndu
 #[test]
 fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
     // Stuck resolver: the frozen-sensor rule (40 cycles) while the other joint moves.
-    let (out, o) = run_with(
+    let (_dir, out, o) = run_with(
         "fault-resolver-stuck",
         "lockstep",
         "1.5",
@@ -66,7 +66,7 @@ fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
     assert!(log.contains("resolver 1 register frozen"), "{log}");
 
     // Open-circuit LVDT: caught by the mass-speed check on the very next frame.
-    let (out, _) = run_with(
+    let (_dir, out, _) = run_with(
         "fault-lvdt-open",
         "lockstep",
         "1.5",
@@ -90,7 +90,7 @@ fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
 
 #[test]
 fn an_amplifier_trip_is_seen_in_the_status_bits_and_stops_the_controller() {
-    let (out, o) = run_with(
+    let (_dir, out, o) = run_with(
         "fault-amp-trip",
         "lockstep",
         "1.5",
@@ -129,7 +129,7 @@ fn an_amplifier_trip_is_seen_in_the_status_bits_and_stops_the_controller() {
 #[test]
 fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
     // All frames lost for 1 s: the controller's stale rule (100 cycles), not plant-gone.
-    let (out, o) = run_with(
+    let (_dir, out, o) = run_with(
         "fault-sensor-drop",
         "realtime",
         "2.0",
@@ -153,7 +153,7 @@ fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
     // Every frame twice, in steady contact (the approach overshoot of the paper run sits
     // at the LVDT's rail, where any disturbance can trip the rail rule): the controller
     // sees each sequence number once as fresh and the repeat as not new; the loop runs on.
-    let (out, o) = run_with(
+    let (_dir, out, o) = run_with(
         "fault-sensor-dup",
         "realtime",
         "1.5",
@@ -170,7 +170,7 @@ fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
 
 #[test]
 fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_controller() {
-    let (out, o) = run_with(
+    let (_dir, out, o) = run_with(
         "fault-ctrl-kill",
         "realtime",
         "2.5",
@@ -220,7 +220,7 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
 
     // Killed plant: the controller safe-stops (stale frames refined to plant-gone, exit 16)
     // and the bench still writes a readable run.mcap and the summary.
-    let (out, o) = run_with(
+    let (_dir, out, o) = run_with(
         "fault-plant-kill",
         "realtime",
         "2.0",
@@ -254,7 +254,7 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
 
     // Stalled controller (SIGSTOP 0.5 s): the watchdog trips during the stall; after
     // SIGCONT the controller sees the latched amplifiers and safe-stops (exit 19).
-    let (out, _) = run_with(
+    let (_dir, out, _) = run_with(
         "fault-ctrl-stall",
         "realtime",
         "2.0",
@@ -272,7 +272,7 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
 
 #[test]
 fn timing_faults_overruns_are_counted_and_the_loop_keeps_running() {
-    let (out, o) = run_with(
+    let (_dir, out, o) = run_with(
         "fault-overrun",
         "realtime",
         "2.0",

@@ -320,7 +320,6 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
         rout.contains(&format!("first at cycle {cycle} ")),
         "expected the first difference at cycle {cycle}:\n{rout}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn lockstep_run(inst: &str, out: &std::path::Path) {
@@ -393,7 +392,6 @@ fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
             .expect("figure");
         assert_eq!(&png[1..4], b"PNG", "{f}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -428,5 +426,4 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
     let sc = data.scenario.clone().expect("scenario");
     let o = msr_hil::replay::replay(&data, &sc, true).expect("replay");
     assert_eq!((o.tuning_applied, o.first), (1, None));
-    let _ = std::fs::remove_dir_all(&dir);
 }

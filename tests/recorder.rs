@@ -7,11 +7,11 @@ use msr_hil::run_data::{RunData, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::services::{BenchServices, Ipc, ServiceNames, create_node, publisher};
+use msr_shared::temp_dir::TempDir;
 use msr_shared::wire::{
     Command, ControllerStatus, ControllerTelemetry, EventRecord, Header, PlantTruth, SensorFrame,
 };
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 type Pub<T> = iceoryx2::port::publisher::Publisher<Ipc, T, ()>;
@@ -20,11 +20,9 @@ fn names(tag: &str) -> ServiceNames {
     ServiceNames::new(&format!("rec-{tag}-{}", std::process::id())).unwrap()
 }
 
-fn out_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("msr-recorder-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh folder for one test, removed when dropped (kept if the test fails).
+fn out_dir(tag: &str) -> TempDir {
+    TempDir::new(&format!("msr-recorder-{}-{tag}", std::process::id())).unwrap()
 }
 
 /// The four numeric publishers and the events publisher of one instance.
@@ -213,7 +211,6 @@ fn everything_published_after_start_is_recorded() {
         }
     }
     drop(pubs);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The two other paths through the recorder: in lockstep past the hold limit (the writer
@@ -265,7 +262,6 @@ fn lockstep_past_the_hold_limit_and_without_capture_record_everything() {
             None => assert!(!capture, "{tag}: a capture came back with capture off"),
         }
         drop(pubs);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }
 
@@ -306,7 +302,6 @@ fn sequence_gaps_are_counted_live_and_in_the_file() {
         "the recorder's copy differs from the file"
     );
     drop(pubs);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -341,7 +336,6 @@ fn a_safe_stop_status_shows_in_the_live_snapshot() {
     assert!(!live.contact);
     rec.stop().unwrap();
     drop(pubs);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -389,7 +383,6 @@ fn keeps_up_with_four_topics_at_10_khz() {
     assert_eq!(stats.topics[topics::CONTROLLER].messages, seq);
     assert_eq!(stats.dropped(), 0);
     drop(pubs);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// How fast the recorder drains and writes (lockstep backpressure: the publisher waits for
@@ -429,5 +422,4 @@ fn recorder_throughput() {
         t.elapsed().as_secs_f64()
     );
     drop(pubs);
-    let _ = std::fs::remove_dir_all(&dir);
 }

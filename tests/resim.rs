@@ -272,7 +272,7 @@ fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
     // SIGSTOP of the plant for 40 ms (80 control periods, under the 100-cycle stale
     // rule): the controller's reads run past the plant's last window; each is no new
     // sample, held, flagged and counted, and the run goes on.
-    let (out, o) = common::run_with(
+    let (_dir, out, o) = common::run_with(
         "stall-reads",
         "realtime",
         "1.2",
@@ -403,7 +403,7 @@ fn a_plant_that_wakes_late_at_the_end_still_ends_the_run() {
     // The plant stalls across its end (40 ms from 0.98 s of a 1 s run): when it wakes,
     // its last window starts at the end instant, which the controller's reads are past.
     // The end of the run must still reach the controller: it finishes, no safe stop.
-    let (out, o) = common::run_with(
+    let (_dir, out, o) = common::run_with(
         "late-end",
         "realtime",
         "1.0",

@@ -60,7 +60,6 @@ fn msr_hil_alone_runs_plant_and_controller_as_separate_processes() {
     assert_ne!(pids[0], pids[1]);
     assert!(!pids.contains(&u64::from(std::process::id())));
     assert_eq!(run.controller.len(), 1001, "every cycle recorded");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -81,5 +80,4 @@ fn the_plant_and_controller_names_select_their_programs() {
         );
         assert!(help.contains("Exit codes"), "{name}: {help}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

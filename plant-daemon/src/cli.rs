@@ -207,8 +207,8 @@ mod tests {
 
     #[test]
     fn overrides_file_is_merged_and_validated() {
-        let dir = std::env::temp_dir().join(format!("plant-cli-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = msr_shared::temp_dir::TempDir::new(&format!("plant-cli-{}", std::process::id()))
+            .unwrap();
         let good = dir.join("good.toml");
         std::fs::write(&good, "[devices]\nwatchdog_timeout_s = 0.1\n").unwrap();
         let o = parse(&["--config", good.to_str().unwrap()])
@@ -234,7 +234,6 @@ mod tests {
             .unwrap_err();
         assert_eq!(e.exit_code(), EXIT_CONFIG);
         assert!(e.to_string().contains("missing.toml"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod histogram;
 pub mod kinematics;
 pub mod rng;
 pub mod rt;
+pub mod temp_dir;
 pub mod services;
 pub mod tuning;
 pub mod wire;

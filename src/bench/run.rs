@@ -564,9 +564,15 @@ pub fn print_outcome(o: &RunOutcome) {
 mod tests {
     use super::*;
 
-    fn temp(tag: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("msr-hil-run-{}-{tag}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
+    /// A folder path for one test (not yet created: the functions under test create
+    /// it), removed when dropped.
+    fn temp(tag: &str) -> msr_shared::temp_dir::TempDir {
+        let d = msr_shared::temp_dir::TempDir::new(&format!(
+            "msr-hil-run-{}-{tag}",
+            std::process::id()
+        ))
+        .unwrap();
+        std::fs::remove_dir(d.path()).unwrap();
         d
     }
 
@@ -580,7 +586,6 @@ mod tests {
         assert_eq!(b, d.join("20261213-120000-paper-2"));
         assert_eq!(c, d.join("20261213-120000-paper-3"));
         assert!(a.is_dir() && b.is_dir() && c.is_dir());
-        let _ = std::fs::remove_dir_all(&d);
     }
 
     #[test]
@@ -604,6 +609,5 @@ mod tests {
             "{e}"
         );
         check_out_dir(&d, None, true).unwrap();
-        let _ = std::fs::remove_dir_all(&d);
     }
 }

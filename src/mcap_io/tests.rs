@@ -4,16 +4,14 @@ use super::schemas::tests::filled;
 use super::*;
 use crate::run_data::{RunData, topics};
 use msr_shared::Scenario;
+use msr_shared::temp_dir::TempDir;
 use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// A fresh, empty directory for one test.
-pub(crate) fn test_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("msr-mcap-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh, empty directory for one test, removed when dropped (kept if the test fails).
+pub(crate) fn test_dir(name: &str) -> TempDir {
+    TempDir::new(&format!("msr-mcap-{}-{name}", std::process::id())).unwrap()
 }
 
 fn header(i: usize) -> Header {
@@ -208,7 +206,6 @@ fn roundtrip(compression: Compression) {
         .unwrap();
     assert_eq!(m.log_time, header(17).stamp_ns);
     assert_eq!(m.publish_time, header(17).stamp_ns);
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]
@@ -291,7 +288,6 @@ fn unfinished_and_foreign_files_give_clear_errors() {
     let e = recover(&cut, &d.join("fixed-bad-cut.mcap")).unwrap_err();
     assert!(matches!(e, RecoverError::NoMessages { .. }), "{e}");
     assert!(e.to_string().contains("1 damaged chunk"), "{e}");
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 /// A damaged chunk nothing counts (cut before its message indexes) is reported as an
@@ -327,7 +323,6 @@ fn recover_says_when_the_loss_cannot_be_counted() {
         !text.contains("nothing was lost") && !text.contains("no data lost"),
         "{text}"
     );
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 /// A file without any message (a writer killed before its first chunk, or only chunk 0
@@ -355,7 +350,6 @@ fn recover_of_a_file_without_messages_fails() {
         );
         assert!(!fixed.exists(), "{tag}: no empty output is left behind");
     }
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 /// Messages per chunk of a finished file, in file order.
@@ -446,7 +440,6 @@ fn recover_cuts(compression: Compression) {
     assert_eq!(r.total_messages(), 4 * 4000 + 40);
     assert_eq!(r.messages[topics::SENSOR], 4000);
     assert_prefix(&read_run(&fixed).unwrap(), &want);
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 /// A killed writer: the file as it is on disk while the writer is still open.
@@ -522,7 +515,6 @@ fn a_killed_writer_loses_at_most_the_unflushed_tail() {
         "killed writer: {total} of {} messages recovered\n{r}",
         4 * 12_000
     );
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 /// Not an assertion on speed: prints write and read rates (run with --release).
@@ -549,5 +541,4 @@ fn write_and_read_rates() {
         msgs / tr.as_secs_f64() / 1e3,
         tr.as_secs_f64()
     );
-    let _ = std::fs::remove_dir_all(&d);
 }

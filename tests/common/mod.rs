@@ -1,6 +1,7 @@
 //! Helpers shared by the cross-process integration tests.
 #![allow(dead_code)]
 
+pub use msr_shared::temp_dir::TempDir;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -31,12 +32,11 @@ pub fn instance(test: &str) -> String {
     format!("t{}-{}", std::process::id(), test)
 }
 
-/// A fresh temporary folder for a test.
-pub fn temp_dir(test: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("msr-hil-test-{}-{}", std::process::id(), test));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
+/// A fresh temporary folder for a test, `<temp dir>/msr-hil-test-<pid>-<test>`: removed
+/// when the guard is dropped, kept (its path printed) when the test fails or with
+/// `MSR_KEEP_TEST_DIRS=1` (see [`msr_shared::temp_dir`]).
+pub fn temp_dir(test: &str) -> TempDir {
+    TempDir::new(&format!("msr-hil-test-{}-{}", std::process::id(), test)).expect("temp dir")
 }
 
 /// Starts a binary with its output captured.
@@ -85,9 +85,14 @@ pub fn run_bench(out: &Path, extra: &[&str]) -> Output {
 }
 
 /// Runs the paper scenario with the overrides `config` (TOML, e.g. `[[faults]]`) in
-/// `mode` for `duration` s into a new `<temp_dir(test)>/run`; returns that folder and the
-/// output.
-pub fn run_with(test: &str, mode: &str, duration: &str, config: &str) -> (PathBuf, Output) {
+/// `mode` for `duration` s into a new `<temp_dir(test)>/run`; returns the test folder
+/// (keep it alive while the run is read), that run folder and the output.
+pub fn run_with(
+    test: &str,
+    mode: &str,
+    duration: &str,
+    config: &str,
+) -> (TempDir, PathBuf, Output) {
     let dir = temp_dir(test);
     let cfg = dir.join("config.toml");
     std::fs::write(&cfg, config).unwrap();
@@ -105,7 +110,7 @@ pub fn run_with(test: &str, mode: &str, duration: &str, config: &str) -> (PathBu
             cfg.to_str().unwrap(),
         ],
     );
-    (out, o)
+    (dir, out, o)
 }
 
 /// Starts the tests' bench ([`bench_command`]) into `out`, its output captured.
