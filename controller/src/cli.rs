@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::Parser;
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
+use msr_shared::instance_lock::{InstanceLock, Role};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -18,7 +19,8 @@ pub const EXIT_NO_SIGNAL_HANDLER: u8 = 5;
 const EXIT_HELP: &str = "\
 Exit codes:
    0  the run ended (the plant sent its end-of-run frame)
-   2  bad command line or configuration (the message names the field)
+   2  bad command line or configuration (the message names the field), or the instance
+      is in use (another controller, or a bench, holds its controller)
    3  iceoryx2 failure (cannot open the bench's services)
    4  the plant never sent a frame (start-up timeout)
    5  the SIGINT/SIGTERM handler could not be installed (nothing was started)
@@ -101,6 +103,15 @@ where
         Ok(s) => s,
         Err(e) => {
             eprintln!("controller: {}", msr_shared::errors::chain_text(e.as_ref()));
+            return ExitCode::from(2);
+        }
+    };
+    // The instance's controller is this process's (or its bench's, inherited) before it
+    // opens any service: a second controller on an instance in use is refused here.
+    let _lock = match InstanceLock::process(&cli.instance, Role::Controller) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("controller: {}", msr_shared::errors::chain_text(&e));
             return ExitCode::from(2);
         }
     };

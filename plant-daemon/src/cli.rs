@@ -3,6 +3,7 @@
 use crate::daemon::{self, DaemonError, EXIT_CONFIG, EXIT_OK, RunOptions};
 use clap::{Parser, ValueEnum};
 use msr_shared::config::{ConfigError, Scenario, TimeMode};
+use msr_shared::instance_lock::{InstanceLock, Role};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -15,7 +16,8 @@ const EXIT_CODES: &str = "\
 Exit codes:
   0  the run ended (scenario duration reached), or SIGINT/SIGTERM stopped it cleanly
      (amplifiers disabled, a last END_OF_RUN frame and truth sample published)
-  2  bad configuration or command line: the message names the field and the allowed range
+  2  bad configuration or command line: the message names the field and the allowed range;
+     or the instance is in use (another plant daemon, or a bench, holds its plant)
   3  iceoryx2 failure: a node, service or port could not be created
   4  lockstep only: no controller published on the command service within --startup-timeout";
 
@@ -133,6 +135,15 @@ where
         Err(e) => {
             eprintln!("plant-daemon: {e}");
             return ExitCode::from(e.exit_code());
+        }
+    };
+    // The instance's plant is this process's (or its bench's, inherited) before it opens
+    // any service: a second plant daemon on an instance in use is refused here.
+    let _lock = match InstanceLock::process(&opts.instance, Role::Plant) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("plant-daemon: {e}");
+            return ExitCode::from(EXIT_CONFIG);
         }
     };
     let stop = Arc::new(AtomicBool::new(false));

@@ -12,11 +12,12 @@ pub mod errors;
 pub mod events;
 pub mod faults;
 pub mod histogram;
+pub mod instance_lock;
 pub mod kinematics;
 pub mod rng;
 pub mod rt;
-pub mod temp_dir;
 pub mod services;
+pub mod temp_dir;
 pub mod tuning;
 pub mod wire;
 

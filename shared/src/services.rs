@@ -33,6 +33,9 @@ pub enum ServiceError {
         /// iceoryx2's reason.
         reason: String,
     },
+    /// The bench's iceoryx2 folder cannot be used (the message says why and what to do).
+    #[error("{0}")]
+    Folder(String),
     /// iceoryx2 refused to open or create a service.
     #[error("cannot open iceoryx2 service {service:?}: {reason}")]
     Service {
@@ -137,43 +140,140 @@ impl ServiceNames {
 /// Environment variable that moves the bench's iceoryx2 files (node and service records)
 /// to another folder: an absolute path ending in `/`.
 pub const IOX2_ROOT_ENV: &str = "MSR_HIL_IOX2_ROOT";
-/// Where the bench keeps iceoryx2's node and service records by default: on tmpfs.
-/// iceoryx2's own default, `/tmp/iceoryx2/`, is on the root disk here, and every node,
-/// service and port it creates is a file it fsyncs: measured, that costs a lockstep run
-/// ~30–50 ms of its ~250 ms. The shared memory itself is in `/dev/shm` either way.
-pub const DEFAULT_IOX2_ROOT: &str = "/dev/shm/msr-hil/";
+
+/// The calling process's real user id.
+pub fn current_uid() -> u32 {
+    // SAFETY: getuid(2) takes nothing and cannot fail.
+    unsafe { libc::getuid() }
+}
+
+/// Where this user's benches keep iceoryx2's node and service records (and the instance
+/// locks, see [`crate::instance_lock`]) by default: `/dev/shm/msr-hil-<uid>/`, on tmpfs;
+/// `<temp dir>/msr-hil-<uid>/` where there is no `/dev/shm`. iceoryx2's own default,
+/// `/tmp/iceoryx2/`, is on the root disk here, and every node, service and port it creates
+/// is a file it fsyncs: measured, that costs a lockstep run ~30–50 ms of its ~250 ms. One
+/// folder per user, because iceoryx2 makes its folders and files readable by their owner
+/// only: a folder root made first would lock every other user out.
+pub fn default_iox2_root() -> String {
+    let uid = current_uid();
+    if std::path::Path::new("/dev/shm").is_dir() {
+        format!("/dev/shm/msr-hil-{uid}/")
+    } else {
+        let tmp = std::env::temp_dir();
+        format!(
+            "{}/msr-hil-{uid}/",
+            tmp.display().to_string().trim_end_matches('/')
+        )
+    }
+}
+
+/// The prefix of every iceoryx2 file this user's benches create (`iox2_msr<uid>_`). The
+/// shared memory of every service is in `/dev/shm` whatever the root folder, named after
+/// the prefix and the service name: with a prefix per user, two users' benches on the same
+/// instance name have separate services instead of one user's failing on the other's files.
+pub fn iox2_prefix() -> String {
+    format!("iox2_msr{}_", current_uid())
+}
+
+/// The iceoryx2 configuration every process of the bench uses, and the root folder in it.
+#[derive(Debug)]
+pub struct Iox2Setup {
+    /// iceoryx2's configuration: its own (its config file, if any) with the root folder
+    /// and the per-user prefix set.
+    pub config: Config,
+    /// The root folder (ends in `/`), created and checked to be usable.
+    pub root: String,
+}
 
 /// The iceoryx2 configuration every process of the bench uses (they must agree, or they
 /// do not see each other's services): iceoryx2's own (its config file, if any) with the
-/// root folder set to [`IOX2_ROOT_ENV`], else [`DEFAULT_IOX2_ROOT`] where `/dev/shm` exists.
-/// An invalid [`IOX2_ROOT_ENV`] is an error naming the variable and what it allows.
-pub fn iceoryx2_config() -> Result<&'static Config, &'static String> {
-    static CONFIG: std::sync::OnceLock<Result<Config, String>> = std::sync::OnceLock::new();
-    CONFIG
+/// root folder set to [`IOX2_ROOT_ENV`], else [`default_iox2_root`], and the file prefix
+/// [`iox2_prefix`]. The root folder is created (mode 700) if missing and checked: a
+/// folder this user cannot write, or a default folder that belongs to another user, is an
+/// error naming the folder, its owner and mode, and what to do. An invalid
+/// [`IOX2_ROOT_ENV`] is an error naming the variable and what it allows.
+pub fn iox2_setup() -> Result<&'static Iox2Setup, &'static String> {
+    static SETUP: std::sync::OnceLock<Result<Iox2Setup, String>> = std::sync::OnceLock::new();
+    SETUP
         .get_or_init(|| {
+            // iceoryx2 warns that no config file exists (the defaults are what we want).
+            set_log_level_from_env_or(LogLevel::Error);
             let mut config = Config::global_config().clone();
-            let root = match std::env::var(IOX2_ROOT_ENV) {
+            let (root, explicit) = match std::env::var(IOX2_ROOT_ENV) {
                 Ok(v) => {
                     if !(v.starts_with('/') && v.ends_with('/') && v.len() > 2) {
                         return Err(format!(
-                            "invalid {IOX2_ROOT_ENV}={v:?}: allowed: an absolute folder path that ends in '/', e.g. {DEFAULT_IOX2_ROOT}"
+                            "invalid {IOX2_ROOT_ENV}={v:?}: allowed: an absolute folder path that ends in '/', e.g. {}",
+                            default_iox2_root()
                         ));
                     }
-                    Some(v)
+                    (v, true)
                 }
-                Err(_) if std::path::Path::new("/dev/shm").is_dir() => {
-                    Some(DEFAULT_IOX2_ROOT.to_string())
-                }
-                Err(_) => None,
+                Err(_) => (default_iox2_root(), false),
             };
-            if let Some(root) = root {
-                let path = Path::new(root.as_bytes())
-                    .map_err(|e| format!("invalid {IOX2_ROOT_ENV}={root:?}: {e:?}"))?;
-                config.global.set_root_path(&path);
-            }
-            Ok(config)
+            prepare_root(&root, explicit)?;
+            let path = Path::new(root.as_bytes())
+                .map_err(|e| format!("invalid {IOX2_ROOT_ENV}={root:?}: {e:?}"))?;
+            config.global.set_root_path(&path);
+            let prefix = iox2_prefix();
+            config.global.prefix = FileName::new(prefix.as_bytes())
+                .map_err(|e| format!("invalid iceoryx2 file prefix {prefix:?}: {e:?}"))?;
+            Ok(Iox2Setup { config, root })
         })
         .as_ref()
+}
+
+/// [`iox2_setup`]'s configuration.
+pub fn iceoryx2_config() -> Result<&'static Config, &'static String> {
+    iox2_setup().map(|s| &s.config)
+}
+
+/// Creates the root folder `root` (mode 700) if missing, and checks that this user can
+/// use it: writable, and (for the default, per-user folder) owned by this user.
+fn prepare_root(root: &str, explicit: bool) -> Result<(), String> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+    let dir = std::path::Path::new(root);
+    let uid = current_uid();
+    let whence = if explicit {
+        format!("{IOX2_ROOT_ENV}={root}")
+    } else {
+        format!("the bench's iceoryx2 folder {root}")
+    };
+    let other = if explicit {
+        format!(
+            "unset {IOX2_ROOT_ENV} to use your own {}",
+            default_iox2_root()
+        )
+    } else {
+        format!(
+            "remove it (it holds only iceoryx2 records of msr-hil benches), or set {IOX2_ROOT_ENV} to a folder of your own"
+        )
+    };
+    if let Err(e) = std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(dir)
+    {
+        return Err(format!(
+            "cannot create {whence} as user uid {uid}: {e}; {other}"
+        ));
+    }
+    let meta = std::fs::metadata(dir).map_err(|e| format!("cannot read {whence}: {e}"))?;
+    if !meta.is_dir() {
+        return Err(format!("{whence} is not a folder; {other}"));
+    }
+    let mode = meta.mode() & 0o7777;
+    let foreign = !explicit && meta.uid() != uid;
+    let c = std::ffi::CString::new(root).map_err(|_| format!("{whence}: not a path"))?;
+    // SAFETY: access(2) reads the NUL-terminated path `c` lives for the call.
+    let writable = unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } == 0;
+    if foreign || !writable {
+        return Err(format!(
+            "{whence} belongs to uid {} (mode {mode:o}): this user (uid {uid}) cannot run a bench there (iceoryx2 keeps its records readable by their owner only); {other}",
+            meta.uid()
+        ));
+    }
+    Ok(())
 }
 
 /// Creates an iceoryx2 node named `name` with iceoryx2's own signal handling off (the
@@ -188,7 +288,7 @@ pub fn create_node(name: &str) -> Result<Node<Ipc>, ServiceError> {
         reason,
     };
     let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
-    let config = iceoryx2_config().map_err(|e| err(e.clone()))?;
+    let config = iceoryx2_config().map_err(|e| ServiceError::Folder(e.clone()))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(config)

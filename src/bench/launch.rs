@@ -69,6 +69,10 @@ pub struct Program {
     /// The name it is started under (`argv[0]`); `msr-hil` runs as that program when
     /// started under the name `plant-daemon` or `controller`.
     pub arg0: Option<&'static str>,
+    /// A descriptor the child inherits: its role's instance lock
+    /// ([`msr_shared::instance_lock::InstanceLock::fd_for`]), named to it in
+    /// [`msr_shared::instance_lock::LOCK_FD_ENV`], so its own bench's lock never refuses it.
+    pub lock_fd: Option<RawFd>,
 }
 
 /// The program `name` as the bench starts it: by default this very `msr-hil` executable,
@@ -82,6 +86,7 @@ pub fn program(name: &'static str) -> Result<Program, LaunchError> {
         return Ok(Program {
             path: sibling(name)?,
             arg0: None,
+            lock_fd: None,
         });
     }
     let path = std::env::current_exe().map_err(|source| LaunchError::Spawn {
@@ -92,6 +97,7 @@ pub fn program(name: &'static str) -> Result<Program, LaunchError> {
     Ok(Program {
         path,
         arg0: Some(name),
+        lock_fd: None,
     })
 }
 
@@ -183,13 +189,15 @@ impl ChildProc {
             &Program {
                 path: path.to_path_buf(),
                 arg0: None,
+                lock_fd: None,
             },
             args,
             log,
         )
     }
 
-    /// Starts `program` with `args`, stdout/stderr to `log`.
+    /// Starts `program` with `args`, stdout/stderr to `log`; the child inherits
+    /// `program.lock_fd` (every other descriptor of the bench is close-on-exec).
     pub fn spawn_program(
         name: &'static str,
         program: &Program,
@@ -213,13 +221,22 @@ impl ChildProc {
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))
             .stderr(Stdio::from(errf));
+        let lock_fd = program.lock_fd.unwrap_or(-1);
+        if lock_fd >= 0 {
+            cmd.env(msr_shared::instance_lock::LOCK_FD_ENV, lock_fd.to_string());
+        }
         // The bench's pid, taken before the fork: the child compares its parent with it.
         let parent = std::process::id() as libc::pid_t;
         // SAFETY: the closure runs in the forked child before exec and only makes
-        // async-signal-safe calls (prctl, signal, getppid, raise); it allocates nothing
-        // and touches no lock.
+        // async-signal-safe calls (fcntl, prctl, signal, getppid, raise); it allocates
+        // nothing and touches no lock.
         unsafe {
             cmd.pre_exec(move || {
+                // The lock descriptor survives the exec (in this child only: descriptor
+                // flags belong to the process's own table).
+                if lock_fd >= 0 && libc::fcntl(lock_fd, libc::F_SETFD, 0) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
                 if libc::prctl(
                     libc::PR_SET_PDEATHSIG,
                     libc::SIGTERM as libc::c_ulong,

@@ -17,6 +17,7 @@ use crate::recorder::Recorder;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
+use msr_shared::instance_lock::{InstanceLock, Role};
 use msr_shared::services::ServiceNames;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -232,8 +233,15 @@ fn default_instance() -> String {
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
     let mut phases = Phases::new();
     let sc = resolve_scenario(args)?;
-    let plant_bin = program("plant-daemon")?;
-    let ctrl_bin = program("controller")?;
+    let instance = args.instance.clone().unwrap_or_else(default_instance);
+    let names = ServiceNames::new(&instance)?;
+    // The instance is ours before anything touches its services (or makes a run folder):
+    // a second bench on it is refused here, and the children inherit the two roles.
+    let lock = InstanceLock::bench(&instance, "msr-hil run")?;
+    let mut plant_bin = program("plant-daemon")?;
+    plant_bin.lock_fd = lock.fd_for(Role::Plant);
+    let mut ctrl_bin = program("controller")?;
+    ctrl_bin.lock_fd = lock.fd_for(Role::Controller);
     let out_dir = out_folder(
         args.out.as_deref(),
         &sc.name,
@@ -243,8 +251,6 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     let scenario_path = out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, sc.to_toml())
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
-    let instance = args.instance.clone().unwrap_or_else(default_instance);
-    let names = ServiceNames::new(&instance)?;
 
     let mut meta = BTreeMap::new();
     meta.insert("instance".to_string(), instance.clone());
