@@ -29,6 +29,15 @@ impl Progress {
         self.bar.set_message(message(live));
     }
 
+    /// Prints `line` on stderr, above the bar when one is drawn.
+    pub fn println(&self, line: &str) {
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
     /// Leaves the final state on screen.
     pub fn finish(&self, live: &LiveStats) {
         self.update(live);

@@ -74,6 +74,9 @@ pub struct RunOutcome {
     pub summary: Option<Summary>,
     /// What went wrong, if anything (the run still finalised its files).
     pub failures: Vec<String>,
+    /// What the run did not get but still ran without (a child without SCHED_FIFO or
+    /// locked memory in realtime): printed, but not a failure.
+    pub warnings: Vec<String>,
     /// Where the wall-clock time went.
     pub timings: Timings,
 }
@@ -352,8 +355,11 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             &sc,
             &mut children,
             &recorder,
-            interrupt,
-            args.progress,
+            Supervision {
+                interrupt,
+                progress: args.progress,
+                rt_check: rt_expected(&sc, args.no_rt),
+            },
             &mut failures,
             &mut faults,
         );
@@ -436,12 +442,60 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     if let Err(e) = std::fs::write(&timings_path, text) {
         failures.push(format!("cannot write {}: {e}", timings_path.display()));
     }
+    let warnings = if rt_expected(&sc, args.no_rt) {
+        rt_warnings(&run.events)
+    } else {
+        Vec::new()
+    };
     Ok(RunOutcome {
         out_dir,
         summary,
         failures,
+        warnings,
         timings,
     })
+}
+
+/// Whether the children were asked for the real-time settings: realtime without
+/// `--no-rt` (lockstep uses none, see [`msr_shared::rt::NOT_IN_LOCKSTEP`]).
+fn rt_expected(sc: &Scenario, no_rt: bool) -> bool {
+    sc.mode == TimeMode::Realtime && !no_rt
+}
+
+/// One warning per child that did not get SCHED_FIFO or locked memory, with the reason
+/// its RT report (in the recorded events) gives: in the logs alone a user would miss that
+/// the figures are of a process the scheduler could preempt at will.
+pub fn rt_warnings(events: &[serde_json::Value]) -> Vec<String> {
+    let mut out = Vec::new();
+    for source in ["plant-daemon", "controller"] {
+        let rt = crate::latency::rt_of(events, source);
+        if !rt.is_object() {
+            continue;
+        }
+        let why = |key: &str| rt[key].as_str().unwrap_or("no reason given").to_string();
+        let mut missing = Vec::new();
+        if rt["fifo_priority"].is_null() {
+            missing.push(format!("SCHED_FIFO ({})", why("fifo_error")));
+        }
+        if rt["memory_locked"] == false {
+            missing.push(format!("locked memory ({})", why("mlock_error")));
+        }
+        if !missing.is_empty() {
+            out.push(format!(
+                "warning: {source} ran without {}: its timing is not real-time (run as root, or give your user an rtprio and memlock limit, e.g. in /etc/security/limits.conf)",
+                missing.join(" and without ")
+            ));
+        }
+    }
+    out
+}
+
+/// The scheduling policy of the main thread of `pid` (where the plant's and the
+/// controller's loops run), if it still runs.
+fn sched_policy(pid: u32) -> Option<i32> {
+    // SAFETY: sched_getscheduler(2) reads the policy of a pid; -1 if it is gone.
+    let p = unsafe { libc::sched_getscheduler(pid as libc::pid_t) };
+    (p >= 0).then_some(p)
 }
 
 fn wall_limit(sc: &Scenario) -> Duration {
@@ -452,15 +506,29 @@ fn wall_limit(sc: &Scenario) -> Duration {
     }
 }
 
+/// How the supervisor runs.
+struct Supervision<'a> {
+    /// Set by Ctrl-C.
+    interrupt: &'a AtomicBool,
+    /// Draw the progress bar.
+    progress: bool,
+    /// Check, once the loop runs, that the children got SCHED_FIFO.
+    rt_check: bool,
+}
+
 fn supervise(
     sc: &Scenario,
     children: &mut [ChildProc],
     recorder: &crate::recorder::RecorderHandle,
-    interrupt: &AtomicBool,
-    progress: bool,
+    how: Supervision<'_>,
     failures: &mut Vec<String>,
     faults: &mut crate::faults::BenchFaults,
 ) {
+    let Supervision {
+        interrupt,
+        progress,
+        mut rt_check,
+    } = how;
     let bar = progress.then(|| super::progress::Progress::new(sc));
     let start = Instant::now();
     let limit = wall_limit(sc);
@@ -469,6 +537,26 @@ fn supervise(
     loop {
         if let Some(b) = &bar {
             b.update(&recorder.live());
+        }
+        // The controller's first cycle: both children have applied their RT settings.
+        // Say at once when one runs without SCHED_FIFO (the reasons follow at the end).
+        if rt_check && recorder.live().cycles > 0 {
+            rt_check = false;
+            for c in children.iter() {
+                if let Some(p) = sched_policy(c.pid())
+                    && p != libc::SCHED_FIFO
+                {
+                    let line = format!(
+                        "msr-hil: warning: {} (pid {}) runs without SCHED_FIFO: its timing is not real-time",
+                        c.name,
+                        c.pid()
+                    );
+                    match &bar {
+                        Some(b) => b.println(&line),
+                        None => eprintln!("{line}"),
+                    }
+                }
+            }
         }
         if let Some(i) = faults.poll(children, recorder) {
             reported[i] = false;
@@ -553,6 +641,9 @@ pub fn print_outcome(o: &RunOutcome) {
         println!("{}", s.brief());
     }
     println!("{}", o.timings.line());
+    for w in &o.warnings {
+        eprintln!("msr-hil: {w}");
+    }
     for f in &o.failures {
         eprintln!("msr-hil: {f}");
     }
@@ -580,6 +671,33 @@ mod tests {
         .unwrap();
         std::fs::remove_dir(d.path()).unwrap();
         d
+    }
+
+    #[test]
+    fn a_child_without_sched_fifo_or_locked_memory_is_warned_of_with_its_reason() {
+        let ev = vec![
+            json!({"source": "plant-daemon", "kind": "start",
+                   "rt": {"fifo_priority": 70, "memory_locked": true}}),
+            json!({"source": "controller", "kind": "rt", "fifo_priority": null,
+                   "fifo_error": "Operation not permitted (os error 1)", "memory_locked": true}),
+        ];
+        let w = rt_warnings(&ev);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].contains("controller ran without SCHED_FIFO (Operation not permitted")
+                && !w[0].contains("locked memory"),
+            "{w:?}"
+        );
+        assert!(rt_warnings(&ev[..1]).is_empty());
+        let ev = [
+            json!({"source": "plant-daemon", "kind": "rt", "fifo_priority": 70,
+                         "memory_locked": false, "mlock_error": "Cannot allocate memory"}),
+        ];
+        let w = rt_warnings(&ev);
+        assert!(
+            w.len() == 1 && w[0].contains("plant-daemon ran without locked memory (Cannot"),
+            "{w:?}"
+        );
     }
 
     #[test]

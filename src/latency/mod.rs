@@ -101,7 +101,7 @@ pub fn periods_for_rate(rate_hz: f64) -> (f64, f64) {
 /// The `rt` report a process put in its events: a `start` event with an `rt` object, or
 /// an `rt` event of its own (the controller always sends one; the plant daemon when the
 /// report does not fit its start event).
-fn rt_of(events: &[Value], source: &str) -> Value {
+pub fn rt_of(events: &[Value], source: &str) -> Value {
     events
         .iter()
         .filter(|e| e.get("source").and_then(Value::as_str) == Some(source))
