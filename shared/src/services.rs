@@ -141,10 +141,10 @@ impl ServiceNames {
 /// to another folder: an absolute path ending in `/`.
 pub const IOX2_ROOT_ENV: &str = "MSR_HIL_IOX2_ROOT";
 
-/// The calling process's real user id.
+/// The calling process's effective user id: the owner of the files it creates.
 pub fn current_uid() -> u32 {
-    // SAFETY: getuid(2) takes nothing and cannot fail.
-    unsafe { libc::getuid() }
+    // SAFETY: geteuid(2) takes nothing and cannot fail.
+    unsafe { libc::geteuid() }
 }
 
 /// Where this user's benches keep iceoryx2's node and service records (and the instance
