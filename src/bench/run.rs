@@ -18,6 +18,7 @@ use crate::recorder::Recorder;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
+use msr_shared::instance_lock::{InstanceLock, Role};
 use msr_shared::services::ServiceNames;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -74,6 +75,9 @@ pub struct RunOutcome {
     pub summary: Option<Summary>,
     /// What went wrong, if anything (the run still finalised its files).
     pub failures: Vec<String>,
+    /// What the run did not get but still ran without (a child without SCHED_FIFO or
+    /// locked memory in realtime): printed, but not a failure.
+    pub warnings: Vec<String>,
     /// Where the wall-clock time went.
     pub timings: Timings,
 }
@@ -233,8 +237,15 @@ fn default_instance() -> String {
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
     let mut phases = Phases::new();
     let sc = resolve_scenario(args)?;
-    let plant_bin = program("plant-daemon")?;
-    let ctrl_bin = program("controller")?;
+    let instance = args.instance.clone().unwrap_or_else(default_instance);
+    let names = ServiceNames::new(&instance)?;
+    // The instance is ours before anything touches its services (or makes a run folder):
+    // a second bench on it is refused here, and the children inherit the two roles.
+    let lock = InstanceLock::bench(&instance, "msr-hil run")?;
+    let mut plant_bin = program("plant-daemon")?;
+    plant_bin.lock_fd = lock.fd_for(Role::Plant);
+    let mut ctrl_bin = program("controller")?;
+    ctrl_bin.lock_fd = lock.fd_for(Role::Controller);
     let out_dir = out_folder(
         args.out.as_deref(),
         &sc.name,
@@ -244,8 +255,6 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     let scenario_path = out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, sc.to_toml())
         .with_context(|| format!("cannot write {}", scenario_path.display()))?;
-    let instance = args.instance.clone().unwrap_or_else(default_instance);
-    let names = ServiceNames::new(&instance)?;
 
     let mut meta = BTreeMap::new();
     meta.insert("instance".to_string(), instance.clone());
@@ -354,8 +363,11 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             &sc,
             &mut children,
             &recorder,
-            interrupt,
-            args.progress,
+            Supervision {
+                interrupt,
+                progress: args.progress,
+                rt_check: rt_expected(&sc, args.no_rt),
+            },
             &mut failures,
             &mut faults,
         );
@@ -446,12 +458,60 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     if let Err(e) = std::fs::write(&timings_path, text) {
         failures.push(format!("cannot write {}: {e}", timings_path.display()));
     }
+    let warnings = if rt_expected(&sc, args.no_rt) {
+        rt_warnings(&run.events)
+    } else {
+        Vec::new()
+    };
     Ok(RunOutcome {
         out_dir,
         summary,
         failures,
+        warnings,
         timings,
     })
+}
+
+/// Whether the children were asked for the real-time settings: realtime without
+/// `--no-rt` (lockstep uses none, see [`msr_shared::rt::NOT_IN_LOCKSTEP`]).
+fn rt_expected(sc: &Scenario, no_rt: bool) -> bool {
+    sc.mode == TimeMode::Realtime && !no_rt
+}
+
+/// One warning per child that did not get SCHED_FIFO or locked memory, with the reason
+/// its RT report (in the recorded events) gives: in the logs alone a user would miss that
+/// the figures are of a process the scheduler could preempt at will.
+pub fn rt_warnings(events: &[serde_json::Value]) -> Vec<String> {
+    let mut out = Vec::new();
+    for source in ["plant-daemon", "controller"] {
+        let rt = crate::latency::rt_of(events, source);
+        if !rt.is_object() {
+            continue;
+        }
+        let why = |key: &str| rt[key].as_str().unwrap_or("no reason given").to_string();
+        let mut missing = Vec::new();
+        if rt["fifo_priority"].is_null() {
+            missing.push(format!("SCHED_FIFO ({})", why("fifo_error")));
+        }
+        if rt["memory_locked"] == false {
+            missing.push(format!("locked memory ({})", why("mlock_error")));
+        }
+        if !missing.is_empty() {
+            out.push(format!(
+                "warning: {source} ran without {}: its timing is not real-time (run as root, or give your user an rtprio and memlock limit, e.g. in /etc/security/limits.conf)",
+                missing.join(" and without ")
+            ));
+        }
+    }
+    out
+}
+
+/// The scheduling policy of the main thread of `pid` (where the plant's and the
+/// controller's loops run), if it still runs.
+fn sched_policy(pid: u32) -> Option<i32> {
+    // SAFETY: sched_getscheduler(2) reads the policy of a pid; -1 if it is gone.
+    let p = unsafe { libc::sched_getscheduler(pid as libc::pid_t) };
+    (p >= 0).then_some(p)
 }
 
 fn wall_limit(sc: &Scenario) -> Duration {
@@ -462,15 +522,29 @@ fn wall_limit(sc: &Scenario) -> Duration {
     }
 }
 
+/// How the supervisor runs.
+struct Supervision<'a> {
+    /// Set by Ctrl-C.
+    interrupt: &'a AtomicBool,
+    /// Draw the progress bar.
+    progress: bool,
+    /// Check, once the loop runs, that the children got SCHED_FIFO.
+    rt_check: bool,
+}
+
 fn supervise(
     sc: &Scenario,
     children: &mut [ChildProc],
     recorder: &crate::recorder::RecorderHandle,
-    interrupt: &AtomicBool,
-    progress: bool,
+    how: Supervision<'_>,
     failures: &mut Vec<String>,
     faults: &mut crate::faults::BenchFaults,
 ) {
+    let Supervision {
+        interrupt,
+        progress,
+        mut rt_check,
+    } = how;
     let bar = progress.then(|| super::progress::Progress::new(sc));
     let start = Instant::now();
     let limit = wall_limit(sc);
@@ -479,6 +553,26 @@ fn supervise(
     loop {
         if let Some(b) = &bar {
             b.update(&recorder.live());
+        }
+        // The controller's first cycle: both children have applied their RT settings.
+        // Say at once when one runs without SCHED_FIFO (the reasons follow at the end).
+        if rt_check && recorder.live().cycles > 0 {
+            rt_check = false;
+            for c in children.iter() {
+                if let Some(p) = sched_policy(c.pid())
+                    && p != libc::SCHED_FIFO
+                {
+                    let line = format!(
+                        "msr-hil: warning: {} (pid {}) runs without SCHED_FIFO: its timing is not real-time",
+                        c.name,
+                        c.pid()
+                    );
+                    match &bar {
+                        Some(b) => b.println(&line),
+                        None => eprintln!("{line}"),
+                    }
+                }
+            }
         }
         if let Some(i) = faults.poll(children, recorder) {
             reported[i] = false;
@@ -563,6 +657,9 @@ pub fn print_outcome(o: &RunOutcome) {
         println!("{}", s.brief());
     }
     println!("{}", o.timings.line());
+    for w in &o.warnings {
+        eprintln!("msr-hil: {w}");
+    }
     for f in &o.failures {
         eprintln!("msr-hil: {f}");
     }
@@ -580,10 +677,43 @@ pub fn print_outcome(o: &RunOutcome) {
 mod tests {
     use super::*;
 
-    fn temp(tag: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("msr-hil-run-{}-{tag}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
+    /// A folder path for one test (not yet created: the functions under test create
+    /// it), removed when dropped.
+    fn temp(tag: &str) -> msr_shared::temp_dir::TempDir {
+        let d = msr_shared::temp_dir::TempDir::new(&format!(
+            "msr-hil-run-{}-{tag}",
+            std::process::id()
+        ))
+        .unwrap();
+        std::fs::remove_dir(d.path()).unwrap();
         d
+    }
+
+    #[test]
+    fn a_child_without_sched_fifo_or_locked_memory_is_warned_of_with_its_reason() {
+        let ev = vec![
+            json!({"source": "plant-daemon", "kind": "start",
+                   "rt": {"fifo_priority": 70, "memory_locked": true}}),
+            json!({"source": "controller", "kind": "rt", "fifo_priority": null,
+                   "fifo_error": "Operation not permitted (os error 1)", "memory_locked": true}),
+        ];
+        let w = rt_warnings(&ev);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].contains("controller ran without SCHED_FIFO (Operation not permitted")
+                && !w[0].contains("locked memory"),
+            "{w:?}"
+        );
+        assert!(rt_warnings(&ev[..1]).is_empty());
+        let ev = [
+            json!({"source": "plant-daemon", "kind": "rt", "fifo_priority": 70,
+                         "memory_locked": false, "mlock_error": "Cannot allocate memory"}),
+        ];
+        let w = rt_warnings(&ev);
+        assert!(
+            w.len() == 1 && w[0].contains("plant-daemon ran without locked memory (Cannot"),
+            "{w:?}"
+        );
     }
 
     #[test]
@@ -596,7 +726,6 @@ mod tests {
         assert_eq!(b, d.join("20261213-120000-paper-2"));
         assert_eq!(c, d.join("20261213-120000-paper-3"));
         assert!(a.is_dir() && b.is_dir() && c.is_dir());
-        let _ = std::fs::remove_dir_all(&d);
     }
 
     #[test]
@@ -620,6 +749,5 @@ mod tests {
             "{e}"
         );
         check_out_dir(&d, None, true).unwrap();
-        let _ = std::fs::remove_dir_all(&d);
     }
 }
