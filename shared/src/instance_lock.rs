@@ -227,8 +227,9 @@ fn inherited(path: &Path) -> Option<File> {
     if fd < 3 {
         return None;
     }
-    // SAFETY: fstat(2) fills `st`; a closed or foreign descriptor only makes it fail.
+    // SAFETY: libc::stat is plain old data; all zeroes is a valid value.
     let mut st: libc::stat = unsafe { std::mem::zeroed() };
+    // SAFETY: fstat(2) fills `st`; a closed or foreign descriptor only makes it fail.
     if unsafe { libc::fstat(fd, &mut st) } != 0 {
         return None;
     }
