@@ -10,8 +10,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 const EXIT_HELP: &str = "\
 Exit codes: 0 success; 1 the run ended badly (a child died or exited early, a safe stop,
-missing data) — the files are still finalised; 2 bad command line, scenario or input file,
-or an --out folder that already holds files (without --force).";
+missing data, a file of the run folder could not be written, e.g. a full disk) — the files
+are still finalised where they can be; 2 bad command line, scenario or input file, or an
+--out folder that already holds files (without --force).";
 
 /// Hardware-in-the-loop bench for the Dupree et al. (2008) robot / mass–spring impact
 /// experiment: an emulated plant and a hard-real-time controller over iceoryx2, recorded
@@ -264,7 +265,15 @@ fn main() -> ExitCode {
                 }
                 Err(e) => {
                     eprintln!("msr-hil: {}", msr_shared::errors::chain_text(e.as_ref()));
-                    ExitCode::from(2)
+                    // The run folder could not be written (a full disk): the run failed;
+                    // anything else before the run is bad input.
+                    if e.downcast_ref::<msr_hil::bench::run::OutputFailed>()
+                        .is_some()
+                    {
+                        ExitCode::from(1)
+                    } else {
+                        ExitCode::from(2)
+                    }
                 }
             }
         }
@@ -274,18 +283,29 @@ fn main() -> ExitCode {
                     .map(|p| p.to_path_buf())
                     .unwrap_or_else(|| PathBuf::from("."))
             });
-            match msr_hil::mcap_io::reader::read_run(&mcap)
+            match msr_hil::analysis::analyse_file(&mcap)
                 .map_err(anyhow::Error::from)
-                .and_then(|run| {
-                    msr_hil::analysis::write_outputs(&run, &out, &mut |_| {})
+                .and_then(|a| {
+                    msr_hil::analysis::write_outputs(&a, &out, &mut |_| {})
                         .map_err(anyhow::Error::from)
                 }) {
-                Ok(_) => {
+                Ok(o) if o.failed.is_empty() => {
                     println!(
                         "wrote {}/summary.json, report.md and figures/",
                         out.display()
                     );
                     ExitCode::SUCCESS
+                }
+                Ok(o) => {
+                    for e in &o.failed {
+                        eprintln!("msr-hil report: {e}");
+                    }
+                    if o.summary_failed
+                        && let Ok(json) = o.summary.to_json_pretty()
+                    {
+                        println!("summary (summary.json could not be written):\n{json}");
+                    }
+                    ExitCode::from(1)
                 }
                 Err(e) => {
                     eprintln!(

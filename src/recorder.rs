@@ -1,35 +1,45 @@
-//! The recorder: two threads of `msr-hil` that subscribe to every service of a bench
-//! instance and write `run.mcap`, off the real-time path.
+//! The recorder: threads of `msr-hil` that subscribe to every service of a bench instance,
+//! write `run.mcap` and analyse the run as it comes, off the real-time path.
 //!
 //! [`Recorder::start`] creates the iceoryx2 node, the five subscribers (with
 //! [`RECORDER_BUFFER`]-sample buffers) and the file before it returns, so they exist before
 //! any child publishes. The receiving thread then drains all subscribers in turn and
 //! sleeps about a millisecond whenever a pass finds nothing (it never spins). Messages
 //! and sequence gaps are counted per topic as they arrive; [`RecorderHandle::live`] gives a
-//! lock-free snapshot for the progress bar. It keeps every message as a [`RunData`] (the
-//! capture, [`RecorderOptions::capture`]) and hands them to the writer thread, which
-//! encodes, compresses and writes them, merged by log time.
+//! lock-free snapshot for the progress bar. It hands what it received, in batches shared
+//! by both, to the writer thread, which encodes, compresses and writes them merged by log
+//! time, and to the analysis thread ([`RecorderOptions::analyse`]), which feeds them, in the
+//! same order, to an [`Analyzer`]: the summary and figures come from its bounded state, so
+//! nothing is kept for the end and the recorder's memory does not grow with the run.
 //!
-//! * Realtime: the writer is handed every pass and flushes at least once a second, so a
-//!   killed bench loses at most the last second (`msr-hil recover`).
+//! * Realtime: each pass's messages are handed on at once; the writer flushes at least
+//!   once a second, so a killed bench loses at most the last second (`msr-hil recover`).
 //! * Lockstep: the loop's two processes spin on both cores while they wait for each
 //!   other, so any work beside them is wall time of the run (measured on the 10 s paper
-//!   run: writing alongside cost the loop ~40 ms, ~30 %, even at nice 19). The writer, at
-//!   nice 19, is handed the messages only at the end, or whenever
-//!   [`RecorderOptions::lockstep_hold_bytes`] (256 MB, ~2.5 min of the paper scenario's
-//!   plant time) have queued; until then the file holds only its header. Lockstep runs
-//!   are deterministic: a run whose bench was killed can be run again.
+//!   run: writing alongside cost the loop ~40 ms, ~30 %, even at nice 19). The writer and
+//!   the analysis, at nice 19, are handed the messages only at the end, or whenever
+//!   [`RecorderOptions::lockstep_hold_bytes`] ([`LOCKSTEP_HOLD_BYTES`]) have queued; until
+//!   then the file holds only its header; past the first hold, every eighth of it
+//!   ([`LOCKSTEP_BATCH_DIVISOR`]). If they fall [`LOCKSTEP_BACKLOG`] batches behind, they
+//!   are raised to nice 0 for the rest of the run (this needs CAP_SYS_NICE, as realtime's
+//!   SCHED_FIFO does), so what waits for them stays bounded. Lockstep runs are
+//!   deterministic: a run whose bench was killed can be run again.
 //!
-//! [`RecorderHandle::stop_receiving`] drains what remains and returns the capture while
-//! the writer finishes the file, so the bench analyses the run meanwhile;
+//! A write that fails (a full disk) is reported at once ([`RecorderHandle::write_error`],
+//! with the OS's reason and the file); the recorder keeps receiving and analysing, and
+//! stops writing.
+//!
+//! [`RecorderHandle::stop_receiving`] drains what remains and returns the analysis while
+//! the writer finishes the file, so the bench writes the summary meanwhile;
 //! [`RecorderHandle::stop`] waits for both.
 
+use crate::analysis::{Analysis, Analyzer};
 use crate::mcap_io::reader::{parse_event, scenario_from_metadata};
 use crate::mcap_io::writer::{Compression, RunWriter, TOPICS, WriterOptions};
 use crate::mcap_io::{
     McapWriteError, MetadataMap, RUN_METADATA, RecordedMessage, TOPIC_COUNT, scenario_metadata,
 };
-use crate::run_data::{Captured, RunData, TopicStats};
+use crate::run_data::{Captured, Message, RunData, TopicStats};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ZeroCopySend;
 use msr_shared::Scenario;
@@ -41,11 +51,11 @@ use msr_shared::services::{
 use msr_shared::wire::{
     Command, ControllerStatus, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame,
 };
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, AtomicU64, Ordering::Relaxed};
 use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -88,13 +98,17 @@ impl From<crate::mcap_io::McapReadError> for RecorderError {
     }
 }
 
-/// Lockstep: the writer holds up to this much before writing (~2.5 min of the paper
-/// scenario's plant time at 2 kHz).
-pub const LOCKSTEP_HOLD_BYTES: usize = 256 << 20;
-
-/// Most messages per topic the capture reserves room for up front (~1.3 GB of address
-/// space for the four topics; pages are only touched as messages arrive).
-pub const CAPTURE_RESERVE_MAX: usize = 1 << 21;
+/// Lockstep: the recorder holds up to this much before it hands the messages to the
+/// writer and the analysis (~16 s of the paper scenario's plant time at 2 kHz, so a 10 s
+/// run is handed on only at its end); after that first hold, it hands them on every
+/// eighth of it ([`LOCKSTEP_BATCH_DIVISOR`]), so what a long lockstep run holds stays at
+/// about this hold.
+pub const LOCKSTEP_HOLD_BYTES: usize = 32 << 20;
+/// Lockstep: after the first hold, batches are `lockstep_hold_bytes / this`.
+pub const LOCKSTEP_BATCH_DIVISOR: usize = 8;
+/// Lockstep: batches handed on and not yet worked through by both the writer and the
+/// analysis at which they are raised to nice 0 ([`hurry_workers`]).
+pub const LOCKSTEP_BACKLOG: usize = 4;
 
 /// Tuning of the recorder.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -105,17 +119,16 @@ pub struct RecorderOptions {
     pub idle_sleep: Duration,
     /// Most samples taken from one subscriber per pass (keeps the topics interleaved).
     pub batch: usize,
-    /// Lockstep: how much the writer holds before it writes (see the module docs).
+    /// Lockstep: how much the recorder holds before it hands it on (see the module docs).
     pub lockstep_hold_bytes: usize,
-    /// Messages per numeric topic the run is expected to have (the capture reserves
-    /// room for them up to [`CAPTURE_RESERVE_MAX`], so it never copies itself to grow
-    /// while the loop runs); 0 if unknown.
+    /// Messages per numeric topic the run is expected to have (in lockstep the recorder
+    /// reserves room for them, up to the hold, so it never copies itself to grow while
+    /// the loop runs); 0 if unknown.
     pub expected_messages: usize,
-    /// Also keep every recorded message in memory as a [`RunData`], returned by
-    /// [`RecorderHandle::stop_with_run`], so the bench can analyse the run without decoding
-    /// the file again. It holds exactly what was written (the tests compare it with
-    /// [`crate::mcap_io::reader::read_run`] of the file).
-    pub capture: bool,
+    /// Also analyse the run as it is recorded: an [`Analyzer`] fed exactly what is
+    /// written, in the same order, whose [`Analysis`] [`RecorderHandle::stop_receiving`]
+    /// returns (the tests compare it with [`crate::analysis::analyse_file`] of the file).
+    pub analyse: bool,
 }
 
 impl Default for RecorderOptions {
@@ -126,7 +139,7 @@ impl Default for RecorderOptions {
             batch: 1024,
             lockstep_hold_bytes: LOCKSTEP_HOLD_BYTES,
             expected_messages: 0,
-            capture: true,
+            analyse: true,
         }
     }
 }
@@ -154,7 +167,8 @@ pub struct LiveStats {
     pub status: Option<ControllerStatus>,
     /// The first safe-stop status the controller reported, if any.
     pub safe_stop: Option<ControllerStatus>,
-    /// Writing the file failed (the recorder keeps draining, but stops writing).
+    /// Writing the file failed (the recorder keeps draining and analysing, but stops
+    /// writing); [`RecorderHandle::write_error`] says why.
     pub write_failed: bool,
 }
 
@@ -181,6 +195,8 @@ pub struct RecorderStats {
     pub cpu: Duration,
     /// CPU time the recorder's writer thread used (encoding, compression, file writes).
     pub write_cpu: Duration,
+    /// CPU time the analysis thread used.
+    pub analysis_cpu: Duration,
 }
 
 impl RecorderStats {
@@ -211,6 +227,11 @@ struct Shared {
     status: AtomicU32,
     safe_stop: AtomicU32,
     write_failed: AtomicBool,
+    /// Why writing failed, once it has.
+    write_error: Mutex<Option<String>>,
+    /// Thread ids of the writer and the analysis thread (0 until they start), so the
+    /// receiving thread can raise their priority when they fall behind in lockstep.
+    worker_tids: [AtomicI32; 2],
 }
 
 impl Shared {
@@ -296,21 +317,10 @@ impl Recorder {
         });
         let (ready_tx, ready_rx) = mpsc::sync_channel(1);
         let (event_tx, event_rx) = mpsc::channel();
-        // The in-memory copy starts as the file does: its metadata, and the scenario read
-        // back from it exactly as the reader will.
-        let capture = match options.capture {
-            true => {
-                let n = options.expected_messages.min(CAPTURE_RESERVE_MAX);
-                Some(RunData {
-                    scenario: scenario_from_metadata(&metadata, path)?,
-                    metadata: metadata.clone(),
-                    sensor: Vec::with_capacity(n),
-                    command: Vec::with_capacity(n),
-                    controller: Vec::with_capacity(n),
-                    plant: Vec::with_capacity(n),
-                    events: Vec::new(),
-                })
-            }
+        // The analysis starts as the file does: with the scenario read back from its
+        // metadata exactly as the reader will.
+        let analyzer = match options.analyse {
+            true => Some(Analyzer::new(scenario_from_metadata(&metadata, path)?)),
             false => None,
         };
         let setup = Setup {
@@ -319,7 +329,7 @@ impl Recorder {
             path: path.to_path_buf(),
             metadata,
             options,
-            capture,
+            analyzer,
         };
         let thread_shared = shared.clone();
         let thread = std::thread::Builder::new()
@@ -353,15 +363,14 @@ pub struct RecorderHandle {
     thread: Option<JoinHandle<Result<Drained, RecorderError>>>,
 }
 
-/// What the recorder thread hands back.
-type Finished = (RecorderStats, Option<RunData>);
+/// What the analysis thread hands back: the analysis and its CPU time.
+type Analysed = (Analysis, Duration);
 
-/// What the receiving thread hands back when it has drained everything: its counts, its
-/// copy of the run (shared with the writer thread, which may still be writing from it),
-/// and the writer thread still finishing the file.
+/// What the receiving thread hands back when it has drained everything: its counts, and
+/// the writer and analysis threads still working through the last batch.
 struct Drained {
     partial: RecorderStats,
-    capture: Option<Arc<RunData>>,
+    analysis: Option<JoinHandle<Analysed>>,
     writer: JoinHandle<Result<Written, McapWriteError>>,
 }
 
@@ -389,6 +398,12 @@ impl FileFinishing {
     /// Waits until the file is finished and returns the recorder's counts.
     pub fn finish(mut self) -> Result<RecorderStats, RecorderError> {
         self.finish_inner()
+    }
+
+    /// What the receiving thread counted (file size and chunks not known yet): the
+    /// counts to report when [`FileFinishing::finish`] fails.
+    pub fn counted(&self) -> &RecorderStats {
+        &self.partial
     }
 
     fn finish_inner(&mut self) -> Result<RecorderStats, RecorderError> {
@@ -424,6 +439,20 @@ impl RecorderHandle {
         self.shared.snapshot()
     }
 
+    /// Why writing the file failed, once it has (the OS's reason and the file, e.g.
+    /// `writing /x/run.mcap failed: No space left on device (os error 28)`); `None` while
+    /// every write has succeeded.
+    pub fn write_error(&self) -> Option<String> {
+        if !self.shared.write_failed.load(Relaxed) {
+            return None;
+        }
+        self.shared
+            .write_error
+            .lock()
+            .map(|e| e.clone())
+            .unwrap_or_else(|e| e.into_inner().clone())
+    }
+
     /// Queues a bench event (a JSON object) for the events topic, stamped now.
     pub fn log_event(&self, event: serde_json::Value) {
         if let Some(tx) = &self.events {
@@ -435,33 +464,38 @@ impl RecorderHandle {
     /// Drains what the children published, finishes the file and returns the counts.
     /// Call it after the children have ended.
     pub fn stop(self) -> Result<RecorderStats, RecorderError> {
-        self.stop_with_run().map(|(stats, _)| stats)
+        self.stop_with_analysis().map(|(stats, _)| stats)
     }
 
-    /// Like [`RecorderHandle::stop`], and also returns the run as recorded (`None` unless
-    /// [`RecorderOptions::capture`] was on).
-    pub fn stop_with_run(self) -> Result<Finished, RecorderError> {
-        let (finishing, capture) = self.stop_receiving()?;
+    /// Like [`RecorderHandle::stop`], and also returns the run's analysis (`None` unless
+    /// [`RecorderOptions::analyse`] was on).
+    pub fn stop_with_analysis(self) -> Result<(RecorderStats, Option<Analysis>), RecorderError> {
+        let (finishing, analysis) = self.stop_receiving()?;
         let stats = finishing.finish()?;
-        // The writer has finished, so this is the only reference left.
-        let run = capture.map(|a| Arc::try_unwrap(a).unwrap_or_else(|a| (*a).clone()));
-        Ok((stats, run))
+        Ok((stats, analysis))
     }
 
-    /// Drains what the children published and closes the subscribers; returns the run as
-    /// recorded and the file still being finished by the writer thread, so the caller can
-    /// analyse the run meanwhile. The file is complete once [`FileFinishing::finish`]
-    /// returns.
-    pub fn stop_receiving(
-        mut self,
-    ) -> Result<(FileFinishing, Option<Arc<RunData>>), RecorderError> {
+    /// Drains what the children published and closes the subscribers; waits for the
+    /// analysis of the last messages and returns it with the file still being finished by
+    /// the writer thread, so the caller can write the summary meanwhile. The file is
+    /// complete once [`FileFinishing::finish`] returns.
+    pub fn stop_receiving(mut self) -> Result<(FileFinishing, Option<Analysis>), RecorderError> {
         let d = self.stop_inner()?;
+        let mut partial = d.partial;
+        let analysis = match d.analysis {
+            Some(h) => {
+                let (a, cpu) = h.join().map_err(|_| RecorderError::Panicked)?;
+                partial.analysis_cpu = cpu;
+                Some(a)
+            }
+            None => None,
+        };
         Ok((
             FileFinishing {
-                partial: d.partial,
+                partial,
                 writer: Some(d.writer),
             },
-            d.capture,
+            analysis,
         ))
     }
 
@@ -482,6 +516,9 @@ impl Drop for RecorderHandle {
         if self.thread.is_some()
             && let Ok(d) = self.stop_inner()
         {
+            if let Some(a) = d.analysis {
+                let _ = a.join();
+            }
             let _ = d.writer.join();
         }
     }
@@ -493,7 +530,7 @@ struct Setup {
     path: PathBuf,
     metadata: MetadataMap,
     options: RecorderOptions,
-    capture: Option<RunData>,
+    analyzer: Option<Analyzer>,
 }
 
 /// Per-topic accounting: messages, and gaps per publisher (a new publisher, or a `seq`
@@ -525,6 +562,85 @@ impl Tally {
     }
 }
 
+/// An event as it is written: log time, sequence, JSON text.
+type EventOut = (u64, u32, String);
+
+/// Messages handed on at once to the writer and the analysis: per topic in arrival order
+/// (`data.events` unused: the events are in `events`, as written).
+struct Batch {
+    data: RunData,
+    events: Vec<EventOut>,
+    /// The end of the run: nothing follows.
+    last: bool,
+}
+
+/// One message of a batch.
+enum Out<'a> {
+    Numeric(Message<'a>),
+    Event(&'a EventOut),
+}
+
+impl Batch {
+    /// Every message, merged by log time (ties: topic order), each topic in its own
+    /// order: the order of the file.
+    fn for_each(&self, mut f: impl FnMut(Out<'_>)) {
+        let d = &self.data;
+        let mut i = [0usize; TOPIC_COUNT];
+        loop {
+            let heads = [
+                d.sensor.get(i[0]).map(|m| m.header.stamp_ns),
+                d.command.get(i[1]).map(|m| m.header.stamp_ns),
+                d.controller.get(i[2]).map(|m| m.header.stamp_ns),
+                d.plant.get(i[3]).map(|m| m.header.stamp_ns),
+                self.events.get(i[4]).map(|e| e.0),
+            ];
+            let Some((k, _)) = heads
+                .iter()
+                .enumerate()
+                .filter_map(|(k, t)| t.map(|t| (k, t)))
+                .min_by_key(|&(k, t)| (t, k))
+            else {
+                return;
+            };
+            f(match k {
+                0 => Out::Numeric(Message::Sensor(&d.sensor[i[0]])),
+                1 => Out::Numeric(Message::Command(&d.command[i[1]])),
+                2 => Out::Numeric(Message::Controller(&d.controller[i[2]])),
+                3 => Out::Numeric(Message::Plant(&d.plant[i[3]])),
+                _ => Out::Event(&self.events[i[4]]),
+            });
+            i[k] += 1;
+        }
+    }
+}
+
+/// Sets the nice value of thread `tid` (0: this thread). Best effort: raising a priority
+/// again needs CAP_SYS_NICE (root has it), without which it stays where it was.
+fn set_nice(tid: i32, nice: i32) {
+    let tid = if tid == 0 { this_tid() } else { tid };
+    // SAFETY: setpriority on a thread id of this process; failure only leaves it unchanged.
+    unsafe { libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice) };
+}
+
+/// This thread's id.
+fn this_tid() -> i32 {
+    // SAFETY: gettid has no preconditions.
+    unsafe { libc::gettid() }
+}
+
+/// Lockstep: the writer and the analysis run at nice 19 beside the loop; when they fall
+/// behind ([`LOCKSTEP_BACKLOG`] batches handed on and not worked through), they are raised
+/// to nice 0 for the rest of the run, so what waits for them stays bounded instead of
+/// growing with the run.
+fn hurry_workers(shared: &Shared) {
+    for t in &shared.worker_tids {
+        let tid = t.load(Relaxed);
+        if tid != 0 {
+            set_nice(tid, 0);
+        }
+    }
+}
+
 /// The file side, on the writer thread: writes until the first error, then only drains.
 struct Sink {
     writer: Option<RunWriter>,
@@ -541,84 +657,44 @@ impl Sink {
         if let Some(w) = self.writer.as_mut()
             && let Err(e) = f(w)
         {
+            // Said at once: the bench polls for it and stops the run.
+            if let Ok(mut slot) = shared.write_error.lock() {
+                *slot = Some(e.to_string());
+            }
+            shared.write_failed.store(true, Relaxed);
             self.error = Some(e);
             self.writer = None;
-            shared.write_failed.store(true, Relaxed);
         }
     }
 
-    /// Writes `lists[from..]` merged by log time, so every chunk covers one stretch of
-    /// the run (each topic keeps its own order).
-    fn write_merged(&mut self, shared: &Shared, lists: &RunData, events: &[EventOut], from: Sent) {
-        let mut i = from;
-        loop {
-            // The topic whose next message is earliest (ties: topic order).
-            let heads = [
-                lists.sensor.get(i[0]).map(|m| m.header.stamp_ns),
-                lists.command.get(i[1]).map(|m| m.header.stamp_ns),
-                lists.controller.get(i[2]).map(|m| m.header.stamp_ns),
-                lists.plant.get(i[3]).map(|m| m.header.stamp_ns),
-                events.get(i[4]).map(|e| e.0),
-            ];
-            let Some((k, _)) = heads
-                .iter()
-                .enumerate()
-                .filter_map(|(k, t)| t.map(|t| (k, t)))
-                .min_by_key(|&(k, t)| (t, k))
-            else {
-                return;
-            };
-            match k {
-                0 => self.put(shared, |w| w.write(&lists.sensor[i[0]])),
-                1 => self.put(shared, |w| w.write(&lists.command[i[1]])),
-                2 => self.put(shared, |w| w.write(&lists.controller[i[2]])),
-                3 => self.put(shared, |w| w.write(&lists.plant[i[3]])),
-                _ => {
-                    let (log_time, seq, text) = &events[i[4]];
-                    self.put(shared, |w| w.write_event(*log_time, *seq, text));
-                }
+    /// Writes a batch merged by log time, so every chunk covers one stretch of the run.
+    fn write(&mut self, shared: &Shared, batch: &Batch) {
+        batch.for_each(|m| match m {
+            Out::Numeric(Message::Sensor(x)) => self.put(shared, |w| w.write(x)),
+            Out::Numeric(Message::Command(x)) => self.put(shared, |w| w.write(x)),
+            Out::Numeric(Message::Controller(x)) => self.put(shared, |w| w.write(x)),
+            Out::Numeric(Message::Plant(x)) => self.put(shared, |w| w.write(x)),
+            Out::Numeric(Message::Event(_)) => {}
+            Out::Event((log_time, seq, text)) => {
+                self.put(shared, |w| w.write_event(*log_time, *seq, text))
             }
-            i[k] += 1;
-        }
+        });
     }
-}
-
-/// An event as it is written: log time, sequence, JSON text.
-type EventOut = (u64, u32, String);
-
-/// How far into each list (sensor, command, controller, plant, events) the writer has
-/// been handed the messages.
-type Sent = [usize; TOPIC_COUNT];
-
-/// What the receiving thread hands the writer thread.
-enum ToWriter {
-    /// New messages: per topic in arrival order (`data.events` unused).
-    Batch {
-        data: Box<RunData>,
-        events: Vec<EventOut>,
-    },
-    /// The end: the rest of the capture, from `from` on.
-    Tail {
-        run: Arc<RunData>,
-        events: Vec<EventOut>,
-        from: Sent,
-    },
 }
 
 /// The writer thread: writes what it is handed, flushes at least every
 /// [`WriterOptions::flush_interval`], and finishes the file once the receiving thread has
-/// gone. In lockstep (`background`) it runs at nice 19 and is handed everything at the
-/// end, or once [`RecorderOptions::lockstep_hold_bytes`] have queued (see the module
-/// docs).
+/// gone. In lockstep (`background`) it runs at nice 19 until the last batch (see the
+/// module docs).
 fn write_loop(
     writer: RunWriter,
-    rx: mpsc::Receiver<ToWriter>,
+    rx: mpsc::Receiver<Arc<Batch>>,
     shared: Arc<Shared>,
     background: bool,
 ) -> Result<Written, McapWriteError> {
+    shared.worker_tids[0].store(this_tid(), Relaxed);
     if background {
-        // SAFETY: setpriority on this thread's own tid; failure only leaves nice 0.
-        unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, 19) };
+        set_nice(0, 19);
     }
     let mut sink = Sink {
         writer: Some(writer),
@@ -626,11 +702,11 @@ fn write_loop(
     };
     loop {
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(ToWriter::Batch { data, events }) => {
-                sink.write_merged(&shared, &data, &events, [0; TOPIC_COUNT])
-            }
-            Ok(ToWriter::Tail { run, events, from }) => {
-                sink.write_merged(&shared, &run, &events, from)
+            Ok(batch) => {
+                if background && batch.last {
+                    set_nice(0, 0);
+                }
+                sink.write(&shared, &batch);
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -643,79 +719,135 @@ fn write_loop(
     let Some(writer) = sink.writer.take() else {
         unreachable!("the writer is only taken on an error")
     };
-    let summary = writer.finish()?;
+    // Finishing can fail too (the summary section on a full disk): said at once as well.
+    let summary = writer.finish().inspect_err(|e| {
+        if let Ok(mut slot) = shared.write_error.lock() {
+            *slot = Some(e.to_string());
+        }
+        shared.write_failed.store(true, Relaxed);
+    })?;
     Ok(Written {
         summary,
         cpu: Duration::from_nanos(msr_shared::clock::thread_cpu_ns()),
     })
 }
 
-/// What the receiving thread holds: with the capture on, everything received (the
-/// capture is these lists; the writer is handed copies of their new part, or at the end
-/// the lists themselves, shared); with it off, what the writer has not been handed yet.
+/// The analysis thread: feeds every batch, in the writer's order, to the analyzer. In
+/// lockstep (`background`) it runs at nice 19 until the last batch.
+fn analyse_loop(
+    mut a: Analyzer,
+    rx: mpsc::Receiver<Arc<Batch>>,
+    shared: Arc<Shared>,
+    background: bool,
+) -> Analysed {
+    shared.worker_tids[1].store(this_tid(), Relaxed);
+    if background {
+        set_nice(0, 19);
+    }
+    for batch in rx {
+        if background && batch.last {
+            set_nice(0, 0);
+        }
+        batch.for_each(|m| match m {
+            Out::Numeric(m) => a.push(m),
+            Out::Event((_, _, text)) => a.push(Message::Event(&parse_event(text.as_bytes()))),
+        });
+    }
+    let analysis = a.finish();
+    (
+        analysis,
+        Duration::from_nanos(msr_shared::clock::thread_cpu_ns()),
+    )
+}
+
+/// What the receiving thread holds: what it has not handed on yet.
 struct Store {
     run: RunData,
     events: Vec<EventOut>,
-    sent: Sent,
-    capture: bool,
+    /// Messages per numeric topic each new list reserves room for.
+    reserve: usize,
 }
 
 impl Store {
-    /// How long each list is (sensor, command, controller, plant, events).
-    fn lens(&self) -> Sent {
-        [
-            self.run.sensor.len(),
-            self.run.command.len(),
-            self.run.controller.len(),
-            self.run.plant.len(),
-            self.events.len(),
-        ]
-    }
-
-    /// Bytes received and not yet handed to the writer, roughly.
-    fn unsent_bytes(&self) -> usize {
-        let s = &self.sent;
-        (self.run.sensor.len() - s[0]) * size_of::<SensorFrame>()
-            + (self.run.command.len() - s[1]) * size_of::<Command>()
-            + (self.run.controller.len() - s[2]) * size_of::<ControllerTelemetry>()
-            + (self.run.plant.len() - s[3]) * size_of::<PlantTruth>()
-            + self.events[s[4]..]
-                .iter()
-                .map(|e| e.2.len() + 16)
-                .sum::<usize>()
-    }
-
-    fn has_unsent(&self) -> bool {
-        self.lens() != self.sent
-    }
-
-    /// The unsent part as a batch: copied when the capture keeps it, moved otherwise.
-    fn batch(&mut self) -> ToWriter {
-        if !self.capture {
-            return ToWriter::Batch {
-                data: Box::new(RunData {
-                    sensor: std::mem::take(&mut self.run.sensor),
-                    command: std::mem::take(&mut self.run.command),
-                    controller: std::mem::take(&mut self.run.controller),
-                    plant: std::mem::take(&mut self.run.plant),
-                    ..RunData::default()
-                }),
-                events: std::mem::take(&mut self.events),
-            };
-        }
-        let s = self.sent;
-        let msg = ToWriter::Batch {
-            data: Box::new(RunData {
-                sensor: self.run.sensor[s[0]..].to_vec(),
-                command: self.run.command[s[1]..].to_vec(),
-                controller: self.run.controller[s[2]..].to_vec(),
-                plant: self.run.plant[s[3]..].to_vec(),
-                ..RunData::default()
-            }),
-            events: self.events[s[4]..].to_vec(),
+    fn new(reserve: usize) -> Self {
+        let mut s = Store {
+            run: RunData::default(),
+            events: Vec::new(),
+            reserve,
         };
-        self.sent = self.lens();
-        msg
+        s.reserve_lists();
+        s
+    }
+
+    fn reserve_lists(&mut self) {
+        let n = self.reserve;
+        self.run.sensor.reserve(n);
+        self.run.command.reserve(n);
+        self.run.controller.reserve(n);
+        self.run.plant.reserve(n);
+    }
+
+    /// Bytes held, roughly.
+    fn bytes(&self) -> usize {
+        self.run.sensor.len() * size_of::<SensorFrame>()
+            + self.run.command.len() * size_of::<Command>()
+            + self.run.controller.len() * size_of::<ControllerTelemetry>()
+            + self.run.plant.len() * size_of::<PlantTruth>()
+            + self.events.iter().map(|e| e.2.len() + 16).sum::<usize>()
+    }
+
+    fn is_empty(&self) -> bool {
+        self.run.sensor.is_empty()
+            && self.run.command.is_empty()
+            && self.run.controller.is_empty()
+            && self.run.plant.is_empty()
+            && self.events.is_empty()
+    }
+
+    /// What is held, as a batch; the store starts again empty.
+    fn batch(&mut self, last: bool) -> Arc<Batch> {
+        let b = Batch {
+            data: std::mem::take(&mut self.run),
+            events: std::mem::take(&mut self.events),
+            last,
+        };
+        if !last {
+            self.reserve_lists();
+        }
+        Arc::new(b)
+    }
+}
+
+/// Where the receiving thread hands its batches: the writer and, if on, the analysis.
+struct Outlets {
+    writer: mpsc::Sender<Arc<Batch>>,
+    analysis: Option<mpsc::Sender<Arc<Batch>>>,
+    /// Lockstep: the batches handed on that the workers still hold.
+    in_flight: VecDeque<std::sync::Weak<Batch>>,
+    /// The workers have been raised to nice 0 ([`hurry_workers`]).
+    hurried: bool,
+}
+
+impl Outlets {
+    /// Lockstep: hands on a full hold, raising the workers' priority first if they are
+    /// [`LOCKSTEP_BACKLOG`] batches behind.
+    fn send_hold(&mut self, shared: &Shared, b: Arc<Batch>) {
+        self.in_flight.retain(|w| w.strong_count() > 0);
+        if !self.hurried && self.in_flight.len() >= LOCKSTEP_BACKLOG {
+            self.hurried = true;
+            hurry_workers(shared);
+        }
+        self.in_flight.push_back(Arc::downgrade(&b));
+        self.send(b);
+    }
+
+    fn send(&self, b: Arc<Batch>) {
+        // The threads only go away after this one (or on a panic, which their joins
+        // report); a failed send cannot lose anything else.
+        if let Some(a) = &self.analysis {
+            let _ = a.send(b.clone());
+        }
+        let _ = self.writer.send(b);
     }
 }
 
@@ -781,9 +913,6 @@ impl Loop {
     }
 
     fn event(&mut self, log_time: u64, seq: u32, text: String) {
-        if self.store.capture {
-            self.store.run.events.push(parse_event(text.as_bytes()));
-        }
         self.store.events.push((log_time, seq, text));
     }
 
@@ -850,34 +979,60 @@ fn record(
             return Err(RecorderError::Panicked);
         }
     };
-    let (tx, rx) = mpsc::channel::<ToWriter>();
-    let writer_shared = shared.clone();
     let lockstep = setup.mode == TimeMode::Lockstep;
-    let writer = match std::thread::Builder::new()
+    let spawn_err = |e| {
+        let _ = ready.send(Err(RecorderError::Spawn(e)));
+        RecorderError::Panicked
+    };
+    let (tx, rx) = mpsc::channel::<Arc<Batch>>();
+    let writer_shared = shared.clone();
+    let writer = std::thread::Builder::new()
         .name("msr-writer".into())
         .spawn(move || write_loop(writer, rx, writer_shared, lockstep))
-    {
-        Ok(h) => h,
-        Err(e) => {
-            let _ = ready.send(Err(RecorderError::Spawn(e)));
-            return Err(RecorderError::Panicked);
+        .map_err(spawn_err)?;
+    let (analysis_tx, analysis) = match setup.analyzer {
+        Some(a) => {
+            let (atx, arx) = mpsc::channel::<Arc<Batch>>();
+            let analysis_shared = shared.clone();
+            let h = std::thread::Builder::new()
+                .name("msr-analysis".into())
+                .spawn(move || analyse_loop(a, arx, analysis_shared, lockstep))
+                .map_err(spawn_err)?;
+            (Some(atx), Some(h))
         }
+        None => (None, None),
     };
     let _ = ready.send(Ok(()));
-    let capture = setup.capture.is_some();
+    let mut outlets = Outlets {
+        writer: tx,
+        analysis: analysis_tx,
+        in_flight: VecDeque::new(),
+        hurried: false,
+    };
+    let hold_bytes = setup.options.lockstep_hold_bytes;
+    // The first hold, then eighths of it.
+    let mut hand_on_at = hold_bytes;
+    // Lockstep: room for the whole hold (or the whole run, if shorter), reserved up front
+    // and again after each hand-over, so the lists never copy themselves to grow while the
+    // loop runs. Realtime: each pass's few messages.
+    let per_cycle = size_of::<SensorFrame>()
+        + size_of::<Command>()
+        + size_of::<ControllerTelemetry>()
+        + size_of::<PlantTruth>();
+    let reserve = match lockstep {
+        true => setup
+            .options
+            .expected_messages
+            .min(hold_bytes / per_cycle + 16),
+        false => 0,
+    };
     let mut lp = Loop {
         shared: shared.clone(),
-        store: Store {
-            run: setup.capture.unwrap_or_default(),
-            events: Vec::new(),
-            sent: [0; TOPIC_COUNT],
-            capture,
-        },
+        store: Store::new(reserve),
         tallies: Default::default(),
         receive_errors: 0,
         max_batch: setup.options.batch.max(1),
     };
-    let hold_bytes = setup.options.lockstep_hold_bytes;
     let mut bench_seq: u32 = 0;
     loop {
         let stopping = shared.stop.load(std::sync::atomic::Ordering::Acquire);
@@ -899,12 +1054,14 @@ fn record(
             lp.event(event_time(&ev), seq, text);
             n += 1;
         }
-        // Realtime: hand the writer every pass. Lockstep: only past the hold limit (the
-        // rest goes at the end).
-        if n > 0 && (!lockstep || lp.store.unsent_bytes() >= hold_bytes) {
-            // The writer only goes away after this thread (or on a panic, which its join
-            // reports); a failed send cannot lose anything else.
-            let _ = tx.send(lp.store.batch());
+        // Realtime: hand on every pass. Lockstep: only past the hold limit (the rest
+        // goes at the end).
+        if n > 0 && !lockstep {
+            outlets.send(lp.store.batch(false));
+        } else if n > 0 && lp.store.bytes() >= hand_on_at {
+            hand_on_at = (hold_bytes / LOCKSTEP_BATCH_DIVISOR).max(1);
+            lp.store.reserve = lp.store.reserve.div_ceil(LOCKSTEP_BATCH_DIVISOR);
+            outlets.send_hold(&shared, lp.store.batch(false));
         }
         if n == 0 {
             if stopping {
@@ -913,21 +1070,10 @@ fn record(
             std::thread::sleep(setup.options.idle_sleep);
         }
     }
-    let capture = if lp.store.capture {
-        let run = Arc::new(std::mem::take(&mut lp.store.run));
-        let _ = tx.send(ToWriter::Tail {
-            run: run.clone(),
-            events: std::mem::take(&mut lp.store.events),
-            from: lp.store.sent,
-        });
-        Some(run)
-    } else {
-        if lp.store.has_unsent() {
-            let _ = tx.send(lp.store.batch());
-        }
-        None
-    };
-    drop(tx);
+    // The last batch (empty if everything went already) tells the threads the run is over.
+    debug_assert!(lockstep || lp.store.is_empty());
+    outlets.send(lp.store.batch(true));
+    drop(outlets);
     let partial = RecorderStats {
         topics: TOPICS
             .iter()
@@ -945,10 +1091,11 @@ fn record(
         elapsed: started.elapsed(),
         cpu: Duration::from_nanos(msr_shared::clock::thread_cpu_ns()),
         write_cpu: Duration::ZERO,
+        analysis_cpu: Duration::ZERO,
     };
     Ok(Drained {
         partial,
-        capture,
+        analysis,
         writer,
     })
 }

@@ -52,17 +52,59 @@ pub struct RunData {
 /// Counts the messages missing from a sequence of header `seq` values (a restart of the
 /// publisher, i.e. a `seq` that goes backwards, starts a new count).
 pub fn sequence_gaps(seqs: impl IntoIterator<Item = u64>) -> u64 {
-    let mut gaps = 0;
-    let mut last: Option<u64> = None;
+    let mut t = SeqTally::default();
     for s in seqs {
-        if let Some(l) = last
-            && s > l + 1
-        {
-            gaps += s - l - 1;
-        }
-        last = Some(s);
+        t.note(s);
     }
-    gaps
+    t.gaps
+}
+
+/// [`TopicStats`] of one topic, counted one message at a time: the streaming form of
+/// [`sequence_gaps`] (a `seq` that goes backwards starts a new count).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SeqTally {
+    /// Messages counted.
+    pub messages: u64,
+    /// Messages missing before them.
+    pub gaps: u64,
+    last: Option<u64>,
+}
+
+impl SeqTally {
+    /// Counts a message with header `seq`.
+    #[inline]
+    pub fn note(&mut self, seq: u64) {
+        self.messages += 1;
+        if let Some(l) = self.last
+            && seq > l.saturating_add(1)
+        {
+            self.gaps += seq - l - 1;
+        }
+        self.last = Some(seq);
+    }
+
+    /// The counts.
+    pub fn stats(&self) -> TopicStats {
+        TopicStats {
+            messages: self.messages,
+            gaps: self.gaps,
+        }
+    }
+}
+
+/// One recorded message, borrowed: what the analysis takes, in each topic's own order.
+#[derive(Debug, Clone, Copy)]
+pub enum Message<'a> {
+    /// A sensor frame.
+    Sensor(&'a SensorFrame),
+    /// A command.
+    Command(&'a Command),
+    /// Controller telemetry.
+    Controller(&'a ControllerTelemetry),
+    /// Plant truth.
+    Plant(&'a PlantTruth),
+    /// An event (a JSON object, or a string holding a payload that is not JSON).
+    Event(&'a serde_json::Value),
 }
 
 /// A numeric wire type that has its own list in [`RunData`].
@@ -87,6 +129,50 @@ captured!(ControllerTelemetry, controller);
 captured!(PlantTruth, plant);
 
 impl RunData {
+    /// Appends any message to its list.
+    pub fn push_message(&mut self, m: Message<'_>) {
+        match m {
+            Message::Sensor(x) => self.sensor.push(*x),
+            Message::Command(x) => self.command.push(*x),
+            Message::Controller(x) => self.controller.push(*x),
+            Message::Plant(x) => self.plant.push(*x),
+            Message::Event(e) => self.events.push(e.clone()),
+        }
+    }
+
+    /// Every message in log order: the four numeric topics merged by header stamp (ties
+    /// in topic order, each topic in its own order), then the events, which carry no
+    /// header stamp here. The analysis gives the same result for any interleaving.
+    pub fn for_each_message(&self, mut f: impl FnMut(Message<'_>)) {
+        let mut i = [0usize; 4];
+        loop {
+            let heads = [
+                self.sensor.get(i[0]).map(|m| m.header.stamp_ns),
+                self.command.get(i[1]).map(|m| m.header.stamp_ns),
+                self.controller.get(i[2]).map(|m| m.header.stamp_ns),
+                self.plant.get(i[3]).map(|m| m.header.stamp_ns),
+            ];
+            let Some((k, _)) = heads
+                .iter()
+                .enumerate()
+                .filter_map(|(k, t)| t.map(|t| (k, t)))
+                .min_by_key(|&(k, t)| (t, k))
+            else {
+                break;
+            };
+            match k {
+                0 => f(Message::Sensor(&self.sensor[i[0]])),
+                1 => f(Message::Command(&self.command[i[1]])),
+                2 => f(Message::Controller(&self.controller[i[2]])),
+                _ => f(Message::Plant(&self.plant[i[3]])),
+            }
+            i[k] += 1;
+        }
+        for e in &self.events {
+            f(Message::Event(e));
+        }
+    }
+
     /// Appends a numeric message to its list.
     #[inline]
     pub fn push<T: Captured>(&mut self, m: &T) {

@@ -1,6 +1,8 @@
 //! The recorder against real iceoryx2 services: everything published after `start` is in
-//! the file, gaps are counted, and how fast it writes (printed, not asserted).
+//! the file, its analysis is the file's, gaps are counted, and how fast it writes
+//! (printed, not asserted).
 
+use msr_hil::analysis::analyse_file;
 use msr_hil::mcap_io::read_run;
 use msr_hil::recorder::{Recorder, RecorderHandle};
 use msr_hil::run_data::{RunData, topics};
@@ -151,7 +153,7 @@ fn everything_published_after_start_is_recorded() {
     assert_eq!(live.gaps, 0);
     assert!(!live.write_failed);
 
-    let (stats, captured) = rec.stop_with_run().unwrap();
+    let (stats, analysis) = rec.stop_with_analysis().unwrap();
     for t in [
         topics::SENSOR,
         topics::COMMAND,
@@ -167,14 +169,16 @@ fn everything_published_after_start_is_recorded() {
     assert_eq!(stats.receive_errors, 0);
 
     let run: RunData = read_run(&path).unwrap();
-    // The copy the recorder kept (what the bench analyses) is exactly the file's content:
-    // every message, in order, bit for bit, events and metadata included.
-    let captured = captured.expect("capture is on by default");
-    assert_eq!(captured.sensor.len() as u64, n);
+    // The analysis the recorder made as the messages came (what the bench reports) is
+    // exactly that of the file, and of the file held in memory.
+    let analysis = analysis.expect("the analysis is on by default");
+    assert_eq!(analysis.topics()[topics::SENSOR].messages, n);
+    let from_file = analyse_file(&path).unwrap();
     assert!(
-        captured == run,
-        "the recorder's in-memory run differs from the file"
+        analysis.same_result(&from_file),
+        "the recorder's analysis differs from the file's"
     );
+    assert!(analysis.same_result(&msr_hil::analysis::Analysis::of_run(&run)));
     assert_eq!(run.sensor.len() as u64, n);
     assert_eq!(run.command.len() as u64, n);
     assert_eq!(run.controller.len() as u64, n);
@@ -217,18 +221,17 @@ fn everything_published_after_start_is_recorded() {
 }
 
 /// The two other paths through the recorder: in lockstep past the hold limit (the writer
-/// is handed copies of the capture's new part, then the rest at the end), and with the
-/// capture off (the writer is handed the messages themselves). The file is complete and
-/// in order either way.
+/// and the analysis are handed the messages in several batches), and with the analysis
+/// off. The file is complete and in order either way, and the analysis is the file's.
 #[test]
-fn lockstep_past_the_hold_limit_and_without_capture_record_everything() {
-    for (tag, capture) in [("hold", true), ("nocap", false)] {
+fn lockstep_past_the_hold_limit_and_without_analysis_record_everything() {
+    for (tag, analyse) in [("hold", true), ("noanalysis", false)] {
         let names = names(tag);
         let dir = out_dir(tag);
         let path = dir.join("run.mcap");
         let options = msr_hil::recorder::RecorderOptions {
             lockstep_hold_bytes: 64 << 10,
-            capture,
+            analyse,
             ..Default::default()
         };
         let rec = Recorder::start_with(
@@ -249,7 +252,7 @@ fn lockstep_past_the_hold_limit_and_without_capture_record_everything() {
             }
         }
         wait_for(&rec, n);
-        let (stats, captured) = rec.stop_with_run().unwrap();
+        let (stats, analysis) = rec.stop_with_analysis().unwrap();
         assert_eq!(stats.topics[topics::PLANT].messages, n, "{tag}");
         let run = read_run(&path).unwrap();
         assert_eq!(run.controller.len() as u64, n, "{tag}");
@@ -260,9 +263,12 @@ fn lockstep_past_the_hold_limit_and_without_capture_record_everything() {
                 .all(|(i, p)| p.header.seq == i as u64),
             "{tag}: plant truth out of order"
         );
-        match captured {
-            Some(c) => assert!(c == run, "{tag}: the capture differs from the file"),
-            None => assert!(!capture, "{tag}: a capture came back with capture off"),
+        match analysis {
+            Some(a) => assert!(
+                a.same_result(&analyse_file(&path).unwrap()),
+                "{tag}: the analysis differs from the file's"
+            ),
+            None => assert!(!analyse, "{tag}: an analysis came back with it off"),
         }
         drop(pubs);
         let _ = std::fs::remove_dir_all(&dir);
@@ -293,7 +299,7 @@ fn sequence_gaps_are_counted_live_and_in_the_file() {
         std::thread::sleep(Duration::from_millis(2));
     }
     assert_eq!(rec.live().gaps, 5);
-    let (stats, captured) = rec.stop_with_run().unwrap();
+    let (stats, analysis) = rec.stop_with_analysis().unwrap();
     assert_eq!(stats.topics[topics::SENSOR].messages, 15);
     assert_eq!(stats.topics[topics::SENSOR].gaps, 5);
     assert_eq!(stats.topics[topics::COMMAND].gaps, 0);
@@ -301,9 +307,11 @@ fn sequence_gaps_are_counted_live_and_in_the_file() {
     let run = read_run(&path).unwrap();
     assert_eq!(run.stats()[topics::SENSOR].gaps, 5);
     assert_eq!(run.dropped_messages(), 5);
+    let analysis = analysis.unwrap();
+    assert_eq!(analysis.topics()[topics::SENSOR].gaps, 5);
     assert!(
-        captured.as_ref() == Some(&run),
-        "the recorder's copy differs from the file"
+        analysis.same_result(&analyse_file(&path).unwrap()),
+        "the recorder's analysis differs from the file's"
     );
     drop(pubs);
     let _ = std::fs::remove_dir_all(&dir);

@@ -23,12 +23,7 @@ type PanelSpec<'a> = (&'a str, &'a str, Pick, bool);
 type FigureSpec<'a> = (&'a str, &'a [PanelSpec<'a>], (u32, u32), &'a str);
 
 fn series(run: &RunData, f: Pick) -> (Vec<(f64, f64)>, (f64, f64)) {
-    let (xmd, xrd2) = run
-        .scenario
-        .as_ref()
-        .map(|s| (s.controller.xmd, s.controller.xrd2))
-        .unwrap_or((0.0, 0.0));
-    let s = RunSeries::new(run, xmd, xrd2);
+    let s = RunSeries::new(run);
     let pts: Vec<(f64, f64)> = s.ctrl(run, f).collect();
     let t0 = pts.first().map(|p| p.0).unwrap_or(0.0);
     let t1 = pts.last().map(|p| p.0).unwrap_or(1.0).max(t0 + 1e-3);

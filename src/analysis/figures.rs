@@ -3,10 +3,12 @@
 //!
 //! Long series are decimated to the minimum and maximum of each of [`BUCKETS`] time
 //! buckets (about two per horizontal pixel), so the drawn envelope is exact and a
-//! 200 000-sample run draws as fast as a short one.
+//! 200 000-sample run draws as fast as a short one. The whole-run series come from the
+//! analysis's envelopes ([`super::stream::Envelope`], up to 2048 buckets, decimated again
+//! here); the 2 s zooms from every sample of those 2 s.
 
 use super::AnalysisError;
-use super::series::RunSeries;
+use super::stream::{Analysis, ErSample, PlantSample};
 use super::summary::{Latencies, Summary};
 use crate::run_data::RunData;
 use msr_shared::histogram::Histogram;
@@ -401,9 +403,12 @@ pub(crate) struct PlotData {
     t0: f64,
     t1: f64,
     steady_start: f64,
-    em: Vec<(f64, f64)>,
-    er1: Vec<(f64, f64)>,
-    er2: Vec<(f64, f64)>,
+    /// em, er1, er2 over the whole run (envelopes).
+    errors: ErrorSeries,
+    /// The same over the first 2 s, every sample.
+    errors_head: ErrorSeries,
+    /// The same over the last 2 s, every sample.
+    errors_tail: ErrorSeries,
     tau_c: [Vec<(f64, f64)>; 2],
     tau_a: [Vec<(f64, f64)>; 2],
     saturation: Option<[f64; 2]>,
@@ -426,72 +431,67 @@ pub(crate) struct PlotData {
     stop: Option<Marker>,
 }
 
+/// The three error series of one stretch of the run.
+pub(crate) struct ErrorSeries {
+    em: Vec<(f64, f64)>,
+    er1: Vec<(f64, f64)>,
+    er2: Vec<(f64, f64)>,
+}
+
+impl ErrorSeries {
+    fn of<'a>(
+        plant: impl Iterator<Item = &'a PlantSample>,
+        er: impl Iterator<Item = &'a ErSample> + Clone,
+    ) -> Self {
+        ErrorSeries {
+            em: plant.map(|s| (s.t, s.em)).collect(),
+            er1: er.clone().map(|s| (s.t, s.er1)).collect(),
+            er2: er.map(|s| (s.t, s.er2)).collect(),
+        }
+    }
+}
+
 impl PlotData {
     fn new(run: &RunData, summary: &Summary) -> Self {
-        Self::from_run(run).with_summary(summary)
+        Self::from_analysis(&Analysis::of_run(run)).with_summary(summary)
     }
 
     /// Everything but what comes from the summary, which [`PlotData::with_summary`] adds
     /// (so the two can be computed at the same time).
-    pub(crate) fn from_run(run: &RunData) -> Self {
-        let (xmd, xrd2) = match &run.scenario {
-            Some(sc) => (sc.controller.xmd, sc.controller.xrd2),
-            None => (msr_shared::constants::XMD_M, msr_shared::constants::XRD2_M),
-        };
-        Self::from_parts(
-            run,
-            &RunSeries::new(run, xmd, xrd2),
-            Latencies::from_run(run),
-        )
-    }
-
-    /// [`PlotData::from_run`] with the run's series and latency histograms given (shared
-    /// with the summary).
-    pub(crate) fn from_parts(run: &RunData, s: &RunSeries, latencies: Latencies) -> Self {
-        let saturation = run
-            .scenario
-            .as_ref()
-            .map(|sc| sc.controller.saturation_nm());
-        let t0 = s.t_plant.first().copied().unwrap_or(0.0);
-        let t1 = s.t_plant.last().copied().unwrap_or(1.0).max(t0 + 1e-3);
-        let zip = |t: &[f64], v: &[f64]| -> Vec<(f64, f64)> {
-            t.iter().copied().zip(v.iter().copied()).collect()
-        };
-        // Series drawn only over the whole run are decimated here, straight from the
-        // run (no full-length copy); the error series are also zoomed, so they stay whole.
-        let ctrl = |f: &dyn Fn(&msr_shared::wire::ControllerTelemetry) -> f64| -> Vec<(f64, f64)> {
-            decimate(s.ctrl(run, f), t0, t1, BUCKETS)
-        };
-        let plant = |f: &dyn Fn(&msr_shared::wire::PlantTruth) -> f64| -> Vec<(f64, f64)> {
-            decimate(s.plant(run, f), t0, t1, BUCKETS)
-        };
+    pub(crate) fn from_analysis(a: &Analysis) -> Self {
+        let saturation = a.scenario.as_ref().map(|sc| sc.controller.saturation_nm());
+        let t0 = a.plant.map_or(0.0, |p| p.first_t);
+        let t1 = a.plant.map_or(1.0, |p| p.last_t).max(t0 + 1e-3);
+        let e = &a.envelopes;
+        let pts = |e: &super::stream::Envelope| e.points();
         PlotData {
             t0,
             t1,
             steady_start: t0,
-            em: zip(&s.t_plant, &s.em),
-            er1: zip(&s.t_er, &s.er1),
-            er2: zip(&s.t_er, &s.er2),
-            tau_c: [0, 1].map(|j| ctrl(&|c| c.tau_computed[j])),
-            tau_a: [0, 1].map(|j| ctrl(&|c| c.tau_applied[j])),
+            errors: ErrorSeries {
+                em: pts(&e.em),
+                er1: pts(&e.er1),
+                er2: pts(&e.er2),
+            },
+            errors_head: ErrorSeries::of(a.plant_head.iter(), a.er_head.iter()),
+            errors_tail: ErrorSeries::of(a.plant_tail.iter(), a.er_tail.iter()),
+            tau_c: [0, 1].map(|j| pts(&e.tau_c[j])),
+            tau_a: [0, 1].map(|j| pts(&e.tau_a[j])),
             saturation,
-            xrd1: ctrl(&|c| c.xrd1),
-            xr1: plant(&|p| p.xr[0]),
-            xm: plant(&|p| p.xm),
-            force: plant(&|p| p.contact_force),
-            theta_dk: ctrl(&|c| c.theta_dk),
+            xrd1: pts(&e.xrd1),
+            xr1: pts(&e.xr1),
+            xm: pts(&e.xm),
+            force: pts(&e.force),
+            theta_dk: pts(&e.theta_dk),
             theta_dk_true: f64::NAN,
-            theta_dk_bounds: run
-                .scenario
-                .as_ref()
-                .map(|sc| sc.controller.theta_dk_bounds),
-            theta_r: (0..10).map(|i| ctrl(&|c| c.theta_r[i])).collect(),
+            theta_dk_bounds: a.scenario.as_ref().map(|sc| sc.controller.theta_dk_bounds),
+            theta_r: e.theta_r.iter().map(pts).collect(),
             theta_r_true: [f64::NAN; 10],
-            latencies,
+            latencies: a.latencies.clone(),
             lockstep: false,
             pd: false,
             scenario: String::new(),
-            last_ctrl_t: s.t_ctrl.last().copied(),
+            last_ctrl_t: a.timed.map(|t| t.last),
             stop: None,
         }
     }
@@ -520,24 +520,24 @@ impl PlotData {
 
 const TIME_LABEL: &str = "plant time (s)";
 
-fn error_panels(d: &PlotData, x: (f64, f64)) -> Vec<Panel> {
+fn error_panels(d: &PlotData, e: &ErrorSeries, x: (f64, f64)) -> Vec<Panel> {
     [
         (
             "er1",
             "(a) er1 = xrd1 − xr1: robot tip error along X1",
-            &d.er1,
+            &e.er1,
             BLUE,
         ),
         (
             "er2",
             "(b) er2 = xrd2 − xr2: robot tip error along X2",
-            &d.er2,
+            &e.er2,
             ORANGE,
         ),
         (
             "em",
             "(c) em = xmd − xm: mass–spring position error",
-            &d.em,
+            &e.em,
             GREEN,
         ),
     ]
@@ -623,7 +623,7 @@ fn render_time<DB: DrawingBackend>(
             &format!("Mass–spring and robot errors (true states) — {sc}"),
             full,
             TIME_LABEL,
-            &error_panels(d, full),
+            &error_panels(d, &d.errors, full),
         ),
         Kind::ErrorsFirst2s => {
             let x = (d.t0, (d.t0 + 2.0).min(d.t1));
@@ -633,7 +633,7 @@ fn render_time<DB: DrawingBackend>(
                 &format!("Errors during the first 2 s — {sc}"),
                 x,
                 TIME_LABEL,
-                &error_panels(d, x),
+                &error_panels(d, &d.errors_head, x),
             )
         }
         Kind::ErrorsLast2s => {
@@ -644,7 +644,7 @@ fn render_time<DB: DrawingBackend>(
                 &format!("Errors over the last 2 s (steady state) — {sc}"),
                 x,
                 TIME_LABEL,
-                &error_panels(d, x),
+                &error_panels(d, &d.errors_tail, x),
             )
         }
         Kind::TorquesComputed => draw_stack(

@@ -1,7 +1,10 @@
 //! Run analysis: summary, report and figures computed from recorded data.
 //!
-//! Everything here reads a [`RunData`] only, so `msr-hil run` (straight after the run)
-//! and `msr-hil report RUN.mcap` (from the file) produce the same outputs:
+//! Everything here is computed from an [`Analysis`]: the bounded state an [`Analyzer`]
+//! keeps while it takes the run's messages one at a time ([`stream`]). `msr-hil run`
+//! feeds it the messages as the recorder writes them, `msr-hil report RUN.mcap` the
+//! messages of the file as it reads them; the result depends only on each topic's own
+//! order, so both produce the same outputs, in memory that does not grow with the run:
 //!
 //! * [`Summary`] (`summary.json`): the numbers of the run in SI units;
 //! * [`report_markdown`] (`report.md`): the summary as tables, side by side with the
@@ -9,17 +12,23 @@
 //! * [`write_figures`] (`figures/*.png`): the paper's Figs. 4–12 and a latency histogram.
 
 pub mod compare;
+mod envelope;
 pub mod figures;
+mod first_seen;
 pub mod report;
 mod series;
+pub mod stream;
 pub mod summary;
 
 pub use figures::{FIGURES, FigureInfo, write_figures};
 pub use report::report_markdown;
+pub use stream::{Analysis, Analyzer};
 pub use summary::{LatencyStats, LatencySummary, Summary, TopicCounts};
 
-use crate::run_data::RunData;
 use std::path::{Path, PathBuf};
+
+/// Length of the steady-state window at the end of the run, s.
+pub const STEADY_WINDOW_S: f64 = 2.0;
 
 /// File name of the summary inside the output folder.
 pub const SUMMARY_FILE: &str = "summary.json";
@@ -67,56 +76,128 @@ pub enum AnalysisError {
     },
 }
 
+/// Analyses a run file as it reads it ([`crate::mcap_io::reader::stream_run`]), in memory
+/// bounded by one chunk and the [`Analysis`], whatever the run's length. The scenario
+/// metadata record must come before the first message (the recorder writes it first).
+pub fn analyse_file(path: &Path) -> Result<Analysis, crate::mcap_io::McapReadError> {
+    use crate::mcap_io::{McapReadError, MetadataMap, SCENARIO_METADATA, reader};
+    struct Sink<'p> {
+        path: &'p Path,
+        metadata: MetadataMap,
+        analyzer: Option<Analyzer>,
+    }
+    impl Sink<'_> {
+        fn analyzer(&mut self) -> Result<&mut Analyzer, McapReadError> {
+            if self.analyzer.is_none() {
+                let sc = reader::scenario_from_metadata(&self.metadata, self.path)?;
+                self.analyzer = Some(Analyzer::new(sc));
+            }
+            Ok(self.analyzer.as_mut().expect("just made"))
+        }
+    }
+    impl reader::RunSink for Sink<'_> {
+        fn metadata(
+            &mut self,
+            name: String,
+            entries: std::collections::BTreeMap<String, String>,
+        ) -> Result<(), McapReadError> {
+            if self.analyzer.is_some() && name == SCENARIO_METADATA {
+                return Err(McapReadError::ScenarioAfterMessages {
+                    path: self.path.to_path_buf(),
+                });
+            }
+            self.metadata.insert(name, entries);
+            Ok(())
+        }
+
+        fn message(&mut self, m: crate::run_data::Message<'_>) -> Result<(), McapReadError> {
+            self.analyzer()?.push(m);
+            Ok(())
+        }
+    }
+    let mut sink = Sink {
+        path,
+        metadata: MetadataMap::new(),
+        analyzer: None,
+    };
+    reader::stream_run(path, &mut sink)?;
+    // A file without messages still gets its (empty) analysis.
+    sink.analyzer()?;
+    Ok(sink.analyzer.take().expect("made above").finish())
+}
+
+/// Writes `bytes` to `path`; on failure removes what was written (a summary cut short
+/// by a full disk must not look like one).
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), AnalysisError> {
-    std::fs::write(path, bytes).map_err(|source| AnalysisError::Io {
-        path: path.to_path_buf(),
-        source,
+    std::fs::write(path, bytes).map_err(|source| {
+        let _ = std::fs::remove_file(path);
+        AnalysisError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     })
 }
 
-/// Computes the summary of `run` and writes `summary.json` (pretty-printed), `report.md`
-/// and `figures/*.png` into `out_dir` (created if missing). Returns the summary.
+/// The outputs of [`write_outputs`].
+#[derive(Debug)]
+pub struct Outputs {
+    /// The summary (also in `summary.json` unless `summary_failed`).
+    pub summary: Summary,
+    /// Whether `summary.json` could not be written (its error is in `failed`).
+    pub summary_failed: bool,
+    /// The files that could not be written, each with its error; every file is tried.
+    pub failed: Vec<AnalysisError>,
+}
+
+/// Computes the summary of `analysis` and writes `summary.json` (pretty-printed),
+/// `report.md` and `figures/*.png` into `out_dir` (created if missing). Fails only when
+/// there is no summary; files that cannot be written are listed in
+/// [`Outputs::failed`] (and removed, not left cut short).
 pub fn write_outputs(
-    run: &RunData,
+    analysis: &Analysis,
     out_dir: &Path,
     on_phase: &mut dyn FnMut(&'static str),
-) -> Result<Summary, AnalysisError> {
-    // The series and latency histograms serve both; then the summary and the figures'
-    // data are independent, computed at the same time.
-    let sc = run
-        .scenario
-        .as_ref()
-        .ok_or(AnalysisError::MissingScenario)?;
-    let series = series::RunSeries::new(run, sc.controller.xmd, sc.controller.xrd2);
-    let latencies = summary::Latencies::from_run(run);
-    let (summary, plot) = std::thread::scope(|scope| {
-        let plot = scope.spawn(|| figures::PlotData::from_parts(run, &series, latencies.clone()));
-        let summary = Summary::from_parts(run, &series, &latencies);
-        (summary, plot.join())
-    });
-    let summary = summary?;
-    let plot = plot
-        .map_err(|_| AnalysisError::Plot {
-            figure: "(the plot data thread)".into(),
-            message: "panicked".into(),
-        })?
-        .with_summary(&summary);
+) -> Result<Outputs, AnalysisError> {
+    let summary = Summary::from_analysis(analysis)?;
+    let plot = figures::PlotData::from_analysis(analysis).with_summary(&summary);
     on_phase("summary");
-    std::fs::create_dir_all(out_dir).map_err(|source| AnalysisError::Io {
-        path: out_dir.to_path_buf(),
-        source,
-    })?;
+    let mut failed = Vec::new();
+    if let Err(source) = std::fs::create_dir_all(out_dir) {
+        failed.push(AnalysisError::Io {
+            path: out_dir.to_path_buf(),
+            source,
+        });
+        return Ok(Outputs {
+            summary,
+            summary_failed: true,
+            failed,
+        });
+    }
     let mut json = summary.to_json_pretty()?;
     json.push('\n');
-    write_file(&out_dir.join(SUMMARY_FILE), json.as_bytes())?;
-    write_file(
+    let summary_failed = match write_file(&out_dir.join(SUMMARY_FILE), json.as_bytes()) {
+        Ok(()) => false,
+        Err(e) => {
+            failed.push(e);
+            true
+        }
+    };
+    if let Err(e) = write_file(
         &out_dir.join(REPORT_FILE),
         report_markdown(&summary).as_bytes(),
-    )?;
+    ) {
+        failed.push(e);
+    }
     on_phase("summary and report files");
-    figures::write_figures_of(plot, &out_dir.join(FIGURES_DIR))?;
+    if let Err(e) = figures::write_figures_of(plot, &out_dir.join(FIGURES_DIR)) {
+        failed.push(e);
+    }
     on_phase("figures");
-    Ok(summary)
+    Ok(Outputs {
+        summary,
+        summary_failed,
+        failed,
+    })
 }
 
 #[cfg(test)]

@@ -1,23 +1,12 @@
-//! Time series extracted once from a run and shared by the summary and the figures, so
-//! both use exactly the same definitions of time and of the true errors.
+//! Time series of a run held in memory, for the comparison figures of `msr-hil replay`
+//! (the bench's own summary and figures use [`super::stream`], in bounded memory).
 
 use crate::run_data::RunData;
 use msr_shared::wire::ControllerTelemetry;
 use std::collections::HashMap;
 
-/// Plant-truth series (one entry per plant truth) and the matched error series.
+/// The plant time of each controller cycle of a run held in memory.
 pub(crate) struct RunSeries {
-    /// Plant time of every plant truth, s.
-    pub t_plant: Vec<f64>,
-    /// True em = xmd − xm at every plant truth, m.
-    pub em: Vec<f64>,
-    /// Plant time of the plant truths that have a controller cycle on the same sensor
-    /// frame (plant truth `seq` = telemetry `sensor_seq`), s.
-    pub t_er: Vec<f64>,
-    /// True er1 = xrd1 (telemetry of that cycle) − xr1 (truth), m.
-    pub er1: Vec<f64>,
-    /// True er2 = xrd2 (scenario) − xr2 (truth), m.
-    pub er2: Vec<f64>,
     /// Plant time of each telemetry record whose sensor frame is known, s.
     pub t_ctrl: Vec<f64>,
     /// Index into `run.controller` for each entry of `t_ctrl`.
@@ -25,33 +14,15 @@ pub(crate) struct RunSeries {
 }
 
 impl RunSeries {
-    /// Extracts the series. `xmd` and `xrd2` are the controller's set points.
-    pub fn new(run: &RunData, xmd: f64, xrd2: f64) -> Self {
-        // First occurrence wins in both maps (a stale frame reused by several cycles is
-        // attributed to the first cycle that read it).
+    /// The plant time of each cycle: that of the (first) plant truth of its frame, else
+    /// the frame's own (as [`super::stream`] does for the bench's figures).
+    pub fn new(run: &RunData) -> Self {
         let plant_by_seq = SeqIndex::new(run.plant.iter().map(|p| p.header.seq));
         let sensor_by_seq = SeqIndex::new(run.sensor.iter().map(|s| s.header.seq));
-        let ctrl_by_sensor = SeqIndex::new(run.controller.iter().map(|c| c.sensor_seq));
-
-        let n = run.plant.len();
         let mut s = RunSeries {
-            t_plant: Vec::with_capacity(n),
-            em: Vec::with_capacity(n),
-            t_er: Vec::new(),
-            er1: Vec::new(),
-            er2: Vec::new(),
             t_ctrl: Vec::with_capacity(run.controller.len()),
             ctrl_idx: Vec::with_capacity(run.controller.len()),
         };
-        for p in &run.plant {
-            s.t_plant.push(p.time_s);
-            s.em.push(xmd - p.xm);
-            if let Some(ci) = ctrl_by_sensor.get(p.header.seq) {
-                s.t_er.push(p.time_s);
-                s.er1.push(run.controller[ci].xrd1 - p.xr[0]);
-                s.er2.push(xrd2 - p.xr[1]);
-            }
-        }
         for (i, c) in run.controller.iter().enumerate() {
             let t = plant_by_seq
                 .get(c.sensor_seq)
@@ -80,18 +51,6 @@ impl RunSeries {
             .zip(&self.ctrl_idx)
             .map(move |(&t, &i)| (t, f(&run.controller[i])))
     }
-
-    /// `(plant time, f(plant truth))` for every plant truth.
-    pub fn plant<'a>(
-        &'a self,
-        run: &'a RunData,
-        f: impl Fn(&msr_shared::wire::PlantTruth) -> f64 + Clone + 'a,
-    ) -> impl Iterator<Item = (f64, f64)> + Clone + 'a {
-        self.t_plant
-            .iter()
-            .zip(&run.plant)
-            .map(move |(&t, p)| (t, f(p)))
-    }
 }
 
 /// First index of each sequence number in a list of them. A run's sequence numbers are
@@ -108,15 +67,6 @@ pub(crate) enum SeqIndex {
 impl SeqIndex {
     /// Indexes `seqs`; the first occurrence of a value wins.
     pub fn new(seqs: impl Iterator<Item = u64> + Clone) -> Self {
-        Self::build(seqs, false)
-    }
-
-    /// Indexes `seqs`; the last occurrence of a value wins.
-    pub fn new_last_wins(seqs: impl Iterator<Item = u64> + Clone) -> Self {
-        Self::build(seqs, true)
-    }
-
-    fn build(seqs: impl Iterator<Item = u64> + Clone, last_wins: bool) -> Self {
         let (mut lo, mut hi, mut n) = (u64::MAX, 0u64, 0usize);
         for s in seqs.clone() {
             lo = lo.min(s);
@@ -129,7 +79,7 @@ impl SeqIndex {
             let mut slots = vec![u32::MAX; span as usize];
             for (i, s) in seqs.enumerate() {
                 let slot = &mut slots[(s - lo) as usize];
-                if last_wins || *slot == u32::MAX {
+                if *slot == u32::MAX {
                     *slot = i as u32;
                 }
             }
@@ -137,11 +87,7 @@ impl SeqIndex {
         } else {
             let mut m = HashMap::with_capacity(n);
             for (i, s) in seqs.enumerate() {
-                if last_wins {
-                    m.insert(s, i);
-                } else {
-                    m.entry(s).or_insert(i);
-                }
+                m.entry(s).or_insert(i);
             }
             SeqIndex::Sparse(m)
         }
@@ -159,37 +105,6 @@ impl SeqIndex {
             SeqIndex::Sparse(m) => m.get(&seq).copied(),
         }
     }
-}
-
-/// Largest |v| over the samples with `t >= from`, ignoring non-finite values.
-pub(crate) fn peak_abs_since(t: &[f64], v: &[f64], from: f64) -> Option<f64> {
-    t.iter()
-        .zip(v)
-        .filter(|(t, v)| **t >= from && v.is_finite())
-        .map(|(_, v)| v.abs())
-        .reduce(f64::max)
-}
-
-/// RMS of v over the samples with `t >= from`, ignoring non-finite values.
-pub(crate) fn rms_since(t: &[f64], v: &[f64], from: f64) -> Option<f64> {
-    let (mut sum, mut n) = (0.0, 0u64);
-    for (_, v) in t
-        .iter()
-        .zip(v)
-        .filter(|(t, v)| **t >= from && v.is_finite())
-    {
-        sum += v * v;
-        n += 1;
-    }
-    (n > 0).then(|| (sum / n as f64).sqrt())
-}
-
-/// Largest |x| over an iterator, ignoring non-finite values; 0 if there is none.
-pub(crate) fn peak_abs(values: impl Iterator<Item = f64>) -> f64 {
-    values
-        .filter(|v| v.is_finite())
-        .map(f64::abs)
-        .fold(0.0, f64::max)
 }
 
 #[cfg(test)]
@@ -211,10 +126,5 @@ mod tests {
             assert_eq!(s.get(q), first, "sparse {q}");
         }
         assert_eq!(SeqIndex::new(std::iter::empty()).get(0), None);
-        let d = SeqIndex::new_last_wins(dense.iter().copied());
-        let s = SeqIndex::new_last_wins(sparse.iter().copied());
-        assert_eq!(d.get(6), Some(2));
-        assert_eq!(s.get(6), Some(2));
-        assert_eq!(s.get(1 << 40), Some(6));
     }
 }

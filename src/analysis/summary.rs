@@ -5,16 +5,14 @@
 //! (m, s, N, N·m); latencies are integer nanoseconds.
 
 use super::AnalysisError;
-use super::series::{RunSeries, SeqIndex, peak_abs, peak_abs_since, rms_since};
+use super::stream::{Analysis, realtime};
 use crate::run_data::RunData;
-use msr_shared::config::TimeMode;
 use msr_shared::histogram::Histogram;
-use msr_shared::wire::{ControllerStatus, amp, law, read};
+use msr_shared::wire::{ControllerStatus, amp, law};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-/// Length of the steady-state window at the end of the run, s.
-pub const STEADY_WINDOW_S: f64 = 2.0;
+pub use super::STEADY_WINDOW_S;
 
 /// The keys issue #4 requires in every `summary.json` (the summary has more).
 pub const REQUIRED_KEYS: [&str; 20] = [
@@ -262,44 +260,29 @@ pub struct TimingCounts {
 }
 
 impl TimingCounts {
-    fn from_run(run: &RunData, commands_applied: u64) -> Self {
-        let plant_stop = run.events.iter().rev().find(|e| {
-            e.get("source").and_then(|v| v.as_str()) == Some("plant-daemon")
-                && e.get("kind").and_then(|v| v.as_str()) == Some("stop")
-        });
+    fn of(a: &Analysis, commands_applied: u64, late_reads: u64, old_window_reads: u64) -> Self {
         let field = |name: &str| {
-            plant_stop
+            a.events
+                .plant_stop
+                .as_ref()
                 .and_then(|e| e.get(name))
                 .and_then(|v| v.as_u64())
         };
-        let realtime = run
-            .scenario
-            .as_ref()
-            .is_some_and(|s| s.mode == TimeMode::Realtime);
-        let rt_field = |name: &str| field(name).filter(|_| realtime);
-        let flags = |bit: u16, not: u16| {
-            run.controller
-                .iter()
-                .filter(|c| {
-                    c.read_flags & u32::from(bit) != 0 && c.read_flags & u32::from(not) == 0
-                })
-                .count() as u64
-        };
+        let rt_field = |name: &str| field(name).filter(|_| realtime(a));
         TimingCounts {
-            commands_sent: run.command.len() as u64
-                + crate::run_data::sequence_gaps(run.command.iter().map(|c| c.header.seq)),
+            commands_sent: a.commands_sent,
             commands_applied,
             late_commands: field("late_commands"),
             windows: rt_field("windows"),
             unread_windows: rt_field("unread_windows"),
-            late_reads: flags(read::LATE | read::EARLY, read::OLD_WINDOW),
-            old_window_reads: flags(read::OLD_WINDOW, 0),
+            late_reads,
+            old_window_reads,
         }
     }
 }
 
 /// The latency histograms of a run (shared with the latency figure).
-#[derive(Clone)]
+#[derive(Clone, Debug)]
 pub(crate) struct Latencies {
     pub wake_lateness: Histogram,
     pub compute: Histogram,
@@ -313,8 +296,9 @@ pub(crate) struct Latencies {
 }
 
 impl Latencies {
-    pub fn from_run(run: &RunData) -> Self {
-        let mut l = Latencies {
+    /// Empty histograms.
+    pub(crate) fn new() -> Self {
+        Latencies {
             wake_lateness: Histogram::new(),
             compute: Histogram::new(),
             sensor_to_command: Histogram::new(),
@@ -323,60 +307,7 @@ impl Latencies {
             sensor_transport: Histogram::new(),
             period_jitter: Histogram::new(),
             early_wakes: 0,
-        };
-        let period_ns = run
-            .scenario
-            .as_ref()
-            .map(|sc| msr_shared::clock::secs_to_ns(sc.timing.control_period_s) as i64);
-        // The last frame sent with a sequence number gives its send time (a duplicated
-        // frame is sent again later); each frame is counted once, at its first reader.
-        let frame_sent = SeqIndex::new_last_wins(run.sensor.iter().map(|f| f.header.seq));
-        let first_reader = SeqIndex::new(run.controller.iter().map(|c| c.sensor_seq));
-        let mut prev: Option<&msr_shared::wire::ControllerTelemetry> = None;
-        for (i, c) in run.controller.iter().enumerate() {
-            if c.wake_lateness_ns < 0 {
-                l.early_wakes += 1;
-            }
-            l.wake_lateness.record_signed(c.wake_lateness_ns);
-            l.compute.record(c.compute_ns);
-            l.sample_age.record_signed(c.sample_age_ns);
-            // A frame sent after the read is the plant's record of a realtime read from its
-            // window, not a transport: only frames sent before the read count.
-            if first_reader.get(c.sensor_seq) == Some(i)
-                && let Some(sent) = frame_sent
-                    .get(c.sensor_seq)
-                    .map(|f| run.sensor[f].header.stamp_ns)
-                && sent != 0
-                && sent <= c.read_ns
-            {
-                l.sensor_transport.record(c.read_ns.saturating_sub(sent));
-            }
-            // Consecutive realtime cycles (deadline set) give one period each.
-            if let (Some(p), Some(t)) = (prev, period_ns)
-                && c.deadline_ns != 0
-                && p.deadline_ns != 0
-                && c.header.seq == p.header.seq + 1
-            {
-                let actual = c.read_ns as i64 - p.read_ns as i64;
-                l.period_jitter.record((actual - t).unsigned_abs());
-            }
-            prev = Some(c);
         }
-        let first_apply = SeqIndex::new(run.plant.iter().map(|p| p.command_seq));
-        for (i, p) in run.plant.iter().enumerate() {
-            if p.command_seq == u64::MAX || p.command_applied_ns == 0 {
-                continue;
-            }
-            if first_apply.get(p.command_seq) == Some(i) {
-                l.sensor_to_command
-                    .record(p.command_applied_ns.saturating_sub(p.command_sample_ns));
-                if p.command_received_ns != 0 && p.command_sent_ns != 0 {
-                    l.command_transport
-                        .record(p.command_received_ns.saturating_sub(p.command_sent_ns));
-                }
-            }
-        }
-        l
     }
 }
 
@@ -394,38 +325,6 @@ fn status_name(code: u32) -> String {
         .unwrap_or_else(|| format!("unknown-{code}"))
 }
 
-/// The last stop event of the controller (`{"source": "controller", "kind": "stop",
-/// "status": ..., "safe_stop": ...}`): its status name and whether it was a safe stop.
-fn controller_stop_event(events: &[serde_json::Value]) -> Option<(&str, bool)> {
-    events.iter().rev().find_map(|e| {
-        if e.get("source")?.as_str()? != "controller" || e.get("kind")?.as_str()? != "stop" {
-            return None;
-        }
-        let status = e.get("status")?.as_str()?;
-        let safe = e
-            .get("safe_stop")
-            .and_then(serde_json::Value::as_bool)
-            .unwrap_or(false);
-        Some((status, safe))
-    })
-}
-
-/// A safe-stop reason from the events: an event whose `kind` is `safe_stop`/`safe-stop`
-/// (any case), taking its `reason` (or `status`) string, else the kind itself.
-fn safe_stop_from_events(events: &[serde_json::Value]) -> Option<String> {
-    events.iter().find_map(|e| {
-        let kind = e.get("kind")?.as_str()?;
-        let k = kind.to_ascii_lowercase().replace('-', "_");
-        if k != "safe_stop" && k != "safestop" {
-            return None;
-        }
-        let reason = ["reason", "status"]
-            .iter()
-            .find_map(|f| e.get(*f).and_then(|v| v.as_str()));
-        Some(reason.unwrap_or(kind).to_string())
-    })
-}
-
 fn amp_fault_name(bits: u32) -> &'static str {
     if bits & amp::WATCHDOG != 0 {
         "watchdog"
@@ -439,98 +338,63 @@ fn amp_fault_name(bits: u32) -> &'static str {
 }
 
 impl Summary {
-    /// Computes the summary of a run. Fails when the run has no scenario, no plant truth
-    /// or no controller telemetry, naming what is missing.
+    /// Computes the summary of a run held in memory (see [`Summary::from_analysis`]).
     pub fn from_run(run: &RunData) -> Result<Summary, AnalysisError> {
-        let sc = run
-            .scenario
-            .as_ref()
-            .ok_or(AnalysisError::MissingScenario)?;
-        let s = RunSeries::new(run, sc.controller.xmd, sc.controller.xrd2);
-        Self::from_parts(run, &s, &Latencies::from_run(run))
+        Self::from_analysis(&Analysis::of_run(run))
     }
 
-    /// [`Summary::from_run`] with the run's series (made with the scenario's set points)
-    /// and latency histograms given, so the figures can share them.
-    pub(crate) fn from_parts(
-        run: &RunData,
-        s: &RunSeries,
-        lat: &Latencies,
-    ) -> Result<Summary, AnalysisError> {
-        let sc = run
-            .scenario
-            .as_ref()
-            .ok_or(AnalysisError::MissingScenario)?;
-        let (Some(first_p), Some(last_p)) = (run.plant.first(), run.plant.last()) else {
+    /// Computes the summary of an analysed run. Fails when the run has no scenario, no
+    /// plant truth or no controller telemetry, naming what is missing.
+    pub fn from_analysis(a: &Analysis) -> Result<Summary, AnalysisError> {
+        let sc = a.scenario.as_ref().ok_or(AnalysisError::MissingScenario)?;
+        let Some(p) = &a.plant else {
             return Err(AnalysisError::MissingData {
                 what: "plant truth (/msr/plant)",
             });
         };
-        let (Some(first_c), Some(last_c)) = (run.controller.first(), run.controller.last()) else {
+        let Some(c) = &a.ctrl else {
             return Err(AnalysisError::MissingData {
                 what: "controller telemetry (/msr/controller)",
             });
         };
-        let t_end = last_p.time_s;
-        let window_start = (t_end - STEADY_WINDOW_S).max(first_p.time_s);
+        let t_end = p.last_t;
+        let window_start = (t_end - STEADY_WINDOW_S).max(p.first_t);
 
-        let in_window: Vec<_> = run
-            .plant
-            .iter()
-            .filter(|p| p.time_s >= window_start)
-            .collect();
-        let contact_fraction_last_2s = if in_window.is_empty() {
+        let in_window = || a.plant_tail.iter().filter(|s| s.t >= window_start);
+        let n_window = in_window().count();
+        let contact_fraction_last_2s = if n_window == 0 {
             0.0
         } else {
-            in_window.iter().filter(|p| p.contact_force > 0.0).count() as f64
-                / in_window.len() as f64
+            in_window().filter(|s| s.contact).count() as f64 / n_window as f64
         };
+        let em = || in_window().map(|s| s.em);
+        let er = || a.er_tail.iter().filter(|s| s.t >= window_start);
 
-        let achieved_control_rate_hz = match (s.t_ctrl.first(), s.t_ctrl.last()) {
-            (Some(a), Some(b)) if s.t_ctrl.len() >= 2 && b > a => {
-                Some((s.t_ctrl.len() - 1) as f64 / (b - a))
+        let achieved_control_rate_hz = match a.timed {
+            Some(t) if t.count >= 2 && t.last > t.first => {
+                Some((t.count - 1) as f64 / (t.last - t.first))
             }
             _ => None,
         };
 
-        let torque_peak = |f: fn(&msr_shared::wire::ControllerTelemetry) -> [f64; 2]| {
-            [0, 1].map(|j| peak_abs(run.controller.iter().map(|c| f(c)[j])))
-        };
-        let saturated = run
-            .controller
-            .iter()
-            .filter(|c| c.tau_applied != c.tau_computed)
-            .count();
-
         // The controller's stop event says how it ended: its last telemetry record was
         // published before an interrupt (SIGINT/SIGTERM) or a refinement (stale sensor →
         // plant gone) was decided, and would still say "running" or the earlier status.
-        let stop = controller_stop_event(&run.events);
+        let stop = a.events.controller_stop.as_ref();
         let final_status = stop
-            .map(|(status, _)| status.to_string())
-            .unwrap_or_else(|| status_name(last_c.status));
+            .map(|(status, _)| status.clone())
+            .unwrap_or_else(|| status_name(c.last.status));
         let safe_stop = match stop {
-            Some((status, true)) => Some(status.to_string()),
-            _ => run
-                .controller
-                .iter()
-                .rev()
-                .find_map(|c| {
-                    ControllerStatus::from_code(c.status)
-                        .filter(|st| st.is_safe_stop())
-                        .map(|st| st.name().to_string())
-                })
-                .or_else(|| safe_stop_from_events(&run.events)),
+            Some((status, true)) => Some(status.clone()),
+            _ => c
+                .last_safe_stop
+                .map(|st| st.name().to_string())
+                .or_else(|| a.events.safe_stop.clone()),
         };
 
-        let amp_fault = run.plant.iter().find_map(|p| {
-            let bits = p.amp_status[0] | p.amp_status[1];
-            (bits & amp::FAULT != 0).then(|| (p.time_s, amp_fault_name(bits).to_string()))
-        });
-
-        let topics = run
-            .stats()
-            .into_iter()
+        let topics = a
+            .topics
+            .iter()
             .map(|(k, v)| {
                 (
                     k.to_string(),
@@ -542,53 +406,49 @@ impl Summary {
             })
             .collect();
 
-        let controller = law_name(first_c.law)
+        let controller = law_name(c.first_law)
             .unwrap_or(sc.controller.law.name())
             .to_string();
+        let ctrl_topic = a.topics.get(crate::run_data::topics::CONTROLLER);
+        let lat = &a.latencies;
 
         Ok(Summary {
             scenario: sc.name.clone(),
             mode: sc.mode.name().to_string(),
             controller,
-            duration_s: t_end - first_p.time_s,
+            duration_s: t_end - p.first_t,
             planned_duration_s: sc.duration_s,
             control_rate_hz: sc.timing.control_rate_hz(),
             achieved_control_rate_hz,
-            cycles: run.controller.len() as u64
-                + crate::run_data::sequence_gaps(run.controller.iter().map(|c| c.header.seq)),
-            first_contact_s: run
-                .plant
-                .iter()
-                .find(|p| p.contact_force > 0.0)
-                .map(|p| p.time_s),
+            cycles: ctrl_topic.map_or(0, |t| t.messages + t.gaps),
+            first_contact_s: p.first_contact_s,
             contact_fraction_last_2s,
             steady_window_start_s: window_start,
-            em_peak_m: peak_abs_since(&s.t_plant, &s.em, window_start),
-            er1_peak_m: peak_abs_since(&s.t_er, &s.er1, window_start),
-            er2_peak_m: peak_abs_since(&s.t_er, &s.er2, window_start),
-            em_rms_m: rms_since(&s.t_plant, &s.em, window_start),
-            er1_rms_m: rms_since(&s.t_er, &s.er1, window_start),
-            er2_rms_m: rms_since(&s.t_er, &s.er2, window_start),
-            em_final_m: s.em.last().copied(),
-            er1_final_m: s.er1.last().copied(),
-            er2_final_m: s.er2.last().copied(),
-            theta_dk_final: last_c.theta_dk,
+            em_peak_m: peak_abs_of(em()),
+            er1_peak_m: peak_abs_of(er().map(|s| s.er1)),
+            er2_peak_m: peak_abs_of(er().map(|s| s.er2)),
+            em_rms_m: rms_of(em()),
+            er1_rms_m: rms_of(er().map(|s| s.er1)),
+            er2_rms_m: rms_of(er().map(|s| s.er2)),
+            em_final_m: a.em_final,
+            er1_final_m: a.er_final.map(|e| e.0),
+            er2_final_m: a.er_final.map(|e| e.1),
+            theta_dk_final: c.last.theta_dk,
             theta_dk_true: sc.plant.theta_dk_true(),
-            theta_r_final: last_c.theta_r,
+            theta_r_final: c.last.theta_r,
             theta_r_true: sc.plant.theta_r_true(),
-            impact_force_peak_n: peak_abs(run.plant.iter().map(|p| p.contact_force)),
-            torque_computed_peak_nm: torque_peak(|c| c.tau_computed),
-            torque_applied_peak_nm: torque_peak(|c| c.tau_applied),
-            amp_torque_peak_nm: [0, 1]
-                .map(|j| peak_abs(run.plant.iter().map(|p| p.tau_applied[j]))),
-            saturated_fraction: saturated as f64 / run.controller.len() as f64,
-            deadline_misses: last_c.overruns,
+            impact_force_peak_n: p.impact_force_peak,
+            torque_computed_peak_nm: c.torque_computed_peak,
+            torque_applied_peak_nm: c.torque_applied_peak,
+            amp_torque_peak_nm: p.amp_torque_peak,
+            saturated_fraction: c.saturated as f64 / c.records as f64,
+            deadline_misses: c.last.overruns,
             final_status,
             safe_stop,
-            amp_fault_s: amp_fault.as_ref().map(|a| a.0),
-            amp_fault: amp_fault.map(|a| a.1),
-            recorded_messages: run.recorded_messages(),
-            dropped_messages: run.dropped_messages(),
+            amp_fault_s: p.amp_fault.map(|f| f.0),
+            amp_fault: p.amp_fault.map(|f| amp_fault_name(f.1).to_string()),
+            recorded_messages: a.topics.values().map(|t| t.messages).sum(),
+            dropped_messages: a.topics.values().map(|t| t.gaps).sum(),
             topics,
             latency_ns: LatencySummary {
                 wake_lateness: LatencyStats::of(&lat.wake_lateness),
@@ -599,7 +459,12 @@ impl Summary {
                 sensor_transport: LatencyStats::of(&lat.sensor_transport),
                 period_jitter: LatencyStats::of(&lat.period_jitter),
             },
-            timing: TimingCounts::from_run(run, lat.sensor_to_command.count()),
+            timing: TimingCounts::of(
+                a,
+                lat.sensor_to_command.count(),
+                c.late_reads,
+                c.old_window_reads,
+            ),
         })
     }
 
@@ -607,4 +472,22 @@ impl Summary {
     pub fn to_json_pretty(&self) -> Result<String, AnalysisError> {
         Ok(serde_json::to_string_pretty(self)?)
     }
+}
+
+/// Largest |v|, ignoring non-finite values; `None` if there is none.
+fn peak_abs_of(values: impl Iterator<Item = f64>) -> Option<f64> {
+    values
+        .filter(|v| v.is_finite())
+        .map(f64::abs)
+        .reduce(f64::max)
+}
+
+/// RMS, ignoring non-finite values; `None` if there is none.
+fn rms_of(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (mut sum, mut n) = (0.0, 0u64);
+    for v in values.filter(|v| v.is_finite()) {
+        sum += v * v;
+        n += 1;
+    }
+    (n > 0).then(|| (sum / n as f64).sqrt())
 }

@@ -355,8 +355,15 @@ fn write_outputs_is_reproducible_and_handles_pd_runs() {
         c.theta_r = [0.0; 10];
     }
     let (a, b) = (scratch("out-a"), scratch("out-b"));
-    let sa = write_outputs(&run, &a, &mut |_| {}).unwrap();
-    let sb = write_outputs(&run, &b, &mut |_| {}).unwrap();
+    let analysis = Analysis::of_run(&run);
+    let oa = write_outputs(&analysis, &a, &mut |_| {}).unwrap();
+    let ob = write_outputs(&analysis, &b, &mut |_| {}).unwrap();
+    assert!(
+        oa.failed.is_empty() && !oa.summary_failed,
+        "{:?}",
+        oa.failed
+    );
+    let (sa, sb) = (oa.summary, ob.summary);
     assert_eq!(sa, sb);
     assert_eq!(sa.controller, "pd");
     for f in [SUMMARY_FILE, REPORT_FILE] {
@@ -474,4 +481,271 @@ fn the_controller_stop_event_decides_the_final_status() {
     let s = Summary::from_run(&run).unwrap();
     assert_eq!(s.final_status, "finished");
     assert_eq!(s.safe_stop, None);
+}
+
+/// Feeds `run` to an analyzer topic by topic in `order` (0 sensor, 1 command, 2
+/// controller, 3 plant, 4 events), each topic's messages in their own order.
+fn analyse_topic_by_topic(run: &crate::run_data::RunData, order: [usize; 5]) -> Analysis {
+    use crate::run_data::Message;
+    let mut a = Analyzer::new(run.scenario.clone());
+    for k in order {
+        match k {
+            0 => run.sensor.iter().for_each(|m| a.push(Message::Sensor(m))),
+            1 => run.command.iter().for_each(|m| a.push(Message::Command(m))),
+            2 => run
+                .controller
+                .iter()
+                .for_each(|m| a.push(Message::Controller(m))),
+            3 => run.plant.iter().for_each(|m| a.push(Message::Plant(m))),
+            _ => run.events.iter().for_each(|m| a.push(Message::Event(m))),
+        }
+    }
+    a.finish()
+}
+
+/// Feeds `run` to an analyzer with the topics interleaved at random (seeded), each
+/// topic's messages in their own order.
+fn analyse_shuffled(run: &crate::run_data::RunData, seed: u64) -> Analysis {
+    use crate::run_data::Message;
+    let mut a = Analyzer::new(run.scenario.clone());
+    let mut i = [0usize; 5];
+    let lens = [
+        run.sensor.len(),
+        run.command.len(),
+        run.controller.len(),
+        run.plant.len(),
+        run.events.len(),
+    ];
+    let mut x = seed | 1;
+    while i != lens {
+        // xorshift; runs of up to 64 messages of one topic.
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let k = (x % 5) as usize;
+        for _ in 0..(x >> 58) + 1 {
+            if i[k] == lens[k] {
+                break;
+            }
+            match k {
+                0 => a.push(Message::Sensor(&run.sensor[i[k]])),
+                1 => a.push(Message::Command(&run.command[i[k]])),
+                2 => a.push(Message::Controller(&run.controller[i[k]])),
+                3 => a.push(Message::Plant(&run.plant[i[k]])),
+                _ => a.push(Message::Event(&run.events[i[k]])),
+            }
+            i[k] += 1;
+        }
+    }
+    a.finish()
+}
+
+/// The synthetic run with what the link faults and realtime do to the topics: frames
+/// sent twice and out of order, cycles that read a frame again (stale) or a frame sent
+/// after the read, plant truths nobody read, and a controller that read frames out of
+/// order.
+fn disordered_run() -> crate::run_data::RunData {
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    // Frames 100..200 each sent twice, the copy 2 µs later.
+    let mut sensor = Vec::new();
+    for f in &run.sensor {
+        sensor.push(*f);
+        if (100..200).contains(&f.header.seq) {
+            let mut g = *f;
+            g.header.stamp_ns += 2_000;
+            sensor.push(g);
+        }
+    }
+    // Frames 300..340 swapped pairwise, and frame 500 sent after its read.
+    for k in (300..340).step_by(2) {
+        sensor.swap(k + 100, k + 101);
+    }
+    run.sensor = sensor;
+    if let Some(f) = run.sensor.iter_mut().find(|f| f.header.seq == 500) {
+        f.header.stamp_ns += 10_000_000;
+    }
+    // Cycles 1000..1100 read the frame before (stale, every other one); cycles
+    // 2000..2040 read frames in swapped pairs; frames 3000..3050 were never read.
+    for c in &mut run.controller {
+        let k = c.header.seq;
+        if (1000..1100).contains(&k) && k % 2 == 1 {
+            c.sensor_seq = k - 1;
+        }
+        if (2000..2040).contains(&k) {
+            c.sensor_seq = if k.is_multiple_of(2) { k + 1 } else { k - 1 };
+        }
+        if (3000..3050).contains(&k) {
+            c.sensor_seq = 3049;
+        }
+    }
+    run
+}
+
+#[test]
+fn the_analysis_does_not_depend_on_how_the_topics_are_interleaved() {
+    for run in [
+        synthetic_run(ControllerStatus::AmplifierFault),
+        disordered_run(),
+    ] {
+        let merged = Analysis::of_run(&run);
+        let s = Summary::from_analysis(&merged).unwrap();
+        for order in [
+            [0, 1, 2, 3, 4],
+            [4, 3, 2, 1, 0],
+            [2, 0, 4, 3, 1],
+            [3, 2, 1, 0, 4],
+        ] {
+            let other = analyse_topic_by_topic(&run, order);
+            assert!(merged.same_result(&other), "topic order {order:?}");
+            assert_eq!(Summary::from_analysis(&other).unwrap(), s, "{order:?}");
+        }
+        for seed in [1, 42, 0xdead_beef] {
+            let other = analyse_shuffled(&run, seed);
+            assert!(merged.same_result(&other), "seed {seed}");
+        }
+        // Fed topic by topic, the queues hold a whole topic; in log order a few entries.
+        let whole = analyse_topic_by_topic(&run, [3, 0, 1, 2, 4]).peak_retained();
+        assert!(
+            merged.peak_retained() < whole,
+            "{} {whole}",
+            merged.peak_retained()
+        );
+    }
+}
+
+#[test]
+fn out_of_order_frames_and_reads_join_as_over_the_whole_run() {
+    // What the joins must give, computed over the whole run at once: er samples for every
+    // plant truth whose frame some cycle read; a timed cycle for every record.
+    let run = disordered_run();
+    let a = Analysis::of_run(&run);
+    let read: std::collections::HashSet<u64> =
+        run.controller.iter().map(|c| c.sensor_seq).collect();
+    let matched_last_2s = run
+        .plant
+        .iter()
+        .filter(|p| read.contains(&p.header.seq))
+        .filter(|p| p.time_s >= Summary::from_analysis(&a).unwrap().steady_window_start_s)
+        .count();
+    assert_eq!(a.er_tail.len(), matched_last_2s);
+    let head = run
+        .plant
+        .iter()
+        .filter(|p| read.contains(&p.header.seq) && p.time_s <= run.plant[0].time_s + 2.0)
+        .count();
+    assert_eq!(a.er_head.len(), head);
+    assert_eq!(a.timed.unwrap().count, run.controller.len() as u64);
+    // Sensor transport, as over the whole run: once per frame read, at its first reader,
+    // from the last copy of the frame sent, if that was sent before the read.
+    let mut want = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for c in &run.controller {
+        if seen.insert(c.sensor_seq)
+            && let Some(f) = run
+                .sensor
+                .iter()
+                .rev()
+                .find(|f| f.header.seq == c.sensor_seq)
+            && f.header.stamp_ns != 0
+            && f.header.stamp_ns <= c.read_ns
+        {
+            want.push(c.read_ns - f.header.stamp_ns);
+        }
+    }
+    let l = &a.latencies;
+    assert_eq!(l.sensor_transport.count(), want.len() as u64);
+    let p = l.sensor_transport.percentiles();
+    // The duplicated frames' later copies (2 µs later) are the ones that count.
+    assert_eq!(*want.iter().min().unwrap(), 18_000);
+    assert!(p.min >= 17_800 && p.min <= 18_000, "{p:?}");
+    assert!(
+        want.len() < run.controller.len() - 40,
+        "frames read early are left out"
+    );
+}
+
+/// A lockstep-like run of `cycles` cycles at 2 kHz, generated message by message (never
+/// held), with stale reads, unread windows and duplicated frames now and then; fed to an
+/// analyzer in log order.
+fn analyse_generated(cycles: u64) -> Analysis {
+    use crate::run_data::Message;
+    use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
+    let sc = td::scenario();
+    let mut a = Analyzer::new(Some(sc));
+    for k in 0..cycles {
+        let t = k as f64 * 5e-4;
+        let header = Header {
+            seq: k,
+            stamp_ns: 1_000_000 + k * 500_000,
+        };
+        let f = SensorFrame {
+            header,
+            plant_time_ns: k * 500_000,
+            ..SensorFrame::default()
+        };
+        a.push(Message::Sensor(&f));
+        if k % 1000 == 7 {
+            a.push(Message::Sensor(&f));
+        }
+        a.push(Message::Plant(&PlantTruth {
+            header,
+            time_s: t,
+            xm: 0.01 * (t * 0.37).sin(),
+            xr: [0.2, (t * 1.3).cos()],
+            contact_force: (t * 5.0).sin().max(0.0),
+            command_seq: k.saturating_sub(1),
+            command_applied_ns: header.stamp_ns,
+            ..PlantTruth::default()
+        }));
+        // Every 500th window is not read; every 300th cycle reads the frame before.
+        if k % 500 == 499 {
+            continue;
+        }
+        let sensor_seq = if k % 300 == 299 { k - 1 } else { k };
+        let h = Header {
+            seq: k,
+            stamp_ns: header.stamp_ns + 20_000,
+        };
+        a.push(Message::Command(&Command {
+            header: h,
+            sensor_seq,
+            ..Command::default()
+        }));
+        a.push(Message::Controller(&ControllerTelemetry {
+            header: h,
+            sensor_seq,
+            read_ns: header.stamp_ns + 10_000,
+            xrd1: 0.2 + 1e-4 * t.sin(),
+            theta_dk: t,
+            tau_computed: [t.sin(), t.cos()],
+            ..ControllerTelemetry::default()
+        }));
+    }
+    a.finish()
+}
+
+#[test]
+fn the_analysis_holds_bounded_state_whatever_the_run_length() {
+    // 20 s and 500 s of plant time at 2 kHz: 40 000 and 1 000 000 cycles.
+    let short = analyse_generated(40_000);
+    let long = analyse_generated(1_000_000);
+    assert_eq!(long.topics()["/msr/plant"].messages, 1_000_000);
+    let (s, l) = (short.peak_retained(), long.peak_retained());
+    // Past the first 2 s everything held is a ring of 2 s, an envelope of at most 2048
+    // buckets, or a join queue of the window: the same for 20 s as for 500 s.
+    // (An envelope holds between half and all of its buckets, so allow for that.)
+    assert!(l <= 2 * s, "short {s}, long {l}");
+    assert!(l < 150_000, "{l} samples held for a million cycles");
+    // And the long run's figures still span it, at the envelope's resolution.
+    let pts = long.envelopes.em.points();
+    assert!(
+        pts.len() >= super::stream::ENVELOPE_BUCKETS,
+        "{}",
+        pts.len()
+    );
+    assert!(pts.last().unwrap().0 > 499.0 && pts[0].0 < 1.0);
+    let sum = Summary::from_analysis(&long).unwrap();
+    assert_eq!(sum.duration_s, 999_999.0 * 5e-4);
+    // Every 500th cycle was not run (a gap), the last one included.
+    assert_eq!(sum.cycles, 1_000_000 - 1);
 }

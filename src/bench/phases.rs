@@ -39,6 +39,11 @@ pub struct Timings {
     pub recorder_cpu_s: f64,
     /// CPU time of the recorder's writer thread, s (0 if unknown).
     pub writer_cpu_s: f64,
+    /// CPU time of the recorder's analysis thread, s (0 if unknown).
+    pub analysis_cpu_s: f64,
+    /// Peak resident memory of the bench process (`msr-hil`, not its children) so far,
+    /// MB (getrusage `ru_maxrss`, the kernel's VmHWM; 0 if unknown).
+    pub peak_rss_mb: f64,
 }
 
 impl Default for Phases {
@@ -73,8 +78,9 @@ impl Phases {
         self.start.elapsed()
     }
 
-    /// The phases so far, for `plant_time_s` of simulated time.
-    pub fn timings(&self, plant_time_s: f64, recorder_cpu_s: f64, writer_cpu_s: f64) -> Timings {
+    /// The phases so far, for `plant_time_s` of simulated time, with the CPU time of the
+    /// recorder's receiving, writer and analysis threads (s) and the peak RSS now.
+    pub fn timings(&self, plant_time_s: f64, recorder_cpu_s: [f64; 3]) -> Timings {
         let wall_s = (self.last - self.start).as_secs_f64();
         Timings {
             plant_time_s,
@@ -85,10 +91,22 @@ impl Phases {
                 0.0
             },
             phases: self.phases.clone(),
-            recorder_cpu_s,
-            writer_cpu_s,
+            recorder_cpu_s: recorder_cpu_s[0],
+            writer_cpu_s: recorder_cpu_s[1],
+            analysis_cpu_s: recorder_cpu_s[2],
+            peak_rss_mb: peak_rss_kb() as f64 / 1024.0,
         }
     }
+}
+
+/// Peak resident set size of this process so far, kB (0 if unknown).
+pub fn peak_rss_kb() -> u64 {
+    // SAFETY: getrusage fills the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
+        return 0;
+    }
+    u64::try_from(u.ru_maxrss).unwrap_or(0)
 }
 
 impl Timings {
@@ -100,13 +118,15 @@ impl Timings {
             .map(|p| format!("{} {:.0} ms", p.name, p.seconds * 1e3))
             .collect();
         format!(
-            "wall time {:.3} s for {:.1} s of plant time ({:.1}x real time): {}; recorder CPU {:.0} ms receiving, {:.0} ms writing",
+            "wall time {:.3} s for {:.1} s of plant time ({:.1}x real time): {}; recorder CPU {:.0} ms receiving, {:.0} ms writing, {:.0} ms analysing; peak RSS {:.0} MB",
             self.wall_s,
             self.plant_time_s,
             self.speed_vs_real_time,
             parts.join(", "),
             self.recorder_cpu_s * 1e3,
-            self.writer_cpu_s * 1e3
+            self.writer_cpu_s * 1e3,
+            self.analysis_cpu_s * 1e3,
+            self.peak_rss_mb
         )
     }
 }
@@ -121,7 +141,7 @@ mod tests {
         std::thread::sleep(Duration::from_millis(2));
         p.mark("a");
         p.mark("b");
-        let t = p.timings(10.0, 0.5, 0.25);
+        let t = p.timings(10.0, [0.5, 0.25, 0.125]);
         assert_eq!(t.phases.len(), 2);
         assert_eq!(t.phases[0].name, "a");
         assert!(t.phases[0].seconds >= 0.002);
@@ -129,5 +149,6 @@ mod tests {
         assert!((sum - t.wall_s).abs() < 1e-9, "{sum} vs {}", t.wall_s);
         assert!(t.speed_vs_real_time > 0.0);
         assert!(t.line().contains("a "), "{}", t.line());
+        assert!(t.peak_rss_mb > 0.0, "{t:?}");
     }
 }

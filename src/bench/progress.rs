@@ -29,6 +29,11 @@ impl Progress {
         self.bar.set_message(message(live));
     }
 
+    /// Prints a line above the bar (the bar is drawn again below it).
+    pub fn println(&self, line: &str) {
+        self.bar.println(line);
+    }
+
     /// Leaves the final state on screen.
     pub fn finish(&self, live: &LiveStats) {
         self.update(live);

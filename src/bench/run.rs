@@ -3,10 +3,12 @@
 //! Order matters: the recorder subscribes before any child starts (so nothing is missed),
 //! then the plant, then the controller. The run ends when the plant has published its
 //! end-of-run frame and both children have exited, or early when a child dies, the user
-//! presses Ctrl-C, or the wall-clock limit passes. Every path finalises `run.mcap`, then
-//! the summary, report and figures are computed from the messages the recorder wrote to
-//! it (its in-memory copy, after checking the finished file counts the same messages;
-//! `msr-hil report run.mcap` computes the same files from the file alone).
+//! presses Ctrl-C, the wall-clock limit passes, or writing `run.mcap` fails (a full disk:
+//! said at once, and the children are stopped as on Ctrl-C). Every path finalises
+//! `run.mcap`, then the summary, report and figures are written from the recorder's
+//! analysis of the messages it wrote (computed as they came, in bounded memory; the
+//! finished file must count the same messages; `msr-hil report run.mcap` computes the
+//! same files from the file alone).
 
 use crate::analysis::{self, summary::Summary};
 use crate::bench::launch::{ChildProc, describe, program, wait_any};
@@ -69,13 +71,21 @@ pub struct RunArgs {
 pub struct RunOutcome {
     /// The run folder.
     pub out_dir: PathBuf,
-    /// The summary (also in summary.json).
+    /// The summary (also in summary.json, unless `summary_unsaved`).
     pub summary: Option<Summary>,
+    /// summary.json could not be written (a full disk): [`print_outcome`] prints it.
+    pub summary_unsaved: bool,
     /// What went wrong, if anything (the run still finalised its files).
     pub failures: Vec<String>,
     /// Where the wall-clock time went.
     pub timings: Timings,
 }
+
+/// Writing into the run folder failed (a full disk, a read-only folder) before the run
+/// could start: the run ended badly (exit 1), it is not bad input (exit 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct OutputFailed(pub String);
 
 /// Resolves the scenario of a run from its arguments.
 pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
@@ -242,7 +252,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     )?;
     let scenario_path = out_dir.join("scenario.toml");
     std::fs::write(&scenario_path, sc.to_toml())
-        .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+        .map_err(|e| OutputFailed(format!("cannot write {}: {e}", scenario_path.display())))?;
     let instance = args.instance.clone().unwrap_or_else(default_instance);
     let names = ServiceNames::new(&instance)?;
 
@@ -258,7 +268,17 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     let mcap_path = out_dir.join("run.mcap");
     phases.mark("setup");
     let recorder = Recorder::start(&names, sc.mode, &mcap_path, &sc, meta, Some(compression))
-        .with_context(|| format!("cannot start the recorder on {}", mcap_path.display()))?;
+        .map_err(|e| match e {
+            crate::recorder::RecorderError::File(f) => OutputFailed(format!(
+                "cannot start the recorder on {}: {f}",
+                mcap_path.display()
+            ))
+            .into(),
+            e => anyhow::Error::new(e).context(format!(
+                "cannot start the recorder on {}",
+                mcap_path.display()
+            )),
+        })?;
     recorder.log_event(
         json!({"source": "bench", "kind": "start", "scenario": sc.name, "mode": sc.mode.name(),
         "duration_s": sc.duration_s, "instance": instance, "out": out_dir.display().to_string()}),
@@ -344,6 +364,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         let mut faults = crate::faults::BenchFaults::new(bench_faults, Some(respawn), cpu);
         supervise(
             &sc,
+            &mcap_path,
             &mut children,
             &recorder,
             interrupt,
@@ -378,34 +399,63 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             msr_shared::errors::chain_text(e.as_ref())
         ));
     }
-    let (finishing, captured) = recorder
+    let (finishing, analysis) = recorder
         .stop_receiving()
         .context("the recorder failed to finalise run.mcap")?;
     phases.mark("recorder drain");
-    // The recorder kept what it wrote (Recorder::start always keeps it): the summary and
-    // figures are computed from that copy while its writer thread finishes run.mcap; then
-    // the finished file's statistics must count the same messages per topic (a cheap
-    // read of its summary section).
-    let run = captured.context("the recorder kept no copy of the run")?;
-    let summary = match analysis::write_outputs(&run, &out_dir, &mut |name| phases.mark(name)) {
-        Ok(s) => Some(s),
+    // The recorder analysed what it wrote as it came: the summary and figures are written
+    // from that while its writer thread finishes run.mcap; then the finished file's
+    // statistics must count the same messages per topic (a cheap read of its summary
+    // section).
+    let analysis = analysis.context("the recorder kept no analysis of the run")?;
+    let mut summary_unsaved = false;
+    let summary = match analysis::write_outputs(&analysis, &out_dir, &mut |name| phases.mark(name))
+    {
+        Ok(o) => {
+            summary_unsaved = o.summary_failed;
+            failures.extend(o.failed.iter().map(|e| e.to_string()));
+            Some(o.summary)
+        }
         Err(e) => {
             failures.push(format!("cannot compute the summary: {e}"));
             None
         }
     };
-    let stats = finishing
-        .finish()
-        .context("the recorder failed to finalise run.mcap")?;
-    phases.mark("file finish");
-    let expected = run
-        .stats()
-        .into_iter()
-        .map(|(t, s)| (t, s.messages))
-        .collect();
-    verify_counts(&mcap_path, &expected)
-        .with_context(|| format!("cannot check {}", mcap_path.display()))?;
-    phases.mark("check file");
+    let counted = finishing.counted().clone();
+    let stats = match finishing.finish() {
+        Ok(stats) => {
+            phases.mark("file finish");
+            let expected = analysis
+                .topics()
+                .iter()
+                .map(|(&t, s)| (t, s.messages))
+                .collect();
+            verify_counts(&mcap_path, &expected)
+                .with_context(|| format!("cannot check {}", mcap_path.display()))?;
+            phases.mark("check file");
+            stats
+        }
+        Err(e) => {
+            phases.mark("file finish");
+            // Said during the run if a write failed then; a lockstep run writes at its
+            // end, so this may be the first word of it.
+            if !failures.iter().any(|f| f.starts_with(RECORDING_FAILED)) {
+                failures.push(write_failure_message(&e.to_string(), &mcap_path, false));
+            }
+            if summary.is_some() {
+                failures.push(if summary_unsaved {
+                    "the summary of every message the recorder received (more than run.mcap \
+                     holds) could not be saved either: it is printed above"
+                        .to_string()
+                } else {
+                    "summary.json, report.md and figures/ cover every message the recorder \
+                     received, more than run.mcap holds"
+                        .to_string()
+                });
+            }
+            counted
+        }
+    };
     if stats.dropped() > 0 {
         failures.push(format!(
             "the recorder counted {} missing messages (sequence gaps)",
@@ -422,8 +472,11 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     }
     let timings = phases.timings(
         summary.as_ref().map_or(0.0, |s| s.duration_s),
-        stats.cpu.as_secs_f64(),
-        stats.write_cpu.as_secs_f64(),
+        [
+            stats.cpu.as_secs_f64(),
+            stats.write_cpu.as_secs_f64(),
+            stats.analysis_cpu.as_secs_f64(),
+        ],
     );
     let timings_path = out_dir.join(TIMINGS_FILE);
     let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
@@ -433,9 +486,29 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     Ok(RunOutcome {
         out_dir,
         summary,
+        summary_unsaved,
         failures,
         timings,
     })
+}
+
+/// How a failure to write run.mcap starts, in [`RunOutcome::failures`].
+const RECORDING_FAILED: &str = "recording failed";
+
+/// The failure of writing run.mcap, for a person: the cause (naming the file and the
+/// OS's reason), what the bench did, and what is left.
+fn write_failure_message(cause: &str, mcap: &Path, stopped: bool) -> String {
+    format!(
+        "{RECORDING_FAILED}: {cause}{}; {} is incomplete: `msr-hil recover {} -o FIXED.mcap` \
+         salvages what reached the disk",
+        if stopped {
+            "; the run was stopped (SIGTERM: the controller made a safe stop)"
+        } else {
+            ""
+        },
+        mcap.display(),
+        mcap.display()
+    )
 }
 
 fn wall_limit(sc: &Scenario) -> Duration {
@@ -446,8 +519,10 @@ fn wall_limit(sc: &Scenario) -> Duration {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn supervise(
     sc: &Scenario,
+    mcap: &Path,
     children: &mut [ChildProc],
     recorder: &crate::recorder::RecorderHandle,
     interrupt: &AtomicBool,
@@ -460,9 +535,31 @@ fn supervise(
     let limit = wall_limit(sc);
     let mut reported = vec![false; children.len()];
     let mut stopping_since: Option<Instant> = None;
+    let mut write_failed = false;
     loop {
         if let Some(b) = &bar {
             b.update(&recorder.live());
+        }
+        // A failed write (a full disk) is said at once and ends the run as Ctrl-C does:
+        // SIGTERM, so the controller makes its safe stop and the plant ends.
+        if !write_failed && let Some(e) = recorder.write_error() {
+            write_failed = true;
+            let msg = format!(
+                "{RECORDING_FAILED}: {e}; stopping the run (SIGTERM: the controller makes a \
+                 safe stop)"
+            );
+            match &bar {
+                Some(b) => b.println(&format!("msr-hil: {msg}")),
+                None => eprintln!("msr-hil: {msg}"),
+            }
+            recorder.log_event(json!({"source": "bench", "kind": "write-failed", "error": e}));
+            failures.push(write_failure_message(&e, mcap, true));
+            if stopping_since.is_none() {
+                for c in children.iter_mut() {
+                    c.signal(libc::SIGTERM);
+                }
+                stopping_since = Some(Instant::now());
+            }
         }
         if let Some(i) = faults.poll(children, recorder) {
             reported[i] = false;
@@ -540,11 +637,17 @@ fn supervise(
     }
 }
 
-/// Prints the run's outcome for a person.
+/// Prints the run's outcome for a person (the whole summary, too, when summary.json
+/// could not be written).
 pub fn print_outcome(o: &RunOutcome) {
     println!("run folder: {}", o.out_dir.display());
     if let Some(s) = &o.summary {
         println!("{}", s.brief());
+        if o.summary_unsaved
+            && let Ok(json) = s.to_json_pretty()
+        {
+            println!("summary (summary.json could not be written):\n{json}");
+        }
     }
     println!("{}", o.timings.line());
     for f in &o.failures {

@@ -19,9 +19,8 @@ pub mod cyclictest;
 pub mod pingpong;
 pub mod report;
 
-use crate::analysis::summary::{Latencies, Summary};
+use crate::analysis::summary::Summary;
 use crate::bench::run::{RunArgs, out_folder, run};
-use crate::mcap_io::reader::read_run;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
@@ -101,18 +100,6 @@ pub fn periods_for_rate(rate_hz: f64) -> (f64, f64) {
 /// The `rt` report a process put in its events: a `start` event with an `rt` object, or
 /// an `rt` event of its own (the controller always sends one; the plant daemon when the
 /// report does not fit its start event).
-fn rt_of(events: &[Value], source: &str) -> Value {
-    events
-        .iter()
-        .filter(|e| e.get("source").and_then(Value::as_str) == Some(source))
-        .find_map(|e| match e.get("kind").and_then(Value::as_str) {
-            Some("start") => e.get("rt").filter(|r| r.is_object()).cloned(),
-            Some("rt") => Some(e.clone()),
-            _ => None,
-        })
-        .unwrap_or(Value::Null)
-}
-
 /// Refuses a control rate the bench cannot be asked for.
 fn check_rate(rate_hz: f64) -> anyhow::Result<()> {
     if !(rate_hz.is_finite() && (10.0..=20_000.0).contains(&rate_hz)) {
@@ -151,10 +138,11 @@ pub fn bench_run(
     };
     let outcome = run(&args, interrupt)?;
     let mcap = dir.join("run.mcap");
-    let data = read_run(&mcap).with_context(|| format!("cannot read {}", mcap.display()))?;
+    let data = crate::analysis::analyse_file(&mcap)
+        .with_context(|| format!("cannot read {}", mcap.display()))?;
     let summary = match outcome.summary {
         Some(s) => s,
-        None => Summary::from_run(&data).with_context(|| {
+        None => Summary::from_analysis(&data).with_context(|| {
             format!(
                 "the run in {} gave no summary: {:?}",
                 dir.display(),
@@ -162,7 +150,7 @@ pub fn bench_run(
             )
         })?,
     };
-    let l = Latencies::from_run(&data);
+    let l = data.latencies.clone();
     Ok(BenchLatency {
         run_dir: dir.to_path_buf(),
         rate_hz,
@@ -174,8 +162,8 @@ pub fn bench_run(
         sensor_ipc: l.sensor_transport,
         command_ipc: l.command_transport,
         period_jitter: l.period_jitter,
-        rt_controller: rt_of(&data.events, "controller"),
-        rt_plant: rt_of(&data.events, "plant-daemon"),
+        rt_controller: data.rt_report("controller"),
+        rt_plant: data.rt_report("plant-daemon"),
         failures: outcome.failures,
     })
 }
@@ -309,6 +297,13 @@ mod tests {
             json!({"source": "controller", "kind": "start", "law": "adaptive"}),
             json!({"source": "controller", "kind": "rt", "cpu": 1, "fifo_priority": 80}),
         ];
+        let rt_of = |events: &[serde_json::Value], source: &str| {
+            let run = crate::run_data::RunData {
+                events: events.to_vec(),
+                ..Default::default()
+            };
+            crate::analysis::Analysis::of_run(&run).rt_report(source)
+        };
         assert_eq!(rt_of(&events, "plant-daemon")["fifo_priority"], 70);
         assert_eq!(rt_of(&events, "controller")["fifo_priority"], 80);
         assert!(rt_of(&events[..2], "controller").is_null());

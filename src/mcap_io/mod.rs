@@ -55,14 +55,44 @@ pub enum McapWriteError {
         /// The OS error.
         source: std::io::Error,
     },
-    /// Writing failed (disk full, I/O error, ...).
-    #[error("writing {} failed: {source}", path.display())]
+    /// Writing failed (disk full, I/O error, ...). The message names the OS's reason
+    /// (e.g. `No space left on device (os error 28)`), not only mcap's wrapper of it.
+    #[error("writing {} failed: {}", path.display(), mcap_cause(cause))]
     Write {
         /// The file.
         path: PathBuf,
-        /// The MCAP writer's error.
-        source: mcap::McapError,
+        /// The MCAP writer's error (in the message, not chained again).
+        cause: mcap::McapError,
     },
+}
+
+impl McapWriteError {
+    /// Whether the cause is that the disk (or the quota) is full.
+    pub fn is_disk_full(&self) -> bool {
+        let io = match self {
+            McapWriteError::Create { source, .. } => Some(source),
+            McapWriteError::Write {
+                cause: mcap::McapError::Io(e),
+                ..
+            } => Some(e),
+            McapWriteError::Write { .. } => None,
+        };
+        io.is_some_and(|e| {
+            matches!(
+                e.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            )
+        })
+    }
+}
+
+/// What an mcap error says, down to the OS error under its I/O wrapper ("I/O error from
+/// writing, or reading a compression stream" alone does not say the disk is full).
+pub fn mcap_cause(e: &mcap::McapError) -> String {
+    match e {
+        mcap::McapError::Io(io) => io.to_string(),
+        other => msr_shared::errors::chain_text(other),
+    }
 }
 
 /// Why a run file could not be read.
@@ -134,6 +164,17 @@ pub enum McapReadError {
         path: PathBuf,
         /// Which count differs.
         detail: String,
+    },
+    /// The scenario metadata record comes after the first message: the analysis, which
+    /// reads the file once, needs it first (msr-hil writes it first).
+    #[error(
+        "{}: its `scenario` metadata record comes after the first message; the analysis \
+         reads the file once and needs it before (msr-hil's recorder writes it first)",
+        path.display()
+    )]
+    ScenarioAfterMessages {
+        /// The file.
+        path: PathBuf,
     },
     /// The recorded scenario does not parse.
     #[error("{}: the recorded scenario is invalid: {source}", path.display())]

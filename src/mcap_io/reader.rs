@@ -1,12 +1,13 @@
-//! [`read_run`]: decodes a finished `run.mcap` back into [`RunData`].
+//! [`read_run`]: decodes a finished `run.mcap` back into [`RunData`]; [`stream_run`]: hands
+//! its records to a [`RunSink`] one at a time instead, in memory bounded by one chunk.
 //!
-//! The file is read into memory and walked once, record by record (chunks decompressed and
-//! CRC-checked on the way); messages are decoded straight from the record buffer, without a
-//! copy per message.
+//! The file is read in [`FEED`]-byte pieces and walked once, record by record (chunks
+//! decompressed and CRC-checked on the way); messages are decoded straight from the
+//! record buffer, without a copy per message.
 
 use super::schemas::{CDR, CdrMessage, EVENT_SCHEMA_NAME, JSON, ROS2MSG, RecordedMessage};
 use super::{McapReadError, SCENARIO_METADATA, SCENARIO_TOML_KEY};
-use crate::run_data::{RunData, topics};
+use crate::run_data::{Message, RunData, topics};
 use mcap::records::{Record, op};
 use mcap::sans_io::{
     LinearReadEvent, LinearReader, LinearReaderOptions, SummaryReadEvent, SummaryReader,
@@ -20,7 +21,7 @@ use std::path::{Path, PathBuf};
 /// Largest record the reader accepts (a corrupt length must not allocate without bound).
 pub const RECORD_LIMIT: usize = 256 << 20;
 /// Bytes handed to the MCAP reader at a time.
-const FEED: usize = 1 << 20;
+pub const FEED: usize = 1 << 20;
 /// Size of a message record's header: channel id, sequence, log time, publish time.
 const MESSAGE_HEADER_LEN: usize = 2 + 4 + 8 + 8;
 
@@ -36,16 +37,122 @@ enum Kind {
     Other,
 }
 
+/// What [`stream_run`] hands the records of a run file to, in file order.
+pub trait RunSink {
+    /// A metadata record.
+    fn metadata(
+        &mut self,
+        name: String,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), McapReadError>;
+    /// A message of one of the five topics (messages of other topics are skipped).
+    fn message(&mut self, m: Message<'_>) -> Result<(), McapReadError>;
+}
+
+impl RunSink for RunData {
+    fn metadata(
+        &mut self,
+        name: String,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), McapReadError> {
+        self.metadata.insert(name, entries);
+        Ok(())
+    }
+
+    fn message(&mut self, m: Message<'_>) -> Result<(), McapReadError> {
+        self.push_message(m);
+        Ok(())
+    }
+}
+
 /// Reads and decodes every message of a finished run file.
 ///
 /// A file without footer (the writer was killed) is reported as
 /// [`McapReadError::Truncated`], suggesting `msr-hil recover`.
 pub fn read_run(path: &Path) -> Result<RunData, McapReadError> {
-    let data = std::fs::read(path).map_err(|source| McapReadError::Open {
+    let mut run = RunData::default();
+    stream_run(path, &mut run)?;
+    run.scenario = scenario_from_metadata(&run.metadata, path)?;
+    Ok(run)
+}
+
+/// Reads a finished run file and hands every metadata record and message to `sink`, in
+/// file order, holding no more than a chunk of it in memory. Checks first that the file
+/// is complete (start magic, footer and end magic), as [`read_run`] does.
+pub fn stream_run(path: &Path, sink: &mut dyn RunSink) -> Result<(), McapReadError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let open_err = |source| McapReadError::Open {
         path: path.to_path_buf(),
         source,
-    })?;
-    decode_run(&data, path)
+    };
+    let mut file = std::fs::File::open(path).map_err(open_err)?;
+    check_file_complete(&mut file, path)?;
+    file.seek(SeekFrom::Start(0)).map_err(open_err)?;
+    walk(
+        &mut |buf: &mut [u8]| {
+            let mut got = 0;
+            // Fill the piece (a short read is not the end of the file).
+            while got < buf.len() {
+                match file.read(&mut buf[got..]) {
+                    Ok(0) => break,
+                    Ok(n) => got += n,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                    Err(e) => return Err(open_err(e)),
+                }
+            }
+            Ok(got)
+        },
+        path,
+        sink,
+    )
+}
+
+/// Feeds the MCAP reader from `read` (which fills the buffer it is given, short only at
+/// the end) and hands the records to `sink`.
+fn walk(
+    read: &mut dyn FnMut(&mut [u8]) -> Result<usize, McapReadError>,
+    path: &Path,
+    sink: &mut dyn RunSink,
+) -> Result<(), McapReadError> {
+    let mut dec = RunDecoder::new(path, sink);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(RECORD_LIMIT),
+    );
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|source| dec.corrupt(source))? {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = read(reader.insert(need.max(FEED)))?;
+                reader.notify_read(n);
+            }
+            LinearReadEvent::Record { opcode, data } => dec.record(opcode, data)?,
+        }
+    }
+    Ok(())
+}
+
+/// Checks the start magic and that the file ends with a footer and the end magic, reading
+/// only those.
+fn check_file_complete(file: &mut std::fs::File, path: &Path) -> Result<(), McapReadError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let open_err = |source| McapReadError::Open {
+        path: path.to_path_buf(),
+        source,
+    };
+    let len = file.metadata().map_err(open_err)?.len();
+    // The first magic and the last footer-and-magic are all `check_complete` looks at.
+    const FOOTER_AND_MAGIC: u64 = 1 + 8 + 8 + 8 + 4 + 8;
+    let mut ends = vec![0u8; (len.min(8)) as usize];
+    file.read_exact(&mut ends).map_err(open_err)?;
+    if len >= 8 + FOOTER_AND_MAGIC {
+        let mut tail = vec![0u8; FOOTER_AND_MAGIC as usize];
+        file.seek(SeekFrom::Start(len - FOOTER_AND_MAGIC))
+            .map_err(open_err)?;
+        file.read_exact(&mut tail).map_err(open_err)?;
+        ends.extend_from_slice(&tail);
+    }
+    check_complete(&ends, path)
 }
 
 /// Checks a finished run file against what the recorder wrote, without decoding it: the
@@ -57,7 +164,7 @@ pub fn verify_counts(
     path: &Path,
     expected: &BTreeMap<&'static str, u64>,
 ) -> Result<(), McapReadError> {
-    use std::io::{Read, Seek, SeekFrom};
+    use std::io::{Read, Seek};
     let open_err = |source| McapReadError::Open {
         path: path.to_path_buf(),
         source,
@@ -68,18 +175,7 @@ pub fn verify_counts(
     };
     let mut file = std::fs::File::open(path).map_err(open_err)?;
     let len = file.metadata().map_err(open_err)?.len();
-    // The first magic and the last footer-and-magic are all `check_complete` looks at.
-    const FOOTER_AND_MAGIC: u64 = 1 + 8 + 8 + 8 + 4 + 8;
-    let mut ends = vec![0u8; 8];
-    file.read_exact(&mut ends).map_err(open_err)?;
-    if len >= 8 + FOOTER_AND_MAGIC {
-        let mut tail = vec![0u8; FOOTER_AND_MAGIC as usize];
-        file.seek(SeekFrom::Start(len - FOOTER_AND_MAGIC))
-            .map_err(open_err)?;
-        file.read_exact(&mut tail).map_err(open_err)?;
-        ends.extend_from_slice(&tail);
-    }
-    check_complete(&ends, path)?;
+    check_file_complete(&mut file, path)?;
     // The summary section, read where the footer points, by mcap's own summary reader.
     let mut reader =
         SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(len));
@@ -124,25 +220,20 @@ pub fn verify_counts(
 /// Decodes a whole run file held in memory; `path` names it in errors.
 pub fn decode_run(data: &[u8], path: &Path) -> Result<RunData, McapReadError> {
     check_complete(data, path)?;
-    let mut dec = RunDecoder::new(path);
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_record_length_limit(RECORD_LIMIT),
-    );
+    let mut run = RunData::default();
     let mut pos = 0usize;
-    while let Some(event) = reader.next_event() {
-        match event.map_err(|source| dec.corrupt(source))? {
-            LinearReadEvent::ReadRequest(need) => {
-                let n = need.max(FEED).min(data.len() - pos);
-                reader.insert(n).copy_from_slice(&data[pos..pos + n]);
-                reader.notify_read(n);
-                pos += n;
-            }
-            LinearReadEvent::Record { opcode, data } => dec.record(opcode, data)?,
-        }
-    }
-    dec.finish()
+    walk(
+        &mut |buf: &mut [u8]| {
+            let n = buf.len().min(data.len() - pos);
+            buf[..n].copy_from_slice(&data[pos..pos + n]);
+            pos += n;
+            Ok(n)
+        },
+        path,
+        &mut run,
+    )?;
+    run.scenario = scenario_from_metadata(&run.metadata, path)?;
+    Ok(run)
 }
 
 /// Checks the start magic and that the file ends with a footer and the end magic.
@@ -163,9 +254,11 @@ fn check_complete(data: &[u8], path: &Path) -> Result<(), McapReadError> {
     Ok(())
 }
 
-struct RunDecoder {
+struct RunDecoder<'s> {
     path: PathBuf,
-    run: RunData,
+    sink: &'s mut dyn RunSink,
+    /// Messages decoded per kind (sensor, command, controller, plant), for errors.
+    counts: [usize; 4],
     /// Schema id → (name, encoding).
     schemas: HashMap<u16, (String, String)>,
     channels: HashMap<u16, Kind>,
@@ -187,11 +280,12 @@ fn expected(kind: Kind) -> Option<(&'static str, &'static str, &'static str)> {
     }
 }
 
-impl RunDecoder {
-    fn new(path: &Path) -> Self {
+impl<'s> RunDecoder<'s> {
+    fn new(path: &Path, sink: &'s mut dyn RunSink) -> Self {
         Self {
             path: path.to_path_buf(),
-            run: RunData::default(),
+            sink,
+            counts: [0; 4],
             schemas: HashMap::new(),
             channels: HashMap::new(),
         }
@@ -214,9 +308,7 @@ impl RunDecoder {
                             .insert(header.id, (header.name, header.encoding));
                     }
                     Record::Channel(ch) => self.channel(ch)?,
-                    Record::Metadata(m) => {
-                        self.run.metadata.insert(m.name, m.metadata);
-                    }
+                    Record::Metadata(m) => self.sink.metadata(m.name, m.metadata)?,
                     _ => {}
                 }
                 Ok(())
@@ -273,37 +365,41 @@ impl RunDecoder {
             let seq = u32::from_le_bytes([body[2], body[3], body[4], body[5]]);
             return Err(self.corrupt(mcap::McapError::UnknownChannel(seq, channel_id)));
         };
-        let path = &self.path;
-        fn push<T: RecordedMessage>(
-            v: &mut Vec<T>,
+        fn decode<T: RecordedMessage>(
             payload: &[u8],
             path: &Path,
-        ) -> Result<(), McapReadError> {
+            index: &mut usize,
+        ) -> Result<T, McapReadError> {
             let m = T::decode(payload).map_err(|source| McapReadError::Decode {
                 path: path.to_path_buf(),
                 topic: T::TOPIC,
-                index: v.len(),
+                index: *index,
                 source,
             })?;
-            v.push(m);
-            Ok(())
+            *index += 1;
+            Ok(m)
         }
+        let (path, c) = (&self.path, &mut self.counts);
         match kind {
-            Kind::Sensor => push(&mut self.run.sensor, payload, path),
-            Kind::Command => push(&mut self.run.command, payload, path),
-            Kind::Controller => push(&mut self.run.controller, payload, path),
-            Kind::Plant => push(&mut self.run.plant, payload, path),
-            Kind::Events => {
-                self.run.events.push(parse_event(payload));
-                Ok(())
+            Kind::Sensor => {
+                let m: SensorFrame = decode(payload, path, &mut c[0])?;
+                self.sink.message(Message::Sensor(&m))
             }
+            Kind::Command => {
+                let m: Command = decode(payload, path, &mut c[1])?;
+                self.sink.message(Message::Command(&m))
+            }
+            Kind::Controller => {
+                let m: ControllerTelemetry = decode(payload, path, &mut c[2])?;
+                self.sink.message(Message::Controller(&m))
+            }
+            Kind::Plant => {
+                let m: PlantTruth = decode(payload, path, &mut c[3])?;
+                self.sink.message(Message::Plant(&m))
+            }
+            Kind::Events => self.sink.message(Message::Event(&parse_event(payload))),
             Kind::Other => Ok(()),
         }
-    }
-
-    fn finish(mut self) -> Result<RunData, McapReadError> {
-        self.run.scenario = scenario_from_metadata(&self.run.metadata, &self.path)?;
-        Ok(self.run)
     }
 }
 

@@ -388,7 +388,7 @@ impl Salvage {
             .create(BufWriter::with_capacity(256 << 10, file))
             .map_err(|source| McapWriteError::Write {
                 path: path.to_path_buf(),
-                source,
+                cause: source,
             })?;
         Ok(Self {
             path: path.to_path_buf(),
@@ -402,7 +402,7 @@ impl Salvage {
     fn write_err(&self, source: mcap::McapError) -> RecoverError {
         RecoverError::Write(McapWriteError::Write {
             path: self.path.clone(),
-            source,
+            cause: source,
         })
     }
 
@@ -529,7 +529,7 @@ impl Salvage {
         let io = |e: std::io::Error| {
             RecoverError::Write(McapWriteError::Write {
                 path: path.clone(),
-                source: mcap::McapError::Io(e),
+                cause: mcap::McapError::Io(e),
             })
         };
         let file = self

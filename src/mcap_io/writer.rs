@@ -138,7 +138,7 @@ impl RunWriter {
         })?;
         let err = |source| McapWriteError::Write {
             path: path.to_path_buf(),
-            source,
+            cause: source,
         };
         let options = mcap::WriteOptions::new()
             .compression(match opts.compression {
@@ -209,7 +209,7 @@ impl RunWriter {
     fn err(&self, source: mcap::McapError) -> McapWriteError {
         McapWriteError::Write {
             path: self.path.clone(),
-            source,
+            cause: source,
         }
     }
 
@@ -250,7 +250,7 @@ impl RunWriter {
             .write_to_known_channel(&header, self.buf.bytes())
             .map_err(|e| McapWriteError::Write {
                 path: self.path.clone(),
-                source: e,
+                cause: e,
             })?;
         self.counts[slot] += 1;
         self.tick()
@@ -312,7 +312,7 @@ impl RunWriter {
         let summary = self.mcap.finish().map_err(|e| self.err(e))?;
         let io_err = |path: &Path, e: std::io::Error| McapWriteError::Write {
             path: path.to_path_buf(),
-            source: mcap::McapError::Io(e),
+            cause: mcap::McapError::Io(e),
         };
         let path = self.path.clone();
         let file = self
