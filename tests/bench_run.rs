@@ -354,3 +354,38 @@ fn automatic_run_folders_never_overwrite_an_earlier_run() {
     assert_ne!(folders[0], folders[1]);
     assert_taken_folders_kept(&runs, "paper", "marker", "earlier run", "run.mcap");
 }
+
+/// The bench's peak RSS (timings.json) of a lockstep run of `duration` s of the paper
+/// scenario.
+fn peak_rss_mb(test: &str, duration: &str) -> f64 {
+    // The lockstep plant gives up on a command after the watchdog timeout of wall time
+    // (0.25 s); on a loaded box a long run can meet such a stall, so it is raised here:
+    // these runs must go to their end to say anything about memory.
+    let (out, o) = run_with(
+        test,
+        "lockstep",
+        duration,
+        "[devices]\nwatchdog_timeout_s = 10.0\n",
+    );
+    assert!(o.status.success(), "{duration} s run failed:\n{}", text(&o));
+    let timings: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timings.json")).unwrap()).unwrap();
+    let s = summary(&out);
+    assert_eq!(f(&s, "duration_s"), duration.parse::<f64>().unwrap());
+    let _ = std::fs::remove_dir_all(out.parent().unwrap());
+    f(&timings, "peak_rss_mb")
+}
+
+/// The bench's memory does not grow with the run's length (it used to keep every message
+/// for the end-of-run analysis: ~1.8 MB per second of plant time, 3.4x from 40 s to
+/// 160 s). Both runs are past the recorder's first lockstep hold (32 MB, ~19 s).
+#[test]
+fn peak_memory_does_not_grow_with_the_run_length() {
+    let short = peak_rss_mb("rss-40", "40");
+    let long = peak_rss_mb("rss-160", "160");
+    eprintln!("peak RSS of the bench: {short:.1} MB for 40 s, {long:.1} MB for 160 s");
+    assert!(
+        long < 1.6 * short,
+        "peak RSS {long:.1} MB for 160 s of plant time vs {short:.1} MB for 40 s"
+    );
+}

@@ -1056,13 +1056,21 @@ fn write_one(
         render_time(fig.kind, &root, data).map_err(plot_err)?;
         root.present().map_err(|e| plot_err(e.to_string()))?;
     }
-    encode_png(&path, buf, (w, h)).map_err(|e| plot_err(e.to_string()))
+    encode_png(&path, buf, (w, h)).map_err(|e| {
+        // A figure cut short (a full disk) is not left behind.
+        let _ = std::fs::remove_file(&path);
+        match e {
+            png::EncodingError::IoError(source) => AnalysisError::Io { path, source },
+            e => plot_err(e.to_string()),
+        }
+    })
 }
 
 /// Writes an 8-bit RGB buffer as a PNG file, favouring speed over size.
 fn encode_png(path: &Path, rgb: &[u8], (w, h): (u32, u32)) -> Result<(), png::EncodingError> {
-    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    let mut enc = png::Encoder::new(file, w, h);
+    use std::io::Write;
+    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut enc = png::Encoder::new(&mut file, w, h);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
     // Measured on the paper figures: Fast + Paeth writes all nine in ~18 ms of CPU at
@@ -1072,7 +1080,11 @@ fn encode_png(path: &Path, rgb: &[u8], (w, h): (u32, u32)) -> Result<(), png::En
     enc.set_adaptive_filter(png::AdaptiveFilterType::NonAdaptive);
     let mut writer = enc.write_header()?;
     writer.write_image_data(rgb)?;
-    writer.finish()
+    writer.finish()?;
+    // The buffer's last bytes: a failure here (a full disk) must not pass unseen, as it
+    // would when the buffer is dropped.
+    file.flush()?;
+    Ok(())
 }
 
 /// Renders one figure into an RGB buffer (tests inspect the pixels).

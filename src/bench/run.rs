@@ -440,7 +440,12 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             // Said during the run if a write failed then; a lockstep run writes at its
             // end, so this may be the first word of it.
             if !failures.iter().any(|f| f.starts_with(RECORDING_FAILED)) {
-                failures.push(write_failure_message(&e.to_string(), &mcap_path, false));
+                let cause = match &e {
+                    crate::recorder::RecorderError::File(f) => f.to_string(),
+                    e => e.to_string(),
+                };
+                // First: the files that could not be written after it are its consequence.
+                failures.insert(0, write_failure_message(&cause, &mcap_path, false));
             }
             if summary.is_some() {
                 failures.push(if summary_unsaved {
@@ -481,6 +486,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     let timings_path = out_dir.join(TIMINGS_FILE);
     let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
     if let Err(e) = std::fs::write(&timings_path, text) {
+        let _ = std::fs::remove_file(&timings_path);
         failures.push(format!("cannot write {}: {e}", timings_path.display()));
     }
     Ok(RunOutcome {
@@ -653,14 +659,14 @@ pub fn print_outcome(o: &RunOutcome) {
     for f in &o.failures {
         eprintln!("msr-hil: {f}");
     }
-    let p = |f: &str| o.out_dir.join(f);
-    println!(
-        "files: {} {} {} {}",
-        p("run.mcap").display(),
-        p("summary.json").display(),
-        p("report.md").display(),
-        Path::new(&p("figures")).display()
-    );
+    // The files that are there (a full disk may have left some out).
+    let files: Vec<String> = ["run.mcap", "summary.json", "report.md", "figures"]
+        .iter()
+        .map(|f| o.out_dir.join(f))
+        .filter(|p| p.is_file() || std::fs::read_dir(p).is_ok_and(|mut d| d.next().is_some()))
+        .map(|p| p.display().to_string())
+        .collect();
+    println!("files: {}", files.join(" "));
 }
 
 #[cfg(test)]

@@ -1,0 +1,183 @@
+//! A full disk under `--out`: the failure is said at once with its cause and the file, the
+//! run is stopped (SIGTERM, the controller's safe stop), `msr-hil run` exits 1, and what
+//! can still be written is (else printed), with no file left cut short. On a 2 MB tmpfs;
+//! skipped, saying so, where one cannot be mounted (not root, or no tmpfs).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// A small tmpfs mounted for one test, unmounted when dropped.
+struct Tmpfs {
+    dir: PathBuf,
+}
+
+impl Tmpfs {
+    /// Mounts a tmpfs of `size` (e.g. "2m"), or says why not and gives `None`.
+    fn mount(test: &str, size: &str) -> Option<Tmpfs> {
+        let dir = common::temp_dir(test).join("fs");
+        std::fs::create_dir_all(&dir).expect("mount point");
+        let out = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir)
+            .output();
+        match out {
+            Ok(o) if o.status.success() => Some(Tmpfs { dir }),
+            Ok(o) => {
+                eprintln!(
+                    "SKIPPED {test}: cannot mount a {size} tmpfs on {} ({}); run the tests as \
+                     root to check a full disk",
+                    dir.display(),
+                    String::from_utf8_lossy(&o.stderr).trim()
+                );
+                None
+            }
+            Err(e) => {
+                eprintln!("SKIPPED {test}: cannot run mount ({e})");
+                None
+            }
+        }
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.dir).status();
+        if let Some(p) = self.dir.parent() {
+            let _ = std::fs::remove_dir_all(p);
+        }
+    }
+}
+
+/// The summary the run gave: summary.json if it could be written, else the JSON the bench
+/// printed after "summary (summary.json could not be written):".
+fn summary_of(dir: &Path, stdout: &str) -> serde_json::Value {
+    if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
+        return serde_json::from_str(&text).expect("summary.json is JSON");
+    }
+    let (_, json) = stdout
+        .split_once("summary (summary.json could not be written):\n")
+        .unwrap_or_else(|| panic!("no summary.json and no summary printed:\n{stdout}"));
+    // The JSON object ends at the first line that is exactly "}".
+    let end = json.find("\n}").expect("end of the printed summary") + 2;
+    serde_json::from_str(&json[..end]).expect("the printed summary is JSON")
+}
+
+/// No file of the run folder is left empty (cut short by the full disk), run.mcap aside.
+fn assert_nothing_cut_short(dir: &Path) {
+    for dir in [dir.to_path_buf(), dir.join("figures")] {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let meta = e.metadata().unwrap();
+            if meta.is_file() && e.file_name() != "run.mcap" {
+                assert!(meta.len() > 0, "{} was left empty", e.path().display());
+            }
+        }
+    }
+}
+
+#[test]
+fn a_full_disk_is_said_at_once_and_the_run_stopped() {
+    let Some(fs) = Tmpfs::mount("diskfull-rt", "2m") else {
+        return;
+    };
+    let out = fs.dir.join("run");
+    // Realtime writes as it goes (~0.9 MB of zstd per second): the 2 MB fill in ~2 s.
+    let o = common::bench_command(
+        &common::bin("msr-hil"),
+        &out,
+        &["--mode", "realtime", "--duration", "10"],
+    )
+    .output()
+    .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert_eq!(o.status.code(), Some(1), "{stdout}\n{stderr}");
+    // The first thing said is the failure, with the OS's reason and the file.
+    let first = stderr.lines().next().unwrap_or_default();
+    assert!(
+        first.contains("recording failed")
+            && first.contains("No space left on device")
+            && first.contains(&out.join("run.mcap").display().to_string()),
+        "{stderr}"
+    );
+    assert!(stderr.contains("msr-hil recover"), "{stderr}");
+    // The run was stopped, not run to its end: the controller's safe stop on SIGTERM.
+    let s = summary_of(&out, &stdout);
+    let duration = s["duration_s"].as_f64().unwrap();
+    assert!(
+        duration < 9.0,
+        "the run went on for {duration} s of plant time"
+    );
+    assert_eq!(s["final_status"], "interrupted", "{s}");
+    assert_eq!(s["safe_stop"], "interrupted", "{s}");
+    assert!(s["recorded_messages"].as_u64().unwrap() > 1000, "{s}");
+    assert_nothing_cut_short(&out);
+    // What reached the disk is salvaged by `msr-hil recover`.
+    let fixed = common::temp_dir("diskfull-rt-fixed").join("fixed.mcap");
+    let r = common::run(
+        "msr-hil",
+        &[
+            "recover",
+            &out.join("run.mcap").display().to_string(),
+            "-o",
+            &fixed.display().to_string(),
+        ],
+    );
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let recovered = msr_hil::mcap_io::read_run(&fixed).unwrap();
+    assert!(recovered.plant.len() > 100, "{}", recovered.plant.len());
+    let _ = std::fs::remove_dir_all(fixed.parent().unwrap());
+}
+
+#[test]
+fn a_full_disk_at_the_end_of_a_lockstep_run_and_at_the_start() {
+    let Some(fs) = Tmpfs::mount("diskfull-ls", "2m") else {
+        return;
+    };
+    // Lockstep writes after the loop (18 MB uncompressed for 10 s): the run is whole, the
+    // file is not.
+    let out = fs.dir.join("run");
+    let o = common::bench_command(
+        &common::bin("msr-hil"),
+        &out,
+        &["--mode", "lockstep", "--duration", "10"],
+    )
+    .output()
+    .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert_eq!(o.status.code(), Some(1), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("No space left on device")
+            && stderr.contains(&out.join("run.mcap").display().to_string()),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("I/O error from writing, or reading a compression stream"),
+        "{stderr}"
+    );
+    let s = summary_of(&out, &stdout);
+    assert_eq!(s["duration_s"].as_f64().unwrap(), 10.0, "{s}");
+    assert_eq!(s["final_status"], "finished", "{s}");
+    assert_nothing_cut_short(&out);
+
+    // Full before the run starts: said, exit 1 (not 2, bad input), no child started.
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::write(fs.dir.join("filler"), vec![0u8; 4 << 20]).unwrap_err();
+    let out = fs.dir.join("run2");
+    let o = common::bench_command(&common::bin("msr-hil"), &out, &["--mode", "lockstep"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("No space left on device"), "{stderr}");
+    assert!(!out.join("plant-daemon.log").exists());
+}
