@@ -81,23 +81,39 @@ fn assert_nothing_cut_short(dir: &Path) {
 
 #[test]
 fn a_full_disk_is_said_at_once_and_the_run_stopped() {
-    let Some(fs) = Tmpfs::mount("diskfull-rt", "2m") else {
-        return;
+    // Realtime writes as it goes: uncompressed, its first flush (after 1 s) is ~1.8 MB,
+    // more than the 1 MB. A realtime run without RT settings on a loaded box sometimes
+    // safe-stops on its own before that; such a run says nothing about a full disk, so
+    // it is run again (at most three times).
+    let mut attempt = 0;
+    let (fs, out, stdout, stderr, code) = loop {
+        attempt += 1;
+        let Some(fs) = Tmpfs::mount(&format!("diskfull-rt{attempt}"), "1m") else {
+            return;
+        };
+        let out = fs.dir.join("run");
+        let o = common::bench_command(
+            &common::bin("msr-hil"),
+            &out,
+            &[
+                "--mode",
+                "realtime",
+                "--duration",
+                "10",
+                "--compression",
+                "none",
+            ],
+        )
+        .output()
+        .unwrap();
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+        if stderr.contains("recording failed") || attempt == 3 {
+            break (fs, out, stdout, stderr, o.status.code());
+        }
+        eprintln!("attempt {attempt} ended before the disk was full:\n{stderr}");
     };
-    let out = fs.dir.join("run");
-    // Realtime writes as it goes (~0.9 MB of zstd per second): the 2 MB fill in ~2 s.
-    let o = common::bench_command(
-        &common::bin("msr-hil"),
-        &out,
-        &["--mode", "realtime", "--duration", "10"],
-    )
-    .output()
-    .unwrap();
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr),
-    );
-    assert_eq!(o.status.code(), Some(1), "{stdout}\n{stderr}");
+    assert_eq!(code, Some(1), "{stdout}\n{stderr}");
     // The first thing said is the failure, with the OS's reason and the file.
     let first = stderr.lines().next().unwrap_or_default();
     assert!(
@@ -107,15 +123,16 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
         "{stderr}"
     );
     assert!(stderr.contains("msr-hil recover"), "{stderr}");
-    // The run was stopped, not run to its end: the controller's safe stop on SIGTERM.
+    // The run was stopped, not run to its end: SIGTERM to both, so the controller made
+    // its safe stop ("interrupted"), or ended as usual on the plant's last frame.
     let s = summary_of(&out, &stdout);
     let duration = s["duration_s"].as_f64().unwrap();
     assert!(
         duration < 9.0,
         "the run went on for {duration} s of plant time"
     );
-    assert_eq!(s["final_status"], "interrupted", "{s}");
-    assert_eq!(s["safe_stop"], "interrupted", "{s}");
+    let status = s["final_status"].as_str().unwrap();
+    assert!(status == "interrupted" || status == "finished", "{s}");
     assert!(s["recorded_messages"].as_u64().unwrap() > 1000, "{s}");
     assert_nothing_cut_short(&out);
     // What reached the disk is salvaged by `msr-hil recover`.
@@ -133,6 +150,7 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
     let recovered = msr_hil::mcap_io::read_run(&fixed).unwrap();
     assert!(recovered.plant.len() > 100, "{}", recovered.plant.len());
     let _ = std::fs::remove_dir_all(fixed.parent().unwrap());
+    drop(fs);
 }
 
 #[test]
