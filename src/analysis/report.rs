@@ -204,6 +204,12 @@ pub fn report_markdown(s: &Summary) -> String {
     );
 
     let _ = writeln!(o, "\n## Steady-state errors versus the paper\n");
+    if let Some(note) = &s.steady_state_note {
+        let _ = writeln!(
+            o,
+            "**Not valid: {note}.** The figures below are of that window all the same.\n"
+        );
+    }
     let _ = writeln!(
         o,
         "This run: peak and RMS over the last 2 s of plant time (from {:.3} s), true \
@@ -272,6 +278,12 @@ impl Summary {
             self.em_peak_m,
             Some(PAPER_EM_M),
         ]);
+        if let Some(note) = &self.steady_state_note {
+            let _ = writeln!(
+                o,
+                "warning: the steady-state figures below are NOT VALID: {note}"
+            );
+        }
         let _ = writeln!(
             o,
             "steady state (peak, last 2 s): |er1| {} vs paper {}, |er2| {} vs paper {}, |em| {} vs paper {}",

@@ -38,6 +38,10 @@ pub const REQUIRED_KEYS: [&str; 20] = [
     "latency_ns",
 ];
 
+fn valid_by_default() -> bool {
+    true
+}
+
 /// serde_json writes a non-finite `f64` as `null`; these read such a `null` back as NaN,
 /// so a summary of a run whose law blew up (NaN estimates) still round-trips.
 mod lenient {
@@ -162,6 +166,15 @@ pub struct Summary {
     /// for a shorter run), s.
     #[serde(deserialize_with = "lenient::f64")]
     pub steady_window_start_s: f64,
+    /// The steady-state figures describe the controller's steady state: the controller ran
+    /// to the end of the run (it finished, no safe stop, no interrupt). False when it
+    /// stopped early: the last 2 s are then of the unforced arm, and the figures below are
+    /// not the law's ([`Self::steady_state_note`] says why).
+    #[serde(default = "valid_by_default")]
+    pub steady_state_valid: bool,
+    /// Why the steady-state window is not valid, when it is not.
+    #[serde(default)]
+    pub steady_state_note: Option<String>,
     /// Peak |em| over the last 2 s (true em = xmd − xm), m.
     pub em_peak_m: Option<f64>,
     /// Peak |er1| over the last 2 s (xrd1 from telemetry − true xr1), m.
@@ -392,6 +405,19 @@ impl Summary {
                 .or_else(|| a.events.safe_stop.clone()),
         };
 
+        // The controller drove the whole window only if it finished: after a safe stop or
+        // an interrupt the plant ran on with the arm unforced (issue: |em| 41 mm reported
+        // as the steady state of a run that had stopped 2 s before its end).
+        let steady_state_note = match (&safe_stop, final_status.as_str()) {
+            (Some(reason), _) => Some(format!(
+                "the controller made a safe stop ({reason}) before the end: the window is of the unforced arm"
+            )),
+            (None, "finished") => None,
+            (None, other) => Some(format!(
+                "the controller did not finish (final status {other}): the window is not its steady state"
+            )),
+        };
+
         let topics = a
             .topics
             .iter()
@@ -424,6 +450,8 @@ impl Summary {
             first_contact_s: p.first_contact_s,
             contact_fraction_last_2s,
             steady_window_start_s: window_start,
+            steady_state_valid: steady_state_note.is_none(),
+            steady_state_note,
             em_peak_m: peak_abs_of(em()),
             er1_peak_m: peak_abs_of(er().map(|s| s.er1)),
             er2_peak_m: peak_abs_of(er().map(|s| s.er2)),

@@ -65,6 +65,26 @@ fn summary_values_match_the_synthetic_run() {
     assert_eq!(s.deadline_misses, (N - 1) / 4000);
     assert_eq!(s.final_status, "amplifier-fault");
     assert_eq!(s.safe_stop.as_deref(), Some("amplifier-fault"));
+    // A run that safe-stopped has no steady state of its law.
+    assert!(!s.steady_state_valid);
+    assert!(
+        s.steady_state_note
+            .as_deref()
+            .is_some_and(|n| n.contains("amplifier-fault")),
+        "{:?}",
+        s.steady_state_note
+    );
+    assert!(
+        s.brief()
+            .contains("steady-state figures below are NOT VALID")
+    );
+    let finished = Summary::from_run(&synthetic_run(ControllerStatus::Finished)).unwrap();
+    assert!(
+        finished.steady_state_valid,
+        "{:?}",
+        finished.steady_state_note
+    );
+    assert!(!finished.brief().contains("NOT VALID"));
     assert_eq!(s.amp_fault.as_deref(), Some("trip"));
     assert_eq!(s.amp_fault_s, Some(t(td::K_FAULT)));
     assert_eq!(s.dropped_messages, 5 + 2);
