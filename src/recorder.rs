@@ -21,7 +21,7 @@
 //!   [`RecorderOptions::lockstep_hold_bytes`] ([`LOCKSTEP_HOLD_BYTES`]) have queued; until
 //!   then the file holds only its header; past the first hold, every eighth of it
 //!   ([`LOCKSTEP_BATCH_DIVISOR`]). If they fall [`LOCKSTEP_BACKLOG`] batches behind, they
-//!   are raised to nice 0 for the rest of the run (this needs CAP_SYS_NICE, as realtime's
+//!   are raised to nice 0 until they catch up (this needs CAP_SYS_NICE, as realtime's
 //!   SCHED_FIFO does), so what waits for them stays bounded. Lockstep runs are
 //!   deterministic: a run whose bench was killed can be run again.
 //!
@@ -107,8 +107,9 @@ pub const LOCKSTEP_HOLD_BYTES: usize = 32 << 20;
 /// Lockstep: after the first hold, batches are `lockstep_hold_bytes / this`.
 pub const LOCKSTEP_BATCH_DIVISOR: usize = 8;
 /// Lockstep: batches handed on and not yet worked through by both the writer and the
-/// analysis at which they are raised to nice 0 ([`hurry_workers`]).
-pub const LOCKSTEP_BACKLOG: usize = 4;
+/// analysis at which they are raised to nice 0 ([`set_workers_nice`]) until they have
+/// caught up (64 MB behind: a safety valve; measured, 600 s runs stayed within ~6).
+pub const LOCKSTEP_BACKLOG: usize = 16;
 
 /// Tuning of the recorder.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -630,13 +631,13 @@ fn this_tid() -> i32 {
 
 /// Lockstep: the writer and the analysis run at nice 19 beside the loop; when they fall
 /// behind ([`LOCKSTEP_BACKLOG`] batches handed on and not worked through), they are raised
-/// to nice 0 for the rest of the run, so what waits for them stays bounded instead of
-/// growing with the run.
-fn hurry_workers(shared: &Shared) {
+/// to nice 0 until they have caught up, so what waits for them stays bounded instead of
+/// growing with the run (raising needs CAP_SYS_NICE; lowering again does not).
+fn set_workers_nice(shared: &Shared, nice: i32) {
     for t in &shared.worker_tids {
         let tid = t.load(Relaxed);
         if tid != 0 {
-            set_nice(tid, 0);
+            set_nice(tid, nice);
         }
     }
 }
@@ -824,18 +825,21 @@ struct Outlets {
     analysis: Option<mpsc::Sender<Arc<Batch>>>,
     /// Lockstep: the batches handed on that the workers still hold.
     in_flight: VecDeque<std::sync::Weak<Batch>>,
-    /// The workers have been raised to nice 0 ([`hurry_workers`]).
+    /// The workers are raised to nice 0 ([`set_workers_nice`]).
     hurried: bool,
 }
 
 impl Outlets {
     /// Lockstep: hands on a full hold, raising the workers' priority first if they are
-    /// [`LOCKSTEP_BACKLOG`] batches behind.
+    /// [`LOCKSTEP_BACKLOG`] batches behind, and lowering it again once they are not.
     fn send_hold(&mut self, shared: &Shared, b: Arc<Batch>) {
         self.in_flight.retain(|w| w.strong_count() > 0);
         if !self.hurried && self.in_flight.len() >= LOCKSTEP_BACKLOG {
             self.hurried = true;
-            hurry_workers(shared);
+            set_workers_nice(shared, 0);
+        } else if self.hurried && self.in_flight.len() <= 1 {
+            self.hurried = false;
+            set_workers_nice(shared, 19);
         }
         self.in_flight.push_back(Arc::downgrade(&b));
         self.send(b);
