@@ -16,6 +16,7 @@ struct Tmpfs {
 impl Tmpfs {
     /// Mounts a tmpfs of `size` (e.g. "2m"), or says why not and gives `None`.
     fn mount(test: &str, size: &str) -> Option<Tmpfs> {
+        // The guard is dropped at once: the tmpfs's own Drop removes the folder.
         let dir = common::temp_dir(test).join("fs");
         std::fs::create_dir_all(&dir).expect("mount point");
         let out = Command::new("mount")
@@ -136,7 +137,8 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
     assert!(s["recorded_messages"].as_u64().unwrap() > 1000, "{s}");
     assert_nothing_cut_short(&out);
     // What reached the disk is salvaged by `msr-hil recover`.
-    let fixed = common::temp_dir("diskfull-rt-fixed").join("fixed.mcap");
+    let fixed_dir = common::temp_dir("diskfull-rt-fixed");
+    let fixed = fixed_dir.join("fixed.mcap");
     let r = common::run(
         "msr-hil",
         &[
@@ -149,7 +151,6 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let recovered = msr_hil::mcap_io::read_run(&fixed).unwrap();
     assert!(recovered.plant.len() > 100, "{}", recovered.plant.len());
-    let _ = std::fs::remove_dir_all(fixed.parent().unwrap());
     drop(fs);
 }
 
