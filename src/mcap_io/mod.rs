@@ -66,26 +66,6 @@ pub enum McapWriteError {
     },
 }
 
-impl McapWriteError {
-    /// Whether the cause is that the disk (or the quota) is full.
-    pub fn is_disk_full(&self) -> bool {
-        let io = match self {
-            McapWriteError::Create { source, .. } => Some(source),
-            McapWriteError::Write {
-                cause: mcap::McapError::Io(e),
-                ..
-            } => Some(e),
-            McapWriteError::Write { .. } => None,
-        };
-        io.is_some_and(|e| {
-            matches!(
-                e.kind(),
-                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
-            )
-        })
-    }
-}
-
 /// What an mcap error says, down to the OS error under its I/O wrapper ("I/O error from
 /// writing, or reading a compression stream" alone does not say the disk is full).
 pub fn mcap_cause(e: &mcap::McapError) -> String {
