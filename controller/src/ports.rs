@@ -1,6 +1,7 @@
-//! The controller's iceoryx2 ports, created once at start-up. The sensor subscriber is
-//! created before the command publisher, so a plant waiting in lockstep for a command
-//! publisher knows our subscriber already exists.
+//! The controller's iceoryx2 ports, created once at start-up. The sensor subscriber (and
+//! in lockstep the frame wake-up listener and the command notifier, see
+//! [`msr_shared::wake`]) are created before the command publisher, so a plant waiting in
+//! lockstep for a command publisher knows they already exist.
 
 use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
@@ -13,6 +14,7 @@ use msr_shared::services::{
     BenchServices, HOT_BUFFER, Ipc, ServiceError, ServiceNames, WINDOW_BUFFER, create_node,
     publisher, subscriber,
 };
+use msr_shared::wake::{Wake, WakeListener};
 use msr_shared::wire::{
     Command, ControllerTelemetry, EventRecord, SensorFrame, SensorWindow, read,
 };
@@ -28,6 +30,10 @@ pub struct Ports {
     sensor: Option<Subscriber<Ipc, SensorFrame, ()>>,
     /// Realtime: the plant's register windows.
     window: Option<Subscriber<Ipc, SensorWindow, ()>>,
+    /// Lockstep: the plant's wake-up after each frame.
+    frame_ready: Option<WakeListener>,
+    /// Lockstep: wakes the plant after each command.
+    command_ready: Option<Wake>,
     command: Publisher<Ipc, Command, ()>,
     telemetry: Publisher<Ipc, ControllerTelemetry, ()>,
     events: Publisher<Ipc, EventRecord, ()>,
@@ -51,10 +57,12 @@ impl Ports {
         let services = BenchServices::open(&node, names, mode)?;
         // Realtime reads registers from the plant's windows; the frames on the sensor
         // service are then the plant's record of those reads, for the recorder only.
-        let (sensor, window) = match mode {
+        let (sensor, window, frame_ready, command_ready) = match mode {
             TimeMode::Lockstep => (
                 Some(subscriber(&services.sensor, HOT_BUFFER, &names.sensor())?),
                 None,
+                Some(WakeListener::open(&node, &names.sensor_ready())?),
+                Some(Wake::open(&node, &names.command_ready())?),
             ),
             TimeMode::Realtime => (
                 None,
@@ -63,6 +71,8 @@ impl Ports {
                     WINDOW_BUFFER,
                     &names.sensor_window(),
                 )?),
+                None,
+                None,
             ),
         };
         let telemetry = publisher(
@@ -77,6 +87,8 @@ impl Ports {
             services,
             sensor,
             window,
+            frame_ready,
+            command_ready,
             command,
             telemetry,
             events,
@@ -110,12 +122,34 @@ impl Ports {
         }
     }
 
-    /// Sends a command. Returns false if iceoryx2 refused.
+    /// Sends a command (in lockstep, then wakes the plant if it is blocked waiting for
+    /// it). Returns false if iceoryx2 refused the send.
     #[inline]
     pub fn send_command(&self, c: &Command) -> bool {
-        match self.command.loan_uninit() {
+        let sent = match self.command.loan_uninit() {
             Ok(s) => s.write_payload(*c).send().is_ok(),
             Err(_) => false,
+        };
+        if let Some(w) = &self.command_ready {
+            w.notify();
+        }
+        sent
+    }
+
+    /// Lockstep: one pause of the wait for the next frame, `waited_ns` into a wait of at
+    /// most `timeout_ns` (see [`msr_shared::wake::WakeListener::pause`]): spin, then block
+    /// until the plant's wake-up. Never allocates.
+    #[inline]
+    pub fn pause_for_frame(&self, waited_ns: u64, timeout_ns: u64) {
+        msr_shared::wake::pause(self.frame_ready.as_ref(), waited_ns, timeout_ns);
+    }
+
+    /// Lockstep: the frame waited for came, sent `answer_ns` after the wait began (see
+    /// [`msr_shared::wake::WakeListener::answered`]).
+    #[inline]
+    pub fn frame_answered(&self, answer_ns: u64) {
+        if let Some(l) = &self.frame_ready {
+            l.answered(answer_ns);
         }
     }
 

@@ -294,28 +294,23 @@ fn lockstep_loop(
             return s;
         }
         // Wait for the next frame: spin briefly (the plant answers in microseconds), then
-        // yield, then sleep, so a slow peer does not burn a core.
+        // block until the plant's wake-up (see msr_shared::wake), so that a slow peer does
+        // not burn a core and a preempted one gets it back at once.
         let last = frame.header.seq;
         let start = monotonic_ns();
-        let mut spins = 0u32;
         loop {
             if ports.newest_frame(frame) > 0 && frame.header.seq != last {
+                ports.frame_answered(frame.header.stamp_ns.saturating_sub(start));
                 break;
             }
             if stop.load(Ordering::Relaxed) {
                 return ControllerStatus::Interrupted;
             }
-            spins = spins.saturating_add(1);
-            if spins < 256 {
-                core::hint::spin_loop();
-            } else if spins < 4096 {
-                std::thread::yield_now();
-            } else {
-                std::thread::sleep(Duration::from_micros(50));
-            }
-            if spins.is_multiple_of(64) && monotonic_ns() - start > timeout_ns {
+            let waited = monotonic_ns() - start;
+            if waited > timeout_ns {
                 return refine_stale(ports, ControllerStatus::StaleSensor);
             }
+            ports.pause_for_frame(waited, timeout_ns);
         }
     }
 }

@@ -10,7 +10,10 @@
 //! which is measured and bounded (iceoryx2 0.10 allocates a small shared-state block per
 //! loan). Every other cycle runs the loop's own cycle function (`runner::cycle`: mailbox,
 //! engine, stamps, histograms and both sends), which must allocate no more than its two
-//! sends do.
+//! sends do, preceded by the lockstep wait's block on the plant's wake-up (which the test
+//! has sent). The command send includes the lockstep wake-up of the plant: the test, as
+//! the plant, takes each one, so every notify writes to the plant's socket as it does
+//! when the plant is blocked.
 
 use controller::cycle::{CycleEngine, Verdict};
 use controller::ports::Ports;
@@ -19,6 +22,7 @@ use msr_shared::alloc_count::counted;
 use msr_shared::config::TimeMode;
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
 use msr_shared::services::{BenchServices, ServiceNames, create_node, publisher, subscriber};
+use msr_shared::wake::{SPIN_NS, Wake, WakeListener};
 use msr_shared::wire::{Command, ControllerTelemetry, SensorFrame};
 use plant_daemon::model::PlantModel;
 
@@ -36,6 +40,8 @@ fn cycle_does_not_allocate_after_warm_up() {
     let services = BenchServices::open(&node, &names, mode).expect("services");
     let sensor_pub = publisher(&services.sensor, mode, "sensor").expect("publisher");
     let command_sub = subscriber(&services.command, 64, "command").expect("subscriber");
+    let command_ready = WakeListener::open(&node, &names.command_ready()).expect("listener");
+    let frame_ready = Wake::open(&node, &names.sensor_ready()).expect("notifier");
     let ports = Ports::open(&names, mode).expect("controller ports");
 
     let model = PlantModel::from_config(&sc.plant);
@@ -80,6 +86,7 @@ fn cycle_does_not_allocate_after_warm_up() {
             read_flags: 0,
         };
         sensor_pub.send_copy(frame).expect("send frame");
+        assert!(frame_ready.notify(), "cycle {k}: notify");
 
         // Live tuning: the test plays the tuning thread too and posts a change (outside
         // the counted region) that the cycle path below applies (inside it).
@@ -90,6 +97,10 @@ fn cycle_does_not_allocate_after_warm_up() {
         // function, sends included (iceoryx2's loans, bounded).
         let real = k % 2 == 1 && k != tune_at;
         let ((got, applied, verdict), a) = counted(|| {
+            if real {
+                // The wait's block: the wake-up is already there, so it returns at once.
+                ports.pause_for_frame(SPIN_NS, SPIN_NS + 1_000_000_000);
+            }
             let got = ports.newest_frame(&mut frame_in);
             if real {
                 let read = msr_shared::clock::monotonic_ns();
@@ -140,6 +151,11 @@ fn cycle_does_not_allocate_after_warm_up() {
         while let Ok(Some(s)) = command_sub.receive() {
             torque = s.payload().torque;
         }
+        // As the blocked plant does: take the wake-up, so the next one is written again.
+        assert!(
+            command_ready.take() > 0,
+            "cycle {k}: the command woke nobody"
+        );
         for _ in 0..n_sub {
             state = model.rk4_step(&state, torque, h);
         }

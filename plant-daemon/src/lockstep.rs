@@ -9,7 +9,8 @@
 //!    frame `k` (board flag LOCKSTEP; END_OF_RUN when `k == cycles`) and truth sample `k`
 //!    of that instant;
 //! 2. wait for the command with `sensor_seq == k` (stale ones are ignored): a short spin,
-//!    then `yield_now`, then 50 µs sleeps;
+//!    then blocked until the controller's wake-up (`msr_shared::wake`; the frame's publish
+//!    wakes the controller the same way);
 //! 3. the command acts at `t_k + d_r + d_c` (plus `devices.amp_delay_s`): integrate to
 //!    `t_{k+1}`, the substep where it acts split at that instant.
 //!
@@ -32,13 +33,6 @@ use crate::devices::RegisterHook;
 use msr_shared::clock::{monotonic_ns, secs_to_ns};
 use msr_shared::wire::{board, cmd};
 use std::time::Duration;
-
-/// Busy polls before the wait starts yielding.
-const SPIN_POLLS: u32 = 200;
-/// How long the wait yields before it sleeps between polls, ns.
-const YIELD_NS: u64 = 2_000_000;
-/// Sleep between polls once yielding is over.
-const POLL_SLEEP: Duration = Duration::from_micros(50);
 
 /// What waiting for the command of frame `k` gave.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -112,12 +106,13 @@ fn wait_command<H: RegisterHook>(
     act_ns: u64,
 ) -> Wait {
     let t0 = monotonic_ns();
-    let mut polls = 0u32;
     loop {
         loop {
             match s.ports.next_command() {
                 Ok(Some(c)) if c.sensor_seq == k || c.flags & cmd::FINAL != 0 => {
                     let now = monotonic_ns();
+                    s.ports
+                        .command_answered(c.header.stamp_ns.saturating_sub(t0));
                     // The applied stamp is on the wall clock: plant time 0 maps to now.
                     let origin = now.saturating_sub(s.plant.time_ns());
                     s.plant.set_clock_origin(origin);
@@ -139,14 +134,7 @@ fn wait_command<H: RegisterHook>(
         if waited > timeout_ns {
             return Wait::Timeout;
         }
-        polls = polls.saturating_add(1);
-        if polls < SPIN_POLLS {
-            core::hint::spin_loop();
-        } else if waited < YIELD_NS {
-            std::thread::yield_now();
-        } else {
-            std::thread::sleep(POLL_SLEEP);
-        }
+        s.ports.pause_for_command(waited, timeout_ns);
     }
 }
 

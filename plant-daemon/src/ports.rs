@@ -1,6 +1,7 @@
 //! The daemon's iceoryx2 ports, opened through `msr_shared::services` so that the QoS
 //! matches every other participant: publishers of sensor frames, plant truth and events,
-//! and the subscriber of commands.
+//! and the subscriber of commands; in lockstep also the two wake-up ports of the hand-off
+//! (see `msr_shared::wake`): the command listener and the frame notifier.
 //!
 //! Publishing stamps `header.stamp_ns` with CLOCK_MONOTONIC just before the send. In
 //! iceoryx2 0.10 every loan allocates one small internal `Rc` (see DESIGN.md); `send` and
@@ -16,6 +17,7 @@ use msr_shared::config::TimeMode;
 use msr_shared::services::{
     BenchServices, HOT_BUFFER, Ipc, ServiceError, ServiceNames, publisher, subscriber,
 };
+use msr_shared::wake::{Wake, WakeListener};
 use msr_shared::wire::{Command, EventRecord, Header, PlantTruth, SensorFrame, SensorWindow};
 
 /// A payload with a [`Header`] the publisher stamps at send.
@@ -72,6 +74,10 @@ pub struct Ports {
     pub events: Publisher<Ipc, EventRecord, ()>,
     /// Commands, controller → plant ([`HOT_BUFFER`] deep).
     pub commands: Subscriber<Ipc, Command, ()>,
+    /// Lockstep: the controller's wake-up after each command.
+    command_ready: Option<WakeListener>,
+    /// Lockstep: wakes the controller after each frame.
+    frame_ready: Option<Wake>,
 }
 
 impl core::fmt::Debug for Ports {
@@ -95,6 +101,13 @@ impl Ports {
         let truth = publisher(&services.plant_truth, mode, &names.plant_truth())?;
         let events = publisher(&services.events, mode, &names.events())?;
         let commands = subscriber(&services.command, HOT_BUFFER, &names.command())?;
+        let (command_ready, frame_ready) = match mode {
+            TimeMode::Lockstep => (
+                Some(WakeListener::open(node, &names.command_ready())?),
+                Some(Wake::open(node, &names.sensor_ready())?),
+            ),
+            TimeMode::Realtime => (None, None),
+        };
         Ok(Self {
             services,
             sensor,
@@ -102,13 +115,37 @@ impl Ports {
             truth,
             events,
             commands,
+            command_ready,
+            frame_ready,
         })
     }
 
-    /// Publishes a sensor frame; false on failure.
+    /// Publishes a sensor frame (in lockstep, then wakes the controller if it is blocked
+    /// waiting for it); false if the send failed.
     #[inline]
     pub fn publish_frame(&self, frame: SensorFrame) -> bool {
-        send(&self.sensor, frame)
+        let sent = send(&self.sensor, frame);
+        if let Some(w) = &self.frame_ready {
+            w.notify();
+        }
+        sent
+    }
+
+    /// Lockstep: one pause of the wait for a command, `waited_ns` into a wait of at most
+    /// `timeout_ns` (see `msr_shared::wake::WakeListener::pause`): spin, then block until
+    /// the controller's wake-up. Never allocates.
+    #[inline]
+    pub fn pause_for_command(&self, waited_ns: u64, timeout_ns: u64) {
+        msr_shared::wake::pause(self.command_ready.as_ref(), waited_ns, timeout_ns);
+    }
+
+    /// Lockstep: the command waited for came, sent `answer_ns` after the wait began (see
+    /// `msr_shared::wake::WakeListener::answered`).
+    #[inline]
+    pub fn command_answered(&self, answer_ns: u64) {
+        if let Some(l) = &self.command_ready {
+            l.answered(answer_ns);
+        }
     }
 
     /// Publishes a register window, stamping `header.stamp_ns` now: copied once, straight

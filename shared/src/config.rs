@@ -827,7 +827,8 @@ impl ControllerConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct RtConfig {
     /// SCHED_FIFO priority 1–99; 0 keeps SCHED_OTHER. Realtime mode only: lockstep waits
-    /// by spinning and always runs SCHED_OTHER so it cannot starve the recorder.
+    /// by spinning first (see [`crate::wake`]) and always runs SCHED_OTHER so it cannot
+    /// starve the recorder.
     pub priority: u8,
     /// CPU to pin to, or none.
     pub cpu: Option<usize>,

@@ -17,6 +17,7 @@ pub mod rng;
 pub mod rt;
 pub mod services;
 pub mod tuning;
+pub mod wake;
 pub mod wire;
 
 pub use config::{ConfigError, Scenario};

@@ -105,10 +105,10 @@ fn errno() -> String {
 }
 
 /// What the report says of each setting lockstep leaves alone. Lockstep has no deadlines;
-/// both peers spin while they wait for each other, so the scheduler must be free to place
-/// the recorder (measured on the 10 s paper run: pinned to cores 0 and 1 the loop was
-/// ~40 % slower), and mlockall(MCL_FUTURE) of both processes and their shared memory cost
-/// ~80 ms of start-up.
+/// both peers keep their cores busy (each waits for the other a few µs, spinning, see
+/// [`crate::wake`]), so the scheduler must be free to place the recorder (measured on the
+/// 10 s paper run: pinned to cores 0 and 1 the loop was ~40 % slower), and
+/// mlockall(MCL_FUTURE) of both processes and their shared memory cost ~80 ms of start-up.
 pub const NOT_IN_LOCKSTEP: &str = "not used in lockstep";
 /// [`NOT_IN_LOCKSTEP`], for SCHED_FIFO.
 pub const LOCKSTEP_FIFO: &str = NOT_IN_LOCKSTEP;
@@ -118,8 +118,8 @@ pub const LOCKSTEP_MLOCK: &str = NOT_IN_LOCKSTEP;
 pub const LOCKSTEP_CPU: &str = NOT_IN_LOCKSTEP;
 
 /// Applies `cfg` to the calling thread/process. `realtime` false (lockstep) applies
-/// nothing and says why in the report: lockstep has no deadlines, both peers spin while
-/// they wait, so the scheduler must be free to place the recorder, and locking memory only
+/// nothing and says why in the report: lockstep has no deadlines, both peers keep their
+/// cores busy, so the scheduler must be free to place the recorder, and locking memory only
 /// costs start-up time. Never fails; the report says what was obtained.
 pub fn apply(cfg: &RtConfig, realtime: bool) -> (RtReport, RtGuard) {
     let (kernel, preempt_rt) = kernel_info();

@@ -132,6 +132,16 @@ impl ServiceNames {
     pub fn tuning(&self) -> String {
         self.name("tuning")
     }
+    /// `msr-hil/<instance>/sensor-ready`: lockstep wake-ups, plant → controller (an event
+    /// service, see [`crate::wake`]): a new sensor frame was sent.
+    pub fn sensor_ready(&self) -> String {
+        self.name("sensor-ready")
+    }
+    /// `msr-hil/<instance>/command-ready`: lockstep wake-ups, controller → plant (an event
+    /// service, see [`crate::wake`]): a new command was sent.
+    pub fn command_ready(&self) -> String {
+        self.name("command-ready")
+    }
 }
 
 /// Environment variable that moves the bench's iceoryx2 files (node and service records)
