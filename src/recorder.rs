@@ -12,10 +12,11 @@
 //!
 //! * Realtime: the writer is handed every pass and flushes at least once a second, so a
 //!   killed bench loses at most the last second (`msr-hil recover`).
-//! * Lockstep: the loop's two processes spin on both cores while they wait for each
-//!   other, so any work beside them is wall time of the run (measured on the 10 s paper
-//!   run: writing alongside cost the loop ~40 ms, ~30 %, even at nice 19). The writer, at
-//!   nice 19, is handed the messages only at the end, or whenever
+//! * Lockstep: the loop's two processes keep both cores busy (each waits for the other a
+//!   few µs, spinning; they block only when the other is late, see `msr_shared::wake`),
+//!   so any work beside them is wall time of the run (measured on the 10 s paper
+//!   run: writing alongside cost the loop ~40 ms, ~30 %, even at nice 19). The writer is
+//!   handed the messages only at the end, or (then writing at nice 19) whenever
 //!   [`RecorderOptions::lockstep_hold_bytes`] (256 MB, ~2.5 min of the paper scenario's
 //!   plant time) have queued; until then the file holds only its header. Lockstep runs
 //!   are deterministic: a run whose bench was killed can be run again.
@@ -605,31 +606,46 @@ enum ToWriter {
     },
 }
 
+/// Sets this thread's nice value (failure, e.g. raising it back without CAP_SYS_NICE,
+/// leaves it as it was).
+fn set_nice(nice: i32) {
+    // SAFETY: setpriority on this thread's own tid.
+    unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, nice) };
+}
+
 /// The writer thread: writes what it is handed, flushes at least every
 /// [`WriterOptions::flush_interval`], and finishes the file once the receiving thread has
-/// gone. In lockstep (`background`) it runs at nice 19 and is handed everything at the
-/// end, or once [`RecorderOptions::lockstep_hold_bytes`] have queued (see the module
-/// docs).
+/// gone. In lockstep (`background`) it is handed everything at the end, or once
+/// [`RecorderOptions::lockstep_hold_bytes`] have queued (see the module docs), and writes
+/// such a batch, during the loop, at nice 19. The end (the tail) comes after the loop and
+/// is written at nice 0: at nice 19 beside other load (two busy loops on the two cores)
+/// the writer got ~1.5 % of a core, and finishing the 10 s paper run's file took 7–14 s.
+/// After a batch, going back to nice 0 needs CAP_SYS_NICE; without it the tail is
+/// written at nice 19 too.
 fn write_loop(
     writer: RunWriter,
     rx: mpsc::Receiver<ToWriter>,
     shared: Arc<Shared>,
     background: bool,
 ) -> Result<Written, McapWriteError> {
-    if background {
-        // SAFETY: setpriority on this thread's own tid; failure only leaves nice 0.
-        unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, 19) };
-    }
     let mut sink = Sink {
         writer: Some(writer),
         error: None,
     };
+    let mut lowered = false;
     loop {
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(ToWriter::Batch { data, events }) => {
+                if background && !lowered {
+                    set_nice(19);
+                    lowered = true;
+                }
                 sink.write_merged(&shared, &data, &events, [0; TOPIC_COUNT])
             }
             Ok(ToWriter::Tail { run, events, from }) => {
+                if lowered {
+                    set_nice(0);
+                }
                 sink.write_merged(&shared, &run, &events, from)
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {}
