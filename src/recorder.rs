@@ -14,8 +14,9 @@
 //!
 //! * Realtime: each pass's messages are handed on at once; the writer flushes at least
 //!   once a second, so a killed bench loses at most the last second (`msr-hil recover`).
-//! * Lockstep: the loop's two processes spin on both cores while they wait for each
-//!   other, so any work beside them is wall time of the run (measured on the 10 s paper
+//! * Lockstep: the loop's two processes keep both cores busy (each waits for the other a
+//!   few µs, spinning; they block only when the other is late, see `msr_shared::wake`),
+//!   so any work beside them is wall time of the run (measured on the 10 s paper
 //!   run: writing alongside cost the loop ~40 ms, ~30 %, even at nice 19). The writer and
 //!   the analysis, at nice 19, are handed the messages only at the end, or whenever
 //!   [`RecorderOptions::lockstep_hold_bytes`] ([`LOCKSTEP_HOLD_BYTES`]) have queued; until

@@ -19,6 +19,7 @@ pub mod rt;
 pub mod services;
 pub mod temp_dir;
 pub mod tuning;
+pub mod wake;
 pub mod wire;
 
 pub use config::{ConfigError, Scenario};
