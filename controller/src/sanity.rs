@@ -23,8 +23,7 @@
 use crate::law::Measurement;
 use crate::measurement::InputFault;
 use msr_shared::config::{ControllerConfig, CrossCheckConfig, LawKind};
-use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
-use msr_shared::encoding::{LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, lvdt_at_rail};
+use msr_shared::encoding::{LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, counts_step, lvdt_at_rail};
 use msr_shared::kinematics::{jacobian, tip_position};
 use msr_shared::wire::SensorFrame;
 
@@ -204,12 +203,7 @@ impl CrossCheck {
 /// Signed difference a − b of two registers, counts: resolvers the short way round the
 /// revolution, the LVDT plainly.
 fn register_step(ch: usize, a: i64, b: i64) -> i64 {
-    if ch < 2 {
-        let n = i64::from(RESOLVER_COUNTS_PER_REV);
-        (a - b + n / 2).rem_euclid(n) - n / 2
-    } else {
-        a - b
-    }
+    if ch < 2 { counts_step(a, b) } else { a - b }
 }
 
 /// Per-channel freeze tracking for the frozen-sensor rule.

@@ -37,8 +37,7 @@
 use crate::devices::{Amplifier, CommandRegisters, RegisterHook, SensorRegisters};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
-use msr_shared::encoding::{lvdt_to_position, position_to_lvdt};
+use msr_shared::encoding::{counts_step, lvdt_to_position, position_to_lvdt, wrap_counts};
 use msr_shared::faults::{
     FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_NAME_CAPACITY, LIVE_SLOTS,
     MAX_DELAY_CYCLES, open_fault_service,
@@ -128,6 +127,25 @@ struct Slot {
     refresh: bool,
 }
 
+impl Slot {
+    /// A slot for `spec` in `state`, with no per-sample state yet.
+    fn new(spec: FaultSpec, live: bool, state: State) -> Self {
+        Self {
+            spec,
+            live,
+            state,
+            armed_s: None,
+            started_s: 0.0,
+            hold: None,
+            samples: 0,
+            done_once: false,
+            noise: 0.0,
+            glitch_now: false,
+            refresh: false,
+        }
+    }
+}
+
 /// A small ring of the last `RING` values.
 #[derive(Debug, Clone, Copy)]
 struct Ring<T: Copy> {
@@ -204,23 +222,12 @@ impl FaultInjector {
     pub fn new(faults: &[FaultSpec], seed: u64) -> Self {
         let mut slots = Vec::with_capacity(MAX_FAULT_SLOTS);
         for f in faults.iter().take(MAX_FAULT_SLOTS - LIVE_SLOTS) {
-            slots.push(Slot {
-                spec: f.clone(),
-                live: false,
-                state: if f.kind.target() == FaultTarget::Bench {
-                    State::Done
-                } else {
-                    State::Waiting
-                },
-                armed_s: None,
-                started_s: 0.0,
-                hold: None,
-                samples: 0,
-                done_once: false,
-                noise: 0.0,
-                glitch_now: false,
-                refresh: false,
-            });
+            let state = if f.kind.target() == FaultTarget::Bench {
+                State::Done
+            } else {
+                State::Waiting
+            };
+            slots.push(Slot::new(f.clone(), false, state));
         }
         Self {
             declared: slots.len(),
@@ -404,12 +411,14 @@ impl FaultInjector {
         let reuse = if fresh {
             None
         } else {
-            (self.declared..self.slots.len()).find(|&i| self.slots[i].state == State::Done)
+            let Some(i) =
+                (self.declared..self.slots.len()).find(|&i| self.slots[i].state == State::Done)
+            else {
+                self.queue(Note::Refused(kind, Refusal::SlotsFull), request_ns);
+                return;
+            };
+            Some(i)
         };
-        if !fresh && reuse.is_none() {
-            self.queue(Note::Refused(kind, Refusal::SlotsFull), request_ns);
-            return;
-        }
         let name = match reuse {
             Some(i) => std::mem::take(&mut self.slots[i].spec.name),
             None => self.names.pop().unwrap_or_default(),
@@ -417,26 +426,16 @@ impl FaultInjector {
         let Some(spec) = r.spec_named(name) else {
             return;
         };
-        let idx = if fresh {
-            // Within the capacity reserved at set-up: no reallocation.
-            self.slots.push(Slot {
-                spec,
-                live: true,
-                state: State::Waiting,
-                armed_s: None,
-                started_s: 0.0,
-                hold: None,
-                samples: 0,
-                done_once: false,
-                noise: 0.0,
-                glitch_now: false,
-                refresh: false,
-            });
-            self.slots.len() - 1
-        } else {
-            let i = reuse.unwrap_or(self.declared);
-            self.slots[i].spec = spec;
-            i
+        let idx = match reuse {
+            Some(i) => {
+                self.slots[i].spec = spec;
+                i
+            }
+            None => {
+                // Within the capacity reserved at set-up: no reallocation.
+                self.slots.push(Slot::new(spec, true, State::Waiting));
+                self.slots.len() - 1
+            }
         };
         self.activate(idx, request_ns);
     }
@@ -479,10 +478,6 @@ fn joints(j: u8) -> core::ops::Range<usize> {
         2 => 1..2,
         _ => 0..2,
     }
-}
-
-fn wrap_counts(c: i64) -> u32 {
-    c.rem_euclid(i64::from(RESOLVER_COUNTS_PER_REV)) as u32
 }
 
 const LINK_FRAME_KINDS: [FaultKind; 4] = [
@@ -692,9 +687,7 @@ impl RegisterHook for FaultInjector {
                 FaultKind::ResolverReversed => {
                     let h = *s.hold.get_or_insert(i64::from(regs.resolver_counts[j]));
                     // The same distance from the value at activation, the other way.
-                    let c = i64::from(regs.resolver_counts[j]);
-                    let half = i64::from(RESOLVER_COUNTS_PER_REV) / 2;
-                    let d = (c - h + half).rem_euclid(2 * half) - half;
+                    let d = counts_step(i64::from(regs.resolver_counts[j]), h);
                     regs.resolver_counts[j] = wrap_counts(h - d);
                 }
                 FaultKind::LvdtStuck => {

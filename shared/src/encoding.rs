@@ -38,6 +38,18 @@ pub fn unwrap_near(angle: f64, reference: f64) -> f64 {
     reference + d
 }
 
+/// The signed step `a − b` between two resolver register values, counts, the short way
+/// round one revolution: in [−n/2, n/2) for n = [`RESOLVER_COUNTS_PER_REV`].
+pub fn counts_step(a: i64, b: i64) -> i64 {
+    let n = i64::from(RESOLVER_COUNTS_PER_REV);
+    (a - b + n / 2).rem_euclid(n) - n / 2
+}
+
+/// A count taken modulo one revolution, as a resolver register holds it.
+pub fn wrap_counts(c: i64) -> u32 {
+    c.rem_euclid(i64::from(RESOLVER_COUNTS_PER_REV)) as u32
+}
+
 /// The quantised angle a resolver reports for true angle `q`: `Δq·floor(q/Δq + 0.5)`.
 pub fn quantize_angle(q: f64) -> f64 {
     RESOLVER_RAD_PER_COUNT * (q / RESOLVER_RAD_PER_COUNT + 0.5).floor()
@@ -84,6 +96,25 @@ mod tests {
                 "{q} -> {back}"
             );
             assert!((back - quantize_angle(q)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn counts_step_goes_the_short_way_round() {
+        let n = i64::from(RESOLVER_COUNTS_PER_REV);
+        assert_eq!(counts_step(10, 3), 7);
+        assert_eq!(counts_step(3, 10), -7);
+        // Across the wrap, both ways.
+        assert_eq!(counts_step(2, n - 3), 5);
+        assert_eq!(counts_step(n - 3, 2), -5);
+        // Half a revolution is the boundary: [-n/2, n/2).
+        assert_eq!(counts_step(n / 2, 0), -n / 2);
+        assert_eq!(counts_step(n / 2 - 1, 0), n / 2 - 1);
+        assert_eq!(wrap_counts(-1), RESOLVER_COUNTS_PER_REV - 1);
+        assert_eq!(wrap_counts(n + 4), 4);
+        // Stepping back by a step returns the start, whatever the wrap.
+        for (a, b) in [(0, n - 1), (n - 1, 0), (12_345, 600_000), (300_000, 7)] {
+            assert_eq!(wrap_counts(b + counts_step(a, b)), a as u32);
         }
     }
 
