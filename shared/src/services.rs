@@ -56,9 +56,17 @@ pub enum ServiceError {
     },
 }
 
-/// Largest subscriber buffer a service allows, in samples. The recorder asks for this
-/// much: at 10 kHz it is 1.6 s of data, far more than the recorder ever lags.
-pub const RECORDER_BUFFER: usize = 16_384;
+/// Largest subscriber buffer a bench service allows, in samples, and what the recorder
+/// asks for: 2 s of data at the default 2 kHz (0.4 s at 10 kHz), against a recorder that
+/// drains every millisecond and, on this kind of VM, is descheduled for 100 ms at worst.
+/// Every publisher preallocates `MAX_SUBSCRIBERS × (this + borrowed)` samples and every
+/// process that opens the service maps them (and, under `mlockall`, locks them), so this
+/// sets most of the bench's memory: 16 384 cost the controller 335 MB locked.
+pub const RECORDER_BUFFER: usize = 4_096;
+/// Largest buffer of a viewer on a view service (`ServiceNames::view_*`), in samples:
+/// half a second at 2 kHz, for viewers that redraw a few times a second (a slow viewer
+/// loses its own oldest samples, counted as gaps).
+pub const VIEW_BUFFER: usize = 1_024;
 /// Buffer of a hot-path subscriber (controller ← sensor, plant ← command).
 pub const HOT_BUFFER: usize = 64;
 /// Subscribers per bench service: the hot-path peer, the recorder, and two more (the
@@ -404,12 +412,12 @@ pub const VIEW_SUBSCRIBERS: usize = 8;
 /// Opens (or creates) a view service (`ServiceNames::view_*`): the bench's copy of a
 /// service for viewers, so a viewer joining or leaving never connects to a port a
 /// real-time loop owns. Safe overflow (a slow viewer loses its own oldest samples, the
-/// relay never waits), buffers up to [`RECORDER_BUFFER`], [`VIEW_SUBSCRIBERS`] viewers.
+/// relay never waits), buffers up to [`VIEW_BUFFER`], [`VIEW_SUBSCRIBERS`] viewers.
 pub fn open_view<T>(node: &Node<Ipc>, name: &str) -> Result<PubSub<T>, ServiceError>
 where
     T: core::fmt::Debug + ZeroCopySend + 'static,
 {
-    build(node, name, true, RECORDER_BUFFER, 4, 0, VIEW_SUBSCRIBERS)
+    build(node, name, true, VIEW_BUFFER, 4, 0, VIEW_SUBSCRIBERS)
 }
 
 /// The bench's services, opened with the QoS of `mode`.
