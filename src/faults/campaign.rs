@@ -1,5 +1,6 @@
-//! `msr-hil faults [--only NAME] [--out DIR]`: the whole fault catalogue, one short run
-//! each, and a table of what the system did (`faults.md`, `faults.json`).
+//! `msr-hil faults [--only NAME,...] [--shard K/N] [--jobs N] [--out DIR]`: the whole fault
+//! catalogue, one short run each, and a table of what the system did (`faults.md`,
+//! `faults.json`); `--merge DIR...` joins shards' tables (see [`super::shard`]).
 //!
 //! Sensor and amplifier faults run in lockstep (deterministic); link, process and timing
 //! faults in realtime (they are about time). Faults that break a channel start 50 ms
@@ -15,22 +16,39 @@
 //! sequence gaps only where the fault makes them (dropped sensor frames; any topic under
 //! a CPU hog, which can starve the recorder).
 
+use super::shard::{CampaignHeader, Shard};
 use crate::bench::run::{RunArgs, run};
 use crate::run_data::RunData;
 use anyhow::Context;
 use msr_shared::config::TimeMode;
 use msr_shared::faults::{FaultKind, FaultTarget};
 use msr_shared::wire::ControllerStatus;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Arguments of `msr-hil faults`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct CampaignCli {
-    /// Run only this entry (a fault kind name, e.g. lvdt-open).
-    #[arg(long)]
-    pub only: Option<String>,
+    /// Run only these entries (fault kind names, comma-separated, e.g. lvdt-open,amp-trip).
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
+    /// Run one shard of the entries: the K-th of N (1 <= K <= N), every N-th entry from
+    /// the K-th; merge the shards' folders with --merge.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<Shard>,
+    /// Lockstep entries run N at a time, each its own bench instance (the results are
+    /// those of a sequential run: lockstep is deterministic); realtime entries always run
+    /// one at a time, after them, with nothing of the campaign beside them.
+    #[arg(long, default_value_t = 1, value_name = "N",
+          value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub jobs: u32,
+    /// Join the tables of these campaign folders (shards of one campaign) into one, in
+    /// catalogue order, in --out; runs nothing. Exit 1 if an entry is in none of them.
+    #[arg(long, num_args = 1.., value_name = "DIR",
+          conflicts_with_all = ["only", "shard", "jobs", "rt", "duration"])]
+    pub merge: Vec<PathBuf>,
     /// Output folder [default: a new runs/<UTC timestamp>-faults/ in the current directory,
     /// with -2, -3, ... appended if taken]. An existing folder that holds files is refused
     /// unless --force.
@@ -148,7 +166,7 @@ pub fn overrides(e: &Entry) -> String {
 }
 
 /// One row of the table.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
     /// Fault kind.
     pub fault: String,
@@ -190,6 +208,15 @@ pub struct Row {
 fn plant_time_of(run: &RunData, t_ns: u64) -> Option<f64> {
     let i = run.plant.partition_point(|p| p.header.stamp_ns < t_ns);
     run.plant.get(i).or(run.plant.last()).map(|p| p.time_s)
+}
+
+/// Plant time of the sensor frame `seq`, s.
+fn frame_time(run: &RunData, seq: u64) -> Option<f64> {
+    let i = run.sensor.partition_point(|f| f.header.seq < seq);
+    run.sensor
+        .get(i)
+        .filter(|f| f.header.seq == seq)
+        .map(|f| f.plant_time_ns as f64 * 1e-9)
 }
 
 fn event_time(run: &RunData, e: &serde_json::Value) -> Option<f64> {
@@ -277,7 +304,15 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
                     .map_or("?", |s| s.name())
                     .to_string()
             });
-        if let Some(pt) = plant_time_of(&run, t.header.stamp_ns) {
+        // Lockstep: the stop acts on the plant with the next frame's step, so its plant
+        // time is that frame's (deterministic); wall-clock stamps are not.
+        let pt = if mode == TimeMode::Lockstep {
+            frame_time(&run, t.sensor_seq + 1)
+                .or_else(|| frame_time(&run, t.sensor_seq).map(|f| f + period))
+        } else {
+            plant_time_of(&run, t.header.stamp_ns)
+        };
+        if let Some(pt) = pt {
             det.push((
                 pt,
                 t.header.stamp_ns,
@@ -440,66 +475,196 @@ pub fn markdown(rows: &[Row]) -> String {
     s
 }
 
-/// Runs the campaign; returns the rows (also written to `faults.md` and `faults.json`).
+/// Runs the campaign (or, with `--merge`, joins shard tables); returns the rows (also
+/// written to `faults.md` and `faults.json`).
 pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result<Vec<Row>> {
-    let list: Vec<Entry> = entries()
+    if !cli.merge.is_empty() {
+        return merge_tables(cli);
+    }
+    let list = selected(&cli.only)?;
+    let shard = cli.shard.unwrap_or(Shard::ALL);
+    let picked: Vec<&Entry> = shard
+        .pick(list.len())
         .into_iter()
-        .filter(|e| cli.only.as_deref().is_none_or(|o| o == e.kind.name()))
+        .map(|i| &list[i])
         .collect();
-    if list.is_empty() {
+    let out = crate::bench::run::out_folder(cli.out.as_deref(), "faults", None, cli.force)?;
+    CampaignHeader {
+        entries: list.iter().map(|e| e.kind.name().to_string()).collect(),
+        shard,
+        duration_s: cli.duration,
+        rt: cli.rt,
+    }
+    .write(&out)?;
+    if shard != Shard::ALL {
+        eprintln!(
+            "faults: shard {shard}: {} of {} entries",
+            picked.len(),
+            list.len()
+        );
+    }
+    let rows = run_entries(&picked, cli, &out, interrupt)?;
+    write_tables(&out, &rows)?;
+    Ok(rows)
+}
+
+/// The catalogue's entries, or those named in `only` (in catalogue order).
+fn selected(only: &[String]) -> anyhow::Result<Vec<Entry>> {
+    let all = entries();
+    if let Some(bad) = only
+        .iter()
+        .find(|o| !all.iter().any(|e| e.kind.name() == o.as_str()))
+    {
         anyhow::bail!(
-            "unknown fault {:?}; the campaign has: {}",
-            cli.only.as_deref().unwrap_or(""),
-            entries()
-                .iter()
+            "unknown fault {bad:?} in --only; the campaign has: {}",
+            all.iter()
                 .map(|e| e.kind.name())
                 .collect::<Vec<_>>()
                 .join(", ")
         );
     }
-    let out = crate::bench::run::out_folder(cli.out.as_deref(), "faults", None, cli.force)?;
-    let mut rows = Vec::new();
-    for e in &list {
-        if interrupt.load(std::sync::atomic::Ordering::Relaxed) {
-            break;
-        }
-        let dir = out.join(e.kind.name());
+    Ok(all
+        .into_iter()
+        .filter(|e| only.is_empty() || only.iter().any(|o| o == e.kind.name()))
+        .collect())
+}
+
+/// Runs `picked` and returns their rows in the order given: lockstep entries `--jobs` at
+/// a time, then the realtime ones one after another (alone, since they are about time).
+fn run_entries(
+    picked: &[&Entry],
+    cli: &CampaignCli,
+    out: &Path,
+    interrupt: &AtomicBool,
+) -> anyhow::Result<Vec<Row>> {
+    for e in picked {
         let cfg = out.join(format!("{}.toml", e.kind.name()));
         std::fs::write(&cfg, overrides(e))
             .with_context(|| format!("cannot write {}", cfg.display()))?;
-        let args = RunArgs {
-            scenario: "paper".into(),
-            config: Some(cfg),
-            mode: Some(e.mode),
-            duration: Some(cli.duration),
-            out: Some(dir.clone()),
-            no_rt: !cli.rt,
-            force: cli.force,
-            ..Default::default()
-        };
-        eprintln!("faults: {} ({})", e.kind.name(), e.mode.name());
-        let row = match run(&args, interrupt) {
-            Ok(_) => evaluate(e.kind, e.mode, &dir),
-            Err(err) => {
-                let mut r = evaluate(e.kind, e.mode, &dir);
-                r.response = format!(
-                    "the run failed: {}",
-                    msr_shared::errors::chain_text(err.as_ref())
-                );
-                r
-            }
-        };
-        rows.push(row);
     }
-    let md = markdown(&rows);
-    std::fs::write(out.join("faults.md"), &md)?;
-    std::fs::write(
-        out.join("faults.json"),
-        serde_json::to_string_pretty(&rows)?,
-    )?;
+    let jobs = cli.jobs.max(1) as usize;
+    let rows: Mutex<Vec<Option<Row>>> = Mutex::new(vec![None; picked.len()]);
+    let (parallel, serial): (Vec<usize>, Vec<usize>) =
+        (0..picked.len()).partition(|&i| jobs > 1 && picked[i].mode == TimeMode::Lockstep);
+    let next = AtomicUsize::new(0);
+    let worker = || {
+        loop {
+            let k = next.fetch_add(1, Ordering::Relaxed);
+            let Some(&i) = parallel.get(k) else { break };
+            if interrupt.load(Ordering::Relaxed) {
+                break;
+            }
+            let row = run_entry(picked[i], cli, out, interrupt);
+            if let Ok(mut r) = rows.lock() {
+                r[i] = Some(row);
+            }
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 0..jobs.min(parallel.len()) {
+            s.spawn(worker);
+        }
+    });
+    for i in serial {
+        if interrupt.load(Ordering::Relaxed) {
+            break;
+        }
+        let row = run_entry(picked[i], cli, out, interrupt);
+        if let Ok(mut r) = rows.lock() {
+            r[i] = Some(row);
+        }
+    }
+    let rows = rows
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a campaign worker panicked"))?;
+    Ok(rows.into_iter().flatten().collect())
+}
+
+/// Runs one entry in its own instance and evaluates it.
+fn run_entry(e: &Entry, cli: &CampaignCli, out: &Path, interrupt: &AtomicBool) -> Row {
+    let dir = out.join(e.kind.name());
+    let args = RunArgs {
+        scenario: "paper".into(),
+        config: Some(out.join(format!("{}.toml", e.kind.name()))),
+        mode: Some(e.mode),
+        duration: Some(cli.duration),
+        out: Some(dir.clone()),
+        instance: Some(format!("faults{}-{}", std::process::id(), e.kind.name())),
+        no_rt: !cli.rt,
+        force: cli.force,
+        ..Default::default()
+    };
+    eprintln!("faults: {} ({})", e.kind.name(), e.mode.name());
+    match run(&args, interrupt) {
+        Ok(_) => evaluate(e.kind, e.mode, &dir),
+        Err(err) => {
+            let mut r = evaluate(e.kind, e.mode, &dir);
+            r.response = format!(
+                "the run failed: {}",
+                msr_shared::errors::chain_text(err.as_ref())
+            );
+            r
+        }
+    }
+}
+
+/// Writes `faults.md` and `faults.json` into `out` and prints the table.
+fn write_tables(out: &Path, rows: &[Row]) -> anyhow::Result<()> {
+    let md = markdown(rows);
+    let path = out.join("faults.md");
+    std::fs::write(&path, &md).with_context(|| format!("cannot write {}", path.display()))?;
+    let path = out.join("faults.json");
+    std::fs::write(&path, serde_json::to_string_pretty(rows)?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
     println!("{md}");
     println!("wrote {}/faults.md and faults.json", out.display());
+    Ok(())
+}
+
+/// `--merge DIR...`: the shards' tables as one, in `--out`. An entry in none of the
+/// folders makes a row marked missing (and `data_complete` false, so exit 1).
+fn merge_tables(cli: &CampaignCli) -> anyhow::Result<Vec<Row>> {
+    let merged = super::shard::merge(&cli.merge)?;
+    let out = crate::bench::run::out_folder(cli.out.as_deref(), "faults", None, cli.force)?;
+    merged.header.write(&out)?;
+    let mut rows = merged.rows;
+    if !merged.missing.is_empty() {
+        eprintln!(
+            "faults: {} of {} entries are in none of the merged folders: {}",
+            merged.missing.len(),
+            merged.header.entries.len(),
+            merged.missing.join(", ")
+        );
+        // Keep catalogue order: a missing entry's row where it belongs.
+        let order = &merged.header.entries;
+        for name in &merged.missing {
+            rows.push(missing_row(name));
+        }
+        rows.sort_by_key(|r| order.iter().position(|e| *e == r.fault));
+    }
+    write_tables(&out, &rows)?;
     Ok(rows)
+}
+
+fn missing_row(name: &str) -> Row {
+    Row {
+        fault: name.into(),
+        mode: String::new(),
+        active_s: None,
+        detected: false,
+        latency_cycles: None,
+        latency_ms: None,
+        response: "missing: in none of the merged folders".into(),
+        peak_force_n: None,
+        peak_force_to_detection_n: None,
+        em_peak_during_m: None,
+        em_peak_after_m: None,
+        xm_end_m: None,
+        safe_stop: None,
+        data_complete: false,
+        data: "not run".into(),
+        out: String::new(),
+    }
 }
 
 #[cfg(test)]

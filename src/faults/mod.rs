@@ -21,6 +21,7 @@
 
 pub mod campaign;
 pub mod live;
+pub mod shard;
 
 use crate::bench::launch::ChildProc;
 use crate::recorder::RecorderHandle;
