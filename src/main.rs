@@ -152,9 +152,14 @@ struct RunCli {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-    /// Also serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
+    /// Also serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run
+    /// (parameters: the gains and torque limits, as `msr-hil tune`).
     #[arg(long, value_name = "PORT")]
     live: Option<u16>,
+    /// With --live: seconds to wait for a Foxglove client to subscribe before the run
+    /// starts, so it sees the run from its first cycle (0: start at once) [default: 30].
+    #[arg(long, value_name = "S", requires = "live")]
+    live_wait: Option<f64>,
     /// Debug (realtime): also record every register window the plant prepared, in
     /// windows.mcap (16 KiB per window; run.mcap keeps the entries the controller read).
     #[arg(long)]
@@ -255,6 +260,7 @@ fn main() -> ExitCode {
                 no_rt: r.no_rt,
                 progress: !r.quiet,
                 live_port: r.live,
+                live_wait: r.live_wait,
                 record_windows: r.record_windows,
                 compression: r.compression,
                 ..Default::default()

@@ -198,6 +198,8 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
             &inst,
             "--live",
             &port_s,
+            "--live-wait",
+            "0",
         ],
     );
     let watch = spawn(

@@ -61,12 +61,20 @@ pub struct RunArgs {
     pub faults: Vec<msr_shared::faults::FaultSpec>,
     /// Serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
     pub live_port: Option<u16>,
+    /// With [`Self::live_port`]: how long to wait for a client to subscribe before the
+    /// processes start, s (`None`: [`LIVE_WAIT_S`]; 0: start at once).
+    pub live_wait: Option<f64>,
     /// Debug: record every register window the realtime plant prepared in
     /// `windows.mcap` (see [`crate::window_log`]).
     pub record_windows: bool,
     /// Chunk compression of run.mcap (`None`: zstd in realtime, none in lockstep).
     pub compression: Option<crate::mcap_io::Compression>,
 }
+
+/// Default of `--live-wait`: seconds a run with `--live` waits for a Foxglove client to
+/// subscribe before it starts its processes (a 10 s lockstep run is over in 0.2 s, before
+/// anyone could connect; then the client sees the run from its first cycle).
+pub const LIVE_WAIT_S: f64 = 30.0;
 
 /// How a run ended.
 #[derive(Debug)]
@@ -246,6 +254,11 @@ fn default_instance() -> String {
 /// Runs the bench. `interrupt` is set by the Ctrl-C handler.
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
     let mut phases = Phases::new();
+    if let Some(w) = args.live_wait
+        && !(w.is_finite() && w >= 0.0)
+    {
+        bail!("invalid value for `--live-wait`: {w}; allowed: a number of seconds >= 0");
+    }
     let sc = resolve_scenario(args)?;
     let instance = args.instance.clone().unwrap_or_else(default_instance);
     let names = ServiceNames::new(&instance)?;
@@ -315,13 +328,45 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     } else {
         None
     };
+    phases.mark("recorder start");
+    let mut failures = Vec::new();
     // The live stream subscribes like the recorder, before the children start.
     let live = match args.live_port {
         Some(port) => {
             let l = crate::live::foxglove::LiveServer::spawn(&instance, port)?;
             recorder
                 .log_event(json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}));
-            println!("live: Foxglove WebSocket on ws://{}", l.addr);
+            let wait = args.live_wait.unwrap_or(LIVE_WAIT_S);
+            if wait > 0.0 {
+                println!(
+                    "live: Foxglove WebSocket on ws://{}; waiting up to {} s for a client to \
+                     subscribe before the run starts (--live-wait 0 starts at once; Ctrl-C \
+                     cancels)",
+                    l.addr,
+                    msr_shared::clock::secs_text(wait)
+                );
+                let t = Instant::now();
+                if l.wait_for_subscriber(Duration::from_secs_f64(wait), interrupt) {
+                    println!(
+                        "live: a client subscribed after {:.1} s; starting the run",
+                        t.elapsed().as_secs_f64()
+                    );
+                } else if interrupt.load(Ordering::Relaxed) {
+                    failures.push(
+                        "interrupted by Ctrl-C while waiting for a live client; the run did \
+                         not start"
+                            .to_string(),
+                    );
+                } else {
+                    println!(
+                        "live: no client subscribed within {} s; starting the run without one \
+                         (it streams to whoever joins)",
+                        msr_shared::clock::secs_text(wait)
+                    );
+                }
+            } else {
+                println!("live: Foxglove WebSocket on ws://{}", l.addr);
+            }
             Some(l)
         }
         None => None,
@@ -341,17 +386,20 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     cargs.extend(args.controller_args.iter().cloned());
     let bench_faults = crate::faults::bench_specs(&sc, &args.faults)?;
 
-    phases.mark("recorder start");
-    let mut failures = Vec::new();
+    if live.is_some() {
+        phases.mark("live client wait");
+    }
     let mut children: Vec<ChildProc> = Vec::new();
-    match ChildProc::spawn_program(
-        "plant-daemon",
-        &plant_bin,
-        &pargs,
-        &out_dir.join("plant-daemon.log"),
-    ) {
-        Ok(c) => children.push(c),
-        Err(e) => failures.push(e.to_string()),
+    if failures.is_empty() {
+        match ChildProc::spawn_program(
+            "plant-daemon",
+            &plant_bin,
+            &pargs,
+            &out_dir.join("plant-daemon.log"),
+        ) {
+            Ok(c) => children.push(c),
+            Err(e) => failures.push(e.to_string()),
+        }
     }
     if failures.is_empty() {
         match ChildProc::spawn_program(
@@ -411,13 +459,14 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             Err(e) => failures.push(format!("the window log failed: {e:#}")),
         }
     }
-    if let Some(l) = live
-        && let Err(e) = l.stop()
-    {
-        failures.push(format!(
-            "the live server failed: {}",
-            msr_shared::errors::chain_text(e.as_ref())
-        ));
+    if let Some(l) = live {
+        match l.stop() {
+            Ok(st) => println!("live: stopped; {}", st.text()),
+            Err(e) => failures.push(format!(
+                "the live server failed: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            )),
+        }
     }
     if let Some(r) = relay
         && let Err(e) = r.stop()

@@ -8,6 +8,11 @@
 //! CLOCK_MONOTONIC stamp, as in the MCAP), payload. `unsubscribe` stops a subscription.
 //! One thread serves every client with non-blocking sockets; a client that cannot keep up
 //! loses messages (its write buffer is bounded), the bench never waits for it.
+//!
+//! The server has the protocol's `parameters` and `parametersSubscribe` capabilities: the
+//! gains and torque limits of the running controller, read and changed through its
+//! live-tuning service ([`super::parameters`]). Close handshakes are answered
+//! ([`super::connection`]).
 
 /// Prints a line to stdout, ignoring a closed pipe (`| head`) instead of panicking.
 macro_rules! say {
@@ -17,6 +22,8 @@ macro_rules! say {
     }};
 }
 
+use super::connection::{Connection, Queued, State};
+use super::parameters::{TuningWorker, parameter, parameter_values};
 use super::{TapSink, Taps, is_final};
 use crate::mcap_io::cdr::CdrWriter;
 use crate::mcap_io::schemas::{
@@ -26,15 +33,14 @@ use crate::run_data::topics;
 use anyhow::Context;
 use msr_shared::wire::{ControllerTelemetry, EventRecord, PlantTruth};
 use serde_json::{Value, json};
-use std::collections::HashMap;
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+use tungstenite::Message;
 use tungstenite::handshake::server::{ErrorResponse, Request, Response};
 use tungstenite::protocol::WebSocketConfig;
-use tungstenite::{Message, WebSocket};
 
 /// The WebSocket subprotocol of the Foxglove WebSocket protocol.
 pub const SUBPROTOCOL: &str = "foxglove.websocket.v1";
@@ -58,10 +64,14 @@ pub struct LiveCli {
     /// Loopback TCP port for the Foxglove WebSocket (open ws://127.0.0.1:PORT in Foxglove).
     #[arg(long, default_value_t = 8765)]
     pub port: u16,
-    /// Seconds to wait for the bench to appear.
+    /// Seconds to wait for the bench instance to appear (its services); the server
+    /// announces its address once the bench is found.
     #[arg(long, default_value_t = 30.0)]
     pub wait: f64,
 }
+
+/// The capabilities the server advertises in `serverInfo`.
+pub const CAPABILITIES: [&str; 2] = ["parameters", "parametersSubscribe"];
 
 /// The `advertise` message of the three channels.
 pub fn advertise() -> Value {
@@ -87,72 +97,6 @@ pub fn message_frame(subscription: u32, timestamp_ns: u64, payload: &[u8]) -> Ve
     f
 }
 
-struct Client {
-    ws: WebSocket<TcpStream>,
-    /// subscription id → channel id
-    subs: HashMap<u32, u32>,
-    alive: bool,
-}
-
-impl Client {
-    fn write(&mut self, m: Message) -> bool {
-        match self.ws.write(m) {
-            Ok(()) => true,
-            Err(tungstenite::Error::Io(e)) if e.kind() == std::io::ErrorKind::WouldBlock => true,
-            Err(tungstenite::Error::WriteBufferFull(_)) => false,
-            Err(_) => {
-                self.alive = false;
-                false
-            }
-        }
-    }
-
-    fn handle_text(&mut self, text: &str) {
-        let Ok(v) = serde_json::from_str::<Value>(text) else {
-            return;
-        };
-        match v["op"].as_str() {
-            Some("subscribe") => {
-                for s in v["subscriptions"].as_array().into_iter().flatten() {
-                    if let (Some(id), Some(ch)) = (s["id"].as_u64(), s["channelId"].as_u64())
-                        && CHANNELS.iter().any(|c| u64::from(c.0) == ch)
-                    {
-                        self.subs.insert(id as u32, ch as u32);
-                    }
-                }
-            }
-            Some("unsubscribe") => {
-                for id in v["subscriptionIds"].as_array().into_iter().flatten() {
-                    if let Some(id) = id.as_u64() {
-                        self.subs.remove(&(id as u32));
-                    }
-                }
-            }
-            _ => {}
-        }
-    }
-
-    fn poll_read(&mut self) {
-        loop {
-            match self.ws.read() {
-                Ok(Message::Text(t)) => self.handle_text(t.as_str()),
-                Ok(Message::Close(_)) => {
-                    self.alive = false;
-                    return;
-                }
-                Ok(_) => {}
-                Err(tungstenite::Error::Io(e)) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    return;
-                }
-                Err(_) => {
-                    self.alive = false;
-                    return;
-                }
-            }
-        }
-    }
-}
-
 /// Counters of a serving session.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LiveStats {
@@ -160,12 +104,36 @@ pub struct LiveStats {
     pub clients: u64,
     /// Message frames queued to clients.
     pub sent: u64,
-    /// Message frames dropped because a client's backlog was full.
+    /// Message frames not sent because a client's send backlog
+    /// ([`MAX_CLIENT_BACKLOG`]) was full: it read more slowly than the bench produced.
     pub dropped: u64,
+    /// Parameter requests (get and set) answered.
+    pub parameter_requests: u64,
+    /// CPU time of the serving thread (draining the bench's services, encoding, sending),
+    /// ns: what the live view costs the box, beside the client's own.
+    pub cpu_ns: u64,
+}
+
+impl LiveStats {
+    /// The counters as a sentence: `2 client(s), 1234 messages sent, 0 messages dropped
+    /// (...)`.
+    pub fn text(&self) -> String {
+        format!(
+            "{} client(s), {} messages sent, {} messages dropped (not sent because a \
+             client's {} MiB send backlog was full: it read too slowly), {} parameter \
+             request(s); server thread CPU {} ms",
+            self.clients,
+            self.sent,
+            self.dropped,
+            MAX_CLIENT_BACKLOG >> 20,
+            self.parameter_requests,
+            self.cpu_ns / 1_000_000
+        )
+    }
 }
 
 struct Fanout<'a> {
-    clients: &'a mut Vec<Client>,
+    clients: &'a mut Vec<Connection>,
     buf: CdrWriter,
     stats: &'a mut LiveStats,
     ended: bool,
@@ -181,10 +149,10 @@ impl Fanout<'_> {
                 .map(|(id, _)| *id)
                 .collect();
             for id in ids {
-                if c.write(Message::binary(message_frame(id, stamp, payload))) {
-                    self.stats.sent += 1;
-                } else {
-                    self.stats.dropped += 1;
+                match c.send_frame(message_frame(id, stamp, payload)) {
+                    Queued::Sent => self.stats.sent += 1,
+                    Queued::BacklogFull => self.stats.dropped += 1,
+                    Queued::Closed => {}
                 }
             }
         }
@@ -192,7 +160,7 @@ impl Fanout<'_> {
     fn wanted(&self, channel: u32) -> bool {
         self.clients
             .iter()
-            .any(|c| c.subs.values().any(|ch| *ch == channel))
+            .any(|c| c.is_open() && c.subs.values().any(|ch| *ch == channel))
     }
 }
 
@@ -217,13 +185,37 @@ impl TapSink for Fanout<'_> {
         }
     }
     fn event(&mut self, e: &EventRecord) {
+        // A tuning change (from Foxglove or `msr-hil tune`): tell the clients subscribed to
+        // those parameters' updates.
+        if let Ok(v) = serde_json::from_str::<Value>(e.text())
+            && let Some((_, changes)) = super::parameters::tuning_event_changes(&v)
+        {
+            for c in self.clients.iter_mut().filter(|c| c.is_open()) {
+                let mine: Vec<Value> = changes
+                    .iter()
+                    .filter(|(n, _)| c.param_subs.contains(n))
+                    .map(|(n, v)| parameter(n, *v))
+                    .collect();
+                if !mine.is_empty() {
+                    c.send_json(&parameter_values(mine, None));
+                }
+            }
+        }
         if self.wanted(3) {
             self.send(3, e.header.stamp_ns, e.text().as_bytes());
         }
     }
 }
 
-fn handshake(stream: TcpStream, instance: &str) -> anyhow::Result<Client> {
+/// The `serverInfo` message.
+pub fn server_info(instance: &str) -> Value {
+    json!({"op": "serverInfo", "name": format!("msr-hil {instance}"),
+        "capabilities": CAPABILITIES, "supportedEncodings": [],
+        "metadata": {"instance": instance},
+        "sessionId": format!("{instance}-{}", msr_shared::clock::monotonic_ns())})
+}
+
+fn handshake(stream: TcpStream, instance: &str, id: u64) -> anyhow::Result<Connection> {
     stream.set_nonblocking(false)?;
     stream.set_read_timeout(Some(Duration::from_secs(2)))?;
     stream.set_nodelay(true)?;
@@ -246,17 +238,10 @@ fn handshake(stream: TcpStream, instance: &str) -> anyhow::Result<Client> {
     let mut ws = tungstenite::accept_hdr_with_config(stream, callback, Some(config))
         .map_err(|e| anyhow::anyhow!("WebSocket handshake failed: {e}"))?;
     ws.get_mut().set_read_timeout(None)?;
-    let info = json!({"op": "serverInfo", "name": format!("msr-hil {instance}"),
-        "capabilities": [], "supportedEncodings": [], "metadata": {"instance": instance},
-        "sessionId": format!("{instance}-{}", msr_shared::clock::monotonic_ns())});
-    ws.send(Message::text(info.to_string()))?;
+    ws.send(Message::text(server_info(instance).to_string()))?;
     ws.send(Message::text(advertise().to_string()))?;
     ws.get_mut().set_nonblocking(true)?;
-    Ok(Client {
-        ws,
-        subs: HashMap::new(),
-        alive: true,
-    })
+    Ok(Connection::new(id, ws))
 }
 
 /// Binds the loopback port (127.0.0.1 only).
@@ -267,25 +252,41 @@ pub fn bind(port: u16) -> anyhow::Result<TcpListener> {
     Ok(l)
 }
 
-/// Serves `listener` with the data of `instance` until `stop` is set, or (with
-/// `exit_on_end`) until the run ends.
+/// How a serving session ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndOn {
+    /// When `stop` is set (the bench's own server: the bench stops it after the run).
+    Stop,
+    /// When the run ends (its final status, or its controller gone), or `stop` is set.
+    RunEnd,
+}
+
+/// Serves `listener` with the data of `taps` (bench `instance`) until `end` says so.
+/// `subscribed` is set once a client has subscribed to a channel. The clients are closed
+/// with code 1000 when the run ended, 1001 ("going away") when the server was stopped
+/// otherwise.
 pub fn serve(
     listener: TcpListener,
+    mut taps: Taps,
     instance: &str,
     stop: &AtomicBool,
-    exit_on_end: bool,
-    wait: Duration,
+    end: EndOn,
+    subscribed: &AtomicBool,
 ) -> anyhow::Result<LiveStats> {
-    let mut taps = Taps::open(instance, "live", wait, stop)?;
-    let mut clients: Vec<Client> = Vec::new();
+    let cpu0 = msr_shared::clock::thread_cpu_ns();
+    let mut clients: Vec<Connection> = Vec::new();
     let mut stats = LiveStats::default();
     let mut buf = CdrWriter::with_capacity(1024);
     let mut ended_at: Option<Instant> = None;
+    let mut next_id = 1u64;
+    let worker = TuningWorker::start(instance).context("cannot start the parameters thread")?;
+    let known = |ch: u64| CHANNELS.iter().any(|c| u64::from(c.0) == ch);
     while !stop.load(Ordering::Relaxed) {
         loop {
             match listener.accept() {
-                Ok((s, _)) => match handshake(s, instance) {
+                Ok((s, _)) => match handshake(s, instance, next_id) {
                     Ok(c) => {
+                        next_id += 1;
                         stats.clients += 1;
                         clients.push(c);
                     }
@@ -302,7 +303,24 @@ pub fn serve(
             }
         }
         for c in clients.iter_mut() {
-            c.poll_read();
+            if c.is_open() {
+                for job in c.poll_read(known) {
+                    worker.submit(job);
+                }
+            } else {
+                c.progress_close();
+            }
+            if !c.subs.is_empty() {
+                subscribed.store(true, Ordering::Relaxed);
+            }
+        }
+        while let Some(a) = worker.try_answer() {
+            stats.parameter_requests += 1;
+            if let Some(c) = clients.iter_mut().find(|c| c.id == a.client) {
+                for m in &a.messages {
+                    c.send_json(m);
+                }
+            }
         }
         let mut fan = Fanout {
             clients: &mut clients,
@@ -314,25 +332,37 @@ pub fn serve(
         let ended = fan.ended;
         buf = fan.buf;
         for c in clients.iter_mut() {
-            match c.ws.flush() {
-                Ok(()) => {}
-                Err(tungstenite::Error::Io(e)) if e.kind() == std::io::ErrorKind::WouldBlock => {}
-                Err(_) => c.alive = false,
-            }
+            c.flush();
         }
-        clients.retain(|c| c.alive);
+        clients.retain(|c| c.state != State::Gone);
         if (ended || taps.controller_gone()) && ended_at.is_none() {
             ended_at = Some(Instant::now());
         }
-        if exit_on_end && ended_at.is_some_and(|t| t.elapsed() > Duration::from_millis(500)) {
+        // Half a second for the last samples of the run to come through.
+        if end == EndOn::RunEnd
+            && ended_at.is_some_and(|t| t.elapsed() > Duration::from_millis(500))
+        {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
     }
+    // Whatever is queued goes out before the close frame.
+    let reason = if ended_at.is_some() {
+        "the run has ended"
+    } else {
+        "the server is stopping"
+    };
     for c in clients.iter_mut() {
-        let _ = c.ws.close(None);
-        let _ = c.ws.flush();
+        c.start_close(ended_at.is_none(), reason);
     }
+    while clients.iter().any(|c| c.state != State::Gone) {
+        for c in clients.iter_mut() {
+            c.progress_close();
+        }
+        clients.retain(|c| c.state != State::Gone);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    stats.cpu_ns = msr_shared::clock::thread_cpu_ns().saturating_sub(cpu0);
     Ok(stats)
 }
 
@@ -340,6 +370,7 @@ pub fn serve(
 #[derive(Debug)]
 pub struct LiveServer {
     stop: Arc<AtomicBool>,
+    subscribed: Arc<AtomicBool>,
     handle: Option<JoinHandle<anyhow::Result<LiveStats>>>,
     /// The bound address.
     pub addr: SocketAddr,
@@ -347,23 +378,58 @@ pub struct LiveServer {
 
 impl LiveServer {
     /// Binds `port` on 127.0.0.1 now (so a busy port is reported at once) and serves
-    /// `instance` from a thread.
+    /// `instance` from a thread, which subscribes before this returns (the bench's
+    /// services exist: the recorder created them).
     pub fn spawn(instance: &str, port: u16) -> anyhow::Result<Self> {
         let listener = bind(port)?;
         let addr = listener.local_addr()?;
         let stop = Arc::new(AtomicBool::new(false));
-        let (s, inst) = (stop.clone(), instance.to_string());
-        let handle = std::thread::Builder::new()
-            .name("live".into())
-            .spawn(move || serve(listener, &inst, &s, false, Duration::from_secs(30)))?;
+        let subscribed = Arc::new(AtomicBool::new(false));
+        let (s, sub, inst) = (stop.clone(), subscribed.clone(), instance.to_string());
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+        let handle = std::thread::Builder::new().name("live".into()).spawn(
+            move || -> anyhow::Result<LiveStats> {
+                let taps = match Taps::open(&inst, "live", Duration::from_secs(5), &s) {
+                    Ok(t) => {
+                        let _ = ready_tx.send(Ok(()));
+                        t
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(format!("{e:#}")));
+                        return Err(e);
+                    }
+                };
+                serve(listener, taps, &inst, &s, EndOn::Stop, &sub)
+            },
+        )?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => anyhow::bail!("the live server cannot subscribe: {e}"),
+            Err(_) => anyhow::bail!("the live server thread ended before it subscribed"),
+        }
         Ok(Self {
             stop,
+            subscribed,
             handle: Some(handle),
             addr,
         })
     }
 
-    /// Stops the server and returns its counters.
+    /// Waits up to `timeout` for a client to subscribe to a channel (or until `interrupt`
+    /// is set). True when one did.
+    pub fn wait_for_subscriber(&self, timeout: Duration, interrupt: &AtomicBool) -> bool {
+        let start = Instant::now();
+        while start.elapsed() < timeout && !interrupt.load(Ordering::Relaxed) {
+            if self.subscribed.load(Ordering::Relaxed) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.subscribed.load(Ordering::Relaxed)
+    }
+
+    /// Stops the server (its clients get close code 1000, "the run has ended") and
+    /// returns its counters.
     pub fn stop(mut self) -> anyhow::Result<LiveStats> {
         self.stop.store(true, Ordering::Relaxed);
         match self.handle.take().map(|h| h.join()) {
@@ -385,28 +451,49 @@ impl Drop for LiveServer {
 
 /// `msr-hil live` entry point. Returns the exit code.
 pub fn main(cli: &LiveCli, stop: Arc<AtomicBool>) -> u8 {
-    let r = bind(cli.port).and_then(|l| {
+    let r = (|| -> anyhow::Result<LiveStats> {
+        if !(cli.wait.is_finite() && cli.wait > 0.0) {
+            anyhow::bail!(
+                "invalid value for `--wait`: {}; allowed: a positive number of seconds",
+                cli.wait
+            );
+        }
+        // The port first, so a busy one is said at once; announced once the bench is found.
+        let l = bind(cli.port)?;
         say!(
-            "live: Foxglove WebSocket on ws://{} (instance {})",
-            l.local_addr()?,
+            "live: waiting up to {} s for bench instance {:?} (`msr-hil run --instance {}`)...",
+            msr_shared::clock::secs_text(cli.wait),
+            cli.instance,
             cli.instance
         );
-        serve(
-            l,
+        let taps = Taps::open(
             &cli.instance,
+            "live",
+            Duration::from_secs_f64(cli.wait),
             &stop,
-            true,
-            Duration::from_secs_f64(cli.wait.max(0.1)),
-        )
-    });
+        )?;
+        say!(
+            "live: Foxglove WebSocket on ws://{}, streaming bench instance {:?} ({}); Ctrl-C \
+             to stop",
+            l.local_addr()?,
+            cli.instance,
+            if taps.relayed() {
+                "realtime, through the viewers' relay"
+            } else {
+                "its own services"
+            }
+        );
+        let never = AtomicBool::new(false);
+        serve(l, taps, &cli.instance, &stop, EndOn::RunEnd, &never)
+    })();
     match r {
         Ok(s) => {
-            say!(
-                "live: stopped; {} client(s), {} messages sent, {} dropped",
-                s.clients,
-                s.sent,
-                s.dropped
-            );
+            let why = if stop.load(Ordering::Relaxed) {
+                "interrupted"
+            } else {
+                "the run has ended"
+            };
+            say!("live: stopped ({why}); {}", s.text());
             0
         }
         Err(e) => {
@@ -440,5 +527,15 @@ mod tests {
             );
         }
         assert_eq!(ch[1]["schema"], PlantTruth::schema());
+        let info = server_info("x");
+        assert_eq!(
+            info["capabilities"],
+            json!(["parameters", "parametersSubscribe"])
+        );
+        assert!(
+            LiveStats::default()
+                .text()
+                .contains("0 messages dropped (not sent because")
+        );
     }
 }

@@ -1,5 +1,6 @@
 //! Live views of a running bench: the terminal dashboard ([`watch`]) and the Foxglove
-//! WebSocket server ([`foxglove`]), and the bench's [`relay`] they read in realtime.
+//! WebSocket server ([`foxglove`], with its [`connection`]s and the [`parameters`] of the
+//! controller's live tuning), and the bench's [`relay`] they read in realtime.
 //!
 //! Both read only the controller telemetry, the plant truth and the events, through
 //! their own subscribers ([`Taps`]), never the sensor or command services of the hot
@@ -10,7 +11,9 @@
 //! bench's services, where nothing is dropped, so the viewers drain their (large) buffers
 //! continuously and never hold the writers.
 
+pub mod connection;
 pub mod foxglove;
+pub mod parameters;
 pub mod relay;
 pub mod watch;
 
