@@ -4,8 +4,8 @@
 
 use super::AnalysisError;
 use super::figures::{
-    BLUE, BUCKETS, GREY, Line, ORANGE, Panel, SIZE_2, SIZE_3, decimate, draw_stack, hline,
-    length_unit, register_font, scaled,
+    BLUE, BUCKETS, GREY, GlyphText, Line, ORANGE, Panel, SIZE_2, SIZE_3, decimate, draw_stack,
+    hline, length_unit, register_font, scaled,
 };
 use super::series::RunSeries;
 use crate::run_data::RunData;
@@ -129,7 +129,7 @@ pub fn write_comparison(
         };
         let (ps, x) = panels(a, b, labels, what);
         {
-            let root = BitMapBackend::new(&path, size).into_drawing_area();
+            let root = GlyphText(BitMapBackend::new(&path, size)).into_drawing_area();
             draw_stack(
                 &root,
                 None,

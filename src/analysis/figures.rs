@@ -10,6 +10,7 @@
 use super::AnalysisError;
 use super::stream::{Analysis, ErSample, PlantSample};
 use super::summary::{Latencies, Summary};
+pub(crate) use super::text::GlyphText;
 use crate::run_data::RunData;
 use msr_shared::histogram::Histogram;
 use plotters::coord::Shift;
@@ -112,7 +113,12 @@ pub const FIGURES: [FigureInfo; 9] = [
 pub(crate) fn register_font() -> Result<(), AnalysisError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED.get_or_init(|| {
-        plotters::style::register_font(FONT, FontStyle::Normal, epaint_default_fonts::UBUNTU_LIGHT)
+        super::text::face_available()
+            && plotters::style::register_font(
+                FONT,
+                FontStyle::Normal,
+                epaint_default_fonts::UBUNTU_LIGHT,
+            )
             .is_ok()
     });
     if ok { Ok(()) } else { Err(AnalysisError::Font) }
@@ -1052,7 +1058,7 @@ fn write_one(
     let (w, h) = figure_size(fig.kind);
     buf.resize((w as usize) * (h as usize) * 3, 0);
     {
-        let root = BitMapBackend::with_buffer(buf, (w, h)).into_drawing_area();
+        let root = GlyphText(BitMapBackend::with_buffer(buf, (w, h))).into_drawing_area();
         render_time(fig.kind, &root, data).map_err(plot_err)?;
         root.present().map_err(|e| plot_err(e.to_string()))?;
     }
@@ -1100,7 +1106,7 @@ pub(crate) fn render_to_buffer(
     let (w, h) = figure_size(fig.kind);
     let mut buf = vec![0u8; (w * h * 3) as usize];
     {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let root = GlyphText(BitMapBackend::with_buffer(&mut buf, (w, h))).into_drawing_area();
         render_time(fig.kind, &root, &data).map_err(|message| AnalysisError::Plot {
             figure: fig.file.to_string(),
             message,

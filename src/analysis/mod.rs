@@ -19,6 +19,7 @@ pub mod report;
 mod series;
 pub mod stream;
 pub mod summary;
+mod text;
 
 pub use figures::{FIGURES, FigureInfo, write_figures};
 pub use report::report_markdown;

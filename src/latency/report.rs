@@ -5,7 +5,8 @@ use super::cyclictest::{Cyclictest, CyclictestError};
 use super::pingpong::PingPong;
 use super::{BenchLatency, LatencyArgs, rt_warnings};
 use crate::analysis::figures::{
-    BLUE, DrawResult, FONT, GREEN, ORANGE, PURPLE, RED, draw_histogram_stack, register_font,
+    BLUE, DrawResult, FONT, GREEN, GlyphText, ORANGE, PURPLE, RED, draw_histogram_stack,
+    register_font,
 };
 use anyhow::Context;
 use msr_shared::histogram::{Histogram, Percentiles};
@@ -342,7 +343,7 @@ pub fn draw_png(path: &Path, plots: &[(&str, Histogram)]) -> anyhow::Result<()> 
         .collect();
     let height = 220 * series.len().max(1) as u32 + 80;
     let draw = || -> DrawResult {
-        let root = BitMapBackend::new(path, (1300, height)).into_drawing_area();
+        let root = GlyphText(BitMapBackend::new(path, (1300, height))).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         let body = root
             .titled("msr-hil latency: bench vs OS and IPC floors", (FONT, 28))
