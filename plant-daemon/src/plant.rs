@@ -497,6 +497,7 @@ impl<H: RegisterHook> Plant<H> {
             command_received_ns: sim.cmd.received_ns,
             command_sent_ns: sim.cmd.sent_ns,
             commands_received: self.commands_received,
+            theta_dk: self.model.ks / self.model.ki,
         }
     }
 

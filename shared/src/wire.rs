@@ -440,6 +440,10 @@ pub struct PlantTruth {
     pub command_sent_ns: u64,
     /// Commands received so far.
     pub commands_received: u64,
+    /// The true θdk = ks/KI of the plant model, the value the controller's θ̂dk
+    /// (`ControllerTelemetry::theta_dk`) estimates: constant over a run, recorded with
+    /// the truth so that a viewer can plot the estimate against it (Fig. 9).
+    pub theta_dk: f64,
 }
 
 /// Size of the text in an [`EventRecord`].

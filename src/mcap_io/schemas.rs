@@ -306,6 +306,7 @@ cdr_message!(PlantTruth, topics::PLANT, 3, {
     command_received_ns,
     command_sent_ns,
     commands_received,
+    theta_dk,
 });
 
 #[cfg(test)]
@@ -403,7 +404,7 @@ pub(crate) mod tests {
         round_trip::<SensorFrame>(2 + 7);
         round_trip::<Command>(2 + 6);
         round_trip::<ControllerTelemetry>(2 + 32);
-        round_trip::<PlantTruth>(2 + 22);
+        round_trip::<PlantTruth>(2 + 23);
     }
 
     #[test]
