@@ -53,7 +53,7 @@ enum Cmd {
     /// so a what-if shows what the controller would have commanded on the same
     /// measurements, not how the robot would have moved.
     Replay(msr_hil::replay::ReplayCli),
-    /// Terminal dashboard of a running bench (rates, overruns, contact, errors, torques, faults).
+    /// Terminal dashboard of a running bench (figures, sparklines of |em| and contact force, events; q quits).
     Watch(msr_hil::live::watch::WatchCli),
     /// Foxglove WebSocket live stream of a running bench on a loopback port.
     Live(msr_hil::live::foxglove::LiveCli),

@@ -152,6 +152,28 @@ fn foxglove_session(port: u16) -> ControllerTelemetry {
     t
 }
 
+/// The plain lines of `msr-hil watch`: at least three with telemetry, each short (the
+/// figures in at most 200 characters, then the new events, briefly), with the run's figures.
+fn check_watch_lines(out: &str) {
+    let dash: Vec<&str> = out.lines().filter(|l| l.contains(" cycle ")).collect();
+    assert!(
+        dash.len() >= 3,
+        "the dashboard printed {} lines:\n{out}",
+        dash.len()
+    );
+    for l in &dash {
+        let figures = l.split("  events: ").next().unwrap_or_default();
+        assert!(figures.chars().count() <= 200, "long line: {l}");
+        assert!(l.chars().count() <= 350, "long line: {l}");
+        assert!(l.starts_with("t ") && l.contains(" s  cycle "), "{l}");
+    }
+    assert!(
+        dash.iter()
+            .any(|l| l.contains("faults 0x0") && l.contains("contact yes")),
+        "{out}"
+    );
+}
+
 /// The tuning events of a run, in order.
 fn tuning_events(data: &msr_hil::run_data::RunData) -> Vec<&serde_json::Value> {
     data.events
@@ -186,6 +208,12 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     let out = dir.join("run");
     let port = free_port();
     let port_s = port.to_string();
+    // A dashboard started before the bench: it says what it waits for, then shows it.
+    let early_watch = spawn(
+        "msr-hil",
+        &["watch", "--instance", &inst, "--plain", "--interval", "0.1"],
+    );
+    std::thread::sleep(Duration::from_millis(300));
     // A long lockstep run, stopped with Ctrl-C once the checks are done.
     let bench = spawn_bench(
         &out,
@@ -274,19 +302,36 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
         TcpListener::bind(("127.0.0.1", port)).is_ok(),
         "port still held"
     );
-    // The dashboard ends by itself with the run.
+    // The dashboards end by themselves with the run. Stdout a pipe, the one started without
+    // `--plain` prints plain lines too.
     let w = wait_timeout(watch, Duration::from_secs(20));
     let (wout, werr) = text(&w);
     assert!(w.status.success(), "{wout}\n{werr}");
     assert!(wout.contains("watch: the run has ended"), "{wout}");
-    let dash = wout
-        .lines()
-        .filter(|l| l.starts_with("rates: controller"))
-        .count();
-    assert!(dash >= 3, "the dashboard printed {dash} lines:\n{wout}");
+    check_watch_lines(&wout);
+    let w = wait_timeout(early_watch, Duration::from_secs(20));
+    let (wout, werr) = text(&w);
+    assert!(w.status.success(), "{wout}\n{werr}");
+    assert!(wout.contains("watch: the run has ended"), "{wout}");
+    let first = wout.lines().next().unwrap_or_default();
     assert!(
-        wout.contains("active faults 0x0") && wout.contains("contact yes"),
-        "{wout}"
+        first.starts_with("watch: waiting up to 30 s for bench instance")
+            && first.contains(&format!(
+                "msr-hil/{inst}/{{controller-telemetry,plant-truth,events}}"
+            )),
+        "the early dashboard did not say what it waited for: {first}"
+    );
+    assert_eq!(
+        wout.matches("waiting up to").count(),
+        1,
+        "said once: {wout}"
+    );
+    check_watch_lines(&wout);
+    // Subscribed before the bench, it saw both tuning events, each named once.
+    assert_eq!(
+        wout.matches("controller tuning").count(),
+        2,
+        "each new event once:\n{wout}"
     );
 
     // Both changes are events in run.mcap, at the acknowledged cycle.

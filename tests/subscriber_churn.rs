@@ -91,7 +91,7 @@ impl Viewer {
         let stdout = child.stdout.take().expect("stdout");
         let reader = std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if line.contains("controller: cycle ") {
+                if line.contains(" cycle ") {
                     let _ = tx.send(());
                 }
             }

@@ -95,6 +95,22 @@ impl Taps {
         timeout: Duration,
         stop: &AtomicBool,
     ) -> anyhow::Result<Self> {
+        Self::open_with(instance, who, timeout, |_| {
+            std::thread::sleep(Duration::from_millis(50));
+            !stop.load(Ordering::Relaxed)
+        })
+    }
+
+    /// [`Taps::open`], with the wait between two looks left to `wait`: it gets the time
+    /// waited so far, waits a little (say 50 ms) and returns false to give up (an
+    /// interruption). A viewer uses it to show that it waits, and for what
+    /// ([`Taps::looking_for`]).
+    pub fn open_with(
+        instance: &str,
+        who: &str,
+        timeout: Duration,
+        mut wait: impl FnMut(Duration) -> bool,
+    ) -> anyhow::Result<Self> {
         let names = ServiceNames::new(instance)?;
         let node = create_node(&format!("{who}-{}-{instance}", std::process::id()))?;
         let view = [
@@ -132,9 +148,6 @@ impl Taps {
                     relayed: n == view,
                 });
             }
-            if stop.load(Ordering::Relaxed) {
-                bail!("interrupted while waiting for the bench");
-            }
             if start.elapsed() > timeout {
                 bail!(
                     "no bench instance {instance:?} found within {} s: start `msr-hil run \
@@ -142,8 +155,40 @@ impl Taps {
                     msr_shared::clock::secs_text(timeout.as_secs_f64())
                 );
             }
-            std::thread::sleep(Duration::from_millis(50));
+            if !wait(start.elapsed()) {
+                bail!("interrupted while waiting for the bench");
+            }
         }
+    }
+
+    /// What [`Taps::open`] looks for, in words: the services of `instance` it subscribes to
+    /// (`msr-hil/NAME/view/{controller-telemetry,plant-truth,events} ... or
+    /// msr-hil/NAME/{...}`).
+    pub fn looking_for(instance: &str) -> String {
+        let n = match ServiceNames::new(instance) {
+            Ok(n) => n,
+            Err(e) => return format!("nothing: {e}"),
+        };
+        let group = |names: [String; 3]| {
+            let prefix = names[2]
+                .strip_suffix("events")
+                .unwrap_or_default()
+                .to_string();
+            let leaves: Vec<&str> = names
+                .iter()
+                .map(|s| s.strip_prefix(prefix.as_str()).unwrap_or(s))
+                .collect();
+            format!("{prefix}{{{}}}", leaves.join(","))
+        };
+        format!(
+            "{} (a realtime run's viewers' relay) or {}",
+            group([
+                n.view_controller_telemetry(),
+                n.view_plant_truth(),
+                n.view_events()
+            ]),
+            group([n.controller_telemetry(), n.plant_truth(), n.events()])
+        )
     }
 
     /// True when the viewer reads the relay's view services (a realtime bench run), false

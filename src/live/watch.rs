@@ -1,6 +1,16 @@
-//! `msr-hil watch`: a terminal dashboard of a running bench, redrawn several times a
-//! second with plain ANSI escapes on a terminal, or printed as one plain line per refresh
-//! when the output is not a terminal. Ends on Ctrl-C or when the run ends.
+//! `msr-hil watch`: a dashboard of a running bench. On a terminal it is a full-screen
+//! ratatui view ([`view`]) that fits the window and redraws on resize, with sparklines of
+//! |em| and of the contact force; it quits on `q` or Ctrl-C. With `--plain`, or when stdout
+//! is not a terminal, it prints one short line per refresh ([`plain`]). Either way it says
+//! what it waits for until the bench is there, and ends by itself when the run ends.
+//!
+//! The state ([`state::Dashboard`]) is fed by the samples and knows nothing of drawing;
+//! the view is a pure function of it.
+
+pub mod plain;
+pub mod state;
+mod terminal;
+pub mod view;
 
 /// Prints a line to stdout, ignoring a closed pipe (`| head`) instead of panicking.
 macro_rules! say {
@@ -10,13 +20,14 @@ macro_rules! say {
     }};
 }
 
-use super::{TapSink, Taps, is_final};
-use msr_shared::wire::EventRecord;
-use msr_shared::wire::{ControllerStatus, ControllerTelemetry, PlantTruth};
-use std::io::Write;
+use super::Taps;
+use plain::PlainLines;
+use state::{Dashboard, Phase};
+use std::io::{IsTerminal, Write};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use terminal::{Input, Screen};
 
 /// Command line of `msr-hil watch`.
 #[derive(Debug, clap::Args)]
@@ -24,10 +35,11 @@ pub struct WatchCli {
     /// Bench instance to watch (`msr-hil run --instance NAME`).
     #[arg(long)]
     pub instance: String,
-    /// Refresh period, s.
+    /// Refresh period, s (0.02 to 10).
     #[arg(long, default_value_t = 0.2)]
     pub interval: f64,
-    /// Plain lines even on a terminal.
+    /// One short line per refresh instead of the full-screen dashboard (the default when
+    /// stdout is not a terminal).
     #[arg(long)]
     pub plain: bool,
     /// Seconds to wait for the bench to appear.
@@ -35,183 +47,219 @@ pub struct WatchCli {
     pub wait: f64,
 }
 
-/// What the dashboard shows, updated from the samples.
-#[derive(Debug, Clone, Default)]
-pub struct Dashboard {
-    /// Last controller telemetry.
-    pub ctrl: Option<ControllerTelemetry>,
-    /// Last plant truth.
-    pub plant: Option<PlantTruth>,
-    /// Telemetry records since the last refresh.
-    pub ctrl_count: u64,
-    /// Plant truths since the last refresh.
-    pub plant_count: u64,
-    /// Worst wake lateness since the last refresh, ns.
-    pub worst_lateness_ns: i64,
-    /// Worst compute time since the last refresh, ns.
-    pub worst_compute_ns: u64,
-    /// Last few event texts.
-    pub events: Vec<String>,
-    /// A final status (finished or safe stop) has been seen.
-    pub ended: bool,
+/// How long the viewer keeps reading after the run has ended (the last samples).
+const TAIL: Duration = Duration::from_millis(300);
+/// The loop's pause between two drains (the lockstep bench's buffers are drained
+/// continuously).
+const TICK: Duration = Duration::from_millis(10);
+
+/// Why the viewer stopped.
+enum End {
+    /// The run ended.
+    RunEnded,
+    /// Ctrl-C, SIGTERM, or `q`.
+    Interrupted,
+    /// stdout was closed (`| head`).
+    Closed,
 }
 
-impl TapSink for Dashboard {
-    fn controller(&mut self, t: &ControllerTelemetry) {
-        if is_final(t.status) {
-            self.ended = true;
-        }
-        self.on_ctrl(t);
-    }
-    fn plant(&mut self, p: &PlantTruth) {
-        self.on_plant(p);
-    }
-    fn event(&mut self, e: &EventRecord) {
-        self.on_event(e.text());
-    }
-}
-
-impl Dashboard {
-    /// Takes one telemetry record.
-    pub fn on_ctrl(&mut self, t: &ControllerTelemetry) {
-        self.ctrl = Some(*t);
-        self.ctrl_count += 1;
-        self.worst_lateness_ns = self.worst_lateness_ns.max(t.wake_lateness_ns);
-        self.worst_compute_ns = self.worst_compute_ns.max(t.compute_ns);
-    }
-
-    /// Takes one plant truth.
-    pub fn on_plant(&mut self, p: &PlantTruth) {
-        self.plant = Some(*p);
-        self.plant_count += 1;
-    }
-
-    /// Takes one event text.
-    pub fn on_event(&mut self, text: &str) {
-        self.events.push(text.to_string());
-        if self.events.len() > 4 {
-            self.events.remove(0);
-        }
-    }
-
-    /// The dashboard lines for a window of `dt` seconds; resets the window counters.
-    pub fn render(&mut self, dt: f64) -> Vec<String> {
-        let mut l = Vec::new();
-        let rate = |n: u64| n as f64 / dt.max(1e-3);
-        l.push(format!(
-            "rates: controller {:.0} Hz  plant {:.0} Hz   worst wake lateness {:.1} µs  worst compute {:.1} µs",
-            rate(self.ctrl_count),
-            rate(self.plant_count),
-            self.worst_lateness_ns as f64 / 1e3,
-            self.worst_compute_ns as f64 / 1e3
-        ));
-        match &self.ctrl {
-            Some(c) => {
-                let st = ControllerStatus::from_code(c.status)
-                    .map(|s| s.name())
-                    .unwrap_or("?");
-                l.push(format!(
-                    "controller: cycle {}  status {st}  overruns {}  contact {}",
-                    c.header.seq,
-                    c.overruns,
-                    if c.contact > 0.5 { "yes" } else { "no" }
-                ));
-                l.push(format!(
-                    "errors: em {:+.3} mm  er1 {:+.3} mm  er2 {:+.3} mm",
-                    c.em * 1e3,
-                    c.er[0] * 1e3,
-                    c.er[1] * 1e3
-                ));
-                l.push(format!(
-                    "torques: applied {:+8.2} {:+8.2} N·m   computed {:+9.2} {:+9.2} N·m",
-                    c.tau_applied[0], c.tau_applied[1], c.tau_computed[0], c.tau_computed[1]
-                ));
-            }
-            None => l.push("controller: no telemetry yet".into()),
-        }
-        match &self.plant {
-            Some(p) => l.push(format!(
-                "plant: t {:.3} s  contact force {:.2} N  active faults {:#x}  amp status {:#x} {:#x}",
-                p.time_s, p.contact_force, p.active_faults, p.amp_status[0], p.amp_status[1]
-            )),
-            None => l.push("plant: no truth yet".into()),
-        }
-        for e in &self.events {
-            l.push(format!("event: {e}"));
-        }
-        self.ctrl_count = 0;
-        self.plant_count = 0;
-        self.worst_lateness_ns = 0;
-        self.worst_compute_ns = 0;
-        l
-    }
-}
-
-fn is_tty() -> bool {
-    // SAFETY: isatty only inspects the file descriptor.
-    unsafe { libc::isatty(1) == 1 }
-}
-
-/// Runs the dashboard until `stop` is set or the run ends. Returns the exit code.
-pub fn run(cli: &WatchCli, stop: &AtomicBool) -> anyhow::Result<u8> {
+fn checked(cli: &WatchCli) -> anyhow::Result<Duration> {
     if !(cli.interval.is_finite() && (0.02..=10.0).contains(&cli.interval)) {
         anyhow::bail!(
             "invalid value for `--interval`: {}; allowed: 0.02 to 10 s",
             cli.interval
         );
     }
-    let mut taps = Taps::open(
+    if !(cli.wait.is_finite() && cli.wait >= 0.0) {
+        anyhow::bail!(
+            "invalid value for `--wait`: {}; allowed: a number of seconds ≥ 0",
+            cli.wait
+        );
+    }
+    msr_shared::services::ServiceNames::new(&cli.instance)?;
+    Ok(Duration::from_secs_f64(cli.interval))
+}
+
+/// Tracks the end of the run: a final status or the controller's publisher gone, then
+/// [`TAIL`] more of reading.
+#[derive(Default)]
+struct Ending(Option<Instant>);
+
+impl Ending {
+    /// True once the end has been seen.
+    fn started(&self) -> bool {
+        self.0.is_some()
+    }
+
+    /// True once the tail after the end has been read.
+    fn over(&mut self, d: &Dashboard, taps: &Taps) -> bool {
+        if self.0.is_none() && (d.ended() || taps.controller_gone()) {
+            self.0 = Some(Instant::now());
+        }
+        self.0.is_some_and(|t| t.elapsed() > TAIL)
+    }
+}
+
+/// The plain viewer: a line when it starts waiting, then one line per refresh.
+fn run_plain(cli: &WatchCli, stop: &AtomicBool) -> anyhow::Result<End> {
+    let period = checked(cli)?;
+    let timeout = Duration::from_secs_f64(cli.wait.max(0.1));
+    let mut said = false;
+    let mut taps = Taps::open_with(&cli.instance, "watch", timeout, |_| {
+        if !said {
+            said = true;
+            say!(
+                "watch: waiting up to {} s for bench instance {:?}: looking for {}",
+                msr_shared::clock::secs_text(timeout.as_secs_f64()),
+                cli.instance,
+                Taps::looking_for(&cli.instance)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        !stop.load(Ordering::Relaxed)
+    })?;
+    let mut d = Dashboard::new(
         &cli.instance,
-        "watch",
-        Duration::from_secs_f64(cli.wait.max(0.1)),
-        stop,
-    )?;
-    let ansi = !cli.plain && is_tty();
-    let mut d = Dashboard::default();
-    let period = Duration::from_secs_f64(cli.interval);
+        Phase::Watching {
+            relayed: taps.relayed(),
+        },
+    );
+    let start = Instant::now();
+    let mut lines = PlainLines::default();
     let mut last = Instant::now();
     let mut out = std::io::stdout();
-    let mut ended_at: Option<Instant> = None;
+    let mut ending = Ending::default();
     loop {
+        d.set_clock(start.elapsed());
         taps.drain(&mut d)?;
-        if (d.ended || taps.controller_gone()) && ended_at.is_none() {
-            ended_at = Some(Instant::now());
-        }
-        let finishing = ended_at.is_some_and(|t| t.elapsed() > Duration::from_millis(300));
+        let over = ending.over(&d, &taps);
         let quit = stop.load(Ordering::Relaxed);
-        if last.elapsed() >= period || finishing || quit {
-            let dt = last.elapsed().as_secs_f64();
+        if last.elapsed() >= period || over || quit {
+            d.refresh(last.elapsed().as_secs_f64());
             last = Instant::now();
-            let lines = d.render(dt);
-            let text = if ansi {
-                let mut s = format!("\x1b[H\x1b[2Jmsr-hil watch — instance {}\n", cli.instance);
-                for l in &lines {
-                    s.push_str(l);
-                    s.push('\n');
+            // After the end, a window without samples or new events repeats the last line.
+            let idle = d
+                .window
+                .is_some_and(|w| w.ctrl_hz == 0.0 && w.plant_hz == 0.0)
+                && !lines.has_new_events(&d);
+            if !(ending.started() && idle) {
+                let mut text = lines.line(&d);
+                text.push('\n');
+                if out
+                    .write_all(text.as_bytes())
+                    .and_then(|_| out.flush())
+                    .is_err()
+                {
+                    return Ok(End::Closed);
                 }
-                s
-            } else {
-                format!("{}\n", lines.join(" | "))
-            };
-            // A closed pipe ends the viewer quietly.
-            if out
-                .write_all(text.as_bytes())
-                .and_then(|_| out.flush())
-                .is_err()
-            {
-                return Ok(0);
             }
         }
-        if finishing {
-            say!("watch: the run has ended");
-            return Ok(0);
+        if over {
+            return Ok(End::RunEnded);
         }
         if quit {
-            say!("watch: interrupted");
-            return Ok(0);
+            return Ok(End::Interrupted);
         }
-        std::thread::sleep(Duration::from_millis(10));
+        std::thread::sleep(TICK);
     }
+}
+
+/// The full-screen viewer. Returns why it stopped and the dashboard as it was last.
+fn run_screen(cli: &WatchCli, stop: &AtomicBool) -> anyhow::Result<(End, Dashboard)> {
+    let period = checked(cli)?;
+    let timeout = Duration::from_secs_f64(cli.wait.max(0.1));
+    let mut screen = Screen::enter()?;
+    let mut d = Dashboard::new(
+        &cli.instance,
+        Phase::Waiting {
+            waited: Duration::ZERO,
+            timeout,
+            looking_for: Taps::looking_for(&cli.instance),
+        },
+    );
+    // The waiting screen, redrawn at each look until the bench is there.
+    let mut failed: Option<std::io::Error> = None;
+    let mut quit_key = false;
+    let opened = Taps::open_with(&cli.instance, "watch", timeout, |waited| {
+        if let Phase::Waiting { waited: w, .. } = &mut d.phase {
+            *w = waited;
+        }
+        let step = screen
+            .terminal
+            .draw(|f| view::render(f, &d))
+            .and_then(|_| terminal::poll_input(Duration::from_millis(50)));
+        match step {
+            Ok(Some(Input::Quit)) => quit_key = true,
+            Ok(_) => {}
+            Err(e) => failed = Some(e),
+        }
+        !(quit_key || failed.is_some() || stop.load(Ordering::Relaxed))
+    });
+    if let Some(e) = failed {
+        return Err(anyhow::Error::new(e).context("terminal"));
+    }
+    let mut taps = match opened {
+        Ok(t) => t,
+        Err(_) if quit_key => return Ok((End::Interrupted, d)),
+        Err(e) => return Err(e),
+    };
+    d.phase = Phase::Watching {
+        relayed: taps.relayed(),
+    };
+    let start = Instant::now();
+    let mut last = Instant::now();
+    let mut ending = Ending::default();
+    let mut redraw = true;
+    loop {
+        d.set_clock(start.elapsed());
+        taps.drain(&mut d)?;
+        let over = ending.over(&d, &taps);
+        let input = terminal::poll_input(TICK)?;
+        let quit = input == Some(Input::Quit) || stop.load(Ordering::Relaxed);
+        // At the end the figures of the last full window stay (the tail has few samples).
+        if last.elapsed() >= period && !over {
+            d.refresh(last.elapsed().as_secs_f64());
+            last = Instant::now();
+            redraw = true;
+        }
+        if over {
+            d.phase = Phase::Ended;
+        }
+        if redraw || input == Some(Input::Resized) {
+            screen.terminal.draw(|f| view::render(f, &d))?;
+            redraw = false;
+        }
+        if over {
+            return Ok((End::RunEnded, d));
+        }
+        if quit {
+            return Ok((End::Interrupted, d));
+        }
+    }
+}
+
+/// Runs the viewer until the run ends or it is interrupted (`stop` set, or `q`). Returns
+/// the exit code.
+pub fn run(cli: &WatchCli, stop: &AtomicBool) -> anyhow::Result<u8> {
+    let end = if cli.plain || !std::io::stdout().is_terminal() {
+        run_plain(cli, stop)?
+    } else {
+        // The screen is given back by now: the last figures stay in the scrollback.
+        let (end, d) = run_screen(cli, stop)?;
+        if !matches!(d.phase, Phase::Waiting { .. }) {
+            let mut lines = PlainLines::default();
+            let seen = d.events_seen;
+            lines.skip_events(seen);
+            say!("{}", lines.line(&d));
+        }
+        end
+    };
+    match end {
+        End::RunEnded => say!("watch: the run has ended"),
+        End::Interrupted => say!("watch: interrupted"),
+        End::Closed => {}
+    }
+    Ok(0)
 }
 
 /// `msr-hil watch` entry point: installs no signal handler itself (the caller passes the
