@@ -251,6 +251,9 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     );
     assert!(t.tau_applied[0].is_finite() && t.tau_applied[1].is_finite());
 
+    // The plain dashboard names at most 3 new events per line (the rest are counted): let
+    // the start-up events go out in their own refreshes (0.1 s) before the first change.
+    std::thread::sleep(Duration::from_millis(300));
     let (code, got, err) = tune(&inst, &["set", "k3=300,170"]);
     assert_eq!(code, 0, "{got}{err}");
     let cycle = applied_cycle(&got);
@@ -288,6 +291,9 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     assert_eq!(code, 0, "{got}{err}");
     assert_eq!(value_of(&got, "limit[0]"), 40.0);
 
+    // The checks above can take less than the dashboards need for three refreshes (0.1 s
+    // each, the early one finding the bench on its next look): give them a second.
+    std::thread::sleep(Duration::from_secs(1));
     // SAFETY: signalling our own child.
     unsafe { libc::kill(bench.id() as i32, libc::SIGINT) };
     let bench_out = wait_timeout(bench, Duration::from_secs(60));
