@@ -20,7 +20,7 @@ use crate::run_data::RunData;
 use anyhow::Context;
 use msr_shared::config::TimeMode;
 use msr_shared::faults::{FaultKind, FaultTarget};
-use msr_shared::wire::ControllerStatus;
+use msr_shared::wire::{ControllerStatus, ControllerTelemetry};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -192,6 +192,24 @@ fn plant_time_of(run: &RunData, t_ns: u64) -> Option<f64> {
     run.plant.get(i).or(run.plant.last()).map(|p| p.time_s)
 }
 
+/// Plant time of the controller's safe stop `t` (its first safe-stop telemetry).
+///
+/// In lockstep it is a step of the run: the plant time of frame `t.sensor_seq + 1`, the end
+/// of the period over which the stop command (computed from frame `t.sensor_seq`) acts, the
+/// same in every run of the entry. The telemetry's CLOCK_MONOTONIC stamp is not: it is
+/// taken after the command's send, and the plant, woken by that send, may publish frame
+/// `sensor_seq + 1` before the controller stamps it or after (one cycle apart, depending on
+/// which of the two processes the scheduler runs first). In realtime the stamp is the
+/// instant (mapped through the plant truth stamps).
+fn stop_time(run: &RunData, t: &ControllerTelemetry, lockstep: bool) -> Option<f64> {
+    if !lockstep {
+        return plant_time_of(run, t.header.stamp_ns);
+    }
+    let next = t.sensor_seq + 1;
+    let i = run.plant.partition_point(|p| p.header.seq < next);
+    run.plant.get(i).or(run.plant.last()).map(|p| p.time_s)
+}
+
 fn event_time(run: &RunData, e: &serde_json::Value) -> Option<f64> {
     e.get("plant_time_s").and_then(|v| v.as_f64()).or_else(|| {
         e.get("t_ns")
@@ -277,7 +295,7 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
                     .map_or("?", |s| s.name())
                     .to_string()
             });
-        if let Some(pt) = plant_time_of(&run, t.header.stamp_ns) {
+        if let Some(pt) = stop_time(&run, t, mode == TimeMode::Lockstep) {
             det.push((
                 pt,
                 t.header.stamp_ns,
@@ -506,6 +524,54 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
 mod tests {
     use super::*;
     use msr_shared::faults::ALL_KINDS;
+    use msr_shared::wire::{Header, PlantTruth};
+
+    /// Ten plant truth samples of a 2 kHz lockstep run, sample k at plant time k × T and
+    /// sent at wall time 1 ms + 5 µs × k, and the controller's stop computed from frame 4
+    /// but stamped (`done`, after its command's send) only after the plant had already
+    /// sent frame 5: the scheduler ran the woken plant first.
+    fn raced_stop() -> (RunData, ControllerTelemetry) {
+        let mut run = RunData::default();
+        run.plant = (0..10u64)
+            .map(|k| PlantTruth {
+                header: Header {
+                    seq: k,
+                    stamp_ns: 1_000_000 + 5_000 * k,
+                },
+                time_s: k as f64 * 0.5e-3,
+                ..PlantTruth::default()
+            })
+            .collect();
+        let t = ControllerTelemetry {
+            header: Header {
+                seq: 4,
+                stamp_ns: run.plant[5].header.stamp_ns + 1_000,
+            },
+            sensor_seq: 4,
+            ..ControllerTelemetry::default()
+        };
+        (run, t)
+    }
+
+    /// A lockstep stop is timed by the step it was computed at (frame 4: the stop acts
+    /// until frame 5), not by the wall clock, which would put it one cycle later in a run
+    /// where the plant got the core first.
+    #[test]
+    fn a_lockstep_stop_is_timed_by_its_frame_not_the_wall_clock() {
+        let (run, t) = raced_stop();
+        assert_eq!(stop_time(&run, &t, true), Some(5.0 * 0.5e-3));
+        // The same telemetry stamped before the plant's frame 5: the same time.
+        let mut early = t;
+        early.header.stamp_ns = run.plant[5].header.stamp_ns - 1_000;
+        assert_eq!(stop_time(&run, &early, true), Some(5.0 * 0.5e-3));
+        // Realtime keeps the instant: the first plant sample at or after the stamp.
+        assert_eq!(stop_time(&run, &t, false), Some(6.0 * 0.5e-3));
+        assert_eq!(stop_time(&run, &early, false), Some(5.0 * 0.5e-3));
+        // A stop on the last frame: the run's last plant time.
+        let mut last = t;
+        last.sensor_seq = 9;
+        assert_eq!(stop_time(&run, &last, true), Some(9.0 * 0.5e-3));
+    }
 
     /// Every fault kind of the catalogue has exactly one campaign entry: a kind added to
     /// the catalogue and forgotten here fails this test.
