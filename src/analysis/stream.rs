@@ -197,6 +197,8 @@ pub struct Analysis {
     pub(crate) latencies: Latencies,
     /// Most samples, keys and queue entries the analyzer held at once.
     pub(crate) peak_retained: usize,
+    /// CLOCK_MONOTONIC send stamps of the first and the last sensor frame, ns.
+    pub(crate) frame_stamps: Option<(u64, u64)>,
 }
 
 impl Analysis {
@@ -205,6 +207,15 @@ impl Analysis {
         let mut a = Analyzer::new(run.scenario.clone());
         run.for_each_message(|m| a.push(m));
         a.finish()
+    }
+
+    /// Wall time from the first sensor frame's send to the last one's, s: the plant's loop
+    /// (in lockstep the whole run of both processes, without their start-up and exit).
+    /// None without two frames.
+    pub fn loop_wall_s(&self) -> Option<f64> {
+        self.frame_stamps
+            .filter(|(first, last)| last > first)
+            .map(|(first, last)| (last - first) as f64 * 1e-9)
     }
 
     /// Messages and sequence gaps per topic.
@@ -341,6 +352,7 @@ impl Analyzer {
                 envelopes: Envelopes::default(),
                 latencies: Latencies::new(),
                 peak_retained: 0,
+                frame_stamps: None,
             },
             xmd,
             xrd2,
@@ -424,6 +436,10 @@ impl Analyzer {
 
     fn sensor(&mut self, f: &SensorFrame) {
         self.tallies[0].note(f.header.seq);
+        let stamp = f.header.stamp_ns;
+        let (first, last) = self.a.frame_stamps.get_or_insert((stamp, stamp));
+        *first = (*first).min(stamp);
+        *last = (*last).max(stamp);
         let seq = f.header.seq;
         match self.sensor_seen.note(seq) {
             Seen::First => {

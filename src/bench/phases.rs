@@ -35,6 +35,11 @@ pub struct Timings {
     pub speed_vs_real_time: f64,
     /// The phases, in order; they add up to `wall_s`.
     pub phases: Vec<Phase>,
+    /// Wall time of the loop alone, s: from the first sensor frame sent to the last (see
+    /// `Analysis::loop_wall_s`; part of the phase "processes run"), 0 if unknown.
+    pub loop_s: f64,
+    /// Plant time over the loop's wall time (0 if unknown).
+    pub loop_speed_vs_real_time: f64,
     /// CPU time of the recorder's receiving thread, s (0 if unknown).
     pub recorder_cpu_s: f64,
     /// CPU time of the recorder's writer thread, s (0 if unknown).
@@ -91,6 +96,8 @@ impl Phases {
                 0.0
             },
             phases: self.phases.clone(),
+            loop_s: 0.0,
+            loop_speed_vs_real_time: 0.0,
             recorder_cpu_s: recorder_cpu_s[0],
             writer_cpu_s: recorder_cpu_s[1],
             analysis_cpu_s: recorder_cpu_s[2],
@@ -111,13 +118,29 @@ pub fn peak_rss_kb() -> u64 {
 }
 
 impl Timings {
-    /// One line for a person: total, speed and the phases in milliseconds.
+    /// Sets the loop's wall time, s (see [`Timings::loop_s`]).
+    pub fn with_loop(mut self, loop_s: Option<f64>) -> Self {
+        if let Some(l) = loop_s.filter(|l| *l > 0.0) {
+            self.loop_s = l;
+            self.loop_speed_vs_real_time = self.plant_time_s / l;
+        }
+        self
+    }
+
+    /// One line for a person: total, speed, the phases in milliseconds and the loop.
     pub fn line(&self) -> String {
-        let parts: Vec<String> = self
+        let mut parts: Vec<String> = self
             .phases
             .iter()
             .map(|p| format!("{} {:.0} ms", p.name, p.seconds * 1e3))
             .collect();
+        if self.loop_s > 0.0 {
+            parts.push(format!(
+                "(the loop {:.0} ms of it, {:.1}x real time)",
+                self.loop_s * 1e3,
+                self.loop_speed_vs_real_time
+            ));
+        }
         format!(
             "wall time {:.3} s for {:.1} s of plant time ({:.1}x real time): {}; recorder CPU {:.0} ms receiving, {:.0} ms writing, {:.0} ms analysing; peak RSS {:.0} MB",
             self.wall_s,
@@ -151,5 +174,16 @@ mod tests {
         assert!(t.speed_vs_real_time > 0.0);
         assert!(t.line().contains("a "), "{}", t.line());
         assert!(t.peak_rss_mb > 0.0, "{t:?}");
+        assert_eq!(t.loop_s, 0.0);
+        assert!(!t.line().contains("the loop"), "{}", t.line());
+        let t = t.with_loop(Some(0.125));
+        assert_eq!(t.loop_s, 0.125);
+        assert_eq!(t.loop_speed_vs_real_time, 80.0);
+        assert!(
+            t.line()
+                .contains("(the loop 125 ms of it, 80.0x real time)"),
+            "{}",
+            t.line()
+        );
     }
 }

@@ -436,6 +436,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     // statistics must count the same messages per topic (a cheap read of its summary
     // section).
     let analysis = analysis.context("the recorder kept no analysis of the run")?;
+    let loop_s = analysis.loop_wall_s();
     let mut summary_unsaved = false;
     let summary = match analysis::write_outputs(&analysis, &out_dir, &mut |name| phases.mark(name))
     {
@@ -503,14 +504,16 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             failures.push(msg);
         }
     }
-    let timings = phases.timings(
-        summary.as_ref().map_or(0.0, |s| s.duration_s),
-        [
-            stats.cpu.as_secs_f64(),
-            stats.write_cpu.as_secs_f64(),
-            stats.analysis_cpu.as_secs_f64(),
-        ],
-    );
+    let timings = phases
+        .timings(
+            summary.as_ref().map_or(0.0, |s| s.duration_s),
+            [
+                stats.cpu.as_secs_f64(),
+                stats.write_cpu.as_secs_f64(),
+                stats.analysis_cpu.as_secs_f64(),
+            ],
+        )
+        .with_loop(loop_s);
     let timings_path = out_dir.join(TIMINGS_FILE);
     let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
     if let Err(e) = std::fs::write(&timings_path, text) {
