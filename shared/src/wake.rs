@@ -307,7 +307,7 @@ mod tests {
         // The peer stays late: seven waits block at once, the eighth probes, and so on.
         let spins: Vec<u64> = (0..3 * PROBE_EVERY).map(|_| wait(&mut s, true)).collect();
         for (i, &spun) in spins.iter().enumerate() {
-            let probe = (i as u32 + 1) % PROBE_EVERY == 0;
+            let probe = (i as u32 + 1).is_multiple_of(PROBE_EVERY);
             assert_eq!(spun, if probe { SPIN_NS } else { 0 }, "wait {i}: {spins:?}");
         }
         // Blocking at once, a wait that happens to find the sample at its first poll

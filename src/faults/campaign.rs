@@ -531,17 +531,19 @@ mod tests {
     /// but stamped (`done`, after its command's send) only after the plant had already
     /// sent frame 5: the scheduler ran the woken plant first.
     fn raced_stop() -> (RunData, ControllerTelemetry) {
-        let mut run = RunData::default();
-        run.plant = (0..10u64)
-            .map(|k| PlantTruth {
-                header: Header {
-                    seq: k,
-                    stamp_ns: 1_000_000 + 5_000 * k,
-                },
-                time_s: k as f64 * 0.5e-3,
-                ..PlantTruth::default()
-            })
-            .collect();
+        let run = RunData {
+            plant: (0..10u64)
+                .map(|k| PlantTruth {
+                    header: Header {
+                        seq: k,
+                        stamp_ns: 1_000_000 + 5_000 * k,
+                    },
+                    time_s: k as f64 * 0.5e-3,
+                    ..PlantTruth::default()
+                })
+                .collect(),
+            ..RunData::default()
+        };
         let t = ControllerTelemetry {
             header: Header {
                 seq: 4,
