@@ -7,6 +7,9 @@
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
+/// The phase that holds the loop (start-up, the loop, exit of both processes).
+pub const LOOP_PHASE: &str = "processes run";
+
 /// One measured phase.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Phase {
@@ -129,18 +132,21 @@ impl Timings {
 
     /// One line for a person: total, speed, the phases in milliseconds and the loop.
     pub fn line(&self) -> String {
-        let mut parts: Vec<String> = self
+        let parts: Vec<String> = self
             .phases
             .iter()
-            .map(|p| format!("{} {:.0} ms", p.name, p.seconds * 1e3))
+            .map(|p| {
+                let mut part = format!("{} {:.0} ms", p.name, p.seconds * 1e3);
+                if p.name == LOOP_PHASE && self.loop_s > 0.0 {
+                    part += &format!(
+                        " (the loop {:.0} ms of it, {:.1}x real time)",
+                        self.loop_s * 1e3,
+                        self.loop_speed_vs_real_time
+                    );
+                }
+                part
+            })
             .collect();
-        if self.loop_s > 0.0 {
-            parts.push(format!(
-                "(the loop {:.0} ms of it, {:.1}x real time)",
-                self.loop_s * 1e3,
-                self.loop_speed_vs_real_time
-            ));
-        }
         format!(
             "wall time {:.3} s for {:.1} s of plant time ({:.1}x real time): {}; recorder CPU {:.0} ms receiving, {:.0} ms writing, {:.0} ms analysing; peak RSS {:.0} MB",
             self.wall_s,
@@ -179,9 +185,16 @@ mod tests {
         let t = t.with_loop(Some(0.125));
         assert_eq!(t.loop_s, 0.125);
         assert_eq!(t.loop_speed_vs_real_time, 80.0);
+        // Not in the line without its phase; beside it when there.
+        assert!(!t.line().contains("the loop"), "{}", t.line());
+        let mut p = Phases::new();
+        p.mark("a");
+        p.mark(LOOP_PHASE);
+        p.mark("b");
+        let t = p.timings(10.0, [0.0; 3]).with_loop(Some(0.125));
         assert!(
             t.line()
-                .contains("(the loop 125 ms of it, 80.0x real time)"),
+                .contains("processes run 0 ms (the loop 125 ms of it, 80.0x real time), b "),
             "{}",
             t.line()
         );

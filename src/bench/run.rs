@@ -399,7 +399,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             c.stop(Duration::from_secs(3));
         }
     }
-    phases.mark("processes run");
+    phases.mark(crate::bench::phases::LOOP_PHASE);
     if let Some(w) = window_log {
         match w.stop() {
             Ok(st) => println!(
