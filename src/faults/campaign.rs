@@ -409,6 +409,24 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
     row
 }
 
+/// One entry's result in a few words, for the progress line: the fault, what the system
+/// did and the detection latency.
+pub fn row_brief(r: &Row) -> String {
+    let latency = r
+        .latency_ms
+        .map_or(String::new(), |ms| format!(" after {ms:.1} ms"));
+    format!(
+        "{}: {}{latency}{}",
+        r.fault,
+        r.response,
+        if r.data_complete {
+            ""
+        } else {
+            " (data NOT complete)"
+        }
+    )
+}
+
 fn opt(v: Option<f64>, scale: f64, digits: usize) -> String {
     v.map_or("–".into(), |x| format!("{:.*}", digits, x * scale))
 }
@@ -459,6 +477,7 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
     }
     let out = crate::bench::run::out_folder(cli.out.as_deref(), "faults", None, cli.force)?;
     let mut rows = Vec::new();
+    let steps = crate::bench::progress::Steps::new(list.len(), "faults");
     for e in &list {
         if interrupt.load(std::sync::atomic::Ordering::Relaxed) {
             break;
@@ -477,7 +496,11 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
             force: cli.force,
             ..Default::default()
         };
-        eprintln!("faults: {} ({})", e.kind.name(), e.mode.name());
+        let what = format!("{} ({})", e.kind.name(), e.mode.name());
+        if !steps.drawn() {
+            eprintln!("faults: {what}");
+        }
+        steps.start(&what);
         let row = match run(&args, interrupt) {
             Ok(_) => evaluate(e.kind, e.mode, &dir),
             Err(err) => {
@@ -489,8 +512,10 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
                 r
             }
         };
+        steps.done(&row_brief(&row));
         rows.push(row);
     }
+    steps.finish();
     let md = markdown(&rows);
     std::fs::write(out.join("faults.md"), &md)?;
     std::fs::write(

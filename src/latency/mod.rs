@@ -279,11 +279,13 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
 
 fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Result<Value> {
     let mut rows = Vec::new();
+    let steps = crate::bench::progress::Steps::new(SWEEP_RATES_HZ.len(), "rates");
     for rate in SWEEP_RATES_HZ {
         if interrupt.load(std::sync::atomic::Ordering::Relaxed) {
             break;
         }
-        println!("latency sweep: {rate} Hz for {} s ...", args.duration_s);
+        steps.start(&format!("{rate} Hz"));
+        steps.suspend(|| println!("latency sweep: {rate} Hz for {} s ...", args.duration_s));
         let dir = out.join(format!("sweep-{}hz", rate as u64));
         let row = match bench_run(
             &args.scenario,
@@ -296,8 +298,10 @@ fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Resu
             Ok(b) => report::SweepRow::of(&b, rt_warnings(&b)),
             Err(e) => report::SweepRow::failed(rate, msr_shared::errors::chain_text(e.as_ref())),
         };
+        steps.done(&row.brief());
         rows.push(row);
     }
+    steps.finish();
     let rep = report::SweepReport::new(args, rows);
     rep.print();
     rep.write(out)

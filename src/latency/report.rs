@@ -392,6 +392,26 @@ impl SweepRow {
         }
     }
 
+    /// The row in a few words, for the progress line: rate, overruns, wake p99, verdict.
+    pub fn brief(&self) -> String {
+        let j = &self.json;
+        if let Some(e) = j["error"].as_str() {
+            return format!("{} Hz FAILED: {e}", self.rate_hz);
+        }
+        let wake = j["wake_lateness"]["p99"].as_u64().map_or("-".into(), us);
+        format!(
+            "{} Hz: {} cycles, {} overruns, wake p99 {wake}, {}",
+            self.rate_hz,
+            j["cycles"],
+            j["overruns"],
+            if self.sustained {
+                "sustained"
+            } else {
+                "not sustained"
+            }
+        )
+    }
+
     /// The row of a rate whose run could not be made.
     pub fn failed(rate_hz: f64, error: String) -> Self {
         SweepRow {
