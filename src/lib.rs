@@ -4,6 +4,7 @@
 
 pub mod analysis;
 pub mod bench;
+pub mod device;
 pub mod faults;
 pub mod latency;
 pub mod live;

@@ -61,6 +61,14 @@ enum Cmd {
     Fault(msr_hil::faults::live::FaultCli),
     /// Run the fault catalogue, one short run each, and write the table (faults.md/json).
     Faults(msr_hil::faults::campaign::CampaignCli),
+    /// List this user's bench instances on this box: each plant daemon's uptime, plant
+    /// time, controller, amplifiers, faults, recorders and viewers (exit 1 if --instance
+    /// is given and no plant daemon answers there).
+    Status(msr_hil::device::StatusCli),
+    /// Return a standing plant daemon's plant (`plant-daemon --serve`) to its initial
+    /// state; refused while an amplifier is enabled unless --force (exit 1 when refused or
+    /// when no daemon answers).
+    Reset(msr_hil::device::ResetCli),
     /// Rescue what a killed writer left in an MCAP file into a valid one.
     Recover {
         /// The broken MCAP file.
@@ -371,6 +379,8 @@ fn main() -> ExitCode {
             }
         },
         Cmd::Tune(t) => ExitCode::from(msr_hil::tuning::main(&t)),
+        Cmd::Status(s) => ExitCode::from(msr_hil::device::status_main(&s)),
+        Cmd::Reset(r) => ExitCode::from(msr_hil::device::reset_main(&r)),
         Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),

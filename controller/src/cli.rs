@@ -18,7 +18,7 @@ pub const EXIT_NO_SIGNAL_HANDLER: u8 = 5;
 
 const EXIT_HELP: &str = "\
 Exit codes:
-   0  the run ended (the plant sent its end-of-run frame)
+   0  the run ended (the plant sent its end-of-run frame, or --duration passed)
    2  bad command line or configuration (the message names the field), or the instance
       is in use (another controller, or a bench, holds its controller)
    3  iceoryx2 failure (cannot open the bench's services)
@@ -61,6 +61,11 @@ struct Cli {
     /// Seconds to wait for the plant's first frame.
     #[arg(long, default_value_t = 30.0)]
     startup_timeout: f64,
+    /// End the run after this many seconds of control cycles (zero torque, amplifiers
+    /// disabled, exit 0), for a standing plant daemon (`plant-daemon --serve`), which
+    /// sends no end of run. Default: run until the plant's end-of-run frame.
+    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+    duration: Option<f64>,
 }
 
 fn load(cli: &Cli) -> anyhow::Result<Scenario> {
@@ -86,8 +91,18 @@ fn load(cli: &Cli) -> anyhow::Result<Scenario> {
             cli.startup_timeout
         );
     }
+    if let Some(d) = cli.duration
+        && !(d.is_finite() && d > 0.0 && d <= MAX_DURATION_S)
+    {
+        anyhow::bail!(
+            "invalid value for `--duration`: {d}; allowed: a number of seconds in (0, {MAX_DURATION_S}]"
+        );
+    }
     Ok(sc)
 }
+
+/// Longest `--duration` accepted, s (a week).
+pub const MAX_DURATION_S: f64 = 604_800.0;
 
 /// Runs the controller process with the command line `args` (the first item is the
 /// program name) and returns its exit code (see `controller --help`).
@@ -128,6 +143,9 @@ where
         instance: cli.instance.clone(),
         realtime_settings: !cli.no_rt,
         startup_timeout: Duration::from_secs_f64(cli.startup_timeout),
+        max_cycles: cli
+            .duration
+            .map(|d| (d / scenario.timing.control_period_s).round().max(1.0) as u64),
         scenario,
     };
     println!(

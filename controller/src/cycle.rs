@@ -62,6 +62,8 @@ pub struct CycleEngine {
     last_applied: [f64; 2],
     last_meas: Measurement,
     detail: StopDetail,
+    /// The run ends (as at END_OF_RUN) once this many cycles have run (`--duration`).
+    end_cycle: Option<u64>,
 }
 
 impl CycleEngine {
@@ -88,7 +90,15 @@ impl CycleEngine {
             last_applied: [0.0; 2],
             last_meas: Measurement::default(),
             detail: StopDetail::None,
+            end_cycle: None,
         }
+    }
+
+    /// Ends the run after `cycles` cycles, as at the plant's END_OF_RUN (a FINAL command
+    /// with zero torque and the amplifiers disabled, status `finished`): the end of a run
+    /// against a standing plant daemon (`plant-daemon --serve`), which sends none.
+    pub fn end_after(&mut self, cycles: u64) {
+        self.end_cycle = Some(cycles);
     }
 
     /// The control law (for tuning and replay).
@@ -177,7 +187,9 @@ impl CycleEngine {
         tel: &mut ControllerTelemetry,
     ) -> Verdict {
         let fresh = self.last_seq != Some(frame.header.seq);
-        let verdict = if fresh {
+        let verdict = if self.end_cycle.is_some_and(|n| self.cycle >= n) {
+            Verdict::Stop(ControllerStatus::Finished)
+        } else if fresh {
             self.last_seq = Some(frame.header.seq);
             self.stale = 0;
             self.fresh_cycle(frame)

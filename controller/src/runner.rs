@@ -26,6 +26,9 @@ pub struct RunOptions {
     pub realtime_settings: bool,
     /// How long to wait for the plant's first frame.
     pub startup_timeout: Duration,
+    /// End the run after this many cycles (`--duration`; `None`: at the plant's
+    /// END_OF_RUN frame).
+    pub max_cycles: Option<u64>,
 }
 
 /// Errors that end the process before or outside the control loop.
@@ -97,6 +100,9 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     ports.event("rt", report.to_json());
 
     let mut engine = CycleEngine::new(&sc.controller, sc.timing.control_period_s);
+    if let Some(n) = opts.max_cycles {
+        engine.end_after(n);
+    }
     let mut frame = SensorFrame::default();
     let mut hist = Hists::new();
     let mut reader = WindowReader::new();
@@ -110,6 +116,11 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
             TimeMode::Realtime => reader.read(&ports, &mut frame).is_some(),
         };
         if got {
+            if mode == TimeMode::Realtime && latched(&frame) {
+                // A standing plant whose last controller died (watchdog) or faulted: clear
+                // the latches as a controller clears a real board's, then start.
+                clear_faults(&ports, &mut reader, &mut frame, limit, stop);
+            }
             reader.forget_last_read();
             break;
         }
@@ -150,6 +161,56 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     // Off the real-time settings before the exit work and the teardown (see RtGuard).
     rt_guard.leave();
     Ok(finish(&ports, &engine, status, &frame, report, &hist))
+}
+
+/// True if an amplifier of `frame` has its fault latch set.
+fn latched(frame: &SensorFrame) -> bool {
+    frame
+        .amp_status
+        .iter()
+        .any(|s| s & msr_shared::wire::amp::FAULT != 0)
+}
+
+/// Start-up against a plant whose amplifiers are latched in fault (the previous controller
+/// of a standing plant daemon died and its watchdog tripped, or an amplifier tripped):
+/// sends `CLEAR_FAULT` with the amplifiers disabled and zero torque, as a controller does
+/// on a real board before it enables, until a window shows the latches clear, `limit`
+/// (CLOCK_MONOTONIC) passes or a signal comes. Publishes a `clear-fault` event. If the
+/// latches stay, the first cycles see them and the run stops with `amplifier-fault`.
+fn clear_faults(
+    ports: &Ports,
+    reader: &mut WindowReader,
+    frame: &mut SensorFrame,
+    limit: u64,
+    stop: &AtomicBool,
+) {
+    let before = frame.amp_status;
+    let mut sent = 0u64;
+    while latched(frame) && monotonic_ns() < limit && !stop.load(Ordering::Relaxed) {
+        let now = monotonic_ns();
+        let c = Command {
+            header: msr_shared::wire::Header {
+                seq: 0,
+                stamp_ns: now,
+            },
+            sensor_seq: frame.header.seq,
+            sensor_sample_ns: frame.sample_ns,
+            read_ns: now,
+            torque: [0.0; 2],
+            enable: 0,
+            flags: msr_shared::wire::cmd::CLEAR_FAULT,
+        };
+        ports.send_command(&c);
+        sent += 1;
+        std::thread::sleep(Duration::from_millis(2));
+        reader.forget_last_read();
+        let _ = reader.read(ports, frame);
+    }
+    ports.event(
+        "clear-fault",
+        json!({"amp_status_before": before, "amp_status_after": frame.amp_status,
+               "commands": sent, "cleared": !latched(frame)}),
+    );
 }
 
 /// What the loop measures over the run, filled by [`cycle`] (preallocated histograms:

@@ -14,7 +14,8 @@ pub const MAX_STARTUP_TIMEOUT_S: f64 = 3600.0;
 
 const EXIT_CODES: &str = "\
 Exit codes:
-  0  the run ended (scenario duration reached), or SIGINT/SIGTERM stopped it cleanly
+  0  the run ended (scenario duration reached; never with --serve), or SIGINT/SIGTERM
+     stopped it cleanly
      (amplifiers disabled, a last END_OF_RUN frame and truth sample published)
   2  bad configuration or command line: the message names the field and the allowed range;
      or the instance is in use (another plant daemon, or a bench, holds its plant)
@@ -66,6 +67,14 @@ pub struct Cli {
     #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
     pub duration: Option<f64>,
 
+    /// Serve as a standing device (realtime only): run with no end, the robot and mass at
+    /// rest in the scenario's initial state, amplifiers disabled until a controller
+    /// enables them, the watchdog armed by that enable. Controllers come and go (one at a
+    /// time); each finds the plant as the last one left it. Ends on SIGINT/SIGTERM.
+    /// Sends READY=1 to $NOTIFY_SOCKET once its services are up (systemd Type=notify).
+    #[arg(long, conflicts_with = "duration")]
+    pub serve: bool,
+
     /// Skip the real-time set-up (SCHED_FIFO, mlockall, CPU affinity, cpu_dma_latency).
     #[arg(long)]
     pub no_rt: bool,
@@ -109,11 +118,22 @@ impl Cli {
                 allowed: format!("a finite number of seconds in (0, {MAX_STARTUP_TIMEOUT_S}]"),
             });
         }
+        if self.serve && scenario.mode != TimeMode::Realtime {
+            return Err(DaemonError::Cli {
+                flag: "--serve",
+                value: format!("with {} mode", scenario.mode.name()),
+                allowed: "realtime mode only (`--mode realtime`, or a scenario whose mode is \
+                          realtime): a lockstep plant advances only with its controller's \
+                          commands, so it cannot stand between controllers"
+                    .into(),
+            });
+        }
         Ok(RunOptions {
             scenario,
             instance: self.instance.clone(),
             rt: !self.no_rt,
             startup_timeout_s: t,
+            serve: self.serve,
         })
     }
 }

@@ -93,6 +93,9 @@ pub struct RunOptions {
     pub rt: bool,
     /// Lockstep: how long to wait for the controller's command publisher, s.
     pub startup_timeout_s: f64,
+    /// Serve as a standing device (`--serve`, realtime): no end of run; controllers come
+    /// and go, each finding the plant as the last one left it.
+    pub serve: bool,
 }
 
 /// How a run ended and what it did, for the stop event and the exit line.
@@ -188,6 +191,8 @@ pub struct Session<'a, H: RegisterHook = NoFaults> {
     pub seq: u64,
     /// Counters.
     pub summary: RunSummary,
+    /// What the device thread (status, reset) sees of the loop.
+    pub device: &'a crate::device::DeviceShared,
 }
 
 impl<H: RegisterHook> core::fmt::Debug for Session<'_, H> {
@@ -232,6 +237,7 @@ impl<H: RegisterHook> Session<'_, H> {
     /// amplifiers, transitions become events.
     #[inline]
     pub fn after_truth(&mut self, truth: &msr_shared::wire::PlantTruth) {
+        self.device.note(truth);
         self.plant.hook_mut().tick(truth);
         self.plant.hook_amplifiers();
         while let Some(e) = self.plant.hook_mut().next_event() {
@@ -244,6 +250,7 @@ impl<H: RegisterHook> Session<'_, H> {
     /// Publishes a watchdog-trip event (formatted into the fixed record: no allocation).
     pub fn watchdog_event(&mut self, silent_s: f64) {
         self.summary.watchdog_tripped = true;
+        self.device.note_trip();
         let mut w = msr_shared::events::EventWriter::new(SOURCE, "watchdog");
         w.u64("frame", self.seq)
             .f64("plant_time_s", self.plant.time_s())
@@ -358,13 +365,36 @@ pub fn run_with_hook<H: RegisterHook>(
     let plant = Plant::with_hook(&opts.scenario, hook)?;
     let node = create_node(SOURCE)?;
     let ports = Ports::open(&node, &names, opts.scenario.mode)?;
+    // Status and reset: a thread of its own, started before the RT settings so that it
+    // keeps SCHED_OTHER (see crate::device).
+    let device = std::sync::Arc::new(crate::device::DeviceShared::default());
+    let _device_server = match crate::device::DeviceServer::spawn(
+        crate::device::DeviceInfo {
+            names: names.clone(),
+            mode: opts.scenario.mode,
+            serving: opts.serve,
+            scenario: opts.scenario.name.clone(),
+            started_ns: monotonic_ns(),
+        },
+        device.clone(),
+    ) {
+        Ok(d) => Some(d),
+        Err(e) => {
+            eprintln!("plant-daemon: warning: no status and reset service: {e}");
+            None
+        }
+    };
     let (report, mut rt_guard) = apply_rt(opts);
+    let length = if opts.serve {
+        "serving (no end; controllers come and go)".to_string()
+    } else {
+        format!("{} s", opts.scenario.duration_s)
+    };
     println!(
-        "plant-daemon: instance {:?}, scenario {:?}, {} mode, {} s; RT: {}",
+        "plant-daemon: instance {:?}, scenario {:?}, {} mode, {length}; RT: {}",
         opts.instance,
         opts.scenario.name,
         opts.scenario.mode.name(),
-        opts.scenario.duration_s,
         report.line()
     );
 
@@ -376,8 +406,13 @@ pub fn run_with_hook<H: RegisterHook>(
         stop,
         seq: 0,
         summary: RunSummary::default(),
+        device: &device,
     };
     publish_start(&mut s, &report);
+    // Every service is up: tell systemd (Type=notify), if it started us.
+    if let Err(e) = crate::sd_notify::ready() {
+        eprintln!("plant-daemon: warning: readiness notification failed: {e}");
+    }
 
     let ran = match opts.scenario.mode {
         TimeMode::Realtime => {
@@ -406,6 +441,7 @@ fn publish_start<H: RegisterHook>(s: &mut Session<'_, H>, report: &msr_shared::r
         "scenario": sc.name,
         "duration_s": sc.duration_s,
         "cycles": sc.cycles(),
+        "serve": s.opts.serve,
         "rt": report.to_json(),
     });
     let e = event(SOURCE, "start", fields);

@@ -8,6 +8,8 @@
 //! * [`plant`]: model + state + board as one pure struct the loops drive.
 //! * [`daemon`]: the process (set-up, events, stop), with the loops in [`realtime`] and
 //!   [`lockstep`] and the iceoryx2 ports in [`ports`].
+//! * [`device`]: the status and reset service (`msr-hil status`, `msr-hil reset`).
+//! * [`sd_notify`]: the readiness notification to systemd (`Type=notify`).
 //! * [`cli`]: the command line.
 
 // One unsafe block only: the register window's copy into its loaned sample
@@ -16,6 +18,7 @@
 
 pub mod cli;
 pub mod daemon;
+pub mod device;
 pub mod devices;
 pub mod faults;
 pub mod lockstep;
@@ -23,3 +26,4 @@ pub mod model;
 pub mod plant;
 pub mod ports;
 pub mod realtime;
+pub mod sd_notify;

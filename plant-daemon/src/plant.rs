@@ -182,6 +182,8 @@ pub struct Plant<H: RegisterHook = NoFaults> {
     commands_received: u64,
     late_commands: u64,
     last_regs: SensorRegisters,
+    /// The initial state and board, for [`Plant::reset`].
+    initial: (State, IoBoard),
 }
 
 impl Plant<NoFaults> {
@@ -197,7 +199,9 @@ impl<H: RegisterHook> Plant<H> {
         let model = PlantModel::from_config(&scenario.plant);
         let x = model.initial_state()?;
         let h_ns = secs_to_ns(scenario.timing.substep_s).max(1);
+        let board = IoBoard::new(&scenario.devices, scenario.timing.substep_s);
         Ok(Self {
+            initial: (x, board.clone()),
             model,
             st: Steps {
                 h_ns,
@@ -208,7 +212,7 @@ impl<H: RegisterHook> Plant<H> {
                 x,
                 t_ns: 0,
                 pieces: 0,
-                board: IoBoard::new(&scenario.devices, scenario.timing.substep_s),
+                board,
                 pending: [Pending::default(); MAX_PENDING],
                 n_pending: 0,
                 tau_applied: [0.0; 2],
@@ -319,6 +323,25 @@ impl<H: RegisterHook> Plant<H> {
     pub fn trip_watchdog(&mut self) -> bool {
         self.sim.tau_applied = [0.0; 2];
         self.sim.board.trip_watchdog()
+    }
+
+    /// Returns the plant to its initial state at the present plant instant (`msr-hil
+    /// reset` of a standing daemon): the robot and mass at rest where the scenario starts
+    /// them, the board as at start-up (amplifiers disabled, latches and watchdog cleared,
+    /// the LVDT noise generator at its seed), no command in flight or in force. Plant
+    /// time and the counters go on. Allocation-free (plain copies).
+    pub fn reset(&mut self) {
+        self.sim.x = self.initial.0;
+        self.sim.board = self.initial.1.clone();
+        self.sim.n_pending = 0;
+        self.sim.tau_applied = [0.0; 2];
+        self.sim.cmd = CommandStamps::default();
+        self.sim.trip_ns = None;
+    }
+
+    /// Whether an amplifier is enabled (driving torque).
+    pub fn amplifier_enabled(&self) -> bool {
+        self.sim.board.amplifiers().iter().any(|a| a.is_enabled())
     }
 
     /// Disables both amplifiers (shutdown); the torque drops to 0 at once, and commands

@@ -36,6 +36,10 @@
 //! The loop wakes every `min(timing.plant_period_s, T/4)` on absolute deadlines. After
 //! `duration_s` of plant time it publishes a window with END_OF_RUN, waits up to
 //! [`crate::daemon::FINAL_WAIT_S`] for the controller's FINAL command and returns.
+//!
+//! Serving (`--serve`) it has no end: between controllers it goes on committing and
+//! publishing windows as above (a board's registers are there whether anyone reads them),
+//! and a new controller's commands act as any other's. Only a signal ends it.
 
 use crate::daemon::{FINAL_WAIT_S, Session};
 use crate::devices::RegisterHook;
@@ -312,7 +316,12 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
     let wake_ns = secs_to_ns(sc.timing.plant_period_s)
         .min(period_ns / 4)
         .max(1);
-    let end_ns = secs_to_ns(sc.duration_s);
+    // A standing device (`--serve`) has no end of run.
+    let end_ns = if s.opts.serve {
+        u64::MAX
+    } else {
+        secs_to_ns(sc.duration_s)
+    };
     let h_ns = s.plant.substep_ns();
     let t0 = monotonic_ns();
     s.plant.set_clock_origin(t0);
@@ -347,7 +356,11 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
         if lateness > wake_ns {
             s.summary.overruns += 1;
         }
-        let took = take_commands(s, &mut rt);
+        let mut took = take_commands(s, &mut rt);
+        // `msr-hil reset` (the device thread's request: one atomic load when none).
+        if let Some(force) = s.device.take_reset() {
+            took |= reset(s, force);
+        }
         let now_plant = rt.plant_ns(monotonic_ns());
         // No command for a while: commit up to the grid instant COMMIT_LAG ago.
         if now_plant > s.plant.time_ns() + COMMIT_LAG_NS {
@@ -376,6 +389,28 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
         }
     }
     finish(s, &mut rt);
+}
+
+/// A reset request: refused while an amplifier is enabled unless `force`; else the plant
+/// returns to its initial state (see [`crate::plant::Plant::reset`]) and a `reset` event
+/// is published. True if it was reset (a new window is then due). Allocation-free.
+fn reset<H: RegisterHook>(s: &mut Session<'_, H>, force: bool) -> bool {
+    let enabled = s.plant.amplifier_enabled();
+    if enabled && !force {
+        s.device.answer_reset(false);
+        return false;
+    }
+    s.plant.reset();
+    let mut w = msr_shared::events::EventWriter::new(crate::daemon::SOURCE, "reset");
+    w.f64("plant_time_s", s.plant.time_s())
+        .bool("forced", force)
+        .bool("amplifiers_were_enabled", enabled);
+    let e = w.finish();
+    if !s.ports.publish_event(e) {
+        s.summary.send_errors += 1;
+    }
+    s.device.answer_reset(true);
+    true
 }
 
 /// The end (of the run, or a signal): a window with END_OF_RUN from the present plant

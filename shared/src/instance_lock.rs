@@ -196,6 +196,63 @@ pub fn locks_dir() -> Result<PathBuf, LockError> {
     Ok(dir)
 }
 
+/// A role of an instance that a running process holds, as the lock folder records it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HeldRole {
+    /// The instance.
+    pub instance: String,
+    /// The role.
+    pub role: Role,
+    /// The process that took the lock (`msr-hil run`, `plant-daemon`, `controller`).
+    pub program: String,
+    /// Its pid.
+    pub pid: i32,
+}
+
+/// Every role held on this box by this user's processes: the lock files whose recorded
+/// holder still runs (a holder lets go by removing its file; a killed one leaves a file
+/// whose holder is gone, which is skipped), sorted by instance, plant first. Looks only,
+/// never locks (a check by locking would refuse a process starting at that moment).
+pub fn held_roles() -> Result<Vec<HeldRole>, LockError> {
+    let dir = locks_dir()?;
+    let entries = std::fs::read_dir(&dir).map_err(|e| LockError::Io {
+        path: dir.display().to_string(),
+        source: e,
+    })?;
+    let mut held = Vec::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(stem) = name.strip_suffix(".lock") else {
+            continue;
+        };
+        let (instance, role) = if let Some(i) = stem.strip_suffix(".plant") {
+            (i, Role::Plant)
+        } else if let Some(i) = stem.strip_suffix(".controller") {
+            (i, Role::Controller)
+        } else {
+            continue;
+        };
+        let Ok(file) = File::open(e.path()) else {
+            continue;
+        };
+        if let Some(h) = Holder::read(&file)
+            && h.alive()
+        {
+            held.push(HeldRole {
+                instance: instance.to_string(),
+                role,
+                program: h.program,
+                pid: h.pid,
+            });
+        }
+    }
+    held.sort_by(|a, b| {
+        (a.instance.as_str(), a.role != Role::Plant)
+            .cmp(&(b.instance.as_str(), b.role != Role::Plant))
+    });
+    Ok(held)
+}
+
 fn lock_path(dir: &Path, instance: &str, role: Role) -> PathBuf {
     dir.join(format!("{instance}.{}.lock", role.leaf()))
 }
@@ -471,6 +528,32 @@ mod tests {
         assert!(e.contains("its plant is held"), "{e}");
         drop((plant, ctrl));
         InstanceLock::bench(&i, "msr-hil run").unwrap();
+    }
+
+    #[test]
+    fn held_roles_lists_what_runs_and_forgets_what_was_let_go() {
+        let i = inst("held");
+        let mine = |i: &str| -> Vec<HeldRole> {
+            held_roles()
+                .unwrap()
+                .into_iter()
+                .filter(|h| h.instance == i)
+                .collect()
+        };
+        assert!(mine(&i).is_empty());
+        let ctrl = InstanceLock::process(&i, Role::Controller).unwrap();
+        let plant = InstanceLock::process(&i, Role::Plant).unwrap();
+        let held = mine(&i);
+        assert_eq!(held.len(), 2, "{held:?}");
+        assert_eq!(held[0].role, Role::Plant, "plant first: {held:?}");
+        assert_eq!(held[0].program, "plant-daemon");
+        assert_eq!(held[1].role, Role::Controller);
+        assert_eq!(held[1].pid, std::process::id() as i32);
+        drop(ctrl);
+        let held = mine(&i);
+        assert_eq!(held.len(), 1, "{held:?}");
+        drop(plant);
+        assert!(mine(&i).is_empty());
     }
 
     #[test]

@@ -7,6 +7,7 @@ pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod constants;
+pub mod device;
 pub mod encoding;
 pub mod errors;
 pub mod events;

@@ -132,6 +132,11 @@ impl ServiceNames {
     pub fn events(&self) -> String {
         self.name("events")
     }
+    /// `msr-hil/<instance>/device`: status and reset requests (the plant daemon is the
+    /// server, see [`crate::device`]).
+    pub fn device(&self) -> String {
+        self.name("device")
+    }
     /// Live tuning requests (controller is the server).
     pub fn tuning(&self) -> String {
         self.name("tuning")
