@@ -445,6 +445,24 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
     row
 }
 
+/// One entry's result in a few words, for the progress line: the fault, what the system
+/// did and the detection latency.
+pub fn row_brief(r: &Row) -> String {
+    let latency = r
+        .latency_ms
+        .map_or(String::new(), |ms| format!(" after {ms:.1} ms"));
+    format!(
+        "{}: {}{latency}{}",
+        r.fault,
+        r.response,
+        if r.data_complete {
+            ""
+        } else {
+            " (data NOT complete)"
+        }
+    )
+}
+
 fn opt(v: Option<f64>, scale: f64, digits: usize) -> String {
     v.map_or("–".into(), |x| format!("{:.*}", digits, x * scale))
 }
@@ -543,6 +561,7 @@ fn run_entries(
         std::fs::write(&cfg, overrides(e))
             .with_context(|| format!("cannot write {}", cfg.display()))?;
     }
+    let steps = crate::bench::progress::Steps::new(picked.len(), "faults");
     let jobs = cli.jobs.max(1) as usize;
     let rows: Mutex<Vec<Option<Row>>> = Mutex::new(vec![None; picked.len()]);
     let (parallel, serial): (Vec<usize>, Vec<usize>) =
@@ -555,7 +574,7 @@ fn run_entries(
             if interrupt.load(Ordering::Relaxed) {
                 break;
             }
-            let row = run_entry(picked[i], cli, out, interrupt);
+            let row = run_entry(picked[i], cli, out, &steps, interrupt);
             if let Ok(mut r) = rows.lock() {
                 r[i] = Some(row);
             }
@@ -570,19 +589,26 @@ fn run_entries(
         if interrupt.load(Ordering::Relaxed) {
             break;
         }
-        let row = run_entry(picked[i], cli, out, interrupt);
+        let row = run_entry(picked[i], cli, out, &steps, interrupt);
         if let Ok(mut r) = rows.lock() {
             r[i] = Some(row);
         }
     }
+    steps.finish();
     let rows = rows
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a campaign worker panicked"))?;
     Ok(rows.into_iter().flatten().collect())
 }
 
-/// Runs one entry in its own instance and evaluates it.
-fn run_entry(e: &Entry, cli: &CampaignCli, out: &Path, interrupt: &AtomicBool) -> Row {
+/// Runs one entry in its own instance and evaluates it; `steps` shows it.
+fn run_entry(
+    e: &Entry,
+    cli: &CampaignCli,
+    out: &Path,
+    steps: &crate::bench::progress::Steps,
+    interrupt: &AtomicBool,
+) -> Row {
     let dir = out.join(e.kind.name());
     let args = RunArgs {
         scenario: "paper".into(),
@@ -595,8 +621,12 @@ fn run_entry(e: &Entry, cli: &CampaignCli, out: &Path, interrupt: &AtomicBool) -
         force: cli.force,
         ..Default::default()
     };
-    eprintln!("faults: {} ({})", e.kind.name(), e.mode.name());
-    match run(&args, interrupt) {
+    let what = format!("{} ({})", e.kind.name(), e.mode.name());
+    if !steps.drawn() {
+        eprintln!("faults: {what}");
+    }
+    steps.start(&what);
+    let row = match run(&args, interrupt) {
         Ok(_) => evaluate(e.kind, e.mode, &dir),
         Err(err) => {
             let mut r = evaluate(e.kind, e.mode, &dir);
@@ -606,7 +636,9 @@ fn run_entry(e: &Entry, cli: &CampaignCli, out: &Path, interrupt: &AtomicBool) -
             );
             r
         }
-    }
+    };
+    steps.done(&row_brief(&row));
+    row
 }
 
 /// Writes `faults.md` and `faults.json` into `out` and prints the table.
