@@ -230,8 +230,16 @@ impl CycleEngine {
                 return Verdict::Stop(ControllerStatus::InvalidInput);
             }
         };
-        let tick = self.tick.map_or(self.cycle, |(t, _)| t);
-        let t_s = tick as f64 * self.meas.period_s();
+        // The sanity rules' clock is the instant the registers were read (a realtime
+        // board latches then): on a loaded box that is up to milliseconds after the
+        // tick, and positions stamped with the tick instead make the mass seem to
+        // accelerate (hundreds of newtons of implied force, a false cross-check stop).
+        // Lockstep reads are on the tick.
+        let t_s = match self.tick {
+            Some((_, read_ns)) if read_ns != 0 => read_ns as f64 * 1e-9,
+            Some((t, _)) => t as f64 * self.meas.period_s(),
+            None => self.cycle as f64 * self.meas.period_s(),
+        };
         if let Err(e) = self.sanity.check(frame, &m, t_s, self.commands > 0) {
             self.detail = StopDetail::Input(e);
             let status = match e {
@@ -328,6 +336,49 @@ mod tests {
             lvdt_code: position_to_lvdt(xm),
             read_flags: 0,
         }
+    }
+
+    /// In realtime the registers are latched when read, which on a loaded box is up to
+    /// milliseconds after the tick: the sanity rules must time the samples by the read
+    /// instant. A mass coasting at 0.3 m/s well ahead of a still arm, read later and later
+    /// (15 µs × k² after tick k: 1.5 ms by cycle 10), implies no force when the samples
+    /// carry their read instants; stamped with the ticks it seems pushed by ~70 N with the
+    /// tip nowhere near it, and the cross-check stops the run (as 5 of 48 healthy loaded
+    /// realtime runs did, on a jittered impact).
+    #[test]
+    fn late_reads_are_timed_by_their_read_instant() {
+        let sc = Scenario::builtin("paper").unwrap();
+        let period = sc.timing.control_period_s;
+        let period_ns = msr_shared::clock::secs_to_ns(period);
+        let q = [2.3672822837163388, -1.9];
+        let x0 = sc.controller.x0;
+        let t0_ns: u64 = 1_000_000_000;
+        let run = |stamp_reads: bool| {
+            let mut e = CycleEngine::new(&sc.controller, period);
+            let (mut c, mut t) = (Command::default(), ControllerTelemetry::default());
+            for k in 0..12u64 {
+                let read_ns = t0_ns + k * period_ns + 15_000 * k * k;
+                let xm = x0 + 0.3 * (read_ns - t0_ns) as f64 * 1e-9;
+                e.set_tick(k, if stamp_reads { read_ns } else { 0 });
+                let mut f = frame(k, q, xm, period_ns);
+                f.board_flags = 0;
+                let v = e.run(&f, &mut c, &mut t);
+                if v != Verdict::Continue {
+                    return Err((k, v, t.status));
+                }
+            }
+            Ok(())
+        };
+        assert_eq!(
+            run(true),
+            Ok(()),
+            "a coasting mass read late stopped the run"
+        );
+        // The control: the same samples stamped with their ticks look like a push.
+        let Err((_, _, status)) = run(false) else {
+            panic!("tick-stamped late reads passed: the test shows nothing");
+        };
+        assert_eq!(status, ControllerStatus::SensorMismatch as u32);
     }
 
     /// Lowering the torque limit takes effect at once, also on a cycle that holds the last
