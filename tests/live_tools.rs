@@ -2,7 +2,9 @@
 
 mod common;
 
-use common::{instance, recording, run, run_bench, spawn, spawn_bench, temp_dir, wait_timeout};
+use common::{
+    instance, poll, recording, run, run_bench, spawn, spawn_bench, temp_dir, wait_timeout,
+};
 use msr_hil::mcap_io::reader::read_run;
 use msr_hil::mcap_io::schemas::CdrMessage;
 use msr_shared::wire::ControllerTelemetry;
@@ -292,8 +294,20 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     assert_eq!(value_of(&got, "limit[0]"), 40.0);
 
     // The checks above can take less than the dashboards need for three refreshes (0.1 s
-    // each, the early one finding the bench on its next look): give them a second.
+    // each, the early one finding the bench on its next look), and on a loaded box less
+    // than the run needs to reach contact (0.30 s of plant time): give them a second, and
+    // the run 0.6 s of plant time (as `msr-hil status` reports it).
     std::thread::sleep(Duration::from_secs(1));
+    let plant_time = poll(Duration::from_secs(60), Duration::from_millis(100), || {
+        let o = run("msr-hil", &["status", "--instance", &inst, "--json"]);
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).ok()?;
+        let t = v[0]["plant_time_s"].as_f64()?;
+        (t >= 0.6).then_some(t)
+    });
+    assert!(
+        plant_time.is_some(),
+        "the run never reached 0.6 s of plant time"
+    );
     // SAFETY: signalling our own child.
     unsafe { libc::kill(bench.id() as i32, libc::SIGINT) };
     let bench_out = wait_timeout(bench, Duration::from_secs(60));
