@@ -163,6 +163,21 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     Ok(finish(&ports, &engine, status, &frame, report, &hist))
 }
 
+/// A command number `seq` with zero torque and the amplifiers disabled, answering
+/// `frame`, with `flags` (`CLEAR_FAULT`, `FINAL`), stamped now.
+fn idle_command(seq: u64, frame: &SensorFrame, flags: u32) -> Command {
+    let now = monotonic_ns();
+    Command {
+        header: msr_shared::wire::Header { seq, stamp_ns: now },
+        sensor_seq: frame.header.seq,
+        sensor_sample_ns: frame.sample_ns,
+        read_ns: now,
+        torque: [0.0; 2],
+        enable: 0,
+        flags,
+    }
+}
+
 /// True if an amplifier of `frame` has its fault latch set.
 fn latched(frame: &SensorFrame) -> bool {
     frame
@@ -187,20 +202,7 @@ fn clear_faults(
     let before = frame.amp_status;
     let mut sent = 0u64;
     while latched(frame) && monotonic_ns() < limit && !stop.load(Ordering::Relaxed) {
-        let now = monotonic_ns();
-        let c = Command {
-            header: msr_shared::wire::Header {
-                seq: 0,
-                stamp_ns: now,
-            },
-            sensor_seq: frame.header.seq,
-            sensor_sample_ns: frame.sample_ns,
-            read_ns: now,
-            torque: [0.0; 2],
-            enable: 0,
-            flags: msr_shared::wire::cmd::CLEAR_FAULT,
-        };
-        ports.send_command(&c);
+        ports.send_command(&idle_command(0, frame, msr_shared::wire::cmd::CLEAR_FAULT));
         sent += 1;
         std::thread::sleep(Duration::from_millis(2));
         reader.forget_last_read();
@@ -429,20 +431,11 @@ fn finish(
 ) -> Outcome {
     // The engine already sent a FINAL command for the stops it decided; this one covers
     // interrupts and timeouts, and repeats the safe stop (same zero torque) otherwise.
-    let now = monotonic_ns();
-    let c = Command {
-        header: msr_shared::wire::Header {
-            seq: engine.next_command_seq(),
-            stamp_ns: now,
-        },
-        sensor_seq: frame.header.seq,
-        sensor_sample_ns: frame.sample_ns,
-        read_ns: now,
-        torque: [0.0; 2],
-        enable: 0,
-        flags: msr_shared::wire::cmd::FINAL,
-    };
-    ports.send_command(&c);
+    ports.send_command(&idle_command(
+        engine.next_command_seq(),
+        frame,
+        msr_shared::wire::cmd::FINAL,
+    ));
     let detail = engine.stop_detail();
     ports.event(
         "stop",

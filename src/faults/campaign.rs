@@ -204,6 +204,30 @@ pub struct Row {
     pub out: String,
 }
 
+impl Row {
+    /// A row of `fault` in `mode` for the run folder `out`, with nothing measured yet.
+    fn new(fault: &str, mode: &str, out: String) -> Self {
+        Self {
+            fault: fault.into(),
+            mode: mode.into(),
+            active_s: None,
+            detected: false,
+            latency_cycles: None,
+            latency_ms: None,
+            response: String::new(),
+            peak_force_n: None,
+            peak_force_to_detection_n: None,
+            em_peak_during_m: None,
+            em_peak_after_m: None,
+            xm_end_m: None,
+            safe_stop: None,
+            data_complete: false,
+            data: String::new(),
+            out,
+        }
+    }
+}
+
 /// Plant time of a CLOCK_MONOTONIC stamp, from the plant truth stamps.
 fn plant_time_of(run: &RunData, t_ns: u64) -> Option<f64> {
     let i = run.plant.partition_point(|p| p.header.stamp_ns < t_ns);
@@ -251,22 +275,8 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
         }
     };
     let mut row = Row {
-        fault: kind.name().into(),
-        mode: mode.name().into(),
-        active_s: None,
-        detected: false,
-        latency_cycles: None,
-        latency_ms: None,
-        response: String::new(),
-        peak_force_n: None,
-        peak_force_to_detection_n: None,
-        em_peak_during_m: None,
-        em_peak_after_m: None,
-        xm_end_m: None,
-        safe_stop: None,
-        data_complete: false,
         data,
-        out: dir.display().to_string(),
+        ..Row::new(kind.name(), mode.name(), dir.display().to_string())
     };
     let Some(run) = run else {
         row.data.push_str("run.mcap unreadable");
@@ -681,22 +691,9 @@ fn merge_tables(cli: &CampaignCli) -> anyhow::Result<Vec<Row>> {
 
 fn missing_row(name: &str) -> Row {
     Row {
-        fault: name.into(),
-        mode: String::new(),
-        active_s: None,
-        detected: false,
-        latency_cycles: None,
-        latency_ms: None,
         response: "missing: in none of the merged folders".into(),
-        peak_force_n: None,
-        peak_force_to_detection_n: None,
-        em_peak_during_m: None,
-        em_peak_after_m: None,
-        xm_end_m: None,
-        safe_stop: None,
-        data_complete: false,
         data: "not run".into(),
-        out: String::new(),
+        ..Row::new(name, "", String::new())
     }
 }
 
