@@ -144,12 +144,12 @@ impl Ports {
         msr_shared::wake::pause(self.frame_ready.as_ref(), waited_ns, timeout_ns);
     }
 
-    /// Lockstep: the frame waited for came, sent `answer_ns` after the wait began (see
-    /// [`msr_shared::wake::WakeListener::answered`]).
+    /// Lockstep: the frame waited for came (see
+    /// [`msr_shared::wake::WakeListener::answered`]: the next wait's spin).
     #[inline]
-    pub fn frame_answered(&self, answer_ns: u64) {
+    pub fn frame_answered(&self) {
         if let Some(l) = &self.frame_ready {
-            l.answered(answer_ns);
+            l.answered();
         }
     }
 

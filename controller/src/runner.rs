@@ -364,14 +364,15 @@ fn lockstep_loop(
         if let Verdict::Stop(s) = cycle(ports, engine, frame, &mut c, &mut t, read, 0, 0, hist) {
             return s;
         }
-        // Wait for the next frame: spin briefly (the plant answers in microseconds), then
-        // block until the plant's wake-up (see msr_shared::wake), so that a slow peer does
-        // not burn a core and a preempted one gets it back at once.
+        // Wait for the next frame: spin briefly while the plant answers within the spin (it
+        // answers in microseconds when it runs), then block until the plant's wake-up (see
+        // msr_shared::wake), so that a slow peer does not burn a core and a preempted one
+        // gets it back at once.
         let last = frame.header.seq;
         let start = monotonic_ns();
         loop {
             if ports.newest_frame(frame) > 0 && frame.header.seq != last {
-                ports.frame_answered(frame.header.stamp_ns.saturating_sub(start));
+                ports.frame_answered();
                 break;
             }
             if stop.load(Ordering::Relaxed) {

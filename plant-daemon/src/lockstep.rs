@@ -8,9 +8,9 @@
 //! 1. latch the registers from the state at the read instant `t_k + d_r` and publish
 //!    frame `k` (board flag LOCKSTEP; END_OF_RUN when `k == cycles`) and truth sample `k`
 //!    of that instant;
-//! 2. wait for the command with `sensor_seq == k` (stale ones are ignored): a short spin,
-//!    then blocked until the controller's wake-up (`msr_shared::wake`; the frame's publish
-//!    wakes the controller the same way);
+//! 2. wait for the command with `sensor_seq == k` (stale ones are ignored): a short spin
+//!    while the controller answers within it, then blocked until the controller's wake-up
+//!    (`msr_shared::wake`; the frame's publish wakes the controller the same way);
 //! 3. the command acts at `t_k + d_r + d_c` (plus `devices.amp_delay_s`): integrate to
 //!    `t_{k+1}`, the substep where it acts split at that instant.
 //!
@@ -111,8 +111,7 @@ fn wait_command<H: RegisterHook>(
             match s.ports.next_command() {
                 Ok(Some(c)) if c.sensor_seq == k || c.flags & cmd::FINAL != 0 => {
                     let now = monotonic_ns();
-                    s.ports
-                        .command_answered(c.header.stamp_ns.saturating_sub(t0));
+                    s.ports.command_answered();
                     // The applied stamp is on the wall clock: plant time 0 maps to now.
                     let origin = now.saturating_sub(s.plant.time_ns());
                     s.plant.set_clock_origin(origin);

@@ -139,12 +139,12 @@ impl Ports {
         msr_shared::wake::pause(self.command_ready.as_ref(), waited_ns, timeout_ns);
     }
 
-    /// Lockstep: the command waited for came, sent `answer_ns` after the wait began (see
-    /// `msr_shared::wake::WakeListener::answered`).
+    /// Lockstep: the command waited for came (see
+    /// `msr_shared::wake::WakeListener::answered`: the next wait's spin).
     #[inline]
-    pub fn command_answered(&self, answer_ns: u64) {
+    pub fn command_answered(&self) {
         if let Some(l) = &self.command_ready {
-            l.answered(answer_ns);
+            l.answered();
         }
     }
 

@@ -7,11 +7,14 @@
 //! [`MAX_BLOCK`] at a time, so that the caller still checks its stop flag and its timeout
 //! (the plant's watchdog, the controller's `lockstep_timeout_s`) as before.
 //!
-//! * **Spin.** [`SPIN_NS`] while the peer answers promptly (a quiet peer answers within a
-//!   few µs: blocking would add a wake-up, tens of µs on a VM, to every hand-off), only
-//!   [`SPIN_MIN_NS`] after an answer that came later than that (the peer was not running:
-//!   spinning then only spends the waiter's share of a loaded core). The answer time is the
-//!   peer's send stamp minus the wait's start ([`WakeListener::answered`]).
+//! * **Spin, adaptively** ([`Spin`]). A wait spins [`SPIN_NS`] before it blocks while the
+//!   peer answers within the spin (a quiet peer answers within a few µs: blocking would
+//!   add a wake-up, tens of µs on a VM, to every hand-off). Once a spinning wait has had to
+//!   block (the peer was not running: a loaded box), the following waits block at once,
+//!   and only every [`PROBE_EVERY`]th wait spins again to see whether the peer answers
+//!   promptly once more. On a core shared with other work a spin that ends in a block
+//!   is the waiter's whole share of the core spent for nothing, and the scheduler then
+//!   runs the waiter, and the peer it would wake, last.
 //! * **Notify.** The peer notifies after every sample it sends. While the waiter has not
 //!   taken the previous notification that is a few atomics in shared memory: iceoryx2's
 //!   event keeps a notified/idle state there and writes to the listener's socket only when
@@ -37,8 +40,8 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 /// answers promptly: a quiet peer answers within this (the paper's cycle is ~5 µs for both
 /// sides together).
 pub const SPIN_NS: u64 = 20_000;
-/// The spin before a block while the peer answers late (see [`WakeListener::answered`]), ns.
-pub const SPIN_MIN_NS: u64 = 1_000;
+/// While the waits block at once (see [`Spin`]), every this many-th wait spins again.
+pub const PROBE_EVERY: u32 = 8;
 /// The longest single block: a blocked waiter re-checks its stop flag and its timeout at
 /// least this often.
 pub const MAX_BLOCK: Duration = Duration::from_millis(10);
@@ -103,12 +106,71 @@ impl Wake {
     }
 }
 
+/// How long a wait spins before it blocks, adapted to how the peer answered (see the
+/// module docs): [`SPIN_NS`] while the waits that spun found the peer's sample within the
+/// spin, none after one that had to block, except every [`PROBE_EVERY`]th wait, which
+/// spins again. Plain state, no system calls.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Spin {
+    /// The spin of the current wait, ns: [`SPIN_NS`] or 0.
+    spin_ns: u64,
+    /// Whether the current wait has blocked.
+    blocked: bool,
+    /// Waits without a spin since the last one with.
+    unspun: u32,
+}
+
+impl Default for Spin {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Spin {
+    /// Spinning: the first wait assumes a prompt peer.
+    pub const fn new() -> Self {
+        Self {
+            spin_ns: SPIN_NS,
+            blocked: false,
+            unspun: 0,
+        }
+    }
+
+    /// The current wait's spin, ns.
+    #[inline]
+    pub const fn spin_ns(&self) -> u64 {
+        self.spin_ns
+    }
+
+    /// The current wait blocks (its spin is over, or it has none).
+    #[inline]
+    pub fn block(&mut self) {
+        self.blocked = true;
+    }
+
+    /// The current wait ended with the peer's sample: sets the next wait's spin.
+    #[inline]
+    pub fn answered(&mut self) {
+        let (spun, blocked) = (self.spin_ns > 0, core::mem::take(&mut self.blocked));
+        let spin = if spun {
+            // A spinning wait that did not block: the peer answers promptly.
+            self.unspun = 0;
+            !blocked
+        } else {
+            self.unspun += 1;
+            // Probe: spin again every PROBE_EVERY-th wait.
+            self.unspun + 1 >= PROBE_EVERY
+        };
+        self.spin_ns = if spin { SPIN_NS } else { 0 };
+    }
+}
+
 /// The waiting side of a wake service.
 pub struct WakeListener {
     listener: Listener<Ipc>,
     service: EventFactory<Ipc>,
-    /// The spin of the next wait, ns ([`SPIN_MIN_NS`] or [`SPIN_NS`]).
-    spin_ns: core::cell::Cell<u64>,
+    /// The current wait's spin.
+    spin: core::cell::Cell<Spin>,
 }
 
 impl core::fmt::Debug for WakeListener {
@@ -132,7 +194,7 @@ impl WakeListener {
         Ok(Self {
             listener,
             service,
-            spin_ns: core::cell::Cell::new(SPIN_NS),
+            spin: core::cell::Cell::new(Spin::new()),
         })
     }
 
@@ -173,31 +235,28 @@ impl WakeListener {
         self.listener.try_wait(|_| {}).unwrap_or(0)
     }
 
-    /// After a wait that ended with the peer's sample: `answer_ns` is how long after the
-    /// wait began the peer sent it (its send stamp minus the wait's start). A peer that
-    /// answered within [`SPIN_NS`] was running, and the next wait spins that long before
-    /// it blocks; one that took longer was not (preempted: a loaded box), and the next
-    /// wait spins only [`SPIN_MIN_NS`], so that the waiter does not spend its share of
-    /// the core spinning for a peer that cannot answer.
+    /// The wait ended with the peer's sample: sets the next wait's spin (see [`Spin`]).
     #[inline]
-    pub fn answered(&self, answer_ns: u64) {
-        self.spin_ns.set(if answer_ns <= SPIN_NS {
-            SPIN_NS
-        } else {
-            SPIN_MIN_NS
-        });
+    pub fn answered(&self) {
+        let mut spin = self.spin.get();
+        spin.answered();
+        self.spin.set(spin);
     }
 
     /// One pause of a wait that found nothing after `waited_ns` of its `timeout_ns`: a
-    /// spin while `waited_ns` is below the spin [`Self::answered`] set, else a block until
-    /// the peer's notification, for at most [`MAX_BLOCK`] and never past the timeout, or a
-    /// [`POLL_SLEEP`] when the peer has no notifier.
+    /// spin while `waited_ns` is below the wait's spin ([`Spin`], set by
+    /// [`Self::answered`]), else a block until the peer's notification, for at most
+    /// [`MAX_BLOCK`] and never past the timeout, or a [`POLL_SLEEP`] when the peer has no
+    /// notifier.
     #[inline]
     pub fn pause(&self, waited_ns: u64, timeout_ns: u64) {
-        if waited_ns < self.spin_ns.get() {
+        let mut spin = self.spin.get();
+        if waited_ns < spin.spin_ns() {
             core::hint::spin_loop();
             return;
         }
+        spin.block();
+        self.spin.set(spin);
         if !self.peer_notifies() {
             std::thread::sleep(POLL_SLEEP);
             return;
@@ -216,5 +275,56 @@ pub fn pause(listener: Option<&WakeListener>, waited_ns: u64, timeout_ns: u64) {
         Some(l) => l.pause(waited_ns, timeout_ns),
         None if waited_ns < SPIN_NS => core::hint::spin_loop(),
         None => std::thread::sleep(POLL_SLEEP),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Runs one wait: `blocks` says whether it found nothing within its spin.
+    fn wait(s: &mut Spin, blocks: bool) -> u64 {
+        let spun = s.spin_ns();
+        if blocks {
+            s.block();
+        }
+        s.answered();
+        spun
+    }
+
+    #[test]
+    fn waits_spin_while_the_peer_answers_within_the_spin() {
+        let mut s = Spin::new();
+        for _ in 0..100 {
+            assert_eq!(wait(&mut s, false), SPIN_NS);
+        }
+    }
+
+    #[test]
+    fn after_a_spin_that_blocks_only_every_eighth_wait_spins() {
+        let mut s = Spin::new();
+        assert_eq!(wait(&mut s, true), SPIN_NS);
+        // The peer stays late: seven waits block at once, the eighth probes, and so on.
+        let spins: Vec<u64> = (0..3 * PROBE_EVERY).map(|_| wait(&mut s, true)).collect();
+        for (i, &spun) in spins.iter().enumerate() {
+            let probe = (i as u32 + 1).is_multiple_of(PROBE_EVERY);
+            assert_eq!(spun, if probe { SPIN_NS } else { 0 }, "wait {i}: {spins:?}");
+        }
+        // Blocking at once, a wait that happens to find the sample at its first poll
+        // says nothing about the peer: the waits still block until the next probe.
+        assert_eq!(wait(&mut s, false), 0);
+    }
+
+    #[test]
+    fn a_probe_that_finds_the_peer_prompt_brings_the_spin_back() {
+        let mut s = Spin::new();
+        wait(&mut s, true);
+        for _ in 1..PROBE_EVERY {
+            assert_eq!(wait(&mut s, true), 0);
+        }
+        assert_eq!(wait(&mut s, false), SPIN_NS, "the probe");
+        for _ in 0..10 {
+            assert_eq!(wait(&mut s, false), SPIN_NS);
+        }
     }
 }
