@@ -480,13 +480,9 @@ fn sub_second_timeouts_print_as_given() {
 }
 
 /// A dashboard started before a lockstep bench says what it waits for, then shows the run
-/// and sees it end. KNOWN FAILING (ignored): on an idle box the early dashboard finds the
-/// bench's services but receives no sample ("no data yet" until it is killed), in 6 of 6
-/// tries on 2026-12-20 after it had passed in the merged suite and in CI; a dashboard
-/// started after the bench works (`live_tuning_views_and_replay_against_a_lockstep_run`).
-/// Run it with `cargo test --release --test live_tools -- --ignored`.
+/// and sees it end. (Session 6 saw such a dashboard subscribe to view services that no
+/// relay published on and show "no data yet" until killed; see the next test.)
 #[test]
-#[ignore = "known failing: an early dashboard of a lockstep run receives no data (see doc)"]
 fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
     let inst = instance("early");
     let dir = temp_dir("early");
@@ -529,5 +525,51 @@ fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
         1,
         "said once: {wout}"
     );
+    check_watch_lines(&wout);
+}
+
+/// View services that no relay publishes on (here held open by this test, as a Foxglove
+/// server left open after a realtime run of the same instance would hold them) do not
+/// capture a dashboard: it reads the lockstep bench's own services and shows the run.
+/// Before the fix it subscribed to the empty views and printed "no data yet" until killed.
+#[test]
+fn a_dashboard_reads_the_bench_when_no_relay_publishes_on_the_views() {
+    use msr_shared::services::{ServiceNames, create_node, open_view};
+    use msr_shared::wire::{EventRecord, PlantTruth};
+    let inst = instance("orphan-views");
+    let names = ServiceNames::new(&inst).unwrap();
+    let node = create_node(&format!("test-orphan-views-{}", std::process::id())).unwrap();
+    let _views = (
+        open_view::<ControllerTelemetry>(&node, &names.view_controller_telemetry()).unwrap(),
+        open_view::<PlantTruth>(&node, &names.view_plant_truth()).unwrap(),
+        open_view::<EventRecord>(&node, &names.view_events()).unwrap(),
+    );
+    let dir = temp_dir("orphan-views");
+    let out = dir.join("run");
+    let watch = spawn(
+        "msr-hil",
+        &["watch", "--instance", &inst, "--plain", "--interval", "0.1"],
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let bench = run_bench(
+        &out,
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            "20",
+            "--instance",
+            &inst,
+        ],
+    );
+    assert!(
+        bench.status.success(),
+        "{}",
+        String::from_utf8_lossy(&bench.stderr)
+    );
+    let w = wait_timeout(watch, Duration::from_secs(20));
+    let (wout, werr) = text(&w);
+    assert!(w.status.success(), "{wout}\n{werr}");
+    assert!(wout.contains("watch: the run has ended"), "{wout}");
     check_watch_lines(&wout);
 }

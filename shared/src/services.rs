@@ -320,7 +320,7 @@ fn prepare_root(root: &str, explicit: bool) -> Result<(), String> {
 pub fn create_node(name: &str) -> Result<Node<Ipc>, ServiceError> {
     // iceoryx2 warns on every start that no config file exists (the defaults are what we
     // want); keep its log to real errors so the processes' own start-up lines stay readable.
-    set_log_level(LogLevel::Error);
+    set_log_level_from_env_or(LogLevel::Error);
     let err = |reason: String| ServiceError::Node {
         name: name.to_string(),
         reason,

@@ -83,15 +83,23 @@ fn open_all(node: &Node<Ipc>, names: [&str; 3]) -> Option<Services> {
     ))
 }
 
+/// The view services of a relay that runs: open, with the relay's publisher on the
+/// telemetry view (the relay creates it before the bench's services exist). A view
+/// service without a publisher is not a relay's (its relay has gone, or only a viewer
+/// holds it open): reading it would show nothing.
+fn open_relay(node: &Node<Ipc>, names: [&str; 3]) -> Option<Services> {
+    open_all(node, names).filter(|(c, _, _)| c.dynamic_config().number_of_publishers() > 0)
+}
+
 impl Taps {
     /// Subscribes to the services of `instance`, waiting up to `timeout` for the bench to
     /// create them (or until `stop` is set). `who` names the viewer's node.
     ///
-    /// A realtime bench run's relay ([`relay`]) creates its view services before the
-    /// bench's own services exist: when they are there the viewer subscribes to them;
-    /// when the bench's services are there and, looked for again after, the view services
-    /// are not, there is no relay (lockstep, or processes started by hand), and the
-    /// viewer subscribes to the bench's services.
+    /// A realtime bench run's relay ([`relay`]) creates its view services and its
+    /// publishers on them before the bench's own services exist: when they are there the
+    /// viewer subscribes to them; when the bench's services are there and, looked for
+    /// again after, no relay publishes on the view services, there is no relay (lockstep,
+    /// or processes started by hand), and the viewer subscribes to the bench's services.
     pub fn open(
         instance: &str,
         who: &str,
@@ -130,9 +138,9 @@ impl Taps {
         let bench = [bench[0].as_str(), bench[1].as_str(), bench[2].as_str()];
         let start = Instant::now();
         loop {
-            let found = match open_all(&node, view) {
+            let found = match open_relay(&node, view) {
                 Some(s) => Some((s, view)),
-                None => open_all(&node, bench).map(|s| match open_all(&node, view) {
+                None => open_all(&node, bench).map(|s| match open_relay(&node, view) {
                     Some(v) => (v, view),
                     None => (s, bench),
                 }),
