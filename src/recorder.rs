@@ -131,6 +131,23 @@ pub struct RecorderOptions {
     /// written, in the same order, whose [`Analysis`] [`RecorderHandle::stop_receiving`]
     /// returns (the tests compare it with [`crate::analysis::analyse_file`] of the file).
     pub analyse: bool,
+    /// Lockstep: run the receiving thread at this SCHED_FIFO priority (the loop's
+    /// processes run SCHED_FIFO just below it, see [`lockstep_fifo_priority`]), so that the
+    /// loop, which keeps both cores busy, never starves it; when the writer and the
+    /// analysis fall behind they are raised to it too. `None`: SCHED_OTHER.
+    pub lockstep_fifo: Option<u8>,
+}
+
+/// The recorder's SCHED_FIFO priority in a lockstep run of `scenario`: one above the
+/// higher of the plant's and the controller's, at most 99; `None` when neither asks for
+/// SCHED_FIFO.
+pub fn lockstep_fifo_priority(scenario: &Scenario) -> Option<u8> {
+    let p = scenario
+        .rt
+        .plant
+        .priority
+        .max(scenario.rt.controller.priority);
+    (p > 0).then(|| p.saturating_add(1).min(99))
 }
 
 impl Default for RecorderOptions {
@@ -142,6 +159,7 @@ impl Default for RecorderOptions {
             lockstep_hold_bytes: LOCKSTEP_HOLD_BYTES,
             expected_messages: 0,
             analyse: true,
+            lockstep_fifo: None,
         }
     }
 }
@@ -234,6 +252,11 @@ struct Shared {
     /// Thread ids of the writer and the analysis thread (0 until they start), so the
     /// receiving thread can raise their priority when they fall behind in lockstep.
     worker_tids: [AtomicI32; 2],
+    /// Lockstep with [`RecorderOptions::lockstep_fifo`]: the SCHED_FIFO priority the
+    /// receiving thread got, or why it did not (see [`RecorderHandle::lockstep_fifo`]).
+    fifo: Mutex<Option<Result<u8, String>>>,
+    /// The priority the workers are raised to when they fall behind (0: nice 0 instead).
+    hurry_fifo: AtomicU32,
 }
 
 impl Shared {
@@ -281,7 +304,9 @@ pub struct Recorder;
 impl Recorder {
     /// Starts recording instance `names` (services opened with the QoS of `mode`) into
     /// `path`, with metadata records `scenario` (its TOML) and `run` (`run`'s entries),
-    /// chunks compressed with `compression` (`None`: [`Compression::for_mode`]).
+    /// chunks compressed with `compression` (`None`: [`Compression::for_mode`]). `rt`:
+    /// the bench's processes apply their RT settings (not `--no-rt`), so in lockstep the
+    /// receiving thread runs SCHED_FIFO ([`RecorderOptions::lockstep_fifo`]).
     /// Returns once the subscribers exist and the file is created.
     pub fn start(
         names: &ServiceNames,
@@ -290,6 +315,7 @@ impl Recorder {
         scenario: &Scenario,
         run: BTreeMap<String, String>,
         compression: Option<Compression>,
+        rt: bool,
     ) -> Result<RecorderHandle, RecorderError> {
         let mut metadata = MetadataMap::new();
         let (name, entries) = scenario_metadata(scenario);
@@ -298,6 +324,10 @@ impl Recorder {
         let mut options = RecorderOptions {
             // One message per topic per control cycle, k = 0..=N, and a little slack.
             expected_messages: usize::try_from(scenario.cycles()).unwrap_or(0) + 16,
+            lockstep_fifo: match (rt, mode) {
+                (true, TimeMode::Lockstep) => lockstep_fifo_priority(scenario),
+                _ => None,
+            },
             ..RecorderOptions::default()
         };
         options.writer.compression = compression.unwrap_or(Compression::for_mode(mode));
@@ -439,6 +469,12 @@ impl RecorderHandle {
     /// The latest figures (lock-free).
     pub fn live(&self) -> LiveStats {
         self.shared.snapshot()
+    }
+
+    /// Lockstep with [`RecorderOptions::lockstep_fifo`]: the SCHED_FIFO priority the
+    /// receiving thread got, or the OS's reason it did not; `None` when not asked for.
+    pub fn lockstep_fifo(&self) -> Option<Result<u8, String>> {
+        self.shared.fifo.lock().ok().and_then(|s| s.clone())
     }
 
     /// Why writing the file failed, once it has (the OS's reason and the file, e.g.
@@ -635,9 +671,18 @@ fn this_tid() -> i32 {
 /// to nice 0 until they have caught up, so what waits for them stays bounded instead of
 /// growing with the run (raising needs CAP_SYS_NICE; lowering again does not).
 fn set_workers_nice(shared: &Shared, nice: i32) {
+    let fifo = u8::try_from(shared.hurry_fifo.load(Relaxed)).unwrap_or(0);
     for t in &shared.worker_tids {
         let tid = t.load(Relaxed);
         if tid != 0 {
+            // Beside a SCHED_FIFO loop a nice value gives nothing: hurry at its priority.
+            match (fifo, nice) {
+                (0, _) => {}
+                (p, 0) => {
+                    let _ = msr_shared::rt::set_fifo(tid, p);
+                }
+                _ => msr_shared::rt::set_other(tid),
+            }
             set_nice(tid, nice);
         }
     }
@@ -706,6 +751,7 @@ fn write_loop(
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(batch) => {
                 if background && batch.last {
+                    msr_shared::rt::set_other(0);
                     set_nice(0, 0);
                 }
                 sink.write(&shared, &batch);
@@ -748,6 +794,7 @@ fn analyse_loop(
     }
     for batch in rx {
         if background && batch.last {
+            msr_shared::rt::set_other(0);
             set_nice(0, 0);
         }
         batch.for_each(|m| match m {
@@ -1007,6 +1054,18 @@ fn record(
         }
         None => (None, None),
     };
+    // Lockstep at SCHED_FIFO: this thread above the loop, so the loop never starves it
+    // (set after the writer and the analysis started: they must not inherit it).
+    let fifo = setup.options.lockstep_fifo.filter(|_| lockstep);
+    if let Some(p) = fifo {
+        let got = msr_shared::rt::set_fifo(0, p).map(|()| p);
+        if got.is_ok() {
+            shared.hurry_fifo.store(u32::from(p), Relaxed);
+        }
+        if let Ok(mut slot) = shared.fifo.lock() {
+            *slot = Some(got);
+        }
+    }
     let _ = ready.send(Ok(()));
     let mut outlets = Outlets {
         writer: tx,
@@ -1074,6 +1133,9 @@ fn record(
             }
             std::thread::sleep(setup.options.idle_sleep);
         }
+    }
+    if fifo.is_some() {
+        msr_shared::rt::set_other(0);
     }
     // The last batch (empty if everything went already) tells the threads the run is over.
     debug_assert!(lockstep || lp.store.is_empty());

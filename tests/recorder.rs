@@ -110,7 +110,7 @@ fn start(names: &ServiceNames, mode: TimeMode, path: &std::path::Path) -> Record
         ("mode".to_string(), mode.name().to_string()),
         ("instance".to_string(), names.instance().to_string()),
     ]);
-    Recorder::start(names, mode, path, &Scenario::default(), run, None).unwrap()
+    Recorder::start(names, mode, path, &Scenario::default(), run, None, false).unwrap()
 }
 
 fn wait_for(rec: &RecorderHandle, cycles: u64) {
@@ -346,6 +346,38 @@ fn a_safe_stop_status_shows_in_the_live_snapshot() {
     drop(pubs);
 }
 
+/// Lockstep with the RT settings on: the receiving thread asks for SCHED_FIFO one above the
+/// loop's priorities (81 for the default 70 and 80), and says what it got; without them,
+/// or in realtime, it asks for nothing.
+#[test]
+fn lockstep_with_rt_puts_the_receiving_thread_above_the_loop() {
+    let sc = Scenario::default();
+    assert_eq!(msr_hil::recorder::lockstep_fifo_priority(&sc), Some(81));
+    let dir = out_dir("fifo");
+    for (mode, rt, asked) in [
+        (TimeMode::Lockstep, true, true),
+        (TimeMode::Lockstep, false, false),
+        (TimeMode::Realtime, true, false),
+    ] {
+        let names = names(&format!("fifo-{}-{rt}", mode.name()));
+        let path = dir.path().join(format!("{}-{rt}.mcap", mode.name()));
+        let rec = Recorder::start(&names, mode, &path, &sc, BTreeMap::new(), None, rt).unwrap();
+        match rec.lockstep_fifo() {
+            None => assert!(!asked, "{mode:?} rt={rt}: not asked for"),
+            Some(got) => {
+                assert!(asked, "{mode:?} rt={rt}: asked for {got:?}");
+                // SAFETY: getuid has no preconditions.
+                if unsafe { libc::getuid() } == 0 {
+                    assert_eq!(got, Ok(81));
+                } else if let Err(e) = got {
+                    assert!(!e.is_empty());
+                }
+            }
+        }
+        rec.stop().unwrap();
+    }
+}
+
 #[test]
 fn a_bad_output_path_fails_at_start() {
     let names = names("badpath");
@@ -356,6 +388,7 @@ fn a_bad_output_path_fails_at_start() {
         &Scenario::default(),
         BTreeMap::new(),
         None,
+        false,
     )
     .unwrap_err();
     assert!(e.to_string().contains("/nonexistent-dir/run.mcap"), "{e}");

@@ -890,9 +890,9 @@ impl ControllerConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct RtConfig {
-    /// SCHED_FIFO priority 1–99; 0 keeps SCHED_OTHER. Realtime mode only: lockstep waits
-    /// by spinning first (see [`crate::wake`]) and always runs SCHED_OTHER so it cannot
-    /// starve the recorder.
+    /// SCHED_FIFO priority 1–99; 0 keeps SCHED_OTHER. Both modes: in lockstep it keeps the
+    /// loop's hand-offs fast on a busy box, and the recorder's receiving thread runs one
+    /// above the higher of the two so the loop cannot starve it (see [`crate::rt::apply`]).
     pub priority: u8,
     /// CPU to pin to, or none.
     pub cpu: Option<usize>,

@@ -122,9 +122,7 @@ impl RtGuard {
     pub fn leave(&mut self) {
         if self.fifo {
             self.fifo = false;
-            let p = libc::sched_param { sched_priority: 0 };
-            // SAFETY: valid sched_param; pid 0 is the calling thread.
-            unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) };
+            set_other(0);
         }
         if self.locked {
             self.locked = false;
@@ -164,18 +162,25 @@ fn errno() -> String {
 /// [`crate::wake`]), so the scheduler must be free to place the recorder (measured on the
 /// 10 s paper run: pinned to cores 0 and 1 the loop was ~40 % slower), and
 /// mlockall(MCL_FUTURE) of both processes and their shared memory cost ~80 ms of start-up.
+/// SCHED_FIFO it does use (see [`apply`]).
 pub const NOT_IN_LOCKSTEP: &str = "not used in lockstep";
-/// [`NOT_IN_LOCKSTEP`], for SCHED_FIFO.
+/// What an RT report of a lockstep process said of SCHED_FIFO before lockstep used it
+/// (kept to read older recordings).
 pub const LOCKSTEP_FIFO: &str = NOT_IN_LOCKSTEP;
 /// [`NOT_IN_LOCKSTEP`], for mlockall.
 pub const LOCKSTEP_MLOCK: &str = NOT_IN_LOCKSTEP;
 /// [`NOT_IN_LOCKSTEP`], for the CPU affinity.
 pub const LOCKSTEP_CPU: &str = NOT_IN_LOCKSTEP;
 
-/// Applies `cfg` to the calling thread/process. `realtime` false (lockstep) applies
-/// nothing and says why in the report: lockstep has no deadlines, both peers keep their
-/// cores busy, so the scheduler must be free to place the recorder, and locking memory only
-/// costs start-up time. Never fails; the report says what was obtained.
+/// Applies `cfg` to the calling thread/process. Never fails; the report says what was
+/// obtained. `realtime` false (lockstep) applies SCHED_FIFO only: the scheduler must stay
+/// free to place the recorder (no pinning), and locking memory only costs start-up time.
+/// SCHED_FIFO is what keeps a lockstep loop fast on a busy box: its two processes hand
+/// each cycle to each other within microseconds, and at SCHED_OTHER every other runnable
+/// task (a build, the box's own daemons) can take a core from the one whose turn it is
+/// (measured, `paper` 10 s beside two helpers' builds: loop 0.45–1.38 s at SCHED_OTHER,
+/// 0.12–0.14 s at SCHED_FIFO). The recorder's receiving thread runs one priority above
+/// (`msr-hil`'s recorder), so the loop never starves it.
 pub fn apply(cfg: &RtConfig, realtime: bool) -> (RtReport, RtGuard) {
     let mut r = nothing(realtime);
     if cfg.lock_memory && !realtime {
@@ -211,18 +216,9 @@ pub fn apply(cfg: &RtConfig, realtime: bool) -> (RtReport, RtGuard) {
         }
     }
     if cfg.priority > 0 {
-        if realtime {
-            let p = libc::sched_param {
-                sched_priority: cfg.priority as i32,
-            };
-            // SAFETY: valid sched_param; pid 0 is the calling thread.
-            if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0 {
-                r.fifo_priority = Some(cfg.priority);
-            } else {
-                r.fifo_error = Some(errno());
-            }
-        } else {
-            r.fifo_error = Some(LOCKSTEP_FIFO.into());
+        match set_fifo(0, cfg.priority) {
+            Ok(()) => r.fifo_priority = Some(cfg.priority),
+            Err(e) => r.fifo_error = Some(e),
         }
     }
     let mut dma = None;
@@ -240,6 +236,27 @@ pub fn apply(cfg: &RtConfig, realtime: bool) -> (RtReport, RtGuard) {
         locked: r.memory_locked,
     };
     (r, guard)
+}
+
+/// Puts thread `tid` (0: the calling thread) on SCHED_FIFO at `priority` (1–99), or says
+/// why not (the OS's reason: e.g. no CAP_SYS_NICE and no rtprio limit).
+pub fn set_fifo(tid: i32, priority: u8) -> Result<(), String> {
+    let p = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: valid sched_param; `tid` is 0 (the caller) or a thread id of this process.
+    match unsafe { libc::sched_setscheduler(tid, libc::SCHED_FIFO, &p) } {
+        0 => Ok(()),
+        _ => Err(errno()),
+    }
+}
+
+/// Puts thread `tid` (0: the calling thread) back on SCHED_OTHER. Never fails (leaving
+/// SCHED_FIFO needs no privilege).
+pub fn set_other(tid: i32) {
+    let p = libc::sched_param { sched_priority: 0 };
+    // SAFETY: valid sched_param; `tid` is 0 (the caller) or a thread id of this process.
+    unsafe { libc::sched_setscheduler(tid, libc::SCHED_OTHER, &p) };
 }
 
 /// A report of nothing obtained, for a run that is `realtime` or not.
@@ -336,31 +353,45 @@ mod tests {
     }
 
     #[test]
-    fn lockstep_applies_nothing_and_says_so() {
+    fn lockstep_applies_only_sched_fifo_and_says_so() {
         let cfg = RtConfig {
-            priority: 80,
+            priority: 10,
             cpu: Some(0),
             lock_memory: true,
             dma_latency: true,
         };
-        // SAFETY: sched_getscheduler(0) only reads the calling thread's policy.
-        let before = unsafe { libc::sched_getscheduler(0) };
-        let (r, _g) = apply(&cfg, false);
-        // SAFETY: as above.
-        let after = unsafe { libc::sched_getscheduler(0) };
-        assert_eq!(after, before);
-        assert_eq!(r.fifo_priority, None);
+        // On a thread of its own: the policy is per thread.
+        let r = std::thread::spawn(move || {
+            // SAFETY: sched_getscheduler(0) only reads the calling thread's policy.
+            let policy = || unsafe { libc::sched_getscheduler(0) };
+            let (r, mut guard) = apply(&cfg, false);
+            match r.fifo_priority {
+                Some(p) => {
+                    assert_eq!(p, 10);
+                    assert_eq!(policy(), libc::SCHED_FIFO);
+                }
+                None => {
+                    eprintln!("SCHED_FIFO not granted here ({:?})", r.fifo_error);
+                    assert_ne!(r.fifo_error.as_deref(), Some(NOT_IN_LOCKSTEP));
+                }
+            }
+            guard.leave();
+            assert_eq!(policy(), libc::SCHED_OTHER);
+            r
+        })
+        .join()
+        .unwrap();
         assert!(!r.memory_locked && !r.dma_latency_held && r.cpu.is_none());
-        assert_eq!(r.fifo_error.as_deref(), Some(NOT_IN_LOCKSTEP));
         assert_eq!(r.mlock_error.as_deref(), Some(NOT_IN_LOCKSTEP));
         assert_eq!(r.cpu_error.as_deref(), Some(NOT_IN_LOCKSTEP));
         let line = r.line();
         assert!(
-            line.starts_with(
-                "SCHED_OTHER (lockstep), memory not locked (lockstep), not pinned (lockstep)"
-            ),
+            line.contains(", memory not locked (lockstep), not pinned (lockstep)"),
             "{line}"
         );
+        if r.fifo_priority.is_some() {
+            assert!(line.starts_with("SCHED_FIFO 10, "), "{line}");
+        }
         // Lockstep has no timing to degrade, PREEMPT_RT or not.
         let r = RtReport {
             preempt_rt: false,

@@ -80,6 +80,9 @@ pub const MAX_NODES: usize = 8;
 /// In lockstep, how long a publisher waits for a full subscriber before it gives up on
 /// that subscriber for this sample (a dead subscriber must not hang the plant).
 pub const LOCKSTEP_BACKPRESSURE_GIVE_UP: Duration = Duration::from_millis(200);
+/// In lockstep, the pause between two tries to deliver to a full subscriber, after the
+/// first 64 tries.
+pub const LOCKSTEP_BACKPRESSURE_PAUSE: Duration = Duration::from_micros(50);
 
 /// Checks a bench instance name.
 pub fn validate_instance(instance: &str) -> Result<(), ServiceError> {
@@ -496,7 +499,9 @@ where
                     BackpressureAction::DiscardData
                 } else {
                     if info.retries > 64 {
-                        std::thread::yield_now();
+                        // Sleep, not yield: at SCHED_FIFO (lockstep's loop) a yield gives
+                        // the core to no SCHED_OTHER reader (a viewer), a sleep does.
+                        std::thread::sleep(LOCKSTEP_BACKPRESSURE_PAUSE);
                     }
                     BackpressureAction::Retry
                 }

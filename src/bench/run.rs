@@ -292,23 +292,36 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     phases.mark("setup");
     // Realtime: the viewers' relay first, so that its view services exist before the
     // bench's services do (how a viewer knows to read them, see crate::live::relay).
+    // The children and the recorder apply their RT settings unless `--no-rt`. A lockstep
+    // run with `--live` runs SCHED_OTHER: at SCHED_FIFO its loop would keep both cores
+    // from the live clients, which then could not keep up.
+    let lockstep_live = sc.mode == TimeMode::Lockstep && args.live_port.is_some();
+    let rt = !(args.no_rt || lockstep_live);
     let relay = if sc.mode == TimeMode::Realtime {
         Some(crate::live::relay::Relay::start(&names)?)
     } else {
         None
     };
-    let recorder = Recorder::start(&names, sc.mode, &mcap_path, &sc, meta, Some(compression))
-        .map_err(|e| match e {
-            crate::recorder::RecorderError::File(f) => OutputFailed(format!(
-                "cannot start the recorder on {}: {f}",
-                mcap_path.display()
-            ))
-            .into(),
-            e => anyhow::Error::new(e).context(format!(
-                "cannot start the recorder on {}",
-                mcap_path.display()
-            )),
-        })?;
+    let recorder = Recorder::start(
+        &names,
+        sc.mode,
+        &mcap_path,
+        &sc,
+        meta,
+        Some(compression),
+        rt,
+    )
+    .map_err(|e| match e {
+        crate::recorder::RecorderError::File(f) => OutputFailed(format!(
+            "cannot start the recorder on {}: {f}",
+            mcap_path.display()
+        ))
+        .into(),
+        e => anyhow::Error::new(e).context(format!(
+            "cannot start the recorder on {}",
+            mcap_path.display()
+        )),
+    })?;
     recorder.log_event(
         json!({"source": "bench", "kind": "start", "scenario": sc.name, "mode": sc.mode.name(),
         "duration_s": sc.duration_s, "instance": instance, "out": out_dir.display().to_string()}),
@@ -337,6 +350,12 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             recorder
                 .log_event(json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}));
             let wait = args.live_wait.unwrap_or(LIVE_WAIT_S);
+            if sc.mode == TimeMode::Lockstep && !args.no_rt {
+                println!(
+                    "live: lockstep with --live runs SCHED_OTHER, so the live clients keep up \
+                     with the loop"
+                );
+            }
             if wait > 0.0 {
                 println!(
                     "live: Foxglove WebSocket on ws://{}; waiting up to {} s for a client to \
@@ -377,7 +396,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         "--instance".into(),
         instance.clone(),
     ];
-    if args.no_rt {
+    if !rt {
         common.push("--no-rt".into());
     }
     let mut pargs = common.clone();
@@ -476,6 +495,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             msr_shared::errors::chain_text(e.as_ref())
         ));
     }
+    let recorder_fifo = recorder.lockstep_fifo();
     let (finishing, analysis) = recorder
         .stop_receiving()
         .context("the recorder failed to finalise run.mcap")?;
@@ -578,6 +598,14 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             .map(|(source, rt)| json!({"source": source, "kind": "start", "rt": rt}))
             .collect();
         rt_warnings(&reports)
+    } else if sc.mode == TimeMode::Lockstep && rt {
+        let reports: Vec<serde_json::Value> = analysis
+            .events
+            .rt_reports
+            .iter()
+            .map(|(source, rt)| json!({"source": source, "kind": "start", "rt": rt}))
+            .collect();
+        lockstep_fifo_warnings(&reports, recorder_fifo.as_ref())
     } else {
         Vec::new()
     };
@@ -621,6 +649,33 @@ pub fn rt_warnings(events: &[serde_json::Value]) -> Vec<String> {
                 missing.join(" and without ")
             ));
         }
+    }
+    out
+}
+
+/// Lockstep: one warning per process asked for SCHED_FIFO that did not get it (the
+/// children from their RT reports, the recorder's receiving thread from `recorder`): the
+/// results are the same, but the loop is slower on a busy box.
+pub fn lockstep_fifo_warnings(
+    events: &[serde_json::Value],
+    recorder: Option<&Result<u8, String>>,
+) -> Vec<String> {
+    let hint = "lockstep results are unchanged, but the loop is slower on a busy box \
+                (run as root, or give your user an rtprio limit)";
+    let mut out = Vec::new();
+    for source in ["plant-daemon", "controller"] {
+        let rt = crate::latency::rt_of(events, source);
+        if rt.is_object() && rt["fifo_priority"].is_null() && !rt["fifo_error"].is_null() {
+            let why = rt["fifo_error"].as_str().unwrap_or("no reason given");
+            out.push(format!(
+                "warning: {source} ran without SCHED_FIFO ({why}): {hint}"
+            ));
+        }
+    }
+    if let Some(Err(why)) = recorder {
+        out.push(format!(
+            "warning: the recorder ran without SCHED_FIFO ({why}): {hint}"
+        ));
     }
     out
 }
