@@ -5,8 +5,8 @@
 //! beyond the clock.
 
 use msr_shared::clock::{monotonic_ns, secs_to_ns};
-use msr_shared::faults::{FaultKind, FaultRequest, open_fault_service};
-use msr_shared::services::create_node;
+use msr_shared::faults::{FaultKind, FaultRequest};
+use msr_shared::services::{create_node, open_fault_service};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 

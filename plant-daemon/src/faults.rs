@@ -40,10 +40,10 @@ use iceoryx2::port::subscriber::Subscriber;
 use msr_shared::encoding::{counts_step, lvdt_to_position, position_to_lvdt, wrap_counts};
 use msr_shared::faults::{
     FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_NAME_CAPACITY, LIVE_SLOTS,
-    MAX_DELAY_CYCLES, open_fault_service,
+    MAX_DELAY_CYCLES,
 };
 use msr_shared::rng::Rng;
-use msr_shared::services::{Ipc, ServiceError, create_node};
+use msr_shared::services::{Ipc, ServiceError, create_node, open_fault_service};
 use msr_shared::wire::{
     Command, EventRecord, MAX_FAULT_SLOTS, PlantTruth, SensorFrame, amp, board, cmd,
 };
@@ -258,7 +258,7 @@ impl FaultInjector {
     pub fn with_live_input(mut self, instance: &str) -> Result<Self, ServiceError> {
         let node = create_node(&format!("plant-faults-{instance}"))?;
         let service = open_fault_service(&node, instance)?;
-        let name = msr_shared::faults::fault_service_name(instance);
+        let name = msr_shared::services::fault_service_name(instance);
         let requests = service
             .subscriber_builder()
             .buffer_size(16)

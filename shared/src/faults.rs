@@ -32,7 +32,7 @@
 //! Several faults may overlap; each has its own slot (its index in the list, one bit of
 //! `PlantTruth::active_faults`). Live faults take the slots after the declared ones.
 
-use crate::config::ConfigError;
+use crate::check::{ConfigError, check_range};
 use crate::wire::Header;
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -448,7 +448,7 @@ impl FaultSpec {
                         .as_float()
                         .or_else(|| v.as_integer().map(|i| i as f64))
                         .ok_or_else(|| bad(k, v, "a number"))?;
-                    crate::config::check_range(&field(k), x, lo, hi)?;
+                    check_range(&field(k), x, lo, hi)?;
                     Ok(Some(x))
                 }
             }
@@ -524,7 +524,7 @@ impl FaultSpec {
                     })?)
                 }
                 (None, Some(x)) => {
-                    crate::config::check_range(&field("start"), x, 0.0, 86_400.0)?;
+                    check_range(&field("start"), x, 0.0, 86_400.0)?;
                     FaultStart::At(x)
                 }
                 _ => {
@@ -652,36 +652,6 @@ impl FaultRequest {
 
 /// Capacity of a live fault's name buffer: `live:` and the longest kind name fit.
 pub const LIVE_NAME_CAPACITY: usize = 48;
-
-/// The name of an instance's fault service: `msr-hil/<instance>/faults`.
-pub fn fault_service_name(instance: &str) -> String {
-    format!("msr-hil/{instance}/faults")
-}
-
-/// Opens (or creates) the fault service of `instance` on `node`. Realtime semantics
-/// (safe overflow; a slow reader loses old requests, never blocks the writer).
-pub fn open_fault_service(
-    node: &iceoryx2::prelude::Node<crate::services::Ipc>,
-    instance: &str,
-) -> Result<crate::services::PubSub<FaultRequest>, crate::services::ServiceError> {
-    use iceoryx2::prelude::ServiceName;
-    let name = fault_service_name(instance);
-    let err = |reason: String| crate::services::ServiceError::Service {
-        service: name.clone(),
-        reason,
-    };
-    let sname = ServiceName::new(&name).map_err(|e| err(format!("{e:?}")))?;
-    node.service_builder(&sname)
-        .publish_subscribe::<FaultRequest>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(64)
-        .history_size(0)
-        .max_subscribers(crate::services::MAX_SUBSCRIBERS)
-        .max_publishers(4)
-        .max_nodes(crate::services::MAX_NODES)
-        .open_or_create()
-        .map_err(|e| err(format!("{e:?}")))
-}
 
 #[cfg(test)]
 mod tests {

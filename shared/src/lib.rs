@@ -4,6 +4,7 @@
 //! daemon, the controller and the bench all use it.
 
 pub mod alloc_count;
+pub mod check;
 pub mod clock;
 pub mod config;
 pub mod constants;

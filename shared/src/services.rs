@@ -5,6 +5,7 @@
 //! opens a service through the functions here, so the QoS always matches.
 
 use crate::config::TimeMode;
+use crate::faults::FaultRequest;
 use crate::wire::{
     Command, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame, SensorWindow,
 };
@@ -173,6 +174,35 @@ impl ServiceNames {
     pub fn command_ready(&self) -> String {
         self.name("command-ready")
     }
+}
+
+/// The name of an instance's fault service: `msr-hil/<instance>/faults`.
+pub fn fault_service_name(instance: &str) -> String {
+    format!("msr-hil/{instance}/faults")
+}
+
+/// Opens (or creates) the fault service of `instance` on `node`. Realtime semantics
+/// (safe overflow; a slow reader loses old requests, never blocks the writer).
+pub fn open_fault_service(
+    node: &Node<Ipc>,
+    instance: &str,
+) -> Result<PubSub<FaultRequest>, ServiceError> {
+    let name = fault_service_name(instance);
+    let err = |reason: String| ServiceError::Service {
+        service: name.clone(),
+        reason,
+    };
+    let sname = ServiceName::new(&name).map_err(|e| err(format!("{e:?}")))?;
+    node.service_builder(&sname)
+        .publish_subscribe::<FaultRequest>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(64)
+        .history_size(0)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_publishers(4)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .map_err(|e| err(format!("{e:?}")))
 }
 
 /// Environment variable that moves the bench's iceoryx2 files (node and service records)

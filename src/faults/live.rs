@@ -14,8 +14,8 @@
 use crate::live::{TapSink, Taps};
 use anyhow::{Context, bail};
 use iceoryx2::prelude::PortFactory;
-use msr_shared::faults::{FaultRequest, FaultSpec, FaultTarget, open_fault_service};
-use msr_shared::services::{ServiceNames, create_node};
+use msr_shared::faults::{FaultRequest, FaultSpec, FaultTarget};
+use msr_shared::services::{ServiceNames, create_node, open_fault_service};
 use msr_shared::wire::{ControllerTelemetry, EventRecord, PlantTruth};
 use serde_json::Value;
 use std::sync::atomic::AtomicBool;
