@@ -39,8 +39,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use msr_shared::encoding::{counts_step, lvdt_to_position, position_to_lvdt, wrap_counts};
 use msr_shared::faults::{
-    FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_NAME_CAPACITY, LIVE_SLOTS,
-    MAX_DELAY_CYCLES,
+    FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_SLOTS, MAX_DELAY_CYCLES,
 };
 use msr_shared::rng::Rng;
 use msr_shared::services::{Ipc, ServiceError, create_node, open_fault_service};
@@ -187,8 +186,6 @@ struct Live {
 pub struct FaultInjector {
     slots: Vec<Slot>,
     declared: usize,
-    /// Name buffers for live slots not yet made (reserved at set-up, see take_request).
-    names: Vec<String>,
     active: u64,
     first_contact_s: Option<f64>,
     time_s: f64,
@@ -232,9 +229,6 @@ impl FaultInjector {
         Self {
             declared: slots.len(),
             slots,
-            names: (0..LIVE_SLOTS)
-                .map(|_| String::with_capacity(LIVE_NAME_CAPACITY))
-                .collect(),
             active: 0,
             first_contact_s: None,
             time_s: 0.0,
@@ -405,7 +399,7 @@ impl FaultInjector {
             return;
         }
         // A free live slot: a new one while there is room, else a finished one. The spec's
-        // name goes into a buffer reserved at set-up (or the reused slot's): no allocation.
+        // name is the catalogue's (`live:<kind>`): no allocation.
         let fresh = self.slots.len() < self.declared + LIVE_SLOTS
             && self.slots.len() < self.slots.capacity();
         let reuse = if fresh {
@@ -419,11 +413,7 @@ impl FaultInjector {
             };
             Some(i)
         };
-        let name = match reuse {
-            Some(i) => std::mem::take(&mut self.slots[i].spec.name),
-            None => self.names.pop().unwrap_or_default(),
-        };
-        let Some(spec) = r.spec_named(name) else {
+        let Some(spec) = r.spec() else {
             return;
         };
         let idx = match reuse {
@@ -456,20 +446,10 @@ impl FaultInjector {
 pub fn injector_for(
     opts: &crate::daemon::RunOptions,
 ) -> Result<FaultInjector, crate::daemon::DaemonError> {
-    let faults = msr_shared::faults::parse_faults(&opts.scenario.faults)?;
     Ok(
-        FaultInjector::new(&faults, opts.scenario.devices.noise_seed)
+        FaultInjector::new(&opts.scenario.faults, opts.scenario.devices.noise_seed)
             .with_live_input(&opts.instance)?,
     )
-}
-
-/// The event's name of a fault target.
-fn target_name(t: FaultTarget) -> &'static str {
-    match t {
-        FaultTarget::Plant => "plant",
-        FaultTarget::Controller => "controller",
-        FaultTarget::Bench => "bench",
-    }
 }
 
 fn joints(j: u8) -> core::ops::Range<usize> {
@@ -555,7 +535,7 @@ impl RegisterHook for FaultInjector {
                     .bool("live", s.live)
                     .f64("plant_time_s", q.time_s)
                     .opt_f64("duration_s", s.spec.duration_s)
-                    .str("target", target_name(s.spec.kind.target()));
+                    .str("target", s.spec.kind.target().name());
             }
             Note::Refused(kind, why) => {
                 w.str("state", "refused")
@@ -564,7 +544,7 @@ impl RegisterHook for FaultInjector {
                     .f64("plant_time_s", q.time_s)
                     .str("reason", why.reason())
                     .u64("live_slots", LIVE_SLOTS as u64)
-                    .str("target", target_name(kind.target()));
+                    .str("target", kind.target().name());
             }
         }
         if q.request_ns != 0 {

@@ -75,7 +75,7 @@ fn the_realtime_plant_does_not_allocate_per_command() {
     assert!(t.contact_force > 0.0 || t.q[0].is_finite());
 
     let mut faulty = sc.clone();
-    faulty.faults = [
+    let tables: Vec<toml::Table> = [
         "kind = \"resolver-noise\"\nstart = 0.0\nsigma = 3.0",
         "kind = \"resolver-dropout\"\nstart = 0.0\njoint = 2\nevery = 3",
         "kind = \"lvdt-bias\"\nstart = 0.0\nbias_m = 1e-4\ndrift_m_s = 1e-4",
@@ -88,8 +88,8 @@ fn the_realtime_plant_does_not_allocate_per_command() {
     .iter()
     .map(|t| t.parse::<toml::Table>().unwrap())
     .collect();
-    let specs = msr_shared::faults::parse_faults(&faulty.faults).unwrap();
-    let mut plant = Plant::with_hook(&faulty, FaultInjector::new(&specs, 7)).unwrap();
+    faulty.faults = msr_shared::faults::parse_faults(&tables).unwrap();
+    let mut plant = Plant::with_hook(&faulty, FaultInjector::new(&faulty.faults, 7)).unwrap();
     loop_1s(&mut plant, out, step); // warm-up: the faults activate (their events allocate)
     while plant.hook_mut().next_event().is_some() {}
     assert_eq!(plant.hook().active_faults().count_ones(), 6);
@@ -102,7 +102,7 @@ fn the_realtime_plant_does_not_allocate_per_command() {
 
 /// A live fault request reaching the plant's loop (activation into a fresh slot, its
 /// clearing, a reuse of the finished slot, and a refusal) allocates nothing: the name of
-/// a live slot goes into a buffer reserved at set-up (it was a `format!`).
+/// a live slot is the catalogue's `live:<kind>` (it was a `format!`).
 #[test]
 fn live_fault_requests_do_not_allocate() {
     use msr_shared::faults::{FaultKind, FaultRequest, FaultSpec, FaultStart, LIVE_SLOTS};

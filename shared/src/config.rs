@@ -906,9 +906,10 @@ pub struct Scenario {
     pub controller: ControllerConfig,
     /// Real-time settings.
     pub rt: RtSettings,
-    /// Scripted faults (see the bench's fault-injection docs); kept as raw TOML here and
-    /// validated by the fault layer.
-    pub faults: Vec<toml::Table>,
+    /// Scripted faults (`[[faults]]` tables, see `crate::faults`), parsed and validated
+    /// at load; written back as tables.
+    #[serde(with = "crate::faults::table::serde_faults")]
+    pub faults: Vec<crate::faults::FaultSpec>,
 }
 
 impl Default for Scenario {
@@ -1032,7 +1033,7 @@ impl Scenario {
         self.controller.validate()?;
         self.rt.plant.validate("rt.plant")?;
         self.rt.controller.validate("rt.controller")?;
-        crate::faults::parse_faults(&self.faults)?;
+        // The faults were validated as they were parsed (see `faults::parse_faults`).
         Ok(())
     }
 

@@ -21,8 +21,10 @@ use crate::bench::run::{RunArgs, run};
 use crate::run_data::RunData;
 use anyhow::Context;
 use msr_shared::config::TimeMode;
-use msr_shared::faults::{FaultKind, FaultTarget};
-use msr_shared::wire::{ControllerStatus, ControllerTelemetry};
+use msr_shared::faults::{
+    CATALOGUE, CampaignClass, CampaignStart, ExpectedGaps, FaultKind, FaultTarget,
+};
+use msr_shared::wire::{ControllerStatus, ControllerTelemetry, PlantTruth};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -65,101 +67,60 @@ pub struct CampaignCli {
     pub duration: f64,
 }
 
-/// One entry of the campaign.
+/// One entry of the campaign: a kind of the catalogue, run as its campaign class says.
 #[derive(Debug, Clone)]
 pub struct Entry {
     /// The fault.
     pub kind: FaultKind,
     /// The mode it runs in.
     pub mode: TimeMode,
-    /// Extra `key = value` lines of its `[[faults]]` table.
-    pub params: &'static str,
+    /// How the campaign runs it (from the catalogue).
+    pub class: CampaignClass,
 }
 
-/// The catalogue as a campaign.
+/// The mode a fault of `target` runs in: register faults in lockstep (deterministic),
+/// link, timing and process faults in realtime (they are about time).
+pub fn mode_of(target: FaultTarget) -> TimeMode {
+    match target {
+        FaultTarget::Registers => TimeMode::Lockstep,
+        FaultTarget::Link | FaultTarget::Controller | FaultTarget::Bench => TimeMode::Realtime,
+    }
+}
+
+/// The catalogue as a campaign, in catalogue order.
 pub fn entries() -> Vec<Entry> {
-    use FaultKind::*;
-    let l = TimeMode::Lockstep;
-    let r = TimeMode::Realtime;
-    let e = |kind, mode, params| Entry { kind, mode, params };
-    vec![
-        e(ResolverStuck, l, "joint = 1"),
-        e(ResolverGlitch, l, "joint = 1"),
-        e(ResolverDropout, l, "joint = 2"),
-        e(ResolverNoise, l, "joint = 1\nsigma = 20"),
-        e(ResolverReversed, l, "joint = 1"),
-        e(LvdtStuck, l, ""),
-        e(LvdtBias, l, "bias_m = 0.001\ndrift_m_s = 0.002"),
-        e(LvdtNoise, l, "sigma = 1e-4"),
-        e(LvdtOpen, l, ""),
-        e(LvdtOutOfRange, l, ""),
-        e(AmpTrip, l, ""),
-        e(AmpDerate, l, "limit_nm = 5"),
-        e(AmpGain, l, "gain = 0.7\noffset_nm = 0.5"),
-        e(AmpDelay, l, "cycles = 8"),
-        e(SensorDrop, r, ""),
-        e(SensorDelay, r, "cycles = 8"),
-        e(SensorDuplicate, r, ""),
-        e(SensorReorder, r, ""),
-        e(CommandDrop, r, "probability = 0.5"),
-        e(CommandDelay, r, "cycles = 8"),
-        e(CommandDuplicate, r, ""),
-        e(CommandReorder, r, ""),
-        e(ControllerKill, r, ""),
-        e(PlantKill, r, ""),
-        e(ControllerStall, r, ""),
-        e(PlantStall, r, ""),
-        e(ControllerRestart, r, ""),
-        e(CpuHog, r, ""),
-        e(ComputeOverrun, r, "us = 700"),
-    ]
+    CATALOGUE
+        .iter()
+        .map(|e| Entry {
+            kind: e.kind,
+            mode: mode_of(e.target),
+            class: e.campaign,
+        })
+        .collect()
 }
 
-/// Faults that degrade rather than break (noise, bias, delays, gain): the campaign starts
-/// them in steady contact (1.0 s), because the paper run's approach overshoot takes the
-/// mass to the LVDT's rail (peak |em| ≈ 46 mm, the rail is 45.8 mm beyond xmd), where any
-/// disturbance can prolong the rail period past `lvdt_rail_max_cycles` and the rail rule,
-/// not the fault, would end the run.
+/// Faults that degrade rather than break: started in steady contact (see
+/// [`CampaignStart::SteadyContact`]).
 pub fn degradation(kind: FaultKind) -> bool {
-    use FaultKind::*;
-    matches!(
-        kind,
-        ResolverNoise
-            | LvdtBias
-            | LvdtNoise
-            | AmpDerate
-            | AmpGain
-            | AmpDelay
-            | SensorDelay
-            | SensorDuplicate
-            | SensorReorder
-            | CommandDrop
-            | CommandDelay
-            | CommandDuplicate
-            | CommandReorder
-            | ComputeOverrun
-    )
+    kind.info().campaign.start == CampaignStart::SteadyContact
 }
 
 /// The scenario overrides of an entry: its `[[faults]]` table.
 pub fn overrides(e: &Entry) -> String {
-    let (start, duration) = match e.kind {
-        FaultKind::ControllerStall | FaultKind::PlantStall => ("0.35", Some(0.5)),
-        FaultKind::ControllerRestart => ("0.35", Some(0.1)),
-        FaultKind::ControllerKill | FaultKind::PlantKill => ("0.35", None),
-        k if k.target() == FaultTarget::Bench => ("0.35", Some(1.0)),
-        k if degradation(k) => ("1.0", Some(1.0)),
-        _ => ("\"first-contact\"\ndelay_s = 0.05", Some(1.0)),
+    let start = match e.class.start {
+        CampaignStart::BenchClock => "0.35",
+        CampaignStart::SteadyContact => "1.0",
+        CampaignStart::AfterContact => "\"first-contact\"\ndelay_s = 0.05",
     };
     let mut s = format!(
         "[[faults]]\nkind = \"{}\"\nstart = {start}\n",
         e.kind.name()
     );
-    if let Some(d) = duration {
+    if let Some(d) = e.class.duration_s {
         s.push_str(&format!("duration_s = {d}\n"));
     }
-    if !e.params.is_empty() {
-        s.push_str(e.params);
+    if !e.class.params.is_empty() {
+        s.push_str(e.class.params);
         s.push('\n');
     }
     s
@@ -262,18 +223,7 @@ fn event_time(run: &RunData, e: &serde_json::Value) -> Option<f64> {
 
 /// Evaluates one finished run.
 pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
-    let mcap = dir.join("run.mcap");
-    let mut data = String::new();
-    let run = match crate::mcap_io::reader::read_run(&mcap) {
-        Ok(r) => Some(r),
-        Err(_) => {
-            let fixed = dir.join("run-recovered.mcap");
-            data.push_str("recovered; ");
-            crate::mcap_io::recover::recover(&mcap, &fixed)
-                .ok()
-                .and_then(|_| crate::mcap_io::reader::read_run(&fixed).ok())
-        }
-    };
+    let (run, data) = read_or_recover(dir);
     let mut row = Row {
         data,
         ..Row::new(kind.name(), mode.name(), dir.display().to_string())
@@ -284,145 +234,248 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
         return row;
     };
     let sc = run.scenario.clone().unwrap_or_default();
-    let period = sc.timing.control_period_s;
-    let is_fault = |e: &serde_json::Value, state: &str| e["kind"] == "fault" && e["state"] == state;
-    let t_a = run
-        .events
-        .iter()
-        .find(|e| is_fault(e, "active"))
-        .and_then(|e| event_time(&run, e));
-    let t_c = run
-        .events
-        .iter()
-        .find(|e| is_fault(e, "cleared"))
-        .and_then(|e| event_time(&run, e));
-    row.active_s = t_a;
-    let end = run.plant.last().map_or(0.0, |p| p.time_s);
-    // Detection candidates as (plant time, CLOCK_MONOTONIC ns, what). Latencies are in
-    // plant time in lockstep (it runs faster than the wall clock) and in monotonic time in
-    // realtime (a dead plant has no plant time).
-    let mono_a = run
-        .events
-        .iter()
-        .find(|e| is_fault(e, "active"))
-        .and_then(|e| e["t_ns"].as_u64());
-    let mut det: Vec<(f64, u64, String)> = Vec::new();
-    if let Some(t) = run
-        .controller
-        .iter()
-        .find(|c| ControllerStatus::from_code(c.status).is_some_and(|s| s.is_safe_stop()))
-    {
-        // The stop event carries the refined status (e.g. plant-gone after stale-sensor).
-        let name = run
-            .events
-            .iter()
-            .find(|e| e["source"] == "controller" && e["kind"] == "stop")
-            .and_then(|e| e["status"].as_str().map(str::to_string))
-            .unwrap_or_else(|| {
-                ControllerStatus::from_code(t.status)
-                    .map_or("?", |s| s.name())
-                    .to_string()
-            });
-        if let Some(pt) = stop_time(&run, t, mode == TimeMode::Lockstep) {
-            det.push((
-                pt,
-                t.header.stamp_ns,
-                format!("controller safe stop ({name})"),
-            ));
-        }
-    }
-    if let Some(e) = run
-        .events
-        .iter()
-        .find(|e| e["kind"] == "watchdog" && e["source"] == "plant-daemon")
-        && let Some(t) = event_time(&run, e)
-    {
-        let mono = e["t_ns"].as_u64().unwrap_or(0);
-        det.push((t, mono, "plant watchdog disabled the amplifiers".into()));
-    }
-    let timing = matches!(kind, FaultKind::CpuHog | FaultKind::ComputeOverrun);
-    if timing && let Some(t0) = mono_a {
-        let before = run
-            .controller
-            .iter()
-            .take_while(|c| c.header.stamp_ns < t0)
-            .last()
-            .map_or(0, |c| c.overruns);
-        if let Some(c) = run.controller.iter().find(|c| c.overruns > before) {
-            let n = run.controller.last().map_or(0, |l| l.overruns) - before;
-            if let Some(t) = plant_time_of(&run, c.header.stamp_ns) {
-                det.push((
-                    t,
-                    c.header.stamp_ns,
-                    format!("{n} deadline overruns counted"),
-                ));
-            }
-        }
-    }
-    let lockstep = mode == TimeMode::Lockstep;
-    let after = |d: &(f64, u64, String)| match (lockstep, t_a, mono_a) {
-        (true, Some(a), _) => d.0 >= a - period,
-        (false, _, Some(m)) => d.1 >= m,
-        _ => false,
-    };
-    // A safe stop before the activation belongs to the run, not to the fault.
-    let early = det
-        .iter()
-        .find(|d| d.2.starts_with("controller safe stop") && !after(d))
-        .map(|d| d.2.clone());
-    det.retain(after);
-    let latency = |d: &(f64, u64, String)| match (lockstep, t_a, mono_a) {
-        (true, Some(a), _) => (d.0 - a).max(0.0),
-        (false, _, Some(m)) => d.1.saturating_sub(m) as f64 * 1e-9,
-        _ => 0.0,
-    };
-    det.sort_by(|a, b| latency(a).total_cmp(&latency(b)));
-    if let Some(d) = det.first() {
-        row.detected = true;
-        let lat = latency(d);
-        row.latency_ms = Some(lat * 1e3);
-        row.latency_cycles = Some((lat / period).round());
-    }
-    row.response = if let Some(e) = early {
-        format!("{e} BEFORE the fault (the run, not the fault)")
-    } else if det.is_empty() {
-        "rode through (degradation measured)".into()
-    } else {
-        det.iter()
-            .map(|(_, _, r)| r.as_str())
-            .collect::<Vec<_>>()
-            .join("; ")
-    };
-    if let Some(a) = t_a {
-        let xmd = sc.controller.xmd;
-        let during_end = t_c.unwrap_or(end);
-        let peak = |lo: f64, hi: f64| {
-            run.plant
-                .iter()
-                .filter(|p| p.time_s >= lo && p.time_s <= hi)
-                .map(|p| (xmd - p.xm).abs())
-                .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
-        };
-        row.em_peak_during_m = peak(a, during_end);
-        row.em_peak_after_m = t_c.and_then(|c| peak(c, end));
-        row.peak_force_n = run
-            .plant
-            .iter()
-            .filter(|p| p.time_s >= a)
-            .map(|p| p.contact_force)
-            .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
-        if let Some(d) = det.first() {
-            row.peak_force_to_detection_n = run
-                .plant
-                .iter()
-                .filter(|p| p.time_s >= a && p.time_s <= d.0)
-                .map(|p| p.contact_force)
-                .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
-        }
+    let fault = FaultTimes::of(&run);
+    row.active_s = fault.active_s;
+    let found = Detections::find(&run, &fault, kind, mode, sc.timing.control_period_s);
+    found.fill(&mut row, sc.timing.control_period_s);
+    if let Some(a) = fault.active_s {
+        peaks(
+            &mut row,
+            &run,
+            a,
+            fault.cleared_s,
+            found.first(),
+            sc.controller.xmd,
+        );
     }
     row.xm_end_m = run.plant.last().map(|p| p.xm);
-    row.safe_stop = run
+    row.safe_stop = safe_stop_detail(&run, dir);
+    check_data(&mut row, &run, kind.info().campaign.gaps);
+    row
+}
+
+/// The run in `dir`, from run.mcap or, if that cannot be read, from the file `recover`
+/// makes of it; and the data note so far (`recovered; ` then).
+fn read_or_recover(dir: &Path) -> (Option<RunData>, String) {
+    let mcap = dir.join("run.mcap");
+    match crate::mcap_io::reader::read_run(&mcap) {
+        Ok(r) => (Some(r), String::new()),
+        Err(_) => {
+            let fixed = dir.join("run-recovered.mcap");
+            let run = crate::mcap_io::recover::recover(&mcap, &fixed)
+                .ok()
+                .and_then(|_| crate::mcap_io::reader::read_run(&fixed).ok());
+            (run, "recovered; ".into())
+        }
+    }
+}
+
+fn is_fault(e: &serde_json::Value, state: &str) -> bool {
+    e["kind"] == "fault" && e["state"] == state
+}
+
+/// When the run's (first) fault became active and was cleared.
+struct FaultTimes {
+    /// Plant time of the activation, s.
+    active_s: Option<f64>,
+    /// Plant time of the clearing, s.
+    cleared_s: Option<f64>,
+    /// CLOCK_MONOTONIC of the activation event, ns.
+    active_ns: Option<u64>,
+}
+
+impl FaultTimes {
+    fn of(run: &RunData) -> Self {
+        let active = run.events.iter().find(|e| is_fault(e, "active"));
+        Self {
+            active_s: active.and_then(|e| event_time(run, e)),
+            cleared_s: run
+                .events
+                .iter()
+                .find(|e| is_fault(e, "cleared"))
+                .and_then(|e| event_time(run, e)),
+            active_ns: active.and_then(|e| e["t_ns"].as_u64()),
+        }
+    }
+}
+
+/// One detection candidate.
+struct Detection {
+    /// Plant time, s.
+    plant_s: f64,
+    /// CLOCK_MONOTONIC, ns.
+    mono_ns: u64,
+    /// What detected it.
+    what: String,
+}
+
+/// What detected the fault, earliest first, and a safe stop that came before it.
+struct Detections {
+    /// At or after the activation, by latency.
+    after: Vec<Detection>,
+    /// A controller safe stop before the activation: the run's, not the fault's.
+    early: Option<String>,
+    /// Latencies, s, of `after`.
+    latency_s: Vec<f64>,
+}
+
+impl Detections {
+    /// The candidates of `run`: the controller's first safe stop, the plant watchdog's
+    /// trip, and for timing faults the first counted overrun. Latencies are in plant time
+    /// in lockstep (it runs faster than the wall clock) and in monotonic time in realtime
+    /// (a dead plant has no plant time).
+    fn find(
+        run: &RunData,
+        fault: &FaultTimes,
+        kind: FaultKind,
+        mode: TimeMode,
+        period: f64,
+    ) -> Self {
+        let lockstep = mode == TimeMode::Lockstep;
+        let mut det: Vec<Detection> = [safe_stop_detection(run, lockstep), watchdog_detection(run)]
+            .into_iter()
+            .flatten()
+            .collect();
+        if kind.info().campaign.overruns
+            && let Some(t0) = fault.active_ns
+        {
+            det.extend(overrun_detection(run, t0));
+        }
+        let after = |d: &Detection| match (lockstep, fault.active_s, fault.active_ns) {
+            (true, Some(a), _) => d.plant_s >= a - period,
+            (false, _, Some(m)) => d.mono_ns >= m,
+            _ => false,
+        };
+        let early = det
+            .iter()
+            .find(|d| d.what.starts_with("controller safe stop") && !after(d))
+            .map(|d| d.what.clone());
+        det.retain(after);
+        let latency = |d: &Detection| match (lockstep, fault.active_s, fault.active_ns) {
+            (true, Some(a), _) => (d.plant_s - a).max(0.0),
+            (false, _, Some(m)) => d.mono_ns.saturating_sub(m) as f64 * 1e-9,
+            _ => 0.0,
+        };
+        det.sort_by(|a, b| latency(a).total_cmp(&latency(b)));
+        Self {
+            latency_s: det.iter().map(latency).collect(),
+            after: det,
+            early,
+        }
+    }
+
+    fn first(&self) -> Option<&Detection> {
+        self.after.first()
+    }
+
+    /// Writes detection, latency and response into `row`.
+    fn fill(&self, row: &mut Row, period: f64) {
+        if let Some(&lat) = self.latency_s.first() {
+            row.detected = true;
+            row.latency_ms = Some(lat * 1e3);
+            row.latency_cycles = Some((lat / period).round());
+        }
+        row.response = if let Some(e) = &self.early {
+            format!("{e} BEFORE the fault (the run, not the fault)")
+        } else if self.after.is_empty() {
+            "rode through (degradation measured)".into()
+        } else {
+            self.after
+                .iter()
+                .map(|d| d.what.as_str())
+                .collect::<Vec<_>>()
+                .join("; ")
+        };
+    }
+}
+
+/// The controller's first safe-stop telemetry, named by its stop event (which carries
+/// the refined status, e.g. plant-gone after stale-sensor).
+fn safe_stop_detection(run: &RunData, lockstep: bool) -> Option<Detection> {
+    let t = run
+        .controller
+        .iter()
+        .find(|c| ControllerStatus::from_code(c.status).is_some_and(|s| s.is_safe_stop()))?;
+    let name = run
         .events
+        .iter()
+        .find(|e| e["source"] == "controller" && e["kind"] == "stop")
+        .and_then(|e| e["status"].as_str().map(str::to_string))
+        .unwrap_or_else(|| {
+            ControllerStatus::from_code(t.status)
+                .map_or("?", |s| s.name())
+                .to_string()
+        });
+    Some(Detection {
+        plant_s: stop_time(run, t, lockstep)?,
+        mono_ns: t.header.stamp_ns,
+        what: format!("controller safe stop ({name})"),
+    })
+}
+
+/// The plant watchdog's trip event.
+fn watchdog_detection(run: &RunData) -> Option<Detection> {
+    let e = run
+        .events
+        .iter()
+        .find(|e| e["kind"] == "watchdog" && e["source"] == "plant-daemon")?;
+    Some(Detection {
+        plant_s: event_time(run, e)?,
+        mono_ns: e["t_ns"].as_u64().unwrap_or(0),
+        what: "plant watchdog disabled the amplifiers".into(),
+    })
+}
+
+/// The first overrun the controller counted after the activation at `t0` (monotonic ns),
+/// with how many it counted from then on.
+fn overrun_detection(run: &RunData, t0: u64) -> Option<Detection> {
+    let before = run
+        .controller
+        .iter()
+        .take_while(|c| c.header.stamp_ns < t0)
+        .last()
+        .map_or(0, |c| c.overruns);
+    let c = run.controller.iter().find(|c| c.overruns > before)?;
+    let n = run.controller.last().map_or(0, |l| l.overruns) - before;
+    Some(Detection {
+        plant_s: plant_time_of(run, c.header.stamp_ns)?,
+        mono_ns: c.header.stamp_ns,
+        what: format!("{n} deadline overruns counted"),
+    })
+}
+
+/// The largest value of `f` over the plant samples with plant time in `[lo, hi]`.
+fn peak_over(run: &RunData, lo: f64, hi: f64, f: impl Fn(&PlantTruth) -> f64) -> Option<f64> {
+    run.plant
+        .iter()
+        .filter(|p| p.time_s >= lo && p.time_s <= hi)
+        .map(f)
+        .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+}
+
+/// Peak |em| during and after the fault (active at `a`, cleared at `cleared`), peak
+/// contact force from the activation on and to the detection `det`.
+fn peaks(
+    row: &mut Row,
+    run: &RunData,
+    a: f64,
+    cleared: Option<f64>,
+    det: Option<&Detection>,
+    xmd: f64,
+) {
+    let end = run.plant.last().map_or(0.0, |p| p.time_s);
+    let em = |p: &PlantTruth| (xmd - p.xm).abs();
+    row.em_peak_during_m = peak_over(run, a, cleared.unwrap_or(end), em);
+    row.em_peak_after_m = cleared.and_then(|c| peak_over(run, c, end, em));
+    row.peak_force_n = peak_over(run, a, f64::INFINITY, |p| p.contact_force);
+    if let Some(d) = det {
+        row.peak_force_to_detection_n = peak_over(run, a, d.plant_s, |p| p.contact_force);
+    }
+}
+
+/// The controller's safe-stop detail (its stop event), else the summary's.
+fn safe_stop_detail(run: &RunData, dir: &Path) -> Option<String> {
+    run.events
         .iter()
         .find(|e| e["source"] == "controller" && e["kind"] == "stop" && e["safe_stop"] == true)
         .and_then(|e| e["detail"].as_str().map(str::to_string))
@@ -431,28 +484,30 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
                 .ok()
                 .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
                 .and_then(|s| s["safe_stop"].as_str().map(str::to_string))
-        });
+        })
+}
+
+/// Notes the sequence gaps per topic in `row.data`; the data are complete if there are
+/// plant samples and gaps only where the fault is expected to make them.
+fn check_data(row: &mut Row, run: &RunData, expected: ExpectedGaps) {
     let stats = run.stats();
     let gaps: Vec<String> = stats
         .iter()
         .filter(|(_, s)| s.gaps > 0)
         .map(|(t, s)| format!("{t}: {} gaps", s.gaps))
         .collect();
-    let expected = |topic: &str| match kind {
-        FaultKind::SensorDrop | FaultKind::SensorDelay | FaultKind::SensorReorder => {
-            topic == crate::run_data::topics::SENSOR
-        }
-        FaultKind::CpuHog | FaultKind::PlantStall | FaultKind::ControllerStall => true,
-        _ => false,
+    let allowed = |topic: &str| match expected {
+        ExpectedGaps::None => false,
+        ExpectedGaps::Sensor => topic == crate::run_data::topics::SENSOR,
+        ExpectedGaps::Any => true,
     };
-    let unexpected = stats.iter().any(|(t, s)| s.gaps > 0 && !expected(t));
+    let unexpected = stats.iter().any(|(t, s)| s.gaps > 0 && !allowed(t));
     row.data_complete = !run.plant.is_empty() && !unexpected;
     if gaps.is_empty() {
         row.data.push_str("no gaps");
     } else {
         row.data.push_str(&gaps.join(", "));
     }
-    row
 }
 
 /// One entry's result in a few words, for the progress line: the fault, what the system
@@ -701,7 +756,7 @@ fn missing_row(name: &str) -> Row {
 mod tests {
     use super::*;
     use msr_shared::faults::ALL_KINDS;
-    use msr_shared::wire::{Header, PlantTruth};
+    use msr_shared::wire::Header;
 
     /// Ten plant truth samples of a 2 kHz lockstep run, sample k at plant time k × T and
     /// sent at wall time 1 ms + 5 µs × k, and the controller's stop computed from frame 4
@@ -762,13 +817,18 @@ mod tests {
             assert_eq!(n, 1, "{} has {n} campaign entries", k.name());
         }
         assert_eq!(list.len(), ALL_KINDS.len());
-        // Every entry's [[faults]] table parses as the scenario's fault list.
+        // Every entry's [[faults]] table is a valid fault list of the paper scenario.
+        let paper = msr_shared::Scenario::builtin("paper").unwrap();
         for e in &list {
             let text = overrides(e);
-            let t: toml::Table = toml::from_str(&text).unwrap_or_else(|err| {
-                panic!("{}: {err}\n{text}", e.kind.name());
-            });
-            assert!(t.contains_key("faults"), "{text}");
+            let sc = paper
+                .with_overrides(&text, "campaign")
+                .unwrap_or_else(|err| {
+                    panic!("{}: {err}\n{text}", e.kind.name());
+                });
+            assert_eq!(sc.faults.len(), 1, "{text}");
+            assert_eq!(sc.faults[0].kind, e.kind, "{text}");
+            assert_eq!(sc.faults[0].duration_s, e.class.duration_s, "{text}");
         }
     }
 }

@@ -72,9 +72,11 @@ pub struct BenchFaults {
 
 /// The bench-executed faults of `sc` plus `extra`.
 pub fn bench_specs(sc: &Scenario, extra: &[FaultSpec]) -> anyhow::Result<Vec<FaultSpec>> {
-    let mut v: Vec<FaultSpec> = msr_shared::faults::parse_faults(&sc.faults)?
-        .into_iter()
+    let mut v: Vec<FaultSpec> = sc
+        .faults
+        .iter()
         .filter(|f| f.kind.target() == FaultTarget::Bench)
+        .cloned()
         .collect();
     v.extend(extra.iter().cloned());
     Ok(v)
