@@ -173,13 +173,8 @@ where
             "plant-daemon: warning: no SIGINT/SIGTERM handler ({e}); a signal will kill the process uncleanly"
         );
     }
-    let hook = match crate::faults::injector_for(&opts) {
-        Ok(h) => h,
-        Err(e) => {
-            eprintln!("plant-daemon: {e}");
-            return ExitCode::from(e.exit_code());
-        }
-    };
+    let hook =
+        crate::faults::FaultInjector::new(&opts.scenario.faults, opts.scenario.devices.noise_seed);
     match daemon::run_with_hook(&opts, &stop, hook) {
         Ok(summary) => {
             println!("plant-daemon: {}", summary.line());

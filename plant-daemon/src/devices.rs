@@ -23,6 +23,7 @@ use crate::model::State;
 use msr_shared::clock::secs_to_ns;
 use msr_shared::config::DeviceConfig;
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
+use msr_shared::faults::FaultRequest;
 use msr_shared::rng::Rng;
 use msr_shared::wire::{Command, EventRecord, PlantTruth, SensorFrame, amp, board, cmd};
 
@@ -99,6 +100,16 @@ pub trait RegisterHook {
     /// The link in: `emit` hands a command to the board; the default passes `c` on.
     fn link_command(&mut self, c: &Command, emit: &mut dyn FnMut(Command)) {
         emit(*c);
+    }
+    /// A live fault request from the instance's fault service (`msr-hil fault`), received
+    /// by the daemon after each tick; the default ignores it.
+    fn request(&mut self, r: &FaultRequest) {
+        let _ = r;
+    }
+    /// A fault request for the controller (a declared `compute-overrun` starting or
+    /// ending), which the daemon sends on the fault service; drained after each tick.
+    fn next_forward(&mut self) -> Option<FaultRequest> {
+        None
     }
 }
 

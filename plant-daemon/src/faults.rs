@@ -12,15 +12,17 @@
 //! (`msr_shared::events::EventWriter`) and published by the daemon. Bit `slot` of
 //! `PlantTruth::active_faults` is set while a fault is active.
 //!
-//! Live requests ([`FaultRequest`] on `msr-hil/<instance>/faults`) are polled in `tick`
-//! (an iceoryx2 receive: no allocation) and take the slots after the declared faults, up
+//! The injector owns no port: it is rules on the register and link hooks. The daemon
+//! receives the live requests ([`FaultRequest`] on `msr-hil/<instance>/faults`) after
+//! each tick and hands them to [`RegisterHook::request`]; they take the slots after the declared faults, up
 //! to [`LIVE_SLOTS`] of them; once that many exist a finished one is reused. Every live
 //! request is answered by an event that echoes its `header.stamp_ns` as `request_ns`
 //! (`msr-hil fault` waits for it): `active` or `cleared`, or `state = "refused"` with a
 //! `reason` when it was not taken (all [`LIVE_SLOTS`] live slots hold active faults, or a
 //! clear found no active fault of that kind).
-//! Controller faults (`compute-overrun`) are forwarded on the same service to the
-//! controller; bench faults (process, CPU hog) are left to the bench.
+//! Controller faults (`compute-overrun`) are queued for the controller
+//! ([`RegisterHook::next_forward`]) and the daemon sends them on the same service; bench
+//! faults (process, CPU hog) are left to the bench.
 //!
 //! # Semantics at the registers
 //!
@@ -35,14 +37,11 @@
 //! campaign runs link faults in realtime.
 
 use crate::devices::{Amplifier, CommandRegisters, RegisterHook, SensorRegisters};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use msr_shared::encoding::{counts_step, lvdt_to_position, position_to_lvdt, wrap_counts};
 use msr_shared::faults::{
     FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_SLOTS, MAX_DELAY_CYCLES,
 };
 use msr_shared::rng::Rng;
-use msr_shared::services::{Ipc, ServiceError, create_node, open_fault_service};
 use msr_shared::wire::{
     Command, EventRecord, MAX_FAULT_SLOTS, PlantTruth, SensorFrame, amp, board, cmd,
 };
@@ -95,6 +94,9 @@ impl Queued {
     };
 }
 const EVENT_QUEUE: usize = 32;
+/// Requests for the controller one tick may queue (a declared controller fault starting
+/// or ending is one).
+const FORWARD_QUEUE: usize = 16;
 /// `FaultRequest::reserved` of a request the injector forwarded to the controller.
 const FORWARDED: u64 = 1;
 
@@ -175,13 +177,6 @@ impl<T: Copy + Default> Ring<T> {
     }
 }
 
-struct Live {
-    // Ports before the node, so they are dropped first.
-    requests: Subscriber<Ipc, FaultRequest, ()>,
-    forward: Publisher<Ipc, FaultRequest, ()>,
-    _node: iceoryx2::prelude::Node<Ipc>,
-}
-
 /// The fault-injection hook. See the module documentation.
 pub struct FaultInjector {
     slots: Vec<Slot>,
@@ -200,7 +195,9 @@ pub struct FaultInjector {
     events: [Queued; EVENT_QUEUE],
     n_events: usize,
     events_lost: u64,
-    live: Option<Live>,
+    /// Requests for the controller, waiting for the daemon to send them.
+    forwards: [FaultRequest; FORWARD_QUEUE],
+    n_forwards: usize,
 }
 
 impl core::fmt::Debug for FaultInjector {
@@ -208,14 +205,13 @@ impl core::fmt::Debug for FaultInjector {
         f.debug_struct("FaultInjector")
             .field("faults", &self.slots.len())
             .field("active", &format_args!("{:#x}", self.active))
-            .field("live", &self.live.is_some())
             .finish_non_exhaustive()
     }
 }
 
 impl FaultInjector {
-    /// An injector for the declared `faults` (slots 0..), without live input. `seed`
-    /// seeds the noise and drop draws.
+    /// An injector for the declared `faults` (slots 0..). `seed` seeds the noise and drop
+    /// draws. Live requests come in through [`RegisterHook::request`].
     pub fn new(faults: &[FaultSpec], seed: u64) -> Self {
         let mut slots = Vec::with_capacity(MAX_FAULT_SLOTS);
         for f in faults.iter().take(MAX_FAULT_SLOTS - LIVE_SLOTS) {
@@ -243,39 +239,9 @@ impl FaultInjector {
             events: [Queued::EMPTY; EVENT_QUEUE],
             n_events: 0,
             events_lost: 0,
-            live: None,
+            forwards: [FaultRequest::default(); FORWARD_QUEUE],
+            n_forwards: 0,
         }
-    }
-
-    /// Also listens for live requests on `instance`'s fault service and forwards
-    /// controller faults there. Set-up only (allocates).
-    pub fn with_live_input(mut self, instance: &str) -> Result<Self, ServiceError> {
-        let node = create_node(&format!("plant-faults-{instance}"))?;
-        let service = open_fault_service(&node, instance)?;
-        let name = msr_shared::services::fault_service_name(instance);
-        let requests = service
-            .subscriber_builder()
-            .buffer_size(16)
-            .create()
-            .map_err(|e| ServiceError::Port {
-                port: "subscriber",
-                service: name.clone(),
-                reason: format!("{e:?}"),
-            })?;
-        let forward = service
-            .publisher_builder()
-            .create()
-            .map_err(|e| ServiceError::Port {
-                port: "publisher",
-                service: name,
-                reason: format!("{e:?}"),
-            })?;
-        self.live = Some(Live {
-            requests,
-            forward,
-            _node: node,
-        });
-        Ok(self)
     }
 
     /// The spec of a slot.
@@ -296,15 +262,15 @@ impl FaultInjector {
         }
     }
 
-    fn forward(&self, spec: &FaultSpec, activate: bool) {
-        if let Some(l) = &self.live {
-            let mut r = FaultRequest::activate(spec);
-            r.activate = u32::from(activate);
-            r.reserved = FORWARDED;
-            r.header.stamp_ns = msr_shared::clock::monotonic_ns();
-            if let Ok(s) = l.forward.loan_uninit() {
-                let _ = s.write_payload(r).send();
-            }
+    /// Queues `spec`'s activation (or clearing) for the controller; the daemon sends it
+    /// ([`RegisterHook::next_forward`]).
+    fn forward(&mut self, spec: &FaultSpec, activate: bool) {
+        let mut r = FaultRequest::activate(spec);
+        r.activate = u32::from(activate);
+        r.reserved = FORWARDED;
+        if self.n_forwards < FORWARD_QUEUE {
+            self.forwards[self.n_forwards] = r;
+            self.n_forwards += 1;
         }
     }
 
@@ -353,24 +319,6 @@ impl FaultInjector {
             self.forward(&spec, false);
         }
         self.queue(Note::Cleared(i as u8), request_ns);
-    }
-
-    fn poll_live(&mut self) {
-        let Some(l) = &self.live else { return };
-        let mut reqs = [FaultRequest::default(); 4];
-        let mut n = 0;
-        while n < reqs.len() {
-            match l.requests.receive() {
-                Ok(Some(s)) => {
-                    reqs[n] = *s.payload();
-                    n += 1;
-                }
-                _ => break,
-            }
-        }
-        for r in &reqs[..n] {
-            self.take_request(r);
-        }
     }
 
     /// Takes one live request: activates it in a free live slot, or clears the active
@@ -441,17 +389,6 @@ impl FaultInjector {
     }
 }
 
-/// The injector for a run: the scenario's faults (already validated with the scenario)
-/// and live input on the run's instance.
-pub fn injector_for(
-    opts: &crate::daemon::RunOptions,
-) -> Result<FaultInjector, crate::daemon::DaemonError> {
-    Ok(
-        FaultInjector::new(&opts.scenario.faults, opts.scenario.devices.noise_seed)
-            .with_live_input(&opts.instance)?,
-    )
-}
-
 fn joints(j: u8) -> core::ops::Range<usize> {
     match j {
         1 => 0..1,
@@ -508,7 +445,20 @@ impl RegisterHook for FaultInjector {
                 State::Done => {}
             }
         }
-        self.poll_live();
+    }
+
+    fn request(&mut self, r: &FaultRequest) {
+        self.take_request(r);
+    }
+
+    fn next_forward(&mut self) -> Option<FaultRequest> {
+        if self.n_forwards == 0 {
+            return None;
+        }
+        let r = self.forwards[0];
+        self.forwards.copy_within(1..self.n_forwards, 0);
+        self.n_forwards -= 1;
+        Some(r)
     }
 
     fn next_event(&mut self) -> Option<EventRecord> {
@@ -519,7 +469,7 @@ impl RegisterHook for FaultInjector {
         self.events.copy_within(1..self.n_events, 0);
         self.n_events -= 1;
         // Formatted into the fixed record: this runs inside the plant's loop.
-        let mut w = msr_shared::events::EventWriter::new(crate::daemon::SOURCE, "fault");
+        let mut w = msr_shared::events::EventWriter::new(crate::SOURCE, "fault");
         match q.note {
             Note::Active(slot) | Note::Cleared(slot) => {
                 let s = &self.slots[slot as usize];

@@ -6,8 +6,10 @@
 //! * [`faults`]: the fault injector (the hook of [`devices`]) for `[[faults]]` and live
 //!   requests.
 //! * [`plant`]: model + state + board as one pure struct the loops drive.
-//! * [`daemon`]: the process (set-up, events, stop), with the loops in [`realtime`] and
-//!   [`lockstep`] and the iceoryx2 ports in [`ports`].
+//! * [`daemon`]: the process (set-up, start and stop events, dispatch to a loop).
+//! * [`realtime`], [`lockstep`]: the two loops, which drive a [`session::Session`].
+//! * [`session`]: the running daemon's state and the steps both loops share.
+//! * [`ports`]: the iceoryx2 ports (the fault service's too: the injector has none).
 //! * [`device`]: the status and reset service (`msr-hil status`, `msr-hil reset`).
 //! * [`sd_notify`]: the readiness notification to systemd (`Type=notify`).
 //! * [`cli`]: the command line.
@@ -27,3 +29,7 @@ pub mod plant;
 pub mod ports;
 pub mod realtime;
 pub mod sd_notify;
+pub mod session;
+
+/// The `source` of this process's events and the name of its iceoryx2 node.
+pub const SOURCE: &str = "plant-daemon";

@@ -28,8 +28,8 @@
 //! briefly for FINAL. In lockstep the wait itself is the watchdog: it is on from frame 0,
 //! whether or not the amplifiers were ever enabled.
 
-use crate::daemon::{DaemonError, Session};
 use crate::devices::RegisterHook;
+use crate::session::Session;
 use msr_shared::clock::{monotonic_ns, secs_to_ns};
 use msr_shared::wire::{board, cmd};
 use std::time::Duration;
@@ -79,18 +79,27 @@ impl Delays {
     }
 }
 
+/// No controller published commands within the startup timeout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoPeer {
+    /// The command service.
+    pub service: String,
+    /// The wait, s.
+    pub timeout_s: f64,
+}
+
 /// Waits until the command service has a publisher, or the startup timeout passes.
 /// False if a signal arrived first.
-fn wait_for_peer<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<bool, DaemonError> {
-    let deadline = monotonic_ns() + secs_to_ns(s.opts.startup_timeout_s);
+fn wait_for_peer<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<bool, NoPeer> {
+    let deadline = monotonic_ns() + secs_to_ns(s.startup_timeout_s);
     while s.ports.command_publishers() == 0 {
         if s.stopping() {
             return Ok(false);
         }
         if monotonic_ns() >= deadline {
-            return Err(DaemonError::NoPeer {
+            return Err(NoPeer {
                 service: s.ports.services.names.command(),
-                timeout_s: s.opts.startup_timeout_s,
+                timeout_s: s.startup_timeout_s,
             });
         }
         std::thread::sleep(Duration::from_millis(1));
@@ -139,12 +148,12 @@ fn wait_command<H: RegisterHook>(
 
 /// Runs the lockstep loop: to the end of the scenario or a signal. Fails only when the
 /// controller never appears.
-pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), DaemonError> {
+pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), NoPeer> {
     if !wait_for_peer(s)? {
         s.shut_down(board::LOCKSTEP);
         return Ok(());
     }
-    let sc = &s.opts.scenario;
+    let sc = &s.scenario;
     let cycles = sc.cycles();
     let period_ns = u64::from(sc.timing.substeps_per_period()) * s.plant.substep_ns();
     let mut delays = Delays::new(&sc.timing, period_ns);

@@ -1,6 +1,7 @@
 //! The daemon's iceoryx2 ports, opened through `msr_shared::services` so that the QoS
 //! matches every other participant: publishers of sensor frames, plant truth and events,
-//! and the subscriber of commands; in lockstep also the two wake-up ports of the hand-off
+//! the subscriber of commands, and both ends of the fault service (live requests in, the
+//! controller's faults out, for the injector of `crate::faults`); in lockstep also the two wake-up ports of the hand-off
 //! (see `msr_shared::wake`): the command listener and the frame notifier.
 //!
 //! Publishing stamps `header.stamp_ns` with CLOCK_MONOTONIC just before the send. In
@@ -14,8 +15,10 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use msr_shared::clock::monotonic_ns;
 use msr_shared::config::TimeMode;
+use msr_shared::faults::FaultRequest;
 use msr_shared::services::{
-    BenchServices, HOT_BUFFER, Ipc, ServiceError, ServiceNames, publisher, subscriber,
+    BenchServices, HOT_BUFFER, Ipc, PubSub, ServiceError, ServiceNames, fault_service_name,
+    open_fault_service, publisher, subscriber,
 };
 use msr_shared::wake::{Wake, WakeListener};
 use msr_shared::wire::{Command, EventRecord, Header, PlantTruth, SensorFrame, SensorWindow};
@@ -33,6 +36,12 @@ impl Stamped for SensorFrame {
 }
 
 impl Stamped for PlantTruth {
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+}
+
+impl Stamped for FaultRequest {
     fn header_mut(&mut self) -> &mut Header {
         &mut self.header
     }
@@ -74,6 +83,12 @@ pub struct Ports {
     pub events: Publisher<Ipc, EventRecord, ()>,
     /// Commands, controller → plant ([`HOT_BUFFER`] deep).
     pub commands: Subscriber<Ipc, Command, ()>,
+    /// Live fault requests (`msr-hil fault`), and the plant's own forwards coming back.
+    fault_requests: Subscriber<Ipc, FaultRequest, ()>,
+    /// Fault requests the plant forwards to the controller.
+    fault_forward: Publisher<Ipc, FaultRequest, ()>,
+    /// The fault service (kept open for its ports' lifetime).
+    _faults: PubSub<FaultRequest>,
     /// Lockstep: the controller's wake-up after each command.
     command_ready: Option<WakeListener>,
     /// Lockstep: wakes the controller after each frame.
@@ -101,6 +116,18 @@ impl Ports {
         let truth = publisher(&services.plant_truth, mode, &names.plant_truth())?;
         let events = publisher(&services.events, mode, &names.events())?;
         let commands = subscriber(&services.command, HOT_BUFFER, &names.command())?;
+        let faults = open_fault_service(node, names.instance())?;
+        let fault_name = fault_service_name(names.instance());
+        let fault_requests = subscriber(&faults, 16, &fault_name)?;
+        let fault_forward =
+            faults
+                .publisher_builder()
+                .create()
+                .map_err(|e| ServiceError::Port {
+                    port: "publisher",
+                    service: fault_name,
+                    reason: format!("{e:?}"),
+                })?;
         let (command_ready, frame_ready) = match mode {
             TimeMode::Lockstep => (
                 Some(WakeListener::open(node, &names.command_ready())?),
@@ -115,6 +142,9 @@ impl Ports {
             truth,
             events,
             commands,
+            fault_requests,
+            fault_forward,
+            _faults: faults,
             command_ready,
             frame_ready,
         })
@@ -185,6 +215,20 @@ impl Ports {
     #[inline]
     pub fn next_command(&self) -> Result<Option<Command>, ReceiveError> {
         Ok(self.commands.receive()?.map(|sample| *sample.payload()))
+    }
+
+    /// The next live fault request, copied out of shared memory.
+    #[inline]
+    pub fn next_fault_request(&self) -> Result<Option<FaultRequest>, ReceiveError> {
+        Ok(self
+            .fault_requests
+            .receive()?
+            .map(|sample| *sample.payload()))
+    }
+
+    /// Sends a fault request to the controller, stamped now; false on failure.
+    pub fn forward_fault(&self, request: FaultRequest) -> bool {
+        send(&self.fault_forward, request)
     }
 
     /// How many publishers the command service has (lockstep waits for the controller's).

@@ -35,14 +35,14 @@
 //!
 //! The loop wakes every `min(timing.plant_period_s, T/4)` on absolute deadlines. After
 //! `duration_s` of plant time it publishes a window with END_OF_RUN, waits up to
-//! [`crate::daemon::FINAL_WAIT_S`] for the controller's FINAL command and returns.
+//! [`crate::session::FINAL_WAIT_S`] for the controller's FINAL command and returns.
 //!
 //! Serving (`--serve`) it has no end: between controllers it goes on committing and
 //! publishing windows as above (a board's registers are there whether anyone reads them),
 //! and a new controller's commands act as any other's. Only a signal ends it.
 
-use crate::daemon::{FINAL_WAIT_S, Session};
 use crate::devices::RegisterHook;
+use crate::session::{FINAL_WAIT_S, Session};
 use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
 use msr_shared::faults::MAX_DELAY_CYCLES;
 use msr_shared::wire::{
@@ -311,13 +311,13 @@ fn report_trip<H: RegisterHook>(s: &mut Session<'_, H>, rt: &Rt) {
 
 /// Runs the realtime loop to the end of the scenario or a signal.
 pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
-    let sc = &s.opts.scenario;
+    let sc = &s.scenario;
     let period_ns = secs_to_ns(sc.timing.control_period_s).max(1);
     let wake_ns = secs_to_ns(sc.timing.plant_period_s)
         .min(period_ns / 4)
         .max(1);
     // A standing device (`--serve`) has no end of run.
-    let end_ns = if s.opts.serve {
+    let end_ns = if s.serve {
         u64::MAX
     } else {
         secs_to_ns(sc.duration_s)
@@ -401,7 +401,7 @@ fn reset<H: RegisterHook>(s: &mut Session<'_, H>, force: bool) -> bool {
         return false;
     }
     s.plant.reset();
-    let mut w = msr_shared::events::EventWriter::new(crate::daemon::SOURCE, "reset");
+    let mut w = msr_shared::events::EventWriter::new(crate::SOURCE, "reset");
     w.f64("plant_time_s", s.plant.time_s())
         .bool("forced", force)
         .bool("amplifiers_were_enabled", enabled);
@@ -423,7 +423,7 @@ fn finish<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) {
     } else {
         // From the end instant, unless the plant woke so late that reads are already
         // past it: then from half a period ago, so the controller's next read is inside.
-        let half = secs_to_ns(s.opts.scenario.timing.control_period_s) / 2;
+        let half = secs_to_ns(s.scenario.timing.control_period_s) / 2;
         s.plant.time_ns().max(now.saturating_sub(half))
     };
     publish_window(s, rt, at, board::END_OF_RUN);

@@ -1,7 +1,8 @@
 //! Low-rate JSON events (start, RT settings, safe stops, faults, tuning) published on the
 //! events service and recorded by the bench. [`event`] builds one with serde_json and
-//! allocates: use it outside the real-time loops. Inside them (fault activation and
-//! clearing, the watchdog trip) events are written straight into the fixed record by
+//! allocates: use it outside the real-time loops (the plant's start and stop events).
+//! Inside them (a fault's activation, clearing or refusal, the watchdog trip, a reset)
+//! events are written straight into the fixed record by
 //! [`EventWriter`], which allocates nothing (`plant-daemon/tests/no_alloc.rs`).
 
 use crate::clock::monotonic_ns;

@@ -1,0 +1,286 @@
+//! The state of a running daemon that both loops ([`crate::realtime`],
+//! [`crate::lockstep`]) drive: the plant, the ports, the counters, and the steps they
+//! share (publish a tick, take a command, wait for FINAL, shut down). Below the loops and
+//! above the plant and the ports; [`crate::daemon`] sets it up and dispatches to a loop.
+//!
+//! Nothing here allocates, locks or logs after set-up, beyond iceoryx2's one small `Rc`
+//! per loaned sample (see [`crate::ports`]). Events are published at start and stop (by
+//! the daemon, formatted with `serde_json`), and inside the loops at a watchdog trip, a
+//! reset and each fault transition, written into their fixed records
+//! (`msr_shared::events::EventWriter`) without allocating.
+
+use crate::SOURCE;
+use crate::devices::{NoFaults, RegisterHook};
+use crate::plant::Plant;
+use crate::ports::Ports;
+use iceoryx2::prelude::Node;
+use msr_shared::clock::monotonic_ns;
+use msr_shared::config::Scenario;
+use msr_shared::services::Ipc;
+use msr_shared::wire::{board, cmd};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// How long the daemon waits for the controller's [`cmd::FINAL`] command after the
+/// END_OF_RUN frame, s.
+pub const FINAL_WAIT_S: f64 = 0.5;
+
+/// How a run ended and what it did, for the stop event and the exit line.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RunSummary {
+    /// Stopped by SIGINT/SIGTERM.
+    pub interrupted: bool,
+    /// Sensor frames published.
+    pub frames: u64,
+    /// Substeps integrated.
+    pub substeps: u64,
+    /// Plant time reached, s.
+    pub plant_time_s: f64,
+    /// Commands received.
+    pub commands: u64,
+    /// The controller's FINAL command arrived.
+    pub final_received: bool,
+    /// The watchdog tripped.
+    pub watchdog_tripped: bool,
+    /// Realtime: wakes later than one plant period.
+    pub overruns: u64,
+    /// Realtime: worst wake lateness, ns.
+    pub max_lateness_ns: u64,
+    /// Lockstep: stale commands ignored (computed from an older frame).
+    pub stale_commands: u64,
+    /// Commands that came after the plant had integrated past their send instant (acted
+    /// at the plant's present instant instead; see [`Plant::receive_at`]).
+    pub late_commands: u64,
+    /// Realtime: register windows published.
+    pub windows: u64,
+    /// Realtime: windows no controller read (superseded before a read).
+    pub unread_windows: u64,
+    /// Realtime: reads the plant could not serve with a sample of their instant: a
+    /// window read again because the plant had not taken the last command yet (it woke
+    /// too late to prepare the next window), or a read past the window's end.
+    pub late_windows: u64,
+    /// Samples that could not be published.
+    pub send_errors: u64,
+    /// Failed receives.
+    pub receive_errors: u64,
+}
+
+impl RunSummary {
+    /// One line for the exit message.
+    pub fn line(&self) -> String {
+        format!(
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors",
+            if self.interrupted {
+                "interrupted"
+            } else {
+                "finished"
+            },
+            self.frames,
+            self.substeps,
+            self.plant_time_s,
+            self.commands,
+            if self.final_received {
+                "received"
+            } else {
+                "not received"
+            },
+            self.late_commands,
+            if self.watchdog_tripped {
+                "TRIPPED"
+            } else {
+                "quiet"
+            },
+            self.overruns,
+            self.max_lateness_ns as f64 / 1e3,
+            self.stale_commands,
+            self.windows,
+            self.unread_windows,
+            self.late_windows,
+            self.send_errors,
+            self.receive_errors,
+        )
+    }
+}
+
+/// The state of a running daemon, shared by the two loops; `H` is the register hook.
+pub struct Session<'a, H: RegisterHook = NoFaults> {
+    /// The scenario, with CLI overrides applied and validated.
+    pub scenario: &'a Scenario,
+    /// Serve as a standing device (`--serve`, realtime): no end of run.
+    pub serve: bool,
+    /// Lockstep: how long to wait for the controller's command publisher, s.
+    pub startup_timeout_s: f64,
+    /// The ports (declared before the node, so they are dropped first).
+    pub ports: Ports,
+    /// The iceoryx2 node.
+    pub node: Node<Ipc>,
+    /// The emulated plant.
+    pub plant: Plant<H>,
+    /// Set by SIGINT/SIGTERM.
+    pub stop: &'a AtomicBool,
+    /// Sequence number of the next frame (and truth sample).
+    pub seq: u64,
+    /// Counters.
+    pub summary: RunSummary,
+    /// What the device thread (status, reset) sees of the loop.
+    pub device: &'a crate::device::DeviceShared,
+}
+
+impl<H: RegisterHook> core::fmt::Debug for Session<'_, H> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Session")
+            .field("seq", &self.seq)
+            .field("summary", &self.summary)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<H: RegisterHook> Session<'_, H> {
+    /// True once SIGINT/SIGTERM arrived.
+    #[inline]
+    pub fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    /// Latches and publishes frame `self.seq` and its truth sample, then advances `seq`.
+    /// `sample_ns` is the instant the sample represents; `flags` the daemon's board flags.
+    #[inline]
+    pub fn publish_tick(&mut self, sample_ns: u64, flags: u32) {
+        let frame = self.plant.sensor_frame(self.seq, sample_ns, flags);
+        let ports = &self.ports;
+        let mut errors = 0;
+        self.plant.hook_mut().link_frame(frame, &mut |f| {
+            if !ports.publish_frame(f) {
+                errors += 1;
+            }
+        });
+        self.summary.send_errors += errors;
+        let truth = self.plant.truth(self.seq);
+        if !self.ports.publish_truth(truth) {
+            self.summary.send_errors += 1;
+        }
+        self.after_truth(&truth);
+        self.seq += 1;
+        self.summary.frames += 1;
+    }
+
+    /// After a truth sample is published: fault triggers see it, the hook looks at the
+    /// amplifiers, transitions become events.
+    #[inline]
+    pub fn after_truth(&mut self, truth: &msr_shared::wire::PlantTruth) {
+        self.device.note(truth);
+        self.plant.hook_mut().tick(truth);
+        self.fault_requests();
+        self.plant.hook_amplifiers();
+        while let Some(e) = self.plant.hook_mut().next_event() {
+            if !self.ports.publish_event(e) {
+                self.summary.send_errors += 1;
+            }
+        }
+    }
+
+    /// Hands the live fault requests that arrived (up to 4 a tick) to the hook and sends
+    /// the requests it forwards to the controller (see `crate::faults`).
+    fn fault_requests(&mut self) {
+        for _ in 0..4 {
+            match self.ports.next_fault_request() {
+                Ok(Some(r)) => self.plant.hook_mut().request(&r),
+                Ok(None) => break,
+                Err(_) => {
+                    self.summary.receive_errors += 1;
+                    break;
+                }
+            }
+        }
+        while let Some(r) = self.plant.hook_mut().next_forward() {
+            if !self.ports.forward_fault(r) {
+                self.summary.send_errors += 1;
+            }
+        }
+    }
+
+    /// Publishes a watchdog-trip event (formatted into the fixed record: no allocation).
+    pub fn watchdog_event(&mut self, silent_s: f64) {
+        self.summary.watchdog_tripped = true;
+        self.device.note_trip();
+        let mut w = msr_shared::events::EventWriter::new(SOURCE, "watchdog");
+        w.u64("frame", self.seq)
+            .f64("plant_time_s", self.plant.time_s())
+            .f64("silent_s", silent_s)
+            .f64("timeout_s", self.scenario.devices.watchdog_timeout_s)
+            .str("mode", self.scenario.mode.name());
+        let e = w.finish();
+        if !self.ports.publish_event(e) {
+            self.summary.send_errors += 1;
+        }
+    }
+
+    /// Waits up to [`FINAL_WAIT_S`] for the controller's FINAL command (after the
+    /// END_OF_RUN frame). Commands that arrive meanwhile act at the present instant.
+    pub fn wait_final(&mut self) {
+        if self.ports.command_publishers() == 0 {
+            // Nobody is there to say goodbye.
+            return;
+        }
+        let deadline = monotonic_ns() + msr_shared::clock::secs_to_ns(FINAL_WAIT_S);
+        while !self.summary.final_received && !self.stopping() && monotonic_ns() < deadline {
+            if !self.drain_commands() {
+                std::thread::sleep(Duration::from_micros(500));
+            }
+        }
+    }
+
+    /// Applies every queued command in arrival order, each at the present instant; true
+    /// if there was any.
+    pub fn drain_commands(&mut self) -> bool {
+        let mut any = false;
+        loop {
+            match self.ports.next_command() {
+                Ok(Some(c)) => {
+                    any = true;
+                    let now = self.plant.time_ns();
+                    self.take_command(&c, monotonic_ns(), |_| now);
+                }
+                Ok(None) => return any,
+                Err(_) => {
+                    self.summary.receive_errors += 1;
+                    return any;
+                }
+            }
+        }
+    }
+
+    /// Hands one command to the plant and notes a FINAL one. `send_ns` gives the plant
+    /// time each command (after the link, which may delay it) was written at.
+    #[inline]
+    pub fn take_command(
+        &mut self,
+        c: &msr_shared::wire::Command,
+        received_ns: u64,
+        send_ns: impl Fn(&msr_shared::wire::Command) -> u64,
+    ) {
+        // The link in (fault injection may drop, delay, duplicate or reorder it).
+        let mut out = [msr_shared::wire::Command::default(); 4];
+        let mut n = 0;
+        self.plant.hook_mut().link_command(c, &mut |x| {
+            if n < out.len() {
+                out[n] = x;
+                n += 1;
+            }
+        });
+        for x in &out[..n] {
+            self.plant.receive_at(x, send_ns(x), received_ns);
+            if x.flags & cmd::FINAL != 0 {
+                self.summary.final_received = true;
+            }
+        }
+    }
+
+    /// Ctrl-C/SIGTERM: disable the amplifiers and publish a last frame (END_OF_RUN, so a
+    /// controller stops cleanly) and truth sample.
+    pub fn shut_down(&mut self, extra_flags: u32) {
+        self.summary.interrupted = true;
+        self.plant.disable_amplifiers();
+        self.publish_tick(monotonic_ns(), extra_flags | board::END_OF_RUN);
+    }
+}
