@@ -8,9 +8,10 @@
 
 mod common;
 
-use common::{instance, recording, run, spawn_bench, temp_dir, wait_timeout};
+use common::{
+    free_port, instance, recording, run, signal, spawn_bench, streams, temp_dir, wait_timeout,
+};
 use serde_json::Value;
-use std::net::TcpListener;
 use std::path::PathBuf;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
@@ -64,20 +65,6 @@ fn report(o: &Output) -> Value {
     serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("no report ({e}): {out}\n{err}"))
 }
 
-fn text(o: &Output) -> (String, String) {
-    (
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("free port")
-        .port()
-}
-
 fn topic<'a>(r: &'a Value, name: &str) -> &'a Value {
     let t = &r["topics"][name];
     assert!(t.is_object(), "no topic {name} in {r}");
@@ -125,7 +112,7 @@ fn foxglove_client_gets_a_whole_lockstep_run_and_the_close_code() {
         ],
     );
     let b = wait_timeout(bench, Duration::from_secs(120));
-    let (bout, berr) = text(&b);
+    let (bout, berr) = streams(&b);
     assert_eq!(b.status.code(), Some(0), "{bout}\n{berr}");
     assert!(
         bout.contains("waiting up to 30 s for a client to subscribe"),
@@ -202,7 +189,7 @@ fn foxglove_client_sets_parameters_through_live_tuning_and_closes_promptly() {
     );
     // The controller is up once `tune get` answers.
     let g = run("msr-hil", &["tune", "--instance", &inst, "get"]);
-    assert!(g.status.success(), "{:?}", text(&g));
+    assert!(g.status.success(), "{:?}", streams(&g));
 
     // A client that closes by itself (code 1000) once it has 200 messages of each CDR
     // channel: the server answers its close at once, echoing its code.
@@ -218,10 +205,9 @@ fn foxglove_client_sets_parameters_through_live_tuning_and_closes_promptly() {
     );
     let s = report(&wait_timeout(streamer, Duration::from_secs(60)));
     let p = report(&wait_timeout(params, Duration::from_secs(90)));
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(bench.id() as i32, libc::SIGINT) };
+    signal(bench.id() as i32, libc::SIGINT);
     let b = wait_timeout(bench, Duration::from_secs(60));
-    let (bout, berr) = text(&b);
+    let (bout, berr) = streams(&b);
     assert!(berr.contains("interrupted by Ctrl-C"), "{bout}\n{berr}");
     eprintln!("stream client: {s}\nparameters client: {p}");
 
@@ -325,7 +311,7 @@ fn foxglove_client_sets_parameters_through_live_tuning_and_closes_promptly() {
     // matches bit for bit.
     let mcap = out.join("run.mcap").display().to_string();
     let r = run("msr-hil", &["replay", &mcap]);
-    let (rout, rerr) = text(&r);
+    let (rout, rerr) = streams(&r);
     assert!(r.status.success(), "{rout}\n{rerr}");
     assert!(
         rout.contains("1 recorded tuning change(s) applied"),
@@ -348,7 +334,7 @@ fn live_says_what_it_waits_for_and_announces_only_a_found_bench() {
             "0.5",
         ],
     );
-    let (out, err) = text(&o);
+    let (out, err) = streams(&o);
     assert_eq!(o.status.code(), Some(2), "{out}\n{err}");
     assert!(
         out.contains("live: waiting up to 0.5 s for bench instance"),
@@ -362,8 +348,8 @@ fn live_says_what_it_waits_for_and_announces_only_a_found_bench() {
     let o = run("msr-hil", &["live", "--instance", "x", "--wait", "0"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
-        text(&o).1.contains("invalid value for `--wait`"),
+        streams(&o).1.contains("invalid value for `--wait`"),
         "{:?}",
-        text(&o)
+        streams(&o)
     );
 }

@@ -173,29 +173,12 @@ fn latency_command_measures_bench_os_and_ipc() {
 }
 
 fn lockstep_at(rate_hz: u32) {
-    let dir = temp_dir(&format!("rate-{rate_hz}"));
-    let cfg = dir.join("rate.toml");
     let t = 1.0 / rate_hz as f64;
-    std::fs::write(
-        &cfg,
-        format!(
-            "[timing]\ncontrol_period_s = {t:e}\nplant_period_s = {:e}\n",
-            t.min(0.25e-3)
-        ),
-    )
-    .unwrap();
-    let out = dir.join("run");
-    let o = run_bench(
-        &out,
-        &[
-            "--mode",
-            "lockstep",
-            "--duration",
-            "1",
-            "--config",
-            cfg.to_str().unwrap(),
-        ],
+    let config = format!(
+        "[timing]\ncontrol_period_s = {t:e}\nplant_period_s = {:e}\n",
+        t.min(0.25e-3)
     );
+    let (_dir, out, o) = run_with(&format!("rate-{rate_hz}"), "lockstep", "1", &config);
     assert!(o.status.success(), "{rate_hz} Hz: {}", text(&o));
     let s = summary(&out);
     assert_eq!(s["control_rate_hz"].as_f64(), Some(rate_hz as f64));

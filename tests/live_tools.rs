@@ -3,30 +3,23 @@
 mod common;
 
 use common::{
-    instance, poll, recording, run, run_bench, spawn, spawn_bench, temp_dir, wait_timeout,
+    free_port, instance, poll, recording, run, run_bench, signal, spawn, spawn_bench, streams,
+    temp_dir, wait_timeout,
 };
 use msr_hil::mcap_io::reader::read_run;
 use msr_hil::mcap_io::schemas::CdrMessage;
 use msr_shared::wire::ControllerTelemetry;
 use std::io::Read;
 use std::net::TcpListener;
-use std::process::Output;
 use std::time::{Duration, Instant};
 use tungstenite::Message;
 use tungstenite::client::IntoClientRequest;
-
-fn text(o: &Output) -> (String, String) {
-    (
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
-}
 
 fn tune(inst: &str, args: &[&str]) -> (i32, String, String) {
     let mut a = vec!["tune", "--instance", inst];
     a.extend_from_slice(args);
     let o = run("msr-hil", &a);
-    let (out, err) = text(&o);
+    let (out, err) = streams(&o);
     (o.status.code().unwrap_or(-1), out, err)
 }
 
@@ -47,13 +40,6 @@ fn value_of(get_out: &str, name: &str) -> f64 {
             (n.trim() == name).then(|| v.trim().parse::<f64>().ok())?
         })
         .unwrap_or_else(|| panic!("no {name} in:\n{get_out}"))
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("free port")
-        .port()
 }
 
 type Ws = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>;
@@ -302,10 +288,9 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
         plant_time.is_some(),
         "the run never reached 0.6 s of plant time"
     );
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(bench.id() as i32, libc::SIGINT) };
+    signal(bench.id() as i32, libc::SIGINT);
     let bench_out = wait_timeout(bench, Duration::from_secs(60));
-    let (bout, berr) = text(&bench_out);
+    let (bout, berr) = streams(&bench_out);
     assert_eq!(bench_out.status.code(), Some(1), "{bout}\n{berr}");
     assert!(berr.contains("msr-hil: interrupted by Ctrl-C"), "{berr}");
     assert!(
@@ -321,7 +306,7 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     // The dashboards end by themselves with the run. Stdout a pipe, the one started without
     // `--plain` prints plain lines too.
     let w = wait_timeout(watch, Duration::from_secs(20));
-    let (wout, werr) = text(&w);
+    let (wout, werr) = streams(&w);
     assert!(w.status.success(), "{wout}\n{werr}");
     assert!(wout.contains("watch: the run has ended"), "{wout}");
     check_watch_lines(&wout);
@@ -342,7 +327,7 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     // Replay with the recorded tuning matches bit for bit ...
     let mcap_s = mcap.display().to_string();
     let r = run("msr-hil", &["replay", &mcap_s]);
-    let (rout, rerr) = text(&r);
+    let (rout, rerr) = streams(&r);
     assert!(r.status.success(), "{rout}\n{rerr}");
     assert!(rout.contains("match the recording bit for bit"), "{rout}");
     assert!(
@@ -351,7 +336,7 @@ fn live_tuning_views_and_replay_against_a_lockstep_run() {
     );
     // ... and without it the first difference is exactly the tuned cycle.
     let r = run("msr-hil", &["replay", &mcap_s, "--ignore-tuning"]);
-    let (rout, rerr) = text(&r);
+    let (rout, rerr) = streams(&r);
     assert_eq!(r.status.code(), Some(1), "{rout}\n{rerr}");
     assert!(
         rout.contains(&format!("first at cycle {cycle} ")),
@@ -364,7 +349,7 @@ fn lockstep_run(inst: &str, out: &std::path::Path) {
         out,
         &["--mode", "lockstep", "--duration", "3", "--instance", inst],
     );
-    let (a, b) = text(&o);
+    let (a, b) = streams(&o);
     assert!(o.status.success(), "{a}\n{b}");
 }
 
@@ -411,7 +396,7 @@ fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
             &wdir.display().to_string(),
         ],
     );
-    let (rout, rerr) = text(&r);
+    let (rout, rerr) = streams(&r);
     assert!(r.status.success(), "{rout}\n{rerr}");
     assert!(rout.contains("first at cycle 0 "), "{rout}");
     assert!(rout.contains("/msr/controller.force[0]"), "{rout}");
@@ -449,7 +434,7 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
         "raising above the configured 15 N·m must be refused: {got}{err}"
     );
     let b = wait_timeout(bench, Duration::from_secs(60));
-    let (bout, berr) = text(&b);
+    let (bout, berr) = streams(&b);
     assert!(bout.contains("run folder"), "{bout}\n{berr}");
     let data = recording(&out);
     let ev = tuning_events(&data);
@@ -474,7 +459,7 @@ fn sub_second_timeouts_print_as_given() {
     assert_ne!(code, 0, "{err}");
     assert!(err.contains("waited 0.25 s"), "{err}");
     let o = run("msr-hil", &["watch", "--instance", &inst, "--wait", "0.3"]);
-    let (_, err) = text(&o);
+    let (_, err) = streams(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("within 0.3 s"), "{err}");
 }
@@ -513,7 +498,7 @@ fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
         String::from_utf8_lossy(&bench.stderr)
     );
     let w = wait_timeout(early_watch, Duration::from_secs(20));
-    let (wout, werr) = text(&w);
+    let (wout, werr) = streams(&w);
     assert!(w.status.success(), "{wout}\n{werr}");
     assert!(wout.contains("watch: the run has ended"), "{wout}");
     let first = wout.lines().next().unwrap_or_default();

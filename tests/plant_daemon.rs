@@ -9,7 +9,7 @@
 
 mod common;
 
-use common::{instance, text, wait_timeout as wait_exit};
+use common::{instance, signal, text, toml_file, wait_timeout as wait_exit};
 
 use msr_shared::config::{Scenario, TimeMode};
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
@@ -20,7 +20,6 @@ use msr_shared::wire::{
     Command, EventRecord, Header, PlantTruth, SensorFrame, amp, board, cmd as cmdflag,
 };
 use plant_daemon::model::{PlantModel, State};
-use std::path::PathBuf;
 use std::process::{Child, Output};
 use std::time::{Duration, Instant};
 
@@ -319,35 +318,10 @@ fn lockstep_matches_the_pure_model() {
     );
 }
 
-/// A TOML file in the temp folder, removed when dropped.
-struct TempToml(PathBuf);
-
-impl TempToml {
-    fn path(&self) -> &str {
-        self.0.to_str().unwrap()
-    }
-}
-
-impl Drop for TempToml {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
-
-/// Writes `toml` to `<temp>/plant-daemon-test-<pid>-<name>.toml`.
-fn overrides(name: &str, toml: &str) -> TempToml {
-    let p = std::env::temp_dir().join(format!(
-        "plant-daemon-test-{}-{name}.toml",
-        std::process::id()
-    ));
-    std::fs::write(&p, toml).unwrap();
-    TempToml(p)
-}
-
 #[test]
 fn realtime_watchdog_trips_when_commands_stop() {
     let inst = instance("rt-wd");
-    let cfg = overrides("rt-wd", "[devices]\nwatchdog_timeout_s = 0.1\n");
+    let cfg = toml_file("rt-wd", "[devices]\nwatchdog_timeout_s = 0.1\n");
     let mut peer = Peer::open(&inst, TimeMode::Realtime);
     let child = spawn(&[
         "--no-rt",
@@ -434,7 +408,7 @@ fn realtime_watchdog_trips_when_commands_stop() {
 #[test]
 fn lockstep_watchdog_trips_and_the_run_completes() {
     let inst = instance("ls-wd");
-    let cfg = overrides("ls-wd", "[devices]\nwatchdog_timeout_s = 0.1\n");
+    let cfg = toml_file("ls-wd", "[devices]\nwatchdog_timeout_s = 0.1\n");
     let mut peer = Peer::open(&inst, TimeMode::Lockstep);
     let started = Instant::now();
     let child = spawn(&[
@@ -546,8 +520,7 @@ fn restart_after_sigkill_and_clean_sigterm() {
     peer.drain(&mut frames, &mut truths);
 
     // SIGTERM: exit 0 with amplifiers off, a last END_OF_RUN frame and truth sample.
-    // SAFETY: plain kill(2) on our own child.
-    assert_eq!(unsafe { libc::kill(second.id() as i32, libc::SIGTERM) }, 0);
+    assert!(signal(second.id() as i32, libc::SIGTERM));
     let out = wait_exit(second, Duration::from_secs(10));
     assert!(out.status.success(), "{}", text(&out));
     assert!(
@@ -582,17 +555,17 @@ fn bad_configuration_is_refused_with_the_field_named() {
             assert!(err.contains(n), "{args:?}: stderr lacks {n:?}: {err}");
         }
     };
-    let malformed = overrides("malformed", "[plant\nks = 1\n");
+    let malformed = toml_file("malformed", "[plant\nks = 1\n");
     check(
         &["--no-rt", "--scenario", malformed.path()],
         &["malformed.toml", "TOML parse error", "line 1"],
     );
-    let ks = overrides("ks", "[plant]\nks = -5.0\n");
+    let ks = toml_file("ks", "[plant]\nks = -5.0\n");
     check(
         &["--no-rt", "--scenario", ks.path()],
         &["plant.ks", "[0, 10000000]"],
     );
-    let torque = overrides("torque", "[devices]\ntorque_limit_nm = [0.0, 20.0]\n");
+    let torque = toml_file("torque", "[devices]\ntorque_limit_nm = [0.0, 20.0]\n");
     check(
         &["--no-rt", "--config", torque.path()],
         &["devices.torque_limit_nm[0]", "(0, 1000]"],

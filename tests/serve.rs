@@ -203,8 +203,8 @@ fn alive(daemon: &mut Child) -> bool {
 }
 
 fn signal(child: &Child, sig: i32) {
-    // SAFETY: kill(2) on a child this test started and has not reaped.
-    unsafe { libc::kill(child.id() as i32, sig) };
+    // On a child this test started and has not reaped.
+    common::signal(child.id() as i32, sig);
 }
 
 #[test]

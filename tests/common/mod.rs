@@ -143,6 +143,43 @@ pub fn wait_timeout(child: Child, timeout: Duration) -> Output {
     }
 }
 
+/// Sends signal `sig` to process `pid`; true if it was delivered.
+pub fn signal(pid: i32, sig: i32) -> bool {
+    // SAFETY: kill(2) takes two integers and touches no memory of ours; the tests call it
+    // only on processes they started.
+    unsafe { libc::kill(pid, sig) == 0 }
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port()
+}
+
+/// A TOML file `<temp_dir(name)>/<name>.toml` holding `text`, removed with its folder
+/// when dropped.
+pub struct TomlFile {
+    path: PathBuf,
+    _dir: TempDir,
+}
+
+impl TomlFile {
+    /// The file's path, as a command-line argument.
+    pub fn path(&self) -> &str {
+        self.path.to_str().expect("UTF-8 temp path")
+    }
+}
+
+/// Writes `text` to a [`TomlFile`] named `name` (unique among the tests of a binary).
+pub fn toml_file(name: &str, text: &str) -> TomlFile {
+    let dir = temp_dir(name);
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap_or_else(|e| panic!("cannot write {}: {e}", path.display()));
+    TomlFile { path, _dir: dir }
+}
+
 /// Calls `f` until it gives a value, sleeping `every` between calls; `None` once `timeout`
 /// has passed without one.
 pub fn poll<T>(timeout: Duration, every: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
@@ -287,5 +324,13 @@ pub fn text(o: &Output) -> String {
         o.status,
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// An output's stdout and stderr, as text.
+pub fn streams(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
     )
 }
