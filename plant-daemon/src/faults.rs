@@ -147,6 +147,42 @@ impl Slot {
     }
 }
 
+/// A fixed first-in first-out queue of up to `N` values (no allocation); what does not
+/// fit is counted as lost.
+#[derive(Debug, Clone, Copy)]
+struct Queue<T: Copy, const N: usize> {
+    items: [T; N],
+    len: usize,
+    lost: u64,
+}
+
+impl<T: Copy, const N: usize> Queue<T, N> {
+    fn new(fill: T) -> Self {
+        Self {
+            items: [fill; N],
+            len: 0,
+            lost: 0,
+        }
+    }
+    fn push(&mut self, v: T) {
+        if self.len < N {
+            self.items[self.len] = v;
+            self.len += 1;
+        } else {
+            self.lost += 1;
+        }
+    }
+    fn pop(&mut self) -> Option<T> {
+        if self.len == 0 {
+            return None;
+        }
+        let v = self.items[0];
+        self.items.copy_within(1..self.len, 0);
+        self.len -= 1;
+        Some(v)
+    }
+}
+
 /// A small ring of the last `RING` values.
 #[derive(Debug, Clone, Copy)]
 struct Ring<T: Copy> {
@@ -192,12 +228,9 @@ pub struct FaultInjector {
     command_delay_slot: Option<usize>,
     held_frame: Option<SensorFrame>,
     held_command: Option<Command>,
-    events: [Queued; EVENT_QUEUE],
-    n_events: usize,
-    events_lost: u64,
+    events: Queue<Queued, EVENT_QUEUE>,
     /// Requests for the controller, waiting for the daemon to send them.
-    forwards: [FaultRequest; FORWARD_QUEUE],
-    n_forwards: usize,
+    forwards: Queue<FaultRequest, FORWARD_QUEUE>,
 }
 
 impl core::fmt::Debug for FaultInjector {
@@ -236,11 +269,8 @@ impl FaultInjector {
             command_delay_slot: None,
             held_frame: None,
             held_command: None,
-            events: [Queued::EMPTY; EVENT_QUEUE],
-            n_events: 0,
-            events_lost: 0,
-            forwards: [FaultRequest::default(); FORWARD_QUEUE],
-            n_forwards: 0,
+            events: Queue::new(Queued::EMPTY),
+            forwards: Queue::new(FaultRequest::default()),
         }
     }
 
@@ -250,16 +280,11 @@ impl FaultInjector {
     }
 
     fn queue(&mut self, note: Note, request_ns: u64) {
-        if self.n_events < EVENT_QUEUE {
-            self.events[self.n_events] = Queued {
-                note,
-                time_s: self.time_s,
-                request_ns,
-            };
-            self.n_events += 1;
-        } else {
-            self.events_lost += 1;
-        }
+        self.events.push(Queued {
+            note,
+            time_s: self.time_s,
+            request_ns,
+        });
     }
 
     /// Queues `spec`'s activation (or clearing) for the controller; the daemon sends it
@@ -268,10 +293,7 @@ impl FaultInjector {
         let mut r = FaultRequest::activate(spec);
         r.activate = u32::from(activate);
         r.reserved = FORWARDED;
-        if self.n_forwards < FORWARD_QUEUE {
-            self.forwards[self.n_forwards] = r;
-            self.n_forwards += 1;
-        }
+        self.forwards.push(r);
     }
 
     /// Activates slot `i`; `request_ns`: the live request it answers (0: none).
@@ -452,22 +474,11 @@ impl RegisterHook for FaultInjector {
     }
 
     fn next_forward(&mut self) -> Option<FaultRequest> {
-        if self.n_forwards == 0 {
-            return None;
-        }
-        let r = self.forwards[0];
-        self.forwards.copy_within(1..self.n_forwards, 0);
-        self.n_forwards -= 1;
-        Some(r)
+        self.forwards.pop()
     }
 
     fn next_event(&mut self) -> Option<EventRecord> {
-        if self.n_events == 0 {
-            return None;
-        }
-        let q = self.events[0];
-        self.events.copy_within(1..self.n_events, 0);
-        self.n_events -= 1;
+        let q = self.events.pop()?;
         // Formatted into the fixed record: this runs inside the plant's loop.
         let mut w = msr_shared::events::EventWriter::new(crate::SOURCE, "fault");
         match q.note {

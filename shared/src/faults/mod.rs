@@ -42,6 +42,8 @@
 //! `PlantTruth::active_faults`). Live faults take the slots after the declared ones.
 
 mod catalogue;
+// One parameter a line: the table of params.rs reads as a table.
+#[rustfmt::skip::macros(param)]
 mod params;
 pub(crate) mod table;
 
@@ -259,18 +261,17 @@ mod tests {
             m.contains("faults[1].kind") && m.contains("resolver-stuck"),
             "{m}"
         );
-        let m = e("kind = \"lvdt-open\"\nrail = \"middle\"");
-        assert!(m.contains("faults[1].rail"), "{m}");
-        let m = e("kind = \"lvdt-open\"\njoint = 1");
-        assert!(m.contains("faults[1].joint"), "{m}");
-        let m = e("kind = \"sensor-delay\"\ncycles = 1000");
-        assert!(m.contains("faults[1].cycles"), "{m}");
-        let m = e("kind = \"plant-kill\"\nstart = \"first-contact\"");
-        assert!(m.contains("faults[1].start"), "{m}");
-        let m = e("kind = \"resolver-stuck\"\njoint = 0");
-        assert!(m.contains("faults[1].joint"), "{m}");
-        let m = e("kind = \"amp-trip\"\nstart = \"contact-force\"");
-        assert!(m.contains("faults[1].force_n"), "{m}");
+        for (table, field) in [
+            ("kind = \"lvdt-open\"\nrail = \"middle\"", "rail"),
+            ("kind = \"lvdt-open\"\njoint = 1", "joint"),
+            ("kind = \"sensor-delay\"\ncycles = 1000", "cycles"),
+            ("kind = \"plant-kill\"\nstart = \"first-contact\"", "start"),
+            ("kind = \"resolver-stuck\"\njoint = 0", "joint"),
+            ("kind = \"amp-trip\"\nstart = \"contact-force\"", "force_n"),
+        ] {
+            let m = e(table);
+            assert!(m.contains(&format!("faults[1].{field}")), "{table}: {m}");
+        }
     }
 
     #[test]
