@@ -12,15 +12,17 @@
 //! (`msr_shared::events::EventWriter`) and published by the daemon. Bit `slot` of
 //! `PlantTruth::active_faults` is set while a fault is active.
 //!
-//! Live requests ([`FaultRequest`] on `msr-hil/<instance>/faults`) are polled in `tick`
-//! (an iceoryx2 receive: no allocation) and take the slots after the declared faults, up
+//! The injector owns no port: it is rules on the register and link hooks. The daemon
+//! receives the live requests ([`FaultRequest`] on `msr-hil/<instance>/faults`) after
+//! each tick and hands them to [`RegisterHook::request`]; they take the slots after the declared faults, up
 //! to [`LIVE_SLOTS`] of them; once that many exist a finished one is reused. Every live
 //! request is answered by an event that echoes its `header.stamp_ns` as `request_ns`
 //! (`msr-hil fault` waits for it): `active` or `cleared`, or `state = "refused"` with a
 //! `reason` when it was not taken (all [`LIVE_SLOTS`] live slots hold active faults, or a
 //! clear found no active fault of that kind).
-//! Controller faults (`compute-overrun`) are forwarded on the same service to the
-//! controller; bench faults (process, CPU hog) are left to the bench.
+//! Controller faults (`compute-overrun`) are queued for the controller
+//! ([`RegisterHook::next_forward`]) and the daemon sends them on the same service; bench
+//! faults (process, CPU hog) are left to the bench.
 //!
 //! # Semantics at the registers
 //!
@@ -35,15 +37,11 @@
 //! campaign runs link faults in realtime.
 
 use crate::devices::{Amplifier, CommandRegisters, RegisterHook, SensorRegisters};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use msr_shared::encoding::{counts_step, lvdt_to_position, position_to_lvdt, wrap_counts};
 use msr_shared::faults::{
-    FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_NAME_CAPACITY, LIVE_SLOTS,
-    MAX_DELAY_CYCLES, open_fault_service,
+    FaultKind, FaultRequest, FaultSpec, FaultStart, FaultTarget, LIVE_SLOTS, MAX_DELAY_CYCLES,
 };
 use msr_shared::rng::Rng;
-use msr_shared::services::{Ipc, ServiceError, create_node};
 use msr_shared::wire::{
     Command, EventRecord, MAX_FAULT_SLOTS, PlantTruth, SensorFrame, amp, board, cmd,
 };
@@ -96,6 +94,9 @@ impl Queued {
     };
 }
 const EVENT_QUEUE: usize = 32;
+/// Requests for the controller one tick may queue (a declared controller fault starting
+/// or ending is one).
+const FORWARD_QUEUE: usize = 16;
 /// `FaultRequest::reserved` of a request the injector forwarded to the controller.
 const FORWARDED: u64 = 1;
 
@@ -146,6 +147,42 @@ impl Slot {
     }
 }
 
+/// A fixed first-in first-out queue of up to `N` values (no allocation); what does not
+/// fit is counted as lost.
+#[derive(Debug, Clone, Copy)]
+struct Queue<T: Copy, const N: usize> {
+    items: [T; N],
+    len: usize,
+    lost: u64,
+}
+
+impl<T: Copy, const N: usize> Queue<T, N> {
+    fn new(fill: T) -> Self {
+        Self {
+            items: [fill; N],
+            len: 0,
+            lost: 0,
+        }
+    }
+    fn push(&mut self, v: T) {
+        if self.len < N {
+            self.items[self.len] = v;
+            self.len += 1;
+        } else {
+            self.lost += 1;
+        }
+    }
+    fn pop(&mut self) -> Option<T> {
+        if self.len == 0 {
+            return None;
+        }
+        let v = self.items[0];
+        self.items.copy_within(1..self.len, 0);
+        self.len -= 1;
+        Some(v)
+    }
+}
+
 /// A small ring of the last `RING` values.
 #[derive(Debug, Clone, Copy)]
 struct Ring<T: Copy> {
@@ -176,19 +213,10 @@ impl<T: Copy + Default> Ring<T> {
     }
 }
 
-struct Live {
-    // Ports before the node, so they are dropped first.
-    requests: Subscriber<Ipc, FaultRequest, ()>,
-    forward: Publisher<Ipc, FaultRequest, ()>,
-    _node: iceoryx2::prelude::Node<Ipc>,
-}
-
 /// The fault-injection hook. See the module documentation.
 pub struct FaultInjector {
     slots: Vec<Slot>,
     declared: usize,
-    /// Name buffers for live slots not yet made (reserved at set-up, see take_request).
-    names: Vec<String>,
     active: u64,
     first_contact_s: Option<f64>,
     time_s: f64,
@@ -200,10 +228,9 @@ pub struct FaultInjector {
     command_delay_slot: Option<usize>,
     held_frame: Option<SensorFrame>,
     held_command: Option<Command>,
-    events: [Queued; EVENT_QUEUE],
-    n_events: usize,
-    events_lost: u64,
-    live: Option<Live>,
+    events: Queue<Queued, EVENT_QUEUE>,
+    /// Requests for the controller, waiting for the daemon to send them.
+    forwards: Queue<FaultRequest, FORWARD_QUEUE>,
 }
 
 impl core::fmt::Debug for FaultInjector {
@@ -211,14 +238,13 @@ impl core::fmt::Debug for FaultInjector {
         f.debug_struct("FaultInjector")
             .field("faults", &self.slots.len())
             .field("active", &format_args!("{:#x}", self.active))
-            .field("live", &self.live.is_some())
             .finish_non_exhaustive()
     }
 }
 
 impl FaultInjector {
-    /// An injector for the declared `faults` (slots 0..), without live input. `seed`
-    /// seeds the noise and drop draws.
+    /// An injector for the declared `faults` (slots 0..). `seed` seeds the noise and drop
+    /// draws. Live requests come in through [`RegisterHook::request`].
     pub fn new(faults: &[FaultSpec], seed: u64) -> Self {
         let mut slots = Vec::with_capacity(MAX_FAULT_SLOTS);
         for f in faults.iter().take(MAX_FAULT_SLOTS - LIVE_SLOTS) {
@@ -232,9 +258,6 @@ impl FaultInjector {
         Self {
             declared: slots.len(),
             slots,
-            names: (0..LIVE_SLOTS)
-                .map(|_| String::with_capacity(LIVE_NAME_CAPACITY))
-                .collect(),
             active: 0,
             first_contact_s: None,
             time_s: 0.0,
@@ -246,42 +269,9 @@ impl FaultInjector {
             command_delay_slot: None,
             held_frame: None,
             held_command: None,
-            events: [Queued::EMPTY; EVENT_QUEUE],
-            n_events: 0,
-            events_lost: 0,
-            live: None,
+            events: Queue::new(Queued::EMPTY),
+            forwards: Queue::new(FaultRequest::default()),
         }
-    }
-
-    /// Also listens for live requests on `instance`'s fault service and forwards
-    /// controller faults there. Set-up only (allocates).
-    pub fn with_live_input(mut self, instance: &str) -> Result<Self, ServiceError> {
-        let node = create_node(&format!("plant-faults-{instance}"))?;
-        let service = open_fault_service(&node, instance)?;
-        let name = msr_shared::faults::fault_service_name(instance);
-        let requests = service
-            .subscriber_builder()
-            .buffer_size(16)
-            .create()
-            .map_err(|e| ServiceError::Port {
-                port: "subscriber",
-                service: name.clone(),
-                reason: format!("{e:?}"),
-            })?;
-        let forward = service
-            .publisher_builder()
-            .create()
-            .map_err(|e| ServiceError::Port {
-                port: "publisher",
-                service: name,
-                reason: format!("{e:?}"),
-            })?;
-        self.live = Some(Live {
-            requests,
-            forward,
-            _node: node,
-        });
-        Ok(self)
     }
 
     /// The spec of a slot.
@@ -290,28 +280,20 @@ impl FaultInjector {
     }
 
     fn queue(&mut self, note: Note, request_ns: u64) {
-        if self.n_events < EVENT_QUEUE {
-            self.events[self.n_events] = Queued {
-                note,
-                time_s: self.time_s,
-                request_ns,
-            };
-            self.n_events += 1;
-        } else {
-            self.events_lost += 1;
-        }
+        self.events.push(Queued {
+            note,
+            time_s: self.time_s,
+            request_ns,
+        });
     }
 
-    fn forward(&self, spec: &FaultSpec, activate: bool) {
-        if let Some(l) = &self.live {
-            let mut r = FaultRequest::activate(spec);
-            r.activate = u32::from(activate);
-            r.reserved = FORWARDED;
-            r.header.stamp_ns = msr_shared::clock::monotonic_ns();
-            if let Ok(s) = l.forward.loan_uninit() {
-                let _ = s.write_payload(r).send();
-            }
-        }
+    /// Queues `spec`'s activation (or clearing) for the controller; the daemon sends it
+    /// ([`RegisterHook::next_forward`]).
+    fn forward(&mut self, spec: &FaultSpec, activate: bool) {
+        let mut r = FaultRequest::activate(spec);
+        r.activate = u32::from(activate);
+        r.reserved = FORWARDED;
+        self.forwards.push(r);
     }
 
     /// Activates slot `i`; `request_ns`: the live request it answers (0: none).
@@ -361,24 +343,6 @@ impl FaultInjector {
         self.queue(Note::Cleared(i as u8), request_ns);
     }
 
-    fn poll_live(&mut self) {
-        let Some(l) = &self.live else { return };
-        let mut reqs = [FaultRequest::default(); 4];
-        let mut n = 0;
-        while n < reqs.len() {
-            match l.requests.receive() {
-                Ok(Some(s)) => {
-                    reqs[n] = *s.payload();
-                    n += 1;
-                }
-                _ => break,
-            }
-        }
-        for r in &reqs[..n] {
-            self.take_request(r);
-        }
-    }
-
     /// Takes one live request: activates it in a free live slot, or clears the active
     /// faults of its kind; answers with events (see the module documentation). Allocates
     /// nothing (`plant-daemon/tests/no_alloc.rs`).
@@ -405,7 +369,7 @@ impl FaultInjector {
             return;
         }
         // A free live slot: a new one while there is room, else a finished one. The spec's
-        // name goes into a buffer reserved at set-up (or the reused slot's): no allocation.
+        // name is the catalogue's (`live:<kind>`): no allocation.
         let fresh = self.slots.len() < self.declared + LIVE_SLOTS
             && self.slots.len() < self.slots.capacity();
         let reuse = if fresh {
@@ -419,11 +383,7 @@ impl FaultInjector {
             };
             Some(i)
         };
-        let name = match reuse {
-            Some(i) => std::mem::take(&mut self.slots[i].spec.name),
-            None => self.names.pop().unwrap_or_default(),
-        };
-        let Some(spec) = r.spec_named(name) else {
+        let Some(spec) = r.spec() else {
             return;
         };
         let idx = match reuse {
@@ -448,27 +408,6 @@ impl FaultInjector {
     fn first_active(&self, kinds: &[FaultKind]) -> Option<usize> {
         (0..self.slots.len())
             .find(|&i| self.is_active(i) && kinds.contains(&self.slots[i].spec.kind))
-    }
-}
-
-/// The injector for a run: the scenario's faults (already validated with the scenario)
-/// and live input on the run's instance.
-pub fn injector_for(
-    opts: &crate::daemon::RunOptions,
-) -> Result<FaultInjector, crate::daemon::DaemonError> {
-    let faults = msr_shared::faults::parse_faults(&opts.scenario.faults)?;
-    Ok(
-        FaultInjector::new(&faults, opts.scenario.devices.noise_seed)
-            .with_live_input(&opts.instance)?,
-    )
-}
-
-/// The event's name of a fault target.
-fn target_name(t: FaultTarget) -> &'static str {
-    match t {
-        FaultTarget::Plant => "plant",
-        FaultTarget::Controller => "controller",
-        FaultTarget::Bench => "bench",
     }
 }
 
@@ -528,18 +467,20 @@ impl RegisterHook for FaultInjector {
                 State::Done => {}
             }
         }
-        self.poll_live();
+    }
+
+    fn request(&mut self, r: &FaultRequest) {
+        self.take_request(r);
+    }
+
+    fn next_forward(&mut self) -> Option<FaultRequest> {
+        self.forwards.pop()
     }
 
     fn next_event(&mut self) -> Option<EventRecord> {
-        if self.n_events == 0 {
-            return None;
-        }
-        let q = self.events[0];
-        self.events.copy_within(1..self.n_events, 0);
-        self.n_events -= 1;
+        let q = self.events.pop()?;
         // Formatted into the fixed record: this runs inside the plant's loop.
-        let mut w = msr_shared::events::EventWriter::new(crate::daemon::SOURCE, "fault");
+        let mut w = msr_shared::events::EventWriter::new(crate::SOURCE, "fault");
         match q.note {
             Note::Active(slot) | Note::Cleared(slot) => {
                 let s = &self.slots[slot as usize];
@@ -555,7 +496,7 @@ impl RegisterHook for FaultInjector {
                     .bool("live", s.live)
                     .f64("plant_time_s", q.time_s)
                     .opt_f64("duration_s", s.spec.duration_s)
-                    .str("target", target_name(s.spec.kind.target()));
+                    .str("target", s.spec.kind.target().name());
             }
             Note::Refused(kind, why) => {
                 w.str("state", "refused")
@@ -564,7 +505,7 @@ impl RegisterHook for FaultInjector {
                     .f64("plant_time_s", q.time_s)
                     .str("reason", why.reason())
                     .u64("live_slots", LIVE_SLOTS as u64)
-                    .str("target", target_name(kind.target()));
+                    .str("target", kind.target().name());
             }
         }
         if q.request_ns != 0 {
