@@ -6,13 +6,13 @@
 //! allocates, locks, logs or touches a file, so the process loop around it stays
 //! real-time; the loop adds only the clock and the iceoryx2 ports.
 
-use crate::law::{ControlLaw, LawOutput, Measurement};
+use crate::law::{Adaptation, ControlLaw, LawOutput, Measurement};
 use crate::measurement::{InputFault, MeasurementPath};
 use crate::sanity::Sanity;
 use crate::saturation::saturate;
-use msr_shared::config::{ControllerConfig, LawKind, OverrunPolicy, SafetyConfig};
+use msr_shared::config::{ControllerConfig, OverrunPolicy, SafetyConfig};
 use msr_shared::wire::{
-    Command, ControllerStatus, ControllerTelemetry, SensorFrame, amp, board, cmd, law,
+    Command, ControllerStatus, ControllerTelemetry, SensorFrame, amp, board, cmd,
 };
 
 /// What the loop should do after a cycle.
@@ -59,6 +59,8 @@ pub struct CycleEngine {
     overruns: u64,
     commands: u64,
     last_output: LawOutput,
+    /// What telemetry reports as the adaptation of a law that does not adapt.
+    not_adapted: Adaptation,
     last_applied: [f64; 2],
     last_meas: Measurement,
     detail: StopDetail,
@@ -86,7 +88,8 @@ impl CycleEngine {
             tick: None,
             overruns: 0,
             commands: 0,
-            last_output: LawOutput::default(),
+            last_output: LawOutput::ZERO,
+            not_adapted: Adaptation::not_adapted(cfg),
             last_applied: [0.0; 2],
             last_meas: Measurement::default(),
             detail: StopDetail::None,
@@ -292,25 +295,23 @@ impl CycleEngine {
         t.read_flags = u32::from(frame.read_flags);
         t.overruns = self.overruns;
         t.status = status as u32;
-        t.law = match self.law.kind() {
-            LawKind::Adaptive => law::ADAPTIVE,
-            LawKind::Pd => law::PD,
-        };
+        t.law = self.law.kind().code();
         t.q = m.q;
         t.qdot = m.qdot;
         t.xm = m.xm;
         t.xmdot = m.xmdot;
         t.em = o.em;
-        t.ef = o.ef;
-        t.ef_dot = o.ef_dot;
-        t.eta_m = o.eta_m;
+        let a = o.adaptation.unwrap_or(self.not_adapted);
+        t.ef = a.ef;
+        t.ef_dot = a.ef_dot;
+        t.eta_m = a.eta_m;
         t.xrd1 = o.xrd1;
         t.xrd1_dot = o.xrd1_dot;
         t.xr = o.xr;
         t.er = o.er;
         t.rr = o.rr;
-        t.theta_dk = o.theta_dk;
-        t.theta_r = o.theta_r;
+        t.theta_dk = a.theta_dk;
+        t.theta_r = a.theta_r;
         t.contact = o.contact;
         t.force = o.force;
         t.tau_computed = o.tau;

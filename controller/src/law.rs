@@ -1,6 +1,10 @@
 //! The pure control laws: the paper's adaptive Lyapunov-based law (docs/model.md §2, §3 steps
-//! 3–7) and the task-space PD baseline, behind one [`ControlLaw`] the real-time loop and
-//! the bench's replay both call.
+//! 3–7) and the task-space PD baseline, each implementing [`Law`], held by one
+//! [`ControlLaw`] the real-time loop and the bench's replay both call.
+//!
+//! Adding a law: a variant and its row in `msr_shared::config::LawKind` (name, telemetry
+//! code, whether it uses the LVDT and adapts), a module here implementing [`Law`], and its
+//! arm in [`ControlLaw`] (`new`, `law`, `law_mut`; the compiler lists them).
 //!
 //! A step takes a [`Measurement`] (measured q, backward-difference q̇, measured xm, ẋm),
 //! computes the torque before saturation and advances the law's states by forward Euler.
@@ -14,6 +18,8 @@ pub mod task_space;
 pub use adaptive::{AdaptiveIntermediates, AdaptiveLaw};
 pub use pd::PdLaw;
 
+#[cfg(doc)]
+use msr_shared::config::LawInfo;
 use msr_shared::config::{ControllerConfig, Gains, LawKind};
 
 /// What the controller knows at one sample: measured joint angles and mass position and
@@ -30,18 +36,12 @@ pub struct Measurement {
     pub xmdot: f64,
 }
 
-/// The signals of one control step, for telemetry and the command. Estimates are the
-/// values *before* this step's update; `tau` is before saturation.
+/// The signals every law reports at one step, for telemetry and the command; `tau` is
+/// before saturation.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LawOutput {
     /// Mass error em = xmd − xm, m.
     pub em: f64,
-    /// Filter state ef (before the update).
-    pub ef: f64,
-    /// Filter derivative ėf.
-    pub ef_dot: f64,
-    /// Filtered mass error ηm.
-    pub eta_m: f64,
     /// Desired tip trajectory xrd1, m.
     pub xrd1: f64,
     /// Its derivative ẋrd1, m/s.
@@ -52,16 +52,87 @@ pub struct LawOutput {
     pub er: [f64; 2],
     /// Filtered tip error rr = ėr + α er, m/s.
     pub rr: [f64; 2],
-    /// θ̂dk before the update.
-    pub theta_dk: f64,
-    /// θ̂r before the update.
-    pub theta_r: [f64; 10],
     /// Measured contact flag Λ (0 or 1).
     pub contact: f64,
     /// Task-space force F, N.
     pub force: [f64; 2],
     /// Joint torque τ = JᵀF before saturation, N·m.
     pub tau: [f64; 2],
+    /// The filter and estimates of a law that adapts ([`LawInfo::adapts`]), `None` for
+    /// one that does not.
+    pub adaptation: Option<Adaptation>,
+}
+
+impl LawOutput {
+    /// What telemetry reports before the law's first step: every signal zero.
+    pub const ZERO: LawOutput = LawOutput {
+        em: 0.0,
+        xrd1: 0.0,
+        xrd1_dot: 0.0,
+        xr: [0.0; 2],
+        er: [0.0; 2],
+        rr: [0.0; 2],
+        contact: 0.0,
+        force: [0.0; 2],
+        tau: [0.0; 2],
+        adaptation: Some(Adaptation::ZERO),
+    };
+}
+
+/// What an adapting law reports besides [`LawOutput`]'s common signals: its mass-error
+/// filter and its estimates, the values *before* this step's update.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Adaptation {
+    /// Filter state ef (before the update).
+    pub ef: f64,
+    /// Filter derivative ėf.
+    pub ef_dot: f64,
+    /// Filtered mass error ηm.
+    pub eta_m: f64,
+    /// θ̂dk before the update.
+    pub theta_dk: f64,
+    /// θ̂r before the update.
+    pub theta_r: [f64; 10],
+}
+
+impl Adaptation {
+    /// All zero.
+    pub const ZERO: Adaptation = Adaptation {
+        ef: 0.0,
+        ef_dot: 0.0,
+        eta_m: 0.0,
+        theta_dk: 0.0,
+        theta_r: [0.0; 10],
+    };
+
+    /// What telemetry reports for a law that does not adapt: a zero filter and the
+    /// configured initial estimates (recorded runs of the PD baseline carry these).
+    pub fn not_adapted(cfg: &ControllerConfig) -> Self {
+        Self {
+            theta_dk: cfg.theta_dk0,
+            theta_r: cfg.theta_r0,
+            ..Self::ZERO
+        }
+    }
+}
+
+/// The interface of a control law: one step from a measurement, its gains for live
+/// tuning, a reset. What a law *is* (name, telemetry code, whether it uses the LVDT and
+/// adapts) is its row of [`LawKind::info`]. No allocation, IO, lock or clock.
+pub trait Law {
+    /// Which law this is.
+    fn kind(&self) -> LawKind;
+    /// One control step (docs/model.md §3 steps 3–5 and 7): compute from `m` and the
+    /// current states, then update the states.
+    fn control(&mut self, m: &Measurement) -> LawOutput;
+    /// The gains in use.
+    fn gains(&self) -> Gains;
+    /// Replaces the gains for live tuning; takes effect at the next step. The caller
+    /// validates them ([`Gains::validate`]).
+    fn set_gains(&mut self, g: &Gains);
+    /// Returns the law's states to their configured initial values (a stateless law has
+    /// nothing to do).
+    fn reset(&mut self) {}
 }
 
 /// A control law selected by the configuration.
@@ -87,65 +158,46 @@ impl ControlLaw {
         }
     }
 
-    /// One control step (docs/model.md §3 steps 3–5 and 7): compute from `m` and the current
-    /// states, then update the states. No allocation, IO or clock.
+    /// The law behind its interface.
+    pub fn law(&self) -> &dyn Law {
+        match self {
+            Self::Adaptive(law) => law,
+            Self::Pd(law) => law,
+        }
+    }
+
+    /// The law behind its interface, to step or tune.
+    pub fn law_mut(&mut self) -> &mut dyn Law {
+        match self {
+            Self::Adaptive(law) => law,
+            Self::Pd(law) => law,
+        }
+    }
+
+    /// One control step, see [`Law::control`].
     #[inline]
     pub fn step(&mut self, m: &Measurement) -> LawOutput {
-        match self {
-            Self::Adaptive(law) => {
-                let (ef, theta_dk, theta_r) = (law.ef(), law.theta_dk(), law.theta_r());
-                let it = law.step(m);
-                LawOutput {
-                    em: it.em,
-                    ef,
-                    ef_dot: it.ef_d,
-                    eta_m: it.eta_m,
-                    xrd1: it.xrd1,
-                    xrd1_dot: it.xrd1_d,
-                    xr: it.xr,
-                    er: it.er,
-                    rr: it.rr,
-                    theta_dk,
-                    theta_r,
-                    contact: it.lambda,
-                    force: it.f,
-                    tau: it.tau,
-                }
-            }
-            Self::Pd(law) => law.step(m),
-        }
+        self.law_mut().control(m)
     }
 
     /// Which law this is.
     pub fn kind(&self) -> LawKind {
-        match self {
-            Self::Adaptive(_) => LawKind::Adaptive,
-            Self::Pd(_) => LawKind::Pd,
-        }
+        self.law().kind()
     }
 
     /// The gains in use.
     pub fn gains(&self) -> Gains {
-        match self {
-            Self::Adaptive(law) => law.gains(),
-            Self::Pd(law) => law.gains(),
-        }
+        self.law().gains()
     }
 
-    /// Replaces the gains for live tuning; takes effect at the next step. The caller
-    /// validates them ([`Gains::validate`]).
+    /// Replaces the gains, see [`Law::set_gains`].
     pub fn set_gains(&mut self, g: &Gains) {
-        match self {
-            Self::Adaptive(law) => law.set_gains(g),
-            Self::Pd(law) => law.set_gains(g),
-        }
+        self.law_mut().set_gains(g)
     }
 
     /// Returns the law's states to their configured initial values.
     pub fn reset(&mut self) {
-        if let Self::Adaptive(law) = self {
-            law.reset();
-        }
+        self.law_mut().reset()
     }
 }
 
@@ -166,12 +218,15 @@ mod tests {
             xm: 0.2322,
             xmdot: 0.004,
         };
-        let a = law.step(&m);
+        let a0 = law.step(&m);
+        let a = a0
+            .adaptation
+            .expect("the adaptive law reports its adaptation");
         assert_eq!(a.theta_r, cfg.theta_r0);
         assert_eq!(a.theta_dk, cfg.theta_dk0);
         assert_eq!(a.ef, cfg.ef0);
-        assert_eq!(a.contact, 1.0);
-        let b = law.step(&m);
+        assert_eq!(a0.contact, 1.0);
+        let b = law.step(&m).adaptation.unwrap();
         assert_ne!(b.theta_r, a.theta_r);
         assert_eq!(b.ef, a.ef + 0.5e-3 * a.ef_dot);
 
@@ -185,7 +240,7 @@ mod tests {
         assert_ne!(c.force[0], c0.force[0]);
         assert_eq!(c.force[1], c0.force[1]);
 
-        let pd = ControlLaw::new(
+        let mut pd = ControlLaw::new(
             &ControllerConfig {
                 law: LawKind::Pd,
                 ..cfg
@@ -193,5 +248,6 @@ mod tests {
             0.5e-3,
         );
         assert_eq!(pd.kind(), LawKind::Pd);
+        assert_eq!(pd.step(&m).adaptation, None, "the PD law does not adapt");
     }
 }

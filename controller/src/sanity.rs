@@ -22,7 +22,7 @@
 
 use crate::law::Measurement;
 use crate::measurement::InputFault;
-use msr_shared::config::{ControllerConfig, CrossCheckConfig, LawKind};
+use msr_shared::config::{ControllerConfig, CrossCheckConfig};
 use msr_shared::encoding::{LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, counts_step, lvdt_at_rail};
 use msr_shared::kinematics::{jacobian, tip_position};
 use msr_shared::wire::SensorFrame;
@@ -365,7 +365,7 @@ pub struct Sanity {
 impl Sanity {
     /// The rules for `cfg` at control period `period_s`.
     pub fn new(cfg: &ControllerConfig, period_s: f64) -> Self {
-        let uses_xm = cfg.law == LawKind::Adaptive;
+        let uses_xm = cfg.law.info().uses_lvdt;
         let cc = &cfg.safety.cross_check;
         Self {
             rail: uses_xm.then(|| RailRule::new(cfg.safety.lvdt_rail_max_cycles)),

@@ -154,8 +154,9 @@ fn run(
             r.mean_em += em;
             r.mean_er2 += er2;
             r.contact_fraction += if in_contact { 1.0 } else { 0.0 };
-            r.theta_dk_window[0] = r.theta_dk_window[0].min(out.theta_dk);
-            r.theta_dk_window[1] = r.theta_dk_window[1].max(out.theta_dk);
+            let theta_dk = out.adaptation.map_or(ctrl.theta_dk0, |a| a.theta_dk);
+            r.theta_dk_window[0] = r.theta_dk_window[0].min(theta_dk);
+            r.theta_dk_window[1] = r.theta_dk_window[1].max(theta_dk);
             n_window += 1;
         }
         // 8: integrate the plant over [t_k, t_k + T] with the torque held.

@@ -505,24 +505,75 @@ impl DeviceConfig {
     }
 }
 
-/// Which control law the controller runs.
+/// Which control law the controller runs, and the one table of what each law is: its
+/// name (scenario `controller.law`, summaries), its telemetry code
+/// ([`crate::wire::ControllerTelemetry::law`]), what it needs measured and whether it
+/// adapts estimates. Adding a law adds a variant and its row in [`LawKind::info`] (the
+/// compiler asks for it) and its implementation in `controller/src/law/`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
+#[repr(u32)]
 pub enum LawKind {
     /// The paper's adaptive Lyapunov-based law (docs/model.md §2).
     #[default]
-    Adaptive,
+    Adaptive = 0,
     /// Task-space PD set-point baseline F = Kp(xd − xr) − Kd ẋr, Kp = k3·α, Kd = k3.
-    Pd,
+    Pd = 1,
+}
+
+/// What a law is, beyond its computation: see [`LawKind::info`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LawInfo {
+    /// Lower-case name, as in a scenario's `controller.law` and a summary's `controller`.
+    pub name: &'static str,
+    /// Whether the law uses the LVDT's mass position for control. Only then do the
+    /// mass-side input rules (the LVDT rail, the resolver/LVDT cross-check, a frozen
+    /// register judged by the contact coupling) stop a run: the PD baseline's approach
+    /// pushes the mass past the LVDT's range for a while.
+    pub uses_lvdt: bool,
+    /// Whether the law adapts estimates (θ̂dk, θ̂r) and runs the mass-error filter; a law
+    /// that does not reports the configured initial estimates and a zero filter.
+    pub adapts: bool,
 }
 
 impl LawKind {
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
+    /// Every law, in code order.
+    pub const ALL: [LawKind; 2] = [LawKind::Adaptive, LawKind::Pd];
+
+    /// The law's row of the table.
+    pub const fn info(self) -> LawInfo {
         match self {
-            Self::Adaptive => "adaptive",
-            Self::Pd => "pd",
+            Self::Adaptive => LawInfo {
+                name: "adaptive",
+                uses_lvdt: true,
+                adapts: true,
+            },
+            Self::Pd => LawInfo {
+                name: "pd",
+                uses_lvdt: false,
+                adapts: false,
+            },
         }
+    }
+
+    /// Lower-case name.
+    pub const fn name(self) -> &'static str {
+        self.info().name
+    }
+
+    /// The code in telemetry (`ControllerTelemetry::law`); recorded files keep it.
+    pub const fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// The law of telemetry code `code`, if any.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.code() == code)
+    }
+
+    /// The law named `name` (as [`LawKind::name`] gives it), if any.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
     }
 }
 
@@ -1125,6 +1176,26 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The law table is the one place a law's name and code live: every name is the one
+    /// serde reads in a scenario, and the codes are those recorded files carry.
+    #[test]
+    fn law_table_names_and_codes_are_unique_and_match_the_scenario_format() {
+        #[derive(Deserialize)]
+        struct L {
+            law: LawKind,
+        }
+        for (i, k) in LawKind::ALL.into_iter().enumerate() {
+            assert_eq!(k.code(), i as u32, "{k:?}: codes in order, as recorded");
+            assert_eq!(LawKind::from_code(k.code()), Some(k));
+            assert_eq!(LawKind::from_name(k.name()), Some(k));
+            let l: L = toml::from_str(&format!("law = \"{}\"", k.name())).unwrap();
+            assert_eq!(l.law, k);
+        }
+        assert_eq!((LawKind::Adaptive.code(), LawKind::Pd.code()), (0, 1));
+        assert_eq!(LawKind::from_code(LawKind::ALL.len() as u32), None);
+        assert_eq!(LawKind::from_name("PD"), None);
+    }
 
     #[test]
     fn builtins_validate_and_round_trip() {

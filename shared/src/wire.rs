@@ -304,14 +304,6 @@ impl ControllerStatus {
     }
 }
 
-/// Control law selector in telemetry.
-pub mod law {
-    /// The paper's adaptive Lyapunov-based law.
-    pub const ADAPTIVE: u32 = 0;
-    /// The task-space PD set-point baseline.
-    pub const PD: u32 = 1;
-}
-
 /// Controller internals for one cycle. Only the recorder and the tools read these.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -343,7 +335,7 @@ pub struct ControllerTelemetry {
     pub overruns: u64,
     /// [`ControllerStatus`] code.
     pub status: u32,
-    /// [`law`] code.
+    /// The law that ran: [`crate::config::LawKind::code`].
     pub law: u32,
     /// Measured joint angles, rad.
     pub q: [f64; 2],

@@ -12,6 +12,7 @@ use super::stream::{Analysis, ErSample, PlantSample};
 use super::summary::{Latencies, Summary};
 pub(crate) use super::text::GlyphText;
 use crate::run_data::RunData;
+use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -429,7 +430,8 @@ pub(crate) struct PlotData {
     theta_r_true: [f64; 10],
     latencies: Latencies,
     lockstep: bool,
-    pd: bool,
+    /// The figure note for a law that does not adapt (its estimates stay configured).
+    not_adapted: String,
     scenario: String,
     /// Plant time of the last timed telemetry record.
     last_ctrl_t: Option<f64>,
@@ -495,7 +497,7 @@ impl PlotData {
             theta_r_true: [f64::NAN; 10],
             latencies: a.latencies.clone(),
             lockstep: false,
-            pd: false,
+            not_adapted: String::new(),
             scenario: String::new(),
             last_ctrl_t: a.timed.map(|t| t.last),
             stop: None,
@@ -508,7 +510,12 @@ impl PlotData {
         self.theta_dk_true = summary.theta_dk_true;
         self.theta_r_true = summary.theta_r_true;
         self.lockstep = summary.mode == "lockstep";
-        self.pd = summary.controller == "pd";
+        self.not_adapted = match LawKind::from_name(&summary.controller) {
+            Some(k) if !k.info().adapts => {
+                format!(" ({} law: not adapted)", k.name().to_uppercase())
+            }
+            _ => String::new(),
+        };
         self.scenario = summary.scenario.clone();
         self.stop = summary.safe_stop.as_ref().and_then(|reason| {
             self.last_ctrl_t.map(|t| Marker {
@@ -713,7 +720,7 @@ fn render_time<DB: DrawingBackend>(
                 lines.push(hline("", GREY, hi, full).width(1));
             }
             lines.push(Line::solid("θdk estimate", BLUE, d.dec(&d.theta_dk, full)));
-            let note = if d.pd { " (PD law: not adapted)" } else { "" };
+            let note = d.not_adapted.as_str();
             draw_stack(
                 root,
                 d.stop.as_ref(),
@@ -775,7 +782,7 @@ fn render_time<DB: DrawingBackend>(
                     }
                 })
                 .collect();
-            let note = if d.pd { " (PD law: not adapted)" } else { "" };
+            let note = d.not_adapted.as_str();
             draw_stack(
                 root,
                 d.stop.as_ref(),

@@ -7,8 +7,9 @@
 use super::AnalysisError;
 use super::stream::{Analysis, realtime};
 use crate::run_data::RunData;
+use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
-use msr_shared::wire::{ControllerStatus, amp, law};
+use msr_shared::wire::{ControllerStatus, amp};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -324,14 +325,6 @@ impl Latencies {
     }
 }
 
-fn law_name(code: u32) -> Option<&'static str> {
-    match code {
-        law::ADAPTIVE => Some("adaptive"),
-        law::PD => Some("pd"),
-        _ => None,
-    }
-}
-
 fn status_name(code: u32) -> String {
     ControllerStatus::from_code(code)
         .map(|s| s.name().to_string())
@@ -432,7 +425,8 @@ impl Summary {
             })
             .collect();
 
-        let controller = law_name(c.first_law)
+        let controller = LawKind::from_code(c.first_law)
+            .map(LawKind::name)
             .unwrap_or(sc.controller.law.name())
             .to_string();
         let ctrl_topic = a.topics.get(crate::run_data::topics::CONTROLLER);

@@ -8,7 +8,7 @@ use crate::run_data::RunData;
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::wire::{
-    Command, ControllerStatus, ControllerTelemetry, Header, PlantTruth, SensorFrame, amp, law,
+    Command, ControllerStatus, ControllerTelemetry, Header, PlantTruth, SensorFrame, amp,
 };
 
 /// Samples per second of plant time.
@@ -151,7 +151,7 @@ pub fn synthetic_run(final_status: ControllerStatus) -> RunData {
                 sample_age_ns: 1_000 + (k % 7) as i64 * 100,
                 overruns: k / 4000,
                 status: status as u32,
-                law: law::ADAPTIVE,
+                law: msr_shared::config::LawKind::Adaptive.code(),
                 xm: xmd - em_of(k),
                 em: em_of(k),
                 xrd1,

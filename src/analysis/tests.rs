@@ -2,7 +2,8 @@
 
 use super::testdata::{self as td, N, synthetic_run, t};
 use super::*;
-use msr_shared::wire::{ControllerStatus, law};
+use msr_shared::config::LawKind;
+use msr_shared::wire::ControllerStatus;
 use std::path::PathBuf;
 
 fn summary() -> Summary {
@@ -370,7 +371,7 @@ fn write_outputs_is_reproducible_and_handles_pd_runs() {
     let mut run = synthetic_run(ControllerStatus::Finished);
     // A PD run: the law code says so and the estimates never move.
     for c in &mut run.controller {
-        c.law = law::PD;
+        c.law = LawKind::Pd.code();
         c.theta_dk = 0.0025;
         c.theta_r = [0.0; 10];
     }

@@ -6,10 +6,10 @@
 //! here allocates, locks, logs or reads a clock. The law knows only l1, l2, x0, the set
 //! points and its gains, never the plant's masses or stiffnesses.
 
-use super::Measurement;
 use super::projection::SmoothProjection;
 use super::task_space::{Mat2, TaskSpace, mul_tr_vec};
-use msr_shared::config::{ControllerConfig, Gains};
+use super::{Adaptation, Law, LawOutput, Measurement};
+use msr_shared::config::{ControllerConfig, Gains, LawKind};
 
 /// Every intermediate of one adaptive control step (docs/model.md §2.1–§2.9, §7 names in
 /// brackets), computed from the measurement and the states *before* the update.
@@ -346,6 +346,48 @@ impl AdaptiveLaw {
         let it = self.compute(m);
         self.update(&it);
         it
+    }
+}
+
+impl Law for AdaptiveLaw {
+    fn kind(&self) -> LawKind {
+        LawKind::Adaptive
+    }
+
+    #[inline]
+    fn control(&mut self, m: &Measurement) -> LawOutput {
+        let (ef, theta_dk, theta_r) = (self.ef, self.theta_dk, self.theta_r);
+        let it = self.step(m);
+        LawOutput {
+            em: it.em,
+            xrd1: it.xrd1,
+            xrd1_dot: it.xrd1_d,
+            xr: it.xr,
+            er: it.er,
+            rr: it.rr,
+            contact: it.lambda,
+            force: it.f,
+            tau: it.tau,
+            adaptation: Some(Adaptation {
+                ef,
+                ef_dot: it.ef_d,
+                eta_m: it.eta_m,
+                theta_dk,
+                theta_r,
+            }),
+        }
+    }
+
+    fn gains(&self) -> Gains {
+        AdaptiveLaw::gains(self)
+    }
+
+    fn set_gains(&mut self, g: &Gains) {
+        AdaptiveLaw::set_gains(self, g)
+    }
+
+    fn reset(&mut self) {
+        AdaptiveLaw::reset(self)
     }
 }
 

@@ -6,8 +6,8 @@
 //! It has no model of the spring, so it leaves a spring-load bias on the mass.
 
 use super::task_space::{TaskSpace, mul_tr_vec};
-use super::{LawOutput, Measurement};
-use msr_shared::config::{ControllerConfig, Gains};
+use super::{Law, LawOutput, Measurement};
+use msr_shared::config::{ControllerConfig, Gains, LawKind};
 
 /// The PD baseline law (stateless apart from its configuration).
 #[derive(Debug, Clone, PartialEq)]
@@ -16,37 +16,21 @@ pub struct PdLaw {
     xd: [f64; 2],
     l1: f64,
     l2: f64,
-    theta_dk: f64,
-    theta_r: [f64; 10],
 }
 
 impl PdLaw {
-    /// A PD law from `cfg`: k3 and α of its gains, the set points and link lengths. The
-    /// configured initial estimates are only reported, never used.
+    /// A PD law from `cfg`: k3 and α of its gains, the set points and link lengths.
     pub fn new(cfg: &ControllerConfig) -> Self {
         Self {
             gains: cfg.gains,
             xd: [cfg.xmd, cfg.xrd2],
             l1: cfg.l1,
             l2: cfg.l2,
-            theta_dk: cfg.theta_dk0,
-            theta_r: cfg.theta_r0,
         }
     }
 
-    /// The gains in use (only k3 and α matter).
-    pub fn gains(&self) -> Gains {
-        self.gains
-    }
-
-    /// Replaces the gains; takes effect at the next step.
-    pub fn set_gains(&mut self, g: &Gains) {
-        self.gains = *g;
-    }
-
     /// One step. Fills em, xr, er = xd − xr, rr = −ẋr + α er, the measured contact flag,
-    /// F and τ; xrd1 is the constant target xmd with zero rate; the filter fields are
-    /// zero and the estimates are the configured values.
+    /// F and τ; xrd1 is the constant target xmd with zero rate; no adaptation.
     #[inline]
     pub fn step(&self, m: &Measurement) -> LawOutput {
         let ts = TaskSpace::new(m.q, m.qdot, self.l1, self.l2);
@@ -64,20 +48,36 @@ impl PdLaw {
         let delta = ts.xr[0] - m.xm;
         LawOutput {
             em: self.xd[0] - m.xm,
-            ef: 0.0,
-            ef_dot: 0.0,
-            eta_m: 0.0,
             xrd1: self.xd[0],
             xrd1_dot: 0.0,
             xr: ts.xr,
             er,
             rr,
-            theta_dk: self.theta_dk,
-            theta_r: self.theta_r,
             contact: if delta >= 0.0 { 1.0 } else { 0.0 },
             force,
             tau,
+            adaptation: None,
         }
+    }
+}
+
+impl Law for PdLaw {
+    fn kind(&self) -> LawKind {
+        LawKind::Pd
+    }
+
+    #[inline]
+    fn control(&mut self, m: &Measurement) -> LawOutput {
+        self.step(m)
+    }
+
+    /// Only k3 and α matter.
+    fn gains(&self) -> Gains {
+        self.gains
+    }
+
+    fn set_gains(&mut self, g: &Gains) {
+        self.gains = *g;
     }
 }
 
@@ -123,8 +123,7 @@ mod tests {
         }
         assert!((out.em - 0.022).abs() < 1e-15);
         assert_eq!(out.contact, 0.0);
-        assert_eq!(out.theta_r, cfg.theta_r0);
-        assert_eq!(out.theta_dk, cfg.theta_dk0);
+        assert_eq!(out.adaptation, None);
     }
 
     #[test]
