@@ -7,8 +7,8 @@
 //! real-time; the loop adds only the clock and the iceoryx2 ports.
 
 use crate::law::{Adaptation, ControlLaw, LawOutput, Measurement};
-use crate::measurement::{InputFault, MeasurementPath};
-use crate::sanity::Sanity;
+use crate::measurement::MeasurementPath;
+use crate::sanity::{InputFault, Sanity};
 use crate::saturation::saturate;
 use msr_shared::config::{ControllerConfig, OverrunPolicy, SafetyConfig};
 use msr_shared::wire::{
@@ -71,12 +71,8 @@ pub struct CycleEngine {
 impl CycleEngine {
     /// An engine for `cfg` at control period `period_s`. Allocates nothing afterwards.
     pub fn new(cfg: &ControllerConfig, period_s: f64) -> Self {
-        let mut meas = MeasurementPath::new(&cfg.safety, period_s);
-        // The rail rule lives in the sanity rules (consecutive cycles), not in the
-        // per-sample path.
-        meas.set_lvdt_rail_fault(false);
         Self {
-            meas,
+            meas: MeasurementPath::new(&cfg.safety, period_s),
             law: ControlLaw::new(cfg, period_s),
             safety: cfg.safety.clone(),
             saturation: cfg.saturation_nm(),

@@ -1,114 +1,23 @@
 //! The measurement path of the I/O board (docs/model.md §3): resolver counts to unwrapped joint
 //! angles, LVDT code to mass position, backward-difference velocities (zero at the first
-//! sample), and the sanity checks that turn a glitch into a typed [`InputFault`].
+//! sample). It applies the per-sample input rules of [`crate::sanity`] as it decodes
+//! ([`SampleRules`]); the rules themselves, and every multi-sample one (the LVDT rail
+//! among them: a railed code decodes as the rail position here), live there.
 //!
 //! No allocation, no IO. A sample that fails a check is discarded: the path keeps the
 //! last good sample as its reference, so the caller can decide (normally a safe stop).
 
 use crate::law::Measurement;
+use crate::sanity::{InputFault, SampleRules};
 use msr_shared::config::SafetyConfig;
-use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
-use msr_shared::encoding::{counts_to_angle, lvdt_at_rail, lvdt_to_position, unwrap_near};
+use msr_shared::encoding::{counts_to_angle, lvdt_to_position, unwrap_near};
 use msr_shared::wire::SensorFrame;
-
-/// Why a sensor frame was refused. Joints are numbered 1 and 2.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-pub enum InputFault {
-    /// A resolver register holds a count outside one revolution.
-    #[error(
-        "resolver {joint} reads {counts} counts, outside 0..{max} (register glitch)",
-        max = RESOLVER_COUNTS_PER_REV
-    )]
-    ResolverOutOfRange {
-        /// Joint, 1 or 2.
-        joint: u8,
-        /// The raw count.
-        counts: u32,
-    },
-    /// The LVDT code sits on an ADC rail: open circuit or mass out of range.
-    #[error(
-        "LVDT code {code} is at the ADC rail (−32768/32767): sensor open or mass outside ±50.8 mm"
-    )]
-    LvdtAtRail {
-        /// The raw code.
-        code: i16,
-    },
-    /// A joint moved further in one period than its speed limit allows.
-    #[error(
-        "joint {joint} moved {step_rad:.6} rad in one period; limit {limit_rad:.6} rad (controller.safety.max_joint_speed_rad_s)"
-    )]
-    JointJump {
-        /// Joint, 1 or 2.
-        joint: u8,
-        /// The step q_k − q_{k−1}, rad.
-        step_rad: f64,
-        /// The largest step accepted, rad.
-        limit_rad: f64,
-    },
-    /// The mass moved further in one period than its speed limit allows.
-    #[error(
-        "mass moved {step_m:.6} m in one period; limit {limit_m:.6} m (controller.safety.max_mass_speed_m_s)"
-    )]
-    MassJump {
-        /// The step xm_k − xm_{k−1}, m.
-        step_m: f64,
-        /// The largest step accepted, m.
-        limit_m: f64,
-    },
-    /// The elbow is too close to the singularity (|sin q2| too small for J⁻¹).
-    #[error(
-        "elbow near singular: q2 = {q2:.6} rad, |sin q2| = {abs_sin_q2:.4} < {limit} (controller.safety.min_abs_sin_q2)"
-    )]
-    NearSingular {
-        /// Measured q2, rad.
-        q2: f64,
-        /// |sin q2|.
-        abs_sin_q2: f64,
-        /// The smallest |sin q2| accepted.
-        limit: f64,
-    },
-    /// A decoded value or velocity is not finite.
-    #[error("a decoded measurement is not finite")]
-    NonFinite,
-    /// A register stopped changing while the channels coupled to it say it should have
-    /// moved: a stuck or dropped-out sensor (see `crate::sanity` for the rule).
-    #[error(
-        "{} register frozen for {cycles} cycles while the coupled channels imply it moved {moved} counts (stuck or dropped-out sensor)",
-        match channel { 1 => "resolver 1", 2 => "resolver 2", _ => "LVDT" }
-    )]
-    Frozen {
-        /// 1, 2: resolver of that joint; 3: LVDT.
-        channel: u8,
-        /// Consecutive fresh frames with the same value.
-        cycles: u32,
-        /// How far the coupled channels imply it moved meanwhile, counts (resolver) or
-        /// LSB (LVDT).
-        moved: u32,
-    },
-    /// The tip from the resolvers and the mass from the LVDT disagree: the mass is pushed
-    /// with no tip at it, or the tip is deep inside the mass (see `crate::sanity`).
-    #[error(
-        "resolvers and LVDT disagree for {cycles} cycles: the tip is {:.3} mm {} the mass while the mass's motion implies {force_n:.0} N of contact force (controller.safety.cross_check)",
-        delta_m.abs() * 1e3, if *delta_m < 0.0 { "behind" } else { "inside" }
-    )]
-    SensorMismatch {
-        /// Measured penetration xr1 − xm, m (negative: the tip behind the mass).
-        delta_m: f64,
-        /// Contact force the LVDT's motion implies, N.
-        force_n: f64,
-        /// Consecutive fresh frames of disagreement.
-        cycles: u32,
-    },
-}
 
 /// Decodes sensor frames into [`Measurement`]s with backward-difference velocities.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MeasurementPath {
     period_s: f64,
-    max_joint_speed: f64,
-    max_mass_speed: f64,
-    min_abs_sin_q2: f64,
-    lvdt_rail_fault: bool,
+    rules: SampleRules,
     last: Option<Measurement>,
     /// The controller tick of `last`.
     last_tick: u64,
@@ -122,22 +31,11 @@ impl MeasurementPath {
     pub fn new(safety: &SafetyConfig, period_s: f64) -> Self {
         Self {
             period_s,
-            max_joint_speed: safety.max_joint_speed_rad_s,
-            max_mass_speed: safety.max_mass_speed_m_s,
-            min_abs_sin_q2: safety.min_abs_sin_q2,
-            lvdt_rail_fault: true,
+            rules: SampleRules::new(safety),
             last: None,
             last_tick: 0,
             last_read_ns: 0,
         }
-    }
-
-    /// Whether an LVDT code on a rail is an [`InputFault::LvdtAtRail`] (the default) or is
-    /// decoded as the rail position, like any other code. Turn it off only for a law that
-    /// does not use xm for control (the PD baseline): its approach transient pushes the
-    /// mass beyond the LVDT's ±50.8 mm for a while.
-    pub fn set_lvdt_rail_fault(&mut self, on: bool) {
-        self.lvdt_rail_fault = on;
     }
 
     /// Decodes `frame`, read at controller tick `tick`: q from the resolver counts,
@@ -162,19 +60,7 @@ impl MeasurementPath {
         tick: u64,
         read_ns: u64,
     ) -> Result<Measurement, InputFault> {
-        for (i, &c) in frame.resolver_counts.iter().enumerate() {
-            if c >= RESOLVER_COUNTS_PER_REV {
-                return Err(InputFault::ResolverOutOfRange {
-                    joint: i as u8 + 1,
-                    counts: c,
-                });
-            }
-        }
-        if self.lvdt_rail_fault && lvdt_at_rail(frame.lvdt_code) {
-            return Err(InputFault::LvdtAtRail {
-                code: frame.lvdt_code,
-            });
-        }
+        self.rules.registers(frame)?;
         let raw = frame.resolver_counts.map(counts_to_angle);
         let xm = lvdt_to_position(frame.lvdt_code);
         let m = match self.last {
@@ -196,30 +82,11 @@ impl MeasurementPath {
                 } else {
                     0.0
                 };
-                let check_dt = dt.max(read_dt);
-                let max_joint_step_rad = self.max_joint_speed * check_dt;
-                let max_mass_step_m = self.max_mass_speed * check_dt;
                 let q = [
                     unwrap_near(raw[0], prev.q[0]),
                     unwrap_near(raw[1], prev.q[1]),
                 ];
-                for (i, (qi, pi)) in q.iter().zip(prev.q).enumerate() {
-                    let step = qi - pi;
-                    if step.abs() > max_joint_step_rad {
-                        return Err(InputFault::JointJump {
-                            joint: i as u8 + 1,
-                            step_rad: step,
-                            limit_rad: max_joint_step_rad,
-                        });
-                    }
-                }
-                let step = xm - prev.xm;
-                if step.abs() > max_mass_step_m {
-                    return Err(InputFault::MassJump {
-                        step_m: step,
-                        limit_m: max_mass_step_m,
-                    });
-                }
+                self.rules.motion(&prev, q, xm, dt.max(read_dt))?;
                 let inv_t = 1.0 / dt;
                 Measurement {
                     q,
@@ -229,23 +96,7 @@ impl MeasurementPath {
                 }
             }
         };
-        let abs_sin_q2 = m.q[1].sin().abs();
-        if abs_sin_q2 < self.min_abs_sin_q2 {
-            return Err(InputFault::NearSingular {
-                q2: m.q[1],
-                abs_sin_q2,
-                limit: self.min_abs_sin_q2,
-            });
-        }
-        if !(m.q[0].is_finite()
-            && m.q[1].is_finite()
-            && m.qdot[0].is_finite()
-            && m.qdot[1].is_finite()
-            && m.xm.is_finite()
-            && m.xmdot.is_finite())
-        {
-            return Err(InputFault::NonFinite);
-        }
+        self.rules.decoded(&m)?;
         self.last = Some(m);
         self.last_tick = tick;
         self.last_read_ns = read_ns;
@@ -282,6 +133,7 @@ impl MeasurementPath {
 mod tests {
     use super::*;
     use core::f64::consts::PI;
+    use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
     use msr_shared::encoding::{
         LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, angle_to_counts, position_to_lvdt, quantize_angle,
     };
@@ -428,24 +280,16 @@ mod tests {
         assert!((m.qdot[0] + 2.0 * RESOLVER_RAD_PER_COUNT / T).abs() < 1e-6);
     }
 
+    /// The rail is a rule of its own ([`crate::sanity::RailRule`], consecutive cycles,
+    /// laws that use the LVDT only): the path decodes a railed code as the rail position.
     #[test]
-    fn lvdt_at_either_rail_is_a_fault() {
+    fn lvdt_rail_decodes_as_its_position() {
         let mut p = path();
-        for x in [0.227 + 0.06, 0.227 - 0.06] {
-            let f = frame([2.0, -1.7], x);
-            let e = p.update(&f).unwrap_err();
-            assert_eq!(e, InputFault::LvdtAtRail { code: f.lvdt_code });
-            assert!(e.to_string().contains(&f.lvdt_code.to_string()), "{e}");
-        }
-        assert_eq!(p.last(), None);
-        // One LSB inside the rail is fine.
         let mut f = frame([2.0, -1.7], 0.21);
         f.lvdt_code = 32_766;
         assert!(p.update(&f).is_ok());
-        // With the rail check off, the rail decodes as its position.
-        p.set_lvdt_rail_fault(false);
         f.lvdt_code = 32_767;
-        let m = p.update(&f).expect("rail accepted");
+        let m = p.update(&f).expect("rail decoded");
         assert!((m.xm - (0.227 + 32_767.0 * LVDT_M_PER_LSB)).abs() < 1e-15);
         assert!((m.xmdot - LVDT_M_PER_LSB / T).abs() < 1e-9);
     }

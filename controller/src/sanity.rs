@@ -1,7 +1,9 @@
-//! The rules on the inputs that need more than one sample: the LVDT rail, the frozen
-//! register and the cross-check of the resolvers against the LVDT (docs/model.md §9).
-//! The per-sample rules (range, speed, singularity, finiteness) live in the measurement
-//! path.
+//! Every rule on the inputs, and [`InputFault`], the reasons a frame is refused
+//! (docs/model.md §9). The per-sample rules (register range, speed, singularity,
+//! finiteness: [`SampleRules`], in `sanity/sample.rs`) run as the measurement path
+//! decodes a frame; the rules that need more than one sample run on the decoded frame
+//! ([`Sanity`]): the LVDT rail, the frozen register and the cross-check of the resolvers
+//! against the LVDT.
 //!
 //! Two of them reason about the mass the way the physics does. A mass on a spring that
 //! nothing touches obeys `m ẍ + ks (x − x0) = 0`; the contact force the LVDT's own motion
@@ -20,12 +22,106 @@
 //! still while the other joint turns is taken as frozen. Everything here is fixed-size
 //! and allocates nothing.
 
+mod sample;
+pub use sample::SampleRules;
+
 use crate::law::Measurement;
-use crate::measurement::InputFault;
 use msr_shared::config::{ControllerConfig, CrossCheckConfig};
+use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
 use msr_shared::encoding::{LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, counts_step, lvdt_at_rail};
 use msr_shared::kinematics::{jacobian, tip_position};
 use msr_shared::wire::SensorFrame;
+
+/// Why a sensor frame was refused. Joints are numbered 1 and 2.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum InputFault {
+    /// A resolver register holds a count outside one revolution.
+    #[error(
+        "resolver {joint} reads {counts} counts, outside 0..{max} (register glitch)",
+        max = RESOLVER_COUNTS_PER_REV
+    )]
+    ResolverOutOfRange {
+        /// Joint, 1 or 2.
+        joint: u8,
+        /// The raw count.
+        counts: u32,
+    },
+    /// The LVDT code sits on an ADC rail, open circuit or mass out of range, for more
+    /// cycles than allowed ([`RailRule`]).
+    #[error(
+        "LVDT code {code} is at the ADC rail (−32768/32767): sensor open or mass outside ±50.8 mm"
+    )]
+    LvdtAtRail {
+        /// The raw code.
+        code: i16,
+    },
+    /// A joint moved further in one period than its speed limit allows.
+    #[error(
+        "joint {joint} moved {step_rad:.6} rad in one period; limit {limit_rad:.6} rad (controller.safety.max_joint_speed_rad_s)"
+    )]
+    JointJump {
+        /// Joint, 1 or 2.
+        joint: u8,
+        /// The step q_k − q_{k−1}, rad.
+        step_rad: f64,
+        /// The largest step accepted, rad.
+        limit_rad: f64,
+    },
+    /// The mass moved further in one period than its speed limit allows.
+    #[error(
+        "mass moved {step_m:.6} m in one period; limit {limit_m:.6} m (controller.safety.max_mass_speed_m_s)"
+    )]
+    MassJump {
+        /// The step xm_k − xm_{k−1}, m.
+        step_m: f64,
+        /// The largest step accepted, m.
+        limit_m: f64,
+    },
+    /// The elbow is too close to the singularity (|sin q2| too small for J⁻¹).
+    #[error(
+        "elbow near singular: q2 = {q2:.6} rad, |sin q2| = {abs_sin_q2:.4} < {limit} (controller.safety.min_abs_sin_q2)"
+    )]
+    NearSingular {
+        /// Measured q2, rad.
+        q2: f64,
+        /// |sin q2|.
+        abs_sin_q2: f64,
+        /// The smallest |sin q2| accepted.
+        limit: f64,
+    },
+    /// A decoded value or velocity is not finite.
+    #[error("a decoded measurement is not finite")]
+    NonFinite,
+    /// A register stopped changing while the channels coupled to it say it should have
+    /// moved: a stuck or dropped-out sensor ([`FrozenRule`]).
+    #[error(
+        "{} register frozen for {cycles} cycles while the coupled channels imply it moved {moved} counts (stuck or dropped-out sensor)",
+        match channel { 1 => "resolver 1", 2 => "resolver 2", _ => "LVDT" }
+    )]
+    Frozen {
+        /// 1, 2: resolver of that joint; 3: LVDT.
+        channel: u8,
+        /// Consecutive fresh frames with the same value.
+        cycles: u32,
+        /// How far the coupled channels imply it moved meanwhile, counts (resolver) or
+        /// LSB (LVDT).
+        moved: u32,
+    },
+    /// The tip from the resolvers and the mass from the LVDT disagree: the mass is pushed
+    /// with no tip at it, or the tip is deep inside the mass ([`CrossCheck`]).
+    #[error(
+        "resolvers and LVDT disagree for {cycles} cycles: the tip is {:.3} mm {} the mass while the mass's motion implies {force_n:.0} N of contact force (controller.safety.cross_check)",
+        delta_m.abs() * 1e3, if *delta_m < 0.0 { "behind" } else { "inside" }
+    )]
+    SensorMismatch {
+        /// Measured penetration xr1 − xm, m (negative: the tip behind the mass).
+        delta_m: f64,
+        /// Contact force the LVDT's motion implies, N.
+        force_n: f64,
+        /// Consecutive fresh frames of disagreement.
+        cycles: u32,
+    },
+}
 
 /// Frozen-sensor rule: a register (resolver 1, resolver 2, LVDT) that has not changed for
 /// this many consecutive fresh frames while the coupled channels imply it should have

@@ -6,7 +6,8 @@
 //! the TRUE plant states.
 
 use controller::law::ControlLaw;
-use controller::measurement::{InputFault, MeasurementPath};
+use controller::measurement::MeasurementPath;
+use controller::sanity::{InputFault, RailRule};
 use controller::saturation::saturate;
 use msr_shared::config::{ControllerConfig, LawKind, PlantConfig, TimingConfig};
 use msr_shared::constants::{LVDT_CENTRE_M, LVDT_CODE_MAX};
@@ -57,8 +58,8 @@ struct Run {
 }
 
 /// Runs the loop for `duration_s`; statistics over the final `window_s`. With
-/// `lvdt_rail_fault` off the measurement path decodes a railed LVDT as the rail position
-/// instead of stopping.
+/// `lvdt_rail_fault` the first railed LVDT code stops the run (the rail rule with no
+/// railed cycle allowed); without, it decodes as the rail position.
 fn run(
     plant_cfg: &PlantConfig,
     ctrl: &ControllerConfig,
@@ -74,7 +75,7 @@ fn run(
     let model = PlantModel::from_config(plant_cfg);
     let mut s = model.initial_state().expect("initial pose reachable");
     let mut path = MeasurementPath::new(&ctrl.safety, t);
-    path.set_lvdt_rail_fault(lvdt_rail_fault);
+    let mut rail = lvdt_rail_fault.then(|| RailRule::new(0));
     let mut law = ControlLaw::new(ctrl, t);
     let limit = ctrl.saturation_nm();
 
@@ -111,7 +112,11 @@ fn run(
             lvdt_code: position_to_lvdt(s[4]),
             ..SensorFrame::default()
         };
-        let m = match path.update(&frame) {
+        let checked = match &mut rail {
+            Some(rail) => rail.check(frame.lvdt_code),
+            None => Ok(()),
+        };
+        let m = match checked.and_then(|()| path.update(&frame)) {
             Ok(m) => m,
             Err(e) => {
                 r.fault = Some((time, e));
