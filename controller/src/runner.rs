@@ -143,19 +143,12 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
         std::thread::sleep(Duration::from_micros(200));
     }
 
+    let mut lp = LoopState::new(&ports, &mut engine, &mut hist);
     let status = match mode {
-        TimeMode::Realtime => realtime_loop(
-            &ports,
-            &mut engine,
-            &mut reader,
-            &mut frame,
-            period_ns,
-            stop,
-            &mut hist,
-        ),
+        TimeMode::Realtime => realtime_loop(&mut lp, &mut reader, &mut frame, period_ns, stop),
         TimeMode::Lockstep => {
             let timeout_ns = secs_to_ns(sc.controller.safety.lockstep_timeout_s);
-            lockstep_loop(&ports, &mut engine, &mut frame, timeout_ns, stop, &mut hist)
+            lockstep_loop(&mut lp, &mut frame, timeout_ns, stop)
         }
     };
     // Off the real-time settings before the exit work and the teardown (see RtGuard).
@@ -215,7 +208,7 @@ fn clear_faults(
     );
 }
 
-/// What the loop measures over the run, filled by [`cycle`] (preallocated histograms:
+/// What the loop measures over the run, filled by [`LoopState::cycle`] (preallocated histograms:
 /// recording never allocates).
 #[derive(Debug)]
 pub struct Hists {
@@ -255,62 +248,99 @@ impl Default for Hists {
     }
 }
 
-/// One cycle's work once the frame is in `frame`: the live-tuning mailbox, the engine,
-/// the command and telemetry sent, their stamps and the histograms. Both loops run it;
-/// `controller/tests/no_alloc.rs` counts its allocations.
-#[inline]
-#[allow(clippy::too_many_arguments)]
-pub fn cycle(
-    ports: &Ports,
-    engine: &mut CycleEngine,
-    frame: &SensorFrame,
-    c: &mut Command,
-    t: &mut ControllerTelemetry,
-    read_ns: u64,
-    deadline_ns: u64,
-    lateness_ns: i64,
-    hist: &mut Hists,
-) -> Verdict {
-    ports.tuning.apply_pending(engine);
-    crate::overrun::inject();
-    let verdict = engine.run(frame, c, t);
-    c.read_ns = read_ns;
-    c.header.stamp_ns = monotonic_ns();
-    if !ports.send_command(c) {
-        hist.send_errors += 1;
+/// What the loop's cycles work on and keep between them: the ports, the engine, the
+/// command and telemetry filled in place, and the run's histograms.
+#[derive(Debug)]
+pub struct LoopState<'a> {
+    /// The process's ports.
+    pub ports: &'a Ports,
+    /// The cycle engine.
+    pub engine: &'a mut CycleEngine,
+    /// The command, filled and sent every cycle.
+    pub command: Command,
+    /// The telemetry record, filled and sent every cycle.
+    pub telemetry: ControllerTelemetry,
+    /// What the loop measures.
+    pub hist: &'a mut Hists,
+}
+
+/// The instants of one cycle, CLOCK_MONOTONIC ns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Instants {
+    /// When the frame was read.
+    pub read_ns: u64,
+    /// The cycle's deadline (0 in lockstep, which has none).
+    pub deadline_ns: u64,
+    /// Wake time minus deadline (0 in lockstep).
+    pub lateness_ns: i64,
+}
+
+impl<'a> LoopState<'a> {
+    /// The state of a loop on `ports` running `engine`, measuring into `hist`.
+    pub fn new(ports: &'a Ports, engine: &'a mut CycleEngine, hist: &'a mut Hists) -> Self {
+        Self {
+            ports,
+            engine,
+            command: Command::default(),
+            telemetry: ControllerTelemetry::default(),
+            hist,
+        }
     }
-    let done = monotonic_ns();
-    t.command_sent_ns = c.header.stamp_ns;
-    let age = read_ns as i64 - frame.sample_ns as i64;
-    t.read_ns = read_ns;
-    t.deadline_ns = deadline_ns;
-    t.wake_lateness_ns = lateness_ns;
-    t.compute_ns = done - read_ns;
-    t.sample_age_ns = age;
-    t.header.stamp_ns = done;
-    if !ports.send_telemetry(t) {
-        hist.send_errors += 1;
+
+    /// One cycle's work once the frame is in `frame`: the live-tuning mailbox, the
+    /// engine, the command and telemetry sent, their stamps and the histograms. Both loops
+    /// run it; `controller/tests/no_alloc.rs` counts its allocations.
+    #[inline]
+    pub fn cycle(&mut self, frame: &SensorFrame, at: Instants) -> Verdict {
+        let Instants {
+            read_ns,
+            deadline_ns,
+            lateness_ns,
+        } = at;
+        let (ports, c, t, hist) = (
+            self.ports,
+            &mut self.command,
+            &mut self.telemetry,
+            &mut *self.hist,
+        );
+        ports.tuning.apply_pending(self.engine);
+        crate::overrun::inject();
+        let verdict = self.engine.run(frame, c, t);
+        c.read_ns = read_ns;
+        c.header.stamp_ns = monotonic_ns();
+        if !ports.send_command(c) {
+            hist.send_errors += 1;
+        }
+        let done = monotonic_ns();
+        t.command_sent_ns = c.header.stamp_ns;
+        let age = read_ns as i64 - frame.sample_ns as i64;
+        t.read_ns = read_ns;
+        t.deadline_ns = deadline_ns;
+        t.wake_lateness_ns = lateness_ns;
+        t.compute_ns = done - read_ns;
+        t.sample_age_ns = age;
+        t.header.stamp_ns = done;
+        if !ports.send_telemetry(t) {
+            hist.send_errors += 1;
+        }
+        hist.telemetry_send.record(monotonic_ns() - done);
+        hist.wake.record_signed(lateness_ns);
+        hist.compute.record(done - read_ns);
+        hist.age.record_signed(age);
+        verdict
     }
-    hist.telemetry_send.record(monotonic_ns() - done);
-    hist.wake.record_signed(lateness_ns);
-    hist.compute.record(done - read_ns);
-    hist.age.record_signed(age);
-    verdict
 }
 
 /// The realtime loop: at each deadline, read the registers of the wake instant from the
 /// plant's window (as a board register read would), run the cycle, send.
 fn realtime_loop(
-    ports: &Ports,
-    engine: &mut CycleEngine,
+    lp: &mut LoopState,
     reader: &mut WindowReader,
     frame: &mut SensorFrame,
     period_ns: u64,
     stop: &AtomicBool,
-    hist: &mut Hists,
 ) -> ControllerStatus {
-    let mut c = Command::default();
-    let mut t = ControllerTelemetry::default();
+    let ports = lp.ports;
     let first = monotonic_ns() + period_ns;
     let mut deadline = first;
     loop {
@@ -321,22 +351,26 @@ fn realtime_loop(
         }
         let read_ns = reader.read(ports, frame).unwrap_or(wake);
         if frame.read_flags & read::OLD_WINDOW != 0 {
-            hist.old_window_reads += 1;
+            lp.hist.old_window_reads += 1;
         } else if frame.read_flags & (read::LATE | read::EARLY) != 0 {
-            hist.late_reads += 1;
+            lp.hist.late_reads += 1;
         }
         // The controller's own tick: backward differences are over ticks × T.
-        engine.set_tick((deadline - first) / period_ns, read_ns);
-        let lateness = wake as i64 - deadline as i64;
-        let mut verdict = cycle(
-            ports, engine, frame, &mut c, &mut t, read_ns, deadline, lateness, hist,
+        lp.engine.set_tick((deadline - first) / period_ns, read_ns);
+        let mut verdict = lp.cycle(
+            frame,
+            Instants {
+                read_ns,
+                deadline_ns: deadline,
+                lateness_ns: wake as i64 - deadline as i64,
+            },
         );
         let end = monotonic_ns();
         deadline += period_ns;
         if end > deadline {
             // Overran into the next period: count it, skip the deadlines already missed.
             if verdict == Verdict::Continue {
-                verdict = engine.note_overrun();
+                verdict = lp.engine.note_overrun();
             }
             while deadline <= end {
                 deadline += period_ns;
@@ -349,19 +383,20 @@ fn realtime_loop(
 }
 
 fn lockstep_loop(
-    ports: &Ports,
-    engine: &mut CycleEngine,
+    lp: &mut LoopState,
     frame: &mut SensorFrame,
     timeout_ns: u64,
     stop: &AtomicBool,
-    hist: &mut Hists,
 ) -> ControllerStatus {
-    let mut c = Command::default();
-    let mut t = ControllerTelemetry::default();
+    let ports = lp.ports;
     // The first frame is already in `frame`.
     loop {
-        let read = monotonic_ns();
-        if let Verdict::Stop(s) = cycle(ports, engine, frame, &mut c, &mut t, read, 0, 0, hist) {
+        let at = Instants {
+            read_ns: monotonic_ns(),
+            deadline_ns: 0,
+            lateness_ns: 0,
+        };
+        if let Verdict::Stop(s) = lp.cycle(frame, at) {
             return s;
         }
         // Wait for the next frame: spin briefly while the plant answers within the spin (it

@@ -8,7 +8,7 @@
 //! cycle engine (measurement path, control law, saturation, safety checks) — must be
 //! zero — and (b) iceoryx2's `loan_uninit` + `send` of the command and the telemetry,
 //! which is measured and bounded (iceoryx2 0.10 allocates a small shared-state block per
-//! loan). Every other cycle runs the loop's own cycle function (`runner::cycle`: mailbox,
+//! loan). Every other cycle runs the loop's own cycle function (`LoopState::cycle`: mailbox,
 //! engine, stamps, histograms and both sends), which must allocate no more than its two
 //! sends do, preceded by the lockstep wait's block on the plant's wake-up (which the test
 //! has sent). The command send includes the lockstep wake-up of the plant: the test, as
@@ -17,13 +17,14 @@
 
 use controller::cycle::{CycleEngine, Verdict};
 use controller::ports::Ports;
+use controller::runner::{Instants, LoopState};
 use msr_shared::Scenario;
 use msr_shared::alloc_count::counted;
 use msr_shared::config::TimeMode;
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
 use msr_shared::services::{BenchServices, ServiceNames, create_node, publisher, subscriber};
 use msr_shared::wake::{SPIN_NS, Wake, WakeListener};
-use msr_shared::wire::{Command, ControllerTelemetry, SensorFrame};
+use msr_shared::wire::SensorFrame;
 use plant_daemon::model::PlantModel;
 
 #[global_allocator]
@@ -52,8 +53,6 @@ fn cycle_does_not_allocate_after_warm_up() {
     let h = sc.timing.substep_s;
     let mut engine = CycleEngine::new(&sc.controller, period);
     let mut frame_in = SensorFrame::default();
-    let mut cmd = Command::default();
-    let mut tel = ControllerTelemetry::default();
     let mut torque = [0.0; 2];
 
     let cycles = 6000u64; // 3 s of the paper's run: approach, impact, contact
@@ -64,6 +63,8 @@ fn cycle_does_not_allocate_after_warm_up() {
     let mut real_allocs = 0u64;
     let mut real_cycles = 0u64;
     let mut hist = controller::runner::Hists::new();
+    // The loop's state, as the runner builds it: the command and telemetry it fills.
+    let mut lp = LoopState::new(&ports, &mut engine, &mut hist);
     let tune_at = 3000u64;
     let mut tuned = msr_shared::tuning::TuningState {
         gains: sc.controller.gains,
@@ -103,36 +104,30 @@ fn cycle_does_not_allocate_after_warm_up() {
             }
             let got = ports.newest_frame(&mut frame_in);
             if real {
-                let read = msr_shared::clock::monotonic_ns();
-                let v = controller::runner::cycle(
-                    &ports,
-                    &mut engine,
-                    &frame_in,
-                    &mut cmd,
-                    &mut tel,
-                    read,
-                    0,
-                    0,
-                    &mut hist,
-                );
+                let at = Instants {
+                    read_ns: msr_shared::clock::monotonic_ns(),
+                    deadline_ns: 0,
+                    lateness_ns: 0,
+                };
+                let v = lp.cycle(&frame_in, at);
                 return (got, false, v);
             }
-            let applied = ports.tuning.apply_pending(&mut engine);
-            let v = engine.run(&frame_in, &mut cmd, &mut tel);
+            let applied = ports.tuning.apply_pending(lp.engine);
+            let v = lp.engine.run(&frame_in, &mut lp.command, &mut lp.telemetry);
             (got, applied, v)
         });
         assert_eq!(applied, k == tune_at, "cycle {k}: mailbox check");
         if applied {
             assert_eq!(ports.tuning.take_ack(), Some(k), "effective cycle");
-            assert_eq!(engine.law().gains(), tuned.gains);
-            assert_eq!(engine.saturation(), tuned.limit);
+            assert_eq!(lp.engine.law().gains(), tuned.gains);
+            assert_eq!(lp.engine.saturation(), tuned.limit);
         }
         let b = if real {
             0
         } else {
             counted(|| {
-                ports.send_command(&cmd);
-                ports.send_telemetry(&tel);
+                ports.send_command(&lp.command);
+                ports.send_telemetry(&lp.telemetry);
             })
             .1
         };
@@ -161,7 +156,7 @@ fn cycle_does_not_allocate_after_warm_up() {
         }
     }
     assert!(
-        tel.contact > 0.5,
+        lp.telemetry.contact > 0.5,
         "the run never reached contact, so the test did not cover it"
     );
     assert_eq!(
@@ -187,5 +182,5 @@ fn cycle_does_not_allocate_after_warm_up() {
         "the cycle function allocated {per_cycle} times per cycle (its two sends: {})",
         2.0 * per_send
     );
-    assert_eq!(hist.send_errors(), 0);
+    assert_eq!(lp.hist.send_errors(), 0);
 }
