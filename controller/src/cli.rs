@@ -3,11 +3,10 @@
 //! that name, see `msr-hil`'s launcher) both call [`main_from`].
 
 use crate::runner::{self, RunError, RunOptions, detail_text};
-use anyhow::Context;
 use clap::Parser;
 use msr_shared::Scenario;
-use msr_shared::config::TimeMode;
 use msr_shared::instance_lock::{InstanceLock, Role};
+use msr_shared::scenario_args::{ScenarioArgs, ScenarioChoice};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -40,19 +39,12 @@ Every safe stop sends zero torque with the amplifiers disabled before exiting.";
 #[derive(Debug, Parser)]
 #[command(name = "controller", version, about, after_help = EXIT_HELP)]
 struct Cli {
-    /// Built-in scenario name (paper, paper-lossless, pd-baseline) or a scenario .toml file.
-    #[arg(long, default_value = "paper")]
-    scenario: String,
-    /// A TOML file of overrides applied on top of the scenario (same fields, any subset).
-    #[arg(long)]
-    config: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    scenario: ScenarioArgs,
     /// Bench instance name; must match the plant daemon's.
     #[arg(long, default_value = "default")]
     instance: String,
-    /// Time mode (overrides the scenario): realtime (own timer) or lockstep (driven by frames).
-    #[arg(long)]
-    mode: Option<TimeMode>,
-    /// Control rate in Hz (overrides timing.control_period_s).
+    /// Control rate in Hz (overrides timing.control_period_s), 10 to 20000.
     #[arg(long)]
     rate: Option<f64>,
     /// Do not apply SCHED_FIFO, mlockall, CPU affinity or cpu_dma_latency.
@@ -69,22 +61,11 @@ struct Cli {
 }
 
 fn load(cli: &Cli) -> anyhow::Result<Scenario> {
-    let mut sc = Scenario::resolve(&cli.scenario)?;
-    if let Some(path) = &cli.config {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read --config {}", path.display()))?;
-        sc = sc.with_overrides(&text, &path.display().to_string())?;
+    let sc = ScenarioChoice {
+        rate_hz: cli.rate,
+        ..cli.scenario.choice()
     }
-    if let Some(m) = cli.mode {
-        sc.mode = m;
-    }
-    if let Some(r) = cli.rate {
-        if !(r.is_finite() && (10.0..=20_000.0).contains(&r)) {
-            anyhow::bail!("invalid value for `--rate`: {r}; allowed: 10 to 20000 Hz");
-        }
-        sc.timing.control_period_s = 1.0 / r;
-    }
-    sc.validate()?;
+    .resolve()?;
     if !(cli.startup_timeout.is_finite() && cli.startup_timeout > 0.0) {
         anyhow::bail!(
             "invalid value for `--startup-timeout`: {}; allowed: a positive number of seconds",

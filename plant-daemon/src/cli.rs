@@ -1,10 +1,10 @@
 //! The command line of `plant-daemon` and its resolution into [`RunOptions`].
 
 use crate::daemon::{self, DaemonError, EXIT_CONFIG, EXIT_OK, RunOptions};
-use clap::{Parser, ValueEnum};
-use msr_shared::config::{ConfigError, Scenario, TimeMode};
+use clap::Parser;
+use msr_shared::config::TimeMode;
 use msr_shared::instance_lock::{InstanceLock, Role};
-use std::path::PathBuf;
+use msr_shared::scenario_args::{ScenarioArgs, ScenarioChoice};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -22,46 +22,19 @@ Exit codes:
   3  iceoryx2 failure: a node, service or port could not be created
   4  lockstep only: no controller published on the command service within --startup-timeout";
 
-/// Time mode on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ModeArg {
-    /// Plant time follows the wall clock; the controller runs on its own timer.
-    Realtime,
-    /// The plant advances one control period per command; deterministic.
-    Lockstep,
-}
-
-impl From<ModeArg> for TimeMode {
-    fn from(m: ModeArg) -> Self {
-        match m {
-            ModeArg::Realtime => TimeMode::Realtime,
-            ModeArg::Lockstep => TimeMode::Lockstep,
-        }
-    }
-}
-
 /// Emulates the MSR test bed (two-link direct-drive robot, mass–spring, impact,
 /// amplifiers, resolvers, LVDT, command watchdog) and serves it over iceoryx2.
 #[derive(Debug, Clone, PartialEq, Parser)]
 #[command(name = "plant-daemon", version, after_help = EXIT_CODES)]
 pub struct Cli {
-    /// Built-in scenario name (paper, paper-lossless, pd-baseline) or a scenario TOML file.
-    #[arg(long, value_name = "NAME|FILE.toml", default_value = "paper")]
-    pub scenario: String,
-
-    /// A partial TOML document of overrides merged on top of the scenario (tables merge,
-    /// values replace), e.g. a file holding `[devices]` and `watchdog_timeout_s = 0.1`.
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    /// `--scenario`, `--config`, `--mode`.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
 
     /// Bench instance: part of every service name (msr-hil/<instance>/...), so benches and
     /// tests on one box do not collide. 1 to 64 characters from [A-Za-z0-9_-].
     #[arg(long, value_name = "NAME", default_value = "default")]
     pub instance: String,
-
-    /// Time mode; overrides the scenario's `mode`.
-    #[arg(long, value_enum)]
-    pub mode: Option<ModeArg>,
 
     /// Run length in seconds of plant time; overrides the scenario's `duration_s`.
     #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
@@ -94,21 +67,11 @@ impl Cli {
     /// Loads the scenario, applies `--config`, `--mode` and `--duration`, and validates
     /// everything once.
     pub fn resolve(&self) -> Result<RunOptions, DaemonError> {
-        let mut scenario = Scenario::resolve(&self.scenario)?;
-        if let Some(path) = &self.config {
-            let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            })?;
-            scenario = scenario.with_overrides(&text, &path.display().to_string())?;
+        let scenario = ScenarioChoice {
+            duration_s: self.duration,
+            ..self.scenario.choice()
         }
-        if let Some(m) = self.mode {
-            scenario.mode = m.into();
-        }
-        if let Some(d) = self.duration {
-            scenario.duration_s = d;
-        }
-        scenario.validate()?;
+        .resolve()?;
         msr_shared::services::validate_instance(&self.instance)?;
         let t = self.startup_timeout;
         if !(t.is_finite() && t > 0.0 && t <= MAX_STARTUP_TIMEOUT_S) {
@@ -196,6 +159,7 @@ where
 mod tests {
     use super::*;
     use crate::daemon::EXIT_CONFIG;
+    use msr_shared::config::Scenario;
 
     fn parse(args: &[&str]) -> Cli {
         Cli::try_parse_from(std::iter::once("plant-daemon").chain(args.iter().copied())).unwrap()

@@ -17,6 +17,7 @@ pub mod instance_lock;
 pub mod kinematics;
 pub mod rng;
 pub mod rt;
+pub mod scenario_args;
 pub mod services;
 pub mod temp_dir;
 pub mod tuning;

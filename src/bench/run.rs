@@ -102,23 +102,19 @@ pub struct OutputFailed(pub String);
 
 /// Resolves the scenario of a run from its arguments.
 pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
-    let mut sc = Scenario::resolve(&args.scenario)?;
-    if let Some(path) = &args.config {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read --config {}", path.display()))?;
-        sc = sc.with_overrides(&text, &path.display().to_string())?;
+    if let Some(d) = args.duration
+        && !(d.is_finite() && d > 0.0 && d <= 86_400.0)
+    {
+        bail!("invalid value for `--duration`: {d}; allowed: a number of seconds in (0, 86400]");
     }
-    if let Some(m) = args.mode {
-        sc.mode = m;
+    let mut sc = msr_shared::scenario_args::ScenarioChoice {
+        scenario: &args.scenario,
+        config: args.config.as_deref(),
+        mode: args.mode,
+        rate_hz: None,
+        duration_s: args.duration,
     }
-    if let Some(d) = args.duration {
-        if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
-            bail!(
-                "invalid value for `--duration`: {d}; allowed: a number of seconds in (0, 86400]"
-            );
-        }
-        sc.duration_s = d;
-    }
+    .resolve()?;
     if let Some(path) = &args.timing_from {
         if sc.mode != TimeMode::Lockstep {
             bail!(
@@ -144,8 +140,8 @@ pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
         sc.timing.read_delay_s = 0.0;
         sc.timing.compute_delay_s = 0.0;
         sc.timing.delay_model = Some(m);
+        sc.validate()?;
     }
-    sc.validate()?;
     Ok(sc)
 }
 
