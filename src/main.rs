@@ -8,17 +8,11 @@ use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-const EXIT_HELP: &str = "\
-Exit codes: 0 success; 1 the run ended badly (a child died or exited early, a safe stop,
-missing data, a file of the run folder could not be written, e.g. a full disk) — the files
-are still finalised where they can be; 2 bad command line, scenario or input file, or an
---out folder that already holds files (without --force).";
-
 /// Hardware-in-the-loop bench for the Dupree et al. (2008) robot / mass–spring impact
 /// experiment: an emulated plant and a hard-real-time controller over iceoryx2, recorded
 /// to MCAP and shown as the paper's figures.
 #[derive(Debug, Parser)]
-#[command(version, about, after_help = EXIT_HELP)]
+#[command(version, about, after_help = Exit::help())]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -186,221 +180,271 @@ fn interrupt_flag() -> Arc<AtomicBool> {
     flag
 }
 
-fn main() -> ExitCode {
-    // Started under the name `plant-daemon` or `controller` (the bench's launcher does
-    // that), msr-hil is that program, in this process of its own.
-    if let Some(arg0) = std::env::args_os().next() {
-        match msr_hil::bench::launch::multicall_name(&arg0) {
-            Some("plant-daemon") => {
-                msr_hil::bench::launch::set_process_name(c"plant-daemon");
-                return plant_daemon::cli::main_from(std::env::args_os());
-            }
-            Some("controller") => {
-                msr_hil::bench::launch::set_process_name(c"controller");
-                return controller::cli::main_from(std::env::args_os());
-            }
-            _ => {}
+/// The bench's own exit codes (`msr-hil --help` prints them from [`Exit::help`]); `tune`,
+/// `status`, `reset`, `replay`, `watch` and `live` document theirs in their own help.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Exit {
+    /// Success.
+    Success,
+    /// The run ended badly.
+    Failed,
+    /// Bad input.
+    BadInput,
+}
+
+impl Exit {
+    const ALL: [Exit; 3] = [Exit::Success, Exit::Failed, Exit::BadInput];
+
+    fn code(self) -> u8 {
+        match self {
+            Self::Success => 0,
+            Self::Failed => 1,
+            Self::BadInput => 2,
         }
     }
-    let cli: Cli = match msr_shared::errors::parse_args(std::env::args_os(), 2) {
+
+    fn text(self) -> &'static str {
+        match self {
+            Self::Success => "success",
+            Self::Failed => {
+                "the run ended badly (a child died or exited early, a safe stop,\nmissing data, a file of the run folder could not be written, e.g. a full disk) — the files\nare still finalised where they can be"
+            }
+            Self::BadInput => {
+                "bad command line, scenario or input file, or an\n--out folder that already holds files (without --force)"
+            }
+        }
+    }
+
+    /// The `Exit codes:` paragraph of `--help`.
+    fn help() -> String {
+        let items: Vec<String> = Self::ALL
+            .iter()
+            .map(|e| format!("{} {}", e.code(), e.text()))
+            .collect();
+        format!("Exit codes: {}.", items.join("; "))
+    }
+}
+
+impl From<Exit> for ExitCode {
+    fn from(e: Exit) -> Self {
+        ExitCode::from(e.code())
+    }
+}
+
+/// Prints `msr-hil <what>: <error chain>` and returns `exit`.
+fn fail(what: &str, e: &anyhow::Error, exit: Exit) -> ExitCode {
+    eprintln!("{what}: {}", msr_shared::errors::chain_text(e.as_ref()));
+    exit.into()
+}
+
+fn main() -> ExitCode {
+    if let Some(code) = multicall() {
+        return code;
+    }
+    let cli: Cli = match msr_shared::errors::parse_args(std::env::args_os(), Exit::BadInput.code())
+    {
         Ok(c) => c,
         Err(code) => return code,
     };
     match cli.command {
-        Cmd::Fault(f) => match msr_hil::faults::live::send(&f) {
-            Ok(msr_hil::faults::live::Answer::Taken(line)) => {
-                println!("{line}");
-                ExitCode::SUCCESS
-            }
-            Ok(msr_hil::faults::live::Answer::NotTaken(why)) => {
-                eprintln!("msr-hil fault: {why}");
-                ExitCode::from(1)
-            }
-            Err(e) => {
-                eprintln!(
-                    "msr-hil fault: {}",
-                    msr_shared::errors::chain_text(e.as_ref())
-                );
-                ExitCode::from(2)
-            }
-        },
-        Cmd::Faults(c) => {
-            let interrupt = Arc::new(AtomicBool::new(false));
-            {
-                let i = interrupt.clone();
-                let _ = ctrlc::set_handler(move || i.store(true, Ordering::SeqCst));
-            }
-            match msr_hil::faults::campaign::run_campaign(&c, &interrupt) {
-                Ok(rows) if rows.iter().all(|r| r.data_complete) => ExitCode::SUCCESS,
-                Ok(_) => ExitCode::from(1),
-                Err(e) => {
-                    eprintln!(
-                        "msr-hil faults: {}",
-                        msr_shared::errors::chain_text(e.as_ref())
-                    );
-                    ExitCode::from(2)
-                }
-            }
-        }
-        Cmd::Scenarios => {
-            for name in BUILTIN_SCENARIOS {
-                if let Ok(s) = msr_shared::Scenario::builtin(name) {
-                    println!("{name:<16} {}", s.description);
-                }
-            }
-            ExitCode::SUCCESS
-        }
-        Cmd::Run(r) => {
-            let interrupt = Arc::new(AtomicBool::new(false));
-            {
-                let i = interrupt.clone();
-                let _ = ctrlc::set_handler(move || i.store(true, Ordering::SeqCst));
-            }
-            let args = RunArgs {
-                scenario: r.scenario,
-                config: r.config,
-                timing_from: r.timing_from,
-                mode: r.mode,
-                duration: r.duration,
-                out: r.out,
-                force: r.force,
-                instance: r.instance,
-                no_rt: r.no_rt,
-                progress: !r.quiet,
-                live_port: r.live,
-                live_wait: r.live_wait,
-                record_windows: r.record_windows,
-                compression: r.compression,
-                ..Default::default()
-            };
-            match run(&args, &interrupt) {
-                Ok(o) => {
-                    print_outcome(&o);
-                    if o.failures.is_empty() {
-                        ExitCode::SUCCESS
-                    } else {
-                        ExitCode::from(1)
-                    }
-                }
-                Err(e) => {
-                    eprintln!("msr-hil: {}", msr_shared::errors::chain_text(e.as_ref()));
-                    // The run folder could not be written (a full disk): the run failed;
-                    // anything else before the run is bad input.
-                    if e.downcast_ref::<msr_hil::bench::run::OutputFailed>()
-                        .is_some()
-                    {
-                        ExitCode::from(1)
-                    } else {
-                        ExitCode::from(2)
-                    }
-                }
-            }
-        }
-        Cmd::Report { mcap, out } => {
-            let out = out.unwrap_or_else(|| {
-                mcap.parent()
-                    .map(|p| p.to_path_buf())
-                    .unwrap_or_else(|| PathBuf::from("."))
-            });
-            match msr_hil::analysis::analyse_file(&mcap)
-                .map_err(anyhow::Error::from)
-                .and_then(|a| {
-                    msr_hil::analysis::write_outputs(&a, &out, &mut |_| {})
-                        .map_err(anyhow::Error::from)
-                }) {
-                Ok(o) if o.failed.is_empty() => {
-                    println!(
-                        "wrote {}/summary.json, report.md and figures/",
-                        out.display()
-                    );
-                    ExitCode::SUCCESS
-                }
-                Ok(o) => {
-                    for e in &o.failed {
-                        eprintln!("msr-hil report: {e}");
-                    }
-                    if o.summary_failed
-                        && let Ok(json) = o.summary.to_json_pretty()
-                    {
-                        println!("summary (summary.json could not be written):\n{json}");
-                    }
-                    ExitCode::from(1)
-                }
-                Err(e) => {
-                    eprintln!(
-                        "msr-hil report: {}",
-                        msr_shared::errors::chain_text(e.as_ref())
-                    );
-                    ExitCode::from(2)
-                }
-            }
-        }
-        Cmd::Latency(l) => {
-            let interrupt = interrupt_flag();
-            let args = msr_hil::latency::LatencyArgs {
-                scenario: l.scenario,
-                duration_s: l.duration.unwrap_or(if l.sweep { 60.0 } else { 10.0 }),
-                rate_hz: l.rate,
-                sweep: l.sweep,
-                out: l.out,
-                force: l.force,
-                pings: l.pings.max(1),
-            };
-            match msr_hil::latency::run_latency(&args, &interrupt) {
-                // The bench run went wrong (a safe stop, a child died): the figures are
-                // written, but they do not describe a whole run.
-                Ok(v) if v["failures"].as_array().is_some_and(|f| !f.is_empty()) => {
-                    ExitCode::from(1)
-                }
-                Ok(_) => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!(
-                        "msr-hil latency: {}",
-                        msr_shared::errors::chain_text(e.as_ref())
-                    );
-                    ExitCode::from(2)
-                }
-            }
-        }
+        Cmd::Fault(f) => fault(&f),
+        Cmd::Faults(c) => faults(&c),
+        Cmd::Scenarios => scenarios(),
+        Cmd::Run(r) => run_bench(r),
+        Cmd::Report { mcap, out } => report(&mcap, out),
+        Cmd::Latency(l) => latency(l),
         Cmd::PingPongPeer {
             instance,
             priority,
             cpu,
-        } => match msr_hil::latency::pingpong::run_peer(
-            &instance,
-            &msr_shared::config::RtConfig {
-                priority,
-                cpu,
-                lock_memory: true,
-                dma_latency: false,
-            },
-        ) {
-            Ok(_) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!(
-                    "msr-hil ping-pong-peer: {}",
-                    msr_shared::errors::chain_text(e.as_ref())
-                );
-                ExitCode::from(1)
-            }
-        },
+        } => ping_pong_peer(&instance, priority, cpu),
         Cmd::Tune(t) => ExitCode::from(msr_hil::tuning::main(&t)),
         Cmd::Status(s) => ExitCode::from(msr_hil::device::status_main(&s)),
         Cmd::Reset(r) => ExitCode::from(msr_hil::device::reset_main(&r)),
         Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
-        Cmd::Recover { broken, output } => {
-            match msr_hil::mcap_io::recover::recover(&broken, &output) {
-                Ok(r) => {
-                    println!("{r}");
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("msr-hil recover: {}", msr_shared::errors::chain_text(&e));
-                    ExitCode::from(2)
-                }
+        Cmd::Recover { broken, output } => recover(&broken, &output),
+    }
+}
+
+/// Started under the name `plant-daemon` or `controller` (the bench's launcher does that),
+/// msr-hil is that program, in this process of its own: its exit code.
+fn multicall() -> Option<ExitCode> {
+    let arg0 = std::env::args_os().next()?;
+    match msr_hil::bench::launch::multicall_name(&arg0) {
+        Some("plant-daemon") => {
+            msr_hil::bench::launch::set_process_name(c"plant-daemon");
+            Some(plant_daemon::cli::main_from(std::env::args_os()))
+        }
+        Some("controller") => {
+            msr_hil::bench::launch::set_process_name(c"controller");
+            Some(controller::cli::main_from(std::env::args_os()))
+        }
+        _ => None,
+    }
+}
+
+/// `msr-hil fault`: one live fault request.
+fn fault(f: &msr_hil::faults::live::FaultCli) -> ExitCode {
+    match msr_hil::faults::live::send(f) {
+        Ok(msr_hil::faults::live::Answer::Taken(line)) => {
+            println!("{line}");
+            Exit::Success.into()
+        }
+        Ok(msr_hil::faults::live::Answer::NotTaken(why)) => {
+            eprintln!("msr-hil fault: {why}");
+            Exit::Failed.into()
+        }
+        Err(e) => fail("msr-hil fault", &e, Exit::BadInput),
+    }
+}
+
+/// `msr-hil faults`: the fault campaign.
+fn faults(c: &msr_hil::faults::campaign::CampaignCli) -> ExitCode {
+    let interrupt = interrupt_flag();
+    match msr_hil::faults::campaign::run_campaign(c, &interrupt) {
+        Ok(rows) if rows.iter().all(|r| r.data_complete) => Exit::Success.into(),
+        Ok(_) => Exit::Failed.into(),
+        Err(e) => fail("msr-hil faults", &e, Exit::BadInput),
+    }
+}
+
+/// `msr-hil scenarios`: the built-in scenarios, one line each.
+fn scenarios() -> ExitCode {
+    for name in BUILTIN_SCENARIOS {
+        if let Ok(s) = msr_shared::Scenario::builtin(name) {
+            println!("{name:<16} {}", s.description);
+        }
+    }
+    Exit::Success.into()
+}
+
+/// `msr-hil run`: one bench run.
+fn run_bench(r: RunCli) -> ExitCode {
+    let interrupt = interrupt_flag();
+    let args = RunArgs {
+        scenario: r.scenario,
+        config: r.config,
+        timing_from: r.timing_from,
+        mode: r.mode,
+        duration: r.duration,
+        out: r.out,
+        force: r.force,
+        instance: r.instance,
+        no_rt: r.no_rt,
+        progress: !r.quiet,
+        live_port: r.live,
+        live_wait: r.live_wait,
+        record_windows: r.record_windows,
+        compression: r.compression,
+        ..Default::default()
+    };
+    match run(&args, &interrupt) {
+        Ok(o) => {
+            print_outcome(&o);
+            if o.failures.is_empty() {
+                Exit::Success.into()
+            } else {
+                Exit::Failed.into()
             }
+        }
+        Err(e) => {
+            eprintln!("msr-hil: {}", msr_shared::errors::chain_text(e.as_ref()));
+            // The run folder could not be written (a full disk): the run failed;
+            // anything else before the run is bad input.
+            if e.downcast_ref::<msr_hil::bench::run::OutputFailed>()
+                .is_some()
+            {
+                Exit::Failed.into()
+            } else {
+                Exit::BadInput.into()
+            }
+        }
+    }
+}
+
+/// `msr-hil report`: summary, report and figures from a run.mcap alone.
+fn report(mcap: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
+    let out = out.unwrap_or_else(|| {
+        mcap.parent()
+            .map(|p| p.to_path_buf())
+            .unwrap_or_else(|| PathBuf::from("."))
+    });
+    match msr_hil::analysis::analyse_file(mcap)
+        .map_err(anyhow::Error::from)
+        .and_then(|a| {
+            msr_hil::analysis::write_outputs(&a, &out, &mut |_| {}).map_err(anyhow::Error::from)
+        }) {
+        Ok(o) if o.failed.is_empty() => {
+            println!(
+                "wrote {}/summary.json, report.md and figures/",
+                out.display()
+            );
+            Exit::Success.into()
+        }
+        Ok(o) => {
+            for e in &o.failed {
+                eprintln!("msr-hil report: {e}");
+            }
+            if o.summary_failed
+                && let Ok(json) = o.summary.to_json_pretty()
+            {
+                println!("summary (summary.json could not be written):\n{json}");
+            }
+            Exit::Failed.into()
+        }
+        Err(e) => fail("msr-hil report", &e, Exit::BadInput),
+    }
+}
+
+/// `msr-hil latency`: the bench against cyclictest and raw IPC.
+fn latency(l: LatencyCli) -> ExitCode {
+    let interrupt = interrupt_flag();
+    let args = msr_hil::latency::LatencyArgs {
+        scenario: l.scenario,
+        duration_s: l.duration.unwrap_or(if l.sweep { 60.0 } else { 10.0 }),
+        rate_hz: l.rate,
+        sweep: l.sweep,
+        out: l.out,
+        force: l.force,
+        pings: l.pings.max(1),
+    };
+    match msr_hil::latency::run_latency(&args, &interrupt) {
+        // The bench run went wrong (a safe stop, a child died): the figures are
+        // written, but they do not describe a whole run.
+        Ok(v) if v["failures"].as_array().is_some_and(|f| !f.is_empty()) => Exit::Failed.into(),
+        Ok(_) => Exit::Success.into(),
+        Err(e) => fail("msr-hil latency", &e, Exit::BadInput),
+    }
+}
+
+/// `msr-hil ping-pong-peer`: the far end of the raw IPC measurement.
+fn ping_pong_peer(instance: &str, priority: u8, cpu: Option<usize>) -> ExitCode {
+    match msr_hil::latency::pingpong::run_peer(
+        instance,
+        &msr_shared::config::RtConfig {
+            priority,
+            cpu,
+            lock_memory: true,
+            dma_latency: false,
+        },
+    ) {
+        Ok(_) => Exit::Success.into(),
+        Err(e) => fail("msr-hil ping-pong-peer", &e, Exit::Failed),
+    }
+}
+
+/// `msr-hil recover`: rescue what a killed writer left.
+fn recover(broken: &std::path::Path, output: &std::path::Path) -> ExitCode {
+    match msr_hil::mcap_io::recover::recover(broken, output) {
+        Ok(r) => {
+            println!("{r}");
+            Exit::Success.into()
+        }
+        Err(e) => {
+            eprintln!("msr-hil recover: {}", msr_shared::errors::chain_text(&e));
+            Exit::BadInput.into()
         }
     }
 }

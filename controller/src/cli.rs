@@ -7,37 +7,125 @@ use clap::Parser;
 use msr_shared::Scenario;
 use msr_shared::instance_lock::{InstanceLock, Role};
 use msr_shared::scenario_args::{ScenarioArgs, ScenarioChoice};
+use msr_shared::wire::ControllerStatus;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-/// Exit code: the SIGINT/SIGTERM handler could not be installed.
-pub const EXIT_NO_SIGNAL_HANDLER: u8 = 5;
+/// How the controller process ends: its exit code and the line `controller --help` prints
+/// for it ([`Exit::help`]). Safe stops take their codes from [`ControllerStatus::exit_code`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exit {
+    /// The run ended (the plant's end-of-run frame, or `--duration` passed).
+    Finished,
+    /// Bad command line or configuration, or the instance in use.
+    Usage,
+    /// iceoryx2 failure.
+    Service,
+    /// The plant never sent a frame.
+    NoPlant,
+    /// The SIGINT/SIGTERM handler could not be installed.
+    NoSignalHandler,
+    /// A safe stop with this final status.
+    SafeStop(ControllerStatus),
+}
 
-const EXIT_HELP: &str = "\
-Exit codes:
-   0  the run ended (the plant sent its end-of-run frame, or --duration passed)
-   2  bad command line or configuration (the message names the field), or the instance
-      is in use (another controller, or a bench, holds its controller)
-   3  iceoryx2 failure (cannot open the bench's services)
-   4  the plant never sent a frame (start-up timeout)
-   5  the SIGINT/SIGTERM handler could not be installed (nothing was started)
-  13  safe stop: stale sensor frames (no new sequence number for safety.stale_cycles)
-  14  safe stop: a sensor reading failed its sanity check
-  15  safe stop: the computed torque was not finite
-  16  safe stop: the plant vanished
-  17  safe stop: too many deadline overruns (overrun_policy = \"safe-stop\")
-  18  safe stop: SIGINT or SIGTERM
-  19  safe stop: the amplifiers latched a fault (e.g. the plant's watchdog tripped)
-  20  safe stop: the resolvers and the LVDT disagree (controller.safety.cross_check)
-Every safe stop sends zero torque with the amplifiers disabled before exiting.";
+impl Exit {
+    /// The process exit code.
+    pub fn code(self) -> u8 {
+        match self {
+            Self::Finished => 0,
+            Self::Usage => 2,
+            Self::Service => 3,
+            Self::NoPlant => 4,
+            Self::NoSignalHandler => 5,
+            Self::SafeStop(s) => s.exit_code() as u8,
+        }
+    }
+
+    /// What the code means, for `--help`.
+    fn text(self) -> &'static str {
+        match self {
+            Self::Finished => {
+                "the run ended (the plant sent its end-of-run frame, or --duration passed)"
+            }
+            Self::Usage => {
+                "bad command line or configuration (the message names the field), or the instance\n      is in use (another controller, or a bench, holds its controller)"
+            }
+            Self::Service => "iceoryx2 failure (cannot open the bench's services)",
+            Self::NoPlant => "the plant never sent a frame (start-up timeout)",
+            Self::NoSignalHandler => {
+                "the SIGINT/SIGTERM handler could not be installed (nothing was started)"
+            }
+            Self::SafeStop(s) => match s {
+                ControllerStatus::Starting
+                | ControllerStatus::Running
+                | ControllerStatus::Finished => "",
+                ControllerStatus::StaleSensor => {
+                    "safe stop: stale sensor frames (no new sequence number for safety.stale_cycles)"
+                }
+                ControllerStatus::InvalidInput => {
+                    "safe stop: a sensor reading failed its sanity check"
+                }
+                ControllerStatus::InvalidOutput => "safe stop: the computed torque was not finite",
+                ControllerStatus::PlantGone => "safe stop: the plant vanished",
+                ControllerStatus::Overruns => {
+                    "safe stop: too many deadline overruns (overrun_policy = \"safe-stop\")"
+                }
+                ControllerStatus::Interrupted => "safe stop: SIGINT or SIGTERM",
+                ControllerStatus::AmplifierFault => {
+                    "safe stop: the amplifiers latched a fault (e.g. the plant's watchdog tripped)"
+                }
+                ControllerStatus::SensorMismatch => {
+                    "safe stop: the resolvers and the LVDT disagree (controller.safety.cross_check)"
+                }
+            },
+        }
+    }
+
+    /// Every exit, in code order.
+    pub fn all() -> impl Iterator<Item = Exit> {
+        [
+            Self::Finished,
+            Self::Usage,
+            Self::Service,
+            Self::NoPlant,
+            Self::NoSignalHandler,
+        ]
+        .into_iter()
+        .chain(
+            ControllerStatus::ALL
+                .into_iter()
+                .filter(|s| s.is_safe_stop())
+                .map(Self::SafeStop),
+        )
+    }
+
+    /// The `Exit codes:` section of `--help`.
+    pub fn help() -> String {
+        let mut h = String::from("Exit codes:\n");
+        for e in Self::all() {
+            h.push_str(&format!("  {:>2}  {}\n", e.code(), e.text()));
+        }
+        h.push_str(
+            "Every safe stop sends zero torque with the amplifiers disabled before exiting.",
+        );
+        h
+    }
+}
+
+impl From<Exit> for ExitCode {
+    fn from(e: Exit) -> Self {
+        ExitCode::from(e.code())
+    }
+}
 
 /// The MSR controller: reads the I/O board's registers from the plant daemon over
 /// iceoryx2, runs the paper's adaptive law (or the PD baseline), saturates and writes the
 /// torque command, every control period.
 #[derive(Debug, Parser)]
-#[command(name = "controller", version, about, after_help = EXIT_HELP)]
+#[command(name = "controller", version, about, after_help = Exit::help())]
 struct Cli {
     #[command(flatten)]
     scenario: ScenarioArgs,
@@ -92,7 +180,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    let cli: Cli = match msr_shared::errors::parse_args(args, 2) {
+    let cli: Cli = match msr_shared::errors::parse_args(args, Exit::Usage.code()) {
         Ok(c) => c,
         Err(code) => return code,
     };
@@ -100,7 +188,7 @@ where
         Ok(s) => s,
         Err(e) => {
             eprintln!("controller: {}", msr_shared::errors::chain_text(e.as_ref()));
-            return ExitCode::from(2);
+            return Exit::Usage.into();
         }
     };
     // The instance's controller is this process's (or its bench's, inherited) before it
@@ -109,7 +197,7 @@ where
         Ok(l) => l,
         Err(e) => {
             eprintln!("controller: {}", msr_shared::errors::chain_text(&e));
-            return ExitCode::from(2);
+            return Exit::Usage.into();
         }
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -117,7 +205,7 @@ where
         let stop = stop.clone();
         if let Err(e) = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst)) {
             eprintln!("controller: cannot install the SIGINT/SIGTERM handler: {e}");
-            return ExitCode::from(EXIT_NO_SIGNAL_HANDLER);
+            return Exit::NoSignalHandler.into();
         }
     }
     let opts = RunOptions {
@@ -165,15 +253,36 @@ where
                 o.old_window_reads,
                 o.send_errors,
             );
-            ExitCode::from(o.status.exit_code() as u8)
+            if o.status.is_safe_stop() {
+                Exit::SafeStop(o.status).into()
+            } else {
+                Exit::Finished.into()
+            }
         }
         Err(e @ RunError::PlantNeverAppeared { .. }) => {
             eprintln!("controller: {e}");
-            ExitCode::from(4)
+            Exit::NoPlant.into()
         }
         Err(e) => {
             eprintln!("controller: {e}");
-            ExitCode::from(3)
+            Exit::Service.into()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn help_lists_every_exit_code_once_in_order() {
+        let codes: Vec<u8> = Exit::all().map(Exit::code).collect();
+        assert_eq!(codes, [0, 2, 3, 4, 5, 13, 14, 15, 16, 17, 18, 19, 20]);
+        let help = Exit::help();
+        for e in Exit::all() {
+            assert!(!e.text().is_empty(), "{e:?}");
+            let line = format!("  {:>2}  {}", e.code(), e.text());
+            assert_eq!(help.matches(&line).count(), 1, "{line}");
         }
     }
 }
