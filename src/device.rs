@@ -35,6 +35,10 @@ pub struct ResetCli {
     /// The instance of a standing plant daemon (`plant-daemon --serve`).
     #[arg(long, value_name = "NAME")]
     pub instance: String,
+    /// The state to return to: `initial` (the default: the scenario's initial state) or a
+    /// state the daemon's scenario names in `[states.NAME]`.
+    #[arg(long, value_name = "STATE")]
+    pub state: Option<String>,
     /// Reset even while a controller has the amplifiers enabled (they are disabled, the
     /// controller then stops on the amplifier fault or stale frames of its own rules).
     #[arg(long)]
@@ -163,6 +167,11 @@ pub struct InstanceStatus {
     pub resets: Option<u64>,
     /// Controllers seen since start.
     pub controllers_seen: Option<u64>,
+    /// The last few events (oldest first), one line each: `source kind key=value ...`.
+    pub last_events: Option<Vec<String>>,
+    /// The recorders and viewers attached, by their iceoryx2 node names (e.g.
+    /// `msr-hil-recorder-bench1 (pid 12)`, `watch-13-bench1 (pid 13)`).
+    pub attached: Option<Vec<String>>,
     /// Why the daemon could not be asked.
     pub error: Option<String>,
 }
@@ -193,6 +202,8 @@ impl InstanceStatus {
             watchdog_trips: None,
             resets: None,
             controllers_seen: None,
+            last_events: None,
+            attached: None,
             error: None,
         };
         match answer {
@@ -211,6 +222,20 @@ impl InstanceStatus {
                 s.watchdog_trips = Some(r.watchdog_trips);
                 s.resets = Some(r.resets);
                 s.controllers_seen = Some(r.controllers_seen);
+                s.last_events = Some(
+                    r.events()
+                        .lines()
+                        .filter(|l| !l.is_empty())
+                        .map(String::from)
+                        .collect(),
+                );
+                s.attached = Some(
+                    r.attached()
+                        .split(", ")
+                        .filter(|l| !l.is_empty())
+                        .map(String::from)
+                        .collect(),
+                );
             }
             Err(e) => s.error = Some(msr_shared::errors::chain_text(e.as_ref())),
         }
@@ -267,12 +292,31 @@ impl InstanceStatus {
             self.recorders.unwrap_or(0),
             self.viewers.unwrap_or(0)
         ));
+        if let Some(a) = self.attached.as_ref().filter(|a| !a.is_empty()) {
+            t.push_str(&format!("  attached: {}\n", a.join(", ")));
+        }
         t.push_str(&format!(
             "  since start: {} controllers, {} watchdog trips, {} resets\n",
             self.controllers_seen.unwrap_or(0),
             self.watchdog_trips.unwrap_or(0),
             self.resets.unwrap_or(0)
         ));
+        match self.last_events.as_deref() {
+            Some([]) | None => t.push_str(&format!(
+                "  last events: {}\n",
+                if self.mode == Some("lockstep") {
+                    "none shown (a lockstep run has no viewers' relay)"
+                } else {
+                    "none yet"
+                }
+            )),
+            Some(ev) => {
+                t.push_str("  last events:\n");
+                for e in ev {
+                    t.push_str(&format!("    {e}\n"));
+                }
+            }
+        }
         t
     }
 }
@@ -374,11 +418,13 @@ pub fn reset_main(cli: &ResetCli) -> u8 {
         eprintln!("msr-hil reset: {e}");
         return 2;
     }
-    let req = DeviceRequest {
-        op: op::RESET,
-        force: u32::from(cli.force),
-        ..Default::default()
-    };
+    if let Some(st) = &cli.state
+        && let Err(e) = msr_shared::states::validate_name(st)
+    {
+        eprintln!("msr-hil reset: --state: {e}");
+        return 2;
+    }
+    let req = DeviceRequest::reset(cli.state.as_deref(), cli.force);
     match request(&cli.instance, req, timeout) {
         Ok(r) if r.status == status::OK => {
             println!(

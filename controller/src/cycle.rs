@@ -101,6 +101,13 @@ impl CycleEngine {
         self.end_cycle = Some(cycles);
     }
 
+    /// Numbers the commands from `seq` on (the controller sent `seq` commands of its own
+    /// before the first cycle, the `CLEAR_FAULT`s of a latched start): every command on
+    /// the wire has a number of its own.
+    pub fn number_commands_from(&mut self, seq: u64) {
+        self.commands = seq;
+    }
+
     /// The control law (for tuning and replay).
     pub fn law(&self) -> &ControlLaw {
         &self.law

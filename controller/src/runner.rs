@@ -118,8 +118,10 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
         if got {
             if mode == TimeMode::Realtime && latched(&frame) {
                 // A standing plant whose last controller died (watchdog) or faulted: clear
-                // the latches as a controller clears a real board's, then start.
-                clear_faults(&ports, &mut reader, &mut frame, limit, stop);
+                // the latches as a controller clears a real board's, then start; the
+                // cycles' commands are numbered after the clears.
+                let sent = clear_faults(&ports, &mut reader, &mut frame, limit, stop);
+                engine.number_commands_from(sent);
             }
             reader.forget_last_read();
             break;
@@ -192,17 +194,24 @@ fn latched(frame: &SensorFrame) -> bool {
 /// on a real board before it enables, until a window shows the latches clear, `limit`
 /// (CLOCK_MONOTONIC) passes or a signal comes. Publishes a `clear-fault` event. If the
 /// latches stay, the first cycles see them and the run stops with `amplifier-fault`.
+/// The commands are numbered 0, 1, ...; returns how many were sent (the number of the
+/// first cycle's command: a plant, a recording or an analysis that keys commands by
+/// number never takes a clear for the first real command).
 fn clear_faults(
     ports: &Ports,
     reader: &mut WindowReader,
     frame: &mut SensorFrame,
     limit: u64,
     stop: &AtomicBool,
-) {
+) -> u64 {
     let before = frame.amp_status;
     let mut sent = 0u64;
     while latched(frame) && monotonic_ns() < limit && !stop.load(Ordering::Relaxed) {
-        ports.send_command(&idle_command(0, frame, msr_shared::wire::cmd::CLEAR_FAULT));
+        ports.send_command(&idle_command(
+            sent,
+            frame,
+            msr_shared::wire::cmd::CLEAR_FAULT,
+        ));
         sent += 1;
         std::thread::sleep(Duration::from_millis(2));
         reader.forget_last_read();
@@ -213,6 +222,7 @@ fn clear_faults(
         json!({"amp_status_before": before, "amp_status_after": frame.amp_status,
                "commands": sent, "cleared": !latched(frame)}),
     );
+    sent
 }
 
 /// What the loop measures over the run, filled by [`cycle`] (preallocated histograms:

@@ -363,6 +363,19 @@ pub fn run_with_hook<H: RegisterHook>(
     set_log_level_from_env_or(LogLevel::Error);
     let names = ServiceNames::new(&opts.instance)?;
     let plant = Plant::with_hook(&opts.scenario, hook)?;
+    // A standing device has no bench beside it: it runs the viewers' relay itself (before
+    // its own services exist, see crate::relay), so `msr-hil watch`, `live` and `fault`
+    // read it as they read a realtime bench run.
+    let _relay = if opts.serve {
+        Some(
+            crate::relay::Relay::start(&names).map_err(|e| ServiceError::Service {
+                service: names.view_events(),
+                reason: format!("{e:#}"),
+            })?,
+        )
+    } else {
+        None
+    };
     let node = create_node(SOURCE)?;
     let ports = Ports::open(&node, &names, opts.scenario.mode)?;
     // Status and reset: a thread of its own, started before the RT settings so that it
@@ -374,6 +387,7 @@ pub fn run_with_hook<H: RegisterHook>(
             mode: opts.scenario.mode,
             serving: opts.serve,
             scenario: opts.scenario.name.clone(),
+            states: opts.scenario.states.keys().cloned().collect(),
             started_ns: monotonic_ns(),
         },
         device.clone(),

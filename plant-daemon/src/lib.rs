@@ -10,6 +10,8 @@
 //!   [`lockstep`] and the iceoryx2 ports in [`ports`].
 //! * [`device`]: the status and reset service (`msr-hil status`, `msr-hil reset`).
 //! * [`sd_notify`]: the readiness notification to systemd (`Type=notify`).
+//! * [`relay`]: the viewers' relay (view services for `watch`, `live`, `fault`), run by a
+//!   realtime bench and by a standing daemon.
 //! * [`cli`]: the command line.
 
 // One unsafe block only: the register window's copy into its loaned sample
@@ -26,4 +28,5 @@ pub mod model;
 pub mod plant;
 pub mod ports;
 pub mod realtime;
+pub mod relay;
 pub mod sd_notify;

@@ -31,6 +31,9 @@ pub enum ModelError {
         /// Link 2 length, m.
         l2: f64,
     },
+    /// A named state of the scenario is invalid.
+    #[error(transparent)]
+    State(#[from] msr_shared::config::ConfigError),
 }
 
 /// The contact between the robot tip and the mass at one state.

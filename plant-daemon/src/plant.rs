@@ -184,6 +184,9 @@ pub struct Plant<H: RegisterHook = NoFaults> {
     last_regs: SensorRegisters,
     /// The initial state and board, for [`Plant::reset`].
     initial: (State, IoBoard),
+    /// The scenario's named states (`[states.NAME]`), in name order, for
+    /// [`Plant::reset_to`].
+    named: Vec<State>,
 }
 
 impl Plant<NoFaults> {
@@ -200,8 +203,14 @@ impl<H: RegisterHook> Plant<H> {
         let x = model.initial_state()?;
         let h_ns = secs_to_ns(scenario.timing.substep_s).max(1);
         let board = IoBoard::new(&scenario.devices, scenario.timing.substep_s);
+        let named = scenario
+            .states
+            .iter()
+            .map(|(name, st)| st.resolve(name, &scenario.plant))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
             initial: (x, board.clone()),
+            named,
             model,
             st: Steps {
                 h_ns,
@@ -331,7 +340,16 @@ impl<H: RegisterHook> Plant<H> {
     /// the LVDT noise generator at its seed), no command in flight or in force. Plant
     /// time and the counters go on. Allocation-free (plain copies).
     pub fn reset(&mut self) {
-        self.sim.x = self.initial.0;
+        self.reset_to(None);
+    }
+
+    /// [`Plant::reset`] to named state `state` (its index in the scenario's
+    /// `[states.NAME]`, in name order; `None` or an index past them: the initial state)
+    /// instead of the initial state: the robot and mass exactly at its q, q̇, xm, ẋm.
+    pub fn reset_to(&mut self, state: Option<usize>) {
+        self.sim.x = state
+            .and_then(|i| self.named.get(i).copied())
+            .unwrap_or(self.initial.0);
         self.sim.board = self.initial.1.clone();
         self.sim.n_pending = 0;
         self.sim.tau_applied = [0.0; 2];

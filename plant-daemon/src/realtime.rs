@@ -358,8 +358,8 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
         }
         let mut took = take_commands(s, &mut rt);
         // `msr-hil reset` (the device thread's request: one atomic load when none).
-        if let Some(force) = s.device.take_reset() {
-            took |= reset(s, force);
+        if let Some((force, state)) = s.device.take_reset() {
+            took |= reset(s, force, state);
         }
         let now_plant = rt.plant_ns(monotonic_ns());
         // No command for a while: commit up to the grid instant COMMIT_LAG ago.
@@ -392,17 +392,24 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
 }
 
 /// A reset request: refused while an amplifier is enabled unless `force`; else the plant
-/// returns to its initial state (see [`crate::plant::Plant::reset`]) and a `reset` event
-/// is published. True if it was reset (a new window is then due). Allocation-free.
-fn reset<H: RegisterHook>(s: &mut Session<'_, H>, force: bool) -> bool {
+/// returns to its initial state, or to named state `state` (its index in the scenario's
+/// `[states]`; see [`crate::plant::Plant::reset_to`]) and a `reset` event is published.
+/// True if it was reset (a new window is then due). Allocation-free.
+fn reset<H: RegisterHook>(s: &mut Session<'_, H>, force: bool, state: Option<usize>) -> bool {
     let enabled = s.plant.amplifier_enabled();
     if enabled && !force {
         s.device.answer_reset(false);
         return false;
     }
-    s.plant.reset();
+    s.plant.reset_to(state);
     let mut w = msr_shared::events::EventWriter::new(crate::daemon::SOURCE, "reset");
     w.f64("plant_time_s", s.plant.time_s())
+        .str(
+            "state",
+            state
+                .and_then(|i| s.opts.scenario.states.keys().nth(i))
+                .map_or(msr_shared::states::INITIAL, String::as_str),
+        )
         .bool("forced", force)
         .bool("amplifiers_were_enabled", enabled);
     let e = w.finish();

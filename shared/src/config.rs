@@ -975,6 +975,10 @@ pub struct Scenario {
     pub controller: ControllerConfig,
     /// Real-time settings.
     pub rt: RtSettings,
+    /// Named plant states a standing daemon can be reset to (`[states.NAME]`, see
+    /// [`crate::states`]).
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub states: std::collections::BTreeMap<String, crate::states::NamedState>,
     /// Scripted faults (see the bench's fault-injection docs); kept as raw TOML here and
     /// validated by the fault layer.
     pub faults: Vec<toml::Table>,
@@ -992,6 +996,7 @@ impl Default for Scenario {
             devices: DeviceConfig::default(),
             controller: ControllerConfig::default(),
             rt: RtSettings::default(),
+            states: std::collections::BTreeMap::new(),
             faults: Vec::new(),
         }
     }
@@ -1101,6 +1106,7 @@ impl Scenario {
         self.controller.validate()?;
         self.rt.plant.validate("rt.plant")?;
         self.rt.controller.validate("rt.controller")?;
+        crate::states::validate_states(&self.states, &self.plant)?;
         crate::faults::parse_faults(&self.faults)?;
         Ok(())
     }

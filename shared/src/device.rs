@@ -18,6 +18,12 @@ pub const RESET_TIMEOUT: core::time::Duration = core::time::Duration::from_secs(
 pub const ANSWER_SLACK: core::time::Duration = core::time::Duration::from_secs(3);
 /// Clients the device service admits at once.
 pub const MAX_DEVICE_CLIENTS: usize = 4;
+/// Bytes of the last events in a [`DeviceResponse`] (one line each, newest last).
+pub const DEVICE_EVENTS_LEN: usize = 1024;
+/// Bytes of the list of attached recorders and viewers in a [`DeviceResponse`].
+pub const DEVICE_ATTACHED_LEN: usize = 256;
+/// Events a [`DeviceResponse`] carries at most.
+pub const DEVICE_EVENTS: usize = 5;
 
 /// Request operations ([`DeviceRequest::op`]).
 pub mod op {
@@ -49,6 +55,39 @@ pub struct DeviceRequest {
     pub op: u32,
     /// Reset even while an amplifier is enabled (1) or not (0).
     pub force: u32,
+    /// The state a reset returns to: a name of the scenario's `[states.NAME]`, zero-padded
+    /// (empty, or `initial`: the initial state).
+    pub state: [u8; crate::states::MAX_STATE_NAME],
+}
+
+impl DeviceRequest {
+    /// A reset to `state` (`None`: the initial state), forced or not. A name longer than
+    /// [`crate::states::MAX_STATE_NAME`] is refused by [`crate::states::validate_name`]
+    /// before it gets here; it is cut to fit.
+    pub fn reset(state: Option<&str>, force: bool) -> Self {
+        let mut r = Self {
+            op: op::RESET,
+            force: u32::from(force),
+            ..Default::default()
+        };
+        if let Some(name) = state {
+            put(&mut r.state, name);
+        }
+        r
+    }
+
+    /// The state a reset asks for (`None`: the initial state).
+    pub fn state_name(&self) -> Option<&str> {
+        let n = self
+            .state
+            .iter()
+            .position(|&c| c == 0)
+            .unwrap_or(self.state.len());
+        match get(&self.state, n) {
+            "" | crate::states::INITIAL => None,
+            s => Some(s),
+        }
+    }
 }
 
 /// The daemon's answer: its status after the request.
@@ -96,6 +135,15 @@ pub struct DeviceResponse {
     pub reserved: u32,
     /// UTF-8 message (why a request was refused, or what was done).
     pub message: [u8; DEVICE_MESSAGE_LEN],
+    /// Bytes of `events` in use.
+    pub events_len: u32,
+    /// Bytes of `attached` in use.
+    pub attached_len: u32,
+    /// The last few events the daemon's viewers got ([`DEVICE_EVENTS`] at most), one
+    /// line each (`plant time / source kind / a few fields`), oldest first.
+    pub events: [u8; DEVICE_EVENTS_LEN],
+    /// The recorders and viewers attached, by their iceoryx2 node names, comma-separated.
+    pub attached: [u8; DEVICE_ATTACHED_LEN],
 }
 
 impl Default for DeviceResponse {
@@ -121,6 +169,10 @@ impl Default for DeviceResponse {
             len: 0,
             reserved: 0,
             message: [0; DEVICE_MESSAGE_LEN],
+            events_len: 0,
+            attached_len: 0,
+            events: [0; DEVICE_EVENTS_LEN],
+            attached: [0; DEVICE_ATTACHED_LEN],
         }
     }
 }
@@ -149,6 +201,26 @@ impl DeviceResponse {
     /// The message.
     pub fn message(&self) -> &str {
         get(&self.message, self.len as usize)
+    }
+
+    /// Sets the last events (one line each), truncated to fit.
+    pub fn set_events(&mut self, text: &str) {
+        self.events_len = put(&mut self.events, text) as u32;
+    }
+
+    /// The last events, one per line.
+    pub fn events(&self) -> &str {
+        get(&self.events, self.events_len as usize)
+    }
+
+    /// Sets the attached recorders and viewers, truncated to fit.
+    pub fn set_attached(&mut self, text: &str) {
+        self.attached_len = put(&mut self.attached, text) as u32;
+    }
+
+    /// The attached recorders and viewers, comma-separated.
+    pub fn attached(&self) -> &str {
+        get(&self.attached, self.attached_len as usize)
     }
 
     /// Sets the scenario name, truncated to fit.
@@ -211,5 +283,15 @@ mod tests {
         r.set_message(&long);
         assert_eq!(r.message().len(), DEVICE_MESSAGE_LEN);
         assert!(r.message().chars().all(|c| c == 'é'));
+        let q = DeviceRequest::reset(Some("contact"), true);
+        assert_eq!(
+            (q.op, q.force, q.state_name()),
+            (op::RESET, 1, Some("contact"))
+        );
+        assert_eq!(
+            DeviceRequest::reset(Some("initial"), false).state_name(),
+            None
+        );
+        assert_eq!(DeviceRequest::reset(None, false).state_name(), None);
     }
 }

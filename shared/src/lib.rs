@@ -18,6 +18,7 @@ pub mod kinematics;
 pub mod rng;
 pub mod rt;
 pub mod services;
+pub mod states;
 pub mod temp_dir;
 pub mod tuning;
 pub mod wake;
