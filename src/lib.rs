@@ -10,6 +10,7 @@ pub mod latency;
 pub mod live;
 pub mod mcap_io;
 pub mod recorder;
+pub mod recording_gate;
 pub mod replay;
 pub mod resim;
 pub mod run_data;

@@ -176,6 +176,18 @@ struct RunCli {
     /// the recorder's CPU is the run's wall time].
     #[arg(long, value_enum)]
     compression: Option<msr_hil::mcap_io::Compression>,
+    /// Record a run against the standing plant daemon of instance NAME (`plant-daemon
+    /// --serve --instance NAME`) instead of starting processes: from the controller's
+    /// command that enables the amplifiers to its stop, with its scenario. The controller
+    /// is started by hand, or by --controller. Not with --scenario, --config, --mode,
+    /// --duration, --timing-from, --instance or --record-windows.
+    #[arg(long, value_name = "NAME")]
+    attach: Option<String>,
+    /// With --attach: a shell command that starts the controller (run with `sh -c`, its
+    /// output in the run folder's controller.log; Ctrl-C sends it SIGTERM), e.g.
+    /// "controller --instance bench1 --duration 5".
+    #[arg(long, value_name = "CMD", requires = "attach")]
+    controller: Option<String>,
 }
 
 /// A flag set by Ctrl-C / SIGTERM.
@@ -271,6 +283,8 @@ fn main() -> ExitCode {
                 live_wait: r.live_wait,
                 record_windows: r.record_windows,
                 compression: r.compression,
+                attach: r.attach,
+                controller_cmd: r.controller,
                 ..Default::default()
             };
             match run(&args, &interrupt) {

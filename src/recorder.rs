@@ -131,6 +131,10 @@ pub struct RecorderOptions {
     /// written, in the same order, whose [`Analysis`] [`RecorderHandle::stop_receiving`]
     /// returns (the tests compare it with [`crate::analysis::analyse_file`] of the file).
     pub analyse: bool,
+    /// An attached recording (`msr-hil run --attach`): record only one controller's run
+    /// of a standing plant daemon whose watchdog trips after this many seconds (see
+    /// [`crate::recording_gate`]); `None`: everything from the start.
+    pub attach_watchdog_s: Option<f64>,
 }
 
 impl Default for RecorderOptions {
@@ -142,6 +146,7 @@ impl Default for RecorderOptions {
             lockstep_hold_bytes: LOCKSTEP_HOLD_BYTES,
             expected_messages: 0,
             analyse: true,
+            attach_watchdog_s: None,
         }
     }
 }
@@ -172,6 +177,9 @@ pub struct LiveStats {
     /// Writing the file failed (the recorder keeps draining and analysing, but stops
     /// writing); [`RecorderHandle::write_error`] says why.
     pub write_failed: bool,
+    /// An attached recording: where its gate is ([`crate::recording_gate::Phase::Off`]
+    /// otherwise).
+    pub attach: crate::recording_gate::Phase,
 }
 
 /// What the recorder counted over the run.
@@ -234,6 +242,10 @@ struct Shared {
     /// Thread ids of the writer and the analysis thread (0 until they start), so the
     /// receiving thread can raise their priority when they fall behind in lockstep.
     worker_tids: [AtomicI32; 2],
+    /// The attached recording's gate phase ([`crate::recording_gate::Phase::code`]).
+    attach: AtomicU32,
+    /// The bench ends the attached run: why (0 none; see [`RecorderHandle::end_attached`]).
+    attach_end: AtomicU32,
 }
 
 impl Shared {
@@ -252,6 +264,7 @@ impl Shared {
             status: status(&self.status),
             safe_stop: status(&self.safe_stop),
             write_failed: self.write_failed.load(Relaxed),
+            attach: crate::recording_gate::Phase::from_code(self.attach.load(Relaxed)),
         }
     }
 
@@ -291,6 +304,20 @@ impl Recorder {
         run: BTreeMap<String, String>,
         compression: Option<Compression>,
     ) -> Result<RecorderHandle, RecorderError> {
+        Self::start_gated(names, mode, path, scenario, run, compression, None)
+    }
+
+    /// [`Recorder::start`]; with `attach_watchdog_s`, an attached recording (see
+    /// [`RecorderOptions::attach_watchdog_s`]).
+    pub fn start_gated(
+        names: &ServiceNames,
+        mode: TimeMode,
+        path: &Path,
+        scenario: &Scenario,
+        run: BTreeMap<String, String>,
+        compression: Option<Compression>,
+        attach_watchdog_s: Option<f64>,
+    ) -> Result<RecorderHandle, RecorderError> {
         let mut metadata = MetadataMap::new();
         let (name, entries) = scenario_metadata(scenario);
         metadata.insert(name, entries);
@@ -298,6 +325,7 @@ impl Recorder {
         let mut options = RecorderOptions {
             // One message per topic per control cycle, k = 0..=N, and a little slack.
             expected_messages: usize::try_from(scenario.cycles()).unwrap_or(0) + 16,
+            attach_watchdog_s,
             ..RecorderOptions::default()
         };
         options.writer.compression = compression.unwrap_or(Compression::for_mode(mode));
@@ -453,6 +481,15 @@ impl RecorderHandle {
             .lock()
             .map(|e| e.clone())
             .unwrap_or_else(|e| e.into_inner().clone())
+    }
+
+    /// Ends an attached run (`msr-hil run --attach`): the controller's process is gone
+    /// (`gone`) or the user pressed Ctrl-C. The gate passes its last messages and closes
+    /// ([`LiveStats::attach`]).
+    pub fn end_attached(&self, gone: bool) {
+        self.shared
+            .attach_end
+            .store(if gone { 1 } else { 2 }, Relaxed);
     }
 
     /// Queues a bench event (a JSON object) for the events topic, stamped now.
@@ -862,6 +899,8 @@ struct Loop {
     tallies: [Tally; TOPIC_COUNT],
     receive_errors: u64,
     max_batch: usize,
+    /// An attached recording's gate (see [`crate::recording_gate`]).
+    gate: Option<crate::recording_gate::Gate>,
 }
 
 impl Loop {
@@ -872,7 +911,7 @@ impl Loop {
         sub: &Subscriber<Ipc, T, ()>,
         slot: usize,
         seq: impl Fn(&T) -> u64,
-        mut each: impl FnMut(&mut Self, &T),
+        mut each: impl FnMut(&mut Self, u128, &T),
     ) -> usize
     where
         T: core::fmt::Debug + ZeroCopySend,
@@ -889,20 +928,79 @@ impl Loop {
             };
             n += 1;
             let msg = sample.payload();
-            let gap = self.tallies[slot].note(sample.header().publisher_id().value(), seq(msg));
-            if gap > 0 {
-                self.shared.gaps.fetch_add(gap, Relaxed);
+            let publisher = sample.header().publisher_id().value();
+            if self.gate.is_none() {
+                self.count(slot, publisher, seq(msg));
             }
-            each(self, msg);
-        }
-        if n > 0 {
-            self.shared.messages.fetch_add(n as u64, Relaxed);
+            each(self, publisher, msg);
         }
         n
     }
 
-    /// Takes the waiting samples of a numeric topic into the store.
-    fn drain<T>(&mut self, sub: &Subscriber<Ipc, T, ()>, on_sample: impl Fn(&Shared, &T)) -> usize
+    /// Counts one message of topic `slot` that is recorded, and its sequence gap.
+    #[inline]
+    fn count(&mut self, slot: usize, publisher: u128, seq: u64) {
+        let gap = self.tallies[slot].note(publisher, seq);
+        if gap > 0 {
+            self.shared.gaps.fetch_add(gap, Relaxed);
+        }
+        self.shared.messages.fetch_add(1, Relaxed);
+    }
+
+    /// An attached recording: offers a message to the gate, and records what it passes.
+    fn offer(&mut self, m: crate::recording_gate::Owned) {
+        use crate::recording_gate::Owned;
+        let Some(mut gate) = self.gate.take() else {
+            return;
+        };
+        gate.offer(m, &mut |m| match m {
+            Owned::Sensor(p, x) => self.record_numeric(p, &x, |_, _| {}),
+            Owned::Command(p, x) => self.record_numeric(p, &x, |_, _| {}),
+            Owned::Controller(p, x) => self.record_numeric(p, &x, |s, t| {
+                s.cycles.fetch_add(1, Relaxed);
+                s.on_controller(t);
+            }),
+            Owned::Plant(p, x) => self.record_numeric(p, &x, Shared::on_plant),
+            Owned::Event {
+                publisher,
+                log_time,
+                seq,
+                text,
+                bench,
+            } => {
+                if bench {
+                    self.tallies[TOPIC_COUNT - 1].messages += 1;
+                    self.shared.messages.fetch_add(1, Relaxed);
+                } else {
+                    self.count(TOPIC_COUNT - 1, publisher, u64::from(seq));
+                }
+                self.event(log_time, seq, text);
+            }
+        });
+        self.shared.attach.store(gate.phase().code(), Relaxed);
+        self.gate = Some(gate);
+    }
+
+    /// Records a numeric message the gate passed.
+    fn record_numeric<T: RecordedMessage + Captured>(
+        &mut self,
+        publisher: u128,
+        msg: &T,
+        on_sample: impl Fn(&Shared, &T),
+    ) {
+        self.count(T::SLOT, publisher, msg.header().seq);
+        on_sample(&self.shared, msg);
+        self.store.run.push(msg);
+    }
+
+    /// Takes the waiting samples of a numeric topic into the store (through the gate of
+    /// an attached recording: `own` makes the gate's copy).
+    fn drain<T>(
+        &mut self,
+        sub: &Subscriber<Ipc, T, ()>,
+        on_sample: impl Fn(&Shared, &T),
+        own: impl Fn(u128, T) -> crate::recording_gate::Owned,
+    ) -> usize
     where
         T: RecordedMessage + Captured + core::fmt::Debug + ZeroCopySend,
     {
@@ -910,7 +1008,11 @@ impl Loop {
             sub,
             T::SLOT,
             |m| m.header().seq,
-            |lp, msg| {
+            |lp, publisher, msg| {
+                if lp.gate.is_some() {
+                    lp.offer(own(publisher, *msg));
+                    return;
+                }
                 on_sample(&lp.shared, msg);
                 lp.store.run.push(msg);
             },
@@ -927,11 +1029,21 @@ impl Loop {
             sub,
             TOPIC_COUNT - 1,
             |e| e.header.seq,
-            |lp, e| {
+            |lp, publisher, e| {
                 let log_time = match e.header.stamp_ns {
                     0 => event_time(&serde_json::from_str(e.text()).unwrap_or_default()),
                     t => t,
                 };
+                if lp.gate.is_some() {
+                    lp.offer(crate::recording_gate::Owned::Event {
+                        publisher,
+                        log_time,
+                        seq: e.header.seq as u32,
+                        text: e.text().to_string(),
+                        bench: false,
+                    });
+                    return;
+                }
                 lp.event(log_time, e.header.seq as u32, e.text().to_string());
             },
         )
@@ -1037,27 +1149,57 @@ fn record(
         tallies: Default::default(),
         receive_errors: 0,
         max_batch: setup.options.batch.max(1),
+        gate: setup
+            .options
+            .attach_watchdog_s
+            .map(crate::recording_gate::Gate::new),
     };
+    if let Some(g) = &lp.gate {
+        shared.attach.store(g.phase().code(), Relaxed);
+    }
     let mut bench_seq: u32 = 0;
     loop {
         let stopping = shared.stop.load(std::sync::atomic::Ordering::Acquire);
         let mut n = 0;
-        n += lp.drain(&sensor, |_, _| {});
-        n += lp.drain(&command, |_, _| {});
-        n += lp.drain(&controller, |s, t: &ControllerTelemetry| {
-            s.cycles.fetch_add(1, Relaxed);
-            s.on_controller(t);
-        });
-        n += lp.drain(&plant, Shared::on_plant);
+        use crate::recording_gate::Owned;
+        n += lp.drain(&sensor, |_, _| {}, Owned::Sensor);
+        n += lp.drain(&command, |_, _| {}, Owned::Command);
+        n += lp.drain(
+            &controller,
+            |s, t: &ControllerTelemetry| {
+                s.cycles.fetch_add(1, Relaxed);
+                s.on_controller(t);
+            },
+            Owned::Controller,
+        );
+        n += lp.drain(&plant, Shared::on_plant, Owned::Plant);
         n += lp.drain_events(&events);
         while let Ok(ev) = bench_events.try_recv() {
             let text = ev.to_string();
             let seq = bench_seq;
             bench_seq = bench_seq.wrapping_add(1);
+            n += 1;
+            if lp.gate.is_some() {
+                lp.offer(Owned::Event {
+                    publisher: 0,
+                    log_time: event_time(&ev),
+                    seq,
+                    text,
+                    bench: true,
+                });
+                continue;
+            }
             lp.tallies[TOPIC_COUNT - 1].messages += 1;
             lp.shared.messages.fetch_add(1, Relaxed);
             lp.event(event_time(&ev), seq, text);
-            n += 1;
+        }
+        if let Some(g) = &mut lp.gate {
+            match shared.attach_end.swap(0, Relaxed) {
+                1 => g.end("the controller's process is gone"),
+                2 => g.end("interrupted"),
+                _ => {}
+            }
+            shared.attach.store(g.phase().code(), Relaxed);
         }
         // Realtime: hand on every pass. Lockstep: only past the hold limit (the rest
         // goes at the end).

@@ -166,6 +166,25 @@ where
             return ExitCode::from(EXIT_CONFIG);
         }
     };
+    // A standing device says what it serves, for `msr-hil run --attach` (its runs are
+    // recorded with this scenario); removed at a clean exit, replaced by the next daemon.
+    let scenario_file = if opts.serve {
+        msr_shared::instance_lock::scenario_file(&opts.instance)
+            .ok()
+            .filter(|p| match std::fs::write(p, opts.scenario.to_toml()) {
+                Ok(()) => true,
+                Err(e) => {
+                    eprintln!(
+                        "plant-daemon: warning: cannot write {} ({e}): msr-hil run --attach \
+                         will not find the scenario",
+                        p.display()
+                    );
+                    false
+                }
+            })
+    } else {
+        None
+    };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
@@ -180,7 +199,11 @@ where
             return ExitCode::from(e.exit_code());
         }
     };
-    match daemon::run_with_hook(&opts, &stop, hook) {
+    let ran = daemon::run_with_hook(&opts, &stop, hook);
+    if let Some(p) = scenario_file {
+        let _ = std::fs::remove_file(p);
+    }
+    match ran {
         Ok(summary) => {
             println!("plant-daemon: {}", summary.line());
             ExitCode::from(EXIT_OK)

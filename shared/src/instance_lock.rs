@@ -196,6 +196,13 @@ pub fn locks_dir() -> Result<PathBuf, LockError> {
     Ok(dir)
 }
 
+/// `<locks dir>/NAME.scenario.toml`: the resolved scenario a standing plant daemon
+/// (`plant-daemon --serve`) of instance NAME serves, written by it at start (after it took
+/// the plant role) for `msr-hil run --attach`, which records its runs with it.
+pub fn scenario_file(instance: &str) -> Result<PathBuf, LockError> {
+    Ok(locks_dir()?.join(format!("{instance}.scenario.toml")))
+}
+
 /// A role of an instance that a running process holds, as the lock folder records it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct HeldRole {

@@ -1,5 +1,6 @@
 //! The bench command: launching, supervising and stopping the processes.
 
+pub mod attach;
 pub mod launch;
 pub mod phases;
 pub mod progress;

@@ -69,6 +69,11 @@ pub struct RunArgs {
     pub record_windows: bool,
     /// Chunk compression of run.mcap (`None`: zstd in realtime, none in lockstep).
     pub compression: Option<crate::mcap_io::Compression>,
+    /// Record a run against the standing plant daemon of this instance (`--attach`,
+    /// see [`crate::bench::attach`]) instead of starting processes of its own.
+    pub attach: Option<String>,
+    /// With [`Self::attach`]: a shell command that starts the controller (`--controller`).
+    pub controller_cmd: Option<String>,
 }
 
 /// Default of `--live-wait`: seconds a run with `--live` waits for a Foxglove client to
@@ -246,6 +251,14 @@ pub fn out_folder(
 /// The file in the run folder with the wall-clock phases of the run.
 pub const TIMINGS_FILE: &str = "timings.json";
 
+/// Writes the run's resolved scenario into `out_dir/scenario.toml`; its path.
+pub(crate) fn write_scenario(out_dir: &Path, sc: &Scenario) -> anyhow::Result<PathBuf> {
+    let path = out_dir.join("scenario.toml");
+    std::fs::write(&path, sc.to_toml())
+        .map_err(|e| OutputFailed(format!("cannot write {}: {e}", path.display())))?;
+    Ok(path)
+}
+
 fn default_instance() -> String {
     let ns = msr_shared::clock::monotonic_ns();
     format!("run{}-{}", std::process::id(), ns % 1_000_000_000)
@@ -253,11 +266,14 @@ fn default_instance() -> String {
 
 /// Runs the bench. `interrupt` is set by the Ctrl-C handler.
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
-    let mut phases = Phases::new();
+    let phases = Phases::new();
     if let Some(w) = args.live_wait
         && !(w.is_finite() && w >= 0.0)
     {
         bail!("invalid value for `--live-wait`: {w}; allowed: a number of seconds >= 0");
+    }
+    if args.attach.is_some() {
+        return crate::bench::attach::run(args, phases, interrupt);
     }
     let sc = resolve_scenario(args)?;
     let instance = args.instance.clone().unwrap_or_else(default_instance);
@@ -275,102 +291,17 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         args.config.as_deref(),
         args.force,
     )?;
-    let scenario_path = out_dir.join("scenario.toml");
-    std::fs::write(&scenario_path, sc.to_toml())
-        .map_err(|e| OutputFailed(format!("cannot write {}: {e}", scenario_path.display())))?;
-
-    let mut meta = BTreeMap::new();
-    meta.insert("instance".to_string(), instance.clone());
-    meta.insert("mode".to_string(), sc.mode.name().to_string());
-    meta.insert("scenario".to_string(), sc.name.clone());
-    meta.insert("started_utc".to_string(), now_stamp());
-    let compression = args
-        .compression
-        .unwrap_or(crate::mcap_io::Compression::for_mode(sc.mode));
-    meta.insert("compression".to_string(), compression.name().to_string());
-    let mcap_path = out_dir.join("run.mcap");
-    phases.mark("setup");
-    // Realtime: the viewers' relay first, so that its view services exist before the
-    // bench's services do (how a viewer knows to read them, see crate::live::relay).
-    let relay = if sc.mode == TimeMode::Realtime {
-        Some(crate::live::relay::Relay::start(&names)?)
-    } else {
-        None
-    };
-    let recorder = Recorder::start(&names, sc.mode, &mcap_path, &sc, meta, Some(compression))
-        .map_err(|e| match e {
-            crate::recorder::RecorderError::File(f) => OutputFailed(format!(
-                "cannot start the recorder on {}: {f}",
-                mcap_path.display()
-            ))
-            .into(),
-            e => anyhow::Error::new(e).context(format!(
-                "cannot start the recorder on {}",
-                mcap_path.display()
-            )),
-        })?;
-    recorder.log_event(
-        json!({"source": "bench", "kind": "start", "scenario": sc.name, "mode": sc.mode.name(),
-        "duration_s": sc.duration_s, "instance": instance, "out": out_dir.display().to_string()}),
-    );
-
-    // The window log, too, subscribes before the children start.
-    let window_log = if args.record_windows {
-        if sc.mode != TimeMode::Realtime {
-            bail!(
-                "--record-windows records the realtime plant's register windows; a lockstep run has none (its frames are all in run.mcap)"
-            );
-        }
-        Some(crate::window_log::WindowLog::start(
-            &names,
-            &out_dir.join(crate::window_log::FILE),
-        )?)
-    } else {
-        None
-    };
-    phases.mark("recorder start");
-    let mut failures = Vec::new();
-    // The live stream subscribes like the recorder, before the children start.
-    let live = match args.live_port {
-        Some(port) => {
-            let l = crate::live::foxglove::LiveServer::spawn(&instance, port)?;
-            recorder
-                .log_event(json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}));
-            let wait = args.live_wait.unwrap_or(LIVE_WAIT_S);
-            if wait > 0.0 {
-                println!(
-                    "live: Foxglove WebSocket on ws://{}; waiting up to {} s for a client to \
-                     subscribe before the run starts (--live-wait 0 starts at once; Ctrl-C \
-                     cancels)",
-                    l.addr,
-                    msr_shared::clock::secs_text(wait)
-                );
-                let t = Instant::now();
-                if l.wait_for_subscriber(Duration::from_secs_f64(wait), interrupt) {
-                    println!(
-                        "live: a client subscribed after {:.1} s; starting the run",
-                        t.elapsed().as_secs_f64()
-                    );
-                } else if interrupt.load(Ordering::Relaxed) {
-                    failures.push(
-                        "interrupted by Ctrl-C while waiting for a live client; the run did \
-                         not start"
-                            .to_string(),
-                    );
-                } else {
-                    println!(
-                        "live: no client subscribed within {} s; starting the run without one \
-                         (it streams to whoever joins)",
-                        msr_shared::clock::secs_text(wait)
-                    );
-                }
-            } else {
-                println!("live: Foxglove WebSocket on ws://{}", l.addr);
-            }
-            Some(l)
-        }
-        None => None,
-    };
+    let scenario_path = write_scenario(&out_dir, &sc)?;
+    let mut rec = Recording::start(
+        &sc,
+        &names,
+        &instance,
+        out_dir.clone(),
+        args,
+        phases,
+        interrupt,
+        Attached::No,
+    )?;
     let mut common = vec![
         "--scenario".to_string(),
         scenario_path.display().to_string(),
@@ -386,9 +317,10 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     cargs.extend(args.controller_args.iter().cloned());
     let bench_faults = crate::faults::bench_specs(&sc, &args.faults)?;
 
-    if live.is_some() {
-        phases.mark("live client wait");
-    }
+    let mut failures = std::mem::take(&mut rec.failures);
+    let mut phases = std::mem::take(&mut rec.phases);
+    let recorder = &rec.recorder;
+    let mcap_path = rec.mcap_path.clone();
     let mut children: Vec<ChildProc> = Vec::new();
     if failures.is_empty() {
         match ChildProc::spawn_program(
@@ -431,7 +363,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             &sc,
             &mcap_path,
             &mut children,
-            &recorder,
+            recorder,
             Supervision {
                 interrupt,
                 progress: args.progress,
@@ -448,147 +380,331 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         }
     }
     phases.mark(crate::bench::phases::LOOP_PHASE);
-    if let Some(w) = window_log {
-        match w.stop() {
-            Ok(st) => println!(
-                "windows: {} register windows in {} ({} missing: the log did not keep up)",
-                st.windows,
-                out_dir.join(crate::window_log::FILE).display(),
-                st.gaps
-            ),
-            Err(e) => failures.push(format!("the window log failed: {e:#}")),
+    rec.failures = failures;
+    rec.phases = phases;
+    rec.finish(rt_expected(&sc, args.no_rt))
+}
+
+/// Whether a recording is of a run of its own (`msr-hil run`) or attached to a standing
+/// plant daemon (`msr-hil run --attach`, see [`crate::bench::attach`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Attached {
+    /// A run of its own: everything from the start is recorded.
+    No,
+    /// Attached: one controller's run is recorded (see [`crate::recording_gate`]).
+    Yes,
+}
+
+/// What records a run, normal or attached: the recorder and, around it, the window log,
+/// the live server and (realtime, not attached: the daemon has its own) the viewers'
+/// relay. [`Recording::finish`] ends them and writes the run's files from the analysis.
+pub(crate) struct Recording {
+    /// The run folder.
+    pub out_dir: PathBuf,
+    /// Its run.mcap.
+    pub mcap_path: PathBuf,
+    /// The recorder.
+    pub recorder: crate::recorder::RecorderHandle,
+    window_log: Option<crate::window_log::WindowLog>,
+    live: Option<crate::live::foxglove::LiveServer>,
+    relay: Option<crate::live::relay::Relay>,
+    /// Where the wall time went.
+    pub phases: Phases,
+    /// What went wrong so far.
+    pub failures: Vec<String>,
+}
+
+impl Recording {
+    /// Starts recording instance `names` into `out_dir/run.mcap` (the scenario already
+    /// written there): relay, recorder, window log and live server, in that order.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn start(
+        sc: &Scenario,
+        names: &ServiceNames,
+        instance: &str,
+        out_dir: PathBuf,
+        args: &RunArgs,
+        mut phases: Phases,
+        interrupt: &AtomicBool,
+        attached: Attached,
+    ) -> anyhow::Result<Self> {
+        let mut meta = BTreeMap::new();
+        meta.insert("instance".to_string(), instance.to_string());
+        if attached == Attached::Yes {
+            meta.insert("attached".to_string(), "true".to_string());
         }
-    }
-    if let Some(l) = live {
-        match l.stop() {
-            Ok(st) => println!("live: stopped; {}", st.text()),
-            Err(e) => failures.push(format!(
-                "the live server failed: {}",
-                msr_shared::errors::chain_text(e.as_ref())
-            )),
-        }
-    }
-    if let Some(r) = relay
-        && let Err(e) = r.stop()
-    {
-        failures.push(format!(
-            "the viewers' relay failed: {}",
-            msr_shared::errors::chain_text(e.as_ref())
-        ));
-    }
-    let (finishing, analysis) = recorder
-        .stop_receiving()
-        .context("the recorder failed to finalise run.mcap")?;
-    phases.mark("recorder drain");
-    // The recorder analysed what it wrote as it came: the summary and figures are written
-    // from that while its writer thread finishes run.mcap; then the finished file's
-    // statistics must count the same messages per topic (a cheap read of its summary
-    // section).
-    let analysis = analysis.context("the recorder kept no analysis of the run")?;
-    let loop_s = analysis.loop_wall_s();
-    let mut summary_unsaved = false;
-    let summary = match analysis::write_outputs(&analysis, &out_dir, &mut |name| phases.mark(name))
-    {
-        Ok(o) => {
-            summary_unsaved = o.summary_failed;
-            failures.extend(o.failed.iter().map(|e| e.to_string()));
-            Some(o.summary)
-        }
-        Err(e) => {
-            failures.push(format!("cannot compute the summary: {e}"));
+        meta.insert("mode".to_string(), sc.mode.name().to_string());
+        meta.insert("scenario".to_string(), sc.name.clone());
+        meta.insert("started_utc".to_string(), now_stamp());
+        let compression = args
+            .compression
+            .unwrap_or(crate::mcap_io::Compression::for_mode(sc.mode));
+        meta.insert("compression".to_string(), compression.name().to_string());
+        let mcap_path = out_dir.join("run.mcap");
+        phases.mark("setup");
+        // Realtime: the viewers' relay first, so that its view services exist before the
+        // bench's services do (how a viewer knows to read them, see crate::live::relay).
+        let relay = if sc.mode == TimeMode::Realtime && attached == Attached::No {
+            Some(crate::live::relay::Relay::start(names)?)
+        } else {
             None
-        }
-    };
-    let counted = finishing.counted().clone();
-    let stats = match finishing.finish() {
-        Ok(stats) => {
-            phases.mark("file finish");
-            let expected = analysis
-                .topics()
-                .iter()
-                .map(|(&t, s)| (t, s.messages))
-                .collect();
-            verify_counts(&mcap_path, &expected)
-                .with_context(|| format!("cannot check {}", mcap_path.display()))?;
-            phases.mark("check file");
-            stats
-        }
-        Err(e) => {
-            phases.mark("file finish");
-            // Said during the run if a write failed then; a lockstep run writes at its
-            // end, so this may be the first word of it.
-            if !failures.iter().any(|f| f.starts_with(RECORDING_FAILED)) {
-                let cause = match &e {
-                    crate::recorder::RecorderError::File(f) => f.to_string(),
-                    e => e.to_string(),
-                };
-                // First: the files that could not be written after it are its consequence.
-                failures.insert(0, write_failure_message(&cause, &mcap_path, false));
-            }
-            if summary.is_some() {
-                failures.push(if summary_unsaved {
-                    "the summary of every message the recorder received (more than run.mcap \
-                     holds) could not be saved either: it is printed above"
-                        .to_string()
-                } else {
-                    "summary.json, report.md and figures/ cover every message the recorder \
-                     received, more than run.mcap holds"
-                        .to_string()
-                });
-            }
-            counted
-        }
-    };
-    if stats.dropped() > 0 {
-        failures.push(format!(
-            "the recorder counted {} missing messages (sequence gaps)",
-            stats.dropped()
-        ));
-    }
-    if let Some(s) = &summary
-        && let Some(reason) = &s.safe_stop
-    {
-        let msg = format!("the controller made a safe stop: {reason}");
-        if !failures.contains(&msg) {
-            failures.push(msg);
-        }
-    }
-    let timings = phases
-        .timings(
-            summary.as_ref().map_or(0.0, |s| s.duration_s),
-            [
-                stats.cpu.as_secs_f64(),
-                stats.write_cpu.as_secs_f64(),
-                stats.analysis_cpu.as_secs_f64(),
-            ],
+        };
+        let watchdog = (attached == Attached::Yes).then_some(sc.devices.watchdog_timeout_s);
+        let recorder = Recorder::start_gated(
+            names,
+            sc.mode,
+            &mcap_path,
+            sc,
+            meta,
+            Some(compression),
+            watchdog,
         )
-        .with_loop(loop_s);
-    let timings_path = out_dir.join(TIMINGS_FILE);
-    let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
-    if let Err(e) = std::fs::write(&timings_path, text) {
-        let _ = std::fs::remove_file(&timings_path);
-        failures.push(format!("cannot write {}: {e}", timings_path.display()));
+        .map_err(|e| match e {
+            crate::recorder::RecorderError::File(f) => OutputFailed(format!(
+                "cannot start the recorder on {}: {f}",
+                mcap_path.display()
+            ))
+            .into(),
+            e => anyhow::Error::new(e).context(format!(
+                "cannot start the recorder on {}",
+                mcap_path.display()
+            )),
+        })?;
+        recorder.log_event(
+            json!({"source": "bench", "kind": "start", "scenario": sc.name, "mode": sc.mode.name(),
+        "duration_s": sc.duration_s, "instance": instance, "attached": attached == Attached::Yes,
+        "out": out_dir.display().to_string()}),
+        );
+
+        // The window log, too, subscribes before the children start.
+        let window_log = if args.record_windows {
+            if sc.mode != TimeMode::Realtime {
+                bail!(
+                    "--record-windows records the realtime plant's register windows; a lockstep run has none (its frames are all in run.mcap)"
+                );
+            }
+            Some(crate::window_log::WindowLog::start(
+                names,
+                &out_dir.join(crate::window_log::FILE),
+            )?)
+        } else {
+            None
+        };
+        phases.mark("recorder start");
+        let mut failures = Vec::new();
+        // The live stream subscribes like the recorder, before the children start.
+        let live = match args.live_port {
+            Some(port) => {
+                let l = crate::live::foxglove::LiveServer::spawn(instance, port)?;
+                recorder.log_event(
+                    json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}),
+                );
+                let wait = args.live_wait.unwrap_or(LIVE_WAIT_S);
+                if wait > 0.0 {
+                    println!(
+                        "live: Foxglove WebSocket on ws://{}; waiting up to {} s for a client to \
+                     subscribe before the run starts (--live-wait 0 starts at once; Ctrl-C \
+                     cancels)",
+                        l.addr,
+                        msr_shared::clock::secs_text(wait)
+                    );
+                    let t = Instant::now();
+                    if l.wait_for_subscriber(Duration::from_secs_f64(wait), interrupt) {
+                        println!(
+                            "live: a client subscribed after {:.1} s; starting the run",
+                            t.elapsed().as_secs_f64()
+                        );
+                    } else if interrupt.load(Ordering::Relaxed) {
+                        failures.push(
+                            "interrupted by Ctrl-C while waiting for a live client; the run did \
+                         not start"
+                                .to_string(),
+                        );
+                    } else {
+                        println!(
+                            "live: no client subscribed within {} s; starting the run without one \
+                         (it streams to whoever joins)",
+                            msr_shared::clock::secs_text(wait)
+                        );
+                    }
+                } else {
+                    println!("live: Foxglove WebSocket on ws://{}", l.addr);
+                }
+                Some(l)
+            }
+            None => None,
+        };
+        if live.is_some() {
+            phases.mark("live client wait");
+        }
+        Ok(Self {
+            out_dir,
+            mcap_path,
+            recorder,
+            window_log,
+            live,
+            relay,
+            phases,
+            failures,
+        })
     }
-    let warnings = if rt_expected(&sc, args.no_rt) {
-        // The first RT report of each child, as the start events that carried them.
-        let reports: Vec<serde_json::Value> = analysis
-            .events
-            .rt_reports
-            .iter()
-            .map(|(source, rt)| json!({"source": source, "kind": "start", "rt": rt}))
-            .collect();
-        rt_warnings(&reports)
-    } else {
-        Vec::new()
-    };
-    Ok(RunOutcome {
-        out_dir,
-        summary,
-        summary_unsaved,
-        failures,
-        warnings,
-        timings,
-    })
+
+    /// Ends the recording (window log, live server, relay, recorder), writes the summary,
+    /// report, figures and timings from its analysis and checks run.mcap against it.
+    /// `rt_expected`: warn of children without SCHED_FIFO or locked memory.
+    pub(crate) fn finish(self, rt_expected: bool) -> anyhow::Result<RunOutcome> {
+        let Recording {
+            out_dir,
+            mcap_path,
+            recorder,
+            window_log,
+            live,
+            relay,
+            mut phases,
+            mut failures,
+        } = self;
+        if let Some(w) = window_log {
+            match w.stop() {
+                Ok(st) => println!(
+                    "windows: {} register windows in {} ({} missing: the log did not keep up)",
+                    st.windows,
+                    out_dir.join(crate::window_log::FILE).display(),
+                    st.gaps
+                ),
+                Err(e) => failures.push(format!("the window log failed: {e:#}")),
+            }
+        }
+        if let Some(l) = live {
+            match l.stop() {
+                Ok(st) => println!("live: stopped; {}", st.text()),
+                Err(e) => failures.push(format!(
+                    "the live server failed: {}",
+                    msr_shared::errors::chain_text(e.as_ref())
+                )),
+            }
+        }
+        if let Some(r) = relay
+            && let Err(e) = r.stop()
+        {
+            failures.push(format!(
+                "the viewers' relay failed: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            ));
+        }
+        let (finishing, analysis) = recorder
+            .stop_receiving()
+            .context("the recorder failed to finalise run.mcap")?;
+        phases.mark("recorder drain");
+        // The recorder analysed what it wrote as it came: the summary and figures are written
+        // from that while its writer thread finishes run.mcap; then the finished file's
+        // statistics must count the same messages per topic (a cheap read of its summary
+        // section).
+        let analysis = analysis.context("the recorder kept no analysis of the run")?;
+        let loop_s = analysis.loop_wall_s();
+        let mut summary_unsaved = false;
+        let summary =
+            match analysis::write_outputs(&analysis, &out_dir, &mut |name| phases.mark(name)) {
+                Ok(o) => {
+                    summary_unsaved = o.summary_failed;
+                    failures.extend(o.failed.iter().map(|e| e.to_string()));
+                    Some(o.summary)
+                }
+                Err(e) => {
+                    failures.push(format!("cannot compute the summary: {e}"));
+                    None
+                }
+            };
+        let counted = finishing.counted().clone();
+        let stats = match finishing.finish() {
+            Ok(stats) => {
+                phases.mark("file finish");
+                let expected = analysis
+                    .topics()
+                    .iter()
+                    .map(|(&t, s)| (t, s.messages))
+                    .collect();
+                verify_counts(&mcap_path, &expected)
+                    .with_context(|| format!("cannot check {}", mcap_path.display()))?;
+                phases.mark("check file");
+                stats
+            }
+            Err(e) => {
+                phases.mark("file finish");
+                // Said during the run if a write failed then; a lockstep run writes at its
+                // end, so this may be the first word of it.
+                if !failures.iter().any(|f| f.starts_with(RECORDING_FAILED)) {
+                    let cause = match &e {
+                        crate::recorder::RecorderError::File(f) => f.to_string(),
+                        e => e.to_string(),
+                    };
+                    // First: the files that could not be written after it are its consequence.
+                    failures.insert(0, write_failure_message(&cause, &mcap_path, false));
+                }
+                if summary.is_some() {
+                    failures.push(if summary_unsaved {
+                        "the summary of every message the recorder received (more than run.mcap \
+                     holds) could not be saved either: it is printed above"
+                            .to_string()
+                    } else {
+                        "summary.json, report.md and figures/ cover every message the recorder \
+                     received, more than run.mcap holds"
+                            .to_string()
+                    });
+                }
+                counted
+            }
+        };
+        if stats.dropped() > 0 {
+            failures.push(format!(
+                "the recorder counted {} missing messages (sequence gaps)",
+                stats.dropped()
+            ));
+        }
+        if let Some(s) = &summary
+            && let Some(reason) = &s.safe_stop
+        {
+            let msg = format!("the controller made a safe stop: {reason}");
+            if !failures.contains(&msg) {
+                failures.push(msg);
+            }
+        }
+        let timings = phases
+            .timings(
+                summary.as_ref().map_or(0.0, |s| s.duration_s),
+                [
+                    stats.cpu.as_secs_f64(),
+                    stats.write_cpu.as_secs_f64(),
+                    stats.analysis_cpu.as_secs_f64(),
+                ],
+            )
+            .with_loop(loop_s);
+        let timings_path = out_dir.join(TIMINGS_FILE);
+        let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
+        if let Err(e) = std::fs::write(&timings_path, text) {
+            let _ = std::fs::remove_file(&timings_path);
+            failures.push(format!("cannot write {}: {e}", timings_path.display()));
+        }
+        let warnings = if rt_expected {
+            // The first RT report of each child, as the start events that carried them.
+            let reports: Vec<serde_json::Value> = analysis
+                .events
+                .rt_reports
+                .iter()
+                .map(|(source, rt)| json!({"source": source, "kind": "start", "rt": rt}))
+                .collect();
+            rt_warnings(&reports)
+        } else {
+            Vec::new()
+        };
+        Ok(RunOutcome {
+            out_dir,
+            summary,
+            summary_unsaved,
+            failures,
+            warnings,
+            timings,
+        })
+    }
 }
 
 /// Whether the children were asked for the real-time settings: realtime without
