@@ -149,20 +149,10 @@ impl Watch {
     }
 }
 
-/// What these tests check is the daemon's life, not control quality: the PD baseline
-/// (the adaptive law can go unstable through the 0.2-0.5 s stalls this loaded box gives
-/// a controller without RT settings), a 1 s watchdog and 1 s of stale frames allowed, and
-/// joint friction, so that an arm left coasting by a controller settles instead of
-/// striking the mass for ever. Returns the overrides file.
+/// The PD baseline (the adaptive law can go unstable through the stalls of this loaded
+/// box) with [`common::lenient_config`]. Returns the overrides file.
 fn lenient(dir: &std::path::Path) -> String {
-    let p = dir.join("lenient.toml");
-    std::fs::write(
-        &p,
-        "[plant]\njoint_friction = [2.0, 2.0]\n[devices]\nwatchdog_timeout_s = 1.0\n\
-         [controller.safety]\nstale_cycles = 2000\n",
-    )
-    .unwrap();
-    p.display().to_string()
+    common::lenient_config(dir, "")
 }
 
 const SCENARIO: &str = "pd-baseline";

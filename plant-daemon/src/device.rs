@@ -329,7 +329,15 @@ fn serve(info: &DeviceInfo, shared: &DeviceShared, done: &AtomicBool) -> Result<
     let mut seq = 0u64;
     let mut controllers_seen = 0u64;
     let mut connected = false;
+    let mut cleaned = Instant::now();
     while !done.load(Ordering::Relaxed) {
+        // A controller killed with SIGKILL leaves its publisher in the command service's
+        // records until someone removes its dead node: this thread does, twice a second,
+        // so that status sees it gone (and the next controller as a new one).
+        if cleaned.elapsed() > Duration::from_millis(500) {
+            cleaned = Instant::now();
+            let _ = node.try_cleanup_dead_nodes();
+        }
         let publishers = services.command.dynamic_config().number_of_publishers() as u32;
         if publishers > 0 && !connected {
             controllers_seen += 1;

@@ -412,6 +412,14 @@ fn reset<H: RegisterHook>(s: &mut Session<'_, H>, force: bool, state: Option<usi
         )
         .bool("forced", force)
         .bool("amplifiers_were_enabled", enabled);
+    // The state it was set to, exactly (the plant moves on from it at once).
+    let x = *s.plant.state();
+    w.f64("q1", x[0])
+        .f64("q2", x[1])
+        .f64("dq1", x[2])
+        .f64("dq2", x[3])
+        .f64("xm", x[4])
+        .f64("dxm", x[5]);
     let e = w.finish();
     if !s.ports.publish_event(e) {
         s.summary.send_errors += 1;

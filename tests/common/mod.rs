@@ -289,3 +289,28 @@ pub fn text(o: &Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     )
 }
+
+/// Overrides for the tests of a standing daemon (`plant-daemon --serve`), written to
+/// `dir/lenient.toml` (its path returned): what they check is the daemon's life, not control
+/// quality: a 1 s watchdog and 1 s of stale frames allowed (this loaded box stalls a
+/// controller without RT settings for 0.2-0.5 s), and joint friction, so that an arm left
+/// coasting by a controller settles instead of striking the mass for ever. `extra` is
+/// appended (e.g. `[states.NAME]` tables).
+pub fn lenient_config(dir: &Path, extra: &str) -> String {
+    let p = dir.join("lenient.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "[plant]\njoint_friction = [2.0, 2.0]\n[devices]\nwatchdog_timeout_s = 1.0\n\
+             [controller.safety]\nstale_cycles = 2000\n{extra}"
+        ),
+    )
+    .unwrap();
+    p.display().to_string()
+}
+
+/// Sends `sig` to `pid` (a process the test started and has not reaped).
+pub fn signal(pid: u32, sig: i32) {
+    // SAFETY: kill(2) on a pid the test started.
+    unsafe { libc::kill(pid as i32, sig) };
+}

@@ -1,0 +1,435 @@
+//! Recordings attached to a standing plant daemon (`msr-hil run --attach`) and resets to
+//! named states: real processes over real iceoryx2.
+//!
+//! One daemon serves three controller lifetimes in a row, each recorded by its own
+//! `msr-hil run --attach`: one ends normally (`--duration`), one is SIGKILLed, one makes a
+//! safe stop on a fault injected with `msr-hil fault`. Each recording must be complete:
+//! the files, no message missing, the run from the enabling command on, and the ending
+//! each lifetime had.
+
+mod common;
+
+use common::{lenient_config, signal, text};
+use msr_shared::Scenario;
+use msr_shared::wire::amp;
+use std::path::Path;
+use std::process::Output;
+use std::time::Duration;
+
+const SCENARIO: &str = "pd-baseline";
+
+/// A named state at rest away from the mass (an equilibrium: the plant stays there
+/// exactly), and one in contact at the set point (it moves off at once, unforced).
+const STATES: &str = "[states.apart]\ndescription = \"tip back, mass at rest\"\n\
+                      xr = [0.05, 0.45]\nxm = 0.202\n\
+                      [states.contact]\ndescription = \"in contact at the set point\"\n\
+                      xr = [0.23215, 0.370]\nxm = 0.232\n";
+
+fn msr_hil(args: &[&str]) -> Output {
+    common::run("msr-hil", args)
+}
+
+fn status(inst: &str) -> serde_json::Value {
+    let o = msr_hil(&["status", "--instance", inst, "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    v[0].clone()
+}
+
+fn controller_cmd(inst: &str, cfg: &str, extra: &str) -> String {
+    format!(
+        "exec {} --no-rt --mode realtime --instance {inst} --scenario {SCENARIO} --config {cfg} {extra}",
+        common::bin("controller").display()
+    )
+}
+
+fn attach(inst: &str, out: &Path, controller: Option<&str>) -> std::process::Child {
+    let mut args = vec![
+        "run",
+        "--quiet",
+        "--attach",
+        inst,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    if let Some(c) = controller {
+        args.extend(["--controller", c]);
+    }
+    common::spawn("msr-hil", &args)
+}
+
+/// The files of a complete recording, and what they hold: the run from its enabling
+/// command (numbered `first_seq`) on, every command after it numbered in turn, no message
+/// missing, the summary recomputed from the file alike.
+fn check_complete(
+    dir: &Path,
+    first_seq: Option<u64>,
+) -> (serde_json::Value, msr_hil::run_data::RunData) {
+    for f in [
+        "run.mcap",
+        "summary.json",
+        "report.md",
+        "scenario.toml",
+        "timings.json",
+    ] {
+        assert!(dir.join(f).is_file(), "{f} missing in {}", dir.display());
+    }
+    assert!(
+        std::fs::read_dir(dir.join("figures")).unwrap().count() >= 5,
+        "figures"
+    );
+    let s = common::summary(dir);
+    assert_eq!(s["dropped_messages"], 0, "{s}");
+    assert!(s["cycles"].as_u64() > Some(100), "{s}");
+    let run = common::recording(dir);
+    let c0 = run.command.first().expect("commands");
+    assert_ne!(c0.enable, 0, "the recording starts at the enabling command");
+    if let Some(n) = first_seq {
+        assert_eq!(
+            c0.header.seq, n,
+            "the first cycle's command follows the clears"
+        );
+    }
+    for w in run.command.windows(2) {
+        assert_eq!(
+            w[1].header.seq,
+            w[0].header.seq + 1,
+            "every command has a number of its own, in turn"
+        );
+    }
+    let t0 = run.plant.first().expect("truth");
+    assert_eq!(
+        t0.header.seq, c0.sensor_seq,
+        "truth from the window the run read"
+    );
+    assert!(
+        run.plant
+            .windows(2)
+            .all(|w| w[1].header.seq == w[0].header.seq + 1)
+    );
+    assert!(
+        run.controller
+            .iter()
+            .all(|t| t.command_sent_ns >= c0.header.stamp_ns)
+    );
+    assert_eq!(
+        run.events
+            .iter()
+            .filter(|e| e["source"] == "controller" && e["kind"] == "start")
+            .count(),
+        1,
+        "one controller's start event"
+    );
+    // The file alone gives the same summary.
+    let again = msr_hil::analysis::analyse_file(&dir.join("run.mcap")).unwrap();
+    let s2 = msr_hil::analysis::summary::Summary::from_analysis(&again).unwrap();
+    assert_eq!(s2.cycles, s["cycles"].as_u64().unwrap());
+    (s, run)
+}
+
+#[test]
+fn three_attached_recordings_of_one_standing_daemon() {
+    let inst = common::instance("attach3");
+    let dir = common::temp_dir("attach3");
+    let cfg = lenient_config(&dir, STATES);
+    let daemon = common::spawn(
+        "plant-daemon",
+        &[
+            "--serve",
+            "--no-rt",
+            "--instance",
+            &inst,
+            "--scenario",
+            SCENARIO,
+            "--config",
+            &cfg,
+        ],
+    );
+    let _reap = common::Reap(vec![daemon.id() as i32]);
+    assert!(
+        common::poll(Duration::from_secs(20), Duration::from_millis(200), || {
+            let o = msr_hil(&["status", "--instance", &inst, "--json", "--timeout", "0.5"]);
+            o.status.success().then_some(())
+        })
+        .is_some(),
+        "the daemon never answered"
+    );
+    let st = status(&inst);
+    assert_eq!(st["controller_connected"], false, "{st}");
+
+    // 1. Ends normally: a controller of 1 s started by the bench.
+    let out1 = dir.join("run1");
+    let o = common::wait_timeout(
+        attach(
+            &inst,
+            &out1,
+            Some(&controller_cmd(&inst, &cfg, "--duration 1")),
+        ),
+        Duration::from_secs(60),
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let (s, run) = check_complete(&out1, Some(0));
+    assert_eq!(s["final_status"], "finished", "{s}");
+    assert!(s["safe_stop"].is_null(), "{s}");
+    assert!(
+        (2000..=2001).contains(&s["cycles"].as_u64().unwrap()),
+        "--duration 1 at 2 kHz, and its stop cycle: {s}"
+    );
+    assert!(run.command.last().unwrap().flags & msr_shared::wire::cmd::FINAL != 0);
+
+    // 2. SIGKILLed: a controller started by hand; the recording ends when it is gone and
+    // the watchdog has disabled the amplifiers.
+    let out2 = dir.join("run2");
+    let rec = attach(&inst, &out2, None);
+    std::thread::sleep(Duration::from_millis(500));
+    let mut c = common::spawn(
+        "controller",
+        &[
+            "--no-rt",
+            "--mode",
+            "realtime",
+            "--instance",
+            &inst,
+            "--scenario",
+            SCENARIO,
+            "--config",
+            &cfg,
+        ],
+    );
+    assert!(
+        common::poll(Duration::from_secs(20), Duration::from_millis(100), || {
+            let s = status(&inst);
+            (s["controller_connected"] == true
+                && s["amplifiers"] == serde_json::json!(["enabled", "enabled"]))
+            .then_some(())
+        })
+        .is_some(),
+        "controller 2 never drove"
+    );
+    let connected = status(&inst);
+    assert!(
+        connected["controller"]
+            .as_str()
+            .unwrap_or("")
+            .contains("controller (pid"),
+        "{connected}"
+    );
+    assert!(
+        connected["attached"].as_array().is_some_and(|a| a
+            .iter()
+            .any(|n| n.as_str().unwrap_or("").contains("recorder"))),
+        "the attached recorder is listed: {connected}"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    c.kill().unwrap();
+    let _ = c.wait();
+    let o = common::wait_timeout(rec, Duration::from_secs(30));
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", text(&o));
+    let (s, run) = check_complete(&out2, Some(0));
+    assert!(s["final_status"] != "finished", "{s}");
+    let last = run.plant.last().unwrap();
+    for a in last.amp_status {
+        assert_eq!(
+            a & (amp::ENABLED | amp::FAULT | amp::WATCHDOG),
+            amp::FAULT | amp::WATCHDOG,
+            "the recording ends with the watchdog's latch: {a:#x}"
+        );
+    }
+    let gone = status(&inst);
+    assert_eq!(gone["controller_connected"], false, "{gone}");
+    assert!(gone["controller"].is_null(), "{gone}");
+
+    // 3. Safe stop on an injected fault: the next controller clears the latches first
+    // (its CLEAR_FAULT commands numbered 0.., its first cycle's after them).
+    let out3 = dir.join("run3");
+    let rec = attach(&inst, &out3, Some(&controller_cmd(&inst, &cfg, "")));
+    assert!(
+        common::poll(Duration::from_secs(20), Duration::from_millis(100), || {
+            (status(&inst)["amplifiers"] == serde_json::json!(["enabled", "enabled"])).then_some(())
+        })
+        .is_some(),
+        "controller 3 never drove"
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let f = msr_hil(&["fault", "--instance", &inst, "lvdt-open"]);
+    assert_eq!(
+        f.status.code(),
+        Some(0),
+        "the fault is taken and answered: {}",
+        text(&f)
+    );
+    let o = common::wait_timeout(rec, Duration::from_secs(30));
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "a safe stop is a failed run: {}",
+        text(&o)
+    );
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("safe stop"),
+        "{}",
+        text(&o)
+    );
+    let cleared: Vec<_> = common::recording(&out3)
+        .events
+        .into_iter()
+        .filter(|e| e["source"] == "controller" && e["kind"] == "clear-fault")
+        .collect();
+    assert_eq!(cleared.len(), 1, "{cleared:?}");
+    assert_eq!(cleared[0]["cleared"], true);
+    let n = cleared[0]["commands"].as_u64().unwrap();
+    assert!(n >= 1);
+    let (s, run) = check_complete(&out3, Some(n));
+    assert!(!s["safe_stop"].is_null(), "{s}");
+    // The fault acted at the plant time its answer names; a recording that ran past it
+    // holds its event (the controller may have stopped on its own rules first, on the plant
+    // the killed one left: then the fault came after its run).
+    let answer = String::from_utf8_lossy(&f.stdout).to_string();
+    let at: f64 = answer
+        .rsplit_once("plant time ")
+        .and_then(|(_, t)| t.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("plant time in {answer:?}"));
+    if run.plant.last().unwrap().time_s > at {
+        assert!(
+            run.events
+                .iter()
+                .any(|e| e["source"] == "plant-daemon" && e["kind"] == "fault"),
+            "the injected fault is in the recording"
+        );
+    }
+    // The daemon served through all three.
+    let st = status(&inst);
+    assert_eq!(st["controllers_seen"], 3, "{st}");
+    signal(daemon.id(), libc::SIGTERM);
+    let out = common::wait_timeout(daemon, Duration::from_secs(10));
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+}
+
+#[test]
+fn reset_sets_the_initial_or_a_named_state_exactly() {
+    let inst = common::instance("states");
+    let dir = common::temp_dir("states");
+    let cfg = lenient_config(&dir, STATES);
+    let daemon = common::spawn(
+        "plant-daemon",
+        &[
+            "--serve",
+            "--no-rt",
+            "--instance",
+            &inst,
+            "--scenario",
+            SCENARIO,
+            "--config",
+            &cfg,
+        ],
+    );
+    let _reap = common::Reap(vec![daemon.id() as i32]);
+    let mut sc = Scenario::resolve(SCENARIO).unwrap();
+    sc = sc
+        .with_overrides(&std::fs::read_to_string(&cfg).unwrap(), "cfg")
+        .unwrap();
+    // The daemon's events, read directly: each reset event carries the state it set.
+    let names = msr_shared::services::ServiceNames::new(&inst).unwrap();
+    let node = msr_shared::services::create_node(&format!("test-{inst}")).unwrap();
+    let services = msr_shared::services::BenchServices::open(
+        &node,
+        &names,
+        msr_shared::config::TimeMode::Realtime,
+    )
+    .unwrap();
+    let events = msr_shared::services::subscriber(&services.events, 256, "events").unwrap();
+    assert!(
+        common::poll(Duration::from_secs(20), Duration::from_millis(200), || {
+            msr_hil(&["status", "--instance", &inst, "--timeout", "0.5"])
+                .status
+                .success()
+                .then_some(())
+        })
+        .is_some()
+    );
+    for (state, expected) in [
+        (
+            "apart",
+            sc.states["apart"].resolve("apart", &sc.plant).unwrap(),
+        ),
+        (
+            "contact",
+            sc.states["contact"].resolve("contact", &sc.plant).unwrap(),
+        ),
+        ("initial", {
+            let m = plant_daemon::model::PlantModel::from_config(&sc.plant);
+            m.initial_state().unwrap()
+        }),
+    ] {
+        let o = msr_hil(&["reset", "--instance", &inst, "--state", state]);
+        assert_eq!(o.status.code(), Some(0), "{state}: {}", text(&o));
+        let ev = common::poll(Duration::from_secs(10), Duration::from_millis(20), || {
+            while let Ok(Some(e)) = events.receive() {
+                let text = e.payload().text().to_string();
+                let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+                if v["source"] == "plant-daemon" && v["kind"] == "reset" && v["state"] == state {
+                    return Some(text);
+                }
+            }
+            None
+        })
+        .unwrap_or_else(|| panic!("no reset event for {state}"));
+        // Read with Rust's exact parser (serde_json's default float parsing may be off by
+        // an ulp): the event's numbers are the shortest text that reads back exactly.
+        let field = |k: &str| -> f64 {
+            let at = ev
+                .find(&format!("\"{k}\":"))
+                .unwrap_or_else(|| panic!("{k} in {ev}"))
+                + k.len()
+                + 3;
+            let end = ev[at..].find([',', '}']).unwrap() + at;
+            ev[at..end].parse().unwrap()
+        };
+        let got = [
+            field("q1"),
+            field("q2"),
+            field("dq1"),
+            field("dq2"),
+            field("xm"),
+            field("dxm"),
+        ];
+        assert_eq!(
+            got, expected,
+            "{state}: the state set, field by field ({ev})"
+        );
+    }
+    // Unknown states and bad names: clear errors.
+    let o = msr_hil(&["reset", "--instance", &inst, "--state", "nope"]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("its states: initial, apart, contact"),
+        "{}",
+        text(&o)
+    );
+    let o = msr_hil(&["reset", "--instance", &inst, "--state", "a b"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    signal(daemon.id(), libc::SIGTERM);
+    let _ = common::wait_timeout(daemon, Duration::from_secs(10));
+}
+
+#[test]
+fn attach_refuses_what_it_cannot_do() {
+    let inst = common::instance("attach-none");
+    let o = msr_hil(&["run", "--attach", &inst, "--quiet"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("no plant daemon answers"),
+        "{}",
+        text(&o)
+    );
+    let o = msr_hil(&["run", "--attach", &inst, "--duration", "3"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--duration"),
+        "{}",
+        text(&o)
+    );
+    let o = msr_hil(&["run", "--controller", "true"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+}
