@@ -553,7 +553,7 @@ fn a_dashboard_reads_the_bench_when_no_relay_publishes_on_the_views() {
         String::from_utf8_lossy(&bench.stderr)
     );
     let w = wait_timeout(watch, Duration::from_secs(20));
-    let (wout, werr) = text(&w);
+    let (wout, werr) = streams(&w);
     assert!(w.status.success(), "{wout}\n{werr}");
     assert!(wout.contains("watch: the run has ended"), "{wout}");
     check_watch_lines(&wout);

@@ -957,6 +957,10 @@ pub struct Scenario {
     pub controller: ControllerConfig,
     /// Real-time settings.
     pub rt: RtSettings,
+    /// Named plant states a standing daemon can be reset to (`[states.NAME]`, see
+    /// [`crate::states`]).
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub states: std::collections::BTreeMap<String, crate::states::NamedState>,
     /// Scripted faults (`[[faults]]` tables, see `crate::faults`), parsed and validated
     /// at load; written back as tables.
     #[serde(with = "crate::faults::table::serde_faults")]
@@ -975,6 +979,7 @@ impl Default for Scenario {
             devices: DeviceConfig::default(),
             controller: ControllerConfig::default(),
             rt: RtSettings::default(),
+            states: std::collections::BTreeMap::new(),
             faults: Vec::new(),
         }
     }
@@ -1084,6 +1089,7 @@ impl Scenario {
         self.controller.validate()?;
         self.rt.plant.validate("rt.plant")?;
         self.rt.controller.validate("rt.controller")?;
+        crate::states::validate_states(&self.states, &self.plant)?;
         // The faults were validated as they were parsed (see `faults::parse_faults`).
         Ok(())
     }

@@ -20,6 +20,7 @@ pub mod rng;
 pub mod rt;
 pub mod scenario_args;
 pub mod services;
+pub mod states;
 pub mod temp_dir;
 pub mod tuning;
 pub mod wake;
