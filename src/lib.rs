@@ -4,6 +4,8 @@
 
 pub mod analysis;
 pub mod bench;
+#[cfg(feature = "remote")]
+pub mod bridge;
 pub mod device;
 pub mod faults;
 pub mod latency;

@@ -77,6 +77,11 @@ enum Cmd {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Carry one bench instance's loop over Zenoh: the plant side (beside plant-daemon and
+    /// the recorder; `run --remote-controller` starts it) or the controller side (beside
+    /// the controller, whose instance services it creates).
+    #[cfg(feature = "remote")]
+    Bridge(msr_hil::bridge::BridgeCli),
     /// Measure the bench's latencies side by side with cyclictest and a raw iceoryx2
     /// ping-pong; writes latency.json and latency.png.
     Latency(LatencyCli),
@@ -122,6 +127,19 @@ struct LatencyCli {
     /// Round trips of the raw ping-pong.
     #[arg(long, default_value_t = msr_hil::latency::PINGS)]
     pings: u64,
+    /// Measure the networked loop: the controller behind this Zenoh endpoint
+    /// (tcp/HOST:PORT, where `msr-hil bridge --side controller --listen` runs beside it),
+    /// and a raw Zenoh ping-pong with that bridge over the same link.
+    #[arg(long, value_name = "ENDPOINT")]
+    remote_controller: Option<String>,
+    /// With --remote-controller: the link name, the --link of the controller-side bridge.
+    #[arg(
+        long,
+        value_name = "NAME",
+        default_value = "bench",
+        requires = "remote_controller"
+    )]
+    remote_link: String,
 }
 
 #[derive(Debug, clap::Args)]
@@ -176,6 +194,37 @@ struct RunCli {
     /// the recorder's CPU is the run's wall time].
     #[arg(long, value_enum)]
     compression: Option<msr_hil::mcap_io::Compression>,
+    /// Run no controller here: the plant and the recorder run here, and a plant-side bridge
+    /// carries the loop over Zenoh to a controller on another host, behind ENDPOINT
+    /// (tcp/HOST:PORT), where `msr-hil bridge --side controller --listen ENDPOINT` runs
+    /// beside the controller. Realtime only.
+    #[arg(long, value_name = "ENDPOINT")]
+    remote_controller: Option<String>,
+    /// With --remote-controller: listen on ENDPOINT (the controller side connects to it)
+    /// instead of connecting to it.
+    #[arg(long, requires = "remote_controller")]
+    remote_listen: bool,
+    /// With --remote-controller: the link name, the --link of both bridges.
+    #[arg(
+        long,
+        value_name = "NAME",
+        default_value = "bench",
+        requires = "remote_controller"
+    )]
+    remote_link: String,
+    /// With --remote-controller: seconds to wait for the controller side to link before
+    /// the run is given up (exit 1).
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 30.0,
+        requires = "remote_controller"
+    )]
+    remote_timeout: f64,
+    /// With --remote-controller: a network outage, every message both ways dropped for DUR
+    /// seconds from AT seconds after the plant's first register window.
+    #[arg(long, value_name = "AT:DUR", requires = "remote_controller")]
+    network_outage: Option<String>,
 }
 
 /// A flag set by Ctrl-C / SIGTERM.
@@ -271,6 +320,15 @@ fn main() -> ExitCode {
                 live_wait: r.live_wait,
                 record_windows: r.record_windows,
                 compression: r.compression,
+                remote: r
+                    .remote_controller
+                    .map(|endpoint| msr_hil::bench::run::Remote {
+                        endpoint,
+                        listen: r.remote_listen,
+                        link: r.remote_link,
+                        timeout_s: r.remote_timeout,
+                        outage: r.network_outage,
+                    }),
                 ..Default::default()
             };
             match run(&args, &interrupt) {
@@ -345,6 +403,15 @@ fn main() -> ExitCode {
                 out: l.out,
                 force: l.force,
                 pings: l.pings.max(1),
+                remote: l
+                    .remote_controller
+                    .map(|endpoint| msr_hil::bench::run::Remote {
+                        endpoint,
+                        listen: false,
+                        link: l.remote_link,
+                        timeout_s: 30.0,
+                        outage: None,
+                    }),
             };
             match msr_hil::latency::run_latency(&args, &interrupt) {
                 // The bench run went wrong (a safe stop, a child died): the figures are
@@ -384,6 +451,8 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
+        #[cfg(feature = "remote")]
+        Cmd::Bridge(b) => ExitCode::from(msr_hil::bridge::main(&b)),
         Cmd::Tune(t) => ExitCode::from(msr_hil::tuning::main(&t)),
         Cmd::Status(s) => ExitCode::from(msr_hil::device::status_main(&s)),
         Cmd::Reset(r) => ExitCode::from(msr_hil::device::reset_main(&r)),

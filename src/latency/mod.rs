@@ -57,6 +57,9 @@ pub struct LatencyArgs {
     pub force: bool,
     /// Ping-pong round trips.
     pub pings: u64,
+    /// Measure the networked loop: the controller behind a Zenoh endpoint (see
+    /// `msr-hil run --remote-controller`), beside a raw Zenoh ping-pong over the same link.
+    pub remote: Option<crate::bench::run::Remote>,
 }
 
 /// The latencies of one bench run.
@@ -128,6 +131,7 @@ pub fn bench_run(
     duration_s: f64,
     dir: &Path,
     force: bool,
+    remote: Option<&crate::bench::run::Remote>,
     interrupt: &AtomicBool,
 ) -> anyhow::Result<BenchLatency> {
     check_rate(rate_hz)?;
@@ -146,6 +150,7 @@ pub fn bench_run(
         duration: Some(duration_s),
         out: Some(dir.to_path_buf()),
         force,
+        remote: remote.cloned(),
         ..Default::default()
     };
     let outcome = run(&args, interrupt)?;
@@ -238,12 +243,23 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     if !args.sweep {
         check_rate(rate)?;
     }
+    if args.sweep && args.remote.is_some() {
+        bail!(
+            "`--sweep` runs the local bench only; allowed: `--remote-controller ENDPOINT` without `--sweep`"
+        );
+    }
     // Only now that the command line is known to be good, so a refused one leaves nothing.
     let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
     println!("latency: output folder {}", out.display());
     if args.sweep {
         return sweep(args, &out, interrupt);
     }
+    // The raw Zenoh ping-pong first: the controller-side bridge answers it while it waits
+    // for the run (it ends with its controller).
+    let network = match &args.remote {
+        Some(r) => Some(network_ping(r, args.pings)?),
+        None => None,
+    };
     println!(
         "latency: bench in realtime at {rate} Hz for {} s ...",
         args.duration_s
@@ -254,6 +270,7 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
         args.duration_s,
         &out.join("bench"),
         args.force,
+        args.remote.as_ref(),
         interrupt,
     )?;
     let interval_us = (1e6 / rate).round() as u64;
@@ -274,7 +291,76 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     .context("the raw iceoryx2 ping-pong failed");
     let rep = report::Report::new(args, rate, &bench, &cyc, &pp);
     rep.print();
-    rep.write(&out)
+    let v = rep.write(&out)?;
+    match network {
+        Some(rtt) => add_network(v, &out, &bench, &rtt),
+        None => Ok(v),
+    }
+}
+
+/// The raw Zenoh ping-pong of `--remote-controller`: round trips, ns.
+#[cfg(feature = "remote")]
+fn network_ping(r: &crate::bench::run::Remote, pings: u64) -> anyhow::Result<Histogram> {
+    if r.listen {
+        bail!(
+            "`msr-hil latency --remote-controller` connects to the controller side (its ping-pong too); `--remote-listen` is for `msr-hil run`"
+        );
+    }
+    println!(
+        "latency: Zenoh ping-pong with the controller-side bridge on {}, {pings} round trips ...",
+        r.endpoint
+    );
+    crate::bridge::ping_pong(&r.endpoint, &r.link, pings, r.timeout_s)
+        .context("the raw Zenoh ping-pong failed")
+}
+
+#[cfg(not(feature = "remote"))]
+fn network_ping(_: &crate::bench::run::Remote, _: u64) -> anyhow::Result<Histogram> {
+    bail!("--remote-controller: this msr-hil was built without the `remote` feature (Zenoh)")
+}
+
+/// Adds the networked loop's figures to latency.json (`network`) and prints them: the
+/// bench's sample age and sensor to actuation are in the table already (measured the same
+/// way as locally); here the raw Zenoh round trip and the bridges' one-way times.
+fn add_network(
+    mut v: Value,
+    out: &Path,
+    bench: &BenchLatency,
+    rtt: &Histogram,
+) -> anyhow::Result<Value> {
+    let us = |ns: u64| ns as f64 / 1e3;
+    let p = rtt.percentiles();
+    let bridge_file = bench.run_dir.join(crate::bench::run::BRIDGE_FILE);
+    let bridge: Value = std::fs::read_to_string(&bridge_file)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(Value::Null);
+    println!(
+        "network (Zenoh over the link): ping-pong round trip p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs ({} round trips; one way ~ half)",
+        us(p.p50),
+        us(p.p99),
+        us(p.max),
+        p.count
+    );
+    for leaf in ["command", "controller-telemetry"] {
+        if let Some(o) = bridge["streams"][leaf]["one_way_ns"].as_object() {
+            let g = |k: &str| o.get(k).and_then(Value::as_u64).unwrap_or(0);
+            println!(
+                "network: {leaf} through both bridges (controller's send stamp to the plant-side publish, one clock): p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
+                us(g("p50")),
+                us(g("p99")),
+                us(g("max"))
+            );
+        }
+    }
+    v["network"] = serde_json::json!({
+        "zenoh_round_trip_ns": p,
+        "bridge": bridge,
+    });
+    let path = out.join("latency.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&v)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(v)
 }
 
 fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Result<Value> {
@@ -293,6 +379,7 @@ fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Resu
             args.duration_s,
             &dir,
             args.force,
+            None,
             interrupt,
         ) {
             Ok(b) => report::SweepRow::of(&b, rt_warnings(&b)),

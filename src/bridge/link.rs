@@ -1,0 +1,179 @@
+//! The Zenoh side of a bridge: the session (a peer that listens on or connects to the
+//! given TCP endpoints, no multicast scouting: it talks only to the endpoints it is
+//! given), the key expressions of one link, and the liveliness tokens that say which
+//! side is there.
+
+use std::str::FromStr;
+use zenoh::Wait;
+
+/// How long a Zenoh session waits for a silent peer before it closes the link, ms. Zenoh's
+/// default is 10 s; a bench wants a cut link said within a second (the controller's stale
+/// rule and the plant's watchdog act far earlier, on their own).
+pub const LEASE_MS: u64 = 1_000;
+
+/// Errors of the Zenoh side.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// An endpoint that is not `tcp/HOST:PORT`.
+    #[error(
+        "invalid Zenoh endpoint {endpoint:?}: {reason}; allowed: tcp/HOST:PORT, e.g. tcp/10.203.0.1:7447 (the bridge is built with Zenoh's TCP transport only)"
+    )]
+    Endpoint {
+        /// What was given.
+        endpoint: String,
+        /// Why it is refused.
+        reason: String,
+    },
+    /// The link name is not usable in a key expression.
+    #[error("invalid --link {0:?}: use 1 to 64 characters from [A-Za-z0-9_-]")]
+    Name(String),
+    /// Zenoh refused to open the session or a port.
+    #[error("Zenoh: {what}: {reason}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// Zenoh's reason.
+        reason: String,
+    },
+}
+
+/// Maps a Zenoh error to [`LinkError::Zenoh`].
+pub fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> LinkError {
+    let what = what.into();
+    move |e| LinkError::Zenoh {
+        what,
+        reason: e.to_string(),
+    }
+}
+
+/// Checks an endpoint: `tcp/HOST:PORT`, parsed by Zenoh.
+pub fn check_endpoint(e: &str) -> Result<(), LinkError> {
+    let bad = |reason: &str| LinkError::Endpoint {
+        endpoint: e.to_string(),
+        reason: reason.to_string(),
+    };
+    let Some(addr) = e.strip_prefix("tcp/") else {
+        return Err(bad("not a tcp/ endpoint"));
+    };
+    let Some((host, port)) = addr.rsplit_once(':') else {
+        return Err(bad("no :PORT"));
+    };
+    if host.is_empty() {
+        return Err(bad("no HOST"));
+    }
+    match port.parse::<u16>() {
+        Ok(p) if p > 0 => {}
+        _ => return Err(bad("PORT is not a number in 1..=65535")),
+    }
+    zenoh::config::EndPoint::from_str(e).map_err(|z| bad(&z.to_string()))?;
+    Ok(())
+}
+
+/// The Zenoh configuration of a bridge: a peer listening on `listen` and connecting to
+/// `connect` (retrying until the far side is there), nothing else (no multicast or gossip
+/// scouting, no default listener), the shorter [`LEASE_MS`].
+pub fn config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, LinkError> {
+    for e in listen.iter().chain(connect) {
+        check_endpoint(e)?;
+    }
+    let mut c = zenoh::Config::default();
+    let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+        c.insert_json5(k, v).map_err(|e| LinkError::Zenoh {
+            what: format!("config {k} = {v}"),
+            reason: e.to_string(),
+        })
+    };
+    set(&mut c, "mode", "\"peer\"")?;
+    set(&mut c, "listen/endpoints", &json(listen))?;
+    set(&mut c, "connect/endpoints", &json(connect))?;
+    set(&mut c, "scouting/multicast/enabled", "false")?;
+    set(&mut c, "scouting/gossip/enabled", "false")?;
+    set(&mut c, "transport/link/tx/lease", &LEASE_MS.to_string())?;
+    Ok(c)
+}
+
+/// Opens the session.
+pub fn open(listen: &[String], connect: &[String]) -> Result<zenoh::Session, LinkError> {
+    let c = config(listen, connect)?;
+    let what = match (listen, connect) {
+        (l, []) => format!("cannot listen on {}", l.join(", ")),
+        ([], c) => format!("cannot open a session to connect to {}", c.join(", ")),
+        (l, c) => format!(
+            "cannot listen on {} and connect to {}",
+            l.join(", "),
+            c.join(", ")
+        ),
+    };
+    zenoh::open(c).wait().map_err(zerr(what))
+}
+
+/// The key expressions of one link: `msr-hil/<link>/...`.
+#[derive(Debug, Clone)]
+pub struct Keys {
+    link: String,
+}
+
+impl Keys {
+    /// Keys of link `link` (checked like an instance name).
+    pub fn new(link: &str) -> Result<Self, LinkError> {
+        msr_shared::services::validate_instance(link)
+            .map_err(|_| LinkError::Name(link.to_string()))?;
+        Ok(Self {
+            link: link.to_string(),
+        })
+    }
+    /// The link name.
+    pub fn link(&self) -> &str {
+        &self.link
+    }
+    /// The key of stream `leaf` (a service leaf name, e.g. `command`).
+    pub fn data(&self, leaf: &str) -> String {
+        format!("msr-hil/{}/{leaf}", self.link)
+    }
+    /// The liveliness token of side `side` (`plant` or `controller`), carrying the layout
+    /// both must agree on (see [`super::wire_bytes::layout_id`]).
+    pub fn alive(&self, side: &str, layout: &str) -> String {
+        format!(
+            "msr-hil/{}/alive/{side}/{}",
+            self.link,
+            layout.replace(':', "_")
+        )
+    }
+    /// Every liveliness token of side `side`, whatever its layout.
+    pub fn alive_any(&self, side: &str) -> String {
+        format!("msr-hil/{}/alive/{side}/*", self.link)
+    }
+    /// The raw ping-pong of `msr-hil latency --remote` (ping and pong keys).
+    pub fn ping(&self) -> (String, String) {
+        (
+            format!("msr-hil/{}/ping", self.link),
+            format!("msr-hil/{}/pong", self.link),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn endpoints_are_checked_naming_what_is_allowed() {
+        assert!(check_endpoint("tcp/10.203.0.1:7447").is_ok());
+        assert!(check_endpoint("tcp/localhost:7447").is_ok());
+        for bad in [
+            "10.203.0.1:7447",
+            "udp/10.203.0.1:7447",
+            "tcp/10.203.0.1",
+            "tcp/:7447",
+            "tcp/10.203.0.1:0",
+            "tcp/10.203.0.1:99999",
+        ] {
+            let e = check_endpoint(bad).unwrap_err().to_string();
+            assert!(e.contains("allowed: tcp/HOST:PORT"), "{bad}: {e}");
+        }
+        assert!(Keys::new("a/b").is_err());
+        let k = Keys::new("l1").unwrap();
+        assert_eq!(k.data("command"), "msr-hil/l1/command");
+    }
+}

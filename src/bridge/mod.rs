@@ -1,0 +1,849 @@
+//! `msr-hil bridge`: carries one bench instance's loop between the local iceoryx2
+//! services and Zenoh, so the plant daemon and the controller run on two hosts and still
+//! see only their local services (iceoryx2 inside a host, Zenoh between hosts).
+//!
+//! Two sides ([`Side`]): the *plant* side runs next to the plant daemon and the recorder
+//! (`msr-hil run --remote-controller` starts it); the *controller* side next to the
+//! controller, whose instance services it creates. The plant's register windows go to the
+//! controller; its commands, telemetry and events come back ([`ports::STREAMS`]). Each
+//! message is the wire type's bytes as they are ([`wire_bytes`]), header and all, so the
+//! send stamps are the original publisher's: on one box (two network namespaces) every
+//! latency is computed from the data as it is locally; two real hosts need their
+//! CLOCK_MONOTONIC apart by far less than a control period, see the README.
+//!
+//! How the link protects both ends is the bench's own rules: the bridge adds no timing of
+//! its own. A cut link stops the windows (the controller reads past its last window,
+//! holds, and makes its stale safe stop after `safety.stale_cycles`) and the commands (the
+//! plant's watchdog disables the amplifiers after `devices.watchdog_timeout_s`); once Zenoh
+//! closes the link ([`link::LEASE_MS`]) the controller side withdraws its stand-in
+//! sensor publisher (a later stale stop reads as plant-gone) and the plant side its
+//! command publisher (the plant's status shows no controller, and its end does not wait for
+//! one). A duplicated or reordered message ([`wire_bytes::Dedup`]) is dropped and
+//! counted; a delayed one arrives late and is treated by the loop as any late read or
+//! command.
+
+pub mod link;
+pub mod ports;
+pub mod wire_bytes;
+
+use anyhow::{Context, bail};
+use link::Keys;
+use msr_shared::clock::monotonic_ns;
+use msr_shared::histogram::Histogram;
+use msr_shared::services::{ServiceNames, create_node};
+pub use ports::Side;
+use ports::{STREAMS, Sink, Source};
+use serde_json::json;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::time::{Duration, Instant};
+use wire_bytes::{Dedup, header_of, layout_id};
+use zenoh::Wait;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+
+/// Default of `--peer-timeout`: seconds to wait for the far side.
+pub const PEER_TIMEOUT_S: f64 = 30.0;
+/// Default of `--poll-us`: the pause between two polls of the local subscribers when
+/// nothing came, µs (iceoryx2 subscribers have no wake-up in realtime; the loops they
+/// serve never wait for one).
+pub const POLL_US: u64 = 50;
+/// After its local peer (the plant daemon or the controller) has gone, a bridge keeps
+/// carrying what is in flight this long, then ends.
+pub const LINGER: Duration = Duration::from_millis(300);
+/// Source name of the bridge's own events.
+pub const SOURCE: &str = "bridge";
+
+/// Options of one bridge.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BridgeCli {
+    /// Which end this is: plant (next to plant-daemon and the recorder) or controller
+    /// (next to the controller; creates its instance services).
+    #[arg(long, value_enum)]
+    pub side: Side,
+    /// The local bench instance (its iceoryx2 services, msr-hil/<instance>/...); the two
+    /// sides' instances need not be the same.
+    #[arg(long)]
+    pub instance: String,
+    /// The link name: both sides use the Zenoh keys msr-hil/<link>/... .
+    #[arg(long, default_value = "bench")]
+    pub link: String,
+    /// Listen for the far side on this Zenoh endpoint, tcp/HOST:PORT (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Connect to the far side's endpoint, tcp/HOST:PORT (repeatable; retried until it
+    /// answers or --peer-timeout passes).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Seconds to wait for the far side before giving up (exit 1).
+    #[arg(long, default_value_t = PEER_TIMEOUT_S, value_name = "S")]
+    pub peer_timeout: f64,
+    /// Pause between two polls of the local services when nothing came, µs (1..=10000).
+    #[arg(long, default_value_t = POLL_US, value_name = "US")]
+    pub poll_us: u64,
+    /// Write the bridge's counts and one-way times as JSON to FILE when it ends.
+    #[arg(long, value_name = "FILE")]
+    pub stats: Option<PathBuf>,
+    /// A network outage: drop every message both ways for DUR seconds from AT seconds
+    /// after the first register window (a fault of the link, not of either process).
+    #[arg(long, value_name = "AT:DUR")]
+    pub outage: Option<String>,
+}
+
+/// A window of the link's time in which every message is dropped.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outage {
+    /// Start, s after the first register window.
+    pub at_s: f64,
+    /// Length, s.
+    pub duration_s: f64,
+}
+
+impl Outage {
+    /// Parses `AT:DUR` (seconds, AT >= 0, DUR > 0).
+    pub fn parse(s: &str) -> anyhow::Result<Self> {
+        let bad = || {
+            anyhow::anyhow!(
+                "invalid --outage {s:?}; allowed: AT:DUR in seconds, AT >= 0 and DUR > 0, e.g. 1.0:0.2"
+            )
+        };
+        let (a, d) = s.split_once(':').ok_or_else(bad)?;
+        let at_s: f64 = a.trim().parse().map_err(|_| bad())?;
+        let duration_s: f64 = d.trim().parse().map_err(|_| bad())?;
+        if !(at_s.is_finite() && at_s >= 0.0 && duration_s.is_finite() && duration_s > 0.0) {
+            return Err(bad());
+        }
+        Ok(Self { at_s, duration_s })
+    }
+}
+
+/// Counts of one stream on one side.
+#[derive(Debug, Default)]
+struct StreamStats {
+    /// Sent out (this side has the stream's publisher).
+    sent: u64,
+    /// Received and published locally.
+    received: u64,
+    /// Received twice or out of order, dropped.
+    duplicates: u64,
+    /// Dropped by the outage window.
+    outage_dropped: u64,
+    /// Of the wrong size or refused by iceoryx2.
+    errors: u64,
+    /// Received: now − the original publisher's send stamp, ns (one clock: one box).
+    one_way: Option<Histogram>,
+}
+
+/// What a bridge did, shared by its two threads.
+struct Shared {
+    stop: AtomicBool,
+    /// The first register window's instant (0: none yet), the outage's origin.
+    first_window_ns: AtomicU64,
+    /// The local peer's publishers on its stream (see `local_peer`).
+    local_publishers: AtomicUsize,
+    stats: Mutex<Vec<StreamStats>>,
+    outage: Option<Outage>,
+}
+
+impl Shared {
+    fn in_outage(&self, now: u64) -> bool {
+        let Some(o) = self.outage else {
+            return false;
+        };
+        let t0 = self.first_window_ns.load(Ordering::Relaxed);
+        if t0 == 0 {
+            return false;
+        }
+        let t = now.saturating_sub(t0) as f64 * 1e-9;
+        t >= o.at_s && t < o.at_s + o.duration_s
+    }
+    fn note(&self, stream: usize, f: impl FnOnce(&mut StreamStats)) {
+        if let Ok(mut s) = self.stats.lock() {
+            f(&mut s[stream]);
+        }
+    }
+}
+
+/// The stream whose publisher count says whether the local peer runs: the plant's
+/// windows on the plant side, the controller's commands on the controller side.
+fn local_peer(side: Side) -> usize {
+    match side {
+        Side::Plant => 0,
+        Side::Controller => 1,
+    }
+}
+
+/// Messages from Zenoh's callbacks to the bridge's main thread.
+enum In {
+    Data(usize, zenoh::bytes::ZBytes),
+    /// The far side's liveliness token came (true) or went; its key.
+    Peer(bool, String),
+}
+
+/// Options of [`run`], checked.
+#[derive(Debug, Clone)]
+pub struct BridgeArgs {
+    /// The end.
+    pub side: Side,
+    /// Local instance.
+    pub instance: String,
+    /// Link name.
+    pub link: String,
+    /// Endpoints to listen on.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// Wait for the far side, s.
+    pub peer_timeout_s: f64,
+    /// Poll pause, µs.
+    pub poll_us: u64,
+    /// Stats file.
+    pub stats: Option<PathBuf>,
+    /// Outage window.
+    pub outage: Option<Outage>,
+}
+
+impl BridgeArgs {
+    /// Checks the command line.
+    pub fn from_cli(c: &BridgeCli) -> anyhow::Result<Self> {
+        if c.listen.is_empty() && c.connect.is_empty() {
+            bail!(
+                "the bridge needs a Zenoh endpoint: --listen tcp/HOST:PORT (wait for the far side) or --connect tcp/HOST:PORT (reach it)"
+            );
+        }
+        for e in c.listen.iter().chain(&c.connect) {
+            link::check_endpoint(e)?;
+        }
+        Keys::new(&c.link)?;
+        ServiceNames::new(&c.instance)?;
+        if !(c.peer_timeout.is_finite() && c.peer_timeout > 0.0) {
+            bail!(
+                "invalid value for `--peer-timeout`: {}; allowed: a positive number of seconds",
+                c.peer_timeout
+            );
+        }
+        if !(1..=10_000).contains(&c.poll_us) {
+            bail!(
+                "invalid value for `--poll-us`: {}; allowed: 1 to 10000",
+                c.poll_us
+            );
+        }
+        Ok(Self {
+            side: c.side,
+            instance: c.instance.clone(),
+            link: c.link.clone(),
+            listen: c.listen.clone(),
+            connect: c.connect.clone(),
+            peer_timeout_s: c.peer_timeout,
+            poll_us: c.poll_us,
+            stats: c.stats.clone(),
+            outage: c.outage.as_deref().map(Outage::parse).transpose()?,
+        })
+    }
+}
+
+/// `msr-hil bridge`: exit 0 when the local peer came and went (or on SIGINT/SIGTERM), 1
+/// when the link failed (no far side within `--peer-timeout`, a far side of another
+/// build), 2 on bad input.
+pub fn main(c: &BridgeCli) -> u8 {
+    let args = match BridgeArgs::from_cli(c) {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!(
+                "msr-hil bridge: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            );
+            return 2;
+        }
+    };
+    // The bridge plays the far role on this host: the controller on the plant's host, the
+    // plant on the controller's (inherited from `msr-hil run`, which holds both).
+    let role = match args.side {
+        Side::Plant => msr_shared::instance_lock::Role::Controller,
+        Side::Controller => msr_shared::instance_lock::Role::Plant,
+    };
+    let _lock = match msr_shared::instance_lock::InstanceLock::process(&args.instance, role) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("msr-hil bridge: {}", msr_shared::errors::chain_text(&e));
+            return 2;
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        let _ = ctrlc::set_handler(move || s.store(true, Ordering::SeqCst));
+    }
+    match run(&args, &stop) {
+        Ok(report) => {
+            println!("{}", report_line(&report));
+            if let Some(p) = &args.stats
+                && let Err(e) = std::fs::write(
+                    p,
+                    serde_json::to_string_pretty(&report).unwrap_or_default() + "\n",
+                )
+            {
+                eprintln!("msr-hil bridge: cannot write {}: {e}", p.display());
+                return 1;
+            }
+            if report["failure"].is_string() { 1 } else { 0 }
+        }
+        Err(e) => {
+            eprintln!(
+                "msr-hil bridge: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            );
+            if e.downcast_ref::<link::LinkError>()
+                .is_some_and(|l| matches!(l, link::LinkError::Endpoint { .. }))
+            {
+                2
+            } else {
+                1
+            }
+        }
+    }
+}
+
+/// One line of what the bridge carried.
+pub fn report_line(r: &serde_json::Value) -> String {
+    let mut parts = Vec::new();
+    if let Some(streams) = r["streams"].as_object() {
+        for (leaf, s) in streams {
+            let n = s["sent"].as_u64().unwrap_or(0) + s["received"].as_u64().unwrap_or(0);
+            let mut t = format!("{leaf} {n}");
+            if let Some(p99) = s["one_way_ns"]["p99"].as_u64() {
+                t += &format!(" (p99 one-way {:.1} µs)", p99 as f64 / 1e3);
+            }
+            let d = s["duplicates"].as_u64().unwrap_or(0);
+            if d > 0 {
+                t += &format!(", {d} duplicates dropped");
+            }
+            let o = s["outage_dropped"].as_u64().unwrap_or(0);
+            if o > 0 {
+                t += &format!(", {o} lost to the outage");
+            }
+            parts.push(t);
+        }
+    }
+    format!(
+        "bridge ({} side, link {}): {}{}",
+        r["side"].as_str().unwrap_or("?"),
+        r["link"].as_str().unwrap_or("?"),
+        parts.join("; "),
+        r["failure"]
+            .as_str()
+            .map(|f| format!("; FAILED: {f}"))
+            .unwrap_or_default()
+    )
+}
+
+/// Runs a bridge until its local peer has come and gone, `stop` is set, or the far side
+/// does not come within the peer timeout (then the report's `failure` says so). Returns
+/// the report (also what `--stats` writes).
+pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::Value> {
+    let keys = Keys::new(&args.link)?;
+    let names = ServiceNames::new(&args.instance)?;
+    let side = args.side;
+    let layout = layout_id();
+    // A short timer slack, so the poll pause is the pause asked for.
+    // SAFETY: prctl(PR_SET_TIMERSLACK) takes a plain integer and touches no memory.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong) };
+    let session = link::open(&args.listen, &args.connect)?;
+    let shared = Arc::new(Shared {
+        stop: AtomicBool::new(false),
+        first_window_ns: AtomicU64::new(0),
+        local_publishers: AtomicUsize::new(0),
+        stats: Mutex::new(
+            STREAMS
+                .iter()
+                .map(|s| StreamStats {
+                    one_way: (s.from != side).then(Histogram::new),
+                    ..Default::default()
+                })
+                .collect(),
+        ),
+        outage: args.outage,
+    });
+
+    // Zenoh → here: one channel for every stream and the far side's liveliness.
+    let (tx, rx) = mpsc::channel::<In>();
+    let mut subscribers = Vec::new();
+    for (i, s) in STREAMS.iter().enumerate().filter(|(_, s)| s.from != side) {
+        let tx = tx.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(keys.data(s.leaf))
+                .callback(move |sample| {
+                    let _ = tx.send(In::Data(i, sample.payload().clone()));
+                })
+                .wait()
+                .map_err(link::zerr(format!(
+                    "cannot subscribe to {}",
+                    keys.data(s.leaf)
+                )))?,
+        );
+    }
+    // The controller side answers the raw ping-pong of `msr-hil latency --remote-controller`
+    // (each ping's bytes back on the pong key, from Zenoh's own callback).
+    let _echo = if side == Side::Controller {
+        let (ping, pong) = keys.ping();
+        let back = session
+            .declare_publisher(pong.clone())
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::RealTime)
+            .express(true)
+            .wait()
+            .map_err(link::zerr(format!("cannot publish on {pong}")))?;
+        Some(
+            session
+                .declare_subscriber(ping.clone())
+                .callback(move |sample| {
+                    let _ = back.put(sample.payload().clone()).wait();
+                })
+                .wait()
+                .map_err(link::zerr(format!("cannot subscribe to {ping}")))?,
+        )
+    } else {
+        None
+    };
+    let far = side.other();
+    let ltx = tx.clone();
+    let _liveliness = session
+        .liveliness()
+        .declare_subscriber(keys.alive_any(far.name()))
+        .history(true)
+        .callback(move |sample| {
+            let _ = ltx.send(In::Peer(
+                sample.kind() == SampleKind::Put,
+                sample.key_expr().to_string(),
+            ));
+        })
+        .wait()
+        .map_err(link::zerr("cannot watch the far side's liveliness"))?;
+    drop(tx);
+
+    // Here → Zenoh: the out thread polls the local subscribers.
+    let out = {
+        let session = session.clone();
+        let keys = keys.clone();
+        let names = names.clone();
+        let shared = shared.clone();
+        let poll = Duration::from_micros(args.poll_us);
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
+        let h = std::thread::Builder::new()
+            .name("bridge-out".into())
+            .spawn(move || out_loop(side, &session, &keys, &names, &shared, poll, ready_tx))
+            .context("cannot start the bridge's out thread")?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => bail!("{e}"),
+            Err(_) => bail!("the bridge's out thread ended at start"),
+        }
+        h
+    };
+
+    // Here: the local publishers of what comes in.
+    let node = create_node(&format!("bridge-{}-{}", side.name(), names.instance()))?;
+    let mut sinks: Vec<Option<Box<dyn Sink>>> = Vec::new();
+    for s in STREAMS.iter() {
+        // The plant side publishes commands only while a controller is linked (the plant
+        // counts command publishers as controllers); see `peer_up` below.
+        let now = s.from != side && !(side == Side::Plant && s.leaf == "command");
+        sinks.push(if now {
+            Some(ports::open_sink(&node, &names, s)?)
+        } else {
+            None
+        });
+    }
+    let own_events = if side == Side::Plant {
+        let n = names.events();
+        let svc = msr_shared::services::open::<msr_shared::wire::EventRecord>(
+            &node,
+            &n,
+            msr_shared::config::TimeMode::Realtime,
+            0,
+        )?;
+        Some(msr_shared::services::publisher(
+            &svc,
+            msr_shared::config::TimeMode::Realtime,
+            &n,
+        )?)
+    } else {
+        None
+    };
+    let mut event_seq = 0u64;
+    let mut event = |kind: &str, detail: &str| {
+        if let Some(p) = &own_events {
+            let mut w = msr_shared::events::EventWriter::new(SOURCE, kind);
+            w.str("side", side.name())
+                .str("link", keys.link())
+                .str("detail", detail);
+            let mut e = w.finish();
+            e.header.seq = event_seq;
+            event_seq += 1;
+            let _ = Sink::publish(p, wire_bytes::as_bytes(&e));
+        }
+    };
+    let mut presence: Option<Box<dyn core::any::Any>> = None;
+    let mut token: Option<zenoh::liveliness::LivelinessToken> = None;
+    let mut peer_up = false;
+    let mut peer_seen_ns: Option<u64> = None;
+    let mut peer_lost = 0u64;
+    let mut linked_after_s: Option<f64> = None;
+    let mut dedup: Vec<Dedup> = vec![Dedup::default(); STREAMS.len()];
+    let started = Instant::now();
+    let mut local_seen = false;
+    let mut local_gone: Option<Instant> = None;
+    let mut failure: Option<String> = None;
+    let endpoints = args
+        .listen
+        .iter()
+        .map(|e| format!("listening on {e}"))
+        .chain(args.connect.iter().map(|e| format!("connecting to {e}")))
+        .collect::<Vec<_>>()
+        .join(", ");
+    // The plant side is there at once; the controller side once its controller is.
+    if side == Side::Plant {
+        token = Some(
+            session
+                .liveliness()
+                .declare_token(keys.alive(side.name(), &layout))
+                .wait()
+                .map_err(link::zerr("cannot declare the bridge's liveliness"))?,
+        );
+    }
+    println!(
+        "bridge: {} side of link {:?}, instance {:?}, {endpoints}; waiting for the {} side",
+        side.name(),
+        keys.link(),
+        names.instance(),
+        far.name()
+    );
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        match rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(In::Data(i, bytes)) => {
+                let now = monotonic_ns();
+                let b = bytes.to_bytes();
+                if i == 0 && shared.first_window_ns.load(Ordering::Relaxed) == 0 {
+                    shared.first_window_ns.store(now, Ordering::Relaxed);
+                }
+                if shared.in_outage(now) {
+                    shared.note(i, |s| s.outage_dropped += 1);
+                    continue;
+                }
+                let Some(h) = header_of(&b) else {
+                    shared.note(i, |s| s.errors += 1);
+                    continue;
+                };
+                if !dedup[i].take(h.seq) {
+                    shared.note(i, |s| s.duplicates += 1);
+                    continue;
+                }
+                let ok = sinks[i].as_ref().is_some_and(|p| p.publish(&b));
+                shared.note(i, |s| {
+                    if ok {
+                        s.received += 1;
+                        if let Some(hist) = &mut s.one_way {
+                            hist.record(now.saturating_sub(h.stamp_ns));
+                        }
+                    } else {
+                        s.errors += 1;
+                    }
+                });
+            }
+            Ok(In::Peer(up, key)) => {
+                if up && !key.ends_with(&layout.replace(':', "_")) {
+                    failure = Some(format!(
+                        "the {} side is of another build: its layout is {:?}, this side's {:?}; run the same msr-hil on both hosts",
+                        far.name(),
+                        key.rsplit('/').next().unwrap_or(&key),
+                        layout.replace(':', "_")
+                    ));
+                    break;
+                }
+                if up && !peer_up {
+                    peer_up = true;
+                    if peer_seen_ns.is_none() {
+                        peer_seen_ns = Some(monotonic_ns());
+                        linked_after_s = Some(started.elapsed().as_secs_f64());
+                    }
+                    println!("bridge: the {} side is linked ({key})", far.name());
+                    event("link-up", &key);
+                    match side {
+                        Side::Plant => {
+                            sinks[1] = Some(ports::open_sink(&node, &names, &STREAMS[1])?);
+                        }
+                        Side::Controller => {
+                            presence = Some(ports::open_plant_presence(&node, &names)?);
+                        }
+                    }
+                } else if !up && peer_up {
+                    peer_up = false;
+                    peer_lost += 1;
+                    println!("bridge: the {} side's link is gone ({key})", far.name());
+                    event("link-lost", &key);
+                    match side {
+                        Side::Plant => sinks[1] = None,
+                        Side::Controller => presence = None,
+                    }
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        // The local peer: seen, gone, and the token that tells the far side.
+        let locals = shared.local_publishers.load(Ordering::Relaxed);
+        if locals > 0 {
+            if !local_seen && side == Side::Controller {
+                token = Some(
+                    session
+                        .liveliness()
+                        .declare_token(keys.alive(side.name(), &layout))
+                        .wait()
+                        .map_err(link::zerr("cannot declare the bridge's liveliness"))?,
+                );
+            }
+            local_seen = true;
+            local_gone = None;
+        } else if local_seen {
+            let t = *local_gone.get_or_insert_with(Instant::now);
+            if t.elapsed() >= LINGER {
+                break;
+            }
+        }
+        if peer_seen_ns.is_none() && started.elapsed().as_secs_f64() > args.peer_timeout_s {
+            failure = Some(format!(
+                "no {} side answered within {} s ({endpoints}): is `msr-hil {}` running there on the same --link {:?}, and the endpoint reachable?",
+                far.name(),
+                msr_shared::clock::secs_text(args.peer_timeout_s),
+                match far {
+                    Side::Controller => "bridge --side controller",
+                    Side::Plant => "run --remote-controller",
+                },
+                keys.link()
+            ));
+            break;
+        }
+    }
+    shared.stop.store(true, Ordering::Relaxed);
+    drop(token);
+    drop(presence);
+    let _ = out.join();
+    drop(subscribers);
+    let _ = session.close().wait();
+    let stats = shared
+        .stats
+        .lock()
+        .map_err(|_| anyhow::anyhow!("stats lock"))?;
+    let mut streams = serde_json::Map::new();
+    for (s, st) in STREAMS.iter().zip(stats.iter()) {
+        streams.insert(
+            s.leaf.to_string(),
+            json!({
+                "direction": if s.from == side { "out" } else { "in" },
+                "sent": st.sent,
+                "received": st.received,
+                "duplicates": st.duplicates,
+                "outage_dropped": st.outage_dropped,
+                "errors": st.errors,
+                "one_way_ns": st.one_way.as_ref().filter(|h| h.count() > 0).map(|h| h.percentiles()),
+            }),
+        );
+    }
+    Ok(json!({
+        "side": side.name(),
+        "link": keys.link(),
+        "instance": names.instance(),
+        "layout": layout,
+        "linked_after_s": linked_after_s,
+        "links_lost": peer_lost,
+        "outage": args.outage.map(|o| json!({"at_s": o.at_s, "duration_s": o.duration_s})),
+        "streams": streams,
+        "failure": failure,
+    }))
+}
+
+/// One outgoing stream: its index in [`STREAMS`], local subscriber and Zenoh publisher.
+type Out = (usize, Box<dyn Source>, zenoh::pubsub::Publisher<'static>);
+
+/// The out thread: polls the local subscribers of this side's streams and puts each
+/// message on its Zenoh key; counts the local peer's publishers for the main thread.
+fn out_loop(
+    side: Side,
+    session: &zenoh::Session,
+    keys: &Keys,
+    names: &ServiceNames,
+    shared: &Shared,
+    poll: Duration,
+    ready: mpsc::Sender<Result<(), String>>,
+) {
+    let setup = || -> anyhow::Result<_> {
+        let node = create_node(&format!("bridge-{}-out-{}", side.name(), names.instance()))?;
+        let mut outs = Vec::new();
+        for (i, s) in STREAMS.iter().enumerate().filter(|(_, s)| s.from == side) {
+            let src = ports::open_source(&node, names, s)?;
+            let b = session
+                .declare_publisher(keys.data(s.leaf))
+                .congestion_control(CongestionControl::Drop);
+            let b = if s.hot {
+                b.priority(Priority::RealTime).express(true)
+            } else {
+                b.priority(Priority::Data)
+            };
+            let p = b.wait().map_err(link::zerr(format!(
+                "cannot publish on {}",
+                keys.data(s.leaf)
+            )))?;
+            outs.push((i, src, p));
+        }
+        Ok((node, outs))
+    };
+    let (_node, outs): (_, Vec<Out>) = match setup() {
+        Ok(x) => {
+            let _ = ready.send(Ok(()));
+            x
+        }
+        Err(e) => {
+            let _ = ready.send(Err(msr_shared::errors::chain_text(e.as_ref())));
+            return;
+        }
+    };
+    let peer = local_peer(side);
+    let mut last_count = Instant::now() - Duration::from_secs(1);
+    while !shared.stop.load(Ordering::Relaxed) {
+        let mut any = 0;
+        for (i, src, p) in &outs {
+            any += src.drain(&mut |b| {
+                let now = monotonic_ns();
+                if *i == 0 && shared.first_window_ns.load(Ordering::Relaxed) == 0 {
+                    shared.first_window_ns.store(now, Ordering::Relaxed);
+                }
+                if shared.in_outage(now) {
+                    shared.note(*i, |s| s.outage_dropped += 1);
+                    return;
+                }
+                let ok = p.put(b).wait().is_ok();
+                shared.note(*i, |s| if ok { s.sent += 1 } else { s.errors += 1 });
+            });
+        }
+        if last_count.elapsed() >= Duration::from_millis(5) {
+            last_count = Instant::now();
+            if let Some((_, src, _)) = outs.iter().find(|(i, _, _)| *i == peer) {
+                shared
+                    .local_publishers
+                    .store(src.publishers(), Ordering::Relaxed);
+            }
+        }
+        if any == 0 {
+            std::thread::sleep(poll);
+        }
+    }
+}
+
+/// The raw Zenoh ping-pong over a link: `pings` round trips of a command-sized message
+/// to the controller-side bridge behind `endpoint` (which echoes them), one at a time.
+/// Returns the round-trip times, ns. Waits up to `timeout_s` for the first answer.
+pub fn ping_pong(
+    endpoint: &str,
+    link_name: &str,
+    pings: u64,
+    timeout_s: f64,
+) -> anyhow::Result<Histogram> {
+    let keys = Keys::new(link_name)?;
+    let session = link::open(&[], &[endpoint.to_string()])?;
+    let (ping, pong) = keys.ping();
+    let p = session
+        .declare_publisher(ping.clone())
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .wait()
+        .map_err(link::zerr(format!("cannot publish on {ping}")))?;
+    let (tx, rx) = mpsc::channel::<u64>();
+    let _sub = session
+        .declare_subscriber(pong.clone())
+        .callback(move |sample| {
+            let b = sample.payload().to_bytes();
+            if let Some(h) = header_of(&b) {
+                let _ = tx.send(h.seq);
+            }
+        })
+        .wait()
+        .map_err(link::zerr(format!("cannot subscribe to {pong}")))?;
+    let mut msg = msr_shared::wire::Command::default();
+    let send = |seq: u64, msg: &mut msr_shared::wire::Command| {
+        msg.header.seq = seq;
+        msg.header.stamp_ns = monotonic_ns();
+        p.put(wire_bytes::as_bytes(msg)).wait().is_ok()
+    };
+    // The first answer: the far side is there (retried every 100 ms).
+    let t = Instant::now();
+    let mut seq = u64::MAX / 2;
+    loop {
+        send(seq, &mut msg);
+        if let Ok(s) = rx.recv_timeout(Duration::from_millis(100))
+            && s == seq
+        {
+            break;
+        }
+        if t.elapsed().as_secs_f64() > timeout_s {
+            bail!(
+                "no controller-side bridge answered the ping on {endpoint} (link {link_name:?}) within {} s",
+                msr_shared::clock::secs_text(timeout_s)
+            );
+        }
+        seq += 1;
+    }
+    while rx.try_recv().is_ok() {}
+    let mut h = Histogram::new();
+    let mut lost = 0u64;
+    for i in 0..pings {
+        let t0 = monotonic_ns();
+        if !send(i, &mut msg) {
+            lost += 1;
+            continue;
+        }
+        loop {
+            match rx.recv_timeout(Duration::from_secs(1)) {
+                Ok(s) if s == i => {
+                    h.record(monotonic_ns() - t0);
+                    break;
+                }
+                Ok(_) => {}
+                Err(_) => {
+                    lost += 1;
+                    break;
+                }
+            }
+        }
+    }
+    if lost > 0 {
+        eprintln!("msr-hil latency: {lost} of {pings} Zenoh pings got no answer within 1 s");
+    }
+    let _ = session.close().wait();
+    Ok(h)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn outages_are_parsed_and_bad_ones_name_what_is_allowed() {
+        assert_eq!(
+            Outage::parse("1:0.25").unwrap(),
+            Outage {
+                at_s: 1.0,
+                duration_s: 0.25
+            }
+        );
+        for bad in ["1", "x:1", "1:0", "-1:1", "1:inf"] {
+            let e = Outage::parse(bad).unwrap_err().to_string();
+            assert!(e.contains("allowed: AT:DUR"), "{bad}: {e}");
+        }
+    }
+}

@@ -1,0 +1,221 @@
+//! The iceoryx2 side of a bridge: the bridged streams, and for each a local source
+//! (a subscriber whose samples go out as bytes) or sink (a publisher that writes the
+//! bytes that came in into a loaned sample), opened with the bench's QoS
+//! ([`msr_shared::services`]) so the plant daemon and the controller see the bridge as
+//! they would see each other.
+
+use super::wire_bytes::{Bridged, as_bytes, write_into};
+use iceoryx2::node::Node;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::PortFactory as _;
+use msr_shared::config::TimeMode;
+use msr_shared::services::{
+    Ipc, RECORDER_BUFFER, ServiceError, ServiceNames, open, open_window, publisher, subscriber,
+};
+use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, SensorWindow};
+
+/// The two ends of a link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Side {
+    /// Next to the plant daemon and the recorder: carries the controller's streams in.
+    Plant,
+    /// Next to the controller: carries the plant's register windows in.
+    Controller,
+}
+
+impl Side {
+    /// The name of the side (`plant`, `controller`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Side::Plant => "plant",
+            Side::Controller => "controller",
+        }
+    }
+    /// The other side.
+    pub fn other(self) -> Side {
+        match self {
+            Side::Plant => Side::Controller,
+            Side::Controller => Side::Plant,
+        }
+    }
+}
+
+/// One bridged stream: the service leaf name (`msr-hil/<instance>/<leaf>`, and the Zenoh
+/// key `msr-hil/<link>/<leaf>`) and the side its publisher is on.
+#[derive(Debug, Clone, Copy)]
+pub struct Stream {
+    /// Service leaf name.
+    pub leaf: &'static str,
+    /// Where the stream's own publisher (the plant daemon or the controller) runs.
+    pub from: Side,
+    /// On the hot path of the loop (sent express, dropped rather than queued on
+    /// congestion): a late window or command is worth less than the next one.
+    pub hot: bool,
+}
+
+/// Every bridged stream. Realtime only: the controller reads the plant's register windows
+/// (the sensor frames on `sensor` are the plant's record of those reads, for the recorder
+/// beside it), and sends commands, telemetry and its events back. Lockstep's hand-off
+/// wake-ups (`sensor-ready`, `command-ready`) are not bridged: a lockstep loop over a
+/// network would run at the network's round trip, and lockstep needs no real box.
+pub const STREAMS: [Stream; 4] = [
+    Stream {
+        leaf: "sensor-window",
+        from: Side::Plant,
+        hot: true,
+    },
+    Stream {
+        leaf: "command",
+        from: Side::Controller,
+        hot: true,
+    },
+    Stream {
+        leaf: "controller-telemetry",
+        from: Side::Controller,
+        hot: false,
+    },
+    Stream {
+        leaf: "events",
+        from: Side::Controller,
+        hot: false,
+    },
+];
+
+/// A local subscriber whose samples go out.
+pub trait Source {
+    /// Hands every waiting sample's bytes to `f`; returns how many.
+    fn drain(&self, f: &mut dyn FnMut(&[u8])) -> usize;
+    /// Publishers on the service (the local peer's, when it runs).
+    fn publishers(&self) -> usize;
+}
+
+/// A local publisher that sends what came in.
+pub trait Sink {
+    /// Publishes one message from its bytes. False: wrong length or iceoryx2 refused.
+    fn publish(&self, bytes: &[u8]) -> bool;
+}
+
+struct Sub<T: Bridged> {
+    sub: Subscriber<Ipc, T, ()>,
+    service: msr_shared::services::PubSub<T>,
+}
+
+impl<T: Bridged> Source for Sub<T> {
+    fn drain(&self, f: &mut dyn FnMut(&[u8])) -> usize {
+        let mut n = 0;
+        while let Ok(Some(s)) = self.sub.receive() {
+            f(as_bytes(s.payload()));
+            n += 1;
+        }
+        n
+    }
+    fn publishers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+}
+
+impl<T: Bridged> Sink for Publisher<Ipc, T, ()> {
+    fn publish(&self, bytes: &[u8]) -> bool {
+        let Ok(mut s) = self.loan_uninit() else {
+            return false;
+        };
+        if !write_into(bytes, s.payload_mut()) {
+            return false;
+        }
+        // SAFETY: write_into wrote every byte of the payload (a bit pattern every wire
+        // type accepts).
+        let s = unsafe { s.assume_init() };
+        s.send().is_ok()
+    }
+}
+
+fn source<T: Bridged>(
+    service: msr_shared::services::PubSub<T>,
+    buffer: usize,
+    name: &str,
+) -> Result<Box<dyn Source>, ServiceError> {
+    let sub = subscriber(&service, buffer, name)?;
+    Ok(Box::new(Sub { sub, service }))
+}
+
+fn sink<T: Bridged>(
+    service: &msr_shared::services::PubSub<T>,
+    name: &str,
+) -> Result<Box<dyn Sink>, ServiceError> {
+    Ok(Box::new(publisher(service, TimeMode::Realtime, name)?))
+}
+
+/// Opens the local subscriber of `stream` (a stream whose publisher is on this side).
+pub fn open_source(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+    stream: &Stream,
+) -> Result<Box<dyn Source>, ServiceError> {
+    let rt = TimeMode::Realtime;
+    match stream.leaf {
+        "sensor-window" => {
+            let n = names.sensor_window();
+            source(
+                open_window(node, &n)?,
+                msr_shared::services::WINDOW_LOG_BUFFER,
+                &n,
+            )
+        }
+        "command" => {
+            let n = names.command();
+            source(open::<Command>(node, &n, rt, 0)?, RECORDER_BUFFER, &n)
+        }
+        "controller-telemetry" => {
+            let n = names.controller_telemetry();
+            source(
+                open::<ControllerTelemetry>(node, &n, rt, 0)?,
+                RECORDER_BUFFER,
+                &n,
+            )
+        }
+        _ => {
+            let n = names.events();
+            source(open::<EventRecord>(node, &n, rt, 0)?, RECORDER_BUFFER, &n)
+        }
+    }
+}
+
+/// Opens the local publisher of `stream` (a stream whose publisher is on the far side).
+pub fn open_sink(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+    stream: &Stream,
+) -> Result<Box<dyn Sink>, ServiceError> {
+    let rt = TimeMode::Realtime;
+    match stream.leaf {
+        "sensor-window" => {
+            let n = names.sensor_window();
+            sink::<SensorWindow>(&open_window(node, &n)?, &n)
+        }
+        "command" => {
+            let n = names.command();
+            sink::<Command>(&open(node, &n, rt, 0)?, &n)
+        }
+        "controller-telemetry" => {
+            let n = names.controller_telemetry();
+            sink::<ControllerTelemetry>(&open(node, &n, rt, 0)?, &n)
+        }
+        _ => {
+            let n = names.events();
+            sink::<EventRecord>(&open(node, &n, rt, 0)?, &n)
+        }
+    }
+}
+
+/// The controller side's stand-in for the plant's sensor publisher: while the plant side
+/// is linked the controller sees a sensor publisher, so its plant-gone rule reads a lost
+/// link (once Zenoh closes it) as a vanished plant.
+pub fn open_plant_presence(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+) -> Result<Box<dyn core::any::Any>, ServiceError> {
+    let n = names.sensor();
+    let service = open::<msr_shared::wire::SensorFrame>(node, &n, TimeMode::Realtime, 1)?;
+    Ok(Box::new(publisher(&service, TimeMode::Realtime, &n)?))
+}

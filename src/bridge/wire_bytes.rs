@@ -1,0 +1,156 @@
+//! The bridged payloads as bytes: every wire type is `#[repr(C)]`, `Copy`, fixed size,
+//! made of integers and floats only (every bit pattern is a valid value) and without
+//! padding (its fields fill it, see `shared/src/wire.rs`), so a bridge sends the sample's
+//! bytes as they are and the far side writes them into a loaned sample of the same type.
+//! The handshake ([`layout_id`]) makes both sides agree on the sizes first.
+
+use iceoryx2::prelude::ZeroCopySend;
+use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, Header, SensorWindow};
+
+/// A payload the bridge carries: one of the wire types, with its [`Header`].
+pub trait Bridged: Copy + core::fmt::Debug + ZeroCopySend + 'static {
+    /// The header (sequence number and send stamp).
+    fn header(&self) -> &Header;
+}
+
+macro_rules! bridged {
+    ($($t:ty),*) => {$(
+        impl Bridged for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+        }
+    )*};
+}
+bridged!(SensorWindow, Command, ControllerTelemetry, EventRecord);
+
+/// The bytes of `v`, as the bridge sends them.
+pub fn as_bytes<T: Bridged>(v: &T) -> &[u8] {
+    // SAFETY: `T` is one of the wire types: `#[repr(C)]`, no padding (every byte of it is
+    // a byte of an initialised integer or float field), so its memory is `size_of::<T>()`
+    // initialised bytes that live as long as `v`.
+    unsafe { core::slice::from_raw_parts((v as *const T).cast::<u8>(), size_of::<T>()) }
+}
+
+/// The header of a message in `bytes` (the first 16 bytes of every wire type), if it is
+/// long enough.
+pub fn header_of(bytes: &[u8]) -> Option<Header> {
+    if bytes.len() < size_of::<Header>() {
+        return None;
+    }
+    let u = |i: usize| u64::from_ne_bytes(bytes[i..i + 8].try_into().unwrap_or([0; 8]));
+    Some(Header {
+        seq: u(0),
+        stamp_ns: u(8),
+    })
+}
+
+/// Writes `bytes` (one `T`, as [`as_bytes`] gave them) into `into`. False if the length
+/// is not `size_of::<T>()` (then `into` is untouched).
+pub fn write_into<T: Bridged>(bytes: &[u8], into: &mut core::mem::MaybeUninit<T>) -> bool {
+    if bytes.len() != size_of::<T>() {
+        return false;
+    }
+    // SAFETY: `into` has room for exactly `size_of::<T>()` bytes, `bytes` holds that many,
+    // and the two do not overlap (one is the caller's slice, the other a loaned sample).
+    // Every bit pattern is a valid `T` (integers and floats only), so the caller may take
+    // `into` as initialised.
+    unsafe {
+        core::ptr::copy_nonoverlapping(bytes.as_ptr(), into.as_mut_ptr().cast::<u8>(), bytes.len())
+    };
+    true
+}
+
+/// What both sides of a link must agree on: the sizes of the bridged types, in one
+/// string (sent in the liveliness handshake; a mismatch is refused, naming both).
+pub fn layout_id() -> String {
+    format!(
+        "v1:window={}:command={}:telemetry={}:event={}",
+        size_of::<SensorWindow>(),
+        size_of::<Command>(),
+        size_of::<ControllerTelemetry>(),
+        size_of::<EventRecord>()
+    )
+}
+
+/// Drops duplicates and stale reorderings of one stream by its header `seq`: a message
+/// whose `seq` is not above the last one taken is dropped, unless it is far below it
+/// ([`Dedup::NEW_PUBLISHER`]: a restarted publisher, whose count starts again at 0).
+#[derive(Debug, Default, Clone)]
+pub struct Dedup {
+    last: Option<u64>,
+}
+
+impl Dedup {
+    /// A `seq` this far below the last one taken starts a new count (a new publisher).
+    pub const NEW_PUBLISHER: u64 = 1_024;
+
+    /// Whether to take the message with `seq` (and remember it if so).
+    pub fn take(&mut self, seq: u64) -> bool {
+        let ok = match self.last {
+            None => true,
+            Some(l) => seq > l || l - seq > Self::NEW_PUBLISHER,
+        };
+        if ok {
+            self.last = Some(seq);
+        }
+        ok
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_command_survives_the_bytes_and_a_wrong_length_is_refused() {
+        let mut c = Command::default();
+        c.header.seq = 7;
+        c.header.stamp_ns = 123;
+        c.torque = [1.5, -2.25];
+        c.enable = 3;
+        let b = as_bytes(&c).to_vec();
+        assert_eq!(b.len(), size_of::<Command>());
+        assert_eq!(header_of(&b), Some(c.header));
+        let mut out = core::mem::MaybeUninit::<Command>::uninit();
+        assert!(write_into(&b, &mut out));
+        // SAFETY: write_into returned true: every byte was written.
+        let back = unsafe { out.assume_init() };
+        assert_eq!(back, c);
+        let mut out = core::mem::MaybeUninit::<Command>::uninit();
+        assert!(!write_into(&b[1..], &mut out));
+        assert_eq!(header_of(&b[..8]), None);
+    }
+
+    #[test]
+    fn duplicates_and_reorderings_are_dropped_and_a_restart_is_taken() {
+        let mut d = Dedup::default();
+        assert!(d.take(0));
+        assert!(d.take(1));
+        assert!(!d.take(1), "duplicate");
+        assert!(d.take(3));
+        assert!(!d.take(2), "late reordering");
+        assert!(d.take(5000));
+        assert!(d.take(0), "a new publisher starts at 0");
+    }
+
+    #[test]
+    fn the_wire_types_have_no_padding() {
+        // The sum of the fields' sizes, by hand from shared/src/wire.rs: a field added
+        // with padding would make as_bytes read uninitialised bytes.
+        assert_eq!(size_of::<Header>(), 16);
+        assert_eq!(size_of::<Command>(), 16 + 8 * 3 + 16 + 4 + 4);
+        assert_eq!(
+            size_of::<EventRecord>(),
+            16 + 4 + 4 + msr_shared::wire::EVENT_TEXT_LEN
+        );
+        assert_eq!(
+            size_of::<ControllerTelemetry>(),
+            16 + 7 * 8 + 8 + 8 + 8 + 8 + 2 * 16 + 8 * 8 + 3 * 16 + 8 + 80 + 8 + 3 * 16
+        );
+        assert_eq!(
+            size_of::<SensorWindow>(),
+            16 + 8 * 3 + 4 + 4 + 16 * msr_shared::wire::WINDOW_ENTRIES
+        );
+    }
+}
