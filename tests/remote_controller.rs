@@ -292,6 +292,18 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
         msr_shared::wire::ControllerStatus::Finished as u32,
         "the controller's last telemetry is not `finished`"
     );
+    // The controller's start-up events (its RT report) came before the plant side
+    // linked: the controller-side bridge kept them until it had.
+    assert!(
+        rec.events
+            .iter()
+            .any(|e| e["source"] == "controller" && e["kind"] == "rt"),
+        "the controller's RT report is not in the recording: {:?}",
+        rec.events
+            .iter()
+            .map(|e| (&e["source"], &e["kind"]))
+            .collect::<Vec<_>>()
+    );
     // Every controller message came through the bridges: the controller's own instance
     // is another one, so nothing else could have carried it.
     let b = common::json_file(&out.join("bridge.json"));

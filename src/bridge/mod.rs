@@ -52,6 +52,8 @@ pub const POLL_US: u64 = 50;
 /// After its local peer (the plant daemon or the controller) has gone, a bridge keeps
 /// carrying what is in flight this long, then ends.
 pub const LINGER: Duration = Duration::from_millis(300);
+/// Events a bridge keeps while the far side is not linked yet.
+pub const EARLY_EVENTS: usize = 64;
 /// Source name of the bridge's own events.
 pub const SOURCE: &str = "bridge";
 
@@ -142,6 +144,9 @@ struct Shared {
     first_window_ns: AtomicU64,
     /// The local peer's publishers on its stream (see `local_peer`).
     local_publishers: AtomicUsize,
+    /// The far side is linked: until then the out thread keeps the events it reads (the
+    /// controller's start and RT report come before the plant side links).
+    linked: AtomicBool,
     stats: Mutex<Vec<StreamStats>>,
     outage: Option<Outage>,
 }
@@ -354,6 +359,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
         stop: AtomicBool::new(false),
         first_window_ns: AtomicU64::new(0),
         local_publishers: AtomicUsize::new(0),
+        linked: AtomicBool::new(false),
         stats: Mutex::new(
             STREAMS
                 .iter()
@@ -539,7 +545,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
                     shared.note(i, |s| s.errors += 1);
                     continue;
                 };
-                if !dedup[i].take(h.seq) {
+                if STREAMS[i].counted && !dedup[i].take(h.seq) {
                     shared.note(i, |s| s.duplicates += 1);
                     continue;
                 }
@@ -567,6 +573,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
                 }
                 if up && !peer_up {
                     peer_up = true;
+                    shared.linked.store(true, Ordering::Relaxed);
                     if peer_seen_ns.is_none() {
                         peer_seen_ns = Some(monotonic_ns());
                         linked_after_s = Some(started.elapsed().as_secs_f64());
@@ -583,6 +590,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
                     }
                 } else if !up && peer_up {
                     peer_up = false;
+                    shared.linked.store(false, Ordering::Relaxed);
                     peer_lost += 1;
                     println!("bridge: the {} side's link is gone ({key})", far.name());
                     event("link-lost", &key);
@@ -714,9 +722,30 @@ fn out_loop(
     };
     let peer = local_peer(side);
     let mut last_count = Instant::now() - Duration::from_secs(1);
+    // Events read before the far side linked, sent once it has (at most EARLY_EVENTS).
+    let mut early: Vec<Vec<u8>> = Vec::new();
+    let events = STREAMS.iter().position(|s| s.leaf == "events");
     while !shared.stop.load(Ordering::Relaxed) {
         let mut any = 0;
+        let linked = shared.linked.load(Ordering::Relaxed);
+        if linked
+            && !early.is_empty()
+            && let Some((i, _, p)) = outs.iter().find(|(i, _, _)| Some(*i) == events)
+        {
+            for b in early.drain(..) {
+                let ok = p.put(b).wait().is_ok();
+                shared.note(*i, |s| if ok { s.sent += 1 } else { s.errors += 1 });
+            }
+        }
         for (i, src, p) in &outs {
+            if !linked && Some(*i) == events {
+                any += src.drain(&mut |b| {
+                    if early.len() < EARLY_EVENTS {
+                        early.push(b.to_vec());
+                    }
+                });
+                continue;
+            }
             any += src.drain(&mut |b| {
                 let now = monotonic_ns();
                 if *i == 0 && shared.first_window_ns.load(Ordering::Relaxed) == 0 {

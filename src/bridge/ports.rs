@@ -52,6 +52,9 @@ pub struct Stream {
     /// On the hot path of the loop (sent express, dropped rather than queued on
     /// congestion): a late window or command is worth less than the next one.
     pub hot: bool,
+    /// Its header `seq` counts the publisher's messages (the events' does not: every event
+    /// record has `seq` 0), so duplicates can be told by it.
+    pub counted: bool,
 }
 
 /// Every bridged stream. Realtime only: the controller reads the plant's register windows
@@ -64,21 +67,25 @@ pub const STREAMS: [Stream; 4] = [
         leaf: "sensor-window",
         from: Side::Plant,
         hot: true,
+        counted: true,
     },
     Stream {
         leaf: "command",
         from: Side::Controller,
         hot: true,
+        counted: true,
     },
     Stream {
         leaf: "controller-telemetry",
         from: Side::Controller,
         hot: false,
+        counted: true,
     },
     Stream {
         leaf: "events",
         from: Side::Controller,
         hot: false,
+        counted: false,
     },
 ];
 
