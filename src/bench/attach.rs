@@ -238,5 +238,5 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
         );
     }
     rec.phases.mark(crate::bench::phases::LOOP_PHASE);
-    rec.finish(false, false)
+    rec.finish(false, false, false)
 }
