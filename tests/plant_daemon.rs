@@ -576,7 +576,7 @@ fn bad_configuration_is_refused_with_the_field_named() {
     );
     check(
         &["--no-rt", "--mode", "fast"],
-        &["--mode", "realtime, lockstep"],
+        &["--mode", "allowed: \"realtime\" or \"lockstep\""],
     );
     check(
         &["--no-rt", "--startup-timeout", "nan"],

@@ -12,20 +12,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// Longest `--startup-timeout` accepted, s.
 pub const MAX_STARTUP_TIMEOUT_S: f64 = 3600.0;
 
-const EXIT_CODES: &str = "\
-Exit codes:
-  0  the run ended (scenario duration reached; never with --serve), or SIGINT/SIGTERM
-     stopped it cleanly
-     (amplifiers disabled, a last END_OF_RUN frame and truth sample published)
-  2  bad configuration or command line: the message names the field and the allowed range;
-     or the instance is in use (another plant daemon, or a bench, holds its plant)
-  3  iceoryx2 failure: a node, service or port could not be created
-  4  lockstep only: no controller published on the command service within --startup-timeout";
-
 /// Emulates the MSR test bed (two-link direct-drive robot, mass–spring, impact,
 /// amplifiers, resolvers, LVDT, command watchdog) and serves it over iceoryx2.
 #[derive(Debug, Clone, PartialEq, Parser)]
-#[command(name = "plant-daemon", version, after_help = EXIT_CODES)]
+#[command(name = "plant-daemon", version, after_help = daemon::Exit::help())]
 pub struct Cli {
     /// `--scenario`, `--config`, `--mode`.
     #[command(flatten)]
@@ -281,5 +271,21 @@ mod tests {
         ] {
             assert!(help.contains(needle), "help lacks {needle:?}:\n{help}");
         }
+    }
+
+    /// Every exit code is in `--help` once, in order, and the error kinds map onto them.
+    #[test]
+    fn exit_codes_are_listed_once_in_order() {
+        let help = daemon::Exit::help();
+        let mut at = 0;
+        for e in daemon::Exit::ALL {
+            let line = format!("\n  {}  ", e.code());
+            assert_eq!(help.matches(&line).count(), 1, "{line:?} in:\n{help}");
+            let i = help.find(&line).unwrap();
+            assert!(i >= at, "{e:?} out of order:\n{help}");
+            at = i;
+        }
+        let codes: Vec<u8> = daemon::Exit::ALL.iter().map(|e| e.code()).collect();
+        assert!(codes.windows(2).all(|w| w[0] < w[1]), "{codes:?}");
     }
 }

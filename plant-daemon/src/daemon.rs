@@ -21,14 +21,68 @@ use std::sync::atomic::AtomicBool;
 pub use crate::SOURCE;
 pub use crate::session::{FINAL_WAIT_S, RunSummary, Session};
 
-/// Exit code: normal end, or stopped by SIGINT/SIGTERM.
-pub const EXIT_OK: u8 = 0;
-/// Exit code: bad configuration or command line.
-pub const EXIT_CONFIG: u8 = 2;
-/// Exit code: iceoryx2 failure.
-pub const EXIT_IPC: u8 = 3;
-/// Exit code: lockstep peer (controller) never appeared.
-pub const EXIT_NO_PEER: u8 = 4;
+/// How the daemon ends: each exit code once, with what it means (`plant-daemon --help`
+/// prints [`Exit::help`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exit {
+    /// Normal end, or stopped by SIGINT/SIGTERM.
+    Ok,
+    /// Bad configuration or command line, or the instance in use.
+    Config,
+    /// iceoryx2 failure.
+    Ipc,
+    /// Lockstep: the peer (controller) never appeared.
+    NoPeer,
+}
+
+impl Exit {
+    /// Every exit, in code order.
+    pub const ALL: [Exit; 4] = [Exit::Ok, Exit::Config, Exit::Ipc, Exit::NoPeer];
+
+    /// The process exit code.
+    pub const fn code(self) -> u8 {
+        match self {
+            Self::Ok => 0,
+            Self::Config => 2,
+            Self::Ipc => 3,
+            Self::NoPeer => 4,
+        }
+    }
+
+    /// What the code means, for `--help`.
+    fn text(self) -> &'static str {
+        match self {
+            Self::Ok => {
+                "the run ended (scenario duration reached; never with --serve), or SIGINT/SIGTERM\n     stopped it cleanly (amplifiers disabled, a last END_OF_RUN frame and truth sample\n     published)"
+            }
+            Self::Config => {
+                "bad configuration or command line: the message names the field and the allowed range;\n     or the instance is in use (another plant daemon, or a bench, holds its plant)"
+            }
+            Self::Ipc => "iceoryx2 failure: a node, service or port could not be created",
+            Self::NoPeer => {
+                "lockstep only: no controller published on the command service within --startup-timeout"
+            }
+        }
+    }
+
+    /// The `--help` text of the exit codes.
+    pub fn help() -> String {
+        let mut h = String::from("Exit codes:");
+        for e in Self::ALL {
+            h.push_str(&format!("\n  {}  {}", e.code(), e.text()));
+        }
+        h
+    }
+}
+
+/// Exit code: normal end, or stopped by SIGINT/SIGTERM ([`Exit::Ok`]).
+pub const EXIT_OK: u8 = Exit::Ok.code();
+/// Exit code: bad configuration or command line ([`Exit::Config`]).
+pub const EXIT_CONFIG: u8 = Exit::Config.code();
+/// Exit code: iceoryx2 failure ([`Exit::Ipc`]).
+pub const EXIT_IPC: u8 = Exit::Ipc.code();
+/// Exit code: lockstep peer (controller) never appeared ([`Exit::NoPeer`]).
+pub const EXIT_NO_PEER: u8 = Exit::NoPeer.code();
 
 /// Why the daemon could not run.
 #[derive(Debug, thiserror::Error)]
