@@ -15,6 +15,10 @@ use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
 
+/// One networked bench at a time: each brings two bridges polling every 50 µs, and two at
+/// once on this 2-core box starve each other's controller into a stale-sensor stop.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 const PLANT_ADDR: &str = "10.203.0.1";
 const CONTROLLER_ADDR: &str = "10.203.0.2";
 
@@ -230,6 +234,7 @@ fn skip(why: &str) {
 
 #[test]
 fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = match Netns::create("a") {
         Ok(n) => n,
         Err(why) => return skip(&why),
@@ -334,6 +339,7 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
 
 #[test]
 fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifiers() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = match Netns::create("b") {
         Ok(n) => n,
         Err(why) => return skip(&why),

@@ -264,7 +264,12 @@ fn a_realtime_viewer_reads_the_relay_not_the_loops_ports() {
     });
     assert!(up.is_some(), "the controller did not start");
     let own_before = subscribers(&node, own.clone()).expect("the bench's services");
-    let view_before = subscribers(&node, view.clone()).expect("the relay's view services");
+    // The plant daemon's status thread subscribes to the view events (the last events of
+    // `msr-hil status`) at its first look after start: wait for it, so it is counted before.
+    let view_before = common::poll(Duration::from_secs(10), Duration::from_millis(20), || {
+        subscribers(&node, view.clone()).filter(|c| c[2] >= 1)
+    })
+    .expect("the relay's view services, with the plant's status reader on the events");
     let viewer = Viewer::start(&inst);
     assert!(
         viewer.shows_data(Duration::from_secs(5)),
