@@ -221,7 +221,22 @@ fn realtime_frames_are_ordered_and_stamped() {
         }
     }
     assert_eq!(frames[0].plant_time_ns, 0);
-    assert_eq!(frames.last().unwrap().plant_time_ns, 300_000_000);
+    // The END_OF_RUN window starts at the end instant, 0.3 s; a plant that woke more than
+    // half a period late starts it half a period before its wake instead, so that the
+    // controller's next read is inside it: later than 0.3 s by less than its lateness.
+    let last = frames.last().unwrap().plant_time_ns;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let lateness_ns = stdout
+        .split("worst lateness ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse::<f64>().ok())
+        .map(|us| (us * 1e3) as u64)
+        .unwrap_or_else(|| panic!("no worst lateness in the plant's summary: {stdout}"));
+    assert!(
+        last == 300_000_000 || (last > 300_000_000 && last - 300_000_000 <= lateness_ns),
+        "END_OF_RUN frame at {last} ns, worst lateness {lateness_ns} ns"
+    );
     let events = peer.events();
     let kinds: Vec<&str> = events.iter().map(|e| e["kind"].as_str().unwrap()).collect();
     assert_eq!(kinds, ["start", "stop"], "{events:?}");
