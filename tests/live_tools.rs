@@ -464,17 +464,15 @@ fn sub_second_timeouts_print_as_given() {
     assert!(err.contains("within 0.3 s"), "{err}");
 }
 
-/// A dashboard started before a lockstep bench says what it waits for, then shows the run
-/// and sees it end. (Session 6 saw such a dashboard subscribe to view services that no
-/// relay published on and show "no data yet" until killed; see the next test.)
-#[test]
-fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
-    let inst = instance("early");
-    let dir = temp_dir("early");
+/// Starts `msr-hil watch --plain` on `inst`, then 300 ms later a lockstep bench of
+/// `duration` s; returns the dashboard's stdout once both ended, after checking that the
+/// bench succeeded and the dashboard showed the run ([`check_watch_lines`]) and its end.
+fn early_dashboard_of_a_lockstep_run(inst: &str, test: &str, duration: &str) -> String {
+    let dir = temp_dir(test);
     let out = dir.join("run");
-    let early_watch = spawn(
+    let watch = spawn(
         "msr-hil",
-        &["watch", "--instance", &inst, "--plain", "--interval", "0.1"],
+        &["watch", "--instance", inst, "--plain", "--interval", "0.1"],
     );
     std::thread::sleep(Duration::from_millis(300));
     let bench = run_bench(
@@ -483,9 +481,9 @@ fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
             "--mode",
             "lockstep",
             "--duration",
-            "60",
+            duration,
             "--instance",
-            &inst,
+            inst,
         ],
     );
     assert!(
@@ -493,10 +491,21 @@ fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
         "{}",
         String::from_utf8_lossy(&bench.stderr)
     );
-    let w = wait_timeout(early_watch, Duration::from_secs(20));
+    let w = wait_timeout(watch, Duration::from_secs(20));
     let (wout, werr) = streams(&w);
     assert!(w.status.success(), "{wout}\n{werr}");
     assert!(wout.contains("watch: the run has ended"), "{wout}");
+    check_watch_lines(&wout);
+    wout
+}
+
+/// A dashboard started before a lockstep bench says what it waits for, then shows the run
+/// and sees it end. (Session 6 saw such a dashboard subscribe to view services that no
+/// relay published on and show "no data yet" until killed; see the next test.)
+#[test]
+fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
+    let inst = instance("early");
+    let wout = early_dashboard_of_a_lockstep_run(&inst, "early", "60");
     let first = wout.lines().next().unwrap_or_default();
     assert!(
         first.starts_with("watch: waiting up to 30 s for bench instance")
@@ -510,7 +519,6 @@ fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
         1,
         "said once: {wout}"
     );
-    check_watch_lines(&wout);
 }
 
 /// View services that no relay publishes on (here held open by this test, as a Foxglove
@@ -529,32 +537,5 @@ fn a_dashboard_reads_the_bench_when_no_relay_publishes_on_the_views() {
         open_view::<PlantTruth>(&node, &names.view_plant_truth()).unwrap(),
         open_view::<EventRecord>(&node, &names.view_events()).unwrap(),
     );
-    let dir = temp_dir("orphan-views");
-    let out = dir.join("run");
-    let watch = spawn(
-        "msr-hil",
-        &["watch", "--instance", &inst, "--plain", "--interval", "0.1"],
-    );
-    std::thread::sleep(Duration::from_millis(300));
-    let bench = run_bench(
-        &out,
-        &[
-            "--mode",
-            "lockstep",
-            "--duration",
-            "20",
-            "--instance",
-            &inst,
-        ],
-    );
-    assert!(
-        bench.status.success(),
-        "{}",
-        String::from_utf8_lossy(&bench.stderr)
-    );
-    let w = wait_timeout(watch, Duration::from_secs(20));
-    let (wout, werr) = streams(&w);
-    assert!(w.status.success(), "{wout}\n{werr}");
-    assert!(wout.contains("watch: the run has ended"), "{wout}");
-    check_watch_lines(&wout);
+    early_dashboard_of_a_lockstep_run(&inst, "orphan-views", "20");
 }

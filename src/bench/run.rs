@@ -779,23 +779,19 @@ impl Recording {
             let _ = std::fs::remove_file(&timings_path);
             failures.push(format!("cannot write {}: {e}", timings_path.display()));
         }
+        // The first RT report of each child, as the start events that carried them.
+        let reports = || -> Vec<serde_json::Value> {
+            analysis
+                .events
+                .rt_reports
+                .iter()
+                .map(|(source, rt)| json!({"source": source, "kind": "start", "rt": rt}))
+                .collect()
+        };
         let warnings = if rt_expected {
-            // The first RT report of each child, as the start events that carried them.
-            let reports: Vec<serde_json::Value> = analysis
-                .events
-                .rt_reports
-                .iter()
-                .map(|(source, rt)| json!({"source": source, "kind": "start", "rt": rt}))
-                .collect();
-            rt_warnings(&reports)
+            rt_warnings(&reports())
         } else if lockstep_fifo {
-            let reports: Vec<serde_json::Value> = analysis
-                .events
-                .rt_reports
-                .iter()
-                .map(|(source, rt)| json!({"source": source, "kind": "start", "rt": rt}))
-                .collect();
-            lockstep_fifo_warnings(&reports, recorder_fifo.as_ref())
+            lockstep_fifo_warnings(&reports(), recorder_fifo.as_ref())
         } else {
             Vec::new()
         };
