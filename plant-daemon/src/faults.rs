@@ -248,7 +248,8 @@ impl FaultInjector {
     pub fn new(faults: &[FaultSpec], seed: u64) -> Self {
         let mut slots = Vec::with_capacity(MAX_FAULT_SLOTS);
         for f in faults.iter().take(MAX_FAULT_SLOTS - LIVE_SLOTS) {
-            let state = if f.kind.target() == FaultTarget::Bench {
+            // Bench and network faults are executed by the bench and the bridge.
+            let state = if !f.kind.target().scheduled_by_plant() {
                 State::Done
             } else {
                 State::Waiting
@@ -350,8 +351,8 @@ impl FaultInjector {
         let Some(kind) = FaultKind::from_code(r.kind) else {
             return;
         };
-        // Bench faults are not ours; our own forwarded requests come back here.
-        if kind.target() == FaultTarget::Bench || r.reserved == FORWARDED {
+        // Bench and network faults are not ours; our own forwarded requests come back here.
+        if !kind.target().scheduled_by_plant() || r.reserved == FORWARDED {
             return;
         }
         let request_ns = r.header.stamp_ns;

@@ -56,8 +56,14 @@ impl EventWriter {
     /// Starts `{"source":…,"kind":…,"t_ns":…` (`source` and `kind` are the program's
     /// own names: plain ASCII, not escaped).
     pub fn new(source: &str, kind: &str) -> Self {
+        Self::at(source, kind, monotonic_ns())
+    }
+
+    /// [`EventWriter::new`] for an event of the instant `now` (CLOCK_MONOTONIC, ns), its
+    /// `t_ns` and header stamp: for a transition noticed a little after it happened (the
+    /// bridge's outage window, whose edges are known exactly).
+    pub fn at(source: &str, kind: &str, now: u64) -> Self {
         use core::fmt::Write as _;
-        let now = monotonic_ns();
         let mut w = Self {
             rec: EventRecord::default(),
             len: 0,

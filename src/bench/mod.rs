@@ -4,5 +4,6 @@ pub mod attach;
 pub mod launch;
 pub mod phases;
 pub mod progress;
+pub mod remote;
 pub mod run;
 pub mod timestamp;

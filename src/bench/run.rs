@@ -79,24 +79,7 @@ pub struct RunArgs {
     pub remote: Option<Remote>,
 }
 
-/// A controller on another host, behind a Zenoh endpoint (`msr-hil run
-/// --remote-controller`).
-#[derive(Debug, Clone, Default)]
-pub struct Remote {
-    /// The endpoint, `tcp/HOST:PORT`.
-    pub endpoint: String,
-    /// Listen on the endpoint (the controller side connects) instead of connecting to it.
-    pub listen: bool,
-    /// The link name (both sides' `--link`).
-    pub link: String,
-    /// Seconds to wait for the controller side.
-    pub timeout_s: f64,
-    /// A network outage for the bridge, `AT:DUR` (see [`crate::bridge::Outage`]).
-    pub outage: Option<String>,
-}
-
-/// The plant-side bridge's report in a run folder (`msr-hil bridge --stats`).
-pub const BRIDGE_FILE: &str = "bridge.json";
+pub use super::remote::{BRIDGE_CHILD, BRIDGE_FILE, Remote};
 
 /// Default of `--live-wait`: seconds a run with `--live` waits for a Foxglove client to
 /// subscribe before it starts its processes (a 10 s lockstep run is over in 0.2 s, before
@@ -294,20 +277,9 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         return crate::bench::attach::run(args, phases, interrupt);
     }
     let sc = resolve_scenario(args)?;
-    if let Some(r) = &args.remote {
-        if sc.mode != TimeMode::Realtime {
-            bail!(
-                "--remote-controller runs realtime only (the bridge carries the register windows, commands, telemetry and events; lockstep's hand-off is not carried over a network); drop --mode lockstep or the scenario's mode = \"lockstep\""
-            );
-        }
-        check_remote(r)?;
-        if !(r.timeout_s.is_finite() && r.timeout_s > 0.0) {
-            bail!(
-                "invalid value for `--remote-timeout`: {}; allowed: a positive number of seconds",
-                r.timeout_s
-            );
-        }
-    }
+    // A remote controller and the network faults, checked (a network fault without one
+    // is refused here).
+    let remote = super::remote::plan(&sc, args)?;
     let instance = args.instance.clone().unwrap_or_else(default_instance);
     let names = ServiceNames::new(&instance)?;
     // The instance is ours before anything touches its services (or makes a run folder):
@@ -356,22 +328,27 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     let mut children: Vec<ChildProc> = Vec::new();
     // A remote controller: the plant-side bridge first, and the plant only once the
     // controller side is linked (the plant's loop starts at once, the controller waits).
-    let mut bridge: Option<ChildProc> = None;
+    let mut bridge: Vec<ChildProc> = Vec::new();
     if failures.is_empty()
-        && let Some(r) = &args.remote
+        && let Some(r) = &remote
     {
-        match start_bridge(
+        let here = super::remote::LocalController {
+            bin: &ctrl_bin,
+            args: &cargs,
+        };
+        match super::remote::start_bridge(
             r,
             &instance,
             &names,
             &out_dir,
             lock.fd_for(Role::Controller),
+            here,
             interrupt,
         ) {
             Ok(b) => {
                 recorder.log_event(json!({"source": "bench", "kind": "remote-linked",
-                    "endpoint": r.endpoint, "link": r.link}));
-                bridge = Some(b);
+                    "endpoint": r.endpoint, "link": r.remote.link, "loopback": r.loopback()}));
+                bridge = b;
             }
             Err(e) => failures.push(e),
         }
@@ -806,125 +783,6 @@ impl Recording {
     }
 }
 
-/// Checks `--remote-controller`'s endpoint, link name and outage.
-#[cfg(feature = "remote")]
-fn check_remote(r: &Remote) -> anyhow::Result<()> {
-    crate::bridge::link::check_endpoint(&r.endpoint)?;
-    crate::bridge::link::Keys::new(&r.link)?;
-    if let Some(o) = &r.outage {
-        crate::bridge::Outage::parse(o)?;
-    }
-    Ok(())
-}
-
-/// Without the `remote` feature there is no bridge to run.
-#[cfg(not(feature = "remote"))]
-fn check_remote(_: &Remote) -> anyhow::Result<()> {
-    bail!(
-        "--remote-controller: this msr-hil was built without the `remote` feature (Zenoh); build it with default features"
-    )
-}
-
-/// The plant-side bridge's name among the children (it asks for no RT settings).
-pub const BRIDGE_CHILD: &str = "bridge";
-
-/// Starts the plant-side bridge (`msr-hil bridge --side plant`, its output in
-/// `bridge.log`, its report in [`BRIDGE_FILE`]) and waits until the controller side is
-/// linked: the bridge then publishes the controller's commands here. `Err`: why not (the
-/// bridge's own last line when it gave up).
-fn start_bridge(
-    r: &Remote,
-    instance: &str,
-    names: &ServiceNames,
-    out_dir: &Path,
-    lock_fd: Option<std::os::fd::RawFd>,
-    interrupt: &AtomicBool,
-) -> Result<ChildProc, String> {
-    use iceoryx2::prelude::PortFactory as _;
-    let exe = std::env::current_exe().map_err(|e| format!("cannot find msr-hil itself: {e}"))?;
-    let prog = crate::bench::launch::Program {
-        path: exe,
-        arg0: None,
-        lock_fd,
-    };
-    let mut a = vec![
-        "bridge".to_string(),
-        "--side".into(),
-        "plant".into(),
-        "--instance".into(),
-        instance.to_string(),
-        "--link".into(),
-        r.link.clone(),
-        if r.listen { "--listen" } else { "--connect" }.into(),
-        r.endpoint.clone(),
-        "--peer-timeout".into(),
-        r.timeout_s.to_string(),
-        "--stats".into(),
-        out_dir.join(BRIDGE_FILE).display().to_string(),
-    ];
-    if let Some(o) = &r.outage {
-        a.push("--outage".into());
-        a.push(o.clone());
-    }
-    let log = out_dir.join("bridge.log");
-    let mut child =
-        ChildProc::spawn_program(BRIDGE_CHILD, &prog, &a, &log).map_err(|e| e.to_string())?;
-    let node = msr_shared::services::create_node(&format!("bench-remote-{instance}"))
-        .map_err(|e| e.to_string())?;
-    let command = msr_shared::services::open::<msr_shared::wire::Command>(
-        &node,
-        &names.command(),
-        TimeMode::Realtime,
-        0,
-    )
-    .map_err(|e| e.to_string())?;
-    println!(
-        "remote controller: waiting up to {} s for the controller side on {} (link {:?})",
-        msr_shared::clock::secs_text(r.timeout_s),
-        r.endpoint,
-        r.link
-    );
-    let t = Instant::now();
-    loop {
-        if command.dynamic_config().number_of_publishers() > 0 {
-            println!(
-                "remote controller: linked after {:.1} s; starting the plant",
-                t.elapsed().as_secs_f64()
-            );
-            return Ok(child);
-        }
-        if let Some(st) = child.poll() {
-            let text = std::fs::read_to_string(&log).unwrap_or_default();
-            let last = text
-                .lines()
-                .rev()
-                .find(|l| l.contains("msr-hil bridge:") || l.contains("FAILED"))
-                .unwrap_or("")
-                .trim()
-                .to_string();
-            return Err(format!(
-                "no remote controller: the plant-side bridge ended ({}) before a controller side linked on {}: {last} (see {})",
-                describe(&st),
-                r.endpoint,
-                log.display()
-            ));
-        }
-        if interrupt.load(Ordering::Relaxed) {
-            child.stop(Duration::from_secs(2));
-            return Err("interrupted by Ctrl-C while waiting for the remote controller; the run did not start".into());
-        }
-        if t.elapsed().as_secs_f64() > r.timeout_s + 5.0 {
-            child.stop(Duration::from_secs(2));
-            return Err(format!(
-                "no remote controller linked on {} within {} s",
-                r.endpoint,
-                msr_shared::clock::secs_text(r.timeout_s)
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
 /// Whether the children were asked for the real-time settings: realtime without
 /// `--no-rt` (lockstep uses none, see [`msr_shared::rt::NOT_IN_LOCKSTEP`]).
 fn rt_expected(sc: &Scenario, no_rt: bool) -> bool {
@@ -1059,7 +917,10 @@ fn supervise(
         // Say at once when one runs without SCHED_FIFO (the reasons follow at the end).
         if rt_check && recorder.live().cycles > 0 {
             rt_check = false;
-            for c in children.iter().filter(|c| c.name != BRIDGE_CHILD) {
+            for c in children
+                .iter()
+                .filter(|c| !c.name.starts_with(BRIDGE_CHILD))
+            {
                 if let Some(p) = sched_policy(c.pid())
                     && p != libc::SCHED_FIFO
                 {
@@ -1108,7 +969,8 @@ fn supervise(
                     let ok = st.success();
                     recorder.log_event(
                         json!({"source": "bench", "kind": "child-exited", "process": c.name,
-                        "status": describe(&st), "success": ok}),
+                        "status": describe(&st), "success": ok,
+                        "t_ns": msr_shared::clock::monotonic_ns()}),
                     );
                     if faults.killed(i) {
                         // Killed on purpose (fault injection): the other one runs on.

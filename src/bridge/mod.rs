@@ -120,6 +120,9 @@ impl Outage {
     }
 }
 
+// The outage window's fault events.
+mod outage;
+
 /// Counts of one stream on one side.
 #[derive(Debug, Default)]
 struct StreamStats {
@@ -479,18 +482,22 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
         None
     };
     let mut event_seq = 0u64;
-    let mut event = |kind: &str, detail: &str| {
+    let mut emit = |w: msr_shared::events::EventWriter| {
         if let Some(p) = &own_events {
-            let mut w = msr_shared::events::EventWriter::new(SOURCE, kind);
-            w.str("side", side.name())
-                .str("link", keys.link())
-                .str("detail", detail);
             let mut e = w.finish();
             e.header.seq = event_seq;
             event_seq += 1;
             let _ = Sink::publish(p, wire_bytes::as_bytes(&e));
         }
     };
+    let link_event = |kind: &str, detail: &str| {
+        let mut w = msr_shared::events::EventWriter::new(SOURCE, kind);
+        w.str("side", side.name())
+            .str("link", keys.link())
+            .str("detail", detail);
+        w
+    };
+    let mut outage_events = outage::OutageEvents::new(args.outage);
     let mut presence: Option<Box<dyn core::any::Any>> = None;
     let mut token: Option<zenoh::liveliness::LivelinessToken> = None;
     let mut peer_up = false;
@@ -579,7 +586,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
                         linked_after_s = Some(started.elapsed().as_secs_f64());
                     }
                     println!("bridge: the {} side is linked ({key})", far.name());
-                    event("link-up", &key);
+                    emit(link_event("link-up", &key));
                     match side {
                         Side::Plant => {
                             sinks[1] = Some(ports::open_sink(&node, &names, &STREAMS[1])?);
@@ -593,7 +600,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
                     shared.linked.store(false, Ordering::Relaxed);
                     peer_lost += 1;
                     println!("bridge: the {} side's link is gone ({key})", far.name());
-                    event("link-lost", &key);
+                    emit(link_event("link-lost", &key));
                     match side {
                         Side::Plant => sinks[1] = None,
                         Side::Controller => presence = None,
@@ -602,6 +609,11 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        // The outage window's edges, as fault events (plant side: to the recorder).
+        let t0 = shared.first_window_ns.load(Ordering::Relaxed);
+        while let Some(w) = outage_events.next(t0, monotonic_ns(), side.name(), keys.link()) {
+            emit(w);
         }
         // The local peer: seen, gone, and the token that tells the far side.
         let locals = shared.local_publishers.load(Ordering::Relaxed);

@@ -83,7 +83,9 @@ pub struct Entry {
 pub fn mode_of(target: FaultTarget) -> TimeMode {
     match target {
         FaultTarget::Registers => TimeMode::Lockstep,
-        FaultTarget::Link | FaultTarget::Controller | FaultTarget::Bench => TimeMode::Realtime,
+        FaultTarget::Link | FaultTarget::Controller | FaultTarget::Bench | FaultTarget::Network => {
+            TimeMode::Realtime
+        }
     }
 }
 
@@ -108,7 +110,7 @@ pub fn degradation(kind: FaultKind) -> bool {
 /// The scenario overrides of an entry: its `[[faults]]` table.
 pub fn overrides(e: &Entry) -> String {
     let start = match e.class.start {
-        CampaignStart::BenchClock => "0.35",
+        CampaignStart::BenchClock | CampaignStart::LinkClock => "0.35",
         CampaignStart::SteadyContact => "1.0",
         CampaignStart::AfterContact => "\"first-contact\"\ndelay_s = 0.05",
     };
@@ -236,7 +238,7 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
     let sc = run.scenario.clone().unwrap_or_default();
     let fault = FaultTimes::of(&run);
     row.active_s = fault.active_s;
-    let found = Detections::find(&run, &fault, kind, mode, sc.timing.control_period_s);
+    let found = Detections::find(&run, dir, &fault, kind, mode, sc.timing.control_period_s);
     found.fill(&mut row, sc.timing.control_period_s);
     if let Some(a) = fault.active_s {
         peaks(
@@ -326,13 +328,15 @@ impl Detections {
     /// (a dead plant has no plant time).
     fn find(
         run: &RunData,
+        dir: &Path,
         fault: &FaultTimes,
         kind: FaultKind,
         mode: TimeMode,
         period: f64,
     ) -> Self {
         let lockstep = mode == TimeMode::Lockstep;
-        let mut det: Vec<Detection> = [safe_stop_detection(run, lockstep), watchdog_detection(run)]
+        let stop = safe_stop_detection(run, lockstep).or_else(|| exit_detection(run, dir, period));
+        let mut det: Vec<Detection> = [stop, watchdog_detection(run)]
             .into_iter()
             .flatten()
             .collect();
@@ -413,6 +417,54 @@ fn safe_stop_detection(run: &RunData, lockstep: bool) -> Option<Detection> {
     })
 }
 
+/// A controller safe stop known only by the controller's exit status (a safe stop's
+/// code, 10 + its status), when its stop telemetry never reached the recorder: a
+/// controller behind a lost link (loopback remote controller), whose last messages the
+/// outage dropped. Timed by the cycle its log (`controller.log` in `dir`: `SAFE STOP after
+/// N cycles`) names, from the last telemetry recorded (cycle k at its stamp, + (N − k)
+/// periods); without that line, by the bench's `child-exited` event (a little after).
+fn exit_detection(run: &RunData, dir: &Path, period: f64) -> Option<Detection> {
+    let e = run.events.iter().find(|e| {
+        e["source"] == "bench" && e["kind"] == "child-exited" && e["process"] == "controller"
+    })?;
+    let code: u32 = e["status"]
+        .as_str()?
+        .strip_prefix("exit code ")?
+        .parse()
+        .ok()?;
+    let status = ControllerStatus::from_code(code.checked_sub(10)?)?;
+    if !status.is_safe_stop() {
+        return None;
+    }
+    let logged = std::fs::read_to_string(dir.join("controller.log"))
+        .ok()
+        .and_then(|t| {
+            t.lines().find_map(|l| {
+                l.split("SAFE STOP after ")
+                    .nth(1)?
+                    .split(' ')
+                    .next()?
+                    .parse::<u64>()
+                    .ok()
+            })
+        });
+    let (t, how) = match (logged, run.controller.last()) {
+        (Some(n), Some(last)) if n >= last.header.seq => (
+            last.header.stamp_ns + ((n - last.header.seq) as f64 * period * 1e9) as u64,
+            format!("at cycle {n} by controller.log"),
+        ),
+        _ => (e["t_ns"].as_u64()?, "at its exit".to_string()),
+    };
+    Some(Detection {
+        plant_s: plant_time_of(run, t)?,
+        mono_ns: t,
+        what: format!(
+            "controller safe stop ({}, exit code {code}, {how}: its stop telemetry was lost with the link)",
+            status.name()
+        ),
+    })
+}
+
 /// The plant watchdog's trip event.
 fn watchdog_detection(run: &RunData) -> Option<Detection> {
     let e = run
@@ -484,6 +536,16 @@ fn safe_stop_detail(run: &RunData, dir: &Path) -> Option<String> {
                 .ok()
                 .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
                 .and_then(|s| s["safe_stop"].as_str().map(str::to_string))
+        })
+        .or_else(|| {
+            // A controller behind a lost link: its stop event was lost with it; its own
+            // log (loopback: in the run folder) says why it stopped.
+            let log = std::fs::read_to_string(dir.join("controller.log")).ok()?;
+            let rest = log
+                .lines()
+                .find_map(|l| l.split("SAFE STOP after ").nth(1))?;
+            let detail = rest.split_once(" cycles (")?.1.split_once("),")?.0;
+            Some(format!("{detail} (from controller.log)"))
         })
 }
 
@@ -685,6 +747,21 @@ fn run_entry(
         no_rt: !cli.rt,
         force: cli.force,
         ..Default::default()
+    };
+    // A network fault cuts the link to a remote controller: the controller side runs on
+    // this host, over Zenoh on 127.0.0.1 (`--remote-controller loopback`).
+    let args = if e.kind.target() == FaultTarget::Network {
+        RunArgs {
+            remote: Some(crate::bench::remote::Remote {
+                endpoint: crate::bench::remote::LOOPBACK.into(),
+                link: "bench".into(),
+                timeout_s: 30.0,
+                ..Default::default()
+            }),
+            ..args
+        }
+    } else {
+        args
     };
     let what = format!("{} ({})", e.kind.name(), e.mode.name());
     if !steps.drawn() {

@@ -99,6 +99,12 @@ pub fn spec_of(cli: &FaultCli) -> anyhow::Result<FaultSpec> {
                 .replace("`kind`", "the kind")
         )
     })?;
+    if spec.kind.target() == FaultTarget::Network {
+        bail!(
+            "{} is executed by the plant-side bridge of a run with a remote controller: declare it in the scenario's [[faults]] (start = a time in s) or give `msr-hil run --remote-controller ENDPOINT --network-outage AT:DUR`",
+            spec.kind.name()
+        );
+    }
     if spec.kind.target() == FaultTarget::Bench {
         bail!(
             "{} is executed by the bench supervisor: declare it in the scenario's [[faults]] (start = a time in s)",
@@ -213,7 +219,7 @@ fn answer(cli: &FaultCli, spec: &FaultSpec, what: &str, answers: &[Value]) -> An
 pub fn live_kinds() -> Vec<&'static str> {
     msr_shared::faults::ALL_KINDS
         .iter()
-        .filter(|k| k.target() != FaultTarget::Bench)
+        .filter(|k| k.target().scheduled_by_plant())
         .map(|k| k.name())
         .collect()
 }

@@ -17,6 +17,10 @@ pub enum FaultTarget {
     Controller,
     /// The bench supervisor (processes, CPU hog).
     Bench,
+    /// The network between the plant's host and a remote controller's: executed by the
+    /// plant-side bridge of `msr-hil run --remote-controller` (its outage window); the
+    /// plant daemon and the controller never act on it.
+    Network,
 }
 
 impl FaultTarget {
@@ -26,12 +30,20 @@ impl FaultTarget {
             Self::Registers | Self::Link => "plant",
             Self::Controller => "controller",
             Self::Bench => "bench",
+            Self::Network => "network",
         }
     }
 
     /// True for the targets of the plant daemon's injector.
     pub fn is_plant(self) -> bool {
         matches!(self, Self::Registers | Self::Link)
+    }
+
+    /// True for the targets whose declared faults the plant daemon schedules (its own and
+    /// the controller's, which it forwards); bench and network faults are executed
+    /// elsewhere and take a time start only.
+    pub fn scheduled_by_plant(self) -> bool {
+        !matches!(self, Self::Bench | Self::Network)
     }
 }
 
@@ -48,6 +60,9 @@ pub enum CampaignStart {
     SteadyContact,
     /// A bench fault: 0.35 s after the controller started, on the bench's clock.
     BenchClock,
+    /// A network fault: 0.35 s after the plant's first register window (≈ plant time,
+    /// on the plant-side bridge's clock), with a loopback remote controller.
+    LinkClock,
 }
 
 /// Which recorded topics may have sequence gaps because of the fault.
@@ -98,6 +113,14 @@ impl CampaignClass {
     pub const fn bench(duration_s: Option<f64>) -> Self {
         Self {
             start: CampaignStart::BenchClock,
+            duration_s,
+            ..Self::breaks("")
+        }
+    }
+    /// A network fault lasting `duration_s` (run with a loopback remote controller).
+    pub const fn network(duration_s: Option<f64>) -> Self {
+        Self {
+            start: CampaignStart::LinkClock,
             duration_s,
             ..Self::breaks("")
         }
@@ -240,6 +263,12 @@ catalogue! {
     /// `compute-overrun`: the controller busy-waits `us` µs in every cycle while active.
     ComputeOverrun = 51, "compute-overrun", Controller, [US = 800.0],
         C::degrades("us = 700").overruns();
+    /// `network-outage`: every message between the plant's host and a remote controller's
+    /// is dropped, both ways, from `start` (s after the plant's first register window)
+    /// for `duration_s` (absent: to the end of the run). Needs `msr-hil run
+    /// --remote-controller` (a run with its controller here is refused); the plant-side
+    /// bridge executes it.
+    NetworkOutage = 60, "network-outage", Network, [], C::network(Some(0.2));
 }
 
 impl FaultKind {

@@ -24,7 +24,11 @@
 //!   controller reads it on a non-real-time thread and its loop busy-waits at the next
 //!   cycle boundary;
 //! * **bench** faults (process and CPU-hog faults) are executed by the bench supervisor
-//!   (`msr-hil run`), which owns the child processes. They take a time start only.
+//!   (`msr-hil run`), which owns the child processes. They take a time start only;
+//! * the **network** fault (`network-outage`) is executed by the plant-side bridge of a
+//!   run with a remote controller (`msr-hil run --remote-controller`): it drops what
+//!   crosses the link. It takes a time start only; the plant daemon and the controller
+//!   never act on it, and a run without a remote controller refuses it.
 //!
 //! # A `[[faults]]` table
 //!
@@ -189,6 +193,10 @@ mod tests {
         assert_eq!(FaultKind::ComputeOverrun.target(), FaultTarget::Controller);
         assert_eq!(FaultKind::CommandReorder.target(), FaultTarget::Link);
         assert_eq!(FaultKind::LvdtOpen.target(), FaultTarget::Registers);
+        assert_eq!(FaultKind::NetworkOutage.target(), FaultTarget::Network);
+        assert!(!FaultTarget::Network.scheduled_by_plant());
+        assert!(!FaultTarget::Bench.scheduled_by_plant());
+        assert!(FaultTarget::Controller.scheduled_by_plant());
     }
 
     /// Every kind's defaults are within its parameters' ranges (or the CPU's "none"), and
@@ -200,7 +208,7 @@ mod tests {
                 let none = p.key == "cpu" && *d == -1.0;
                 assert!(none || (p.lo..=p.hi).contains(d), "{}.{}", e.name, p.key);
             }
-            let start = if e.target == FaultTarget::Bench {
+            let start = if !e.target.scheduled_by_plant() {
                 FaultStart::At(0.35)
             } else {
                 FaultStart::ContactForce(12.5)
@@ -266,6 +274,10 @@ mod tests {
             ("kind = \"lvdt-open\"\njoint = 1", "joint"),
             ("kind = \"sensor-delay\"\ncycles = 1000", "cycles"),
             ("kind = \"plant-kill\"\nstart = \"first-contact\"", "start"),
+            (
+                "kind = \"network-outage\"\nstart = \"first-contact\"",
+                "start",
+            ),
             ("kind = \"resolver-stuck\"\njoint = 0", "joint"),
             ("kind = \"amp-trip\"\nstart = \"contact-force\"", "force_n"),
         ] {

@@ -135,12 +135,13 @@ impl Fields<'_> {
         {
             return Err(self.bad("force_n", f, "only with start = \"contact-force\""));
         }
-        if kind.target() == FaultTarget::Bench && !matches!(start, FaultStart::At(_)) {
-            return Err(self.bad(
-                "start",
-                &self.t["start"],
-                "a time in s (process and CPU faults are executed by the bench on its clock)",
-            ));
+        if !kind.target().scheduled_by_plant() && !matches!(start, FaultStart::At(_)) {
+            let why = if kind.target() == FaultTarget::Network {
+                "a time in s (a network fault is executed by the plant-side bridge, from the plant's first register window)"
+            } else {
+                "a time in s (process and CPU faults are executed by the bench on its clock)"
+            };
+            return Err(self.bad("start", &self.t["start"], why));
         }
         Ok(start)
     }

@@ -1,0 +1,601 @@
+//! A run whose controller is behind a Zenoh link (`msr-hil run --remote-controller`):
+//! the checks of the remote options and of the network faults ([`plan`]), and the start
+//! of the plant-side bridge ([`start_bridge`]). With `--remote-controller loopback` the
+//! run also starts the controller side on this host: `msr-hil bridge --side controller`
+//! and a stand-alone `controller` on an instance of their own, linked to the plant-side
+//! bridge over Zenoh TCP on 127.0.0.1, so the whole networked path is real and a network
+//! fault can be injected without root or a second machine.
+//!
+//! The network fault (`network-outage`, target [`FaultTarget::Network`]) is executed by
+//! the plant-side bridge, as its outage window (`msr-hil bridge --outage AT:DUR`); the
+//! plant daemon and the controller never act on it, and a run without a remote
+//! controller refuses it before anything starts.
+
+use super::launch::{ChildProc, Program, describe};
+use super::run::RunArgs;
+use anyhow::bail;
+use msr_shared::Scenario;
+use msr_shared::config::TimeMode;
+use msr_shared::faults::{FaultKind, FaultSpec, FaultStart, FaultTarget};
+use msr_shared::services::ServiceNames;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// A controller on another host, behind a Zenoh endpoint (`msr-hil run
+/// --remote-controller`).
+#[derive(Debug, Clone, Default)]
+pub struct Remote {
+    /// The endpoint, `tcp/HOST:PORT`, or [`LOOPBACK`]: the controller side on this host.
+    pub endpoint: String,
+    /// Listen on the endpoint (the controller side connects) instead of connecting to it.
+    pub listen: bool,
+    /// The link name (both sides' `--link`).
+    pub link: String,
+    /// Seconds to wait for the controller side.
+    pub timeout_s: f64,
+    /// A network outage for the bridge, `AT:DUR` (`--network-outage`): the same as a
+    /// `network-outage` fault with `start = AT`, `duration_s = DUR`.
+    pub outage: Option<String>,
+}
+
+/// `--remote-controller loopback`: the controller side runs on this host, linked over
+/// Zenoh TCP on 127.0.0.1 (a free port).
+pub const LOOPBACK: &str = "loopback";
+
+/// The plant-side bridge's report in a run folder (`msr-hil bridge --stats`).
+pub const BRIDGE_FILE: &str = "bridge.json";
+/// The loopback controller-side bridge's report in the run folder.
+pub const FAR_BRIDGE_FILE: &str = "controller-bridge.json";
+
+/// The plant-side bridge's name among the children (it asks for no RT settings).
+pub const BRIDGE_CHILD: &str = "bridge";
+/// The loopback controller-side bridge's name among the children (starts with
+/// [`BRIDGE_CHILD`]: it asks for no RT settings either).
+pub const FAR_BRIDGE_CHILD: &str = "bridge (controller side)";
+
+/// A checked remote controller: what [`start_bridge`] starts.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The options as given.
+    pub remote: Remote,
+    /// The plant-side bridge's endpoint (loopback: `tcp/127.0.0.1:PORT`).
+    pub endpoint: String,
+    /// The plant-side bridge listens (else it connects).
+    pub listen: bool,
+    /// The bridge's outage window, `AT:DUR` (from a `network-outage` fault or
+    /// `--network-outage`).
+    pub outage: Option<String>,
+    /// Loopback: the controller side runs here, listening on this port.
+    pub loopback_port: Option<u16>,
+}
+
+impl Plan {
+    /// Whether the controller side runs on this host.
+    pub fn loopback(&self) -> bool {
+        self.loopback_port.is_some()
+    }
+}
+
+/// The network faults of the run (the scenario's and the extra ones), with their
+/// `faults[i]` field names.
+fn network_faults<'a>(sc: &'a Scenario, extra: &'a [FaultSpec]) -> Vec<(String, &'a FaultSpec)> {
+    let declared = sc
+        .faults
+        .iter()
+        .enumerate()
+        .map(|(i, f)| (format!("faults[{i}]"), f));
+    let extra = extra.iter().map(|f| ("an extra fault".to_string(), f));
+    declared
+        .chain(extra)
+        .filter(|(_, f)| f.kind.target() == FaultTarget::Network)
+        .collect()
+}
+
+/// Checks the remote-controller options and the network faults of a run (before anything
+/// starts: an error here is bad input, exit 2). `Ok(None)`: the controller runs here (and
+/// there is no network fault).
+pub fn plan(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Option<Plan>> {
+    let net = network_faults(sc, &args.faults);
+    let Some(r) = &args.remote else {
+        if let Some((field, f)) = net.first() {
+            bail!(
+                "{field} ({} \"{}\") cuts the link between the plant's host and a remote controller's, and this run has its controller here: it needs `--remote-controller ENDPOINT` (a controller side behind tcp/HOST:PORT) or `--remote-controller {LOOPBACK}` (the controller side on this host, over Zenoh on 127.0.0.1)",
+                f.kind.name(),
+                f.name
+            );
+        }
+        return Ok(None);
+    };
+    if sc.mode != TimeMode::Realtime {
+        bail!(
+            "--remote-controller runs realtime only (the bridge carries the register windows, commands, telemetry and events; lockstep's hand-off is not carried over a network); drop --mode lockstep or the scenario's mode = \"lockstep\""
+        );
+    }
+    let loopback = r.endpoint == LOOPBACK;
+    if loopback && r.listen {
+        bail!(
+            "--remote-listen with --remote-controller {LOOPBACK}: the loopback link is set up by the run itself; drop --remote-listen"
+        );
+    }
+    if !loopback {
+        check_endpoint(&r.endpoint)?;
+    }
+    check_link(&r.link)?;
+    if !(r.timeout_s.is_finite() && r.timeout_s > 0.0) {
+        bail!(
+            "invalid value for `--remote-timeout`: {}; allowed: a positive number of seconds",
+            r.timeout_s
+        );
+    }
+    // The bench's process faults act on the children it holds: behind a real link the
+    // controller is not one of them; in loopback it is, but not restartable.
+    let bench = sc.faults.iter().chain(&args.faults);
+    for f in bench {
+        let on_controller = matches!(
+            f.kind,
+            FaultKind::ControllerKill | FaultKind::ControllerStall | FaultKind::ControllerRestart
+        );
+        if on_controller && (!loopback || f.kind == FaultKind::ControllerRestart) {
+            bail!(
+                "{} acts on the controller process, which this run does not hold (--remote-controller {}); allowed with a remote controller: the plant's, link, CPU and network faults{}",
+                f.kind.name(),
+                r.endpoint,
+                if loopback {
+                    ", controller-kill and controller-stall"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+    let outage = outage_window(sc, r, &net)?;
+    if let Some(o) = &outage {
+        check_outage(o)?;
+    }
+    let loopback_port = if loopback { Some(free_port()?) } else { None };
+    Ok(Some(Plan {
+        endpoint: match loopback_port {
+            Some(p) => format!("tcp/127.0.0.1:{p}"),
+            None => r.endpoint.clone(),
+        },
+        listen: r.listen,
+        outage,
+        loopback_port,
+        remote: r.clone(),
+    }))
+}
+
+/// The bridge's outage window, `AT:DUR`: the one network fault (start + delay; a fault
+/// without `duration_s` lasts past the run's end) or `--network-outage`; never both.
+fn outage_window(
+    sc: &Scenario,
+    r: &Remote,
+    net: &[(String, &FaultSpec)],
+) -> anyhow::Result<Option<String>> {
+    if net.len() > 1 {
+        bail!(
+            "{} and {} are both network-outage faults; allowed: one per run (the bridge has one outage window)",
+            net[0].0,
+            net[1].0
+        );
+    }
+    match (net.first(), &r.outage) {
+        (Some((field, _)), Some(o)) => bail!(
+            "--network-outage {o} and {field} (network-outage) are two outages; allowed: one per run: drop --network-outage or the fault"
+        ),
+        (None, o) => Ok(o.clone()),
+        (Some((field, f)), None) => {
+            let at = match f.start {
+                FaultStart::At(t) => t,
+                // The table refuses other starts for a network fault.
+                _ => bail!("{field}.start: a network-outage starts at a time in s"),
+            } + f.delay_s;
+            let dur = match f.duration_s {
+                Some(d) if d > 0.0 => d,
+                Some(d) => bail!(
+                    "invalid value for `{field}.duration_s`: {d}; allowed: a positive number of seconds for network-outage (absent: to the end of the run)"
+                ),
+                // To the end of the run: past it.
+                None => (sc.duration_s - at).max(0.0) + 60.0,
+            };
+            Ok(Some(format!("{at}:{dur}")))
+        }
+    }
+}
+
+#[cfg(feature = "remote")]
+fn check_endpoint(e: &str) -> anyhow::Result<()> {
+    crate::bridge::link::check_endpoint(e).map_err(|err| {
+        anyhow::anyhow!(
+            "{err} (or `--remote-controller {LOOPBACK}`: the controller side on this host)"
+        )
+    })
+}
+
+#[cfg(feature = "remote")]
+fn check_link(link: &str) -> anyhow::Result<()> {
+    crate::bridge::link::Keys::new(link)?;
+    Ok(())
+}
+
+#[cfg(feature = "remote")]
+fn check_outage(o: &str) -> anyhow::Result<()> {
+    crate::bridge::Outage::parse(o)?;
+    Ok(())
+}
+
+/// Without the `remote` feature there is no bridge to run.
+#[cfg(not(feature = "remote"))]
+fn check_endpoint(_: &str) -> anyhow::Result<()> {
+    bail!(
+        "--remote-controller: this msr-hil was built without the `remote` feature (Zenoh); build it with default features"
+    )
+}
+
+#[cfg(not(feature = "remote"))]
+fn check_link(link: &str) -> anyhow::Result<()> {
+    check_endpoint(link)
+}
+
+#[cfg(not(feature = "remote"))]
+fn check_outage(o: &str) -> anyhow::Result<()> {
+    check_endpoint(o)
+}
+
+/// A TCP port of 127.0.0.1 free now (the kernel's pick), for the loopback link.
+fn free_port() -> anyhow::Result<u16> {
+    let l = std::net::TcpListener::bind(("127.0.0.1", 0)).map_err(|e| {
+        anyhow::anyhow!("--remote-controller {LOOPBACK}: no free TCP port on 127.0.0.1: {e}")
+    })?;
+    Ok(l.local_addr()?.port())
+}
+
+/// The far instance of a loopback run: the controller side's own services (the two
+/// sides share /dev/shm; with one name the controller would reach the plant's services
+/// directly instead of through the bridges).
+pub fn far_instance(instance: &str) -> String {
+    format!("{}-far", &instance[..instance.len().min(60)])
+}
+
+/// What the controller side of a loopback run needs: the controller program and its
+/// arguments (those of a local run: scenario, instance, RT flag).
+#[derive(Debug)]
+pub struct LocalController<'a> {
+    /// The controller program (its lock fd, the plant instance's, is not passed on).
+    pub bin: &'a Program,
+    /// Its arguments for the plant's instance (`--instance` is replaced by the far one).
+    pub args: &'a [String],
+}
+
+/// Starts the plant-side bridge (`msr-hil bridge --side plant`, its output in
+/// `bridge.log`, its report in [`BRIDGE_FILE`]), in loopback first the controller side,
+/// and waits until the controller side is linked: the bridge then publishes the
+/// controller's commands here. Returns the children to supervise in the order
+/// [loopback controller, plant-side bridge, loopback controller-side bridge], so that
+/// the controller follows the plant (the bench faults' index). `Err`: why not (the
+/// bridge's own last line when it gave up).
+pub fn start_bridge(
+    r: &Plan,
+    instance: &str,
+    names: &ServiceNames,
+    out_dir: &Path,
+    lock_fd: Option<std::os::fd::RawFd>,
+    controller: LocalController<'_>,
+    interrupt: &AtomicBool,
+) -> Result<Vec<ChildProc>, String> {
+    use iceoryx2::prelude::PortFactory as _;
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find msr-hil itself: {e}"))?;
+    let mut far = Vec::new();
+    if let Some(port) = r.loopback_port {
+        far = start_far_side(&exe, port, instance, &r.remote, out_dir, controller)?;
+    }
+    let prog = Program {
+        path: exe,
+        arg0: None,
+        lock_fd,
+    };
+    let mut a = vec![
+        "bridge".to_string(),
+        "--side".into(),
+        "plant".into(),
+        "--instance".into(),
+        instance.to_string(),
+        "--link".into(),
+        r.remote.link.clone(),
+        if r.listen { "--listen" } else { "--connect" }.into(),
+        r.endpoint.clone(),
+        "--peer-timeout".into(),
+        r.remote.timeout_s.to_string(),
+        "--stats".into(),
+        out_dir.join(BRIDGE_FILE).display().to_string(),
+    ];
+    if let Some(o) = &r.outage {
+        a.push("--outage".into());
+        a.push(o.clone());
+    }
+    let log = out_dir.join("bridge.log");
+    let mut child =
+        ChildProc::spawn_program(BRIDGE_CHILD, &prog, &a, &log).map_err(|e| e.to_string())?;
+    let stop_all = |child: &mut ChildProc, far: &mut Vec<ChildProc>| {
+        child.stop(Duration::from_secs(2));
+        for c in far.iter_mut() {
+            c.stop(Duration::from_secs(2));
+        }
+    };
+    let node = msr_shared::services::create_node(&format!("bench-remote-{instance}"))
+        .map_err(|e| e.to_string())?;
+    let command = msr_shared::services::open::<msr_shared::wire::Command>(
+        &node,
+        &names.command(),
+        TimeMode::Realtime,
+        0,
+    )
+    .map_err(|e| e.to_string())?;
+    let shown = if r.loopback() {
+        format!("{LOOPBACK} ({})", r.endpoint)
+    } else {
+        r.endpoint.clone()
+    };
+    println!(
+        "remote controller: waiting up to {} s for the controller side on {shown} (link {:?})",
+        msr_shared::clock::secs_text(r.remote.timeout_s),
+        r.remote.link
+    );
+    let t = Instant::now();
+    loop {
+        if command.dynamic_config().number_of_publishers() > 0 {
+            println!(
+                "remote controller: linked after {:.1} s; starting the plant",
+                t.elapsed().as_secs_f64()
+            );
+            // The controller first (it follows the plant among the children), the
+            // controller-side bridge last.
+            let mut out = Vec::new();
+            let mut far = far.into_iter();
+            out.extend(far.next());
+            out.push(child);
+            out.extend(far);
+            return Ok(out);
+        }
+        if let Some(st) = child.poll() {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            let last = text
+                .lines()
+                .rev()
+                .find(|l| l.contains("msr-hil bridge:") || l.contains("FAILED"))
+                .unwrap_or("")
+                .trim()
+                .to_string();
+            stop_all(&mut child, &mut far);
+            return Err(format!(
+                "no remote controller: the plant-side bridge ended ({}) before a controller side linked on {shown}: {last} (see {})",
+                describe(&st),
+                log.display()
+            ));
+        }
+        if let Some((name, st)) = far.iter_mut().find_map(|c| c.poll().map(|s| (c.name, s))) {
+            stop_all(&mut child, &mut far);
+            return Err(format!(
+                "no remote controller: the loopback {name} ended ({}) before it linked (see {} and {})",
+                describe(&st),
+                out_dir.join("controller.log").display(),
+                out_dir.join("controller-bridge.log").display()
+            ));
+        }
+        if interrupt.load(Ordering::Relaxed) {
+            stop_all(&mut child, &mut far);
+            return Err("interrupted by Ctrl-C while waiting for the remote controller; the run did not start".into());
+        }
+        if t.elapsed().as_secs_f64() > r.remote.timeout_s + 5.0 {
+            stop_all(&mut child, &mut far);
+            return Err(format!(
+                "no remote controller linked on {shown} within {} s",
+                msr_shared::clock::secs_text(r.remote.timeout_s)
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Loopback: the controller side on this host, on the far instance: its bridge listening
+/// on 127.0.0.1:`port` (it creates the controller's instance services, so it goes first)
+/// and the controller (logs `controller-bridge.log`, `controller.log`; the bridge's report
+/// [`FAR_BRIDGE_FILE`]). Returns [controller, bridge].
+fn start_far_side(
+    exe: &Path,
+    port: u16,
+    instance: &str,
+    r: &Remote,
+    out_dir: &Path,
+    controller: LocalController<'_>,
+) -> Result<Vec<ChildProc>, String> {
+    let far = far_instance(instance);
+    let prog = Program {
+        path: exe.to_path_buf(),
+        arg0: None,
+        lock_fd: None,
+    };
+    let timeout = r.timeout_s.to_string();
+    let a: Vec<String> = [
+        "bridge",
+        "--side",
+        "controller",
+        "--instance",
+        &far,
+        "--link",
+        &r.link,
+        "--listen",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--peer-timeout",
+        &timeout,
+        "--stats",
+        &out_dir.join(FAR_BRIDGE_FILE).display().to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let log = out_dir.join("controller-bridge.log");
+    let mut bridge =
+        ChildProc::spawn_program(FAR_BRIDGE_CHILD, &prog, &a, &log).map_err(|e| e.to_string())?;
+    // The bridge has created the far instance's services once it waits for the plant side.
+    let t = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        if text.contains("waiting for the plant side") {
+            break;
+        }
+        if let Some(st) = bridge.poll() {
+            return Err(format!(
+                "the loopback controller-side bridge ended ({}) at start: {} (see {})",
+                describe(&st),
+                text.lines().last().unwrap_or("").trim(),
+                log.display()
+            ));
+        }
+        if t.elapsed().as_secs_f64() > r.timeout_s {
+            bridge.stop(Duration::from_secs(2));
+            return Err(format!(
+                "the loopback controller-side bridge did not start within {} s (see {})",
+                msr_shared::clock::secs_text(r.timeout_s),
+                log.display()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut args = controller.args.to_vec();
+    if let Some(i) = args.iter().position(|a| a == "--instance")
+        && i + 1 < args.len()
+    {
+        args[i + 1] = far.clone();
+    }
+    args.extend(["--startup-timeout".to_string(), timeout]);
+    let bin = Program {
+        lock_fd: None,
+        ..controller.bin.clone()
+    };
+    match ChildProc::spawn_program("controller", &bin, &args, &out_dir.join("controller.log")) {
+        Ok(c) => Ok(vec![c, bridge]),
+        Err(e) => {
+            bridge.stop(Duration::from_secs(2));
+            Err(e.to_string())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_with(faults: &str) -> Scenario {
+        Scenario::builtin("paper")
+            .unwrap()
+            .with_overrides(faults, "test")
+            .unwrap()
+    }
+
+    fn remote(endpoint: &str) -> Option<Remote> {
+        Some(Remote {
+            endpoint: endpoint.into(),
+            link: "bench".into(),
+            timeout_s: 30.0,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn a_network_outage_without_a_remote_controller_is_refused_naming_the_fault() {
+        let sc = paper_with(
+            "[[faults]]\nkind = \"lvdt-stuck\"\n[[faults]]\nkind = \"network-outage\"\nname = \"cut\"\nstart = 0.5\nduration_s = 0.2\n",
+        );
+        let e = plan(&sc, &RunArgs::default()).unwrap_err().to_string();
+        assert!(
+            e.contains("faults[1] (network-outage \"cut\")")
+                && e.contains("--remote-controller ENDPOINT")
+                && e.contains("--remote-controller loopback"),
+            "{e}"
+        );
+        // Without a network fault, no remote: nothing to plan.
+        assert!(
+            plan(&paper_with(""), &RunArgs::default())
+                .unwrap()
+                .is_none()
+        );
+    }
+
+    #[cfg(feature = "remote")]
+    #[test]
+    fn the_fault_becomes_the_bridge_outage_and_network_outage_is_its_sugar() {
+        let sc = paper_with(
+            "[[faults]]\nkind = \"network-outage\"\nstart = 0.5\ndelay_s = 0.25\nduration_s = 0.2\n",
+        );
+        let args = RunArgs {
+            remote: remote("tcp/10.0.0.2:7447"),
+            ..Default::default()
+        };
+        let p = plan(&sc, &args).unwrap().unwrap();
+        assert_eq!(p.outage.as_deref(), Some("0.75:0.2"));
+        assert!(!p.loopback());
+        // The same outage given on the command line, with the fault too: refused.
+        let mut both = args.clone();
+        both.remote.as_mut().unwrap().outage = Some("1:0.2".into());
+        let e = plan(&sc, &both).unwrap_err().to_string();
+        assert!(e.contains("two outages"), "{e}");
+        // Alone, --network-outage is the window.
+        let p = plan(&paper_with(""), &both).unwrap().unwrap();
+        assert_eq!(p.outage.as_deref(), Some("1:0.2"));
+        // Without a duration: past the run's end (10 s).
+        let sc = paper_with("[[faults]]\nkind = \"network-outage\"\nstart = 2\n");
+        let p = plan(&sc, &args).unwrap().unwrap();
+        assert_eq!(p.outage.as_deref(), Some("2:68"));
+        // Two network faults: refused, naming both.
+        let sc = paper_with(
+            "[[faults]]\nkind = \"network-outage\"\nstart = 1\n[[faults]]\nkind = \"network-outage\"\nstart = 2\n",
+        );
+        let e = plan(&sc, &args).unwrap_err().to_string();
+        assert!(e.contains("faults[0] and faults[1]"), "{e}");
+    }
+
+    #[cfg(feature = "remote")]
+    #[test]
+    fn loopback_picks_a_local_port_and_controller_faults_need_the_controller_here() {
+        let args = RunArgs {
+            remote: remote(LOOPBACK),
+            ..Default::default()
+        };
+        let p = plan(&paper_with(""), &args).unwrap().unwrap();
+        assert!(p.loopback());
+        assert!(p.endpoint.starts_with("tcp/127.0.0.1:"), "{}", p.endpoint);
+        let kill = paper_with("[[faults]]\nkind = \"controller-kill\"\nstart = 1\n");
+        assert!(plan(&kill, &args).is_ok());
+        let e = plan(
+            &kill,
+            &RunArgs {
+                remote: remote("tcp/10.0.0.2:7447"),
+                ..Default::default()
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("controller-kill acts on the controller process"),
+            "{e}"
+        );
+        let restart = paper_with("[[faults]]\nkind = \"controller-restart\"\nstart = 1\n");
+        assert!(plan(&restart, &args).is_err());
+        let e = plan(
+            &paper_with(""),
+            &RunArgs {
+                remote: remote("10.0.0.2:7447"),
+                ..Default::default()
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("not a tcp/ endpoint") && e.contains("loopback"),
+            "{e}"
+        );
+        assert_eq!(far_instance("bench1"), "bench1-far");
+    }
+}
