@@ -203,7 +203,9 @@ struct RunCli {
     /// Run no controller here: the plant and the recorder run here, and a plant-side bridge
     /// carries the loop over Zenoh to a controller on another host, behind ENDPOINT
     /// (tcp/HOST:PORT), where `msr-hil bridge --side controller --listen ENDPOINT` runs
-    /// beside the controller. Realtime only.
+    /// beside the controller. `loopback`: the run starts the controller side on this host
+    /// too (its bridge and a controller on an instance of their own, over 127.0.0.1).
+    /// Realtime only.
     #[arg(long, value_name = "ENDPOINT")]
     remote_controller: Option<String>,
     /// With --remote-controller: listen on ENDPOINT (the controller side connects to it)
@@ -228,7 +230,8 @@ struct RunCli {
     )]
     remote_timeout: f64,
     /// With --remote-controller: a network outage, every message both ways dropped for DUR
-    /// seconds from AT seconds after the plant's first register window.
+    /// seconds from AT seconds after the plant's first register window (the fault
+    /// `network-outage` with start = AT, duration_s = DUR).
     #[arg(long, value_name = "AT:DUR", requires = "remote_controller")]
     network_outage: Option<String>,
 }

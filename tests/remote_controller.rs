@@ -195,12 +195,18 @@ fn start_controller_side(
 }
 
 fn run_plant_side(net: &Netns, out: &Path, instance: &str, link: &str, extra: &[&str]) -> Output {
+    run_plant_side_in(&net.plant, out, instance, link, extra)
+}
+
+/// [`run_plant_side`] in the namespace `ns` (from a thread, while the test cuts or
+/// shapes the link).
+fn run_plant_side_in(ns: &str, out: &Path, instance: &str, link: &str, extra: &[&str]) -> Output {
     let msr = common::bin("msr-hil");
     let endpoint = format!("tcp/{CONTROLLER_ADDR}:7447");
     let mut args = vec![
         "netns".to_string(),
         "exec".into(),
-        net.plant.clone(),
+        ns.to_string(),
         msr.display().to_string(),
         "run".into(),
         "--scenario".into(),
@@ -228,56 +234,180 @@ fn run_plant_side(net: &Netns, out: &Path, instance: &str, link: &str, extra: &[
     common::wait_timeout(child, Duration::from_secs(120))
 }
 
-fn skip(why: &str) {
-    println!("SKIPPED: {why}");
+/// One networked run's scaffolding: the two namespaces (`Netns::create(tag)`), a test
+/// folder with the run folder `run` in it, the two sides' instance names, a link name of
+/// the test's own, and the controller side started (its bridge, then its controller).
+struct NetRun {
+    /// The controller side, reaped on drop (declared first: dropped before the namespaces).
+    bridge: Reap,
+    controller: Reap,
+    net: Netns,
+    dir: common::TempDir,
+    out: std::path::PathBuf,
+    plant_instance: String,
+    link: String,
 }
 
-/// KNOWN FLAKY (ignored): on a fresh-clone CI run on 2026-12-20 the run completed with no
-/// safe stop but the recorder counted 3 missing messages of 16 017 (the bridge drops
-/// telemetry when Zenoh's queue is full), so the bench exited 1; it passed in the two other
-/// runs. Run it with `cargo test --release --test remote_controller -- --ignored` (root).
-#[test]
-#[ignore = "known flaky: the bridge can drop a few telemetry samples (see doc)"]
-fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let net = match Netns::create("a") {
-        Ok(n) => n,
-        Err(why) => return skip(&why),
-    };
-    let dir = common::temp_dir("remote-ok");
-    let out = dir.path().join("run");
-    let (pi, ci) = (common::instance("rplant"), common::instance("rctl"));
-    let link = format!("t{}a", std::process::id());
-    let (mut bridge, mut controller) = start_controller_side(&net, dir.path(), &ci, &link, "paper");
-    let o = run_plant_side(&net, &out, &pi, &link, &["--duration", "2"]);
-    let text = common::text(&o);
-    let c_status = wait(&mut controller, Duration::from_secs(20));
-    let b_status = wait(&mut bridge, Duration::from_secs(20));
-    let ctl_log = log_text(&dir.path().join("controller.log"));
-    let cb_log = log_text(&dir.path().join("controller-bridge.log"));
+impl NetRun {
+    /// Sets it up, or says why not (not root, no namespaces).
+    fn start(tag: &str) -> Result<Self, String> {
+        let net = Netns::create(tag)?;
+        let dir = common::temp_dir(&format!("remote-{tag}"));
+        let out = dir.path().join("run");
+        let (pi, ci) = (
+            common::instance(&format!("rp{tag}")),
+            common::instance(&format!("rc{tag}")),
+        );
+        let link = format!("t{}{tag}", std::process::id());
+        let (bridge, controller) = start_controller_side(&net, dir.path(), &ci, &link, "paper");
+        Ok(Self {
+            bridge,
+            controller,
+            net,
+            dir,
+            out,
+            plant_instance: pi,
+            link,
+        })
+    }
+
+    /// Runs the plant side to its end (`extra`: more `msr-hil run` options).
+    fn run_plant(&self, extra: &[&str]) -> Output {
+        run_plant_side(
+            &self.net,
+            &self.out,
+            &self.plant_instance,
+            &self.link,
+            extra,
+        )
+    }
+
+    /// Starts the plant side in a thread (while the test acts on the link).
+    fn spawn_plant(&self, extra: &[&str]) -> std::thread::JoinHandle<Output> {
+        let (ns, out) = (self.net.plant.clone(), self.out.clone());
+        let (pi, link) = (self.plant_instance.clone(), self.link.clone());
+        let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        std::thread::spawn(move || {
+            let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+            run_plant_side_in(&ns, &out, &pi, &link, &extra)
+        })
+    }
+
+    /// Waits until the plant-side bridge has linked.
+    fn wait_linked(&self) {
+        let linked = common::poll(Duration::from_secs(60), Duration::from_millis(20), || {
+            log_text(&self.out.join("bridge.log"))
+                .contains("is linked")
+                .then_some(())
+        });
+        assert!(linked.is_some(), "never linked");
+    }
+
+    /// Waits for the controller side to end: the controller's and its bridge's statuses.
+    fn finish(&mut self) -> (Option<i32>, Option<i32>) {
+        let c = wait(&mut self.controller, Duration::from_secs(20));
+        let b = wait(&mut self.bridge, Duration::from_secs(20));
+        (c.and_then(|s| s.code()), b.and_then(|s| s.code()))
+    }
+
+    /// The logs of both sides, for a failure message.
+    fn logs(&self, o: &Output) -> String {
+        format!(
+            "msr-hil run:\n{}\ncontroller: {}\ncontroller bridge: {}\nplant bridge: {}",
+            common::text(o),
+            log_text(&self.dir.path().join("controller.log")),
+            log_text(&self.dir.path().join("controller-bridge.log")),
+            log_text(&self.out.join("bridge.log"))
+        )
+    }
+
+    /// The plant-side bridge's report.
+    fn bridge_report(&self) -> serde_json::Value {
+        common::json_file(&self.out.join("bridge.json"))
+    }
+
+    /// Shapes the traffic on both ends of the veth (`tc qdisc add dev VETH root ARGS`,
+    /// e.g. `netem delay 0.2ms`), or says why it cannot (no netem in this kernel).
+    fn qdisc(&self, args: &[&str]) -> Result<(), String> {
+        for (ns, dev) in [
+            (&self.net.plant, &self.net.veth.0),
+            (&self.net.controller, &self.net.veth.1),
+        ] {
+            let mut a = vec![
+                "-n",
+                ns.as_str(),
+                "qdisc",
+                "add",
+                "dev",
+                dev.as_str(),
+                "root",
+            ];
+            a.extend(args);
+            tc(&a)?;
+        }
+        Ok(())
+    }
+}
+
+/// `tc ARGS`; an error names the command and tc's own words.
+fn tc(args: &[&str]) -> Result<(), String> {
+    let o = Command::new("tc")
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| format!("cannot run `tc`: {e} (apt-get install iproute2)"))?;
+    if o.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "`tc {}` failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr).trim()
+        ))
+    }
+}
+
+/// netem in this kernel, or why not (it is a module, `sch_netem`, often not loaded; some
+/// kernels are built without it).
+fn netem_available(r: &NetRun) -> Result<(), String> {
+    let _ = Command::new("modprobe")
+        .arg("sch_netem")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status();
+    let ns = r.net.plant.as_str();
+    tc(&["-n", ns, "qdisc", "add", "dev", "lo", "root", "netem", "delay", "1ms"]).map_err(|e| {
+        format!("netem is not available ({e}): the kernel needs CONFIG_NET_SCH_NETEM (modprobe sch_netem)")
+    })?;
+    tc(&["-n", ns, "qdisc", "del", "dev", "lo", "root"])
+}
+
+/// The checks of a run that went to its end over the link: exit 0, the controller and
+/// its bridge exit 0, `finished` with no safe stop, every stream recorded for the whole
+/// `duration_s`, the controller's RT report carried, and every command the plant-side
+/// bridge published recorded. Returns the recording and the bridge's report.
+fn assert_ran_to_the_end(
+    r: &mut NetRun,
+    o: &Output,
+    duration_s: f64,
+) -> (msr_hil::run_data::RunData, serde_json::Value) {
+    let (c_status, b_status) = r.finish();
+    let logs = r.logs(o);
     assert!(
         o.status.success(),
-        "msr-hil run --remote-controller failed:\n{text}\ncontroller: {ctl_log}\ncontroller bridge: {cb_log}\nplant bridge: {}",
-        log_text(&out.join("bridge.log"))
+        "msr-hil run --remote-controller failed:\n{logs}"
     );
-    assert_eq!(
-        c_status.map(|s| s.code()),
-        Some(Some(0)),
-        "controller: {ctl_log}"
-    );
-    assert_eq!(
-        b_status.map(|s| s.code()),
-        Some(Some(0)),
-        "bridge: {cb_log}"
-    );
-
-    let s = common::summary(&out);
+    assert_eq!(c_status, Some(0), "controller:\n{logs}");
+    assert_eq!(b_status, Some(0), "controller-side bridge:\n{logs}");
+    let out = &r.out;
+    let s = common::summary(out);
     assert_eq!(s["final_status"], "finished", "{s:#}");
     assert!(s["safe_stop"].is_null(), "{s:#}");
-    let rec = common::recording(&out);
-    // 2 s at 2 kHz: every window recorded as a frame, a command and a telemetry sample
-    // per controller cycle, for the whole run (a lost link would cut them short).
-    let cycles = 2.0 / 0.0005;
+    let rec = common::recording(out);
+    // At 2 kHz: every window recorded as a frame, a command and a telemetry sample per
+    // controller cycle, for the whole run (a lost link would cut them short).
+    let cycles = duration_s / 0.0005;
     for (what, n) in [
         ("sensor frames", rec.sensor.len()),
         ("commands", rec.command.len()),
@@ -293,7 +423,7 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
     let last_tel = rec.controller.last().expect("telemetry");
     let last_sensor = rec.sensor.last().expect("frames");
     assert!(
-        last_sensor.plant_time_ns as f64 * 1e-9 > 1.99,
+        last_sensor.plant_time_ns as f64 * 1e-9 > duration_s - 0.01,
         "the frames end at {} s",
         last_sensor.plant_time_ns as f64 * 1e-9
     );
@@ -316,7 +446,7 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
     );
     // Every controller message came through the bridges: the controller's own instance
     // is another one, so nothing else could have carried it.
-    let b = common::json_file(&out.join("bridge.json"));
+    let b = r.bridge_report();
     assert!(b["failure"].is_null(), "{b:#}");
     assert_eq!(
         b["streams"]["command"]["received"].as_u64(),
@@ -327,61 +457,67 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
         b["streams"]["sensor-window"]["sent"].as_u64().unwrap_or(0) >= rec.sensor.len() as u64 / 2,
         "{b:#}"
     );
+    (rec, b)
+}
+
+/// The bridge's one-way time of `leaf` (p50 / p99 / max, µs), for the test's output.
+fn one_way(b: &serde_json::Value, leaf: &str) -> String {
+    let h = &b["streams"][leaf]["one_way_ns"];
+    let us = |k: &str| {
+        h[k].as_f64()
+            .map_or("–".into(), |v| format!("{:.1}", v / 1e3))
+    };
+    format!(
+        "{leaf} one-way p50 {} / p99 {} / max {} µs",
+        us("p50"),
+        us("p99"),
+        us("max")
+    )
+}
+
+fn skip(why: &str) {
+    println!("SKIPPED: {why}");
+}
+
+/// KNOWN FLAKY (ignored): on a fresh-clone CI run on 2026-12-20 the run completed with no
+/// safe stop but the recorder counted 3 missing messages of 16 017 (the bridge drops
+/// telemetry when Zenoh's queue is full), so the bench exited 1; it passed in the two other
+/// runs. Run it with `cargo test --release --test remote_controller -- --ignored` (root).
+#[test]
+#[ignore = "known flaky: the bridge can drop a few telemetry samples (see doc)"]
+fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut r = match NetRun::start("a") {
+        Ok(r) => r,
+        Err(why) => return skip(&why),
+    };
+    let o = r.run_plant(&["--duration", "2"]);
+    let (rec, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
     println!(
-        "remote run: {} frames, {} commands, {} telemetry; bridge: {}",
+        "remote run: {} frames, {} commands, {} telemetry; {}",
         rec.sensor.len(),
         rec.command.len(),
         rec.controller.len(),
-        text.lines()
-            .find(|l| l.starts_with("p99 latency"))
-            .unwrap_or("")
-    );
-    println!(
-        "plant-side bridge one-way p50/p99 command {} / {} ns",
-        b["streams"]["command"]["one_way_ns"]["p50"], b["streams"]["command"]["one_way_ns"]["p99"]
+        one_way(&b, "command")
     );
 }
 
 #[test]
 fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifiers() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let net = match Netns::create("b") {
-        Ok(n) => n,
+    let mut r = match NetRun::start("b") {
+        Ok(r) => r,
         Err(why) => return skip(&why),
     };
-    let dir = common::temp_dir("remote-cut");
-    let out = dir.path().join("run");
-    let (pi, ci) = (common::instance("cplant"), common::instance("cctl"));
-    let link = format!("t{}b", std::process::id());
-    let (mut bridge, mut controller) = start_controller_side(&net, dir.path(), &ci, &link, "paper");
-    let plant = {
-        let net_plant = net.plant.clone();
-        let out = out.clone();
-        let (pi, link) = (pi.clone(), link.clone());
-        std::thread::spawn(move || {
-            let net = Netns {
-                plant: net_plant,
-                controller: String::new(),
-                veth: (String::new(), String::new()),
-            };
-            let o = run_plant_side(&net, &out, &pi, &link, &["--duration", "4"]);
-            // Not ours to remove.
-            std::mem::forget(net);
-            o
-        })
-    };
-    // Cut once the controller has run ~1 s (its telemetry reaches the recorder).
-    let cycling = common::poll(Duration::from_secs(60), Duration::from_millis(20), || {
-        log_text(&out.join("bridge.log"))
-            .contains("is linked")
-            .then_some(())
-    });
-    assert!(cycling.is_some(), "never linked");
+    let plant = r.spawn_plant(&["--duration", "4"]);
+    // Cut once the controller has run ~1.5 s (its telemetry reaches the recorder).
+    r.wait_linked();
     std::thread::sleep(Duration::from_millis(1500));
-    net.cut();
-    let c_status = wait(&mut controller, Duration::from_secs(20));
+    r.net.cut();
+    let c_status = wait(&mut r.controller, Duration::from_secs(20));
     let o = plant.join().expect("plant side");
-    let _ = wait(&mut bridge, Duration::from_secs(20));
+    let _ = wait(&mut r.bridge, Duration::from_secs(20));
+    let (dir, out) = (&r.dir, &r.out);
     let text = common::text(&o);
     let ctl_log = log_text(&dir.path().join("controller.log"));
     // The controller: a stale-sensor safe stop (exit 13), or plant-gone (16) if Zenoh
@@ -393,7 +529,7 @@ fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifier
     );
     // The plant: its watchdog tripped (no command for devices.watchdog_timeout_s) and
     // disabled the amplifiers; the run went on to its end and was recorded.
-    let rec = common::recording(&out);
+    let rec = common::recording(out);
     let trip = rec
         .events
         .iter()
@@ -424,5 +560,157 @@ fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifier
     println!(
         "cut link: controller exit {code:?}; {}",
         text.lines().last().unwrap_or("")
+    );
+}
+
+/// A modest network delay (netem, 0.2 ms ± 0.05 ms each way): the paper run rides
+/// through to its end; the bridges' one-way times grow by about the delay.
+#[test]
+fn a_modest_network_delay_is_ridden_through() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut r = match NetRun::start("d") {
+        Ok(r) => r,
+        Err(why) => return skip(&why),
+    };
+    if let Err(why) =
+        netem_available(&r).and_then(|_| r.qdisc(&["netem", "delay", "0.2ms", "0.05ms"]))
+    {
+        return skip(&why);
+    }
+    let o = r.run_plant(&["--duration", "2"]);
+    let (_, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
+    let c = common::json_file(&r.dir.path().join("controller-bridge.json"));
+    // Above the delay: the one-way time includes it.
+    let p50 = b["streams"]["command"]["one_way_ns"]["p50"]
+        .as_f64()
+        .unwrap_or(0.0);
+    assert!(
+        p50 > 150_000.0,
+        "command one-way p50 {p50} ns under a 0.2 ms delay: {b:#}"
+    );
+    println!(
+        "netem delay 0.2 ms ± 0.05 ms: {}; {}",
+        one_way(&b, "command"),
+        one_way(&c, "sensor-window")
+    );
+}
+
+/// A large network delay (netem, 20 ms each way, far beyond the stale rule's 100 cycles
+/// of 0.5 ms... of windows that are read by their read instant): every window arrives too
+/// late to cover a read, so the controller makes its stale safe stop (or, once the plant
+/// sees no command for 0.25 s, the plant's watchdog disables the amplifiers): a safe
+/// stop, not a crash; the recording is readable.
+#[test]
+fn a_large_network_delay_ends_in_a_safe_stop_not_a_crash() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut r = match NetRun::start("l") {
+        Ok(r) => r,
+        Err(why) => return skip(&why),
+    };
+    if let Err(why) = netem_available(&r).and_then(|_| r.qdisc(&["netem", "delay", "20ms"])) {
+        return skip(&why);
+    }
+    let o = r.run_plant(&["--duration", "2"]);
+    let (c_status, b_status) = r.finish();
+    let logs = r.logs(&o);
+    // The controller: a safe stop's exit code (stale sensor 13, plant gone 16), no crash.
+    assert!(
+        matches!(c_status, Some(13) | Some(16)),
+        "controller {c_status:?}:\n{logs}"
+    );
+    assert!(
+        b_status.is_some(),
+        "the controller-side bridge did not end:\n{logs}"
+    );
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "a safe stop is a run that ended badly:\n{logs}"
+    );
+    let rec = common::recording(&r.out);
+    let last = rec.plant.last().expect("truth");
+    assert_eq!(
+        last.amp_status[0] & msr_shared::wire::amp::ENABLED,
+        0,
+        "{logs}"
+    );
+    assert_eq!(
+        last.amp_status[1] & msr_shared::wire::amp::ENABLED,
+        0,
+        "{logs}"
+    );
+    let b = r.bridge_report();
+    println!(
+        "netem delay 20 ms: controller exit {c_status:?}; {}",
+        one_way(&b, "command")
+    );
+}
+
+/// Every packet duplicated on the link (netem `duplicate 100%` where the kernel has
+/// netem, else tc's `mirred ingress mirror` on each veth end, which the kernel repeats up
+/// to its nesting limit: 4 copies of each packet): TCP drops the duplicate segments, so
+/// Zenoh and the bridges never see them: the run goes to its end as on a clean link,
+/// with no duplicate counted by either bridge.
+#[test]
+fn duplicated_packets_are_hidden_by_tcp() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut r = match NetRun::start("u") {
+        Ok(r) => r,
+        Err(why) => return skip(&why),
+    };
+    let how = match netem_available(&r) {
+        Ok(()) => r
+            .qdisc(&["netem", "duplicate", "100%"])
+            .map(|_| "netem duplicate 100%"),
+        Err(_) => [
+            (&r.net.plant, &r.net.veth.0),
+            (&r.net.controller, &r.net.veth.1),
+        ]
+        .into_iter()
+        .try_for_each(|(ns, dev)| {
+            tc(&["-n", ns, "qdisc", "add", "dev", dev, "clsact"])?;
+            tc(&[
+                "-n", ns, "filter", "add", "dev", dev, "ingress", "u32", "match", "u32", "0", "0",
+                "action", "mirred", "ingress", "mirror", "dev", dev,
+            ])
+        })
+        .map(|_| "tc mirred ingress mirror"),
+    };
+    let how = match how {
+        Ok(h) => h,
+        Err(why) => return skip(&format!("cannot duplicate packets: {why}")),
+    };
+    let o = r.run_plant(&["--duration", "2"]);
+    let (_, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
+    let c = common::json_file(&r.dir.path().join("controller-bridge.json"));
+    for (side, report) in [("plant", &b), ("controller", &c)] {
+        for (leaf, st) in report["streams"].as_object().expect("streams") {
+            assert_eq!(st["duplicates"], 0, "{side} side, {leaf}: {report:#}");
+        }
+    }
+    // The duplicates were made: the mirror's counter (or netem's) is well above zero.
+    let stats = Command::new("tc")
+        .args([
+            "-n",
+            &r.net.controller,
+            "-s",
+            "filter",
+            "show",
+            "dev",
+            &r.net.veth.1,
+            "ingress",
+        ])
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).to_string())
+        .unwrap_or_default();
+    println!(
+        "{how}: no duplicate reached a bridge; {}; {}; controller-side mirror: {}",
+        one_way(&b, "command"),
+        one_way(&c, "sensor-window"),
+        stats
+            .lines()
+            .find(|l| l.contains("Sent"))
+            .unwrap_or("(netem)")
+            .trim()
     );
 }

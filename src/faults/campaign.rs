@@ -6,7 +6,10 @@
 //! faults in realtime (they are about time). Faults that break a channel start 50 ms
 //! after first contact (≈ 0.30 s), degradations ([`degradation`]) in steady contact at
 //! 1.0 s, bench-side ones 0.35 s after the controller started; each lasts 1 s (stalls
-//! 0.5 s, restart 0.1 s) in a 2.5 s run.
+//! 0.5 s, restart 0.1 s) in a 2.5 s run. The network outage runs realtime over a loopback
+//! remote controller (`--remote-controller loopback`), 0.35 s after the first register
+//! window for 0.2 s; its controller's stop, lost with the link, is read from the
+//! controller's exit code and log in the run folder.
 //!
 //! Per run, from run.mcap alone: the activation (the first fault event), the detection
 //! (the first safe-stop telemetry, plant watchdog trip or counted overrun at or after the
