@@ -248,6 +248,13 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
             "`--sweep` runs the local bench only; allowed: `--remote-controller ENDPOINT` without `--sweep`"
         );
     }
+    if let Some(r) = &args.remote
+        && r.endpoint == crate::bench::remote::LOOPBACK
+    {
+        bail!(
+            "`--remote-controller loopback` is for `msr-hil run`; allowed here: --remote-controller tcp/HOST:PORT, a controller-side bridge that answers the raw ping-pong before its run"
+        );
+    }
     // Only now that the command line is known to be good, so a refused one leaves nothing.
     let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
     println!("latency: output folder {}", out.display());
