@@ -232,12 +232,11 @@ fn skip(why: &str) {
     println!("SKIPPED: {why}");
 }
 
-/// KNOWN FLAKY (ignored): on a fresh-clone CI run on 2026-12-20 the run completed with no
-/// safe stop but the recorder counted 3 missing messages of 16 017 (the bridge drops
-/// telemetry when Zenoh's queue is full), so the bench exited 1; it passed in the two other
-/// runs. Run it with `cargo test --release --test remote_controller -- --ignored` (root).
+/// The paper run to its end over the link. It was ignored as flaky: on a loaded box the
+/// bridges, at SCHED_OTHER, were starved (window one-way p99 7–118 ms, stale safe stops) and
+/// Zenoh dropped commands and telemetry on congestion (3–33 per run, failing it); the
+/// bridges now run at SCHED_FIFO and drop only register windows.
 #[test]
-#[ignore = "known flaky: the bridge can drop a few telemetry samples (see doc)"]
 fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = match Netns::create("a") {
@@ -336,9 +335,15 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
             .find(|l| l.starts_with("p99 latency"))
             .unwrap_or("")
     );
+    let cb = common::json_file(&dir.path().join("controller-bridge.json"));
     println!(
-        "plant-side bridge one-way p50/p99 command {} / {} ns",
-        b["streams"]["command"]["one_way_ns"]["p50"], b["streams"]["command"]["one_way_ns"]["p99"]
+        "one-way p50/p99 ns: command {} / {} (plant-side bridge), window {} / {} (controller-side bridge); bridges {} and {}",
+        b["streams"]["command"]["one_way_ns"]["p50"],
+        b["streams"]["command"]["one_way_ns"]["p99"],
+        cb["streams"]["sensor-window"]["one_way_ns"]["p50"],
+        cb["streams"]["sensor-window"]["one_way_ns"]["p99"],
+        b["rt"],
+        cb["rt"]
     );
 }
 
@@ -424,5 +429,97 @@ fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifier
     println!(
         "cut link: controller exit {code:?}; {}",
         text.lines().last().unwrap_or("")
+    );
+}
+
+/// `msr-hil tune` on the plant's host changes the gains of the controller on the other
+/// host: the plant-side bridge serves the tuning service and asks the controller side
+/// over the link; the answer names the cycle, and the controller's `tuning` event, which
+/// comes back over the events stream, names the same cycle.
+#[test]
+fn live_tuning_on_the_plants_host_reaches_the_remote_controller() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let net = match Netns::create("t") {
+        Ok(n) => n,
+        Err(why) => return skip(&why),
+    };
+    let dir = common::temp_dir("remote-tune");
+    let out = dir.path().join("run");
+    let (pi, ci) = (common::instance("tplant"), common::instance("tctl"));
+    let link = format!("t{}t", std::process::id());
+    let (mut bridge, mut controller) = start_controller_side(&net, dir.path(), &ci, &link, "paper");
+    let plant = {
+        let net_plant = net.plant.clone();
+        let out = out.clone();
+        let (pi, link) = (pi.clone(), link.clone());
+        std::thread::spawn(move || {
+            let net = Netns {
+                plant: net_plant,
+                controller: String::new(),
+                veth: (String::new(), String::new()),
+            };
+            let o = run_plant_side(&net, &out, &pi, &link, &["--duration", "3"]);
+            std::mem::forget(net);
+            o
+        })
+    };
+    let linked = common::poll(Duration::from_secs(60), Duration::from_millis(20), || {
+        log_text(&out.join("bridge.log"))
+            .contains("is linked")
+            .then_some(())
+    });
+    assert!(linked.is_some(), "never linked");
+    let tune = |args: &[&str]| {
+        let o = Command::new("ip")
+            .args(["netns", "exec", &net.plant])
+            .arg(common::bin("msr-hil"))
+            .args(["tune", "--instance", &pi, "--timeout", "20"])
+            .args(args)
+            .stdin(Stdio::null())
+            .output()
+            .expect("run msr-hil tune");
+        (o.status.code(), common::text(&o))
+    };
+    let (code, set_text) = tune(&["set", "k2=0.8"]);
+    assert_eq!(code, Some(0), "tune set over the link:\n{set_text}");
+    let cycle: u64 = set_text
+        .lines()
+        .find_map(|l| l.split("applied at cycle ").nth(1))
+        .and_then(|c| c.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no cycle in:\n{set_text}"));
+    let (code, get_text) = tune(&["get"]);
+    assert_eq!(code, Some(0), "tune get over the link:\n{get_text}");
+    assert!(
+        get_text
+            .lines()
+            .any(|l| l.split_whitespace().collect::<Vec<_>>() == ["k2", "=", "0.8"]),
+        "k2 is not 0.8 in:\n{get_text}"
+    );
+    let (code, bad_text) = tune(&["set", "k2=-1"]);
+    assert_eq!(code, Some(1), "a refused change over the link:\n{bad_text}");
+    assert!(bad_text.contains("controller.gains.k2"), "{bad_text}");
+
+    let o = plant.join().expect("plant side");
+    let _ = wait(&mut controller, Duration::from_secs(20));
+    let _ = wait(&mut bridge, Duration::from_secs(20));
+    assert!(
+        o.status.success(),
+        "the tuned remote run failed:\n{}\ncontroller: {}",
+        common::text(&o),
+        log_text(&dir.path().join("controller.log"))
+    );
+    let rec = common::recording(&out);
+    let events: Vec<_> = rec
+        .events
+        .iter()
+        .filter(|e| e["source"] == "controller" && e["kind"] == "tuning")
+        .collect();
+    assert!(
+        events.iter().any(|e| e["cycle"].as_u64() == Some(cycle)),
+        "no recorded tuning event names cycle {cycle}: {events:?}"
+    );
+    println!(
+        "remote tuning: applied at cycle {cycle}; {} tuning events",
+        events.len()
     );
 }

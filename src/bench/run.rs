@@ -362,6 +362,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     {
         match start_bridge(
             r,
+            args.no_rt,
             &instance,
             &names,
             &out_dir,
@@ -834,6 +835,7 @@ pub const BRIDGE_CHILD: &str = "bridge";
 /// bridge's own last line when it gave up).
 fn start_bridge(
     r: &Remote,
+    no_rt: bool,
     instance: &str,
     names: &ServiceNames,
     out_dir: &Path,
@@ -865,6 +867,9 @@ fn start_bridge(
     if let Some(o) = &r.outage {
         a.push("--outage".into());
         a.push(o.clone());
+    }
+    if no_rt {
+        a.push("--no-rt".into());
     }
     let log = out_dir.join("bridge.log");
     let mut child =

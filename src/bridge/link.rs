@@ -11,6 +11,10 @@ use zenoh::Wait;
 /// rule and the plant's watchdog act far earlier, on their own).
 pub const LEASE_MS: u64 = 1_000;
 
+/// Batches in the link's transmit queue of priority Data (the telemetry and the events;
+/// Zenoh allows 1..=16, default 2).
+pub const DATA_QUEUE_BATCHES: usize = 16;
+
 /// Errors of the Zenoh side.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
@@ -90,6 +94,16 @@ pub fn config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, Li
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
     set(&mut c, "transport/link/tx/lease", &LEASE_MS.to_string())?;
+    // The telemetry and the events (priority Data, batched) get the deepest queue Zenoh
+    // allows, so a transmit task starved for a few ms on a loaded box does not hold their
+    // sender. The real-time priority (the windows, the commands) keeps Zenoh's 2 batches:
+    // a window is 16 KB and goes express, one per batch, and a deeper queue only makes
+    // the controller read older windows (16 batches measured 12.9 ms p99 one-way at load 8).
+    set(
+        &mut c,
+        "transport/link/tx/queue/size/data",
+        &DATA_QUEUE_BATCHES.to_string(),
+    )?;
     Ok(c)
 }
 
@@ -143,6 +157,10 @@ impl Keys {
     /// Every liveliness token of side `side`, whatever its layout.
     pub fn alive_any(&self, side: &str) -> String {
         format!("msr-hil/{}/alive/{side}/*", self.link)
+    }
+    /// The queries of live tuning ([`super::tuning`]).
+    pub fn tuning(&self) -> String {
+        format!("msr-hil/{}/tuning", self.link)
     }
     /// The raw ping-pong of `msr-hil latency --remote` (ping and pong keys).
     pub fn ping(&self) -> (String, String) {

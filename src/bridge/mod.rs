@@ -5,7 +5,8 @@
 //! Two sides ([`Side`]): the *plant* side runs next to the plant daemon and the recorder
 //! (`msr-hil run --remote-controller` starts it); the *controller* side next to the
 //! controller, whose instance services it creates. The plant's register windows go to the
-//! controller; its commands, telemetry and events come back ([`ports::STREAMS`]). Each
+//! controller; its commands, telemetry and events come back ([`ports::STREAMS`]), and
+//! live tuning requests go out as Zenoh queries ([`tuning`]). Each
 //! message is the wire type's bytes as they are ([`wire_bytes`]), header and all, so the
 //! send stamps are the original publisher's: on one box (two network namespaces) every
 //! latency is computed from the data as it is locally; two real hosts need their
@@ -24,6 +25,7 @@
 
 pub mod link;
 pub mod ports;
+pub mod tuning;
 pub mod wire_bytes;
 
 use anyhow::{Context, bail};
@@ -91,7 +93,18 @@ pub struct BridgeCli {
     /// after the first register window (a fault of the link, not of either process).
     #[arg(long, value_name = "AT:DUR")]
     pub outage: Option<String>,
+    /// SCHED_FIFO priority of the bridge's threads (Zenoh's included), 1..=99: the bridge
+    /// is on the loop's path, like a board's driver, so it runs above ordinary work and
+    /// below the plant (70) and the controller (80).
+    #[arg(long, default_value_t = RT_PRIORITY, value_name = "N")]
+    pub rt_priority: u8,
+    /// Run at SCHED_OTHER (the bridge's timing then depends on what else runs).
+    #[arg(long)]
+    pub no_rt: bool,
 }
+
+/// Default of `--rt-priority`.
+pub const RT_PRIORITY: u8 = 60;
 
 /// A window of the link's time in which every message is dropped.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -207,6 +220,8 @@ pub struct BridgeArgs {
     pub stats: Option<PathBuf>,
     /// Outage window.
     pub outage: Option<Outage>,
+    /// SCHED_FIFO priority, or `None` (`--no-rt`).
+    pub rt_priority: Option<u8>,
 }
 
 impl BridgeArgs {
@@ -244,6 +259,16 @@ impl BridgeArgs {
             poll_us: c.poll_us,
             stats: c.stats.clone(),
             outage: c.outage.as_deref().map(Outage::parse).transpose()?,
+            rt_priority: if c.no_rt {
+                None
+            } else if (1..=99).contains(&c.rt_priority) {
+                Some(c.rt_priority)
+            } else {
+                bail!(
+                    "invalid value for `--rt-priority`: {}; allowed: 1 to 99 (or --no-rt)",
+                    c.rt_priority
+                );
+            },
         })
     }
 }
@@ -354,6 +379,17 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
     // A short timer slack, so the poll pause is the pause asked for.
     // SAFETY: prctl(PR_SET_TIMERSLACK) takes a plain integer and touches no memory.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong) };
+    // Before any thread starts: every thread of the bridge, Zenoh's runtime included,
+    // inherits the calling thread's policy.
+    let rt = match args.rt_priority {
+        Some(p) => match msr_shared::rt::set_fifo(0, p) {
+            Ok(()) => format!("SCHED_FIFO {p}"),
+            Err(why) => format!(
+                "SCHED_OTHER: SCHED_FIFO {p} refused ({why}); the link's timing depends on what else runs"
+            ),
+        },
+        None => "SCHED_OTHER (--no-rt)".to_string(),
+    };
     let session = link::open(&args.listen, &args.connect)?;
     let shared = Arc::new(Shared {
         stop: AtomicBool::new(false),
@@ -449,6 +485,18 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
         h
     };
 
+    // Live tuning: a query over the link (see `tuning`).
+    let (_tuning_queryable, tuning_thread) = match side {
+        Side::Plant => (
+            None,
+            tuning::plant_side(session.clone(), keys.clone(), names.clone(), shared.clone())?,
+        ),
+        Side::Controller => {
+            let (q, h) = tuning::controller_side(&session, &keys, &names, shared.clone())?;
+            (Some(q), h)
+        }
+    };
+
     // Here: the local publishers of what comes in.
     let node = create_node(&format!("bridge-{}-{}", side.name(), names.instance()))?;
     let mut sinks: Vec<Option<Box<dyn Sink>>> = Vec::new();
@@ -520,7 +568,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
         );
     }
     println!(
-        "bridge: {} side of link {:?}, instance {:?}, {endpoints}; waiting for the {} side",
+        "bridge: {} side of link {:?}, instance {:?}, {endpoints}, {rt}; waiting for the {} side",
         side.name(),
         keys.link(),
         names.instance(),
@@ -641,6 +689,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
     drop(token);
     drop(presence);
     let _ = out.join();
+    let _ = tuning_thread.join();
     drop(subscribers);
     let _ = session.close().wait();
     let stats = shared
@@ -667,6 +716,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
         "link": keys.link(),
         "instance": names.instance(),
         "layout": layout,
+        "rt": rt,
         "linked_after_s": linked_after_s,
         "links_lost": peer_lost,
         "outage": args.outage.map(|o| json!({"at_s": o.at_s, "duration_s": o.duration_s})),
@@ -696,7 +746,11 @@ fn out_loop(
             let src = ports::open_source(&node, names, s)?;
             let b = session
                 .declare_publisher(keys.data(s.leaf))
-                .congestion_control(CongestionControl::Drop);
+                .congestion_control(if s.droppable {
+                    CongestionControl::Drop
+                } else {
+                    CongestionControl::Block
+                });
             let b = if s.hot {
                 b.priority(Priority::RealTime).express(true)
             } else {
@@ -860,6 +914,38 @@ pub fn ping_pong(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every stream but the windows is recorded on the plant side, where a gap fails the
+    /// run: only the windows may be dropped on congestion.
+    #[test]
+    fn only_the_register_windows_may_be_dropped_on_congestion() {
+        let droppable: Vec<_> = STREAMS
+            .iter()
+            .filter(|s| s.droppable)
+            .map(|s| s.leaf)
+            .collect();
+        assert_eq!(droppable, ["sensor-window"]);
+    }
+
+    #[test]
+    fn a_bad_rt_priority_is_refused_naming_what_is_allowed() {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            b: BridgeCli,
+        }
+        let parse = |extra: &[&str]| {
+            let mut a = vec!["x", "--side", "plant", "--instance", "i", "--listen"];
+            a.push("tcp/127.0.0.1:7447");
+            a.extend_from_slice(extra);
+            BridgeArgs::from_cli(&Cli::parse_from(a).b)
+        };
+        assert_eq!(parse(&[]).unwrap().rt_priority, Some(RT_PRIORITY));
+        assert_eq!(parse(&["--no-rt"]).unwrap().rt_priority, None);
+        let e = parse(&["--rt-priority", "0"]).unwrap_err().to_string();
+        assert!(e.contains("allowed: 1 to 99"), "{e}");
+    }
 
     #[test]
     fn outages_are_parsed_and_bad_ones_name_what_is_allowed() {

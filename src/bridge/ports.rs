@@ -49,9 +49,14 @@ pub struct Stream {
     pub leaf: &'static str,
     /// Where the stream's own publisher (the plant daemon or the controller) runs.
     pub from: Side,
-    /// On the hot path of the loop (sent express, dropped rather than queued on
-    /// congestion): a late window or command is worth less than the next one.
+    /// On the hot path of the loop: sent express (not batched) at Zenoh's real-time
+    /// priority.
     pub hot: bool,
+    /// Dropped rather than queued when Zenoh's queue is full: only the register windows,
+    /// which the controller reads newest-first and nobody records. Every other stream is
+    /// recorded on the plant side, where a gap fails the run, so it is never dropped by
+    /// the bridge: a congested link blocks its sender (and delays it) instead.
+    pub droppable: bool,
     /// Its header `seq` counts the publisher's messages (the events' does not: every event
     /// record has `seq` 0), so duplicates can be told by it.
     pub counted: bool,
@@ -67,24 +72,28 @@ pub const STREAMS: [Stream; 4] = [
         leaf: "sensor-window",
         from: Side::Plant,
         hot: true,
+        droppable: true,
         counted: true,
     },
     Stream {
         leaf: "command",
         from: Side::Controller,
         hot: true,
+        droppable: false,
         counted: true,
     },
     Stream {
         leaf: "controller-telemetry",
         from: Side::Controller,
         hot: false,
+        droppable: false,
         counted: true,
     },
     Stream {
         leaf: "events",
         from: Side::Controller,
         hot: false,
+        droppable: false,
         counted: false,
     },
 ];

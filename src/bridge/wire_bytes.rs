@@ -5,6 +5,7 @@
 //! The handshake ([`layout_id`]) makes both sides agree on the sizes first.
 
 use iceoryx2::prelude::ZeroCopySend;
+use msr_shared::tuning::{TuningRequest, TuningResponse};
 use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, Header, SensorWindow};
 
 /// A payload the bridge carries: one of the wire types, with its [`Header`].
@@ -22,7 +23,14 @@ macro_rules! bridged {
         }
     )*};
 }
-bridged!(SensorWindow, Command, ControllerTelemetry, EventRecord);
+bridged!(
+    SensorWindow,
+    Command,
+    ControllerTelemetry,
+    EventRecord,
+    TuningRequest,
+    TuningResponse
+);
 
 /// The bytes of `v`, as the bridge sends them.
 pub fn as_bytes<T: Bridged>(v: &T) -> &[u8] {
@@ -61,15 +69,28 @@ pub fn write_into<T: Bridged>(bytes: &[u8], into: &mut core::mem::MaybeUninit<T>
     true
 }
 
+/// A `T` from `bytes` (one `T`, as [`as_bytes`] gave them), or `None` for a wrong length.
+pub fn read<T: Bridged>(bytes: &[u8]) -> Option<T> {
+    let mut v = core::mem::MaybeUninit::<T>::uninit();
+    if !write_into(bytes, &mut v) {
+        return None;
+    }
+    // SAFETY: write_into wrote all `size_of::<T>()` bytes of `v`, and every bit pattern
+    // is a valid `T` (integers and floats only).
+    Some(unsafe { v.assume_init() })
+}
+
 /// What both sides of a link must agree on: the sizes of the bridged types, in one
 /// string (sent in the liveliness handshake; a mismatch is refused, naming both).
 pub fn layout_id() -> String {
     format!(
-        "v1:window={}:command={}:telemetry={}:event={}",
+        "v2:window={}:command={}:telemetry={}:event={}:tuning={}+{}",
         size_of::<SensorWindow>(),
         size_of::<Command>(),
         size_of::<ControllerTelemetry>(),
-        size_of::<EventRecord>()
+        size_of::<EventRecord>(),
+        size_of::<TuningRequest>(),
+        size_of::<TuningResponse>()
     )
 }
 
@@ -152,5 +173,36 @@ mod tests {
             size_of::<SensorWindow>(),
             16 + 8 * 3 + 4 + 4 + 16 * msr_shared::wire::WINDOW_ENTRIES
         );
+        use msr_shared::tuning::{
+            MAX_TUNING_ITEMS, PARAM_COUNT, PARAM_NAME_LEN, TUNING_MESSAGE_LEN, TuningItem,
+        };
+        assert_eq!(size_of::<TuningItem>(), PARAM_NAME_LEN + 8);
+        assert_eq!(
+            size_of::<TuningRequest>(),
+            16 + 4 + 4 + MAX_TUNING_ITEMS * size_of::<TuningItem>()
+        );
+        assert_eq!(
+            size_of::<TuningResponse>(),
+            16 + 4 + 4 + 8 + PARAM_COUNT * 8 + 2 * 8 + TUNING_MESSAGE_LEN
+        );
+    }
+
+    #[test]
+    fn a_tuning_answer_survives_the_bytes_and_a_short_one_is_refused() {
+        let mut r = TuningResponse {
+            status: 2,
+            effective_cycle: 99,
+            ..Default::default()
+        };
+        r.values[3] = 0.8;
+        r.set_message("applied at cycle 99");
+        let b = as_bytes(&r).to_vec();
+        let back = read::<TuningResponse>(&b).expect("same length");
+        assert_eq!(back.status, 2);
+        assert_eq!(back.effective_cycle, 99);
+        assert_eq!(back.values[3], 0.8);
+        assert_eq!(back.message(), "applied at cycle 99");
+        assert!(read::<TuningResponse>(&b[1..]).is_none());
+        assert!(read::<TuningRequest>(&b).is_none(), "another type's length");
     }
 }
