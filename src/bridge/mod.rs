@@ -176,6 +176,19 @@ impl Shared {
         let t = now.saturating_sub(t0) as f64 * 1e-9;
         t >= o.at_s && t < o.at_s + o.duration_s
     }
+    /// Whether a message of `stream` at `now` passes the link (both ways, one rule): the
+    /// first register window starts the outage's clock, and inside the outage window
+    /// every message is dropped and counted.
+    fn admit(&self, stream: usize, now: u64) -> bool {
+        if stream == 0 && self.first_window_ns.load(Ordering::Relaxed) == 0 {
+            self.first_window_ns.store(now, Ordering::Relaxed);
+        }
+        if self.in_outage(now) {
+            self.note(stream, |s| s.outage_dropped += 1);
+            return false;
+        }
+        true
+    }
     fn note(&self, stream: usize, f: impl FnOnce(&mut StreamStats)) {
         if let Ok(mut s) = self.stats.lock() {
             f(&mut s[stream]);
@@ -582,11 +595,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
             Ok(In::Data(i, bytes)) => {
                 let now = monotonic_ns();
                 let b = bytes.to_bytes();
-                if i == 0 && shared.first_window_ns.load(Ordering::Relaxed) == 0 {
-                    shared.first_window_ns.store(now, Ordering::Relaxed);
-                }
-                if shared.in_outage(now) {
-                    shared.note(i, |s| s.outage_dropped += 1);
+                if !shared.admit(i, now) {
                     continue;
                 }
                 let Some(h) = header_of(&b) else {
@@ -801,12 +810,7 @@ fn out_loop(
                 continue;
             }
             any += src.drain(&mut |b| {
-                let now = monotonic_ns();
-                if *i == 0 && shared.first_window_ns.load(Ordering::Relaxed) == 0 {
-                    shared.first_window_ns.store(now, Ordering::Relaxed);
-                }
-                if shared.in_outage(now) {
-                    shared.note(*i, |s| s.outage_dropped += 1);
+                if !shared.admit(*i, monotonic_ns()) {
                     return;
                 }
                 let ok = p.put(b).wait().is_ok();
