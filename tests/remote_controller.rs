@@ -499,12 +499,11 @@ fn skip(why: &str) {
     println!("SKIPPED: {why}");
 }
 
-/// KNOWN FLAKY (ignored): on a fresh-clone CI run on 2026-12-20 the run completed with no
-/// safe stop but the recorder counted 3 missing messages of 16 017 (the bridge drops
-/// telemetry when Zenoh's queue is full), so the bench exited 1; it passed in the two other
-/// runs. Run it with `cargo test --release --test remote_controller -- --ignored` (root).
+/// The paper run to its end over the link. It was ignored as flaky: on a loaded box the
+/// bridges, at SCHED_OTHER, were starved (window one-way p99 7–118 ms, stale safe stops) and
+/// Zenoh dropped commands and telemetry on congestion (3–33 per run, failing it); the
+/// bridges now run at SCHED_FIFO and drop only register windows.
 #[test]
-#[ignore = "known flaky: the bridge can drop a few telemetry samples (see doc)"]
 fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut r = match NetRun::start("a") {
@@ -513,12 +512,16 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
     };
     let o = r.run_plant(&["--duration", "2"]);
     let (rec, b) = assert_ran_to_the_end(&mut r, &o, 2.0, false);
+    let cb = common::json_file(&r.dir.path().join("controller-bridge.json"));
     println!(
-        "remote run: {} frames, {} commands, {} telemetry; {}",
+        "remote run: {} frames, {} commands, {} telemetry; {}; {}; bridges {} and {}",
         rec.sensor.len(),
         rec.command.len(),
         rec.controller.len(),
-        one_way(&b, "command")
+        one_way(&b, "command"),
+        one_way(&cb, "sensor-window"),
+        b["rt"],
+        cb["rt"]
     );
 }
 
@@ -740,5 +743,71 @@ fn duplicated_packets_are_hidden_by_tcp() {
             .find(|l| l.contains("Sent"))
             .unwrap_or("(netem)")
             .trim()
+    );
+}
+
+/// `msr-hil tune` on the plant's host changes the gains of the controller on the other
+/// host: the plant-side bridge serves the tuning service and asks the controller side
+/// over the link; the answer names the cycle, and the controller's `tuning` event, which
+/// comes back over the events stream, names the same cycle.
+#[test]
+fn live_tuning_on_the_plants_host_reaches_the_remote_controller() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut r = match NetRun::start("t") {
+        Ok(r) => r,
+        Err(why) => return skip(&why),
+    };
+    let plant = r.spawn_plant(&["--duration", "3"]);
+    r.wait_linked();
+    let tune = |args: &[&str]| {
+        let o = Command::new("ip")
+            .args(["netns", "exec", &r.net.plant])
+            .arg(common::bin("msr-hil"))
+            .args(["tune", "--instance", &r.plant_instance, "--timeout", "20"])
+            .args(args)
+            .stdin(Stdio::null())
+            .output()
+            .expect("run msr-hil tune");
+        (o.status.code(), common::text(&o))
+    };
+    let (code, set_text) = tune(&["set", "k2=0.8"]);
+    assert_eq!(code, Some(0), "tune set over the link:\n{set_text}");
+    let cycle: u64 = set_text
+        .lines()
+        .find_map(|l| l.split("applied at cycle ").nth(1))
+        .and_then(|c| c.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no cycle in:\n{set_text}"));
+    let (code, get_text) = tune(&["get"]);
+    assert_eq!(code, Some(0), "tune get over the link:\n{get_text}");
+    assert!(
+        get_text
+            .lines()
+            .any(|l| l.split_whitespace().collect::<Vec<_>>() == ["k2", "=", "0.8"]),
+        "k2 is not 0.8 in:\n{get_text}"
+    );
+    let (code, bad_text) = tune(&["set", "k2=-1"]);
+    assert_eq!(code, Some(1), "a refused change over the link:\n{bad_text}");
+    assert!(bad_text.contains("controller.gains.k2"), "{bad_text}");
+
+    let o = plant.join().expect("plant side");
+    let _ = r.finish();
+    assert!(
+        o.status.success(),
+        "the tuned remote run failed:\n{}",
+        r.logs(&o)
+    );
+    let rec = common::recording(&r.out);
+    let events: Vec<_> = rec
+        .events
+        .iter()
+        .filter(|e| e["source"] == "controller" && e["kind"] == "tuning")
+        .collect();
+    assert!(
+        events.iter().any(|e| e["cycle"].as_u64() == Some(cycle)),
+        "no recorded tuning event names cycle {cycle}: {events:?}"
+    );
+    println!(
+        "remote tuning: applied at cycle {cycle}; {} tuning events",
+        events.len()
     );
 }

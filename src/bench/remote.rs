@@ -48,10 +48,11 @@ pub const BRIDGE_FILE: &str = "bridge.json";
 /// The loopback controller-side bridge's report in the run folder.
 pub const FAR_BRIDGE_FILE: &str = "controller-bridge.json";
 
-/// The plant-side bridge's name among the children (it asks for no RT settings).
+/// The plant-side bridge's name among the children (it sets its own SCHED_FIFO, below the
+/// loops', unless `--no-rt`; the supervisor's SCHED_FIFO check skips it).
 pub const BRIDGE_CHILD: &str = "bridge";
 /// The loopback controller-side bridge's name among the children (starts with
-/// [`BRIDGE_CHILD`]: it asks for no RT settings either).
+/// [`BRIDGE_CHILD`]: the same).
 pub const FAR_BRIDGE_CHILD: &str = "bridge (controller side)";
 
 /// A checked remote controller: what [`start_bridge`] starts.
@@ -277,6 +278,7 @@ pub struct LocalController<'a> {
 /// bridge's own last line when it gave up).
 pub fn start_bridge(
     r: &Plan,
+    no_rt: bool,
     instance: &str,
     names: &ServiceNames,
     out_dir: &Path,
@@ -288,7 +290,7 @@ pub fn start_bridge(
     let exe = std::env::current_exe().map_err(|e| format!("cannot find msr-hil itself: {e}"))?;
     let mut far = Vec::new();
     if let Some(port) = r.loopback_port {
-        far = start_far_side(&exe, port, instance, &r.remote, out_dir, controller)?;
+        far = start_far_side(&exe, port, instance, &r.remote, no_rt, out_dir, controller)?;
     }
     let prog = Program {
         path: exe,
@@ -313,6 +315,9 @@ pub fn start_bridge(
     if let Some(o) = &r.outage {
         a.push("--outage".into());
         a.push(o.clone());
+    }
+    if no_rt {
+        a.push("--no-rt".into());
     }
     let log = out_dir.join("bridge.log");
     let mut child =
@@ -407,6 +412,7 @@ fn start_far_side(
     port: u16,
     instance: &str,
     r: &Remote,
+    no_rt: bool,
     out_dir: &Path,
     controller: LocalController<'_>,
 ) -> Result<Vec<ChildProc>, String> {
@@ -434,6 +440,7 @@ fn start_far_side(
     ]
     .iter()
     .map(|s| s.to_string())
+    .chain(no_rt.then(|| "--no-rt".to_string()))
     .collect();
     let log = out_dir.join("controller-bridge.log");
     let mut bridge =
