@@ -69,6 +69,8 @@ pub struct Plan {
     pub outage: Option<String>,
     /// Loopback: the controller side runs here, listening on this port.
     pub loopback_port: Option<u16>,
+    /// The bridges run at SCHED_OTHER (`--no-rt`), else at their SCHED_FIFO priority.
+    pub no_rt: bool,
 }
 
 impl Plan {
@@ -163,6 +165,7 @@ pub fn plan(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Option<Plan>> {
         listen: r.listen,
         outage,
         loopback_port,
+        no_rt: args.no_rt,
         remote: r.clone(),
     }))
 }
@@ -278,7 +281,6 @@ pub struct LocalController<'a> {
 /// bridge's own last line when it gave up).
 pub fn start_bridge(
     r: &Plan,
-    no_rt: bool,
     instance: &str,
     names: &ServiceNames,
     out_dir: &Path,
@@ -290,7 +292,9 @@ pub fn start_bridge(
     let exe = std::env::current_exe().map_err(|e| format!("cannot find msr-hil itself: {e}"))?;
     let mut far = Vec::new();
     if let Some(port) = r.loopback_port {
-        far = start_far_side(&exe, port, instance, &r.remote, no_rt, out_dir, controller)?;
+        far = start_far_side(
+            &exe, port, instance, &r.remote, r.no_rt, out_dir, controller,
+        )?;
     }
     let prog = Program {
         path: exe,
@@ -316,7 +320,7 @@ pub fn start_bridge(
         a.push("--outage".into());
         a.push(o.clone());
     }
-    if no_rt {
+    if r.no_rt {
         a.push("--no-rt".into());
     }
     let log = out_dir.join("bridge.log");

@@ -338,7 +338,6 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         };
         match super::remote::start_bridge(
             r,
-            args.no_rt,
             &instance,
             &names,
             &out_dir,
