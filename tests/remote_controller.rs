@@ -388,33 +388,15 @@ fn netem_available(r: &NetRun) -> Result<(), String> {
 /// `duration_s`, the controller's RT report carried, and every command the plant-side
 /// bridge published recorded. Returns the recording and the bridge's report.
 ///
-/// `congestion_drops`: the run may also end with exit 1 for messages Zenoh dropped on
-/// congestion (the hot streams' policy, see the README's stream table; the bridge's
-/// `sent` − `received`), and no other failure: for a test of something else on a link
-/// made busier than it is.
 fn assert_ran_to_the_end(
     r: &mut NetRun,
     o: &Output,
     duration_s: f64,
-    congestion_drops: bool,
 ) -> (msr_hil::run_data::RunData, serde_json::Value) {
     let (c_status, b_status) = r.finish();
     let logs = r.logs(o);
-    let only_gaps = || {
-        let text = common::text(o);
-        let failures: Vec<&str> = text
-            .lines()
-            .filter(|l| {
-                l.trim_start_matches("stderr: ").starts_with("msr-hil: ") && !l.contains("warning")
-            })
-            .collect();
-        !failures.is_empty()
-            && failures
-                .iter()
-                .all(|l| l.contains("missing messages (sequence gaps)"))
-    };
     assert!(
-        o.status.success() || (congestion_drops && o.status.code() == Some(1) && only_gaps()),
+        o.status.success(),
         "msr-hil run --remote-controller failed:\n{logs}"
     );
     assert_eq!(c_status, Some(0), "controller:\n{logs}");
@@ -433,9 +415,8 @@ fn assert_ran_to_the_end(
         ("telemetry", rec.controller.len()),
         ("plant truth", rec.plant.len()),
     ] {
-        let share = if congestion_drops { 0.9 } else { 0.97 };
         assert!(
-            n as f64 > share * cycles,
+            n as f64 > 0.97 * cycles,
             "{what}: {n} of ~{cycles} in {}",
             out.display()
         );
@@ -511,7 +492,7 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
         Err(why) => return skip(&why),
     };
     let o = r.run_plant(&["--duration", "2"]);
-    let (rec, b) = assert_ran_to_the_end(&mut r, &o, 2.0, false);
+    let (rec, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
     let cb = common::json_file(&r.dir.path().join("controller-bridge.json"));
     println!(
         "remote run: {} frames, {} commands, {} telemetry; {}; {}; bridges {} and {}",
@@ -601,7 +582,7 @@ fn a_modest_network_delay_is_ridden_through() {
         return skip(&why);
     }
     let o = r.run_plant(&["--duration", "2"]);
-    let (_, b) = assert_ran_to_the_end(&mut r, &o, 2.0, false);
+    let (_, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
     let c = common::json_file(&r.dir.path().join("controller-bridge.json"));
     // Above the delay: the one-way time includes it.
     let p50 = b["streams"]["command"]["one_way_ns"]["p50"]
@@ -704,16 +685,15 @@ fn duplicated_packets_are_hidden_by_tcp() {
         Err(why) => return skip(&format!("cannot duplicate packets: {why}")),
     };
     let o = r.run_plant(&["--duration", "2"]);
-    // Four copies of every packet make the link busier: Zenoh may drop some commands on
-    // congestion (counted below, not a duplicate); anything else fails the test.
-    let (rec, b) = assert_ran_to_the_end(&mut r, &o, 2.0, true);
+    // Four copies of every packet make the link busier, but nothing recorded may be lost
+    // (only windows are dropped on congestion) and TCP hides every copy from Zenoh.
+    let (rec, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
     let c = common::json_file(&r.dir.path().join("controller-bridge.json"));
-    let congestion = c["streams"]["command"]["sent"].as_u64().unwrap_or(0)
-        - b["streams"]["command"]["received"].as_u64().unwrap_or(0);
-    println!(
-        "{} commands recorded, {congestion} dropped by Zenoh on congestion",
-        rec.command.len()
+    assert_eq!(
+        c["streams"]["command"]["sent"], b["streams"]["command"]["received"],
+        "every command the controller side sent arrived once"
     );
+    println!("{} commands recorded", rec.command.len());
     for (side, report) in [("plant", &b), ("controller", &c)] {
         for (leaf, st) in report["streams"].as_object().expect("streams") {
             assert_eq!(st["duplicates"], 0, "{side} side, {leaf}: {report:#}");

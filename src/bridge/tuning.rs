@@ -26,9 +26,14 @@ use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// How long either side waits for the answer to one request: the controller waits up to
-/// 5 s for its loop to take a change, and the link adds its round trip.
-pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(6);
+/// How long the plant side waits for the answer to one request: the controller side may
+/// wait [`SERVER_WAIT`] for its controller's tuning server, the controller up to 5 s for
+/// its loop to take a change, and the link adds its round trip.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long the controller side waits for its controller's tuning server before it
+/// refuses a request (the link is up once the controller publishes commands; its tuning
+/// thread may start a moment later, and a local `msr-hil tune` waits for it too).
+pub const SERVER_WAIT: Duration = Duration::from_secs(3);
 /// Pause between two polls of the local tuning service when no request came.
 const POLL: Duration = Duration::from_millis(5);
 
@@ -161,6 +166,12 @@ pub(super) fn controller_side(
                         .wait();
                     continue;
                 };
+                let asked = Instant::now();
+                while service.dynamic_config().number_of_servers() == 0
+                    && asked.elapsed() < SERVER_WAIT
+                {
+                    std::thread::sleep(POLL);
+                }
                 if service.dynamic_config().number_of_servers() == 0 {
                     let _ = q
                         .reply_err(format!(
@@ -182,8 +193,7 @@ pub(super) fn controller_side(
                     let _ = q.reply_err("the bridge cannot send the request").wait();
                     continue;
                 };
-                let t = Instant::now();
-                while t.elapsed() < ANSWER_TIMEOUT {
+                while asked.elapsed() < ANSWER_TIMEOUT {
                     match pending.receive() {
                         Ok(Some(r)) => {
                             let _ = q
