@@ -3,8 +3,10 @@
 //! [`ControlLaw`] the real-time loop and the bench's replay both call.
 //!
 //! Adding a law: a variant and its row in `msr_shared::config::LawKind` (name, telemetry
-//! code, whether it uses the LVDT and adapts), a module here implementing [`Law`], and its
-//! arm in [`ControlLaw`] (`new`, `law`, `law_mut`; the compiler lists them).
+//! code, whether it uses the LVDT and adapts), its configuration table in
+//! `msr_shared::config::ControllerConfig` (as `[controller.pd]`, `PdConfig`), a module here
+//! implementing [`Law`] whose constructor takes that table and the [`Task`], and its arm in
+//! [`ControlLaw`] (`new`, `law`, `law_mut`; the compiler lists them).
 //!
 //! A step takes a [`Measurement`] (measured q, backward-difference q̇, measured xm, ẋm),
 //! computes the torque before saturation and advances the law's states by forward Euler.
@@ -21,6 +23,29 @@ pub use pd::PdLaw;
 #[cfg(doc)]
 use msr_shared::config::LawInfo;
 use msr_shared::config::{ControllerConfig, Gains, LawKind};
+
+/// What every law is given besides its own configuration: the set points and the known
+/// link lengths (`controller.xmd`, `xrd2`, `l1`, `l2`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Task {
+    /// Set point xd = (xmd, xrd2): the mass's, and the tip's along X2, m.
+    pub xd: [f64; 2],
+    /// Known link 1 length, m.
+    pub l1: f64,
+    /// Known link 2 length, m.
+    pub l2: f64,
+}
+
+impl Task {
+    /// The task of `cfg`.
+    pub fn of(cfg: &ControllerConfig) -> Self {
+        Self {
+            xd: [cfg.xmd, cfg.xrd2],
+            l1: cfg.l1,
+            l2: cfg.l2,
+        }
+    }
+}
 
 /// What the controller knows at one sample: measured joint angles and mass position and
 /// their backward-difference velocities.
@@ -125,10 +150,12 @@ pub trait Law {
     /// One control step (docs/model.md §3 steps 3–5 and 7): compute from `m` and the
     /// current states, then update the states.
     fn control(&mut self, m: &Measurement) -> LawOutput;
-    /// The gains in use.
+    /// The gains live tuning reads (`controller.gains`, the adaptive law's; a law with
+    /// gains of its own, as the PD law, returns what was last set).
     fn gains(&self) -> Gains;
     /// Replaces the gains for live tuning; takes effect at the next step. The caller
-    /// validates them ([`Gains::validate`]).
+    /// validates them ([`Gains::validate`]). A law that does not use them (the PD law)
+    /// only keeps them to read back.
     fn set_gains(&mut self, g: &Gains);
     /// Returns the law's states to their configured initial values (a stateless law has
     /// nothing to do).
@@ -149,13 +176,17 @@ pub enum ControlLaw {
 }
 
 impl ControlLaw {
-    /// The law `cfg.law` with the configuration's gains, set points, geometry, bounds and
-    /// initial states; `period_s` is the forward-Euler period T.
+    /// The law `cfg.law` with its own configuration (the adaptive law: `controller.gains`,
+    /// bounds and initial states; the PD law: `controller.pd`) and the set points and
+    /// geometry; `period_s` is the forward-Euler period T. Every law starts with
+    /// `controller.gains` as the gains live tuning reads.
     pub fn new(cfg: &ControllerConfig, period_s: f64) -> Self {
-        match cfg.law {
+        let mut law = match cfg.law {
             LawKind::Adaptive => Self::Adaptive(AdaptiveLaw::new(cfg, period_s)),
-            LawKind::Pd => Self::Pd(PdLaw::new(cfg)),
-        }
+            LawKind::Pd => Self::Pd(PdLaw::new(&cfg.pd, Task::of(cfg))),
+        };
+        law.set_gains(&cfg.gains);
+        law
     }
 
     /// The law behind its interface.

@@ -448,7 +448,8 @@ pub enum LawKind {
     /// The paper's adaptive Lyapunov-based law (docs/model.md §2).
     #[default]
     Adaptive = 0,
-    /// Task-space PD set-point baseline F = Kp(xd − xr) − Kd ẋr, Kp = k3·α, Kd = k3.
+    /// Task-space PD set-point baseline F = Kp(xd − xr) − Kd ẋr, its gains in
+    /// `[controller.pd]` ([`PdConfig`]).
     Pd = 1,
 }
 
@@ -570,6 +571,39 @@ impl Gains {
         check_range("controller.gains.gamma", self.gamma, 0.0, 1e6)?;
         for (i, g) in self.gamma_r.iter().enumerate() {
             check_range(&format!("controller.gains.gamma_r[{i}]"), *g, 0.0, 1e15)?;
+        }
+        Ok(())
+    }
+}
+
+/// The PD baseline's gains (`[controller.pd]`): `F = Kp (xd − xr) − Kd ẋr`, Kp and Kd
+/// diagonal. The defaults are those the baseline has always run with, the paper's gains
+/// seen as a PD law: Kp = k3·α (element-wise) and Kd = k3 of [`Gains::default`], i.e.
+/// Kp = (11 100, 15 300) N/m, Kd = (185, 170) N·s/m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PdConfig {
+    /// Kp = diag(kp[0], kp[1]), N/m, each in [0, 1e9].
+    pub kp: [f64; 2],
+    /// Kd = diag(kd[0], kd[1]), N·s/m, each in (0, 1e5].
+    pub kd: [f64; 2],
+}
+
+impl Default for PdConfig {
+    fn default() -> Self {
+        let g = Gains::default();
+        Self {
+            kp: [g.k3[0] * g.alpha[0], g.k3[1] * g.alpha[1]],
+            kd: g.k3,
+        }
+    }
+}
+
+impl PdConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        for i in 0..2 {
+            check_range(&format!("controller.pd.kp[{i}]"), self.kp[i], 0.0, 1e9)?;
+            check_pos(&format!("controller.pd.kd[{i}]"), self.kd[i], 1e5)?;
         }
         Ok(())
     }
@@ -734,14 +768,18 @@ impl SafetyConfig {
     }
 }
 
-/// The controller: law, gains, set points, estimates, limits, safety.
+/// The controller: law, each law's gains, set points, estimates, limits, safety. The
+/// adaptive law's configuration is `gains` and the estimates' fields; the PD law's is
+/// `pd`; the set points, link lengths, limits and safety are every law's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerConfig {
     /// Which law.
     pub law: LawKind,
-    /// Gains.
+    /// The adaptive law's gains (also what live tuning sets).
     pub gains: Gains,
+    /// The PD law's gains.
+    pub pd: PdConfig,
     /// Mass set point xmd, m.
     pub xmd: f64,
     /// Tip set point along X2, m.
@@ -784,6 +822,7 @@ impl Default for ControllerConfig {
         Self {
             law: LawKind::Adaptive,
             gains: Gains::default(),
+            pd: PdConfig::default(),
             xmd: XMD_M,
             xrd2: XRD2_M,
             x0: X0_M,
@@ -818,6 +857,7 @@ impl ControllerConfig {
     }
     fn validate(&self) -> Result<(), ConfigError> {
         self.gains.validate()?;
+        self.pd.validate()?;
         check_range("controller.xmd", self.xmd, -2.0, 2.0)?;
         check_range("controller.xrd2", self.xrd2, -2.0, 2.0)?;
         check_range("controller.x0", self.x0, -2.0, 2.0)?;
@@ -1001,7 +1041,7 @@ impl Scenario {
             }
             "pd-baseline" => {
                 s.name = name.into();
-                s.description = "Task-space PD set-point law (Kp = k3·α, Kd = k3) on the paper plant: leaves a spring-load bias".into();
+                s.description = "Task-space PD set-point law ([controller.pd]; by default Kp = k3·α, Kd = k3 of the paper's gains) on the paper plant: leaves a spring-load bias".into();
                 s.controller.law = LawKind::Pd;
             }
             other => {
@@ -1199,6 +1239,41 @@ mod tests {
         assert_eq!(s.controller.safety.cross_check.max_gap_m, 0.002);
         let e = Scenario::builtin("nope").unwrap_err().to_string();
         assert!(e.contains("paper-lossless"), "{e}");
+    }
+
+    /// The PD law's own table: its defaults are the paper's gains seen as a PD law (what
+    /// the baseline always ran with), it is read from `[controller.pd]`, and a bad value is
+    /// refused naming the field and the range.
+    #[test]
+    fn pd_gains_have_their_own_table_checked_by_field() {
+        let d = ControllerConfig::default();
+        assert_eq!(d.pd.kp, [185.0 * 60.0, 170.0 * 90.0]);
+        assert_eq!(d.pd.kd, [185.0, 170.0]);
+        let s = Scenario::from_toml_str(
+            "[controller]\nlaw = \"pd\"\n[controller.pd]\nkp = [5000.0, 6000.0]\n",
+            "x.toml",
+        )
+        .unwrap();
+        assert_eq!(s.controller.pd.kp, [5000.0, 6000.0]);
+        assert_eq!(s.controller.pd.kd, d.pd.kd);
+        assert_eq!(s.controller.gains, d.gains, "the adaptive law's gains stay");
+        for (text, field, allowed) in [
+            ("kd = [185.0, 0.0]", "controller.pd.kd[1]", "(0, 100000]"),
+            (
+                "kp = [-1.0, 15300.0]",
+                "controller.pd.kp[0]",
+                "[0, 1000000000]",
+            ),
+        ] {
+            let e = Scenario::from_toml_str(&format!("[controller.pd]\n{text}\n"), "x.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field) && e.contains(allowed), "{e}");
+        }
+        let e = Scenario::from_toml_str("[controller.pd]\nki = [1.0, 1.0]\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ki"), "{e}");
     }
 
     #[test]
