@@ -622,178 +622,167 @@ fn torque_panels(d: &PlotData, x: (f64, f64), applied: bool) -> Vec<Panel> {
         .collect()
 }
 
+/// A time-series figure: its title (before " — scenario"), time range and panels, then
+/// one stack of them.
 fn render_time<DB: DrawingBackend>(
     kind: Kind,
     root: &DrawingArea<DB, Shift>,
     d: &PlotData,
 ) -> DrawResult {
     let full = (d.t0, d.t1);
-    let sc = &d.scenario;
-    match kind {
-        Kind::Errors => draw_stack(
-            root,
-            d.stop.as_ref(),
-            &format!("Mass–spring and robot errors (true states) — {sc}"),
+    let note = d.not_adapted.as_str();
+    let (title, x, panels) = match kind {
+        Kind::Errors => (
+            "Mass–spring and robot errors (true states)".to_string(),
             full,
-            TIME_LABEL,
-            &error_panels(d, &d.errors, full),
+            error_panels(d, &d.errors, full),
         ),
         Kind::ErrorsFirst2s => {
             let x = (d.t0, (d.t0 + 2.0).min(d.t1));
-            draw_stack(
-                root,
-                d.stop.as_ref(),
-                &format!("Errors during the first 2 s — {sc}"),
-                x,
-                TIME_LABEL,
-                &error_panels(d, &d.errors_head, x),
-            )
+            let panels = error_panels(d, &d.errors_head, x);
+            ("Errors during the first 2 s".to_string(), x, panels)
         }
         Kind::ErrorsLast2s => {
             let x = (d.steady_start.min(d.t1 - 1e-3), d.t1);
-            draw_stack(
-                root,
-                d.stop.as_ref(),
-                &format!("Errors over the last 2 s (steady state) — {sc}"),
+            let panels = error_panels(d, &d.errors_tail, x);
+            (
+                "Errors over the last 2 s (steady state)".to_string(),
                 x,
-                TIME_LABEL,
-                &error_panels(d, &d.errors_tail, x),
+                panels,
             )
         }
-        Kind::TorquesComputed => draw_stack(
-            root,
-            d.stop.as_ref(),
-            &format!("Computed control torques τ = J(q)^T F — {sc}"),
+        Kind::TorquesComputed => (
+            "Computed control torques τ = J(q)^T F".to_string(),
             full,
-            TIME_LABEL,
-            &torque_panels(d, full, false),
+            torque_panels(d, full, false),
         ),
-        Kind::TorquesApplied => draw_stack(
-            root,
-            d.stop.as_ref(),
-            &format!("Applied (saturated) vs computed torques — {sc}"),
+        Kind::TorquesApplied => (
+            "Applied (saturated) vs computed torques".to_string(),
             full,
-            TIME_LABEL,
-            &torque_panels(d, full, true),
+            torque_panels(d, full, true),
         ),
-        Kind::Xrd1Force => {
-            let mm = |p: &[(f64, f64)]| scaled(&d.dec(p, full), 1e3);
-            let panels = [
-                Panel {
-                    title: "(a) desired trajectory xrd1, true tip xr1 and mass xm".into(),
-                    y_label: "position along X1 (mm)".into(),
-                    lines: vec![
-                        // In contact the three agree to 0.2 mm: drawn widest first so
-                        // that all three stay visible, xrd1 on top.
-                        Line::solid("xm (mass, true)", GREEN, mm(&d.xm)).width(5),
-                        Line::solid("xr1 (tip, true)", BLUE, mm(&d.xr1)).width(3),
-                        Line::solid("xrd1 (desired)", RED, mm(&d.xrd1)),
-                    ],
-                },
-                Panel {
-                    title: "(b) contact force on the mass".into(),
-                    y_label: "Fm (N)".into(),
-                    lines: vec![Line::solid("Fm", PURPLE, d.dec(&d.force, full))],
-                },
-            ];
-            draw_stack(
-                root,
-                d.stop.as_ref(),
-                &format!("Desired trajectory xrd1, tip, mass and contact force — {sc}"),
-                full,
-                TIME_LABEL,
-                &panels,
-            )
-        }
-        Kind::ThetaDk => {
-            let mut lines = Vec::new();
-            if d.theta_dk_true.is_finite() {
-                lines.push(hline(
-                    format!("true ks/KI = {}", d.theta_dk_true),
-                    RED,
-                    d.theta_dk_true,
-                    full,
+        Kind::Xrd1Force => (
+            "Desired trajectory xrd1, tip, mass and contact force".to_string(),
+            full,
+            xrd1_force_panels(d, full),
+        ),
+        Kind::ThetaDk => (
+            format!("Unitless parameter estimate θdk of (22){note}"),
+            full,
+            vec![theta_dk_panel(d, full)],
+        ),
+        Kind::ThetaR => (
+            format!("θr estimates, each normalised by its true value{note}"),
+            full,
+            theta_r_panels(d, full),
+        ),
+        Kind::Latency => return draw_latency(root, d),
+    };
+    draw_stack(
+        root,
+        d.stop.as_ref(),
+        &format!("{title} — {}", d.scenario),
+        x,
+        TIME_LABEL,
+        &panels,
+    )
+}
+
+/// The desired trajectory xrd1, the tip and the mass along X1, and the contact force.
+fn xrd1_force_panels(d: &PlotData, x: (f64, f64)) -> Vec<Panel> {
+    let mm = |p: &[(f64, f64)]| scaled(&d.dec(p, x), 1e3);
+    vec![
+        Panel {
+            title: "(a) desired trajectory xrd1, true tip xr1 and mass xm".into(),
+            y_label: "position along X1 (mm)".into(),
+            lines: vec![
+                // In contact the three agree to 0.2 mm: drawn widest first so that all
+                // three stay visible, xrd1 on top.
+                Line::solid("xm (mass, true)", GREEN, mm(&d.xm)).width(5),
+                Line::solid("xr1 (tip, true)", BLUE, mm(&d.xr1)).width(3),
+                Line::solid("xrd1 (desired)", RED, mm(&d.xrd1)),
+            ],
+        },
+        Panel {
+            title: "(b) contact force on the mass".into(),
+            y_label: "Fm (N)".into(),
+            lines: vec![Line::solid("Fm", PURPLE, d.dec(&d.force, x))],
+        },
+    ]
+}
+
+/// The θ̂dk estimate against its true value and projection bounds.
+fn theta_dk_panel(d: &PlotData, x: (f64, f64)) -> Panel {
+    let mut lines = Vec::new();
+    if d.theta_dk_true.is_finite() {
+        lines.push(hline(
+            format!("true ks/KI = {}", d.theta_dk_true),
+            RED,
+            d.theta_dk_true,
+            x,
+        ));
+    }
+    if let Some([lo, hi]) = d.theta_dk_bounds {
+        lines.push(hline(format!("projection bounds {lo}, {hi}"), GREY, lo, x).width(1));
+        lines.push(hline("", GREY, hi, x).width(1));
+    }
+    lines.push(Line::solid("θdk estimate", BLUE, d.dec(&d.theta_dk, x)));
+    Panel {
+        title: "θdk estimate (dimensionless)".into(),
+        y_label: "θdk (–)".into(),
+        lines,
+    }
+}
+
+/// Figs. 10–12: the θ̂r estimates in their three groups, each over its true value.
+fn theta_r_panels(d: &PlotData, x: (f64, f64)) -> Vec<Panel> {
+    let groups: [(&str, &[(usize, &str)]); 3] = [
+        (
+            "Fig. 10: KI-type parameters",
+            &[
+                (10, "θr10 = KI"),
+                (4, "θr4 = KI·ms/m"),
+                (1, "θr1 = KI·m1/m"),
+                (7, "θr7 = KI·m2/m"),
+            ],
+        ),
+        (
+            "Fig. 11: ks-type parameters",
+            &[
+                (5, "θr5 = ks·ms/m"),
+                (2, "θr2 = ks·m1/m"),
+                (8, "θr8 = ks·m2/m"),
+            ],
+        ),
+        (
+            "Fig. 12: masses",
+            &[(6, "θr6 = ms"), (3, "θr3 = m1"), (9, "θr9 = m2")],
+        ),
+    ];
+    groups
+        .iter()
+        .map(|(title, members)| {
+            let mut lines = vec![hline("true value", GREY, 1.0, x).width(1)];
+            for (c, (i, name)) in members.iter().enumerate() {
+                let truth = d.theta_r_true[i - 1];
+                let k = if truth != 0.0 && truth.is_finite() {
+                    1.0 / truth
+                } else {
+                    1.0
+                };
+                lines.push(Line::solid(
+                    *name,
+                    PALETTE[c % PALETTE.len()],
+                    scaled(&d.dec(&d.theta_r[i - 1], x), k),
                 ));
             }
-            if let Some([lo, hi]) = d.theta_dk_bounds {
-                lines.push(hline(format!("projection bounds {lo}, {hi}"), GREY, lo, full).width(1));
-                lines.push(hline("", GREY, hi, full).width(1));
+            Panel {
+                title: (*title).to_string(),
+                y_label: "estimate / true value (–)".into(),
+                lines,
             }
-            lines.push(Line::solid("θdk estimate", BLUE, d.dec(&d.theta_dk, full)));
-            let note = d.not_adapted.as_str();
-            draw_stack(
-                root,
-                d.stop.as_ref(),
-                &format!("Unitless parameter estimate θdk of (22){note} — {sc}"),
-                full,
-                TIME_LABEL,
-                &[Panel {
-                    title: "θdk estimate (dimensionless)".into(),
-                    y_label: "θdk (–)".into(),
-                    lines,
-                }],
-            )
-        }
-        Kind::ThetaR => {
-            let groups: [(&str, &[(usize, &str)]); 3] = [
-                (
-                    "Fig. 10: KI-type parameters",
-                    &[
-                        (10, "θr10 = KI"),
-                        (4, "θr4 = KI·ms/m"),
-                        (1, "θr1 = KI·m1/m"),
-                        (7, "θr7 = KI·m2/m"),
-                    ],
-                ),
-                (
-                    "Fig. 11: ks-type parameters",
-                    &[
-                        (5, "θr5 = ks·ms/m"),
-                        (2, "θr2 = ks·m1/m"),
-                        (8, "θr8 = ks·m2/m"),
-                    ],
-                ),
-                (
-                    "Fig. 12: masses",
-                    &[(6, "θr6 = ms"), (3, "θr3 = m1"), (9, "θr9 = m2")],
-                ),
-            ];
-            let panels: Vec<Panel> = groups
-                .iter()
-                .map(|(title, members)| {
-                    let mut lines = vec![hline("true value", GREY, 1.0, full).width(1)];
-                    for (c, (i, name)) in members.iter().enumerate() {
-                        let truth = d.theta_r_true[i - 1];
-                        let k = if truth != 0.0 && truth.is_finite() {
-                            1.0 / truth
-                        } else {
-                            1.0
-                        };
-                        lines.push(Line::solid(
-                            *name,
-                            PALETTE[c % PALETTE.len()],
-                            scaled(&d.dec(&d.theta_r[i - 1], full), k),
-                        ));
-                    }
-                    Panel {
-                        title: (*title).to_string(),
-                        y_label: "estimate / true value (–)".into(),
-                        lines,
-                    }
-                })
-                .collect();
-            let note = d.not_adapted.as_str();
-            draw_stack(
-                root,
-                d.stop.as_ref(),
-                &format!("θr estimates, each normalised by its true value{note} — {sc}"),
-                full,
-                TIME_LABEL,
-                &panels,
-            )
-        }
-        Kind::Latency => draw_latency(root, d),
-    }
+        })
+        .collect()
 }
 
 /// Display bins of the latency histogram: this many per decade from 0.1 µs.
