@@ -2,7 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use msr_hil::bench::run::{RunArgs, print_outcome, run};
-use msr_shared::config::{BUILTIN_SCENARIOS, TimeMode};
+use msr_shared::config::BUILTIN_SCENARIOS;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -138,13 +138,8 @@ struct LatencyCli {
 
 #[derive(Debug, clap::Args)]
 struct RunCli {
-    /// Built-in scenario (see `msr-hil scenarios`) or a scenario .toml file.
-    #[arg(long, default_value = "paper")]
-    scenario: String,
-    /// realtime: both processes on their own clocks; lockstep: deterministic, faster than
-    /// real time [default: the scenario's `mode`, realtime for the built-ins].
-    #[arg(long)]
-    mode: Option<TimeMode>,
+    #[command(flatten)]
+    scenario: msr_shared::scenario_args::ScenarioArgs,
     /// Run length in seconds (default: the scenario's, 10 s for the built-ins).
     #[arg(long)]
     duration: Option<f64>,
@@ -156,9 +151,6 @@ struct RunCli {
     /// Write into an --out folder that already holds files (replacing the run in it).
     #[arg(long)]
     force: bool,
-    /// A TOML file of overrides applied on top of the scenario.
-    #[arg(long)]
-    config: Option<PathBuf>,
     /// Lockstep with the timing of a real box: per-cycle read and compute delays drawn
     /// (seeded by devices.noise_seed) from the latency.json `msr-hil latency` wrote.
     #[arg(long, value_name = "LATENCY_JSON")]
@@ -388,9 +380,7 @@ fn run_bench(r: RunCli) -> ExitCode {
     let interrupt = interrupt_flag();
     let args = RunArgs {
         scenario: r.scenario,
-        config: r.config,
         timing_from: r.timing_from,
-        mode: r.mode,
         duration: r.duration,
         out: r.out,
         force: r.force,

@@ -310,42 +310,44 @@ impl Shared {
     }
 }
 
+/// How [`Recorder::start`] records a run, besides what and where: the default is a run of
+/// its own without RT settings, compressed for its mode, with an empty `run` record.
+#[derive(Debug, Clone, Default)]
+pub struct StartOptions {
+    /// The entries of the `run` metadata record.
+    pub run: BTreeMap<String, String>,
+    /// Chunk compression (`None`: [`Compression::for_mode`]).
+    pub compression: Option<Compression>,
+    /// The bench's processes apply their RT settings (not `--no-rt`), so in lockstep the
+    /// receiving thread runs SCHED_FIFO ([`RecorderOptions::lockstep_fifo`]).
+    pub rt: bool,
+    /// An attached recording (see [`RecorderOptions::attach_watchdog_s`]); `None`:
+    /// everything from the start.
+    pub attach_watchdog_s: Option<f64>,
+}
+
 /// Starts the recorder thread.
 #[derive(Debug)]
 pub struct Recorder;
 
 impl Recorder {
     /// Starts recording instance `names` (services opened with the QoS of `mode`) into
-    /// `path`, with metadata records `scenario` (its TOML) and `run` (`run`'s entries),
-    /// chunks compressed with `compression` (`None`: [`Compression::for_mode`]). `rt`:
-    /// the bench's processes apply their RT settings (not `--no-rt`), so in lockstep the
-    /// receiving thread runs SCHED_FIFO ([`RecorderOptions::lockstep_fifo`]).
-    /// Returns once the subscribers exist and the file is created.
+    /// `path`, with metadata records `scenario` (its TOML) and `run` (`how.run`'s
+    /// entries), compressed, RT and gated as `how` says. Returns once the subscribers
+    /// exist and the file is created.
     pub fn start(
         names: &ServiceNames,
         mode: TimeMode,
         path: &Path,
         scenario: &Scenario,
-        run: BTreeMap<String, String>,
-        compression: Option<Compression>,
-        rt: bool,
+        how: StartOptions,
     ) -> Result<RecorderHandle, RecorderError> {
-        Self::start_gated(names, mode, path, scenario, run, compression, rt, None)
-    }
-
-    /// [`Recorder::start`]; with `attach_watchdog_s`, an attached recording (see
-    /// [`RecorderOptions::attach_watchdog_s`]).
-    #[allow(clippy::too_many_arguments)]
-    pub fn start_gated(
-        names: &ServiceNames,
-        mode: TimeMode,
-        path: &Path,
-        scenario: &Scenario,
-        run: BTreeMap<String, String>,
-        compression: Option<Compression>,
-        rt: bool,
-        attach_watchdog_s: Option<f64>,
-    ) -> Result<RecorderHandle, RecorderError> {
+        let StartOptions {
+            run,
+            compression,
+            rt,
+            attach_watchdog_s,
+        } = how;
         let mut metadata = MetadataMap::new();
         let (name, entries) = scenario_metadata(scenario);
         metadata.insert(name, entries);
@@ -699,6 +701,13 @@ fn set_nice(tid: i32, nice: i32) {
     unsafe { libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice) };
 }
 
+/// Lockstep's last batch: this worker thread back at SCHED_OTHER, nice 0 (from nice 19, or
+/// the SCHED_FIFO it was hurried at), to finish the run's last work at once.
+fn back_to_normal() {
+    msr_shared::rt::set_other(0);
+    set_nice(0, 0);
+}
+
 /// This thread's id.
 fn this_tid() -> i32 {
     // SAFETY: gettid has no preconditions.
@@ -790,8 +799,7 @@ fn write_loop(
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(batch) => {
                 if background && batch.last {
-                    msr_shared::rt::set_other(0);
-                    set_nice(0, 0);
+                    back_to_normal();
                 }
                 sink.write(&shared, &batch);
             }
@@ -833,8 +841,7 @@ fn analyse_loop(
     }
     for batch in rx {
         if background && batch.last {
-            msr_shared::rt::set_other(0);
-            set_nice(0, 0);
+            back_to_normal();
         }
         batch.for_each(|m| match m {
             Out::Numeric(m) => a.push(m),

@@ -4,7 +4,7 @@
 
 use msr_hil::analysis::analyse_file;
 use msr_hil::mcap_io::read_run;
-use msr_hil::recorder::{Recorder, RecorderHandle};
+use msr_hil::recorder::{Recorder, RecorderHandle, StartOptions};
 use msr_hil::run_data::{RunData, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
@@ -110,7 +110,11 @@ fn start(names: &ServiceNames, mode: TimeMode, path: &std::path::Path) -> Record
         ("mode".to_string(), mode.name().to_string()),
         ("instance".to_string(), names.instance().to_string()),
     ]);
-    Recorder::start(names, mode, path, &Scenario::default(), run, None, false).unwrap()
+    let how = StartOptions {
+        run,
+        ..StartOptions::default()
+    };
+    Recorder::start(names, mode, path, &Scenario::default(), how).unwrap()
 }
 
 fn wait_for(rec: &RecorderHandle, cycles: u64) {
@@ -361,7 +365,11 @@ fn lockstep_with_rt_puts_the_receiving_thread_above_the_loop() {
     ] {
         let names = names(&format!("fifo-{}-{rt}", mode.name()));
         let path = dir.path().join(format!("{}-{rt}.mcap", mode.name()));
-        let rec = Recorder::start(&names, mode, &path, &sc, BTreeMap::new(), None, rt).unwrap();
+        let how = StartOptions {
+            rt,
+            ..StartOptions::default()
+        };
+        let rec = Recorder::start(&names, mode, &path, &sc, how).unwrap();
         match rec.lockstep_fifo() {
             None => assert!(!asked, "{mode:?} rt={rt}: not asked for"),
             Some(got) => {
@@ -386,9 +394,7 @@ fn a_bad_output_path_fails_at_start() {
         TimeMode::Realtime,
         std::path::Path::new("/nonexistent-dir/run.mcap"),
         &Scenario::default(),
-        BTreeMap::new(),
-        None,
-        false,
+        StartOptions::default(),
     )
     .unwrap_err();
     assert!(e.to_string().contains("/nonexistent-dir/run.mcap"), "{e}");

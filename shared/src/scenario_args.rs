@@ -9,11 +9,15 @@ use std::path::{Path, PathBuf};
 /// Lowest and highest `--rate` accepted, Hz.
 pub const RATE_HZ_RANGE: [f64; 2] = [10.0, 20_000.0];
 
+/// The scenario a binary runs when `--scenario` is not given.
+pub const DEFAULT_SCENARIO: &str = "paper";
+
 /// The scenario options of every binary's command line (flatten into a `clap` parser).
+/// The default is what no option gives: [`DEFAULT_SCENARIO`], no overrides.
 #[derive(Debug, Clone, PartialEq, clap::Args)]
 pub struct ScenarioArgs {
     /// Built-in scenario name (paper, paper-lossless, pd-baseline) or a scenario TOML file.
-    #[arg(long, value_name = "NAME|FILE.toml", default_value = "paper")]
+    #[arg(long, value_name = "NAME|FILE.toml", default_value = DEFAULT_SCENARIO)]
     pub scenario: String,
     /// A partial TOML document of overrides merged on top of the scenario (tables merge,
     /// values replace; any subset of the scenario's fields), e.g. a file holding
@@ -27,7 +31,42 @@ pub struct ScenarioArgs {
     pub mode: Option<TimeMode>,
 }
 
+impl Default for ScenarioArgs {
+    fn default() -> Self {
+        Self {
+            scenario: DEFAULT_SCENARIO.to_string(),
+            config: None,
+            mode: None,
+        }
+    }
+}
+
 impl ScenarioArgs {
+    /// A built-in scenario or scenario file, `config` its overrides, in mode `mode`.
+    pub fn of(scenario: &str, config: Option<PathBuf>, mode: Option<TimeMode>) -> Self {
+        Self {
+            scenario: scenario.to_string(),
+            config,
+            mode,
+        }
+    }
+
+    /// Whether any of the options differs from its default (`--scenario` other than
+    /// [`DEFAULT_SCENARIO`], `--config`, `--mode`): the flags given, by name.
+    pub fn given(&self) -> Vec<&'static str> {
+        let mut given = Vec::new();
+        for (set, flag) in [
+            (self.scenario != DEFAULT_SCENARIO, "--scenario"),
+            (self.config.is_some(), "--config"),
+            (self.mode.is_some(), "--mode"),
+        ] {
+            if set {
+                given.push(flag);
+            }
+        }
+        given
+    }
+
     /// The choice these options make, without a rate or duration override.
     pub fn choice(&self) -> ScenarioChoice<'_> {
         ScenarioChoice {

@@ -61,13 +61,8 @@ pub fn served_scenario(instance: &str) -> anyhow::Result<Scenario> {
 /// The options a run of its own takes that an attached one does not (the daemon and the
 /// controller have theirs): refused, naming them.
 fn check_options(args: &RunArgs) -> anyhow::Result<()> {
-    let mut given = Vec::new();
-    if args.scenario != "paper" {
-        given.push("--scenario");
-    }
+    let mut given = args.scenario.given();
     for (set, flag) in [
-        (args.config.is_some(), "--config"),
-        (args.mode.is_some(), "--mode"),
         (args.duration.is_some(), "--duration"),
         (args.timing_from.is_some(), "--timing-from"),
         (args.instance.is_some(), "--instance"),
@@ -238,5 +233,5 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
         );
     }
     rec.phases.mark(crate::bench::phases::LOOP_PHASE);
-    rec.finish(false, false, false)
+    rec.finish()
 }

@@ -16,11 +16,12 @@ use crate::bench::launch::{ChildProc, describe, program, wait_any};
 use crate::bench::phases::{Phases, Timings};
 use crate::bench::timestamp::now_stamp;
 use crate::mcap_io::reader::verify_counts;
-use crate::recorder::Recorder;
+use crate::recorder::{Recorder, StartOptions};
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::instance_lock::{InstanceLock, Role};
+use msr_shared::scenario_args::{ScenarioArgs, ScenarioChoice};
 use msr_shared::services::ServiceNames;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -31,14 +32,11 @@ use std::time::{Duration, Instant};
 /// Options of one run.
 #[derive(Debug, Clone, Default)]
 pub struct RunArgs {
-    /// Built-in scenario name or scenario file.
-    pub scenario: String,
-    /// Overrides file.
-    pub config: Option<PathBuf>,
+    /// The scenario, its overrides file and the time mode override (`--scenario`,
+    /// `--config`, `--mode`, as every binary takes them).
+    pub scenario: ScenarioArgs,
     /// A latency.json whose measured delays become the lockstep timing model.
     pub timing_from: Option<PathBuf>,
-    /// Time mode override.
-    pub mode: Option<TimeMode>,
     /// Duration override, s.
     pub duration: Option<f64>,
     /// Output folder (default: a new `runs/<timestamp>-<scenario>[-N]` in the current
@@ -134,12 +132,9 @@ pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
     {
         bail!("invalid value for `--duration`: {d}; allowed: a number of seconds in (0, 86400]");
     }
-    let mut sc = msr_shared::scenario_args::ScenarioChoice {
-        scenario: &args.scenario,
-        config: args.config.as_deref(),
-        mode: args.mode,
-        rate_hz: None,
+    let mut sc = ScenarioChoice {
         duration_s: args.duration,
+        ..args.scenario.choice()
     }
     .resolve()?;
     if let Some(path) = &args.timing_from {
@@ -308,22 +303,9 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             );
         }
     }
-    let instance = args.instance.clone().unwrap_or_else(default_instance);
-    let names = ServiceNames::new(&instance)?;
-    // The instance is ours before anything touches its services (or makes a run folder):
-    // a second bench on it is refused here, and the children inherit the two roles.
-    let lock = InstanceLock::bench(&instance, "msr-hil run")?;
-    let mut plant_bin = program("plant-daemon")?;
-    plant_bin.lock_fd = lock.fd_for(Role::Plant);
-    let mut ctrl_bin = program("controller")?;
-    ctrl_bin.lock_fd = lock.fd_for(Role::Controller);
-    let out_dir = out_folder(
-        args.out.as_deref(),
-        &sc.name,
-        args.config.as_deref(),
-        args.force,
-    )?;
-    let scenario_path = write_scenario(&out_dir, &sc)?;
+    let bench = prepare(&sc, args)?;
+    let (instance, names, lock, out_dir) =
+        (&bench.instance, &bench.names, &bench.lock, &bench.out_dir);
     let mut rec = Recording::start(
         &sc,
         &names,
@@ -334,19 +316,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         interrupt,
         Attached::No,
     )?;
-    let mut common = vec![
-        "--scenario".to_string(),
-        scenario_path.display().to_string(),
-        "--instance".into(),
-        instance.clone(),
-    ];
-    if !loop_rt(&sc, args) {
-        common.push("--no-rt".into());
-    }
-    let mut pargs = common.clone();
-    pargs.extend(args.plant_args.iter().cloned());
-    let mut cargs = common;
-    cargs.extend(args.controller_args.iter().cloned());
+    let (pargs, cargs) = child_args(&sc, args, &bench.scenario_path, instance);
     let bench_faults = crate::faults::bench_specs(&sc, &args.faults)?;
 
     let mut failures = std::mem::take(&mut rec.failures);
@@ -377,27 +347,23 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             Err(e) => failures.push(e),
         }
     }
-    if failures.is_empty() {
-        match ChildProc::spawn_program(
-            "plant-daemon",
-            &plant_bin,
-            &pargs,
-            &out_dir.join("plant-daemon.log"),
-        ) {
-            Ok(c) => children.push(c),
-            Err(e) => failures.push(e.to_string()),
-        }
-    }
-    if failures.is_empty() && args.remote.is_none() {
-        match ChildProc::spawn_program(
+    spawn_child(
+        &mut children,
+        &mut failures,
+        "plant-daemon",
+        &bench.plant_bin,
+        &pargs,
+        out_dir,
+    );
+    if args.remote.is_none() {
+        spawn_child(
+            &mut children,
+            &mut failures,
             "controller",
-            &ctrl_bin,
+            &bench.ctrl_bin,
             &cargs,
-            &out_dir.join("controller.log"),
-        ) {
-            Ok(c) => children.push(c),
-            Err(e) => failures.push(e.to_string()),
-        }
+            out_dir,
+        );
     }
     children.extend(bridge);
     for c in &children {
@@ -409,12 +375,11 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     phases.mark("process spawn");
     if failures.is_empty() {
         let respawn = args.remote.is_none().then(|| crate::faults::Respawn {
-            bin: ctrl_bin.clone(),
+            bin: bench.ctrl_bin.clone(),
             args: cargs.clone(),
             log: out_dir.join("controller-restarted.log"),
         });
         let cpu = sc.rt.controller.cpu.unwrap_or(1);
-        let mut faults = crate::faults::BenchFaults::new(bench_faults, respawn, cpu);
         supervise(
             &sc,
             &mcap_path,
@@ -424,11 +389,10 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
                 interrupt,
                 progress: args.progress,
                 rt_check: rt_expected(&sc, args.no_rt),
+                faults: crate::faults::BenchFaults::new(bench_faults, respawn, cpu),
             },
             &mut failures,
-            &mut faults,
         );
-        faults.finish(&mut children);
     }
     for c in &mut children {
         if c.poll().is_none() {
@@ -438,12 +402,92 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     phases.mark(crate::bench::phases::LOOP_PHASE);
     rec.failures = failures;
     rec.phases = phases;
-    let lockstep_fifo = sc.mode == TimeMode::Lockstep && loop_rt(&sc, args);
-    rec.finish(
-        rt_expected(&sc, args.no_rt),
-        lockstep_fifo,
-        args.remote.is_some(),
-    )
+    rec.finish()
+}
+
+/// What a run of its own holds before it records: its instance (both roles held, for
+/// the children to inherit), the two programs, its folder and the scenario file in it.
+struct Bench {
+    instance: String,
+    names: ServiceNames,
+    lock: InstanceLock,
+    plant_bin: crate::bench::launch::Program,
+    ctrl_bin: crate::bench::launch::Program,
+    out_dir: PathBuf,
+    scenario_path: PathBuf,
+}
+
+/// Takes the run's instance, finds the programs, makes the run folder and writes `sc`
+/// into it.
+fn prepare(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Bench> {
+    let instance = args.instance.clone().unwrap_or_else(default_instance);
+    let names = ServiceNames::new(&instance)?;
+    // The instance is ours before anything touches its services (or makes a run folder):
+    // a second bench on it is refused here, and the children inherit the two roles.
+    let lock = InstanceLock::bench(&instance, "msr-hil run")?;
+    let mut plant_bin = program("plant-daemon")?;
+    plant_bin.lock_fd = lock.fd_for(Role::Plant);
+    let mut ctrl_bin = program("controller")?;
+    ctrl_bin.lock_fd = lock.fd_for(Role::Controller);
+    let out_dir = out_folder(
+        args.out.as_deref(),
+        &sc.name,
+        args.scenario.config.as_deref(),
+        args.force,
+    )?;
+    let scenario_path = write_scenario(&out_dir, sc)?;
+    Ok(Bench {
+        instance,
+        names,
+        lock,
+        plant_bin,
+        ctrl_bin,
+        out_dir,
+        scenario_path,
+    })
+}
+
+/// The command lines of the plant daemon and the controller: the run's scenario file and
+/// instance, `--no-rt` unless the loop runs with RT settings, then each one's extras.
+fn child_args(
+    sc: &Scenario,
+    args: &RunArgs,
+    scenario_path: &Path,
+    instance: &str,
+) -> (Vec<String>, Vec<String>) {
+    let mut common = vec![
+        "--scenario".to_string(),
+        scenario_path.display().to_string(),
+        "--instance".into(),
+        instance.to_string(),
+    ];
+    if !loop_rt(sc, args) {
+        common.push("--no-rt".into());
+    }
+    let mut pargs = common.clone();
+    pargs.extend(args.plant_args.iter().cloned());
+    let mut cargs = common;
+    cargs.extend(args.controller_args.iter().cloned());
+    (pargs, cargs)
+}
+
+/// Starts child `name` (its output in `out_dir/NAME.log`) unless the run has failed
+/// already; a failure to start is the run's.
+fn spawn_child(
+    children: &mut Vec<ChildProc>,
+    failures: &mut Vec<String>,
+    name: &'static str,
+    bin: &crate::bench::launch::Program,
+    args: &[String],
+    out_dir: &Path,
+) {
+    if !failures.is_empty() {
+        return;
+    }
+    match ChildProc::spawn_program(name, bin, args, &out_dir.join(format!("{name}.log"))) {
+        Ok(c) => children.push(c),
+        Err(e) => failures.push(e.to_string()),
+    }
 }
 
 /// Whether the children and the recorder apply their RT settings: unless `--no-rt`, and
@@ -481,6 +525,38 @@ pub(crate) struct Recording {
     pub phases: Phases,
     /// What went wrong so far.
     pub failures: Vec<String>,
+    /// Which real-time warnings the run ends with.
+    rt_warnings: RtWarnings,
+    /// The controller ran behind a bridge (its telemetry ending early means the link was
+    /// lost).
+    remote: bool,
+}
+
+/// Which real-time warnings a recording ends with, decided once at its start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RtWarnings {
+    /// None: `--no-rt`, a lockstep run with `--live` (SCHED_OTHER by design), or an
+    /// attached run (the daemon and the controller have their own settings).
+    None,
+    /// Realtime: a child without SCHED_FIFO or locked memory ([`rt_warnings`]).
+    Realtime,
+    /// Lockstep at SCHED_FIFO: a process without it ([`lockstep_fifo_warnings`]).
+    LockstepFifo,
+}
+
+impl RtWarnings {
+    /// The warnings of a recording of `sc` with `args`.
+    fn of(sc: &Scenario, args: &RunArgs, attached: Attached) -> Self {
+        if attached == Attached::Yes {
+            Self::None
+        } else if rt_expected(sc, args.no_rt) {
+            Self::Realtime
+        } else if sc.mode == TimeMode::Lockstep && loop_rt(sc, args) {
+            Self::LockstepFifo
+        } else {
+            Self::None
+        }
+    }
 }
 
 impl Recording {
@@ -518,28 +594,24 @@ impl Recording {
         } else {
             None
         };
-        let watchdog = (attached == Attached::Yes).then_some(sc.devices.watchdog_timeout_s);
-        let recorder = Recorder::start_gated(
-            names,
-            sc.mode,
-            &mcap_path,
-            sc,
-            meta,
-            Some(compression),
-            loop_rt(sc, args),
-            watchdog,
-        )
-        .map_err(|e| match e {
-            crate::recorder::RecorderError::File(f) => OutputFailed(format!(
-                "cannot start the recorder on {}: {f}",
-                mcap_path.display()
-            ))
-            .into(),
-            e => anyhow::Error::new(e).context(format!(
-                "cannot start the recorder on {}",
-                mcap_path.display()
-            )),
-        })?;
+        let how = StartOptions {
+            run: meta,
+            compression: Some(compression),
+            rt: loop_rt(sc, args),
+            attach_watchdog_s: (attached == Attached::Yes).then_some(sc.devices.watchdog_timeout_s),
+        };
+        let recorder =
+            Recorder::start(names, sc.mode, &mcap_path, sc, how).map_err(|e| match e {
+                crate::recorder::RecorderError::File(f) => OutputFailed(format!(
+                    "cannot start the recorder on {}: {f}",
+                    mcap_path.display()
+                ))
+                .into(),
+                e => anyhow::Error::new(e).context(format!(
+                    "cannot start the recorder on {}",
+                    mcap_path.display()
+                )),
+            })?;
         recorder.log_event(
             json!({"source": "bench", "kind": "start", "scenario": sc.name, "mode": sc.mode.name(),
         "duration_s": sc.duration_s, "instance": instance, "attached": attached == Attached::Yes,
@@ -622,20 +694,15 @@ impl Recording {
             relay,
             phases,
             failures,
+            rt_warnings: RtWarnings::of(sc, args, attached),
+            remote: attached == Attached::No && args.remote.is_some(),
         })
     }
 
     /// Ends the recording (window log, live server, relay, recorder), writes the summary,
-    /// report, figures and timings from its analysis and checks run.mcap against it.
-    /// `rt_expected`: warn of children without SCHED_FIFO or locked memory;
-    /// `lockstep_fifo`: warn of a lockstep process without SCHED_FIFO; `remote`: the
-    /// controller ran behind a bridge (its telemetry ending early means the link was lost).
-    pub(crate) fn finish(
-        self,
-        rt_expected: bool,
-        lockstep_fifo: bool,
-        remote: bool,
-    ) -> anyhow::Result<RunOutcome> {
+    /// report, figures and timings from its analysis and checks run.mcap against it; its
+    /// warnings are those [`RtWarnings::of`] chose at the start.
+    pub(crate) fn finish(self) -> anyhow::Result<RunOutcome> {
         let Recording {
             out_dir,
             mcap_path,
@@ -645,6 +712,8 @@ impl Recording {
             relay,
             mut phases,
             mut failures,
+            rt_warnings: warn,
+            remote,
         } = self;
         if let Some(w) = window_log {
             match w.stop() {
@@ -789,12 +858,10 @@ impl Recording {
                 .map(|(source, rt)| json!({"source": source, "kind": "start", "rt": rt}))
                 .collect()
         };
-        let warnings = if rt_expected {
-            rt_warnings(&reports())
-        } else if lockstep_fifo {
-            lockstep_fifo_warnings(&reports(), recorder_fifo.as_ref())
-        } else {
-            Vec::new()
+        let warnings = match warn {
+            RtWarnings::Realtime => rt_warnings(&reports()),
+            RtWarnings::LockstepFifo => lockstep_fifo_warnings(&reports(), recorder_fifo.as_ref()),
+            RtWarnings::None => Vec::new(),
         };
         Ok(RunOutcome {
             out_dir,
@@ -1034,8 +1101,13 @@ struct Supervision<'a> {
     progress: bool,
     /// Check, once the loop runs, that the children got SCHED_FIFO.
     rt_check: bool,
+    /// The process and timing faults to execute (cleared at the end).
+    faults: crate::faults::BenchFaults,
 }
 
+/// Watches the children until all have ended: executes the bench's faults, says at once
+/// what goes wrong, and ends the run on a child's end, Ctrl-C, the wall-clock limit or a
+/// failed write.
 fn supervise(
     sc: &Scenario,
     mcap: &Path,
@@ -1043,81 +1115,143 @@ fn supervise(
     recorder: &crate::recorder::RecorderHandle,
     how: Supervision<'_>,
     failures: &mut Vec<String>,
-    faults: &mut crate::faults::BenchFaults,
 ) {
     let Supervision {
         interrupt,
         progress,
         mut rt_check,
+        mut faults,
     } = how;
-    let bar = progress.then(|| super::progress::Progress::new(sc));
+    let mut w = Watch {
+        reported: vec![false; children.len()],
+        children,
+        recorder,
+        failures,
+        bar: progress.then(|| super::progress::Progress::new(sc)),
+        stopping_since: None,
+    };
     let start = Instant::now();
     let limit = wall_limit(sc);
-    let mut reported = vec![false; children.len()];
-    let mut stopping_since: Option<Instant> = None;
     let mut write_failed = false;
     loop {
-        if let Some(b) = &bar {
+        if let Some(b) = &w.bar {
             b.update(&recorder.live());
         }
         // The controller's first cycle: both children have applied their RT settings.
-        // Say at once when one runs without SCHED_FIFO (the reasons follow at the end).
         if rt_check && recorder.live().cycles > 0 {
             rt_check = false;
-            for c in children.iter().filter(|c| c.name != BRIDGE_CHILD) {
-                if let Some(p) = sched_policy(c.pid())
-                    && p != libc::SCHED_FIFO
-                {
-                    let line = format!(
-                        "msr-hil: warning: {} (pid {}) runs without SCHED_FIFO: its timing is not real-time",
-                        c.name,
-                        c.pid()
-                    );
-                    match &bar {
-                        Some(b) => b.println(&line),
-                        None => eprintln!("{line}"),
-                    }
-                }
-            }
+            w.warn_without_fifo();
         }
         // A failed write (a full disk) is said at once and ends the run as Ctrl-C does:
         // SIGTERM, so the controller makes its safe stop and the plant ends.
         if !write_failed && let Some(e) = recorder.write_error() {
             write_failed = true;
-            let msg = format!(
-                "{RECORDING_FAILED}: {e}; stopping the run (SIGTERM: the controller makes a \
-                 safe stop)"
-            );
-            match &bar {
-                Some(b) => b.println(&format!("msr-hil: {msg}")),
-                None => eprintln!("msr-hil: {msg}"),
+            w.write_failed(&e, mcap);
+        }
+        if let Some(i) = faults.poll(w.children, recorder) {
+            w.reported[i] = false;
+        }
+        if w.poll_children(&faults) {
+            break;
+        }
+        if interrupt.load(Ordering::Relaxed) && w.stopping_since.is_none() {
+            w.failures.push("interrupted by Ctrl-C".into());
+            recorder.log_event(json!({"source": "bench", "kind": "interrupt"}));
+            w.terminate_all();
+        }
+        if start.elapsed() > limit && w.stopping_since.is_none() {
+            w.failures.push(format!(
+                "the run did not end within {} s of wall-clock time",
+                msr_shared::clock::secs_text(limit.as_secs_f64())
+            ));
+            w.terminate_all();
+        }
+        w.stop_stragglers();
+        wait_any(w.children, Duration::from_millis(20));
+    }
+    if let Some(b) = &w.bar {
+        b.finish(&recorder.live());
+    }
+    faults.finish(w.children);
+}
+
+/// The supervisor's view of a run in progress.
+struct Watch<'a> {
+    children: &'a mut [ChildProc],
+    recorder: &'a crate::recorder::RecorderHandle,
+    failures: &'a mut Vec<String>,
+    bar: Option<super::progress::Progress>,
+    /// Per child: its end has been logged (cleared when a fault restarts it).
+    reported: Vec<bool>,
+    /// When the run began to end (a child ended, Ctrl-C, the limit, a failed write).
+    stopping_since: Option<Instant>,
+}
+
+impl Watch<'_> {
+    /// Prints `line` for the user, above the progress bar if there is one.
+    fn say(&self, line: &str) {
+        match &self.bar {
+            Some(b) => b.println(line),
+            None => eprintln!("{line}"),
+        }
+    }
+
+    /// Begins ending the run: SIGTERM to every child (the controller makes its safe
+    /// stop), unless the run is ending already.
+    fn terminate_all(&mut self) {
+        if self.stopping_since.is_none() {
+            for c in self.children.iter_mut() {
+                c.signal(libc::SIGTERM);
             }
-            recorder.log_event(json!({"source": "bench", "kind": "write-failed", "error": e}));
-            failures.push(write_failure_message(&e, mcap, true));
-            if stopping_since.is_none() {
-                for c in children.iter_mut() {
-                    c.signal(libc::SIGTERM);
-                }
-                stopping_since = Some(Instant::now());
+            self.stopping_since = Some(Instant::now());
+        }
+    }
+
+    /// Says at once which child runs without SCHED_FIFO (the reasons follow at the end).
+    fn warn_without_fifo(&self) {
+        for c in self.children.iter().filter(|c| c.name != BRIDGE_CHILD) {
+            if let Some(p) = sched_policy(c.pid())
+                && p != libc::SCHED_FIFO
+            {
+                self.say(&format!(
+                    "msr-hil: warning: {} (pid {}) runs without SCHED_FIFO: its timing is not real-time",
+                    c.name,
+                    c.pid()
+                ));
             }
         }
-        if let Some(i) = faults.poll(children, recorder) {
-            reported[i] = false;
-        }
+    }
+
+    /// Writing run.mcap failed with `e`: said, logged, a failure, and the run ends.
+    fn write_failed(&mut self, e: &str, mcap: &Path) {
+        let msg = format!(
+            "{RECORDING_FAILED}: {e}; stopping the run (SIGTERM: the controller makes a \
+             safe stop)"
+        );
+        self.say(&format!("msr-hil: {msg}"));
+        self.recorder
+            .log_event(json!({"source": "bench", "kind": "write-failed", "error": e}));
+        self.failures.push(write_failure_message(e, mcap, true));
+        self.terminate_all();
+    }
+
+    /// Logs each child's end once, as a failure unless it succeeded (or a fault killed it
+    /// on purpose), and begins the run's end at the first. True when every child ended.
+    fn poll_children(&mut self, faults: &crate::faults::BenchFaults) -> bool {
         let mut all_done = true;
-        for (i, c) in children.iter_mut().enumerate() {
+        for (i, c) in self.children.iter_mut().enumerate() {
             match c.poll() {
                 None => all_done = false,
-                Some(st) if !reported[i] => {
-                    reported[i] = true;
+                Some(st) if !self.reported[i] => {
+                    self.reported[i] = true;
                     let ok = st.success();
-                    recorder.log_event(
+                    self.recorder.log_event(
                         json!({"source": "bench", "kind": "child-exited", "process": c.name,
                         "status": describe(&st), "success": ok}),
                     );
                     if faults.killed(i) {
                         // Killed on purpose (fault injection): the other one runs on.
-                        failures.push(format!(
+                        self.failures.push(format!(
                             "{} was killed by an injected fault: {}",
                             c.name,
                             describe(&st)
@@ -1125,55 +1259,35 @@ fn supervise(
                         continue;
                     }
                     if !ok {
-                        failures.push(format!("{} ended early: {}", c.name, describe(&st)));
+                        self.failures
+                            .push(format!("{} ended early: {}", c.name, describe(&st)));
                     }
-                    if stopping_since.is_none() {
-                        stopping_since = Some(Instant::now());
+                    if self.stopping_since.is_none() {
+                        self.stopping_since = Some(Instant::now());
                     }
                 }
                 Some(_) => {}
             }
         }
-        if all_done {
-            break;
-        }
-        if interrupt.load(Ordering::Relaxed) && stopping_since.is_none() {
-            failures.push("interrupted by Ctrl-C".into());
-            recorder.log_event(json!({"source": "bench", "kind": "interrupt"}));
-            for c in children.iter_mut() {
-                c.signal(libc::SIGTERM);
-            }
-            stopping_since = Some(Instant::now());
-        }
-        if start.elapsed() > limit && stopping_since.is_none() {
-            failures.push(format!(
-                "the run did not end within {} s of wall-clock time",
-                msr_shared::clock::secs_text(limit.as_secs_f64())
-            ));
-            for c in children.iter_mut() {
-                c.signal(libc::SIGTERM);
-            }
-            stopping_since = Some(Instant::now());
-        }
-        // One child has ended: give the other a moment to end by itself (the plant's
-        // end-of-run frame stops the controller; a controller safe stop makes the plant's
-        // watchdog trip), then stop it.
-        if let Some(t) = stopping_since
+        all_done
+    }
+
+    /// Once the run has been ending for 2 s, stops the children still running: one child
+    /// ended gives the other a moment to end by itself (the plant's end-of-run frame stops
+    /// the controller; a controller safe stop makes the plant's watchdog trip).
+    fn stop_stragglers(&mut self) {
+        if let Some(t) = self.stopping_since
             && t.elapsed() > Duration::from_secs(2)
         {
-            for c in children.iter_mut() {
+            for c in self.children.iter_mut() {
                 if c.poll().is_none() {
-                    recorder.log_event(
+                    self.recorder.log_event(
                         json!({"source": "bench", "kind": "stopping-child", "process": c.name}),
                     );
                     c.stop(Duration::from_secs(3));
                 }
             }
         }
-        wait_any(children, Duration::from_millis(20));
-    }
-    if let Some(b) = bar {
-        b.finish(&recorder.live());
     }
 }
 

@@ -24,6 +24,7 @@ use msr_shared::config::TimeMode;
 use msr_shared::faults::{
     CATALOGUE, CampaignClass, CampaignStart, ExpectedGaps, FaultKind, FaultTarget,
 };
+use msr_shared::scenario_args::ScenarioArgs;
 use msr_shared::wire::{ControllerStatus, ControllerTelemetry, PlantTruth};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -676,9 +677,11 @@ fn run_entry(
 ) -> Row {
     let dir = out.join(e.kind.name());
     let args = RunArgs {
-        scenario: "paper".into(),
-        config: Some(out.join(format!("{}.toml", e.kind.name()))),
-        mode: Some(e.mode),
+        scenario: ScenarioArgs::of(
+            "paper",
+            Some(out.join(format!("{}.toml", e.kind.name()))),
+            Some(e.mode),
+        ),
         duration: Some(cli.duration),
         out: Some(dir.clone()),
         instance: Some(format!("faults{}-{}", std::process::id(), e.kind.name())),

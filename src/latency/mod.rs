@@ -144,9 +144,11 @@ pub fn bench_run(
     )
     .with_context(|| format!("cannot write {}", overrides.display()))?;
     let args = RunArgs {
-        scenario: scenario.to_string(),
-        config: Some(overrides),
-        mode: Some(TimeMode::Realtime),
+        scenario: msr_shared::scenario_args::ScenarioArgs::of(
+            scenario,
+            Some(overrides),
+            Some(TimeMode::Realtime),
+        ),
         duration: Some(duration_s),
         out: Some(dir.to_path_buf()),
         force,
