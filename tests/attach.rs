@@ -36,11 +36,54 @@ fn status(inst: &str) -> serde_json::Value {
     v[0].clone()
 }
 
+/// What the daemon and every controller of a test run with: realtime without RT
+/// settings, its instance, [`SCENARIO`] and the lenient configuration with [`STATES`].
+fn scenario_args<'a>(inst: &'a str, cfg: &'a str) -> Vec<&'a str> {
+    common::realtime_args(inst, SCENARIO, cfg)
+}
+
+/// A controller's command line for `--controller`, its own options `extra` last.
 fn controller_cmd(inst: &str, cfg: &str, extra: &str) -> String {
     format!(
-        "exec {} --no-rt --mode realtime --instance {inst} --scenario {SCENARIO} --config {cfg} {extra}",
-        common::bin("controller").display()
+        "exec {} {} {extra}",
+        common::bin("controller").display(),
+        scenario_args(inst, cfg).join(" ")
     )
+}
+
+/// A standing plant daemon on an instance of its own, once it answers (killed when
+/// dropped, if still running).
+struct Standing {
+    inst: String,
+    dir: common::TempDir,
+    cfg: String,
+    daemon: std::process::Child,
+    _reap: common::Reap,
+}
+
+fn standing(test: &str) -> Standing {
+    let inst = common::instance(test);
+    let dir = common::temp_dir(test);
+    let cfg = lenient_config(&dir, STATES);
+    let mut args = vec!["--serve"];
+    args.extend(scenario_args(&inst, &cfg));
+    let daemon = common::spawn("plant-daemon", &args);
+    let _reap = common::Reap(vec![daemon.id() as i32]);
+    assert!(
+        common::poll(Duration::from_secs(20), Duration::from_millis(200), || {
+            let o = msr_hil(&["status", "--instance", &inst, "--json", "--timeout", "0.5"]);
+            o.status.success().then_some(())
+        })
+        .is_some(),
+        "the daemon never answered"
+    );
+    Standing {
+        inst,
+        dir,
+        cfg,
+        daemon,
+        _reap,
+    }
 }
 
 fn attach(inst: &str, out: &Path, controller: Option<&str>) -> std::process::Child {
@@ -58,13 +101,22 @@ fn attach(inst: &str, out: &Path, controller: Option<&str>) -> std::process::Chi
     common::spawn("msr-hil", &args)
 }
 
-/// The files of a complete recording, and what they hold: the run from its enabling
-/// command (numbered `first_seq`) on, every command after it numbered in turn, no message
-/// missing, the summary recomputed from the file alike.
-fn check_complete(
+/// Waits for the attached recording `rec` into `dir` to end with one of the exit `codes`,
+/// and checks it is complete: the files, and what they hold: the run from its enabling
+/// command on, every command after it numbered in turn, no message missing, the summary
+/// recomputed from the file alike. Its output, summary and recording.
+fn recorded(
+    rec: std::process::Child,
     dir: &Path,
-    first_seq: Option<u64>,
-) -> (serde_json::Value, msr_hil::run_data::RunData) {
+    codes: &[i32],
+) -> (Output, serde_json::Value, msr_hil::run_data::RunData) {
+    let o = common::wait_timeout(rec, Duration::from_secs(60));
+    assert!(
+        o.status.code().is_some_and(|c| codes.contains(&c)),
+        "exit code {:?}, not one of {codes:?}: {}",
+        o.status.code(),
+        text(&o)
+    );
     for f in [
         "run.mcap",
         "summary.json",
@@ -84,12 +136,6 @@ fn check_complete(
     let run = common::recording(dir);
     let c0 = run.command.first().expect("commands");
     assert_ne!(c0.enable, 0, "the recording starts at the enabling command");
-    if let Some(n) = first_seq {
-        assert_eq!(
-            c0.header.seq, n,
-            "the first cycle's command follows the clears"
-        );
-    }
     for w in run.command.windows(2) {
         assert_eq!(
             w[1].header.seq,
@@ -124,51 +170,30 @@ fn check_complete(
     let again = msr_hil::analysis::analyse_file(&dir.join("run.mcap")).unwrap();
     let s2 = msr_hil::analysis::summary::Summary::from_analysis(&again).unwrap();
     assert_eq!(s2.cycles, s["cycles"].as_u64().unwrap());
-    (s, run)
+    (o, s, run)
+}
+
+/// The number of a recording's first command: its enabling one follows the clears.
+fn first_seq(run: &msr_hil::run_data::RunData) -> u64 {
+    run.command[0].header.seq
 }
 
 #[test]
 fn three_attached_recordings_of_one_standing_daemon() {
-    let inst = common::instance("attach3");
-    let dir = common::temp_dir("attach3");
-    let cfg = lenient_config(&dir, STATES);
-    let daemon = common::spawn(
-        "plant-daemon",
-        &[
-            "--serve",
-            "--no-rt",
-            "--instance",
-            &inst,
-            "--scenario",
-            SCENARIO,
-            "--config",
-            &cfg,
-        ],
-    );
-    let _reap = common::Reap(vec![daemon.id() as i32]);
-    assert!(
-        common::poll(Duration::from_secs(20), Duration::from_millis(200), || {
-            let o = msr_hil(&["status", "--instance", &inst, "--json", "--timeout", "0.5"]);
-            o.status.success().then_some(())
-        })
-        .is_some(),
-        "the daemon never answered"
-    );
-    let st = status(&inst);
+    let d = standing("attach3");
+    let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
+    let st = status(inst);
     assert_eq!(st["controller_connected"], false, "{st}");
 
     // 1. Ends normally: a controller of 1 s started by the bench.
     let out1 = dir.join("run1");
-    let o = common::wait_timeout(
-        attach(
-            &inst,
-            &out1,
-            Some(&controller_cmd(&inst, &cfg, "--duration 1")),
-        ),
-        Duration::from_secs(60),
+    let rec = attach(
+        inst,
+        &out1,
+        Some(&controller_cmd(inst, cfg, "--duration 1")),
     );
-    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
-    let (s, run) = check_complete(&out1, Some(0));
+    let (_, s, run) = recorded(rec, &out1, &[0]);
+    assert_eq!(first_seq(&run), 0);
     assert_eq!(s["final_status"], "finished", "{s}");
     assert!(s["safe_stop"].is_null(), "{s}");
     assert!(
@@ -180,22 +205,9 @@ fn three_attached_recordings_of_one_standing_daemon() {
     // 2. SIGKILLed: a controller started by hand; the recording ends when it is gone and
     // the watchdog has disabled the amplifiers.
     let out2 = dir.join("run2");
-    let rec = attach(&inst, &out2, None);
+    let rec = attach(inst, &out2, None);
     std::thread::sleep(Duration::from_millis(500));
-    let mut c = common::spawn(
-        "controller",
-        &[
-            "--no-rt",
-            "--mode",
-            "realtime",
-            "--instance",
-            &inst,
-            "--scenario",
-            SCENARIO,
-            "--config",
-            &cfg,
-        ],
-    );
+    let mut c = common::spawn("controller", &scenario_args(inst, cfg));
     assert!(
         common::poll(Duration::from_secs(20), Duration::from_millis(100), || {
             let s = status(&inst);
@@ -223,9 +235,8 @@ fn three_attached_recordings_of_one_standing_daemon() {
     std::thread::sleep(Duration::from_millis(500));
     c.kill().unwrap();
     let _ = c.wait();
-    let o = common::wait_timeout(rec, Duration::from_secs(30));
-    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", text(&o));
-    let (s, run) = check_complete(&out2, Some(0));
+    let (_, s, run) = recorded(rec, &out2, &[0, 1]);
+    assert_eq!(first_seq(&run), 0);
     assert!(s["final_status"] != "finished", "{s}");
     let last = run.plant.last().unwrap();
     for a in last.amp_status {
@@ -242,7 +253,7 @@ fn three_attached_recordings_of_one_standing_daemon() {
     // 3. Safe stop on an injected fault: the next controller clears the latches first
     // (its CLEAR_FAULT commands numbered 0.., its first cycle's after them).
     let out3 = dir.join("run3");
-    let rec = attach(&inst, &out3, Some(&controller_cmd(&inst, &cfg, "")));
+    let rec = attach(inst, &out3, Some(&controller_cmd(inst, cfg, "")));
     assert!(
         common::poll(Duration::from_secs(20), Duration::from_millis(100), || {
             (status(&inst)["amplifiers"] == serde_json::json!(["enabled", "enabled"])).then_some(())
@@ -258,28 +269,27 @@ fn three_attached_recordings_of_one_standing_daemon() {
         "the fault is taken and answered: {}",
         text(&f)
     );
-    let o = common::wait_timeout(rec, Duration::from_secs(30));
-    assert_eq!(
-        o.status.code(),
-        Some(1),
-        "a safe stop is a failed run: {}",
-        text(&o)
-    );
+    // A safe stop is a failed run.
+    let (o, s, run) = recorded(rec, &out3, &[1]);
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("safe stop"),
         "{}",
         text(&o)
     );
-    let cleared: Vec<_> = common::recording(&out3)
+    let cleared: Vec<_> = run
         .events
-        .into_iter()
+        .iter()
         .filter(|e| e["source"] == "controller" && e["kind"] == "clear-fault")
         .collect();
     assert_eq!(cleared.len(), 1, "{cleared:?}");
     assert_eq!(cleared[0]["cleared"], true);
     let n = cleared[0]["commands"].as_u64().unwrap();
     assert!(n >= 1);
-    let (s, run) = check_complete(&out3, Some(n));
+    assert_eq!(
+        first_seq(&run),
+        n,
+        "the first cycle's command follows the clears"
+    );
     assert!(!s["safe_stop"].is_null(), "{s}");
     // The fault acted at the plant time its answer names; a recording that ran past it
     // holds its event (the controller may have stopped on its own rules first, on the plant
@@ -299,32 +309,17 @@ fn three_attached_recordings_of_one_standing_daemon() {
         );
     }
     // The daemon served through all three.
-    let st = status(&inst);
+    let st = status(inst);
     assert_eq!(st["controllers_seen"], 3, "{st}");
-    signal(daemon.id() as i32, libc::SIGTERM);
-    let out = common::wait_timeout(daemon, Duration::from_secs(10));
+    signal(d.daemon.id() as i32, libc::SIGTERM);
+    let out = common::wait_timeout(d.daemon, Duration::from_secs(10));
     assert_eq!(out.status.code(), Some(0), "{}", text(&out));
 }
 
 #[test]
 fn reset_sets_the_initial_or_a_named_state_exactly() {
-    let inst = common::instance("states");
-    let dir = common::temp_dir("states");
-    let cfg = lenient_config(&dir, STATES);
-    let daemon = common::spawn(
-        "plant-daemon",
-        &[
-            "--serve",
-            "--no-rt",
-            "--instance",
-            &inst,
-            "--scenario",
-            SCENARIO,
-            "--config",
-            &cfg,
-        ],
-    );
-    let _reap = common::Reap(vec![daemon.id() as i32]);
+    let d = standing("states");
+    let (inst, cfg) = (d.inst.as_str(), d.cfg.as_str());
     let mut sc = Scenario::resolve(SCENARIO).unwrap();
     sc = sc
         .with_overrides(&std::fs::read_to_string(&cfg).unwrap(), "cfg")
@@ -339,15 +334,6 @@ fn reset_sets_the_initial_or_a_named_state_exactly() {
     )
     .unwrap();
     let events = msr_shared::services::subscriber(&services.events, 256, "events").unwrap();
-    assert!(
-        common::poll(Duration::from_secs(20), Duration::from_millis(200), || {
-            msr_hil(&["status", "--instance", &inst, "--timeout", "0.5"])
-                .status
-                .success()
-                .then_some(())
-        })
-        .is_some()
-    );
     for (state, expected) in [
         (
             "apart",
@@ -409,8 +395,8 @@ fn reset_sets_the_initial_or_a_named_state_exactly() {
     );
     let o = msr_hil(&["reset", "--instance", &inst, "--state", "a b"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    signal(daemon.id() as i32, libc::SIGTERM);
-    let _ = common::wait_timeout(daemon, Duration::from_secs(10));
+    signal(d.daemon.id() as i32, libc::SIGTERM);
+    let _ = common::wait_timeout(d.daemon, Duration::from_secs(10));
 }
 
 #[test]

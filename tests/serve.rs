@@ -158,32 +158,13 @@ fn lenient(dir: &std::path::Path) -> String {
 const SCENARIO: &str = "pd-baseline";
 
 fn daemon_args<'a>(inst: &'a str, cfg: &'a str) -> Vec<&'a str> {
-    vec![
-        "--serve",
-        "--no-rt",
-        "--mode",
-        "realtime",
-        "--instance",
-        inst,
-        "--scenario",
-        SCENARIO,
-        "--config",
-        cfg,
-    ]
+    let mut args = vec!["--serve"];
+    args.extend(common::realtime_args(inst, SCENARIO, cfg));
+    args
 }
 
 fn controller(inst: &str, cfg: &str, extra: &[&str]) -> Child {
-    let mut args = vec![
-        "--no-rt",
-        "--mode",
-        "realtime",
-        "--instance",
-        inst,
-        "--scenario",
-        SCENARIO,
-        "--config",
-        cfg,
-    ];
+    let mut args = common::realtime_args(inst, SCENARIO, cfg);
     args.extend_from_slice(extra);
     common::spawn("controller", &args)
 }

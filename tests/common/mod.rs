@@ -353,3 +353,20 @@ pub fn lenient_config(dir: &Path, extra: &str) -> String {
     .unwrap();
     p.display().to_string()
 }
+
+/// The options of a realtime process of a test bench without RT settings (a standing
+/// daemon, with `--serve` before them, or a controller): its instance, scenario and
+/// overrides file `cfg`.
+pub fn realtime_args<'a>(inst: &'a str, scenario: &'a str, cfg: &'a str) -> Vec<&'a str> {
+    vec![
+        "--no-rt",
+        "--mode",
+        "realtime",
+        "--instance",
+        inst,
+        "--scenario",
+        scenario,
+        "--config",
+        cfg,
+    ]
+}
