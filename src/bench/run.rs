@@ -635,53 +635,7 @@ impl Recording {
         phases.mark("recorder start");
         let mut failures = Vec::new();
         // The live stream subscribes like the recorder, before the children start.
-        let live = match args.live_port {
-            Some(port) => {
-                let l = crate::live::foxglove::LiveServer::spawn(instance, port)?;
-                recorder.log_event(
-                    json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}),
-                );
-                let wait = args.live_wait.unwrap_or(LIVE_WAIT_S);
-                if sc.mode == TimeMode::Lockstep && !args.no_rt {
-                    println!(
-                        "live: lockstep with --live runs SCHED_OTHER, so the live clients keep \
-                         up with the loop"
-                    );
-                }
-                if wait > 0.0 {
-                    println!(
-                        "live: Foxglove WebSocket on ws://{}; waiting up to {} s for a client to \
-                     subscribe before the run starts (--live-wait 0 starts at once; Ctrl-C \
-                     cancels)",
-                        l.addr,
-                        msr_shared::clock::secs_text(wait)
-                    );
-                    let t = Instant::now();
-                    if l.wait_for_subscriber(Duration::from_secs_f64(wait), interrupt) {
-                        println!(
-                            "live: a client subscribed after {:.1} s; starting the run",
-                            t.elapsed().as_secs_f64()
-                        );
-                    } else if interrupt.load(Ordering::Relaxed) {
-                        failures.push(
-                            "interrupted by Ctrl-C while waiting for a live client; the run did \
-                         not start"
-                                .to_string(),
-                        );
-                    } else {
-                        println!(
-                            "live: no client subscribed within {} s; starting the run without one \
-                         (it streams to whoever joins)",
-                            msr_shared::clock::secs_text(wait)
-                        );
-                    }
-                } else {
-                    println!("live: Foxglove WebSocket on ws://{}", l.addr);
-                }
-                Some(l)
-            }
-            None => None,
-        };
+        let live = start_live(sc, args, instance, &recorder, interrupt, &mut failures)?;
         if live.is_some() {
             phases.mark("live client wait");
         }
@@ -715,34 +669,7 @@ impl Recording {
             rt_warnings: warn,
             remote,
         } = self;
-        if let Some(w) = window_log {
-            match w.stop() {
-                Ok(st) => println!(
-                    "windows: {} register windows in {} ({} missing: the log did not keep up)",
-                    st.windows,
-                    out_dir.join(crate::window_log::FILE).display(),
-                    st.gaps
-                ),
-                Err(e) => failures.push(format!("the window log failed: {e:#}")),
-            }
-        }
-        if let Some(l) = live {
-            match l.stop() {
-                Ok(st) => println!("live: stopped; {}", st.text()),
-                Err(e) => failures.push(format!(
-                    "the live server failed: {}",
-                    msr_shared::errors::chain_text(e.as_ref())
-                )),
-            }
-        }
-        if let Some(r) = relay
-            && let Err(e) = r.stop()
-        {
-            failures.push(format!(
-                "the viewers' relay failed: {}",
-                msr_shared::errors::chain_text(e.as_ref())
-            ));
-        }
+        stop_extras(window_log, live, relay, &out_dir, &mut failures);
         let recorder_fifo = recorder.lockstep_fifo();
         let (finishing, analysis) = recorder
             .stop_receiving()
@@ -767,46 +694,14 @@ impl Recording {
                     None
                 }
             };
-        let counted = finishing.counted().clone();
-        let stats = match finishing.finish() {
-            Ok(stats) => {
-                phases.mark("file finish");
-                let expected = analysis
-                    .topics()
-                    .iter()
-                    .map(|(&t, s)| (t, s.messages))
-                    .collect();
-                verify_counts(&mcap_path, &expected)
-                    .with_context(|| format!("cannot check {}", mcap_path.display()))?;
-                phases.mark("check file");
-                stats
-            }
-            Err(e) => {
-                phases.mark("file finish");
-                // Said during the run if a write failed then; a lockstep run writes at its
-                // end, so this may be the first word of it.
-                if !failures.iter().any(|f| f.starts_with(RECORDING_FAILED)) {
-                    let cause = match &e {
-                        crate::recorder::RecorderError::File(f) => f.to_string(),
-                        e => e.to_string(),
-                    };
-                    // First: the files that could not be written after it are its consequence.
-                    failures.insert(0, write_failure_message(&cause, &mcap_path, false));
-                }
-                if summary.is_some() {
-                    failures.push(if summary_unsaved {
-                        "the summary of every message the recorder received (more than run.mcap \
-                     holds) could not be saved either: it is printed above"
-                            .to_string()
-                    } else {
-                        "summary.json, report.md and figures/ cover every message the recorder \
-                     received, more than run.mcap holds"
-                            .to_string()
-                    });
-                }
-                counted
-            }
-        };
+        let stats = finish_file(
+            finishing,
+            &analysis,
+            &mcap_path,
+            &mut phases,
+            &mut failures,
+            summary.is_some().then_some(summary_unsaved),
+        )?;
         if stats.dropped() > 0 {
             failures.push(format!(
                 "the recorder counted {} missing messages (sequence gaps)",
@@ -843,12 +738,7 @@ impl Recording {
                 ],
             )
             .with_loop(loop_s);
-        let timings_path = out_dir.join(TIMINGS_FILE);
-        let text = serde_json::to_string_pretty(&timings).unwrap_or_default() + "\n";
-        if let Err(e) = std::fs::write(&timings_path, text) {
-            let _ = std::fs::remove_file(&timings_path);
-            failures.push(format!("cannot write {}: {e}", timings_path.display()));
-        }
+        write_timings(&out_dir, &timings, &mut failures);
         // The first RT report of each child, as the start events that carried them.
         let reports = || -> Vec<serde_json::Value> {
             analysis
@@ -1083,6 +973,163 @@ fn write_failure_message(cause: &str, mcap: &Path, stopped: bool) -> String {
         mcap.display(),
         mcap.display()
     )
+}
+
+/// With `--live`: the Foxglove server, and (unless `--live-wait 0`) the wait for a client
+/// to subscribe before the run starts; Ctrl-C during the wait is a failure (the run does
+/// not start).
+fn start_live(
+    sc: &Scenario,
+    args: &RunArgs,
+    instance: &str,
+    recorder: &crate::recorder::RecorderHandle,
+    interrupt: &AtomicBool,
+    failures: &mut Vec<String>,
+) -> anyhow::Result<Option<crate::live::foxglove::LiveServer>> {
+    let Some(port) = args.live_port else {
+        return Ok(None);
+    };
+    let l = crate::live::foxglove::LiveServer::spawn(instance, port)?;
+    recorder.log_event(json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}));
+    let wait = args.live_wait.unwrap_or(LIVE_WAIT_S);
+    if sc.mode == TimeMode::Lockstep && !args.no_rt {
+        println!(
+            "live: lockstep with --live runs SCHED_OTHER, so the live clients keep up with the \
+             loop"
+        );
+    }
+    if wait <= 0.0 {
+        println!("live: Foxglove WebSocket on ws://{}", l.addr);
+        return Ok(Some(l));
+    }
+    println!(
+        "live: Foxglove WebSocket on ws://{}; waiting up to {} s for a client to subscribe \
+         before the run starts (--live-wait 0 starts at once; Ctrl-C cancels)",
+        l.addr,
+        msr_shared::clock::secs_text(wait)
+    );
+    let t = Instant::now();
+    if l.wait_for_subscriber(Duration::from_secs_f64(wait), interrupt) {
+        println!(
+            "live: a client subscribed after {:.1} s; starting the run",
+            t.elapsed().as_secs_f64()
+        );
+    } else if interrupt.load(Ordering::Relaxed) {
+        failures.push(
+            "interrupted by Ctrl-C while waiting for a live client; the run did not start"
+                .to_string(),
+        );
+    } else {
+        println!(
+            "live: no client subscribed within {} s; starting the run without one (it \
+             streams to whoever joins)",
+            msr_shared::clock::secs_text(wait)
+        );
+    }
+    Ok(Some(l))
+}
+
+/// Stops what recorded beside the recorder (the window log, the live server, the
+/// viewers' relay); what failed is a failure of the run.
+fn stop_extras(
+    window_log: Option<crate::window_log::WindowLog>,
+    live: Option<crate::live::foxglove::LiveServer>,
+    relay: Option<crate::live::relay::Relay>,
+    out_dir: &Path,
+    failures: &mut Vec<String>,
+) {
+    if let Some(w) = window_log {
+        match w.stop() {
+            Ok(st) => println!(
+                "windows: {} register windows in {} ({} missing: the log did not keep up)",
+                st.windows,
+                out_dir.join(crate::window_log::FILE).display(),
+                st.gaps
+            ),
+            Err(e) => failures.push(format!("the window log failed: {e:#}")),
+        }
+    }
+    if let Some(l) = live {
+        match l.stop() {
+            Ok(st) => println!("live: stopped; {}", st.text()),
+            Err(e) => failures.push(format!(
+                "the live server failed: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            )),
+        }
+    }
+    if let Some(r) = relay
+        && let Err(e) = r.stop()
+    {
+        failures.push(format!(
+            "the viewers' relay failed: {}",
+            msr_shared::errors::chain_text(e.as_ref())
+        ));
+    }
+}
+
+/// Waits for the writer to finish run.mcap and checks that the file counts the messages
+/// the analysis saw. When finishing fails, the failure comes first (with what is left)
+/// and the counts are those received; `summary_unsaved` is `None` without a summary, else
+/// whether summary.json could not be written.
+fn finish_file(
+    finishing: crate::recorder::FileFinishing,
+    analysis: &crate::analysis::Analysis,
+    mcap_path: &Path,
+    phases: &mut Phases,
+    failures: &mut Vec<String>,
+    summary_unsaved: Option<bool>,
+) -> anyhow::Result<crate::recorder::RecorderStats> {
+    let counted = finishing.counted().clone();
+    Ok(match finishing.finish() {
+        Ok(stats) => {
+            phases.mark("file finish");
+            let expected = analysis
+                .topics()
+                .iter()
+                .map(|(&t, s)| (t, s.messages))
+                .collect();
+            verify_counts(mcap_path, &expected)
+                .with_context(|| format!("cannot check {}", mcap_path.display()))?;
+            phases.mark("check file");
+            stats
+        }
+        Err(e) => {
+            phases.mark("file finish");
+            // Said during the run if a write failed then; a lockstep run writes at its
+            // end, so this may be the first word of it.
+            if !failures.iter().any(|f| f.starts_with(RECORDING_FAILED)) {
+                let cause = match &e {
+                    crate::recorder::RecorderError::File(f) => f.to_string(),
+                    e => e.to_string(),
+                };
+                // First: the files that could not be written after it are its consequence.
+                failures.insert(0, write_failure_message(&cause, mcap_path, false));
+            }
+            if let Some(unsaved) = summary_unsaved {
+                failures.push(if unsaved {
+                    "the summary of every message the recorder received (more than run.mcap \
+                     holds) could not be saved either: it is printed above"
+                        .to_string()
+                } else {
+                    "summary.json, report.md and figures/ cover every message the recorder \
+                     received, more than run.mcap holds"
+                        .to_string()
+                });
+            }
+            counted
+        }
+    })
+}
+
+/// Writes the run's wall-clock phases into [`TIMINGS_FILE`] (none left half-written).
+fn write_timings(out_dir: &Path, timings: &Timings, failures: &mut Vec<String>) {
+    let timings_path = out_dir.join(TIMINGS_FILE);
+    let text = serde_json::to_string_pretty(timings).unwrap_or_default() + "\n";
+    if let Err(e) = std::fs::write(&timings_path, text) {
+        let _ = std::fs::remove_file(&timings_path);
+        failures.push(format!("cannot write {}: {e}", timings_path.display()));
+    }
 }
 
 fn wall_limit(sc: &Scenario) -> Duration {
