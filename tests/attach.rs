@@ -210,7 +210,7 @@ fn three_attached_recordings_of_one_standing_daemon() {
     let mut c = common::spawn("controller", &scenario_args(inst, cfg));
     assert!(
         common::poll(Duration::from_secs(20), Duration::from_millis(100), || {
-            let s = status(&inst);
+            let s = status(inst);
             (s["controller_connected"] == true
                 && s["amplifiers"] == serde_json::json!(["enabled", "enabled"]))
             .then_some(())
@@ -218,7 +218,7 @@ fn three_attached_recordings_of_one_standing_daemon() {
         .is_some(),
         "controller 2 never drove"
     );
-    let connected = status(&inst);
+    let connected = status(inst);
     assert!(
         connected["controller"]
             .as_str()
@@ -246,7 +246,7 @@ fn three_attached_recordings_of_one_standing_daemon() {
             "the recording ends with the watchdog's latch: {a:#x}"
         );
     }
-    let gone = status(&inst);
+    let gone = status(inst);
     assert_eq!(gone["controller_connected"], false, "{gone}");
     assert!(gone["controller"].is_null(), "{gone}");
 
@@ -256,13 +256,13 @@ fn three_attached_recordings_of_one_standing_daemon() {
     let rec = attach(inst, &out3, Some(&controller_cmd(inst, cfg, "")));
     assert!(
         common::poll(Duration::from_secs(20), Duration::from_millis(100), || {
-            (status(&inst)["amplifiers"] == serde_json::json!(["enabled", "enabled"])).then_some(())
+            (status(inst)["amplifiers"] == serde_json::json!(["enabled", "enabled"])).then_some(())
         })
         .is_some(),
         "controller 3 never drove"
     );
     std::thread::sleep(Duration::from_millis(300));
-    let f = msr_hil(&["fault", "--instance", &inst, "lvdt-open"]);
+    let f = msr_hil(&["fault", "--instance", inst, "lvdt-open"]);
     assert_eq!(
         f.status.code(),
         Some(0),
@@ -322,10 +322,10 @@ fn reset_sets_the_initial_or_a_named_state_exactly() {
     let (inst, cfg) = (d.inst.as_str(), d.cfg.as_str());
     let mut sc = Scenario::resolve(SCENARIO).unwrap();
     sc = sc
-        .with_overrides(&std::fs::read_to_string(&cfg).unwrap(), "cfg")
+        .with_overrides(&std::fs::read_to_string(cfg).unwrap(), "cfg")
         .unwrap();
     // The daemon's events, read directly: each reset event carries the state it set.
-    let names = msr_shared::services::ServiceNames::new(&inst).unwrap();
+    let names = msr_shared::services::ServiceNames::new(inst).unwrap();
     let node = msr_shared::services::create_node(&format!("test-{inst}")).unwrap();
     let services = msr_shared::services::BenchServices::open(
         &node,
@@ -348,7 +348,7 @@ fn reset_sets_the_initial_or_a_named_state_exactly() {
             m.initial_state().unwrap()
         }),
     ] {
-        let o = msr_hil(&["reset", "--instance", &inst, "--state", state]);
+        let o = msr_hil(&["reset", "--instance", inst, "--state", state]);
         assert_eq!(o.status.code(), Some(0), "{state}: {}", text(&o));
         let ev = common::poll(Duration::from_secs(10), Duration::from_millis(20), || {
             while let Ok(Some(e)) = events.receive() {
@@ -386,14 +386,14 @@ fn reset_sets_the_initial_or_a_named_state_exactly() {
         );
     }
     // Unknown states and bad names: clear errors.
-    let o = msr_hil(&["reset", "--instance", &inst, "--state", "nope"]);
+    let o = msr_hil(&["reset", "--instance", inst, "--state", "nope"]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("its states: initial, apart, contact"),
         "{}",
         text(&o)
     );
-    let o = msr_hil(&["reset", "--instance", &inst, "--state", "a b"]);
+    let o = msr_hil(&["reset", "--instance", inst, "--state", "a b"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     signal(d.daemon.id() as i32, libc::SIGTERM);
     let _ = common::wait_timeout(d.daemon, Duration::from_secs(10));

@@ -304,8 +304,8 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         }
     }
     let bench = prepare(&sc, args)?;
-    let (instance, names, lock, out_dir) =
-        (&bench.instance, &bench.names, &bench.lock, &bench.out_dir);
+    // Its parts by name, as the run uses them.
+    let (instance, names, lock, out_dir) = (bench.instance, bench.names, bench.lock, bench.out_dir);
     let mut rec = Recording::start(
         &sc,
         &names,
@@ -316,7 +316,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         interrupt,
         Attached::No,
     )?;
-    let (pargs, cargs) = child_args(&sc, args, &bench.scenario_path, instance);
+    let (pargs, cargs) = child_args(&sc, args, &bench.scenario_path, &instance);
     let bench_faults = crate::faults::bench_specs(&sc, &args.faults)?;
 
     let mut failures = std::mem::take(&mut rec.failures);
@@ -353,7 +353,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         "plant-daemon",
         &bench.plant_bin,
         &pargs,
-        out_dir,
+        &out_dir,
     );
     if args.remote.is_none() {
         spawn_child(
@@ -362,7 +362,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             "controller",
             &bench.ctrl_bin,
             &cargs,
-            out_dir,
+            &out_dir,
         );
     }
     children.extend(bridge);
