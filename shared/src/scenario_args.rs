@@ -51,8 +51,8 @@ impl ScenarioArgs {
         }
     }
 
-    /// Whether any of the options differs from its default (`--scenario` other than
-    /// [`DEFAULT_SCENARIO`], `--config`, `--mode`): the flags given, by name.
+    /// The options that differ from their defaults, by flag (`--scenario` when it is not
+    /// [`DEFAULT_SCENARIO`], `--config`, `--mode`), in that order.
     pub fn given(&self) -> Vec<&'static str> {
         let mut given = Vec::new();
         for (set, flag) in [
@@ -186,5 +186,17 @@ mod tests {
         );
         let e = choice("nonesuch").resolve().unwrap_err().to_string();
         assert!(e.contains("unknown scenario \"nonesuch\""), "{e}");
+    }
+
+    /// No option given is the default scenario; each one given is named by its flag.
+    #[test]
+    fn the_default_gives_nothing_and_each_option_given_is_named() {
+        let d = ScenarioArgs::default();
+        assert!(d.given().is_empty());
+        assert_eq!(d.choice(), choice(DEFAULT_SCENARIO));
+        let a = ScenarioArgs::of("pd-baseline", None, Some(TimeMode::Lockstep));
+        assert_eq!(a.given(), ["--scenario", "--mode"]);
+        let a = ScenarioArgs::of(DEFAULT_SCENARIO, Some(PathBuf::from("o.toml")), None);
+        assert_eq!(a.given(), ["--config"]);
     }
 }
