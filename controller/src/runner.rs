@@ -444,7 +444,7 @@ fn start_tuning(
         limit: cfg.saturation_nm(),
     };
     let max = cfg.saturation_nm();
-    match crate::tuning::TuningServer::spawn(names, mode, initial, max, mailbox) {
+    match crate::tuning::TuningServer::spawn(names, mode, cfg.law, initial, max, mailbox) {
         Ok(s) => Some(s),
         Err(e) => {
             eprintln!("controller: live tuning unavailable: cannot start its thread: {e}");

@@ -14,7 +14,7 @@
 
 use crate::cycle::CycleEngine;
 use msr_shared::clock::monotonic_ns;
-use msr_shared::config::TimeMode;
+use msr_shared::config::{LawKind, TimeMode};
 use msr_shared::events::event;
 use msr_shared::services::{BenchServices, ServiceError, ServiceNames, create_node, publisher};
 use msr_shared::tuning::{
@@ -148,6 +148,11 @@ impl Drop for TuningServer {
 
 struct Served {
     names: ServiceNames,
+    /// The law the loop runs: a law whose [`LawInfo::tunes_gains`] is false takes only
+    /// torque-limit changes.
+    ///
+    /// [`LawInfo::tunes_gains`]: msr_shared::config::LawInfo::tunes_gains
+    law: LawKind,
     mode: TimeMode,
     state: TuningState,
     max_limit: [f64; 2],
@@ -162,6 +167,7 @@ impl TuningServer {
     pub fn spawn(
         names: &ServiceNames,
         mode: TimeMode,
+        law: LawKind,
         initial: TuningState,
         max_limit: [f64; 2],
         mailbox: Arc<TuningMailbox>,
@@ -169,6 +175,7 @@ impl TuningServer {
         let done = Arc::new(AtomicBool::new(false));
         let served = Served {
             names: names.clone(),
+            law,
             mode,
             state: initial,
             max_limit,
@@ -229,6 +236,20 @@ fn serve(mut s: Served) -> Result<(), ServiceError> {
     Ok(())
 }
 
+/// Why a change names a gain the running law does not use, if it does: taking it would
+/// record and read back a change that changes nothing.
+fn unused_gain(law: LawKind, changes: &[(&str, f64)]) -> Option<String> {
+    if law.info().tunes_gains {
+        return None;
+    }
+    let (name, _) = changes.iter().find(|(n, _)| !n.starts_with("limit"))?;
+    Some(format!(
+        "{name}: the {law} law does not use controller.gains (its gains are [controller.{law}] \
+         in the scenario, not tuned live); on this run only limit[0] and limit[1] can be tuned",
+        law = law.name()
+    ))
+}
+
 fn handle(
     s: &mut Served,
     req: &TuningRequest,
@@ -257,6 +278,10 @@ fn handle(
             format!("unknown op {}", req.op),
             s,
         );
+        return (r, None);
+    }
+    if let Some(why) = unused_gain(s.law, &changes) {
+        refuse(&mut r, status::REJECTED, why, s);
         return (r, None);
     }
     let next = match apply_changes(&s.state, s.max_limit, &changes) {
@@ -331,4 +356,20 @@ fn changed_values(before: &TuningState, after: &TuningState) -> Map<String, Valu
         }
     }
     changed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_law_that_ignores_the_gains_takes_only_torque_limits() {
+        assert_eq!(unused_gain(LawKind::Adaptive, &[("k2", 0.8)]), None);
+        assert_eq!(unused_gain(LawKind::Pd, &[("limit[0]", 40.0)]), None);
+        let why = unused_gain(LawKind::Pd, &[("limit[1]", 10.0), ("k3[0]", 150.0)])
+            .expect("a PD run ignores k3");
+        assert!(why.starts_with("k3[0]: the pd law"), "{why}");
+        assert!(why.contains("[controller.pd]"), "{why}");
+        assert!(why.contains("only limit[0] and limit[1]"), "{why}");
+    }
 }

@@ -466,6 +466,10 @@ pub struct LawInfo {
     /// Whether the law adapts estimates (θ̂dk, θ̂r) and runs the mass-error filter; a law
     /// that does not reports the configured initial estimates and a zero filter.
     pub adapts: bool,
+    /// Whether live tuning's gains (`controller.gains`, [`crate::tuning::PARAMS`]) drive
+    /// the law. Where they do not, the controller refuses a live change of them (only the
+    /// torque limits are tuned), rather than take a change that changes nothing.
+    pub tunes_gains: bool,
 }
 
 impl LawKind {
@@ -479,11 +483,13 @@ impl LawKind {
                 name: "adaptive",
                 uses_lvdt: true,
                 adapts: true,
+                tunes_gains: true,
             },
             Self::Pd => LawInfo {
                 name: "pd",
                 uses_lvdt: false,
                 adapts: false,
+                tunes_gains: false,
             },
         }
     }
