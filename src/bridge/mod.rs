@@ -391,116 +391,15 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
     let keys = Keys::new(&args.link)?;
     let names = ServiceNames::new(&args.instance)?;
     let side = args.side;
-    let layout = layout_id();
     // A short timer slack, so the poll pause is the pause asked for.
     // SAFETY: prctl(PR_SET_TIMERSLACK) takes a plain integer and touches no memory.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong) };
-    // Before any thread starts: every thread of the bridge, Zenoh's runtime included,
-    // inherits the calling thread's policy.
-    let rt = match args.rt_priority {
-        Some(p) => match msr_shared::rt::set_fifo(0, p) {
-            Ok(()) => format!("SCHED_FIFO {p}"),
-            Err(why) => format!(
-                "SCHED_OTHER: SCHED_FIFO {p} refused ({why}); the link's timing depends on what else runs"
-            ),
-        },
-        None => "SCHED_OTHER (--no-rt)".to_string(),
-    };
+    let rt = take_rt(args.rt_priority);
     let session = link::open(&args.listen, &args.connect)?;
-    let shared = Arc::new(Shared {
-        stop: AtomicBool::new(false),
-        first_window_ns: AtomicU64::new(0),
-        local_publishers: AtomicUsize::new(0),
-        linked: AtomicBool::new(false),
-        stats: Mutex::new(
-            STREAMS
-                .iter()
-                .map(|s| StreamStats {
-                    one_way: (s.from != side).then(Histogram::new),
-                    ..Default::default()
-                })
-                .collect(),
-        ),
-        outage: args.outage,
-    });
-
-    // Zenoh → here: one channel for every stream and the far side's liveliness.
+    let shared = Arc::new(Shared::new(side, args.outage));
     let (tx, rx) = mpsc::channel::<In>();
-    let mut subscribers = Vec::new();
-    for (i, s) in STREAMS.iter().enumerate().filter(|(_, s)| s.from != side) {
-        let tx = tx.clone();
-        subscribers.push(
-            session
-                .declare_subscriber(keys.data(s.leaf))
-                .callback(move |sample| {
-                    let _ = tx.send(In::Data(i, sample.payload().clone()));
-                })
-                .wait()
-                .map_err(link::zerr(format!(
-                    "cannot subscribe to {}",
-                    keys.data(s.leaf)
-                )))?,
-        );
-    }
-    // The controller side answers the raw ping-pong of `msr-hil latency --remote-controller`
-    // (each ping's bytes back on the pong key, from Zenoh's own callback).
-    let _echo = if side == Side::Controller {
-        let (ping, pong) = keys.ping();
-        let back = session
-            .declare_publisher(pong.clone())
-            .congestion_control(CongestionControl::Drop)
-            .priority(Priority::RealTime)
-            .express(true)
-            .wait()
-            .map_err(link::zerr(format!("cannot publish on {pong}")))?;
-        Some(
-            session
-                .declare_subscriber(ping.clone())
-                .callback(move |sample| {
-                    let _ = back.put(sample.payload().clone()).wait();
-                })
-                .wait()
-                .map_err(link::zerr(format!("cannot subscribe to {ping}")))?,
-        )
-    } else {
-        None
-    };
-    let far = side.other();
-    let ltx = tx.clone();
-    let _liveliness = session
-        .liveliness()
-        .declare_subscriber(keys.alive_any(far.name()))
-        .history(true)
-        .callback(move |sample| {
-            let _ = ltx.send(In::Peer(
-                sample.kind() == SampleKind::Put,
-                sample.key_expr().to_string(),
-            ));
-        })
-        .wait()
-        .map_err(link::zerr("cannot watch the far side's liveliness"))?;
-    drop(tx);
-
-    // Here → Zenoh: the out thread polls the local subscribers.
-    let out = {
-        let session = session.clone();
-        let keys = keys.clone();
-        let names = names.clone();
-        let shared = shared.clone();
-        let poll = Duration::from_micros(args.poll_us);
-        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
-        let h = std::thread::Builder::new()
-            .name("bridge-out".into())
-            .spawn(move || out_loop(side, &session, &keys, &names, &shared, poll, ready_tx))
-            .context("cannot start the bridge's out thread")?;
-        match ready_rx.recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => bail!("{e}"),
-            Err(_) => bail!("the bridge's out thread ended at start"),
-        }
-        h
-    };
-
+    let zenoh_in = ZenohIn::declare(&session, &keys, side, tx)?;
+    let out = start_out_thread(&session, &keys, &names, &shared, side, args.poll_us)?;
     // Live tuning: a query over the link (see `tuning`).
     let (_tuning_queryable, tuning_thread) = match side {
         Side::Plant => (
@@ -512,207 +411,443 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
             (Some(q), h)
         }
     };
-
-    // Here: the local publishers of what comes in.
-    let node = create_node(&format!("bridge-{}-{}", side.name(), names.instance()))?;
-    let mut sinks: Vec<Option<Box<dyn Sink>>> = Vec::new();
-    for s in STREAMS.iter() {
-        // The plant side publishes commands only while a controller is linked (the plant
-        // counts command publishers as controllers); see `peer_up` below.
-        let now = s.from != side && !(side == Side::Plant && s.leaf == "command");
-        sinks.push(if now {
-            Some(ports::open_sink(&node, &names, s)?)
-        } else {
-            None
-        });
-    }
-    let own_events = if side == Side::Plant {
-        let n = names.events();
-        let svc = msr_shared::services::open::<msr_shared::wire::EventRecord>(
-            &node,
-            &n,
-            msr_shared::config::TimeMode::Realtime,
-            0,
-        )?;
-        Some(msr_shared::services::publisher(
-            &svc,
-            msr_shared::config::TimeMode::Realtime,
-            &n,
-        )?)
-    } else {
-        None
-    };
-    let mut event_seq = 0u64;
-    let mut emit = |w: msr_shared::events::EventWriter| {
-        if let Some(p) = &own_events {
-            let mut e = w.finish();
-            e.header.seq = event_seq;
-            event_seq += 1;
-            let _ = Sink::publish(p, wire_bytes::as_bytes(&e));
-        }
-    };
-    let link_event = |kind: &str, detail: &str| {
-        let mut w = msr_shared::events::EventWriter::new(SOURCE, kind);
-        w.str("side", side.name())
-            .str("link", keys.link())
-            .str("detail", detail);
-        w
-    };
-    let mut outage_events = outage::OutageEvents::new(args.outage);
-    let mut presence: Option<Box<dyn core::any::Any>> = None;
-    let mut token: Option<zenoh::liveliness::LivelinessToken> = None;
-    let mut peer_up = false;
-    let mut peer_seen_ns: Option<u64> = None;
-    let mut peer_lost = 0u64;
-    let mut linked_after_s: Option<f64> = None;
-    let mut dedup: Vec<Dedup> = vec![Dedup::default(); STREAMS.len()];
-    let started = Instant::now();
-    let mut local_seen = false;
-    let mut local_gone: Option<Instant> = None;
-    let mut failure: Option<String> = None;
-    let endpoints = args
-        .listen
-        .iter()
-        .map(|e| format!("listening on {e}"))
-        .chain(args.connect.iter().map(|e| format!("connecting to {e}")))
-        .collect::<Vec<_>>()
-        .join(", ");
+    let mut local = Local::open(args, &keys, &names)?;
     // The plant side is there at once; the controller side once its controller is.
     if side == Side::Plant {
-        token = Some(
-            session
-                .liveliness()
-                .declare_token(keys.alive(side.name(), &layout))
-                .wait()
-                .map_err(link::zerr("cannot declare the bridge's liveliness"))?,
-        );
+        local.declare_token(&session)?;
     }
     println!(
-        "bridge: {} side of link {:?}, instance {:?}, {endpoints}, {rt}; waiting for the {} side",
+        "bridge: {} side of link {:?}, instance {:?}, {}, {rt}; waiting for the {} side",
         side.name(),
         keys.link(),
         names.instance(),
-        far.name()
+        local.endpoints,
+        side.other().name()
     );
-    loop {
-        if stop.load(Ordering::Relaxed) {
-            break;
+    let served = local.serve(&rx, &session, &shared, stop);
+    shared.stop.store(true, Ordering::Relaxed);
+    drop(local.token.take());
+    drop(local.presence.take());
+    let _ = out.join();
+    let _ = tuning_thread.join();
+    drop(zenoh_in);
+    let _ = session.close().wait();
+    served?;
+    report(args, &keys, &names, &rt, &local, &shared)
+}
+
+/// Puts the calling thread on SCHED_FIFO at `priority` (`None`: `--no-rt`), before any
+/// other thread starts: every thread of the bridge, Zenoh's runtime included, inherits
+/// the policy. Returns what the bridge got, for its first line and its report.
+fn take_rt(priority: Option<u8>) -> String {
+    match priority {
+        Some(p) => match msr_shared::rt::set_fifo(0, p) {
+            Ok(()) => format!("SCHED_FIFO {p}"),
+            Err(why) => format!(
+                "SCHED_OTHER: SCHED_FIFO {p} refused ({why}); the link's timing depends on what else runs"
+            ),
+        },
+        None => "SCHED_OTHER (--no-rt)".to_string(),
+    }
+}
+
+impl Shared {
+    fn new(side: Side, outage: Option<Outage>) -> Self {
+        Self {
+            stop: AtomicBool::new(false),
+            first_window_ns: AtomicU64::new(0),
+            local_publishers: AtomicUsize::new(0),
+            linked: AtomicBool::new(false),
+            stats: Mutex::new(
+                STREAMS
+                    .iter()
+                    .map(|s| StreamStats {
+                        one_way: (s.from != side).then(Histogram::new),
+                        ..Default::default()
+                    })
+                    .collect(),
+            ),
+            outage,
         }
-        match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(In::Data(i, bytes)) => {
-                let now = monotonic_ns();
-                let b = bytes.to_bytes();
-                if !shared.admit(i, now) {
-                    continue;
-                }
-                let Some(h) = header_of(&b) else {
-                    shared.note(i, |s| s.errors += 1);
-                    continue;
-                };
-                if STREAMS[i].counted && !dedup[i].take(h.seq) {
-                    shared.note(i, |s| s.duplicates += 1);
-                    continue;
-                }
-                let ok = sinks[i].as_ref().is_some_and(|p| p.publish(&b));
-                shared.note(i, |s| {
-                    if ok {
-                        s.received += 1;
-                        if let Some(hist) = &mut s.one_way {
-                            hist.record(now.saturating_sub(h.stamp_ns));
-                        }
-                    } else {
-                        s.errors += 1;
-                    }
-                });
-            }
-            Ok(In::Peer(up, key)) => {
-                if up && !key.ends_with(&layout.replace(':', "_")) {
-                    failure = Some(format!(
-                        "the {} side is of another build: its layout is {:?}, this side's {:?}; run the same msr-hil on both hosts",
-                        far.name(),
-                        key.rsplit('/').next().unwrap_or(&key),
-                        layout.replace(':', "_")
-                    ));
-                    break;
-                }
-                if up && !peer_up {
-                    peer_up = true;
-                    shared.linked.store(true, Ordering::Relaxed);
-                    if peer_seen_ns.is_none() {
-                        peer_seen_ns = Some(monotonic_ns());
-                        linked_after_s = Some(started.elapsed().as_secs_f64());
-                    }
-                    println!("bridge: the {} side is linked ({key})", far.name());
-                    emit(link_event("link-up", &key));
-                    match side {
-                        Side::Plant => {
-                            sinks[1] = Some(ports::open_sink(&node, &names, &STREAMS[1])?);
-                        }
-                        Side::Controller => {
-                            presence = Some(ports::open_plant_presence(&node, &names)?);
-                        }
-                    }
-                } else if !up && peer_up {
-                    peer_up = false;
-                    shared.linked.store(false, Ordering::Relaxed);
-                    peer_lost += 1;
-                    println!("bridge: the {} side's link is gone ({key})", far.name());
-                    emit(link_event("link-lost", &key));
-                    match side {
-                        Side::Plant => sinks[1] = None,
-                        Side::Controller => presence = None,
-                    }
-                }
-            }
-            Err(mpsc::RecvTimeoutError::Timeout) => {}
-            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+    }
+}
+
+/// Zenoh → here: the subscribers of the far side's streams and of its liveliness, all
+/// into one channel, and (controller side) the echo of `msr-hil latency`'s ping-pong.
+/// Dropping it undeclares them.
+struct ZenohIn {
+    _streams: Vec<zenoh::pubsub::Subscriber<()>>,
+    _echo: Option<zenoh::pubsub::Subscriber<()>>,
+    _liveliness: zenoh::pubsub::Subscriber<()>,
+}
+
+impl ZenohIn {
+    fn declare(
+        session: &zenoh::Session,
+        keys: &Keys,
+        side: Side,
+        tx: mpsc::Sender<In>,
+    ) -> anyhow::Result<Self> {
+        let mut streams = Vec::new();
+        for (i, s) in STREAMS.iter().enumerate().filter(|(_, s)| s.from != side) {
+            let tx = tx.clone();
+            streams.push(
+                session
+                    .declare_subscriber(keys.data(s.leaf))
+                    .callback(move |sample| {
+                        let _ = tx.send(In::Data(i, sample.payload().clone()));
+                    })
+                    .wait()
+                    .map_err(link::zerr(format!(
+                        "cannot subscribe to {}",
+                        keys.data(s.leaf)
+                    )))?,
+            );
         }
-        // The outage window's edges, as fault events (plant side: to the recorder).
-        let t0 = shared.first_window_ns.load(Ordering::Relaxed);
-        while let Some(w) = outage_events.next(t0, monotonic_ns(), side.name(), keys.link()) {
-            emit(w);
+        // The controller side answers the raw ping-pong of `msr-hil latency
+        // --remote-controller` (each ping's bytes back on the pong key, from Zenoh's own
+        // callback).
+        let echo = if side == Side::Controller {
+            let (ping, pong) = keys.ping();
+            let back = session
+                .declare_publisher(pong.clone())
+                .congestion_control(CongestionControl::Drop)
+                .priority(Priority::RealTime)
+                .express(true)
+                .wait()
+                .map_err(link::zerr(format!("cannot publish on {pong}")))?;
+            Some(
+                session
+                    .declare_subscriber(ping.clone())
+                    .callback(move |sample| {
+                        let _ = back.put(sample.payload().clone()).wait();
+                    })
+                    .wait()
+                    .map_err(link::zerr(format!("cannot subscribe to {ping}")))?,
+            )
+        } else {
+            None
+        };
+        let liveliness = session
+            .liveliness()
+            .declare_subscriber(keys.alive_any(side.other().name()))
+            .history(true)
+            .callback(move |sample| {
+                let _ = tx.send(In::Peer(
+                    sample.kind() == SampleKind::Put,
+                    sample.key_expr().to_string(),
+                ));
+            })
+            .wait()
+            .map_err(link::zerr("cannot watch the far side's liveliness"))?;
+        Ok(Self {
+            _streams: streams,
+            _echo: echo,
+            _liveliness: liveliness,
+        })
+    }
+}
+
+/// Here → Zenoh: starts the out thread, which polls the local subscribers, once it has
+/// opened them.
+fn start_out_thread(
+    session: &zenoh::Session,
+    keys: &Keys,
+    names: &ServiceNames,
+    shared: &Arc<Shared>,
+    side: Side,
+    poll_us: u64,
+) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    let session = session.clone();
+    let keys = keys.clone();
+    let names = names.clone();
+    let shared = shared.clone();
+    let poll = Duration::from_micros(poll_us);
+    let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
+    let h = std::thread::Builder::new()
+        .name("bridge-out".into())
+        .spawn(move || out_loop(side, &session, &keys, &names, &shared, poll, ready_tx))
+        .context("cannot start the bridge's out thread")?;
+    match ready_rx.recv() {
+        Ok(Ok(())) => Ok(h),
+        Ok(Err(e)) => bail!("{e}"),
+        Err(_) => bail!("the bridge's out thread ended at start"),
+    }
+}
+
+/// The bridge's local end, on its main thread: the publishers of what comes in, its own
+/// events (plant side), and the state of the link (the far side, the local peer).
+struct Local {
+    side: Side,
+    keys: Keys,
+    names: ServiceNames,
+    layout: String,
+    endpoints: String,
+    peer_timeout_s: f64,
+    node: iceoryx2::node::Node<msr_shared::services::Ipc>,
+    /// One per stream; `None` for a stream this side sends, and for the plant side's
+    /// commands while no controller is linked (the plant counts command publishers as
+    /// controllers).
+    sinks: Vec<Option<Box<dyn Sink>>>,
+    own_events: Option<Box<dyn Sink>>,
+    event_seq: u64,
+    outage_events: outage::OutageEvents,
+    /// Controller side: the stand-in sensor publisher while the plant side is linked.
+    presence: Option<Box<dyn core::any::Any>>,
+    token: Option<zenoh::liveliness::LivelinessToken>,
+    peer_up: bool,
+    peer_seen_ns: Option<u64>,
+    peer_lost: u64,
+    linked_after_s: Option<f64>,
+    dedup: Vec<Dedup>,
+    started: Instant,
+    local_seen: bool,
+    local_gone: Option<Instant>,
+    failure: Option<String>,
+}
+
+impl Local {
+    fn open(args: &BridgeArgs, keys: &Keys, names: &ServiceNames) -> anyhow::Result<Self> {
+        let side = args.side;
+        let node = create_node(&format!("bridge-{}-{}", side.name(), names.instance()))?;
+        let mut sinks: Vec<Option<Box<dyn Sink>>> = Vec::new();
+        for s in STREAMS.iter() {
+            let now = s.from != side && !(side == Side::Plant && s.leaf == "command");
+            sinks.push(if now {
+                Some(ports::open_sink(&node, names, s)?)
+            } else {
+                None
+            });
         }
-        // The local peer: seen, gone, and the token that tells the far side.
-        let locals = shared.local_publishers.load(Ordering::Relaxed);
-        if locals > 0 {
-            if !local_seen && side == Side::Controller {
-                token = Some(
-                    session
-                        .liveliness()
-                        .declare_token(keys.alive(side.name(), &layout))
-                        .wait()
-                        .map_err(link::zerr("cannot declare the bridge's liveliness"))?,
-                );
+        let own_events = match STREAMS.iter().find(|s| s.leaf == "events") {
+            Some(events) if side == Side::Plant => Some(ports::open_sink(&node, names, events)?),
+            _ => None,
+        };
+        let endpoints = args
+            .listen
+            .iter()
+            .map(|e| format!("listening on {e}"))
+            .chain(args.connect.iter().map(|e| format!("connecting to {e}")))
+            .collect::<Vec<_>>()
+            .join(", ");
+        Ok(Self {
+            side,
+            keys: keys.clone(),
+            names: names.clone(),
+            layout: layout_id(),
+            endpoints,
+            peer_timeout_s: args.peer_timeout_s,
+            node,
+            sinks,
+            own_events,
+            event_seq: 0,
+            outage_events: outage::OutageEvents::new(args.outage),
+            presence: None,
+            token: None,
+            peer_up: false,
+            peer_seen_ns: None,
+            peer_lost: 0,
+            linked_after_s: None,
+            dedup: vec![Dedup::default(); STREAMS.len()],
+            started: Instant::now(),
+            local_seen: false,
+            local_gone: None,
+            failure: None,
+        })
+    }
+
+    /// Tells the far side this side is there (and its layout).
+    fn declare_token(&mut self, session: &zenoh::Session) -> anyhow::Result<()> {
+        self.token = Some(
+            session
+                .liveliness()
+                .declare_token(self.keys.alive(self.side.name(), &self.layout))
+                .wait()
+                .map_err(link::zerr("cannot declare the bridge's liveliness"))?,
+        );
+        Ok(())
+    }
+
+    /// Publishes one of the bridge's own events (plant side: to the recorder).
+    fn emit(&mut self, w: msr_shared::events::EventWriter) {
+        if let Some(p) = &self.own_events {
+            let mut e = w.finish();
+            e.header.seq = self.event_seq;
+            self.event_seq += 1;
+            let _ = p.publish(wire_bytes::as_bytes(&e));
+        }
+    }
+
+    fn link_event(&self, kind: &str, detail: &str) -> msr_shared::events::EventWriter {
+        let mut w = msr_shared::events::EventWriter::new(SOURCE, kind);
+        w.str("side", self.side.name())
+            .str("link", self.keys.link())
+            .str("detail", detail);
+        w
+    }
+
+    /// The main loop: what comes in, the far side and the local peer, until the local
+    /// peer has come and gone, `stop`, or a failure (kept in `self.failure`).
+    fn serve(
+        &mut self,
+        rx: &mpsc::Receiver<In>,
+        session: &zenoh::Session,
+        shared: &Shared,
+        stop: &AtomicBool,
+    ) -> anyhow::Result<()> {
+        while !stop.load(Ordering::Relaxed) {
+            match rx.recv_timeout(Duration::from_millis(20)) {
+                Ok(In::Data(i, bytes)) => self.on_data(shared, i, &bytes.to_bytes()),
+                Ok(In::Peer(up, key)) => {
+                    self.on_peer(shared, up, &key)?;
+                    if self.failure.is_some() {
+                        break;
+                    }
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
             }
-            local_seen = true;
-            local_gone = None;
-        } else if local_seen {
-            let t = *local_gone.get_or_insert_with(Instant::now);
-            if t.elapsed() >= LINGER {
+            // The outage window's edges, as fault events (plant side: to the recorder).
+            let t0 = shared.first_window_ns.load(Ordering::Relaxed);
+            while let Some(w) =
+                self.outage_events
+                    .next(t0, monotonic_ns(), self.side.name(), self.keys.link())
+            {
+                self.emit(w);
+            }
+            if self.local_peer_done(session, shared)? {
+                break;
+            }
+            if let Some(f) = self.timed_out() {
+                self.failure = Some(f);
                 break;
             }
         }
-        if peer_seen_ns.is_none() && started.elapsed().as_secs_f64() > args.peer_timeout_s {
-            failure = Some(format!(
-                "no {} side answered within {} s ({endpoints}): is `msr-hil {}` running there on the same --link {:?}, and the endpoint reachable?",
-                far.name(),
-                msr_shared::clock::secs_text(args.peer_timeout_s),
-                match far {
-                    Side::Controller => "bridge --side controller",
-                    Side::Plant => "run --remote-controller",
-                },
-                keys.link()
-            ));
-            break;
-        }
+        Ok(())
     }
-    shared.stop.store(true, Ordering::Relaxed);
-    drop(token);
-    drop(presence);
-    let _ = out.join();
-    let _ = tuning_thread.join();
-    drop(subscribers);
-    let _ = session.close().wait();
+
+    /// A message of stream `i` from the far side: admitted, checked, deduplicated,
+    /// published here and counted.
+    fn on_data(&mut self, shared: &Shared, i: usize, b: &[u8]) {
+        let now = monotonic_ns();
+        if !shared.admit(i, now) {
+            return;
+        }
+        let Some(h) = header_of(b) else {
+            shared.note(i, |s| s.errors += 1);
+            return;
+        };
+        if STREAMS[i].counted && !self.dedup[i].take(h.seq) {
+            shared.note(i, |s| s.duplicates += 1);
+            return;
+        }
+        let ok = self.sinks[i].as_ref().is_some_and(|p| p.publish(b));
+        shared.note(i, |s| {
+            if ok {
+                s.received += 1;
+                if let Some(hist) = &mut s.one_way {
+                    hist.record(now.saturating_sub(h.stamp_ns));
+                }
+            } else {
+                s.errors += 1;
+            }
+        });
+    }
+
+    /// The far side's liveliness token came (`up`) or went.
+    fn on_peer(&mut self, shared: &Shared, up: bool, key: &str) -> anyhow::Result<()> {
+        let far = self.side.other();
+        let layout = self.layout.replace(':', "_");
+        if up && !key.ends_with(&layout) {
+            self.failure = Some(format!(
+                "the {} side is of another build: its layout is {:?}, this side's {layout:?}; run the same msr-hil on both hosts",
+                far.name(),
+                key.rsplit('/').next().unwrap_or(key),
+            ));
+            return Ok(());
+        }
+        if up && !self.peer_up {
+            self.peer_up = true;
+            shared.linked.store(true, Ordering::Relaxed);
+            if self.peer_seen_ns.is_none() {
+                self.peer_seen_ns = Some(monotonic_ns());
+                self.linked_after_s = Some(self.started.elapsed().as_secs_f64());
+            }
+            println!("bridge: the {} side is linked ({key})", far.name());
+            self.emit(self.link_event("link-up", key));
+            match self.side {
+                Side::Plant => {
+                    self.sinks[1] = Some(ports::open_sink(&self.node, &self.names, &STREAMS[1])?);
+                }
+                Side::Controller => {
+                    self.presence = Some(ports::open_plant_presence(&self.node, &self.names)?);
+                }
+            }
+        } else if !up && self.peer_up {
+            self.peer_up = false;
+            shared.linked.store(false, Ordering::Relaxed);
+            self.peer_lost += 1;
+            println!("bridge: the {} side's link is gone ({key})", far.name());
+            self.emit(self.link_event("link-lost", key));
+            match self.side {
+                Side::Plant => self.sinks[1] = None,
+                Side::Controller => self.presence = None,
+            }
+        }
+        Ok(())
+    }
+
+    /// The local peer: seen (the controller side then tells the far side it is there),
+    /// or gone for [`LINGER`] (true: the bridge's work is done).
+    fn local_peer_done(
+        &mut self,
+        session: &zenoh::Session,
+        shared: &Shared,
+    ) -> anyhow::Result<bool> {
+        if shared.local_publishers.load(Ordering::Relaxed) > 0 {
+            if !self.local_seen && self.side == Side::Controller {
+                self.declare_token(session)?;
+            }
+            self.local_seen = true;
+            self.local_gone = None;
+        } else if self.local_seen {
+            let t = *self.local_gone.get_or_insert_with(Instant::now);
+            return Ok(t.elapsed() >= LINGER);
+        }
+        Ok(false)
+    }
+
+    /// The failure of a far side that never came within the peer timeout.
+    fn timed_out(&self) -> Option<String> {
+        if self.peer_seen_ns.is_some()
+            || self.started.elapsed().as_secs_f64() <= self.peer_timeout_s
+        {
+            return None;
+        }
+        let far = self.side.other();
+        Some(format!(
+            "no {} side answered within {} s ({}): is `msr-hil {}` running there on the same --link {:?}, and the endpoint reachable?",
+            far.name(),
+            msr_shared::clock::secs_text(self.peer_timeout_s),
+            self.endpoints,
+            match far {
+                Side::Controller => "bridge --side controller",
+                Side::Plant => "run --remote-controller",
+            },
+            self.keys.link()
+        ))
+    }
+}
+
+/// The bridge's report: per stream its counts and one-way times, and the link's story.
+fn report(
+    args: &BridgeArgs,
+    keys: &Keys,
+    names: &ServiceNames,
+    rt: &str,
+    local: &Local,
+    shared: &Shared,
+) -> anyhow::Result<serde_json::Value> {
     let stats = shared
         .stats
         .lock()
@@ -722,7 +857,7 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
         streams.insert(
             s.leaf.to_string(),
             json!({
-                "direction": if s.from == side { "out" } else { "in" },
+                "direction": if s.from == args.side { "out" } else { "in" },
                 "sent": st.sent,
                 "received": st.received,
                 "duplicates": st.duplicates,
@@ -733,16 +868,16 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
         );
     }
     Ok(json!({
-        "side": side.name(),
+        "side": args.side.name(),
         "link": keys.link(),
         "instance": names.instance(),
-        "layout": layout,
+        "layout": local.layout,
         "rt": rt,
-        "linked_after_s": linked_after_s,
-        "links_lost": peer_lost,
+        "linked_after_s": local.linked_after_s,
+        "links_lost": local.peer_lost,
         "outage": args.outage.map(|o| json!({"at_s": o.at_s, "duration_s": o.duration_s})),
         "streams": streams,
-        "failure": failure,
+        "failure": local.failure,
     }))
 }
 
