@@ -75,33 +75,59 @@ fn latency_row(out: &mut String, name: &str, l: &LatencyStats) {
 /// |em| 2.72 µm), the latency table in µs and relative links to `figures/*.png`.
 pub fn report_markdown(s: &Summary) -> String {
     let mut o = String::new();
+    header(&mut o, s);
+    summary_section(&mut o, s);
+    steady_state_section(&mut o, s);
+    latency_section(&mut o, s);
+    figures_section(&mut o);
+    o
+}
+
+/// The title and the one-line description of the run.
+fn header(o: &mut String, s: &Summary) {
     let _ = writeln!(o, "# Run report: `{}`\n", s.scenario);
     let _ = writeln!(
         o,
         "{} law, {} mode, {:.3} s of plant time, {} control cycles.\n",
         s.controller, s.mode, s.duration_s, s.cycles
     );
+}
 
+/// One `| key | value |` row of the summary table.
+fn row(o: &mut String, k: &str, v: String) {
+    // A bare `|` would end the table cell.
+    let _ = writeln!(
+        o,
+        "| {} | {} |",
+        k.replace('|', "\\|"),
+        v.replace('|', "\\|")
+    );
+}
+
+/// `## Summary`: the key/value table, in the order of its groups of rows.
+fn summary_section(o: &mut String, s: &Summary) {
     let _ = writeln!(o, "## Summary\n");
     let _ = writeln!(o, "| key | value |");
     let _ = writeln!(o, "|---|---|");
-    let mut row = |k: &str, v: String| {
-        // A bare `|` would end the table cell.
-        let _ = writeln!(
-            o,
-            "| {} | {} |",
-            k.replace('|', "\\|"),
-            v.replace('|', "\\|")
-        );
-    };
-    row("scenario", format!("`{}`", s.scenario));
-    row("mode", s.mode.clone());
-    row("controller", s.controller.clone());
+    run_rows(o, s);
+    error_and_estimate_rows(o, s);
+    effort_rows(o, s);
+    timing_rows(o, s);
+    outcome_rows(o, s);
+}
+
+/// What ran: scenario, mode, law, duration, rate, cycles and contact.
+fn run_rows(o: &mut String, s: &Summary) {
+    row(o, "scenario", format!("`{}`", s.scenario));
+    row(o, "mode", s.mode.clone());
+    row(o, "controller", s.controller.clone());
     row(
+        o,
         "duration (recorded / planned)",
         format!("{:.4} s / {} s", s.duration_s, s.planned_duration_s),
     );
     row(
+        o,
         "control rate (planned / achieved)",
         format!(
             "{} Hz / {}",
@@ -111,27 +137,35 @@ pub fn report_markdown(s: &Summary) -> String {
                 .unwrap_or_else(|| "–".into())
         ),
     );
-    row("cycles", s.cycles.to_string());
-    row("first contact", opt_s(s.first_contact_s));
+    row(o, "cycles", s.cycles.to_string());
+    row(o, "first contact", opt_s(s.first_contact_s));
     row(
+        o,
         "contact fraction, last 2 s",
         format!("{:.1} %", 100.0 * s.contact_fraction_last_2s),
     );
+}
+
+/// The tracking errors (peak and final) and the final parameter estimates.
+fn error_and_estimate_rows(o: &mut String, s: &Summary) {
     let one = |v: Option<f64>| in_unit(v, unit_for(&[v]));
-    row("peak |em|, last 2 s", one(s.em_peak_m));
-    row("peak |er1|, last 2 s", one(s.er1_peak_m));
-    row("peak |er2|, last 2 s", one(s.er2_peak_m));
+    row(o, "peak |em|, last 2 s", one(s.em_peak_m));
+    row(o, "peak |er1|, last 2 s", one(s.er1_peak_m));
+    row(o, "peak |er2|, last 2 s", one(s.er2_peak_m));
     let finals = [s.em_final_m, s.er1_final_m, s.er2_final_m];
     let unit = unit_for(&finals);
     row(
+        o,
         "final em / er1 / er2",
         finals.map(|v| in_unit(v, unit)).join(" / "),
     );
     row(
+        o,
         "final θ̂dk (true ks/KI)",
         format!("{:.6} ({:.6})", s.theta_dk_final, s.theta_dk_true),
     );
     row(
+        o,
         "final θ̂r / true θr (θr1 … θr10)",
         s.theta_r_final
             .iter()
@@ -146,52 +180,75 @@ pub fn report_markdown(s: &Summary) -> String {
             .collect::<Vec<_>>()
             .join(", "),
     );
+}
+
+/// Force and torque peaks and the share of saturated cycles.
+fn effort_rows(o: &mut String, s: &Summary) {
     row(
+        o,
         "peak impact force",
         format!("{:.1} N", s.impact_force_peak_n),
     );
     row(
+        o,
         "peak |τ| computed (base, elbow)",
         pair(s.torque_computed_peak_nm, "N·m"),
     );
     row(
+        o,
         "peak |τ| applied (base, elbow)",
         pair(s.torque_applied_peak_nm, "N·m"),
     );
     row(
+        o,
         "peak |τ| delivered by the amplifiers",
         pair(s.amp_torque_peak_nm, "N·m"),
     );
     row(
+        o,
         "cycles saturated",
         format!("{:.1} %", 100.0 * s.saturated_fraction),
     );
-    row("deadline misses", s.deadline_misses.to_string());
+}
+
+/// Deadline misses and the command and register-window counts.
+fn timing_rows(o: &mut String, s: &Summary) {
+    row(o, "deadline misses", s.deadline_misses.to_string());
     let t = &s.timing;
     row(
+        o,
         "commands sent / acted (sensor to command measured on)",
         format!("{} / {}", t.commands_sent, t.commands_applied),
     );
     row(
+        o,
         "late commands (acted at the plant's present, not their send instant)",
         t.late_commands.map_or("n/a".into(), |n| n.to_string()),
     );
     if let Some(w) = t.windows {
         row(
+            o,
             "register windows published / unread",
             format!("{w} / {}", t.unread_windows.unwrap_or(0)),
         );
     }
     row(
+        o,
         "late reads (past the window) / old-window reads (held)",
         format!("{} / {}", t.late_reads, t.old_window_reads),
     );
-    row("final controller status", s.final_status.clone());
+}
+
+/// How the run ended: controller status, safe stop, amplifier fault, recorder counts.
+fn outcome_rows(o: &mut String, s: &Summary) {
+    row(o, "final controller status", s.final_status.clone());
     row(
+        o,
         "safe stop",
         s.safe_stop.clone().unwrap_or_else(|| "none".into()),
     );
     row(
+        o,
         "amplifier fault",
         match (&s.amp_fault, s.amp_fault_s) {
             (Some(f), Some(t)) => format!("{f} at {t:.4} s"),
@@ -199,10 +256,15 @@ pub fn report_markdown(s: &Summary) -> String {
         },
     );
     row(
+        o,
         "messages recorded / dropped",
         format!("{} / {}", s.recorded_messages, s.dropped_messages),
     );
+}
 
+/// `## Steady-state errors versus the paper`: the validity warning, if any, and the
+/// peak/RMS table next to the paper's values.
+fn steady_state_section(o: &mut String, s: &Summary) {
     let _ = writeln!(o, "\n## Steady-state errors versus the paper\n");
     if let Some(note) = &s.steady_state_note {
         let _ = writeln!(
@@ -232,17 +294,20 @@ pub fn report_markdown(s: &Summary) -> String {
             in_unit(Some(paper), unit)
         );
     }
+}
 
+/// `## Latency (µs)`: one row per latency, and the lockstep note on wake lateness.
+fn latency_section(o: &mut String, s: &Summary) {
     let _ = writeln!(o, "\n## Latency (µs)\n");
     let _ = writeln!(o, "| latency | count | p50 | p99 | p99.9 | max | mean |");
     let _ = writeln!(o, "|---|---|---|---|---|---|---|");
     let l = &s.latency_ns;
-    latency_row(&mut o, "wake lateness", &l.wake_lateness);
-    latency_row(&mut o, "compute", &l.compute);
-    latency_row(&mut o, "sensor to command applied", &l.sensor_to_command);
-    latency_row(&mut o, "sample age at read", &l.sample_age);
+    latency_row(o, "wake lateness", &l.wake_lateness);
+    latency_row(o, "compute", &l.compute);
+    latency_row(o, "sensor to command applied", &l.sensor_to_command);
+    latency_row(o, "sample age at read", &l.sample_age);
     latency_row(
-        &mut o,
+        o,
         "command pickup (plant wake − send)",
         &l.command_transport,
     );
@@ -252,12 +317,14 @@ pub fn report_markdown(s: &Summary) -> String {
             "\nLockstep: the controller does not sleep to a deadline, so wake lateness is 0."
         );
     }
+}
 
+/// `## Figures`: a relative link and caption per figure.
+fn figures_section(o: &mut String) {
     let _ = writeln!(o, "\n## Figures\n");
     for f in FIGURES {
         let _ = writeln!(o, "- [{}](figures/{}): {}", f.file, f.file, f.caption);
     }
-    o
 }
 
 impl Summary {
