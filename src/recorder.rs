@@ -41,6 +41,7 @@ use crate::mcap_io::{
     McapWriteError, MetadataMap, RUN_METADATA, RecordedMessage, TOPIC_COUNT, scenario_metadata,
 };
 use crate::run_data::{Captured, Message, RunData, TopicStats};
+use iceoryx2::node::Node;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ZeroCopySend;
 use msr_shared::Scenario;
@@ -957,6 +958,14 @@ struct Loop {
     max_batch: usize,
     /// An attached recording's gate (see [`crate::recording_gate`]).
     gate: Option<crate::recording_gate::Gate>,
+    /// Lockstep: batches are held until `hand_on_at` bytes have queued.
+    lockstep: bool,
+    /// [`RecorderOptions::lockstep_hold_bytes`].
+    hold_bytes: usize,
+    /// Lockstep: the bytes held that hand a batch on (the first hold, then eighths of it).
+    hand_on_at: usize,
+    /// The next bench event's sequence number; at the end, how many there were.
+    bench_seq: u32,
 }
 
 impl Loop {
@@ -1116,43 +1125,54 @@ fn event_time(event: &serde_json::Value) -> u64 {
         .unwrap_or_else(monotonic_ns)
 }
 
-fn record(
-    setup: Setup,
-    shared: Arc<Shared>,
-    ready: mpsc::SyncSender<Result<(), RecorderError>>,
-    bench_events: mpsc::Receiver<serde_json::Value>,
-) -> Result<Drained, RecorderError> {
-    let started = Instant::now();
-    let opened = (|| -> Result<_, RecorderError> {
-        let names = &setup.names;
-        let node = create_node(&format!("msr-hil-recorder-{}", names.instance()))?;
-        let s = BenchServices::open(&node, names, setup.mode)?;
-        let subs = (
-            subscriber(&s.sensor, RECORDER_BUFFER, &names.sensor())?,
-            subscriber(&s.command, RECORDER_BUFFER, &names.command())?,
-            subscriber(
-                &s.controller_telemetry,
-                RECORDER_BUFFER,
-                &names.controller_telemetry(),
-            )?,
-            subscriber(&s.plant_truth, RECORDER_BUFFER, &names.plant_truth())?,
-            subscriber(&s.events, RECORDER_BUFFER, &names.events())?,
-        );
-        let mut writer = RunWriter::create_with(&setup.path, setup.options.writer)?;
-        for (name, entries) in &setup.metadata {
-            writer.write_metadata(name, entries)?;
-        }
-        writer.flush()?;
-        Ok((node, s, subs, writer))
-    })();
-    let (_node, _services, (sensor, command, controller, plant, events), writer) = match opened {
-        Ok(x) => x,
-        Err(e) => {
-            let _ = ready.send(Err(e));
-            return Err(RecorderError::Panicked);
-        }
-    };
-    let lockstep = setup.mode == TimeMode::Lockstep;
+/// The iceoryx2 node, services and subscribers the recorder holds, and the file it writes.
+type Opened = (
+    Node<Ipc>,
+    BenchServices,
+    (
+        Subscriber<Ipc, SensorFrame, ()>,
+        Subscriber<Ipc, Command, ()>,
+        Subscriber<Ipc, ControllerTelemetry, ()>,
+        Subscriber<Ipc, PlantTruth, ()>,
+        Subscriber<Ipc, EventRecord, ()>,
+    ),
+    RunWriter,
+);
+
+/// Creates the node, opens the services and their subscribers, and creates the file with
+/// the run's metadata written and flushed.
+fn open(setup: &Setup) -> Result<Opened, RecorderError> {
+    let names = &setup.names;
+    let node = create_node(&format!("msr-hil-recorder-{}", names.instance()))?;
+    let s = BenchServices::open(&node, names, setup.mode)?;
+    let subs = (
+        subscriber(&s.sensor, RECORDER_BUFFER, &names.sensor())?,
+        subscriber(&s.command, RECORDER_BUFFER, &names.command())?,
+        subscriber(
+            &s.controller_telemetry,
+            RECORDER_BUFFER,
+            &names.controller_telemetry(),
+        )?,
+        subscriber(&s.plant_truth, RECORDER_BUFFER, &names.plant_truth())?,
+        subscriber(&s.events, RECORDER_BUFFER, &names.events())?,
+    );
+    let mut writer = RunWriter::create_with(&setup.path, setup.options.writer)?;
+    for (name, entries) in &setup.metadata {
+        writer.write_metadata(name, entries)?;
+    }
+    writer.flush()?;
+    Ok((node, s, subs, writer))
+}
+
+/// The writer thread and, with an analyzer, the analysis thread, behind the outlets that
+/// hand them batches. A thread that cannot be spawned is reported on `ready`.
+fn spawn_workers(
+    writer: RunWriter,
+    analyzer: Option<Analyzer>,
+    shared: &Arc<Shared>,
+    lockstep: bool,
+    ready: &mpsc::SyncSender<Result<(), RecorderError>>,
+) -> Result<Workers, RecorderError> {
     let spawn_err = |e| {
         let _ = ready.send(Err(RecorderError::Spawn(e)));
         RecorderError::Panicked
@@ -1163,7 +1183,7 @@ fn record(
         .name("msr-writer".into())
         .spawn(move || write_loop(writer, rx, writer_shared, lockstep))
         .map_err(spawn_err)?;
-    let (analysis_tx, analysis) = match setup.analyzer {
+    let (analysis_tx, analysis) = match analyzer {
         Some(a) => {
             let (atx, arx) = mpsc::channel::<Arc<Batch>>();
             let analysis_shared = shared.clone();
@@ -1175,9 +1195,31 @@ fn record(
         }
         None => (None, None),
     };
-    // Lockstep at SCHED_FIFO: this thread above the loop, so the loop never starves it
-    // (set after the writer and the analysis started: they must not inherit it).
-    let fifo = setup.options.lockstep_fifo.filter(|_| lockstep);
+    let outlets = Outlets {
+        writer: tx,
+        analysis: analysis_tx,
+        in_flight: VecDeque::new(),
+        hurried: false,
+    };
+    Ok(Workers {
+        outlets,
+        writer,
+        analysis,
+    })
+}
+
+/// The worker threads: where batches go, and the joins of both threads.
+struct Workers {
+    outlets: Outlets,
+    writer: JoinHandle<Result<Written, McapWriteError>>,
+    analysis: Option<JoinHandle<Analysed>>,
+}
+
+/// Lockstep at SCHED_FIFO: this thread above the loop, so the loop never starves it (to
+/// be called after the writer and the analysis started: they must not inherit it). The
+/// outcome goes to [`RecorderHandle::lockstep_fifo`]; returns the priority asked for.
+fn enter_lockstep_fifo(shared: &Shared, options: &RecorderOptions, lockstep: bool) -> Option<u8> {
+    let fifo = options.lockstep_fifo.filter(|_| lockstep);
     if let Some(p) = fifo {
         let got = msr_shared::rt::set_fifo(0, p).map(|()| p);
         if got.is_ok() {
@@ -1187,68 +1229,82 @@ fn record(
             *slot = Some(got);
         }
     }
-    let _ = ready.send(Ok(()));
-    let mut outlets = Outlets {
-        writer: tx,
-        analysis: analysis_tx,
-        in_flight: VecDeque::new(),
-        hurried: false,
-    };
-    let hold_bytes = setup.options.lockstep_hold_bytes;
-    // The first hold, then eighths of it.
-    let mut hand_on_at = hold_bytes;
-    // Lockstep: room for the whole hold (or the whole run, if shorter), reserved up front
-    // and again after each hand-over, so the lists never copy themselves to grow while the
-    // loop runs. Realtime: each pass's few messages.
-    let per_cycle = size_of::<SensorFrame>()
-        + size_of::<Command>()
-        + size_of::<ControllerTelemetry>()
-        + size_of::<PlantTruth>();
-    let reserve = match lockstep {
-        true => setup
-            .options
-            .expected_messages
-            .min(hold_bytes / per_cycle + 16),
-        false => 0,
-    };
-    let mut lp = Loop {
-        shared: shared.clone(),
-        store: Store::new(reserve),
-        tallies: Default::default(),
-        receive_errors: 0,
-        max_batch: setup.options.batch.max(1),
-        gate: setup
-            .options
-            .attach_watchdog_s
-            .map(crate::recording_gate::Gate::new),
-    };
-    if let Some(g) = &lp.gate {
-        shared.attach.store(g.phase().code(), Relaxed);
+    fifo
+}
+
+impl Loop {
+    /// The receiving loop's state before its first pass.
+    fn new(shared: Arc<Shared>, options: &RecorderOptions, lockstep: bool) -> Self {
+        let hold_bytes = options.lockstep_hold_bytes;
+        // Lockstep: room for the whole hold (or the whole run, if shorter), reserved up
+        // front and again after each hand-over, so the lists never copy themselves to grow
+        // while the loop runs. Realtime: each pass's few messages.
+        let per_cycle = size_of::<SensorFrame>()
+            + size_of::<Command>()
+            + size_of::<ControllerTelemetry>()
+            + size_of::<PlantTruth>();
+        let reserve = match lockstep {
+            true => options.expected_messages.min(hold_bytes / per_cycle + 16),
+            false => 0,
+        };
+        let lp = Loop {
+            shared,
+            store: Store::new(reserve),
+            tallies: Default::default(),
+            receive_errors: 0,
+            max_batch: options.batch.max(1),
+            gate: options
+                .attach_watchdog_s
+                .map(crate::recording_gate::Gate::new),
+            lockstep,
+            hold_bytes,
+            // The first hold, then eighths of it.
+            hand_on_at: hold_bytes,
+            bench_seq: 0,
+        };
+        if let Some(g) = &lp.gate {
+            lp.shared.attach.store(g.phase().code(), Relaxed);
+        }
+        lp
     }
-    let mut bench_seq: u32 = 0;
-    loop {
-        let stopping = shared.stop.load(std::sync::atomic::Ordering::Acquire);
-        let mut n = 0;
+
+    /// One pass over the five subscribers, in topic order; returns how many messages it took.
+    fn take_waiting(
+        &mut self,
+        sensor: &Subscriber<Ipc, SensorFrame, ()>,
+        command: &Subscriber<Ipc, Command, ()>,
+        controller: &Subscriber<Ipc, ControllerTelemetry, ()>,
+        plant: &Subscriber<Ipc, PlantTruth, ()>,
+        events: &Subscriber<Ipc, EventRecord, ()>,
+    ) -> usize {
         use crate::recording_gate::Owned;
-        n += lp.drain(&sensor, |_, _| {}, Owned::Sensor);
-        n += lp.drain(&command, |_, _| {}, Owned::Command);
-        n += lp.drain(
-            &controller,
+        let mut n = 0;
+        n += self.drain(sensor, |_, _| {}, Owned::Sensor);
+        n += self.drain(command, |_, _| {}, Owned::Command);
+        n += self.drain(
+            controller,
             |s, t: &ControllerTelemetry| {
                 s.cycles.fetch_add(1, Relaxed);
                 s.on_controller(t);
             },
             Owned::Controller,
         );
-        n += lp.drain(&plant, Shared::on_plant, Owned::Plant);
-        n += lp.drain_events(&events);
+        n += self.drain(plant, Shared::on_plant, Owned::Plant);
+        n += self.drain_events(events);
+        n
+    }
+
+    /// Takes the events the bench logged ([`RecorderHandle::log_event`]), numbered in
+    /// order; returns how many.
+    fn take_bench_events(&mut self, bench_events: &mpsc::Receiver<serde_json::Value>) -> usize {
+        let mut n = 0;
         while let Ok(ev) = bench_events.try_recv() {
             let text = ev.to_string();
-            let seq = bench_seq;
-            bench_seq = bench_seq.wrapping_add(1);
+            let seq = self.bench_seq;
+            self.bench_seq = self.bench_seq.wrapping_add(1);
             n += 1;
-            if lp.gate.is_some() {
-                lp.offer(Owned::Event {
+            if self.gate.is_some() {
+                self.offer(crate::recording_gate::Owned::Event {
                     publisher: 0,
                     log_time: event_time(&ev),
                     seq,
@@ -1257,27 +1313,96 @@ fn record(
                 });
                 continue;
             }
-            lp.tallies[TOPIC_COUNT - 1].messages += 1;
-            lp.shared.messages.fetch_add(1, Relaxed);
-            lp.event(event_time(&ev), seq, text);
+            self.tallies[TOPIC_COUNT - 1].messages += 1;
+            self.shared.messages.fetch_add(1, Relaxed);
+            self.event(event_time(&ev), seq, text);
         }
-        if let Some(g) = &mut lp.gate {
-            match shared.attach_end.swap(0, Relaxed) {
+        n
+    }
+
+    /// An attached recording: ends the gate if the bench said so
+    /// ([`RecorderHandle::end_attached`]), and publishes its phase.
+    fn end_attached_if_asked(&mut self) {
+        if let Some(g) = &mut self.gate {
+            match self.shared.attach_end.swap(0, Relaxed) {
                 1 => g.end("the controller's process is gone"),
                 2 => g.end("interrupted"),
                 _ => {}
             }
-            shared.attach.store(g.phase().code(), Relaxed);
+            self.shared.attach.store(g.phase().code(), Relaxed);
         }
-        // Realtime: hand on every pass. Lockstep: only past the hold limit (the rest
-        // goes at the end).
-        if n > 0 && !lockstep {
-            outlets.send(lp.store.batch(false));
-        } else if n > 0 && lp.store.bytes() >= hand_on_at {
-            hand_on_at = (hold_bytes / LOCKSTEP_BATCH_DIVISOR).max(1);
-            lp.store.reserve = lp.store.reserve.div_ceil(LOCKSTEP_BATCH_DIVISOR);
-            outlets.send_hold(&shared, lp.store.batch(false));
+    }
+
+    /// After a pass that took `n` messages: realtime hands on every such pass; lockstep
+    /// only past the hold limit (the rest goes at the end).
+    fn hand_on(&mut self, outlets: &mut Outlets, n: usize) {
+        if n > 0 && !self.lockstep {
+            outlets.send(self.store.batch(false));
+        } else if n > 0 && self.store.bytes() >= self.hand_on_at {
+            self.hand_on_at = (self.hold_bytes / LOCKSTEP_BATCH_DIVISOR).max(1);
+            self.store.reserve = self.store.reserve.div_ceil(LOCKSTEP_BATCH_DIVISOR);
+            outlets.send_hold(&self.shared, self.store.batch(false));
         }
+    }
+
+    /// The receiving thread's counts once it has stopped (the file's size and the
+    /// workers' CPU come later).
+    fn stats(&self, path: PathBuf, started: Instant) -> RecorderStats {
+        RecorderStats {
+            topics: TOPICS
+                .iter()
+                .copied()
+                .zip(self.tallies.iter().map(|t| TopicStats {
+                    messages: t.messages,
+                    gaps: t.gaps,
+                }))
+                .collect(),
+            bench_events: u64::from(self.bench_seq),
+            receive_errors: self.receive_errors,
+            path,
+            bytes: 0,
+            chunks: 0,
+            elapsed: started.elapsed(),
+            cpu: Duration::from_nanos(msr_shared::clock::thread_cpu_ns()),
+            write_cpu: Duration::ZERO,
+            analysis_cpu: Duration::ZERO,
+        }
+    }
+}
+
+/// The receiving thread: opens everything, starts the workers, says so on `ready`, then
+/// drains the subscribers (and the bench's own events) until told to stop with nothing
+/// left, handing batches on as it goes.
+fn record(
+    setup: Setup,
+    shared: Arc<Shared>,
+    ready: mpsc::SyncSender<Result<(), RecorderError>>,
+    bench_events: mpsc::Receiver<serde_json::Value>,
+) -> Result<Drained, RecorderError> {
+    let started = Instant::now();
+    let (_node, _services, (sensor, command, controller, plant, events), writer) =
+        match open(&setup) {
+            Ok(x) => x,
+            Err(e) => {
+                let _ = ready.send(Err(e));
+                return Err(RecorderError::Panicked);
+            }
+        };
+    let lockstep = setup.mode == TimeMode::Lockstep;
+    let Workers {
+        mut outlets,
+        writer,
+        analysis,
+    } = spawn_workers(writer, setup.analyzer, &shared, lockstep, &ready)?;
+    let fifo = enter_lockstep_fifo(&shared, &setup.options, lockstep);
+    let _ = ready.send(Ok(()));
+    let mut lp = Loop::new(shared.clone(), &setup.options, lockstep);
+    loop {
+        let stopping = shared.stop.load(std::sync::atomic::Ordering::Acquire);
+        let mut n = lp.take_waiting(&sensor, &command, &controller, &plant, &events);
+        n += lp.take_bench_events(&bench_events);
+        lp.end_attached_if_asked();
+        lp.hand_on(&mut outlets, n);
         if n == 0 {
             if stopping {
                 break;
@@ -1292,25 +1417,7 @@ fn record(
     debug_assert!(lockstep || lp.store.is_empty());
     outlets.send(lp.store.batch(true));
     drop(outlets);
-    let partial = RecorderStats {
-        topics: TOPICS
-            .iter()
-            .copied()
-            .zip(lp.tallies.iter().map(|t| TopicStats {
-                messages: t.messages,
-                gaps: t.gaps,
-            }))
-            .collect(),
-        bench_events: u64::from(bench_seq),
-        receive_errors: lp.receive_errors,
-        path: setup.path,
-        bytes: 0,
-        chunks: 0,
-        elapsed: started.elapsed(),
-        cpu: Duration::from_nanos(msr_shared::clock::thread_cpu_ns()),
-        write_cpu: Duration::ZERO,
-        analysis_cpu: Duration::ZERO,
-    };
+    let partial = lp.stats(setup.path, started);
     Ok(Drained {
         partial,
         analysis,
