@@ -50,6 +50,11 @@ pub fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> LinkError {
     }
 }
 
+/// A layout as its liveliness token carries it (`:` is not allowed in a key chunk).
+pub fn token_layout(layout: &str) -> String {
+    layout.replace(':', "_")
+}
+
 /// Checks an endpoint: `tcp/HOST:PORT`, parsed by Zenoh.
 pub fn check_endpoint(e: &str) -> Result<(), LinkError> {
     let bad = |reason: &str| LinkError::Endpoint {
@@ -122,6 +127,34 @@ pub fn open(listen: &[String], connect: &[String]) -> Result<zenoh::Session, Lin
     zenoh::open(c).wait().map_err(zerr(what))
 }
 
+/// Declares a publisher on `key` with the bridge's QoS: `hot` (the loop's path: express,
+/// not batched, at the real-time priority) or batched at the Data priority; `droppable`
+/// messages are dropped when Zenoh's queue is full, the others wait for room.
+pub fn publisher(
+    session: &zenoh::Session,
+    key: String,
+    hot: bool,
+    droppable: bool,
+) -> Result<zenoh::pubsub::Publisher<'static>, LinkError> {
+    use zenoh::qos::{CongestionControl, Priority};
+    let what = format!("cannot publish on {key}");
+    session
+        .declare_publisher(key)
+        .congestion_control(if droppable {
+            CongestionControl::Drop
+        } else {
+            CongestionControl::Block
+        })
+        .priority(if hot {
+            Priority::RealTime
+        } else {
+            Priority::Data
+        })
+        .express(hot)
+        .wait()
+        .map_err(zerr(what))
+}
+
 /// The key expressions of one link: `msr-hil/<link>/...`.
 #[derive(Debug, Clone)]
 pub struct Keys {
@@ -151,7 +184,7 @@ impl Keys {
         format!(
             "msr-hil/{}/alive/{side}/{}",
             self.link,
-            layout.replace(':', "_")
+            token_layout(layout)
         )
     }
     /// Every liveliness token of side `side`, whatever its layout.

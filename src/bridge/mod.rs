@@ -42,7 +42,6 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 use wire_bytes::{Dedup, header_of, layout_id};
 use zenoh::Wait;
-use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
 /// Default of `--peer-timeout`: seconds to wait for the far side.
@@ -509,13 +508,7 @@ impl ZenohIn {
         // callback).
         let echo = if side == Side::Controller {
             let (ping, pong) = keys.ping();
-            let back = session
-                .declare_publisher(pong.clone())
-                .congestion_control(CongestionControl::Drop)
-                .priority(Priority::RealTime)
-                .express(true)
-                .wait()
-                .map_err(link::zerr(format!("cannot publish on {pong}")))?;
+            let back = link::publisher(session, pong, true, true)?;
             Some(
                 session
                     .declare_subscriber(ping.clone())
@@ -757,8 +750,8 @@ impl Local {
     /// The far side's liveliness token came (`up`) or went.
     fn on_peer(&mut self, shared: &Shared, up: bool, key: &str) -> anyhow::Result<()> {
         let far = self.side.other();
-        let layout = self.layout.replace(':', "_");
-        if up && !key.ends_with(&layout) {
+        let layout = link::token_layout(&self.layout);
+        if up && key != self.keys.alive(far.name(), &self.layout) {
             self.failure = Some(format!(
                 "the {} side is of another build: its layout is {:?}, this side's {layout:?}; run the same msr-hil on both hosts",
                 far.name(),
@@ -900,22 +893,7 @@ fn out_loop(
         let mut outs = Vec::new();
         for (i, s) in STREAMS.iter().enumerate().filter(|(_, s)| s.from == side) {
             let src = ports::open_source(&node, names, s)?;
-            let b = session
-                .declare_publisher(keys.data(s.leaf))
-                .congestion_control(if s.droppable {
-                    CongestionControl::Drop
-                } else {
-                    CongestionControl::Block
-                });
-            let b = if s.hot {
-                b.priority(Priority::RealTime).express(true)
-            } else {
-                b.priority(Priority::Data)
-            };
-            let p = b.wait().map_err(link::zerr(format!(
-                "cannot publish on {}",
-                keys.data(s.leaf)
-            )))?;
+            let p = link::publisher(session, keys.data(s.leaf), s.hot, s.droppable)?;
             outs.push((i, src, p));
         }
         Ok((node, outs))
@@ -990,13 +968,7 @@ pub fn ping_pong(
     let keys = Keys::new(link_name)?;
     let session = link::open(&[], &[endpoint.to_string()])?;
     let (ping, pong) = keys.ping();
-    let p = session
-        .declare_publisher(ping.clone())
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::RealTime)
-        .express(true)
-        .wait()
-        .map_err(link::zerr(format!("cannot publish on {ping}")))?;
+    let p = link::publisher(&session, ping, true, true)?;
     let (tx, rx) = mpsc::channel::<u64>();
     let _sub = session
         .declare_subscriber(pong.clone())
