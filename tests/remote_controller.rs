@@ -476,6 +476,18 @@ fn one_way(b: &serde_json::Value, leaf: &str) -> String {
     )
 }
 
+/// Both amplifiers are disabled in the plant's record `last`; `context` says why not.
+fn assert_amplifiers_off(last: &msr_shared::wire::PlantTruth, context: &str) {
+    for (i, a) in last.amp_status.iter().enumerate() {
+        assert_eq!(
+            a & msr_shared::wire::amp::ENABLED,
+            0,
+            "amplifier {} still enabled at the end:\n{context}",
+            i + 1
+        );
+    }
+}
+
 fn skip(why: &str) {
     println!("SKIPPED: {why}");
 }
@@ -545,12 +557,7 @@ fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifier
         "the plant's record ends at {} s",
         last.time_s
     );
-    assert_eq!(
-        last.amp_status[0] & msr_shared::wire::amp::ENABLED,
-        0,
-        "amplifier 1 still enabled at the end"
-    );
-    assert_eq!(last.amp_status[1] & msr_shared::wire::amp::ENABLED, 0);
+    assert_amplifiers_off(last, &text);
     assert!(
         rec.events
             .iter()
@@ -633,16 +640,7 @@ fn a_large_network_delay_ends_in_a_safe_stop_not_a_crash() {
     );
     let rec = common::recording(&r.out);
     let last = rec.plant.last().expect("truth");
-    assert_eq!(
-        last.amp_status[0] & msr_shared::wire::amp::ENABLED,
-        0,
-        "{logs}"
-    );
-    assert_eq!(
-        last.amp_status[1] & msr_shared::wire::amp::ENABLED,
-        0,
-        "{logs}"
-    );
+    assert_amplifiers_off(last, &logs);
     let b = r.bridge_report();
     println!(
         "netem delay 20 ms: controller exit {c_status:?}; {}",
