@@ -1,7 +1,8 @@
 //! A full disk under `--out`: the failure is said at once with its cause and the file, the
 //! run is stopped (SIGTERM, the controller's safe stop), `msr-hil run` exits 1, and what
-//! can still be written is (else printed), with no file left cut short. On a 2 MB tmpfs;
-//! skipped, saying so, where one cannot be mounted (not root, or no tmpfs).
+//! can still be written is (else printed), with no file left cut short. On a small tmpfs,
+//! which needs root: built without root (the probe is `build.rs`), the tests are reported
+//! as ignored, with that reason; as root, a tmpfs that cannot be mounted fails the test.
 
 mod common;
 
@@ -14,31 +15,23 @@ struct Tmpfs {
 }
 
 impl Tmpfs {
-    /// Mounts a tmpfs of `size` (e.g. "2m"), or says why not and gives `None`.
-    fn mount(test: &str, size: &str) -> Option<Tmpfs> {
+    /// Mounts a tmpfs of `size` (e.g. "2m"); a mount that fails fails the test, naming why.
+    fn mount(test: &str, size: &str) -> Tmpfs {
         // The guard is dropped at once: the tmpfs's own Drop removes the folder.
         let dir = common::temp_dir(test).join("fs");
         std::fs::create_dir_all(&dir).expect("mount point");
-        let out = Command::new("mount")
+        let o = Command::new("mount")
             .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
             .arg(&dir)
-            .output();
-        match out {
-            Ok(o) if o.status.success() => Some(Tmpfs { dir }),
-            Ok(o) => {
-                eprintln!(
-                    "SKIPPED {test}: cannot mount a {size} tmpfs on {} ({}); run the tests as \
-                     root to check a full disk",
-                    dir.display(),
-                    String::from_utf8_lossy(&o.stderr).trim()
-                );
-                None
-            }
-            Err(e) => {
-                eprintln!("SKIPPED {test}: cannot run mount ({e})");
-                None
-            }
-        }
+            .output()
+            .unwrap_or_else(|e| panic!("{test}: cannot run mount ({e})"));
+        assert!(
+            o.status.success(),
+            "{test}: cannot mount a {size} tmpfs on {} ({})",
+            dir.display(),
+            String::from_utf8_lossy(&o.stderr).trim()
+        );
+        Tmpfs { dir }
     }
 }
 
@@ -81,6 +74,7 @@ fn assert_nothing_cut_short(dir: &Path) {
 }
 
 #[test]
+#[cfg_attr(not(msr_root), ignore = "needs root (mounts a tmpfs)")]
 fn a_full_disk_is_said_at_once_and_the_run_stopped() {
     // Realtime writes as it goes: uncompressed, its first flush (after 1 s) is ~1.8 MB,
     // more than the 1 MB. A realtime run without RT settings on a loaded box sometimes
@@ -89,9 +83,7 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
     let mut attempt = 0;
     let (fs, out, stdout, stderr, code) = loop {
         attempt += 1;
-        let Some(fs) = Tmpfs::mount(&format!("diskfull-rt{attempt}"), "1m") else {
-            return;
-        };
+        let fs = Tmpfs::mount(&format!("diskfull-rt{attempt}"), "1m");
         let out = fs.dir.join("run");
         let o = common::bench_command(
             &common::bin("msr-hil"),
@@ -155,10 +147,9 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
 }
 
 #[test]
+#[cfg_attr(not(msr_root), ignore = "needs root (mounts a tmpfs)")]
 fn a_full_disk_at_the_end_of_a_lockstep_run_and_at_the_start() {
-    let Some(fs) = Tmpfs::mount("diskfull-ls", "2m") else {
-        return;
-    };
+    let fs = Tmpfs::mount("diskfull-ls", "2m");
     // Lockstep writes after the loop (18 MB uncompressed for 10 s): the run is whole, the
     // file is not.
     let out = fs.dir.join("run");

@@ -3,8 +3,10 @@
 //! (tests/foxglove-client/client.mjs; `.ci/run` installs it with `npm ci`). Real benches,
 //! real sockets, the recorded run.mcap as the reference.
 //!
-//! Without node on the machine these tests say so and pass without checking (CI has
-//! node); with node but without the installed package they fail, naming the command.
+//! The client is installed by the tests themselves, from its lock file (`npm ci`), into the
+//! test build's own folder (`CARGO_TARGET_TMPDIR`), once per build of the client's files.
+//! Where node and npm were not found when the tests were built, these tests are reported
+//! as ignored, with that reason (the probe is `build.rs`).
 
 mod common;
 
@@ -16,31 +18,57 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
 
-fn client_dir() -> PathBuf {
+/// The client's sources in the repository.
+fn client_sources() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/foxglove-client")
 }
 
-/// True when node runs; false (printing why the test checks nothing) when it is absent.
-fn have_node() -> bool {
-    match Command::new("node").arg("--version").output() {
-        Ok(o) if o.status.success() => {
-            assert!(
-                client_dir()
-                    .join("node_modules/@foxglove/ws-protocol")
-                    .is_dir(),
-                "Foxglove's client is not installed: run `npm ci` in {} (.ci/run does)",
-                client_dir().display()
-            );
-            true
-        }
-        _ => {
-            eprintln!(
-                "SKIPPED: node is not installed, so Foxglove's own client cannot be run \
-                 (install node 20 and run `npm ci` in tests/foxglove-client)"
-            );
-            false
-        }
+/// The installed client: its sources copied into the test build's folder and `npm ci` run
+/// there from the lock file, once (a file lock keeps two test processes from installing
+/// at once; the lock file's hash decides whether an earlier install is still current).
+fn client_dir() -> PathBuf {
+    static INSTALLED: std::sync::OnceLock<Result<PathBuf, String>> = std::sync::OnceLock::new();
+    INSTALLED
+        .get_or_init(install_client)
+        .clone()
+        .unwrap_or_else(|e| panic!("Foxglove's client could not be installed: {e}"))
+}
+
+fn install_client() -> Result<PathBuf, String> {
+    let src = client_sources();
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("foxglove-client");
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let lock = std::fs::File::create(dir.join(".install-lock"))
+        .map_err(|e| format!("{}: {e}", dir.display()))?;
+    // SAFETY: flock(2) on a descriptor this function owns; released when `lock` is closed.
+    if unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock), libc::LOCK_EX) } != 0 {
+        return Err(format!("cannot lock {}", dir.display()));
     }
+    for f in ["client.mjs", "package.json", "package-lock.json"] {
+        std::fs::copy(src.join(f), dir.join(f)).map_err(|e| format!("copy {f}: {e}"))?;
+    }
+    let want = std::fs::read(src.join("package-lock.json")).map_err(|e| e.to_string())?;
+    let stamp = dir.join("node_modules/.installed-from-lock");
+    let current = std::fs::read(&stamp).is_ok_and(|had| had == want)
+        && dir.join("node_modules/@foxglove/ws-protocol").is_dir();
+    if !current {
+        let o = Command::new("npm")
+            .args(["ci", "--no-audit", "--no-fund", "--loglevel=error"])
+            .current_dir(&dir)
+            .stdin(Stdio::null())
+            .output()
+            .map_err(|e| format!("cannot run npm: {e}"))?;
+        if !o.status.success() {
+            return Err(format!(
+                "`npm ci` in {} failed ({}): {}",
+                dir.display(),
+                o.status,
+                String::from_utf8_lossy(&o.stderr).trim()
+            ));
+        }
+        std::fs::write(&stamp, &want).map_err(|e| e.to_string())?;
+    }
+    Ok(dir)
 }
 
 /// Starts the node client (`client.mjs MODE ws://127.0.0.1:PORT ARGS...`).
@@ -82,10 +110,8 @@ fn assert_clean(r: &Value, name: &str) {
 }
 
 #[test]
+#[cfg_attr(not(msr_node), ignore = "needs node and npm (Foxglove's own client)")]
 fn foxglove_client_gets_a_whole_lockstep_run_and_the_close_code() {
-    if !have_node() {
-        return;
-    }
     let inst = instance("fgstream");
     let dir = temp_dir("fgstream");
     let out = dir.join("run");
@@ -163,10 +189,8 @@ fn foxglove_client_gets_a_whole_lockstep_run_and_the_close_code() {
 }
 
 #[test]
+#[cfg_attr(not(msr_node), ignore = "needs node and npm (Foxglove's own client)")]
 fn foxglove_client_sets_parameters_through_live_tuning_and_closes_promptly() {
-    if !have_node() {
-        return;
-    }
     let inst = instance("fgparams");
     let dir = temp_dir("fgparams");
     let out = dir.join("run");

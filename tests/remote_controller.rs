@@ -5,8 +5,11 @@
 //! side on an instance name of its own (the namespaces share /dev/shm: with one name the
 //! controller would see the plant's services directly instead of through the bridge).
 //!
-//! As root only: without root, or where `ip netns add` fails, each test says why and
-//! returns (skipped). The namespaces are removed on every path (a Drop guard).
+//! As root only: where the tests were built without root or without `ip` (the probe is
+//! `build.rs`), `cargo test` reports them as ignored, with that reason; the delay tests
+//! also need netem in the kernel (`CONFIG_NET_SCH_NETEM`). Where the tests run, a
+//! namespace that cannot be made fails the test, naming the command. The namespaces are
+//! removed on every path (a Drop guard).
 #![cfg(feature = "remote")]
 
 mod common;
@@ -488,20 +491,20 @@ fn assert_amplifiers_off(last: &msr_shared::wire::PlantTruth, context: &str) {
     }
 }
 
-fn skip(why: &str) {
-    println!("SKIPPED: {why}");
-}
-
 /// The paper run to its end over the link. It was ignored as flaky: on a loaded box the
 /// bridges, at SCHED_OTHER, were starved (window one-way p99 7–118 ms, stale safe stops) and
 /// Zenoh dropped commands and telemetry on congestion (3–33 per run, failing it); the
 /// bridges now run at SCHED_FIFO and drop only register windows.
 #[test]
+#[cfg_attr(
+    not(msr_netns),
+    ignore = "needs root and network namespaces (ip netns)"
+)]
 fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut r = match NetRun::start("a") {
         Ok(r) => r,
-        Err(why) => return skip(&why),
+        Err(why) => panic!("{why}"),
     };
     let o = r.run_plant(&["--duration", "2"]);
     let (rec, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
@@ -519,11 +522,15 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
 }
 
 #[test]
+#[cfg_attr(
+    not(msr_netns),
+    ignore = "needs root and network namespaces (ip netns)"
+)]
 fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifiers() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut r = match NetRun::start("b") {
         Ok(r) => r,
-        Err(why) => return skip(&why),
+        Err(why) => panic!("{why}"),
     };
     let plant = r.spawn_plant(&["--duration", "4"]);
     // Cut once the controller has run ~1.5 s (its telemetry reaches the recorder).
@@ -577,16 +584,20 @@ fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifier
 /// A modest network delay (netem, 0.2 ms ± 0.05 ms each way): the paper run rides
 /// through to its end; the bridges' one-way times grow by about the delay.
 #[test]
+#[cfg_attr(
+    not(msr_netem),
+    ignore = "needs root, network namespaces and netem (CONFIG_NET_SCH_NETEM)"
+)]
 fn a_modest_network_delay_is_ridden_through() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut r = match NetRun::start("d") {
         Ok(r) => r,
-        Err(why) => return skip(&why),
+        Err(why) => panic!("{why}"),
     };
     if let Err(why) =
         netem_available(&r).and_then(|_| r.qdisc(&["netem", "delay", "0.2ms", "0.05ms"]))
     {
-        return skip(&why);
+        panic!("{why}");
     }
     let o = r.run_plant(&["--duration", "2"]);
     let (_, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
@@ -612,14 +623,18 @@ fn a_modest_network_delay_is_ridden_through() {
 /// sees no command for 0.25 s, the plant's watchdog disables the amplifiers): a safe
 /// stop, not a crash; the recording is readable.
 #[test]
+#[cfg_attr(
+    not(msr_netem),
+    ignore = "needs root, network namespaces and netem (CONFIG_NET_SCH_NETEM)"
+)]
 fn a_large_network_delay_ends_in_a_safe_stop_not_a_crash() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut r = match NetRun::start("l") {
         Ok(r) => r,
-        Err(why) => return skip(&why),
+        Err(why) => panic!("{why}"),
     };
     if let Err(why) = netem_available(&r).and_then(|_| r.qdisc(&["netem", "delay", "20ms"])) {
-        return skip(&why);
+        panic!("{why}");
     }
     let o = r.run_plant(&["--duration", "2"]);
     let (c_status, b_status) = r.finish();
@@ -654,11 +669,15 @@ fn a_large_network_delay_ends_in_a_safe_stop_not_a_crash() {
 /// Zenoh and the bridges never see them: the run goes to its end as on a clean link,
 /// with no duplicate counted by either bridge.
 #[test]
+#[cfg_attr(
+    not(msr_netns),
+    ignore = "needs root and network namespaces (ip netns)"
+)]
 fn duplicated_packets_are_hidden_by_tcp() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut r = match NetRun::start("u") {
         Ok(r) => r,
-        Err(why) => return skip(&why),
+        Err(why) => panic!("{why}"),
     };
     let how = match netem_available(&r) {
         Ok(()) => r
@@ -680,7 +699,7 @@ fn duplicated_packets_are_hidden_by_tcp() {
     };
     let how = match how {
         Ok(h) => h,
-        Err(why) => return skip(&format!("cannot duplicate packets: {why}")),
+        Err(why) => panic!("cannot duplicate packets: {why}"),
     };
     let o = r.run_plant(&["--duration", "2"]);
     // Four copies of every packet make the link busier, but nothing recorded may be lost
@@ -729,11 +748,15 @@ fn duplicated_packets_are_hidden_by_tcp() {
 /// over the link; the answer names the cycle, and the controller's `tuning` event, which
 /// comes back over the events stream, names the same cycle.
 #[test]
+#[cfg_attr(
+    not(msr_netns),
+    ignore = "needs root and network namespaces (ip netns)"
+)]
 fn live_tuning_on_the_plants_host_reaches_the_remote_controller() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut r = match NetRun::start("t") {
         Ok(r) => r,
-        Err(why) => return skip(&why),
+        Err(why) => panic!("{why}"),
     };
     let plant = r.spawn_plant(&["--duration", "3"]);
     r.wait_linked();

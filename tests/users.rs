@@ -5,7 +5,8 @@
 //! SCHED_FIFO says so on the bench's console.
 //!
 //! The other user is `nobody` (uid 65534): the test, run as root, starts the bench with
-//! that uid (no account to create). Not root: the test says it is skipped.
+//! that uid (no account to create). Built without root (the probe is `build.rs`), the
+//! tests are reported as ignored, with that reason.
 
 mod common;
 
@@ -61,11 +62,15 @@ fn output(mut c: Command) -> Output {
 }
 
 #[test]
+#[cfg_attr(
+    not(msr_root),
+    ignore = "needs root (starts the bench as another user)"
+)]
 fn another_user_runs_a_bench_beside_roots_on_the_same_instance_name() {
-    if !is_root() {
-        println!("skipped: running as another user needs root");
-        return;
-    }
+    assert!(
+        is_root(),
+        "built as root, run as another user: rebuild the tests"
+    );
     // Root's folder exists (as after any bench root ran).
     let root_setup = msr_shared::services::iox2_setup().expect("root's iceoryx2 folder");
     assert!(Path::new(&root_setup.root).is_dir());
@@ -111,11 +116,15 @@ fn another_user_runs_a_bench_beside_roots_on_the_same_instance_name() {
 }
 
 #[test]
+#[cfg_attr(
+    not(msr_root),
+    ignore = "needs root (starts the bench as another user)"
+)]
 fn a_folder_the_user_cannot_use_is_named_with_what_to_do() {
-    if !is_root() {
-        println!("skipped: running as another user needs root");
-        return;
-    }
+    assert!(
+        is_root(),
+        "built as root, run as another user: rebuild the tests"
+    );
     let root_folder = &msr_shared::services::iox2_setup().unwrap().root;
     let dir = other_users_dir("users-foreign");
     let mut c = as_other_user(&dir.join("run"), &["--no-rt", "--duration", "0.5"]);
@@ -136,11 +145,15 @@ fn a_folder_the_user_cannot_use_is_named_with_what_to_do() {
 }
 
 #[test]
+#[cfg_attr(
+    not(msr_root),
+    ignore = "needs root (starts the bench as another user)"
+)]
 fn a_child_without_sched_fifo_says_so_on_the_console() {
-    if !is_root() {
-        println!("skipped: running as another user needs root");
-        return;
-    }
+    assert!(
+        is_root(),
+        "built as root, run as another user: rebuild the tests"
+    );
     let dir = other_users_dir("users-rt");
     let out = dir.join("run");
     let o = output(as_other_user(
