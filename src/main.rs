@@ -438,11 +438,22 @@ fn report(mcap: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
             .map(|p| p.to_path_buf())
             .unwrap_or_else(|| PathBuf::from("."))
     });
-    match msr_hil::analysis::analyse_file(mcap)
+    let result = msr_hil::analysis::analyse_file(mcap)
         .map_err(anyhow::Error::from)
         .and_then(|a| {
             msr_hil::analysis::write_outputs(&a, &out, &mut |_| {}).map_err(anyhow::Error::from)
-        }) {
+        });
+    if let Ok(o) = &result
+        && !o.summary.non_finite.is_empty()
+    {
+        eprintln!(
+            "msr-hil report: WARNING: {} holds values that are not finite (NaN or infinite), \
+             left out of the peaks and the figures: {}",
+            mcap.display(),
+            msr_hil::analysis::non_finite::list_text(&o.summary.non_finite)
+        );
+    }
+    match result {
         Ok(o) if o.failed.is_empty() => {
             println!(
                 "wrote {}/summary.json, report.md and figures/",

@@ -233,6 +233,23 @@ fn tick_decimals(span: f64) -> usize {
     (-step.log10().floor()).clamp(0.0, 9.0) as usize
 }
 
+/// An axis range plotters can draw: both ends finite, and a span that is finite and wide
+/// enough to divide into ticks (plotters' tick generation never ends on an infinite range
+/// and panics on a NaN one). Anything else becomes a narrow range around its middle when
+/// that is finite, else (−1, 1).
+pub(crate) fn drawable((lo, hi): (f64, f64)) -> (f64, f64) {
+    let scale = lo.abs().max(hi.abs());
+    if lo.is_finite() && hi.is_finite() && (hi - lo).is_finite() && hi - lo > scale * 1e-12 {
+        return (lo, hi);
+    }
+    let mid = 0.5 * lo + 0.5 * hi;
+    if mid.is_finite() && mid.abs() < 1e300 {
+        let pad = (mid.abs() * 1e-6).max(1e-9);
+        return (mid - pad, mid + pad);
+    }
+    (-1.0, 1.0)
+}
+
 fn y_range(lines: &[Line]) -> (f64, f64) {
     let mut lo = f64::INFINITY;
     let mut hi = f64::NEG_INFINITY;
@@ -317,7 +334,8 @@ fn draw_panel<DB: DrawingBackend>(
 ) -> DrawResult {
     let (w, _) = area.dim_in_pixel();
     let (plot_area, legend_area) = area.split_horizontally(w.saturating_sub(LEGEND_W));
-    let (y0, y1) = y_range(&p.lines);
+    let x = drawable(x);
+    let (y0, y1) = drawable(y_range(&p.lines));
     let mut chart = ChartBuilder::on(&plot_area)
         .caption(&p.title, (FONT, 22))
         .margin(10)

@@ -15,6 +15,7 @@ pub mod compare;
 mod envelope;
 pub mod figures;
 mod first_seen;
+pub mod non_finite;
 pub mod report;
 mod series;
 pub mod stream;
@@ -51,6 +52,15 @@ pub enum AnalysisError {
     MissingData {
         /// What is missing, e.g. "plant truth (/msr/plant)".
         what: &'static str,
+    },
+    /// Every plant truth of the run has a plant time that is not finite (NaN or
+    /// infinite): nothing can be placed in time.
+    #[error(
+        "the run's plant truth has no usable plant time: /msr/plant.time_s is not finite (NaN or infinite) in all {messages} of its messages; nothing to analyse"
+    )]
+    NoPlantTime {
+        /// Plant truths whose plant time is not finite.
+        messages: u64,
     },
     /// A file or folder could not be written.
     #[error("cannot write {path}: {source}")]

@@ -76,6 +76,7 @@ fn latency_row(out: &mut String, name: &str, l: &LatencyStats) {
 pub fn report_markdown(s: &Summary) -> String {
     let mut o = String::new();
     header(&mut o, s);
+    non_finite_section(&mut o, s);
     summary_section(&mut o, s);
     steady_state_section(&mut o, s);
     latency_section(&mut o, s);
@@ -91,6 +92,35 @@ fn header(o: &mut String, s: &Summary) {
         "{} law, {} mode, {:.3} s of plant time, {} control cycles.\n",
         s.controller, s.mode, s.duration_s, s.cycles
     );
+}
+
+/// `## Values that were not finite`, first when the recording holds any: which fields,
+/// in how many messages, from where (they are left out of the peaks and the figures).
+fn non_finite_section(o: &mut String, s: &Summary) {
+    if s.non_finite.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        o,
+        "## Values that were not finite
+"
+    );
+    let _ = writeln!(
+        o,
+        "The recording holds values that are not finite (NaN or infinite). They are left \
+         out of the peaks and the figures below; a plant truth whose plant time is not \
+         finite is left out of everything timed.\n"
+    );
+    let _ = writeln!(o, "| field | messages | first value | at seq |");
+    let _ = writeln!(o, "|---|---|---|---|");
+    for f in &s.non_finite {
+        let _ = writeln!(
+            o,
+            "| `{}` | {} | {} | {} |",
+            f.field, f.messages, f.first_value, f.first_seq
+        );
+    }
+    let _ = writeln!(o);
 }
 
 /// One `| key | value |` row of the summary table.

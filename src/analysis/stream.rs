@@ -29,6 +29,7 @@
 use super::STEADY_WINDOW_S;
 pub(crate) use super::envelope::Envelope;
 use super::first_seen::{FirstSeen, Seen};
+pub(crate) use super::non_finite::NonFinite;
 use super::summary::Latencies;
 use crate::run_data::{Message, SeqTally, TopicStats, topics};
 use msr_shared::Scenario;
@@ -199,6 +200,11 @@ pub struct Analysis {
     pub(crate) peak_retained: usize,
     /// CLOCK_MONOTONIC send stamps of the first and the last sensor frame, ns.
     pub(crate) frame_stamps: Option<(u64, u64)>,
+    /// The values that were not finite, per field. A plant truth whose plant time is not
+    /// finite has no place in time: it is counted here and in its topic, and left out of
+    /// everything timed (facts, rings, envelopes, joins); other non-finite values are
+    /// left out of the peaks and the figures.
+    pub(crate) non_finite: NonFinite,
 }
 
 impl Analysis {
@@ -267,6 +273,7 @@ impl Analysis {
             && hist(&l.sensor_transport, &m.sensor_transport)
             && hist(&l.period_jitter, &m.period_jitter)
             && l.early_wakes == m.early_wakes
+            && self.non_finite == other.non_finite
     }
 
     /// The most samples, keys and queue entries the analyzer held at any time while it
@@ -353,6 +360,7 @@ impl Analyzer {
                 latencies: Latencies::new(),
                 peak_retained: 0,
                 frame_stamps: None,
+                non_finite: NonFinite::default(),
             },
             xmd,
             xrd2,
@@ -436,6 +444,7 @@ impl Analyzer {
 
     fn sensor(&mut self, f: &SensorFrame) {
         self.tallies[0].note(f.header.seq);
+        self.a.non_finite.check(f);
         let stamp = f.header.stamp_ns;
         let (first, last) = self.a.frame_stamps.get_or_insert((stamp, stamp));
         *first = (*first).min(stamp);
@@ -455,11 +464,30 @@ impl Analyzer {
 
     fn command(&mut self, c: &Command) {
         self.tallies[1].note(c.header.seq);
+        self.a.non_finite.check(c);
     }
 
     fn plant(&mut self, p: &PlantTruth) {
         self.tallies[3].note(p.header.seq);
+        self.a.non_finite.check(p);
+        // Sensor to command, once per distinct command (its first plant truth).
+        let first_apply = self.applied_seen.note(p.command_seq) == Seen::First;
+        if first_apply && p.command_seq != u64::MAX && p.command_applied_ns != 0 {
+            let l = &mut self.a.latencies;
+            l.sensor_to_command
+                .record(p.command_applied_ns.saturating_sub(p.command_sample_ns));
+            if p.command_received_ns != 0 && p.command_sent_ns != 0 {
+                l.command_transport
+                    .record(p.command_received_ns.saturating_sub(p.command_sent_ns));
+            }
+        }
         let t = p.time_s;
+        if !t.is_finite() {
+            // No place in time (counted in `non_finite`); its frame's cycles take the
+            // frame's own plant time.
+            self.plant_seen.note(p.header.seq);
+            return;
+        }
         let contact = p.contact_force > 0.0;
         let facts = self.a.plant.get_or_insert(PlantFacts {
             first_t: t,
@@ -478,17 +506,6 @@ impl Analyzer {
             facts.amp_fault = Some((t, bits));
         }
         let t0 = facts.first_t;
-        // Sensor to command, once per distinct command (its first plant truth).
-        let first_apply = self.applied_seen.note(p.command_seq) == Seen::First;
-        if first_apply && p.command_seq != u64::MAX && p.command_applied_ns != 0 {
-            let l = &mut self.a.latencies;
-            l.sensor_to_command
-                .record(p.command_applied_ns.saturating_sub(p.command_sample_ns));
-            if p.command_received_ns != 0 && p.command_sent_ns != 0 {
-                l.command_transport
-                    .record(p.command_received_ns.saturating_sub(p.command_sent_ns));
-            }
-        }
         let em = self.xmd - p.xm;
         self.a.em_final = Some(em);
         let s = PlantSample { t, em, contact };
@@ -520,6 +537,7 @@ impl Analyzer {
 
     fn controller(&mut self, c: &ControllerTelemetry) {
         self.tallies[2].note(c.header.seq);
+        self.a.non_finite.check(c);
         let facts = self.a.ctrl.get_or_insert(CtrlFacts {
             first_law: c.law,
             ..CtrlFacts::default()

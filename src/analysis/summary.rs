@@ -5,11 +5,12 @@
 //! (m, s, N, N·m); latencies are integer nanoseconds.
 
 use super::AnalysisError;
+use super::non_finite::NonFiniteField;
 use super::stream::{Analysis, realtime};
 use crate::run_data::RunData;
 use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
-use msr_shared::wire::{ControllerStatus, amp};
+use msr_shared::wire::{ControllerStatus, PlantTruth, amp};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -246,6 +247,12 @@ pub struct Summary {
     /// How the sensor and command timing went: every command and read counted.
     #[serde(default)]
     pub timing: TimingCounts,
+    /// The fields whose recorded values were not all finite (NaN or infinite), in topic
+    /// and schema order; absent when every value was finite. Those values are left out of
+    /// the peaks and the figures; a plant truth whose plant time is not finite is left out
+    /// of everything timed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub non_finite: Vec<NonFiniteField>,
 }
 
 /// The counts behind the timing figures (docs/model.md §3.1): what was measured out of
@@ -354,6 +361,10 @@ impl Summary {
     pub fn from_analysis(a: &Analysis) -> Result<Summary, AnalysisError> {
         let sc = a.scenario.as_ref().ok_or(AnalysisError::MissingScenario)?;
         let Some(p) = &a.plant else {
+            let untimed = a.non_finite.messages_of::<PlantTruth>("time_s");
+            if untimed > 0 {
+                return Err(AnalysisError::NoPlantTime { messages: untimed });
+            }
             return Err(AnalysisError::MissingData {
                 what: "plant truth (/msr/plant)",
             });
@@ -487,6 +498,7 @@ impl Summary {
                 c.late_reads,
                 c.old_window_reads,
             ),
+            non_finite: a.non_finite.list(),
         })
     }
 

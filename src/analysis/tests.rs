@@ -770,3 +770,93 @@ fn the_analysis_holds_bounded_state_whatever_the_run_length() {
     // Every 500th cycle was not run (a gap), the last one included.
     assert_eq!(sum.cycles, 1_000_000 - 1);
 }
+
+#[test]
+fn drawable_ranges_are_finite_and_wide() {
+    use figures::drawable;
+    assert_eq!(drawable((0.0, 2.0)), (0.0, 2.0));
+    for r in [
+        (f64::NAN, 1.0),
+        (0.0, f64::INFINITY),
+        (f64::NEG_INFINITY, f64::INFINITY),
+        (-f64::MAX, f64::MAX),
+        (f64::INFINITY, f64::INFINITY),
+        (3.0, 3.0),
+        (1e300, 1e300),
+        (5.0, 1.0),
+    ] {
+        let (lo, hi) = drawable(r);
+        assert!(
+            lo.is_finite() && hi.is_finite() && (hi - lo).is_finite() && hi > lo,
+            "{r:?} -> {lo}, {hi}"
+        );
+    }
+    let (lo, hi) = drawable((3.0, 3.0));
+    assert!(lo < 3.0 && hi > 3.0);
+}
+
+/// The synthetic run with NaN and infinite values: plant time in some truths, numbers in
+/// others, controller estimates. Everything non-finite is named, every figure draws.
+#[test]
+fn non_finite_values_are_named_and_every_figure_draws() {
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    for p in run.plant.iter_mut().skip(100).take(10) {
+        p.time_s = f64::INFINITY;
+    }
+    for p in run.plant.iter_mut().skip(3000).take(5) {
+        p.xm = f64::NAN;
+        p.contact_force = f64::INFINITY;
+    }
+    for c in run.controller.iter_mut().skip(4000).take(3) {
+        c.theta_dk = f64::NEG_INFINITY;
+        c.tau_computed = [f64::INFINITY, f64::NAN];
+    }
+    let s = Summary::from_run(&run).unwrap();
+    let named: Vec<(&str, u64)> = s
+        .non_finite
+        .iter()
+        .map(|f| (f.field.as_str(), f.messages))
+        .collect();
+    assert_eq!(
+        named,
+        [
+            ("/msr/controller.theta_dk", 3),
+            ("/msr/controller.tau_computed[0]", 3),
+            ("/msr/controller.tau_computed[1]", 3),
+            ("/msr/plant.time_s", 10),
+            ("/msr/plant.xm", 5),
+            ("/msr/plant.contact_force", 5),
+        ]
+    );
+    // The timed figures skip what has no time; peaks skip what is not finite.
+    assert_eq!(s.duration_s, t(N - 1));
+    assert!(s.impact_force_peak_n.is_finite());
+    assert!(s.torque_computed_peak_nm.iter().all(|v| v.is_finite()));
+    let md = report_markdown(&s);
+    assert!(md.contains("## Values that were not finite"), "{md}");
+    assert!(md.contains("| `/msr/plant.time_s` | 10 | inf |"), "{md}");
+    for i in 0..FIGURES.len() {
+        figures::render_to_buffer(&run, &s, i).unwrap();
+    }
+    // A clean run's summary has no such key.
+    let clean = Summary::from_run(&synthetic_run(ControllerStatus::Finished)).unwrap();
+    assert!(clean.non_finite.is_empty());
+    assert!(!clean.to_json_pretty().unwrap().contains("non_finite"));
+}
+
+/// Every plant time non-finite: a clear error, not a summary of nothing.
+#[test]
+fn a_run_without_a_finite_plant_time_is_refused_by_name() {
+    for v in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let mut run = synthetic_run(ControllerStatus::Finished);
+        for p in &mut run.plant {
+            p.time_s = v;
+        }
+        let e = Summary::from_run(&run).unwrap_err().to_string();
+        assert!(
+            e.contains("/msr/plant.time_s is not finite")
+                && e.contains(&format!("all {}", run.plant.len())),
+            "{e}"
+        );
+    }
+}

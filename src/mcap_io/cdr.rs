@@ -179,12 +179,23 @@ pub trait CdrScalar: Copy {
     fn write(self, w: &mut CdrWriter);
     /// Reads a value; `field` names it in errors.
     fn read(r: &mut CdrReader<'_>, field: &'static str) -> Result<Self, CdrError>;
+    /// The value, if it is a floating-point one (which may be NaN or infinite).
+    #[inline]
+    fn float(self) -> Option<f64> {
+        None
+    }
 }
 
 macro_rules! scalar {
-    ($t:ty, $ros:ident) => {
+    ($t:ty, $ros:ident $(, $float:ident)?) => {
         impl CdrScalar for $t {
             const ROS: RosType = RosType::$ros;
+            $(
+                #[inline]
+                fn $float(self) -> Option<f64> {
+                    Some(self)
+                }
+            )?
             #[inline]
             fn write(self, w: &mut CdrWriter) {
                 w.put(self.to_le_bytes());
@@ -199,7 +210,7 @@ macro_rules! scalar {
 
 scalar!(u64, Uint64);
 scalar!(i64, Int64);
-scalar!(f64, Float64);
+scalar!(f64, Float64, float);
 scalar!(u32, Uint32);
 scalar!(i16, Int16);
 scalar!(u16, Uint16);
