@@ -533,6 +533,15 @@ impl RecorderHandle {
             .store(if gone { 1 } else { 2 }, Relaxed);
     }
 
+    /// Closes an attached run's gate at once, without waiting for its last messages: the
+    /// plant daemon is gone (`daemon_gone`), or the end waited too long for plant time
+    /// ([`crate::recording_gate::Gate::close`]).
+    pub fn close_attached(&self, daemon_gone: bool) {
+        self.shared
+            .attach_end
+            .store(if daemon_gone { 3 } else { 4 }, Relaxed);
+    }
+
     /// Queues a bench event (a JSON object) for the events topic, stamped now.
     pub fn log_event(&self, event: serde_json::Value) {
         if let Some(tx) = &self.events {
@@ -1327,6 +1336,8 @@ impl Loop {
             match self.shared.attach_end.swap(0, Relaxed) {
                 1 => g.end("the controller's process is gone"),
                 2 => g.end("interrupted"),
+                3 => g.close("the plant daemon is gone"),
+                4 => g.close("no plant time came to end the run"),
                 _ => {}
             }
             self.shared.attach.store(g.phase().code(), Relaxed);

@@ -167,6 +167,16 @@ impl Gate {
         }
     }
 
+    /// The bench closes the run now, without its last messages (the plant daemon is gone,
+    /// or the plant time the end waits for stopped coming): `why` is said.
+    pub fn close(&mut self, why: &'static str) {
+        if self.phase != Phase::Closed {
+            self.phase = Phase::Closed;
+            self.reason = Some(why);
+            self.held.clear();
+        }
+    }
+
     fn trigger(&mut self, why: &'static str) {
         if self.trigger_t.is_none() {
             self.trigger_t = Some(self.last_t);
@@ -398,6 +408,34 @@ mod tests {
         let mut g = Gate::new(0.25);
         g.offer(truth(1, 0.1, false), &mut |_| panic!("nothing passes"));
         g.end("interrupted");
+        assert_eq!(g.phase(), Phase::Closed);
+    }
+
+    #[test]
+    fn a_close_ends_the_run_at_once_whatever_the_phase() {
+        // Ending without plant time to end it (the daemon is gone): closed now.
+        let mut g = Gate::new(0.25);
+        let mut n = 0;
+        let mut pass = |_: Owned| n += 1;
+        g.offer(command(0, 5, 10, true), &mut pass);
+        g.offer(truth(5, 1.0, true), &mut pass);
+        g.offer(event(20, "controller", "stop"), &mut pass);
+        assert_eq!(g.phase(), Phase::Ending);
+        g.close("the plant daemon is gone");
+        assert_eq!(g.phase(), Phase::Closed);
+        assert_eq!(g.reason(), Some("the plant daemon is gone"));
+        g.offer(truth(6, 1.1, false), &mut pass);
+        assert_eq!(n, 3, "nothing passes after the close");
+        // Waiting, or recording: closed too; a later close keeps the first reason.
+        let mut g = Gate::new(0.25);
+        g.close("the plant daemon is gone");
+        g.close("no plant time came to end the run");
+        assert_eq!(g.phase(), Phase::Closed);
+        assert_eq!(g.reason(), Some("the plant daemon is gone"));
+        let mut g = Gate::new(0.25);
+        g.offer(command(0, 5, 10, true), &mut |_| {});
+        assert_eq!(g.phase(), Phase::Recording);
+        g.close("no plant time came to end the run");
         assert_eq!(g.phase(), Phase::Closed);
     }
 }

@@ -419,3 +419,225 @@ fn attach_refuses_what_it_cannot_do() {
     let o = msr_hil(&["run", "--controller", "true"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
+
+/// The processes below `pid` (its children, theirs, ...).
+fn descendants(pid: u32) -> Vec<i32> {
+    let mut found = Vec::new();
+    let mut todo = common::children_of(pid);
+    while let Some(p) = todo.pop() {
+        found.push(p);
+        todo.extend(common::children_of(p as u32));
+    }
+    found
+}
+
+/// The processes below `pid` named `name`.
+fn descendants_named(pid: u32, name: &str) -> Vec<i32> {
+    descendants(pid)
+        .into_iter()
+        .filter(|&p| common::comm(p).as_deref() == Some(name))
+        .collect()
+}
+
+/// Field `n` after the command name of `/proc/<pid>/stat` (0: state, 1: parent, 2: group).
+fn stat_field(pid: i32, n: usize) -> Option<i32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rsplit_once(')')?
+        .1
+        .split_whitespace()
+        .nth(n)?
+        .parse()
+        .ok()
+}
+
+/// The live processes (not zombies) of process group `pgid`.
+fn in_group(pgid: i32) -> Vec<i32> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<i32>().ok())
+        .filter(|&p| stat_field(p, 2) == Some(pgid) && !common::exited(p))
+        .collect()
+}
+
+/// Checks that nothing of the --controller command whose shell was `shell` runs: not the
+/// shell, nothing below it, nothing in its process group (what is left is killed).
+fn assert_nothing_left_of(shell: i32) {
+    let mut left = in_group(shell);
+    left.extend(descendants(shell as u32));
+    if !common::exited(shell) {
+        left.push(shell);
+    }
+    left.sort_unstable();
+    left.dedup();
+    let _reap = common::Reap(left.clone());
+    assert!(
+        left.is_empty(),
+        "processes of the --controller command run on: {:?}",
+        left.iter().map(|&p| common::comm(p)).collect::<Vec<_>>()
+    );
+}
+
+/// Waits until the amplifiers of `inst` are enabled (a controller drives its plant).
+fn wait_driven(inst: &str, what: &str) {
+    assert!(
+        common::poll(Duration::from_secs(30), Duration::from_millis(100), || {
+            (status(inst)["amplifiers"] == serde_json::json!(["enabled", "enabled"])).then_some(())
+        })
+        .is_some(),
+        "{what}: the controller never drove"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+}
+
+/// What `kill` of the daemon leaves an attached recording: it ends (exit 1) naming the
+/// daemon's end, with a complete run.mcap (footer and all) and its summary, and the
+/// controller it started is gone.
+fn daemon_dies_mid_recording(test: &str, sig: i32) {
+    let d = standing(test);
+    let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
+    let out = dir.join("run");
+    let rec = attach(
+        inst,
+        &out,
+        Some(&controller_cmd(inst, cfg, "--duration 60")),
+    );
+    let rec_pid = rec.id();
+    wait_driven(inst, test);
+    let ctrl = descendants_named(rec_pid, "controller");
+    assert_eq!(ctrl.len(), 1, "{ctrl:?}");
+    let _reap = common::Reap(ctrl.clone());
+    signal(d.daemon.id() as i32, sig);
+    let o = common::wait_timeout(rec, Duration::from_secs(60));
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains(&format!("the plant daemon of instance {inst:?}"))
+            && stderr.contains("is gone")
+            && stderr.contains("during the recording"),
+        "the daemon's end is named: {t}"
+    );
+    // A finished file: read_run checks the footer and the end magic.
+    let run = common::recording(&out);
+    assert!(run.controller.len() > 100, "{t}");
+    assert!(run.events.iter().any(|e| e["kind"] == "plant-daemon-gone"));
+    assert!(out.join("summary.json").is_file(), "{t}");
+    assert!(
+        common::exited(ctrl[0]),
+        "the controller the bench started ended with the recording"
+    );
+}
+
+#[test]
+fn a_daemon_killed_mid_recording_ends_the_attached_run() {
+    daemon_dies_mid_recording("daemon-kill", libc::SIGKILL);
+}
+
+#[test]
+fn a_daemon_stopped_mid_recording_ends_the_attached_run() {
+    daemon_dies_mid_recording("daemon-term", libc::SIGTERM);
+}
+
+/// An idle attach (no controller yet) notices the daemon is gone and ends (exit 1),
+/// naming it, instead of waiting for good.
+#[test]
+fn an_idle_attach_notices_its_daemon_is_gone() {
+    let d = standing("idle-gone");
+    let out = d.dir.join("run");
+    let rec = attach(&d.inst, &out, None);
+    std::thread::sleep(Duration::from_secs(1));
+    let mut daemon = d.daemon;
+    daemon.kill().unwrap();
+    let _ = daemon.wait();
+    let o = common::wait_timeout(rec, Duration::from_secs(30));
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("is gone")
+            && String::from_utf8_lossy(&o.stderr).contains("nothing was recorded"),
+        "{t}"
+    );
+}
+
+/// Ctrl-C of an attached run whose --controller is a compound command (`A; B`): the
+/// whole command stops, not only its shell, so the controller stops driving the plant.
+#[test]
+fn ctrl_c_stops_a_compound_controller_command() {
+    let d = standing("compound-int");
+    let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
+    let out = dir.join("run");
+    // Not `exec`: the shell stays the controller's parent, then runs `sleep`.
+    let cmd = format!(
+        "{} {}; sleep 120",
+        common::bin("controller").display(),
+        scenario_args(inst, cfg).join(" ")
+    );
+    let rec = attach(inst, &out, Some(&cmd));
+    let rec_pid = rec.id();
+    wait_driven(inst, "compound");
+    let ctrl = descendants_named(rec_pid, "controller");
+    assert_eq!(ctrl.len(), 1, "{ctrl:?}");
+    let shell = stat_field(ctrl[0], 1).expect("the controller's parent");
+    let _reap = common::Reap(ctrl.clone());
+    signal(rec_pid as i32, libc::SIGINT);
+    let o = common::wait_timeout(rec, Duration::from_secs(60));
+    let t = text(&o);
+    assert!(
+        common::poll(Duration::from_secs(5), Duration::from_millis(50), || {
+            common::exited(ctrl[0]).then_some(())
+        })
+        .is_some(),
+        "the controller of the compound command runs on after Ctrl-C: {t}"
+    );
+    assert_nothing_left_of(shell);
+    let log = std::fs::read_to_string(out.join("controller.log")).unwrap_or_default();
+    assert!(log.contains("SAFE STOP"), "it made its safe stop: {log}");
+    assert!(
+        common::poll(Duration::from_secs(10), Duration::from_millis(100), || {
+            (status(inst)["controller_connected"] == false).then_some(())
+        })
+        .is_some(),
+        "nothing drives the plant any more: {}",
+        status(inst)
+    );
+    signal(d.daemon.id() as i32, libc::SIGTERM);
+    let _ = common::wait_timeout(d.daemon, Duration::from_secs(10));
+}
+
+/// `kill -9` of an attached run: the controller its compound --controller command
+/// started ends too (the group's guard), instead of driving the plant on.
+#[test]
+fn a_killed_attach_takes_its_compound_controller_command_with_it() {
+    let d = standing("compound-kill");
+    let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
+    let out = dir.join("run");
+    let cmd = format!(
+        "{} {}; sleep 120",
+        common::bin("controller").display(),
+        scenario_args(inst, cfg).join(" ")
+    );
+    let mut rec = attach(inst, &out, Some(&cmd));
+    let rec_pid = rec.id();
+    wait_driven(inst, "compound-kill");
+    let ctrl = descendants_named(rec_pid, "controller");
+    assert_eq!(ctrl.len(), 1, "{ctrl:?}");
+    // The command's shell: the controller's parent, the leader of its group.
+    let shell = stat_field(ctrl[0], 1).expect("the controller's parent");
+    let _reap = common::Reap(ctrl.clone());
+    rec.kill().unwrap();
+    let _ = rec.wait();
+    assert!(
+        common::poll(Duration::from_secs(10), Duration::from_millis(50), || {
+            common::exited(ctrl[0]).then_some(())
+        })
+        .is_some(),
+        "the controller (pid {}) runs on after its bench was killed",
+        ctrl[0]
+    );
+    // Nothing of the command runs on: not its shell, not the `sleep` it would run next.
+    std::thread::sleep(Duration::from_secs(2));
+    assert_nothing_left_of(shell);
+    signal(d.daemon.id() as i32, libc::SIGTERM);
+    let _ = common::wait_timeout(d.daemon, Duration::from_secs(10));
+}

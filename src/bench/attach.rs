@@ -9,12 +9,20 @@
 //! from the command that enables the amplifiers to the controller's stop (its stop event,
 //! the amplifiers disabled again, or its process gone). The controller is the user's,
 //! started by hand (`controller --instance NAME ...`), or `--controller CMD` starts one
-//! (`sh -c CMD`, output in the run folder's controller.log; Ctrl-C sends it SIGTERM, so
-//! it makes its safe stop and the run ends as usual). Without `--controller`, Ctrl-C ends
-//! the recording; the user's controller runs on. `msr-hil fault` and `msr-hil tune` work
-//! against the instance as against any bench (the daemon's fault service, the
-//! controller's tuning service), and what they do is in the recording (their events).
+//! (`sh -c CMD` in a process group of its own, output in the run folder's controller.log;
+//! Ctrl-C sends the whole group SIGTERM, so the controller makes its safe stop and the run
+//! ends as usual, and whatever the command started ends with the bench, however the bench
+//! ends: [`ChildProc::spawn_shell`]). Without `--controller`, Ctrl-C ends the recording;
+//! the user's controller runs on. `msr-hil fault` and `msr-hil tune` work against the
+//! instance as against any bench (the daemon's fault service, the controller's tuning
+//! service), and what they do is in the recording (their events).
+//!
+//! The daemon is watched too (its instance's plant role, held by the pid that holds it
+//! at the start): when it is gone, killed or stopped, the recording ends at once with what
+//! it has, and the run fails naming the daemon's end. An end that waits for plant time
+//! that no longer comes is also cut short ([`ending_limit`]).
 
+use crate::bench::launch::ChildProc;
 use crate::bench::phases::Phases;
 use crate::bench::run::{Attached, Recording, RunArgs, RunOutcome, out_folder, write_scenario};
 use crate::recording_gate::Phase;
@@ -27,8 +35,34 @@ use serde_json::json;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// How often the bench looks whether the user's controller still holds its role.
+/// How often the bench looks whether the user's controller and the daemon still hold
+/// their roles.
 const LOOK_EVERY: Duration = Duration::from_millis(100);
+/// Beyond the gate's own wait ([`crate::recording_gate`]: the watchdog's timeout, the
+/// tail and the end wait, all in plant time), the wall time the end of an attached run may
+/// take before the bench closes it: plant time that stopped coming (a daemon that hangs)
+/// never keeps the bench waiting for good.
+const ENDING_SLACK_S: f64 = 2.0;
+
+/// The wall time from the end trigger after which the bench closes the gate itself.
+fn ending_limit(sc: &Scenario) -> Duration {
+    Duration::from_secs_f64(
+        sc.devices.watchdog_timeout_s
+            + crate::recording_gate::TAIL_S
+            + crate::recording_gate::END_WAIT_S
+            + ENDING_SLACK_S,
+    )
+}
+
+/// The pid holding the plant role of `instance`, if one does (`None`: the lock folder
+/// could not be read).
+fn plant_holder(instance: &str) -> Option<Option<i32>> {
+    held_roles().ok().map(|r| {
+        r.iter()
+            .find(|h| h.instance == instance && h.role == Role::Plant)
+            .map(|h| h.pid)
+    })
+}
 
 /// The scenario a standing daemon serves, after checking that one serves `instance`.
 pub fn served_scenario(instance: &str) -> anyhow::Result<Scenario> {
@@ -101,22 +135,16 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
         interrupt,
         Attached::Yes,
     )?;
+    // The daemon that answered, as the instance lock knows it.
+    let daemon = plant_holder(&instance).flatten();
     let mut child = match &args.controller_cmd {
         Some(cmd) => {
             let log = out_dir.join("controller.log");
-            let file = std::fs::File::create(&log)
-                .with_context(|| format!("cannot create {}", log.display()))?;
-            let c = std::process::Command::new("sh")
-                .arg("-c")
-                .arg(cmd)
-                .stdin(std::process::Stdio::null())
-                .stdout(file.try_clone()?)
-                .stderr(file)
-                .spawn()
+            let c = ChildProc::spawn_shell("controller", cmd, &log)
                 .with_context(|| format!("cannot start --controller {cmd:?}"))?;
             rec.recorder.log_event(
                 json!({"source": "bench", "kind": "child-started", "process": "controller",
-                       "command": cmd, "pid": c.id()}),
+                       "command": cmd, "pid": c.pid()}),
             );
             Some(c)
         }
@@ -144,6 +172,9 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
     ));
     let mut phase = Phase::Waiting;
     let mut interrupted = false;
+    let mut daemon_gone = false;
+    let mut ending_since: Option<Instant> = None;
+    let mut overdue = false;
     let mut child_status = None;
     let mut last_look = Instant::now();
     let started = Instant::now();
@@ -155,7 +186,9 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
                     "recording: the controller enabled the amplifiers ({:.1} s after attaching)",
                     started.elapsed().as_secs_f64()
                 )),
-                Phase::Ending => say("the controller stopped: recording its last messages"),
+                Phase::Ending if !daemon_gone => {
+                    say("the controller stopped: recording its last messages")
+                }
                 _ => {}
             }
             phase = now;
@@ -163,22 +196,61 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
         if phase == Phase::Closed {
             break;
         }
+        if phase == Phase::Ending
+            && !overdue
+            && ending_since.get_or_insert_with(Instant::now).elapsed() > ending_limit(&sc)
+        {
+            overdue = true;
+            rec.failures.push(format!(
+                "the end of the run waited {} s for plant time that did not come: the \
+                 recording was closed with what it had",
+                msr_shared::clock::secs_text(ending_limit(&sc).as_secs_f64())
+            ));
+            rec.recorder.close_attached(false);
+        }
+        // The daemon: gone when no process, or another one, holds the instance's plant.
+        if !daemon_gone && last_look.elapsed() > LOOK_EVERY {
+            let holder = plant_holder(&instance);
+            if let Some(h) = holder
+                && (h.is_none() || (daemon.is_some() && h != daemon))
+            {
+                daemon_gone = true;
+                let who = match daemon {
+                    Some(pid) => format!("the plant daemon of instance {instance:?} (pid {pid})"),
+                    None => format!("the plant daemon of instance {instance:?}"),
+                };
+                rec.recorder.log_event(
+                    json!({"source": "bench", "kind": "plant-daemon-gone", "pid": daemon}),
+                );
+                rec.failures.push(if phase == Phase::Waiting {
+                    format!("{who} is gone (it ended or was killed) before a controller enabled the amplifiers: nothing was recorded")
+                } else {
+                    format!("{who} is gone (it ended or was killed) during the recording: the recording ends with its last messages")
+                });
+                say(&format!("{who} is gone: ending the recording"));
+                rec.recorder.close_attached(true);
+                // Nothing is left for the controller to drive.
+                if let Some(c) = &mut child
+                    && child_status.is_none()
+                {
+                    c.signal(libc::SIGTERM);
+                }
+            }
+        }
         if interrupt.load(Ordering::Relaxed) && !interrupted {
             interrupted = true;
             rec.recorder
                 .log_event(json!({"source": "bench", "kind": "interrupt"}));
             rec.failures.push("interrupted by Ctrl-C".into());
-            match &child {
-                Some(c) if child_status.is_none() => {
-                    // SAFETY: kill(2) on the child this process started and has not reaped.
-                    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-                }
+            match &mut child {
+                // The whole group: a compound command's controller too.
+                Some(c) if child_status.is_none() => c.signal(libc::SIGTERM),
                 _ => rec.recorder.end_attached(false),
             }
         }
         if let Some(c) = &mut child
             && child_status.is_none()
-            && let Ok(Some(st)) = c.try_wait()
+            && let Some(st) = c.poll()
         {
             child_status = Some(st);
             rec.recorder.log_event(
@@ -198,7 +270,6 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
         // A controller started by hand: gone when nothing holds the instance's controller
         // role any more (a SIGKILL included: the kernel drops its lock).
         if child.is_none() && phase == Phase::Recording && last_look.elapsed() > LOOK_EVERY {
-            last_look = Instant::now();
             let holds = held_roles().is_ok_and(|r| {
                 r.iter()
                     .any(|h| h.instance == instance && h.role == Role::Controller)
@@ -207,20 +278,24 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
                 rec.recorder.end_attached(true);
             }
         }
+        if last_look.elapsed() > LOOK_EVERY {
+            last_look = Instant::now();
+        }
         std::thread::sleep(Duration::from_millis(10));
     }
     if let Some(mut c) = child {
         // The run is over; the controller ends with it (its stop came first).
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while child_status.is_none() && Instant::now() < deadline {
-            child_status = c.try_wait().ok().flatten();
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        if child_status.is_none() {
-            let _ = c.kill();
-            let _ = c.wait();
+        if child_status.is_none() && c.wait_for(Duration::from_secs(5)).is_none() {
+            c.stop(Duration::from_secs(2));
             rec.failures
                 .push("the --controller command did not end with its run: killed".into());
+        }
+        // What the command started besides (a compound command's other processes).
+        if c.end_group() {
+            rec.recorder
+                .log_event(json!({"source": "bench", "kind": "group-stopped",
+                "process": "controller", "why": "processes the --controller command \
+                 started ran on after it ended"}));
         }
     }
     if phase == Phase::Closed && rec.recorder.live().cycles == 0 && !interrupted {

@@ -121,6 +121,11 @@ pub fn set_process_name(name: &'static std::ffi::CStr) {
 }
 
 /// A running child process with a display name.
+///
+/// Every process the bench starts is one (the plant daemon, the controller, the bridges,
+/// the ping-pong peer, cyclictest, the command of `run --attach --controller`), so each
+/// ends with the bench, however the bench ends: see [`ChildProc::spawn`] and, for a shell
+/// command and whatever it starts, [`ChildProc::spawn_shell`].
 #[derive(Debug)]
 pub struct ChildProc {
     /// Display name ("plant-daemon", "controller").
@@ -130,6 +135,89 @@ pub struct ChildProc {
     /// A pidfd (Linux 5.3+) that becomes readable when the child ends, so the supervisor
     /// wakes at once instead of at its next poll; `None` where the kernel has none.
     pidfd: Option<OwnedFd>,
+    /// A child in a process group of its own ([`ChildProc::spawn_shell`]): the group and
+    /// its guard.
+    group: Option<GroupGuard>,
+}
+
+/// The process group of a [`ChildProc::spawn_shell`] child (its id is the child's pid)
+/// and the guard that stops the whole group when the bench dies, even by SIGKILL: a
+/// small `sh` (itself in the bench's group, deaf to SIGINT, SIGTERM and SIGHUP) that
+/// blocks reading a pipe whose only writer is the bench. The kernel closes that pipe when
+/// the bench ends, however it ends; the guard then sends the group SIGTERM and, a second
+/// later, SIGKILL. (PR_SET_PDEATHSIG reaches only the shell itself: the processes a
+/// compound command starts would otherwise run on, orphaned.)
+#[derive(Debug)]
+struct GroupGuard {
+    pgid: libc::pid_t,
+    guard: Option<Child>,
+    /// The write end of the guard's pipe (close-on-exec: no other child inherits it).
+    pipe: Option<OwnedFd>,
+}
+
+/// The guard's script; `$0` is the group id.
+const GUARD_SCRIPT: &str = "trap '' INT TERM HUP; read x; kill -TERM -\"$0\" 2>/dev/null || exit 0; \
+                            sleep 1; kill -KILL -\"$0\" 2>/dev/null; exit 0";
+
+/// How long [`ChildProc::stop`] gives what is left of a group after its first process
+/// ended, before SIGKILL.
+const GROUP_GRACE: Duration = Duration::from_secs(2);
+
+/// Sends `sig` to the process group `pgid`; true if some member got it.
+fn signal_group(pgid: libc::pid_t, sig: i32) -> bool {
+    // SAFETY: kill(2) with a negative pid signals the process group the bench made for
+    // its own child; it touches no memory of ours.
+    unsafe { libc::kill(-pgid, sig) == 0 }
+}
+
+impl GroupGuard {
+    /// Starts the guard of group `pgid`.
+    fn start(pgid: libc::pid_t) -> std::io::Result<Self> {
+        let mut fds = [0 as libc::c_int; 2];
+        // SAFETY: pipe2(2) fills the two descriptors of `fds`.
+        if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        // SAFETY: the kernel just returned these two descriptors; nothing else owns them.
+        let (read, write) = unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) };
+        let guard = Command::new("sh")
+            .args(["-c", GUARD_SCRIPT, &pgid.to_string()])
+            .stdin(Stdio::from(read))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()?;
+        Ok(Self {
+            pgid,
+            guard: Some(guard),
+            pipe: Some(write),
+        })
+    }
+
+    /// Whether some process of the group still runs.
+    fn alive(&self) -> bool {
+        signal_group(self.pgid, 0)
+    }
+
+    /// The group is empty: the guard is not needed any more (stopped and reaped).
+    fn release(&mut self) {
+        if let Some(mut g) = self.guard.take() {
+            let _ = g.kill();
+            let _ = g.wait();
+        }
+        self.pipe = None;
+    }
+}
+
+impl Drop for GroupGuard {
+    fn drop(&mut self) {
+        if self.guard.is_some() && self.alive() {
+            // Something of the group still runs: closing the pipe has the guard stop it,
+            // as when the bench dies (the guard is reaped by whoever inherits it).
+            self.pipe = None;
+        } else {
+            self.release();
+        }
+    }
 }
 
 fn pidfd_open(pid: u32) -> Option<OwnedFd> {
@@ -204,14 +292,80 @@ impl ChildProc {
         args: &[String],
         log: &Path,
     ) -> Result<Self, LaunchError> {
+        Self::start(name, program, args, log, log, false)
+    }
+
+    /// Like [`ChildProc::spawn`] (`path` may be a bare name, looked up in `PATH`), with
+    /// stdout to `stdout` and stderr to `stderr`.
+    pub fn spawn_split(
+        name: &'static str,
+        path: &Path,
+        args: &[String],
+        stdout: &Path,
+        stderr: &Path,
+    ) -> Result<Self, LaunchError> {
+        let program = Program {
+            path: path.to_path_buf(),
+            arg0: None,
+            lock_fd: None,
+        };
+        Self::start(name, &program, args, stdout, stderr, false)
+    }
+
+    /// Runs the shell command `command` (`sh -c`), output to `log`, in a process group of
+    /// its own: [`ChildProc::signal`] and [`ChildProc::stop`] reach every process it
+    /// started (a compound command `A; B`, a pipeline, a background job), not only the
+    /// shell, and when the bench dies, even by SIGKILL, a guard stops the group (see
+    /// [`GroupGuard`]). The group is outside the terminal's: a Ctrl-C at the terminal
+    /// reaches the bench, which stops the group itself.
+    pub fn spawn_shell(name: &'static str, command: &str, log: &Path) -> Result<Self, LaunchError> {
+        let program = Program {
+            path: PathBuf::from("sh"),
+            arg0: None,
+            lock_fd: None,
+        };
+        let args = ["-c".to_string(), command.to_string()];
+        let mut c = Self::start(name, &program, &args, log, log, true)?;
+        let pgid = c.child.id() as libc::pid_t;
+        // The child made the group itself before its exec; setting it here too closes the
+        // race with a signal sent before the child got that far.
+        // SAFETY: setpgid(2) on our own child, not yet reaped.
+        unsafe { libc::setpgid(pgid, pgid) };
+        match GroupGuard::start(pgid) {
+            Ok(g) => c.group = Some(g),
+            Err(source) => {
+                signal_group(pgid, libc::SIGKILL);
+                let _ = c.child.wait();
+                return Err(LaunchError::Spawn {
+                    name: format!("the guard of {name}"),
+                    path: "sh".into(),
+                    source,
+                });
+            }
+        }
+        Ok(c)
+    }
+
+    fn start(
+        name: &'static str,
+        program: &Program,
+        args: &[String],
+        stdout: &Path,
+        stderr: &Path,
+        own_group: bool,
+    ) -> Result<Self, LaunchError> {
         let path = program.path.as_path();
         let err = |source| LaunchError::Spawn {
             name: name.into(),
             path: path.display().to_string(),
             source,
         };
-        let out = std::fs::File::create(log).map_err(err)?;
-        let errf = out.try_clone().map_err(err)?;
+        let out = std::fs::File::create(stdout).map_err(err)?;
+        let errf = if stderr == stdout {
+            out.try_clone().map_err(err)?
+        } else {
+            std::fs::File::create(stderr).map_err(err)?
+        };
         let mut cmd = Command::new(path);
         if let Some(a0) = program.arg0 {
             use std::os::unix::process::CommandExt;
@@ -228,10 +382,13 @@ impl ChildProc {
         // The bench's pid, taken before the fork: the child compares its parent with it.
         let parent = std::process::id() as libc::pid_t;
         // SAFETY: the closure runs in the forked child before exec and only makes
-        // async-signal-safe calls (fcntl, prctl, signal, getppid, raise); it allocates
-        // nothing and touches no lock.
+        // async-signal-safe calls (setpgid, fcntl, prctl, signal, getppid, raise); it
+        // allocates nothing and touches no lock.
         unsafe {
             cmd.pre_exec(move || {
+                if own_group && libc::setpgid(0, 0) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
                 // The lock descriptor survives the exec (in this child only: descriptor
                 // flags belong to the process's own table).
                 if lock_fd >= 0 && libc::fcntl(lock_fd, libc::F_SETFD, 0) != 0 {
@@ -264,6 +421,7 @@ impl ChildProc {
             child,
             status: None,
             pidfd,
+            group: None,
         })
     }
 
@@ -282,8 +440,13 @@ impl ChildProc {
         self.status
     }
 
-    /// Sends a signal (SIGTERM, SIGKILL, SIGSTOP, SIGCONT) if the child still runs.
+    /// Sends a signal (SIGTERM, SIGKILL, SIGSTOP, SIGCONT) if the child still runs; to
+    /// every process of its group, for a [`ChildProc::spawn_shell`] child.
     pub fn signal(&mut self, sig: i32) {
+        if let Some(g) = &self.group {
+            signal_group(g.pgid, sig);
+            return;
+        }
         if self.poll().is_none() {
             // SAFETY: kill(2) on our own child's pid; it has not been reaped (poll is None).
             unsafe { libc::kill(self.child.id() as i32, sig) };
@@ -305,16 +468,46 @@ impl ChildProc {
     }
 
     /// Stops the child: SIGTERM, then SIGKILL after `grace`. Returns its exit status.
+    /// A [`ChildProc::spawn_shell`] child's whole group is stopped, including what is
+    /// left of it after the shell itself ended.
     pub fn stop(&mut self, grace: Duration) -> Option<ExitStatus> {
-        if let Some(s) = self.poll() {
-            return Some(s);
+        let status = match self.poll() {
+            Some(s) => Some(s),
+            None => {
+                self.signal(libc::SIGTERM);
+                match self.wait_for(grace) {
+                    Some(s) => Some(s),
+                    None => {
+                        self.signal(libc::SIGKILL);
+                        self.wait_for(Duration::from_secs(5))
+                    }
+                }
+            }
+        };
+        self.end_group();
+        status
+    }
+
+    /// A [`ChildProc::spawn_shell`] child whose shell has ended: stops what is left of its
+    /// group (SIGTERM, SIGKILL after [`GROUP_GRACE`]) and lets its guard go. Returns
+    /// whether anything was left. Nothing to do for other children.
+    pub fn end_group(&mut self) -> bool {
+        let Some(g) = &mut self.group else {
+            return false;
+        };
+        let left = g.alive();
+        if left {
+            signal_group(g.pgid, libc::SIGTERM);
+            let end = Instant::now() + GROUP_GRACE;
+            while g.alive() && Instant::now() < end {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            signal_group(g.pgid, libc::SIGKILL);
         }
-        self.signal(libc::SIGTERM);
-        if let Some(s) = self.wait_for(grace) {
-            return Some(s);
+        if !g.alive() {
+            g.release();
         }
-        self.signal(libc::SIGKILL);
-        self.wait_for(Duration::from_secs(5))
+        left
     }
 }
 
@@ -338,5 +531,77 @@ fn signal_name(s: i32) -> &'static str {
         libc::SIGBUS => "SIGBUS",
         libc::SIGFPE => "SIGFPE",
         _ => "other",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn group_alive(pgid: libc::pid_t) -> bool {
+        // Zombies of the group (reaped by whoever inherited them) do not count.
+        std::fs::read_dir("/proc").unwrap().flatten().any(|e| {
+            let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+                return false;
+            };
+            let Some((_, rest)) = stat.rsplit_once(')') else {
+                return false;
+            };
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            f.len() > 2 && f[2] == pgid.to_string() && f[0] != "Z" && f[0] != "X"
+        })
+    }
+
+    fn wait_until(what: &str, mut f: impl FnMut() -> bool) {
+        let end = Instant::now() + Duration::from_secs(10);
+        while !f() {
+            assert!(Instant::now() < end, "{what}");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    #[test]
+    fn a_shell_command_is_stopped_as_a_whole() {
+        let dir = msr_shared::temp_dir::TempDir::new("msr-launch-group-stop").unwrap();
+        let log = dir.join("log");
+        let mut c = ChildProc::spawn_shell("t", "sleep 30; sleep 31", &log).unwrap();
+        let pgid = c.pid() as libc::pid_t;
+        wait_until("the first sleep starts", || {
+            group_alive(pgid) && {
+                std::fs::read_to_string(format!("/proc/{pgid}/task/{pgid}/children"))
+                    .is_ok_and(|s| !s.trim().is_empty())
+            }
+        });
+        let st = c.stop(Duration::from_secs(5)).expect("it ended");
+        assert!(!st.success());
+        assert!(!group_alive(pgid), "the sleeps went with the shell");
+        assert!(!c.end_group(), "nothing was left");
+    }
+
+    #[test]
+    fn a_shell_command_left_behind_is_stopped_by_its_guard() {
+        // Dropping the child unstopped closes the guard's pipe, as the bench's death does.
+        let dir = msr_shared::temp_dir::TempDir::new("msr-launch-group-guard").unwrap();
+        let log = dir.join("log");
+        let c = ChildProc::spawn_shell("t", "sleep 30; sleep 31", &log).unwrap();
+        let pgid = c.pid() as libc::pid_t;
+        wait_until("the group runs", || group_alive(pgid));
+        drop(c);
+        wait_until("the guard stops the group", || !group_alive(pgid));
+    }
+
+    #[test]
+    fn what_a_shell_command_leaves_running_is_stopped_after_it() {
+        let dir = msr_shared::temp_dir::TempDir::new("msr-launch-group-left").unwrap();
+        let log = dir.join("log");
+        let mut c = ChildProc::spawn_shell("t", "sleep 30 & exit 0", &log).unwrap();
+        let pgid = c.pid() as libc::pid_t;
+        let st = c
+            .wait_for(Duration::from_secs(10))
+            .expect("the shell exits");
+        assert!(st.success());
+        assert!(group_alive(pgid), "its background sleep runs on");
+        assert!(c.end_group(), "something was left");
+        assert!(!group_alive(pgid));
     }
 }
