@@ -8,7 +8,9 @@
 //! - `msr_root`: the build runs as root (another user's bench, a tmpfs for the full-disk
 //!   tests, network namespaces);
 //! - `msr_netns`: root and `ip` (iproute2): the remote-controller tests' namespaces;
-//! - `msr_netem`: the kernel has netem (`CONFIG_NET_SCH_NETEM`), for the delay tests.
+//! - `msr_netem`: the kernel has netem (`CONFIG_NET_SCH_NETEM`), for the delay tests;
+//! - `msr_cyclictest`: `cyclictest` (rt-tests) runs, for the tests of how `msr-hil
+//!   latency` stops it.
 //!
 //! The bench itself (the library and the binaries) reads none of these.
 
@@ -18,7 +20,13 @@ use std::process::{Command, Stdio};
 fn main() {
     println!("cargo::rerun-if-changed=build.rs");
     println!("cargo::rerun-if-env-changed=PATH");
-    for name in ["msr_node", "msr_root", "msr_netns", "msr_netem"] {
+    for name in [
+        "msr_node",
+        "msr_root",
+        "msr_netns",
+        "msr_netem",
+        "msr_cyclictest",
+    ] {
         println!("cargo::rustc-check-cfg=cfg({name})");
     }
 
@@ -34,6 +42,13 @@ fn main() {
         && runs("npm", &["--version"])
     {
         println!("cargo::rustc-cfg=msr_node");
+    }
+
+    if let Some(p) = on_path("cyclictest") {
+        println!("cargo::rerun-if-changed={}", p.display());
+        if runs("cyclictest", &["--help"]) {
+            println!("cargo::rustc-cfg=msr_cyclictest");
+        }
     }
 
     let root = effective_uid() == Some(0);

@@ -6,6 +6,7 @@ mod common;
 
 use common::*;
 use serde_json::Value;
+use std::time::{Duration, Instant};
 
 fn ordered(p: &Value, what: &str) {
     let g = |k: &str| {
@@ -356,4 +357,149 @@ fn latency_sweep_refuses_a_rate() {
         assert!(defined.contains(&f), "the message names {f}: {t}");
     }
     assert!(!out.exists(), "a refused command leaves no folder: {t}");
+}
+
+/// Starts `msr-hil latency` (PD baseline, `duration` s per phase, a short ping-pong) into
+/// `out`, its output captured.
+fn spawn_latency(out: &std::path::Path, duration: &str) -> std::process::Child {
+    spawn(
+        "msr-hil",
+        &[
+            "latency",
+            "--scenario",
+            "pd-baseline",
+            "--duration",
+            duration,
+            "--pings",
+            "500",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    )
+}
+
+/// Waits until `latency` runs a child named `name` (for a second already); its pid.
+fn child_running(latency: &mut std::process::Child, name: &str) -> i32 {
+    let id = latency.id();
+    let found = poll(Duration::from_secs(120), Duration::from_millis(20), || {
+        if let Ok(Some(st)) = latency.try_wait() {
+            panic!("msr-hil latency ended ({st:?}) before it ran {name}");
+        }
+        child_named(id, name)
+    })
+    .unwrap_or_else(|| panic!("msr-hil latency never ran {name}: {:?}", children_of(id)));
+    std::thread::sleep(Duration::from_secs(1));
+    found
+}
+
+/// Ctrl-C while cyclictest runs: cyclictest is stopped, nothing after it runs, and the
+/// command ends non-zero with a report that says the OS reference was not measured, not
+/// with a complete-looking one.
+#[test]
+#[cfg_attr(
+    not(msr_cyclictest),
+    ignore = "needs cyclictest (apt-get install rt-tests)"
+)]
+fn ctrl_c_during_cyclictest_stops_it_and_the_command() {
+    let dir = temp_dir("latency-int-cyc");
+    let out = dir.join("lat");
+    let mut latency = spawn_latency(&out, "6");
+    let cyc = child_running(&mut latency, "cyclictest");
+    let _reap = Reap(vec![cyc]);
+    let sent = Instant::now();
+    assert!(signal(latency.id() as i32, libc::SIGINT));
+    let o = wait_timeout(latency, Duration::from_secs(60));
+    let t = text(&o);
+    println!(
+        "msr-hil latency ended {:.2} s after Ctrl-C during cyclictest",
+        sent.elapsed().as_secs_f64()
+    );
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(exited(cyc), "cyclictest runs on after its command ended");
+    assert!(t.contains("interrupted"), "{t}");
+    assert!(
+        !t.contains("iceoryx2 ping-pong, "),
+        "nothing runs after Ctrl-C: {t}"
+    );
+    let j = json_file(&out.join("latency.json"));
+    assert_eq!(j["cyclictest"]["available"], false, "{j}");
+    assert!(
+        j["cyclictest"]["error"]
+            .as_str()
+            .unwrap_or("")
+            .contains("interrupted"),
+        "{j}"
+    );
+    assert_eq!(j["ping_pong"]["available"], false, "{j}");
+    assert!(
+        j["failures"].as_array().is_some_and(|f| f
+            .iter()
+            .any(|f| f.as_str().unwrap_or("").contains("interrupted"))),
+        "{j}"
+    );
+}
+
+/// SIGTERM during the bench phase stops the whole command (exit 1): cyclictest and the
+/// ping-pong never start.
+#[test]
+fn sigterm_during_the_bench_phase_stops_the_whole_command() {
+    let dir = temp_dir("latency-term-bench");
+    let out = dir.join("lat");
+    let mut latency = spawn_latency(&out, "30");
+    let ctrl = child_running(&mut latency, "controller");
+    let _reap = Reap(vec![ctrl]);
+    let sent = Instant::now();
+    assert!(signal(latency.id() as i32, libc::SIGTERM));
+    let o = wait_timeout(latency, Duration::from_secs(25));
+    let t = text(&o);
+    println!(
+        "msr-hil latency ended {:.2} s after SIGTERM in the bench phase",
+        sent.elapsed().as_secs_f64()
+    );
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(
+        !t.contains("latency: cyclictest "),
+        "cyclictest did not start: {t}"
+    );
+    assert!(
+        !t.contains("iceoryx2 ping-pong, "),
+        "the ping-pong did not start: {t}"
+    );
+    let j = json_file(&out.join("latency.json"));
+    for k in ["cyclictest", "ping_pong"] {
+        assert_eq!(j[k]["available"], false, "{k}: {j}");
+        assert!(
+            j[k]["error"].as_str().unwrap_or("").contains("interrupted"),
+            "{k}: {j}"
+        );
+    }
+}
+
+/// `kill -9` of `msr-hil latency` while cyclictest runs: cyclictest goes with it
+/// (PR_SET_PDEATHSIG) instead of running on to its end, orphaned.
+#[test]
+#[cfg_attr(
+    not(msr_cyclictest),
+    ignore = "needs cyclictest (apt-get install rt-tests)"
+)]
+fn a_killed_latency_command_takes_cyclictest_with_it() {
+    let dir = temp_dir("latency-kill-cyc");
+    let out = dir.join("lat");
+    let mut latency = spawn_latency(&out, "12");
+    let cyc = child_running(&mut latency, "cyclictest");
+    let _reap = Reap(vec![cyc]);
+    assert!(signal(latency.id() as i32, libc::SIGKILL));
+    let _ = latency.wait();
+    let killed = Instant::now();
+    assert!(
+        poll(Duration::from_secs(5), Duration::from_millis(20), || {
+            exited(cyc).then_some(())
+        })
+        .is_some(),
+        "cyclictest (pid {cyc}) still runs 5 s after its command was killed"
+    );
+    println!(
+        "cyclictest ended {:.0} ms after msr-hil latency was killed",
+        killed.elapsed().as_secs_f64() * 1e3
+    );
 }

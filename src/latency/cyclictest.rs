@@ -5,12 +5,22 @@
 //! Samples above the histogram limit are counted by cyclictest as overflows without their
 //! value; they are recorded at the reported maximum, an upper bound, so the percentiles
 //! never understate the tail.
+//!
+//! cyclictest is a child of the bench like any other ([`ChildProc`]): it ends when the
+//! bench dies, and Ctrl-C stops it (a cyclictest cut short is not a measurement).
 
+use crate::bench::launch::{ChildProc, LaunchError, wait_any};
 use msr_shared::histogram::Histogram;
-use std::process::Command;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 /// Histogram limit passed to cyclictest (`-h`), µs.
 pub const HIST_MAX_US: u64 = 20_000;
+/// File of cyclictest's output (the histogram and its summary) in the output folder.
+pub const OUTPUT_FILE: &str = "cyclictest.txt";
+/// File of cyclictest's error output in the output folder.
+pub const LOG_FILE: &str = "cyclictest.log";
 
 /// Why cyclictest gave no figures.
 #[derive(Debug, thiserror::Error)]
@@ -20,7 +30,10 @@ pub enum CyclictestError {
     Missing,
     /// It could not be started.
     #[error("cannot start cyclictest: {0}")]
-    Spawn(std::io::Error),
+    Spawn(String),
+    /// Ctrl-C (SIGINT or SIGTERM) came before or while it ran: it was stopped.
+    #[error("interrupted by Ctrl-C: cyclictest did not run to its end; not measured")]
+    Interrupted,
     /// It exited with an error.
     #[error("cyclictest failed ({status}): {stderr}")]
     Failed {
@@ -70,22 +83,50 @@ pub fn args(duration_s: f64, interval_us: u64, priority: u8, cpu: Option<usize>)
     a
 }
 
-/// Runs cyclictest with `args` and parses its output.
-pub fn run(args: &[String]) -> Result<Cyclictest, CyclictestError> {
+/// Runs cyclictest with `args`, its output in `dir` ([`OUTPUT_FILE`], [`LOG_FILE`]), and
+/// parses it. `interrupt` (Ctrl-C) stops it: [`CyclictestError::Interrupted`].
+pub fn run(
+    args: &[String],
+    dir: &Path,
+    interrupt: &AtomicBool,
+) -> Result<Cyclictest, CyclictestError> {
     let command = format!("cyclictest {}", args.join(" "));
-    let out = match Command::new("cyclictest").args(args).output() {
-        Ok(o) => o,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(CyclictestError::Missing),
-        Err(e) => return Err(CyclictestError::Spawn(e)),
+    if interrupt.load(Ordering::Relaxed) {
+        return Err(CyclictestError::Interrupted);
+    }
+    let (out, log) = (dir.join(OUTPUT_FILE), dir.join(LOG_FILE));
+    let mut child =
+        match ChildProc::spawn_split("cyclictest", Path::new("cyclictest"), args, &out, &log) {
+            Ok(c) => c,
+            Err(LaunchError::Spawn { source, .. })
+                if source.kind() == std::io::ErrorKind::NotFound =>
+            {
+                return Err(CyclictestError::Missing);
+            }
+            Err(e) => return Err(CyclictestError::Spawn(e.to_string())),
+        };
+    let status = loop {
+        if let Some(st) = child.poll() {
+            break st;
+        }
+        if interrupt.load(Ordering::Relaxed) {
+            child.stop(Duration::from_secs(2));
+            return Err(CyclictestError::Interrupted);
+        }
+        wait_any(std::slice::from_ref(&child), Duration::from_millis(50));
     };
-    if !out.status.success() {
+    // A Ctrl-C at the terminal reaches cyclictest too, which then ends early, cleanly.
+    if interrupt.load(Ordering::Relaxed) {
+        return Err(CyclictestError::Interrupted);
+    }
+    let read = |p: &Path| std::fs::read_to_string(p).unwrap_or_default();
+    if !status.success() {
         return Err(CyclictestError::Failed {
-            status: out.status.to_string(),
-            stderr: String::from_utf8_lossy(&out.stderr).trim().to_string(),
+            status: crate::bench::launch::describe(&status),
+            stderr: read(&log).trim().to_string(),
         });
     }
-    let text = String::from_utf8_lossy(&out.stdout);
-    let mut c = parse(&text)?;
+    let mut c = parse(&read(&out))?;
     c.command = command;
     Ok(c)
 }

@@ -10,6 +10,10 @@
 //! 3. the ping-pong ([`pingpong`]).
 //!
 //! It prints one table, writes `latency.json` and `latency.png` (log-scale histograms).
+//! Ctrl-C (SIGINT or SIGTERM) stops the whole command: the phase that runs is stopped,
+//! the ones after it do not start, the table and `latency.json` say what was not
+//! measured and why, and the command fails (exit 1); its children (the bench's processes,
+//! cyclictest, the ping-pong peer) end with it, however it ends.
 //! The one-way bench IPC figures (sensor: frame sent → controller read; command: command
 //! sent → plant pickup) include, in realtime, the wait for the reader's next wake; the
 //! ping-pong gives the pure transport. `--sweep` runs the bench at 1, 2, 5, 10 and 20 kHz
@@ -27,7 +31,7 @@ use msr_shared::config::TimeMode;
 use msr_shared::histogram::Histogram;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Rates of `--sweep`, Hz.
 pub const SWEEP_RATES_HZ: [f64; 5] = [1_000.0, 2_000.0, 5_000.0, 10_000.0, 20_000.0];
@@ -36,6 +40,9 @@ pub const SWEEP_RATES_HZ: [f64; 5] = [1_000.0, 2_000.0, 5_000.0, 10_000.0, 20_00
 pub const MAX_PLANT_PERIOD_S: f64 = 0.25e-3;
 /// Round trips of the ping-pong.
 pub const PINGS: u64 = 20_000;
+/// The failure an interrupted `msr-hil latency` reports (in `latency.json`'s `failures`).
+pub const INTERRUPTED: &str =
+    "interrupted by Ctrl-C: the measurement did not run to its end (what was not measured says so)";
 
 /// Options of `msr-hil latency`.
 #[derive(Debug, Clone)]
@@ -282,23 +289,39 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
         args.remote.as_ref(),
         interrupt,
     )?;
+    let interrupted = || interrupt.load(Ordering::Relaxed);
     let interval_us = (1e6 / rate).round() as u64;
     let cfg = &sc.rt.controller;
     let cargs = cyclictest::args(args.duration_s, interval_us, cfg.priority, cfg.cpu);
-    println!("latency: cyclictest {} ...", cargs.join(" "));
-    let cyc = cyclictest::run(&cargs);
-    println!(
-        "latency: iceoryx2 ping-pong, {} round trips ...",
-        args.pings
-    );
-    let pp = pingpong::measure(
-        args.pings,
-        &out.join("ping-pong-peer.log"),
-        &sc.rt.plant,
-        &sc.rt.controller,
-    )
-    .context("the raw iceoryx2 ping-pong failed");
-    let rep = report::Report::new(args, rate, &bench, &cyc, &pp);
+    let cyc = if interrupted() {
+        Err(cyclictest::CyclictestError::Interrupted)
+    } else {
+        println!("latency: cyclictest {} ...", cargs.join(" "));
+        cyclictest::run(&cargs, &out, interrupt)
+    };
+    let pp = if interrupted() {
+        Err(anyhow::anyhow!(
+            "interrupted by Ctrl-C before it ran; not measured"
+        ))
+    } else {
+        println!(
+            "latency: iceoryx2 ping-pong, {} round trips ...",
+            args.pings
+        );
+        pingpong::measure(
+            args.pings,
+            &out.join("ping-pong-peer.log"),
+            &sc.rt.plant,
+            &sc.rt.controller,
+        )
+        .context("the raw iceoryx2 ping-pong failed")
+    };
+    let failures: Vec<String> = if interrupted() {
+        vec![INTERRUPTED.to_string()]
+    } else {
+        Vec::new()
+    };
+    let rep = report::Report::new(args, rate, &bench, &cyc, &pp, &failures);
     rep.print();
     let v = rep.write(&out)?;
     match network {
@@ -398,7 +421,16 @@ fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Resu
         rows.push(row);
     }
     steps.finish();
-    let rep = report::SweepReport::new(args, rows);
+    let mut failures = Vec::new();
+    if interrupt.load(Ordering::Relaxed) {
+        println!("latency sweep: {INTERRUPTED}");
+        failures.push(format!(
+            "{INTERRUPTED}: {} of {} rates measured",
+            rows.len(),
+            SWEEP_RATES_HZ.len()
+        ));
+    }
+    let rep = report::SweepReport::new(args, rows, failures);
     rep.print();
     rep.write(out)
 }

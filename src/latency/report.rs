@@ -98,15 +98,18 @@ pub struct Report {
 }
 
 impl Report {
-    /// Puts the three measurements together.
+    /// Puts the three measurements together; `failures` are the command's own, beside
+    /// the bench run's (Ctrl-C).
     pub fn new(
         args: &LatencyArgs,
         rate_hz: f64,
         b: &BenchLatency,
         cyc: &Result<Cyclictest, CyclictestError>,
         pp: &anyhow::Result<PingPong>,
+        failures: &[String],
     ) -> Self {
         let mut warnings = rt_warnings(b);
+        warnings.extend(failures.iter().cloned());
         let cyc_ok = cyc.as_ref().ok();
         let pp_ok = pp.as_ref().ok();
         if let Err(e) = cyc {
@@ -204,7 +207,7 @@ impl Report {
             "duration_s": args.duration_s,
             "run_dir": b.run_dir.display().to_string(),
             "warnings": warnings,
-            "failures": b.failures,
+            "failures": b.failures.iter().chain(failures).collect::<Vec<_>>(),
             "rt": {"controller": b.rt_controller, "plant": b.rt_plant},
             "bench": {
                 "cycles": s.cycles,
@@ -430,8 +433,8 @@ pub struct SweepReport {
 }
 
 impl SweepReport {
-    /// Puts the rows together.
-    pub fn new(args: &LatencyArgs, rows: Vec<SweepRow>) -> Self {
+    /// Puts the rows together; `failures` say what stopped the sweep early (Ctrl-C).
+    pub fn new(args: &LatencyArgs, rows: Vec<SweepRow>, failures: Vec<String>) -> Self {
         // The highest rate such that it and every lower rate ran clean.
         let mut best = None;
         for r in &rows {
@@ -446,6 +449,7 @@ impl SweepReport {
             "duration_s": args.duration_s,
             "sweep": rows.iter().map(|r| r.json.clone()).collect::<Vec<_>>(),
             "highest_rate_without_overruns_hz": best,
+            "failures": failures,
             "units": "ns (percentile objects)",
         });
         SweepReport { json, rows }
