@@ -641,3 +641,33 @@ fn a_killed_attach_takes_its_compound_controller_command_with_it() {
     signal(d.daemon.id() as i32, libc::SIGTERM);
     let _ = common::wait_timeout(d.daemon, Duration::from_secs(10));
 }
+
+/// A daemon that hangs mid-recording (SIGSTOP: alive, holding its instance, but no plant
+/// time comes any more): the controller stops on its stale frames, and the end of the
+/// run, which waits for plant time, is closed after its bounded wait (exit 1, named)
+/// instead of waiting for good.
+#[test]
+fn a_hung_daemon_does_not_hang_the_attached_run() {
+    let d = standing("daemon-stop");
+    let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
+    let out = dir.join("run");
+    let rec = attach(
+        inst,
+        &out,
+        Some(&controller_cmd(inst, cfg, "--duration 60")),
+    );
+    wait_driven(inst, "daemon-stop");
+    let daemon = d.daemon.id() as i32;
+    signal(daemon, libc::SIGSTOP);
+    let o = common::wait_timeout(rec, Duration::from_secs(60));
+    signal(daemon, libc::SIGCONT);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("for plant time that did not come"),
+        "{t}"
+    );
+    assert!(common::recording(&out).controller.len() > 100, "{t}");
+    signal(daemon, libc::SIGTERM);
+    let _ = common::wait_timeout(d.daemon, Duration::from_secs(10));
+}
