@@ -7,6 +7,7 @@ pub mod bench;
 #[cfg(feature = "remote")]
 pub mod bridge;
 pub mod device;
+pub mod doctor;
 pub mod faults;
 pub mod latency;
 pub mod live;

@@ -79,6 +79,11 @@ enum Cmd {
     /// Measure the bench's latencies side by side with cyclictest and a raw iceoryx2
     /// ping-pong; writes latency.json and latency.png.
     Latency(LatencyCli),
+    /// How ready this box is for real-time runs: PREEMPT_RT, clock source, CPU frequency,
+    /// SMT, isolation, IRQ affinity, RT throttling, swap, huge pages, memlock, rtprio,
+    /// cpu_dma_latency; each with what it found, why it matters and how to fix it (exit 0
+    /// whatever it finds).
+    Doctor(msr_hil::doctor::DoctorCli),
     /// The peer of the raw ping-pong of `msr-hil latency` (internal).
     #[command(hide = true)]
     PingPongPeer {
@@ -309,6 +314,7 @@ fn main() -> ExitCode {
         Cmd::Run(r) => run_bench(r),
         Cmd::Report { mcap, out } => report(&mcap, out),
         Cmd::Latency(l) => latency(l),
+        Cmd::Doctor(d) => ExitCode::from(msr_hil::doctor::main(&d)),
         #[cfg(feature = "remote")]
         Cmd::Bridge(b) => ExitCode::from(msr_hil::bridge::main(&b)),
         Cmd::PingPongPeer {
