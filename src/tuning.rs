@@ -28,7 +28,8 @@ pub struct TuneCli {
     /// Bench instance of the running controller (`msr-hil run --instance NAME`).
     #[arg(long)]
     pub instance: String,
-    /// Seconds to wait for the controller (to appear, and to answer).
+    /// Seconds to wait for the controller to appear, and then as long again for its
+    /// answer.
     #[arg(long, default_value_t = 10.0)]
     pub timeout: f64,
     /// What to do.
@@ -79,6 +80,9 @@ pub fn request(
     let pending = client
         .send_copy(*req)
         .map_err(|e| anyhow::anyhow!("cannot send the tuning request: {e:?}"))?;
+    // The answer has its own wait, from the request: a controller that took most of the
+    // timeout to appear (a bench starting on a loaded box) still gets all of it to answer.
+    let start = Instant::now();
     loop {
         match pending.receive() {
             Ok(Some(r)) => return Ok(*r.payload()),

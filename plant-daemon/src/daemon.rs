@@ -312,6 +312,7 @@ fn publish_stop<H: RegisterHook>(s: &mut Session<'_, H>) {
             "frames": m.frames,
             "plant_time_s": s.plant.time_s(),
             "commands": s.plant.commands_received(),
+            "commands_lost": m.commands_lost,
             "final_received": m.final_received,
             "watchdog_tripped": m.watchdog_tripped,
             "overruns": m.overruns,

@@ -17,7 +17,7 @@ use msr_shared::clock::monotonic_ns;
 use msr_shared::config::TimeMode;
 use msr_shared::faults::FaultRequest;
 use msr_shared::services::{
-    BenchServices, HOT_BUFFER, Ipc, PubSub, ServiceError, ServiceNames, fault_service_name,
+    BenchServices, COMMAND_BUFFER, Ipc, PubSub, ServiceError, ServiceNames, fault_service_name,
     open_fault_service, publisher, subscriber,
 };
 use msr_shared::wake::{Wake, WakeListener};
@@ -81,7 +81,7 @@ pub struct Ports {
     pub truth: Publisher<Ipc, PlantTruth, ()>,
     /// Events.
     pub events: Publisher<Ipc, EventRecord, ()>,
-    /// Commands, controller → plant ([`HOT_BUFFER`] deep).
+    /// Commands, controller → plant ([`COMMAND_BUFFER`] deep).
     pub commands: Subscriber<Ipc, Command, ()>,
     /// Live fault requests (`msr-hil fault`), and the plant's own forwards coming back.
     fault_requests: Subscriber<Ipc, FaultRequest, ()>,
@@ -115,7 +115,7 @@ impl Ports {
         let window = publisher(&services.window, TimeMode::Realtime, &names.sensor_window())?;
         let truth = publisher(&services.plant_truth, mode, &names.plant_truth())?;
         let events = publisher(&services.events, mode, &names.events())?;
-        let commands = subscriber(&services.command, HOT_BUFFER, &names.command())?;
+        let commands = subscriber(&services.command, COMMAND_BUFFER, &names.command())?;
         let faults = open_fault_service(node, names.instance())?;
         let fault_name = fault_service_name(names.instance());
         let fault_requests = subscriber(&faults, 16, &fault_name)?;

@@ -193,23 +193,24 @@ fn publish_window<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, from_ns:
 }
 
 /// Records (frame + truth, in order) every window before `upto`, unread, and then window
-/// `upto` itself if `read` says the controller read it at that CLOCK_MONOTONIC instant
-/// (`again_ok`: a second command from the same read, the controller's goodbye, is not a
-/// late read).
+/// `upto` itself if `read` says the controller read it: a command's read instant
+/// (CLOCK_MONOTONIC) and the sample instant of the frame it was computed from (see
+/// [`record`]). `again_ok`: a second command from the same read, the controller's
+/// goodbye, is not a late read.
 fn record_up_to<H: RegisterHook>(
     s: &mut Session<'_, H>,
     rt: &mut Rt,
     upto: u64,
-    read: Option<u64>,
+    read: Option<Read>,
     again_ok: bool,
 ) {
     while rt.w.next_record < upto.min(rt.w.next) {
         let seq = rt.w.next_record;
         record(s, rt, seq, None);
     }
-    if let Some(read_ns) = read {
+    if let Some(read) = read {
         if upto == rt.w.next_record && upto < rt.w.next {
-            record(s, rt, upto, Some(read_ns));
+            record(s, rt, upto, Some(read));
         } else if upto < rt.w.next_record && !again_ok {
             // Read again (or after it was recorded): the controller got an old window.
             s.summary.late_windows += 1;
@@ -217,13 +218,43 @@ fn record_up_to<H: RegisterHook>(
     }
 }
 
-/// Records window `seq`: read at `read` (CLOCK_MONOTONIC) or unread.
-fn record<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, seq: u64, read: Option<u64>) {
+/// A command's account of the read it was computed from.
+#[derive(Debug, Clone, Copy)]
+struct Read {
+    /// When the controller read (`Command::read_ns`).
+    at_ns: u64,
+    /// The sample instant of the frame it used (`Command::sensor_sample_ns`).
+    sample_ns: u64,
+}
+
+impl Read {
+    fn of(c: &Command) -> Self {
+        Read {
+            at_ns: c.read_ns,
+            sample_ns: c.sensor_sample_ns,
+        }
+    }
+
+    /// The entry of `window` the controller used, and the instant it was read at. The
+    /// entry for the command's read instant, unless that is not the frame the command
+    /// names: a held command (its read gave no new sample, so it repeats the frame of an
+    /// earlier read) whose first command never reached the plant; then the entry of the
+    /// frame's own sample instant, read then.
+    fn pick(self, window: &msr_shared::wire::SensorWindow) -> Option<(SensorFrame, u64)> {
+        match window.pick(self.at_ns) {
+            Some(f) if f.sample_ns == self.sample_ns => Some((f, self.at_ns)),
+            _ => window.pick(self.sample_ns).map(|f| (f, self.sample_ns)),
+        }
+    }
+}
+
+/// Records window `seq`: read as `read` says, or unread.
+fn record<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, seq: u64, read: Option<Read>) {
     rt.w.next_record = seq + 1;
     let Some(slot) = rt.w.slot(seq) else {
         return;
     };
-    let (frame, truth) = match read.and_then(|r| slot.window.pick(r).map(|f| (f, r))) {
+    let (frame, truth) = match read.and_then(|r| r.pick(&slot.window)) {
         Some((mut frame, r)) => {
             if frame.read_flags & read::LATE != 0 {
                 s.summary.late_windows += 1;
@@ -282,7 +313,7 @@ fn take_commands<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) -> bool {
         let received = monotonic_ns();
         any = true;
         let goodbye = c.flags & cmd::FINAL != 0;
-        record_up_to(s, rt, c.sensor_seq, Some(c.read_ns), goodbye);
+        record_up_to(s, rt, c.sensor_seq, Some(Read::of(&c)), goodbye);
         let t0 = rt.t0;
         // A stamp from the future (another clock) counts as sent now.
         s.take_command(&c, received, |x| {
@@ -466,5 +497,60 @@ mod tests {
         assert_eq!(window_geometry(100_000_000), (196_000, 1_021));
         let (step, len) = window_geometry(512_000);
         assert_eq!((step, len), (1_000, 1_024));
+    }
+
+    /// A window of 1000 entries 1 µs apart from t = 10 ms, its entries' counts their index.
+    fn window() -> msr_shared::wire::SensorWindow {
+        let mut w = msr_shared::wire::SensorWindow {
+            start_ns: 10_000_000,
+            step_ns: 1_000,
+            len: 1_000,
+            ..Default::default()
+        };
+        for (i, e) in w.entries.iter_mut().enumerate() {
+            e.resolver_counts = [i as u32, 0];
+        }
+        w
+    }
+
+    #[test]
+    fn a_command_is_recorded_at_the_entry_of_its_read() {
+        let w = window();
+        let fresh = Read {
+            at_ns: 10_250_400,
+            sample_ns: 10_250_000,
+        };
+        let (f, at) = fresh.pick(&w).unwrap();
+        assert_eq!(
+            (f.resolver_counts[0], f.read_flags, at),
+            (250, 0, 10_250_400)
+        );
+    }
+
+    /// A held command repeats the frame of an earlier read, with its own (later) read
+    /// instant: when the plant sees it first (the fresh command was lost), it records the
+    /// frame the controller used, not the entry of the held read.
+    #[test]
+    fn a_held_command_is_recorded_at_the_frame_it_names() {
+        let w = window();
+        // Read past the window's end: the last entry, flagged late; the frame it
+        // repeats was sampled at entry 250.
+        let held = Read {
+            at_ns: 11_500_000,
+            sample_ns: 10_250_000,
+        };
+        assert_eq!(w.pick(held.at_ns).unwrap().resolver_counts[0], 999);
+        let (f, at) = held.pick(&w).unwrap();
+        assert_eq!(
+            (f.resolver_counts[0], f.read_flags, at),
+            (250, 0, 10_250_000)
+        );
+        assert_eq!(f.sample_ns, held.sample_ns);
+        // Inside the window, later than the frame's sample.
+        let held = Read {
+            at_ns: 10_700_000,
+            sample_ns: 10_250_000,
+        };
+        assert_eq!(held.pick(&w).unwrap().0.resolver_counts[0], 250);
     }
 }

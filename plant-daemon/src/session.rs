@@ -38,6 +38,12 @@ pub struct RunSummary {
     pub plant_time_s: f64,
     /// Commands received.
     pub commands: u64,
+    /// Commands the controller sent that never reached the plant: gaps in their numbers
+    /// (its queue overflowed while the plant was descheduled). A new controller's numbers
+    /// start again at 0, which is no gap.
+    pub commands_lost: u64,
+    /// The number of the last command taken from the queue.
+    last_command_seq: Option<u64>,
     /// The controller's FINAL command arrived.
     pub final_received: bool,
     /// The watchdog tripped.
@@ -66,10 +72,21 @@ pub struct RunSummary {
 }
 
 impl RunSummary {
+    /// Notes the number of a command taken from the queue: a jump forward is commands
+    /// lost on the way, a number that does not go forward a new controller.
+    pub fn note_command_seq(&mut self, seq: u64) {
+        if let Some(last) = self.last_command_seq
+            && seq > last
+        {
+            self.commands_lost += seq - last - 1;
+        }
+        self.last_command_seq = Some(seq);
+    }
+
     /// One line for the exit message.
     pub fn line(&self) -> String {
         format!(
-            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors",
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors",
             if self.interrupted {
                 "interrupted"
             } else {
@@ -85,6 +102,7 @@ impl RunSummary {
                 "not received"
             },
             self.late_commands,
+            self.commands_lost,
             if self.watchdog_tripped {
                 "TRIPPED"
             } else {
@@ -259,6 +277,9 @@ impl<H: RegisterHook> Session<'_, H> {
         received_ns: u64,
         send_ns: impl Fn(&msr_shared::wire::Command) -> u64,
     ) {
+        // Counted as they leave the queue, before the fault link (whose drops are the
+        // fault's own).
+        self.summary.note_command_seq(c.header.seq);
         // The link in (fault injection may drop, delay, duplicate or reorder it).
         let mut out = [msr_shared::wire::Command::default(); 4];
         let mut n = 0;
@@ -282,5 +303,24 @@ impl<H: RegisterHook> Session<'_, H> {
         self.summary.interrupted = true;
         self.plant.disable_amplifiers();
         self.publish_tick(monotonic_ns(), extra_flags | board::END_OF_RUN);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RunSummary;
+
+    #[test]
+    fn gaps_in_the_command_numbers_are_lost_commands_and_a_restart_is_none() {
+        let mut s = RunSummary::default();
+        for seq in [0, 1, 2, 5, 6, 10] {
+            s.note_command_seq(seq);
+        }
+        assert_eq!(s.commands_lost, 2 + 3);
+        // A new controller numbers from 0 again; a repeated number is no gap either.
+        for seq in [0, 1, 1, 2, 4] {
+            s.note_command_seq(seq);
+        }
+        assert_eq!(s.commands_lost, 5 + 1);
     }
 }

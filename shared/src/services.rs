@@ -68,8 +68,14 @@ pub const RECORDER_BUFFER: usize = 4_096;
 /// half a second at 2 kHz, for viewers that redraw a few times a second (a slow viewer
 /// loses its own oldest samples, counted as gaps).
 pub const VIEW_BUFFER: usize = 1_024;
-/// Buffer of a hot-path subscriber (controller ← sensor, plant ← command).
+/// Buffer of a hot-path subscriber that wants only the newest sample (controller ←
+/// sensor).
 pub const HOT_BUFFER: usize = 64;
+/// Buffer of the plant's command subscriber: every command must act, in order, so a
+/// plant descheduled for up to 2 s at 2 kHz loses none (the publisher preallocates for
+/// [`RECORDER_BUFFER`] per subscriber anyway, so this costs no memory). A command that is
+/// lost all the same is counted by the plant (`commands_lost` of its stop event).
+pub const COMMAND_BUFFER: usize = RECORDER_BUFFER;
 /// Subscribers per bench service: the hot-path peer, the recorder, and two more (the
 /// viewers' relay in realtime, the viewers themselves in lockstep).
 pub const MAX_SUBSCRIBERS: usize = 4;

@@ -225,6 +225,11 @@ fn timing_rows(o: &mut String, s: &Summary) {
         "late commands (acted at the plant's present, not their send instant)",
         t.late_commands.map_or("n/a".into(), |n| n.to_string()),
     );
+    row(
+        o,
+        "commands lost before the plant (recorded, never acted: its queue overflowed)",
+        t.commands_lost.map_or("n/a".into(), |n| n.to_string()),
+    );
     if let Some(w) = t.windows {
         row(
             o,
@@ -380,7 +385,7 @@ impl Summary {
         let _ = write!(
             o,
             "p99 latency: wake {} µs, compute {} µs, sample age {} µs, sensor to command {} µs \
-             ({} of {} commands); {} late commands, {} late / {} old-window reads; \
+             ({} of {} commands); {} late / {} lost commands, {} late / {} old-window reads; \
              {} deadline misses; {} messages, {} dropped; safe stop: {}",
             us(l.wake_lateness.p99),
             us(l.compute.p99),
@@ -389,6 +394,7 @@ impl Summary {
             self.timing.commands_applied,
             self.timing.commands_sent,
             self.timing.late_commands.unwrap_or(0),
+            self.timing.commands_lost.unwrap_or(0),
             self.timing.late_reads,
             self.timing.old_window_reads,
             self.deadline_misses,

@@ -260,6 +260,11 @@ pub struct TimingCounts {
     /// Commands that came after the plant had integrated past their send instant and
     /// acted at the plant's present instant instead (plant stop event; null if absent).
     pub late_commands: Option<u64>,
+    /// Commands the controller sent that never reached the plant (its queue overflowed
+    /// while it was descheduled): they were recorded but never acted (plant stop event;
+    /// null if absent).
+    #[serde(default)]
+    pub commands_lost: Option<u64>,
     /// Realtime: register windows the plant published (plant stop event).
     pub windows: Option<u64>,
     /// Realtime: windows no controller read.
@@ -287,6 +292,7 @@ impl TimingCounts {
             commands_sent: a.commands_sent,
             commands_applied,
             late_commands: field("late_commands"),
+            commands_lost: field("commands_lost"),
             windows: rt_field("windows"),
             unread_windows: rt_field("unread_windows"),
             late_reads,
