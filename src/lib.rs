@@ -9,6 +9,7 @@ pub mod bridge;
 pub mod device;
 pub mod doctor;
 pub mod faults;
+pub mod junit;
 pub mod latency;
 pub mod live;
 pub mod mcap_io;
