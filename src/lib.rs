@@ -7,7 +7,9 @@ pub mod bench;
 #[cfg(feature = "remote")]
 pub mod bridge;
 pub mod device;
+pub mod doctor;
 pub mod faults;
+pub mod junit;
 pub mod latency;
 pub mod live;
 pub mod mcap_io;
