@@ -560,32 +560,40 @@ fn an_idle_attach_notices_its_daemon_is_gone() {
     );
 }
 
+/// A standing daemon driven by an attached run whose --controller is a compound
+/// command (`controller ...; sleep 120`: not `exec`, so the shell stays the controller's
+/// parent, then runs `sleep`), once it drives: the daemon, the attached run, its folder,
+/// the controller's pid and its shell's (the leader of the command's group).
+fn compound_attach(test: &str) -> (Standing, std::process::Child, std::path::PathBuf, i32, i32) {
+    let d = standing(test);
+    let out = d.dir.join("run");
+    let cmd = format!(
+        "{} {}; sleep 120",
+        common::bin("controller").display(),
+        scenario_args(&d.inst, &d.cfg).join(" ")
+    );
+    let rec = attach(&d.inst, &out, Some(&cmd));
+    wait_driven(&d.inst, test);
+    let ctrl = descendants_named(rec.id(), "controller");
+    assert_eq!(ctrl.len(), 1, "{ctrl:?}");
+    let shell = stat_field(ctrl[0], 1).expect("the controller's parent");
+    (d, rec, out, ctrl[0], shell)
+}
+
 /// Ctrl-C of an attached run whose --controller is a compound command (`A; B`): the
 /// whole command stops, not only its shell, so the controller stops driving the plant.
 #[test]
 fn ctrl_c_stops_a_compound_controller_command() {
-    let d = standing("compound-int");
-    let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
-    let out = dir.join("run");
-    // Not `exec`: the shell stays the controller's parent, then runs `sleep`.
-    let cmd = format!(
-        "{} {}; sleep 120",
-        common::bin("controller").display(),
-        scenario_args(inst, cfg).join(" ")
-    );
-    let rec = attach(inst, &out, Some(&cmd));
+    let (d, rec, out, ctrl, shell) = compound_attach("compound-int");
+    let inst = d.inst.as_str();
     let rec_pid = rec.id();
-    wait_driven(inst, "compound");
-    let ctrl = descendants_named(rec_pid, "controller");
-    assert_eq!(ctrl.len(), 1, "{ctrl:?}");
-    let shell = stat_field(ctrl[0], 1).expect("the controller's parent");
-    let _reap = common::Reap(ctrl.clone());
+    let _reap = common::Reap(vec![ctrl]);
     signal(rec_pid as i32, libc::SIGINT);
     let o = common::wait_timeout(rec, Duration::from_secs(60));
     let t = text(&o);
     assert!(
         common::poll(Duration::from_secs(5), Duration::from_millis(50), || {
-            common::exited(ctrl[0]).then_some(())
+            common::exited(ctrl).then_some(())
         })
         .is_some(),
         "the controller of the compound command runs on after Ctrl-C: {t}"
@@ -609,31 +617,16 @@ fn ctrl_c_stops_a_compound_controller_command() {
 /// started ends too (the group's guard), instead of driving the plant on.
 #[test]
 fn a_killed_attach_takes_its_compound_controller_command_with_it() {
-    let d = standing("compound-kill");
-    let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
-    let out = dir.join("run");
-    let cmd = format!(
-        "{} {}; sleep 120",
-        common::bin("controller").display(),
-        scenario_args(inst, cfg).join(" ")
-    );
-    let mut rec = attach(inst, &out, Some(&cmd));
-    let rec_pid = rec.id();
-    wait_driven(inst, "compound-kill");
-    let ctrl = descendants_named(rec_pid, "controller");
-    assert_eq!(ctrl.len(), 1, "{ctrl:?}");
-    // The command's shell: the controller's parent, the leader of its group.
-    let shell = stat_field(ctrl[0], 1).expect("the controller's parent");
-    let _reap = common::Reap(ctrl.clone());
+    let (d, mut rec, _out, ctrl, shell) = compound_attach("compound-kill");
+    let _reap = common::Reap(vec![ctrl]);
     rec.kill().unwrap();
     let _ = rec.wait();
     assert!(
         common::poll(Duration::from_secs(10), Duration::from_millis(50), || {
-            common::exited(ctrl[0]).then_some(())
+            common::exited(ctrl).then_some(())
         })
         .is_some(),
-        "the controller (pid {}) runs on after its bench was killed",
-        ctrl[0]
+        "the controller (pid {ctrl}) runs on after its bench was killed"
     );
     // Nothing of the command runs on: not its shell, not the `sleep` it would run next.
     std::thread::sleep(Duration::from_secs(2));

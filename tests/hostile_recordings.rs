@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{TempDir, run_bench, temp_dir, text};
+use common::{TempDir, temp_dir, text};
 use msr_hil::mcap_io::writer::RunWriter;
 use msr_hil::run_data::RunData;
 use msr_shared::wire::{ControllerTelemetry, PlantTruth};
@@ -22,19 +22,7 @@ const PROMPT: Duration = Duration::from_secs(60);
 fn base() -> &'static (TempDir, RunData) {
     static BASE: OnceLock<(TempDir, RunData)> = OnceLock::new();
     BASE.get_or_init(|| {
-        let dir = temp_dir("hostile-base");
-        let out = dir.join("run");
-        let o = run_bench(
-            &out,
-            &[
-                "--scenario",
-                "paper",
-                "--mode",
-                "lockstep",
-                "--duration",
-                "1",
-            ],
-        );
+        let (dir, out, o) = common::run_with("hostile-base", "lockstep", "1", "");
         assert!(o.status.success(), "{}", text(&o));
         let run = common::recording(&out);
         (dir, run)
