@@ -10,10 +10,9 @@ use crate::law::{Adaptation, ControlLaw, LawOutput, Measurement};
 use crate::measurement::MeasurementPath;
 use crate::sanity::{InputFault, Sanity};
 use crate::saturation::saturate;
+use msr_client::rules::{Freshness, Seen, frame_stop};
 use msr_shared::config::{ControllerConfig, OverrunPolicy, SafetyConfig};
-use msr_shared::wire::{
-    Command, ControllerStatus, ControllerTelemetry, SensorFrame, amp, board, cmd,
-};
+use msr_shared::wire::{Command, ControllerStatus, ControllerTelemetry, SensorFrame, cmd};
 
 /// What the loop should do after a cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,8 +48,8 @@ pub struct CycleEngine {
     safety: SafetyConfig,
     saturation: [f64; 2],
     max_saturation: [f64; 2],
-    last_seq: Option<u64>,
-    stale: u32,
+    /// New frame, held or stale: the contract's rule ([`msr_client::rules`]).
+    freshness: Freshness,
     sanity: Sanity,
     cycle: u64,
     /// The controller tick and read instant of this cycle, when the loop keeps ticks
@@ -77,8 +76,7 @@ impl CycleEngine {
             safety: cfg.safety.clone(),
             saturation: cfg.saturation_nm(),
             max_saturation: cfg.saturation_nm(),
-            last_seq: None,
-            stale: 0,
+            freshness: Freshness::new(cfg.safety.stale_cycles),
             sanity: Sanity::new(cfg, period_s),
             cycle: 0,
             tick: None,
@@ -192,21 +190,17 @@ impl CycleEngine {
         command: &mut Command,
         tel: &mut ControllerTelemetry,
     ) -> Verdict {
-        let fresh = self.last_seq != Some(frame.header.seq);
         let verdict = if self.end_cycle.is_some_and(|n| self.cycle >= n) {
             Verdict::Stop(ControllerStatus::Finished)
-        } else if fresh {
-            self.last_seq = Some(frame.header.seq);
-            self.stale = 0;
-            self.fresh_cycle(frame)
         } else {
-            self.stale += 1;
-            if self.stale >= self.safety.stale_cycles {
-                self.detail = StopDetail::Stale(self.stale);
-                Verdict::Stop(ControllerStatus::StaleSensor)
-            } else {
+            match self.freshness.observe(frame.header.seq) {
+                Seen::Fresh => self.fresh_cycle(frame),
                 // Hold: no new sample, so no new information; keep the last command.
-                Verdict::Continue
+                Seen::Held(_) => Verdict::Continue,
+                Seen::Stale(n) => {
+                    self.detail = StopDetail::Stale(n);
+                    Verdict::Stop(ControllerStatus::StaleSensor)
+                }
             }
         };
         self.fill(frame, verdict, command, tel);
@@ -215,15 +209,13 @@ impl CycleEngine {
     }
 
     fn fresh_cycle(&mut self, frame: &SensorFrame) -> Verdict {
-        if frame.board_flags & board::END_OF_RUN != 0 {
-            return Verdict::Stop(ControllerStatus::Finished);
-        }
-        // A latched amplifier fault after we have been driving means the hardware has
-        // stopped us: stop too, and say so.
-        let fault = frame.amp_status.iter().any(|s| s & amp::FAULT != 0);
-        if fault && self.commands > 0 {
-            self.detail = StopDetail::Amplifier(frame.amp_status);
-            return Verdict::Stop(ControllerStatus::AmplifierFault);
+        // The end of the run; a latched amplifier fault after we have been driving means
+        // the hardware has stopped us: stop too, and say so.
+        if let Some(s) = frame_stop(frame, self.commands > 0) {
+            if s == ControllerStatus::AmplifierFault {
+                self.detail = StopDetail::Amplifier(frame.amp_status);
+            }
+            return Verdict::Stop(s);
         }
         let m = match self.tick {
             Some((t, read_ns)) => self.meas.update_at(frame, t, read_ns),

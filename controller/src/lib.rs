@@ -12,6 +12,5 @@ pub mod saturation;
 pub mod cli;
 pub mod cycle;
 pub mod overrun;
-pub mod ports;
 pub mod runner;
 pub mod tuning;

@@ -9,8 +9,8 @@
 
 use crate::law::Measurement;
 use crate::sanity::{InputFault, SampleRules};
+use msr_client::helpers::{decode, inverse_interval, unwrap};
 use msr_shared::config::SafetyConfig;
-use msr_shared::encoding::{counts_to_angle, lvdt_to_position, unwrap_near};
 use msr_shared::wire::SensorFrame;
 
 /// Decodes sensor frames into [`Measurement`]s with backward-difference velocities.
@@ -61,8 +61,7 @@ impl MeasurementPath {
         read_ns: u64,
     ) -> Result<Measurement, InputFault> {
         self.rules.registers(frame)?;
-        let raw = frame.resolver_counts.map(counts_to_angle);
-        let xm = lvdt_to_position(frame.lvdt_code);
+        let (raw, xm) = decode(frame);
         let m = match self.last {
             None => Measurement {
                 q: raw,
@@ -72,22 +71,15 @@ impl MeasurementPath {
             },
             Some(prev) => {
                 let n = tick.saturating_sub(self.last_tick).max(1);
-                let dt = if n == 1 {
-                    self.period_s
-                } else {
-                    n as f64 * self.period_s
-                };
+                let dt = n as f64 * self.period_s;
                 let read_dt = if read_ns != 0 && self.last_read_ns != 0 {
                     read_ns.saturating_sub(self.last_read_ns) as f64 * 1e-9
                 } else {
                     0.0
                 };
-                let q = [
-                    unwrap_near(raw[0], prev.q[0]),
-                    unwrap_near(raw[1], prev.q[1]),
-                ];
+                let q = unwrap(raw, prev.q);
                 self.rules.motion(&prev, q, xm, dt.max(read_dt))?;
-                let inv_t = 1.0 / dt;
+                let inv_t = inverse_interval(n, self.period_s);
                 Measurement {
                     q,
                     qdot: [(q[0] - prev.q[0]) * inv_t, (q[1] - prev.q[1]) * inv_t],
@@ -135,7 +127,8 @@ mod tests {
     use core::f64::consts::PI;
     use msr_shared::constants::RESOLVER_COUNTS_PER_REV;
     use msr_shared::encoding::{
-        LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, angle_to_counts, position_to_lvdt, quantize_angle,
+        LVDT_M_PER_LSB, RESOLVER_RAD_PER_COUNT, angle_to_counts, counts_to_angle, position_to_lvdt,
+        quantize_angle,
     };
 
     const T: f64 = 0.5e-3;

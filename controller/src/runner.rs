@@ -1,17 +1,20 @@
 //! The controller process loop: real-time on an absolute-deadline timer, or lockstep,
-//! driven by the plant's frames. Start-up (ports, RT settings, first frame) may allocate;
-//! the loop itself only reads the clock, receives, runs the [`CycleEngine`] and sends.
+//! driven by the plant's frames, on the client library's I/O path ([`msr_client`]: the
+//! one implementation of the controller's side of the contract). Start-up (ports, RT
+//! settings, first frame) may allocate; the loop itself only reads the clock, receives,
+//! runs the [`CycleEngine`] and sends.
 
 use crate::cycle::{CycleEngine, StopDetail, Verdict};
-use crate::ports::{Ports, WindowReader};
+use msr_client::{Client, ClientError, Read, Settings, Start};
 use msr_shared::Scenario;
-use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
+use msr_shared::clock::monotonic_ns;
 use msr_shared::config::TimeMode;
 use msr_shared::histogram::{Histogram, Percentiles};
 use msr_shared::rt::{self, RtReport};
 use msr_shared::services::{ServiceError, ServiceNames};
-use msr_shared::wire::{Command, ControllerStatus, ControllerTelemetry, SensorFrame, read};
+use msr_shared::wire::{Command, ControllerStatus, ControllerTelemetry};
 use serde_json::json;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -37,6 +40,9 @@ pub enum RunError {
     /// The bench instance or an iceoryx2 service could not be opened.
     #[error(transparent)]
     Service(#[from] ServiceError),
+    /// The client library refused a setting.
+    #[error(transparent)]
+    Client(ClientError),
     /// No sensor frame arrived in time.
     #[error(
         "no sensor frame from the plant on instance {instance:?} within {} s: is plant-daemon running with the same --instance and --mode?", msr_shared::clock::secs_text(*.timeout_s)
@@ -47,6 +53,22 @@ pub enum RunError {
         /// Timeout, s.
         timeout_s: f64,
     },
+}
+
+impl From<ClientError> for RunError {
+    fn from(e: ClientError) -> Self {
+        match e {
+            ClientError::Service(e) => Self::Service(e),
+            ClientError::PlantNeverAppeared {
+                instance,
+                timeout_s,
+            } => Self::PlantNeverAppeared {
+                instance,
+                timeout_s,
+            },
+            e => Self::Client(e),
+        }
+    }
 }
 
 /// What the run ended with.
@@ -85,137 +107,52 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
     let sc = &opts.scenario;
     let mode = sc.mode;
     let names = ServiceNames::new(&opts.instance)?;
-    let ports = Ports::open(&names, mode)?;
+    let mut client = Client::open(Settings::of_scenario(sc, &opts.instance))?;
+    let mailbox = Arc::new(crate::tuning::TuningMailbox::new());
     // Live tuning: a non-RT thread (started before the RT settings, so it keeps
     // SCHED_OTHER and every CPU) serves requests and hands changes over the mailbox.
-    let _tuning = start_tuning(&names, mode, &sc.controller, ports.tuning.clone());
+    let _tuning = start_tuning(&names, mode, &sc.controller, mailbox.clone());
     let (report, mut rt_guard) = if opts.realtime_settings {
         rt::apply(&sc.rt.controller, mode == TimeMode::Realtime)
     } else {
         rt::skip(mode == TimeMode::Realtime)
     };
     rt::prefault_stack::<{ 256 * 1024 }>();
-    let period_ns = secs_to_ns(sc.timing.control_period_s);
-    ports.event("start", start_fields(sc, &opts.instance));
-    ports.event("rt", report.to_json());
+    client.event("start", start_fields(sc, &opts.instance));
+    client.event("rt", report.to_json());
 
     let mut engine = CycleEngine::new(&sc.controller, sc.timing.control_period_s);
     if let Some(n) = opts.max_cycles {
         engine.end_after(n);
     }
-    let mut frame = SensorFrame::default();
     let mut hist = Hists::new();
-    let mut reader = WindowReader::new();
 
-    // Start-up: wait for the first frame (allocation-free from here on).
-    let t0 = monotonic_ns();
-    let limit = t0 + opts.startup_timeout.as_nanos() as u64;
-    loop {
-        let got = match mode {
-            TimeMode::Lockstep => ports.newest_frame(&mut frame) > 0,
-            TimeMode::Realtime => reader.read(&ports, &mut frame).is_some(),
-        };
-        if got {
-            if mode == TimeMode::Realtime && latched(&frame) {
-                // A standing plant whose last controller died (watchdog) or faulted: clear
-                // the latches as a controller clears a real board's, then start; the
-                // cycles' commands are numbered after the clears.
-                let sent = clear_faults(&ports, &mut reader, &mut frame, limit, stop);
-                engine.number_commands_from(sent);
-            }
-            reader.forget_last_read();
-            break;
-        }
-        if stop.load(Ordering::Relaxed) {
+    // Start-up: wait for the first frame (allocation-free from here on). A standing
+    // plant whose last controller died (watchdog) or faulted has its latches cleared
+    // first, as a controller clears a real board's; the cycles' commands are numbered
+    // after the clears.
+    match client.wait_for_plant(opts.startup_timeout, stop) {
+        Ok(Start::Ready { clears }) => engine.number_commands_from(clears),
+        Ok(Start::Interrupted) => {
             return Ok(finish(
-                &ports,
+                &mut client,
                 &engine,
                 ControllerStatus::Interrupted,
-                &frame,
                 report,
                 &hist,
             ));
         }
-        if monotonic_ns() > limit {
-            return Err(RunError::PlantNeverAppeared {
-                instance: opts.instance.clone(),
-                timeout_s: opts.startup_timeout.as_secs_f64(),
-            });
-        }
-        std::thread::sleep(Duration::from_micros(200));
+        Err(e) => return Err(e.into()),
     }
 
-    let mut lp = LoopState::new(&ports, &mut engine, &mut hist);
+    let mut lp = LoopState::new(&mut client, &mailbox, &mut engine, &mut hist);
     let status = match mode {
-        TimeMode::Realtime => realtime_loop(&mut lp, &mut reader, &mut frame, period_ns, stop),
-        TimeMode::Lockstep => {
-            let timeout_ns = secs_to_ns(sc.controller.safety.lockstep_timeout_s);
-            lockstep_loop(&mut lp, &mut frame, timeout_ns, stop)
-        }
+        TimeMode::Realtime => realtime_loop(&mut lp, stop),
+        TimeMode::Lockstep => lockstep_loop(&mut lp, stop),
     };
     // Off the real-time settings before the exit work and the teardown (see RtGuard).
     rt_guard.leave();
-    Ok(finish(&ports, &engine, status, &frame, report, &hist))
-}
-
-/// A command number `seq` with zero torque and the amplifiers disabled, answering
-/// `frame`, with `flags` (`CLEAR_FAULT`, `FINAL`), stamped now.
-fn idle_command(seq: u64, frame: &SensorFrame, flags: u32) -> Command {
-    let now = monotonic_ns();
-    Command {
-        header: msr_shared::wire::Header { seq, stamp_ns: now },
-        sensor_seq: frame.header.seq,
-        sensor_sample_ns: frame.sample_ns,
-        read_ns: now,
-        torque: [0.0; 2],
-        enable: 0,
-        flags,
-    }
-}
-
-/// True if an amplifier of `frame` has its fault latch set.
-fn latched(frame: &SensorFrame) -> bool {
-    frame
-        .amp_status
-        .iter()
-        .any(|s| s & msr_shared::wire::amp::FAULT != 0)
-}
-
-/// Start-up against a plant whose amplifiers are latched in fault (the previous controller
-/// of a standing plant daemon died and its watchdog tripped, or an amplifier tripped):
-/// sends `CLEAR_FAULT` with the amplifiers disabled and zero torque, as a controller does
-/// on a real board before it enables, until a window shows the latches clear, `limit`
-/// (CLOCK_MONOTONIC) passes or a signal comes. Publishes a `clear-fault` event. If the
-/// latches stay, the first cycles see them and the run stops with `amplifier-fault`.
-/// The commands are numbered 0, 1, ...; returns how many were sent (the number of the
-/// first cycle's command: a plant, a recording or an analysis that keys commands by
-/// number never takes a clear for the first real command).
-fn clear_faults(
-    ports: &Ports,
-    reader: &mut WindowReader,
-    frame: &mut SensorFrame,
-    limit: u64,
-    stop: &AtomicBool,
-) -> u64 {
-    let before = frame.amp_status;
-    let mut sent = 0u64;
-    while latched(frame) && monotonic_ns() < limit && !stop.load(Ordering::Relaxed) {
-        ports.send_command(&idle_command(
-            sent,
-            frame,
-            msr_shared::wire::cmd::CLEAR_FAULT,
-        ));
-        sent += 1;
-        std::thread::sleep(Duration::from_millis(2));
-        reader.forget_last_read();
-        let _ = reader.read(ports, frame);
-    }
-    ports.event(
-        "clear-fault",
-        json!({"amp_status_before": before, "amp_status_after": frame.amp_status,
-               "commands": sent, "cleared": !latched(frame)}),
-    );
-    sent
+    Ok(finish(&mut client, &engine, status, report, &hist))
 }
 
 /// What the loop measures over the run, filled by [`LoopState::cycle`] (preallocated histograms:
@@ -226,29 +163,17 @@ pub struct Hists {
     compute: Histogram,
     age: Histogram,
     telemetry_send: Histogram,
-    late_reads: u64,
-    old_window_reads: u64,
-    /// Commands and telemetry iceoryx2 refused to send.
-    send_errors: u64,
 }
 
 impl Hists {
-    /// Empty histograms and counters.
+    /// Empty histograms.
     pub fn new() -> Self {
         Self {
             wake: Histogram::new(),
             compute: Histogram::new(),
             age: Histogram::new(),
             telemetry_send: Histogram::new(),
-            late_reads: 0,
-            old_window_reads: 0,
-            send_errors: 0,
         }
-    }
-
-    /// Commands and telemetry iceoryx2 refused to send so far.
-    pub fn send_errors(&self) -> u64 {
-        self.send_errors
     }
 }
 
@@ -258,12 +183,16 @@ impl Default for Hists {
     }
 }
 
-/// What the loop's cycles work on and keep between them: the ports, the engine, the
-/// command and telemetry filled in place, and the run's histograms.
+/// What the loop's cycles work on and keep between them: the client, the live-tuning
+/// mailbox, the engine, the command and telemetry filled in place, and the run's
+/// histograms.
 #[derive(Debug)]
 pub struct LoopState<'a> {
-    /// The process's ports.
-    pub ports: &'a Ports,
+    /// The process's connection to its instance.
+    pub client: &'a mut Client,
+    /// The live-tuning mailbox the loop checks at every cycle boundary (see
+    /// [`crate::tuning`]); the tuning thread holds the other end.
+    pub tuning: &'a crate::tuning::TuningMailbox,
     /// The cycle engine.
     pub engine: &'a mut CycleEngine,
     /// The command, filled and sent every cycle.
@@ -274,22 +203,18 @@ pub struct LoopState<'a> {
     pub hist: &'a mut Hists,
 }
 
-/// The instants of one cycle, CLOCK_MONOTONIC ns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Instants {
-    /// When the frame was read.
-    pub read_ns: u64,
-    /// The cycle's deadline (0 in lockstep, which has none).
-    pub deadline_ns: u64,
-    /// Wake time minus deadline (0 in lockstep).
-    pub lateness_ns: i64,
-}
-
 impl<'a> LoopState<'a> {
-    /// The state of a loop on `ports` running `engine`, measuring into `hist`.
-    pub fn new(ports: &'a Ports, engine: &'a mut CycleEngine, hist: &'a mut Hists) -> Self {
+    /// The state of a loop on `client` running `engine`, its gains changed through
+    /// `tuning`, measuring into `hist`.
+    pub fn new(
+        client: &'a mut Client,
+        tuning: &'a crate::tuning::TuningMailbox,
+        engine: &'a mut CycleEngine,
+        hist: &'a mut Hists,
+    ) -> Self {
         Self {
-            ports,
+            client,
+            tuning,
             engine,
             command: Command::default(),
             telemetry: ControllerTelemetry::default(),
@@ -297,137 +222,65 @@ impl<'a> LoopState<'a> {
         }
     }
 
-    /// One cycle's work once the frame is in `frame`: the live-tuning mailbox, the
-    /// engine, the command and telemetry sent, their stamps and the histograms. Both loops
-    /// run it; `controller/tests/no_alloc.rs` counts its allocations.
+    /// One cycle's work once the client has read its frame: the live-tuning mailbox, the
+    /// engine, the command and telemetry sent (stamped by the client), and the
+    /// histograms. Both loops run it; `controller/tests/no_alloc.rs` counts its
+    /// allocations.
     #[inline]
-    pub fn cycle(&mut self, frame: &SensorFrame, at: Instants) -> Verdict {
-        let Instants {
-            read_ns,
-            deadline_ns,
-            lateness_ns,
-        } = at;
-        let (ports, c, t, hist) = (
-            self.ports,
+    pub fn cycle(&mut self) -> Verdict {
+        let (client, c, t, hist) = (
+            &mut *self.client,
             &mut self.command,
             &mut self.telemetry,
             &mut *self.hist,
         );
-        ports.tuning.apply_pending(self.engine);
+        self.tuning.apply_pending(self.engine);
         crate::overrun::inject();
-        let verdict = self.engine.run(frame, c, t);
-        c.read_ns = read_ns;
-        c.header.stamp_ns = monotonic_ns();
-        if !ports.send_command(c) {
-            hist.send_errors += 1;
-        }
-        let done = monotonic_ns();
-        t.command_sent_ns = c.header.stamp_ns;
-        let age = read_ns as i64 - frame.sample_ns as i64;
-        t.read_ns = read_ns;
-        t.deadline_ns = deadline_ns;
-        t.wake_lateness_ns = lateness_ns;
-        t.compute_ns = done - read_ns;
-        t.sample_age_ns = age;
-        t.header.stamp_ns = done;
-        if !ports.send_telemetry(t) {
-            hist.send_errors += 1;
-        }
-        hist.telemetry_send.record(monotonic_ns() - done);
-        hist.wake.record_signed(lateness_ns);
-        hist.compute.record(done - read_ns);
-        hist.age.record_signed(age);
+        let verdict = self.engine.run(client.frame(), c, t);
+        client.send(c);
+        client.send_telemetry(t);
+        let sent = monotonic_ns();
+        hist.telemetry_send.record(sent - t.header.stamp_ns);
+        hist.wake.record_signed(t.wake_lateness_ns);
+        hist.compute.record(t.compute_ns);
+        hist.age.record_signed(t.sample_age_ns);
         verdict
     }
 }
 
 /// The realtime loop: at each deadline, read the registers of the wake instant from the
 /// plant's window (as a board register read would), run the cycle, send.
-fn realtime_loop(
-    lp: &mut LoopState,
-    reader: &mut WindowReader,
-    frame: &mut SensorFrame,
-    period_ns: u64,
-    stop: &AtomicBool,
-) -> ControllerStatus {
-    let ports = lp.ports;
-    let first = monotonic_ns() + period_ns;
-    let mut deadline = first;
+fn realtime_loop(lp: &mut LoopState, stop: &AtomicBool) -> ControllerStatus {
     loop {
-        sleep_until_ns(deadline);
-        let wake = monotonic_ns();
+        let tick = lp.client.wait_period();
         if stop.load(Ordering::Relaxed) {
             return ControllerStatus::Interrupted;
         }
-        let read_ns = reader.read(ports, frame).unwrap_or(wake);
-        if frame.read_flags & read::OLD_WINDOW != 0 {
-            lp.hist.old_window_reads += 1;
-        } else if frame.read_flags & (read::LATE | read::EARLY) != 0 {
-            lp.hist.late_reads += 1;
-        }
+        lp.client.read(stop);
         // The controller's own tick: backward differences are over ticks × T.
-        lp.engine.set_tick((deadline - first) / period_ns, read_ns);
-        let mut verdict = lp.cycle(
-            frame,
-            Instants {
-                read_ns,
-                deadline_ns: deadline,
-                lateness_ns: wake as i64 - deadline as i64,
-            },
-        );
-        let end = monotonic_ns();
-        deadline += period_ns;
-        if end > deadline {
-            // Overran into the next period: count it, skip the deadlines already missed.
-            if verdict == Verdict::Continue {
-                verdict = lp.engine.note_overrun();
-            }
-            while deadline <= end {
-                deadline += period_ns;
-            }
+        lp.engine.set_tick(tick.index, lp.client.read_ns());
+        let mut verdict = lp.cycle();
+        if lp.client.end_cycle(monotonic_ns()) && verdict == Verdict::Continue {
+            // Overran into the next period: counted, the deadlines missed skipped.
+            verdict = lp.engine.note_overrun();
         }
         if let Verdict::Stop(s) = verdict {
-            return refine_stale(ports, s);
+            return lp.client.refine_stale(s);
         }
     }
 }
 
-fn lockstep_loop(
-    lp: &mut LoopState,
-    frame: &mut SensorFrame,
-    timeout_ns: u64,
-    stop: &AtomicBool,
-) -> ControllerStatus {
-    let ports = lp.ports;
-    // The first frame is already in `frame`.
+/// The lockstep loop: the first frame, found by the wait for the plant, is the first
+/// cycle's; then each cycle waits for the plant's next frame (see [`Client::read`]).
+fn lockstep_loop(lp: &mut LoopState, stop: &AtomicBool) -> ControllerStatus {
     loop {
-        let at = Instants {
-            read_ns: monotonic_ns(),
-            deadline_ns: 0,
-            lateness_ns: 0,
-        };
-        if let Verdict::Stop(s) = lp.cycle(frame, at) {
-            return s;
+        match lp.client.read(stop) {
+            Read::Frame | Read::NoWindow => {}
+            Read::Interrupted => return ControllerStatus::Interrupted,
+            Read::Timeout => return lp.client.refine_stale(ControllerStatus::StaleSensor),
         }
-        // Wait for the next frame: spin briefly while the plant answers within the spin (it
-        // answers in microseconds when it runs), then block until the plant's wake-up (see
-        // msr_shared::wake), so that a slow peer does not burn a core and a preempted one
-        // gets it back at once.
-        let last = frame.header.seq;
-        let start = monotonic_ns();
-        loop {
-            if ports.newest_frame(frame) > 0 && frame.header.seq != last {
-                ports.frame_answered();
-                break;
-            }
-            if stop.load(Ordering::Relaxed) {
-                return ControllerStatus::Interrupted;
-            }
-            let waited = monotonic_ns() - start;
-            if waited > timeout_ns {
-                return refine_stale(ports, ControllerStatus::StaleSensor);
-            }
-            ports.pause_for_frame(waited, timeout_ns);
+        if let Verdict::Stop(s) = lp.cycle() {
+            return s;
         }
     }
 }
@@ -453,44 +306,27 @@ fn start_tuning(
     }
 }
 
-/// A stale sensor whose publisher has gone is a vanished plant.
-fn refine_stale(ports: &Ports, s: ControllerStatus) -> ControllerStatus {
-    if s == ControllerStatus::StaleSensor {
-        ports.cleanup_dead_nodes();
-        if ports.sensor_publishers() == 0 {
-            return ControllerStatus::PlantGone;
-        }
-    }
-    s
-}
-
-/// Sends the safe-stop command (zero torque, disabled, FINAL) and the last telemetry,
-/// publishes the stop event and returns the outcome.
+/// Sends the safe-stop command (zero torque, disabled, FINAL), publishes the stop event
+/// and returns the outcome.
 fn finish(
-    ports: &Ports,
+    client: &mut Client,
     engine: &CycleEngine,
     status: ControllerStatus,
-    frame: &SensorFrame,
     rt: RtReport,
     hist: &Hists,
 ) -> Outcome {
     // The engine already sent a FINAL command for the stops it decided; this one covers
     // interrupts and timeouts, and repeats the safe stop (same zero torque) otherwise.
-    ports.send_command(&idle_command(
-        engine.next_command_seq(),
-        frame,
-        msr_shared::wire::cmd::FINAL,
-    ));
     let detail = engine.stop_detail();
-    ports.event(
-        "stop",
-        json!({"status": status.name(), "safe_stop": status.is_safe_stop(), "detail": detail_text(status, detail),
-               "cycles": engine.cycles(), "overruns": engine.overruns(),
-               "late_reads": hist.late_reads, "old_window_reads": hist.old_window_reads,
-               "send_errors": hist.send_errors,
-               "telemetry_send_p999_ns": hist.telemetry_send.percentiles().p999,
-               "telemetry_send_max_ns": hist.telemetry_send.percentiles().max}),
+    let tsend = hist.telemetry_send.percentiles();
+    client.finish(
+        status,
+        &detail_text(status, detail),
+        engine.cycles(),
+        engine.overruns(),
+        json!({"telemetry_send_p999_ns": tsend.p999, "telemetry_send_max_ns": tsend.max}),
     );
+    let n = client.counts();
     Outcome {
         status,
         detail,
@@ -500,10 +336,10 @@ fn finish(
         wake_lateness: hist.wake.percentiles(),
         compute: hist.compute.percentiles(),
         sample_age: hist.age.percentiles(),
-        telemetry_send: hist.telemetry_send.percentiles(),
-        late_reads: hist.late_reads,
-        old_window_reads: hist.old_window_reads,
-        send_errors: hist.send_errors,
+        telemetry_send: tsend,
+        late_reads: n.late_reads,
+        old_window_reads: n.old_window_reads,
+        send_errors: n.send_errors,
     }
 }
 

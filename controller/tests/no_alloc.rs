@@ -16,8 +16,8 @@
 //! when the plant is blocked.
 
 use controller::cycle::{CycleEngine, Verdict};
-use controller::ports::Ports;
-use controller::runner::{Instants, LoopState};
+use controller::runner::LoopState;
+use msr_client::{Client, Read, Settings};
 use msr_shared::Scenario;
 use msr_shared::alloc_count::counted;
 use msr_shared::config::TimeMode;
@@ -43,7 +43,11 @@ fn cycle_does_not_allocate_after_warm_up() {
     let command_sub = subscriber(&services.command, 64, "command").expect("subscriber");
     let command_ready = WakeListener::open(&node, &names.command_ready()).expect("listener");
     let frame_ready = Wake::open(&node, &names.sensor_ready()).expect("notifier");
-    let ports = Ports::open(&names, mode).expect("controller ports");
+    let mut settings = Settings::of_scenario(&sc, &instance);
+    settings.mode = mode;
+    let mut client = Client::open(settings).expect("controller ports");
+    let mailbox = controller::tuning::TuningMailbox::new();
+    let never = std::sync::atomic::AtomicBool::new(false);
 
     let model = PlantModel::from_config(&sc.plant);
     let mut state = model.initial_state().expect("initial state");
@@ -64,7 +68,7 @@ fn cycle_does_not_allocate_after_warm_up() {
     let mut real_cycles = 0u64;
     let mut hist = controller::runner::Hists::new();
     // The loop's state, as the runner builds it: the command and telemetry it fills.
-    let mut lp = LoopState::new(&ports, &mut engine, &mut hist);
+    let mut lp = LoopState::new(&mut client, &mailbox, &mut engine, &mut hist);
     let tune_at = 3000u64;
     let mut tuned = msr_shared::tuning::TuningState {
         gains: sc.controller.gains,
@@ -92,33 +96,30 @@ fn cycle_does_not_allocate_after_warm_up() {
         // Live tuning: the test plays the tuning thread too and posts a change (outside
         // the counted region) that the cycle path below applies (inside it).
         if k == tune_at {
-            assert!(ports.tuning.post(&tuned), "mailbox busy");
+            assert!(mailbox.post(&tuned), "mailbox busy");
         }
         // Alternate: the engine's part alone (must be zero), and the loop's real cycle
         // function, sends included (iceoryx2's loans, bounded).
         let real = k % 2 == 1 && k != tune_at;
         let ((got, applied, verdict), a) = counted(|| {
             if real {
-                // The wait's block: the wake-up is already there, so it returns at once.
-                ports.pause_for_frame(SPIN_NS, SPIN_NS + 1_000_000_000);
-            }
-            let got = ports.newest_frame(&mut frame_in);
-            if real {
-                let at = Instants {
-                    read_ns: msr_shared::clock::monotonic_ns(),
-                    deadline_ns: 0,
-                    lateness_ns: 0,
-                };
-                let v = lp.cycle(&frame_in, at);
+                // The wait's block: the wake-up is already there, so it returns at once;
+                // then the client's read takes the frame.
+                lp.client
+                    .ports()
+                    .pause_for_frame(SPIN_NS, SPIN_NS + 1_000_000_000);
+                let got = usize::from(lp.client.read(&never) == Read::Frame);
+                let v = lp.cycle();
                 return (got, false, v);
             }
-            let applied = ports.tuning.apply_pending(lp.engine);
+            let got = lp.client.ports().newest_frame(&mut frame_in);
+            let applied = mailbox.apply_pending(lp.engine);
             let v = lp.engine.run(&frame_in, &mut lp.command, &mut lp.telemetry);
             (got, applied, v)
         });
         assert_eq!(applied, k == tune_at, "cycle {k}: mailbox check");
         if applied {
-            assert_eq!(ports.tuning.take_ack(), Some(k), "effective cycle");
+            assert_eq!(mailbox.take_ack(), Some(k), "effective cycle");
             assert_eq!(lp.engine.law().gains(), tuned.gains);
             assert_eq!(lp.engine.saturation(), tuned.limit);
         }
@@ -126,8 +127,8 @@ fn cycle_does_not_allocate_after_warm_up() {
             0
         } else {
             counted(|| {
-                ports.send_command(&lp.command);
-                ports.send_telemetry(&lp.telemetry);
+                lp.client.send(&mut lp.command);
+                lp.client.send_telemetry(&mut lp.telemetry);
             })
             .1
         };
@@ -182,5 +183,5 @@ fn cycle_does_not_allocate_after_warm_up() {
         "the cycle function allocated {per_cycle} times per cycle (its two sends: {})",
         2.0 * per_send
     );
-    assert_eq!(lp.hist.send_errors(), 0);
+    assert_eq!(lp.client.counts().send_errors, 0);
 }

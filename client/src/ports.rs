@@ -1,13 +1,13 @@
-//! The controller's iceoryx2 ports, created once at start-up. The sensor subscriber (and
+//! A controller's iceoryx2 ports, created once at start-up. The sensor subscriber (and
 //! in lockstep the frame wake-up listener and the command notifier, see
 //! [`msr_shared::wake`]) are created before the command publisher, so a plant waiting in
 //! lockstep for a command publisher knows they already exist.
 
+use crate::reader::WindowReader;
 use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::PortFactory;
-use iceoryx2::sample::Sample;
 use msr_shared::config::TimeMode;
 use msr_shared::events::event;
 use msr_shared::services::{
@@ -15,12 +15,9 @@ use msr_shared::services::{
     publisher, subscriber,
 };
 use msr_shared::wake::{Wake, WakeListener};
-use msr_shared::wire::{
-    Command, ControllerTelemetry, EventRecord, SensorFrame, SensorWindow, read,
-};
-use std::sync::Arc;
+use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, SensorFrame, SensorWindow};
 
-/// Every port the controller uses.
+/// Every port a controller uses.
 pub struct Ports {
     /// The iceoryx2 node (kept alive for the ports' lifetime).
     pub node: Node<Ipc>,
@@ -37,9 +34,6 @@ pub struct Ports {
     command: Publisher<Ipc, Command, ()>,
     telemetry: Publisher<Ipc, ControllerTelemetry, ()>,
     events: Publisher<Ipc, EventRecord, ()>,
-    /// The live-tuning mailbox the loop checks at every cycle boundary (see
-    /// [`crate::tuning`]); the tuning thread holds the other end.
-    pub tuning: Arc<crate::tuning::TuningMailbox>,
 }
 
 impl core::fmt::Debug for Ports {
@@ -92,7 +86,6 @@ impl Ports {
             command,
             telemetry,
             events,
-            tuning: Arc::new(crate::tuning::TuningMailbox::new()),
         })
     }
 
@@ -117,7 +110,7 @@ impl Ports {
     pub fn newest_window(&self, reader: &mut WindowReader) {
         if let Some(window) = &self.window {
             while let Ok(Some(sample)) = window.receive() {
-                reader.newest = Some(sample);
+                reader.take(sample);
             }
         }
     }
@@ -178,69 +171,5 @@ impl Ports {
     /// Removes resources of dead nodes (a SIGKILLed plant) so the publisher count is true.
     pub fn cleanup_dead_nodes(&self) {
         let _ = self.node.try_cleanup_dead_nodes();
-    }
-}
-
-/// The controller's side of the realtime register window: holds the newest window (in
-/// shared memory) and reads the entry of a read instant from it, as a board register read
-/// would return the value of that instant.
-#[derive(Default)]
-pub struct WindowReader {
-    newest: Option<Sample<Ipc, SensorWindow, ()>>,
-    last_seq: Option<u64>,
-}
-
-impl core::fmt::Debug for WindowReader {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("WindowReader")
-            .field("has_window", &self.newest.is_some())
-            .field("last_seq", &self.last_seq)
-            .finish()
-    }
-}
-
-impl WindowReader {
-    /// A reader with no window yet.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Forgets which window was read last (the start-up wait only looks for a window; the
-    /// first cycle's read is then a first read, even of the same window).
-    pub fn forget_last_read(&mut self) {
-        self.last_seq = None;
-    }
-
-    /// Reads the registers of the present instant from the newest window into `into` (see
-    /// [`SensorWindow::pick`]) and returns that read instant (CLOCK_MONOTONIC, taken once
-    /// the newest window is in hand, as a board's register read returns the value of the
-    /// moment it is read). When the bench cannot give a sample of this instant, the read is
-    /// no new sample: `into` keeps the previous frame (so the cycle holds, as on a stale
-    /// frame, and the next backward difference spans the ticks since) with the read flag
-    /// that says why: [`read::OLD_WINDOW`] for a window read before (the plant has not
-    /// prepared the next one yet), [`read::LATE`] for a read past the window's end. A
-    /// window that says END_OF_RUN is always taken, late or not. `None`, `into`
-    /// unchanged, while no window has come.
-    #[inline]
-    pub fn read(&mut self, ports: &Ports, into: &mut SensorFrame) -> Option<u64> {
-        ports.newest_window(self);
-        let read_ns = msr_shared::clock::monotonic_ns();
-        let frame = self
-            .newest
-            .as_ref()
-            .and_then(|w| w.payload().pick(read_ns))?;
-        let again = self.last_seq == Some(frame.header.seq);
-        let off = frame.read_flags & (read::LATE | read::EARLY) != 0;
-        // The end of the run is news whenever it is read: a plant that woke late at its
-        // end publishes the last window from the end instant, which a read may be past.
-        let end = frame.board_flags & msr_shared::wire::board::END_OF_RUN != 0 && !again;
-        if self.last_seq.is_some() && (again || off) && !end {
-            into.read_flags =
-                frame.read_flags | read::HELD | if again { read::OLD_WINDOW } else { 0 };
-            return Some(read_ns);
-        }
-        self.last_seq = Some(frame.header.seq);
-        *into = frame;
-        Some(read_ns)
     }
 }
