@@ -8,7 +8,10 @@
 //! - `msr_root`: the build runs as root (another user's bench, a tmpfs for the full-disk
 //!   tests, network namespaces);
 //! - `msr_netns`: root and `ip` (iproute2): the remote-controller tests' namespaces;
-//! - `msr_netem`: the kernel has netem (`CONFIG_NET_SCH_NETEM`), for the delay tests.
+//! - `msr_netem`: the kernel has netem (`CONFIG_NET_SCH_NETEM`), for the delay tests;
+//! - `msr_cc`: a C compiler (`cc`), for the C controller examples (`tests/byoc.rs`);
+//! - `msr_python`: `python3` with `venv` and `ctypes`, for the Python package and its
+//!   examples (`tests/byoc.rs`, which installs them into a virtual environment of its own).
 //!
 //! The bench itself (the library and the binaries) reads none of these.
 
@@ -18,7 +21,14 @@ use std::process::{Command, Stdio};
 fn main() {
     println!("cargo::rerun-if-changed=build.rs");
     println!("cargo::rerun-if-env-changed=PATH");
-    for name in ["msr_node", "msr_root", "msr_netns", "msr_netem"] {
+    for name in [
+        "msr_node",
+        "msr_root",
+        "msr_netns",
+        "msr_netem",
+        "msr_cc",
+        "msr_python",
+    ] {
         println!("cargo::rustc-check-cfg=cfg({name})");
     }
 
@@ -34,6 +44,19 @@ fn main() {
         && runs("npm", &["--version"])
     {
         println!("cargo::rustc-cfg=msr_node");
+    }
+
+    if runs("cc", &["--version"]) {
+        println!("cargo::rustc-cfg=msr_cc");
+    }
+    if runs(
+        "python3",
+        &[
+            "-c",
+            "import venv, ctypes, sys; assert sys.version_info >= (3, 9)",
+        ],
+    ) {
+        println!("cargo::rustc-cfg=msr_python");
     }
 
     let root = effective_uid() == Some(0);

@@ -187,10 +187,14 @@ struct RunCli {
     /// --duration, --timing-from, --instance or --record-windows.
     #[arg(long, value_name = "NAME")]
     attach: Option<String>,
-    /// With --attach: a shell command that starts the controller (run with `sh -c`, its
-    /// output in the run folder's controller.log; Ctrl-C sends it SIGTERM), e.g.
-    /// "controller --instance bench1 --duration 5".
-    #[arg(long, value_name = "CMD", requires = "attach")]
+    /// Run CMD as the controller under test in place of ours: a controller on the client
+    /// library (C, C++, Python; client/include/msr_client.h, python/), started with
+    /// `sh -c CMD` in a process group of its own, its output in the run folder's
+    /// controller.log, told its run in MSR_HIL_INSTANCE, MSR_HIL_MODE, MSR_HIL_SCENARIO
+    /// (the run's scenario.toml) and MSR_HIL_NO_RT. The recording, summary, figures and
+    /// process faults are as for ours. With --attach: the command that starts the
+    /// attached run's controller, e.g. "controller --instance bench1 --duration 5".
+    #[arg(long, value_name = "CMD", conflicts_with = "remote_controller")]
     controller: Option<String>,
     /// Run no controller here: the plant and the recorder run here, and a plant-side bridge
     /// carries the loop over Zenoh to a controller on another host, behind ENDPOINT

@@ -91,6 +91,8 @@ pub struct Client {
     cycle_open: bool,
     freshness: Freshness,
     counts: Counts,
+    /// A frame was read since the last command: a stop decided on it gets a stop cycle.
+    unanswered: bool,
     finished: bool,
 }
 
@@ -122,6 +124,7 @@ impl Client {
             timer: None,
             cycle_open: false,
             counts: Counts::default(),
+            unanswered: false,
             finished: false,
         })
     }
@@ -335,7 +338,9 @@ impl Client {
         if stopped(stop) {
             return Checked::Stop(ControllerStatus::Interrupted);
         }
-        let seen = match self.read(stop) {
+        let r = self.read(stop);
+        self.unanswered = r == Read::Frame;
+        let seen = match r {
             Read::Interrupted => return Checked::Stop(ControllerStatus::Interrupted),
             Read::Timeout => Seen::Stale(self.settings.stale_cycles),
             Read::NoWindow => self.freshness.observe(u64::MAX),
@@ -373,6 +378,7 @@ impl Client {
     /// caller's. Returns false if iceoryx2 refused the send (counted).
     #[inline]
     pub fn send(&mut self, c: &mut Command) -> bool {
+        self.unanswered = false;
         c.header.seq = self.counts.commands;
         c.sensor_seq = self.frame.header.seq;
         c.sensor_sample_ns = self.frame.sample_ns;
@@ -439,6 +445,25 @@ impl Client {
             self.counts.send_errors += 1;
         }
         ok
+    }
+
+    /// The cycle of a stop decided on a frame read ([`Self::read_checked`] gave a stop
+    /// after reading one): answers it as our controller's cycle engine answers the frame it
+    /// stops on, with a FINAL command (zero torque, amplifiers disabled) and the telemetry
+    /// record `t` with `status` and no torque applied. Nothing when no frame was read
+    /// since the last command (a signal, a lockstep timeout). Then [`Self::finish`].
+    pub fn stop_cycle(&mut self, status: ControllerStatus, t: &mut ControllerTelemetry) {
+        if !self.unanswered || self.finished {
+            return;
+        }
+        let mut c = Command {
+            flags: cmd::FINAL,
+            ..Command::default()
+        };
+        self.send(&mut c);
+        t.status = status as u32;
+        t.tau_applied = [0.0; 2];
+        self.send_telemetry(t);
     }
 
     /// The stop: sends the FINAL command (zero torque, amplifiers disabled) and publishes

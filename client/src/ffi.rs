@@ -529,8 +529,10 @@ pub unsafe extern "C" fn msr_clear_faults(c: *mut MsrClient, timeout_s: f64) -> 
     })
 }
 
-/// Stops: sends the FINAL command (zero torque, amplifiers disabled) and publishes the
-/// `stop` event. `reason` is the stop code [`msr_read`] returned, or [`MSR_OK`] for a
+/// Stops: answers the frame the stop was decided on (if [`msr_read`] read one) with a
+/// FINAL command (zero torque, amplifiers disabled) and the last telemetry record with
+/// the stop's status, then sends the FINAL command again and publishes the `stop` event,
+/// as our controller does. `reason` is the stop code [`msr_read`] returned, or [`MSR_OK`] for a
 /// stop of the controller's own (the end of its run). Idempotent.
 ///
 /// # Safety
@@ -551,6 +553,7 @@ pub unsafe extern "C" fn msr_stop(c: *mut MsrClient, reason: i32) -> i32 {
                 ),
             );
         };
+        c.client.stop_cycle(status, &mut c.telemetry);
         let n = c.client.counts();
         c.client
             .finish(status, status.name(), n.telemetry, n.overruns, json!({}));

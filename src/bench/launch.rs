@@ -61,8 +61,10 @@ pub fn sibling(name: &str) -> Result<PathBuf, LaunchError> {
     Ok(p)
 }
 
-/// How to start one of the bench's own programs (`plant-daemon`, `controller`).
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// How to start one of the bench's own programs (`plant-daemon`, `controller`), or a
+/// controller of the user's (`--controller CMD`: `sh -c CMD` in a process group of its
+/// own, told its instance in the environment).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Program {
     /// The executable.
     pub path: PathBuf,
@@ -73,6 +75,12 @@ pub struct Program {
     /// ([`msr_shared::instance_lock::InstanceLock::fd_for`]), named to it in
     /// [`msr_shared::instance_lock::LOCK_FD_ENV`], so its own bench's lock never refuses it.
     pub lock_fd: Option<RawFd>,
+    /// Variables set in the child's environment.
+    pub env: Vec<(String, String)>,
+    /// The child leads a process group of its own, and every signal the bench sends it
+    /// (the stop, the process faults) goes to the whole group: a shell command's
+    /// processes are stopped, stalled and killed together.
+    pub group: bool,
 }
 
 /// The program `name` as the bench starts it: by default this very `msr-hil` executable,
@@ -85,8 +93,7 @@ pub fn program(name: &'static str) -> Result<Program, LaunchError> {
     if std::env::var_os("MSR_HIL_BIN_DIR").is_some() {
         return Ok(Program {
             path: sibling(name)?,
-            arg0: None,
-            lock_fd: None,
+            ..Program::default()
         });
     }
     let path = std::env::current_exe().map_err(|source| LaunchError::Spawn {
@@ -97,7 +104,7 @@ pub fn program(name: &'static str) -> Result<Program, LaunchError> {
     Ok(Program {
         path,
         arg0: Some(name),
-        lock_fd: None,
+        ..Program::default()
     })
 }
 
@@ -126,6 +133,8 @@ pub struct ChildProc {
     /// Display name ("plant-daemon", "controller").
     pub name: &'static str,
     child: Child,
+    /// Signals go to the child's process group ([`Program::group`]).
+    group: bool,
     status: Option<ExitStatus>,
     /// A pidfd (Linux 5.3+) that becomes readable when the child ends, so the supervisor
     /// wakes at once instead of at its next poll; `None` where the kernel has none.
@@ -188,8 +197,7 @@ impl ChildProc {
             name,
             &Program {
                 path: path.to_path_buf(),
-                arg0: None,
-                lock_fd: None,
+                ..Program::default()
             },
             args,
             log,
@@ -224,6 +232,10 @@ impl ChildProc {
         let lock_fd = program.lock_fd.unwrap_or(-1);
         if lock_fd >= 0 {
             cmd.env(msr_shared::instance_lock::LOCK_FD_ENV, lock_fd.to_string());
+        }
+        cmd.envs(program.env.iter().map(|(k, v)| (k.as_str(), v.as_str())));
+        if program.group {
+            cmd.process_group(0);
         }
         // The bench's pid, taken before the fork: the child compares its parent with it.
         let parent = std::process::id() as libc::pid_t;
@@ -262,6 +274,7 @@ impl ChildProc {
         Ok(Self {
             name,
             child,
+            group: program.group,
             status: None,
             pidfd,
         })
@@ -282,11 +295,15 @@ impl ChildProc {
         self.status
     }
 
-    /// Sends a signal (SIGTERM, SIGKILL, SIGSTOP, SIGCONT) if the child still runs.
+    /// Sends a signal (SIGTERM, SIGKILL, SIGSTOP, SIGCONT) if the child still runs (to
+    /// its process group, for a [`Program::group`] child).
     pub fn signal(&mut self, sig: i32) {
         if self.poll().is_none() {
-            // SAFETY: kill(2) on our own child's pid; it has not been reaped (poll is None).
-            unsafe { libc::kill(self.child.id() as i32, sig) };
+            let pid = self.child.id() as i32;
+            let target = if self.group { -pid } else { pid };
+            // SAFETY: kill(2) on our own child's pid (or the group it leads); it has not
+            // been reaped (poll is None), so the pid is still its own.
+            unsafe { libc::kill(target, sig) };
         }
     }
 

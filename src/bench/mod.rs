@@ -1,6 +1,7 @@
 //! The bench command: launching, supervising and stopping the processes.
 
 pub mod attach;
+pub mod external;
 pub mod launch;
 pub mod phases;
 pub mod progress;

@@ -298,8 +298,8 @@ pub fn start_bridge(
     }
     let prog = Program {
         path: exe,
-        arg0: None,
         lock_fd,
+        ..Program::default()
     };
     let mut a = vec![
         "bridge".to_string(),
@@ -423,8 +423,7 @@ fn start_far_side(
     let far = far_instance(instance);
     let prog = Program {
         path: exe.to_path_buf(),
-        arg0: None,
-        lock_fd: None,
+        ..Program::default()
     };
     let timeout = r.timeout_s.to_string();
     let a: Vec<String> = [

@@ -70,7 +70,9 @@ pub struct RunArgs {
     /// Record a run against the standing plant daemon of this instance (`--attach`,
     /// see [`crate::bench::attach`]) instead of starting processes of its own.
     pub attach: Option<String>,
-    /// With [`Self::attach`]: a shell command that starts the controller (`--controller`).
+    /// A shell command that starts the controller under test in place of ours
+    /// (`--controller`, see [`crate::bench::external`]); with [`Self::attach`], the
+    /// controller of the attached run.
     pub controller_cmd: Option<String>,
     /// Run no controller here: a plant-side bridge carries the loop to a controller
     /// behind a Zenoh endpoint (see [`crate::bridge`]).
@@ -272,6 +274,9 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         return crate::bench::attach::run(args, phases, interrupt);
     }
     let sc = resolve_scenario(args)?;
+    if let Some(cmd) = &args.controller_cmd {
+        super::external::check(cmd)?;
+    }
     // A remote controller and the network faults, checked (a network fault without one
     // is refused here).
     let remote = super::remote::plan(&sc, args)?;
@@ -288,7 +293,18 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         interrupt,
         Attached::No,
     )?;
-    let (pargs, cargs) = child_args(&sc, args, &bench.scenario_path, &instance);
+    let (pargs, mut cargs) = child_args(&sc, args, &bench.scenario_path, &instance);
+    let mut ctrl_bin = bench.ctrl_bin.clone();
+    if let Some(cmd) = &args.controller_cmd {
+        // A controller of the user's in place of ours: told its run in the environment.
+        let told = super::external::Told {
+            instance: &instance,
+            mode: sc.mode,
+            scenario: &bench.scenario_path,
+            no_rt: !loop_rt(&sc, args),
+        };
+        (ctrl_bin, cargs) = super::external::program(cmd, &told, ctrl_bin.lock_fd);
+    }
     let bench_faults = crate::faults::bench_specs(&sc, &args.faults)?;
 
     let mut failures = std::mem::take(&mut rec.failures);
@@ -336,7 +352,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             &mut children,
             &mut failures,
             "controller",
-            &bench.ctrl_bin,
+            &ctrl_bin,
             &cargs,
             &out_dir,
         );
@@ -351,7 +367,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     phases.mark("process spawn");
     if failures.is_empty() {
         let respawn = args.remote.is_none().then(|| crate::faults::Respawn {
-            bin: bench.ctrl_bin.clone(),
+            bin: ctrl_bin.clone(),
             args: cargs.clone(),
             log: out_dir.join("controller-restarted.log"),
         });

@@ -1,0 +1,259 @@
+//! Controllers of the user's on the client library (`client/`, `examples/`): built as a
+//! user builds them and run through `msr-hil run --controller CMD` like ours.
+
+mod common;
+
+use common::*;
+use msr_hil::run_data::RunData;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The folder of the client library the examples link (`libmsr_client.so`, built with
+/// the workspace).
+fn lib_dir() -> PathBuf {
+    let dir = bin_dir();
+    assert!(
+        dir.join("libmsr_client.so").is_file(),
+        "{}/libmsr_client.so is missing: run the tests with `cargo test --release --workspace` so the client library is built",
+        dir.display()
+    );
+    dir
+}
+
+/// The repository root.
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Builds `examples/NAME.c` with `cc` as its header comment says, into `dir`.
+fn build_c(name: &str, dir: &Path) -> PathBuf {
+    let out = dir.join(name);
+    let lib = lib_dir();
+    let o = Command::new("cc")
+        .args([
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-ffp-contract=off",
+            "-I",
+        ])
+        .arg(root().join("client/include"))
+        .arg(root().join(format!("examples/{name}.c")))
+        .arg("-L")
+        .arg(&lib)
+        .arg("-lmsr_client")
+        .arg(format!("-Wl,-rpath,{}", lib.display()))
+        .args(["-lm", "-o"])
+        .arg(&out)
+        .output()
+        .expect("cc runs");
+    assert!(o.status.success(), "cc {name}.c failed:\n{}", text(&o));
+    out
+}
+
+/// A lockstep run of `scenario` into `dir/tag`, with `--controller CMD` if given; the
+/// run's folder and recording.
+fn lockstep_run(dir: &Path, tag: &str, scenario: &str, cmd: Option<&str>) -> (PathBuf, RunData) {
+    let out = dir.join(tag);
+    let inst = instance(tag);
+    let mut args = vec![
+        "--scenario",
+        scenario,
+        "--mode",
+        "lockstep",
+        "--instance",
+        &inst,
+    ];
+    if let Some(c) = cmd {
+        args.extend(["--controller", c]);
+    }
+    let o = run_bench(&out, &args);
+    assert_eq!(o.status.code(), Some(0), "{tag}: {}", text(&o));
+    let rec = recording(&out);
+    (out, rec)
+}
+
+/// The largest difference between the torques two recordings commanded, command by
+/// command (both must have the same commands, by number).
+fn max_torque_difference(ours: &RunData, theirs: &RunData) -> f64 {
+    assert_eq!(
+        ours.command.len(),
+        theirs.command.len(),
+        "the same number of commands"
+    );
+    let mut worst = 0.0f64;
+    for (a, b) in ours.command.iter().zip(&theirs.command) {
+        assert_eq!(a.header.seq, b.header.seq);
+        assert_eq!(
+            a.sensor_seq, b.sensor_seq,
+            "command {} answers the same frame",
+            a.header.seq
+        );
+        assert_eq!(
+            (a.enable, a.flags),
+            (b.enable, b.flags),
+            "command {}",
+            a.header.seq
+        );
+        for j in 0..2 {
+            worst = worst.max((a.torque[j] - b.torque[j]).abs());
+        }
+    }
+    worst
+}
+
+#[test]
+#[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
+fn the_c_pd_example_commands_our_pd_torques_at_every_cycle() {
+    let dir = temp_dir("byoc-c-pd");
+    let exe = build_c("pd", &dir);
+    let (_, ours) = lockstep_run(&dir, "ours", "pd-baseline", None);
+    let (out, theirs) = lockstep_run(&dir, "c", "pd-baseline", Some(exe.to_str().unwrap()));
+    assert!(
+        ours.command.len() > 19_000,
+        "a whole run: {}",
+        ours.command.len()
+    );
+    let worst = max_torque_difference(&ours, &theirs);
+    println!(
+        "C PD vs ours: {} commands, largest torque difference {worst:e} N·m",
+        ours.command.len()
+    );
+    assert!(
+        worst <= 1e-12,
+        "C PD torque differs from ours by {worst:e} N·m"
+    );
+    // The run is recorded as ours is: one telemetry record a cycle, the same frames.
+    assert_eq!(ours.controller.len(), theirs.controller.len());
+    let registers = |r: &RunData| -> Vec<_> {
+        r.sensor
+            .iter()
+            .map(|f| (f.header.seq, f.resolver_counts, f.lvdt_code, f.amp_status))
+            .collect()
+    };
+    assert_eq!(
+        registers(&ours),
+        registers(&theirs),
+        "the plant moved the same"
+    );
+    let start = theirs
+        .events
+        .iter()
+        .find(|e| e["source"] == "controller" && e["kind"] == "start")
+        .expect("the library's start event");
+    assert_eq!(start["law"], "pd-c");
+    assert_eq!(summary(&out)["final_status"], "finished");
+}
+
+/// The header's structs have the layout of the Rust types they are generated from: a C
+/// program prints each size and offset, compared with Rust's.
+#[test]
+#[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
+fn the_header_layout_is_the_rust_layout() {
+    use core::mem::{offset_of, size_of};
+    use msr_client::ffi::{MsrCounts, MsrOpenOptions};
+    use msr_client::helpers::{PeriodTimer, Tick};
+    use msr_shared::wire::{ControllerTelemetry, Header, SensorFrame};
+    let dir = temp_dir("byoc-layout");
+    let src = dir.join("layout.c");
+    let fields: &[(&str, &str, usize)] = &[
+        ("MsrHeader", "stamp_ns", offset_of!(Header, stamp_ns)),
+        (
+            "MsrSensorFrame",
+            "sample_ns",
+            offset_of!(SensorFrame, sample_ns),
+        ),
+        (
+            "MsrSensorFrame",
+            "resolver_counts",
+            offset_of!(SensorFrame, resolver_counts),
+        ),
+        (
+            "MsrSensorFrame",
+            "amp_status",
+            offset_of!(SensorFrame, amp_status),
+        ),
+        (
+            "MsrSensorFrame",
+            "board_flags",
+            offset_of!(SensorFrame, board_flags),
+        ),
+        (
+            "MsrSensorFrame",
+            "lvdt_code",
+            offset_of!(SensorFrame, lvdt_code),
+        ),
+        (
+            "MsrSensorFrame",
+            "read_flags",
+            offset_of!(SensorFrame, read_flags),
+        ),
+        (
+            "MsrControllerTelemetry",
+            "read_flags",
+            offset_of!(ControllerTelemetry, read_flags),
+        ),
+        (
+            "MsrControllerTelemetry",
+            "status",
+            offset_of!(ControllerTelemetry, status),
+        ),
+        (
+            "MsrControllerTelemetry",
+            "q",
+            offset_of!(ControllerTelemetry, q),
+        ),
+        (
+            "MsrControllerTelemetry",
+            "theta_r",
+            offset_of!(ControllerTelemetry, theta_r),
+        ),
+        (
+            "MsrControllerTelemetry",
+            "tau_applied",
+            offset_of!(ControllerTelemetry, tau_applied),
+        ),
+        ("MsrOpenOptions", "law", offset_of!(MsrOpenOptions, law)),
+        (
+            "MsrOpenOptions",
+            "adapts",
+            offset_of!(MsrOpenOptions, adapts),
+        ),
+        ("MsrCounts", "overruns", offset_of!(MsrCounts, overruns)),
+        ("MsrTick", "wake_ns", offset_of!(Tick, wake_ns)),
+    ];
+    let sizes: &[(&str, usize)] = &[
+        ("MsrHeader", size_of::<Header>()),
+        ("MsrSensorFrame", size_of::<SensorFrame>()),
+        ("MsrControllerTelemetry", size_of::<ControllerTelemetry>()),
+        ("MsrOpenOptions", size_of::<MsrOpenOptions>()),
+        ("MsrCounts", size_of::<MsrCounts>()),
+        ("MsrTick", size_of::<Tick>()),
+        ("MsrPeriodTimer", size_of::<PeriodTimer>()),
+    ];
+    let mut c = String::from("#include <msr_client.h>\n#include <stdio.h>\nint main(void) {\n");
+    let mut want = String::new();
+    for (t, n) in sizes {
+        c += &format!("  printf(\"{t} %zu\\n\", sizeof({t}));\n");
+        want += &format!("{t} {n}\n");
+    }
+    for (t, f, n) in fields {
+        c += &format!("  printf(\"{t}.{f} %zu\\n\", offsetof({t}, {f}));\n");
+        want += &format!("{t}.{f} {n}\n");
+    }
+    c += "  return 0;\n}\n";
+    std::fs::write(&src, c).unwrap();
+    let exe = dir.join("layout");
+    let o = Command::new("cc")
+        .args(["-Wall", "-Werror", "-I"])
+        .arg(root().join("client/include"))
+        .arg(&src)
+        .arg("-o")
+        .arg(&exe)
+        .output()
+        .expect("cc runs");
+    assert!(o.status.success(), "{}", text(&o));
+    let o = Command::new(&exe).output().expect("layout runs");
+    assert_eq!(String::from_utf8_lossy(&o.stdout), want);
+}
