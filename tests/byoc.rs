@@ -257,3 +257,115 @@ fn the_header_layout_is_the_rust_layout() {
     let o = Command::new(&exe).output().expect("layout runs");
     assert_eq!(String::from_utf8_lossy(&o.stdout), want);
 }
+
+/// A virtual environment in `dir` with the Python package installed from the repository
+/// (its C library the one built with the workspace): its python.
+fn python_with_package(dir: &Path) -> PathBuf {
+    let venv = dir.join("venv");
+    let o = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(&venv)
+        .output()
+        .expect("python3 runs");
+    assert!(o.status.success(), "python3 -m venv: {}", text(&o));
+    let python = venv.join("bin/python");
+    // The package's build copies the library in (pip fetches setuptools for the build).
+    let o = Command::new(&python)
+        .args(["-m", "pip", "install", "--quiet"])
+        .arg(root().join("python"))
+        .env("MSR_CLIENT_LIB", lib_dir().join("libmsr_client.so"))
+        .output()
+        .expect("pip runs");
+    assert!(o.status.success(), "pip install ./python: {}", text(&o));
+    python
+}
+
+#[test]
+#[cfg_attr(not(msr_python), ignore = "needs python3 with venv and ctypes")]
+fn the_python_pd_example_commands_our_pd_torques_at_every_cycle() {
+    let dir = temp_dir("byoc-py-pd");
+    let python = python_with_package(&dir);
+    let cmd = format!(
+        "{} {}",
+        python.display(),
+        root().join("examples/pd.py").display()
+    );
+    let (_, ours) = lockstep_run(&dir, "ours", "pd-baseline", None);
+    let (out, theirs) = lockstep_run(&dir, "py", "pd-baseline", Some(&cmd));
+    let worst = max_torque_difference(&ours, &theirs);
+    println!(
+        "Python PD vs ours: {} commands, largest torque difference {worst:e} N·m",
+        ours.command.len()
+    );
+    assert!(
+        worst <= 1e-12,
+        "Python PD torque differs from ours by {worst:e} N·m"
+    );
+    assert_eq!(ours.controller.len(), theirs.controller.len());
+    assert_eq!(summary(&out)["controller"], "pd-py", "the law it announced");
+}
+
+/// A controller's configuration is the controller's: a law and a table our controller
+/// does not know reach the controller under test untouched (in the run's scenario file,
+/// read by the library), while a run of ours refuses them before it starts.
+#[test]
+#[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
+fn a_law_of_the_users_is_passed_through_to_its_controller() {
+    let dir = temp_dir("byoc-config");
+    let exe = build_c("pd", &dir);
+    let cfg = dir.join("pdff.toml");
+    std::fs::write(
+        &cfg,
+        "[controller]\nlaw = \"pdff\"\n[controller.pdff]\nkff = [0.5, 0.25]\n",
+    )
+    .unwrap();
+    let inst = instance("cfg-ours");
+    let o = run_bench(
+        &dir.join("ours"),
+        &[
+            "--scenario",
+            "pd-baseline",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.5",
+            "--instance",
+            &inst,
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("unknown variant `pdff`") && text(&o).contains("--controller"),
+        "{}",
+        text(&o)
+    );
+    let inst = instance("cfg-c");
+    let out = dir.join("c");
+    let o = run_bench(
+        &out,
+        &[
+            "--scenario",
+            "pd-baseline",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.5",
+            "--instance",
+            &inst,
+            "--config",
+            cfg.to_str().unwrap(),
+            "--controller",
+            exe.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let written = std::fs::read_to_string(out.join("scenario.toml")).unwrap();
+    let t: toml::Table = toml::from_str(&written).unwrap();
+    assert_eq!(t["controller"]["law"].as_str(), Some("pdff"));
+    assert_eq!(t["controller"]["pdff"]["kff"][1].as_float(), Some(0.25));
+    let s = summary(&out);
+    assert_eq!(s["controller"], "pd-c");
+    assert_eq!(s["final_status"], "finished");
+}

@@ -327,8 +327,10 @@ int32_t msr_send(struct MsrClient *c,
 // `c` is a live client.
 int32_t msr_clear_faults(struct MsrClient *c, double timeout_s);
 
-// Stops: sends the FINAL command (zero torque, amplifiers disabled) and publishes the
-// `stop` event. `reason` is the stop code [`msr_read`] returned, or [`MSR_OK`] for a
+// Stops: answers the frame the stop was decided on (if [`msr_read`] read one) with a
+// FINAL command (zero torque, amplifiers disabled) and the last telemetry record with
+// the stop's status, then sends the FINAL command again and publishes the `stop` event,
+// as our controller does. `reason` is the stop code [`msr_read`] returned, or [`MSR_OK`] for a
 // stop of the controller's own (the end of its run). Idempotent.
 //
 // # Safety

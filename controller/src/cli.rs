@@ -154,6 +154,9 @@ fn load(cli: &Cli) -> anyhow::Result<Scenario> {
         ..cli.scenario.choice()
     }
     .resolve()?;
+    // The controller table is ours to read: a table of another controller is refused
+    // here, naming what is not ours.
+    sc.check_own_controller()?;
     if !(cli.startup_timeout.is_finite() && cli.startup_timeout > 0.0) {
         anyhow::bail!(
             "invalid value for `--startup-timeout`: {}; allowed: a positive number of seconds",

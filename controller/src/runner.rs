@@ -346,8 +346,9 @@ fn finish(
 /// The fields of the controller's start event. The RT settings obtained go in an event
 /// of their own (`rt`), so that each fits its 480-byte record whatever the strings.
 fn start_fields(sc: &Scenario, instance: &str) -> serde_json::Value {
-    json!({"mode": sc.mode.name(), "law": sc.controller.law.name(), "rate_hz": sc.timing.control_rate_hz(),
-           "instance": instance})
+    let law = sc.controller.law.info();
+    json!({"mode": sc.mode.name(), "law": law.name, "rate_hz": sc.timing.control_rate_hz(),
+           "instance": instance, "uses_lvdt": law.uses_lvdt, "adapts": law.adapts})
 }
 
 /// A human-readable reason for a final status.

@@ -999,8 +999,20 @@ pub struct Scenario {
     pub plant: PlantConfig,
     /// Devices.
     pub devices: DeviceConfig,
-    /// Controller.
+    /// Controller: our controller's configuration. When the `[controller]` table is not
+    /// ours (a law or a field our controller does not read: a controller of the user's),
+    /// this holds only what the bench reads of it (set points, link lengths, limits; the
+    /// defaults where those do not parse) and [`Scenario::controller_table`] the table.
     pub controller: ControllerConfig,
+    /// A `[controller]` table that is not our controller's, as given (over our defaults):
+    /// passed through untouched in the run's scenario file to the controller under test,
+    /// which reads and checks it itself. `None` when the table is ours.
+    #[serde(skip)]
+    pub controller_table: Option<toml::Table>,
+    /// Why the `[controller]` table is not ours (the parse error our controller gives),
+    /// with [`Scenario::controller_table`].
+    #[serde(skip)]
+    pub controller_error: Option<String>,
     /// Real-time settings.
     pub rt: RtSettings,
     /// Named plant states a standing daemon can be reset to (`[states.NAME]`, see
@@ -1024,6 +1036,8 @@ impl Default for Scenario {
             plant: PlantConfig::default(),
             devices: DeviceConfig::default(),
             controller: ControllerConfig::default(),
+            controller_table: None,
+            controller_error: None,
             rt: RtSettings::default(),
             states: std::collections::BTreeMap::new(),
             faults: Vec::new(),
@@ -1063,12 +1077,76 @@ impl Scenario {
     /// Parses and validates a scenario from TOML text. Fields not given take their
     /// defaults (those of the `paper` scenario).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let parse_err = |e: String| ConfigError::Parse {
             origin: origin.into(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+            message: e,
+        };
+        let s = match toml::from_str::<Scenario>(text) {
+            Ok(s) => s,
+            Err(e) => {
+                let table: toml::Table = toml::from_str(text)
+                    .map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
+                Self::with_foreign_controller(table, e.to_string().trim_end()).map_err(parse_err)?
+            }
+        };
         s.validate()?;
         Ok(s)
+    }
+
+    /// The scenario of `table` whose `[controller]` table is not ours (`error`: why our
+    /// parse refused it): the rest parsed as usual, the controller table kept for the
+    /// controller under test ([`Scenario::controller_table`]). `error` itself when the
+    /// rest does not parse either (the fault is not, or not only, in the controller
+    /// table).
+    fn with_foreign_controller(mut table: toml::Table, error: &str) -> Result<Self, String> {
+        let Some(toml::Value::Table(given)) = table.remove("controller") else {
+            return Err(error.to_string());
+        };
+        let mut s: Scenario = table.try_into().map_err(|_| error.to_string())?;
+        let ours = toml::Table::try_from(ControllerConfig::default()).map_err(|e| e.to_string())?;
+        // What the bench reads of it: each field of ours that parses as ours.
+        let mut common = ours.clone();
+        for (k, v) in &given {
+            if !ours.contains_key(k) {
+                continue;
+            }
+            let mut t = common.clone();
+            t.insert(k.clone(), v.clone());
+            if t.clone().try_into::<ControllerConfig>().is_ok() {
+                common = t;
+            }
+        }
+        s.controller = common
+            .try_into()
+            .map_err(|e: toml::de::Error| e.to_string())?;
+        let mut passed = ours;
+        merge(&mut passed, given);
+        s.controller_table = Some(passed);
+        s.controller_error = Some(error.to_string());
+        Ok(s)
+    }
+
+    /// Checks that the `[controller]` table is our controller's: the error our
+    /// controller gives for it otherwise (for a run of ours, refused before it starts).
+    pub fn check_own_controller(&self) -> Result<(), ConfigError> {
+        match &self.controller_error {
+            Some(e) => Err(ConfigError::Parse {
+                origin: format!("scenario {:?}", self.name),
+                message: format!(
+                    "{e}\n(the [controller] table is not this controller's; a controller of your own reads its own table: `msr-hil run --controller CMD`)"
+                ),
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// The scenario as a TOML table, a passed-through controller table in it.
+    fn to_table(&self) -> Result<toml::Table, toml::ser::Error> {
+        let mut t = toml::Table::try_from(self)?;
+        if let Some(c) = &self.controller_table {
+            t.insert("controller".into(), toml::Value::Table(c.clone()));
+        }
+        Ok(t)
     }
 
     /// Loads a built-in scenario by name, or a TOML file when `name_or_path` ends in
@@ -1097,20 +1175,27 @@ impl Scenario {
             origin: origin.into(),
             message: e,
         };
-        let mut base = toml::Table::try_from(self).map_err(|e| parse_err(e.to_string()))?;
+        let mut base = self.to_table().map_err(|e| parse_err(e.to_string()))?;
         let over: toml::Table =
             toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
         merge(&mut base, over);
-        let s: Scenario = base
-            .try_into()
-            .map_err(|e: toml::de::Error| parse_err(e.to_string().trim_end().to_string()))?;
+        let s = match base.clone().try_into::<Scenario>() {
+            Ok(s) => s,
+            Err(e) => {
+                Self::with_foreign_controller(base, e.to_string().trim_end()).map_err(parse_err)?
+            }
+        };
         s.validate()?;
         Ok(s)
     }
 
     /// The scenario as TOML (round-trips through [`Scenario::from_toml_str`]).
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_else(|e| format!("# cannot serialise scenario: {e}\n"))
+        let text = match &self.controller_table {
+            None => toml::to_string(self),
+            Some(_) => self.to_table().and_then(|t| toml::to_string(&t)),
+        };
+        text.unwrap_or_else(|e| format!("# cannot serialise scenario: {e}\n"))
     }
 
     /// Validates every field.
@@ -1160,6 +1245,44 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A `[controller]` table our controller does not read (a law of the user's, a field
+    /// of its own) is kept for the controller under test, untouched, while the rest of
+    /// the scenario and the set points the bench reads parse as usual; our controller's
+    /// check gives the error it would.
+    #[test]
+    fn a_controller_table_that_is_not_ours_is_passed_through() {
+        let text = "mode = \"lockstep\"\n[controller]\nlaw = \"pdff\"\nxmd = 0.24\n[controller.pdff]\nkff = [1.5, 2]\n";
+        let s = Scenario::from_toml_str(text, "t.toml").expect("passed through");
+        assert_eq!(s.mode, TimeMode::Lockstep);
+        assert_eq!(s.controller.xmd, 0.24);
+        let table = s.controller_table.as_ref().expect("kept");
+        assert_eq!(table["law"].as_str(), Some("pdff"));
+        assert_eq!(table["pdff"]["kff"][0].as_float(), Some(1.5));
+        let e = s.check_own_controller().unwrap_err().to_string();
+        assert!(
+            e.contains("unknown variant `pdff`") && e.contains("--controller"),
+            "{e}"
+        );
+        // Written and read back, and through overrides, it stays the same.
+        let back = Scenario::from_toml_str(&s.to_toml(), "back").unwrap();
+        assert_eq!(back.controller_table, s.controller_table);
+        let over = s
+            .with_overrides("[controller.pdff]\nkff = [3, 4]\n", "o")
+            .unwrap();
+        let t = over.controller_table.unwrap();
+        assert_eq!(t["pdff"]["kff"][0].as_integer(), Some(3));
+        assert_eq!(t["law"].as_str(), Some("pdff"));
+        // A fault elsewhere is still the error it was.
+        let e = Scenario::from_toml_str("[plant]\nspring = 3.0\n[controller]\nlaw = \"x\"\n", "t")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("spring") || e.contains("x"), "{e}");
+        // Ours: nothing kept, our checks as before.
+        let ours = Scenario::from_toml_str("[controller]\nlaw = \"pd\"\n", "t").unwrap();
+        assert!(ours.controller_table.is_none());
+        assert!(ours.check_own_controller().is_ok());
+    }
 
     /// The law table is the one place a law's name and code live: every name is the one
     /// serde reads in a scenario, and the codes are those recorded files carry.
@@ -1276,7 +1399,11 @@ mod tests {
                 .to_string();
             assert!(e.contains(field) && e.contains(allowed), "{e}");
         }
+        // A field our PD law does not have: a table of another controller, refused by
+        // our controller's check (passed through to a controller of the user's).
         let e = Scenario::from_toml_str("[controller.pd]\nki = [1.0, 1.0]\n", "x.toml")
+            .unwrap()
+            .check_own_controller()
             .unwrap_err()
             .to_string();
         assert!(e.contains("ki"), "{e}");

@@ -432,6 +432,8 @@ pub(crate) struct PlotData {
     lockstep: bool,
     /// The figure note for a law that does not adapt (its estimates stay configured).
     not_adapted: String,
+    /// Whether the controller announced its law adapts (`None`: it did not say).
+    announced_adapts: Option<bool>,
     scenario: String,
     /// Plant time of the last timed telemetry record.
     last_ctrl_t: Option<f64>,
@@ -498,6 +500,7 @@ impl PlotData {
             latencies: a.latencies.clone(),
             lockstep: false,
             not_adapted: String::new(),
+            announced_adapts: a.events.announced_law.as_ref().and_then(|l| l.1),
             scenario: String::new(),
             last_ctrl_t: a.timed.map(|t| t.last),
             stop: None,
@@ -510,11 +513,14 @@ impl PlotData {
         self.theta_dk_true = summary.theta_dk_true;
         self.theta_r_true = summary.theta_r_true;
         self.lockstep = summary.mode == "lockstep";
-        self.not_adapted = match LawKind::from_name(&summary.controller) {
-            Some(k) if !k.info().adapts => {
-                format!(" ({} law: not adapted)", k.name().to_uppercase())
-            }
-            _ => String::new(),
+        // Whether the law adapts: as the controller announced it, else by the law table.
+        let adapts = self.announced_adapts.unwrap_or_else(|| {
+            LawKind::from_name(&summary.controller).is_none_or(|k| k.info().adapts)
+        });
+        self.not_adapted = if adapts {
+            String::new()
+        } else {
+            format!(" ({} law: not adapted)", summary.controller.to_uppercase())
         };
         self.scenario = summary.scenario.clone();
         self.stop = summary.safe_stop.as_ref().and_then(|reason| {

@@ -158,6 +158,9 @@ pub(crate) struct EventFacts {
     pub safe_stop: Option<String>,
     /// The last plant-daemon stop event.
     pub plant_stop: Option<serde_json::Value>,
+    /// What the controller announced of its law in its first start event: the law's
+    /// name and whether it adapts estimates (`None`: not said, as in older recordings).
+    pub announced_law: Option<(String, Option<bool>)>,
     /// The first RT report of each source: the `rt` object of its start event, or its
     /// `rt` event.
     pub rt_reports: BTreeMap<String, serde_json::Value>,
@@ -598,6 +601,14 @@ impl Analyzer {
                 .and_then(serde_json::Value::as_bool)
                 .unwrap_or(false);
             f.controller_stop = Some((status.to_string(), safe));
+        }
+        if s("source") == Some("controller")
+            && s("kind") == Some("start")
+            && f.announced_law.is_none()
+            && let Some(law) = s("law")
+        {
+            let adapts = e.get("adapts").and_then(serde_json::Value::as_bool);
+            f.announced_law = Some((law.to_string(), adapts));
         }
         if s("source") == Some("plant-daemon") && s("kind") == Some("stop") {
             f.plant_stop = Some(e.clone());

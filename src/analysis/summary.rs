@@ -425,10 +425,15 @@ impl Summary {
             })
             .collect();
 
-        let controller = LawKind::from_code(c.first_law)
-            .map(LawKind::name)
-            .unwrap_or(sc.controller.law.name())
-            .to_string();
+        // The law the controller announced (a controller of the user's names its own);
+        // else the one its telemetry's law code names, else the scenario's.
+        let controller = match &a.events.announced_law {
+            Some((law, _)) => law.clone(),
+            None => LawKind::from_code(c.first_law)
+                .map(LawKind::name)
+                .unwrap_or(sc.controller.law.name())
+                .to_string(),
+        };
         let ctrl_topic = a.topics.get(crate::run_data::topics::CONTROLLER);
         let lat = &a.latencies;
 

@@ -274,8 +274,12 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         return crate::bench::attach::run(args, phases, interrupt);
     }
     let sc = resolve_scenario(args)?;
-    if let Some(cmd) = &args.controller_cmd {
-        super::external::check(cmd)?;
+    match &args.controller_cmd {
+        Some(cmd) => super::external::check(cmd)?,
+        // Our own controller (not another build of it): its table is checked here, so a
+        // mistake in it is said before anything starts.
+        None if std::env::var_os("MSR_HIL_BIN_DIR").is_none() => sc.check_own_controller()?,
+        None => {}
     }
     // A remote controller and the network faults, checked (a network fault without one
     // is refused here).
