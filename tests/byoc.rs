@@ -369,3 +369,31 @@ fn a_law_of_the_users_is_passed_through_to_its_controller() {
     assert_eq!(s["controller"], "pd-c");
     assert_eq!(s["final_status"], "finished");
 }
+
+/// The fault campaign runs against a controller of the user's and gives the same table:
+/// a killed plant is the C controller's safe stop (the library's plant-gone rule).
+#[test]
+#[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
+fn the_campaign_runs_against_a_controller_of_the_users() {
+    let dir = temp_dir("byoc-faults");
+    let exe = build_c("pd", &dir);
+    let out = dir.join("faults");
+    let o = Command::new(bin("msr-hil"))
+        .args(["faults", "--only", "plant-kill", "--out"])
+        .arg(&out)
+        .args(["--controller", exe.to_str().unwrap()])
+        .output()
+        .expect("msr-hil faults runs");
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let table = std::fs::read_to_string(out.join("faults.md")).unwrap();
+    let row = table
+        .lines()
+        .find(|l| l.starts_with("| plant-kill |"))
+        .unwrap_or_else(|| panic!("no plant-kill row:\n{table}"));
+    assert!(row.contains("controller safe stop (plant-gone)"), "{row}");
+    let start = recording(&out.join("plant-kill"))
+        .events
+        .into_iter()
+        .find(|e| e["source"] == "controller" && e["kind"] == "start");
+    assert_eq!(start.expect("a start event")["law"], "pd-c");
+}

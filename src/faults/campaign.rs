@@ -69,6 +69,11 @@ pub struct CampaignCli {
     /// Run length of each entry, s.
     #[arg(long, default_value_t = 2.5)]
     pub duration: f64,
+    /// Run the campaign against CMD as the controller under test (see `msr-hil run
+    /// --controller`); the network faults, whose link starts our controller at its far
+    /// end, are left out.
+    #[arg(long, value_name = "CMD", conflicts_with = "merge")]
+    pub controller: Option<String>,
 }
 
 /// One entry of the campaign: a kind of the catalogue, run as its campaign class says.
@@ -631,7 +636,16 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
     if !cli.merge.is_empty() {
         return merge_tables(cli);
     }
-    let list = selected(&cli.only)?;
+    let mut list = selected(&cli.only)?;
+    if cli.controller.is_some() {
+        let before = list.len();
+        list.retain(|e| e.kind.target() != FaultTarget::Network);
+        if list.len() < before {
+            eprintln!(
+                "faults: --controller: the network faults are left out (their link starts our controller at its far end)"
+            );
+        }
+    }
     let shard = cli.shard.unwrap_or(Shard::ALL);
     let picked: Vec<&Entry> = shard
         .pick(list.len())
@@ -752,6 +766,7 @@ fn run_entry(
         instance: Some(format!("faults{}-{}", std::process::id(), e.kind.name())),
         no_rt: !cli.rt,
         force: cli.force,
+        controller_cmd: cli.controller.clone(),
         ..Default::default()
     };
     // A network fault cuts the link to a remote controller: the controller side runs on
