@@ -103,13 +103,12 @@ fn max_torque_difference(ours: &RunData, theirs: &RunData) -> f64 {
     worst
 }
 
-#[test]
-#[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
-fn the_c_pd_example_commands_our_pd_torques_at_every_cycle() {
-    let dir = temp_dir("byoc-c-pd");
-    let exe = build_c("pd", &dir);
-    let (_, ours) = lockstep_run(&dir, "ours", "pd-baseline", None);
-    let (out, theirs) = lockstep_run(&dir, "c", "pd-baseline", Some(exe.to_str().unwrap()));
+/// Runs pd-baseline in lockstep with ours and with `cmd` in `dir`; asserts every command's
+/// torque of `cmd`'s run equals ours to 1e-12 N·m (printing the largest difference under
+/// `label`), one telemetry record a cycle each; returns `cmd`'s run folder and recording.
+fn assert_pd_equals_ours(dir: &Path, label: &str, cmd: &str) -> (PathBuf, RunData) {
+    let (_, ours) = lockstep_run(dir, "ours", "pd-baseline", None);
+    let (out, theirs) = lockstep_run(dir, label, "pd-baseline", Some(cmd));
     assert!(
         ours.command.len() > 19_000,
         "a whole run: {}",
@@ -117,14 +116,13 @@ fn the_c_pd_example_commands_our_pd_torques_at_every_cycle() {
     );
     let worst = max_torque_difference(&ours, &theirs);
     println!(
-        "C PD vs ours: {} commands, largest torque difference {worst:e} N·m",
+        "{label} PD vs ours: {} commands, largest torque difference {worst:e} N·m",
         ours.command.len()
     );
     assert!(
         worst <= 1e-12,
-        "C PD torque differs from ours by {worst:e} N·m"
+        "{label} PD torque differs from ours by {worst:e} N·m"
     );
-    // The run is recorded as ours is: one telemetry record a cycle, the same frames.
     assert_eq!(ours.controller.len(), theirs.controller.len());
     let registers = |r: &RunData| -> Vec<_> {
         r.sensor
@@ -137,6 +135,15 @@ fn the_c_pd_example_commands_our_pd_torques_at_every_cycle() {
         registers(&theirs),
         "the plant moved the same"
     );
+    (out, theirs)
+}
+
+#[test]
+#[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
+fn the_c_pd_example_commands_our_pd_torques_at_every_cycle() {
+    let dir = temp_dir("byoc-c-pd");
+    let exe = build_c("pd", &dir);
+    let (out, theirs) = assert_pd_equals_ours(&dir, "C", exe.to_str().unwrap());
     let start = theirs
         .events
         .iter()
@@ -290,18 +297,7 @@ fn the_python_pd_example_commands_our_pd_torques_at_every_cycle() {
         python.display(),
         root().join("examples/pd.py").display()
     );
-    let (_, ours) = lockstep_run(&dir, "ours", "pd-baseline", None);
-    let (out, theirs) = lockstep_run(&dir, "py", "pd-baseline", Some(&cmd));
-    let worst = max_torque_difference(&ours, &theirs);
-    println!(
-        "Python PD vs ours: {} commands, largest torque difference {worst:e} N·m",
-        ours.command.len()
-    );
-    assert!(
-        worst <= 1e-12,
-        "Python PD torque differs from ours by {worst:e} N·m"
-    );
-    assert_eq!(ours.controller.len(), theirs.controller.len());
+    let (out, _) = assert_pd_equals_ours(&dir, "Python", &cmd);
     assert_eq!(summary(&out)["controller"], "pd-py", "the law it announced");
 }
 
