@@ -11,6 +11,9 @@
 //! - `msr_netem`: the kernel has netem (`CONFIG_NET_SCH_NETEM`), for the delay tests;
 //! - `msr_cyclictest`: `cyclictest` (rt-tests) runs, for the tests of how `msr-hil
 //!   latency` stops it.
+//! - `msr_cc`: a C compiler (`cc`), for the C controller examples (`tests/byoc.rs`);
+//! - `msr_python`: `python3` with `venv` and `ctypes`, for the Python package and its
+//!   examples (`tests/byoc.rs`, which installs them into a virtual environment of its own).
 //!
 //! The bench itself (the library and the binaries) reads none of these.
 
@@ -26,6 +29,8 @@ fn main() {
         "msr_netns",
         "msr_netem",
         "msr_cyclictest",
+        "msr_cc",
+        "msr_python",
     ] {
         println!("cargo::rustc-check-cfg=cfg({name})");
     }
@@ -49,6 +54,18 @@ fn main() {
         if runs("cyclictest", &["--help"]) {
             println!("cargo::rustc-cfg=msr_cyclictest");
         }
+    }
+    if runs("cc", &["--version"]) {
+        println!("cargo::rustc-cfg=msr_cc");
+    }
+    if runs(
+        "python3",
+        &[
+            "-c",
+            "import venv, ctypes, sys; assert sys.version_info >= (3, 9)",
+        ],
+    ) {
+        println!("cargo::rustc-cfg=msr_python");
     }
 
     let root = effective_uid() == Some(0);

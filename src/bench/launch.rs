@@ -61,8 +61,10 @@ pub fn sibling(name: &str) -> Result<PathBuf, LaunchError> {
     Ok(p)
 }
 
-/// How to start one of the bench's own programs (`plant-daemon`, `controller`).
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// How to start one of the bench's own programs (`plant-daemon`, `controller`), or a
+/// controller of the user's (`--controller CMD`: `sh -c CMD` in a process group of its
+/// own, told its instance in the environment).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Program {
     /// The executable.
     pub path: PathBuf,
@@ -73,6 +75,12 @@ pub struct Program {
     /// ([`msr_shared::instance_lock::InstanceLock::fd_for`]), named to it in
     /// [`msr_shared::instance_lock::LOCK_FD_ENV`], so its own bench's lock never refuses it.
     pub lock_fd: Option<RawFd>,
+    /// Variables set in the child's environment.
+    pub env: Vec<(String, String)>,
+    /// The child leads a process group of its own, and every signal the bench sends it
+    /// (the stop, the process faults) goes to the whole group: a shell command's
+    /// processes are stopped, stalled and killed together.
+    pub group: bool,
 }
 
 /// The program `name` as the bench starts it: by default this very `msr-hil` executable,
@@ -85,8 +93,7 @@ pub fn program(name: &'static str) -> Result<Program, LaunchError> {
     if std::env::var_os("MSR_HIL_BIN_DIR").is_some() {
         return Ok(Program {
             path: sibling(name)?,
-            arg0: None,
-            lock_fd: None,
+            ..Program::default()
         });
     }
     let path = std::env::current_exe().map_err(|source| LaunchError::Spawn {
@@ -97,7 +104,7 @@ pub fn program(name: &'static str) -> Result<Program, LaunchError> {
     Ok(Program {
         path,
         arg0: Some(name),
-        lock_fd: None,
+        ..Program::default()
     })
 }
 
@@ -135,8 +142,8 @@ pub struct ChildProc {
     /// A pidfd (Linux 5.3+) that becomes readable when the child ends, so the supervisor
     /// wakes at once instead of at its next poll; `None` where the kernel has none.
     pidfd: Option<OwnedFd>,
-    /// A child in a process group of its own ([`ChildProc::spawn_shell`]): the group and
-    /// its guard.
+    /// A child in a process group of its own ([`Program::group`],
+    /// [`ChildProc::spawn_shell`]): the group and its guard.
     group: Option<GroupGuard>,
 }
 
@@ -276,8 +283,7 @@ impl ChildProc {
             name,
             &Program {
                 path: path.to_path_buf(),
-                arg0: None,
-                lock_fd: None,
+                ..Program::default()
             },
             args,
             log,
@@ -292,7 +298,7 @@ impl ChildProc {
         args: &[String],
         log: &Path,
     ) -> Result<Self, LaunchError> {
-        Self::start(name, program, args, log, log, false)
+        Self::start(name, program, args, log, log)
     }
 
     /// Like [`ChildProc::spawn`] (`path` may be a bare name, looked up in `PATH`), with
@@ -306,10 +312,9 @@ impl ChildProc {
     ) -> Result<Self, LaunchError> {
         let program = Program {
             path: path.to_path_buf(),
-            arg0: None,
-            lock_fd: None,
+            ..Program::default()
         };
-        Self::start(name, &program, args, stdout, stderr, false)
+        Self::start(name, &program, args, stdout, stderr)
     }
 
     /// Runs the shell command `command` (`sh -c`), output to `log`, in a process group of
@@ -321,29 +326,11 @@ impl ChildProc {
     pub fn spawn_shell(name: &'static str, command: &str, log: &Path) -> Result<Self, LaunchError> {
         let program = Program {
             path: PathBuf::from("sh"),
-            arg0: None,
-            lock_fd: None,
+            group: true,
+            ..Program::default()
         };
         let args = ["-c".to_string(), command.to_string()];
-        let mut c = Self::start(name, &program, &args, log, log, true)?;
-        let pgid = c.child.id() as libc::pid_t;
-        // The child made the group itself before its exec; setting it here too closes the
-        // race with a signal sent before the child got that far.
-        // SAFETY: setpgid(2) on our own child, not yet reaped.
-        unsafe { libc::setpgid(pgid, pgid) };
-        match GroupGuard::start(pgid) {
-            Ok(g) => c.group = Some(g),
-            Err(source) => {
-                signal_group(pgid, libc::SIGKILL);
-                let _ = c.child.wait();
-                return Err(LaunchError::Spawn {
-                    name: format!("the guard of {name}"),
-                    path: "sh".into(),
-                    source,
-                });
-            }
-        }
-        Ok(c)
+        Self::start(name, &program, &args, log, log)
     }
 
     fn start(
@@ -352,8 +339,8 @@ impl ChildProc {
         args: &[String],
         stdout: &Path,
         stderr: &Path,
-        own_group: bool,
     ) -> Result<Self, LaunchError> {
+        let own_group = program.group;
         let path = program.path.as_path();
         let err = |source| LaunchError::Spawn {
             name: name.into(),
@@ -379,6 +366,7 @@ impl ChildProc {
         if lock_fd >= 0 {
             cmd.env(msr_shared::instance_lock::LOCK_FD_ENV, lock_fd.to_string());
         }
+        cmd.envs(program.env.iter().map(|(k, v)| (k.as_str(), v.as_str())));
         // The bench's pid, taken before the fork: the child compares its parent with it.
         let parent = std::process::id() as libc::pid_t;
         // SAFETY: the closure runs in the forked child before exec and only makes
@@ -416,13 +404,33 @@ impl ChildProc {
         }
         let child = cmd.spawn().map_err(err)?;
         let pidfd = pidfd_open(child.id());
-        Ok(Self {
+        let mut c = Self {
             name,
             child,
             status: None,
             pidfd,
             group: None,
-        })
+        };
+        if own_group {
+            let pgid = c.child.id() as libc::pid_t;
+            // The child made the group itself before its exec; setting it here too closes
+            // the race with a signal sent before the child got that far.
+            // SAFETY: setpgid(2) on our own child, not yet reaped.
+            unsafe { libc::setpgid(pgid, pgid) };
+            match GroupGuard::start(pgid) {
+                Ok(g) => c.group = Some(g),
+                Err(source) => {
+                    signal_group(pgid, libc::SIGKILL);
+                    let _ = c.child.wait();
+                    return Err(LaunchError::Spawn {
+                        name: format!("the guard of {name}"),
+                        path: "sh".into(),
+                        source,
+                    });
+                }
+            }
+        }
+        Ok(c)
     }
 
     /// The OS process id.
@@ -441,7 +449,8 @@ impl ChildProc {
     }
 
     /// Sends a signal (SIGTERM, SIGKILL, SIGSTOP, SIGCONT) if the child still runs; to
-    /// every process of its group, for a [`ChildProc::spawn_shell`] child.
+    /// every process of its group, for a child in a group of its own ([`Program::group`],
+    /// [`ChildProc::spawn_shell`]).
     pub fn signal(&mut self, sig: i32) {
         if let Some(g) = &self.group {
             signal_group(g.pgid, sig);
