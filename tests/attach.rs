@@ -416,8 +416,19 @@ fn attach_refuses_what_it_cannot_do() {
         "{}",
         text(&o)
     );
-    let o = msr_hil(&["run", "--controller", "true"]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    // --controller without --attach is a controller of the user's in place of ours: one
+    // that ends before it drives is a run that ended badly.
+    let dir = common::temp_dir("attach-none");
+    let out = dir.join("run");
+    let o = msr_hil(&[
+        "run",
+        "--controller",
+        "true",
+        "--no-rt",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
 }
 
 /// The processes below `pid` (its children, theirs, ...).
