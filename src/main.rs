@@ -122,8 +122,8 @@ struct LatencyCli {
     #[arg(long, default_value_t = msr_hil::latency::PINGS)]
     pings: u64,
     /// Measure the networked loop: the controller behind this Zenoh endpoint
-    /// (tcp/HOST:PORT, where `msr-hil bridge --side controller --listen` runs beside it),
-    /// and a raw Zenoh ping-pong with that bridge over the same link.
+    /// (tls/HOST:PORT with --remote-tls, where `msr-hil bridge --side controller --listen`
+    /// runs beside it), and a raw Zenoh ping-pong with that bridge over the same link.
     #[arg(long, value_name = "ENDPOINT")]
     remote_controller: Option<String>,
     /// With --remote-controller: the link name, the --link of the controller-side bridge.
@@ -134,6 +134,14 @@ struct LatencyCli {
         requires = "remote_controller"
     )]
     remote_link: String,
+    /// With --remote-controller: mutual TLS with the plant side's credentials in DIR
+    /// (written by `msr-hil bridge --make-credentials`); the endpoint is tls/HOST:PORT.
+    #[arg(long, value_name = "DIR", requires = "remote_controller")]
+    remote_tls: Option<PathBuf>,
+    /// With --remote-controller: plain TCP beyond loopback, without authentication (a
+    /// warning, recorded).
+    #[arg(long, requires = "remote_controller")]
+    remote_insecure: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -194,10 +202,10 @@ struct RunCli {
     controller: Option<String>,
     /// Run no controller here: the plant and the recorder run here, and a plant-side bridge
     /// carries the loop over Zenoh to a controller on another host, behind ENDPOINT
-    /// (tcp/HOST:PORT), where `msr-hil bridge --side controller --listen ENDPOINT` runs
-    /// beside the controller. `loopback`: the run starts the controller side on this host
-    /// too (its bridge and a controller on an instance of their own, over 127.0.0.1).
-    /// Realtime only.
+    /// (tls/HOST:PORT with --remote-tls; tcp/HOST:PORT only with --remote-insecure), where
+    /// `msr-hil bridge --side controller --listen ENDPOINT` runs beside the controller.
+    /// `loopback`: the run starts the controller side on this host too (its bridge and a
+    /// controller on an instance of their own, over 127.0.0.1). Realtime only.
     #[arg(long, value_name = "ENDPOINT")]
     remote_controller: Option<String>,
     /// With --remote-controller: listen on ENDPOINT (the controller side connects to it)
@@ -226,6 +234,16 @@ struct RunCli {
     /// `network-outage` with start = AT, duration_s = DUR).
     #[arg(long, value_name = "AT:DUR", requires = "remote_controller")]
     network_outage: Option<String>,
+    /// With --remote-controller: mutual TLS with the plant side's credentials in DIR
+    /// (DIR/plant of `msr-hil bridge --make-credentials DIR`, or DIR); the endpoint is
+    /// tls/HOST:PORT. With `loopback`: DIR itself (both sides run here).
+    #[arg(long, value_name = "DIR", requires = "remote_controller")]
+    remote_tls: Option<PathBuf>,
+    /// With --remote-controller: allow plain TCP (no authentication, no encryption) to a
+    /// controller side beyond loopback; prints a warning, recorded in bridge.json and the
+    /// run's events.
+    #[arg(long, requires = "remote_controller")]
+    remote_insecure: bool,
 }
 
 /// A flag set by Ctrl-C / SIGTERM.
@@ -404,6 +422,8 @@ fn run_bench(r: RunCli) -> ExitCode {
                 link: r.remote_link,
                 timeout_s: r.remote_timeout,
                 outage: r.network_outage,
+                tls: r.remote_tls,
+                insecure: r.remote_insecure,
             }),
         ..Default::default()
     };
@@ -484,6 +504,8 @@ fn latency(l: LatencyCli) -> ExitCode {
                 link: l.remote_link,
                 timeout_s: 30.0,
                 outage: None,
+                tls: l.remote_tls,
+                insecure: l.remote_insecure,
             }),
     };
     match msr_hil::latency::run_latency(&args, &interrupt) {

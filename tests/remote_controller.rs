@@ -1,9 +1,12 @@
-//! The remote controller over Zenoh, across two network namespaces of this machine joined
-//! by a veth pair (10.203.0.1/30 plant side, 10.203.0.2/30 controller side, on that link
-//! only): `msr-hil run --remote-controller` with the plant and the recorder in one,
+//! The remote controller over Zenoh, across network namespaces of this machine: the
+//! plant's (10.203.0.1), the controller's (10.203.0.2) and an intruder's (10.203.0.3), each
+//! joined by a veth pair to a Linux bridge in a fourth, the switch (10.203.0.0/24, on that
+//! switch only): `msr-hil run --remote-controller` with the plant and the recorder in one,
 //! `msr-hil bridge --side controller` and a stand-alone `controller` in the other, each
 //! side on an instance name of its own (the namespaces share /dev/shm: with one name the
-//! controller would see the plant's services directly instead of through the bridge).
+//! controller would see the plant's services directly instead of through the bridge). The
+//! link is mutual TLS with credentials the test makes (`msr-hil bridge --make-credentials`),
+//! as a lab's would be.
 //!
 //! As root only: where the tests were built without root or without `ip` (the probe is
 //! `build.rs`), `cargo test` reports them as ignored, with that reason; the delay tests
@@ -14,7 +17,7 @@
 
 mod common;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
 
@@ -24,11 +27,18 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 const PLANT_ADDR: &str = "10.203.0.1";
 const CONTROLLER_ADDR: &str = "10.203.0.2";
+const INTRUDER_ADDR: &str = "10.203.0.3";
+/// The port the listening side's bridge listens on.
+const PORT: u16 = 7447;
 
-/// Two network namespaces joined by a veth pair; removed when dropped.
+/// The plant's, the controller's and an intruder's network namespaces, each with a veth
+/// pair to a bridge in a fourth (the switch); removed when dropped.
 struct Netns {
     plant: String,
     controller: String,
+    intruder: String,
+    switch: String,
+    /// The plant's and the controller's ends of their veth pairs (in their namespaces).
     veth: (String, String),
 }
 
@@ -49,8 +59,12 @@ fn ip(args: &[&str]) -> Result<(), String> {
     }
 }
 
+/// Each member's end of its veth pair, in its own namespace.
+const DEV: &str = "veth0";
+
 impl Netns {
-    /// Creates the pair, or says why it cannot (not root, no `ip`, no netns support).
+    /// Creates the namespaces and the switch, or says why it cannot (not root, no `ip`, no
+    /// netns or bridge support).
     fn create(tag: &str) -> Result<Self, String> {
         // SAFETY: geteuid(2) takes nothing and cannot fail.
         if unsafe { libc::geteuid() } != 0 {
@@ -60,23 +74,31 @@ impl Netns {
         let n = Netns {
             plant: format!("msrp{pid}{tag}"),
             controller: format!("msrc{pid}{tag}"),
-            // Interface names: at most 15 bytes.
-            veth: (format!("mvp{pid}{tag}"), format!("mvc{pid}{tag}")),
+            intruder: format!("msri{pid}{tag}"),
+            switch: format!("msrs{pid}{tag}"),
+            veth: (DEV.into(), DEV.into()),
         };
-        ip(&["netns", "add", &n.plant])?;
-        // From here on, Drop removes whatever was made.
-        ip(&["netns", "add", &n.controller])?;
-        ip(&[
-            "link", "add", &n.veth.0, "type", "veth", "peer", "name", &n.veth.1,
-        ])?;
-        ip(&["link", "set", &n.veth.0, "netns", &n.plant])?;
-        ip(&["link", "set", &n.veth.1, "netns", &n.controller])?;
-        for (ns, dev, addr) in [
-            (&n.plant, &n.veth.0, PLANT_ADDR),
-            (&n.controller, &n.veth.1, CONTROLLER_ADDR),
+        ip(&["netns", "add", &n.switch])?;
+        // From here on, Drop removes whatever was made (the veth pairs go with their
+        // namespaces; nothing is made in this one).
+        for ns in [&n.plant, &n.controller, &n.intruder] {
+            ip(&["netns", "add", ns])?;
+        }
+        let sw = n.switch.as_str();
+        ip(&["-n", sw, "link", "add", "br0", "type", "bridge"])?;
+        ip(&["-n", sw, "link", "set", "br0", "up"])?;
+        for (ns, addr, port) in [
+            (&n.plant, PLANT_ADDR, "p"),
+            (&n.controller, CONTROLLER_ADDR, "c"),
+            (&n.intruder, INTRUDER_ADDR, "i"),
         ] {
-            ip(&["-n", ns, "addr", "add", &format!("{addr}/30"), "dev", dev])?;
-            ip(&["-n", ns, "link", "set", dev, "up"])?;
+            ip(&[
+                "-n", sw, "link", "add", port, "type", "veth", "peer", "name", DEV, "netns", ns,
+            ])?;
+            ip(&["-n", sw, "link", "set", port, "master", "br0"])?;
+            ip(&["-n", sw, "link", "set", port, "up"])?;
+            ip(&["-n", ns, "addr", "add", &format!("{addr}/24"), "dev", DEV])?;
+            ip(&["-n", ns, "link", "set", DEV, "up"])?;
             ip(&["-n", ns, "link", "set", "lo", "up"])?;
         }
         Ok(n)
@@ -97,6 +119,20 @@ impl Netns {
             .unwrap_or_else(|e| panic!("cannot start {}: {e}", program.display()))
     }
 
+    /// Runs `msr-hil ARGS` in `ns` to its end (at most `timeout`).
+    fn msr_hil(&self, ns: &str, args: &[&str], timeout: Duration) -> Output {
+        let child = Command::new("ip")
+            .args(["netns", "exec", ns])
+            .arg(common::bin("msr-hil"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("msr-hil in a namespace");
+        common::wait_timeout(child, timeout)
+    }
+
     /// Cuts the link (the plant side's end of the veth down).
     fn cut(&self) {
         ip(&["-n", &self.plant, "link", "set", &self.veth.0, "down"]).expect("cut the link");
@@ -105,12 +141,19 @@ impl Netns {
 
 impl Drop for Netns {
     fn drop(&mut self) {
-        // Deleting a namespace deletes the veth end in it, and so the pair.
-        for ns in [&self.plant, &self.controller] {
+        for ns in [&self.plant, &self.controller, &self.intruder, &self.switch] {
             let _ = ip(&["netns", "del", ns]);
         }
-        let _ = ip(&["link", "del", &self.veth.0]);
     }
+}
+
+/// `msr-hil bridge --make-credentials DIR` (the link's CA, and each side's certificate).
+fn make_credentials(dir: &Path) {
+    let o = common::run(
+        "msr-hil",
+        &["bridge", "--make-credentials", dir.to_str().unwrap()],
+    );
+    assert!(o.status.success(), "{}", common::text(&o));
 }
 
 /// Kills a child left running when a test fails.
@@ -137,35 +180,36 @@ fn log_text(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_default()
 }
 
-/// The controller side: its bridge (listening on the controller address) and a
+/// The controller side: its bridge (`link_args`: its endpoint and security) and a
 /// stand-alone controller on its own instance.
 fn start_controller_side(
     net: &Netns,
     dir: &Path,
     instance: &str,
     link: &str,
+    link_args: &[String],
     scenario: &str,
 ) -> (Reap, Reap) {
     let msr = common::bin("msr-hil");
-    let endpoint = format!("tcp/{CONTROLLER_ADDR}:7447");
+    let stats = dir.join("controller-bridge.json").display().to_string();
+    let mut args = vec![
+        "bridge",
+        "--side",
+        "controller",
+        "--instance",
+        instance,
+        "--link",
+        link,
+        "--peer-timeout",
+        "60",
+        "--stats",
+        &stats,
+    ];
+    args.extend(link_args.iter().map(String::as_str));
     let bridge = Reap(Some(net.spawn(
         &net.controller,
         &msr,
-        &[
-            "bridge",
-            "--side",
-            "controller",
-            "--instance",
-            instance,
-            "--link",
-            link,
-            "--listen",
-            &endpoint,
-            "--peer-timeout",
-            "60",
-            "--stats",
-            &dir.join("controller-bridge.json").display().to_string(),
-        ],
+        &args,
         &dir.join("controller-bridge.log"),
     )));
     // The bridge creates the controller's instance services first.
@@ -197,15 +241,18 @@ fn start_controller_side(
     (bridge, controller)
 }
 
-fn run_plant_side(net: &Netns, out: &Path, instance: &str, link: &str, extra: &[&str]) -> Output {
-    run_plant_side_in(&net.plant, out, instance, link, extra)
-}
-
-/// [`run_plant_side`] in the namespace `ns` (from a thread, while the test cuts or
-/// shapes the link).
-fn run_plant_side_in(ns: &str, out: &Path, instance: &str, link: &str, extra: &[&str]) -> Output {
+/// The plant side in the namespace `ns` (from a thread, while the test cuts or shapes the
+/// link): `msr-hil run` of the paper scenario with `remote` (its --remote-controller and
+/// security options), to its end.
+fn run_plant_side_in(
+    ns: &str,
+    out: &Path,
+    instance: &str,
+    link: &str,
+    remote: &[String],
+    extra: &[&str],
+) -> Output {
     let msr = common::bin("msr-hil");
-    let endpoint = format!("tcp/{CONTROLLER_ADDR}:7447");
     let mut args = vec![
         "netns".to_string(),
         "exec".into(),
@@ -221,11 +268,10 @@ fn run_plant_side_in(ns: &str, out: &Path, instance: &str, link: &str, extra: &[
         "--out".into(),
         out.display().to_string(),
         "--quiet".into(),
-        "--remote-controller".into(),
-        endpoint,
         "--remote-link".into(),
         link.into(),
     ];
+    args.extend(remote.iter().cloned());
     args.extend(extra.iter().map(|s| s.to_string()));
     let child = Command::new("ip")
         .args(&args)
@@ -237,50 +283,128 @@ fn run_plant_side_in(ns: &str, out: &Path, instance: &str, link: &str, extra: &[
     common::wait_timeout(child, Duration::from_secs(120))
 }
 
-/// One networked run's scaffolding: the two namespaces (`Netns::create(tag)`), a test
-/// folder with the run folder `run` in it, the two sides' instance names, a link name of
-/// the test's own, and the controller side started (its bridge, then its controller).
+/// How a networked run's link is made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Secured {
+    /// Mutual TLS, the credentials of `--make-credentials` (what a lab runs).
+    Tls,
+    /// Plain TCP with `--insecure` on both sides.
+    Insecure,
+}
+
+/// Which side listens.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Listener {
+    /// The controller side (`--remote-controller ENDPOINT`).
+    Controller,
+    /// The plant side (`--remote-listen`), the controller side connects.
+    Plant,
+}
+
+/// The options of both sides for a link secured as `secured`, `listener` listening:
+/// (the controller-side bridge's, the plant's `msr-hil run`'s).
+fn link_args(secured: Secured, listener: Listener, creds: &Path) -> (Vec<String>, Vec<String>) {
+    let scheme = match secured {
+        Secured::Tls => "tls",
+        Secured::Insecure => "tcp",
+    };
+    let addr = match listener {
+        Listener::Controller => CONTROLLER_ADDR,
+        Listener::Plant => PLANT_ADDR,
+    };
+    let endpoint = format!("{scheme}/{addr}:{PORT}");
+    let mut bridge = vec![
+        match listener {
+            Listener::Controller => "--listen",
+            Listener::Plant => "--connect",
+        }
+        .to_string(),
+        endpoint.clone(),
+    ];
+    let mut run = vec!["--remote-controller".to_string(), endpoint];
+    if listener == Listener::Plant {
+        run.push("--remote-listen".into());
+    }
+    match secured {
+        Secured::Tls => {
+            bridge.extend([
+                "--tls".into(),
+                creds.join("controller").display().to_string(),
+            ]);
+            run.extend([
+                "--remote-tls".into(),
+                creds.join("plant").display().to_string(),
+            ]);
+        }
+        Secured::Insecure => {
+            bridge.push("--insecure".into());
+            run.push("--remote-insecure".into());
+        }
+    }
+    (bridge, run)
+}
+
+/// One networked run's scaffolding: the namespaces (`Netns::create(tag)`), a test folder
+/// with the link's credentials (`creds`) and the run folder `run` in it, the two sides'
+/// instance names, a link name of the test's own, and the controller side started (its
+/// bridge, then its controller).
 struct NetRun {
     /// The controller side, reaped on drop (declared first: dropped before the namespaces).
     bridge: Reap,
     controller: Reap,
     net: Netns,
     dir: common::TempDir,
-    out: std::path::PathBuf,
+    out: PathBuf,
+    creds: PathBuf,
     plant_instance: String,
     link: String,
+    /// The plant side's `msr-hil run` options of the link.
+    remote: Vec<String>,
 }
 
 impl NetRun {
-    /// Sets it up, or says why not (not root, no namespaces).
+    /// Sets it up over mutual TLS, the controller side listening, or says why not (not
+    /// root, no namespaces).
     fn start(tag: &str) -> Result<Self, String> {
+        Self::start_with(tag, Secured::Tls, Listener::Controller)
+    }
+
+    /// Sets it up with the link `secured` as asked, `listener` listening.
+    fn start_with(tag: &str, secured: Secured, listener: Listener) -> Result<Self, String> {
         let net = Netns::create(tag)?;
         let dir = common::temp_dir(&format!("remote-{tag}"));
         let out = dir.path().join("run");
+        let creds = dir.path().join("creds");
+        make_credentials(&creds);
         let (pi, ci) = (
             common::instance(&format!("rp{tag}")),
             common::instance(&format!("rc{tag}")),
         );
         let link = format!("t{}{tag}", std::process::id());
-        let (bridge, controller) = start_controller_side(&net, dir.path(), &ci, &link, "paper");
+        let (bridge_args, remote) = link_args(secured, listener, &creds);
+        let (bridge, controller) =
+            start_controller_side(&net, dir.path(), &ci, &link, &bridge_args, "paper");
         Ok(Self {
             bridge,
             controller,
             net,
             dir,
             out,
+            creds,
             plant_instance: pi,
             link,
+            remote,
         })
     }
 
     /// Runs the plant side to its end (`extra`: more `msr-hil run` options).
     fn run_plant(&self, extra: &[&str]) -> Output {
-        run_plant_side(
-            &self.net,
+        run_plant_side_in(
+            &self.net.plant,
             &self.out,
             &self.plant_instance,
             &self.link,
+            &self.remote,
             extra,
         )
     }
@@ -289,10 +413,11 @@ impl NetRun {
     fn spawn_plant(&self, extra: &[&str]) -> std::thread::JoinHandle<Output> {
         let (ns, out) = (self.net.plant.clone(), self.out.clone());
         let (pi, link) = (self.plant_instance.clone(), self.link.clone());
+        let remote = self.remote.clone();
         let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
         std::thread::spawn(move || {
             let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
-            run_plant_side_in(&ns, &out, &pi, &link, &extra)
+            run_plant_side_in(&ns, &out, &pi, &link, &remote, &extra)
         })
     }
 
@@ -491,7 +616,7 @@ fn assert_amplifiers_off(last: &msr_shared::wire::PlantTruth, context: &str) {
     }
 }
 
-/// The paper run to its end over the link. It was ignored as flaky: on a loaded box the
+/// The paper run to its end over the link (mutual TLS). It was ignored as flaky: on a loaded box the
 /// bridges, at SCHED_OTHER, were starved (window one-way p99 7–118 ms, stale safe stops) and
 /// Zenoh dropped commands and telemetry on congestion (3–33 per run, failing it); the
 /// bridges now run at SCHED_FIFO and drop only register windows.
@@ -509,6 +634,10 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
     let o = r.run_plant(&["--duration", "2"]);
     let (rec, b) = assert_ran_to_the_end(&mut r, &o, 2.0);
     let cb = common::json_file(&r.dir.path().join("controller-bridge.json"));
+    for report in [&b, &cb] {
+        assert_eq!(report["security"]["mode"], "mutual-tls", "{report:#}");
+        assert_eq!(report["admission"]["refused_second_peers"], 0, "{report:#}");
+    }
     println!(
         "remote run: {} frames, {} commands, {} telemetry; {}; {}; bridges {} and {}",
         rec.sensor.len(),
@@ -811,4 +940,225 @@ fn live_tuning_on_the_plants_host_reaches_the_remote_controller() {
         "remote tuning: applied at cycle {cycle}; {} tuning events",
         events.len()
     );
+}
+
+/// An intruder's bridge, the controller side, in the intruder's namespace: connects to
+/// the plant side with `extra` (its endpoint and security) and gives up after 4 s. Its
+/// exit status and output.
+fn intruder(r: &NetRun, name: &str, extra: &[String]) -> Output {
+    let inst = common::instance(&format!("intr-{name}"));
+    let mut args = vec![
+        "bridge",
+        "--side",
+        "controller",
+        "--instance",
+        &inst,
+        "--link",
+        &r.link,
+        "--peer-timeout",
+        "4",
+        // The intruder's bridges run beside the real ones on this 2-core box: at
+        // SCHED_OTHER, so the test measures what the link refuses, not a starved box.
+        "--no-rt",
+    ];
+    args.extend(extra.iter().map(String::as_str));
+    r.net
+        .msr_hil(&r.net.intruder, &args, Duration::from_secs(30))
+}
+
+/// Three namespaces (plant, controller, intruder): the plant side listens (so a bridge in
+/// the intruder's namespace can reach it), the controller side links over mutual TLS and
+/// the paper run goes on while, from the intruder's namespace, a controller-side bridge
+/// tries to link: with plain TCP (no credentials), with another CA's certificate, with the
+/// link's own credentials as a second controller, and plain TCP without `--insecure`.
+/// Each is refused; the run ends as without them (exit 0, every stream recorded, no gap,
+/// no safe stop), and the plant side's bridge.json and the run's events count and name
+/// the refusals.
+#[test]
+#[cfg_attr(
+    not(msr_netns),
+    ignore = "needs root and network namespaces (ip netns)"
+)]
+fn intruders_are_refused_and_the_run_over_mutual_tls_is_unaffected() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut r = match NetRun::start_with("i", Secured::Tls, Listener::Plant) {
+        Ok(r) => r,
+        Err(why) => panic!("{why}"),
+    };
+    let plant = r.spawn_plant(&["--duration", "8"]);
+    r.wait_linked();
+    let other = r.dir.path().join("other-ca");
+    make_credentials(&other);
+    let tls = format!("tls/{PLANT_ADDR}:{PORT}");
+    let tcp = format!("tcp/{PLANT_ADDR}:{PORT}");
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let ctl = r.creds.join("controller").display().to_string();
+    let other_ctl = other.join("controller").display().to_string();
+    let attempts = [
+        ("no credentials", s(&["--connect", &tcp, "--insecure"]), 1),
+        (
+            "another CA",
+            s(&["--connect", &tls, "--tls", &other_ctl]),
+            1,
+        ),
+        (
+            "a second controller",
+            s(&["--connect", &tls, "--tls", &ctl]),
+            1,
+        ),
+        ("plain TCP without --insecure", s(&["--connect", &tcp]), 2),
+    ];
+    // All at once, while the run goes on.
+    let outputs: Vec<Output> = std::thread::scope(|sc| {
+        let r = &r;
+        let handles: Vec<_> = attempts
+            .iter()
+            .enumerate()
+            .map(|(i, (_, extra, _))| sc.spawn(move || intruder(r, &format!("x{i}"), extra)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("intruder"))
+            .collect()
+    });
+    let mut said = Vec::new();
+    for ((what, _, code), o) in attempts.iter().zip(&outputs) {
+        let text = common::text(o);
+        assert_eq!(o.status.code(), Some(*code), "{what}:\n{text}");
+        assert!(!text.contains("is linked"), "{what} linked:\n{text}");
+        said.push(format!("{what}: exit {code}"));
+    }
+    let o = plant.join().expect("plant side");
+    let (rec, b) = assert_ran_to_the_end(&mut r, &o, 8.0);
+    assert_eq!(b["security"]["mode"], "mutual-tls", "{b:#}");
+    assert_eq!(b["links_lost"], 0, "{b:#}");
+    let adm = &b["admission"];
+    assert!(
+        adm["refused_handshakes"].as_u64().unwrap_or(0) >= 2,
+        "no credentials and another CA: {adm:#}"
+    );
+    assert!(
+        adm["refused_second_peers"].as_u64().unwrap_or(0) >= 1,
+        "a second controller: {adm:#}"
+    );
+    let refused: Vec<&serde_json::Value> = rec
+        .events
+        .iter()
+        .filter(|e| e["source"] == "bridge" && e["kind"] == "peer-refused")
+        .collect();
+    for kind in ["tls-handshake", "second-peer"] {
+        assert!(
+            refused.iter().any(|e| e["refusal"] == kind),
+            "no {kind} refusal recorded: {refused:?}"
+        );
+    }
+    // No safe stop, no watchdog, no stale read beyond what a clean run has: the loop did
+    // not notice.
+    assert!(
+        !rec.events
+            .iter()
+            .any(|e| e["kind"] == "watchdog" || e["kind"] == "safe-stop"),
+        "{:?}",
+        rec.events
+    );
+    println!(
+        "intruders refused ({}): {} TLS handshakes, {} second peers; {}",
+        said.join("; "),
+        adm["refused_handshakes"],
+        adm["refused_second_peers"],
+        one_way(&b, "command")
+    );
+}
+
+/// What TLS costs, in one session over the namespaces: `msr-hil latency` against a
+/// controller side behind plain TCP (`--insecure`) and behind mutual TLS, each the raw
+/// Zenoh round trip (ping-pong with the controller-side bridge) and a 2 s paper run (the
+/// command through both bridges). Printed, not asserted (wall-clock figures on a shared
+/// box); the insecure run's warning and its record are checked.
+#[test]
+#[cfg_attr(
+    not(msr_netns),
+    ignore = "needs root and network namespaces (ip netns)"
+)]
+fn what_tls_costs_on_the_link_is_measured_with_and_without_it() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rows = Vec::new();
+    for (tag, secured) in [
+        ("k", Secured::Insecure),
+        ("s", Secured::Tls),
+        ("K", Secured::Insecure),
+        ("S", Secured::Tls),
+    ] {
+        let mut r = match NetRun::start_with(tag, secured, Listener::Controller) {
+            Ok(r) => r,
+            Err(why) => panic!("{why}"),
+        };
+        let lat = r.dir.path().join("latency");
+        let mut args = vec![
+            "latency".to_string(),
+            "--duration".into(),
+            "2".into(),
+            "--pings".into(),
+            "2000".into(),
+            "--out".into(),
+            lat.display().to_string(),
+            "--remote-link".into(),
+            r.link.clone(),
+        ];
+        args.extend(r.remote.iter().cloned());
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = r.net.msr_hil(&r.net.plant, &a, Duration::from_secs(180));
+        let _ = r.finish();
+        let text = common::text(&o);
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{secured:?}:\n{text}\n{}",
+            r.logs(&o)
+        );
+        let v = common::json_file(&lat.join("latency.json"));
+        let bridge = &v["network"]["bridge"];
+        let mode = bridge["security"]["mode"]
+            .as_str()
+            .unwrap_or("")
+            .to_string();
+        let rec = common::recording(&lat.join("bench"));
+        let recorded = rec
+            .events
+            .iter()
+            .find(|e| e["source"] == "bridge" && e["kind"] == "link-security")
+            .cloned()
+            .expect("the link's security is recorded");
+        match secured {
+            Secured::Insecure => {
+                assert_eq!(mode, "insecure-tcp");
+                assert_eq!(recorded["insecure"], true);
+                assert!(text.contains("warning: --remote-insecure"), "{text}");
+            }
+            Secured::Tls => {
+                assert_eq!(mode, "mutual-tls");
+                assert_eq!(recorded["insecure"], false);
+            }
+        }
+        let us =
+            |x: &serde_json::Value| x.as_f64().map_or("–".into(), |n| format!("{:.1}", n / 1e3));
+        let rtt = &v["network"]["zenoh_round_trip_ns"];
+        let cmd = &bridge["streams"]["command"]["one_way_ns"];
+        rows.push(format!(
+            "| {mode} | {} / {} / {} | {} / {} / {} |",
+            us(&rtt["p50"]),
+            us(&rtt["p99"]),
+            us(&rtt["max"]),
+            us(&cmd["p50"]),
+            us(&cmd["p99"]),
+            us(&cmd["max"])
+        ));
+    }
+    println!(
+        "| link | raw Zenoh round trip p50 / p99 / max, µs | command through both bridges (one way) p50 / p99 / max, µs |"
+    );
+    println!("| --- | --- | --- |");
+    for row in rows {
+        println!("{row}");
+    }
 }

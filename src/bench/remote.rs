@@ -6,6 +6,10 @@
 //! bridge over Zenoh TCP on 127.0.0.1, so the whole networked path is real and a network
 //! fault can be injected without root or a second machine.
 //!
+//! Between hosts the link is mutual TLS (`--remote-tls DIR`, the plant side's credentials
+//! from `msr-hil bridge --make-credentials`); plain TCP beyond loopback only with
+//! `--remote-insecure` (see [`crate::bridge::security`]).
+//!
 //! The network fault (`network-outage`, target [`FaultTarget::Network`]) is executed by
 //! the plant-side bridge, as its outage window (`msr-hil bridge --outage AT:DUR`); the
 //! plant daemon and the controller never act on it, and a run without a remote
@@ -18,7 +22,7 @@ use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::faults::{FaultKind, FaultSpec, FaultStart, FaultTarget};
 use msr_shared::services::ServiceNames;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -37,7 +41,19 @@ pub struct Remote {
     /// A network outage for the bridge, `AT:DUR` (`--network-outage`): the same as a
     /// `network-outage` fault with `start = AT`, `duration_s = DUR`.
     pub outage: Option<String>,
+    /// Mutual TLS with these credentials (`--remote-tls DIR`: the plant side's folder, or
+    /// the folder `--make-credentials` wrote; in loopback that folder, for both sides).
+    pub tls: Option<PathBuf>,
+    /// Plain TCP beyond loopback, without authentication (`--remote-insecure`).
+    pub insecure: bool,
 }
+
+/// The flags of the link's security on `msr-hil run` and `msr-hil latency`.
+#[cfg(feature = "remote")]
+pub const REMOTE_FLAGS: crate::bridge::security::Flags = crate::bridge::security::Flags {
+    tls: "--remote-tls",
+    insecure: "--remote-insecure",
+};
 
 /// `--remote-controller loopback`: the controller side runs on this host, linked over
 /// Zenoh TCP on 127.0.0.1 (a free port).
@@ -71,6 +87,8 @@ pub struct Plan {
     pub loopback_port: Option<u16>,
     /// The bridges run at SCHED_OTHER (`--no-rt`), else at their SCHED_FIFO priority.
     pub no_rt: bool,
+    /// How the link is secured (`mutual-tls`, `loopback-tcp`, `insecure-tcp`).
+    pub security: &'static str,
 }
 
 impl Plan {
@@ -124,6 +142,7 @@ pub fn plan(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Option<Plan>> {
     if !loopback {
         check_endpoint(&r.endpoint)?;
     }
+    let security = check_security(r, loopback)?;
     check_link(&r.link)?;
     if !(r.timeout_s.is_finite() && r.timeout_s > 0.0) {
         bail!(
@@ -159,9 +178,11 @@ pub fn plan(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Option<Plan>> {
     let loopback_port = if loopback { Some(free_port()?) } else { None };
     Ok(Some(Plan {
         endpoint: match loopback_port {
+            Some(p) if r.tls.is_some() => format!("tls/127.0.0.1:{p}"),
             Some(p) => format!("tcp/127.0.0.1:{p}"),
             None => r.endpoint.clone(),
         },
+        security,
         listen: r.listen,
         outage,
         loopback_port,
@@ -215,6 +236,42 @@ fn check_endpoint(e: &str) -> anyhow::Result<()> {
             "{err} (or `--remote-controller {LOOPBACK}`: the controller side on this host)"
         )
     })
+}
+
+/// The link's security for the plant side (and in loopback the controller side): its
+/// mode's name; refused as a bridge refuses it, naming `run`'s flags.
+#[cfg(feature = "remote")]
+fn check_security(r: &Remote, loopback: bool) -> anyhow::Result<&'static str> {
+    use crate::bridge::Side;
+    use crate::bridge::security::Security;
+    if loopback {
+        if r.insecure {
+            bail!(
+                "--remote-insecure with --remote-controller {LOOPBACK}: the loopback link never leaves this host; drop --remote-insecure"
+            );
+        }
+        if let Some(dir) = &r.tls {
+            // Both sides run here: both folders are needed.
+            for side in [Side::Plant, Side::Controller] {
+                crate::bridge::security::Credentials::load(dir, side)?;
+            }
+            return Ok("mutual-tls");
+        }
+        return Ok("loopback-tcp");
+    }
+    let s = Security::choose(
+        std::slice::from_ref(&r.endpoint),
+        r.tls.as_deref(),
+        r.insecure,
+        Side::Plant,
+        REMOTE_FLAGS,
+    )?;
+    Ok(s.name())
+}
+
+#[cfg(not(feature = "remote"))]
+fn check_security(r: &Remote, _: bool) -> anyhow::Result<&'static str> {
+    check_endpoint(&r.endpoint).map(|_| "")
 }
 
 #[cfg(feature = "remote")]
@@ -320,6 +377,7 @@ pub fn start_bridge(
         a.push("--outage".into());
         a.push(o.clone());
     }
+    a.extend(security_args(&r.remote));
     if r.no_rt {
         a.push("--no-rt".into());
     }
@@ -346,10 +404,16 @@ pub fn start_bridge(
     } else {
         r.endpoint.clone()
     };
+    if r.security == "insecure-tcp" {
+        eprintln!(
+            "warning: --remote-insecure: the link to {shown} is plain TCP, neither authenticated nor encrypted: anyone who reaches it can link as the controller side and send the plant commands (recorded in {BRIDGE_FILE} and the run's events); use --remote-tls"
+        );
+    }
     println!(
-        "remote controller: waiting up to {} s for the controller side on {shown} (link {:?})",
+        "remote controller: waiting up to {} s for the controller side on {shown} (link {:?}, {})",
         msr_shared::clock::secs_text(r.remote.timeout_s),
-        r.remote.link
+        r.remote.link,
+        r.security
     );
     let t = Instant::now();
     loop {
@@ -407,6 +471,15 @@ pub fn start_bridge(
     }
 }
 
+/// A bridge's security options for `r`: `--tls DIR` or `--insecure` (or nothing: loopback).
+fn security_args(r: &Remote) -> Vec<String> {
+    match (&r.tls, r.insecure) {
+        (Some(d), _) => vec!["--tls".into(), d.display().to_string()],
+        (None, true) => vec!["--insecure".into()],
+        (None, false) => vec![],
+    }
+}
+
 /// Loopback: the controller side on this host, on the far instance: its bridge listening
 /// on 127.0.0.1:`port` (it creates the controller's instance services, so it goes first)
 /// and the controller (logs `controller-bridge.log`, `controller.log`; the bridge's report
@@ -427,6 +500,7 @@ fn start_far_side(
         lock_fd: None,
     };
     let timeout = r.timeout_s.to_string();
+    let scheme = if r.tls.is_some() { "tls" } else { "tcp" };
     let a: Vec<String> = [
         "bridge",
         "--side",
@@ -436,7 +510,7 @@ fn start_far_side(
         "--link",
         &r.link,
         "--listen",
-        &format!("tcp/127.0.0.1:{port}"),
+        &format!("{scheme}/127.0.0.1:{port}"),
         "--peer-timeout",
         &timeout,
         "--stats",
@@ -444,6 +518,7 @@ fn start_far_side(
     ]
     .iter()
     .map(|s| s.to_string())
+    .chain(security_args(r))
     .chain(no_rt.then(|| "--no-rt".to_string()))
     .collect();
     let log = out_dir.join("controller-bridge.log");
@@ -505,13 +580,47 @@ mod tests {
             .unwrap()
     }
 
+    /// A remote controller behind `endpoint`; plain TCP beyond loopback as asked for.
     fn remote(endpoint: &str) -> Option<Remote> {
         Some(Remote {
             endpoint: endpoint.into(),
             link: "bench".into(),
             timeout_s: 30.0,
+            insecure: endpoint.starts_with("tcp/10."),
             ..Default::default()
         })
+    }
+
+    #[cfg(feature = "remote")]
+    #[test]
+    fn plain_tcp_to_another_host_is_refused_unless_asked_for_naming_runs_flags() {
+        let mut args = RunArgs {
+            remote: remote("tcp/10.0.0.2:7447"),
+            ..Default::default()
+        };
+        let p = plan(&paper_with(""), &args).unwrap().unwrap();
+        assert_eq!(p.security, "insecure-tcp");
+        args.remote.as_mut().unwrap().insecure = false;
+        let e = plan(&paper_with(""), &args).unwrap_err().to_string();
+        assert!(
+            e.contains("tcp/10.0.0.2:7447 is not a loopback address")
+                && e.contains("--remote-tls DIR")
+                && e.contains("tls/10.0.0.2:7447")
+                && e.contains("--remote-insecure"),
+            "{e}"
+        );
+        // Loopback stays plain TCP on 127.0.0.1, and refuses --remote-insecure.
+        let lo = RunArgs {
+            remote: remote(LOOPBACK),
+            ..Default::default()
+        };
+        assert_eq!(
+            plan(&paper_with(""), &lo).unwrap().unwrap().security,
+            "loopback-tcp"
+        );
+        let mut lo_insecure = lo.clone();
+        lo_insecure.remote.as_mut().unwrap().insecure = true;
+        assert!(plan(&paper_with(""), &lo_insecure).is_err());
     }
 
     #[test]
@@ -604,7 +713,7 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(
-            e.contains("not a tcp/ endpoint") && e.contains("loopback"),
+            e.contains("not a tls/ or tcp/ endpoint") && e.contains("loopback"),
             "{e}"
         );
         assert_eq!(far_instance("bench1"), "bench1-far");

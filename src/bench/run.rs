@@ -317,7 +317,8 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         ) {
             Ok(b) => {
                 recorder.log_event(json!({"source": "bench", "kind": "remote-linked",
-                    "endpoint": r.endpoint, "link": r.remote.link, "loopback": r.loopback()}));
+                    "endpoint": r.endpoint, "link": r.remote.link, "loopback": r.loopback(),
+                    "security": r.security}));
                 bridge = b;
             }
             Err(e) => failures.push(e),

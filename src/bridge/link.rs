@@ -1,8 +1,9 @@
 //! The Zenoh side of a bridge: the session (a peer that listens on or connects to the
-//! given TCP endpoints, no multicast scouting: it talks only to the endpoints it is
-//! given), the key expressions of one link, and the liveliness tokens that say which
-//! side is there.
+//! given TCP or TLS endpoints, no multicast scouting: it talks only to the endpoints it is
+//! given, secured as [`super::security`] says), the key expressions of one link, and the
+//! liveliness tokens that say which side is there.
 
+use super::security::Security;
 use std::str::FromStr;
 use zenoh::Wait;
 
@@ -18,9 +19,9 @@ pub const DATA_QUEUE_BATCHES: usize = 16;
 /// Errors of the Zenoh side.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    /// An endpoint that is not `tcp/HOST:PORT`.
+    /// An endpoint that is not `tls/HOST:PORT` or `tcp/HOST:PORT`.
     #[error(
-        "invalid Zenoh endpoint {endpoint:?}: {reason}; allowed: tcp/HOST:PORT, e.g. tcp/10.203.0.1:7447 (the bridge is built with Zenoh's TCP transport only)"
+        "invalid Zenoh endpoint {endpoint:?}: {reason}; allowed: tls/HOST:PORT (mutual TLS, e.g. tls/10.203.0.1:7447) or tcp/HOST:PORT (plain TCP: on loopback, or with --insecure)"
     )]
     Endpoint {
         /// What was given.
@@ -55,14 +56,14 @@ pub fn token_layout(layout: &str) -> String {
     layout.replace(':', "_")
 }
 
-/// Checks an endpoint: `tcp/HOST:PORT`, parsed by Zenoh.
+/// Checks an endpoint: `tls/HOST:PORT` or `tcp/HOST:PORT`, parsed by Zenoh.
 pub fn check_endpoint(e: &str) -> Result<(), LinkError> {
     let bad = |reason: &str| LinkError::Endpoint {
         endpoint: e.to_string(),
         reason: reason.to_string(),
     };
-    let Some(addr) = e.strip_prefix("tcp/") else {
-        return Err(bad("not a tcp/ endpoint"));
+    let Some(addr) = e.strip_prefix("tcp/").or_else(|| e.strip_prefix("tls/")) else {
+        return Err(bad("not a tls/ or tcp/ endpoint"));
     };
     let Some((host, port)) = addr.rsplit_once(':') else {
         return Err(bad("no :PORT"));
@@ -80,8 +81,14 @@ pub fn check_endpoint(e: &str) -> Result<(), LinkError> {
 
 /// The Zenoh configuration of a bridge: a peer listening on `listen` and connecting to
 /// `connect` (retrying until the far side is there), nothing else (no multicast or gossip
-/// scouting, no default listener), the shorter [`LEASE_MS`].
-pub fn config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, LinkError> {
+/// scouting, no default listener), the shorter [`LEASE_MS`]; secured as `security` says
+/// (TLS, one peer, the link's keys only: [`Security::apply`]).
+pub fn config(
+    listen: &[String],
+    connect: &[String],
+    security: &Security,
+    keys: &Keys,
+) -> Result<zenoh::Config, LinkError> {
     for e in listen.iter().chain(connect) {
         check_endpoint(e)?;
     }
@@ -109,12 +116,18 @@ pub fn config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, Li
         "transport/link/tx/queue/size/data",
         &DATA_QUEUE_BATCHES.to_string(),
     )?;
+    security.apply(&mut c, keys)?;
     Ok(c)
 }
 
 /// Opens the session.
-pub fn open(listen: &[String], connect: &[String]) -> Result<zenoh::Session, LinkError> {
-    let c = config(listen, connect)?;
+pub fn open(
+    listen: &[String],
+    connect: &[String],
+    security: &Security,
+    keys: &Keys,
+) -> Result<zenoh::Session, LinkError> {
+    let c = config(listen, connect, security, keys)?;
     let what = match (listen, connect) {
         (l, []) => format!("cannot listen on {}", l.join(", ")),
         ([], c) => format!("cannot open a session to connect to {}", c.join(", ")),
@@ -174,6 +187,10 @@ impl Keys {
     pub fn link(&self) -> &str {
         &self.link
     }
+    /// Every key of the link, `msr-hil/<link>/**`: all the far side may touch.
+    pub fn all(&self) -> String {
+        format!("msr-hil/{}/**", self.link)
+    }
     /// The key of stream `leaf` (a service leaf name, e.g. `command`).
     pub fn data(&self, leaf: &str) -> String {
         format!("msr-hil/{}/{leaf}", self.link)
@@ -211,6 +228,7 @@ mod tests {
     #[test]
     fn endpoints_are_checked_naming_what_is_allowed() {
         assert!(check_endpoint("tcp/10.203.0.1:7447").is_ok());
+        assert!(check_endpoint("tls/10.203.0.1:7447").is_ok());
         assert!(check_endpoint("tcp/localhost:7447").is_ok());
         for bad in [
             "10.203.0.1:7447",
@@ -221,7 +239,10 @@ mod tests {
             "tcp/10.203.0.1:99999",
         ] {
             let e = check_endpoint(bad).unwrap_err().to_string();
-            assert!(e.contains("allowed: tcp/HOST:PORT"), "{bad}: {e}");
+            assert!(
+                e.contains("allowed: tls/HOST:PORT") && e.contains("tcp/HOST:PORT"),
+                "{bad}: {e}"
+            );
         }
         assert!(Keys::new("a/b").is_err());
         let k = Keys::new("l1").unwrap();

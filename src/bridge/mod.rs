@@ -22,9 +22,17 @@
 //! one). A duplicated or reordered message ([`wire_bytes::Dedup`]) is dropped and
 //! counted; a delayed one arrives late and is treated by the loop as any late read or
 //! command.
+//!
+//! Who may link is [`security`]'s: mutual TLS between hosts (credentials from
+//! `--make-credentials`, [`credentials`]), plain TCP on loopback, plain TCP beyond it only
+//! with `--insecure`; one peer per side, counted when refused ([`admission`]), and the far
+//! side touches only the link's own keys.
 
+pub mod admission;
+pub mod credentials;
 pub mod link;
 pub mod ports;
+pub mod security;
 pub mod tuning;
 pub mod wire_bytes;
 
@@ -35,6 +43,7 @@ use msr_shared::histogram::Histogram;
 use msr_shared::services::{ServiceNames, create_node};
 pub use ports::Side;
 use ports::{STREAMS, Sink, Source};
+use security::Security;
 use serde_json::json;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -63,20 +72,35 @@ pub const SOURCE: &str = "bridge";
 pub struct BridgeCli {
     /// Which end this is: plant (next to plant-daemon and the recorder) or controller
     /// (next to the controller; creates its instance services).
-    #[arg(long, value_enum)]
-    pub side: Side,
+    #[arg(long, value_enum, required_unless_present = "make_credentials")]
+    pub side: Option<Side>,
     /// The local bench instance (its iceoryx2 services, msr-hil/<instance>/...); the two
     /// sides' instances need not be the same.
+    #[arg(long, required_unless_present = "make_credentials")]
+    pub instance: Option<String>,
+    /// Write the link's credentials into DIR (new or empty) and exit: a CA, and for each
+    /// side a folder (DIR/plant, DIR/controller) with the CA's certificate, the side's
+    /// certificate and its private key (owner-only); prints the lines to pass on each host.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["side", "instance", "tls", "insecure"])]
+    pub make_credentials: Option<PathBuf>,
+    /// Mutual TLS with the side's credentials in DIR (DIR/plant or DIR/controller of
+    /// --make-credentials, or DIR itself, and the side's folder is taken); every endpoint
+    /// is then tls/HOST:PORT. Needed for any endpoint beyond loopback unless --insecure.
+    #[arg(long, value_name = "DIR")]
+    pub tls: Option<PathBuf>,
+    /// Allow plain TCP (no authentication, no encryption) to or from an address beyond
+    /// loopback: prints a warning, recorded in the report (--stats) and the run's events.
     #[arg(long)]
-    pub instance: String,
+    pub insecure: bool,
     /// The link name: both sides use the Zenoh keys msr-hil/<link>/... .
     #[arg(long, default_value = "bench")]
     pub link: String,
-    /// Listen for the far side on this Zenoh endpoint, tcp/HOST:PORT (repeatable).
+    /// Listen for the far side on this Zenoh endpoint, tls/HOST:PORT (with --tls) or
+    /// tcp/HOST:PORT (loopback, or --insecure) (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
-    /// Connect to the far side's endpoint, tcp/HOST:PORT (repeatable; retried until it
-    /// answers or --peer-timeout passes).
+    /// Connect to the far side's endpoint, tls/HOST:PORT or tcp/HOST:PORT (repeatable;
+    /// retried until it answers or --peer-timeout passes).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
     /// Seconds to wait for the far side before giving up (exit 1).
@@ -237,21 +261,34 @@ pub struct BridgeArgs {
     pub outage: Option<Outage>,
     /// SCHED_FIFO priority, or `None` (`--no-rt`).
     pub rt_priority: Option<u8>,
+    /// How the link is secured.
+    pub security: Security,
 }
 
 impl BridgeArgs {
     /// Checks the command line.
     pub fn from_cli(c: &BridgeCli) -> anyhow::Result<Self> {
+        let (Some(side), Some(instance)) = (c.side, c.instance.clone()) else {
+            bail!("the bridge needs --side and --instance (or --make-credentials DIR)");
+        };
         if c.listen.is_empty() && c.connect.is_empty() {
             bail!(
-                "the bridge needs a Zenoh endpoint: --listen tcp/HOST:PORT (wait for the far side) or --connect tcp/HOST:PORT (reach it)"
+                "the bridge needs a Zenoh endpoint: --listen tls/HOST:PORT (wait for the far side) or --connect tls/HOST:PORT (reach it), with --tls DIR; tcp/HOST:PORT on loopback"
             );
         }
-        for e in c.listen.iter().chain(&c.connect) {
+        let endpoints: Vec<String> = c.listen.iter().chain(&c.connect).cloned().collect();
+        for e in &endpoints {
             link::check_endpoint(e)?;
         }
+        let security = Security::choose(
+            &endpoints,
+            c.tls.as_deref(),
+            c.insecure,
+            side,
+            security::BRIDGE_FLAGS,
+        )?;
         Keys::new(&c.link)?;
-        ServiceNames::new(&c.instance)?;
+        ServiceNames::new(&instance)?;
         if !(c.peer_timeout.is_finite() && c.peer_timeout > 0.0) {
             bail!(
                 "invalid value for `--peer-timeout`: {}; allowed: a positive number of seconds",
@@ -265,8 +302,8 @@ impl BridgeArgs {
             );
         }
         Ok(Self {
-            side: c.side,
-            instance: c.instance.clone(),
+            side,
+            instance,
             link: c.link.clone(),
             listen: c.listen.clone(),
             connect: c.connect.clone(),
@@ -284,6 +321,7 @@ impl BridgeArgs {
                     c.rt_priority
                 );
             },
+            security,
         })
     }
 }
@@ -292,6 +330,22 @@ impl BridgeArgs {
 /// when the link failed (no far side within `--peer-timeout`, a far side of another
 /// build), 2 on bad input.
 pub fn main(c: &BridgeCli) -> u8 {
+    if let Some(dir) = &c.make_credentials {
+        return match credentials::make(dir) {
+            Ok(m) => {
+                println!("{}", m.lines());
+                0
+            }
+            Err(e) => {
+                eprintln!("msr-hil bridge: {e}");
+                if matches!(e, credentials::MakeError::NotEmpty(_)) {
+                    2
+                } else {
+                    1
+                }
+            }
+        };
+    }
     let args = match BridgeArgs::from_cli(c) {
         Ok(a) => a,
         Err(e) => {
@@ -394,7 +448,9 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
     // SAFETY: prctl(PR_SET_TIMERSLACK) takes a plain integer and touches no memory.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong) };
     let rt = take_rt(args.rt_priority);
-    let session = link::open(&args.listen, &args.connect)?;
+    // Before the session: Zenoh's refusals are counted from its first listener on.
+    let counting = admission::install();
+    let session = link::open(&args.listen, &args.connect, &args.security, &keys)?;
     let shared = Arc::new(Shared::new(side, args.outage));
     let (tx, rx) = mpsc::channel::<In>();
     let zenoh_in = ZenohIn::declare(&session, &keys, side, tx)?;
@@ -411,16 +467,21 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
         }
     };
     let mut local = Local::open(args, &keys, &names)?;
+    if let Some(w) = args.security.warning(&local.endpoints) {
+        eprintln!("msr-hil bridge: {w}");
+    }
+    local.emit_security(&args.security);
     // The plant side is there at once; the controller side once its controller is.
     if side == Side::Plant {
         local.declare_token(&session)?;
     }
     println!(
-        "bridge: {} side of link {:?}, instance {:?}, {}, {rt}; waiting for the {} side",
+        "bridge: {} side of link {:?}, instance {:?}, {}, {}, {rt}; waiting for the {} side",
         side.name(),
         keys.link(),
         names.instance(),
         local.endpoints,
+        security_text(&args.security),
         side.other().name()
     );
     let served = local.serve(&rx, &session, &shared, stop);
@@ -432,7 +493,37 @@ pub fn run(args: &BridgeArgs, stop: &AtomicBool) -> anyhow::Result<serde_json::V
     drop(zenoh_in);
     let _ = session.close().wait();
     served?;
-    report(args, &keys, &names, &rt, &local, &shared)
+    let mut r = report(args, &keys, &names, &rt, &local, &shared)?;
+    r["admission"] = admission_report(counting);
+    Ok(r)
+}
+
+/// How the link is secured, for the bridge's first line.
+fn security_text(s: &Security) -> String {
+    match s {
+        Security::Tls(c) => format!(
+            "mutual TLS as {:?} (admits {:?} only)",
+            c.common_name, c.peer_common_name
+        ),
+        Security::Loopback => "plain TCP on loopback".into(),
+        Security::Insecure => "INSECURE plain TCP (--insecure)".into(),
+    }
+}
+
+/// The report's `admission`: the peers and TLS handshakes the session refused.
+fn admission_report(counting: bool) -> serde_json::Value {
+    let (second, handshakes) = admission::counts();
+    json!({
+        "max_peers": security::MAX_PEERS,
+        "counted": counting,
+        "refused_second_peers": second,
+        "refused_handshakes": handshakes,
+        "refusals": admission::refusals(0).iter().map(|r| json!({
+            "kind": r.kind.name(),
+            "detail": r.detail,
+            "at_ns": r.at_ns,
+        })).collect::<Vec<_>>(),
+    })
 }
 
 /// Puts the calling thread on SCHED_FIFO at `priority` (`None`: `--no-rt`), before any
@@ -597,6 +688,9 @@ struct Local {
     local_seen: bool,
     local_gone: Option<Instant>,
     failure: Option<String>,
+    /// The refusals ([`admission`]) already said (printed, and an event each).
+    refusals_said: usize,
+    security: &'static str,
 }
 
 impl Local {
@@ -646,6 +740,8 @@ impl Local {
             local_seen: false,
             local_gone: None,
             failure: None,
+            refusals_said: 0,
+            security: args.security.name(),
         })
     }
 
@@ -675,8 +771,48 @@ impl Local {
         let mut w = msr_shared::events::EventWriter::new(SOURCE, kind);
         w.str("side", self.side.name())
             .str("link", self.keys.link())
-            .str("detail", detail);
+            .str("detail", detail)
+            .str("security", self.security);
         w
+    }
+
+    /// The link's security, as an event at start (`link-security`; `insecure` true when
+    /// --insecure let plain TCP beyond loopback).
+    fn emit_security(&mut self, s: &Security) {
+        let peer = match s {
+            Security::Tls(c) => c.peer_common_name.clone(),
+            _ => String::new(),
+        };
+        let mut w = self.link_event("link-security", &self.endpoints.clone());
+        w.bool("insecure", matches!(s, Security::Insecure))
+            .str("peer_common_name", &peer);
+        self.emit(w);
+    }
+
+    /// Says each refusal [`admission`] counted since the last call: a line, and an event
+    /// (`peer-refused`: `refusal` = `second-peer` | `tls-handshake`, Zenoh's `detail`).
+    fn say_refusals(&mut self) {
+        for r in admission::refusals(self.refusals_said) {
+            self.refusals_said += 1;
+            let what = match r.kind {
+                admission::Kind::SecondPeer => format!(
+                    "a second peer (Zenoh id {}): this side has its one peer{}",
+                    r.detail,
+                    if self.peer_up { ", linked" } else { "" }
+                ),
+                admission::Kind::Handshake => {
+                    format!("a peer without this link's credentials (TLS: {})", r.detail)
+                }
+            };
+            println!("bridge: refused {what}");
+            let (second, handshakes) = admission::counts();
+            let mut w = self.link_event("peer-refused", &r.detail);
+            w.str("refusal", r.kind.name())
+                .bool("linked", self.peer_up)
+                .u64("refused_second_peers", second)
+                .u64("refused_handshakes", handshakes);
+            self.emit(w);
+        }
     }
 
     /// The main loop: what comes in, the far side and the local peer, until the local
@@ -708,6 +844,7 @@ impl Local {
             {
                 self.emit(w);
             }
+            self.say_refusals();
             if self.local_peer_done(session, shared)? {
                 break;
             }
@@ -869,6 +1006,7 @@ fn report(
         "linked_after_s": local.linked_after_s,
         "links_lost": local.peer_lost,
         "outage": args.outage.map(|o| json!({"at_s": o.at_s, "duration_s": o.duration_s})),
+        "security": args.security.report(),
         "streams": streams,
         "failure": local.failure,
     }))
@@ -957,16 +1095,19 @@ fn out_loop(
 }
 
 /// The raw Zenoh ping-pong over a link: `pings` round trips of a command-sized message
-/// to the controller-side bridge behind `endpoint` (which echoes them), one at a time.
+/// to the controller-side bridge behind `endpoint` (which echoes them), one at a time,
+/// secured as the plant side's link (`security`; the bridge admits it as its one peer
+/// while it waits for the plant side).
 /// Returns the round-trip times, ns. Waits up to `timeout_s` for the first answer.
 pub fn ping_pong(
     endpoint: &str,
     link_name: &str,
+    security: &Security,
     pings: u64,
     timeout_s: f64,
 ) -> anyhow::Result<Histogram> {
     let keys = Keys::new(link_name)?;
-    let session = link::open(&[], &[endpoint.to_string()])?;
+    let session = link::open(&[], &[endpoint.to_string()], security, &keys)?;
     let (ping, pong) = keys.ping();
     let p = link::publisher(&session, ping, true, true)?;
     let (tx, rx) = mpsc::channel::<u64>();

@@ -254,7 +254,7 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
         && r.endpoint == crate::bench::remote::LOOPBACK
     {
         bail!(
-            "`--remote-controller loopback` is for `msr-hil run`; allowed here: --remote-controller tcp/HOST:PORT, a controller-side bridge that answers the raw ping-pong before its run"
+            "`--remote-controller loopback` is for `msr-hil run`; allowed here: --remote-controller tls/HOST:PORT, a controller-side bridge that answers the raw ping-pong before its run"
         );
     }
     // Only now that the command line is known to be good, so a refused one leaves nothing.
@@ -319,7 +319,14 @@ fn network_ping(r: &crate::bench::run::Remote, pings: u64) -> anyhow::Result<His
         "latency: Zenoh ping-pong with the controller-side bridge on {}, {pings} round trips ...",
         r.endpoint
     );
-    crate::bridge::ping_pong(&r.endpoint, &r.link, pings, r.timeout_s)
+    let security = crate::bridge::security::Security::choose(
+        std::slice::from_ref(&r.endpoint),
+        r.tls.as_deref(),
+        r.insecure,
+        crate::bridge::Side::Plant,
+        crate::bench::remote::REMOTE_FLAGS,
+    )?;
+    crate::bridge::ping_pong(&r.endpoint, &r.link, &security, pings, r.timeout_s)
         .context("the raw Zenoh ping-pong failed")
 }
 
