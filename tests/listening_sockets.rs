@@ -330,5 +330,6 @@ fn a_standing_daemon_and_an_attached_recording_listen_on_nothing() {
     for p in ["plant-daemon --serve", "controller", "msr-hil run"] {
         assert!(procs.contains(p), "{p} was not seen: {procs:?}");
     }
+    assert_all_loopback(&seen);
     assert!(seen.is_empty(), "{seen:#?}");
 }

@@ -581,6 +581,7 @@ mod tests {
     }
 
     /// A remote controller behind `endpoint`; plain TCP beyond loopback as asked for.
+    #[cfg(feature = "remote")]
     fn remote(endpoint: &str) -> Option<Remote> {
         Some(Remote {
             endpoint: endpoint.into(),
