@@ -11,6 +11,7 @@ use iceoryx2::prelude::PortFactory as _;
 use msr_shared::clock::secs_text;
 use msr_shared::device::{DeviceRequest, DeviceResponse, op, open_device_service, status};
 use msr_shared::instance_lock::{HeldRole, Role, held_roles, locks_dir};
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::services::{ServiceNames, create_node};
 use msr_shared::wire::{amp, board};
 use std::time::{Duration, Instant};
@@ -22,8 +23,9 @@ pub struct StatusCli {
     #[arg(long, value_name = "NAME")]
     pub instance: Option<String>,
     /// Seconds to wait for each daemon's answer.
-    #[arg(long, value_name = "SECONDS", default_value_t = 2.0)]
-    pub timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "2", allow_negative_numbers = true,
+          value_parser = TIMEOUT)]
+    pub timeout: Duration,
     /// Print the answers as JSON (one object per instance, in an array).
     #[arg(long)]
     pub json: bool,
@@ -44,16 +46,13 @@ pub struct ResetCli {
     #[arg(long)]
     pub force: bool,
     /// Seconds to wait for the daemon's answer.
-    #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
-    pub timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "5", allow_negative_numbers = true,
+          value_parser = TIMEOUT)]
+    pub timeout: Duration,
 }
 
-fn check_timeout(t: f64) -> anyhow::Result<Duration> {
-    if !(t.is_finite() && t > 0.0 && t <= 600.0) {
-        bail!("invalid value for `--timeout`: {t}; allowed: a number of seconds in (0, 600]");
-    }
-    Ok(Duration::from_secs_f64(t))
-}
+/// `--timeout` of `status` and `reset`: up to 10 minutes.
+const TIMEOUT: Seconds = Seconds::positive(600.0);
 
 /// Sends one request to the plant daemon of `instance` and waits for its answer.
 pub fn request(
@@ -324,13 +323,7 @@ impl InstanceStatus {
 /// `msr-hil status`: exit code 0 (listed, possibly nothing), 1 (`--instance` given and
 /// nothing answers there), 2 (bad command line).
 pub fn status_main(cli: &StatusCli) -> u8 {
-    let timeout = match check_timeout(cli.timeout) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("msr-hil status: {e}");
-            return 2;
-        }
-    };
+    let timeout = cli.timeout;
     if let Some(i) = &cli.instance
         && let Err(e) = msr_shared::services::validate_instance(i)
     {
@@ -407,13 +400,7 @@ pub fn status_main(cli: &StatusCli) -> u8 {
 /// `msr-hil reset`: exit code 0 (reset), 1 (refused, not applied, or no daemon), 2 (bad
 /// command line).
 pub fn reset_main(cli: &ResetCli) -> u8 {
-    let timeout = match check_timeout(cli.timeout) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("msr-hil reset: {e}");
-            return 2;
-        }
-    };
+    let timeout = cli.timeout;
     if let Err(e) = msr_shared::services::validate_instance(&cli.instance) {
         eprintln!("msr-hil reset: {e}");
         return 2;

@@ -2,11 +2,13 @@
 
 use clap::{Parser, Subcommand};
 use msr_hil::bench::run::{RunArgs, print_outcome, run};
-use msr_shared::config::BUILTIN_SCENARIOS;
+use msr_shared::config::{BUILTIN_SCENARIOS, DURATION_S};
+use msr_shared::seconds::VALUE_NAME;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 /// Hardware-in-the-loop bench for the Dupree et al. (2008) robot / mass–spring impact
 /// experiment: an emulated plant and a hard-real-time controller over iceoryx2, recorded
@@ -97,8 +99,9 @@ enum Cmd {
 #[derive(Debug, clap::Args)]
 struct LatencyCli {
     /// Seconds of each bench run and of cyclictest (default 10; 60 per rate with --sweep).
-    #[arg(long)]
-    duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true,
+          value_parser = msr_hil::latency::DURATION)]
+    duration: Option<Duration>,
     /// Control rate, Hz (default: the scenario's, 2000). Not with --sweep.
     #[arg(long)]
     rate: Option<f64>,
@@ -119,7 +122,8 @@ struct LatencyCli {
     #[arg(long, default_value = "paper")]
     scenario: String,
     /// Round trips of the raw ping-pong.
-    #[arg(long, default_value_t = msr_hil::latency::PINGS)]
+    #[arg(long, default_value_t = msr_hil::latency::PINGS,
+          value_parser = clap::value_parser!(u64).range(1..=msr_hil::latency::MAX_PINGS))]
     pings: u64,
     /// Measure the networked loop: the controller behind this Zenoh endpoint
     /// (tcp/HOST:PORT, where `msr-hil bridge --side controller --listen` runs beside it),
@@ -141,8 +145,8 @@ struct RunCli {
     #[command(flatten)]
     scenario: msr_shared::scenario_args::ScenarioArgs,
     /// Run length in seconds (default: the scenario's, 10 s for the built-ins).
-    #[arg(long)]
-    duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true, value_parser = DURATION_S)]
+    duration: Option<Duration>,
     /// Output folder [default: a new runs/<UTC timestamp>-<scenario>/ in the current
     /// directory, with -2, -3, ... appended if that name is taken]. An existing folder that
     /// holds files is refused unless --force.
@@ -170,8 +174,9 @@ struct RunCli {
     live: Option<u16>,
     /// With --live: seconds to wait for a Foxglove client to subscribe before the run
     /// starts, so it sees the run from its first cycle (0: start at once) [default: 30].
-    #[arg(long, value_name = "S", requires = "live")]
-    live_wait: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, requires = "live", allow_negative_numbers = true,
+          value_parser = msr_hil::bench::run::LIVE_WAIT)]
+    live_wait: Option<Duration>,
     /// Debug (realtime): also record every register window the plant prepared, in
     /// windows.mcap (16 KiB per window; run.mcap keeps the entries the controller read).
     #[arg(long)]
@@ -214,13 +219,9 @@ struct RunCli {
     remote_link: String,
     /// With --remote-controller: seconds to wait for the controller side to link before
     /// the run is given up (exit 1).
-    #[arg(
-        long,
-        value_name = "S",
-        default_value_t = 30.0,
-        requires = "remote_controller"
-    )]
-    remote_timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "30", requires = "remote_controller",
+          allow_negative_numbers = true, value_parser = msr_hil::bench::run::REMOTE_TIMEOUT)]
+    remote_timeout: Duration,
     /// With --remote-controller: a network outage, every message both ways dropped for DUR
     /// seconds from AT seconds after the plant's first register window (the fault
     /// `network-outage` with start = AT, duration_s = DUR).
@@ -384,7 +385,7 @@ fn run_bench(r: RunCli) -> ExitCode {
     let args = RunArgs {
         scenario: r.scenario,
         timing_from: r.timing_from,
-        duration: r.duration,
+        duration: r.duration.map(|d| d.as_secs_f64()),
         out: r.out,
         force: r.force,
         instance: r.instance,
@@ -402,7 +403,7 @@ fn run_bench(r: RunCli) -> ExitCode {
                 endpoint,
                 listen: r.remote_listen,
                 link: r.remote_link,
-                timeout_s: r.remote_timeout,
+                timeout_s: r.remote_timeout.as_secs_f64(),
                 outage: r.network_outage,
             }),
         ..Default::default()
@@ -470,12 +471,14 @@ fn latency(l: LatencyCli) -> ExitCode {
     let interrupt = interrupt_flag();
     let args = msr_hil::latency::LatencyArgs {
         scenario: l.scenario,
-        duration_s: l.duration.unwrap_or(if l.sweep { 60.0 } else { 10.0 }),
+        duration_s: l
+            .duration
+            .map_or(if l.sweep { 60.0 } else { 10.0 }, |d| d.as_secs_f64()),
         rate_hz: l.rate,
         sweep: l.sweep,
         out: l.out,
         force: l.force,
-        pings: l.pings.max(1),
+        pings: l.pings,
         remote: l
             .remote_controller
             .map(|endpoint| msr_hil::bench::run::Remote {
@@ -522,5 +525,25 @@ fn recover(broken: &std::path::Path, output: &std::path::Path) -> ExitCode {
             eprintln!("msr-hil recover: {}", msr_shared::errors::chain_text(&e));
             Exit::BadInput.into()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// Every duration option of every subcommand parses through `Seconds` (shown as
+    /// `<SECONDS>`, so `tests/bad_input.rs` finds each in `--help`); the only bare
+    /// numbers are rates.
+    #[test]
+    fn every_duration_option_is_checked() {
+        let cmd = Cli::command();
+        assert_eq!(
+            msr_shared::seconds::unchecked_options(&cmd, &["--rate"]),
+            Vec::<String>::new()
+        );
+        let d = msr_shared::seconds::duration_options(&cmd);
+        assert_eq!(d.len(), 13, "{d:?}");
     }
 }

@@ -15,12 +15,16 @@ macro_rules! say {
 use anyhow::{Context, bail};
 use iceoryx2::prelude::PortFactory;
 use msr_shared::clock::secs_text;
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::services::{ServiceNames, create_node};
 use msr_shared::tuning::{
     MAX_TUNING_ITEMS, PARAMS, TuningItem, TuningRequest, TuningResponse, op, open_tuning_service,
     parse_assignment, status,
 };
 use std::time::{Duration, Instant};
+
+/// `--timeout`: up to an hour.
+const TIMEOUT: Seconds = Seconds::positive(3600.0);
 
 /// Command line of `msr-hil tune`.
 #[derive(Debug, clap::Args)]
@@ -29,8 +33,9 @@ pub struct TuneCli {
     #[arg(long)]
     pub instance: String,
     /// Seconds to wait for the controller (to appear, and to answer).
-    #[arg(long, default_value_t = 10.0)]
-    pub timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "10", allow_negative_numbers = true,
+          value_parser = TIMEOUT)]
+    pub timeout: Duration,
     /// What to do.
     #[command(subcommand)]
     pub action: TuneAction,
@@ -148,13 +153,7 @@ pub fn main(cli: &TuneCli) -> u8 {
 }
 
 fn run(cli: &TuneCli) -> anyhow::Result<u8> {
-    if !(cli.timeout.is_finite() && cli.timeout > 0.0) {
-        bail!(
-            "invalid value for `--timeout`: {}; allowed: a positive number of seconds",
-            cli.timeout
-        );
-    }
-    let timeout = Duration::from_secs_f64(cli.timeout);
+    let timeout = cli.timeout;
     let req = match &cli.action {
         TuneAction::Get => TuningRequest {
             op: op::GET,

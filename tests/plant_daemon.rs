@@ -587,7 +587,7 @@ fn bad_configuration_is_refused_with_the_field_named() {
     );
     check(
         &["--no-rt", "--duration", "-2"],
-        &["duration_s", "[0.001, 86400]"],
+        &["--duration", "[0.001, 86400]"],
     );
     check(
         &["--no-rt", "--mode", "fast"],

@@ -7,6 +7,7 @@ use clap::Parser;
 use msr_shared::Scenario;
 use msr_shared::instance_lock::{InstanceLock, Role};
 use msr_shared::scenario_args::{ScenarioArgs, ScenarioChoice};
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::wire::ControllerStatus;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -139,14 +140,20 @@ struct Cli {
     #[arg(long)]
     no_rt: bool,
     /// Seconds to wait for the plant's first frame.
-    #[arg(long, default_value_t = 30.0)]
-    startup_timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "30", allow_negative_numbers = true,
+          value_parser = STARTUP_TIMEOUT)]
+    startup_timeout: Duration,
     /// End the run after this many seconds of control cycles (zero torque, amplifiers
     /// disabled, exit 0), for a standing plant daemon (`plant-daemon --serve`), which
     /// sends no end of run. Default: run until the plant's end-of-run frame.
-    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
-    duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true, value_parser = DURATION)]
+    duration: Option<Duration>,
 }
+
+/// `--startup-timeout`: up to an hour.
+const STARTUP_TIMEOUT: Seconds = Seconds::positive(3600.0);
+/// `--duration`: up to a week.
+const DURATION: Seconds = Seconds::positive(604_800.0);
 
 fn load(cli: &Cli) -> anyhow::Result<Scenario> {
     let sc = ScenarioChoice {
@@ -154,24 +161,8 @@ fn load(cli: &Cli) -> anyhow::Result<Scenario> {
         ..cli.scenario.choice()
     }
     .resolve()?;
-    if !(cli.startup_timeout.is_finite() && cli.startup_timeout > 0.0) {
-        anyhow::bail!(
-            "invalid value for `--startup-timeout`: {}; allowed: a positive number of seconds",
-            cli.startup_timeout
-        );
-    }
-    if let Some(d) = cli.duration
-        && !(d.is_finite() && d > 0.0 && d <= MAX_DURATION_S)
-    {
-        anyhow::bail!(
-            "invalid value for `--duration`: {d}; allowed: a number of seconds in (0, {MAX_DURATION_S}]"
-        );
-    }
     Ok(sc)
 }
-
-/// Longest `--duration` accepted, s (a week).
-pub const MAX_DURATION_S: f64 = 604_800.0;
 
 /// Runs the controller process with the command line `args` (the first item is the
 /// program name) and returns its exit code (see `controller --help`).
@@ -211,10 +202,12 @@ where
     let opts = RunOptions {
         instance: cli.instance.clone(),
         realtime_settings: !cli.no_rt,
-        startup_timeout: Duration::from_secs_f64(cli.startup_timeout),
-        max_cycles: cli
-            .duration
-            .map(|d| (d / scenario.timing.control_period_s).round().max(1.0) as u64),
+        startup_timeout: cli.startup_timeout,
+        max_cycles: cli.duration.map(|d| {
+            (d.as_secs_f64() / scenario.timing.control_period_s)
+                .round()
+                .max(1.0) as u64
+        }),
         scenario,
     };
     println!(
@@ -273,6 +266,20 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every duration option parses through `Seconds` (shown as `<SECONDS>`), and the
+    /// only bare number is the rate.
+    #[test]
+    fn every_duration_option_is_checked() {
+        use clap::CommandFactory;
+        let cmd = Cli::command();
+        assert_eq!(
+            msr_shared::seconds::unchecked_options(&cmd, &["--rate"]),
+            Vec::<String>::new()
+        );
+        let d = msr_shared::seconds::duration_options(&cmd);
+        assert_eq!(d.len(), 2, "{d:?}");
+    }
 
     #[test]
     fn help_lists_every_exit_code_once_in_order() {

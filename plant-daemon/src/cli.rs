@@ -2,15 +2,18 @@
 
 use crate::daemon::{self, DaemonError, EXIT_CONFIG, EXIT_OK, RunOptions};
 use clap::Parser;
+use msr_shared::config::DURATION_S;
 use msr_shared::config::TimeMode;
 use msr_shared::instance_lock::{InstanceLock, Role};
 use msr_shared::scenario_args::{ScenarioArgs, ScenarioChoice};
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
-/// Longest `--startup-timeout` accepted, s.
-pub const MAX_STARTUP_TIMEOUT_S: f64 = 3600.0;
+/// `--startup-timeout`: up to an hour.
+pub const STARTUP_TIMEOUT: Seconds = Seconds::positive(3600.0);
 
 /// Emulates the MSR test bed (two-link direct-drive robot, mass–spring, impact,
 /// amplifiers, resolvers, LVDT, command watchdog) and serves it over iceoryx2.
@@ -27,8 +30,9 @@ pub struct Cli {
     pub instance: String,
 
     /// Run length in seconds of plant time; overrides the scenario's `duration_s`.
-    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
-    pub duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true,
+          value_parser = DURATION_S)]
+    pub duration: Option<Duration>,
 
     /// Serve as a standing device (realtime only): run with no end, the robot and mass at
     /// rest in the scenario's initial state, amplifiers disabled until a controller
@@ -44,13 +48,9 @@ pub struct Cli {
 
     /// Lockstep: how long to wait for the controller's command publisher before giving up
     /// with exit code 4, in seconds of wall time.
-    #[arg(
-        long,
-        value_name = "SECONDS",
-        default_value_t = 30.0,
-        allow_negative_numbers = true
-    )]
-    pub startup_timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "30", allow_negative_numbers = true,
+          value_parser = STARTUP_TIMEOUT)]
+    pub startup_timeout: Duration,
 }
 
 impl Cli {
@@ -58,19 +58,11 @@ impl Cli {
     /// everything once.
     pub fn resolve(&self) -> Result<RunOptions, DaemonError> {
         let scenario = ScenarioChoice {
-            duration_s: self.duration,
+            duration_s: self.duration.map(|d| d.as_secs_f64()),
             ..self.scenario.choice()
         }
         .resolve()?;
         msr_shared::services::validate_instance(&self.instance)?;
-        let t = self.startup_timeout;
-        if !(t.is_finite() && t > 0.0 && t <= MAX_STARTUP_TIMEOUT_S) {
-            return Err(DaemonError::Cli {
-                flag: "--startup-timeout",
-                value: t.to_string(),
-                allowed: format!("a finite number of seconds in (0, {MAX_STARTUP_TIMEOUT_S}]"),
-            });
-        }
         if self.serve && scenario.mode != TimeMode::Realtime {
             return Err(DaemonError::Cli {
                 flag: "--serve",
@@ -85,7 +77,7 @@ impl Cli {
             scenario,
             instance: self.instance.clone(),
             rt: !self.no_rt,
-            startup_timeout_s: t,
+            startup_timeout_s: self.startup_timeout.as_secs_f64(),
             serve: self.serve,
         })
     }
@@ -241,16 +233,38 @@ mod tests {
 
     #[test]
     fn bad_values_name_the_field() {
-        let e = parse(&["--duration", "-1"]).resolve().unwrap_err();
-        assert_eq!(e.exit_code(), EXIT_CONFIG);
-        assert!(e.to_string().contains("duration_s"), "{e}");
-        let e = parse(&["--startup-timeout", "0"]).resolve().unwrap_err();
-        assert!(e.to_string().contains("--startup-timeout"), "{e}");
+        for (flag, bad) in [
+            ("--duration", "-1"),
+            ("--duration", "1e20"),
+            ("--startup-timeout", "0"),
+            ("--startup-timeout", "1e20"),
+        ] {
+            let e = Cli::try_parse_from(["plant-daemon", flag, bad]).unwrap_err();
+            assert!(e.use_stderr(), "{flag} {bad}: bad input");
+            assert!(
+                e.to_string()
+                    .contains(&format!("invalid value for `{flag}`: {bad}; allowed: ")),
+                "{e}"
+            );
+        }
         let e = parse(&["--instance", "a/b"]).resolve().unwrap_err();
         assert_eq!(e.exit_code(), EXIT_CONFIG);
         let e = parse(&["--scenario", "nope"]).resolve().unwrap_err();
         assert!(e.to_string().contains("paper-lossless"), "{e}");
         assert!(Cli::try_parse_from(["plant-daemon", "--mode", "fast"]).is_err());
+    }
+
+    /// Every duration option parses through `Seconds` (shown as `<SECONDS>`); there is
+    /// no bare number option.
+    #[test]
+    fn every_duration_option_is_checked() {
+        use clap::CommandFactory;
+        let cmd = Cli::command();
+        assert_eq!(
+            msr_shared::seconds::unchecked_options(&cmd, &[]),
+            Vec::<String>::new()
+        );
+        assert_eq!(msr_shared::seconds::duration_options(&cmd).len(), 2);
     }
 
     #[test]

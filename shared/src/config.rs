@@ -10,6 +10,7 @@
 use crate::check::invalid;
 pub use crate::check::{ConfigError, check_pos, check_range};
 use crate::constants::*;
+use crate::seconds::Seconds;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -1031,6 +1032,9 @@ impl Default for Scenario {
     }
 }
 
+/// The range of a run's length, `duration_s` (and of every option that sets it), s.
+pub const DURATION_S: Seconds = Seconds::between(0.001, 86_400.0);
+
 /// Names of the built-in scenarios, in display order.
 pub const BUILTIN_SCENARIOS: [&str; 3] = ["paper", "paper-lossless", "pd-baseline"];
 
@@ -1128,7 +1132,7 @@ impl Scenario {
                 "1 to 64 characters from [A-Za-z0-9._-]",
             ));
         }
-        check_range("duration_s", self.duration_s, 0.001, 86_400.0)?;
+        DURATION_S.check("duration_s", self.duration_s)?;
         self.timing.validate()?;
         self.plant.validate()?;
         self.devices.validate()?;

@@ -19,6 +19,7 @@ pub mod kinematics;
 pub mod rng;
 pub mod rt;
 pub mod scenario_args;
+pub mod seconds;
 pub mod services;
 pub mod states;
 pub mod temp_dir;

@@ -17,10 +17,14 @@ use anyhow::bail;
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::faults::{FaultKind, FaultSpec, FaultStart, FaultTarget};
+use msr_shared::seconds::Seconds;
 use msr_shared::services::ServiceNames;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// `--remote-timeout`: how long to wait for the controller side, up to a day.
+pub const REMOTE_TIMEOUT: Seconds = Seconds::positive(86_400.0);
 
 /// A controller on another host, behind a Zenoh endpoint (`msr-hil run
 /// --remote-controller`).
@@ -125,12 +129,7 @@ pub fn plan(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Option<Plan>> {
         check_endpoint(&r.endpoint)?;
     }
     check_link(&r.link)?;
-    if !(r.timeout_s.is_finite() && r.timeout_s > 0.0) {
-        bail!(
-            "invalid value for `--remote-timeout`: {}; allowed: a positive number of seconds",
-            r.timeout_s
-        );
-    }
+    REMOTE_TIMEOUT.check("--remote-timeout", r.timeout_s)?;
     // The bench's process faults act on the children it holds: behind a real link the
     // controller is not one of them; in loopback it is, but not restartable.
     let bench = sc.faults.iter().chain(&args.faults);

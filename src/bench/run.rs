@@ -19,9 +19,10 @@ use crate::mcap_io::reader::verify_counts;
 use crate::recorder::{Recorder, StartOptions};
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
-use msr_shared::config::TimeMode;
+use msr_shared::config::{DURATION_S, TimeMode};
 use msr_shared::instance_lock::{InstanceLock, Role};
 use msr_shared::scenario_args::{ScenarioArgs, ScenarioChoice};
+use msr_shared::seconds::Seconds;
 use msr_shared::services::ServiceNames;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -60,8 +61,8 @@ pub struct RunArgs {
     /// Serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
     pub live_port: Option<u16>,
     /// With [`Self::live_port`]: how long to wait for a client to subscribe before the
-    /// processes start, s (`None`: [`LIVE_WAIT_S`]; 0: start at once).
-    pub live_wait: Option<f64>,
+    /// processes start (`None`: [`LIVE_WAIT_DEFAULT`]; 0: start at once).
+    pub live_wait: Option<Duration>,
     /// Debug: record every register window the realtime plant prepared in
     /// `windows.mcap` (see [`crate::window_log`]).
     pub record_windows: bool,
@@ -77,12 +78,14 @@ pub struct RunArgs {
     pub remote: Option<Remote>,
 }
 
-pub use super::remote::{BRIDGE_CHILD, BRIDGE_FILE, Remote};
+pub use super::remote::{BRIDGE_CHILD, BRIDGE_FILE, REMOTE_TIMEOUT, Remote};
 
-/// Default of `--live-wait`: seconds a run with `--live` waits for a Foxglove client to
+/// Default of `--live-wait`: how long a run with `--live` waits for a Foxglove client to
 /// subscribe before it starts its processes (a 10 s lockstep run is over in 0.2 s, before
 /// anyone could connect; then the client sees the run from its first cycle).
-pub const LIVE_WAIT_S: f64 = 30.0;
+pub const LIVE_WAIT_DEFAULT: Duration = Duration::from_secs(30);
+/// `--live-wait`: 0 (start at once) to an hour.
+pub const LIVE_WAIT: Seconds = Seconds::up_to(3600.0);
 
 /// How a run ended.
 #[derive(Debug)]
@@ -110,10 +113,8 @@ pub struct OutputFailed(pub String);
 
 /// Resolves the scenario of a run from its arguments.
 pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
-    if let Some(d) = args.duration
-        && !(d.is_finite() && d > 0.0 && d <= 86_400.0)
-    {
-        bail!("invalid value for `--duration`: {d}; allowed: a number of seconds in (0, 86400]");
+    if let Some(d) = args.duration {
+        DURATION_S.check("--duration", d)?;
     }
     let mut sc = ScenarioChoice {
         duration_s: args.duration,
@@ -263,11 +264,6 @@ fn default_instance() -> String {
 /// Runs the bench. `interrupt` is set by the Ctrl-C handler.
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
     let phases = Phases::new();
-    if let Some(w) = args.live_wait
-        && !(w.is_finite() && w >= 0.0)
-    {
-        bail!("invalid value for `--live-wait`: {w}; allowed: a number of seconds >= 0");
-    }
     if args.attach.is_some() {
         return crate::bench::attach::run(args, phases, interrupt);
     }
@@ -844,14 +840,14 @@ fn start_live(
     };
     let l = crate::live::foxglove::LiveServer::spawn(instance, port)?;
     recorder.log_event(json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}));
-    let wait = args.live_wait.unwrap_or(LIVE_WAIT_S);
+    let wait = args.live_wait.unwrap_or(LIVE_WAIT_DEFAULT);
     if sc.mode == TimeMode::Lockstep && !args.no_rt {
         println!(
             "live: lockstep with --live runs SCHED_OTHER, so the live clients keep up with the \
              loop"
         );
     }
-    if wait <= 0.0 {
+    if wait.is_zero() {
         println!("live: Foxglove WebSocket on ws://{}", l.addr);
         return Ok(Some(l));
     }
@@ -859,10 +855,10 @@ fn start_live(
         "live: Foxglove WebSocket on ws://{}; waiting up to {} s for a client to subscribe \
          before the run starts (--live-wait 0 starts at once; Ctrl-C cancels)",
         l.addr,
-        msr_shared::clock::secs_text(wait)
+        msr_shared::clock::secs_text(wait.as_secs_f64())
     );
     let t = Instant::now();
-    if l.wait_for_subscriber(Duration::from_secs_f64(wait), interrupt) {
+    if l.wait_for_subscriber(wait, interrupt) {
         println!(
             "live: a client subscribed after {:.1} s; starting the run",
             t.elapsed().as_secs_f64()
@@ -876,7 +872,7 @@ fn start_live(
         println!(
             "live: no client subscribed within {} s; starting the run without one (it \
              streams to whoever joins)",
-            msr_shared::clock::secs_text(wait)
+            msr_shared::clock::secs_text(wait.as_secs_f64())
         );
     }
     Ok(Some(l))

@@ -32,6 +32,7 @@ use anyhow::{Context, bail};
 use link::Keys;
 use msr_shared::clock::monotonic_ns;
 use msr_shared::histogram::Histogram;
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::services::{ServiceNames, create_node};
 pub use ports::Side;
 use ports::{STREAMS, Sink, Source};
@@ -44,8 +45,12 @@ use wire_bytes::{Dedup, header_of, layout_id};
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
-/// Default of `--peer-timeout`: seconds to wait for the far side.
-pub const PEER_TIMEOUT_S: f64 = 30.0;
+/// `--peer-timeout` (default 30 s): up to a day.
+const PEER_TIMEOUT: Seconds = Seconds::positive(86_400.0);
+/// The start of an outage (`AT` of `--outage AT:DUR`), s after the first window.
+const OUTAGE_AT: Seconds = Seconds::up_to(86_400.0);
+/// The length of an outage (`DUR` of `--outage AT:DUR`).
+const OUTAGE_DURATION: Seconds = Seconds::positive(86_400.0);
 /// Default of `--poll-us`: the pause between two polls of the local subscribers when
 /// nothing came, µs (iceoryx2 subscribers have no wake-up in realtime; the loops they
 /// serve never wait for one).
@@ -80,8 +85,9 @@ pub struct BridgeCli {
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
     /// Seconds to wait for the far side before giving up (exit 1).
-    #[arg(long, default_value_t = PEER_TIMEOUT_S, value_name = "S")]
-    pub peer_timeout: f64,
+    #[arg(long, default_value = "30", value_name = VALUE_NAME,
+          allow_negative_numbers = true, value_parser = PEER_TIMEOUT)]
+    pub peer_timeout: Duration,
     /// Pause between two polls of the local services when nothing came, µs (1..=10000).
     #[arg(long, default_value_t = POLL_US, value_name = "US")]
     pub poll_us: u64,
@@ -125,7 +131,7 @@ impl Outage {
         let (a, d) = s.split_once(':').ok_or_else(bad)?;
         let at_s: f64 = a.trim().parse().map_err(|_| bad())?;
         let duration_s: f64 = d.trim().parse().map_err(|_| bad())?;
-        if !(at_s.is_finite() && at_s >= 0.0 && duration_s.is_finite() && duration_s > 0.0) {
+        if !(OUTAGE_AT.contains(at_s) && OUTAGE_DURATION.contains(duration_s)) {
             return Err(bad());
         }
         Ok(Self { at_s, duration_s })
@@ -252,12 +258,6 @@ impl BridgeArgs {
         }
         Keys::new(&c.link)?;
         ServiceNames::new(&c.instance)?;
-        if !(c.peer_timeout.is_finite() && c.peer_timeout > 0.0) {
-            bail!(
-                "invalid value for `--peer-timeout`: {}; allowed: a positive number of seconds",
-                c.peer_timeout
-            );
-        }
         if !(1..=10_000).contains(&c.poll_us) {
             bail!(
                 "invalid value for `--poll-us`: {}; allowed: 1 to 10000",
@@ -270,7 +270,7 @@ impl BridgeArgs {
             link: c.link.clone(),
             listen: c.listen.clone(),
             connect: c.connect.clone(),
-            peer_timeout_s: c.peer_timeout,
+            peer_timeout_s: c.peer_timeout.as_secs_f64(),
             poll_us: c.poll_us,
             stats: c.stats.clone(),
             outage: c.outage.as_deref().map(Outage::parse).transpose()?,

@@ -23,16 +23,18 @@ use super::shard::{CampaignHeader, Shard};
 use crate::bench::run::{RunArgs, run};
 use crate::run_data::RunData;
 use anyhow::Context;
-use msr_shared::config::TimeMode;
+use msr_shared::config::{DURATION_S, TimeMode};
 use msr_shared::faults::{
     CATALOGUE, CampaignClass, CampaignStart, ExpectedGaps, FaultKind, FaultTarget,
 };
 use msr_shared::scenario_args::ScenarioArgs;
+use msr_shared::seconds::VALUE_NAME;
 use msr_shared::wire::{ControllerStatus, ControllerTelemetry, PlantTruth};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Duration;
 
 /// Arguments of `msr-hil faults`.
 #[derive(Debug, Clone, clap::Args)]
@@ -67,8 +69,9 @@ pub struct CampaignCli {
     #[arg(long)]
     pub rt: bool,
     /// Run length of each entry, s.
-    #[arg(long, default_value_t = 2.5)]
-    pub duration: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "2.5", allow_negative_numbers = true,
+          value_parser = DURATION_S)]
+    pub duration: Duration,
 }
 
 /// One entry of the campaign: a kind of the catalogue, run as its campaign class says.
@@ -642,7 +645,7 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
     CampaignHeader {
         entries: list.iter().map(|e| e.kind.name().to_string()).collect(),
         shard,
-        duration_s: cli.duration,
+        duration_s: cli.duration.as_secs_f64(),
         rt: cli.rt,
     }
     .write(&out)?;
@@ -747,7 +750,7 @@ fn run_entry(
             Some(out.join(format!("{}.toml", e.kind.name()))),
             Some(e.mode),
         ),
-        duration: Some(cli.duration),
+        duration: Some(cli.duration.as_secs_f64()),
         out: Some(dir.clone()),
         instance: Some(format!("faults{}-{}", std::process::id(), e.kind.name())),
         no_rt: !cli.rt,

@@ -15,11 +15,15 @@ use crate::live::{TapSink, Taps};
 use anyhow::{Context, bail};
 use iceoryx2::prelude::PortFactory;
 use msr_shared::faults::{FaultRequest, FaultSpec, FaultTarget};
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::services::{ServiceNames, create_node, open_fault_service};
 use msr_shared::wire::{ControllerTelemetry, EventRecord, PlantTruth};
 use serde_json::Value;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
+
+/// `--duration` of a live fault: up to a day.
+const DURATION: Seconds = Seconds::positive(86_400.0);
 
 /// How long `msr-hil fault` waits for the plant's answer.
 pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
@@ -64,8 +68,8 @@ pub struct FaultCli {
     /// Parameters as key=value, e.g. joint=2 cycles=8 us=600.
     pub params: Vec<String>,
     /// How long, s (default: permanent, until --clear).
-    #[arg(long)]
-    pub duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true, value_parser = DURATION)]
+    pub duration: Option<Duration>,
     /// Clear every active fault of this kind instead.
     #[arg(long)]
     pub clear: bool,
@@ -89,7 +93,7 @@ pub fn spec_of(cli: &FaultCli) -> anyhow::Result<FaultSpec> {
         t.insert(k.to_string(), value);
     }
     if let Some(d) = cli.duration {
-        t.insert("duration_s".into(), toml::Value::Float(d));
+        t.insert("duration_s".into(), toml::Value::Float(d.as_secs_f64()));
     }
     let spec = FaultSpec::from_table(0, &t).map_err(|e| {
         anyhow::anyhow!(

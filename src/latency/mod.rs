@@ -25,6 +25,7 @@ use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::histogram::Histogram;
+use msr_shared::seconds::Seconds;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -36,6 +37,10 @@ pub const SWEEP_RATES_HZ: [f64; 5] = [1_000.0, 2_000.0, 5_000.0, 10_000.0, 20_00
 pub const MAX_PLANT_PERIOD_S: f64 = 0.25e-3;
 /// Round trips of the ping-pong.
 pub const PINGS: u64 = 20_000;
+/// Most round trips `--pings` asks for.
+pub const MAX_PINGS: u64 = 100_000_000;
+/// `--duration`: each bench run and cyclictest, up to an hour.
+pub const DURATION: Seconds = Seconds::positive(3600.0);
 
 /// Options of `msr-hil latency`.
 #[derive(Debug, Clone)]
@@ -228,10 +233,11 @@ pub fn rt_warnings(b: &BenchLatency) -> Vec<String> {
 /// Runs `msr-hil latency` (the comparison, or the sweep) and writes its outputs into the
 /// folder that [`crate::bench::run::out_folder`] chooses, as `msr-hil run` does.
 pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result<Value> {
-    if !(args.duration_s.is_finite() && args.duration_s > 0.0 && args.duration_s <= 3600.0) {
+    DURATION.check("--duration", args.duration_s)?;
+    if !(1..=MAX_PINGS).contains(&args.pings) {
         bail!(
-            "invalid value for `--duration`: {}; allowed: (0, 3600] s",
-            args.duration_s
+            "invalid value for `--pings`: {}; allowed: 1 to {MAX_PINGS} round trips",
+            args.pings
         );
     }
     if let (true, Some(r)) = (args.sweep, args.rate_hz) {

@@ -31,6 +31,7 @@ use crate::mcap_io::schemas::{
 };
 use crate::run_data::topics;
 use anyhow::Context;
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::wire::{ControllerTelemetry, EventRecord, PlantTruth};
 use serde_json::{Value, json};
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream};
@@ -66,9 +67,13 @@ pub struct LiveCli {
     pub port: u16,
     /// Seconds to wait for the bench instance to appear (its services); the server
     /// announces its address once the bench is found.
-    #[arg(long, default_value_t = 30.0)]
-    pub wait: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "30", allow_negative_numbers = true,
+          value_parser = WAIT)]
+    pub wait: Duration,
 }
+
+/// `live --wait`: up to a day.
+const WAIT: Seconds = Seconds::positive(86_400.0);
 
 /// The capabilities the server advertises in `serverInfo`.
 pub const CAPABILITIES: [&str; 2] = ["parameters", "parametersSubscribe"];
@@ -452,26 +457,15 @@ impl Drop for LiveServer {
 /// `msr-hil live` entry point. Returns the exit code.
 pub fn main(cli: &LiveCli, stop: Arc<AtomicBool>) -> u8 {
     let r = (|| -> anyhow::Result<LiveStats> {
-        if !(cli.wait.is_finite() && cli.wait > 0.0) {
-            anyhow::bail!(
-                "invalid value for `--wait`: {}; allowed: a positive number of seconds",
-                cli.wait
-            );
-        }
         // The port first, so a busy one is said at once; announced once the bench is found.
         let l = bind(cli.port)?;
         say!(
             "live: waiting up to {} s for bench instance {:?} (`msr-hil run --instance {}`)...",
-            msr_shared::clock::secs_text(cli.wait),
+            msr_shared::clock::secs_text(cli.wait.as_secs_f64()),
             cli.instance,
             cli.instance
         );
-        let taps = Taps::open(
-            &cli.instance,
-            "live",
-            Duration::from_secs_f64(cli.wait),
-            &stop,
-        )?;
+        let taps = Taps::open(&cli.instance, "live", cli.wait, &stop)?;
         say!(
             "live: Foxglove WebSocket on ws://{}, streaming bench instance {:?} ({}); Ctrl-C \
              to stop",

@@ -21,6 +21,7 @@ macro_rules! say {
 }
 
 use super::Taps;
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use plain::PlainLines;
 use state::{Dashboard, Phase};
 use std::io::{IsTerminal, Write};
@@ -36,16 +37,25 @@ pub struct WatchCli {
     #[arg(long)]
     pub instance: String,
     /// Refresh period, s (0.02 to 10).
-    #[arg(long, default_value_t = 0.2)]
-    pub interval: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "0.2", allow_negative_numbers = true,
+          value_parser = INTERVAL)]
+    pub interval: Duration,
     /// One short line per refresh instead of the full-screen dashboard (the default when
     /// stdout is not a terminal).
     #[arg(long)]
     pub plain: bool,
     /// Seconds to wait for the bench to appear.
-    #[arg(long, default_value_t = 30.0)]
-    pub wait: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "30", allow_negative_numbers = true,
+          value_parser = WAIT)]
+    pub wait: Duration,
 }
+
+/// `--interval`.
+const INTERVAL: Seconds = Seconds::between(0.02, 10.0);
+/// `--wait`: up to a day.
+const WAIT: Seconds = Seconds::up_to(86_400.0);
+/// The shortest wait for the bench (`--wait 0` looks once, this long).
+const MIN_WAIT: Duration = Duration::from_millis(100);
 
 /// How long the viewer keeps reading after the run has ended (the last samples).
 const TAIL: Duration = Duration::from_millis(300);
@@ -64,20 +74,8 @@ enum End {
 }
 
 fn checked(cli: &WatchCli) -> anyhow::Result<Duration> {
-    if !(cli.interval.is_finite() && (0.02..=10.0).contains(&cli.interval)) {
-        anyhow::bail!(
-            "invalid value for `--interval`: {}; allowed: 0.02 to 10 s",
-            cli.interval
-        );
-    }
-    if !(cli.wait.is_finite() && cli.wait >= 0.0) {
-        anyhow::bail!(
-            "invalid value for `--wait`: {}; allowed: a number of seconds ≥ 0",
-            cli.wait
-        );
-    }
     msr_shared::services::ServiceNames::new(&cli.instance)?;
-    Ok(Duration::from_secs_f64(cli.interval))
+    Ok(cli.interval)
 }
 
 /// Tracks the end of the run: a final status or the controller's publisher gone, then
@@ -103,7 +101,7 @@ impl Ending {
 /// The plain viewer: a line when it starts waiting, then one line per refresh.
 fn run_plain(cli: &WatchCli, stop: &AtomicBool) -> anyhow::Result<End> {
     let period = checked(cli)?;
-    let timeout = Duration::from_secs_f64(cli.wait.max(0.1));
+    let timeout = cli.wait.max(MIN_WAIT);
     let mut said = false;
     let mut taps = Taps::open_with(&cli.instance, "watch", timeout, |_| {
         if !said {
@@ -167,7 +165,7 @@ fn run_plain(cli: &WatchCli, stop: &AtomicBool) -> anyhow::Result<End> {
 /// The full-screen viewer. Returns why it stopped and the dashboard as it was last.
 fn run_screen(cli: &WatchCli, stop: &AtomicBool) -> anyhow::Result<(End, Dashboard)> {
     let period = checked(cli)?;
-    let timeout = Duration::from_secs_f64(cli.wait.max(0.1));
+    let timeout = cli.wait.max(MIN_WAIT);
     let mut screen = Screen::enter()?;
     let mut d = Dashboard::new(
         &cli.instance,

@@ -1,0 +1,125 @@
+//! Bad input is refused at once, with exit 2 and a message that names what is wrong and
+//! what is allowed; nothing is silently changed. Each test is an attack that once got
+//! through (a panic, a value dropped or defaulted without a word, a fault never injected),
+//! kept here so it stays found.
+
+mod common;
+
+use common::*;
+use std::process::Output;
+
+/// The options of `bin [sub]` that take a number of seconds: those its `--help` shows as
+/// `--NAME <SECONDS>` (every duration option is, the binaries' own tests check that).
+fn duration_options(bin: &str, sub: Option<&str>) -> Vec<String> {
+    let mut args: Vec<&str> = sub.into_iter().collect();
+    args.push("--help");
+    let o = run(bin, &args);
+    assert_eq!(o.status.code(), Some(0), "{bin} {args:?}: {}", text(&o));
+    let help = String::from_utf8_lossy(&o.stdout).into_owned();
+    let mut found = Vec::new();
+    for word in help.split_whitespace().collect::<Vec<_>>().windows(2) {
+        if word[1] == "<SECONDS>"
+            && let Some(name) = word[0].strip_prefix("--")
+        {
+            found.push(format!("--{name}"));
+        }
+    }
+    found.dedup();
+    found
+}
+
+/// The subcommands `msr-hil --help` lists (but `help`).
+fn subcommands() -> Vec<String> {
+    let o = run("msr-hil", &["--help"]);
+    let help = String::from_utf8_lossy(&o.stdout).into_owned();
+    help.lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        // A name is indented by two; a description's wrapped lines by more.
+        .filter(|l| l.starts_with("  ") && !l.starts_with("   "))
+        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+        .filter(|s| s != "help")
+        .collect()
+}
+
+/// Asserts that `o` is a refusal: exit 2, no panic, and stderr holds every one of
+/// `needles`.
+fn assert_refused(o: &Output, what: &str, needles: &[&str]) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{what}: {}", text(o));
+    assert!(!err.contains("panicked"), "{what}: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{what}: stderr lacks {n:?}: {err}");
+    }
+}
+
+/// A duration too large for a `Duration` (1e20 s) given to any duration option of any
+/// binary is refused naming the option and its range; it used to panic (exit 101) in
+/// `tune --timeout`, `watch --wait`, `live --wait`, `run --live-wait` and `controller
+/// --startup-timeout`. So are a negative one, NaN and infinity.
+#[test]
+fn every_duration_option_refuses_what_a_duration_cannot_hold() {
+    let mut cases: Vec<(&str, Option<String>, String)> = Vec::new();
+    for sub in subcommands() {
+        for opt in duration_options("msr-hil", Some(&sub)) {
+            cases.push(("msr-hil", Some(sub.clone()), opt));
+        }
+    }
+    for bin in ["plant-daemon", "controller"] {
+        for opt in duration_options(bin, None) {
+            cases.push((bin, None, opt));
+        }
+    }
+    let named = |bin: &str, sub: Option<&str>, opt: &str| {
+        cases
+            .iter()
+            .any(|(b, s, o)| *b == bin && s.as_deref() == sub && o == opt)
+    };
+    // The options the attack found panicking, and a few more: all are in the help.
+    for (bin, sub, opt) in [
+        ("msr-hil", Some("tune"), "--timeout"),
+        ("msr-hil", Some("watch"), "--wait"),
+        ("msr-hil", Some("watch"), "--interval"),
+        ("msr-hil", Some("live"), "--wait"),
+        ("msr-hil", Some("run"), "--live-wait"),
+        ("msr-hil", Some("run"), "--duration"),
+        ("msr-hil", Some("faults"), "--duration"),
+        ("msr-hil", Some("bridge"), "--peer-timeout"),
+        ("controller", None, "--startup-timeout"),
+        ("controller", None, "--duration"),
+        ("plant-daemon", None, "--startup-timeout"),
+    ] {
+        assert!(
+            named(bin, sub, opt),
+            "{bin} {sub:?} {opt} not found: {cases:?}"
+        );
+    }
+    for (bin, sub, opt) in &cases {
+        for bad in ["1e20", "-1", "nan", "inf"] {
+            let mut args: Vec<&str> = sub.iter().map(String::as_str).collect();
+            args.extend([opt.as_str(), bad]);
+            let o = run(bin, &args);
+            assert_refused(
+                &o,
+                &format!("{bin} {args:?}"),
+                &[
+                    &format!("invalid value for `{opt}`: {bad}"),
+                    "allowed: a number of seconds in ",
+                ],
+            );
+        }
+    }
+    // `run --live-wait` with the `--live` it requires: refused before the run starts.
+    let dir = temp_dir("huge-live-wait");
+    let o = run_in(
+        &dir,
+        "msr-hil",
+        &["run", "--live", "0", "--live-wait", "1e20", "--no-rt"],
+    );
+    assert_refused(&o, "run --live-wait", &["`--live-wait`: 1e20"]);
+    assert!(
+        std::fs::read_dir(dir.path()).unwrap().next().is_none(),
+        "nothing written"
+    );
+}
