@@ -123,3 +123,103 @@ fn every_duration_option_refuses_what_a_duration_cannot_hold() {
         "nothing written"
     );
 }
+
+/// A scenario file whose `[rt.controller]` names only `cpu` runs the controller with the
+/// other defaults of that table (SCHED_FIFO 80, memory locked, cpu_dma_latency held), as
+/// the same table given with `--config` does; it once ran it at SCHED_OTHER without its
+/// RT settings. The resolved scenario the run wrote says so.
+#[test]
+fn a_partial_table_in_a_scenario_file_keeps_the_defaults_it_does_not_name() {
+    let dir = temp_dir("partial-table");
+    let partial = "mode = \"lockstep\"\n[rt.controller]\ncpu = 1\n[rt.plant]\npriority = 50\n";
+    let file = dir.join("partial.toml");
+    std::fs::write(&file, partial).unwrap();
+    let mut resolved = Vec::new();
+    for (name, how) in [("file", "--scenario"), ("config", "--config")] {
+        let out = dir.join(name);
+        let o = run_bench(
+            &out,
+            &[
+                how,
+                file.to_str().unwrap(),
+                "--mode",
+                "lockstep",
+                "--duration",
+                "0.05",
+            ],
+        );
+        assert_eq!(o.status.code(), Some(0), "{how}: {}", text(&o));
+        // The file as written (read as TOML, not as a scenario, which has defaults).
+        let text = std::fs::read_to_string(out.join("scenario.toml")).unwrap();
+        let t: toml::Table = toml::from_str(&text).unwrap();
+        let rt = |side: &str, key: &str| t["rt"][side].get(key).cloned();
+        let d = msr_shared::config::RtSettings::default();
+        let int = |v: i64| Some(toml::Value::Integer(v));
+        let yes = Some(toml::Value::Boolean(true));
+        assert_eq!(
+            rt("controller", "priority"),
+            int(d.controller.priority.into()),
+            "{how}"
+        );
+        assert_eq!(rt("controller", "lock_memory"), yes, "{how}");
+        assert_eq!(rt("controller", "dma_latency"), yes, "{how}");
+        assert_eq!(rt("controller", "cpu"), int(1), "{how}");
+        assert_eq!(rt("plant", "priority"), int(50), "{how}");
+        assert_eq!(
+            rt("plant", "cpu"),
+            int(d.plant.cpu.unwrap() as i64),
+            "{how}"
+        );
+        let sc = msr_shared::Scenario::from_toml_str(&text, "scenario.toml").unwrap();
+        assert_eq!(sc.controller, msr_shared::Scenario::default().controller);
+        resolved.push(t["rt"].clone());
+    }
+    assert_eq!(resolved[0], resolved[1], "a file and --config agree");
+}
+
+/// An array longer (or shorter) than its field is refused, in a scenario file as with
+/// `--config`, naming the field and the length; a scenario file once dropped the elements
+/// past the length and ran.
+#[test]
+fn an_over_long_array_is_refused_in_a_scenario_file_as_with_config() {
+    let dir = temp_dir("over-long");
+    for (doc, field, n) in [
+        (
+            "[controller.gains]\nk3 = [185, 170, 1]\n",
+            "controller.gains.k3",
+            2,
+        ),
+        ("[plant]\nxr0 = [0.008, 0.481, 0.0]\n", "plant.xr0", 2),
+        (
+            "[controller]\ntheta_r0 = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n",
+            "controller.theta_r0",
+            10,
+        ),
+    ] {
+        let file = dir.join("long.toml");
+        std::fs::write(&file, doc).unwrap();
+        for how in ["--scenario", "--config"] {
+            let out = dir.join("run");
+            let o = run_bench(
+                &out,
+                &[
+                    how,
+                    file.to_str().unwrap(),
+                    "--mode",
+                    "lockstep",
+                    "--duration",
+                    "0.05",
+                ],
+            );
+            assert_refused(
+                &o,
+                &format!("{how} {doc}"),
+                &[
+                    &format!("`{field}`"),
+                    &format!("an array of exactly {n} elements"),
+                ],
+            );
+            assert!(!out.exists(), "{how} {doc}: no run folder");
+        }
+    }
+}

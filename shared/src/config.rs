@@ -1065,14 +1065,11 @@ impl Scenario {
     }
 
     /// Parses and validates a scenario from TOML text. Fields not given take their
-    /// defaults (those of the `paper` scenario).
+    /// defaults (those of the `paper` scenario): the text is merged onto the default
+    /// scenario exactly as overrides are ([`Scenario::with_overrides`]), so a table that
+    /// names some of its fields keeps the defaults of the others.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            origin: origin.into(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
-        s.validate()?;
-        Ok(s)
+        Scenario::default().with_overrides(text, origin)
     }
 
     /// Loads a built-in scenario by name, or a TOML file when `name_or_path` ends in
@@ -1095,19 +1092,22 @@ impl Scenario {
     }
 
     /// Applies a partial TOML document of overrides on top of this scenario (tables merge
-    /// recursively, values replace) and validates the result.
+    /// recursively, values replace) and validates the result. This is how every scenario
+    /// is read (a scenario file is overrides of the default scenario): a field a table
+    /// does not name keeps this scenario's value, and an array of another length than
+    /// its field's is refused, naming the field and the length.
     pub fn with_overrides(&self, text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let parse_err = |e: String| ConfigError::Parse {
+        let parse_err = |e: &dyn std::fmt::Display| ConfigError::Parse {
             origin: origin.into(),
-            message: e,
+            message: e.to_string().trim_end().to_string(),
         };
-        let mut base = toml::Table::try_from(self).map_err(|e| parse_err(e.to_string()))?;
-        let over: toml::Table =
-            toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
-        merge(&mut base, over);
-        let s: Scenario = base
-            .try_into()
-            .map_err(|e: toml::de::Error| parse_err(e.to_string().trim_end().to_string()))?;
+        let mut merged = toml::Table::try_from(self).map_err(|e| parse_err(&e))?;
+        let over: toml::Table = toml::from_str(text).map_err(|e| parse_err(&e))?;
+        merge(&mut merged, over.clone());
+        let s: Scenario = match merged.clone().try_into() {
+            Ok(s) => s,
+            Err(e) => return Err(array_lengths(&over, &merged).unwrap_or(parse_err(&e))),
+        };
         s.validate()?;
         Ok(s)
     }
@@ -1148,6 +1148,48 @@ impl Scenario {
     pub fn cycles(&self) -> u64 {
         (self.duration_s / self.timing.control_period_s).round() as u64
     }
+}
+
+/// The error of an array in `over` whose length is not its field's, if that is what
+/// refused the `merged` document. The strict reading (from a table) refuses an array
+/// longer than its field without saying the length; the lenient one (from TOML text)
+/// drops the elements past it, so the lengths a scenario's arrays must have are those
+/// of the leniently read scenario, written back.
+fn array_lengths(over: &toml::Table, merged: &toml::Table) -> Option<ConfigError> {
+    let text = toml::to_string(merged).ok()?;
+    let lenient: Scenario = toml::from_str(&text).ok()?;
+    let shape = toml::Table::try_from(&lenient).ok()?;
+    first_length_mismatch(over, &shape, "")
+}
+
+/// The first array of values (not of tables) in `over` whose length differs from the
+/// array at the same place in `shape`, as the error naming its field.
+fn first_length_mismatch(over: &toml::Table, shape: &toml::Table, at: &str) -> Option<ConfigError> {
+    for (k, v) in over {
+        let field = if at.is_empty() {
+            k.clone()
+        } else {
+            format!("{at}.{k}")
+        };
+        match (v, shape.get(k)) {
+            (toml::Value::Table(o), Some(toml::Value::Table(s))) => {
+                if let Some(e) = first_length_mismatch(o, s, &field) {
+                    return Some(e);
+                }
+            }
+            (toml::Value::Array(o), Some(toml::Value::Array(s)))
+                if o.len() != s.len() && !o.iter().chain(s).any(toml::Value::is_table) =>
+            {
+                return Some(invalid(
+                    &field,
+                    format!("{v} ({} elements)", o.len()),
+                    &format!("an array of exactly {} elements", s.len()),
+                ));
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 fn merge(base: &mut toml::Table, over: toml::Table) {
@@ -1284,6 +1326,151 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("ki"), "{e}");
+    }
+
+    /// Every table of the scenario, by its dotted path ("" for the top level), in `t`.
+    fn tables<'a>(t: &'a toml::Table, at: &str, out: &mut Vec<(String, &'a toml::Table)>) {
+        out.push((at.to_string(), t));
+        for (k, v) in t {
+            if let toml::Value::Table(sub) = v {
+                let path = if at.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{at}.{k}")
+                };
+                tables(sub, &path, out);
+            }
+        }
+    }
+
+    /// A document that names, of table `path`, only `key = value` (or nothing).
+    fn partial(path: &str, key: Option<(&str, &toml::Value)>) -> String {
+        let head = if path.is_empty() {
+            String::new()
+        } else {
+            format!("[{path}]\n")
+        };
+        match key {
+            Some((k, v)) => format!("{head}{k} = {v}\n"),
+            None => head,
+        }
+    }
+
+    /// A table that names some of its fields keeps the defaults of the others, in a
+    /// scenario file as in overrides, for every table of the configuration: a document
+    /// naming one field with its default value (or a table with no field) gives exactly
+    /// the scenario it was read onto. (`[rt.controller]` with `cpu = 1` alone once read as
+    /// priority 0, no memory lock, no cpu_dma_latency in a scenario file.)
+    #[test]
+    fn a_partial_table_keeps_every_default_it_does_not_name() {
+        let mut checked = 0;
+        for name in BUILTIN_SCENARIOS {
+            let base = Scenario::builtin(name).unwrap();
+            let table = toml::Table::try_from(&base).unwrap();
+            let mut all = Vec::new();
+            tables(&table, "", &mut all);
+            assert!(all.len() >= 12, "{all:?}");
+            for (path, t) in all {
+                let leaves = t.iter().filter(|(_, v)| !v.is_table());
+                for key in leaves.map(Some).chain([None]) {
+                    let doc = partial(&path, key.map(|(k, v)| (k.as_str(), v)));
+                    let over = base.with_overrides(&doc, "o.toml");
+                    assert_eq!(over.as_ref(), Ok(&base), "{name}, overrides:\n{doc}");
+                    if name == "paper" {
+                        let file = Scenario::from_toml_str(&doc, "s.toml");
+                        assert_eq!(file.as_ref(), Ok(&base), "scenario file:\n{doc}");
+                    }
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 280, "{checked} documents");
+        let s = Scenario::from_toml_str("[rt.controller]\ncpu = 0\n", "s.toml").unwrap();
+        let d = RtSettings::default().controller;
+        assert_eq!(s.rt.controller, RtConfig { cpu: Some(0), ..d });
+        let s = Scenario::from_toml_str("[rt.plant]\npriority = 50\n", "s.toml").unwrap();
+        assert_eq!(s.rt.plant.cpu, RtSettings::default().plant.cpu);
+    }
+
+    /// Every array of the configuration (and the optional ones, when given) is read at its
+    /// length only: one element more or fewer is refused, in a scenario file as in
+    /// overrides, naming the field and the length (a scenario file once dropped the
+    /// elements past the length without a word).
+    #[test]
+    fn an_array_of_another_length_is_refused_naming_field_and_length() {
+        let base = Scenario {
+            states: [("s".to_string(), crate::states::NamedState::default())].into(),
+            ..Scenario::default()
+        };
+        let mut arrays: Vec<(String, String, Vec<toml::Value>)> = Vec::new();
+        let table = toml::Table::try_from(&base).unwrap();
+        let mut all = Vec::new();
+        tables(&table, "", &mut all);
+        for (path, t) in all {
+            for (k, v) in t {
+                // Every array but the `[[faults]]` list (empty in the defaults).
+                if let toml::Value::Array(a) = v
+                    && !a.is_empty()
+                    && !a.iter().any(toml::Value::is_table)
+                {
+                    arrays.push((path.clone(), k.clone(), a.clone()));
+                }
+            }
+        }
+        // The optional arrays, absent from the defaults.
+        let two = vec![toml::Value::Float(1.0), toml::Value::Float(2.0)];
+        let five: Vec<toml::Value> = (0..5)
+            .map(|i| toml::Value::Float(i as f64 * 1e-5))
+            .collect();
+        for (path, k, a) in [
+            ("controller", "artificial_limit_nm", &two),
+            ("timing.delay_model", "read_delay_s", &five),
+            ("timing.delay_model", "compute_delay_s", &five),
+            ("states.s", "xr", &two),
+            ("states.s", "q", &two),
+            ("states.s", "dq", &two),
+        ] {
+            arrays.push((path.into(), k.into(), a.clone()));
+        }
+        assert!(arrays.len() >= 19, "{arrays:?}");
+        for (path, k, a) in &arrays {
+            let n = a.len();
+            let mut longer = a.clone();
+            longer.push(a[0].clone());
+            for other in [longer, a[..n - 1].to_vec()] {
+                let v = toml::Value::Array(other.clone());
+                // Whatever else the table needs to be read (the delay model's other array).
+                let rest = if path == "timing.delay_model" {
+                    let o = if k == "read_delay_s" {
+                        "compute"
+                    } else {
+                        "read"
+                    };
+                    format!("{o}_delay_s = {}\n", toml::Value::Array(five.clone()))
+                } else {
+                    String::new()
+                };
+                let doc = format!("[{path}]\n{k} = {v}\n{rest}");
+                for e in [
+                    Scenario::from_toml_str(&doc, "s.toml").unwrap_err(),
+                    Scenario::default()
+                        .with_overrides(&doc, "o.toml")
+                        .unwrap_err(),
+                ] {
+                    let e = e.to_string();
+                    let field = format!("{path}.{k}");
+                    let length = if other.len() > n {
+                        format!("exactly {n} elements")
+                    } else {
+                        format!("of length {n}")
+                    };
+                    assert!(
+                        e.contains(&field) && e.contains(&length),
+                        "{doc}: {e} (wanted {field:?}, {length:?})"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
