@@ -223,3 +223,42 @@ fn an_over_long_array_is_refused_in_a_scenario_file_as_with_config() {
         }
     }
 }
+
+/// The bench's process and CPU faults act on the wall clock, which a lockstep run does
+/// not follow: declared in a lockstep run, each is refused naming the fault and the mode
+/// (they were accepted, and a fault due at 0.35 s of the bench's clock was injected
+/// wherever the faster-than-real-time loop then was, or not at all once it had ended).
+#[test]
+fn a_bench_fault_in_a_lockstep_run_is_refused_naming_fault_and_mode() {
+    let dir = temp_dir("bench-fault-lockstep");
+    for kind in ["controller-kill", "plant-stall", "cpu-hog"] {
+        let file = dir.join(format!("{kind}.toml"));
+        std::fs::write(
+            &file,
+            format!("[[faults]]\nkind = \"{kind}\"\nstart = 0.35\nduration_s = 0.1\n"),
+        )
+        .unwrap();
+        let out = dir.join("run");
+        let o = run_bench(
+            &out,
+            &[
+                "--config",
+                file.to_str().unwrap(),
+                "--mode",
+                "lockstep",
+                "--duration",
+                "1",
+            ],
+        );
+        assert_refused(
+            &o,
+            kind,
+            &[
+                "faults[0].kind",
+                &format!("{kind} in a lockstep run"),
+                "--mode realtime",
+            ],
+        );
+        assert!(!out.exists(), "{kind}: no run folder");
+    }
+}

@@ -1140,7 +1140,25 @@ impl Scenario {
         self.rt.plant.validate("rt.plant")?;
         self.rt.controller.validate("rt.controller")?;
         crate::states::validate_states(&self.states, &self.plant)?;
-        // The faults were validated as they were parsed (see `faults::parse_faults`).
+        // The faults were validated as they were parsed (see `faults::parse_faults`), all
+        // but their mode, which the scenario's own may change after.
+        for (i, f) in self.faults.iter().enumerate() {
+            let info = f.kind.info();
+            if !info.modes.contains(&self.mode) {
+                let modes: Vec<&str> = info.modes.iter().map(|m| m.name()).collect();
+                return Err(invalid(
+                    &format!("faults[{i}].kind"),
+                    format!("{} in a {} run", info.name, self.mode.name()),
+                    &format!(
+                        "a fault of {} mode only ({}): run it with --mode {} (or mode = \"{}\" in the scenario)",
+                        modes.join(" or "),
+                        info.target.modes().1,
+                        modes[0],
+                        modes[0]
+                    ),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -1471,6 +1489,63 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A fault declared in a mode its catalogue entry does not run in is refused, naming
+    /// the fault, the mode and the mode to use; every kind is declared in both modes (the
+    /// bench's process and CPU faults were once accepted in lockstep and not injected at
+    /// their time: the bench's clock is the wall clock, which lockstep does not follow).
+    #[test]
+    fn a_fault_is_refused_in_a_mode_it_does_not_run_in() {
+        use crate::faults::{CATALOGUE, FaultTarget};
+        let mut refused = Vec::new();
+        for e in &CATALOGUE {
+            for mode in [TimeMode::Realtime, TimeMode::Lockstep] {
+                let doc = format!(
+                    "mode = \"{}\"\n[[faults]]\nkind = \"{}\"\nstart = 0.5\n",
+                    mode.name(),
+                    e.name
+                );
+                match Scenario::from_toml_str(&doc, "s.toml") {
+                    Ok(s) => assert!(e.modes.contains(&mode), "{doc} accepted: {s:?}"),
+                    Err(err) => {
+                        assert!(!e.modes.contains(&mode), "{doc}: {err}");
+                        let m = err.to_string();
+                        for n in [
+                            "`faults[0].kind`",
+                            &format!("{} in a {} run", e.name, mode.name()),
+                            "realtime mode only",
+                            "--mode realtime",
+                        ] {
+                            assert!(m.contains(n), "{doc}: {m} lacks {n:?}");
+                        }
+                        refused.push(e.kind);
+                    }
+                }
+            }
+            let bench_or_network = matches!(e.target, FaultTarget::Bench | FaultTarget::Network);
+            assert_eq!(
+                e.modes,
+                if bench_or_network {
+                    &[TimeMode::Realtime][..]
+                } else {
+                    &[TimeMode::Realtime, TimeMode::Lockstep][..]
+                },
+                "{}",
+                e.name
+            );
+        }
+        assert_eq!(
+            refused.len(),
+            7,
+            "the six bench faults and the network's: {refused:?}"
+        );
+        // The mode that decides is the resolved one: --mode after the file.
+        let lockstep =
+            Scenario::from_toml_str("[[faults]]\nkind = \"cpu-hog\"\nstart = 0.5\n", "s.toml")
+                .unwrap()
+                .with_overrides("mode = \"lockstep\"\n", "o.toml");
+        assert!(lockstep.is_err());
     }
 
     #[test]

@@ -1,9 +1,10 @@
 //! The catalogue of fault kinds: the [`FaultKind`] enum and its [`CATALOGUE`] are written
 //! from one list (the `catalogue!` invocation below), so a kind cannot be named without its
-//! entry: its TOML name, wire code, target, parameters with their defaults, and the class
-//! the campaign (`msr-hil faults`) runs it in.
+//! entry: its TOML name, wire code, target, the time modes it runs in, parameters with
+//! their defaults, and the class the campaign (`msr-hil faults`) runs it in.
 
 use super::params::{self, Param};
+use crate::config::TimeMode;
 
 /// Where a fault kind is executed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,6 +45,29 @@ impl FaultTarget {
     /// elsewhere and take a time start only.
     pub fn scheduled_by_plant(self) -> bool {
         !matches!(self, Self::Bench | Self::Network)
+    }
+
+    /// The time modes a fault of this target is executed in, and why not the others (a
+    /// scenario declaring it in another mode is refused with that reason): the plant's
+    /// and the controller's faults act in both; the bench's act on the wall clock, which
+    /// a lockstep run does not follow (it runs faster than real time, and a stalled or
+    /// slowed process only pauses it); the network's need a remote controller, which
+    /// runs in realtime.
+    pub const fn modes(self) -> (&'static [TimeMode], &'static str) {
+        match self {
+            Self::Registers | Self::Link | Self::Controller => {
+                (&[TimeMode::Realtime, TimeMode::Lockstep], "")
+            }
+            Self::Bench => (
+                &[TimeMode::Realtime],
+                "the bench executes process and CPU faults on the wall clock, which a \
+                 lockstep run does not follow",
+            ),
+            Self::Network => (
+                &[TimeMode::Realtime],
+                "a network fault needs a remote controller, which runs in realtime",
+            ),
+        }
     }
 }
 
@@ -149,6 +173,8 @@ pub struct KindInfo {
     pub live_name: &'static str,
     /// Where it is executed.
     pub target: FaultTarget,
+    /// The time modes it runs in (its target's, [`FaultTarget::modes`]).
+    pub modes: &'static [TimeMode],
     /// The TOML keys it takes beyond the common ones, with their defaults.
     pub params: &'static [(Param, f64)],
     /// How the campaign runs it.
@@ -175,6 +201,7 @@ macro_rules! catalogue {
                 name: $name,
                 live_name: concat!("live:", $name),
                 target: FaultTarget::$target,
+                modes: FaultTarget::$target.modes().0,
                 params: &[$((params::$param, $default)),*],
                 campaign: $campaign,
             },

@@ -24,7 +24,8 @@
 //!   controller reads it on a non-real-time thread and its loop busy-waits at the next
 //!   cycle boundary;
 //! * **bench** faults (process and CPU-hog faults) are executed by the bench supervisor
-//!   (`msr-hil run`), which owns the child processes. They take a time start only;
+//!   (`msr-hil run`), which owns the child processes, on the wall clock. They take a
+//!   time start only, and a lockstep scenario refuses them (see [`FaultTarget::modes`]);
 //! * the **network** fault (`network-outage`) is executed by the plant-side bridge of a
 //!   run with a remote controller (`msr-hil run --remote-controller`): it drops what
 //!   crosses the link. It takes a time start only; the plant daemon and the controller
