@@ -262,3 +262,60 @@ fn a_bench_fault_in_a_lockstep_run_is_refused_naming_fault_and_mode() {
         assert!(!out.exists(), "{kind}: no run folder");
     }
 }
+
+/// `msr-hil faults --duration` 0 or NaN is refused before anything runs (every entry used
+/// to run and be reported "the run failed ... run.mcap unreadable"); a run too short for
+/// its fault to start says that the fault never activated (it was reported "rode
+/// through").
+#[test]
+fn a_campaign_too_short_for_its_fault_says_it_never_activated() {
+    let dir = temp_dir("campaign-short");
+    let out = dir.join("faults");
+    for bad in ["0", "nan", "-1"] {
+        let o = run(
+            "msr-hil",
+            &[
+                "faults",
+                "--only",
+                "lvdt-open",
+                "--duration",
+                bad,
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        assert_refused(
+            &o,
+            bad,
+            &[&format!("invalid value for `--duration`: {bad}")],
+        );
+        assert!(!out.exists(), "--duration {bad}: nothing ran");
+    }
+    // lvdt-open starts 50 ms after first contact (≈ 0.30 s): a 0.1 s run ends first.
+    let o = run(
+        "msr-hil",
+        &[
+            "faults",
+            "--only",
+            "lvdt-open",
+            "--duration",
+            "0.1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let rows = json_file(&out.join("faults.json"));
+    let row = &rows[0];
+    assert_eq!(row["fault"], "lvdt-open", "{rows}");
+    assert!(
+        row["active_s"].is_null() && row["detected"] == false,
+        "{row}"
+    );
+    let response = row["response"].as_str().unwrap();
+    assert!(
+        response.starts_with("NEVER ACTIVATED: the run ended at 0.100 s"),
+        "{response}"
+    );
+    assert!(!response.contains("rode through"), "{response}");
+}

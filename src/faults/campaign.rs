@@ -247,6 +247,19 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
     row.active_s = fault.active_s;
     let found = Detections::find(&run, dir, &fault, kind, mode, sc.timing.control_period_s);
     found.fill(&mut row, sc.timing.control_period_s);
+    if fault.active_s.is_none() {
+        // Nothing to detect, ride through or measure: the run ended first (a short
+        // --duration), or the fault's start never came.
+        let end = run.plant.last().map_or(0.0, |p| p.time_s);
+        row.response = format!(
+            "NEVER ACTIVATED: the run ended at {end:.3} s of plant time, before the fault started{}",
+            found
+                .early
+                .as_ref()
+                .map(|e| format!(" ({e} in the run)"))
+                .unwrap_or_default()
+        );
+    }
     if let Some(a) = fault.active_s {
         peaks(
             &mut row,
