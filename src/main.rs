@@ -69,9 +69,12 @@ enum Cmd {
     Recover {
         /// The broken MCAP file.
         broken: PathBuf,
-        /// Where to write the repaired file.
+        /// Where to write the repaired file (refused if it exists, unless --force).
         #[arg(short, long)]
         output: PathBuf,
+        /// Write over an existing output file.
+        #[arg(long)]
+        force: bool,
     },
     /// Carry one bench instance's loop over Zenoh: the plant side (beside plant-daemon and
     /// the recorder; `run --remote-controller` starts it) or the controller side (beside
@@ -189,7 +192,8 @@ struct RunCli {
     /// --serve --instance NAME`) instead of starting processes: from the controller's
     /// command that enables the amplifiers to its stop, with its scenario. The controller
     /// is started by hand, or by --controller. Not with --scenario, --config, --mode,
-    /// --duration, --timing-from, --instance or --record-windows.
+    /// --duration, --timing-from, --instance, --record-windows or --remote-controller (and
+    /// its --remote-listen, --network-outage).
     #[arg(long, value_name = "NAME")]
     attach: Option<String>,
     /// With --attach: a shell command that starts the controller (run with `sh -c`, its
@@ -323,7 +327,11 @@ fn main() -> ExitCode {
         Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
-        Cmd::Recover { broken, output } => recover(&broken, &output),
+        Cmd::Recover {
+            broken,
+            output,
+            force,
+        } => recover(&broken, &output, force),
     }
 }
 
@@ -514,8 +522,16 @@ fn ping_pong_peer(instance: &str, priority: u8, cpu: Option<usize>) -> ExitCode 
     }
 }
 
-/// `msr-hil recover`: rescue what a killed writer left.
-fn recover(broken: &std::path::Path, output: &std::path::Path) -> ExitCode {
+/// `msr-hil recover`: rescue what a killed writer left (never over an existing file
+/// without `force`).
+fn recover(broken: &std::path::Path, output: &std::path::Path, force: bool) -> ExitCode {
+    if output.exists() && !force {
+        eprintln!(
+            "msr-hil recover: {} exists: choose another -o, or pass --force to write over it",
+            output.display()
+        );
+        return Exit::BadInput.into();
+    }
     match msr_hil::mcap_io::recover::recover(broken, output) {
         Ok(r) => {
             println!("{r}");

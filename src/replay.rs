@@ -389,9 +389,14 @@ pub struct ReplayCli {
     /// A TOML file of overrides on top of the recorded scenario (what-if gains).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Output folder for replay.mcap and figures (default: `<run folder>/replay`).
+    /// Output folder for replay.mcap and figures (default: `<run folder>/replay`, or
+    /// `<run folder>/resim` with --closed-loop). A folder that already holds files is
+    /// refused unless --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write into an output folder that already holds files (replacing what is in it).
+    #[arg(long)]
+    pub force: bool,
     /// Do not apply the recorded live-tuning changes.
     #[arg(long)]
     pub ignore_tuning: bool,
@@ -439,13 +444,37 @@ pub fn main(cli: &ReplayCli) -> u8 {
     match run_cli(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("msr-hil replay: {e:#}");
+            eprintln!(
+                "msr-hil replay: {}",
+                msr_shared::errors::chain_text(e.as_ref())
+            );
             2
         }
     }
 }
 
+/// The folder the replay writes into, if it writes: `--out`, or `<run folder>/<leaf>`
+/// (`replay`, open loop, with --config; `resim`, closed loop, with --config or --out).
+fn out_dir(cli: &ReplayCli) -> Option<PathBuf> {
+    let (writes, leaf) = if cli.closed_loop {
+        (cli.config.is_some() || cli.out.is_some(), "resim")
+    } else {
+        (cli.config.is_some(), "replay")
+    };
+    writes.then(|| {
+        cli.out.clone().unwrap_or_else(|| {
+            cli.mcap
+                .parent()
+                .map_or_else(|| PathBuf::from(leaf), |p| p.join(leaf))
+        })
+    })
+}
+
 fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
+    // Refused before anything is read or computed.
+    if let Some(out) = out_dir(cli) {
+        crate::bench::run::check_out_dir(&out, None, cli.force)?;
+    }
     let run = crate::mcap_io::reader::read_run(&cli.mcap)?;
     let mut sc = run
         .scenario
@@ -484,15 +513,9 @@ fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
             o.cycles
         ),
     }
-    if cli.config.is_none() {
+    let Some(out) = out_dir(cli) else {
         return Ok(if o.first.is_some() { 1 } else { 0 });
-    }
-    let out = cli.out.clone().unwrap_or_else(|| {
-        cli.mcap
-            .parent()
-            .map(|p| p.join("replay"))
-            .unwrap_or_else(|| PathBuf::from("replay"))
-    });
+    };
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let mcap = out.join("replay.mcap");
     write_replay_mcap(&mcap, &o, &cli.mcap)?;
@@ -533,15 +556,9 @@ fn closed_loop_cli(cli: &ReplayCli, run: &RunData, sc: &Scenario) -> anyhow::Res
             o.cycles
         ),
     }
-    if cli.config.is_none() && cli.out.is_none() {
+    let Some(out) = out_dir(cli) else {
         return Ok(if o.first.is_some() { 1 } else { 0 });
-    }
-    let out = cli.out.clone().unwrap_or_else(|| {
-        cli.mcap
-            .parent()
-            .map(|p| p.join("resim"))
-            .unwrap_or_else(|| PathBuf::from("resim"))
-    });
+    };
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let mcap = out.join("resim.mcap");
     let mut w = crate::mcap_io::RunWriter::create(&mcap)?;

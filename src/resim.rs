@@ -45,6 +45,18 @@ pub struct ResimOutcome {
 
 /// Why a run cannot be re-simulated, said before anything is computed.
 fn check(run: &RunData, sc: &Scenario) -> anyhow::Result<()> {
+    let attached = run
+        .metadata
+        .get(crate::mcap_io::RUN_METADATA)
+        .and_then(|m| m.get("attached"));
+    if attached.is_some_and(|a| a == "true") {
+        bail!(
+            "the run was recorded attached to a standing plant daemon (`msr-hil run \
+             --attach`): its plant started where the daemon's stood, not at the scenario's \
+             initial state, so a closed-loop re-simulation cannot rebuild it; use the \
+             open-loop replay (without --closed-loop)"
+        );
+    }
     if sc.mode != TimeMode::Realtime {
         bail!(
             "closed-loop re-simulation is for realtime runs; a lockstep run is already \

@@ -18,8 +18,8 @@ use msr_shared::clock::secs_text;
 use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::services::{ServiceNames, create_node};
 use msr_shared::tuning::{
-    MAX_TUNING_ITEMS, PARAMS, TuningItem, TuningRequest, TuningResponse, op, open_tuning_service,
-    parse_assignment, status,
+    MAX_TUNING_ITEMS, PARAMS, TuningItem, TuningRequest, TuningResponse, check_each_once, op,
+    open_tuning_service, parse_assignment, status,
 };
 use std::time::{Duration, Instant};
 
@@ -116,6 +116,7 @@ pub fn set_request(assignments: &[String]) -> anyhow::Result<TuningRequest> {
             items.len()
         );
     }
+    check_each_once(items.iter().map(|(name, _)| name.as_str()))?;
     let mut req = TuningRequest {
         op: op::SET,
         count: items.len() as u32,
@@ -184,5 +185,29 @@ fn run(cli: &TuneCli) -> anyhow::Result<u8> {
             );
             Ok(1)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::set_request;
+
+    /// `tune set k2=0.5 k2=0.6` is refused before anything is sent, naming the parameter
+    /// (the controller kept the last value without a word).
+    #[test]
+    fn a_set_naming_a_parameter_twice_is_refused() {
+        let set = |a: &[&str]| set_request(&a.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+        for (args, twice) in [
+            (&["k2=0.5", "k2=0.6"][..], "k2"),
+            (&["k3=185,170", "k3[1]=160"], "k3[1]"),
+            (&["limit=40,10", "limit[0]=30"], "limit[0]"),
+        ] {
+            let e = set(args).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("{twice} is given twice")),
+                "{args:?}: {e}"
+            );
+        }
+        assert_eq!(set(&["k2=0.5", "k1=0.2"]).unwrap().count, 2);
     }
 }

@@ -201,6 +201,16 @@ fn three_attached_recordings_of_one_standing_daemon() {
         "--duration 1 at 2 kHz, and its stop cycle: {s}"
     );
     assert!(run.command.last().unwrap().flags & msr_shared::wire::cmd::FINAL != 0);
+    // Its plant started where the daemon stood, not at the scenario's initial state: the
+    // closed-loop re-simulation cannot rebuild that and refuses (it reported DIFFERS).
+    let mcap = out1.join("run.mcap");
+    let o = msr_hil(&["replay", "--closed-loop", mcap.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("recorded attached to a standing plant daemon"),
+        "{}",
+        text(&o)
+    );
 
     // 2. SIGKILLed: a controller started by hand; the recording ends when it is gone and
     // the watchdog has disabled the amplifiers.

@@ -319,3 +319,271 @@ fn a_campaign_too_short_for_its_fault_says_it_never_activated() {
     );
     assert!(!response.contains("rode through"), "{response}");
 }
+
+/// `run --attach` records the standing daemon's own scenario and the controller's own
+/// run: every option of a run of its own is refused by name, `--scenario paper` (the
+/// default's name) and the remote controller's options included, which got through and
+/// were ignored.
+#[test]
+fn attach_refuses_every_option_of_a_run_of_its_own_by_name() {
+    let inst = instance("attach-opts");
+    for (extra, flags) in [
+        (vec!["--scenario", "paper"], vec!["--scenario"]),
+        (vec!["--mode", "realtime"], vec!["--mode"]),
+        (
+            vec!["--remote-controller", "loopback"],
+            vec!["--remote-controller"],
+        ),
+        (
+            vec!["--remote-controller", "loopback", "--network-outage", "1:1"],
+            vec!["--remote-controller", "--network-outage"],
+        ),
+        (
+            vec![
+                "--remote-controller",
+                "tcp/127.0.0.1:7447",
+                "--remote-listen",
+            ],
+            vec!["--remote-controller", "--remote-listen"],
+        ),
+    ] {
+        let mut args = vec!["run", "--attach", &inst, "--quiet"];
+        args.extend(&extra);
+        let o = run("msr-hil", &args);
+        let given = flags.join(", ");
+        assert_refused(
+            &o,
+            &format!("{extra:?}"),
+            &[&format!("{given} cannot be given with it")],
+        );
+    }
+}
+
+/// Smaller refusals, each once let through: `tune set` naming a parameter twice (the
+/// last value was kept), a live fault's start (accepted and ignored: it started at once),
+/// `latency --pings 0` (ran one ping).
+#[test]
+fn what_would_be_ignored_is_refused() {
+    let o = run(
+        "msr-hil",
+        &[
+            "tune",
+            "--instance",
+            "nobody-here",
+            "set",
+            "k2=0.5",
+            "k2=0.6",
+        ],
+    );
+    assert_refused(&o, "tune set k2 twice", &["k2 is given twice"]);
+    let o = run(
+        "msr-hil",
+        &[
+            "fault",
+            "--instance",
+            "nobody-here",
+            "lvdt-open",
+            "start=first-contact",
+        ],
+    );
+    assert_refused(
+        &o,
+        "fault start=",
+        &["start is not a parameter of a live lvdt-open", "--duration"],
+    );
+    let o = run(
+        "msr-hil",
+        &[
+            "fault",
+            "--instance",
+            "nobody-here",
+            "resolver-stuck",
+            "joint=1",
+            "joint=2",
+        ],
+    );
+    assert_refused(&o, "fault joint twice", &["joint is given twice"]);
+    let dir = temp_dir("pings-0");
+    let o = run_in(&dir, "msr-hil", &["latency", "--pings", "0"]);
+    assert_refused(&o, "latency --pings 0", &["--pings"]);
+    assert!(!dir.join("runs").exists(), "nothing measured, no folder");
+}
+
+/// A command refused for its options leaves nothing behind: `latency
+/// --remote-controller` with a bad endpoint made an empty folder, `run --live` on a busy
+/// port left run.mcap and scenario.toml.
+#[test]
+fn a_refused_command_leaves_no_folder() {
+    let dir = temp_dir("refused-no-folder");
+    let out = dir.join("out");
+    let o = run_in(
+        &dir,
+        "msr-hil",
+        &[
+            "latency",
+            "--remote-controller",
+            "nonsense",
+            "--duration",
+            "1",
+        ],
+    );
+    assert_refused(&o, "latency bad endpoint", &["nonsense"]);
+    let o = run_in(
+        &dir,
+        "msr-hil",
+        &[
+            "latency",
+            "--remote-controller",
+            "nonsense",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_refused(&o, "latency bad endpoint --out", &["nonsense"]);
+    let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = busy.local_addr().unwrap().port().to_string();
+    let o = run_bench(
+        &out,
+        &["--live", &port, "--mode", "lockstep", "--duration", "0.1"],
+    );
+    assert_refused(&o, "run --live busy", &["--live", &port]);
+    assert!(
+        !out.exists(),
+        "no run folder: {:?}",
+        std::fs::read_dir(&out).ok().map(|d| d.count())
+    );
+    assert!(!dir.join("runs").exists(), "no automatic folder");
+}
+
+/// `replay --out` and `recover -o` refuse to write over what is there unless --force (they
+/// wrote over it); a replay's error says its cause once (it said it twice).
+#[test]
+fn replay_and_recover_never_write_over_without_force() {
+    let dir = temp_dir("no-overwrite");
+    let runf = dir.join("run");
+    let o = run_bench(&runf, &["--mode", "lockstep", "--duration", "0.2"]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let mcap = runf.join("run.mcap");
+    let cfg = dir.join("k2.toml");
+    std::fs::write(&cfg, "[controller.gains]\nk2 = 0.5\n").unwrap();
+    let what_if = dir.join("what-if");
+    let replay = |extra: &[&str]| {
+        let mut a = vec![
+            "replay",
+            mcap.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            what_if.to_str().unwrap(),
+        ];
+        a.extend(extra);
+        run("msr-hil", &a)
+    };
+    let o = replay(&[]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let written = std::fs::metadata(what_if.join("replay.mcap"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let o = replay(&[]);
+    assert_refused(
+        &o,
+        "replay over",
+        &["already holds files", "replay.mcap", "--force"],
+    );
+    let now = std::fs::metadata(what_if.join("replay.mcap"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(written, now, "replay.mcap untouched");
+    let o = replay(&["--force"]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+
+    let fixed = dir.join("fixed.mcap");
+    std::fs::write(&fixed, "keep me").unwrap();
+    let o = run(
+        "msr-hil",
+        &[
+            "recover",
+            mcap.to_str().unwrap(),
+            "-o",
+            fixed.to_str().unwrap(),
+        ],
+    );
+    assert_refused(&o, "recover over", &["fixed.mcap exists", "--force"]);
+    assert_eq!(std::fs::read_to_string(&fixed).unwrap(), "keep me");
+    let o = run(
+        "msr-hil",
+        &[
+            "recover",
+            mcap.to_str().unwrap(),
+            "-o",
+            fixed.to_str().unwrap(),
+            "--force",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+
+    let missing = dir.join("missing.mcap");
+    let o = run("msr-hil", &["replay", missing.to_str().unwrap()]);
+    assert_refused(&o, "replay missing", &["missing.mcap"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
+}
+
+/// A lock file a killed process left in the bench's iceoryx2 folder (its holder could
+/// not remove it) is removed by the next process that takes a lock: the folder does not
+/// fill up with the files of finished runs.
+#[test]
+fn a_killed_holders_lock_file_does_not_stay() {
+    let dir = temp_dir("stale-locks");
+    let root = format!("{}/", dir.join("iox2").display());
+    let env = [(msr_shared::services::IOX2_ROOT_ENV, root.as_str())];
+    let locks = dir.join("iox2").join(msr_shared::instance_lock::LOCKS_DIR);
+    let spawn = |inst: &str| {
+        std::process::Command::new(bin("controller"))
+            .args(["--instance", inst, "--no-rt", "--startup-timeout", "60"])
+            .envs(env)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let killed = instance("killed");
+    let mut c = spawn(&killed);
+    let file = locks.join(format!("{killed}.controller.lock"));
+    assert!(
+        poll(
+            std::time::Duration::from_secs(20),
+            std::time::Duration::from_millis(20),
+            || { file.exists().then_some(()) }
+        )
+        .is_some(),
+        "the controller took its lock"
+    );
+    c.kill().unwrap();
+    c.wait().unwrap();
+    assert!(file.exists(), "SIGKILL leaves the file");
+    let o = std::process::Command::new(bin("controller"))
+        .args([
+            "--instance",
+            &instance("next"),
+            "--no-rt",
+            "--startup-timeout",
+            "0.2",
+        ])
+        .envs(env)
+        .output()
+        .unwrap();
+    assert!(o.status.code().is_some(), "{}", text(&o));
+    assert!(
+        !file.exists(),
+        "the next controller's lock removed the stale file"
+    );
+    let left: Vec<_> = std::fs::read_dir(&locks)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}

@@ -19,6 +19,9 @@
 //! - A bench killed with SIGKILL leaves its children holding the locks while they stop
 //!   (they get SIGTERM at once, see the bench's launcher); a new bench finds the recorded
 //!   holder gone and waits up to [`ORPHAN_WAIT`] for them.
+//! - A holder removes its file when it lets go; one that cannot (killed with SIGKILL)
+//!   leaves a file no one holds, which the next process to take a lock removes
+//!   ([`sweep`]), so the folder does not fill up with the files of finished runs.
 
 use crate::services::{ServiceError, iox2_setup, validate_instance};
 use std::fs::File;
@@ -119,6 +122,7 @@ impl InstanceLock {
     pub fn bench(instance: &str, program: &str) -> Result<Self, LockError> {
         validate_instance(instance)?;
         let dir = locks_dir()?;
+        sweep(&dir);
         let mut held = Vec::new();
         for role in [Role::Plant, Role::Controller] {
             held.push(take(&dir, instance, role, program)?);
@@ -143,7 +147,10 @@ impl InstanceLock {
                 path,
                 own: false,
             },
-            None => take(&dir, instance, role, role.program())?,
+            None => {
+                sweep(&dir);
+                take(&dir, instance, role, role.program())?
+            }
         };
         Ok(Self {
             instance: instance.to_string(),
@@ -258,6 +265,36 @@ pub fn held_roles() -> Result<Vec<HeldRole>, LockError> {
             .cmp(&(b.instance.as_str(), b.role != Role::Plant))
     });
     Ok(held)
+}
+
+/// Removes the lock files in `dir` that no process holds and whose recorded holder is
+/// gone: those of holders killed before they could remove their own (a holder holds its
+/// flock for as long as it lives, and so do the children it passed the descriptor to; a
+/// file whose holder has not written its name yet is being taken and is left alone).
+/// Each is removed while locked by this process, as a holder removes its own, so a
+/// process opening it meanwhile finds it unlinked after locking it and opens a new one
+/// ([`take`]; one that tries while it is locked here sees a gone holder and retries).
+pub fn sweep(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        if path.extension().is_none_or(|x| x != "lock") {
+            continue;
+        }
+        let Ok(file) = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(&path)
+        else {
+            continue;
+        };
+        let gone = Holder::read(&file).is_some_and(|h| !h.alive());
+        if gone && try_flock(file.as_raw_fd()).unwrap_or(false) && same_file(&file, &path) {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
 }
 
 fn lock_path(dir: &Path, instance: &str, role: Role) -> PathBuf {
@@ -561,6 +598,30 @@ mod tests {
         assert_eq!(held.len(), 1, "{held:?}");
         drop(plant);
         assert!(mine(&i).is_empty());
+    }
+
+    /// The file of a holder killed before it could remove it (no one holds it, its holder
+    /// is gone) is removed by the next process that takes a lock; a held one, and one
+    /// whose holder has not written its name yet, stay.
+    #[test]
+    fn the_next_lock_sweeps_the_files_of_killed_holders() {
+        let dir = locks_dir().unwrap();
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        let stale = dir.join(format!("{}.controller.lock", inst("stale")));
+        std::fs::write(&stale, format!("pid={dead} start=1 program=controller\n")).unwrap();
+        let fresh = dir.join(format!("{}.plant.lock", inst("fresh")));
+        std::fs::write(&fresh, "").unwrap();
+        let held = InstanceLock::process(&inst("held"), Role::Controller).unwrap();
+        let held_path = lock_path(&dir, &inst("held"), Role::Controller);
+        assert!(!stale.exists(), "a killed holder's file is swept");
+        assert!(fresh.exists() && held_path.exists());
+        sweep(&dir);
+        assert!(held_path.exists(), "a held lock stays");
+        drop(held);
+        assert!(!held_path.exists());
+        let _ = std::fs::remove_file(&fresh);
     }
 
     #[test]

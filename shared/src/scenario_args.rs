@@ -14,11 +14,12 @@ pub const DEFAULT_SCENARIO: &str = "paper";
 
 /// The scenario options of every binary's command line (flatten into a `clap` parser).
 /// The default is what no option gives: [`DEFAULT_SCENARIO`], no overrides.
-#[derive(Debug, Clone, PartialEq, clap::Args)]
+#[derive(Debug, Clone, PartialEq, Default, clap::Args)]
 pub struct ScenarioArgs {
-    /// Built-in scenario name (paper, paper-lossless, pd-baseline) or a scenario TOML file.
-    #[arg(long, value_name = "NAME|FILE.toml", default_value = DEFAULT_SCENARIO)]
-    pub scenario: String,
+    /// Built-in scenario name (paper, paper-lossless, pd-baseline) or a scenario TOML file
+    /// [default: paper].
+    #[arg(long, value_name = "NAME|FILE.toml")]
+    pub scenario: Option<String>,
     /// A partial TOML document of overrides merged on top of the scenario (tables merge,
     /// values replace; any subset of the scenario's fields), e.g. a file holding
     /// `[devices]` and `watchdog_timeout_s = 0.1`.
@@ -31,32 +32,27 @@ pub struct ScenarioArgs {
     pub mode: Option<TimeMode>,
 }
 
-impl Default for ScenarioArgs {
-    fn default() -> Self {
-        Self {
-            scenario: DEFAULT_SCENARIO.to_string(),
-            config: None,
-            mode: None,
-        }
-    }
-}
-
 impl ScenarioArgs {
     /// A built-in scenario or scenario file, `config` its overrides, in mode `mode`.
     pub fn of(scenario: &str, config: Option<PathBuf>, mode: Option<TimeMode>) -> Self {
         Self {
-            scenario: scenario.to_string(),
+            scenario: Some(scenario.to_string()),
             config,
             mode,
         }
     }
 
-    /// The options that differ from their defaults, by flag (`--scenario` when it is not
-    /// [`DEFAULT_SCENARIO`], `--config`, `--mode`), in that order.
+    /// The scenario asked for: `--scenario`, or [`DEFAULT_SCENARIO`].
+    pub fn scenario(&self) -> &str {
+        self.scenario.as_deref().unwrap_or(DEFAULT_SCENARIO)
+    }
+
+    /// The options given, by flag (`--scenario`, `--config`, `--mode`), in that order;
+    /// `--scenario paper` is given, as much as `--scenario pd-baseline` is.
     pub fn given(&self) -> Vec<&'static str> {
         let mut given = Vec::new();
         for (set, flag) in [
-            (self.scenario != DEFAULT_SCENARIO, "--scenario"),
+            (self.scenario.is_some(), "--scenario"),
             (self.config.is_some(), "--config"),
             (self.mode.is_some(), "--mode"),
         ] {
@@ -70,7 +66,7 @@ impl ScenarioArgs {
     /// The choice these options make, without a rate or duration override.
     pub fn choice(&self) -> ScenarioChoice<'_> {
         ScenarioChoice {
-            scenario: &self.scenario,
+            scenario: self.scenario(),
             config: self.config.as_deref(),
             mode: self.mode,
             rate_hz: None,
@@ -196,7 +192,26 @@ mod tests {
         assert_eq!(d.choice(), choice(DEFAULT_SCENARIO));
         let a = ScenarioArgs::of("pd-baseline", None, Some(TimeMode::Lockstep));
         assert_eq!(a.given(), ["--scenario", "--mode"]);
-        let a = ScenarioArgs::of(DEFAULT_SCENARIO, Some(PathBuf::from("o.toml")), None);
+        let a = ScenarioArgs {
+            config: Some(PathBuf::from("o.toml")),
+            ..ScenarioArgs::default()
+        };
         assert_eq!(a.given(), ["--config"]);
+        // The default scenario named is given too (`--attach` refuses it).
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            s: ScenarioArgs,
+        }
+        let given = |args: &[&str]| {
+            let c = Cli::try_parse_from(std::iter::once("x").chain(args.iter().copied())).unwrap();
+            (c.s.given(), c.s.scenario().to_string())
+        };
+        assert_eq!(given(&[]), (vec![], DEFAULT_SCENARIO.to_string()));
+        assert_eq!(
+            given(&["--scenario", DEFAULT_SCENARIO]),
+            (vec!["--scenario"], DEFAULT_SCENARIO.to_string())
+        );
     }
 }

@@ -266,6 +266,30 @@ pub enum TuningError {
     /// Nothing to change, or too many items.
     #[error("a set needs 1 to {MAX_TUNING_ITEMS} parameters, got {0}")]
     Count(usize),
+    /// A parameter given twice in one set (which value was meant is not known).
+    #[error("{name} is given twice in one set; allowed: each parameter once")]
+    Twice {
+        /// The parameter, as the second mention names it.
+        name: String,
+    },
+}
+
+/// Refuses a set that names a parameter twice (`k2=0.5 k2=0.6`, or `k3=1,2 k3[1]=3`):
+/// the error names it. Names that are not parameters are left to the caller. Allocates
+/// only for the error.
+pub fn check_each_once<'a>(names: impl IntoIterator<Item = &'a str>) -> Result<(), TuningError> {
+    let mut seen = [false; PARAM_COUNT];
+    for name in names {
+        if let Some(i) = param_index(name) {
+            if seen[i] {
+                return Err(TuningError::Twice {
+                    name: name.trim().to_string(),
+                });
+            }
+            seen[i] = true;
+        }
+    }
+    Ok(())
 }
 
 /// The slot of a parameter name (`torque_limit[i]` is an alias of `limit[i]`).
@@ -291,6 +315,7 @@ pub fn apply_changes(
     if changes.is_empty() || changes.len() > MAX_TUNING_ITEMS {
         return Err(TuningError::Count(changes.len()));
     }
+    check_each_once(changes.iter().map(|(name, _)| *name))?;
     let mut v = state.to_values();
     for (name, value) in changes {
         let i = param_index(name).ok_or_else(|| TuningError::UnknownParameter {
@@ -414,6 +439,28 @@ mod tests {
         let e = apply_changes(&s, max, &[("limit[1]", 25.0)]).unwrap_err();
         assert!(e.to_string().contains("(0, 20]"), "{e}");
         assert!(apply_changes(&s, max, &[]).is_err());
+    }
+
+    /// A parameter named twice in one set is refused, naming it (the last value was
+    /// kept without a word), also through an alias or an array's element.
+    #[test]
+    fn a_parameter_named_twice_is_refused() {
+        let s = state();
+        let max = [240.0, 20.0];
+        for changes in [
+            &[("k2", 0.5), ("k2", 0.6)][..],
+            &[("k3[1]", 150.0), ("alpha1", 40.0), ("k3[1]", 160.0)],
+            &[("limit[0]", 40.0), ("torque_limit[0]", 30.0)],
+        ] {
+            let e = apply_changes(&s, max, changes).unwrap_err();
+            assert!(matches!(e, TuningError::Twice { .. }), "{changes:?}: {e}");
+            let second = changes.last().unwrap().0;
+            assert_eq!(
+                e.to_string(),
+                format!("{second} is given twice in one set; allowed: each parameter once")
+            );
+        }
+        assert!(check_each_once(["k2", "k1", "nope", "nope"]).is_ok());
     }
 
     #[test]

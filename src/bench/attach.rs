@@ -16,7 +16,9 @@
 //! controller's tuning service), and what they do is in the recording (their events).
 
 use crate::bench::phases::Phases;
-use crate::bench::run::{Attached, Recording, RunArgs, RunOutcome, out_folder, write_scenario};
+use crate::bench::run::{
+    Attached, Recording, RunArgs, RunOutcome, live_listener, out_folder, write_scenario,
+};
 use crate::recording_gate::Phase;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
@@ -62,11 +64,18 @@ pub fn served_scenario(instance: &str) -> anyhow::Result<Scenario> {
 /// controller have theirs): refused, naming them.
 fn check_options(args: &RunArgs) -> anyhow::Result<()> {
     let mut given = args.scenario.given();
+    let remote = args.remote.as_ref();
     for (set, flag) in [
         (args.duration.is_some(), "--duration"),
         (args.timing_from.is_some(), "--timing-from"),
         (args.instance.is_some(), "--instance"),
         (args.record_windows, "--record-windows"),
+        (remote.is_some(), "--remote-controller"),
+        (remote.is_some_and(|r| r.listen), "--remote-listen"),
+        (
+            remote.is_some_and(|r| r.outage.is_some()),
+            "--network-outage",
+        ),
     ] {
         if set {
             given.push(flag);
@@ -89,6 +98,7 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
     let names = ServiceNames::new(&instance)?;
     check_options(args)?;
     let sc = served_scenario(&instance)?;
+    let live = live_listener(args)?;
     let out_dir = out_folder(args.out.as_deref(), &sc.name, None, args.force)?;
     write_scenario(&out_dir, &sc)?;
     let mut rec = Recording::start(
@@ -97,6 +107,7 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
         &instance,
         out_dir.clone(),
         args,
+        live,
         phases,
         interrupt,
         Attached::Yes,

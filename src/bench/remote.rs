@@ -207,8 +207,9 @@ fn outage_window(
     }
 }
 
+/// Checks a `--remote-controller` endpoint (`tcp/HOST:PORT`).
 #[cfg(feature = "remote")]
-fn check_endpoint(e: &str) -> anyhow::Result<()> {
+pub(crate) fn check_endpoint(e: &str) -> anyhow::Result<()> {
     crate::bridge::link::check_endpoint(e).map_err(|err| {
         anyhow::anyhow!(
             "{err} (or `--remote-controller {LOOPBACK}`: the controller side on this host)"
@@ -216,8 +217,9 @@ fn check_endpoint(e: &str) -> anyhow::Result<()> {
     })
 }
 
+/// Checks a link name (`--remote-link`).
 #[cfg(feature = "remote")]
-fn check_link(link: &str) -> anyhow::Result<()> {
+pub(crate) fn check_link(link: &str) -> anyhow::Result<()> {
     crate::bridge::link::Keys::new(link)?;
     Ok(())
 }
@@ -230,14 +232,14 @@ fn check_outage(o: &str) -> anyhow::Result<()> {
 
 /// Without the `remote` feature there is no bridge to run.
 #[cfg(not(feature = "remote"))]
-fn check_endpoint(_: &str) -> anyhow::Result<()> {
+pub(crate) fn check_endpoint(_: &str) -> anyhow::Result<()> {
     bail!(
         "--remote-controller: this msr-hil was built without the `remote` feature (Zenoh); build it with default features"
     )
 }
 
 #[cfg(not(feature = "remote"))]
-fn check_link(link: &str) -> anyhow::Result<()> {
+pub(crate) fn check_link(link: &str) -> anyhow::Result<()> {
     check_endpoint(link)
 }
 

@@ -182,9 +182,10 @@ pub fn new_run_folder(parent: &Path, name: &str) -> anyhow::Result<PathBuf> {
     )
 }
 
-/// Refuses an `--out` folder that already holds files (a run never replaces another
-/// unless `force`). `own` is a file of this run's own inputs that may already be there
-/// (its `--config`, which `msr-hil latency` writes into the run folder it then passes).
+/// Refuses an `--out` folder that already holds files (a run, or any command's output,
+/// never replaces another unless `force`). `own` is a file of this run's own inputs that
+/// may already be there (its `--config`, which `msr-hil latency` writes into the run
+/// folder it then passes).
 pub fn check_out_dir(dir: &Path, own: Option<&Path>, force: bool) -> anyhow::Result<()> {
     if force {
         return Ok(());
@@ -211,8 +212,8 @@ pub fn check_out_dir(dir: &Path, own: Option<&Path>, force: bool) -> anyhow::Res
     let more = found.len().saturating_sub(4);
     found.truncate(4);
     bail!(
-        "the run folder {} already holds files ({}{}): a new run never replaces an earlier \
-         one; choose another --out, or pass --force to write over it",
+        "the output folder {} already holds files ({}{}): what a command writes never \
+         replaces an earlier output; choose another --out, or pass --force to write over it",
         dir.display(),
         found.join(", "),
         if more > 0 {
@@ -271,6 +272,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     // A remote controller and the network faults, checked (a network fault without one
     // is refused here).
     let remote = super::remote::plan(&sc, args)?;
+    let live = live_listener(args)?;
     let bench = prepare(&sc, args)?;
     // Its parts by name, as the run uses them.
     let (instance, names, lock, out_dir) = (bench.instance, bench.names, bench.lock, bench.out_dir);
@@ -280,6 +282,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         &instance,
         out_dir.clone(),
         args,
+        live,
         phases,
         interrupt,
         Attached::No,
@@ -533,7 +536,8 @@ impl RtWarnings {
 
 impl Recording {
     /// Starts recording instance `names` into `out_dir/run.mcap` (the scenario already
-    /// written there): relay, recorder, window log and live server, in that order.
+    /// written there): relay, recorder, window log and live server (on `live`, the
+    /// `--live` port [`live_listener`] bound before the folder was made), in that order.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn start(
         sc: &Scenario,
@@ -541,6 +545,7 @@ impl Recording {
         instance: &str,
         out_dir: PathBuf,
         args: &RunArgs,
+        live: Option<std::net::TcpListener>,
         mut phases: Phases,
         interrupt: &AtomicBool,
         attached: Attached,
@@ -607,7 +612,15 @@ impl Recording {
         phases.mark("recorder start");
         let mut failures = Vec::new();
         // The live stream subscribes like the recorder, before the children start.
-        let live = start_live(sc, args, instance, &recorder, interrupt, &mut failures)?;
+        let live = start_live(
+            sc,
+            args,
+            live,
+            instance,
+            &recorder,
+            interrupt,
+            &mut failures,
+        )?;
         if live.is_some() {
             phases.mark("live client wait");
         }
@@ -824,21 +837,30 @@ fn write_failure_message(cause: &str, mcap: &Path, stopped: bool) -> String {
     )
 }
 
+/// With `--live`: its port, bound before the run makes its folder (a busy port is refused
+/// with nothing written).
+pub(crate) fn live_listener(args: &RunArgs) -> anyhow::Result<Option<std::net::TcpListener>> {
+    args.live_port
+        .map(|p| crate::live::foxglove::bind(p).context("--live"))
+        .transpose()
+}
+
 /// With `--live`: the Foxglove server, and (unless `--live-wait 0`) the wait for a client
 /// to subscribe before the run starts; Ctrl-C during the wait is a failure (the run does
 /// not start).
 fn start_live(
     sc: &Scenario,
     args: &RunArgs,
+    listener: Option<std::net::TcpListener>,
     instance: &str,
     recorder: &crate::recorder::RecorderHandle,
     interrupt: &AtomicBool,
     failures: &mut Vec<String>,
 ) -> anyhow::Result<Option<crate::live::foxglove::LiveServer>> {
-    let Some(port) = args.live_port else {
+    let Some(listener) = listener else {
         return Ok(None);
     };
-    let l = crate::live::foxglove::LiveServer::spawn(instance, port)?;
+    let l = crate::live::foxglove::LiveServer::spawn(instance, listener)?;
     recorder.log_event(json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}));
     let wait = args.live_wait.unwrap_or(LIVE_WAIT_DEFAULT);
     if sc.mode == TimeMode::Lockstep && !args.no_rt {

@@ -65,7 +65,9 @@ pub struct FaultCli {
     pub instance: String,
     /// Fault kind, e.g. lvdt-open, resolver-stuck, amp-trip, sensor-delay, compute-overrun.
     pub kind: String,
-    /// Parameters as key=value, e.g. joint=2 cycles=8 us=600.
+    /// Parameters as key=value, e.g. joint=2 cycles=8 us=600: the kind's own, each once
+    /// (a live fault starts when the plant takes it: no start, delay_s or force_n; its
+    /// length is --duration).
     pub params: Vec<String>,
     /// How long, s (default: permanent, until --clear).
     #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true, value_parser = DURATION)]
@@ -79,10 +81,15 @@ pub struct FaultCli {
 pub fn spec_of(cli: &FaultCli) -> anyhow::Result<FaultSpec> {
     let mut t = toml::Table::new();
     t.insert("kind".into(), toml::Value::String(cli.kind.clone()));
+    let mut given = Vec::new();
     for p in &cli.params {
         let Some((k, v)) = p.split_once('=') else {
             bail!("invalid parameter {p:?}: write key=value, e.g. joint=2");
         };
+        if t.contains_key(k) {
+            bail!("{k} is given twice; allowed: each parameter once");
+        }
+        given.push(k.to_string());
         let value = if let Ok(i) = v.parse::<i64>() {
             toml::Value::Integer(i)
         } else if let Ok(x) = v.parse::<f64>() {
@@ -103,6 +110,25 @@ pub fn spec_of(cli: &FaultCli) -> anyhow::Result<FaultSpec> {
                 .replace("`kind`", "the kind")
         )
     })?;
+    // The table's other keys (name, start, force_n, delay_s, duration_s) say what a live
+    // fault does not do, or what --duration says.
+    if let Some(k) = given
+        .iter()
+        .find(|k| !spec.kind.param_keys().any(|p| p == k.as_str()))
+    {
+        let keys: Vec<&str> = spec.kind.param_keys().collect();
+        bail!(
+            "{k} is not a parameter of a live {}: a live fault starts when the plant takes it \
+             (at once), is named {}, and lasts --duration S; allowed: {}",
+            spec.kind.name(),
+            spec.kind.info().live_name,
+            if keys.is_empty() {
+                "no parameters".to_string()
+            } else {
+                keys.join(", ")
+            }
+        );
+    }
     if spec.kind.target() == FaultTarget::Network {
         bail!(
             "{} is executed by the plant-side bridge of a run with a remote controller: declare it in the scenario's [[faults]] (start = a time in s) or give `msr-hil run --remote-controller ENDPOINT --network-outage AT:DUR`",
@@ -226,4 +252,61 @@ pub fn live_kinds() -> Vec<&'static str> {
         .filter(|k| k.target().scheduled_by_plant())
         .map(|k| k.name())
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cli(kind: &str, params: &[&str], duration: Option<f64>) -> FaultCli {
+        FaultCli {
+            instance: "x".into(),
+            kind: kind.into(),
+            params: params.iter().map(|p| p.to_string()).collect(),
+            duration: duration.map(Duration::from_secs_f64),
+            clear: false,
+        }
+    }
+
+    /// A live fault takes its kind's parameters, each once: a start (`start=first-contact`
+    /// was accepted and ignored, the fault started at once), a delay, a name or a
+    /// duration given as a parameter is refused naming it and what is allowed, and so is
+    /// a parameter given twice.
+    #[test]
+    fn a_live_fault_refuses_what_it_would_ignore() {
+        let s = spec_of(&cli("resolver-stuck", &["joint=2"], Some(0.5))).unwrap();
+        assert_eq!((s.params.joint, s.duration_s), (2, Some(0.5)));
+        for (kind, params, needle) in [
+            (
+                "lvdt-open",
+                &["start=first-contact"][..],
+                "start is not a parameter of a live lvdt-open",
+            ),
+            (
+                "amp-trip",
+                &["start=contact-force", "force_n=40"],
+                "is not a parameter of a live amp-trip",
+            ),
+            (
+                "resolver-stuck",
+                &["delay_s=0.5"],
+                "delay_s is not a parameter",
+            ),
+            ("resolver-stuck", &["name=x"], "name is not a parameter"),
+            (
+                "resolver-stuck",
+                &["duration_s=1"],
+                "lasts --duration S; allowed: joint",
+            ),
+            (
+                "resolver-stuck",
+                &["joint=1", "joint=2"],
+                "joint is given twice",
+            ),
+            ("resolver-stuck", &["kind=lvdt-open"], "kind is given twice"),
+        ] {
+            let e = spec_of(&cli(kind, params, None)).unwrap_err().to_string();
+            assert!(e.contains(needle), "{kind} {params:?}: {e}");
+        }
+    }
 }

@@ -263,7 +263,12 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
             "`--remote-controller loopback` is for `msr-hil run`; allowed here: --remote-controller tcp/HOST:PORT, a controller-side bridge that answers the raw ping-pong before its run"
         );
     }
+    if let Some(r) = &args.remote {
+        crate::bench::remote::check_endpoint(&r.endpoint)?;
+        crate::bench::remote::check_link(&r.link)?;
+    }
     // Only now that the command line is known to be good, so a refused one leaves nothing.
+    let made = args.out.as_ref().is_none_or(|d| !d.exists());
     let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
     println!("latency: output folder {}", out.display());
     if args.sweep {
@@ -271,8 +276,15 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     }
     // The raw Zenoh ping-pong first: the controller-side bridge answers it while it waits
     // for the run (it ends with its controller).
-    let network = match &args.remote {
-        Some(r) => Some(network_ping(r, args.pings)?),
+    let network = match args.remote.as_ref().map(|r| network_ping(r, args.pings)) {
+        Some(Ok(rtt)) => Some(rtt),
+        Some(Err(e)) => {
+            // Nothing was measured: a folder made for it goes (only if it is empty).
+            if made {
+                let _ = std::fs::remove_dir(&out);
+            }
+            return Err(e);
+        }
         None => None,
     };
     println!(

@@ -385,8 +385,7 @@ impl LiveServer {
     /// Binds `port` on 127.0.0.1 now (so a busy port is reported at once) and serves
     /// `instance` from a thread, which subscribes before this returns (the bench's
     /// services exist: the recorder created them).
-    pub fn spawn(instance: &str, port: u16) -> anyhow::Result<Self> {
-        let listener = bind(port)?;
+    pub fn spawn(instance: &str, listener: TcpListener) -> anyhow::Result<Self> {
         let addr = listener.local_addr()?;
         let stop = Arc::new(AtomicBool::new(false));
         let subscribed = Arc::new(AtomicBool::new(false));
