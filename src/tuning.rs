@@ -32,7 +32,8 @@ pub struct TuneCli {
     /// Bench instance of the running controller (`msr-hil run --instance NAME`).
     #[arg(long)]
     pub instance: String,
-    /// Seconds to wait for the controller (to appear, and to answer).
+    /// Seconds to wait for the controller to appear, and then as long again for its
+    /// answer.
     #[arg(long, value_name = VALUE_NAME, default_value = "10", allow_negative_numbers = true,
           value_parser = TIMEOUT)]
     pub timeout: Duration,
@@ -84,6 +85,9 @@ pub fn request(
     let pending = client
         .send_copy(*req)
         .map_err(|e| anyhow::anyhow!("cannot send the tuning request: {e:?}"))?;
+    // The answer has its own wait, from the request: a controller that took most of the
+    // timeout to appear (a bench starting on a loaded box) still gets all of it to answer.
+    let start = Instant::now();
     loop {
         match pending.receive() {
             Ok(Some(r)) => return Ok(*r.payload()),
