@@ -560,12 +560,7 @@ mod tests {
     /// numbers are rates.
     #[test]
     fn every_duration_option_is_checked() {
-        let cmd = Cli::command();
-        assert_eq!(
-            msr_shared::seconds::unchecked_options(&cmd, &["--rate"]),
-            Vec::<String>::new()
-        );
-        let d = msr_shared::seconds::duration_options(&cmd);
+        let d = msr_shared::seconds::checked_durations(&Cli::command(), &["--rate"]).unwrap();
         assert_eq!(d.len(), 14, "{d:?}");
     }
 }

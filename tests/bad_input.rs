@@ -54,6 +54,13 @@ fn assert_refused(o: &Output, what: &str, needles: &[&str]) {
     }
 }
 
+/// A short lockstep run into `out` with the options `extra` (e.g. `--config FILE`).
+fn lockstep_run(out: &std::path::Path, extra: &[&str]) -> Output {
+    let mut args = extra.to_vec();
+    args.extend(["--mode", "lockstep", "--duration", "0.05"]);
+    run_bench(out, &args)
+}
+
 /// A duration too large for a `Duration` (1e20 s) given to any duration option of any
 /// binary is refused naming the option and its range; it used to panic (exit 101) in
 /// `tune --timeout`, `watch --wait`, `live --wait`, `run --live-wait` and `controller
@@ -137,17 +144,7 @@ fn a_partial_table_in_a_scenario_file_keeps_the_defaults_it_does_not_name() {
     let mut resolved = Vec::new();
     for (name, how) in [("file", "--scenario"), ("config", "--config")] {
         let out = dir.join(name);
-        let o = run_bench(
-            &out,
-            &[
-                how,
-                file.to_str().unwrap(),
-                "--mode",
-                "lockstep",
-                "--duration",
-                "0.05",
-            ],
-        );
+        let o = lockstep_run(&out, &[how, file.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(0), "{how}: {}", text(&o));
         // The file as written (read as TOML, not as a scenario, which has defaults).
         let text = std::fs::read_to_string(out.join("scenario.toml")).unwrap();
@@ -200,17 +197,7 @@ fn an_over_long_array_is_refused_in_a_scenario_file_as_with_config() {
         std::fs::write(&file, doc).unwrap();
         for how in ["--scenario", "--config"] {
             let out = dir.join("run");
-            let o = run_bench(
-                &out,
-                &[
-                    how,
-                    file.to_str().unwrap(),
-                    "--mode",
-                    "lockstep",
-                    "--duration",
-                    "0.05",
-                ],
-            );
+            let o = lockstep_run(&out, &[how, file.to_str().unwrap()]);
             assert_refused(
                 &o,
                 &format!("{how} {doc}"),

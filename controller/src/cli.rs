@@ -272,12 +272,7 @@ mod tests {
     #[test]
     fn every_duration_option_is_checked() {
         use clap::CommandFactory;
-        let cmd = Cli::command();
-        assert_eq!(
-            msr_shared::seconds::unchecked_options(&cmd, &["--rate"]),
-            Vec::<String>::new()
-        );
-        let d = msr_shared::seconds::duration_options(&cmd);
+        let d = msr_shared::seconds::checked_durations(&Cli::command(), &["--rate"]).unwrap();
         assert_eq!(d.len(), 2, "{d:?}");
     }
 

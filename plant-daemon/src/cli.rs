@@ -259,12 +259,8 @@ mod tests {
     #[test]
     fn every_duration_option_is_checked() {
         use clap::CommandFactory;
-        let cmd = Cli::command();
-        assert_eq!(
-            msr_shared::seconds::unchecked_options(&cmd, &[]),
-            Vec::<String>::new()
-        );
-        assert_eq!(msr_shared::seconds::duration_options(&cmd).len(), 2);
+        let d = msr_shared::seconds::checked_durations(&Cli::command(), &[]).unwrap();
+        assert_eq!(d.len(), 2, "{d:?}");
     }
 
     #[test]

@@ -1106,7 +1106,7 @@ impl Scenario {
         merge(&mut merged, over.clone());
         let s: Scenario = match merged.clone().try_into() {
             Ok(s) => s,
-            Err(e) => return Err(array_lengths(&over, &merged).unwrap_or(parse_err(&e))),
+            Err(e) => return Err(array_lengths(&over, &merged).unwrap_or_else(|| parse_err(&e))),
         };
         s.validate()?;
         Ok(s)

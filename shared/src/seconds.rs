@@ -126,12 +126,15 @@ pub fn duration_options(cmd: &clap::Command) -> Vec<(String, String)> {
     out
 }
 
-/// What keeps `cmd` (and its subcommands, at any depth) from taking every duration
-/// through [`Seconds`]: an option that takes a bare `f64` and is not one of `numbers`
-/// (the options that take a number other than seconds, e.g. `--rate`), and a duration
-/// option whose value name is not [`VALUE_NAME`]. Empty when all is well; each binary's
-/// tests check it.
-pub fn unchecked_options(cmd: &clap::Command, numbers: &[&str]) -> Vec<String> {
+/// The duration options of `cmd` ([`duration_options`]) when it takes every duration
+/// through [`Seconds`]; else what keeps it from that: an option that takes a bare `f64`
+/// and is not one of `numbers` (the options that take a number other than seconds, e.g.
+/// `--rate`), and a duration option whose value name is not [`VALUE_NAME`]. Each
+/// binary's tests check it.
+pub fn checked_durations(
+    cmd: &clap::Command,
+    numbers: &[&str],
+) -> Result<Vec<(String, String)>, Vec<String>> {
     let mut out = Vec::new();
     walk(cmd, cmd.get_name().to_string(), &mut |path, a| {
         let id = a.get_value_parser().type_id();
@@ -150,7 +153,11 @@ pub fn unchecked_options(cmd: &clap::Command, numbers: &[&str]) -> Vec<String> {
             ));
         }
     });
-    out
+    if out.is_empty() {
+        Ok(duration_options(cmd))
+    } else {
+        Err(out)
+    }
 }
 
 fn long(a: &clap::Arg) -> String {
@@ -251,15 +258,17 @@ mod tests {
             ]
         );
         assert_eq!(
-            unchecked_options(&cmd, &[]),
-            [
-                "x --rate takes a bare f64: a duration parses through Seconds",
-                "x go --after is a duration not shown as <SECONDS>"
-            ]
+            checked_durations(&cmd, &[]),
+            Err(vec![
+                "x --rate takes a bare f64: a duration parses through Seconds".to_string(),
+                "x go --after is a duration not shown as <SECONDS>".to_string()
+            ])
         );
         assert_eq!(
-            unchecked_options(&cmd, &["--rate"]),
-            ["x go --after is a duration not shown as <SECONDS>"]
+            checked_durations(&cmd, &["--rate"]),
+            Err(vec![
+                "x go --after is a duration not shown as <SECONDS>".to_string()
+            ])
         );
     }
 }
