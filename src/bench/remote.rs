@@ -21,10 +21,14 @@ use anyhow::bail;
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::faults::{FaultKind, FaultSpec, FaultStart, FaultTarget};
+use msr_shared::seconds::Seconds;
 use msr_shared::services::ServiceNames;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// `--remote-timeout`: how long to wait for the controller side, up to a day.
+pub const REMOTE_TIMEOUT: Seconds = Seconds::positive(86_400.0);
 
 /// A controller on another host, behind a Zenoh endpoint (`msr-hil run
 /// --remote-controller`).
@@ -144,12 +148,7 @@ pub fn plan(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Option<Plan>> {
     }
     let security = check_security(r, loopback)?;
     check_link(&r.link)?;
-    if !(r.timeout_s.is_finite() && r.timeout_s > 0.0) {
-        bail!(
-            "invalid value for `--remote-timeout`: {}; allowed: a positive number of seconds",
-            r.timeout_s
-        );
-    }
+    REMOTE_TIMEOUT.check("--remote-timeout", r.timeout_s)?;
     // The bench's process faults act on the children it holds: behind a real link the
     // controller is not one of them; in loopback it is, but not restartable.
     let bench = sc.faults.iter().chain(&args.faults);
@@ -229,8 +228,9 @@ fn outage_window(
     }
 }
 
+/// Checks a `--remote-controller` endpoint (`tcp/HOST:PORT`).
 #[cfg(feature = "remote")]
-fn check_endpoint(e: &str) -> anyhow::Result<()> {
+pub(crate) fn check_endpoint(e: &str) -> anyhow::Result<()> {
     crate::bridge::link::check_endpoint(e).map_err(|err| {
         anyhow::anyhow!(
             "{err} (or `--remote-controller {LOOPBACK}`: the controller side on this host)"
@@ -274,8 +274,9 @@ fn check_security(r: &Remote, _: bool) -> anyhow::Result<&'static str> {
     check_endpoint(&r.endpoint).map(|_| "")
 }
 
+/// Checks a link name (`--remote-link`).
 #[cfg(feature = "remote")]
-fn check_link(link: &str) -> anyhow::Result<()> {
+pub(crate) fn check_link(link: &str) -> anyhow::Result<()> {
     crate::bridge::link::Keys::new(link)?;
     Ok(())
 }
@@ -288,14 +289,14 @@ fn check_outage(o: &str) -> anyhow::Result<()> {
 
 /// Without the `remote` feature there is no bridge to run.
 #[cfg(not(feature = "remote"))]
-fn check_endpoint(_: &str) -> anyhow::Result<()> {
+pub(crate) fn check_endpoint(_: &str) -> anyhow::Result<()> {
     bail!(
         "--remote-controller: this msr-hil was built without the `remote` feature (Zenoh); build it with default features"
     )
 }
 
 #[cfg(not(feature = "remote"))]
-fn check_link(link: &str) -> anyhow::Result<()> {
+pub(crate) fn check_link(link: &str) -> anyhow::Result<()> {
     check_endpoint(link)
 }
 

@@ -19,9 +19,10 @@ use crate::mcap_io::reader::verify_counts;
 use crate::recorder::{Recorder, StartOptions};
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
-use msr_shared::config::TimeMode;
+use msr_shared::config::{DURATION_S, TimeMode};
 use msr_shared::instance_lock::{InstanceLock, Role};
 use msr_shared::scenario_args::{ScenarioArgs, ScenarioChoice};
+use msr_shared::seconds::Seconds;
 use msr_shared::services::ServiceNames;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -60,8 +61,8 @@ pub struct RunArgs {
     /// Serve a Foxglove WebSocket live stream on 127.0.0.1:PORT during the run.
     pub live_port: Option<u16>,
     /// With [`Self::live_port`]: how long to wait for a client to subscribe before the
-    /// processes start, s (`None`: [`LIVE_WAIT_S`]; 0: start at once).
-    pub live_wait: Option<f64>,
+    /// processes start (`None`: [`LIVE_WAIT_DEFAULT`]; 0: start at once).
+    pub live_wait: Option<Duration>,
     /// Debug: record every register window the realtime plant prepared in
     /// `windows.mcap` (see [`crate::window_log`]).
     pub record_windows: bool,
@@ -79,12 +80,14 @@ pub struct RunArgs {
     pub remote: Option<Remote>,
 }
 
-pub use super::remote::{BRIDGE_CHILD, BRIDGE_FILE, Remote};
+pub use super::remote::{BRIDGE_CHILD, BRIDGE_FILE, REMOTE_TIMEOUT, Remote};
 
-/// Default of `--live-wait`: seconds a run with `--live` waits for a Foxglove client to
+/// Default of `--live-wait`: how long a run with `--live` waits for a Foxglove client to
 /// subscribe before it starts its processes (a 10 s lockstep run is over in 0.2 s, before
 /// anyone could connect; then the client sees the run from its first cycle).
-pub const LIVE_WAIT_S: f64 = 30.0;
+pub const LIVE_WAIT_DEFAULT: Duration = Duration::from_secs(30);
+/// `--live-wait`: 0 (start at once) to an hour.
+pub const LIVE_WAIT: Seconds = Seconds::up_to(3600.0);
 
 /// How a run ended.
 #[derive(Debug)]
@@ -112,10 +115,8 @@ pub struct OutputFailed(pub String);
 
 /// Resolves the scenario of a run from its arguments.
 pub fn resolve_scenario(args: &RunArgs) -> anyhow::Result<Scenario> {
-    if let Some(d) = args.duration
-        && !(d.is_finite() && d > 0.0 && d <= 86_400.0)
-    {
-        bail!("invalid value for `--duration`: {d}; allowed: a number of seconds in (0, 86400]");
+    if let Some(d) = args.duration {
+        DURATION_S.check("--duration", d)?;
     }
     let mut sc = ScenarioChoice {
         duration_s: args.duration,
@@ -183,9 +184,10 @@ pub fn new_run_folder(parent: &Path, name: &str) -> anyhow::Result<PathBuf> {
     )
 }
 
-/// Refuses an `--out` folder that already holds files (a run never replaces another
-/// unless `force`). `own` is a file of this run's own inputs that may already be there
-/// (its `--config`, which `msr-hil latency` writes into the run folder it then passes).
+/// Refuses an `--out` folder that already holds files (a run, or any command's output,
+/// never replaces another unless `force`). `own` is a file of this run's own inputs that
+/// may already be there (its `--config`, which `msr-hil latency` writes into the run
+/// folder it then passes).
 pub fn check_out_dir(dir: &Path, own: Option<&Path>, force: bool) -> anyhow::Result<()> {
     if force {
         return Ok(());
@@ -212,8 +214,8 @@ pub fn check_out_dir(dir: &Path, own: Option<&Path>, force: bool) -> anyhow::Res
     let more = found.len().saturating_sub(4);
     found.truncate(4);
     bail!(
-        "the run folder {} already holds files ({}{}): a new run never replaces an earlier \
-         one; choose another --out, or pass --force to write over it",
+        "the output folder {} already holds files ({}{}): what a command writes never \
+         replaces an earlier output; choose another --out, or pass --force to write over it",
         dir.display(),
         found.join(", "),
         if more > 0 {
@@ -265,11 +267,6 @@ fn default_instance() -> String {
 /// Runs the bench. `interrupt` is set by the Ctrl-C handler.
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
     let phases = Phases::new();
-    if let Some(w) = args.live_wait
-        && !(w.is_finite() && w >= 0.0)
-    {
-        bail!("invalid value for `--live-wait`: {w}; allowed: a number of seconds >= 0");
-    }
     if args.attach.is_some() {
         return crate::bench::attach::run(args, phases, interrupt);
     }
@@ -284,6 +281,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     // A remote controller and the network faults, checked (a network fault without one
     // is refused here).
     let remote = super::remote::plan(&sc, args)?;
+    let live = live_listener(args)?;
     let bench = prepare(&sc, args)?;
     // Its parts by name, as the run uses them.
     let (instance, names, lock, out_dir) = (bench.instance, bench.names, bench.lock, bench.out_dir);
@@ -293,6 +291,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
         &instance,
         out_dir.clone(),
         args,
+        live,
         phases,
         interrupt,
         Attached::No,
@@ -558,7 +557,8 @@ impl RtWarnings {
 
 impl Recording {
     /// Starts recording instance `names` into `out_dir/run.mcap` (the scenario already
-    /// written there): relay, recorder, window log and live server, in that order.
+    /// written there): relay, recorder, window log and live server (on `live`, the
+    /// `--live` port [`live_listener`] bound before the folder was made), in that order.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn start(
         sc: &Scenario,
@@ -566,6 +566,7 @@ impl Recording {
         instance: &str,
         out_dir: PathBuf,
         args: &RunArgs,
+        live: Option<std::net::TcpListener>,
         mut phases: Phases,
         interrupt: &AtomicBool,
         attached: Attached,
@@ -632,7 +633,15 @@ impl Recording {
         phases.mark("recorder start");
         let mut failures = Vec::new();
         // The live stream subscribes like the recorder, before the children start.
-        let live = start_live(sc, args, instance, &recorder, interrupt, &mut failures)?;
+        let live = start_live(
+            sc,
+            args,
+            live,
+            instance,
+            &recorder,
+            interrupt,
+            &mut failures,
+        )?;
         if live.is_some() {
             phases.mark("live client wait");
         }
@@ -849,30 +858,39 @@ fn write_failure_message(cause: &str, mcap: &Path, stopped: bool) -> String {
     )
 }
 
+/// With `--live`: its port, bound before the run makes its folder (a busy port is refused
+/// with nothing written).
+pub(crate) fn live_listener(args: &RunArgs) -> anyhow::Result<Option<std::net::TcpListener>> {
+    args.live_port
+        .map(|p| crate::live::foxglove::bind(p).context("--live"))
+        .transpose()
+}
+
 /// With `--live`: the Foxglove server, and (unless `--live-wait 0`) the wait for a client
 /// to subscribe before the run starts; Ctrl-C during the wait is a failure (the run does
 /// not start).
 fn start_live(
     sc: &Scenario,
     args: &RunArgs,
+    listener: Option<std::net::TcpListener>,
     instance: &str,
     recorder: &crate::recorder::RecorderHandle,
     interrupt: &AtomicBool,
     failures: &mut Vec<String>,
 ) -> anyhow::Result<Option<crate::live::foxglove::LiveServer>> {
-    let Some(port) = args.live_port else {
+    let Some(listener) = listener else {
         return Ok(None);
     };
-    let l = crate::live::foxglove::LiveServer::spawn(instance, port)?;
+    let l = crate::live::foxglove::LiveServer::spawn(instance, listener)?;
     recorder.log_event(json!({"source": "bench", "kind": "live", "addr": l.addr.to_string()}));
-    let wait = args.live_wait.unwrap_or(LIVE_WAIT_S);
+    let wait = args.live_wait.unwrap_or(LIVE_WAIT_DEFAULT);
     if sc.mode == TimeMode::Lockstep && !args.no_rt {
         println!(
             "live: lockstep with --live runs SCHED_OTHER, so the live clients keep up with the \
              loop"
         );
     }
-    if wait <= 0.0 {
+    if wait.is_zero() {
         println!("live: Foxglove WebSocket on ws://{}", l.addr);
         return Ok(Some(l));
     }
@@ -880,10 +898,10 @@ fn start_live(
         "live: Foxglove WebSocket on ws://{}; waiting up to {} s for a client to subscribe \
          before the run starts (--live-wait 0 starts at once; Ctrl-C cancels)",
         l.addr,
-        msr_shared::clock::secs_text(wait)
+        msr_shared::clock::secs_text(wait.as_secs_f64())
     );
     let t = Instant::now();
-    if l.wait_for_subscriber(Duration::from_secs_f64(wait), interrupt) {
+    if l.wait_for_subscriber(wait, interrupt) {
         println!(
             "live: a client subscribed after {:.1} s; starting the run",
             t.elapsed().as_secs_f64()
@@ -897,7 +915,7 @@ fn start_live(
         println!(
             "live: no client subscribed within {} s; starting the run without one (it \
              streams to whoever joins)",
-            msr_shared::clock::secs_text(wait)
+            msr_shared::clock::secs_text(wait.as_secs_f64())
         );
     }
     Ok(Some(l))
