@@ -543,7 +543,13 @@ fn a_killed_holders_lock_file_does_not_stay() {
         poll(
             std::time::Duration::from_secs(20),
             std::time::Duration::from_millis(20),
-            || { file.exists().then_some(()) }
+            // Named: its pid written (the moment between creating the file and naming
+            // its holder is another case, an old unnamed file, swept by age).
+            || {
+                std::fs::read_to_string(&file)
+                    .is_ok_and(|t| t.starts_with("pid="))
+                    .then_some(())
+            }
         )
         .is_some(),
         "the controller took its lock"

@@ -267,10 +267,15 @@ pub fn held_roles() -> Result<Vec<HeldRole>, LockError> {
     Ok(held)
 }
 
+/// How old a lock file with no holder's name in it must be before [`sweep`] takes its
+/// taker for dead (a taker writes its name microseconds after it creates the file).
+const UNNAMED_GRACE: Duration = Duration::from_secs(2);
+
 /// Removes the lock files in `dir` that no process holds and whose recorded holder is
 /// gone: those of holders killed before they could remove their own (a holder holds its
 /// flock for as long as it lives, and so do the children it passed the descriptor to; a
-/// file whose holder has not written its name yet is being taken and is left alone).
+/// file whose holder has not written its name yet is being taken and is left alone, unless
+/// it is older than [`UNNAMED_GRACE`]: its taker was killed between creating and naming it).
 /// Each is removed while locked by this process, as a holder removes its own, so a
 /// process opening it meanwhile finds it unlinked after locking it and opens a new one
 /// ([`take`]; one that tries while it is locked here sees a gone holder and retries).
@@ -290,7 +295,15 @@ pub fn sweep(dir: &Path) {
         else {
             continue;
         };
-        let gone = Holder::read(&file).is_some_and(|h| !h.alive());
+        // A file with no name in it is being taken (its taker locks it, then writes),
+        // unless it is older than a taker ever takes: its taker was killed in between.
+        let gone = match Holder::read(&file) {
+            Some(h) => !h.alive(),
+            None => file
+                .metadata()
+                .and_then(|m| m.modified())
+                .is_ok_and(|t| t.elapsed().is_ok_and(|age| age > UNNAMED_GRACE)),
+        };
         if gone && try_flock(file.as_raw_fd()).unwrap_or(false) && same_file(&file, &path) {
             let _ = std::fs::remove_file(&path);
         }
@@ -621,7 +634,13 @@ mod tests {
         assert!(held_path.exists(), "a held lock stays");
         drop(held);
         assert!(!held_path.exists());
-        let _ = std::fs::remove_file(&fresh);
+        // An unnamed file older than a taker takes: its taker was killed before naming it.
+        let f = File::options().write(true).open(&fresh).unwrap();
+        f.set_modified(std::time::SystemTime::now() - 2 * UNNAMED_GRACE)
+            .unwrap();
+        drop(f);
+        sweep(&dir);
+        assert!(!fresh.exists(), "an old unnamed file is swept");
     }
 
     #[test]
