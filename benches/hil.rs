@@ -90,7 +90,7 @@ fn register_window(bencher: divan::Bencher, rate_hz: u32) {
     let mut sc = Scenario::resolve("paper").expect("paper scenario");
     sc.timing.control_period_s = 1.0 / f64::from(rate_hz);
     let period_ns = msr_shared::clock::secs_to_ns(sc.timing.control_period_s);
-    let (step, len) = plant_daemon::realtime::window_geometry(period_ns);
+    let (step, len) = msr_shared::wire::window_geometry(period_ns);
     let mut plant = plant_daemon::plant::Plant::new(&sc).expect("plant");
     // Into contact: the paper's saturated push for 0.5 s.
     let push = Command {

@@ -20,9 +20,10 @@ use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::clock::secs_to_ns;
 use msr_shared::config::TimeMode;
-use msr_shared::wire::{Command, PlantTruth, RegisterEntry, SensorFrame, board, read};
+use msr_shared::wire::{
+    Command, PlantTruth, RegisterEntry, SensorFrame, board, read, window_geometry,
+};
 use plant_daemon::plant::Plant;
-use plant_daemon::realtime::window_geometry;
 use std::collections::{BTreeMap, HashMap};
 
 /// What a closed-loop re-simulation found.

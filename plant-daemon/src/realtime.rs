@@ -15,7 +15,8 @@
 //!    force would run out within half a control period) the plant integrates a copy of itself
 //!    ahead with the torque now held and publishes a [`SensorWindow`]: the registers a
 //!    board would latch at every read instant over two control periods from now, at
-//!    1 µs spacing (coarser only when two periods exceed [`WINDOW_ENTRIES`] µs). The
+//!    1 µs spacing (coarser only when two periods exceed `WINDOW_ENTRIES` µs; see
+//!    [`window_geometry`]). The
 //!    controller's read picks the entry of its own read stamp. Since the controller
 //!    reads before it sends again, the window is exact for its next read.
 //! 3. **Recorded as read.** Each command names the window it was computed from and its
@@ -46,7 +47,7 @@ use crate::session::{FINAL_WAIT_S, Session};
 use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
 use msr_shared::faults::MAX_DELAY_CYCLES;
 use msr_shared::wire::{
-    Command, PlantTruth, SensorFrame, SensorWindow, WINDOW_ENTRIES, board, cmd, read,
+    Command, PlantTruth, SensorFrame, SensorWindow, board, cmd, read, window_geometry,
 };
 
 /// A command picked up more than this long after it was sent, once the plant committed
@@ -56,15 +57,6 @@ pub const COMMIT_LAG_NS: u64 = 10_000_000;
 /// Windows kept for the record and for the link faults (a sensor delay of up to
 /// `MAX_DELAY_CYCLES` windows).
 pub const RING: usize = MAX_DELAY_CYCLES as usize + 2;
-
-/// The entry spacing and count of a window covering two control periods of `period_ns`:
-/// 1 µs while that fits [`WINDOW_ENTRIES`], else the next whole µs that does.
-pub fn window_geometry(period_ns: u64) -> (u64, u32) {
-    let span = 2 * period_ns.max(1);
-    let step = span.div_ceil(WINDOW_ENTRIES as u64).div_ceil(1_000).max(1) * 1_000;
-    let len = span.div_ceil(step).min(WINDOW_ENTRIES as u64) as u32;
-    (step, len.max(1))
-}
 
 /// One window as published, and what became of it.
 struct Slot {
@@ -452,19 +444,4 @@ fn finish<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) {
     }
     let end = rt.w.next;
     record_up_to(s, rt, end, None, false);
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn windows_cover_two_periods_at_one_microsecond_while_they_fit() {
-        assert_eq!(window_geometry(500_000), (1_000, 1_000));
-        assert_eq!(window_geometry(100_000), (1_000, 200));
-        assert_eq!(window_geometry(1_000_000), (2_000, 1_000));
-        assert_eq!(window_geometry(100_000_000), (196_000, 1_021));
-        let (step, len) = window_geometry(512_000);
-        assert_eq!((step, len), (1_000, 1_024));
-    }
 }

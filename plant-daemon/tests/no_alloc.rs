@@ -13,11 +13,11 @@
 
 use msr_shared::Scenario;
 use msr_shared::alloc_count::counted;
+use msr_shared::wire::window_geometry;
 use msr_shared::wire::{Command, Header, PlantTruth, RegisterEntry, WINDOW_ENTRIES};
 use plant_daemon::devices::RegisterHook;
 use plant_daemon::faults::FaultInjector;
 use plant_daemon::plant::Plant;
-use plant_daemon::realtime::window_geometry;
 
 #[global_allocator]
 static GLOBAL: msr_shared::alloc_count::Counting = msr_shared::alloc_count::Counting;

@@ -147,6 +147,17 @@ impl Default for SensorWindow {
     }
 }
 
+/// The entry spacing and count of a window covering two control periods of `period_ns`:
+/// 1 µs while that fits [`WINDOW_ENTRIES`], else the next whole µs that does. The plant
+/// prepares its windows on this geometry; a re-simulation and the latency report use
+/// its spacing (a read's sample age is uniform over one spacing).
+pub fn window_geometry(period_ns: u64) -> (u64, u32) {
+    let span = 2 * period_ns.max(1);
+    let step = span.div_ceil(WINDOW_ENTRIES as u64).div_ceil(1_000).max(1) * 1_000;
+    let len = span.div_ceil(step).min(WINDOW_ENTRIES as u64) as u32;
+    (step, len.max(1))
+}
+
 impl SensorWindow {
     /// The index of the entry for read instant `read_ns` and the [`read`] flags: the
     /// entry at or before `read_ns`, clamped to the window (flag [`read::LATE`] past its
@@ -546,6 +557,16 @@ mod tests {
         assert_eq!(w.end_ns(), 1_030);
         w.len = 0;
         assert!(w.pick(1_000).is_none());
+    }
+
+    #[test]
+    fn windows_cover_two_periods_at_one_microsecond_while_they_fit() {
+        assert_eq!(window_geometry(500_000), (1_000, 1_000));
+        assert_eq!(window_geometry(100_000), (1_000, 200));
+        assert_eq!(window_geometry(1_000_000), (2_000, 1_000));
+        assert_eq!(window_geometry(100_000_000), (196_000, 1_021));
+        let (step, len) = window_geometry(512_000);
+        assert_eq!((step, len), (1_000, 1_024));
     }
 
     #[test]

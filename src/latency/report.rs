@@ -45,10 +45,10 @@ fn ratio(a: u64, b: u64) -> Option<f64> {
 
 /// The floor of the sample age: a read gets the entry at or before its instant, so on an
 /// entry spacing `d` the age is uniform over `[0, d)` (realtime; the spacing of
-/// `plant_daemon::realtime::window_geometry` at this rate).
+/// `msr_shared::wire::window_geometry` at this rate).
 fn spacing_floor(rate_hz: f64) -> Percentiles {
     let period_ns = (1e9 / rate_hz).round() as u64;
-    let (step, _) = plant_daemon::realtime::window_geometry(period_ns);
+    let (step, _) = msr_shared::wire::window_geometry(period_ns);
     let at = |q: f64| (q * step as f64) as u64;
     Percentiles {
         count: 0,
