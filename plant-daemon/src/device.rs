@@ -312,87 +312,60 @@ fn attached_nodes(
     out
 }
 
-fn serve(info: &DeviceInfo, shared: &DeviceShared, done: &AtomicBool) -> Result<(), ServiceError> {
-    let names = &info.names;
-    let node = create_node(&format!("plant-daemon-device-{}", names.instance()))?;
-    let service = open_device_service(&node, names)?;
-    let server = service
-        .server_builder()
-        .create()
-        .map_err(|e| ServiceError::Port {
-            port: "server",
-            service: names.device(),
-            reason: format!("{e:?}"),
-        })?;
-    let services = BenchServices::open(&node, names, info.mode)?;
-    let mut views = Views::new();
-    let mut seq = 0u64;
-    let mut controllers_seen = 0u64;
-    let mut connected = false;
-    let mut cleaned = Instant::now();
-    while !done.load(Ordering::Relaxed) {
-        // A controller killed with SIGKILL leaves its publisher in the command service's
-        // records until someone removes its dead node: this thread does, twice a second,
-        // so that status sees it gone (and the next controller as a new one).
-        if cleaned.elapsed() > Duration::from_millis(500) {
-            cleaned = Instant::now();
-            let _ = node.try_cleanup_dead_nodes();
+/// How many controllers have come (command publishers appearing), counted by the thread.
+#[derive(Debug, Default)]
+struct Controllers {
+    seen: u64,
+    connected: bool,
+}
+
+impl Controllers {
+    /// The command service has `publishers` now: a controller that was not there before
+    /// is a new one.
+    fn note(&mut self, publishers: usize) {
+        if publishers > 0 && !self.connected {
+            self.seen += 1;
         }
-        let publishers = services.command.dynamic_config().number_of_publishers() as u32;
-        if publishers > 0 && !connected {
-            controllers_seen += 1;
-        }
-        connected = publishers > 0;
-        views.open(&node, names);
-        views.drain();
-        let req = match server.receive() {
-            Ok(Some(r)) => r,
-            Ok(None) | Err(_) => {
-                std::thread::sleep(Duration::from_millis(5));
-                continue;
-            }
-        };
-        let q: DeviceRequest = *req.payload();
-        let mut r = DeviceResponse::default();
-        match q.op {
-            op::STATUS => r.set_message("status"),
-            op::RESET if !info.serving => {
-                r.status = status::REFUSED;
-                r.set_message(&format!(
-                    "instance {:?} is a run's plant (msr-hil run, or plant-daemon without \
-                     --serve), not a standing device: reset is for plant-daemon --serve; \
-                     a run starts at its initial state",
-                    names.instance()
-                ));
-            }
-            op::RESET => {
-                let wanted = q.state_name();
-                let index = wanted.map(|n| info.states.iter().position(|s| s == n));
-                match index {
-                    Some(None) => {
-                        r.status = status::REFUSED;
-                        r.set_message(&format!(
-                            "refused: scenario {:?} names no state {:?}; its states: {}",
-                            info.scenario,
-                            wanted.unwrap_or(""),
-                            std::iter::once(msr_shared::states::INITIAL)
-                                .chain(info.states.iter().map(String::as_str))
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ));
-                    }
-                    Some(Some(i)) => reset_answer(&mut r, shared, q.force != 0, Some(i), wanted),
-                    None => reset_answer(&mut r, shared, q.force != 0, None, None),
-                }
-            }
-            other => {
-                r.status = status::REFUSED;
-                r.set_message(&format!("unknown request {other}"));
-            }
-        }
-        // Who is attached: the nodes of the truth's subscribers (recorders) and of the view
-        // services' (viewers), by name; the relays are the bench's own.
-        let nodes = attached_nodes(&node);
+        self.connected = publishers > 0;
+    }
+}
+
+/// The device thread's end of the service: the server, the bench services it counts
+/// participants of, and its node (declared last: dropped after the ports).
+struct Endpoint {
+    server: iceoryx2::port::server::Server<Ipc, DeviceRequest, (), DeviceResponse, ()>,
+    _service: msr_shared::device::DeviceService,
+    services: BenchServices,
+    node: iceoryx2::prelude::Node<Ipc>,
+}
+
+impl Endpoint {
+    fn open(info: &DeviceInfo) -> Result<Self, ServiceError> {
+        let names = &info.names;
+        let node = create_node(&format!("plant-daemon-device-{}", names.instance()))?;
+        let service = open_device_service(&node, names)?;
+        let server = service
+            .server_builder()
+            .create()
+            .map_err(|e| ServiceError::Port {
+                port: "server",
+                service: names.device(),
+                reason: format!("{e:?}"),
+            })?;
+        let services = BenchServices::open(&node, names, info.mode)?;
+        Ok(Self {
+            server,
+            _service: service,
+            services,
+            node,
+        })
+    }
+
+    /// Who is attached: the recorders (the nodes of the truth's subscribers) and the
+    /// viewers (those of the view services' subscribers), by name; the relays are the
+    /// bench's own and left out.
+    fn attached(&self, views: &Views) -> (Vec<String>, Vec<String>) {
+        let nodes = attached_nodes(&self.node);
         let known = |id: &iceoryx2::identifiers::UniqueNodeId| {
             nodes
                 .iter()
@@ -400,16 +373,59 @@ fn serve(info: &DeviceInfo, shared: &DeviceShared, done: &AtomicBool) -> Result<
                 .map(|(_, name)| name.clone())
         };
         let mut truth_ids = Vec::new();
-        services.plant_truth.dynamic_config().list_subscribers(|d| {
-            truth_ids.push(d.node_id);
-            iceoryx2::prelude::CallbackProgression::Continue
-        });
+        self.services
+            .plant_truth
+            .dynamic_config()
+            .list_subscribers(|d| {
+                truth_ids.push(d.node_id);
+                iceoryx2::prelude::CallbackProgression::Continue
+            });
         let recorders: Vec<String> = truth_ids.iter().filter_map(known).collect();
         let mut view_ids = Vec::new();
         views.subscribers(&mut view_ids);
         let mut viewers: Vec<String> = view_ids.iter().filter_map(known).collect();
         viewers.sort();
         viewers.dedup();
+        (recorders, viewers)
+    }
+
+    fn command_publishers(&self) -> usize {
+        self.services
+            .command
+            .dynamic_config()
+            .number_of_publishers()
+    }
+}
+
+fn serve(info: &DeviceInfo, shared: &DeviceShared, done: &AtomicBool) -> Result<(), ServiceError> {
+    let end = Endpoint::open(info)?;
+    let mut views = Views::new();
+    let mut seq = 0u64;
+    let mut controllers = Controllers::default();
+    let mut cleaned = Instant::now();
+    while !done.load(Ordering::Relaxed) {
+        // A controller killed with SIGKILL leaves its publisher in the command service's
+        // records until someone removes its dead node: this thread does, twice a second,
+        // so that status sees it gone (and the next controller as a new one).
+        if cleaned.elapsed() > Duration::from_millis(500) {
+            cleaned = Instant::now();
+            let _ = end.node.try_cleanup_dead_nodes();
+        }
+        controllers.note(end.command_publishers());
+        views.open(&end.node, &info.names);
+        views.drain();
+        let req = match end.server.receive() {
+            Ok(Some(r)) => r,
+            Ok(None) | Err(_) => {
+                std::thread::sleep(Duration::from_millis(5));
+                continue;
+            }
+        };
+        let mut r = answer(req.payload(), info, shared);
+        let (recorders, viewers) = end.attached(&views);
+        fill_status(&mut r, info, shared, &end, &controllers);
+        r.truth_subscribers = recorders.len() as u32;
+        r.view_subscribers = viewers.len() as u32;
         let mut attached = recorders.clone();
         attached.extend(viewers.iter().filter(|v| !recorders.contains(v)).cloned());
         r.set_attached(&attached.join(", "));
@@ -417,30 +433,83 @@ fn serve(info: &DeviceInfo, shared: &DeviceShared, done: &AtomicBool) -> Result<
         r.header.seq = seq;
         seq += 1;
         r.header.stamp_ns = monotonic_ns();
-        r.serving = u32::from(info.serving);
-        r.pid = std::process::id();
-        r.mode = match info.mode {
-            TimeMode::Realtime => 0,
-            TimeMode::Lockstep => 1,
-        };
-        r.uptime_s = monotonic_ns().saturating_sub(info.started_ns) as f64 * 1e-9;
-        r.plant_time_s = shared.plant_time_ns.load(Ordering::Relaxed) as f64 * 1e-9;
-        r.amp_status = [
-            shared.amp_status[0].load(Ordering::Relaxed),
-            shared.amp_status[1].load(Ordering::Relaxed),
-        ];
-        r.board_flags = shared.board_flags.load(Ordering::Relaxed);
-        r.active_faults = shared.active_faults.load(Ordering::Relaxed);
-        r.command_publishers = services.command.dynamic_config().number_of_publishers() as u32;
-        r.truth_subscribers = recorders.len() as u32;
-        r.view_subscribers = viewers.len() as u32;
-        r.watchdog_trips = shared.watchdog_trips.load(Ordering::Relaxed);
-        r.resets = shared.resets.load(Ordering::Relaxed);
-        r.controllers_seen = controllers_seen;
-        r.set_scenario(&info.scenario);
         let _ = req.send_copy(r);
     }
     Ok(())
+}
+
+/// The answer to request `q`: status, a reset (refused by a run's plant, or for a state
+/// the scenario does not name; else posted to the loop), or an unknown operation refused.
+fn answer(q: &DeviceRequest, info: &DeviceInfo, shared: &DeviceShared) -> DeviceResponse {
+    let names = &info.names;
+    let mut r = DeviceResponse::default();
+    match q.op {
+        op::STATUS => r.set_message("status"),
+        op::RESET if !info.serving => {
+            r.status = status::REFUSED;
+            r.set_message(&format!(
+                "instance {:?} is a run's plant (msr-hil run, or plant-daemon without \
+                 --serve), not a standing device: reset is for plant-daemon --serve; \
+                 a run starts at its initial state",
+                names.instance()
+            ));
+        }
+        op::RESET => {
+            let wanted = q.state_name();
+            let index = wanted.map(|n| info.states.iter().position(|s| s == n));
+            match index {
+                Some(None) => {
+                    r.status = status::REFUSED;
+                    r.set_message(&format!(
+                        "refused: scenario {:?} names no state {:?}; its states: {}",
+                        info.scenario,
+                        wanted.unwrap_or(""),
+                        std::iter::once(msr_shared::states::INITIAL)
+                            .chain(info.states.iter().map(String::as_str))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ));
+                }
+                Some(Some(i)) => reset_answer(&mut r, shared, q.force != 0, Some(i), wanted),
+                None => reset_answer(&mut r, shared, q.force != 0, None, None),
+            }
+        }
+        other => {
+            r.status = status::REFUSED;
+            r.set_message(&format!("unknown request {other}"));
+        }
+    }
+    r
+}
+
+/// The daemon's state in every answer: process, mode, uptime, what the loop last
+/// published, the controllers and the counters.
+fn fill_status(
+    r: &mut DeviceResponse,
+    info: &DeviceInfo,
+    shared: &DeviceShared,
+    end: &Endpoint,
+    controllers: &Controllers,
+) {
+    r.serving = u32::from(info.serving);
+    r.pid = std::process::id();
+    r.mode = match info.mode {
+        TimeMode::Realtime => 0,
+        TimeMode::Lockstep => 1,
+    };
+    r.uptime_s = monotonic_ns().saturating_sub(info.started_ns) as f64 * 1e-9;
+    r.plant_time_s = shared.plant_time_ns.load(Ordering::Relaxed) as f64 * 1e-9;
+    r.amp_status = [
+        shared.amp_status[0].load(Ordering::Relaxed),
+        shared.amp_status[1].load(Ordering::Relaxed),
+    ];
+    r.board_flags = shared.board_flags.load(Ordering::Relaxed);
+    r.active_faults = shared.active_faults.load(Ordering::Relaxed);
+    r.command_publishers = end.command_publishers() as u32;
+    r.watchdog_trips = shared.watchdog_trips.load(Ordering::Relaxed);
+    r.resets = shared.resets.load(Ordering::Relaxed);
+    r.controllers_seen = controllers.seen;
+    r.set_scenario(&info.scenario);
 }
 
 /// Posts a reset to `state` and fills the answer.
