@@ -145,9 +145,9 @@ where
             "plant-daemon: warning: no SIGINT/SIGTERM handler ({e}); a signal will kill the process uncleanly"
         );
     }
-    let hook =
+    let faults =
         crate::faults::FaultInjector::new(&opts.scenario.faults, opts.scenario.devices.noise_seed);
-    let ran = daemon::run_with_hook(&opts, &stop, hook);
+    let ran = daemon::run_with_faults(&opts, &stop, faults);
     if let Some(p) = scenario_file {
         let _ = std::fs::remove_file(p);
     }

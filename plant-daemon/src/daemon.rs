@@ -5,10 +5,10 @@
 //! After set-up the loops neither allocate (beyond iceoryx2's one `Rc` per loan, see
 //! [`crate::ports`]), lock, log nor touch a file (see [`crate::session`]).
 
-use crate::devices::{NoFaults, RegisterHook};
 use crate::model::ModelError;
 use crate::plant::Plant;
 use crate::ports::Ports;
+use crate::seam::{FaultSeam, NoFaults};
 use iceoryx2::prelude::{LogLevel, set_log_level_from_env_or};
 use msr_shared::clock::monotonic_ns;
 use msr_shared::config::{ConfigError, Scenario, TimeMode};
@@ -162,20 +162,20 @@ fn apply_rt(opts: &RunOptions) -> (msr_shared::rt::RtReport, msr_shared::rt::RtG
 /// Runs the daemon to the end of the scenario (or until `stop` is set by a signal).
 /// Prints the RT report line at start-up; returns what the run did.
 pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<RunSummary, DaemonError> {
-    run_with_hook(opts, stop, NoFaults)
+    run_with_faults(opts, stop, NoFaults)
 }
 
-/// [`run`] with a register hook between the model and the registers (the seam where
-/// fault injection plugs in, see [`crate::devices`]).
-pub fn run_with_hook<H: RegisterHook>(
+/// [`run`] with fault layer `faults` in the seam between the model, the registers and the
+/// link (see [`crate::seam`]).
+pub fn run_with_faults<F: FaultSeam>(
     opts: &RunOptions,
     stop: &AtomicBool,
-    hook: H,
+    faults: F,
 ) -> Result<RunSummary, DaemonError> {
     // iceoryx2 logs to stderr; keep it to errors unless IOX2_LOG_LEVEL asks for more.
     set_log_level_from_env_or(LogLevel::Error);
     let names = ServiceNames::new(&opts.instance)?;
-    let plant = Plant::with_hook(&opts.scenario, hook)?;
+    let plant = Plant::with_faults(&opts.scenario, faults)?;
     // A standing device has no bench beside it: it runs the viewers' relay itself (before
     // its own services exist, see crate::relay), so `msr-hil watch`, `live` and `fault`
     // read it as they read a realtime bench run.
@@ -265,8 +265,8 @@ pub fn run_with_hook<H: RegisterHook>(
     Ok(s.summary)
 }
 
-fn publish_start<H: RegisterHook>(
-    s: &mut Session<'_, H>,
+fn publish_start<F: FaultSeam>(
+    s: &mut Session<'_, F>,
     opts: &RunOptions,
     report: &msr_shared::rt::RtReport,
 ) {
@@ -302,7 +302,7 @@ fn publish_start<H: RegisterHook>(
     }
 }
 
-fn publish_stop<H: RegisterHook>(s: &mut Session<'_, H>) {
+fn publish_stop<F: FaultSeam>(s: &mut Session<'_, F>) {
     let m = &s.summary;
     let e = event(
         SOURCE,

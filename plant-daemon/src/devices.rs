@@ -1,31 +1,15 @@
 //! The emulated I/O board between the plant model and the registers the controller sees:
 //! two torque-mode amplifiers, two resolvers, an LVDT and a command watchdog.
 //!
-//! # Data path and the fault-injection seam
-//!
-//! ```text
-//!  Command ──► CommandRegisters ──[hook.command]──► amplifiers ──► torque per substep
-//!                                                   [hook.amplifiers]  [hook.torque] ──► model
-//!  model state ──► resolvers, LVDT, status ──► SensorRegisters (true values)
-//!                                              [hook.sensors] ──► SensorFrame
-//! ```
-//!
-//! The board always computes the *true* register values first. A [`RegisterHook`] then
-//! sees each of them by `&mut` and may change them before they go on: the command as the
-//! amplifiers will see it, the amplifiers themselves (an injected trip is
-//! `Amplifier::latch_fault(amp::TRIP)`), the torque the model integrates in each substep,
-//! and the sensor registers as the controller will read them. The hook is a generic
-//! parameter (no `dyn`, no allocation), [`NoFaults`] leaves everything untouched, and
-//! [`RegisterHook::active_faults`] feeds `PlantTruth::active_faults`. The fault-injection
-//! layer is one implementation of this trait; nothing else needs to change to add it.
+//! The board always computes the *true* register values; the fault-injection seam
+//! ([`crate::seam`]) sits between them and the world.
 
 use crate::model::State;
 use msr_shared::clock::secs_to_ns;
 use msr_shared::config::DeviceConfig;
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
-use msr_shared::faults::FaultRequest;
 use msr_shared::rng::Rng;
-use msr_shared::wire::{Command, EventRecord, PlantTruth, SensorFrame, amp, board, cmd};
+use msr_shared::wire::{amp, board, cmd};
 
 /// The command registers as written by the controller (one [`msr_shared::wire::Command`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -50,74 +34,6 @@ pub struct SensorRegisters {
     /// Board flags, see [`msr_shared::wire::board`].
     pub board_flags: u32,
 }
-
-/// The seam where fault injection sits between the true register values and the world.
-/// Every method has a do-nothing default; see the module documentation for the data path.
-pub trait RegisterHook {
-    /// Sees (and may change) a command before the amplifiers act on it.
-    fn command(&mut self, now_ns: u64, regs: &mut CommandRegisters) {
-        let _ = (now_ns, regs);
-    }
-    /// Sees (and may change) the amplifiers once per published tick, right after
-    /// [`RegisterHook::tick`] (an injected trip latches here), on the board's committed
-    /// state.
-    fn amplifiers(&mut self, plant_time_s: f64, amps: &mut [Amplifier; 2]) {
-        let _ = (plant_time_s, amps);
-    }
-    /// Sees (and may change) the torque the model integrates over the next piece of a
-    /// substep; `enabled` says which amplifiers drive torque. Called while the plant
-    /// integrates ahead as well as when it commits, so it must depend only on the hook's
-    /// state as of the last tick, not change it.
-    fn torque(&mut self, plant_time_s: f64, enabled: [bool; 2], tau: &mut [f64; 2]) {
-        let _ = (plant_time_s, enabled, tau);
-    }
-    /// A new sensor sample begins: once per lockstep frame and once per realtime register
-    /// window, before its registers go through [`RegisterHook::sensors`]. Per-sample state
-    /// (a noise draw, a dropout's refresh count, a one-off glitch) advances here, so every
-    /// entry of one window is one sample's worth.
-    fn begin_sample(&mut self) {}
-    /// Sees (and may change) the sensor registers before they are published: once per
-    /// lockstep frame, once per entry of a realtime window (in time order).
-    fn sensors(&mut self, plant_time_s: f64, regs: &mut SensorRegisters) {
-        let _ = (plant_time_s, regs);
-    }
-    /// The active fault slots, one bit each, for `PlantTruth::active_faults`.
-    fn active_faults(&self) -> u64 {
-        0
-    }
-    /// Sees the truth just published, once per tick (fault triggers are evaluated here).
-    fn tick(&mut self, truth: &PlantTruth) {
-        let _ = truth;
-    }
-    /// An event to publish (fault activations and clearings), drained after each tick.
-    fn next_event(&mut self) -> Option<EventRecord> {
-        None
-    }
-    /// The link out: `emit` publishes; the default sends `frame` as it is.
-    fn link_frame(&mut self, frame: SensorFrame, emit: &mut dyn FnMut(SensorFrame)) {
-        emit(frame);
-    }
-    /// The link in: `emit` hands a command to the board; the default passes `c` on.
-    fn link_command(&mut self, c: &Command, emit: &mut dyn FnMut(Command)) {
-        emit(*c);
-    }
-    /// A live fault request from the instance's fault service (`msr-hil fault`), received
-    /// by the daemon after each tick; the default ignores it.
-    fn request(&mut self, r: &FaultRequest) {
-        let _ = r;
-    }
-    /// A fault request for the controller (a declared `compute-overrun` starting or
-    /// ending), which the daemon sends on the fault service; drained after each tick.
-    fn next_forward(&mut self) -> Option<FaultRequest> {
-        None
-    }
-}
-
-/// The hook that injects nothing.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct NoFaults;
-
-impl RegisterHook for NoFaults {}
 
 /// Fault causes that set the latch.
 const CAUSE_BITS: u32 = amp::WATCHDOG | amp::TRIP | amp::BAD_COMMAND;
@@ -387,7 +303,7 @@ impl IoBoard {
         }
     }
 
-    /// Writes one command (already through the hook) received at `now_ns`. A
+    /// Writes one command (already through the taps) received at `now_ns`. A
     /// [`cmd::FINAL`] command disables both amplifiers and disarms the watchdog.
     pub fn write_command(&mut self, regs: &CommandRegisters, now_ns: u64) {
         let final_cmd = regs.flags & cmd::FINAL != 0;
@@ -447,7 +363,7 @@ impl IoBoard {
         &self.amps
     }
 
-    /// The two amplifiers, mutably (for the hook).
+    /// The two amplifiers, mutably (for the register taps).
     pub fn amplifiers_mut(&mut self) -> &mut [Amplifier; 2] {
         &mut self.amps
     }

@@ -2,8 +2,9 @@
 //! emulated devices of the test bed, and the process loop that serves them over iceoryx2.
 //!
 //! * [`model`]: the equations of motion and RK4, pure functions.
-//! * [`devices`]: amplifiers, resolvers, LVDT, watchdog, and the fault-injection seam.
-//! * [`faults`]: the fault injector (the hook of [`devices`]) for `[[faults]]` and live
+//! * [`devices`]: amplifiers, resolvers, LVDT, watchdog.
+//! * [`seam`]: the fault-injection seam: register taps, the link, the scheduler.
+//! * [`faults`]: the fault injector (what fills the [`seam`]) for `[[faults]]` and live
 //!   requests.
 //! * [`plant`]: model + state + board as one pure struct the loops drive.
 //! * [`daemon`]: the process (set-up, start and stop events, dispatch to a loop).
@@ -32,6 +33,7 @@ pub mod ports;
 pub mod realtime;
 pub mod relay;
 pub mod sd_notify;
+pub mod seam;
 pub mod session;
 
 /// The `source` of this process's events and the name of its iceoryx2 node.

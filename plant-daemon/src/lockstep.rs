@@ -28,7 +28,7 @@
 //! briefly for FINAL. In lockstep the wait itself is the watchdog: it is on from frame 0,
 //! whether or not the amplifiers were ever enabled.
 
-use crate::devices::RegisterHook;
+use crate::seam::FaultSeam;
 use crate::session::Session;
 use msr_shared::clock::{monotonic_ns, secs_to_ns};
 use msr_shared::wire::{board, cmd};
@@ -90,7 +90,7 @@ pub struct NoPeer {
 
 /// Waits until the command service has a publisher, or the startup timeout passes.
 /// False if a signal arrived first.
-fn wait_for_peer<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<bool, NoPeer> {
+fn wait_for_peer<F: FaultSeam>(s: &mut Session<'_, F>) -> Result<bool, NoPeer> {
     let deadline = monotonic_ns() + secs_to_ns(s.startup_timeout_s);
     while s.ports.command_publishers() == 0 {
         if s.stopping() {
@@ -108,8 +108,8 @@ fn wait_for_peer<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<bool, NoPeer
 }
 
 /// Waits for the command computed from frame `k` and applies it.
-fn wait_command<H: RegisterHook>(
-    s: &mut Session<'_, H>,
+fn wait_command<F: FaultSeam>(
+    s: &mut Session<'_, F>,
     k: u64,
     timeout_ns: u64,
     act_ns: u64,
@@ -148,7 +148,7 @@ fn wait_command<H: RegisterHook>(
 
 /// Runs the lockstep loop: to the end of the scenario or a signal. Fails only when the
 /// controller never appears.
-pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), NoPeer> {
+pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) -> Result<(), NoPeer> {
     if !wait_for_peer(s)? {
         s.shut_down(board::LOCKSTEP);
         return Ok(());

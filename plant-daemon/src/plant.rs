@@ -1,5 +1,5 @@
 //! The emulated test bed as one pure struct: the model, its state, the I/O board and the
-//! fault-injection hook. It has no clock and no IO; the daemon's loops feed it commands
+//! fault layer's register taps. It has no clock and no IO; the daemon's loops feed it commands
 //! and instants and publish what it latches, so a whole closed loop also runs in a unit
 //! test.
 //!
@@ -20,8 +20,9 @@
 //! of the positions between pieces, from the exact states and velocities at their ends),
 //! so the controller can read the sample of the instant it reads.
 
-use crate::devices::{CommandRegisters, IoBoard, NoFaults, RegisterHook, SensorRegisters};
+use crate::devices::{CommandRegisters, IoBoard, SensorRegisters};
 use crate::model::{ModelError, PlantModel, State};
+use crate::seam::{NoFaults, RegisterTaps};
 use msr_shared::clock::secs_to_ns;
 use msr_shared::config::Scenario;
 use msr_shared::kinematics::tip_position;
@@ -54,7 +55,7 @@ impl Default for CommandStamps {
     }
 }
 
-/// A command through the hook, waiting for its instant.
+/// A command through the taps, waiting for its instant.
 #[derive(Debug, Clone, Copy, Default)]
 struct Pending {
     regs: CommandRegisters,
@@ -127,11 +128,11 @@ impl Sim {
     /// Integrates one piece: to the next grid instant, event or `target_ns`, whichever is
     /// first. Returns the torque held over it.
     #[inline]
-    fn piece<H: RegisterHook>(
+    fn piece<H: RegisterTaps>(
         &mut self,
         model: &PlantModel,
         st: &Steps,
-        hook: &mut H,
+        taps: &mut H,
         target_ns: u64,
     ) -> [f64; 2] {
         let grid_next = (self.t_ns / st.h_ns + 1) * st.h_ns;
@@ -145,7 +146,7 @@ impl Sim {
             (next - self.t_ns) as f64 * 1e-9
         };
         let mut tau = self.board.torque_piece(dt, full);
-        hook.torque(self.t_ns as f64 * 1e-9, self.board.enabled(), &mut tau);
+        taps.torque(self.t_ns as f64 * 1e-9, self.board.enabled(), &mut tau);
         self.tau_applied = tau;
         self.x = model.rk4_step(&self.x, tau, dt);
         self.t_ns = next;
@@ -156,28 +157,29 @@ impl Sim {
     /// Integrates to `target_ns` (no-op if it is not ahead), applying the events due on
     /// the way, and those due at `target_ns` itself.
     #[inline]
-    fn run_to<H: RegisterHook>(
+    fn run_to<H: RegisterTaps>(
         &mut self,
         model: &PlantModel,
         st: &Steps,
-        hook: &mut H,
+        taps: &mut H,
         target_ns: u64,
     ) {
         self.events(st);
         while self.t_ns < target_ns {
-            self.piece(model, st, hook, target_ns);
+            self.piece(model, st, taps, target_ns);
             self.events(st);
         }
     }
 }
 
-/// The plant: model, state, I/O board and hook `H` (see [`crate::devices`]).
+/// The plant: model, state, I/O board and fault layer `F` (see [`crate::seam`]; the plant
+/// itself calls only its [`RegisterTaps`]).
 #[derive(Debug, Clone)]
-pub struct Plant<H: RegisterHook = NoFaults> {
+pub struct Plant<F: RegisterTaps = NoFaults> {
     model: PlantModel,
     st: Steps,
     sim: Sim,
-    hook: H,
+    faults: F,
     amp_delay_ns: u64,
     commands_received: u64,
     late_commands: u64,
@@ -192,13 +194,13 @@ pub struct Plant<H: RegisterHook = NoFaults> {
 impl Plant<NoFaults> {
     /// The plant of `scenario` at its initial state, without fault injection.
     pub fn new(scenario: &Scenario) -> Result<Self, ModelError> {
-        Self::with_hook(scenario, NoFaults)
+        Self::with_faults(scenario, NoFaults)
     }
 }
 
-impl<H: RegisterHook> Plant<H> {
-    /// The plant of `scenario` at its initial state, with register hook `hook`.
-    pub fn with_hook(scenario: &Scenario, hook: H) -> Result<Self, ModelError> {
+impl<F: RegisterTaps> Plant<F> {
+    /// The plant of `scenario` at its initial state, with fault layer `faults`.
+    pub fn with_faults(scenario: &Scenario, faults: F) -> Result<Self, ModelError> {
         let model = PlantModel::from_config(&scenario.plant);
         let x = model.initial_state()?;
         let h_ns = secs_to_ns(scenario.timing.substep_s).max(1);
@@ -228,7 +230,7 @@ impl<H: RegisterHook> Plant<H> {
                 cmd: CommandStamps::default(),
                 trip_ns: None,
             },
-            hook,
+            faults,
             amp_delay_ns: secs_to_ns(scenario.devices.amp_delay_s),
             commands_received: 0,
             late_commands: 0,
@@ -243,7 +245,7 @@ impl<H: RegisterHook> Plant<H> {
     }
 
     /// Takes one command written at plant time `send_ns` and received at
-    /// `received_mono_ns` (CLOCK_MONOTONIC). It goes through the hook at once and acts at
+    /// `received_mono_ns` (CLOCK_MONOTONIC). It goes through the taps at once and acts at
     /// `send_ns` + the amplifier delay. A command written before the instant the plant has
     /// already integrated to (it came too late: a controller overrun, or a stall of the
     /// plant) cannot change the past: it acts at the plant's present instant instead, plus
@@ -255,7 +257,7 @@ impl<H: RegisterHook> Plant<H> {
             enable: command.enable != 0,
             flags: command.flags,
         };
-        self.hook.command(received_mono_ns, &mut regs);
+        self.faults.command(received_mono_ns, &mut regs);
         self.commands_received += 1;
         let late = send_ns < self.sim.t_ns;
         if late {
@@ -283,7 +285,7 @@ impl<H: RegisterHook> Plant<H> {
             self.sim.pending[0].act_ns = now;
             self.late_commands += 1;
             let (st, model) = (self.st, self.model);
-            self.sim.run_to(&model, &st, &mut self.hook, now);
+            self.sim.run_to(&model, &st, &mut self.faults, now);
         }
         self.sim.pending[self.sim.n_pending] = p;
         self.sim.n_pending += 1;
@@ -306,7 +308,7 @@ impl<H: RegisterHook> Plant<H> {
     #[inline]
     pub fn advance_to(&mut self, target_ns: u64) {
         let (st, model) = (self.st, self.model);
-        self.sim.run_to(&model, &st, &mut self.hook, target_ns);
+        self.sim.run_to(&model, &st, &mut self.faults, target_ns);
     }
 
     /// Integrates `n` whole substeps from the present instant.
@@ -370,21 +372,22 @@ impl<H: RegisterHook> Plant<H> {
         self.sim.tau_applied = [0.0; 2];
     }
 
-    /// The hook's once-per-tick look at the amplifiers (after [`RegisterHook::tick`]).
-    pub fn hook_amplifiers(&mut self) {
+    /// The taps' once-per-tick look at the amplifiers (after
+    /// [`crate::seam::Scheduler::tick`]).
+    pub fn tap_amplifiers(&mut self) {
         let t = self.time_s();
-        self.hook.amplifiers(t, self.sim.board.amplifiers_mut());
+        self.faults.amplifiers(t, self.sim.board.amplifiers_mut());
     }
 
-    /// Latches the sensor registers from the current state, through the hook, and returns
+    /// Latches the sensor registers from the current state, through the taps, and returns
     /// the frame (`header.stamp_ns` is left 0 for the publisher to set at send).
     /// `extra_flags` are the daemon's board flags (LOCKSTEP, END_OF_RUN).
     pub fn sensor_frame(&mut self, seq: u64, sample_ns: u64, extra_flags: u32) -> SensorFrame {
         let t = self.time_s();
         self.sim.board.begin_sample();
-        self.hook.begin_sample();
+        self.faults.begin_sample();
         let mut regs = self.sim.board.latch(&self.sim.x, extra_flags);
-        self.hook.sensors(t, &mut regs);
+        self.faults.sensors(t, &mut regs);
         self.last_regs = regs;
         SensorFrame {
             header: Header { seq, stamp_ns: 0 },
@@ -399,10 +402,10 @@ impl<H: RegisterHook> Plant<H> {
     }
 
     /// A new sensor sample for [`Plant::fill_window`] (one per window): draws the LVDT
-    /// noise and advances the hook's per-sample state.
+    /// noise and advances the taps' per-sample state.
     pub fn begin_sample(&mut self) {
         self.sim.board.begin_sample();
-        self.hook.begin_sample();
+        self.faults.begin_sample();
     }
 
     /// Writes the registers a board would latch at plant instants `start_ns + i·step_ns`
@@ -429,7 +432,7 @@ impl<H: RegisterHook> Plant<H> {
         let start_truth = self.truth_at(start_ns, seq);
         let mut sim = self.sim.clone();
         // To the last grid instant at or before the start (or stay at the present one).
-        sim.run_to(&model, &st, &mut self.hook, start_ns / st.h_ns * st.h_ns);
+        sim.run_to(&model, &st, &mut self.faults, start_ns / st.h_ns * st.h_ns);
         let n = out.len();
         let end = start_ns + n as u64 * step_ns;
         let mut i = 0;
@@ -442,7 +445,7 @@ impl<H: RegisterHook> Plant<H> {
                 i += 1;
                 continue;
             }
-            sim.piece(&model, &st, &mut self.hook, end);
+            sim.piece(&model, &st, &mut self.faults, end);
             let (t_b, x_b) = (sim.t_ns, sim.x);
             let span = (t_b - t_a) as f64 * 1e-9;
             while i < n {
@@ -474,7 +477,7 @@ impl<H: RegisterHook> Plant<H> {
         extra_flags: u32,
     ) -> RegisterEntry {
         let mut regs = board.latch_positions(q, xm, extra_flags);
-        self.hook.sensors(t_ns as f64 * 1e-9, &mut regs);
+        self.faults.sensors(t_ns as f64 * 1e-9, &mut regs);
         RegisterEntry {
             resolver_counts: regs.resolver_counts,
             lvdt_code: regs.lvdt_code,
@@ -492,7 +495,7 @@ impl<H: RegisterHook> Plant<H> {
             return self.truth(seq);
         }
         let mut sim = self.sim.clone();
-        sim.run_to(&model, &st, &mut self.hook, t_ns);
+        sim.run_to(&model, &st, &mut self.faults, t_ns);
         self.truth_of(&sim, seq)
     }
 
@@ -531,7 +534,7 @@ impl<H: RegisterHook> Plant<H> {
             amp_status: [amps[0].status(), amps[1].status()],
             board_flags: self.last_regs.board_flags | sim.board.board_flags(),
             reserved: 0,
-            active_faults: self.hook.active_faults(),
+            active_faults: self.faults.active_faults(),
             command_seq: sim.cmd.seq,
             command_sample_ns: sim.cmd.sample_ns,
             command_applied_ns: sim.cmd.applied_ns,
@@ -557,14 +560,14 @@ impl<H: RegisterHook> Plant<H> {
         &self.sim.board
     }
 
-    /// The hook.
-    pub fn hook(&self) -> &H {
-        &self.hook
+    /// The fault layer.
+    pub fn faults(&self) -> &F {
+        &self.faults
     }
 
-    /// The hook, mutably (the daemon drives its tick, events and link).
-    pub fn hook_mut(&mut self) -> &mut H {
-        &mut self.hook
+    /// The fault layer, mutably (the daemon drives its scheduler and link).
+    pub fn faults_mut(&mut self) -> &mut F {
+        &mut self.faults
     }
 
     /// Integration pieces so far: whole substeps, plus one more for each split.

@@ -42,13 +42,11 @@
 //! publishing windows as above (a board's registers are there whether anyone reads them),
 //! and a new controller's commands act as any other's. Only a signal ends it.
 
-use crate::devices::RegisterHook;
+use crate::seam::FaultSeam;
 use crate::session::{FINAL_WAIT_S, Session};
 use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
 use msr_shared::faults::MAX_DELAY_CYCLES;
-use msr_shared::wire::{
-    Command, PlantTruth, SensorFrame, SensorWindow, board, cmd, read, window_geometry,
-};
+use msr_shared::wire::{Command, PlantTruth, SensorWindow, board, cmd, read, window_geometry};
 
 /// A command picked up more than this long after it was sent, once the plant committed
 /// past it, is late (see the module documentation), ns.
@@ -129,7 +127,7 @@ impl Rt {
 
 /// Prepares and publishes the next window from plant instant `from_ns` (rounded down to
 /// the entry spacing, and not before the committed instant), through the sensor link.
-fn publish_window<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, from_ns: u64, flags: u32) {
+fn publish_window<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, from_ns: u64, flags: u32) {
     let seq = rt.w.next;
     let step = rt.w.step_ns;
     let start = (from_ns / step * step).max(s.plant.time_ns().div_ceil(step) * step);
@@ -157,17 +155,12 @@ fn publish_window<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, from_ns:
     s.summary.windows += 1;
 
     // The sensor link (fault injection may drop, delay, duplicate or reorder windows):
-    // it sees a frame that stands for the window and names the window to send.
-    let stand_in = SensorFrame {
-        header: slot.window.header,
-        board_flags: flags,
-        ..SensorFrame::default()
-    };
+    // it names the windows to send.
     let mut out = [u64::MAX; 4];
     let mut n = 0;
-    s.plant.hook_mut().link_frame(stand_in, &mut |f| {
+    s.plant.faults_mut().window(&slot.window, &mut |q| {
         if n < out.len() {
-            out[n] = f.header.seq;
+            out[n] = q;
             n += 1;
         }
     });
@@ -188,8 +181,8 @@ fn publish_window<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, from_ns:
 /// `upto` itself if `read` says the controller read it at that CLOCK_MONOTONIC instant
 /// (`again_ok`: a second command from the same read, the controller's goodbye, is not a
 /// late read).
-fn record_up_to<H: RegisterHook>(
-    s: &mut Session<'_, H>,
+fn record_up_to<F: FaultSeam>(
+    s: &mut Session<'_, F>,
     rt: &mut Rt,
     upto: u64,
     read: Option<u64>,
@@ -210,7 +203,7 @@ fn record_up_to<H: RegisterHook>(
 }
 
 /// Records window `seq`: read at `read` (CLOCK_MONOTONIC) or unread.
-fn record<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, seq: u64, read: Option<u64>) {
+fn record<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, seq: u64, read: Option<u64>) {
     rt.w.next_record = seq + 1;
     let Some(slot) = rt.w.slot(seq) else {
         return;
@@ -259,7 +252,7 @@ fn record<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, seq: u64, read: 
 
 /// Takes every queued command: records the read it was computed from, then lets it act
 /// at its send instant. True if there was any.
-fn take_commands<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) -> bool {
+fn take_commands<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt) -> bool {
     let mut any = false;
     loop {
         let c: Command = match s.ports.next_command() {
@@ -294,7 +287,7 @@ fn truth_ns(t: &PlantTruth) -> u64 {
     (t.time_s * 1e9).round() as u64
 }
 
-fn report_trip<H: RegisterHook>(s: &mut Session<'_, H>, rt: &Rt) {
+fn report_trip<F: FaultSeam>(s: &mut Session<'_, F>, rt: &Rt) {
     if let Some(trip) = s.plant.take_watchdog_trip() {
         let silent = trip.saturating_sub(rt.last_command_plant_ns.min(trip));
         s.watchdog_event(silent as f64 * 1e-9);
@@ -302,7 +295,7 @@ fn report_trip<H: RegisterHook>(s: &mut Session<'_, H>, rt: &Rt) {
 }
 
 /// Runs the realtime loop to the end of the scenario or a signal.
-pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
+pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
     let sc = &s.scenario;
     let period_ns = secs_to_ns(sc.timing.control_period_s).max(1);
     let wake_ns = secs_to_ns(sc.timing.plant_period_s)
@@ -387,7 +380,7 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
 /// returns to its initial state, or to named state `state` (its index in the scenario's
 /// `[states]`; see [`crate::plant::Plant::reset_to`]) and a `reset` event is published.
 /// True if it was reset (a new window is then due). Allocation-free.
-fn reset<H: RegisterHook>(s: &mut Session<'_, H>, force: bool, state: Option<usize>) -> bool {
+fn reset<F: FaultSeam>(s: &mut Session<'_, F>, force: bool, state: Option<usize>) -> bool {
     let enabled = s.plant.amplifier_enabled();
     if enabled && !force {
         s.device.answer_reset(false);
@@ -423,7 +416,7 @@ fn reset<H: RegisterHook>(s: &mut Session<'_, H>, force: bool, state: Option<usi
 /// The end (of the run, or a signal): a window with END_OF_RUN from the present plant
 /// instant, the wait for the controller's FINAL command, and the record of every window
 /// left.
-fn finish<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) {
+fn finish<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt) {
     let now = rt.plant_ns(monotonic_ns());
     let at = if s.summary.interrupted {
         now

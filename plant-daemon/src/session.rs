@@ -10,9 +10,9 @@
 //! (`msr_shared::events::EventWriter`) without allocating.
 
 use crate::SOURCE;
-use crate::devices::{NoFaults, RegisterHook};
 use crate::plant::Plant;
 use crate::ports::Ports;
+use crate::seam::{FaultSeam, Link, NoFaults};
 use iceoryx2::prelude::Node;
 use msr_shared::clock::monotonic_ns;
 use msr_shared::config::Scenario;
@@ -102,8 +102,8 @@ impl RunSummary {
     }
 }
 
-/// The state of a running daemon, shared by the two loops; `H` is the register hook.
-pub struct Session<'a, H: RegisterHook = NoFaults> {
+/// The state of a running daemon, shared by the two loops; `F` is the fault layer.
+pub struct Session<'a, F: FaultSeam = NoFaults> {
     /// The scenario, with CLI overrides applied and validated.
     pub scenario: &'a Scenario,
     /// Serve as a standing device (`--serve`, realtime): no end of run.
@@ -115,7 +115,7 @@ pub struct Session<'a, H: RegisterHook = NoFaults> {
     /// The iceoryx2 node.
     pub node: Node<Ipc>,
     /// The emulated plant.
-    pub plant: Plant<H>,
+    pub plant: Plant<F>,
     /// Set by SIGINT/SIGTERM.
     pub stop: &'a AtomicBool,
     /// Sequence number of the next frame (and truth sample).
@@ -126,7 +126,7 @@ pub struct Session<'a, H: RegisterHook = NoFaults> {
     pub device: &'a crate::device::DeviceShared,
 }
 
-impl<H: RegisterHook> core::fmt::Debug for Session<'_, H> {
+impl<F: FaultSeam> core::fmt::Debug for Session<'_, F> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Session")
             .field("seq", &self.seq)
@@ -135,7 +135,7 @@ impl<H: RegisterHook> core::fmt::Debug for Session<'_, H> {
     }
 }
 
-impl<H: RegisterHook> Session<'_, H> {
+impl<F: FaultSeam> Session<'_, F> {
     /// True once SIGINT/SIGTERM arrived.
     #[inline]
     pub fn stopping(&self) -> bool {
@@ -149,7 +149,7 @@ impl<H: RegisterHook> Session<'_, H> {
         let frame = self.plant.sensor_frame(self.seq, sample_ns, flags);
         let ports = &self.ports;
         let mut errors = 0;
-        self.plant.hook_mut().link_frame(frame, &mut |f| {
+        self.plant.faults_mut().frame(frame, &mut |f| {
             if !ports.publish_frame(f) {
                 errors += 1;
             }
@@ -164,27 +164,27 @@ impl<H: RegisterHook> Session<'_, H> {
         self.summary.frames += 1;
     }
 
-    /// After a truth sample is published: fault triggers see it, the hook looks at the
+    /// After a truth sample is published: fault triggers see it, the taps look at the
     /// amplifiers, transitions become events.
     #[inline]
     pub fn after_truth(&mut self, truth: &msr_shared::wire::PlantTruth) {
         self.device.note(truth);
-        self.plant.hook_mut().tick(truth);
+        self.plant.faults_mut().tick(truth);
         self.fault_requests();
-        self.plant.hook_amplifiers();
-        while let Some(e) = self.plant.hook_mut().next_event() {
+        self.plant.tap_amplifiers();
+        while let Some(e) = self.plant.faults_mut().next_event() {
             if !self.ports.publish_event(e) {
                 self.summary.send_errors += 1;
             }
         }
     }
 
-    /// Hands the live fault requests that arrived (up to 4 a tick) to the hook and sends
+    /// Hands the live fault requests that arrived (up to 4 a tick) to the scheduler and sends
     /// the requests it forwards to the controller (see `crate::faults`).
     fn fault_requests(&mut self) {
         for _ in 0..4 {
             match self.ports.next_fault_request() {
-                Ok(Some(r)) => self.plant.hook_mut().request(&r),
+                Ok(Some(r)) => self.plant.faults_mut().request(&r),
                 Ok(None) => break,
                 Err(_) => {
                     self.summary.receive_errors += 1;
@@ -192,7 +192,7 @@ impl<H: RegisterHook> Session<'_, H> {
                 }
             }
         }
-        while let Some(r) = self.plant.hook_mut().next_forward() {
+        while let Some(r) = self.plant.faults_mut().next_forward() {
             if !self.ports.forward_fault(r) {
                 self.summary.send_errors += 1;
             }
@@ -262,7 +262,7 @@ impl<H: RegisterHook> Session<'_, H> {
         // The link in (fault injection may drop, delay, duplicate or reorder it).
         let mut out = [msr_shared::wire::Command::default(); 4];
         let mut n = 0;
-        self.plant.hook_mut().link_command(c, &mut |x| {
+        Link::command(self.plant.faults_mut(), c, &mut |x| {
             if n < out.len() {
                 out[n] = x;
                 n += 1;

@@ -7,7 +7,7 @@
 //! `plant-daemon/src/realtime.rs` does per command — it counts the allocations, which
 //! must be zero: without faults, and with the fault injector's sensor and amplifier
 //! faults active (noise, dropout, reversed, bias, gain, derate: every per-entry and
-//! per-piece tap of the hook). The iceoryx2 ports around this work are measured in the
+//! per-piece register tap). The iceoryx2 ports around this work are measured in the
 //! controller's test (one small allocation per loan, iceoryx2's own); fault activation
 //! events (JSON, rare) are outside the loop counted here.
 
@@ -15,17 +15,17 @@ use msr_shared::Scenario;
 use msr_shared::alloc_count::counted;
 use msr_shared::wire::window_geometry;
 use msr_shared::wire::{Command, Header, PlantTruth, RegisterEntry, WINDOW_ENTRIES};
-use plant_daemon::devices::RegisterHook;
 use plant_daemon::faults::FaultInjector;
 use plant_daemon::plant::Plant;
+use plant_daemon::seam::{FaultSeam, RegisterTaps, Scheduler};
 
 #[global_allocator]
 static GLOBAL: msr_shared::alloc_count::Counting = msr_shared::alloc_count::Counting;
 
 /// One second of the realtime plant's per-command work, from the next period on;
 /// returns the last truth and the number of events raised (fault transitions).
-fn loop_1s<H: RegisterHook>(
-    plant: &mut Plant<H>,
+fn loop_1s<F: FaultSeam>(
+    plant: &mut Plant<F>,
     out: &mut [RegisterEntry],
     step: u64,
 ) -> (PlantTruth, u32) {
@@ -37,9 +37,9 @@ fn loop_1s<H: RegisterHook>(
         // 2.3 µs later, mid-substep.
         let read = base + k * 500_000 + 17_000;
         truth = plant.truth_at(read, k);
-        plant.hook_mut().tick(&truth);
-        plant.hook_amplifiers();
-        while plant.hook_mut().next_event().is_some() {
+        plant.faults_mut().tick(&truth);
+        plant.tap_amplifiers();
+        while plant.faults_mut().next_event().is_some() {
             events += 1;
         }
         let c = Command {
@@ -89,10 +89,10 @@ fn the_realtime_plant_does_not_allocate_per_command() {
     .map(|t| t.parse::<toml::Table>().unwrap())
     .collect();
     faulty.faults = msr_shared::faults::parse_faults(&tables).unwrap();
-    let mut plant = Plant::with_hook(&faulty, FaultInjector::new(&faulty.faults, 7)).unwrap();
+    let mut plant = Plant::with_faults(&faulty, FaultInjector::new(&faulty.faults, 7)).unwrap();
     loop_1s(&mut plant, out, step); // warm-up: the faults activate (their events allocate)
-    while plant.hook_mut().next_event().is_some() {}
-    assert_eq!(plant.hook().active_faults().count_ones(), 6);
+    while plant.faults_mut().next_event().is_some() {}
+    assert_eq!(plant.faults().active_faults().count_ones(), 6);
     let (_, n) = counted(|| loop_1s(&mut plant, out, step));
     assert_eq!(
         n, 0,

@@ -269,7 +269,7 @@ fn an_amplifier_lag_split_in_two_is_one_substep() {
     assert!((a.output_nm() - b.output_nm()).abs() < 1e-12);
 }
 
-/// A hook that exercises every tap of the seam.
+/// Taps that exercise every tap of the seam.
 #[derive(Default)]
 struct Probe {
     commands: u32,
@@ -277,7 +277,7 @@ struct Probe {
     samples: u32,
 }
 
-impl RegisterHook for Probe {
+impl RegisterTaps for Probe {
     fn command(&mut self, _now_ns: u64, regs: &mut CommandRegisters) {
         self.commands += 1;
         regs.torque[1] = 0.0;
@@ -302,13 +302,13 @@ impl RegisterHook for Probe {
 }
 
 #[test]
-fn the_hook_sits_between_model_and_registers() {
-    let mut p = Plant::with_hook(&Scenario::default(), Probe::default()).unwrap();
+fn the_taps_sit_between_model_and_registers() {
+    let mut p = Plant::with_faults(&Scenario::default(), Probe::default()).unwrap();
     p.receive(&command(0, [10.0, 2.0], true), 0);
-    p.hook_amplifiers();
+    p.tap_amplifiers();
     p.advance(5);
     assert_eq!(p.truth(0).tau_applied, [10.0, 0.0]);
-    p.hook_amplifiers();
+    p.tap_amplifiers();
     p.advance(5);
     let t = p.truth(0);
     assert_eq!(t.tau_applied, [0.0, 0.0]);
@@ -316,7 +316,7 @@ fn the_hook_sits_between_model_and_registers() {
     assert_eq!(t.active_faults, 0b101);
     assert_eq!(p.sensor_frame(0, 0, 0).lvdt_code, i16::MAX);
     assert_eq!(
-        (p.hook().commands, p.hook().pieces, p.hook().samples),
+        (p.faults().commands, p.faults().pieces, p.faults().samples),
         (1, 10, 1)
     );
 }
