@@ -14,13 +14,30 @@ pub const LVDT_M_PER_LSB: f64 = LVDT_SPAN_M / 65_536.0;
 
 /// Encodes a joint angle as the resolver's raw count: `round(q/Δq)` wrapped into
 /// `0..614_400`. Non-finite angles give count 0 (a real resolver always reads something).
+#[inline]
 pub fn angle_to_counts(q: f64) -> u32 {
     if !q.is_finite() {
         return 0;
     }
-    let n = (q / RESOLVER_RAD_PER_COUNT + 0.5).floor();
-    let r = n.rem_euclid(RESOLVER_COUNTS_PER_REV as f64);
+    let x = q / RESOLVER_RAD_PER_COUNT + 0.5;
+    if x.abs() < EXACT {
+        return floor_exact(x).rem_euclid(i64::from(RESOLVER_COUNTS_PER_REV)) as u32;
+    }
+    let r = x.floor().rem_euclid(RESOLVER_COUNTS_PER_REV as f64);
     (r as u32) % RESOLVER_COUNTS_PER_REV
+}
+
+/// Below this magnitude every `f64` integer is exact and [`floor_exact`] is `floor`.
+const EXACT: f64 = (1u64 << 52) as f64;
+
+/// `x.floor()` as an integer, for `|x| <` [`EXACT`]: the conversion truncates toward zero,
+/// and a negative non-integer steps down one. The same value as `x.floor()` (the register
+/// encodings are hot: a board latches them for every read instant), without the libm
+/// calls `floor` and `rem_euclid` make on a baseline x86-64 target.
+#[inline]
+fn floor_exact(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x { t - 1 } else { t }
 }
 
 /// Decodes a raw resolver count to an angle in `(-π, π]`. Counts outside the resolver's
@@ -57,12 +74,16 @@ pub fn quantize_angle(q: f64) -> f64 {
 
 /// Encodes a mass position (plus optional noise already added) as the LVDT ADC code,
 /// clipped at the rails. Non-finite input reads as the upper rail.
+#[inline]
 pub fn position_to_lvdt(xm: f64) -> i16 {
     if !xm.is_finite() {
         return LVDT_CODE_MAX as i16;
     }
-    let code = ((xm - LVDT_CENTRE_M) / LVDT_M_PER_LSB + 0.5).floor();
-    code.clamp(LVDT_CODE_MIN as f64, LVDT_CODE_MAX as f64) as i16
+    let x = (xm - LVDT_CENTRE_M) / LVDT_M_PER_LSB + 0.5;
+    if x.abs() < EXACT {
+        return floor_exact(x).clamp(i64::from(LVDT_CODE_MIN), i64::from(LVDT_CODE_MAX)) as i16;
+    }
+    x.floor().clamp(LVDT_CODE_MIN as f64, LVDT_CODE_MAX as f64) as i16
 }
 
 /// Decodes an LVDT ADC code to metres: `x_c + code·LSB`.
@@ -131,6 +152,70 @@ mod tests {
         let prev = PI - 1e-3;
         let next = counts_to_angle(angle_to_counts(PI + 1e-3));
         assert!((unwrap_near(next, prev) - (PI + 1e-3)).abs() < 1e-5);
+    }
+
+    /// The encodings as first written (`floor`, then `rem_euclid` or `clamp`, in `f64`):
+    /// the integer paths must give the same code for every input.
+    fn angle_to_counts_f64(q: f64) -> u32 {
+        if !q.is_finite() {
+            return 0;
+        }
+        let n = (q / RESOLVER_RAD_PER_COUNT + 0.5).floor();
+        let r = n.rem_euclid(RESOLVER_COUNTS_PER_REV as f64);
+        (r as u32) % RESOLVER_COUNTS_PER_REV
+    }
+
+    fn position_to_lvdt_f64(xm: f64) -> i16 {
+        if !xm.is_finite() {
+            return LVDT_CODE_MAX as i16;
+        }
+        let code = ((xm - LVDT_CENTRE_M) / LVDT_M_PER_LSB + 0.5).floor();
+        code.clamp(LVDT_CODE_MIN as f64, LVDT_CODE_MAX as f64) as i16
+    }
+
+    #[test]
+    fn the_integer_encodings_are_the_f64_ones_bit_for_bit() {
+        let mut rng = crate::rng::Rng::new(11);
+        let check = |q: f64, x: f64| {
+            assert_eq!(angle_to_counts(q), angle_to_counts_f64(q), "q = {q:e}");
+            assert_eq!(position_to_lvdt(x), position_to_lvdt_f64(x), "xm = {x:e}");
+        };
+        for _ in 0..200_000 {
+            let u = rng.uniform();
+            // Angles over many turns both ways; positions across and beyond the rails.
+            check(
+                (u - 0.5) * 200.0 * TAU,
+                LVDT_CENTRE_M + (rng.uniform() - 0.5) * 0.3,
+            );
+            // Exactly on, and one ulp either side of, a count or code boundary.
+            let k = ((u - 0.5) * 4e6).round();
+            let on = (k - 0.5) * RESOLVER_RAD_PER_COUNT;
+            let at = LVDT_CENTRE_M + (k.rem_euclid(70_000.0) - 35_000.0 - 0.5) * LVDT_M_PER_LSB;
+            for (q, x) in [
+                (on, at),
+                (on.next_up(), at.next_up()),
+                (on.next_down(), at.next_down()),
+            ] {
+                check(q, x);
+            }
+        }
+        for v in [
+            0.0,
+            -0.0,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            1e15,
+            -1e15,
+            1e30,
+            -1e30,
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ] {
+            check(v, v);
+        }
     }
 
     #[test]
