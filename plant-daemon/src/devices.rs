@@ -424,11 +424,39 @@ impl IoBoard {
     /// [`IoBoard::latch`] from the joint angles `q` and the mass position `xm` alone.
     #[inline]
     pub fn latch_positions(&self, q: [f64; 2], xm: f64, extra_flags: u32) -> SensorRegisters {
+        self.latch_status(extra_flags).positions(q, xm)
+    }
+
+    /// What a latch takes from the board itself (amplifier status, board flags and the
+    /// sample's noise), for latching many positions of one board state: a register window
+    /// latches every read instant of a piece from the board at the piece's start.
+    #[inline]
+    pub fn latch_status(&self, extra_flags: u32) -> BoardLatch {
+        BoardLatch {
+            amp_status: [self.amps[0].status(), self.amps[1].status()],
+            board_flags: self.board_flags() | extra_flags,
+            noise_m: self.noise_m,
+        }
+    }
+}
+
+/// The board's part of a latch ([`IoBoard::latch_status`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoardLatch {
+    amp_status: [u32; 2],
+    board_flags: u32,
+    noise_m: f64,
+}
+
+impl BoardLatch {
+    /// The registers of the joint angles `q` and the mass position `xm`.
+    #[inline]
+    pub fn positions(&self, q: [f64; 2], xm: f64) -> SensorRegisters {
         SensorRegisters {
             resolver_counts: [angle_to_counts(q[0]), angle_to_counts(q[1])],
             lvdt_code: position_to_lvdt(xm + self.noise_m),
-            amp_status: [self.amps[0].status(), self.amps[1].status()],
-            board_flags: self.board_flags() | extra_flags,
+            amp_status: self.amp_status,
+            board_flags: self.board_flags,
         }
     }
 }

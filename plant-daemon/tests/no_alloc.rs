@@ -3,7 +3,8 @@
 //! A counting global allocator counts allocations made on this thread while a flag is
 //! set. Over a second of a closed loop (2 kHz) of the plant alone — each command taken
 //! at a send instant inside a substep, the committed plant advanced to it, a register
-//! window of 1000 entries prepared ahead and the truth of a read instant computed, as
+//! window of 1000 entries begun ahead, its entries computed around the next read and then
+//! continued, and the truth of a read instant taken from the look-ahead or computed, as
 //! `plant-daemon/src/realtime.rs` does per command — it counts the allocations, which
 //! must be zero: without faults, and with the fault injector's sensor and amplifier
 //! faults active (noise, dropout, reversed, bias, gain, derate: every per-entry and
@@ -16,7 +17,7 @@ use msr_shared::alloc_count::counted;
 use msr_shared::wire::window_geometry;
 use msr_shared::wire::{Command, Header, PlantTruth, RegisterEntry, WINDOW_ENTRIES};
 use plant_daemon::faults::FaultInjector;
-use plant_daemon::plant::Plant;
+use plant_daemon::plant::{LookAhead, Plant};
 use plant_daemon::seam::{FaultSeam, RegisterTaps, Scheduler};
 
 #[global_allocator]
@@ -26,6 +27,7 @@ static GLOBAL: msr_shared::alloc_count::Counting = msr_shared::alloc_count::Coun
 /// returns the last truth and the number of events raised (fault transitions).
 fn loop_1s<F: FaultSeam>(
     plant: &mut Plant<F>,
+    la: &mut LookAhead,
     out: &mut [RegisterEntry],
     step: u64,
 ) -> (PlantTruth, u32) {
@@ -36,7 +38,11 @@ fn loop_1s<F: FaultSeam>(
         // The read of window k happened 17 µs after tick k; the command from it is sent
         // 2.3 µs later, mid-substep.
         let read = base + k * 500_000 + 17_000;
-        truth = plant.truth_at(read, k);
+        truth = if k % 2 == 0 {
+            plant.truth_ahead(la, read, k)
+        } else {
+            plant.truth_at(read, k)
+        };
         plant.faults_mut().tick(&truth);
         plant.tap_amplifiers();
         while plant.faults_mut().next_event().is_some() {
@@ -55,7 +61,12 @@ fn loop_1s<F: FaultSeam>(
         plant.receive_at(&c, read + 2_300, read + 60_000);
         plant.advance_to(read + 2_300);
         plant.begin_sample();
-        plant.fill_window(read + 60_000, step, out, 0, k + 1);
+        let len = out.len();
+        let (_, first) = plant.look_ahead(la, read + 60_000, step, len, 0, k + 1);
+        out[0] = first;
+        // Entries around the next read (440 µs into the window), then the rest.
+        assert!(plant.fill_ahead(la, 350, 600, out, 0));
+        assert!(plant.fill_ahead(la, 600, len, out, 0));
     }
     assert_eq!(plant.late_commands(), 0);
     (truth, events)
@@ -69,8 +80,9 @@ fn the_realtime_plant_does_not_allocate_per_command() {
     let out = &mut out[..len as usize];
 
     let mut plant = Plant::new(&sc).unwrap();
-    loop_1s(&mut plant, out, step); // warm-up
-    let ((t, _), n) = counted(|| loop_1s(&mut plant, out, step));
+    let mut la = plant.new_look_ahead();
+    loop_1s(&mut plant, &mut la, out, step); // warm-up
+    let ((t, _), n) = counted(|| loop_1s(&mut plant, &mut la, out, step));
     assert_eq!(n, 0, "{n} allocations in 2000 commands without faults");
     assert!(t.contact_force > 0.0 || t.q[0].is_finite());
 
@@ -90,10 +102,11 @@ fn the_realtime_plant_does_not_allocate_per_command() {
     .collect();
     faulty.faults = msr_shared::faults::parse_faults(&tables).unwrap();
     let mut plant = Plant::with_faults(&faulty, FaultInjector::new(&faulty.faults, 7)).unwrap();
-    loop_1s(&mut plant, out, step); // warm-up: the faults activate (their events allocate)
+    let mut la = plant.new_look_ahead();
+    loop_1s(&mut plant, &mut la, out, step); // warm-up: the faults activate (their events allocate)
     while plant.faults_mut().next_event().is_some() {}
     assert_eq!(plant.faults().active_faults().count_ones(), 6);
-    let (_, n) = counted(|| loop_1s(&mut plant, out, step));
+    let (_, n) = counted(|| loop_1s(&mut plant, &mut la, out, step));
     assert_eq!(
         n, 0,
         "{n} allocations in 2000 commands with six faults active"

@@ -63,6 +63,7 @@ impl Slot {
 }
 
 /// The fault injector. See the module documentation.
+#[derive(Clone)]
 pub struct FaultInjector {
     slots: Vec<Slot>,
     declared: usize,

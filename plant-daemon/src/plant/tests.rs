@@ -1,7 +1,7 @@
 use super::*;
 use crate::devices::Amplifier;
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
-use msr_shared::wire::{WINDOW_ENTRIES, amp, board, cmd};
+use msr_shared::wire::{RegisterEntry, WINDOW_ENTRIES, amp, board, cmd};
 
 fn command(seq: u64, torque: [f64; 2], enable: bool) -> Command {
     Command {
@@ -319,4 +319,160 @@ fn the_taps_sit_between_model_and_registers() {
         (p.faults().commands, p.faults().pieces, p.faults().samples),
         (1, 10, 1)
     );
+}
+
+/// The plants the lazy look-ahead is held to the reference on: the paper scenario in
+/// contact; with commands in flight (an amplifier delay of 0.7 ms, so commands act inside
+/// the windows) and an amplifier lag (partial pieces of the lag); with the watchdog tripping
+/// inside a window; and with register and torque faults active and LVDT noise (a stuck
+/// resolver and a dropout hold the sample's first register, noise is drawn per sample).
+fn reference_plants() -> Vec<(&'static str, Plant<crate::faults::FaultInjector>)> {
+    use crate::faults::FaultInjector;
+    let paper = Scenario::builtin("paper").unwrap();
+    let mut delayed = paper.clone();
+    delayed.devices.amp_delay_s = 700e-6;
+    delayed.devices.amp_bandwidth_hz = 300.0;
+    let mut watchdog = paper.clone();
+    // Fed every 0.5 ms, it trips in each window: 0.6 ms after the last command.
+    watchdog.devices.watchdog_timeout_s = 0.000_6;
+    let mut faulty = paper.clone();
+    faulty.devices.lvdt_noise_m = 20e-6;
+    let tables: Vec<toml::Table> = [
+        "kind = \"resolver-stuck\"\nstart = 0.0\njoint = 2",
+        "kind = \"resolver-dropout\"\nstart = 0.0\njoint = 1\nevery = 3",
+        "kind = \"lvdt-bias\"\nstart = 0.0\nbias_m = 1e-4\ndrift_m_s = 1e-3",
+        "kind = \"lvdt-noise\"\nstart = 0.0\nsigma = 1e-5",
+        "kind = \"amp-gain\"\nstart = 0.0\ngain = 0.9\noffset_nm = 0.5",
+        "kind = \"amp-derate\"\nstart = 0.0\nlimit_nm = 50.0",
+    ]
+    .iter()
+    .map(|t| t.parse::<toml::Table>().unwrap())
+    .collect();
+    faulty.faults = msr_shared::faults::parse_faults(&tables).unwrap();
+    [
+        ("paper", paper),
+        ("delayed", delayed),
+        ("watchdog", watchdog),
+        ("faulty", faulty),
+    ]
+    .into_iter()
+    .map(|(name, sc)| {
+        let faults = FaultInjector::new(&sc.faults, 7);
+        let mut p = Plant::with_faults(&sc, faults).unwrap();
+        p.set_clock_origin(1_000_000_000);
+        let t = p.truth(0);
+        p.faults_mut().tick(&t);
+        (name, p)
+    })
+    .collect()
+}
+
+/// One period of the realtime plant's work on `p`, as its loop does it: command `k` of a
+/// 2 kHz controller (sent mid-substep), taken and committed to; returns the start of the
+/// next window.
+fn take_command_k<F: RegisterTaps>(p: &mut Plant<F>, k: u64) -> u64 {
+    let send = k * 500_000 + 17_300 + (k % 7) * 3_100;
+    let c = Command {
+        header: Header {
+            seq: k,
+            stamp_ns: send,
+        },
+        sensor_seq: k,
+        torque: [60.0 * ((k as f64) * 0.21).cos(), -15.0 + (k % 5) as f64],
+        enable: 1,
+        ..Command::default()
+    };
+    p.receive_at(&c, send, send + 40_000);
+    p.advance_to(send);
+    // The next window starts where the loop would: the wake after the send, whole µs.
+    (send + 23_000 + (k % 3) * 50_000) / 1_000 * 1_000
+}
+
+use crate::seam::Scheduler;
+
+/// The lazy look-ahead (entry 0, a band, then continued in pieces, with skipped entries
+/// between) gives every entry it computes as the reference's whole window does, and the
+/// same truths (at the start, and at any read instant of the computed entries: from the
+/// look-ahead's pieces), bit for bit, over many windows of every reference plant; the
+/// whole window (`fill_window`) matches too.
+#[test]
+fn the_lazy_look_ahead_is_the_reference_bit_for_bit() {
+    let (step, len) = msr_shared::wire::window_geometry(500_000);
+    let len = len as usize;
+    let mut compared = 0u64;
+    for (name, mut p) in reference_plants() {
+        // Up to time: the command stream from 0 (contact comes at ~0.3 s).
+        for k in 0..600 {
+            take_command_k(&mut p, k);
+        }
+        assert!(p.amplifier_enabled(), "{name}: the amplifiers must drive");
+        let mut la = p.new_look_ahead();
+        for k in 600..660u64 {
+            let start = take_command_k(&mut p, k);
+            p.begin_sample();
+            let t = p.truth(k);
+            p.faults_mut().tick(&t);
+            p.tap_amplifiers();
+            // The reference, on a copy (the taps' per-sample state is the copy's own).
+            let mut r = p.clone();
+            let mut want = vec![RegisterEntry::default(); len];
+            let want_truth =
+                reference::Reference::of(&mut r).fill_window(start, step, &mut want, 0, k);
+            // The lazy one: entry 0, a band, the band continued, a jump, the rest.
+            let mut lazy = p.clone();
+            let (truth, first) = lazy.look_ahead(&mut la, start, step, len, 0, k);
+            assert_eq!(truth, want_truth, "{name} window {k}: truth at the start");
+            assert_eq!(first, want[0], "{name} window {k}: entry 0");
+            let lo = 150 + (k as usize * 37) % 300;
+            let cuts = [lo, lo + 90, lo + 91, lo + 250, len - 3, len];
+            let mut got = vec![RegisterEntry::default(); len];
+            let mut from = lo;
+            for &to in &cuts[1..] {
+                assert!(lazy.fill_ahead(&mut la, from, to, &mut got[lo..], lo));
+                from = to;
+            }
+            for i in lo..len {
+                assert_eq!(got[i], want[i], "{name} window {k}: entry {i}");
+            }
+            // Truth at read instants among the computed entries, from the pieces.
+            for i in [lo, lo + 1, lo + 49, lo + 250, len - 1] {
+                let t = la.instant(i) + 317;
+                let want = reference::Reference::of(&mut p.clone()).truth_at(t, k);
+                assert_eq!(
+                    lazy.truth_ahead(&la, t, k),
+                    want,
+                    "{name} window {k}: truth {i}"
+                );
+            }
+            // The whole window at once.
+            let mut all = vec![RegisterEntry::default(); len];
+            assert_eq!(
+                p.clone().fill_window(start, step, &mut all, 0, k),
+                want_truth
+            );
+            assert_eq!(all, want, "{name} window {k}: whole window");
+            if name == "watchdog" {
+                let tripped = want
+                    .iter()
+                    .filter(|e| e.board_flags & board::WATCHDOG_TRIPPED != 0);
+                assert!(tripped.count() > 100, "{name} window {k}: no trip foreseen");
+            }
+            if name == "delayed" {
+                assert!(
+                    p.pending_commands() > 0,
+                    "{name} window {k}: nothing in flight"
+                );
+            }
+            compared += 1;
+        }
+        // The truths of a window do not hold once the plant moved on (the next command):
+        // the look-ahead says so, and truth_ahead falls back to the committed plant.
+        take_command_k(&mut p, 660);
+        assert!(!la.holds(&p), "{name}: a look-ahead held past a command");
+        let t = p.time_ns() + 123_456;
+        let want = reference::Reference::of(&mut p.clone()).truth_at(t, 0);
+        assert_eq!(p.truth_ahead(&la, t, 0), want, "{name}: fallback truth");
+        assert!(!p.fill_ahead(&mut la, 0, len, &mut vec![RegisterEntry::default(); len], 0));
+    }
+    assert_eq!(compared, 4 * 60);
 }
