@@ -4,9 +4,13 @@
 //!   closed-loop run of the pure model (real time per step: the control period, 500 µs);
 //! * `plant_substep`: one RK4 substep of the plant model in contact (real time: 50 µs);
 //! * `register_window`: the realtime plant's look-ahead for one command at 2, 5 and
-//!   10 kHz: a copy of the plant in contact integrated two control periods ahead and the
-//!   registers of every 1 µs read instant in them (1000, 400, 200 entries); one window is
-//!   prepared per control period;
+//!   10 kHz: a copy of the plant in contact begun ahead and the registers of the 1 µs
+//!   read instants the controller's next read can reach (about 140, 105 and 90 of 1000,
+//!   400 and 200 entries, with the plant's wakes at every phase against the read); one
+//!   window is prepared per control period;
+//!   `register_window_whole`: every entry (when the plant has no forecast of the read);
+//! * `read_truth`: the truth the plant records at a read, from the look-ahead, and
+//!   `read_truth_committed` integrated from the committed instant;
 //! * `lockstep_processes`: the real plant-daemon and controller binaries in lockstep over
 //!   iceoryx2, without the recorder, for 1 s and 10 s of plant time (2 001 and 20 001
 //!   cycles); the difference of the two divided by 18 000 is one full cycle through both
@@ -84,15 +88,23 @@ fn plant_substep(bencher: divan::Bencher) {
     bencher.bench(|| model.rk4_step(divan::black_box(&s), divan::black_box(tau), h));
 }
 
-#[divan::bench(args = [2_000, 5_000, 10_000])]
-fn register_window(bencher: divan::Bencher, rate_hz: u32) {
-    use msr_shared::wire::{Command, Header, RegisterEntry, WINDOW_ENTRIES};
+/// The paper's plant in contact (its saturated push for 0.5 s) at control rate `rate_hz`,
+/// a look-ahead for it, and the window geometry.
+fn plant_in_contact(
+    rate_hz: u32,
+) -> (
+    plant_daemon::plant::Plant,
+    plant_daemon::plant::LookAhead,
+    u64,
+    usize,
+    u64,
+) {
+    use msr_shared::wire::{Command, Header};
     let mut sc = Scenario::resolve("paper").expect("paper scenario");
     sc.timing.control_period_s = 1.0 / f64::from(rate_hz);
     let period_ns = msr_shared::clock::secs_to_ns(sc.timing.control_period_s);
     let (step, len) = msr_shared::wire::window_geometry(period_ns);
     let mut plant = plant_daemon::plant::Plant::new(&sc).expect("plant");
-    // Into contact: the paper's saturated push for 0.5 s.
     let push = Command {
         header: Header::default(),
         torque: [60.0, -15.0],
@@ -101,13 +113,78 @@ fn register_window(bencher: divan::Bencher, rate_hz: u32) {
     };
     plant.receive(&push, 0);
     plant.advance_to(500_000_000 + 17_300);
+    let la = plant.new_look_ahead();
+    (plant, la, step, len as usize, period_ns)
+}
+
+/// What the realtime plant does per command at 2, 5 and 10 kHz: a new sample, the
+/// look-ahead begun 40 µs ahead (the truth at its start, entry 0), and the entries the
+/// controller's next read can reach, the read forecast 0.8 periods into the window (where
+/// it falls at 2 kHz on a quiet box) and the plant waking every quarter period, its next
+/// wake 1/8 to 8/8 of that after the window's start in turn (the phase of the plant's
+/// wakes against the controller's reads is arbitrary).
+#[divan::bench(args = [2_000, 5_000, 10_000])]
+fn register_window(bencher: divan::Bencher, rate_hz: u32) {
+    use msr_shared::wire::{RegisterEntry, WINDOW_ENTRIES};
+    let (mut plant, mut la, step, len, period_ns) = plant_in_contact(rate_hz);
+    let mut out = vec![RegisterEntry::default(); WINDOW_ENTRIES];
+    let wake = period_ns / 4;
+    let mut phase = 0u64;
+    bencher.bench_local(|| {
+        phase = phase % 8 + 1;
+        plant.begin_sample();
+        let start = plant.time_ns() + 40_000;
+        let (t, first) = plant.look_ahead(&mut la, start, step, len, 0, 0);
+        let (lo, hi) = plant_daemon::realtime::band(
+            start + period_ns * 4 / 5,
+            start,
+            start + wake * phase / 8,
+            wake,
+            step,
+            len,
+        );
+        plant.fill_ahead(&mut la, lo, hi, &mut out, lo);
+        divan::black_box((t.q, first, out[hi - lo - 1]));
+    });
+}
+
+/// Every entry of the window (no forecast to go by: the first windows, a link fault on
+/// the windows, a controller that is not periodic).
+#[divan::bench(args = [2_000, 5_000, 10_000])]
+fn register_window_whole(bencher: divan::Bencher, rate_hz: u32) {
+    use msr_shared::wire::{RegisterEntry, WINDOW_ENTRIES};
+    let (mut plant, mut la, step, len, _) = plant_in_contact(rate_hz);
     let mut out = vec![RegisterEntry::default(); WINDOW_ENTRIES];
     bencher.bench_local(|| {
         plant.begin_sample();
         let start = plant.time_ns() + 40_000;
-        let t = plant.fill_window(start, step, &mut out[..len as usize], 0, 0);
-        divan::black_box((t.q, out[len as usize - 1]));
+        let (t, first) = plant.look_ahead(&mut la, start, step, len, 0, 0);
+        out[0] = first;
+        plant.fill_ahead(&mut la, 1, len, &mut out, 0);
+        divan::black_box((t.q, out[len - 1]));
     });
+}
+
+/// The truth the plant records for a read 0.8 periods into the window at 2 kHz: from the
+/// look-ahead's piece that holds the read, and (`_committed`) integrated from the
+/// committed instant, as when the look-ahead no longer holds.
+#[divan::bench]
+fn read_truth(bencher: divan::Bencher) {
+    let (mut plant, mut la, step, len, period_ns) = plant_in_contact(2_000);
+    let mut out = vec![msr_shared::wire::RegisterEntry::default(); len];
+    let start = plant.time_ns() + 40_000;
+    plant.look_ahead(&mut la, start, step, len, 0, 0);
+    plant.fill_ahead(&mut la, 1, len, &mut out, 0);
+    let read = start + period_ns * 4 / 5 + 317;
+    bencher.bench_local(|| divan::black_box(plant.truth_ahead(&la, read, 0).q));
+}
+
+/// See [`read_truth`].
+#[divan::bench]
+fn read_truth_committed(bencher: divan::Bencher) {
+    let (mut plant, _, _, _, period_ns) = plant_in_contact(2_000);
+    let read = plant.time_ns() + 40_000 + period_ns * 4 / 5 + 317;
+    bencher.bench_local(|| divan::black_box(plant.truth_at(read, 0).q));
 }
 
 fn bin(name: &str) -> Option<PathBuf> {

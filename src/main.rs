@@ -173,7 +173,8 @@ struct RunCli {
     #[arg(long, value_name = "S", requires = "live")]
     live_wait: Option<f64>,
     /// Debug (realtime): also record every register window the plant prepared, in
-    /// windows.mcap (16 KiB per window; run.mcap keeps the entries the controller read).
+    /// windows.mcap (the entries it computed, up to 16 KiB per window; run.mcap keeps the
+    /// entries the controller read).
     #[arg(long)]
     record_windows: bool,
     /// Chunk compression of run.mcap [default: zstd in realtime, none in lockstep, where

@@ -2,9 +2,10 @@
 //! realtime plant prepared, in `windows.mcap` beside `run.mcap`.
 //!
 //! `run.mcap` keeps what the controller read (the entry of each read, `/msr/sensor`, and
-//! the telemetry's read instants); this file keeps the whole look-ahead, 16 KiB per window
-//! (about 30 MB/s at 2 kHz before compression), for when the reads themselves are in
-//! question. Topic `/msr/sensor_window`, a `ros2msg` schema in CDR like the other topics,
+//! the telemetry's read instants); this file keeps every window as published (its entries
+//! are the read instants the plant computed: all of the look-ahead, or those from the
+//! forecast read on; a window the plant continued for a late read is there again, under
+//! its `seq`, with more entries), for when the reads themselves are in question. Topic `/msr/sensor_window`, a `ros2msg` schema in CDR like the other topics,
 //! so every field plots in Foxglove; zstd chunks. A thread of the bench subscribes before
 //! the children start; windows it could not keep up with show as sequence gaps, counted.
 
@@ -131,22 +132,28 @@ impl WindowLog {
                     .map_err(err)?;
                 let mut buf = CdrWriter::with_capacity(64 << 10);
                 let mut stats = WindowLogStats::default();
-                let mut last: Option<u64> = None;
+                // The seq and entry count of the last window written.
+                let mut last: Option<(u64, u32)> = None;
                 loop {
                     let stopping = flag.load(Ordering::Relaxed);
                     let mut any = false;
                     while let Ok(Some(s)) = sub.receive() {
                         any = true;
                         let win = s.payload();
-                        if let Some(l) = last
+                        if let Some((l, _)) = last
                             && win.header.seq > l + 1
                         {
                             stats.gaps += win.header.seq - l - 1;
                         }
-                        if last.is_some_and(|l| win.header.seq <= l) {
-                            continue; // a duplicate from the sensor link
+                        // A duplicate from the sensor link is left out; a window continued
+                        // for a late read (the same seq, more entries) is written again.
+                        if last.is_some_and(|(l, n)| {
+                            win.header.seq < l || (win.header.seq == l && win.len <= n)
+                        }) {
+                            continue;
                         }
-                        last = Some(win.header.seq);
+                        let again = last.is_some_and(|(l, _)| l == win.header.seq);
+                        last = Some((win.header.seq, win.len));
                         encode(win, &mut buf);
                         let header = mcap::records::MessageHeader {
                             channel_id: channel,
@@ -156,7 +163,9 @@ impl WindowLog {
                         };
                         w.write_to_known_channel(&header, buf.bytes())
                             .map_err(err)?;
-                        stats.windows += 1;
+                        if !again {
+                            stats.windows += 1;
+                        }
                     }
                     if stopping {
                         break;

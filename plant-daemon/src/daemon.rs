@@ -320,6 +320,8 @@ fn publish_stop<F: FaultSeam>(s: &mut Session<'_, F>) {
             "late_commands": m.late_commands,
             "windows": m.windows,
             "unread_windows": m.unread_windows,
+            "partial_windows": m.partial_windows,
+            "window_extensions": m.window_extensions,
             "late_windows": m.late_windows,
             "send_errors": m.send_errors,
             "receive_errors": m.receive_errors,

@@ -8,7 +8,8 @@
 //!   requests.
 //! * [`plant`]: model + state + board as one pure struct the loops drive.
 //! * [`daemon`]: the process (set-up, start and stop events, dispatch to a loop).
-//! * [`realtime`], [`lockstep`]: the two loops, which drive a [`session::Session`].
+//! * [`realtime`], [`lockstep`]: the two loops, which drive a [`session::Session`];
+//!   [`forecast`]: where the controller's next read can come (realtime).
 //! * [`session`]: the running daemon's state and the steps both loops share.
 //! * [`ports`]: the iceoryx2 ports (the fault service's too: the injector has none).
 //! * [`device`]: the status and reset service (`msr-hil status`, `msr-hil reset`).
@@ -26,6 +27,7 @@ pub mod daemon;
 pub mod device;
 pub mod devices;
 pub mod faults;
+pub mod forecast;
 pub mod lockstep;
 pub mod model;
 pub mod plant;

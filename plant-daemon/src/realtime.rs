@@ -12,25 +12,38 @@
 //!    committed instant instead and is counted (`late_commands`): never before it was
 //!    sent, never rewriting the past.
 //! 2. **Registers at the read instant.** After each command (and whenever the window in
-//!    force would run out within half a control period) the plant integrates a copy of itself
-//!    ahead with the torque now held and publishes a [`SensorWindow`]: the registers a
-//!    board would latch at every read instant over two control periods from now, at
-//!    1 µs spacing (coarser only when two periods exceed `WINDOW_ENTRIES` µs; see
-//!    [`window_geometry`]). The
-//!    controller's read picks the entry of its own read stamp. Since the controller
-//!    reads before it sends again, the window is exact for its next read.
-//! 3. **Recorded as read.** Each command names the window it was computed from and its
+//!    force would run out within half a control period) the plant integrates a copy of
+//!    itself ahead with the torque now held ([`crate::plant::ahead`]) and publishes a
+//!    [`SensorWindow`]: the registers a board would latch at the read instants of the
+//!    next two control periods, 1 µs apart (coarser only when two periods exceed
+//!    `WINDOW_ENTRIES` µs; see [`window_geometry`]). The controller's read picks the
+//!    entry of its own read stamp. Since the controller reads before it sends again, the
+//!    window is exact for its next read.
+//! 3. **Computed where it is read.** The controller reads once a period, so most of those
+//!    instants are never read. While the forecast of its next read holds
+//!    ([`crate::forecast`]: a periodic controller, no link fault on the windows), the
+//!    published window holds only the entries from the earliest instant its next read can
+//!    come ([`BAND_BEFORE_NS`] before the forecast) to [`BAND_SLACK_NS`] past the plant's
+//!    first wake after it ([`band`]); from there, while no command has come, each wake
+//!    continues the window ([`crate::plant::Plant::fill_ahead`]: the same look-ahead, the
+//!    same sample) to a wake and the slack past the present, and publishes it again under
+//!    the same `seq`. Every entry published is the one the whole window would hold, bit
+//!    for bit; a read before the first entry published ([`read::EARLY`]) or after the
+//!    last ([`read::LATE`]) is no new sample, and puts the plant back to whole windows
+//!    until the forecast has held again for a while. The first entry of the geometry is
+//!    always computed, for the record of a window nobody reads.
+//! 4. **Recorded as read.** Each command names the window it was computed from and its
 //!    read instant; the plant then publishes that read as a [`SensorFrame`] (the entry the
 //!    controller got, read flags included) and a [`PlantTruth`] of the same instant, both
 //!    with the window's `seq`. A window nobody read is recorded at its first entry
 //!    ([`read::UNREAD`]), so truth stays one per window, in order, without gaps; the frame
 //!    is recorded as often as the sensor link delivered the window (a dropped window is
 //!    a gap on the sensor topic, a duplicated one is there twice).
-//! 4. **Honest when it cannot.** A window read twice (the plant had not taken the last
+//! 5. **Honest when it cannot.** A window read twice (the plant had not taken the last
 //!    command yet when the controller read again: it woke too late to prepare the next
-//!    window) or read past its end is a late read (`late_windows`); the controller takes
-//!    either as no new sample and holds, as on a stale frame ([`read::HELD`]).
-//! 5. When no command came for [`COMMIT_LAG_NS`], the plant commits to the grid instant
+//!    window) or read outside its entries is a late read (`late_windows`); the controller
+//!    takes either as no new sample and holds, as on a stale frame ([`read::HELD`]).
+//! 6. When no command came for [`COMMIT_LAG_NS`], the plant commits to the grid instant
 //!    that long ago (the controller is gone or stalled; a watchdog trip in that span
 //!    happens at its deadline).
 //!
@@ -42,11 +55,16 @@
 //! publishing windows as above (a board's registers are there whether anyone reads them),
 //! and a new controller's commands act as any other's. Only a signal ends it.
 
+use crate::forecast::ReadForecast;
+use crate::plant::LookAhead;
 use crate::seam::FaultSeam;
 use crate::session::{FINAL_WAIT_S, Session};
 use msr_shared::clock::{monotonic_ns, secs_to_ns, sleep_until_ns};
 use msr_shared::faults::MAX_DELAY_CYCLES;
-use msr_shared::wire::{Command, PlantTruth, SensorWindow, board, cmd, read, window_geometry};
+use msr_shared::wire::{
+    Command, PlantTruth, RegisterEntry, SensorFrame, SensorWindow, board, cmd, read,
+    window_geometry,
+};
 
 /// A command picked up more than this long after it was sent, once the plant committed
 /// past it, is late (see the module documentation), ns.
@@ -56,16 +74,59 @@ pub const COMMIT_LAG_NS: u64 = 10_000_000;
 /// `MAX_DELAY_CYCLES` windows).
 pub const RING: usize = MAX_DELAY_CYCLES as usize + 2;
 
+/// A window's entries start this long before the forecast read (reads came up to 9 µs
+/// before it on a loaded box), ns.
+pub const BAND_BEFORE_NS: u64 = 30_000;
+
+/// A window's entries reach this long past the plant's next wake (its own lateness), ns.
+pub const BAND_SLACK_NS: u64 = 50_000;
+
 /// One window as published, and what became of it.
 struct Slot {
+    /// The window as published: the entries computed, from `first + lo`.
     window: SensorWindow,
-    /// The true state at its first entry.
+    /// Plant time of the geometry's first read instant, ns.
+    first_ns: u64,
+    /// Its registers.
+    first: RegisterEntry,
+    /// The true state at it.
     start_truth: PlantTruth,
+    /// The geometry's index of the window's first entry.
+    lo: usize,
+    /// Plant time past the geometry's last read instant, ns.
+    end_ns: u64,
     /// The `seq` of the last command the plant had taken when it prepared the window.
     last_command: u64,
     /// How often the sensor link delivered it (0: dropped, 2: duplicated); its record
     /// frame is published as often, so link faults show in the recording as they acted.
     sent: u8,
+    /// CLOCK_MONOTONIC at its (first) publication, ns.
+    published_ns: u64,
+    /// The entries the forecast of its read said it can reach, when it was prepared
+    /// (plant instants, from and past; used or not).
+    expected: Option<(u64, u64)>,
+}
+
+impl Slot {
+    fn new() -> Self {
+        Self {
+            window: SensorWindow::default(),
+            first_ns: 0,
+            first: RegisterEntry::default(),
+            start_truth: PlantTruth::default(),
+            lo: 0,
+            end_ns: 0,
+            last_command: u64::MAX,
+            sent: 0,
+            published_ns: 0,
+            expected: None,
+        }
+    }
+
+    /// The geometry's index past the window's last entry.
+    fn hi(&self) -> usize {
+        self.lo + self.window.len as usize
+    }
 }
 
 /// The record of windows, oldest unrecorded first.
@@ -77,25 +138,22 @@ struct Windows {
     next_record: u64,
     step_ns: u64,
     len: u32,
+    /// The look-ahead of the newest window.
+    ahead: Box<LookAhead>,
+    forecast: ReadForecast,
 }
 
 impl Windows {
-    fn new(period_ns: u64) -> Self {
+    fn new<F: FaultSeam>(s: &Session<'_, F>, period_ns: u64) -> Self {
         let (step_ns, len) = window_geometry(period_ns);
-        let slots = (0..RING)
-            .map(|_| Slot {
-                window: SensorWindow::default(),
-                start_truth: PlantTruth::default(),
-                last_command: u64::MAX,
-                sent: 0,
-            })
-            .collect();
         Self {
-            slots,
+            slots: (0..RING).map(|_| Slot::new()).collect(),
             next: 0,
             next_record: 0,
             step_ns,
             len,
+            ahead: Box::new(s.plant.new_look_ahead()),
+            forecast: ReadForecast::new(period_ns),
         }
     }
 
@@ -104,6 +162,12 @@ impl Windows {
     fn slot(&self, seq: u64) -> Option<&Slot> {
         (seq < self.next && seq + RING as u64 >= self.next)
             .then(|| &self.slots[(seq % RING as u64) as usize])
+    }
+
+    /// The geometry's index of the first entry at or after plant instant `t_ns` of a
+    /// window whose first read instant is `first_ns`.
+    fn index_at(&self, first_ns: u64, t_ns: u64) -> usize {
+        t_ns.saturating_sub(first_ns).div_ceil(self.step_ns) as usize
     }
 }
 
@@ -117,17 +181,58 @@ struct Rt {
     last_command_plant_ns: u64,
     /// The plant instant and truth of the last record.
     last_record: Option<(u64, PlantTruth)>,
+    /// The plant's wake period, ns.
+    wake_ns: u64,
+    /// The plant's next wake, plant ns.
+    next_wake_ns: u64,
 }
 
 impl Rt {
     fn plant_ns(&self, mono: u64) -> u64 {
         mono.saturating_sub(self.t0)
     }
+
+    /// How far a window's entries must reach now: past the plant's next wake (on its
+    /// grid of deadlines, however late this wake was), and its slack.
+    fn reach(&self) -> u64 {
+        self.next_wake_ns + BAND_SLACK_NS
+    }
+}
+
+/// The entries of a window of `len` read instants `step_ns` apart from plant instant
+/// `start_ns` that a read can reach, with the next read forecast at plant instant
+/// `forecast_ns` and the plant's wakes at `next_wake_ns` and every `wake_ns` after: from
+/// [`BAND_BEFORE_NS`] before the forecast to [`BAND_SLACK_NS`] past the first wake at or
+/// after it (from that wake on, the plant continues the window while no command has come).
+/// The geometry's indices, `lo..hi`, at least one entry.
+pub fn band(
+    forecast_ns: u64,
+    start_ns: u64,
+    next_wake_ns: u64,
+    wake_ns: u64,
+    step_ns: u64,
+    len: usize,
+) -> (usize, usize) {
+    let index = |t: u64| t.saturating_sub(start_ns).div_ceil(step_ns.max(1)) as usize;
+    let lo = index(forecast_ns.saturating_sub(BAND_BEFORE_NS)).min(len.saturating_sub(1));
+    let wakes = forecast_ns
+        .saturating_sub(next_wake_ns)
+        .div_ceil(wake_ns.max(1));
+    let hi = index(next_wake_ns + wakes * wake_ns + BAND_SLACK_NS);
+    (lo, hi.clamp(lo + 1, len.max(1)))
 }
 
 /// Prepares and publishes the next window from plant instant `from_ns` (rounded down to
 /// the entry spacing, and not before the committed instant), through the sensor link.
-fn publish_window<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, from_ns: u64, flags: u32) {
+/// `after_command`: it follows a command just taken, so the forecast of the controller's
+/// next read may say where its entries are needed (see the module documentation).
+fn publish_window<F: FaultSeam>(
+    s: &mut Session<'_, F>,
+    rt: &mut Rt,
+    from_ns: u64,
+    flags: u32,
+    after_command: bool,
+) {
     let seq = rt.w.next;
     let step = rt.w.step_ns;
     let start = (from_ns / step * step).max(s.plant.time_ns().div_ceil(step) * step);
@@ -136,29 +241,62 @@ fn publish_window<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, from_ns: u6
         record_up_to(s, rt, seq + 1 - RING as u64, None, false);
     }
     let len = rt.w.len as usize;
-    let i = (seq % RING as u64) as usize;
     s.plant.begin_sample();
-    let slot = &mut rt.w.slots[i];
-    let truth = s
+    let (truth, first) = s
         .plant
-        .fill_window(start, step, &mut slot.window.entries[..len], flags, seq);
+        .look_ahead(&mut rt.w.ahead, start, step, len, flags, seq);
+    // The entries a read can reach: from the forecast read on, to a wake and the slack
+    // past it; all of them when there is no forecast to go by.
+    let expected =
+        rt.w.forecast
+            .earliest()
+            .map(|f| band(f, start, rt.next_wake_ns, rt.wake_ns, step, len));
+    // (Not while the last record is past the start: a window recorded unread is recorded
+    // at that instant, which may be before the entries.)
+    let band = expected.filter(|_| {
+        rt.w.forecast.trusted()
+            && after_command
+            && flags == 0
+            && s.plant.link().delivers_as_sent()
+            && rt.last_record.is_none_or(|(t, _)| t <= start)
+    });
+    let (lo, hi) = band.unwrap_or((0, len));
+    let i = (seq % RING as u64) as usize;
+    let slot = &mut rt.w.slots[i];
+    let entries = &mut slot.window.entries;
+    if lo == 0 {
+        entries[0] = first;
+        s.plant
+            .fill_ahead(&mut rt.w.ahead, 1, hi, &mut entries[..], 0);
+    } else {
+        s.plant
+            .fill_ahead(&mut rt.w.ahead, lo, hi, &mut entries[..], lo);
+    }
     slot.window.header.seq = seq;
     slot.window.header.stamp_ns = 0;
-    slot.window.start_ns = rt.t0 + start;
-    slot.window.start_plant_ns = start;
+    slot.window.start_ns = rt.t0 + start + lo as u64 * step;
+    slot.window.start_plant_ns = start + lo as u64 * step;
     slot.window.step_ns = step;
-    slot.window.len = len as u32;
+    slot.window.len = (hi - lo) as u32;
+    slot.first_ns = start;
+    slot.first = first;
     slot.start_truth = truth;
+    slot.lo = lo;
+    slot.end_ns = start + len as u64 * step;
     slot.last_command = rt.last_command;
     slot.sent = 0;
+    slot.expected = expected.map(|(a, b)| (start + a as u64 * step, start + b as u64 * step));
     rt.w.next += 1;
     s.summary.windows += 1;
+    if hi - lo < len {
+        s.summary.partial_windows += 1;
+    }
 
     // The sensor link (fault injection may drop, delay, duplicate or reorder windows):
     // it names the windows to send.
     let mut out = [u64::MAX; 4];
     let mut n = 0;
-    s.plant.faults_mut().window(&slot.window, &mut |q| {
+    s.plant.link().window(&slot.window, &mut |q| {
         if n < out.len() {
             out[n] = q;
             n += 1;
@@ -174,6 +312,38 @@ fn publish_window<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, from_ns: u6
         } else {
             s.summary.send_errors += 1;
         }
+    }
+    rt.w.slots[i].published_ns = monotonic_ns();
+}
+
+/// No command came since the newest window: while its entries reach less than the
+/// plant's next wake and the slack, continues it (the same look-ahead, the same sample) a
+/// wake further and publishes it again under its `seq`, for a read later than the
+/// forecast one. A window the link did not send is not sent now either.
+fn continue_window<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt) {
+    let Some(seq) = rt.w.next.checked_sub(1) else {
+        return;
+    };
+    let i = (seq % RING as u64) as usize;
+    let (len, need) = (rt.w.len as usize, rt.reach());
+    let slot = &rt.w.slots[i];
+    let reached = slot.window.start_plant_ns + u64::from(slot.window.len) * rt.w.step_ns;
+    if slot.hi() >= len || slot.last_command != rt.last_command || reached >= need {
+        return;
+    }
+    let hi = rt.w.index_at(slot.first_ns, need + rt.wake_ns).min(len);
+    let (from, lo) = (slot.hi(), slot.lo);
+    let slot = &mut rt.w.slots[i];
+    if !s
+        .plant
+        .fill_ahead(&mut rt.w.ahead, from, hi, &mut slot.window.entries[..], lo)
+    {
+        return;
+    }
+    slot.window.len = (hi - lo) as u32;
+    s.summary.window_extensions += 1;
+    if slot.sent > 0 && !s.ports.publish_window(&slot.window) {
+        s.summary.send_errors += 1;
     }
 }
 
@@ -210,7 +380,7 @@ fn record<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, seq: u64, read: Opt
     };
     let (frame, truth) = match read.and_then(|r| slot.window.pick(r).map(|f| (f, r))) {
         Some((mut frame, r)) => {
-            if frame.read_flags & read::LATE != 0 {
+            if frame.read_flags & (read::LATE | read::EARLY) != 0 {
                 s.summary.late_windows += 1;
             }
             // Prepared before the plant took the command sent just before this read: the
@@ -219,7 +389,7 @@ fn record<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, seq: u64, read: Opt
                 s.summary.late_windows += 1;
                 frame.read_flags |= read::OLD_WINDOW;
             }
-            let truth = s.plant.truth_at(rt.plant_ns(r), seq);
+            let truth = s.plant.truth_ahead(&rt.w.ahead, rt.plant_ns(r), seq);
             (frame, truth)
         }
         None => {
@@ -227,12 +397,30 @@ fn record<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, seq: u64, read: Opt
             // At its first entry; but a window prepared while the controller was still
             // reading the one before (the read came after this window's first entry) is
             // recorded at that read's instant, so the record's time never goes back.
-            let (at, mut truth) = match rt.last_record {
-                Some((t, tr)) if t > slot.window.start_plant_ns => (t, tr),
-                _ => (slot.window.start_plant_ns, slot.start_truth),
+            let frame = match rt.last_record {
+                Some((t, tr)) if t > slot.first_ns => {
+                    let mut truth = tr;
+                    truth.header.seq = seq;
+                    (slot.window.pick(rt.t0 + t).unwrap_or_default(), truth)
+                }
+                _ => {
+                    let e = &slot.first;
+                    let frame = SensorFrame {
+                        header: slot.window.header,
+                        sample_ns: rt.t0 + slot.first_ns,
+                        plant_time_ns: slot.first_ns,
+                        resolver_counts: e.resolver_counts,
+                        amp_status: [u32::from(e.amp_status[0]), u32::from(e.amp_status[1])],
+                        board_flags: e.board_flags,
+                        lvdt_code: e.lvdt_code,
+                        read_flags: 0,
+                    };
+                    let mut truth = slot.start_truth;
+                    truth.header.seq = seq;
+                    (frame, truth)
+                }
             };
-            truth.header.seq = seq;
-            let mut frame = slot.window.pick(rt.t0 + at).unwrap_or_default();
+            let (mut frame, truth) = frame;
             frame.read_flags = read::UNREAD;
             (frame, truth)
         }
@@ -267,6 +455,7 @@ fn take_commands<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt) -> bool {
         let received = monotonic_ns();
         any = true;
         let goodbye = c.flags & cmd::FINAL != 0;
+        judge_forecast(rt, &c);
         record_up_to(s, rt, c.sensor_seq, Some(c.read_ns), goodbye);
         let t0 = rt.t0;
         // A stamp from the future (another clock) counts as sent now.
@@ -280,6 +469,23 @@ fn take_commands<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt) -> bool {
         rt.last_command_plant_ns = send;
         report_trip(s, rt);
     }
+}
+
+/// Whether the read command `c` was computed from came where the forecast of the newest
+/// window said: a read after that window was published must have read it, among the
+/// entries the forecast expected. Then the read is the forecast's next datum.
+fn judge_forecast(rt: &mut Rt, c: &Command) {
+    let read_ns = rt.plant_ns(c.read_ns);
+    if let Some(newest) = rt.w.next.checked_sub(1).and_then(|q| rt.w.slot(q))
+        && c.read_ns >= newest.published_ns
+    {
+        let hit = c.sensor_seq == newest.window.header.seq
+            && newest
+                .expected
+                .is_none_or(|(from, past)| (from..past).contains(&read_ns));
+        rt.w.forecast.judge(hit);
+    }
+    rt.w.forecast.note(c.header.seq, read_ns);
 }
 
 /// The plant instant of a truth sample, ns.
@@ -312,12 +518,14 @@ pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
     s.plant.set_clock_origin(t0);
     let mut rt = Rt {
         t0,
-        w: Windows::new(period_ns),
+        w: Windows::new(s, period_ns),
         last_command: u64::MAX,
         last_command_plant_ns: 0,
         last_record: None,
+        wake_ns,
+        next_wake_ns: wake_ns,
     };
-    publish_window(s, &mut rt, 0, 0);
+    publish_window(s, &mut rt, 0, 0, false);
     let mut deadline = t0 + wake_ns;
     let mut last_wake = t0;
 
@@ -359,11 +567,12 @@ pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
             report_trip(s, &rt);
             break;
         }
-        let newest_end =
-            rt.w.slot(rt.w.next - 1)
-                .map_or(0, |sl| sl.window.end_ns().saturating_sub(t0));
+        let newest_end = rt.w.slot(rt.w.next - 1).map_or(0, |sl| sl.end_ns);
+        rt.next_wake_ns = rt.plant_ns(deadline + wake_ns);
         if took || newest_end < now_plant + period_ns / 2 + wake_ns {
-            publish_window(s, &mut rt, now_plant, 0);
+            publish_window(s, &mut rt, now_plant, 0, took);
+        } else {
+            continue_window(s, &mut rt);
         }
 
         deadline += wake_ns;
@@ -426,7 +635,7 @@ fn finish<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt) {
         let half = secs_to_ns(s.scenario.timing.control_period_s) / 2;
         s.plant.time_ns().max(now.saturating_sub(half))
     };
-    publish_window(s, rt, at, board::END_OF_RUN);
+    publish_window(s, rt, at, board::END_OF_RUN, false);
     if !s.summary.interrupted && s.ports.command_publishers() > 0 {
         let deadline = monotonic_ns() + secs_to_ns(FINAL_WAIT_S);
         while !s.summary.final_received && !s.stopping() && monotonic_ns() < deadline {

@@ -76,6 +76,13 @@ pub trait Link {
     fn window(&mut self, window: &SensorWindow, emit: &mut dyn FnMut(u64)) {
         emit(window.header.seq);
     }
+    /// Whether the link now delivers every window once, as it was sent, in order (no
+    /// fault acting on windows). Only then does the controller read the newest window
+    /// where the plant expects it, and the plant computes only the entries from there
+    /// (see [`crate::realtime`]); otherwise it computes every entry. The default: yes.
+    fn delivers_as_sent(&self) -> bool {
+        true
+    }
     /// Lockstep: frame `frame` is latched; the default sends it as it is.
     fn frame(&mut self, frame: SensorFrame, emit: &mut dyn FnMut(SensorFrame)) {
         emit(frame);

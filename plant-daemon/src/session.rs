@@ -12,7 +12,7 @@
 use crate::SOURCE;
 use crate::plant::Plant;
 use crate::ports::Ports;
-use crate::seam::{FaultSeam, Link, NoFaults};
+use crate::seam::{FaultSeam, NoFaults};
 use iceoryx2::prelude::Node;
 use msr_shared::clock::monotonic_ns;
 use msr_shared::config::Scenario;
@@ -55,9 +55,14 @@ pub struct RunSummary {
     pub windows: u64,
     /// Realtime: windows no controller read (superseded before a read).
     pub unread_windows: u64,
+    /// Realtime: windows published with the entries from the forecast read on only (see
+    /// `crate::realtime`).
+    pub partial_windows: u64,
+    /// Realtime: windows continued and published again for a read later than forecast.
+    pub window_extensions: u64,
     /// Realtime: reads the plant could not serve with a sample of their instant: a
     /// window read again because the plant had not taken the last command yet (it woke
-    /// too late to prepare the next window), or a read past the window's end.
+    /// too late to prepare the next window), or a read outside the window's entries.
     pub late_windows: u64,
     /// Samples that could not be published.
     pub send_errors: u64,
@@ -69,7 +74,7 @@ impl RunSummary {
     /// One line for the exit message.
     pub fn line(&self) -> String {
         format!(
-            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors",
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads, {} partial, {} continued), {} send / {} receive errors",
             if self.interrupted {
                 "interrupted"
             } else {
@@ -96,6 +101,8 @@ impl RunSummary {
             self.windows,
             self.unread_windows,
             self.late_windows,
+            self.partial_windows,
+            self.window_extensions,
             self.send_errors,
             self.receive_errors,
         )
@@ -149,7 +156,7 @@ impl<F: FaultSeam> Session<'_, F> {
         let frame = self.plant.sensor_frame(self.seq, sample_ns, flags);
         let ports = &self.ports;
         let mut errors = 0;
-        self.plant.faults_mut().frame(frame, &mut |f| {
+        self.plant.link().frame(frame, &mut |f| {
             if !ports.publish_frame(f) {
                 errors += 1;
             }
@@ -262,7 +269,7 @@ impl<F: FaultSeam> Session<'_, F> {
         // The link in (fault injection may drop, delay, duplicate or reorder it).
         let mut out = [msr_shared::wire::Command::default(); 4];
         let mut n = 0;
-        Link::command(self.plant.faults_mut(), c, &mut |x| {
+        self.plant.link().command(c, &mut |x| {
             if n < out.len() {
                 out[n] = x;
                 n += 1;

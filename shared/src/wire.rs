@@ -73,7 +73,9 @@ pub mod read {
     /// The read instant was after the window's last entry: the last entry was returned
     /// (the plant could not prepare far enough ahead; counted as a late read).
     pub const LATE: u16 = 1 << 0;
-    /// The read instant was before the window's first entry: the first entry was returned.
+    /// The read instant was before the window's first entry: the first entry was returned
+    /// (the plant computed the entries from where it expected the read; counted as a late
+    /// read).
     pub const EARLY: u16 = 1 << 1;
     /// The same window was read again: no new window came since the last read (the plant
     /// has not taken the last command yet); the controller treats it as a stale frame.
@@ -112,6 +114,12 @@ pub struct RegisterEntry {
 /// entry of its own CLOCK_MONOTONIC read stamp ([`SensorWindow::pick`]). The window is
 /// exact as long as no later command acts before the read, which holds for the
 /// controller's next read by construction (it reads before it sends again).
+///
+/// The span is a part of the plant's look-ahead ([`window_geometry`]): all of it, or,
+/// while the plant can forecast the controller's next read, the read instants from just
+/// before that read on (the others are not computed, and not in the window). The plant
+/// may publish a window again under the same `seq` with more entries (the same start and
+/// sample, continued for a read later than forecast): a reader takes the newest.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("msr::SensorWindow")]
@@ -125,7 +133,8 @@ pub struct SensorWindow {
     pub start_plant_ns: u64,
     /// Spacing of the entries, ns (≥ 1).
     pub step_ns: u64,
-    /// Valid entries (1..=[`WINDOW_ENTRIES`]).
+    /// Valid entries (1..=[`WINDOW_ENTRIES`]); the rest of `entries` is not part of the
+    /// window and is never to be read.
     pub len: u32,
     /// Reserved, zero.
     pub reserved: u32,

@@ -172,6 +172,10 @@ impl Link for FaultInjector {
             .pass(fault, &mut self.rng, window.header.seq, emit);
     }
 
+    fn delivers_as_sent(&self) -> bool {
+        self.first_active(&SENSOR.0).is_none()
+    }
+
     fn frame(&mut self, frame: SensorFrame, emit: &mut dyn FnMut(SensorFrame)) {
         let fault = self.link_fault(&SENSOR, frame.board_flags & board::END_OF_RUN != 0);
         self.link.frames.pass(fault, &mut self.rng, frame, emit);
@@ -254,6 +258,7 @@ mod tests {
             out
         };
         let mut f = active(FaultKind::SensorDelay, |p| p.cycles = 1);
+        assert!(!f.delivers_as_sent());
         assert_eq!(sent(&mut f, 0..4), [0, 1, 2]);
         let mut f = active(FaultKind::SensorReorder, |_| {});
         assert_eq!(sent(&mut f, 0..3), [1, 0]);
