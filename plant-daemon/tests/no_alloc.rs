@@ -3,29 +3,31 @@
 //! A counting global allocator counts allocations made on this thread while a flag is
 //! set. Over a second of a closed loop (2 kHz) of the plant alone — each command taken
 //! at a send instant inside a substep, the committed plant advanced to it, a register
-//! window of 1000 entries prepared ahead and the truth of a read instant computed, as
+//! window of 1000 entries begun ahead, its entries computed around the next read and then
+//! continued, and the truth of a read instant taken from the look-ahead or computed, as
 //! `plant-daemon/src/realtime.rs` does per command — it counts the allocations, which
 //! must be zero: without faults, and with the fault injector's sensor and amplifier
 //! faults active (noise, dropout, reversed, bias, gain, derate: every per-entry and
-//! per-piece tap of the hook). The iceoryx2 ports around this work are measured in the
+//! per-piece register tap). The iceoryx2 ports around this work are measured in the
 //! controller's test (one small allocation per loan, iceoryx2's own); fault activation
 //! events (JSON, rare) are outside the loop counted here.
 
 use msr_shared::Scenario;
 use msr_shared::alloc_count::counted;
+use msr_shared::wire::window_geometry;
 use msr_shared::wire::{Command, Header, PlantTruth, RegisterEntry, WINDOW_ENTRIES};
-use plant_daemon::devices::RegisterHook;
 use plant_daemon::faults::FaultInjector;
-use plant_daemon::plant::Plant;
-use plant_daemon::realtime::window_geometry;
+use plant_daemon::plant::{LookAhead, Plant};
+use plant_daemon::seam::{FaultSeam, RegisterTaps, Scheduler};
 
 #[global_allocator]
 static GLOBAL: msr_shared::alloc_count::Counting = msr_shared::alloc_count::Counting;
 
 /// One second of the realtime plant's per-command work, from the next period on;
 /// returns the last truth and the number of events raised (fault transitions).
-fn loop_1s<H: RegisterHook>(
-    plant: &mut Plant<H>,
+fn loop_1s<F: FaultSeam>(
+    plant: &mut Plant<F>,
+    la: &mut LookAhead,
     out: &mut [RegisterEntry],
     step: u64,
 ) -> (PlantTruth, u32) {
@@ -36,10 +38,14 @@ fn loop_1s<H: RegisterHook>(
         // The read of window k happened 17 µs after tick k; the command from it is sent
         // 2.3 µs later, mid-substep.
         let read = base + k * 500_000 + 17_000;
-        truth = plant.truth_at(read, k);
-        plant.hook_mut().tick(&truth);
-        plant.hook_amplifiers();
-        while plant.hook_mut().next_event().is_some() {
+        truth = if k % 2 == 0 {
+            plant.truth_ahead(la, read, k)
+        } else {
+            plant.truth_at(read, k)
+        };
+        plant.faults_mut().tick(&truth);
+        plant.tap_amplifiers();
+        while plant.faults_mut().next_event().is_some() {
             events += 1;
         }
         let c = Command {
@@ -55,7 +61,12 @@ fn loop_1s<H: RegisterHook>(
         plant.receive_at(&c, read + 2_300, read + 60_000);
         plant.advance_to(read + 2_300);
         plant.begin_sample();
-        plant.fill_window(read + 60_000, step, out, 0, k + 1);
+        let len = out.len();
+        let (_, first) = plant.look_ahead(la, read + 60_000, step, len, 0, k + 1);
+        out[0] = first;
+        // Entries around the next read (440 µs into the window), then the rest.
+        assert!(plant.fill_ahead(la, 350, 600, out, 0));
+        assert!(plant.fill_ahead(la, 600, len, out, 0));
     }
     assert_eq!(plant.late_commands(), 0);
     (truth, events)
@@ -69,8 +80,9 @@ fn the_realtime_plant_does_not_allocate_per_command() {
     let out = &mut out[..len as usize];
 
     let mut plant = Plant::new(&sc).unwrap();
-    loop_1s(&mut plant, out, step); // warm-up
-    let ((t, _), n) = counted(|| loop_1s(&mut plant, out, step));
+    let mut la = plant.new_look_ahead();
+    loop_1s(&mut plant, &mut la, out, step); // warm-up
+    let ((t, _), n) = counted(|| loop_1s(&mut plant, &mut la, out, step));
     assert_eq!(n, 0, "{n} allocations in 2000 commands without faults");
     assert!(t.contact_force > 0.0 || t.q[0].is_finite());
 
@@ -89,11 +101,12 @@ fn the_realtime_plant_does_not_allocate_per_command() {
     .map(|t| t.parse::<toml::Table>().unwrap())
     .collect();
     faulty.faults = msr_shared::faults::parse_faults(&tables).unwrap();
-    let mut plant = Plant::with_hook(&faulty, FaultInjector::new(&faulty.faults, 7)).unwrap();
-    loop_1s(&mut plant, out, step); // warm-up: the faults activate (their events allocate)
-    while plant.hook_mut().next_event().is_some() {}
-    assert_eq!(plant.hook().active_faults().count_ones(), 6);
-    let (_, n) = counted(|| loop_1s(&mut plant, out, step));
+    let mut plant = Plant::with_faults(&faulty, FaultInjector::new(&faulty.faults, 7)).unwrap();
+    let mut la = plant.new_look_ahead();
+    loop_1s(&mut plant, &mut la, out, step); // warm-up: the faults activate (their events allocate)
+    while plant.faults_mut().next_event().is_some() {}
+    assert_eq!(plant.faults().active_faults().count_ones(), 6);
+    let (_, n) = counted(|| loop_1s(&mut plant, &mut la, out, step));
     assert_eq!(
         n, 0,
         "{n} allocations in 2000 commands with six faults active"
