@@ -13,6 +13,7 @@ pub mod live;
 pub mod mcap_io;
 pub mod recorder;
 pub mod recording_gate;
+pub mod reference;
 pub mod replay;
 pub mod resim;
 pub mod run_data;

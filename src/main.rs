@@ -22,8 +22,13 @@ struct Cli {
 enum Cmd {
     /// Launch plant-daemon and controller, record everything, write summary and figures.
     Run(RunCli),
-    /// List the built-in scenarios.
-    Scenarios,
+    /// List the built-in scenarios, or print the JSON Schema of a scenario file.
+    Scenarios {
+        /// Print the JSON Schema (draft 2020-12) of a scenario TOML file instead, for an
+        /// editor to validate and complete scenario files (taplo, Even Better TOML).
+        #[arg(long)]
+        schema: bool,
+    },
     /// Regenerate summary.json, report.md and figures/ from a run.mcap alone.
     Report {
         /// The run.mcap file.
@@ -79,6 +84,9 @@ enum Cmd {
     /// Measure the bench's latencies side by side with cyclictest and a raw iceoryx2
     /// ping-pong; writes latency.json and latency.png.
     Latency(LatencyCli),
+    /// The book's reference pages (for the project's own development).
+    #[command(hide = true, subcommand)]
+    Docs(DocsCmd),
     /// The peer of the raw ping-pong of `msr-hil latency` (internal).
     #[command(hide = true)]
     PingPongPeer {
@@ -91,6 +99,23 @@ enum Cmd {
         /// CPU to pin to.
         #[arg(long)]
         cpu: Option<usize>,
+    },
+}
+
+/// `msr-hil docs`: the reference pages generated from the code.
+#[derive(Debug, Subcommand)]
+enum DocsCmd {
+    /// Write the reference pages (docs/src/reference/ of the checkout).
+    Generate {
+        /// Folder to write them to.
+        #[arg(long, default_value = msr_hil::reference::DIR)]
+        out: PathBuf,
+    },
+    /// Compare the committed pages with what the code generates (exit 1 if one differs).
+    Check {
+        /// Folder of the committed pages.
+        #[arg(long, default_value = msr_hil::reference::DIR)]
+        dir: PathBuf,
     },
 }
 
@@ -305,7 +330,7 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Fault(f) => fault(&f),
         Cmd::Faults(c) => faults(&c),
-        Cmd::Scenarios => scenarios(),
+        Cmd::Scenarios { schema } => scenarios(schema),
         Cmd::Run(r) => run_bench(r),
         Cmd::Report { mcap, out } => report(&mcap, out),
         Cmd::Latency(l) => latency(l),
@@ -323,6 +348,74 @@ fn main() -> ExitCode {
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
         Cmd::Recover { broken, output } => recover(&broken, &output),
+        Cmd::Docs(d) => docs(&d),
+    }
+}
+
+/// The sources of the reference pages: the three command lines and exit enums.
+fn reference_sources() -> msr_hil::reference::Sources {
+    use clap::CommandFactory;
+    use msr_hil::reference::ExitTable;
+    let text = |t: &str| t.split_whitespace().collect::<Vec<_>>().join(" ");
+    msr_hil::reference::Sources {
+        msr_hil: Cli::command(),
+        plant_daemon: <plant_daemon::cli::Cli as CommandFactory>::command(),
+        controller: controller::cli::command(),
+        exits: vec![
+            ExitTable {
+                binary: "msr-hil",
+                codes: Exit::ALL
+                    .iter()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+            ExitTable {
+                binary: "plant-daemon",
+                codes: plant_daemon::daemon::Exit::ALL
+                    .iter()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+            ExitTable {
+                binary: "controller",
+                codes: controller::cli::Exit::all()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+        ],
+    }
+}
+
+/// `msr-hil docs generate|check`.
+fn docs(d: &DocsCmd) -> ExitCode {
+    let pages = msr_hil::reference::pages(reference_sources());
+    match d {
+        DocsCmd::Generate { out } => match msr_hil::reference::write(&pages, out) {
+            Ok(()) => {
+                println!("wrote {} pages to {}", pages.len(), out.display());
+                Exit::Success.into()
+            }
+            Err(e) => {
+                eprintln!("msr-hil docs: cannot write {}: {e}", out.display());
+                Exit::Failed.into()
+            }
+        },
+        DocsCmd::Check { dir } => {
+            let stale = msr_hil::reference::check(&pages, dir);
+            if stale.is_empty() {
+                println!("{} reference pages match the code", pages.len());
+                return Exit::Success.into();
+            }
+            for s in &stale {
+                eprintln!("{s}");
+            }
+            eprintln!(
+                "msr-hil docs: {} reference page(s) differ from the code: regenerate them with `{}`",
+                stale.len(),
+                msr_hil::reference::REGENERATE
+            );
+            Exit::Failed.into()
+        }
     }
 }
 
@@ -368,8 +461,12 @@ fn faults(c: &msr_hil::faults::campaign::CampaignCli) -> ExitCode {
     }
 }
 
-/// `msr-hil scenarios`: the built-in scenarios, one line each.
-fn scenarios() -> ExitCode {
+/// `msr-hil scenarios`: the built-in scenarios, one line each, or the scenario schema.
+fn scenarios(schema: bool) -> ExitCode {
+    if schema {
+        println!("{}", msr_hil::reference::schema_text());
+        return Exit::Success.into();
+    }
     for name in BUILTIN_SCENARIOS {
         if let Ok(s) = msr_shared::Scenario::builtin(name) {
             println!("{name:<16} {}", s.description);

@@ -44,8 +44,8 @@ impl Exit {
         }
     }
 
-    /// What the code means, for `--help`.
-    fn text(self) -> &'static str {
+    /// What the code means, for `--help` (empty for the statuses that are no exit).
+    pub fn text(self) -> &'static str {
         match self {
             Self::Finished => {
                 "the run ended (the plant sent its end-of-run frame, or --duration passed)"
@@ -119,6 +119,12 @@ impl From<Exit> for ExitCode {
     fn from(e: Exit) -> Self {
         ExitCode::from(e.code())
     }
+}
+
+/// The controller's command line, as `controller --help` shows it (for the generated
+/// reference pages).
+pub fn command() -> clap::Command {
+    <Cli as clap::CommandFactory>::command()
 }
 
 /// The MSR controller: reads the I/O board's registers from the plant daemon over

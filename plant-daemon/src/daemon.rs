@@ -50,7 +50,7 @@ impl Exit {
     }
 
     /// What the code means, for `--help`.
-    fn text(self) -> &'static str {
+    pub fn text(self) -> &'static str {
         match self {
             Self::Ok => {
                 "the run ended (scenario duration reached; never with --serve), or SIGINT/SIGTERM\n     stopped it cleanly (amplifiers disabled, a last END_OF_RUN frame and truth sample\n     published)"

@@ -10,11 +10,14 @@
 use crate::check::invalid;
 pub use crate::check::{ConfigError, check_pos, check_range};
 use crate::constants::*;
+use crate::keys;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// How plant time relates to wall-clock time.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum TimeMode {
     /// The plant follows the wall clock; the controller runs on its own timer.
@@ -50,7 +53,7 @@ impl std::str::FromStr for TimeMode {
 }
 
 /// Timing shared by both processes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct TimingConfig {
     /// Control period T, s (0.5 ms = 2 kHz).
@@ -78,7 +81,7 @@ pub struct TimingConfig {
 /// delay are drawn from distributions given by their quantiles (min, p50, p99, p99.9,
 /// max), linear between them, with a seeded generator, so a run is reproducible. A draw
 /// that would not leave the command acting within its period is cut to fit.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DelayModel {
     /// Seed of the draws.
@@ -141,18 +144,15 @@ impl DelayModel {
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
-        for (name, q) in [
-            ("timing.delay_model.read_delay_s", &self.read_delay_s),
-            ("timing.delay_model.compute_delay_s", &self.compute_delay_s),
+        for (key, q) in [
+            (&keys::DELAY_READ, &self.read_delay_s),
+            (&keys::DELAY_COMPUTE, &self.compute_delay_s),
         ] {
             for (i, &v) in q.iter().enumerate() {
-                check_range(name, v, 0.0, 1.0)?;
+                // The quantiles are named as one key (the array), not per element.
+                key.check(v)?;
                 if i > 0 && v < q[i - 1] {
-                    return Err(invalid(
-                        name,
-                        format!("{q:?}"),
-                        "quantiles [min, p50, p99, p99.9, max] in s, each at least the one before",
-                    ));
+                    return Err(invalid(key.path, format!("{q:?}"), key.also));
                 }
             }
         }
@@ -183,17 +183,17 @@ impl TimingConfig {
         1.0 / self.control_period_s
     }
     fn validate(&self) -> Result<(), ConfigError> {
-        check_range("timing.control_period_s", self.control_period_s, 50e-6, 0.1)?;
-        check_range("timing.substep_s", self.substep_s, 1e-6, 1e-3)?;
-        check_range("timing.plant_period_s", self.plant_period_s, 50e-6, 0.1)?;
+        keys::CONTROL_PERIOD.check(self.control_period_s)?;
+        keys::SUBSTEP.check(self.substep_s)?;
+        keys::PLANT_PERIOD.check(self.plant_period_s)?;
         check_range(
-            "timing.read_delay_s",
+            keys::READ_DELAY.path,
             self.read_delay_s,
             0.0,
             self.control_period_s,
         )?;
         check_range(
-            "timing.compute_delay_s",
+            keys::COMPUTE_DELAY.path,
             self.compute_delay_s,
             0.0,
             self.control_period_s,
@@ -210,7 +210,7 @@ impl TimingConfig {
         }
         if self.read_delay_s + self.compute_delay_s >= self.control_period_s {
             return Err(invalid(
-                "timing.compute_delay_s",
+                keys::COMPUTE_DELAY.path,
                 self.compute_delay_s,
                 &format!(
                     "< timing.control_period_s − timing.read_delay_s = {} s (the command must act within its period)",
@@ -221,7 +221,7 @@ impl TimingConfig {
         let n = self.control_period_s / self.substep_s;
         if n < 0.999 || (n - n.round()).abs() > 1e-6 {
             return Err(invalid(
-                "timing.substep_s",
+                keys::SUBSTEP.path,
                 self.substep_s,
                 &format!(
                     "a divisor of timing.control_period_s = {} s (a whole number of substeps per period)",
@@ -234,7 +234,7 @@ impl TimingConfig {
 }
 
 /// The physical plant (docs/model.md §1, §4).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantConfig {
     /// Link 1 length, m.
@@ -337,36 +337,39 @@ impl PlantConfig {
         self.ks / self.ki
     }
     fn validate(&self) -> Result<(), ConfigError> {
-        check_range("plant.l1", self.l1, 0.05, 2.0)?;
-        check_range("plant.l2", self.l2, 0.05, 2.0)?;
-        check_pos("plant.m1", self.m1, 1000.0)?;
-        check_range("plant.ms", self.ms, 0.0, 1000.0)?;
-        check_pos("plant.m2", self.m2, 1000.0)?;
-        check_pos("plant.m", self.m, 1000.0)?;
-        check_range("plant.ks", self.ks, 0.0, 1e7)?;
-        check_pos("plant.ki", self.ki, 1e8)?;
-        check_range("plant.x0", self.x0, -2.0, 2.0)?;
-        check_range("plant.contact_damping", self.contact_damping, 0.0, 1e5)?;
-        check_range("plant.mass_damping", self.mass_damping, 0.0, 1e5)?;
-        check_range("plant.joint_friction[0]", self.joint_friction[0], 0.0, 1e3)?;
-        check_range("plant.joint_friction[1]", self.joint_friction[1], 0.0, 1e3)?;
-        check_range("plant.xr0[0]", self.xr0[0], -2.0, 2.0)?;
-        check_range("plant.xr0[1]", self.xr0[1], -2.0, 2.0)?;
+        keys::PLANT_L1.check(self.l1)?;
+        keys::PLANT_L2.check(self.l2)?;
+        keys::PLANT_M1.check(self.m1)?;
+        keys::PLANT_MS.check(self.ms)?;
+        keys::PLANT_M2.check(self.m2)?;
+        keys::PLANT_M.check(self.m)?;
+        keys::PLANT_KS.check(self.ks)?;
+        keys::PLANT_KI.check(self.ki)?;
+        keys::PLANT_X0.check(self.x0)?;
+        keys::CONTACT_DAMPING.check(self.contact_damping)?;
+        keys::MASS_DAMPING.check(self.mass_damping)?;
+        keys::JOINT_FRICTION.check_each(&self.joint_friction)?;
+        keys::PLANT_XR0.check_each(&self.xr0)?;
         let r = (self.xr0[0].powi(2) + self.xr0[1].powi(2)).sqrt();
         let (lo, hi) = ((self.l1 - self.l2).abs(), self.l1 + self.l2);
         if !(r > lo + 1e-3 && r < hi - 1e-3) {
             return Err(invalid(
-                "plant.xr0",
+                keys::PLANT_XR0.path,
                 format!("{:?} (|xr0| = {r:.4} m)", self.xr0),
                 &format!(
                     "a point the arm reaches without being singular: {lo:.3} m < |xr0| < {hi:.3} m"
                 ),
             ));
         }
-        check_range("plant.xm0", self.xm0, self.x0 - 0.05, self.x0 + 0.1)?;
+        check_range(
+            keys::PLANT_XM0.path,
+            self.xm0,
+            self.x0 - 0.05,
+            self.x0 + 0.1,
+        )?;
         if self.xm0 < self.xr0[0] {
             return Err(invalid(
-                "plant.xm0",
+                keys::PLANT_XM0.path,
                 self.xm0,
                 &format!(
                     "≥ plant.xr0[0] = {} (the tip must start on the robot's side of the mass)",
@@ -379,7 +382,7 @@ impl PlantConfig {
 }
 
 /// The emulated devices (amplifiers, LVDT, watchdog).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DeviceConfig {
     /// Amplifier torque limits (base, elbow), N·m.
@@ -413,25 +416,11 @@ impl Default for DeviceConfig {
 
 impl DeviceConfig {
     fn validate(&self) -> Result<(), ConfigError> {
-        check_pos(
-            "devices.torque_limit_nm[0]",
-            self.torque_limit_nm[0],
-            1000.0,
-        )?;
-        check_pos(
-            "devices.torque_limit_nm[1]",
-            self.torque_limit_nm[1],
-            1000.0,
-        )?;
-        check_range("devices.amp_bandwidth_hz", self.amp_bandwidth_hz, 0.0, 1e5)?;
-        check_range("devices.lvdt_noise_m", self.lvdt_noise_m, 0.0, 0.01)?;
-        check_range("devices.amp_delay_s", self.amp_delay_s, 0.0, 0.01)?;
-        check_range(
-            "devices.watchdog_timeout_s",
-            self.watchdog_timeout_s,
-            1e-3,
-            60.0,
-        )?;
+        keys::DEV_TORQUE_LIMIT.check_each(&self.torque_limit_nm)?;
+        keys::AMP_BANDWIDTH.check(self.amp_bandwidth_hz)?;
+        keys::LVDT_NOISE.check(self.lvdt_noise_m)?;
+        keys::AMP_DELAY.check(self.amp_delay_s)?;
+        keys::WATCHDOG.check(self.watchdog_timeout_s)?;
         Ok(())
     }
 }
@@ -441,7 +430,9 @@ impl DeviceConfig {
 /// ([`crate::wire::ControllerTelemetry::law`]), what it needs measured and whether it
 /// adapts estimates. Adding a law adds a variant and its row in [`LawKind::info`] (the
 /// compiler asks for it) and its implementation in `controller/src/law/`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 #[repr(u32)]
 pub enum LawKind {
@@ -516,7 +507,7 @@ impl LawKind {
 }
 
 /// The paper's gains (35) and adaptation gains (36).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Gains {
     /// k1.
@@ -560,24 +551,17 @@ impl Default for Gains {
 impl Gains {
     /// Validates every gain (also used for live tuning).
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("controller.gains.k1", self.k1, 0.0, 100.0)?;
-        check_range("controller.gains.k2", self.k2, 0.0, 100.0)?;
+        keys::GAIN_K1.check(self.k1)?;
+        keys::GAIN_K2.check(self.k2)?;
         for i in 0..2 {
-            check_range(&format!("controller.gains.k3[{i}]"), self.k3[i], 0.0, 1e5)?;
-            check_range(
-                &format!("controller.gains.alpha[{i}]"),
-                self.alpha[i],
-                0.0,
-                1e4,
-            )?;
+            keys::GAIN_K3.check_at(i, self.k3[i])?;
+            keys::GAIN_ALPHA.check_at(i, self.alpha[i])?;
         }
-        check_range("controller.gains.alpha1", self.alpha1, 0.0, 1e4)?;
-        check_range("controller.gains.alpha2", self.alpha2, 0.0, 1e4)?;
-        check_range("controller.gains.alpha3", self.alpha3, 0.0, 1e4)?;
-        check_range("controller.gains.gamma", self.gamma, 0.0, 1e6)?;
-        for (i, g) in self.gamma_r.iter().enumerate() {
-            check_range(&format!("controller.gains.gamma_r[{i}]"), *g, 0.0, 1e15)?;
-        }
+        keys::GAIN_ALPHA1.check(self.alpha1)?;
+        keys::GAIN_ALPHA2.check(self.alpha2)?;
+        keys::GAIN_ALPHA3.check(self.alpha3)?;
+        keys::GAIN_GAMMA.check(self.gamma)?;
+        keys::GAIN_GAMMA_R.check_each(&self.gamma_r)?;
         Ok(())
     }
 }
@@ -586,7 +570,7 @@ impl Gains {
 /// diagonal. The defaults are those the baseline has always run with, the paper's gains
 /// seen as a PD law: Kp = k3·α (element-wise) and Kd = k3 of [`Gains::default`], i.e.
 /// Kp = (11 100, 15 300) N/m, Kd = (185, 170) N·s/m.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct PdConfig {
     /// Kp = diag(kp[0], kp[1]), N/m, each in [0, 1e9].
@@ -608,15 +592,17 @@ impl Default for PdConfig {
 impl PdConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         for i in 0..2 {
-            check_range(&format!("controller.pd.kp[{i}]"), self.kp[i], 0.0, 1e9)?;
-            check_pos(&format!("controller.pd.kd[{i}]"), self.kd[i], 1e5)?;
+            keys::PD_KP.check_at(i, self.kp[i])?;
+            keys::PD_KD.check_at(i, self.kd[i])?;
         }
         Ok(())
     }
 }
 
 /// What the controller does when deadlines are overrun.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum OverrunPolicy {
     /// Count overruns and keep running.
@@ -627,7 +613,7 @@ pub enum OverrunPolicy {
 }
 
 /// Input sanity checks and stop conditions of the controller.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetyConfig {
     /// Safe stop after this many consecutive cycles without a new sensor frame (realtime).
@@ -661,7 +647,7 @@ pub struct SafetyConfig {
 /// the measured tip must be at the mass, within `max_gap_m` behind it; it may never be
 /// more than `max_penetration_m` inside it. A disagreement for `cycles` consecutive fresh
 /// frames is a safe stop (`sensor-mismatch`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct CrossCheckConfig {
     /// Run the cross-check.
@@ -699,20 +685,12 @@ impl Default for CrossCheckConfig {
 
 impl CrossCheckConfig {
     fn validate(&self) -> Result<(), ConfigError> {
-        let f = |n: &str| format!("controller.safety.cross_check.{n}");
-        check_range(&f("mass_kg"), self.mass_kg, 1e-3, 1e3)?;
-        check_range(&f("spring_n_per_m"), self.spring_n_per_m, 0.0, 1e7)?;
-        check_range(&f("push_force_n"), self.push_force_n, 0.1, 1e5)?;
-        check_range(&f("max_gap_m"), self.max_gap_m, 1e-6, 1.0)?;
-        check_range(&f("max_penetration_m"), self.max_penetration_m, 1e-6, 1.0)?;
-        if !(1..=100_000).contains(&self.cycles) {
-            return Err(invalid(
-                &f("cycles"),
-                self.cycles,
-                "an integer in [1, 100000]",
-            ));
-        }
-        Ok(())
+        keys::CROSS_CHECK_MASS.check(self.mass_kg)?;
+        keys::CROSS_CHECK_SPRING.check(self.spring_n_per_m)?;
+        keys::CROSS_CHECK_PUSH.check(self.push_force_n)?;
+        keys::CROSS_CHECK_GAP.check(self.max_gap_m)?;
+        keys::CROSS_CHECK_PENETRATION.check(self.max_penetration_m)?;
+        keys::CROSS_CHECK_CYCLES.check_int(u64::from(self.cycles))
     }
 }
 
@@ -734,42 +712,12 @@ impl Default for SafetyConfig {
 
 impl SafetyConfig {
     fn validate(&self) -> Result<(), ConfigError> {
-        if !(1..=1_000_000).contains(&self.stale_cycles) {
-            return Err(invalid(
-                "controller.safety.stale_cycles",
-                self.stale_cycles,
-                "an integer in [1, 1000000]",
-            ));
-        }
-        check_range(
-            "controller.safety.lockstep_timeout_s",
-            self.lockstep_timeout_s,
-            0.01,
-            600.0,
-        )?;
-        check_pos(
-            "controller.safety.max_joint_speed_rad_s",
-            self.max_joint_speed_rad_s,
-            1e4,
-        )?;
-        check_pos(
-            "controller.safety.max_mass_speed_m_s",
-            self.max_mass_speed_m_s,
-            1e4,
-        )?;
-        check_range(
-            "controller.safety.min_abs_sin_q2",
-            self.min_abs_sin_q2,
-            0.0,
-            0.9,
-        )?;
-        if self.lvdt_rail_max_cycles > 10_000_000 {
-            return Err(invalid(
-                "controller.safety.lvdt_rail_max_cycles",
-                self.lvdt_rail_max_cycles,
-                "an integer in [0, 10000000]",
-            ));
-        }
+        keys::STALE_CYCLES.check_int(u64::from(self.stale_cycles))?;
+        keys::LOCKSTEP_TIMEOUT.check(self.lockstep_timeout_s)?;
+        keys::MAX_JOINT_SPEED.check(self.max_joint_speed_rad_s)?;
+        keys::MAX_MASS_SPEED.check(self.max_mass_speed_m_s)?;
+        keys::MIN_ABS_SIN_Q2.check(self.min_abs_sin_q2)?;
+        keys::LVDT_RAIL_CYCLES.check_int(u64::from(self.lvdt_rail_max_cycles))?;
         self.cross_check.validate()
     }
 }
@@ -777,7 +725,7 @@ impl SafetyConfig {
 /// The controller: law, each law's gains, set points, estimates, limits, safety. The
 /// adaptive law's configuration is `gains` and the estimates' fields; the PD law's is
 /// `pd`; the set points, link lengths, limits and safety are every law's.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerConfig {
     /// Which law.
@@ -864,26 +812,26 @@ impl ControllerConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         self.gains.validate()?;
         self.pd.validate()?;
-        check_range("controller.xmd", self.xmd, -2.0, 2.0)?;
-        check_range("controller.xrd2", self.xrd2, -2.0, 2.0)?;
-        check_range("controller.x0", self.x0, -2.0, 2.0)?;
-        check_range("controller.l1", self.l1, 0.05, 2.0)?;
-        check_range("controller.l2", self.l2, 0.05, 2.0)?;
+        keys::XMD.check(self.xmd)?;
+        keys::XRD2.check(self.xrd2)?;
+        keys::CTRL_X0.check(self.x0)?;
+        keys::CTRL_L1.check(self.l1)?;
+        keys::CTRL_L2.check(self.l2)?;
         let [lo, hi] = self.theta_dk_bounds;
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
             return Err(invalid(
-                "controller.theta_dk_bounds",
+                keys::THETA_DK_BOUNDS.path,
                 format!("{:?}", self.theta_dk_bounds),
                 "[lo, hi] with lo < hi, finite",
             ));
         }
         check_range(
-            "controller.theta_dk_layer",
+            keys::THETA_DK_LAYER.path,
             self.theta_dk_layer,
             0.0,
             (hi - lo) / 2.0,
         )?;
-        check_range("controller.theta_dk0", self.theta_dk0, lo, hi)?;
+        check_range(keys::THETA_DK0.path, self.theta_dk0, lo, hi)?;
         for i in 0..10 {
             let (l, h) = (self.theta_r_lo[i], self.theta_r_hi[i]);
             if !(l.is_finite() && h.is_finite() && l <= h) {
@@ -893,21 +841,18 @@ impl ControllerConfig {
                     "finite bounds with lo ≤ hi",
                 ));
             }
-            check_range(&format!("controller.theta_r0[{i}]"), self.theta_r0[i], l, h)?;
-        }
-        check_range("controller.ef0", self.ef0, -10.0, 10.0)?;
-        for i in 0..2 {
-            check_pos(
-                &format!("controller.torque_limit_nm[{i}]"),
-                self.torque_limit_nm[i],
-                MOTOR_TORQUE_LIMIT_NM[i],
+            check_range(
+                &format!("{}[{i}]", keys::THETA_R0.path),
+                self.theta_r0[i],
+                l,
+                h,
             )?;
+        }
+        keys::EF0.check(self.ef0)?;
+        for i in 0..2 {
+            keys::CTRL_TORQUE_LIMIT.check_at(i, self.torque_limit_nm[i])?;
             if let Some(a) = self.artificial_limit_nm {
-                check_pos(
-                    &format!("controller.artificial_limit_nm[{i}]"),
-                    a[i],
-                    MOTOR_TORQUE_LIMIT_NM[i],
-                )?;
+                keys::ARTIFICIAL_LIMIT.check_at(i, a[i])?;
             }
         }
         self.safety.validate()
@@ -915,7 +860,7 @@ impl ControllerConfig {
 }
 
 /// Real-time settings of one process.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RtConfig {
     /// SCHED_FIFO priority 1–99; 0 keeps SCHED_OTHER. Both modes: in lockstep it keeps the
@@ -931,29 +876,21 @@ pub struct RtConfig {
 }
 
 impl RtConfig {
+    /// Validates the settings of the table `field` (`rt.plant` or `rt.controller`), each
+    /// key as [`keys::RT_PLANT_PRIORITY`] and [`keys::RT_PLANT_CPU`] declare it.
     fn validate(&self, field: &str) -> Result<(), ConfigError> {
-        if self.priority > 99 {
-            return Err(invalid(
-                &format!("{field}.priority"),
-                self.priority,
-                "0 (SCHED_OTHER) or 1..=99 (SCHED_FIFO)",
-            ));
-        }
-        if let Some(c) = self.cpu
-            && c >= 1024
-        {
-            return Err(invalid(
-                &format!("{field}.cpu"),
-                c,
-                "a CPU index below 1024",
-            ));
+        let priority = keys::RT_PLANT_PRIORITY;
+        priority.check_int_named(&priority.in_section(field), u64::from(self.priority))?;
+        if let Some(c) = self.cpu {
+            let cpu = keys::RT_PLANT_CPU;
+            cpu.check_int_named(&cpu.in_section(field), c as u64)?;
         }
         Ok(())
     }
 }
 
 /// Real-time settings of both processes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RtSettings {
     /// The plant daemon.
@@ -982,7 +919,7 @@ impl Default for RtSettings {
 }
 
 /// A whole run's configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Scenario {
     /// Short name.
@@ -1010,6 +947,7 @@ pub struct Scenario {
     /// Scripted faults (`[[faults]]` tables, see `crate::faults`), parsed and validated
     /// at load; written back as tables.
     #[serde(with = "crate::faults::table::serde_faults")]
+    #[schemars(schema_with = "crate::schema::faults_schema")]
     pub faults: Vec<crate::faults::FaultSpec>,
 }
 
@@ -1123,12 +1061,12 @@ impl Scenario {
                 .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
         {
             return Err(invalid(
-                "name",
+                keys::NAME.path,
                 format!("{:?}", self.name),
-                "1 to 64 characters from [A-Za-z0-9._-]",
+                &keys::NAME.allowed_text(),
             ));
         }
-        check_range("duration_s", self.duration_s, 0.001, 86_400.0)?;
+        keys::DURATION.check(self.duration_s)?;
         self.timing.validate()?;
         self.plant.validate()?;
         self.devices.validate()?;

@@ -16,6 +16,7 @@
 //! range, the tip reachable, and at most [`MAX_PENETRATION_M`] into the mass.
 
 use crate::config::{ConfigError, PlantConfig, check_range};
+use crate::keys;
 use crate::kinematics::{inverse_elbow_negative, tip_position};
 use serde::{Deserialize, Serialize};
 
@@ -29,7 +30,7 @@ pub const MAX_STATES: usize = 16;
 pub const MAX_PENETRATION_M: f64 = 0.01;
 
 /// One named state (`[states.NAME]`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NamedState {
     /// What the state is, in words.
@@ -81,7 +82,6 @@ impl NamedState {
     /// The plant state `[q1, q2, q̇1, q̇2, xm, ẋm]` of this named state on `plant`, checked
     /// (`name` is the state's name, for the errors: `states.NAME.FIELD`).
     pub fn resolve(&self, name: &str, plant: &PlantConfig) -> Result<[f64; 6], ConfigError> {
-        let f = |k: &str| format!("states.{name}.{k}");
         let q = match (self.q, self.xr) {
             (Some(_), Some(_)) | (None, None) => {
                 return Err(invalid(
@@ -95,22 +95,18 @@ impl NamedState {
                 ));
             }
             (Some(q), None) => {
-                for (i, v) in q.iter().enumerate() {
-                    check_range(&f(&format!("q[{i}]")), *v, -7.0, 7.0)?;
-                }
+                keys::STATE_Q.check_state_each(name, &q)?;
                 q
             }
             (None, Some(xr)) => {
-                for (i, v) in xr.iter().enumerate() {
-                    check_range(&f(&format!("xr[{i}]")), *v, -2.0, 2.0)?;
-                }
+                keys::STATE_XR.check_state_each(name, &xr)?;
                 let r = (xr[0].powi(2) + xr[1].powi(2)).sqrt();
                 let (lo, hi) = ((plant.l1 - plant.l2).abs(), plant.l1 + plant.l2);
                 let q = inverse_elbow_negative(xr, plant.l1, plant.l2)
                     .filter(|_| r > lo + 1e-3 && r < hi - 1e-3);
                 q.ok_or_else(|| {
                     invalid(
-                        f("xr"),
+                        keys::STATE_XR.state_path(name),
                         format!("{xr:?} (|xr| = {r:.4} m)"),
                         &format!(
                             "a point the arm reaches without being singular: {lo:.3} m < |xr| < {hi:.3} m"
@@ -120,13 +116,16 @@ impl NamedState {
             }
         };
         let dq = self.dq.unwrap_or([0.0; 2]);
-        for (i, v) in dq.iter().enumerate() {
-            check_range(&f(&format!("dq[{i}]")), *v, -100.0, 100.0)?;
-        }
+        keys::STATE_DQ.check_state_each(name, &dq)?;
         let xm = self.xm.unwrap_or(plant.xm0);
-        check_range(&f("xm"), xm, plant.x0 - 0.05, plant.x0 + 0.1)?;
+        check_range(
+            &keys::STATE_XM.state_path(name),
+            xm,
+            plant.x0 - 0.05,
+            plant.x0 + 0.1,
+        )?;
         let dxm = self.dxm.unwrap_or(0.0);
-        check_range(&f("dxm"), dxm, -10.0, 10.0)?;
+        keys::STATE_DXM.check_state(name, dxm)?;
         let tip = tip_position(q, plant.l1, plant.l2);
         let depth = tip[0] - xm;
         if depth > MAX_PENETRATION_M {

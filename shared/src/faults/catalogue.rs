@@ -145,6 +145,8 @@ pub struct KindInfo {
     pub kind: FaultKind,
     /// Its TOML / command-line name.
     pub name: &'static str,
+    /// What it does (its entry's doc comment, the text of [`FaultKind`]'s variant).
+    pub doc: &'static str,
     /// The name of a live fault of this kind (`live:<name>`).
     pub live_name: &'static str,
     /// Where it is executed.
@@ -173,6 +175,7 @@ macro_rules! catalogue {
             KindInfo {
                 kind: FaultKind::$variant,
                 name: $name,
+                doc: concat!($($doc, "\n"),*),
                 live_name: concat!("live:", $name),
                 target: FaultTarget::$target,
                 params: &[$((params::$param, $default)),*],

@@ -7,6 +7,7 @@ use super::{
     ParamValue,
 };
 use crate::check::{ConfigError, check_range};
+use crate::keys;
 use std::borrow::Cow;
 
 /// The keys every fault table may have.
@@ -39,6 +40,15 @@ impl Fields<'_> {
         let x = as_number(v).ok_or_else(|| self.bad(k, v, "a number"))?;
         check_range(&self.field(k), x, lo, hi)?;
         Ok(Some(x))
+    }
+
+    /// The number at the common key `key` (a [`keys::Allowed::Range`]), if given.
+    fn key_num(&self, key: &keys::Key) -> Result<Option<f64>, ConfigError> {
+        let leaf = key.path.trim_start_matches("faults[].");
+        match key.allowed {
+            keys::Allowed::Range(lo, hi) => self.num(leaf, lo, hi),
+            _ => self.num(leaf, f64::NEG_INFINITY, f64::INFINITY),
+        }
     }
 
     fn kind(&self) -> Result<FaultKind, ConfigError> {
@@ -108,7 +118,7 @@ impl Fields<'_> {
             Some(v) => match (v.as_str(), as_number(v)) {
                 (Some("first-contact"), _) => FaultStart::FirstContact,
                 (Some("contact-force"), _) => {
-                    let f = self.num("force_n", 0.0, 1e6)?.ok_or_else(|| {
+                    let f = self.key_num(&keys::FAULT_FORCE)?.ok_or_else(|| {
                         self.bad(
                             "force_n",
                             &"(missing)",
@@ -171,8 +181,8 @@ impl FaultSpec {
         let params = f.params(kind)?;
         let start = f.start(kind)?;
         Ok(Self {
-            delay_s: f.num("delay_s", 0.0, 86_400.0)?.unwrap_or(0.0),
-            duration_s: f.num("duration_s", 0.0, 86_400.0)?,
+            delay_s: f.key_num(&keys::FAULT_DELAY)?.unwrap_or(0.0),
+            duration_s: f.key_num(&keys::FAULT_DURATION)?,
             name: f.name(kind)?,
             kind,
             params,
