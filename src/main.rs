@@ -117,6 +117,16 @@ enum DocsCmd {
         #[arg(long, default_value = msr_hil::reference::DIR)]
         dir: PathBuf,
     },
+    /// Parse a command line of msr-hil, plant-daemon or controller without running it
+    /// (exit 0 if it parses, 2 with the parser's message if not): the book's examples that
+    /// cannot run are checked with it.
+    Parse {
+        /// The program: msr-hil, plant-daemon or controller.
+        program: String,
+        /// Its arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
 }
 
 #[derive(Debug, clap::Args)]
@@ -386,10 +396,46 @@ fn reference_sources() -> msr_hil::reference::Sources {
     }
 }
 
+/// `msr-hil docs parse PROGRAM ARGS...`: whether the command line parses.
+fn parse_only(program: &str, args: &[String]) -> ExitCode {
+    let src = reference_sources();
+    let cmd = match program {
+        "msr-hil" => src.msr_hil,
+        "plant-daemon" => src.plant_daemon,
+        "controller" => src.controller,
+        other => {
+            eprintln!(
+                "msr-hil docs parse: unknown program {other:?}; allowed: msr-hil, plant-daemon, controller"
+            );
+            return Exit::BadInput.into();
+        }
+    };
+    let argv = std::iter::once(program.to_string()).chain(args.iter().cloned());
+    match cmd.try_get_matches_from(argv) {
+        Ok(_) => Exit::Success.into(),
+        Err(e)
+            if matches!(
+                e.kind(),
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
+            ) =>
+        {
+            Exit::Success.into()
+        }
+        Err(e) => {
+            eprintln!("{e}");
+            Exit::BadInput.into()
+        }
+    }
+}
+
 /// `msr-hil docs generate|check`.
 fn docs(d: &DocsCmd) -> ExitCode {
+    if let DocsCmd::Parse { program, args } = d {
+        return parse_only(program, args);
+    }
     let pages = msr_hil::reference::pages(reference_sources());
     match d {
+        DocsCmd::Parse { .. } => Exit::Success.into(),
         DocsCmd::Generate { out } => match msr_hil::reference::write(&pages, out) {
             Ok(()) => {
                 println!("wrote {} pages to {}", pages.len(), out.display());
