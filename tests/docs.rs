@@ -129,6 +129,8 @@ enum Marker {
     Ci,
     /// Never (its command lines are parsed only).
     NotRun,
+    /// A TOML example of what is refused: the loader and the schema must refuse it.
+    Refused,
 }
 
 /// One fenced block of a page.
@@ -193,6 +195,8 @@ fn blocks(page: &Path) -> Vec<Block> {
                     Marker::Ci
                 } else if rest.starts_with("not-run") {
                     Marker::NotRun
+                } else if rest.starts_with("refused") {
+                    Marker::Refused
                 } else {
                     panic!("{name}:{}: unknown example marker {m:?}", k + 1)
                 };
@@ -383,8 +387,8 @@ fn invocations(text: &str) -> Vec<(String, Vec<String>)> {
         let base = w[i].rsplit('/').next().unwrap_or("");
         let at_command = i == 0
             || ["|", "||", "&&", ";", "&", "exec", "sudo", "nice"].contains(&w[i - 1].as_str())
-            || w[i - 1] == "-n"
-            || w[i - 1].chars().all(|c| c.is_ascii_digit())
+            || (i >= 2 && w[i - 2] == "nice" && w[i - 1] == "-n")
+            || (i >= 3 && w[i - 3] == "nice" && w[i - 2] == "-n")
             || (i >= 3 && w[i - 3] == "netns" && w[i - 2] == "exec");
         if PROGRAMS.contains(&base) && at_command {
             let mut args = Vec::new();
@@ -431,8 +435,9 @@ fn unique_instances(text: &str, tag: &str) -> String {
         out.push_str(&rest[..i]);
         let after = &rest[i + 5..];
         let digits: String = after.chars().take_while(|c| c.is_ascii_digit()).collect();
-        let before_ok = i == 0 || !rest[..i].ends_with(|c: char| c.is_alphanumeric());
-        let after_ok = !after[digits.len()..].starts_with(|c: char| c.is_alphanumeric());
+        let word = |c: char| c.is_alphanumeric() || c == '-' || c == '_';
+        let before_ok = i == 0 || !rest[..i].ends_with(word);
+        let after_ok = !after[digits.len()..].starts_with(word);
         if !digits.is_empty() && before_ok && after_ok {
             out.push_str(&format!("bench{digits}-{tag}"));
         } else {
@@ -453,7 +458,7 @@ fn run_page(blocks: &[Block], dir: &Path, path_var: &str, tag: &str, ci: bool) -
         let runs = match b.marker {
             Marker::Run => true,
             Marker::Ci => ci,
-            Marker::NotRun => false,
+            Marker::NotRun | Marker::Refused => false,
         };
         if b.lang == "toml" {
             if let Some(name) = &b.file {
@@ -572,6 +577,20 @@ fn every_toml_example_of_the_book_is_a_valid_scenario() {
     for (_, blocks) in book() {
         for b in blocks.iter().filter(|b| b.lang == "toml") {
             let text = b.lines.join("\n");
+            if b.marker == Marker::Refused {
+                assert!(
+                    Scenario::default().with_overrides(&text, &b.at).is_err(),
+                    "{}: marked refused, but the loader takes it",
+                    b.at
+                );
+                assert!(
+                    !schema_errors(&v, &text).is_empty(),
+                    "{}: marked refused, but the schema takes it",
+                    b.at
+                );
+                n += 1;
+                continue;
+            }
             if let Err(e) = Scenario::default().with_overrides(&text, &b.at) {
                 panic!("{}: not a valid scenario: {e}", b.at);
             }
@@ -690,6 +709,11 @@ fn the_matcher_takes_wildcards_and_nothing_else() {
     assert_eq!(
         invocations("ip netns exec msr-c controller --scenario paper > x.log 2>&1 &"),
         vec![("controller".to_string(), w(&["--scenario", "paper"]))]
+    );
+    assert!(invocations("install -m 755 target/release/plant-daemon /usr/local/bin/").is_empty());
+    assert_eq!(
+        invocations("nice -n 19 msr-hil scenarios"),
+        vec![("msr-hil".to_string(), w(&["scenarios"]))]
     );
     assert_eq!(
         invocations("msr-hil tune --instance b get   # gains"),
