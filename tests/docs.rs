@@ -239,7 +239,8 @@ struct Cmd {
     text: String,
     /// Expected output lines (`None`: not compared, an `sh` block).
     expect: Option<Vec<String>>,
-    exit: i32,
+    /// The exit codes allowed (`(exit 1)`, `(exit 0 or 1)`).
+    exit: Vec<i32>,
     background: bool,
 }
 
@@ -276,7 +277,7 @@ fn commands(b: &Block) -> Vec<Cmd> {
         out.push(Cmd {
             text,
             expect: console.then(Vec::new),
-            exit: 0,
+            exit: vec![0],
             background,
         });
     }
@@ -285,13 +286,13 @@ fn commands(b: &Block) -> Vec<Cmd> {
             while e.last().is_some_and(|l| l.trim().is_empty()) {
                 e.pop();
             }
-            if let Some(code) = e
+            let codes: Option<Vec<i32>> = e
                 .last()
                 .and_then(|l| l.strip_prefix("(exit "))
                 .and_then(|l| l.strip_suffix(')'))
-                .and_then(|n| n.parse().ok())
-            {
-                c.exit = code;
+                .and_then(|n| n.split(" or ").map(|x| x.trim().parse().ok()).collect());
+            if let Some(codes) = codes {
+                c.exit = codes;
                 e.pop();
             }
         }
@@ -512,9 +513,9 @@ fn run_page(blocks: &[Block], dir: &Path, path_var: &str, tag: &str, ci: bool) -
             let got_lines: Vec<&str> = got.lines().map(str::trim_end).collect();
             let code = status.and_then(|s| s.code());
             let mut wrong = Vec::new();
-            if code != Some(c.exit) {
+            if !code.is_some_and(|code| c.exit.contains(&code)) {
                 wrong.push(format!(
-                    "exit {} (expected {})",
+                    "exit {} (expected {:?})",
                     code.map_or("none (killed: too slow)".into(), |c| c.to_string()),
                     c.exit
                 ));
@@ -701,6 +702,30 @@ fn the_matcher_takes_wildcards_and_nothing_else() {
     assert!(line_matches("x [..] y", "x 12 µs y"));
     assert!(!line_matches("x [..] y", "x 12 µs z"));
     assert!(line_matches("[..]end", "the end"));
+    let b = Block {
+        at: "t".into(),
+        lang: "console".into(),
+        marker: Marker::Run,
+        file: None,
+        lines: w(&[
+            "$ a \\",
+            "  b",
+            "out",
+            "(exit 0 or 1)",
+            "$ c &",
+            "$ d",
+            "(exit 2)",
+        ]),
+    };
+    let c = commands(&b);
+    assert_eq!(c.len(), 3);
+    assert_eq!(
+        (c[0].text.as_str(), c[0].exit.as_slice()),
+        ("a \\\n  b", &[0, 1][..])
+    );
+    assert_eq!(c[0].expect, Some(w(&["out"])));
+    assert!(c[1].background && !c[2].background);
+    assert_eq!(c[2].exit, vec![2]);
     assert!(!line_matches("a[..]a", "a"));
     assert_eq!(
         unique_instances("--instance bench1 --link bench x-bench2", "t"),

@@ -1,7 +1,7 @@
 //! Fault injection with the real processes, one test per class (sensor, amplifier, link,
 //! process, timing): each declares `[[faults]]` in a scenario override, runs `msr-hil run`,
 //! and checks from run.mcap that the fault was activated and recorded, detected, and
-//! answered as documented (README "Fault injection"). Bounds are in control cycles, or
+//! answered as documented (docs/src/faults.md). Bounds are in control cycles, or
 //! generous wall-clock bounds where the response is a timeout.
 
 mod common;

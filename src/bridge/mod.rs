@@ -10,7 +10,7 @@
 //! message is the wire type's bytes as they are ([`wire_bytes`]), header and all, so the
 //! send stamps are the original publisher's: on one box (two network namespaces) every
 //! latency is computed from the data as it is locally; two real hosts need their
-//! CLOCK_MONOTONIC apart by far less than a control period, see the README.
+//! CLOCK_MONOTONIC apart by far less than a control period, see docs/src/remote.md.
 //!
 //! How the link protects both ends is the bench's own rules: the bridge adds no timing of
 //! its own. A cut link stops the windows (the controller reads past its last window,
