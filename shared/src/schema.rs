@@ -188,7 +188,7 @@ pub fn faults_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
     let leaf = |k: &Key| k.path.trim_start_matches("faults[].").to_string();
     let mut props = Map::new();
     for k in &common {
-        let mut s = match leaf(k).as_str() {
+        let s = match leaf(k).as_str() {
             "kind" => json!({
                 "enum": CATALOGUE.iter().map(|e| e.name).collect::<Vec<_>>(),
                 "description": "The fault kind (the catalogue: `msr-hil fault --help`)."
@@ -210,7 +210,7 @@ pub fn faults_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
             }
             _ => json!({}),
         };
-        apply(&mut s, k);
+        // Its range and unit are put on by [`scenario_schema`], as for every key.
         props.insert(leaf(k), s);
     }
     let mut branches = Vec::new();

@@ -17,10 +17,17 @@ fn type_name(node: Option<&Value>) -> String {
         return String::new();
     };
     let n = match n.get("anyOf").and_then(Value::as_array) {
-        Some(b) => b
-            .iter()
-            .find(|b| b.get("type") != Some(&Value::from("null")))
-            .unwrap_or(n),
+        Some(b) => {
+            let branches: Vec<&Value> = b
+                .iter()
+                .filter(|b| b.get("type") != Some(&Value::from("null")))
+                .collect();
+            if branches.len() > 1 {
+                let names: Vec<String> = branches.iter().map(|b| type_name(Some(b))).collect();
+                return names.join(" or ");
+            }
+            branches.first().copied().unwrap_or(n)
+        }
         None => n,
     };
     let ty = match n.get("type") {
