@@ -970,7 +970,14 @@ pub fn main(cli: &DoctorCli) -> u8 {
 fn measured(secs: f64, period_us: u64, priority: u8, cpu: Option<usize>) -> Finding {
     let why = "what the kernel and the box cost the loop: how late a SCHED_FIFO thread wakes for an absolute deadline at the controller's period (the controller's own wake lateness adds the bench's work to this)";
     let args = crate::latency::cyclictest::args(secs, period_us, priority, cpu);
-    match crate::latency::cyclictest::run(&args) {
+    // Its output goes to a folder of its own, removed after; doctor has no Ctrl-C handler
+    // (Ctrl-C ends it, and cyclictest, a child of the bench, with it).
+    let never = std::sync::atomic::AtomicBool::new(false);
+    let result =
+        msr_shared::temp_dir::TempDir::new(&format!("msr-hil-doctor-{}", std::process::id()))
+            .map_err(|e| crate::latency::cyclictest::CyclictestError::Spawn(e.to_string()))
+            .and_then(|dir| crate::latency::cyclictest::run(&args, dir.path(), &never));
+    match result {
         Ok(c) => {
             let p = c.hist.percentiles();
             let max_us = c.max_us;
