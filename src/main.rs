@@ -24,8 +24,13 @@ struct Cli {
 enum Cmd {
     /// Launch plant-daemon and controller, record everything, write summary and figures.
     Run(RunCli),
-    /// List the built-in scenarios.
-    Scenarios,
+    /// List the built-in scenarios, or print the JSON Schema of a scenario file.
+    Scenarios {
+        /// Print the JSON Schema (draft 2020-12) of a scenario TOML file instead, for an
+        /// editor to validate and complete scenario files (taplo, Even Better TOML).
+        #[arg(long)]
+        schema: bool,
+    },
     /// Regenerate summary.json, report.md and figures/ from a run.mcap alone.
     Report {
         /// The run.mcap file.
@@ -84,6 +89,9 @@ enum Cmd {
     /// Measure the bench's latencies side by side with cyclictest and a raw iceoryx2
     /// ping-pong; writes latency.json and latency.png.
     Latency(LatencyCli),
+    /// The book's reference pages (for the project's own development).
+    #[command(hide = true, subcommand)]
+    Docs(DocsCmd),
     /// How ready this box is for real-time runs: PREEMPT_RT, clock source, CPU frequency,
     /// SMT, isolation, IRQ affinity, RT throttling, swap, huge pages, memlock, rtprio,
     /// cpu_dma_latency; each with what it found, why it matters and how to fix it (exit 0
@@ -101,6 +109,33 @@ enum Cmd {
         /// CPU to pin to.
         #[arg(long)]
         cpu: Option<usize>,
+    },
+}
+
+/// `msr-hil docs`: the reference pages generated from the code.
+#[derive(Debug, Subcommand)]
+enum DocsCmd {
+    /// Write the reference pages (docs/src/reference/ of the checkout).
+    Generate {
+        /// Folder to write them to.
+        #[arg(long, default_value = msr_hil::reference::DIR)]
+        out: PathBuf,
+    },
+    /// Compare the committed pages with what the code generates (exit 1 if one differs).
+    Check {
+        /// Folder of the committed pages.
+        #[arg(long, default_value = msr_hil::reference::DIR)]
+        dir: PathBuf,
+    },
+    /// Parse a command line of msr-hil, plant-daemon or controller without running it
+    /// (exit 0 if it parses, 2 with the parser's message if not): the book's examples that
+    /// cannot run are checked with it.
+    Parse {
+        /// The program: msr-hil, plant-daemon or controller.
+        program: String,
+        /// Its arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
     },
 }
 
@@ -338,7 +373,7 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Fault(f) => fault(&f),
         Cmd::Faults(c) => faults(&c),
-        Cmd::Scenarios => scenarios(),
+        Cmd::Scenarios { schema } => scenarios(schema),
         Cmd::Run(r) => run_bench(r),
         Cmd::Report { mcap, out } => report(&mcap, out),
         Cmd::Latency(l) => latency(l),
@@ -361,6 +396,110 @@ fn main() -> ExitCode {
             output,
             force,
         } => recover(&broken, &output, force),
+        Cmd::Docs(d) => docs(&d),
+    }
+}
+
+/// The sources of the reference pages: the three command lines and exit enums.
+fn reference_sources() -> msr_hil::reference::Sources {
+    use clap::CommandFactory;
+    use msr_hil::reference::ExitTable;
+    let text = |t: &str| t.split_whitespace().collect::<Vec<_>>().join(" ");
+    msr_hil::reference::Sources {
+        msr_hil: Cli::command(),
+        plant_daemon: <plant_daemon::cli::Cli as CommandFactory>::command(),
+        controller: controller::cli::command(),
+        exits: vec![
+            ExitTable {
+                binary: "msr-hil",
+                codes: Exit::ALL
+                    .iter()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+            ExitTable {
+                binary: "plant-daemon",
+                codes: plant_daemon::daemon::Exit::ALL
+                    .iter()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+            ExitTable {
+                binary: "controller",
+                codes: controller::cli::Exit::all()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+        ],
+    }
+}
+
+/// `msr-hil docs parse PROGRAM ARGS...`: whether the command line parses.
+fn parse_only(program: &str, args: &[String]) -> ExitCode {
+    let src = reference_sources();
+    let cmd = match program {
+        "msr-hil" => src.msr_hil,
+        "plant-daemon" => src.plant_daemon,
+        "controller" => src.controller,
+        other => {
+            eprintln!(
+                "msr-hil docs parse: unknown program {other:?}; allowed: msr-hil, plant-daemon, controller"
+            );
+            return Exit::BadInput.into();
+        }
+    };
+    let argv = std::iter::once(program.to_string()).chain(args.iter().cloned());
+    match cmd.try_get_matches_from(argv) {
+        Ok(_) => Exit::Success.into(),
+        Err(e)
+            if matches!(
+                e.kind(),
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
+            ) =>
+        {
+            Exit::Success.into()
+        }
+        Err(e) => {
+            eprintln!("{e}");
+            Exit::BadInput.into()
+        }
+    }
+}
+
+/// `msr-hil docs generate|check`.
+fn docs(d: &DocsCmd) -> ExitCode {
+    if let DocsCmd::Parse { program, args } = d {
+        return parse_only(program, args);
+    }
+    let pages = msr_hil::reference::pages(reference_sources());
+    match d {
+        DocsCmd::Parse { .. } => Exit::Success.into(),
+        DocsCmd::Generate { out } => match msr_hil::reference::write(&pages, out) {
+            Ok(()) => {
+                println!("wrote {} pages to {}", pages.len(), out.display());
+                Exit::Success.into()
+            }
+            Err(e) => {
+                eprintln!("msr-hil docs: cannot write {}: {e}", out.display());
+                Exit::Failed.into()
+            }
+        },
+        DocsCmd::Check { dir } => {
+            let stale = msr_hil::reference::check(&pages, dir);
+            if stale.is_empty() {
+                println!("{} reference pages match the code", pages.len());
+                return Exit::Success.into();
+            }
+            for s in &stale {
+                eprintln!("{s}");
+            }
+            eprintln!(
+                "msr-hil docs: {} reference page(s) differ from the code: regenerate them with `{}`",
+                stale.len(),
+                msr_hil::reference::REGENERATE
+            );
+            Exit::Failed.into()
+        }
     }
 }
 
@@ -406,8 +545,12 @@ fn faults(c: &msr_hil::faults::campaign::CampaignCli) -> ExitCode {
     }
 }
 
-/// `msr-hil scenarios`: the built-in scenarios, one line each.
-fn scenarios() -> ExitCode {
+/// `msr-hil scenarios`: the built-in scenarios, one line each, or the scenario schema.
+fn scenarios(schema: bool) -> ExitCode {
+    if schema {
+        println!("{}", msr_hil::reference::schema_text());
+        return Exit::Success.into();
+    }
     for name in BUILTIN_SCENARIOS {
         if let Ok(s) = msr_shared::Scenario::builtin(name) {
             println!("{name:<16} {}", s.description);
