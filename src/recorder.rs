@@ -50,6 +50,7 @@ use msr_shared::config::TimeMode;
 use msr_shared::services::{
     BenchServices, Ipc, RECORDER_BUFFER, ServiceError, ServiceNames, create_node, subscriber,
 };
+use msr_shared::streams::{RECORDED, Stream};
 use msr_shared::wire::{
     Command, ControllerStatus, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame,
 };
@@ -60,6 +61,9 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+/// The slot of the events in `run.mcap` ([`msr_shared::streams`]).
+const EVENTS: usize = msr_shared::streams::Stream::Events.slot();
 
 /// Why the recorder could not start or finish. Each message already includes its
 /// cause's, so the cause is not chained again (`{:#}` would print it twice).
@@ -675,30 +679,37 @@ impl Batch {
     fn for_each(&self, mut f: impl FnMut(Out<'_>)) {
         let d = &self.data;
         let mut i = [0usize; TOPIC_COUNT];
+        // The log time of the next message of stream `s` (slot order breaks ties).
+        let head = |s: Stream, i: &[usize; TOPIC_COUNT]| -> Option<u64> {
+            let j = i[s.slot()];
+            match s {
+                Stream::Sensor => d.sensor.get(j).map(|m| m.header.stamp_ns),
+                Stream::Command => d.command.get(j).map(|m| m.header.stamp_ns),
+                Stream::ControllerTelemetry => d.controller.get(j).map(|m| m.header.stamp_ns),
+                Stream::PlantTruth => d.plant.get(j).map(|m| m.header.stamp_ns),
+                Stream::Events => self.events.get(j).map(|e| e.0),
+                Stream::SensorWindow => None,
+            }
+        };
         loop {
-            let heads = [
-                d.sensor.get(i[0]).map(|m| m.header.stamp_ns),
-                d.command.get(i[1]).map(|m| m.header.stamp_ns),
-                d.controller.get(i[2]).map(|m| m.header.stamp_ns),
-                d.plant.get(i[3]).map(|m| m.header.stamp_ns),
-                self.events.get(i[4]).map(|e| e.0),
-            ];
-            let Some((k, _)) = heads
+            let Some((s, _)) = RECORDED
                 .iter()
-                .enumerate()
-                .filter_map(|(k, t)| t.map(|t| (k, t)))
-                .min_by_key(|&(k, t)| (t, k))
+                .filter_map(|&s| head(s, &i).map(|t| (s, t)))
+                .min_by_key(|&(s, t)| (t, s.slot()))
             else {
                 return;
             };
-            f(match k {
-                0 => Out::Numeric(Message::Sensor(&d.sensor[i[0]])),
-                1 => Out::Numeric(Message::Command(&d.command[i[1]])),
-                2 => Out::Numeric(Message::Controller(&d.controller[i[2]])),
-                3 => Out::Numeric(Message::Plant(&d.plant[i[3]])),
-                _ => Out::Event(&self.events[i[4]]),
+            let j = i[s.slot()];
+            f(match s {
+                Stream::Sensor => Out::Numeric(Message::Sensor(&d.sensor[j])),
+                Stream::Command => Out::Numeric(Message::Command(&d.command[j])),
+                Stream::ControllerTelemetry => Out::Numeric(Message::Controller(&d.controller[j])),
+                Stream::PlantTruth => Out::Numeric(Message::Plant(&d.plant[j])),
+                Stream::Events => Out::Event(&self.events[j]),
+                // Not recorded in run.mcap: `head` never picks it.
+                Stream::SensorWindow => return,
             });
-            i[k] += 1;
+            i[s.slot()] += 1;
         }
     }
 }
@@ -1043,10 +1054,10 @@ impl Loop {
                 bench,
             } => {
                 if bench {
-                    self.tallies[TOPIC_COUNT - 1].messages += 1;
+                    self.tallies[EVENTS].messages += 1;
                     self.shared.messages.fetch_add(1, Relaxed);
                 } else {
-                    self.count(TOPIC_COUNT - 1, publisher, u64::from(seq));
+                    self.count(EVENTS, publisher, u64::from(seq));
                 }
                 self.event(log_time, seq, text);
             }
@@ -1322,7 +1333,7 @@ impl Loop {
                 });
                 continue;
             }
-            self.tallies[TOPIC_COUNT - 1].messages += 1;
+            self.tallies[EVENTS].messages += 1;
             self.shared.messages.fetch_add(1, Relaxed);
             self.event(event_time(&ev), seq, text);
         }

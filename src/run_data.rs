@@ -8,16 +8,17 @@ use std::collections::BTreeMap;
 
 /// Topic names in `run.mcap`, one per service.
 pub mod topics {
+    use msr_shared::streams::Stream;
     /// Sensor frames.
-    pub const SENSOR: &str = "/msr/sensor";
+    pub const SENSOR: &str = Stream::Sensor.topic();
     /// Commands.
-    pub const COMMAND: &str = "/msr/command";
+    pub const COMMAND: &str = Stream::Command.topic();
     /// Controller telemetry.
-    pub const CONTROLLER: &str = "/msr/controller";
+    pub const CONTROLLER: &str = Stream::ControllerTelemetry.topic();
     /// Plant truth.
-    pub const PLANT: &str = "/msr/plant";
+    pub const PLANT: &str = Stream::PlantTruth.topic();
     /// JSON events.
-    pub const EVENTS: &str = "/msr/events";
+    pub const EVENTS: &str = Stream::Events.topic();
 }
 
 /// Per-topic message accounting.

@@ -25,6 +25,7 @@ pub mod schema;
 pub mod seconds;
 pub mod services;
 pub mod states;
+pub mod streams;
 pub mod temp_dir;
 pub mod tuning;
 pub mod wake;

@@ -6,6 +6,7 @@
 
 use crate::config::TimeMode;
 use crate::faults::FaultRequest;
+use crate::streams::Stream;
 use crate::wire::{
     Command, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame, SensorWindow,
 };
@@ -126,29 +127,33 @@ impl ServiceNames {
     fn name(&self, leaf: &str) -> String {
         format!("msr-hil/{}/{}", self.instance, leaf)
     }
+    /// `msr-hil/<instance>/<leaf>` of `stream` ([`crate::streams`]).
+    pub fn stream(&self, stream: Stream) -> String {
+        self.name(stream.leaf())
+    }
     /// Sensor frames, plant → controller.
     pub fn sensor(&self) -> String {
-        self.name("sensor")
+        self.stream(Stream::Sensor)
     }
     /// `msr-hil/<instance>/sensor-window`: realtime register windows, plant → controller.
     pub fn sensor_window(&self) -> String {
-        self.name("sensor-window")
+        self.stream(Stream::SensorWindow)
     }
     /// Commands, controller → plant.
     pub fn command(&self) -> String {
-        self.name("command")
+        self.stream(Stream::Command)
     }
     /// Controller telemetry.
     pub fn controller_telemetry(&self) -> String {
-        self.name("controller-telemetry")
+        self.stream(Stream::ControllerTelemetry)
     }
     /// Plant truth.
     pub fn plant_truth(&self) -> String {
-        self.name("plant-truth")
+        self.stream(Stream::PlantTruth)
     }
     /// Low-rate JSON events from every process.
     pub fn events(&self) -> String {
-        self.name("events")
+        self.stream(Stream::Events)
     }
     /// `msr-hil/<instance>/device`: status and reset requests (the plant daemon is the
     /// server, see [`crate::device`]).
@@ -162,16 +167,16 @@ impl ServiceNames {
     /// `msr-hil/<instance>/view/controller-telemetry`: the bench's copy of the controller
     /// telemetry for viewers (realtime runs, see `msr-hil`'s `live::relay`).
     pub fn view_controller_telemetry(&self) -> String {
-        self.name("view/controller-telemetry")
+        self.name(&format!("view/{}", Stream::ControllerTelemetry.leaf()))
     }
     /// `msr-hil/<instance>/view/plant-truth`: the bench's copy of the plant truth for
     /// viewers.
     pub fn view_plant_truth(&self) -> String {
-        self.name("view/plant-truth")
+        self.name(&format!("view/{}", Stream::PlantTruth.leaf()))
     }
     /// `msr-hil/<instance>/view/events`: the bench's copy of the events for viewers.
     pub fn view_events(&self) -> String {
-        self.name("view/events")
+        self.name(&format!("view/{}", Stream::Events.leaf()))
     }
     /// `msr-hil/<instance>/sensor-ready`: lockstep wake-ups, plant → controller (an event
     /// service, see [`crate::wake`]): a new sensor frame was sent.

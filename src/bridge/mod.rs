@@ -42,6 +42,7 @@ use msr_shared::clock::monotonic_ns;
 use msr_shared::histogram::Histogram;
 use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::services::{ServiceNames, create_node};
+use msr_shared::streams::Stream;
 pub use ports::Side;
 use ports::{STREAMS, Sink, Source};
 use security::Security;
@@ -699,16 +700,20 @@ impl Local {
         let node = create_node(&format!("bridge-{}-{}", side.name(), names.instance()))?;
         let mut sinks: Vec<Option<Box<dyn Sink>>> = Vec::new();
         for s in STREAMS.iter() {
-            let now = s.from != side && !(side == Side::Plant && s.leaf == "command");
+            let now = s.from != side && !(side == Side::Plant && s.stream == Stream::Command);
             sinks.push(if now {
                 Some(ports::open_sink(&node, names, s)?)
             } else {
                 None
             });
         }
-        let own_events = match STREAMS.iter().find(|s| s.leaf == "events") {
-            Some(events) if side == Side::Plant => Some(ports::open_sink(&node, names, events)?),
-            _ => None,
+        let own_events = match side {
+            Side::Plant => Some(ports::open_sink(
+                &node,
+                names,
+                &STREAMS[ports::index_of(Stream::Events)],
+            )?),
+            Side::Controller => None,
         };
         let endpoints = args
             .listen
@@ -907,7 +912,8 @@ impl Local {
             self.emit(self.link_event("link-up", key));
             match self.side {
                 Side::Plant => {
-                    self.sinks[1] = Some(ports::open_sink(&self.node, &self.names, &STREAMS[1])?);
+                    let i = ports::index_of(Stream::Command);
+                    self.sinks[i] = Some(ports::open_sink(&self.node, &self.names, &STREAMS[i])?);
                 }
                 Side::Controller => {
                     self.presence = Some(ports::open_plant_presence(&self.node, &self.names)?);
@@ -1050,7 +1056,7 @@ fn out_loop(
     let mut last_count = Instant::now() - Duration::from_secs(1);
     // Events read before the far side linked, sent once it has (at most EARLY_EVENTS).
     let mut early: Vec<Vec<u8>> = Vec::new();
-    let events = STREAMS.iter().position(|s| s.leaf == "events");
+    let events = Some(ports::index_of(Stream::Events));
     while !shared.stop.load(Ordering::Relaxed) {
         let mut any = 0;
         let linked = shared.linked.load(Ordering::Relaxed);

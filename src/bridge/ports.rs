@@ -13,6 +13,7 @@ use msr_shared::config::TimeMode;
 use msr_shared::services::{
     Ipc, RECORDER_BUFFER, ServiceError, ServiceNames, open, open_window, publisher, subscriber,
 };
+use msr_shared::streams::{Origin, Stream};
 use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, SensorWindow};
 
 /// The two ends of a link.
@@ -41,62 +42,100 @@ impl Side {
     }
 }
 
-/// One bridged stream: the service leaf name (`msr-hil/<instance>/<leaf>`, and the Zenoh
-/// key `msr-hil/<link>/<leaf>`) and the side its publisher is on.
+/// One bridged stream: its row of [`msr_shared::streams`] and the side its publisher is
+/// on.
 #[derive(Debug, Clone, Copy)]
-pub struct Stream {
-    /// Service leaf name.
+pub struct BridgedStream {
+    /// The stream.
+    pub stream: Stream,
+    /// Service leaf name (`msr-hil/<instance>/<leaf>`, and the Zenoh key
+    /// `msr-hil/<link>/<leaf>`).
     pub leaf: &'static str,
     /// Where the stream's own publisher (the plant daemon or the controller) runs.
     pub from: Side,
     /// On the hot path of the loop: sent express (not batched) at Zenoh's real-time
     /// priority.
     pub hot: bool,
-    /// Dropped rather than queued when Zenoh's queue is full: only the register windows,
-    /// which the controller reads newest-first and nobody records. Every other stream is
-    /// recorded on the plant side, where a gap fails the run, so it is never dropped by
-    /// the bridge: a congested link blocks its sender (and delays it) instead.
+    /// Dropped rather than queued when Zenoh's queue is full (only the register windows,
+    /// see [`msr_shared::streams::Bridging::droppable`]): a congested link blocks the
+    /// sender of every other stream instead.
     pub droppable: bool,
-    /// Its header `seq` counts the publisher's messages (the events' does not: every event
-    /// record has `seq` 0), so duplicates can be told by it.
+    /// Its header `seq` counts the publisher's messages, so duplicates can be told by it.
     pub counted: bool,
 }
 
-/// Every bridged stream. Realtime only: the controller reads the plant's register windows
-/// (the sensor frames on `sensor` are the plant's record of those reads, for the recorder
-/// beside it), and sends commands, telemetry and its events back. Lockstep's hand-off
-/// wake-ups (`sensor-ready`, `command-ready`) are not bridged: a lockstep loop over a
-/// network would run at the network's round trip, and lockstep needs no real box.
-pub const STREAMS: [Stream; 4] = [
-    Stream {
-        leaf: "sensor-window",
+/// How many streams a bridge carries.
+pub const BRIDGED: usize = count_bridged();
+
+const fn count_bridged() -> usize {
+    let mut n = 0;
+    let mut i = 0;
+    while i < Stream::ALL.len() {
+        if Stream::ALL[i].info().bridging.is_some() {
+            n += 1;
+        }
+        i += 1;
+    }
+    n
+}
+
+/// Every bridged stream, in the table's order: the rows of [`msr_shared::streams`] that
+/// have a [`msr_shared::streams::Bridging`]. Realtime only: the controller reads the
+/// plant's register windows (the sensor frames on `sensor` are the plant's record of
+/// those reads, for the recorder beside it), and sends commands, telemetry and its events
+/// back. Lockstep's hand-off wake-ups (`sensor-ready`, `command-ready`) are not bridged: a
+/// lockstep loop over a network would run at the network's round trip, and lockstep needs
+/// no real box.
+pub const STREAMS: [BridgedStream; BRIDGED] = {
+    let mut out = [BridgedStream {
+        stream: Stream::Sensor,
+        leaf: "",
         from: Side::Plant,
-        hot: true,
-        droppable: true,
-        counted: true,
-    },
-    Stream {
-        leaf: "command",
-        from: Side::Controller,
-        hot: true,
-        droppable: false,
-        counted: true,
-    },
-    Stream {
-        leaf: "controller-telemetry",
-        from: Side::Controller,
-        hot: false,
-        droppable: false,
-        counted: true,
-    },
-    Stream {
-        leaf: "events",
-        from: Side::Controller,
         hot: false,
         droppable: false,
         counted: false,
-    },
-];
+    }; BRIDGED];
+    let (mut i, mut n) = (0, 0);
+    while i < Stream::ALL.len() {
+        let s = Stream::ALL[i];
+        if let Some(b) = s.info().bridging {
+            out[n] = BridgedStream {
+                stream: s,
+                leaf: s.leaf(),
+                from: match b.from {
+                    Origin::Plant => Side::Plant,
+                    Origin::Controller | Origin::Every => Side::Controller,
+                },
+                hot: b.hot,
+                droppable: b.droppable,
+                counted: b.counted,
+            };
+            n += 1;
+        }
+        i += 1;
+    }
+    out
+};
+
+/// The index in [`STREAMS`] of `stream` (a bridged stream).
+pub const fn index_of(stream: Stream) -> usize {
+    let mut i = 0;
+    while i < STREAMS.len() {
+        if STREAMS[i].stream as u8 == stream as u8 {
+            return i;
+        }
+        i += 1;
+    }
+    panic!("not a bridged stream")
+}
+
+/// The error for a stream the table does not bridge.
+fn not_bridged(stream: Stream) -> ServiceError {
+    ServiceError::Service {
+        service: stream.leaf().to_string(),
+        reason: "the bridge does not carry this stream".into(),
+    }
+}
 
 /// A local subscriber whose samples go out.
 pub trait Source {
@@ -166,34 +205,24 @@ fn sink<T: Bridged>(
 pub fn open_source(
     node: &Node<Ipc>,
     names: &ServiceNames,
-    stream: &Stream,
+    stream: &BridgedStream,
 ) -> Result<Box<dyn Source>, ServiceError> {
     let rt = TimeMode::Realtime;
-    match stream.leaf {
-        "sensor-window" => {
-            let n = names.sensor_window();
-            source(
-                open_window(node, &n)?,
-                msr_shared::services::WINDOW_LOG_BUFFER,
-                &n,
-            )
-        }
-        "command" => {
-            let n = names.command();
-            source(open::<Command>(node, &n, rt, 0)?, RECORDER_BUFFER, &n)
-        }
-        "controller-telemetry" => {
-            let n = names.controller_telemetry();
-            source(
-                open::<ControllerTelemetry>(node, &n, rt, 0)?,
-                RECORDER_BUFFER,
-                &n,
-            )
-        }
-        _ => {
-            let n = names.events();
-            source(open::<EventRecord>(node, &n, rt, 0)?, RECORDER_BUFFER, &n)
-        }
+    let n = names.stream(stream.stream);
+    match stream.stream {
+        Stream::SensorWindow => source(
+            open_window(node, &n)?,
+            msr_shared::services::WINDOW_LOG_BUFFER,
+            &n,
+        ),
+        Stream::Command => source(open::<Command>(node, &n, rt, 0)?, RECORDER_BUFFER, &n),
+        Stream::ControllerTelemetry => source(
+            open::<ControllerTelemetry>(node, &n, rt, 0)?,
+            RECORDER_BUFFER,
+            &n,
+        ),
+        Stream::Events => source(open::<EventRecord>(node, &n, rt, 0)?, RECORDER_BUFFER, &n),
+        s @ (Stream::Sensor | Stream::PlantTruth) => Err(not_bridged(s)),
     }
 }
 
@@ -201,26 +230,16 @@ pub fn open_source(
 pub fn open_sink(
     node: &Node<Ipc>,
     names: &ServiceNames,
-    stream: &Stream,
+    stream: &BridgedStream,
 ) -> Result<Box<dyn Sink>, ServiceError> {
     let rt = TimeMode::Realtime;
-    match stream.leaf {
-        "sensor-window" => {
-            let n = names.sensor_window();
-            sink::<SensorWindow>(&open_window(node, &n)?, &n)
-        }
-        "command" => {
-            let n = names.command();
-            sink::<Command>(&open(node, &n, rt, 0)?, &n)
-        }
-        "controller-telemetry" => {
-            let n = names.controller_telemetry();
-            sink::<ControllerTelemetry>(&open(node, &n, rt, 0)?, &n)
-        }
-        _ => {
-            let n = names.events();
-            sink::<EventRecord>(&open(node, &n, rt, 0)?, &n)
-        }
+    let n = names.stream(stream.stream);
+    match stream.stream {
+        Stream::SensorWindow => sink::<SensorWindow>(&open_window(node, &n)?, &n),
+        Stream::Command => sink::<Command>(&open(node, &n, rt, 0)?, &n),
+        Stream::ControllerTelemetry => sink::<ControllerTelemetry>(&open(node, &n, rt, 0)?, &n),
+        Stream::Events => sink::<EventRecord>(&open(node, &n, rt, 0)?, &n),
+        s @ (Stream::Sensor | Stream::PlantTruth) => Err(not_bridged(s)),
     }
 }
 

@@ -24,7 +24,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 /// Number of topics in `run.mcap` (four numeric topics and events).
-pub const TOPIC_COUNT: usize = 5;
+pub const TOPIC_COUNT: usize = msr_shared::streams::RECORDED.len();
 /// Metadata record holding the resolved scenario.
 pub const SCENARIO_METADATA: &str = "scenario";
 /// Key of the scenario TOML in [`SCENARIO_METADATA`].

@@ -8,7 +8,7 @@
 //! Foxglove and PlotJuggler plot directly (`/msr/controller.em`, `.q[0]`).
 
 use super::cdr::{CdrError, CdrReader, CdrScalar, CdrWriter, RosType};
-use crate::run_data::topics;
+use msr_shared::streams::OnStream;
 use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
 
 /// Schema encoding of the numeric channels.
@@ -208,7 +208,7 @@ fn visit_header<V: FieldVisitor>(h: &mut Header, v: &mut V) {
 }
 
 macro_rules! cdr_message {
-    ($ty:ident, $topic:expr, $slot:expr, { $($field:ident),* $(,)? }) => {
+    ($ty:ident, { $($field:ident),* $(,)? }) => {
         impl CdrMessage for $ty {
             const SCHEMA_NAME: &'static str = concat!("msr_hil/msg/", stringify!($ty));
             #[inline]
@@ -219,8 +219,8 @@ macro_rules! cdr_message {
             }
         }
         impl RecordedMessage for $ty {
-            const TOPIC: &'static str = $topic;
-            const SLOT: usize = $slot;
+            const TOPIC: &'static str = <$ty as OnStream>::STREAM.topic();
+            const SLOT: usize = <$ty as OnStream>::STREAM.slot();
             #[inline]
             fn header(&self) -> Header {
                 self.header
@@ -229,7 +229,7 @@ macro_rules! cdr_message {
     };
 }
 
-cdr_message!(SensorFrame, topics::SENSOR, 0, {
+cdr_message!(SensorFrame, {
     sample_ns,
     plant_time_ns,
     resolver_counts,
@@ -239,7 +239,7 @@ cdr_message!(SensorFrame, topics::SENSOR, 0, {
     read_flags,
 });
 
-cdr_message!(Command, topics::COMMAND, 1, {
+cdr_message!(Command, {
     sensor_seq,
     sensor_sample_ns,
     read_ns,
@@ -248,7 +248,7 @@ cdr_message!(Command, topics::COMMAND, 1, {
     flags,
 });
 
-cdr_message!(ControllerTelemetry, topics::CONTROLLER, 2, {
+cdr_message!(ControllerTelemetry, {
     sensor_seq,
     sensor_sample_ns,
     read_ns,
@@ -283,7 +283,7 @@ cdr_message!(ControllerTelemetry, topics::CONTROLLER, 2, {
     tau_applied,
 });
 
-cdr_message!(PlantTruth, topics::PLANT, 3, {
+cdr_message!(PlantTruth, {
     time_s,
     substeps,
     q,
@@ -444,7 +444,7 @@ pub(crate) mod tests {
         assert!(t.contains("\nfloat64[10] theta_r\n"), "{t}");
         assert!(t.contains("\nint64 wake_lateness_ns\n"), "{t}");
         assert!(PlantTruth::schema().contains("\nfloat64[2] tau_applied\n"));
-        assert_eq!(Command::TOPIC, topics::COMMAND);
+        assert_eq!(Command::TOPIC, crate::run_data::topics::COMMAND);
         for (slot, topic) in [
             (SensorFrame::SLOT, SensorFrame::TOPIC),
             (Command::SLOT, Command::TOPIC),

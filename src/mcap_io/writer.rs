@@ -112,14 +112,8 @@ impl std::fmt::Debug for RunWriter {
 }
 
 /// The topics of `run.mcap`, in slot order: the four numeric topics then events.
-pub const TOPICS: [&str; TOPIC_COUNT] = [
-    topics::SENSOR,
-    topics::COMMAND,
-    topics::CONTROLLER,
-    topics::PLANT,
-    topics::EVENTS,
-];
-const EVENTS_SLOT: usize = 4;
+pub const TOPICS: [&str; TOPIC_COUNT] = msr_shared::streams::TOPICS;
+const EVENTS_SLOT: usize = msr_shared::streams::Stream::Events.slot();
 /// Writes between two looks at the clock inside [`RunWriter::write`].
 const CLOCK_CHECK_EVERY: u32 = 128;
 
