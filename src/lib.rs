@@ -11,6 +11,7 @@ pub mod faults;
 pub mod latency;
 pub mod live;
 pub mod mcap_io;
+pub mod pause_hook;
 pub mod recorder;
 pub mod recording_gate;
 pub mod replay;

@@ -815,6 +815,7 @@ fn write_loop(
     let Some(writer) = sink.writer.take() else {
         unreachable!("the writer is only taken on an error")
     };
+    crate::pause_hook::reached(crate::pause_hook::FILE_END);
     // Finishing can fail too (the summary section on a full disk): said at once as well.
     let summary = writer.finish().inspect_err(|e| {
         if let Ok(mut slot) = shared.write_error.lock() {

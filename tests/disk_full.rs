@@ -58,6 +58,16 @@ fn summary_of(dir: &Path, stdout: &str) -> serde_json::Value {
     serde_json::from_str(&json[..end]).expect("the printed summary is JSON")
 }
 
+/// The summary of a run whose run.mcap could not be finished says so, naming the file:
+/// it counts more than the file holds.
+fn assert_says_incomplete(s: &serde_json::Value, dir: &Path) {
+    let why = s["recording_incomplete"].as_str().unwrap_or_default();
+    assert!(
+        why.contains(&dir.join("run.mcap").display().to_string()) && why.contains("recover"),
+        "{s}"
+    );
+}
+
 /// No file of the run folder is left empty (cut short by the full disk), run.mcap aside.
 fn assert_nothing_cut_short(dir: &Path) {
     for dir in [dir.to_path_buf(), dir.join("figures")] {
@@ -126,6 +136,7 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
     );
     let status = s["final_status"].as_str().unwrap();
     assert!(status == "interrupted" || status == "finished", "{s}");
+    assert_says_incomplete(&s, &out);
     assert!(s["recorded_messages"].as_u64().unwrap() > 1000, "{s}");
     assert_nothing_cut_short(&out);
     // What reached the disk is salvaged by `msr-hil recover`.
@@ -177,6 +188,7 @@ fn a_full_disk_at_the_end_of_a_lockstep_run_and_at_the_start() {
     let s = summary_of(&out, &stdout);
     assert_eq!(s["duration_s"].as_f64().unwrap(), 10.0, "{s}");
     assert_eq!(s["final_status"], "finished", "{s}");
+    assert_says_incomplete(&s, &out);
     assert_nothing_cut_short(&out);
 
     // Full before the run starts: said, exit 1 (not 2, bad input), no child started.

@@ -91,6 +91,9 @@ fn header(o: &mut String, s: &Summary) {
         "{} law, {} mode, {:.3} s of plant time, {} control cycles.\n",
         s.controller, s.mode, s.duration_s, s.cycles
     );
+    if let Some(why) = &s.recording_incomplete {
+        let _ = writeln!(o, "**The recording is incomplete:** {why}\n");
+    }
 }
 
 /// One `| key | value |` row of the summary table.

@@ -246,6 +246,11 @@ pub struct Summary {
     /// How the sensor and command timing went: every command and read counted.
     #[serde(default)]
     pub timing: TimingCounts,
+    /// Set when the run's `run.mcap` holds less than this summary counts, saying why
+    /// (writing the file failed: this summary covers every message the recorder
+    /// received); absent for a finished recording, which holds exactly what it counts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording_incomplete: Option<String>,
 }
 
 /// The counts behind the timing figures (docs/model.md §3.1): what was measured out of
@@ -487,6 +492,7 @@ impl Summary {
                 c.late_reads,
                 c.old_window_reads,
             ),
+            recording_incomplete: None,
         })
     }
 

@@ -90,6 +90,9 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
     check_options(args)?;
     let sc = served_scenario(&instance)?;
     let out_dir = out_folder(args.out.as_deref(), &sc.name, None, args.force)?;
+    if args.force {
+        crate::bench::run::clear_claims(&out_dir);
+    }
     write_scenario(&out_dir, &sc)?;
     let mut rec = Recording::start(
         &sc,

@@ -71,7 +71,8 @@ impl Phases {
         }
     }
 
-    /// Ends the current phase, naming it.
+    /// Ends the current phase, naming it (a point of the test-only pause hook, see
+    /// [`crate::pause_hook`]).
     pub fn mark(&mut self, name: &'static str) {
         let now = Instant::now();
         self.phases.push(Phase {
@@ -79,6 +80,7 @@ impl Phases {
             seconds: (now - self.last).as_secs_f64(),
         });
         self.last = now;
+        crate::pause_hook::reached(name);
     }
 
     /// Time since the start.

@@ -6,10 +6,12 @@
 //! end-of-run frame and both children have exited, or early when a child dies, the user
 //! presses Ctrl-C, the wall-clock limit passes, or writing `run.mcap` fails (a full disk:
 //! said at once, and the children are stopped as on Ctrl-C). Every path finalises
-//! `run.mcap`, then the summary, report and figures are written from the recorder's
-//! analysis of the messages it wrote (computed as they came, in bounded memory; the
-//! finished file must count the same messages; `msr-hil report run.mcap` computes the
-//! same files from the file alone).
+//! `run.mcap`; the summary, report and figures are drawn meanwhile from the recorder's
+//! analysis of the messages it wrote (computed as they came, in bounded memory), in
+//! [`UNFINISHED_DIR`], and moved into the run folder only once the finished file counts
+//! the same messages (`msr-hil report run.mcap` computes the same files from the file
+//! alone): a kill at any instant leaves no summary, report or figure that the folder's
+//! run.mcap does not bear out.
 
 use crate::analysis::{self, summary::Summary};
 use crate::bench::launch::{ChildProc, describe, program, wait_any};
@@ -411,6 +413,9 @@ fn prepare(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Bench> {
         args.scenario.config.as_deref(),
         args.force,
     )?;
+    if args.force {
+        clear_claims(&out_dir);
+    }
     let scenario_path = write_scenario(&out_dir, sc)?;
     Ok(Bench {
         instance,
@@ -651,18 +656,22 @@ impl Recording {
             .stop_receiving()
             .context("the recorder failed to finalise run.mcap")?;
         phases.mark("recorder drain");
-        // The recorder analysed what it wrote as it came: the summary and figures are written
-        // from that while its writer thread finishes run.mcap; then the finished file's
-        // statistics must count the same messages per topic (a cheap read of its summary
-        // section).
+        // The recorder analysed what it wrote as it came: the summary, report and figures
+        // are drawn from that while its writer thread finishes run.mcap, into the staging
+        // folder, and moved into the run folder only once the file is finished and its
+        // statistics count the same messages per topic (a cheap read of its summary
+        // section): at no instant does the folder describe more than its run.mcap holds.
         let analysis = analysis.context("the recorder kept no analysis of the run")?;
         let loop_s = analysis.loop_wall_s();
+        let staging = out_dir.join(UNFINISHED_DIR);
+        let _ = std::fs::remove_dir_all(&staging);
         let mut summary_unsaved = false;
         let summary =
-            match analysis::write_outputs(&analysis, &out_dir, &mut |name| phases.mark(name)) {
+            match analysis::write_outputs(&analysis, &staging, &mut |name| phases.mark(name)) {
                 Ok(o) => {
                     summary_unsaved = o.summary_failed;
-                    failures.extend(o.failed.iter().map(|e| e.to_string()));
+                    let (from, to) = (staging.display().to_string(), out_dir.display().to_string());
+                    failures.extend(o.failed.iter().map(|e| e.to_string().replace(&from, &to)));
                     Some(o.summary)
                 }
                 Err(e) => {
@@ -670,7 +679,7 @@ impl Recording {
                     None
                 }
             };
-        let stats = finish_file(
+        let (stats, finished) = finish_file(
             finishing,
             &analysis,
             &mcap_path,
@@ -678,6 +687,12 @@ impl Recording {
             &mut failures,
             summary.is_some().then_some(summary_unsaved),
         )?;
+        let summary = match summary {
+            Some(s) if !finished => Some(restage_incomplete(s, &staging, &mcap_path)),
+            s => s,
+        };
+        publish(&staging, &out_dir, &mut failures);
+        phases.mark("publish");
         if stats.dropped() > 0 {
             failures.push(format!(
                 "the recorder counted {} missing messages (sequence gaps)",
@@ -924,7 +939,7 @@ fn stop_extras(
 /// Waits for the writer to finish run.mcap and checks that the file counts the messages
 /// the analysis saw. When finishing fails, the failure comes first (with what is left)
 /// and the counts are those received; `summary_unsaved` is `None` without a summary, else
-/// whether summary.json could not be written.
+/// whether summary.json could not be written. Also returns whether the file is finished.
 fn finish_file(
     finishing: crate::recorder::FileFinishing,
     analysis: &crate::analysis::Analysis,
@@ -932,7 +947,7 @@ fn finish_file(
     phases: &mut Phases,
     failures: &mut Vec<String>,
     summary_unsaved: Option<bool>,
-) -> anyhow::Result<crate::recorder::RecorderStats> {
+) -> anyhow::Result<(crate::recorder::RecorderStats, bool)> {
     let counted = finishing.counted().clone();
     Ok(match finishing.finish() {
         Ok(stats) => {
@@ -945,7 +960,7 @@ fn finish_file(
             verify_counts(mcap_path, &expected)
                 .with_context(|| format!("cannot check {}", mcap_path.display()))?;
             phases.mark("check file");
-            stats
+            (stats, true)
         }
         Err(e) => {
             phases.mark("file finish");
@@ -970,9 +985,87 @@ fn finish_file(
                         .to_string()
                 });
             }
-            counted
+            (counted, false)
         }
     })
+}
+
+/// The folder of a run folder where the summary, report and figures are drawn until
+/// run.mcap is finished (then they are moved out of it, [`publish`]); a run killed before
+/// that leaves them there, never beside an unfinished recording.
+pub const UNFINISHED_DIR: &str = ".unfinished";
+
+/// The files of a run folder that describe its recording, in the order [`publish`] moves
+/// them in (the summary last), and the wall-clock timings.
+pub const RUN_CLAIMS: [&str; 4] = [
+    analysis::FIGURES_DIR,
+    analysis::REPORT_FILE,
+    analysis::SUMMARY_FILE,
+    TIMINGS_FILE,
+];
+
+/// Removes what an earlier run left in `out_dir` that describes a recording (its summary,
+/// report, figures, timings and staging folder), so that a run with `--force` never has
+/// the old run's claims beside its own recording.
+pub(crate) fn clear_claims(out_dir: &Path) {
+    for name in RUN_CLAIMS.iter().chain(&[UNFINISHED_DIR]) {
+        let p = out_dir.join(name);
+        let _ = std::fs::remove_dir_all(&p).or_else(|_| std::fs::remove_file(&p));
+    }
+}
+
+/// run.mcap could not be finished (a full disk): the staged summary and report say so
+/// before they are published ([`Summary::recording_incomplete`]).
+fn restage_incomplete(mut s: Summary, staging: &Path, mcap: &Path) -> Summary {
+    s.recording_incomplete = Some(format!(
+        "writing {} failed, so it holds less than this summary, which covers every message \
+         the recorder received (`msr-hil recover` salvages what reached the disk)",
+        mcap.display()
+    ));
+    for (file, text) in [
+        (
+            analysis::SUMMARY_FILE,
+            s.to_json_pretty().ok().map(|j| j + "\n"),
+        ),
+        (analysis::REPORT_FILE, Some(analysis::report_markdown(&s))),
+    ] {
+        let p = staging.join(file);
+        if let Some(t) = text
+            && p.exists()
+            && std::fs::write(&p, t).is_err()
+        {
+            let _ = std::fs::remove_file(&p);
+        }
+    }
+    s
+}
+
+/// Moves what is staged in `staging` (figures, report, summary: [`RUN_CLAIMS`]) into
+/// `out_dir`, each with one rename, and removes `staging`; a file that cannot be moved is
+/// a failure of the run.
+fn publish(staging: &Path, out_dir: &Path, failures: &mut Vec<String>) {
+    for name in &RUN_CLAIMS[..3] {
+        let (from, to) = (staging.join(name), out_dir.join(name));
+        if !from.exists() {
+            continue;
+        }
+        if to.is_dir() {
+            let _ = std::fs::remove_dir_all(&to);
+        }
+        if let Err(e) = std::fs::rename(&from, &to) {
+            failures.push(format!(
+                "cannot move {} to {}: {e}",
+                from.display(),
+                to.display()
+            ));
+        }
+        if *name == analysis::FIGURES_DIR {
+            crate::pause_hook::reached(crate::pause_hook::PUBLISHED_FIGURES);
+        } else if *name == analysis::REPORT_FILE {
+            crate::pause_hook::reached(crate::pause_hook::PUBLISHED_REPORT);
+        }
+    }
+    let _ = std::fs::remove_dir_all(staging);
 }
 
 /// Writes the run's wall-clock phases into [`TIMINGS_FILE`] (none left half-written).
