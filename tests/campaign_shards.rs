@@ -132,3 +132,174 @@ fn bad_shards_and_entries_are_refused() {
         assert!(text(&o).contains(want), "{args:?}: {}", text(&o));
     }
 }
+
+/// Every lockstep entry of the catalogue, comma-separated.
+fn lockstep_entries() -> String {
+    msr_hil::faults::campaign::entries()
+        .iter()
+        .filter(|e| e.mode == msr_shared::config::TimeMode::Lockstep)
+        .map(|e| e.kind.name())
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// All the lockstep entries at once (`--jobs 14`, and more jobs than entries): on this
+/// 2-core box the entries' controllers and recorders starve each other of the CPU, which
+/// tripped lockstep's wall-clock watchdog (an amplifier fault at the second cycle) and left
+/// recordings without a stream (a controller whose publishers came and went between two
+/// passes of its recorder). The table must still be the sequential one, row for row.
+#[test]
+fn every_lockstep_entry_at_once_gives_the_sequential_table() {
+    let tmp = temp_dir("jobs-all");
+    let d = tmp.path();
+    let only = lockstep_entries();
+    let o = faults(d, &["--only", &only, "--out", "seq"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let seq = rows(&d.join("seq"));
+    assert_eq!(seq.len(), only.split(',').count());
+    for r in &seq {
+        assert_eq!(r["data_complete"], true, "{r}");
+    }
+    for jobs in ["14", "64"] {
+        let out = format!("jobs{jobs}");
+        let o = faults(d, &["--only", &only, "--jobs", jobs, "--out", &out]);
+        assert!(o.status.success(), "--jobs {jobs}: {}", text(&o));
+        let par = rows(&d.join(&out));
+        for (a, b) in seq.iter().zip(&par) {
+            assert_eq!(
+                a, b,
+                "--jobs {jobs}: the row differs from the sequential run"
+            );
+        }
+        assert_eq!(par.len(), seq.len());
+        let again = text(&o)
+            .lines()
+            .filter(|l| l.contains("running it again"))
+            .count();
+        println!("--jobs {jobs}: {again} entries run again alone");
+    }
+}
+
+/// The row of an entry is computed from what is in its recording: an entry whose
+/// recording lacks the controller's streams (its publishers were never seen by the
+/// recorder: no sequence gap anywhere) says so and its data are not complete; it said
+/// `yes (no gaps)`.
+#[test]
+fn an_entry_whose_recording_lacks_a_stream_says_so() {
+    use msr_hil::faults::campaign::{evaluate, evaluate_run, markdown};
+    use msr_shared::config::TimeMode;
+    use msr_shared::faults::FaultKind;
+    let tmp = temp_dir("lacks-stream");
+    let o = faults(tmp.path(), &["--only", "lvdt-open", "--out", "one"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let dir = tmp.path().join("one/lvdt-open");
+    let whole = evaluate(FaultKind::LvdtOpen, TimeMode::Lockstep, &dir);
+    assert!(whole.data_complete, "{whole:?}");
+    let mut run = recording(&dir);
+    run.command.clear();
+    run.controller.clear();
+    run.events.retain(|e| e["source"] != "controller");
+    let row = evaluate_run(
+        FaultKind::LvdtOpen,
+        TimeMode::Lockstep,
+        &dir,
+        Some(run),
+        String::new(),
+    );
+    assert!(!row.data_complete, "{row:?}");
+    for want in [
+        "/msr/command: no message recorded",
+        "/msr/controller: no message recorded",
+        "no stop event of the controller",
+    ] {
+        assert!(row.data.contains(want), "{want}: {}", row.data);
+    }
+    let md = markdown(&[row]);
+    assert!(
+        md.contains("| NO (no gaps; /msr/command: no message recorded"),
+        "{md}"
+    );
+    // A stream whose last messages are missing: no gap either.
+    let mut run = recording(&dir);
+    let n = run.plant.len() - 10;
+    run.plant.truncate(n);
+    let row = evaluate_run(
+        FaultKind::LvdtOpen,
+        TimeMode::Lockstep,
+        &dir,
+        Some(run),
+        String::new(),
+    );
+    assert!(!row.data_complete, "{row:?}");
+    assert!(
+        row.data.contains(&format!("/msr/plant: {n} recorded")),
+        "{}",
+        row.data
+    );
+}
+
+/// Ctrl-C in the middle of a campaign (SIGINT to its process group, as a terminal sends
+/// it): the campaign exits 1 and says it was interrupted; the entry it cut says so, its
+/// data not complete, and the entry it never ran has a row that says that. It exited 0,
+/// with the cut entry's row saying `data complete yes` and no row for the rest.
+#[test]
+fn an_interrupted_campaign_says_so_and_marks_the_entry_it_cut() {
+    use std::os::unix::process::CommandExt;
+    let tmp = temp_dir("faults-ctrl-c");
+    let d = tmp.path();
+    let mut c = std::process::Command::new(bin("msr-hil"));
+    c.args([
+        "faults",
+        "--duration",
+        "5",
+        "--only",
+        "sensor-duplicate,command-drop,command-delay",
+        "--out",
+        "c",
+    ])
+    .current_dir(d)
+    .stdin(std::process::Stdio::null())
+    .stdout(std::process::Stdio::piped())
+    .stderr(std::process::Stdio::piped())
+    .process_group(0);
+    let child = c.spawn().expect("cannot start msr-hil faults");
+    let pid = child.id() as i32;
+    let second = d.join("c/command-drop/run.mcap");
+    poll(
+        std::time::Duration::from_secs(120),
+        std::time::Duration::from_millis(50),
+        || second.exists().then_some(()),
+    )
+    .expect("the second entry never started");
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    // SAFETY: kill(2) on the process group of the child this test started.
+    unsafe { libc::kill(-pid, libc::SIGINT) };
+    let o = wait_timeout(child, std::time::Duration::from_secs(60));
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(
+        t.contains("interrupted by Ctrl-C: 1 of 3 entries ran to their end; cut short: command-drop; not run: 1"),
+        "{t}"
+    );
+    let rows = json_file(&d.join("c/faults.json"));
+    let rows = rows.as_array().expect("rows");
+    assert_eq!(rows.len(), 3, "{rows:?}");
+    assert_eq!(rows[0]["data_complete"], true, "{}", rows[0]);
+    assert_eq!(rows[1]["data_complete"], false, "{}", rows[1]);
+    let data = rows[1]["data"].as_str().unwrap();
+    assert!(
+        data.starts_with("INTERRUPTED by Ctrl-C: the run was cut short after "),
+        "{data}"
+    );
+    assert_eq!(rows[2]["data_complete"], false, "{}", rows[2]);
+    assert!(
+        rows[2]["response"]
+            .as_str()
+            .unwrap()
+            .starts_with("not run: the campaign was interrupted"),
+        "{}",
+        rows[2]
+    );
+    let md = std::fs::read_to_string(d.join("c/faults.md")).unwrap();
+    assert!(md.contains("| NO (INTERRUPTED by Ctrl-C"), "{md}");
+}

@@ -96,6 +96,11 @@ impl Steps {
         self.bar.set_prefix(name.to_string());
     }
 
+    /// One entry more to run (an entry run again).
+    pub fn one_more(&self) {
+        self.bar.inc_length(1);
+    }
+
     /// The running entry ended with `result`: counts it and shows the result.
     pub fn done(&self, result: &str) {
         self.bar.inc(1);

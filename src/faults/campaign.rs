@@ -129,8 +129,24 @@ pub fn overrides(e: &Entry) -> String {
         s.push_str(e.class.params);
         s.push('\n');
     }
+    if e.mode == TimeMode::Lockstep {
+        s.push_str(&format!(
+            "# lockstep: plant time stands still while the plant waits, so its watchdog guards\n\
+             # the wall clock only; at the most allowed, a controller slowed by a busy box\n\
+             # never trips it\n[devices]\nwatchdog_timeout_s = {LOCKSTEP_WATCHDOG_S:.1}\n"
+        ));
+    }
     s
 }
+
+/// The plant's command watchdog in a lockstep entry, s (the most `devices.watchdog_timeout_s`
+/// allows). In lockstep plant time stands still while the plant waits for a command, so the
+/// watchdog is a guard on the wall clock only, against a controller that stopped answering;
+/// at the default 0.25 s a controller merely starved of the CPU (by the entries beside it
+/// with `--jobs`, or by other load) tripped it and the entry ended on an amplifier fault at
+/// its second cycle instead of showing its fault. A controller that dies is seen by the
+/// bench, which ends the run.
+pub const LOCKSTEP_WATCHDOG_S: f64 = 60.0;
 
 /// One row of the table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -227,9 +243,22 @@ fn event_time(run: &RunData, e: &serde_json::Value) -> Option<f64> {
     })
 }
 
-/// Evaluates one finished run.
+/// Evaluates one finished run: the recording in `dir` (its run.mcap, or what `recover`
+/// salvages of it).
 pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
     let (run, data) = read_or_recover(dir);
+    evaluate_run(kind, mode, dir, run, data)
+}
+
+/// Evaluates the recording `run` of the entry `kind` run in `mode` into `dir` (`None`: not
+/// readable), `data` the notes on how it was read.
+pub fn evaluate_run(
+    kind: FaultKind,
+    mode: TimeMode,
+    dir: &Path,
+    run: Option<RunData>,
+    data: String,
+) -> Row {
     let mut row = Row {
         data,
         ..Row::new(kind.name(), mode.name(), dir.display().to_string())
@@ -256,7 +285,12 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
     }
     row.xm_end_m = run.plant.last().map(|p| p.xm);
     row.safe_stop = safe_stop_detail(&run, dir);
-    check_data(&mut row, &run, kind.info().campaign.gaps);
+    check_data(
+        &mut row,
+        &run,
+        &kind.info().campaign,
+        mode == TimeMode::Lockstep,
+    );
     row
 }
 
@@ -339,7 +373,14 @@ impl Detections {
         period: f64,
     ) -> Self {
         let lockstep = mode == TimeMode::Lockstep;
-        let stop = safe_stop_detection(run, lockstep).or_else(|| exit_detection(run, dir, period));
+        // Behind a lost link the controller's stop cannot reach the recorder; anywhere else
+        // its absence is a hole in the recording (said by the data check).
+        let lost = match kind.target() {
+            FaultTarget::Network => "its stop telemetry was lost with the link",
+            _ => "no stop telemetry of it is in the recording",
+        };
+        let stop =
+            safe_stop_detection(run, lockstep).or_else(|| exit_detection(run, dir, period, lost));
         let mut det: Vec<Detection> = [stop, watchdog_detection(run)]
             .into_iter()
             .flatten()
@@ -424,10 +465,10 @@ fn safe_stop_detection(run: &RunData, lockstep: bool) -> Option<Detection> {
 /// A controller safe stop known only by the controller's exit status (a safe stop's
 /// code, 10 + its status), when its stop telemetry never reached the recorder: a
 /// controller behind a lost link (loopback remote controller), whose last messages the
-/// outage dropped. Timed by the cycle its log (`controller.log` in `dir`: `SAFE STOP after
+/// outage dropped (`lost` says why it is not there). Timed by the cycle its log (`controller.log` in `dir`: `SAFE STOP after
 /// N cycles`) names, from the last telemetry recorded (cycle k at its stamp, + (N − k)
 /// periods); without that line, by the bench's `child-exited` event (a little after).
-fn exit_detection(run: &RunData, dir: &Path, period: f64) -> Option<Detection> {
+fn exit_detection(run: &RunData, dir: &Path, period: f64, lost: &str) -> Option<Detection> {
     let e = run.events.iter().find(|e| {
         e["source"] == "bench" && e["kind"] == "child-exited" && e["process"] == "controller"
     })?;
@@ -463,7 +504,7 @@ fn exit_detection(run: &RunData, dir: &Path, period: f64) -> Option<Detection> {
         plant_s: plant_time_of(run, t)?,
         mono_ns: t,
         what: format!(
-            "controller safe stop ({}, exit code {code}, {how}: its stop telemetry was lost with the link)",
+            "controller safe stop ({}, exit code {code}, {how}: {lost})",
             status.name()
         ),
     })
@@ -553,26 +594,32 @@ fn safe_stop_detail(run: &RunData, dir: &Path) -> Option<String> {
         })
 }
 
-/// Notes the sequence gaps per topic in `row.data`; the data are complete if there are
-/// plant samples and gaps only where the fault is expected to make them.
-fn check_data(row: &mut Row, run: &RunData, expected: ExpectedGaps) {
+/// Notes the sequence gaps per topic in `row.data`, and what the recording lacks (see
+/// [`super::complete`]); the data are complete if every stream of every process is there,
+/// from its first message to its last, with gaps only where the fault (`class`) makes them.
+fn check_data(row: &mut Row, run: &RunData, class: &CampaignClass, lockstep: bool) {
     let stats = run.stats();
     let gaps: Vec<String> = stats
         .iter()
         .filter(|(_, s)| s.gaps > 0)
         .map(|(t, s)| format!("{t}: {} gaps", s.gaps))
         .collect();
-    let allowed = |topic: &str| match expected {
+    let allowed = |topic: &str| match class.gaps {
         ExpectedGaps::None => false,
         ExpectedGaps::Sensor => topic == crate::run_data::topics::SENSOR,
         ExpectedGaps::Any => true,
     };
     let unexpected = stats.iter().any(|(t, s)| s.gaps > 0 && !allowed(t));
-    row.data_complete = !run.plant.is_empty() && !unexpected;
+    let missing = super::complete::missing(run, class, lockstep);
+    row.data_complete = !run.plant.is_empty() && !unexpected && missing.is_empty();
     if gaps.is_empty() {
         row.data.push_str("no gaps");
     } else {
         row.data.push_str(&gaps.join(", "));
+    }
+    for m in missing {
+        row.data.push_str("; ");
+        row.data.push_str(&m);
     }
 }
 
@@ -655,7 +702,32 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
     }
     let rows = run_entries(&picked, cli, &out, interrupt)?;
     write_tables(&out, &rows)?;
+    if interrupt.load(Ordering::Relaxed) {
+        eprintln!("msr-hil faults: {}", interrupted_line(&rows));
+    }
     Ok(rows)
+}
+
+/// What an interrupted campaign ran, for the user: how many entries ran to their end,
+/// which Ctrl-C cut short and how many it kept from running.
+fn interrupted_line(rows: &[Row]) -> String {
+    let cut: Vec<&str> = rows
+        .iter()
+        .filter(|r| r.interrupted() && r.response != NOT_RUN)
+        .map(|r| r.fault.as_str())
+        .collect();
+    let not_run = rows.iter().filter(|r| r.response == NOT_RUN).count();
+    format!(
+        "interrupted by Ctrl-C: {} of {} entries ran to their end; cut short: {}; not run: {not_run} \
+         (their rows say so; the table is not the campaign's)",
+        rows.len() - cut.len() - not_run,
+        rows.len(),
+        if cut.is_empty() {
+            "none".to_string()
+        } else {
+            cut.join(", ")
+        }
+    )
 }
 
 /// The catalogue's entries, or those named in `only` (in catalogue order).
@@ -705,7 +777,7 @@ fn run_entries(
             if interrupt.load(Ordering::Relaxed) {
                 break;
             }
-            let row = run_entry(picked[i], cli, out, &steps, interrupt);
+            let row = run_entry(picked[i], cli, out, &steps, interrupt, 1);
             if let Ok(mut r) = rows.lock() {
                 r[i] = Some(row);
             }
@@ -720,27 +792,83 @@ fn run_entries(
         if interrupt.load(Ordering::Relaxed) {
             break;
         }
-        let row = run_entry(picked[i], cli, out, &steps, interrupt);
+        let row = run_entry(picked[i], cli, out, &steps, interrupt, 1);
         if let Ok(mut r) = rows.lock() {
             r[i] = Some(row);
         }
     }
-    steps.finish();
-    let rows = rows
+    // A lockstep entry is deterministic: one whose recording came out incomplete (its
+    // recorder starved of the CPU beside the other entries, say) is run again, alone, and
+    // its row is the second run's.
+    let mut rows = rows
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a campaign worker panicked"))?;
-    Ok(rows.into_iter().flatten().collect())
+    for (i, slot) in rows.iter_mut().enumerate() {
+        let e = picked[i];
+        if interrupt.load(Ordering::Relaxed) || e.mode != TimeMode::Lockstep {
+            continue;
+        }
+        if let Some(r) = slot
+            .as_ref()
+            .filter(|r| !r.data_complete && !r.interrupted())
+        {
+            let why = format!(
+                "faults: {}: its recording came out incomplete ({}); running it again, alone",
+                e.kind.name(),
+                r.data
+            );
+            steps.println(&why);
+            steps.one_more();
+            *slot = Some(run_entry(e, cli, out, &steps, interrupt, 2));
+        }
+    }
+    steps.finish();
+    // The entries an interrupt kept from running: rows that say so.
+    Ok(rows
+        .into_iter()
+        .enumerate()
+        .map(|(i, r)| r.unwrap_or_else(|| not_run(picked[i])))
+        .collect())
 }
 
-/// Runs one entry in its own instance and evaluates it; `steps` shows it.
+/// The row of an entry the campaign did not run: it was interrupted first.
+fn not_run(e: &Entry) -> Row {
+    Row {
+        response: NOT_RUN.into(),
+        data: "not run".into(),
+        ..Row::new(e.kind.name(), e.mode.name(), String::new())
+    }
+}
+
+/// The response of an entry an interrupted campaign did not run.
+pub const NOT_RUN: &str = "not run: the campaign was interrupted (Ctrl-C) before it";
+
+/// How the data note of an entry whose run Ctrl-C cut short begins.
+pub const CUT: &str = "INTERRUPTED by Ctrl-C";
+
+impl Row {
+    /// Ctrl-C cut this entry's run short, or kept it from running.
+    pub fn interrupted(&self) -> bool {
+        self.response == NOT_RUN || self.data.contains(CUT)
+    }
+}
+
+/// Runs one entry (its `attempt`-th run) in its own instance and evaluates it; `steps`
+/// shows it. An entry whose run Ctrl-C cut short says so in its data note ([`CUT`]), its
+/// data not complete.
 fn run_entry(
     e: &Entry,
     cli: &CampaignCli,
     out: &Path,
     steps: &crate::bench::progress::Steps,
     interrupt: &AtomicBool,
+    attempt: u32,
 ) -> Row {
     let dir = out.join(e.kind.name());
+    let instance = match attempt {
+        1 => format!("faults{}-{}", std::process::id(), e.kind.name()),
+        n => format!("faults{}-{}-{n}", std::process::id(), e.kind.name()),
+    };
     let args = RunArgs {
         scenario: ScenarioArgs::of(
             "paper",
@@ -749,9 +877,10 @@ fn run_entry(
         ),
         duration: Some(cli.duration),
         out: Some(dir.clone()),
-        instance: Some(format!("faults{}-{}", std::process::id(), e.kind.name())),
+        instance: Some(instance),
         no_rt: !cli.rt,
-        force: cli.force,
+        // A second run replaces the first's folder.
+        force: cli.force || attempt > 1,
         ..Default::default()
     };
     // A network fault cuts the link to a remote controller: the controller side runs on
@@ -774,17 +903,31 @@ fn run_entry(
         eprintln!("faults: {what}");
     }
     steps.start(&what);
-    let row = match run(&args, interrupt) {
-        Ok(_) => evaluate(e.kind, e.mode, &dir),
+    let (mut row, plant_s) = match run(&args, interrupt) {
+        Ok(o) => (
+            evaluate(e.kind, e.mode, &dir),
+            o.summary.map(|s| s.duration_s),
+        ),
         Err(err) => {
             let mut r = evaluate(e.kind, e.mode, &dir);
             r.response = format!(
                 "the run failed: {}",
                 msr_shared::errors::chain_text(err.as_ref())
             );
-            r
+            (r, None)
         }
     };
+    if interrupt.load(Ordering::Relaxed) {
+        row.data_complete = false;
+        row.data = format!(
+            "{CUT}: the run was cut short{}; {}",
+            plant_s.map_or(String::new(), |t| format!(
+                " after {t:.2} s of its {} s",
+                cli.duration
+            )),
+            row.data
+        );
+    }
     steps.done(&row_brief(&row));
     row
 }

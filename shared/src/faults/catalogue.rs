@@ -76,6 +76,20 @@ pub enum ExpectedGaps {
     Any,
 }
 
+/// Which process's end a fault takes out of the recording: killed, it sends no stop event
+/// and its last messages are whatever it had sent; cut off by a network outage, its last
+/// messages and its stop are lost with the link. Every other process ends with its stop
+/// event, and the campaign checks its streams up to it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LostEnd {
+    /// None: every process ends with its stop event.
+    None,
+    /// The plant daemon's (killed).
+    Plant,
+    /// The (first) controller's (killed, or behind a lost link).
+    Controller,
+}
+
 /// How the campaign runs a kind.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CampaignClass {
@@ -89,6 +103,8 @@ pub struct CampaignClass {
     pub gaps: ExpectedGaps,
     /// It is detected by the controller's counted deadline overruns.
     pub overruns: bool,
+    /// The process whose end it takes out of the recording.
+    pub lost_end: LostEnd,
 }
 
 impl CampaignClass {
@@ -100,6 +116,7 @@ impl CampaignClass {
             params,
             gaps: ExpectedGaps::None,
             overruns: false,
+            lost_end: LostEnd::None,
         }
     }
     /// A degradation, for 1 s.
@@ -128,6 +145,13 @@ impl CampaignClass {
     /// The same, with gaps expected in `gaps`.
     pub const fn gaps(self, gaps: ExpectedGaps) -> Self {
         Self { gaps, ..self }
+    }
+    /// The same, taking `process`'s end out of the recording.
+    pub const fn lost_end(self, process: LostEnd) -> Self {
+        Self {
+            lost_end: process,
+            ..self
+        }
     }
     /// The same, detected by counted overruns.
     pub const fn overruns(self) -> Self {
@@ -247,16 +271,17 @@ catalogue! {
     /// `command-reorder`: commands are delivered in swapped pairs.
     CommandReorder = 37, "command-reorder", Link, [], C::degrades("");
     /// `controller-kill`: SIGKILL to the controller.
-    ControllerKill = 40, "controller-kill", Bench, [], C::bench(None);
+    ControllerKill = 40, "controller-kill", Bench, [], C::bench(None).lost_end(LostEnd::Controller);
     /// `plant-kill`: SIGKILL to the plant daemon.
-    PlantKill = 41, "plant-kill", Bench, [], C::bench(None);
+    PlantKill = 41, "plant-kill", Bench, [], C::bench(None).lost_end(LostEnd::Plant);
     /// `controller-stall`: SIGSTOP to the controller, SIGCONT after `duration_s`.
     ControllerStall = 42, "controller-stall", Bench, [], C::bench(Some(0.5)).gaps(Any);
     /// `plant-stall`: SIGSTOP to the plant daemon, SIGCONT after `duration_s`.
     PlantStall = 43, "plant-stall", Bench, [], C::bench(Some(0.5)).gaps(Any);
     /// `controller-restart`: SIGKILL to the controller, then a fresh one after
     /// `duration_s` (default 0.2 s).
-    ControllerRestart = 44, "controller-restart", Bench, [], C::bench(Some(0.1));
+    ControllerRestart = 44, "controller-restart", Bench, [],
+        C::bench(Some(0.1)).lost_end(LostEnd::Controller);
     /// `cpu-hog`: a busy thread pinned to `cpu` (default rt.controller.cpu) for
     /// `duration_s`.
     CpuHog = 50, "cpu-hog", Bench, [CPU = -1.0], C::bench(Some(1.0)).gaps(Any).overruns();
@@ -268,7 +293,8 @@ catalogue! {
     /// for `duration_s` (absent: to the end of the run). Needs `msr-hil run
     /// --remote-controller` (a run with its controller here is refused); the plant-side
     /// bridge executes it.
-    NetworkOutage = 60, "network-outage", Network, [], C::network(Some(0.2));
+    NetworkOutage = 60, "network-outage", Network, [],
+        C::network(Some(0.2)).lost_end(LostEnd::Controller);
 }
 
 impl FaultKind {

@@ -53,7 +53,7 @@ pub(crate) mod table;
 
 pub use catalogue::{
     ALL_KINDS, CATALOGUE, CampaignClass, CampaignStart, ExpectedGaps, FaultKind, FaultTarget,
-    KindInfo,
+    KindInfo, LostEnd,
 };
 pub use params::{FaultParams, PARAMS, Param, ParamValue, WIRE_LEN};
 pub use table::parse_faults;
