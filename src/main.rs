@@ -79,6 +79,11 @@ enum Cmd {
     /// Measure the bench's latencies side by side with cyclictest and a raw iceoryx2
     /// ping-pong; writes latency.json and latency.png.
     Latency(LatencyCli),
+    /// How ready this box is for real-time runs: PREEMPT_RT, clock source, CPU frequency,
+    /// SMT, isolation, IRQ affinity, RT throttling, swap, huge pages, memlock, rtprio,
+    /// cpu_dma_latency; each with what it found, why it matters and how to fix it (exit 0
+    /// whatever it finds).
+    Doctor(msr_hil::doctor::DoctorCli),
     /// The peer of the raw ping-pong of `msr-hil latency` (internal).
     #[command(hide = true)]
     PingPongPeer {
@@ -122,8 +127,8 @@ struct LatencyCli {
     #[arg(long, default_value_t = msr_hil::latency::PINGS)]
     pings: u64,
     /// Measure the networked loop: the controller behind this Zenoh endpoint
-    /// (tcp/HOST:PORT, where `msr-hil bridge --side controller --listen` runs beside it),
-    /// and a raw Zenoh ping-pong with that bridge over the same link.
+    /// (tls/HOST:PORT with --remote-tls, where `msr-hil bridge --side controller --listen`
+    /// runs beside it), and a raw Zenoh ping-pong with that bridge over the same link.
     #[arg(long, value_name = "ENDPOINT")]
     remote_controller: Option<String>,
     /// With --remote-controller: the link name, the --link of the controller-side bridge.
@@ -134,6 +139,14 @@ struct LatencyCli {
         requires = "remote_controller"
     )]
     remote_link: String,
+    /// With --remote-controller: mutual TLS with the plant side's credentials in DIR
+    /// (written by `msr-hil bridge --make-credentials`); the endpoint is tls/HOST:PORT.
+    #[arg(long, value_name = "DIR", requires = "remote_controller")]
+    remote_tls: Option<PathBuf>,
+    /// With --remote-controller: plain TCP beyond loopback, without authentication (a
+    /// warning, recorded).
+    #[arg(long, requires = "remote_controller")]
+    remote_insecure: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -187,17 +200,21 @@ struct RunCli {
     /// --duration, --timing-from, --instance or --record-windows.
     #[arg(long, value_name = "NAME")]
     attach: Option<String>,
-    /// With --attach: a shell command that starts the controller (run with `sh -c`, its
-    /// output in the run folder's controller.log; Ctrl-C sends it SIGTERM), e.g.
-    /// "controller --instance bench1 --duration 5".
-    #[arg(long, value_name = "CMD", requires = "attach")]
+    /// Run CMD as the controller under test in place of ours: a controller on the client
+    /// library (C, C++, Python; client/include/msr_client.h, python/), started with
+    /// `sh -c CMD` in a process group of its own, its output in the run folder's
+    /// controller.log, told its run in MSR_HIL_INSTANCE, MSR_HIL_MODE, MSR_HIL_SCENARIO
+    /// (the run's scenario.toml) and MSR_HIL_NO_RT. The recording, summary, figures and
+    /// process faults are as for ours. With --attach: the command that starts the
+    /// attached run's controller, e.g. "controller --instance bench1 --duration 5".
+    #[arg(long, value_name = "CMD", conflicts_with = "remote_controller")]
     controller: Option<String>,
     /// Run no controller here: the plant and the recorder run here, and a plant-side bridge
     /// carries the loop over Zenoh to a controller on another host, behind ENDPOINT
-    /// (tcp/HOST:PORT), where `msr-hil bridge --side controller --listen ENDPOINT` runs
-    /// beside the controller. `loopback`: the run starts the controller side on this host
-    /// too (its bridge and a controller on an instance of their own, over 127.0.0.1).
-    /// Realtime only.
+    /// (tls/HOST:PORT with --remote-tls; tcp/HOST:PORT only with --remote-insecure), where
+    /// `msr-hil bridge --side controller --listen ENDPOINT` runs beside the controller.
+    /// `loopback`: the run starts the controller side on this host too (its bridge and a
+    /// controller on an instance of their own, over 127.0.0.1). Realtime only.
     #[arg(long, value_name = "ENDPOINT")]
     remote_controller: Option<String>,
     /// With --remote-controller: listen on ENDPOINT (the controller side connects to it)
@@ -226,6 +243,16 @@ struct RunCli {
     /// `network-outage` with start = AT, duration_s = DUR).
     #[arg(long, value_name = "AT:DUR", requires = "remote_controller")]
     network_outage: Option<String>,
+    /// With --remote-controller: mutual TLS with the plant side's credentials in DIR
+    /// (DIR/plant of `msr-hil bridge --make-credentials DIR`, or DIR); the endpoint is
+    /// tls/HOST:PORT. With `loopback`: DIR itself (both sides run here).
+    #[arg(long, value_name = "DIR", requires = "remote_controller")]
+    remote_tls: Option<PathBuf>,
+    /// With --remote-controller: allow plain TCP (no authentication, no encryption) to a
+    /// controller side beyond loopback; prints a warning, recorded in bridge.json and the
+    /// run's events.
+    #[arg(long, requires = "remote_controller")]
+    remote_insecure: bool,
 }
 
 /// A flag set by Ctrl-C / SIGTERM.
@@ -309,6 +336,7 @@ fn main() -> ExitCode {
         Cmd::Run(r) => run_bench(r),
         Cmd::Report { mcap, out } => report(&mcap, out),
         Cmd::Latency(l) => latency(l),
+        Cmd::Doctor(d) => ExitCode::from(msr_hil::doctor::main(&d)),
         #[cfg(feature = "remote")]
         Cmd::Bridge(b) => ExitCode::from(msr_hil::bridge::main(&b)),
         Cmd::PingPongPeer {
@@ -404,6 +432,8 @@ fn run_bench(r: RunCli) -> ExitCode {
                 link: r.remote_link,
                 timeout_s: r.remote_timeout,
                 outage: r.network_outage,
+                tls: r.remote_tls,
+                insecure: r.remote_insecure,
             }),
         ..Default::default()
     };
@@ -438,11 +468,22 @@ fn report(mcap: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
             .map(|p| p.to_path_buf())
             .unwrap_or_else(|| PathBuf::from("."))
     });
-    match msr_hil::analysis::analyse_file(mcap)
+    let result = msr_hil::analysis::analyse_file(mcap)
         .map_err(anyhow::Error::from)
         .and_then(|a| {
             msr_hil::analysis::write_outputs(&a, &out, &mut |_| {}).map_err(anyhow::Error::from)
-        }) {
+        });
+    if let Ok(o) = &result
+        && !o.summary.non_finite.is_empty()
+    {
+        eprintln!(
+            "msr-hil report: WARNING: {} holds values that are not finite (NaN or infinite), \
+             left out of the peaks and the figures: {}",
+            mcap.display(),
+            msr_hil::analysis::non_finite::list_text(&o.summary.non_finite)
+        );
+    }
+    match result {
         Ok(o) if o.failed.is_empty() => {
             println!(
                 "wrote {}/summary.json, report.md and figures/",
@@ -484,6 +525,8 @@ fn latency(l: LatencyCli) -> ExitCode {
                 link: l.remote_link,
                 timeout_s: 30.0,
                 outage: None,
+                tls: l.remote_tls,
+                insecure: l.remote_insecure,
             }),
     };
     match msr_hil::latency::run_latency(&args, &interrupt) {

@@ -76,6 +76,7 @@ fn latency_row(out: &mut String, name: &str, l: &LatencyStats) {
 pub fn report_markdown(s: &Summary) -> String {
     let mut o = String::new();
     header(&mut o, s);
+    non_finite_section(&mut o, s);
     summary_section(&mut o, s);
     steady_state_section(&mut o, s);
     latency_section(&mut o, s);
@@ -94,6 +95,35 @@ fn header(o: &mut String, s: &Summary) {
     if let Some(why) = &s.recording_incomplete {
         let _ = writeln!(o, "**The recording is incomplete:** {why}\n");
     }
+}
+
+/// `## Values that were not finite`, first when the recording holds any: which fields,
+/// in how many messages, from where (they are left out of the peaks and the figures).
+fn non_finite_section(o: &mut String, s: &Summary) {
+    if s.non_finite.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        o,
+        "## Values that were not finite
+"
+    );
+    let _ = writeln!(
+        o,
+        "The recording holds values that are not finite (NaN or infinite). They are left \
+         out of the peaks and the figures below; a plant truth whose plant time is not \
+         finite is left out of everything timed.\n"
+    );
+    let _ = writeln!(o, "| field | messages | first value | at seq |");
+    let _ = writeln!(o, "|---|---|---|---|");
+    for f in &s.non_finite {
+        let _ = writeln!(
+            o,
+            "| `{}` | {} | {} | {} |",
+            f.field, f.messages, f.first_value, f.first_seq
+        );
+    }
+    let _ = writeln!(o);
 }
 
 /// One `| key | value |` row of the summary table.
@@ -227,6 +257,11 @@ fn timing_rows(o: &mut String, s: &Summary) {
         o,
         "late commands (acted at the plant's present, not their send instant)",
         t.late_commands.map_or("n/a".into(), |n| n.to_string()),
+    );
+    row(
+        o,
+        "commands lost before the plant (recorded, never acted: its queue overflowed)",
+        t.commands_lost.map_or("n/a".into(), |n| n.to_string()),
     );
     if let Some(w) = t.windows {
         row(
@@ -383,7 +418,7 @@ impl Summary {
         let _ = write!(
             o,
             "p99 latency: wake {} µs, compute {} µs, sample age {} µs, sensor to command {} µs \
-             ({} of {} commands); {} late commands, {} late / {} old-window reads; \
+             ({} of {} commands); {} late / {} lost commands, {} late / {} old-window reads; \
              {} deadline misses; {} messages, {} dropped; safe stop: {}",
             us(l.wake_lateness.p99),
             us(l.compute.p99),
@@ -392,6 +427,7 @@ impl Summary {
             self.timing.commands_applied,
             self.timing.commands_sent,
             self.timing.late_commands.unwrap_or(0),
+            self.timing.commands_lost.unwrap_or(0),
             self.timing.late_reads,
             self.timing.old_window_reads,
             self.deadline_misses,

@@ -5,11 +5,12 @@
 //! (m, s, N, N·m); latencies are integer nanoseconds.
 
 use super::AnalysisError;
+use super::non_finite::NonFiniteField;
 use super::stream::{Analysis, realtime};
 use crate::run_data::RunData;
 use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
-use msr_shared::wire::{ControllerStatus, amp};
+use msr_shared::wire::{ControllerStatus, PlantTruth, amp};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -251,6 +252,12 @@ pub struct Summary {
     /// received); absent for a finished recording, which holds exactly what it counts.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording_incomplete: Option<String>,
+    /// The fields whose recorded values were not all finite (NaN or infinite), in topic
+    /// and schema order; absent when every value was finite. Those values are left out of
+    /// the peaks and the figures; a plant truth whose plant time is not finite is left out
+    /// of everything timed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub non_finite: Vec<NonFiniteField>,
 }
 
 /// The counts behind the timing figures (docs/model.md §3.1): what was measured out of
@@ -265,6 +272,11 @@ pub struct TimingCounts {
     /// Commands that came after the plant had integrated past their send instant and
     /// acted at the plant's present instant instead (plant stop event; null if absent).
     pub late_commands: Option<u64>,
+    /// Commands the controller sent that never reached the plant (its queue overflowed
+    /// while it was descheduled): they were recorded but never acted (plant stop event;
+    /// null if absent).
+    #[serde(default)]
+    pub commands_lost: Option<u64>,
     /// Realtime: register windows the plant published (plant stop event).
     pub windows: Option<u64>,
     /// Realtime: windows no controller read.
@@ -292,6 +304,7 @@ impl TimingCounts {
             commands_sent: a.commands_sent,
             commands_applied,
             late_commands: field("late_commands"),
+            commands_lost: field("commands_lost"),
             windows: rt_field("windows"),
             unread_windows: rt_field("unread_windows"),
             late_reads,
@@ -359,6 +372,10 @@ impl Summary {
     pub fn from_analysis(a: &Analysis) -> Result<Summary, AnalysisError> {
         let sc = a.scenario.as_ref().ok_or(AnalysisError::MissingScenario)?;
         let Some(p) = &a.plant else {
+            let untimed = a.non_finite.messages_of::<PlantTruth>("time_s");
+            if untimed > 0 {
+                return Err(AnalysisError::NoPlantTime { messages: untimed });
+            }
             return Err(AnalysisError::MissingData {
                 what: "plant truth (/msr/plant)",
             });
@@ -430,10 +447,15 @@ impl Summary {
             })
             .collect();
 
-        let controller = LawKind::from_code(c.first_law)
-            .map(LawKind::name)
-            .unwrap_or(sc.controller.law.name())
-            .to_string();
+        // The law the controller announced (a controller of the user's names its own);
+        // else the one its telemetry's law code names, else the scenario's.
+        let controller = match &a.events.announced_law {
+            Some((law, _)) => law.clone(),
+            None => LawKind::from_code(c.first_law)
+                .map(LawKind::name)
+                .unwrap_or(sc.controller.law.name())
+                .to_string(),
+        };
         let ctrl_topic = a.topics.get(crate::run_data::topics::CONTROLLER);
         let lat = &a.latencies;
 
@@ -493,6 +515,7 @@ impl Summary {
                 c.old_window_reads,
             ),
             recording_incomplete: None,
+            non_finite: a.non_finite.list(),
         })
     }
 
