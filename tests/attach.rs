@@ -235,7 +235,13 @@ fn three_attached_recordings_of_one_standing_daemon() {
     std::thread::sleep(Duration::from_millis(500));
     c.kill().unwrap();
     let _ = c.wait();
-    let (_, s, run) = recorded(rec, &out2, &[0, 1]);
+    // A failed run, as `msr-hil run` says of its killed controller.
+    let (o, s, run) = recorded(rec, &out2, &[1]);
+    assert!(
+        text(&o).contains(KILLED_CONTROLLER) && text(&o).contains("the plant's watchdog"),
+        "{}",
+        text(&o)
+    );
     assert_eq!(first_seq(&run), 0);
     assert!(s["final_status"] != "finished", "{s}");
     let last = run.plant.last().unwrap();
@@ -314,6 +320,32 @@ fn three_attached_recordings_of_one_standing_daemon() {
     signal(d.daemon.id() as i32, libc::SIGTERM);
     let out = common::wait_timeout(d.daemon, Duration::from_secs(10));
     assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+}
+
+/// What an attached run says of a controller that ended without ending its run.
+const KILLED_CONTROLLER: &str = "the controller ended without ending its run (killed or crashed)";
+
+/// The controller a `--controller` command started, SIGKILLed mid-recording: the
+/// attached run fails (exit 1) as `msr-hil run` does when its controller is killed,
+/// saying so; it exited 0.
+#[test]
+fn a_killed_controller_fails_the_attached_run() {
+    let d = standing("attach-ctrl-kill");
+    let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
+    let out = dir.join("run");
+    let rec = attach(
+        inst,
+        &out,
+        Some(&controller_cmd(inst, cfg, "--duration 60")),
+    );
+    let rec_pid = rec.id();
+    wait_driven(inst, "attach-ctrl-kill");
+    let ctrl = descendants_named(rec_pid, "controller");
+    assert_eq!(ctrl.len(), 1, "{ctrl:?}");
+    signal(ctrl[0], libc::SIGKILL);
+    let (o, s, _) = recorded(rec, &out, &[1]);
+    assert!(text(&o).contains(KILLED_CONTROLLER), "{}", text(&o));
+    assert_eq!(s["final_status"], "running", "{s}");
 }
 
 #[test]

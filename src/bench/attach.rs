@@ -24,7 +24,9 @@
 
 use crate::bench::launch::ChildProc;
 use crate::bench::phases::Phases;
-use crate::bench::run::{Attached, Recording, RunArgs, RunOutcome, out_folder, write_scenario};
+use crate::bench::run::{
+    Attached, ControllerSeen, Recording, RunArgs, RunOutcome, out_folder, write_scenario,
+};
 use crate::recording_gate::Phase;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
@@ -232,6 +234,8 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
                 });
                 say(&format!("{who} is gone: ending the recording"));
                 rec.recorder.close_attached(true);
+                // The bench ends the recording, not the controller.
+                rec.controller = ControllerSeen::Said;
                 // Nothing is left for the controller to drive.
                 if let Some(c) = &mut child
                     && child_status.is_none()
@@ -245,6 +249,7 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
             rec.recorder
                 .log_event(json!({"source": "bench", "kind": "interrupt"}));
             rec.failures.push("interrupted by Ctrl-C".into());
+            rec.controller = ControllerSeen::Said;
             match &mut child {
                 // The whole group: a compound command's controller too.
                 Some(c) if child_status.is_none() => c.signal(libc::SIGTERM),

@@ -379,7 +379,7 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             log: out_dir.join("controller-restarted.log"),
         });
         let cpu = sc.rt.controller.cpu.unwrap_or(1);
-        supervise(
+        let said = supervise(
             &sc,
             &mcap_path,
             &mut children,
@@ -392,6 +392,11 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
             },
             &mut failures,
         );
+        // A loopback controller, the bench's child, whose death is said already (killed
+        // by the bench, a fault or a signal): that, not a lost link, ended its telemetry.
+        if said.contains(&"controller") {
+            rec.controller = ControllerSeen::Said;
+        }
     }
     for c in &mut children {
         if c.poll().is_none() {
@@ -529,9 +534,50 @@ pub(crate) struct Recording {
     pub failures: Vec<String>,
     /// Which real-time warnings the run ends with.
     rt_warnings: RtWarnings,
-    /// The controller ran behind a bridge (its telemetry ending early means the link was
-    /// lost).
-    remote: bool,
+    /// Who ran the controller: what its telemetry ending unfinished means.
+    pub controller: ControllerSeen,
+}
+
+/// How the bench knows of the controller of a recording, and so what its telemetry
+/// ending neither finished nor with a safe stop means ([`unfinished_controller`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum ControllerSeen {
+    /// A child of the bench: its end is its exit status (said when it ends).
+    Child,
+    /// Behind a bridge: the link to it was lost.
+    Remote,
+    /// Attached, and the recording ended on the controller's end (its process gone):
+    /// it ended without ending its run.
+    Attached,
+    /// Its end is said otherwise: the bench ended the recording itself (Ctrl-C, the
+    /// daemon gone, ...) and the controller may run on, or the bench stopped it.
+    Said,
+}
+
+/// The failure of a run whose controller's telemetry ends neither finished nor with a
+/// safe stop (it died: a SIGKILL, a crash, a lost link), for a controller the bench sees
+/// only through its telemetry; the same rule for `run` and `run --attach`. None for a
+/// controller that is the bench's child: its exit status says it (see `Watch`).
+pub(crate) fn unfinished_controller(s: &Summary, seen: ControllerSeen) -> Option<String> {
+    if s.safe_stop.is_some() || s.final_status == "finished" {
+        return None;
+    }
+    let watchdog = if s.amp_fault.as_deref() == Some("watchdog") {
+        "; the plant's watchdog disabled the amplifiers"
+    } else {
+        ""
+    };
+    match seen {
+        ControllerSeen::Child | ControllerSeen::Said => None,
+        ControllerSeen::Remote => Some(format!(
+            "the remote controller's telemetry ends with status {:?}, not finished: the link to it was lost (see bridge.log; the controller makes its own stale safe stop, and the plant's watchdog disables the amplifiers)",
+            s.final_status
+        )),
+        ControllerSeen::Attached => Some(format!(
+            "the controller ended without ending its run (killed or crashed): its telemetry ends with status {:?}, neither finished nor a safe stop{watchdog}",
+            s.final_status
+        )),
+    }
 }
 
 /// Which real-time warnings a recording ends with, decided once at its start.
@@ -651,7 +697,11 @@ impl Recording {
             phases,
             failures,
             rt_warnings: RtWarnings::of(sc, args, attached),
-            remote: attached == Attached::No && args.remote.is_some(),
+            controller: match attached {
+                Attached::Yes => ControllerSeen::Attached,
+                Attached::No if args.remote.is_some() => ControllerSeen::Remote,
+                Attached::No => ControllerSeen::Child,
+            },
         })
     }
 
@@ -669,7 +719,7 @@ impl Recording {
             mut phases,
             mut failures,
             rt_warnings: warn,
-            remote,
+            controller,
         } = self;
         stop_extras(window_log, live, relay, &out_dir, &mut failures);
         let recorder_fifo = recorder.lockstep_fifo();
@@ -720,17 +770,12 @@ impl Recording {
                 stats.dropped()
             ));
         }
-        // A remote controller whose telemetry stops before it finished: the link was lost
-        // (its safe stop, made on its own host, could not be carried here).
-        if remote
-            && let Some(s) = &summary
-            && s.safe_stop.is_none()
-            && s.final_status != "finished"
+        // A controller seen only through its telemetry (remote, attached) whose telemetry
+        // stops before it finished, without a safe stop: it is gone.
+        if let Some(s) = &summary
+            && let Some(f) = unfinished_controller(s, controller)
         {
-            failures.push(format!(
-                "the remote controller's telemetry ends with status {:?}, not finished: the link to it was lost (see bridge.log; the controller makes its own stale safe stop, and the plant's watchdog disables the amplifiers)",
-                s.final_status
-            ));
+            failures.push(f);
         }
         if let Some(s) = &summary
             && let Some(reason) = &s.safe_stop
@@ -1129,7 +1174,7 @@ fn supervise(
     recorder: &crate::recorder::RecorderHandle,
     how: Supervision<'_>,
     failures: &mut Vec<String>,
-) {
+) -> Vec<&'static str> {
     let Supervision {
         interrupt,
         progress,
@@ -1138,11 +1183,16 @@ fn supervise(
     } = how;
     let mut w = Watch {
         reported: vec![false; children.len()],
+        asked: vec![None; children.len()],
+        said: Vec::new(),
         children,
         recorder,
         failures,
         bar: progress.then(|| super::progress::Progress::new(sc)),
         stopping_since: None,
+        ending: String::new(),
+        interrupted: false,
+        interrupt,
     };
     let start = Instant::now();
     let limit = wall_limit(sc);
@@ -1164,21 +1214,22 @@ fn supervise(
         }
         if let Some(i) = faults.poll(w.children, recorder) {
             w.reported[i] = false;
+            w.asked[i] = None;
+        }
+        // Ctrl-C first: the terminal's SIGINT reaches the children too, and one that dies
+        // of it is the interrupt's doing, not a child that ended early.
+        if interrupt.load(Ordering::Relaxed) {
+            w.interrupted();
         }
         if w.poll_children(&faults) {
             break;
-        }
-        if interrupt.load(Ordering::Relaxed) && w.stopping_since.is_none() {
-            w.failures.push("interrupted by Ctrl-C".into());
-            recorder.log_event(json!({"source": "bench", "kind": "interrupt"}));
-            w.terminate_all();
         }
         if start.elapsed() > limit && w.stopping_since.is_none() {
             w.failures.push(format!(
                 "the run did not end within {} s of wall-clock time",
                 msr_shared::clock::secs_text(limit.as_secs_f64())
             ));
-            w.terminate_all();
+            w.terminate_all("the run's wall-clock limit");
         }
         w.stop_stragglers();
         wait_any(w.children, Duration::from_millis(20));
@@ -1187,6 +1238,7 @@ fn supervise(
         b.finish(&recorder.live());
     }
     faults.finish(w.children);
+    w.said
 }
 
 /// The supervisor's view of a run in progress.
@@ -1197,8 +1249,42 @@ struct Watch<'a> {
     bar: Option<super::progress::Progress>,
     /// Per child: its end has been logged (cleared when a fault restarts it).
     reported: Vec<bool>,
+    /// Per child: the bench asked it to end, why, and whether it had to kill it (cleared
+    /// when a fault restarts it): its end is then the bench's doing, said as such.
+    asked: Vec<Option<Asked>>,
+    /// The children whose death is said as a failure (killed by a fault, by the bench or
+    /// by a signal from elsewhere).
+    said: Vec<&'static str>,
     /// When the run began to end (a child ended, Ctrl-C, the limit, a failed write).
     stopping_since: Option<Instant>,
+    /// What began the run's end (a child's end, Ctrl-C, ...), for what is said of the
+    /// children the bench then stops.
+    ending: String,
+    /// Ctrl-C has been handled.
+    interrupted: bool,
+    /// Set by Ctrl-C.
+    interrupt: &'a AtomicBool,
+}
+
+/// What the bench did to end a child.
+#[derive(Debug, Clone, PartialEq)]
+struct Asked {
+    /// When it sent SIGTERM, as "on Ctrl-C" or "2 s after plant-daemon ended (exit code 0)".
+    why: String,
+    /// It then had to send SIGKILL; whether the child was stopped (SIGSTOP) at that time.
+    killed: Option<bool>,
+}
+
+/// How long a child the bench asks to end (SIGTERM) has before it is killed (SIGKILL).
+const TERM_GRACE: Duration = Duration::from_secs(3);
+
+/// Whether process `pid` is stopped (SIGSTOP, or traced): state `T` or `t` in its stat.
+fn is_stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|st| st == "T" || st == "t")
+    })
 }
 
 impl Watch<'_> {
@@ -1210,15 +1296,53 @@ impl Watch<'_> {
         }
     }
 
-    /// Begins ending the run: SIGTERM to every child (the controller makes its safe
-    /// stop), unless the run is ending already.
-    fn terminate_all(&mut self) {
-        if self.stopping_since.is_none() {
-            for c in self.children.iter_mut() {
+    /// Begins ending the run on `cause` (Ctrl-C, ...): SIGTERM to every child still
+    /// running (the controller makes its safe stop), each noted as asked to end.
+    fn terminate_all(&mut self, cause: &str) {
+        for (i, c) in self.children.iter_mut().enumerate() {
+            if c.poll().is_none() {
                 c.signal(libc::SIGTERM);
+                self.asked[i].get_or_insert(Asked {
+                    why: format!("on {cause}"),
+                    killed: None,
+                });
             }
-            self.stopping_since = Some(Instant::now());
         }
+        self.begin_end(cause);
+    }
+
+    /// Notes that the run began to end now, on `cause` (unless it had already).
+    fn begin_end(&mut self, cause: &str) {
+        if self.stopping_since.is_none() {
+            self.stopping_since = Some(Instant::now());
+            self.ending = cause.to_string();
+        }
+    }
+
+    /// Ctrl-C (once): said, logged, and every child asked to end, whatever else is
+    /// ending the run already.
+    fn interrupted(&mut self) {
+        if !self.interrupted {
+            self.interrupted = true;
+            self.failures.push("interrupted by Ctrl-C".into());
+            self.recorder
+                .log_event(json!({"source": "bench", "kind": "interrupt"}));
+            self.terminate_all("Ctrl-C");
+        }
+    }
+
+    /// Whether a child that died of SIGINT died of the user's Ctrl-C (the bench never
+    /// sends SIGINT; the terminal sends it to the bench as well, whose handler may set the
+    /// flag a moment after the child died).
+    fn sigint_was_ctrl_c(&self) -> bool {
+        let t = Instant::now();
+        while !self.interrupt.load(Ordering::Relaxed) {
+            if t.elapsed() > Duration::from_millis(200) {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        true
     }
 
     /// Says at once which child runs without SCHED_FIFO (the reasons follow at the end).
@@ -1250,62 +1374,122 @@ impl Watch<'_> {
         self.recorder
             .log_event(json!({"source": "bench", "kind": "write-failed", "error": e}));
         self.failures.push(write_failure_message(e, mcap, true));
-        self.terminate_all();
+        self.terminate_all("a failed write of run.mcap");
     }
 
-    /// Logs each child's end once, as a failure unless it succeeded (or a fault killed it
-    /// on purpose), and begins the run's end at the first. True when every child ended.
+    /// Logs each child's end once, as a failure unless it succeeded, a fault killed it on
+    /// purpose, or the bench asked it to end (then what the bench did is said, if it had to
+    /// kill it), and begins the run's end at the first. True when every child ended.
     fn poll_children(&mut self, faults: &crate::faults::BenchFaults) -> bool {
+        use std::os::unix::process::ExitStatusExt;
         let mut all_done = true;
-        for (i, c) in self.children.iter_mut().enumerate() {
-            match c.poll() {
-                None => all_done = false,
-                Some(st) if !self.reported[i] => {
-                    self.reported[i] = true;
-                    let ok = st.success();
-                    self.recorder.log_event(
-                        json!({"source": "bench", "kind": "child-exited", "process": c.name,
-                        "status": describe(&st), "success": ok,
-                        "t_ns": msr_shared::clock::monotonic_ns()}),
-                    );
-                    if faults.killed(i) {
-                        // Killed on purpose (fault injection): the other one runs on.
-                        self.failures.push(format!(
-                            "{} was killed by an injected fault: {}",
-                            c.name,
-                            describe(&st)
-                        ));
-                        continue;
-                    }
+        for i in 0..self.children.len() {
+            let st = match self.children[i].poll() {
+                None => {
+                    all_done = false;
+                    continue;
+                }
+                Some(st) if !self.reported[i] => st,
+                Some(_) => continue,
+            };
+            self.reported[i] = true;
+            let name = self.children[i].name;
+            let ok = st.success();
+            // The terminal's SIGINT killed it, or the controller made its interrupted
+            // safe stop on it, before the bench's own handler had said Ctrl-C.
+            let on_sigint = st.signal() == Some(libc::SIGINT)
+                || st.code() == Some(msr_shared::wire::ControllerStatus::Interrupted.exit_code());
+            let by_ctrl_c = self.asked[i].is_none() && on_sigint && self.sigint_was_ctrl_c();
+            let asked = self.asked[i].clone();
+            self.recorder.log_event(
+                json!({"source": "bench", "kind": "child-exited", "process": name,
+                "status": describe(&st), "success": ok,
+                "asked_to_end": asked.as_ref().map(|a| a.why.clone()),
+                "killed_by_bench": asked.as_ref().is_some_and(|a| a.killed.is_some()),
+                "t_ns": msr_shared::clock::monotonic_ns()}),
+            );
+            if faults.killed(i) {
+                // Killed on purpose (fault injection): the other one runs on.
+                self.said.push(name);
+                self.failures.push(format!(
+                    "{name} was killed by an injected fault: {}",
+                    describe(&st)
+                ));
+                continue;
+            }
+            match (asked, by_ctrl_c) {
+                (
+                    Some(Asked {
+                        why,
+                        killed: Some(stopped),
+                    }),
+                    _,
+                ) => {
+                    self.said.push(name);
+                    self.failures.push(format!(
+                        "the bench killed {name} (SIGKILL): asked to end {why}, it did not \
+                         within {} s of SIGTERM{}",
+                        TERM_GRACE.as_secs(),
+                        if stopped {
+                            " (it was stopped: SIGSTOP)"
+                        } else {
+                            ""
+                        }
+                    ));
+                }
+                // It ended as asked: why the bench asked is the failure, if any.
+                (Some(_), _) => {}
+                (None, true) => self.interrupted(),
+                (None, false) => {
                     if !ok {
+                        // Killed (not a stop of its own, as a stale safe stop is): its
+                        // death, not a lost link, is why its telemetry ends.
+                        if st.signal().is_some() {
+                            self.said.push(name);
+                        }
                         self.failures
-                            .push(format!("{} ended early: {}", c.name, describe(&st)));
-                    }
-                    if self.stopping_since.is_none() {
-                        self.stopping_since = Some(Instant::now());
+                            .push(format!("{name} ended early: {}", describe(&st)));
                     }
                 }
-                Some(_) => {}
             }
+            self.begin_end(&format!("{name} ended ({})", describe(&st)));
         }
         all_done
     }
 
     /// Once the run has been ending for 2 s, stops the children still running: one child
     /// ended gives the other a moment to end by itself (the plant's end-of-run frame stops
-    /// the controller; a controller safe stop makes the plant's watchdog trip).
+    /// the controller; a controller safe stop makes the plant's watchdog trip). SIGTERM,
+    /// then SIGKILL after [`TERM_GRACE`], each noted as the bench's doing.
     fn stop_stragglers(&mut self) {
-        if let Some(t) = self.stopping_since
-            && t.elapsed() > Duration::from_secs(2)
-        {
-            for c in self.children.iter_mut() {
-                if c.poll().is_none() {
-                    self.recorder.log_event(
-                        json!({"source": "bench", "kind": "stopping-child", "process": c.name}),
-                    );
-                    c.stop(Duration::from_secs(3));
-                }
+        let Some(t) = self.stopping_since else {
+            return;
+        };
+        if t.elapsed() <= Duration::from_secs(2) {
+            return;
+        }
+        let why = format!("{} s after {}", t.elapsed().as_secs(), self.ending);
+        for i in 0..self.children.len() {
+            let c = &mut self.children[i];
+            if c.poll().is_some() {
+                continue;
             }
+            self.recorder
+                .log_event(json!({"source": "bench", "kind": "stopping-child", "process": c.name}));
+            if self.asked[i].is_none() {
+                c.signal(libc::SIGTERM);
+            }
+            let asked = self.asked[i].get_or_insert(Asked {
+                why: why.clone(),
+                killed: None,
+            });
+            if c.wait_for(TERM_GRACE).is_none() {
+                asked.killed = Some(is_stopped(c.pid()));
+                c.signal(libc::SIGKILL);
+                c.wait_for(Duration::from_secs(5));
+            }
+            // What a shell command left running besides (its group).
+            c.end_group();
         }
     }
 }
