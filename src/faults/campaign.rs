@@ -700,6 +700,7 @@ pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result
         .map(|i| &list[i])
         .collect();
     let out = crate::bench::run::out_folder(cli.out.as_deref(), "faults", None, cli.force)?;
+    clear_tables(&out);
     CampaignHeader {
         entries: list.iter().map(|e| e.kind.name().to_string()).collect(),
         shard,
@@ -947,12 +948,23 @@ fn run_entry(
     row
 }
 
+/// The tables of the campaign folder, which describe its entries' runs.
+const TABLES: [&str; 2] = ["faults.md", "faults.json"];
+
+/// Removes the tables an earlier campaign left in `out` (`--force`), so that none is ever
+/// beside entries it does not describe; the new ones are written at the end.
+fn clear_tables(out: &Path) {
+    for t in TABLES {
+        let _ = std::fs::remove_file(out.join(t));
+    }
+}
+
 /// Writes `faults.md` and `faults.json` into `out` and prints the table.
 fn write_tables(out: &Path, rows: &[Row]) -> anyhow::Result<()> {
     let md = markdown(rows);
-    let path = out.join("faults.md");
+    let path = out.join(TABLES[0]);
     std::fs::write(&path, &md).with_context(|| format!("cannot write {}", path.display()))?;
-    let path = out.join("faults.json");
+    let path = out.join(TABLES[1]);
     std::fs::write(&path, serde_json::to_string_pretty(rows)?)
         .with_context(|| format!("cannot write {}", path.display()))?;
     println!("{md}");
@@ -965,6 +977,7 @@ fn write_tables(out: &Path, rows: &[Row]) -> anyhow::Result<()> {
 fn merge_tables(cli: &CampaignCli) -> anyhow::Result<Vec<Row>> {
     let merged = super::shard::merge(&cli.merge)?;
     let out = crate::bench::run::out_folder(cli.out.as_deref(), "faults", None, cli.force)?;
+    clear_tables(&out);
     merged.header.write(&out)?;
     let mut rows = merged.rows;
     if !merged.missing.is_empty() {
