@@ -303,3 +303,144 @@ fn an_interrupted_campaign_says_so_and_marks_the_entry_it_cut() {
     let md = std::fs::read_to_string(d.join("c/faults.md")).unwrap();
     assert!(md.contains("| NO (INTERRUPTED by Ctrl-C"), "{md}");
 }
+
+/// The rows of a campaign folder's faults.json as text, by fault: each row's lines (one
+/// field a line, as written), the run folder's line left out. Text, not parsed values:
+/// a number the merge read back inexactly and wrote one digit shorter parses back to the
+/// same (inexact) value, so only the text shows it.
+fn row_texts(dir: &Path) -> Vec<(String, Vec<String>)> {
+    let text = std::fs::read_to_string(dir.join("faults.json")).unwrap();
+    let mut rows = Vec::new();
+    let mut cur: Option<Vec<String>> = None;
+    for line in text.lines() {
+        match line.trim_end() {
+            "  {" => cur = Some(Vec::new()),
+            "  }" | "  }," => {
+                let fields = cur.take().expect("a row");
+                let fault = fields
+                    .iter()
+                    .find_map(|l| l.trim().strip_prefix("\"fault\": "))
+                    .expect("a fault field")
+                    .trim_end_matches(',')
+                    .to_string();
+                rows.push((fault, fields));
+            }
+            l => {
+                if let Some(f) = cur.as_mut()
+                    && !l.trim_start().starts_with("\"out\":")
+                {
+                    f.push(l.trim_end_matches(',').to_string());
+                }
+            }
+        }
+    }
+    rows
+}
+
+/// `--merge` of two shards changes nothing: over every lockstep entry of the catalogue,
+/// each field of the merged faults.json is, character for character, what the shard that
+/// ran the entry wrote (the shards run one after the other: together, the sequential
+/// campaign, whose lockstep rows are deterministic). Peak forces such as
+/// 923.3201978307939 N came back as 923.320197830794: serde_json's default float parser
+/// does not round-trip every number; its `float_roundtrip` feature does.
+#[test]
+fn a_merge_of_the_lockstep_catalogue_changes_no_figure() {
+    let tmp = temp_dir("merge-all");
+    let d = tmp.path();
+    let lockstep = lockstep_entries();
+    for k in ["1/2", "2/2"] {
+        let out = format!("shard{}", &k[..1]);
+        let o = run_in(
+            d,
+            "msr-hil",
+            &[
+                "faults", "--only", &lockstep, "--shard", k, "--jobs", "2", "--out", &out,
+            ],
+        );
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let o = run_in(
+        d,
+        "msr-hil",
+        &["faults", "--merge", "shard1", "shard2", "--out", "merged"],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let mut ran: Vec<(String, Vec<String>)> = row_texts(&d.join("shard1"));
+    ran.extend(row_texts(&d.join("shard2")));
+    let merged = row_texts(&d.join("merged"));
+    let names: Vec<&str> = lockstep.split(',').collect();
+    assert_eq!(merged.len(), names.len(), "{merged:?}");
+    let mut changed = Vec::new();
+    for (name, (fault, fields)) in names.iter().zip(&merged) {
+        assert_eq!(*fault, format!("\"{name}\""), "catalogue order");
+        let (_, want) = ran
+            .iter()
+            .find(|(f, _)| f == fault)
+            .unwrap_or_else(|| panic!("{fault} is in no shard"));
+        assert_eq!(fields.len(), want.len(), "{fault}: {fields:?} vs {want:?}");
+        for (got, want) in fields.iter().zip(want) {
+            if got != want {
+                changed.push(format!("{fault}: {} became {}", want.trim(), got.trim()));
+            }
+        }
+    }
+    assert!(
+        changed.is_empty(),
+        "the merge changed:\n{}",
+        changed.join("\n")
+    );
+}
+
+/// A campaign run with `--force` into the folder of an earlier one removes that one's
+/// tables before its first entry: killed midway (SIGKILL, no table of its own yet), it
+/// leaves no table that describes runs the folder no longer holds. The earlier table
+/// stayed beside the new entries.
+#[test]
+fn a_forced_campaign_leaves_no_earlier_table_beside_its_entries() {
+    let tmp = temp_dir("faults-force");
+    let d = tmp.path();
+    let o = faults(d, &["--only", "sensor-duplicate", "--out", "c"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(d.join("c/faults.json").is_file() && d.join("c/faults.md").is_file());
+    let child = std::process::Command::new(bin("msr-hil"))
+        .args([
+            "faults",
+            "--duration",
+            "30",
+            "--only",
+            "sensor-duplicate",
+            "--out",
+            "c",
+            "--force",
+        ])
+        .current_dir(d)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("cannot start msr-hil faults");
+    let entry = d.join("c/sensor-duplicate");
+    // Its entry has started over the earlier one's folder (its scenario.toml rewritten).
+    let before = std::fs::metadata(entry.join("scenario.toml"))
+        .and_then(|m| m.modified())
+        .ok();
+    let started = poll(
+        std::time::Duration::from_secs(120),
+        std::time::Duration::from_millis(20),
+        || {
+            let now = std::fs::metadata(entry.join("scenario.toml"))
+                .and_then(|m| m.modified())
+                .ok();
+            (now.is_some() && now != before).then_some(())
+        },
+    );
+    let _ = signal(child.id() as i32, libc::SIGKILL);
+    let o = wait_timeout(child, std::time::Duration::from_secs(30));
+    assert!(started.is_some(), "the entry never started: {}", text(&o));
+    for t in ["faults.json", "faults.md"] {
+        assert!(
+            !d.join("c").join(t).exists(),
+            "{t} of the earlier campaign is left"
+        );
+    }
+}
