@@ -2,11 +2,13 @@
 
 use clap::{Parser, Subcommand};
 use msr_hil::bench::run::{RunArgs, print_outcome, run};
-use msr_shared::config::BUILTIN_SCENARIOS;
+use msr_shared::config::{BUILTIN_SCENARIOS, DURATION_S};
+use msr_shared::seconds::VALUE_NAME;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 /// Hardware-in-the-loop bench for the Dupree et al. (2008) robot / mass–spring impact
 /// experiment: an emulated plant and a hard-real-time controller over iceoryx2, recorded
@@ -67,9 +69,12 @@ enum Cmd {
     Recover {
         /// The broken MCAP file.
         broken: PathBuf,
-        /// Where to write the repaired file.
+        /// Where to write the repaired file (refused if it exists, unless --force).
         #[arg(short, long)]
         output: PathBuf,
+        /// Write over an existing output file.
+        #[arg(long)]
+        force: bool,
     },
     /// Carry one bench instance's loop over Zenoh: the plant side (beside plant-daemon and
     /// the recorder; `run --remote-controller` starts it) or the controller side (beside
@@ -102,8 +107,9 @@ enum Cmd {
 #[derive(Debug, clap::Args)]
 struct LatencyCli {
     /// Seconds of each bench run and of cyclictest (default 10; 60 per rate with --sweep).
-    #[arg(long)]
-    duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true,
+          value_parser = msr_hil::latency::DURATION)]
+    duration: Option<Duration>,
     /// Control rate, Hz (default: the scenario's, 2000). Not with --sweep.
     #[arg(long)]
     rate: Option<f64>,
@@ -124,7 +130,8 @@ struct LatencyCli {
     #[arg(long, default_value = "paper")]
     scenario: String,
     /// Round trips of the raw ping-pong.
-    #[arg(long, default_value_t = msr_hil::latency::PINGS)]
+    #[arg(long, default_value_t = msr_hil::latency::PINGS,
+          value_parser = clap::value_parser!(u64).range(1..=msr_hil::latency::MAX_PINGS))]
     pings: u64,
     /// Measure the networked loop: the controller behind this Zenoh endpoint
     /// (tls/HOST:PORT with --remote-tls, where `msr-hil bridge --side controller --listen`
@@ -154,8 +161,8 @@ struct RunCli {
     #[command(flatten)]
     scenario: msr_shared::scenario_args::ScenarioArgs,
     /// Run length in seconds (default: the scenario's, 10 s for the built-ins).
-    #[arg(long)]
-    duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true, value_parser = DURATION_S)]
+    duration: Option<Duration>,
     /// Output folder [default: a new runs/<UTC timestamp>-<scenario>/ in the current
     /// directory, with -2, -3, ... appended if that name is taken]. An existing folder that
     /// holds files is refused unless --force.
@@ -183,10 +190,12 @@ struct RunCli {
     live: Option<u16>,
     /// With --live: seconds to wait for a Foxglove client to subscribe before the run
     /// starts, so it sees the run from its first cycle (0: start at once) [default: 30].
-    #[arg(long, value_name = "S", requires = "live")]
-    live_wait: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, requires = "live", allow_negative_numbers = true,
+          value_parser = msr_hil::bench::run::LIVE_WAIT)]
+    live_wait: Option<Duration>,
     /// Debug (realtime): also record every register window the plant prepared, in
-    /// windows.mcap (16 KiB per window; run.mcap keeps the entries the controller read).
+    /// windows.mcap (the entries it computed, up to 16 KiB per window; run.mcap keeps the
+    /// entries the controller read).
     #[arg(long)]
     record_windows: bool,
     /// Chunk compression of run.mcap [default: zstd in realtime, none in lockstep, where
@@ -197,7 +206,8 @@ struct RunCli {
     /// --serve --instance NAME`) instead of starting processes: from the controller's
     /// command that enables the amplifiers to its stop, with its scenario. The controller
     /// is started by hand, or by --controller. Not with --scenario, --config, --mode,
-    /// --duration, --timing-from, --instance or --record-windows.
+    /// --duration, --timing-from, --instance, --record-windows or --remote-controller (and
+    /// its --remote-listen, --network-outage).
     #[arg(long, value_name = "NAME")]
     attach: Option<String>,
     /// Run CMD as the controller under test in place of ours: a controller on the client
@@ -231,13 +241,9 @@ struct RunCli {
     remote_link: String,
     /// With --remote-controller: seconds to wait for the controller side to link before
     /// the run is given up (exit 1).
-    #[arg(
-        long,
-        value_name = "S",
-        default_value_t = 30.0,
-        requires = "remote_controller"
-    )]
-    remote_timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "30", requires = "remote_controller",
+          allow_negative_numbers = true, value_parser = msr_hil::bench::run::REMOTE_TIMEOUT)]
+    remote_timeout: Duration,
     /// With --remote-controller: a network outage, every message both ways dropped for DUR
     /// seconds from AT seconds after the plant's first register window (the fault
     /// `network-outage` with start = AT, duration_s = DUR).
@@ -350,7 +356,11 @@ fn main() -> ExitCode {
         Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
-        Cmd::Recover { broken, output } => recover(&broken, &output),
+        Cmd::Recover {
+            broken,
+            output,
+            force,
+        } => recover(&broken, &output, force),
     }
 }
 
@@ -412,7 +422,7 @@ fn run_bench(r: RunCli) -> ExitCode {
     let args = RunArgs {
         scenario: r.scenario,
         timing_from: r.timing_from,
-        duration: r.duration,
+        duration: r.duration.map(|d| d.as_secs_f64()),
         out: r.out,
         force: r.force,
         instance: r.instance,
@@ -430,7 +440,7 @@ fn run_bench(r: RunCli) -> ExitCode {
                 endpoint,
                 listen: r.remote_listen,
                 link: r.remote_link,
-                timeout_s: r.remote_timeout,
+                timeout_s: r.remote_timeout.as_secs_f64(),
                 outage: r.network_outage,
                 tls: r.remote_tls,
                 insecure: r.remote_insecure,
@@ -511,12 +521,14 @@ fn latency(l: LatencyCli) -> ExitCode {
     let interrupt = interrupt_flag();
     let args = msr_hil::latency::LatencyArgs {
         scenario: l.scenario,
-        duration_s: l.duration.unwrap_or(if l.sweep { 60.0 } else { 10.0 }),
+        duration_s: l
+            .duration
+            .map_or(if l.sweep { 60.0 } else { 10.0 }, |d| d.as_secs_f64()),
         rate_hz: l.rate,
         sweep: l.sweep,
         out: l.out,
         force: l.force,
-        pings: l.pings.max(1),
+        pings: l.pings,
         remote: l
             .remote_controller
             .map(|endpoint| msr_hil::bench::run::Remote {
@@ -554,8 +566,16 @@ fn ping_pong_peer(instance: &str, priority: u8, cpu: Option<usize>) -> ExitCode 
     }
 }
 
-/// `msr-hil recover`: rescue what a killed writer left.
-fn recover(broken: &std::path::Path, output: &std::path::Path) -> ExitCode {
+/// `msr-hil recover`: rescue what a killed writer left (never over an existing file
+/// without `force`).
+fn recover(broken: &std::path::Path, output: &std::path::Path, force: bool) -> ExitCode {
+    if output.exists() && !force {
+        eprintln!(
+            "msr-hil recover: {} exists: choose another -o, or pass --force to write over it",
+            output.display()
+        );
+        return Exit::BadInput.into();
+    }
     match msr_hil::mcap_io::recover::recover(broken, output) {
         Ok(r) => {
             println!("{r}");
@@ -565,5 +585,20 @@ fn recover(broken: &std::path::Path, output: &std::path::Path) -> ExitCode {
             eprintln!("msr-hil recover: {}", msr_shared::errors::chain_text(&e));
             Exit::BadInput.into()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// Every duration option of every subcommand parses through `Seconds` (shown as
+    /// `<SECONDS>`, so `tests/bad_input.rs` finds each in `--help`); the only bare
+    /// numbers are rates.
+    #[test]
+    fn every_duration_option_is_checked() {
+        let d = msr_shared::seconds::checked_durations(&Cli::command(), &["--rate"]).unwrap();
+        assert_eq!(d.len(), 14, "{d:?}");
     }
 }

@@ -20,9 +20,10 @@ use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::clock::secs_to_ns;
 use msr_shared::config::TimeMode;
-use msr_shared::wire::{Command, PlantTruth, RegisterEntry, SensorFrame, board, read};
+use msr_shared::wire::{
+    Command, PlantTruth, RegisterEntry, SensorFrame, board, read, window_geometry,
+};
 use plant_daemon::plant::Plant;
-use plant_daemon::realtime::window_geometry;
 use std::collections::{BTreeMap, HashMap};
 
 /// What a closed-loop re-simulation found.
@@ -45,6 +46,18 @@ pub struct ResimOutcome {
 
 /// Why a run cannot be re-simulated, said before anything is computed.
 fn check(run: &RunData, sc: &Scenario) -> anyhow::Result<()> {
+    let attached = run
+        .metadata
+        .get(crate::mcap_io::RUN_METADATA)
+        .and_then(|m| m.get("attached"));
+    if attached.is_some_and(|a| a == "true") {
+        bail!(
+            "the run was recorded attached to a standing plant daemon (`msr-hil run \
+             --attach`): its plant started where the daemon's stood, not at the scenario's \
+             initial state, so a closed-loop re-simulation cannot rebuild it; use the \
+             open-loop replay (without --closed-loop)"
+        );
+    }
     if sc.mode != TimeMode::Realtime {
         bail!(
             "closed-loop re-simulation is for realtime runs; a lockstep run is already \

@@ -15,12 +15,16 @@ macro_rules! say {
 use anyhow::{Context, bail};
 use iceoryx2::prelude::PortFactory;
 use msr_shared::clock::secs_text;
+use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::services::{ServiceNames, create_node};
 use msr_shared::tuning::{
-    MAX_TUNING_ITEMS, PARAMS, TuningItem, TuningRequest, TuningResponse, op, open_tuning_service,
-    parse_assignment, status,
+    MAX_TUNING_ITEMS, PARAMS, TuningItem, TuningRequest, TuningResponse, check_each_once, op,
+    open_tuning_service, parse_assignment, status,
 };
 use std::time::{Duration, Instant};
+
+/// `--timeout`: up to an hour.
+const TIMEOUT: Seconds = Seconds::positive(3600.0);
 
 /// Command line of `msr-hil tune`.
 #[derive(Debug, clap::Args)]
@@ -30,8 +34,9 @@ pub struct TuneCli {
     pub instance: String,
     /// Seconds to wait for the controller to appear, and then as long again for its
     /// answer.
-    #[arg(long, default_value_t = 10.0)]
-    pub timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "10", allow_negative_numbers = true,
+          value_parser = TIMEOUT)]
+    pub timeout: Duration,
     /// What to do.
     #[command(subcommand)]
     pub action: TuneAction,
@@ -115,6 +120,7 @@ pub fn set_request(assignments: &[String]) -> anyhow::Result<TuningRequest> {
             items.len()
         );
     }
+    check_each_once(items.iter().map(|(name, _)| name.as_str()))?;
     let mut req = TuningRequest {
         op: op::SET,
         count: items.len() as u32,
@@ -152,13 +158,7 @@ pub fn main(cli: &TuneCli) -> u8 {
 }
 
 fn run(cli: &TuneCli) -> anyhow::Result<u8> {
-    if !(cli.timeout.is_finite() && cli.timeout > 0.0) {
-        bail!(
-            "invalid value for `--timeout`: {}; allowed: a positive number of seconds",
-            cli.timeout
-        );
-    }
-    let timeout = Duration::from_secs_f64(cli.timeout);
+    let timeout = cli.timeout;
     let req = match &cli.action {
         TuneAction::Get => TuningRequest {
             op: op::GET,
@@ -189,5 +189,29 @@ fn run(cli: &TuneCli) -> anyhow::Result<u8> {
             );
             Ok(1)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::set_request;
+
+    /// `tune set k2=0.5 k2=0.6` is refused before anything is sent, naming the parameter
+    /// (the controller kept the last value without a word).
+    #[test]
+    fn a_set_naming_a_parameter_twice_is_refused() {
+        let set = |a: &[&str]| set_request(&a.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+        for (args, twice) in [
+            (&["k2=0.5", "k2=0.6"][..], "k2"),
+            (&["k3=185,170", "k3[1]=160"], "k3[1]"),
+            (&["limit=40,10", "limit[0]=30"], "limit[0]"),
+        ] {
+            let e = set(args).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("{twice} is given twice")),
+                "{args:?}: {e}"
+            );
+        }
+        assert_eq!(set(&["k2=0.5", "k1=0.2"]).unwrap().count, 2);
     }
 }

@@ -10,9 +10,9 @@
 //! (`msr_shared::events::EventWriter`) without allocating.
 
 use crate::SOURCE;
-use crate::devices::{NoFaults, RegisterHook};
 use crate::plant::Plant;
 use crate::ports::Ports;
+use crate::seam::{FaultSeam, NoFaults};
 use iceoryx2::prelude::Node;
 use msr_shared::clock::monotonic_ns;
 use msr_shared::config::Scenario;
@@ -61,9 +61,14 @@ pub struct RunSummary {
     pub windows: u64,
     /// Realtime: windows no controller read (superseded before a read).
     pub unread_windows: u64,
+    /// Realtime: windows published with the entries from the forecast read on only (see
+    /// `crate::realtime`).
+    pub partial_windows: u64,
+    /// Realtime: windows continued and published again for a read later than forecast.
+    pub window_extensions: u64,
     /// Realtime: reads the plant could not serve with a sample of their instant: a
     /// window read again because the plant had not taken the last command yet (it woke
-    /// too late to prepare the next window), or a read past the window's end.
+    /// too late to prepare the next window), or a read outside the window's entries.
     pub late_windows: u64,
     /// Samples that could not be published.
     pub send_errors: u64,
@@ -86,7 +91,7 @@ impl RunSummary {
     /// One line for the exit message.
     pub fn line(&self) -> String {
         format!(
-            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors",
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads, {} partial, {} continued), {} send / {} receive errors",
             if self.interrupted {
                 "interrupted"
             } else {
@@ -114,14 +119,16 @@ impl RunSummary {
             self.windows,
             self.unread_windows,
             self.late_windows,
+            self.partial_windows,
+            self.window_extensions,
             self.send_errors,
             self.receive_errors,
         )
     }
 }
 
-/// The state of a running daemon, shared by the two loops; `H` is the register hook.
-pub struct Session<'a, H: RegisterHook = NoFaults> {
+/// The state of a running daemon, shared by the two loops; `F` is the fault layer.
+pub struct Session<'a, F: FaultSeam = NoFaults> {
     /// The scenario, with CLI overrides applied and validated.
     pub scenario: &'a Scenario,
     /// Serve as a standing device (`--serve`, realtime): no end of run.
@@ -133,7 +140,7 @@ pub struct Session<'a, H: RegisterHook = NoFaults> {
     /// The iceoryx2 node.
     pub node: Node<Ipc>,
     /// The emulated plant.
-    pub plant: Plant<H>,
+    pub plant: Plant<F>,
     /// Set by SIGINT/SIGTERM.
     pub stop: &'a AtomicBool,
     /// Sequence number of the next frame (and truth sample).
@@ -144,7 +151,7 @@ pub struct Session<'a, H: RegisterHook = NoFaults> {
     pub device: &'a crate::device::DeviceShared,
 }
 
-impl<H: RegisterHook> core::fmt::Debug for Session<'_, H> {
+impl<F: FaultSeam> core::fmt::Debug for Session<'_, F> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Session")
             .field("seq", &self.seq)
@@ -153,7 +160,7 @@ impl<H: RegisterHook> core::fmt::Debug for Session<'_, H> {
     }
 }
 
-impl<H: RegisterHook> Session<'_, H> {
+impl<F: FaultSeam> Session<'_, F> {
     /// True once SIGINT/SIGTERM arrived.
     #[inline]
     pub fn stopping(&self) -> bool {
@@ -167,7 +174,7 @@ impl<H: RegisterHook> Session<'_, H> {
         let frame = self.plant.sensor_frame(self.seq, sample_ns, flags);
         let ports = &self.ports;
         let mut errors = 0;
-        self.plant.hook_mut().link_frame(frame, &mut |f| {
+        self.plant.link().frame(frame, &mut |f| {
             if !ports.publish_frame(f) {
                 errors += 1;
             }
@@ -182,27 +189,27 @@ impl<H: RegisterHook> Session<'_, H> {
         self.summary.frames += 1;
     }
 
-    /// After a truth sample is published: fault triggers see it, the hook looks at the
+    /// After a truth sample is published: fault triggers see it, the taps look at the
     /// amplifiers, transitions become events.
     #[inline]
     pub fn after_truth(&mut self, truth: &msr_shared::wire::PlantTruth) {
         self.device.note(truth);
-        self.plant.hook_mut().tick(truth);
+        self.plant.faults_mut().tick(truth);
         self.fault_requests();
-        self.plant.hook_amplifiers();
-        while let Some(e) = self.plant.hook_mut().next_event() {
+        self.plant.tap_amplifiers();
+        while let Some(e) = self.plant.faults_mut().next_event() {
             if !self.ports.publish_event(e) {
                 self.summary.send_errors += 1;
             }
         }
     }
 
-    /// Hands the live fault requests that arrived (up to 4 a tick) to the hook and sends
+    /// Hands the live fault requests that arrived (up to 4 a tick) to the scheduler and sends
     /// the requests it forwards to the controller (see `crate::faults`).
     fn fault_requests(&mut self) {
         for _ in 0..4 {
             match self.ports.next_fault_request() {
-                Ok(Some(r)) => self.plant.hook_mut().request(&r),
+                Ok(Some(r)) => self.plant.faults_mut().request(&r),
                 Ok(None) => break,
                 Err(_) => {
                     self.summary.receive_errors += 1;
@@ -210,7 +217,7 @@ impl<H: RegisterHook> Session<'_, H> {
                 }
             }
         }
-        while let Some(r) = self.plant.hook_mut().next_forward() {
+        while let Some(r) = self.plant.faults_mut().next_forward() {
             if !self.ports.forward_fault(r) {
                 self.summary.send_errors += 1;
             }
@@ -283,7 +290,7 @@ impl<H: RegisterHook> Session<'_, H> {
         // The link in (fault injection may drop, delay, duplicate or reorder it).
         let mut out = [msr_shared::wire::Command::default(); 4];
         let mut n = 0;
-        self.plant.hook_mut().link_command(c, &mut |x| {
+        self.plant.link().command(c, &mut |x| {
             if n < out.len() {
                 out[n] = x;
                 n += 1;

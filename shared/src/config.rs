@@ -10,6 +10,7 @@
 use crate::check::invalid;
 pub use crate::check::{ConfigError, check_pos, check_range};
 use crate::constants::*;
+use crate::seconds::Seconds;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -1045,6 +1046,9 @@ impl Default for Scenario {
     }
 }
 
+/// The range of a run's length, `duration_s` (and of every option that sets it), s.
+pub const DURATION_S: Seconds = Seconds::between(0.001, 86_400.0);
+
 /// Names of the built-in scenarios, in display order.
 pub const BUILTIN_SCENARIOS: [&str; 3] = ["paper", "paper-lossless", "pd-baseline"];
 
@@ -1075,22 +1079,11 @@ impl Scenario {
     }
 
     /// Parses and validates a scenario from TOML text. Fields not given take their
-    /// defaults (those of the `paper` scenario).
+    /// defaults (those of the `paper` scenario): the text is merged onto the default
+    /// scenario exactly as overrides are ([`Scenario::with_overrides`]), so a table that
+    /// names some of its fields keeps the defaults of the others.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let parse_err = |e: String| ConfigError::Parse {
-            origin: origin.into(),
-            message: e,
-        };
-        let s = match toml::from_str::<Scenario>(text) {
-            Ok(s) => s,
-            Err(e) => {
-                let table: toml::Table = toml::from_str(text)
-                    .map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
-                Self::with_foreign_controller(table, e.to_string().trim_end()).map_err(parse_err)?
-            }
-        };
-        s.validate()?;
-        Ok(s)
+        Scenario::default().with_overrides(text, origin)
     }
 
     /// The scenario of `table` whose `[controller]` table is not ours (`error`: why our
@@ -1169,20 +1162,34 @@ impl Scenario {
     }
 
     /// Applies a partial TOML document of overrides on top of this scenario (tables merge
-    /// recursively, values replace) and validates the result.
+    /// recursively, values replace) and validates the result. This is how every scenario
+    /// is read (a scenario file is overrides of the default scenario): a field a table
+    /// does not name keeps this scenario's value, and an array of another length than
+    /// its field's is refused, naming the field and the length.
     pub fn with_overrides(&self, text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let parse_err = |e: String| ConfigError::Parse {
+        let parse_err = |e: &dyn std::fmt::Display| ConfigError::Parse {
             origin: origin.into(),
-            message: e,
+            message: e.to_string().trim_end().to_string(),
         };
-        let mut base = self.to_table().map_err(|e| parse_err(e.to_string()))?;
-        let over: toml::Table =
-            toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().to_string()))?;
-        merge(&mut base, over);
-        let s = match base.clone().try_into::<Scenario>() {
+        let base = self.to_table().map_err(|e| parse_err(&e))?;
+        let mut merged = base.clone();
+        let over: toml::Table = toml::from_str(text).map_err(|e| parse_err(&e))?;
+        merge(&mut merged, over.clone());
+        let s: Scenario = match merged.clone().try_into() {
             Ok(s) => s,
             Err(e) => {
-                Self::with_foreign_controller(base, e.to_string().trim_end()).map_err(parse_err)?
+                // An array of another length than its field's: named as such (a shorter
+                // one, which cannot be read even leniently, by the reader's own error).
+                if let Some(wrong) = array_lengths(&over, &merged) {
+                    return Err(wrong);
+                }
+                if first_length_mismatch(&over, &base, "").is_some() {
+                    return Err(parse_err(&e));
+                }
+                // Not ours as a whole: perhaps a controller table of another controller,
+                // passed through; the rest is still ours and checked as ours.
+                Self::with_foreign_controller(merged, e.to_string().trim_end())
+                    .map_err(|m| parse_err(&m))?
             }
         };
         s.validate()?;
@@ -1213,7 +1220,7 @@ impl Scenario {
                 "1 to 64 characters from [A-Za-z0-9._-]",
             ));
         }
-        check_range("duration_s", self.duration_s, 0.001, 86_400.0)?;
+        DURATION_S.check("duration_s", self.duration_s)?;
         self.timing.validate()?;
         self.plant.validate()?;
         self.devices.validate()?;
@@ -1221,7 +1228,25 @@ impl Scenario {
         self.rt.plant.validate("rt.plant")?;
         self.rt.controller.validate("rt.controller")?;
         crate::states::validate_states(&self.states, &self.plant)?;
-        // The faults were validated as they were parsed (see `faults::parse_faults`).
+        // The faults were validated as they were parsed (see `faults::parse_faults`), all
+        // but their mode, which the scenario's own may change after.
+        for (i, f) in self.faults.iter().enumerate() {
+            let info = f.kind.info();
+            if !info.modes.contains(&self.mode) {
+                let modes: Vec<&str> = info.modes.iter().map(|m| m.name()).collect();
+                return Err(invalid(
+                    &format!("faults[{i}].kind"),
+                    format!("{} in a {} run", info.name, self.mode.name()),
+                    &format!(
+                        "a fault of {} mode only ({}): run it with --mode {} (or mode = \"{}\" in the scenario)",
+                        modes.join(" or "),
+                        info.target.modes().1,
+                        modes[0],
+                        modes[0]
+                    ),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -1229,6 +1254,48 @@ impl Scenario {
     pub fn cycles(&self) -> u64 {
         (self.duration_s / self.timing.control_period_s).round() as u64
     }
+}
+
+/// The error of an array in `over` whose length is not its field's, if that is what
+/// refused the `merged` document. The strict reading (from a table) refuses an array
+/// longer than its field without saying the length; the lenient one (from TOML text)
+/// drops the elements past it, so the lengths a scenario's arrays must have are those
+/// of the leniently read scenario, written back.
+fn array_lengths(over: &toml::Table, merged: &toml::Table) -> Option<ConfigError> {
+    let text = toml::to_string(merged).ok()?;
+    let lenient: Scenario = toml::from_str(&text).ok()?;
+    let shape = toml::Table::try_from(&lenient).ok()?;
+    first_length_mismatch(over, &shape, "")
+}
+
+/// The first array of values (not of tables) in `over` whose length differs from the
+/// array at the same place in `shape`, as the error naming its field.
+fn first_length_mismatch(over: &toml::Table, shape: &toml::Table, at: &str) -> Option<ConfigError> {
+    for (k, v) in over {
+        let field = if at.is_empty() {
+            k.clone()
+        } else {
+            format!("{at}.{k}")
+        };
+        match (v, shape.get(k)) {
+            (toml::Value::Table(o), Some(toml::Value::Table(s))) => {
+                if let Some(e) = first_length_mismatch(o, s, &field) {
+                    return Some(e);
+                }
+            }
+            (toml::Value::Array(o), Some(toml::Value::Array(s)))
+                if o.len() != s.len() && !o.iter().chain(s).any(toml::Value::is_table) =>
+            {
+                return Some(invalid(
+                    &field,
+                    format!("{v} ({} elements)", o.len()),
+                    &format!("an array of exactly {} elements", s.len()),
+                ));
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 fn merge(base: &mut toml::Table, over: toml::Table) {
@@ -1407,6 +1474,208 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("ki"), "{e}");
+    }
+
+    /// Every table of the scenario, by its dotted path ("" for the top level), in `t`.
+    fn tables<'a>(t: &'a toml::Table, at: &str, out: &mut Vec<(String, &'a toml::Table)>) {
+        out.push((at.to_string(), t));
+        for (k, v) in t {
+            if let toml::Value::Table(sub) = v {
+                let path = if at.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{at}.{k}")
+                };
+                tables(sub, &path, out);
+            }
+        }
+    }
+
+    /// A document that names, of table `path`, only `key = value` (or nothing).
+    fn partial(path: &str, key: Option<(&str, &toml::Value)>) -> String {
+        let head = if path.is_empty() {
+            String::new()
+        } else {
+            format!("[{path}]\n")
+        };
+        match key {
+            Some((k, v)) => format!("{head}{k} = {v}\n"),
+            None => head,
+        }
+    }
+
+    /// A table that names some of its fields keeps the defaults of the others, in a
+    /// scenario file as in overrides, for every table of the configuration: a document
+    /// naming one field with its default value (or a table with no field) gives exactly
+    /// the scenario it was read onto. (`[rt.controller]` with `cpu = 1` alone once read as
+    /// priority 0, no memory lock, no cpu_dma_latency in a scenario file.)
+    #[test]
+    fn a_partial_table_keeps_every_default_it_does_not_name() {
+        let mut checked = 0;
+        for name in BUILTIN_SCENARIOS {
+            let base = Scenario::builtin(name).unwrap();
+            let table = toml::Table::try_from(&base).unwrap();
+            let mut all = Vec::new();
+            tables(&table, "", &mut all);
+            assert!(all.len() >= 12, "{all:?}");
+            for (path, t) in all {
+                let leaves = t.iter().filter(|(_, v)| !v.is_table());
+                for key in leaves.map(Some).chain([None]) {
+                    let doc = partial(&path, key.map(|(k, v)| (k.as_str(), v)));
+                    let over = base.with_overrides(&doc, "o.toml");
+                    assert_eq!(over.as_ref(), Ok(&base), "{name}, overrides:\n{doc}");
+                    if name == "paper" {
+                        let file = Scenario::from_toml_str(&doc, "s.toml");
+                        assert_eq!(file.as_ref(), Ok(&base), "scenario file:\n{doc}");
+                    }
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 280, "{checked} documents");
+        let s = Scenario::from_toml_str("[rt.controller]\ncpu = 0\n", "s.toml").unwrap();
+        let d = RtSettings::default().controller;
+        assert_eq!(s.rt.controller, RtConfig { cpu: Some(0), ..d });
+        let s = Scenario::from_toml_str("[rt.plant]\npriority = 50\n", "s.toml").unwrap();
+        assert_eq!(s.rt.plant.cpu, RtSettings::default().plant.cpu);
+    }
+
+    /// Every array of the configuration (and the optional ones, when given) is read at its
+    /// length only: one element more or fewer is refused, in a scenario file as in
+    /// overrides, naming the field and the length (a scenario file once dropped the
+    /// elements past the length without a word).
+    #[test]
+    fn an_array_of_another_length_is_refused_naming_field_and_length() {
+        let base = Scenario {
+            states: [("s".to_string(), crate::states::NamedState::default())].into(),
+            ..Scenario::default()
+        };
+        let mut arrays: Vec<(String, String, Vec<toml::Value>)> = Vec::new();
+        let table = toml::Table::try_from(&base).unwrap();
+        let mut all = Vec::new();
+        tables(&table, "", &mut all);
+        for (path, t) in all {
+            for (k, v) in t {
+                // Every array but the `[[faults]]` list (empty in the defaults).
+                if let toml::Value::Array(a) = v
+                    && !a.is_empty()
+                    && !a.iter().any(toml::Value::is_table)
+                {
+                    arrays.push((path.clone(), k.clone(), a.clone()));
+                }
+            }
+        }
+        // The optional arrays, absent from the defaults.
+        let two = vec![toml::Value::Float(1.0), toml::Value::Float(2.0)];
+        let five: Vec<toml::Value> = (0..5)
+            .map(|i| toml::Value::Float(i as f64 * 1e-5))
+            .collect();
+        for (path, k, a) in [
+            ("controller", "artificial_limit_nm", &two),
+            ("timing.delay_model", "read_delay_s", &five),
+            ("timing.delay_model", "compute_delay_s", &five),
+            ("states.s", "xr", &two),
+            ("states.s", "q", &two),
+            ("states.s", "dq", &two),
+        ] {
+            arrays.push((path.into(), k.into(), a.clone()));
+        }
+        assert!(arrays.len() >= 19, "{arrays:?}");
+        for (path, k, a) in &arrays {
+            let n = a.len();
+            let mut longer = a.clone();
+            longer.push(a[0].clone());
+            for other in [longer, a[..n - 1].to_vec()] {
+                let v = toml::Value::Array(other.clone());
+                // Whatever else the table needs to be read (the delay model's other array).
+                let rest = if path == "timing.delay_model" {
+                    let o = if k == "read_delay_s" {
+                        "compute"
+                    } else {
+                        "read"
+                    };
+                    format!("{o}_delay_s = {}\n", toml::Value::Array(five.clone()))
+                } else {
+                    String::new()
+                };
+                let doc = format!("[{path}]\n{k} = {v}\n{rest}");
+                for e in [
+                    Scenario::from_toml_str(&doc, "s.toml").unwrap_err(),
+                    Scenario::default()
+                        .with_overrides(&doc, "o.toml")
+                        .unwrap_err(),
+                ] {
+                    let e = e.to_string();
+                    let field = format!("{path}.{k}");
+                    let length = if other.len() > n {
+                        format!("exactly {n} elements")
+                    } else {
+                        format!("of length {n}")
+                    };
+                    assert!(
+                        e.contains(&field) && e.contains(&length),
+                        "{doc}: {e} (wanted {field:?}, {length:?})"
+                    );
+                }
+            }
+        }
+    }
+
+    /// A fault declared in a mode its catalogue entry does not run in is refused, naming
+    /// the fault, the mode and the mode to use; every kind is declared in both modes (the
+    /// bench's process and CPU faults were once accepted in lockstep and not injected at
+    /// their time: the bench's clock is the wall clock, which lockstep does not follow).
+    #[test]
+    fn a_fault_is_refused_in_a_mode_it_does_not_run_in() {
+        use crate::faults::{CATALOGUE, FaultTarget};
+        let mut refused = Vec::new();
+        for e in &CATALOGUE {
+            for mode in [TimeMode::Realtime, TimeMode::Lockstep] {
+                let doc = format!(
+                    "mode = \"{}\"\n[[faults]]\nkind = \"{}\"\nstart = 0.5\n",
+                    mode.name(),
+                    e.name
+                );
+                match Scenario::from_toml_str(&doc, "s.toml") {
+                    Ok(s) => assert!(e.modes.contains(&mode), "{doc} accepted: {s:?}"),
+                    Err(err) => {
+                        assert!(!e.modes.contains(&mode), "{doc}: {err}");
+                        let m = err.to_string();
+                        for n in [
+                            "`faults[0].kind`",
+                            &format!("{} in a {} run", e.name, mode.name()),
+                            "realtime mode only",
+                            "--mode realtime",
+                        ] {
+                            assert!(m.contains(n), "{doc}: {m} lacks {n:?}");
+                        }
+                        refused.push(e.kind);
+                    }
+                }
+            }
+            let bench_or_network = matches!(e.target, FaultTarget::Bench | FaultTarget::Network);
+            assert_eq!(
+                e.modes,
+                if bench_or_network {
+                    &[TimeMode::Realtime][..]
+                } else {
+                    &[TimeMode::Realtime, TimeMode::Lockstep][..]
+                },
+                "{}",
+                e.name
+            );
+        }
+        assert_eq!(
+            refused.len(),
+            7,
+            "the six bench faults and the network's: {refused:?}"
+        );
+        // The mode that decides is the resolved one: --mode after the file.
+        let lockstep =
+            Scenario::from_toml_str("[[faults]]\nkind = \"cpu-hog\"\nstart = 0.5\n", "s.toml")
+                .unwrap()
+                .with_overrides("mode = \"lockstep\"\n", "o.toml");
+        assert!(lockstep.is_err());
     }
 
     #[test]

@@ -20,6 +20,7 @@ pub mod page_faults;
 pub mod rng;
 pub mod rt;
 pub mod scenario_args;
+pub mod seconds;
 pub mod services;
 pub mod states;
 pub mod temp_dir;

@@ -29,6 +29,7 @@ use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::histogram::Histogram;
+use msr_shared::seconds::Seconds;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -43,6 +44,10 @@ pub const PINGS: u64 = 20_000;
 /// The failure an interrupted `msr-hil latency` reports (in `latency.json`'s `failures`).
 pub const INTERRUPTED: &str =
     "interrupted by Ctrl-C: the measurement did not run to its end (what was not measured says so)";
+/// Most round trips `--pings` asks for.
+pub const MAX_PINGS: u64 = 100_000_000;
+/// `--duration`: each bench run and cyclictest, up to an hour.
+pub const DURATION: Seconds = Seconds::positive(3600.0);
 
 /// Options of `msr-hil latency`.
 #[derive(Debug, Clone)]
@@ -235,10 +240,11 @@ pub fn rt_warnings(b: &BenchLatency) -> Vec<String> {
 /// Runs `msr-hil latency` (the comparison, or the sweep) and writes its outputs into the
 /// folder that [`crate::bench::run::out_folder`] chooses, as `msr-hil run` does.
 pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result<Value> {
-    if !(args.duration_s.is_finite() && args.duration_s > 0.0 && args.duration_s <= 3600.0) {
+    DURATION.check("--duration", args.duration_s)?;
+    if !(1..=MAX_PINGS).contains(&args.pings) {
         bail!(
-            "invalid value for `--duration`: {}; allowed: (0, 3600] s",
-            args.duration_s
+            "invalid value for `--pings`: {}; allowed: 1 to {MAX_PINGS} round trips",
+            args.pings
         );
     }
     if let (true, Some(r)) = (args.sweep, args.rate_hz) {
@@ -264,7 +270,12 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
             "`--remote-controller loopback` is for `msr-hil run`; allowed here: --remote-controller tls/HOST:PORT, a controller-side bridge that answers the raw ping-pong before its run"
         );
     }
+    if let Some(r) = &args.remote {
+        crate::bench::remote::check_endpoint(&r.endpoint)?;
+        crate::bench::remote::check_link(&r.link)?;
+    }
     // Only now that the command line is known to be good, so a refused one leaves nothing.
+    let made = args.out.as_ref().is_none_or(|d| !d.exists());
     let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
     println!("latency: output folder {}", out.display());
     if args.sweep {
@@ -272,8 +283,15 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     }
     // The raw Zenoh ping-pong first: the controller-side bridge answers it while it waits
     // for the run (it ends with its controller).
-    let network = match &args.remote {
-        Some(r) => Some(network_ping(r, args.pings)?),
+    let network = match args.remote.as_ref().map(|r| network_ping(r, args.pings)) {
+        Some(Ok(rtt)) => Some(rtt),
+        Some(Err(e)) => {
+            // Nothing was measured: a folder made for it goes (only if it is empty).
+            if made {
+                let _ = std::fs::remove_dir(&out);
+            }
+            return Err(e);
+        }
         None => None,
     };
     println!(
