@@ -955,7 +955,7 @@ fn run_entry(
             "{CUT}: the run was cut short{}; {}",
             plant_s.map_or(String::new(), |t| format!(
                 " after {t:.2} s of its {} s",
-                cli.duration
+                msr_shared::clock::secs_text(cli.duration.as_secs_f64())
             )),
             row.data
         );
