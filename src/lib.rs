@@ -16,6 +16,7 @@ pub mod mcap_io;
 pub mod pause_hook;
 pub mod recorder;
 pub mod recording_gate;
+pub mod reference;
 pub mod replay;
 pub mod resim;
 pub mod run_data;
