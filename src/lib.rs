@@ -13,6 +13,7 @@ pub mod junit;
 pub mod latency;
 pub mod live;
 pub mod mcap_io;
+pub mod pause_hook;
 pub mod recorder;
 pub mod recording_gate;
 pub mod reference;

@@ -247,6 +247,11 @@ pub struct Summary {
     /// How the sensor and command timing went: every command and read counted.
     #[serde(default)]
     pub timing: TimingCounts,
+    /// Set when the run's `run.mcap` holds less than this summary counts, saying why
+    /// (writing the file failed: this summary covers every message the recorder
+    /// received); absent for a finished recording, which holds exactly what it counts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording_incomplete: Option<String>,
     /// The fields whose recorded values were not all finite (NaN or infinite), in topic
     /// and schema order; absent when every value was finite. Those values are left out of
     /// the peaks and the figures; a plant truth whose plant time is not finite is left out
@@ -509,6 +514,7 @@ impl Summary {
                 c.late_reads,
                 c.old_window_reads,
             ),
+            recording_incomplete: None,
             non_finite: a.non_finite.list(),
         })
     }

@@ -25,7 +25,8 @@
 use crate::bench::launch::ChildProc;
 use crate::bench::phases::Phases;
 use crate::bench::run::{
-    Attached, Recording, RunArgs, RunOutcome, live_listener, out_folder, write_scenario,
+    Attached, ControllerSeen, Recording, RunArgs, RunOutcome, live_listener, out_folder,
+    write_scenario,
 };
 use crate::recording_gate::Phase;
 use anyhow::{Context, bail};
@@ -134,6 +135,9 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
     let sc = served_scenario(&instance)?;
     let live = live_listener(args)?;
     let out_dir = out_folder(args.out.as_deref(), &sc.name, None, args.force)?;
+    if args.force {
+        crate::bench::run::clear_claims(&out_dir);
+    }
     write_scenario(&out_dir, &sc)?;
     let mut rec = Recording::start(
         &sc,
@@ -240,6 +244,8 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
                 });
                 say(&format!("{who} is gone: ending the recording"));
                 rec.recorder.close_attached(true);
+                // The bench ends the recording, not the controller.
+                rec.controller = ControllerSeen::Said;
                 // Nothing is left for the controller to drive.
                 if let Some(c) = &mut child
                     && child_status.is_none()
@@ -253,6 +259,7 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
             rec.recorder
                 .log_event(json!({"source": "bench", "kind": "interrupt"}));
             rec.failures.push("interrupted by Ctrl-C".into());
+            rec.controller = ControllerSeen::Said;
             match &mut child {
                 // The whole group: a compound command's controller too.
                 Some(c) if child_status.is_none() => c.signal(libc::SIGTERM),
