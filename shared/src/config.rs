@@ -1023,6 +1023,10 @@ pub struct Scenario {
     /// at load; written back as tables.
     #[serde(with = "crate::faults::table::serde_faults")]
     pub faults: Vec<crate::faults::FaultSpec>,
+    /// Set when `--config` files changed this scenario: its base, the files and what they
+    /// changed (see [`crate::overrides`]); absent for a scenario as defined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub overridden: Option<crate::overrides::Overridden>,
 }
 
 impl Default for Scenario {
@@ -1041,6 +1045,7 @@ impl Default for Scenario {
             rt: RtSettings::default(),
             states: std::collections::BTreeMap::new(),
             faults: Vec::new(),
+            overridden: None,
         }
     }
 }
@@ -1200,17 +1205,18 @@ impl Scenario {
 
     /// Validates every field.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        use crate::overrides::{MAX_NAME_LEN, NAME_PUNCTUATION};
         if self.name.is_empty()
-            || self.name.len() > 64
+            || self.name.len() > MAX_NAME_LEN
             || !self
                 .name
                 .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+                .all(|c| c.is_ascii_alphanumeric() || NAME_PUNCTUATION.contains(c))
         {
             return Err(invalid(
                 "name",
                 format!("{:?}", self.name),
-                "1 to 64 characters from [A-Za-z0-9._-]",
+                &format!("1 to {MAX_NAME_LEN} characters from [A-Za-z0-9{NAME_PUNCTUATION}]"),
             ));
         }
         check_range("duration_s", self.duration_s, 0.001, 86_400.0)?;

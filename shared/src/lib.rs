@@ -16,6 +16,7 @@ pub mod faults;
 pub mod histogram;
 pub mod instance_lock;
 pub mod kinematics;
+pub mod overrides;
 pub mod page_faults;
 pub mod rng;
 pub mod rt;

@@ -105,7 +105,7 @@ impl ScenarioChoice<'_> {
                 path: format!("--config {}", path.display()),
                 message: e.to_string(),
             })?;
-            sc = sc.with_overrides(&text, &path.display().to_string())?;
+            sc = sc.overridden_by(&text, path)?;
         }
         if let Some(m) = self.mode {
             sc.mode = m;
