@@ -477,10 +477,8 @@ fn report(mcap: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
         && !o.summary.non_finite.is_empty()
     {
         eprintln!(
-            "msr-hil report: WARNING: {} holds values that are not finite (NaN or infinite), \
-             left out of the peaks and the figures: {}",
-            mcap.display(),
-            msr_hil::analysis::non_finite::list_text(&o.summary.non_finite)
+            "msr-hil report: WARNING: {}",
+            msr_hil::analysis::non_finite::warning_text(mcap, &o.summary.non_finite)
         );
     }
     match result {

@@ -421,3 +421,77 @@ fn peak_memory_does_not_grow_with_the_run_length() {
         "peak RSS {long:.1} MB for 160 s of plant time vs {short:.1} MB for 40 s"
     );
 }
+
+/// A realtime run with `--config k2.toml` says what it is and where it ran: its folder
+/// and summary are named `paper+k2`, report.md says what the file changed and carries the
+/// box's readiness line of `msr-hil doctor`, and the console ends with the degraded-timing
+/// warning exactly when the summary's timing is degraded.
+#[test]
+fn an_overridden_realtime_run_names_itself_and_the_box_it_ran_on() {
+    let dir = temp_dir("bench-explains-itself");
+    std::fs::write(dir.join("k2.toml"), "[controller.gains]\nk2 = 0.5\n").unwrap();
+    let o = run_in(
+        &dir,
+        "msr-hil",
+        &[
+            "run",
+            "--mode",
+            "realtime",
+            "--duration",
+            "0.3",
+            "--no-rt",
+            "--quiet",
+            "--config",
+            "k2.toml",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let folder = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .find_map(|l| l.strip_prefix("run folder: "))
+        .unwrap_or_else(|| panic!("no run folder line: {}", text(&o)))
+        .to_string();
+    assert!(
+        folder.starts_with("runs/") && folder.ends_with("-paper+k2"),
+        "{folder}"
+    );
+    let out = dir.join(&folder);
+    let s = summary(&out);
+    assert_eq!(s["scenario"], "paper+k2", "{s}");
+    assert_eq!(s["overridden"]["base"], "paper", "{s}");
+    assert_eq!(
+        s["overridden"]["changes"],
+        serde_json::json!(["controller.gains.k2 = 0.5"]),
+        "{s}"
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.starts_with("# Run report: `paper+k2`"), "{md}");
+    assert!(
+        md.contains("**Overridden:** this is not the `paper` scenario as defined: paper overridden by k2.toml: controller.gains.k2 = 0.5."),
+        "{md}"
+    );
+    // The box's line, as `msr-hil doctor` gives it for this box now.
+    let expected = msr_hil::doctor::Readiness::of_this_box(&msr_hil::doctor::RtTargets::of(
+        &msr_shared::config::Scenario::builtin("paper").unwrap().rt,
+    ))
+    .line();
+    assert!(
+        md.contains(&format!(
+            "The box at the start of the run (`msr-hil doctor`): {expected}."
+        )),
+        "{md}"
+    );
+    let sum: msr_hil::analysis::summary::Summary =
+        serde_json::from_value(s.clone()).expect("summary.json reads back");
+    let (stdout, stderr) = streams(&o);
+    let warned = stderr.contains("WARNING: this realtime run's timing was DEGRADED");
+    match msr_hil::analysis::degraded::Degraded::of(&sum) {
+        Some(d) => {
+            assert!(warned, "degraded ({d:?}) without a warning:\n{stderr}");
+            assert!(md.contains("## Degraded timing"), "{md}");
+            assert!(stderr.contains("--mode lockstep"), "{stderr}");
+        }
+        None => assert!(!warned && !md.contains("## Degraded"), "{stdout}\n{stderr}"),
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

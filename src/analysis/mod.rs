@@ -12,10 +12,12 @@
 //! * [`write_figures`] (`figures/*.png`): the paper's Figs. 4–12 and a latency histogram.
 
 pub mod compare;
+pub mod degraded;
 mod envelope;
 pub mod figures;
 mod first_seen;
 pub mod non_finite;
+pub mod paper;
 pub mod report;
 mod series;
 pub mod stream;

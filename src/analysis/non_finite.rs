@@ -40,6 +40,17 @@ impl NonFiniteField {
     }
 }
 
+/// The warning both `msr-hil run` and `msr-hil report` print about the run file `mcap`
+/// when it holds such values: which fields, and that they are left out.
+pub fn warning_text(mcap: &std::path::Path, list: &[NonFiniteField]) -> String {
+    format!(
+        "{} holds values that are not finite (NaN or infinite), left out of the peaks and \
+         the figures: {}",
+        mcap.display(),
+        list_text(list)
+    )
+}
+
 /// The fields of `list` as one line: `a (…), b (…)`.
 pub fn list_text(list: &[NonFiniteField]) -> String {
     list.iter()

@@ -1,7 +1,9 @@
 //! `report.md`: the summary as Markdown tables, the steady-state errors side by side with
 //! the paper's, the latency table and the figure list.
 
+use super::degraded::Degraded;
 use super::figures::FIGURES;
+use super::paper::Comparison;
 use super::summary::{LatencyStats, Summary};
 use msr_shared::constants::{PAPER_EM_M, PAPER_ER1_M, PAPER_ER2_M};
 use std::fmt::Write;
@@ -76,6 +78,7 @@ fn latency_row(out: &mut String, name: &str, l: &LatencyStats) {
 pub fn report_markdown(s: &Summary) -> String {
     let mut o = String::new();
     header(&mut o, s);
+    degraded_section(&mut o, s);
     non_finite_section(&mut o, s);
     summary_section(&mut o, s);
     steady_state_section(&mut o, s);
@@ -92,6 +95,30 @@ fn header(o: &mut String, s: &Summary) {
         "{} law, {} mode, {:.3} s of plant time, {} control cycles.\n",
         s.controller, s.mode, s.duration_s, s.cycles
     );
+    if let Some(over) = &s.overridden {
+        let _ = writeln!(
+            o,
+            "**Overridden:** this is not the `{}` scenario as defined: {}.\n",
+            over.base,
+            over.text()
+        );
+    }
+    if s.mode == "realtime" {
+        let _ = writeln!(
+            o,
+            "The box at the start of the run (`msr-hil doctor`): {}.\n",
+            s.box_readiness.as_deref().unwrap_or("not recorded")
+        );
+    }
+}
+
+/// `## Degraded timing`, first when a realtime run's timing did not hold
+/// ([`Degraded::of`]).
+fn degraded_section(o: &mut String, s: &Summary) {
+    if let Some(d) = Degraded::of(s) {
+        let _ = writeln!(o, "## Degraded timing\n");
+        let _ = writeln!(o, "**Warning:** {}.\n", d.text());
+    }
 }
 
 /// `## Values that were not finite`, first when the recording holds any: which fields,
@@ -329,6 +356,8 @@ fn steady_state_section(o: &mut String, s: &Summary) {
             in_unit(Some(paper), unit)
         );
     }
+    let _ = writeln!(o, "\nWhat agrees with the paper, what does not, and why:\n");
+    o.push_str(&Comparison::of(s).markdown());
 }
 
 /// `## Latency (µs)`: one row per latency, and the lockstep note on wake lateness.
@@ -372,6 +401,9 @@ impl Summary {
             "{} ({} law, {}): {:.3} s of plant time, {} cycles",
             self.scenario, self.controller, self.mode, self.duration_s, self.cycles
         );
+        if let Some(over) = &self.overridden {
+            let _ = writeln!(o, "overridden: {}", over.text());
+        }
         let unit = unit_for(&[
             self.er1_peak_m,
             Some(PAPER_ER1_M),
@@ -396,6 +428,9 @@ impl Summary {
             in_unit(self.em_peak_m, unit),
             in_unit(Some(PAPER_EM_M), unit),
         );
+        for line in Comparison::of(self).lines() {
+            let _ = writeln!(o, "{line}");
+        }
         let _ = writeln!(
             o,
             "first contact {}, in contact {:.0} % of the last 2 s, peak force {:.1} N, θ̂dk {:.5} (true {:.5})",

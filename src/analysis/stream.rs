@@ -41,6 +41,11 @@ use msr_shared::wire::{
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
 pub use super::envelope::{ENVELOPE_BUCKETS, ENVELOPE_RAW};
+
+/// The `kind` of the bench event that records, at a realtime run's start, how ready the
+/// box is for real time (`{"source": "bench", "kind": BOX_READINESS_EVENT, "line": ...}`,
+/// the one line of `msr-hil doctor`).
+pub const BOX_READINESS_EVENT: &str = "box-readiness";
 pub use super::first_seen::{JOIN_WINDOW, MAX_KEY_SPAN};
 /// Most samples one 2 s ring keeps (a plant clock that stops would otherwise keep
 /// everything in "the last 2 s"): 2 s at 64 kHz.
@@ -165,6 +170,9 @@ pub(crate) struct EventFacts {
     /// The first RT report of each source: the `rt` object of its start event, or its
     /// `rt` event.
     pub rt_reports: BTreeMap<String, serde_json::Value>,
+    /// The bench's box-readiness line (`msr-hil doctor`'s), recorded at a realtime run's
+    /// start.
+    pub box_readiness: Option<String>,
 }
 
 /// Timed controller cycles (those whose frame's plant time is known): count, first and
@@ -630,6 +638,12 @@ impl Analyzer {
         }
         if s("source") == Some("plant-daemon") && s("kind") == Some("stop") {
             f.plant_stop = Some(e.clone());
+        }
+        if s("source") == Some("bench")
+            && s("kind") == Some(BOX_READINESS_EVENT)
+            && let Some(line) = s("line")
+        {
+            f.box_readiness = Some(line.to_string());
         }
         if let Some(source) = s("source")
             && !f.rt_reports.contains_key(source)

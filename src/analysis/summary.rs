@@ -253,6 +253,34 @@ pub struct Summary {
     /// of everything timed.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub non_finite: Vec<NonFiniteField>,
+    /// When `--config` files changed the scenario: its base, the files and each field
+    /// they changed (the name `scenario` then reads `BASE+STEM`); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub overridden: Option<msr_shared::overrides::Overridden>,
+    /// Mean |error| over the first and the second half of the steady-state window, m:
+    /// whether the errors still shrink (see [`super::paper`]).
+    #[serde(default)]
+    pub steady_halves_m: SteadyHalves,
+    /// Yd·θ̂dk at the end of the run, m: (xm − x0)·θ̂dk with the last xm and θ̂dk, the
+    /// size the paper gives as its steady |er1| (docs/model.md §6, decision 11).
+    #[serde(default)]
+    pub yd_theta_dk_final_m: Option<f64>,
+    /// Realtime: how ready the box was for real time when the run started (the one line
+    /// of `msr-hil doctor`); absent in lockstep and in recordings without it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub box_readiness: Option<String>,
+}
+
+/// Mean |e| over the first and the second half of the steady-state window, m (null
+/// where a half holds no finite sample).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SteadyHalves {
+    /// em = xmd − xm.
+    pub em: Option<[f64; 2]>,
+    /// er1 = xrd1 − xr1.
+    pub er1: Option<[f64; 2]>,
+    /// er2 = xrd2 − xr2.
+    pub er2: Option<[f64; 2]>,
 }
 
 /// The counts behind the timing figures (docs/model.md §3.1): what was measured out of
@@ -392,6 +420,28 @@ impl Summary {
         };
         let em = || in_window().map(|s| s.em);
         let er = || a.er_tail.iter().filter(|s| s.t >= window_start);
+        let mid = window_start + 0.5 * (t_end - window_start);
+        let halves =
+            |first: Option<f64>, second: Option<f64>| first.zip(second).map(|(a, b)| [a, b]);
+        let steady_halves_m = SteadyHalves {
+            em: halves(
+                mean_abs_of(in_window().filter(|s| s.t < mid).map(|s| s.em)),
+                mean_abs_of(in_window().filter(|s| s.t >= mid).map(|s| s.em)),
+            ),
+            er1: halves(
+                mean_abs_of(er().filter(|s| s.t < mid).map(|s| s.er1)),
+                mean_abs_of(er().filter(|s| s.t >= mid).map(|s| s.er1)),
+            ),
+            er2: halves(
+                mean_abs_of(er().filter(|s| s.t < mid).map(|s| s.er2)),
+                mean_abs_of(er().filter(|s| s.t >= mid).map(|s| s.er2)),
+            ),
+        };
+        // Yd = xm − x0 with the controller's x0 and the last true xm (xm = xmd − em).
+        let yd_theta_dk_final_m = a
+            .em_final
+            .map(|em| (sc.controller.xmd - em - sc.controller.x0) * c.last.theta_dk)
+            .filter(|v| v.is_finite());
 
         let achieved_control_rate_hz = match a.timed {
             Some(t) if t.count >= 2 && t.last > t.first => {
@@ -510,6 +560,10 @@ impl Summary {
                 c.old_window_reads,
             ),
             non_finite: a.non_finite.list(),
+            overridden: sc.overridden.clone(),
+            steady_halves_m,
+            yd_theta_dk_final_m,
+            box_readiness: a.events.box_readiness.clone(),
         })
     }
 
@@ -525,6 +579,16 @@ fn peak_abs_of(values: impl Iterator<Item = f64>) -> Option<f64> {
         .filter(|v| v.is_finite())
         .map(f64::abs)
         .reduce(f64::max)
+}
+
+/// Mean |v|, ignoring non-finite values; `None` if there is none.
+fn mean_abs_of(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (mut sum, mut n) = (0.0, 0u64);
+    for v in values.filter(|v| v.is_finite()) {
+        sum += v.abs();
+        n += 1;
+    }
+    (n > 0).then(|| sum / n as f64)
 }
 
 /// RMS, ignoring non-finite values; `None` if there is none.

@@ -860,3 +860,276 @@ fn a_run_without_a_finite_plant_time_is_refused_by_name() {
         );
     }
 }
+
+/// A summary of a healthy-looking steady contact: the synthetic run's, finished, in
+/// contact throughout, with the errors, halves and Yd·θ̂dk given.
+fn steady(er1: f64, er2: f64, em: f64, halves: [[f64; 2]; 3]) -> Summary {
+    let mut s = Summary::from_run(&synthetic_run(ControllerStatus::Finished)).unwrap();
+    s.contact_fraction_last_2s = 1.0;
+    s.er1_peak_m = Some(er1);
+    s.er2_peak_m = Some(er2);
+    s.em_peak_m = Some(em);
+    s.steady_halves_m = summary::SteadyHalves {
+        er1: Some(halves[0]),
+        er2: Some(halves[1]),
+        em: Some(halves[2]),
+    };
+    s.yd_theta_dk_final_m = Some(0.149e-3);
+    s
+}
+
+/// The comparison with the paper follows the numbers: each error's ratio to the paper's
+/// value and whether it still shrinks decide what agrees, what differs as the model
+/// explains and what differs unexplained; each line links the section that explains it.
+#[test]
+fn the_comparison_with_the_paper_is_derived_from_the_numbers() {
+    use paper::{Comparison, Outcome, WHY_ER1_VANISHES, WHY_ER2_SLOW};
+    let of = |s: &Summary| match Comparison::of(s) {
+        Comparison::Errors(e) => e,
+        other => panic!("not compared: {other:?}"),
+    };
+    // The paper run's shape: er1 far below the paper's, er2 3.5× and settled, em 4× and
+    // shrinking.
+    let s = steady(
+        11.7e-6,
+        20.4e-6,
+        11.1e-6,
+        [[4e-6, 4e-6], [17e-6, 17.2e-6], [5e-6, 3.8e-6]],
+    );
+    let e = of(&s);
+    assert_eq!(
+        e.iter().map(|e| (e.name, e.outcome)).collect::<Vec<_>>(),
+        [
+            ("er1", Outcome::DiffersAsExplained),
+            ("er2", Outcome::DiffersAsExplained),
+            ("em", Outcome::DiffersAsExplained),
+        ]
+    );
+    assert!(
+        e[0].why.contains("18× smaller") && e[0].why.contains("0.149 mm"),
+        "{}",
+        e[0].why
+    );
+    assert_eq!(e[0].section, Some(WHY_ER1_VANISHES));
+    assert!(
+        e[1].why.contains("3.5× the paper's") && e[1].why.contains("settled (mean |er2| +1 %"),
+        "{}",
+        e[1].why
+    );
+    assert_eq!(e[1].section, Some(WHY_ER2_SLOW));
+    assert!(
+        e[2].why.contains("still shrinking (mean |em| -24 %"),
+        "{}",
+        e[2].why
+    );
+    // The console says it beside the comparison, with the link; report.md as a list.
+    let b = s.brief();
+    let line = b
+        .lines()
+        .position(|l| l.starts_with("steady state"))
+        .unwrap();
+    let next: Vec<&str> = b.lines().skip(line + 1).take(3).collect();
+    assert!(
+        next[0].starts_with("  |er1| differs, as the model explains: "),
+        "{b}"
+    );
+    assert!(
+        next[1].contains("(see docs/model.md §5, \"why er2 converges slowly\")"),
+        "{b}"
+    );
+    let md = report_markdown(&s);
+    assert!(
+        md.contains(&format!(
+            "See [docs/model.md §5: why er2 converges slowly]({}).",
+            WHY_ER2_SLOW.link()
+        )),
+        "{md}"
+    );
+
+    // Within a factor of 3: agrees, no reason needed.
+    let e = of(&steady(
+        100e-6,
+        6e-6,
+        2.0e-6,
+        [[1e-6, 1e-6], [5e-6, 5e-6], [1e-6, 1e-6]],
+    ));
+    assert_eq!(e[1].outcome, Outcome::Agrees);
+    assert!(
+        e[1].why
+            .starts_with("1.04× the paper's, within a factor of 3"),
+        "{}",
+        e[1].why
+    );
+    assert_eq!(e[2].outcome, Outcome::Agrees);
+    assert_eq!(e[0].outcome, Outcome::Agrees, "{}", e[0].why);
+    // Larger and not explained: er1 above the paper's, er2 and em growing.
+    let e = of(&steady(
+        1e-3,
+        50e-6,
+        50e-6,
+        [[1e-6, 1e-6], [10e-6, 20e-6], [10e-6, 20e-6]],
+    ));
+    assert!(e.iter().all(|e| e.outcome == Outcome::Differs), "{e:?}");
+    assert!(e[1].why.contains("GROWING"), "{}", e[1].why);
+
+    // No steady state of the paper's kind: said instead of a comparison.
+    let mut s = steady(1e-6, 1e-6, 1e-6, [[1.0, 1.0]; 3]);
+    s.contact_fraction_last_2s = 0.33;
+    assert!(
+        matches!(Comparison::of(&s), Comparison::NotComparable(w) if w.contains("in contact 33 %"))
+    );
+    s.contact_fraction_last_2s = 1.0;
+    s.controller = "pd".into();
+    assert!(matches!(Comparison::of(&s), Comparison::NotComparable(w) if w.contains("law is pd")));
+    let stopped = summary();
+    let c = Comparison::of(&stopped);
+    assert!(
+        matches!(&c, Comparison::NotComparable(w) if w.contains("safe stop (amplifier-fault)")),
+        "{c:?}"
+    );
+    assert!(
+        stopped
+            .brief()
+            .contains("  not compared with the paper: no steady state")
+    );
+}
+
+/// Every link of the comparison points to a heading of the model's documentation that
+/// exists and carries the section number the text names.
+#[test]
+fn the_comparison_links_existing_sections_of_the_model_documentation() {
+    use paper::{CONTACT_DAMPING, MODEL_DOC, WHY_ER1_VANISHES, WHY_ER2_SLOW};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(MODEL_DOC);
+    let doc = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e} (the model's documentation moved: update paper::MODEL_DOC)",
+            path.display()
+        )
+    });
+    // GitHub's and mdBook's anchor of a heading: lower case, spaces to '-', other
+    // punctuation dropped.
+    let anchors: Vec<(String, String)> = doc
+        .lines()
+        .filter(|l| l.starts_with('#'))
+        .map(|l| {
+            let title = l.trim_start_matches('#').trim().to_string();
+            let anchor = title
+                .to_lowercase()
+                .chars()
+                .filter_map(|c| match c {
+                    ' ' => Some('-'),
+                    c if c.is_alphanumeric() || c == '-' || c == '_' => Some(c),
+                    _ => None,
+                })
+                .collect();
+            (title, anchor)
+        })
+        .collect();
+    for s in [WHY_ER2_SLOW, WHY_ER1_VANISHES, CONTACT_DAMPING] {
+        let (title, _) = anchors
+            .iter()
+            .find(|(_, a)| a == s.anchor)
+            .unwrap_or_else(|| panic!("{} has no heading #{}", MODEL_DOC, s.anchor));
+        let number = s.number.trim_start_matches('§');
+        let number = number.split(',').next().unwrap();
+        assert!(
+            title.starts_with(&format!("{number}.")),
+            "{title} vs {}",
+            s.number
+        );
+        assert!(s.link().starts_with(MODEL_DOC));
+    }
+    assert!(doc.contains("**Why er2 converges slowly.**"));
+    assert!(doc.contains("11. The paper attributes its steady |er1| = 0.212 mm"));
+}
+
+/// A realtime run whose timing did not hold says so, with each count; a lockstep run or
+/// a clean realtime run does not.
+#[test]
+fn a_degraded_realtime_run_is_named_with_every_reason() {
+    use degraded::Degraded;
+    let mut s = Summary::from_run(&synthetic_run(ControllerStatus::Finished)).unwrap();
+    s.planned_duration_s = 10.0;
+    s.cycles = 19_000;
+    s.deadline_misses = 112;
+    s.timing.old_window_reads = 30;
+    s.timing.late_reads = 2;
+    s.timing.late_commands = Some(1);
+    s.latency_ns.wake_lateness.max = 19_500_000;
+    s.latency_ns.period_jitter.max = 1_000;
+    let d = Degraded::of(&s).expect("degraded");
+    let t = d.text();
+    for needle in [
+        "1000 of 20000 planned cycles did not run",
+        "112 deadlines missed",
+        "32 reads gave no new sample (2 late, 30 old-window",
+        "1 command acted late",
+        "the loop stalled for up to 19.5 ms (39 periods",
+        "run them in lockstep (`msr-hil run --mode lockstep",
+    ] {
+        assert!(t.contains(needle), "{needle:?} in {t}");
+    }
+    assert!(report_markdown(&s).contains(&format!("## Degraded timing\n\n**Warning:** {t}.")));
+    // A run that stopped early lacks its cycles for that reason: not counted again.
+    s.safe_stop = Some("stale-sensor".into());
+    assert!(!Degraded::of(&s).unwrap().text().contains("did not run"));
+    // Clean: nothing.
+    let mut clean = s.clone();
+    clean.safe_stop = None;
+    clean.cycles = 19_999;
+    clean.deadline_misses = 0;
+    clean.timing = summary::TimingCounts::default();
+    clean.latency_ns.wake_lateness.max = 400_000;
+    assert_eq!(Degraded::of(&clean), None);
+    assert!(!report_markdown(&clean).contains("Degraded"));
+    clean.mode = "lockstep".into();
+    clean.deadline_misses = 5;
+    assert_eq!(
+        Degraded::of(&clean),
+        None,
+        "lockstep has no real-time timing"
+    );
+}
+
+/// An overridden run's report and console say so, by what and with which changes; the
+/// summary keeps the record.
+#[test]
+fn an_overridden_run_says_so_in_report_console_and_summary() {
+    let mut run = synthetic_run(ControllerStatus::Finished);
+    let sc = run
+        .scenario
+        .as_ref()
+        .unwrap()
+        .overridden_by(
+            "[controller.gains]\nk2 = 0.5\n",
+            std::path::Path::new("k2.toml"),
+        )
+        .unwrap();
+    run.scenario = Some(sc);
+    let s = Summary::from_run(&run).unwrap();
+    assert_eq!(s.scenario, "synthetic+k2");
+    let over = s.overridden.as_ref().expect("recorded");
+    assert_eq!(over.changes, ["controller.gains.k2 = 0.5"]);
+    let md = report_markdown(&s);
+    assert!(md.starts_with("# Run report: `synthetic+k2`"), "{md}");
+    assert!(
+        md.contains(
+            "**Overridden:** this is not the `synthetic` scenario as defined: synthetic \
+             overridden by k2.toml: controller.gains.k2 = 0.5."
+        ),
+        "{md}"
+    );
+    let b = s.brief();
+    assert!(
+        b.lines().nth(1)
+            == Some("overridden: synthetic overridden by k2.toml: controller.gains.k2 = 0.5"),
+        "{b}"
+    );
+    let json = s.to_json_pretty().unwrap();
+    let back: Summary = serde_json::from_str(&json).unwrap();
+    assert_eq!(back.overridden, s.overridden);
+    // Not overridden: no such line, no such key.
+    let plain = summary();
+    assert!(!report_markdown(&plain).contains("Overridden"));
+    assert!(!plain.to_json_pretty().unwrap().contains("overridden"));
+}

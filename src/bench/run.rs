@@ -614,6 +614,9 @@ impl Recording {
         "duration_s": sc.duration_s, "instance": instance, "attached": attached == Attached::Yes,
         "out": out_dir.display().to_string()}),
         );
+        if sc.mode == TimeMode::Realtime {
+            log_box_readiness(sc, &recorder);
+        }
 
         // The window log, too, subscribes before the children start.
         let window_log = if args.record_windows {
@@ -759,6 +762,16 @@ impl Recording {
             timings,
         })
     }
+}
+
+/// Records how ready this box is for real time (`msr-hil doctor`'s line and verdict) as
+/// a bench event, for the run's report.
+fn log_box_readiness(sc: &Scenario, recorder: &crate::recorder::RecorderHandle) {
+    use crate::doctor::{Readiness, RtTargets};
+    let r = Readiness::of_this_box(&RtTargets::of(&sc.rt));
+    recorder.log_event(json!({"source": "bench",
+        "kind": crate::analysis::stream::BOX_READINESS_EVENT,
+        "line": r.line(), "worst": r.worst()}));
 }
 
 /// Whether the children were asked for the real-time settings: realtime without
@@ -1244,6 +1257,31 @@ pub fn print_outcome(o: &RunOutcome) {
         .map(|p| p.display().to_string())
         .collect();
     println!("files: {}", files.join(" "));
+    for w in closing_warnings(o) {
+        eprintln!("msr-hil: {w}");
+    }
+}
+
+/// The warnings a run ends with, last on its console where they are seen: values that
+/// are not finite in its recording, and degraded timing
+/// ([`crate::analysis::degraded::Degraded`]).
+pub fn closing_warnings(o: &RunOutcome) -> Vec<String> {
+    let mut out = Vec::new();
+    if let Some(s) = &o.summary {
+        if !s.non_finite.is_empty() {
+            out.push(format!(
+                "WARNING: {}",
+                crate::analysis::non_finite::warning_text(
+                    &o.out_dir.join("run.mcap"),
+                    &s.non_finite
+                )
+            ));
+        }
+        if let Some(d) = crate::analysis::degraded::Degraded::of(s) {
+            out.push(format!("WARNING: {}", d.text()));
+        }
+    }
+    out
 }
 
 #[cfg(test)]
