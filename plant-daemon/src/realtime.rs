@@ -27,7 +27,8 @@
 //!    a gap on the sensor topic, a duplicated one is there twice).
 //! 4. **Honest when it cannot.** A window read twice (the plant had not taken the last
 //!    command yet when the controller read again: it woke too late to prepare the next
-//!    window) or read past its end is a late read (`late_windows`); the controller takes
+//!    window) is an old-window read (`old_window_reads`), one past its end a late read
+//!    (`late_reads`), named as the controller and the report name them; the controller takes
 //!    either as no new sample and holds, as on a stale frame ([`read::HELD`]).
 //! 5. When no command came for [`COMMIT_LAG_NS`], the plant commits to the grid instant
 //!    that long ago (the controller is gone or stalled; a watchdog trip in that span
@@ -213,7 +214,7 @@ fn record_up_to<H: RegisterHook>(
             record(s, rt, upto, Some(read));
         } else if upto < rt.w.next_record && !again_ok {
             // Read again (or after it was recorded): the controller got an old window.
-            s.summary.late_windows += 1;
+            s.summary.old_window_reads += 1;
         }
     }
 }
@@ -257,12 +258,12 @@ fn record<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, seq: u64, read: 
     let (frame, truth) = match read.and_then(|r| r.pick(&slot.window)) {
         Some((mut frame, r)) => {
             if frame.read_flags & read::LATE != 0 {
-                s.summary.late_windows += 1;
+                s.summary.late_reads += 1;
             }
             // Prepared before the plant took the command sent just before this read: the
             // plant woke too late, the read saw the torque before that command.
             if slot.last_command != rt.last_command {
-                s.summary.late_windows += 1;
+                s.summary.old_window_reads += 1;
                 frame.read_flags |= read::OLD_WINDOW;
             }
             let truth = s.plant.truth_at(rt.plant_ns(r), seq);

@@ -61,10 +61,13 @@ pub struct RunSummary {
     pub windows: u64,
     /// Realtime: windows no controller read (superseded before a read).
     pub unread_windows: u64,
-    /// Realtime: reads the plant could not serve with a sample of their instant: a
-    /// window read again because the plant had not taken the last command yet (it woke
-    /// too late to prepare the next window), or a read past the window's end.
-    pub late_windows: u64,
+    /// Realtime: reads past the window's end (the controller's and the report's "late
+    /// reads").
+    pub late_reads: u64,
+    /// Realtime: reads of a window prepared before the plant took the last command (it
+    /// woke too late to prepare the next window), or of a window read before (the
+    /// controller's and the report's "old-window reads").
+    pub old_window_reads: u64,
     /// Samples that could not be published.
     pub send_errors: u64,
     /// Failed receives.
@@ -86,7 +89,7 @@ impl RunSummary {
     /// One line for the exit message.
     pub fn line(&self) -> String {
         format!(
-            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors",
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread; {} late / {} old-window reads), {} send / {} receive errors",
             if self.interrupted {
                 "interrupted"
             } else {
@@ -113,7 +116,8 @@ impl RunSummary {
             self.stale_commands,
             self.windows,
             self.unread_windows,
-            self.late_windows,
+            self.late_reads,
+            self.old_window_reads,
             self.send_errors,
             self.receive_errors,
         )
@@ -322,5 +326,23 @@ mod tests {
             s.note_command_seq(seq);
         }
         assert_eq!(s.commands_lost, 5 + 1);
+    }
+
+    /// The exit line names the reads as the controller's line and the report do: late
+    /// and old-window reads, each with its own count.
+    #[test]
+    fn the_exit_line_names_late_and_old_window_reads_as_the_controller_does() {
+        let s = RunSummary {
+            windows: 2000,
+            unread_windows: 4,
+            late_reads: 30,
+            old_window_reads: 123,
+            ..RunSummary::default()
+        };
+        let line = s.line();
+        assert!(
+            line.contains("2000 windows (4 unread; 30 late / 123 old-window reads)"),
+            "{line}"
+        );
     }
 }
