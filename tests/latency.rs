@@ -171,6 +171,67 @@ fn latency_command_measures_bench_os_and_ipc() {
     }
     let png = std::fs::read(out.join("latency.png")).expect("latency.png");
     assert_eq!(&png[1..4], b"PNG");
+
+    // The columns are explained beside the table, the run gets a verdict (last), and the
+    // box's readiness is given: a line on the console, a section of latency.md.
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    for needle in [
+        "  ×p50, ×p99: the bench's percentile divided by the reference's",
+        "  command IPC (sent→pickup): from the controller's send to the plant taking the command off its queue",
+        "box (msr-hil doctor): ",
+    ] {
+        assert!(stdout.contains(needle), "{needle:?} in:\n{stdout}");
+    }
+    let verdict = j["verdict"]["text"].as_str().expect("verdict.text");
+    let overruns = b["overruns"].as_u64().unwrap();
+    let rate = j["rate_hz"].as_f64().unwrap();
+    if j["verdict"]["sustained"] == true {
+        assert!(
+            verdict.starts_with(&format!("verdict: this box SUSTAINED {rate} Hz")),
+            "{verdict}"
+        );
+        assert_eq!(overruns, 0, "{verdict}");
+    } else {
+        assert!(
+            verdict.starts_with(&format!("verdict: this box did NOT sustain {rate} Hz: ")),
+            "{verdict}"
+        );
+        if overruns > 0 {
+            assert!(
+                verdict.contains(&format!("{overruns} deadline overruns")),
+                "{verdict}"
+            );
+        }
+    }
+    assert!(stdout.contains(verdict), "{stdout}");
+    let box_line = j["box_readiness"]["line"]
+        .as_str()
+        .expect("box_readiness.line");
+    assert!(
+        stdout.contains(&format!("box (msr-hil doctor): {box_line}")),
+        "{stdout}"
+    );
+    if j["machine"]["preempt_rt"] == false {
+        assert!(
+            box_line.starts_with("not ready for hard real time"),
+            "{box_line}"
+        );
+        assert_eq!(j["box_readiness"]["worst"], "bad");
+    }
+    let md = std::fs::read_to_string(out.join("latency.md")).expect("latency.md");
+    assert!(
+        md.starts_with("# Latency report\n\n**Verdict: this box "),
+        "{md}"
+    );
+    for needle in [
+        "```text\nbench (µs)",
+        "What the columns and rows mean:",
+        "- command IPC (sent→pickup): ",
+        "## How ready this box is for real time (`msr-hil doctor`)",
+        "| check | verdict | found | why it matters | fix |",
+    ] {
+        assert!(md.contains(needle), "{needle:?} in:\n{md}");
+    }
 }
 
 fn lockstep_at(rate_hz: u32) {

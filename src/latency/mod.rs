@@ -267,8 +267,9 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     // Only now that the command line is known to be good, so a refused one leaves nothing.
     let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
     println!("latency: output folder {}", out.display());
+    let readiness = crate::doctor::Readiness::of_this_box(&crate::doctor::RtTargets::of(&sc.rt));
     if args.sweep {
-        return sweep(args, &out, interrupt);
+        return sweep(args, &out, interrupt, readiness);
     }
     // The raw Zenoh ping-pong first: the controller-side bridge answers it while it waits
     // for the run (it ends with its controller).
@@ -321,7 +322,7 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     } else {
         Vec::new()
     };
-    let rep = report::Report::new(args, rate, &bench, &cyc, &pp, &failures);
+    let rep = report::Report::new(args, rate, &bench, &cyc, &pp, &failures, readiness);
     rep.print();
     let v = rep.write(&out)?;
     match network {
@@ -402,7 +403,12 @@ fn add_network(
     Ok(v)
 }
 
-fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Result<Value> {
+fn sweep(
+    args: &LatencyArgs,
+    out: &Path,
+    interrupt: &AtomicBool,
+    readiness: crate::doctor::Readiness,
+) -> anyhow::Result<Value> {
     let mut rows = Vec::new();
     let steps = crate::bench::progress::Steps::new(SWEEP_RATES_HZ.len(), "rates");
     for rate in SWEEP_RATES_HZ {
@@ -437,7 +443,7 @@ fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Resu
             SWEEP_RATES_HZ.len()
         ));
     }
-    let rep = report::SweepReport::new(args, rows, failures);
+    let rep = report::SweepReport::new(args, rows, failures, readiness);
     rep.print();
     rep.write(out)
 }

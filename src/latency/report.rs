@@ -1,9 +1,11 @@
-//! The outputs of `msr-hil latency`: the side-by-side table (console), `latency.json` and
-//! `latency.png` (log-scale histograms drawn with the analysis figures' helpers).
+//! The outputs of `msr-hil latency`: the side-by-side table with what its columns mean and
+//! a verdict (console and `latency.md`, which also holds how ready the box is, as
+//! `msr-hil doctor` says), `latency.json` and `latency.png` (log-scale histograms drawn
+//! with the analysis figures' helpers).
 
 use super::cyclictest::{Cyclictest, CyclictestError};
 use super::pingpong::PingPong;
-use super::{BenchLatency, LatencyArgs, rt_warnings};
+use super::{BenchLatency, LatencyArgs, periods_for_rate, rt_warnings};
 use crate::analysis::figures::{
     BLUE, DrawResult, FONT, GREEN, GlyphText, ORANGE, PURPLE, RED, draw_histogram_stack,
     register_font,
@@ -18,6 +20,8 @@ use std::path::Path;
 pub const JSON_FILE: &str = "latency.json";
 /// See [`JSON_FILE`].
 pub const PNG_FILE: &str = "latency.png";
+/// See [`JSON_FILE`]: the table, its legend, the verdict and the box's readiness.
+pub const MD_FILE: &str = "latency.md";
 
 /// The machine the figures come from.
 pub fn machine() -> Value {
@@ -95,6 +99,84 @@ pub struct Report {
     bench_only: Vec<(&'static str, &'static str, Percentiles)>,
     warnings: Vec<String>,
     plots: Vec<(&'static str, Histogram)>,
+    legend: Vec<String>,
+    verdict: String,
+    readiness: crate::doctor::Readiness,
+}
+
+/// What the table's columns and rows mean, at `rate_hz`: one line each, printed beside
+/// the table.
+pub fn legend(rate_hz: f64) -> Vec<String> {
+    let (period_s, plant_period_s) = periods_for_rate(rate_hz);
+    // The realtime plant wakes every min(plant period, T/4) and takes commands then.
+    let wake_us = plant_period_s.min(period_s / 4.0) * 1e6;
+    vec![
+        "p50, p99, p99.9, max: percentiles of the bench's measurement; reference: the floor \
+         the box itself sets for it, measured alone (or derived), in the same units"
+            .into(),
+        "×p50, ×p99: the bench's percentile divided by the reference's (1.0: the bench adds \
+         nothing to what the box costs; 2.0: it takes twice the floor)"
+            .into(),
+        "wake lateness: how late the controller wakes for its deadline; reference \
+         cyclictest at the same period, priority and core"
+            .into(),
+        "sample age at read: how old the sample a read gets is; reference the spacing of the \
+         plant's window entries (a read gets the entry at or before its instant)"
+            .into(),
+        "sensor to actuation: from the sample's instant to the plant applying the torque \
+         computed from it; reference the controller's compute plus a raw iceoryx2 round trip"
+            .into(),
+        format!(
+            "command IPC (sent→pickup): from the controller's send to the plant taking the \
+             command off its queue, which it does when it wakes, every {wake_us:.0} µs at \
+             this rate: mostly the wait for that wake, not transport; its reference is a \
+             one-way transfer to a receiver that waits for it, so a large ×p50 here is \
+             expected and harmless (sensor to actuation is what the loop feels)"
+        ),
+        "compute, period jitter: the bench's own, no reference (the law's computation; how \
+         far each period is from nominal)"
+            .into(),
+    ]
+}
+
+/// The verdict of a single-rate run: whether the box sustained `rate_hz` (every cycle
+/// ran, no overrun, no safe stop, no failure), and if not, why.
+pub fn verdict(b: &BenchLatency) -> (bool, String) {
+    let s = &b.summary;
+    let expected = (s.planned_duration_s * b.rate_hz).round() as u64;
+    let mut why = Vec::new();
+    if s.cycles + 1 < expected {
+        why.push(format!("{} of {expected} cycles ran", s.cycles));
+    }
+    if s.deadline_misses > 0 {
+        why.push(format!("{} deadline overruns", s.deadline_misses));
+    }
+    if let Some(stop) = &s.safe_stop {
+        why.push(format!("safe stop ({stop})"));
+    }
+    if !b.failures.is_empty() {
+        why.push(format!("failures: {}", b.failures.join("; ")));
+    }
+    if why.is_empty() {
+        (
+            true,
+            format!(
+                "verdict: this box SUSTAINED {} Hz for {} s (every cycle ran, no deadline \
+                 overrun, no safe stop)",
+                b.rate_hz, s.planned_duration_s
+            ),
+        )
+    } else {
+        (
+            false,
+            format!(
+                "verdict: this box did NOT sustain {} Hz: {}; `msr-hil latency --sweep` finds \
+                 the highest rate it sustains, `msr-hil doctor` what it lacks",
+                b.rate_hz,
+                why.join(", ")
+            ),
+        )
+    }
 }
 
 impl Report {
@@ -107,6 +189,7 @@ impl Report {
         cyc: &Result<Cyclictest, CyclictestError>,
         pp: &anyhow::Result<PingPong>,
         failures: &[String],
+        readiness: crate::doctor::Readiness,
     ) -> Self {
         let mut warnings = rt_warnings(b);
         warnings.extend(failures.iter().cloned());
@@ -201,8 +284,14 @@ impl Report {
             })
             .collect();
         let s = &b.summary;
+        let (sustained, verdict) = verdict(b);
+        let legend = legend(rate_hz);
         let json = json!({
             "machine": machine(),
+            "verdict": {"sustained": sustained, "text": verdict},
+            "legend": legend,
+            "box_readiness": {"line": readiness.line(), "worst": readiness.worst(),
+                "checks": readiness},
             "rate_hz": rate_hz,
             "duration_s": args.duration_s,
             "run_dir": b.run_dir.display().to_string(),
@@ -245,7 +334,31 @@ impl Report {
             bench_only,
             warnings,
             plots,
+            legend,
+            verdict,
+            readiness,
         }
+    }
+
+    /// `latency.md`: the verdict, the table with its legend, the warnings and how ready
+    /// the box is (`msr-hil doctor`'s checks).
+    pub fn markdown(&self) -> String {
+        let mut o = format!("# Latency report\n\n**{}.**\n\n", capital(&self.verdict));
+        o.push_str("```text\n");
+        o.push_str(&self.table());
+        o.push_str("\n```\n\nWhat the columns and rows mean:\n\n");
+        for l in &self.legend {
+            o.push_str(&format!("- {l}.\n"));
+        }
+        if !self.warnings.is_empty() {
+            o.push_str("\n## Warnings\n\n");
+            for w in &self.warnings {
+                o.push_str(&format!("- {w}\n"));
+            }
+        }
+        o.push_str("\n## How ready this box is for real time (`msr-hil doctor`)\n\n");
+        o.push_str(&self.readiness.markdown());
+        o
     }
 
     /// The table as text.
@@ -314,25 +427,47 @@ impl Report {
         t
     }
 
-    /// Prints warnings and the table.
+    /// Prints warnings, the table, what its columns mean, the box's line and the verdict
+    /// (last, where it is seen).
     pub fn print(&self) {
         for w in &self.warnings {
             println!("WARNING: {w}");
         }
         println!("{}", self.table());
+        for l in &self.legend {
+            println!("  {l}");
+        }
+        println!("box (msr-hil doctor): {}", self.readiness.line());
+        println!("{}", self.verdict);
     }
 
-    /// Writes `latency.json` and `latency.png` into `out`; returns the JSON.
+    /// Writes `latency.json`, `latency.md` and `latency.png` into `out`; returns the JSON.
     pub fn write(&self, out: &Path) -> anyhow::Result<Value> {
         let path = out.join(JSON_FILE);
         let mut text = serde_json::to_string_pretty(&self.json)?;
         text.push('\n');
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        let md = out.join(MD_FILE);
+        std::fs::write(&md, self.markdown())
+            .with_context(|| format!("cannot write {}", md.display()))?;
         let png = out.join(PNG_FILE);
         draw_png(&png, &self.plots)?;
-        println!("wrote {} and {}", path.display(), png.display());
+        println!(
+            "wrote {}, {} and {}",
+            path.display(),
+            md.display(),
+            png.display()
+        );
         Ok(self.json.clone())
     }
+}
+
+/// `text` with its first letter upper case.
+fn capital(text: &str) -> String {
+    let mut c = text.chars();
+    c.next()
+        .map(|f| f.to_uppercase().chain(c).collect())
+        .unwrap_or_default()
 }
 
 /// Draws the histograms stacked, log-log, into `path`.
@@ -370,10 +505,7 @@ impl SweepRow {
     pub fn of(b: &BenchLatency, warnings: Vec<String>) -> Self {
         let s = &b.summary;
         let expected = (s.planned_duration_s * b.rate_hz).round() as u64;
-        let sustained = s.deadline_misses == 0
-            && s.safe_stop.is_none()
-            && b.failures.is_empty()
-            && s.cycles + 1 >= expected;
+        let (sustained, _) = verdict(b);
         SweepRow {
             rate_hz: b.rate_hz,
             sustained,
@@ -430,11 +562,17 @@ impl SweepRow {
 pub struct SweepReport {
     json: Value,
     rows: Vec<SweepRow>,
+    readiness: crate::doctor::Readiness,
 }
 
 impl SweepReport {
     /// Puts the rows together; `failures` say what stopped the sweep early (Ctrl-C).
-    pub fn new(args: &LatencyArgs, rows: Vec<SweepRow>, failures: Vec<String>) -> Self {
+    pub fn new(
+        args: &LatencyArgs,
+        rows: Vec<SweepRow>,
+        failures: Vec<String>,
+        readiness: crate::doctor::Readiness,
+    ) -> Self {
         // The highest rate such that it and every lower rate ran clean.
         let mut best = None;
         for r in &rows {
@@ -450,9 +588,15 @@ impl SweepReport {
             "sweep": rows.iter().map(|r| r.json.clone()).collect::<Vec<_>>(),
             "highest_rate_without_overruns_hz": best,
             "failures": failures,
+            "box_readiness": {"line": readiness.line(), "worst": readiness.worst(),
+                "checks": readiness},
             "units": "ns (percentile objects)",
         });
-        SweepReport { json, rows }
+        SweepReport {
+            json,
+            rows,
+            readiness,
+        }
     }
 
     /// Prints the sweep table.
@@ -486,6 +630,7 @@ impl SweepReport {
             Some(r) => println!("highest rate without overruns: {r} Hz"),
             None => println!("no rate ran without overruns"),
         }
+        println!("box (msr-hil doctor): {}", self.readiness.line());
     }
 
     /// Writes `latency.json`; returns it.
