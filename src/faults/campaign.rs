@@ -144,6 +144,10 @@ pub struct Row {
     pub fault: String,
     /// Mode of the run.
     pub mode: String,
+    /// The fault as the run's scenario gave it: its start, duration and parameters
+    /// (`start = 0.35, duration_s = 0.2, ...`; empty when the run gave none).
+    #[serde(default)]
+    pub params: String,
     /// Plant time of the activation, s.
     pub active_s: Option<f64>,
     /// The fault was detected (safe stop, watchdog trip or counted overruns).
@@ -182,6 +186,7 @@ impl Row {
         Self {
             fault: fault.into(),
             mode: mode.into(),
+            params: String::new(),
             active_s: None,
             detected: false,
             latency_cycles: None,
@@ -245,6 +250,7 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
         return row;
     };
     let sc = run.scenario.clone().unwrap_or_default();
+    row.params = fault_params(&sc);
     let fault = FaultTimes::of(&run);
     row.active_s = fault.active_s;
     let found = Detections::find(&run, dir, &fault, kind, mode, sc.timing.control_period_s);
@@ -263,6 +269,35 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
     row.safe_stop = safe_stop_detail(&run, dir);
     check_data(&mut row, &run, kind.info().campaign.gaps);
     row
+}
+
+/// The scenario's faults as `faults.md` shows them: each one's fields as `key = value`
+/// (TOML), its kind (the row's name) left out; several faults joined by `; `.
+pub fn fault_params(sc: &msr_shared::config::Scenario) -> String {
+    let table = toml::Table::try_from(sc).unwrap_or_default();
+    let Some(toml::Value::Array(faults)) = table.get("faults") else {
+        return String::new();
+    };
+    faults
+        .iter()
+        .filter_map(toml::Value::as_table)
+        .map(|f| {
+            let kind = f.get("kind").and_then(toml::Value::as_str);
+            // When first (start, delay, duration), then the kind's own, by name.
+            const WHEN: [&str; 3] = ["start", "delay_s", "duration_s"];
+            let mut fields: Vec<(&String, &toml::Value)> = f
+                .iter()
+                .filter(|(k, v)| *k != "kind" && !(*k == "name" && v.as_str() == kind))
+                .collect();
+            fields.sort_by_key(|(k, _)| WHEN.iter().position(|w| w == k).unwrap_or(WHEN.len()));
+            fields
+                .iter()
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 /// The run in `dir`, from run.mcap or, if that cannot be read, from the file `recover`
@@ -603,22 +638,62 @@ fn opt(v: Option<f64>, scale: f64, digits: usize) -> String {
     v.map_or("–".into(), |x| format!("{:.*}", digits, x * scale))
 }
 
-/// The table as Markdown.
+/// A force cell: `–` when not measured, `0 (no contact)` when the mass was never pushed.
+fn force(v: Option<f64>) -> String {
+    match v {
+        Some(0.0) => "0 (no contact)".into(),
+        v => opt(v, 1.0, 0),
+    }
+}
+
+/// What each column of `faults.md` means, printed under the table.
+pub const LEGEND: &[&str] = &[
+    "**parameters**: the fault as the entry's run gave it (`start`: plant time in s or the \
+     event it waits for, `delay_s` after that, `duration_s`: how long, absent for a permanent \
+     fault; the rest are the kind's own)",
+    "**active at (s)**: plant time at which the fault became active, as the run recorded it",
+    "**detected**: the bench saw the fault's effect: a safe stop, a watchdog trip or counted \
+     overruns; **latency**: from the activation to that detection, in control cycles and ms",
+    "**response**: what the system did; *rode through* means nothing stopped the run and the \
+     degradation is in the columns that follow",
+    "**peak force**: the largest contact force from the activation to the end of the run \
+     (after a safe stop this includes the mass rebounding onto the unpowered arm)",
+    "**to detection**: the largest contact force from the activation to the detection, what \
+     the fault did while the controller drove blind; `–` where nothing was detected",
+    "**peak |em| during / after**: the largest mass-position error while the fault was \
+     active, and after it cleared (`–`: permanent, or never cleared)",
+    "**xm end**: the mass position at the end of the run (202 mm is its unforced rest)",
+    "**safe stop**: the controller's reason, if it stopped; **data complete**: run.mcap could \
+     be read (recovered at worst) with gaps only where the fault makes them",
+    "`–`: not measured or does not apply",
+];
+
+/// The table as Markdown, its legend under it.
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| fault | mode | detected | latency (cycles) | latency (ms) | response | peak force (N) | to detection (N) | peak \\|em\\| during (mm) | peak \\|em\\| after (mm) | xm end (mm) | safe stop | data complete |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+        "| fault | mode | parameters | active at (s) | detected | latency (cycles) | latency (ms) | response | peak force (N) | to detection (N) | peak \\|em\\| during (mm) | peak \\|em\\| after (mm) | xm end (mm) | safe stop | data complete |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({}) |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} ({}) |\n",
             r.fault,
             r.mode,
+            if r.params.is_empty() {
+                "–".to_string()
+            } else {
+                r.params.replace('|', "\\|")
+            },
+            opt(r.active_s, 1.0, 3),
             if r.detected { "yes" } else { "no" },
             opt(r.latency_cycles, 1.0, 0),
             opt(r.latency_ms, 1.0, 1),
             r.response.replace('|', "\\|"),
-            opt(r.peak_force_n, 1.0, 0),
-            opt(r.peak_force_to_detection_n, 1.0, 0),
+            force(r.peak_force_n),
+            if r.detected {
+                force(r.peak_force_to_detection_n)
+            } else {
+                "–".into()
+            },
             opt(r.em_peak_during_m, 1e3, 3),
             opt(r.em_peak_after_m, 1e3, 3),
             opt(r.xm_end_m, 1e3, 1),
@@ -626,6 +701,10 @@ pub fn markdown(rows: &[Row]) -> String {
             if r.data_complete { "yes" } else { "NO" },
             r.data
         ));
+    }
+    s.push_str("\nWhat the columns mean:\n\n");
+    for l in LEGEND {
+        s.push_str(&format!("- {l}.\n"));
     }
     s
 }
@@ -927,6 +1006,84 @@ mod tests {
             assert_eq!(sc.faults.len(), 1, "{text}");
             assert_eq!(sc.faults[0].kind, e.kind, "{text}");
             assert_eq!(sc.faults[0].duration_s, e.class.duration_s, "{text}");
+        }
+    }
+
+    /// faults.md says what each entry's fault was (start, duration, parameters) and when
+    /// it became active, explains its columns under the table, and writes no force "to
+    /// detection" where nothing was detected, and "no contact" where the mass was never
+    /// pushed.
+    #[test]
+    fn the_fault_table_gives_each_faults_parameters_and_explains_its_columns() {
+        let paper = msr_shared::Scenario::builtin("paper").unwrap();
+        let entry = |kind: &str| {
+            entries()
+                .into_iter()
+                .find(|e| e.kind.name() == kind)
+                .unwrap()
+        };
+        let stall = paper
+            .with_overrides(&overrides(&entry("plant-stall")), "campaign")
+            .unwrap();
+        assert_eq!(fault_params(&stall), "start = 0.35, duration_s = 0.5");
+        let delay = paper
+            .with_overrides(&overrides(&entry("sensor-delay")), "campaign")
+            .unwrap();
+        assert_eq!(
+            fault_params(&delay),
+            "start = 1.0, duration_s = 1.0, cycles = 8",
+            "when first, then the kind's own parameters"
+        );
+        assert_eq!(fault_params(&paper), "");
+
+        let mut detected = Row::new("plant-stall", "realtime", String::new());
+        detected.params = fault_params(&stall);
+        detected.active_s = Some(0.3502);
+        detected.detected = true;
+        detected.peak_force_n = Some(0.0);
+        detected.peak_force_to_detection_n = Some(0.0);
+        let mut missed = Row::new("sensor-delay", "realtime", String::new());
+        missed.response = "rode through (degradation measured)".into();
+        missed.peak_force_n = Some(120.4);
+        let md = markdown(&[detected, missed]);
+        let lines: Vec<&str> = md.lines().collect();
+        assert!(
+            lines[0].starts_with("| fault | mode | parameters | active at (s) | detected |"),
+            "{md}"
+        );
+        assert!(
+            lines[2].starts_with(
+                "| plant-stall | realtime | start = 0.35, duration_s = 0.5 | 0.350 | yes | – | – |  | 0 (no contact) | 0 (no contact) |"
+            ),
+            "{}",
+            lines[2]
+        );
+        assert!(
+            lines[3].starts_with("| sensor-delay | realtime | – | – | no | – | – | rode through (degradation measured) | 120 | – |"),
+            "{}",
+            lines[3]
+        );
+        assert!(
+            md.contains("\nWhat the columns mean:\n\n- **parameters**: "),
+            "{md}"
+        );
+        assert!(md.contains("- **to detection**: "), "{md}");
+        // Every column of the header is explained.
+        for col in [
+            "parameters",
+            "active at",
+            "detected",
+            "response",
+            "peak force",
+            "to detection",
+            "xm end",
+            "safe stop",
+            "data complete",
+        ] {
+            assert!(
+                md.contains(&format!("**{col}")),
+                "{col} not explained:\n{md}"
+            );
         }
     }
 }
