@@ -454,8 +454,7 @@ fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
     if let Some(p) = &cli.config {
         let text = std::fs::read_to_string(p)
             .with_context(|| format!("cannot read --config {}", p.display()))?;
-        sc = sc.with_overrides(&text, &p.display().to_string())?;
-        sc.validate()?;
+        sc = sc.overridden_by(&text, p)?;
     }
     let mode = run
         .metadata
@@ -564,11 +563,42 @@ fn closed_loop_cli(cli: &ReplayCli, run: &RunData, sc: &Scenario) -> anyhow::Res
     for f in figs {
         say!("wrote {}", f.display());
     }
+    print_outcomes(run, &mcap, cli.config.is_some());
     Ok(if cli.config.is_none() && o.first.is_some() {
         1
     } else {
         0
     })
+}
+
+/// Prints the re-simulation's outcome (`resim`, the file just written) beside the
+/// recorded run's: the summary figures of each. A run that cannot be summarised is said,
+/// not an error: the re-simulation itself is written.
+fn print_outcomes(recorded: &RunData, resim: &std::path::Path, what_if: bool) {
+    use crate::analysis::summary::Summary;
+    let recorded = Summary::from_run(recorded).map_err(|e| e.to_string());
+    let resimulated = crate::analysis::analyse_file(resim)
+        .map_err(|e| e.to_string())
+        .and_then(|a| Summary::from_analysis(&a).map_err(|e| e.to_string()));
+    let label = if what_if { "what-if" } else { "re-simulated" };
+    match (recorded, resimulated) {
+        (Ok(a), Ok(b)) => {
+            say!("outcome, recorded run beside the {label} one:");
+            let table = crate::analysis::side_by_side::side_by_side(&a, &b, ["recorded", label]);
+            say!("{}", table.trim_end());
+            say!(
+                "(`msr-hil report {}` writes the {label} run's report and figures)",
+                resim.display()
+            );
+        }
+        (a, b) => {
+            for (name, r) in [("recorded", a), (label, b)] {
+                if let Err(e) = r {
+                    say!("outcome: the {name} run cannot be summarised: {e}");
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]

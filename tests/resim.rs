@@ -90,6 +90,35 @@ fn a_realtime_run_re_simulates_closed_loop_bit_for_bit() {
         "the re-simulated robot did not react to the other gains"
     );
     assert!(whatif.join("figures").read_dir().unwrap().count() > 0);
+    // Its outcome is printed beside the recorded run's, the what-if named for its file.
+    assert!(
+        t.contains("outcome, recorded run beside the what-if one:"),
+        "{t}"
+    );
+    let line = |name: &str| {
+        t.lines()
+            .find(|l| l.trim_start().starts_with(name))
+            .unwrap_or_else(|| panic!("no {name:?} line: {t}"))
+            .to_string()
+    };
+    let names = line("scenario");
+    assert!(
+        names.contains(" paper ") && names.trim_end().ends_with("paper+whatif"),
+        "{names}"
+    );
+    for row in ["steady |er2|", "peak force", "θ̂dk at the end", "safe stop"] {
+        let l = line(row);
+        assert_eq!(
+            l.split("   ").filter(|c| !c.trim().is_empty()).count(),
+            3,
+            "{l}"
+        );
+    }
+    assert!(t.contains("msr-hil report "), "the next step is named: {t}");
+    assert_eq!(
+        w.scenario.as_ref().map(|s| s.name.as_str()),
+        Some("paper+whatif")
+    );
 
     // A lockstep run is refused with the reason and what to do instead.
     let ls = dir.join("ls");

@@ -20,6 +20,7 @@ pub mod non_finite;
 pub mod paper;
 pub mod report;
 mod series;
+pub mod side_by_side;
 pub mod stream;
 pub mod summary;
 mod text;

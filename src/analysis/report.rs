@@ -10,7 +10,7 @@ use std::fmt::Write;
 
 /// The unit for a line of lengths: the one that reads best for the largest of them (µm
 /// below 1 mm, mm otherwise), so one line never switches units.
-fn unit_for(values: &[Option<f64>]) -> Unit {
+pub(super) fn unit_for(values: &[Option<f64>]) -> Unit {
     let largest = values
         .iter()
         .flatten()
@@ -21,7 +21,7 @@ fn unit_for(values: &[Option<f64>]) -> Unit {
 
 /// A length in `unit`, with at least three significant digits (a small value on a line
 /// in mm keeps its digits: 5.77 µm is 0.00577 mm).
-fn in_unit(m: Option<f64>, unit: Unit) -> String {
+pub(super) fn in_unit(m: Option<f64>, unit: Unit) -> String {
     let Some(v) = m else {
         return "–".into();
     };
@@ -41,7 +41,7 @@ fn in_unit(m: Option<f64>, unit: Unit) -> String {
 }
 
 #[derive(Clone, Copy)]
-enum Unit {
+pub(super) enum Unit {
     Mm,
     Um,
 }
