@@ -556,7 +556,8 @@ fn ping_pong_peer(instance: &str, priority: u8, cpu: Option<usize>) -> ExitCode 
 fn recover(broken: &std::path::Path, output: &std::path::Path) -> ExitCode {
     match msr_hil::mcap_io::recover::recover(broken, output) {
         Ok(r) => {
-            println!("{r}");
+            print!("{r}");
+            println!("{}", msr_hil::mcap_io::recover::next_step(output));
             Exit::Success.into()
         }
         Err(e) => {

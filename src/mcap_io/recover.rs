@@ -152,8 +152,42 @@ impl fmt::Display for RecoverReport {
                 self.orphan_messages, self.skipped_records
             )?;
         }
-        Ok(())
+        writeln!(f, "lost: {}", self.lost_text())
     }
+}
+
+impl RecoverReport {
+    /// How many messages were lost, in words: a count where the input says, "an unknown
+    /// number" where it cannot (what a killed writer had not yet written is never
+    /// counted: nothing in the file records it).
+    pub fn lost_text(&self) -> String {
+        let never_written = "an unknown number the writer had not yet written when it \
+                             stopped (nothing in the file counts them)";
+        match (self.was_complete, self.lost_messages()) {
+            (true, Some(0)) if self.skipped_records == 0 => "none".into(),
+            (true, Some(n)) => plural(n, "message"),
+            (true, None) => "an unknown number of messages (no index counts those of the \
+                             damaged chunks)"
+                .into(),
+            (false, Some(0)) => format!("{never_written}; none of the records present"),
+            (false, Some(n)) => format!(
+                "{} of the records present, and {never_written}",
+                plural(n, "message")
+            ),
+            (false, None) => format!(
+                "an unknown number of messages of the damaged records present, and \
+                 {never_written}"
+            ),
+        }
+    }
+}
+
+/// What to do with a recovered file `fixed`: its report.
+pub fn next_step(fixed: &Path) -> String {
+    format!(
+        "next: `msr-hil report {}` writes its summary, report and figures",
+        fixed.display()
+    )
 }
 
 const OPCODE_LEN: usize = 9;

@@ -323,6 +323,52 @@ fn recover_says_when_the_loss_cannot_be_counted() {
         !text.contains("nothing was lost") && !text.contains("no data lost"),
         "{text}"
     );
+    assert!(
+        text.ends_with(
+            "lost: an unknown number of messages of the damaged records present, and an \
+             unknown number the writer had not yet written when it stopped (nothing in the \
+             file counts them)\n"
+        ),
+        "{text}"
+    );
+}
+
+/// Every recovery ends with how many messages were lost: none for a complete file, a
+/// count where the file says, "an unknown number" for what a killed writer never wrote;
+/// and the next step names the recovered file.
+#[test]
+fn recover_always_says_how_many_were_lost() {
+    let d = test_dir("lost-count");
+    let path = d.join("run.mcap");
+    write_file(&path, &sample_run(2000), small_chunks(Compression::Zstd));
+    let whole = recover(&path, &d.join("whole.mcap")).unwrap();
+    assert!(whole.to_string().ends_with("lost: none\n"), "{whole}");
+    // Cut after a complete chunk, as a writer killed there leaves it.
+    let bytes = std::fs::read(&path).unwrap();
+    let s = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let one = &s.chunk_indexes[1];
+    let cut = d.join("cut.mcap");
+    std::fs::write(
+        &cut,
+        &bytes[..(one.chunk_start_offset + one.chunk_length) as usize],
+    )
+    .unwrap();
+    let r = recover(&cut, &d.join("fixed.mcap")).unwrap();
+    let text = r.to_string();
+    assert!(
+        text.ends_with(
+            "lost: an unknown number the writer had not yet written when it stopped \
+             (nothing in the file counts them); none of the records present\n"
+        ),
+        "{text}"
+    );
+    assert_eq!(
+        super::recover::next_step(&d.join("fixed.mcap")),
+        format!(
+            "next: `msr-hil report {}` writes its summary, report and figures",
+            d.join("fixed.mcap").display()
+        )
+    );
 }
 
 /// A file without any message (a writer killed before its first chunk, or only chunk 0
