@@ -920,12 +920,16 @@ pub struct DoctorCli {
     pub scenario: msr_shared::scenario_args::ScenarioArgs,
     /// Also measure what the kernel costs: cyclictest for S seconds on the controller's
     /// core, priority and period (needs rt-tests), its wake-up lateness as a check.
-    #[arg(long, value_name = "S")]
-    pub measure: Option<f64>,
+    #[arg(long, value_name = msr_shared::seconds::VALUE_NAME, allow_negative_numbers = true,
+          value_parser = MEASURE)]
+    pub measure: Option<std::time::Duration>,
     /// Print the findings as JSON instead of text.
     #[arg(long)]
     pub json: bool,
 }
+
+/// `--measure`: from 1 s to an hour.
+const MEASURE: msr_shared::seconds::Seconds = msr_shared::seconds::Seconds::between(1.0, 3600.0);
 
 /// Runs `msr-hil doctor`: prints every check; exit 0 whatever it finds (a report, not a
 /// gate), 2 when the scenario cannot be resolved.
@@ -938,11 +942,7 @@ pub fn main(cli: &DoctorCli) -> u8 {
         }
     };
     let mut r = Readiness::of_this_box(&RtTargets::of(&scenario.rt));
-    if let Some(secs) = cli.measure {
-        if !(secs.is_finite() && (1.0..=3600.0).contains(&secs)) {
-            eprintln!("msr-hil doctor: --measure {secs}: give whole seconds from 1 to 3600");
-            return 2;
-        }
+    if let Some(secs) = cli.measure.map(|d| d.as_secs_f64()) {
         let c = &scenario.rt.controller;
         let period_us = (scenario.timing.control_period_s * 1e6).round() as u64;
         r.findings

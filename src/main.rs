@@ -2,11 +2,13 @@
 
 use clap::{Parser, Subcommand};
 use msr_hil::bench::run::{RunArgs, print_outcome, run};
-use msr_shared::config::BUILTIN_SCENARIOS;
+use msr_shared::config::{BUILTIN_SCENARIOS, DURATION_S};
+use msr_shared::seconds::VALUE_NAME;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 /// Hardware-in-the-loop bench for the Dupree et al. (2008) robot / mass–spring impact
 /// experiment: an emulated plant and a hard-real-time controller over iceoryx2, recorded
@@ -22,8 +24,13 @@ struct Cli {
 enum Cmd {
     /// Launch plant-daemon and controller, record everything, write summary and figures.
     Run(RunCli),
-    /// List the built-in scenarios.
-    Scenarios,
+    /// List the built-in scenarios, or print the JSON Schema of a scenario file.
+    Scenarios {
+        /// Print the JSON Schema (draft 2020-12) of a scenario TOML file instead, for an
+        /// editor to validate and complete scenario files (taplo, Even Better TOML).
+        #[arg(long)]
+        schema: bool,
+    },
     /// Regenerate summary.json, report.md and figures/ from a run.mcap alone.
     Report {
         /// The run.mcap file.
@@ -67,9 +74,12 @@ enum Cmd {
     Recover {
         /// The broken MCAP file.
         broken: PathBuf,
-        /// Where to write the repaired file.
+        /// Where to write the repaired file (refused if it exists, unless --force).
         #[arg(short, long)]
         output: PathBuf,
+        /// Write over an existing output file.
+        #[arg(long)]
+        force: bool,
     },
     /// Carry one bench instance's loop over Zenoh: the plant side (beside plant-daemon and
     /// the recorder; `run --remote-controller` starts it) or the controller side (beside
@@ -79,6 +89,9 @@ enum Cmd {
     /// Measure the bench's latencies side by side with cyclictest and a raw iceoryx2
     /// ping-pong; writes latency.json and latency.png.
     Latency(LatencyCli),
+    /// The book's reference pages (for the project's own development).
+    #[command(hide = true, subcommand)]
+    Docs(DocsCmd),
     /// How ready this box is for real-time runs: PREEMPT_RT, clock source, CPU frequency,
     /// SMT, isolation, IRQ affinity, RT throttling, swap, huge pages, memlock, rtprio,
     /// cpu_dma_latency; each with what it found, why it matters and how to fix it (exit 0
@@ -99,11 +112,39 @@ enum Cmd {
     },
 }
 
+/// `msr-hil docs`: the reference pages generated from the code.
+#[derive(Debug, Subcommand)]
+enum DocsCmd {
+    /// Write the reference pages (docs/src/reference/ of the checkout).
+    Generate {
+        /// Folder to write them to.
+        #[arg(long, default_value = msr_hil::reference::DIR)]
+        out: PathBuf,
+    },
+    /// Compare the committed pages with what the code generates (exit 1 if one differs).
+    Check {
+        /// Folder of the committed pages.
+        #[arg(long, default_value = msr_hil::reference::DIR)]
+        dir: PathBuf,
+    },
+    /// Parse a command line of msr-hil, plant-daemon or controller without running it
+    /// (exit 0 if it parses, 2 with the parser's message if not): the book's examples that
+    /// cannot run are checked with it.
+    Parse {
+        /// The program: msr-hil, plant-daemon or controller.
+        program: String,
+        /// Its arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+}
+
 #[derive(Debug, clap::Args)]
 struct LatencyCli {
     /// Seconds of each bench run and of cyclictest (default 10; 60 per rate with --sweep).
-    #[arg(long)]
-    duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true,
+          value_parser = msr_hil::latency::DURATION)]
+    duration: Option<Duration>,
     /// Control rate, Hz (default: the scenario's, 2000). Not with --sweep.
     #[arg(long)]
     rate: Option<f64>,
@@ -124,7 +165,8 @@ struct LatencyCli {
     #[arg(long, default_value = "paper")]
     scenario: String,
     /// Round trips of the raw ping-pong.
-    #[arg(long, default_value_t = msr_hil::latency::PINGS)]
+    #[arg(long, default_value_t = msr_hil::latency::PINGS,
+          value_parser = clap::value_parser!(u64).range(1..=msr_hil::latency::MAX_PINGS))]
     pings: u64,
     /// Measure the networked loop: the controller behind this Zenoh endpoint
     /// (tls/HOST:PORT with --remote-tls, where `msr-hil bridge --side controller --listen`
@@ -154,8 +196,8 @@ struct RunCli {
     #[command(flatten)]
     scenario: msr_shared::scenario_args::ScenarioArgs,
     /// Run length in seconds (default: the scenario's, 10 s for the built-ins).
-    #[arg(long)]
-    duration: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true, value_parser = DURATION_S)]
+    duration: Option<Duration>,
     /// Output folder [default: a new runs/<UTC timestamp>-<scenario>/ in the current
     /// directory, with -2, -3, ... appended if that name is taken]. An existing folder that
     /// holds files is refused unless --force.
@@ -183,10 +225,12 @@ struct RunCli {
     live: Option<u16>,
     /// With --live: seconds to wait for a Foxglove client to subscribe before the run
     /// starts, so it sees the run from its first cycle (0: start at once) [default: 30].
-    #[arg(long, value_name = "S", requires = "live")]
-    live_wait: Option<f64>,
+    #[arg(long, value_name = VALUE_NAME, requires = "live", allow_negative_numbers = true,
+          value_parser = msr_hil::bench::run::LIVE_WAIT)]
+    live_wait: Option<Duration>,
     /// Debug (realtime): also record every register window the plant prepared, in
-    /// windows.mcap (16 KiB per window; run.mcap keeps the entries the controller read).
+    /// windows.mcap (the entries it computed, up to 16 KiB per window; run.mcap keeps the
+    /// entries the controller read).
     #[arg(long)]
     record_windows: bool,
     /// Chunk compression of run.mcap [default: zstd in realtime, none in lockstep, where
@@ -197,7 +241,8 @@ struct RunCli {
     /// --serve --instance NAME`) instead of starting processes: from the controller's
     /// command that enables the amplifiers to its stop, with its scenario. The controller
     /// is started by hand, or by --controller. Not with --scenario, --config, --mode,
-    /// --duration, --timing-from, --instance or --record-windows.
+    /// --duration, --timing-from, --instance, --record-windows or --remote-controller (and
+    /// its --remote-listen, --network-outage).
     #[arg(long, value_name = "NAME")]
     attach: Option<String>,
     /// Run CMD as the controller under test in place of ours: a controller on the client
@@ -231,13 +276,9 @@ struct RunCli {
     remote_link: String,
     /// With --remote-controller: seconds to wait for the controller side to link before
     /// the run is given up (exit 1).
-    #[arg(
-        long,
-        value_name = "S",
-        default_value_t = 30.0,
-        requires = "remote_controller"
-    )]
-    remote_timeout: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "30", requires = "remote_controller",
+          allow_negative_numbers = true, value_parser = msr_hil::bench::run::REMOTE_TIMEOUT)]
+    remote_timeout: Duration,
     /// With --remote-controller: a network outage, every message both ways dropped for DUR
     /// seconds from AT seconds after the plant's first register window (the fault
     /// `network-outage` with start = AT, duration_s = DUR).
@@ -332,7 +373,7 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Fault(f) => fault(&f),
         Cmd::Faults(c) => faults(&c),
-        Cmd::Scenarios => scenarios(),
+        Cmd::Scenarios { schema } => scenarios(schema),
         Cmd::Run(r) => run_bench(r),
         Cmd::Report { mcap, out } => report(&mcap, out),
         Cmd::Latency(l) => latency(l),
@@ -350,7 +391,115 @@ fn main() -> ExitCode {
         Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
-        Cmd::Recover { broken, output } => recover(&broken, &output),
+        Cmd::Recover {
+            broken,
+            output,
+            force,
+        } => recover(&broken, &output, force),
+        Cmd::Docs(d) => docs(&d),
+    }
+}
+
+/// The sources of the reference pages: the three command lines and exit enums.
+fn reference_sources() -> msr_hil::reference::Sources {
+    use clap::CommandFactory;
+    use msr_hil::reference::ExitTable;
+    let text = |t: &str| t.split_whitespace().collect::<Vec<_>>().join(" ");
+    msr_hil::reference::Sources {
+        msr_hil: Cli::command(),
+        plant_daemon: <plant_daemon::cli::Cli as CommandFactory>::command(),
+        controller: controller::cli::command(),
+        exits: vec![
+            ExitTable {
+                binary: "msr-hil",
+                codes: Exit::ALL
+                    .iter()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+            ExitTable {
+                binary: "plant-daemon",
+                codes: plant_daemon::daemon::Exit::ALL
+                    .iter()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+            ExitTable {
+                binary: "controller",
+                codes: controller::cli::Exit::all()
+                    .map(|e| (e.code(), text(e.text())))
+                    .collect(),
+            },
+        ],
+    }
+}
+
+/// `msr-hil docs parse PROGRAM ARGS...`: whether the command line parses.
+fn parse_only(program: &str, args: &[String]) -> ExitCode {
+    let src = reference_sources();
+    let cmd = match program {
+        "msr-hil" => src.msr_hil,
+        "plant-daemon" => src.plant_daemon,
+        "controller" => src.controller,
+        other => {
+            eprintln!(
+                "msr-hil docs parse: unknown program {other:?}; allowed: msr-hil, plant-daemon, controller"
+            );
+            return Exit::BadInput.into();
+        }
+    };
+    let argv = std::iter::once(program.to_string()).chain(args.iter().cloned());
+    match cmd.try_get_matches_from(argv) {
+        Ok(_) => Exit::Success.into(),
+        Err(e)
+            if matches!(
+                e.kind(),
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
+            ) =>
+        {
+            Exit::Success.into()
+        }
+        Err(e) => {
+            eprintln!("{e}");
+            Exit::BadInput.into()
+        }
+    }
+}
+
+/// `msr-hil docs generate|check`.
+fn docs(d: &DocsCmd) -> ExitCode {
+    if let DocsCmd::Parse { program, args } = d {
+        return parse_only(program, args);
+    }
+    let pages = msr_hil::reference::pages(reference_sources());
+    match d {
+        DocsCmd::Parse { .. } => Exit::Success.into(),
+        DocsCmd::Generate { out } => match msr_hil::reference::write(&pages, out) {
+            Ok(()) => {
+                println!("wrote {} pages to {}", pages.len(), out.display());
+                Exit::Success.into()
+            }
+            Err(e) => {
+                eprintln!("msr-hil docs: cannot write {}: {e}", out.display());
+                Exit::Failed.into()
+            }
+        },
+        DocsCmd::Check { dir } => {
+            let stale = msr_hil::reference::check(&pages, dir);
+            if stale.is_empty() {
+                println!("{} reference pages match the code", pages.len());
+                return Exit::Success.into();
+            }
+            for s in &stale {
+                eprintln!("{s}");
+            }
+            eprintln!(
+                "msr-hil docs: {} reference page(s) differ from the code: regenerate them with `{}`",
+                stale.len(),
+                msr_hil::reference::REGENERATE
+            );
+            Exit::Failed.into()
+        }
     }
 }
 
@@ -396,8 +545,12 @@ fn faults(c: &msr_hil::faults::campaign::CampaignCli) -> ExitCode {
     }
 }
 
-/// `msr-hil scenarios`: the built-in scenarios, one line each.
-fn scenarios() -> ExitCode {
+/// `msr-hil scenarios`: the built-in scenarios, one line each, or the scenario schema.
+fn scenarios(schema: bool) -> ExitCode {
+    if schema {
+        println!("{}", msr_hil::reference::schema_text());
+        return Exit::Success.into();
+    }
     for name in BUILTIN_SCENARIOS {
         if let Ok(s) = msr_shared::Scenario::builtin(name) {
             println!("{name:<16} {}", s.description);
@@ -412,7 +565,7 @@ fn run_bench(r: RunCli) -> ExitCode {
     let args = RunArgs {
         scenario: r.scenario,
         timing_from: r.timing_from,
-        duration: r.duration,
+        duration: r.duration.map(|d| d.as_secs_f64()),
         out: r.out,
         force: r.force,
         instance: r.instance,
@@ -430,7 +583,7 @@ fn run_bench(r: RunCli) -> ExitCode {
                 endpoint,
                 listen: r.remote_listen,
                 link: r.remote_link,
-                timeout_s: r.remote_timeout,
+                timeout_s: r.remote_timeout.as_secs_f64(),
                 outage: r.network_outage,
                 tls: r.remote_tls,
                 insecure: r.remote_insecure,
@@ -509,12 +662,14 @@ fn latency(l: LatencyCli) -> ExitCode {
     let interrupt = interrupt_flag();
     let args = msr_hil::latency::LatencyArgs {
         scenario: l.scenario,
-        duration_s: l.duration.unwrap_or(if l.sweep { 60.0 } else { 10.0 }),
+        duration_s: l
+            .duration
+            .map_or(if l.sweep { 60.0 } else { 10.0 }, |d| d.as_secs_f64()),
         rate_hz: l.rate,
         sweep: l.sweep,
         out: l.out,
         force: l.force,
-        pings: l.pings.max(1),
+        pings: l.pings,
         remote: l
             .remote_controller
             .map(|endpoint| msr_hil::bench::run::Remote {
@@ -552,8 +707,16 @@ fn ping_pong_peer(instance: &str, priority: u8, cpu: Option<usize>) -> ExitCode 
     }
 }
 
-/// `msr-hil recover`: rescue what a killed writer left.
-fn recover(broken: &std::path::Path, output: &std::path::Path) -> ExitCode {
+/// `msr-hil recover`: rescue what a killed writer left (never over an existing file
+/// without `force`).
+fn recover(broken: &std::path::Path, output: &std::path::Path, force: bool) -> ExitCode {
+    if output.exists() && !force {
+        eprintln!(
+            "msr-hil recover: {} exists: choose another -o, or pass --force to write over it",
+            output.display()
+        );
+        return Exit::BadInput.into();
+    }
     match msr_hil::mcap_io::recover::recover(broken, output) {
         Ok(r) => {
             print!("{r}");
@@ -564,5 +727,20 @@ fn recover(broken: &std::path::Path, output: &std::path::Path) -> ExitCode {
             eprintln!("msr-hil recover: {}", msr_shared::errors::chain_text(&e));
             Exit::BadInput.into()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// Every duration option of every subcommand parses through `Seconds` (shown as
+    /// `<SECONDS>`, so `tests/bad_input.rs` finds each in `--help`); the only bare
+    /// numbers are rates.
+    #[test]
+    fn every_duration_option_is_checked() {
+        let d = msr_shared::seconds::checked_durations(&Cli::command(), &["--rate"]).unwrap();
+        assert_eq!(d.len(), 14, "{d:?}");
     }
 }
