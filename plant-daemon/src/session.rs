@@ -348,7 +348,9 @@ mod tests {
         };
         let line = s.line();
         assert!(
-            line.contains("2000 windows (4 unread, 0 partial, 0 continued; 30 late / 123 old-window reads)"),
+            line.contains(
+                "2000 windows (4 unread, 0 partial, 0 continued; 30 late / 123 old-window reads)"
+            ),
             "{line}"
         );
     }
