@@ -630,10 +630,8 @@ fn report(mcap: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
         && !o.summary.non_finite.is_empty()
     {
         eprintln!(
-            "msr-hil report: WARNING: {} holds values that are not finite (NaN or infinite), \
-             left out of the peaks and the figures: {}",
-            mcap.display(),
-            msr_hil::analysis::non_finite::list_text(&o.summary.non_finite)
+            "msr-hil report: WARNING: {}",
+            msr_hil::analysis::non_finite::warning_text(mcap, &o.summary.non_finite)
         );
     }
     match result {
@@ -721,7 +719,8 @@ fn recover(broken: &std::path::Path, output: &std::path::Path, force: bool) -> E
     }
     match msr_hil::mcap_io::recover::recover(broken, output) {
         Ok(r) => {
-            println!("{r}");
+            print!("{r}");
+            println!("{}", msr_hil::mcap_io::recover::next_step(output));
             Exit::Success.into()
         }
         Err(e) => {

@@ -66,10 +66,13 @@ pub struct RunSummary {
     pub partial_windows: u64,
     /// Realtime: windows continued and published again for a read later than forecast.
     pub window_extensions: u64,
-    /// Realtime: reads the plant could not serve with a sample of their instant: a
-    /// window read again because the plant had not taken the last command yet (it woke
-    /// too late to prepare the next window), or a read outside the window's entries.
-    pub late_windows: u64,
+    /// Realtime: reads outside the window's entries (the controller's and the report's
+    /// "late reads").
+    pub late_reads: u64,
+    /// Realtime: reads of a window prepared before the plant took the last command (it
+    /// woke too late to prepare the next window), or of a window read before (the
+    /// controller's and the report's "old-window reads").
+    pub old_window_reads: u64,
     /// Samples that could not be published.
     pub send_errors: u64,
     /// Failed receives.
@@ -91,7 +94,7 @@ impl RunSummary {
     /// One line for the exit message.
     pub fn line(&self) -> String {
         format!(
-            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads, {} partial, {} continued), {} send / {} receive errors",
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} partial, {} continued; {} late / {} old-window reads), {} send / {} receive errors",
             if self.interrupted {
                 "interrupted"
             } else {
@@ -118,9 +121,10 @@ impl RunSummary {
             self.stale_commands,
             self.windows,
             self.unread_windows,
-            self.late_windows,
             self.partial_windows,
             self.window_extensions,
+            self.late_reads,
+            self.old_window_reads,
             self.send_errors,
             self.receive_errors,
         )
@@ -329,5 +333,25 @@ mod tests {
             s.note_command_seq(seq);
         }
         assert_eq!(s.commands_lost, 5 + 1);
+    }
+
+    /// The exit line names the reads as the controller's line and the report do: late
+    /// and old-window reads, each with its own count.
+    #[test]
+    fn the_exit_line_names_late_and_old_window_reads_as_the_controller_does() {
+        let s = RunSummary {
+            windows: 2000,
+            unread_windows: 4,
+            late_reads: 30,
+            old_window_reads: 123,
+            ..RunSummary::default()
+        };
+        let line = s.line();
+        assert!(
+            line.contains(
+                "2000 windows (4 unread, 0 partial, 0 continued; 30 late / 123 old-window reads)"
+            ),
+            "{line}"
+        );
     }
 }

@@ -962,6 +962,12 @@ pub struct Scenario {
     #[serde(with = "crate::faults::table::serde_faults")]
     #[schemars(schema_with = "crate::schema::faults_schema")]
     pub faults: Vec<crate::faults::FaultSpec>,
+    /// Set when `--config` files changed this scenario: its base, the files and what they
+    /// changed (see [`crate::overrides`]); absent for a scenario as defined. Written by
+    /// the bench into a run's scenario, never set by hand: not in the schema.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schemars(skip)]
+    pub overridden: Option<crate::overrides::Overridden>,
 }
 
 impl Default for Scenario {
@@ -980,6 +986,7 @@ impl Default for Scenario {
             rt: RtSettings::default(),
             states: std::collections::BTreeMap::new(),
             faults: Vec::new(),
+            overridden: None,
         }
     }
 }
@@ -1149,12 +1156,13 @@ impl Scenario {
 
     /// Validates every field.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        use crate::overrides::{MAX_NAME_LEN, NAME_PUNCTUATION};
         if self.name.is_empty()
-            || self.name.len() > 64
+            || self.name.len() > MAX_NAME_LEN
             || !self
                 .name
                 .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+                .all(|c| c.is_ascii_alphanumeric() || NAME_PUNCTUATION.contains(c))
         {
             return Err(invalid(
                 keys::NAME.path,

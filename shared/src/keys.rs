@@ -198,7 +198,7 @@ macro_rules! keys {
 
 keys! {
     /// `name`.
-    NAME = Key::new("name", "", rule("1 to 64 characters from [A-Za-z0-9._-]"));
+    NAME = Key::new("name", "", rule("1 to 64 characters from [A-Za-z0-9._+-]"));
     /// `description`.
     DESCRIPTION = Key::new("description", "", Any);
     /// `mode`.

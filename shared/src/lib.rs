@@ -17,6 +17,7 @@ pub mod histogram;
 pub mod instance_lock;
 pub mod keys;
 pub mod kinematics;
+pub mod overrides;
 pub mod page_faults;
 pub mod rng;
 pub mod rt;

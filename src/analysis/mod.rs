@@ -12,12 +12,15 @@
 //! * [`write_figures`] (`figures/*.png`): the paper's Figs. 4–12 and a latency histogram.
 
 pub mod compare;
+pub mod degraded;
 mod envelope;
 pub mod figures;
 mod first_seen;
 pub mod non_finite;
+pub mod paper;
 pub mod report;
 mod series;
+pub mod side_by_side;
 pub mod stream;
 pub mod summary;
 mod text;

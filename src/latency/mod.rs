@@ -278,8 +278,9 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     let made = args.out.as_ref().is_none_or(|d| !d.exists());
     let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
     println!("latency: output folder {}", out.display());
+    let readiness = crate::doctor::Readiness::of_this_box(&crate::doctor::RtTargets::of(&sc.rt));
     if args.sweep {
-        return sweep(args, &out, interrupt);
+        return sweep(args, &out, interrupt, readiness);
     }
     // The raw Zenoh ping-pong first: the controller-side bridge answers it while it waits
     // for the run (it ends with its controller).
@@ -339,7 +340,7 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     } else {
         Vec::new()
     };
-    let rep = report::Report::new(args, rate, &bench, &cyc, &pp, &failures);
+    let rep = report::Report::new(args, rate, &bench, &cyc, &pp, &failures, readiness);
     rep.print();
     let v = rep.write(&out)?;
     match network {
@@ -420,7 +421,12 @@ fn add_network(
     Ok(v)
 }
 
-fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Result<Value> {
+fn sweep(
+    args: &LatencyArgs,
+    out: &Path,
+    interrupt: &AtomicBool,
+    readiness: crate::doctor::Readiness,
+) -> anyhow::Result<Value> {
     let mut rows = Vec::new();
     let steps = crate::bench::progress::Steps::new(SWEEP_RATES_HZ.len(), "rates");
     for rate in SWEEP_RATES_HZ {
@@ -455,7 +461,7 @@ fn sweep(args: &LatencyArgs, out: &Path, interrupt: &AtomicBool) -> anyhow::Resu
             SWEEP_RATES_HZ.len()
         ));
     }
-    let rep = report::SweepReport::new(args, rows, failures);
+    let rep = report::SweepReport::new(args, rows, failures, readiness);
     rep.print();
     rep.write(out)
 }
