@@ -132,6 +132,21 @@ fn latency_command_measures_bench_os_and_ipc() {
     assert!(applied > 0 && applied <= sent, "{tc}");
     assert_eq!(b["sensor_to_actuation"]["count"].as_u64(), Some(applied));
     assert!(t.contains("sensor to actuation from"), "{t}");
+    // The loops' page faults after start-up: in the JSON and a row of the table.
+    let pf = &b["page_faults"];
+    let n = |who: &str, k: &str| {
+        pf[who][k]
+            .as_u64()
+            .unwrap_or_else(|| panic!("latency.json bench.page_faults.{who}.{k}: {pf}"))
+    };
+    let row = format!(
+        "page faults in the loops    controller {} minor / {} major, plant {} minor / {} major",
+        n("controller", "minor"),
+        n("controller", "major"),
+        n("plant", "minor"),
+        n("plant", "major")
+    );
+    assert!(t.contains(&row), "table lacks {row:?}:\n{t}");
 
     // The histograms count every recorded cycle, and the stamps are monotonic.
     let run = recording(&out.join("bench"));

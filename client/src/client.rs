@@ -12,6 +12,7 @@ use crate::rules::{Freshness, Seen, frame_stop, latched};
 use crate::settings::Settings;
 use msr_shared::clock::{monotonic_ns, secs_to_ns};
 use msr_shared::config::TimeMode;
+use msr_shared::page_faults::{self, LoopFaults, PageFaults};
 use msr_shared::services::ServiceNames;
 use msr_shared::wire::{
     Command, ControllerStatus, ControllerTelemetry, Header, SensorFrame, cmd, read,
@@ -94,6 +95,8 @@ pub struct Client {
     /// A frame was read since the last command: a stop decided on it gets a stop cycle.
     unanswered: bool,
     finished: bool,
+    /// The page faults of the loop's thread, from the plant's first frame on.
+    loop_faults: LoopFaults,
 }
 
 impl core::fmt::Debug for Client {
@@ -126,6 +129,7 @@ impl Client {
             counts: Counts::default(),
             unanswered: false,
             finished: false,
+            loop_faults: LoopFaults::default(),
         })
     }
 
@@ -203,6 +207,8 @@ impl Client {
                 }
                 self.reader.forget_last_read();
                 self.first_pending = self.settings.mode == TimeMode::Lockstep;
+                // Start-up is over: the loop's page faults count from here.
+                self.loop_faults.start();
                 return Ok(Start::Ready { clears });
             }
             if stopped(stop) {
@@ -484,6 +490,13 @@ impl Client {
         }
         self.finished = true;
         self.send_idle(cmd::FINAL);
+        self.loop_faults.end();
+        if let Some(p) = self.loop_faults.taken() {
+            self.ports.event(
+                page_faults::EVENT_KIND,
+                json!({"minor": p.minor, "major": p.major}),
+            );
+        }
         let c = self.counts;
         let mut fields = json!({"status": status.name(), "safe_stop": status.is_safe_stop(),
             "detail": detail, "cycles": cycles, "overruns": overruns,
@@ -493,6 +506,19 @@ impl Client {
             f.extend(x);
         }
         self.ports.event("stop", fields);
+    }
+
+    /// The loop ended (call on the loop's thread, before leaving the real-time settings):
+    /// its page faults since the plant's first frame are taken here. [`Self::finish`]
+    /// takes them itself when this was not called.
+    pub fn end_loop(&mut self) {
+        self.loop_faults.end();
+    }
+
+    /// The page faults the loop's thread took from the plant's first frame to the end of
+    /// the loop (`None` before the end, or if the plant never came).
+    pub fn page_faults(&self) -> Option<PageFaults> {
+        self.loop_faults.taken()
     }
 
     /// True once [`Self::finish`] ran.

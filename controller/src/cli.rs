@@ -234,7 +234,7 @@ where
         Ok(o) => {
             println!("controller: RT: {}", o.rt.line());
             println!(
-                "controller: {} after {} cycles ({}), {} overruns; wake lateness p50 {:.1} µs p99 {:.1} µs max {:.1} µs; compute p50 {:.1} µs max {:.1} µs; telemetry send p99 {:.1} µs p99.9 {:.1} µs max {:.1} µs; sample age p50 {:.1} µs; {} late / {} old-window reads; {} send errors",
+                "controller: {} after {} cycles ({}), {} overruns; wake lateness p50 {:.1} µs p99 {:.1} µs max {:.1} µs; compute p50 {:.1} µs max {:.1} µs; telemetry send p99 {:.1} µs p99.9 {:.1} µs max {:.1} µs; sample age p50 {:.1} µs; {} late / {} old-window reads; {} send errors; page faults in the loop {}",
                 if o.status.is_safe_stop() {
                     "SAFE STOP"
                 } else {
@@ -255,6 +255,11 @@ where
                 o.late_reads,
                 o.old_window_reads,
                 o.send_errors,
+                o.page_faults
+                    .map_or("not measured".to_string(), |p| format!(
+                        "{} minor / {} major",
+                        p.minor, p.major
+                    )),
             );
             if o.status.is_safe_stop() {
                 Exit::SafeStop(o.status).into()

@@ -10,6 +10,7 @@ use msr_shared::Scenario;
 use msr_shared::clock::monotonic_ns;
 use msr_shared::config::TimeMode;
 use msr_shared::histogram::{Histogram, Percentiles};
+use msr_shared::page_faults::{PageFaultHook, PageFaults};
 use msr_shared::rt::{self, RtReport};
 use msr_shared::services::{ServiceError, ServiceNames};
 use msr_shared::wire::{Command, ControllerStatus, ControllerTelemetry};
@@ -100,6 +101,9 @@ pub struct Outcome {
     pub old_window_reads: u64,
     /// Commands and telemetry records iceoryx2 refused to send.
     pub send_errors: u64,
+    /// Page faults of the loop's thread from the plant's first frame to the end of the
+    /// loop (`None` if the loop never ran).
+    pub page_faults: Option<PageFaults>,
 }
 
 /// Runs the controller until the end of the run, a safe stop, or `stop` is set.
@@ -145,11 +149,14 @@ pub fn run(opts: &RunOptions, stop: &AtomicBool) -> Result<Outcome, RunError> {
         Err(e) => return Err(e.into()),
     }
 
+    let half_run = opts.max_cycles.unwrap_or(sc.cycles()) / 2;
     let mut lp = LoopState::new(&mut client, &mailbox, &mut engine, &mut hist);
+    lp.page_fault_hook = PageFaultHook::from_env(half_run);
     let status = match mode {
         TimeMode::Realtime => realtime_loop(&mut lp, stop),
         TimeMode::Lockstep => lockstep_loop(&mut lp, stop),
     };
+    client.end_loop();
     // Off the real-time settings before the exit work and the teardown (see RtGuard).
     rt_guard.leave();
     Ok(finish(&mut client, &engine, status, report, &hist))
@@ -201,6 +208,9 @@ pub struct LoopState<'a> {
     pub telemetry: ControllerTelemetry,
     /// What the loop measures.
     pub hist: &'a mut Hists,
+    /// The page-fault test hook (off unless `MSR_HIL_TEST_PAGE_FAULTS` asks, see
+    /// [`msr_shared::page_faults::TEST_HOOK_ENV`]), fired by cycle number.
+    pub page_fault_hook: PageFaultHook,
 }
 
 impl<'a> LoopState<'a> {
@@ -219,6 +229,7 @@ impl<'a> LoopState<'a> {
             command: Command::default(),
             telemetry: ControllerTelemetry::default(),
             hist,
+            page_fault_hook: PageFaultHook::OFF,
         }
     }
 
@@ -236,6 +247,7 @@ impl<'a> LoopState<'a> {
         );
         self.tuning.apply_pending(self.engine);
         crate::overrun::inject();
+        self.page_fault_hook.tick(self.engine.cycles());
         let verdict = self.engine.run(client.frame(), c, t);
         client.send(c);
         client.send_telemetry(t);
@@ -340,6 +352,7 @@ fn finish(
         late_reads: n.late_reads,
         old_window_reads: n.old_window_reads,
         send_errors: n.send_errors,
+        page_faults: client.page_faults(),
     }
 }
 

@@ -13,6 +13,7 @@ use iceoryx2::prelude::{LogLevel, set_log_level_from_env_or};
 use msr_shared::clock::monotonic_ns;
 use msr_shared::config::{ConfigError, Scenario, TimeMode};
 use msr_shared::events::event;
+use msr_shared::page_faults::PageFaultHook;
 use msr_shared::services::{ServiceError, ServiceNames, create_node};
 use msr_shared::wire::EVENT_TEXT_LEN;
 use serde_json::json;
@@ -236,6 +237,7 @@ pub fn run_with_hook<H: RegisterHook>(
         seq: 0,
         summary: RunSummary::default(),
         device: &device,
+        page_fault_hook: PageFaultHook::OFF,
     };
     publish_start(&mut s, opts, &report);
     // Every service is up: tell systemd (Type=notify), if it started us.
@@ -253,6 +255,7 @@ pub fn run_with_hook<H: RegisterHook>(
             timeout_s: e.timeout_s,
         }),
     };
+    s.summary.end_loop();
     // Off the real-time settings before anything is torn down (see RtGuard).
     rt_guard.leave();
     ran?;
@@ -326,6 +329,14 @@ fn publish_stop<H: RegisterHook>(s: &mut Session<'_, H>) {
             "receive_errors": m.receive_errors,
         }),
     );
-    // Best effort: the process is leaving.
+    // Best effort: the process is leaving. The loop's page faults go just before.
+    if let Some(p) = m.page_faults {
+        let f = event(
+            SOURCE,
+            msr_shared::page_faults::EVENT_KIND,
+            json!({"minor": p.minor, "major": p.major}),
+        );
+        let _ = s.ports.publish_event(f);
+    }
     let _ = s.ports.publish_event(e);
 }

@@ -159,12 +159,15 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) -> Result<(), NoPeer> {
     let mut delays = Delays::new(&sc.timing, period_ns);
     let timeout_ns = secs_to_ns(sc.devices.watchdog_timeout_s);
     let mut free_run = false;
+    s.page_fault_hook = msr_shared::page_faults::PageFaultHook::from_env(cycles / 2);
+    s.summary.start_loop();
 
     for k in 0..=cycles {
         if s.stopping() {
             s.shut_down(board::LOCKSTEP);
             return Ok(());
         }
+        s.page_fault_hook.tick(k);
         let tick = k * period_ns;
         let (read_delay_ns, compute_ns) = delays.next();
         s.plant.advance_to(tick + read_delay_ns);

@@ -366,6 +366,9 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
     publish_window(s, &mut rt, 0, 0);
     let mut deadline = t0 + wake_ns;
     let mut last_wake = t0;
+    // The test hook fires halfway through the run's plant time (a standing device: never).
+    s.page_fault_hook = msr_shared::page_faults::PageFaultHook::from_env(end_ns / 2);
+    s.summary.start_loop();
 
     loop {
         if s.stopping() {
@@ -393,6 +396,7 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
             took |= reset(s, force, state);
         }
         let now_plant = rt.plant_ns(monotonic_ns());
+        s.page_fault_hook.tick(now_plant);
         // No command for a while: commit up to the grid instant COMMIT_LAG ago.
         if now_plant > s.plant.time_ns() + COMMIT_LAG_NS {
             let to = (now_plant - COMMIT_LAG_NS) / h_ns * h_ns;

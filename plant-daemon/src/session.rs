@@ -16,6 +16,7 @@ use crate::ports::Ports;
 use iceoryx2::prelude::Node;
 use msr_shared::clock::monotonic_ns;
 use msr_shared::config::Scenario;
+use msr_shared::page_faults::{LoopFaults, PageFaultHook, PageFaults};
 use msr_shared::services::Ipc;
 use msr_shared::wire::{board, cmd};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -69,6 +70,9 @@ pub struct RunSummary {
     pub send_errors: u64,
     /// Failed receives.
     pub receive_errors: u64,
+    /// Page faults of the loop's thread after start-up (`None` if the loop never ran).
+    pub page_faults: Option<PageFaults>,
+    loop_faults: LoopFaults,
 }
 
 impl RunSummary {
@@ -83,10 +87,21 @@ impl RunSummary {
         self.last_command_seq = Some(seq);
     }
 
+    /// The loop starts: its page faults count from here.
+    pub fn start_loop(&mut self) {
+        self.loop_faults.start();
+    }
+
+    /// The loop ended (on its thread, before the RT settings are left): its page faults.
+    pub fn end_loop(&mut self) {
+        self.loop_faults.end();
+        self.page_faults = self.loop_faults.taken();
+    }
+
     /// One line for the exit message.
     pub fn line(&self) -> String {
         format!(
-            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors",
+            "{}: {} frames, {} substeps, plant time {:.4} s, {} commands (final {}, {} late, {} lost), watchdog {}, {} overruns, worst lateness {:.1} µs, {} stale, {} windows ({} unread, {} late reads), {} send / {} receive errors, page faults in the loop {}",
             if self.interrupted {
                 "interrupted"
             } else {
@@ -116,6 +131,11 @@ impl RunSummary {
             self.late_windows,
             self.send_errors,
             self.receive_errors,
+            self.page_faults
+                .map_or("not measured".to_string(), |p| format!(
+                    "{} minor / {} major",
+                    p.minor, p.major
+                )),
         )
     }
 }
@@ -142,6 +162,9 @@ pub struct Session<'a, H: RegisterHook = NoFaults> {
     pub summary: RunSummary,
     /// What the device thread (status, reset) sees of the loop.
     pub device: &'a crate::device::DeviceShared,
+    /// The page-fault test hook (off unless `MSR_HIL_TEST_PAGE_FAULTS` asks, see
+    /// [`msr_shared::page_faults::TEST_HOOK_ENV`]); each loop arms it with its own clock.
+    pub page_fault_hook: PageFaultHook,
 }
 
 impl<H: RegisterHook> core::fmt::Debug for Session<'_, H> {

@@ -71,6 +71,86 @@ pub fn provoke(pages: usize) {
     }
 }
 
+/// The environment variable of the test hook: a number of pages that each real-time loop
+/// (the controller's and the plant's) touches once, halfway through its run, so that a
+/// test can show the page-fault counters are live. Read once at start-up; unset, empty or
+/// not a whole number, the hook is off.
+pub const TEST_HOOK_ENV: &str = "MSR_HIL_TEST_PAGE_FAULTS";
+
+/// The kind of the event a program publishes, just before its stop event, with the page
+/// faults its real-time loop took after start-up (`minor`, `major`).
+pub const EVENT_KIND: &str = "page_faults";
+
+/// The test hook of one loop ([`TEST_HOOK_ENV`]): armed at start-up with the instant it
+/// fires (a cycle number or a plant time, whatever the loop counts), it touches its pages
+/// once when the loop reaches it. Off, [`PageFaultHook::tick`] is one comparison.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PageFaultHook {
+    pages: usize,
+    at: u64,
+}
+
+impl PageFaultHook {
+    /// The hook that never fires.
+    pub const OFF: PageFaultHook = PageFaultHook {
+        pages: 0,
+        at: u64::MAX,
+    };
+
+    /// The hook [`TEST_HOOK_ENV`] asks for, firing when the loop reaches `at`; off when
+    /// the variable is unset or not a positive whole number. Reads the environment:
+    /// call at start-up, never in the loop.
+    pub fn from_env(at: u64) -> Self {
+        match std::env::var(TEST_HOOK_ENV)
+            .ok()
+            .and_then(|v| v.trim().parse::<usize>().ok())
+        {
+            Some(pages) if pages > 0 => Self { pages, at },
+            _ => Self::OFF,
+        }
+    }
+
+    /// The loop is at `now`: touches the pages the first time `now` reaches the hook's
+    /// instant.
+    #[inline]
+    pub fn tick(&mut self, now: u64) {
+        if now >= self.at {
+            provoke(self.pages);
+            *self = Self::OFF;
+        }
+    }
+}
+
+/// A loop's page faults after start-up: read at its first cycle ([`LoopFaults::start`])
+/// and at its end ([`LoopFaults::end`]), on the loop's thread, so the loop itself makes
+/// no system call for them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoopFaults {
+    start: Option<PageFaults>,
+    taken: Option<PageFaults>,
+}
+
+impl LoopFaults {
+    /// The loop starts (after its start-up): the reference read.
+    pub fn start(&mut self) {
+        self.start = Some(PageFaults::now());
+        self.taken = None;
+    }
+
+    /// The loop ended: the faults since [`Self::start`] (the first end counts; nothing if
+    /// the loop never started).
+    pub fn end(&mut self) {
+        if let (Some(s), None) = (self.start, self.taken) {
+            self.taken = Some(PageFaults::now().since(s));
+        }
+    }
+
+    /// The faults the loop took, once it ended.
+    pub fn taken(&self) -> Option<PageFaults> {
+        self.taken
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -86,5 +166,25 @@ mod tests {
         std::thread::spawn(|| provoke(64)).join().unwrap();
         let d = PageFaults::now().since(start);
         assert!(d.minor < 64, "{d:?}");
+    }
+
+    #[test]
+    fn the_hook_fires_once_at_its_instant_and_the_loop_counts_it() {
+        let mut h = PageFaultHook { pages: 32, at: 5 };
+        let mut f = LoopFaults::default();
+        assert_eq!(f.taken(), None);
+        f.start();
+        h.tick(4);
+        assert_eq!(h, PageFaultHook { pages: 32, at: 5 });
+        h.tick(5);
+        assert_eq!(h, PageFaultHook::OFF);
+        h.tick(6);
+        f.end();
+        let t = f.taken().expect("ended");
+        assert!(t.minor >= 32, "{t:?}");
+        // A second end keeps the first count.
+        provoke(64);
+        f.end();
+        assert_eq!(f.taken(), Some(t));
     }
 }

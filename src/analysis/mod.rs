@@ -25,7 +25,7 @@ mod text;
 pub use figures::{FIGURES, FigureInfo, write_figures};
 pub use report::report_markdown;
 pub use stream::{Analysis, Analyzer};
-pub use summary::{LatencyStats, LatencySummary, Summary, TopicCounts};
+pub use summary::{LatencyStats, LatencySummary, LoopPageFaults, Summary, TopicCounts};
 
 use std::path::{Path, PathBuf};
 

@@ -352,6 +352,11 @@ fn latency_section(o: &mut String, s: &Summary) {
             "\nLockstep: the controller does not sleep to a deadline, so wake lateness is 0."
         );
     }
+    let _ = writeln!(
+        o,
+        "\nPage faults in the real-time loops after start-up (the goal is 0; each one is a wait for the kernel to map a page): {}.",
+        s.page_faults.text()
+    );
 }
 
 /// `## Figures`: a relative link and caption per figure.
@@ -416,7 +421,7 @@ impl Summary {
             o,
             "p99 latency: wake {} µs, compute {} µs, sample age {} µs, sensor to command {} µs \
              ({} of {} commands); {} late / {} lost commands, {} late / {} old-window reads; \
-             {} deadline misses; {} messages, {} dropped; safe stop: {}",
+             {} deadline misses; page faults {}; {} messages, {} dropped; safe stop: {}",
             us(l.wake_lateness.p99),
             us(l.compute.p99),
             us(l.sample_age.p99),
@@ -428,6 +433,7 @@ impl Summary {
             self.timing.late_reads,
             self.timing.old_window_reads,
             self.deadline_misses,
+            self.page_faults.text(),
             self.recorded_messages,
             self.dropped_messages,
             self.safe_stop.as_deref().unwrap_or("none")

@@ -165,6 +165,8 @@ pub(crate) struct EventFacts {
     /// The first RT report of each source: the `rt` object of its start event, or its
     /// `rt` event.
     pub rt_reports: BTreeMap<String, serde_json::Value>,
+    /// The page faults the real-time loops reported (their last `page_faults` events).
+    pub page_faults: super::summary::LoopPageFaults,
 }
 
 /// Timed controller cycles (those whose frame's plant time is known): count, first and
@@ -630,6 +632,17 @@ impl Analyzer {
         }
         if s("source") == Some("plant-daemon") && s("kind") == Some("stop") {
             f.plant_stop = Some(e.clone());
+        }
+        if s("kind") == Some(msr_shared::page_faults::EVENT_KIND) {
+            let n = |k: &str| e.get(k).and_then(serde_json::Value::as_u64);
+            if let (Some(minor), Some(major)) = (n("minor"), n("major")) {
+                let p = Some(msr_shared::page_faults::PageFaults { minor, major });
+                match s("source") {
+                    Some("controller") => f.page_faults.controller = p,
+                    Some("plant-daemon") => f.page_faults.plant = p,
+                    _ => {}
+                }
+            }
         }
         if let Some(source) = s("source")
             && !f.rt_reports.contains_key(source)

@@ -10,6 +10,7 @@ use super::stream::{Analysis, realtime};
 use crate::run_data::RunData;
 use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
+use msr_shared::page_faults::PageFaults;
 use msr_shared::wire::{ControllerStatus, PlantTruth, amp};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -125,6 +126,35 @@ pub struct LatencySummary {
     /// cycles (empty in lockstep, which has no period).
     #[serde(default)]
     pub period_jitter: LatencyStats,
+}
+
+/// The page faults the real-time loops took after their start-up (the goal is 0 of each):
+/// each program counts its loop thread's faults from its first cycle to its last and
+/// reports them at its stop. `None`: not reported (the program did not stop, as a
+/// standing plant, or it came from a recording made before they were counted).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LoopPageFaults {
+    /// The controller's loop thread.
+    pub controller: Option<PageFaults>,
+    /// The plant's loop thread.
+    pub plant: Option<PageFaults>,
+}
+
+impl LoopPageFaults {
+    /// `controller 0 minor / 0 major, plant 3 minor / 0 major` (`not reported` for each
+    /// missing).
+    pub fn text(&self) -> String {
+        let one = |p: Option<PageFaults>| {
+            p.map_or("not reported".to_string(), |p| {
+                format!("{} minor / {} major", p.minor, p.major)
+            })
+        };
+        format!(
+            "controller {}, plant {}",
+            one(self.controller),
+            one(self.plant)
+        )
+    }
 }
 
 /// Message accounting of one topic.
@@ -247,6 +277,9 @@ pub struct Summary {
     /// How the sensor and command timing went: every command and read counted.
     #[serde(default)]
     pub timing: TimingCounts,
+    /// Page faults of the real-time loops after start-up.
+    #[serde(default)]
+    pub page_faults: LoopPageFaults,
     /// The fields whose recorded values were not all finite (NaN or infinite), in topic
     /// and schema order; absent when every value was finite. Those values are left out of
     /// the peaks and the figures; a plant truth whose plant time is not finite is left out
@@ -509,6 +542,7 @@ impl Summary {
                 c.late_reads,
                 c.old_window_reads,
             ),
+            page_faults: a.events.page_faults,
             non_finite: a.non_finite.list(),
         })
     }

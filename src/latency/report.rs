@@ -95,6 +95,7 @@ pub struct Report {
     bench_only: Vec<(&'static str, &'static str, Percentiles)>,
     warnings: Vec<String>,
     plots: Vec<(&'static str, Histogram)>,
+    page_faults: crate::analysis::summary::LoopPageFaults,
 }
 
 impl Report {
@@ -213,6 +214,7 @@ impl Report {
                 "cycles": s.cycles,
                 "overruns": s.deadline_misses,
                 "timing": s.timing,
+                "page_faults": s.page_faults,
                 "safe_stop": s.safe_stop,
                 "dropped_messages": s.dropped_messages,
                 "wake_lateness": b.wake_lateness.percentiles(),
@@ -240,6 +242,7 @@ impl Report {
             "units": "ns (percentile objects); ratios are bench / reference",
         });
         Report {
+            page_faults: s.page_faults,
             json,
             rows,
             bench_only,
@@ -300,6 +303,11 @@ impl Report {
         }
         let bench = &self.json["bench"];
         let tc = &bench["timing"];
+        t.push_str(&format!(
+            "{:<27} {} (after start-up; the goal is 0)\n",
+            "page faults in the loops",
+            self.page_faults.text()
+        ));
         t.push_str(&format!(
             "cycles {}, deadline overruns {}; sensor to actuation from {} of {} commands; \
              {} late commands, {} late reads, {} old-window reads",
