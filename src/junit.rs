@@ -8,6 +8,50 @@
 //! evidence also in `<system-out>`.
 
 use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// A JUnit file that cannot be written.
+#[derive(Debug, thiserror::Error)]
+pub enum JunitError {
+    /// The path is a folder.
+    #[error("--junit {}: is a folder; give a file name, e.g. {}", .0.display(), .0.join("junit.xml").display())]
+    Folder(PathBuf),
+    /// The file's folder does not exist.
+    #[error("--junit {}: its folder {} does not exist", .path.display(), .dir.display())]
+    NoFolder {
+        /// The file.
+        path: PathBuf,
+        /// Its folder.
+        dir: PathBuf,
+    },
+    /// Writing failed.
+    #[error("cannot write the JUnit file {}: {source}", .path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+/// Checks, before any work, that a suite can be written to `path`: not a folder, in a
+/// folder that exists.
+pub fn check_file(path: &Path) -> Result<(), JunitError> {
+    if path.is_dir() {
+        return Err(JunitError::Folder(path.to_path_buf()));
+    }
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        return Err(JunitError::NoFolder {
+            path: path.to_path_buf(),
+            dir: dir.to_path_buf(),
+        });
+    }
+    Ok(())
+}
 
 /// How a test case came out.
 #[derive(Debug, Clone, PartialEq)]
@@ -66,6 +110,14 @@ impl Suite {
             .iter()
             .filter(|c| matches!(c.outcome, Outcome::Skipped(_)))
             .count()
+    }
+
+    /// Writes the JUnit XML document to `path`.
+    pub fn write(&self, path: &Path) -> Result<(), JunitError> {
+        std::fs::write(path, self.xml()).map_err(|source| JunitError::Write {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// The JUnit XML document.

@@ -253,6 +253,11 @@ struct RunCli {
     /// run's events.
     #[arg(long, requires = "remote_controller")]
     remote_insecure: bool,
+    /// Also write the run's checks as JUnit XML to FILE, for CI: the run itself, safe
+    /// stop, dropped messages, gaps per topic and deadline misses, each failed when it
+    /// did not hold, with its figures.
+    #[arg(long, value_name = "FILE")]
+    junit: Option<PathBuf>,
 }
 
 /// A flag set by Ctrl-C / SIGTERM.
@@ -408,6 +413,14 @@ fn scenarios() -> ExitCode {
 
 /// `msr-hil run`: one bench run.
 fn run_bench(r: RunCli) -> ExitCode {
+    if let Some(path) = &r.junit
+        && let Err(e) = msr_hil::junit::check_file(path)
+    {
+        eprintln!("msr-hil: {e}");
+        return Exit::BadInput.into();
+    }
+    let junit = r.junit.clone();
+    let started = msr_hil::bench::timestamp::now_iso();
     let interrupt = interrupt_flag();
     let args = RunArgs {
         scenario: r.scenario,
@@ -440,6 +453,15 @@ fn run_bench(r: RunCli) -> ExitCode {
     match run(&args, &interrupt) {
         Ok(o) => {
             print_outcome(&o);
+            if let Some(path) = &junit {
+                match msr_hil::bench::junit::suite(&o, &started).write(path) {
+                    Ok(()) => println!("wrote {}", path.display()),
+                    Err(e) => {
+                        eprintln!("msr-hil: {e}");
+                        return Exit::Failed.into();
+                    }
+                }
+            }
             if o.failures.is_empty() {
                 Exit::Success.into()
             } else {

@@ -2,6 +2,7 @@
 
 pub mod attach;
 pub mod external;
+pub mod junit;
 pub mod launch;
 pub mod phases;
 pub mod progress;

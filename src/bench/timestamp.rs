@@ -25,6 +25,26 @@ pub fn now_stamp() -> String {
     )
 }
 
+/// ISO 8601 in UTC, `YYYY-mm-ddTHH:MM:SSZ`, of now (JUnit's `timestamp`).
+pub fn now_iso() -> String {
+    iso(SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0))
+}
+
+/// ISO 8601 in UTC of `secs` since the Unix epoch.
+pub fn iso(secs: u64) -> String {
+    let (y, m, d) = civil_from_days((secs / 86_400) as i64);
+    let rem = secs % 86_400;
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60
+    )
+}
+
 /// Days since 1970-01-01 to (year, month, day), proleptic Gregorian (H. Hinnant).
 fn civil_from_days(z: i64) -> (i64, u32, u32) {
     let z = z + 719_468;
@@ -48,5 +68,6 @@ mod tests {
         assert_eq!(utc_stamp(0), "19700101-000000");
         assert_eq!(utc_stamp(951_782_400), "20000229-000000");
         assert_eq!(utc_stamp(1_797_159_296), "20261213-105456");
+        assert_eq!(iso(1_797_159_296), "2026-12-13T10:54:56Z");
     }
 }

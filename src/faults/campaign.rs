@@ -74,6 +74,11 @@ pub struct CampaignCli {
     /// end, are left out.
     #[arg(long, value_name = "CMD", conflicts_with = "merge")]
     pub controller: Option<String>,
+    /// Also write the campaign (or the merged one) as JUnit XML to FILE, for CI: one test
+    /// case per entry, failed where the response is not the one expected of its kind,
+    /// the run failed or its data are not complete; the row's figures as its output.
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<PathBuf>,
 }
 
 /// One entry of the campaign: a kind of the catalogue, run as its campaign class says.
@@ -633,9 +638,24 @@ pub fn markdown(rows: &[Row]) -> String {
 /// Runs the campaign (or, with `--merge`, joins shard tables); returns the rows (also
 /// written to `faults.md` and `faults.json`).
 pub fn run_campaign(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result<Vec<Row>> {
-    if !cli.merge.is_empty() {
-        return merge_tables(cli);
+    if let Some(path) = &cli.junit {
+        crate::junit::check_file(path)?;
     }
+    let started = crate::bench::timestamp::now_iso();
+    let rows = if cli.merge.is_empty() {
+        run_selected(cli, interrupt)?
+    } else {
+        merge_tables(cli)?
+    };
+    if let Some(path) = &cli.junit {
+        super::junit::suite(&rows, &started).write(path)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(rows)
+}
+
+/// Runs the entries `--only` and `--shard` select.
+fn run_selected(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result<Vec<Row>> {
     let mut list = selected(&cli.only)?;
     if cli.controller.is_some() {
         let before = list.len();

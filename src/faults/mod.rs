@@ -20,6 +20,7 @@
 //! not a reason to stop the run: the other one runs on (and shows its response).
 
 pub mod campaign;
+pub mod junit;
 pub mod live;
 pub mod shard;
 

@@ -76,6 +76,30 @@ pub enum ExpectedGaps {
     Any,
 }
 
+/// The response the campaign expects of a kind (the decided responses of the fault
+/// table): what makes its entry pass or fail in `msr-hil faults --junit`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Expected {
+    /// Detected: a controller safe stop, the plant watchdog's trip or counted overruns.
+    Detected,
+    /// Rides through: nothing detects it; the degradation is measured.
+    RidesThrough,
+    /// Either, depending on the run (the figures are measured, the response is not
+    /// judged).
+    Either,
+}
+
+impl Expected {
+    /// In words, for a report.
+    pub fn text(self) -> &'static str {
+        match self {
+            Self::Detected => "detected (safe stop, watchdog trip or counted overruns)",
+            Self::RidesThrough => "rides through (nothing detects it)",
+            Self::Either => "either rides through or is detected",
+        }
+    }
+}
+
 /// How the campaign runs a kind.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CampaignClass {
@@ -89,6 +113,8 @@ pub struct CampaignClass {
     pub gaps: ExpectedGaps,
     /// It is detected by the controller's counted deadline overruns.
     pub overruns: bool,
+    /// The response expected of it.
+    pub expect: Expected,
 }
 
 impl CampaignClass {
@@ -100,14 +126,20 @@ impl CampaignClass {
             params,
             gaps: ExpectedGaps::None,
             overruns: false,
+            expect: Expected::Detected,
         }
     }
-    /// A degradation, for 1 s.
+    /// A degradation, for 1 s: expected to ride through.
     pub const fn degrades(params: &'static str) -> Self {
         Self {
             start: CampaignStart::SteadyContact,
+            expect: Expected::RidesThrough,
             ..Self::breaks(params)
         }
+    }
+    /// The same, expecting `expect`.
+    pub const fn expect(self, expect: Expected) -> Self {
+        Self { expect, ..self }
     }
     /// A bench fault lasting `duration_s`.
     pub const fn bench(duration_s: Option<f64>) -> Self {
@@ -133,6 +165,7 @@ impl CampaignClass {
     pub const fn overruns(self) -> Self {
         Self {
             overruns: true,
+            expect: Expected::Detected,
             ..self
         }
     }
@@ -186,6 +219,7 @@ macro_rules! catalogue {
 }
 
 use CampaignClass as C;
+use Expected::{Detected, Either};
 use ExpectedGaps::{Any, Sensor};
 
 catalogue! {
@@ -208,7 +242,7 @@ catalogue! {
     LvdtStuck = 10, "lvdt-stuck", Registers, [], C::breaks("");
     /// `lvdt-bias`: the LVDT reads `bias_m` plus `drift_m_s`·t more, t from activation.
     LvdtBias = 11, "lvdt-bias", Registers, [BIAS_M = 1e-3, DRIFT_M_S = 0.0],
-        C::degrades("bias_m = 0.001\ndrift_m_s = 0.002");
+        C::degrades("bias_m = 0.001\ndrift_m_s = 0.002").expect(Detected);
     /// `lvdt-noise`: a burst of Gaussian noise of `sigma` m.
     LvdtNoise = 12, "lvdt-noise", Registers, [SIGMA = 1e-4], C::degrades("sigma = 1e-4");
     /// `lvdt-open`: open circuit: the code jumps to a rail, `rail` = "high" or "low".
@@ -222,7 +256,7 @@ catalogue! {
     AmpTrip = 20, "amp-trip", Registers, [AMP_JOINT = 0.0], C::breaks("");
     /// `amp-derate`: the torque `joint` (0 = both) delivers is limited to `limit_nm`.
     AmpDerate = 21, "amp-derate", Registers, [AMP_JOINT = 0.0, LIMIT_NM = 5.0],
-        C::degrades("limit_nm = 5");
+        C::degrades("limit_nm = 5").expect(Either);
     /// `amp-gain`: `joint` (0 = both) delivers `gain` × τ + `offset_nm` while enabled.
     AmpGain = 22, "amp-gain", Registers, [AMP_JOINT = 0.0, GAIN = 0.8, OFFSET_NM = 0.0],
         C::degrades("gain = 0.7\noffset_nm = 0.5");
@@ -232,7 +266,7 @@ catalogue! {
     SensorDrop = 30, "sensor-drop", Link, [PROBABILITY = 1.0], C::breaks("").gaps(Sensor);
     /// `sensor-delay`: sensor frames reach the controller `cycles` frames late.
     SensorDelay = 31, "sensor-delay", Link, [CYCLES = 4.0],
-        C::degrades("cycles = 8").gaps(Sensor);
+        C::degrades("cycles = 8").gaps(Sensor).expect(Detected);
     /// `sensor-duplicate`: every sensor frame is sent twice.
     SensorDuplicate = 32, "sensor-duplicate", Link, [], C::degrades("");
     /// `sensor-reorder`: sensor frames are sent in swapped pairs.
@@ -256,10 +290,11 @@ catalogue! {
     PlantStall = 43, "plant-stall", Bench, [], C::bench(Some(0.5)).gaps(Any);
     /// `controller-restart`: SIGKILL to the controller, then a fresh one after
     /// `duration_s` (default 0.2 s).
-    ControllerRestart = 44, "controller-restart", Bench, [], C::bench(Some(0.1));
+    ControllerRestart = 44, "controller-restart", Bench, [],
+        C::bench(Some(0.1)).expect(Either);
     /// `cpu-hog`: a busy thread pinned to `cpu` (default rt.controller.cpu) for
     /// `duration_s`.
-    CpuHog = 50, "cpu-hog", Bench, [CPU = -1.0], C::bench(Some(1.0)).gaps(Any).overruns();
+    CpuHog = 50, "cpu-hog", Bench, [CPU = -1.0], C::bench(Some(1.0)).gaps(Any).overruns().expect(Either);
     /// `compute-overrun`: the controller busy-waits `us` µs in every cycle while active.
     ComputeOverrun = 51, "compute-overrun", Controller, [US = 800.0],
         C::degrades("us = 700").overruns();

@@ -52,8 +52,8 @@ mod params;
 pub(crate) mod table;
 
 pub use catalogue::{
-    ALL_KINDS, CATALOGUE, CampaignClass, CampaignStart, ExpectedGaps, FaultKind, FaultTarget,
-    KindInfo,
+    ALL_KINDS, CATALOGUE, CampaignClass, CampaignStart, Expected, ExpectedGaps, FaultKind,
+    FaultTarget, KindInfo,
 };
 pub use params::{FaultParams, PARAMS, Param, ParamValue, WIRE_LEN};
 pub use table::parse_faults;
