@@ -250,6 +250,38 @@ fn three_attached_recordings_of_one_standing_daemon() {
     assert_eq!(gone["controller_connected"], false, "{gone}");
     assert!(gone["controller"].is_null(), "{gone}");
 
+    // Run 3 starts from a known plant, not from wherever the unforced arm went after the
+    // kill (an arm that straightened has its elbow near the singularity, which the next
+    // controller refuses to drive: it stopped on its first cycles, sooner or later after
+    // the kill depending on the box's load). `reset` returns the plant to its initial
+    // state (at rest, the board as at start, the watchdog's latch cleared), then a short
+    // amplifier trip latches the amplifiers again on the arm at rest, unpowered (it
+    // does not move), for run 3's controller to clear.
+    let r = msr_hil(&["reset", "--instance", inst]);
+    assert_eq!(r.status.code(), Some(0), "reset: {}", text(&r));
+    let f = msr_hil(&[
+        "fault",
+        "--instance",
+        inst,
+        "amp-trip",
+        "--duration",
+        "0.05",
+    ]);
+    assert_eq!(f.status.code(), Some(0), "amp-trip: {}", text(&f));
+    assert!(
+        common::poll(Duration::from_secs(10), Duration::from_millis(50), || {
+            let s = status(inst);
+            let latched = |a: &serde_json::Value| a.as_str().is_some_and(|a| a.contains("trip"));
+            s["amplifiers"]
+                .as_array()
+                .is_some_and(|a| a.len() == 2 && a.iter().all(latched))
+                .then_some(())
+        })
+        .is_some(),
+        "the trip never latched the amplifiers: {}",
+        status(inst)
+    );
+
     // 3. Safe stop on an injected fault: the next controller clears the latches first
     // (its CLEAR_FAULT commands numbered 0.., its first cycle's after them).
     let out3 = dir.join("run3");
@@ -262,7 +294,11 @@ fn three_attached_recordings_of_one_standing_daemon() {
         "controller 3 never drove"
     );
     std::thread::sleep(Duration::from_millis(300));
-    let f = msr_hil(&["fault", "--instance", inst, "lvdt-open"]);
+    // An amplifier trip: the latched status is in every window after it, so the
+    // controller sees it at its next read however late that is (a sensor fault's jump is
+    // in one sample, which a controller starved by a loaded box can read late, held
+    // beside others, and ride through).
+    let f = msr_hil(&["fault", "--instance", inst, "amp-trip"]);
     assert_eq!(
         f.status.code(),
         Some(0),
@@ -290,24 +326,22 @@ fn three_attached_recordings_of_one_standing_daemon() {
         n,
         "the first cycle's command follows the clears"
     );
-    assert!(!s["safe_stop"].is_null(), "{s}");
-    // The fault acted at the plant time its answer names; a recording that ran past it
-    // holds its event (the controller may have stopped on its own rules first, on the plant
-    // the killed one left: then the fault came after its run).
-    let answer = String::from_utf8_lossy(&f.stdout).to_string();
-    let at: f64 = answer
-        .rsplit_once("plant time ")
-        .and_then(|(_, t)| t.split(' ').next())
-        .and_then(|t| t.parse().ok())
-        .unwrap_or_else(|| panic!("plant time in {answer:?}"));
-    if run.plant.last().unwrap().time_s > at {
-        assert!(
-            run.events
-                .iter()
-                .any(|e| e["source"] == "plant-daemon" && e["kind"] == "fault"),
-            "the injected fault is in the recording"
-        );
-    }
+    assert_eq!(
+        cleared[0]["amp_status_before"],
+        serde_json::json!([amp::FAULT | amp::TRIP, amp::FAULT | amp::TRIP]),
+        "the trip's latch, on a plant reset from the watchdog's: {cleared:?}"
+    );
+    // From the initial state the controller drives as in any run until the trip: it
+    // stops on the amplifier fault, and the recording holds the fault.
+    assert_eq!(s["safe_stop"], "amplifier-fault", "{s}");
+    assert!(
+        run.events.iter().any(|e| e["source"] == "plant-daemon"
+            && e["kind"] == "fault"
+            && e["fault"] == "amp-trip"
+            && e["state"] == "active"),
+        "the injected fault is in the recording: {:?}",
+        run.events
+    );
     // The daemon served through all three.
     let st = status(inst);
     assert_eq!(st["controllers_seen"], 3, "{st}");

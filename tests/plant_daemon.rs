@@ -222,8 +222,11 @@ fn realtime_frames_are_ordered_and_stamped() {
     }
     assert_eq!(frames[0].plant_time_ns, 0);
     // The END_OF_RUN window starts at the end instant, 0.3 s; a plant that woke more than
-    // half a period late starts it half a period before its wake instead, so that the
-    // controller's next read is inside it: later than 0.3 s by less than its lateness.
+    // half a period late starts it half a period before that wake instead, so that the
+    // controller's next read is inside it: later than 0.3 s by less than the wake's
+    // lateness (the wake that passed the end is at most one wake interval plus its
+    // lateness after the previous one, which was before the end), whatever delayed the
+    // plant after the wake.
     let last = frames.last().unwrap().plant_time_ns;
     let stdout = String::from_utf8_lossy(&out.stdout);
     let lateness_ns = stdout
@@ -239,7 +242,7 @@ fn realtime_frames_are_ordered_and_stamped() {
     );
     let events = peer.events();
     let kinds: Vec<&str> = events.iter().map(|e| e["kind"].as_str().unwrap()).collect();
-    assert_eq!(kinds, ["start", "stop"], "{events:?}");
+    assert_eq!(kinds, ["start", "page_faults", "stop"], "{events:?}");
     assert_eq!(events[0]["mode"], "realtime");
     assert!(
         events[0]["rt"].is_object(),

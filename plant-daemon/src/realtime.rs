@@ -374,7 +374,7 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
         if s.stopping() {
             s.summary.interrupted = true;
             s.plant.disable_amplifiers();
-            finish(s, &mut rt);
+            finish(s, &mut rt, last_wake);
             return;
         }
         sleep_until_ns(deadline);
@@ -423,7 +423,7 @@ pub fn run<H: RegisterHook>(s: &mut Session<'_, H>) {
             deadline += (now - deadline) / wake_ns * wake_ns + wake_ns;
         }
     }
-    finish(s, &mut rt);
+    finish(s, &mut rt, last_wake);
 }
 
 /// A reset request: refused while an amplifier is enabled unless `force`; else the plant
@@ -465,16 +465,20 @@ fn reset<H: RegisterHook>(s: &mut Session<'_, H>, force: bool, state: Option<usi
 
 /// The end (of the run, or a signal): a window with END_OF_RUN from the present plant
 /// instant, the wait for the controller's FINAL command, and the record of every window
-/// left.
-fn finish<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt) {
-    let now = rt.plant_ns(monotonic_ns());
+/// left. `wake` is the instant (CLOCK_MONOTONIC) of the wake that reached the end.
+fn finish<H: RegisterHook>(s: &mut Session<'_, H>, rt: &mut Rt, wake: u64) {
     let at = if s.summary.interrupted {
-        now
+        rt.plant_ns(monotonic_ns())
     } else {
         // From the end instant, unless the plant woke so late that reads are already
-        // past it: then from half a period ago, so the controller's next read is inside.
+        // past it: then from half a period before that wake, so the controller's next
+        // read is inside. The wake's instant, not a later read of the clock: how late it
+        // was is the run's counted lateness (`max_lateness_ns`), so the window starts
+        // less than that past the end, whatever delayed the work after the wake.
         let half = secs_to_ns(s.scenario.timing.control_period_s) / 2;
-        s.plant.time_ns().max(now.saturating_sub(half))
+        s.plant
+            .time_ns()
+            .max(rt.plant_ns(wake).saturating_sub(half))
     };
     publish_window(s, rt, at, board::END_OF_RUN);
     if !s.summary.interrupted && s.ports.command_publishers() > 0 {
