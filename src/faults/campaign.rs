@@ -23,16 +23,18 @@ use super::shard::{CampaignHeader, Shard};
 use crate::bench::run::{RunArgs, run};
 use crate::run_data::RunData;
 use anyhow::Context;
-use msr_shared::config::TimeMode;
+use msr_shared::config::{DURATION_S, TimeMode};
 use msr_shared::faults::{
     CATALOGUE, CampaignClass, CampaignStart, ExpectedGaps, FaultKind, FaultTarget,
 };
 use msr_shared::scenario_args::ScenarioArgs;
+use msr_shared::seconds::VALUE_NAME;
 use msr_shared::wire::{ControllerStatus, ControllerTelemetry, PlantTruth};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Duration;
 
 /// Arguments of `msr-hil faults`.
 #[derive(Debug, Clone, clap::Args)]
@@ -67,8 +69,9 @@ pub struct CampaignCli {
     #[arg(long)]
     pub rt: bool,
     /// Run length of each entry, s.
-    #[arg(long, default_value_t = 2.5)]
-    pub duration: f64,
+    #[arg(long, value_name = VALUE_NAME, default_value = "2.5", allow_negative_numbers = true,
+          value_parser = DURATION_S)]
+    pub duration: Duration,
     /// Run the campaign against CMD as the controller under test (see `msr-hil run
     /// --controller`); the network faults, whose link starts our controller at its far
     /// end, are left out.
@@ -254,6 +257,19 @@ pub fn evaluate(kind: FaultKind, mode: TimeMode, dir: &Path) -> Row {
     row.active_s = fault.active_s;
     let found = Detections::find(&run, dir, &fault, kind, mode, sc.timing.control_period_s);
     found.fill(&mut row, sc.timing.control_period_s);
+    if fault.active_s.is_none() {
+        // Nothing to detect, ride through or measure: the run ended first (a short
+        // --duration), or the fault's start never came.
+        let end = run.plant.last().map_or(0.0, |p| p.time_s);
+        row.response = format!(
+            "NEVER ACTIVATED: the run ended at {end:.3} s of plant time, before the fault started{}",
+            found
+                .early
+                .as_ref()
+                .map(|e| format!(" ({e} in the run)"))
+                .unwrap_or_default()
+        );
+    }
     if let Some(a) = fault.active_s {
         peaks(
             &mut row,
@@ -676,7 +692,7 @@ fn run_selected(cli: &CampaignCli, interrupt: &AtomicBool) -> anyhow::Result<Vec
     CampaignHeader {
         entries: list.iter().map(|e| e.kind.name().to_string()).collect(),
         shard,
-        duration_s: cli.duration,
+        duration_s: cli.duration.as_secs_f64(),
         rt: cli.rt,
     }
     .write(&out)?;
@@ -781,7 +797,7 @@ fn run_entry(
             Some(out.join(format!("{}.toml", e.kind.name()))),
             Some(e.mode),
         ),
-        duration: Some(cli.duration),
+        duration: Some(cli.duration.as_secs_f64()),
         out: Some(dir.clone()),
         instance: Some(format!("faults{}-{}", std::process::id(), e.kind.name())),
         no_rt: !cli.rt,
