@@ -561,12 +561,15 @@ pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
     publish_window(s, &mut rt, 0, 0, false);
     let mut deadline = t0 + wake_ns;
     let mut last_wake = t0;
+    // The test hook fires halfway through the run's plant time (a standing device: never).
+    s.page_fault_hook = msr_shared::page_faults::PageFaultHook::from_env(end_ns / 2);
+    s.summary.start_loop();
 
     loop {
         if s.stopping() {
             s.summary.interrupted = true;
             s.plant.disable_amplifiers();
-            finish(s, &mut rt);
+            finish(s, &mut rt, last_wake);
             return;
         }
         sleep_until_ns(deadline);
@@ -588,6 +591,7 @@ pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
             took |= reset(s, force, state);
         }
         let now_plant = rt.plant_ns(monotonic_ns());
+        s.page_fault_hook.tick(now_plant);
         // No command for a while: commit up to the grid instant COMMIT_LAG ago.
         if now_plant > s.plant.time_ns() + COMMIT_LAG_NS {
             let to = (now_plant - COMMIT_LAG_NS) / h_ns * h_ns;
@@ -615,7 +619,7 @@ pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
             deadline += (now - deadline) / wake_ns * wake_ns + wake_ns;
         }
     }
-    finish(s, &mut rt);
+    finish(s, &mut rt, last_wake);
 }
 
 /// A reset request: refused while an amplifier is enabled unless `force`; else the plant
@@ -657,16 +661,20 @@ fn reset<F: FaultSeam>(s: &mut Session<'_, F>, force: bool, state: Option<usize>
 
 /// The end (of the run, or a signal): a window with END_OF_RUN from the present plant
 /// instant, the wait for the controller's FINAL command, and the record of every window
-/// left.
-fn finish<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt) {
-    let now = rt.plant_ns(monotonic_ns());
+/// left. `wake` is the instant (CLOCK_MONOTONIC) of the wake that reached the end.
+fn finish<F: FaultSeam>(s: &mut Session<'_, F>, rt: &mut Rt, wake: u64) {
     let at = if s.summary.interrupted {
-        now
+        rt.plant_ns(monotonic_ns())
     } else {
         // From the end instant, unless the plant woke so late that reads are already
-        // past it: then from half a period ago, so the controller's next read is inside.
+        // past it: then from half a period before that wake, so the controller's next
+        // read is inside. The wake's instant, not a later read of the clock: how late it
+        // was is the run's counted lateness (`max_lateness_ns`), so the window starts
+        // less than that past the end, whatever delayed the work after the wake.
         let half = secs_to_ns(s.scenario.timing.control_period_s) / 2;
-        s.plant.time_ns().max(now.saturating_sub(half))
+        s.plant
+            .time_ns()
+            .max(rt.plant_ns(wake).saturating_sub(half))
     };
     publish_window(s, rt, at, board::END_OF_RUN, false);
     if !s.summary.interrupted && s.ports.command_publishers() > 0 {

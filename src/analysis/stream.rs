@@ -173,6 +173,8 @@ pub(crate) struct EventFacts {
     /// The bench's box-readiness line (`msr-hil doctor`'s), recorded at a realtime run's
     /// start.
     pub box_readiness: Option<String>,
+    /// The page faults the real-time loops reported (their last `page_faults` events).
+    pub page_faults: super::summary::LoopPageFaults,
 }
 
 /// Timed controller cycles (those whose frame's plant time is known): count, first and
@@ -644,6 +646,17 @@ impl Analyzer {
             && let Some(line) = s("line")
         {
             f.box_readiness = Some(line.to_string());
+        }
+        if s("kind") == Some(msr_shared::page_faults::EVENT_KIND) {
+            let n = |k: &str| e.get(k).and_then(serde_json::Value::as_u64);
+            if let (Some(minor), Some(major)) = (n("minor"), n("major")) {
+                let p = Some(msr_shared::page_faults::PageFaults { minor, major });
+                match s("source") {
+                    Some("controller") => f.page_faults.controller = p,
+                    Some("plant-daemon") => f.page_faults.plant = p,
+                    _ => {}
+                }
+            }
         }
         if let Some(source) = s("source")
             && !f.rt_reports.contains_key(source)

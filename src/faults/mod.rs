@@ -21,6 +21,7 @@
 
 pub mod campaign;
 pub mod complete;
+pub mod junit;
 pub mod live;
 pub mod shard;
 

@@ -102,6 +102,7 @@ pub struct Report {
     legend: Vec<String>,
     verdict: String,
     readiness: crate::doctor::Readiness,
+    page_faults: crate::analysis::summary::LoopPageFaults,
 }
 
 /// What the table's columns and rows mean, at `rate_hz`: one line each, printed beside
@@ -302,6 +303,7 @@ impl Report {
                 "cycles": s.cycles,
                 "overruns": s.deadline_misses,
                 "timing": s.timing,
+                "page_faults": s.page_faults,
                 "safe_stop": s.safe_stop,
                 "dropped_messages": s.dropped_messages,
                 "wake_lateness": b.wake_lateness.percentiles(),
@@ -329,6 +331,7 @@ impl Report {
             "units": "ns (percentile objects); ratios are bench / reference",
         });
         Report {
+            page_faults: s.page_faults,
             json,
             rows,
             bench_only,
@@ -413,6 +416,11 @@ impl Report {
         }
         let bench = &self.json["bench"];
         let tc = &bench["timing"];
+        t.push_str(&format!(
+            "{:<27} {} (after start-up; the goal is 0)\n",
+            "page faults in the loops",
+            self.page_faults.text()
+        ));
         t.push_str(&format!(
             "cycles {}, deadline overruns {}; sensor to actuation from {} of {} commands; \
              {} late commands, {} late reads, {} old-window reads",
