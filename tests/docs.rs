@@ -620,6 +620,15 @@ fn every_command_line_of_the_book_parses() {
                 continue;
             }
             for c in commands(b) {
+                // A refusal of clap's own (`error: invalid value ...`, exit 2) is shown
+                // on purpose: the example runner checks that it is refused so.
+                let refused_by_clap = c.exit == [2]
+                    && c.expect
+                        .as_ref()
+                        .is_some_and(|e| e.first().is_some_and(|l| l.starts_with("error: ")));
+                if refused_by_clap {
+                    continue;
+                }
                 for (program, args) in invocations(&c.text) {
                     n += 1;
                     let out = Command::new(common::bin("msr-hil"))
