@@ -9,13 +9,30 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// The folder of the client library the examples link (`libmsr_client.so`, built with
-/// the workspace).
+/// the workspace). `cargo build` puts it in the target folder; `cargo test` builds it only
+/// into `deps/` (it is a dependency of the tests there, not a product of the build): the
+/// newer of the two is put where `cargo build` would, so the examples link what this test
+/// run built.
 fn lib_dir() -> PathBuf {
     let dir = bin_dir();
+    let lib = dir.join("libmsr_client.so");
+    let built = dir.join("deps").join("libmsr_client.so");
+    static PLACED: std::sync::Once = std::sync::Once::new();
+    PLACED.call_once(|| {
+        let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+        if let Some(b) = modified(&built)
+            && modified(&lib).is_none_or(|l| l < b)
+        {
+            // Through a temporary name: another test binary never sees half a file.
+            let tmp = dir.join(format!("libmsr_client.so.{}", std::process::id()));
+            std::fs::copy(&built, &tmp).expect("copy the client library");
+            std::fs::rename(&tmp, &lib).expect("place the client library");
+        }
+    });
     assert!(
-        dir.join("libmsr_client.so").is_file(),
-        "{}/libmsr_client.so is missing: run the tests with `cargo test --release --workspace` so the client library is built",
-        dir.display()
+        lib.is_file(),
+        "{} is missing: run the tests with `cargo test --release --workspace` so the client library is built",
+        lib.display()
     );
     dir
 }
