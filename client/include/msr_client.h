@@ -95,14 +95,6 @@
 // A controller's connection to its bench instance (opaque).
 typedef struct MsrClient MsrClient;
 
-// The test hook of one loop ([`TEST_HOOK_ENV`]): armed at start-up with the instant it
-// fires (a cycle number or a plant time, whatever the loop counts), it touches its pages
-// once when the loop reaches it. Off, [`PageFaultHook::tick`] is one comparison.
-typedef struct PageFaultHook PageFaultHook;
-
-// A stream of the loop.
-typedef struct Stream Stream;
-
 // What [`msr_open`] is told besides the environment. A null pointer means all defaults.
 typedef struct MsrOpenOptions {
   // [`MSR_CONTRACT_VERSION`] of the header the controller was built with (0: not
