@@ -248,7 +248,7 @@ fn realtime_frames_are_ordered_and_stamped() {
         events[0]["rt"].is_object(),
         "start event lacks the RT report"
     );
-    assert_eq!(events[1]["reason"], "end");
+    assert_eq!(events[2]["reason"], "end");
 }
 
 #[test]

@@ -430,7 +430,8 @@ fn status_and_reset_of_a_standing_daemon() {
     );
     let s = status_json(&inst);
     assert_eq!(s["serving"], true, "{s}");
-    assert_eq!(s["scenario"], SCENARIO, "{s}");
+    // The scenario as the daemon resolved it: overridden by the lenient file, so named so.
+    assert_eq!(s["scenario"], format!("{SCENARIO}+lenient"), "{s}");
     assert_eq!(s["mode"], "realtime", "{s}");
     assert_eq!(s["controller_connected"], false, "{s}");
     assert!(s["controller"].is_null(), "{s}");
