@@ -1,6 +1,6 @@
 //! The streams of the loop, one row each: the iceoryx2 service leaf
-//! (`msr-hil/<instance>/<leaf>`), the wire type, who publishes it, its MCAP topic and slot
-//! in `run.mcap`, and whether (and how) a bridge carries it to another host.
+//! (`msr-hil/<instance>/<leaf>`), the wire type, its MCAP topic and slot in `run.mcap`, and
+//! whether (and how) a bridge carries it to another host.
 //!
 //! Every place that handles streams reads this table: the service names
 //! ([`crate::services::ServiceNames`]), the recorder and the MCAP writer (topics and
@@ -26,15 +26,13 @@ pub enum Stream {
     Events,
 }
 
-/// Who publishes a stream.
+/// The side of the loop a bridged stream comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Origin {
-    /// The plant daemon.
+    /// The plant daemon's side.
     Plant,
-    /// The controller.
+    /// The controller's side.
     Controller,
-    /// Every process (the events).
-    Every,
 }
 
 /// How a bridge carries a stream to another host.
@@ -63,8 +61,6 @@ pub struct StreamInfo {
     pub leaf: &'static str,
     /// The wire type's iceoryx2 type name (`#[type_name]` in [`crate::wire`]).
     pub wire_type: &'static str,
-    /// Who publishes it.
-    pub origin: Origin,
     /// Its topic in `run.mcap`, if it is recorded there.
     pub topic: Option<&'static str>,
     /// How a bridge carries it, if it crosses to another host (realtime only).
@@ -97,14 +93,12 @@ impl Stream {
             Stream::Sensor => StreamInfo {
                 leaf: "sensor",
                 wire_type: "msr::SensorFrame",
-                origin: Origin::Plant,
                 topic: Some("/msr/sensor"),
                 bridging: None,
             },
             Stream::SensorWindow => StreamInfo {
                 leaf: "sensor-window",
                 wire_type: "msr::SensorWindow",
-                origin: Origin::Plant,
                 topic: None,
                 bridging: Some(Bridging {
                     from: Origin::Plant,
@@ -116,7 +110,6 @@ impl Stream {
             Stream::Command => StreamInfo {
                 leaf: "command",
                 wire_type: "msr::Command",
-                origin: Origin::Controller,
                 topic: Some("/msr/command"),
                 bridging: Some(Bridging {
                     from: Origin::Controller,
@@ -128,7 +121,6 @@ impl Stream {
             Stream::ControllerTelemetry => StreamInfo {
                 leaf: "controller-telemetry",
                 wire_type: "msr::ControllerTelemetry",
-                origin: Origin::Controller,
                 topic: Some("/msr/controller"),
                 bridging: Some(Bridging {
                     from: Origin::Controller,
@@ -140,14 +132,12 @@ impl Stream {
             Stream::PlantTruth => StreamInfo {
                 leaf: "plant-truth",
                 wire_type: "msr::PlantTruth",
-                origin: Origin::Plant,
                 topic: Some("/msr/plant"),
                 bridging: None,
             },
             Stream::Events => StreamInfo {
                 leaf: "events",
                 wire_type: "msr::EventRecord",
-                origin: Origin::Every,
                 topic: Some("/msr/events"),
                 bridging: Some(Bridging {
                     from: Origin::Controller,
@@ -183,11 +173,6 @@ impl Stream {
             i += 1;
         }
         panic!("a stream that run.mcap does not record has no slot")
-    }
-
-    /// The stream whose service leaf is `leaf`.
-    pub fn from_leaf(leaf: &str) -> Option<Stream> {
-        Stream::ALL.into_iter().find(|s| s.leaf() == leaf)
     }
 }
 
@@ -269,7 +254,6 @@ mod tests {
                     assert_ne!(x, y);
                 }
             }
-            assert_eq!(Stream::from_leaf(a.leaf()), Some(*a));
         }
         for (i, s) in RECORDED.iter().enumerate() {
             assert_eq!(s.slot(), i);

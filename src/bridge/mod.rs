@@ -584,14 +584,14 @@ impl ZenohIn {
             let tx = tx.clone();
             streams.push(
                 session
-                    .declare_subscriber(keys.data(s.leaf))
+                    .declare_subscriber(keys.data(s.leaf()))
                     .callback(move |sample| {
                         let _ = tx.send(In::Data(i, sample.payload().clone()));
                     })
                     .wait()
                     .map_err(link::zerr(format!(
                         "cannot subscribe to {}",
-                        keys.data(s.leaf)
+                        keys.data(s.leaf())
                     )))?,
             );
         }
@@ -872,7 +872,7 @@ impl Local {
             shared.note(i, |s| s.errors += 1);
             return;
         };
-        if STREAMS[i].counted && !self.dedup[i].take(h.seq) {
+        if STREAMS[i].how.counted && !self.dedup[i].take(h.seq) {
             shared.note(i, |s| s.duplicates += 1);
             return;
         }
@@ -991,7 +991,7 @@ fn report(
     let mut streams = serde_json::Map::new();
     for (s, st) in STREAMS.iter().zip(stats.iter()) {
         streams.insert(
-            s.leaf.to_string(),
+            s.leaf().to_string(),
             json!({
                 "direction": if s.from == args.side { "out" } else { "in" },
                 "sent": st.sent,
@@ -1037,7 +1037,7 @@ fn out_loop(
         let mut outs = Vec::new();
         for (i, s) in STREAMS.iter().enumerate().filter(|(_, s)| s.from == side) {
             let src = ports::open_source(&node, names, s)?;
-            let p = link::publisher(session, keys.data(s.leaf), s.hot, s.droppable)?;
+            let p = link::publisher(session, keys.data(s.leaf()), s.how.hot, s.how.droppable)?;
             outs.push((i, src, p));
         }
         Ok((node, outs))
@@ -1191,8 +1191,8 @@ mod tests {
     fn only_the_register_windows_may_be_dropped_on_congestion() {
         let droppable: Vec<_> = STREAMS
             .iter()
-            .filter(|s| s.droppable)
-            .map(|s| s.leaf)
+            .filter(|s| s.how.droppable)
+            .map(|s| s.leaf())
             .collect();
         assert_eq!(droppable, ["sensor-window"]);
     }

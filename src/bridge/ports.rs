@@ -13,7 +13,7 @@ use msr_shared::config::TimeMode;
 use msr_shared::services::{
     Ipc, RECORDER_BUFFER, ServiceError, ServiceNames, open, open_window, publisher, subscriber,
 };
-use msr_shared::streams::{Origin, Stream};
+use msr_shared::streams::{Bridging, Origin, Stream};
 use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, SensorWindow};
 
 /// The two ends of a link.
@@ -48,20 +48,19 @@ impl Side {
 pub struct BridgedStream {
     /// The stream.
     pub stream: Stream,
-    /// Service leaf name (`msr-hil/<instance>/<leaf>`, and the Zenoh key
-    /// `msr-hil/<link>/<leaf>`).
-    pub leaf: &'static str,
     /// Where the stream's own publisher (the plant daemon or the controller) runs.
     pub from: Side,
-    /// On the hot path of the loop: sent express (not batched) at Zenoh's real-time
-    /// priority.
-    pub hot: bool,
-    /// Dropped rather than queued when Zenoh's queue is full (only the register windows,
-    /// see [`msr_shared::streams::Bridging::droppable`]): a congested link blocks the
-    /// sender of every other stream instead.
-    pub droppable: bool,
-    /// Its header `seq` counts the publisher's messages, so duplicates can be told by it.
-    pub counted: bool,
+    /// How the link carries it (express and at real-time priority when `hot`; dropped
+    /// rather than queued when `droppable`; duplicates told by `seq` when `counted`).
+    pub how: Bridging,
+}
+
+impl BridgedStream {
+    /// Service leaf name (`msr-hil/<instance>/<leaf>`, and the Zenoh key
+    /// `msr-hil/<link>/<leaf>`).
+    pub const fn leaf(&self) -> &'static str {
+        self.stream.leaf()
+    }
 }
 
 /// How many streams a bridge carries.
@@ -89,11 +88,13 @@ const fn count_bridged() -> usize {
 pub const STREAMS: [BridgedStream; BRIDGED] = {
     let mut out = [BridgedStream {
         stream: Stream::Sensor,
-        leaf: "",
         from: Side::Plant,
-        hot: false,
-        droppable: false,
-        counted: false,
+        how: Bridging {
+            from: Origin::Plant,
+            hot: false,
+            droppable: false,
+            counted: false,
+        },
     }; BRIDGED];
     let (mut i, mut n) = (0, 0);
     while i < Stream::ALL.len() {
@@ -101,14 +102,11 @@ pub const STREAMS: [BridgedStream; BRIDGED] = {
         if let Some(b) = s.info().bridging {
             out[n] = BridgedStream {
                 stream: s,
-                leaf: s.leaf(),
                 from: match b.from {
                     Origin::Plant => Side::Plant,
-                    Origin::Controller | Origin::Every => Side::Controller,
+                    Origin::Controller => Side::Controller,
                 },
-                hot: b.hot,
-                droppable: b.droppable,
-                counted: b.counted,
+                how: b,
             };
             n += 1;
         }
