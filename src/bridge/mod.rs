@@ -872,7 +872,7 @@ impl Local {
             shared.note(i, |s| s.errors += 1);
             return;
         };
-        if STREAMS[i].how.counted && !self.dedup[i].take(h.seq) {
+        if STREAMS[i].how.counted && !self.dedup[i].take(h) {
             shared.note(i, |s| s.duplicates += 1);
             return;
         }

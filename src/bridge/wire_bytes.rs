@@ -94,26 +94,33 @@ pub fn layout_id() -> String {
     )
 }
 
-/// Drops duplicates and stale reorderings of one stream by its header `seq`: a message
-/// whose `seq` is not above the last one taken is dropped, unless it is far below it
-/// ([`Dedup::NEW_PUBLISHER`]: a restarted publisher, whose count starts again at 0).
+/// Drops duplicates and stale reorderings of one stream by its header: a message whose
+/// `seq` is below the last one taken is dropped, unless it is far below it
+/// ([`Dedup::NEW_PUBLISHER`]: a restarted publisher, whose count starts again at 0). One
+/// with the same `seq` is taken only if it was sent later (a later `stamp_ns`): a new
+/// version of that message (the plant's continued register window, published again under
+/// its `seq`), where a copy made by the network has the same stamp.
 #[derive(Debug, Default, Clone)]
 pub struct Dedup {
-    last: Option<u64>,
+    last: Option<Header>,
 }
 
 impl Dedup {
     /// A `seq` this far below the last one taken starts a new count (a new publisher).
     pub const NEW_PUBLISHER: u64 = 1_024;
 
-    /// Whether to take the message with `seq` (and remember it if so).
-    pub fn take(&mut self, seq: u64) -> bool {
+    /// Whether to take the message with header `h` (and remember it if so).
+    pub fn take(&mut self, h: Header) -> bool {
         let ok = match self.last {
             None => true,
-            Some(l) => seq > l || l - seq > Self::NEW_PUBLISHER,
+            Some(l) => {
+                h.seq > l.seq
+                    || (h.seq == l.seq && h.stamp_ns > l.stamp_ns)
+                    || l.seq - h.seq > Self::NEW_PUBLISHER
+            }
         };
         if ok {
-            self.last = Some(seq);
+            self.last = Some(h);
         }
         ok
     }
@@ -145,14 +152,17 @@ mod tests {
 
     #[test]
     fn duplicates_and_reorderings_are_dropped_and_a_restart_is_taken() {
+        let h = |seq, stamp_ns| Header { seq, stamp_ns };
         let mut d = Dedup::default();
-        assert!(d.take(0));
-        assert!(d.take(1));
-        assert!(!d.take(1), "duplicate");
-        assert!(d.take(3));
-        assert!(!d.take(2), "late reordering");
-        assert!(d.take(5000));
-        assert!(d.take(0), "a new publisher starts at 0");
+        assert!(d.take(h(0, 10)));
+        assert!(d.take(h(1, 20)));
+        assert!(!d.take(h(1, 20)), "duplicate");
+        assert!(d.take(h(1, 25)), "a later version under the same seq");
+        assert!(!d.take(h(1, 20)), "an older version, reordered");
+        assert!(d.take(h(3, 30)));
+        assert!(!d.take(h(2, 40)), "late reordering");
+        assert!(d.take(h(5000, 50)));
+        assert!(d.take(h(0, 60)), "a new publisher starts at 0");
     }
 
     #[test]
