@@ -6,6 +6,7 @@ pub mod analysis;
 pub mod bench;
 #[cfg(feature = "remote")]
 pub mod bridge;
+pub mod conform;
 pub mod device;
 pub mod doctor;
 pub mod faults;

@@ -62,6 +62,10 @@ enum Cmd {
     Fault(msr_hil::faults::live::FaultCli),
     /// Run the fault catalogue, one short run each, and write the table (faults.md/json).
     Faults(msr_hil::faults::campaign::CampaignCli),
+    /// Check a controller against the bench's contract: a short battery of lockstep and
+    /// realtime runs, one line per rule, PASS or FAIL with its evidence (exit 0 when every
+    /// rule passes, 1 when one fails, 2 for bad input).
+    Conform(msr_hil::conform::ConformCli),
     /// List this user's bench instances on this box: each plant daemon's uptime, plant
     /// time, controller, amplifiers, faults, recorders and viewers (exit 1 if --instance
     /// is given and no plant daemon answers there).
@@ -173,6 +177,12 @@ struct LatencyCli {
     /// runs beside it), and a raw Zenoh ping-pong with that bridge over the same link.
     #[arg(long, value_name = "ENDPOINT")]
     remote_controller: Option<String>,
+    /// Also time a controller of yours (a shell command that starts it on the client
+    /// library, as `msr-hil run --controller`): run right after ours at the same rate and
+    /// duration, a second table gives both beside cyclictest. Not with --sweep or
+    /// --remote-controller.
+    #[arg(long, value_name = "CMD")]
+    controller: Option<String>,
     /// With --remote-controller: the link name, the --link of the controller-side bridge.
     #[arg(
         long,
@@ -378,6 +388,7 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Fault(f) => fault(&f),
         Cmd::Faults(c) => faults(&c),
+        Cmd::Conform(c) => ExitCode::from(msr_hil::conform::main(&c, &interrupt_flag())),
         Cmd::Scenarios { schema } => scenarios(schema),
         Cmd::Run(r) => run_bench(r),
         Cmd::Report { mcap, out } => report(&mcap, out),
@@ -692,6 +703,7 @@ fn latency(l: LatencyCli) -> ExitCode {
         out: l.out,
         force: l.force,
         pings: l.pings,
+        controller: l.controller,
         remote: l
             .remote_controller
             .map(|endpoint| msr_hil::bench::run::Remote {

@@ -476,6 +476,12 @@ fn run_cli(cli: &ReplayCli) -> anyhow::Result<u8> {
         crate::bench::run::check_out_dir(&out, None, cli.force)?;
     }
     let run = crate::mcap_io::reader::read_run(&cli.mcap)?;
+    if let Some(theirs) = crate::bench::external::recorded_foreign(&run) {
+        bail!(
+            "{} was recorded with a controller of your own ({theirs}, `msr-hil run --controller`): replay re-runs our controller's law, which is not the one that ran, so every cycle would differ; replay is for runs of our controller",
+            cli.mcap.display()
+        );
+    }
     let mut sc = run
         .scenario
         .clone()

@@ -410,3 +410,279 @@ fn the_campaign_runs_against_a_controller_of_the_users() {
         .find(|e| e["source"] == "controller" && e["kind"] == "start");
     assert_eq!(start.expect("a start event")["law"], "pd-c");
 }
+
+/// The paper's adaptive law in Python on NumPy (`examples/adaptive.py`) against ours on
+/// the paper scenario in lockstep: the plant's joint angles agree to 1e-9 rad at every
+/// cycle up to the first contact, and the steady-state mean |em| (the plant's truth, the
+/// last 2 s) is within 10 % of ours.
+#[test]
+#[cfg_attr(not(msr_python), ignore = "needs python3 with venv and ctypes")]
+fn the_python_adaptive_example_follows_our_adaptive_law() {
+    let dir = temp_dir("byoc-py-adaptive");
+    let python = python_with_package(&dir);
+    install_numpy(&python);
+    let cmd = format!(
+        "{} {}",
+        python.display(),
+        root().join("examples/adaptive.py").display()
+    );
+    let (_, ours) = lockstep_run(&dir, "ours", "paper", None);
+    let (out, theirs) = lockstep_run(&dir, "python", "paper", Some(&cmd));
+    assert_eq!(summary(&out)["controller"], "adaptive-py");
+    let contact = |r: &RunData| {
+        r.plant
+            .iter()
+            .position(|p| p.contact_force > 0.0)
+            .expect("the tip reaches the mass")
+    };
+    let first = contact(&ours);
+    assert_eq!(first, contact(&theirs), "first contact at the same cycle");
+    assert!(first > 100, "contact after some approach: cycle {first}");
+    let mut worst = 0.0f64;
+    for (a, b) in ours.plant[..=first].iter().zip(&theirs.plant[..=first]) {
+        assert_eq!(a.header.seq, b.header.seq);
+        for j in 0..2 {
+            worst = worst.max((a.q[j] - b.q[j]).abs());
+        }
+    }
+    println!(
+        "Python adaptive vs ours: {} cycles up to first contact, largest joint angle difference {worst:e} rad",
+        first + 1
+    );
+    assert!(
+        worst <= 1e-9,
+        "joint angles differ by {worst:e} rad before contact"
+    );
+    let steady = |r: &RunData| {
+        let xmd = r.scenario.as_ref().expect("scenario").controller.xmd;
+        let end = r.plant.last().expect("plant truth").time_s;
+        let window: Vec<f64> = r
+            .plant
+            .iter()
+            .filter(|p| p.time_s >= end - 2.0)
+            .map(|p| (xmd - p.xm).abs())
+            .collect();
+        window.iter().sum::<f64>() / window.len() as f64
+    };
+    let (a, b) = (steady(&ours), steady(&theirs));
+    println!("steady-state mean |em|: ours {a:e} m, Python {b:e} m");
+    assert!(
+        (b - a).abs() <= 0.1 * a,
+        "steady-state mean |em| {b:e} m vs ours {a:e} m"
+    );
+}
+
+/// Installs NumPy into the virtual environment of `python` (from the package index, as
+/// the package's build fetches setuptools).
+fn install_numpy(python: &Path) {
+    let o = Command::new(python)
+        .args(["-m", "pip", "install", "--quiet", "numpy"])
+        .output()
+        .expect("pip runs");
+    assert!(o.status.success(), "pip install numpy: {}", text(&o));
+}
+
+/// The command of the Python example `rel` (a path under `examples/`) in `python`.
+fn python_cmd(python: &Path, rel: &str) -> String {
+    format!(
+        "{} {}",
+        python.display(),
+        root().join("examples").join(rel).display()
+    )
+}
+
+/// `msr-hil latency --controller CMD` times the user's controller right after ours in
+/// the same session; its table names both.
+#[test]
+#[cfg_attr(not(msr_python), ignore = "needs python3 with venv and ctypes")]
+fn latency_times_a_controller_of_the_users_beside_ours() {
+    let dir = temp_dir("byoc-latency");
+    let python = python_with_package(&dir);
+    let cmd = python_cmd(&python, "pd.py");
+    let out = dir.join("lat");
+    let o = Command::new(bin("msr-hil"))
+        .args(["latency", "--scenario", "pd-baseline", "--duration", "1"])
+        .args(["--pings", "1000", "--controller", &cmd, "--out"])
+        .arg(&out)
+        .output()
+        .expect("msr-hil latency runs");
+    let t = text(&o);
+    assert!(o.status.success(), "msr-hil latency --controller:\n{t}");
+    let table = t
+        .lines()
+        .skip_while(|l| !l.starts_with("controllers at "))
+        .take(7)
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(
+        table.contains("pd-py") && table.contains("| ") && table.contains("pd "),
+        "the table names both controllers:\n{t}"
+    );
+    for row in [
+        "wake lateness",
+        "compute",
+        "sensor to actuation",
+        "deadline misses",
+    ] {
+        assert!(table.contains(row), "no {row} row:\n{table}");
+    }
+    let j = json_file(&out.join("latency.json"));
+    let c = &j["controllers"];
+    assert_eq!(c["command"], cmd.as_str());
+    assert_eq!(c["ours"]["law"], "pd");
+    assert_eq!(c["under_test"]["law"], "pd-py");
+    assert!(
+        c["under_test"]["compute"]["count"].as_u64() > Some(1000),
+        "{c}"
+    );
+    assert!(summary(&out.join("controller"))["controller"] == "pd-py");
+    let md = std::fs::read_to_string(out.join("latency.md")).unwrap();
+    assert!(md.contains("Controller under test beside ours"), "{md}");
+}
+
+/// `msr-hil replay` refuses a run of a controller of the user's: it would replay our law.
+#[test]
+#[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
+fn replay_refuses_a_run_of_a_controller_of_the_users() {
+    let dir = temp_dir("byoc-replay");
+    let exe = build_c("pd", &dir);
+    let out = dir.join("c");
+    let inst = instance("replay-c");
+    let o = run_bench(
+        &out,
+        &[
+            "--scenario",
+            "pd-baseline",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.2",
+            "--instance",
+            &inst,
+            "--controller",
+            exe.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let o = run(
+        "msr-hil",
+        &["replay", out.join("run.mcap").to_str().unwrap()],
+    );
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    assert!(
+        t.contains("recorded with a controller of your own") && t.contains(exe.to_str().unwrap()),
+        "{t}"
+    );
+    assert!(!t.contains("DIFFERS"), "refused before replaying: {t}");
+}
+
+/// The scenario schema accepts the `[controller]` table of a controller of the user's
+/// that `msr-hil run --controller` takes, and still refuses a bad table of ours.
+#[test]
+fn the_scenario_schema_accepts_a_foreign_controller_table() {
+    let o = run("msr-hil", &["scenarios", "--schema"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let schema: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let v = jsonschema::validator_for(&schema).expect("the schema compiles");
+    let doc = |t: &str| serde_json::to_value(toml::from_str::<toml::Value>(t).unwrap()).unwrap();
+    let foreign =
+        "[controller]\nlaw = \"pdff\"\nxmd = 0.23\n[controller.pdff]\nkff = [0.5, 0.25]\n";
+    let errors: Vec<String> = v
+        .iter_errors(&doc(foreign))
+        .map(|e| e.to_string())
+        .collect();
+    assert!(errors.is_empty(), "{errors:?}");
+    for bad in [
+        "[controller]\nlaw = \"pd\"\nnope = 1\n",
+        "[controller]\nnope = 1\n",
+        "[controller.gains]\nk2 = -3.0\n",
+    ] {
+        assert!(!v.is_valid(&doc(bad)), "{bad:?} should be refused");
+    }
+}
+
+/// The battery of `msr-hil conform` against `cmd` (None: ours) into `dir/tag`: its exit
+/// code and every rule's line, by rule.
+fn conform(dir: &Path, tag: &str, cmd: Option<&str>) -> (i32, Vec<(bool, String)>) {
+    let mut c = Command::new(bin("msr-hil"));
+    c.args(["conform", "--out"]).arg(dir.join(tag));
+    if let Some(cmd) = cmd {
+        c.args(["--controller", cmd]);
+    }
+    let o = c.output().expect("msr-hil conform runs");
+    let t = text(&o);
+    println!("{tag}:\n{t}");
+    let lines: Vec<(bool, String)> = msr_hil::conform::rules::ALL
+        .iter()
+        .map(|rule| {
+            let line = t
+                .lines()
+                .find(|l| {
+                    (l.starts_with("PASS ") || l.starts_with("FAIL "))
+                        && l[5..].starts_with(&format!("{rule}:"))
+                })
+                .unwrap_or_else(|| panic!("{tag}: no line for {rule:?}:\n{t}"));
+            (line.starts_with("PASS "), line.to_string())
+        })
+        .collect();
+    (o.status.code().unwrap_or(-1), lines)
+}
+
+/// Our controller keeps every rule of the contract; each broken example breaks exactly
+/// the rule it is written to break.
+#[test]
+#[cfg_attr(not(msr_python), ignore = "needs python3 with venv and ctypes")]
+fn conform_passes_ours_and_fails_each_broken_controller_on_its_rule() {
+    use msr_hil::conform::rules::{ONE_FINITE_COMMAND, STOPS_AT_END, TORQUE_LIMITS};
+    let dir = temp_dir("byoc-conform");
+    let (code, lines) = conform(&dir, "ours", None);
+    for (pass, line) in &lines {
+        assert!(pass, "ours: {line}");
+    }
+    assert_eq!(code, 0);
+    let python = python_with_package(&dir);
+    for (file, broken) in [
+        ("nan_once.py", ONE_FINITE_COMMAND),
+        ("no_stop_at_end.py", STOPS_AT_END),
+        ("no_limit.py", TORQUE_LIMITS),
+    ] {
+        let cmd = python_cmd(&python, &format!("broken/{file}"));
+        let (code, lines) = conform(&dir, file, Some(&cmd));
+        for ((pass, line), rule) in lines.iter().zip(msr_hil::conform::rules::ALL) {
+            assert_eq!(*pass, rule != broken, "{file}: {line}");
+        }
+        assert_eq!(code, 1, "{file}");
+    }
+}
+
+/// Bad input to `msr-hil conform` is refused with exit 2 before anything runs.
+#[test]
+fn conform_refuses_bad_input() {
+    let dir = temp_dir("byoc-conform-bad");
+    let out = dir.join("c");
+    let o = run(
+        "msr-hil",
+        &[
+            "conform",
+            "--controller",
+            " ",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--controller"), "{}", text(&o));
+    let o = run(
+        "msr-hil",
+        &[
+            "conform",
+            "--scenario",
+            "nope",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(!out.exists(), "nothing made for bad input");
+}

@@ -123,6 +123,9 @@ pub struct MsrClient {
     _rt: Option<msr_shared::rt::RtGuard>,
     telemetry: ControllerTelemetry,
     law_code: u32,
+    /// Torques [`msr_send`] refused as not finite (reported in the stop event as
+    /// `refused_non_finite`: the plant never saw them, but the controller computed them).
+    refused_non_finite: u64,
 }
 
 thread_local! {
@@ -271,6 +274,7 @@ pub unsafe extern "C" fn msr_open(opts: *const MsrOpenOptions, out: *mut *mut Ms
             _rt: None,
             telemetry: ControllerTelemetry::default(),
             law_code: MSR_EXTERNAL_LAW_CODE,
+            refused_non_finite: 0,
         });
         // SAFETY: `out` was checked non-null; the caller's contract makes it writable.
         unsafe { *out = Box::into_raw(boxed) };
@@ -460,6 +464,7 @@ pub unsafe extern "C" fn msr_send(
         // SAFETY: the caller's contract: two readable doubles.
         let tau = unsafe { [*torque, *torque.add(1)] };
         if !(tau[0].is_finite() && tau[1].is_finite()) {
+            c.refused_non_finite += 1;
             return fail(
                 MSR_ERR_ARG,
                 &format!(
@@ -555,8 +560,9 @@ pub unsafe extern "C" fn msr_stop(c: *mut MsrClient, reason: i32) -> i32 {
         };
         c.client.stop_cycle(status, &mut c.telemetry);
         let n = c.client.counts();
+        let extra = json!({"refused_non_finite": c.refused_non_finite});
         c.client
-            .finish(status, status.name(), n.telemetry, n.overruns, json!({}));
+            .finish(status, status.name(), n.telemetry, n.overruns, extra);
         MSR_OK
     })
 }
@@ -577,8 +583,8 @@ pub unsafe extern "C" fn msr_close(c: *mut MsrClient) {
         if !b.client.is_finished() {
             let n = b.client.counts();
             let s = ControllerStatus::Interrupted;
-            b.client
-                .finish(s, s.name(), n.telemetry, n.overruns, json!({}));
+            let extra = json!({"refused_non_finite": b.refused_non_finite});
+            b.client.finish(s, s.name(), n.telemetry, n.overruns, extra);
         }
         drop(b);
         MSR_OK

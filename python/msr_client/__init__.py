@@ -142,6 +142,8 @@ class Client:
         _check(library.msr_open(ctypes.byref(opts), ctypes.byref(h)), "msr_open")
         self._h = h
         self.frame = MsrSensorFrame()
+        self.tick = MsrTick()
+        self._tick_ref = ctypes.byref(self.tick)
         self._frame_ref = ctypes.byref(self.frame)
         self._tau = (ctypes.c_double * 2)()
         self.telemetry = MsrControllerTelemetry()
@@ -185,8 +187,11 @@ class Client:
         return _check(library.msr_wait_for_plant(self._h, timeout_s), "msr_wait_for_plant")
 
     def wait_period(self):
-        """Realtime: sleeps to the next absolute deadline. Lockstep: returns at once."""
-        library.msr_wait_period(self._h, None)
+        """Realtime: sleeps to the next absolute deadline. Lockstep: returns at once.
+        Returns the period's number since the first deadline (``self.tick.index``, the
+        backward differences' clock; 0 in lockstep)."""
+        library.msr_wait_period(self._h, self._tick_ref)
+        return self.tick.index
 
     def read(self):
         """Reads the registers at the read instant into ``self.frame``: MSR_FRESH,

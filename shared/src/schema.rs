@@ -35,6 +35,12 @@ pub fn scenario_schema() -> Value {
             apply(node, key);
         }
     }
+    if let Some(node) = schema
+        .get_mut("properties")
+        .and_then(|p| p.get_mut("controller"))
+    {
+        or_foreign_controller(node);
+    }
     if let Some(o) = schema.as_object_mut() {
         o.insert("title".into(), TITLE.into());
         o.insert(
@@ -43,6 +49,36 @@ pub fn scenario_schema() -> Value {
         );
     }
     schema
+}
+
+/// The `[controller]` table is ours or that of a controller of the user's (`msr-hil run
+/// --controller`, which passes it through): a table whose `law` is not one of ours, with
+/// any keys. Ours stays the first branch (what [`node`] looks into).
+fn or_foreign_controller(node: &mut Value) {
+    let mut ours = node.take();
+    let (description, default) = match ours.as_object_mut() {
+        Some(o) => (o.remove("description"), o.remove("default")),
+        None => (None, None),
+    };
+    let laws: Vec<Value> = crate::config::LawKind::ALL
+        .iter()
+        .map(|l| l.name().into())
+        .collect();
+    let foreign = json!({
+        "type": "object",
+        "description": "The table of a controller of your own (`msr-hil run --controller CMD`): its law's name (not one of ours) and any keys of its own, passed through to it in the run's scenario file; the bench reads the set points, link lengths and limits of ours where they are given.",
+        "required": ["law"],
+        "properties": {"law": {"type": "string", "not": {"enum": laws}}},
+    });
+    let mut o = Map::new();
+    if let Some(d) = description {
+        o.insert("description".into(), d);
+    }
+    if let Some(d) = default {
+        o.insert("default".into(), d);
+    }
+    o.insert("anyOf".into(), json!([ours, foreign]));
+    *node = Value::Object(o);
 }
 
 /// The schema node of the key at `path` (`a.b.c`, `states.<name>.q`, `faults[].start`).

@@ -28,12 +28,15 @@ pub struct Told<'a> {
     pub no_rt: bool,
 }
 
-/// The environment of a controller started for `told`.
+/// The environment of a controller started for `told`. The scenario file's path is
+/// absolute (a relative `--out` made it relative to the bench's directory, which the
+/// controller need not share).
 pub fn environment(told: &Told<'_>) -> Vec<(String, String)> {
+    let scenario = std::path::absolute(told.scenario).unwrap_or_else(|_| told.scenario.into());
     vec![
         (ENV_INSTANCE.into(), told.instance.into()),
         (ENV_MODE.into(), told.mode.name().into()),
-        (ENV_SCENARIO.into(), told.scenario.display().to_string()),
+        (ENV_SCENARIO.into(), scenario.display().to_string()),
         (ENV_NO_RT.into(), if told.no_rt { "1" } else { "0" }.into()),
     ]
 }
@@ -49,6 +52,32 @@ pub fn program(cmd: &str, told: &Told<'_>, lock_fd: Option<RawFd>) -> (Program, 
         ..Program::default()
     };
     (prog, vec!["-c".into(), cmd.into()])
+}
+
+/// The run metadata entry that holds the `--controller` command of a run.
+pub const METADATA_KEY: &str = "controller_command";
+
+/// The controller of the user's a recording was made with: the `--controller` command
+/// (run metadata), or, in a recording without it, the law its controller announced when
+/// that law is not one of ours. `None`: our controller.
+pub fn recorded_foreign(run: &crate::run_data::RunData) -> Option<String> {
+    if let Some(cmd) = run
+        .metadata
+        .get(crate::mcap_io::RUN_METADATA)
+        .and_then(|m| m.get(METADATA_KEY))
+    {
+        return Some(format!("`{cmd}`"));
+    }
+    let law = run
+        .events
+        .iter()
+        .find(|e| e["source"] == "controller" && e["kind"] == "start")?
+        .get("law")?
+        .as_str()?;
+    let ours = msr_shared::config::LawKind::ALL
+        .iter()
+        .any(|l| l.name() == law);
+    (!ours).then(|| format!("the law {law:?}"))
 }
 
 /// Checks a `--controller` command: not empty.
@@ -82,6 +111,17 @@ mod tests {
         assert_eq!(env["MSR_HIL_MODE"], "lockstep");
         assert_eq!(env["MSR_HIL_SCENARIO"], "/r/scenario.toml");
         assert_eq!(env["MSR_HIL_NO_RT"], "1");
+        let relative = Told {
+            scenario: Path::new("runs/r1/scenario.toml"),
+            ..told
+        };
+        let env: std::collections::BTreeMap<_, _> = environment(&relative).into_iter().collect();
+        let cwd = std::env::current_dir().unwrap();
+        assert_eq!(
+            env["MSR_HIL_SCENARIO"],
+            cwd.join("runs/r1/scenario.toml").display().to_string(),
+            "absolute whatever the bench's directory"
+        );
         assert!(
             check("  ")
                 .unwrap_err()

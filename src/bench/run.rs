@@ -629,6 +629,9 @@ impl Recording {
         }
         meta.insert("mode".to_string(), sc.mode.name().to_string());
         meta.insert("scenario".to_string(), sc.name.clone());
+        if let Some(cmd) = &args.controller_cmd {
+            meta.insert(super::external::METADATA_KEY.to_string(), cmd.clone());
+        }
         meta.insert("started_utc".to_string(), now_stamp());
         let compression = args
             .compression

@@ -22,6 +22,7 @@
 pub mod cyclictest;
 pub mod pingpong;
 pub mod report;
+pub mod versus;
 
 use crate::analysis::summary::Summary;
 use crate::bench::run::{RunArgs, out_folder, run};
@@ -72,6 +73,9 @@ pub struct LatencyArgs {
     /// Measure the networked loop: the controller behind a Zenoh endpoint (see
     /// `msr-hil run --remote-controller`), beside a raw Zenoh ping-pong over the same link.
     pub remote: Option<crate::bench::run::Remote>,
+    /// A controller of the user's to time beside ours (`--controller CMD`, see
+    /// [`versus`]).
+    pub controller: Option<String>,
 }
 
 /// The latencies of one bench run.
@@ -136,7 +140,9 @@ fn check_rate(rate_hz: f64) -> anyhow::Result<()> {
 }
 
 /// Runs the bench once in realtime at `rate_hz` for `duration_s` into `dir` (which may
-/// hold an earlier run only with `force`).
+/// hold an earlier run only with `force`), with our controller or `controller` (a
+/// command, as `msr-hil run --controller`).
+#[allow(clippy::too_many_arguments)]
 pub fn bench_run(
     scenario: &str,
     rate_hz: f64,
@@ -144,6 +150,7 @@ pub fn bench_run(
     dir: &Path,
     force: bool,
     remote: Option<&crate::bench::run::Remote>,
+    controller: Option<&str>,
     interrupt: &AtomicBool,
 ) -> anyhow::Result<BenchLatency> {
     check_rate(rate_hz)?;
@@ -165,6 +172,7 @@ pub fn bench_run(
         out: Some(dir.to_path_buf()),
         force,
         remote: remote.cloned(),
+        controller_cmd: controller.map(str::to_string),
         ..Default::default()
     };
     let outcome = run(&args, interrupt)?;
@@ -270,6 +278,14 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
             "`--remote-controller loopback` is for `msr-hil run`; allowed here: --remote-controller tls/HOST:PORT, a controller-side bridge that answers the raw ping-pong before its run"
         );
     }
+    if let Some(cmd) = &args.controller {
+        crate::bench::external::check(cmd)?;
+        if args.sweep || args.remote.is_some() {
+            bail!(
+                "`--controller` times a controller of yours beside ours at one rate on this box; allowed: `--controller CMD` without `--sweep` and `--remote-controller`"
+            );
+        }
+    }
     if let Some(r) = &args.remote {
         crate::bench::remote::check_endpoint(&r.endpoint)?;
         crate::bench::remote::check_link(&r.link)?;
@@ -306,9 +322,30 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
         &out.join("bench"),
         args.force,
         args.remote.as_ref(),
+        None,
         interrupt,
     )?;
     let interrupted = || interrupt.load(Ordering::Relaxed);
+    // A controller of the user's: timed right after ours, in the same session.
+    let theirs = match &args.controller {
+        Some(cmd) if !interrupted() => {
+            println!(
+                "latency: {cmd} in realtime at {rate} Hz for {} s ...",
+                args.duration_s
+            );
+            Some(bench_run(
+                &args.scenario,
+                rate,
+                args.duration_s,
+                &out.join(versus::THEIRS_DIR),
+                args.force,
+                None,
+                Some(cmd),
+                interrupt,
+            )?)
+        }
+        _ => None,
+    };
     let interval_us = (1e6 / rate).round() as u64;
     let cfg = &sc.rt.controller;
     let cargs = cyclictest::args(args.duration_s, interval_us, cfg.priority, cfg.cpu);
@@ -342,7 +379,10 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     };
     let rep = report::Report::new(args, rate, &bench, &cyc, &pp, &failures, readiness);
     rep.print();
-    let v = rep.write(&out)?;
+    let mut v = rep.write(&out)?;
+    if let (Some(t), Some(cmd)) = (&theirs, &args.controller) {
+        v = versus::add(v, &out, &bench, t, cmd, &cyc)?;
+    }
     match network {
         Some(rtt) => add_network(v, &out, &bench, &rtt),
         None => Ok(v),
@@ -442,6 +482,7 @@ fn sweep(
             args.duration_s,
             &dir,
             args.force,
+            None,
             None,
             interrupt,
         ) {

@@ -16,7 +16,7 @@ pub fn page(tables: &[ExitTable]) -> String {
     out.push_str(
         "# Exit codes\n\n\
          Each binary's exit codes, from the enums its `--help` prints them from. \
-         The subcommands `tune`, `status`, `reset`, `replay`, `watch`, `live` and `fault` \
+         The subcommands `tune`, `status`, `reset`, `replay`, `watch`, `live`, `fault` and `conform` \
          say theirs in their own help ([`msr-hil`](msr-hil.md)); all of them use 2 for bad \
          input.\n",
     );
