@@ -293,10 +293,20 @@ fn python_with_package(dir: &Path) -> PathBuf {
         .expect("python3 runs");
     assert!(o.status.success(), "python3 -m venv: {}", text(&o));
     let python = venv.join("bin/python");
+    // From a copy of its own: the build writes into the package's folder (build/), which
+    // two tests installing at once would share.
+    let src = dir.join("python-src");
+    let o = Command::new("cp")
+        .arg("-r")
+        .arg(root().join("python"))
+        .arg(&src)
+        .output()
+        .expect("cp runs");
+    assert!(o.status.success(), "cp -r python: {}", text(&o));
     // The package's build copies the library in (pip fetches setuptools for the build).
     let o = Command::new(&python)
         .args(["-m", "pip", "install", "--quiet"])
-        .arg(root().join("python"))
+        .arg(&src)
         .env("MSR_CLIENT_LIB", lib_dir().join("libmsr_client.so"))
         .output()
         .expect("pip runs");
