@@ -973,10 +973,12 @@ fn measured(secs: f64, period_us: u64, priority: u8, cpu: Option<usize>) -> Find
     // Its output goes to a folder of its own, removed after; doctor has no Ctrl-C handler
     // (Ctrl-C ends it, and cyclictest, a child of the bench, with it).
     let never = std::sync::atomic::AtomicBool::new(false);
-    let result =
-        msr_shared::temp_dir::TempDir::new(&format!("msr-hil-doctor-{}", std::process::id()))
-            .map_err(|e| crate::latency::cyclictest::CyclictestError::Spawn(e.to_string()))
-            .and_then(|dir| crate::latency::cyclictest::run(&args, dir.path(), &never));
+    let dir = std::env::temp_dir().join(format!("msr-hil-doctor-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let result = std::fs::create_dir_all(&dir)
+        .map_err(|e| crate::latency::cyclictest::CyclictestError::Spawn(e.to_string()))
+        .and_then(|()| crate::latency::cyclictest::run(&args, &dir, &never));
+    let _ = std::fs::remove_dir_all(&dir);
     match result {
         Ok(c) => {
             let p = c.hist.percentiles();
@@ -1021,8 +1023,8 @@ mod tests {
     use super::*;
 
     /// A made-up box: `files` are (path under the root, content).
-    fn made_up(files: &[(&str, &str)]) -> msr_shared::temp_dir::TempDir {
-        let d = msr_shared::temp_dir::TempDir::new("doctor").unwrap();
+    fn made_up(files: &[(&str, &str)]) -> msr_testkit::temp_dir::TempDir {
+        let d = msr_testkit::temp_dir::TempDir::new("doctor").unwrap();
         for (p, text) in files {
             let path = d.path().join(p);
             std::fs::create_dir_all(path.parent().unwrap()).unwrap();

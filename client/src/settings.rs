@@ -233,7 +233,7 @@ mod tests {
         let mut sc = Scenario::builtin("pd-baseline").unwrap();
         sc.mode = TimeMode::Lockstep;
         sc.timing.control_period_s = 1e-3;
-        let dir = msr_shared::temp_dir::TempDir::new("client-settings").unwrap();
+        let dir = msr_testkit::temp_dir::TempDir::new("client-settings").unwrap();
         let path = dir.path().join("scenario.toml");
         std::fs::write(&path, sc.to_toml()).unwrap();
         let s = Settings::from_file("i1", Some(&path), None).unwrap();

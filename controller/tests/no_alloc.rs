@@ -19,16 +19,16 @@ use controller::cycle::{CycleEngine, Verdict};
 use controller::runner::LoopState;
 use msr_client::{Client, Read, Settings};
 use msr_shared::Scenario;
-use msr_shared::alloc_count::counted;
 use msr_shared::config::TimeMode;
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
 use msr_shared::services::{BenchServices, ServiceNames, create_node, publisher, subscriber};
 use msr_shared::wake::{SPIN_NS, Wake, WakeListener};
 use msr_shared::wire::SensorFrame;
+use msr_testkit::alloc_count::counted;
 use plant_daemon::model::PlantModel;
 
 #[global_allocator]
-static GLOBAL: msr_shared::alloc_count::Counting = msr_shared::alloc_count::Counting;
+static GLOBAL: msr_testkit::alloc_count::Counting = msr_testkit::alloc_count::Counting;
 
 #[test]
 fn cycle_does_not_allocate_after_warm_up() {

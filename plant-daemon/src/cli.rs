@@ -202,7 +202,7 @@ mod tests {
 
     #[test]
     fn overrides_file_is_merged_and_validated() {
-        let dir = msr_shared::temp_dir::TempDir::new(&format!("plant-cli-{}", std::process::id()))
+        let dir = msr_testkit::temp_dir::TempDir::new(&format!("plant-cli-{}", std::process::id()))
             .unwrap();
         let good = dir.join("good.toml");
         std::fs::write(&good, "[devices]\nwatchdog_timeout_s = 0.1\n").unwrap();

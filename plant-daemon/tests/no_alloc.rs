@@ -13,15 +13,15 @@
 //! events (JSON, rare) are outside the loop counted here.
 
 use msr_shared::Scenario;
-use msr_shared::alloc_count::counted;
 use msr_shared::wire::window_geometry;
 use msr_shared::wire::{Command, Header, PlantTruth, RegisterEntry, WINDOW_ENTRIES};
+use msr_testkit::alloc_count::counted;
 use plant_daemon::faults::FaultInjector;
 use plant_daemon::plant::{LookAhead, Plant};
 use plant_daemon::seam::{FaultSeam, RegisterTaps, Scheduler};
 
 #[global_allocator]
-static GLOBAL: msr_shared::alloc_count::Counting = msr_shared::alloc_count::Counting;
+static GLOBAL: msr_testkit::alloc_count::Counting = msr_testkit::alloc_count::Counting;
 
 /// One second of the realtime plant's per-command work, from the next period on;
 /// returns the last truth and the number of events raised (fault transitions).

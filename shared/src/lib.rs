@@ -3,7 +3,6 @@
 //! and the physical constants of docs/model.md §4. Everything here is defined once; the plant
 //! daemon, the controller and the bench all use it.
 
-pub mod alloc_count;
 pub mod check;
 pub mod clock;
 pub mod config;
@@ -27,7 +26,6 @@ pub mod seconds;
 pub mod services;
 pub mod states;
 pub mod streams;
-pub mod temp_dir;
 pub mod tuning;
 pub mod wake;
 pub mod wire;

@@ -571,7 +571,7 @@ mod tests {
 
     #[test]
     fn a_shell_command_is_stopped_as_a_whole() {
-        let dir = msr_shared::temp_dir::TempDir::new("msr-launch-group-stop").unwrap();
+        let dir = msr_testkit::temp_dir::TempDir::new("msr-launch-group-stop").unwrap();
         let log = dir.join("log");
         let mut c = ChildProc::spawn_shell("t", "sleep 30; sleep 31", &log).unwrap();
         let pgid = c.pid() as libc::pid_t;
@@ -590,7 +590,7 @@ mod tests {
     #[test]
     fn a_shell_command_left_behind_is_stopped_by_its_guard() {
         // Dropping the child unstopped closes the guard's pipe, as the bench's death does.
-        let dir = msr_shared::temp_dir::TempDir::new("msr-launch-group-guard").unwrap();
+        let dir = msr_testkit::temp_dir::TempDir::new("msr-launch-group-guard").unwrap();
         let log = dir.join("log");
         let c = ChildProc::spawn_shell("t", "sleep 30; sleep 31", &log).unwrap();
         let pgid = c.pid() as libc::pid_t;
@@ -601,7 +601,7 @@ mod tests {
 
     #[test]
     fn what_a_shell_command_leaves_running_is_stopped_after_it() {
-        let dir = msr_shared::temp_dir::TempDir::new("msr-launch-group-left").unwrap();
+        let dir = msr_testkit::temp_dir::TempDir::new("msr-launch-group-left").unwrap();
         let log = dir.join("log");
         let mut c = ChildProc::spawn_shell("t", "sleep 30 & exit 0", &log).unwrap();
         let pgid = c.pid() as libc::pid_t;

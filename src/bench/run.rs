@@ -1585,8 +1585,8 @@ mod tests {
 
     /// A folder path for one test (not yet created: the functions under test create
     /// it), removed when dropped.
-    fn temp(tag: &str) -> msr_shared::temp_dir::TempDir {
-        let d = msr_shared::temp_dir::TempDir::new(&format!(
+    fn temp(tag: &str) -> msr_testkit::temp_dir::TempDir {
+        let d = msr_testkit::temp_dir::TempDir::new(&format!(
             "msr-hil-run-{}-{tag}",
             std::process::id()
         ))

@@ -6,8 +6,8 @@
 //!
 //! ```ignore
 //! #[global_allocator]
-//! static GLOBAL: msr_shared::alloc_count::Counting = msr_shared::alloc_count::Counting;
-//! let (result, allocations) = msr_shared::alloc_count::counted(|| work());
+//! static GLOBAL: msr_testkit::alloc_count::Counting = msr_testkit::alloc_count::Counting;
+//! let (result, allocations) = msr_testkit::alloc_count::counted(|| work());
 //! ```
 
 use std::alloc::{GlobalAlloc, Layout, System};
