@@ -6,8 +6,9 @@
 
 use super::AnalysisError;
 use super::non_finite::NonFiniteField;
-use super::stream::{Analysis, realtime};
+use super::stream::{Analysis, CtrlFacts, PlantFacts, realtime};
 use crate::run_data::RunData;
+use msr_shared::Scenario;
 use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
 use msr_shared::page_faults::PageFaults;
@@ -126,6 +127,21 @@ pub struct LatencySummary {
     /// cycles (empty in lockstep, which has no period).
     #[serde(default)]
     pub period_jitter: LatencyStats,
+}
+
+impl LatencySummary {
+    /// The statistics of each of the run's latency histograms.
+    fn of(lat: &Latencies) -> Self {
+        LatencySummary {
+            wake_lateness: LatencyStats::of(&lat.wake_lateness),
+            compute: LatencyStats::of(&lat.compute),
+            sensor_to_command: LatencyStats::of(&lat.sensor_to_command),
+            sample_age: LatencyStats::of(&lat.sample_age),
+            command_transport: LatencyStats::of(&lat.command_transport),
+            sensor_transport: LatencyStats::of(&lat.sensor_transport),
+            period_jitter: LatencyStats::of(&lat.period_jitter),
+        }
+    }
 }
 
 /// The page faults the real-time loops took after their start-up (the goal is 0 of each):
@@ -431,128 +447,34 @@ impl Summary {
     /// Computes the summary of an analysed run. Fails when the run has no scenario, no
     /// plant truth or no controller telemetry, naming what is missing.
     pub fn from_analysis(a: &Analysis) -> Result<Summary, AnalysisError> {
-        let sc = a.scenario.as_ref().ok_or(AnalysisError::MissingScenario)?;
-        let Some(p) = &a.plant else {
-            let untimed = a.non_finite.messages_of::<PlantTruth>("time_s");
-            if untimed > 0 {
-                return Err(AnalysisError::NoPlantTime { messages: untimed });
-            }
-            return Err(AnalysisError::MissingData {
-                what: "plant truth (/msr/plant)",
-            });
-        };
-        let Some(c) = &a.ctrl else {
-            return Err(AnalysisError::MissingData {
-                what: "controller telemetry (/msr/controller)",
-            });
-        };
+        let (sc, p, c) = required_parts(a)?;
         let t_end = p.last_t;
         let window_start = (t_end - STEADY_WINDOW_S).max(p.first_t);
 
         let in_window = || a.plant_tail.iter().filter(|s| s.t >= window_start);
-        let n_window = in_window().count();
-        let contact_fraction_last_2s = if n_window == 0 {
-            0.0
-        } else {
-            in_window().filter(|s| s.contact).count() as f64 / n_window as f64
-        };
         let em = || in_window().map(|s| s.em);
         let er = || a.er_tail.iter().filter(|s| s.t >= window_start);
-        let mid = window_start + 0.5 * (t_end - window_start);
-        let halves =
-            |first: Option<f64>, second: Option<f64>| first.zip(second).map(|(a, b)| [a, b]);
-        let steady_halves_m = SteadyHalves {
-            em: halves(
-                mean_abs_of(in_window().filter(|s| s.t < mid).map(|s| s.em)),
-                mean_abs_of(in_window().filter(|s| s.t >= mid).map(|s| s.em)),
-            ),
-            er1: halves(
-                mean_abs_of(er().filter(|s| s.t < mid).map(|s| s.er1)),
-                mean_abs_of(er().filter(|s| s.t >= mid).map(|s| s.er1)),
-            ),
-            er2: halves(
-                mean_abs_of(er().filter(|s| s.t < mid).map(|s| s.er2)),
-                mean_abs_of(er().filter(|s| s.t >= mid).map(|s| s.er2)),
-            ),
-        };
         // Yd = xm − x0 with the controller's x0 and the last true xm (xm = xmd − em).
         let yd_theta_dk_final_m = a
             .em_final
             .map(|em| (sc.controller.xmd - em - sc.controller.x0) * c.last.theta_dk)
             .filter(|v| v.is_finite());
-
-        let achieved_control_rate_hz = match a.timed {
-            Some(t) if t.count >= 2 && t.last > t.first => {
-                Some((t.count - 1) as f64 / (t.last - t.first))
-            }
-            _ => None,
-        };
-
-        // The controller's stop event says how it ended: its last telemetry record was
-        // published before an interrupt (SIGINT/SIGTERM) or a refinement (stale sensor →
-        // plant gone) was decided, and would still say "running" or the earlier status.
-        let stop = a.events.controller_stop.as_ref();
-        let final_status = stop
-            .map(|(status, _)| status.clone())
-            .unwrap_or_else(|| status_name(c.last.status));
-        let safe_stop = match stop {
-            Some((status, true)) => Some(status.clone()),
-            _ => c
-                .last_safe_stop
-                .map(|st| st.name().to_string())
-                .or_else(|| a.events.safe_stop.clone()),
-        };
-
-        // The controller drove the whole window only if it finished: after a safe stop or
-        // an interrupt the plant ran on with the arm unforced (issue: |em| 41 mm reported
-        // as the steady state of a run that had stopped 2 s before its end).
-        let steady_state_note = match (&safe_stop, final_status.as_str()) {
-            (Some(reason), _) => Some(format!(
-                "the controller made a safe stop ({reason}) before the end: the window is of the unforced arm"
-            )),
-            (None, "finished") => None,
-            (None, other) => Some(format!(
-                "the controller did not finish (final status {other}): the window is not its steady state"
-            )),
-        };
-
-        let topics = a
-            .topics
-            .iter()
-            .map(|(k, v)| {
-                (
-                    k.to_string(),
-                    TopicCounts {
-                        messages: v.messages,
-                        gaps: v.gaps,
-                    },
-                )
-            })
-            .collect();
-
-        // The law the controller announced (a controller of the user's names its own);
-        // else the one its telemetry's law code names, else the scenario's.
-        let controller = match &a.events.announced_law {
-            Some((law, _)) => law.clone(),
-            None => LawKind::from_code(c.first_law)
-                .map(LawKind::name)
-                .unwrap_or(sc.controller.law.name())
-                .to_string(),
-        };
+        let (final_status, safe_stop) = how_it_ended(a, c);
+        let steady_state_note = steady_state_note(safe_stop.as_deref(), &final_status);
         let ctrl_topic = a.topics.get(crate::run_data::topics::CONTROLLER);
         let lat = &a.latencies;
 
         Ok(Summary {
             scenario: sc.name.clone(),
             mode: sc.mode.name().to_string(),
-            controller,
+            controller: controller_name(a, c, sc),
             duration_s: t_end - p.first_t,
             planned_duration_s: sc.duration_s,
             control_rate_hz: sc.timing.control_rate_hz(),
-            achieved_control_rate_hz,
+            achieved_control_rate_hz: achieved_control_rate_hz(a),
             cycles: ctrl_topic.map_or(0, |t| t.messages + t.gaps),
             first_contact_s: p.first_contact_s,
-            contact_fraction_last_2s,
+            contact_fraction_last_2s: contact_fraction(a, window_start),
             steady_window_start_s: window_start,
             steady_state_valid: steady_state_note.is_none(),
             steady_state_note,
@@ -581,16 +503,8 @@ impl Summary {
             amp_fault: p.amp_fault.map(|f| amp_fault_name(f.1).to_string()),
             recorded_messages: a.topics.values().map(|t| t.messages).sum(),
             dropped_messages: a.topics.values().map(|t| t.gaps).sum(),
-            topics,
-            latency_ns: LatencySummary {
-                wake_lateness: LatencyStats::of(&lat.wake_lateness),
-                compute: LatencyStats::of(&lat.compute),
-                sensor_to_command: LatencyStats::of(&lat.sensor_to_command),
-                sample_age: LatencyStats::of(&lat.sample_age),
-                command_transport: LatencyStats::of(&lat.command_transport),
-                sensor_transport: LatencyStats::of(&lat.sensor_transport),
-                period_jitter: LatencyStats::of(&lat.period_jitter),
-            },
+            topics: topic_counts(a),
+            latency_ns: LatencySummary::of(lat),
             timing: TimingCounts::of(
                 a,
                 lat.sensor_to_command.count(),
@@ -601,7 +515,7 @@ impl Summary {
             page_faults: a.events.page_faults,
             non_finite: a.non_finite.list(),
             overridden: sc.overridden.clone(),
-            steady_halves_m,
+            steady_halves_m: steady_halves(a, window_start, t_end),
             yd_theta_dk_final_m,
             box_readiness: a.events.box_readiness.clone(),
         })
@@ -610,6 +524,135 @@ impl Summary {
     /// The summary as pretty-printed JSON (the content of `summary.json`).
     pub fn to_json_pretty(&self) -> Result<String, AnalysisError> {
         Ok(serde_json::to_string_pretty(self)?)
+    }
+}
+
+/// The scenario, the plant's facts and the controller's of `a`, or what is missing.
+fn required_parts(a: &Analysis) -> Result<(&Scenario, &PlantFacts, &CtrlFacts), AnalysisError> {
+    let sc = a.scenario.as_ref().ok_or(AnalysisError::MissingScenario)?;
+    let Some(p) = &a.plant else {
+        let untimed = a.non_finite.messages_of::<PlantTruth>("time_s");
+        if untimed > 0 {
+            return Err(AnalysisError::NoPlantTime { messages: untimed });
+        }
+        return Err(AnalysisError::MissingData {
+            what: "plant truth (/msr/plant)",
+        });
+    };
+    let Some(c) = &a.ctrl else {
+        return Err(AnalysisError::MissingData {
+            what: "controller telemetry (/msr/controller)",
+        });
+    };
+    Ok((sc, p, c))
+}
+
+/// The fraction of the plant samples from `window_start` on that are in contact (0 when
+/// there is none).
+fn contact_fraction(a: &Analysis, window_start: f64) -> f64 {
+    let in_window = || a.plant_tail.iter().filter(|s| s.t >= window_start);
+    let n_window = in_window().count();
+    if n_window == 0 {
+        0.0
+    } else {
+        in_window().filter(|s| s.contact).count() as f64 / n_window as f64
+    }
+}
+
+/// Mean |e| over each half of the steady-state window `window_start..=t_end`.
+fn steady_halves(a: &Analysis, window_start: f64, t_end: f64) -> SteadyHalves {
+    let in_window = || a.plant_tail.iter().filter(|s| s.t >= window_start);
+    let er = || a.er_tail.iter().filter(|s| s.t >= window_start);
+    let mid = window_start + 0.5 * (t_end - window_start);
+    let halves = |first: Option<f64>, second: Option<f64>| first.zip(second).map(|(a, b)| [a, b]);
+    SteadyHalves {
+        em: halves(
+            mean_abs_of(in_window().filter(|s| s.t < mid).map(|s| s.em)),
+            mean_abs_of(in_window().filter(|s| s.t >= mid).map(|s| s.em)),
+        ),
+        er1: halves(
+            mean_abs_of(er().filter(|s| s.t < mid).map(|s| s.er1)),
+            mean_abs_of(er().filter(|s| s.t >= mid).map(|s| s.er1)),
+        ),
+        er2: halves(
+            mean_abs_of(er().filter(|s| s.t < mid).map(|s| s.er2)),
+            mean_abs_of(er().filter(|s| s.t >= mid).map(|s| s.er2)),
+        ),
+    }
+}
+
+/// Cycles per second of the controller's timed records (none with fewer than two).
+fn achieved_control_rate_hz(a: &Analysis) -> Option<f64> {
+    match a.timed {
+        Some(t) if t.count >= 2 && t.last > t.first => {
+            Some((t.count - 1) as f64 / (t.last - t.first))
+        }
+        _ => None,
+    }
+}
+
+/// The controller's final status and its safe stop, if it made one.
+///
+/// The controller's stop event says how it ended: its last telemetry record was
+/// published before an interrupt (SIGINT/SIGTERM) or a refinement (stale sensor → plant
+/// gone) was decided, and would still say "running" or the earlier status.
+fn how_it_ended(a: &Analysis, c: &CtrlFacts) -> (String, Option<String>) {
+    let stop = a.events.controller_stop.as_ref();
+    let final_status = stop
+        .map(|(status, _)| status.clone())
+        .unwrap_or_else(|| status_name(c.last.status));
+    let safe_stop = match stop {
+        Some((status, true)) => Some(status.clone()),
+        _ => c
+            .last_safe_stop
+            .map(|st| st.name().to_string())
+            .or_else(|| a.events.safe_stop.clone()),
+    };
+    (final_status, safe_stop)
+}
+
+/// Why the steady-state window is not the controller's steady state, if it is not.
+///
+/// The controller drove the whole window only if it finished: after a safe stop or an
+/// interrupt the plant ran on with the arm unforced (|em| 41 mm was once reported as the
+/// steady state of a run that had stopped 2 s before its end).
+fn steady_state_note(safe_stop: Option<&str>, final_status: &str) -> Option<String> {
+    match (safe_stop, final_status) {
+        (Some(reason), _) => Some(format!(
+            "the controller made a safe stop ({reason}) before the end: the window is of the unforced arm"
+        )),
+        (None, "finished") => None,
+        (None, other) => Some(format!(
+            "the controller did not finish (final status {other}): the window is not its steady state"
+        )),
+    }
+}
+
+/// Messages and gaps per recorded topic.
+fn topic_counts(a: &Analysis) -> BTreeMap<String, TopicCounts> {
+    a.topics
+        .iter()
+        .map(|(k, v)| {
+            (
+                k.to_string(),
+                TopicCounts {
+                    messages: v.messages,
+                    gaps: v.gaps,
+                },
+            )
+        })
+        .collect()
+}
+
+/// The law the controller announced (a controller of the user's names its own); else the
+/// one its telemetry's law code names, else the scenario's.
+fn controller_name(a: &Analysis, c: &CtrlFacts, sc: &Scenario) -> String {
+    match &a.events.announced_law {
+        Some((law, _)) => law.clone(),
+        None => LawKind::from_code(c.first_law)
+            .map(LawKind::name)
+            .unwrap_or(sc.controller.law.name())
+            .to_string(),
     }
 }
 

@@ -180,6 +180,177 @@ pub fn verdict(b: &BenchLatency) -> (bool, String) {
     }
 }
 
+/// The report's warnings: the bench run's real-time warnings, the command's own
+/// `failures`, and why a reference (cyclictest, the ping-pong) was not measured.
+fn report_warnings(
+    b: &BenchLatency,
+    cyc: &Result<Cyclictest, CyclictestError>,
+    pp: &anyhow::Result<PingPong>,
+    failures: &[String],
+) -> Vec<String> {
+    let mut warnings = rt_warnings(b);
+    warnings.extend(failures.iter().cloned());
+    if let Err(e) = cyc {
+        warnings.push(format!("OS reference: {e}"));
+    }
+    if let Err(e) = pp {
+        warnings.push(format!(
+            "IPC reference: {}",
+            msr_shared::errors::chain_text(e.as_ref())
+        ));
+    }
+    warnings
+}
+
+/// The table's rows: each bench measurement beside the floor the box sets for it (none
+/// where that reference was not measured).
+fn comparison_rows(
+    rate_hz: f64,
+    b: &BenchLatency,
+    cyc_ok: Option<&Cyclictest>,
+    pp_ok: Option<&PingPong>,
+) -> Vec<Row> {
+    vec![
+        Row {
+            key: "wake_lateness",
+            label: "wake lateness",
+            bench: b.wake_lateness.percentiles(),
+            reference_key: "cyclictest",
+            reference: cyc_ok.map(|c| c.hist.percentiles()),
+        },
+        Row {
+            key: "sample_age",
+            label: "sample age at read",
+            bench: b.sample_age.percentiles(),
+            reference_key: "window_entry_spacing",
+            reference: Some(spacing_floor(rate_hz)),
+        },
+        Row {
+            key: "sensor_to_actuation",
+            label: "sensor to actuation",
+            bench: b.sensor_to_actuation.percentiles(),
+            reference_key: "compute+ping_pong_round_trip",
+            reference: pp_ok
+                .map(|p| sum_floor(&b.compute.percentiles(), &p.round_trip.percentiles())),
+        },
+        Row {
+            key: "command_ipc",
+            label: "command IPC (sent→pickup)",
+            bench: b.command_ipc.percentiles(),
+            reference_key: "ping_pong_command_one_way",
+            reference: pp_ok.map(|p| p.command_one_way.percentiles()),
+        },
+    ]
+}
+
+/// The table's rows without a reference: (key, label, percentiles).
+fn bench_only_rows(b: &BenchLatency) -> Vec<(&'static str, &'static str, Percentiles)> {
+    vec![
+        ("compute", "compute", b.compute.percentiles()),
+        (
+            "period_jitter",
+            "period jitter",
+            b.period_jitter.percentiles(),
+        ),
+    ]
+}
+
+/// The histograms of `latency.png`, top to bottom, with their titles (the references'
+/// where they were measured).
+fn plots(
+    b: &BenchLatency,
+    cyc_ok: Option<&Cyclictest>,
+    pp_ok: Option<&PingPong>,
+) -> Vec<(&'static str, Histogram)> {
+    let mut plots: Vec<(&'static str, Histogram)> = vec![(
+        "bench wake lateness (actual wake − deadline)",
+        b.wake_lateness.clone(),
+    )];
+    if let Some(c) = cyc_ok {
+        plots.push((
+            "cyclictest wake latency (same interval, priority, core)",
+            c.hist.clone(),
+        ));
+    }
+    plots.push((
+        "bench sensor to actuation (sample to torque applied by the plant)",
+        b.sensor_to_actuation.clone(),
+    ));
+    if let Some(p) = pp_ok {
+        plots.push(("raw iceoryx2 ping-pong round trip", p.round_trip.clone()));
+    }
+    plots.push((
+        "bench sample age at read (read instant − sample instant)",
+        b.sample_age.clone(),
+    ));
+    plots.push((
+        "bench command IPC (command sent to plant pickup)",
+        b.command_ipc.clone(),
+    ));
+    plots
+}
+
+/// `latency.json`'s `comparison`: each row's bench and reference percentiles and their
+/// ratios.
+fn comparison_json(rows: &[Row]) -> Vec<Value> {
+    rows.iter()
+        .map(|r| {
+            json!({
+                "metric": r.key,
+                "bench": r.bench,
+                "reference": r.reference_key,
+                "reference_ns": r.reference,
+                "ratio_p50": r.reference.and_then(|x| ratio(r.bench.p50, x.p50)),
+                "ratio_p99": r.reference.and_then(|x| ratio(r.bench.p99, x.p99)),
+                "ratio_max": r.reference.and_then(|x| ratio(r.bench.max, x.max)),
+            })
+        })
+        .collect()
+}
+
+/// `latency.json`'s `bench`: the run's counts and every measurement's percentiles.
+fn bench_json(b: &BenchLatency) -> Value {
+    let s = &b.summary;
+    json!({
+        "cycles": s.cycles,
+        "overruns": s.deadline_misses,
+        "timing": s.timing,
+        "page_faults": s.page_faults,
+        "safe_stop": s.safe_stop,
+        "dropped_messages": s.dropped_messages,
+        "wake_lateness": b.wake_lateness.percentiles(),
+        "compute": b.compute.percentiles(),
+        "sample_age": b.sample_age.percentiles(),
+        "sensor_to_actuation": b.sensor_to_actuation.percentiles(),
+        "sensor_ipc": b.sensor_ipc.percentiles(),
+        "command_ipc": b.command_ipc.percentiles(),
+        "period_jitter": b.period_jitter.percentiles(),
+    })
+}
+
+/// `latency.json`'s `cyclictest`: the OS reference, or why it is missing.
+fn cyclictest_json(cyc: &Result<Cyclictest, CyclictestError>) -> Value {
+    match cyc {
+        Ok(c) => json!({"available": true, "command": c.command, "total": c.total,
+            "min_us": c.min_us, "avg_us": c.avg_us, "max_us": c.max_us,
+            "overflows": c.overflows, "latency": c.hist.percentiles()}),
+        Err(e) => json!({"available": false, "error": e.to_string()}),
+    }
+}
+
+/// `latency.json`'s `ping_pong`: the IPC reference, or why it is missing.
+fn ping_pong_json(pp: &anyhow::Result<PingPong>) -> Value {
+    match pp {
+        Ok(p) => json!({"available": true, "count": p.count,
+            "round_trip": p.round_trip.percentiles(),
+            "sensor_one_way": p.sensor_one_way.percentiles(),
+            "command_one_way": p.command_one_way.percentiles()}),
+        Err(e) => {
+            json!({"available": false, "error": msr_shared::errors::chain_text(e.as_ref())})
+        }
+    }
+}
+
 impl Report {
     /// Puts the three measurements together; `failures` are the command's own, beside
     /// the bench run's (Ctrl-C).
@@ -192,98 +363,9 @@ impl Report {
         failures: &[String],
         readiness: crate::doctor::Readiness,
     ) -> Self {
-        let mut warnings = rt_warnings(b);
-        warnings.extend(failures.iter().cloned());
-        let cyc_ok = cyc.as_ref().ok();
-        let pp_ok = pp.as_ref().ok();
-        if let Err(e) = cyc {
-            warnings.push(format!("OS reference: {e}"));
-        }
-        if let Err(e) = pp {
-            warnings.push(format!(
-                "IPC reference: {}",
-                msr_shared::errors::chain_text(e.as_ref())
-            ));
-        }
-        let rows = vec![
-            Row {
-                key: "wake_lateness",
-                label: "wake lateness",
-                bench: b.wake_lateness.percentiles(),
-                reference_key: "cyclictest",
-                reference: cyc_ok.map(|c| c.hist.percentiles()),
-            },
-            Row {
-                key: "sample_age",
-                label: "sample age at read",
-                bench: b.sample_age.percentiles(),
-                reference_key: "window_entry_spacing",
-                reference: Some(spacing_floor(rate_hz)),
-            },
-            Row {
-                key: "sensor_to_actuation",
-                label: "sensor to actuation",
-                bench: b.sensor_to_actuation.percentiles(),
-                reference_key: "compute+ping_pong_round_trip",
-                reference: pp_ok
-                    .map(|p| sum_floor(&b.compute.percentiles(), &p.round_trip.percentiles())),
-            },
-            Row {
-                key: "command_ipc",
-                label: "command IPC (sent→pickup)",
-                bench: b.command_ipc.percentiles(),
-                reference_key: "ping_pong_command_one_way",
-                reference: pp_ok.map(|p| p.command_one_way.percentiles()),
-            },
-        ];
-        let bench_only = vec![
-            ("compute", "compute", b.compute.percentiles()),
-            (
-                "period_jitter",
-                "period jitter",
-                b.period_jitter.percentiles(),
-            ),
-        ];
-        let mut plots: Vec<(&'static str, Histogram)> = vec![(
-            "bench wake lateness (actual wake − deadline)",
-            b.wake_lateness.clone(),
-        )];
-        if let Some(c) = cyc_ok {
-            plots.push((
-                "cyclictest wake latency (same interval, priority, core)",
-                c.hist.clone(),
-            ));
-        }
-        plots.push((
-            "bench sensor to actuation (sample to torque applied by the plant)",
-            b.sensor_to_actuation.clone(),
-        ));
-        if let Some(p) = pp_ok {
-            plots.push(("raw iceoryx2 ping-pong round trip", p.round_trip.clone()));
-        }
-        plots.push((
-            "bench sample age at read (read instant − sample instant)",
-            b.sample_age.clone(),
-        ));
-        plots.push((
-            "bench command IPC (command sent to plant pickup)",
-            b.command_ipc.clone(),
-        ));
-
-        let comparison: Vec<Value> = rows
-            .iter()
-            .map(|r| {
-                json!({
-                    "metric": r.key,
-                    "bench": r.bench,
-                    "reference": r.reference_key,
-                    "reference_ns": r.reference,
-                    "ratio_p50": r.reference.and_then(|x| ratio(r.bench.p50, x.p50)),
-                    "ratio_p99": r.reference.and_then(|x| ratio(r.bench.p99, x.p99)),
-                    "ratio_max": r.reference.and_then(|x| ratio(r.bench.max, x.max)),
-                })
-            })
-            .collect();
+        let warnings = report_warnings(b, cyc, pp, failures);
+        let (cyc_ok, pp_ok) = (cyc.as_ref().ok(), pp.as_ref().ok());
+        let rows = comparison_rows(rate_hz, b, cyc_ok, pp_ok);
         let s = &b.summary;
         let (sustained, verdict) = verdict(b);
         let legend = legend(rate_hz);
@@ -299,44 +381,19 @@ impl Report {
             "warnings": warnings,
             "failures": b.failures.iter().chain(failures).collect::<Vec<_>>(),
             "rt": {"controller": b.rt_controller, "plant": b.rt_plant},
-            "bench": {
-                "cycles": s.cycles,
-                "overruns": s.deadline_misses,
-                "timing": s.timing,
-                "page_faults": s.page_faults,
-                "safe_stop": s.safe_stop,
-                "dropped_messages": s.dropped_messages,
-                "wake_lateness": b.wake_lateness.percentiles(),
-                "compute": b.compute.percentiles(),
-                "sample_age": b.sample_age.percentiles(),
-                "sensor_to_actuation": b.sensor_to_actuation.percentiles(),
-                "sensor_ipc": b.sensor_ipc.percentiles(),
-                "command_ipc": b.command_ipc.percentiles(),
-                "period_jitter": b.period_jitter.percentiles(),
-            },
-            "cyclictest": match cyc {
-                Ok(c) => json!({"available": true, "command": c.command, "total": c.total,
-                    "min_us": c.min_us, "avg_us": c.avg_us, "max_us": c.max_us,
-                    "overflows": c.overflows, "latency": c.hist.percentiles()}),
-                Err(e) => json!({"available": false, "error": e.to_string()}),
-            },
-            "ping_pong": match pp {
-                Ok(p) => json!({"available": true, "count": p.count,
-                    "round_trip": p.round_trip.percentiles(),
-                    "sensor_one_way": p.sensor_one_way.percentiles(),
-                    "command_one_way": p.command_one_way.percentiles()}),
-                Err(e) => json!({"available": false, "error": msr_shared::errors::chain_text(e.as_ref())}),
-            },
-            "comparison": comparison,
+            "bench": bench_json(b),
+            "cyclictest": cyclictest_json(cyc),
+            "ping_pong": ping_pong_json(pp),
+            "comparison": comparison_json(&rows),
             "units": "ns (percentile objects); ratios are bench / reference",
         });
         Report {
             page_faults: s.page_faults,
             json,
             rows,
-            bench_only,
+            bench_only: bench_only_rows(b),
             warnings,
-            plots,
+            plots: plots(b, cyc_ok, pp_ok),
             legend,
             verdict,
             readiness,
