@@ -2,6 +2,9 @@
 //!
 //! * `law_step`: one step of the adaptive law on measurements taken in contact from a
 //!   closed-loop run of the pure model (real time per step: the control period, 500 µs);
+//! * `adaptive_law_step`: the adaptive law's own step (compute and update) on the same
+//!   measurement, and `measurement_update`: one sensor frame decoded (resolvers, LVDT,
+//!   filtered rates) into the law's measurement;
 //! * `plant_substep`: one RK4 substep of the plant model in contact (real time: 50 µs);
 //! * `register_window`: the realtime plant's look-ahead for one command at 2, 5 and
 //!   10 kHz: a copy of the plant in contact begun ahead and the registers of the 1 µs
@@ -11,6 +14,10 @@
 //!   `register_window_whole`: every entry (when the plant has no forecast of the read);
 //! * `read_truth`: the truth the plant records at a read, from the look-ahead, and
 //!   `read_truth_committed` integrated from the committed instant;
+//! * `mcap_write` and `mcap_read`: a run.mcap of 20 000 cycles (80 000 messages, the
+//!   default writer options: zstd chunks) written and read back, in messages per second;
+//!   the frames carry a closed loop's resolver and LVDT codes and torques, the rest of
+//!   each message is zero (so these compress better than a real run's);
 //! * `lockstep_processes`: the real plant-daemon and controller binaries in lockstep over
 //!   iceoryx2, without the recorder, for 1 s and 10 s of plant time (2 001 and 20 001
 //!   cycles); the difference of the two divided by 18 000 is one full cycle through both
@@ -75,6 +82,38 @@ fn law_step(bencher: divan::Bencher) {
     bencher
         .with_inputs(|| law.clone())
         .bench_local_refs(|law| law.step(divan::black_box(&m)));
+}
+
+#[divan::bench]
+fn adaptive_law_step(bencher: divan::Bencher) {
+    let (_, model, s, m) = closed_loop(1.0);
+    assert!(
+        model.contact_force(&s) > 0.0,
+        "the bench state must be in contact"
+    );
+    let sc = Scenario::resolve("paper").expect("paper scenario");
+    let law = controller::law::AdaptiveLaw::new(&sc.controller, sc.timing.control_period_s);
+    bencher
+        .with_inputs(|| law.clone())
+        .bench_local_refs(|law| law.step(divan::black_box(&m)).tau);
+}
+
+#[divan::bench]
+fn measurement_update(bencher: divan::Bencher) {
+    use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
+    let (_, _, s, _) = closed_loop(1.0);
+    let sc = Scenario::resolve("paper").expect("paper scenario");
+    let frame = msr_shared::wire::SensorFrame {
+        resolver_counts: [angle_to_counts(s[0]), angle_to_counts(s[1])],
+        lvdt_code: position_to_lvdt(s[4]),
+        ..Default::default()
+    };
+    let mut path = controller::measurement::MeasurementPath::new(
+        &sc.controller.safety,
+        sc.timing.control_period_s,
+    );
+    path.update(&frame).expect("a valid frame");
+    bencher.bench_local(|| path.update(divan::black_box(&frame)).map(|m| m.qdot));
 }
 
 #[divan::bench]
@@ -185,6 +224,112 @@ fn read_truth_committed(bencher: divan::Bencher) {
     let (mut plant, _, _, _, period_ns) = plant_in_contact(2_000);
     let read = plant.time_ns() + 40_000 + period_ns * 4 / 5 + 317;
     bencher.bench_local(|| divan::black_box(plant.truth_at(read, 0).q));
+}
+
+/// Cycles of the recording the MCAP benchmarks write and read.
+const MCAP_CYCLES: usize = 20_000;
+
+/// A run of [`MCAP_CYCLES`] cycles, one frame of each recorded stream per cycle: the
+/// paper's closed loop (the pure law and model) sampled into the sensor frames and
+/// commands, the other fields zero.
+fn mcap_sample_run() -> msr_hil::run_data::RunData {
+    use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
+    use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
+    let sc = Scenario::resolve("paper").expect("paper scenario");
+    let period = sc.timing.control_period_s;
+    let model = PlantModel::from_config(&sc.plant);
+    let mut law = ControlLaw::new(&sc.controller, period);
+    let mut s = model.initial_state().expect("initial state");
+    let mut run = msr_hil::run_data::RunData::default();
+    for i in 0..MCAP_CYCLES {
+        let header = Header {
+            seq: i as u64,
+            stamp_ns: 1_000_000_000 + i as u64 * 500_000,
+        };
+        let m = Measurement {
+            q: [s[0], s[1]],
+            xm: s[4],
+            ..Measurement::default()
+        };
+        let lim = sc.devices.torque_limit_nm;
+        let out = law.step(&m).tau;
+        let tau = [out[0].clamp(-lim[0], lim[0]), out[1].clamp(-lim[1], lim[1])];
+        for _ in 0..sc.timing.substeps_per_period() {
+            s = model.rk4_step(&s, tau, sc.timing.substep_s);
+        }
+        run.sensor.push(SensorFrame {
+            header,
+            resolver_counts: [angle_to_counts(s[0]), angle_to_counts(s[1])],
+            lvdt_code: position_to_lvdt(s[4]),
+            ..SensorFrame::default()
+        });
+        run.command.push(Command {
+            header,
+            torque: tau,
+            enable: 1,
+            ..Command::default()
+        });
+        run.controller.push(ControllerTelemetry {
+            header,
+            ..ControllerTelemetry::default()
+        });
+        run.plant.push(PlantTruth {
+            header,
+            ..PlantTruth::default()
+        });
+    }
+    run
+}
+
+/// Writes `run` to `path` as the recorder does (scenario, run metadata, the four streams
+/// interleaved cycle by cycle).
+fn mcap_write_run(path: &std::path::Path, run: &msr_hil::run_data::RunData) {
+    use msr_hil::mcap_io::{RUN_METADATA, RunWriter};
+    let mut w = RunWriter::create(path).expect("create run.mcap");
+    w.write_scenario(&Scenario::resolve("paper").expect("paper scenario"))
+        .expect("scenario");
+    let meta = [("mode", "lockstep"), ("instance", "bench")]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    w.write_metadata(RUN_METADATA, &meta).expect("metadata");
+    for i in 0..run.sensor.len() {
+        w.write(&run.sensor[i]).expect("sensor");
+        w.write(&run.command[i]).expect("command");
+        w.write(&run.controller[i]).expect("telemetry");
+        w.write(&run.plant[i]).expect("plant");
+    }
+    w.finish().expect("finish");
+}
+
+/// A folder of this process's for the MCAP benchmarks' files.
+fn mcap_dir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("msr-hil-bench-mcap-{}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("bench folder");
+    d
+}
+
+#[divan::bench(sample_count = 10, sample_size = 1)]
+fn mcap_write(bencher: divan::Bencher) {
+    let run = mcap_sample_run();
+    let path = mcap_dir().join("write.mcap");
+    bencher
+        .counter(divan::counter::ItemsCount::new(4 * MCAP_CYCLES))
+        .bench_local(|| mcap_write_run(&path, &run));
+    let _ = std::fs::remove_dir_all(path.parent().expect("folder"));
+}
+
+#[divan::bench(sample_count = 10, sample_size = 1)]
+fn mcap_read(bencher: divan::Bencher) {
+    let path = mcap_dir().join("read.mcap");
+    mcap_write_run(&path, &mcap_sample_run());
+    bencher
+        .counter(divan::counter::ItemsCount::new(4 * MCAP_CYCLES))
+        .bench_local(|| {
+            let got = msr_hil::mcap_io::read_run(&path).expect("read run.mcap");
+            assert_eq!(got.controller.len(), MCAP_CYCLES);
+        });
+    let _ = std::fs::remove_dir_all(path.parent().expect("folder"));
 }
 
 fn bin(name: &str) -> Option<PathBuf> {

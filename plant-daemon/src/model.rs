@@ -495,26 +495,4 @@ mod tests {
             "energy {e0} -> {prev}: too little dissipated"
         );
     }
-
-    #[test]
-    #[ignore = "timing figure, not a check: cargo test --release -p plant-daemon -- --ignored --nocapture"]
-    fn time_per_rk4_substep() {
-        let m = PlantModel::from_config(&PlantConfig::default());
-        let start = approach_state(&m, 0.3);
-        let (runs, steps) = (100, 20_000);
-        let t = std::time::Instant::now();
-        let mut s = start;
-        for _ in 0..runs {
-            s = start;
-            for _ in 0..steps {
-                s = m.rk4_step(
-                    std::hint::black_box(&s),
-                    std::hint::black_box([1.0, 0.5]),
-                    50e-6,
-                );
-            }
-        }
-        let per = t.elapsed().as_secs_f64() / (runs * steps) as f64;
-        println!("RK4 substep: {:.1} ns (final state {s:?})", per * 1e9);
-    }
 }

@@ -4,10 +4,10 @@ use super::schemas::tests::filled;
 use super::*;
 use crate::run_data::{RunData, topics};
 use msr_shared::Scenario;
-use msr_shared::temp_dir::TempDir;
 use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
+use msr_testkit::temp_dir::TempDir;
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A fresh, empty directory for one test, removed when dropped (kept if the test fails).
 pub(crate) fn test_dir(name: &str) -> TempDir {
@@ -560,31 +560,5 @@ fn a_killed_writer_loses_at_most_the_unflushed_tail() {
     eprintln!(
         "killed writer: {total} of {} messages recovered\n{r}",
         4 * 12_000
-    );
-}
-
-/// Not an assertion on speed: prints write and read rates (run with --release).
-#[test]
-fn write_and_read_rates() {
-    let d = test_dir("rates");
-    let path = d.join("run.mcap");
-    let n = 20_000;
-    let run = sample_run(n);
-    let t = Instant::now();
-    let s = write_file(&path, &run, WriterOptions::default());
-    let tw = t.elapsed();
-    let t = Instant::now();
-    let got = read_run(&path).unwrap();
-    let tr = t.elapsed();
-    assert_eq!(got.controller.len(), n);
-    let msgs = (4 * n) as f64;
-    eprintln!(
-        "{} messages, {:.1} MB on disk: write {:.0} k msg/s ({:.3} s), read {:.0} k msg/s ({:.3} s)",
-        4 * n,
-        s.bytes as f64 / 1e6,
-        msgs / tw.as_secs_f64() / 1e3,
-        tw.as_secs_f64(),
-        msgs / tr.as_secs_f64() / 1e3,
-        tr.as_secs_f64()
     );
 }
