@@ -3,7 +3,7 @@
 //! `cargo test` as *ignored, with its reason* (`#[cfg_attr(not(msr_node), ignore = "needs
 //! node ...")]`) instead of passing without checking anything:
 //!
-//! - `msr_node`: `node` and `npm` run (Foxglove's own client, `tests/foxglove_client.rs`,
+//! - `msr_node`: `node` and `npm` run (Foxglove's own client, `tests/it/live/foxglove_client.rs`,
 //!   which the test installs from its lock file itself);
 //! - `msr_root`: the build runs as root (another user's bench, a tmpfs for the full-disk
 //!   tests, network namespaces);
@@ -11,9 +11,9 @@
 //! - `msr_netem`: the kernel has netem (`CONFIG_NET_SCH_NETEM`), for the delay tests;
 //! - `msr_cyclictest`: `cyclictest` (rt-tests) runs, for the tests of how `msr-hil
 //!   latency` stops it.
-//! - `msr_cc`: a C compiler (`cc`), for the C controller examples (`tests/byoc.rs`);
+//! - `msr_cc`: a C compiler (`cc`), for the C controller examples (`tests/it/byoc.rs`);
 //! - `msr_python`: `python3` with `venv` and `ctypes`, for the Python package and its
-//!   examples (`tests/byoc.rs`, which installs them into a virtual environment of its own).
+//!   examples (`tests/it/byoc.rs`, which installs them into a virtual environment of its own).
 //!
 //! The bench itself (the library and the binaries) reads none of these.
 

@@ -4,12 +4,13 @@
 #
 #   scripts/repeat-test.sh TARGET TEST [N] [K]
 #
-# TARGET is the test file (`live_tools` for tests/live_tools.rs), TEST the exact test
-# name, N the runs (default 100), K busy loops (`sh -c 'while :; do :; done'`, default 0)
-# kept running for the whole time. Example, the realtime replay test 400 times beside two
-# busy loops:
+# TARGET is the test binary (`it` for the bench's integration tests, tests/it/; a crate's
+# own, e.g. `no_alloc` for plant-daemon/tests/no_alloc.rs), TEST the exact test name with
+# its module path (`live::tools::...` for tests/it/live/tools.rs), N the runs (default
+# 100), K busy loops (`sh -c 'while :; do :; done'`, default 0) kept running for the whole
+# time. Example, the realtime replay test 400 times beside two busy loops:
 #
-#   scripts/repeat-test.sh live_tools live_tuning_works_in_realtime_and_the_run_replays_exactly 400 2
+#   scripts/repeat-test.sh it live::tools::live_tuning_works_in_realtime_and_the_run_replays_exactly 400 2
 #
 # It builds the tests first (cargo test --release --no-run), then runs the test binary
 # directly, one test at a time. Prints one line per run and a total; the failures' output
@@ -45,7 +46,7 @@ for _ in $(seq 1 "$k"); do
     loops+=($!)
 done
 
-log=target/repeat-$test.log
+log=target/repeat-${test//::/-}.log
 : >"$log"
 pass=0
 fail=0

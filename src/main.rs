@@ -758,7 +758,7 @@ mod tests {
     use clap::CommandFactory;
 
     /// Every duration option of every subcommand parses through `Seconds` (shown as
-    /// `<SECONDS>`, so `tests/bad_input.rs` finds each in `--help`); the only bare
+    /// `<SECONDS>`, so `tests/it/bench/bad_input.rs` finds each in `--help`); the only bare
     /// numbers are rates.
     #[test]
     fn every_duration_option_is_checked() {

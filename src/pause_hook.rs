@@ -1,6 +1,6 @@
 //! A test-only hook: `MSR_HIL_TEST_PAUSE_AT=<point>` makes the bench stop at that point of
 //! its run and wait there until it is killed, so a test can SIGKILL the real process at a
-//! chosen instant and look at what the run folder says (`tests/run_folder_truth.rs`).
+//! chosen instant and look at what the run folder says (`tests/it/bench/run_folder_truth.rs`).
 //!
 //! The points are the ends of the run's phases as [`crate::bench::phases::Phases::mark`]
 //! names them (`process spawn`, `processes run`, `recorder drain`, `summary`, `summary and

@@ -5,7 +5,7 @@
 //!
 //! iceoryx2 connects a new subscriber inside the publisher's next send, and drops a
 //! leaving one there too: a viewer subscribed to the controller's telemetry port made the
-//! controller map its receive queue inside a cycle (measured by `tests/subscriber_churn.rs`:
+//! controller map its receive queue inside a cycle (measured by `tests/it/live/subscriber_churn.rs`:
 //! 0.2–0.4 ms per join, in a 0.5 ms period). The relay subscribes once, before the
 //! children start, so the loops' publishers never see a subscriber come or go; viewers
 //! come and go on the relay's publishers, in this non-real-time thread. It creates its

@@ -1,6 +1,6 @@
 //! The `plant-daemon` binary's own command line. Having an integration test here also
 //! makes `cargo test` build the binary (target/<profile>/plant-daemon), which the root
-//! package's cross-process tests (tests/plant_daemon.rs) start.
+//! package's cross-process tests (tests/it/process/plant_daemon.rs) start.
 
 use std::process::Command;
 

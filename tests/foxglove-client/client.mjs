@@ -1,6 +1,6 @@
 // Foxglove's own WebSocket client (@foxglove/ws-protocol's FoxgloveClient, on the `ws`
 // package under node) driving msr-hil's live server, decoding the CDR messages with
-// @foxglove/rosmsg2-serialization as the Foxglove app does. Used by tests/foxglove_client.rs;
+// @foxglove/rosmsg2-serialization as the Foxglove app does. Used by tests/it/live/foxglove_client.rs;
 // it reports what it saw as one JSON line on stdout and leaves the judging to the test.
 //
 //   node client.mjs stream URL [--min N] [--max-seconds S] [--close client|server]

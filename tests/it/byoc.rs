@@ -1,9 +1,7 @@
 //! Controllers of the user's on the client library (`client/`, `examples/`): built as a
 //! user builds them and run through `msr-hil run --controller CMD` like ours.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use msr_hil::run_data::RunData;
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,9 +3,7 @@
 //! through (a panic, a value dropped or defaulted without a word, a fault never injected),
 //! kept here so it stays found.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::process::Output;
 
 /// The options of `bin [sub]` that take a number of seconds: those its `--help` shows as

@@ -4,7 +4,7 @@
 //! which needs root: built without root (the probe is `build.rs`), the tests are reported
 //! as ignored, with that reason; as root, a tmpfs that cannot be mounted fails the test.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,9 +3,9 @@
 //! or infinite (plant time included). Each must end promptly with a clear message or a
 //! report naming the values that were not finite: never a panic, never a loop.
 
-mod common;
+use crate::common;
 
-use common::{TempDir, temp_dir, text};
+use crate::common::{TempDir, temp_dir, text};
 use msr_hil::mcap_io::writer::RunWriter;
 use msr_hil::run_data::RunData;
 use msr_shared::wire::{ControllerTelemetry, PlantTruth};

@@ -2,9 +2,7 @@
 //! reader takes: Python's junitparser, installed by the test into a virtual environment
 //! of its own (in CARGO_TARGET_TMPDIR).
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -9,10 +9,10 @@ use msr_hil::run_data::{RunData, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::services::{BenchServices, Ipc, ServiceNames, create_node, publisher};
-use msr_shared::temp_dir::TempDir;
 use msr_shared::wire::{
     Command, ControllerStatus, ControllerTelemetry, EventRecord, Header, PlantTruth, SensorFrame,
 };
+use msr_testkit::temp_dir::TempDir;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 

@@ -1,9 +1,7 @@
 //! `msr-hil run` end to end: the built-in scenarios in lockstep, the recorded file, the
 //! report regenerated from it, a child killed mid-run, and a bad scenario file.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::Path;
 use std::time::Duration;
 

@@ -6,9 +6,7 @@
 //! `msr-hil report` computes from its run.mcap alone: a finished file counting the same
 //! messages.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::sync::mpsc;

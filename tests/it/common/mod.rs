@@ -1,9 +1,11 @@
 //! Helpers shared by the cross-process integration tests.
 #![allow(dead_code)]
 
-pub use msr_shared::temp_dir::TempDir;
+pub use msr_testkit::temp_dir::TempDir;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 /// The folder holding the workspace binaries (target/<profile>/).
@@ -27,15 +29,51 @@ pub fn bin(name: &str) -> PathBuf {
     p
 }
 
-/// A bench instance name unique to this test and process.
+/// Which test file first asked for each name of [`instance`] and [`temp_dir`]: every module
+/// of this binary runs in one process, so the names a test gives must be its file's own.
+static NAMES: Mutex<BTreeMap<String, &'static str>> = Mutex::new(BTreeMap::new());
+
+/// Panics if `name` (of kind `what`) was first asked for by another test file than `file`:
+/// two tests of different files would share an instance or a folder. A file may ask for its
+/// own names again (a test reading its instance's files, a test run again).
+fn claim(what: &str, name: &str, file: &'static str) {
+    let mut names = NAMES.lock().unwrap_or_else(|e| e.into_inner());
+    let first = *names.entry(format!("{what} {name}")).or_insert(file);
+    assert_eq!(
+        first, file,
+        "the {what} name {name:?} is used by two test files ({first} and {file}): \
+         give each test a name of its own"
+    );
+}
+
+/// One heavy bench at a time across the whole test binary: the networked benches (two
+/// bridges each, polling every 50 µs) and a standing daemon's realtime controllers without
+/// RT settings; two at once on a 2-core box starve each other's loops into a stale-sensor
+/// stop or past the watchdog. Hold the guard for the test's whole length.
+pub fn one_at_a_time() -> MutexGuard<'static, ()> {
+    static ONE: Mutex<()> = Mutex::new(());
+    ONE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A bench instance name unique to this test and process (the test's `test` is its own
+/// across the binary's test files, which is checked).
+#[track_caller]
 pub fn instance(test: &str) -> String {
+    claim("instance", test, std::panic::Location::caller().file());
     format!("t{}-{}", std::process::id(), test)
 }
 
 /// A fresh temporary folder for a test, `<temp dir>/msr-hil-test-<pid>-<test>`: removed
 /// when the guard is dropped, kept (its path printed) when the test fails or with
-/// `MSR_KEEP_TEST_DIRS=1` (see [`msr_shared::temp_dir`]).
+/// `MSR_KEEP_TEST_DIRS=1` (see [`msr_testkit::temp_dir`]). `test` is the test's own across
+/// the binary's test files (which is checked).
+#[track_caller]
 pub fn temp_dir(test: &str) -> TempDir {
+    claim(
+        "temporary folder",
+        test,
+        std::panic::Location::caller().file(),
+    );
     TempDir::new(&format!("msr-hil-test-{}-{}", std::process::id(), test)).expect("temp dir")
 }
 
@@ -87,6 +125,7 @@ pub fn run_bench(out: &Path, extra: &[&str]) -> Output {
 /// Runs the paper scenario with the overrides `config` (TOML, e.g. `[[faults]]`) in
 /// `mode` for `duration` s into a new `<temp_dir(test)>/run`; returns the test folder
 /// (keep it alive while the run is read), that run folder and the output.
+#[track_caller]
 pub fn run_with(
     test: &str,
     mode: &str,
@@ -173,6 +212,7 @@ impl TomlFile {
 }
 
 /// Writes `text` to a [`TomlFile`] named `name` (unique among the tests of a binary).
+#[track_caller]
 pub fn toml_file(name: &str, text: &str) -> TomlFile {
     let dir = temp_dir(name);
     let path = dir.join(format!("{name}.toml"));

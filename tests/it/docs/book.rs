@@ -4,7 +4,7 @@
 //! book is a valid scenario, and every shell example of the book runs and prints what the
 //! book says (the rules are in docs/src/contributing.md, "The book's examples").
 
-mod common;
+use crate::common;
 
 use msr_shared::Scenario;
 use serde_json::Value;

@@ -8,7 +8,7 @@
 //! the `ros2msg` schema text each channel carries in the file (and decoded from the CDR
 //! of its last message), not against the bench's own codecs.
 
-mod common;
+use crate::common;
 
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
@@ -274,7 +274,7 @@ fn foxglove_paths(layout: &Value) -> (Vec<(String, String)>, Vec<String>) {
             }
             "Tab" => {}
             other => problems.push(format!(
-                "panel {id}: type {other} is not checked here (add it to tests/layouts.rs)"
+                "panel {id}: type {other} is not checked here (add it to tests/it/docs/layouts.rs)"
             )),
         }
     }

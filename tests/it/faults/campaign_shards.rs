@@ -3,9 +3,7 @@
 //! deterministic, so every figure must match, detection latencies included); a merge
 //! with a shard missing says which entries and exits 1; bad shards are refused.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::Path;
 
 /// Lockstep entries of each class the campaign detects differently: the cross-check, the

@@ -4,9 +4,7 @@
 //! answered as documented (docs/src/faults.md). Bounds are in control cycles, or
 //! generous wall-clock bounds where the response is a timeout.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use msr_hil::run_data::RunData;
 use msr_shared::wire::{ControllerStatus, amp};
 use std::time::Duration;

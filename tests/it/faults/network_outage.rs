@@ -4,13 +4,9 @@
 //! host, over Zenoh TCP on 127.0.0.1). No root needed.
 #![cfg(feature = "remote")]
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
-
-/// One networked bench at a time: each brings two bridges polling every 50 µs, and two at
-/// once on this 2-core box starve each other's controller into a stale-sensor stop.
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 const OUTAGE: &str =
     "[[faults]]\nkind = \"network-outage\"\nname = \"cut\"\nstart = 0.8\nduration_s = 0.3\n";
@@ -56,7 +52,7 @@ fn a_network_outage_without_a_remote_controller_is_refused_before_anything_start
 /// cut is complete and readable.
 #[test]
 fn a_loopback_run_with_an_outage_ends_in_the_stale_stop_with_a_complete_recording() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let dir = common::temp_dir("net-loopback");
     let cfg = dir.join("outage.toml");
     std::fs::write(&cfg, OUTAGE).unwrap();
@@ -183,7 +179,7 @@ fn a_loopback_run_with_an_outage_ends_in_the_stale_stop_with_a_complete_recordin
 /// stop telemetry was lost with the link) and the plant's watchdog.
 #[test]
 fn the_campaign_runs_the_network_outage_over_a_loopback_link() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let dir = common::temp_dir("net-campaign");
     let out = dir.join("campaign");
     let o = common::run(

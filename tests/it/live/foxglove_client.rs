@@ -8,9 +8,7 @@
 //! Where node and npm were not found when the tests were built, these tests are reported
 //! as ignored, with that reason (the probe is `build.rs`).
 
-mod common;
-
-use common::{
+use crate::common::{
     free_port, instance, recording, run, signal, spawn_bench, streams, temp_dir, wait_timeout,
 };
 use serde_json::Value;

@@ -1,4 +1,4 @@
-//! Viewers joining and leaving a realtime run, measured (issue 12).
+//! Viewers joining and leaving a realtime run, measured.
 //!
 //! iceoryx2 connects a new subscriber inside the publisher's next `send` (and a leaving
 //! one is dropped there too), so a viewer (`msr-hil watch`, `msr-hil live`) that
@@ -9,7 +9,7 @@
 //! pinning: run it as root):
 //!
 //! ```text
-//! cargo test --release -p msr-hil --test subscriber_churn -- --ignored --nocapture
+//! cargo test --release -p msr-hil --test it live::subscriber_churn -- --ignored --nocapture
 //! ```
 //!
 //! It prints, per run: the load average before it; the compute time (the telemetry's
@@ -24,9 +24,9 @@
 //! the last test checks that they never subscribe to the loops' ports. Timing is only printed, never asserted (a shared VM is noisy); the test
 //! asserts behaviour: every run completes and every viewer received telemetry.
 
-mod common;
+use crate::common;
 
-use common::{bin, instance, recording, temp_dir, text};
+use crate::common::{bin, instance, recording, temp_dir, text};
 use iceoryx2::prelude::*;
 use msr_shared::services::{Ipc, ServiceNames, create_node};
 use msr_shared::wire::{ControllerTelemetry, EventRecord, PlantTruth};
@@ -202,9 +202,13 @@ fn measure(tag: &str, viewers: usize) -> usize {
     received
 }
 
+/// The measurement of the module documentation: its figures are printed, not asserted (a
+/// shared box is noisy); what it asserts is that every run completes and every one of the
+/// [`VIEWERS`] viewers of each churn run receives telemetry. That viewers cannot disturb
+/// the loops' ports is `a_realtime_viewer_reads_the_relay_not_the_loops_ports`.
 #[test]
 #[ignore = "a 2-minute measurement: run with --ignored --nocapture (see the module documentation)"]
-fn viewers_joining_do_not_disturb_the_loop() {
+fn measures_the_loop_with_20_viewers_churning_and_each_gets_telemetry() {
     for rep in 1..=3 {
         measure(&format!("quiet{rep}"), 0);
         let got = measure(&format!("churn{rep}"), VIEWERS);

@@ -1,8 +1,6 @@
 //! Live tuning, the live views and replay against real processes (lockstep runs).
 
-mod common;
-
-use common::{
+use crate::common::{
     free_port, instance, poll, recording, run, run_bench, signal, spawn, spawn_bench, streams,
     temp_dir, wait_timeout,
 };

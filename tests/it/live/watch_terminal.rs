@@ -2,9 +2,7 @@
 //! The dashboard enters the alternate screen, draws what it waits for, and gives the
 //! terminal back (cursor shown, alternate screen left, raw mode off) on an error and on `q`.
 
-mod common;
-
-use common::{bin, instance};
+use crate::common::{bin, instance};
 use std::io::Write;
 use std::process::{Command, Stdio};
 use std::time::Duration;

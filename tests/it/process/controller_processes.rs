@@ -2,9 +2,7 @@
 //! paper's 10 s experiment in lockstep (adaptive law converges, PD keeps a spring-load
 //! bias) and a few seconds in realtime (behaviour, not timing).
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use msr_shared::config::TimeMode;
 use msr_shared::services::{BenchServices, RECORDER_BUFFER, ServiceNames, create_node, subscriber};
 use msr_shared::wire::{ControllerStatus, ControllerTelemetry, PlantTruth};

@@ -4,9 +4,7 @@
 //! comes before the children handle it is said to be the interrupt (not a child killed by
 //! SIGINT), and ends every child at once.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::time::{Duration, Instant};

@@ -3,9 +3,7 @@
 //! running bench alone; the instance a bench killed with SIGKILL held is free for the next
 //! bench once its children have ended.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::Path;
 use std::process::Child;
 use std::time::Duration;
@@ -123,7 +121,7 @@ fn a_second_bench_plant_or_controller_on_a_running_instance_is_refused() {
 #[test]
 fn the_instance_of_a_bench_killed_with_sigkill_is_free_for_the_next_bench() {
     let dir = temp_dir("inst-killed");
-    let inst = instance("killed");
+    let inst = instance("inst-killed");
     let (mut bench, plant, ctrl) = start(
         &inst,
         &dir.join("first"),

@@ -5,9 +5,9 @@
 //! `/proc/<pid>/fd` and matched against `/proc/<pid>/net/{tcp,tcp6,udp,udp6}`, and every
 //! TCP socket in LISTEN and every bound UDP socket must be on a loopback address. A
 //! bridge listens beyond loopback only where its `--listen` says so (the network
-//! namespace tests, `tests/remote_controller.rs`). No root needed.
+//! namespace tests, `tests/it/remote/controller.rs`). No root needed.
 
-mod common;
+use crate::common;
 
 use std::collections::{BTreeSet, HashSet};
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr};
@@ -217,9 +217,6 @@ fn no_parser_surprise() {
     );
 }
 
-/// One bench at a time: two at once on this 2-core box starve each other's loops.
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 /// A loopback remote-controller run with its live view (`msr-hil run --live`), and
 /// `msr-hil live` on the same instance: the bench, the plant daemon, the controller and
 /// both bridges, and the two Foxglove servers. RT settings as the scenario asks (the
@@ -227,7 +224,7 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 #[cfg(feature = "remote")]
 #[test]
 fn the_bench_its_processes_bridges_and_live_tools_listen_on_loopback_only() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let inst = common::instance("sockets");
     let dir = common::temp_dir("sockets");
     let out = dir.join("run");
@@ -287,7 +284,7 @@ fn the_bench_its_processes_bridges_and_live_tools_listen_on_loopback_only() {
 /// controller (`msr-hil run --attach --controller`): none listens on anything.
 #[test]
 fn a_standing_daemon_and_an_attached_recording_listen_on_nothing() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let inst = common::instance("sockets-serve");
     let dir = common::temp_dir("sockets-serve");
     let cfg = common::lenient_config(&dir, "");

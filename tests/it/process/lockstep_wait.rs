@@ -6,9 +6,7 @@
 //! SIGCONT the run goes on. Behaviour only: CPU time and wake-ups of the waiting thread,
 //! never wall time.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::time::{Duration, Instant};
 
 /// CPU time of the main thread of `pid` (the loop runs there), ns: the first field of

@@ -7,9 +7,9 @@
 //! plant-daemon's own tests (`plant-daemon/tests/binary.rs`). Each test uses its own
 //! instance.
 
-mod common;
+use crate::common;
 
-use common::{instance, signal, text, toml_file, wait_timeout as wait_exit};
+use crate::common::{instance, signal, text, toml_file, wait_timeout as wait_exit};
 
 use msr_shared::config::{Scenario, TimeMode};
 use msr_shared::encoding::{angle_to_counts, position_to_lvdt};

@@ -2,9 +2,7 @@
 //! controller did (an interrupted safe stop), and a SIGKILLed bench takes its children
 //! down with it (PR_SET_PDEATHSIG) while its recording stays recoverable.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::Path;
 use std::process::Child;
 use std::time::{Duration, Instant};

@@ -4,7 +4,7 @@
 //! what makes the README's first command, `cargo run --release -- run`, work on a clean
 //! target directory, where cargo builds only `msr-hil`.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -8,9 +8,7 @@
 //! that uid (no account to create). Built without root (the probe is `build.rs`), the
 //! tests are reported as ignored, with that reason.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};

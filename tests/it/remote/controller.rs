@@ -15,15 +15,11 @@
 //! removed on every path (a Drop guard).
 #![cfg(feature = "remote")]
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
-
-/// One networked bench at a time: each brings two bridges polling every 50 µs, and two at
-/// once on this 2-core box starve each other's controller into a stale-sensor stop.
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 const PLANT_ADDR: &str = "10.203.0.1";
 const CONTROLLER_ADDR: &str = "10.203.0.2";
@@ -626,7 +622,7 @@ fn assert_amplifiers_off(last: &msr_shared::wire::PlantTruth, context: &str) {
     ignore = "needs root and network namespaces (ip netns)"
 )]
 fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let mut r = match NetRun::start("a") {
         Ok(r) => r,
         Err(why) => panic!("{why}"),
@@ -656,7 +652,7 @@ fn paper_runs_to_the_end_with_the_controller_in_another_network_namespace() {
     ignore = "needs root and network namespaces (ip netns)"
 )]
 fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifiers() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let mut r = match NetRun::start("b") {
         Ok(r) => r,
         Err(why) => panic!("{why}"),
@@ -718,7 +714,7 @@ fn a_cut_link_makes_the_controller_safe_stop_and_the_plant_disable_its_amplifier
     ignore = "needs root, network namespaces and netem (CONFIG_NET_SCH_NETEM)"
 )]
 fn a_modest_network_delay_is_ridden_through() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let mut r = match NetRun::start("d") {
         Ok(r) => r,
         Err(why) => panic!("{why}"),
@@ -757,7 +753,7 @@ fn a_modest_network_delay_is_ridden_through() {
     ignore = "needs root, network namespaces and netem (CONFIG_NET_SCH_NETEM)"
 )]
 fn a_large_network_delay_ends_in_a_safe_stop_not_a_crash() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let mut r = match NetRun::start("l") {
         Ok(r) => r,
         Err(why) => panic!("{why}"),
@@ -803,7 +799,7 @@ fn a_large_network_delay_ends_in_a_safe_stop_not_a_crash() {
     ignore = "needs root and network namespaces (ip netns)"
 )]
 fn duplicated_packets_are_hidden_by_tcp() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let mut r = match NetRun::start("u") {
         Ok(r) => r,
         Err(why) => panic!("{why}"),
@@ -882,7 +878,7 @@ fn duplicated_packets_are_hidden_by_tcp() {
     ignore = "needs root and network namespaces (ip netns)"
 )]
 fn live_tuning_on_the_plants_host_reaches_the_remote_controller() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let mut r = match NetRun::start("t") {
         Ok(r) => r,
         Err(why) => panic!("{why}"),
@@ -980,7 +976,7 @@ fn intruder(r: &NetRun, name: &str, extra: &[String]) -> Output {
     ignore = "needs root and network namespaces (ip netns)"
 )]
 fn intruders_are_refused_and_the_run_over_mutual_tls_is_unaffected() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let mut r = match NetRun::start_with("i", Secured::Tls, Listener::Plant) {
         Ok(r) => r,
         Err(why) => panic!("{why}"),
@@ -1081,7 +1077,7 @@ fn intruders_are_refused_and_the_run_over_mutual_tls_is_unaffected() {
     ignore = "needs root and network namespaces (ip netns)"
 )]
 fn what_tls_costs_on_the_link_is_measured_with_and_without_it() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = common::one_at_a_time();
     let mut rows = Vec::new();
     for (tag, secured) in [
         ("k", Secured::Insecure),

@@ -1,5 +1,5 @@
 //! Who may link a bridge, on this host's loopback (no root needed; the same over network
-//! namespaces, with an intruder's namespace, is `tests/remote_controller.rs`):
+//! namespaces, with an intruder's namespace, is `tests/it/remote/controller.rs`):
 //! - plain TCP beyond loopback is refused before anything starts, naming what to give;
 //! - `msr-hil bridge --make-credentials` writes owner-only keys and the lines to pass;
 //! - a loopback run over mutual TLS runs to its end and records how its link was secured;
@@ -9,7 +9,7 @@
 //!   peer with the wrong side's certificate touches nothing.
 #![cfg(feature = "remote")]
 
-mod common;
+use crate::common;
 
 use msr_hil::bridge::Side;
 use msr_hil::bridge::link::{self, Keys};
@@ -18,14 +18,6 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 use zenoh::Wait;
-
-/// One networked bench at a time (each brings bridges polling every 50 µs; two at once on
-/// this 2-core box starve each other's loops).
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// `msr-hil bridge --make-credentials DIR`.
 fn make_credentials(dir: &Path) -> std::process::Output {
@@ -146,7 +138,7 @@ fn make_credentials_writes_owner_only_keys_and_the_lines_to_pass() {
 /// events.
 #[test]
 fn a_loopback_run_over_mutual_tls_runs_to_the_end_and_records_its_security() {
-    let _one = one_at_a_time();
+    let _one = common::one_at_a_time();
     let dir = common::temp_dir("sec-tls-run");
     let creds = dir.join("creds");
     assert!(make_credentials(&creds).status.success());
@@ -197,7 +189,7 @@ fn a_loopback_run_over_mutual_tls_runs_to_the_end_and_records_its_security() {
 /// stays linked.
 #[test]
 fn a_bridge_refuses_and_counts_peers_without_credentials_and_a_second_peer() {
-    let _one = one_at_a_time();
+    let _one = common::one_at_a_time();
     let dir = common::temp_dir("sec-admit");
     let (creds, other) = (dir.join("creds"), dir.join("other"));
     assert!(make_credentials(&creds).status.success());

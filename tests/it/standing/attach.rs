@@ -7,9 +7,9 @@
 //! the files, no message missing, the run from the enabling command on, and the ending
 //! each lifetime had.
 
-mod common;
+use crate::common;
 
-use common::{lenient_config, signal, text};
+use crate::common::{lenient_config, signal, text};
 use msr_shared::Scenario;
 use msr_shared::wire::amp;
 use std::path::Path;

@@ -5,9 +5,9 @@
 //! events (no command publisher, so it is no controller) and watches the plant through
 //! three controller lifetimes in a row, each a real `controller` process.
 
-mod common;
+use crate::common;
 
-use common::{instance, text};
+use crate::common::{instance, text};
 use msr_shared::config::{Scenario, TimeMode};
 use msr_shared::services::{
     BenchServices, Ipc, RECORDER_BUFFER, ServiceNames, create_node, subscriber,
@@ -17,14 +17,6 @@ use std::process::Child;
 use std::time::{Duration, Instant};
 
 type Sub<T> = iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>;
-
-/// The tests with controllers run one at a time: two realtime benches without RT settings
-/// on this 2-core box stall each other's controllers past the watchdog.
-static ONE_BENCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn one_bench() -> std::sync::MutexGuard<'static, ()> {
-    ONE_BENCH.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// What the test sees of the daemon: every truth sample's continuity, and its events.
 struct Watch {
@@ -180,7 +172,7 @@ fn signal(child: &Child, sig: i32) {
 
 #[test]
 fn a_serving_daemon_outlives_three_controllers_and_keeps_publishing() {
-    let _one = one_bench();
+    let _one = common::one_at_a_time();
     let inst = instance("serve3");
     let dir = common::temp_dir("serve3");
     let cfg = lenient(&dir);
@@ -405,7 +397,7 @@ fn status_json(inst: &str) -> serde_json::Value {
 
 #[test]
 fn status_and_reset_of_a_standing_daemon() {
-    let _one = one_bench();
+    let _one = common::one_at_a_time();
     let inst = instance("status");
     let dir = common::temp_dir("status");
     let cfg = lenient(&dir);

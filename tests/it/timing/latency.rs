@@ -2,9 +2,7 @@
 //! 10 kHz. No timing in pass/fail: the measurements must exist and be consistent
 //! (monotonic stamps, every cycle in the histograms, ordered percentiles, all keys).
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 use std::time::{Duration, Instant};
 

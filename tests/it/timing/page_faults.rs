@@ -2,9 +2,7 @@
 //! (`MSR_HIL_TEST_PAGE_FAULTS`) makes both loops touch new pages halfway through the run,
 //! and the counts reach `summary.json`, `report.md`, the console and the programs' logs.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 
 /// Pages the hook touches in each loop: each one a minor fault at least.
 const PAGES: u64 = 300;

@@ -2,9 +2,9 @@
 //! (`msr-hil replay --closed-loop`), a what-if with other gains reacts, and lockstep with
 //! a timing model acts at the modelled instants. Behaviour only: no wall-clock bounds.
 
-mod common;
+use crate::common;
 
-use common::{recording, run, run_bench, temp_dir, text};
+use crate::common::{recording, run, run_bench, temp_dir, text};
 use msr_shared::wire::read;
 
 #[test]

@@ -1,0 +1,20 @@
+//! The bench's integration tests, one test binary with a module per subject: real
+//! processes (`msr-hil`, `plant-daemon`, `controller`) over real iceoryx2, real MCAP files.
+//! Run one subject with `cargo test --release --test it SUBJECT::` (e.g. `faults::`).
+//!
+//! The tests of every module run as threads of this one process: a test's names (instance,
+//! temporary folder) are its own across the binary ([`common::instance`],
+//! [`common::temp_dir`]), and the tests that must not share the machine with another heavy
+//! bench take [`common::one_at_a_time`].
+
+mod common;
+
+mod bench;
+mod byoc;
+mod docs;
+mod faults;
+mod live;
+mod process;
+mod remote;
+mod standing;
+mod timing;
