@@ -156,6 +156,7 @@ fn assert_pd_equals_ours(dir: &Path, label: &str, cmd: &str) -> (PathBuf, RunDat
 #[test]
 #[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
 fn the_c_pd_example_commands_our_pd_torques_at_every_cycle() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("byoc-c-pd");
     let exe = build_c("pd", &dir);
     let (out, theirs) = assert_pd_equals_ours(&dir, "C", exe.to_str().unwrap());
@@ -173,6 +174,7 @@ fn the_c_pd_example_commands_our_pd_torques_at_every_cycle() {
 #[test]
 #[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
 fn the_header_layout_is_the_rust_layout() {
+    let _beside = crate::common::beside_others();
     use core::mem::{offset_of, size_of};
     use msr_client::ffi::{MsrCounts, MsrOpenOptions};
     use msr_client::helpers::{PeriodTimer, Tick};
@@ -305,6 +307,7 @@ fn python_with_package(dir: &Path) -> PathBuf {
 #[test]
 #[cfg_attr(not(msr_python), ignore = "needs python3 with venv and ctypes")]
 fn the_python_pd_example_commands_our_pd_torques_at_every_cycle() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("byoc-py-pd");
     let python = python_with_package(&dir);
     let cmd = format!(
@@ -322,6 +325,7 @@ fn the_python_pd_example_commands_our_pd_torques_at_every_cycle() {
 #[test]
 #[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
 fn a_law_of_the_users_is_passed_through_to_its_controller() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("byoc-config");
     let exe = build_c("pd", &dir);
     let cfg = dir.join("pdff.toml");
@@ -386,6 +390,7 @@ fn a_law_of_the_users_is_passed_through_to_its_controller() {
 #[test]
 #[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
 fn the_campaign_runs_against_a_controller_of_the_users() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("byoc-faults");
     let exe = build_c("pd", &dir);
     let out = dir.join("faults");

@@ -4,8 +4,8 @@
 //!
 //! The tests of every module run as threads of this one process: a test's names (instance,
 //! temporary folder) are its own across the binary ([`common::instance`],
-//! [`common::temp_dir`]), and the tests that must not share the machine with another heavy
-//! bench take [`common::one_at_a_time`].
+//! [`common::temp_dir`]), and the few tests that need the machine to themselves take it
+//! ([`common::one_at_a_time`]) while every other holds [`common::beside_others`].
 
 mod common;
 

@@ -65,6 +65,7 @@ fn lockstep_run(out: &std::path::Path, extra: &[&str]) -> Output {
 /// --startup-timeout`. So are a negative one, NaN and infinity.
 #[test]
 fn every_duration_option_refuses_what_a_duration_cannot_hold() {
+    let _beside = crate::common::beside_others();
     let mut cases: Vec<(&str, Option<String>, String)> = Vec::new();
     for sub in subcommands() {
         for opt in duration_options("msr-hil", Some(&sub)) {
@@ -135,6 +136,7 @@ fn every_duration_option_refuses_what_a_duration_cannot_hold() {
 /// RT settings. The resolved scenario the run wrote says so.
 #[test]
 fn a_partial_table_in_a_scenario_file_keeps_the_defaults_it_does_not_name() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("partial-table");
     let partial = "mode = \"lockstep\"\n[rt.controller]\ncpu = 1\n[rt.plant]\npriority = 50\n";
     let file = dir.join("partial.toml");
@@ -177,6 +179,7 @@ fn a_partial_table_in_a_scenario_file_keeps_the_defaults_it_does_not_name() {
 /// past the length and ran.
 #[test]
 fn an_over_long_array_is_refused_in_a_scenario_file_as_with_config() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("over-long");
     for (doc, field, n) in [
         (
@@ -215,6 +218,7 @@ fn an_over_long_array_is_refused_in_a_scenario_file_as_with_config() {
 /// wherever the faster-than-real-time loop then was, or not at all once it had ended).
 #[test]
 fn a_bench_fault_in_a_lockstep_run_is_refused_naming_fault_and_mode() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("bench-fault-lockstep");
     for kind in ["controller-kill", "plant-stall", "cpu-hog"] {
         let file = dir.join(format!("{kind}.toml"));
@@ -254,6 +258,7 @@ fn a_bench_fault_in_a_lockstep_run_is_refused_naming_fault_and_mode() {
 /// through").
 #[test]
 fn a_campaign_too_short_for_its_fault_says_it_never_activated() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("campaign-short");
     let out = dir.join("faults");
     for bad in ["0", "nan", "-1"] {
@@ -311,6 +316,7 @@ fn a_campaign_too_short_for_its_fault_says_it_never_activated() {
 /// were ignored.
 #[test]
 fn attach_refuses_every_option_of_a_run_of_its_own_by_name() {
+    let _beside = crate::common::beside_others();
     let inst = instance("attach-opts");
     for (extra, flags) in [
         (vec!["--scenario", "paper"], vec!["--scenario"]),
@@ -349,6 +355,7 @@ fn attach_refuses_every_option_of_a_run_of_its_own_by_name() {
 /// `latency --pings 0` (ran one ping).
 #[test]
 fn what_would_be_ignored_is_refused() {
+    let _beside = crate::common::beside_others();
     let o = run(
         "msr-hil",
         &[
@@ -399,6 +406,7 @@ fn what_would_be_ignored_is_refused() {
 /// port left run.mcap and scenario.toml.
 #[test]
 fn a_refused_command_leaves_no_folder() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("refused-no-folder");
     let out = dir.join("out");
     let o = run_in(
@@ -444,6 +452,7 @@ fn a_refused_command_leaves_no_folder() {
 /// wrote over it); a replay's error says its cause once (it said it twice).
 #[test]
 fn replay_and_recover_never_write_over_without_force() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("no-overwrite");
     let runf = dir.join("run");
     let o = run_bench(&runf, &["--mode", "lockstep", "--duration", "0.2"]);
@@ -521,6 +530,7 @@ fn replay_and_recover_never_write_over_without_force() {
 /// fill up with the files of finished runs.
 #[test]
 fn a_killed_holders_lock_file_does_not_stay() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("stale-locks");
     let root = format!("{}/", dir.join("iox2").display());
     let env = [(msr_shared::services::IOX2_ROOT_ENV, root.as_str())];

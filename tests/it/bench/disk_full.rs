@@ -86,6 +86,7 @@ fn assert_nothing_cut_short(dir: &Path) {
 #[test]
 #[cfg_attr(not(msr_root), ignore = "needs root (mounts a tmpfs)")]
 fn a_full_disk_is_said_at_once_and_the_run_stopped() {
+    let _beside = crate::common::beside_others();
     // Realtime writes as it goes: uncompressed, its first flush (after 1 s) is ~1.8 MB,
     // more than the 1 MB. A realtime run without RT settings on a loaded box sometimes
     // safe-stops on its own before that; such a run says nothing about a full disk, so
@@ -160,6 +161,7 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
 #[test]
 #[cfg_attr(not(msr_root), ignore = "needs root (mounts a tmpfs)")]
 fn a_full_disk_at_the_end_of_a_lockstep_run_and_at_the_start() {
+    let _beside = crate::common::beside_others();
     let fs = Tmpfs::mount("diskfull-ls", "2m");
     // Lockstep writes after the loop (18 MB uncompressed for 10 s): the run is whole, the
     // file is not.

@@ -162,6 +162,7 @@ fn check(name: &str, path: &Path, out: &Path, fields: &[&str]) {
 
 #[test]
 fn nan_plant_numbers_are_named_not_a_panic() {
+    let _beside = crate::common::beside_others();
     let (dir, path) = hostile("hostile-nan", |r| {
         for p in &mut r.plant {
             poison_plant(p, f64::NAN, false);
@@ -177,6 +178,7 @@ fn nan_plant_numbers_are_named_not_a_panic() {
 
 #[test]
 fn infinite_plant_and_controller_numbers_end_promptly() {
+    let _beside = crate::common::beside_others();
     let (dir, path) = hostile("hostile-inf", |r| {
         for p in &mut r.plant {
             poison_plant(p, f64::INFINITY, false);
@@ -199,6 +201,7 @@ fn infinite_plant_and_controller_numbers_end_promptly() {
 
 #[test]
 fn a_few_non_finite_samples_among_good_ones_are_named() {
+    let _beside = crate::common::beside_others();
     let (dir, path) = hostile("hostile-few", |r| {
         let n = r.plant.len();
         for p in r.plant.iter_mut().skip(n / 2).take(3) {
@@ -242,16 +245,19 @@ fn everything(name: &str, v: f64) {
 
 #[test]
 fn nan_plant_time_and_numbers_are_named() {
+    let _beside = crate::common::beside_others();
     everything("nan", f64::NAN);
 }
 
 #[test]
 fn infinite_plant_time_and_numbers_are_named() {
+    let _beside = crate::common::beside_others();
     everything("inf", f64::INFINITY);
 }
 
 #[test]
 fn negative_infinite_plant_time_and_numbers_are_named() {
+    let _beside = crate::common::beside_others();
     everything("-inf", f64::NEG_INFINITY);
 }
 
@@ -259,6 +265,7 @@ fn negative_infinite_plant_time_and_numbers_are_named() {
 /// promptly, with nothing called non-finite.
 #[test]
 fn huge_finite_values_end_promptly() {
+    let _beside = crate::common::beside_others();
     let (dir, path) = hostile("hostile-huge", |r| {
         let n = r.plant.len();
         for p in r.plant.iter_mut().skip(n / 2).take(3) {

@@ -85,6 +85,7 @@ fn case<'a>(j: &'a Value, name: &str) -> &'a Value {
     ignore = "needs python3 with venv (junitparser is installed into one)"
 )]
 fn a_runs_checks_are_junit_a_reader_takes() {
+    let _beside = crate::common::beside_others();
     let python = junit_python();
     let dir = temp_dir("junit-run");
     // A clean lockstep run: every check passes.
@@ -184,6 +185,7 @@ fn a_runs_checks_are_junit_a_reader_takes() {
     ignore = "needs python3 with venv (junitparser is installed into one)"
 )]
 fn a_campaign_is_junit_one_case_per_entry_failed_where_unexpected() {
+    let _beside = crate::common::beside_others();
     let python = junit_python();
     let dir = temp_dir("junit-faults");
     let camp = dir.join("camp");

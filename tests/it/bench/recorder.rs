@@ -126,6 +126,7 @@ fn wait_for(rec: &RecorderHandle, cycles: u64) {
 
 #[test]
 fn everything_published_after_start_is_recorded() {
+    let _beside = crate::common::beside_others();
     let names = names("all");
     let dir = out_dir("all");
     let path = dir.join("run.mcap");
@@ -226,6 +227,7 @@ fn everything_published_after_start_is_recorded() {
 /// off. The file is complete and in order either way, and the analysis is the file's.
 #[test]
 fn lockstep_past_the_hold_limit_and_without_analysis_record_everything() {
+    let _beside = crate::common::beside_others();
     for (tag, analyse) in [("hold", true), ("noanalysis", false)] {
         let names = names(tag);
         let dir = out_dir(tag);
@@ -277,6 +279,7 @@ fn lockstep_past_the_hold_limit_and_without_analysis_record_everything() {
 
 #[test]
 fn sequence_gaps_are_counted_live_and_in_the_file() {
+    let _beside = crate::common::beside_others();
     let names = names("gaps");
     let dir = out_dir("gaps");
     let path = dir.join("run.mcap");
@@ -318,6 +321,7 @@ fn sequence_gaps_are_counted_live_and_in_the_file() {
 
 #[test]
 fn a_safe_stop_status_shows_in_the_live_snapshot() {
+    let _beside = crate::common::beside_others();
     let names = names("stop");
     let dir = out_dir("stop");
     let rec = start(&names, TimeMode::Realtime, &dir.join("run.mcap"));
@@ -355,6 +359,7 @@ fn a_safe_stop_status_shows_in_the_live_snapshot() {
 /// or in realtime, it asks for nothing.
 #[test]
 fn lockstep_with_rt_puts_the_receiving_thread_above_the_loop() {
+    let _beside = crate::common::beside_others();
     let sc = Scenario::default();
     assert_eq!(msr_hil::recorder::lockstep_fifo_priority(&sc), Some(81));
     let dir = out_dir("fifo");
@@ -388,6 +393,7 @@ fn lockstep_with_rt_puts_the_receiving_thread_above_the_loop() {
 
 #[test]
 fn a_bad_output_path_fails_at_start() {
+    let _beside = crate::common::beside_others();
     let names = names("badpath");
     let e = Recorder::start(
         &names,
@@ -404,6 +410,7 @@ fn a_bad_output_path_fails_at_start() {
 /// would lose samples): nothing is lost.
 #[test]
 fn keeps_up_with_four_topics_at_10_khz() {
+    let _beside = crate::common::beside_others();
     let names = names("10k");
     let dir = out_dir("10k");
     let rec = start(&names, TimeMode::Realtime, &dir.join("run.mcap"));
@@ -436,6 +443,7 @@ fn keeps_up_with_four_topics_at_10_khz() {
 /// the recorder, so the rate is the recorder's). Printed, not asserted.
 #[test]
 fn recorder_throughput() {
+    let _beside = crate::common::beside_others();
     let names = names("rate");
     let dir = out_dir("rate");
     let path = dir.join("run.mcap");

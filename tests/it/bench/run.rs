@@ -20,6 +20,7 @@ fn run_lockstep(test: &str, scenario: &str) -> (TempDir, std::path::PathBuf, std
 
 #[test]
 fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
+    let _beside = crate::common::beside_others();
     let (_dir, out, o) = run_lockstep("bench-paper", "paper");
     assert!(o.status.success(), "msr-hil run failed:\n{}", text(&o));
     let s = summary(&out);
@@ -115,6 +116,7 @@ fn paper_lockstep_converges_records_everything_and_reports_reproducibly() {
 
 #[test]
 fn pd_baseline_leaves_a_millimetre_bias() {
+    let _beside = crate::common::beside_others();
     let (_dir, out, o) = run_lockstep("bench-pd", "pd-baseline");
     assert!(o.status.success(), "{}", text(&o));
     let s = summary(&out);
@@ -124,6 +126,7 @@ fn pd_baseline_leaves_a_millimetre_bias() {
 
 #[test]
 fn bad_scenario_file_is_refused_with_the_field_named() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("bench-bad");
     let p = dir.join("bad.toml");
     std::fs::write(&p, "[controller.gains]\nk2 = -3.0\n").unwrap();
@@ -162,6 +165,7 @@ fn bad_scenario_file_is_refused_with_the_field_named() {
 
 #[test]
 fn killed_controller_gives_a_clear_error_and_a_readable_file() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("bench-kill");
     let out = dir.join("run");
     let inst = instance("kill");
@@ -206,6 +210,7 @@ fn killed_controller_gives_a_clear_error_and_a_readable_file() {
 /// the mass error stays millimetre-scale.
 #[test]
 fn paper_lossless_keeps_bouncing() {
+    let _beside = crate::common::beside_others();
     let (_dir, out, o) = run_lockstep("bench-lossless", "paper-lossless");
     assert!(o.status.success(), "{}", text(&o));
     let s = summary(&out);
@@ -236,6 +241,7 @@ fn paper_lossless_keeps_bouncing() {
 /// given: `run` has no default of its own that shadows them.
 #[test]
 fn scenario_file_mode_and_duration_hold_unless_overridden() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("bench-scenario-mode");
     let p = dir.join("ls.toml");
     std::fs::write(
@@ -283,6 +289,7 @@ fn scenario_file_mode_and_duration_hold_unless_overridden() {
 /// `--force`) and the folder is left as it was; `--force` writes into it.
 #[test]
 fn out_on_a_folder_with_files_is_refused_without_force() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("bench-out-exists");
     let out = dir.join("run");
     std::fs::create_dir_all(&out).unwrap();
@@ -325,6 +332,7 @@ fn out_on_a_folder_with_files_is_refused_without_force() {
 /// every second the test can take, so the outcome does not depend on timing.
 #[test]
 fn automatic_run_folders_never_overwrite_an_earlier_run() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("bench-auto-names");
     let runs = dir.join("runs");
     take_folder_names(&runs, "paper", "marker", "earlier run");
@@ -358,6 +366,7 @@ fn automatic_run_folders_never_overwrite_an_earlier_run() {
 /// degraded. The plant prints its line at start-up, the controller with its exit line.
 #[test]
 fn no_rt_lines_say_what_it_means_for_the_mode() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("bench-no-rt-lines");
     for mode in ["lockstep", "realtime"] {
         let out = dir.join(mode);
@@ -411,6 +420,7 @@ fn peak_rss_mb(test: &str, duration: &str) -> f64 {
 /// 160 s). Both runs are past the recorder's first lockstep hold (32 MB, ~19 s).
 #[test]
 fn peak_memory_does_not_grow_with_the_run_length() {
+    let _beside = crate::common::beside_others();
     let short = peak_rss_mb("rss-40", "40");
     let long = peak_rss_mb("rss-160", "160");
     eprintln!("peak RSS of the bench: {short:.1} MB for 40 s, {long:.1} MB for 160 s");
@@ -426,6 +436,7 @@ fn peak_memory_does_not_grow_with_the_run_length() {
 /// warning exactly when the summary's timing is degraded.
 #[test]
 fn an_overridden_realtime_run_names_itself_and_the_box_it_ran_on() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("bench-explains-itself");
     std::fs::write(dir.join("k2.toml"), "[controller.gains]\nk2 = 0.5\n").unwrap();
     let o = run_in(

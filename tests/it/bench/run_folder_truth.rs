@@ -155,6 +155,7 @@ fn false_claims(out: &Path, check: &Path) -> Vec<String> {
 /// figures), and once the run is past publishing it holds all three.
 #[test]
 fn a_run_killed_at_any_point_of_its_end_claims_nothing_its_recording_lacks() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("truth-kill");
     let mut failures = Vec::new();
     for (i, point) in POINTS.iter().enumerate() {
@@ -185,6 +186,7 @@ fn a_run_killed_at_any_point_of_its_end_claims_nothing_its_recording_lacks() {
 /// not leave them beside its own, unfinished recording.
 #[test]
 fn a_forced_run_killed_in_its_loop_leaves_no_claim_of_the_run_it_replaced() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("truth-force");
     let out = dir.join("run");
     let o = run_bench(&out, &["--mode", "lockstep", "--duration", "1"]);

@@ -5,7 +5,7 @@ pub use msr_testkit::temp_dir::TempDir;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::time::{Duration, Instant};
 
 /// The folder holding the workspace binaries (target/<profile>/).
@@ -46,13 +46,24 @@ fn claim(what: &str, name: &str, file: &'static str) {
     );
 }
 
-/// One heavy bench at a time across the whole test binary: the networked benches (two
-/// bridges each, polling every 50 µs) and a standing daemon's realtime controllers without
-/// RT settings; two at once on a 2-core box starve each other's loops into a stale-sensor
-/// stop or past the watchdog. Hold the guard for the test's whole length.
-pub fn one_at_a_time() -> MutexGuard<'static, ()> {
-    static ONE: Mutex<()> = Mutex::new(());
-    ONE.lock().unwrap_or_else(|e| e.into_inner())
+/// The machine, shared by the tests of this binary, which run as threads of one process
+/// (two at a time on a 2-core box): most tests run beside others ([`beside_others`]);
+/// the few that need the machine to themselves take it ([`one_at_a_time`]).
+static MACHINE: RwLock<()> = RwLock::new(());
+
+/// The machine for this test alone, while no other test of the binary runs: the
+/// networked benches (two bridges each, polling every 50 µs) and a standing daemon's
+/// realtime controllers without RT settings, which another bench beside them on a 2-core
+/// box starves into a stale-sensor stop or past the watchdog. Hold the guard for the
+/// test's whole length (and never with [`beside_others`]: that would wait for itself).
+pub fn one_at_a_time() -> RwLockWriteGuard<'static, ()> {
+    MACHINE.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The machine shared with other tests, but not with a test that needs it alone
+/// ([`one_at_a_time`]): every other test holds this for its whole length.
+pub fn beside_others() -> RwLockReadGuard<'static, ()> {
+    MACHINE.read().unwrap_or_else(|e| e.into_inner())
 }
 
 /// A bench instance name unique to this test and process (the test's `test` is its own

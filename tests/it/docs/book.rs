@@ -19,6 +19,7 @@ fn root() -> PathBuf {
 
 #[test]
 fn reference_pages_match_the_code() {
+    let _beside = crate::common::beside_others();
     let dir = root().join("docs/src/reference");
     let out = Command::new(common::bin("msr-hil"))
         .args(["docs", "check", "--dir"])
@@ -69,6 +70,7 @@ fn schema_errors(v: &jsonschema::Validator, toml_text: &str) -> String {
 
 #[test]
 fn the_scenario_schema_accepts_every_builtin_scenario_and_refuses_what_the_loader_refuses() {
+    let _beside = crate::common::beside_others();
     let v = schema();
     for name in msr_shared::config::BUILTIN_SCENARIOS {
         let text = Scenario::builtin(name).unwrap().to_toml();
@@ -573,6 +575,7 @@ fn book() -> Vec<(PathBuf, Vec<Block>)> {
 
 #[test]
 fn every_toml_example_of_the_book_is_a_valid_scenario() {
+    let _beside = crate::common::beside_others();
     let v = schema();
     let mut n = 0;
     for (_, blocks) in book() {
@@ -606,6 +609,7 @@ fn every_toml_example_of_the_book_is_a_valid_scenario() {
 
 #[test]
 fn every_command_line_of_the_book_parses() {
+    let _beside = crate::common::beside_others();
     let mut n = 0;
     let mut failures = Vec::new();
     for (_, blocks) in book() {
@@ -656,6 +660,7 @@ fn every_command_line_of_the_book_parses() {
 /// Runs the book's examples (with `MSR_HIL_BOOK_CI=1` also those marked `ci`).
 #[test]
 fn every_shell_example_of_the_book_runs_and_prints_what_the_book_says() {
+    let _beside = crate::common::beside_others();
     let ci = std::env::var("MSR_HIL_BOOK_CI").is_ok_and(|v| v == "1");
     let tmp = common::temp_dir("book");
     let bin = bin_folder(tmp.path());
@@ -704,6 +709,7 @@ fn every_shell_example_of_the_book_runs_and_prints_what_the_book_says() {
 
 #[test]
 fn the_matcher_takes_wildcards_and_nothing_else() {
+    let _beside = crate::common::beside_others();
     let w = |s: &[&str]| s.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     assert!(lines_match(&w(&["a", "...", "c"]), &["a", "b", "b", "c"]));
     assert!(lines_match(&w(&["a", "...", "c"]), &["a", "c"]));

@@ -365,6 +365,7 @@ fn repo_file(rel: &str) -> PathBuf {
 
 #[test]
 fn every_path_of_the_layouts_is_in_a_recorded_run() {
+    let _beside = crate::common::beside_others();
     let dir = common::temp_dir("layouts");
     let out = dir.join("run");
     let o = common::run_bench(&out, &["--mode", "lockstep", "--duration", "1"]);
@@ -508,6 +509,7 @@ fn every_path_of_the_layouts_is_in_a_recorded_run() {
 /// layout names, with the schema `run.mcap` records, so the layout works on both.
 #[test]
 fn the_live_stream_advertises_the_topics_of_the_foxglove_layout() {
+    let _beside = crate::common::beside_others();
     let fox: Value =
         serde_json::from_str(&std::fs::read_to_string(repo_file(FOXGLOVE)).unwrap()).unwrap();
     let (paths, _) = foxglove_paths(&fox);

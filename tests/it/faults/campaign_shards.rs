@@ -33,6 +33,7 @@ fn rows(dir: &Path) -> Vec<serde_json::Value> {
 
 #[test]
 fn parallel_and_sharded_campaigns_give_the_sequential_table() {
+    let _beside = crate::common::beside_others();
     let tmp = temp_dir("shards");
     let d = tmp.path();
     let o = faults(d, &["--only", ENTRIES, "--out", "seq"]);
@@ -111,6 +112,7 @@ fn parallel_and_sharded_campaigns_give_the_sequential_table() {
 
 #[test]
 fn bad_shards_and_entries_are_refused() {
+    let _beside = crate::common::beside_others();
     let tmp = temp_dir("bad-shards");
     for (args, want) in [
         (&["--shard", "0/3"][..], "K/N"),
@@ -148,6 +150,7 @@ fn lockstep_entries() -> String {
 /// passes of its recorder). The table must still be the sequential one, row for row.
 #[test]
 fn every_lockstep_entry_at_once_gives_the_sequential_table() {
+    let _beside = crate::common::beside_others();
     let tmp = temp_dir("jobs-all");
     let d = tmp.path();
     let only = lockstep_entries();
@@ -184,6 +187,7 @@ fn every_lockstep_entry_at_once_gives_the_sequential_table() {
 /// `yes (no gaps)`.
 #[test]
 fn an_entry_whose_recording_lacks_a_stream_says_so() {
+    let _beside = crate::common::beside_others();
     use msr_hil::faults::campaign::{evaluate, evaluate_run, markdown};
     use msr_shared::config::TimeMode;
     use msr_shared::faults::FaultKind;
@@ -242,6 +246,7 @@ fn an_entry_whose_recording_lacks_a_stream_says_so() {
 /// with the cut entry's row saying `data complete yes` and no row for the rest.
 #[test]
 fn an_interrupted_campaign_says_so_and_marks_the_entry_it_cut() {
+    let _beside = crate::common::beside_others();
     use std::os::unix::process::CommandExt;
     let tmp = temp_dir("faults-ctrl-c");
     let d = tmp.path();
@@ -343,6 +348,7 @@ fn row_texts(dir: &Path) -> Vec<(String, Vec<String>)> {
 /// does not round-trip every number; its `float_roundtrip` feature does.
 #[test]
 fn a_merge_of_the_lockstep_catalogue_changes_no_figure() {
+    let _beside = crate::common::beside_others();
     let tmp = temp_dir("merge-all");
     let d = tmp.path();
     let lockstep = lockstep_entries();
@@ -395,6 +401,7 @@ fn a_merge_of_the_lockstep_catalogue_changes_no_figure() {
 /// stayed beside the new entries.
 #[test]
 fn a_forced_campaign_leaves_no_earlier_table_beside_its_entries() {
+    let _beside = crate::common::beside_others();
     let tmp = temp_dir("faults-force");
     let d = tmp.path();
     let o = faults(d, &["--only", "sensor-duplicate", "--out", "c"]);

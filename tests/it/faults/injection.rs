@@ -29,6 +29,7 @@ const LOCKSTEP_AT_CONTACT: &str = "start = \"first-contact\"\ndelay_s = 0.05\ndu
 
 #[test]
 fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
+    let _beside = crate::common::beside_others();
     // Stuck resolver while the arm pushes the mass: the measured tip leaves the mass the
     // LVDT shows still pushed, and the cross-check stops within a few cycles.
     let (_dir, out, o) = run_with(
@@ -113,6 +114,7 @@ fn sensor_faults_are_detected_within_bounded_cycles_and_recorded() {
 /// 1222 cycles).
 #[test]
 fn a_reversed_resolver_is_caught_by_the_cross_check_before_the_force_builds() {
+    let _beside = crate::common::beside_others();
     let (_dir, out, o) = run_with(
         "fault-resolver-reversed",
         "lockstep",
@@ -140,6 +142,7 @@ fn a_reversed_resolver_is_caught_by_the_cross_check_before_the_force_builds() {
 
 #[test]
 fn an_amplifier_trip_is_seen_in_the_status_bits_and_stops_the_controller() {
+    let _beside = crate::common::beside_others();
     let (_dir, out, o) = run_with(
         "fault-amp-trip",
         "lockstep",
@@ -178,6 +181,7 @@ fn an_amplifier_trip_is_seen_in_the_status_bits_and_stops_the_controller() {
 
 #[test]
 fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
+    let _beside = crate::common::beside_others();
     // All frames lost for 1 s: the controller's stale rule (100 cycles), not plant-gone.
     let (_dir, out, o) = run_with(
         "fault-sensor-drop",
@@ -220,6 +224,7 @@ fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
 
 #[test]
 fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_controller() {
+    let _beside = crate::common::beside_others();
     let (_dir, out, o) = run_with(
         "fault-ctrl-kill",
         "realtime",
@@ -322,6 +327,7 @@ fn process_faults_killed_controller_trips_the_watchdog_killed_plant_stops_the_co
 
 #[test]
 fn timing_faults_overruns_are_counted_and_the_loop_keeps_running() {
+    let _beside = crate::common::beside_others();
     let (_dir, out, o) = run_with(
         "fault-overrun",
         "realtime",
@@ -348,6 +354,7 @@ fn timing_faults_overruns_are_counted_and_the_loop_keeps_running() {
 
 #[test]
 fn live_injection_into_a_running_bench_is_applied_and_recorded() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("fault-live");
     let out = dir.join("run");
     let inst = instance("live");
@@ -413,6 +420,7 @@ fn live_injection_into_a_running_bench_is_applied_and_recorded() {
 /// to clear says so too.
 #[test]
 fn a_ninth_live_fault_is_refused_and_the_user_told() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("fault-live-full");
     let out = dir.join("run");
     let inst = instance("livefull");

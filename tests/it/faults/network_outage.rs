@@ -13,6 +13,7 @@ const OUTAGE: &str =
 
 #[test]
 fn a_network_outage_without_a_remote_controller_is_refused_before_anything_starts() {
+    let _beside = crate::common::beside_others();
     let dir = common::temp_dir("net-refused");
     let cfg = dir.join("outage.toml");
     std::fs::write(&cfg, format!("[[faults]]\nkind = \"lvdt-stuck\"\n{OUTAGE}")).unwrap();

@@ -110,6 +110,7 @@ fn assert_clean(r: &Value, name: &str) {
 #[test]
 #[cfg_attr(not(msr_node), ignore = "needs node and npm (Foxglove's own client)")]
 fn foxglove_client_gets_a_whole_lockstep_run_and_the_close_code() {
+    let _beside = crate::common::beside_others();
     let inst = instance("fgstream");
     let dir = temp_dir("fgstream");
     let out = dir.join("run");
@@ -189,6 +190,7 @@ fn foxglove_client_gets_a_whole_lockstep_run_and_the_close_code() {
 #[test]
 #[cfg_attr(not(msr_node), ignore = "needs node and npm (Foxglove's own client)")]
 fn foxglove_client_sets_parameters_through_live_tuning_and_closes_promptly() {
+    let _beside = crate::common::beside_others();
     let inst = instance("fgparams");
     let dir = temp_dir("fgparams");
     let out = dir.join("run");
@@ -343,6 +345,7 @@ fn foxglove_client_sets_parameters_through_live_tuning_and_closes_promptly() {
 
 #[test]
 fn live_says_what_it_waits_for_and_announces_only_a_found_bench() {
+    let _beside = crate::common::beside_others();
     let port = free_port();
     let o = run(
         "msr-hil",

@@ -209,6 +209,7 @@ fn measure(tag: &str, viewers: usize) -> usize {
 #[test]
 #[ignore = "a 2-minute measurement: run with --ignored --nocapture (see the module documentation)"]
 fn measures_the_loop_with_20_viewers_churning_and_each_gets_telemetry() {
+    let _beside = crate::common::beside_others();
     for rep in 1..=3 {
         measure(&format!("quiet{rep}"), 0);
         let got = measure(&format!("churn{rep}"), VIEWERS);
@@ -242,6 +243,7 @@ fn subscribers(node: &Node<Ipc>, names: [String; 3]) -> Option<[usize; 3]> {
 /// have one more.
 #[test]
 fn a_realtime_viewer_reads_the_relay_not_the_loops_ports() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("relay");
     let out = dir.join("run");
     let inst = instance("relay");

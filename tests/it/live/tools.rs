@@ -189,6 +189,7 @@ fn assert_torque_within_from(data: &msr_hil::run_data::RunData, cycle: u64, limi
 
 #[test]
 fn live_tuning_views_and_replay_against_a_lockstep_run() {
+    let _beside = crate::common::beside_others();
     let inst = instance("tune");
     let dir = temp_dir("tune");
     let out = dir.join("run");
@@ -353,6 +354,7 @@ fn lockstep_run(inst: &str, out: &std::path::Path) {
 
 #[test]
 fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("replay");
     let (a_dir, b_dir) = (dir.join("a"), dir.join("b"));
     lockstep_run(&instance("rep-a"), &a_dir);
@@ -416,6 +418,7 @@ fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
 
 #[test]
 fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
+    let _beside = crate::common::beside_others();
     let inst = instance("tune-rt");
     let dir = temp_dir("tune-rt");
     let out = dir.join("run");
@@ -452,6 +455,7 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
 /// `watch --wait`).
 #[test]
 fn sub_second_timeouts_print_as_given() {
+    let _beside = crate::common::beside_others();
     let inst = instance("nobody-home");
     let (code, _, err) = tune(&inst, &["--timeout", "0.25", "get"]);
     assert_ne!(code, 0, "{err}");
@@ -502,6 +506,7 @@ fn early_dashboard_of_a_lockstep_run(inst: &str, test: &str, duration: &str) -> 
 /// relay published on and show "no data yet" until killed; see the next test.)
 #[test]
 fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
+    let _beside = crate::common::beside_others();
     let inst = instance("early");
     let wout = early_dashboard_of_a_lockstep_run(&inst, "early", "60");
     let first = wout.lines().next().unwrap_or_default();
@@ -525,6 +530,7 @@ fn a_dashboard_started_before_a_lockstep_bench_shows_it() {
 /// Before the fix it subscribed to the empty views and printed "no data yet" until killed.
 #[test]
 fn a_dashboard_reads_the_bench_when_no_relay_publishes_on_the_views() {
+    let _beside = crate::common::beside_others();
     use msr_shared::services::{ServiceNames, create_node, open_view};
     use msr_shared::wire::{EventRecord, PlantTruth};
     let inst = instance("orphan-views");

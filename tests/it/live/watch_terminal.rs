@@ -59,6 +59,7 @@ fn assert_given_back(text: &str) {
 
 #[test]
 fn an_error_gives_the_terminal_back_before_the_message() {
+    let _beside = crate::common::beside_others();
     let inst = instance("watch-tty-none");
     let watch = bin("msr-hil");
     let (code, text) = in_terminal(
@@ -86,6 +87,7 @@ fn an_error_gives_the_terminal_back_before_the_message() {
 
 #[test]
 fn q_quits_and_gives_the_terminal_back() {
+    let _beside = crate::common::beside_others();
     let inst = instance("watch-tty-q");
     let watch = bin("msr-hil");
     let (code, text) = in_terminal(

@@ -119,6 +119,7 @@ fn steady_errors(r: &Recorded, xmd: f64, xrd2: f64, window_s: f64) -> (f64, f64,
 
 #[test]
 fn lockstep_paper_experiment_converges_and_pd_keeps_a_bias() {
+    let _beside = crate::common::beside_others();
     let r = run_pair("ls-paper", "paper", TimeMode::Lockstep, 10.0, &["--no-rt"]);
     assert!(r.plant.status.success(), "plant: {}", text(&r.plant));
     assert!(
@@ -184,6 +185,7 @@ fn lockstep_paper_experiment_converges_and_pd_keeps_a_bias() {
 
 #[test]
 fn realtime_pair_runs_and_reaches_contact() {
+    let _beside = crate::common::beside_others();
     let r = run_pair("rt-paper", "paper", TimeMode::Realtime, 3.0, &[]);
     assert!(r.plant.status.success(), "plant: {}", text(&r.plant));
     assert!(

@@ -57,6 +57,7 @@ fn assert_the_bench_killed_the_stopped_controller(o: &std::process::Output) {
 
 #[test]
 fn a_stopped_controller_is_said_to_be_killed_by_the_bench() {
+    let _beside = crate::common::beside_others();
     let tmp = temp_dir("blame-stop");
     let out = tmp.join("run");
     let o = run_with_a_stopped_controller("blame-stop", &out, &[]);
@@ -70,6 +71,7 @@ fn a_stopped_controller_is_said_to_be_killed_by_the_bench() {
 /// one it killed, and its link was not lost.
 #[test]
 fn a_stopped_loopback_controller_is_the_only_one_said_to_be_killed() {
+    let _beside = crate::common::beside_others();
     let tmp = temp_dir("blame-loop");
     let out = tmp.join("run");
     let o = run_with_a_stopped_controller("blame-loop", &out, &["--remote-controller", "loopback"]);
@@ -87,6 +89,7 @@ fn a_stopped_loopback_controller_is_the_only_one_said_to_be_killed() {
 /// child to end at once (no child is left to be stopped 2 s later).
 #[test]
 fn an_early_ctrl_c_is_said_to_be_the_interrupt() {
+    let _beside = crate::common::beside_others();
     let tmp = temp_dir("blame-int");
     let out = tmp.join("run");
     let inst = instance("blame-int");

@@ -54,6 +54,7 @@ fn assert_complete(out: &Path, seconds: u64) {
 
 #[test]
 fn a_second_bench_plant_or_controller_on_a_running_instance_is_refused() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("inst-owned");
     let inst = instance("owned");
     let first_out = dir.join("first");
@@ -120,6 +121,7 @@ fn a_second_bench_plant_or_controller_on_a_running_instance_is_refused() {
 
 #[test]
 fn the_instance_of_a_bench_killed_with_sigkill_is_free_for_the_next_bench() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("inst-killed");
     let inst = instance("inst-killed");
     let (mut bench, plant, ctrl) = start(
@@ -148,6 +150,7 @@ fn the_instance_of_a_bench_killed_with_sigkill_is_free_for_the_next_bench() {
 /// them; once they are gone it starts.
 #[test]
 fn a_new_bench_waits_for_the_children_a_killed_bench_left() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("inst-orphans");
     let inst = instance("orphans");
     let (mut bench, plant, ctrl) = start(

@@ -207,6 +207,7 @@ fn print(seen: &BTreeSet<Listening>, procs: &BTreeSet<String>) {
 
 #[test]
 fn no_parser_surprise() {
+    let _beside = crate::common::beside_others();
     assert_eq!(
         parse_addr("0100007F:1F90"),
         Some((IpAddr::V4(Ipv4Addr::LOCALHOST), 8080))

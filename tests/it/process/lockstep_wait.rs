@@ -64,6 +64,7 @@ fn stall(stopped: i32, waiter: i32) -> (u64, u64, u64) {
 
 #[test]
 fn a_lockstep_waiter_blocks_while_its_peer_is_stopped() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("ls-wait");
     let cfg = dir.join("config.toml");
     // Long enough timeouts that neither the plant's watchdog nor the controller's stale

@@ -167,6 +167,7 @@ fn truth_state(t: &PlantTruth) -> State {
 
 #[test]
 fn realtime_frames_are_ordered_and_stamped() {
+    let _beside = crate::common::beside_others();
     let inst = instance("rt-order");
     let mut peer = Peer::open(&inst, TimeMode::Realtime);
     let child = spawn(&[
@@ -253,6 +254,7 @@ fn realtime_frames_are_ordered_and_stamped() {
 
 #[test]
 fn lockstep_matches_the_pure_model() {
+    let _beside = crate::common::beside_others();
     let inst = instance("ls-model");
     let mut peer = Peer::open(&inst, TimeMode::Lockstep);
     let child = spawn(&[
@@ -338,6 +340,7 @@ fn lockstep_matches_the_pure_model() {
 
 #[test]
 fn realtime_watchdog_trips_when_commands_stop() {
+    let _beside = crate::common::beside_others();
     let inst = instance("rt-wd");
     let cfg = toml_file("rt-wd", "[devices]\nwatchdog_timeout_s = 0.1\n");
     let mut peer = Peer::open(&inst, TimeMode::Realtime);
@@ -425,6 +428,7 @@ fn realtime_watchdog_trips_when_commands_stop() {
 
 #[test]
 fn lockstep_watchdog_trips_and_the_run_completes() {
+    let _beside = crate::common::beside_others();
     let inst = instance("ls-wd");
     let cfg = toml_file("ls-wd", "[devices]\nwatchdog_timeout_s = 0.1\n");
     let mut peer = Peer::open(&inst, TimeMode::Lockstep);
@@ -505,6 +509,7 @@ fn some_frames(peer: &mut Peer, n: usize) -> Vec<SensorFrame> {
 
 #[test]
 fn restart_after_sigkill_and_clean_sigterm() {
+    let _beside = crate::common::beside_others();
     let inst = instance("restart");
     let mut peer = Peer::open(&inst, TimeMode::Realtime);
     let args = [
@@ -564,6 +569,7 @@ fn restart_after_sigkill_and_clean_sigterm() {
 
 #[test]
 fn bad_configuration_is_refused_with_the_field_named() {
+    let _beside = crate::common::beside_others();
     let check = |args: &[&str], needles: &[&str]| {
         let out = run_to_end(args);
         let err = String::from_utf8_lossy(&out.stderr);
@@ -616,6 +622,7 @@ fn bad_configuration_is_refused_with_the_field_named() {
 
 #[test]
 fn lockstep_without_controller_exits_4() {
+    let _beside = crate::common::beside_others();
     let inst = instance("no-peer");
     let started = Instant::now();
     let out = run_to_end(&[

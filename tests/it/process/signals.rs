@@ -54,6 +54,7 @@ fn start_bench(test: &str, out: &Path) -> (Child, i32, i32) {
 #[test]
 #[ignore = "known race: on Ctrl-C both children get the signal and the controller may see the plant's last END_OF_RUN frame first and end 'end of run' (exit 0) instead of its own interrupted safe stop; run with --ignored"]
 fn ctrl_c_is_reported_as_the_controllers_interrupted_safe_stop() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("sig-int");
     let out = dir.join("run");
     let (bench, _plant, _ctrl) = start_bench("sigint", &out);
@@ -83,6 +84,7 @@ fn ctrl_c_is_reported_as_the_controllers_interrupted_safe_stop() {
 /// on to the end of the 30 s scenario; what the recorder had flushed is recoverable.
 #[test]
 fn a_killed_bench_stops_its_children_and_leaves_a_recoverable_file() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("sig-kill");
     let out = dir.join("run");
     let (mut bench, plant, ctrl) = start_bench("sigkill", &out);

@@ -10,6 +10,7 @@ use std::process::Command;
 
 #[test]
 fn msr_hil_alone_runs_plant_and_controller_as_separate_processes() {
+    let _beside = crate::common::beside_others();
     let dir = common::temp_dir("standalone");
     let exe = dir.join("msr-hil");
     std::fs::copy(common::bin("msr-hil"), &exe).expect("copy msr-hil");
@@ -64,6 +65,7 @@ fn msr_hil_alone_runs_plant_and_controller_as_separate_processes() {
 
 #[test]
 fn the_plant_and_controller_names_select_their_programs() {
+    let _beside = crate::common::beside_others();
     // `msr-hil` started under another program's name is that program: its --help.
     let dir = common::temp_dir("multicall");
     for (name, needle) in [

@@ -65,6 +65,7 @@ fn output(mut c: Command) -> Output {
     ignore = "needs root (starts the bench as another user)"
 )]
 fn another_user_runs_a_bench_beside_roots_on_the_same_instance_name() {
+    let _beside = crate::common::beside_others();
     assert!(
         is_root(),
         "built as root, run as another user: rebuild the tests"
@@ -119,6 +120,7 @@ fn another_user_runs_a_bench_beside_roots_on_the_same_instance_name() {
     ignore = "needs root (starts the bench as another user)"
 )]
 fn a_folder_the_user_cannot_use_is_named_with_what_to_do() {
+    let _beside = crate::common::beside_others();
     assert!(
         is_root(),
         "built as root, run as another user: rebuild the tests"
@@ -148,6 +150,7 @@ fn a_folder_the_user_cannot_use_is_named_with_what_to_do() {
     ignore = "needs root (starts the bench as another user)"
 )]
 fn a_child_without_sched_fifo_says_so_on_the_console() {
+    let _beside = crate::common::beside_others();
     assert!(
         is_root(),
         "built as root, run as another user: rebuild the tests"

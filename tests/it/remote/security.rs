@@ -53,6 +53,7 @@ fn wait_for(log: &Path, text: &str) {
 
 #[test]
 fn plain_tcp_beyond_loopback_is_refused_before_anything_starts() {
+    let _beside = crate::common::beside_others();
     let inst = common::instance("sec-plain");
     let o = common::run(
         "msr-hil",
@@ -106,6 +107,7 @@ fn plain_tcp_beyond_loopback_is_refused_before_anything_starts() {
 
 #[test]
 fn make_credentials_writes_owner_only_keys_and_the_lines_to_pass() {
+    let _beside = crate::common::beside_others();
     use std::os::unix::fs::MetadataExt;
     let dir = common::temp_dir("sec-make");
     let creds = dir.join("creds");
@@ -356,6 +358,7 @@ fn a_bridge_refuses_and_counts_peers_without_credentials_and_a_second_peer() {
 /// certificate `b` gets nothing at all.
 #[test]
 fn the_far_side_touches_only_the_links_keys_and_the_wrong_side_nothing() {
+    let _beside = crate::common::beside_others();
     let dir = common::temp_dir("sec-acl");
     let creds = dir.join("creds");
     assert!(make_credentials(&creds).status.success());

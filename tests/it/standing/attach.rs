@@ -180,6 +180,7 @@ fn first_seq(run: &msr_hil::run_data::RunData) -> u64 {
 
 #[test]
 fn three_attached_recordings_of_one_standing_daemon() {
+    let _beside = crate::common::beside_others();
     let d = standing("attach3");
     let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
     let st = status(inst);
@@ -374,6 +375,7 @@ const KILLED_CONTROLLER: &str = "the controller ended without ending its run (ki
 /// saying so; it exited 0.
 #[test]
 fn a_killed_controller_fails_the_attached_run() {
+    let _beside = crate::common::beside_others();
     let d = standing("attach-ctrl-kill");
     let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
     let out = dir.join("run");
@@ -394,6 +396,7 @@ fn a_killed_controller_fails_the_attached_run() {
 
 #[test]
 fn reset_sets_the_initial_or_a_named_state_exactly() {
+    let _beside = crate::common::beside_others();
     let d = standing("states");
     let (inst, cfg) = (d.inst.as_str(), d.cfg.as_str());
     let mut sc = Scenario::resolve(SCENARIO).unwrap();
@@ -477,6 +480,7 @@ fn reset_sets_the_initial_or_a_named_state_exactly() {
 
 #[test]
 fn attach_refuses_what_it_cannot_do() {
+    let _beside = crate::common::beside_others();
     let inst = common::instance("attach-none");
     let o = msr_hil(&["run", "--attach", &inst, "--quiet"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
@@ -618,11 +622,13 @@ fn daemon_dies_mid_recording(test: &str, sig: i32) {
 
 #[test]
 fn a_daemon_killed_mid_recording_ends_the_attached_run() {
+    let _beside = crate::common::beside_others();
     daemon_dies_mid_recording("daemon-kill", libc::SIGKILL);
 }
 
 #[test]
 fn a_daemon_stopped_mid_recording_ends_the_attached_run() {
+    let _beside = crate::common::beside_others();
     daemon_dies_mid_recording("daemon-term", libc::SIGTERM);
 }
 
@@ -630,6 +636,7 @@ fn a_daemon_stopped_mid_recording_ends_the_attached_run() {
 /// naming it, instead of waiting for good.
 #[test]
 fn an_idle_attach_notices_its_daemon_is_gone() {
+    let _beside = crate::common::beside_others();
     let d = standing("idle-gone");
     let out = d.dir.join("run");
     let rec = attach(&d.inst, &out, None);
@@ -671,6 +678,7 @@ fn compound_attach(test: &str) -> (Standing, std::process::Child, std::path::Pat
 /// whole command stops, not only its shell, so the controller stops driving the plant.
 #[test]
 fn ctrl_c_stops_a_compound_controller_command() {
+    let _beside = crate::common::beside_others();
     let (d, rec, out, ctrl, shell) = compound_attach("compound-int");
     let inst = d.inst.as_str();
     let rec_pid = rec.id();
@@ -704,6 +712,7 @@ fn ctrl_c_stops_a_compound_controller_command() {
 /// started ends too (the group's guard), instead of driving the plant on.
 #[test]
 fn a_killed_attach_takes_its_compound_controller_command_with_it() {
+    let _beside = crate::common::beside_others();
     let (d, mut rec, _out, ctrl, shell) = compound_attach("compound-kill");
     let _reap = common::Reap(vec![ctrl]);
     rec.kill().unwrap();
@@ -728,6 +737,7 @@ fn a_killed_attach_takes_its_compound_controller_command_with_it() {
 /// instead of waiting for good.
 #[test]
 fn a_hung_daemon_does_not_hang_the_attached_run() {
+    let _beside = crate::common::beside_others();
     let d = standing("daemon-stop");
     let (inst, dir, cfg) = (d.inst.as_str(), &d.dir, d.cfg.as_str());
     let out = dir.join("run");

@@ -335,6 +335,7 @@ fn a_serving_daemon_outlives_three_controllers_and_keeps_publishing() {
 
 #[test]
 fn the_daemon_sends_ready_to_notify_socket_once_its_services_are_up() {
+    let _beside = crate::common::beside_others();
     use std::os::linux::net::SocketAddrExt;
     use std::os::unix::net::{SocketAddr, UnixDatagram};
     let inst = instance("notify");
@@ -369,6 +370,7 @@ fn the_daemon_sends_ready_to_notify_socket_once_its_services_are_up() {
 
 #[test]
 fn serve_is_refused_in_lockstep_and_with_a_duration() {
+    let _beside = crate::common::beside_others();
     let o = common::run(
         "plant-daemon",
         &["--serve", "--no-rt", "--mode", "lockstep"],

@@ -23,6 +23,7 @@ fn ordered(p: &Value, what: &str) {
 
 #[test]
 fn latency_command_measures_bench_os_and_ipc() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("latency-cmd");
     let out = dir.join("lat");
     let o = run(
@@ -269,16 +270,19 @@ fn lockstep_at(rate_hz: u32) {
 
 #[test]
 fn lockstep_closed_loop_at_1_khz() {
+    let _beside = crate::common::beside_others();
     lockstep_at(1_000);
 }
 
 #[test]
 fn lockstep_closed_loop_at_5_khz() {
+    let _beside = crate::common::beside_others();
     lockstep_at(5_000);
 }
 
 #[test]
 fn lockstep_closed_loop_at_10_khz() {
+    let _beside = crate::common::beside_others();
     lockstep_at(10_000);
 }
 
@@ -325,6 +329,7 @@ const SHORT_LATENCY: [&str; 7] = [
 /// The taken names are made beforehand for every second the test can take.
 #[test]
 fn latency_folders_of_the_same_second_get_their_own_names() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("latency-auto-names");
     let runs = dir.join("runs");
     take_folder_names(&runs, "latency", "bench/run.mcap", "earlier run");
@@ -354,6 +359,7 @@ fn latency_folders_of_the_same_second_get_their_own_names() {
 /// over it.
 #[test]
 fn latency_out_on_a_folder_with_files_is_refused_naming_real_flags() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("latency-out-exists");
     let out = dir.join("lat");
     std::fs::create_dir_all(out.join("bench")).unwrap();
@@ -404,6 +410,7 @@ fn latency_out_on_a_folder_with_files_is_refused_naming_real_flags() {
 /// and what is allowed, instead of sweeping its own rates and ignoring `--rate`.
 #[test]
 fn latency_sweep_refuses_a_rate() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("latency-sweep-rate");
     let out = dir.join("lat");
     let o = run(
@@ -475,6 +482,7 @@ fn child_running(latency: &mut std::process::Child, name: &str) -> i32 {
     ignore = "needs cyclictest (apt-get install rt-tests)"
 )]
 fn ctrl_c_during_cyclictest_stops_it_and_the_command() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("latency-int-cyc");
     let out = dir.join("lat");
     let mut latency = spawn_latency(&out, "6");
@@ -517,6 +525,7 @@ fn ctrl_c_during_cyclictest_stops_it_and_the_command() {
 /// ping-pong never start.
 #[test]
 fn sigterm_during_the_bench_phase_stops_the_whole_command() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("latency-term-bench");
     let out = dir.join("lat");
     let mut latency = spawn_latency(&out, "30");
@@ -557,6 +566,7 @@ fn sigterm_during_the_bench_phase_stops_the_whole_command() {
     ignore = "needs cyclictest (apt-get install rt-tests)"
 )]
 fn a_killed_latency_command_takes_cyclictest_with_it() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("latency-kill-cyc");
     let out = dir.join("lat");
     let mut latency = spawn_latency(&out, "12");

@@ -18,6 +18,7 @@ fn faults(v: &serde_json::Value, who: &str) -> (u64, u64) {
 
 #[test]
 fn the_loops_count_the_page_faults_a_test_hook_provokes() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("page-faults-hook");
     for mode in ["lockstep", "realtime"] {
         let out = dir.join(mode);
@@ -80,6 +81,7 @@ fn the_loops_count_the_page_faults_a_test_hook_provokes() {
 /// summary written before they were counted reads back with them unknown.
 #[test]
 fn a_run_without_the_hook_reports_its_counts_and_old_summaries_read() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("page-faults-plain");
     let out = dir.join("run");
     let o = run_bench(&out, &["--mode", "lockstep", "--duration", "0.5"]);

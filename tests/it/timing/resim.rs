@@ -9,6 +9,7 @@ use msr_shared::wire::read;
 
 #[test]
 fn a_realtime_run_re_simulates_closed_loop_bit_for_bit() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("resim");
     let out = dir.join("run");
     let o = run_bench(&out, &["--mode", "realtime", "--duration", "1.0"]);
@@ -138,6 +139,7 @@ fn a_realtime_run_re_simulates_closed_loop_bit_for_bit() {
 
 #[test]
 fn lockstep_with_a_timing_model_reads_and_acts_at_the_modelled_instants() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("timing-model");
     let cfg = dir.join("delays.toml");
     std::fs::write(
@@ -232,6 +234,7 @@ fn lockstep_with_a_timing_model_reads_and_acts_at_the_modelled_instants() {
 
 #[test]
 fn lockstep_draws_per_cycle_delays_from_a_measured_latency_json() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("timing-from");
     // The shape `msr-hil latency` writes (ns), with a wide read-delay tail.
     let lat = dir.join("latency.json");
@@ -305,6 +308,7 @@ fn lockstep_draws_per_cycle_delays_from_a_measured_latency_json() {
 
 #[test]
 fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
+    let _beside = crate::common::beside_others();
     // SIGSTOP of the plant for 40 ms (80 control periods, under the 100-cycle stale
     // rule): the controller's reads run past the plant's last window; each is no new
     // sample, held, flagged and counted, and the run goes on.
@@ -358,6 +362,7 @@ fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
 
 #[test]
 fn record_windows_keeps_every_window_and_each_read_is_its_entry() {
+    let _beside = crate::common::beside_others();
     let dir = temp_dir("record-windows");
     let out = dir.join("run");
     let o = run_bench(
@@ -448,6 +453,7 @@ fn record_windows_keeps_every_window_and_each_read_is_its_entry() {
 
 #[test]
 fn a_plant_that_wakes_late_at_the_end_still_ends_the_run() {
+    let _beside = crate::common::beside_others();
     // The plant stalls across its end (40 ms from 0.98 s of a 1 s run): when it wakes,
     // its last window starts at the end instant, which the controller's reads are past.
     // The end of the run must still reach the controller: it finishes, no safe stop.
