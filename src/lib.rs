@@ -3,22 +3,8 @@
 //! tools (recover, report, ...).
 
 pub mod analysis;
-pub mod bench;
-#[cfg(feature = "remote")]
-pub mod bridge;
-pub mod device;
-pub mod doctor;
-pub mod faults;
-pub mod junit;
-pub mod latency;
 pub mod live;
-pub mod mcap_io;
-pub mod pause_hook;
-pub mod recorder;
-pub mod recording_gate;
+pub mod machine;
+pub mod recording;
 pub mod reference;
-pub mod replay;
-pub mod resim;
-pub mod run_data;
-pub mod tuning;
-pub mod window_log;
+pub mod tools;

@@ -1,7 +1,7 @@
 //! `msr-hil`: the bench's command line. See `msr-hil --help`.
 
 use clap::{Parser, Subcommand};
-use msr_hil::bench::run::{RunArgs, print_outcome, run};
+use msr_hil::machine::run::{RunArgs, print_outcome, run};
 use msr_shared::config::{BUILTIN_SCENARIOS, DURATION_S};
 use msr_shared::seconds::VALUE_NAME;
 use std::path::PathBuf;
@@ -40,7 +40,7 @@ enum Cmd {
         out: Option<PathBuf>,
     },
     /// Live tuning of a running controller: `tune --instance NAME set k2=0.8 limit=40,10`, `tune --instance NAME get`.
-    Tune(msr_hil::tuning::TuneCli),
+    Tune(msr_hil::live::tuning::TuneCli),
     /// Replay a run.mcap offline (open loop) through the controller and compare bit for bit.
     ///
     /// Feeds the recorded sensor frames, in the order the controller used them, through the
@@ -53,23 +53,23 @@ enum Cmd {
     /// The replay is OPEN LOOP: the recorded frames do not react to the replayed torques,
     /// so a what-if shows what the controller would have commanded on the same
     /// measurements, not how the robot would have moved.
-    Replay(msr_hil::replay::ReplayCli),
+    Replay(msr_hil::tools::replay::ReplayCli),
     /// Terminal dashboard of a running bench (figures, sparklines of |em| and contact force, events; q quits).
     Watch(msr_hil::live::watch::WatchCli),
     /// Foxglove WebSocket live stream of a running bench on a loopback port.
     Live(msr_hil::live::foxglove::LiveCli),
     /// Inject a fault into a running bench: `fault --instance NAME lvdt-open --duration 1`.
-    Fault(msr_hil::faults::live::FaultCli),
+    Fault(msr_hil::tools::faults::live::FaultCli),
     /// Run the fault catalogue, one short run each, and write the table (faults.md/json).
-    Faults(msr_hil::faults::campaign::CampaignCli),
+    Faults(msr_hil::tools::faults::campaign::CampaignCli),
     /// List this user's bench instances on this box: each plant daemon's uptime, plant
     /// time, controller, amplifiers, faults, recorders and viewers (exit 1 if --instance
     /// is given and no plant daemon answers there).
-    Status(msr_hil::device::StatusCli),
+    Status(msr_hil::tools::device::StatusCli),
     /// Return a standing plant daemon's plant (`plant-daemon --serve`) to its initial
     /// state; refused while an amplifier is enabled unless --force (exit 1 when refused or
     /// when no daemon answers).
-    Reset(msr_hil::device::ResetCli),
+    Reset(msr_hil::tools::device::ResetCli),
     /// Rescue what a killed writer left in an MCAP file into a valid one.
     Recover {
         /// The broken MCAP file.
@@ -85,7 +85,7 @@ enum Cmd {
     /// the recorder; `run --remote-controller` starts it) or the controller side (beside
     /// the controller, whose instance services it creates).
     #[cfg(feature = "remote")]
-    Bridge(msr_hil::bridge::BridgeCli),
+    Bridge(msr_hil::tools::bridge::BridgeCli),
     /// Measure the bench's latencies side by side with cyclictest and a raw iceoryx2
     /// ping-pong; writes latency.json and latency.png.
     Latency(LatencyCli),
@@ -96,7 +96,7 @@ enum Cmd {
     /// SMT, isolation, IRQ affinity, RT throttling, swap, huge pages, memlock, rtprio,
     /// cpu_dma_latency; each with what it found, why it matters and how to fix it (exit 0
     /// whatever it finds).
-    Doctor(msr_hil::doctor::DoctorCli),
+    Doctor(msr_hil::tools::doctor::DoctorCli),
     /// The peer of the raw ping-pong of `msr-hil latency` (internal).
     #[command(hide = true)]
     PingPongPeer {
@@ -143,7 +143,7 @@ enum DocsCmd {
 struct LatencyCli {
     /// Seconds of each bench run and of cyclictest (default 10; 60 per rate with --sweep).
     #[arg(long, value_name = VALUE_NAME, allow_negative_numbers = true,
-          value_parser = msr_hil::latency::DURATION)]
+          value_parser = msr_hil::tools::latency::DURATION)]
     duration: Option<Duration>,
     /// Control rate, Hz (default: the scenario's, 2000). Not with --sweep.
     #[arg(long)]
@@ -165,8 +165,8 @@ struct LatencyCli {
     #[arg(long, default_value = "paper")]
     scenario: String,
     /// Round trips of the raw ping-pong.
-    #[arg(long, default_value_t = msr_hil::latency::PINGS,
-          value_parser = clap::value_parser!(u64).range(1..=msr_hil::latency::MAX_PINGS))]
+    #[arg(long, default_value_t = msr_hil::tools::latency::PINGS,
+          value_parser = clap::value_parser!(u64).range(1..=msr_hil::tools::latency::MAX_PINGS))]
     pings: u64,
     /// Measure the networked loop: the controller behind this Zenoh endpoint
     /// (tls/HOST:PORT with --remote-tls, where `msr-hil bridge --side controller --listen`
@@ -226,7 +226,7 @@ struct RunCli {
     /// With --live: seconds to wait for a Foxglove client to subscribe before the run
     /// starts, so it sees the run from its first cycle (0: start at once) [default: 30].
     #[arg(long, value_name = VALUE_NAME, requires = "live", allow_negative_numbers = true,
-          value_parser = msr_hil::bench::run::LIVE_WAIT)]
+          value_parser = msr_hil::machine::run::LIVE_WAIT)]
     live_wait: Option<Duration>,
     /// Debug (realtime): also record every register window the plant prepared, in
     /// windows.mcap (the entries it computed, up to 16 KiB per window; run.mcap keeps the
@@ -236,7 +236,7 @@ struct RunCli {
     /// Chunk compression of run.mcap [default: zstd in realtime, none in lockstep, where
     /// the recorder's CPU is the run's wall time].
     #[arg(long, value_enum)]
-    compression: Option<msr_hil::mcap_io::Compression>,
+    compression: Option<msr_hil::recording::mcap_io::Compression>,
     /// Record a run against the standing plant daemon of instance NAME (`plant-daemon
     /// --serve --instance NAME`) instead of starting processes: from the controller's
     /// command that enables the amplifiers to its stop, with its scenario. The controller
@@ -277,7 +277,7 @@ struct RunCli {
     /// With --remote-controller: seconds to wait for the controller side to link before
     /// the run is given up (exit 1).
     #[arg(long, value_name = VALUE_NAME, default_value = "30", requires = "remote_controller",
-          allow_negative_numbers = true, value_parser = msr_hil::bench::run::REMOTE_TIMEOUT)]
+          allow_negative_numbers = true, value_parser = msr_hil::machine::run::REMOTE_TIMEOUT)]
     remote_timeout: Duration,
     /// With --remote-controller: a network outage, every message both ways dropped for DUR
     /// seconds from AT seconds after the plant's first register window (the fault
@@ -382,18 +382,18 @@ fn main() -> ExitCode {
         Cmd::Run(r) => run_bench(r),
         Cmd::Report { mcap, out } => report(&mcap, out),
         Cmd::Latency(l) => latency(l),
-        Cmd::Doctor(d) => ExitCode::from(msr_hil::doctor::main(&d)),
+        Cmd::Doctor(d) => ExitCode::from(msr_hil::tools::doctor::main(&d)),
         #[cfg(feature = "remote")]
-        Cmd::Bridge(b) => ExitCode::from(msr_hil::bridge::main(&b)),
+        Cmd::Bridge(b) => ExitCode::from(msr_hil::tools::bridge::main(&b)),
         Cmd::PingPongPeer {
             instance,
             priority,
             cpu,
         } => ping_pong_peer(&instance, priority, cpu),
-        Cmd::Tune(t) => ExitCode::from(msr_hil::tuning::main(&t)),
-        Cmd::Status(s) => ExitCode::from(msr_hil::device::status_main(&s)),
-        Cmd::Reset(r) => ExitCode::from(msr_hil::device::reset_main(&r)),
-        Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
+        Cmd::Tune(t) => ExitCode::from(msr_hil::live::tuning::main(&t)),
+        Cmd::Status(s) => ExitCode::from(msr_hil::tools::device::status_main(&s)),
+        Cmd::Reset(r) => ExitCode::from(msr_hil::tools::device::reset_main(&r)),
+        Cmd::Replay(r) => ExitCode::from(msr_hil::tools::replay::main(&r)),
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
         Cmd::Recover {
@@ -512,13 +512,13 @@ fn docs(d: &DocsCmd) -> ExitCode {
 /// msr-hil is that program, in this process of its own: its exit code.
 fn multicall() -> Option<ExitCode> {
     let arg0 = std::env::args_os().next()?;
-    match msr_hil::bench::launch::multicall_name(&arg0) {
+    match msr_hil::machine::launch::multicall_name(&arg0) {
         Some("plant-daemon") => {
-            msr_hil::bench::launch::set_process_name(c"plant-daemon");
+            msr_hil::machine::launch::set_process_name(c"plant-daemon");
             Some(plant_daemon::cli::main_from(std::env::args_os()))
         }
         Some("controller") => {
-            msr_hil::bench::launch::set_process_name(c"controller");
+            msr_hil::machine::launch::set_process_name(c"controller");
             Some(controller::cli::main_from(std::env::args_os()))
         }
         _ => None,
@@ -526,13 +526,13 @@ fn multicall() -> Option<ExitCode> {
 }
 
 /// `msr-hil fault`: one live fault request.
-fn fault(f: &msr_hil::faults::live::FaultCli) -> ExitCode {
-    match msr_hil::faults::live::send(f) {
-        Ok(msr_hil::faults::live::Answer::Taken(line)) => {
+fn fault(f: &msr_hil::tools::faults::live::FaultCli) -> ExitCode {
+    match msr_hil::tools::faults::live::send(f) {
+        Ok(msr_hil::tools::faults::live::Answer::Taken(line)) => {
             println!("{line}");
             Exit::Success.into()
         }
-        Ok(msr_hil::faults::live::Answer::NotTaken(why)) => {
+        Ok(msr_hil::tools::faults::live::Answer::NotTaken(why)) => {
             eprintln!("msr-hil fault: {why}");
             Exit::Failed.into()
         }
@@ -541,9 +541,9 @@ fn fault(f: &msr_hil::faults::live::FaultCli) -> ExitCode {
 }
 
 /// `msr-hil faults`: the fault campaign.
-fn faults(c: &msr_hil::faults::campaign::CampaignCli) -> ExitCode {
+fn faults(c: &msr_hil::tools::faults::campaign::CampaignCli) -> ExitCode {
     let interrupt = interrupt_flag();
-    match msr_hil::faults::campaign::run_campaign(c, &interrupt) {
+    match msr_hil::tools::faults::campaign::run_campaign(c, &interrupt) {
         Ok(rows) if rows.iter().all(|r| r.data_complete) => Exit::Success.into(),
         Ok(_) => Exit::Failed.into(),
         Err(e) => fail("msr-hil faults", &e, Exit::BadInput),
@@ -567,13 +567,13 @@ fn scenarios(schema: bool) -> ExitCode {
 /// `msr-hil run`: one bench run.
 fn run_bench(r: RunCli) -> ExitCode {
     if let Some(path) = &r.junit
-        && let Err(e) = msr_hil::junit::check_file(path)
+        && let Err(e) = msr_hil::analysis::junit::check_file(path)
     {
         eprintln!("msr-hil: {e}");
         return Exit::BadInput.into();
     }
     let junit = r.junit.clone();
-    let started = msr_hil::bench::timestamp::now_iso();
+    let started = msr_hil::machine::timestamp::now_iso();
     let interrupt = interrupt_flag();
     let args = RunArgs {
         scenario: r.scenario,
@@ -592,7 +592,7 @@ fn run_bench(r: RunCli) -> ExitCode {
         controller_cmd: r.controller,
         remote: r
             .remote_controller
-            .map(|endpoint| msr_hil::bench::run::Remote {
+            .map(|endpoint| msr_hil::machine::run::Remote {
                 endpoint,
                 listen: r.remote_listen,
                 link: r.remote_link,
@@ -607,7 +607,7 @@ fn run_bench(r: RunCli) -> ExitCode {
         Ok(o) => {
             print_outcome(&o);
             if let Some(path) = &junit {
-                match msr_hil::bench::junit::suite(&o, &started).write(path) {
+                match msr_hil::machine::junit::suite(&o, &started).write(path) {
                     Ok(()) => println!("wrote {}", path.display()),
                     Err(e) => {
                         eprintln!("msr-hil: {e}");
@@ -625,7 +625,7 @@ fn run_bench(r: RunCli) -> ExitCode {
             eprintln!("msr-hil: {}", msr_shared::errors::chain_text(e.as_ref()));
             // The run folder could not be written (a full disk): the run failed;
             // anything else before the run is bad input.
-            if e.downcast_ref::<msr_hil::bench::run::OutputFailed>()
+            if e.downcast_ref::<msr_hil::machine::run::OutputFailed>()
                 .is_some()
             {
                 Exit::Failed.into()
@@ -682,7 +682,7 @@ fn report(mcap: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
 /// `msr-hil latency`: the bench against cyclictest and raw IPC.
 fn latency(l: LatencyCli) -> ExitCode {
     let interrupt = interrupt_flag();
-    let args = msr_hil::latency::LatencyArgs {
+    let args = msr_hil::tools::latency::LatencyArgs {
         scenario: l.scenario,
         duration_s: l
             .duration
@@ -694,7 +694,7 @@ fn latency(l: LatencyCli) -> ExitCode {
         pings: l.pings,
         remote: l
             .remote_controller
-            .map(|endpoint| msr_hil::bench::run::Remote {
+            .map(|endpoint| msr_hil::machine::run::Remote {
                 endpoint,
                 listen: false,
                 link: l.remote_link,
@@ -704,7 +704,7 @@ fn latency(l: LatencyCli) -> ExitCode {
                 insecure: l.remote_insecure,
             }),
     };
-    match msr_hil::latency::run_latency(&args, &interrupt) {
+    match msr_hil::tools::latency::run_latency(&args, &interrupt) {
         // The bench run went wrong (a safe stop, a child died): the figures are
         // written, but they do not describe a whole run.
         Ok(v) if v["failures"].as_array().is_some_and(|f| !f.is_empty()) => Exit::Failed.into(),
@@ -715,7 +715,7 @@ fn latency(l: LatencyCli) -> ExitCode {
 
 /// `msr-hil ping-pong-peer`: the far end of the raw IPC measurement.
 fn ping_pong_peer(instance: &str, priority: u8, cpu: Option<usize>) -> ExitCode {
-    match msr_hil::latency::pingpong::run_peer(
+    match msr_hil::tools::latency::pingpong::run_peer(
         instance,
         &msr_shared::config::RtConfig {
             priority,
@@ -739,10 +739,10 @@ fn recover(broken: &std::path::Path, output: &std::path::Path, force: bool) -> E
         );
         return Exit::BadInput.into();
     }
-    match msr_hil::mcap_io::recover::recover(broken, output) {
+    match msr_hil::recording::mcap_io::recover::recover(broken, output) {
         Ok(r) => {
             print!("{r}");
-            println!("{}", msr_hil::mcap_io::recover::next_step(output));
+            println!("{}", msr_hil::recording::mcap_io::recover::next_step(output));
             Exit::Success.into()
         }
         Err(e) => {

@@ -109,7 +109,7 @@ fn recorded(
     rec: std::process::Child,
     dir: &Path,
     codes: &[i32],
-) -> (Output, serde_json::Value, msr_hil::run_data::RunData) {
+) -> (Output, serde_json::Value, msr_hil::recording::run_data::RunData) {
     let o = common::wait_timeout(rec, Duration::from_secs(60));
     assert!(
         o.status.code().is_some_and(|c| codes.contains(&c)),
@@ -174,7 +174,7 @@ fn recorded(
 }
 
 /// The number of a recording's first command: its enabling one follows the clears.
-fn first_seq(run: &msr_hil::run_data::RunData) -> u64 {
+fn first_seq(run: &msr_hil::recording::run_data::RunData) -> u64 {
     run.command[0].header.seq
 }
 

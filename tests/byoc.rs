@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use msr_hil::run_data::RunData;
+use msr_hil::recording::run_data::RunData;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

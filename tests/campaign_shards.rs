@@ -135,7 +135,7 @@ fn bad_shards_and_entries_are_refused() {
 
 /// Every lockstep entry of the catalogue, comma-separated.
 fn lockstep_entries() -> String {
-    msr_hil::faults::campaign::entries()
+    msr_hil::tools::faults::campaign::entries()
         .iter()
         .filter(|e| e.mode == msr_shared::config::TimeMode::Lockstep)
         .map(|e| e.kind.name())
@@ -186,7 +186,7 @@ fn every_lockstep_entry_at_once_gives_the_sequential_table() {
 /// `yes (no gaps)`.
 #[test]
 fn an_entry_whose_recording_lacks_a_stream_says_so() {
-    use msr_hil::faults::campaign::{evaluate, evaluate_run, markdown};
+    use msr_hil::tools::faults::campaign::{evaluate, evaluate_run, markdown};
     use msr_shared::config::TimeMode;
     use msr_shared::faults::FaultKind;
     let tmp = temp_dir("lacks-stream");

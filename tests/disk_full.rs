@@ -152,7 +152,7 @@ fn a_full_disk_is_said_at_once_and_the_run_stopped() {
         ],
     );
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let recovered = msr_hil::mcap_io::read_run(&fixed).unwrap();
+    let recovered = msr_hil::recording::mcap_io::read_run(&fixed).unwrap();
     assert!(recovered.plant.len() > 100, "{}", recovered.plant.len());
     drop(fs);
 }

@@ -7,7 +7,7 @@
 mod common;
 
 use common::*;
-use msr_hil::run_data::RunData;
+use msr_hil::recording::run_data::RunData;
 use msr_shared::wire::{ControllerStatus, amp};
 use std::time::Duration;
 
@@ -197,9 +197,9 @@ fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
         .find(|e| e["source"] == "controller" && e["kind"] == "stop")
         .unwrap();
     assert_eq!(stop["status"], "stale-sensor", "the plant is alive: {stop}");
-    let gaps = run.stats()[msr_hil::run_data::topics::SENSOR].gaps;
+    let gaps = run.stats()[msr_hil::recording::run_data::topics::SENSOR].gaps;
     assert!(gaps > 1000, "the lost frames show as sensor gaps: {gaps}");
-    assert_eq!(run.stats()[msr_hil::run_data::topics::PLANT].gaps, 0);
+    assert_eq!(run.stats()[msr_hil::recording::run_data::topics::PLANT].gaps, 0);
     assert!(summary(&out)["safe_stop"].is_string());
 
     // Every frame twice, in steady contact (the approach overshoot of the paper run sits

@@ -6,8 +6,8 @@
 mod common;
 
 use common::{TempDir, temp_dir, text};
-use msr_hil::mcap_io::writer::RunWriter;
-use msr_hil::run_data::RunData;
+use msr_hil::recording::mcap_io::writer::RunWriter;
+use msr_hil::recording::run_data::RunData;
 use msr_shared::wire::{ControllerTelemetry, PlantTruth};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -526,7 +526,7 @@ fn the_live_stream_advertises_the_topics_of_the_foxglove_layout() {
     }
     // The live schemas are the recorded ones (the field paths resolve the same way).
     let text = |c: &Value| c["schema"].as_str().unwrap().to_string();
-    use msr_hil::mcap_io::schemas::CdrMessage;
+    use msr_hil::recording::mcap_io::schemas::CdrMessage;
     assert_eq!(
         text(advertised["/msr/plant"]),
         msr_shared::wire::PlantTruth::schema()

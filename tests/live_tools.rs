@@ -6,8 +6,8 @@ use common::{
     free_port, instance, poll, recording, run, run_bench, signal, spawn, spawn_bench, streams,
     temp_dir, wait_timeout,
 };
-use msr_hil::mcap_io::reader::read_run;
-use msr_hil::mcap_io::schemas::CdrMessage;
+use msr_hil::recording::mcap_io::reader::read_run;
+use msr_hil::recording::mcap_io::schemas::CdrMessage;
 use msr_shared::wire::ControllerTelemetry;
 use std::io::Read;
 use std::net::TcpListener;
@@ -163,7 +163,7 @@ fn check_watch_lines(out: &str) {
 }
 
 /// The tuning events of a run, in order.
-fn tuning_events(data: &msr_hil::run_data::RunData) -> Vec<&serde_json::Value> {
+fn tuning_events(data: &msr_hil::recording::run_data::RunData) -> Vec<&serde_json::Value> {
     data.events
         .iter()
         .filter(|e| e["kind"] == "tuning")
@@ -171,7 +171,7 @@ fn tuning_events(data: &msr_hil::run_data::RunData) -> Vec<&serde_json::Value> {
 }
 
 /// Every cycle from `cycle` on (by cycle number) applied torques within `limit`.
-fn assert_torque_within_from(data: &msr_hil::run_data::RunData, cycle: u64, limit: [f64; 2]) {
+fn assert_torque_within_from(data: &msr_hil::recording::run_data::RunData, cycle: u64, limit: [f64; 2]) {
     let after: Vec<_> = data
         .controller
         .iter()
@@ -363,11 +363,11 @@ fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
     let b = recording(&b_dir);
     assert_eq!(a.controller.len(), 6001);
     // Every numeric field of every message on every numeric topic, except the *_ns stamps.
-    assert_eq!(msr_hil::replay::compare_runs(&a, &b), None);
+    assert_eq!(msr_hil::tools::replay::compare_runs(&a, &b), None);
     // The comparison does see a one-bit change in a non-stamp field.
     let mut c = b.clone();
     c.plant[4000].xm = f64::from_bits(c.plant[4000].xm.to_bits() ^ 1);
-    let d = msr_hil::replay::compare_runs(&a, &c).expect("difference");
+    let d = msr_hil::tools::replay::compare_runs(&a, &c).expect("difference");
     assert_eq!(
         (d.0.as_str(), d.1, d.2.field.as_str()),
         ("/msr/plant", 4000, "xm")
@@ -377,7 +377,7 @@ fn lockstep_runs_are_identical_and_replay_detects_a_gain_change() {
 
     // In-process replay matches bit for bit.
     let sc = a.scenario.clone().expect("scenario");
-    let o = msr_hil::replay::replay(&a, &sc, true).expect("replay");
+    let o = msr_hil::tools::replay::replay(&a, &sc, true).expect("replay");
     assert_eq!((o.cycles, o.differing_cycles, o.first), (6001, 0, None));
 
     // A what-if with k3[0] doubled differs from the first cycle (k3 multiplies rr in F),
@@ -446,7 +446,7 @@ fn live_tuning_works_in_realtime_and_the_run_replays_exactly() {
     assert_torque_within_from(&data, cycle, [50.0, 12.0]);
     // A realtime run replays exactly too (held frames and overruns are reproduced).
     let sc = data.scenario.clone().expect("scenario");
-    let o = msr_hil::replay::replay(&data, &sc, true).expect("replay");
+    let o = msr_hil::tools::replay::replay(&data, &sc, true).expect("replay");
     assert_eq!((o.tuning_applied, o.first), (1, None));
 }
 

@@ -3,9 +3,9 @@
 //! (printed, not asserted).
 
 use msr_hil::analysis::analyse_file;
-use msr_hil::mcap_io::read_run;
-use msr_hil::recorder::{Recorder, RecorderHandle, StartOptions};
-use msr_hil::run_data::{RunData, topics};
+use msr_hil::recording::mcap_io::read_run;
+use msr_hil::machine::recorder::{Recorder, RecorderHandle, StartOptions};
+use msr_hil::recording::run_data::{RunData, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::services::{BenchServices, Ipc, ServiceNames, create_node, publisher};
@@ -230,7 +230,7 @@ fn lockstep_past_the_hold_limit_and_without_analysis_record_everything() {
         let names = names(tag);
         let dir = out_dir(tag);
         let path = dir.join("run.mcap");
-        let options = msr_hil::recorder::RecorderOptions {
+        let options = msr_hil::machine::recorder::RecorderOptions {
             lockstep_hold_bytes: 64 << 10,
             analyse,
             ..Default::default()
@@ -239,7 +239,7 @@ fn lockstep_past_the_hold_limit_and_without_analysis_record_everything() {
             &names,
             TimeMode::Lockstep,
             &path,
-            msr_hil::mcap_io::MetadataMap::new(),
+            msr_hil::recording::mcap_io::MetadataMap::new(),
             options,
         )
         .unwrap();
@@ -356,7 +356,7 @@ fn a_safe_stop_status_shows_in_the_live_snapshot() {
 #[test]
 fn lockstep_with_rt_puts_the_receiving_thread_above_the_loop() {
     let sc = Scenario::default();
-    assert_eq!(msr_hil::recorder::lockstep_fifo_priority(&sc), Some(81));
+    assert_eq!(msr_hil::machine::recorder::lockstep_fifo_priority(&sc), Some(81));
     let dir = out_dir("fifo");
     for (mode, rt, asked) in [
         (TimeMode::Lockstep, true, true),

@@ -520,7 +520,7 @@ fn assert_ran_to_the_end(
     r: &mut NetRun,
     o: &Output,
     duration_s: f64,
-) -> (msr_hil::run_data::RunData, serde_json::Value) {
+) -> (msr_hil::recording::run_data::RunData, serde_json::Value) {
     let (c_status, b_status) = r.finish();
     let logs = r.logs(o);
     assert!(

@@ -11,9 +11,9 @@
 
 mod common;
 
-use msr_hil::bridge::Side;
-use msr_hil::bridge::link::{self, Keys};
-use msr_hil::bridge::security::{Credentials, Security};
+use msr_hil::tools::bridge::Side;
+use msr_hil::tools::bridge::link::{self, Keys};
+use msr_hil::tools::bridge::security::{Credentials, Security};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;

@@ -81,7 +81,7 @@ fn a_realtime_run_re_simulates_closed_loop_bit_for_bit() {
     let t = text(&r);
     assert_eq!(r.status.code(), Some(0), "{t}");
     assert!(t.contains("DIFFERS in"), "{t}");
-    let w = msr_hil::mcap_io::reader::read_run(&whatif.join("resim.mcap")).expect("resim.mcap");
+    let w = msr_hil::recording::mcap_io::reader::read_run(&whatif.join("resim.mcap")).expect("resim.mcap");
     assert_eq!(w.controller.len(), rec.controller.len());
     assert!(!w.plant.is_empty());
     let moved = w.plant.iter().zip(&rec.plant).any(|(a, b)| a.q != b.q);
@@ -210,7 +210,7 @@ fn lockstep_with_a_timing_model_reads_and_acts_at_the_modelled_instants() {
     let o = run_bench(&ideal, &["--mode", "lockstep", "--duration", "0.3"]);
     assert_eq!(o.status.code(), Some(0));
     let a = recording(&ideal);
-    assert!(msr_hil::replay::compare_runs(&a, &rec).is_some());
+    assert!(msr_hil::tools::replay::compare_runs(&a, &rec).is_some());
     let again = dir.join("again");
     let o = run_bench(
         &again,
@@ -225,7 +225,7 @@ fn lockstep_with_a_timing_model_reads_and_acts_at_the_modelled_instants() {
     );
     assert_eq!(o.status.code(), Some(0));
     assert_eq!(
-        msr_hil::replay::compare_runs(&rec, &recording(&again)),
+        msr_hil::tools::replay::compare_runs(&rec, &recording(&again)),
         None
     );
 }
@@ -286,7 +286,7 @@ fn lockstep_draws_per_cycle_delays_from_a_measured_latency_json() {
     let toml = std::fs::read_to_string(a.join("scenario.toml")).unwrap();
     assert!(toml.contains("[timing.delay_model]"), "{toml}");
     let b = go("b");
-    assert_eq!(msr_hil::replay::compare_runs(&rec, &recording(&b)), None);
+    assert_eq!(msr_hil::tools::replay::compare_runs(&rec, &recording(&b)), None);
     // Realtime has its own timing: refused, saying what to do.
     let o = run_bench(
         &dir.join("rt"),
@@ -374,11 +374,11 @@ fn record_windows_keeps_every_window_and_each_read_is_its_entry() {
     assert!(o.status.code().is_some_and(|c| c <= 1), "{t}");
     assert!(t.contains("register windows in"), "{t}");
     let bytes = std::fs::read(out.join("windows.mcap")).expect("windows.mcap");
-    // Decode /msr/sensor_window (CDR, the schema of msr_hil::window_log::SCHEMA).
+    // Decode /msr/sensor_window (CDR, the schema of msr_hil::recording::window_log::SCHEMA).
     let mut windows = std::collections::HashMap::new();
     for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
         let m = m.expect("a whole message");
-        assert_eq!(m.channel.topic, msr_hil::window_log::TOPIC);
+        assert_eq!(m.channel.topic, msr_hil::recording::window_log::TOPIC);
         let b = &m.data[4..];
         let mut pos = 0usize;
         let mut take = |n: usize| {

@@ -1,7 +1,7 @@
 //! What a run folder says about its recording is true at every instant a `kill -9` can
 //! come: a lockstep run is SIGKILLed at each point of its end (the loop, the drain, the
 //! summary, the report, the figures, the file's end, the publishing of each file), chosen
-//! with the test-only pause hook (`MSR_HIL_TEST_PAUSE_AT`, `src/pause_hook.rs`), and
+//! with the test-only pause hook (`MSR_HIL_TEST_PAUSE_AT`, `src/machine/pause_hook.rs`), and
 //! whatever summary.json, report.md and figures/ the folder then holds must be what
 //! `msr-hil report` computes from its run.mcap alone: a finished file counting the same
 //! messages.
@@ -14,7 +14,7 @@ use std::path::Path;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-/// The points of a run's end, in order (see `msr_hil::pause_hook`).
+/// The points of a run's end, in order (see `msr_hil::machine::pause_hook`).
 const POINTS: [&str; 12] = [
     "process spawn",
     "processes run",
@@ -22,11 +22,11 @@ const POINTS: [&str; 12] = [
     "summary",
     "summary and report files",
     "figures",
-    msr_hil::pause_hook::FILE_END,
+    msr_hil::machine::pause_hook::FILE_END,
     "file finish",
     "check file",
-    msr_hil::pause_hook::PUBLISHED_FIGURES,
-    msr_hil::pause_hook::PUBLISHED_REPORT,
+    msr_hil::machine::pause_hook::PUBLISHED_FIGURES,
+    msr_hil::machine::pause_hook::PUBLISHED_REPORT,
     "publish",
 ];
 
@@ -34,14 +34,14 @@ const POINTS: [&str; 12] = [
 const CLAIMS: [&str; 3] = ["summary.json", "report.md", "figures"];
 
 /// Starts a lockstep run into `out` that pauses at `point`, waits until it says so, and
-/// kills it with SIGKILL; at [`msr_hil::pause_hook::FILE_END`] (the writer thread pauses,
+/// kills it with SIGKILL; at [`msr_hil::machine::pause_hook::FILE_END`] (the writer thread pauses,
 /// the main thread runs on) it first gives the main thread up to 10 s to write whatever it
 /// writes without the finished file. Returns what the bench printed.
 fn kill_at(point: &str, out: &Path, extra: &[&str]) -> String {
     let mut args = vec!["--mode", "lockstep", "--duration", "4"];
     args.extend(extra);
     let mut c = bench_command(&bin("msr-hil"), out, &args);
-    c.env(msr_hil::pause_hook::ENV, point)
+    c.env(msr_hil::machine::pause_hook::ENV, point)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped());
     let mut bench = c.spawn().expect("cannot start msr-hil");
@@ -55,7 +55,7 @@ fn kill_at(point: &str, out: &Path, extra: &[&str]) -> String {
     });
     let mut said = String::new();
     let deadline = Instant::now() + Duration::from_secs(120);
-    let paused = format!("{}{point}", msr_hil::pause_hook::PAUSED);
+    let paused = format!("{}{point}", msr_hil::machine::pause_hook::PAUSED);
     loop {
         match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(line) => {
@@ -76,7 +76,7 @@ fn kill_at(point: &str, out: &Path, extra: &[&str]) -> String {
             "the bench did not pause at {point:?} within 120 s:\n{said}"
         );
     }
-    if point == msr_hil::pause_hook::FILE_END {
+    if point == msr_hil::machine::pause_hook::FILE_END {
         let _ = poll(Duration::from_secs(10), Duration::from_millis(50), || {
             CLAIMS.iter().all(|f| out.join(f).exists()).then_some(())
         });

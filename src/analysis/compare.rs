@@ -8,7 +8,7 @@ use super::figures::{
     hline, length_unit, register_font, scaled,
 };
 use super::series::RunSeries;
-use crate::run_data::RunData;
+use crate::recording::run_data::RunData;
 use msr_shared::wire::ControllerTelemetry;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};

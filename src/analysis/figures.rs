@@ -11,7 +11,7 @@ use super::AnalysisError;
 use super::stream::{Analysis, ErSample, PlantSample};
 use super::summary::{Latencies, Summary};
 pub(crate) use super::text::GlyphText;
-use crate::run_data::RunData;
+use crate::recording::run_data::RunData;
 use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
 use plotters::coord::Shift;

@@ -15,6 +15,7 @@ pub mod compare;
 pub mod degraded;
 mod envelope;
 pub mod figures;
+pub mod junit;
 mod first_seen;
 pub mod non_finite;
 pub mod paper;
@@ -90,11 +91,11 @@ pub enum AnalysisError {
     },
 }
 
-/// Analyses a run file as it reads it ([`crate::mcap_io::reader::stream_run`]), in memory
+/// Analyses a run file as it reads it ([`crate::recording::mcap_io::reader::stream_run`]), in memory
 /// bounded by one chunk and the [`Analysis`], whatever the run's length. The scenario
 /// metadata record must come before the first message (the recorder writes it first).
-pub fn analyse_file(path: &Path) -> Result<Analysis, crate::mcap_io::McapReadError> {
-    use crate::mcap_io::{McapReadError, MetadataMap, SCENARIO_METADATA, reader};
+pub fn analyse_file(path: &Path) -> Result<Analysis, crate::recording::mcap_io::McapReadError> {
+    use crate::recording::mcap_io::{McapReadError, MetadataMap, SCENARIO_METADATA, reader};
     struct Sink<'p> {
         path: &'p Path,
         metadata: MetadataMap,
@@ -124,7 +125,7 @@ pub fn analyse_file(path: &Path) -> Result<Analysis, crate::mcap_io::McapReadErr
             Ok(())
         }
 
-        fn message(&mut self, m: crate::run_data::Message<'_>) -> Result<(), McapReadError> {
+        fn message(&mut self, m: crate::recording::run_data::Message<'_>) -> Result<(), McapReadError> {
             self.analyzer()?.push(m);
             Ok(())
         }

@@ -5,11 +5,11 @@
 //!
 //! Every floating-point field of every numeric topic is looked at, through the one field
 //! list of each wire type
-//! ([`crate::mcap_io::schemas::CdrMessage::visit_fields`]), so a field added to a wire type
+//! ([`crate::recording::mcap_io::schemas::CdrMessage::visit_fields`]), so a field added to a wire type
 //! is covered without a change here.
 
-use crate::mcap_io::cdr::CdrScalar;
-use crate::mcap_io::schemas::{FieldVisitor, RecordedMessage};
+use crate::recording::mcap_io::cdr::CdrScalar;
+use crate::recording::mcap_io::schemas::{FieldVisitor, RecordedMessage};
 use serde::{Deserialize, Serialize};
 
 /// One field of a recorded topic whose values were not all finite.

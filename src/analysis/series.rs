@@ -1,7 +1,7 @@
 //! Time series of a run held in memory, for the comparison figures of `msr-hil replay`
 //! (the bench's own summary and figures use [`super::stream`], in bounded memory).
 
-use crate::run_data::RunData;
+use crate::recording::run_data::RunData;
 use msr_shared::wire::ControllerTelemetry;
 use std::collections::HashMap;
 

@@ -31,7 +31,7 @@ pub(crate) use super::envelope::Envelope;
 use super::first_seen::{FirstSeen, Seen};
 pub(crate) use super::non_finite::NonFinite;
 use super::summary::Latencies;
-use crate::run_data::{Message, SeqTally, TopicStats, topics};
+use crate::recording::run_data::{Message, SeqTally, TopicStats, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::histogram::Histogram;
@@ -222,7 +222,7 @@ pub struct Analysis {
 
 impl Analysis {
     /// The analysis of a run held in memory (its messages in log order).
-    pub fn of_run(run: &crate::run_data::RunData) -> Analysis {
+    pub fn of_run(run: &crate::recording::run_data::RunData) -> Analysis {
         let mut a = Analyzer::new(run.scenario.clone());
         run.for_each_message(|m| a.push(m));
         a.finish()

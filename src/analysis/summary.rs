@@ -7,7 +7,7 @@
 use super::AnalysisError;
 use super::non_finite::NonFiniteField;
 use super::stream::{Analysis, realtime};
-use crate::run_data::RunData;
+use crate::recording::run_data::RunData;
 use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
 use msr_shared::page_faults::PageFaults;
@@ -539,7 +539,7 @@ impl Summary {
                 .unwrap_or(sc.controller.law.name())
                 .to_string(),
         };
-        let ctrl_topic = a.topics.get(crate::run_data::topics::CONTROLLER);
+        let ctrl_topic = a.topics.get(crate::recording::run_data::topics::CONTROLLER);
         let lat = &a.latencies;
 
         Ok(Summary {

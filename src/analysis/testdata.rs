@@ -4,7 +4,7 @@
 //! record, sensor frame and command per plant truth, so every value below is known
 //! exactly.
 
-use crate::run_data::RunData;
+use crate::recording::run_data::RunData;
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::wire::{

@@ -506,8 +506,8 @@ fn the_controller_stop_event_decides_the_final_status() {
 
 /// Feeds `run` to an analyzer topic by topic in `order` (0 sensor, 1 command, 2
 /// controller, 3 plant, 4 events), each topic's messages in their own order.
-fn analyse_topic_by_topic(run: &crate::run_data::RunData, order: [usize; 5]) -> Analysis {
-    use crate::run_data::Message;
+fn analyse_topic_by_topic(run: &crate::recording::run_data::RunData, order: [usize; 5]) -> Analysis {
+    use crate::recording::run_data::Message;
     let mut a = Analyzer::new(run.scenario.clone());
     for k in order {
         match k {
@@ -526,8 +526,8 @@ fn analyse_topic_by_topic(run: &crate::run_data::RunData, order: [usize; 5]) -> 
 
 /// Feeds `run` to an analyzer with the topics interleaved at random (seeded), each
 /// topic's messages in their own order.
-fn analyse_shuffled(run: &crate::run_data::RunData, seed: u64) -> Analysis {
-    use crate::run_data::Message;
+fn analyse_shuffled(run: &crate::recording::run_data::RunData, seed: u64) -> Analysis {
+    use crate::recording::run_data::Message;
     let mut a = Analyzer::new(run.scenario.clone());
     let mut i = [0usize; 5];
     let lens = [
@@ -565,7 +565,7 @@ fn analyse_shuffled(run: &crate::run_data::RunData, seed: u64) -> Analysis {
 /// sent twice and out of order, cycles that read a frame again (stale) or a frame sent
 /// after the read, plant truths nobody read, and a controller that read frames out of
 /// order.
-fn disordered_run() -> crate::run_data::RunData {
+fn disordered_run() -> crate::recording::run_data::RunData {
     let mut run = synthetic_run(ControllerStatus::Finished);
     // Frames 100..200 each sent twice, the copy 2 µs later.
     let mut sensor = Vec::new();
@@ -689,7 +689,7 @@ fn out_of_order_frames_and_reads_join_as_over_the_whole_run() {
 /// held), with stale reads, unread windows and duplicated frames now and then; fed to an
 /// analyzer in log order.
 fn analyse_generated(cycles: u64) -> Analysis {
-    use crate::run_data::Message;
+    use crate::recording::run_data::Message;
     use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
     let sc = td::scenario();
     let mut a = Analyzer::new(Some(sc));

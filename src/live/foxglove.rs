@@ -25,11 +25,11 @@ macro_rules! say {
 use super::connection::{Connection, Queued, State};
 use super::parameters::{TuningWorker, parameter, parameter_values};
 use super::{TapSink, Taps, is_final};
-use crate::mcap_io::cdr::CdrWriter;
-use crate::mcap_io::schemas::{
+use crate::recording::mcap_io::cdr::CdrWriter;
+use crate::recording::mcap_io::schemas::{
     CDR, CdrMessage, EVENT_SCHEMA, EVENT_SCHEMA_NAME, JSON, JSONSCHEMA, ROS2MSG,
 };
-use crate::run_data::topics;
+use crate::recording::run_data::topics;
 use anyhow::Context;
 use msr_shared::seconds::{Seconds, VALUE_NAME};
 use msr_shared::wire::{ControllerTelemetry, EventRecord, PlantTruth};

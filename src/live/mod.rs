@@ -15,6 +15,7 @@ pub mod connection;
 pub mod foxglove;
 pub mod parameters;
 pub mod relay;
+pub mod tuning;
 pub mod watch;
 
 use anyhow::{Context, bail};

@@ -17,7 +17,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 /// How long a parameter request waits for the controller to appear and to answer (plus
-/// [`crate::tuning::ANSWER_SLACK`] for the answer).
+/// [`crate::live::tuning::ANSWER_SLACK`] for the answer).
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// Status level of the protocol's `status` message.
@@ -141,7 +141,7 @@ pub fn tuning_event_changes(event: &Value) -> Option<(u64, Vec<(String, f64)>)> 
 fn set_request(changes: &[(String, f64)]) -> Result<TuningRequest, String> {
     let texts: Vec<String> = changes.iter().map(|(n, v)| format!("{n}={v}")).collect();
     // The same builder as `msr-hil tune set` (counts checked there).
-    let mut req = crate::tuning::set_request(&texts).map_err(|e| format!("{e:#}"))?;
+    let mut req = crate::live::tuning::set_request(&texts).map_err(|e| format!("{e:#}"))?;
     // Exact values (the text round trip of f64 is exact, but do not depend on it).
     for (slot, (name, value)) in req.items.iter_mut().zip(changes) {
         *slot = TuningItem::new(name, *value);
@@ -167,7 +167,7 @@ pub fn answer(instance: &str, job: &Job, timeout: Duration) -> Answer {
                 op: op::GET,
                 ..Default::default()
             };
-            match crate::tuning::request(instance, &req, timeout) {
+            match crate::live::tuning::request(instance, &req, timeout) {
                 Ok(r) => Answer {
                     client: job.client,
                     messages: vec![parameter_values(named_values(names, &r), id)],
@@ -186,7 +186,7 @@ pub fn answer(instance: &str, job: &Job, timeout: Duration) -> Answer {
                 Ok(r) => r,
                 Err(why) => return fail(format!("refused {listed}, nothing changed: {why}")),
             };
-            match crate::tuning::request(instance, &req, timeout) {
+            match crate::live::tuning::request(instance, &req, timeout) {
                 Ok(r) if r.status == status::OK => Answer {
                     client: job.client,
                     messages: vec![

@@ -1,7 +1,7 @@
-//! The MCAP topics and schemas page, from the schema list of [`crate::mcap_io::schemas`].
+//! The MCAP topics and schemas page, from the schema list of [`crate::recording::mcap_io::schemas`].
 
 use super::generated_note;
-use crate::mcap_io::schemas::{self, RecordedMessage};
+use crate::recording::mcap_io::schemas::{self, RecordedMessage};
 use msr_shared::wire::{Command, ControllerTelemetry, PlantTruth, SensorFrame};
 
 fn topic<T: RecordedMessage>(what: &str) -> String {
@@ -41,7 +41,7 @@ pub fn page() -> String {
     out.push_str(&format!(
         "## `{}`\n\nLow-rate events (start, RT settings, faults, tuning, safe stops, exits) as \
          JSON, schema `{}` (`{}`), messages `{}`:\n\n```json\n{}\n```\n\n",
-        crate::run_data::topics::EVENTS,
+        crate::recording::run_data::topics::EVENTS,
         schemas::EVENT_SCHEMA_NAME,
         schemas::JSONSCHEMA,
         schemas::JSON,
@@ -50,10 +50,10 @@ pub fn page() -> String {
     out.push_str(&format!(
         "## `{}` (in `{}`)\n\nOnly with `msr-hil run --record-windows`: every register \
          window the plant prepared, schema `{}` (`ros2msg`, CDR):\n\n```text\n{}```\n",
-        crate::window_log::TOPIC,
-        crate::window_log::FILE,
-        crate::window_log::SCHEMA_NAME,
-        crate::window_log::SCHEMA
+        crate::recording::window_log::TOPIC,
+        crate::recording::window_log::FILE,
+        crate::recording::window_log::SCHEMA_NAME,
+        crate::recording::window_log::SCHEMA
     ));
     out
 }

@@ -258,9 +258,9 @@ pub fn summary(dir: &Path) -> serde_json::Value {
 }
 
 /// The `run.mcap` of the run folder `dir`, read back.
-pub fn recording(dir: &Path) -> msr_hil::run_data::RunData {
+pub fn recording(dir: &Path) -> msr_hil::recording::run_data::RunData {
     let p = dir.join("run.mcap");
-    msr_hil::mcap_io::reader::read_run(&p)
+    msr_hil::recording::mcap_io::reader::read_run(&p)
         .unwrap_or_else(|e| panic!("cannot read {}: {e}", p.display()))
 }
 
@@ -275,7 +275,7 @@ pub fn take_folder_names(runs: &Path, name: &str, file: &str, marker: &str) {
     for s in now.saturating_sub(2)..now + 300 {
         let d = runs.join(format!(
             "{}-{name}",
-            msr_hil::bench::timestamp::utc_stamp(s)
+            msr_hil::machine::timestamp::utc_stamp(s)
         ));
         let f = d.join(file);
         std::fs::create_dir_all(f.parent().unwrap()).unwrap();

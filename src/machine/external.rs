@@ -1,0 +1,92 @@
+//! A controller of the user's under test (`msr-hil run --controller CMD`, the campaign's
+//! and the latency report's `--controller`): started in place of ours as `sh -c CMD`, in
+//! a process group of its own (the stop and the process faults signal the whole group),
+//! with the instance's controller lock inherited, and told its run in the environment the
+//! client library reads ([`msr_client::settings`]): the instance, the time mode, the
+//! run's resolved scenario file, and whether real-time settings are off. Everything else
+//! of the run is unchanged.
+
+use crate::machine::launch::Program;
+use msr_client::settings::{ENV_INSTANCE, ENV_MODE, ENV_NO_RT, ENV_SCENARIO};
+use msr_shared::config::TimeMode;
+use std::os::fd::RawFd;
+use std::path::{Path, PathBuf};
+
+/// The shell that runs `CMD`.
+pub const SHELL: &str = "/bin/sh";
+
+/// What the run tells the controller it starts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Told<'a> {
+    /// Bench instance.
+    pub instance: &'a str,
+    /// Time mode.
+    pub mode: TimeMode,
+    /// The run's resolved scenario file.
+    pub scenario: &'a Path,
+    /// The run is without real-time settings (`--no-rt`, or lockstep with `--live`).
+    pub no_rt: bool,
+}
+
+/// The environment of a controller started for `told`.
+pub fn environment(told: &Told<'_>) -> Vec<(String, String)> {
+    vec![
+        (ENV_INSTANCE.into(), told.instance.into()),
+        (ENV_MODE.into(), told.mode.name().into()),
+        (ENV_SCENARIO.into(), told.scenario.display().to_string()),
+        (ENV_NO_RT.into(), if told.no_rt { "1" } else { "0" }.into()),
+    ]
+}
+
+/// The program and arguments that start `cmd` as the run's controller, holding the
+/// controller lock `lock_fd`.
+pub fn program(cmd: &str, told: &Told<'_>, lock_fd: Option<RawFd>) -> (Program, Vec<String>) {
+    let prog = Program {
+        path: PathBuf::from(SHELL),
+        lock_fd,
+        env: environment(told),
+        group: true,
+        ..Program::default()
+    };
+    (prog, vec!["-c".into(), cmd.into()])
+}
+
+/// Checks a `--controller` command: not empty.
+pub fn check(cmd: &str) -> anyhow::Result<()> {
+    if cmd.trim().is_empty() {
+        anyhow::bail!(
+            "invalid value for `--controller`: an empty command; allowed: a shell command that starts a controller on the client library, e.g. \"./my_controller\" or \"python3 my_controller.py\""
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_controller_is_told_its_run_in_the_environment() {
+        let told = Told {
+            instance: "b1",
+            mode: TimeMode::Lockstep,
+            scenario: Path::new("/r/scenario.toml"),
+            no_rt: true,
+        };
+        let (p, a) = program("./ctl --x", &told, Some(7));
+        assert_eq!(a, ["-c", "./ctl --x"]);
+        assert!(p.group);
+        assert_eq!(p.lock_fd, Some(7));
+        let env: std::collections::BTreeMap<_, _> = p.env.into_iter().collect();
+        assert_eq!(env["MSR_HIL_INSTANCE"], "b1");
+        assert_eq!(env["MSR_HIL_MODE"], "lockstep");
+        assert_eq!(env["MSR_HIL_SCENARIO"], "/r/scenario.toml");
+        assert_eq!(env["MSR_HIL_NO_RT"], "1");
+        assert!(
+            check("  ")
+                .unwrap_err()
+                .to_string()
+                .contains("--controller")
+        );
+    }
+}
