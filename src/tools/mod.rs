@@ -5,6 +5,7 @@
 //! readiness ([`doctor`]) and the device service's clients ([`device`]).
 
 pub mod attach;
+pub mod cycles;
 #[cfg(feature = "remote")]
 pub mod bridge;
 pub mod device;

@@ -14,7 +14,7 @@
 //! With other gains (`--config`) it is a closed-loop what-if: the same controller timing,
 //! and the robot reacts to the other commands.
 
-use crate::tools::replay::{CycleReplayer, Divergence, first_difference};
+use crate::tools::cycles::{CycleReplayer, Divergence, first_difference};
 use crate::recording::run_data::{RunData, topics};
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
@@ -143,7 +143,7 @@ pub fn resimulate(
 
     for (i, rec) in run.controller.iter().enumerate() {
         let plant_time_s = rec.sensor_sample_ns.saturating_sub(t0) as f64 * 1e-9;
-        let mut diffs: Vec<(&'static str, crate::tools::replay::FieldDiff)> = Vec::new();
+        let mut diffs: Vec<(&'static str, crate::tools::cycles::FieldDiff)> = Vec::new();
         let held = rec.read_flags as u16 & read::HELD != 0;
         if !held {
             let seq = rec.sensor_seq;
