@@ -3,7 +3,7 @@
 //! ([`msr_shared::faults::Expected`]), where the run failed, or where its data are not
 //! complete; the row's figures are the case's evidence.
 
-use super::campaign::Row;
+use super::row::Row;
 use crate::analysis::junit::{Case, Outcome, Suite};
 use msr_shared::faults::{Expected, FaultKind, FaultTarget};
 

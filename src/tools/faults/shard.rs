@@ -9,7 +9,7 @@
 //! list, same length, same RT), refuses an entry found twice, and names the entries no
 //! folder holds.
 
-use super::campaign::Row;
+use super::row::Row;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
