@@ -1,8 +1,9 @@
 //! The min/max envelope of a series over a run of unknown length (the whole-run series of
 //! the figures, [`super::stream`]): bounded memory, exact extremes per bucket.
 
-use super::figures::BUCKETS;
 
+/// Time buckets per series of a figure after decimation (two points each).
+pub const BUCKETS: usize = 1200;
 /// Time buckets of a whole-run envelope, at most (at least half of them are in use once
 /// a series outgrows [`ENVELOPE_RAW`] samples).
 pub const ENVELOPE_BUCKETS: usize = 2048;

@@ -9,7 +9,8 @@
 
 use super::AnalysisError;
 use super::stream::{Analysis, ErSample, PlantSample};
-use super::summary::{Latencies, Summary};
+use super::latencies::Latencies;
+use super::summary::Summary;
 pub(crate) use super::text::GlyphText;
 use crate::recording::run_data::RunData;
 use msr_shared::config::LawKind;
@@ -22,8 +23,7 @@ use std::sync::OnceLock;
 
 /// Font family name the figures use (registered from the embedded Ubuntu Light face).
 pub(crate) const FONT: &str = "sans-serif";
-/// Time buckets per series after decimation (two points each).
-pub const BUCKETS: usize = 1200;
+pub use super::envelope::BUCKETS;
 /// Size of a figure with one or two panels, px.
 pub(crate) const SIZE_2: (u32, u32) = (1300, 800);
 /// Size of a figure with three panels, px.

@@ -15,9 +15,11 @@ pub mod compare;
 pub mod degraded;
 mod envelope;
 pub mod figures;
-pub mod junit;
 mod first_seen;
+pub mod junit;
+mod latencies;
 pub mod non_finite;
+pub mod page_faults;
 pub mod paper;
 pub mod report;
 mod series;
@@ -29,7 +31,8 @@ mod text;
 pub use figures::{FIGURES, FigureInfo, write_figures};
 pub use report::report_markdown;
 pub use stream::{Analysis, Analyzer};
-pub use summary::{LatencyStats, LatencySummary, LoopPageFaults, Summary, TopicCounts};
+pub use page_faults::LoopPageFaults;
+pub use summary::{LatencyStats, LatencySummary, Summary, TopicCounts};
 
 use std::path::{Path, PathBuf};
 

@@ -30,7 +30,7 @@ use super::STEADY_WINDOW_S;
 pub(crate) use super::envelope::Envelope;
 use super::first_seen::{FirstSeen, Seen};
 pub(crate) use super::non_finite::NonFinite;
-use super::summary::Latencies;
+use super::latencies::Latencies;
 use crate::recording::run_data::{Message, SeqTally, TopicStats, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
@@ -174,7 +174,7 @@ pub(crate) struct EventFacts {
     /// start.
     pub box_readiness: Option<String>,
     /// The page faults the real-time loops reported (their last `page_faults` events).
-    pub page_faults: super::summary::LoopPageFaults,
+    pub page_faults: super::page_faults::LoopPageFaults,
 }
 
 /// Timed controller cycles (those whose frame's plant time is known): count, first and

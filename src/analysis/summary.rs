@@ -5,12 +5,13 @@
 //! (m, s, N, N·m); latencies are integer nanoseconds.
 
 use super::AnalysisError;
+use super::latencies::Latencies;
 use super::non_finite::NonFiniteField;
+pub use super::page_faults::LoopPageFaults;
 use super::stream::{Analysis, realtime};
 use crate::recording::run_data::RunData;
 use msr_shared::config::LawKind;
 use msr_shared::histogram::Histogram;
-use msr_shared::page_faults::PageFaults;
 use msr_shared::wire::{ControllerStatus, PlantTruth, amp};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -126,35 +127,6 @@ pub struct LatencySummary {
     /// cycles (empty in lockstep, which has no period).
     #[serde(default)]
     pub period_jitter: LatencyStats,
-}
-
-/// The page faults the real-time loops took after their start-up (the goal is 0 of each):
-/// each program counts its loop thread's faults from its first cycle to its last and
-/// reports them at its stop. `None`: not reported (the program did not stop, as a
-/// standing plant, or it came from a recording made before they were counted).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct LoopPageFaults {
-    /// The controller's loop thread.
-    pub controller: Option<PageFaults>,
-    /// The plant's loop thread.
-    pub plant: Option<PageFaults>,
-}
-
-impl LoopPageFaults {
-    /// `controller 0 minor / 0 major, plant 3 minor / 0 major` (`not reported` for each
-    /// missing).
-    pub fn text(&self) -> String {
-        let one = |p: Option<PageFaults>| {
-            p.map_or("not reported".to_string(), |p| {
-                format!("{} minor / {} major", p.minor, p.major)
-            })
-        };
-        format!(
-            "controller {}, plant {}",
-            one(self.controller),
-            one(self.plant)
-        )
-    }
 }
 
 /// Message accounting of one topic.
@@ -370,36 +342,6 @@ impl TimingCounts {
             unread_windows: rt_field("unread_windows"),
             late_reads,
             old_window_reads,
-        }
-    }
-}
-
-/// The latency histograms of a run (shared with the latency figure).
-#[derive(Clone, Debug)]
-pub(crate) struct Latencies {
-    pub wake_lateness: Histogram,
-    pub compute: Histogram,
-    pub sensor_to_command: Histogram,
-    pub sample_age: Histogram,
-    pub command_transport: Histogram,
-    pub sensor_transport: Histogram,
-    pub period_jitter: Histogram,
-    /// Wake-lateness samples that were negative (early) and clamped to 0.
-    pub early_wakes: u64,
-}
-
-impl Latencies {
-    /// Empty histograms.
-    pub(crate) fn new() -> Self {
-        Latencies {
-            wake_lateness: Histogram::new(),
-            compute: Histogram::new(),
-            sensor_to_command: Histogram::new(),
-            sample_age: Histogram::new(),
-            command_transport: Histogram::new(),
-            sensor_transport: Histogram::new(),
-            period_jitter: Histogram::new(),
-            early_wakes: 0,
         }
     }
 }

@@ -102,7 +102,7 @@ pub struct Report {
     legend: Vec<String>,
     verdict: String,
     readiness: crate::tools::doctor::Readiness,
-    page_faults: crate::analysis::summary::LoopPageFaults,
+    page_faults: crate::analysis::LoopPageFaults,
 }
 
 /// What the table's columns and rows mean, at `rate_hz`: one line each, printed beside
