@@ -12,7 +12,8 @@
 mod common;
 
 use msr_hil::tools::bridge::Side;
-use msr_hil::tools::bridge::link::{self, Keys};
+use msr_hil::tools::bridge::keys::Keys;
+use msr_hil::tools::bridge::link;
 use msr_hil::tools::bridge::security::{Credentials, Security};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};

@@ -277,7 +277,7 @@ fn check_security(r: &Remote, _: bool) -> anyhow::Result<&'static str> {
 /// Checks a link name (`--remote-link`).
 #[cfg(feature = "remote")]
 pub(crate) fn check_link(link: &str) -> anyhow::Result<()> {
-    crate::tools::bridge::link::Keys::new(link)?;
+    crate::tools::bridge::keys::Keys::new(link)?;
     Ok(())
 }
 

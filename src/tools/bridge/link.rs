@@ -3,6 +3,8 @@
 //! given, secured as [`super::security`] says), the key expressions of one link, and the
 //! liveliness tokens that say which side is there.
 
+use super::keys::Keys;
+use super::link_error::{LinkError, zerr};
 use super::security::Security;
 use std::str::FromStr;
 use zenoh::Wait;
@@ -15,46 +17,6 @@ pub const LEASE_MS: u64 = 1_000;
 /// Batches in the link's transmit queue of priority Data (the telemetry and the events;
 /// Zenoh allows 1..=16, default 2).
 pub const DATA_QUEUE_BATCHES: usize = 16;
-
-/// Errors of the Zenoh side.
-#[derive(Debug, thiserror::Error)]
-pub enum LinkError {
-    /// An endpoint that is not `tls/HOST:PORT` or `tcp/HOST:PORT`.
-    #[error(
-        "invalid Zenoh endpoint {endpoint:?}: {reason}; allowed: tls/HOST:PORT (mutual TLS, e.g. tls/10.203.0.1:7447) or tcp/HOST:PORT (plain TCP: on loopback, or with --insecure)"
-    )]
-    Endpoint {
-        /// What was given.
-        endpoint: String,
-        /// Why it is refused.
-        reason: String,
-    },
-    /// The link name is not usable in a key expression.
-    #[error("invalid --link {0:?}: use 1 to 64 characters from [A-Za-z0-9_-]")]
-    Name(String),
-    /// Zenoh refused to open the session or a port.
-    #[error("Zenoh: {what}: {reason}")]
-    Zenoh {
-        /// What was being done.
-        what: String,
-        /// Zenoh's reason.
-        reason: String,
-    },
-}
-
-/// Maps a Zenoh error to [`LinkError::Zenoh`].
-pub fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> LinkError {
-    let what = what.into();
-    move |e| LinkError::Zenoh {
-        what,
-        reason: e.to_string(),
-    }
-}
-
-/// A layout as its liveliness token carries it (`:` is not allowed in a key chunk).
-pub fn token_layout(layout: &str) -> String {
-    layout.replace(':', "_")
-}
 
 /// Checks an endpoint: `tls/HOST:PORT` or `tcp/HOST:PORT`, parsed by Zenoh.
 pub fn check_endpoint(e: &str) -> Result<(), LinkError> {
@@ -166,59 +128,6 @@ pub fn publisher(
         .express(hot)
         .wait()
         .map_err(zerr(what))
-}
-
-/// The key expressions of one link: `msr-hil/<link>/...`.
-#[derive(Debug, Clone)]
-pub struct Keys {
-    link: String,
-}
-
-impl Keys {
-    /// Keys of link `link` (checked like an instance name).
-    pub fn new(link: &str) -> Result<Self, LinkError> {
-        msr_shared::services::validate_instance(link)
-            .map_err(|_| LinkError::Name(link.to_string()))?;
-        Ok(Self {
-            link: link.to_string(),
-        })
-    }
-    /// The link name.
-    pub fn link(&self) -> &str {
-        &self.link
-    }
-    /// Every key of the link, `msr-hil/<link>/**`: all the far side may touch.
-    pub fn all(&self) -> String {
-        format!("msr-hil/{}/**", self.link)
-    }
-    /// The key of stream `leaf` (a service leaf name, e.g. `command`).
-    pub fn data(&self, leaf: &str) -> String {
-        format!("msr-hil/{}/{leaf}", self.link)
-    }
-    /// The liveliness token of side `side` (`plant` or `controller`), carrying the layout
-    /// both must agree on (see [`super::wire_bytes::layout_id`]).
-    pub fn alive(&self, side: &str, layout: &str) -> String {
-        format!(
-            "msr-hil/{}/alive/{side}/{}",
-            self.link,
-            token_layout(layout)
-        )
-    }
-    /// Every liveliness token of side `side`, whatever its layout.
-    pub fn alive_any(&self, side: &str) -> String {
-        format!("msr-hil/{}/alive/{side}/*", self.link)
-    }
-    /// The queries of live tuning ([`super::tuning`]).
-    pub fn tuning(&self) -> String {
-        format!("msr-hil/{}/tuning", self.link)
-    }
-    /// The raw ping-pong of `msr-hil latency --remote` (ping and pong keys).
-    pub fn ping(&self) -> (String, String) {
-        (
-            format!("msr-hil/{}/ping", self.link),
-            format!("msr-hil/{}/pong", self.link),
-        )
-    }
 }
 
 #[cfg(test)]

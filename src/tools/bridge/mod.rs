@@ -30,14 +30,16 @@
 
 pub mod admission;
 pub mod credentials;
+pub mod keys;
 pub mod link;
+pub mod link_error;
 pub mod ports;
 pub mod security;
 pub mod tuning;
 pub mod wire_bytes;
 
 use anyhow::{Context, bail};
-use link::Keys;
+use keys::Keys;
 use msr_shared::clock::monotonic_ns;
 use msr_shared::histogram::Histogram;
 use msr_shared::seconds::{Seconds, VALUE_NAME};
@@ -394,8 +396,8 @@ pub fn main(c: &BridgeCli) -> u8 {
                 "msr-hil bridge: {}",
                 msr_shared::errors::chain_text(e.as_ref())
             );
-            if e.downcast_ref::<link::LinkError>()
-                .is_some_and(|l| matches!(l, link::LinkError::Endpoint { .. }))
+            if e.downcast_ref::<link_error::LinkError>()
+                .is_some_and(|l| matches!(l, link_error::LinkError::Endpoint { .. }))
             {
                 2
             } else {
@@ -589,7 +591,7 @@ impl ZenohIn {
                         let _ = tx.send(In::Data(i, sample.payload().clone()));
                     })
                     .wait()
-                    .map_err(link::zerr(format!(
+                    .map_err(link_error::zerr(format!(
                         "cannot subscribe to {}",
                         keys.data(s.leaf())
                     )))?,
@@ -608,7 +610,7 @@ impl ZenohIn {
                         let _ = back.put(sample.payload().clone()).wait();
                     })
                     .wait()
-                    .map_err(link::zerr(format!("cannot subscribe to {ping}")))?,
+                    .map_err(link_error::zerr(format!("cannot subscribe to {ping}")))?,
             )
         } else {
             None
@@ -624,7 +626,7 @@ impl ZenohIn {
                 ));
             })
             .wait()
-            .map_err(link::zerr("cannot watch the far side's liveliness"))?;
+            .map_err(link_error::zerr("cannot watch the far side's liveliness"))?;
         Ok(Self {
             _streams: streams,
             _echo: echo,
@@ -757,7 +759,7 @@ impl Local {
                 .liveliness()
                 .declare_token(self.keys.alive(self.side.name(), &self.layout))
                 .wait()
-                .map_err(link::zerr("cannot declare the bridge's liveliness"))?,
+                .map_err(link_error::zerr("cannot declare the bridge's liveliness"))?,
         );
         Ok(())
     }
@@ -892,7 +894,7 @@ impl Local {
     /// The far side's liveliness token came (`up`) or went.
     fn on_peer(&mut self, shared: &Shared, up: bool, key: &str) -> anyhow::Result<()> {
         let far = self.side.other();
-        let layout = link::token_layout(&self.layout);
+        let layout = keys::token_layout(&self.layout);
         if up && key != self.keys.alive(far.name(), &self.layout) {
             self.failure = Some(format!(
                 "the {} side is of another build: its layout is {:?}, this side's {layout:?}; run the same msr-hil on both hosts",
@@ -1126,7 +1128,7 @@ pub fn ping_pong(
             }
         })
         .wait()
-        .map_err(link::zerr(format!("cannot subscribe to {pong}")))?;
+        .map_err(link_error::zerr(format!("cannot subscribe to {pong}")))?;
     let mut msg = msr_shared::wire::Command::default();
     let send = |seq: u64, msg: &mut msr_shared::wire::Command| {
         msg.header.seq = seq;

@@ -21,7 +21,8 @@
 //! declare liveliness only under the link's own keys, `msr-hil/<link>/**`, both ways.
 
 use super::Side;
-use super::link::{Keys, LinkError};
+use super::keys::Keys;
+use super::link_error::LinkError;
 use std::net::IpAddr;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};

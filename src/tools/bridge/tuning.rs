@@ -16,7 +16,8 @@
 //! may or may not have been taken (`msr-hil tune get` tells).
 
 use super::Shared;
-use super::link::{self, Keys};
+use super::keys::Keys;
+use super::link_error;
 use super::wire_bytes::{as_bytes, read};
 use iceoryx2::prelude::PortFactory as _;
 use msr_shared::services::{ServiceNames, create_node};
@@ -144,7 +145,7 @@ pub(super) fn controller_side(
             let _ = tx.send(q);
         })
         .wait()
-        .map_err(link::zerr(format!("cannot answer on {}", keys.tuning())))?;
+        .map_err(link_error::zerr(format!("cannot answer on {}", keys.tuning())))?;
     let node = create_node(&format!("bridge-tuning-{}", names.instance()))?;
     let service = open_tuning_service(&node, names)?;
     let name = names.tuning();
