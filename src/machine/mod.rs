@@ -11,6 +11,7 @@ pub mod launch;
 pub mod pause_hook;
 pub mod phases;
 pub mod progress;
+pub mod readiness;
 pub mod recorder;
 pub mod run;
 pub mod timestamp;

@@ -836,7 +836,7 @@ impl Recording {
 /// Records how ready this box is for real time (`msr-hil doctor`'s line and verdict) as
 /// a bench event, for the run's report.
 fn log_box_readiness(sc: &Scenario, recorder: &crate::machine::recorder::RecorderHandle) {
-    use crate::tools::doctor::{Readiness, RtTargets};
+    use crate::machine::readiness::{Readiness, RtTargets};
     let r = Readiness::of_this_box(&RtTargets::of(&sc.rt));
     recorder.log_event(json!({"source": "bench",
         "kind": crate::analysis::stream::BOX_READINESS_EVENT,
@@ -855,7 +855,7 @@ fn rt_expected(sc: &Scenario, no_rt: bool) -> bool {
 pub fn rt_warnings(events: &[serde_json::Value]) -> Vec<String> {
     let mut out = Vec::new();
     for source in ["plant-daemon", "controller"] {
-        let rt = crate::tools::latency::rt_of(events, source);
+        let rt = crate::analysis::stream::rt_of(events, source);
         if !rt.is_object() {
             continue;
         }
@@ -888,7 +888,7 @@ pub fn lockstep_fifo_warnings(
                 (run as root, or give your user an rtprio limit)";
     let mut out = Vec::new();
     for source in ["plant-daemon", "controller"] {
-        let rt = crate::tools::latency::rt_of(events, source);
+        let rt = crate::analysis::stream::rt_of(events, source);
         if rt.is_object() && rt["fifo_priority"].is_null() && !rt["fifo_error"].is_null() {
             let why = rt["fifo_error"].as_str().unwrap_or("no reason given");
             out.push(format!(

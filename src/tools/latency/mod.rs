@@ -112,21 +112,6 @@ pub fn periods_for_rate(rate_hz: f64) -> (f64, f64) {
     (t, t.min(MAX_PLANT_PERIOD_S))
 }
 
-/// The `rt` report a process put in its events: a `start` event with an `rt` object, or
-/// an `rt` event of its own (the controller always sends one; the plant daemon when the
-/// report does not fit its start event).
-pub fn rt_of(events: &[Value], source: &str) -> Value {
-    events
-        .iter()
-        .filter(|e| e.get("source").and_then(Value::as_str) == Some(source))
-        .find_map(|e| match e.get("kind").and_then(Value::as_str) {
-            Some("start") => e.get("rt").filter(|r| r.is_object()).cloned(),
-            Some("rt") => Some(e.clone()),
-            _ => None,
-        })
-        .unwrap_or(Value::Null)
-}
-
 /// Refuses a control rate the bench cannot be asked for.
 fn check_rate(rate_hz: f64) -> anyhow::Result<()> {
     if !(rate_hz.is_finite() && (10.0..=20_000.0).contains(&rate_hz)) {
@@ -278,7 +263,7 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     let made = args.out.as_ref().is_none_or(|d| !d.exists());
     let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
     println!("latency: output folder {}", out.display());
-    let readiness = crate::tools::doctor::Readiness::of_this_box(&crate::tools::doctor::RtTargets::of(&sc.rt));
+    let readiness = crate::machine::readiness::Readiness::of_this_box(&crate::machine::readiness::RtTargets::of(&sc.rt));
     if args.sweep {
         return sweep(args, &out, interrupt, readiness);
     }
@@ -425,7 +410,7 @@ fn sweep(
     args: &LatencyArgs,
     out: &Path,
     interrupt: &AtomicBool,
-    readiness: crate::tools::doctor::Readiness,
+    readiness: crate::machine::readiness::Readiness,
 ) -> anyhow::Result<Value> {
     let mut rows = Vec::new();
     let steps = crate::machine::progress::Steps::new(SWEEP_RATES_HZ.len(), "rates");

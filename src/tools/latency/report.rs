@@ -101,7 +101,7 @@ pub struct Report {
     plots: Vec<(&'static str, Histogram)>,
     legend: Vec<String>,
     verdict: String,
-    readiness: crate::tools::doctor::Readiness,
+    readiness: crate::machine::readiness::Readiness,
     page_faults: crate::analysis::LoopPageFaults,
 }
 
@@ -190,7 +190,7 @@ impl Report {
         cyc: &Result<Cyclictest, CyclictestError>,
         pp: &anyhow::Result<PingPong>,
         failures: &[String],
-        readiness: crate::tools::doctor::Readiness,
+        readiness: crate::machine::readiness::Readiness,
     ) -> Self {
         let mut warnings = rt_warnings(b);
         warnings.extend(failures.iter().cloned());
@@ -570,7 +570,7 @@ impl SweepRow {
 pub struct SweepReport {
     json: Value,
     rows: Vec<SweepRow>,
-    readiness: crate::tools::doctor::Readiness,
+    readiness: crate::machine::readiness::Readiness,
 }
 
 impl SweepReport {
@@ -579,7 +579,7 @@ impl SweepReport {
         args: &LatencyArgs,
         rows: Vec<SweepRow>,
         failures: Vec<String>,
-        readiness: crate::tools::doctor::Readiness,
+        readiness: crate::machine::readiness::Readiness,
     ) -> Self {
         // The highest rate such that it and every lower rate ran clean.
         let mut best = None;
