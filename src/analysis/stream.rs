@@ -661,12 +661,7 @@ impl Analyzer {
         if let Some(source) = s("source")
             && !f.rt_reports.contains_key(source)
         {
-            let report = match s("kind") {
-                Some("start") => e.get("rt").filter(|r| r.is_object()).cloned(),
-                Some("rt") => Some(e.clone()),
-                _ => None,
-            };
-            if let Some(r) = report {
+            if let Some(r) = rt_report_in(e) {
                 f.rt_reports.insert(source.to_string(), r);
             }
         }
@@ -819,4 +814,24 @@ pub(crate) fn realtime(a: &Analysis) -> bool {
     a.scenario
         .as_ref()
         .is_some_and(|s| s.mode == TimeMode::Realtime)
+}
+
+/// The RT report an event carries: the `rt` object of a `start` event, or an `rt` event
+/// itself (the controller always sends one; the plant daemon when the report does not fit
+/// its start event).
+pub fn rt_report_in(e: &serde_json::Value) -> Option<serde_json::Value> {
+    match e.get("kind").and_then(serde_json::Value::as_str) {
+        Some("start") => e.get("rt").filter(|r| r.is_object()).cloned(),
+        Some("rt") => Some(e.clone()),
+        _ => None,
+    }
+}
+
+/// The first RT report `source` put in `events` ([`rt_report_in`]); `Null` if it sent none.
+pub fn rt_of(events: &[serde_json::Value], source: &str) -> serde_json::Value {
+    events
+        .iter()
+        .filter(|e| e.get("source").and_then(serde_json::Value::as_str) == Some(source))
+        .find_map(rt_report_in)
+        .unwrap_or(serde_json::Value::Null)
 }
