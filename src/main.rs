@@ -1,7 +1,8 @@
 //! `msr-hil`: the bench's command line. See `msr-hil --help`.
 
 use clap::{Parser, Subcommand};
-use msr_hil::machine::run::{RunArgs, print_outcome, run};
+use msr_hil::machine::run::{RunArgs, print_outcome};
+use msr_hil::tools::run;
 use msr_shared::config::{BUILTIN_SCENARIOS, DURATION_S};
 use msr_shared::seconds::VALUE_NAME;
 use std::path::PathBuf;
@@ -277,7 +278,7 @@ struct RunCli {
     /// With --remote-controller: seconds to wait for the controller side to link before
     /// the run is given up (exit 1).
     #[arg(long, value_name = VALUE_NAME, default_value = "30", requires = "remote_controller",
-          allow_negative_numbers = true, value_parser = msr_hil::machine::run::REMOTE_TIMEOUT)]
+          allow_negative_numbers = true, value_parser = msr_hil::tools::remote::REMOTE_TIMEOUT)]
     remote_timeout: Duration,
     /// With --remote-controller: a network outage, every message both ways dropped for DUR
     /// seconds from AT seconds after the plant's first register window (the fault

@@ -246,3 +246,35 @@ fn spawn_hog(cpu: usize) -> Arc<AtomicBool> {
         });
     stop
 }
+/// The network faults of the run (the scenario's and the extra ones), with their
+/// `faults[i]` field names. They cut the link to a remote controller: the plant-side
+/// bridge executes them, never this supervisor.
+pub fn network_faults<'a>(
+    sc: &'a Scenario,
+    extra: &'a [FaultSpec],
+) -> Vec<(String, &'a FaultSpec)> {
+    let declared = sc
+        .faults
+        .iter()
+        .enumerate()
+        .map(|(i, f)| (format!("faults[{i}]"), f));
+    let extra = extra.iter().map(|f| ("an extra fault".to_string(), f));
+    declared
+        .chain(extra)
+        .filter(|(_, f)| f.kind.target() == FaultTarget::Network)
+        .collect()
+}
+
+/// Refuses the network faults `net` of a run whose controller is here (bad input, exit 2).
+pub fn refuse_network_faults(net: &[(String, &FaultSpec)]) -> anyhow::Result<()> {
+    if let Some((field, f)) = net.first() {
+        anyhow::bail!(
+            "{field} ({} \"{}\") cuts the link between the plant's host and a remote controller's, and this run has its controller here: it needs `--remote-controller ENDPOINT` (a controller side behind tcp/HOST:PORT) or `--remote-controller {}` (the controller side on this host, over Zenoh on 127.0.0.1)",
+            f.kind.name(),
+            f.name,
+            crate::machine::run::LOOPBACK
+        );
+    }
+    Ok(())
+}
+

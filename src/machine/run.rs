@@ -82,7 +82,80 @@ pub struct RunArgs {
     pub remote: Option<Remote>,
 }
 
-pub use crate::tools::remote::{BRIDGE_CHILD, BRIDGE_FILE, REMOTE_TIMEOUT, Remote};
+/// A controller on another host, behind a Zenoh endpoint (`msr-hil run
+/// --remote-controller`).
+#[derive(Debug, Clone, Default)]
+pub struct Remote {
+    /// The endpoint, `tcp/HOST:PORT`, or [`LOOPBACK`]: the controller side on this host.
+    pub endpoint: String,
+    /// Listen on the endpoint (the controller side connects) instead of connecting to it.
+    pub listen: bool,
+    /// The link name (both sides' `--link`).
+    pub link: String,
+    /// Seconds to wait for the controller side.
+    pub timeout_s: f64,
+    /// A network outage for the bridge, `AT:DUR` (`--network-outage`): the same as a
+    /// `network-outage` fault with `start = AT`, `duration_s = DUR`.
+    pub outage: Option<String>,
+    /// Mutual TLS with these credentials (`--remote-tls DIR`: the plant side's folder, or
+    /// the folder `--make-credentials` wrote; in loopback that folder, for both sides).
+    pub tls: Option<PathBuf>,
+    /// Plain TCP beyond loopback, without authentication (`--remote-insecure`).
+    pub insecure: bool,
+}
+
+
+/// `--remote-controller loopback`: the controller side runs on this host, linked over
+/// Zenoh TCP on 127.0.0.1 (a free port).
+pub const LOOPBACK: &str = "loopback";
+
+/// The start of a controller-side link's children: a child whose name starts with it is
+/// the link's (a bridge, with its own priority below the loops'), not a loop, and the
+/// SCHED_FIFO check skips it.
+pub const LINK_CHILD: &str = "bridge";
+
+/// What carries the loop to a controller that is not a child of this run
+/// (`--remote-controller`). The remote tool implements it ([`crate::tools::remote`]) and
+/// hands it to [`run_linked`]; the run asks it to check, then to start, at its moments.
+pub trait ControllerLink {
+    /// Checks the link's options against the resolved scenario and the run's faults,
+    /// before anything starts (an error is bad input, exit 2).
+    fn check(&mut self, sc: &Scenario, args: &RunArgs) -> anyhow::Result<()>;
+    /// Starts the link once the recorder runs and before the plant: returns what the run
+    /// supervises besides the plant, or why the link did not come up.
+    fn start(&mut self, at: LinkStart<'_>) -> Result<Linked, String>;
+}
+
+/// What a link is started with: the run's instance and folder, and the controller this
+/// run would have started (a loopback link starts it on the far side).
+#[derive(Debug)]
+pub struct LinkStart<'a> {
+    /// The run's instance.
+    pub instance: &'a str,
+    /// Its service names.
+    pub names: &'a ServiceNames,
+    /// The run folder.
+    pub out_dir: &'a Path,
+    /// The controller role's lock, for a child that holds it.
+    pub lock_fd: Option<std::os::fd::RawFd>,
+    /// The controller program of a local run.
+    pub controller: &'a crate::machine::launch::Program,
+    /// Its arguments for this run's instance.
+    pub controller_args: &'a [String],
+    /// Set by the Ctrl-C handler.
+    pub interrupt: &'a AtomicBool,
+}
+
+/// A started link: its children, in the order the run supervises them after the plant
+/// (a controller among them follows the plant, the bench faults' index), and the event
+/// that says it linked.
+#[derive(Debug)]
+pub struct Linked {
+    /// The link's processes (and a loopback controller).
+    pub children: Vec<ChildProc>,
+    /// The `remote-linked` event for run.mcap.
+    pub event: serde_json::Value,
+}
 
 /// Default of `--live-wait`: how long a run with `--live` waits for a Foxglove client to
 /// subscribe before it starts its processes (a 10 s lockstep run is over in 0.2 s, before
@@ -266,12 +339,30 @@ fn default_instance() -> String {
     format!("run{}-{}", std::process::id(), ns % 1_000_000_000)
 }
 
-/// Runs the bench. `interrupt` is set by the Ctrl-C handler.
+/// Runs the bench with processes of its own, the controller among them (`args.remote`
+/// is for [`run_linked`]). `interrupt` is set by the Ctrl-C handler.
 pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
-    let phases = Phases::new();
-    if args.attach.is_some() {
-        return crate::tools::attach::run(args, phases, interrupt);
+    if args.remote.is_some() {
+        bail!("a run with a remote controller needs its link: start it with the remote tool");
     }
+    run_with(args, None, interrupt)
+}
+
+/// Runs the bench with its controller behind `link` (`args.remote`).
+pub fn run_linked(
+    args: &RunArgs,
+    link: &mut dyn ControllerLink,
+    interrupt: &AtomicBool,
+) -> anyhow::Result<RunOutcome> {
+    run_with(args, Some(link), interrupt)
+}
+
+fn run_with(
+    args: &RunArgs,
+    mut link: Option<&mut dyn ControllerLink>,
+    interrupt: &AtomicBool,
+) -> anyhow::Result<RunOutcome> {
+    let phases = Phases::new();
     let sc = resolve_scenario(args)?;
     match &args.controller_cmd {
         Some(cmd) => super::external::check(cmd)?,
@@ -282,7 +373,12 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     }
     // A remote controller and the network faults, checked (a network fault without one
     // is refused here).
-    let remote = crate::tools::remote::plan(&sc, args)?;
+    match link.as_deref_mut() {
+        Some(l) => l.check(&sc, args)?,
+        None => crate::machine::faults::refuse_network_faults(
+            &crate::machine::faults::network_faults(&sc, &args.faults),
+        )?,
+    }
     let live = live_listener(args)?;
     let bench = prepare(&sc, args)?;
     // Its parts by name, as the run uses them.
@@ -321,26 +417,21 @@ pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome>
     // controller side is linked (the plant's loop starts at once, the controller waits).
     let mut bridge: Vec<ChildProc> = Vec::new();
     if failures.is_empty()
-        && let Some(r) = &remote
+        && let Some(l) = link
     {
-        let here = crate::tools::remote::LocalController {
-            bin: &bench.ctrl_bin,
-            args: &cargs,
-        };
-        match crate::tools::remote::start_bridge(
-            r,
-            &instance,
-            &names,
-            &out_dir,
-            lock.fd_for(Role::Controller),
-            here,
+        let at = LinkStart {
+            instance: &instance,
+            names: &names,
+            out_dir: &out_dir,
+            lock_fd: lock.fd_for(Role::Controller),
+            controller: &bench.ctrl_bin,
+            controller_args: &cargs,
             interrupt,
-        ) {
-            Ok(b) => {
-                recorder.log_event(json!({"source": "bench", "kind": "remote-linked",
-                    "endpoint": r.endpoint, "link": r.remote.link, "loopback": r.loopback(),
-                    "security": r.security}));
-                bridge = b;
+        };
+        match l.start(at) {
+            Ok(linked) => {
+                recorder.log_event(linked.event);
+                bridge = linked.children;
             }
             Err(e) => failures.push(e),
         }
@@ -1381,7 +1472,7 @@ impl Watch<'_> {
         for c in self
             .children
             .iter()
-            .filter(|c| !c.name.starts_with(BRIDGE_CHILD))
+            .filter(|c| !c.name.starts_with(LINK_CHILD))
         {
             if let Some(p) = sched_policy(c.pid())
                 && p != libc::SCHED_FIFO

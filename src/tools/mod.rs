@@ -15,3 +15,20 @@ pub mod latency;
 pub mod remote;
 pub mod replay;
 pub mod resim;
+
+use crate::machine::run::{RunArgs, RunOutcome};
+use std::sync::atomic::AtomicBool;
+
+/// Runs the bench as `msr-hil run` does: attached to a standing plant daemon (`--attach`,
+/// [`attach`]), with its controller behind a link (`--remote-controller`, [`remote`]), or
+/// with processes of its own ([`crate::machine::run::run`]). `interrupt` is set by the
+/// Ctrl-C handler.
+pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
+    if args.attach.is_some() {
+        return attach::run(args, crate::machine::phases::Phases::new(), interrupt);
+    }
+    match args.remote {
+        Some(_) => remote::run(args, interrupt),
+        None => crate::machine::run::run(args, interrupt),
+    }
+}

@@ -16,7 +16,8 @@
 //! controller refuses it before anything starts.
 
 use crate::machine::launch::{ChildProc, Program, describe};
-use crate::machine::run::RunArgs;
+use crate::machine::faults::{network_faults, refuse_network_faults};
+use crate::machine::run::{ControllerLink, LINK_CHILD, LOOPBACK, LinkStart, Linked, Remote, RunArgs, RunOutcome};
 use anyhow::bail;
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
@@ -30,28 +31,6 @@ use std::time::{Duration, Instant};
 /// `--remote-timeout`: how long to wait for the controller side, up to a day.
 pub const REMOTE_TIMEOUT: Seconds = Seconds::positive(86_400.0);
 
-/// A controller on another host, behind a Zenoh endpoint (`msr-hil run
-/// --remote-controller`).
-#[derive(Debug, Clone, Default)]
-pub struct Remote {
-    /// The endpoint, `tcp/HOST:PORT`, or [`LOOPBACK`]: the controller side on this host.
-    pub endpoint: String,
-    /// Listen on the endpoint (the controller side connects) instead of connecting to it.
-    pub listen: bool,
-    /// The link name (both sides' `--link`).
-    pub link: String,
-    /// Seconds to wait for the controller side.
-    pub timeout_s: f64,
-    /// A network outage for the bridge, `AT:DUR` (`--network-outage`): the same as a
-    /// `network-outage` fault with `start = AT`, `duration_s = DUR`.
-    pub outage: Option<String>,
-    /// Mutual TLS with these credentials (`--remote-tls DIR`: the plant side's folder, or
-    /// the folder `--make-credentials` wrote; in loopback that folder, for both sides).
-    pub tls: Option<PathBuf>,
-    /// Plain TCP beyond loopback, without authentication (`--remote-insecure`).
-    pub insecure: bool,
-}
-
 /// The flags of the link's security on `msr-hil run` and `msr-hil latency`.
 #[cfg(feature = "remote")]
 pub const REMOTE_FLAGS: crate::tools::bridge::security::Flags = crate::tools::bridge::security::Flags {
@@ -59,18 +38,14 @@ pub const REMOTE_FLAGS: crate::tools::bridge::security::Flags = crate::tools::br
     insecure: "--remote-insecure",
 };
 
-/// `--remote-controller loopback`: the controller side runs on this host, linked over
-/// Zenoh TCP on 127.0.0.1 (a free port).
-pub const LOOPBACK: &str = "loopback";
-
 /// The plant-side bridge's report in a run folder (`msr-hil bridge --stats`).
 pub const BRIDGE_FILE: &str = "bridge.json";
 /// The loopback controller-side bridge's report in the run folder.
 pub const FAR_BRIDGE_FILE: &str = "controller-bridge.json";
 
 /// The plant-side bridge's name among the children (it sets its own SCHED_FIFO, below the
-/// loops', unless `--no-rt`; the supervisor's SCHED_FIFO check skips it).
-pub const BRIDGE_CHILD: &str = "bridge";
+/// loops', unless `--no-rt`; the supervisor's SCHED_FIFO check skips it: a link child).
+pub const BRIDGE_CHILD: &str = LINK_CHILD;
 /// The loopback controller-side bridge's name among the children (starts with
 /// [`BRIDGE_CHILD`]: the same).
 pub const FAR_BRIDGE_CHILD: &str = "bridge (controller side)";
@@ -102,34 +77,13 @@ impl Plan {
     }
 }
 
-/// The network faults of the run (the scenario's and the extra ones), with their
-/// `faults[i]` field names.
-fn network_faults<'a>(sc: &'a Scenario, extra: &'a [FaultSpec]) -> Vec<(String, &'a FaultSpec)> {
-    let declared = sc
-        .faults
-        .iter()
-        .enumerate()
-        .map(|(i, f)| (format!("faults[{i}]"), f));
-    let extra = extra.iter().map(|f| ("an extra fault".to_string(), f));
-    declared
-        .chain(extra)
-        .filter(|(_, f)| f.kind.target() == FaultTarget::Network)
-        .collect()
-}
-
 /// Checks the remote-controller options and the network faults of a run (before anything
 /// starts: an error here is bad input, exit 2). `Ok(None)`: the controller runs here (and
 /// there is no network fault).
 pub fn plan(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Option<Plan>> {
     let net = network_faults(sc, &args.faults);
     let Some(r) = &args.remote else {
-        if let Some((field, f)) = net.first() {
-            bail!(
-                "{field} ({} \"{}\") cuts the link between the plant's host and a remote controller's, and this run has its controller here: it needs `--remote-controller ENDPOINT` (a controller side behind tcp/HOST:PORT) or `--remote-controller {LOOPBACK}` (the controller side on this host, over Zenoh on 127.0.0.1)",
-                f.kind.name(),
-                f.name
-            );
-        }
+        refuse_network_faults(&net)?;
         return Ok(None);
     };
     if sc.mode != TimeMode::Realtime {
@@ -330,6 +284,51 @@ pub struct LocalController<'a> {
     pub args: &'a [String],
 }
 
+/// Runs the bench with its controller behind a Zenoh link (`args.remote`): the run
+/// machinery checks and starts the link through [`BridgeLink`].
+pub fn run(args: &RunArgs, interrupt: &AtomicBool) -> anyhow::Result<RunOutcome> {
+    crate::machine::run::run_linked(args, &mut BridgeLink::default(), interrupt)
+}
+
+/// The plant-side bridge as the run's [`ControllerLink`]: checked by [`plan`], started by
+/// [`start_bridge`].
+#[derive(Debug, Default)]
+pub struct BridgeLink {
+    plan: Option<Plan>,
+}
+
+impl ControllerLink for BridgeLink {
+    fn check(&mut self, sc: &Scenario, args: &RunArgs) -> anyhow::Result<()> {
+        self.plan = plan(sc, args)?;
+        Ok(())
+    }
+
+    fn start(&mut self, at: LinkStart<'_>) -> Result<Linked, String> {
+        let Some(r) = &self.plan else {
+            return Err("--remote-controller: no remote controller was asked for".into());
+        };
+        let here = LocalController {
+            bin: at.controller,
+            args: at.controller_args,
+        };
+        let children = start_bridge(
+            r,
+            at.instance,
+            at.names,
+            at.out_dir,
+            at.lock_fd,
+            here,
+            at.interrupt,
+        )?;
+        Ok(Linked {
+            children,
+            event: serde_json::json!({"source": "bench", "kind": "remote-linked",
+                "endpoint": r.endpoint, "link": r.remote.link, "loopback": r.loopback(),
+                "security": r.security}),
+        })
+    }
+}
+
 /// Starts the plant-side bridge (`msr-hil bridge --side plant`, its output in
 /// `bridge.log`, its report in [`BRIDGE_FILE`]), in loopback first the controller side,
 /// and waits until the controller side is linked: the bridge then publishes the
@@ -346,7 +345,6 @@ pub fn start_bridge(
     controller: LocalController<'_>,
     interrupt: &AtomicBool,
 ) -> Result<Vec<ChildProc>, String> {
-    use iceoryx2::prelude::PortFactory as _;
     let exe = std::env::current_exe().map_err(|e| format!("cannot find msr-hil itself: {e}"))?;
     let mut far = Vec::new();
     if let Some(port) = r.loopback_port {
@@ -354,11 +352,61 @@ pub fn start_bridge(
             &exe, port, instance, &r.remote, r.no_rt, out_dir, controller,
         )?;
     }
+    let log = out_dir.join("bridge.log");
     let prog = Program {
         path: exe,
         lock_fd,
         ..Program::default()
     };
+    let child = ChildProc::spawn_program(BRIDGE_CHILD, &prog, &plant_side_args(r, instance, out_dir), &log)
+        .map_err(|e| e.to_string());
+    let mut child = match child {
+        Ok(c) => c,
+        Err(e) => {
+            stop_far(&mut far);
+            return Err(e);
+        }
+    };
+    let wait = Waiting {
+        shown: if r.loopback() {
+            format!("{LOOPBACK} ({})", r.endpoint)
+        } else {
+            r.endpoint.clone()
+        },
+        log,
+        out_dir,
+        timeout_s: r.remote.timeout_s,
+        interrupt,
+    };
+    announce(r, &wait.shown);
+    match wait.until_linked(instance, names, &mut child, &mut far) {
+        Ok(()) => {
+            // The controller first (it follows the plant among the children), the
+            // controller-side bridge last.
+            let mut out = Vec::new();
+            let mut far = far.into_iter();
+            out.extend(far.next());
+            out.push(child);
+            out.extend(far);
+            Ok(out)
+        }
+        Err(e) => {
+            child.stop(Duration::from_secs(2));
+            stop_far(&mut far);
+            Err(e)
+        }
+    }
+}
+
+/// Stops the loopback controller side's processes.
+fn stop_far(far: &mut [ChildProc]) {
+    for c in far.iter_mut() {
+        c.stop(Duration::from_secs(2));
+    }
+}
+
+/// The plant-side bridge's command line for `r`.
+fn plant_side_args(r: &Plan, instance: &str, out_dir: &Path) -> Vec<String> {
     let mut a = vec![
         "bridge".to_string(),
         "--side".into(),
@@ -382,29 +430,11 @@ pub fn start_bridge(
     if r.no_rt {
         a.push("--no-rt".into());
     }
-    let log = out_dir.join("bridge.log");
-    let mut child =
-        ChildProc::spawn_program(BRIDGE_CHILD, &prog, &a, &log).map_err(|e| e.to_string())?;
-    let stop_all = |child: &mut ChildProc, far: &mut Vec<ChildProc>| {
-        child.stop(Duration::from_secs(2));
-        for c in far.iter_mut() {
-            c.stop(Duration::from_secs(2));
-        }
-    };
-    let node = msr_shared::services::create_node(&format!("bench-remote-{instance}"))
-        .map_err(|e| e.to_string())?;
-    let command = msr_shared::services::open::<msr_shared::wire::Command>(
-        &node,
-        &names.command(),
-        TimeMode::Realtime,
-        0,
-    )
-    .map_err(|e| e.to_string())?;
-    let shown = if r.loopback() {
-        format!("{LOOPBACK} ({})", r.endpoint)
-    } else {
-        r.endpoint.clone()
-    };
+    a
+}
+
+/// Says how the run waits for the controller side on `shown` (and warns of plain TCP).
+fn announce(r: &Plan, shown: &str) {
     if r.security == "insecure-tcp" {
         eprintln!(
             "warning: --remote-insecure: the link to {shown} is plain TCP, neither authenticated nor encrypted: anyone who reaches it can link as the controller side and send the plant commands (recorded in {BRIDGE_FILE} and the run's events); use --remote-tls"
@@ -416,59 +446,88 @@ pub fn start_bridge(
         r.remote.link,
         r.security
     );
-    let t = Instant::now();
-    loop {
-        if command.dynamic_config().number_of_publishers() > 0 {
-            println!(
-                "remote controller: linked after {:.1} s; starting the plant",
-                t.elapsed().as_secs_f64()
-            );
-            // The controller first (it follows the plant among the children), the
-            // controller-side bridge last.
-            let mut out = Vec::new();
-            let mut far = far.into_iter();
-            out.extend(far.next());
-            out.push(child);
-            out.extend(far);
-            return Ok(out);
+}
+
+/// The wait for the controller side to link.
+struct Waiting<'a> {
+    /// The endpoint as the messages name it.
+    shown: String,
+    /// The plant-side bridge's log.
+    log: PathBuf,
+    out_dir: &'a Path,
+    timeout_s: f64,
+    interrupt: &'a AtomicBool,
+}
+
+impl Waiting<'_> {
+    /// Waits until the controller side publishes commands on `names` (the bridge does
+    /// once it is linked); `Err`: the bridge or the loopback side ended, Ctrl-C, or the
+    /// timeout, said as the run's failure (the caller stops the children).
+    fn until_linked(
+        &self,
+        instance: &str,
+        names: &ServiceNames,
+        child: &mut ChildProc,
+        far: &mut [ChildProc],
+    ) -> Result<(), String> {
+        use iceoryx2::prelude::PortFactory as _;
+        let node = msr_shared::services::create_node(&format!("bench-remote-{instance}"))
+            .map_err(|e| e.to_string())?;
+        let command = msr_shared::services::open::<msr_shared::wire::Command>(
+            &node,
+            &names.command(),
+            TimeMode::Realtime,
+            0,
+        )
+        .map_err(|e| e.to_string())?;
+        let shown = &self.shown;
+        let t = Instant::now();
+        loop {
+            if command.dynamic_config().number_of_publishers() > 0 {
+                println!(
+                    "remote controller: linked after {:.1} s; starting the plant",
+                    t.elapsed().as_secs_f64()
+                );
+                return Ok(());
+            }
+            if let Some(st) = child.poll() {
+                return Err(format!(
+                    "no remote controller: the plant-side bridge ended ({}) before a controller side linked on {shown}: {} (see {})",
+                    describe(&st),
+                    self.last_bridge_line(),
+                    self.log.display()
+                ));
+            }
+            if let Some((name, st)) = far.iter_mut().find_map(|c| c.poll().map(|s| (c.name, s))) {
+                return Err(format!(
+                    "no remote controller: the loopback {name} ended ({}) before it linked (see {} and {})",
+                    describe(&st),
+                    self.out_dir.join("controller.log").display(),
+                    self.out_dir.join("controller-bridge.log").display()
+                ));
+            }
+            if self.interrupt.load(Ordering::Relaxed) {
+                return Err("interrupted by Ctrl-C while waiting for the remote controller; the run did not start".into());
+            }
+            if t.elapsed().as_secs_f64() > self.timeout_s + 5.0 {
+                return Err(format!(
+                    "no remote controller linked on {shown} within {} s",
+                    msr_shared::clock::secs_text(self.timeout_s)
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(5));
         }
-        if let Some(st) = child.poll() {
-            let text = std::fs::read_to_string(&log).unwrap_or_default();
-            let last = text
-                .lines()
-                .rev()
-                .find(|l| l.contains("msr-hil bridge:") || l.contains("FAILED"))
-                .unwrap_or("")
-                .trim()
-                .to_string();
-            stop_all(&mut child, &mut far);
-            return Err(format!(
-                "no remote controller: the plant-side bridge ended ({}) before a controller side linked on {shown}: {last} (see {})",
-                describe(&st),
-                log.display()
-            ));
-        }
-        if let Some((name, st)) = far.iter_mut().find_map(|c| c.poll().map(|s| (c.name, s))) {
-            stop_all(&mut child, &mut far);
-            return Err(format!(
-                "no remote controller: the loopback {name} ended ({}) before it linked (see {} and {})",
-                describe(&st),
-                out_dir.join("controller.log").display(),
-                out_dir.join("controller-bridge.log").display()
-            ));
-        }
-        if interrupt.load(Ordering::Relaxed) {
-            stop_all(&mut child, &mut far);
-            return Err("interrupted by Ctrl-C while waiting for the remote controller; the run did not start".into());
-        }
-        if t.elapsed().as_secs_f64() > r.remote.timeout_s + 5.0 {
-            stop_all(&mut child, &mut far);
-            return Err(format!(
-                "no remote controller linked on {shown} within {} s",
-                msr_shared::clock::secs_text(r.remote.timeout_s)
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(5));
+    }
+
+    /// The plant-side bridge's own last word: its last `msr-hil bridge:` or FAILED line.
+    fn last_bridge_line(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        text.lines()
+            .rev()
+            .find(|l| l.contains("msr-hil bridge:") || l.contains("FAILED"))
+            .unwrap_or("")
+            .trim()
+            .to_string()
     }
 }
 

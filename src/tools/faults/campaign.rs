@@ -21,7 +21,8 @@
 
 use super::row::Row;
 use super::shard::{CampaignHeader, Shard};
-use crate::machine::run::{RunArgs, run};
+use crate::machine::run::RunArgs;
+use crate::tools::run;
 use crate::recording::run_data::RunData;
 use anyhow::Context;
 use msr_shared::config::{DURATION_S, TimeMode};
@@ -951,8 +952,8 @@ fn run_entry(
     // this host, over Zenoh on 127.0.0.1 (`--remote-controller loopback`).
     let args = if e.kind.target() == FaultTarget::Network {
         RunArgs {
-            remote: Some(crate::tools::remote::Remote {
-                endpoint: crate::tools::remote::LOOPBACK.into(),
+            remote: Some(crate::machine::run::Remote {
+                endpoint: crate::machine::run::LOOPBACK.into(),
                 link: "bench".into(),
                 timeout_s: 30.0,
                 ..Default::default()

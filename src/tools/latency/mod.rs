@@ -24,7 +24,8 @@ pub mod pingpong;
 pub mod report;
 
 use crate::analysis::summary::Summary;
-use crate::machine::run::{RunArgs, out_folder, run};
+use crate::machine::run::{RunArgs, out_folder};
+use crate::tools::run;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
@@ -249,7 +250,7 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
         );
     }
     if let Some(r) = &args.remote
-        && r.endpoint == crate::tools::remote::LOOPBACK
+        && r.endpoint == crate::machine::run::LOOPBACK
     {
         bail!(
             "`--remote-controller loopback` is for `msr-hil run`; allowed here: --remote-controller tls/HOST:PORT, a controller-side bridge that answers the raw ping-pong before its run"
@@ -373,7 +374,7 @@ fn add_network(
 ) -> anyhow::Result<Value> {
     let us = |ns: u64| ns as f64 / 1e3;
     let p = rtt.percentiles();
-    let bridge_file = bench.run_dir.join(crate::machine::run::BRIDGE_FILE);
+    let bridge_file = bench.run_dir.join(crate::tools::remote::BRIDGE_FILE);
     let bridge: Value = std::fs::read_to_string(&bridge_file)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
