@@ -152,158 +152,245 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
     )?;
     // The daemon that answered, as the instance lock knows it.
     let daemon = plant_holder(&instance).flatten();
-    let mut child = match &args.controller_cmd {
-        Some(cmd) => {
-            let log = out_dir.join("controller.log");
-            let c = ChildProc::spawn_shell("controller", cmd, &log)
-                .with_context(|| format!("cannot start --controller {cmd:?}"))?;
-            rec.recorder.log_event(
-                json!({"source": "bench", "kind": "child-started", "process": "controller",
-                       "command": cmd, "pid": c.pid()}),
-            );
-            Some(c)
-        }
+    let child = match &args.controller_cmd {
+        Some(cmd) => Some(start_controller(&rec, cmd, &out_dir)?),
         None => None,
     };
-    let say = |line: &str| {
-        if args.progress {
-            println!("{line}");
-        }
+    let mut w = Watch {
+        instance: &instance,
+        sc: &sc,
+        out_dir: &out_dir,
+        progress: args.progress,
+        daemon,
+        child,
+        phase: Phase::Waiting,
+        interrupted: false,
+        daemon_gone: false,
+        ending_since: None,
+        overdue: false,
+        child_status: None,
     };
-    say(&format!(
+    w.say(&format!(
         "attached to instance {instance:?} (scenario {}): waiting for a controller to enable \
          the amplifiers{} (Ctrl-C {})",
         sc.name,
-        if child.is_some() {
+        if w.child.is_some() {
             ""
         } else {
             " (start one: `controller --instance NAME`)"
         },
-        if child.is_some() {
+        if w.child.is_some() {
             "stops the controller"
         } else {
             "ends the recording"
         }
     ));
-    let mut phase = Phase::Waiting;
-    let mut interrupted = false;
-    let mut daemon_gone = false;
-    let mut ending_since: Option<Instant> = None;
-    let mut overdue = false;
-    let mut child_status = None;
-    let mut last_look = Instant::now();
-    let started = Instant::now();
-    loop {
+    w.until_closed(&mut rec, interrupt);
+    w.end_controller(&mut rec);
+    w.say_nothing_recorded(&mut rec);
+    rec.phases.mark(crate::machine::phases::LOOP_PHASE);
+    rec.finish()
+}
+
+/// Starts `--controller CMD` (`sh -c CMD` in a process group of its own, its output in
+/// the run folder's controller.log) and records that it started.
+fn start_controller(
+    rec: &Recording,
+    cmd: &str,
+    out_dir: &std::path::Path,
+) -> anyhow::Result<ChildProc> {
+    let log = out_dir.join("controller.log");
+    let c = ChildProc::spawn_shell("controller", cmd, &log)
+        .with_context(|| format!("cannot start --controller {cmd:?}"))?;
+    rec.recorder.log_event(
+        json!({"source": "bench", "kind": "child-started", "process": "controller",
+               "command": cmd, "pid": c.pid()}),
+    );
+    Ok(c)
+}
+
+/// What the bench watches while an attached run records: the gate's phase, the daemon,
+/// Ctrl-C and the controller (a `--controller` child, or the one started by hand).
+struct Watch<'a> {
+    instance: &'a str,
+    sc: &'a Scenario,
+    out_dir: &'a std::path::Path,
+    progress: bool,
+    /// The daemon's pid when the bench attached.
+    daemon: Option<i32>,
+    /// The `--controller` command's process.
+    child: Option<ChildProc>,
+    phase: Phase,
+    interrupted: bool,
+    daemon_gone: bool,
+    ending_since: Option<Instant>,
+    overdue: bool,
+    child_status: Option<std::process::ExitStatus>,
+}
+
+impl Watch<'_> {
+    fn say(&self, line: &str) {
+        if self.progress {
+            println!("{line}");
+        }
+    }
+
+    /// Watches until the gate is closed.
+    fn until_closed(&mut self, rec: &mut Recording, interrupt: &AtomicBool) {
+        let mut last_look = Instant::now();
+        let started = Instant::now();
+        loop {
+            self.follow_phase(rec, started);
+            if self.phase == Phase::Closed {
+                break;
+            }
+            self.cut_a_long_ending(rec);
+            let look = last_look.elapsed() > LOOK_EVERY;
+            if look {
+                self.look_at_daemon(rec);
+            }
+            if interrupt.load(Ordering::Relaxed) && !self.interrupted {
+                self.on_interrupt(rec);
+            }
+            self.poll_child(rec);
+            if look {
+                self.look_at_hand_controller(rec);
+                last_look = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Takes the gate's phase, saying when the recording starts and ends.
+    fn follow_phase(&mut self, rec: &Recording, started: Instant) {
         let now = rec.recorder.live().attach;
-        if now != phase {
+        if now != self.phase {
             match now {
-                Phase::Recording => say(&format!(
+                Phase::Recording => self.say(&format!(
                     "recording: the controller enabled the amplifiers ({:.1} s after attaching)",
                     started.elapsed().as_secs_f64()
                 )),
-                Phase::Ending if !daemon_gone => {
-                    say("the controller stopped: recording its last messages")
+                Phase::Ending if !self.daemon_gone => {
+                    self.say("the controller stopped: recording its last messages")
                 }
                 _ => {}
             }
-            phase = now;
+            self.phase = now;
         }
-        if phase == Phase::Closed {
-            break;
-        }
-        if phase == Phase::Ending
-            && !overdue
-            && ending_since.get_or_insert_with(Instant::now).elapsed() > ending_limit(&sc)
+    }
+
+    /// Closes the gate when its end waits longer than [`ending_limit`].
+    fn cut_a_long_ending(&mut self, rec: &mut Recording) {
+        if self.phase == Phase::Ending
+            && !self.overdue
+            && self.ending_since.get_or_insert_with(Instant::now).elapsed()
+                > ending_limit(self.sc)
         {
-            overdue = true;
+            self.overdue = true;
             rec.failures.push(format!(
                 "the end of the run waited {} s for plant time that did not come: the \
                  recording was closed with what it had",
-                msr_shared::clock::secs_text(ending_limit(&sc).as_secs_f64())
+                msr_shared::clock::secs_text(ending_limit(self.sc).as_secs_f64())
             ));
             rec.recorder.close_attached(false);
         }
-        // The daemon: gone when no process, or another one, holds the instance's plant.
-        if !daemon_gone && last_look.elapsed() > LOOK_EVERY {
-            let holder = plant_holder(&instance);
-            if let Some(h) = holder
-                && (h.is_none() || (daemon.is_some() && h != daemon))
-            {
-                daemon_gone = true;
-                let who = match daemon {
-                    Some(pid) => format!("the plant daemon of instance {instance:?} (pid {pid})"),
-                    None => format!("the plant daemon of instance {instance:?}"),
-                };
-                rec.recorder.log_event(
-                    json!({"source": "bench", "kind": "plant-daemon-gone", "pid": daemon}),
-                );
-                rec.failures.push(if phase == Phase::Waiting {
-                    format!("{who} is gone (it ended or was killed) before a controller enabled the amplifiers: nothing was recorded")
-                } else {
-                    format!("{who} is gone (it ended or was killed) during the recording: the recording ends with its last messages")
-                });
-                say(&format!("{who} is gone: ending the recording"));
-                rec.recorder.close_attached(true);
-                // The bench ends the recording, not the controller.
-                rec.controller = ControllerSeen::Said;
-                // Nothing is left for the controller to drive.
-                if let Some(c) = &mut child
-                    && child_status.is_none()
-                {
-                    c.signal(libc::SIGTERM);
-                }
-            }
+    }
+
+    /// The daemon: gone when no process, or another one, holds the instance's plant.
+    fn look_at_daemon(&mut self, rec: &mut Recording) {
+        if self.daemon_gone {
+            return;
         }
-        if interrupt.load(Ordering::Relaxed) && !interrupted {
-            interrupted = true;
-            rec.recorder
-                .log_event(json!({"source": "bench", "kind": "interrupt"}));
-            rec.failures.push("interrupted by Ctrl-C".into());
-            rec.controller = ControllerSeen::Said;
-            match &mut child {
-                // The whole group: a compound command's controller too.
-                Some(c) if child_status.is_none() => c.signal(libc::SIGTERM),
-                _ => rec.recorder.end_attached(false),
-            }
+        let (instance, daemon) = (self.instance, self.daemon);
+        let holder = plant_holder(instance);
+        let Some(h) = holder else { return };
+        if !(h.is_none() || (daemon.is_some() && h != daemon)) {
+            return;
         }
-        if let Some(c) = &mut child
-            && child_status.is_none()
-            && let Some(st) = c.poll()
+        self.daemon_gone = true;
+        let who = match daemon {
+            Some(pid) => format!("the plant daemon of instance {instance:?} (pid {pid})"),
+            None => format!("the plant daemon of instance {instance:?}"),
+        };
+        rec.recorder
+            .log_event(json!({"source": "bench", "kind": "plant-daemon-gone", "pid": daemon}));
+        rec.failures.push(if self.phase == Phase::Waiting {
+            format!("{who} is gone (it ended or was killed) before a controller enabled the amplifiers: nothing was recorded")
+        } else {
+            format!("{who} is gone (it ended or was killed) during the recording: the recording ends with its last messages")
+        });
+        self.say(&format!("{who} is gone: ending the recording"));
+        rec.recorder.close_attached(true);
+        // The bench ends the recording, not the controller.
+        rec.controller = ControllerSeen::Said;
+        // Nothing is left for the controller to drive.
+        if let Some(c) = &mut self.child
+            && self.child_status.is_none()
         {
-            child_status = Some(st);
-            rec.recorder.log_event(
-                json!({"source": "bench", "kind": "child-exited", "process": "controller",
-                       "status": crate::machine::launch::describe(&st), "success": st.success()}),
-            );
-            if phase == Phase::Waiting {
-                rec.failures.push(format!(
-                    "the --controller command ended ({}) before it enabled the amplifiers: \
-                     nothing was recorded (see {})",
-                    crate::machine::launch::describe(&st),
-                    out_dir.join("controller.log").display()
-                ));
-            }
+            c.signal(libc::SIGTERM);
+        }
+    }
+
+    /// Ctrl-C: stops the `--controller` command (its safe stop ends the run), or ends
+    /// the recording of a controller started by hand.
+    fn on_interrupt(&mut self, rec: &mut Recording) {
+        self.interrupted = true;
+        rec.recorder
+            .log_event(json!({"source": "bench", "kind": "interrupt"}));
+        rec.failures.push("interrupted by Ctrl-C".into());
+        rec.controller = ControllerSeen::Said;
+        match &mut self.child {
+            // The whole group: a compound command's controller too.
+            Some(c) if self.child_status.is_none() => c.signal(libc::SIGTERM),
+            _ => rec.recorder.end_attached(false),
+        }
+    }
+
+    /// The `--controller` command: its end ends the recording.
+    fn poll_child(&mut self, rec: &mut Recording) {
+        let Some(c) = &mut self.child else { return };
+        if self.child_status.is_some() {
+            return;
+        }
+        let Some(st) = c.poll() else { return };
+        self.child_status = Some(st);
+        rec.recorder.log_event(
+            json!({"source": "bench", "kind": "child-exited", "process": "controller",
+                   "status": crate::machine::launch::describe(&st), "success": st.success()}),
+        );
+        if self.phase == Phase::Waiting {
+            rec.failures.push(format!(
+                "the --controller command ended ({}) before it enabled the amplifiers: \
+                 nothing was recorded (see {})",
+                crate::machine::launch::describe(&st),
+                self.out_dir.join("controller.log").display()
+            ));
+        }
+        rec.recorder.end_attached(true);
+    }
+
+    /// A controller started by hand: gone when nothing holds the instance's controller
+    /// role any more (a SIGKILL included: the kernel drops its lock).
+    fn look_at_hand_controller(&mut self, rec: &mut Recording) {
+        if self.child.is_some() || self.phase != Phase::Recording {
+            return;
+        }
+        let holds = held_roles().is_ok_and(|r| {
+            r.iter()
+                .any(|h| h.instance == self.instance && h.role == Role::Controller)
+        });
+        if !holds {
             rec.recorder.end_attached(true);
         }
-        // A controller started by hand: gone when nothing holds the instance's controller
-        // role any more (a SIGKILL included: the kernel drops its lock).
-        if child.is_none() && phase == Phase::Recording && last_look.elapsed() > LOOK_EVERY {
-            let holds = held_roles().is_ok_and(|r| {
-                r.iter()
-                    .any(|h| h.instance == instance && h.role == Role::Controller)
-            });
-            if !holds {
-                rec.recorder.end_attached(true);
-            }
-        }
-        if last_look.elapsed() > LOOK_EVERY {
-            last_look = Instant::now();
-        }
-        std::thread::sleep(Duration::from_millis(10));
     }
-    if let Some(mut c) = child {
-        // The run is over; the controller ends with it (its stop came first).
-        if child_status.is_none() && c.wait_for(Duration::from_secs(5)).is_none() {
+
+    /// The run is over: the `--controller` command ends with it (its stop came first),
+    /// and what it started besides.
+    fn end_controller(&mut self, rec: &mut Recording) {
+        let Some(mut c) = self.child.take() else {
+            return;
+        };
+        if self.child_status.is_none() && c.wait_for(Duration::from_secs(5)).is_none() {
             c.stop(Duration::from_secs(2));
             rec.failures
                 .push("the --controller command did not end with its run: killed".into());
@@ -316,15 +403,17 @@ pub fn run(args: &RunArgs, phases: Phases, interrupt: &AtomicBool) -> anyhow::Re
                  started ran on after it ended"}));
         }
     }
-    if phase == Phase::Closed && rec.recorder.live().cycles == 0 && !interrupted {
-        rec.failures
-            .push("no controller cycle was recorded".to_string());
-    } else if interrupted && rec.recorder.live().cycles == 0 {
-        rec.failures.push(
-            "interrupted before a controller enabled the amplifiers: nothing was recorded"
-                .to_string(),
-        );
+
+    /// A run that recorded no controller cycle fails, saying so.
+    fn say_nothing_recorded(&self, rec: &mut Recording) {
+        if self.phase == Phase::Closed && rec.recorder.live().cycles == 0 && !self.interrupted {
+            rec.failures
+                .push("no controller cycle was recorded".to_string());
+        } else if self.interrupted && rec.recorder.live().cycles == 0 {
+            rec.failures.push(
+                "interrupted before a controller enabled the amplifiers: nothing was recorded"
+                    .to_string(),
+            );
+        }
     }
-    rec.phases.mark(crate::machine::phases::LOOP_PHASE);
-    rec.finish()
 }
