@@ -265,16 +265,4 @@ pub fn network_faults<'a>(
         .collect()
 }
 
-/// Refuses the network faults `net` of a run whose controller is here (bad input, exit 2).
-pub fn refuse_network_faults(net: &[(String, &FaultSpec)]) -> anyhow::Result<()> {
-    if let Some((field, f)) = net.first() {
-        anyhow::bail!(
-            "{field} ({} \"{}\") cuts the link between the plant's host and a remote controller's, and this run has its controller here: it needs `--remote-controller ENDPOINT` (a controller side behind tcp/HOST:PORT) or `--remote-controller {}` (the controller side on this host, over Zenoh on 127.0.0.1)",
-            f.kind.name(),
-            f.name,
-            crate::machine::run::LOOPBACK
-        );
-    }
-    Ok(())
-}
 

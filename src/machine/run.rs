@@ -109,6 +109,19 @@ pub struct Remote {
 /// Zenoh TCP on 127.0.0.1 (a free port).
 pub const LOOPBACK: &str = "loopback";
 
+/// Refuses the network faults `net` of a run whose controller is here (bad input, exit 2).
+pub fn refuse_network_faults(net: &[(String, &msr_shared::faults::FaultSpec)]) -> anyhow::Result<()> {
+    if let Some((field, f)) = net.first() {
+        anyhow::bail!(
+            "{field} ({} \"{}\") cuts the link between the plant's host and a remote controller's, and this run has its controller here: it needs `--remote-controller ENDPOINT` (a controller side behind tcp/HOST:PORT) or `--remote-controller {}` (the controller side on this host, over Zenoh on 127.0.0.1)",
+            f.kind.name(),
+            f.name,
+            LOOPBACK
+        );
+    }
+    Ok(())
+}
+
 /// The start of a controller-side link's children: a child whose name starts with it is
 /// the link's (a bridge, with its own priority below the loops'), not a loop, and the
 /// SCHED_FIFO check skips it.
@@ -375,9 +388,7 @@ fn run_with(
     // is refused here).
     match link.as_deref_mut() {
         Some(l) => l.check(&sc, args)?,
-        None => crate::machine::faults::refuse_network_faults(
-            &crate::machine::faults::network_faults(&sc, &args.faults),
-        )?,
+        None => refuse_network_faults(&crate::machine::faults::network_faults(&sc, &args.faults))?,
     }
     let live = live_listener(args)?;
     let bench = prepare(&sc, args)?;

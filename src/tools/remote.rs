@@ -16,8 +16,11 @@
 //! controller refuses it before anything starts.
 
 use crate::machine::launch::{ChildProc, Program, describe};
-use crate::machine::faults::{network_faults, refuse_network_faults};
-use crate::machine::run::{ControllerLink, LINK_CHILD, LOOPBACK, LinkStart, Linked, Remote, RunArgs, RunOutcome};
+use crate::machine::faults::network_faults;
+use crate::machine::run::{
+    ControllerLink, LINK_CHILD, LOOPBACK, LinkStart, Linked, Remote, RunArgs, RunOutcome,
+    refuse_network_faults,
+};
 use anyhow::bail;
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
