@@ -3,11 +3,11 @@
 //! [`msr_shared::wake`]) are created before the command publisher, so a plant waiting in
 //! lockstep for a command publisher knows they already exist.
 
-use crate::reader::WindowReader;
 use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::PortFactory;
+use iceoryx2::sample::Sample;
 use msr_shared::config::TimeMode;
 use msr_shared::events::event;
 use msr_shared::services::{
@@ -104,13 +104,14 @@ impl Ports {
         n
     }
 
-    /// Realtime: takes the newest register window waiting into `reader` (held in shared
-    /// memory, not copied). Never allocates.
+    /// Realtime: hands each register window waiting to `take`, oldest first (held in
+    /// shared memory, not copied: a reader keeps the newest, releasing the one before
+    /// as the next comes). Never allocates.
     #[inline]
-    pub fn newest_window(&self, reader: &mut WindowReader) {
+    pub fn newest_window(&self, mut take: impl FnMut(Sample<Ipc, SensorWindow, ()>)) {
         if let Some(window) = &self.window {
             while let Ok(Some(sample)) = window.receive() {
-                reader.take(sample);
+                take(sample);
             }
         }
     }

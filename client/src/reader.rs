@@ -30,12 +30,6 @@ impl WindowReader {
         Self::default()
     }
 
-    /// Keeps `sample` as the newest window (the ports hand each one over as it comes).
-    #[inline]
-    pub(crate) fn take(&mut self, sample: Sample<Ipc, SensorWindow, ()>) {
-        self.newest = Some(sample);
-    }
-
     /// Forgets which window was read last (the start-up wait only looks for a window; the
     /// first cycle's read is then a first read, even of the same window).
     pub fn forget_last_read(&mut self) {
@@ -54,7 +48,7 @@ impl WindowReader {
     /// unchanged, while no window has come.
     #[inline]
     pub fn read(&mut self, ports: &Ports, into: &mut SensorFrame) -> Option<u64> {
-        ports.newest_window(self);
+        ports.newest_window(|w| self.newest = Some(w));
         let read_ns = msr_shared::clock::monotonic_ns();
         let frame = self
             .newest
