@@ -15,7 +15,8 @@
 //! `plant.xm0`) and rate `dxm` (m/s, default 0). Validated on load: every field finite and in
 //! range, the tip reachable, and at most [`MAX_PENETRATION_M`] into the mass.
 
-use crate::config::{ConfigError, PlantConfig, check_range};
+use crate::check::{ConfigError, check_range};
+use crate::plant_config::PlantConfig;
 use crate::keys;
 use crate::kinematics::{inverse_elbow_negative, tip_position};
 use serde::{Deserialize, Serialize};
