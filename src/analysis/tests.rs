@@ -506,7 +506,10 @@ fn the_controller_stop_event_decides_the_final_status() {
 
 /// Feeds `run` to an analyzer topic by topic in `order` (0 sensor, 1 command, 2
 /// controller, 3 plant, 4 events), each topic's messages in their own order.
-fn analyse_topic_by_topic(run: &crate::recording::run_data::RunData, order: [usize; 5]) -> Analysis {
+fn analyse_topic_by_topic(
+    run: &crate::recording::run_data::RunData,
+    order: [usize; 5],
+) -> Analysis {
     use crate::recording::run_data::Message;
     let mut a = Analyzer::new(run.scenario.clone());
     for k in order {
@@ -1132,4 +1135,28 @@ fn an_overridden_run_says_so_in_report_console_and_summary() {
     let plain = summary();
     assert!(!report_markdown(&plain).contains("Overridden"));
     assert!(!plain.to_json_pretty().unwrap().contains("overridden"));
+}
+
+#[test]
+fn rt_of_finds_a_start_events_rt_object_or_an_rt_event_and_agrees_with_the_analysis() {
+    use serde_json::json;
+    let events = vec![
+        json!({"source": "plant-daemon", "kind": "start", "rt": {"fifo_priority": 70}}),
+        json!({"source": "controller", "kind": "start", "law": "adaptive"}),
+        json!({"source": "controller", "kind": "rt", "cpu": 1, "fifo_priority": 80}),
+        json!({"source": "controller", "kind": "rt", "cpu": 2, "fifo_priority": 1}),
+    ];
+    assert_eq!(stream::rt_of(&events, "plant-daemon")["fifo_priority"], 70);
+    // The first report counts; a start event without an rt object is none.
+    assert_eq!(stream::rt_of(&events, "controller")["cpu"], 1);
+    assert!(stream::rt_of(&events[..2], "controller").is_null());
+    assert!(stream::rt_of(&events, "bench").is_null());
+    let run = crate::recording::run_data::RunData {
+        events: events.clone(),
+        ..Default::default()
+    };
+    let a = Analysis::of_run(&run);
+    for source in ["plant-daemon", "controller", "bench"] {
+        assert_eq!(a.rt_report(source), stream::rt_of(&events, source), "{source}");
+    }
 }
