@@ -6,8 +6,8 @@
 //!
 //! Each layer is a top-level module folder; a module uses only its own layer and the
 //! layers below it, never one above. `scripts/check-layers.sh` (run by CI) checks both
-//! that and that no module dependencies form a circle (`cargo modules dependencies
-//! --acyclic`, for every crate of the workspace).
+//! that and that no module dependencies form a circle, in every crate of the workspace
+//! (`scripts/module_cycles.py`).
 //!
 //! | layer | folder | what it holds |
 //! | --- | --- | --- |
