@@ -743,7 +743,10 @@ fn recover(broken: &std::path::Path, output: &std::path::Path, force: bool) -> E
     match msr_hil::recording::mcap_io::recover::recover(broken, output) {
         Ok(r) => {
             print!("{r}");
-            println!("{}", msr_hil::recording::mcap_io::recover::next_step(output));
+            println!(
+                "{}",
+                msr_hil::recording::mcap_io::recover::next_step(output)
+            );
             Exit::Success.into()
         }
         Err(e) => {

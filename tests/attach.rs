@@ -109,7 +109,11 @@ fn recorded(
     rec: std::process::Child,
     dir: &Path,
     codes: &[i32],
-) -> (Output, serde_json::Value, msr_hil::recording::run_data::RunData) {
+) -> (
+    Output,
+    serde_json::Value,
+    msr_hil::recording::run_data::RunData,
+) {
     let o = common::wait_timeout(rec, Duration::from_secs(60));
     assert!(
         o.status.code().is_some_and(|c| codes.contains(&c)),

@@ -471,9 +471,11 @@ fn an_overridden_realtime_run_names_itself_and_the_box_it_ran_on() {
         "{md}"
     );
     // The box's line, as `msr-hil doctor` gives it for this box now.
-    let expected = msr_hil::machine::readiness::Readiness::of_this_box(&msr_hil::machine::readiness::RtTargets::of(
-        &msr_shared::config::Scenario::builtin("paper").unwrap().rt,
-    ))
+    let expected = msr_hil::machine::readiness::Readiness::of_this_box(
+        &msr_hil::machine::readiness::RtTargets::of(
+            &msr_shared::config::Scenario::builtin("paper").unwrap().rt,
+        ),
+    )
     .line();
     assert!(
         md.contains(&format!(

@@ -143,7 +143,8 @@ fn a_killed_bench_stops_its_children_and_leaves_a_recoverable_file() {
         ],
     );
     assert!(o.status.success(), "{}", text(&o));
-    let rec = msr_hil::recording::mcap_io::reader::read_run(&fixed).expect("the recovered file reads");
+    let rec =
+        msr_hil::recording::mcap_io::reader::read_run(&fixed).expect("the recovered file reads");
     assert!(
         !rec.controller.is_empty() && !rec.plant.is_empty() && !rec.sensor.is_empty(),
         "{}",

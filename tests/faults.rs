@@ -199,7 +199,10 @@ fn link_faults_lost_frames_stop_the_controller_and_duplicates_ride_through() {
     assert_eq!(stop["status"], "stale-sensor", "the plant is alive: {stop}");
     let gaps = run.stats()[msr_hil::recording::run_data::topics::SENSOR].gaps;
     assert!(gaps > 1000, "the lost frames show as sensor gaps: {gaps}");
-    assert_eq!(run.stats()[msr_hil::recording::run_data::topics::PLANT].gaps, 0);
+    assert_eq!(
+        run.stats()[msr_hil::recording::run_data::topics::PLANT].gaps,
+        0
+    );
     assert!(summary(&out)["safe_stop"].is_string());
 
     // Every frame twice, in steady contact (the approach overshoot of the paper run sits

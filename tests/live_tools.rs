@@ -171,7 +171,11 @@ fn tuning_events(data: &msr_hil::recording::run_data::RunData) -> Vec<&serde_jso
 }
 
 /// Every cycle from `cycle` on (by cycle number) applied torques within `limit`.
-fn assert_torque_within_from(data: &msr_hil::recording::run_data::RunData, cycle: u64, limit: [f64; 2]) {
+fn assert_torque_within_from(
+    data: &msr_hil::recording::run_data::RunData,
+    cycle: u64,
+    limit: [f64; 2],
+) {
     let after: Vec<_> = data
         .controller
         .iter()

@@ -3,8 +3,8 @@
 //! (printed, not asserted).
 
 use msr_hil::analysis::analyse_file;
-use msr_hil::recording::mcap_io::read_run;
 use msr_hil::machine::recorder::{Recorder, RecorderHandle, StartOptions};
+use msr_hil::recording::mcap_io::read_run;
 use msr_hil::recording::run_data::{RunData, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
@@ -356,7 +356,10 @@ fn a_safe_stop_status_shows_in_the_live_snapshot() {
 #[test]
 fn lockstep_with_rt_puts_the_receiving_thread_above_the_loop() {
     let sc = Scenario::default();
-    assert_eq!(msr_hil::machine::recorder::lockstep_fifo_priority(&sc), Some(81));
+    assert_eq!(
+        msr_hil::machine::recorder::lockstep_fifo_priority(&sc),
+        Some(81)
+    );
     let dir = out_dir("fifo");
     for (mode, rt, asked) in [
         (TimeMode::Lockstep, true, true),

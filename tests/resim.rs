@@ -81,7 +81,8 @@ fn a_realtime_run_re_simulates_closed_loop_bit_for_bit() {
     let t = text(&r);
     assert_eq!(r.status.code(), Some(0), "{t}");
     assert!(t.contains("DIFFERS in"), "{t}");
-    let w = msr_hil::recording::mcap_io::reader::read_run(&whatif.join("resim.mcap")).expect("resim.mcap");
+    let w = msr_hil::recording::mcap_io::reader::read_run(&whatif.join("resim.mcap"))
+        .expect("resim.mcap");
     assert_eq!(w.controller.len(), rec.controller.len());
     assert!(!w.plant.is_empty());
     let moved = w.plant.iter().zip(&rec.plant).any(|(a, b)| a.q != b.q);
@@ -286,7 +287,10 @@ fn lockstep_draws_per_cycle_delays_from_a_measured_latency_json() {
     let toml = std::fs::read_to_string(a.join("scenario.toml")).unwrap();
     assert!(toml.contains("[timing.delay_model]"), "{toml}");
     let b = go("b");
-    assert_eq!(msr_hil::tools::replay::compare_runs(&rec, &recording(&b)), None);
+    assert_eq!(
+        msr_hil::tools::replay::compare_runs(&rec, &recording(&b)),
+        None
+    );
     // Realtime has its own timing: refused, saying what to do.
     let o = run_bench(
         &dir.join("rt"),

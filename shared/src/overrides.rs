@@ -6,7 +6,6 @@
 
 use crate::config::{ConfigError, Scenario};
 pub use crate::overridden::{MAX_NAME_LEN, MAX_VALUE_CHARS, NAME_PUNCTUATION, Overridden};
-use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// `base+stem` for an overrides file `path`, cut to [`MAX_NAME_LEN`]: the file's stem

@@ -2,9 +2,9 @@
 //! below the scenario ([`crate::config`]) and its named states ([`crate::states`]), which
 //! both read it.
 
-use crate::check::{check_pos, check_range, invalid};
-use crate::constants::*;
 use crate::check::ConfigError;
+use crate::check::{check_range, invalid};
+use crate::constants::*;
 use crate::keys;
 use serde::{Deserialize, Serialize};
 
@@ -111,7 +111,7 @@ impl PlantConfig {
     pub fn theta_dk_true(&self) -> f64 {
         self.ks / self.ki
     }
-    fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         keys::PLANT_L1.check(self.l1)?;
         keys::PLANT_L2.check(self.l2)?;
         keys::PLANT_M1.check(self.m1)?;

@@ -16,9 +16,9 @@
 //! range, the tip reachable, and at most [`MAX_PENETRATION_M`] into the mass.
 
 use crate::check::{ConfigError, check_range};
-use crate::plant_config::PlantConfig;
 use crate::keys;
 use crate::kinematics::{inverse_elbow_negative, tip_position};
+use crate::plant_config::PlantConfig;
 use serde::{Deserialize, Serialize};
 
 /// The name of the scenario's initial state (reserved: a scenario cannot redefine it).

@@ -1,7 +1,6 @@
 //! The min/max envelope of a series over a run of unknown length (the whole-run series of
 //! the figures, [`super::stream`]): bounded memory, exact extremes per bucket.
 
-
 /// Time buckets per series of a figure after decimation (two points each).
 pub const BUCKETS: usize = 1200;
 /// Time buckets of a whole-run envelope, at most (at least half of them are in use once

@@ -8,8 +8,8 @@
 //! here); the 2 s zooms from every sample of those 2 s.
 
 use super::AnalysisError;
-use super::stream::{Analysis, ErSample, PlantSample};
 use super::latencies::Latencies;
+use super::stream::{Analysis, ErSample, PlantSample};
 use super::summary::Summary;
 pub(crate) use super::text::GlyphText;
 use crate::recording::run_data::RunData;

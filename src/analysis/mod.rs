@@ -29,9 +29,9 @@ pub mod summary;
 mod text;
 
 pub use figures::{FIGURES, FigureInfo, write_figures};
+pub use page_faults::LoopPageFaults;
 pub use report::report_markdown;
 pub use stream::{Analysis, Analyzer};
-pub use page_faults::LoopPageFaults;
 pub use summary::{LatencyStats, LatencySummary, Summary, TopicCounts};
 
 use std::path::{Path, PathBuf};
@@ -128,7 +128,10 @@ pub fn analyse_file(path: &Path) -> Result<Analysis, crate::recording::mcap_io::
             Ok(())
         }
 
-        fn message(&mut self, m: crate::recording::run_data::Message<'_>) -> Result<(), McapReadError> {
+        fn message(
+            &mut self,
+            m: crate::recording::run_data::Message<'_>,
+        ) -> Result<(), McapReadError> {
             self.analyzer()?.push(m);
             Ok(())
         }

@@ -29,8 +29,8 @@
 use super::STEADY_WINDOW_S;
 pub(crate) use super::envelope::Envelope;
 use super::first_seen::{FirstSeen, Seen};
-pub(crate) use super::non_finite::NonFinite;
 use super::latencies::Latencies;
+pub(crate) use super::non_finite::NonFinite;
 use crate::recording::run_data::{Message, SeqTally, TopicStats, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;

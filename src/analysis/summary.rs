@@ -5,7 +5,6 @@
 //! (m, s, N, N·m); latencies are integer nanoseconds.
 
 use super::AnalysisError;
-use super::latencies::Latencies;
 use super::non_finite::NonFiniteField;
 pub use super::page_faults::LoopPageFaults;
 use super::stream::{Analysis, realtime};

@@ -1157,6 +1157,10 @@ fn rt_of_finds_a_start_events_rt_object_or_an_rt_event_and_agrees_with_the_analy
     };
     let a = Analysis::of_run(&run);
     for source in ["plant-daemon", "controller", "bench"] {
-        assert_eq!(a.rt_report(source), stream::rt_of(&events, source), "{source}");
+        assert_eq!(
+            a.rt_report(source),
+            stream::rt_of(&events, source),
+            "{source}"
+        );
     }
 }

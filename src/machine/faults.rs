@@ -264,5 +264,3 @@ pub fn network_faults<'a>(
         .filter(|(_, f)| f.kind.target() == FaultTarget::Network)
         .collect()
 }
-
-

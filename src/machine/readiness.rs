@@ -320,7 +320,13 @@ pub fn parse_cpu_list(s: &str) -> Vec<usize> {
     v
 }
 
-pub(crate) fn finding(check: &'static str, verdict: Verdict, found: String, why: &str, fix: &str) -> Finding {
+pub(crate) fn finding(
+    check: &'static str,
+    verdict: Verdict,
+    found: String,
+    why: &str,
+    fix: &str,
+) -> Finding {
     Finding {
         check,
         verdict,

@@ -16,9 +16,9 @@
 use crate::analysis::{self, summary::Summary};
 use crate::machine::launch::{ChildProc, describe, program, wait_any};
 use crate::machine::phases::{Phases, Timings};
+use crate::machine::recorder::{Recorder, StartOptions};
 use crate::machine::timestamp::now_stamp;
 use crate::recording::mcap_io::reader::verify_counts;
-use crate::machine::recorder::{Recorder, StartOptions};
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::{DURATION_S, TimeMode};
@@ -104,13 +104,14 @@ pub struct Remote {
     pub insecure: bool,
 }
 
-
 /// `--remote-controller loopback`: the controller side runs on this host, linked over
 /// Zenoh TCP on 127.0.0.1 (a free port).
 pub const LOOPBACK: &str = "loopback";
 
 /// Refuses the network faults `net` of a run whose controller is here (bad input, exit 2).
-pub fn refuse_network_faults(net: &[(String, &msr_shared::faults::FaultSpec)]) -> anyhow::Result<()> {
+pub fn refuse_network_faults(
+    net: &[(String, &msr_shared::faults::FaultSpec)],
+) -> anyhow::Result<()> {
     if let Some((field, f)) = net.first() {
         anyhow::bail!(
             "{field} ({} \"{}\") cuts the link between the plant's host and a remote controller's, and this run has its controller here: it needs `--remote-controller ENDPOINT` (a controller side behind tcp/HOST:PORT) or `--remote-controller {}` (the controller side on this host, over Zenoh on 127.0.0.1)",
@@ -474,11 +475,14 @@ fn run_with(
 
     phases.mark("process spawn");
     if failures.is_empty() {
-        let respawn = args.remote.is_none().then(|| crate::machine::faults::Respawn {
-            bin: ctrl_bin.clone(),
-            args: cargs.clone(),
-            log: out_dir.join("controller-restarted.log"),
-        });
+        let respawn = args
+            .remote
+            .is_none()
+            .then(|| crate::machine::faults::Respawn {
+                bin: ctrl_bin.clone(),
+                args: cargs.clone(),
+                log: out_dir.join("controller-restarted.log"),
+            });
         let cpu = sc.rt.controller.cpu.unwrap_or(1);
         let said = supervise(
             &sc,

@@ -283,8 +283,7 @@ impl Watch<'_> {
     fn cut_a_long_ending(&mut self, rec: &mut Recording) {
         if self.phase == Phase::Ending
             && !self.overdue
-            && self.ending_since.get_or_insert_with(Instant::now).elapsed()
-                > ending_limit(self.sc)
+            && self.ending_since.get_or_insert_with(Instant::now).elapsed() > ending_limit(self.sc)
         {
             self.overdue = true;
             rec.failures.push(format!(

@@ -11,7 +11,7 @@ use controller::cycle::CycleEngine;
 use msr_shared::Scenario;
 use msr_shared::tuning::{TuningState, apply_changes};
 use msr_shared::wire::{Command, ControllerTelemetry, SensorFrame};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
 /// One scalar of a flattened message.
 #[derive(Debug, Clone, PartialEq)]

@@ -5,9 +5,9 @@
 //! readiness ([`doctor`]) and the device service's clients ([`device`]).
 
 pub mod attach;
-pub mod cycles;
 #[cfg(feature = "remote")]
 pub mod bridge;
+pub mod cycles;
 pub mod device;
 pub mod doctor;
 pub mod faults;

@@ -10,13 +10,13 @@
 //! from `msr-hil bridge --make-credentials`); plain TCP beyond loopback only with
 //! `--remote-insecure` (see [`crate::tools::bridge::security`]).
 //!
-//! The network fault (`network-outage`, target [`FaultTarget::Network`]) is executed by
+//! The network fault (`network-outage`, target [`msr_shared::faults::FaultTarget::Network`]) is executed by
 //! the plant-side bridge, as its outage window (`msr-hil bridge --outage AT:DUR`); the
 //! plant daemon and the controller never act on it, and a run without a remote
 //! controller refuses it before anything starts.
 
-use crate::machine::launch::{ChildProc, Program, describe};
 use crate::machine::faults::network_faults;
+use crate::machine::launch::{ChildProc, Program, describe};
 use crate::machine::run::{
     ControllerLink, LINK_CHILD, LOOPBACK, LinkStart, Linked, Remote, RunArgs, RunOutcome,
     refuse_network_faults,
@@ -24,7 +24,7 @@ use crate::machine::run::{
 use anyhow::bail;
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
-use msr_shared::faults::{FaultKind, FaultSpec, FaultStart, FaultTarget};
+use msr_shared::faults::{FaultKind, FaultSpec, FaultStart};
 use msr_shared::seconds::Seconds;
 use msr_shared::services::ServiceNames;
 use std::path::{Path, PathBuf};
@@ -36,10 +36,11 @@ pub const REMOTE_TIMEOUT: Seconds = Seconds::positive(86_400.0);
 
 /// The flags of the link's security on `msr-hil run` and `msr-hil latency`.
 #[cfg(feature = "remote")]
-pub const REMOTE_FLAGS: crate::tools::bridge::security::Flags = crate::tools::bridge::security::Flags {
-    tls: "--remote-tls",
-    insecure: "--remote-insecure",
-};
+pub const REMOTE_FLAGS: crate::tools::bridge::security::Flags =
+    crate::tools::bridge::security::Flags {
+        tls: "--remote-tls",
+        insecure: "--remote-insecure",
+    };
 
 /// The plant-side bridge's report in a run folder (`msr-hil bridge --stats`).
 pub const BRIDGE_FILE: &str = "bridge.json";
@@ -361,8 +362,13 @@ pub fn start_bridge(
         lock_fd,
         ..Program::default()
     };
-    let child = ChildProc::spawn_program(BRIDGE_CHILD, &prog, &plant_side_args(r, instance, out_dir), &log)
-        .map_err(|e| e.to_string());
+    let child = ChildProc::spawn_program(
+        BRIDGE_CHILD,
+        &prog,
+        &plant_side_args(r, instance, out_dir),
+        &log,
+    )
+    .map_err(|e| e.to_string());
     let mut child = match child {
         Ok(c) => c,
         Err(e) => {

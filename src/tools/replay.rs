@@ -20,10 +20,13 @@ macro_rules! say {
     }};
 }
 
+use crate::recording::mcap_io::schemas::CdrMessage;
 use crate::recording::run_data::RunData;
 use crate::tools::cycles::{CycleReplayer, Divergence, FieldDiff, first_difference};
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
+use msr_shared::wire::{Command, SensorFrame};
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 /// What a replay found.
@@ -196,7 +199,10 @@ pub fn write_replay_mcap(path: &Path, o: &ReplayOutcome, source: &Path) -> anyho
 }
 
 /// Writes the sensor frames, commands, telemetry and plant truth of `r`.
-fn write_run_messages(w: &mut crate::recording::mcap_io::RunWriter, r: &RunData) -> anyhow::Result<()> {
+fn write_run_messages(
+    w: &mut crate::recording::mcap_io::RunWriter,
+    r: &RunData,
+) -> anyhow::Result<()> {
     for f in &r.sensor {
         w.write(f)?;
     }

@@ -14,8 +14,8 @@
 //! With other gains (`--config`) it is a closed-loop what-if: the same controller timing,
 //! and the robot reacts to the other commands.
 
-use crate::tools::cycles::{CycleReplayer, Divergence, first_difference};
 use crate::recording::run_data::{RunData, topics};
+use crate::tools::cycles::{CycleReplayer, Divergence, first_difference};
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::clock::secs_to_ns;

@@ -145,7 +145,10 @@ pub(super) fn controller_side(
             let _ = tx.send(q);
         })
         .wait()
-        .map_err(link_error::zerr(format!("cannot answer on {}", keys.tuning())))?;
+        .map_err(link_error::zerr(format!(
+            "cannot answer on {}",
+            keys.tuning()
+        )))?;
     let node = create_node(&format!("bridge-tuning-{}", names.instance()))?;
     let service = open_tuning_service(&node, names)?;
     let name = names.tuning();

@@ -22,8 +22,8 @@
 use super::row::Row;
 use super::shard::{CampaignHeader, Shard};
 use crate::machine::run::RunArgs;
-use crate::tools::run;
 use crate::recording::run_data::RunData;
+use crate::tools::run;
 use anyhow::Context;
 use msr_shared::config::{DURATION_S, TimeMode};
 use msr_shared::faults::{
@@ -32,7 +32,6 @@ use msr_shared::faults::{
 use msr_shared::scenario_args::ScenarioArgs;
 use msr_shared::seconds::VALUE_NAME;
 use msr_shared::wire::{ControllerStatus, ControllerTelemetry, PlantTruth};
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};

@@ -264,7 +264,9 @@ pub fn run_latency(args: &LatencyArgs, interrupt: &AtomicBool) -> anyhow::Result
     let made = args.out.as_ref().is_none_or(|d| !d.exists());
     let out = out_folder(args.out.as_deref(), "latency", None, args.force)?;
     println!("latency: output folder {}", out.display());
-    let readiness = crate::machine::readiness::Readiness::of_this_box(&crate::machine::readiness::RtTargets::of(&sc.rt));
+    let readiness = crate::machine::readiness::Readiness::of_this_box(
+        &crate::machine::readiness::RtTargets::of(&sc.rt),
+    );
     if args.sweep {
         return sweep(args, &out, interrupt, readiness);
     }
