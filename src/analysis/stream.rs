@@ -660,10 +660,9 @@ impl Analyzer {
         }
         if let Some(source) = s("source")
             && !f.rt_reports.contains_key(source)
+            && let Some(r) = rt_report_in(e)
         {
-            if let Some(r) = rt_report_in(e) {
-                f.rt_reports.insert(source.to_string(), r);
-            }
+            f.rt_reports.insert(source.to_string(), r);
         }
         if f.safe_stop.is_none()
             && let Some(kind) = s("kind")
