@@ -232,7 +232,7 @@ const MCAP_CYCLES: usize = 20_000;
 /// A run of [`MCAP_CYCLES`] cycles, one frame of each recorded stream per cycle: the
 /// paper's closed loop (the pure law and model) sampled into the sensor frames and
 /// commands, the other fields zero.
-fn mcap_sample_run() -> msr_hil::run_data::RunData {
+fn mcap_sample_run() -> msr_hil::recording::run_data::RunData {
     use msr_shared::encoding::{angle_to_counts, position_to_lvdt};
     use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
     let sc = Scenario::resolve("paper").expect("paper scenario");
@@ -240,7 +240,7 @@ fn mcap_sample_run() -> msr_hil::run_data::RunData {
     let model = PlantModel::from_config(&sc.plant);
     let mut law = ControlLaw::new(&sc.controller, period);
     let mut s = model.initial_state().expect("initial state");
-    let mut run = msr_hil::run_data::RunData::default();
+    let mut run = msr_hil::recording::run_data::RunData::default();
     for i in 0..MCAP_CYCLES {
         let header = Header {
             seq: i as u64,
@@ -283,8 +283,8 @@ fn mcap_sample_run() -> msr_hil::run_data::RunData {
 
 /// Writes `run` to `path` as the recorder does (scenario, run metadata, the four streams
 /// interleaved cycle by cycle).
-fn mcap_write_run(path: &std::path::Path, run: &msr_hil::run_data::RunData) {
-    use msr_hil::mcap_io::{RUN_METADATA, RunWriter};
+fn mcap_write_run(path: &std::path::Path, run: &msr_hil::recording::run_data::RunData) {
+    use msr_hil::recording::mcap_io::{RUN_METADATA, RunWriter};
     let mut w = RunWriter::create(path).expect("create run.mcap");
     w.write_scenario(&Scenario::resolve("paper").expect("paper scenario"))
         .expect("scenario");
@@ -326,7 +326,7 @@ fn mcap_read(bencher: divan::Bencher) {
     bencher
         .counter(divan::counter::ItemsCount::new(4 * MCAP_CYCLES))
         .bench_local(|| {
-            let got = msr_hil::mcap_io::read_run(&path).expect("read run.mcap");
+            let got = msr_hil::recording::mcap_io::read_run(&path).expect("read run.mcap");
             assert_eq!(got.controller.len(), MCAP_CYCLES);
         });
     let _ = std::fs::remove_dir_all(path.parent().expect("folder"));

@@ -29,9 +29,9 @@
 use super::STEADY_WINDOW_S;
 pub(crate) use super::envelope::Envelope;
 use super::first_seen::{FirstSeen, Seen};
+use super::latencies::Latencies;
 pub(crate) use super::non_finite::NonFinite;
-use super::summary::Latencies;
-use crate::run_data::{Message, SeqTally, TopicStats, topics};
+use crate::recording::run_data::{Message, SeqTally, TopicStats, topics};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
 use msr_shared::histogram::Histogram;
@@ -174,7 +174,7 @@ pub(crate) struct EventFacts {
     /// start.
     pub box_readiness: Option<String>,
     /// The page faults the real-time loops reported (their last `page_faults` events).
-    pub page_faults: super::summary::LoopPageFaults,
+    pub page_faults: super::page_faults::LoopPageFaults,
 }
 
 /// Timed controller cycles (those whose frame's plant time is known): count, first and
@@ -222,7 +222,7 @@ pub struct Analysis {
 
 impl Analysis {
     /// The analysis of a run held in memory (its messages in log order).
-    pub fn of_run(run: &crate::run_data::RunData) -> Analysis {
+    pub fn of_run(run: &crate::recording::run_data::RunData) -> Analysis {
         let mut a = Analyzer::new(run.scenario.clone());
         run.for_each_message(|m| a.push(m));
         a.finish()
@@ -660,15 +660,9 @@ impl Analyzer {
         }
         if let Some(source) = s("source")
             && !f.rt_reports.contains_key(source)
+            && let Some(r) = rt_report_in(e)
         {
-            let report = match s("kind") {
-                Some("start") => e.get("rt").filter(|r| r.is_object()).cloned(),
-                Some("rt") => Some(e.clone()),
-                _ => None,
-            };
-            if let Some(r) = report {
-                f.rt_reports.insert(source.to_string(), r);
-            }
+            f.rt_reports.insert(source.to_string(), r);
         }
         if f.safe_stop.is_none()
             && let Some(kind) = s("kind")
@@ -819,4 +813,24 @@ pub(crate) fn realtime(a: &Analysis) -> bool {
     a.scenario
         .as_ref()
         .is_some_and(|s| s.mode == TimeMode::Realtime)
+}
+
+/// The RT report an event carries: the `rt` object of a `start` event, or an `rt` event
+/// itself (the controller always sends one; the plant daemon when the report does not fit
+/// its start event).
+pub fn rt_report_in(e: &serde_json::Value) -> Option<serde_json::Value> {
+    match e.get("kind").and_then(serde_json::Value::as_str) {
+        Some("start") => e.get("rt").filter(|r| r.is_object()).cloned(),
+        Some("rt") => Some(e.clone()),
+        _ => None,
+    }
+}
+
+/// The first RT report `source` put in `events` ([`rt_report_in`]); `Null` if it sent none.
+pub fn rt_of(events: &[serde_json::Value], source: &str) -> serde_json::Value {
+    events
+        .iter()
+        .filter(|e| e.get("source").and_then(serde_json::Value::as_str) == Some(source))
+        .find_map(rt_report_in)
+        .unwrap_or(serde_json::Value::Null)
 }

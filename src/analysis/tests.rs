@@ -506,8 +506,11 @@ fn the_controller_stop_event_decides_the_final_status() {
 
 /// Feeds `run` to an analyzer topic by topic in `order` (0 sensor, 1 command, 2
 /// controller, 3 plant, 4 events), each topic's messages in their own order.
-fn analyse_topic_by_topic(run: &crate::run_data::RunData, order: [usize; 5]) -> Analysis {
-    use crate::run_data::Message;
+fn analyse_topic_by_topic(
+    run: &crate::recording::run_data::RunData,
+    order: [usize; 5],
+) -> Analysis {
+    use crate::recording::run_data::Message;
     let mut a = Analyzer::new(run.scenario.clone());
     for k in order {
         match k {
@@ -526,8 +529,8 @@ fn analyse_topic_by_topic(run: &crate::run_data::RunData, order: [usize; 5]) -> 
 
 /// Feeds `run` to an analyzer with the topics interleaved at random (seeded), each
 /// topic's messages in their own order.
-fn analyse_shuffled(run: &crate::run_data::RunData, seed: u64) -> Analysis {
-    use crate::run_data::Message;
+fn analyse_shuffled(run: &crate::recording::run_data::RunData, seed: u64) -> Analysis {
+    use crate::recording::run_data::Message;
     let mut a = Analyzer::new(run.scenario.clone());
     let mut i = [0usize; 5];
     let lens = [
@@ -565,7 +568,7 @@ fn analyse_shuffled(run: &crate::run_data::RunData, seed: u64) -> Analysis {
 /// sent twice and out of order, cycles that read a frame again (stale) or a frame sent
 /// after the read, plant truths nobody read, and a controller that read frames out of
 /// order.
-fn disordered_run() -> crate::run_data::RunData {
+fn disordered_run() -> crate::recording::run_data::RunData {
     let mut run = synthetic_run(ControllerStatus::Finished);
     // Frames 100..200 each sent twice, the copy 2 µs later.
     let mut sensor = Vec::new();
@@ -689,7 +692,7 @@ fn out_of_order_frames_and_reads_join_as_over_the_whole_run() {
 /// held), with stale reads, unread windows and duplicated frames now and then; fed to an
 /// analyzer in log order.
 fn analyse_generated(cycles: u64) -> Analysis {
-    use crate::run_data::Message;
+    use crate::recording::run_data::Message;
     use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
     let sc = td::scenario();
     let mut a = Analyzer::new(Some(sc));
@@ -1132,4 +1135,32 @@ fn an_overridden_run_says_so_in_report_console_and_summary() {
     let plain = summary();
     assert!(!report_markdown(&plain).contains("Overridden"));
     assert!(!plain.to_json_pretty().unwrap().contains("overridden"));
+}
+
+#[test]
+fn rt_of_finds_a_start_events_rt_object_or_an_rt_event_and_agrees_with_the_analysis() {
+    use serde_json::json;
+    let events = vec![
+        json!({"source": "plant-daemon", "kind": "start", "rt": {"fifo_priority": 70}}),
+        json!({"source": "controller", "kind": "start", "law": "adaptive"}),
+        json!({"source": "controller", "kind": "rt", "cpu": 1, "fifo_priority": 80}),
+        json!({"source": "controller", "kind": "rt", "cpu": 2, "fifo_priority": 1}),
+    ];
+    assert_eq!(stream::rt_of(&events, "plant-daemon")["fifo_priority"], 70);
+    // The first report counts; a start event without an rt object is none.
+    assert_eq!(stream::rt_of(&events, "controller")["cpu"], 1);
+    assert!(stream::rt_of(&events[..2], "controller").is_null());
+    assert!(stream::rt_of(&events, "bench").is_null());
+    let run = crate::recording::run_data::RunData {
+        events: events.clone(),
+        ..Default::default()
+    };
+    let a = Analysis::of_run(&run);
+    for source in ["plant-daemon", "controller", "bench"] {
+        assert_eq!(
+            a.rt_report(source),
+            stream::rt_of(&events, source),
+            "{source}"
+        );
+    }
 }

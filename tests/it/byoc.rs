@@ -2,7 +2,7 @@
 //! user builds them and run through `msr-hil run --controller CMD` like ours.
 
 use crate::common::*;
-use msr_hil::run_data::RunData;
+use msr_hil::recording::run_data::RunData;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -630,7 +630,7 @@ fn conform(dir: &Path, tag: &str, cmd: Option<&str>) -> (i32, Vec<(bool, String)
     let o = c.output().expect("msr-hil conform runs");
     let t = text(&o);
     println!("{tag}:\n{t}");
-    let lines: Vec<(bool, String)> = msr_hil::conform::rules::ALL
+    let lines: Vec<(bool, String)> = msr_hil::tools::conform::rules::ALL
         .iter()
         .map(|rule| {
             let line = t
@@ -652,7 +652,7 @@ fn conform(dir: &Path, tag: &str, cmd: Option<&str>) -> (i32, Vec<(bool, String)
 #[ignore = "our controller does not yet pass every rule here: `clears latched amplifiers` is not exercised (an amp-trip injected into the idle standing daemon is not latched at the attached run's first frame) and `keeps its period` is judged on wall-clock overruns of a non-PREEMPT_RT box"]
 fn conform_passes_ours_and_fails_each_broken_controller_on_its_rule() {
     let _beside = crate::common::beside_others();
-    use msr_hil::conform::rules::{ONE_FINITE_COMMAND, STOPS_AT_END, TORQUE_LIMITS};
+    use msr_hil::tools::conform::rules::{ONE_FINITE_COMMAND, STOPS_AT_END, TORQUE_LIMITS};
     let dir = temp_dir("byoc-conform");
     let (code, lines) = conform(&dir, "ours", None);
     for (pass, line) in &lines {
@@ -667,7 +667,7 @@ fn conform_passes_ours_and_fails_each_broken_controller_on_its_rule() {
     ] {
         let cmd = python_cmd(&python, &format!("broken/{file}"));
         let (code, lines) = conform(&dir, file, Some(&cmd));
-        for ((pass, line), rule) in lines.iter().zip(msr_hil::conform::rules::ALL) {
+        for ((pass, line), rule) in lines.iter().zip(msr_hil::tools::conform::rules::ALL) {
             assert_eq!(*pass, rule != broken, "{file}: {line}");
         }
         assert_eq!(code, 1, "{file}");
