@@ -16,13 +16,14 @@ pub enum JunitError {
     /// The path is a folder.
     #[error("--junit {}: is a folder; give a file name, e.g. {}", .0.display(), .0.join("junit.xml").display())]
     Folder(PathBuf),
-    /// The file's folder does not exist.
-    #[error("--junit {}: its folder {} does not exist", .path.display(), .dir.display())]
-    NoFolder {
+    /// The file's folder cannot be made: a file stands where a folder on its path
+    /// would be.
+    #[error("--junit {}: {} is a file, not a folder: the JUnit file's folder cannot be made there", .path.display(), .blocker.display())]
+    NotAFolder {
         /// The file.
         path: PathBuf,
-        /// Its folder.
-        dir: PathBuf,
+        /// The file standing in the way.
+        blocker: PathBuf,
     },
     /// Writing failed.
     #[error("cannot write the JUnit file {}: {source}", .path.display())]
@@ -34,20 +35,24 @@ pub enum JunitError {
     },
 }
 
-/// Checks, before any work, that a suite can be written to `path`: not a folder, in a
-/// folder that exists.
+/// Checks, before any work, that a suite can be written to `path`: not a folder, and its
+/// folder either there or one that can be made (no file stands on its path). A folder not
+/// there yet (`--junit ci/run.xml --out ci`: the run makes it) is made when the suite is
+/// written ([`Suite::write`]).
 pub fn check_file(path: &Path) -> Result<(), JunitError> {
     if path.is_dir() {
         return Err(JunitError::Folder(path.to_path_buf()));
     }
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    if !dir.is_dir() {
-        return Err(JunitError::NoFolder {
+    let blocker = path
+        .ancestors()
+        .skip(1)
+        .filter(|a| !a.as_os_str().is_empty())
+        .find(|a| a.exists())
+        .filter(|a| !a.is_dir());
+    if let Some(b) = blocker {
+        return Err(JunitError::NotAFolder {
             path: path.to_path_buf(),
-            dir: dir.to_path_buf(),
+            blocker: b.to_path_buf(),
         });
     }
     Ok(())
@@ -112,12 +117,16 @@ impl Suite {
             .count()
     }
 
-    /// Writes the JUnit XML document to `path`.
+    /// Writes the JUnit XML document to `path`, making its folder if it is not there.
     pub fn write(&self, path: &Path) -> Result<(), JunitError> {
-        std::fs::write(path, self.xml()).map_err(|source| JunitError::Write {
+        let err = |source| JunitError::Write {
             path: path.to_path_buf(),
             source,
-        })
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(err)?;
+        }
+        std::fs::write(path, self.xml()).map_err(err)
     }
 
     /// The JUnit XML document.
@@ -243,5 +252,22 @@ mod tests {
         assert!(x.contains("<skipped message=\"needs --rt\"/>"), "{x}");
         assert!(!x.contains('\u{1}'));
         assert!(x.contains("<testcase name=\"lvdt-open\" classname=\"msr-hil.faults.sensor\" time=\"2.500\">\n      <system-out>safe stop invalid-input after 3 cycles</system-out>\n    </testcase>"), "{x}");
+    }
+
+    /// A file in a folder not made yet (`--junit ci/run.xml --out ci`: the run makes
+    /// it) is taken, and writing makes the folder; a file standing where a folder of the
+    /// path would be is refused, naming it.
+    #[test]
+    fn a_file_in_a_folder_not_made_yet_is_taken_and_written() {
+        let dir = msr_shared::temp_dir::TempDir::new("junit-folder").expect("temp dir");
+        let path = dir.path().join("ci/nested/run.xml");
+        check_file(&path).expect("a folder that can be made");
+        suite().write(&path).expect("written, its folder made");
+        assert!(std::fs::read_to_string(&path).unwrap().starts_with("<?xml"));
+        let file = dir.path().join("plain");
+        std::fs::write(&file, "x").unwrap();
+        let e = check_file(&file.join("run.xml")).unwrap_err().to_string();
+        assert!(e.contains("is a file, not a folder"), "{e}");
+        assert!(matches!(check_file(dir.path()), Err(JunitError::Folder(_))));
     }
 }

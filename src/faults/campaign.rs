@@ -1077,14 +1077,19 @@ fn clear_tables(out: &Path) {
 /// Writes `faults.md` and `faults.json` into `out` and prints the table.
 fn write_tables(out: &Path, rows: &[Row]) -> anyhow::Result<()> {
     let md = markdown(rows);
-    let path = out.join(TABLES[0]);
-    std::fs::write(&path, &md).with_context(|| format!("cannot write {}", path.display()))?;
-    let path = out.join(TABLES[1]);
-    std::fs::write(&path, serde_json::to_string_pretty(rows)?)
-        .with_context(|| format!("cannot write {}", path.display()))?;
+    let md_path = out.join(TABLES[0]);
+    std::fs::write(&md_path, &md).with_context(|| format!("cannot write {}", md_path.display()))?;
+    let json_path = out.join(TABLES[1]);
+    std::fs::write(&json_path, serde_json::to_string_pretty(rows)?)
+        .with_context(|| format!("cannot write {}", json_path.display()))?;
     println!("{md}");
-    println!("wrote {}/faults.md and faults.json", out.display());
+    println!("{}", wrote_tables(&md_path, &json_path));
     Ok(())
+}
+
+/// The line that says where the tables went: both paths as they are.
+fn wrote_tables(md: &Path, json: &Path) -> String {
+    format!("wrote {} and {}", md.display(), json.display())
 }
 
 /// `--merge DIR...`: the shards' tables as one, in `--out`. An entry in none of the
@@ -1126,6 +1131,14 @@ mod tests {
     use super::*;
     use msr_shared::faults::ALL_KINDS;
     use msr_shared::wire::Header;
+
+    /// The line names both tables with their folder, as they were written.
+    #[test]
+    fn the_tables_line_names_both_paths_with_their_folder() {
+        let out = Path::new("ci");
+        let line = wrote_tables(&out.join(TABLES[0]), &out.join(TABLES[1]));
+        assert_eq!(line, "wrote ci/faults.md and ci/faults.json");
+    }
 
     /// Ten plant truth samples of a 2 kHz lockstep run, sample k at plant time k × T and
     /// sent at wall time 1 ms + 5 µs × k, and the controller's stop computed from frame 4
