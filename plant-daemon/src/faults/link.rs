@@ -169,7 +169,7 @@ impl Link for FaultInjector {
         let fault = self.link_fault(&SENSOR, ends_the_run(window));
         self.link
             .windows
-            .pass(fault, &mut self.rng, window.header.seq, emit);
+            .pass(fault, &mut self.link_rng, window.header.seq, emit);
     }
 
     fn delivers_as_sent(&self) -> bool {
@@ -178,12 +178,14 @@ impl Link for FaultInjector {
 
     fn frame(&mut self, frame: SensorFrame, emit: &mut dyn FnMut(SensorFrame)) {
         let fault = self.link_fault(&SENSOR, frame.board_flags & board::END_OF_RUN != 0);
-        self.link.frames.pass(fault, &mut self.rng, frame, emit);
+        self.link
+            .frames
+            .pass(fault, &mut self.link_rng, frame, emit);
     }
 
     fn command(&mut self, c: &Command, emit: &mut dyn FnMut(Command)) {
         let fault = self.link_fault(&COMMAND, c.flags & cmd::FINAL != 0);
-        self.link.commands.pass(fault, &mut self.rng, *c, emit);
+        self.link.commands.pass(fault, &mut self.link_rng, *c, emit);
     }
 }
 

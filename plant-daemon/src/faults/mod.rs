@@ -11,9 +11,16 @@
 //! * [`link`]: what an active link fault does to what travels: windows or frames out,
 //!   commands in ([`Link`]).
 //!
-//! The three share the table of slots (declared faults first, then the live ones) and one
-//! seeded generator for the noise and drop draws, so a scenario's draws come in one
-//! sequence whatever mixes of faults it declares.
+//! The three share the table of slots (declared faults first, then the live ones). The
+//! sensor taps' noise draws come from one seeded generator, in one sequence whatever mix
+//! of faults a scenario declares, one draw per active noise fault per sample; the link's
+//! drop draws from a second one, so how the link's draws fall between the samples in
+//! time never changes a noise draw (a re-simulation draws the same noise).
+//!
+//! Every activation and clearing is said with where it fell among the plant's work (the
+//! truth record it followed, the samples begun and the commands taken before it), and
+//! every value a sensor tap holds with the instant of the register it held: what a
+//! closed-loop re-simulation ([`replay`]) needs to make the same decisions again.
 //!
 //! [`Scheduler`]: crate::seam::Scheduler
 //! [`RegisterTaps`]: crate::seam::RegisterTaps
@@ -21,6 +28,7 @@
 
 pub mod link;
 mod queue;
+pub mod replay;
 pub mod schedule;
 pub mod taps;
 
@@ -71,6 +79,13 @@ pub struct FaultInjector {
     first_contact_s: Option<f64>,
     time_s: f64,
     rng: Rng,
+    /// The link's drop draws.
+    link_rng: Rng,
+    /// Where the injector is among the plant's work: samples begun, commands taken, the
+    /// seq of the last truth ticked.
+    counts: schedule::Counts,
+    /// Re-simulation: decisions come from the recording, not the triggers.
+    replaying: bool,
     taps: taps::TapState,
     link: link::LinkState,
     outbox: schedule::Outbox,
@@ -106,6 +121,9 @@ impl FaultInjector {
             first_contact_s: None,
             time_s: 0.0,
             rng: Rng::new(seed ^ 0xfa17_5eed),
+            link_rng: Rng::new(seed ^ 0x11_4c_d7_0b),
+            counts: schedule::Counts::default(),
+            replaying: false,
             taps: taps::TapState::new(),
             link: link::LinkState::new(),
             outbox: schedule::Outbox::new(),

@@ -28,7 +28,7 @@ use msr_shared::wire::{EventRecord, PlantTruth};
 
 /// Why a live request was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Refusal {
+pub(super) enum Refusal {
     /// Every live slot holds an active fault.
     SlotsFull,
     /// A clear request, and no fault of its kind is active.
@@ -46,22 +46,38 @@ impl Refusal {
 
 /// What a queued event says.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Note {
+pub(super) enum Note {
     /// The slot became active.
     Active(u8),
     /// The slot was cleared.
     Cleared(u8),
     /// A live request of this kind was not taken.
     Refused(FaultKind, Refusal),
+    /// The slot's sensor tap took the value it holds from the register of this plant
+    /// instant, ns.
+    Held(u8, u64),
 }
 
-/// An event waiting to be published: what, at which plant time, and the stamp of the live
-/// request it answers (0: none).
+/// Where the injector is among the plant's work, for the record of each decision (a
+/// re-simulation makes it at the same place).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(super) struct Counts {
+    /// Sensor samples begun ([`crate::seam::RegisterTaps::begin_sample`]).
+    pub(super) samples: u64,
+    /// Commands the taps saw ([`crate::seam::RegisterTaps::command`]).
+    pub(super) commands: u64,
+    /// The seq of the last truth ticked (0 before the first).
+    pub(super) truth_seq: u64,
+}
+
+/// An event waiting to be published: what, at which plant time, the stamp of the live
+/// request it answers (0: none), and where it fell among the plant's work.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct Queued {
     note: Note,
     time_s: f64,
     request_ns: u64,
+    at: Counts,
 }
 
 impl Queued {
@@ -69,6 +85,11 @@ impl Queued {
         note: Note::Active(0),
         time_s: 0.0,
         request_ns: 0,
+        at: Counts {
+            samples: 0,
+            commands: 0,
+            truth_seq: 0,
+        },
     };
 }
 
@@ -98,11 +119,15 @@ impl Outbox {
 }
 
 impl FaultInjector {
-    fn queue(&mut self, note: Note, request_ns: u64) {
+    pub(super) fn queue(&mut self, note: Note, request_ns: u64) {
+        if self.replaying {
+            return;
+        }
         self.outbox.events.push(Queued {
             note,
             time_s: self.time_s,
             request_ns,
+            at: self.counts,
         });
     }
 
@@ -116,7 +141,7 @@ impl FaultInjector {
     }
 
     /// Activates slot `i`; `request_ns`: the live request it answers (0: none).
-    fn activate(&mut self, i: usize, request_ns: u64) {
+    pub(super) fn activate(&mut self, i: usize, request_ns: u64) {
         let t = self.time_s;
         let s = &mut self.slots[i];
         s.state = State::Active;
@@ -133,7 +158,7 @@ impl FaultInjector {
     }
 
     /// Clears slot `i`; `request_ns`: the live request it answers (0: none).
-    fn clear(&mut self, i: usize, request_ns: u64) {
+    pub(super) fn clear(&mut self, i: usize, request_ns: u64) {
         let s = &mut self.slots[i];
         s.state = State::Done;
         self.active &= !(1u64 << i);
@@ -202,9 +227,20 @@ impl FaultInjector {
     }
 }
 
+/// Where a decision fell among the plant's work (see [`Counts`]).
+fn decided_at(w: &mut msr_shared::events::EventWriter, at: &Counts) {
+    w.u64("truth_seq", at.truth_seq)
+        .u64("samples", at.samples)
+        .u64("commands", at.commands);
+}
+
 impl Scheduler for FaultInjector {
     fn tick(&mut self, truth: &PlantTruth) {
         self.time_s = truth.time_s;
+        self.counts.truth_seq = truth.header.seq;
+        if self.replaying {
+            return;
+        }
         if self.first_contact_s.is_none() && truth.contact_force > 0.0 {
             self.first_contact_s = Some(truth.time_s);
         }
@@ -267,6 +303,20 @@ impl Scheduler for FaultInjector {
                     .f64("plant_time_s", q.time_s)
                     .opt_f64("duration_s", s.spec.duration_s)
                     .str("target", s.spec.kind.target().name());
+                decided_at(&mut w, &q.at);
+                // A live fault's parameters are in no scenario: said here.
+                if s.live && matches!(q.note, Note::Active(_)) {
+                    for (p, _) in s.spec.kind.info().params {
+                        w.f64(p.key, p.get(&s.spec.params));
+                    }
+                }
+            }
+            Note::Held(slot, t_ns) => {
+                w.str("state", "held")
+                    .str("fault", self.slots[slot as usize].spec.kind.name())
+                    .u64("slot", u64::from(slot))
+                    .u64("register_ns", t_ns);
+                decided_at(&mut w, &q.at);
             }
             Note::Refused(kind, why) => {
                 w.str("state", "refused")

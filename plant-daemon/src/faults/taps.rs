@@ -60,6 +60,7 @@ fn joints(j: u8) -> core::ops::Range<usize> {
 
 impl RegisterTaps for FaultInjector {
     fn command(&mut self, _now_ns: u64, regs: &mut CommandRegisters) {
+        self.counts.commands += 1;
         self.taps.torques.push(regs.torque);
         if let Some(i) = self.first_active(&[FaultKind::AmpDelay]) {
             let n = self.slots[i].spec.params.cycles as usize;
@@ -115,6 +116,7 @@ impl RegisterTaps for FaultInjector {
     }
 
     fn begin_sample(&mut self) {
+        self.counts.samples += 1;
         if self.active == 0 {
             return;
         }
@@ -152,6 +154,13 @@ impl RegisterTaps for FaultInjector {
             let j = usize::from(p.joint.clamp(1, 2) - 1);
             let dt = plant_time_s - self.slots[i].started_s;
             let s = &mut self.slots[i].tap;
+            let takes_hold = match kind {
+                FaultKind::ResolverDropout => s.refresh,
+                FaultKind::ResolverStuck | FaultKind::ResolverReversed | FaultKind::LvdtStuck => {
+                    s.hold.is_none()
+                }
+                _ => false,
+            };
             match kind {
                 FaultKind::ResolverStuck => {
                     let h = *s.hold.get_or_insert(i64::from(regs.resolver_counts[j]));
@@ -198,6 +207,11 @@ impl RegisterTaps for FaultInjector {
                     regs.lvdt_code = position_to_lvdt(x);
                 }
                 _ => {}
+            }
+            if takes_hold {
+                // The instant of the register held: a re-simulation holds the same one.
+                let t_ns = (plant_time_s * 1e9).round() as u64;
+                self.queue(super::schedule::Note::Held(i as u8, t_ns), 0);
             }
         }
     }
