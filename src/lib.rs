@@ -6,6 +6,7 @@ pub mod analysis;
 pub mod bench;
 #[cfg(feature = "remote")]
 pub mod bridge;
+pub mod compare;
 pub mod device;
 pub mod doctor;
 pub mod faults;
@@ -19,6 +20,7 @@ pub mod recording_gate;
 pub mod reference;
 pub mod replay;
 pub mod resim;
+pub mod resim_faults;
 pub mod run_data;
 pub mod tuning;
 pub mod window_log;

@@ -13,18 +13,28 @@
 //!
 //! With other gains (`--config`) it is a closed-loop what-if: the same controller timing,
 //! and the robot reacts to the other commands.
+//!
+//! A run with faults re-simulates too: the plant carries a fault injector that makes the
+//! recorded decisions at the recorded places ([`crate::resim_faults`]); a fault that
+//! cannot be re-simulated is refused, named, with the reason.
 
-use crate::replay::{CycleReplayer, Divergence, first_difference};
+use crate::replay::{CycleReplayer, Divergence, FieldDiff, first_difference};
+use crate::resim_faults::{Decisions, What};
 use crate::run_data::{RunData, topics};
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::clock::secs_to_ns;
 use msr_shared::config::TimeMode;
 use msr_shared::wire::{
-    Command, PlantTruth, RegisterEntry, SensorFrame, board, read, window_geometry,
+    Command, ControllerTelemetry, PlantTruth, RegisterEntry, SensorFrame, board, read,
+    window_geometry,
 };
+use plant_daemon::faults::FaultInjector;
 use plant_daemon::plant::Plant;
 use std::collections::{BTreeMap, HashMap};
+
+/// The plant of a re-simulation: with the injector making the recorded decisions.
+type ResimPlant = Plant<FaultInjector>;
 
 /// What a closed-loop re-simulation found.
 #[derive(Debug, Clone)]
@@ -64,13 +74,7 @@ fn check(run: &RunData, sc: &Scenario) -> anyhow::Result<()> {
              deterministic: run it again (`msr-hil run --config <run>/scenario.toml`)"
         );
     }
-    if !sc.faults.is_empty() {
-        bail!(
-            "the run injected faults ({}); closed-loop re-simulation does not replay fault \
-             injection yet: use the open-loop replay (without --closed-loop)",
-            sc.faults.len()
-        );
-    }
+    crate::resim_faults::check_declared(&sc.faults)?;
     if run.controller.is_empty() {
         bail!("the run has no controller telemetry (/msr/controller): nothing to re-simulate");
     }
@@ -82,6 +86,218 @@ fn check(run: &RunData, sc: &Scenario) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// The recorded messages by seq (the first of each).
+struct Recorded<'a> {
+    frames: HashMap<u64, &'a SensorFrame>,
+    truths: HashMap<u64, &'a PlantTruth>,
+    /// Command seq → the CLOCK_MONOTONIC instant it acted at.
+    applied: HashMap<u64, u64>,
+    commands: HashMap<u64, &'a Command>,
+}
+
+impl<'a> Recorded<'a> {
+    fn new(run: &'a RunData) -> Self {
+        let mut frames = HashMap::with_capacity(run.sensor.len());
+        for f in &run.sensor {
+            frames.entry(f.header.seq).or_insert(f);
+        }
+        let mut truths = HashMap::with_capacity(run.plant.len());
+        let mut applied = HashMap::with_capacity(run.plant.len());
+        for p in &run.plant {
+            truths.entry(p.header.seq).or_insert(p);
+            if p.command_seq != u64::MAX && p.command_applied_ns != 0 {
+                applied.entry(p.command_seq).or_insert(p.command_applied_ns);
+            }
+        }
+        let mut commands = HashMap::with_capacity(run.command.len());
+        for c in &run.command {
+            commands.entry(c.header.seq).or_insert(c);
+        }
+        Self {
+            frames,
+            truths,
+            applied,
+            commands,
+        }
+    }
+}
+
+/// The plant's clock origin (CLOCK_MONOTONIC of plant time 0), from the first frame.
+fn clock_origin(run: &RunData) -> anyhow::Result<u64> {
+    let first_frame = run.sensor.first().context(
+        "the run has no sensor frames (/msr/sensor): the plant's clock origin is unknown",
+    )?;
+    first_frame
+        .sample_ns
+        .checked_sub(first_frame.plant_time_ns)
+        .context("the first sensor frame's sample instant is before its plant time")
+}
+
+/// The re-simulated plant side: the plant, the plant as it was before it took the last
+/// command (a read the plant prepared too late was served from it), and where the
+/// injector's recorded decisions are.
+struct PlantSide {
+    plant: ResimPlant,
+    before_last: ResimPlant,
+    decisions: Decisions,
+    next_decision: usize,
+    windows_begun: u64,
+    commands_taken: u64,
+    t0: u64,
+    step: u64,
+}
+
+impl PlantSide {
+    fn new(run: &RunData, scenario: &Scenario, t0: u64) -> anyhow::Result<Self> {
+        let faults = FaultInjector::replaying(&scenario.faults, scenario.devices.noise_seed);
+        let mut plant = Plant::with_faults(scenario, faults)?;
+        plant.set_clock_origin(t0);
+        let period_ns = secs_to_ns(scenario.timing.control_period_s).max(1);
+        Ok(Self {
+            before_last: plant.clone(),
+            plant,
+            decisions: Decisions::from_events(&run.events)?,
+            next_decision: 0,
+            windows_begun: 0,
+            commands_taken: 0,
+            t0,
+            step: window_geometry(period_ns).0,
+        })
+    }
+
+    /// Begins one more window's sample (one noise draw, and sensor-tap sample, per
+    /// window, in publication order) on both plants, and takes the registers the taps
+    /// held in it at their recorded instants.
+    fn begin_window(&mut self) {
+        for p in [&mut self.plant, &mut self.before_last] {
+            p.begin_sample();
+        }
+        self.windows_begun += 1;
+        let holds = self.decisions.holds.get(&self.windows_begun).cloned();
+        for at in holds.unwrap_or_default() {
+            let at = at.max(self.plant.time_ns());
+            let mut one = [RegisterEntry::default(); 1];
+            for p in [&mut self.plant, &mut self.before_last] {
+                p.fill_window(at, self.step, &mut one, 0, self.windows_begun - 1);
+            }
+        }
+    }
+
+    /// Makes the recorded decisions that came before where the re-simulation is now:
+    /// each once the commands it followed are taken and, with `before_truth`, only those
+    /// made before that truth record. With `begin`, windows are begun up to a decision's
+    /// place; without, a decision made after more samples than are begun waits.
+    fn decide(&mut self, before_truth: Option<u64>, begin: bool) -> anyhow::Result<()> {
+        while let Some(d) = self.decisions.list.get(self.next_decision) {
+            if d.commands > self.commands_taken
+                || before_truth.is_some_and(|s| d.truth_seq >= s)
+                || (!begin && d.samples > self.windows_begun)
+            {
+                return Ok(());
+            }
+            let d = d.clone();
+            while self.windows_begun < d.samples {
+                self.begin_window();
+            }
+            let f = self.plant.faults_mut();
+            match d.what {
+                What::Activate { started_s, live } => f
+                    .replay_activate(d.slot, live, started_s)
+                    .with_context(|| format!("the recorded activation of slot {}", d.slot))?,
+                What::Clear => f.replay_clear(d.slot),
+            }
+            // The amplifier taps' look, as after each tick (a trip latches there).
+            self.plant.tap_amplifiers();
+            self.next_decision += 1;
+        }
+        Ok(())
+    }
+
+    /// The registers and the truth of read `rec` (not held), as the plant recorded the
+    /// read `recorded`.
+    fn read(
+        &mut self,
+        rec: &ControllerTelemetry,
+        recorded: Option<&SensorFrame>,
+        recorded_truth: Option<&PlantTruth>,
+    ) -> anyhow::Result<(SensorFrame, PlantTruth)> {
+        let seq = rec.sensor_seq;
+        while self.windows_begun <= seq {
+            self.decide(Some(seq), false)?;
+            self.begin_window();
+        }
+        let at = rec.sensor_sample_ns.saturating_sub(self.t0);
+        let extra = recorded.map_or(0, |f| f.board_flags & board::END_OF_RUN);
+        let late_window = recorded.is_some_and(|f| f.read_flags & read::OLD_WINDOW != 0);
+        let mut one = [RegisterEntry::default(); 1];
+        let source = if late_window {
+            &mut self.before_last
+        } else {
+            &mut self.plant
+        };
+        source.fill_window(at, self.step, &mut one, extra, seq);
+        let e = one[0];
+        let frame = SensorFrame {
+            header: msr_shared::wire::Header {
+                seq,
+                stamp_ns: recorded.map_or(0, |f| f.header.stamp_ns),
+            },
+            sample_ns: rec.sensor_sample_ns,
+            plant_time_ns: at,
+            resolver_counts: e.resolver_counts,
+            amp_status: [u32::from(e.amp_status[0]), u32::from(e.amp_status[1])],
+            board_flags: e.board_flags,
+            lvdt_code: e.lvdt_code,
+            read_flags: recorded.map_or(0, |f| f.read_flags),
+        };
+        // Decisions of the windows recorded before this one came before its truth.
+        self.decide(Some(seq), true)?;
+        // The truth of the read instant, as the plant recorded it: before it took the
+        // command computed from this read.
+        // A plant that had committed past the read (no command for a while: it commits
+        // to a grid instant) recorded the committed instant: it is committed there here
+        // too.
+        let mut read_plant = rec.read_ns.saturating_sub(self.t0);
+        if let Some(t) = recorded_truth {
+            let committed = (t.time_s * 1e9).round() as u64;
+            if committed > read_plant && committed % self.plant.substep_ns() == 0 {
+                self.plant.advance_to(committed);
+                read_plant = committed;
+            }
+        }
+        let truth = self.plant.truth_at(read_plant, seq);
+        Ok((frame, truth))
+    }
+
+    /// Command `c` goes to the plant at plant instant `send`, received at
+    /// `received_mono` (after the decisions made before it was taken).
+    fn take(&mut self, c: &Command, send: u64, received_mono: u64) -> anyhow::Result<()> {
+        self.decide(None, true)?;
+        // A window whose tap held a register was prepared before this command: from the
+        // plant as it is now.
+        while let Some(n) = self
+            .decisions
+            .hold_commands
+            .range(self.windows_begun + 1..)
+            .next()
+            .filter(|(_, c)| **c <= self.commands_taken)
+            .map(|(n, _)| *n)
+        {
+            while self.windows_begun < n {
+                self.begin_window();
+            }
+        }
+        self.before_last = self.plant.clone();
+        self.plant.receive_at(c, send, received_mono);
+        self.plant.advance_to(send);
+        self.commands_taken += 1;
+        Ok(())
+    }
+}
+
+/// The first difference of each topic of one cycle, in the order they are found.
+type CycleDiffs = Vec<(&'static str, FieldDiff)>;
 
 /// Re-simulates `run` closed loop with `scenario` (the recorded one, or a what-if).
 /// `recorded` is the scenario the run was made with (its plant and devices are what the
@@ -96,41 +312,11 @@ pub fn resimulate(
         .as_ref()
         .context("the recording has no scenario metadata")?;
     check(run, recorded_sc)?;
-    let first_frame = run.sensor.first().context(
-        "the run has no sensor frames (/msr/sensor): the plant's clock origin is unknown",
-    )?;
-    let t0 = first_frame
-        .sample_ns
-        .checked_sub(first_frame.plant_time_ns)
-        .context("the first sensor frame's sample instant is before its plant time")?;
-    let period_ns = secs_to_ns(scenario.timing.control_period_s).max(1);
-    let (step, _) = window_geometry(period_ns);
+    let t0 = clock_origin(run)?;
     let amp_delay_ns = secs_to_ns(scenario.devices.amp_delay_s);
-
-    let mut frames: HashMap<u64, &SensorFrame> = HashMap::with_capacity(run.sensor.len());
-    for f in &run.sensor {
-        frames.entry(f.header.seq).or_insert(f);
-    }
-    let mut truths: HashMap<u64, &PlantTruth> = HashMap::with_capacity(run.plant.len());
-    let mut applied: HashMap<u64, u64> = HashMap::with_capacity(run.plant.len());
-    for p in &run.plant {
-        truths.entry(p.header.seq).or_insert(p);
-        if p.command_seq != u64::MAX && p.command_applied_ns != 0 {
-            applied.entry(p.command_seq).or_insert(p.command_applied_ns);
-        }
-    }
-    let mut commands: HashMap<u64, &Command> = HashMap::with_capacity(run.command.len());
-    for c in &run.command {
-        commands.entry(c.header.seq).or_insert(c);
-    }
-
-    let mut plant = Plant::new(scenario)?;
-    plant.set_clock_origin(t0);
-    // The plant before it took the last command: a read the plant prepared too late was
-    // served from it.
-    let mut before_last = plant.clone();
+    let rec_by_seq = Recorded::new(run);
+    let mut side = PlantSide::new(run, scenario, t0)?;
     let mut cycles = CycleReplayer::new(run, scenario, apply_tuning);
-    let mut windows_begun = 0u64;
     let mut frame = SensorFrame::default();
     let mut out = RunData {
         scenario: Some(scenario.clone()),
@@ -143,55 +329,23 @@ pub fn resimulate(
 
     for (i, rec) in run.controller.iter().enumerate() {
         let plant_time_s = rec.sensor_sample_ns.saturating_sub(t0) as f64 * 1e-9;
-        let mut diffs: Vec<(&'static str, crate::replay::FieldDiff)> = Vec::new();
-        let held = rec.read_flags as u16 & read::HELD != 0;
-        if !held {
+        let mut diffs: CycleDiffs = Vec::new();
+        if rec.read_flags as u16 & read::HELD == 0 {
             let seq = rec.sensor_seq;
-            let recorded = frames.get(&seq).copied();
-            // One noise draw (and sensor-hook sample) per window, in publication order.
-            while windows_begun <= seq {
-                plant.begin_sample();
-                before_last.begin_sample();
-                windows_begun += 1;
-            }
-            let at = rec.sensor_sample_ns.saturating_sub(t0);
-            let extra = recorded.map_or(0, |f| f.board_flags & board::END_OF_RUN);
-            let late_window = recorded.is_some_and(|f| f.read_flags & read::OLD_WINDOW != 0);
-            let mut one = [RegisterEntry::default(); 1];
-            let source = if late_window {
-                &mut before_last
-            } else {
-                &mut plant
-            };
-            source.fill_window(at, step, &mut one, extra, seq);
-            let e = one[0];
-            frame = SensorFrame {
-                header: msr_shared::wire::Header {
-                    seq,
-                    stamp_ns: recorded.map_or(0, |f| f.header.stamp_ns),
-                },
-                sample_ns: rec.sensor_sample_ns,
-                plant_time_ns: at,
-                resolver_counts: e.resolver_counts,
-                amp_status: [u32::from(e.amp_status[0]), u32::from(e.amp_status[1])],
-                board_flags: e.board_flags,
-                lvdt_code: e.lvdt_code,
-                read_flags: recorded.map_or(0, |f| f.read_flags),
-            };
+            let recorded = rec_by_seq.frames.get(&seq).copied();
+            let was_read = recorded.is_some_and(|f| f.read_flags & read::UNREAD == 0);
+            let recorded_truth = rec_by_seq.truths.get(&seq).copied().filter(|_| was_read);
+            let (f, mut truth) = side.read(rec, recorded, recorded_truth)?;
+            frame = f;
             if let Some(f) = recorded
                 && let Some(d) = first_difference(f, &frame)
             {
                 diffs.push((topics::SENSOR, d));
             }
-            // The truth of the read instant, as the plant recorded it: before it took the
-            // command computed from this read.
-            let read_plant = rec.read_ns.saturating_sub(t0);
-            let mut truth = plant.truth_at(read_plant, seq);
-            let was_read = recorded.is_some_and(|f| f.read_flags & read::UNREAD == 0);
-            if let Some(t) = truths.get(&seq).filter(|_| was_read) {
+            if let Some(t) = recorded_truth {
                 truth.header.stamp_ns = t.header.stamp_ns;
                 truths_compared += 1;
-                if let Some(d) = first_difference(*t, &truth) {
+                if let Some(d) = first_difference(t, &truth) {
                     diffs.push((topics::PLANT, d));
                 }
             }
@@ -202,7 +356,7 @@ pub fn resimulate(
         let (mut c, t) = cycles.cycle(i, rec, &frame)?;
         c.read_ns = rec.read_ns;
         c.header.stamp_ns = rec.command_sent_ns;
-        if let Some(rc) = commands.get(&c.header.seq)
+        if let Some(rc) = rec_by_seq.commands.get(&c.header.seq)
             && let Some(d) = first_difference(*rc, &c)
         {
             diffs.push((topics::COMMAND, d));
@@ -214,12 +368,10 @@ pub fn resimulate(
         // The command goes to the plant at its recorded instant: its send stamp, or later
         // if the recording shows it acted later (a late command).
         let mut send = rec.command_sent_ns.saturating_sub(t0);
-        if let Some(a) = applied.get(&c.header.seq) {
+        if let Some(a) = rec_by_seq.applied.get(&c.header.seq) {
             send = send.max(a.saturating_sub(t0).saturating_sub(amp_delay_ns));
         }
-        before_last = plant.clone();
-        plant.receive_at(&c, send, rec.command_sent_ns);
-        plant.advance_to(send);
+        side.take(&c, send, rec.command_sent_ns)?;
 
         if !diffs.is_empty() {
             differing += 1;
