@@ -54,6 +54,12 @@ enum Cmd {
     /// so a what-if shows what the controller would have commanded on the same
     /// measurements, not how the robot would have moved.
     Replay(msr_hil::replay::ReplayCli),
+    /// Put two finished runs side by side: every summary figure of each with the difference,
+    /// their configuration overrides, and the paper's figures with both runs overlaid.
+    ///
+    /// Writes compare.md (the table) and the overlaid figures into --out. A run folder
+    /// that is missing or unfinished is refused (exit 2).
+    Compare(msr_hil::compare::CompareCli),
     /// Terminal dashboard of a running bench (figures, sparklines of |em| and contact force, events; q quits).
     Watch(msr_hil::live::watch::WatchCli),
     /// Foxglove WebSocket live stream of a running bench on a loopback port.
@@ -394,6 +400,7 @@ fn main() -> ExitCode {
         Cmd::Status(s) => ExitCode::from(msr_hil::device::status_main(&s)),
         Cmd::Reset(r) => ExitCode::from(msr_hil::device::reset_main(&r)),
         Cmd::Replay(r) => ExitCode::from(msr_hil::replay::main(&r)),
+        Cmd::Compare(c) => ExitCode::from(msr_hil::compare::main(&c)),
         Cmd::Watch(w) => ExitCode::from(msr_hil::live::watch::main(&w, interrupt_flag())),
         Cmd::Live(l) => ExitCode::from(msr_hil::live::foxglove::main(&l, interrupt_flag())),
         Cmd::Recover {

@@ -22,7 +22,7 @@ type PanelSpec<'a> = (&'a str, &'a str, Pick, bool);
 /// One figure: file, panels, size, heading.
 type FigureSpec<'a> = (&'a str, &'a [PanelSpec<'a>], (u32, u32), &'a str);
 
-fn series(run: &RunData, f: Pick) -> (Vec<(f64, f64)>, (f64, f64)) {
+pub(super) fn series(run: &RunData, f: Pick) -> (Vec<(f64, f64)>, (f64, f64)) {
     let s = RunSeries::new(run);
     let pts: Vec<(f64, f64)> = s.ctrl(run, f).collect();
     let t0 = pts.first().map(|p| p.0).unwrap_or(0.0);

@@ -17,6 +17,7 @@ mod envelope;
 pub mod figures;
 mod first_seen;
 pub mod non_finite;
+pub mod overlay;
 pub mod paper;
 pub mod report;
 mod series;
