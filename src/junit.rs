@@ -259,7 +259,7 @@ mod tests {
     /// path would be is refused, naming it.
     #[test]
     fn a_file_in_a_folder_not_made_yet_is_taken_and_written() {
-        let dir = msr_shared::temp_dir::TempDir::new("junit-folder").expect("temp dir");
+        let dir = msr_testkit::temp_dir::TempDir::new("junit-folder").expect("temp dir");
         let path = dir.path().join("ci/nested/run.xml");
         check_file(&path).expect("a folder that can be made");
         suite().write(&path).expect("written, its folder made");

@@ -629,6 +629,9 @@ impl Recording {
         }
         meta.insert("mode".to_string(), sc.mode.name().to_string());
         meta.insert("scenario".to_string(), sc.name.clone());
+        if let Some(cmd) = &args.controller_cmd {
+            meta.insert(super::external::METADATA_KEY.to_string(), cmd.clone());
+        }
         meta.insert("started_utc".to_string(), now_stamp());
         let compression = args
             .compression
@@ -1585,8 +1588,8 @@ mod tests {
 
     /// A folder path for one test (not yet created: the functions under test create
     /// it), removed when dropped.
-    fn temp(tag: &str) -> msr_shared::temp_dir::TempDir {
-        let d = msr_shared::temp_dir::TempDir::new(&format!(
+    fn temp(tag: &str) -> msr_testkit::temp_dir::TempDir {
+        let d = msr_testkit::temp_dir::TempDir::new(&format!(
             "msr-hil-run-{}-{tag}",
             std::process::id()
         ))
