@@ -19,6 +19,7 @@ mod first_seen;
 pub mod junit;
 mod latencies;
 pub mod non_finite;
+pub mod overlay;
 pub mod page_faults;
 pub mod paper;
 pub mod report;

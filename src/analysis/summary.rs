@@ -5,9 +5,9 @@
 //! (m, s, N, N·m); latencies are integer nanoseconds.
 
 use super::AnalysisError;
+use super::latencies::Latencies;
 use super::non_finite::NonFiniteField;
 pub use super::page_faults::LoopPageFaults;
-use super::latencies::Latencies;
 use super::stream::{Analysis, CtrlFacts, PlantFacts, realtime};
 use crate::recording::run_data::RunData;
 use msr_shared::Scenario;

@@ -7,6 +7,7 @@
 pub mod attach;
 #[cfg(feature = "remote")]
 pub mod bridge;
+pub mod compare;
 pub mod conform;
 pub mod cycles;
 pub mod device;
@@ -16,6 +17,7 @@ pub mod latency;
 pub mod remote;
 pub mod replay;
 pub mod resim;
+pub mod resim_faults;
 
 use crate::machine::run::{RunArgs, RunOutcome};
 use std::sync::atomic::AtomicBool;

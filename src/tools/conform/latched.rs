@@ -5,8 +5,8 @@
 //! seconds, ended as Ctrl-C ends it. The daemon is stopped however the run ends.
 
 use crate::machine::run::RunArgs;
-use crate::tools::run;
 use crate::tools::faults::live::{FaultCli, send};
+use crate::tools::run;
 use anyhow::{Context, bail};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};

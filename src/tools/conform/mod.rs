@@ -20,8 +20,8 @@ pub mod latched;
 pub mod rules;
 
 use crate::machine::run::{RunArgs, out_folder};
-use crate::tools::run;
 use crate::tools::faults::campaign::{Entry, entries, overrides};
+use crate::tools::run;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
 use msr_shared::config::TimeMode;
@@ -149,12 +149,13 @@ pub fn conform(cli: &ConformCli, interrupt: &AtomicBool) -> anyhow::Result<Outco
         RUN_S,
         interrupt,
     )?;
-    let latched = crate::recording::mcap_io::reader::read_run(&dir.join("run.mcap")).with_context(|| {
-        format!(
-            "the latched run left no readable {}/run.mcap",
-            dir.display()
-        )
-    })?;
+    let latched =
+        crate::recording::mcap_io::reader::read_run(&dir.join("run.mcap")).with_context(|| {
+            format!(
+                "the latched run left no readable {}/run.mcap",
+                dir.display()
+            )
+        })?;
     let [lockstep, realtime, plant_kill, sensor_drop] =
         <[_; 4]>::try_from(recs).map_err(|_| anyhow::anyhow!("the battery has four runs"))?;
     let period_s = realtime

@@ -3,3 +3,4 @@
 mod latency;
 mod page_faults;
 mod resim;
+mod resim_faults;
