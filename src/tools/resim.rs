@@ -261,7 +261,7 @@ impl PlantSide {
         let mut read_plant = rec.read_ns.saturating_sub(self.t0);
         if let Some(t) = recorded_truth {
             let committed = (t.time_s * 1e9).round() as u64;
-            if committed > read_plant && committed % self.plant.substep_ns() == 0 {
+            if committed > read_plant && committed.is_multiple_of(self.plant.substep_ns()) {
                 self.plant.advance_to(committed);
                 read_plant = committed;
             }

@@ -354,12 +354,14 @@ mod tests {
 
     #[test]
     fn each_command_rule_fails_on_what_it_forbids() {
-        let mut run = RunData::default();
-        run.command = vec![
-            command(0, 0, [1.0, 2.0], 0, 1),
-            command(1, 1, [3.0, -2.0], 0, 1),
-            command(2, 1, [0.0, 0.0], cmd::FINAL, 0),
-        ];
+        let mut run = RunData {
+            command: vec![
+                command(0, 0, [1.0, 2.0], 0, 1),
+                command(1, 1, [3.0, -2.0], 0, 1),
+                command(2, 1, [0.0, 0.0], cmd::FINAL, 0),
+            ],
+            ..RunData::default()
+        };
         assert!(
             one_finite_command(&run).pass,
             "a FINAL may answer a frame again"
