@@ -57,9 +57,14 @@ pub fn program(cmd: &str, told: &Told<'_>, lock_fd: Option<RawFd>) -> (Program, 
 /// The run metadata entry that holds the `--controller` command of a run.
 pub const METADATA_KEY: &str = "controller_command";
 
+/// The run metadata entry that holds the command that started an attached run's
+/// controller (ours or not: judged by the law it announced).
+pub const ATTACHED_KEY: &str = "attached_controller_command";
+
 /// The controller of the user's a recording was made with: the `--controller` command
-/// (run metadata), or, in a recording without it, the law its controller announced when
-/// that law is not one of ours. `None`: our controller.
+/// (run metadata), or, in a recording without it (an attached run, an older recording),
+/// the law its controller announced when that law is not one of ours. `None`: our
+/// controller.
 pub fn recorded_foreign(run: &crate::recording::run_data::RunData) -> Option<String> {
     if let Some(cmd) = run
         .metadata

@@ -735,8 +735,15 @@ impl Recording {
         }
         meta.insert("mode".to_string(), sc.mode.name().to_string());
         meta.insert("scenario".to_string(), sc.name.clone());
+        // An attached run's command is whatever starts its controller, often ours: it is
+        // kept under its own key, and replay judges such a run by the law its controller
+        // announced (see `external::recorded_foreign`).
         if let Some(cmd) = &args.controller_cmd {
-            meta.insert(super::external::METADATA_KEY.to_string(), cmd.clone());
+            let key = match attached {
+                Attached::Yes => super::external::ATTACHED_KEY,
+                Attached::No => super::external::METADATA_KEY,
+            };
+            meta.insert(key.to_string(), cmd.clone());
         }
         meta.insert("started_utc".to_string(), now_stamp());
         let compression = args

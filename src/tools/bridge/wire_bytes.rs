@@ -3,6 +3,10 @@
 //! padding (its fields fill it, see `shared/src/wire.rs`), so a bridge sends the sample's
 //! bytes as they are and the far side writes them into a loaned sample of the same type.
 //! The handshake ([`layout_id`]) makes both sides agree on the sizes first.
+//!
+//! A register window is sent only as far as it is valid: its fields and its first `len`
+//! entries (the plant publishes the entries a read can reach, a few of the 1024); the far
+//! side writes those and zeroes the rest, which is never read.
 
 use iceoryx2::prelude::ZeroCopySend;
 use msr_shared::tuning::{TuningRequest, TuningResponse};
@@ -12,6 +16,41 @@ use msr_shared::wire::{Command, ControllerTelemetry, EventRecord, Header, Sensor
 pub trait Bridged: Copy + core::fmt::Debug + ZeroCopySend + 'static {
     /// The header (sequence number and send stamp).
     fn header(&self) -> &Header;
+    /// How many of its leading bytes are sent: all of them, but for a register window.
+    fn wire_len(&self) -> usize {
+        size_of::<Self>()
+    }
+    /// Whether `bytes` has the length a message of this type is sent with.
+    fn wire_len_of(bytes: &[u8]) -> bool {
+        bytes.len() == size_of::<Self>()
+    }
+}
+
+/// The bytes of a register window before its entries.
+const WINDOW_FIXED: usize = core::mem::offset_of!(SensorWindow, entries);
+
+/// The bytes a window of `len` valid entries is sent with, if `len` is a valid count.
+fn window_len(len: u32) -> Option<usize> {
+    (1..=msr_shared::wire::WINDOW_ENTRIES as u32)
+        .contains(&len)
+        .then(|| WINDOW_FIXED + len as usize * size_of::<msr_shared::wire::RegisterEntry>())
+}
+
+impl Bridged for SensorWindow {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn wire_len(&self) -> usize {
+        window_len(self.len).unwrap_or(size_of::<Self>())
+    }
+    fn wire_len_of(bytes: &[u8]) -> bool {
+        let at = core::mem::offset_of!(SensorWindow, len);
+        let Some(len) = bytes.get(at..at + 4) else {
+            return false;
+        };
+        let len = u32::from_ne_bytes([len[0], len[1], len[2], len[3]]);
+        bytes.len() == window_len(len).unwrap_or(size_of::<Self>())
+    }
 }
 
 macro_rules! bridged {
@@ -24,7 +63,6 @@ macro_rules! bridged {
     )*};
 }
 bridged!(
-    SensorWindow,
     Command,
     ControllerTelemetry,
     EventRecord,
@@ -32,12 +70,13 @@ bridged!(
     TuningResponse
 );
 
-/// The bytes of `v`, as the bridge sends them.
+/// The bytes of `v`, as the bridge sends them (its first [`Bridged::wire_len`]).
 pub fn as_bytes<T: Bridged>(v: &T) -> &[u8] {
+    let len = v.wire_len().min(size_of::<T>());
     // SAFETY: `T` is one of the wire types: `#[repr(C)]`, no padding (every byte of it is
     // a byte of an initialised integer or float field), so its memory is `size_of::<T>()`
-    // initialised bytes that live as long as `v`.
-    unsafe { core::slice::from_raw_parts((v as *const T).cast::<u8>(), size_of::<T>()) }
+    // initialised bytes that live as long as `v`, of which `len` are taken.
+    unsafe { core::slice::from_raw_parts((v as *const T).cast::<u8>(), len) }
 }
 
 /// The header of a message in `bytes` (the first 16 bytes of every wire type), if it is
@@ -53,18 +92,22 @@ pub fn header_of(bytes: &[u8]) -> Option<Header> {
     })
 }
 
-/// Writes `bytes` (one `T`, as [`as_bytes`] gave them) into `into`. False if the length
-/// is not `size_of::<T>()` (then `into` is untouched).
+/// Writes `bytes` (one `T`, as [`as_bytes`] gave them) into `into`, the bytes not sent
+/// zeroed. False if the length is not the one a `T` is sent with (then `into` is
+/// untouched).
 pub fn write_into<T: Bridged>(bytes: &[u8], into: &mut core::mem::MaybeUninit<T>) -> bool {
-    if bytes.len() != size_of::<T>() {
+    if !T::wire_len_of(bytes) || bytes.len() > size_of::<T>() {
         return false;
     }
-    // SAFETY: `into` has room for exactly `size_of::<T>()` bytes, `bytes` holds that many,
-    // and the two do not overlap (one is the caller's slice, the other a loaned sample).
-    // Every bit pattern is a valid `T` (integers and floats only), so the caller may take
-    // `into` as initialised.
+    let to = into.as_mut_ptr().cast::<u8>();
+    // SAFETY: `into` has room for `size_of::<T>()` bytes, `bytes` holds at most that many,
+    // and the two do not overlap (one is the caller's slice, the other a loaned sample);
+    // the rest of `into` is zeroed, so all `size_of::<T>()` bytes are written. Every bit
+    // pattern is a valid `T` (integers and floats only), so the caller may take `into` as
+    // initialised.
     unsafe {
-        core::ptr::copy_nonoverlapping(bytes.as_ptr(), into.as_mut_ptr().cast::<u8>(), bytes.len())
+        core::ptr::copy_nonoverlapping(bytes.as_ptr(), to, bytes.len());
+        core::ptr::write_bytes(to.add(bytes.len()), 0, size_of::<T>() - bytes.len());
     };
     true
 }
@@ -84,7 +127,7 @@ pub fn read<T: Bridged>(bytes: &[u8]) -> Option<T> {
 /// string (sent in the liveliness handshake; a mismatch is refused, naming both).
 pub fn layout_id() -> String {
     format!(
-        "v2:window={}:command={}:telemetry={}:event={}:tuning={}+{}",
+        "v3:window={}+partial:command={}:telemetry={}:event={}:tuning={}+{}",
         size_of::<SensorWindow>(),
         size_of::<Command>(),
         size_of::<ControllerTelemetry>(),
@@ -148,6 +191,58 @@ mod tests {
         let mut out = core::mem::MaybeUninit::<Command>::uninit();
         assert!(!write_into(&b[1..], &mut out));
         assert_eq!(header_of(&b[..8]), None);
+    }
+
+    #[test]
+    fn a_window_is_sent_as_far_as_it_is_valid_and_the_rest_arrives_zeroed() {
+        use msr_shared::wire::{RegisterEntry, WINDOW_ENTRIES};
+        let mut w = SensorWindow {
+            start_ns: 5,
+            start_plant_ns: 6,
+            step_ns: 1_000,
+            len: 3,
+            ..Default::default()
+        };
+        w.header.seq = 9;
+        for (i, e) in w.entries.iter_mut().enumerate() {
+            e.resolver_counts = [i as u32, 2 * i as u32];
+        }
+        let b = as_bytes(&w).to_vec();
+        assert_eq!(b.len(), WINDOW_FIXED + 3 * size_of::<RegisterEntry>());
+        let back = read::<SensorWindow>(&b).expect("a valid partial window");
+        assert_eq!(back.header, w.header);
+        assert_eq!(
+            (back.start_ns, back.start_plant_ns, back.step_ns, back.len),
+            (5, 6, 1_000, 3)
+        );
+        assert_eq!(back.entries[..3], w.entries[..3]);
+        assert!(
+            back.entries[3..]
+                .iter()
+                .all(|e| *e == RegisterEntry::default())
+        );
+        assert!(
+            read::<SensorWindow>(&b[..b.len() - 1]).is_none(),
+            "short of its len"
+        );
+        let mut more = b.clone();
+        more.extend_from_slice(&[0; 16]);
+        assert!(read::<SensorWindow>(&more).is_none(), "longer than its len");
+        w.len = WINDOW_ENTRIES as u32;
+        assert_eq!(
+            as_bytes(&w).len(),
+            size_of::<SensorWindow>(),
+            "a whole window"
+        );
+        assert!(read::<SensorWindow>(as_bytes(&w)).is_some());
+        w.len = 0;
+        let b = as_bytes(&w).to_vec();
+        assert_eq!(
+            b.len(),
+            size_of::<SensorWindow>(),
+            "an invalid len is sent whole"
+        );
+        assert!(read::<SensorWindow>(&b).is_some());
     }
 
     #[test]

@@ -163,18 +163,36 @@ fn a_runs_checks_are_junit_a_reader_takes() {
     );
     assert!(j["failures"].as_u64() >= Some(1));
 
-    // A file that cannot be written is refused before the run, naming why.
+    // A file in folders not made yet is written, its folders made.
+    let deep = dir.join("not/made/yet/run.xml");
+    let o = run_bench(
+        &dir.join("deep"),
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.2",
+            "--junit",
+            deep.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(read_junit(&python, &deep)["tests"].as_u64() >= Some(4));
+
+    // A file that cannot be written (a file stands where its folder would be) is refused
+    // before the run, naming why.
+    std::fs::write(dir.join("blocker"), "a file").unwrap();
     let o = run_bench(
         &dir.join("never"),
         &[
             "--mode",
             "lockstep",
             "--junit",
-            dir.join("no/such/run.xml").to_str().unwrap(),
+            dir.join("blocker/run.xml").to_str().unwrap(),
         ],
     );
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("does not exist"), "{}", text(&o));
+    assert!(text(&o).contains("is a file, not a folder"), "{}", text(&o));
     assert!(!dir.join("never").join("run.mcap").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
