@@ -921,9 +921,13 @@ fn dma_latency(b: &Box_, t: &RtTargets) -> Finding {
 mod tests {
     use super::*;
 
-    /// A made-up box: `files` are (path under the root, content).
+    /// A made-up box: `files` are (path under the root, content), in a folder of its own
+    /// (the tests run in parallel: one shared folder let one test remove another's box).
     fn made_up(files: &[(&str, &str)]) -> msr_testkit::temp_dir::TempDir {
-        let d = msr_testkit::temp_dir::TempDir::new("doctor").unwrap();
+        static BOXES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = BOXES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let name = format!("msr-hil-doctor-box-{}-{n}", std::process::id());
+        let d = msr_testkit::temp_dir::TempDir::new(&name).unwrap();
         for (p, text) in files {
             let path = d.path().join(p);
             std::fs::create_dir_all(path.parent().unwrap()).unwrap();
