@@ -1,5 +1,6 @@
 //! The daemon's iceoryx2 ports, opened through `msr_shared::services` so that the QoS
-//! matches every other participant: publishers of sensor frames, plant truth and events,
+//! matches every other participant: publishers of sensor frames, plant truth, events and
+//! link passages,
 //! the subscriber of commands, and both ends of the fault service (live requests in, the
 //! controller's faults out, for the injector of `crate::faults`); in lockstep also the two wake-up ports of the hand-off
 //! (see `msr_shared::wake`): the command listener and the frame notifier.
@@ -21,7 +22,9 @@ use msr_shared::services::{
     open_fault_service, publisher, subscriber,
 };
 use msr_shared::wake::{Wake, WakeListener};
-use msr_shared::wire::{Command, EventRecord, Header, PlantTruth, SensorFrame, SensorWindow};
+use msr_shared::wire::{
+    Command, EventRecord, Header, LinkPassage, PlantTruth, SensorFrame, SensorWindow,
+};
 
 /// A payload with a [`Header`] the publisher stamps at send.
 pub trait Stamped {
@@ -48,6 +51,12 @@ impl Stamped for FaultRequest {
 }
 
 impl Stamped for EventRecord {
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+}
+
+impl Stamped for LinkPassage {
     fn header_mut(&mut self) -> &mut Header {
         &mut self.header
     }
@@ -81,6 +90,8 @@ pub struct Ports {
     pub truth: Publisher<Ipc, PlantTruth, ()>,
     /// Events.
     pub events: Publisher<Ipc, EventRecord, ()>,
+    /// The link's passages while a link fault acts, plant → recorder.
+    pub link: Publisher<Ipc, LinkPassage, ()>,
     /// Commands, controller → plant ([`COMMAND_BUFFER`] deep).
     pub commands: Subscriber<Ipc, Command, ()>,
     /// Live fault requests (`msr-hil fault`), and the plant's own forwards coming back.
@@ -115,6 +126,7 @@ impl Ports {
         let window = publisher(&services.window, TimeMode::Realtime, &names.sensor_window())?;
         let truth = publisher(&services.plant_truth, mode, &names.plant_truth())?;
         let events = publisher(&services.events, mode, &names.events())?;
+        let link = publisher(&services.link, mode, &names.link())?;
         let commands = subscriber(&services.command, COMMAND_BUFFER, &names.command())?;
         let faults = open_fault_service(node, names.instance())?;
         let fault_name = fault_service_name(names.instance());
@@ -141,6 +153,7 @@ impl Ports {
             window,
             truth,
             events,
+            link,
             commands,
             fault_requests,
             fault_forward,
@@ -209,6 +222,11 @@ impl Ports {
     /// Publishes an event; false on failure.
     pub fn publish_event(&self, event: EventRecord) -> bool {
         send(&self.events, event)
+    }
+
+    /// Publishes a link passage; false on failure.
+    pub fn publish_passage(&self, p: LinkPassage) -> bool {
+        send(&self.link, p)
     }
 
     /// The next command in arrival order, copied out of shared memory.

@@ -316,6 +316,7 @@ fn publish_window<F: FaultSeam>(
         }
     }
     rt.w.slots[i].published_ns = monotonic_ns();
+    s.publish_passages();
 }
 
 /// No command came since the newest window: while its entries reach less than the

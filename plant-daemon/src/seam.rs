@@ -26,7 +26,9 @@
 
 use crate::devices::{Amplifier, CommandRegisters, SensorRegisters};
 use msr_shared::faults::FaultRequest;
-use msr_shared::wire::{Command, EventRecord, PlantTruth, SensorFrame, SensorWindow, board};
+use msr_shared::wire::{
+    Command, EventRecord, LinkPassage, PlantTruth, SensorFrame, SensorWindow, board,
+};
 
 /// Taps on the registers, called by the plant.
 pub trait RegisterTaps {
@@ -91,6 +93,12 @@ pub trait Link {
     /// default passes `c` on.
     fn command(&mut self, c: &Command, emit: &mut dyn FnMut(Command)) {
         emit(*c);
+    }
+    /// Realtime: a passage to publish (what the link did with a window or a command while
+    /// a link fault acted), drained after each window and each command. The default:
+    /// none.
+    fn next_passage(&mut self) -> Option<LinkPassage> {
+        None
     }
 }
 

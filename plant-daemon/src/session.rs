@@ -329,6 +329,17 @@ impl<F: FaultSeam> Session<'_, F> {
                 self.summary.final_received = true;
             }
         }
+        self.publish_passages();
+    }
+
+    /// Publishes what the link said it did (see [`crate::seam::Link::next_passage`]).
+    #[inline]
+    pub fn publish_passages(&mut self) {
+        while let Some(p) = self.plant.link().next_passage() {
+            if !self.ports.publish_passage(p) {
+                self.summary.send_errors += 1;
+            }
+        }
     }
 
     /// Ctrl-C/SIGTERM: disable the amplifiers and publish a last frame (END_OF_RUN, so a

@@ -8,7 +8,7 @@ use crate::config::TimeMode;
 use crate::faults::FaultRequest;
 use crate::streams::Stream;
 use crate::wire::{
-    Command, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame, SensorWindow,
+    Command, ControllerTelemetry, EventRecord, LinkPassage, PlantTruth, SensorFrame, SensorWindow,
 };
 use core::time::Duration;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
@@ -154,6 +154,10 @@ impl ServiceNames {
     /// Low-rate JSON events from every process.
     pub fn events(&self) -> String {
         self.stream(Stream::Events)
+    }
+    /// What the plant's link did while a link fault acted, plant → recorder.
+    pub fn link(&self) -> String {
+        self.stream(Stream::Link)
     }
     /// `msr-hil/<instance>/device`: status and reset requests (the plant daemon is the
     /// server, see [`crate::device`]).
@@ -487,6 +491,8 @@ pub struct BenchServices {
     pub plant_truth: PubSub<PlantTruth>,
     /// Events.
     pub events: PubSub<EventRecord>,
+    /// The link's passages while a link fault acts.
+    pub link: PubSub<LinkPassage>,
 }
 
 impl core::fmt::Debug for BenchServices {
@@ -499,7 +505,7 @@ impl core::fmt::Debug for BenchServices {
 }
 
 impl BenchServices {
-    /// Opens (or creates) all five publish-subscribe services of an instance.
+    /// Opens (or creates) all six publish-subscribe services of an instance.
     pub fn open(
         node: &Node<Ipc>,
         names: &ServiceNames,
@@ -514,6 +520,7 @@ impl BenchServices {
             controller_telemetry: open(node, &names.controller_telemetry(), mode, 0)?,
             plant_truth: open(node, &names.plant_truth(), mode, 0)?,
             events: open(node, &names.events(), mode, 0)?,
+            link: open(node, &names.link(), mode, 0)?,
         })
     }
 }

@@ -24,6 +24,9 @@ pub enum Stream {
     PlantTruth,
     /// Low-rate JSON events from every process.
     Events,
+    /// What the plant's link did with each window and command while a link fault acted
+    /// (for the closed-loop re-simulation).
+    Link,
 }
 
 /// The side of the loop a bridged stream comes from.
@@ -68,23 +71,25 @@ pub struct StreamInfo {
 }
 
 /// The topics of `run.mcap` in slot order (the slot of a recorded stream is its index).
-pub const RECORDED: [Stream; 5] = [
+pub const RECORDED: [Stream; 6] = [
     Stream::Sensor,
     Stream::Command,
     Stream::ControllerTelemetry,
     Stream::PlantTruth,
     Stream::Events,
+    Stream::Link,
 ];
 
 impl Stream {
     /// Every stream.
-    pub const ALL: [Stream; 6] = [
+    pub const ALL: [Stream; 7] = [
         Stream::Sensor,
         Stream::SensorWindow,
         Stream::Command,
         Stream::ControllerTelemetry,
         Stream::PlantTruth,
         Stream::Events,
+        Stream::Link,
     ];
 
     /// The stream's row.
@@ -145,6 +150,12 @@ impl Stream {
                     droppable: false,
                     counted: false,
                 }),
+            },
+            Stream::Link => StreamInfo {
+                leaf: "link",
+                wire_type: "msr::LinkPassage",
+                topic: Some("/msr/link"),
+                bridging: None,
             },
         }
     }
@@ -211,6 +222,9 @@ impl OnStream for crate::wire::PlantTruth {
 impl OnStream for crate::wire::EventRecord {
     const STREAM: Stream = Stream::Events;
 }
+impl OnStream for crate::wire::LinkPassage {
+    const STREAM: Stream = Stream::Link;
+}
 
 #[cfg(test)]
 mod tests {
@@ -235,6 +249,7 @@ mod tests {
             name::<ControllerTelemetry>(),
             name::<PlantTruth>(),
             name::<EventRecord>(),
+            name::<LinkPassage>(),
         ];
         for s in Stream::ALL {
             let (_, n) = types

@@ -458,6 +458,55 @@ pub struct PlantTruth {
     pub theta_dk: f64,
 }
 
+/// Which way a [`LinkPassage`] went.
+pub mod passage {
+    /// A register window, plant → controller: `item` is its `seq`.
+    pub const WINDOW: u32 = 0;
+    /// A command, controller → plant: `item` is its `seq`.
+    pub const COMMAND: u32 = 1;
+}
+
+/// Items a [`LinkPassage`] names as sent on: the link sends at most two for one (a
+/// duplicate, or one it held back and this one).
+pub const PASSAGE_SENT: usize = 2;
+
+/// What the plant's link did with one register window or one command (realtime) while a
+/// link fault acted on its direction, or when it sent on one it had held back: the items
+/// it sent on, and where that fell among the plant's work. A closed-loop re-simulation
+/// makes the same decisions at the same places. Written only then: a run without link
+/// faults has none.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("msr::LinkPassage")]
+pub struct LinkPassage {
+    /// Header (`seq` counts the plant's passages).
+    pub header: Header,
+    /// [`passage::WINDOW`] or [`passage::COMMAND`].
+    pub direction: u32,
+    /// How many items it sent on: the first `sent` of `sent_seq` (0: none, it dropped or
+    /// held back this one).
+    pub sent: u32,
+    /// The `seq` of the window published or of the command that came.
+    pub item: u64,
+    /// Commands that came to the link before it (a command: before this one).
+    pub arrivals: u64,
+    /// Commands the board took before it.
+    pub commands: u64,
+    /// Sensor samples begun (a window: its own included).
+    pub samples: u64,
+    /// The `seq` of the last truth record the faults saw.
+    pub truth_seq: u64,
+    /// The `seq`s of the items sent on, in the order they were sent.
+    pub sent_seq: [u64; PASSAGE_SENT],
+}
+
+impl LinkPassage {
+    /// The items sent on.
+    pub fn sent_on(&self) -> &[u64] {
+        &self.sent_seq[..(self.sent as usize).min(PASSAGE_SENT)]
+    }
+}
+
 /// Size of the text in an [`EventRecord`].
 pub const EVENT_TEXT_LEN: usize = 480;
 
@@ -520,6 +569,7 @@ mod tests {
         assert_eq!(core::mem::size_of::<Command>() % 8, 0);
         assert_eq!(core::mem::size_of::<ControllerTelemetry>() % 8, 0);
         assert_eq!(core::mem::size_of::<PlantTruth>() % 8, 0);
+        assert_eq!(core::mem::size_of::<LinkPassage>() % 8, 0);
         assert_eq!(
             // SAFETY: type_name only returns the derive's constant string.
             unsafe { <SensorFrame as ZeroCopySend>::type_name() },

@@ -403,6 +403,8 @@ impl Analyzer {
             Message::Controller(c) => self.controller(c),
             Message::Plant(p) => self.plant(p),
             Message::Event(e) => self.event(e),
+            // For the re-simulation; nothing the analysis reports.
+            Message::Link(_) => {}
         }
         self.resolve(false);
         self.since_evict += 1;

@@ -52,7 +52,8 @@ use msr_shared::services::{
 };
 use msr_shared::streams::{RECORDED, Stream};
 use msr_shared::wire::{
-    Command, ControllerStatus, ControllerTelemetry, EventRecord, PlantTruth, SensorFrame,
+    Command, ControllerStatus, ControllerTelemetry, EventRecord, LinkPassage, PlantTruth,
+    SensorFrame,
 };
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -356,6 +357,11 @@ impl Recorder {
         let mut metadata = MetadataMap::new();
         let (name, entries) = scenario_metadata(scenario);
         metadata.insert(name, entries);
+        let mut run = run;
+        run.insert(
+            crate::recording::mcap_io::LINK_RECORDED_KEY.to_string(),
+            "true".to_string(),
+        );
         metadata.insert(RUN_METADATA.to_string(), run);
         let mut options = RecorderOptions {
             // One message per topic per control cycle, k = 0..=N, and a little slack.
@@ -688,6 +694,7 @@ impl Batch {
                 Stream::ControllerTelemetry => d.controller.get(j).map(|m| m.header.stamp_ns),
                 Stream::PlantTruth => d.plant.get(j).map(|m| m.header.stamp_ns),
                 Stream::Events => self.events.get(j).map(|e| e.0),
+                Stream::Link => d.link.get(j).map(|m| m.header.stamp_ns),
                 Stream::SensorWindow => None,
             }
         };
@@ -706,6 +713,7 @@ impl Batch {
                 Stream::ControllerTelemetry => Out::Numeric(Message::Controller(&d.controller[j])),
                 Stream::PlantTruth => Out::Numeric(Message::Plant(&d.plant[j])),
                 Stream::Events => Out::Event(&self.events[j]),
+                Stream::Link => Out::Numeric(Message::Link(&d.link[j])),
                 // Not recorded in run.mcap: `head` never picks it.
                 Stream::SensorWindow => return,
             });
@@ -790,6 +798,7 @@ impl Sink {
             Out::Numeric(Message::Command(x)) => self.put(shared, |w| w.write(x)),
             Out::Numeric(Message::Controller(x)) => self.put(shared, |w| w.write(x)),
             Out::Numeric(Message::Plant(x)) => self.put(shared, |w| w.write(x)),
+            Out::Numeric(Message::Link(x)) => self.put(shared, |w| w.write(x)),
             Out::Numeric(Message::Event(_)) => {}
             Out::Event((log_time, seq, text)) => {
                 self.put(shared, |w| w.write_event(*log_time, *seq, text))
@@ -910,6 +919,7 @@ impl Store {
             + self.run.command.len() * size_of::<Command>()
             + self.run.controller.len() * size_of::<ControllerTelemetry>()
             + self.run.plant.len() * size_of::<PlantTruth>()
+            + self.run.link.len() * size_of::<LinkPassage>()
             + self.events.iter().map(|e| e.2.len() + 16).sum::<usize>()
     }
 
@@ -918,6 +928,7 @@ impl Store {
             && self.run.command.is_empty()
             && self.run.controller.is_empty()
             && self.run.plant.is_empty()
+            && self.run.link.is_empty()
             && self.events.is_empty()
     }
 
@@ -1047,6 +1058,7 @@ impl Loop {
                 s.on_controller(t);
             }),
             Owned::Plant(p, x) => self.record_numeric(p, &x, Shared::on_plant),
+            Owned::Link(p, x) => self.record_numeric(p, &x, |_, _| {}),
             Owned::Event {
                 publisher,
                 log_time,
@@ -1156,6 +1168,7 @@ type Opened = (
         Subscriber<Ipc, ControllerTelemetry, ()>,
         Subscriber<Ipc, PlantTruth, ()>,
         Subscriber<Ipc, EventRecord, ()>,
+        Subscriber<Ipc, LinkPassage, ()>,
     ),
     RunWriter,
 );
@@ -1176,6 +1189,7 @@ fn open(setup: &Setup) -> Result<Opened, RecorderError> {
         )?,
         subscriber(&s.plant_truth, RECORDER_BUFFER, &names.plant_truth())?,
         subscriber(&s.events, RECORDER_BUFFER, &names.events())?,
+        subscriber(&s.link, RECORDER_BUFFER, &names.link())?,
     );
     let mut writer = RunWriter::create_with(&setup.path, setup.options.writer)?;
     for (name, entries) in &setup.metadata {
@@ -1297,6 +1311,7 @@ impl Loop {
         controller: &Subscriber<Ipc, ControllerTelemetry, ()>,
         plant: &Subscriber<Ipc, PlantTruth, ()>,
         events: &Subscriber<Ipc, EventRecord, ()>,
+        link: &Subscriber<Ipc, LinkPassage, ()>,
     ) -> usize {
         use crate::recording::gate::Owned;
         let mut n = 0;
@@ -1312,6 +1327,7 @@ impl Loop {
         );
         n += self.drain(plant, Shared::on_plant, Owned::Plant);
         n += self.drain_events(events);
+        n += self.drain(link, |_, _| {}, Owned::Link);
         n
     }
 
@@ -1403,7 +1419,7 @@ fn record(
     bench_events: mpsc::Receiver<serde_json::Value>,
 ) -> Result<Drained, RecorderError> {
     let started = Instant::now();
-    let (_node, _services, (sensor, command, controller, plant, events), writer) =
+    let (_node, _services, (sensor, command, controller, plant, events, link), writer) =
         match open(&setup) {
             Ok(x) => x,
             Err(e) => {
@@ -1422,7 +1438,7 @@ fn record(
     let mut lp = Loop::new(shared.clone(), &setup.options, lockstep);
     loop {
         let stopping = shared.stop.load(std::sync::atomic::Ordering::Acquire);
-        let mut n = lp.take_waiting(&sensor, &command, &controller, &plant, &events);
+        let mut n = lp.take_waiting(&sensor, &command, &controller, &plant, &events, &link);
         n += lp.take_bench_events(&bench_events);
         lp.end_attached_if_asked();
         lp.hand_on(&mut outlets, n);

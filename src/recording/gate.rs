@@ -25,7 +25,7 @@
 
 use crate::recording::run_data::Message;
 use msr_shared::wire::{
-    Command, ControllerTelemetry, PlantTruth, SensorFrame, amp, cmd as cmd_flags,
+    Command, ControllerTelemetry, LinkPassage, PlantTruth, SensorFrame, amp, cmd as cmd_flags,
 };
 use std::collections::VecDeque;
 
@@ -84,6 +84,8 @@ pub enum Owned {
     Controller(u128, ControllerTelemetry),
     /// Plant truth.
     Plant(u128, PlantTruth),
+    /// A link passage.
+    Link(u128, LinkPassage),
     /// An event: log time, sequence, JSON text; `bench`: one the bench logged itself.
     Event {
         /// The publisher (0 for the bench's own).
@@ -265,6 +267,7 @@ impl Gate {
             }
             Owned::Controller(_, t) => t.command_sent_ns >= start.stamp_ns,
             Owned::Command(_, c) => c.header.stamp_ns >= start.stamp_ns,
+            Owned::Link(_, l) => l.header.stamp_ns >= start.stamp_ns,
             Owned::Event { text, .. } => {
                 if event_is(text, "controller", "stop") {
                     self.stop_event = true;
@@ -293,6 +296,7 @@ pub fn numeric(m: &Owned) -> Option<Message<'_>> {
         Owned::Command(_, x) => Some(Message::Command(x)),
         Owned::Controller(_, x) => Some(Message::Controller(x)),
         Owned::Plant(_, x) => Some(Message::Plant(x)),
+        Owned::Link(_, x) => Some(Message::Link(x)),
         Owned::Event { .. } => None,
     }
 }

@@ -3,7 +3,7 @@
 //! (summary, report, figures, replay) reads only this.
 
 use msr_shared::Scenario;
-use msr_shared::wire::{Command, ControllerTelemetry, PlantTruth, SensorFrame};
+use msr_shared::wire::{Command, ControllerTelemetry, LinkPassage, PlantTruth, SensorFrame};
 use std::collections::BTreeMap;
 
 /// Topic names in `run.mcap`, one per service.
@@ -19,6 +19,8 @@ pub mod topics {
     pub const PLANT: &str = Stream::PlantTruth.topic();
     /// JSON events.
     pub const EVENTS: &str = Stream::Events.topic();
+    /// The link's passages while a link fault acted.
+    pub const LINK: &str = Stream::Link.topic();
 }
 
 /// Per-topic message accounting.
@@ -48,6 +50,8 @@ pub struct RunData {
     pub plant: Vec<PlantTruth>,
     /// Events as JSON objects, in order.
     pub events: Vec<serde_json::Value>,
+    /// What the plant's link did while a link fault acted (none without link faults).
+    pub link: Vec<LinkPassage>,
 }
 
 /// Counts the messages missing from a sequence of header `seq` values (a restart of the
@@ -106,6 +110,8 @@ pub enum Message<'a> {
     Plant(&'a PlantTruth),
     /// An event (a JSON object, or a string holding a payload that is not JSON).
     Event(&'a serde_json::Value),
+    /// A link passage.
+    Link(&'a LinkPassage),
 }
 
 /// A numeric wire type that has its own list in [`RunData`].
@@ -128,6 +134,7 @@ captured!(SensorFrame, sensor);
 captured!(Command, command);
 captured!(ControllerTelemetry, controller);
 captured!(PlantTruth, plant);
+captured!(LinkPassage, link);
 
 impl RunData {
     /// Appends any message to its list.
@@ -138,20 +145,22 @@ impl RunData {
             Message::Controller(x) => self.controller.push(*x),
             Message::Plant(x) => self.plant.push(*x),
             Message::Event(e) => self.events.push(e.clone()),
+            Message::Link(x) => self.link.push(*x),
         }
     }
 
-    /// Every message in log order: the four numeric topics merged by header stamp (ties
-    /// in topic order, each topic in its own order), then the events, which carry no
-    /// header stamp here. The analysis gives the same result for any interleaving.
+    /// Every message in log order: the numeric topics merged by header stamp (ties in
+    /// topic order, each topic in its own order), then the events, which carry no header
+    /// stamp here. The analysis gives the same result for any interleaving.
     pub fn for_each_message(&self, mut f: impl FnMut(Message<'_>)) {
-        let mut i = [0usize; 4];
+        let mut i = [0usize; 5];
         loop {
             let heads = [
                 self.sensor.get(i[0]).map(|m| m.header.stamp_ns),
                 self.command.get(i[1]).map(|m| m.header.stamp_ns),
                 self.controller.get(i[2]).map(|m| m.header.stamp_ns),
                 self.plant.get(i[3]).map(|m| m.header.stamp_ns),
+                self.link.get(i[4]).map(|m| m.header.stamp_ns),
             ];
             let Some((k, _)) = heads
                 .iter()
@@ -165,7 +174,8 @@ impl RunData {
                 0 => f(Message::Sensor(&self.sensor[i[0]])),
                 1 => f(Message::Command(&self.command[i[1]])),
                 2 => f(Message::Controller(&self.controller[i[2]])),
-                _ => f(Message::Plant(&self.plant[i[3]])),
+                3 => f(Message::Plant(&self.plant[i[3]])),
+                _ => f(Message::Link(&self.link[i[4]])),
             }
             i[k] += 1;
         }
@@ -216,6 +226,13 @@ impl RunData {
             ),
         );
         m.insert(topics::EVENTS, st(self.events.len(), 0));
+        m.insert(
+            topics::LINK,
+            st(
+                self.link.len(),
+                sequence_gaps(self.link.iter().map(|x| x.header.seq)),
+            ),
+        );
         m
     }
 

@@ -16,7 +16,11 @@
 //!
 //! A run with faults re-simulates too: the plant carries a fault injector that makes the
 //! recorded decisions at the recorded places ([`crate::tools::resim_faults`]); a fault that
-//! cannot be re-simulated is refused, named, with the reason.
+//! cannot be re-simulated is refused, named, with the reason. Under a link fault the
+//! recording says what the link did (`/msr/link`): each command the link handed the board
+//! is handed it again, by position (the commands that came), and a window the link held
+//! back is read from the plant as it was when the window was prepared (after the
+//! commands that had come then), not as it is when the controller read it.
 
 use crate::recording::run_data::{RunData, topics};
 use crate::tools::cycles::{CycleReplayer, Divergence, FieldDiff, first_difference};
@@ -26,12 +30,16 @@ use msr_shared::Scenario;
 use msr_shared::clock::secs_to_ns;
 use msr_shared::config::TimeMode;
 use msr_shared::wire::{
-    Command, ControllerTelemetry, PlantTruth, RegisterEntry, SensorFrame, board, read,
+    Command, ControllerTelemetry, PlantTruth, RegisterEntry, SensorFrame, board, passage, read,
     window_geometry,
 };
 use plant_daemon::faults::FaultInjector;
 use plant_daemon::plant::Plant;
 use std::collections::{BTreeMap, HashMap};
+
+/// Windows a re-simulation keeps the plant of, as they were prepared: as many as the
+/// plant keeps for the link to send late.
+const PREPARED_KEPT: u64 = plant_daemon::realtime::RING as u64;
 
 /// The plant of a re-simulation: with the injector making the recorded decisions.
 type ResimPlant = Plant<FaultInjector>;
@@ -123,6 +131,17 @@ impl<'a> Recorded<'a> {
     }
 }
 
+/// Whether the recorder took the link's passages (a run without any then had none).
+fn link_recorded(run: &RunData) -> bool {
+    use crate::recording::mcap_io::{LINK_RECORDED_KEY, RUN_METADATA};
+    !run.link.is_empty()
+        || run
+            .metadata
+            .get(RUN_METADATA)
+            .and_then(|m| m.get(LINK_RECORDED_KEY))
+            .is_some_and(|v| v == "true")
+}
+
 /// The plant's clock origin (CLOCK_MONOTONIC of plant time 0), from the first frame.
 fn clock_origin(run: &RunData) -> anyhow::Result<u64> {
     let first_frame = run.sensor.first().context(
@@ -143,24 +162,43 @@ struct PlantSide {
     decisions: Decisions,
     next_decision: usize,
     windows_begun: u64,
+    /// Commands the board took (after the link).
     commands_taken: u64,
+    /// Commands that came to the link.
+    arrivals: u64,
+    /// Window seq → the commands that had come to the link when the plant prepared it
+    /// (the windows a sensor link fault passed; the others are read from the plant as it
+    /// is).
+    prepared_after: BTreeMap<u64, u64>,
+    /// Window seq → the plant as it was when the window was prepared (those of
+    /// `prepared_after`, the last [`PREPARED_KEPT`]).
+    prepared: BTreeMap<u64, ResimPlant>,
     t0: u64,
     step: u64,
 }
 
 impl PlantSide {
     fn new(run: &RunData, scenario: &Scenario, t0: u64) -> anyhow::Result<Self> {
-        let faults = FaultInjector::replaying(&scenario.faults, scenario.devices.noise_seed);
+        let mut faults = FaultInjector::replaying(&scenario.faults, scenario.devices.noise_seed);
+        faults.replay_passages(&run.link);
         let mut plant = Plant::with_faults(scenario, faults)?;
         plant.set_clock_origin(t0);
         let period_ns = secs_to_ns(scenario.timing.control_period_s).max(1);
         Ok(Self {
             before_last: plant.clone(),
             plant,
-            decisions: Decisions::from_events(&run.events)?,
+            decisions: Decisions::from_events(&run.events, link_recorded(run))?,
             next_decision: 0,
             windows_begun: 0,
             commands_taken: 0,
+            arrivals: 0,
+            prepared_after: run
+                .link
+                .iter()
+                .filter(|p| p.direction == passage::WINDOW)
+                .map(|p| (p.item, p.arrivals))
+                .collect(),
+            prepared: BTreeMap::new(),
             t0,
             step: window_geometry(period_ns).0,
         })
@@ -181,6 +219,11 @@ impl PlantSide {
             for p in [&mut self.plant, &mut self.before_last] {
                 p.fill_window(at, self.step, &mut one, 0, self.windows_begun - 1);
             }
+        }
+        let seq = self.windows_begun - 1;
+        if self.prepared_after.contains_key(&seq) {
+            self.prepared.insert(seq, self.plant.clone());
+            self.prepared = self.prepared.split_off(&seq.saturating_sub(PREPARED_KEPT));
         }
     }
 
@@ -231,7 +274,10 @@ impl PlantSide {
         let extra = recorded.map_or(0, |f| f.board_flags & board::END_OF_RUN);
         let late_window = recorded.is_some_and(|f| f.read_flags & read::OLD_WINDOW != 0);
         let mut one = [RegisterEntry::default(); 1];
-        let source = if late_window {
+        // A window the link passed: from the plant as it was prepared.
+        let source = if let Some(p) = self.prepared.get_mut(&seq) {
+            p
+        } else if late_window {
             &mut self.before_last
         } else {
             &mut self.plant
@@ -270,10 +316,29 @@ impl PlantSide {
         Ok((frame, truth))
     }
 
-    /// Command `c` goes to the plant at plant instant `send`, received at
-    /// `received_mono` (after the decisions made before it was taken).
-    fn take(&mut self, c: &Command, send: u64, received_mono: u64) -> anyhow::Result<()> {
+    /// Command `c` comes to the plant, sent at plant instant `send`, received at
+    /// `received_mono` (after the decisions made before it was taken). The link hands the
+    /// board what it handed it in the recording, each command at `send_of` it.
+    fn take(
+        &mut self,
+        c: &Command,
+        send: u64,
+        received_mono: u64,
+        send_of: impl Fn(&Command) -> u64,
+    ) -> anyhow::Result<()> {
         self.decide(None, true)?;
+        // The windows the plant prepared before this command came.
+        while let Some(q) = self
+            .prepared_after
+            .range(self.windows_begun..)
+            .next()
+            .filter(|(_, a)| **a <= self.arrivals)
+            .map(|(q, _)| *q)
+        {
+            while self.windows_begun <= q {
+                self.begin_window();
+            }
+        }
         // A window whose tap held a register was prepared before this command: from the
         // plant as it is now.
         while let Some(n) = self
@@ -289,9 +354,17 @@ impl PlantSide {
             }
         }
         self.before_last = self.plant.clone();
-        self.plant.receive_at(c, send, received_mono);
-        self.plant.advance_to(send);
-        self.commands_taken += 1;
+        let mut handed = Vec::with_capacity(2);
+        self.plant.link().command(c, &mut |x| handed.push(x));
+        let mut until = send;
+        for x in &handed {
+            let at = send_of(x);
+            until = until.max(at);
+            self.plant.receive_at(x, at, received_mono);
+        }
+        self.plant.advance_to(until);
+        self.arrivals += 1;
+        self.commands_taken = self.plant.faults().commands_seen();
         Ok(())
     }
 }
@@ -365,13 +438,16 @@ pub fn resimulate(
             diffs.push((topics::CONTROLLER, d));
         }
 
-        // The command goes to the plant at its recorded instant: its send stamp, or later
-        // if the recording shows it acted later (a late command).
-        let mut send = rec.command_sent_ns.saturating_sub(t0);
-        if let Some(a) = rec_by_seq.applied.get(&c.header.seq) {
-            send = send.max(a.saturating_sub(t0).saturating_sub(amp_delay_ns));
-        }
-        side.take(&c, send, rec.command_sent_ns)?;
+        // A command goes to the plant at its recorded instant: its send stamp, or later
+        // if the recording shows it acted later (a late command, or one the link held).
+        let send_of = |x: &Command| {
+            let send = x.header.stamp_ns.saturating_sub(t0);
+            rec_by_seq.applied.get(&x.header.seq).map_or(send, |a| {
+                send.max(a.saturating_sub(t0).saturating_sub(amp_delay_ns))
+            })
+        };
+        let send = rec.command_sent_ns.saturating_sub(t0);
+        side.take(&c, send, rec.command_sent_ns, send_of)?;
 
         if !diffs.is_empty() {
             differing += 1;

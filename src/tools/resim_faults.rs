@@ -10,6 +10,10 @@
 //! act on the same samples and commands; the noise draws come from the run's seed in the
 //! same order. In a what-if (other gains), the same faults start and end at the same
 //! places and act on the registers and torques the other commands give.
+//!
+//! A link fault that holds windows or commands back (a delay, a reorder), or drops or
+//! doubles commands, is re-simulated from what the plant said its link did (`/msr/link`,
+//! see [`crate::tools::resim`]); a run recorded without that is refused.
 
 use anyhow::{Context, bail};
 use msr_shared::faults::{FaultKind, FaultSpec, FaultStart, FaultTarget};
@@ -21,14 +25,6 @@ use std::collections::BTreeMap;
 pub fn not_resimulable(kind: FaultKind) -> Option<&'static str> {
     use FaultKind::*;
     match kind {
-        SensorDelay | SensorReorder => Some(
-            "the controller read windows the link held back, prepared before later \
-             commands; which command each window was prepared after is not recorded",
-        ),
-        CommandDrop | CommandDelay | CommandDuplicate | CommandReorder => Some(
-            "which commands the link delivered to the plant, and when, is not recorded \
-             (the recording holds the commands the controller sent)",
-        ),
         ControllerKill | PlantKill | ControllerRestart => Some(
             "a process was killed (and restarted): the re-simulation runs one plant and \
              one controller from start to end, and the state a restarted process started \
@@ -77,6 +73,22 @@ pub enum What {
     Clear,
 }
 
+/// Whether a fault of `kind` acts through the link in a way only the link's recorded
+/// passages (`/msr/link`) say: which windows the controller got from the plant as it was
+/// earlier, which commands reached the board.
+pub fn needs_passages(kind: FaultKind) -> bool {
+    use FaultKind::*;
+    matches!(
+        kind,
+        SensorDelay
+            | SensorReorder
+            | CommandDrop
+            | CommandDelay
+            | CommandDuplicate
+            | CommandReorder
+    )
+}
+
 /// Every decision of a run, in the order they were made, and the held registers.
 #[derive(Debug, Clone, Default)]
 pub struct Decisions {
@@ -121,8 +133,10 @@ fn live_spec(e: &Value, kind: FaultKind) -> FaultSpec {
 
 impl Decisions {
     /// The decisions in `events` (the plant's `fault` events), checking each fault is one
-    /// the re-simulation can make: a refusal names the fault and why.
-    pub fn from_events(events: &[Value]) -> anyhow::Result<Self> {
+    /// the re-simulation can make: a refusal names the fault and why. `passages`: the
+    /// recorder took what the link did (a link fault that needs it cannot be re-simulated
+    /// without).
+    pub fn from_events(events: &[Value], passages: bool) -> anyhow::Result<Self> {
         let mut d = Decisions::default();
         for e in events {
             if e["source"] != "plant-daemon" || e["kind"] != "fault" {
@@ -137,6 +151,14 @@ impl Decisions {
                 .with_context(|| format!("a fault event names no known fault: {e}"))?;
             if let Some(why) = not_resimulable(kind) {
                 bail!("the run injected {name}, which cannot be re-simulated: {why}");
+            }
+            if needs_passages(kind) && !passages {
+                bail!(
+                    "the run injected {name}, and its recording does not say what the link \
+                     did (no /msr/link): it was recorded by a version that did not record \
+                     it, so it cannot be re-simulated; use the open-loop replay (without \
+                     --closed-loop)"
+                );
             }
             let slot = field(e, "slot")? as usize;
             let samples = field(e, "samples")?;
@@ -217,7 +239,7 @@ mod tests {
                 r#"{"source":"plant-daemon","kind":"fault","state":"cleared","fault":"amp-gain","slot":8,"live":true,"plant_time_s":0.5,"truth_seq":1000,"samples":1001,"commands":999}"#,
             ),
         ];
-        let d = Decisions::from_events(&events).unwrap();
+        let d = Decisions::from_events(&events, false).unwrap();
         assert_eq!(d.list.len(), 2);
         assert_eq!(
             (
@@ -243,12 +265,25 @@ mod tests {
         let old = [ev(
             r#"{"source":"plant-daemon","kind":"fault","state":"active","fault":"amp-gain","slot":0,"plant_time_s":0.25}"#,
         )];
-        let e = Decisions::from_events(&old).unwrap_err().to_string();
+        let e = Decisions::from_events(&old, false).unwrap_err().to_string();
         assert!(e.contains("did not record the injector's decisions"), "{e}");
         let kill = [ev(
             r#"{"source":"plant-daemon","kind":"fault","state":"active","fault":"plant-kill","slot":0}"#,
         )];
-        let e = Decisions::from_events(&kill).unwrap_err().to_string();
+        let e = Decisions::from_events(&kill, false)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("plant-kill") && e.contains("killed"), "{e}");
+        let delay = [ev(
+            r#"{"source":"plant-daemon","kind":"fault","state":"active","fault":"command-delay","slot":0,"plant_time_s":0.25,"truth_seq":500,"samples":501,"commands":499}"#,
+        )];
+        let e = Decisions::from_events(&delay, false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("command-delay") && e.contains("/msr/link"),
+            "{e}"
+        );
+        assert_eq!(Decisions::from_events(&delay, true).unwrap().list.len(), 1);
     }
 }

@@ -6,13 +6,23 @@
 //! flushing one held back by a reorder first, so a run can always end. In lockstep a lost
 //! frame or command is a missed exchange and trips the watchdog (the lockstep handshake is
 //! the link); the campaign runs link faults in realtime.
+//!
+//! In realtime, what the link does with each window and each command while a link fault
+//! acts on its direction (and when it sends on one it held back after the fault ended) is
+//! said as a [`LinkPassage`]: the items sent on and where it fell among the plant's work
+//! (the commands that came to the link before it, the commands the board took, the
+//! samples begun, the truth last ticked). Queued in a fixed queue and published by the
+//! daemon ([`Link::next_passage`]), without allocating; a closed-loop re-simulation
+//! ([`super::replay`]) makes the same decisions at the same places.
 
 use super::FaultInjector;
-use super::queue::Ring;
+use super::queue::{Queue, Ring};
 use crate::seam::{Link, ends_the_run};
 use msr_shared::faults::{FaultKind, FaultParams};
 use msr_shared::rng::Rng;
-use msr_shared::wire::{Command, SensorFrame, SensorWindow, board, cmd};
+use msr_shared::wire::{
+    Command, Header, LinkPassage, PASSAGE_SENT, SensorFrame, SensorWindow, board, cmd, passage,
+};
 
 /// What a link fault does to each item of its direction.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,6 +129,9 @@ impl<T: Copy + Default> Direction<T> {
     }
 }
 
+/// Passages one wake may queue (one per window and per command that came).
+pub(super) const PASSAGE_QUEUE: usize = 32;
+
 /// The link state of the injector: windows and frames out, commands in.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct LinkState {
@@ -127,6 +140,12 @@ pub(super) struct LinkState {
     /// Lockstep: each frame.
     pub(super) frames: Direction<SensorFrame>,
     pub(super) commands: Direction<Command>,
+    /// Commands that came to the link.
+    pub(super) arrivals: u64,
+    /// Passages numbered so far (their `header.seq`).
+    numbered: u64,
+    /// Passages waiting to be published.
+    passages: Queue<LinkPassage, PASSAGE_QUEUE>,
 }
 
 impl LinkState {
@@ -135,6 +154,9 @@ impl LinkState {
             windows: Direction::new(),
             frames: Direction::new(),
             commands: Direction::new(),
+            arrivals: 0,
+            numbered: 0,
+            passages: Queue::new(LinkPassage::default()),
         }
     }
 
@@ -151,7 +173,41 @@ impl LinkState {
     }
 }
 
+/// A passage being written: the items sent on, as they are sent.
+fn push_sent(p: &mut LinkPassage, seq: u64) {
+    if (p.sent as usize) < PASSAGE_SENT {
+        p.sent_seq[p.sent as usize] = seq;
+    }
+    p.sent += 1;
+}
+
 impl FaultInjector {
+    /// A passage of `item` in `direction`, where the plant's work is now.
+    fn passage(&self, direction: u32, item: u64) -> LinkPassage {
+        LinkPassage {
+            header: Header::default(),
+            direction,
+            sent: 0,
+            item,
+            arrivals: self.link.arrivals,
+            commands: self.counts.commands,
+            samples: self.counts.samples,
+            truth_seq: self.counts.truth_seq,
+            sent_seq: [0; PASSAGE_SENT],
+        }
+    }
+
+    /// Queues passage `p` of an item that went through `fault`, if the fault acted or the
+    /// link sent on anything but the item itself, once (a re-simulation says nothing).
+    fn note_passage(&mut self, mut p: LinkPassage, fault: bool) {
+        if self.replaying || (!fault && p.sent_on() == [p.item]) {
+            return;
+        }
+        p.header.seq = self.link.numbered;
+        self.link.numbered += 1;
+        self.link.passages.push(p);
+    }
+
     /// The link fault acting on a direction: the lowest active slot of its kinds, unless
     /// this item ends the run.
     fn link_fault(&self, kinds: &Kinds, last: bool) -> Option<(Action, FaultParams)> {
@@ -167,9 +223,14 @@ impl FaultInjector {
 impl Link for FaultInjector {
     fn window(&mut self, window: &SensorWindow, emit: &mut dyn FnMut(u64)) {
         let fault = self.link_fault(&SENSOR, ends_the_run(window));
+        let mut p = self.passage(passage::WINDOW, window.header.seq);
         self.link
             .windows
-            .pass(fault, &mut self.link_rng, window.header.seq, emit);
+            .pass(fault, &mut self.link_rng, window.header.seq, &mut |q| {
+                push_sent(&mut p, q);
+                emit(q);
+            });
+        self.note_passage(p, fault.is_some());
     }
 
     fn delivers_as_sent(&self) -> bool {
@@ -184,8 +245,23 @@ impl Link for FaultInjector {
     }
 
     fn command(&mut self, c: &Command, emit: &mut dyn FnMut(Command)) {
+        if self.replaying {
+            return self.replay_command(c, emit);
+        }
         let fault = self.link_fault(&COMMAND, c.flags & cmd::FINAL != 0);
-        self.link.commands.pass(fault, &mut self.link_rng, *c, emit);
+        let mut p = self.passage(passage::COMMAND, c.header.seq);
+        self.link.arrivals += 1;
+        self.link
+            .commands
+            .pass(fault, &mut self.link_rng, *c, &mut |x| {
+                push_sent(&mut p, x.header.seq);
+                emit(x);
+            });
+        self.note_passage(p, fault.is_some());
+    }
+
+    fn next_passage(&mut self) -> Option<LinkPassage> {
+        self.link.passages.pop()
     }
 }
 

@@ -88,6 +88,8 @@ pub struct FaultInjector {
     replaying: bool,
     taps: taps::TapState,
     link: link::LinkState,
+    /// Re-simulation: the recorded passages the link replays.
+    replay_link: replay::ReplayLink,
     outbox: schedule::Outbox,
 }
 
@@ -126,6 +128,7 @@ impl FaultInjector {
             replaying: false,
             taps: taps::TapState::new(),
             link: link::LinkState::new(),
+            replay_link: replay::ReplayLink::new(),
             outbox: schedule::Outbox::new(),
         }
     }

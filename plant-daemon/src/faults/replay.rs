@@ -8,10 +8,39 @@
 //! [`FaultInjector::replay_clear`]. A sensor tap's held value is taken from the register
 //! of the recorded instant (`register_ns` of a `held` event) when the re-simulation
 //! computes that register first in its sample.
+//!
+//! The link replays the recorded passages of the commands ([`LinkPassage`], see
+//! [`super::link`]): for the command that came n-th, it hands the board the commands the
+//! recording says it sent on then, by their `seq`, from the commands that came last (so
+//! in a what-if, with other gains, the same positions carry the other commands), and a
+//! command without a passage as it is. Which window a read got is the controller's
+//! telemetry; where each window was prepared is its passage, which the re-simulation
+//! reads itself.
 
+use super::queue::Ring;
 use super::{FaultInjector, Slot, State};
 use msr_shared::faults::FaultSpec;
-use msr_shared::wire::MAX_FAULT_SLOTS;
+use msr_shared::wire::{Command, LinkPassage, MAX_FAULT_SLOTS, passage};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// The re-simulation's link: the recorded passages of the commands, and the commands
+/// that came last.
+#[derive(Debug, Clone)]
+pub(super) struct ReplayLink {
+    /// Arrival number (commands that came before) → its passage.
+    commands: Arc<BTreeMap<u64, LinkPassage>>,
+    recent: Ring<Command>,
+}
+
+impl ReplayLink {
+    pub(super) fn new() -> Self {
+        Self {
+            commands: Arc::default(),
+            recent: Ring::new(),
+        }
+    }
+}
 
 /// A recorded decision the re-simulation cannot make.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -66,6 +95,42 @@ impl FaultInjector {
         if self.is_active(slot) {
             self.clear(slot, 0);
         }
+    }
+
+    /// The recorded passages of the run (those of the commands are replayed by the
+    /// link; see the module documentation).
+    pub fn replay_passages<'a>(&mut self, passages: impl IntoIterator<Item = &'a LinkPassage>) {
+        let commands = passages
+            .into_iter()
+            .filter(|p| p.direction == passage::COMMAND)
+            .map(|p| (p.arrivals, *p))
+            .collect();
+        self.replay_link.commands = Arc::new(commands);
+    }
+
+    /// Replay: command `c` came; hands on what the recording says (see the module
+    /// documentation).
+    pub(super) fn replay_command(&mut self, c: &Command, emit: &mut dyn FnMut(Command)) {
+        let arrival = self.link.arrivals;
+        self.link.arrivals += 1;
+        let r = &mut self.replay_link;
+        r.recent.push(*c);
+        let Some(p) = r.commands.get(&arrival) else {
+            return emit(*c);
+        };
+        for &seq in p.sent_on() {
+            if let Some(x) = (0..r.recent.len())
+                .filter_map(|b| r.recent.back(b))
+                .find(|x| x.header.seq == seq)
+            {
+                emit(x);
+            }
+        }
+    }
+
+    /// Commands that came to the link so far.
+    pub fn commands_arrived(&self) -> u64 {
+        self.link.arrivals
     }
 
     /// Sensor samples begun so far.

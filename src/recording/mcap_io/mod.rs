@@ -23,7 +23,7 @@ pub use writer::{Compression, RunWriter, WriteSummary, WriterOptions};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-/// Number of topics in `run.mcap` (four numeric topics and events).
+/// Number of topics in `run.mcap` (the numeric topics and events).
 pub const TOPIC_COUNT: usize = msr_shared::streams::RECORDED.len();
 /// Metadata record holding the resolved scenario.
 pub const SCENARIO_METADATA: &str = "scenario";
@@ -31,6 +31,9 @@ pub const SCENARIO_METADATA: &str = "scenario";
 pub const SCENARIO_TOML_KEY: &str = "toml";
 /// Metadata record with the run's facts (mode, instance, start time, ...).
 pub const RUN_METADATA: &str = "run";
+/// Key in [`RUN_METADATA`], `"true"`: the recorder took the link's passages (topic
+/// `/msr/link`, present only if a link fault acted), so a run without them had none.
+pub const LINK_RECORDED_KEY: &str = "link_recorded";
 
 /// Metadata records: name → key → value.
 pub type MetadataMap = BTreeMap<String, BTreeMap<String, String>>;

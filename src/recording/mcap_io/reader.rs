@@ -14,7 +14,7 @@ use mcap::sans_io::{
     SummaryReaderOptions,
 };
 use msr_shared::Scenario;
-use msr_shared::wire::{Command, ControllerTelemetry, PlantTruth, SensorFrame};
+use msr_shared::wire::{Command, ControllerTelemetry, LinkPassage, PlantTruth, SensorFrame};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
@@ -33,6 +33,7 @@ enum Kind {
     Controller,
     Plant,
     Events,
+    Link,
     /// A topic this bench does not know: skipped.
     Other,
 }
@@ -259,6 +260,8 @@ struct RunDecoder<'s> {
     sink: &'s mut dyn RunSink,
     /// Messages decoded per kind (sensor, command, controller, plant), for errors.
     counts: [usize; 4],
+    /// Link passages decoded, for errors.
+    link_count: usize,
     /// Schema id → (name, encoding).
     schemas: HashMap<u16, (String, String)>,
     channels: HashMap<u16, Kind>,
@@ -276,6 +279,7 @@ fn expected(kind: Kind) -> Option<(&'static str, &'static str, &'static str)> {
         )),
         Kind::Plant => Some((PlantTruth::TOPIC, PlantTruth::SCHEMA_NAME, CDR)),
         Kind::Events => Some((topics::EVENTS, EVENT_SCHEMA_NAME, JSON)),
+        Kind::Link => Some((LinkPassage::TOPIC, LinkPassage::SCHEMA_NAME, CDR)),
         Kind::Other => None,
     }
 }
@@ -286,6 +290,7 @@ impl<'s> RunDecoder<'s> {
             path: path.to_path_buf(),
             sink,
             counts: [0; 4],
+            link_count: 0,
             schemas: HashMap::new(),
             channels: HashMap::new(),
         }
@@ -324,6 +329,7 @@ impl<'s> RunDecoder<'s> {
             topics::CONTROLLER => Kind::Controller,
             topics::PLANT => Kind::Plant,
             topics::EVENTS => Kind::Events,
+            topics::LINK => Kind::Link,
             _ => Kind::Other,
         };
         if let Some((_, schema, encoding)) = expected(kind) {
@@ -398,6 +404,10 @@ impl<'s> RunDecoder<'s> {
                 self.sink.message(Message::Plant(&m))
             }
             Kind::Events => self.sink.message(Message::Event(&parse_event(payload))),
+            Kind::Link => {
+                let m: LinkPassage = decode(payload, path, &mut self.link_count)?;
+                self.sink.message(Message::Link(&m))
+            }
             Kind::Other => Ok(()),
         }
     }

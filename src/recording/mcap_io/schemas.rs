@@ -9,7 +9,9 @@
 
 use super::cdr::{CdrError, CdrReader, CdrScalar, CdrWriter, RosType};
 use msr_shared::streams::OnStream;
-use msr_shared::wire::{Command, ControllerTelemetry, Header, PlantTruth, SensorFrame};
+use msr_shared::wire::{
+    Command, ControllerTelemetry, Header, LinkPassage, PlantTruth, SensorFrame,
+};
 
 /// Schema encoding of the numeric channels.
 pub const ROS2MSG: &str = "ros2msg";
@@ -307,6 +309,17 @@ cdr_message!(PlantTruth, {
     command_sent_ns,
     commands_received,
     theta_dk,
+});
+
+cdr_message!(LinkPassage, {
+    direction,
+    sent,
+    item,
+    arrivals,
+    commands,
+    samples,
+    truth_seq,
+    sent_seq,
 });
 
 #[cfg(test)]

@@ -9,7 +9,7 @@ use super::{McapWriteError, SCENARIO_METADATA, SCENARIO_TOML_KEY, TOPIC_COUNT, c
 use crate::recording::run_data::topics;
 use mcap::records::{MessageHeader, Metadata};
 use msr_shared::Scenario;
-use msr_shared::wire::{Command, ControllerTelemetry, PlantTruth, SensorFrame};
+use msr_shared::wire::{Command, ControllerTelemetry, LinkPassage, PlantTruth, SensorFrame};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -93,8 +93,11 @@ pub struct WriteSummary {
 pub struct RunWriter {
     path: PathBuf,
     mcap: mcap::Writer<BufWriter<File>>,
-    /// Channel id per slot of [`TOPICS`].
+    /// Channel id per slot of [`TOPICS`] (the link's: once it has a message).
     channels: [u16; TOPIC_COUNT],
+    /// The link's channel is added with its first message: a run without link faults
+    /// has none.
+    link_channel: Option<u16>,
     counts: [u64; TOPIC_COUNT],
     buf: CdrWriter,
     opts: WriterOptions,
@@ -114,6 +117,7 @@ impl std::fmt::Debug for RunWriter {
 /// The topics of `run.mcap`, in slot order: the four numeric topics then events.
 pub const TOPICS: [&str; TOPIC_COUNT] = msr_shared::streams::TOPICS;
 const EVENTS_SLOT: usize = msr_shared::streams::Stream::Events.slot();
+const LINK_SLOT: usize = msr_shared::streams::Stream::Link.slot();
 /// Writes between two looks at the clock inside [`RunWriter::write`].
 const CLOCK_CHECK_EVERY: u32 = 128;
 
@@ -187,6 +191,7 @@ impl RunWriter {
             path: path.to_path_buf(),
             mcap,
             channels,
+            link_channel: None,
             counts: [0; TOPIC_COUNT],
             buf: CdrWriter::with_capacity(1024),
             opts,
@@ -234,6 +239,9 @@ impl RunWriter {
         let h = msg.header();
         msg.encode(&mut self.buf);
         let slot = T::SLOT;
+        if slot == LINK_SLOT && self.link_channel.is_none() {
+            self.add_link_channel()?;
+        }
         let header = MessageHeader {
             channel_id: self.channels[slot],
             sequence: h.seq as u32,
@@ -248,6 +256,26 @@ impl RunWriter {
             })?;
         self.counts[slot] += 1;
         self.tick()
+    }
+
+    /// Adds the link's schema and channel (with its first message).
+    #[cold]
+    fn add_link_channel(&mut self) -> Result<(), McapWriteError> {
+        let schema = self
+            .mcap
+            .add_schema(
+                LinkPassage::SCHEMA_NAME,
+                ROS2MSG,
+                LinkPassage::schema().as_bytes(),
+            )
+            .map_err(|e| self.err(e))?;
+        let id = self
+            .mcap
+            .add_channel(schema, TOPICS[LINK_SLOT], CDR, &BTreeMap::new())
+            .map_err(|e| self.err(e))?;
+        self.channels[LINK_SLOT] = id;
+        self.link_channel = Some(id);
+        Ok(())
     }
 
     /// Writes one JSON event (`json` should be a JSON object) at `log_time_ns`.

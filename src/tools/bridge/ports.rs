@@ -220,7 +220,7 @@ pub fn open_source(
             &n,
         ),
         Stream::Events => source(open::<EventRecord>(node, &n, rt, 0)?, RECORDER_BUFFER, &n),
-        s @ (Stream::Sensor | Stream::PlantTruth) => Err(not_bridged(s)),
+        s @ (Stream::Sensor | Stream::PlantTruth | Stream::Link) => Err(not_bridged(s)),
     }
 }
 
@@ -237,7 +237,7 @@ pub fn open_sink(
         Stream::Command => sink::<Command>(&open(node, &n, rt, 0)?, &n),
         Stream::ControllerTelemetry => sink::<ControllerTelemetry>(&open(node, &n, rt, 0)?, &n),
         Stream::Events => sink::<EventRecord>(&open(node, &n, rt, 0)?, &n),
-        s @ (Stream::Sensor | Stream::PlantTruth) => Err(not_bridged(s)),
+        s @ (Stream::Sensor | Stream::PlantTruth | Stream::Link) => Err(not_bridged(s)),
     }
 }
 
