@@ -153,3 +153,46 @@ fn live_fault_requests_do_not_allocate() {
     assert_eq!(events, 2 * LIVE_SLOTS + 1 + 6);
     assert_eq!(allocs, 0, "live requests allocated {allocs} times");
 }
+
+/// The link with a fault on each direction (a reorder of the windows, a delay of the
+/// commands) passes windows and commands, and says what it did with each (its passages,
+/// fixed records in a fixed queue), without allocating.
+#[test]
+fn link_faults_and_their_passages_do_not_allocate() {
+    use msr_shared::faults::{FaultKind, FaultSpec, FaultStart};
+    use msr_shared::wire::SensorWindow;
+    use plant_daemon::seam::Link;
+    let faults = [
+        FaultSpec::new(FaultKind::SensorReorder, FaultStart::At(0.0), None),
+        FaultSpec::new(FaultKind::CommandDelay, FaultStart::At(0.0), None),
+    ];
+    let mut f = FaultInjector::new(&faults, 3);
+    f.tick(&PlantTruth::default());
+    while f.next_event().is_some() {}
+    let mut window = Box::new(SensorWindow {
+        len: 1,
+        ..SensorWindow::default()
+    });
+    let ((sent, passages), allocs) = counted(|| {
+        let (mut sent, mut passages) = (0, 0);
+        for k in 0..2_000u64 {
+            window.header.seq = k;
+            f.window(&window, &mut |_| sent += 1);
+            let c = Command {
+                header: Header {
+                    seq: k,
+                    stamp_ns: 0,
+                },
+                ..Command::default()
+            };
+            Link::command(&mut f, &c, &mut |_| sent += 1);
+            while f.next_passage().is_some() {
+                passages += 1;
+            }
+        }
+        (sent, passages)
+    });
+    assert_eq!(allocs, 0, "the link allocated {allocs} times");
+    assert_eq!(passages, 4_000, "one passage per window and per command");
+    assert!(sent > 3_900, "{sent} items sent on");
+}

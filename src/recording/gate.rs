@@ -349,6 +349,7 @@ mod tests {
             Owned::Command(_, c) => format!("command {}", c.header.seq),
             Owned::Controller(_, c) => format!("telemetry {}", c.header.seq),
             Owned::Plant(_, p) => format!("truth {}", p.header.seq),
+            Owned::Link(_, l) => format!("link {}", l.header.seq),
             Owned::Event { text, .. } => text.clone(),
         }
     }

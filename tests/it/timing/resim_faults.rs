@@ -8,9 +8,9 @@ use crate::common::*;
 use std::path::Path;
 use std::time::Duration;
 
-/// The faults of a realtime run that re-simulate (every register fault, the link faults
-/// the controller's reads show, the controller's overrun, the bench's stalls and hog).
-const RESIMULABLE: [&str; 20] = [
+/// The faults of a realtime run that re-simulate (every register fault, every link fault,
+/// the controller's overrun, the bench's stalls and hog).
+const RESIMULABLE: [&str; 26] = [
     "resolver-stuck",
     "resolver-glitch",
     "resolver-dropout",
@@ -26,7 +26,13 @@ const RESIMULABLE: [&str; 20] = [
     "amp-gain",
     "amp-delay",
     "sensor-drop",
+    "sensor-delay",
     "sensor-duplicate",
+    "sensor-reorder",
+    "command-drop",
+    "command-delay",
+    "command-duplicate",
+    "command-reorder",
     "compute-overrun",
     "plant-stall",
     "controller-stall",
@@ -43,7 +49,7 @@ fn resim(run: &Path, extra: &[&str]) -> (Option<i32>, String) {
 }
 
 /// One realtime run per fault kind (active from 0.3 s for 0.3 s of a 1 s run; a stall
-/// 40 ms), each
+/// 40 ms; a sensor delay of one window, half the commands dropped), each
 /// re-simulated: every kind must match bit for bit (registers, plant truth at each read,
 /// commands and telemetry, every cycle); the kinds that do not are named with their first
 /// difference.
@@ -55,11 +61,20 @@ fn a_realtime_run_with_each_resimulable_fault_re_simulates_bit_for_bit() {
     for kind in RESIMULABLE {
         // A stall under the controller's stale limit, so the loop goes on after it.
         let duration = if kind.ends_with("-stall") { 0.04 } else { 0.3 };
+        // A window one late is still read inside its entries (later ones only late, held);
+        // half the commands dropped (all of them trips the watchdog).
+        let params = match kind {
+            "sensor-delay" => "cycles = 1\n",
+            "command-drop" => "probability = 0.5\n",
+            _ => "",
+        };
         let (_dir, out, o) = run_with(
             &format!("resim-{kind}"),
             "realtime",
             "1.0",
-            &format!("[[faults]]\nkind = \"{kind}\"\nstart = 0.3\nduration_s = {duration}\n"),
+            &format!(
+                "[[faults]]\nkind = \"{kind}\"\nstart = 0.3\nduration_s = {duration}\n{params}"
+            ),
         );
         assert!(
             o.status.code().is_some_and(|c| c <= 1),
@@ -129,6 +144,100 @@ fn a_what_if_replays_the_same_fault_against_other_gains() {
     );
 }
 
+/// The truth records of `r` by `seq`: the command in force at each read, how many the
+/// board had taken, and the faults in force.
+fn commands_in_force(
+    r: &msr_hil::recording::run_data::RunData,
+) -> std::collections::BTreeMap<u64, (u64, u64, u64)> {
+    r.plant
+        .iter()
+        .map(|p| {
+            let c = (p.command_seq, p.commands_received, p.active_faults);
+            (p.header.seq, c)
+        })
+        .collect()
+}
+
+/// A what-if of a run with a link fault that holds commands or windows back replays what
+/// the link did at the same places: every read sees the same command in force (the one
+/// the link had handed the board, by its number) after as many taken as in the recording,
+/// with the fault in force at the same reads, and only the values differ, as the other
+/// gains make them.
+#[test]
+fn a_what_if_replays_what_the_link_did_against_other_gains() {
+    let _beside = crate::common::beside_others();
+    for (kind, params) in [
+        ("command-delay", "cycles = 3\n"),
+        ("sensor-delay", "cycles = 1\n"),
+    ] {
+        let (dir, out, o) = run_with(
+            &format!("resim-whatif-{kind}"),
+            "realtime",
+            "1.0",
+            &format!("[[faults]]\nkind = \"{kind}\"\nstart = 0.3\nduration_s = 0.3\n{params}"),
+        );
+        assert!(
+            o.status.code().is_some_and(|c| c <= 1),
+            "{kind}: {}",
+            text(&o)
+        );
+        let rec = recording(&out);
+        assert!(!rec.link.is_empty(), "{kind}: no link passages recorded");
+        let cfg = dir.join("k2.toml");
+        std::fs::write(&cfg, "[controller.gains]\nk2 = 0.2\n").unwrap();
+        let whatif = dir.join("whatif");
+        let (code, t) = resim(
+            &out,
+            &[
+                "--config",
+                cfg.to_str().unwrap(),
+                "--out",
+                whatif.to_str().unwrap(),
+            ],
+        );
+        assert_eq!(code, Some(0), "{kind}: {t}");
+        assert!(t.contains("DIFFERS in"), "{kind}: {t}");
+        let w = msr_hil::recording::mcap_io::reader::read_run(&whatif.join("resim.mcap")).unwrap();
+        let (recorded, replayed) = (commands_in_force(&rec), commands_in_force(&w));
+        let faulty: Vec<u64> = rec
+            .plant
+            .iter()
+            .filter(|p| p.active_faults != 0)
+            .map(|p| p.header.seq)
+            .collect();
+        let mut compared = 0;
+        for (seq, r) in &replayed {
+            if let Some(x) = recorded.get(seq)
+                && faulty.contains(seq)
+            {
+                assert_eq!(
+                    r, x,
+                    "{kind}: window {seq}: (command in force, taken, faults)"
+                );
+                compared += 1;
+            }
+        }
+        assert!(
+            compared > 100,
+            "{kind}: {compared} reads under the fault compared"
+        );
+        // The link held them back: each passed on one that came earlier.
+        let held = rec
+            .link
+            .iter()
+            .filter(|l| l.sent_on().first().is_some_and(|&s| s < l.item))
+            .count();
+        assert!(
+            held > 100,
+            "{kind}: {held} passages sent on an earlier item"
+        );
+        assert!(
+            w.plant.iter().zip(&rec.plant).any(|(x, y)| x.q != y.q),
+            "{kind}: the robot did not react to the other gains"
+        );
+    }
+}
+
 /// A fault injected live with `msr-hil fault` during a realtime run re-simulates bit for
 /// bit too (its parameters are in its event).
 #[test]
@@ -182,24 +291,54 @@ fn a_live_fault_re_simulates_bit_for_bit() {
 }
 
 /// A fault whose effect is not in the recording is refused before anything is computed,
-/// naming the fault and why (exit 2).
+/// naming the fault and why (exit 2): a process killed and restarted, and a network
+/// outage (a run of a remote controller; here its scenario, declared in a copy of a
+/// recorded run).
 #[test]
 fn a_fault_that_cannot_be_re_simulated_is_refused_naming_it() {
+    use msr_hil::recording::mcap_io::{RUN_METADATA, RunWriter};
     let _beside = crate::common::beside_others();
-    let (_dir, out, o) = run_with(
+    let (dir, out, o) = run_with(
         "resim-refused",
         "realtime",
         "0.6",
-        "[[faults]]\nkind = \"command-delay\"\nstart = 0.2\nduration_s = 0.1\n",
+        "[[faults]]\nkind = \"controller-restart\"\nstart = 0.2\nduration_s = 0.1\n",
     );
     assert!(o.status.code().is_some_and(|c| c <= 1), "{}", text(&o));
     let (code, t) = resim(&out, &[]);
     assert_eq!(code, Some(2), "{t}");
     assert!(
-        t.contains("command-delay") && t.contains("cannot be re-simulated"),
+        t.contains("controller-restart") && t.contains("cannot be re-simulated"),
         "{t}"
     );
-    assert!(t.contains("which commands the link delivered"), "{t}");
+    assert!(t.contains("a process was killed (and restarted)"), "{t}");
+
+    // The same run, its scenario declaring a network outage.
+    let mut rec = recording(&out);
+    let mut sc = rec.scenario.take().expect("the recorded scenario");
+    sc.faults = vec![msr_shared::faults::FaultSpec::new(
+        msr_shared::faults::FaultKind::NetworkOutage,
+        msr_shared::faults::FaultStart::At(0.2),
+        Some(0.1),
+    )];
+    let cut = dir.join("cut");
+    std::fs::create_dir_all(&cut).unwrap();
+    let mut w = RunWriter::create(&cut.join("run.mcap")).unwrap();
+    w.write_scenario(&sc).unwrap();
+    w.write_metadata(RUN_METADATA, &rec.metadata[RUN_METADATA])
+        .unwrap();
+    rec.sensor.iter().for_each(|m| w.write(m).unwrap());
+    rec.command.iter().for_each(|m| w.write(m).unwrap());
+    rec.controller.iter().for_each(|m| w.write(m).unwrap());
+    rec.plant.iter().for_each(|m| w.write(m).unwrap());
+    w.finish().unwrap();
+    let (code, t) = resim(&cut, &[]);
+    assert_eq!(code, Some(2), "{t}");
+    assert!(
+        t.contains("network-outage") && t.contains("cannot be re-simulated"),
+        "{t}"
+    );
+    assert!(t.contains("between the hosts"), "{t}");
 }
 
 /// Is `path` a PNG that decodes, of a plot's size?
