@@ -834,6 +834,15 @@ impl Local {
         while !stop.load(Ordering::Relaxed) {
             match rx.recv_timeout(Duration::from_millis(20)) {
                 Ok(In::Data(i, bytes)) => self.on_data(shared, i, &bytes.to_bytes()),
+                Ok(In::Peer(false, key)) if stop.load(Ordering::Relaxed) && self.peer_up => {
+                    // Stopped (SIGINT/SIGTERM) while the far side went: both were stopped
+                    // together, which ends the session; it is not a lost link.
+                    println!(
+                        "bridge: the {} side ended as this one stops ({key})",
+                        self.side.other().name()
+                    );
+                    break;
+                }
                 Ok(In::Peer(up, key)) => {
                     self.on_peer(shared, up, &key)?;
                     if self.failure.is_some() {

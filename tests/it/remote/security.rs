@@ -191,7 +191,6 @@ fn a_loopback_run_over_mutual_tls_runs_to_the_end_and_records_its_security() {
 /// the link's own credentials a second time. Each is refused and counted; the one peer
 /// stays linked.
 #[test]
-#[ignore = "known defect, not yet fixed: in about 1 run in 4 the controller side counts its one link lost (links_lost 1) while refusing the second plant-side peer with the link's own credentials; every refusal is counted right. Likely the refused peer's liveliness token, of the same key as the real plant's, is seen going. Run: scripts/repeat-test.sh it remote::security::a_bridge_refuses_and_counts_peers_without_credentials_and_a_second_peer 4"]
 fn a_bridge_refuses_and_counts_peers_without_credentials_and_a_second_peer() {
     let _one = common::one_at_a_time();
     let dir = common::temp_dir("sec-admit");
@@ -310,6 +309,8 @@ fn a_bridge_refuses_and_counts_peers_without_credentials_and_a_second_peer() {
         "{}",
         log_text(&c_log)
     );
+    // Both stopped together, as a user stops them: the far side going while this side
+    // stops ends the session and is not a lost link.
     for pid in &ctl.0 {
         common::signal(*pid, libc::SIGTERM);
     }
