@@ -4,21 +4,22 @@
 //! helpers of [`super::figures`].
 
 use super::AnalysisError;
-use super::compare::series;
 use super::figures::{
     BLUE, BUCKETS, GREY, GlyphText, Line, ORANGE, Panel, SIZE_2, SIZE_3, decimate, draw_stack,
     hline, length_unit, register_font, scaled,
 };
+use super::series::RunSeries;
 use crate::recording::run_data::RunData;
 use msr_shared::wire::ControllerTelemetry;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
-type Pick = fn(&ControllerTelemetry) -> f64;
+/// A field of the controller's telemetry.
+pub(super) type Pick = fn(&ControllerTelemetry) -> f64;
 
 /// How a panel's values are shown.
 #[derive(Debug, Clone, Copy)]
-enum Unit {
+pub(super) enum Unit {
     /// Metres, shown in mm or µm (whichever reads best).
     Length,
     /// N·m.
@@ -30,7 +31,7 @@ enum Unit {
 }
 
 /// One panel: name, title, the telemetry field, its unit.
-type PanelSpec = (&'static str, &'static str, Pick, Unit);
+pub(super) type PanelSpec = (&'static str, &'static str, Pick, Unit);
 
 /// One figure: file name, heading, panels.
 struct FigureSpec {
@@ -112,7 +113,18 @@ pub fn overlay_files() -> impl Iterator<Item = &'static str> {
     OVERLAYS.iter().map(|f| f.file)
 }
 
-fn panels(
+/// One telemetry field of a run against plant time, and the time span it covers.
+fn series(run: &RunData, f: Pick) -> (Vec<(f64, f64)>, (f64, f64)) {
+    let s = RunSeries::new(run);
+    let pts: Vec<(f64, f64)> = s.ctrl(run, f).collect();
+    let t0 = pts.first().map(|p| p.0).unwrap_or(0.0);
+    let t1 = pts.last().map(|p| p.0).unwrap_or(1.0).max(t0 + 1e-3);
+    (pts, (t0, t1))
+}
+
+/// The panels `what` with runs `a` and `b` (labelled `labels`) in each, over the time
+/// span both cover; a length is shown in the unit that reads best for both runs.
+pub(super) fn panels(
     a: &RunData,
     b: &RunData,
     labels: [&str; 2],
@@ -184,21 +196,18 @@ pub fn write_overlays(
             message,
         };
         let (ps, x) = panels(a, b, labels, fig.panels);
-        let size = if fig.panels.len() > 2 { SIZE_3 } else { SIZE_2 };
-        {
-            let root = GlyphText(BitMapBackend::new(&path, size)).into_drawing_area();
-            draw_stack(
-                &root,
-                None,
-                &format!("{}: {} vs {}", fig.heading, labels[0], labels[1]),
-                x,
-                "plant time (s)",
-                &ps,
-            )
-            .map_err(plot_err)?;
-            root.present().map_err(|e| plot_err(e.to_string()))?;
-        }
+        let heading = format!("{}: {} vs {}", fig.heading, labels[0], labels[1]);
+        draw(&path, &heading, &ps, x).map_err(plot_err)?;
         written.push(path);
     }
     Ok(written)
+}
+
+/// Draws `ps` stacked into the PNG at `path` under `heading`, against plant time over `x`
+/// (three panels or more in the taller size).
+pub(super) fn draw(path: &Path, heading: &str, ps: &[Panel], x: (f64, f64)) -> Result<(), String> {
+    let size = if ps.len() > 2 { SIZE_3 } else { SIZE_2 };
+    let root = GlyphText(BitMapBackend::new(path, size)).into_drawing_area();
+    draw_stack(&root, None, heading, x, "plant time (s)", ps)?;
+    root.present().map_err(|e| e.to_string())
 }
