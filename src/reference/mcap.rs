@@ -2,7 +2,7 @@
 
 use super::generated_note;
 use crate::recording::mcap_io::schemas::{self, RecordedMessage};
-use msr_shared::wire::{Command, ControllerTelemetry, PlantTruth, SensorFrame};
+use msr_shared::wire::{Command, ControllerTelemetry, LinkPassage, PlantTruth, SensorFrame};
 
 fn topic<T: RecordedMessage>(what: &str) -> String {
     format!(
@@ -37,6 +37,13 @@ pub fn page() -> String {
     ));
     out.push_str(&topic::<PlantTruth>(
         "The plant's true state at each read instant.",
+    ));
+    out.push_str(&topic::<LinkPassage>(
+        "What the plant's link did while a link fault acted (the closed-loop re-simulation \
+         replays it): one message per register window (`direction` 0) and per command \
+         (`direction` 1), the `seq`s it sent on (`sent` of `sent_seq`: none when it dropped or \
+         held the item back), and where that fell among the plant's work. A run without link \
+         faults has no such topic.",
     ));
     out.push_str(&format!(
         "## `{}`\n\nLow-rate events (start, RT settings, faults, tuning, safe stops, exits) as \

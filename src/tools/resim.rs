@@ -233,7 +233,11 @@ impl PlantSide {
     /// place; without, a decision made after more samples than are begun waits.
     fn decide(&mut self, before_truth: Option<u64>, begin: bool) -> anyhow::Result<()> {
         while let Some(d) = self.decisions.list.get(self.next_decision) {
-            if d.commands > self.commands_taken
+            // After the commands that had come (a link may have held some back).
+            let later = d
+                .arrivals
+                .map_or(d.commands > self.commands_taken, |a| a > self.arrivals);
+            if later
                 || before_truth.is_some_and(|s| d.truth_seq >= s)
                 || (!begin && d.samples > self.windows_begun)
             {

@@ -57,6 +57,9 @@ pub struct Decision {
     pub samples: u64,
     /// Commands taken before it.
     pub commands: u64,
+    /// Commands that came to the link before it (absent from recordings that did not say
+    /// it; they were taken as they came).
+    pub arrivals: Option<u64>,
 }
 
 /// What a decision did.
@@ -188,6 +191,7 @@ impl Decisions {
                 truth_seq: field(e, "truth_seq")?,
                 samples,
                 commands: field(e, "commands")?,
+                arrivals: e["arrivals"].as_u64(),
             });
         }
         Ok(d)

@@ -140,8 +140,6 @@ pub(super) struct LinkState {
     /// Lockstep: each frame.
     pub(super) frames: Direction<SensorFrame>,
     pub(super) commands: Direction<Command>,
-    /// Commands that came to the link.
-    pub(super) arrivals: u64,
     /// Passages numbered so far (their `header.seq`).
     numbered: u64,
     /// Passages waiting to be published.
@@ -154,7 +152,6 @@ impl LinkState {
             windows: Direction::new(),
             frames: Direction::new(),
             commands: Direction::new(),
-            arrivals: 0,
             numbered: 0,
             passages: Queue::new(LinkPassage::default()),
         }
@@ -189,7 +186,7 @@ impl FaultInjector {
             direction,
             sent: 0,
             item,
-            arrivals: self.link.arrivals,
+            arrivals: self.counts.arrivals,
             commands: self.counts.commands,
             samples: self.counts.samples,
             truth_seq: self.counts.truth_seq,
@@ -250,7 +247,7 @@ impl Link for FaultInjector {
         }
         let fault = self.link_fault(&COMMAND, c.flags & cmd::FINAL != 0);
         let mut p = self.passage(passage::COMMAND, c.header.seq);
-        self.link.arrivals += 1;
+        self.counts.arrivals += 1;
         self.link
             .commands
             .pass(fault, &mut self.link_rng, *c, &mut |x| {

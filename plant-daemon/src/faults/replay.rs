@@ -111,8 +111,8 @@ impl FaultInjector {
     /// Replay: command `c` came; hands on what the recording says (see the module
     /// documentation).
     pub(super) fn replay_command(&mut self, c: &Command, emit: &mut dyn FnMut(Command)) {
-        let arrival = self.link.arrivals;
-        self.link.arrivals += 1;
+        let arrival = self.counts.arrivals;
+        self.counts.arrivals += 1;
         let r = &mut self.replay_link;
         r.recent.push(*c);
         let Some(p) = r.commands.get(&arrival) else {
@@ -130,7 +130,7 @@ impl FaultInjector {
 
     /// Commands that came to the link so far.
     pub fn commands_arrived(&self) -> u64 {
-        self.link.arrivals
+        self.counts.arrivals
     }
 
     /// Sensor samples begun so far.

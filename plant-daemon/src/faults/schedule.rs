@@ -66,6 +66,9 @@ pub(super) struct Counts {
     pub(super) samples: u64,
     /// Commands the taps saw ([`crate::seam::RegisterTaps::command`]).
     pub(super) commands: u64,
+    /// Commands that came to the link ([`crate::seam::Link::command`]; the board takes
+    /// fewer or more of them under a command link fault).
+    pub(super) arrivals: u64,
     /// The seq of the last truth ticked (0 before the first).
     pub(super) truth_seq: u64,
 }
@@ -88,6 +91,7 @@ impl Queued {
         at: Counts {
             samples: 0,
             commands: 0,
+            arrivals: 0,
             truth_seq: 0,
         },
     };
@@ -231,7 +235,8 @@ impl FaultInjector {
 fn decided_at(w: &mut msr_shared::events::EventWriter, at: &Counts) {
     w.u64("truth_seq", at.truth_seq)
         .u64("samples", at.samples)
-        .u64("commands", at.commands);
+        .u64("commands", at.commands)
+        .u64("arrivals", at.arrivals);
 }
 
 impl Scheduler for FaultInjector {
