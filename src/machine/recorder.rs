@@ -1125,7 +1125,7 @@ impl Loop {
     fn drain_events(&mut self, sub: &Subscriber<Ipc, EventRecord, ()>) -> usize {
         self.receive_each(
             sub,
-            TOPIC_COUNT - 1,
+            EVENTS,
             |e| e.header.seq,
             |lp, publisher, e| {
                 let log_time = match e.header.stamp_ns {
