@@ -46,11 +46,19 @@ pub struct Cli {
     #[arg(long)]
     pub no_rt: bool,
 
-    /// Lockstep: how long to wait for the controller's command publisher before giving up
-    /// with exit code 4, in seconds of wall time.
+    /// How long to wait for the controller's command publisher before giving up with exit
+    /// code 4, in seconds of wall time (lockstep, and realtime with
+    /// `--wait-for-controller`).
     #[arg(long, value_name = VALUE_NAME, default_value = "30", allow_negative_numbers = true,
           value_parser = STARTUP_TIMEOUT)]
     pub startup_timeout: Duration,
+
+    /// Realtime: start the plant's clock only once a controller's command publisher is
+    /// there (up to `--startup-timeout`), so the scenario begins with the controller, not
+    /// when the plant starts (`msr-hil run` passes it). Without it the plant runs from its
+    /// start, as a board powered before its controller.
+    #[arg(long, conflicts_with = "serve")]
+    pub wait_for_controller: bool,
 }
 
 impl Cli {
@@ -78,6 +86,7 @@ impl Cli {
             instance: self.instance.clone(),
             rt: !self.no_rt,
             startup_timeout_s: self.startup_timeout.as_secs_f64(),
+            wait_for_controller: self.wait_for_controller,
             serve: self.serve,
         })
     }
@@ -277,7 +286,7 @@ mod tests {
             "--startup-timeout",
             "Exit codes",
             "  3  iceoryx2",
-            "  4  lockstep",
+            "  4  no controller published",
         ] {
             assert!(help.contains(needle), "help lacks {needle:?}:\n{help}");
         }

@@ -61,7 +61,7 @@ impl Exit {
             }
             Self::Ipc => "iceoryx2 failure: a node, service or port could not be created",
             Self::NoPeer => {
-                "lockstep only: no controller published on the command service within --startup-timeout"
+                "no controller published on the command service within --startup-timeout (lockstep, or\n     realtime with --wait-for-controller)"
             }
         }
     }
@@ -109,7 +109,7 @@ pub enum DaemonError {
     Service(#[from] ServiceError),
     /// Lockstep: no controller published commands in time.
     #[error(
-        "no controller appeared on {service:?} within {} s (lockstep waits for a command publisher; start the controller, or raise --startup-timeout)", msr_shared::clock::secs_text(*.timeout_s)
+        "no controller appeared on {service:?} within {} s (lockstep, and realtime with --wait-for-controller, wait for a command publisher; start the controller, or raise --startup-timeout)", msr_shared::clock::secs_text(*.timeout_s)
     )]
     NoPeer {
         /// The command service.
@@ -140,8 +140,11 @@ pub struct RunOptions {
     pub instance: String,
     /// Apply the scenario's RT settings (false: `--no-rt`).
     pub rt: bool,
-    /// Lockstep: how long to wait for the controller's command publisher, s.
+    /// How long to wait for the controller's command publisher, s (lockstep, and
+    /// realtime with [`Self::wait_for_controller`]).
     pub startup_timeout_s: f64,
+    /// Realtime: start the clock once the controller's command publisher is there.
+    pub wait_for_controller: bool,
     /// Serve as a standing device (`--serve`, realtime): no end of run; controllers come
     /// and go, each finding the plant as the last one left it.
     pub serve: bool,
@@ -230,6 +233,7 @@ pub fn run_with_faults<F: FaultSeam>(
         scenario: &opts.scenario,
         serve: opts.serve,
         startup_timeout_s: opts.startup_timeout_s,
+        wait_for_controller_first: opts.wait_for_controller,
         ports,
         node,
         plant,
@@ -246,15 +250,13 @@ pub fn run_with_faults<F: FaultSeam>(
     }
 
     let ran = match opts.scenario.mode {
-        TimeMode::Realtime => {
-            crate::realtime::run(&mut s);
-            Ok(())
-        }
-        TimeMode::Lockstep => crate::lockstep::run(&mut s).map_err(|e| DaemonError::NoPeer {
-            service: e.service,
-            timeout_s: e.timeout_s,
-        }),
-    };
+        TimeMode::Realtime => crate::realtime::run(&mut s),
+        TimeMode::Lockstep => crate::lockstep::run(&mut s),
+    }
+    .map_err(|e| DaemonError::NoPeer {
+        service: e.service,
+        timeout_s: e.timeout_s,
+    });
     s.summary.end_loop();
     // Off the real-time settings before anything is torn down (see RtGuard).
     rt_guard.leave();

@@ -32,7 +32,6 @@ use crate::seam::FaultSeam;
 use crate::session::Session;
 use msr_shared::clock::{monotonic_ns, secs_to_ns};
 use msr_shared::wire::{board, cmd};
-use std::time::Duration;
 
 /// What waiting for the command of frame `k` gave.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,34 +78,6 @@ impl Delays {
     }
 }
 
-/// No controller published commands within the startup timeout.
-#[derive(Debug, Clone, PartialEq)]
-pub struct NoPeer {
-    /// The command service.
-    pub service: String,
-    /// The wait, s.
-    pub timeout_s: f64,
-}
-
-/// Waits until the command service has a publisher, or the startup timeout passes.
-/// False if a signal arrived first.
-fn wait_for_peer<F: FaultSeam>(s: &mut Session<'_, F>) -> Result<bool, NoPeer> {
-    let deadline = monotonic_ns() + secs_to_ns(s.startup_timeout_s);
-    while s.ports.command_publishers() == 0 {
-        if s.stopping() {
-            return Ok(false);
-        }
-        if monotonic_ns() >= deadline {
-            return Err(NoPeer {
-                service: s.ports.services.names.command(),
-                timeout_s: s.startup_timeout_s,
-            });
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    Ok(true)
-}
-
 /// Waits for the command computed from frame `k` and applies it.
 fn wait_command<F: FaultSeam>(
     s: &mut Session<'_, F>,
@@ -148,8 +119,8 @@ fn wait_command<F: FaultSeam>(
 
 /// Runs the lockstep loop: to the end of the scenario or a signal. Fails only when the
 /// controller never appears.
-pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) -> Result<(), NoPeer> {
-    if !wait_for_peer(s)? {
+pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) -> Result<(), crate::session::NoPeer> {
+    if !s.wait_for_controller()? {
         s.shut_down(board::LOCKSTEP);
         return Ok(());
     }

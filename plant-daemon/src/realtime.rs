@@ -534,7 +534,12 @@ fn report_trip<F: FaultSeam>(s: &mut Session<'_, F>, rt: &Rt) {
 }
 
 /// Runs the realtime loop to the end of the scenario or a signal.
-pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
+pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) -> Result<(), crate::session::NoPeer> {
+    // `--wait-for-controller`: the clock starts with the controller (a signal meanwhile
+    // ends the run at its first instant, below).
+    if s.wait_for_controller_first {
+        s.wait_for_controller()?;
+    }
     let sc = &s.scenario;
     let period_ns = secs_to_ns(sc.timing.control_period_s).max(1);
     let wake_ns = secs_to_ns(sc.timing.plant_period_s)
@@ -570,7 +575,7 @@ pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
             s.summary.interrupted = true;
             s.plant.disable_amplifiers();
             finish(s, &mut rt, last_wake);
-            return;
+            return Ok(());
         }
         sleep_until_ns(deadline);
         let now = monotonic_ns();
@@ -620,6 +625,7 @@ pub fn run<F: FaultSeam>(s: &mut Session<'_, F>) {
         }
     }
     finish(s, &mut rt, last_wake);
+    Ok(())
 }
 
 /// A reset request: refused while an amplifier is enabled unless `force`; else the plant

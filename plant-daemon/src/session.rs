@@ -157,8 +157,12 @@ pub struct Session<'a, F: FaultSeam = NoFaults> {
     pub scenario: &'a Scenario,
     /// Serve as a standing device (`--serve`, realtime): no end of run.
     pub serve: bool,
-    /// Lockstep: how long to wait for the controller's command publisher, s.
+    /// How long to wait for the controller's command publisher, s (lockstep; realtime
+    /// with [`Self::wait_for_controller_first`]).
     pub startup_timeout_s: f64,
+    /// Realtime: start the plant's clock only once the controller's command publisher is
+    /// there (`--wait-for-controller`), so the scenario begins with the controller.
+    pub wait_for_controller_first: bool,
     /// The ports (declared before the node, so they are dropped first).
     pub ports: Ports,
     /// The iceoryx2 node.
@@ -265,6 +269,25 @@ impl<F: FaultSeam> Session<'_, F> {
         if !self.ports.publish_event(e) {
             self.summary.send_errors += 1;
         }
+    }
+
+    /// Waits until the command service has a publisher (the controller is there), or the
+    /// startup timeout passes. False if a signal arrived first.
+    pub fn wait_for_controller(&mut self) -> Result<bool, NoPeer> {
+        let deadline = monotonic_ns() + msr_shared::clock::secs_to_ns(self.startup_timeout_s);
+        while self.ports.command_publishers() == 0 {
+            if self.stopping() {
+                return Ok(false);
+            }
+            if monotonic_ns() >= deadline {
+                return Err(NoPeer {
+                    service: self.ports.services.names.command(),
+                    timeout_s: self.startup_timeout_s,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(true)
     }
 
     /// Waits up to [`FINAL_WAIT_S`] for the controller's FINAL command (after the
@@ -377,4 +400,13 @@ mod tests {
             "{line}"
         );
     }
+}
+
+/// No controller published commands within the startup timeout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoPeer {
+    /// The command service.
+    pub service: String,
+    /// The wait, s.
+    pub timeout_s: f64,
 }

@@ -145,6 +145,8 @@ pub struct ChildProc {
     /// A child in a process group of its own ([`Program::group`],
     /// [`ChildProc::spawn_shell`]): the group and its guard.
     group: Option<GroupGuard>,
+    /// Where its standard error goes.
+    stderr: PathBuf,
 }
 
 /// The process group of a [`ChildProc::spawn_shell`] child (its id is the child's pid)
@@ -264,6 +266,19 @@ pub fn wait_any(children: &[ChildProc], timeout: Duration) {
 }
 
 impl ChildProc {
+    /// The last line the child wrote to its standard error's file (what a program that
+    /// ends on an error says last), if any.
+    pub fn last_words(&self) -> Option<String> {
+        let text = std::fs::read_to_string(&self.stderr).ok()?;
+        let line = text.lines().rev().find(|l| !l.trim().is_empty())?;
+        Some(line.trim().chars().take(400).collect())
+    }
+
+    /// Where its standard error went.
+    pub fn stderr_path(&self) -> &Path {
+        &self.stderr
+    }
+
     /// Starts `path` with `args`, stdout/stderr to the given files.
     ///
     /// The child gets SIGTERM when the bench dies (PR_SET_PDEATHSIG), even by SIGKILL:
@@ -410,6 +425,7 @@ impl ChildProc {
             status: None,
             pidfd,
             group: None,
+            stderr: stderr.to_path_buf(),
         };
         if own_group {
             let pgid = c.child.id() as libc::pid_t;

@@ -560,7 +560,8 @@ fn prepare(sc: &Scenario, args: &RunArgs) -> anyhow::Result<Bench> {
 }
 
 /// The command lines of the plant daemon and the controller: the run's scenario file and
-/// instance, `--no-rt` unless the loop runs with RT settings, then each one's extras.
+/// instance, `--no-rt` unless the loop runs with RT settings, in realtime the plant's
+/// `--wait-for-controller`, then each one's extras.
 fn child_args(
     sc: &Scenario,
     args: &RunArgs,
@@ -577,6 +578,16 @@ fn child_args(
         common.push("--no-rt".into());
     }
     let mut pargs = common.clone();
+    // Realtime: the scenario begins when the controller is there (a controller that takes
+    // a second to start, as Python with NumPy does, would otherwise find its plant a
+    // second into the scenario).
+    if sc.mode == TimeMode::Realtime {
+        pargs.extend([
+            "--wait-for-controller".into(),
+            "--startup-timeout".into(),
+            REALTIME_START_S.to_string(),
+        ]);
+    }
     pargs.extend(args.plant_args.iter().cloned());
     let mut cargs = common;
     cargs.extend(args.controller_args.iter().cloned());
@@ -1291,9 +1302,15 @@ fn write_timings(out_dir: &Path, timings: &Timings, failures: &mut Vec<String>) 
     }
 }
 
+/// Realtime: how long the plant waits for the controller to appear before its clock
+/// starts (the plant's `--startup-timeout`), s; past it the plant ends, exit 4.
+const REALTIME_START_S: f64 = 30.0;
+
+/// How long a run may take, wall clock, before the supervisor ends it.
 fn wall_limit(sc: &Scenario) -> Duration {
     match sc.mode {
-        TimeMode::Realtime => Duration::from_secs_f64(sc.duration_s + 15.0),
+        // The controller's start (up to REALTIME_START_S), the run, and slack.
+        TimeMode::Realtime => Duration::from_secs_f64(REALTIME_START_S + sc.duration_s + 15.0),
         // Lockstep normally runs far faster than real time; allow real time plus slack.
         TimeMode::Lockstep => Duration::from_secs_f64(sc.duration_s * 2.0 + 60.0),
     }
@@ -1594,8 +1611,21 @@ impl Watch<'_> {
                         if st.signal().is_some() {
                             self.said.push(name);
                         }
+                        // A controller's safe stop is said from its telemetry; any
+                        // other early end with what the child said last.
+                        let safe_stop = name == "controller"
+                            && msr_shared::wire::ControllerStatus::ALL
+                                .iter()
+                                .any(|c| c.is_safe_stop() && Some(c.exit_code()) == st.code());
+                        let said = match self.children[i].last_words().filter(|_| !safe_stop) {
+                            Some(w) => format!(
+                                "; its last words: \"{w}\" (in {})",
+                                self.children[i].stderr_path().display()
+                            ),
+                            None => String::new(),
+                        };
                         self.failures
-                            .push(format!("{name} ended early: {}", describe(&st)));
+                            .push(format!("{name} ended early: {}{said}", describe(&st)));
                     }
                 }
             }

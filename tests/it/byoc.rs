@@ -169,6 +169,41 @@ fn the_c_pd_example_commands_our_pd_torques_at_every_cycle() {
     assert_eq!(summary(&out)["final_status"], "finished");
 }
 
+/// In realtime the scenario begins when the controller is there: a controller that takes
+/// 1.5 s to start (longer than the 1 s run) still runs the whole run, where a plant that
+/// started its clock at its own start would have ended before the controller came.
+#[test]
+#[cfg_attr(not(msr_cc), ignore = "needs a C compiler (cc)")]
+fn a_slow_starting_controller_gets_the_whole_realtime_run() {
+    let _beside = crate::common::beside_others();
+    let dir = temp_dir("byoc-slow-start");
+    let exe = build_c("pd", &dir);
+    let out = dir.join("run");
+    let cmd = format!("sleep 1.5; exec {}", exe.display());
+    let inst = instance("byoc-slow-start");
+    let o = run_bench(
+        &out,
+        &[
+            "--scenario",
+            "pd-baseline",
+            "--duration",
+            "1",
+            "--instance",
+            &inst,
+            "--controller",
+            &cmd,
+        ],
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let s = summary(&out);
+    assert_eq!(s["final_status"], "finished", "{s:#}");
+    // Before the plant waited for its controller, this controller came after the 1 s
+    // run had ended and ran no cycle; now the run's cycles are its (most of the 2000: the
+    // box may lose some to its timing, never the 1.5 s start).
+    let cycles = s["cycles"].as_u64().unwrap_or(0);
+    assert!(cycles >= 1000, "{cycles} of 2000 cycles ran: {s:#}");
+}
+
 /// The header's structs have the layout of the Rust types they are generated from: a C
 /// program prints each size and offset, compared with Rust's.
 #[test]

@@ -134,8 +134,10 @@ pub fn legend(rate_hz: f64) -> Vec<String> {
              one-way transfer to a receiver that waits for it, so a large ×p50 here is \
              expected and harmless (sensor to actuation is what the loop feels)"
         ),
-        "compute, period jitter: the bench's own, no reference (the law's computation; how \
-         far each period is from nominal)"
+        "compute, period jitter: the bench's own, no reference (compute: from the read to \
+         the end of the cycle, the law, the command's send and the telemetry, so it can \
+         exceed sensor to actuation, which ends at the command's send stamp; period \
+         jitter: how far each period is from nominal)"
             .into(),
     ]
 }
