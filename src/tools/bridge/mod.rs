@@ -683,6 +683,9 @@ struct Local {
     presence: Option<Box<dyn core::any::Any>>,
     token: Option<zenoh::liveliness::LivelinessToken>,
     peer_up: bool,
+    /// Plant side: the controller's FINAL command came through (its run is over, so the
+    /// far side's going next is the session's end, not a lost link).
+    far_final: bool,
     peer_seen_ns: Option<u64>,
     peer_lost: u64,
     linked_after_s: Option<f64>,
@@ -739,6 +742,7 @@ impl Local {
             presence: None,
             token: None,
             peer_up: false,
+            far_final: false,
             peer_seen_ns: None,
             peer_lost: 0,
             linked_after_s: None,
@@ -887,6 +891,13 @@ impl Local {
             shared.note(i, |s| s.duplicates += 1);
             return;
         }
+        if self.side == Side::Plant
+            && STREAMS[i].stream == Stream::Command
+            && wire_bytes::read::<msr_shared::wire::Command>(b)
+                .is_some_and(|c| c.flags & msr_shared::wire::cmd::FINAL != 0)
+        {
+            self.far_final = true;
+        }
         let ok = self.sinks[i].as_ref().is_some_and(|p| p.publish(b));
         shared.note(i, |s| {
             if ok {
@@ -914,6 +925,7 @@ impl Local {
         }
         if up && !self.peer_up {
             self.peer_up = true;
+            self.far_final = false;
             shared.linked.store(true, Ordering::Relaxed);
             if self.peer_seen_ns.is_none() {
                 self.peer_seen_ns = Some(monotonic_ns());
@@ -933,9 +945,18 @@ impl Local {
         } else if !up && self.peer_up {
             self.peer_up = false;
             shared.linked.store(false, Ordering::Relaxed);
-            self.peer_lost += 1;
-            println!("bridge: the {} side's link is gone ({key})", far.name());
-            self.emit(self.link_event("link-lost", key));
+            if self.far_final {
+                // The controller said its last command: the session is over.
+                println!(
+                    "bridge: the {} side ended after its controller's last (FINAL) command ({key})",
+                    far.name()
+                );
+                self.emit(self.link_event("link-end", key));
+            } else {
+                self.peer_lost += 1;
+                println!("bridge: the {} side's link is gone ({key})", far.name());
+                self.emit(self.link_event("link-lost", key));
+            }
             match self.side {
                 Side::Plant => self.sinks[1] = None,
                 Side::Controller => self.presence = None,
