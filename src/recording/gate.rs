@@ -7,10 +7,13 @@
 //! amplifier: that command starts the run. Of what was held, what belongs to the run is
 //! passed on to the file and the analysis as if it had just arrived:
 //!
-//! * commands from the enabling one on;
-//! * sensor frames and plant truth of the window that command was computed from (its
-//!   `sensor_seq`) and after (the realtime plant records a read when it takes the command,
-//!   so that frame comes after the command: it is let through when it comes);
+//! * commands from the enabling one on, and before it the controller's own since its
+//!   start event (its `CLEAR_FAULT`s against latched amplifiers: what it did before it
+//!   drove is part of its run);
+//! * sensor frames from the window the first of those commands was computed from (its
+//!   `sensor_seq`: a latched start shows as latched), plant truth from the window the
+//!   enabling command was computed from (the realtime plant records a read when it takes
+//!   the command, so that frame comes after the command: it is let through when it comes);
 //! * controller telemetry of that command's cycle and after (`command_sent_ns` at or after
 //!   the command's send stamp);
 //! * events since the controller's start event (its `start`, `rt`, `clear-fault`), and
@@ -112,6 +115,9 @@ pub struct Gate {
     phase: Phase,
     held: VecDeque<Owned>,
     start: Option<Start>,
+    /// The controller's first command since its start event, when it came before the
+    /// enabling one (its clears): commands and sensor frames are recorded from it.
+    lead: Option<Start>,
     seen_enabled: bool,
     enabled_now: bool,
     stop_event: bool,
@@ -134,6 +140,7 @@ impl Gate {
             phase: Phase::Waiting,
             held: VecDeque::new(),
             start: None,
+            lead: None,
             seen_enabled: false,
             enabled_now: false,
             stop_event: false,
@@ -230,9 +237,21 @@ impl Gate {
             })
             .or(self.start.map(|s| s.stamp_ns))
             .unwrap_or(0);
+        // The controller's commands before the enabling one (since its start event).
+        self.lead = held.iter().find_map(|m| match m {
+            Owned::Command(_, c)
+                if c.header.stamp_ns >= from && c.flags & cmd_flags::FINAL == 0 =>
+            {
+                Some(Start {
+                    sensor_seq: c.sensor_seq,
+                    stamp_ns: c.header.stamp_ns,
+                })
+            }
+            _ => None,
+        });
         for m in held {
             match &m {
-                Owned::Command(..) => {}
+                Owned::Command(_, c) if c.header.stamp_ns < from => {}
                 Owned::Event {
                     log_time, bench, ..
                 } if !bench && *log_time < from => {}
@@ -248,8 +267,9 @@ impl Gate {
         if self.phase == Phase::Closed {
             return;
         }
+        let lead = self.lead.unwrap_or(start);
         let keep = match &m {
-            Owned::Sensor(_, f) => f.header.seq >= start.sensor_seq,
+            Owned::Sensor(_, f) => f.header.seq >= lead.sensor_seq.min(start.sensor_seq),
             Owned::Plant(_, p) => {
                 let keep = p.header.seq >= start.sensor_seq;
                 if keep {
@@ -264,7 +284,7 @@ impl Gate {
                 keep
             }
             Owned::Controller(_, t) => t.command_sent_ns >= start.stamp_ns,
-            Owned::Command(_, c) => c.header.stamp_ns >= start.stamp_ns,
+            Owned::Command(_, c) => c.header.stamp_ns >= lead.stamp_ns.min(start.stamp_ns),
             Owned::Event { text, .. } => {
                 if event_is(text, "controller", "stop") {
                     self.stop_event = true;
@@ -350,7 +370,7 @@ mod tests {
     }
 
     #[test]
-    fn a_run_is_the_enabling_command_to_the_stop() {
+    fn a_run_is_the_controllers_start_to_its_stop() {
         let mut g = Gate::new(0.25);
         let mut out = Vec::new();
         let mut pass = |m: Owned| out.push(what(&m));
@@ -378,12 +398,61 @@ mod tests {
             out,
             [
                 "{\"source\":\"controller\",\"kind\":\"start\"}",
+                "command 0",
                 "truth 10",
                 "command 1",
                 "truth 11",
                 "truth 12",
                 "{\"source\":\"controller\",\"kind\":\"stop\"}",
                 "truth 13",
+            ]
+        );
+    }
+
+    fn frame(seq: u64, latched: bool) -> Owned {
+        Owned::Sensor(
+            1,
+            SensorFrame {
+                header: Header { seq, stamp_ns: 0 },
+                amp_status: if latched { [amp::FAULT; 2] } else { [0; 2] },
+                ..Default::default()
+            },
+        )
+    }
+
+    /// A controller that starts against latched amplifiers: its clears and the latched
+    /// frame they answer are the run's (so the recording shows it cleared before it
+    /// drove); what came before its start event is not.
+    #[test]
+    fn a_latched_start_is_recorded_from_the_clears() {
+        let mut g = Gate::new(0.25);
+        let mut out = Vec::new();
+        let mut pass = |m: Owned| out.push(what(&m));
+        g.offer(frame(8, true), &mut pass);
+        g.offer(command(5, 8, 50, false), &mut pass);
+        g.offer(event(100, "controller", "start"), &mut pass);
+        g.offer(frame(9, true), &mut pass);
+        let mut clear = command(0, 9, 150, false);
+        if let Owned::Command(_, c) = &mut clear {
+            c.flags = cmd_flags::CLEAR_FAULT;
+        }
+        g.offer(clear, &mut pass);
+        g.offer(truth(9, 1.0, false), &mut pass);
+        g.offer(frame(10, false), &mut pass);
+        g.offer(truth(10, 1.001, false), &mut pass);
+        assert_eq!(g.phase(), Phase::Waiting);
+        g.offer(command(1, 10, 200, true), &mut pass);
+        g.offer(frame(11, false), &mut pass);
+        assert_eq!(
+            out,
+            [
+                "{\"source\":\"controller\",\"kind\":\"start\"}",
+                "sensor 9",
+                "command 0",
+                "sensor 10",
+                "truth 10",
+                "command 1",
+                "sensor 11",
             ]
         );
     }

@@ -11,7 +11,7 @@ use crate::common;
 
 use crate::common::{lenient_config, signal, text};
 use msr_shared::Scenario;
-use msr_shared::wire::amp;
+use msr_shared::wire::{amp, cmd};
 use std::path::Path;
 use std::process::Output;
 use std::time::Duration;
@@ -102,9 +102,10 @@ fn attach(inst: &str, out: &Path, controller: Option<&str>) -> std::process::Chi
 }
 
 /// Waits for the attached recording `rec` into `dir` to end with one of the exit `codes`,
-/// and checks it is complete: the files, and what they hold: the run from its enabling
-/// command on, every command after it numbered in turn, no message missing, the summary
-/// recomputed from the file alike. Its output, summary and recording.
+/// and checks it is complete: the files, and what they hold: the run from the
+/// controller's first command on (its clears, disabled, then its enabling command), every
+/// command numbered in turn, no message missing, the summary recomputed from the file
+/// alike. Its output, summary and recording.
 fn recorded(
     rec: std::process::Child,
     dir: &Path,
@@ -138,8 +139,19 @@ fn recorded(
     assert_eq!(s["dropped_messages"], 0, "{s}");
     assert!(s["cycles"].as_u64() > Some(100), "{s}");
     let run = common::recording(dir);
-    let c0 = run.command.first().expect("commands");
-    assert_ne!(c0.enable, 0, "the recording starts at the enabling command");
+    let first = run.command.iter().position(|c| c.enable != 0);
+    let c0 = &run.command[first.expect("an enabling command")];
+    assert!(
+        run.command[..first.unwrap()]
+            .iter()
+            .all(|c| c.flags == cmd::CLEAR_FAULT && c.torque == [0.0; 2]),
+        "before the enabling command only the controller's clears"
+    );
+    let f0 = run.sensor.first().expect("frames");
+    assert_eq!(
+        f0.header.seq, run.command[0].sensor_seq,
+        "frames from the window its first command read"
+    );
     for w in run.command.windows(2) {
         assert_eq!(
             w[1].header.seq,
@@ -177,9 +189,14 @@ fn recorded(
     (o, s, run)
 }
 
-/// The number of a recording's first command: its enabling one follows the clears.
+/// The number of a recording's enabling command: it follows the clears.
 fn first_seq(run: &msr_hil::recording::run_data::RunData) -> u64 {
-    run.command[0].header.seq
+    run.command
+        .iter()
+        .find(|c| c.enable != 0)
+        .expect("an enabling command")
+        .header
+        .seq
 }
 
 #[test]
@@ -346,6 +363,11 @@ fn three_attached_recordings_of_one_standing_daemon() {
         first_seq(&run),
         n,
         "the first cycle's command follows the clears"
+    );
+    assert_eq!(run.command[0].header.seq, 0, "the clears are recorded: {n}");
+    assert!(
+        run.sensor[0].amp_status.iter().all(|a| a & amp::FAULT != 0),
+        "the recording starts at the latched frame the clears answer"
     );
     assert_eq!(
         cleared[0]["amp_status_before"],
