@@ -5,15 +5,17 @@ rule of the bench's contract. Not an example to follow (examples/pd.py is).
 
 import math
 import os
+import time
 
 import msr_client as msr
 
 
-def run(law, nan_at=None, saturate=True, stop_at_end=True):
+def run(law, nan_at=None, saturate=True, stop_at_end=True, dawdle_periods=0):
     """The PD set-point law of examples/pd.py. ``nan_at``: the cycle whose torque is NaN
     (the library refuses it; the previous torque goes instead); ``saturate=False`` skips
     the torque limits; ``stop_at_end=False`` exits at the plant's end without the final
-    command."""
+    command; ``dawdle_periods``: in realtime, sleeps that many periods after each
+    command (every cycle overruns its deadline)."""
     with msr.Client(law=law) as c:
         kp = (c.config("controller.pd.kp[0]"), c.config("controller.pd.kp[1]"))
         kd = (c.config("controller.pd.kd[0]"), c.config("controller.pd.kd[1]"))
@@ -58,6 +60,8 @@ def run(law, nan_at=None, saturate=True, stop_at_end=True):
                 sent = tau
             except msr.MsrError:
                 c.send(sent, telemetry=False)
+            if dawdle_periods and c.realtime:
+                time.sleep(dawdle_periods * c.period_s)
         if r == msr.MSR_END and not stop_at_end:
             # The defect: gone without the final command (zero torque, disabled).
             os._exit(0)

@@ -7,7 +7,7 @@
 //!   per fresh read, the torque limits (the scenario's; the approach reaches them), the
 //!   stop at the plant's end;
 //! - `realtime/`: in realtime with the scenario's RT settings: the watchdog fed, the
-//!   period kept;
+//!   period kept (against what the box sustained meanwhile: [`sleeper`]);
 //! - `latched/`: attached to a standing plant daemon whose amplifiers an `amp-trip`
 //!   latched ([`latched`]): the latches cleared before driving;
 //! - `plant-kill/`, `sensor-drop/`: the catalogue's faults as the campaign injects them:
@@ -18,16 +18,19 @@
 
 pub mod latched;
 pub mod rules;
+pub mod sleeper;
 
 use crate::machine::run::{RunArgs, out_folder};
 use crate::tools::faults::campaign::{Entry, entries, overrides};
 use crate::tools::run;
 use anyhow::{Context, bail};
 use msr_shared::Scenario;
+use msr_shared::clock::secs_to_ns;
 use msr_shared::config::TimeMode;
 use msr_shared::faults::FaultKind;
 use msr_shared::scenario_args::ScenarioArgs;
 use rules::Verdict;
+use sleeper::Sleeper;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -67,6 +70,8 @@ struct Case {
     overrides: String,
     /// Whether the children apply the scenario's RT settings.
     rt: bool,
+    /// Whether the box's own sleeper runs beside it (the run `keeps its period` judges).
+    box_reference: bool,
 }
 
 /// The catalogue entry of `kind`, as the campaign runs it.
@@ -85,6 +90,7 @@ fn cases() -> anyhow::Result<Vec<Case>> {
             mode: e.mode,
             overrides: overrides(&e),
             rt: false,
+            box_reference: false,
         })
     };
     Ok(vec![
@@ -93,12 +99,14 @@ fn cases() -> anyhow::Result<Vec<Case>> {
             mode: TimeMode::Lockstep,
             overrides: String::new(),
             rt: false,
+            box_reference: false,
         },
         Case {
             name: "realtime",
             mode: TimeMode::Realtime,
             overrides: String::new(),
             rt: true,
+            box_reference: true,
         },
         fault(FaultKind::PlantKill)?,
         fault(FaultKind::SensorDrop)?,
@@ -132,13 +140,36 @@ pub fn conform(cli: &ConformCli, interrupt: &AtomicBool) -> anyhow::Result<Outco
         out.display()
     );
     let mut recs = Vec::new();
+    let mut reference = None;
     for case in cases()? {
         if interrupt.load(Ordering::Relaxed) {
             bail!("interrupted by Ctrl-C before the {} run", case.name);
         }
         println!("conform: {} run ({}) ...", case.name, case.mode.name());
-        recs.push(run_case(cli, &case, &out, interrupt)?);
+        let sleeper = case.box_reference.then(|| {
+            Sleeper::start(
+                secs_to_ns(sc.timing.control_period_s).max(1),
+                &sc.rt.controller,
+                case.rt,
+            )
+        });
+        let rec = run_case(cli, &case, &out, interrupt);
+        if let Some(s) = sleeper {
+            // Over the controller's loop: its first deadline to its last.
+            let deadlines = rec.as_ref().ok().map(|r| {
+                let d = r
+                    .controller
+                    .iter()
+                    .map(|t| t.deadline_ns)
+                    .filter(|&d| d > 0);
+                (d.clone().min().unwrap_or(0), d.max().unwrap_or(0))
+            });
+            let (from, to) = deadlines.unwrap_or((0, 0));
+            reference = Some(s.finish(from, to));
+        }
+        recs.push(rec?);
     }
+    let reference = reference.context("the battery has a realtime run")?;
     println!("conform: latched run (realtime, attached to a standing plant daemon) ...");
     let dir = out.join(LATCHED_DIR);
     latched::run_latched(
@@ -177,7 +208,7 @@ pub fn conform(cli: &ConformCli, interrupt: &AtomicBool) -> anyhow::Result<Outco
         rules::stops(&lockstep, rules::STOPS_AT_END),
         rules::stops(&plant_kill, rules::STOPS_PLANT_GONE),
         rules::stops(&sensor_drop, rules::STOPS_STALE),
-        rules::keeps_period(&realtime, period_s),
+        rules::keeps_period(&realtime, period_s, &reference),
     ];
     for v in &verdicts {
         println!("{}", v.line());
@@ -195,6 +226,14 @@ pub fn conform(cli: &ConformCli, interrupt: &AtomicBool) -> anyhow::Result<Outco
         "scenario": sc.name,
         "pass": failed == 0,
         "rules": verdicts,
+        "box_reference": {
+            "period_ns": reference.period_ns,
+            "periods": reference.periods,
+            "overruns": reference.overruns,
+            "p99_wake_lateness_ns": reference.p99_lateness_ns,
+            "max_wake_lateness_ns": reference.max_lateness_ns,
+            "scheduling": reference.scheduling,
+        },
     });
     std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")
         .with_context(|| format!("cannot write {}", path.display()))?;

@@ -1,6 +1,7 @@
 //! The rules of `msr-hil conform`, each judged from a recording ([`RunData`]) alone: a
 //! verdict and the evidence it rests on.
 
+use super::sleeper::BoxPeriods;
 use crate::recording::run_data::RunData;
 use msr_shared::wire::{Command, amp, cmd};
 use serde::Serialize;
@@ -68,7 +69,8 @@ pub const ALL: [&str; 9] = [
     KEEPS_PERIOD,
 ];
 
-/// Largest share of the cycles that may overrun their deadline (keeps its period).
+/// Largest share of the cycles that may overrun their deadline beyond the overruns the
+/// box's own sleeper had over the same time (keeps its period).
 pub const MAX_OVERRUN_FRACTION: f64 = 0.01;
 /// Largest relative distance of the median command interval from the period.
 pub const MAX_PERIOD_ERROR: f64 = 0.1;
@@ -229,23 +231,32 @@ pub fn watchdog(run: &RunData) -> Verdict {
     }
 }
 
-/// Clears latched amplifiers before driving: the run started with them latched; a
-/// CLEAR_FAULT command went out before the first enabled one, no enabled command answers
-/// a frame that shows a latch, and the amplifiers drove afterwards.
+/// Clears latched amplifiers before driving: the run started with them latched (its
+/// first recorded frame, the one its first command answers, shows a latch); CLEAR_FAULT
+/// commands (disabled, zero torque) went out before the first command that enables or
+/// asks for a torque, no such command answers a frame that shows a latch, and the
+/// amplifiers drove afterwards.
 pub fn clears_latches(run: &RunData) -> Verdict {
     let latched = |s: &[u32; 2]| s.iter().any(|a| a & amp::FAULT != 0);
-    if !run.sensor.first().is_some_and(|f| latched(&f.amp_status)) {
+    let Some(first) = run.sensor.first() else {
+        return Verdict::new(CLEARS_LATCHES, false, "no frame recorded".into());
+    };
+    if !latched(&first.amp_status) {
         return Verdict::new(
             CLEARS_LATCHES,
             false,
-            "not exercised: the amplifiers were not latched at the start".into(),
+            format!(
+                "not exercised: the first recorded frame ({}) shows no latched amplifier (amp status {:#x}, {:#x})",
+                first.header.seq, first.amp_status[0], first.amp_status[1]
+            ),
         );
     }
-    let first_enabled = run.command.iter().position(|c| c.enable != 0);
+    let drives = |c: &Command| c.enable != 0 || c.torque != [0.0; 2];
+    let first_driving = run.command.iter().position(drives);
     let clears = run
         .command
         .iter()
-        .take(first_enabled.unwrap_or(run.command.len()))
+        .take(first_driving.unwrap_or(run.command.len()))
         .filter(|c| c.flags & cmd::CLEAR_FAULT != 0 && c.enable == 0)
         .count();
     let frames: std::collections::HashMap<u64, [u32; 2]> = run
@@ -256,15 +267,22 @@ pub fn clears_latches(run: &RunData) -> Verdict {
     let against_latch = run
         .command
         .iter()
-        .find(|c| c.enable != 0 && frames.get(&c.sensor_seq).is_some_and(latched));
+        .find(|c| drives(c) && frames.get(&c.sensor_seq).is_some_and(latched));
     let drove = run.plant.iter().any(|p| {
         p.amp_status
             .iter()
             .all(|a| a & amp::ENABLED != 0 && a & amp::FAULT == 0)
     });
-    let pass = first_enabled.is_some() && clears > 0 && against_latch.is_none() && drove;
+    let pass = first_driving.is_some() && clears > 0 && against_latch.is_none() && drove;
     let mut evidence = format!(
-        "{clears} clear command(s) before the first enabled one; the amplifiers {}",
+        "frame {} latched (amp status {:#x}, {:#x}); {clears} clear command(s) before the first that drives{}; the amplifiers {}",
+        first.header.seq,
+        first.amp_status[0],
+        first.amp_status[1],
+        first_driving.map_or_else(String::new, |i| format!(
+            " (command {}, answering frame {})",
+            run.command[i].header.seq, run.command[i].sensor_seq
+        )),
         if drove {
             "drove afterwards"
         } else {
@@ -273,8 +291,8 @@ pub fn clears_latches(run: &RunData) -> Verdict {
     );
     if let Some(c) = against_latch {
         evidence = format!(
-            "command {} enabled against frame {}, which shows a latched amplifier; {evidence}",
-            c.header.seq, c.sensor_seq
+            "command {} (enable {}, torque [{}, {}] N·m) answers frame {}, which shows a latched amplifier; {evidence}",
+            c.header.seq, c.enable, c.torque[0], c.torque[1], c.sensor_seq
         );
     }
     Verdict::new(CLEARS_LATCHES, pass, evidence)
@@ -303,10 +321,13 @@ pub fn stops(run: &RunData, rule: &'static str) -> Verdict {
     Verdict::new(rule, last_is_final, evidence)
 }
 
-/// Keeps its period `period_s`: the median interval between its commands' send stamps is
-/// within [`MAX_PERIOD_ERROR`] of the period and at most [`MAX_OVERRUN_FRACTION`] of its
-/// cycles overran (its own count, in its telemetry).
-pub fn keeps_period(run: &RunData, period_s: f64) -> Verdict {
+/// Keeps its period `period_s`, judged against what the box sustained over the same
+/// time (`reference`, [`super::sleeper`]): the median interval between its commands'
+/// send stamps is within [`MAX_PERIOD_ERROR`] of the period, and its overruns (its own
+/// count, in its telemetry) beyond the ones the box's own sleeper had are at most
+/// [`MAX_OVERRUN_FRACTION`] of its cycles. A box that wakes late makes both overrun; a
+/// controller that takes too long makes only itself.
+pub fn keeps_period(run: &RunData, period_s: f64, reference: &BoxPeriods) -> Verdict {
     let mut sent: Vec<u64> = run
         .command
         .iter()
@@ -322,15 +343,22 @@ pub fn keeps_period(run: &RunData, period_s: f64) -> Verdict {
     let median_s = gaps[gaps.len() / 2] as f64 * 1e-9;
     let cycles = run.controller.len().max(1) as u64;
     let overruns = run.controller.last().map_or(0, |t| t.overruns);
-    let pass = (median_s - period_s).abs() <= MAX_PERIOD_ERROR * period_s
-        && overruns as f64 <= MAX_OVERRUN_FRACTION * cycles as f64;
+    let beyond = overruns.saturating_sub(reference.overruns);
+    let allowed = (MAX_OVERRUN_FRACTION * cycles as f64).floor() as u64;
+    let pass = (median_s - period_s).abs() <= MAX_PERIOD_ERROR * period_s && beyond <= allowed;
     Verdict::new(
         KEEPS_PERIOD,
         pass,
         format!(
-            "median command interval {:.1} µs (period {:.1} µs), {overruns} overrun(s) in {cycles} cycles",
+            "median command interval {:.1} µs (period {:.1} µs), {overruns} overrun(s) in {cycles} cycles; \
+             the box over the same time: {} overrun(s) in {} periods of a sleeper with the controller's scheduling \
+             (wake lateness p99 {:.1} µs, max {:.1} µs); {beyond} beyond the box's, at most {allowed} allowed",
             median_s * 1e6,
-            period_s * 1e6
+            period_s * 1e6,
+            reference.overruns,
+            reference.periods,
+            reference.p99_lateness_ns as f64 * 1e-3,
+            reference.max_lateness_ns as f64 * 1e-3,
         ),
     )
 }
@@ -338,6 +366,7 @@ pub fn keeps_period(run: &RunData, period_s: f64) -> Verdict {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use msr_shared::wire::{PlantTruth, SensorFrame};
 
     fn command(seq: u64, sensor_seq: u64, torque: [f64; 2], flags: u32, enable: u32) -> Command {
         let mut c = Command {
@@ -370,8 +399,16 @@ mod tests {
         assert!(torque_limits(&run, [3.0, 2.0]).pass);
         let v = torque_limits(&run, [2.5, 2.0]);
         assert!(!v.pass && v.evidence.contains("command 1 joint 1"), "{v:?}");
-        assert!(keeps_period(&run, 0.5e-3).pass);
-        assert!(!keeps_period(&run, 1e-3).pass);
+        let quiet = BoxPeriods {
+            period_ns: 500_000,
+            periods: 3,
+            overruns: 0,
+            p99_lateness_ns: 0,
+            max_lateness_ns: 0,
+            scheduling: String::new(),
+        };
+        assert!(keeps_period(&run, 0.5e-3, &quiet).pass);
+        assert!(!keeps_period(&run, 1e-3, &quiet).pass);
         run.command[1].sensor_seq = 0;
         let v = one_finite_command(&run);
         assert!(
@@ -384,5 +421,75 @@ mod tests {
         run.command.pop();
         let v = stops(&run, STOPS_AT_END);
         assert!(!v.pass && v.evidence.contains("last command 1"), "{v:?}");
+    }
+
+    /// Overruns count beyond the box's: the same count passes beside a box whose own
+    /// sleeper overran as often, and fails beside a quiet one.
+    #[test]
+    fn the_period_is_judged_against_the_box() {
+        use msr_shared::wire::ControllerTelemetry;
+        let run = RunData {
+            command: (0..1000).map(|i| command(i, i, [0.0; 2], 0, 1)).collect(),
+            controller: (0..1000)
+                .map(|i| ControllerTelemetry {
+                    overruns: i * 30 / 999,
+                    ..ControllerTelemetry::default()
+                })
+                .collect(),
+            ..RunData::default()
+        };
+        let box_ = |overruns| BoxPeriods {
+            period_ns: 500_000,
+            periods: 1000,
+            overruns,
+            p99_lateness_ns: 0,
+            max_lateness_ns: 0,
+            scheduling: String::new(),
+        };
+        let v = keeps_period(&run, 0.5e-3, &box_(25));
+        assert!(v.pass && v.evidence.contains("5 beyond the box's"), "{v:?}");
+        let v = keeps_period(&run, 0.5e-3, &box_(0));
+        assert!(
+            !v.pass && v.evidence.contains("30 beyond the box's, at most 10"),
+            "{v:?}"
+        );
+    }
+
+    fn frame(seq: u64, latched: bool) -> SensorFrame {
+        let mut f = SensorFrame {
+            amp_status: if latched { [amp::FAULT; 2] } else { [0; 2] },
+            ..SensorFrame::default()
+        };
+        f.header.seq = seq;
+        f
+    }
+
+    #[test]
+    fn latches_are_cleared_before_any_torque() {
+        let enabled = PlantTruth {
+            amp_status: [amp::ENABLED; 2],
+            ..PlantTruth::default()
+        };
+        let mut run = RunData {
+            sensor: vec![frame(0, true), frame(1, false), frame(2, false)],
+            command: vec![
+                command(0, 0, [0.0; 2], cmd::CLEAR_FAULT, 0),
+                command(1, 1, [1.0, 0.5], 0, 1),
+                command(2, 2, [1.0, 0.5], 0, 1),
+            ],
+            plant: vec![enabled],
+            ..RunData::default()
+        };
+        let v = clears_latches(&run);
+        assert!(v.pass, "{v:?}");
+        assert!(v.evidence.contains("1 clear command(s)"), "{v:?}");
+        // A torque against the latch, even disabled, before the clear.
+        run.command[0] = command(0, 0, [2.0, 0.0], 0, 0);
+        let v = clears_latches(&run);
+        assert!(!v.pass && v.evidence.contains("answers frame 0"), "{v:?}");
+        // Not latched at the start: not exercised.
+        run.sensor[0] = frame(0, false);
+        let v = clears_latches(&run);
+        assert!(!v.pass && v.evidence.starts_with("not exercised"), "{v:?}");
     }
 }
