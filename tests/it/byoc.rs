@@ -646,28 +646,44 @@ fn conform(dir: &Path, tag: &str, cmd: Option<&str>) -> (i32, Vec<(bool, String)
     (o.status.code().unwrap_or(-1), lines)
 }
 
-/// Our controller keeps every rule of the contract; each broken example breaks exactly
-/// the rule it is written to break.
+/// Our controller keeps every rule of the contract (the latched run is exercised: its
+/// recording starts at a latched frame; the period is judged against the box's own
+/// sleeper); each broken example breaks exactly the rule it is written to break and keeps
+/// every other.
 #[test]
-#[ignore = "our controller does not yet pass every rule here: `clears latched amplifiers` is not exercised (an amp-trip injected into the idle standing daemon is not latched at the attached run's first frame) and `keeps its period` is judged on wall-clock overruns of a non-PREEMPT_RT box"]
+#[cfg_attr(not(msr_python), ignore = "needs python3 with venv and ctypes")]
 fn conform_passes_ours_and_fails_each_broken_controller_on_its_rule() {
     let _beside = crate::common::beside_others();
-    use msr_hil::tools::conform::rules::{ONE_FINITE_COMMAND, STOPS_AT_END, TORQUE_LIMITS};
+    use msr_hil::tools::conform::rules::{
+        ALL, CLEARS_LATCHES, KEEPS_PERIOD, ONE_FINITE_COMMAND, STOPS_AT_END, TORQUE_LIMITS,
+    };
     let dir = temp_dir("byoc-conform");
     let (code, lines) = conform(&dir, "ours", None);
     for (pass, line) in &lines {
         assert!(pass, "ours: {line}");
     }
     assert_eq!(code, 0);
+    let line = |rule: &str| &lines[ALL.iter().position(|r| *r == rule).unwrap()].1;
+    assert!(
+        line(CLEARS_LATCHES).contains("latched (amp status"),
+        "{}",
+        line(CLEARS_LATCHES)
+    );
+    assert!(
+        line(KEEPS_PERIOD).contains("the box over the same time"),
+        "{}",
+        line(KEEPS_PERIOD)
+    );
     let python = python_with_package(&dir);
     for (file, broken) in [
         ("nan_once.py", ONE_FINITE_COMMAND),
         ("no_stop_at_end.py", STOPS_AT_END),
         ("no_limit.py", TORQUE_LIMITS),
+        ("slow.py", KEEPS_PERIOD),
     ] {
         let cmd = python_cmd(&python, &format!("broken/{file}"));
         let (code, lines) = conform(&dir, file, Some(&cmd));
-        for ((pass, line), rule) in lines.iter().zip(msr_hil::tools::conform::rules::ALL) {
+        for ((pass, line), rule) in lines.iter().zip(ALL) {
             assert_eq!(*pass, rule != broken, "{file}: {line}");
         }
         assert_eq!(code, 1, "{file}");
