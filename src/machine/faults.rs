@@ -169,6 +169,8 @@ impl BenchFaults {
             {
                 f.cleared = true;
                 let mut detail = serde_json::Value::Null;
+                // Before the signal: a stalled child runs again only after this instant.
+                let t_ns = monotonic_ns();
                 match f.spec.kind {
                     FaultKind::ControllerStall => children[CONTROLLER].signal(libc::SIGCONT),
                     FaultKind::PlantStall => children[PLANT].signal(libc::SIGCONT),
@@ -196,7 +198,7 @@ impl BenchFaults {
                 }
                 recorder.log_event(
                     json!({"source": "bench", "kind": "fault", "state": "cleared",
-                    "name": f.spec.name, "fault": f.spec.kind.name(), "t_ns": monotonic_ns(),
+                    "name": f.spec.name, "fault": f.spec.kind.name(), "t_ns": t_ns,
                     "bench_time_s": now.as_secs_f64(), "restarted": detail}),
                 );
             }

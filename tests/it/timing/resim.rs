@@ -21,20 +21,18 @@ fn a_realtime_run_re_simulates_closed_loop_bit_for_bit() {
     // it got (sample age under the entry spacing for reads inside a window), and the
     // instant it sent.
     let rec = recording(&out);
-    assert!(
-        rec.controller.len() > 1000,
-        "{} cycles",
-        rec.controller.len()
-    );
+    // How many cycles the controller ran and how many of its reads found a new window is
+    // the box's timing (a read held on a late wake is the board behaving right; `msr-hil
+    // latency` reports it), not asserted here. What the bench guarantees is asserted:
+    // every read is in the recording, and the re-simulation replays every cycle and
+    // compares every read the plant recorded.
+    assert!(rec.controller.len() > 1, "{} cycles", rec.controller.len());
     for t in rec.controller.iter().skip(1) {
         assert!(t.command_sent_ns >= t.read_ns, "sent before read: {t:?}");
         if t.read_flags == 0 {
             assert!((0..1_000).contains(&t.sample_age_ns), "{}", t.sample_age_ns);
         }
     }
-    // How many reads found a new window is the box's timing (a read held on a late wake
-    // is the board behaving right), reported by `msr-hil latency`, not asserted here: the
-    // run must have fresh reads for the re-simulation below to cover them.
     let fresh = rec.controller.iter().filter(|t| t.read_flags == 0).count();
     assert!(
         fresh > 0,
@@ -47,20 +45,43 @@ fn a_realtime_run_re_simulates_closed_loop_bit_for_bit() {
             assert!(p.command_applied_ns >= p.command_sent_ns, "{p:?}");
         }
     }
-    let reads = rec
+    // Every cycle that took a new sample (not held) read a window the plant recorded as
+    // read: the window its command names.
+    let read_windows: std::collections::HashSet<u64> = rec
         .sensor
         .iter()
         .filter(|f| f.read_flags & read::UNREAD == 0)
-        .count();
-    assert!(
-        reads * 10 > rec.controller.len() * 9,
-        "{reads} recorded reads"
-    );
+        .map(|f| f.header.seq)
+        .collect();
+    let sampled: Vec<_> = rec
+        .controller
+        .iter()
+        .filter(|t| t.read_flags as u16 & read::HELD == 0)
+        .collect();
+    for t in &sampled {
+        assert!(
+            read_windows.contains(&t.sensor_seq),
+            "cycle {} read window {}, which the recording does not hold as read",
+            t.header.seq,
+            t.sensor_seq
+        );
+    }
 
     let r = run("msr-hil", &["replay", "--closed-loop", mcap_s]);
     let t = text(&r);
     assert_eq!(r.status.code(), Some(0), "{t}");
     assert!(t.contains("match the recording bit for bit"), "{t}");
+    // Every cycle re-simulated, and the plant truth of every read compared.
+    assert!(
+        t.contains(&format!(
+            ": {} cycles at the recorded read and send instants, {} plant truth records compared",
+            rec.controller.len(),
+            sampled.len()
+        )),
+        "{} cycles, {} reads: {t}",
+        rec.controller.len(),
+        sampled.len()
+    );
 
     // The same timing, other gains: the robot reacts, the run differs, the what-if is
     // written with its figures.
@@ -315,7 +336,9 @@ fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
     let _beside = crate::common::beside_others();
     // SIGSTOP of the plant for 40 ms (80 control periods, under the 100-cycle stale
     // rule): the controller's reads run past the plant's last window; each is no new
-    // sample, held, flagged and counted, and the run goes on.
+    // sample, held, flagged and counted, and the run goes on. Judged over the stall as it
+    // happened (the bench's fault events: stamped after its SIGSTOP and before its
+    // SIGCONT), so how late a loaded box makes either signal changes nothing asserted.
     let (_dir, out, o) = common::run_with(
         "stall-reads",
         "realtime",
@@ -323,34 +346,88 @@ fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
         "[[faults]]\nkind = \"plant-stall\"\nstart = 0.6\nduration_s = 0.04\n",
     );
     let s = common::summary(&out);
-    assert!(s["safe_stop"].is_null(), "{}", text(&o));
-    let t = &s["timing"];
-    let held = t["late_reads"].as_u64().unwrap() + t["old_window_reads"].as_u64().unwrap();
-    assert!(held >= 20, "a 40 ms stall gave {held} held reads: {t}");
     let rec = recording(&out);
+    let at = |state: &str| {
+        rec.events
+            .iter()
+            .find(|e| e["source"] == "bench" && e["kind"] == "fault" && e["state"] == state)
+            .and_then(|e| e["t_ns"].as_u64())
+            .unwrap_or_else(|| panic!("no {state} event of the stall: {}", text(&o)))
+    };
+    let (stopped, resumed) = (at("active"), at("cleared"));
+    let period = 500_000u64;
+    assert!(resumed > stopped, "{stopped} {resumed}");
+    // The last window published before the stop reaches two periods ahead (its entries,
+    // continued to the slack past a wake): a read a period past that has no new window.
+    let gap: Vec<_> = rec
+        .controller
+        .iter()
+        .filter(|c| c.read_ns > stopped + 3 * period && c.read_ns < resumed)
+        .collect();
+    assert!(
+        !gap.is_empty(),
+        "no read in the stall ({} ms): {}",
+        (resumed - stopped) / 1_000_000,
+        text(&o)
+    );
+    let none_new = (read::LATE | read::EARLY | read::OLD_WINDOW | read::HELD) as u32;
+    for (i, c) in gap.iter().enumerate() {
+        assert!(
+            c.read_flags & none_new != 0,
+            "a new sample in the stall: {c:?}"
+        );
+        // Past the window's end the first read gets its last entry (late, not held);
+        // every later one is held.
+        if i > 0 {
+            assert!(c.read_flags as u16 & read::HELD != 0, "not held: {c:?}");
+        }
+        // No sample newer than the last window's reach: the age grows with the stall.
+        assert!(
+            c.sample_age_ns >= (c.read_ns - stopped - 3 * period) as i64,
+            "sample age {} ns at {} ns into the stall: {c:?}",
+            c.sample_age_ns,
+            c.read_ns - stopped
+        );
+    }
+    // Every read without a new sample is counted (late or old-window), once: at least
+    // the stall's, and at least every held one.
+    let t = &s["timing"];
+    let counted = t["late_reads"].as_u64().unwrap() + t["old_window_reads"].as_u64().unwrap();
     let flagged = rec
         .controller
         .iter()
         .filter(|c| c.read_flags as u16 & read::HELD != 0)
         .count() as u64;
-    // Every held read is counted once (a first read past a window's end is counted as
-    // late without being held: it gets that window's last entry, an old sample).
     assert!(
-        flagged > 0 && flagged <= held,
-        "{flagged} held, {held} counted: {t}"
+        counted >= gap.len() as u64 && flagged <= counted,
+        "{} reads in the stall, {flagged} held, {counted} counted: {t}",
+        gap.len()
     );
-    // A held read is no new sample: the command computed after it names the frame read
-    // before, so the sample age grows through the stall.
-    let max_age = rec
-        .controller
-        .iter()
-        .map(|c| c.sample_age_ns)
-        .max()
-        .unwrap();
-    assert!(max_age > 20_000_000, "max sample age {max_age} ns");
+    // The run goes on unless the reads were held for the stale rule's 100 cycles in a
+    // row (a stall the box made longer than 50 ms): then it is the stale-sensor stop.
+    let mut longest = 0;
+    let mut run = 0;
+    for c in &rec.controller {
+        run = if c.read_flags as u16 & read::HELD != 0 {
+            run + 1
+        } else {
+            0
+        };
+        longest = longest.max(run);
+    }
+    if longest < 99 {
+        assert!(
+            s["safe_stop"].is_null(),
+            "{longest} held in a row: {}",
+            text(&o)
+        );
+    } else {
+        assert_eq!(s["safe_stop"], "stale-sensor", "{longest} held in a row");
+    }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("late reads"), "{report}");
-    // The plant's own figures include the stall (it reported 5.5 ms for a 100 ms one).
+    // The plant's own figures include the stall: it woke last before the stop and next
+    // after the SIGCONT, so its worst lateness is at least the stall less one wake.
     let stop = rec
         .events
         .iter()
@@ -358,8 +435,9 @@ fn a_stalled_plant_makes_late_reads_that_are_held_and_counted() {
         .expect("the plant's stop event");
     let late = stop["max_lateness_ns"].as_u64().unwrap();
     assert!(
-        late >= 35_000_000,
-        "a 40 ms stall, worst plant lateness {late} ns: {stop}"
+        late + period >= resumed - stopped,
+        "a {} ns stall, worst plant lateness {late} ns: {stop}",
+        resumed - stopped
     );
     assert!(stop["overruns"].as_u64().unwrap() >= 1, "{stop}");
 }
