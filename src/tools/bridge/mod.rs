@@ -838,18 +838,10 @@ impl Local {
         while !stop.load(Ordering::Relaxed) {
             match rx.recv_timeout(Duration::from_millis(20)) {
                 Ok(In::Data(i, bytes)) => self.on_data(shared, i, &bytes.to_bytes()),
-                Ok(In::Peer(false, key)) if stop.load(Ordering::Relaxed) && self.peer_up => {
-                    // Stopped (SIGINT/SIGTERM) while the far side went: both were stopped
-                    // together, which ends the session; it is not a lost link.
-                    println!(
-                        "bridge: the {} side ended as this one stops ({key})",
-                        self.side.other().name()
-                    );
-                    break;
-                }
                 Ok(In::Peer(up, key)) => {
-                    self.on_peer(shared, up, &key)?;
-                    if self.failure.is_some() {
+                    let stopping = stop.load(Ordering::Relaxed);
+                    self.on_peer(shared, up, &key, stopping)?;
+                    if self.failure.is_some() || (stopping && !up) {
                         break;
                     }
                 }
@@ -911,8 +903,15 @@ impl Local {
         });
     }
 
-    /// The far side's liveliness token came (`up`) or went.
-    fn on_peer(&mut self, shared: &Shared, up: bool, key: &str) -> anyhow::Result<()> {
+    /// The far side's liveliness token came (`up`) or went; `stopping`: this bridge is
+    /// being stopped (SIGINT/SIGTERM).
+    fn on_peer(
+        &mut self,
+        shared: &Shared,
+        up: bool,
+        key: &str,
+        stopping: bool,
+    ) -> anyhow::Result<()> {
         let far = self.side.other();
         let layout = keys::token_layout(&self.layout);
         if up && key != self.keys.alive(far.name(), &self.layout) {
@@ -945,8 +944,14 @@ impl Local {
         } else if !up && self.peer_up {
             self.peer_up = false;
             shared.linked.store(false, Ordering::Relaxed);
-            if self.far_final {
-                // The controller said its last command: the session is over.
+            // The far side's going ends the session, not the link, when both were
+            // stopped together, or (plant side) after the controller's last command.
+            if stopping {
+                println!(
+                    "bridge: the {} side ended as this one stops ({key})",
+                    far.name()
+                );
+            } else if self.far_final {
                 println!(
                     "bridge: the {} side ended after its controller's last (FINAL) command ({key})",
                     far.name()
