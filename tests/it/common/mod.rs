@@ -246,6 +246,18 @@ pub fn poll<T>(timeout: Duration, every: Duration, mut f: impl FnMut() -> Option
     }
 }
 
+/// Runs `msr-hil fault --instance INST ARGS...` until a running bench takes it (the
+/// command fails while no plant listens), every 200 ms for up to `timeout`; its output
+/// once it succeeded.
+pub fn live_fault(inst: &str, args: &[&str], timeout: Duration) -> Option<Output> {
+    poll(timeout, Duration::from_millis(200), || {
+        let mut a = vec!["fault", "--instance", inst];
+        a.extend_from_slice(args);
+        let o = run("msr-hil", &a);
+        o.status.success().then_some(o)
+    })
+}
+
 /// The child pids of `pid` (its main thread's children: the bench spawns from there).
 pub fn children_of(pid: u32) -> Vec<i32> {
     std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))

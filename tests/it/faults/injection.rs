@@ -374,23 +374,11 @@ fn live_injection_into_a_running_bench_is_applied_and_recorded() {
             &inst,
         ],
     );
-    // Retry until the plant listens (the CLI fails while nobody subscribes).
-    let sent = poll(Duration::from_secs(2), Duration::ZERO, || {
-        std::thread::sleep(Duration::from_millis(200));
-        let o = run(
-            "msr-hil",
-            &[
-                "fault",
-                "--instance",
-                &inst,
-                "lvdt-open",
-                "rail=low",
-                "--duration",
-                "0.2",
-            ],
-        );
-        o.status.success().then_some(())
-    });
+    let sent = live_fault(
+        &inst,
+        &["lvdt-open", "rail=low", "--duration", "0.2"],
+        Duration::from_secs(2),
+    );
     let st = bench.wait().unwrap();
     assert!(sent.is_some(), "msr-hil fault never reached the bench");
     assert_eq!(st.code(), Some(1), "the safe stop makes the run fail");
@@ -446,12 +434,8 @@ fn a_ninth_live_fault_is_refused_and_the_user_told() {
         a.extend_from_slice(extra);
         run("msr-hil", &a)
     };
-    // Retry until the plant listens (the CLI fails while nobody subscribes).
-    let first = poll(Duration::from_secs(5), Duration::from_millis(100), || {
-        let o = fault(&[]);
-        o.status.success().then_some(o)
-    })
-    .expect("msr-hil fault never reached the bench");
+    let first = live_fault(&inst, &["amp-gain", "gain=1"], Duration::from_secs(5))
+        .expect("msr-hil fault never reached the bench");
     assert!(
         String::from_utf8_lossy(&first.stdout).contains("injected amp-gain"),
         "{}",

@@ -259,22 +259,11 @@ fn a_live_fault_re_simulates_bit_for_bit() {
             &inst,
         ],
     );
-    let sent = poll(Duration::from_secs(3), Duration::ZERO, || {
-        std::thread::sleep(Duration::from_millis(200));
-        let o = crate::common::run(
-            "msr-hil",
-            &[
-                "fault",
-                "--instance",
-                &inst,
-                "lvdt-noise",
-                "sigma=2e-4",
-                "--duration",
-                "0.3",
-            ],
-        );
-        o.status.success().then_some(())
-    });
+    let sent = live_fault(
+        &inst,
+        &["lvdt-noise", "sigma=2e-4", "--duration", "0.3"],
+        Duration::from_secs(3),
+    );
     let st = bench.wait().unwrap();
     assert!(sent.is_some(), "msr-hil fault never reached the bench");
     assert!(st.code().is_some_and(|c| c <= 1));
